@@ -1,0 +1,58 @@
+"""The ``focus-drake`` command line: ``focus-drake <verb> --help`` for each verb.
+
+Each verb lives in its own module under ``focus_drake.commands`` with ``add_arguments(parser)``
+and ``run(args) -> int``; modules are imported only when their verb runs, so ``--help`` is quick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# verb -> (module, one-line help)
+VERBS = {
+    "collect": ("focus_drake.commands.collect", "collect random-action transitions in a scene"),
+    "view": ("focus_drake.commands.view", "serve a live Meshcat of a scene, or record an HTML replay"),
+    "pretrain": ("focus_drake.commands.pretrain", "pre-train the dynamics model on source data"),
+    "adapt": ("focus_drake.commands.adapt", "fine-tune a dynamics model on target data (focus, all_data, low_initial_error)"),
+    "validate": ("focus_drake.commands.validate", "offline validation of the adaptation methods (paper Fig. 3, Fig. 7)"),
+    "plan": ("focus_drake.commands.plan", "plan and execute one episode in a scene, recorded in Meshcat"),
+    "online": ("focus_drake.commands.online", "the FOCUS online-learning loop"),
+    "evaluate": ("focus_drake.commands.evaluate", "evaluate the frozen models of an online run"),
+    "sweep": ("focus_drake.commands.sweep", "run methods x seeds of the online loop and gather the results"),
+    "plot": ("focus_drake.commands.plot", "figures from run folders"),
+    "demo": ("focus_drake.commands.demo", "the whole pipeline in miniature"),
+}
+
+
+def _available_verbs() -> dict:
+    out = {}
+    for verb, (module, text) in VERBS.items():
+        if importlib.util.find_spec(module) is not None:
+            out[verb] = (module, text)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="focus-drake", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    for verb, (module, text) in _available_verbs().items():
+        p = sub.add_parser(verb, help=text, description=text)
+        p.set_defaults(_module=module)
+        importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.verb:
+        parser.print_help()
+        return 2
+    return int(importlib.import_module(args._module).run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

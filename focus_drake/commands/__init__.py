@@ -1,0 +1,1 @@
+"""One module per ``focus-drake`` verb (see focus_drake.cli)."""

@@ -1,0 +1,199 @@
+"""Transition datasets on disk: one ``.npz`` file per trajectory (or episode) plus a manifest.
+
+Layout of a dataset folder::
+
+    manifest.json              scenario, seed, package versions, counts (rewritten atomically)
+    traj_000000.npz            one trajectory: see TRAJECTORY_FIELDS
+    traj_000001.npz
+    ...
+
+Each trajectory file is readable with numpy alone (``np.load(path)``) and holds
+
+* ``states``   (T+1, S) float64: the state before each action and after the last one,
+* ``actions``  (T, A) float64: the actions executed,
+* ``contact``  (T,) bool: the rope (or container) touched something other than its holders
+  at any time during the transition (the "distracting" label; False = free space, D_ST),
+* optionally more per-transition arrays of length T (for example ``feasible``, ``error``).
+
+Files are written to a temporary name and renamed, so a crash never leaves a half-written
+trajectory; an interrupted collection keeps every finished file and can resume after it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+TRAJECTORY_FIELDS = ("states", "actions", "contact")
+_TRAJ_RE = re.compile(r"^traj_(\d{6})\.npz$")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: Path, obj) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n").encode())
+
+
+def atomic_save_npz(path: Path, **arrays) -> None:
+    """``np.savez`` to a temporary file in the same folder, then an atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def trajectory_path(folder: Path, index: int) -> Path:
+    return Path(folder) / f"traj_{index:06d}.npz"
+
+
+def list_trajectories(folder: Path) -> list[Path]:
+    """The finished trajectory files of a dataset, in index order."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"dataset folder not found: {folder}")
+    found = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := _TRAJ_RE.match(p.name)))
+    return [p for _, p in found]
+
+
+def save_trajectory(folder: Path, index: int, states, actions, contact, **extra) -> Path:
+    states = np.asarray(states, dtype=float)
+    actions = np.asarray(actions, dtype=float)
+    contact = np.asarray(contact, dtype=bool)
+    t = actions.shape[0]
+    if states.shape[0] != t + 1 or contact.shape[0] != t:
+        raise ValueError(
+            f"trajectory shapes disagree: states {states.shape}, actions {actions.shape}, "
+            f"contact {contact.shape} (need T+1, T, T)"
+        )
+    for key, value in extra.items():
+        if np.asarray(value).shape[:1] != (t,):
+            raise ValueError(f"extra field '{key}' must have length {t}")
+    path = trajectory_path(folder, index)
+    atomic_save_npz(path, states=states, actions=actions, contact=contact, **extra)
+    return path
+
+
+def load_trajectory(path: Path) -> dict[str, np.ndarray]:
+    path = Path(path)
+    try:
+        with np.load(path) as z:
+            out = {k: z[k] for k in z.files}
+    except Exception as exc:  # noqa: BLE001 - name the file whatever numpy raised
+        raise ValueError(f"cannot read trajectory file {path}: {exc}") from exc
+    missing = [k for k in TRAJECTORY_FIELDS if k not in out]
+    if missing:
+        raise ValueError(f"trajectory file {path} lacks {missing}")
+    return out
+
+
+@dataclass
+class Transitions:
+    """Flat arrays of transitions (s, a, s') gathered from trajectory files.
+
+    ``trajectory`` and ``step`` say where each transition came from, so that contiguous
+    segments can be rebuilt for multi-step (open-loop rollout) training.
+    """
+
+    states: np.ndarray
+    actions: np.ndarray
+    next_states: np.ndarray
+    contact: np.ndarray
+    trajectory: np.ndarray
+    step: np.ndarray
+    extra: dict
+
+    def __len__(self) -> int:
+        return int(self.states.shape[0])
+
+    def subset(self, mask_or_index) -> "Transitions":
+        idx = np.asarray(mask_or_index)
+        return Transitions(
+            self.states[idx], self.actions[idx], self.next_states[idx], self.contact[idx],
+            self.trajectory[idx], self.step[idx], {k: v[idx] for k, v in self.extra.items()},
+        )
+
+    @staticmethod
+    def concatenate(parts: list["Transitions"]) -> "Transitions":
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            raise ValueError("no transitions to concatenate")
+        keys = set(parts[0].extra).intersection(*[p.extra for p in parts])
+        return Transitions(
+            *(np.concatenate([getattr(p, f) for p in parts]) for f in
+              ("states", "actions", "next_states", "contact", "trajectory", "step")),
+            {k: np.concatenate([p.extra[k] for p in parts]) for k in keys},
+        )
+
+
+def trajectories_to_transitions(trajs: list[dict], first_index: int = 0) -> Transitions:
+    parts = []
+    for i, tr in enumerate(trajs):
+        t = tr["actions"].shape[0]
+        if t == 0:
+            continue
+        extra = {k: v for k, v in tr.items() if k not in TRAJECTORY_FIELDS and np.ndim(v) >= 1
+                 and v.shape[0] == t}
+        parts.append(Transitions(
+            tr["states"][:-1], tr["actions"], tr["states"][1:], tr["contact"].astype(bool),
+            np.full(t, first_index + i), np.arange(t), extra,
+        ))
+    return Transitions.concatenate(parts)
+
+
+def load_transitions(folder: Path) -> Transitions:
+    """Every transition of a dataset folder (raises naming the folder if it has none)."""
+    paths = list_trajectories(folder)
+    if not paths:
+        raise FileNotFoundError(f"no trajectory files (traj_*.npz) in {folder}")
+    return trajectories_to_transitions([load_trajectory(p) for p in paths])
+
+
+def read_manifest(folder: Path) -> dict:
+    path = Path(folder) / "manifest.json"
+    if not path.exists():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"corrupt manifest {path}: {exc}") from exc
+
+
+def package_versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {}
+    for name in ("focus_drake", "drake", "torch", "numpy", "pin", "trimesh"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out

@@ -1,0 +1,131 @@
+"""The domain interface (pure numpy/torch, no Drake).
+
+States and actions are flat float vectors. A domain says which slices of the state are
+positions to be expressed relative to a reference point (the rope centroid), which part of the
+state an action is relative to (the grippers' current positions), how far apart two states are
+(the model-error distance d), and when a state reaches a goal.
+
+Every function here accepts batched arrays (leading batch dimension) and works on numpy arrays
+and torch tensors alike unless stated otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+_REGISTRY: dict[str, Callable[[], "Domain"]] = {}
+
+
+def register_domain(name: str, factory: Callable[[], "Domain"]) -> None:
+    _REGISTRY[name] = factory
+
+
+def get_domain(name: str) -> "Domain":
+    """The domain called ``name`` ("rope", "water")."""
+    if name not in _REGISTRY:
+        # Domains register themselves on import.
+        import focus_drake.domains.rope  # noqa: F401
+        try:
+            import focus_drake.domains.water  # noqa: F401
+        except ImportError:
+            pass
+    if name not in _REGISTRY:
+        raise KeyError(f"unknown domain '{name}'; known: {sorted(_REGISTRY)}")
+    return _REGISTRY[name]()
+
+
+def _norm(x, axis=-1):
+    if isinstance(x, np.ndarray):
+        return np.linalg.norm(x, axis=axis)
+    return x.norm(dim=axis)
+
+
+@dataclass(frozen=True)
+class Domain:
+    """Everything task-specific that the generic cores need.
+
+    Attributes:
+        name: "rope" or "water".
+        state_dim, action_dim: sizes of the flat state and action vectors.
+        state_names: one label per state entry (for logs and plots).
+        gamma: FOCUS threshold on the model error (paper: 0.08 rope, 0.10 water).
+        d_max: planner threshold on the MDE's predicted error (0.04 rope, 0.07 water).
+        centred_position_slices: state slices holding 3-D points, stored as (x, y, z) triples,
+            that the dynamics model sees relative to ``reference_point`` (the rope centroid).
+        action_reference_indices: for each action entry, the state entry it is a target for;
+            the model sees ``action - state[action_reference_indices]``.
+        distance_weights: per-entry weights of the state entries that make up the model-error
+            distance (see :meth:`distance`).
+    """
+
+    name: str
+    state_dim: int
+    action_dim: int
+    state_names: tuple[str, ...]
+    gamma: float
+    d_max: float
+    centred_position_slices: tuple[tuple[int, int], ...]
+    reference_slice: tuple[int, int]
+    action_reference_indices: tuple[int, ...]
+    distance_kind: str = "l2"  # "l2" over distance_indices, or "weighted_l1"
+    distance_indices: tuple[int, ...] = ()
+    distance_weights: tuple[float, ...] = ()
+    goal_indices: tuple[int, ...] = ()
+    goal_tolerance: float = 0.045
+    extra: dict = field(default_factory=dict, compare=False, hash=False)
+
+    # -- model error -------------------------------------------------------------------
+    def distance(self, predicted, observed):
+        """Model-error distance d(s1, s2) between batched states (B, state_dim) -> (B,).
+
+        Rope: L2 norm of the rope-point difference over the full 75-vector (the paper's e).
+        Water: weighted sum of absolute differences.
+        """
+        idx = list(self.distance_indices)
+        diff = predicted[..., idx] - observed[..., idx]
+        if self.distance_kind == "l2":
+            return _norm(diff)
+        weights = self.distance_weights
+        if isinstance(diff, np.ndarray):
+            return (np.abs(diff) * np.asarray(weights)).sum(axis=-1)
+        import torch
+
+        w = torch.as_tensor(weights, dtype=diff.dtype, device=diff.device)
+        return (diff.abs() * w).sum(dim=-1)
+
+    # -- features for the dynamics model --------------------------------------------------
+    def reference_point(self, states):
+        """The point the positions are expressed relative to: (B, 3) (rope: centroid)."""
+        a, b = self.reference_slice
+        pts = states[..., a:b]
+        pts = pts.reshape(*pts.shape[:-1], -1, 3)
+        return pts.mean(axis=-2) if isinstance(pts, np.ndarray) else pts.mean(dim=-2)
+
+    def centred_state(self, states):
+        """States with every position triple shifted by ``-reference_point`` (same shape)."""
+        ref = self.reference_point(states)
+        out = states.copy() if isinstance(states, np.ndarray) else states.clone()
+        for a, b in self.centred_position_slices:
+            block = out[..., a:b].reshape(*out.shape[:-1], -1, 3) - ref[..., None, :]
+            out[..., a:b] = block.reshape(*out.shape[:-1], b - a)
+        return out
+
+    def action_delta(self, states, actions):
+        """Action as target-minus-current: ``actions - states[..., action_reference_indices]``."""
+        return actions - states[..., list(self.action_reference_indices)]
+
+    # -- goal ----------------------------------------------------------------------------
+    def goal_distance(self, states, goal):
+        """Distance of batched states to a goal (B,). Rope: min over the middle points of the
+        Euclidean distance to the goal point. Override for other goal types."""
+        idx = list(self.goal_indices)
+        pts = states[..., idx].reshape(*states.shape[:-1], -1, 3)
+        goal = np.asarray(goal, dtype=float) if isinstance(pts, np.ndarray) else goal
+        d = _norm(pts - goal, axis=-1)
+        return d.min(axis=-1) if isinstance(d, np.ndarray) else d.min(dim=-1).values
+
+    def goal_reached(self, states, goal):
+        return self.goal_distance(states, goal) < self.goal_tolerance

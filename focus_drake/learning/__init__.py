@@ -1,0 +1,1 @@
+"""Learning core (pure torch, no Drake): dynamics MLP, MDE, losses, trainers, checkpoints."""

@@ -1,0 +1,57 @@
+"""Where the shipped models and scenario files are.
+
+In a source checkout (or an editable install) they are the top-level ``models/`` and
+``diagrams/`` folders. A non-editable wheel ships them as the data packages
+``focus_drake.models`` and ``focus_drake.scenarios``; both cases resolve here.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+_REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _resolve(package: str, repo_folder: str) -> Path:
+    checkout = _REPO_ROOT / repo_folder
+    if (checkout / ".focus_drake_data").exists():
+        return checkout
+    spec = importlib.util.find_spec(package)
+    if spec is not None and spec.submodule_search_locations:
+        for location in spec.submodule_search_locations:
+            candidate = Path(location)
+            if (candidate / ".focus_drake_data").exists():
+                return candidate
+    raise FileNotFoundError(
+        f"cannot find the focus_drake '{repo_folder}' folder: looked in {checkout} and in the "
+        f"installed package {package}; reinstall focus_drake"
+    )
+
+
+def models_dir() -> Path:
+    """The folder holding package.xml and every robot, rope and scene model."""
+    return _resolve("focus_drake.models", "models")
+
+
+def scenarios_dir() -> Path:
+    """The folder holding the shipped scenario YAML files (``diagrams/`` in the repository)."""
+    return _resolve("focus_drake.scenarios", "diagrams")
+
+
+def resolve_scenario_path(path: str | Path) -> Path:
+    """A scenario file given as a path, or as the name of a shipped one (``source_rope``)."""
+    candidate = Path(path)
+    if candidate.exists():
+        return candidate
+    for name in (candidate.name, candidate.name + ".yaml"):
+        shipped = scenarios_dir() / name
+        if shipped.exists():
+            return shipped
+    raise FileNotFoundError(f"scenario file not found: {path}")
+
+
+def package_map_add(package_map) -> None:
+    """Register the ``focus_drake`` package (models/package.xml) with a Drake PackageMap."""
+    if not package_map.Contains("focus_drake"):
+        package_map.AddPackageXml(str(models_dir() / "package.xml"))

@@ -1,0 +1,1 @@
+"""Planning core (numpy/torch, no Drake): batched kinodynamic RRT with an MDE constraint."""

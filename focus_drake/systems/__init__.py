@@ -1,0 +1,1 @@
+"""Reusable Drake systems (thin adapters over the pure cores)."""
