@@ -1,0 +1,141 @@
+"""Dynamics-model checkpoints: weights, normalisers, config, domain, shapes and versions.
+
+A checkpoint is a ``torch.save`` of a plain dict (loaded with ``weights_only=True``, so loading
+runs no pickled code)::
+
+    format           "focus_drake.dynamics"
+    format_version   1
+    domain           "rope"
+    config           DynamicsConfig as a dict (hidden sizes, activation)
+    shapes           state_dim, action_dim, input_dim, output_dim, hidden
+    state_dict       the model's weights and its normaliser buffers
+    versions         package versions that wrote it
+    metadata         free-form, JSON-like (training config, history summary, data folders)
+
+Loading checks the format, the domain (if one is asked for) and every shape against the domain
+before touching the weights, and names the file and the field that disagree.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from focus_drake.data import package_versions
+from focus_drake.domains import Domain, get_domain
+from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+
+FORMAT = "focus_drake.dynamics"
+FORMAT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used where it was asked for (names file and field)."""
+
+
+def _plain(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None = None) -> Path:
+    """Write ``model`` to ``path`` (atomically: temporary file then rename)."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "domain": model.domain.name,
+        "config": model.config.to_dict(),
+        "shapes": model.shapes,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "versions": package_versions(),
+        # JSON round trip: only plain types, which weights_only loading accepts
+        "metadata": json.loads(json.dumps(metadata or {}, default=_plain)),
+    }
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """The raw checkpoint dict, with its format checked."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
+        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from exc
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(
+            f"{path} is not a focus_drake dynamics checkpoint (field 'format' is "
+            f"{payload.get('format') if isinstance(payload, dict) else type(payload).__name__!r}, "
+            f"expected '{FORMAT}')"
+        )
+    if payload.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: field 'format_version' is {payload.get('format_version')}, this code reads "
+            f"version {FORMAT_VERSION}"
+        )
+    return payload
+
+
+def load_dynamics(path: str | Path, domain: Domain | str | None = None,
+                  hidden: tuple[int, ...] | None = None) -> DynamicsModel:
+    """Load a dynamics model; with ``domain`` (or ``hidden``) given, refuse one that differs.
+
+    Raises :class:`CheckpointError` naming the file and the field (``domain``,
+    ``shapes.state_dim``, ``shapes.hidden``, ...) that does not match.
+    """
+    path = Path(path)
+    payload = read_checkpoint(path)
+    stored_domain = payload.get("domain")
+    if domain is not None:
+        wanted = domain if isinstance(domain, str) else domain.name
+        if stored_domain != wanted:
+            raise CheckpointError(
+                f"{path}: field 'domain' is '{stored_domain}' but a '{wanted}' model was asked for"
+            )
+    dom = domain if isinstance(domain, Domain) else get_domain(stored_domain)
+    config = DynamicsConfig(**payload["config"])
+    shapes = payload.get("shapes", {})
+    expected = {
+        "state_dim": dom.state_dim,
+        "action_dim": dom.action_dim,
+        "input_dim": dom.state_dim + dom.action_dim,
+        "output_dim": dom.state_dim,
+        "hidden": list(config.hidden) if hidden is None else [int(h) for h in hidden],
+    }
+    for key, value in expected.items():
+        got = shapes.get(key)
+        if got != value:
+            raise CheckpointError(
+                f"{path}: field 'shapes.{key}' is {got} but the {dom.name} domain"
+                f"{' and requested architecture' if key == 'hidden' else ''} needs {value}"
+            )
+    model = DynamicsModel(dom, config)
+    try:
+        model.load_state_dict(payload["state_dict"])
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: field 'state_dict' does not fit the model: {exc}") from exc
+    model.eval()
+    model.checkpoint_metadata = payload.get("metadata", {})
+    model.checkpoint_versions = payload.get("versions", {})
+    return model

@@ -1,0 +1,362 @@
+"""Pre-training and fine-tuning of the dynamics model (pure torch, no Drake).
+
+One loop serves both: mini-batches of trajectory segments of length ``horizon`` (T), rolled out
+open loop from the segment's first state, loss = mean over t = 1..T and over the batch of
+``||s_hat^t - s^t||^2 * w^t`` (see :mod:`focus_drake.learning.losses`). ``horizon=1`` is
+single-transition training. Segments are rebuilt from ``Transitions.trajectory`` / ``.step``;
+they never cross a trajectory boundary, a gap in the steps or a refused (``feasible == False``)
+action.
+
+* :func:`pretrain` - on source data: fits the normalisers, uses ``all_data``, batch 64, and
+  tracks a held-out validation set (split by trajectory, :func:`split_by_trajectory`).
+* :func:`fine_tune` - on target data with a method by name (``focus``, ``all_data``,
+  ``low_initial_error``), batch 32. The FOCUS step counter j is the optimiser step within this
+  call (it restarts at 0), see the losses module for why.
+
+After every epoch (and once before the first, as epoch 0) the trainer records, for the training
+transitions as one-step predictions of the current model: the fraction with error below gamma,
+a histogram of the weights the method gives them at the current step, and the mean loss of the
+epoch. These records are the data of the paper's Fig. 7.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+
+from focus_drake.data import Transitions
+from focus_drake.domains import Domain
+from focus_drake.learning.dynamics import DynamicsModel
+from focus_drake.learning.losses import (
+    METHODS, focus_weight, low_initial_error_weight, parse_phi, squared_error, weighted_loss,
+)
+
+WEIGHT_HIST_BINS = 20
+
+
+@dataclass
+class TrainConfig:
+    """Every hyperparameter of one training call (saved with checkpoints and run folders).
+
+    ``gamma=None`` means the domain's gamma. ``phi`` is a schedule spec for
+    :func:`~focus_drake.learning.losses.parse_phi`. ``grad_clip_norm`` clips the global gradient
+    norm (None or 0: no clipping); the loss is in the state's units (metres squared for rope),
+    whose gradients are small, so the original's 0.01 rarely binds for long.
+    """
+
+    epochs: int = 20
+    batch_size: int = 32
+    lr: float = 1e-3
+    grad_clip_norm: float | None = 0.01
+    horizon: int = 1
+    seed: int = 0
+    phi: str = "0.5j"
+    gamma: float | None = None
+    weight_decay: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def pretrain_config(**overrides) -> TrainConfig:
+    """Defaults for pre-training on source data (batch 64, as the original)."""
+    base = dict(epochs=50, batch_size=64)
+    base.update(overrides)
+    return TrainConfig(**base)
+
+
+def finetune_config(**overrides) -> TrainConfig:
+    """Defaults for fine-tuning on target data (batch 32, as the original's online fine-tune)."""
+    base = dict(epochs=20, batch_size=32)
+    base.update(overrides)
+    return TrainConfig(**base)
+
+
+# -- data ------------------------------------------------------------------------------------
+def usable_mask(transitions: Transitions) -> np.ndarray:
+    """Transitions that were executed (``feasible`` is True where the dataset records it)."""
+    feasible = transitions.extra.get("feasible")
+    if feasible is None:
+        return np.ones(len(transitions), dtype=bool)
+    return np.asarray(feasible, dtype=bool)
+
+
+def build_segments(transitions: Transitions, horizon: int) -> np.ndarray:
+    """Indices (N_seg, horizon) of every window of ``horizon`` consecutive usable transitions of
+    one trajectory (stride 1). ``horizon=1`` gives every usable transition."""
+    horizon = int(horizon)
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    ok = usable_mask(transitions)
+    if horizon == 1:
+        return np.flatnonzero(ok)[:, None]
+    order = np.lexsort((transitions.step, transitions.trajectory))
+    traj = transitions.trajectory[order]
+    step = transitions.step[order]
+    good = ok[order]
+    # link[i]: transition order[i+1] directly continues order[i]
+    link = (traj[1:] == traj[:-1]) & (step[1:] == step[:-1] + 1) & good[1:] & good[:-1]
+    # run length of links starting at each position
+    n = len(order)
+    # reach[i]: length of the unbroken run of usable transitions starting at order[i]
+    reach = np.zeros(n, dtype=np.int64)
+    reach[n - 1] = 1 if good[n - 1] else 0
+    for i in range(n - 2, -1, -1):
+        reach[i] = (reach[i + 1] + 1) if link[i] else (1 if good[i] else 0)
+    starts = np.flatnonzero(reach >= horizon)
+    if starts.size == 0:
+        return np.zeros((0, horizon), dtype=np.int64)
+    return order[starts[:, None] + np.arange(horizon)[None, :]]
+
+
+def split_by_trajectory(transitions: Transitions, validation_fraction: float, seed: int = 0):
+    """(train, validation) Transitions with whole trajectories on each side."""
+    ids = np.unique(transitions.trajectory)
+    if len(ids) < 2 or validation_fraction <= 0:
+        return transitions, None
+    rng = np.random.default_rng(seed)
+    n_val = min(len(ids) - 1, max(1, int(round(validation_fraction * len(ids)))))
+    val_ids = rng.choice(ids, size=n_val, replace=False)
+    is_val = np.isin(transitions.trajectory, val_ids)
+    return transitions.subset(~is_val), transitions.subset(is_val)
+
+
+def _tensors(transitions: Transitions):
+    f = torch.float32
+    return (
+        torch.as_tensor(np.asarray(transitions.states), dtype=f),
+        torch.as_tensor(np.asarray(transitions.actions), dtype=f),
+        torch.as_tensor(np.asarray(transitions.next_states), dtype=f),
+    )
+
+
+# -- evaluation ------------------------------------------------------------------------------
+@torch.no_grad()
+def one_step_errors(model: DynamicsModel, transitions: Transitions, batch_size: int = 8192):
+    """(distance e (N,), squared error (N,)) of one-step predictions, numpy."""
+    s, a, ns = _tensors(transitions)
+    e, sq = [], []
+    was_training = model.training
+    model.eval()
+    for i in range(0, len(s), batch_size):
+        pred = model(s[i:i + batch_size], a[i:i + batch_size])
+        e.append(model.domain.distance(pred, ns[i:i + batch_size]))
+        sq.append(squared_error(pred, ns[i:i + batch_size]))
+    model.train(was_training)
+    return torch.cat(e).double().numpy(), torch.cat(sq).double().numpy()
+
+
+# -- training --------------------------------------------------------------------------------
+@dataclass
+class TrainHistory:
+    """Per-epoch records of one training call (epoch 0 = before the first update)."""
+
+    method: str
+    config: dict
+    gamma: float
+    weight_bin_edges: list = field(default_factory=lambda: np.linspace(0, 1, WEIGHT_HIST_BINS + 1).tolist())
+    epochs: list = field(default_factory=list)
+    seconds: float = 0.0
+    steps: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def series(self, key: str) -> list:
+        return [rec.get(key) for rec in self.epochs]
+
+
+def _method_weights(method, errors, step, gamma, phi_fn, fixed=None):
+    if method == "focus":
+        return focus_weight(errors, step, gamma, phi_fn)
+    if method == "low_initial_error":
+        return fixed
+    return None  # all_data
+
+
+def _epoch_record(model, train, method, gamma, phi_fn, step, fixed_one_step, validation, loss, seconds):
+    e, sq = one_step_errors(model, train)
+    et = torch.as_tensor(e)
+    if method == "focus":
+        w = focus_weight(et, step, gamma, phi_fn).numpy()
+    elif method == "low_initial_error":
+        w = fixed_one_step
+    else:
+        w = np.ones_like(e)
+    hist, _ = np.histogram(np.clip(w, 0.0, 1.0), bins=WEIGHT_HIST_BINS, range=(0.0, 1.0))
+    rec = {
+        "step": int(step),
+        "phi": float(phi_fn(step)),
+        "train_loss": None if loss is None else float(loss),
+        "train_mean_error": float(e.mean()),
+        "train_mean_sq_error": float(sq.mean()),
+        "fraction_below_gamma": float((e < gamma).mean()),
+        "mean_weight": float(np.mean(w)),
+        "weight_hist": hist.astype(int).tolist(),
+        "seconds": float(seconds),
+    }
+    if validation is not None and len(validation):
+        ve, vsq = one_step_errors(model, validation)
+        rec["val_mean_error"] = float(ve.mean())
+        rec["val_mean_sq_error"] = float(vsq.mean())
+        rec["val_fraction_below_gamma"] = float((ve < gamma).mean())
+    return rec
+
+
+def train(
+    model: DynamicsModel,
+    transitions: Transitions,
+    method: str,
+    domain: Domain,
+    config: TrainConfig,
+    validation: Transitions | None = None,
+    callbacks: list[Callable[[dict], None]] | None = None,
+    progress: bool = False,
+    progress_desc: str | None = None,
+    source_model: DynamicsModel | None = None,
+) -> TrainHistory:
+    """Train ``model`` in place on ``transitions`` with ``method``; returns the history.
+
+    ``source_model`` (low_initial_error only) is the frozen model that computes the fixed mask;
+    by default the model as it is before the first update (the same thing when fine-tuning a
+    pre-trained model). ``callbacks`` are called with each epoch's record (epoch 0 included).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method '{method}'; known: {list(METHODS)}")
+    if model.domain.name != domain.name:
+        raise ValueError(f"model is for domain '{model.domain.name}' but training domain is '{domain.name}'")
+    gamma = float(domain.gamma if config.gamma is None else config.gamma)
+    phi_fn = parse_phi(config.phi)
+    segments = build_segments(transitions, config.horizon)
+    if len(segments) == 0:
+        raise ValueError(
+            f"no training segments of length {config.horizon} in {len(transitions)} transitions"
+        )
+    generator = torch.Generator().manual_seed(int(config.seed))
+    torch.manual_seed(int(config.seed))
+    s_all, a_all, ns_all = _tensors(transitions)
+    executed = transitions.subset(usable_mask(transitions))  # what the epoch records describe
+    seg = torch.as_tensor(segments, dtype=torch.long)
+    history = TrainHistory(method=method, config=config.to_dict(), gamma=gamma)
+    callbacks = list(callbacks or [])
+
+    fixed = fixed_one_step = None
+    if method == "low_initial_error":
+        frozen = source_model if source_model is not None else model
+        frozen_was_training = frozen.training
+        frozen.eval()
+        with torch.no_grad():
+            errs = []
+            for i in range(0, len(seg), 8192):
+                idx = seg[i:i + 8192]
+                pred = frozen.rollout(s_all[idx[:, 0]], a_all[idx])
+                errs.append(domain.distance(pred, ns_all[idx]))
+            fixed = low_initial_error_weight(torch.cat(errs), gamma)  # (N_seg, T), never updated
+        e0, _ = one_step_errors(frozen, executed)
+        fixed_one_step = (e0 < gamma).astype(float)
+        frozen.train(frozen_was_training)
+
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    step = 0
+    t0 = time.perf_counter()
+
+    def record(epoch, loss):
+        rec = _epoch_record(model, executed, method, gamma, phi_fn, step, fixed_one_step,
+                            validation, loss, time.perf_counter() - t0)
+        rec["epoch"] = epoch
+        history.epochs.append(rec)
+        for cb in callbacks:
+            cb(rec)
+        return rec
+
+    record(0, None)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.epochs, desc=progress_desc or f"train {method}", unit="epoch")
+    model.train()
+    n = len(seg)
+    for epoch in range(1, config.epochs + 1):
+        perm = torch.randperm(n, generator=generator)
+        total, count = 0.0, 0
+        for i in range(0, n, config.batch_size):
+            batch = perm[i:i + config.batch_size]
+            idx = seg[batch]
+            pred = model.rollout(s_all[idx[:, 0]], a_all[idx])  # (B, T, S)
+            target = ns_all[idx]
+            sq = squared_error(pred, target)  # (B, T)
+            if method == "focus":
+                weights = focus_weight(domain.distance(pred.detach(), target), step, gamma, phi_fn)
+            elif method == "low_initial_error":
+                weights = fixed[batch]
+            else:
+                weights = None
+            loss = weighted_loss(sq, weights)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            if config.grad_clip_norm:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
+            optimiser.step()
+            step += 1
+            total += float(loss.detach()) * len(batch)
+            count += len(batch)
+        rec = record(epoch, total / max(count, 1))
+        if bar is not None:
+            post = {"loss": f"{rec['train_loss']:.3g}", "below_gamma": f"{rec['fraction_below_gamma']:.2f}"}
+            if "val_mean_error" in rec:
+                post["val_err"] = f"{rec['val_mean_error']:.4f}"
+            bar.set_postfix(post)
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    model.eval()
+    history.seconds = time.perf_counter() - t0
+    history.steps = step
+    return history
+
+
+def fine_tune(
+    model: DynamicsModel,
+    transitions: Transitions,
+    method: str,
+    domain: Domain,
+    config: TrainConfig | None = None,
+    callbacks: list[Callable[[dict], None]] | None = None,
+    validation: Transitions | None = None,
+    progress: bool = False,
+    in_place: bool = True,
+) -> tuple[DynamicsModel, TrainHistory]:
+    """Fine-tune ``model`` on target ``transitions`` with ``method``; (model, history).
+
+    With ``in_place=False`` the given model is left untouched and a fine-tuned copy returned
+    (the offline validation fine-tunes every method from the same pre-trained model).
+    """
+    config = config or finetune_config()
+    if not in_place:
+        model = copy.deepcopy(model)
+    history = train(model, transitions, method, domain, config, validation=validation,
+                    callbacks=callbacks, progress=progress, progress_desc=f"fine-tune {method}")
+    return model, history
+
+
+def pretrain(
+    model: DynamicsModel,
+    transitions: Transitions,
+    domain: Domain,
+    config: TrainConfig | None = None,
+    validation: Transitions | None = None,
+    callbacks: list[Callable[[dict], None]] | None = None,
+    progress: bool = False,
+) -> TrainHistory:
+    """Fit the normalisers on ``transitions`` and train with ``all_data`` (in place)."""
+    config = config or pretrain_config()
+    ok = usable_mask(transitions)
+    model.fit_normalizers(transitions.states[ok], transitions.actions[ok], transitions.next_states[ok])
+    return train(model, transitions, "all_data", domain, config, validation=validation,
+                 callbacks=callbacks, progress=progress, progress_desc="pre-train")
