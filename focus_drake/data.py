@@ -31,6 +31,10 @@ from pathlib import Path
 import numpy as np
 
 TRAJECTORY_FIELDS = ("states", "actions", "contact")
+# mkstemp creates 0600 files; datasets are meant to be shared like any other file.
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+_FILE_MODE = 0o666 & ~_UMASK
 _TRAJ_RE = re.compile(r"^traj_(\d{6})\.npz$")
 
 
@@ -43,6 +47,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -64,6 +69,7 @@ def atomic_save_npz(path: Path, **arrays) -> None:
         np.savez(tmp, **arrays)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
+        os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -55,3 +55,29 @@ def package_map_add(package_map) -> None:
     """Register the ``focus_drake`` package (models/package.xml) with a Drake PackageMap."""
     if not package_map.Contains("focus_drake"):
         package_map.AddPackageXml(str(models_dir() / "package.xml"))
+
+
+def make_parser(plant):
+    """A Drake Parser for ``plant`` with the ``focus_drake`` package registered.
+
+    Drake's default package map declares the remote ``drake_models`` package; with
+    ``DRAKE_ALLOW_NETWORK=meshcat`` (no package downloads, as in our tests) constructing a
+    Parser then fails even though nothing would be downloaded. We allow ``package_map`` only
+    while the Parser is constructed and restore the setting before any model is resolved, so
+    a download is still refused should anything ever ask for one.
+    """
+    import os
+
+    from pydrake.multibody.parsing import Parser
+
+    key = "DRAKE_ALLOW_NETWORK"
+    saved = os.environ.get(key)
+    if saved is not None and "package_map" not in saved.split(":") and saved != "":
+        os.environ[key] = saved + ":package_map"
+    try:
+        parser = Parser(plant)
+    finally:
+        if saved is not None:
+            os.environ[key] = saved
+    package_map_add(parser.package_map())
+    return parser

@@ -1,0 +1,44 @@
+"""focus-drake collect: random-action transitions in a scene, one file per trajectory."""
+
+from __future__ import annotations
+
+import sys
+
+
+def add_arguments(p):
+    p.add_argument("--scenario", required=True,
+                   help="scenario YAML (a path, or a shipped name: source_rope, target_rope, ...)")
+    p.add_argument("--trajectories", type=int, required=True, help="number of trajectories")
+    p.add_argument("--out", required=True, help="dataset folder (created)")
+    p.add_argument("--actions", type=int, default=None,
+                   help="actions per trajectory (default: the scenario's, 100)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted collection in --out, keeping what it has")
+    p.add_argument("--record", default=None, metavar="HTML",
+                   help="also write a self-contained Meshcat HTML replay of the first trajectory")
+    p.add_argument("--record-actions", type=int, default=20,
+                   help="how many actions of the first trajectory to record (default 20)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from focus_drake.collect import collect_dataset
+    from focus_drake.scenario import ScenarioError
+
+    if args.trajectories < 1:
+        print("focus-drake collect: --trajectories must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        manifest = collect_dataset(args.scenario, args.trajectories, args.out, seed=args.seed,
+                                   actions_per_trajectory=args.actions,
+                                   progress=not args.no_progress, resume=args.resume,
+                                   record=args.record, record_actions=args.record_actions)
+    except (ScenarioError, FileExistsError, FileNotFoundError, ValueError) as exc:
+        print(f"focus-drake collect: {exc}", file=sys.stderr)
+        return 2
+    print(f"{manifest['trajectories']} trajectories, {manifest['transitions']} transitions "
+          f"({manifest['contact_transitions']} with rope contact) in {args.out}")
+    if args.record:
+        print(f"replay: {args.record}")
+    return 0

@@ -1,0 +1,190 @@
+"""RopeEnvironment: one gripper-position action in, one rope transition out.
+
+Executing an action moves each gripper in a straight line to its target at the scenario's
+gripper speed (0.1 m/s) and then lets the rope settle (``settle_time``, 1 s by default). An
+action that would over-stretch the rope (grippers further apart than ``max_stretch_ratio`` x
+the rope length at any point of the motion), leave the workspace, or that the robot cannot
+reach is refused with a reason and nothing is simulated.
+
+The same class serves the source scene (floating grippers) and the target scene (dual-arm
+robot with a differential-IK controller, engine bay); the scenario decides.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from focus_drake.diagrams import build_rope_diagram
+from focus_drake.domains import get_domain
+from focus_drake.env import Environment, Transition
+from focus_drake.rope import arc_points
+from focus_drake.scenario import Scenario, load_scenario
+
+
+class SimulationDiverged(RuntimeError):
+    """The physics produced NaN or an exploding state."""
+
+
+def max_gripper_distance_along_motion(start_left, start_right, target_left, target_right, speed=1.0):
+    """Largest left-right distance while both grippers move straight at the same speed, each
+    stopping at its target (the distance is convex on each linear piece, so the ends and the
+    moment the first gripper stops are enough)."""
+    dl = np.asarray(target_left) - start_left
+    dr = np.asarray(target_right) - start_right
+    tl, tr = np.linalg.norm(dl) / speed, np.linalg.norm(dr) / speed
+    t_kink = min(tl, tr)
+
+    def at(t):
+        pl = start_left + (dl * min(t / tl, 1.0) if tl > 0 else 0.0)
+        pr = start_right + (dr * min(t / tr, 1.0) if tr > 0 else 0.0)
+        return np.linalg.norm(pl - pr)
+
+    return max(at(0.0), at(t_kink), at(max(tl, tr)))
+
+
+class RopeEnvironment(Environment):
+    """A rope scene from a scenario file or object. See the module docstring.
+
+    Attributes:
+        station: the built :class:`focus_drake.diagrams.RopeStation`.
+        simulator: the Drake Simulator (its context is the environment's state).
+    """
+
+    def __init__(self, scenario: Scenario | str, meshcat=None):
+        self.scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
+        self.domain = get_domain(self.scenario.domain)
+        self.station = build_rope_diagram(self.scenario, meshcat)
+        self.diagram = self.station.diagram
+        self.simulator = Simulator(self.diagram)
+        self.simulator.set_target_realtime_rate(0.0)
+        self.context = self.simulator.get_mutable_context()
+        self._action_port = self.diagram.GetInputPort("action")
+        self._rope_port = self.diagram.GetOutputPort("rope_state")
+        self._grippers_port = self.diagram.GetOutputPort("gripper_positions")
+        self._contact_port = self.diagram.GetOutputPort("rope_contact")
+        self._done_port = self.diagram.GetOutputPort("action_done")
+        self._reachable = None
+        if self.scenario.robot is not None:
+            self._reachable = self.station.extras.get("reachable")
+        self.reset()
+
+    # --- state --------------------------------------------------------------------------
+    def observe(self) -> np.ndarray:
+        return np.concatenate([self._rope_port.Eval(self.context), self._grippers_port.Eval(self.context)])
+
+    @property
+    def gripper_positions(self) -> np.ndarray:
+        return np.asarray(self._grippers_port.Eval(self.context)).copy()
+
+    def reset(self, left=None, right=None, settle_time: float | None = None) -> np.ndarray:
+        """Grippers at ``left``/``right`` (default: the scenario's initial positions), the
+        rope on a sagging arc between them, then ``settle_time`` (default 2 x the scenario's)
+        of settling. Returns the state."""
+        s = self.scenario
+        left = np.asarray(s.grippers.left_initial if left is None else left, float)
+        right = np.asarray(s.grippers.right_initial if right is None else right, float)
+        self.context.SetTime(0.0)
+        self.diagram.SetDefaultContext(self.context)
+        plant, pc = self.station.plant, self.station.plant.GetMyMutableContextFromRoot(self.context)
+        holders = self.station.extras.get("set_holders")
+        if holders is not None:
+            holders(self.context, left, right)  # the target scene places its robot
+        else:
+            plant.SetPositions(pc, plant.GetModelInstanceByName("left_gripper"), left)
+            plant.SetPositions(pc, plant.GetModelInstanceByName("right_gripper"), right)
+            self.station.gripper_driver.set_positions(
+                self.station.gripper_driver.GetMyMutableContextFromRoot(self.context),
+                np.concatenate([left, right]))
+        actual = self.gripper_positions
+        self.station.rope.set_points(plant, pc, arc_points(actual[:3], actual[3:], s.rope.length,
+                                                           s.rope.num_points))
+        self._action_port.FixValue(self.context, actual)
+        self.simulator.Initialize()
+        self._advance(2 * s.settle_time if settle_time is None else settle_time)
+        return self.observe()
+
+    # --- actions ------------------------------------------------------------------------
+    def check_action(self, action) -> tuple[bool, str]:
+        a = np.asarray(action, dtype=float).ravel()
+        if a.shape != (6,):
+            return False, f"action must have 6 numbers (left xyz, right xyz), got {a.shape}"
+        if not np.all(np.isfinite(a)):
+            return False, "action is not finite"
+        lo, hi = np.asarray(self.scenario.workspace.lower), np.asarray(self.scenario.workspace.upper)
+        for name, p in (("left", a[:3]), ("right", a[3:])):
+            if np.any(p < lo) or np.any(p > hi):
+                return False, f"{name} gripper target {np.round(p, 3).tolist()} leaves the workspace"
+        g = self.gripper_positions
+        limit = self.scenario.max_stretch_ratio * self.scenario.rope.length
+        d = max_gripper_distance_along_motion(g[:3], g[3:], a[:3], a[3:])
+        if d > limit:
+            return False, f"over-stretched: grippers would be {d:.3f} m apart (limit {limit:.3f} m)"
+        if self._reachable is not None and not bool(self._reachable(a[None, :3], a[None, 3:])[0]):
+            return False, "unreachable: the robot cannot reach these gripper positions"
+        return True, ""
+
+    def step(self, action) -> Transition:
+        a = np.asarray(action, dtype=float).ravel()
+        state = self.observe()
+        ok, reason = self.check_action(a)
+        if not ok:
+            return Transition(state, a, state.copy(), False, False, reason)
+        g = self.gripper_positions
+        move_time = max(np.linalg.norm(a[:3] - g[:3]), np.linalg.norm(a[3:] - g[3:])) / self._speed()
+        self._action_port.FixValue(self.context, a)
+        dt = self.scenario.plant_config.time_step
+        contact = self._advance(move_time + 2 * dt, watch_contact=True)
+        info = {}
+        stop = self.station.extras.get("stop_reason")
+        if stop is not None:
+            reason = stop(self.context)
+            if reason:
+                info["stopped"] = reason
+        contact |= self._advance(self.scenario.settle_time, watch_contact=True)
+        next_state = self.observe()
+        info["tracking_error"] = float(max(np.linalg.norm(next_state[75:78] - a[:3]),
+                                           np.linalg.norm(next_state[78:81] - a[3:])))
+        return Transition(state, a, next_state, bool(contact), True, reason if not ok else "", info)
+
+    def _speed(self) -> float:
+        s = self.scenario
+        return s.robot.speed if s.robot is not None else s.grippers.speed
+
+    def _advance(self, duration: float, watch_contact: bool = False) -> bool:
+        """Simulate ``duration`` seconds; returns whether the rope touched anything but its
+        holders at any of the sampled instants."""
+        t_end = self.context.get_time() + duration
+        contact = False
+        period = self.scenario.contact_check_period if watch_contact else duration
+        while self.context.get_time() < t_end - 1e-9:
+            self.simulator.AdvanceTo(min(self.context.get_time() + period, t_end))
+            if watch_contact and self._contact_port.Eval(self.context)[0] > 0.5:
+                contact = True
+        x = self.station.plant.GetPositionsAndVelocities(
+            self.station.plant.GetMyContextFromRoot(self.context))
+        if not np.all(np.isfinite(x)) or np.abs(x).max() > 1e4:
+            raise SimulationDiverged(f"{self.scenario.name}: simulation diverged at t={self.context.get_time():.2f} s")
+        return contact
+
+    def sample_random_action(self, rng: np.random.Generator, previous=None):
+        """A random action as in the original data collection: each gripper moves by a
+        displacement of length U[0, max_displacement] in a direction uniform on the sphere;
+        with probability ``repeat_probability`` the previous displacement is repeated.
+
+        Returns (action, displacement) where displacement (6,) is what ``previous`` takes."""
+        ra = self.scenario.random_actions
+        if previous is not None and rng.random() < ra.repeat_probability:
+            disp = np.asarray(previous, float)
+        else:
+            disp = random_displacements(rng, 1, ra.max_displacement)[0]
+        return self.gripper_positions + disp, disp
+
+
+def random_displacements(rng: np.random.Generator, n: int, max_displacement: float) -> np.ndarray:
+    """(n, 6): per gripper a direction uniform on the sphere (normalised Gaussian) times a
+    length uniform in [0, max_displacement]."""
+    d = rng.standard_normal((n, 2, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    lengths = rng.uniform(0.0, max_displacement, size=(n, 2, 1))
+    return (d * lengths).reshape(n, 6)

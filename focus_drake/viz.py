@@ -1,0 +1,53 @@
+"""Meshcat helpers: start a server, record a replay, draw rope polylines and plan trees."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def start_meshcat(port: int | None = None):
+    """Drake's Meshcat server on localhost (prints nothing; see ``meshcat.web_url()``)."""
+    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    params = MeshcatParams()
+    params.host = "localhost"
+    if port is not None:
+        params.port = port
+    return Meshcat(params)
+
+
+def save_recording(station, path) -> Path:
+    """Stop the station's MeshcatVisualizer recording, publish it and write the
+    self-contained HTML replay (Meshcat StaticHtml) to ``path``."""
+    vis = station.visualizer
+    if vis is None:
+        raise RuntimeError("this station was built without Meshcat; pass a meshcat to record")
+    vis.StopRecording()
+    vis.PublishRecording()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from focus_drake.data import atomic_write_bytes
+
+    atomic_write_bytes(path, station.meshcat.StaticHtml().encode())
+    return path
+
+
+def draw_rope(meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), line_width: float = 3.0):
+    """A rope (N, 3) as a polyline at ``name`` in Meshcat."""
+    from pydrake.geometry import Rgba
+
+    pts = np.asarray(points, float).reshape(-1, 3).T
+    meshcat.SetLine(name, pts, line_width, Rgba(*rgba))
+
+
+def draw_segments(meshcat, name: str, starts, ends, rgba=(0.3, 0.3, 0.9, 0.6), line_width=1.0):
+    """Many line segments (for an RRT tree): ``starts``/``ends`` are (M, 3)."""
+    from pydrake.geometry import Rgba
+
+    starts, ends = np.asarray(starts, float), np.asarray(ends, float)
+    if len(starts):
+        meshcat.SetLineSegments(name, starts.T, ends.T, line_width, Rgba(*rgba))

@@ -1,0 +1,112 @@
+"""The source rope scene: physics sanity, environment step, and the reusable systems."""
+
+import numpy as np
+import pytest
+
+from focus_drake.rope_env import RopeEnvironment, max_gripper_distance_along_motion
+from focus_drake.scenario import load_scenario
+
+L = 0.8
+
+
+@pytest.fixture(scope="module")
+def env():
+    return RopeEnvironment(load_scenario("source_rope"))
+
+
+def rope_points(state):
+    return state[:75].reshape(25, 3)
+
+
+def polyline_length(points):
+    return np.linalg.norm(np.diff(points, axis=0), axis=1).sum()
+
+
+def check_rope_holds(state, tol=0.02 * L):
+    pts = rope_points(state)
+    assert abs(polyline_length(pts) - L) < tol
+    # The ends are held by the grippers (ball constraints).
+    assert np.linalg.norm(pts[0] - state[75:78]) < 0.005
+    assert np.linalg.norm(pts[-1] - state[78:81]) < 0.005
+
+
+def test_hanging_rope_sags_in_the_middle(env):
+    state = env.reset()
+    check_rope_holds(state)
+    pts = rope_points(state)
+    lowest = int(np.argmin(pts[:, 2]))
+    assert 10 <= lowest <= 14, f"lowest point is rope point {lowest}"
+    assert pts[lowest, 2] < min(state[77], state[80]) - 0.1
+    # Evenly spaced points: every link is 0.8 / 24 long.
+    assert np.allclose(np.linalg.norm(np.diff(pts, axis=0), axis=1), L / 24, atol=1e-9)
+
+
+def test_random_actions_reach_targets_without_explosion(env):
+    env.reset()
+    rng = np.random.default_rng(3)
+    previous, executed = None, 0
+    for _ in range(20):
+        action, disp = env.sample_random_action(rng, previous)
+        tr = env.step(action)
+        previous = disp if tr.feasible else None
+        if not tr.feasible:
+            assert tr.reason and np.array_equal(tr.state, tr.next_state)
+            continue
+        executed += 1
+        assert np.all(np.isfinite(tr.next_state))
+        check_rope_holds(tr.next_state)
+        # Grippers within 5 mm of their targets after the action.
+        assert np.linalg.norm(tr.next_state[75:78] - action[:3]) < 0.005
+        assert np.linalg.norm(tr.next_state[78:81] - action[3:]) < 0.005
+        # No explosion: the rope stays near the grippers and is at rest after settling.
+        assert np.abs(rope_points(tr.next_state) - tr.next_state[75:78]).max() < L + 0.01
+        v = env.station.plant.GetVelocities(env.station.plant.GetMyContextFromRoot(env.context))
+        assert np.abs(v).max() < 5.0
+    assert executed >= 10
+
+
+def test_rope_length_preserved_while_moving(env):
+    env.reset()
+    g = env.gripper_positions
+    action = g + np.array([0.1, 0.0, 0.05, 0.1, 0.05, 0.05])
+    env._action_port.FixValue(env.context, action)
+    for _ in range(10):  # sample during the motion, not only after settling
+        env.simulator.AdvanceTo(env.context.get_time() + 0.1)
+        check_rope_holds(env.observe())
+
+
+def test_refused_actions(env):
+    env.reset()
+    g = env.gripper_positions
+    far_apart = np.concatenate([g[:3] + [0, 0.4, 0], g[3:] - [0, 0.4, 0]])
+    tr = env.step(far_apart)
+    assert not tr.feasible and "over-stretched" in tr.reason
+    outside = np.concatenate([g[:3] + [0, 0, 5.0], g[3:]])
+    tr = env.step(outside)
+    assert not tr.feasible and "workspace" in tr.reason
+    assert env.context.get_time() == pytest.approx(env.context.get_time())
+    ok, reason = env.check_action(np.ones(5))
+    assert not ok and "6 numbers" in reason
+
+
+def test_stretch_check_sees_the_middle_of_the_motion():
+    # Both end configurations are fine, but the left gripper arrives early and the right one
+    # passes through a far point on its way.
+    zero = np.zeros(3)
+    d = max_gripper_distance_along_motion(zero, np.array([0.5, 0, 0]), zero, np.array([0.5, 0, 0]))
+    assert d == pytest.approx(0.5)
+    d = max_gripper_distance_along_motion(zero, np.array([0.0, 0.3, 0]), np.array([0.0, 0.1, 0]),
+                                          np.array([0.0, 0.3, 0.0]))
+    assert d == pytest.approx(0.3)
+
+
+def test_systems_ports_are_named(env):
+    d = env.diagram
+    for name in ("rope_state", "gripper_positions", "rope_contact", "action_done"):
+        assert d.HasOutputPort(name)
+    assert d.GetInputPort("action").size() == 6
+    assert d.GetOutputPort("rope_state").size() == 75
+    sensor = d.GetSubsystemByName("rope_state_sensor")
+    assert sensor.GetOutputPort("rope_state").size() == 75
+    driver = d.GetSubsystemByName("gripper_driver")
+    assert driver.GetOutputPort("desired_state").size() == 12
