@@ -171,8 +171,11 @@ def build_source_rope_diagram(scenario: Scenario, meshcat=None) -> RopeStation:
     if meshcat is not None:
         from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
 
+        from focus_drake.viz import default_view
+
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration))
+        default_view(meshcat, scenario)
     diagram = builder.Build()
     diagram.set_name(scenario.name)
     return RopeStation(scenario, diagram, plant, scene_graph, rope, [left[1], right[1]],

@@ -92,11 +92,10 @@ class ObstacleConfig:
 
 @dataclass
 class RobotConfig:
-    """The dual-arm robot holding the rope (target scene)."""
+    """The dual-arm robot holding the rope (target scene): models/robot/dual_arm.urdf, its joint
+    gains in focus_drake.robot. ``q_initial`` (16 joint angles, rad) seeds the IK that places the
+    tools at the start positions; empty means the robot's nominal configuration."""
 
-    urdf: str = "package://focus_drake/robot/dual_arm.urdf"
-    kp: float = 2000.0
-    kd: float = 100.0
     speed: float = 0.1
     q_initial: list[float] = field(default_factory=list)
 

@@ -51,3 +51,17 @@ def draw_segments(meshcat, name: str, starts, ends, rgba=(0.3, 0.3, 0.9, 0.6), l
     starts, ends = np.asarray(starts, float), np.asarray(ends, float)
     if len(starts):
         meshcat.SetLineSegments(name, starts.T, ends.T, line_width, Rgba(*rgba))
+
+
+def look_at(meshcat, camera, target) -> None:
+    """Point Meshcat's camera from ``camera`` at ``target`` (world, metres)."""
+    meshcat.SetCameraPose(np.asarray(camera, float), np.asarray(target, float))
+
+
+def default_view(meshcat, scenario) -> None:
+    """A three-quarter view of the scene's workspace (used for live views and replays)."""
+    lo = np.asarray(scenario.workspace.lower, float)
+    hi = np.asarray(scenario.workspace.upper, float)
+    centre = 0.5 * (lo + hi)
+    span = float(np.max(hi - lo))
+    look_at(meshcat, centre + np.array([1.0, 0.8, 0.6]) * span * 0.9, centre)
