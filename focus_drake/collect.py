@@ -19,7 +19,6 @@ from focus_drake.data import (
     atomic_write_bytes,
     atomic_write_json,
     list_trajectories,
-    load_trajectory,
     package_versions,
     read_manifest,
     save_trajectory,
@@ -94,7 +93,7 @@ def collect_trajectory(env, rng: np.random.Generator, num_actions: int, max_resa
 def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = None,
                     actions_per_trajectory: int | None = None, progress: bool = True,
                     resume: bool = False, record: str | None = None, record_actions: int = 20,
-                    env=None) -> dict:
+                    env=None, workers: int = 1) -> dict:
     """Collect ``n_trajectories`` random-action trajectories into ``out_dir``.
 
     Args:
@@ -104,6 +103,8 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
             finished trajectory; without it, a non-empty ``out_dir`` is an error.
         record: write an HTML replay (Meshcat) of the first ``record_actions`` actions of the
             first trajectory collected in this call to this path.
+        workers: processes collecting in parallel (each builds its own scene); the dataset
+            does not depend on it.
     Returns the manifest.
     """
     out = Path(out_dir)
@@ -141,7 +142,8 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
         "format": "one npz per trajectory: states (T+1,S), actions (T,A), contact (T,), "
                   "tracking_error (T,)",
     }
-    _update_counts(out, manifest)
+    counts = _scan_counts(out)
+    _write_manifest(out, manifest, counts)
     todo = [k for k in range(n_trajectories) if k not in done]
     bar = None
     if progress:
@@ -149,40 +151,90 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
 
         bar = tqdm(total=n_trajectories, initial=n_trajectories - len(todo), desc="collect", unit="traj")
     t0 = time.time()
-    for count, k in enumerate(todo):
-        rng = np.random.default_rng([seed, k])
-        on_step = None
-        if record is not None and count == 0 and env.station.visualizer is not None:
-            from focus_drake.viz import save_recording
 
-            env.station.visualizer.StartRecording(False)
-
-            def on_step(i, _tr, _path=record):
-                if i == record_actions - 1:
-                    save_recording(env.station, _path)
-        traj = collect_trajectory(env, rng, n_actions, ra.max_resamples, on_step)
-        if on_step is not None and not Path(record).exists():
-            save_recording(env.station, record)  # the trajectory ended before record_actions
-        save_trajectory(out, k, traj["states"], traj["actions"], traj["contact"],
-                        tracking_error=traj["tracking_error"])
-        _update_counts(out, manifest)
+    def finished(traj_counts):
+        counts["trajectories"] += 1
+        counts["transitions"] += traj_counts[0]
+        counts["contact_transitions"] += traj_counts[1]
+        _write_manifest(out, manifest, counts)
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(transitions=manifest["transitions"])
+            bar.set_postfix(transitions=counts["transitions"])
+
+    if todo and record is not None and env.station.visualizer is not None:
+        # The first trajectory of this call is recorded (its first record_actions actions).
+        from focus_drake.viz import save_recording
+
+        k = todo.pop(0)
+        env.station.visualizer.StartRecording(False)
+
+        def on_step(i, _tr):
+            if i == record_actions - 1:
+                save_recording(env.station, record)
+        finished(_collect_one(env, out, seed, k, n_actions, ra.max_resamples, on_step))
+        if not Path(record).exists():
+            save_recording(env.station, record)  # the trajectory ended before record_actions
+    if workers > 1 and len(todo) > 1:
+        import multiprocessing as mp
+
+        # Each worker builds its own scene; trajectory k's random stream does not depend on
+        # which worker runs it, so the dataset is the same for any number of workers.
+        spec = scenario if isinstance(scenario, (str, Path)) else ("yaml", scenario_yaml)
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(spec,)) as pool:
+            for result in pool.imap_unordered(
+                    _worker_collect, [(str(out), seed, k, n_actions, ra.max_resamples) for k in todo]):
+                finished(result)
+    else:
+        for k in todo:
+            finished(_collect_one(env, out, seed, k, n_actions, ra.max_resamples))
     if bar is not None:
         bar.close()
     manifest["seconds_this_call"] = round(time.time() - t0, 2)
-    _update_counts(out, manifest)
+    _write_manifest(out, manifest, counts)
     return manifest
 
 
-def _update_counts(out: Path, manifest: dict) -> None:
+def _collect_one(env, out, seed, k, n_actions, max_resamples, on_step=None):
+    """Collect and save trajectory k; returns (transitions, contact transitions)."""
+    traj = collect_trajectory(env, np.random.default_rng([seed, k]), n_actions, max_resamples, on_step)
+    save_trajectory(out, k, traj["states"], traj["actions"], traj["contact"],
+                    tracking_error=traj["tracking_error"])
+    return int(traj["actions"].shape[0]), int(traj["contact"].sum())
+
+
+_WORKER_ENV = None
+
+
+def _worker_init(spec):
+    import os
+
+    import torch
+
+    global _WORKER_ENV
+    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
+    torch.set_num_threads(1)
+    if isinstance(spec, tuple):
+        spec = load_scenario("scenario.yaml", text=spec[1])
+    _WORKER_ENV = make_environment(spec)
+
+
+def _worker_collect(job):
+    out, seed, k, n_actions, max_resamples = job
+    return _collect_one(_WORKER_ENV, Path(out), seed, k, n_actions, max_resamples)
+
+
+def _scan_counts(out: Path) -> dict:
     paths = list_trajectories(out)
     transitions, contacts = 0, 0
     for p in paths:
         with np.load(p) as z:
             transitions += int(z["actions"].shape[0])
             contacts += int(z["contact"].sum())
-    manifest.update(trajectories=len(paths), transitions=transitions, contact_transitions=contacts,
-                    complete=len(paths) >= manifest["requested_trajectories"])
+    return {"trajectories": len(paths), "transitions": transitions, "contact_transitions": contacts}
+
+
+def _write_manifest(out: Path, manifest: dict, counts: dict) -> None:
+    manifest.update(counts)
+    manifest["complete"] = counts["trajectories"] >= manifest["requested_trajectories"]
     atomic_write_json(out / "manifest.json", manifest)

@@ -75,3 +75,12 @@ def test_cli_collect_and_record(tmp_path):
                  "--out", str(tmp_path / "e")]) == 2
     assert main(["collect", "--scenario", "nope.yaml", "--trajectories", "1",
                  "--out", str(tmp_path / "f")]) == 2
+
+
+def test_parallel_workers_give_the_same_dataset(tmp_path):
+    collect_dataset("source_rope", 2, tmp_path / "one", seed=4, actions_per_trajectory=3, progress=False)
+    m = collect_dataset("source_rope", 2, tmp_path / "two", seed=4, actions_per_trajectory=3,
+                        progress=False, workers=2)
+    assert m["trajectories"] == 2 and m["transitions"] == 6
+    for ta, tb in zip(_arrays(tmp_path / "one"), _arrays(tmp_path / "two")):
+        np.testing.assert_array_equal(ta["states"], tb["states"])

@@ -19,6 +19,8 @@ def add_arguments(p):
                    help="also write a self-contained Meshcat HTML replay of the first trajectory")
     p.add_argument("--record-actions", type=int, default=20,
                    help="how many actions of the first trajectory to record (default 20)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="parallel processes (the dataset is the same for any number)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -33,7 +35,8 @@ def run(args) -> int:
         manifest = collect_dataset(args.scenario, args.trajectories, args.out, seed=args.seed,
                                    actions_per_trajectory=args.actions,
                                    progress=not args.no_progress, resume=args.resume,
-                                   record=args.record, record_actions=args.record_actions)
+                                   record=args.record, record_actions=args.record_actions,
+                                   workers=args.workers)
     except (ScenarioError, FileExistsError, FileNotFoundError, ValueError) as exc:
         print(f"focus-drake collect: {exc}", file=sys.stderr)
         return 2
