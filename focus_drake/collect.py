@@ -36,12 +36,12 @@ def make_environment(scenario, meshcat=None):
         if _domain_of(text) == "water":
             from focus_drake.water.env import WaterEnvironment
 
-            return WaterEnvironment(str(path), meshcat=meshcat) if meshcat else WaterEnvironment(str(path))
+            return WaterEnvironment(str(path), meshcat=meshcat)
         scenario = load_scenario(path)
     if getattr(scenario, "domain", "rope") == "water":
         from focus_drake.water.env import WaterEnvironment
 
-        return WaterEnvironment(scenario)
+        return WaterEnvironment(scenario, meshcat=meshcat)
     from focus_drake.rope_env import RopeEnvironment
 
     return RopeEnvironment(scenario, meshcat=meshcat)
@@ -214,8 +214,13 @@ def _worker_init(spec):
     global _WORKER_ENV
     os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     torch.set_num_threads(1)
-    if isinstance(spec, tuple):
-        spec = load_scenario("scenario.yaml", text=spec[1])
+    if isinstance(spec, tuple):  # a scenario object, passed as its YAML
+        if _domain_of(spec[1]) == "water":
+            from focus_drake.water.scenario import load_watering_scenario
+
+            spec = load_watering_scenario("scenario.yaml", text=spec[1])
+        else:
+            spec = load_scenario("scenario.yaml", text=spec[1])
     _WORKER_ENV = make_environment(spec)
 
 

@@ -57,5 +57,7 @@ class Environment:
     def step(self, action) -> Transition:
         raise NotImplementedError
 
-    def sample_random_action(self, rng: np.random.Generator, previous=None) -> np.ndarray:
+    def sample_random_action(self, rng: np.random.Generator, previous=None):
+        """(action, token): a random action and what to pass as ``previous`` next time so the
+        environment can repeat it (repeat probability, as in the original data collection)."""
         raise NotImplementedError

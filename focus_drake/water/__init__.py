@@ -1,0 +1,10 @@
+"""The plant-watering scenes: a reduced-order water model inside a Drake pouring diagram.
+
+* :mod:`focus_drake.water.water_model` - the water equations and the ``WaterSystem`` LeafSystem.
+* :mod:`focus_drake.water.scenario` - typed scenario dataclasses (``diagrams/*_watering.yaml``).
+* :mod:`focus_drake.water.scene` - ``build_watering_diagram(scenario)``.
+* :mod:`focus_drake.water.env` - ``WaterEnvironment(scenario)``, the Environment API.
+* :mod:`focus_drake.water.replay` - ``record_pour(scenario, out_html)``.
+
+Nothing is imported here so that ``import focus_drake.water`` stays cheap.
+"""

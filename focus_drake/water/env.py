@@ -1,0 +1,177 @@
+"""The watering :class:`~focus_drake.env.Environment`: source and target pouring scenes.
+
+An action is a target (x, y, angle) for the controlled container; z is held at its initial
+height. It is followed for ``control.ticks_per_action`` ticks of ``control.tick_period`` s
+(defaults 80 x 0.05 s = 4 s of simulated time) by the paper's proportional controller, applied
+to the commanded pose: over each tick the command relaxes exactly as ``dq/dt = k (q* - q)``
+(``k_pos`` 1.5 1/s for x and y, ``k_angle`` 2.0 1/s for the tilt), with the matching
+feed-forward velocity; the joint PD servos of the plant track that command. The plant and
+the water model step at ``time_step`` (0.025 s: SAP treats the PD servos implicitly, and 0.01 s
+gave the same states within about 3e-3 at half the speed). After 4 s the remaining position
+error of a move is ``e^-6`` (0.25%) of its size and of a tilt ``e^-8``. Contact with the plant is
+checked at every tick (20 Hz).
+
+A transition's ``contact`` flag (the D_ST label: True = not in D_ST) is set when the container
+touched the plant at any tick of the action, or when any water (more than 1e-6 of the initial
+volume) was poured onto the plant.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from focus_drake.domains.water import water_domain
+from focus_drake.env import Environment, Transition
+from focus_drake.water.scenario import WateringScenario, load_watering_scenario
+from focus_drake.water.scene import build_watering_diagram
+from focus_drake.water.water_model import CONTROL, ON_PLANT, SPILLED, TARGET
+
+POUR_ON_PLANT_THRESHOLD = 1e-6  # fraction of the initial volume
+
+
+class WaterEnvironment(Environment):
+    """A watering scene driven by (x, y, angle) targets (see module docstring).
+
+    Args:
+        scenario: a scenario file path, a shipped scenario name ("source_watering"), or a
+            :class:`WateringScenario`.
+        meshcat: optional pydrake Meshcat to visualise into.
+    """
+
+    def __init__(self, scenario: str | Path | WateringScenario, meshcat=None):
+        self.scenario = scenario if isinstance(scenario, WateringScenario) else load_watering_scenario(scenario)
+        s = self.scenario
+        self.domain = water_domain(s.distance_weights)
+        self.scene = build_watering_diagram(s, meshcat=meshcat)
+        self.station = self.scene  # the name the collector and viz helpers use
+        self.meshcat = meshcat
+        self._simulator = Simulator(self.scene.diagram)
+        self._context = self._simulator.get_mutable_context()
+        self._plant_context = self.scene.plant.GetMyMutableContextFromRoot(self._context)
+        self._water_context = self.scene.water.GetMyMutableContextFromRoot(self._context)
+        d = self.scene.diagram
+        self._desired_port = d.GetInputPort("desired_state")
+        self._state_port = d.GetOutputPort("container_state")
+        self._water_port = d.GetOutputPort("water_volumes")
+        self._query_port = d.GetOutputPort("query_object")
+        self._target_position = np.asarray(s.target.position, dtype=float)
+        self._gains = np.array([s.control.k_pos, s.control.k_pos, 0.0, s.control.k_angle])
+        self._command = np.zeros(4)
+        # Called as tick_callback(env) after every controller tick (e.g. to animate the water).
+        self.tick_callback = None
+        self.reset()
+
+    # -- Environment API ----------------------------------------------------------------
+    def reset(self, state_seed: int | None = None) -> np.ndarray:
+        """Container upright at its initial pose (x, y jittered if ``state_seed`` is given),
+        full; target and spilled empty; time 0."""
+        c = self.scenario.container
+        q = np.array([*c.initial_position, c.initial_angle], dtype=float)
+        if state_seed is not None:
+            rng = np.random.default_rng(state_seed)
+            q[:2] += rng.uniform(-1.0, 1.0, 2) * np.asarray(c.initial_jitter_xy)
+            q[:2] = self._clip_to_workspace(q[:2], q[3])[:2]
+        self._context.SetTime(0.0)
+        self.scene.plant.SetPositions(self._plant_context, self.scene.container_instance, q)
+        self.scene.plant.SetVelocities(self._plant_context, self.scene.container_instance, np.zeros(4))
+        self.scene.water.set_volumes(self._water_context, [self.scene.initial_volume, 0.0, 0.0, 0.0])
+        self._command = q.copy()
+        self._desired_port.FixValue(self._context, np.r_[q, np.zeros(4)])
+        self._simulator.Initialize()
+        return self.observe()
+
+    def observe(self) -> np.ndarray:
+        x = self._state_port.Eval(self._context)
+        vol = self._water_port.Eval(self._context) / self.scene.initial_volume
+        return np.r_[x[:4], self._target_position, vol[CONTROL], vol[TARGET]]
+
+    def volumes(self) -> np.ndarray:
+        """[control, target, spilled, on_plant] as fractions of the initial volume."""
+        return self._water_port.Eval(self._context) / self.scene.initial_volume
+
+    def check_action(self, action) -> tuple[bool, str]:
+        a = np.asarray(action, dtype=float)
+        if a.shape != (3,):
+            return False, f"action must have shape (3,) = (x, y, angle), got {a.shape}"
+        if not np.all(np.isfinite(a)):
+            return False, f"action has non-finite entries: {a}"
+        ws = self.scenario.workspace
+        for value, name, (lo, hi) in zip(a, ("x", "y", "angle"), (ws.x, ws.y, ws.angle)):
+            if not lo <= value <= hi:
+                return False, f"action {name}={value:.4f} outside the workspace [{lo}, {hi}]"
+        return True, ""
+
+    def step(self, action) -> Transition:
+        state = self.observe()
+        a = np.asarray(action, dtype=float).reshape(-1)
+        ok, reason = self.check_action(a)
+        if not ok:
+            return Transition(state, a, state.copy(), False, False, reason)
+        ctrl = self.scenario.control
+        goal = np.array([a[0], a[1], self._command[2], a[2]])
+        decay = np.exp(-self._gains * ctrl.tick_period)
+        on_plant_before = self._water_port.Eval(self._context)[ON_PLANT]
+        plant_contact = False
+        max_tracking = 0.0
+        for _ in range(ctrl.ticks_per_action):
+            self._command = goal + (self._command - goal) * decay
+            velocity = self._gains * (goal - self._command)
+            self._desired_port.FixValue(self._context, np.r_[self._command, velocity])
+            self._simulator.AdvanceTo(self._context.get_time() + ctrl.tick_period)
+            if not plant_contact:
+                plant_contact = self._touches_plant()
+            if self.tick_callback is not None:
+                self.tick_callback(self)
+            max_tracking = max(max_tracking, float(np.abs(self._state_port.Eval(self._context)[:4]
+                                                          - self._command).max()))
+        vol = self._water_port.Eval(self._context)
+        poured_on_plant = (vol[ON_PLANT] - on_plant_before) / self.scene.initial_volume
+        next_state = self.observe()
+        contact = plant_contact or poured_on_plant > POUR_ON_PLANT_THRESHOLD
+        info = {"plant_contact": plant_contact, "poured_on_plant_fraction": float(poured_on_plant),
+                "spilled_fraction": float(vol[SPILLED] / self.scene.initial_volume),
+                "tracking_error": max_tracking}
+        return Transition(state, a, next_state, bool(contact), True, "", info)
+
+    def sample_random_action(self, rng: np.random.Generator, previous=None) -> tuple[np.ndarray, np.ndarray]:
+        """Returns (action, repeat_token) like ``RopeEnvironment``: pass ``repeat_token`` back as
+        ``previous`` next time (here it is the action itself, an absolute target).
+
+        Repeats ``previous`` with the scenario's repeat probability (if it is still feasible);
+        otherwise a target uniform over the workspace box (x, y, angle). (Bounded steps around
+        the current pose were tried: they seldom reach the pouring tilts or the plant, so the
+        data held almost no pours into the target and no plant interactions.)"""
+        ra = self.scenario.random_actions
+        if previous is not None and rng.random() < ra.repeat_probability:
+            prev = np.asarray(previous, dtype=float)
+            if self.check_action(prev)[0]:
+                return prev.copy(), prev.copy()
+        ws = self.scenario.workspace
+        action = np.array([rng.uniform(*ws.x), rng.uniform(*ws.y), rng.uniform(*ws.angle)])
+        return action, action.copy()
+
+    # -- helpers ------------------------------------------------------------------------
+    def _clip_to_workspace(self, xy, angle) -> np.ndarray:
+        ws = self.scenario.workspace
+        return np.array([np.clip(xy[0], *ws.x), np.clip(xy[1], *ws.y), np.clip(angle, *ws.angle)])
+
+    def _touches_plant(self) -> bool:
+        ids = self.scene.plant_geometry_ids
+        if not ids:
+            return False
+        query = self._query_port.Eval(self._context)
+        for pair in query.ComputePointPairPenetration():
+            if pair.id_A in ids or pair.id_B in ids:
+                return True
+        return False
+
+    @property
+    def simulator(self) -> Simulator:
+        return self._simulator
+
+    @property
+    def context(self):
+        return self._context
