@@ -37,3 +37,10 @@ random_actions:
   actions_per_trajectory: 100
   max_resamples: 200
 seed: 0
+# Free-space tasks (start gripper positions, goal point for any of rope points 7..17): used by
+# the planner tests and the online loop when run in the source scene.
+tasks:
+  - {name: forward, left_start: [0.0, 0.25, 1.0], right_start: [0.0, -0.25, 1.0], goal: [0.2, 0.0, 0.75]}
+  - {name: back_left, left_start: [0.0, 0.25, 1.0], right_start: [0.0, -0.25, 1.0], goal: [-0.2, 0.1, 0.8]}
+  - {name: low_left, left_start: [0.0, 0.25, 1.0], right_start: [0.0, -0.25, 1.0], goal: [0.0, 0.2, 0.62]}
+  - {name: high_right, left_start: [0.0, 0.25, 1.0], right_start: [0.0, -0.25, 1.0], goal: [0.15, -0.15, 0.9]}

@@ -12,6 +12,8 @@ robot with a differential-IK controller, engine bay); the scenario decides.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
@@ -20,6 +22,16 @@ from focus_drake.domains import get_domain
 from focus_drake.env import Environment, Transition
 from focus_drake.rope import arc_points
 from focus_drake.scenario import Scenario, load_scenario
+
+
+@dataclass(frozen=True)
+class RopeTask:
+    """A start configuration (gripper positions) and the goal point for the rope's middle."""
+
+    name: str
+    left_start: tuple
+    right_start: tuple
+    goal: tuple
 
 
 class SimulationDiverged(RuntimeError):
@@ -179,6 +191,61 @@ class RopeEnvironment(Environment):
         else:
             disp = random_displacements(rng, 1, ra.max_displacement)[0]
         return self.gripper_positions + disp, disp
+
+
+    # --- tasks and planning -------------------------------------------------------------
+    def tasks(self) -> list[RopeTask]:
+        """The scenario's start/goal pairs."""
+        return [RopeTask(t.name, tuple(t.left_start), tuple(t.right_start), tuple(t.goal))
+                for t in self.scenario.tasks]
+
+    def reset_to_task(self, task: RopeTask) -> np.ndarray:
+        return self.reset(task.left_start, task.right_start)
+
+    def scene_voxels(self, resolution: float = 0.025, margin: float = 0.45):
+        """Occupancy grid of the static scene around the workspace (cached on disk)."""
+        if getattr(self, "_scene_voxels", None) is None:
+            from focus_drake.scene_geometry import voxelize_plant
+
+            lo = np.asarray(self.scenario.workspace.lower, float) - margin
+            hi = np.asarray(self.scenario.workspace.upper, float) + margin
+            st = self.station
+            self._scene_voxels = voxelize_plant(st.plant, st.scene_graph, lo, hi, resolution,
+                                                include_halfspaces=False)
+        return self._scene_voxels
+
+    def planning_problem(self, max_steps: int = 1):
+        """Feasibility, action sampler and projections for the planner in this scene."""
+        from focus_drake.online import PlanningProblem
+        from focus_drake.planning.feasibility import make_rope_feasibility
+        from focus_drake.planning.sampling import (
+            default_projection, make_box_target_sampler, make_displacement_sampler,
+            per_point_max_norm, rope_target_box,
+        )
+
+        s = self.scenario
+        grid = self.scene_voxels()
+        point_in_obstacle = None
+        if grid.occupancy.any():
+            # A gripper must keep its radius clear of obstacles: test the point and six
+            # offsets at the gripper radius (cheap, and catches grazing contacts).
+            offsets = np.vstack([np.zeros(3), 0.02 * np.vstack([np.eye(3), -np.eye(3)])])
+
+            def point_in_obstacle(points):
+                pts = np.asarray(points, float).reshape(-1, 1, 3) + offsets[None]
+                return grid.occupied_at(pts.reshape(-1, 3)).reshape(-1, len(offsets)).any(axis=1)
+        lower, upper = rope_target_box(s.workspace.lower, s.workspace.upper)
+        return PlanningProblem(
+            feasible=make_rope_feasibility(s.workspace.lower, s.workspace.upper,
+                                           s.max_stretch_ratio * s.rope.length,
+                                           point_in_obstacle=point_in_obstacle,
+                                           reachable=self._reachable),
+            sample_actions=make_displacement_sampler(self.domain, s.random_actions.max_displacement,
+                                                     max_steps),
+            projection=default_projection(self.domain),
+            sample_target=make_box_target_sampler(lower, upper),
+            action_norm=per_point_max_norm,
+        )
 
 
 def random_displacements(rng: np.random.Generator, n: int, max_displacement: float) -> np.ndarray:

@@ -1,0 +1,42 @@
+"""focus-drake evaluate: episodes with each iteration's frozen models (no random accepts)."""
+
+from __future__ import annotations
+
+import sys
+
+
+def add_arguments(p):
+    p.add_argument("--run", required=True, nargs="+", help="online run folder(s)")
+    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per iteration")
+    p.add_argument("--plan-time-limit", type=float, default=15.0, help="planner timeout (s)")
+    p.add_argument("--iterations", default=None, help="e.g. 0,4,9 (default: all fine-tuned ones)")
+    p.add_argument("--figure", default=None, help="write a Fig. 4-like figure here")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from focus_drake.evaluation import plot_online_results, summarize, write_csv
+    from focus_drake.online import RunError, evaluate_run
+
+    its = None if args.iterations is None else [int(x) for x in args.iterations.split(",")]
+    rows = []
+    try:
+        for run_dir in args.run:
+            rows += evaluate_run(run_dir, args.episodes, its, args.plan_time_limit,
+                                 progress=not args.no_progress)
+    except (RunError, ValueError) as exc:
+        print(f"focus-drake evaluate: {exc}", file=sys.stderr)
+        return 2
+    table = summarize(rows)
+    out = Path(args.run[0])
+    write_csv(table, out / "evaluation_summary.csv")
+    figure = args.figure or str(out / "evaluation.png")
+    plot_online_results(table, figure, title="evaluation")
+    for r in table:
+        print(f"{r['method']:16s} it {r['iteration']:2d}  success {r['success']:.2f} "
+              f"[{r['success_low']:.2f}, {r['success_high']:.2f}]  plans->goal {r['plan_reaches_goal']:.2f}  "
+              f"model error {r['model_error']:.4f}  data {r['data_used']:.0f}")
+    print(f"figure: {figure}")
+    return 0

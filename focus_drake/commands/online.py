@@ -1,0 +1,56 @@
+"""focus-drake online: the FOCUS online-learning loop (plan, execute, fine-tune dynamics and MDE)."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import fields
+
+
+def add_config_arguments(p):
+    """One flag per OnlineConfig field (--episodes-per-iteration, --planner-time-limit-s, ...)."""
+    from focus_drake.online import OnlineConfig
+
+    defaults = OnlineConfig()
+    for f in fields(OnlineConfig):
+        flag = "--" + f.name.replace("_", "-")
+        default = getattr(defaults, f.name)
+        if isinstance(default, bool):
+            p.add_argument(flag, type=lambda v: v.lower() in ("1", "true", "yes", "on"), default=None,
+                           metavar="BOOL", help=f"(default {default})")
+        else:
+            p.add_argument(flag, type=type(default), default=None, help=f"(default {default!r})")
+
+
+def config_from_args(args, base=None):
+    from focus_drake.online import OnlineConfig
+
+    values = dict(vars(base)) if base is not None else {}
+    for f in fields(OnlineConfig):
+        v = getattr(args, f.name, None)
+        if v is not None:
+            values[f.name] = v
+    return OnlineConfig(**values)
+
+
+def add_arguments(p):
+    p.add_argument("--run", required=True, help="run folder (created; holds everything of the run)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run after a crash")
+    p.add_argument("--no-progress", action="store_true")
+    add_config_arguments(p)
+
+
+def run(args) -> int:
+    from focus_drake.online import OnlineRun, RunError
+
+    try:
+        if args.resume:
+            run_ = OnlineRun(args.run, resume=True)
+        else:
+            run_ = OnlineRun(args.run, config_from_args(args))
+        summary = run_.run(progress=not args.no_progress)
+    except (RunError, ValueError, FileNotFoundError) as exc:
+        print(f"focus-drake online: {exc}", file=sys.stderr)
+        return 2
+    print(run_.report())
+    print(f"{summary['episodes']} episodes, success rate {summary['success_rate']:.2f}; run folder {args.run}")
+    return 0

@@ -1,0 +1,683 @@
+"""The FOCUS online-learning loop (paper Sec. III-C) and its baselines.
+
+One run = ``iterations`` x ``episodes_per_iteration`` episodes in the target scene. An episode
+resets the scene to a task's start, then plans (kinodynamic RRT over the learned dynamics,
+constrained by the MDE) and executes the plan open loop, repeatedly, until the goal is reached
+or its attempt/time limit runs out; when no plan reaches the goal the plan ending closest to it
+is executed. After each iteration's episodes the dynamics model is fine-tuned with the method's
+loss on ALL target data so far (starting from the previous iteration's model), the MDE's labels
+are recomputed with the new model and the MDE is fine-tuned (trained from scratch after the
+first iteration; iteration 0 plans without an MDE since there is no target data yet).
+
+Methods: ``focus`` (FOCUS loss + MDE), ``all_data`` (unweighted fine-tuning + MDE) and
+``all_data_no_mde`` (unweighted fine-tuning, no MDE in planning).
+
+Run folder (everything needed to regenerate or resume the run)::
+
+    config.json                 every hyperparameter (OnlineConfig) + package versions
+    data/traj_NNNNNN.npz        episode N's executed transitions (focus_drake.data format) with
+                                per-transition planned_next, model_next, plan_error, attempt
+    episodes/episode_NNNNNN.json  episode N's metrics (written after its data: marks it done)
+    models/dynamics_III.pt, models/mde_III.pt   the models after iteration III's fine-tuning
+    iterations/iteration_III.json  fine-tuning metrics (losses, weights, fraction < gamma, MDE)
+    metrics.csv, iterations.csv, report.txt
+
+Crash safety: every file is written atomically, an episode counts once its json exists, so
+after a kill -9 anywhere ``resume=True`` redoes at most the interrupted episode (or
+fine-tuning) with the same random stream and models, producing the same data as an
+uninterrupted run (episode N always uses the random generator ``[seed, N]``).
+
+Asynchronous fine-tuning (``async_finetune``): iteration i's fine-tuning runs in a background
+process while iteration i+1's episodes run with the models of iteration i-1 (the most recent
+finished ones), as the paper suggests; the result is deterministic too.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from focus_drake.data import (
+    atomic_write_bytes,
+    atomic_write_json,
+    load_transitions,
+    package_versions,
+    save_trajectory,
+    trajectories_to_transitions,
+)
+
+METHODS = {
+    # name: (dynamics fine-tuning method, plan with the MDE)
+    "focus": ("focus", True),
+    "all_data": ("all_data", True),
+    "all_data_no_mde": ("all_data", False),
+}
+
+
+class RunError(RuntimeError):
+    """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
+
+
+@dataclass
+class OnlineConfig:
+    """Every hyperparameter of an online run (saved as the run's config.json)."""
+
+    method: str = "focus"
+    scenario: str = "target_rope"
+    pretrained: str = ""  # checkpoint of the source-pretrained dynamics model (required)
+    iterations: int = 20
+    episodes_per_iteration: int = 10
+    attempts_per_episode: int = 3  # plan-then-execute cycles per episode (original: 4)
+    episode_time_limit_s: float = 120.0
+    max_actions_per_plan: int = 30  # execution stops after this many actions of one plan
+    seed: int = 0
+    # planner (focus_drake.planning.rrt.PlannerConfig fields)
+    planner_time_limit_s: float = 5.0
+    planner_max_extensions: int = 1600
+    planner_num_candidates: int = 64
+    planner_random_accepts: bool = True
+    planner_smoothing_tries: int = 25
+    planner_max_steps: int = 1  # a sampled action is applied for U{1..max_steps} model steps
+    d_max: float = 0.0  # 0: the domain's (rope 0.04)
+    # dynamics fine-tuning
+    dynamics_epochs: int = 2  # per iteration, on all data so far (original: 2)
+    dynamics_batch_size: int = 32
+    dynamics_lr: float = 1e-3
+    phi: str = "0.5j"
+    gamma: float = 0.0  # 0: the domain's (rope 0.08)
+    # MDE
+    mde_epochs_initial: int = 10  # from scratch after the first iteration
+    mde_epochs: int = 10  # fine-tuning after later iterations
+    mde_lr: float = 5e-4
+    # evaluation-style execution (used by focus_drake.online.evaluate_run)
+    replan_error: float = 0.25
+    async_finetune: bool = False
+    torch_threads: int = 1
+
+    def validate(self) -> "OnlineConfig":
+        if self.method not in METHODS:
+            raise ValueError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
+        for name in ("iterations", "episodes_per_iteration", "attempts_per_episode",
+                     "max_actions_per_plan", "planner_num_candidates", "planner_max_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
+        for name in ("episode_time_limit_s", "planner_time_limit_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"OnlineConfig.{name}: must be > 0")
+        if not self.pretrained:
+            raise ValueError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
+                             "(focus-drake pretrain --data DIR --out model.pt)")
+        return self
+
+    @staticmethod
+    def from_dict(d: dict) -> "OnlineConfig":
+        known = {f.name for f in fields(OnlineConfig)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"OnlineConfig: unknown fields {unknown}")
+        return OnlineConfig(**d)
+
+    @property
+    def finetune_method(self) -> str:
+        return METHODS[self.method][0]
+
+    @property
+    def uses_mde(self) -> bool:
+        return METHODS[self.method][1]
+
+
+# ------------------------------------------------------------------------------------------
+# planning set-up
+# ------------------------------------------------------------------------------------------
+@dataclass
+class PlanningProblem:
+    """What the planner needs besides the models (built once per environment)."""
+
+    feasible: object
+    sample_actions: object
+    projection: object = None
+    sample_target: object = None
+    action_norm: object = None
+
+
+def planning_problem(env, max_steps: int = 1) -> PlanningProblem:
+    """The planning problem of an environment (its own ``planning_problem`` if it has one)."""
+    if hasattr(env, "planning_problem"):
+        return env.planning_problem(max_steps=max_steps)
+    raise TypeError(f"{type(env).__name__} does not provide planning_problem()")
+
+
+def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: float | None = None):
+    from focus_drake.planning.rrt import PlannerConfig
+
+    return PlannerConfig(
+        num_candidates=cfg.planner_num_candidates,
+        max_extensions=cfg.planner_max_extensions,
+        time_limit_s=time_limit_s or cfg.planner_time_limit_s,
+        random_accepts=cfg.planner_random_accepts and not evaluation,
+        smoothing_tries=cfg.planner_smoothing_tries,
+        d_max=cfg.d_max or None,
+    )
+
+
+# ------------------------------------------------------------------------------------------
+# models
+# ------------------------------------------------------------------------------------------
+@dataclass
+class Models:
+    dynamics: object
+    mde: object = None  # None: plan without an MDE
+
+    def predict(self, states, actions):
+        return self.dynamics.predict(states, actions)
+
+    @property
+    def mde_fn(self):
+        return None if self.mde is None else self.mde.predict_error
+
+
+def _load_dynamics(path, domain):
+    from focus_drake.learning.checkpoint import load_dynamics
+
+    path = Path(path)
+    if not path.exists():
+        raise RunError(f"dynamics checkpoint not found: {path}")
+    try:
+        return load_dynamics(path, domain)
+    except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
+        raise RunError(f"cannot load dynamics checkpoint {path}: {exc}") from exc
+
+
+def _load_mde(path, domain):
+    from focus_drake.learning.mde import ModelDeviationEstimator
+
+    path = Path(path)
+    if not path.exists():
+        raise RunError(f"MDE checkpoint not found: {path}")
+    try:
+        return ModelDeviationEstimator.load(path, domain)
+    except Exception as exc:  # noqa: BLE001
+        raise RunError(f"cannot load MDE checkpoint {path}: {exc}") from exc
+
+
+# ------------------------------------------------------------------------------------------
+# one episode
+# ------------------------------------------------------------------------------------------
+def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: OnlineConfig,
+                problem: PlanningProblem, evaluation: bool = False, plan_time_limit_s=None,
+                on_plan=None):
+    """Plan and execute until the goal is reached or the limits run out.
+
+    Returns (trajectory dict for ``save_trajectory``, metrics dict). With ``evaluation`` the
+    planner makes no random accepts and execution stops to replan as soon as the observed
+    state deviates from the plan by more than ``cfg.replan_error``.
+    """
+    from focus_drake.planning.rrt import plan as rrt_plan
+
+    domain = env.domain
+    pcfg = planner_config(cfg, evaluation, plan_time_limit_s)
+    t_start = time.perf_counter()
+    state = env.reset_to_task(task)
+    states, actions, contact, planned, attempt_of, plan_err = [state], [], [], [], [], []
+    plans, plans_reaching, plan_seconds, sim_seconds = 0, 0, 0.0, 0.0
+    plan_records = []
+    goal = np.asarray(task.goal, float)
+    success = bool(domain.goal_reached(state[None], goal)[0])
+    for attempt in range(cfg.attempts_per_episode):
+        if success or time.perf_counter() - t_start > cfg.episode_time_limit_s:
+            break
+        t0 = time.perf_counter()
+        p = rrt_plan(state, goal, models.predict, models.mde_fn, problem.feasible,
+                     problem.sample_actions, domain, pcfg, rng, projection=problem.projection,
+                     sample_target=problem.sample_target, action_norm=problem.action_norm)
+        plan_seconds += time.perf_counter() - t0
+        plans += 1
+        plans_reaching += int(p.reached_goal)
+        plan_records.append({"reached_goal": bool(p.reached_goal), "goal_distance": float(p.goal_distance),
+                             "length": int(len(p.actions)), "seconds": round(p.stats.planning_seconds, 3),
+                             "extensions": int(p.stats.extensions), "tree_size": int(p.stats.tree_size),
+                             "stop_reason": p.stats.stop_reason})
+        if on_plan is not None:
+            on_plan(p, state)
+        if len(p.actions) == 0:
+            continue
+        t0 = time.perf_counter()
+        for i, action in enumerate(p.actions[: cfg.max_actions_per_plan]):
+            tr = env.step(action)
+            if not tr.feasible:
+                break
+            states.append(tr.next_state)
+            actions.append(tr.action)
+            contact.append(tr.contact)
+            planned.append(p.states[i + 1])
+            attempt_of.append(attempt)
+            deviation = float(domain.distance(p.states[i + 1][None], tr.next_state[None])[0])
+            plan_err.append(deviation)
+            state = tr.next_state
+            if bool(domain.goal_reached(state[None], goal)[0]):
+                break
+            if evaluation and deviation > cfg.replan_error:
+                break
+        sim_seconds += time.perf_counter() - t0
+        success = bool(domain.goal_reached(state[None], goal)[0])
+    n = len(actions)
+    S = domain.state_dim
+    states_arr = np.array(states).reshape(-1, S)
+    actions_arr = np.array(actions).reshape(n, domain.action_dim)
+    # One batched call for the model's one-step predictions along the executed actions.
+    model_next = models.predict(states_arr[:-1], actions_arr) if n else np.zeros((0, S))
+    model_error = domain.distance(model_next, states_arr[1:]) if n else np.zeros(0)
+    traj = {
+        "states": states_arr, "actions": actions_arr, "contact": np.array(contact, dtype=bool),
+        "planned_next": np.array(planned).reshape(n, S), "model_next": np.asarray(model_next).reshape(n, S),
+        "plan_error": np.array(plan_err, dtype=float), "attempt": np.array(attempt_of, dtype=np.int64),
+    }
+    metrics = {
+        "task": task.name, "success": success, "plans": plans, "plans_reaching_goal": plans_reaching,
+        "final_goal_distance": float(domain.goal_distance(state[None], goal)[0]),
+        "transitions": n, "contact_transitions": int(np.sum(contact)),
+        "model_error": float(np.mean(model_error)) if n else float("nan"),
+        "planning_seconds": round(plan_seconds, 3), "sim_seconds": round(sim_seconds, 3),
+        "episode_seconds": round(time.perf_counter() - t_start, 3), "plan_records": plan_records,
+    }
+    return traj, metrics
+
+
+# ------------------------------------------------------------------------------------------
+# fine-tuning after an iteration (a plain function so a background process can run it)
+# ------------------------------------------------------------------------------------------
+def _paths(run_dir: Path):
+    return {
+        "config": run_dir / "config.json", "data": run_dir / "data", "episodes": run_dir / "episodes",
+        "models": run_dir / "models", "iterations": run_dir / "iterations",
+    }
+
+
+def dynamics_path(run_dir: Path, iteration: int) -> Path:
+    return Path(run_dir) / "models" / f"dynamics_{iteration:03d}.pt"
+
+
+def mde_path(run_dir: Path, iteration: int) -> Path:
+    return Path(run_dir) / "models" / f"mde_{iteration:03d}.pt"
+
+
+def iteration_done(run_dir: Path, iteration: int) -> bool:
+    return (Path(run_dir) / "iterations" / f"iteration_{iteration:03d}.json").exists()
+
+
+def _episode_transitions(run_dir: Path, num_episodes: int):
+    from focus_drake.data import load_trajectory, trajectory_path
+
+    trajs = [load_trajectory(trajectory_path(Path(run_dir) / "data", k)) for k in range(num_episodes)]
+    trajs = [t for t in trajs if t["actions"].shape[0] > 0]
+    if not trajs:
+        return None
+    keep = ("states", "actions", "contact")
+    return trajectories_to_transitions([{k: t[k] for k in keep} for t in trajs])
+
+
+def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
+    """Fine-tune the dynamics and the MDE after ``iteration``'s episodes; writes
+    models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json."""
+    import torch
+
+    from focus_drake.domains import get_domain
+    from focus_drake.learning.checkpoint import save_dynamics
+    from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
+    from focus_drake.learning.trainer import TrainConfig, fine_tune
+
+    run_dir = Path(run_dir)
+    cfg = read_config(run_dir)
+    torch.set_num_threads(cfg.torch_threads)
+    t0 = time.time()
+    n_episodes = (iteration + 1) * cfg.episodes_per_iteration
+    transitions = _episode_transitions(run_dir, n_episodes)
+    prev = dynamics_path(run_dir, iteration - 1) if iteration > 0 else Path(cfg.pretrained)
+    domain = None
+    model = _load_dynamics(prev, None)
+    domain = model.domain
+    record = {"iteration": iteration, "episodes": n_episodes,
+              "transitions": 0 if transitions is None else len(transitions)}
+    if transitions is not None:
+        tc = TrainConfig(epochs=cfg.dynamics_epochs, batch_size=cfg.dynamics_batch_size,
+                         lr=cfg.dynamics_lr, phi=cfg.phi, gamma=cfg.gamma or None,
+                         seed=cfg.seed * 1000 + iteration)
+        model, history = fine_tune(model, transitions, cfg.finetune_method, domain, tc, progress=progress)
+        last = history.epochs[-1] if hasattr(history, "epochs") else {}
+        record["dynamics"] = {k: v for k, v in last.items() if not isinstance(v, (list, dict))} if isinstance(last, dict) else {}
+        record["dynamics_history"] = [
+            {k: v for k, v in e.items() if k in ("epoch", "loss", "mean_error", "fraction_below_gamma",
+                                               "weight_histogram", "mean_weight")}
+            for e in getattr(history, "epochs", [])]
+        record["fraction_below_gamma"] = float(
+            np.mean(domain.distance(model.predict(transitions.states, transitions.actions),
+                                    transitions.next_states) < (cfg.gamma or domain.gamma)))
+    save_dynamics(model, dynamics_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method})
+    if cfg.uses_mde and transitions is not None:
+        prev_mde = mde_path(run_dir, iteration - 1)
+        first = not prev_mde.exists()
+        if first:
+            mde = ModelDeviationEstimator(domain, MDEConfig(lr=cfg.mde_lr), scene=_scene_grid(cfg),
+                                          seed=cfg.seed)
+        else:
+            mde = _load_mde(prev_mde, domain)
+        # Labels from the CURRENT (just fine-tuned) dynamics model.
+        dataset = MDEDataset.from_transitions(transitions, domain, model.predict)
+        hist = mde.train(dataset, epochs=cfg.mde_epochs_initial if first else cfg.mde_epochs,
+                         seed=cfg.seed * 1000 + iteration, from_scratch=first, progress=progress)
+        predicted = mde.predict_error(dataset.states, dataset.actions, dataset.predicted_next)
+        d_max = cfg.d_max or domain.d_max
+        record["mde"] = {
+            "train_loss": float(hist["train_loss"][-1]) if hist.get("train_loss") else float("nan"),
+            "label_mean": float(dataset.labels.mean()),
+            "accuracy_at_d_max": float(np.mean((predicted < d_max) == (dataset.labels < d_max))),
+            "from_scratch": first,
+        }
+        mde.save(mde_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method})
+    record["seconds"] = round(time.time() - t0, 2)
+    atomic_write_json(run_dir / "iterations" / f"iteration_{iteration:03d}.json", record)
+    return record
+
+
+_SCENE_GRIDS = {}
+
+
+def _scene_grid(cfg: OnlineConfig):
+    """The voxel grid of the static target scene (cached on disk by focus_drake.voxels)."""
+    if cfg.scenario not in _SCENE_GRIDS:
+        from focus_drake.collect import make_environment
+
+        env = make_environment(cfg.scenario)
+        _SCENE_GRIDS[cfg.scenario] = env.scene_voxels() if hasattr(env, "scene_voxels") else None
+    return _SCENE_GRIDS[cfg.scenario]
+
+
+# ------------------------------------------------------------------------------------------
+# the run
+# ------------------------------------------------------------------------------------------
+def read_config(run_dir) -> OnlineConfig:
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise RunError(f"no run here: {path} is missing")
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise RunError(f"corrupt run config {path}: {exc}") from None
+    return OnlineConfig.from_dict(d["config"])
+
+
+def completed_episodes(run_dir) -> int:
+    """Number of consecutive finished episodes from episode 0."""
+    k = 0
+    while (Path(run_dir) / "episodes" / f"episode_{k:06d}.json").exists():
+        k += 1
+    return k
+
+
+def read_episode_rows(run_dir) -> list[dict]:
+    rows = []
+    for k in range(completed_episodes(run_dir)):
+        path = Path(run_dir) / "episodes" / f"episode_{k:06d}.json"
+        try:
+            rows.append(json.loads(path.read_text()))
+        except json.JSONDecodeError as exc:
+            raise RunError(f"corrupt episode record {path}: {exc}") from None
+    return rows
+
+
+def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
+    """The models the episodes of ``iteration`` plan with: those fine-tuned after iteration
+    i-1 (i-2 with asynchronous fine-tuning), the pre-trained model before any."""
+    source = iteration - (2 if cfg.async_finetune else 1)
+    if source < 0:
+        return Models(_load_dynamics(cfg.pretrained, domain), None)
+    dyn = _load_dynamics(dynamics_path(run_dir, source), domain)
+    mde = _load_mde(mde_path(run_dir, source), domain) if cfg.uses_mde and mde_path(run_dir, source).exists() else None
+    if cfg.uses_mde and mde is None and _episode_transitions(run_dir, (source + 1) * cfg.episodes_per_iteration) is not None:
+        raise RunError(f"MDE checkpoint missing: {mde_path(run_dir, source)}")
+    return Models(dyn, mde)
+
+
+class OnlineRun:
+    """An online-learning run in ``run_dir`` (see the module docstring).
+
+    ``OnlineRun(run_dir, config)`` starts a new run (the folder must not hold one);
+    ``OnlineRun(run_dir, resume=True)`` continues one from its config.json.
+    """
+
+    def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
+        self.run_dir = Path(run_dir)
+        cfg_path = self.run_dir / "config.json"
+        if resume:
+            self.config = read_config(self.run_dir)
+            if config is not None and asdict(config) != asdict(self.config):
+                diff = {k: (v, asdict(config)[k]) for k, v in asdict(self.config).items() if asdict(config)[k] != v}
+                raise RunError(f"{cfg_path}: the run was started with other settings {diff}")
+        else:
+            if cfg_path.exists():
+                raise RunError(f"{self.run_dir} already holds a run: pass resume=True (--resume) or another folder")
+            if config is None:
+                raise ValueError("a new run needs a config")
+            self.config = config.validate()
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(cfg_path, {"config": asdict(self.config), "versions": package_versions()})
+        self.config.validate()
+        for p in _paths(self.run_dir).values():
+            if p.suffix != ".json":
+                p.mkdir(parents=True, exist_ok=True)
+        self._env = env
+
+    @property
+    def env(self):
+        if self._env is None:
+            from focus_drake.collect import make_environment
+
+            self._env = make_environment(self.config.scenario)
+        return self._env
+
+    def run(self, progress: bool = True, stop_after_episodes: int | None = None) -> dict:
+        """Run (or continue) until every iteration is fine-tuned. ``stop_after_episodes``
+        returns early after that many new episodes (for tests and demos)."""
+        import torch
+
+        cfg = self.config
+        torch.set_num_threads(cfg.torch_threads)
+        env = self.env
+        tasks = env.tasks()
+        if not tasks:
+            raise RunError(f"scenario {cfg.scenario} lists no tasks (start/goal pairs)")
+        problem = planning_problem(env, cfg.planner_max_steps)
+        total = cfg.iterations * cfg.episodes_per_iteration
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=completed_episodes(self.run_dir), desc=f"online {cfg.method}",
+                       unit="episode")
+        background = None
+        new_episodes = 0
+        try:
+            for iteration in range(cfg.iterations):
+                first, last = iteration * cfg.episodes_per_iteration, (iteration + 1) * cfg.episodes_per_iteration
+                if completed_episodes(self.run_dir) >= last and iteration_done(self.run_dir, iteration):
+                    continue
+                # Episodes need the models of iteration - 1 (or - 2 when asynchronous).
+                needed = iteration - (2 if cfg.async_finetune else 1)
+                if needed >= 0 and not iteration_done(self.run_dir, needed):
+                    background = self._join(background)
+                    if not iteration_done(self.run_dir, needed):
+                        finetune_iteration(self.run_dir, needed)
+                models = None
+                while completed_episodes(self.run_dir) < last:
+                    k = completed_episodes(self.run_dir)
+                    if models is None:
+                        models = models_for_iteration(self.run_dir, cfg, iteration, env.domain)
+                    self._episode(env, models, tasks, problem, k, iteration)
+                    new_episodes += 1
+                    if bar is not None:
+                        bar.update(1)
+                    if stop_after_episodes is not None and new_episodes >= stop_after_episodes:
+                        return self.summary()
+                # Fine-tune after this iteration (in the background when asynchronous).
+                background = self._join(background)
+                if not iteration_done(self.run_dir, iteration):
+                    if cfg.async_finetune and iteration < cfg.iterations - 1:
+                        background = self._start_background(iteration)
+                    else:
+                        finetune_iteration(self.run_dir, iteration)
+                self.write_tables()
+            background = self._join(background)
+            for iteration in range(cfg.iterations):
+                if not iteration_done(self.run_dir, iteration):
+                    finetune_iteration(self.run_dir, iteration)
+        finally:
+            if background is not None:
+                background.join()
+            if bar is not None:
+                bar.close()
+        self.write_tables()
+        return self.summary()
+
+    def _episode(self, env, models, tasks, problem, k, iteration):
+        cfg = self.config
+        rng = np.random.default_rng([cfg.seed, k])
+        task = tasks[k % len(tasks)]
+        data_used = _count_transitions(self.run_dir, iteration, cfg)
+        traj, metrics = run_episode(env, models, task, rng, cfg, problem)
+        save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
+                        **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
+        metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
+        atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
+
+    def _start_background(self, iteration):
+        import multiprocessing as mp
+
+        proc = mp.get_context("spawn").Process(target=finetune_iteration, args=(str(self.run_dir), iteration))
+        proc.start()
+        return proc
+
+    @staticmethod
+    def _join(proc):
+        if proc is not None:
+            proc.join()
+            if proc.exitcode != 0:
+                raise RunError(f"background fine-tuning failed (exit code {proc.exitcode})")
+        return None
+
+    def write_tables(self) -> None:
+        from focus_drake.evaluation import write_csv
+
+        rows = [{k: v for k, v in r.items() if k != "plan_records"} for r in read_episode_rows(self.run_dir)]
+        if rows:
+            write_csv(rows, self.run_dir / "metrics.csv")
+        its = []
+        for path in sorted((self.run_dir / "iterations").glob("iteration_*.json")):
+            rec = json.loads(path.read_text())
+            flat = {"iteration": rec["iteration"], "transitions": rec["transitions"], "seconds": rec["seconds"],
+                    "fraction_below_gamma": rec.get("fraction_below_gamma", float("nan"))}
+            for key, value in rec.get("dynamics", {}).items():
+                flat[f"dynamics_{key}"] = value
+            for key, value in rec.get("mde", {}).items():
+                flat[f"mde_{key}"] = value
+            its.append(flat)
+        if its:
+            write_csv(its, self.run_dir / "iterations.csv")
+        atomic_write_bytes(self.run_dir / "report.txt", self.report().encode())
+
+    def summary(self) -> dict:
+        rows = read_episode_rows(self.run_dir)
+        return {
+            "episodes": len(rows),
+            "success_rate": float(np.mean([r["success"] for r in rows])) if rows else float("nan"),
+            "transitions": int(sum(r["transitions"] for r in rows)),
+            "iterations_fine_tuned": sum(iteration_done(self.run_dir, i) for i in range(self.config.iterations)),
+        }
+
+    def report(self) -> str:
+        cfg = self.config
+        rows = read_episode_rows(self.run_dir)
+        lines = [f"FOCUS online run: method {cfg.method}, seed {cfg.seed}, scenario {cfg.scenario}",
+                 f"{len(rows)} episodes, {sum(r['transitions'] for r in rows)} transitions", "",
+                 "iteration  episodes  success  plans->goal  model_error  plan_s  sim_s"]
+        for it in range(cfg.iterations):
+            group = [r for r in rows if r["iteration"] == it]
+            if not group:
+                continue
+            plans = sum(r["plans"] for r in group)
+            lines.append(
+                f"{it:9d}  {len(group):8d}  {np.mean([r['success'] for r in group]):7.2f}  "
+                f"{(sum(r['plans_reaching_goal'] for r in group) / plans if plans else float('nan')):11.2f}  "
+                f"{np.nanmean([r['model_error'] for r in group]):11.4f}  "
+                f"{sum(r['planning_seconds'] for r in group):6.1f}  {sum(r['sim_seconds'] for r in group):5.1f}")
+        return "\n".join(lines) + "\n"
+
+
+def _count_transitions(run_dir, iteration, cfg) -> int:
+    """Target transitions the episodes of ``iteration`` were trained on."""
+    source = iteration - (2 if cfg.async_finetune else 1)
+    if source < 0:
+        return 0
+    path = Path(run_dir) / "iterations" / f"iteration_{source:03d}.json"
+    return int(json.loads(path.read_text())["transitions"]) if path.exists() else 0
+
+
+# ------------------------------------------------------------------------------------------
+# evaluation of the frozen models of every iteration
+# ------------------------------------------------------------------------------------------
+def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, plan_time_limit_s: float = 15.0,
+                 progress: bool = True, env=None) -> list[dict]:
+    """Episodes on the scenario's fixed tasks with each iteration's frozen models, no random
+    accepts, a longer plan timeout, replanning when the observed error exceeds
+    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode.
+    Iteration -1 (stored as 0 in the table) is the pre-trained model; iteration i uses the
+    models fine-tuned after online iteration i. Returns the episode rows."""
+    run_dir = Path(run_dir)
+    cfg = read_config(run_dir)
+    if env is None:
+        from focus_drake.collect import make_environment
+
+        env = make_environment(cfg.scenario)
+    tasks = env.tasks()
+    problem = planning_problem(env, cfg.planner_max_steps)
+    out = run_dir / "evaluation"
+    out.mkdir(exist_ok=True)
+    done_its = [i for i in range(cfg.iterations) if iteration_done(run_dir, i)]
+    its = done_its if iterations is None else [i for i in iterations if i in done_its]
+    rows = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(its) * episodes_per_iteration, desc=f"evaluate {cfg.method}", unit="episode")
+    for it in its:
+        models = None
+        record = json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text())
+        for e in range(episodes_per_iteration):
+            path = out / f"eval_{it:03d}_{e:03d}.json"
+            if path.exists():
+                rows.append(json.loads(path.read_text()))
+            else:
+                if models is None:
+                    dyn = _load_dynamics(dynamics_path(run_dir, it), env.domain)
+                    mde = _load_mde(mde_path(run_dir, it), env.domain) if cfg.uses_mde and mde_path(run_dir, it).exists() else None
+                    models = Models(dyn, mde)
+                rng = np.random.default_rng([cfg.seed, 7919, it, e])
+                _traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem,
+                                             evaluation=True, plan_time_limit_s=plan_time_limit_s)
+                metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
+                               data_used=record["transitions"])
+                atomic_write_json(path, metrics)
+                rows.append(metrics)
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    from focus_drake.evaluation import write_csv
+
+    if rows:
+        write_csv([{k: v for k, v in r.items() if k != "plan_records"} for r in rows], run_dir / "evaluation.csv")
+    return rows

@@ -1,0 +1,65 @@
+"""Metric and CI code on hand-made results."""
+
+import numpy as np
+import pytest
+
+from focus_drake.evaluation import bootstrap_ci, episode_summary, plot_online_results, read_csv, summarize, write_csv
+from focus_drake.sweep import parse_seeds
+
+
+def test_bootstrap_ci_brackets_the_mean_and_shrinks_with_data():
+    rng = np.random.default_rng(0)
+    small = rng.normal(1.0, 1.0, 20)
+    large = rng.normal(1.0, 1.0, 2000)
+    m, lo, hi = bootstrap_ci(small)
+    assert lo < m < hi and m == pytest.approx(small.mean())
+    m2, lo2, hi2 = bootstrap_ci(large)
+    assert (hi2 - lo2) < (hi - lo) / 5
+    # The 95 % interval of a normal mean is about +-1.96 sigma / sqrt(n).
+    assert hi2 - lo2 == pytest.approx(2 * 1.96 / np.sqrt(2000), rel=0.15)
+    assert bootstrap_ci([3.0]) == (3.0, 3.0, 3.0)
+    assert all(np.isnan(bootstrap_ci([])))
+    assert bootstrap_ci([1.0, np.nan, 3.0])[0] == 2.0
+
+
+def test_episode_summary_by_hand():
+    rows = [
+        {"success": True, "plans": 1, "plans_reaching_goal": 1, "model_error": 0.01, "data_used": 10},
+        {"success": False, "plans": 3, "plans_reaching_goal": 1, "model_error": 0.03, "data_used": 10},
+        {"success": False, "plans": 2, "plans_reaching_goal": 0, "model_error": 0.05, "data_used": 10},
+        {"success": True, "plans": 2, "plans_reaching_goal": 0, "model_error": 0.01, "data_used": 10},
+    ]
+    s = episode_summary(rows)
+    assert s["success"] == 0.5
+    assert s["plan_reaches_goal"] == pytest.approx(2 / 8)
+    assert s["success_given_plan"] == 0.5  # episodes 0 and 1 had a plan to the goal; 0 succeeded
+    assert s["model_error"] == pytest.approx(0.025)
+
+
+def test_summarize_over_seeds_and_plot(tmp_path):
+    rows = []
+    for method, p in (("focus", 0.8), ("all_data", 0.2)):
+        for seed in range(4):
+            for it in range(3):
+                for e in range(5):
+                    ok = (seed + e + it) % 5 < p * 5
+                    rows.append({"method": method, "seed": seed, "iteration": it, "success": ok,
+                                 "plans": 1, "plans_reaching_goal": int(ok), "model_error": 0.1, "data_used": 50 * it})
+    table = summarize(rows)
+    assert len(table) == 6
+    focus = [r for r in table if r["method"] == "focus"]
+    assert all(r["units"] == 4 and r["episodes"] == 20 for r in table)
+    assert all(r["success"] == pytest.approx(0.8) for r in focus)
+    assert all(r["success_low"] <= r["success"] <= r["success_high"] for r in table)
+    path = write_csv(table, tmp_path / "t.csv")
+    back = read_csv(path)
+    assert back[0]["iteration"] == table[0]["iteration"] and isinstance(back[0]["success"], float)
+    fig = plot_online_results(table, tmp_path / "fig.png")
+    assert fig.stat().st_size > 10000
+
+
+def test_parse_seeds():
+    assert parse_seeds("0-3") == [0, 1, 2, 3]
+    assert parse_seeds("2-4,7") == [2, 3, 4, 7]
+    with pytest.raises(ValueError):
+        parse_seeds("")
