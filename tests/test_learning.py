@@ -28,6 +28,16 @@ from focus_drake.learning.trainer import (
 )
 
 ROPE = get_domain("rope")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """These tiny models train faster on one thread (and much faster on a busy machine)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
 SMALL = DynamicsConfig(hidden=(64, 64))
 
 
@@ -273,3 +283,83 @@ def test_wrong_domain_or_shape_checkpoint_fails_clearly(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="junk.pt"):
         load_dynamics(tmp_path / "junk.pt")
+
+
+# -- the offline validation logic (on toy folders; not a result) ------------------------------
+def _write_toy_dataset(folder, seed, n_traj, **kw):
+    for k, tr in enumerate(toy_trajectories(seed, n_traj=n_traj, **kw)):
+        save_trajectory(folder, k, tr["states"], tr["actions"], tr["contact"])
+    (folder / "manifest.json").write_text(json.dumps({"domain": "rope", "scenario": "toy"}))
+
+
+def test_validation_statistics():
+    from focus_drake.validation import bootstrap_mean_ci, paired_tests
+
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.02, 0.1, size=(5, 400))
+    better = base * 0.8
+    lo, hi = bootstrap_mean_ci(base, 2000)
+    assert lo < base.mean() < hi and hi - lo < 0.01
+    t = paired_tests(better, base)
+    assert t["p_two_sided"] < 1e-10 and t["p_focus_lower"] < 1e-10
+    assert t["fraction_focus_lower"] == 1.0 and t["per_seed_focus_lower"] == 5
+    same = paired_tests(base, base)
+    assert same["p_two_sided"] == 1.0
+
+
+def test_validation_run_end_to_end_on_toy_data(tmp_path, monkeypatch):
+    """Runs the experiment logic with collection replaced by the toy rope (test only)."""
+    import focus_drake.collect
+    from focus_drake.validation import ValidationConfig, run_validation
+
+    calls = []
+
+    def fake_collect(scenario, n_trajectories, out_dir, seed=None, actions_per_trajectory=None,
+                     progress=True, resume=False, **kw):
+        calls.append((scenario, n_trajectories, seed))
+        if scenario == "source_rope":
+            _write_toy_dataset(out_dir, 100 + seed, n_trajectories)
+        else:
+            _write_toy_dataset(out_dir, 100 + seed, n_trajectories, follow=0.85, distract_prob=0.4)
+        return {}
+
+    monkeypatch.setattr(focus_drake.collect, "collect_dataset", fake_collect)
+    config = ValidationConfig(source_trajectories=40, target_train_trajectories=30,
+                              target_validation_trajectories=10, hidden=(64, 64), lr=3e-3,
+                              pretrain_epochs=25, finetune_epochs=20, seeds=(0, 1, 2),
+                              validation_transitions=100, bootstrap_samples=500)
+    run = tmp_path / "run"
+    results = run_validation(config, run, progress=False, log=lambda *_: None)
+    assert [c[0] for c in calls] == ["source_rope", "target_rope", "target_rope"]
+    assert [c[2] for c in calls] == [0, 1, 2]
+    for name in ("config.json", "results.json", "report.txt", "errors.npz", "histories.json",
+                 "source_model.pt", "source_model.loss.png", "fig3_validation_error.png",
+                 "fig7_weights.png", "validation_error_per_epoch.png"):
+        assert (run / name).exists(), name
+    assert results["validation_transitions"] == 100
+    m = results["methods"]
+    assert m["focus"]["mean_error"] < m["all_data"]["mean_error"]
+    assert m["focus"]["ci95"][0] <= m["focus"]["mean_error"] <= m["focus"]["ci95"][1]
+    assert results["focus_vs"]["all_data"]["p_two_sided"] < 1e-4
+    assert len(m["focus"]["per_seed_mean_error"]) == 3
+    assert len(results["focus_fraction_below_gamma_per_epoch"]) == 21
+    errors = np.load(run / "errors.npz")
+    assert errors["focus"].shape == (3, 100)
+    assert np.isclose(errors["focus"].mean(), m["focus"]["mean_error"])
+    # the config written regenerates the run
+    again = ValidationConfig.from_file(run / "config.json")
+    assert again == config
+    assert "FOCUS vs all_data" in (run / "report.txt").read_text()
+    with pytest.raises(FileExistsError):
+        run_validation(config, run, progress=False, log=lambda *_: None)
+
+
+def test_validation_refuses_training_folder_as_validation(tmp_path):
+    from focus_drake.validation import ValidationConfig, run_validation
+
+    _write_toy_dataset(tmp_path / "t", 0, 2)
+    config = ValidationConfig(target_train_data=str(tmp_path / "t"),
+                              target_validation_data=str(tmp_path / "t"),
+                              pretrained_model=str(tmp_path / "m.pt"))
+    with pytest.raises(ValueError, match="not used for training"):
+        run_validation(config, tmp_path / "run", progress=False)

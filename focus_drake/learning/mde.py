@@ -8,8 +8,11 @@ Network (pure torch, no Drake):
 
 * voxel branch (optional, :attr:`MDEConfig.use_voxels`): a local crop around the rope centroid
   (channels environment, rope, left gripper, right gripper; :mod:`focus_drake.voxels`) through
-  a small 3-D CNN. The default crop (16^3 at 0.05 m) and the stride-2, kernel-2 convolutions
-  keep it at about 1 MFLOP a sample, so crop construction and the MLP dominate on a CPU;
+  a 3-D CNN of non-overlapping patch convolutions (kernel = stride: 4, then 2). The crop is
+  built directly in patch order (:class:`focus_drake.voxels.PatchLayout`), so each
+  convolution is a reshape and one matrix product with 256-long rows, which runs near the
+  CPU's matmul peak (small-channel Conv3d kernels run at a few GFLOP/s here). The default crop
+  (16^3 at 0.05 m, 0.8 m wide) costs about 1.5 MFLOP a sample;
 * state branch: an MLP over the normalised features [centred state, action delta, centred
   predicted next state, predicted next state minus state] (the last one keeps the predicted
   motion of the reference point, which centring removes);
@@ -27,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -36,7 +39,7 @@ import torch
 from torch import nn
 
 from focus_drake.domains.base import Domain, get_domain
-from focus_drake.voxels import CROP_CHANNELS, CropSpec, VoxelGrid, local_crops
+from focus_drake.voxels import CROP_CHANNELS, CropSpec, PatchLayout, VoxelGrid, patch_crops
 
 CHECKPOINT_FORMAT = "focus_drake.mde"
 CHECKPOINT_VERSION = 1
@@ -54,10 +57,9 @@ class MDEConfig:
     Attributes:
         use_voxels: use the voxel-crop branch (needs a CropSpec; off for domains without a
             scene grid, such as water).
-        conv_channels: output channels of each stride-2 Conv3d (each halves the crop side, so
-            the crop size must be divisible by 2 ** len(conv_channels)).
-        conv_kernel: kernel of those convolutions: 2 (non-overlapping, cheapest) or 4
-            (overlapping, padding 1).
+        patch_levels: (factor, channels) of each patch convolution, finest first: a Conv3d
+            with kernel = stride = factor and that many output channels, then ReLU. The crop
+            size must be divisible by the product of the factors.
         voxel_features: width of the linear layer after the flattened CNN output.
         mlp_hidden: hidden widths of the state MLP.
         head_hidden: hidden width of the head.
@@ -67,8 +69,7 @@ class MDEConfig:
     """
 
     use_voxels: bool = True
-    conv_channels: tuple = (16, 32, 32)
-    conv_kernel: int = 2
+    patch_levels: tuple = ((4, 32), (2, 64))
     voxel_features: int = 128
     mlp_hidden: tuple = (256, 256)
     head_hidden: int = 128
@@ -78,10 +79,16 @@ class MDEConfig:
     grad_clip: float | None = 1.0
 
     def __post_init__(self):
-        object.__setattr__(self, "conv_channels", tuple(int(c) for c in self.conv_channels))
+        object.__setattr__(self, "patch_levels",
+                           tuple((int(f), int(c)) for f, c in self.patch_levels))
         object.__setattr__(self, "mlp_hidden", tuple(int(c) for c in self.mlp_hidden))
-        if self.conv_kernel not in (2, 4):
-            raise ValueError(f"MDEConfig.conv_kernel must be 2 or 4, got {self.conv_kernel}")
+        if any(f < 1 or c < 1 for f, c in self.patch_levels):
+            raise ValueError(f"MDEConfig.patch_levels must be positive, got {self.patch_levels}")
+
+    @property
+    def patch_factors(self) -> tuple:
+        """Layout factors, coarse to fine (see PatchLayout)."""
+        return tuple(f for f, _ in reversed(self.patch_levels))
 
     @staticmethod
     def from_dict(d: dict) -> "MDEConfig":
@@ -189,6 +196,34 @@ def _mlp(sizes, final_activation=True) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+class PatchEncoder(nn.Module):
+    """Non-overlapping 3-D patch convolutions over a crop in patch order.
+
+    Input (B, n^3, C) with voxels in ``PatchLayout(n, factors coarse to fine)`` order; level
+    (f, c) maps each contiguous run of f^3 voxels (one f x f x f patch) to c channels, exactly a
+    ``Conv3d(C, c, kernel_size=f, stride=f)`` with its weight laid out for this order.
+    Output (B, features).
+    """
+
+    def __init__(self, size: int, levels: tuple, features: int, in_channels: int = 4):
+        super().__init__()
+        self.layout = PatchLayout(size, tuple(f for f, _ in reversed(levels)))
+        self.levels = nn.ModuleList()
+        self.factors = []
+        c_in, cells = in_channels, size ** 3
+        for f, c_out in levels:
+            self.levels.append(nn.Linear(f ** 3 * c_in, c_out))
+            self.factors.append(f)
+            c_in, cells = c_out, cells // f ** 3
+        self.out = nn.Linear(cells * c_in, features)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b = x.shape[0]
+        for f, layer in zip(self.factors, self.levels):
+            x = torch.relu(layer(x.reshape(b, -1, f ** 3 * x.shape[-1])))
+        return torch.relu(self.out(x.reshape(b, -1)))
+
+
 class MDENetwork(nn.Module):
     """The torch module: (features (B, F), crops (B, 4, n, n, n) or None) -> d_hat (B,).
 
@@ -208,21 +243,12 @@ class MDENetwork(nn.Module):
         if config.use_voxels:
             if crop_spec is None:
                 raise ValueError("MDEConfig.use_voxels is set but no CropSpec was given")
-            layers, c_in, side = [], len(CROP_CHANNELS), crop_spec.size
-            for c_out in config.conv_channels:
-                if side % 2:
-                    raise ValueError(f"CropSpec.size {crop_spec.size} must be divisible by "
-                                     f"2 ** {len(config.conv_channels)} (MDEConfig.conv_channels)")
-                pad = 0 if config.conv_kernel == 2 else 1
-                layers += [nn.Conv3d(c_in, c_out, config.conv_kernel, stride=2, padding=pad),
-                           nn.ReLU()]
-                c_in, side = c_out, side // 2
-            layers += [nn.Flatten(), nn.Linear(c_in * side ** 3, config.voxel_features), nn.ReLU()]
-            self.cnn = nn.Sequential(*layers)
+            self.cnn = PatchEncoder(crop_spec.size, config.patch_levels, config.voxel_features)
             head_in += config.voxel_features
         self.head = _mlp((head_in, config.head_hidden, 1), final_activation=False)
 
     def forward(self, features: torch.Tensor, crops: torch.Tensor | None = None) -> torch.Tensor:
+        """``crops``: (B, n^3, 4) in the PatchLayout of the config (see :func:`patch_crops`)."""
         h = self.state_mlp((features - self.feature_mean) / self.feature_std)
         if self.cnn is not None:
             if crops is None:
@@ -286,8 +312,12 @@ class ModelDeviationEstimator:
             mde_features(self.domain, states, actions, predicted_next).astype(np.float32))
         crops = None
         if self.crop_spec is not None:
-            crops = torch.from_numpy(local_crops(states, self.crop_spec, self.scene))
+            crops = torch.from_numpy(self.crops(states))
         return feats, crops
+
+    def crops(self, states: np.ndarray) -> np.ndarray:
+        """The network's crop input (B, n^3, 4) for states (B, S)."""
+        return patch_crops(states, self.crop_spec, self.scene, self.net.cnn.layout)
 
     # -- inference ------------------------------------------------------------------------
     def predict_error(self, states, actions, predicted_next) -> np.ndarray:
@@ -336,7 +366,7 @@ class ModelDeviationEstimator:
         return train_mde(self, dataset, epochs=epochs, validation=validation, seed=seed,
                          from_scratch=from_scratch, max_seconds=max_seconds, progress=progress)
 
-    def loss_on(self, dataset: MDEDataset, batch_size: int = 1024) -> float:
+    def loss_on(self, dataset: MDEDataset) -> float:
         """The weighted MDE loss over a whole dataset (no gradient)."""
         pred = self.predict_error(dataset.states, dataset.actions, dataset.predicted_next)
         return float(mde_loss(torch.from_numpy(pred), torch.from_numpy(dataset.labels),
@@ -480,8 +510,7 @@ def train_mde(mde: ModelDeviationEstimator, dataset: MDEDataset, epochs: int = 1
             idx = order[i:i + cfg.batch_size]
             crops = None
             if mde.crop_spec is not None:
-                crops = torch.from_numpy(local_crops(dataset.states[idx], mde.crop_spec,
-                                                     mde.scene))
+                crops = torch.from_numpy(mde.crops(dataset.states[idx]))
             pred = mde.net(all_feats[idx], crops)
             loss = mde_loss(pred, labels[idx], cfg.k)
             opt.zero_grad(set_to_none=True)
@@ -489,7 +518,7 @@ def train_mde(mde: ModelDeviationEstimator, dataset: MDEDataset, epochs: int = 1
             if cfg.grad_clip:
                 nn.utils.clip_grad_norm_(mde.net.parameters(), cfg.grad_clip)
             opt.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
             count += len(idx)
         history["train_loss"].append(total / count)
         if validation is not None:

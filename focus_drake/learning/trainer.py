@@ -21,6 +21,7 @@ epoch. These records are the data of the paper's Fig. 7.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import time
 from dataclasses import asdict, dataclass, field
@@ -58,6 +59,7 @@ class TrainConfig:
     phi: str = "0.5j"
     gamma: float | None = None
     weight_decay: float = 0.0
+    threads: int | None = None  # torch intra-op threads while training (None: leave as is)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -75,6 +77,23 @@ def finetune_config(**overrides) -> TrainConfig:
     base = dict(epochs=20, batch_size=32)
     base.update(overrides)
     return TrainConfig(**base)
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None):
+    """Run a block with ``n`` torch intra-op threads (None: unchanged), then restore.
+
+    Small-batch training is dominated by per-op overhead; on a busy 2-core machine OpenMP's
+    second thread can make it many times slower (measured in benchmarks/learning_speed.py)."""
+    if not n:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 # -- data ------------------------------------------------------------------------------------
@@ -208,7 +227,20 @@ def _epoch_record(model, train, method, gamma, phi_fn, step, fixed_one_step, val
     return rec
 
 
-def train(
+def train(model, transitions, method, domain, config, **kwargs) -> "TrainHistory":
+    """Train ``model`` in place on ``transitions`` with ``method``; returns the history.
+
+    Keyword arguments: ``validation`` (Transitions evaluated after every epoch, for curves),
+    ``callbacks`` (called with each epoch's record, epoch 0 included), ``progress`` (tqdm bar),
+    ``progress_desc``, ``source_model`` (low_initial_error only: the frozen model that computes
+    the fixed mask; by default the model as it is before the first update, which is the same
+    thing when fine-tuning a pre-trained model).
+    """
+    with torch_threads(config.threads):
+        return _train(model, transitions, method, domain, config, **kwargs)
+
+
+def _train(
     model: DynamicsModel,
     transitions: Transitions,
     method: str,
@@ -220,12 +252,6 @@ def train(
     progress_desc: str | None = None,
     source_model: DynamicsModel | None = None,
 ) -> TrainHistory:
-    """Train ``model`` in place on ``transitions`` with ``method``; returns the history.
-
-    ``source_model`` (low_initial_error only) is the frozen model that computes the fixed mask;
-    by default the model as it is before the first update (the same thing when fine-tuning a
-    pre-trained model). ``callbacks`` are called with each epoch's record (epoch 0 included).
-    """
     if method not in METHODS:
         raise ValueError(f"unknown method '{method}'; known: {list(METHODS)}")
     if model.domain.name != domain.name:

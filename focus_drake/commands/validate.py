@@ -1,0 +1,95 @@
+"""focus-drake validate: offline validation of the adaptation methods (paper Fig. 3 and Fig. 7).
+
+Fine-tunes one pre-trained model with focus, all_data and low_initial_error over several seeds
+and compares their one-step error on free-space target transitions. Dataset folders not given
+are collected first (source_rope / target_rope scenes). Examples::
+
+    focus-drake validate --small                        # quick end-to-end run (not a result)
+    focus-drake validate --source-data data/source --target-train-data data/target_train \\
+        --target-validation-data data/target_val --out runs/validate
+    focus-drake validate --config runs/validate/config.json --out runs/validate_again
+
+Everything (config.json, results.json, report.txt, errors.npz, figures) goes into --out.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+def add_arguments(p):
+    p.add_argument("--out", default=None, help="run folder (default runs/validate_<time>)")
+    p.add_argument("--config", default=None, help="a run's config.json to start from (regenerate a run)")
+    p.add_argument("--small", action="store_true",
+                   help="a quick run: small datasets, small model, 2 seeds, few epochs")
+    p.add_argument("--source-data", default=None, help="source dataset folder (default: collect)")
+    p.add_argument("--target-train-data", default=None, help="target training dataset folder (default: collect)")
+    p.add_argument("--target-validation-data", default=None,
+                   help="target validation dataset folder, trajectories not in the training data (default: collect)")
+    p.add_argument("--model", default=None, help="pre-trained checkpoint (default: pre-train on the source data)")
+    p.add_argument("--seeds", type=int, default=None, help="number of fine-tuning seeds (default 5, --small 2)")
+    p.add_argument("--epochs", type=int, default=None, help="fine-tuning epochs (default 20)")
+    p.add_argument("--pretrain-epochs", type=int, default=None, help="pre-training epochs (default 50)")
+    p.add_argument("--hidden", default=None, help="hidden sizes of a model to pre-train, e.g. 512,512")
+    p.add_argument("--phi", default=None, help="FOCUS schedule (default 0.5j)")
+    p.add_argument("--gamma", type=float, default=None, help="FOCUS threshold (default: the domain's)")
+    p.add_argument("--horizon", type=int, default=None, help="rollout length T (default 1)")
+    p.add_argument("--source-trajectories", type=int, default=None, help="source trajectories to collect")
+    p.add_argument("--target-train-trajectories", type=int, default=None, help="target training trajectories to collect")
+    p.add_argument("--target-validation-trajectories", type=int, default=None,
+                   help="target validation trajectories to collect")
+    p.add_argument("--actions", type=int, default=None, help="actions per collected trajectory")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def build_config(args):
+    from focus_drake.learning.dynamics import parse_hidden
+    from focus_drake.validation import ValidationConfig, small_config
+
+    if args.config:
+        config = ValidationConfig.from_file(args.config)
+        overrides = {}
+    else:
+        config = None
+        overrides = {}
+    mapping = {
+        "source_data": args.source_data,
+        "target_train_data": args.target_train_data,
+        "target_validation_data": args.target_validation_data,
+        "pretrained_model": args.model,
+        "finetune_epochs": args.epochs,
+        "pretrain_epochs": args.pretrain_epochs,
+        "hidden": parse_hidden(args.hidden) if args.hidden else None,
+        "phi": args.phi,
+        "gamma": args.gamma,
+        "horizon": args.horizon,
+        "source_trajectories": args.source_trajectories,
+        "target_train_trajectories": args.target_train_trajectories,
+        "target_validation_trajectories": args.target_validation_trajectories,
+        "actions_per_trajectory": args.actions,
+        "seeds": tuple(range(args.seeds)) if args.seeds else None,
+    }
+    overrides.update({k: v for k, v in mapping.items() if v is not None})
+    if config is not None:
+        return ValidationConfig.from_dict({**config.to_dict(), **overrides})
+    return small_config(**overrides) if args.small else ValidationConfig(**overrides)
+
+
+def run(args) -> int:
+    from focus_drake.validation import run_validation
+
+    try:
+        config = build_config(args)
+    except ValueError as exc:
+        print(f"focus-drake validate: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or f"runs/validate_{'small_' if config.small else ''}{time.strftime('%Y%m%d_%H%M%S')}"
+    try:
+        results = run_validation(config, out, progress=not args.no_progress)
+    except (FileNotFoundError, FileExistsError, ValueError, KeyError) as exc:
+        print(f"focus-drake validate: {exc}", file=sys.stderr)
+        return 2
+    print(f"run folder: {out} (report.txt, results.json, fig3_validation_error.png, fig7_weights.png)")
+    print(f"regenerate: focus-drake validate --config {out}/config.json --out {out}_again")
+    return 0 if results else 1

@@ -1,0 +1,112 @@
+"""Dataset folders in, checkpoints and figures out: the steps behind ``focus-drake pretrain``
+and ``focus-drake adapt`` (and the offline validation), without any command-line parsing.
+
+Files written next to a checkpoint ``model.pt``: ``model.history.json`` (every epoch record and
+the config) and ``model.loss.png`` (pre-training) or ``model.weights.png`` (fine-tuning).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from focus_drake.data import Transitions, atomic_write_json, load_transitions, read_manifest
+from focus_drake.domains import get_domain
+from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
+from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+from focus_drake.learning.plots import plot_loss_curves, plot_training_weights
+from focus_drake.learning.trainer import (
+    TrainConfig, TrainHistory, fine_tune, pretrain, split_by_trajectory,
+)
+
+
+def sidecar(checkpoint: str | Path, suffix: str) -> Path:
+    """``runs/model.pt`` -> ``runs/model.<suffix>``."""
+    checkpoint = Path(checkpoint)
+    return checkpoint.with_name(checkpoint.stem + "." + suffix)
+
+
+def dataset_domain(folders) -> str:
+    """The domain recorded in the datasets' manifests ("rope" when a manifest does not say);
+    folders of different domains are an error."""
+    names = {read_manifest(f).get("domain", "rope") for f in folders}
+    if len(names) != 1:
+        raise ValueError(f"datasets {list(map(str, folders))} mix domains {sorted(names)}")
+    return names.pop()
+
+
+def load_folders(folders) -> Transitions:
+    """All transitions of one or more dataset folders; trajectory ids stay distinct."""
+    parts, offset = [], 0
+    for folder in folders:
+        tr = load_transitions(folder)
+        tr.trajectory = tr.trajectory + offset
+        offset = int(tr.trajectory.max()) + 1
+        parts.append(tr)
+    return parts[0] if len(parts) == 1 else Transitions.concatenate(parts)
+
+
+def _seed_everything(seed: int) -> None:
+    torch.manual_seed(int(seed))
+    np.random.seed(int(seed) % (2**32))
+
+
+def pretrain_from_folders(data, out, train_config: TrainConfig, dynamics_config: DynamicsConfig,
+                          validation_fraction: float = 0.1, split_seed: int = 0,
+                          progress: bool = True) -> tuple[DynamicsModel, TrainHistory]:
+    """Pre-train on source dataset folder(s) with a by-trajectory validation split; writes the
+    checkpoint ``out``, its history JSON and the loss-curve PNG next to it."""
+    folders = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data)]
+    domain = get_domain(dataset_domain(folders))
+    transitions = load_folders(folders)
+    train, val = split_by_trajectory(transitions, validation_fraction, seed=split_seed)
+    _seed_everything(train_config.seed)
+    model = DynamicsModel(domain, dynamics_config)
+    history = pretrain(model, train, domain, train_config, validation=val, progress=progress)
+    meta = {
+        "kind": "pretrain",
+        "data": [str(f) for f in folders],
+        "train_transitions": len(train),
+        "validation_transitions": 0 if val is None else len(val),
+        "validation_trajectories": [] if val is None else sorted(int(t) for t in np.unique(val.trajectory)),
+        "train_config": train_config.to_dict(),
+        "final_epoch": history.epochs[-1],
+        "seconds": history.seconds,
+    }
+    save_dynamics(model, out, meta)
+    atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
+    plot_loss_curves(history, sidecar(out, "loss.png"), title=f"pre-training {Path(out).name}")
+    return model, history
+
+
+def adapt_from_folders(model_path, data, out, method: str, train_config: TrainConfig,
+                       progress: bool = True) -> tuple[DynamicsModel, TrainHistory]:
+    """Fine-tune a checkpoint on target dataset folder(s) with ``method``; writes ``out``, its
+    history JSON and the weights figure next to it."""
+    folders = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data)]
+    name = dataset_domain(folders)
+    model = load_dynamics(model_path, name)
+    transitions = load_folders(folders)
+    _seed_everything(train_config.seed)
+    model, history = fine_tune(model, transitions, method, model.domain, train_config, progress=progress)
+    meta = {
+        "kind": "adapt",
+        "method": method,
+        "source_model": str(model_path),
+        "data": [str(f) for f in folders],
+        "train_transitions": len(transitions),
+        "train_config": train_config.to_dict(),
+        "final_epoch": history.epochs[-1],
+        "seconds": history.seconds,
+    }
+    save_dynamics(model, out, meta)
+    atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
+    plot_training_weights(history, sidecar(out, "weights.png"), title=f"adapt {Path(out).name}")
+    return model, history
+
+
+def read_history(checkpoint) -> dict:
+    return json.loads(sidecar(checkpoint, "history.json").read_text())
