@@ -175,10 +175,6 @@ class Models:
     def predict(self, states, actions):
         return self.dynamics.predict(states, actions)
 
-    @property
-    def mde_fn(self):
-        return None if self.mde is None else self.mde.predict_error
-
 
 def _load_dynamics(path, domain):
     from focus_drake.learning.checkpoint import load_dynamics
@@ -231,7 +227,7 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
         if success or time.perf_counter() - t_start > cfg.episode_time_limit_s:
             break
         t0 = time.perf_counter()
-        p = rrt_plan(state, goal, models.predict, models.mde_fn, problem.feasible,
+        p = rrt_plan(state, goal, models.dynamics, models.mde, problem.feasible,
                      problem.sample_actions, domain, pcfg, rng, projection=problem.projection,
                      sample_target=problem.sample_target, action_norm=problem.action_norm)
         plan_seconds += time.perf_counter() - t0

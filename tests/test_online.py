@@ -1,0 +1,119 @@
+"""The online loop end to end on tiny settings, and crash safety (resume after SIGKILL)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+import torch
+
+from focus_drake.collect import collect_dataset
+from focus_drake.data import list_trajectories, load_transitions
+from focus_drake.online import OnlineConfig, OnlineRun, RunError, completed_episodes, read_episode_rows
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    """A small model pre-trained for real on a small source dataset."""
+    from focus_drake.domains import get_domain
+    from focus_drake.learning.checkpoint import save_dynamics
+    from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+    from focus_drake.learning.trainer import pretrain, pretrain_config
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("online")
+    collect_dataset("source_rope", 3, root / "source", seed=0, actions_per_trajectory=10, progress=False)
+    domain = get_domain("rope")
+    model = DynamicsModel(domain, DynamicsConfig(hidden=(64, 64)))
+    pretrain(model, load_transitions(root / "source"), domain, pretrain_config(epochs=5))
+    path = root / "pretrained.pt"
+    save_dynamics(model, path)
+    return path
+
+
+def tiny_config(pretrained, **overrides):
+    # Extension-limited (not time-limited) planning so that runs are deterministic.
+    base = dict(method="focus", scenario="source_rope", pretrained=str(pretrained), iterations=2,
+                episodes_per_iteration=2, attempts_per_episode=2, max_actions_per_plan=4,
+                planner_time_limit_s=120.0, planner_max_extensions=40, planner_num_candidates=16,
+                planner_smoothing_tries=3, dynamics_epochs=1, mde_epochs_initial=2, mde_epochs=1, seed=3)
+    base.update(overrides)
+    return OnlineConfig(**base)
+
+
+def test_tiny_online_run(pretrained, tmp_path):
+    run = OnlineRun(tmp_path / "run", tiny_config(pretrained))
+    summary = run.run(progress=False)
+    assert summary["episodes"] == 4 and summary["iterations_fine_tuned"] == 2
+    for it in (0, 1):
+        assert (tmp_path / "run" / "models" / f"dynamics_{it:03d}.pt").exists()
+        assert (tmp_path / "run" / "models" / f"mde_{it:03d}.pt").exists()
+        rec = json.loads((tmp_path / "run" / "iterations" / f"iteration_{it:03d}.json").read_text())
+        assert rec["transitions"] > 0 and 0.0 <= rec["mde"]["accuracy_at_d_max"] <= 1.0
+    rows = read_episode_rows(tmp_path / "run")
+    assert [r["iteration"] for r in rows] == [0, 0, 1, 1]
+    assert all(r["plans"] >= 1 for r in rows)
+    # Iteration 1 planned with the models fine-tuned on iteration 0's data.
+    assert rows[2]["data_used"] == rec_transitions(tmp_path / "run", 0)
+    data = load_transitions(tmp_path / "run" / "data")
+    assert len(data) == sum(r["transitions"] for r in rows)
+    assert (tmp_path / "run" / "metrics.csv").exists() and "method focus" in (tmp_path / "run" / "report.txt").read_text()
+    # A finished run does nothing more when resumed, and a second run in the folder is refused.
+    assert OnlineRun(tmp_path / "run", resume=True).run(progress=False)["episodes"] == 4
+    with pytest.raises(RunError, match="already holds a run"):
+        OnlineRun(tmp_path / "run", tiny_config(pretrained))
+
+
+def rec_transitions(run_dir, it):
+    return json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text())["transitions"]
+
+
+def test_all_data_no_mde_trains_no_mde(pretrained, tmp_path):
+    run = OnlineRun(tmp_path / "run", tiny_config(pretrained, method="all_data_no_mde", iterations=1))
+    run.run(progress=False)
+    assert (tmp_path / "run" / "models" / "dynamics_000.pt").exists()
+    assert not (tmp_path / "run" / "models" / "mde_000.pt").exists()
+
+
+def test_resume_after_sigkill_gives_the_same_data(pretrained, tmp_path):
+    cfg = tiny_config(pretrained)
+    reference = tmp_path / "reference"
+    OnlineRun(reference, cfg).run(progress=False)
+
+    crashed = tmp_path / "crashed"
+    code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
+            f"OnlineRun(sys.argv[1], OnlineConfig(**{asdict(cfg)!r})).run(progress=False)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(crashed)], env={**os.environ, "OMP_NUM_THREADS": "1"})
+    deadline = time.time() + 240
+    while completed_episodes(crashed) < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = completed_episodes(crashed)
+    assert 1 <= done < 4, f"kill came too late ({done} episodes finished)"
+
+    OnlineRun(crashed, resume=True).run(progress=False)
+    a, b = list_trajectories(reference / "data"), list_trajectories(crashed / "data")
+    assert [p.name for p in a] == [p.name for p in b]
+    for pa, pb in zip(a, b):
+        za, zb = np.load(pa), np.load(pb)
+        np.testing.assert_array_equal(za["states"], zb["states"])
+        np.testing.assert_array_equal(za["actions"], zb["actions"])
+    assert read_episode_rows(crashed)[-1]["episode"] == 3
+
+
+def test_corrupt_checkpoint_is_named(pretrained, tmp_path):
+    run_dir = tmp_path / "run"
+    OnlineRun(run_dir, tiny_config(pretrained, iterations=2)).run(progress=False, stop_after_episodes=2)
+    # Finish iteration 0's fine-tuning, then corrupt its checkpoint before iteration 1 loads it.
+    from focus_drake.online import finetune_iteration
+
+    finetune_iteration(run_dir, 0)
+    (run_dir / "models" / "dynamics_000.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(RunError, match="dynamics_000.pt"):
+        OnlineRun(run_dir, resume=True).run(progress=False)
