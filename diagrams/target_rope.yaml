@@ -34,3 +34,19 @@ random_actions:
   actions_per_trajectory: 100
   max_resamples: 200
 seed: 1
+# Start/goal tasks: any of rope points 7..17 within 0.045 m of the goal. The passage tasks need
+# the rope lowered through the 9 cm gap between the engine and the strut tower; the
+# alternator/right-side ones need it taken around the alternator; under_engine_* are hardest.
+tasks:
+  - {name: front_floor,        left_start: [0.62, 0.18, 0.90], right_start: [0.62, -0.18, 0.90], goal: [0.70, 0.00, 0.32]}
+  - {name: across_manifold,    left_start: [0.62, 0.18, 0.90], right_start: [0.62, -0.18, 0.90], goal: [0.93, 0.00, 0.72]}
+  - {name: front_left_low,     left_start: [0.66, 0.22, 0.88], right_start: [0.64, -0.12, 0.88], goal: [0.72, 0.22, 0.33]}
+  - {name: behind_alternator,  left_start: [0.60, 0.15, 0.95], right_start: [0.60, -0.20, 0.95], goal: [0.74, -0.12, 0.42]}
+  - {name: right_rail_gap,     left_start: [0.62, 0.18, 0.90], right_start: [0.62, -0.18, 0.90], goal: [0.80, -0.32, 0.42]}
+  - {name: right_of_engine,    left_start: [0.66, 0.22, 0.88], right_start: [0.64, -0.12, 0.88], goal: [0.93, -0.29, 0.40]}
+  - {name: passage_entry,      left_start: [0.58, 0.20, 0.92], right_start: [0.70, -0.12, 0.90], goal: [0.90, 0.245, 0.52]}
+  - {name: passage_bottom,     left_start: [0.62, 0.18, 0.90], right_start: [0.62, -0.18, 0.90], goal: [0.93, 0.245, 0.36]}
+  - {name: under_engine_front, left_start: [0.62, 0.18, 0.90], right_start: [0.62, -0.18, 0.90], goal: [0.80, 0.00, 0.33]}
+  - {name: under_engine_left,  left_start: [0.60, 0.15, 0.95], right_start: [0.60, -0.20, 0.95], goal: [0.82, 0.07, 0.34]}
+  - {name: under_engine_right, left_start: [0.68, 0.10, 0.85], right_start: [0.56, -0.24, 0.92], goal: [0.82, -0.07, 0.34]}
+  - {name: under_engine_deep,  left_start: [0.62, 0.18, 0.90], right_start: [0.62, -0.18, 0.90], goal: [0.88, 0.00, 0.32]}
