@@ -148,16 +148,19 @@ class RopeEnvironment(Environment):
         dt = self.scenario.plant_config.time_step
         contact = self._advance(move_time + 2 * dt, watch_contact=True)
         info = {}
-        stop = self.station.extras.get("stop_reason")
-        if stop is not None:
-            reason = stop(self.context)
-            if reason:
-                info["stopped"] = reason
+        status_of = self.station.extras.get("controller_status")
+        if status_of is not None:
+            # The robot's controller reports why it stopped short (unreachable, joint limit,
+            # over-stretched): the transition is kept, flagged with that reason.
+            status = status_of(self.context)
+            info["controller_status"] = status
+            if status.split(":")[0] in ("unreachable", "joint_limit", "over-stretched"):
+                info["stopped"] = status
         contact |= self._advance(self.scenario.settle_time, watch_contact=True)
         next_state = self.observe()
         info["tracking_error"] = float(max(np.linalg.norm(next_state[75:78] - a[:3]),
                                            np.linalg.norm(next_state[78:81] - a[3:])))
-        return Transition(state, a, next_state, bool(contact), True, reason if not ok else "", info)
+        return Transition(state, a, next_state, bool(contact), True, info.get("stopped", ""), info)
 
     def _speed(self) -> float:
         s = self.scenario

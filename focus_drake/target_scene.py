@@ -122,9 +122,9 @@ def build_target_rope_diagram(scenario: Scenario, meshcat=None) -> RopeStation:
         plant.SetVelocities(pc, robot, np.zeros(len(JOINT_NAMES)))
         controller.reset(controller.GetMyMutableContextFromRoot(context), q[0])
 
-    def stop_reason(context):
+    def controller_status(context):
         return controller.GetOutputPort("status").Eval(controller.GetMyContextFromRoot(context))
 
-    station.extras.update(set_holders=set_holders, stop_reason=stop_reason, kinematics=kinematics,
+    station.extras.update(set_holders=set_holders, controller_status=controller_status, kinematics=kinematics,
                           reachable=lambda l, r: kinematics.reachable(l, r))
     return station
