@@ -64,4 +64,8 @@ def default_view(meshcat, scenario) -> None:
     hi = np.asarray(scenario.workspace.upper, float)
     centre = 0.5 * (lo + hi)
     span = float(np.max(hi - lo))
-    look_at(meshcat, centre + np.array([1.0, 0.8, 0.6]) * span * 0.9, centre)
+    if getattr(scenario, "robot", None) is not None:
+        # From the front right of the engine bay, looking back at the robot.
+        look_at(meshcat, centre + np.array([1.1, -1.0, 0.6]) * span, centre - [0.1, 0.0, 0.15])
+    else:
+        look_at(meshcat, centre + np.array([1.0, 0.8, 0.6]) * span * 0.9, centre)
