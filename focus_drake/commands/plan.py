@@ -1,0 +1,50 @@
+"""focus-drake plan: plan with the learned models and execute in a scene, recorded in Meshcat.
+
+The replay draws the RRT tree (rope centroids, green where the MDE trusts the edge, red where
+not), the planned rope (green polylines, the model's prediction after each action) over the
+executed rope, and the goal region.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def add_arguments(p):
+    p.add_argument("--scenario", default="target_rope", help="scenario with tasks (default target_rope)")
+    p.add_argument("--model", required=True, help="dynamics checkpoint")
+    p.add_argument("--mde", default=None, help="MDE checkpoint (default: plan without an MDE)")
+    p.add_argument("--task", type=int, default=0, help="index of the scenario's task (default 0)")
+    p.add_argument("--record", default="plan_replay.html", help="HTML replay to write")
+    p.add_argument("--attempts", type=int, default=3, help="plan-then-execute attempts")
+    p.add_argument("--plan-time-limit", type=float, default=15.0)
+    p.add_argument("--seed", type=int, default=0)
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from focus_drake.collect import make_environment
+    from focus_drake.online import Models, OnlineConfig, RunError, _load_dynamics, _load_mde
+    from focus_drake.replay import record_episode
+    from focus_drake.viz import start_meshcat
+
+    try:
+        env = make_environment(args.scenario, meshcat=start_meshcat())
+        tasks = env.tasks()
+        if not 0 <= args.task < len(tasks):
+            raise ValueError(f"--task {args.task}: the scenario has {len(tasks)} tasks")
+        models = Models(_load_dynamics(args.model, env.domain),
+                        _load_mde(args.mde, env.domain) if args.mde else None)
+    except (RunError, ValueError, FileNotFoundError) as exc:
+        print(f"focus-drake plan: {exc}", file=sys.stderr)
+        return 2
+    cfg = OnlineConfig(pretrained=args.model, attempts_per_episode=args.attempts,
+                       planner_time_limit_s=args.plan_time_limit, scenario=args.scenario)
+    metrics = record_episode(env, models, tasks[args.task], cfg, args.record,
+                             rng=np.random.default_rng(args.seed), evaluation=True)
+    print(f"task {tasks[args.task].name}: success {metrics['success']}, plans {metrics['plans']} "
+          f"({metrics['plans_reaching_goal']} reaching the goal in the model), final distance "
+          f"{metrics['final_goal_distance']:.3f} m, model error {metrics['model_error']:.4f}")
+    print(f"replay: {args.record}")
+    return 0
