@@ -32,9 +32,8 @@ the validation set (every method trains for the configured epochs and the last m
 from __future__ import annotations
 
 import json
-import math
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +54,7 @@ class ValidationConfig:
     target_validation_data: str | None = None
     pretrained_model: str | None = None  # None: pre-train on source_data
     source_scenario: str = "source_rope"
-    target_scenario: str = "target_rope"
+    target_scenario: str = "target_rope"  # the scene with the robot and the obstacles
     actions_per_trajectory: int | None = None  # None: the scenario's
     source_trajectories: int = 100
     target_train_trajectories: int = 63  # about 6288 transitions at 100 actions each
@@ -392,7 +391,8 @@ def format_report(results: dict, config: ValidationConfig) -> str:
     if len(frac) > 1:
         lines.append(f"FOCUS: training transitions with e < gamma: {frac[1]:.0%} after epoch 1, "
                      f"{frac[-1]:.0%} after epoch {len(frac) - 1} (paper: 52% -> 80%)")
-    lines.append(f"claim ({results['claim']}): {'HOLDS' if results['claim_holds'] else 'DOES NOT HOLD'}")
+    lines.append(f"claim ({results['claim']}): {'HOLDS' if results['claim_holds'] else 'DOES NOT HOLD'}"
+                 + (" - but this is a --small run, not a result" if config.small else ""))
     return "\n".join(lines) + "\n"
 
 
@@ -433,10 +433,10 @@ def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, ga
         if frac.shape[0] > 1:
             axes[1].fill_between(ep, frac.min(axis=0), frac.max(axis=0), alpha=0.2)
     axes[1].set_xlabel("epoch (0 = pre-trained model)")
-    axes[1].set_ylabel(f"training transitions with e < gamma")
+    axes[1].set_ylabel("fraction of training transitions with e < gamma")
     axes[1].set_ylim(0, 1)
     axes[1].legend(fontsize=8)
-    axes[1].set_title("fraction of training data below gamma (mean, range over seeds)")
+    axes[1].set_title("training data below gamma (mean, range: seeds)")
     fig.tight_layout()
     fig.savefig(run_dir / "fig7_weights.png", dpi=130)
     plt.close(fig)

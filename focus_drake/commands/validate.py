@@ -40,6 +40,8 @@ def add_arguments(p):
     p.add_argument("--target-validation-trajectories", type=int, default=None,
                    help="target validation trajectories to collect")
     p.add_argument("--actions", type=int, default=None, help="actions per collected trajectory")
+    p.add_argument("--source-scenario", default=None, help="scenario to collect source data in (default source_rope)")
+    p.add_argument("--target-scenario", default=None, help="scenario to collect target data in (default target_rope)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -68,6 +70,8 @@ def build_config(args):
         "target_train_trajectories": args.target_train_trajectories,
         "target_validation_trajectories": args.target_validation_trajectories,
         "actions_per_trajectory": args.actions,
+        "source_scenario": args.source_scenario,
+        "target_scenario": args.target_scenario,
         "seeds": tuple(range(args.seeds)) if args.seeds else None,
     }
     overrides.update({k: v for k, v in mapping.items() if v is not None})

@@ -67,14 +67,16 @@ class TrainConfig:
 
 def pretrain_config(**overrides) -> TrainConfig:
     """Defaults for pre-training on source data (batch 64, as the original)."""
-    base = dict(epochs=50, batch_size=64)
+    base = dict(epochs=50, batch_size=64, threads=1)  # threads: see finetune_config
     base.update(overrides)
     return TrainConfig(**base)
 
 
 def finetune_config(**overrides) -> TrainConfig:
     """Defaults for fine-tuning on target data (batch 32, as the original's online fine-tune)."""
-    base = dict(epochs=20, batch_size=32)
+    # One thread: batch-32 steps are dominated by per-op overhead, and a second OpenMP thread
+    # makes them several times slower whenever the other core is busy (benchmarks/learning_speed.py).
+    base = dict(epochs=20, batch_size=32, threads=1)
     base.update(overrides)
     return TrainConfig(**base)
 
