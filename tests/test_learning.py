@@ -363,3 +363,27 @@ def test_validation_refuses_training_folder_as_validation(tmp_path):
                               pretrained_model=str(tmp_path / "m.pt"))
     with pytest.raises(ValueError, match="not used for training"):
         run_validation(config, tmp_path / "run", progress=False)
+
+
+def test_pretrain_and_adapt_verbs(tmp_path, capsys):
+    from focus_drake.cli import main
+
+    _write_toy_dataset(tmp_path / "source", 0, 6, steps=10)
+    _write_toy_dataset(tmp_path / "target", 1, 4, steps=10, follow=0.85, distract_prob=0.4)
+    model = tmp_path / "runs" / "m.pt"
+    assert main(["pretrain", "--data", str(tmp_path / "source"), "--out", str(model), "--epochs", "2",
+                 "--hidden", "32,32", "--val-fraction", "0.34", "--no-progress"]) == 0
+    for name in ("m.pt", "m.loss.png", "m.history.json"):
+        assert (tmp_path / "runs" / name).exists()
+    meta = json.loads((tmp_path / "runs" / "m.history.json").read_text())
+    assert meta["validation_transitions"] == 20 and len(meta["validation_trajectories"]) == 2
+    assert load_dynamics(model).config.hidden == (32, 32)
+    tuned = tmp_path / "runs" / "f.pt"
+    assert main(["adapt", "--model", str(model), "--data", str(tmp_path / "target"), "--out", str(tuned),
+                 "--method", "low_initial_error", "--epochs", "2", "--no-progress"]) == 0
+    assert (tmp_path / "runs" / "f.weights.png").exists()
+    assert load_dynamics(tuned).checkpoint_metadata["method"] == "low_initial_error"
+    # a bad schedule is reported, not a traceback
+    assert main(["adapt", "--model", str(model), "--data", str(tmp_path / "target"), "--out",
+                 str(tmp_path / "g.pt"), "--phi", "5k+3", "--no-progress"]) == 2
+    assert "cannot parse phi" in capsys.readouterr().err
