@@ -39,7 +39,9 @@ import torch
 from torch import nn
 
 from focus_drake.domains.base import Domain, get_domain
-from focus_drake.voxels import CROP_CHANNELS, CropSpec, PatchLayout, VoxelGrid, patch_crops
+from focus_drake.voxels import (CROP_CHANNELS, CropSpec, PatchLayout, VoxelGrid,
+                                crop_base_index, crop_centres, crop_voxel_indices,
+                                environment_grid, flat_tables, patch_crops, rope_samples)
 
 CHECKPOINT_FORMAT = "focus_drake.mde"
 CHECKPOINT_VERSION = 1
@@ -55,8 +57,9 @@ class MDEConfig:
     """Hyperparameters of the MDE network and its training.
 
     Attributes:
-        use_voxels: use the voxel-crop branch (needs a CropSpec; off for domains without a
-            scene grid, such as water).
+        use_voxels: use the voxel-crop branch (needs a CropSpec). None (default): on for the
+            rope domain, off for domains without a scene grid (such as water); the estimator
+            stores the resolved value.
         patch_levels: (factor, channels) of each patch convolution, finest first: a Conv3d
             with kernel = stride = factor and that many output channels, then ReLU. The crop
             size must be divisible by the product of the factors.
@@ -68,7 +71,7 @@ class MDEConfig:
         grad_clip: max gradient norm (None: off).
     """
 
-    use_voxels: bool = True
+    use_voxels: bool | None = None
     patch_levels: tuple = ((4, 32), (2, 64))
     voxel_features: int = 128
     mlp_hidden: tuple = (256, 256)
@@ -97,6 +100,13 @@ class MDEConfig:
         if unknown:
             raise ValueError(f"MDEConfig: unknown fields {unknown}")
         return MDEConfig(**d)
+
+
+def resolve_config(config: MDEConfig, domain: Domain) -> MDEConfig:
+    """``config`` with ``use_voxels=None`` replaced by the domain's default (rope: True)."""
+    if config.use_voxels is None:
+        return replace(config, use_voxels=domain.name == "rope")
+    return config
 
 
 @dataclass
@@ -219,13 +229,111 @@ class PatchEncoder(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b = x.shape[0]
-        for f, layer in zip(self.factors, self.levels):
+        first = self.levels[0](x.reshape(b, -1, self.factors[0] ** 3 * x.shape[-1]))
+        return self.forward_from_first(first)
+
+    def forward_from_first(self, first: torch.Tensor) -> torch.Tensor:
+        """The rest of the encoder from the first level's pre-activation (B, cells, c1)."""
+        b = first.shape[0]
+        x = torch.relu(first)
+        for f, layer in zip(self.factors[1:], self.levels[1:]):
             x = torch.relu(layer(x.reshape(b, -1, f ** 3 * x.shape[-1])))
         return torch.relu(self.out(x.reshape(b, -1)))
 
 
+class SparseFirstLayer:
+    """The first patch convolution without building crops (inference only).
+
+    The convolution is linear in its input channels, so its pre-activation is the sum of
+
+    * the environment's share, which depends only on where the crop sits in the scene: a
+      table over every cell of the environment grid (one dilated Conv3d of the first-level
+      environment weights over the grid, computed once per scene and weights) from which each
+      crop gathers (n / f)^3 rows;
+    * the rope's and grippers' shares: those channels are sparse (a few dozen voxels), so
+      each occupied voxel adds one column of the weights to its cell;
+    * the bias.
+
+    Equal (to float round-off) to ``encoder.levels[0]`` applied to :func:`patch_crops`.
+    """
+
+    def __init__(self, encoder: PatchEncoder, spec: CropSpec, scene: VoxelGrid | None):
+        layer = encoder.levels[0]
+        f = encoder.factors[0]
+        self.f, self.spec = f, spec
+        self.c1 = layer.out_features
+        w = layer.weight.detach().reshape(self.c1, f, f, f, len(CROP_CHANNELS))
+        self.weights = [w[..., c].permute(1, 2, 3, 0).contiguous() for c in range(w.shape[-1])]
+        self.bias = layer.bias.detach().clone()
+        self.cells = spec.size // f
+        self.cell_layout = PatchLayout(self.cells, encoder.layout.factors[:-1])
+        self.cell_tables = flat_tables(self.cell_layout)
+        self.env = None
+        if scene is not None:
+            self.env = environment_grid(scene, spec)
+            q = self.env.oversample
+            self.pad = f * q
+            grid = torch.from_numpy(np.pad(self.env.grid.occupancy, self.pad))[None, None]
+            kernel = w[..., 0].unsqueeze(1).contiguous()  # (c1, 1, f, f, f)
+            table = nn.functional.conv3d(grid, kernel, dilation=q)[0]
+            self.table_shape = tuple(table.shape[1:])
+            # numpy: its row gather is about twice as fast as torch indexing here.
+            self.table = table.permute(1, 2, 3, 0).reshape(-1, self.c1).contiguous().numpy()
+
+    def __call__(self, states: np.ndarray) -> torch.Tensor:
+        spec, f, b = self.spec, self.f, states.shape[0]
+        centres = crop_centres(states, spec)
+        cells = self.cells ** 3
+        if self.env is not None:
+            base = crop_base_index(centres, spec, self.env)
+            steps = np.arange(self.cells) * (f * self.env.oversample) + self.pad
+            axes = [np.clip(base[:, d:d + 1] + steps, 0, self.table_shape[d] - 1).reshape(
+                self.cell_layout.axis_shape(b, d)) for d in range(3)]
+            _, ny, nz = self.table_shape
+            rows = ((axes[0] * ny + axes[1]) * nz + axes[2]).reshape(-1)
+            first = torch.from_numpy(self.table[rows]).reshape(b, cells, self.c1)
+            first += self.bias
+        else:
+            first = self.bias.expand(b, cells, self.c1).clone()
+        flat = first.view(b * cells, self.c1)
+        n = spec.size
+        lg, rg = spec.left_gripper, spec.right_gripper
+        for channel, points, unique in ((1, rope_samples(states, spec), True),
+                                        (2, states[:, None, lg:lg + 3], False),
+                                        (3, states[:, None, rg:rg + 3], False)):
+            ijk, ok = crop_voxel_indices(points, centres, spec)
+            bi = np.broadcast_to(np.arange(b)[:, None], ok.shape)[ok]
+            v = ijk[ok]
+            if unique:  # occupancy is binary: a voxel hit by several samples counts once
+                hit = np.zeros(b * n ** 3, dtype=bool)  # a mask beats np.unique's sort
+                hit[(bi * n + v[:, 0]) * n ** 2 + v[:, 1] * n + v[:, 2]] = True
+                bi, rest = np.divmod(np.flatnonzero(hit), n ** 3)
+                v = np.stack([rest // n ** 2, (rest // n) % n, rest % n], axis=1)
+            cell = v // f
+            pos = v % f
+            tx, ty, tz = self.cell_tables
+            target = bi * cells + tx[cell[:, 0]] + ty[cell[:, 1]] + tz[cell[:, 2]]
+            cols = self.weights[channel][pos[:, 0], pos[:, 1], pos[:, 2]]
+            _index_add_single_thread(flat, torch.from_numpy(target), cols)
+        return first
+
+
+def _index_add_single_thread(out: torch.Tensor, index: torch.Tensor, rows: torch.Tensor):
+    # torch's multi-threaded index_add_ on CPU is pathologically slow here (about 100 ms
+    # for a few thousand rows with 2 threads, 0.05-3 ms with 1), so run it on one thread.
+    threads = torch.get_num_threads()
+    if threads == 1:
+        out.index_add_(0, index, rows)
+        return
+    torch.set_num_threads(1)
+    try:
+        out.index_add_(0, index, rows)
+    finally:
+        torch.set_num_threads(threads)
+
+
 class MDENetwork(nn.Module):
-    """The torch module: (features (B, F), crops (B, 4, n, n, n) or None) -> d_hat (B,).
+    """The torch module: (features (B, F), crops (B, n^3, 4) or None) -> d_hat (B,).
 
     The feature normalisation (mean, std) and the label scale are buffers, so they travel with
     the state dict.
@@ -247,13 +355,18 @@ class MDENetwork(nn.Module):
             head_in += config.voxel_features
         self.head = _mlp((head_in, config.head_hidden, 1), final_activation=False)
 
-    def forward(self, features: torch.Tensor, crops: torch.Tensor | None = None) -> torch.Tensor:
-        """``crops``: (B, n^3, 4) in the PatchLayout of the config (see :func:`patch_crops`)."""
+    def forward(self, features: torch.Tensor, crops: torch.Tensor | None = None,
+                first_layer: torch.Tensor | None = None) -> torch.Tensor:
+        """``crops``: (B, n^3, 4) in the PatchLayout of the config (see :func:`patch_crops`),
+        or ``first_layer``: the first patch level's pre-activation (see SparseFirstLayer)."""
         h = self.state_mlp((features - self.feature_mean) / self.feature_std)
         if self.cnn is not None:
-            if crops is None:
+            if first_layer is not None:
+                h = torch.cat([h, self.cnn.forward_from_first(first_layer)], dim=-1)
+            elif crops is not None:
+                h = torch.cat([h, self.cnn(crops)], dim=-1)
+            else:
                 raise ValueError("MDENetwork: this network uses voxels but no crops were given")
-            h = torch.cat([h, self.cnn(crops)], dim=-1)
         return nn.functional.softplus(self.head(h)).squeeze(-1) * self.label_scale
 
 
@@ -276,14 +389,15 @@ class ModelDeviationEstimator:
                  crop_spec: CropSpec | None = None, scene: VoxelGrid | None = None,
                  seed: int = 0):
         self.domain = get_domain(domain) if isinstance(domain, str) else domain
-        self.config = config or MDEConfig()
+        self.config = resolve_config(config or MDEConfig(), self.domain)
         if self.config.use_voxels:
             crop_spec = crop_spec or CropSpec()
             needed = max(3 * crop_spec.num_points, crop_spec.left_gripper + 3,
                          crop_spec.right_gripper + 3)
             if needed > self.domain.state_dim:
                 raise ValueError(f"CropSpec needs state entries up to {needed}, domain "
-                                 f"'{self.domain.name}' has {self.domain.state_dim}")
+                                 f"'{self.domain.name}' has {self.domain.state_dim}; set "
+                                 "MDEConfig.use_voxels=False for a domain without voxels")
         else:
             crop_spec = None
         self.crop_spec = crop_spec
@@ -294,12 +408,17 @@ class ModelDeviationEstimator:
         self.net = MDENetwork(feature_dim(self.domain), self.config, crop_spec)
         torch.random.set_rng_state(gen_state)
         self.inference_batch_size = 1024
+        # Inference builds no crops (SparseFirstLayer); False: the dense crops, as in training.
+        self.sparse_inference = True
+        self._sparse = None
 
     # -- inputs -------------------------------------------------------------------------
     def set_scene(self, scene: VoxelGrid | None) -> None:
+        """Use another scene grid (for example the target scene after the source one)."""
         self.scene = scene
+        self._sparse = None
 
-    def _inputs(self, states, actions, predicted_next):
+    def _inputs(self, states, actions, predicted_next, sparse: bool = False):
         states = np.asarray(states, dtype=float)
         actions = np.asarray(actions, dtype=float)
         predicted_next = np.asarray(predicted_next, dtype=float)
@@ -308,12 +427,28 @@ class ModelDeviationEstimator:
                                  ("predicted_next", predicted_next, s)):
             if arr.ndim != 2 or arr.shape[1] != width:
                 raise ValueError(f"MDE: {name} must be (B, {width}), got {arr.shape}")
+        if not states.shape[0] == actions.shape[0] == predicted_next.shape[0]:
+            raise ValueError(f"MDE: batch sizes differ: states {states.shape[0]}, actions "
+                             f"{actions.shape[0]}, predicted_next {predicted_next.shape[0]}")
         feats = torch.from_numpy(
             mde_features(self.domain, states, actions, predicted_next).astype(np.float32))
         crops = None
         if self.crop_spec is not None:
+            if sparse:
+                return feats, self._sparse_first_layer()(states)
             crops = torch.from_numpy(self.crops(states))
         return feats, crops
+
+    def _sparse_first_layer(self) -> SparseFirstLayer:
+        # Rebuilt when the scene or the first-level weights change (torch bumps a tensor's
+        # _version on every in-place update, which is how optimisers write).
+        weight = self.net.cnn.levels[0].weight
+        key = (id(self.scene), id(self.scene.occupancy) if self.scene is not None else None,
+               id(weight), weight._version, id(self.net.cnn.levels[0].bias),
+               self.net.cnn.levels[0].bias._version)
+        if self._sparse is None or self._sparse[0] != key:
+            self._sparse = (key, SparseFirstLayer(self.net.cnn, self.crop_spec, self.scene))
+        return self._sparse[1]
 
     def crops(self, states: np.ndarray) -> np.ndarray:
         """The network's crop input (B, n^3, 4) for states (B, S)."""
@@ -333,9 +468,14 @@ class ModelDeviationEstimator:
         with torch.inference_mode():
             for i in range(0, max(n, 1), step):
                 sl = slice(i, i + step)
+                sparse = self.sparse_inference and self.crop_spec is not None
                 feats, crops = self._inputs(states[sl], np.asarray(actions)[sl],
-                                            np.asarray(predicted_next)[sl])
-                out.append(self.net(feats, crops).numpy().astype(float))
+                                            np.asarray(predicted_next)[sl], sparse=sparse)
+                if sparse:
+                    pred = self.net(feats, first_layer=crops)
+                else:
+                    pred = self.net(feats, crops)
+                out.append(pred.numpy().astype(float))
         return np.concatenate(out)
 
     __call__ = predict_error
@@ -441,7 +581,7 @@ class ModelDeviationEstimator:
                 raise ValueError(f"MDE checkpoint {path}: {key} {payload[key]}, domain "
                                  f"'{dom.name}' has {have}")
         saved_config = MDEConfig.from_dict(payload["config"])
-        if config is not None and config != saved_config:
+        if config is not None and resolve_config(config, dom) != saved_config:
             raise ValueError(f"MDE checkpoint {path}: config {saved_config} differs from the "
                              f"expected {config}")
         saved_crop = (CropSpec.from_dict(payload["crop_spec"])
@@ -487,6 +627,7 @@ def train_mde(mde: ModelDeviationEstimator, dataset: MDEDataset, epochs: int = 1
         fresh = ModelDeviationEstimator(mde.domain, cfg, mde.crop_spec, mde.scene, seed=seed)
         mde.net = fresh.net
         mde.normalised = False
+    mde._sparse = None  # the weights are about to change
     if not mde.normalised:
         mde.fit_normalisation(dataset)
     rng = np.random.default_rng(seed)
