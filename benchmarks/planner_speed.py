@@ -56,7 +56,8 @@ def parse_args(argv=None):
                         help=f"dynamics checkpoint (default {DEFAULT_MODEL})")
     parser.add_argument("--mde", type=Path, default=None, help="MDE checkpoint (optional)")
     parser.add_argument("--scenario", type=Path, default=None,
-                        help="scenario file with the start state and goals (engine bay)")
+                        help="scenario with tasks (default for learned models: target_rope, "
+                        "the engine bay)")
     parser.add_argument("--analytic", action="store_true",
                         help="benchmark with the analytic rope model instead of trained models")
     parser.add_argument("--untrained", action="store_true",
@@ -70,6 +71,8 @@ def parse_args(argv=None):
     # 2-core machine two threads made the untrained models 30x slower than one (load ~9).
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads for the learned models (default 1; 0: torch's)")
+    parser.add_argument("--plan-time-limit", type=float, default=10.0,
+                        help="planner time limit per goal (s, default 10)")
     parser.add_argument("--seed", type=int, default=0)
     return parser.parse_args(argv)
 
@@ -95,21 +98,43 @@ def load_models(args, domain):
 
     try:
         dynamics = load_dynamics(model_path, domain)
-        # TODO(lead): give a voxel MDE its scene grid (set_scene) from the scenario.
         mde = ModelDeviationEstimator.load(args.mde, domain) if args.mde else None
     except (OSError, ValueError) as err:
         raise BenchmarkError(str(err)) from err
     return dynamics, mde, f"trained ({model_path.name}{', ' + args.mde.name if args.mde else ''})"
 
 
-def load_problem(args, dynamics, domain):
-    """(start_state, goals (G, 3), feasible, mde_region or None)."""
+def load_problem(args, dynamics, domain, mde=None):
+    """(starts (G, S), goals (G, 3), feasible, sampler, kwargs for plan()).
+
+    With ``--scenario`` (default for learned models: the engine bay, diagrams/target_rope.yaml)
+    the starts are the settled rope states of the scenario's tasks, the goals their goal
+    points, and feasibility (workspace, stretch, obstacles, robot reachability) the scene's
+    own; a voxel MDE gets the scene's occupancy grid. Otherwise a built-in free-space problem.
+    """
     if args.scenario is not None:
-        raise BenchmarkError(
-            f"reading the start state and goals from {args.scenario} is not wired in yet "
-            "(scenario loader pending)")
+        import os
+
+        os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
+        from focus_drake.collect import make_environment
+
+        try:
+            env = make_environment(str(args.scenario))
+        except Exception as err:  # noqa: BLE001 - any scenario problem stops the benchmark
+            raise BenchmarkError(f"cannot build {args.scenario}: {err}") from err
+        tasks = env.tasks()[: args.goals]
+        if not tasks:
+            raise BenchmarkError(f"{args.scenario} lists no tasks")
+        starts = np.array([env.reset_to_task(t) for t in tasks])
+        goals = np.array([t.goal for t in tasks], dtype=float)
+        problem = env.planning_problem()
+        if mde is not None and hasattr(mde, "set_scene"):
+            mde.set_scene(env.scene_voxels())
+        kwargs = dict(projection=problem.projection, sample_target=problem.sample_target,
+                      action_norm=problem.action_norm)
+        return starts, goals, problem.feasible, problem.sample_actions, kwargs
     # The built-in problem: a rope hanging between two grippers in free space, goals around its
-    # middle (for a learned model too, until the engine-bay goals are wired in).
+    # middle.
     start = rope_start_state(AnalyticRopeDynamics())
     middle = start[:75].reshape(25, 3)[12]
     rng = np.random.default_rng(args.seed)
@@ -118,7 +143,9 @@ def load_problem(args, dynamics, domain):
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     goals = middle + directions * rng.uniform(0.2, 0.4, size=(args.goals, 1))
     feasible = make_rope_feasibility(WORKSPACE_LOWER, WORKSPACE_UPPER, MAX_GRIPPER_DISTANCE)
-    return start, goals, feasible
+    starts = np.repeat(start[None], len(goals), axis=0)
+    sampler = make_displacement_sampler(domain, max_displacement=0.10)
+    return starts, goals, feasible, sampler, dict(action_norm=per_point_max_norm)
 
 
 class TimedDynamics:
@@ -161,7 +188,10 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     try:
         dynamics, mde, label = load_models(args, domain)
-        start, goals, feasible = load_problem(args, dynamics, domain)
+        if args.scenario is None and label.startswith("trained"):
+            args.scenario = Path("target_rope")  # learned models: the engine-bay goals
+        starts, goals, feasible, sampler, plan_kwargs = load_problem(args, dynamics, domain, mde)
+        start = starts[0]
     except BenchmarkError as err:
         print(f"planner_speed: cannot run: {err}", file=sys.stderr)
         return 2
@@ -169,9 +199,8 @@ def run(args) -> int:
         # A stand-in MDE with an untrusted ball beside the start, so the constraint does work.
         middle = start[:75].reshape(25, 3)[12]
         mde = SphereRegionMDE(center=middle + np.array([0.0, 0.0, 0.2]), radius=0.08)
-    sampler = make_displacement_sampler(domain, max_displacement=0.10)
     # An untrained model never reaches a goal: cap its budget, it is timed, not judged.
-    config = PlannerConfig(num_candidates=args.candidates, time_limit_s=30.0,
+    config = PlannerConfig(num_candidates=args.candidates, time_limit_s=args.plan_time_limit,
                            max_extensions=20 if label == "untrained" else 1600)
     batch1_extensions = min(args.batch1_extensions, 4) if label == "untrained" else \
         args.batch1_extensions
@@ -191,8 +220,8 @@ def run(args) -> int:
     props, grow_seconds, plan_seconds, mde_edges, reached = 0, 0.0, [], 0, 0
     for g, goal in enumerate(goals):
         t0 = time.perf_counter()
-        result = plan(start, goal, batched_dyn, batched_mde, feasible, sampler, domain, config,
-                      np.random.default_rng((args.seed, g)), action_norm=per_point_max_norm)
+        result = plan(starts[g], goal, batched_dyn, batched_mde, feasible, sampler, domain, config,
+                      np.random.default_rng((args.seed, g)), **plan_kwargs)
         plan_seconds.append(time.perf_counter() - t0)
         props += result.stats.propagations
         grow_seconds += result.stats.planning_seconds
@@ -209,16 +238,16 @@ def run(args) -> int:
     k1_mde = TimedMDE(mde) if mde is not None else None
     k1_config = PlannerConfig(num_candidates=1, smoothing_tries=0, time_limit_s=30.0,
                               max_extensions=batch1_extensions * args.candidates // 8)
-    k1_props, k1_seconds = _grow_only(start, goals, k1_dyn, k1_mde, feasible, sampler, domain,
-                                      k1_config, args.seed)
+    k1_props, k1_seconds = _grow_only(starts, goals, k1_dyn, k1_mde, feasible, sampler, domain,
+                                      k1_config, args.seed, plan_kwargs)
     # Stricter variant: the batched planner's K candidates, each sent to the model on its own;
     # it isolates what batching the model calls alone is worth.
     b1_dyn = TimedDynamics(dynamics, batch1=True)
     b1_mde = TimedMDE(mde, batch1=True) if mde is not None else None
     b1_config = PlannerConfig(num_candidates=args.candidates, smoothing_tries=0,
                               max_extensions=batch1_extensions, time_limit_s=30.0)
-    b1_props, b1_seconds = _grow_only(start, goals, b1_dyn, b1_mde, feasible, sampler, domain,
-                                      b1_config, args.seed)
+    b1_props, b1_seconds = _grow_only(starts, goals, b1_dyn, b1_mde, feasible, sampler, domain,
+                                      b1_config, args.seed, plan_kwargs)
 
     if mde is None:
         print("planner_speed: no MDE given (--mde PATH): mde_edges_per_s not measured",
@@ -246,12 +275,12 @@ def run(args) -> int:
     return 0
 
 
-def _grow_only(start, goals, dynamics, mde, feasible, sampler, domain, config, seed):
+def _grow_only(starts, goals, dynamics, mde, feasible, sampler, domain, config, seed, plan_kwargs):
     """(propagations, seconds of tree growth) over all goals."""
     props, seconds = 0, 0.0
     for g, goal in enumerate(goals):
-        result = plan(start, goal, dynamics, mde, feasible, sampler, domain, config,
-                      np.random.default_rng((seed, g)))
+        result = plan(starts[g], goal, dynamics, mde, feasible, sampler, domain, config,
+                      np.random.default_rng((seed, g)), **plan_kwargs)
         props += result.stats.propagations
         seconds += result.stats.planning_seconds
     return props, seconds
