@@ -343,12 +343,13 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
                          lr=cfg.dynamics_lr, phi=cfg.phi, gamma=cfg.gamma or None,
                          seed=cfg.seed * 1000 + iteration)
         model, history = fine_tune(model, transitions, cfg.finetune_method, domain, tc, progress=progress)
-        last = history.epochs[-1] if hasattr(history, "epochs") else {}
-        record["dynamics"] = {k: v for k, v in last.items() if not isinstance(v, (list, dict))} if isinstance(last, dict) else {}
+        last = history.epochs[-1]
+        record["dynamics"] = {k: last[k] for k in ("train_loss", "train_mean_error", "fraction_below_gamma",
+                                                   "mean_weight", "phi", "step") if k in last}
+        # Per-epoch weight histograms and fractions below gamma (the paper's Fig. 7).
         record["dynamics_history"] = [
-            {k: v for k, v in e.items() if k in ("epoch", "loss", "mean_error", "fraction_below_gamma",
-                                               "weight_histogram", "mean_weight")}
-            for e in getattr(history, "epochs", [])]
+            {k: e.get(k) for k in ("step", "train_loss", "train_mean_error", "fraction_below_gamma",
+                                   "mean_weight", "weight_hist")} for e in history.epochs]
         record["fraction_below_gamma"] = float(
             np.mean(domain.distance(model.predict(transitions.states, transitions.actions),
                                     transitions.next_states) < (cfg.gamma or domain.gamma)))

@@ -1,4 +1,13 @@
-"""focus-drake demo: the pipeline in miniature, printing where its outputs are."""
+"""focus-drake demo: the whole FOCUS pipeline in miniature, printing where its outputs are.
+
+1. random-action source data (floating grippers, free space) + an HTML replay,
+2. pre-training of the dynamics model on it (loss curves),
+3. a few FOCUS online iterations in the target scene (dual-arm robot, engine bay, target rope),
+4. evaluation of each iteration's frozen models and a Fig. 4-like figure,
+5. an HTML replay of a final planned-and-executed episode (RRT tree, planned vs executed rope).
+
+Every stage resumes: run it again and finished stages are reused (``--fresh`` starts over).
+"""
 
 from __future__ import annotations
 
@@ -8,8 +17,13 @@ from pathlib import Path
 
 def add_arguments(p):
     p.add_argument("--out", default="demo_output", help="output folder (default demo_output/)")
-    p.add_argument("--trajectories", type=int, default=6, help="source trajectories to collect")
-    p.add_argument("--actions", type=int, default=25, help="actions per source trajectory")
+    p.add_argument("--trajectories", type=int, default=16, help="source trajectories to collect")
+    p.add_argument("--actions", type=int, default=60, help="actions per source trajectory")
+    p.add_argument("--epochs", type=int, default=30, help="pre-training epochs")
+    p.add_argument("--iterations", type=int, default=2, help="online iterations")
+    p.add_argument("--episodes", type=int, default=3, help="online episodes per iteration")
+    p.add_argument("--eval-episodes", type=int, default=2, help="evaluation episodes per iteration")
+    p.add_argument("--workers", type=int, default=2, help="processes for data collection")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fresh", action="store_true", help="delete --out first")
 
@@ -17,23 +31,81 @@ def add_arguments(p):
 def run(args) -> int:
     import shutil
 
-    from focus_drake.collect import collect_dataset
+    import numpy as np
+    import torch
+
+    from focus_drake.collect import collect_dataset, make_environment
+    from focus_drake.evaluation import plot_online_results, summarize, write_csv
+    from focus_drake.learning.dynamics import DynamicsConfig
+    from focus_drake.learning.trainer import pretrain_config
+    from focus_drake.learning.workflow import pretrain_from_folders
+    from focus_drake.online import (Models, OnlineConfig, OnlineRun, _load_dynamics, _load_mde,
+                                    dynamics_path, evaluate_run, mde_path)
+    from focus_drake.replay import record_episode
+    from focus_drake.viz import start_meshcat
 
     out = Path(args.out)
     if args.fresh and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
     t0 = time.time()
     outputs = {}
-    print("[1] collecting random-action source data (floating grippers, free space)", flush=True)
+
+    def stage(text):
+        print(f"\n[{time.time() - t0:5.0f} s] {text}", flush=True)
+
+    stage("1/5 collecting random-action source data (floating grippers, free space)")
     data = out / "source_data"
+    replay = out / "source_replay.html"
     manifest = collect_dataset("source_rope", args.trajectories, data, seed=args.seed,
                                actions_per_trajectory=args.actions, resume=True,
-                               record=str(out / "source_replay.html"), record_actions=10)
+                               record=None if replay.exists() else str(replay), record_actions=10,
+                               workers=args.workers)
     outputs["source data"] = f"{data} ({manifest['transitions']} transitions)"
-    if (out / "source_replay.html").exists():
-        outputs["source replay (open in a browser)"] = out / "source_replay.html"
-    print(f"\ndemo finished in {time.time() - t0:.0f} s; outputs:")
+    outputs["source scene replay"] = replay
+
+    stage("2/5 pre-training the dynamics model on the source data")
+    model = out / "source_model.pt"
+    if not model.exists():
+        pretrain_from_folders([data], model, pretrain_config(epochs=args.epochs, seed=args.seed),
+                              DynamicsConfig(), validation_fraction=0.15, progress=True)
+    outputs["pre-trained model"] = model
+    for png in sorted(out.glob("source_model*.png")):
+        outputs["pre-training loss curves"] = png
+
+    stage("3/5 FOCUS online learning in the target scene (robot, engine bay, target rope)")
+    run_dir = out / "online_focus"
+    cfg = OnlineConfig(method="focus", scenario="target_rope", pretrained=str(model),
+                       iterations=args.iterations, episodes_per_iteration=args.episodes,
+                       attempts_per_episode=2, planner_time_limit_s=4.0, max_actions_per_plan=15,
+                       seed=args.seed)
+    online = OnlineRun(run_dir, resume=True) if (run_dir / "config.json").exists() else OnlineRun(run_dir, cfg)
+    online.run(progress=True)
+    outputs["online run (config, data, models, metrics)"] = run_dir
+    outputs["online report"] = run_dir / "report.txt"
+
+    stage("4/5 evaluating each iteration's frozen models (no random accepts)")
+    rows = evaluate_run(run_dir, episodes_per_iteration=args.eval_episodes, plan_time_limit_s=6.0,
+                        progress=True, env=online.env)
+    table = summarize(rows)
+    write_csv(table, run_dir / "evaluation_summary.csv")
+    outputs["evaluation figure (like Fig. 4)"] = plot_online_results(table, out / "evaluation.png",
+                                                                   title="demo evaluation (FOCUS)")
+
+    stage("5/5 recording a planned-and-executed episode with the final models")
+    env = make_environment("target_rope", meshcat=start_meshcat())
+    last = args.iterations - 1
+    models = Models(_load_dynamics(dynamics_path(run_dir, last), env.domain),
+                    _load_mde(mde_path(run_dir, last), env.domain) if mde_path(run_dir, last).exists() else None)
+    metrics = record_episode(env, models, env.tasks()[0], online.config, out / "episode_replay.html",
+                             rng=np.random.default_rng(args.seed))
+    outputs["episode replay (RRT tree, planned vs executed rope)"] = out / "episode_replay.html"
+
+    print((run_dir / "report.txt").read_text())
+    print(f"last episode: task {env.tasks()[0].name}, success {metrics['success']}, final distance "
+          f"{metrics['final_goal_distance']:.3f} m")
+    print(f"demo finished in {time.time() - t0:.0f} s; outputs:")
     for name, path in outputs.items():
         print(f"  {name}: {path}")
     return 0
