@@ -46,6 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    import logging
+
+    # Drake's INFO lines (Meshcat's URL aside, printed by the verbs) are noise on the console.
+    logging.getLogger("drake").setLevel(logging.WARNING)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not args.verb:
