@@ -9,7 +9,6 @@ random subset of transitions is "distracting" (the rope is stuck, flagged contac
 
 from __future__ import annotations
 
-import copy
 import json
 
 import numpy as np

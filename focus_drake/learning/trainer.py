@@ -192,14 +192,6 @@ class TrainHistory:
         return [rec.get(key) for rec in self.epochs]
 
 
-def _method_weights(method, errors, step, gamma, phi_fn, fixed=None):
-    if method == "focus":
-        return focus_weight(errors, step, gamma, phi_fn)
-    if method == "low_initial_error":
-        return fixed
-    return None  # all_data
-
-
 def _epoch_record(model, train, method, gamma, phi_fn, step, fixed_one_step, validation, loss, seconds):
     e, sq = one_step_errors(model, train)
     et = torch.as_tensor(e)
