@@ -204,6 +204,7 @@ def _collect_one(env, out, seed, k, n_actions, max_resamples, on_step=None):
 
 
 _WORKER_ENV = None
+_PARENT_PID = None
 
 
 def _worker_init(spec):
@@ -211,7 +212,8 @@ def _worker_init(spec):
 
     import torch
 
-    global _WORKER_ENV
+    global _WORKER_ENV, _PARENT_PID
+    _PARENT_PID = os.getppid()
     os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     torch.set_num_threads(1)
     if isinstance(spec, tuple):  # a scenario object, passed as its YAML
@@ -225,6 +227,10 @@ def _worker_init(spec):
 
 
 def _worker_collect(job):
+    import os
+
+    if os.getppid() != _PARENT_PID:  # the collecting process was killed: stop, do not linger
+        os._exit(1)
     out, seed, k, n_actions, max_resamples = job
     return _collect_one(_WORKER_ENV, Path(out), seed, k, n_actions, max_resamples)
 
