@@ -12,7 +12,9 @@ Prints, after the details, ``finetune_seconds N``, ``throughput_batch_1 N``,
 ``throughput_batch_64 N``, ``throughput_batch_1024 N`` and ``gflops_batch_1024 N`` (effective
 GFLOP/s of the default model at batch 1024) for the default model; with ``--compare`` also the
 other model's batch-1024 throughput and fine-tuning seconds per step, measured in the same run,
-and the ratios. The machine is shared: the load average is printed next to the figures.
+and the ratios; inference on one thread and fine-tuning on two threads are measured too. The
+machine is shared: the load average is printed next to the figures (on a busy machine a
+second OpenMP thread can make small-batch work many times slower).
 """
 
 from __future__ import annotations
@@ -93,6 +95,12 @@ def main() -> int:
     print(f"default model hidden {list(cfg.hidden)}: {model.flops_per_transition() / 1e6:.2f} MFLOP per transition")
 
     tput = {b: throughput(model, b) for b in (1, 64, 1024)}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    tput_1_thread = {b: throughput(model, b) for b in (1, 1024)}
+    torch.set_num_threads(threads)
+    print(f"inference on 1 thread (same run): {tput_1_thread[1]:.0f}/s at batch 1, "
+          f"{tput_1_thread[1024]:.0f}/s at batch 1024")
     seconds, steps = finetune_seconds(model, data, args.epochs)
     gflops = tput[1024] * model.flops_per_transition() / 1e9
     print(f"fine-tuning: {len(data)} transitions x {args.epochs} epochs = {steps} steps in {seconds:.1f} s "
@@ -129,6 +137,8 @@ def main() -> int:
     print(f"throughput_batch_1024 {tput[1024]:.0f}")
     print(f"gflops_batch_1024 {gflops:.1f}")
     print(f"finetune_2_threads_vs_1_thread_step_ratio {(s2 / n2) / (s1 / n1):.2f}")
+    print(f"throughput_batch_1024_1_thread {tput_1_thread[1024]:.0f}")
+    print(f"throughput_batch_1_1_thread {tput_1_thread[1]:.0f}")
     for line in other_lines:
         print(line)
     return 0
