@@ -1,0 +1,83 @@
+"""How different are the source and target rope dynamics in free space?
+
+For random source transitions (s, a, s'_source), put a rope with other parameters into the
+same state s (same grippers, same rope points, at rest), execute the same action in free space
+and measure d(s'_other, s'_source) (the rope domain's distance: L2 over the 75 rope coords).
+With the source parameters themselves this gives the noise floor of the state reset.
+
+    .venv/bin/python experiments/dynamics_gap.py [--transitions 25]
+
+Prints one line per parameter set (mean, median, fraction below gamma = 0.08) and writes
+runs/dynamics_gap.json.
+"""
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
+REPO = Path(__file__).resolve().parent.parent
+
+PARAMETER_SETS = [  # (bending stiffness N m / rad, joint damping N m s / rad, friction)
+    (0.0, 0.01, 0.5),  # the source rope itself: noise floor
+    (0.0, 0.1, 0.8),
+    (0.2, 0.1, 0.8),
+    (1.0, 0.1, 0.8),  # the target rope (diagrams/target_rope.yaml)
+    (5.0, 0.1, 0.8),
+]
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--transitions", type=int, default=25)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=str(REPO / "runs" / "dynamics_gap.json"))
+    args = p.parse_args()
+    from focus_drake.data import atomic_write_json
+    from focus_drake.domains import get_domain
+    from focus_drake.rope_env import RopeEnvironment
+    from focus_drake.scenario import load_scenario
+
+    domain = get_domain("rope")
+    source = RopeEnvironment(load_scenario("source_rope"))
+    rng = np.random.default_rng(args.seed)
+    previous, transitions = None, []
+    while len(transitions) < args.transitions:
+        action, disp = source.sample_random_action(rng, previous)
+        tr = source.step(action)
+        previous = disp if tr.feasible else None
+        if tr.feasible:
+            transitions.append(tr)
+    results = []
+    for stiffness, damping, friction in PARAMETER_SETS:
+        text = (f"name: gap\nrope: {{bending_stiffness: {stiffness}, joint_damping: {damping}, "
+                f"friction: {friction}}}")
+        env = RopeEnvironment(load_scenario("gap.yaml", text=text))
+        gaps = []
+        for tr in transitions:
+            s = tr.state
+            env.reset(s[75:78], s[78:81], settle_time=0.0)
+            pc = env.station.plant.GetMyMutableContextFromRoot(env.context)
+            env.station.rope.set_points(env.station.plant, pc, s[:75].reshape(25, 3))
+            env.simulator.Initialize()
+            other = env.step(tr.action)
+            gaps.append(float(domain.distance(other.next_state[None], tr.next_state[None])[0]))
+        gaps = np.array(gaps)
+        row = {"bending_stiffness": stiffness, "joint_damping": damping, "friction": friction,
+               "mean": float(gaps.mean()), "median": float(np.median(gaps)),
+               "fraction_below_gamma": float(np.mean(gaps < domain.gamma))}
+        results.append(row)
+        print(f"stiffness {stiffness:4.1f} damping {damping:5.2f} friction {friction:.1f}: gap mean "
+              f"{row['mean']:.4f} m, median {row['median']:.4f} m, below gamma {row['fraction_below_gamma']:.2f}",
+              flush=True)
+    atomic_write_json(Path(args.out), {"transitions": args.transitions, "seed": args.seed, "results": results})
+    print(f"written: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
