@@ -166,6 +166,29 @@ def paired_tests(a: np.ndarray, b: np.ndarray) -> dict:
     return out
 
 
+def initial_error_breakdown(errors: dict, pretrained_errors: np.ndarray, gamma: float) -> list:
+    """Method errors on validation transitions grouped by the pre-trained model's error e0:
+    e0 < gamma (source and target dynamics agree: D_ST in the paper's own definition),
+    gamma <= e0 < 2 gamma, and e0 >= 2 gamma. Free space is only a proxy for D_ST; this says
+    how good a proxy it was and where each method wins. Reporting only: nothing is tuned on it."""
+    groups = [("e0 < gamma", pretrained_errors < gamma),
+              ("gamma <= e0 < 2 gamma", (pretrained_errors >= gamma) & (pretrained_errors < 2 * gamma)),
+              ("e0 >= 2 gamma", pretrained_errors >= 2 * gamma)]
+    out = []
+    for name, mask in groups:
+        row = {"group": name, "transitions": int(mask.sum()),
+               "pretrained_mean_error": float(pretrained_errors[mask].mean()) if mask.any() else None,
+               "mean_error": {m: float(e[:, mask].mean()) if mask.any() else None for m, e in errors.items()},
+               "focus_vs": {}}
+        if mask.any():
+            for b in errors:
+                if b != "focus":
+                    t = paired_tests(errors["focus"][:, mask], errors[b][:, mask])
+                    row["focus_vs"][b] = {k: t[k] for k in ("p_two_sided", "mean_difference", "fraction_focus_lower")}
+        out.append(row)
+    return out
+
+
 # -- the run ---------------------------------------------------------------------------------
 def _collect(scenario, n, out_dir, seed, actions, progress) -> str:
     from focus_drake.collect import collect_dataset
@@ -306,6 +329,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
             "fraction_below_gamma_train_final": float(np.mean([r["fraction_below_gamma"] for r in last])),
         }
     tests = {b: paired_tests(errors["focus"], errors[b]) for b in config.methods if b != "focus"}
+    by_initial = initial_error_breakdown(errors, e_val0, gamma)
     holds = all(summary["focus"]["mean_error"] < summary[b]["mean_error"] and
                 tests[b]["p_two_sided"] < 1e-4 for b in tests)
     focus_hist = histories["focus"]
@@ -332,6 +356,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
         },
         "methods": summary,
         "focus_vs": tests,
+        "by_pretrained_error": by_initial,
         "focus_fraction_below_gamma_per_epoch": np.mean(
             [[r["fraction_below_gamma"] for r in h["epochs"]] for h in focus_hist], axis=0).tolist(),
         "claim_holds": bool(holds),
@@ -373,10 +398,11 @@ def format_report(results: dict, config: ValidationConfig) -> str:
         lines.append(f"source validation error: mean {ref['source_validation_mean_error']:.4f} m, "
                      f"97th percentile {ref['source_validation_error_p97']:.4f} m (paper: gamma may be "
                      f"chosen there)")
-    lines += ["", f"{'method':<18} {'mean error (m)':>14} {'95% CI':>22} {'per-seed means':>40}"]
+    lines += ["", f"{'method':<18} {'mean error (m)':>14} {'95% CI':>20} {'median':>8}   per-seed means"]
     for m, s in results["methods"].items():
         seeds = " ".join(f"{v:.4f}" for v in s["per_seed_mean_error"])
-        lines.append(f"{m:<18} {s['mean_error']:>14.4f}   [{s['ci95'][0]:.4f}, {s['ci95'][1]:.4f}]   {seeds}")
+        lines.append(f"{m:<18} {s['mean_error']:>14.4f}   [{s['ci95'][0]:.4f}, {s['ci95'][1]:.4f}] "
+                     f"{s['median_error']:>8.4f}   {seeds}")
     lines.append("")
     for b, t in results["focus_vs"].items():
         extra = ""
@@ -387,6 +413,17 @@ def format_report(results: dict, config: ValidationConfig) -> str:
                      f"p = {_fmt_p(t['p_two_sided'])}, one-sided (FOCUS lower) p = {_fmt_p(t['p_focus_lower'])}, "
                      f"median difference {t['median_difference']:+.4f} m, FOCUS lower on "
                      f"{t['fraction_focus_lower']:.0%} of pairs{extra}")
+    lines.append("")
+    lines.append("by the pre-trained model's error e0 on each validation transition (e0 < gamma: "
+                 "the dynamics agree):")
+    for row in results.get("by_pretrained_error", []):
+        if not row["transitions"]:
+            continue
+        means = ", ".join(f"{m} {v:.4f}" for m, v in row["mean_error"].items())
+        vs = "; ".join(f"vs {b}: p = {_fmt_p(t['p_two_sided'])}, FOCUS lower on {t['fraction_focus_lower']:.0%}"
+                       for b, t in row["focus_vs"].items())
+        lines.append(f"  {row['group']:<22} n = {row['transitions']:<4} pre-trained {row['pretrained_mean_error']:.4f}; "
+                     f"{means} ({vs})")
     frac = results["focus_fraction_below_gamma_per_epoch"]
     if len(frac) > 1:
         lines.append(f"FOCUS: training transitions with e < gamma: {frac[1]:.0%} after epoch 1, "

@@ -341,6 +341,9 @@ def test_validation_run_end_to_end_on_toy_data(tmp_path, monkeypatch):
     assert m["focus"]["ci95"][0] <= m["focus"]["mean_error"] <= m["focus"]["ci95"][1]
     assert results["focus_vs"]["all_data"]["p_two_sided"] < 1e-4
     assert len(m["focus"]["per_seed_mean_error"]) == 3
+    groups = results["by_pretrained_error"]
+    assert sum(g["transitions"] for g in groups) == 100
+    assert "by the pre-trained model's error" in (run / "report.txt").read_text()
     assert len(results["focus_fraction_below_gamma_per_epoch"]) == 21
     errors = np.load(run / "errors.npz")
     assert errors["focus"].shape == (3, 100)
