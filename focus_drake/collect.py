@@ -128,10 +128,12 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
         if not resume:
             raise FileExistsError(f"{out} already holds a dataset ({len(existing)} trajectories); "
                                   f"pass --resume to continue it or choose another --out")
-        if manifest and (manifest.get("seed") != seed or manifest.get("scenario_yaml") != scenario_yaml
-                         or manifest.get("actions_per_trajectory") != n_actions):
-            raise ValueError(f"{out}/manifest.json was collected with another scenario, seed or "
-                             f"actions_per_trajectory: cannot resume it with these settings")
+        if manifest:
+            differs = _resume_differences(manifest, seed, scenario_yaml, n_actions)
+            if differs:
+                raise ValueError(f"{out}/manifest.json was collected with another scenario, seed or "
+                                 f"actions_per_trajectory ({'; '.join(differs)}): cannot resume it "
+                                 f"with these settings")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "scenario.yaml", scenario_yaml.encode())
     done = {int(p.stem.split("_")[1]) for p in existing}
@@ -193,6 +195,22 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
     manifest["seconds_this_call"] = round(time.time() - t0, 2)
     _write_manifest(out, manifest, counts)
     return manifest
+
+
+def _resume_differences(manifest, seed, scenario_yaml, n_actions) -> list[str]:
+    import yaml
+
+    out = []
+    if manifest.get("seed") != seed:
+        out.append(f"seed {manifest.get('seed')} != {seed}")
+    if manifest.get("actions_per_trajectory") != n_actions:
+        out.append(f"actions_per_trajectory {manifest.get('actions_per_trajectory')} != {n_actions}")
+    old = yaml.safe_load(manifest.get("scenario_yaml") or "") or {}
+    new = yaml.safe_load(scenario_yaml) or {}
+    for key in sorted(set(old) | set(new)):
+        if old.get(key) != new.get(key):
+            out.append(f"scenario field '{key}' changed")
+    return out
 
 
 def _collect_one(env, out, seed, k, n_actions, max_resamples, on_step=None):
