@@ -17,11 +17,11 @@ from pathlib import Path
 
 def add_arguments(p):
     p.add_argument("--out", default="demo_output", help="output folder (default demo_output/)")
-    p.add_argument("--trajectories", type=int, default=16, help="source trajectories to collect")
+    p.add_argument("--trajectories", type=int, default=24, help="source trajectories to collect")
     p.add_argument("--actions", type=int, default=60, help="actions per source trajectory")
     p.add_argument("--epochs", type=int, default=30, help="pre-training epochs")
-    p.add_argument("--iterations", type=int, default=2, help="online iterations")
-    p.add_argument("--episodes", type=int, default=3, help="online episodes per iteration")
+    p.add_argument("--iterations", type=int, default=3, help="online iterations")
+    p.add_argument("--episodes", type=int, default=4, help="online episodes per iteration")
     p.add_argument("--eval-episodes", type=int, default=2, help="evaluation episodes per iteration")
     p.add_argument("--workers", type=int, default=2, help="processes for data collection")
     p.add_argument("--seed", type=int, default=0)
