@@ -35,6 +35,7 @@ from focus_drake.rope import Rope, add_rope, attach_rope_end, register_scene_gra
 from focus_drake.scenario import ObstacleConfig, Scenario
 from focus_drake.systems.gripper_driver import FloatingGripperDriver
 from focus_drake.systems.rope_sensor import RopeContactSensor, RopeStateSensor
+from focus_drake.viz import add_visualizer
 
 GRIPPER_COLORS = {"left": np.array([0.2, 0.4, 0.9, 1.0]), "right": np.array([0.9, 0.2, 0.3, 1.0])}
 OBSTACLE_COLOR = np.array([0.55, 0.57, 0.6, 1.0])
@@ -101,7 +102,8 @@ def add_floating_gripper(plant: MultibodyPlant, name: str, scenario: Scenario):
     return instance, body, joints, geom
 
 
-def _export_common(builder, plant, rope, sensor, contact, station_ports):
+def export_rope_ports(builder, plant, sensor, contact):
+    """Export the ports every rope scene has (see the module docstring)."""
     builder.ExportOutput(sensor.GetOutputPort("rope_state"), "rope_state")
     builder.ExportOutput(sensor.GetOutputPort("gripper_positions"), "gripper_positions")
     builder.ExportOutput(contact.GetOutputPort("rope_contact"), "rope_contact")
@@ -166,16 +168,8 @@ def build_source_rope_diagram(scenario: Scenario, meshcat=None) -> RopeStation:
 
     builder.ExportInput(driver.GetInputPort("action"), "action")
     builder.ExportOutput(driver.GetOutputPort("action_done"), "action_done")
-    _export_common(builder, plant, rope, sensor, contact, None)
-    visualizer = None
-    if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
-
-        from focus_drake.viz import default_view
-
-        visualizer = MeshcatVisualizer.AddToBuilder(
-            builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration))
-        default_view(meshcat, scenario)
+    export_rope_ports(builder, plant, sensor, contact)
+    visualizer = add_visualizer(builder, scene_graph, meshcat, scenario)
     diagram = builder.Build()
     diagram.set_name(scenario.name)
     return RopeStation(scenario, diagram, plant, scene_graph, rope, [left[1], right[1]],

@@ -14,7 +14,8 @@ from pydrake.multibody.plant import AddMultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from focus_drake.diagrams import RopeStation, add_obstacle
+from focus_drake.diagrams import RopeStation, add_obstacle, export_rope_ports
+from focus_drake.viz import add_visualizer
 from focus_drake.paths import make_parser
 from focus_drake.robot import (
     GRIPPER_BODIES,
@@ -89,21 +90,9 @@ def build_target_rope_diagram(scenario: Scenario, meshcat=None) -> RopeStation:
     builder.ExportOutput(controller.GetOutputPort("action_done"), "action_done")
     builder.ExportOutput(controller.GetOutputPort("tracking_error"), "tracking_error")
     builder.ExportOutput(controller.GetOutputPort("status"), "controller_status")
-    builder.ExportOutput(sensor.GetOutputPort("rope_state"), "rope_state")
-    builder.ExportOutput(sensor.GetOutputPort("gripper_positions"), "gripper_positions")
-    builder.ExportOutput(contact.GetOutputPort("rope_contact"), "rope_contact")
+    export_rope_ports(builder, plant, sensor, contact)
     builder.ExportOutput(plant.get_state_output_port(robot), "robot_state")
-    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
-    builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
-    visualizer = None
-    if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
-
-        from focus_drake.viz import default_view
-
-        visualizer = MeshcatVisualizer.AddToBuilder(
-            builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration))
-        default_view(meshcat, scenario)
+    visualizer = add_visualizer(builder, scene_graph, meshcat, scenario)
     diagram = builder.Build()
     diagram.set_name(scenario.name)
     station = RopeStation(scenario, diagram, plant, scene_graph, rope,

@@ -69,3 +69,16 @@ def default_view(meshcat, scenario) -> None:
         look_at(meshcat, centre + np.array([1.1, -1.0, 0.6]) * span, centre - [0.1, 0.0, 0.15])
     else:
         look_at(meshcat, centre + np.array([1.0, 0.8, 0.6]) * span * 0.9, centre)
+
+
+def add_visualizer(builder, scene_graph, meshcat, scenario):
+    """A MeshcatVisualizer (illustration geometry) with the scene's default view, or None
+    without a Meshcat."""
+    if meshcat is None:
+        return None
+    from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+
+    visualizer = MeshcatVisualizer.AddToBuilder(
+        builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration))
+    default_view(meshcat, scenario)
+    return visualizer
