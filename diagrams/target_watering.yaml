@@ -52,3 +52,16 @@ plant:
   leaf_width: 0.03
   leaf_thickness: 0.004
   leaf_height_fraction: [0.7, 1.0]
+planning:                  # the planner's action sampler and projection (WaterEnvironment.planning_problem)
+  max_displacement_xy: 0.15   # m per sampled action
+  max_delta_angle: 0.9        # rad per sampled action
+  angle_scale: 0.2            # projection weights of the tilt and of the target volume
+  volume_scale: 0.5
+# Start/goal pairs of the planner and the online loop. Goal (paper): at least 75% of the initial
+# volume in the target container, at most 2% spilled. A task may move the target container (and
+# the plant with it) with target_position [x, y, z].
+tasks:
+  - {name: centre,       container_start: [0.05, 0.00],  goal: [0.75, 0.02]}
+  - {name: back_left,    container_start: [-0.05, 0.10], goal: [0.75, 0.02]}
+  - {name: near_right,   container_start: [0.12, -0.10], goal: [0.75, 0.02]}
+  - {name: target_moved, container_start: [0.00, 0.00],  target_position: [0.36, 0.06, 0.0], goal: [0.75, 0.02]}

@@ -117,3 +117,15 @@ def test_corrupt_checkpoint_is_named(pretrained, tmp_path):
     (run_dir / "models" / "dynamics_000.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(RunError, match="dynamics_000.pt"):
         OnlineRun(run_dir, resume=True).run(progress=False)
+
+
+def test_asynchronous_fine_tuning(pretrained, tmp_path):
+    # Iteration i's episodes plan with the models of iteration i-2 while i-1 fine-tunes in a
+    # background process.
+    run = OnlineRun(tmp_path / "run", tiny_config(pretrained, iterations=3, async_finetune=True))
+    summary = run.run(progress=False)
+    assert summary["episodes"] == 6 and summary["iterations_fine_tuned"] == 3
+    rows = read_episode_rows(tmp_path / "run")
+    used = {r["iteration"]: r["data_used"] for r in rows}
+    assert used[0] == 0 and used[1] == 0
+    assert used[2] == rec_transitions(tmp_path / "run", 0)

@@ -126,15 +126,36 @@ def test_water_domain_layout_distance_and_goal():
     centred = d.centred_state(s)
     np.testing.assert_allclose(centred[0, :3], [-0.3, 0.0, 0.25])
     np.testing.assert_allclose(centred[0, 4:7], 0.0)
-    # 79% in the target, 1% spilled: reached; 70% in: 0.05 short; 5% spilled: 0.03 over.
+    # 79% in the target, 1% spilled: reached; 70% in: 0.05 short; 5% spilled: 0.03 over; not
+    # reached, the container's 0.3 m to the target add 0.02/m * 0.3 m.
     assert d.goal_reached(s)[0] and d.goal_distance(s)[0] == 0.0
     short = s.copy()
     short[0, 7:9] = [0.29, 0.70]
-    assert not d.goal_reached(short)[0] and d.goal_distance(short)[0] == pytest.approx(0.05)
+    assert not d.goal_reached(short)[0] and d.goal_distance(short)[0] == pytest.approx(0.05 + 0.006)
     spilled = s.copy()
     spilled[0, 7:9] = [0.15, 0.80]
-    assert not d.goal_reached(spilled)[0] and d.goal_distance(spilled)[0] == pytest.approx(0.03)
+    assert not d.goal_reached(spilled)[0] and d.goal_distance(spilled)[0] == pytest.approx(0.03 + 0.006)
     assert d.goal_reached(torch.tensor(s))[0]
+    assert float(d.goal_distance(torch.tensor(short))[0]) == pytest.approx(0.056)
+    # Before any pour, a container nearer the target is nearer the goal (so plans that miss the
+    # goal still move).
+    full = np.array([[0.1, 0.0, 0.25, 0.0, 0.4, 0.0, 0.0, 1.0, 0.0], [0.3, 0.0, 0.25, 0.0, 0.4, 0.0, 0.0, 1.0, 0.0]])
+    far, near = d.goal_distance(full)
+    assert near < far and far == pytest.approx(0.75 + 0.006)
+
+
+def test_water_goal_distance_is_zero_exactly_where_the_goal_is_reached():
+    d = get_domain("water")
+    rng = np.random.default_rng(0)
+    s = np.tile([0.1, 0.0, 0.25, 0.5, 0.4, 0.0, 0.0, 0.0, 0.0], (4000, 1))
+    s[:, 0:2] += rng.uniform(-0.3, 0.3, (4000, 2))
+    target = rng.choice([0.75, 0.75 - 1e-13, 0.7499, 0.8, 0.5], 4000)
+    spilled = rng.choice([0.02, 0.02 + 1e-13, 0.0201, 0.0, 0.1], 4000)
+    s[:, 8] = target
+    s[:, 7] = 1.0 - target - spilled
+    reached = d.goal_reached(s, (0.75, 0.02))
+    assert 0 < reached.sum() < len(s)
+    np.testing.assert_array_equal(d.goal_distance(s, (0.75, 0.02)) == 0.0, reached)
 
 
 # -- environment (Drake) ----------------------------------------------------------------------

@@ -41,7 +41,7 @@ def run(args) -> int:
         print(f"focus-drake collect: {exc}", file=sys.stderr)
         return 2
     print(f"{manifest['trajectories']} trajectories, {manifest['transitions']} transitions "
-          f"({manifest['contact_transitions']} with rope contact) in {args.out}")
+          f"({manifest['contact_transitions']} with contact) in {args.out}")
     if args.record:
         print(f"replay: {args.record}")
     return 0

@@ -14,10 +14,19 @@ checked at every tick (20 Hz).
 A transition's ``contact`` flag (the D_ST label: True = not in D_ST) is set when the container
 touched the plant at any tick of the action, or when any water (more than 1e-6 of the initial
 volume) was poured onto the plant.
+
+For planning and the online loop (:mod:`focus_drake.online`) the environment lists the
+scenario's ``tasks`` (:class:`WaterTask`: container start (x, y), target-container position,
+goal (min target fraction, max spilled fraction)), resets to them (``reset_to_task``; a task
+that moves the target container gets its own diagram, built once) and describes the planning
+problem (``planning_problem``: action sampler around the current pose, workspace feasibility,
+the (x, y, angle, target volume) projection and its target sampler).
 """
 
 from __future__ import annotations
 
+import copy
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +39,20 @@ from focus_drake.water.scene import build_watering_diagram
 from focus_drake.water.water_model import CONTROL, ON_PLANT, SPILLED, TARGET
 
 POUR_ON_PLANT_THRESHOLD = 1e-6  # fraction of the initial volume
+
+
+@dataclass(frozen=True)
+class WaterTask:
+    """A start/goal pair (from the scenario's ``tasks``; see WaterTaskConfig).
+
+    ``goal`` = (min fraction of the initial volume in the target, max fraction spilled), the
+    form :class:`~focus_drake.domains.water.WaterDomain` takes.
+    """
+
+    name: str
+    container_start: tuple  # (x, y) m
+    target_position: tuple  # (x, y, z) m
+    goal: tuple = (0.75, 0.02)
 
 
 class WaterEnvironment(Environment):
@@ -45,31 +68,55 @@ class WaterEnvironment(Environment):
         self.scenario = scenario if isinstance(scenario, WateringScenario) else load_watering_scenario(scenario)
         s = self.scenario
         self.domain = water_domain(s.distance_weights)
-        self.scene = build_watering_diagram(s, meshcat=meshcat)
-        self.station = self.scene  # the name the collector and viz helpers use
         self.meshcat = meshcat
-        self._simulator = Simulator(self.scene.diagram)
-        self._context = self._simulator.get_mutable_context()
-        self._plant_context = self.scene.plant.GetMyMutableContextFromRoot(self._context)
-        self._water_context = self.scene.water.GetMyMutableContextFromRoot(self._context)
-        d = self.scene.diagram
-        self._desired_port = d.GetInputPort("desired_state")
-        self._state_port = d.GetOutputPort("container_state")
-        self._water_port = d.GetOutputPort("water_volumes")
-        self._query_port = d.GetOutputPort("query_object")
-        self._target_position = np.asarray(s.target.position, dtype=float)
         self._gains = np.array([s.control.k_pos, s.control.k_pos, 0.0, s.control.k_angle])
         self._command = np.zeros(4)
+        # One built diagram per target-container position (tasks may move the target, which is
+        # welded to the world, so moving it means another diagram; each is built once).
+        self._built = {}
+        self._use_target(s.target.position)
         # Called as tick_callback(env) after every controller tick (e.g. to animate the water).
         self.tick_callback = None
         self.reset()
 
+    def _use_target(self, position) -> None:
+        """Switch to the diagram whose target container (and plant) sits at ``position``."""
+        key = tuple(round(float(v), 9) for v in position)
+        if getattr(self, "_target_key", None) == key:
+            return
+        if key not in self._built:
+            scenario = self.scenario
+            if key != tuple(round(float(v), 9) for v in scenario.target.position):
+                scenario = copy.deepcopy(scenario)
+                scenario.target.position = list(key)
+            scene = build_watering_diagram(scenario, meshcat=self.meshcat)
+            simulator = Simulator(scene.diagram)
+            self._built[key] = (scene, simulator)
+        scene, simulator = self._built[key]
+        self._target_key = key
+        self.scene = scene
+        self.station = scene  # the name the collector and viz helpers use
+        self._simulator = simulator
+        self._context = simulator.get_mutable_context()
+        self._plant_context = scene.plant.GetMyMutableContextFromRoot(self._context)
+        self._water_context = scene.water.GetMyMutableContextFromRoot(self._context)
+        d = scene.diagram
+        self._desired_port = d.GetInputPort("desired_state")
+        self._state_port = d.GetOutputPort("container_state")
+        self._water_port = d.GetOutputPort("water_volumes")
+        self._query_port = d.GetOutputPort("query_object")
+        self._target_position = np.asarray(key, dtype=float)
+
     # -- Environment API ----------------------------------------------------------------
-    def reset(self, state_seed: int | None = None) -> np.ndarray:
-        """Container upright at its initial pose (x, y jittered if ``state_seed`` is given),
-        full; target and spilled empty; time 0."""
+    def reset(self, state_seed: int | None = None, container_xy=None, target_position=None) -> np.ndarray:
+        """Container upright at its initial pose (or at ``container_xy``; x, y jittered if
+        ``state_seed`` is given), full; target and spilled empty; time 0. The target container
+        is at the scenario's position unless ``target_position`` (x, y, z) is given."""
+        self._use_target(self.scenario.target.position if target_position is None else target_position)
         c = self.scenario.container
         q = np.array([*c.initial_position, c.initial_angle], dtype=float)
+        if container_xy is not None:
+            q[:2] = np.asarray(container_xy, dtype=float).reshape(2)
         if state_seed is not None:
             rng = np.random.default_rng(state_seed)
             q[:2] += rng.uniform(-1.0, 1.0, 2) * np.asarray(c.initial_jitter_xy)
@@ -153,6 +200,34 @@ class WaterEnvironment(Environment):
         action = np.array([rng.uniform(*ws.x), rng.uniform(*ws.y), rng.uniform(*ws.angle)])
         return action, action.copy()
 
+    # -- tasks and planning (the online loop's interface, see focus_drake.online) ------------
+    def tasks(self) -> list[WaterTask]:
+        """The scenario's start/goal pairs."""
+        default = tuple(float(v) for v in self.scenario.target.position)
+        return [WaterTask(t.name, tuple(float(v) for v in t.container_start),
+                          default if t.target_position is None else tuple(float(v) for v in t.target_position),
+                          tuple(float(v) for v in t.goal))
+                for t in self.scenario.tasks]
+
+    def reset_to_task(self, task: WaterTask) -> np.ndarray:
+        return self.reset(container_xy=task.container_start, target_position=task.target_position)
+
+    def planning_problem(self, max_steps: int = 1):
+        """Feasibility, action sampler, projection and target sampler for the RRT.
+
+        * actions: (x, y) moved by a displacement of length U[0, planning.max_displacement_xy]
+          in a uniform direction, the tilt by U[-max_delta_angle, max_delta_angle], clipped to
+          the workspace; each applied for U{1..max_steps} model steps;
+        * feasible: the action and the predicted pose inside the workspace box (the prediction
+          with a 2 cm / 0.05 rad slack: the model is not exact), finite volumes;
+        * projection: (x, y, angle * angle_scale, target volume * volume_scale), and random
+          targets uniform in the workspace box times [0, 1] of target volume, so the tree also
+          grows toward "more water in the target" rather than over poses only;
+        * action_norm for shortcuts: max(|d xy|, |d angle| * max_displacement_xy /
+          max_delta_angle), so that a sampled step has norm <= max_displacement_xy (m).
+        """
+        return make_water_planning_problem(self.scenario, max_steps)
+
     # -- helpers ------------------------------------------------------------------------
     def _clip_to_workspace(self, xy, angle) -> np.ndarray:
         ws = self.scenario.workspace
@@ -175,3 +250,57 @@ class WaterEnvironment(Environment):
     @property
     def context(self):
         return self._context
+
+
+def make_water_planning_problem(scenario: WateringScenario, max_steps: int = 1):
+    """The :class:`focus_drake.online.PlanningProblem` of a watering scenario (pure numpy; see
+    :meth:`WaterEnvironment.planning_problem`)."""
+    from focus_drake.domains.water import CONTAINER_ANGLE, TARGET_VOLUME
+    from focus_drake.online import PlanningProblem
+
+    if max_steps < 1:
+        raise ValueError(f"planning_problem: max_steps must be >= 1, got {max_steps}")
+    ws, pl = scenario.workspace, scenario.planning
+    lower = np.array([ws.x[0], ws.y[0], ws.angle[0]], dtype=float)
+    upper = np.array([ws.x[1], ws.y[1], ws.angle[1]], dtype=float)
+    slack = np.array([0.02, 0.02, 0.05])
+    pose = [0, 1, CONTAINER_ANGLE]
+
+    def sample_actions(state, num_candidates, rng):
+        current = np.asarray(state, dtype=float)[pose]
+        heading = rng.uniform(0.0, 2.0 * np.pi, num_candidates)
+        length = rng.uniform(0.0, pl.max_displacement_xy, num_candidates)
+        d_angle = rng.uniform(-pl.max_delta_angle, pl.max_delta_angle, num_candidates)
+        delta = np.stack([length * np.cos(heading), length * np.sin(heading), d_angle], axis=1)
+        actions = np.clip(current[None, :] + delta, lower, upper)
+        steps = rng.integers(1, max_steps + 1, size=num_candidates)
+        return actions, steps
+
+    def feasible(states, actions, next_states):
+        actions = np.atleast_2d(np.asarray(actions, dtype=float))
+        next_states = np.atleast_2d(np.asarray(next_states, dtype=float))
+        ok = np.all((actions >= lower - 1e-9) & (actions <= upper + 1e-9), axis=1)
+        p = next_states[:, pose]
+        ok &= np.all((p >= lower - slack) & (p <= upper + slack), axis=1)
+        return ok & np.isfinite(next_states).all(axis=1)
+
+    scale = np.array([1.0, 1.0, pl.angle_scale, pl.volume_scale])
+
+    def projection(states):
+        states = np.atleast_2d(np.asarray(states, dtype=float))
+        return states[:, [0, 1, CONTAINER_ANGLE, TARGET_VOLUME]] * scale
+
+    box_lo = np.r_[lower, 0.0] * scale
+    box_hi = np.r_[upper, 1.0] * scale
+
+    def sample_target(rng):
+        return rng.uniform(box_lo, box_hi)
+
+    angle_weight = pl.max_displacement_xy / pl.max_delta_angle
+
+    def action_norm(deltas):
+        deltas = np.atleast_2d(np.asarray(deltas, dtype=float))
+        return np.maximum(np.linalg.norm(deltas[:, :2], axis=1), np.abs(deltas[:, 2]) * angle_weight)
+
+    return PlanningProblem(feasible=feasible, sample_actions=sample_actions, projection=projection,
+                           sample_target=sample_target, action_norm=action_norm)

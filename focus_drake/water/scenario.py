@@ -113,6 +113,40 @@ class RandomActionConfig:
 
 
 @dataclass
+class WaterTaskConfig:
+    """A start/goal pair for planning and the online loop.
+
+    ``container_start``: [x, y] of the controlled container at the start (upright, full; z
+    from ``container.initial_position``). ``target_position``: [x, y, z] of the target
+    container's inner-floor centre (and of the plant, which keeps its offset); None = the
+    scenario's ``target.position``. ``goal``: [min fraction of the initial volume in the
+    target, max fraction spilled] (paper: [0.75, 0.02]).
+    """
+
+    name: str = "task"
+    container_start: list[float] = field(default_factory=lambda: [0.05, 0.0])
+    target_position: Optional[list[float]] = None
+    goal: list[float] = field(default_factory=lambda: [0.75, 0.02])
+
+
+@dataclass
+class PlanningConfig:
+    """The planner's action sampler and projection (see WaterEnvironment.planning_problem).
+
+    A candidate action moves the container's commanded (x, y) by a displacement of length
+    U[0, ``max_displacement_xy``] m in a uniform direction, and its tilt by
+    U[-``max_delta_angle``, ``max_delta_angle``] rad, clipped to the workspace. The RRT's
+    nearest-neighbour projection is (x, y, angle * ``angle_scale``, target volume *
+    ``volume_scale``): the volume axis makes pours a direction the tree can grow along.
+    """
+
+    max_displacement_xy: float = 0.15
+    max_delta_angle: float = 0.9
+    angle_scale: float = 0.2
+    volume_scale: float = 0.5
+
+
+@dataclass
 class WateringScenario:
     """One watering scene. ``plant`` is None in the source scene."""
 
@@ -130,6 +164,8 @@ class WateringScenario:
     # Weights of |d x|, |d y|, |d angle|, |d control volume|, |d target volume| (volumes as
     # fractions of the initial volume) in the model-error distance.
     distance_weights: List[float] = field(default_factory=lambda: [1.0, 1.0, 1.0, 0.5, 0.5])
+    planning: PlanningConfig = field(default_factory=PlanningConfig)
+    tasks: list[WaterTaskConfig] = field(default_factory=list)
 
 
 def _check(cond: bool, source: str, fieldname: str, message: str) -> None:
@@ -170,6 +206,24 @@ def validate_scenario(s: WateringScenario, source: str = "scenario") -> Watering
     _check(ra.actions_per_trajectory >= 1, source, "random_actions.actions_per_trajectory", "must be >= 1")
     _check(s.domain == "water", source, "domain", f"must be 'water' for a watering scenario, got '{s.domain}'")
     _check(len(s.distance_weights) == 5, source, "distance_weights", "needs 5 numbers (x, y, angle, control, target)")
+    pl = s.planning
+    for name in ("max_displacement_xy", "max_delta_angle", "angle_scale", "volume_scale"):
+        _check(pos(getattr(pl, name)), source, f"planning.{name}", "must be > 0")
+    names = set()
+    for i, t in enumerate(s.tasks):
+        where = f"tasks[{i}]"
+        _check(t.name not in names, source, f"{where}.name", f"'{t.name}' is used twice")
+        names.add(t.name)
+        _check(len(t.container_start) == 2, source, f"{where}.container_start", "needs 2 numbers [x, y]")
+        if len(t.container_start) == 2:
+            x, y = t.container_start
+            ws = s.workspace
+            _check(ws.x[0] <= x <= ws.x[1] and ws.y[0] <= y <= ws.y[1], source,
+                   f"{where}.container_start", f"{t.container_start} is outside the workspace")
+        _check(t.target_position is None or len(t.target_position) == 3, source,
+               f"{where}.target_position", "needs 3 numbers [x, y, z] (or omit it)")
+        _check(len(t.goal) == 2 and 0 < t.goal[0] <= 1 and 0 <= t.goal[1] < 1, source, f"{where}.goal",
+               f"must be [min_target_fraction in (0, 1], max_spilled_fraction in [0, 1)], got {t.goal}")
     if s.plant is not None:
         p = s.plant
         _check(len(p.offset_xy) == 2, source, "plant.offset_xy", "needs 2 numbers")
