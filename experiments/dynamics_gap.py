@@ -9,6 +9,12 @@ With the source parameters themselves this gives the noise floor of the state re
 
 Prints one line per parameter set (mean, median, fraction below gamma = 0.08) and writes
 runs/dynamics_gap.json.
+
+With ``--target-data DIR`` it measures the other direction: for free-space transitions of a
+target dataset (contact False, tools tracked within 5 mm), the source rope is put into the
+target state and executes the same action; d(source next, target next) says how similar the
+dynamics are ON THE TARGET'S OWN STATES (what the free-space validation set measures), next
+to the source model's error on the same transitions (``--model``).
 """
 
 import argparse
@@ -36,7 +42,11 @@ def main() -> int:
     p.add_argument("--transitions", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(REPO / "runs" / "dynamics_gap.json"))
+    p.add_argument("--target-data", default=None, help="target dataset folder (other direction)")
+    p.add_argument("--model", default=str(REPO / "runs" / "source_model.pt"))
     args = p.parse_args()
+    if args.target_data:
+        return on_target_states(args)
     from focus_drake.data import atomic_write_json
     from focus_drake.domains import get_domain
     from focus_drake.rope_env import RopeEnvironment
@@ -75,6 +85,50 @@ def main() -> int:
               f"{row['mean']:.4f} m, median {row['median']:.4f} m, below gamma {row['fraction_below_gamma']:.2f}",
               flush=True)
     atomic_write_json(Path(args.out), {"transitions": args.transitions, "seed": args.seed, "results": results})
+    print(f"written: {args.out}")
+    return 0
+
+
+def on_target_states(args) -> int:
+    import torch
+
+    from focus_drake.data import atomic_write_json, load_transitions
+    from focus_drake.domains import get_domain
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.rope_env import RopeEnvironment
+    from focus_drake.scenario import load_scenario
+
+    torch.set_num_threads(1)
+    domain = get_domain("rope")
+    data = load_transitions(args.target_data)
+    ok = ~data.contact & (data.extra.get("tracking_error", np.zeros(len(data))) < 0.005)
+    idx = np.random.default_rng(args.seed).choice(np.flatnonzero(ok), size=min(args.transitions, ok.sum()),
+                                                  replace=False)
+    # The source rope and grippers, with a workspace around the target scene's.
+    source = RopeEnvironment(load_scenario("gap.yaml", text=(
+        "name: gap\nworkspace: {lower: [0.2, -0.8, 0.2], upper: [1.4, 0.8, 1.4]}")))
+    model = load_dynamics(args.model, domain) if Path(args.model).exists() else None
+    gaps, errors = [], []
+    for i in idx:
+        s = data.states[i]
+        source.reset(s[75:78], s[78:81], settle_time=0.0)
+        pc = source.station.plant.GetMyMutableContextFromRoot(source.context)
+        source.station.rope.set_points(source.station.plant, pc, s[:75].reshape(25, 3))
+        source.simulator.Initialize()
+        tr = source.step(data.actions[i])
+        gaps.append(float(domain.distance(tr.next_state[None], data.next_states[i][None])[0]))
+        if model is not None:
+            errors.append(float(domain.distance(model.predict(s[None], data.actions[i][None]),
+                                                data.next_states[i][None])[0]))
+    gaps = np.array(gaps)
+    row = {"target_data": args.target_data, "transitions": int(len(idx)), "gap_mean": float(gaps.mean()),
+           "gap_median": float(np.median(gaps)), "gap_below_gamma": float(np.mean(gaps < domain.gamma))}
+    if errors:
+        row.update(model_error_mean=float(np.mean(errors)), model_error_median=float(np.median(errors)))
+    print(f"source physics on {len(idx)} free-space target transitions: gap mean {row['gap_mean']:.3f} m, "
+          f"median {row['gap_median']:.3f} m, below gamma {row['gap_below_gamma']:.2f}"
+          + (f"; source model error mean {row['model_error_mean']:.3f} m" if errors else ""))
+    atomic_write_json(Path(args.out), row)
     print(f"written: {args.out}")
     return 0
 
