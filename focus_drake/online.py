@@ -608,9 +608,16 @@ class OnlineRun:
             lines.append(
                 f"{it:9d}  {len(group):8d}  {np.mean([r['success'] for r in group]):7.2f}  "
                 f"{(sum(r['plans_reaching_goal'] for r in group) / plans if plans else float('nan')):11.2f}  "
-                f"{np.nanmean([r['model_error'] for r in group]):11.4f}  "
+                f"{_nanmean([r['model_error'] for r in group]):11.4f}  "
                 f"{sum(r['planning_seconds'] for r in group):6.1f}  {sum(r['sim_seconds'] for r in group):5.1f}")
         return "\n".join(lines) + "\n"
+
+
+def _nanmean(values) -> float:
+    """Mean over the finite values (NaN for episodes that executed nothing); NaN if none."""
+    x = np.asarray(values, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else float("nan")
 
 
 def _count_transitions(run_dir, iteration, cfg) -> int:
