@@ -40,6 +40,13 @@ def bootstrap_ci(values, level: float = 0.95, samples: int = 10000, seed: int = 
     return float(x.mean()), float(lo), float(hi)
 
 
+def _finite_mean(values) -> float:
+    """Mean of the finite values (episodes that executed nothing have no model error)."""
+    x = np.asarray(values, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else float("nan")
+
+
 def episode_summary(rows: list[dict]) -> dict:
     """The Fig. 4 metrics of a set of episode rows (one group: a method and an iteration)."""
     success = np.array([bool(r["success"]) for r in rows], dtype=float)
@@ -51,8 +58,7 @@ def episode_summary(rows: list[dict]) -> dict:
         "success": float(success.mean()) if len(rows) else float("nan"),
         "plan_reaches_goal": float(reaching.sum() / plans.sum()) if plans.sum() else float("nan"),
         "success_given_plan": float(success[any_plan].mean()) if any_plan.any() else float("nan"),
-        "model_error": float(np.nanmean([r.get("model_error", np.nan) for r in rows]))
-        if rows else float("nan"),
+        "model_error": _finite_mean([r.get("model_error", np.nan) for r in rows]),
         "data_used": float(np.mean([r.get("data_used", 0) for r in rows])) if rows else 0.0,
     }
     return out
