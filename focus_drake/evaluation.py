@@ -140,6 +140,7 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     methods = sorted({r["method"] for r in table})
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharex=True)
@@ -154,6 +155,7 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
         ax.set_title(label)
         ax.set_xlabel(x)
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper left", fontsize=8)
