@@ -129,3 +129,17 @@ def test_asynchronous_fine_tuning(pretrained, tmp_path):
     used = {r["iteration"]: r["data_used"] for r in rows}
     assert used[0] == 0 and used[1] == 0
     assert used[2] == rec_transitions(tmp_path / "run", 0)
+
+
+def test_recorded_episode_replay(pretrained, tmp_path):
+    from focus_drake.collect import make_environment
+    from focus_drake.online import Models, _load_dynamics
+    from focus_drake.replay import record_episode
+    from focus_drake.viz import start_meshcat
+
+    env = make_environment("source_rope", meshcat=start_meshcat())
+    cfg = tiny_config(pretrained, attempts_per_episode=1)
+    metrics = record_episode(env, Models(_load_dynamics(pretrained, env.domain)), env.tasks()[0], cfg,
+                             tmp_path / "episode.html", rng=np.random.default_rng(0))
+    html = (tmp_path / "episode.html").read_text()
+    assert metrics["plans"] == 1 and len(html) > 100_000 and "<html" in html[:1000].lower()
