@@ -18,13 +18,14 @@ before touching the weights, and names the file and the field that disagree.
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from focus_drake.data import package_versions
+from focus_drake.data import atomic_write_bytes, package_versions
 from focus_drake.domains import Domain, get_domain
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 
@@ -46,9 +47,6 @@ def _plain(obj):
 
 def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None = None) -> Path:
     """Write ``model`` to ``path`` (atomically: temporary file then rename)."""
-    import os
-    import tempfile
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
@@ -62,15 +60,9 @@ def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None 
         # JSON round trip: only plain types, which weights_only loading accepts
         "metadata": json.loads(json.dumps(metadata or {}, default=_plain)),
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
     return path
 
 
