@@ -333,7 +333,6 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     n_episodes = (iteration + 1) * cfg.episodes_per_iteration
     transitions = _episode_transitions(run_dir, n_episodes)
     prev = dynamics_path(run_dir, iteration - 1) if iteration > 0 else Path(cfg.pretrained)
-    domain = None
     model = _load_dynamics(prev, None)
     domain = model.domain
     record = {"iteration": iteration, "episodes": n_episodes,

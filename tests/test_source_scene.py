@@ -78,13 +78,16 @@ def test_rope_length_preserved_while_moving(env):
 def test_refused_actions(env):
     env.reset()
     g = env.gripper_positions
+    t_before, state_before = env.context.get_time(), env.observe()
     far_apart = np.concatenate([g[:3] + [0, 0.4, 0], g[3:] - [0, 0.4, 0]])
     tr = env.step(far_apart)
     assert not tr.feasible and "over-stretched" in tr.reason
     outside = np.concatenate([g[:3] + [0, 0, 5.0], g[3:]])
     tr = env.step(outside)
     assert not tr.feasible and "workspace" in tr.reason
-    assert env.context.get_time() == pytest.approx(env.context.get_time())
+    # Refused actions are not simulated: no time passed, nothing moved.
+    assert env.context.get_time() == t_before
+    np.testing.assert_array_equal(env.observe(), state_before)
     ok, reason = env.check_action(np.ones(5))
     assert not ok and "6 numbers" in reason
 

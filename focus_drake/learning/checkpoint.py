@@ -66,15 +66,21 @@ def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None 
     return path
 
 
+def load_payload(path: Path, what: str = "checkpoint"):
+    """``torch.load`` of a checkpoint file (CPU, weights only) with errors naming the file."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
+        raise CheckpointError(f"cannot read {what} {path}: {exc}") from exc
+
+
 def read_checkpoint(path: str | Path) -> dict:
     """The raw checkpoint dict, with its format checked."""
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
-        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from exc
+    payload = load_payload(path, "checkpoint")
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(
             f"{path} is not a focus_drake dynamics checkpoint (field 'format' is "

@@ -553,13 +553,10 @@ class ModelDeviationEstimator:
         ``domain``, ``crop_spec``, ``config``: what the caller expects; a checkpoint that
         disagrees raises ValueError naming the file and the field.
         """
+        from focus_drake.learning.checkpoint import load_payload
+
         path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"MDE checkpoint not found: {path}")
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
-            raise ValueError(f"cannot read MDE checkpoint {path}: {exc}") from exc
+        payload = load_payload(path, "MDE checkpoint")
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{path} is not an MDE checkpoint (format "
                              f"{payload.get('format') if isinstance(payload, dict) else None!r})")

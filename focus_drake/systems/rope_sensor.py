@@ -72,7 +72,6 @@ class RopeContactSensor(LeafSystem):
         super().__init__()
         self._rope_bodies = {int(i) for i in rope.body_indices()}
         self._ignored = self._rope_bodies | {int(b.index()) for b in holder_bodies}
-        self._plant = plant
         self._port = self.DeclareAbstractInputPort("contact_results", _abstract(ContactResults()))
         self.DeclareVectorOutputPort("rope_contact", 1, self._calc)
 
