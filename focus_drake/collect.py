@@ -60,7 +60,7 @@ def collect_trajectory(env, rng: np.random.Generator, num_actions: int, max_resa
                        on_step=None):
     """Execute ``num_actions`` random actions; returns the trajectory arrays.
     ``on_step(i, transition)`` is called after each executed action."""
-    state = env.reset()
+    state = env.reset_random(rng)
     states, actions, contact, tracking = [state], [], [], []
     previous = None
     for _ in range(num_actions):

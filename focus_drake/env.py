@@ -46,6 +46,11 @@ class Environment:
         """Put the scene in its initial configuration (settled); returns the state."""
         raise NotImplementedError
 
+    def reset_random(self, rng: np.random.Generator) -> np.ndarray:
+        """The start of a random data-collection trajectory (a scene may randomise its start
+        pose from ``rng``); returns the state."""
+        raise NotImplementedError
+
     def observe(self) -> np.ndarray:
         """The current flat state."""
         raise NotImplementedError

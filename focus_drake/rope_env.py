@@ -202,6 +202,13 @@ class RopeEnvironment(Environment):
         return [RopeTask(t.name, tuple(t.left_start), tuple(t.right_start), tuple(t.goal))
                 for t in self.scenario.tasks]
 
+    def reset_random(self, rng: np.random.Generator) -> np.ndarray:
+        """The start of a random data-collection trajectory: the scene's reset state (the rope
+        settles to the same sagging shape; trajectories differ by their random actions, as in
+        the original data collection). ``rng`` is accepted for the environment protocol."""
+        del rng
+        return self.reset()
+
     def reset_to_task(self, task: RopeTask) -> np.ndarray:
         return self.reset(task.left_start, task.right_start)
 

@@ -26,8 +26,17 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit_s: float) -> list[dict]:
-    """Run (or resume) one online run and evaluate it; returns its evaluation rows."""
+def parse_iterations(text) -> list[int] | None:
+    """None/"" -> None (every iteration); "0,4,9" or "0-3,9" -> a sorted list."""
+    if text is None or str(text).strip() in ("", "all"):
+        return None
+    return sorted(set(parse_seeds(text)))
+
+
+def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit_s: float,
+            eval_iterations=None) -> list[dict]:
+    """Run (or resume) one online run and evaluate it (every fine-tuned iteration, or only
+    ``eval_iterations``); returns its evaluation rows."""
     import os
 
     os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
@@ -39,18 +48,29 @@ def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit
     run.run(progress=False)
     if eval_episodes <= 0:
         return []
-    return evaluate_run(run_dir, eval_episodes, plan_time_limit_s=plan_time_limit_s, progress=False)
+    return evaluate_run(run_dir, eval_episodes, iterations=eval_iterations, plan_time_limit_s=plan_time_limit_s,
+                        progress=False)
+
+
+def sweep_jobs(root, base, methods, seeds, eval_episodes=10, plan_time_limit_s=15.0, eval_iterations=None):
+    """The (run_dir, config, ...) arguments of every run, seed-major."""
+    jobs = []
+    for seed in seeds:
+        for method in methods:
+            cfg = replace(base, method=method, seed=seed).validate()
+            jobs.append((str(Path(root) / f"{method}_seed{seed}"), asdict(cfg), eval_episodes, plan_time_limit_s,
+                         eval_iterations))
+    return jobs
 
 
 def sweep(root, base: "OnlineConfig", methods, seeds, workers: int = 2, executor: str = "local",
-          eval_episodes: int = 10, plan_time_limit_s: float = 15.0, progress: bool = True) -> list[dict]:
+          eval_episodes: int = 10, plan_time_limit_s: float = 15.0, progress: bool = True,
+          eval_iterations=None) -> list[dict]:
+    """Every method x seed run (seed-major order, so a sweep stopped early has all methods of
+    its first seeds), each evaluated after it finishes."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    jobs = []
-    for method in methods:
-        for seed in seeds:
-            cfg = replace(base, method=method, seed=seed).validate()
-            jobs.append((str(root / f"{method}_seed{seed}"), asdict(cfg), eval_episodes, plan_time_limit_s))
+    jobs = sweep_jobs(root, base, methods, seeds, eval_episodes, plan_time_limit_s, eval_iterations)
     rows = []
     if executor == "ray":
         try:

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from focus_drake.evaluation import bootstrap_ci, episode_summary, plot_online_results, read_csv, summarize, write_csv
-from focus_drake.sweep import parse_seeds
+from focus_drake.online import OnlineConfig
+from focus_drake.sweep import parse_iterations, parse_seeds, sweep_jobs
 
 
 def test_bootstrap_ci_brackets_the_mean_and_shrinks_with_data():
@@ -56,6 +57,19 @@ def test_summarize_over_seeds_and_plot(tmp_path):
     assert back[0]["iteration"] == table[0]["iteration"] and isinstance(back[0]["success"], float)
     fig = plot_online_results(table, tmp_path / "fig.png")
     assert fig.stat().st_size > 10000
+
+
+def test_parse_iterations_and_seed_major_jobs(tmp_path):
+    assert parse_iterations(None) is None and parse_iterations("all") is None
+    assert parse_iterations("7,0,3") == [0, 3, 7]
+    assert parse_iterations("0-2,2") == [0, 1, 2]
+    base = OnlineConfig(pretrained="model.pt")
+    jobs = sweep_jobs(tmp_path, base, ["focus", "all_data"], [0, 1], eval_iterations=[0, 3])
+    # A sweep stopped early has every method of its first seed.
+    assert [(j[1]["method"], j[1]["seed"]) for j in jobs] == [("focus", 0), ("all_data", 0), ("focus", 1), ("all_data", 1)]
+    assert jobs[1][0] == str(tmp_path / "all_data_seed0") and jobs[0][4] == [0, 3]
+    with pytest.raises(ValueError, match="method"):
+        sweep_jobs(tmp_path, base, ["focsu"], [0])
 
 
 def test_parse_seeds():

@@ -195,6 +195,19 @@ def test_env_upright_moves_do_not_pour_and_track(source_env):
     assert tr.next_state[7] == 1.0 and tr.next_state[8] == 0.0
 
 
+def test_random_trajectory_starts_use_the_scenario_jitter(source_env):
+    from focus_drake.collect import collect_trajectory
+
+    jitter = np.asarray(source_env.scenario.container.initial_jitter_xy)
+    home = source_env.reset()[:2]
+    starts = [collect_trajectory(source_env, np.random.default_rng([0, k]), 1, 5)["states"][0][:2] for k in range(3)]
+    assert len({tuple(np.round(s, 9)) for s in starts}) == 3  # different starts
+    for s in starts:
+        assert np.all(np.abs(s - home) <= jitter + 1e-9)
+    again = collect_trajectory(source_env, np.random.default_rng([0, 1]), 1, 5)["states"][0][:2]
+    np.testing.assert_array_equal(again, starts[1])  # same stream, same start
+
+
 def test_env_pour_from_above_the_opening_fills_the_target(source_env):
     source_env.reset()
     source_env.step([0.25, 0.0, 0.0])

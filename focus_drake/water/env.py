@@ -130,6 +130,11 @@ class WaterEnvironment(Environment):
         self._simulator.Initialize()
         return self.observe()
 
+    def reset_random(self, rng: np.random.Generator) -> np.ndarray:
+        """The start of a random data-collection trajectory: ``reset`` with the container's
+        x, y jittered by the scenario's ``initial_jitter_xy`` (the seed drawn from ``rng``)."""
+        return self.reset(state_seed=int(rng.integers(2**31)))
+
     def observe(self) -> np.ndarray:
         x = self._state_port.Eval(self._context)
         vol = self._water_port.Eval(self._context) / self.scene.initial_volume

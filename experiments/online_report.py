@@ -1,0 +1,271 @@
+"""Report of an online-learning sweep (paper Fig. 4): evaluation table and figure, the online
+(training) episodes, significance tests, MDE accuracy and per-phase timings.
+
+    python experiments/online_report.py --root runs/sweep_rope --out docs/results/online_rope
+
+Reads a ``focus-drake sweep`` folder (one run folder per method and seed, each with
+``episodes/``, ``iterations/`` and ``evaluation/``) and writes into ``--out``:
+
+- ``report.md``      tables: evaluation metrics per method and iteration with 95 % bootstrap CIs
+                     over seeds; the online episodes' success per iteration; tests; timings
+- ``results.json``   the same numbers, machine-readable
+- ``fig4_evaluation.png``  success / plans reaching the goal / success given such a plan over
+                     iterations (the frozen models of each iteration on the fixed tasks)
+- ``online_episodes.png``  success of the online episodes and target data used, per iteration
+
+Tests: per evaluated iteration, FOCUS against each baseline on episode success, paired by
+(seed, evaluation episode) -- the same task and the same random stream -- with an exact
+two-sided sign-flip permutation test over the pairs that differ (McNemar's exact test), and a
+one-sided Fisher exact test on the pooled counts. Nothing is re-run: the numbers are read from
+the run folders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from focus_drake.evaluation import bootstrap_ci, plot_online_results, summarize
+
+METHOD_ORDER = ("focus", "all_data", "all_data_no_mde")
+
+
+def read_runs(root: Path) -> dict:
+    runs = {}
+    for cfg_path in sorted(root.glob("*/config.json")):
+        run_dir = cfg_path.parent
+        cfg = json.loads(cfg_path.read_text())["config"]
+        episodes = [json.loads(p.read_text()) for p in sorted((run_dir / "episodes").glob("episode_*.json"))]
+        iterations = [json.loads(p.read_text()) for p in sorted((run_dir / "iterations").glob("iteration_*.json"))]
+        evaluation = [json.loads(p.read_text()) for p in sorted((run_dir / "evaluation").glob("eval_*.json"))]
+        runs[run_dir.name] = {"config": cfg, "episodes": episodes, "iterations": iterations, "evaluation": evaluation}
+    if not runs:
+        raise SystemExit(f"online_report: no run folders (*/config.json) under {root}")
+    return runs
+
+
+def mcnemar_exact(a: list[bool], b: list[bool]) -> float:
+    """Two-sided exact McNemar p-value for paired binary outcomes."""
+    from scipy.stats import binomtest
+
+    n10 = sum(1 for x, y in zip(a, b) if x and not y)
+    n01 = sum(1 for x, y in zip(a, b) if y and not x)
+    if n10 + n01 == 0:
+        return 1.0
+    return float(binomtest(n10, n10 + n01, 0.5).pvalue)
+
+
+def fisher_greater(a: list[bool], b: list[bool]) -> float:
+    """One-sided Fisher exact p-value that method a succeeds more often than b."""
+    from scipy.stats import fisher_exact
+
+    table = [[sum(a), len(a) - sum(a)], [sum(b), len(b) - sum(b)]]
+    return float(fisher_exact(table, alternative="greater").pvalue)
+
+
+def tests(runs: dict) -> list[dict]:
+    by = defaultdict(dict)  # (method, iteration) -> {(seed, episode): success}
+    for run in runs.values():
+        for r in run["evaluation"]:
+            by[(r["method"], r["iteration"])][(r["seed"], r["eval_episode"])] = bool(r["success"])
+    out = []
+    for (method, it), focus in sorted(by.items()):
+        if method != "focus":
+            continue
+        for other in METHOD_ORDER[1:]:
+            base = by.get((other, it))
+            if not base:
+                continue
+            keys = sorted(set(focus) & set(base))
+            a, b = [focus[k] for k in keys], [base[k] for k in keys]
+            out.append({"iteration": it, "baseline": other, "pairs": len(keys),
+                        "focus_success": float(np.mean(a)), "baseline_success": float(np.mean(b)),
+                        "focus_only": sum(x and not y for x, y in zip(a, b)),
+                        "baseline_only": sum(y and not x for x, y in zip(a, b)),
+                        "mcnemar_p": mcnemar_exact(a, b), "fisher_focus_greater_p": fisher_greater(a, b)})
+    return out
+
+
+def online_episode_table(runs: dict) -> list[dict]:
+    """Success of the online (training) episodes per method and iteration, CI over seeds."""
+    groups = defaultdict(lambda: defaultdict(list))
+    data = defaultdict(lambda: defaultdict(list))
+    for run in runs.values():
+        cfg = run["config"]
+        for r in run["episodes"]:
+            groups[(cfg["method"], r["iteration"])][cfg["seed"]].append(bool(r["success"]))
+        total = 0
+        for rec in run["iterations"]:
+            total = rec["transitions"]
+            data[(cfg["method"], rec["iteration"])][cfg["seed"]] = total
+    table = []
+    for key in sorted(groups, key=lambda k: (METHOD_ORDER.index(k[0]) if k[0] in METHOD_ORDER else 9, k[1])):
+        per_seed = [np.mean(v) for v in groups[key].values()]
+        m, lo, hi = bootstrap_ci(per_seed)
+        d = list(data[key].values())
+        table.append({"method": key[0], "iteration": key[1], "seeds": len(per_seed),
+                      "episodes": sum(len(v) for v in groups[key].values()),
+                      "success": m, "success_low": lo, "success_high": hi,
+                      "transitions_after": float(np.mean(d)) if d else float("nan")})
+    return table
+
+
+def mde_table(runs: dict) -> list[dict]:
+    rows = defaultdict(list)
+    for run in runs.values():
+        for rec in run["iterations"]:
+            if "mde" in rec:
+                rows[(run["config"]["method"], rec["iteration"])].append(rec["mde"]["accuracy_at_d_max"])
+            rows[("below_gamma:" + run["config"]["method"], rec["iteration"])].append(rec.get("fraction_below_gamma"))
+    out = []
+    for (method, it), values in sorted(rows.items()):
+        values = [v for v in values if v is not None]
+        if values:
+            out.append({"what": method, "iteration": it, "mean": float(np.mean(values)), "runs": len(values)})
+    return out
+
+
+def timings(runs: dict) -> list[dict]:
+    per_method = defaultdict(list)
+    for run in runs.values():
+        cfg = run["config"]
+        n_it = max(1, len(run["iterations"]))
+        sim = sum(r["sim_seconds"] for r in run["episodes"])
+        plan = sum(r["planning_seconds"] for r in run["episodes"])
+        wall = sum(r["episode_seconds"] for r in run["episodes"])
+        ft = sum(rec["seconds"] for rec in run["iterations"])
+        per_method[cfg["method"]].append({"sim": sim / n_it, "planning": plan / n_it, "other": (wall - sim - plan) / n_it,
+                                          "finetune": ft / n_it, "finetune_last": run["iterations"][-1]["seconds"]
+                                          if run["iterations"] else float("nan"),
+                                          "run_minutes": (wall + ft) / 60, "iterations": len(run["iterations"]),
+                                          "episodes": len(run["episodes"])})
+    out = []
+    for method in sorted(per_method, key=lambda m: METHOD_ORDER.index(m) if m in METHOD_ORDER else 9):
+        rows = per_method[method]
+        out.append({"method": method, "runs": len(rows),
+                    **{k: float(np.mean([r[k] for r in rows])) for k in rows[0]}})
+    return out
+
+
+def plot_online(table: list[dict], path: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for method in [m for m in METHOD_ORDER if any(r["method"] == m for r in table)]:
+        rows = [r for r in table if r["method"] == method]
+        xs = np.array([r["iteration"] for r in rows], dtype=float)
+        (line,) = axes[0].plot(xs, [r["success"] for r in rows], marker="o", ms=3, label=method)
+        axes[0].fill_between(xs, [r["success_low"] for r in rows], [r["success_high"] for r in rows],
+                             color=line.get_color(), alpha=0.2, linewidth=0)
+        axes[1].plot(xs, [r["transitions_after"] for r in rows], marker="o", ms=3, color=line.get_color(), label=method)
+    axes[0].set_title("success of the online episodes")
+    axes[0].set_ylim(-0.03, 1.03)
+    axes[1].set_title("target transitions collected (after the iteration)")
+    for ax in axes:
+        ax.set_xlabel("iteration")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def _fmt(x, digits=2):
+    return "nan" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{digits}f}"
+
+
+def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_rows) -> str:
+    cfgs = [r["config"] for r in runs.values()]
+    c0 = cfgs[0]
+    seeds = sorted({c["seed"] for c in cfgs})
+    methods = [m for m in METHOD_ORDER if any(c["method"] == m for c in cfgs)]
+    lines = [f"# Online learning sweep `{Path(root).name}`", "",
+             f"Scenario `{c0['scenario']}`, methods {', '.join(methods)}, seeds {seeds}, "
+             f"{c0['iterations']} iterations x {c0['episodes_per_iteration']} episodes, d_max "
+             f"{c0['d_max'] or 'domain default'}, gamma {c0['gamma'] or 'domain default'}, phi {c0['phi']}, "
+             f"planner {c0['planner_time_limit_s']} s / {c0['planner_max_extensions']} extensions.", "",
+             "## Evaluation (frozen models of each iteration, fixed tasks, no random accepts)", "",
+             "Mean over seeds with 95 % bootstrap CI over seeds.", "",
+             "| method | iteration | episodes | success | plans reaching goal | success given plan | model error (m) | data used |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in sorted(eval_table, key=lambda r: (r["iteration"], METHOD_ORDER.index(r["method"]) if r["method"] in METHOD_ORDER else 9)):
+        lines.append(f"| {r['method']} | {r['iteration']} | {r['episodes']} | {_fmt(r['success'])} "
+                     f"[{_fmt(r['success_low'])}, {_fmt(r['success_high'])}] | {_fmt(r['plan_reaches_goal'])} "
+                     f"[{_fmt(r['plan_reaches_goal_low'])}, {_fmt(r['plan_reaches_goal_high'])}] | "
+                     f"{_fmt(r['success_given_plan'])} | {_fmt(r['model_error'], 4)} | {_fmt(r['data_used'], 0)} |")
+    lines += ["", "## Tests: FOCUS against each baseline on evaluation success", "",
+              "Paired by (seed, evaluation episode). McNemar exact (two-sided) over the discordant pairs; "
+              "Fisher exact one-sided (FOCUS higher) on the pooled counts.", "",
+              "| iteration | baseline | pairs | FOCUS | baseline | only FOCUS | only baseline | McNemar p | Fisher p |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for t in test_rows:
+        lines.append(f"| {t['iteration']} | {t['baseline']} | {t['pairs']} | {_fmt(t['focus_success'])} | "
+                     f"{_fmt(t['baseline_success'])} | {t['focus_only']} | {t['baseline_only']} | "
+                     f"{t['mcnemar_p']:.3g} | {t['fisher_focus_greater_p']:.3g} |")
+    lines += ["", "## Online (training) episodes", "",
+              "| method | iteration | episodes | success [95 % CI over seeds] | transitions after |",
+              "| --- | --- | --- | --- | --- |"]
+    for r in online_table:
+        lines.append(f"| {r['method']} | {r['iteration']} | {r['episodes']} | {_fmt(r['success'])} "
+                     f"[{_fmt(r['success_low'])}, {_fmt(r['success_high'])}] | {_fmt(r['transitions_after'], 0)} |")
+    lines += ["", "## MDE accuracy at d_max and training data below gamma (mean over runs)", "",
+              "| what | iteration | mean | runs |", "| --- | --- | --- | --- |"]
+    for r in mde_rows:
+        lines.append(f"| {r['what']} | {r['iteration']} | {_fmt(r['mean'], 3)} | {r['runs']} |")
+    lines += ["", "## Wall time per iteration by phase (seconds, mean over runs; 2 runs shared the 2 cores)", "",
+              "| method | runs | sim | planning | other episode work | fine-tuning | last fine-tuning | run minutes (online part) |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in timing_rows:
+        lines.append(f"| {r['method']} | {r['runs']} | {_fmt(r['sim'], 1)} | {_fmt(r['planning'], 1)} | "
+                     f"{_fmt(r['other'], 1)} | {_fmt(r['finetune'], 1)} | {_fmt(r['finetune_last'], 1)} | "
+                     f"{_fmt(r['run_minutes'], 1)} |")
+    lines += ["", "Figures: `fig4_evaluation.png`, `online_episodes.png`.", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--root", required=True, help="a focus-drake sweep folder")
+    p.add_argument("--out", required=True, help="output folder for report.md, results.json and figures")
+    p.add_argument("--title", default=None)
+    args = p.parse_args(argv)
+    root, out = Path(args.root), Path(args.out)
+    if not root.is_dir():
+        print(f"online_report: {root} is not a folder", file=sys.stderr)
+        return 2
+    runs = read_runs(root)
+    out.mkdir(parents=True, exist_ok=True)
+    eval_rows = [r for run in runs.values() for r in run["evaluation"]]
+    eval_table = summarize(eval_rows) if eval_rows else []
+    online_table = online_episode_table(runs)
+    test_rows = tests(runs)
+    mde_rows = mde_table(runs)
+    timing_rows = timings(runs)
+    title = args.title or f"online learning ({root.name})"
+    if eval_table:
+        plot_online_results(eval_table, out / "fig4_evaluation.png", title=title)
+    plot_online(online_table, out / "online_episodes.png", title)
+    text = markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_rows)
+    from focus_drake.data import atomic_write_bytes
+
+    atomic_write_bytes(out / "report.md", text.encode())
+    atomic_write_bytes(out / "results.json", json.dumps(
+        {"evaluation": eval_table, "tests": test_rows, "online_episodes": online_table, "mde": mde_rows,
+         "timings": timing_rows}, indent=1, default=float).encode())
+    print(text)
+    print(f"written: {out}/report.md, results.json, fig4_evaluation.png, online_episodes.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
