@@ -442,7 +442,11 @@ class OnlineRun:
     """An online-learning run in ``run_dir`` (see the module docstring).
 
     ``OnlineRun(run_dir, config)`` starts a new run (the folder must not hold one);
-    ``OnlineRun(run_dir, resume=True)`` continues one from its config.json.
+    ``OnlineRun(run_dir, resume=True)`` continues one from its config.json;
+    ``OnlineRun(run_dir, config, resume=True)`` checks that ``config`` is the run's, except that
+    a larger ``iterations`` extends the run (config.json is updated, ``extended_from`` records
+    the old count). Episode N always uses the random stream [seed, N], so an extended run
+    equals one started with the larger count.
     """
 
     def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
@@ -452,7 +456,12 @@ class OnlineRun:
             self.config = read_config(self.run_dir)
             if config is not None and asdict(config) != asdict(self.config):
                 diff = {k: (v, asdict(config)[k]) for k, v in asdict(self.config).items() if asdict(config)[k] != v}
-                raise RunError(f"{cfg_path}: the run was started with other settings {diff}")
+                if set(diff) == {"iterations"} and config.iterations > self.config.iterations:
+                    self._extend(cfg_path, config.iterations)
+                else:
+                    raise RunError(f"{cfg_path}: the run was started with other settings "
+                                   f"(field: (run's, asked for)) {diff}; only a larger 'iterations' "
+                                   "can extend a run")
         else:
             if cfg_path.exists():
                 raise RunError(f"{self.run_dir} already holds a run: pass resume=True (--resume) or another folder")
@@ -466,6 +475,13 @@ class OnlineRun:
             if p.suffix != ".json":
                 p.mkdir(parents=True, exist_ok=True)
         self._env = env
+
+    def _extend(self, cfg_path: Path, iterations: int) -> None:
+        record = json.loads(cfg_path.read_text())
+        record.setdefault("extended_from", []).append(self.config.iterations)
+        record["config"]["iterations"] = iterations
+        atomic_write_json(cfg_path, record)
+        self.config = read_config(self.run_dir)
 
     @property
     def env(self):

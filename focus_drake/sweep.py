@@ -44,7 +44,8 @@ def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit
 
     cfg = OnlineConfig(**config_dict)
     resume = (Path(run_dir) / "config.json").exists()
-    run = OnlineRun(run_dir, None if resume else cfg, resume=resume)
+    # An existing run must have been started with these settings; a larger --iterations extends it.
+    run = OnlineRun(run_dir, cfg, resume=resume)
     run.run(progress=False)
     if eval_episodes <= 0:
         return []

@@ -107,6 +107,26 @@ def test_resume_after_sigkill_gives_the_same_data(pretrained, tmp_path):
     assert read_episode_rows(crashed)[-1]["episode"] == 3
 
 
+def test_extending_a_run_equals_a_longer_run(pretrained, tmp_path):
+    longer = tmp_path / "longer"
+    OnlineRun(longer, tiny_config(pretrained, iterations=2)).run(progress=False)
+    short = tmp_path / "short"
+    OnlineRun(short, tiny_config(pretrained, iterations=1)).run(progress=False)
+    with pytest.raises(RunError, match="seed"):  # other settings are refused, naming the field
+        OnlineRun(short, tiny_config(pretrained, iterations=2, seed=4), resume=True)
+    OnlineRun(short, tiny_config(pretrained, iterations=2), resume=True).run(progress=False)
+    with pytest.raises(RunError, match="iterations"):  # shrinking is refused
+        OnlineRun(short, tiny_config(pretrained, iterations=1), resume=True)
+    rec = json.loads((short / "config.json").read_text())
+    assert rec["config"]["iterations"] == 2 and rec["extended_from"] == [1]
+    a, b = list_trajectories(longer / "data"), list_trajectories(short / "data")
+    assert len(a) == len(b) == 4
+    for pa, pb in zip(a, b):
+        np.testing.assert_array_equal(np.load(pa)["states"], np.load(pb)["states"])
+        np.testing.assert_array_equal(np.load(pa)["actions"], np.load(pb)["actions"])
+    assert rec_transitions(short, 1) == rec_transitions(longer, 1)
+
+
 def test_corrupt_checkpoint_is_named(pretrained, tmp_path):
     run_dir = tmp_path / "run"
     OnlineRun(run_dir, tiny_config(pretrained, iterations=2)).run(progress=False, stop_after_episodes=2)

@@ -34,7 +34,8 @@ def config_from_args(args, base=None):
 
 def add_arguments(p):
     p.add_argument("--run", required=True, help="run folder (created; holds everything of the run)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --run after a crash")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --run (after a crash; with a larger --iterations: extend it)")
     p.add_argument("--no-progress", action="store_true")
     add_config_arguments(p)
 
@@ -44,7 +45,11 @@ def run(args) -> int:
 
     try:
         if args.resume:
-            run_ = OnlineRun(args.run, resume=True)
+            from focus_drake.online import read_config
+
+            given = {f.name for f in fields(type(read_config(args.run))) if getattr(args, f.name, None) is not None}
+            # Flags given with --resume must match the run (a larger --iterations extends it).
+            run_ = OnlineRun(args.run, config_from_args(args, read_config(args.run)) if given else None, resume=True)
         else:
             run_ = OnlineRun(args.run, config_from_args(args))
         summary = run_.run(progress=not args.no_progress)
