@@ -12,6 +12,10 @@ Reads a ``focus-drake sweep`` folder (one run folder per method and seed, each w
 - ``fig4_evaluation.png``  success / plans reaching the goal / success given such a plan over
                      iterations (the frozen models of each iteration on the fixed tasks)
 - ``online_episodes.png``  success of the online episodes and target data used, per iteration
+- with ``--heldout DIR`` (a target dataset collected apart from the runs, e.g. random-action
+  target trajectories): ``heldout_error.png`` and a table of every run's fine-tuned models'
+  one-step error on its free-space (D_ST) and contact transitions, per iteration -- how well
+  each method learns the dynamics it can trust, from the data its own planner gathered
 
 Tests: per evaluated iteration, FOCUS against each baseline on episode success, paired by
 (seed, evaluation episode) -- the same task and the same random stream -- with an exact
@@ -152,6 +156,71 @@ def timings(runs: dict) -> list[dict]:
     return out
 
 
+def heldout_table(root: Path, runs: dict, heldout: Path) -> list[dict]:
+    """Mean one-step error of each iteration's fine-tuned dynamics on the held-out transitions,
+    split by contact; mean and CI over seeds."""
+    import torch
+
+    from focus_drake.data import load_transitions
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.learning.trainer import one_step_errors
+
+    torch.set_num_threads(1)
+    data = load_transitions(heldout)
+    contact = np.asarray(data.contact, dtype=bool)
+    per = defaultdict(lambda: defaultdict(list))
+    pretrained_done = set()
+    for name, run in runs.items():
+        cfg = run["config"]
+        models = [(-1, Path(cfg["pretrained"]))] + [
+            (rec["iteration"], root / name / "models" / f"dynamics_{rec['iteration']:03d}.pt") for rec in run["iterations"]]
+        for it, path in models:
+            if it == -1 and cfg["pretrained"] in pretrained_done:
+                continue
+            e, _ = one_step_errors(load_dynamics(path), data)
+            keys = [cfg["method"]] if it >= 0 else list(METHOD_ORDER)
+            for m in keys:
+                per[(m, it)]["free"].append(float(e[~contact].mean()))
+                per[(m, it)]["contact"].append(float(e[contact].mean()) if contact.any() else float("nan"))
+            if it == -1:
+                pretrained_done.add(cfg["pretrained"])
+    out = []
+    for (method, it), d in sorted(per.items(), key=lambda kv: (METHOD_ORDER.index(kv[0][0]) if kv[0][0] in METHOD_ORDER else 9, kv[0][1])):
+        row = {"method": method, "iteration": it, "runs": len(d["free"]), "free_transitions": int((~contact).sum()),
+               "contact_transitions": int(contact.sum())}
+        for k in ("free", "contact"):
+            row[k], row[f"{k}_low"], row[f"{k}_high"] = bootstrap_ci(d[k])
+        out.append(row)
+    return out
+
+
+def plot_heldout(table: list[dict], path: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, key, label in ((axes[0], "free", "held-out free-space (D_ST) transitions"),
+                           (axes[1], "contact", "held-out contact transitions")):
+        for method in [m for m in METHOD_ORDER if any(r["method"] == m for r in table)]:
+            rows = [r for r in table if r["method"] == method]
+            xs = np.array([r["iteration"] for r in rows], dtype=float)
+            (line,) = ax.plot(xs, [r[key] for r in rows], marker="o", ms=3, label=method)
+            ax.fill_between(xs, [r[f"{key}_low"] for r in rows], [r[f"{key}_high"] for r in rows],
+                            color=line.get_color(), alpha=0.2, linewidth=0)
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("iteration (-1: pre-trained)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean one-step error")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
 def plot_online(table: list[dict], path: Path, title: str) -> Path:
     import matplotlib
 
@@ -184,7 +253,7 @@ def _fmt(x, digits=2):
     return "nan" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{digits}f}"
 
 
-def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_rows) -> str:
+def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_rows, heldout_rows=()) -> str:
     cfgs = [r["config"] for r in runs.values()]
     c0 = cfgs[0]
     seeds = sorted({c["seed"] for c in cfgs})
@@ -218,6 +287,16 @@ def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_r
     for r in online_table:
         lines.append(f"| {r['method']} | {r['iteration']} | {r['episodes']} | {_fmt(r['success'])} "
                      f"[{_fmt(r['success_low'])}, {_fmt(r['success_high'])}] | {_fmt(r['transitions_after'], 0)} |")
+    if heldout_rows:
+        r0 = heldout_rows[0]
+        lines += ["", f"## One-step error of the fine-tuned dynamics on held-out target data "
+                  f"({r0['free_transitions']} free-space, {r0['contact_transitions']} contact transitions)", "",
+                  "Iteration -1 is the pre-trained model. Mean over seeds [95 % CI].", "",
+                  "| method | iteration | free space (D_ST) | contact |", "| --- | --- | --- | --- |"]
+        for r in heldout_rows:
+            lines.append(f"| {r['method']} | {r['iteration']} | {_fmt(r['free'], 4)} [{_fmt(r['free_low'], 4)}, "
+                         f"{_fmt(r['free_high'], 4)}] | {_fmt(r['contact'], 4)} [{_fmt(r['contact_low'], 4)}, "
+                         f"{_fmt(r['contact_high'], 4)}] |")
     lines += ["", "## MDE accuracy at d_max and training data below gamma (mean over runs)", "",
               "| what | iteration | mean | runs |", "| --- | --- | --- | --- |"]
     for r in mde_rows:
@@ -238,6 +317,7 @@ def main(argv=None) -> int:
     p.add_argument("--root", required=True, help="a focus-drake sweep folder")
     p.add_argument("--out", required=True, help="output folder for report.md, results.json and figures")
     p.add_argument("--title", default=None)
+    p.add_argument("--heldout", default=None, help="a target dataset folder for the held-out error analysis")
     args = p.parse_args(argv)
     root, out = Path(args.root), Path(args.out)
     if not root.is_dir():
@@ -255,13 +335,17 @@ def main(argv=None) -> int:
     if eval_table:
         plot_online_results(eval_table, out / "fig4_evaluation.png", title=title)
     plot_online(online_table, out / "online_episodes.png", title)
-    text = markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_rows)
+    heldout_rows = []
+    if args.heldout:
+        heldout_rows = heldout_table(root, runs, Path(args.heldout))
+        plot_heldout(heldout_rows, out / "heldout_error.png", title)
+    text = markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_rows, heldout_rows)
     from focus_drake.data import atomic_write_bytes
 
     atomic_write_bytes(out / "report.md", text.encode())
     atomic_write_bytes(out / "results.json", json.dumps(
         {"evaluation": eval_table, "tests": test_rows, "online_episodes": online_table, "mde": mde_rows,
-         "timings": timing_rows}, indent=1, default=float).encode())
+         "timings": timing_rows, "heldout": heldout_rows}, indent=1, default=float).encode())
     print(text)
     print(f"written: {out}/report.md, results.json, fig4_evaluation.png, online_episodes.png")
     return 0

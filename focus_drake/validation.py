@@ -271,6 +271,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                                          validation_fraction=config.pretrain_validation_fraction,
                                          split_seed=config.collect_seeds[0], progress=progress)
     domain = model.domain
+    u = f" {domain.error_unit}" if domain.error_unit else ""
     gamma = float(domain.gamma if config.gamma is None else config.gamma)
     timings["pretrain"] = time.time() - t0
 
@@ -295,7 +296,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
     e_val0, _ = one_step_errors(model, val)
     log(f"target training transitions: {len(train)} ({int(train.contact.sum())} with contact); "
         f"validation (free space): {len(val)}")
-    log(f"pre-trained model: mean error {e_val0.mean():.4f} m on validation; "
+    log(f"pre-trained model: mean error {e_val0.mean():.4f}{u} on validation; "
         f"{(e_train0 < gamma).mean():.0%} of training transitions below gamma = {gamma:g}")
 
     # -- fine-tune every method for every seed
@@ -311,7 +312,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                                        progress=progress, in_place=False)
             errors[method][si], _ = one_step_errors(tuned, val)
             histories[method].append({"seed": seed, **history.to_dict()})
-            log(f"seed {seed} {method:>17}: validation mean error {errors[method][si].mean():.4f} m "
+            log(f"seed {seed} {method:>17}: validation mean error {errors[method][si].mean():.4f}{u} "
                 f"({history.seconds:.1f} s)")
     timings["fine_tune"] = time.time() - t0
 
@@ -369,7 +370,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                     seeds=np.asarray(config.seeds), pretrained=e_val0)
     atomic_write_json(run_dir / "histories.json", histories)
     atomic_write_json(run_dir / "results.json", results)
-    make_figures(run_dir, errors, histories, summary, gamma, e_val0)
+    make_figures(run_dir, errors, histories, summary, gamma, e_val0, domain.error_unit)
     report = format_report(results, config)
     atomic_write_bytes(run_dir / "report.txt", report.encode())
     log(report)
@@ -382,6 +383,9 @@ def _fmt_p(p: float) -> str:
 
 
 def format_report(results: dict, config: ValidationConfig) -> str:
+    from focus_drake.domains import get_domain
+
+    u = " " + get_domain(results["domain"]).error_unit if get_domain(results["domain"]).error_unit else ""
     lines = [
         "Offline validation of the adaptation methods (paper Fig. 3)",
         f"domain {results['domain']}, gamma {results['gamma']:g}, phi(j) = {results['phi']} "
@@ -390,15 +394,15 @@ def format_report(results: dict, config: ValidationConfig) -> str:
         f"target training transitions {results['train_transitions']} "
         f"({results['train_contact_transitions']} with contact), free-space validation "
         f"transitions {results['validation_transitions']}",
-        f"pre-trained model: validation mean error {results['pretrained']['validation_mean_error']:.4f} m, "
+        f"pre-trained model: validation mean error {results['pretrained']['validation_mean_error']:.4f}{u}, "
         f"training transitions below gamma {results['pretrained']['train_fraction_below_gamma']:.0%}",
     ]
     ref = results["pretrained"]
     if "source_validation_error_p97" in ref:
-        lines.append(f"source validation error: mean {ref['source_validation_mean_error']:.4f} m, "
-                     f"97th percentile {ref['source_validation_error_p97']:.4f} m (paper: gamma may be "
+        lines.append(f"source validation error: mean {ref['source_validation_mean_error']:.4f}{u}, "
+                     f"97th percentile {ref['source_validation_error_p97']:.4f}{u} (paper: gamma may be "
                      f"chosen there)")
-    lines += ["", f"{'method':<18} {'mean error (m)':>14} {'95% CI':>20} {'median':>8}   per-seed means"]
+    lines += ["", f"{'method':<18} {'mean error' + (' (' + u.strip() + ')' if u else ''):>14} {'95% CI':>20} {'median':>8}   per-seed means"]
     for m, s in results["methods"].items():
         seeds = " ".join(f"{v:.4f}" for v in s["per_seed_mean_error"])
         lines.append(f"{m:<18} {s['mean_error']:>14.4f}   [{s['ci95'][0]:.4f}, {s['ci95'][1]:.4f}] "
@@ -411,7 +415,7 @@ def format_report(results: dict, config: ValidationConfig) -> str:
                      f"p = {_fmt_p(t['per_seed_p_two_sided'])}")
         lines.append(f"FOCUS vs {b}: Wilcoxon signed-rank on {t['pairs']} paired errors, two-sided "
                      f"p = {_fmt_p(t['p_two_sided'])}, one-sided (FOCUS lower) p = {_fmt_p(t['p_focus_lower'])}, "
-                     f"median difference {t['median_difference']:+.4f} m, FOCUS lower on "
+                     f"median difference {t['median_difference']:+.4f}{u}, FOCUS lower on "
                      f"{t['fraction_focus_lower']:.0%} of pairs{extra}")
     lines.append("")
     lines.append("by the pre-trained model's error e0 on each validation transition (e0 < gamma: "
@@ -434,10 +438,11 @@ def format_report(results: dict, config: ValidationConfig) -> str:
 
 
 def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, gamma: float,
-                 pretrained_errors: np.ndarray) -> None:
+                 pretrained_errors: np.ndarray, error_unit: str = "m") -> None:
     from focus_drake.learning.plots import _plt, draw_weight_histograms
 
     plt = _plt()
+    unit = f" ({error_unit})" if error_unit else ""
     methods = list(errors)
     # Fig. 3: per-transition validation errors per method (all seeds), mean and 95% CI
     fig, ax = plt.subplots(figsize=(6, 4.2))
@@ -452,7 +457,7 @@ def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, ga
                     label="mean, 95% CI" if i == 1 else None)
     ax.plot([len(labels)], [pretrained_errors.mean()], "o", color="C3")
     ax.axhline(gamma, color="k", ls="--", lw=0.8, label=f"gamma = {gamma:g}")
-    ax.set_ylabel("one-step model error on free-space validation (m)")
+    ax.set_ylabel(f"one-step model error on free-space validation{unit}")
     ax.set_title("Validation error on D_ST after fine-tuning")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -484,7 +489,7 @@ def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, ga
         curves = np.array([[r["val_mean_error"] for r in h["epochs"]] for h in histories[m]])
         ax.plot(curves.mean(axis=0), marker="o", ms=3, label=m)
     ax.set_xlabel("epoch")
-    ax.set_ylabel("mean validation error (m)")
+    ax.set_ylabel(f"mean validation error{unit}")
     ax.set_title("Validation error during fine-tuning (mean over seeds)")
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -78,6 +78,12 @@ class Domain:
     extra: dict = field(default_factory=dict, compare=False, hash=False)
 
     # -- model error -------------------------------------------------------------------
+    @property
+    def error_unit(self) -> str:
+        """Unit of the model error for reports and axis labels: "m" for an L2 distance over
+        positions, "" for a weighted mix of quantities (water)."""
+        return "m" if self.distance_kind == "l2" else ""
+
     def distance(self, predicted, observed):
         """Model-error distance d(s1, s2) between batched states (B, state_dim) -> (B,).
 

@@ -20,8 +20,9 @@ def _history_dict(history) -> dict:
     return history if isinstance(history, dict) else history.to_dict()
 
 
-def plot_loss_curves(history, path, title: str = "pre-training") -> Path:
-    """Train / validation squared error per epoch (log scale) and the mean model error e."""
+def plot_loss_curves(history, path, title: str = "pre-training", error_unit: str = "m") -> Path:
+    """Train / validation squared error per epoch (log scale) and the mean model error e
+    (``error_unit``: the domain's, "" for a unitless distance)."""
     plt = _plt()
     h = _history_dict(history)
     ep = [r["epoch"] for r in h["epochs"]]
@@ -35,7 +36,7 @@ def plot_loss_curves(history, path, title: str = "pre-training") -> Path:
         ax.plot(ep, [r.get("val_mean_sq_error") for r in h["epochs"]], label="validation")
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("||s_hat - s||^2 (m^2)")
+    ax.set_ylabel("||s_hat - s||^2" + (f" ({error_unit}^2)" if error_unit else ""))
     ax.legend(fontsize=8)
     ax.set_title(f"{title}: squared error")
     ax = axes[1]
@@ -44,7 +45,7 @@ def plot_loss_curves(history, path, title: str = "pre-training") -> Path:
         ax.plot(ep, [r.get("val_mean_error") for r in h["epochs"]], label="validation")
     ax.axhline(h["gamma"], color="k", ls="--", lw=0.8, label=f"gamma = {h['gamma']:g}")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("mean model error e (m)")
+    ax.set_ylabel("mean model error e" + (f" ({error_unit})" if error_unit else ""))
     ax.legend(fontsize=8)
     ax.set_title(f"{title}: model error")
     fig.tight_layout()

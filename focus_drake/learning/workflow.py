@@ -78,7 +78,8 @@ def pretrain_from_folders(data, out, train_config: TrainConfig, dynamics_config:
     }
     save_dynamics(model, out, meta)
     atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
-    plot_loss_curves(history, sidecar(out, "loss.png"), title=f"pre-training {Path(out).name}")
+    plot_loss_curves(history, sidecar(out, "loss.png"), title=f"pre-training {Path(out).name}",
+                     error_unit=domain.error_unit)
     return model, history
 
 
