@@ -7,7 +7,7 @@ Runs ``focus_drake.validation.run_validation`` with the watering settings
 data from ``source_watering`` (100 trajectories x 20 actions), target training data from
 ``target_watering`` (43 x 20 = 860 transitions), target validation data from 10 other target
 trajectories, of which 130 free-space (D_ST) transitions are kept. Dataset folders that exist
-under ``--data`` are reused, missing ones are collected there. Everything else goes into
+under ``--data`` are reused, missing ones are collected into ``<out>/data/``. Everything else goes into
 ``--out``; ``focus-drake validate --config <out>/config.json --out <new>`` regenerates a run.
 
     python experiments/water_validate.py --out runs/water/validate --seeds 10

@@ -82,7 +82,7 @@ class OnlineConfig:
     planner_random_accepts: bool = True
     planner_smoothing_tries: int = 25
     planner_max_steps: int = 1  # a sampled action is applied for U{1..max_steps} model steps
-    d_max: float = 0.0  # 0: the domain's (rope 0.04)
+    d_max: float = 0.0  # 0: the domain's (rope 0.08, water 0.07)
     # dynamics fine-tuning
     dynamics_epochs: int = 2  # per iteration, on all data so far (original: 2)
     dynamics_batch_size: int = 32

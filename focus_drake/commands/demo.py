@@ -25,6 +25,8 @@ def add_arguments(p):
     p.add_argument("--eval-episodes", type=int, default=2, help="evaluation episodes per iteration")
     p.add_argument("--workers", type=int, default=2, help="processes for data collection")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scenario", default="target_rope_soft",
+                   help="target scene (default target_rope_soft, the online experiments' scene)")
     p.add_argument("--fresh", action="store_true", help="delete --out first")
 
 
@@ -76,7 +78,7 @@ def run(args) -> int:
 
     stage("3/5 FOCUS online learning in the target scene (robot, engine bay, target rope)")
     run_dir = out / "online_focus"
-    cfg = OnlineConfig(method="focus", scenario="target_rope", pretrained=str(model),
+    cfg = OnlineConfig(method="focus", scenario=args.scenario, pretrained=str(model),
                        iterations=args.iterations, episodes_per_iteration=args.episodes,
                        attempts_per_episode=2, planner_time_limit_s=4.0, max_actions_per_plan=15,
                        seed=args.seed)
@@ -94,7 +96,7 @@ def run(args) -> int:
                                                                    title="demo evaluation (FOCUS)")
 
     stage("5/5 recording a planned-and-executed episode with the final models")
-    env = make_environment("target_rope", meshcat=start_meshcat())
+    env = make_environment(online.config.scenario, meshcat=start_meshcat())
     last = args.iterations - 1
     models = Models(_load_dynamics(dynamics_path(run_dir, last), env.domain),
                     _load_mde(mde_path(run_dir, last), env.domain) if mde_path(run_dir, last).exists() else None)

@@ -52,7 +52,7 @@ class Domain:
         state_dim, action_dim: sizes of the flat state and action vectors.
         state_names: one label per state entry (for logs and plots).
         gamma: FOCUS threshold on the model error (paper: 0.08 rope, 0.10 water).
-        d_max: planner threshold on the MDE's predicted error (0.04 rope, 0.07 water).
+        d_max: planner threshold on the MDE's predicted error (0.08 rope, original 0.04; 0.07 water).
         centred_position_slices: state slices holding 3-D points, stored as (x, y, z) triples,
             that the dynamics model sees relative to ``reference_point`` (the rope centroid).
         action_reference_indices: for each action entry, the state entry it is a target for;

@@ -28,7 +28,9 @@ def rope_domain() -> Domain:
         action_dim=6,
         state_names=names,
         gamma=0.08,
-        d_max=0.04,
+        # The original used 0.04; ours is gamma (docs/online.md: 0.04 is below what the
+        # pre-trained model achieves even on source data, 0.062 m mean held-out error).
+        d_max=0.08,
         centred_position_slices=((0, ROPE_DIM + 6),),
         reference_slice=(0, ROPE_DIM),
         action_reference_indices=tuple(range(ROPE_DIM, ROPE_DIM + 6)),

@@ -50,7 +50,7 @@ class PlannerConfig:
         time_limit_s: wall-clock budget for tree growth (s).
         max_rejections_in_a_row: "not progressing" limit (original: 128).
         goal_bias: probability of extending toward the goal (OMPL's default 0.05).
-        d_max: threshold on the predicted model error; None = the domain's (rope 0.04).
+        d_max: threshold on the predicted model error; None = the domain's (rope 0.08, water 0.07).
         random_accepts: allow random accepts (switch off for evaluation).
         random_accept_prob: probability that an extension ignores the MDE (original: 0.01).
         target_margin: without a ``sample_target``, targets are uniform in the tree's bounding
