@@ -11,13 +11,14 @@ Reads a ``focus-drake sweep`` folder (one run folder per method and seed, each w
 - ``results.json``   the same numbers, machine-readable
 - ``fig4_evaluation.png``  success / plans reaching the goal / success given such a plan over
                      iterations (the frozen models of each iteration on the fixed tasks)
+- ``fig4_vs_data.png``  the same panels against the target transitions the models were trained on
 - ``online_episodes.png``  success of the online episodes and target data used, per iteration
 - with ``--heldout DIR`` (a target dataset collected apart from the runs, e.g. random-action
   target trajectories): ``heldout_error.png`` and a table of every run's fine-tuned models'
   one-step error on its free-space (D_ST) and contact transitions, per iteration -- how well
   each method learns the dynamics it can trust, from the data its own planner gathered
 
-Tests: per evaluated iteration, FOCUS against each baseline on episode success, paired by
+Tests: per evaluated iteration (and pooled over them: "all"), FOCUS against each baseline on episode success, paired by
 (seed, evaluation episode) -- the same task and the same random stream -- with an exact
 two-sided sign-flip permutation test over the pairs that differ (McNemar's exact test), and a
 one-sided Fisher exact test on the pooled counts. Nothing is re-run: the numbers are read from
@@ -34,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.evaluation import bootstrap_ci, plot_online_results, summarize
+from focus_drake.evaluation import bootstrap_ci, fisher_greater, mcnemar_exact, plot_online_results, summarize
 
 METHOD_ORDER = ("focus", "all_data", "all_data_no_mde")
 
@@ -53,32 +54,16 @@ def read_runs(root: Path) -> dict:
     return runs
 
 
-def mcnemar_exact(a: list[bool], b: list[bool]) -> float:
-    """Two-sided exact McNemar p-value for paired binary outcomes."""
-    from scipy.stats import binomtest
-
-    n10 = sum(1 for x, y in zip(a, b) if x and not y)
-    n01 = sum(1 for x, y in zip(a, b) if y and not x)
-    if n10 + n01 == 0:
-        return 1.0
-    return float(binomtest(n10, n10 + n01, 0.5).pvalue)
-
-
-def fisher_greater(a: list[bool], b: list[bool]) -> float:
-    """One-sided Fisher exact p-value that method a succeeds more often than b."""
-    from scipy.stats import fisher_exact
-
-    table = [[sum(a), len(a) - sum(a)], [sum(b), len(b) - sum(b)]]
-    return float(fisher_exact(table, alternative="greater").pvalue)
-
-
 def tests(runs: dict) -> list[dict]:
     by = defaultdict(dict)  # (method, iteration) -> {(seed, episode): success}
     for run in runs.values():
         for r in run["evaluation"]:
             by[(r["method"], r["iteration"])][(r["seed"], r["eval_episode"])] = bool(r["success"])
+    # Pooled over every evaluated iteration as well (pairs keyed by iteration too).
+    for (method, it), outcomes in list(by.items()):
+        by.setdefault((method, "all"), {}).update({(it, *k): v for k, v in outcomes.items()})
     out = []
-    for (method, it), focus in sorted(by.items()):
+    for (method, it), focus in sorted(by.items(), key=lambda kv: (str(kv[0][1]) == "all", str(kv[0][1]).zfill(4))):
         if method != "focus":
             continue
         for other in METHOD_ORDER[1:]:
@@ -308,7 +293,8 @@ def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_r
         lines.append(f"| {r['method']} | {r['runs']} | {_fmt(r['sim'], 1)} | {_fmt(r['planning'], 1)} | "
                      f"{_fmt(r['other'], 1)} | {_fmt(r['finetune'], 1)} | {_fmt(r['finetune_last'], 1)} | "
                      f"{_fmt(r['run_minutes'], 1)} |")
-    lines += ["", "Figures: `fig4_evaluation.png`, `online_episodes.png`.", ""]
+    lines += ["", "Figures: `fig4_evaluation.png`, `fig4_vs_data.png`, `online_episodes.png`"
+              + (", `heldout_error.png`" if heldout_rows else "") + ".", ""]
     return "\n".join(lines)
 
 
@@ -334,6 +320,8 @@ def main(argv=None) -> int:
     title = args.title or f"online learning ({root.name})"
     if eval_table:
         plot_online_results(eval_table, out / "fig4_evaluation.png", title=title)
+        plot_online_results(eval_table, out / "fig4_vs_data.png", title=title + ": against target data used",
+                            x="data_used")
     plot_online(online_table, out / "online_episodes.png", title)
     heldout_rows = []
     if args.heldout:

@@ -92,6 +92,28 @@ def summarize(rows: list[dict], by=("method", "iteration"), unit: str = "seed") 
     return table
 
 
+def mcnemar_exact(a: list[bool], b: list[bool]) -> float:
+    """Two-sided exact McNemar p-value for paired binary outcomes (a[i], b[i]: the same task
+    and random stream): a binomial test on the discordant pairs."""
+    from scipy.stats import binomtest
+
+    if len(a) != len(b):
+        raise ValueError(f"mcnemar_exact: paired outcomes need equal lengths, got {len(a)} and {len(b)}")
+    n10 = sum(1 for x, y in zip(a, b) if x and not y)
+    n01 = sum(1 for x, y in zip(a, b) if y and not x)
+    if n10 + n01 == 0:
+        return 1.0
+    return float(binomtest(n10, n10 + n01, 0.5).pvalue)
+
+
+def fisher_greater(a: list[bool], b: list[bool]) -> float:
+    """One-sided Fisher exact p-value that method a succeeds more often than b."""
+    from scipy.stats import fisher_exact
+
+    table = [[sum(a), len(a) - sum(a)], [sum(b), len(b) - sum(b)]]
+    return float(fisher_exact(table, alternative="greater").pvalue)
+
+
 def write_csv(rows: list[dict], path) -> Path:
     """Rows (dicts) to CSV, written atomically; the columns are the union of the keys."""
     from io import StringIO

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from focus_drake.evaluation import bootstrap_ci, episode_summary, plot_online_results, read_csv, summarize, write_csv
+from focus_drake.evaluation import bootstrap_ci, fisher_greater, mcnemar_exact, episode_summary, plot_online_results, read_csv, summarize, write_csv
 from focus_drake.online import OnlineConfig
 from focus_drake.sweep import parse_iterations, parse_seeds, sweep_jobs
 
@@ -77,3 +77,16 @@ def test_parse_seeds():
     assert parse_seeds("2-4,7") == [2, 3, 4, 7]
     with pytest.raises(ValueError):
         parse_seeds("")
+
+
+def test_paired_success_tests_by_hand():
+    a = [True] * 5 + [False]
+    b = [False] * 6
+    assert mcnemar_exact(a, b) == pytest.approx(2 * 0.5 ** 5)  # 5 discordant pairs, all one way
+    assert mcnemar_exact(b, a) == pytest.approx(2 * 0.5 ** 5)
+    assert mcnemar_exact(a, a) == 1.0  # no discordant pair
+    # Hypergeometric tail: 5 of 12 successes, all 5 in a's 6 draws: C(7,1) / C(12,6) = 7 / 924.
+    assert fisher_greater(a, b) == pytest.approx(7 / 924)
+    assert fisher_greater(b, a) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="equal lengths"):
+        mcnemar_exact(a, b[:3])
