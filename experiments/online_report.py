@@ -38,6 +38,8 @@ import numpy as np
 from focus_drake.evaluation import bootstrap_ci, fisher_greater, mcnemar_exact, plot_online_results, summarize
 
 METHOD_ORDER = ("focus", "all_data", "all_data_no_mde")
+# The colours focus_drake.evaluation.plot_online_results gives (methods in alphabetical order).
+COLORS = {m: f"C{i}" for i, m in enumerate(sorted(METHOD_ORDER))}
 
 
 def read_runs(root: Path) -> dict:
@@ -188,16 +190,32 @@ def plot_heldout(table: list[dict], path: Path, title: str) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
     for ax, key, label in ((axes[0], "free", "held-out free-space (D_ST) transitions"),
                            (axes[1], "contact", "held-out contact transitions")):
-        for method in [m for m in METHOD_ORDER if any(r["method"] == m for r in table)]:
-            rows = [r for r in table if r["method"] == method]
-            xs = np.array([r["iteration"] for r in rows], dtype=float)
-            (line,) = ax.plot(xs, [r[key] for r in rows], marker="o", ms=3, label=method)
-            ax.fill_between(xs, [r[f"{key}_low"] for r in rows], [r[f"{key}_high"] for r in rows],
-                            color=line.get_color(), alpha=0.2, linewidth=0)
+        for method, rows in _by_method(table):
+            _line_with_band(ax, rows, key, method)
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("iteration (-1: pre-trained)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("mean one-step error")
+    return _finish(fig, axes, path, title)
+
+
+def _by_method(table):
+    for method in [m for m in METHOD_ORDER if any(r["method"] == m for r in table)]:
+        yield method, [r for r in table if r["method"] == method]
+
+
+def _line_with_band(ax, rows, key, label):
+    """One method's mean over iterations with its 95 % CI band; returns the line."""
+    xs = np.array([r["iteration"] for r in rows], dtype=float)
+    (line,) = ax.plot(xs, [r[key] for r in rows], marker="o", ms=3, label=label, color=COLORS.get(label))
+    ax.fill_between(xs, [r[f"{key}_low"] for r in rows], [r[f"{key}_high"] for r in rows],
+                    color=line.get_color(), alpha=0.2, linewidth=0)
+    return line
+
+
+def _finish(fig, axes, path, title):
+    import matplotlib.pyplot as plt
+
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
@@ -213,25 +231,17 @@ def plot_online(table: list[dict], path: Path, title: str) -> Path:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for method in [m for m in METHOD_ORDER if any(r["method"] == m for r in table)]:
-        rows = [r for r in table if r["method"] == method]
-        xs = np.array([r["iteration"] for r in rows], dtype=float)
-        (line,) = axes[0].plot(xs, [r["success"] for r in rows], marker="o", ms=3, label=method)
-        axes[0].fill_between(xs, [r["success_low"] for r in rows], [r["success_high"] for r in rows],
-                             color=line.get_color(), alpha=0.2, linewidth=0)
-        axes[1].plot(xs, [r["transitions_after"] for r in rows], marker="o", ms=3, color=line.get_color(), label=method)
+    for method, rows in _by_method(table):
+        line = _line_with_band(axes[0], rows, "success", method)
+        axes[1].plot([r["iteration"] for r in rows], [r["transitions_after"] for r in rows], marker="o", ms=3,
+                     color=line.get_color(), label=method)
     axes[0].set_title("success of the online episodes")
     axes[0].set_ylim(-0.03, 1.03)
     axes[1].set_title("target transitions collected (after the iteration)")
     for ax in axes:
         ax.set_xlabel("iteration")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
-    return path
+    return _finish(fig, axes, path, title)
 
 
 def _fmt(x, digits=2):
