@@ -260,7 +260,7 @@ def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_r
              f"planner {c0['planner_time_limit_s']} s / {c0['planner_max_extensions']} extensions.", "",
              "## Evaluation (frozen models of each iteration, fixed tasks, no random accepts)", "",
              "Mean over seeds with 95 % bootstrap CI over seeds.", "",
-             "| method | iteration | episodes | success | plans reaching goal | success given plan | model error (m) | data used |",
+             "| method | iteration | episodes | success | plans reaching goal | success given plan | model error | data used |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in sorted(eval_table, key=lambda r: (r["iteration"], METHOD_ORDER.index(r["method"]) if r["method"] in METHOD_ORDER else 9)):
         lines.append(f"| {r['method']} | {r['iteration']} | {r['episodes']} | {_fmt(r['success'])} "
