@@ -35,11 +35,15 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.evaluation import bootstrap_ci, fisher_greater, mcnemar_exact, plot_online_results, summarize
+from focus_drake.evaluation import (bootstrap_ci, fisher_greater, line_with_band, mcnemar_exact,
+                                    plot_online_results, summarize)
 
 METHOD_ORDER = ("focus", "all_data", "all_data_no_mde")
-# The colours focus_drake.evaluation.plot_online_results gives (methods in alphabetical order).
-COLORS = {m: f"C{i}" for i, m in enumerate(sorted(METHOD_ORDER))}
+
+
+def _order(method: str) -> int:
+    """Sort key: FOCUS first, then the baselines, then anything else."""
+    return METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER)
 
 
 def read_runs(root: Path) -> dict:
@@ -95,7 +99,7 @@ def online_episode_table(runs: dict) -> list[dict]:
             total = rec["transitions"]
             data[(cfg["method"], rec["iteration"])][cfg["seed"]] = total
     table = []
-    for key in sorted(groups, key=lambda k: (METHOD_ORDER.index(k[0]) if k[0] in METHOD_ORDER else 9, k[1])):
+    for key in sorted(groups, key=lambda k: (_order(k[0]), k[1])):
         per_seed = [np.mean(v) for v in groups[key].values()]
         m, lo, hi = bootstrap_ci(per_seed)
         d = list(data[key].values())
@@ -136,7 +140,7 @@ def timings(runs: dict) -> list[dict]:
                                           "run_minutes": (wall + ft) / 60, "iterations": len(run["iterations"]),
                                           "episodes": len(run["episodes"])})
     out = []
-    for method in sorted(per_method, key=lambda m: METHOD_ORDER.index(m) if m in METHOD_ORDER else 9):
+    for method in sorted(per_method, key=_order):
         rows = per_method[method]
         out.append({"method": method, "runs": len(rows),
                     **{k: float(np.mean([r[k] for r in rows])) for k in rows[0]}})
@@ -172,7 +176,7 @@ def heldout_table(root: Path, runs: dict, heldout: Path) -> list[dict]:
             if it == -1:
                 pretrained_done.add(cfg["pretrained"])
     out = []
-    for (method, it), d in sorted(per.items(), key=lambda kv: (METHOD_ORDER.index(kv[0][0]) if kv[0][0] in METHOD_ORDER else 9, kv[0][1])):
+    for (method, it), d in sorted(per.items(), key=lambda kv: (_order(kv[0][0]), kv[0][1])):
         row = {"method": method, "iteration": it, "runs": len(d["free"]), "free_transitions": int((~contact).sum()),
                "contact_transitions": int(contact.sum())}
         for k in ("free", "contact"):
@@ -204,13 +208,10 @@ def _by_method(table):
         yield method, [r for r in table if r["method"] == method]
 
 
-def _line_with_band(ax, rows, key, label):
+def _line_with_band(ax, rows, key, method):
     """One method's mean over iterations with its 95 % CI band; returns the line."""
-    xs = np.array([r["iteration"] for r in rows], dtype=float)
-    (line,) = ax.plot(xs, [r[key] for r in rows], marker="o", ms=3, label=label, color=COLORS.get(label))
-    ax.fill_between(xs, [r[f"{key}_low"] for r in rows], [r[f"{key}_high"] for r in rows],
-                    color=line.get_color(), alpha=0.2, linewidth=0)
-    return line
+    return line_with_band(ax, [r["iteration"] for r in rows], [r[key] for r in rows],
+                          [r[f"{key}_low"] for r in rows], [r[f"{key}_high"] for r in rows], method)
 
 
 def _finish(fig, axes, path, title):
@@ -262,7 +263,7 @@ def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_r
              "Mean over seeds with 95 % bootstrap CI over seeds.", "",
              "| method | iteration | episodes | success | plans reaching goal | success given plan | model error | data used |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for r in sorted(eval_table, key=lambda r: (r["iteration"], METHOD_ORDER.index(r["method"]) if r["method"] in METHOD_ORDER else 9)):
+    for r in sorted(eval_table, key=lambda r: (r["iteration"], _order(r["method"]))):
         lines.append(f"| {r['method']} | {r['iteration']} | {r['episodes']} | {_fmt(r['success'])} "
                      f"[{_fmt(r['success_low'])}, {_fmt(r['success_high'])}] | {_fmt(r['plan_reaches_goal'])} "
                      f"[{_fmt(r['plan_reaches_goal_low'])}, {_fmt(r['plan_reaches_goal_high'])}] | "

@@ -40,8 +40,9 @@ def bootstrap_ci(values, level: float = 0.95, samples: int = 10000, seed: int = 
     return float(x.mean()), float(lo), float(hi)
 
 
-def _finite_mean(values) -> float:
-    """Mean of the finite values (episodes that executed nothing have no model error)."""
+def finite_mean(values) -> float:
+    """Mean of the finite values, NaN if there are none (episodes that executed nothing have no
+    model error)."""
     x = np.asarray(values, dtype=float)
     x = x[np.isfinite(x)]
     return float(x.mean()) if x.size else float("nan")
@@ -58,7 +59,7 @@ def episode_summary(rows: list[dict]) -> dict:
         "success": float(success.mean()) if len(rows) else float("nan"),
         "plan_reaches_goal": float(reaching.sum() / plans.sum()) if plans.sum() else float("nan"),
         "success_given_plan": float(success[any_plan].mean()) if any_plan.any() else float("nan"),
-        "model_error": _finite_mean([r.get("model_error", np.nan) for r in rows]),
+        "model_error": finite_mean([r.get("model_error", np.nan) for r in rows]),
         "data_used": float(np.mean([r.get("data_used", 0) for r in rows])) if rows else 0.0,
     }
     return out
@@ -155,6 +156,17 @@ FIG4_PANELS = (
 )
 
 
+# One colour per method in every figure, whichever subset of methods a figure shows.
+METHOD_COLORS = {"all_data": "C0", "all_data_no_mde": "C1", "focus": "C2"}
+
+
+def line_with_band(ax, xs, ys, lo, hi, method: str):
+    """One method's mean line with its 95 % CI band (in the method's colour); returns the line."""
+    (line,) = ax.plot(xs, ys, marker="o", ms=3, label=method, color=METHOD_COLORS.get(method))
+    ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+    return line
+
+
 def plot_online_results(table: list[dict], path, title: str = "", x: str = "iteration") -> Path:
     """Figure like the paper's Fig. 4: three panels over iterations, one line per method, the
     shaded band the 95 % bootstrap CI."""
@@ -173,8 +185,7 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
             ys = np.array([r[metric] for r in rows], dtype=float)
             lo = np.array([r[f"{metric}_low"] for r in rows], dtype=float)
             hi = np.array([r[f"{metric}_high"] for r in rows], dtype=float)
-            (line,) = ax.plot(xs, ys, marker="o", ms=3, label=method)
-            ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+            line_with_band(ax, xs, ys, lo, hi, method)
         ax.set_title(label)
         ax.set_xlabel(x)
         ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))

@@ -49,6 +49,7 @@ from focus_drake.data import (
     save_trajectory,
     trajectories_to_transitions,
 )
+from focus_drake.evaluation import finite_mean
 
 METHODS = {
     # name: (dynamics fine-tuning method, plan with the MDE)
@@ -454,8 +455,9 @@ class OnlineRun:
         cfg_path = self.run_dir / "config.json"
         if resume:
             self.config = read_config(self.run_dir)
-            if config is not None and asdict(config) != asdict(self.config):
-                diff = {k: (v, asdict(config)[k]) for k, v in asdict(self.config).items() if asdict(config)[k] != v}
+            asked, stored = asdict(config) if config is not None else None, asdict(self.config)
+            if asked is not None and asked != stored:
+                diff = {k: (v, asked[k]) for k, v in stored.items() if asked[k] != v}
                 if set(diff) == {"iterations"} and config.iterations > self.config.iterations:
                     self._extend(cfg_path, config.iterations)
                 else:
@@ -623,16 +625,9 @@ class OnlineRun:
             lines.append(
                 f"{it:9d}  {len(group):8d}  {np.mean([r['success'] for r in group]):7.2f}  "
                 f"{(sum(r['plans_reaching_goal'] for r in group) / plans if plans else float('nan')):11.2f}  "
-                f"{_nanmean([r['model_error'] for r in group]):11.4f}  "
+                f"{finite_mean([r['model_error'] for r in group]):11.4f}  "
                 f"{sum(r['planning_seconds'] for r in group):6.1f}  {sum(r['sim_seconds'] for r in group):5.1f}")
         return "\n".join(lines) + "\n"
-
-
-def _nanmean(values) -> float:
-    """Mean over the finite values (NaN for episodes that executed nothing); NaN if none."""
-    x = np.asarray(values, dtype=float)
-    x = x[np.isfinite(x)]
-    return float(x.mean()) if x.size else float("nan")
 
 
 def _count_transitions(run_dir, iteration, cfg) -> int:

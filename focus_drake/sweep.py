@@ -11,7 +11,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 
-def parse_seeds(text: str) -> list[int]:
+def parse_seeds(text: str, what: str = "seeds") -> list[int]:
     """"0-9" -> 0..9, "0,3,5" -> [0, 3, 5], "2-4,7" -> [2, 3, 4, 7]."""
     seeds = []
     for part in str(text).split(","):
@@ -22,7 +22,7 @@ def parse_seeds(text: str) -> list[int]:
         elif part:
             seeds.append(int(part))
     if not seeds:
-        raise ValueError(f"no seeds in '{text}'")
+        raise ValueError(f"no {what} in '{text}'")
     return seeds
 
 
@@ -30,7 +30,7 @@ def parse_iterations(text) -> list[int] | None:
     """None/"" -> None (every iteration); "0,4,9" or "0-3,9" -> a sorted list."""
     if text is None or str(text).strip() in ("", "all"):
         return None
-    return sorted(set(parse_seeds(text)))
+    return sorted(set(parse_seeds(text, "iterations")))
 
 
 def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit_s: float,

@@ -271,7 +271,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                                          validation_fraction=config.pretrain_validation_fraction,
                                          split_seed=config.collect_seeds[0], progress=progress)
     domain = model.domain
-    u = f" {domain.error_unit}" if domain.error_unit else ""
+    u = _unit_suffix(domain.error_unit)
     gamma = float(domain.gamma if config.gamma is None else config.gamma)
     timings["pretrain"] = time.time() - t0
 
@@ -382,10 +382,18 @@ def _fmt_p(p: float) -> str:
     return f"{p:.2e}" if p < 1e-3 else f"{p:.4f}"
 
 
+def _unit_suffix(unit: str, brackets: bool = False) -> str:
+    """" m" / " (m)" after a number or a label; "" for a unitless error (water)."""
+    if not unit:
+        return ""
+    return f" ({unit})" if brackets else f" {unit}"
+
+
 def format_report(results: dict, config: ValidationConfig) -> str:
     from focus_drake.domains import get_domain
 
-    u = " " + get_domain(results["domain"]).error_unit if get_domain(results["domain"]).error_unit else ""
+    unit = get_domain(results["domain"]).error_unit
+    u = _unit_suffix(unit)
     lines = [
         "Offline validation of the adaptation methods (paper Fig. 3)",
         f"domain {results['domain']}, gamma {results['gamma']:g}, phi(j) = {results['phi']} "
@@ -402,7 +410,7 @@ def format_report(results: dict, config: ValidationConfig) -> str:
         lines.append(f"source validation error: mean {ref['source_validation_mean_error']:.4f}{u}, "
                      f"97th percentile {ref['source_validation_error_p97']:.4f}{u} (paper: gamma may be "
                      f"chosen there)")
-    lines += ["", f"{'method':<18} {'mean error' + (' (' + u.strip() + ')' if u else ''):>14} {'95% CI':>20} {'median':>8}   per-seed means"]
+    lines += ["", f"{'method':<18} {'mean error' + _unit_suffix(unit, brackets=True):>14} {'95% CI':>20} {'median':>8}   per-seed means"]
     for m, s in results["methods"].items():
         seeds = " ".join(f"{v:.4f}" for v in s["per_seed_mean_error"])
         lines.append(f"{m:<18} {s['mean_error']:>14.4f}   [{s['ci95'][0]:.4f}, {s['ci95'][1]:.4f}] "
@@ -442,7 +450,7 @@ def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, ga
     from focus_drake.learning.plots import _plt, draw_weight_histograms
 
     plt = _plt()
-    unit = f" ({error_unit})" if error_unit else ""
+    unit = _unit_suffix(error_unit, brackets=True)
     methods = list(errors)
     # Fig. 3: per-transition validation errors per method (all seeds), mean and 95% CI
     fig, ax = plt.subplots(figsize=(6, 4.2))

@@ -45,11 +45,12 @@ def run(args) -> int:
 
     try:
         if args.resume:
-            from focus_drake.online import read_config
+            from focus_drake.online import OnlineConfig, read_config
 
-            given = {f.name for f in fields(type(read_config(args.run))) if getattr(args, f.name, None) is not None}
             # Flags given with --resume must match the run (a larger --iterations extends it).
-            run_ = OnlineRun(args.run, config_from_args(args, read_config(args.run)) if given else None, resume=True)
+            given = any(getattr(args, f.name, None) is not None for f in fields(OnlineConfig))
+            asked = config_from_args(args, read_config(args.run)) if given else None
+            run_ = OnlineRun(args.run, asked, resume=True)
         else:
             run_ = OnlineRun(args.run, config_from_args(args))
         summary = run_.run(progress=not args.no_progress)

@@ -41,6 +41,11 @@ from focus_drake.water.water_model import CONTROL, ON_PLANT, SPILLED, TARGET
 POUR_ON_PLANT_THRESHOLD = 1e-6  # fraction of the initial volume
 
 
+def _position_key(position) -> tuple:
+    """A target-container position as a dictionary key (rounded to 1 nm)."""
+    return tuple(round(float(v), 9) for v in position)
+
+
 @dataclass(frozen=True)
 class WaterTask:
     """A start/goal pair (from the scenario's ``tasks``; see WaterTaskConfig).
@@ -81,12 +86,12 @@ class WaterEnvironment(Environment):
 
     def _use_target(self, position) -> None:
         """Switch to the diagram whose target container (and plant) sits at ``position``."""
-        key = tuple(round(float(v), 9) for v in position)
+        key = _position_key(position)
         if getattr(self, "_target_key", None) == key:
             return
         if key not in self._built:
             scenario = self.scenario
-            if key != tuple(round(float(v), 9) for v in scenario.target.position):
+            if key != _position_key(scenario.target.position):
                 scenario = copy.deepcopy(scenario)
                 scenario.target.position = list(key)
             scene = build_watering_diagram(scenario, meshcat=self.meshcat)
