@@ -29,7 +29,8 @@ def water_validation_config(data: Path | None, seeds: int, small: bool = False, 
         source_scenario="source_watering", target_scenario="target_watering",
         actions_per_trajectory=20, source_trajectories=100, target_train_trajectories=43,
         target_validation_trajectories=10, validation_transitions=130,
-        hidden=WATER_DEFAULTS["hidden"], phi=WATER_DEFAULTS["phi"], gamma=WATER_DEFAULTS["gamma"],
+        hidden=WATER_DEFAULTS["hidden"], phi=WATER_DEFAULTS["phi"],
+        gamma=None,  # the pre-trained checkpoint's calibrated gamma (the domain's 0.10 for an old one)
         pretrain_epochs=100, finetune_epochs=20, seeds=tuple(range(seeds)),
     )
     if small:
@@ -53,11 +54,14 @@ def main(argv=None) -> int:
     p.add_argument("--model", default=None, help="pre-trained checkpoint (default: pre-train on the source data)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--phi", default=None, help=f"FOCUS schedule (default {WATER_DEFAULTS['phi']})")
+    p.add_argument("--gamma", type=float, default=None,
+                   help="FOCUS threshold (default: the checkpoint's calibrated gamma, else 0.10)")
     p.add_argument("--small", action="store_true", help="a quick run (not a result)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    overrides = {k: v for k, v in (("phi", args.phi), ("pretrained_model", args.model)) if v is not None}
+    overrides = {k: v for k, v in (("phi", args.phi), ("pretrained_model", args.model),
+                                                ("gamma", args.gamma)) if v is not None}
     config = water_validation_config(Path(args.data) if args.data else None, args.seeds, args.small, **overrides)
     try:
         run_validation(config, args.out, progress=not args.no_progress)

@@ -69,7 +69,9 @@ class OnlineConfig:
 
     method: str = "focus"
     scenario: str = "target_rope"
-    pretrained: str = ""  # checkpoint of the source-pretrained dynamics model (required)
+    # the source-pretrained dynamics model: a checkpoint file or a shipped model's name;
+    # "" = the shipped model of the scenario's domain (source_rope / source_watering)
+    pretrained: str = ""
     iterations: int = 20
     episodes_per_iteration: int = 10
     attempts_per_episode: int = 3  # plan-then-execute cycles per episode (original: 4)
@@ -83,13 +85,15 @@ class OnlineConfig:
     planner_random_accepts: bool = True
     planner_smoothing_tries: int = 25
     planner_max_steps: int = 1  # a sampled action is applied for U{1..max_steps} model steps
-    d_max: float = 0.0  # 0: the domain's (rope 0.08, water 0.07)
+    # None: the pre-trained checkpoint's calibrated d_max (the domain's for an old checkpoint);
+    # resolved once per run and recorded in config.json ("thresholds") and report.txt
+    d_max: float | None = None
     # dynamics fine-tuning
     dynamics_epochs: int = 2  # per iteration, on all data so far (original: 2)
     dynamics_batch_size: int = 32
     dynamics_lr: float = 1e-3
     phi: str = "0.5j"
-    gamma: float = 0.0  # 0: the domain's (rope 0.08)
+    gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (as d_max)
     # MDE
     mde_epochs_initial: int = 10  # from scratch after the first iteration
     mde_epochs: int = 10  # fine-tuning after later iterations
@@ -98,6 +102,12 @@ class OnlineConfig:
     replan_error: float = 0.25
     async_finetune: bool = False
     torch_threads: int = 1
+
+    def __post_init__(self):
+        # Run folders written before calibration stored 0.0 for "the domain's": read it as not given.
+        for name in ("gamma", "d_max"):
+            if getattr(self, name) in (0, 0.0):
+                setattr(self, name, None)
 
     def validate(self) -> "OnlineConfig":
         if self.method not in METHODS:
@@ -111,7 +121,10 @@ class OnlineConfig:
                 raise ValueError(f"OnlineConfig.{name}: must be > 0")
         if not self.pretrained:
             raise ValueError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
-                             "(focus-drake pretrain --data DIR --out model.pt)")
+                             "(a shipped name like source_rope, or focus-drake pretrain --data DIR --out model.pt)")
+        for name in ("gamma", "d_max"):
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise ValueError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
         return self
 
     @staticmethod
@@ -161,7 +174,7 @@ def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: fl
         time_limit_s=time_limit_s or cfg.planner_time_limit_s,
         random_accepts=cfg.planner_random_accepts and not evaluation,
         smoothing_tries=cfg.planner_smoothing_tries,
-        d_max=cfg.d_max or None,
+        d_max=cfg.d_max,  # None: the dynamics checkpoint's calibrated d_max (planning.rrt.plan)
     )
 
 
@@ -179,10 +192,12 @@ class Models:
 
 def _load_dynamics(path, domain):
     from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.paths import resolve_model_path
 
-    path = Path(path)
-    if not path.exists():
-        raise RunError(f"dynamics checkpoint not found: {path}")
+    try:
+        path = resolve_model_path(path)
+    except FileNotFoundError as exc:
+        raise RunError(f"dynamics {exc}") from None
     try:
         return load_dynamics(path, domain)
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
@@ -325,6 +340,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     from focus_drake.domains import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
+    from focus_drake.learning.thresholds import model_d_max, model_gamma
     from focus_drake.learning.trainer import TrainConfig, fine_tune
 
     run_dir = Path(run_dir)
@@ -336,11 +352,14 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     prev = dynamics_path(run_dir, iteration - 1) if iteration > 0 else Path(cfg.pretrained)
     model = _load_dynamics(prev, None)
     domain = model.domain
+    # every fine-tuned checkpoint carries the pre-trained model's calibrated thresholds
+    gamma = model_gamma(model, domain) if cfg.gamma is None else cfg.gamma
+    d_max = model_d_max(model, domain) if cfg.d_max is None else cfg.d_max
     record = {"iteration": iteration, "episodes": n_episodes,
               "transitions": 0 if transitions is None else len(transitions)}
     if transitions is not None:
         tc = TrainConfig(epochs=cfg.dynamics_epochs, batch_size=cfg.dynamics_batch_size,
-                         lr=cfg.dynamics_lr, phi=cfg.phi, gamma=cfg.gamma or None,
+                         lr=cfg.dynamics_lr, phi=cfg.phi, gamma=gamma,
                          seed=cfg.seed * 1000 + iteration)
         model, history = fine_tune(model, transitions, cfg.finetune_method, domain, tc, progress=progress)
         last = history.epochs[-1]
@@ -352,7 +371,8 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
                                    "mean_weight", "weight_hist")} for e in history.epochs]
         record["fraction_below_gamma"] = float(
             np.mean(domain.distance(model.predict(transitions.states, transitions.actions),
-                                    transitions.next_states) < (cfg.gamma or domain.gamma)))
+                                    transitions.next_states) < gamma))
+        record["gamma"] = float(gamma)
     save_dynamics(model, dynamics_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method})
     if cfg.uses_mde and transitions is not None:
         prev_mde = mde_path(run_dir, iteration - 1)
@@ -367,7 +387,6 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
         hist = mde.train(dataset, epochs=cfg.mde_epochs_initial if first else cfg.mde_epochs,
                          seed=cfg.seed * 1000 + iteration, from_scratch=first, progress=progress)
         predicted = mde.predict_error(dataset.states, dataset.actions, dataset.predicted_next)
-        d_max = cfg.d_max or domain.d_max
         record["mde"] = {
             "train_loss": float(hist["train_loss"][-1]) if hist.get("train_loss") else float("nan"),
             "label_mean": float(dataset.labels.mean()),
@@ -396,6 +415,39 @@ def _scene_grid(cfg: OnlineConfig):
 # ------------------------------------------------------------------------------------------
 # the run
 # ------------------------------------------------------------------------------------------
+def default_pretrained_for(scenario: str) -> str:
+    """The shipped source model of a scenario's domain (``target_rope`` -> ``source_rope``)."""
+    from focus_drake.paths import default_pretrained, resolve_scenario_path
+    from focus_drake.scenario import load_scenario
+
+    try:
+        domain = load_scenario(resolve_scenario_path(scenario)).domain
+    except FileNotFoundError as exc:
+        raise RunError(str(exc)) from None
+    return default_pretrained(domain)
+
+
+def run_thresholds(cfg: OnlineConfig) -> dict:
+    """gamma and d_max of a run with where each came from (flag / checkpoint / domain default);
+    written to config.json when the run starts."""
+    from focus_drake.learning.thresholds import resolve_thresholds
+
+    model = _load_dynamics(cfg.pretrained, None)
+    return resolve_thresholds(model, model.domain, gamma=cfg.gamma, d_max=cfg.d_max,
+                              checkpoint=str(cfg.pretrained))
+
+
+def thresholds_line(run_dir) -> str:
+    """``gamma ... (source), d_max ... (source)`` from a run's config.json."""
+    from focus_drake.learning.thresholds import describe
+
+    try:
+        t = json.loads((Path(run_dir) / "config.json").read_text()).get("thresholds")
+    except (OSError, json.JSONDecodeError):
+        t = None
+    return describe(t) if t else "gamma / d_max: not recorded (run started before calibration)"
+
+
 def read_config(run_dir) -> OnlineConfig:
     path = Path(run_dir) / "config.json"
     if not path.exists():
@@ -469,9 +521,13 @@ class OnlineRun:
                 raise RunError(f"{self.run_dir} already holds a run: pass resume=True (--resume) or another folder")
             if config is None:
                 raise ValueError("a new run needs a config")
+            if not config.pretrained:
+                config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
             self.config = config.validate()
+            thresholds = run_thresholds(self.config)
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            atomic_write_json(cfg_path, {"config": asdict(self.config), "versions": package_versions()})
+            atomic_write_json(cfg_path, {"config": asdict(self.config), "thresholds": thresholds,
+                                         "versions": package_versions()})
         self.config.validate()
         for p in _paths(self.run_dir).values():
             if p.suffix != ".json":
@@ -615,6 +671,7 @@ class OnlineRun:
         cfg = self.config
         rows = read_episode_rows(self.run_dir)
         lines = [f"FOCUS online run: method {cfg.method}, seed {cfg.seed}, scenario {cfg.scenario}",
+                 f"pre-trained model {cfg.pretrained}; {thresholds_line(self.run_dir)}",
                  f"{len(rows)} episodes, {sum(r['transitions'] for r in rows)} transitions", "",
                  "iteration  episodes  success  plans->goal  model_error  plan_s  sim_s"]
         for it in range(cfg.iterations):

@@ -51,6 +51,56 @@ def resolve_scenario_path(path: str | Path) -> Path:
     raise FileNotFoundError(f"scenario file not found: {path}")
 
 
+PRETRAINED_FOLDER = "pretrained"
+DEFAULT_PRETRAINED = {"rope": "source_rope", "water": "source_watering"}
+
+
+def pretrained_dir() -> Path:
+    """The folder of the shipped pre-trained dynamics models (``models/pretrained/``)."""
+    return models_dir() / PRETRAINED_FOLDER
+
+
+def known_pretrained() -> list[str]:
+    """Names of the shipped pre-trained models (``source_rope``, ``source_watering``)."""
+    try:
+        return sorted(p.stem for p in pretrained_dir().glob("*.pt"))
+    except FileNotFoundError:
+        return []
+
+
+def is_model_name(text) -> bool:
+    """A bare name (no folder, no suffix): ``source_rope``, not ``runs/m.pt`` or ``m.pt``."""
+    text = str(text)
+    return bool(text) and "/" not in text and "\\" not in text and Path(text).suffix == ""
+
+
+def resolve_model_path(path_or_name) -> Path:
+    """A checkpoint given as a path, or as the bare name of a shipped model.
+
+    ``source_rope`` -> ``models/pretrained/source_rope.pt``. An existing path always wins.
+    Raises FileNotFoundError with one line naming the shipped models when neither exists."""
+    candidate = Path(str(path_or_name))
+    if candidate.exists():
+        return candidate
+    if is_model_name(path_or_name):
+        shipped = pretrained_dir() / f"{candidate.name}.pt"
+        if shipped.exists():
+            return shipped
+        known = known_pretrained()
+        raise FileNotFoundError(
+            f"no checkpoint file '{path_or_name}' and no shipped model of that name in "
+            f"{pretrained_dir()} (known: {', '.join(known) if known else 'none'})")
+    raise FileNotFoundError(f"checkpoint not found: {path_or_name}")
+
+
+def default_pretrained(domain_name: str) -> str:
+    """The name of the shipped source model of a domain (``rope`` -> ``source_rope``)."""
+    if domain_name not in DEFAULT_PRETRAINED:
+        raise KeyError(f"no shipped pre-trained model for domain '{domain_name}'; known: "
+                       f"{sorted(DEFAULT_PRETRAINED)}")
+    return DEFAULT_PRETRAINED[domain_name]
+
+
 def package_map_add(package_map) -> None:
     """Register the ``focus_drake`` package (models/package.xml) with a Drake PackageMap."""
     if not package_map.Contains("focus_drake"):

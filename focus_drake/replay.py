@@ -61,7 +61,9 @@ def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool 
     meshcat = station.meshcat
     vis = station.visualizer
     domain = env.domain
-    d_max = cfg.d_max or domain.d_max
+    from focus_drake.learning.thresholds import model_d_max
+
+    d_max = cfg.d_max if cfg.d_max is not None else model_d_max(models.dynamics, domain)
     timed = _TimedEnv(env)
     plans = []
 

@@ -72,7 +72,7 @@ class ValidationConfig:
     grad_clip_norm: float | None = 0.01
     horizon: int = 1
     phi: str = "0.5j"
-    gamma: float | None = None  # None: the domain's
+    gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (else the domain's)
     methods: tuple[str, ...] = METHODS
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     bootstrap_samples: int = 10000
@@ -243,6 +243,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
     from focus_drake.learning.trainer import (
         fine_tune, finetune_config, one_step_errors, pretrain_config, split_by_trajectory, usable_mask,
     )
+    from focus_drake.learning.thresholds import checkpoint_thresholds, resolve_thresholds
     from focus_drake.learning.workflow import dataset_domain, load_folders, pretrain_from_folders
 
     run_dir = Path(run_dir)
@@ -272,7 +273,11 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                                          split_seed=config.collect_seeds[0], progress=progress)
     domain = model.domain
     u = _unit_suffix(domain.error_unit)
-    gamma = float(domain.gamma if config.gamma is None else config.gamma)
+    # gamma: --gamma if given, else the pre-trained checkpoint's calibrated value (the p97 of its
+    # held-out source error), else the domain's (a checkpoint from before calibration)
+    thresholds = resolve_thresholds(model, domain, gamma=config.gamma, checkpoint=model_path)
+    gamma = thresholds["gamma"]
+    log(f"gamma {gamma:.4g} ({thresholds['gamma_source']})")
     timings["pretrain"] = time.time() - t0
 
     # -- data
@@ -339,6 +344,8 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                     "fine-tuning from the same pre-trained model",
         "domain": domain.name,
         "gamma": gamma,
+        "gamma_source": thresholds["gamma_source"],
+        "pretrained_thresholds": checkpoint_thresholds(model),
         "phi": config.phi,
         "step_counter": "optimiser step within each fine-tune (restarts at 0)",
         "pretrained_model": model_path,
@@ -396,7 +403,8 @@ def format_report(results: dict, config: ValidationConfig) -> str:
     u = _unit_suffix(unit)
     lines = [
         "Offline validation of the adaptation methods (paper Fig. 3)",
-        f"domain {results['domain']}, gamma {results['gamma']:g}, phi(j) = {results['phi']} "
+        f"domain {results['domain']}, gamma {results['gamma']:.4g} ({results.get('gamma_source', 'not recorded')}), "
+        f"phi(j) = {results['phi']} "
         f"(j = {results['step_counter']}), seeds {results['seeds']}"
         + (" [--small run: not a result]" if config.small else ""),
         f"target training transitions {results['train_transitions']} "

@@ -181,6 +181,7 @@ def test_validation_pipeline_on_water_end_to_end(source, tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     results = json.loads((out / "results.json").read_text())
     assert results["domain"] == "water" and results["gamma"] == pytest.approx(0.10)
+    assert results["gamma_source"].startswith("domain default")  # the fixture's model is uncalibrated
     assert results["train_transitions"] == 30
     assert 0 < results["validation_transitions"] <= 20
     assert set(results["methods"]) == {"focus", "all_data", "low_initial_error"}

@@ -18,7 +18,8 @@ import sys
 def add_arguments(p):
     from focus_drake.learning.losses import METHODS
 
-    p.add_argument("--model", required=True, help="checkpoint to start from (pre-trained model)")
+    p.add_argument("--model", required=True,
+                   help="checkpoint to start from: a file or a shipped model's name (source_rope)")
     p.add_argument("--data", required=True, nargs="+", help="target dataset folder(s)")
     p.add_argument("--out", required=True, help="checkpoint to write")
     p.add_argument("--method", default="focus", choices=METHODS, help="adaptation method (default focus)")
@@ -28,7 +29,8 @@ def add_arguments(p):
     p.add_argument("--phi", default="0.5j",
                    help="FOCUS schedule phi(j) over the optimiser step j of this fine-tune, "
                         "'a*j+b' or a name (default 0.5j)")
-    p.add_argument("--gamma", type=float, default=None, help="FOCUS threshold (default: the domain's)")
+    p.add_argument("--gamma", type=float, default=None, help="FOCUS threshold (default: the checkpoint's calibrated gamma; the domain's "
+                        "for a checkpoint without one)")
     p.add_argument("--horizon", type=int, default=1, help="rollout length T (default 1)")
     p.add_argument("--grad-clip", type=float, default=0.01, help="gradient-norm clip, 0 for none")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -50,6 +52,7 @@ def run(args) -> int:
         print(f"focus-drake adapt: {exc}", file=sys.stderr)
         return 2
     first, last = history.epochs[0], history.epochs[-1]
+    print(f"gamma {history.thresholds['gamma']:.4g} ({history.thresholds['gamma_source']})")
     print(f"{args.method}: {history.steps} steps in {history.seconds:.1f} s; training transitions "
           f"with e < gamma: {first['fraction_below_gamma']:.0%} before, {last['fraction_below_gamma']:.0%} after")
     print(f"checkpoint: {args.out}\nweights figure: {sidecar(args.out, 'weights.png')}")

@@ -1,7 +1,10 @@
 """focus-drake demo: the whole FOCUS pipeline in miniature, printing where its outputs are.
 
-1. random-action source data (floating grippers, free space) + an HTML replay,
-2. pre-training of the dynamics model on it (loss curves),
+1. the source dynamics model: by default the shipped pre-trained model
+   (models/pretrained/source_rope.pt, see its data card source_rope.md), so the online part
+   adapts a good source model; with ``--pretrain`` instead random-action source data is collected
+   (floating grippers, free space, with an HTML replay) and a model pre-trained on it,
+2. (with ``--pretrain``) the pre-training loss curves,
 3. a few FOCUS online iterations in the target scene (dual-arm robot, engine bay, target rope),
 4. evaluation of each iteration's frozen models and a Fig. 4-like figure,
 5. an HTML replay of a final planned-and-executed episode (RRT tree, planned vs executed rope).
@@ -28,6 +31,12 @@ def add_arguments(p):
     p.add_argument("--scenario", default="target_rope_soft",
                    help="target scene (default target_rope_soft, the online experiments' scene)")
     p.add_argument("--fresh", action="store_true", help="delete --out first")
+    p.add_argument("--pretrain", action="store_true",
+                   help="collect source data and pre-train from scratch instead of starting from the "
+                        "shipped model source_rope")
+    p.add_argument("--model", default=None,
+                   help="pre-trained model to start from without --pretrain (a file or a shipped "
+                        "name; default: the shipped model of --scenario's domain, source_rope)")
 
 
 def run(args) -> int:
@@ -57,24 +66,46 @@ def run(args) -> int:
     def stage(text):
         print(f"\n[{time.time() - t0:5.0f} s] {text}", flush=True)
 
-    stage("1/5 collecting random-action source data (floating grippers, free space)")
-    data = out / "source_data"
-    replay = out / "source_replay.html"
-    manifest = collect_dataset("source_rope", args.trajectories, data, seed=args.seed,
-                               actions_per_trajectory=args.actions, resume=True,
-                               record=None if replay.exists() else str(replay), record_actions=10,
-                               workers=args.workers)
-    outputs["source data"] = f"{data} ({manifest['transitions']} transitions)"
-    outputs["source scene replay"] = replay
+    if args.pretrain:
+        stage("1/5 collecting random-action source data (floating grippers, free space)")
+        data = out / "source_data"
+        replay = out / "source_replay.html"
+        manifest = collect_dataset("source_rope", args.trajectories, data, seed=args.seed,
+                                   actions_per_trajectory=args.actions, resume=True,
+                                   record=None if replay.exists() else str(replay), record_actions=10,
+                                   workers=args.workers)
+        outputs["source data"] = f"{data} ({manifest['transitions']} transitions)"
+        outputs["source scene replay"] = replay
 
-    stage("2/5 pre-training the dynamics model on the source data")
-    model = out / "source_model.pt"
-    if not model.exists():
-        pretrain_from_folders([data], model, pretrain_config(epochs=args.epochs, seed=args.seed),
-                              DynamicsConfig(), validation_fraction=0.15, progress=True)
-    outputs["pre-trained model"] = model
-    for png in sorted(out.glob("source_model*.png")):
-        outputs["pre-training loss curves"] = png
+        stage("2/5 pre-training the dynamics model on the source data")
+        model = out / "source_model.pt"
+        if not model.exists():
+            pretrain_from_folders([data], model, pretrain_config(epochs=args.epochs, seed=args.seed),
+                                  DynamicsConfig(), validation_fraction=0.15, progress=True)
+        outputs["pre-trained model"] = model
+        for png in sorted(out.glob("source_model*.png")):
+            outputs["pre-training loss curves"] = png
+    else:
+        from focus_drake.learning.checkpoint import load_dynamics
+        from focus_drake.learning.thresholds import describe, resolve_thresholds
+        from focus_drake.online import default_pretrained_for
+        from focus_drake.paths import resolve_model_path
+
+        args.model = args.model or default_pretrained_for(args.scenario)
+
+        stage(f"1-2/5 source model: the shipped pre-trained model '{args.model}' (no source data "
+              "collection, no pre-training; --pretrain does both from scratch)")
+        try:
+            model = resolve_model_path(args.model)
+        except FileNotFoundError as exc:
+            print(f"focus-drake demo: {exc}; run with --pretrain to pre-train one")
+            return 2
+        source = load_dynamics(model)
+        card = model.with_suffix(".md")
+        print(f"  {model} ({describe(resolve_thresholds(source, source.domain, checkpoint=str(model)))})")
+        outputs["pre-trained model (shipped)"] = model
+        if card.exists():
+            outputs["its data card"] = card
 
     stage("3/5 FOCUS online learning in the target scene (robot, engine bay, target rope)")
     run_dir = out / "online_focus"

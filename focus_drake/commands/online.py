@@ -14,7 +14,15 @@ def add_config_arguments(p):
     for f in fields(OnlineConfig):
         flag = "--" + f.name.replace("_", "-")
         default = getattr(defaults, f.name)
-        if isinstance(default, bool):
+        if default is None:  # gamma, d_max: None = the pre-trained checkpoint's calibrated value
+            p.add_argument(flag, type=float, default=None,
+                           help="(default: the pre-trained checkpoint's calibrated value)")
+        elif f.name == "pretrained":
+            p.add_argument(flag, default=None,
+                           help="pre-trained dynamics: a checkpoint file or a shipped model's name "
+                                "(default: the shipped model of the scenario's domain, source_rope / "
+                                "source_watering)")
+        elif isinstance(default, bool):
             p.add_argument(flag, type=lambda v: v.lower() in ("1", "true", "yes", "on"), default=None,
                            metavar="BOOL", help=f"(default {default})")
         else:

@@ -12,7 +12,12 @@ import sys
 
 def add_arguments(p):
     p.add_argument("--scenario", default="target_rope", help="scenario with tasks (default target_rope)")
-    p.add_argument("--model", required=True, help="dynamics checkpoint")
+    p.add_argument("--model", default=None,
+                   help="dynamics checkpoint: a file or a shipped model's name (default: the shipped "
+                        "model of the scenario's domain, source_rope / source_watering)")
+    p.add_argument("--d-max", type=float, default=None,
+                   help="planner threshold on the MDE's error (default: the dynamics checkpoint's "
+                        "calibrated d_max; the domain's for a checkpoint without one)")
     p.add_argument("--mde", default=None, help="MDE checkpoint (default: plan without an MDE)")
     p.add_argument("--task", type=int, default=0, help="index of the scenario's task (default 0)")
     p.add_argument("--record", default="plan_replay.html", help="HTML replay to write")
@@ -34,13 +39,25 @@ def run(args) -> int:
         tasks = env.tasks()
         if not 0 <= args.task < len(tasks):
             raise ValueError(f"--task {args.task}: the scenario has {len(tasks)} tasks")
+        if args.model is None:
+            from focus_drake.paths import default_pretrained
+
+            args.model = default_pretrained(env.domain.name)
+            print(f"dynamics model: the shipped {args.model} (--model to choose another)")
         models = Models(_load_dynamics(args.model, env.domain),
                         _load_mde(args.mde, env.domain) if args.mde else None)
-    except (RunError, ValueError, FileNotFoundError) as exc:
+        if args.d_max is not None and not args.d_max > 0:
+            raise ValueError(f"--d-max must be > 0, got {args.d_max}")
+    except (RunError, ValueError, FileNotFoundError, KeyError) as exc:
         print(f"focus-drake plan: {exc}", file=sys.stderr)
         return 2
+    from focus_drake.learning.thresholds import describe, resolve_thresholds
+
+    print(describe(resolve_thresholds(models.dynamics, env.domain, d_max=args.d_max,
+                                      checkpoint=args.model)))
     cfg = OnlineConfig(pretrained=args.model, attempts_per_episode=args.attempts,
-                       planner_time_limit_s=args.plan_time_limit, scenario=args.scenario)
+                       planner_time_limit_s=args.plan_time_limit, scenario=args.scenario,
+                       d_max=args.d_max)
     metrics = record_episode(env, models, tasks[args.task], cfg, args.record,
                              rng=np.random.default_rng(args.seed), evaluation=True)
     print(f"task {tasks[args.task].name}: success {metrics['success']}, plans {metrics['plans']} "

@@ -27,13 +27,17 @@ def add_arguments(p):
     p.add_argument("--target-train-data", default=None, help="target training dataset folder (default: collect)")
     p.add_argument("--target-validation-data", default=None,
                    help="target validation dataset folder, trajectories not in the training data (default: collect)")
-    p.add_argument("--model", default=None, help="pre-trained checkpoint (default: pre-train on the source data)")
+    p.add_argument("--model", "--pretrained", dest="model", default=None,
+                   help="pre-trained checkpoint: a file or a shipped model's name, e.g. source_rope "
+                        "(default: pre-train on the source data)")
     p.add_argument("--seeds", type=int, default=None, help="number of fine-tuning seeds (default 5, --small 2)")
     p.add_argument("--epochs", type=int, default=None, help="fine-tuning epochs (default 20)")
     p.add_argument("--pretrain-epochs", type=int, default=None, help="pre-training epochs (default 50)")
     p.add_argument("--hidden", default=None, help="hidden sizes of a model to pre-train, e.g. 512,512")
     p.add_argument("--phi", default=None, help="FOCUS schedule (default 0.5j)")
-    p.add_argument("--gamma", type=float, default=None, help="FOCUS threshold (default: the domain's)")
+    p.add_argument("--gamma", type=float, default=None,
+                   help="FOCUS threshold (default: the pre-trained checkpoint's calibrated gamma; the "
+                        "domain's for a checkpoint without one)")
     p.add_argument("--horizon", type=int, default=None, help="rollout length T (default 1)")
     p.add_argument("--source-trajectories", type=int, default=None, help="source trajectories to collect")
     p.add_argument("--target-train-trajectories", type=int, default=None, help="target training trajectories to collect")

@@ -59,6 +59,8 @@ class Domain:
             the model sees ``action - state[action_reference_indices]``.
         distance_weights: per-entry weights of the state entries that make up the model-error
             distance (see :meth:`distance`).
+        d_max_ratio: the original's d_max / gamma; a checkpoint's calibrated d_max is its
+            calibrated gamma times this (rope 0.5, water 0.7).
     """
 
     name: str
@@ -75,6 +77,9 @@ class Domain:
     distance_weights: tuple[float, ...] = ()
     goal_indices: tuple[int, ...] = ()
     goal_tolerance: float = 0.045
+    # d_max / gamma of the original implementation: a calibrated d_max is gamma x this ratio
+    # (focus_drake.learning.thresholds; rope 0.04 / 0.08, water 0.07 / 0.10).
+    d_max_ratio: float = 0.5
     extra: dict = field(default_factory=dict, compare=False, hash=False)
 
     # -- model error -------------------------------------------------------------------

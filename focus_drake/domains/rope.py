@@ -38,6 +38,7 @@ def rope_domain() -> Domain:
         distance_indices=tuple(range(ROPE_DIM)),
         goal_indices=tuple(3 * i + c for i in GOAL_POINTS for c in range(3)),
         goal_tolerance=0.045,
+        d_max_ratio=0.04 / 0.08,
     )
 
 

@@ -116,6 +116,7 @@ def water_domain(distance_weights=DEFAULT_DISTANCE_WEIGHTS) -> WaterDomain:
         distance_weights=weights,
         goal_indices=(),
         goal_tolerance=0.0,
+        d_max_ratio=0.07 / 0.10,
     )
 
 

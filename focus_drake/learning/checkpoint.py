@@ -10,7 +10,12 @@ runs no pickled code)::
     shapes           state_dim, action_dim, input_dim, output_dim, hidden
     state_dict       the model's weights and its normaliser buffers
     versions         package versions that wrote it
-    metadata         free-form, JSON-like (training config, history summary, data folders)
+    metadata         free-form, JSON-like (training config, history summary, data folders);
+                     ``metadata["thresholds"]``: calibrated gamma / d_max with their provenance
+                     (focus_drake.learning.thresholds), carried over to fine-tuned models
+
+``path`` may also be the bare name of a shipped model (``source_rope``, resolved by
+:func:`focus_drake.paths.resolve_model_path` to ``models/pretrained/source_rope.pt``).
 
 Loading checks the format, the domain (if one is asked for) and every shape against the domain
 before touching the weights, and names the file and the field that disagree.
@@ -49,6 +54,9 @@ def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None 
     """Write ``model`` to ``path`` (atomically: temporary file then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    metadata = dict(metadata or {})
+    if "thresholds" not in metadata and getattr(model, "thresholds", None):
+        metadata["thresholds"] = model.thresholds  # a fine-tuned model keeps the source's
     payload = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -78,8 +86,10 @@ def load_payload(path: Path, what: str = "checkpoint"):
 
 
 def read_checkpoint(path: str | Path) -> dict:
-    """The raw checkpoint dict, with its format checked."""
-    path = Path(path)
+    """The raw checkpoint dict, with its format checked (``path``: a file or a shipped name)."""
+    from focus_drake.paths import resolve_model_path
+
+    path = resolve_model_path(path)
     payload = load_payload(path, "checkpoint")
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(
@@ -102,7 +112,9 @@ def load_dynamics(path: str | Path, domain: Domain | str | None = None,
     Raises :class:`CheckpointError` naming the file and the field (``domain``,
     ``shapes.state_dim``, ``shapes.hidden``, ...) that does not match.
     """
-    path = Path(path)
+    from focus_drake.paths import resolve_model_path
+
+    path = resolve_model_path(path)
     payload = read_checkpoint(path)
     stored_domain = payload.get("domain")
     if domain is not None:
@@ -136,4 +148,7 @@ def load_dynamics(path: str | Path, domain: Domain | str | None = None,
     model.eval()
     model.checkpoint_metadata = payload.get("metadata", {})
     model.checkpoint_versions = payload.get("versions", {})
+    model.checkpoint_path = str(path)
+    thresholds = model.checkpoint_metadata.get("thresholds")
+    model.thresholds = thresholds if isinstance(thresholds, dict) and "gamma" in thresholds else None
     return model

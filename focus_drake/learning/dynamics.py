@@ -33,12 +33,41 @@ ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 DEFAULT_HIDDEN = (512, 512)
 
 
+FRAMES = ("centroid", "gripper")
+ARCHITECTURES = ("mlp", "conv1d")
+
+
 @dataclass
 class DynamicsConfig:
-    """Architecture of the dynamics MLP (saved in every checkpoint)."""
+    """Architecture of the dynamics model (saved in every checkpoint).
+
+    ``frame`` - the frame the network sees states, actions and deltas in:
+
+    * ``"centroid"`` (default, as before): positions relative to the domain's reference point
+      (rope centroid), world orientation. Translation-invariant.
+    * ``"gripper"`` (rope only): origin at the gripper midpoint, x along the horizontal
+      left-to-right gripper direction, z up. The network predicts deltas in that frame and they
+      are rotated back, so the model is exactly equivariant to rotations about the vertical axis
+      and to translations (no extra data needed).
+
+    ``absolute_inputs`` (gripper frame only): also feed the frame's world position and yaw
+    (cos, sin) through a separate first-layer input that starts at zero and is frozen during
+    pre-training (the source model stays exactly equivariant) and trains during fine-tuning, so a
+    target model can learn position-dependent effects (contact with the scene).
+
+    ``architecture``: ``"mlp"`` (``hidden`` layers) or ``"conv1d"`` (a dilated 1-D convolution
+    over the 25 rope points, ``conv_channels`` wide, ``conv_layers`` deep; rope only; the gripper
+    and action features are broadcast to every point; gripper deltas from a pooled head).
+    """
 
     hidden: tuple[int, ...] = DEFAULT_HIDDEN
     activation: str = "relu"
+    frame: str = "centroid"
+    absolute_inputs: bool = False
+    architecture: str = "mlp"
+    conv_channels: int = 64
+    conv_layers: int = 4
+    conv_kernel: int = 5
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -46,6 +75,17 @@ class DynamicsConfig:
             raise ValueError(f"hidden sizes must be positive integers, got {self.hidden}")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation '{self.activation}'; known: {sorted(ACTIVATIONS)}")
+        if self.frame not in FRAMES:
+            raise ValueError(f"unknown frame '{self.frame}'; known: {list(FRAMES)}")
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(f"unknown architecture '{self.architecture}'; known: {list(ARCHITECTURES)}")
+        if self.absolute_inputs and self.frame != "gripper":
+            raise ValueError("absolute_inputs needs frame 'gripper' (the centroid frame already "
+                             "sees world orientation)")
+        for name in ("conv_channels", "conv_layers", "conv_kernel"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        self.absolute_inputs = bool(self.absolute_inputs)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -70,8 +110,66 @@ def mlp(sizes: list[int], activation: str) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+ABSOLUTE_FEATURES = 5  # frame origin (3) and yaw as (cos, sin)
+
+
+class ChainConv(nn.Module):
+    """Dilated 1-D convolution over the rope points: normalised flat features (B, 3P + G) ->
+    normalised deltas (B, 3P + 6). Each point sees its own 3 coordinates, its index and the G
+    global features (grippers, action); dilations 1, 2, 4, ... give the whole chain in view."""
+
+    def __init__(self, num_points: int, global_dim: int, out_extra: int, channels: int, layers: int,
+                 kernel: int, activation: str):
+        super().__init__()
+        self.num_points = num_points
+        self.global_dim = global_dim
+        convs = []
+        c_in = 3 + 1 + global_dim
+        for i in range(layers):
+            dil = 2 ** i
+            convs.append(nn.Conv1d(c_in, channels, kernel, padding=dil * (kernel - 1) // 2, dilation=dil))
+            c_in = channels
+        self.convs = nn.ModuleList(convs)
+        self.act = ACTIVATIONS[activation]()
+        self.point_head = nn.Conv1d(channels, 3, 1)
+        self.global_head = nn.Linear(channels, out_extra)
+        self.register_buffer("index", torch.linspace(-1.0, 1.0, num_points))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b = x.shape[0]
+        p = self.num_points
+        pts = x[:, :3 * p].reshape(b, p, 3).transpose(1, 2)  # (B, 3, P)
+        glob = x[:, 3 * p:3 * p + self.global_dim, None].expand(b, self.global_dim, p)
+        h = torch.cat([pts, self.index.expand(b, 1, p), glob], dim=1)
+        for conv in self.convs:
+            h = self.act(conv(h))
+        point = self.point_head(h).transpose(1, 2).reshape(b, 3 * p)
+        return torch.cat([point, self.global_head(h.mean(dim=2))], dim=1)
+
+    def flops(self) -> int:
+        total = 0
+        for conv in self.convs:
+            total += 2 * conv.in_channels * conv.out_channels * conv.kernel_size[0] * self.num_points
+        total += 2 * self.point_head.in_channels * 3 * self.num_points
+        total += 2 * self.global_head.in_features * self.global_head.out_features
+        return int(total)
+
+
+def _rotate_xy(x: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """Rotate every (x, y, z) triple of ``x`` (B, 3k) about the vertical axis by the angle with
+    cosine ``c`` and sine ``s`` (B,)."""
+    b = x.shape[0]
+    t = x.reshape(b, -1, 3)
+    c = c[:, None]
+    s = s[:, None]
+    xr = c * t[..., 0] - s * t[..., 1]
+    yr = s * t[..., 0] + c * t[..., 1]
+    return torch.stack([xr, yr, t[..., 2]], dim=-1).reshape(x.shape)
+
+
 class DynamicsModel(nn.Module):
-    """MLP dynamics ``s' = s + denorm(net(norm([centred(s), a - s_ref])))`` for one domain."""
+    """Dynamics ``s' = s + denorm(net(norm(features(s, a))))`` for one domain (see DynamicsConfig
+    for the frames and architectures)."""
 
     def __init__(self, domain: Domain | str, config: DynamicsConfig | None = None):
         super().__init__()
@@ -81,9 +179,28 @@ class DynamicsModel(nn.Module):
         self.action_dim = self.domain.action_dim
         self.input_dim = self.state_dim + self.action_dim
         self.output_dim = self.state_dim
+        self.thresholds = None  # calibrated gamma / d_max (focus_drake.learning.thresholds)
+        if (self.config.frame == "gripper" or self.config.architecture == "conv1d") and self.domain.name != "rope":
+            raise ValueError(f"frame '{self.config.frame}' / architecture '{self.config.architecture}' "
+                             f"are for the rope domain, not '{self.domain.name}'")
         self.input_normalizer = Normalizer(self.input_dim)
         self.output_normalizer = Normalizer(self.output_dim)
-        self.net = mlp([self.input_dim, *self.config.hidden, self.output_dim], self.config.activation)
+        if self.config.architecture == "conv1d":
+            points = self.domain.reference_slice[1] // 3
+            self.net = ChainConv(points, self.input_dim - 3 * points, self.output_dim - 3 * points,
+                                 self.config.conv_channels, self.config.conv_layers,
+                                 self.config.conv_kernel, self.config.activation)
+        else:
+            self.net = mlp([self.input_dim, *self.config.hidden, self.output_dim], self.config.activation)
+        if self.config.absolute_inputs:
+            first = self.config.hidden[0] if self.config.architecture == "mlp" else None
+            if first is None:
+                raise ValueError("absolute_inputs is implemented for the mlp architecture")
+            self.absolute_normalizer = Normalizer(ABSOLUTE_FEATURES)
+            self.absolute_layer = nn.Linear(ABSOLUTE_FEATURES, first, bias=False)
+            nn.init.zeros_(self.absolute_layer.weight)
+        else:
+            self.absolute_layer = None
 
     # -- shapes and bookkeeping ---------------------------------------------------------
     @property
@@ -97,16 +214,44 @@ class DynamicsModel(nn.Module):
         }
 
     def flops_per_transition(self) -> int:
-        """Multiply-adds x 2 of the linear layers for one forward transition."""
+        """Multiply-adds x 2 of the network's layers for one forward transition."""
+        if self.config.architecture == "conv1d":
+            return self.net.flops()
         sizes = [self.input_dim, *self.config.hidden, self.output_dim]
-        return int(sum(2 * a * b for a, b in zip(sizes[:-1], sizes[1:])))
+        total = int(sum(2 * a * b for a, b in zip(sizes[:-1], sizes[1:])))
+        if self.absolute_layer is not None:
+            total += 2 * ABSOLUTE_FEATURES * self.config.hidden[0]
+        return total
 
-    # -- normalisation ------------------------------------------------------------------
+    # -- frames -------------------------------------------------------------------------
+    def _gripper_frame(self, states: torch.Tensor):
+        """(origin (B, 3), cos yaw (B,), sin yaw (B,)) of the gripper frame."""
+        ref = list(self.domain.action_reference_indices)  # left (3), right (3) gripper
+        left = states[:, ref[0:3]]
+        right = states[:, ref[3:6]]
+        d = right - left
+        yaw = torch.atan2(d[:, 1], d[:, 0])
+        return 0.5 * (left + right), torch.cos(yaw), torch.sin(yaw)
+
+    def _frame_features(self, states, actions):
+        """(network input (B, input_dim), frame) with frame = None for the centroid frame."""
+        if self.config.frame == "centroid":
+            feats = torch.cat([self.domain.centred_state(states),
+                               self.domain.action_delta(states, actions)], dim=-1)
+            return feats, None
+        origin, c, s = self._gripper_frame(states)
+        shifted = (states.reshape(states.shape[0], -1, 3) - origin[:, None, :]).reshape(states.shape)
+        feats = torch.cat([_rotate_xy(shifted, c, -s),
+                           _rotate_xy(self.domain.action_delta(states, actions), c, -s)], dim=-1)
+        return feats, (origin, c, s)
+
     def features(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """The raw (un-normalised) network input (B, input_dim)."""
-        return torch.cat(
-            [self.domain.centred_state(states), self.domain.action_delta(states, actions)], dim=-1
-        )
+        return self._frame_features(states, actions)[0]
+
+    def _absolute(self, frame) -> torch.Tensor:
+        origin, c, s = frame
+        return torch.cat([origin, c[:, None], s[:, None]], dim=-1)
 
     @torch.no_grad()
     def fit_normalizers(self, states, actions, next_states) -> "DynamicsModel":
@@ -114,15 +259,30 @@ class DynamicsModel(nn.Module):
         s = torch.as_tensor(np.asarray(states), dtype=torch.float64)
         a = torch.as_tensor(np.asarray(actions), dtype=torch.float64)
         ns = torch.as_tensor(np.asarray(next_states), dtype=torch.float64)
-        self.input_normalizer.fit(self.features(s, a).numpy())
-        self.output_normalizer.fit((ns - s).numpy())
+        feats, frame = self._frame_features(s, a)
+        delta = ns - s
+        if frame is not None:
+            delta = _rotate_xy(delta, frame[1], -frame[2])
+            if self.absolute_layer is not None:
+                self.absolute_normalizer.fit(self._absolute(frame).numpy())
+        self.input_normalizer.fit(feats.numpy())
+        self.output_normalizer.fit(delta.numpy())
         return self
 
     # -- prediction ---------------------------------------------------------------------
+    def _network(self, x: torch.Tensor, frame) -> torch.Tensor:
+        if self.absolute_layer is None:
+            return self.net(x)
+        h = self.net[0](x) + self.absolute_layer(self.absolute_normalizer.normalize(self._absolute(frame)))
+        return self.net[1:](h)
+
     def forward(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Predicted next states (B, state_dim), differentiable."""
-        x = self.input_normalizer.normalize(self.features(states, actions))
-        return states + self.output_normalizer.denormalize(self.net(x))
+        feats, frame = self._frame_features(states, actions)
+        delta = self.output_normalizer.denormalize(self._network(self.input_normalizer.normalize(feats), frame))
+        if frame is not None:
+            delta = _rotate_xy(delta, frame[1], frame[2])
+        return states + delta
 
     def rollout(self, states0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Open-loop rollout: ``states0`` (B, S), ``actions`` (B, T, A) -> predictions (B, T, S)
@@ -157,4 +317,5 @@ class DynamicsModel(nn.Module):
         return out
 
     def extra_repr(self) -> str:
-        return f"domain={self.domain.name}, hidden={list(self.config.hidden)}"
+        return (f"domain={self.domain.name}, architecture={self.config.architecture}, "
+                f"frame={self.config.frame}, hidden={list(self.config.hidden)}")

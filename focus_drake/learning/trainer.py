@@ -36,6 +36,8 @@ from focus_drake.learning.dynamics import DynamicsModel
 from focus_drake.learning.losses import (
     METHODS, focus_weight, low_initial_error_weight, parse_phi, squared_error, weighted_loss,
 )
+from focus_drake.learning.symmetry import augment_batch
+from focus_drake.learning.thresholds import model_gamma
 
 WEIGHT_HIST_BINS = 20
 
@@ -44,7 +46,8 @@ WEIGHT_HIST_BINS = 20
 class TrainConfig:
     """Every hyperparameter of one training call (saved with checkpoints and run folders).
 
-    ``gamma=None`` means the domain's gamma. ``phi`` is a schedule spec for
+    ``gamma=None`` means the model's calibrated gamma (its checkpoint's, see
+    :mod:`focus_drake.learning.thresholds`), or the domain's for a model without one. ``phi`` is a schedule spec for
     :func:`~focus_drake.learning.losses.parse_phi`. ``grad_clip_norm`` clips the global gradient
     norm (None or 0: no clipping); the loss is in the state's units (metres squared for rope),
     whose gradients are small, so the original's 0.01 rarely binds for long.
@@ -60,6 +63,10 @@ class TrainConfig:
     gamma: float | None = None
     weight_decay: float = 0.0
     threads: int | None = None  # torch intra-op threads while training (None: leave as is)
+    # free-space symmetry augmentation (rope; focus_drake.learning.symmetry): a random rotation
+    # about the vertical axis per sample, and/or the mirror with the grippers swapped (p = 1/2)
+    augment_yaw: bool = False
+    augment_mirror: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -250,7 +257,8 @@ def _train(
         raise ValueError(f"unknown method '{method}'; known: {list(METHODS)}")
     if model.domain.name != domain.name:
         raise ValueError(f"model is for domain '{model.domain.name}' but training domain is '{domain.name}'")
-    gamma = float(domain.gamma if config.gamma is None else config.gamma)
+    # None: the model's calibrated gamma (checkpoint), else the domain's
+    gamma = float(model_gamma(model, domain) if config.gamma is None else config.gamma)
     phi_fn = parse_phi(config.phi)
     segments = build_segments(transitions, config.horizon)
     if len(segments) == 0:
@@ -281,7 +289,11 @@ def _train(
         fixed_one_step = (e0 < gamma).astype(float)
         frozen.train(frozen_was_training)
 
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    augment = bool(config.augment_yaw or config.augment_mirror)
+    if augment and domain.name != "rope":
+        raise ValueError(f"augment_yaw / augment_mirror are defined for the rope domain, not '{domain.name}'")
+    optimiser = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.lr,
+                                 weight_decay=config.weight_decay)
     step = 0
     t0 = time.perf_counter()
 
@@ -308,8 +320,11 @@ def _train(
         for i in range(0, n, config.batch_size):
             batch = perm[i:i + config.batch_size]
             idx = seg[batch]
-            pred = model.rollout(s_all[idx[:, 0]], a_all[idx])  # (B, T, S)
-            target = ns_all[idx]
+            s0, acts, target = s_all[idx[:, 0]], a_all[idx], ns_all[idx]
+            if augment:
+                s0, acts, target = augment_batch(domain, s0, acts, target, generator,
+                                                 yaw=config.augment_yaw, mirror=config.augment_mirror)
+            pred = model.rollout(s0, acts)  # (B, T, S)
             sq = squared_error(pred, target)  # (B, T)
             if method == "focus":
                 weights = focus_weight(domain.distance(pred.detach(), target), step, gamma, phi_fn)
@@ -378,5 +393,14 @@ def pretrain(
     config = config or pretrain_config()
     ok = usable_mask(transitions)
     model.fit_normalizers(transitions.states[ok], transitions.actions[ok], transitions.next_states[ok])
-    return train(model, transitions, "all_data", domain, config, validation=validation,
-                 callbacks=callbacks, progress=progress, progress_desc="pre-train")
+    # The absolute-position input (gripper frame) stays zero while pre-training, so the source
+    # model is exactly equivariant; fine-tuning trains it (target contact depends on position).
+    frozen = getattr(model, "absolute_layer", None)
+    if frozen is not None:
+        frozen.weight.requires_grad_(False)
+    try:
+        return train(model, transitions, "all_data", domain, config, validation=validation,
+                     callbacks=callbacks, progress=progress, progress_desc="pre-train")
+    finally:
+        if frozen is not None:
+            frozen.weight.requires_grad_(True)

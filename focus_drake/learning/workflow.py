@@ -18,8 +18,9 @@ from focus_drake.domains import get_domain
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.plots import plot_loss_curves, plot_training_weights
+from focus_drake.learning.thresholds import DEFAULT_PERCENTILE, calibrate, resolve_thresholds
 from focus_drake.learning.trainer import (
-    TrainConfig, TrainHistory, fine_tune, pretrain, split_by_trajectory,
+    TrainConfig, TrainHistory, fine_tune, one_step_errors, pretrain, split_by_trajectory, usable_mask,
 )
 
 
@@ -54,18 +55,56 @@ def _seed_everything(seed: int) -> None:
     np.random.seed(int(seed) % (2**32))
 
 
+def _folders(data) -> list[Path]:
+    return [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data)]
+
+
+def calibrate_model(model: DynamicsModel, heldout: Transitions, percentile: float, **provenance) -> dict:
+    """Calibrated thresholds of ``model`` on held-out source transitions (executed ones only);
+    stored on the model (``model.thresholds``) and returned."""
+    heldout = heldout.subset(usable_mask(heldout))
+    errors, _ = one_step_errors(model, heldout)
+    model.thresholds = calibrate(errors, model.domain, percentile,
+                                 heldout_trajectories=int(len(np.unique(heldout.trajectory))),
+                                 **provenance)
+    return model.thresholds
+
+
 def pretrain_from_folders(data, out, train_config: TrainConfig, dynamics_config: DynamicsConfig,
                           validation_fraction: float = 0.1, split_seed: int = 0,
-                          progress: bool = True) -> tuple[DynamicsModel, TrainHistory]:
-    """Pre-train on source dataset folder(s) with a by-trajectory validation split; writes the
-    checkpoint ``out``, its history JSON and the loss-curve PNG next to it."""
-    folders = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data)]
+                          progress: bool = True, calibration_data=None,
+                          percentile: float = DEFAULT_PERCENTILE) -> tuple[DynamicsModel, TrainHistory]:
+    """Pre-train on source dataset folder(s); writes the checkpoint ``out``, its history JSON and
+    the loss-curve PNG next to it.
+
+    Held-out data (validation curves and the calibration of gamma / d_max, see
+    :mod:`focus_drake.learning.thresholds`): ``calibration_data`` folder(s) if given (then every
+    transition of ``data`` trains), else a by-trajectory split of ``validation_fraction`` of the
+    trajectories (seed ``split_seed``). With neither, the checkpoint has no thresholds."""
+    folders = _folders(data)
     domain = get_domain(dataset_domain(folders))
     transitions = load_folders(folders)
-    train, val = split_by_trajectory(transitions, validation_fraction, seed=split_seed)
+    if calibration_data:
+        cal_folders = _folders(calibration_data)
+        if dataset_domain(cal_folders) != domain.name:
+            raise ValueError(f"calibration data {list(map(str, cal_folders))} is not {domain.name} data")
+        overlap = {f.resolve() for f in folders} & {f.resolve() for f in cal_folders}
+        if overlap:
+            raise ValueError(f"calibration data must be held out: {sorted(map(str, overlap))} is also "
+                             "training data")
+        train, val = transitions, load_folders(cal_folders)
+        how = f"calibration folder(s) {[str(f) for f in cal_folders]}"
+    else:
+        train, val = split_by_trajectory(transitions, validation_fraction, seed=split_seed)
+        how = (f"{validation_fraction:g} of the trajectories of the training folders held out "
+               f"(split seed {split_seed})")
     _seed_everything(train_config.seed)
     model = DynamicsModel(domain, dynamics_config)
     history = pretrain(model, train, domain, train_config, validation=val, progress=progress)
+    if val is not None and len(val):
+        calibrate_model(model, val, percentile, how=how,
+                        data=[str(f) for f in folders],
+                        calibration_data=[str(f) for f in _folders(calibration_data)] if calibration_data else None)
     meta = {
         "kind": "pretrain",
         "data": [str(f) for f in folders],
@@ -73,9 +112,12 @@ def pretrain_from_folders(data, out, train_config: TrainConfig, dynamics_config:
         "validation_transitions": 0 if val is None else len(val),
         "validation_trajectories": [] if val is None else sorted(int(t) for t in np.unique(val.trajectory)),
         "train_config": train_config.to_dict(),
+        "dynamics_config": model.config.to_dict(),
         "final_epoch": history.epochs[-1],
         "seconds": history.seconds,
     }
+    if model.thresholds is not None:
+        meta["thresholds"] = model.thresholds
     save_dynamics(model, out, meta)
     atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
     plot_loss_curves(history, sidecar(out, "loss.png"), title=f"pre-training {Path(out).name}",
@@ -90,12 +132,17 @@ def adapt_from_folders(model_path, data, out, method: str, train_config: TrainCo
     folders = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data)]
     name = dataset_domain(folders)
     model = load_dynamics(model_path, name)
+    thresholds = resolve_thresholds(model, model.domain, gamma=train_config.gamma,
+                                    checkpoint=str(model_path))
+    train_config = TrainConfig(**{**train_config.to_dict(), "gamma": thresholds["gamma"]})
     transitions = load_folders(folders)
     _seed_everything(train_config.seed)
     model, history = fine_tune(model, transitions, method, model.domain, train_config, progress=progress)
     meta = {
         "kind": "adapt",
         "method": method,
+        "gamma": thresholds["gamma"],
+        "gamma_source": thresholds["gamma_source"],
         "source_model": str(model_path),
         "data": [str(f) for f in folders],
         "train_transitions": len(transitions),
@@ -106,6 +153,7 @@ def adapt_from_folders(model_path, data, out, method: str, train_config: TrainCo
     save_dynamics(model, out, meta)
     atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
     plot_training_weights(history, sidecar(out, "weights.png"), title=f"adapt {Path(out).name}")
+    history.thresholds = thresholds  # which gamma was used, and from where (for the command's output)
     return model, history
 
 

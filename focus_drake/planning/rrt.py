@@ -36,6 +36,7 @@ from typing import Callable
 import numpy as np
 
 from focus_drake.domains.base import Domain
+from focus_drake.learning.thresholds import model_d_max
 from focus_drake.planning.sampling import default_projection
 from focus_drake.planning.smoothing import shortcut_smooth
 
@@ -50,7 +51,8 @@ class PlannerConfig:
         time_limit_s: wall-clock budget for tree growth (s).
         max_rejections_in_a_row: "not progressing" limit (original: 128).
         goal_bias: probability of extending toward the goal (OMPL's default 0.05).
-        d_max: threshold on the predicted model error; None = the domain's (rope 0.08, water 0.07).
+        d_max: threshold on the predicted model error; None = the dynamics model's calibrated d_max
+            (its checkpoint's, focus_drake.learning.thresholds), else the domain's (rope 0.08, water 0.07).
         random_accepts: allow random accepts (switch off for evaluation).
         random_accept_prob: probability that an extension ignores the MDE (original: 0.01).
         target_margin: without a ``sample_target``, targets are uniform in the tree's bounding
@@ -273,7 +275,8 @@ def plan(
     # Some domains take goal=None to mean their task's default goal (water).
     goal = None if goal is None else np.asarray(goal, dtype=float)
     projection = projection or default_projection(domain)
-    d_max = domain.d_max if config.d_max is None else config.d_max
+    # None: the dynamics checkpoint's calibrated d_max, the domain's for a model without one
+    d_max = model_d_max(dynamics, domain) if config.d_max is None else config.d_max
     ref = list(domain.action_reference_indices)
     num_k = config.num_candidates
     stats = PlanStats()
