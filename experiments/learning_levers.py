@@ -19,8 +19,13 @@ of the shipped configuration, and the shipped model with its data card.
   gripper_mirror        gripper frame + left/right mirror augmentation
   gripper_mirror_h3     gripper frame + mirror + training horizon 3
   conv1d                dilated 1-D conv over the 25 points (32 channels, 4 layers),
-                        gripper frame + mirror
+                        gripper frame + mirror; ONLY IF THE MLP PLATEAUS: run when the
+                        default's validation mean improves by less than 10% from half
+                        the pool to the whole pool (else reported as not run)
   ====================  ===========================================================
+
+  Every row uses the same number of epochs E (``--epochs``), chosen from the pool size and the
+  machine load before the run so that the whole run fits about 20 minutes; E is in the results.
 
 * SELECTION RULE (pre-registered): the configuration with the lowest mean one-step error on the
   validation seed among those whose batch-1024 one-thread throughput is >= 100,000 transitions/s
@@ -83,6 +88,7 @@ DESCRIPTION = {
 CURVE_FRACTIONS = (0.125, 0.25, 0.5, 1.0)
 MIN_THROUGHPUT = 100_000.0
 RELATIVE_THROUGHPUT = 0.75
+PLATEAU_GAIN = 0.10
 
 
 def stats(e: np.ndarray) -> dict:
@@ -341,6 +347,7 @@ def main(argv=None) -> int:
     p.add_argument("--no-curve", action="store_true", help="skip the learning curve")
     p.add_argument("--ship", default=None, help="also pre-train and write models/pretrained/NAME.pt + card")
     p.add_argument("--hidden", default=None, help="hidden sizes of every MLP row (water: 128,128,128)")
+    p.add_argument("--force-conv", action="store_true", help="run conv1d even if the MLP did not plateau")
     p.add_argument("--ship-dir", default=None, help="folder for --ship (default models/pretrained)")
     p.add_argument("--workers", type=int, default=1,
                    help="training processes, one torch thread each (default 1; 2 on an otherwise idle machine)")
@@ -363,22 +370,43 @@ def main(argv=None) -> int:
     print(f"pool {len(pool)} transitions ({len(np.unique(pool.trajectory))} trajectories), val {len(val)}, "
           f"test {len(test)}; load {load_avg()}", flush=True)
 
-    jobs = [("lever", name, 1.0) for name in args.levers]
+    conditional = [n for n in args.levers if n == "conv1d"] if not args.no_curve and not args.force_conv else []
+    first = [n for n in args.levers if n not in conditional]
+    jobs = [("lever", name, 1.0) for name in first]
     if not args.no_curve:
         jobs += [("curve", None, f) for f in CURVE_FRACTIONS[:-1]]
     common = ([str(d) for d in pool_dirs], args.val, args.test, hidden, args.epochs, str(out))
     results_by_job = {}
-    if args.workers > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as ex:
-            futures = {ex.submit(job, kind, name, f, *common): (kind, name, f) for kind, name, f in jobs}
-            for fut, key in futures.items():
-                results_by_job[key] = fut.result()
-    else:
-        for kind, name, f in jobs:
-            results_by_job[(kind, name, f)] = job(kind, name, f, *common)
+    def run_jobs(todo):
+        if args.workers > 1 and len(todo) > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+                futures = {ex.submit(job, kind, name, f, *common): (kind, name, f) for kind, name, f in todo}
+                for fut, key in futures.items():
+                    results_by_job[key] = fut.result()
+        else:
+            for kind, name, f in todo:
+                results_by_job[(kind, name, f)] = job(kind, name, f, *common)
+
+    run_jobs(jobs)
+    not_run = {}
+    if conditional:
+        half = results_by_job[("curve", None, 0.5)]["val"]["mean"]
+        full = results_by_job[("lever", "default", 1.0)]["val"]["mean"]
+        gain = (half - full) / half
+        if gain < PLATEAU_GAIN:
+            print(f"the default improved {gain:.1%} from half to the whole pool (< {PLATEAU_GAIN:.0%}): "
+                  "plateau, running conv1d", flush=True)
+            run_jobs([("lever", "conv1d", 1.0)])
+        else:
+            not_run["conv1d"] = (f"not run: the default MLP did not plateau ({gain:.1%} lower validation "
+                                 f"mean from half to the whole pool, >= {PLATEAU_GAIN:.0%})")
+            print(not_run["conv1d"], flush=True)
+    requested = list(args.levers)
+    args.levers = [n for n in args.levers if n not in not_run]
     rows = {name: results_by_job[("lever", name, 1.0)] for name in args.levers}
     checkpoints = {name: Path(r["checkpoint"]) for name, r in rows.items()}
     # throughput: after all training, one row after the other, in this process
@@ -396,7 +424,7 @@ def main(argv=None) -> int:
         "pool": [str(p) for p in pool_dirs], "val": args.val, "test": args.test, "epochs": args.epochs,
         "domain": domain.name, "selection_rule": reason, "chosen": chosen,
         "targets": {"mean": 0.03, "p97": 0.08},
-        "chosen_test": rows[chosen]["test"], "curve": curve, "levers": rows,
+        "chosen_test": rows[chosen]["test"], "curve": curve, "levers": rows, "not_run": not_run,
         "seconds": time.time() - t_start, "load_average_end": load_avg(), "versions": package_versions(),
     }
     if args.ship:
@@ -408,10 +436,11 @@ def main(argv=None) -> int:
         plot_curve(curve, out / "learning_curve.png", domain.error_unit or "unitless")
     atomic_write_json(out / "results.json", results)
     tab = table(rows, domain.error_unit)
-    cmd = " ".join(["nice -n 10 OMP_NUM_THREADS=1 python experiments/learning_levers.py", "--pool", *args.pool,
+    cmd = " ".join(["OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python experiments/learning_levers.py", "--pool", *args.pool,
                     "--val", args.val, "--test", args.test, "--out", str(args.out), "--epochs", str(args.epochs)]
                    + (["--ship", args.ship] if args.ship else []) + (["--hidden", args.hidden] if args.hidden else [])
-                   + (["--levers", *args.levers] if args.levers != list(LEVERS) else [])
+                   + (["--levers", *requested] if requested != list(LEVERS) else [])
+                   + (["--force-conv"] if args.force_conv else [])
                    + (["--no-curve"] if args.no_curve else []))
     curve_txt = "\n".join(f"| {r['train_transitions']} | {r['val']['mean']:.4f} | {r['val']['p97']:.4f} | "
                           f"{r['test']['mean']:.4f} | {r['test']['p97']:.4f} |" for r in curve)
@@ -424,6 +453,7 @@ def main(argv=None) -> int:
         "| training transitions | val mean | val p97 | test mean | test p97 |", "| --- | --- | --- | --- | --- |",
         curve_txt, "", "![learning curve](learning_curve.png)", "",
         "## Levers (whole pool)", "", tab, "",
+        *[f"`{k}`: {v}" for k, v in not_run.items()], "",
         f"**Chosen: `{chosen}`** by the pre-registered rule: {reason}.", "",
         f"Test seed: mean {rows[chosen]['test']['mean']:.4f}, p97 {rows[chosen]['test']['p97']:.4f} "
         f"(targets: mean <= 0.03, p97 <= 0.08).", "",

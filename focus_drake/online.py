@@ -417,14 +417,20 @@ def _scene_grid(cfg: OnlineConfig):
 # ------------------------------------------------------------------------------------------
 def default_pretrained_for(scenario: str) -> str:
     """The shipped source model of a scenario's domain (``target_rope`` -> ``source_rope``)."""
+    import yaml
+
     from focus_drake.paths import default_pretrained, resolve_scenario_path
-    from focus_drake.scenario import load_scenario
 
     try:
-        domain = load_scenario(resolve_scenario_path(scenario)).domain
-    except FileNotFoundError as exc:
-        raise RunError(str(exc)) from None
-    return default_pretrained(domain)
+        path = resolve_scenario_path(scenario)
+        data = yaml.safe_load(path.read_text())
+    except (FileNotFoundError, yaml.YAMLError) as exc:
+        raise RunError(f"cannot read scenario {scenario}: {exc}") from None
+    domain = data.get("domain", "rope") if isinstance(data, dict) else "rope"
+    try:
+        return default_pretrained(domain)
+    except KeyError as exc:
+        raise RunError(f"{path}: field 'domain': {exc.args[0]}") from None
 
 
 def run_thresholds(cfg: OnlineConfig) -> dict:

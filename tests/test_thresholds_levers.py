@@ -370,3 +370,41 @@ def test_yaw_rotation_helper_rotates_points():
     x = torch.tensor([[1.0, 0.0, 0.5, 0.0, 2.0, -1.0]], dtype=torch.float64)
     r = rotate_yaw(x, torch.tensor([math.pi / 2], dtype=torch.float64))
     assert torch.allclose(r, torch.tensor([[0.0, 1.0, 0.5, -2.0, 0.0, -1.0]], dtype=torch.float64), atol=1e-12)
+
+
+def test_command_lines_take_model_names_and_threshold_flags():
+    import argparse
+
+    from focus_drake.commands import online as online_cmd
+    from focus_drake.commands import plan as plan_cmd
+    from focus_drake.commands import validate as validate_cmd
+    from focus_drake.online import default_pretrained_for
+
+    p = argparse.ArgumentParser()
+    validate_cmd.add_arguments(p)
+    args = p.parse_args(["--pretrained", "source_rope", "--gamma", "0.05"])
+    cfg = validate_cmd.build_config(args)
+    assert cfg.pretrained_model == "source_rope" and cfg.gamma == 0.05
+    assert validate_cmd.build_config(p.parse_args(["--pretrained", "source_rope"])).gamma is None
+    p = argparse.ArgumentParser()
+    online_cmd.add_arguments(p)
+    args = p.parse_args(["--run", "r", "--gamma", "0.06"])
+    cfg = online_cmd.config_from_args(args)
+    assert cfg.gamma == 0.06 and cfg.d_max is None and cfg.pretrained == ""
+    p = argparse.ArgumentParser()
+    plan_cmd.add_arguments(p)
+    args = p.parse_args([])
+    assert args.model is None and args.d_max is None
+    assert default_pretrained_for("target_rope") == "source_rope"
+    assert default_pretrained_for("target_rope_soft") == "source_rope"
+    assert default_pretrained_for("target_watering") == "source_watering"
+
+
+def test_demo_without_a_shipped_model_says_how_to_pretrain(tmp_path, monkeypatch, capsys):
+    import focus_drake.paths as paths
+    from focus_drake.cli import main
+
+    monkeypatch.setattr(paths, "pretrained_dir", lambda: tmp_path / "none")
+    assert main(["demo", "--out", str(tmp_path / "demo")]) == 2
+    out = capsys.readouterr().out
+    assert "shipped pre-trained model 'source_rope'" in out and "--pretrain" in out
