@@ -400,11 +400,52 @@ def test_command_lines_take_model_names_and_threshold_flags():
     assert default_pretrained_for("target_watering") == "source_watering"
 
 
-def test_demo_without_a_shipped_model_says_how_to_pretrain(tmp_path, monkeypatch, capsys):
+def test_demo_starts_from_the_shipped_model_or_falls_back_to_pretraining(tmp_path, monkeypatch, capsys):
+    import focus_drake.collect
+    import focus_drake.online
     import focus_drake.paths as paths
     from focus_drake.cli import main
 
-    monkeypatch.setattr(paths, "pretrained_dir", lambda: tmp_path / "none")
-    assert main(["demo", "--out", str(tmp_path / "demo")]) == 2
+    class Stop(Exception):
+        pass
+
+    def stop(*a, **k):
+        raise Stop
+
+    monkeypatch.setattr(paths, "pretrained_dir", lambda: tmp_path / "pretrained")
+    monkeypatch.setattr(focus_drake.collect, "collect_dataset", stop)
+    monkeypatch.setattr(focus_drake.online.OnlineRun, "__init__", stop)
+    with pytest.raises(Stop):  # no shipped model: says so and collects (pre-trains) instead
+        main(["demo", "--out", str(tmp_path / "demo")])
     out = capsys.readouterr().out
-    assert "shipped pre-trained model 'source_rope'" in out and "--pretrain" in out
+    assert "no shipped model of that name" in out and "pre-training from scratch" in out
+    model = DynamicsModel(ROPE, DynamicsConfig(**TINY))
+    model.thresholds = calibrate(np.linspace(0.0, 0.1, 101), ROPE)
+    save_dynamics(model, tmp_path / "pretrained" / "source_rope.pt")
+    with pytest.raises(Stop):  # with one: goes straight to the online part
+        main(["demo", "--out", str(tmp_path / "demo2")])
+    out = capsys.readouterr().out
+    assert "the shipped pre-trained model 'source_rope'" in out and "gamma 0.097 (checkpoint" in out
+    assert "collecting random-action source data" not in out
+
+
+def test_validation_with_a_shipped_model_uses_its_calibrated_gamma(tmp_path, monkeypatch):
+    import focus_drake.paths as paths
+    from focus_drake.validation import ValidationConfig, run_validation
+
+    folder = tmp_path / "pretrained"
+    src = write_toy(tmp_path / "src", 0, 8)
+    pretrain_from_folders([src], folder / "source_rope.pt", pretrain_config(epochs=2), DynamicsConfig(**TINY),
+                          validation_fraction=0.25, progress=False)
+    monkeypatch.setattr(paths, "pretrained_dir", lambda: folder)
+    gamma = load_dynamics("source_rope").thresholds["gamma"]
+    train = write_toy(tmp_path / "tt", 1, 4, follow=0.85, distract_prob=0.4)
+    val = write_toy(tmp_path / "tv", 2, 3, follow=0.85, distract_prob=0.4)
+    config = ValidationConfig(pretrained_model="source_rope", target_train_data=str(train),
+                              target_validation_data=str(val), finetune_epochs=1, seeds=(0, 1),
+                              validation_transitions=None, bootstrap_samples=100)
+    results = run_validation(config, tmp_path / "run", progress=False, log=lambda *_: None)
+    assert results["gamma"] == pytest.approx(gamma) and gamma != ROPE.gamma
+    assert results["gamma_source"].startswith("checkpoint source_rope: p97 of 20 held-out")
+    assert results["pretrained_thresholds"]["gamma"] == pytest.approx(gamma)
+    assert f"gamma {gamma:.4g} (checkpoint source_rope" in (tmp_path / "run" / "report.txt").read_text()

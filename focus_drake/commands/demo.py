@@ -66,7 +66,18 @@ def run(args) -> int:
     def stage(text):
         print(f"\n[{time.time() - t0:5.0f} s] {text}", flush=True)
 
-    if args.pretrain:
+    shipped = None
+    if not args.pretrain:
+        from focus_drake.online import default_pretrained_for
+        from focus_drake.paths import resolve_model_path
+
+        args.model = args.model or default_pretrained_for(args.scenario)
+        try:
+            shipped = resolve_model_path(args.model)
+        except FileNotFoundError as exc:
+            print(f"focus-drake demo: {exc}; collecting source data and pre-training from scratch "
+                  "instead (as with --pretrain)", flush=True)
+    if shipped is None:
         stage("1/5 collecting random-action source data (floating grippers, free space)")
         data = out / "source_data"
         replay = out / "source_replay.html"
