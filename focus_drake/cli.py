@@ -21,23 +21,14 @@ VERBS = {
     "online": ("focus_drake.commands.online", "the FOCUS online-learning loop"),
     "evaluate": ("focus_drake.commands.evaluate", "evaluate the frozen models of an online run"),
     "sweep": ("focus_drake.commands.sweep", "run methods x seeds of the online loop and gather the results"),
-    "plot": ("focus_drake.commands.plot", "figures from run folders"),
     "demo": ("focus_drake.commands.demo", "the whole pipeline in miniature"),
 }
-
-
-def _available_verbs() -> dict:
-    out = {}
-    for verb, (module, text) in VERBS.items():
-        if importlib.util.find_spec(module) is not None:
-            out[verb] = (module, text)
-    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="focus-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
-    for verb, (module, text) in _available_verbs().items():
+    for verb, (module, text) in VERBS.items():
         p = sub.add_parser(verb, help=text, description=text)
         p.set_defaults(_module=module)
         importlib.import_module(module).add_arguments(p)

@@ -1,38 +1,74 @@
-"""Diagram builders: scenario -> Drake Diagram with named, exported ports.
+"""Rope stations: scenario -> a named Drake Diagram with exported ports.
 
-``build_rope_diagram(scenario, meshcat=None)`` builds the source scene (two floating
-grippers) or, when the scenario has a ``robot`` block, the target scene (dual-arm robot,
-engine bay, controller). Both export the same ports:
+``MakeRopeStation(scenario, meshcat=None, name=None)`` builds the station a rope scenario
+describes, in the manner of manipulation's ``MakeHardwareStation``: the source scene (two
+floating grippers) or, when the scenario has a ``robot`` block, the target scene (dual-arm
+robot, engine bay, controller). The result is a :class:`RopeStation`, a ``Diagram`` you add
+to your own builder (``builder.AddSystem(station)``) or simulate as it is::
 
-=====================  ======  ===========================================================
-port                   size    meaning
-=====================  ======  ===========================================================
-action (input)         6       target positions of the left and right gripper, m, world
-rope_state             75      rope points, left end to right end, m, world
-gripper_positions      6       left then right gripper (tool) position, m, world
-rope_contact           1       1 if any rope link touches anything but its holders
-action_done            1       1 once the latest action has been executed
-plant_state            -       the plant's full state (for loggers)
-contact_results        -       the plant's ContactResults
-robot_state (target)   32      the robot's joint positions and velocities
-=====================  ======  ===========================================================
+    station = MakeRopeStation("source_rope")
+    Simulator(station).AdvanceTo(5.0)     # the rope hangs between the grippers and settles
+
+Its default context simulates: the plant's default positions put the holders (grippers or the
+robot's tools) at the scenario's initial positions and the rope on a sagging arc between
+them; the holders' references start there too; an unconnected ``action`` input means "hold".
+``station.SetRopeHolders(context, left, right)`` starts elsewhere.
+
+.. pydrake_system::
+
+    name: RopeStation
+    input_ports:
+    - action
+    output_ports:
+    - rope_state
+    - gripper_positions
+    - rope_contact
+    - action_done
+    - plant_state
+    - contact_results
+    - query_object
+    - tracking_error (target)
+    - controller_status (target)
+    - robot_state (target)
+
+=======================  ======  ============================================================
+port                     size    meaning
+=======================  ======  ============================================================
+action (input)           6       target positions of the left then right gripper (tool), m,
+                                 world; optional: unconnected, the holders stay where they are
+rope_state               75      rope points, left end to right end, m, world
+gripper_positions        6       left then right gripper (tool) position, m, world
+rope_contact             1       1 if any rope link touches anything but its holders, else 0
+action_done              1       1 once the latest action has been executed (or refused)
+plant_state              -       the plant's full state [q; v] (rad, m, rad/s, m/s)
+contact_results          -       the plant's ContactResults (abstract)
+query_object             -       SceneGraph's QueryObject (abstract; for visualizers, queries)
+tracking_error (target)  2       distance of each measured tool position to its target, m
+controller_status        str     the controller's status word (``idle``, ``moving``,
+(target)                         ``reached``, ``unreachable: ...``, ``joint_limit: ...``,
+                                 ``over-stretched: ...``)
+robot_state (target)     32      the robot's joint positions (rad) and velocities (rad/s)
+=======================  ======  ============================================================
+
+Named subsystems (``station.GetSubsystemByName``): ``plant``, ``scene_graph``,
+``rope_state_sensor``, ``rope_contact_sensor``; source: ``gripper_driver``,
+``left_desired_state``, ``right_desired_state``; target: ``bimanual_controller``; with
+bending stiffness: ``rope_stiffness_reference``; with a Meshcat: the ``MeshcatVisualizer``.
 """
 
-from __future__ import annotations
-
-from dataclasses import dataclass, field
+from collections import Counter
 
 import numpy as np
-from pydrake.geometry import Box, Cylinder, Sphere, ProximityProperties, AddContactMaterial
+from pydrake.geometry import AddContactMaterial, Box, Cylinder, ProximityProperties, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import PdControllerGains, PrismaticJoint, SpatialInertia
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
 from focus_drake.paths import make_parser
-from focus_drake.rope import Rope, add_rope, attach_rope_end, register_scene_graph
-from focus_drake.scenario import ObstacleConfig, Scenario
+from focus_drake.rope import Rope, add_rope, arc_points, attach_rope_end
+from focus_drake.scenario import ObstacleConfig, Scenario, load_scenario
 from focus_drake.systems.gripper_driver import FloatingGripperDriver
 from focus_drake.systems.rope_sensor import RopeContactSensor, RopeStateSensor
 from focus_drake.viz import add_visualizer
@@ -40,23 +76,150 @@ from focus_drake.viz import add_visualizer
 GRIPPER_COLORS = {"left": np.array([0.2, 0.4, 0.9, 1.0]), "right": np.array([0.9, 0.2, 0.3, 1.0])}
 OBSTACLE_COLOR = np.array([0.55, 0.57, 0.6, 1.0])
 
+_NAMES_USED = Counter()
 
-@dataclass
-class RopeStation:
-    """A built rope scene: the diagram plus handles to its parts."""
 
-    scenario: Scenario
-    diagram: Diagram
-    plant: MultibodyPlant
-    scene_graph: object
-    rope: Rope
-    holder_bodies: list
-    gripper_driver: object = None
-    controller: object = None
-    robot_instance: object = None
-    meshcat: object = None
-    visualizer: object = None
-    extras: dict = field(default_factory=dict)
+def default_station_name(scenario_name: str) -> str:
+    """``<scenario>_station`` for the first station of a scenario built in this process, then
+    ``<scenario>_station_2``, ...: stations built with default names never clash in a builder."""
+    _NAMES_USED[scenario_name] += 1
+    k = _NAMES_USED[scenario_name]
+    return f"{scenario_name}_station" if k == 1 else f"{scenario_name}_station_{k}"
+
+
+class RopeStation(Diagram):
+    """A built rope scene (see the module docstring for ports and subsystems).
+
+    Made by :func:`MakeRopeStation`; do not construct directly. Besides the Diagram API it
+    keeps handles to its parts: ``scenario``, ``plant``, ``scene_graph``, ``rope``
+    (:class:`focus_drake.rope.Rope`), ``holder_bodies``, ``gripper_driver`` (source) or
+    ``controller`` and ``robot_instance`` (target), ``meshcat`` and ``visualizer`` (or None),
+    ``kinematics`` (target: the Pinocchio model used to place the robot).
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.scenario = None
+        self.plant = None
+        self.scene_graph = None
+        self.rope = None
+        self.holder_bodies = []
+        self.gripper_driver = None
+        self.controller = None
+        self.robot_instance = None
+        self.meshcat = None
+        self.visualizer = None
+        self.kinematics = None
+        self.extras = {}
+
+    @property
+    def diagram(self) -> Diagram:
+        """The station itself (kept for code written when the station was a plain record)."""
+        return self
+
+    # --- starting states ----------------------------------------------------------------
+    def holder_configuration(self, left, right) -> np.ndarray:
+        """Joint positions that put the holders at ``left``/``right`` (m, world): the six
+        gripper coordinates (source) or the robot's 16 joint angles (target, IK with the tools'
+        held orientations). Raises ValueError naming the positions if the robot cannot."""
+        left, right = np.asarray(left, float).reshape(3), np.asarray(right, float).reshape(3)
+        if self.robot_instance is None:
+            return np.concatenate([left, right])
+        q, ok = self.kinematics.inverse_kinematics(left[None], right[None], self._q_seed)
+        if not ok[0]:
+            raise ValueError(f"{self.scenario.name}: the robot cannot hold the rope ends at "
+                             f"{np.round(left, 3).tolist()} and {np.round(right, 3).tolist()}")
+        return q[0]
+
+    def SetRopeHolders(self, context, left, right) -> np.ndarray:
+        """Start from the holders at ``left``/``right`` (m, world), at rest, the rope on a
+        sagging arc between them, the holders' references (gripper driver or controller) there,
+        nothing pending.
+
+        ``context`` is the root context of the diagram holding the station (or of the station
+        itself). Returns the actual holder positions (6; the robot's IK may differ by less than
+        its tolerance). Raises ValueError if the robot cannot reach them or the rope cannot span
+        them."""
+        plant = self.plant
+        pc = plant.GetMyMutableContextFromRoot(context)
+        q = self.holder_configuration(left, right)
+        if self.robot_instance is None:
+            for side, qs in (("left", q[:3]), ("right", q[3:])):
+                instance = plant.GetModelInstanceByName(f"{side}_gripper")
+                plant.SetPositions(pc, instance, qs)
+                plant.SetVelocities(pc, instance, np.zeros(3))
+            self.gripper_driver.set_positions(
+                self.gripper_driver.GetMyMutableContextFromRoot(context), q)
+        else:
+            plant.SetPositions(pc, self.robot_instance, q)
+            plant.SetVelocities(pc, self.robot_instance, np.zeros(len(q)))
+            self.controller.reset(self.controller.GetMyMutableContextFromRoot(context), q)
+        actual = self._holder_points(pc)
+        self.rope.set_points(plant, pc, arc_points(actual[:3], actual[3:], self.rope.config.length,
+                                                   self.rope.num_points))
+        return actual
+
+    def _holder_points(self, plant_context) -> np.ndarray:
+        return np.concatenate([f.CalcPoseInWorld(plant_context).translation()
+                               for f in self._holder_frames])
+
+    def _set_default_state(self) -> None:
+        """Default positions of the plant: holders at the scenario's initial positions, the
+        rope on the arc between them (all velocities default to zero)."""
+        s, plant = self.scenario, self.plant
+        q = self.holder_configuration(s.grippers.left_initial, s.grippers.right_initial)
+        scratch = plant.CreateDefaultContext()
+        if self.robot_instance is None:
+            for side, qs in (("left", q[:3]), ("right", q[3:])):
+                instance = plant.GetModelInstanceByName(f"{side}_gripper")
+                plant.SetDefaultPositions(instance, qs)
+                plant.SetPositions(scratch, instance, qs)
+        else:
+            plant.SetDefaultPositions(self.robot_instance, q)
+            plant.SetPositions(scratch, self.robot_instance, q)
+        actual = self._holder_points(scratch)
+        self.rope.set_points(plant, scratch, arc_points(actual[:3], actual[3:], s.rope.length,
+                                                        s.rope.num_points))
+        plant.SetDefaultPositions(self.rope.model_instance,
+                                  plant.GetPositions(scratch, self.rope.model_instance))
+
+    def controller_status(self, context) -> str:
+        """The target station's controller status word ('' for the source station)."""
+        if self.controller is None:
+            return ""
+        return self.GetOutputPort("controller_status").Eval(self.GetMyContextFromRoot(context))
+
+
+def MakeRopeStation(scenario: Scenario | str, meshcat=None, name: str | None = None) -> RopeStation:
+    """Build the station of a rope scenario (a :class:`~focus_drake.scenario.Scenario`, a
+    scenario file or a shipped name such as ``"source_rope"``); see the module docstring.
+
+    ``meshcat``: a ``pydrake.geometry.Meshcat`` to add a MeshcatVisualizer for (optional; a
+    visualizer can also be attached later to the exported ``query_object``). ``name``: the
+    station's system name (default ``<scenario>_station``, numbered from the second station of
+    the same scenario on, so that several stations fit in one builder)."""
+    if isinstance(scenario, str):
+        scenario = load_scenario(scenario)
+    station = RopeStation()
+    builder = DiagramBuilder()
+    if scenario.robot is not None:
+        from focus_drake.target_scene import add_target_rope_scene
+
+        add_target_rope_scene(builder, station, scenario)
+    else:
+        _add_source_rope_scene(builder, station, scenario)
+    builder.ExportOutput(station.scene_graph.get_query_output_port(), "query_object")
+    station.meshcat = meshcat
+    station.visualizer = add_visualizer(builder, station.scene_graph, meshcat, scenario)
+    builder.BuildInto(station)
+    station.set_name(name or default_station_name(scenario.name))
+    station._set_default_state()
+    return station
+
+
+def build_rope_diagram(scenario: Scenario, meshcat=None, name: str | None = None) -> RopeStation:
+    """The same as :func:`MakeRopeStation` (the name environments and older code use)."""
+    return MakeRopeStation(scenario, meshcat, name)
 
 
 def add_obstacle(plant: MultibodyPlant, obstacle: ObstacleConfig):
@@ -111,66 +274,62 @@ def export_rope_ports(builder, plant, sensor, contact):
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
 
 
-def build_rope_diagram(scenario: Scenario, meshcat=None) -> RopeStation:
-    """Build the scene a rope scenario describes (source if it has no ``robot`` block)."""
-    if scenario.robot is not None:
-        from focus_drake.target_scene import build_target_rope_diagram
+def add_rope_stiffness_reference(builder, plant, rope: Rope) -> None:
+    """Zero desired bend angles for a stiff rope's PD "stiffness" actuators."""
+    if rope.config.bending_stiffness > 0:
+        nq = sum(j.num_positions() for j in rope.joints)
+        zero = builder.AddNamedSystem("rope_stiffness_reference",
+                                      ConstantVectorSource(np.zeros(2 * nq)))
+        builder.Connect(zero.get_output_port(), plant.get_desired_state_input_port(rope.model_instance))
 
-        return build_target_rope_diagram(scenario, meshcat)
-    return build_source_rope_diagram(scenario, meshcat)
 
-
-def build_source_rope_diagram(scenario: Scenario, meshcat=None) -> RopeStation:
-    """Source scene: two floating grippers holding the rope in free space (plus any obstacles
-    the scenario lists)."""
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    register_scene_graph(plant, scene_graph)
-    parser = make_parser(plant)
+def add_scenario_models(plant, scene_graph, parser, scenario: Scenario) -> None:
+    """The scenario's obstacles and extra model files."""
     for obstacle in scenario.obstacles:
         add_obstacle(plant, obstacle)
     for url in scenario.model_files:
         parser.AddModels(url=url) if "://" in url else parser.AddModels(url)
-    rope = add_rope(plant, scenario.rope)
+
+
+def _add_source_rope_scene(builder, station: RopeStation, scenario: Scenario) -> None:
+    """Source scene: two floating grippers holding the rope in free space (plus any obstacles
+    the scenario lists)."""
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    parser = make_parser(plant)
+    add_scenario_models(plant, scene_graph, parser, scenario)
+    rope = add_rope(plant, scenario.rope, scene_graph=scene_graph)
     left = add_floating_gripper(plant, "left", scenario)
     right = add_floating_gripper(plant, "right", scenario)
     attach_rope_end(plant, rope, "first", left[1], holder_geometries=[left[3]])
     attach_rope_end(plant, rope, "last", right[1], holder_geometries=[right[3]])
     plant.Finalize()
 
-    driver = builder.AddSystem(FloatingGripperDriver(
+    driver = builder.AddNamedSystem("gripper_driver", FloatingGripperDriver(
         np.concatenate([scenario.grippers.left_initial, scenario.grippers.right_initial]),
         speed=scenario.grippers.speed, period=scenario.plant_config.time_step))
-    driver.set_name("gripper_driver")
     # The driver's desired state is [q_left(3), q_right(3), v_left(3), v_right(3)]; each
     # gripper instance takes its own [q(3), v(3)].
-    from pydrake.systems.primitives import MatrixGain
-
     for k, (instance, *_rest) in enumerate((left, right)):
         select = np.zeros((6, 12))
         select[0:3, 3 * k:3 * k + 3] = np.eye(3)
         select[3:6, 6 + 3 * k:6 + 3 * k + 3] = np.eye(3)
-        gain = builder.AddSystem(MatrixGain(select))
-        gain.set_name(f"{'left' if k == 0 else 'right'}_desired_state")
+        gain = builder.AddNamedSystem(f"{'left' if k == 0 else 'right'}_desired_state",
+                                      MatrixGain(select))
         builder.Connect(driver.GetOutputPort("desired_state"), gain.get_input_port())
         builder.Connect(gain.get_output_port(), plant.get_desired_state_input_port(instance))
-    if scenario.rope.bending_stiffness > 0:
-        nq = 2 * len(rope.joints)
-        zero = builder.AddSystem(ConstantVectorSource(np.zeros(nq)))
-        builder.Connect(zero.get_output_port(), plant.get_desired_state_input_port(rope.model_instance))
+    add_rope_stiffness_reference(builder, plant, rope)
 
-    sensor = builder.AddSystem(RopeStateSensor(plant, rope, left[1].body_frame(), right[1].body_frame()))
-    sensor.set_name("rope_state_sensor")
+    sensor = builder.AddNamedSystem(
+        "rope_state_sensor", RopeStateSensor(plant, rope, left[1].body_frame(), right[1].body_frame()))
     builder.Connect(plant.get_state_output_port(), sensor.get_input_port())
-    contact = builder.AddSystem(RopeContactSensor(plant, rope, [left[1], right[1]]))
-    contact.set_name("rope_contact_sensor")
+    contact = builder.AddNamedSystem("rope_contact_sensor",
+                                     RopeContactSensor(plant, rope, [left[1], right[1]]))
     builder.Connect(plant.get_contact_results_output_port(), contact.get_input_port())
 
     builder.ExportInput(driver.GetInputPort("action"), "action")
     builder.ExportOutput(driver.GetOutputPort("action_done"), "action_done")
     export_rope_ports(builder, plant, sensor, contact)
-    visualizer = add_visualizer(builder, scene_graph, meshcat, scenario)
-    diagram = builder.Build()
-    diagram.set_name(scenario.name)
-    return RopeStation(scenario, diagram, plant, scene_graph, rope, [left[1], right[1]],
-                       gripper_driver=driver, meshcat=meshcat, visualizer=visualizer)
+    station.scenario, station.plant, station.scene_graph, station.rope = scenario, plant, scene_graph, rope
+    station.holder_bodies = [left[1], right[1]]
+    station.gripper_driver = driver
+    station._holder_frames = (left[1].body_frame(), right[1].body_frame())

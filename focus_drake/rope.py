@@ -51,6 +51,7 @@ class Rope:
     links: list[RigidBody]
     joints: list  # UniversalJoint per bend (no stiffness) or RevoluteJoint pairs (x, y)
     collision_geometries: list  # GeometryId per link
+    scene_graph: object = None  # the SceneGraph the plant is registered with (for filters)
 
     @property
     def num_points(self) -> int:
@@ -138,10 +139,27 @@ def _zero_spatial_velocity():
     return SpatialVelocity(np.zeros(3), np.zeros(3))
 
 
-def add_rope(plant: MultibodyPlant, config: RopeConfig, name: str = "rope") -> Rope:
-    """Add the rope to ``plant`` (not finalized). Returns handles; see the module docstring."""
+def add_rope(plant: MultibodyPlant, config: RopeConfig, name: str = "rope",
+             scene_graph=None) -> Rope:
+    """Add the rope to ``plant`` (not finalized). Returns handles; see the module docstring.
+
+    ``scene_graph``: the SceneGraph ``plant`` is registered with (``AddMultibodyPlant``
+    returns both); it is needed to filter collisions between neighbouring links, so it is
+    required when the plant has geometry (a plant without a SceneGraph gets a rope without
+    collision geometry)::
+
+        plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.01), builder)
+        rope = add_rope(plant, RopeConfig(), scene_graph=scene_graph)
+    """
     if plant.is_finalized():
         raise RuntimeError("add_rope needs a plant that is not finalized yet")
+    if plant.geometry_source_is_registered():
+        if scene_graph is None:
+            scene_graph = _SCENE_GRAPHS.get(id(plant))
+        if scene_graph is None:
+            raise ValueError("add_rope: pass scene_graph= (the SceneGraph the plant is registered "
+                             "with; AddMultibodyPlant returns it): the rope's neighbouring links "
+                             "must be filtered from collision")
     n_links = config.num_points - 1
     length = config.length / n_links
     instance = plant.AddModelInstance(name)
@@ -188,9 +206,9 @@ def add_rope(plant: MultibodyPlant, config: RopeConfig, name: str = "rope") -> R
         for joint in joints:
             actuator = plant.AddJointActuator(f"{joint.name()}_stiffness", joint)
             actuator.set_controller_gains(PdControllerGains(p=config.bending_stiffness, d=0.0))
-    rope = Rope(config, instance, links, joints, geoms)
+    rope = Rope(config, instance, links, joints, geoms, scene_graph)
     if plant.geometry_source_is_registered():
-        _filter_rope_neighbours(plant, rope)
+        _filter_rope_neighbours(rope)
     return rope
 
 
@@ -200,9 +218,8 @@ def _fixed_frame(name, body, xyz):
     return FixedOffsetFrame(name, body.body_frame(), RigidTransform(np.asarray(xyz, float)))
 
 
-def _filter_rope_neighbours(plant: MultibodyPlant, rope: Rope) -> None:
-    scene_graph = plant_scene_graph(plant)
-    manager = scene_graph.collision_filter_manager()
+def _filter_rope_neighbours(rope: Rope) -> None:
+    manager = rope.scene_graph.collision_filter_manager()
     g = rope.collision_geometries
     k = rope.config.collision_filter_neighbours
     decl = CollisionFilterDeclaration()
@@ -215,15 +232,9 @@ def _filter_rope_neighbours(plant: MultibodyPlant, rope: Rope) -> None:
 _SCENE_GRAPHS = {}
 
 
-def plant_scene_graph(plant):
-    """The SceneGraph a plant was registered with (remembered by ``register_scene_graph``)."""
-    sg = _SCENE_GRAPHS.get(id(plant))
-    if sg is None:
-        raise RuntimeError("call focus_drake.rope.register_scene_graph(plant, scene_graph) first")
-    return sg
-
-
 def register_scene_graph(plant, scene_graph) -> None:
+    """Optional (older API): remember ``plant``'s SceneGraph for ``add_rope`` calls that do not
+    pass ``scene_graph=``."""
     _SCENE_GRAPHS[id(plant)] = scene_graph
 
 
@@ -239,8 +250,7 @@ def attach_rope_end(plant: MultibodyPlant, rope: Rope, end: str, holder: RigidBo
         raise ValueError(f"end must be 'first' or 'last', got {end!r}")
     plant.AddBallConstraint(holder, np.asarray(p_holder, float), link, p_link)
     if holder_geometries and near:
-        sg = plant_scene_graph(plant)
-        sg.collision_filter_manager().Apply(
+        rope.scene_graph.collision_filter_manager().Apply(
             CollisionFilterDeclaration().ExcludeBetween(GeometrySet(list(near)), GeometrySet(list(holder_geometries))))
 
 

@@ -20,7 +20,6 @@ from pydrake.systems.analysis import Simulator
 from focus_drake.diagrams import build_rope_diagram
 from focus_drake.domains import get_domain
 from focus_drake.env import Environment, Transition
-from focus_drake.rope import arc_points
 from focus_drake.scenario import Scenario, load_scenario
 
 
@@ -98,19 +97,9 @@ class RopeEnvironment(Environment):
         right = np.asarray(s.grippers.right_initial if right is None else right, float)
         self.context.SetTime(0.0)
         self.diagram.SetDefaultContext(self.context)
-        plant, pc = self.station.plant, self.station.plant.GetMyMutableContextFromRoot(self.context)
-        holders = self.station.extras.get("set_holders")
-        if holders is not None:
-            holders(self.context, left, right)  # the target scene places its robot
-        else:
-            plant.SetPositions(pc, plant.GetModelInstanceByName("left_gripper"), left)
-            plant.SetPositions(pc, plant.GetModelInstanceByName("right_gripper"), right)
-            self.station.gripper_driver.set_positions(
-                self.station.gripper_driver.GetMyMutableContextFromRoot(self.context),
-                np.concatenate([left, right]))
+        # Holders there (the target scene places its robot by IK), the rope on a sagging arc.
+        self.station.SetRopeHolders(self.context, left, right)
         actual = self.gripper_positions
-        self.station.rope.set_points(plant, pc, arc_points(actual[:3], actual[3:], s.rope.length,
-                                                           s.rope.num_points))
         self._action_port.FixValue(self.context, actual)
         self.simulator.Initialize()
         self._advance(2 * s.settle_time if settle_time is None else settle_time)

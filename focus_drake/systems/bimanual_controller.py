@@ -192,7 +192,9 @@ class _MotionSupervisor(LeafSystem):
     def _update(self, context, state):
         xd = context.get_discrete_state(self._state).get_value().copy()
         status = context.get_abstract_state(int(self._status)).get_value()
-        action = np.asarray(self._action.Eval(context), dtype=float)
+        # An unconnected action means "hold the current target".
+        action = (np.asarray(self._action.Eval(context), dtype=float)
+                  if self._action.HasValue(context) else xd[self._target].copy())
         q = xd[self._q]
         held = xd[self._held].reshape(2, 3, 3)
 

@@ -67,6 +67,8 @@ class FloatingGripperDriver(LeafSystem):
             np.concatenate([p, p, [context.get_time()]]))
 
     def _latch(self, context, state):
+        if not self._action.HasValue(context):
+            return  # an unconnected action: hold the current segment
         target_in = self._action.Eval(context)
         start, target, _ = self._segment(context)
         if np.array_equal(target_in, target):

@@ -13,18 +13,44 @@ containers are 5 boxes each and the plant a cylinder with box leaves).
 * Plant (instance ``plant``, target scenes only): a stem and leaves welded to the world inside
   the target container; their geometry ids are returned for contact checks.
 
-Exported diagram ports:
-    desired_state (input, 8): [x, y, z, theta, xdot, ydot, zdot, thetadot] commanded (m, rad,
-        m/s, rad/s).
-    container_state (output, 8): the same quantities measured.
-    water_volumes (output, 4): [control, target, spilled, on_plant] m^3 (see WaterSystem).
-    query_object (output): SceneGraph's query object (contact checks).
+``MakeWateringStation(scenario, meshcat=None, name=None)`` returns a :class:`WateringStation`
+(a Diagram, as manipulation's ``MakeHardwareStation``): add it to your own builder or simulate
+it as it is. Its default context simulates: the container at its initial pose, full, the
+target and the spill empty; an unconnected ``desired_state`` holds the initial pose.
+``station.SetContainerPose(context, q)`` starts elsewhere.
+
+.. pydrake_system::
+
+    name: WateringStation
+    input_ports:
+    - desired_state
+    output_ports:
+    - container_state
+    - water_volumes
+    - query_object
+    - contact_results
+    - plant_state
+
+=======================  ====  ==============================================================
+port                     size  meaning
+=======================  ====  ==============================================================
+desired_state (input)    8     commanded [x, y, z, theta, xdot, ydot, zdot, thetadot] of the
+                               container (m, rad, m/s, rad/s); optional: unconnected, the
+                               container holds its initial pose
+container_state          8     the same quantities, measured
+water_volumes            4     [control, target, spilled, on_plant], m^3 (see WaterSystem)
+query_object             -     SceneGraph's QueryObject (contact checks, visualizers)
+contact_results          -     the plant's ContactResults
+plant_state              -     the plant's full state [q; v]
+=======================  ====  ==============================================================
+
+Named subsystems: ``plant``, ``scene_graph``, ``water``, ``desired_state_hold``, and the
+``MeshcatVisualizer`` with a Meshcat.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import Box, Cylinder, SceneGraph
@@ -33,7 +59,7 @@ from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, Multibo
                                      MultibodyPlantConfig)
 from pydrake.multibody.tree import (PdControllerGains, PrismaticJoint, RevoluteJoint,
                                     SpatialInertia, UnitInertia)
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 
 from focus_drake.water.scenario import WateringScenario
 from focus_drake.water.water_model import (ContainerGeometry, PlantFootprint, TargetOpening,
@@ -45,22 +71,81 @@ STEM_COLOR = np.array([0.35, 0.25, 0.1, 1.0])
 LEAF_COLOR = np.array([0.1, 0.6, 0.15, 1.0])
 
 
-@dataclass
-class WateringScene:
-    """What :func:`build_watering_diagram` made (handles for environments and tests)."""
+class DesiredStateHold(LeafSystem):
+    """Passes ``desired_state`` through, or holds ``default`` when it is not connected.
 
-    diagram: Diagram
-    plant: MultibodyPlant
-    scene_graph: SceneGraph
-    water: WaterSystem
-    container_instance: object
-    plant_geometry_ids: frozenset = field(default_factory=frozenset)
-    container_geometry: ContainerGeometry | None = None
-    target_opening: TargetOpening | None = None
-    plant_footprint: PlantFootprint | None = None
-    initial_volume: float = 0.0
-    visualizer: object = None  # the MeshcatVisualizer, when built with a meshcat
-    meshcat: object = None
+    .. pydrake_system::
+
+        name: DesiredStateHold
+        input_ports:
+        - desired_state
+        output_ports:
+        - desired_state
+
+    Ports: ``desired_state`` (n) in and out, in the units of the plant's desired state
+    (here m, rad, m/s, rad/s). Stateless (direct feedthrough)."""
+
+    def __init__(self, default):
+        super().__init__()
+        default = np.asarray(default, dtype=float)
+        self._in = self.DeclareVectorInputPort("desired_state", len(default))
+        # The held value is a numeric parameter of the context (see set_held).
+        self._held = self.DeclareNumericParameter(BasicVector(default))
+        self.DeclareVectorOutputPort("desired_state", len(default), self._calc)
+
+    def set_held(self, context, value) -> None:
+        """The value output while ``desired_state`` is unconnected, in this system's context."""
+        context.get_mutable_numeric_parameter(self._held).SetFromVector(np.asarray(value, float))
+
+    def _calc(self, context, output):
+        if self._in.HasValue(context):
+            output.SetFromVector(self._in.Eval(context))
+        else:
+            output.SetFromVector(context.get_numeric_parameter(self._held).get_value())
+
+
+class WateringStation(Diagram):
+    """What :func:`MakeWateringStation` builds (see the module docstring): the Diagram, plus
+    handles for environments and tests."""
+
+    def __init__(self):
+        super().__init__()
+        self.scenario = None
+        self.plant = None
+        self.scene_graph = None
+        self.water = None
+        self.container_instance = None
+        self.plant_geometry_ids = frozenset()
+        self.container_geometry = None
+        self.target_opening = None
+        self.plant_footprint = None
+        self.initial_volume = 0.0
+        self.visualizer = None  # the MeshcatVisualizer, when built with a meshcat
+        self.meshcat = None
+        self.hold = None
+
+    @property
+    def diagram(self) -> Diagram:
+        """The station itself (kept for code written when the scene was a plain record)."""
+        return self
+
+    def initial_pose(self) -> np.ndarray:
+        """[x, y, z, theta] of the scenario's initial container pose (m, rad)."""
+        c = self.scenario.container
+        return np.array([*c.initial_position, c.initial_angle], dtype=float)
+
+    def SetContainerPose(self, context, q, volumes=None) -> None:
+        """Start with the container at ``q`` = [x, y, z, theta] (m, rad) at rest, holding it
+        there if ``desired_state`` is unconnected, and the water ``volumes`` (4, m^3; default:
+        full, the rest empty). ``context``: the root context of the diagram holding the
+        station (or of the station itself)."""
+        q = np.asarray(q, dtype=float).reshape(4)
+        pc = self.plant.GetMyMutableContextFromRoot(context)
+        self.plant.SetPositions(pc, self.container_instance, q)
+        self.plant.SetVelocities(pc, self.container_instance, np.zeros(4))
+        self.water.set_volumes(self.water.GetMyMutableContextFromRoot(context),
+                               [self.initial_volume, 0.0, 0.0, 0.0] if volumes is None else volumes)
+        self.hold.set_held(self.hold.GetMyMutableContextFromRoot(context), np.r_[q, np.zeros(4)])
 
 
 def _open_box(plant: MultibodyPlant, body, name: str, width, depth, height, t, color, friction):
@@ -108,9 +193,19 @@ def _add_plant(plant: MultibodyPlant, scenario: WateringScenario, friction) -> t
     return ids, footprint
 
 
-def build_watering_diagram(scenario: WateringScenario, meshcat=None) -> WateringScene:
-    """Build the watering diagram of a scenario (see module docstring); adds a
-    MeshcatVisualizer when ``meshcat`` is given."""
+def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
+                        name: str | None = None) -> WateringStation:
+    """Build the watering station of a scenario (a :class:`WateringScenario`, a file or a
+    shipped name such as ``"source_watering"``); adds a MeshcatVisualizer when ``meshcat`` is
+    given. ``name`` as for :func:`focus_drake.diagrams.MakeRopeStation` (default
+    ``<scenario>_station``, numbered from the second one on)."""
+    from focus_drake.diagrams import default_station_name
+
+    if not isinstance(scenario, WateringScenario):
+        from focus_drake.water.scenario import load_watering_scenario
+
+        scenario = load_watering_scenario(scenario)
+    station = WateringStation()
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=scenario.time_step, discrete_contact_approximation="lagged"),
@@ -165,21 +260,38 @@ def build_watering_diagram(scenario: WateringScenario, meshcat=None) -> Watering
     water.set_name("water")
     builder.Connect(plant.get_state_output_port(inst), water.get_input_port(0))
 
-    builder.ExportInput(plant.get_desired_state_input_port(inst), "desired_state")
+    q0 = np.array([*c.initial_position, c.initial_angle], dtype=float)
+    hold = builder.AddNamedSystem("desired_state_hold", DesiredStateHold(np.r_[q0, np.zeros(4)]))
+    builder.Connect(hold.get_output_port(), plant.get_desired_state_input_port(inst))
+    builder.ExportInput(hold.get_input_port(), "desired_state")
     builder.ExportOutput(plant.get_state_output_port(inst), "container_state")
     builder.ExportOutput(water.get_output_port(0), "water_volumes")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
     visualizer = None
     if meshcat is not None:
         from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
 
         visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, MeshcatVisualizerParams())
-    diagram = builder.Build()
-    diagram.set_name(scenario.name)
-    plant_geometry_ids = frozenset(plant.GetCollisionGeometriesForBody(plant.GetBodyByName("plant_stem"))) \
+    builder.BuildInto(station)
+    station.set_name(name or default_station_name(scenario.name))
+    plant.SetDefaultPositions(inst, q0)
+    station.scenario, station.plant, station.scene_graph, station.water = scenario, plant, scene_graph, water
+    station.container_instance, station.hold = inst, hold
+    station.plant_geometry_ids = frozenset(
+        plant.GetCollisionGeometriesForBody(plant.GetBodyByName("plant_stem"))) \
         if scenario.plant is not None else frozenset()
-    return WateringScene(diagram=diagram, plant=plant, scene_graph=scene_graph, water=water,
-                         container_instance=inst, plant_geometry_ids=plant_geometry_ids,
-                         container_geometry=geometry, target_opening=opening,
-                         plant_footprint=footprint, initial_volume=initial_volume,
-                         visualizer=visualizer, meshcat=meshcat)
+    station.container_geometry, station.target_opening = geometry, opening
+    station.plant_footprint, station.initial_volume = footprint, initial_volume
+    station.visualizer, station.meshcat = visualizer, meshcat
+    return station
+
+
+def build_watering_diagram(scenario: WateringScenario, meshcat=None, name: str | None = None) -> WateringStation:
+    """The same as :func:`MakeWateringStation` (the name the environment and older code use)."""
+    return MakeWateringStation(scenario, meshcat, name)
+
+
+# The name of the scene record before the scene became a Diagram.
+WateringScene = WateringStation
