@@ -232,7 +232,6 @@ def _worker_init(spec):
 
     global _WORKER_ENV, _PARENT_PID
     _PARENT_PID = os.getppid()
-    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     torch.set_num_threads(1)
     if isinstance(spec, tuple):  # a scenario object, passed as its YAML
         if _domain_of(spec[1]) == "water":

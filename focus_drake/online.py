@@ -32,7 +32,6 @@ process while iteration i+1's episodes run with the models of iteration i-1 (the
 finished ones), as the paper suggests; the result is deterministic too.
 """
 
-from __future__ import annotations
 
 import json
 import time

@@ -37,9 +37,6 @@ def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit
             eval_iterations=None) -> list[dict]:
     """Run (or resume) one online run and evaluate it (every fine-tuned iteration, or only
     ``eval_iterations``); returns its evaluation rows."""
-    import os
-
-    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     from focus_drake.online import OnlineConfig, OnlineRun, evaluate_run
 
     cfg = OnlineConfig(**config_dict)

@@ -29,7 +29,6 @@ the validation set (every method trains for the configured epochs and the last m
 ``focus-drake validate --config <run>/config.json`` re-runs a run from its config.
 """
 
-from __future__ import annotations
 
 import json
 import time
@@ -40,13 +39,18 @@ import numpy as np
 
 from focus_drake.data import atomic_save_npz, atomic_write_bytes, atomic_write_json, package_versions
 from focus_drake.learning.losses import METHODS
+from focus_drake.yaml_config import KeepsTuples
 
 BASELINES = ("all_data", "low_initial_error")
 
 
 @dataclass
-class ValidationConfig:
-    """Every setting of one validation run (written to ``config.json``)."""
+class ValidationConfig(KeepsTuples):
+    """Every setting of one validation run (written to ``config.json``; loads with pydrake's
+    ``yaml_load_typed``, see :mod:`focus_drake.yaml_config`; the sequences are tuples at run
+    time)."""
+
+    _tuple_fields = ("collect_seeds", "hidden", "methods", "seeds")
 
     # datasets (None: collect into the run folder)
     source_data: str | None = None
@@ -59,10 +63,10 @@ class ValidationConfig:
     source_trajectories: int = 100
     target_train_trajectories: int = 63  # about 6288 transitions at 100 actions each
     target_validation_trajectories: int = 20
-    collect_seeds: tuple[int, int, int] = (0, 1, 2)  # source, target train, target validation
+    collect_seeds: list[int] = (0, 1, 2)  # source, target train, target validation
     validation_transitions: int | None = 792  # free-space transitions kept (None: all)
     # model and training
-    hidden: tuple[int, ...] | None = None  # None: the library default
+    hidden: list[int] | None = None  # None: the library default
     pretrain_epochs: int = 50
     pretrain_batch_size: int = 64
     pretrain_validation_fraction: float = 0.1
@@ -73,8 +77,8 @@ class ValidationConfig:
     horizon: int = 1
     phi: str = "0.5j"
     gamma: float | None = None  # None: the domain's
-    methods: tuple[str, ...] = METHODS
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    methods: list[str] = METHODS
+    seeds: list[int] = (0, 1, 2, 3, 4)
     bootstrap_samples: int = 10000
     small: bool = False
 

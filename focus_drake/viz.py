@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +9,6 @@ import numpy as np
 
 def start_meshcat(port: int | None = None):
     """Drake's Meshcat server on localhost (prints nothing; see ``meshcat.web_url()``)."""
-    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     from pydrake.geometry import Meshcat, MeshcatParams
 
     params = MeshcatParams()

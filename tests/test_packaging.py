@@ -7,11 +7,27 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 
 
-def test_wheel_ships_models_and_scenarios(tmp_path):
+def _build_wheel(tmp_path) -> Path:
+    """Build the wheel from a clean copy of the sources (setuptools' build/ folder in the
+    checkout could carry stale modules into the wheel)."""
+    import shutil
+
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(REPO / name, src / name)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
+    for name in ("focus_drake", "models", "diagrams"):
+        shutil.copytree(REPO / name, src / name, ignore=ignore)
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps",
-                    "--no-build-isolation", "-w", str(tmp_path / "wheel"), str(REPO)],
+                    "--no-build-isolation", "-w", str(tmp_path / "wheel"), str(src)],
                    check=True, capture_output=True, cwd=tmp_path)
     (wheel,) = (tmp_path / "wheel").glob("focus_drake-*.whl")
+    return wheel
+
+
+def test_wheel_ships_models_and_scenarios(tmp_path):
+    wheel = _build_wheel(tmp_path)
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target",
                     str(tmp_path / "site"), str(wheel)], check=True, capture_output=True)
     code = (
@@ -32,10 +48,7 @@ def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
     site-packages through a .pth file) runs its console script from an unrelated folder."""
     import sysconfig
 
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps",
-                    "--no-build-isolation", "-w", str(tmp_path / "wheel"), str(REPO)],
-                   check=True, capture_output=True, cwd=tmp_path)
-    (wheel,) = (tmp_path / "wheel").glob("focus_drake-*.whl")
+    wheel = _build_wheel(tmp_path)
     venv = tmp_path / "fresh"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True,
                    capture_output=True)

@@ -66,7 +66,7 @@ def test_planner_names_unconnected_port():
 
 
 def make_executor_sim(the_plan, done_value):
-    executor = PlanExecutor(6, initial_action=START[75:], update_period=0.01)
+    executor = PlanExecutor(6, initial_action=START[75:], update_period=0.01, settle_time=0.0)
     simulator = Simulator(executor)
     context = simulator.get_mutable_context()
     executor.GetInputPort("plan").FixValue(context, the_plan)
@@ -183,7 +183,8 @@ class KinematicGrippers(LeafSystem):
 def test_plan_execute_replan_loop_in_one_diagram():
     builder = DiagramBuilder()
     planner = builder.AddSystem(make_planner(replan_period=0.01))
-    executor = builder.AddSystem(PlanExecutor(6, initial_action=START[75:], update_period=0.01))
+    executor = builder.AddSystem(PlanExecutor(6, initial_action=START[75:], update_period=0.01,
+                                              settle_time=0.0))
     scene = builder.AddSystem(KinematicGrippers(START[75:]))
     goal = builder.AddSystem(ConstantVectorSource(GOAL))
     builder.Connect(scene.GetOutputPort("rope_state"), planner.GetInputPort("rope_state"))
@@ -223,6 +224,49 @@ def test_plan_execute_replan_loop_in_one_diagram():
     np.testing.assert_allclose(grippers, first.actions[-1], atol=1e-9)
     rope = np.concatenate([scene.GetOutputPort("rope_state").Eval(scene_context), grippers])
     assert DOMAIN.goal_reached(rope[None], GOAL)[0]
+
+
+def test_executor_defaults_hold_the_grippers_and_wait_for_the_rope_to_settle():
+    # No initial_action: the executor holds what its gripper_positions input reads at
+    # initialisation, and the empty plan before the first does not ask for a plan until the
+    # settle time (1 s by default) has passed.
+    the_plan = direct_plan(2, 1)
+    executor = PlanExecutor(6)
+    simulator = Simulator(executor)
+    context = simulator.get_mutable_context()
+    from focus_drake.planning.rrt import Plan
+
+    executor.GetInputPort("plan").FixValue(context, Plan.empty(START, GOAL, 6))
+    executor.GetInputPort("action_done").FixValue(context, [1.0])
+    executor.GetInputPort("gripper_positions").FixValue(context, START[75:])
+    simulator.Initialize()
+    done = executor.GetOutputPort("plan_done")
+    np.testing.assert_array_equal(executor.GetOutputPort("action").Eval(context), START[75:])
+    assert done.Eval(context)[0] == 0.0
+    simulator.AdvanceTo(0.995)
+    assert done.Eval(context)[0] == 0.0
+    np.testing.assert_array_equal(executor.GetOutputPort("action").Eval(context), START[75:])
+    simulator.AdvanceTo(1.0)
+    assert done.Eval(context)[0] == 1.0
+    # A finished plan reports done only a settle time after its last action completed.
+    executor.GetInputPort("plan").FixValue(context, the_plan)
+    t = 1.0
+    while True:
+        t += 0.01
+        simulator.AdvanceTo(t)
+        if np.array_equal(executor.GetOutputPort("action").Eval(context), the_plan.actions[-1]):
+            break
+    simulator.AdvanceTo(t + 0.05)
+    assert done.Eval(context)[0] == 0.0
+    simulator.AdvanceTo(t + 1.1)
+    assert done.Eval(context)[0] == 1.0
+    # Neither initial_action nor gripper_positions: a clear error, not a drive to the origin.
+    bare = PlanExecutor(6)
+    sim = Simulator(bare)
+    bare.GetInputPort("plan").FixValue(sim.get_mutable_context(), Plan.empty(START, GOAL, 6))
+    bare.GetInputPort("action_done").FixValue(sim.get_mutable_context(), [1.0])
+    with pytest.raises(RuntimeError, match="gripper_positions"):
+        sim.Initialize()
 
 
 def test_planner_system_assembles_other_layouts():

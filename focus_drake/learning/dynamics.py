@@ -14,7 +14,6 @@ Two entry points:
   ``torch.inference_mode`` and float32 inside; used by planners and Drake systems.
 """
 
-from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
@@ -24,6 +23,7 @@ from torch import nn
 
 from focus_drake.domains import Domain, get_domain
 from focus_drake.learning.normalization import Normalizer
+from focus_drake.yaml_config import KeepsTuples
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 
@@ -34,10 +34,13 @@ DEFAULT_HIDDEN = (512, 512)
 
 
 @dataclass
-class DynamicsConfig:
-    """Architecture of the dynamics MLP (saved in every checkpoint)."""
+class DynamicsConfig(KeepsTuples):
+    """Architecture of the dynamics MLP (saved in every checkpoint; loads with pydrake's
+    ``yaml_load_typed``, see :mod:`focus_drake.yaml_config`). ``hidden`` is a tuple at run time."""
 
-    hidden: tuple[int, ...] = DEFAULT_HIDDEN
+    _tuple_fields = ("hidden",)
+
+    hidden: list[int] = DEFAULT_HIDDEN
     activation: str = "relu"
 
     def __post_init__(self):

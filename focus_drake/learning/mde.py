@@ -26,7 +26,6 @@ Labels come from the CURRENT dynamics model: :func:`relabel` recomputes the pred
 states and d whenever the dynamics model changes (the original kept stale labels).
 """
 
-from __future__ import annotations
 
 import math
 import time
@@ -42,6 +41,7 @@ from focus_drake.domains.base import Domain, get_domain
 from focus_drake.voxels import (CROP_CHANNELS, CropSpec, PatchLayout, VoxelGrid,
                                 crop_base_index, crop_centres, crop_voxel_indices,
                                 environment_grid, flat_tables, patch_crops, rope_samples)
+from focus_drake.yaml_config import KeepsTuples
 
 CHECKPOINT_FORMAT = "focus_drake.mde"
 CHECKPOINT_VERSION = 1
@@ -52,8 +52,8 @@ DynamicsPredict = Callable[[np.ndarray, np.ndarray], np.ndarray]
 # ---------------------------------------------------------------------------------------
 # Config and data
 # ---------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class MDEConfig:
+@dataclass
+class MDEConfig(KeepsTuples):
     """Hyperparameters of the MDE network and its training.
 
     Attributes:
@@ -69,12 +69,17 @@ class MDEConfig:
         k: loss weight exponent, weight exp(-k d) (paper: 10).
         lr, batch_size: Adam learning rate and mini-batch (original: 5e-4, 32).
         grad_clip: max gradient norm (None: off).
+
+    Loads and dumps with pydrake's ``yaml_load_typed``/``yaml_dump_typed``
+    (:mod:`focus_drake.yaml_config`); ``patch_levels`` and ``mlp_hidden`` are tuples at run time.
     """
 
+    _tuple_fields = ("patch_levels", "mlp_hidden")
+
     use_voxels: bool | None = None
-    patch_levels: tuple = ((4, 32), (2, 64))
+    patch_levels: list[list[int]] = ((4, 32), (2, 64))
     voxel_features: int = 128
-    mlp_hidden: tuple = (256, 256)
+    mlp_hidden: list[int] = (256, 256)
     head_hidden: int = 128
     k: float = 10.0
     lr: float = 5e-4

@@ -19,7 +19,6 @@ a histogram of the weights the method gives them at the current step, and the me
 epoch. These records are the data of the paper's Fig. 7.
 """
 
-from __future__ import annotations
 
 import contextlib
 import copy

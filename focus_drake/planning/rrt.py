@@ -26,7 +26,6 @@ smoothed. With the same ``rng`` seed the result is identical (unless the time li
 no error constraint; errors are reported as NaN).
 """
 
-from __future__ import annotations
 
 import json
 import time

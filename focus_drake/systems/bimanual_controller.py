@@ -363,14 +363,27 @@ class BimanualGripperController(Diagram):
     discrete time step is the default control period. The controller keeps its own robot-only
     plant for kinematics, so the simulated plant may hold anything else (the rope).
 
+    .. pydrake_system::
+
+        name: BimanualGripperController
+        input_ports:
+        - action
+        - robot_state
+        output_ports:
+        - desired_state
+        - action_done
+        - tracking_error
+        - status
+
     Input ports:
-      action (6): target positions [m, world] of the left tool then the right tool.
+      action (6): target positions [m, world] of the left tool then the right tool. Optional:
+        while it is unconnected the tools hold their current targets.
       robot_state (32): q [rad] and v [rad/s] of the 16 robot joints in JOINT_NAMES order
         (the plant's ``get_state_output_port(robot)``).
     Output ports:
       desired_state (32): joint position [rad] and velocity [rad/s] commands, for the plant's
         ``get_desired_state_input_port(robot)`` (PD-tracked by the actuators' gains).
-      action_done (1): 1 once both tools reached their targets or the motion stopped.
+      action_done (1): 1 once both tools reached their targets or the motion stopped, else 0.
       tracking_error (2): distance [m] of each measured tool position to its action target.
       status (str, abstract): ``idle``, ``moving``, ``reached``, or a stop reason
         ``unreachable: ...``, ``joint_limit: ...``, ``over-stretched: ...``.

@@ -13,12 +13,22 @@ class FloatingGripperDriver(LeafSystem):
     where its commanded position is at that moment to its new target, at ``speed`` (m/s);
     both grippers start together and each stops at its target.
 
+    .. pydrake_system::
+
+        name: FloatingGripperDriver
+        input_ports:
+        - action
+        output_ports:
+        - desired_state
+        - action_done
+
     Input ports:
-        action (3N): target positions of the grippers, metres, world frame.
+        action (3N): target positions of the grippers, metres, world frame. Optional: while
+            it is unconnected the grippers hold their current targets.
     Output ports:
-        desired_state (6N): commanded positions (3N) then velocities (3N), for the grippers'
-            PD-controlled prismatic joints (x, y, z per gripper).
-        action_done (1): 1.0 once every gripper has reached its latest target.
+        desired_state (6N): commanded positions (3N, m) then velocities (3N, m/s), for the
+            grippers' PD-controlled prismatic joints (x, y, z per gripper).
+        action_done (1): 1.0 once every gripper has reached its latest target, else 0.0.
 
     The segment (start, target, start time) is the system's discrete state, latched by a
     periodic update every ``period`` seconds (use the plant's time step).

@@ -32,12 +32,23 @@ from focus_drake.planning.rrt import Plan, PlannerConfig, plan
 class RRTPlannerSystem(LeafSystem):
     """Plans with the batched kinodynamic RRT on demand.
 
+    .. pydrake_system::
+
+        name: RRTPlannerSystem
+        input_ports:
+        - rope_state
+        - gripper_positions
+        - goal
+        - plan_request (optional)
+        output_ports:
+        - plan
+
     Input ports:
         rope_state: (S - A,) object state, m (rope: 25 points x 3 = 75).
         gripper_positions: (A,) positions the action refers to, m (rope: left, right = 6).
         goal: (goal_size,) goal, m (rope: a 3-D point).
-        plan_request: (1,) optional; a rise above 0.5 at a periodic update triggers planning
-            (only with ``replan_period``).
+        plan_request: (1,) optional, unitless; a rise above 0.5 at a periodic update triggers
+            planning (only with ``replan_period``).
     Output ports:
         plan: abstract :class:`focus_drake.planning.rrt.Plan` (actions (T, A) in m, predicted
             states (T+1, S), MDE-predicted errors (T,), the tree). Before the first planning
@@ -152,14 +163,40 @@ class RRTPlannerSystem(LeafSystem):
 class PlanExecutor(LeafSystem):
     """Feeds a plan's actions to a controller one at a time.
 
-    Input ports:
-        plan: abstract :class:`focus_drake.planning.rrt.Plan`.
-        action_done: (1,) from the controller; > 0.5 when it has finished (or given up on) the
-            current action.
-    Output ports:
-        action: (A,) the current action, m (rope: left and right gripper targets). Holds the
-            last action of a finished plan (``initial_action`` before any).
-        plan_done: (1,) 1.0 when every action of the current plan has been completed.
+    .. pydrake_system::
+
+        name: PlanExecutor
+        input_ports:
+        - plan
+        - action_done
+        - gripper_positions (optional)
+        output_ports:
+        - action
+        - plan_done
+
+    ==================  =====  ==================================================================
+    port                size   units, meaning
+    ==================  =====  ==================================================================
+    plan (in)           -      abstract :class:`focus_drake.planning.rrt.Plan`
+    action_done (in)    1      from the controller; > 0.5 when it has finished (or given up on)
+                               the current action
+    gripper_positions   A      optional; what the action refers to (rope: the gripper
+    (in)                       positions, m). Read once at initialisation: the action held
+                               until the first plan arrives, so the holders stay where they are
+    action (out)        A      the current action (rope: left and right gripper targets, m).
+                               Holds the last action of a finished plan
+    plan_done (out)     1      1.0 once every action of the current plan has been completed and
+                               ``settle_time`` has passed since (the rope settles before the next
+                               plan); for the empty plan before the first one: from
+                               ``settle_time`` after t = 0 on
+    ==================  =====  ==================================================================
+
+    Before the first plan the action is ``initial_action`` if given, else the
+    ``gripper_positions`` input at initialisation (one of the two is required: there is no
+    sensible default action). Wiring ``plan_done`` to an :class:`RRTPlannerSystem`'s
+    ``plan_request`` gives a closed plan-execute-replan loop whose first plan starts
+    ``settle_time`` after t = 0 (default 1 s, the scenarios' settle time), not before the rope
+    has settled.
 
     When to advance: ``action_done`` high after it was seen low during the current action
     (the controller took the action and finished it), or high once the current action has
@@ -171,16 +208,20 @@ class PlanExecutor(LeafSystem):
     """
 
     def __init__(self, action_dim: int, initial_action=None, update_period: float = 0.01,
-                 min_action_time: float | None = None):
+                 min_action_time: float | None = None, settle_time: float = 1.0):
         super().__init__()
         if not update_period > 0:
             raise ValueError(f"PlanExecutor: update_period must be > 0, got {update_period}")
+        if not settle_time >= 0:
+            raise ValueError(f"PlanExecutor: settle_time must be >= 0, got {settle_time}")
         self._action_dim = int(action_dim)
         self._period = float(update_period)
+        self._settle_time = float(settle_time)
         self._min_updates = 2 if min_action_time is None else int(
             np.ceil(min_action_time / update_period - 1e-9))
         if self._min_updates < 1:
             raise ValueError(f"PlanExecutor: min_action_time must be > 0, got {min_action_time}")
+        self._initial_given = initial_action is not None
         initial = np.zeros(action_dim) if initial_action is None else np.asarray(
             initial_action, dtype=float).reshape(-1)
         if initial.shape != (action_dim,):
@@ -189,10 +230,13 @@ class PlanExecutor(LeafSystem):
         empty = Plan.empty(np.zeros(1), np.zeros(1), action_dim)
         self._plan_port = self.DeclareAbstractInputPort("plan", AbstractValue.Make(empty))
         self._done_port = self.DeclareVectorInputPort("action_done", 1)
+        self._hold_port = self.DeclareVectorInputPort("gripper_positions", action_dim)
         # [index of the current action, serial of the plan being executed, action_done seen
-        #  low during this action, updates this action has been output, held action (A)]
+        #  low during this action, updates this action has been output, time the plan's last
+        #  action was completed (NaN while executing), held action (A)]
         self._state = self.DeclareDiscreteState(
-            BasicVector(np.concatenate([[0.0, 0.0, 0.0, 0.0], initial])))
+            BasicVector(np.concatenate([[0.0, 0.0, 0.0, 0.0, 0.0], initial])))
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(update_period, 0.0, self._update)
         # The outputs read the plan and the state but never action_done, so a controller whose
         # action_done depends on the action forms no algebraic loop.
@@ -200,7 +244,18 @@ class PlanExecutor(LeafSystem):
         self.DeclareVectorOutputPort("action", action_dim, self._calc_action,
                                      prerequisites_of_calc=prerequisites)
         self.DeclareVectorOutputPort("plan_done", 1, self._calc_done,
-                                     prerequisites_of_calc=prerequisites)
+                                     prerequisites_of_calc=prerequisites | {self.time_ticket()})
+
+    def _initialize(self, context, discrete_state):
+        x = context.get_discrete_state(self._state).get_value().copy()
+        if not self._initial_given:
+            if not self._hold_port.HasValue(context):
+                raise RuntimeError(
+                    "PlanExecutor: connect input port 'gripper_positions' or give initial_action "
+                    "(the action to hold until the first plan arrives)")
+            x[5:] = self._hold_port.Eval(context)
+        x[4] = context.get_time()  # the empty plan before the first "finished" now
+        discrete_state.get_mutable_vector(self._state).set_value(x)
 
     def _read(self, context):
         if not self._plan_port.HasValue(context):
@@ -212,17 +267,17 @@ class PlanExecutor(LeafSystem):
                 f"{current.actions.shape}, need (T, {self._action_dim})")
         x = context.get_discrete_state(self._state).get_value()
         return current, int(round(x[0])), int(round(x[1])), x[2] > 0.5, int(round(x[3])), \
-            x[4:].copy()
+            float(x[4]), x[5:].copy()
 
     def _update(self, context, discrete_state):
-        current, index, serial, seen_low, held_for, held = self._read(context)
+        current, index, serial, seen_low, held_for, finished_at, held = self._read(context)
         if not self._done_port.HasValue(context):
             raise RuntimeError("PlanExecutor: input port 'action_done' is not connected")
         done = float(self._done_port.Eval(context)[0]) > 0.5
         horizon = current.num_actions
         if current.serial != serial:
             # The new plan's first action went out when the plan arrived; count from there.
-            index, serial, seen_low, held_for = 0, current.serial, False, 1
+            index, serial, seen_low, held_for, finished_at = 0, current.serial, False, 1, np.nan
         elif index < horizon:
             held_for += 1
             seen_low |= not done
@@ -231,11 +286,13 @@ class PlanExecutor(LeafSystem):
                 index, seen_low, held_for = index + 1, False, 0
         if index < horizon:
             held = current.actions[index].copy()
+        elif np.isnan(finished_at):
+            finished_at = context.get_time()
         discrete_state.get_mutable_vector(self._state).set_value(
-            np.concatenate([[index, serial, float(seen_low), held_for], held]))
+            np.concatenate([[index, serial, float(seen_low), held_for, finished_at], held]))
 
     def _calc_action(self, context, output):
-        current, index, serial, _, _, held = self._read(context)
+        current, index, serial, _, _, _, held = self._read(context)
         if current.serial != serial:
             index = 0
         if index < current.num_actions:
@@ -244,6 +301,8 @@ class PlanExecutor(LeafSystem):
             output.SetFromVector(held)
 
     def _calc_done(self, context, output):
-        current, index, serial, _, _, _ = self._read(context)
-        finished = current.serial == serial and index >= current.num_actions
+        current, index, serial, _, _, finished_at, _ = self._read(context)
+        finished = (current.serial == serial and index >= current.num_actions
+                    and not np.isnan(finished_at)
+                    and context.get_time() >= finished_at + self._settle_time - 1e-9)
         output.SetAtIndex(0, 1.0 if finished else 0.0)

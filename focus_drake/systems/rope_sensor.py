@@ -10,8 +10,18 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 class RopeStateSensor(LeafSystem):
     """Rope points and gripper (holder) positions from the plant state.
 
+    .. pydrake_system::
+
+        name: RopeStateSensor
+        input_ports:
+        - plant_state
+        output_ports:
+        - rope_state
+        - gripper_positions
+
     Input ports:
-        plant_state: the MultibodyPlant's full state [q; v] (the plant's ``state`` output).
+        plant_state (nq + nv): the MultibodyPlant's full state [q; v] (m, rad, m/s, rad/s; the
+            plant's ``state`` output).
     Output ports:
         rope_state (3 * num_points): the rope points from the first (left) end to the last
             (right) end, evenly spaced along the rope, both ends included, flattened as
@@ -58,10 +68,18 @@ class RopeStateSensor(LeafSystem):
 class RopeContactSensor(LeafSystem):
     """1 where any rope link touches anything other than the bodies holding its ends, else 0.
 
+    .. pydrake_system::
+
+        name: RopeContactSensor
+        input_ports:
+        - contact_results
+        output_ports:
+        - rope_contact
+
     Input ports:
-        contact_results: the plant's ContactResults.
+        contact_results (abstract): the plant's ContactResults.
     Output ports:
-        rope_contact (1): 1.0 or 0.0. Contact of the rope with itself does not count (it happens
+        rope_contact (1): 1.0 or 0.0 (unitless flag). Contact of the rope with itself does not count (it happens
             in free space too); contact with obstacles, the robot or the ground does.
 
     The rope scenes use point contact (``plant_config.contact_model: point``); hydroelastic

@@ -8,7 +8,6 @@ box in the container's frame: a visual cue, not the tilted free surface). Set
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 
@@ -31,7 +30,6 @@ def record_pour(scenario, out_html: str | Path, actions=DEFAULT_POUR) -> dict:
     Returns the final volumes as fractions {"control", "target", "spilled"} and the list of
     transitions' contact flags.
     """
-    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     from pydrake.geometry import Box, Meshcat, Rgba
     from pydrake.math import RigidTransform, RotationMatrix
 

@@ -242,6 +242,14 @@ def water_step(volumes, q, v, dt: float, g: ContainerGeometry, p: WaterParameter
 class WaterSystem(LeafSystem):
     """The reduced-order water model as a discrete-time Drake system.
 
+    .. pydrake_system::
+
+        name: WaterSystem
+        input_ports:
+        - container_state
+        output_ports:
+        - water_volumes
+
     Input ports:
         container_state (8): controlled container [x, y, z, theta] (m, rad) and their rates
             (m/s, rad/s); the plant's state output for the container's model instance.
