@@ -14,7 +14,6 @@ Two entry points:
   ``torch.inference_mode`` and float32 inside; used by planners and Drake systems.
 """
 
-from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
@@ -24,6 +23,7 @@ from torch import nn
 
 from focus_drake.domains import Domain, get_domain
 from focus_drake.learning.normalization import Normalizer
+from focus_drake.yaml_config import KeepsTuples
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 
@@ -38,8 +38,9 @@ ARCHITECTURES = ("mlp", "conv1d")
 
 
 @dataclass
-class DynamicsConfig:
-    """Architecture of the dynamics model (saved in every checkpoint).
+class DynamicsConfig(KeepsTuples):
+    """Architecture of the dynamics model (saved in every checkpoint; loads with pydrake's
+    ``yaml_load_typed``, see :mod:`focus_drake.yaml_config`). ``hidden`` is a tuple at run time.
 
     ``frame`` - the frame the network sees states, actions and deltas in:
 
@@ -60,7 +61,9 @@ class DynamicsConfig:
     and action features are broadcast to every point; gripper deltas from a pooled head).
     """
 
-    hidden: tuple[int, ...] = DEFAULT_HIDDEN
+    _tuple_fields = ("hidden",)
+
+    hidden: list[int] = DEFAULT_HIDDEN
     activation: str = "relu"
     frame: str = "centroid"
     absolute_inputs: bool = False
