@@ -78,7 +78,7 @@ LEVERS = {
                ["--architecture", "conv1d", "--frame", "gripper", "--augment-mirror", "--conv-channels", "32"]),
 }
 DESCRIPTION = {
-    "default": "MLP 512x512, centroid frame (as today)",
+    "default": "as today: MLP, centroid frame",
     "yaw_aug": "+ random yaw rotation (augmentation)",
     "gripper_frame": "gripper frame (exact yaw/translation equivariance)",
     "gripper_mirror": "gripper frame + mirror augmentation",
@@ -271,8 +271,6 @@ def data_card(name, model, row, t, pool, val, test, cmd, lever, epochs, seconds,
     unit = domain.error_unit or "(unitless)"
     pool_m = [read_manifest(p) for p in pool]
     cfg = model.config.to_dict()
-    arch = (f"MLP {'x'.join(map(str, cfg['hidden']))}" if cfg["architecture"] == "mlp"
-            else f"conv1d {cfg['conv_channels']} channels x {cfg['conv_layers']} layers")
     lines = [
         f"# Data card: {name}",
         "",
@@ -289,7 +287,7 @@ def data_card(name, model, row, t, pool, val, test, cmd, lever, epochs, seconds,
         f"| test data (no training, no selection) | {test} (seed {read_manifest(test).get('seed')}, "
         f"{read_manifest(test).get('transitions')} transitions) |",
         f"| configuration | lever `{lever}`: {DESCRIPTION.get(lever, lever)} |",
-        f"| architecture | {arch}, activation {cfg['activation']}, frame {cfg['frame']}"
+        f"| architecture | {arch(cfg)}, activation {cfg['activation']}, frame {cfg['frame']}"
         f"{', absolute inputs' if cfg['absolute_inputs'] else ''} |",
         f"| training | {epochs} epochs, batch 64, Adam 1e-3, grad clip 0.01, seed 0, one torch thread "
         f"({seconds:.0f} s at load {row['load_average']}) |",
@@ -304,7 +302,7 @@ def data_card(name, model, row, t, pool, val, test, cmd, lever, epochs, seconds,
         f"| FLOPs / transition | {row['flops_per_transition'] / 1e6:.2f} M |",
         f"| throughput, one thread | batch 64: {row['throughput_batch_64']:,.0f}/s; batch 1024: "
         f"{row['throughput_batch_1024']:,.0f}/s (load {row['load_average']}) |",
-        f"| bit for bit | {'the command below, run twice, gave identical weight tensors' if same else 'not checked' if same is None else 'DIFFERED from the lever run (see report)'} |",
+        f"| bit for bit | {'two trainings (the lever run and the command below, in separate processes) gave identical weight tensors' if same else 'not checked' if same is None else 'DIFFERED from the lever run (see report)'} |",
         f"| versions | {json.dumps(package_versions())} |",
         "",
         "## Regenerate bit for bit",
@@ -324,12 +322,20 @@ def data_card(name, model, row, t, pool, val, test, cmd, lever, epochs, seconds,
     return "\n".join(lines)
 
 
+def arch(cfg: dict) -> str:
+    if cfg.get("architecture") == "conv1d":
+        return f"conv1d {cfg['conv_channels']}x{cfg['conv_layers']}"
+    return "MLP " + "x".join(map(str, cfg["hidden"]))
+
+
 def table(rows: dict, unit: str) -> str:
-    head = ("| lever | data | what changed | val mean | val p97 | test mean | test p97 | FLOPs/transition "
-            "| throughput b64 / b1024 (1 thread) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    head = ("| lever | data | what changed | architecture | val mean | val p97 | test mean | test p97 | "
+            "FLOPs/transition | throughput b64 / b1024 (1 thread) |\n"
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     out = [head]
     for k, r in rows.items():
-        out.append(f"| {k} | {r['train_transitions']} | {DESCRIPTION.get(k, k)} | {r['val']['mean']:.4f} | "
+        out.append(f"| {k} | {r['train_transitions']} | {DESCRIPTION.get(k, k)} | {arch(r['dynamics_config'])} | "
+                   f"{r['val']['mean']:.4f} | "
                    f"{r['val']['p97']:.4f} | {r['test']['mean']:.4f} | {r['test']['p97']:.4f} | "
                    f"{r['flops_per_transition'] / 1e6:.2f} M | {r['throughput_batch_64']:,.0f} / "
                    f"{r['throughput_batch_1024']:,.0f} |")
