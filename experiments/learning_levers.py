@@ -302,7 +302,7 @@ def data_card(name, model, row, t, pool, val, test, cmd, lever, epochs, seconds,
         f"| FLOPs / transition | {row['flops_per_transition'] / 1e6:.2f} M |",
         f"| throughput, one thread | batch 64: {row['throughput_batch_64']:,.0f}/s; batch 1024: "
         f"{row['throughput_batch_1024']:,.0f}/s (load {row['load_average']}) |",
-        f"| bit for bit | {'two trainings (the lever run and the command below, in separate processes) gave identical weight tensors' if same else 'not checked' if same is None else 'DIFFERED from the lever run (see report)'} |",
+        f"| bit for bit | {'two trainings (the lever run and the command below) gave identical weight tensors' if same else 'not checked' if same is None else 'DIFFERED from the lever run (see report)'} |",
         f"| versions | {json.dumps(package_versions())} |",
         "",
         "## Regenerate bit for bit",
