@@ -146,6 +146,38 @@ def measure_speed(model, val, row: dict) -> dict:
     return row
 
 
+def snapshot_prefix(src: Path, dst: Path) -> Path:
+    """Link the contiguous prefix traj 0..N-1 of a folder that is still being collected into
+    ``dst`` (with a manifest saying so), so that every run of this script sees the same data.
+    Trajectory k of a collection depends only on (seed, k), so the prefix equals a collection of
+    N trajectories with the same seed."""
+    import os
+    import re
+
+    src, dst = Path(src), Path(dst)
+    have = {int(m.group(1)) for p in src.iterdir() if (m := re.match(r"traj_(\d+)\.npz$", p.name))}
+    n = 0
+    while n in have:
+        n += 1
+    if n == 0:
+        raise SystemExit(f"{src}: no finished trajectories yet")
+    if dst.exists():
+        raise SystemExit(f"{dst} exists: choose another --snapshot-pool folder")
+    dst.mkdir(parents=True)
+    for k in range(n):
+        os.symlink((src / f"traj_{k:06d}.npz").resolve(), dst / f"traj_{k:06d}.npz")
+    manifest = read_manifest(src)
+    manifest.update(trajectories=n, requested_trajectories=n, transitions=None, complete=True,
+                    snapshot_of=str(src), snapshot_time=time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()))
+    from focus_drake.data import load_transitions
+
+    manifest["transitions"] = int(len(load_transitions(dst)))
+    atomic_write_json(dst / "manifest.json", manifest)
+    print(f"snapshot: the first {n} trajectories of {src} -> {dst} ({manifest['transitions']} transitions)",
+          flush=True)
+    return dst
+
+
 def job(kind, name, fraction, pool_dirs, val_dir, test_dir, hidden, epochs, out) -> dict:
     """One training run (in a worker process or in-process): a curve point or a lever row.
     Evaluated on the val and test seeds; throughput is measured later, sequentially."""
@@ -281,7 +313,9 @@ def data_card(name, model, row, t, pool, val, test, cmd, lever, epochs, seconds,
         f"| scenario | {', '.join(sorted({m.get('scenario_name', m.get('scenario', '?')) for m in pool_m}))} |",
         f"| training data | {', '.join(map(str, pool))}: {sum(m.get('trajectories', 0) for m in pool_m)} "
         f"trajectories, {sum(m.get('transitions', 0) for m in pool_m)} transitions, collection seeds "
-        f"{[m.get('seed') for m in pool_m]} |",
+        f"{[m.get('seed') for m in pool_m]}"
+        + "".join(f" (the first {m['trajectories']} trajectories of {m['snapshot_of']}, still being collected at "
+                  f"{m['snapshot_time']})" for m in pool_m if m.get("snapshot_of")) + " |",
         f"| calibration / selection data | {val} (seed {read_manifest(val).get('seed')}, "
         f"{read_manifest(val).get('transitions')} transitions) |",
         f"| test data (no training, no selection) | {test} (seed {read_manifest(test).get('seed')}, "
@@ -353,6 +387,9 @@ def main(argv=None) -> int:
     p.add_argument("--no-curve", action="store_true", help="skip the learning curve")
     p.add_argument("--ship", default=None, help="also pre-train and write models/pretrained/NAME.pt + card")
     p.add_argument("--hidden", default=None, help="hidden sizes of every MLP row (water: 128,128,128)")
+    p.add_argument("--snapshot-pool", default=None,
+                   help="the single --pool folder is still being collected: link its finished prefix "
+                        "traj 0..N-1 into this new folder and use that as the pool")
     p.add_argument("--force-conv", action="store_true", help="run conv1d even if the MLP did not plateau")
     p.add_argument("--ship-dir", default=None, help="folder for --ship (default models/pretrained)")
     p.add_argument("--workers", type=int, default=1,
@@ -362,6 +399,10 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.snapshot_pool:
+        if len(args.pool) != 1:
+            raise SystemExit("--snapshot-pool needs exactly one --pool folder")
+        args.pool = [str(snapshot_prefix(Path(args.pool[0]), Path(args.snapshot_pool)))]
     pool_dirs = [Path(d) for d in args.pool]
     from focus_drake.domains import get_domain
 
