@@ -2,6 +2,10 @@
 
 Each verb lives in its own module under ``focus_drake.commands`` with ``add_arguments(parser)``
 and ``run(args) -> int``; modules are imported only when their verb runs, so ``--help`` is quick.
+
+User errors (a bad file, field, path, number; see focus_drake.errors.UserError) are one line
+on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checked before the
+verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback.
 """
 
 from __future__ import annotations
@@ -34,8 +38,17 @@ def _available_verbs() -> dict:
     return out
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors on one line (``focus-drake collect: error: ...``)."""
+
+    def error(self, message):
+        from focus_drake.errors import one_line
+
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="focus-drake", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="focus-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     for verb, (module, text) in _available_verbs().items():
         p = sub.add_parser(verb, help=text, description=text)
@@ -50,12 +63,21 @@ def main(argv: list[str] | None = None) -> int:
 
     # Drake's INFO lines (Meshcat's URL aside, printed by the verbs) are noise on the console.
     logging.getLogger("drake").setLevel(logging.WARNING)
+    from focus_drake.errors import UserError, one_line
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if not args.verb:
         parser.print_help()
         return 2
-    return int(importlib.import_module(args._module).run(args) or 0)
+    try:
+        from focus_drake.validate_inputs import check_args
+
+        check_args(args)  # every value, before any work
+        return int(importlib.import_module(args._module).run(args) or 0)
+    except UserError as exc:
+        print(f"focus-drake {args.verb}: {one_line(exc)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

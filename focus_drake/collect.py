@@ -10,6 +10,7 @@ manifest is rewritten after every trajectory.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -23,21 +24,18 @@ from focus_drake.data import (
     read_manifest,
     save_trajectory,
 )
+from focus_drake.errors import warn
+from focus_drake.integrity import check_shapes, fingerprint_mismatch, read_fingerprint, scenario_fingerprint
+from focus_drake.locks import FolderLock
 from focus_drake.scenario import load_scenario, scenario_to_yaml
 
 
 def make_environment(scenario, meshcat=None):
     """The environment a scenario describes (rope or watering), by its ``domain`` field."""
     if isinstance(scenario, (str, Path)):
-        from focus_drake.paths import resolve_scenario_path
+        from focus_drake.scenario_checks import load_any_scenario
 
-        path = resolve_scenario_path(scenario)
-        text = Path(path).read_text()
-        if _domain_of(text) == "water":
-            from focus_drake.water.env import WaterEnvironment
-
-            return WaterEnvironment(str(path), meshcat=meshcat)
-        scenario = load_scenario(path)
+        scenario = load_any_scenario(scenario)  # ScenarioError naming the file and field
     if getattr(scenario, "domain", "rope") == "water":
         from focus_drake.water.env import WaterEnvironment
 
@@ -109,6 +107,17 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
     """
     out = Path(out_dir)
     scenario_name = str(scenario) if isinstance(scenario, (str, Path)) else scenario.name
+    lock = FolderLock(out, "collect").acquire()  # one writer per dataset folder
+    try:
+        return _collect_locked(scenario, scenario_name, n_trajectories, out, seed,
+                               actions_per_trajectory, progress, resume, record, record_actions,
+                               env, workers)
+    finally:
+        lock.release()
+
+
+def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_per_trajectory,
+                    progress, resume, record, record_actions, env, workers) -> dict:
     meshcat = None
     if env is None:
         if record:
@@ -121,6 +130,7 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
     ra = scenario_obj.random_actions
     n_actions = int(actions_per_trajectory or ra.actions_per_trajectory)
     scenario_yaml = scenario_to_yaml(scenario_obj)
+    fingerprint = scenario_fingerprint(scenario_obj, seed)
 
     existing = list_trajectories(out) if out.is_dir() else []
     manifest = read_manifest(out) if out.is_dir() else {}
@@ -130,16 +140,19 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
                                   f"pass --resume to continue it or choose another --out")
         if manifest:
             differs = _resume_differences(manifest, seed, scenario_yaml, n_actions)
+            if manifest.get("scenario_hash") and manifest["scenario_hash"] != fingerprint["scenario_hash"]:
+                differs.append(f"scenario_hash {manifest['scenario_hash']} != {fingerprint['scenario_hash']}")
             if differs:
                 raise ValueError(f"{out}/manifest.json was collected with another scenario, seed or "
                                  f"actions_per_trajectory ({'; '.join(differs)}): cannot resume it "
                                  f"with these settings")
+        _check_existing(out, existing, fingerprint, env.domain)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "scenario.yaml", scenario_yaml.encode())
     done = {int(p.stem.split("_")[1]) for p in existing}
     manifest = {
         "scenario": scenario_name, "scenario_name": scenario_obj.name, "domain": env.domain.name,
-        "scenario_yaml": scenario_yaml, "seed": seed, "actions_per_trajectory": n_actions,
+        "scenario_yaml": scenario_yaml, "scenario_hash": fingerprint["scenario_hash"], "seed": seed, "actions_per_trajectory": n_actions,
         "requested_trajectories": int(n_trajectories), "versions": package_versions(),
         "format": "one npz per trajectory: states (T+1,S), actions (T,A), contact (T,), "
                   "tracking_error (T,)",
@@ -173,7 +186,7 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
         def on_step(i, _tr):
             if i == record_actions - 1:
                 save_recording(env.station, record)
-        finished(_collect_one(env, out, seed, k, n_actions, ra.max_resamples, on_step))
+        finished(_collect_one(env, out, seed, k, n_actions, ra.max_resamples, on_step, fingerprint))
         if not Path(record).exists():
             save_recording(env.station, record)  # the trajectory ended before record_actions
     if workers > 1 and len(todo) > 1:
@@ -183,13 +196,15 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
         # which worker runs it, so the dataset is the same for any number of workers.
         spec = scenario if isinstance(scenario, (str, Path)) else ("yaml", scenario_yaml)
         ctx = mp.get_context("spawn")
-        with ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(spec,)) as pool:
+        with ctx.Pool(min(workers, len(todo)), initializer=_worker_init,
+                      initargs=(spec, os.getpid())) as pool:
             for result in pool.imap_unordered(
-                    _worker_collect, [(str(out), seed, k, n_actions, ra.max_resamples) for k in todo]):
+                    _worker_collect, [(str(out), seed, k, n_actions, ra.max_resamples, fingerprint)
+                                      for k in todo]):
                 finished(result)
     else:
         for k in todo:
-            finished(_collect_one(env, out, seed, k, n_actions, ra.max_resamples))
+            finished(_collect_one(env, out, seed, k, n_actions, ra.max_resamples, fingerprint=fingerprint))
     if bar is not None:
         bar.close()
     manifest["seconds_this_call"] = round(time.time() - t0, 2)
@@ -213,10 +228,29 @@ def _resume_differences(manifest, seed, scenario_yaml, n_actions) -> list[str]:
     return out
 
 
-def _collect_one(env, out, seed, k, n_actions, max_resamples, on_step=None):
+def _check_existing(out, paths, fingerprint, domain) -> None:
+    """Every trajectory already in ``out`` is of this scenario, seed and domain (named if not)."""
+    legacy = 0
+    for p in paths:
+        fp = read_fingerprint(p)
+        if fp is None:
+            legacy += 1
+        else:
+            err = fingerprint_mismatch(p, fp, fingerprint, "this collection")
+            if err is not None:
+                raise err
+        with np.load(p) as z:
+            check_shapes(p, {"states": z["states"], "actions": z["actions"]}, domain.state_dim,
+                         domain.action_dim)
+    if legacy:
+        warn(f"{legacy} trajectory files in {out} carry no scenario fingerprint (written before "
+             f"fingerprints): cannot check that they are of this scenario and seed")
+
+
+def _collect_one(env, out, seed, k, n_actions, max_resamples, on_step=None, fingerprint=None):
     """Collect and save trajectory k; returns (transitions, contact transitions)."""
     traj = collect_trajectory(env, np.random.default_rng([seed, k]), n_actions, max_resamples, on_step)
-    save_trajectory(out, k, traj["states"], traj["actions"], traj["contact"],
+    save_trajectory(out, k, traj["states"], traj["actions"], traj["contact"], fingerprint=fingerprint,
                     tracking_error=traj["tracking_error"])
     return int(traj["actions"].shape[0]), int(traj["contact"].sum())
 
@@ -225,32 +259,27 @@ _WORKER_ENV = None
 _PARENT_PID = None
 
 
-def _worker_init(spec):
-    import os
-
+def _worker_init(spec, parent_pid=None):
     import torch
 
+    from focus_drake.locks import exit_with_parent
+    from focus_drake.scenario_checks import load_any_scenario
+
     global _WORKER_ENV, _PARENT_PID
+    exit_with_parent(parent_pid)  # a worker dies with the collecting process (kill -9 included)
     _PARENT_PID = os.getppid()
     os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     torch.set_num_threads(1)
     if isinstance(spec, tuple):  # a scenario object, passed as its YAML
-        if _domain_of(spec[1]) == "water":
-            from focus_drake.water.scenario import load_watering_scenario
-
-            spec = load_watering_scenario("scenario.yaml", text=spec[1])
-        else:
-            spec = load_scenario("scenario.yaml", text=spec[1])
+        spec = load_any_scenario("scenario.yaml", text=spec[1])
     _WORKER_ENV = make_environment(spec)
 
 
 def _worker_collect(job):
-    import os
-
     if os.getppid() != _PARENT_PID:  # the collecting process was killed: stop, do not linger
         os._exit(1)
-    out, seed, k, n_actions, max_resamples = job
-    return _collect_one(_WORKER_ENV, Path(out), seed, k, n_actions, max_resamples)
+    out, seed, k, n_actions, max_resamples, fingerprint = job
+    return _collect_one(_WORKER_ENV, Path(out), seed, k, n_actions, max_resamples, fingerprint=fingerprint)
 
 
 def _scan_counts(out: Path) -> dict:

@@ -30,6 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.errors import DataError, MissingInputError
+from focus_drake.integrity import check_finite, check_folder, fingerprint_arrays
+
 TRAJECTORY_FIELDS = ("states", "actions", "contact")
 # mkstemp creates 0600 files; datasets are meant to be shared like any other file.
 _UMASK = os.umask(0)
@@ -85,12 +88,15 @@ def list_trajectories(folder: Path) -> list[Path]:
     """The finished trajectory files of a dataset, in index order."""
     folder = Path(folder)
     if not folder.is_dir():
-        raise FileNotFoundError(f"dataset folder not found: {folder}")
+        raise MissingInputError(f"dataset folder not found: {folder}")
     found = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := _TRAJ_RE.match(p.name)))
     return [p for _, p in found]
 
 
-def save_trajectory(folder: Path, index: int, states, actions, contact, **extra) -> Path:
+def save_trajectory(folder: Path, index: int, states, actions, contact, fingerprint: dict | None = None,
+                    **extra) -> Path:
+    """Write trajectory ``index``; ``fingerprint`` (focus_drake.integrity.scenario_fingerprint)
+    is stored with it as the 0-d arrays scenario_name, scenario_hash and seed."""
     states = np.asarray(states, dtype=float)
     actions = np.asarray(actions, dtype=float)
     contact = np.asarray(contact, dtype=bool)
@@ -104,7 +110,8 @@ def save_trajectory(folder: Path, index: int, states, actions, contact, **extra)
         if np.asarray(value).shape[:1] != (t,):
             raise ValueError(f"extra field '{key}' must have length {t}")
     path = trajectory_path(folder, index)
-    atomic_save_npz(path, states=states, actions=actions, contact=contact, **extra)
+    atomic_save_npz(path, states=states, actions=actions, contact=contact, **extra,
+                    **fingerprint_arrays(fingerprint))
     return path
 
 
@@ -114,10 +121,11 @@ def load_trajectory(path: Path) -> dict[str, np.ndarray]:
         with np.load(path) as z:
             out = {k: z[k] for k in z.files}
     except Exception as exc:  # noqa: BLE001 - name the file whatever numpy raised
-        raise ValueError(f"cannot read trajectory file {path}: {exc}") from exc
+        raise DataError(f"cannot read trajectory file {path}: {exc}") from exc
     missing = [k for k in TRAJECTORY_FIELDS if k not in out]
     if missing:
-        raise ValueError(f"trajectory file {path} lacks {missing}")
+        raise DataError(f"trajectory file {path} lacks {missing}")
+    check_finite(path, out)
     return out
 
 
@@ -179,8 +187,10 @@ def load_transitions(folder: Path) -> Transitions:
     """Every transition of a dataset folder (raises naming the folder if it has none)."""
     paths = list_trajectories(folder)
     if not paths:
-        raise FileNotFoundError(f"no trajectory files (traj_*.npz) in {folder}")
-    return trajectories_to_transitions([load_trajectory(p) for p in paths])
+        raise MissingInputError(f"no trajectory files (traj_*.npz) in {folder}")
+    trajs = [load_trajectory(p) for p in paths]
+    check_folder(folder, paths, trajs, read_manifest(folder))
+    return trajectories_to_transitions(trajs)
 
 
 def read_manifest(folder: Path) -> dict:
@@ -188,9 +198,12 @@ def read_manifest(folder: Path) -> dict:
     if not path.exists():
         return {}
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"corrupt manifest {path}: {exc}") from exc
+        manifest = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
+        raise DataError(f"corrupt manifest {path}: {exc}") from exc
+    if not isinstance(manifest, dict):
+        raise DataError(f"corrupt manifest {path}: expected a JSON object, got {type(manifest).__name__}")
+    return manifest
 
 
 def package_versions() -> dict[str, str]:

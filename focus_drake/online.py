@@ -49,7 +49,9 @@ from focus_drake.data import (
     save_trajectory,
     trajectories_to_transitions,
 )
+from focus_drake.errors import InputError, UserError
 from focus_drake.evaluation import finite_mean
+from focus_drake.locks import FolderLock
 
 METHODS = {
     # name: (dynamics fine-tuning method, plan with the MDE)
@@ -59,7 +61,7 @@ METHODS = {
 }
 
 
-class RunError(RuntimeError):
+class RunError(UserError, RuntimeError):
     """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
 
 
@@ -101,17 +103,20 @@ class OnlineConfig:
 
     def validate(self) -> "OnlineConfig":
         if self.method not in METHODS:
-            raise ValueError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
+            raise InputError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
         for name in ("iterations", "episodes_per_iteration", "attempts_per_episode",
                      "max_actions_per_plan", "planner_num_candidates", "planner_max_steps"):
             if getattr(self, name) < 1:
-                raise ValueError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
+                raise InputError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
         for name in ("episode_time_limit_s", "planner_time_limit_s"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"OnlineConfig.{name}: must be > 0")
+                raise InputError(f"OnlineConfig.{name}: must be > 0")
         if not self.pretrained:
-            raise ValueError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
+            raise InputError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
                              "(focus-drake pretrain --data DIR --out model.pt)")
+        from focus_drake.validate_inputs import check_online_config
+
+        check_online_config(self)  # every field's range, phi, scenario and checkpoint
         return self
 
     @staticmethod
@@ -177,14 +182,14 @@ class Models:
         return self.dynamics.predict(states, actions)
 
 
-def _load_dynamics(path, domain):
+def _load_dynamics(path, domain, hidden=None):
     from focus_drake.learning.checkpoint import load_dynamics
 
     path = Path(path)
     if not path.exists():
         raise RunError(f"dynamics checkpoint not found: {path}")
     try:
-        return load_dynamics(path, domain)
+        return load_dynamics(path, domain, hidden=hidden)
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
         raise RunError(f"cannot load dynamics checkpoint {path}: {exc}") from exc
 
@@ -452,6 +457,15 @@ class OnlineRun:
 
     def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
         self.run_dir = Path(run_dir)
+        self._env = env
+        if resume and not (self.run_dir / "config.json").exists():
+            read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
+        if not resume and config is not None:
+            config.validate()  # before the folder is created
+        with FolderLock(self.run_dir, "online"):  # one writer per run folder
+            self._init_locked(config, resume)
+
+    def _init_locked(self, config, resume):
         cfg_path = self.run_dir / "config.json"
         if resume:
             self.config = read_config(self.run_dir)
@@ -473,10 +487,11 @@ class OnlineRun:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             atomic_write_json(cfg_path, {"config": asdict(self.config), "versions": package_versions()})
         self.config.validate()
+        if resume:
+            check_run_folder(self.run_dir, self.config)
         for p in _paths(self.run_dir).values():
             if p.suffix != ".json":
                 p.mkdir(parents=True, exist_ok=True)
-        self._env = env
 
     def _extend(self, cfg_path: Path, iterations: int) -> None:
         record = json.loads(cfg_path.read_text())
@@ -495,7 +510,24 @@ class OnlineRun:
 
     def run(self, progress: bool = True, stop_after_episodes: int | None = None) -> dict:
         """Run (or continue) until every iteration is fine-tuned. ``stop_after_episodes``
-        returns early after that many new episodes (for tests and demos)."""
+        returns early after that many new episodes (for tests and demos). Holds the run
+        folder's lock (a second writer is refused naming this process's PID)."""
+        with FolderLock(self.run_dir, "online"):
+            return self._run_locked(progress, stop_after_episodes)
+
+    @property
+    def fingerprint(self) -> dict:
+        """Scenario fingerprint and seed stored in every episode file."""
+        from focus_drake.integrity import scenario_fingerprint
+        from focus_drake.scenario_checks import load_any_scenario
+
+        if getattr(self, "_fingerprint", None) is None:
+            # From the scenario file as the run names it (as check_run_folder computes it).
+            self._fingerprint = scenario_fingerprint(load_any_scenario(self.config.scenario),
+                                                     self.config.seed)
+        return self._fingerprint
+
+    def _run_locked(self, progress: bool, stop_after_episodes: int | None) -> dict:
         import torch
 
         cfg = self.config
@@ -563,14 +595,17 @@ class OnlineRun:
         data_used = _count_transitions(self.run_dir, iteration, cfg)
         traj, metrics = run_episode(env, models, task, rng, cfg, problem)
         save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
-                        **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
+                        fingerprint=self.fingerprint, **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
         metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
         atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
 
     def _start_background(self, iteration):
         import multiprocessing as mp
 
-        proc = mp.get_context("spawn").Process(target=finetune_iteration, args=(str(self.run_dir), iteration))
+        import os
+
+        proc = mp.get_context("spawn").Process(target=_background_finetune,
+                                               args=(str(self.run_dir), iteration, os.getpid()))
         proc.start()
         return proc
 
@@ -628,6 +663,53 @@ class OnlineRun:
                 f"{finite_mean([r['model_error'] for r in group]):11.4f}  "
                 f"{sum(r['planning_seconds'] for r in group):6.1f}  {sum(r['sim_seconds'] for r in group):5.1f}")
         return "\n".join(lines) + "\n"
+
+
+def _background_finetune(run_dir, iteration, parent_pid):
+    """The asynchronous fine-tuning child: dies with the run's process (kill -9 included)."""
+    from focus_drake.locks import exit_with_parent
+
+    exit_with_parent(parent_pid)
+    finetune_iteration(run_dir, iteration)
+
+
+def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
+    """Before resuming: every episode file is of the run's scenario and seed, and every
+    dynamics checkpoint in models/ has the pre-trained model's shapes (RunError naming the
+    file and the field)."""
+    from focus_drake.data import list_trajectories
+    from focus_drake.integrity import (fingerprint_mismatch, read_fingerprint,
+                                       scenario_fingerprint)
+    from focus_drake.learning.checkpoint import read_checkpoint
+    from focus_drake.scenario_checks import load_any_scenario
+
+    run_dir = Path(run_dir)
+    expected = scenario_fingerprint(load_any_scenario(cfg.scenario), cfg.seed)
+    for path in list_trajectories(run_dir / "data") if (run_dir / "data").is_dir() else []:
+        fp = read_fingerprint(path)
+        if fp is not None:
+            err = fingerprint_mismatch(path, fp, expected, f"the run's config (scenario {cfg.scenario}, seed {cfg.seed})")
+            if err is not None:
+                raise RunError(str(err))
+    try:
+        reference = read_checkpoint(cfg.pretrained)
+    except UserError as exc:
+        raise RunError(f"the run's pre-trained model: {exc}") from None
+    ref_shapes = reference.get("shapes", {})
+    for path in sorted((run_dir / "models").glob("dynamics_*.pt")):
+        try:
+            payload = read_checkpoint(path)
+        except UserError as exc:
+            raise RunError(str(exc)) from None
+        if payload.get("domain") != reference.get("domain"):
+            raise RunError(f"{path}: field 'domain' is {payload.get('domain')!r} but the run's "
+                           f"pre-trained model {cfg.pretrained} is {reference.get('domain')!r}")
+        shapes = payload.get("shapes", {})
+        for key in sorted(set(ref_shapes) | set(shapes)):
+            if shapes.get(key) != ref_shapes.get(key):
+                raise RunError(f"{path}: field 'shapes.{key}' is {shapes.get(key)} but the run's "
+                               f"pre-trained model {cfg.pretrained} has {ref_shapes.get(key)}; "
+                               f"it is not this run's checkpoint")
 
 
 def _count_transitions(run_dir, iteration, cfg) -> int:

@@ -127,6 +127,10 @@ class RopeEnvironment(Environment):
         for name, p in (("left", a[:3]), ("right", a[3:])):
             if np.any(p < lo) or np.any(p > hi):
                 return False, f"{name} gripper target {np.round(p, 3).tolist()} leaves the workspace"
+        gap = float(np.linalg.norm(a[:3] - a[3:]))
+        if gap < 2 * self.scenario.grippers.radius:
+            return False, (f"grippers would be {gap:.3f} m apart, closer than their diameter "
+                           f"{2 * self.scenario.grippers.radius:.3f} m")
         g = self.gripper_positions
         limit = self.scenario.max_stretch_ratio * self.scenario.rope.length
         d = max_gripper_distance_along_motion(g[:3], g[3:], a[:3], a[3:])

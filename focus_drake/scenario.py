@@ -24,10 +24,11 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
+from focus_drake.errors import UserError
 from focus_drake.paths import resolve_scenario_path
 
 
-class ScenarioError(ValueError):
+class ScenarioError(UserError, ValueError):
     """A scenario file is missing, malformed or physically meaningless (message names the field)."""
 
 
@@ -179,6 +180,15 @@ def _check_value(hint, value, path: str, source: str) -> None:
         for i, v in enumerate(value):
             _check_value(item, v, f"{path}[{i}]", source)
         return
+    if hint is float:
+        from focus_drake.scenario_checks import check_number, yaml_number
+
+        # Read numbers as Drake's YAML reader does: "2e-3" is a number (PyYAML says str).
+        number = yaml_number(value)
+        if number is None:
+            raise ScenarioError(f"{source}: {path}: expected float, got {type(value).__name__} {value!r}")
+        check_number(number, path, source)
+        return
     if hint in _SCALAR_TYPES:
         ok = isinstance(value, _SCALAR_TYPES[hint]) and not (hint is not bool and isinstance(value, bool))
         if not ok:
@@ -258,23 +268,21 @@ def validate_scenario(s: Scenario, source: str = "scenario") -> Scenario:
     for i, t in enumerate(s.tasks):
         for name in ("left_start", "right_start", "goal"):
             _vec3(source, f"tasks[{i}].{name}", getattr(t, name))
+    from focus_drake.scenario_checks import check_rope
+
+    check_rope(s, source)
     return s
 
 
 def load_yaml_typed(schema, path, text=None):
     """Load ``path`` (or ``text``) into the dataclass ``schema`` with field-naming errors."""
+    from focus_drake.scenario_checks import parse_mapping, read_scenario_text
+
     source = str(path)
     if text is None:
-        try:
-            path = resolve_scenario_path(path)
-        except FileNotFoundError as exc:
-            raise ScenarioError(str(exc)) from None
+        path, text = read_scenario_text(path)
         source = str(path)
-        text = Path(path).read_text()
-    try:
-        raw = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{source}: not valid YAML: {exc}") from None
+    raw = parse_mapping(text, source)
     _check_types(schema, raw, "", source)
     try:
         return yaml_load_typed(schema=schema, data=text)

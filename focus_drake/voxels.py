@@ -295,8 +295,14 @@ def voxelize(primitives: list[Primitive], lower, upper, resolution: float,
     if cache_dir is not False:
         cache_path = Path(cache_dir or default_cache_dir()) / f"scene_{key}.npz"
         if cache_path.exists():
-            grid = VoxelGrid.load(cache_path)
-            if grid.key == key:
+            try:
+                grid = VoxelGrid.load(cache_path)
+            except Exception as exc:  # noqa: BLE001 - truncated/corrupt (BadZipFile, EOFError, ...)
+                from focus_drake.errors import warn
+
+                warn(f"voxel cache {cache_path} is unreadable ({type(exc).__name__}); rebuilding it")
+                grid = None
+            if grid is not None and grid.key == key:
                 return grid
     shape = np.ceil((upper - lower) / resolution - 1e-9).astype(int)
     occupancy = np.zeros(tuple(shape), dtype=bool)

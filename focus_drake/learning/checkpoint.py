@@ -27,13 +27,14 @@ import torch
 
 from focus_drake.data import atomic_write_bytes, package_versions
 from focus_drake.domains import Domain, get_domain
+from focus_drake.errors import MissingInputError, UserError
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 
 FORMAT = "focus_drake.dynamics"
 FORMAT_VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A checkpoint that cannot be used where it was asked for (names file and field)."""
 
 
@@ -70,7 +71,7 @@ def load_payload(path: Path, what: str = "checkpoint"):
     """``torch.load`` of a checkpoint file (CPU, weights only) with errors naming the file."""
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{what} not found: {path}")
+        raise MissingInputError(f"{what} not found: {path}")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Callable
@@ -32,6 +33,7 @@ import torch
 
 from focus_drake.data import Transitions
 from focus_drake.domains import Domain
+from focus_drake.errors import TrainingError
 from focus_drake.learning.dynamics import DynamicsModel
 from focus_drake.learning.losses import (
     METHODS, focus_weight, low_initial_error_weight, parse_phi, squared_error, weighted_loss,
@@ -318,13 +320,19 @@ def _train(
             else:
                 weights = None
             loss = weighted_loss(sq, weights)
+            loss_value = float(loss.detach())
+            if not math.isfinite(loss_value):
+                raise TrainingError(
+                    f"training stopped: the {method} loss is {loss_value} at epoch {epoch}, step "
+                    f"{step} (non-finite data, or a learning rate too large: --lr {config.lr}); "
+                    f"no checkpoint written")
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             if config.grad_clip_norm:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
             optimiser.step()
             step += 1
-            total += float(loss.detach()) * len(batch)
+            total += loss_value * len(batch)
             count += len(batch)
         rec = record(epoch, total / max(count, 1))
         if bar is not None:
@@ -335,10 +343,20 @@ def _train(
             bar.update(1)
     if bar is not None:
         bar.close()
+    check_finite_model(model, f"after {method} training")
     model.eval()
     history.seconds = time.perf_counter() - t0
     history.steps = step
     return history
+
+
+def check_finite_model(model: DynamicsModel, when: str) -> None:
+    """Raise TrainingError naming the first non-finite weight or normaliser buffer."""
+    for name, tensor in list(model.named_parameters()) + list(model.named_buffers()):
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            kind = "normaliser" if "normalizer" in name else "weight"
+            raise TrainingError(f"training stopped: {kind} '{name}' is not finite {when}; no "
+                                f"checkpoint written")
 
 
 def fine_tune(
@@ -378,5 +396,6 @@ def pretrain(
     config = config or pretrain_config()
     ok = usable_mask(transitions)
     model.fit_normalizers(transitions.states[ok], transitions.actions[ok], transitions.next_states[ok])
+    check_finite_model(model, "after fitting the normalisers on the training data")
     return train(model, transitions, "all_data", domain, config, validation=validation,
                  callbacks=callbacks, progress=progress, progress_desc="pre-train")

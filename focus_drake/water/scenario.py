@@ -170,7 +170,9 @@ class WateringScenario:
 
 def _check(cond: bool, source: str, fieldname: str, message: str) -> None:
     if not cond:
-        raise ValueError(f"{source}: field '{fieldname}' {message}")
+        from focus_drake.scenario import ScenarioError
+
+        raise ScenarioError(f"{source}: field '{fieldname}' {message}")
 
 
 def validate_scenario(s: WateringScenario, source: str = "scenario") -> WateringScenario:
@@ -233,6 +235,9 @@ def validate_scenario(s: WateringScenario, source: str = "scenario") -> Watering
         lo, hi = (p.leaf_height_fraction + [None, None])[:2]
         _check(len(p.leaf_height_fraction) == 2 and 0 < lo <= hi <= 1, source,
                "plant.leaf_height_fraction", "must be [lo, hi] with 0 < lo <= hi <= 1")
+    from focus_drake.scenario_checks import check_water
+
+    check_water(s, source)
     return s
 
 

@@ -1,0 +1,54 @@
+"""User errors: bad input that the command line reports as one line (exit code 2).
+
+Every error a user can cause by what they pass (a file, a YAML field, a path, a number, a
+folder another process is writing) is a :class:`UserError`. ``focus_drake.cli.main`` catches
+``UserError`` once for every verb and prints ``focus-drake VERB: <message>`` on one line of
+stderr with exit code 2; anything else is an internal error and keeps its traceback.
+
+The domain error classes (``ScenarioError``, ``RunError``, ``CheckpointError``) derive from
+``UserError`` as well as from the built-in class they always were (``ValueError``,
+``RuntimeError``), so existing ``except ValueError`` code keeps working.
+
+:func:`warn` prints one ``focus-drake: warning: ...`` line (for example for trajectory files
+written before scenario fingerprints existed).
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+class UserError(Exception):
+    """Bad input from the user; the message names the file, field, flag or folder."""
+
+
+class InputError(UserError, ValueError):
+    """A command-line value or config field out of range or unparsable (names the flag/field)."""
+
+
+class MissingInputError(UserError, FileNotFoundError):
+    """An input file or folder that does not exist (names the path)."""
+
+
+class OutputPathError(UserError, OSError):
+    """An output path that cannot be written (a file where a folder is needed, read-only, ...)."""
+
+
+class DataError(UserError, ValueError):
+    """A dataset file that is unreadable, non-finite, of the wrong shape or of another scenario
+    or seed (names the file and the array or field)."""
+
+
+class TrainingError(UserError, RuntimeError):
+    """Training diverged (a loss or normaliser is not finite); no checkpoint was written."""
+
+
+def one_line(message) -> str:
+    """A message on one line: its lines joined with '; ' (Drake and YAML errors span lines)."""
+    parts = [p.strip() for p in str(message).splitlines() if p.strip()]
+    return "; ".join(parts) if parts else type(message).__name__
+
+
+def warn(message: str) -> None:
+    """One warning line on stderr."""
+    print(f"focus-drake: warning: {one_line(message)}", file=sys.stderr, flush=True)

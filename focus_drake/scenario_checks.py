@@ -1,0 +1,202 @@
+"""Scenario checks beyond types: readable file, known domain, bounded sizes, finite numbers,
+tasks inside the workspace, model files that exist. Each failure is a ``ScenarioError`` (a
+``UserError``) naming the file and the dotted field.
+
+Numbers are read the way Drake's YAML reader reads them: ``2e-3`` (which PyYAML's YAML 1.1
+resolver leaves a string) is the number 0.002. Every number must be finite and of magnitude
+at most ``MAX_MAGNITUDE``: no quantity of these scenes in SI units comes near it, and larger
+values make Drake's solvers fail far from the field that caused it.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+DOMAINS = ("rope", "water")
+MAX_MAGNITUDE = 1e6
+MAX_ROPE_POINTS = 200
+MAX_ACTIONS_PER_TRAJECTORY = 100_000
+MAX_LIST = 10_000  # obstacles, tasks, model files, leaves
+
+
+def _error(message):
+    from focus_drake.scenario import ScenarioError
+
+    return ScenarioError(message)
+
+
+def yaml_number(value):
+    """``value`` as Drake's YAML reader sees a float field: numbers, and strings that parse as
+    one (``"2e-3"``). Returns None if it is not a number."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value.strip())
+        except ValueError:
+            return None
+    return None
+
+
+def check_number(value: float, path: str, source: str) -> None:
+    if not math.isfinite(value):
+        raise _error(f"{source}: {path}: must be a finite number, got {value}")
+    if abs(value) > MAX_MAGNITUDE:
+        raise _error(f"{source}: {path}: {value:g} is out of range (|value| <= {MAX_MAGNITUDE:g})")
+
+
+def read_scenario_text(spec) -> tuple[Path, str]:
+    """The resolved path and text of a scenario given as a path or a shipped name."""
+    from focus_drake.paths import resolve_scenario_path, scenarios_dir
+
+    try:
+        path = resolve_scenario_path(spec)
+    except FileNotFoundError:
+        shipped = sorted(p.stem for p in scenarios_dir().glob("*.yaml"))
+        raise _error(f"scenario file not found: {spec} (a path, or a shipped name: "
+                     f"{', '.join(shipped)})") from None
+    if path.is_dir():
+        raise _error(f"{path}: is a folder, not a scenario YAML file")
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise _error(f"{path}: cannot read the scenario file: {exc}") from None
+    return path, text
+
+
+def parse_mapping(text: str, source: str) -> dict:
+    """The top-level YAML mapping of a scenario (empty file, list or scalar: an error)."""
+    import yaml
+
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise _error(f"{source}: not valid YAML: {exc}") from None
+    if raw is None:
+        raise _error(f"{source}: the file is empty; a scenario is a YAML mapping of fields "
+                     f"(see diagrams/source_rope.yaml)")
+    if not isinstance(raw, dict):
+        raise _error(f"{source}: top level: expected a mapping of fields, got a "
+                     f"{type(raw).__name__}")
+    return raw
+
+
+def domain_of(raw: dict, source: str) -> str:
+    domain = raw.get("domain", "rope")
+    if domain not in DOMAINS:
+        raise _error(f"{source}: domain: unknown domain {domain!r} (known: {', '.join(DOMAINS)})")
+    return domain
+
+
+def load_any_scenario(spec, text: str | None = None):
+    """A rope ``Scenario`` or a ``WateringScenario``, by the file's ``domain`` field."""
+    if text is None:
+        path, text = read_scenario_text(spec)
+        source = str(path)
+    else:
+        path, source = spec, str(spec)
+    domain = domain_of(parse_mapping(text, source), source)
+    if domain == "water":
+        from focus_drake.water.scenario import load_watering_scenario
+
+        return load_watering_scenario(path, text=text)
+    from focus_drake.scenario import load_scenario
+
+    return load_scenario(path, text=text)
+
+
+def _inside(point, lower, upper) -> bool:
+    return all(lo <= p <= hi for p, lo, hi in zip(point, lower, upper))
+
+
+def _dist(a, b) -> float:
+    return math.dist([float(v) for v in a], [float(v) for v in b])
+
+
+def check_rope(s, source: str) -> None:
+    """Checks of a rope Scenario not expressible per field."""
+    if s.domain != "rope":
+        raise _error(f"{source}: domain: must be 'rope' for a rope scenario, got {s.domain!r}")
+    if s.rope.num_points > MAX_ROPE_POINTS:
+        raise _error(f"{source}: rope.num_points: {s.rope.num_points} is too many "
+                     f"(at most {MAX_ROPE_POINTS})")
+    ra = s.random_actions
+    if ra.actions_per_trajectory > MAX_ACTIONS_PER_TRAJECTORY:
+        raise _error(f"{source}: random_actions.actions_per_trajectory: at most "
+                     f"{MAX_ACTIONS_PER_TRAJECTORY}, got {ra.actions_per_trajectory}")
+    if not 1 <= ra.max_resamples <= MAX_ACTIONS_PER_TRAJECTORY:
+        raise _error(f"{source}: random_actions.max_resamples: must be in [1, "
+                     f"{MAX_ACTIONS_PER_TRAJECTORY}], got {ra.max_resamples}")
+    for name in ("obstacles", "tasks", "model_files"):
+        if len(getattr(s, name)) > MAX_LIST:
+            raise _error(f"{source}: {name}: at most {MAX_LIST} entries")
+    lower, upper = s.workspace.lower, s.workspace.upper
+    limit = s.max_stretch_ratio * s.rope.length
+    gap = 2 * s.grippers.radius
+    starts = [("grippers", "left_initial", "right_initial", s.grippers)] if s.robot is None else []
+    starts += [(f"tasks[{i}]", "left_start", "right_start", t) for i, t in enumerate(s.tasks)]
+    for where, left_name, right_name, obj in starts:
+        left, right = getattr(obj, left_name), getattr(obj, right_name)
+        for name, p in ((left_name, left), (right_name, right)):
+            if not _inside(p, lower, upper):
+                raise _error(f"{source}: {where}.{name}: {list(p)} is outside the workspace "
+                             f"[{list(lower)}, {list(upper)}]")
+        d = _dist(left, right)
+        if d > limit:
+            raise _error(f"{source}: {where}: the grippers start {d:.3f} m apart, over-stretching "
+                         f"the rope (limit max_stretch_ratio * rope.length = {limit:.3f} m)")
+        if d < gap:
+            raise _error(f"{source}: {where}: the grippers start {d:.3f} m apart, closer than "
+                         f"their diameter {gap:.3f} m")
+    for i, t in enumerate(s.tasks):
+        if not _inside(t.goal, lower, upper):
+            raise _error(f"{source}: tasks[{i}].goal: {list(t.goal)} is outside the workspace "
+                         f"[{list(lower)}, {list(upper)}]")
+    for i, url in enumerate(s.model_files):
+        found = model_file_path(url)
+        if found is not None and not found.is_file():
+            raise _error(f"{source}: model_files[{i}]: file not found: {url}"
+                         f"{'' if str(found) == url else f' (looked for {found})'}")
+
+
+def model_file_path(url: str) -> Path | None:
+    """Where a model file is on disk (None for packages other than focus_drake and drake)."""
+    if "://" not in url:
+        return Path(url)
+    scheme, rest = url.split("://", 1)
+    if scheme != "package":
+        return Path(rest) if scheme == "file" else None
+    package, _, relative = rest.partition("/")
+    if package == "focus_drake":
+        from focus_drake.paths import models_dir
+
+        return models_dir() / relative
+    if package == "drake":
+        try:
+            from pydrake.common import FindResourceOrThrow
+
+            return Path(FindResourceOrThrow(f"drake/{relative}"))
+        except Exception:  # noqa: BLE001 - a missing resource is reported by the caller
+            return Path(f"<drake>/{relative}")
+    return None
+
+
+def check_water(s, source: str) -> None:
+    """Size bounds of a WateringScenario (its per-field ranges are in water.scenario)."""
+    c = s.control
+    if c.ticks_per_action > 10_000:
+        raise _error(f"{source}: control.ticks_per_action: at most 10000, got {c.ticks_per_action}")
+    ra = s.random_actions
+    if ra.actions_per_trajectory > MAX_ACTIONS_PER_TRAJECTORY:
+        raise _error(f"{source}: random_actions.actions_per_trajectory: at most "
+                     f"{MAX_ACTIONS_PER_TRAJECTORY}, got {ra.actions_per_trajectory}")
+    if not 1 <= ra.max_resamples <= MAX_ACTIONS_PER_TRAJECTORY:
+        raise _error(f"{source}: random_actions.max_resamples: must be in [1, "
+                     f"{MAX_ACTIONS_PER_TRAJECTORY}], got {ra.max_resamples}")
+    if s.plant is not None and s.plant.leaf_count > 1000:
+        raise _error(f"{source}: plant.leaf_count: at most 1000, got {s.plant.leaf_count}")
+    if len(s.tasks) > MAX_LIST:
+        raise _error(f"{source}: tasks: at most {MAX_LIST} entries")
