@@ -24,7 +24,7 @@ from focus_drake.data import (
     read_manifest,
     save_trajectory,
 )
-from focus_drake.errors import warn
+from focus_drake.errors import DataError, ExistingOutputError, warn
 from focus_drake.integrity import check_shapes, fingerprint_mismatch, read_fingerprint, scenario_fingerprint
 from focus_drake.locks import FolderLock
 from focus_drake.scenario import load_scenario, scenario_to_yaml
@@ -136,14 +136,14 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
     manifest = read_manifest(out) if out.is_dir() else {}
     if existing or manifest:
         if not resume:
-            raise FileExistsError(f"{out} already holds a dataset ({len(existing)} trajectories); "
+            raise ExistingOutputError(f"{out} already holds a dataset ({len(existing)} trajectories); "
                                   f"pass --resume to continue it or choose another --out")
         if manifest:
             differs = _resume_differences(manifest, seed, scenario_yaml, n_actions)
             if manifest.get("scenario_hash") and manifest["scenario_hash"] != fingerprint["scenario_hash"]:
                 differs.append(f"scenario_hash {manifest['scenario_hash']} != {fingerprint['scenario_hash']}")
             if differs:
-                raise ValueError(f"{out}/manifest.json was collected with another scenario, seed or "
+                raise DataError(f"{out}/manifest.json was collected with another scenario, seed or "
                                  f"actions_per_trajectory ({'; '.join(differs)}): cannot resume it "
                                  f"with these settings")
         _check_existing(out, existing, fingerprint, env.domain)

@@ -34,6 +34,10 @@ class OutputPathError(UserError, OSError):
     """An output path that cannot be written (a file where a folder is needed, read-only, ...)."""
 
 
+class ExistingOutputError(UserError, FileExistsError):
+    """An output that already holds results which would be overwritten (names the path)."""
+
+
 class DataError(UserError, ValueError):
     """A dataset file that is unreadable, non-finite, of the wrong shape or of another scenario
     or seed (names the file and the array or field)."""
