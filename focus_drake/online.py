@@ -116,7 +116,7 @@ class OnlineConfig:
                              "(focus-drake pretrain --data DIR --out model.pt)")
         from focus_drake.validate_inputs import check_online_config
 
-        check_online_config(self)  # every field's range, phi, scenario and checkpoint
+        check_online_config(self, files=False)  # every field's range and phi
         return self
 
     @staticmethod
@@ -461,7 +461,10 @@ class OnlineRun:
         if resume and not (self.run_dir / "config.json").exists():
             read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
         if not resume and config is not None:
+            from focus_drake.validate_inputs import check_online_config
+
             config.validate()  # before the folder is created
+            check_online_config(config)  # the scenario and the pre-trained checkpoint too
         with FolderLock(self.run_dir, "online"):  # one writer per run folder
             self._init_locked(config, resume)
 

@@ -233,10 +233,10 @@ def check_int_list(name: str, value) -> None:
 
 
 # --- the online configuration ----------------------------------------------------------------
-def check_online_config(cfg, via_flags: bool = True) -> None:
-    """Every OnlineConfig field in range, phi parsable, the scenario loadable with tasks, the
-    pre-trained checkpoint readable and of the scenario's domain (InputError names the field
-    and its flag)."""
+def check_online_config(cfg, via_flags: bool = True, files: bool = True) -> None:
+    """Every OnlineConfig field in range, phi parsable and, with ``files``, the scenario
+    loadable with tasks and the pre-trained checkpoint readable and of the scenario's domain
+    (InputError names the field and its flag)."""
     def name(field):
         return f"OnlineConfig.{field} ({flag(field)})" if via_flags else f"OnlineConfig.{field}"
 
@@ -247,6 +247,8 @@ def check_online_config(cfg, via_flags: bool = True) -> None:
         elif isinstance(value, float) and not math.isfinite(value):
             raise InputError(f"{name(f.name)}: must be a finite number, got {value}")
     check_phi(name("phi"), cfg.phi)
+    if not files:
+        return
     scenario = check_scenario(name("scenario"), cfg.scenario)
     if not scenario.tasks:
         raise InputError(f"{name('scenario')}: scenario {cfg.scenario} lists no tasks (start/goal "
