@@ -268,7 +268,6 @@ def _worker_init(spec, parent_pid=None):
     global _WORKER_ENV, _PARENT_PID
     exit_with_parent(parent_pid)  # a worker dies with the collecting process (kill -9 included)
     _PARENT_PID = os.getppid()
-    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     torch.set_num_threads(1)
     if isinstance(spec, tuple):  # a scenario object, passed as its YAML
         spec = load_any_scenario("scenario.yaml", text=spec[1])
