@@ -43,7 +43,8 @@ FLAG_RULES = {
     "task": AT_LEAST_0, "port": (1, True, 65535), "duration": POSITIVE,
     "seeds": AT_LEAST_1, "source_trajectories": AT_LEAST_1,
     "target_train_trajectories": AT_LEAST_1, "target_validation_trajectories": AT_LEAST_1,
-    "eval_episodes_per_iteration": AT_LEAST_1,
+    "eval_episodes_per_iteration": AT_LEAST_1, "percentile": (0, False, 100),
+    "conv_channels": AT_LEAST_1, "conv_layers": AT_LEAST_1,
 }
 # Per-verb exceptions to FLAG_RULES.
 VERB_RULES = {
@@ -51,15 +52,15 @@ VERB_RULES = {
     "demo": {"iterations": AT_LEAST_1},
 }
 
-# OnlineConfig fields (0 means "the domain's" for gamma and d_max).
+# OnlineConfig fields (gamma and d_max: None = the checkpoint's calibrated value).
 ONLINE_RULES = {
     "iterations": AT_LEAST_1, "episodes_per_iteration": AT_LEAST_1,
     "attempts_per_episode": AT_LEAST_1, "episode_time_limit_s": POSITIVE,
     "max_actions_per_plan": AT_LEAST_1, "seed": AT_LEAST_0, "planner_time_limit_s": POSITIVE,
     "planner_max_extensions": AT_LEAST_1, "planner_num_candidates": AT_LEAST_1,
-    "planner_smoothing_tries": AT_LEAST_0, "planner_max_steps": AT_LEAST_1, "d_max": AT_LEAST_0,
+    "planner_smoothing_tries": AT_LEAST_0, "planner_max_steps": AT_LEAST_1, "d_max": POSITIVE,
     "dynamics_epochs": AT_LEAST_1, "dynamics_batch_size": AT_LEAST_1, "dynamics_lr": POSITIVE,
-    "gamma": AT_LEAST_0, "mde_epochs_initial": AT_LEAST_1, "mde_epochs": AT_LEAST_1,
+    "gamma": POSITIVE, "mde_epochs_initial": AT_LEAST_1, "mde_epochs": AT_LEAST_1,
     "mde_lr": POSITIVE, "replan_error": POSITIVE, "torch_threads": (1, True, 64),
     "workers": (1, True, 256),
 }
@@ -155,25 +156,21 @@ def check_dataset_folder(name: str, path) -> None:
         raise MissingInputError(f"{name} {path}: no trajectory files (traj_*.npz) in it")
 
 
-def resolve_checkpoint(spec) -> Path:
+def resolve_checkpoint(name: str, spec) -> Path:
     """A checkpoint given as a path, or as the bare name of a shipped one (models/pretrained)."""
-    p = Path(spec)
-    if p.exists() or p.suffix:
-        return p
-    from focus_drake.paths import models_dir
+    from focus_drake.paths import resolve_model_path
 
     try:
-        shipped = models_dir() / "pretrained" / f"{spec}.pt"
-    except FileNotFoundError:
-        return p
-    return shipped if shipped.exists() else p
+        return resolve_model_path(spec)
+    except FileNotFoundError as exc:
+        raise MissingInputError(f"{name} {spec}: {exc}") from None
 
 
 def check_dynamics_checkpoint(name: str, spec, domain: str | None = None) -> dict:
     """A readable dynamics checkpoint (of ``domain`` if given); returns its payload."""
     from focus_drake.learning.checkpoint import CheckpointError, read_checkpoint
 
-    path = check_input_file(name, resolve_checkpoint(spec))
+    path = check_input_file(name, resolve_checkpoint(name, spec))
     try:
         payload = read_checkpoint(path)
     except CheckpointError as exc:
@@ -294,6 +291,8 @@ def _view(args):
 def _pretrain(args):
     for d in args.data:
         check_dataset_folder("--data", d)
+    for d in getattr(args, "calibration_data", None) or []:
+        check_dataset_folder("--calibration-data", d)
     check_output_file("--out", args.out)
 
 
@@ -309,7 +308,8 @@ def _plan(args):
     if not 0 <= args.task < len(scenario.tasks):
         raise InputError(f"--task {args.task}: the scenario {args.scenario} has "
                          f"{len(scenario.tasks)} tasks (0..{len(scenario.tasks) - 1})")
-    check_dynamics_checkpoint("--model", args.model, scenario.domain)
+    if args.model:
+        check_dynamics_checkpoint("--model", args.model, scenario.domain)
     if args.mde:
         check_input_file("--mde", args.mde)
     check_output_file("--record", args.record)
@@ -333,9 +333,13 @@ def _online(args):
         raise InputError(f"online settings: {exc}") from None
     if not isinstance(cfg, OnlineConfig):
         return
-    if not cfg.pretrained:
-        raise InputError("--pretrained: the pre-trained dynamics checkpoint is required "
-                         "(focus-drake pretrain --data DIR --out model.pt)")
+    if not cfg.pretrained:  # the shipped model of the scenario's domain
+        from dataclasses import replace
+
+        from focus_drake.online import default_pretrained_for
+
+        check_scenario("--scenario", cfg.scenario)
+        cfg = replace(cfg, pretrained=default_pretrained_for(cfg.scenario))
     check_online_config(cfg)
 
 
@@ -388,6 +392,8 @@ def _validate(args):
 def _demo(args):
     check_output_folder("--out", args.out)
     check_scenario("--scenario", args.scenario)
+    if getattr(args, "model", None):
+        check_dynamics_checkpoint("--model", args.model)
 
 
 _VERBS = {"collect": _collect, "view": _view, "pretrain": _pretrain, "adapt": _adapt,
