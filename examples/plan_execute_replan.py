@@ -146,7 +146,7 @@ def main(argv=None) -> dict:
         from pydrake.geometry import Rgba, Sphere
         from pydrake.math import RigidTransform
 
-        meshcat.SetObject("/goal", Sphere(domain.goal_tolerance), Rgba(0.2, 0.4, 1.0, 0.5))
+        meshcat.SetObject("/goal", Sphere(domain.goal_tolerance), Rgba(0.7, 0.25, 0.95, 0.5))
         meshcat.SetTransform("/goal", RigidTransform(goal))
         meshcat.SetCameraPose(goal + [1.2, 1.0, 0.4], goal)
 

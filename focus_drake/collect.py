@@ -170,12 +170,15 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
         k = todo.pop(0)
         env.station.visualizer.StartRecording(False)
 
-        def on_step(i, _tr):
+        seen = []  # states recorded, for the camera (rope layouts: all entries are points)
+
+        def on_step(i, tr):
+            seen.extend([tr.state, tr.next_state])
             if i == record_actions - 1:
-                save_recording(env.station, record)
+                save_recording(env.station, record, frame_points=_frame_points(env, seen))
         finished(_collect_one(env, out, seed, k, n_actions, ra.max_resamples, on_step))
-        if not Path(record).exists():
-            save_recording(env.station, record)  # the trajectory ended before record_actions
+        if not Path(record).exists():  # the trajectory ended before record_actions
+            save_recording(env.station, record, frame_points=_frame_points(env, seen))
     if workers > 1 and len(todo) > 1:
         import multiprocessing as mp
 
@@ -195,6 +198,13 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
     manifest["seconds_this_call"] = round(time.time() - t0, 2)
     _write_manifest(out, manifest, counts)
     return manifest
+
+
+def _frame_points(env, states):
+    """World points to frame a replay on: the rope domain's states are points (rope, grippers)."""
+    if getattr(env.domain, "name", "") != "rope" or not states:
+        return None
+    return np.asarray(states, float).reshape(-1, 3)
 
 
 def _resume_differences(manifest, seed, scenario_yaml, n_actions) -> list[str]:

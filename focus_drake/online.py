@@ -17,6 +17,8 @@ Run folder (everything needed to regenerate or resume the run)::
     config.json                 every hyperparameter (OnlineConfig) + package versions
     data/traj_NNNNNN.npz        episode N's executed transitions (focus_drake.data format) with
                                 per-transition planned_next, model_next, plan_error, attempt
+    plans/plans_NNNNNN.npz      episode N's plans: trees (reference points, parents, MDE errors),
+                                actions, predicted states (focus_drake.plan_records; for replays)
     episodes/episode_NNNNNN.json  episode N's metrics (written after its data: marks it done)
     models/dynamics_III.pt, models/mde_III.pt   the models after iteration III's fine-tuning
     iterations/iteration_III.json  fine-tuning metrics (losses, weights, fraction < gamma, MDE)
@@ -41,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.data import (
+    atomic_save_npz,
     atomic_write_bytes,
     atomic_write_json,
     load_transitions,
@@ -560,9 +563,14 @@ class OnlineRun:
         rng = np.random.default_rng([cfg.seed, k])
         task = tasks[k % len(tasks)]
         data_used = _count_transitions(self.run_dir, iteration, cfg)
-        traj, metrics = run_episode(env, models, task, rng, cfg, problem)
+        plans = []  # recorded for replays (focus-drake view --run DIR --episode N)
+        traj, metrics = run_episode(env, models, task, rng, cfg, problem,
+                                    on_plan=lambda p, _state: plans.append(p))
         save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
                         **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
+        from focus_drake.plan_records import save_episode_plans
+
+        save_episode_plans(self.run_dir / "plans", k, plans, env.domain)
         metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
         atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
 
@@ -645,7 +653,8 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
                  progress: bool = True, env=None) -> list[dict]:
     """Episodes on the scenario's fixed tasks with each iteration's frozen models, no random
     accepts, a longer plan timeout, replanning when the observed error exceeds
-    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode.
+    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode
+    (with the trajectory eval_III_EEE.npz and the plans eval_III_EEE_plans.npz, for replays).
     Iteration -1 (stored as 0 in the table) is the pre-trained model; iteration i uses the
     models fine-tuned after online iteration i. Returns the episode rows."""
     run_dir = Path(run_dir)
@@ -679,8 +688,14 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
                     mde = _load_mde(mde_path(run_dir, it), env.domain) if cfg.uses_mde and mde_path(run_dir, it).exists() else None
                     models = Models(dyn, mde)
                 rng = np.random.default_rng([cfg.seed, 7919, it, e])
-                _traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem,
-                                             evaluation=True, plan_time_limit_s=plan_time_limit_s)
+                plans = []  # recorded with the trajectory, for replays (focus-drake view --run)
+                traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem,
+                                            evaluation=True, plan_time_limit_s=plan_time_limit_s,
+                                            on_plan=lambda p, _state: plans.append(p))
+                from focus_drake.plan_records import save_plans
+
+                atomic_save_npz(path.with_suffix(".npz"), **traj)
+                save_plans(path.with_name(path.stem + "_plans.npz"), plans, env.domain)
                 metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
                                data_used=record["transitions"])
                 atomic_write_json(path, metrics)

@@ -18,14 +18,18 @@ def start_meshcat(port: int | None = None):
     return Meshcat(params)
 
 
-def save_recording(station, path) -> Path:
+def save_recording(station, path, frame_points=None) -> Path:
     """Stop the station's MeshcatVisualizer recording, publish it and write the
-    self-contained HTML replay (Meshcat StaticHtml) to ``path``."""
+    self-contained HTML replay (Meshcat StaticHtml) to ``path``. With ``frame_points``
+    ((N, 3) world points, m: the rope and grippers over the recording, goals) the camera is
+    pointed at them first (:func:`frame_camera`)."""
     vis = station.visualizer
     if vis is None:
         raise RuntimeError("this station was built without Meshcat; pass a meshcat to record")
     vis.StopRecording()
     vis.PublishRecording()
+    if frame_points is not None and len(frame_points):
+        frame_scene(station.meshcat, station.scenario, frame_points)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     from focus_drake.data import atomic_write_bytes
@@ -57,16 +61,12 @@ def look_at(meshcat, camera, target) -> None:
 
 
 def default_view(meshcat, scenario) -> None:
-    """A three-quarter view of the scene's workspace (used for live views and replays)."""
+    """The scene's view (:func:`scene_view`) of its whole workspace box (live views; replays
+    frame what they show instead)."""
     lo = np.asarray(scenario.workspace.lower, float)
     hi = np.asarray(scenario.workspace.upper, float)
-    centre = 0.5 * (lo + hi)
-    span = float(np.max(hi - lo))
-    if getattr(scenario, "robot", None) is not None:
-        # From the front right of the engine bay, looking back at the robot.
-        look_at(meshcat, centre + np.array([1.1, -1.0, 0.6]) * span, centre - [0.1, 0.0, 0.15])
-    else:
-        look_at(meshcat, centre + np.array([1.0, 0.8, 0.6]) * span * 0.9, centre)
+    direction, _margin = scene_view(scenario)
+    frame_camera(meshcat, np.vstack([lo, hi]), direction, margin=0.9)
 
 
 def add_visualizer(builder, scene_graph, meshcat, scenario):
@@ -80,3 +80,73 @@ def add_visualizer(builder, scene_graph, meshcat, scenario):
         builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration))
     default_view(meshcat, scenario)
     return visualizer
+
+
+def frame_camera(meshcat, points, direction=(1.0, 0.8, 0.6), margin: float = 1.25,
+                 fov_deg: float = 75.0):
+    """Point the camera at the bounding box of ``points`` (N, 3; world, m) from ``direction``,
+    far enough that the whole box fits Meshcat's default view (vertical field of view
+    ``fov_deg``; the width is larger). Returns (camera position, target)."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    target = 0.5 * (lo + hi)
+    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 0.15)
+    d = np.asarray(direction, float)
+    d /= np.linalg.norm(d)
+    distance = margin * radius / np.tan(np.radians(0.5 * fov_deg))
+    camera = target + d * distance
+    look_at(meshcat, camera, target)
+    return camera, target
+
+
+def scene_view(scenario) -> tuple[np.ndarray, float]:
+    """(viewing direction from the target to the camera, framing margin) for a scene: the
+    robot's scenes from above the front right of the engine bay, far enough back that the arms
+    do not hide the rope (the engine still hides goals under it: goals carry a pin); others
+    from the front left."""
+    if getattr(scenario, "robot", None) is not None:
+        return np.array([1.0, -0.6, 1.2]), 1.8
+    return np.array([1.0, 0.8, 0.6]), 1.25
+
+
+def scene_view_direction(scenario) -> np.ndarray:
+    return scene_view(scenario)[0]
+
+
+def frame_scene(meshcat, scenario, points):
+    """:func:`frame_camera` on ``points`` with the scene's view (:func:`scene_view`)."""
+    direction, margin = scene_view(scenario)
+    return frame_camera(meshcat, points, direction, margin=margin)
+
+
+def draw_workspace(meshcat, lower, upper, path: str = "/focus/workspace",
+                   rgba=(0.3, 0.3, 0.35, 0.8)) -> None:
+    """The workspace box [lower, upper] (m) as its 12 edges."""
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    edges = [(i, j) for i in range(8) for j in range(i + 1, 8)
+             if np.count_nonzero(corners[i] != corners[j]) == 1]
+    starts = np.array([corners[i] for i, _ in edges])
+    ends = np.array([corners[j] for _, j in edges])
+    draw_segments(meshcat, path, starts, ends, rgba=rgba, line_width=1.5)
+
+
+def draw_goals(meshcat, goals, radius: float, path: str = "/focus/goals",
+               rgba=(0.7, 0.25, 0.95, 0.4), names=None, pin: float = 0.4) -> None:
+    """A translucent sphere of ``radius`` (m) at each goal point (M, 3), with a vertical pin
+    ``pin`` m long above it, topped by a small opaque sphere, so that a goal hidden behind the
+    scene (under the engine) can still be found."""
+    from pydrake.geometry import Rgba, Sphere
+    from pydrake.math import RigidTransform
+
+    for k, goal in enumerate(np.asarray(goals, float).reshape(-1, 3)):
+        name = names[k] if names is not None else f"goal_{k:02d}"
+        meshcat.SetObject(f"{path}/{name}", Sphere(radius), Rgba(*rgba))
+        meshcat.SetTransform(f"{path}/{name}", RigidTransform(goal))
+        if pin > 0:
+            top = goal + [0.0, 0.0, pin]
+            meshcat.SetLine(f"{path}/{name}_pin", np.column_stack([goal, top]), 2.0,
+                            Rgba(*rgba[:3], 1.0))
+            meshcat.SetObject(f"{path}/{name}_pin_head", Sphere(0.4 * radius), Rgba(*rgba[:3], 1.0))
+            meshcat.SetTransform(f"{path}/{name}_pin_head", RigidTransform(top))

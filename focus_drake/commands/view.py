@@ -1,4 +1,15 @@
-"""focus-drake view: a live Meshcat of a scene (prints its URL), or an HTML replay."""
+"""focus-drake view: a live Meshcat of a scene (prints its URL), an HTML replay of random
+actions, or the replay of a recorded episode of an online run.
+
+    focus-drake view --scenario target_rope                      # live: workspace box, task goals
+    focus-drake view --scenario source_rope --record scene.html  # 10 random actions, recorded
+    focus-drake view --run runs/focus_seed0 --episode 3 --record episode3.html
+    focus-drake view --run runs/focus_seed0 --eval-iteration 5 --episode 0   # an evaluation episode
+
+The episode replay re-simulates the episode's executed actions from its task's start and shows
+the plans the run recorded (RRT trees coloured by the MDE's predicted error: green below d_max,
+red above; the planned rope in green over the executed rope) and the goal.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +18,16 @@ import time
 
 
 def add_arguments(p):
-    p.add_argument("--scenario", required=True, help="scenario YAML (path or shipped name)")
+    p.add_argument("--scenario", default=None, help="scenario YAML (path or shipped name)")
+    p.add_argument("--run", default=None, metavar="DIR",
+                   help="an online run folder: replay its episode --episode")
+    p.add_argument("--episode", type=int, default=None, help="episode number in --run")
+    p.add_argument("--eval-iteration", type=int, default=None, metavar="IT",
+                   help="with --run: replay evaluation episode --episode of iteration IT "
+                        "(focus-drake evaluate) instead of an online episode")
     p.add_argument("--record", default=None, metavar="HTML",
-                   help="write a self-contained HTML replay of --actions random actions and exit")
+                   help="write a self-contained HTML replay and exit (with --scenario: of "
+                        "--actions random actions; with --run: of the episode)")
     p.add_argument("--actions", type=int, default=10, help="random actions to execute (default 10)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--port", type=int, default=None, help="Meshcat port (default: first free from 7000)")
@@ -17,37 +35,87 @@ def add_arguments(p):
                    help="keep the live server up this many seconds (default: until Ctrl-C)")
 
 
+def _serve(duration) -> None:
+    print("Serving the scene; Ctrl-C to stop.", flush=True)
+    try:
+        t_end = None if duration is None else time.time() + duration
+        while t_end is None or time.time() < t_end:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+
+
+def _replay_run(args, meshcat) -> int:
+    from focus_drake.online import RunError
+    from focus_drake.replay import replay_recorded_episode
+
+    out = args.record or f"episode_{args.episode:06d}.html"
+    try:
+        summary = replay_recorded_episode(args.run, args.episode, out, meshcat=meshcat,
+                                          evaluation_iteration=args.eval_iteration)
+    except (RunError, FileNotFoundError, ValueError) as exc:
+        print(f"focus-drake view: {exc}", file=sys.stderr)
+        return 2
+    print(f"episode {args.episode} ({summary['task']}): {summary['transitions']} transitions, "
+          f"{summary['plans']} plans, success {summary['success']}; re-simulated states within "
+          f"{summary['max_state_deviation']:.2g} m of the recorded ones")
+    if summary["max_state_deviation"] > 1e-3:
+        print("  (the scene differs from the one the run used: the replay shows today's physics)")
+    print(f"replay: {out}")
+    if args.record is None:
+        _serve(args.duration)
+    return 0
+
+
 def run(args) -> int:
     import numpy as np
 
     from focus_drake.collect import make_environment
     from focus_drake.scenario import ScenarioError
-    from focus_drake.viz import save_recording, start_meshcat
+    from focus_drake.viz import draw_goals, draw_workspace, frame_scene, save_recording, start_meshcat
 
+    if args.run is not None:
+        if args.episode is None:
+            print("focus-drake view: --run needs --episode N", file=sys.stderr)
+            return 2
+        if args.scenario is not None:
+            print("focus-drake view: give --scenario or --run, not both", file=sys.stderr)
+            return 2
+    elif args.scenario is None:
+        print("focus-drake view: give --scenario (a scene) or --run DIR --episode N", file=sys.stderr)
+        return 2
     meshcat = start_meshcat(args.port)
+    print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    if args.run is not None:
+        return _replay_run(args, meshcat)
     try:
         env = make_environment(args.scenario, meshcat=meshcat)
     except (ScenarioError, FileNotFoundError) as exc:
         print(f"focus-drake view: {exc}", file=sys.stderr)
         return 2
-    print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    rope = env.domain.name == "rope"
+    if rope and args.record is None:
+        # The live view: the workspace the grippers must stay in and every task's goal.
+        s = env.scenario
+        draw_workspace(meshcat, s.workspace.lower, s.workspace.upper)
+        goals = [t.goal for t in env.tasks()]
+        if goals:
+            draw_goals(meshcat, goals, env.domain.goal_tolerance, names=[t.name for t in env.tasks()])
+        frame_scene(meshcat, s, np.vstack([env.observe().reshape(-1, 3), np.reshape(goals, (-1, 3))]))
     rng = np.random.default_rng(args.seed)
     if args.record:
         env.station.visualizer.StartRecording(False)
     previous = None
+    seen = [env.observe()]
     for _ in range(args.actions):
         action, disp = env.sample_random_action(rng, previous)
         tr = env.step(action)
         previous = disp if tr.feasible else None
+        seen.append(tr.next_state)
     if args.record:
-        path = save_recording(env.station, args.record)
+        frame = np.asarray(seen, float).reshape(-1, 3) if rope else None
+        path = save_recording(env.station, args.record, frame_points=frame)
         print(f"replay: {path}")
         return 0
-    print("Serving the scene; Ctrl-C to stop.", flush=True)
-    try:
-        t_end = None if args.duration is None else time.time() + args.duration
-        while t_end is None or time.time() < t_end:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+    _serve(args.duration)
     return 0

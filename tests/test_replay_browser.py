@@ -1,0 +1,184 @@
+"""Replays in a real browser: a recorded online episode, rendered by headless Chromium.
+
+The run is tiny (a stand-in model trained on the analytic rope, 2 iterations x 1 episode of the
+source scene) but real: real planning, physics and fine-tuning; the episode replayed is the
+second, planned with the MDE fine-tuned after the first, so its tree is MDE-coloured.
+
+Chromium (Debian's ``chromium``) is required, never skipped: ``.ci/run`` installs it when it is
+missing. Set ``FOCUS_DRAKE_SCREENSHOTS=DIR`` to keep the screenshots (docs/results/
+replay_screenshots/ were made that way).
+"""
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from focus_drake.cli import main as cli_main
+
+REPO = Path(__file__).resolve().parent.parent
+WINDOW = (1024, 768)
+ROPE_COLOR = np.array([0.85, 0.45, 0.1])
+
+
+def chromium() -> str:
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    if path is None:
+        pytest.fail("headless Chromium is needed for the browser tests: apt-get install -y "
+                    "chromium (.ci/run installs it)")
+    return path
+
+
+def screenshot(html: Path, png: Path, virtual_ms: int, tmp: Path) -> np.ndarray:
+    """Render ``html`` offline in headless Chromium after ``virtual_ms`` of (virtual) time."""
+    profile = tmp / f"chromium_profile_{png.stem}"
+    cmd = [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+           "--no-first-run", "--disable-background-networking", "--disable-component-update",
+           "--disable-sync", f"--user-data-dir={profile}", "--hide-scrollbars",
+           f"--window-size={WINDOW[0]},{WINDOW[1]}", f"--virtual-time-budget={virtual_ms}",
+           f"--screenshot={png}", html.resolve().as_uri()]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+    import matplotlib.image as mpimg
+
+    image = mpimg.imread(str(png))[..., :3]
+    assert image.shape[:2] == (WINDOW[1], WINDOW[0]), image.shape
+    return (image * 255).astype(int) if image.dtype != np.uint8 else image.astype(int)
+
+
+def project(points, camera, target, fov_deg=75.0, size=WINDOW) -> np.ndarray:
+    """Pixel (column, row) of world points in Meshcat's default perspective camera."""
+    camera, target = np.asarray(camera, float), np.asarray(target, float)
+    f = target - camera
+    f /= np.linalg.norm(f)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = np.asarray(points, float).reshape(-1, 3) - camera
+    x, y, z = d @ r, d @ u, d @ f
+    t = np.tan(np.radians(0.5 * fov_deg))
+    aspect = size[0] / size[1]
+    col = (x / (z * t * aspect) + 1.0) * 0.5 * size[0]
+    row = (1.0 - y / (z * t)) * 0.5 * size[1]
+    return np.stack([col, row], axis=1)
+
+
+def masks(image):
+    R, G, B = image[..., 0], image[..., 1], image[..., 2]
+    return {
+        "rope": (R > 140) & (R - G > 50) & (G - B > 25) & (B < 90),
+        # The goal is a translucent purple sphere (the left gripper is blue, the right red).
+        "goal": (B - G > 50) & (R - G > 25) & (B >= R),
+        "green": (G - R > 60) & (G - B > 50),
+    }
+
+
+def near(mask, pixels, radius=25) -> float:
+    """Fraction of ``pixels`` with a ``mask`` pixel within ``radius``."""
+    hits = 0
+    for c, r in np.round(pixels).astype(int):
+        r0, r1, c0, c1 = max(r - radius, 0), r + radius + 1, max(c - radius, 0), c + radius + 1
+        hits += bool(mask[r0:r1, c0:c1].any())
+    return hits / max(len(pixels), 1)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    import importlib.util
+
+    from focus_drake.learning.checkpoint import save_dynamics
+    from focus_drake.online import OnlineConfig, OnlineRun
+    from focus_drake.scenario import load_scenario
+
+    torch.set_num_threads(1)
+    spec = importlib.util.spec_from_file_location("example_loop", REPO / "examples" / "plan_execute_replan.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    root = tmp_path_factory.mktemp("replay_run")
+    dynamics, _mde, _origin = example.make_models(load_scenario("source_rope"), quick=True)
+    save_dynamics(dynamics, root / "stand_in.pt")
+    cfg = OnlineConfig(method="focus", scenario="source_rope", pretrained=str(root / "stand_in.pt"),
+                       iterations=2, episodes_per_iteration=1, attempts_per_episode=2,
+                       max_actions_per_plan=3, planner_time_limit_s=120.0, planner_max_extensions=40,
+                       planner_num_candidates=16, planner_smoothing_tries=3, dynamics_epochs=1,
+                       mde_epochs_initial=2, mde_epochs=1, seed=1)
+    OnlineRun(root / "run", cfg).run(progress=False)
+    from focus_drake.online import evaluate_run
+
+    evaluate_run(root / "run", episodes_per_iteration=1, iterations=[1], progress=False)
+    return root / "run"
+
+
+def test_run_records_plans_and_view_replays_an_episode(run_dir, tmp_path, capsys):
+    from focus_drake.plan_records import load_episode_plans
+
+    rows = [json.loads(p.read_text()) for p in sorted((run_dir / "episodes").glob("*.json"))]
+    for k, row in enumerate(rows):
+        plans = load_episode_plans(run_dir / "plans" / f"plans_{k:06d}.npz")
+        assert len(plans) == row["plans"] >= 1
+        assert all(len(p["tree_points"]) == len(p["tree_parents"]) >= 1 for p in plans)
+    # Episode 1 planned with the MDE trained after iteration 0: its edges carry errors.
+    assert np.isfinite(load_episode_plans(run_dir / "plans" / "plans_000001.npz")[0]["tree_errors"][1:]).all()
+    out = tmp_path / "episode.html"
+    assert cli_main(["view", "--run", str(run_dir), "--episode", "1", "--record", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "replay:" in text and out.stat().st_size > 100_000
+    # An evaluation episode (its trajectory and plans recorded by evaluate_run).
+    evaluated = tmp_path / "evaluation.html"
+    assert cli_main(["view", "--run", str(run_dir), "--eval-iteration", "1", "--episode", "0",
+                     "--record", str(evaluated)]) == 0
+    assert evaluated.stat().st_size > 100_000
+    # A missing episode is one clear line.
+    assert cli_main(["view", "--run", str(run_dir), "--episode", "7", "--record", str(out)]) == 2
+    assert "no such episode" in capsys.readouterr().err
+
+
+def test_replay_final_frame_in_headless_chromium(run_dir, tmp_path):
+    from focus_drake.data import load_trajectory
+    from focus_drake.replay import replay_recorded_episode
+
+    out = tmp_path / "episode.html"
+    summary = replay_recorded_episode(run_dir, 1, out)
+    assert summary["max_state_deviation"] < 1e-6  # the re-simulation is the recorded episode
+    states = load_trajectory(run_dir / "data" / "traj_000001.npz")["states"]
+    assert len(states) >= 2
+    keep = os.environ.get("FOCUS_DRAKE_SCREENSHOTS")
+    shots = Path(keep) if keep else tmp_path
+    shots.mkdir(parents=True, exist_ok=True)
+    duration_ms = int(1000 * (summary["duration"] + 3.0))
+    final = screenshot(out, shots / "source_episode_final_frame.png", duration_ms, tmp_path)
+    start = screenshot(out, shots / "source_episode_first_frame.png", 300, tmp_path)
+
+    # Not blank: many colours, real contrast.
+    assert final.std() > 10 and len(np.unique(final.reshape(-1, 3), axis=0)) > 500
+    m_final, m_start = masks(final), masks(start)
+    camera, target = summary["camera"], summary["camera_target"]
+    goal_px = project(summary["goal"], camera, target)
+    rope_px = project(states[-1][:75].reshape(25, 3)[::3], camera, target)
+    assert np.all((goal_px >= 0) & (goal_px < WINDOW)), goal_px  # the goal is in the frame
+    assert near(m_final["goal"], goal_px, radius=15) == 1.0  # the goal's blue where it is
+    assert near(m_final["rope"], rope_px) >= 0.8  # the rope's orange along the final rope
+    # The last plan's tree and planned rope (green) are on at the final frame, off at the start.
+    assert m_final["green"].sum() > 300
+    assert m_final["green"].sum() > 5 * max(m_start["green"].sum(), 1)
+
+
+def test_live_view_draws_the_workspace_and_the_goals():
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    from focus_drake.scenario import load_scenario
+    from focus_drake.viz import draw_goals, draw_workspace
+
+    meshcat = Meshcat(MeshcatParams(host="127.0.0.1"))
+    s = load_scenario("target_rope")
+    draw_workspace(meshcat, s.workspace.lower, s.workspace.upper)
+    draw_goals(meshcat, [t.goal for t in s.tasks], 0.045, names=[t.name for t in s.tasks])
+    assert meshcat.HasPath("/focus/workspace")
+    for t in s.tasks:
+        assert meshcat.HasPath(f"/focus/goals/{t.name}")
+    # The verb itself, live for a moment (no actions).
+    assert cli_main(["view", "--scenario", "source_rope", "--actions", "0", "--duration", "0.1"]) == 0
