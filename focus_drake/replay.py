@@ -118,7 +118,9 @@ def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool 
     if station.visualizer is None:
         raise RuntimeError("record_episode needs an environment built with a Meshcat")
     meshcat, vis, domain = station.meshcat, station.visualizer, env.domain
-    d_max = cfg.d_max or domain.d_max
+    from focus_drake.learning.thresholds import model_d_max
+
+    d_max = cfg.d_max if cfg.d_max is not None else model_d_max(models.dynamics, domain)
     timed = _TimedEnv(env)
     plans = []
 
@@ -148,6 +150,18 @@ def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool 
     save_recording(station, out_html, frame_points=_frame_points(domain, traj["states"], task.goal))
     metrics["replay"] = str(Path(out_html))
     return metrics
+
+
+def _run_d_max(run_dir, cfg, domain) -> float:
+    """The d_max the run planned with: config.json's resolved thresholds, else the configured
+    one, else the domain's."""
+    try:
+        thresholds = json.loads((Path(run_dir) / "config.json").read_text()).get("thresholds") or {}
+    except (OSError, json.JSONDecodeError):
+        thresholds = {}
+    if thresholds.get("d_max") is not None:
+        return float(thresholds["d_max"])
+    return float(cfg.d_max) if cfg.d_max else float(domain.d_max)
 
 
 def recorded_episode_files(run_dir, episode: int, evaluation_iteration: int | None = None):
@@ -200,7 +214,7 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat=None,
         raise ValueError(f"{metrics_file}: task '{metrics['task']}' is not in scenario {cfg.scenario}")
     task = tasks[metrics["task"]]
     domain, station = env.domain, env.station
-    d_max = cfg.d_max or domain.d_max
+    d_max = _run_d_max(run_dir, cfg, domain)
     states, actions = traj["states"], traj["actions"]
     attempts = traj.get("attempt", np.zeros(len(actions), np.int64))
 
