@@ -44,7 +44,8 @@ FLAG_RULES = {
     "seeds": AT_LEAST_1, "source_trajectories": AT_LEAST_1,
     "target_train_trajectories": AT_LEAST_1, "target_validation_trajectories": AT_LEAST_1,
     "eval_episodes_per_iteration": AT_LEAST_1, "percentile": (0, False, 100),
-    "conv_channels": AT_LEAST_1, "conv_layers": AT_LEAST_1,
+    "conv_channels": AT_LEAST_1, "conv_layers": AT_LEAST_1, "episode": AT_LEAST_0,
+    "eval_iteration": AT_LEAST_0,
 }
 # Per-verb exceptions to FLAG_RULES.
 VERB_RULES = {
@@ -285,7 +286,12 @@ def _collect(args):
 
 def _view(args):
     check_output_file("--record", args.record)
-    check_scenario("--scenario", args.scenario)
+    if getattr(args, "run", None) is not None:
+        if not (Path(args.run) / "config.json").is_file():
+            raise MissingInputError(f"--run {args.run}: no online run here "
+                                    f"({Path(args.run) / 'config.json'} is missing)")
+    if args.scenario is not None:
+        check_scenario("--scenario", args.scenario)
 
 
 def _pretrain(args):
