@@ -17,6 +17,8 @@ Run folder (everything needed to regenerate or resume the run)::
     config.json                 every hyperparameter (OnlineConfig) + package versions
     data/traj_NNNNNN.npz        episode N's executed transitions (focus_drake.data format) with
                                 per-transition planned_next, model_next, plan_error, attempt
+    plans/plans_NNNNNN.npz      episode N's plans: trees (reference points, parents, MDE errors),
+                                actions, predicted states (focus_drake.plan_records; for replays)
     episodes/episode_NNNNNN.json  episode N's metrics (written after its data: marks it done)
     models/dynamics_III.pt, models/mde_III.pt   the models after iteration III's fine-tuning
     iterations/iteration_III.json  fine-tuning metrics (losses, weights, fraction < gamma, MDE)
@@ -41,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.data import (
+    atomic_save_npz,
     atomic_write_bytes,
     atomic_write_json,
     load_transitions,
@@ -48,7 +51,9 @@ from focus_drake.data import (
     save_trajectory,
     trajectories_to_transitions,
 )
+from focus_drake.errors import InputError, UserError
 from focus_drake.evaluation import finite_mean
+from focus_drake.locks import FolderLock
 
 METHODS = {
     # name: (dynamics fine-tuning method, plan with the MDE)
@@ -58,7 +63,7 @@ METHODS = {
 }
 
 
-class RunError(RuntimeError):
+class RunError(UserError, RuntimeError):
     """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
 
 
@@ -110,20 +115,23 @@ class OnlineConfig:
 
     def validate(self) -> "OnlineConfig":
         if self.method not in METHODS:
-            raise ValueError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
+            raise InputError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
         for name in ("iterations", "episodes_per_iteration", "attempts_per_episode",
                      "max_actions_per_plan", "planner_num_candidates", "planner_max_steps"):
             if getattr(self, name) < 1:
-                raise ValueError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
+                raise InputError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
         for name in ("episode_time_limit_s", "planner_time_limit_s"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"OnlineConfig.{name}: must be > 0")
+                raise InputError(f"OnlineConfig.{name}: must be > 0")
         if not self.pretrained:
-            raise ValueError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
+            raise InputError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
                              "(a shipped name like source_rope, or focus-drake pretrain --data DIR --out model.pt)")
         for name in ("gamma", "d_max"):
             if getattr(self, name) is not None and not getattr(self, name) > 0:
-                raise ValueError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
+                raise InputError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
+        from focus_drake.validate_inputs import check_online_config
+
+        check_online_config(self, files=False)  # every field's range and phi
         return self
 
     @staticmethod
@@ -189,7 +197,7 @@ class Models:
         return self.dynamics.predict(states, actions)
 
 
-def _load_dynamics(path, domain):
+def _load_dynamics(path, domain, hidden=None):
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.paths import resolve_model_path
 
@@ -198,7 +206,7 @@ def _load_dynamics(path, domain):
     except FileNotFoundError as exc:
         raise RunError(f"dynamics {exc}") from None
     try:
-        return load_dynamics(path, domain)
+        return load_dynamics(path, domain, hidden=hidden)
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
         raise RunError(f"cannot load dynamics checkpoint {path}: {exc}") from exc
 
@@ -509,6 +517,20 @@ class OnlineRun:
 
     def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
         self.run_dir = Path(run_dir)
+        self._env = env
+        if resume and not (self.run_dir / "config.json").exists():
+            read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
+        if not resume and config is not None:
+            from focus_drake.validate_inputs import check_online_config
+
+            if not config.pretrained:
+                config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
+            config.validate()  # before the folder is created
+            check_online_config(config)  # the scenario and the pre-trained checkpoint too
+        with FolderLock(self.run_dir, "online"):  # one writer per run folder
+            self._init_locked(config, resume)
+
+    def _init_locked(self, config, resume):
         cfg_path = self.run_dir / "config.json"
         if resume:
             self.config = read_config(self.run_dir)
@@ -534,10 +556,11 @@ class OnlineRun:
             atomic_write_json(cfg_path, {"config": asdict(self.config), "thresholds": thresholds,
                                          "versions": package_versions()})
         self.config.validate()
+        if resume:
+            check_run_folder(self.run_dir, self.config)
         for p in _paths(self.run_dir).values():
             if p.suffix != ".json":
                 p.mkdir(parents=True, exist_ok=True)
-        self._env = env
 
     def _extend(self, cfg_path: Path, iterations: int) -> None:
         record = json.loads(cfg_path.read_text())
@@ -556,7 +579,24 @@ class OnlineRun:
 
     def run(self, progress: bool = True, stop_after_episodes: int | None = None) -> dict:
         """Run (or continue) until every iteration is fine-tuned. ``stop_after_episodes``
-        returns early after that many new episodes (for tests and demos)."""
+        returns early after that many new episodes (for tests and demos). Holds the run
+        folder's lock (a second writer is refused naming this process's PID)."""
+        with FolderLock(self.run_dir, "online"):
+            return self._run_locked(progress, stop_after_episodes)
+
+    @property
+    def fingerprint(self) -> dict:
+        """Scenario fingerprint and seed stored in every episode file."""
+        from focus_drake.integrity import scenario_fingerprint
+        from focus_drake.scenario_checks import load_any_scenario
+
+        if getattr(self, "_fingerprint", None) is None:
+            # From the scenario file as the run names it (as check_run_folder computes it).
+            self._fingerprint = scenario_fingerprint(load_any_scenario(self.config.scenario),
+                                                     self.config.seed)
+        return self._fingerprint
+
+    def _run_locked(self, progress: bool, stop_after_episodes: int | None) -> dict:
         import torch
 
         cfg = self.config
@@ -622,16 +662,25 @@ class OnlineRun:
         rng = np.random.default_rng([cfg.seed, k])
         task = tasks[k % len(tasks)]
         data_used = _count_transitions(self.run_dir, iteration, cfg)
-        traj, metrics = run_episode(env, models, task, rng, cfg, problem)
+        plans = []  # recorded for replays (focus-drake view --run DIR --episode N)
+        traj, metrics = run_episode(env, models, task, rng, cfg, problem,
+                                    on_plan=lambda p, _state: plans.append(p))
         save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
+                        fingerprint=self.fingerprint,
                         **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
+        from focus_drake.plan_records import save_episode_plans
+
+        save_episode_plans(self.run_dir / "plans", k, plans, env.domain)
         metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
         atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
 
     def _start_background(self, iteration):
         import multiprocessing as mp
 
-        proc = mp.get_context("spawn").Process(target=finetune_iteration, args=(str(self.run_dir), iteration))
+        import os
+
+        proc = mp.get_context("spawn").Process(target=_background_finetune,
+                                               args=(str(self.run_dir), iteration, os.getpid()))
         proc.start()
         return proc
 
@@ -692,6 +741,53 @@ class OnlineRun:
         return "\n".join(lines) + "\n"
 
 
+def _background_finetune(run_dir, iteration, parent_pid):
+    """The asynchronous fine-tuning child: dies with the run's process (kill -9 included)."""
+    from focus_drake.locks import exit_with_parent
+
+    exit_with_parent(parent_pid)
+    finetune_iteration(run_dir, iteration)
+
+
+def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
+    """Before resuming: every episode file is of the run's scenario and seed, and every
+    dynamics checkpoint in models/ has the pre-trained model's shapes (RunError naming the
+    file and the field)."""
+    from focus_drake.data import list_trajectories
+    from focus_drake.integrity import (fingerprint_mismatch, read_fingerprint,
+                                       scenario_fingerprint)
+    from focus_drake.learning.checkpoint import read_checkpoint
+    from focus_drake.scenario_checks import load_any_scenario
+
+    run_dir = Path(run_dir)
+    expected = scenario_fingerprint(load_any_scenario(cfg.scenario), cfg.seed)
+    for path in list_trajectories(run_dir / "data") if (run_dir / "data").is_dir() else []:
+        fp = read_fingerprint(path)
+        if fp is not None:
+            err = fingerprint_mismatch(path, fp, expected, f"the run's config (scenario {cfg.scenario}, seed {cfg.seed})")
+            if err is not None:
+                raise RunError(str(err))
+    try:
+        reference = read_checkpoint(cfg.pretrained)
+    except UserError as exc:
+        raise RunError(f"the run's pre-trained model: {exc}") from None
+    ref_shapes = reference.get("shapes", {})
+    for path in sorted((run_dir / "models").glob("dynamics_*.pt")):
+        try:
+            payload = read_checkpoint(path)
+        except UserError as exc:
+            raise RunError(str(exc)) from None
+        if payload.get("domain") != reference.get("domain"):
+            raise RunError(f"{path}: field 'domain' is {payload.get('domain')!r} but the run's "
+                           f"pre-trained model {cfg.pretrained} is {reference.get('domain')!r}")
+        shapes = payload.get("shapes", {})
+        for key in sorted(set(ref_shapes) | set(shapes)):
+            if shapes.get(key) != ref_shapes.get(key):
+                raise RunError(f"{path}: field 'shapes.{key}' is {shapes.get(key)} but the run's "
+                               f"pre-trained model {cfg.pretrained} has {ref_shapes.get(key)}; "
+                               f"it is not this run's checkpoint")
+
+
 def _count_transitions(run_dir, iteration, cfg) -> int:
     """Target transitions the episodes of ``iteration`` were trained on."""
     source = iteration - (2 if cfg.async_finetune else 1)
@@ -708,7 +804,8 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
                  progress: bool = True, env=None) -> list[dict]:
     """Episodes on the scenario's fixed tasks with each iteration's frozen models, no random
     accepts, a longer plan timeout, replanning when the observed error exceeds
-    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode.
+    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode
+    (with the trajectory eval_III_EEE.npz and the plans eval_III_EEE_plans.npz, for replays).
     Iteration -1 (stored as 0 in the table) is the pre-trained model; iteration i uses the
     models fine-tuned after online iteration i. Returns the episode rows."""
     run_dir = Path(run_dir)
@@ -742,8 +839,14 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
                     mde = _load_mde(mde_path(run_dir, it), env.domain) if cfg.uses_mde and mde_path(run_dir, it).exists() else None
                     models = Models(dyn, mde)
                 rng = np.random.default_rng([cfg.seed, 7919, it, e])
-                _traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem,
-                                             evaluation=True, plan_time_limit_s=plan_time_limit_s)
+                plans = []  # recorded with the trajectory, for replays (focus-drake view --run)
+                traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem,
+                                            evaluation=True, plan_time_limit_s=plan_time_limit_s,
+                                            on_plan=lambda p, _state: plans.append(p))
+                from focus_drake.plan_records import save_plans
+
+                atomic_save_npz(path.with_suffix(".npz"), **traj)
+                save_plans(path.with_name(path.stem + "_plans.npz"), plans, env.domain)
                 metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
                                data_used=record["transitions"])
                 atomic_write_json(path, metrics)
