@@ -43,7 +43,7 @@ FLAG_RULES = {
     "task": AT_LEAST_0, "port": (1, True, 65535), "duration": POSITIVE,
     "seeds": AT_LEAST_1, "source_trajectories": AT_LEAST_1,
     "target_train_trajectories": AT_LEAST_1, "target_validation_trajectories": AT_LEAST_1,
-    "eval_episodes_per_iteration": AT_LEAST_1, "percentile": (0, False, 100),
+    "eval_episodes_per_iteration": AT_LEAST_1, "percentile": (0, False, 100, False),
     "conv_channels": AT_LEAST_1, "conv_layers": AT_LEAST_1, "episode": AT_LEAST_0,
     "eval_iteration": AT_LEAST_0,
 }
@@ -300,6 +300,20 @@ def _pretrain(args):
     for d in getattr(args, "calibration_data", None) or []:
         check_dataset_folder("--calibration-data", d)
     check_output_file("--out", args.out)
+    from focus_drake.learning.dynamics import DynamicsConfig, parse_hidden
+    from focus_drake.learning.workflow import dataset_domain
+
+    settings = {k: getattr(args, k) for k in ("frame", "absolute_inputs", "architecture",
+                                              "conv_channels", "conv_layers") if hasattr(args, k)}
+    if args.hidden is not None:
+        settings["hidden"] = parse_hidden(args.hidden)
+    try:
+        DynamicsConfig(**settings)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"model settings (--frame, --architecture, ...): {exc}") from None
+    domain = dataset_domain(args.data)
+    if domain != "rope" and (getattr(args, "augment_yaw", False) or getattr(args, "augment_mirror", False)):
+        raise InputError(f"--augment-yaw / --augment-mirror: defined for rope data, --data is {domain} data")
 
 
 def _adapt(args):

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.errors import DataError, ExistingOutputError, InputError
 from focus_drake.data import atomic_save_npz, atomic_write_bytes, atomic_write_json, package_versions
 from focus_drake.learning.losses import METHODS
 from focus_drake.yaml_config import KeepsTuples
@@ -85,9 +86,9 @@ class ValidationConfig(KeepsTuples):
     def __post_init__(self):
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
-            raise ValueError(f"unknown methods {unknown}; known: {list(METHODS)}")
+            raise InputError(f"unknown methods {unknown}; known: {list(METHODS)}")
         if "focus" not in self.methods:
-            raise ValueError("the validation compares 'focus' with baselines: include it in methods")
+            raise InputError("the validation compares 'focus' with baselines: include it in methods")
         self.methods = tuple(self.methods)
         self.seeds = tuple(int(s) for s in self.seeds)
         self.collect_seeds = tuple(int(s) for s in self.collect_seeds)
@@ -102,7 +103,7 @@ class ValidationConfig(KeepsTuples):
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
-            raise ValueError(f"unknown validation config fields {unknown}")
+            raise InputError(f"unknown validation config fields {unknown}")
         return cls(**d)
 
     @classmethod
@@ -110,7 +111,7 @@ class ValidationConfig(KeepsTuples):
         try:
             d = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"cannot read validation config {path}: {exc}") from exc
+            raise InputError(f"cannot read validation config {path}: {exc}") from exc
         return cls.from_dict(d)
 
 
@@ -223,7 +224,7 @@ def prepare_datasets(config: ValidationConfig, run_dir: Path, progress: bool = T
                                     config.actions_per_trajectory, progress)
     if folders["target_train"] and folders["target_validation"] and \
             Path(folders["target_train"]).resolve() == Path(folders["target_validation"]).resolve():
-        raise ValueError("the target validation data must come from trajectories not used for "
+        raise DataError("the target validation data must come from trajectories not used for "
                          "training: give two different folders")
     return folders
 
@@ -236,7 +237,7 @@ def validation_set(transitions, limit: int | None, seed: int):
     if limit is not None and keep.size > limit:
         keep = np.sort(np.random.default_rng(seed).choice(keep, size=limit, replace=False))
     if keep.size == 0:
-        raise ValueError("the target validation data has no free-space (contact == False) transitions")
+        raise DataError("the target validation data has no free-space (contact == False) transitions")
     return transitions.subset(keep)
 
 
@@ -252,7 +253,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
 
     run_dir = Path(run_dir)
     if run_dir.exists() and (run_dir / "results.json").exists():
-        raise FileExistsError(f"{run_dir} already holds a finished validation run; choose another --out")
+        raise ExistingOutputError(f"{run_dir} already holds a finished validation run; choose another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(run_dir / "config.json", config.to_dict())
     t_start = time.time()

@@ -244,6 +244,16 @@ CASES = [
     ("pretrain-corrupt-manifest", lambda w: ((w / "src" / "manifest.json").write_text("[1, 2"),
                                              PRETRAIN + ["--data", w / "src", "--out", w / "m.pt"])[1],
      ["manifest.json"]),
+    ("pretrain-percentile-100", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                      "--percentile", "100"], ["--percentile"]),
+    ("pretrain-calibration-data-missing", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                                "--calibration-data", w / "nocal"],
+     ["--calibration-data", "nocal"]),
+    ("pretrain-absolute-inputs-centroid-frame", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                                      "--absolute-inputs"], ["absolute_inputs"]),
+    ("pretrain-diverges-no-checkpoint", lambda w: PRETRAIN[:1] + ["--epochs", "30", "--no-progress", "--data", w / "src",
+                                                                  "--out", w / "m.pt", "--lr", "1e30", "--grad-clip", "0"],
+     ["training stopped", "no checkpoint written"]),
     # --- adapt ----------------------------------------------------------------------------
     ("adapt-gamma-negative", lambda w: ADAPT + ["--model", w / "model.pt", "--data", w / "src",
                                                 "--out", w / "a.pt", "--gamma", "-1"], ["--gamma"]),
@@ -288,6 +298,10 @@ CASES = [
     ("view-duration-0", lambda w: ["view", "--scenario", "source_rope", "--duration", "0"], ["--duration"]),
     ("plan-task-out-of-range", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "model.pt",
                                           "--task", "99"], ["--task"]),
+    ("plan-d-max-negative", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "model.pt",
+                                       "--d-max", "-1"], ["--d-max"]),
+    ("view-run-missing", lambda w: ["view", "--run", w / "norun", "--episode", "0"], ["--run", "norun"]),
+    ("view-episode-negative", lambda w: ["view", "--run", w / "run", "--episode", "-1"], ["--episode"]),
     ("plan-model-missing", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "none.pt"],
      ["--model", "none.pt"]),
     ("evaluate-run-missing", lambda w: ["evaluate", "--run", w / "norun"], ["--run", "norun"]),
@@ -429,3 +443,21 @@ def test_step_with_both_grippers_at_one_point_is_refused():
     tr = env.step(np.array([0.0, 0.0, 1.0, 0.0, 0.0, 1.0]))
     assert not tr.feasible and "diameter" in tr.reason
     np.testing.assert_array_equal(tr.next_state, before)
+
+
+def test_files_without_fingerprint_load_with_one_warning(world, capsys):
+    # Datasets written before fingerprints: the arrays removed, pretrain still works and says so once.
+    for path in sorted((world / "src").glob("traj_*.npz")):
+        z = {k: v for k, v in np.load(path).items() if k not in ("scenario_name", "scenario_hash", "seed")}
+        np.savez(path, **z)
+    manifest = (world / "src" / "manifest.json")
+    import json
+
+    m = json.loads(manifest.read_text())
+    m.pop("scenario_hash")
+    manifest.write_text(json.dumps(m))
+    rc, err = run_cli(PRETRAIN + ["--data", world / "src", "--out", world / "m.pt", "--val-fraction", "0.5"], capsys)
+    assert rc == 0, err
+    warnings = [line for line in err.strip().splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "no scenario fingerprint" in warnings[0] and "src" in warnings[0]
+    assert (world / "m.pt").exists()

@@ -12,8 +12,6 @@ checkpoint, ``<out stem>.history.json`` and ``<out stem>.weights.png`` (weights 
 
 from __future__ import annotations
 
-import sys
-
 
 def add_arguments(p):
     from focus_drake.learning.losses import METHODS
@@ -38,19 +36,14 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from focus_drake.learning.checkpoint import CheckpointError
     from focus_drake.learning.trainer import finetune_config
     from focus_drake.learning.workflow import adapt_from_folders, sidecar
 
-    try:
-        cfg = finetune_config(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                              phi=args.phi, gamma=args.gamma, horizon=args.horizon,
-                              grad_clip_norm=args.grad_clip or None, seed=args.seed)
-        _, history = adapt_from_folders(args.model, args.data, args.out, args.method, cfg,
-                                        progress=not args.no_progress)
-    except (FileNotFoundError, ValueError, KeyError, CheckpointError) as exc:
-        print(f"focus-drake adapt: {exc}", file=sys.stderr)
-        return 2
+    cfg = finetune_config(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                          phi=args.phi, gamma=args.gamma, horizon=args.horizon,
+                          grad_clip_norm=args.grad_clip or None, seed=args.seed)
+    _, history = adapt_from_folders(args.model, args.data, args.out, args.method, cfg,
+                                    progress=not args.no_progress)
     first, last = history.epochs[0], history.epochs[-1]
     print(f"gamma {history.thresholds['gamma']:.4g} ({history.thresholds['gamma_source']})")
     print(f"{args.method}: {history.steps} steps in {history.seconds:.1f} s; training transitions "

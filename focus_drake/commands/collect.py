@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 
 def add_arguments(p):
     p.add_argument("--scenario", required=True,
@@ -26,20 +24,12 @@ def add_arguments(p):
 
 def run(args) -> int:
     from focus_drake.collect import collect_dataset
-    from focus_drake.scenario import ScenarioError
 
-    if args.trajectories < 1:
-        print("focus-drake collect: --trajectories must be >= 1", file=sys.stderr)
-        return 2
-    try:
-        manifest = collect_dataset(args.scenario, args.trajectories, args.out, seed=args.seed,
-                                   actions_per_trajectory=args.actions,
-                                   progress=not args.no_progress, resume=args.resume,
-                                   record=args.record, record_actions=args.record_actions,
-                                   workers=args.workers)
-    except (ScenarioError, FileExistsError, FileNotFoundError, ValueError) as exc:
-        print(f"focus-drake collect: {exc}", file=sys.stderr)
-        return 2
+    manifest = collect_dataset(args.scenario, args.trajectories, args.out, seed=args.seed,
+                               actions_per_trajectory=args.actions,
+                               progress=not args.no_progress, resume=args.resume,
+                               record=args.record, record_actions=args.record_actions,
+                               workers=args.workers)
     print(f"{manifest['trajectories']} trajectories, {manifest['transitions']} transitions "
           f"({manifest['contact_transitions']} with contact) in {args.out}")
     if args.record:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 
 def add_arguments(p):
     p.add_argument("--run", required=True, nargs="+", help="online run folder(s)")
@@ -18,17 +16,15 @@ def run(args) -> int:
     from pathlib import Path
 
     from focus_drake.evaluation import plot_online_results, summarize, write_csv
-    from focus_drake.online import RunError, evaluate_run
+    from focus_drake.online import evaluate_run
 
-    its = None if args.iterations is None else [int(x) for x in args.iterations.split(",")]
+    from focus_drake.sweep import parse_iterations
+
+    its = parse_iterations(args.iterations)  # checked at parse time (validate_inputs)
     rows = []
-    try:
-        for run_dir in args.run:
-            rows += evaluate_run(run_dir, args.episodes, its, args.plan_time_limit,
-                                 progress=not args.no_progress)
-    except (RunError, ValueError) as exc:
-        print(f"focus-drake evaluate: {exc}", file=sys.stderr)
-        return 2
+    for run_dir in args.run:
+        rows += evaluate_run(run_dir, args.episodes, its, args.plan_time_limit,
+                             progress=not args.no_progress)
     table = summarize(rows)
     out = Path(args.run[0])
     write_csv(table, out / "evaluation_summary.csv")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from dataclasses import fields
 
 
@@ -49,22 +48,18 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from focus_drake.online import OnlineRun, RunError
+    from focus_drake.online import OnlineRun
 
-    try:
-        if args.resume:
-            from focus_drake.online import OnlineConfig, read_config
+    if args.resume:
+        from focus_drake.online import OnlineConfig, read_config
 
-            # Flags given with --resume must match the run (a larger --iterations extends it).
-            given = any(getattr(args, f.name, None) is not None for f in fields(OnlineConfig))
-            asked = config_from_args(args, read_config(args.run)) if given else None
-            run_ = OnlineRun(args.run, asked, resume=True)
-        else:
-            run_ = OnlineRun(args.run, config_from_args(args))
-        summary = run_.run(progress=not args.no_progress)
-    except (RunError, ValueError, FileNotFoundError) as exc:
-        print(f"focus-drake online: {exc}", file=sys.stderr)
-        return 2
+        # Flags given with --resume must match the run (a larger --iterations extends it).
+        given = any(getattr(args, f.name, None) is not None for f in fields(OnlineConfig))
+        asked = config_from_args(args, read_config(args.run)) if given else None
+        run_ = OnlineRun(args.run, asked, resume=True)
+    else:
+        run_ = OnlineRun(args.run, config_from_args(args))
+    summary = run_.run(progress=not args.no_progress)
     print(run_.report())
     print(f"{summary['episodes']} episodes, success rate {summary['success_rate']:.2f}; run folder {args.run}")
     return 0

@@ -7,8 +7,6 @@ executed rope, and the goal region.
 
 from __future__ import annotations
 
-import sys
-
 
 def add_arguments(p):
     p.add_argument("--scenario", default="target_rope", help="scenario with tasks (default target_rope)")
@@ -30,27 +28,24 @@ def run(args) -> int:
     import numpy as np
 
     from focus_drake.collect import make_environment
-    from focus_drake.online import Models, OnlineConfig, RunError, _load_dynamics, _load_mde
+    from focus_drake.errors import InputError
+    from focus_drake.online import Models, OnlineConfig, _load_dynamics, _load_mde
     from focus_drake.replay import record_episode
     from focus_drake.viz import start_meshcat
 
-    try:
-        env = make_environment(args.scenario, meshcat=start_meshcat())
-        tasks = env.tasks()
-        if not 0 <= args.task < len(tasks):
-            raise ValueError(f"--task {args.task}: the scenario has {len(tasks)} tasks")
-        if args.model is None:
-            from focus_drake.paths import default_pretrained
+    env = make_environment(args.scenario, meshcat=start_meshcat())
+    tasks = env.tasks()
+    if not 0 <= args.task < len(tasks):
+        raise InputError(f"--task {args.task}: the scenario has {len(tasks)} tasks")
+    if args.model is None:
+        from focus_drake.paths import default_pretrained
 
-            args.model = default_pretrained(env.domain.name)
-            print(f"dynamics model: the shipped {args.model} (--model to choose another)")
-        models = Models(_load_dynamics(args.model, env.domain),
-                        _load_mde(args.mde, env.domain) if args.mde else None)
-        if args.d_max is not None and not args.d_max > 0:
-            raise ValueError(f"--d-max must be > 0, got {args.d_max}")
-    except (RunError, ValueError, FileNotFoundError, KeyError) as exc:
-        print(f"focus-drake plan: {exc}", file=sys.stderr)
-        return 2
+        args.model = default_pretrained(env.domain.name)
+        print(f"dynamics model: the shipped {args.model} (--model to choose another)")
+    models = Models(_load_dynamics(args.model, env.domain),
+                    _load_mde(args.mde, env.domain) if args.mde else None)
+    if args.d_max is not None and not args.d_max > 0:
+        raise InputError(f"--d-max must be > 0, got {args.d_max}")
     from focus_drake.learning.thresholds import describe, resolve_thresholds
 
     print(describe(resolve_thresholds(models.dynamics, env.domain, d_max=args.d_max,

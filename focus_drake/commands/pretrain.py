@@ -15,8 +15,6 @@ Training runs on one torch thread and is seeded: the same command gives the same
 
 from __future__ import annotations
 
-import sys
-
 
 def add_arguments(p):
     p.add_argument("--data", required=True, nargs="+", help="source dataset folder(s) (traj_*.npz)")
@@ -59,22 +57,18 @@ def run(args) -> int:
     from focus_drake.learning.trainer import pretrain_config
     from focus_drake.learning.workflow import pretrain_from_folders, sidecar
 
-    try:
-        dyn = DynamicsConfig(frame=args.frame, absolute_inputs=args.absolute_inputs,
-                             architecture=args.architecture, conv_channels=args.conv_channels,
-                             conv_layers=args.conv_layers,
-                             **({} if args.hidden is None else {"hidden": parse_hidden(args.hidden)}))
-        cfg = pretrain_config(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                              horizon=args.horizon, grad_clip_norm=args.grad_clip or None, seed=args.seed,
-                              augment_yaw=args.augment_yaw, augment_mirror=args.augment_mirror)
-        model, history = pretrain_from_folders(args.data, args.out, cfg, dyn,
-                                               validation_fraction=args.val_fraction,
-                                               split_seed=args.seed, progress=not args.no_progress,
-                                               calibration_data=args.calibration_data,
-                                               percentile=args.percentile)
-    except (FileNotFoundError, ValueError, KeyError) as exc:
-        print(f"focus-drake pretrain: {exc}", file=sys.stderr)
-        return 2
+    dyn = DynamicsConfig(frame=args.frame, absolute_inputs=args.absolute_inputs,
+                         architecture=args.architecture, conv_channels=args.conv_channels,
+                         conv_layers=args.conv_layers,
+                         **({} if args.hidden is None else {"hidden": parse_hidden(args.hidden)}))
+    cfg = pretrain_config(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                          horizon=args.horizon, grad_clip_norm=args.grad_clip or None, seed=args.seed,
+                          augment_yaw=args.augment_yaw, augment_mirror=args.augment_mirror)
+    model, history = pretrain_from_folders(args.data, args.out, cfg, dyn,
+                                           validation_fraction=args.val_fraction,
+                                           split_seed=args.seed, progress=not args.no_progress,
+                                           calibration_data=args.calibration_data,
+                                           percentile=args.percentile)
     last = history.epochs[-1]
     val = f", validation mean error {last['val_mean_error']:.4f} m" if "val_mean_error" in last else ""
     print(f"pre-trained {list(model.config.hidden)} on {args.data} in {history.seconds:.1f} s: "

@@ -14,7 +14,6 @@ Everything (config.json, results.json, report.txt, errors.npz, figures) goes int
 
 from __future__ import annotations
 
-import sys
 import time
 
 
@@ -87,17 +86,9 @@ def build_config(args):
 def run(args) -> int:
     from focus_drake.validation import run_validation
 
-    try:
-        config = build_config(args)
-    except ValueError as exc:
-        print(f"focus-drake validate: {exc}", file=sys.stderr)
-        return 2
+    config = build_config(args)  # checked at parse time (validate_inputs)
     out = args.out or f"runs/validate_{'small_' if config.small else ''}{time.strftime('%Y%m%d_%H%M%S')}"
-    try:
-        results = run_validation(config, out, progress=not args.no_progress)
-    except (FileNotFoundError, FileExistsError, ValueError, KeyError) as exc:
-        print(f"focus-drake validate: {exc}", file=sys.stderr)
-        return 2
+    results = run_validation(config, out, progress=not args.no_progress)
     print(f"run folder: {out} (report.txt, results.json, fig3_validation_error.png, fig7_weights.png)")
     print(f"regenerate: focus-drake validate --config {out}/config.json --out {out}_again")
     return 0 if results else 1

@@ -35,7 +35,10 @@ def calibrate(errors, domain, percentile: float = DEFAULT_PERCENTILE, **provenan
     e = np.asarray(errors, dtype=float).reshape(-1)
     e = e[np.isfinite(e)]
     if e.size == 0:
-        raise ValueError("cannot calibrate thresholds: no held-out transitions")
+        from focus_drake.errors import DataError
+
+        raise DataError("cannot calibrate thresholds: no held-out transitions (more trajectories, "
+                        "a larger --val-fraction or --calibration-data)")
     percentile = float(percentile)
     if not 0.0 < percentile < 100.0:
         raise ValueError(f"calibration percentile must be in (0, 100), got {percentile:g}")

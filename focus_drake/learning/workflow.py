@@ -15,6 +15,7 @@ import torch
 
 from focus_drake.data import Transitions, atomic_write_json, load_transitions, read_manifest
 from focus_drake.domains import get_domain
+from focus_drake.errors import DataError
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.plots import plot_loss_curves, plot_training_weights
@@ -35,7 +36,7 @@ def dataset_domain(folders) -> str:
     folders of different domains are an error."""
     names = {read_manifest(f).get("domain", "rope") for f in folders}
     if len(names) != 1:
-        raise ValueError(f"datasets {list(map(str, folders))} mix domains {sorted(names)}")
+        raise DataError(f"datasets {list(map(str, folders))} mix domains {sorted(names)}")
     return names.pop()
 
 
@@ -87,10 +88,10 @@ def pretrain_from_folders(data, out, train_config: TrainConfig, dynamics_config:
     if calibration_data:
         cal_folders = _folders(calibration_data)
         if dataset_domain(cal_folders) != domain.name:
-            raise ValueError(f"calibration data {list(map(str, cal_folders))} is not {domain.name} data")
+            raise DataError(f"calibration data {list(map(str, cal_folders))} is not {domain.name} data")
         overlap = {f.resolve() for f in folders} & {f.resolve() for f in cal_folders}
         if overlap:
-            raise ValueError(f"calibration data must be held out: {sorted(map(str, overlap))} is also "
+            raise DataError(f"calibration data must be held out: {sorted(map(str, overlap))} is also "
                              "training data")
         train, val = transitions, load_folders(cal_folders)
         how = f"calibration folder(s) {[str(f) for f in cal_folders]}"
