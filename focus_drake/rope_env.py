@@ -85,6 +85,23 @@ class RopeEnvironment(Environment):
     def observe(self) -> np.ndarray:
         return np.concatenate([self._rope_port.Eval(self.context), self._grippers_port.Eval(self.context)])
 
+    def rope_point_speeds(self) -> np.ndarray:
+        """(num_points,) instantaneous speed of each rope point, m/s (from the links' spatial
+        velocities: a point's velocity is the link's v + w x r)."""
+        plant = self.station.plant
+        pc = plant.GetMyContextFromRoot(self.context)
+        rope = self.station.rope
+        half = 0.5 * rope.link_length
+        out = np.empty(rope.num_points)
+        for i, body in enumerate(rope.links):
+            V = plant.EvalBodySpatialVelocityInWorld(pc, body)
+            z = plant.EvalBodyPoseInWorld(pc, body).rotation().matrix()[:, 2]
+            v, w = V.translational(), V.rotational()
+            out[i] = np.linalg.norm(v - half * np.cross(w, z))
+            if i == len(rope.links) - 1:
+                out[i + 1] = np.linalg.norm(v + half * np.cross(w, z))
+        return out
+
     @property
     def gripper_positions(self) -> np.ndarray:
         return np.asarray(self._grippers_port.Eval(self.context)).copy()
