@@ -29,7 +29,15 @@ workspace:
   lower: [-0.5, -0.7, 0.4]
   upper: [0.5, 0.7, 1.4]
 max_stretch_ratio: 0.97
-settle_time: 1.0         # s after each motion
+# Quasi-static transitions (docs/physics.md): after each motion the rope settles until its
+# largest point speed stays below settle_speed_threshold for settle_quiet_time, with the rope's
+# bending joints damped at settle_damping during the settle only (the motion keeps the rope's
+# own damping); at least settle_time, at most settle_time_max (then flagged settle_capped).
+settle_time: 0.3               # s, minimum settle
+settle_speed_threshold: 0.003  # m/s
+settle_quiet_time: 0.1         # s
+settle_time_max: 4.0           # s
+settle_damping: 0.3            # N m s / rad, during the settle only
 contact_check_period: 0.02
 random_actions:
   max_displacement: 0.10 # m per gripper per action

@@ -165,6 +165,10 @@ def main(argv=None) -> int:
                    help="length of each random trajectory (its first action only warms up)")
     p.add_argument("--long-settle", type=float, default=9.0,
                    help="extra seconds of plain simulation for the settle-length effect")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a top-level number field of the scenario, e.g. "
+                        "--set settle_speed_threshold=0 --set settle_time=1.0 (the old fixed 1 s "
+                        "settle); repeatable")
     p.add_argument("--json", default=None, help="also write the summary (and per-transition arrays) here")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
@@ -178,6 +182,25 @@ def main(argv=None) -> int:
 
     try:
         scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        current = getattr(scenario, key, None)
+        if not sep or isinstance(current, bool) or not isinstance(current, (int, float)):
+            print(f"error: --set {item}: expected FIELD=NUMBER with FIELD a top-level number field "
+                  f"of the scenario", file=sys.stderr)
+            return 2
+        try:
+            setattr(scenario, key, type(current)(float(value)))
+        except ValueError:
+            print(f"error: --set {item}: '{value}' is not a number", file=sys.stderr)
+            return 2
+    try:
+        from focus_drake.scenario import validate_scenario
+
+        validate_scenario(scenario, f"{args.scenario} with --set")
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -196,6 +219,7 @@ def main(argv=None) -> int:
     s["scenario"] = scenario.name
     s["seed"] = args.seed
     s["long_settle_seconds"] = args.long_settle
+    s["overrides"] = " ".join(args.set) or "none"
     if args.json:
         from pathlib import Path
 

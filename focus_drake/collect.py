@@ -61,7 +61,7 @@ def collect_trajectory(env, rng: np.random.Generator, num_actions: int, max_resa
     """Execute ``num_actions`` random actions; returns the trajectory arrays.
     ``on_step(i, transition)`` is called after each executed action."""
     state = env.reset_random(rng)
-    states, actions, contact, tracking = [state], [], [], []
+    states, actions, contact, tracking, settle, capped = [state], [], [], [], [], []
     previous = None
     for _ in range(num_actions):
         for _attempt in range(max_resamples):
@@ -80,14 +80,20 @@ def collect_trajectory(env, rng: np.random.Generator, num_actions: int, max_resa
         actions.append(tr.action)
         contact.append(tr.contact)
         tracking.append(tr.info.get("tracking_error", np.nan))
+        settle.append(tr.info.get("settle_seconds", np.nan))
+        capped.append(bool(tr.info.get("settle_capped", False)))
         if on_step is not None:
             on_step(len(actions) - 1, tr)
-    return {
+    out = {
         "states": np.array(states),
         "actions": np.array(actions).reshape(-1, env.domain.action_dim),
         "contact": np.array(contact, dtype=bool),
         "tracking_error": np.array(tracking, dtype=float),
     }
+    if callable(getattr(env, "settle", None)):  # scenes with quasi-static settling (rope)
+        out["settle_seconds"] = np.array(settle, dtype=float)
+        out["settle_capped"] = np.array(capped, dtype=bool)
+    return out
 
 
 def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = None,
@@ -142,7 +148,7 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
         "scenario_yaml": scenario_yaml, "seed": seed, "actions_per_trajectory": n_actions,
         "requested_trajectories": int(n_trajectories), "versions": package_versions(),
         "format": "one npz per trajectory: states (T+1,S), actions (T,A), contact (T,), "
-                  "tracking_error (T,)",
+                  "tracking_error (T,); rope scenes also settle_seconds (T,), settle_capped (T,)",
     }
     counts = _scan_counts(out)
     _write_manifest(out, manifest, counts)
@@ -216,8 +222,8 @@ def _resume_differences(manifest, seed, scenario_yaml, n_actions) -> list[str]:
 def _collect_one(env, out, seed, k, n_actions, max_resamples, on_step=None):
     """Collect and save trajectory k; returns (transitions, contact transitions)."""
     traj = collect_trajectory(env, np.random.default_rng([seed, k]), n_actions, max_resamples, on_step)
-    save_trajectory(out, k, traj["states"], traj["actions"], traj["contact"],
-                    tracking_error=traj["tracking_error"])
+    extra = {key: v for key, v in traj.items() if key not in ("states", "actions", "contact")}
+    save_trajectory(out, k, traj["states"], traj["actions"], traj["contact"], **extra)
     return int(traj["actions"].shape[0]), int(traj["contact"].sum())
 
 

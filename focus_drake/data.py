@@ -13,7 +13,10 @@ Each trajectory file is readable with numpy alone (``np.load(path)``) and holds
 * ``actions``  (T, A) float64: the actions executed,
 * ``contact``  (T,) bool: the rope (or container) touched something other than its holders
   at any time during the transition (the "distracting" label; False = free space, D_ST),
-* optionally more per-transition arrays of length T (for example ``feasible``, ``error``).
+* optionally more per-transition arrays of length T (for example ``feasible``, ``error``);
+  rope datasets have ``tracking_error`` (m), ``settle_seconds`` (simulated seconds of the
+  settle after each motion, see docs/physics.md) and ``settle_capped`` (bool: the settle hit
+  ``settle_time_max`` before the rope was at rest).
 
 Files are written to a temporary name and renamed, so a crash never leaves a half-written
 trajectory; an interrupted collection keeps every finished file and can resume after it.

@@ -1,7 +1,10 @@
 """RopeEnvironment: one gripper-position action in, one rope transition out.
 
 Executing an action moves each gripper in a straight line to its target at the scenario's
-gripper speed (0.1 m/s) and then lets the rope settle (``settle_time``, 1 s by default). An
+gripper speed (0.1 m/s) and then lets the rope come to rest (:meth:`RopeEnvironment.settle`:
+until the largest rope-point speed stays below ``settle_speed_threshold``, with extra joint
+damping during the settle only, capped at ``settle_time_max``), so that the positions-only
+state is (nearly) Markov: quasi-static transitions, see docs/physics.md. An
 action that would over-stretch the rope (grippers further apart than ``max_stretch_ratio`` x
 the rope length at any point of the motion), leave the workspace, or that the robot cannot
 reach is refused with a reason and nothing is simulated.
@@ -108,8 +111,9 @@ class RopeEnvironment(Environment):
 
     def reset(self, left=None, right=None, settle_time: float | None = None) -> np.ndarray:
         """Grippers at ``left``/``right`` (default: the scenario's initial positions), the
-        rope on a sagging arc between them, then ``settle_time`` (default 2 x the scenario's)
-        of settling. Returns the state."""
+        rope on a sagging arc between them, then the scenario's settle (:meth:`settle`, capped
+        at 2 x ``settle_time_max``), or exactly ``settle_time`` seconds of plain simulation if
+        given. Returns the state."""
         s = self.scenario
         left = np.asarray(s.grippers.left_initial if left is None else left, float)
         right = np.asarray(s.grippers.right_initial if right is None else right, float)
@@ -130,7 +134,10 @@ class RopeEnvironment(Environment):
                                                            s.rope.num_points))
         self._action_port.FixValue(self.context, actual)
         self.simulator.Initialize()
-        self._advance(2 * s.settle_time if settle_time is None else settle_time)
+        if settle_time is None:
+            self.settle(cap=2 * s.settle_time_max)
+        else:
+            self._advance(settle_time)
         return self.observe()
 
     # --- actions ------------------------------------------------------------------------
@@ -173,11 +180,105 @@ class RopeEnvironment(Environment):
             info["controller_status"] = status
             if status.split(":")[0] in ("unreachable", "joint_limit", "over-stretched"):
                 info["stopped"] = status
-        contact |= self._advance(self.scenario.settle_time, watch_contact=True)
+        settle_contact, settled = self.settle()
+        contact |= settle_contact
+        info.update(settled)
         next_state = self.observe()
         info["tracking_error"] = float(max(np.linalg.norm(next_state[75:78] - a[:3]),
                                            np.linalg.norm(next_state[78:81] - a[3:])))
         return Transition(state, a, next_state, bool(contact), True, info.get("stopped", ""), info)
+
+    def settle(self, cap: float | None = None) -> tuple[bool, dict]:
+        """Let the rope come to rest (quasi-static transitions); returns (contact, info).
+
+        With ``settle_speed_threshold`` > 0: simulate at least ``settle_time``, then until the
+        largest rope-point speed (each point's displacement over one ``contact_check_period``,
+        divided by it) has stayed below the threshold for ``settle_quiet_time``, at most
+        ``settle_time_max`` (or ``cap``) seconds. During the settle only, every rope bending
+        joint and the first link's rotation get the damping ``settle_damping`` (0: the rope's
+        own); the rope's parameters are restored afterwards, so the motion itself runs with
+        the scenario's rope. With threshold 0: a fixed settle of ``settle_time``.
+
+        info: ``settle_seconds`` (simulated), ``settle_capped`` (the cap ended it before the
+        rope was at rest), ``settle_speed`` (the last measured largest point speed, m/s).
+        """
+        s = self.scenario
+        if s.settle_speed_threshold <= 0:
+            contact = self._advance(s.settle_time, watch_contact=True)
+            return contact, {"settle_seconds": float(s.settle_time), "settle_capped": False,
+                             "settle_speed": float("nan")}
+        cap = s.settle_time_max if cap is None else cap
+        period = s.contact_check_period
+        t0 = self.context.get_time()
+        t_min, t_cap = t0 + s.settle_time, t0 + max(cap, s.settle_time)
+        quiet_needed = s.settle_quiet_time - 1e-9
+        restore = self._set_settle_damping()
+        contact, capped, quiet_since, speed = False, False, None, float("nan")
+        x = self._rope_port.Eval(self.context).copy()
+        try:
+            while True:
+                t = self.context.get_time()
+                if t >= t_cap - 1e-9:
+                    capped = True
+                    break
+                h = min(period, t_cap - t)
+                self.simulator.AdvanceTo(t + h)
+                if self._contact_port.Eval(self.context)[0] > 0.5:
+                    contact = True
+                y = self._rope_port.Eval(self.context).copy()
+                speed = float(np.sqrt(((y - x).reshape(-1, 3) ** 2).sum(axis=1).max()) / h)
+                x = y
+                t = self.context.get_time()
+                if speed >= s.settle_speed_threshold:
+                    quiet_since = None
+                    continue
+                if quiet_since is None:
+                    quiet_since = t - h
+                if t >= t_min - 1e-9 and t - quiet_since >= quiet_needed:
+                    break
+        finally:
+            restore()
+        self._check_finite()
+        return contact, {"settle_seconds": float(self.context.get_time() - t0),
+                         "settle_capped": capped, "settle_speed": speed}
+
+    def _set_settle_damping(self):
+        """Set the settle damping in the context; returns the function that undoes it."""
+        c = self.scenario.settle_damping
+        if c <= 0:
+            return lambda: None
+        plant = self.station.plant
+        pc = plant.GetMyMutableContextFromRoot(self.context)
+        joints = list(self.station.rope.joints)
+        first = self._first_link_joint()
+        saved = [(j, j.GetDampingVector(pc).copy()) for j in joints + [first]]
+        for j in joints:
+            j.SetDampingVector(pc, np.full(j.num_velocities(), c))
+        d = first.GetDampingVector(pc).copy()
+        d[:3] = c  # angular part of the free joint: [w (3), v (3)]
+        first.SetDampingVector(pc, d)
+
+        def restore():
+            pc_ = plant.GetMyMutableContextFromRoot(self.context)
+            for j, v in saved:
+                j.SetDampingVector(pc_, v)
+        return restore
+
+    def _first_link_joint(self):
+        """The floating joint Drake gave the rope's first link at Finalize."""
+        if getattr(self, "_first_joint", None) is None:
+            plant = self.station.plant
+            body = self.station.rope.links[0]
+            from pydrake.multibody.tree import JointIndex
+
+            for i in range(plant.num_joints()):
+                j = plant.get_joint(JointIndex(i))
+                if j.child_body().index() == body.index() and j.num_velocities() == 6:
+                    self._first_joint = j
+                    break
+            else:
+                raise RuntimeError("the rope's first link has no floating joint")
+        return self._first_joint
 
     def _speed(self) -> float:
         s = self.scenario
@@ -193,11 +294,14 @@ class RopeEnvironment(Environment):
             self.simulator.AdvanceTo(min(self.context.get_time() + period, t_end))
             if watch_contact and self._contact_port.Eval(self.context)[0] > 0.5:
                 contact = True
+        self._check_finite()
+        return contact
+
+    def _check_finite(self) -> None:
         x = self.station.plant.GetPositionsAndVelocities(
             self.station.plant.GetMyContextFromRoot(self.context))
         if not np.all(np.isfinite(x)) or np.abs(x).max() > 1e4:
             raise SimulationDiverged(f"{self.scenario.name}: simulation diverged at t={self.context.get_time():.2f} s")
-        return contact
 
     def sample_random_action(self, rng: np.random.Generator, previous=None):
         """A random action as in the original data collection: each gripper moves by a

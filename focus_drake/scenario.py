@@ -1,7 +1,7 @@
 """Scenario files: typed dataclasses loaded from the YAML files in ``diagrams/``.
 
 A scenario is the experiment: plant configuration, rope parameters, grippers (or robot),
-obstacles, workspace, settle time, random-action parameters and the random seed. It is loaded
+obstacles, workspace, settling (quasi-static transitions), random-action parameters and the random seed. It is loaded
 with pydrake's ``yaml_load_typed`` after a pass that names the offending field of any unknown
 key or wrong type, and then checked for values that make no physical sense::
 
@@ -137,7 +137,20 @@ class Scenario:
     # An action is refused if the grippers would end further apart than this fraction of the
     # rope length.
     max_stretch_ratio: float = 0.97
-    settle_time: float = 1.0
+    # Quasi-static transitions: after each motion the rope settles until it is at rest.
+    # settle_time (s): the minimum settle; the whole (fixed) settle if settle_speed_threshold is 0.
+    settle_time: float = 0.3
+    # The settle ends once the largest rope-point speed (m/s, averaged over each
+    # contact_check_period) has stayed below this for settle_quiet_time (s) after settle_time;
+    # 0 = a fixed settle of settle_time.
+    settle_speed_threshold: float = 0.003
+    settle_quiet_time: float = 0.1
+    # Cap on the settle (s); a transition that hits it is flagged (info["settle_capped"]).
+    settle_time_max: float = 4.0
+    # Joint damping (N m s/rad) of every rope bending joint and of the first link's rotation
+    # during the settle only (the motion keeps rope.joint_damping); 0 = the rope's own damping.
+    # The rest configuration in free space does not depend on damping; see docs/physics.md.
+    settle_damping: float = 0.3
     # How often (seconds of simulated time) the rope-contact flag is sampled during an action.
     contact_check_period: float = 0.02
     random_actions: RandomActionConfig = field(default_factory=RandomActionConfig)
@@ -246,6 +259,14 @@ def validate_scenario(s: Scenario, source: str = "scenario") -> Scenario:
                             f"SAP ('lagged' or 'similar'), got "
                             f"'{s.plant_config.discrete_contact_approximation}'")
     _positive(source, "settle_time", s.settle_time, strict=False)
+    _positive(source, "settle_speed_threshold", s.settle_speed_threshold, strict=False)
+    _positive(source, "settle_quiet_time", s.settle_quiet_time, strict=False)
+    if s.settle_speed_threshold > 0 and not s.settle_time_max >= max(s.settle_time, 1e-9):
+        raise ScenarioError(f"{source}: settle_time_max: must be > 0 and >= settle_time "
+                            f"({s.settle_time}), got {s.settle_time_max}")
+    if s.settle_damping != 0 and not s.settle_damping >= r.joint_damping:
+        raise ScenarioError(f"{source}: settle_damping: must be 0 (the rope's own damping) or >= "
+                            f"rope.joint_damping ({r.joint_damping}), got {s.settle_damping}")
     _positive(source, "contact_check_period", s.contact_check_period)
     if not 0 < s.max_stretch_ratio <= 1.2:
         raise ScenarioError(f"{source}: max_stretch_ratio: must be in (0, 1.2], got {s.max_stretch_ratio}")

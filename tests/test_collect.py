@@ -20,8 +20,12 @@ def test_same_seed_same_dataset_and_resume(tmp_path):
     b = collect_dataset("source_rope", 3, tmp_path / "b", seed=7, actions_per_trajectory=4, progress=False)
     assert a["transitions"] == b["transitions"] == 12
     for ta, tb in zip(_arrays(tmp_path / "a"), _arrays(tmp_path / "b")):
-        for key in ("states", "actions", "contact"):
+        for key in ("states", "actions", "contact", "settle_seconds", "settle_capped"):
             np.testing.assert_array_equal(ta[key], tb[key])
+        # Every transition records its settle time: within [settle_time, settle_time_max].
+        assert ta["settle_seconds"].shape == ta["contact"].shape
+        assert np.all((ta["settle_seconds"] >= 0.3 - 1e-9) & (ta["settle_seconds"] <= 4.0 + 1e-9))
+    assert "settle_seconds" in load_transitions(tmp_path / "a").extra
     # Another seed gives other data.
     collect_dataset("source_rope", 1, tmp_path / "c", seed=8, actions_per_trajectory=4, progress=False)
     assert not np.array_equal(_arrays(tmp_path / "c")[0]["actions"], _arrays(tmp_path / "a")[0]["actions"])

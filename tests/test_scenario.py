@@ -34,6 +34,11 @@ def test_target_rope_parameters():
     ("workspace: {lower: [0, 0, 2], upper: [1, 1, 1]}", "workspace"),
     ("random_actions: {repeat_probability: 1.5}", "random_actions.repeat_probability"),
     ("{bad yaml", "not valid YAML"),
+    ("settle_speed_threshold: -0.01", "settle_speed_threshold: must be >= 0"),
+    ("settle_time_max: 0.1\nsettle_time: 0.5", "settle_time_max: must be > 0 and >= settle_time"),
+    ("settle_damping: 0.05\nrope: {joint_damping: 0.1}", "settle_damping: must be 0"),
+    ("settle_quiet_time: -1", "settle_quiet_time: must be >= 0"),
+    ("settle_damping: fast", "settle_damping: expected float"),
 ])
 def test_bad_scenarios_name_the_field(text, expected):
     with pytest.raises(ScenarioError) as info:

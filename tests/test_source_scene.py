@@ -113,3 +113,72 @@ def test_systems_ports_are_named(env):
     assert sensor.GetOutputPort("rope_state").size() == 75
     driver = d.GetSubsystemByName("gripper_driver")
     assert driver.GetOutputPort("desired_state").size() == 12
+
+
+def test_quasi_static_step_ends_at_rest_or_is_flagged(env):
+    """After a step the rope is at rest (largest point speed below the threshold) unless the
+    settle cap was hit and flagged; the recorded settle time is what was simulated."""
+    s = env.scenario
+    assert s.settle_speed_threshold > 0 and s.settle_damping > 0
+    env.reset()
+    rng = np.random.default_rng(11)
+    previous = None
+    for _ in range(6):
+        action, disp = env.sample_random_action(rng, previous)
+        if not env.check_action(action)[0]:
+            previous = None
+            continue
+        g = env.gripper_positions
+        move = max(np.linalg.norm(action[:3] - g[:3]), np.linalg.norm(action[3:] - g[3:])) / s.grippers.speed
+        t0 = env.context.get_time()
+        tr = env.step(action)
+        previous = disp
+        info = tr.info
+        assert s.settle_time - 1e-9 <= info["settle_seconds"] <= s.settle_time_max + 1e-9
+        # Motion (move time + 2 time steps) then the settle: nothing else was simulated.
+        elapsed = env.context.get_time() - t0
+        assert elapsed == pytest.approx(move + 2 * s.plant_config.time_step + info["settle_seconds"], abs=1e-6)
+        if info["settle_capped"]:
+            assert info["settle_seconds"] == pytest.approx(s.settle_time_max)
+            continue
+        assert info["settle_speed"] < s.settle_speed_threshold
+        # The instantaneous speeds agree: the rope is at rest, not at a turning point.
+        assert env.rope_point_speeds().max() < 2 * s.settle_speed_threshold
+        # The settle damping is only for the settle: the rope's own damping is back.
+        pc = env.station.plant.GetMyContextFromRoot(env.context)
+        for j in env.station.rope.joints:
+            assert np.all(j.GetDampingVector(pc) == s.rope.joint_damping)
+        assert np.all(env._first_link_joint().GetDampingVector(pc) == 0.0)
+
+
+def test_settled_rope_stays_put_without_the_settle_damping(env):
+    """The end state of a quasi-static transition is a rest state of the scene's own rope:
+    simulating 3 s more with the rope's own (low) damping moves no point by more than 5 mm."""
+    env.reset()
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        action, _ = env.sample_random_action(rng)
+        if env.check_action(action)[0]:
+            tr = env.step(action)
+            if not tr.info["settle_capped"]:
+                break
+    x = env.observe()[:75]
+    env.simulator.AdvanceTo(env.context.get_time() + 3.0)
+    moved = np.linalg.norm((env.observe()[:75] - x).reshape(-1, 3), axis=1).max()
+    assert moved < 0.005, f"a rope point moved {moved:.4f} m after the settle"
+
+
+def test_fixed_settle_when_threshold_is_zero():
+    s = load_scenario("source_rope")
+    s.settle_speed_threshold, s.settle_time = 0.0, 0.5
+    e = RopeEnvironment(s)
+    tr = e.step(e.gripper_positions + np.array([0.02, 0, 0, 0, 0, 0.02]))
+    assert tr.info["settle_seconds"] == 0.5 and not tr.info["settle_capped"]
+
+
+def test_settle_cap_is_flagged():
+    s = load_scenario("source_rope")
+    s.settle_speed_threshold, s.settle_time, s.settle_time_max = 1e-7, 0.1, 0.2
+    e = RopeEnvironment(s)
+    tr = e.step(e.gripper_positions + np.array([0.05, 0, 0, 0, 0.05, 0]))
+    assert tr.info["settle_capped"] and tr.info["settle_seconds"] == pytest.approx(0.2)
