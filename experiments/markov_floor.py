@@ -12,7 +12,12 @@ trajectory only warming up), it measures at the end of each transition:
   of the next outcome no positions-only model can predict;
 * ``settle_length_effect``: the L2 distance (75 rope coordinates, m) between the state at the end
   of the settle and the state after ``--long-settle`` more seconds of plain simulation with the
-  scene's own rope (no settle damping): how far from rest the recorded state is.
+  scene's own rope (no settle damping): how much the recorded state still changes;
+* ``rest_distance``: the L2 distance (75 rope coordinates, m) between the state at the end of
+  the settle and the rope's rest state for the same gripper positions (the clone settled
+  ``--long-settle`` s with the rope's bends damped at 0.1 N m s/rad, then 1 s with its own
+  parameters: the scenes' own rope barely dissipates its swing, so a plain long settle does
+  not reach rest).
 
 It also reports ``settle_seconds`` (the settle phase's simulated length per transition) and a
 restore check (the kept-velocity branch from the clone reproduces the uninterrupted run).
@@ -51,9 +56,7 @@ def _rope(env):
 
 def _natural_settle(env, seconds):
     """``seconds`` of simulation with the scene's own rope parameters (no settle damping)."""
-    env.station.plant  # noqa: B018 - the environment's plant context is the one advanced
-    t_end = env.context.get_time() + seconds
-    env.simulator.AdvanceTo(t_end)
+    env.simulator.AdvanceTo(env.context.get_time() + seconds)
 
 
 def measure(env, n_transitions: int, rng: np.random.Generator, long_settle: float = 9.0,
@@ -61,6 +64,7 @@ def measure(env, n_transitions: int, rng: np.random.Generator, long_settle: floa
     """Per-transition arrays of the quantities in the module docstring."""
     plant = env.station.plant
     rec = {k: [] for k in ("settle_end_speed", "hidden_velocity_effect", "settle_length_effect",
+                           "rest_distance",
                            "long_settle_end_speed", "settle_seconds", "contact", "next_contact")}
     restore_check = None
     bar = None
@@ -88,6 +92,8 @@ def measure(env, n_transitions: int, rng: np.random.Generator, long_settle: floa
             _natural_settle(env, long_settle)
             rec["settle_length_effect"].append(float(np.linalg.norm(_rope(env) - x_end)))
             rec["long_settle_end_speed"].append(float(env.rope_point_speeds().max()))
+            _restore(env, clone)
+            rec["rest_distance"].append(float(np.linalg.norm(_reference_rest(env, long_settle) - x_end)))
 
             _restore(env, clone)
             pc = plant.GetMyMutableContextFromRoot(env.context)
@@ -120,6 +126,29 @@ def measure(env, n_transitions: int, rng: np.random.Generator, long_settle: floa
     return out
 
 
+REFERENCE_DAMPING = 0.1  # N m s/rad: bends and first-link rotation, for the reference rest state
+
+
+def _reference_rest(env, seconds):
+    """The rope's rest state for the current gripper positions: ``seconds`` with every rope
+    bending joint and the first link's rotation damped at REFERENCE_DAMPING (not overdamped,
+    so no creeping), then 1 s with the scene's own rope. Returns the rope coordinates."""
+    plant = env.station.plant
+    pc = plant.GetMyMutableContextFromRoot(env.context)
+    joints = list(env.station.rope.joints) + [env._first_link_joint()]
+    saved = [(j, j.GetDampingVector(pc).copy()) for j in joints]
+    for j, d in saved:
+        d2 = np.full(j.num_velocities(), REFERENCE_DAMPING)
+        if j.num_velocities() == 6:
+            d2[3:] = d[3:]
+        j.SetDampingVector(pc, d2)
+    env.simulator.AdvanceTo(env.context.get_time() + seconds)
+    for j, d in saved:
+        j.SetDampingVector(pc, d)
+    env.simulator.AdvanceTo(env.context.get_time() + 1.0)
+    return _rope(env)
+
+
 def _restore(env, clone):
     """Put the environment back into the cloned context (time, state, parameters) without
     running initialization events (they would re-initialise the robot controller)."""
@@ -136,7 +165,7 @@ def _rope_after(env, action):
 def summarize(rec: dict) -> dict:
     s = {}
     for key in ("settle_end_speed", "hidden_velocity_effect", "settle_length_effect",
-                "long_settle_end_speed", "settle_seconds"):
+                "rest_distance", "long_settle_end_speed", "settle_seconds"):
         v = rec[key]
         s[f"{key}_mean"] = float(v.mean())
         s[f"{key}_p50"] = float(np.percentile(v, 50))
@@ -152,7 +181,8 @@ def summarize(rec: dict) -> dict:
 
 
 HEADLINES = ("settle_end_speed_p90", "hidden_velocity_effect_mean", "hidden_velocity_effect_p90",
-             "settle_length_effect_mean", "settle_seconds_mean")
+             "settle_length_effect_mean", "rest_distance_mean", "rest_distance_p90",
+             "settle_seconds_mean")
 
 
 def main(argv=None) -> int:
@@ -181,7 +211,20 @@ def main(argv=None) -> int:
     from focus_drake.scenario import ScenarioError, load_scenario
 
     try:
+        from pathlib import Path
+
+        from focus_drake.collect import _domain_of
+        from focus_drake.paths import resolve_scenario_path
+
+        domain = _domain_of(Path(resolve_scenario_path(args.scenario)).read_text())
+        if domain != "rope":
+            print(f"error: --scenario {args.scenario}: markov_floor measures rope scenes "
+                  f"(domain 'rope'), got domain '{domain}'", file=sys.stderr)
+            return 2
         scenario = load_scenario(args.scenario)
+    except FileNotFoundError as exc:
+        print(f"error: --scenario: {exc}", file=sys.stderr)
+        return 2
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -112,8 +112,8 @@ class RopeEnvironment(Environment):
     def reset(self, left=None, right=None, settle_time: float | None = None) -> np.ndarray:
         """Grippers at ``left``/``right`` (default: the scenario's initial positions), the
         rope on a sagging arc between them, then the scenario's settle (:meth:`settle`, capped
-        at 2 x ``settle_time_max``), or exactly ``settle_time`` seconds of plain simulation if
-        given. Returns the state."""
+        at 2 x ``settle_time_max``; with ``settle_speed_threshold`` 0: 2 x ``settle_time``), or
+        exactly ``settle_time`` seconds of plain simulation if given. Returns the state."""
         s = self.scenario
         left = np.asarray(s.grippers.left_initial if left is None else left, float)
         right = np.asarray(s.grippers.right_initial if right is None else right, float)
@@ -134,10 +134,10 @@ class RopeEnvironment(Environment):
                                                            s.rope.num_points))
         self._action_port.FixValue(self.context, actual)
         self.simulator.Initialize()
-        if settle_time is None:
+        if settle_time is None and s.settle_speed_threshold > 0:
             self.settle(cap=2 * s.settle_time_max)
         else:
-            self._advance(settle_time)
+            self._advance(2 * s.settle_time if settle_time is None else settle_time)
         return self.observe()
 
     # --- actions ------------------------------------------------------------------------
