@@ -117,7 +117,9 @@ def main(argv=None) -> dict:
         plan_kwargs={"projection": default_projection(domain),
                      "sample_target": make_box_target_sampler(lower, upper),
                      "action_norm": per_point_max_norm}))
-    executor = builder.AddNamedSystem("executor", PlanExecutor(domain.action_dim, settle_time=s.settle_time))
+    executor = builder.AddNamedSystem("executor", PlanExecutor(domain.action_dim, settle_time=1.0))
+    # (1 s, the old fixed settle: RopeEnvironment's quasi-static settle, docs/physics.md, is
+    # not part of this diagram; the scenario's settle_time is now only its minimum.)
     learned = builder.AddNamedSystem("learned_dynamics", LearnedDynamicsSystem(dynamics))
     deviation = builder.AddNamedSystem("mde", ModelDeviationEstimatorSystem(mde))
     goal_source = builder.AddNamedSystem("goal", ConstantVectorSource(goal))
