@@ -14,8 +14,9 @@ manifest, from the folder's other files), naming the file and the field. Files w
 fingerprints existed load with one warning line per folder.
 
 Every floating-point array of a trajectory must be finite (NaN or Inf is refused naming the
-file, the array and the index), except ``tracking_error``, where NaN means "not measured"
-(the watering scene has no tracking controller).
+file, the array and the index), except ``tracking_error`` and ``settle_seconds``, where NaN
+means "not measured" (the watering scene has no tracking controller; collect writes NaN for a
+transition whose environment did not report it).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from focus_drake.errors import DataError, warn
 
 FINGERPRINT_FIELDS = ("scenario_name", "scenario_hash", "seed")
 # Arrays in which NaN is a legitimate "not measured" marker.
-NAN_ALLOWED = frozenset({"tracking_error"})
+NAN_ALLOWED = frozenset({"tracking_error", "settle_seconds"})
 
 
 def scenario_hash(scenario) -> str:
