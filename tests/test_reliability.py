@@ -91,3 +91,27 @@ def test_async_finetune_child_exits_when_the_run_is_killed(pretrained, tmp_path)
         time.sleep(0.1)
     assert not _alive(child), f"fine-tune child {child} outlived its killed parent"
     assert not (tmp_path / "run" / "iterations" / "iteration_000.json").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_collection_workers_exit_when_collect_is_killed(tmp_path):
+    cmd = [sys.executable, "-m", "focus_drake.cli", "collect", "--scenario", "source_rope",
+           "--trajectories", "6", "--actions", "200", "--workers", "2", "--out", str(tmp_path / "d"),
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    workers = []
+    deadline = time.time() + 240
+    try:
+        while len(workers) < 2 and proc.poll() is None and time.time() < deadline:
+            workers = [c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)]
+            time.sleep(0.1)
+        assert len(workers) == 2, "the collection workers never started"
+        time.sleep(3.0)  # scenes built, collecting
+        assert all(_alive(w) for w in workers) and proc.poll() is None
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    deadline = time.time() + 20
+    while any(_alive(w) for w in workers) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers), "collection workers outlived their killed parent"
