@@ -146,11 +146,12 @@ def test_rope_feasibility_checks_each_condition(dynamics, start):
     assert not feasible(states2, through, dynamics.predict(states2, through))[0]
 
 
-def test_planner_reaches_free_space_goal_with_one_batched_call_per_extension(
-        domain, dynamics, start, feasible, sampler):
+@pytest.mark.parametrize("num_e", [1, 16])
+def test_planner_reaches_free_space_goal_with_one_batched_call_per_round(
+        domain, dynamics, start, feasible, sampler, num_e):
     goal = middle_point(start) + np.array([0.25, 0.3, 0.25])
     counting = CountingDynamics(dynamics)
-    config = PlannerConfig(num_candidates=64, smoothing_tries=0)
+    config = PlannerConfig(num_candidates=64, extensions_per_round=num_e, smoothing_tries=0)
     p = plan(start, goal, counting, None, feasible, sampler, domain, config, 0)
     assert p.reached_goal
     assert p.stats.stop_reason == "goal_reached"
@@ -159,10 +160,14 @@ def test_planner_reaches_free_space_goal_with_one_batched_call_per_extension(
     executed, _, _ = rollout(start, p.actions, dynamics, None, feasible)
     assert domain.goal_reached(executed[-1:], goal)[0]
     check_plan_consistent(p, start, dynamics, None, feasible, domain, domain.d_max)
-    # One batched call of all K candidates per extension.
-    assert p.stats.dynamics_calls == p.stats.extensions == len(counting.batch_sizes)
-    assert set(counting.batch_sizes) == {64}
+    # One batched call of all E x K candidates per round (E = 1: per extension).
+    assert p.stats.dynamics_calls == p.stats.rounds == len(counting.batch_sizes)
+    assert p.stats.extensions == num_e * p.stats.rounds
+    assert set(counting.batch_sizes) == {64 * num_e}
     assert p.stats.propagations == 64 * p.stats.extensions
+    assert p.stats.extensions_per_round == num_e
+    # Lazy checks: feasibility only for the closest candidates, not all E x K of a round.
+    assert 0 < p.stats.feasibility_checks < p.stats.propagations / 4
     # Tree bookkeeping for drawing: every parent precedes its child.
     parents = p.tree_parents
     assert parents[0] == -1 and np.all(parents[1:] < np.arange(1, len(parents)))
@@ -175,19 +180,45 @@ def test_multi_step_candidates_repeat_the_displacement(domain, dynamics, start, 
     goal = middle_point(start) + np.array([0.3, 0.0, 0.1])
     counting = CountingDynamics(dynamics)
     p = plan(start, goal, counting, None, feasible, sampler, domain,
-             PlannerConfig(num_candidates=32, smoothing_tries=0), 1)
+             PlannerConfig(num_candidates=32, extensions_per_round=2, smoothing_tries=0), 1)
     assert p.reached_goal
     check_plan_consistent(p, start, dynamics, None, feasible, domain, domain.d_max)
-    # At most one call per step, the first step with all K candidates.
-    assert p.stats.dynamics_calls <= 4 * p.stats.extensions
-    assert max(counting.batch_sizes) == 32
+    # At most one call per step and round, the first step with all E x K candidates.
+    assert p.stats.dynamics_calls <= 4 * p.stats.rounds
+    assert max(counting.batch_sizes) == 2 * 32
     assert p.stats.tree_size > p.stats.accepted_extensions + 1  # intermediate nodes exist
     # More nodes than extensions: the preallocated tree has to grow, keeping its contents.
     small = plan(start, goal, dynamics, None, feasible, sampler, domain,
-                 PlannerConfig(num_candidates=32, max_extensions=6, smoothing_tries=0), 1)
+                 PlannerConfig(num_candidates=32, extensions_per_round=2, max_extensions=6,
+                               smoothing_tries=0), 1)
     assert small.stats.tree_size > 7
     np.testing.assert_array_equal(small.tree_states[:7], p.tree_states[:7])
     np.testing.assert_array_equal(small.tree_parents, p.tree_parents[:small.stats.tree_size])
+    # The default round size reaches the goal with multi-step candidates too.
+    q = plan(start, goal, dynamics, None, feasible, sampler, domain,
+             PlannerConfig(num_candidates=32, smoothing_tries=0), 1)
+    assert q.reached_goal and q.stats.extensions_per_round > 1
+    check_plan_consistent(q, start, dynamics, None, feasible, domain, domain.d_max)
+
+
+@pytest.mark.parametrize("num_e,max_steps", [(1, 1), (16, 1), (8, 3)])
+def test_lazy_checks_choose_what_checking_every_candidate_chooses(
+        domain, dynamics, start, feasible, num_e, max_steps):
+    sampler = make_displacement_sampler(domain, max_displacement=0.10, max_steps=max_steps)
+    goal = middle_point(start) + np.array([0.0, 0.45, 0.0])
+    mde = SphereRegionMDE(center=middle_point(start) + np.array([0.0, 0.22, 0.1]), radius=0.15)
+    plans = [plan(start, goal, dynamics, mde, feasible, sampler, domain,
+                  PlannerConfig(extensions_per_round=num_e, lazy_checks=lazy,
+                                random_accept_prob=0.2, max_extensions=400), 3)
+             for lazy in (False, True)]
+    eager, lazy = plans
+    for name in ("actions", "states", "errors", "random_accepted", "tree_states",
+                 "tree_parents", "tree_errors"):
+        np.testing.assert_array_equal(getattr(lazy, name), getattr(eager, name))
+    assert lazy.stats.random_accepts == eager.stats.random_accepts > 0
+    assert lazy.stats.mde_edges < eager.stats.mde_edges / 4
+    assert lazy.stats.feasibility_checks < eager.stats.feasibility_checks / 4
+    assert lazy.reached_goal
 
 
 def test_no_edge_above_d_max_without_random_accepts(domain, dynamics, start, feasible, sampler):

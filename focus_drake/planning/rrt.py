@@ -1,25 +1,57 @@
 """Batched kinodynamic RRT over a learned dynamics model, constrained by an MDE.
 
-Each extension
+The tree grows in ROUNDS of E extensions (``extensions_per_round``). Each extension of a round
   1. picks a target: with probability ``goal_bias`` the goal itself (then "nearest" and "best"
      mean smallest ``domain.goal_distance``), otherwise a random point in projection space
      (then they mean smallest Euclidean distance between projections);
-  2. finds the nearest tree node (vectorised numpy over the whole tree);
-  3. samples K candidate actions from it and propagates all of them in ONE batched dynamics
-     call and ONE batched MDE call per step;
-  4. keeps the valid candidate that ends closest to the target. A candidate is valid if every
-     step is feasible and its predicted error is below d_max - or, for an extension drawn as a
-     random accept (probability ``random_accept_prob`` per extension, off with
-     ``random_accepts=False``), whatever its predicted error.
+  2. finds the nearest tree node (all E queries in one (E, N) matrix product over the tree);
+  3. samples K candidate actions from it. All E x K candidates of the round are propagated in
+     ONE batched dynamics call per step;
+  4. keeps the valid candidate that ends closest to the target. A candidate is valid if its
+     prediction is finite, every step is feasible and its predicted error is below d_max - or,
+     for an extension drawn as a random accept (probability ``random_accept_prob`` per
+     extension, off with ``random_accepts=False``), whatever its predicted error.
+
+Lazy checks (``lazy_checks``, default on). Feasibility and the MDE are the expensive checks
+(inverse kinematics, voxel crops), and only the closest valid candidate of an extension is
+ever used, so they are evaluated in the order of the candidates' distance to the target: first
+every extension's closest candidate (one feasibility call over the round, then one MDE call
+over those that are feasible), then the next 2 of the extensions still without a valid one,
+then the next 4, ..., until each extension has its closest valid candidate or has run out. The
+chosen candidate is exactly the one eager checking of all candidates would choose
+(``lazy_checks=False`` checks all K at once, as a reference); only the counters
+``feasibility_checks`` / ``mde_edges`` differ.
 
 Random accepts are drawn once per extension, not per candidate: with K = 64 candidates a
 per-candidate draw would let an unchecked edge into almost every other extension, while the
-original (one candidate per extension) accepted one in a hundred.
+original (one candidate per extension) accepted one in a hundred. A randomly accepted edge
+is still scored (its error is recorded and flagged).
+
+How a round departs from the sequential RRT (E = 1 IS the sequential RRT: one extension per
+round, each seeing every node added before it):
+  * the E extensions of a round all see the tree as it was at the start of the round: a node
+    added in a round cannot be the nearest node, nor widen the default target box, for another
+    extension of the same round;
+  * several goal-biased extensions of one round extend the same node (the one nearest the
+    goal), each with its own K candidates; two extensions may add similar edges;
+  * the goal test runs after the round's edges are inserted (in extension order); the first
+    node in the goal ends growth, so a round may add a few nodes after the one that reached
+    the goal;
+  * the random stream is drawn per round (E goal-bias draws, E random-accept draws, the
+    targets, then all E x K candidate actions), so plans for E != 1 differ from E = 1 ones,
+    but the same seed and E give bit-identical plans when the extension budget, not the
+    clock, ends growth;
+  * rounds are cut short so that ``max_extensions`` and ``max_rejections_in_a_row`` stop
+    growth after exactly as many extensions as sequentially.
+Multi-step candidates (``num_steps`` > 1) are propagated through all their steps before any
+check (the sequential planner stopped propagating a candidate at its first failed check), so
+``propagations`` counts a few more transitions there; the chosen candidate is the same rule.
 
 Stops at the goal (``domain.goal_reached``), after ``max_extensions``, after ``time_limit_s``
-or after ``max_rejections_in_a_row`` extensions in a row added nothing ("not progressing").
-Returns the path to the goal, or else the path to the node closest to the goal, shortcut-
-smoothed. With the same ``rng`` seed the result is identical (unless the time limit cut it).
+(checked between rounds) or after ``max_rejections_in_a_row`` extensions in a row added
+nothing ("not progressing"). Returns the path to the goal, or else the path to the node
+closest to the goal, shortcut-smoothed (:mod:`focus_drake.planning.smoothing`). With the same
+``rng`` seed the result is identical (unless the time limit cut it).
 
 ``dynamics.predict(states (B, S), actions (B, A)) -> (B, S)``;
 ``mde.predict_error(states, actions, next_states) -> (B,)`` or ``mde=None`` (AllDataNoMDE:
@@ -45,7 +77,12 @@ class PlannerConfig:
     """Planner hyperparameters (defaults: the original implementation's, where it had one).
 
     Attributes:
-        num_candidates: K, candidate actions propagated per extension in one batch.
+        num_candidates: K, candidate actions propagated per extension.
+        extensions_per_round: E, extensions grown together: E x K candidates in one dynamics
+            call per step (1: the sequential RRT; see the module docstring for how E > 1
+            departs from it; the default was chosen by measurement, docs/planning.md).
+        lazy_checks: check feasibility and the MDE in the order of the candidates' distance to
+            the target until one passes (same choice as checking all, far fewer checks).
         max_extensions: extension budget (original: 1600).
         time_limit_s: wall-clock budget for tree growth (s).
         max_rejections_in_a_row: "not progressing" limit (original: 128).
@@ -56,10 +93,14 @@ class PlannerConfig:
         target_margin: without a ``sample_target``, targets are uniform in the tree's bounding
             box in projection space grown by this much on every side (projection units, m).
         smoothing_tries: shortcut tries (original: 25); 0 disables smoothing.
+        smoothing_parallel: shortcut tries rolled out together in one batch (1: one after the
+            other, as the original).
         shortcut_max_step: longest straight shortcut step, measured by ``action_norm`` (m).
     """
 
     num_candidates: int = 64
+    extensions_per_round: int = 16
+    lazy_checks: bool = True
     max_extensions: int = 1600
     time_limit_s: float = 30.0
     max_rejections_in_a_row: int = 128
@@ -69,11 +110,14 @@ class PlannerConfig:
     random_accept_prob: float = 0.01
     target_margin: float = 0.25
     smoothing_tries: int = 25
+    smoothing_parallel: int = 8
     shortcut_max_step: float = 0.10
 
     def validate(self) -> None:
         checks = {
             "num_candidates": self.num_candidates >= 1,
+            "extensions_per_round": self.extensions_per_round >= 1,
+            "smoothing_parallel": self.smoothing_parallel >= 1,
             "max_extensions": self.max_extensions >= 0,
             "time_limit_s": self.time_limit_s > 0,
             "max_rejections_in_a_row": self.max_rejections_in_a_row >= 1,
@@ -98,6 +142,7 @@ class PlanStats:
     accepted_extensions: int = 0  # extensions that added an edge
     propagations: int = 0  # model transitions predicted while growing the tree
     dynamics_calls: int = 0  # batched dynamics calls while growing the tree
+    feasibility_checks: int = 0  # transitions checked for feasibility while growing the tree
     mde_edges: int = 0  # transitions scored by the MDE while growing the tree
     mde_rejections: int = 0  # feasible candidates rejected by the MDE alone
     random_accepts: int = 0  # tree edges accepted although the MDE predicted >= d_max
@@ -108,6 +153,8 @@ class PlanStats:
     unsmoothed_length: int = 0
     tree_size: int = 0  # nodes, root included
     stop_reason: str = ""  # goal_reached | max_extensions | time_limit | not_progressing
+    rounds: int = 0  # rounds of extensions (batched calls of E x K candidates)
+    extensions_per_round: int = 1  # E of the config
 
 
 @dataclass
@@ -206,21 +253,26 @@ class _Tree:
         self.upper = np.full(proj_dim, -np.inf)
         self.size = 0
 
-    def add(self, state, proj, goal_dist, parent, action, error, random_accepted) -> int:
+    def add_many(self, states, proj, goal_dist, parents, actions, errors, random_accepted):
+        """Append m nodes at once ((m, .) arrays); returns their indices."""
+        m = len(states)
         n = self.size
-        self.states[n] = state
-        self.proj[n] = proj
-        self.proj_sqnorm[n] = proj @ proj
-        np.minimum(self.lower, proj, out=self.lower)
-        np.maximum(self.upper, proj, out=self.upper)
-        self.goal_dist[n] = goal_dist
-        self.parent[n] = parent
-        if action is not None:
-            self.actions[n] = action
-        self.error[n] = error
-        self.random_accepted[n] = random_accepted
-        self.size += 1
-        return n
+        if n + m > len(self.parent):
+            _grow(self, max(2 * len(self.parent), n + m))
+        sl = slice(n, n + m)
+        self.states[sl] = states
+        self.proj[sl] = proj
+        self.proj_sqnorm[sl] = np.einsum("ij,ij->i", proj, proj)
+        np.minimum(self.lower, proj.min(axis=0), out=self.lower)
+        np.maximum(self.upper, proj.max(axis=0), out=self.upper)
+        self.goal_dist[sl] = goal_dist
+        self.parent[sl] = parents
+        if actions is not None:
+            self.actions[sl] = actions
+        self.error[sl] = errors
+        self.random_accepted[sl] = random_accepted
+        self.size += m
+        return np.arange(n, n + m)
 
     def path_to(self, node):
         path = []
@@ -228,6 +280,40 @@ class _Tree:
             path.append(node)
             node = self.parent[node]
         return np.asarray(path[::-1], dtype=np.int64)
+
+
+def _sample_candidates(sample_actions, states, num_k, rng, action_dim):
+    """(actions (E*K, A), num_steps (E*K,)) for E extension origins ``states`` (E, S): one
+    batched draw if the sampler offers ``batched``, else one call per origin."""
+    batched = getattr(sample_actions, "batched", None)
+    if batched is not None:
+        actions, steps = batched(states, num_k, rng)
+    else:
+        parts = [sample_actions(s, num_k, rng) for s in states]
+        actions = np.concatenate([np.asarray(a, dtype=float).reshape(num_k, action_dim)
+                                  for a, _ in parts])
+        steps = np.concatenate([np.asarray(k, dtype=np.int64).reshape(num_k) for _, k in parts])
+    actions = np.asarray(actions, dtype=float).reshape(len(states) * num_k, action_dim)
+    steps = np.asarray(steps, dtype=np.int64).reshape(len(states) * num_k)
+    return actions, steps
+
+
+def _sample_targets(sample_target, m, rng, tree, margin):
+    """(m, P) random targets (one batched draw where the sampler allows it)."""
+    if sample_target is None:
+        lo, hi = tree.lower - margin, tree.upper + margin
+        return rng.uniform(lo, hi, size=(m, lo.size))
+    batched = getattr(sample_target, "batched", None)
+    if batched is not None:
+        return np.asarray(batched(rng, m), dtype=float).reshape(m, -1)
+    return np.stack([np.asarray(sample_target(rng), dtype=float) for _ in range(m)])
+
+
+def _group_all(values, counts):
+    """Per group of consecutive ``counts`` (all >= 1) entries: are all ``values`` True? (G,)"""
+    if values.size == len(counts):
+        return values
+    return np.logical_and.reduceat(values, np.cumsum(counts) - counts)
 
 
 def plan(
@@ -250,12 +336,15 @@ def plan(
     Args:
         feasible: ``feasible(states, actions, next_states) -> bool (B,)`` or None (all feasible).
         sample_actions: ``(state (S,), K, rng) -> (actions (K, A), num_steps (K,))``, see
-            :mod:`focus_drake.planning.sampling`.
+            :mod:`focus_drake.planning.sampling`; if it has an attribute
+            ``batched(states (E, S), K, rng) -> (actions (E*K, A), num_steps (E*K,))`` that is
+            used for a whole round.
         rng: a numpy Generator or a seed.
         projection: ``(B, S) -> (B, P)`` for nearest-neighbour search; default
             :func:`~focus_drake.planning.sampling.default_projection` (rope: centroid + grippers).
-        sample_target: ``rng -> (P,)`` random targets; default: uniform in the tree's bounding
-            box grown by ``config.target_margin``.
+        sample_target: ``rng -> (P,)`` random targets (optionally with ``batched(rng, m) ->
+            (m, P)``); default: uniform in the tree's bounding box grown by
+            ``config.target_margin``.
         action_norm: size of a shortcut step, ``(B, A) -> (B,)``; default the L2 norm.
     """
     config = config or PlannerConfig()
@@ -276,14 +365,15 @@ def plan(
     d_max = domain.d_max if config.d_max is None else config.d_max
     ref = list(domain.action_reference_indices)
     num_k = config.num_candidates
-    stats = PlanStats()
+    stats = PlanStats(extensions_per_round=config.extensions_per_round)
 
     t0 = time.perf_counter()
-    start_proj = np.asarray(projection(start[None]), dtype=float)[0]
-    # Multi-step candidates add one node per step; size the tree for the worst case lazily.
-    tree = _Tree(1 + config.max_extensions, domain.state_dim, domain.action_dim, start_proj.size)
-    tree.add(start, start_proj, float(domain.goal_distance(start[None], goal)[0]), -1, None,
-             np.nan, False)
+    start_proj = np.asarray(projection(start[None]), dtype=float)
+    # Multi-step candidates add one node per step; the tree grows when it must.
+    tree = _Tree(1 + config.max_extensions, domain.state_dim, domain.action_dim,
+                 start_proj.shape[1])
+    tree.add_many(start[None], start_proj, np.asarray(domain.goal_distance(start[None], goal),
+                                                      dtype=float), [-1], None, [np.nan], [False])
     goal_node = 0 if bool(domain.goal_reached(start[None], goal)[0]) else -1
     rejections_in_a_row = 0
     stats.stop_reason = "goal_reached" if goal_node >= 0 else "max_extensions"
@@ -292,100 +382,29 @@ def plan(
         if time.perf_counter() - t0 > config.time_limit_s:
             stats.stop_reason = "time_limit"
             break
-        stats.extensions += 1
-        # Draw every random number unconditionally so that flags do not shift the stream.
-        toward_goal = rng.random() < config.goal_bias
-        random_accept = (rng.random() < config.random_accept_prob) and config.random_accepts
-        n = tree.size
-        if toward_goal:
-            target = None
-            nearest = int(np.argmin(tree.goal_dist[:n]))
+        # A round never overshoots the extension budget or the "not progressing" limit, so
+        # both stop after exactly as many extensions as in the sequential planner.
+        num_e = min(config.extensions_per_round, config.max_extensions - stats.extensions,
+                    config.max_rejections_in_a_row - rejections_in_a_row)
+        stats.extensions += num_e
+        stats.rounds += 1
+        result = _extend_round(tree, num_e, goal, dynamics, mde, feasible, sample_actions,
+                               domain, config, rng, projection, sample_target, d_max, ref,
+                               num_k, stats)
+        accepted, reached_node = result
+        if accepted.any():
+            last = int(np.flatnonzero(accepted)[-1])
+            rejections_in_a_row = num_e - 1 - last
         else:
-            if sample_target is not None:
-                target = np.asarray(sample_target(rng), dtype=float)
-            else:
-                target = rng.uniform(tree.lower - config.target_margin,
-                                     tree.upper + config.target_margin)
-            # |p - t|^2 up to the constant |t|^2, as one matrix-vector product over the tree.
-            nearest = int(np.argmin(tree.proj_sqnorm[:n] - 2.0 * (tree.proj[:n] @ target)))
-
-        first_actions, num_steps = sample_actions(tree.states[nearest], num_k, rng)
-        first_actions = np.asarray(first_actions, dtype=float).reshape(num_k, domain.action_dim)
-        num_steps = np.asarray(num_steps, dtype=np.int64).reshape(num_k)
-        if num_steps.min() < 1:
-            raise ValueError(f"plan: sample_actions returned num_steps {num_steps.min()} (< 1)")
-        max_steps = int(num_steps.max())
-        displacement = first_actions - tree.states[nearest][ref][None, :]
-
-        current = np.repeat(tree.states[nearest][None, :], num_k, axis=0)
-        valid = np.ones(num_k, dtype=bool)
-        step_states = np.empty((max_steps, num_k, domain.state_dim))
-        step_actions = np.empty((max_steps, num_k, domain.action_dim))
-        step_errors = np.full((max_steps, num_k), np.nan)
-        step_under = np.ones((max_steps, num_k), dtype=bool)
-        for step in range(max_steps):
-            # Candidates that are done or already invalid are not propagated further.
-            idx = np.flatnonzero(valid & (num_steps > step))
-            if idx.size == 0:
-                break
-            x = current[idx]
-            u = first_actions[idx] if step == 0 else x[:, ref] + displacement[idx]
-            x_next = np.asarray(dynamics.predict(x, u), dtype=float).reshape(idx.size, -1)
-            stats.dynamics_calls += 1
-            stats.propagations += idx.size
-            # A model that diverges (NaN/inf) makes the candidate invalid, never the tree.
-            ok = np.isfinite(x_next).all(axis=1)
-            if feasible is not None:
-                ok &= np.asarray(feasible(x, u, x_next), dtype=bool).reshape(idx.size)
-            if mde is not None and ok.any():
-                # The MDE is the expensive check: score only the feasible candidates.
-                sel = np.flatnonzero(ok)
-                err = np.asarray(mde.predict_error(x[sel], u[sel], x_next[sel]),
-                                 dtype=float).reshape(sel.size)
-                stats.mde_edges += sel.size
-                under = err < d_max
-                stats.mde_rejections += int((~under).sum())
-                step_errors[step, idx[sel]] = err
-                step_under[step, idx[sel]] = under
-                ok[sel] = under | random_accept
-            valid[idx] = ok
-            current[idx] = x_next
-            step_states[step, idx] = x_next
-            step_actions[step, idx] = u
-
-        candidates = np.flatnonzero(valid)
-        if candidates.size == 0:
-            rejections_in_a_row += 1
-            if rejections_in_a_row >= config.max_rejections_in_a_row:
-                stats.stop_reason = "not_progressing"
-                break
-            continue
-        rejections_in_a_row = 0
-        stats.accepted_extensions += 1
-        ends = current[candidates]
-        if toward_goal:
-            score = np.asarray(domain.goal_distance(ends, goal), dtype=float)
-        else:
-            score = ((np.asarray(projection(ends), dtype=float) - target) ** 2).sum(axis=1)
-        best = int(candidates[int(np.argmin(score))])
-
-        steps = int(num_steps[best])
-        if tree.size + steps > len(tree.parent):
-            _grow(tree, tree.size + steps + config.max_extensions)
-        new_states = step_states[:steps, best]
-        new_proj = np.asarray(projection(new_states), dtype=float)
-        new_goal = np.asarray(domain.goal_distance(new_states, goal), dtype=float)
-        reached = np.asarray(domain.goal_reached(new_states, goal), dtype=bool).reshape(steps)
-        parent = nearest
-        for s in range(steps):
-            accepted_anyway = not bool(step_under[s, best])
-            stats.random_accepts += int(accepted_anyway)
-            parent = tree.add(new_states[s], new_proj[s], new_goal[s], parent,
-                              step_actions[s, best], step_errors[s, best], accepted_anyway)
-            if goal_node < 0 and reached[s]:
-                goal_node = parent
-        if goal_node >= 0:
+            rejections_in_a_row += num_e
+        stats.accepted_extensions += int(accepted.sum())
+        if reached_node >= 0:
+            goal_node = reached_node
             stats.stop_reason = "goal_reached"
+            break
+        if rejections_in_a_row >= config.max_rejections_in_a_row:
+            stats.stop_reason = "not_progressing"
+            break
 
     stats.planning_seconds = time.perf_counter() - t0
     stats.tree_size = tree.size
@@ -402,7 +421,7 @@ def plan(
         smoothed = shortcut_smooth(
             states, actions, errors, random_accepted, goal, dynamics, mde, feasible, domain,
             d_max=d_max, tries=config.smoothing_tries, max_step=config.shortcut_max_step,
-            rng=rng, action_norm=action_norm,
+            rng=rng, action_norm=action_norm, parallel=config.smoothing_parallel,
         )
         states, actions = smoothed.states, smoothed.actions
         errors, random_accepted = smoothed.errors, smoothed.random_accepted
@@ -424,6 +443,165 @@ def plan(
         tree_parents=tree.parent[:tree.size].copy(),
         tree_errors=tree.error[:tree.size].copy(),
     )
+
+
+def _extend_round(tree, num_e, goal, dynamics, mde, feasible, sample_actions, domain, config,
+                  rng, projection, sample_target, d_max, ref, num_k, stats):
+    """One round of ``num_e`` extensions against the tree as it stands (see the module
+    docstring). Returns (accepted (E,) bool, index of the first new node in the goal or -1)."""
+    # -- random draws, in a fixed order and unconditionally (flags do not shift the stream)
+    toward_goal = rng.random(num_e) < config.goal_bias
+    random_accept = (rng.random(num_e) < config.random_accept_prob) & config.random_accepts
+    n = tree.size
+    nearest = np.empty(num_e, dtype=np.int64)
+    rand_rows = np.flatnonzero(~toward_goal)
+    targets = None
+    if toward_goal.any():
+        nearest[toward_goal] = int(np.argmin(tree.goal_dist[:n]))
+    if rand_rows.size:
+        targets = _sample_targets(sample_target, rand_rows.size, rng, tree, config.target_margin)
+        # |p - t|^2 up to the constant |t|^2: one (m, n) matrix product for all queries.
+        d = tree.proj_sqnorm[None, :n] - 2.0 * (targets @ tree.proj[:n].T)
+        nearest[rand_rows] = np.argmin(d, axis=1)
+
+    # -- propagate all E x K candidates, one dynamics call per step ------------------------
+    origins = tree.states[nearest]  # (E, S)
+    first_actions, num_steps = _sample_candidates(sample_actions, origins, num_k, rng,
+                                                  domain.action_dim)
+    if num_steps.min() < 1:
+        raise ValueError(f"plan: sample_actions returned num_steps {num_steps.min()} (< 1)")
+    b = num_e * num_k
+    state0 = np.repeat(origins, num_k, axis=0)  # (B, S)
+    max_steps = int(num_steps.max())
+    step_states = np.empty((max_steps, b, domain.state_dim))
+    step_actions = np.empty((max_steps, b, domain.action_dim))
+    alive = np.ones(b, dtype=bool)
+    if max_steps == 1:
+        x_next = np.asarray(dynamics.predict(state0, first_actions), dtype=float).reshape(b, -1)
+        stats.dynamics_calls += 1
+        stats.propagations += b
+        step_states[0] = x_next
+        step_actions[0] = first_actions
+        # A model that diverges (NaN/inf) makes the candidate invalid, never the tree.
+        alive = np.isfinite(x_next).all(axis=1)
+        ends = x_next
+    else:
+        displacement = first_actions - state0[:, ref]
+        ends = state0.copy()
+        for step in range(max_steps):
+            idx = np.flatnonzero(alive & (num_steps > step))
+            if idx.size == 0:
+                break
+            x = ends[idx]
+            u = first_actions[idx] if step == 0 else x[:, ref] + displacement[idx]
+            x_next = np.asarray(dynamics.predict(x, u), dtype=float).reshape(idx.size, -1)
+            stats.dynamics_calls += 1
+            stats.propagations += idx.size
+            alive[idx] = np.isfinite(x_next).all(axis=1)
+            ends[idx] = x_next
+            step_states[step, idx] = x_next
+            step_actions[step, idx] = u
+
+    # -- rank each extension's candidates by the distance of their end to its target -------
+    score = np.full((num_e, num_k), np.inf)
+    ends3 = ends.reshape(num_e, num_k, -1)
+    if toward_goal.any():
+        g = np.flatnonzero(toward_goal)
+        score[g] = np.asarray(domain.goal_distance(ends3[g].reshape(g.size * num_k, -1), goal),
+                              dtype=float).reshape(g.size, num_k)
+    if rand_rows.size:
+        pe = np.asarray(projection(ends3[rand_rows].reshape(rand_rows.size * num_k, -1)),
+                        dtype=float).reshape(rand_rows.size, num_k, -1)
+        score[rand_rows] = ((pe - targets[:, None, :]) ** 2).sum(axis=2)
+    alive2 = alive.reshape(num_e, num_k) & ~np.isnan(score)
+    score[~alive2] = np.inf
+    order = np.argsort(score, axis=1, kind="stable")  # ties: the lower candidate index
+    num_alive = alive2.sum(axis=1)
+
+    # -- lazy checks: feasibility, then the MDE, in rank order until one passes -----------
+    step_errors = np.full((max_steps, b), np.nan)
+    step_under = np.ones((max_steps, b), dtype=bool)
+    chosen = np.full(num_e, -1, dtype=np.int64)
+    pos = np.zeros(num_e, dtype=np.int64)
+    pending = np.flatnonzero(num_alive > 0)
+    chunk = 1 if config.lazy_checks else num_k
+    while pending.size:
+        counts = np.minimum(chunk, num_alive[pending] - pos[pending])
+        ext = np.repeat(pending, counts)
+        offsets = np.arange(ext.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        cand = ext * num_k + order[ext, pos[ext] + offsets]  # flat candidate indices
+        passed = _check_candidates(cand, random_accept[ext], state0, step_states,
+                                   step_actions, num_steps, step_errors, step_under, feasible,
+                                   mde, d_max, stats)
+        hits = np.flatnonzero(passed)
+        if hits.size:
+            first_ext, first_at = np.unique(ext[hits], return_index=True)
+            chosen[first_ext] = cand[hits[first_at]]
+        pos[pending] += counts
+        pending = pending[(chosen[pending] < 0) & (pos[pending] < num_alive[pending])]
+        chunk *= 2
+    accepted = chosen >= 0
+    if not accepted.any():
+        return accepted, -1
+
+    # -- insert the chosen edges (every step of a multi-step candidate is a node) ----------
+    c = chosen[accepted]
+    lengths = num_steps[c]
+    total = int(lengths.sum())
+    cand_rep = np.repeat(c, lengths)
+    first_of = np.cumsum(lengths) - lengths
+    step_idx = np.arange(total) - np.repeat(first_of, lengths)
+    new_states = step_states[step_idx, cand_rep]
+    new_under = step_under[step_idx, cand_rep]
+    base = tree.size
+    parents = base + np.arange(total) - 1
+    parents[first_of] = nearest[c // num_k]
+    new_proj = np.asarray(projection(new_states), dtype=float).reshape(total, -1)
+    new_goal = np.asarray(domain.goal_distance(new_states, goal), dtype=float).reshape(total)
+    reached = np.asarray(domain.goal_reached(new_states, goal), dtype=bool).reshape(total)
+    stats.random_accepts += int((~new_under).sum())
+    tree.add_many(new_states, new_proj, new_goal, parents, step_actions[step_idx, cand_rep],
+                  step_errors[step_idx, cand_rep], ~new_under)
+    hit = np.flatnonzero(reached)
+    return accepted, (base + int(hit[0])) if hit.size else -1
+
+
+def _check_candidates(cand, random_accept, state0, step_states, step_actions, num_steps,
+                      step_errors, step_under, feasible, mde, d_max, stats):
+    """Feasibility of every step of the candidates ``cand``, then the MDE on every step of
+    those feasible throughout (one call each). Records errors in ``step_errors`` /
+    ``step_under``; returns pass (len(cand),) = feasible and (under d_max or random accept)."""
+    lengths = num_steps[cand]
+    if int(lengths.max()) == 1:
+        steps = np.zeros(cand.size, dtype=np.int64)
+        pair_cand = cand
+        x = state0[cand]
+    else:
+        pair_cand = np.repeat(cand, lengths)
+        steps = np.arange(pair_cand.size) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+        x = np.where((steps == 0)[:, None], state0[pair_cand],
+                     step_states[np.maximum(steps - 1, 0), pair_cand])
+    u = step_actions[steps, pair_cand]
+    x_next = step_states[steps, pair_cand]
+    if feasible is not None:
+        ok_pairs = np.asarray(feasible(x, u, x_next), dtype=bool).reshape(pair_cand.size)
+        stats.feasibility_checks += pair_cand.size
+        ok = _group_all(ok_pairs, lengths)
+    else:
+        ok = np.ones(cand.size, dtype=bool)
+    if mde is None or not ok.any():
+        return ok
+    pair_ok = np.repeat(ok, lengths)
+    sel = np.flatnonzero(pair_ok)
+    err = np.asarray(mde.predict_error(x[sel], u[sel], x_next[sel]), dtype=float).reshape(sel.size)
+    stats.mde_edges += sel.size
+    under = err < d_max
+    stats.mde_rejections += int((~under).sum())
+    step_errors[steps[sel], pair_cand[sel]] = err
+    step_under[steps[sel], pair_cand[sel]] = under
+    pair_under = np.ones(pair_cand.size, dtype=bool)
+    pair_under[sel] = under
+    return ok & (_group_all(pair_under, lengths) | random_accept)
 
 
 def _grow(tree: _Tree, capacity: int) -> None:

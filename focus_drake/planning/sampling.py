@@ -8,7 +8,10 @@ its own.
   the first action of each candidate edge and how many times it is applied. Step ``k > 0``
   re-applies the same displacement from wherever step ``k - 1`` ended
   (``action_k = state_k[action_reference_indices] + (action_0 - state_0[...])``).
-* ``sample_target(rng) -> (P,)``: a random target in projection space.
+  Optionally ``sample_actions.batched(states (E, S), K, rng) -> (actions (E*K, A), num_steps
+  (E*K,))`` draws a whole round of the planner at once.
+* ``sample_target(rng) -> (P,)``: a random target in projection space (optionally
+  ``sample_target.batched(rng, m) -> (m, P)``).
 * ``projection(states (B, S)) -> (B, P)``: the low-dimensional view of a state used for
   nearest-neighbour search and for choosing the candidate closest to a random target.
 """
@@ -66,6 +69,20 @@ def make_displacement_sampler(
         steps = rng.integers(1, max_steps + 1, size=num_candidates)
         return actions, steps
 
+    def batched(states, num_candidates, rng):
+        """E origins (E, S) at once: (actions (E*K, A), steps (E*K,)); for E = 1 the same
+        draws as ``sample_actions``."""
+        states = np.asarray(states, dtype=float).reshape(-1, domain.state_dim)
+        total = len(states) * num_candidates
+        directions = uniform_unit_vectors(rng, (total, num_points))
+        lengths = rng.uniform(0.0, max_displacement, size=(total, num_points, 1))
+        displacement = (directions * lengths).reshape(len(states), num_candidates,
+                                                      domain.action_dim)
+        actions = (states[:, ref][:, None, :] + displacement).reshape(total, domain.action_dim)
+        steps = rng.integers(1, max_steps + 1, size=total)
+        return actions, steps
+
+    sample_actions.batched = batched
     sample_actions.max_displacement = max_displacement
     sample_actions.max_steps = max_steps
     return sample_actions
@@ -76,7 +93,8 @@ def per_point_max_norm(deltas: np.ndarray) -> np.ndarray:
     displacement, (B, 3n) -> (B,). Use as the planner's ``action_norm`` for the rope so that a
     shortcut step is never longer per gripper than a sampled one."""
     deltas = np.asarray(deltas, dtype=float)
-    return np.linalg.norm(deltas.reshape(*deltas.shape[:-1], -1, 3), axis=-1).max(axis=-1)
+    points = deltas.reshape(*deltas.shape[:-1], deltas.shape[-1] // 3, 3)  # also for B = 0
+    return np.linalg.norm(points, axis=-1).max(axis=-1)
 
 
 def default_projection(domain: Domain) -> Callable[[np.ndarray], np.ndarray]:
@@ -101,6 +119,11 @@ def make_box_target_sampler(lower, upper) -> Callable[[np.random.Generator], np.
     def sample_target(rng):
         return rng.uniform(lower, upper)
 
+    def batched(rng, m):
+        """(m, P) targets; for m = 1 the same draw as ``sample_target``."""
+        return rng.uniform(lower, upper, size=(m, lower.size))
+
+    sample_target.batched = batched
     return sample_target
 
 

@@ -8,6 +8,14 @@ sub-path and the unchanged rest of the actions are re-propagated through the dyn
 be feasible and under d_max; edges of the rest may keep a random accept they already had; the
 end must stay in the goal (or, for a plan that missed it, get no farther from it). A plan is
 therefore never made longer or invalid.
+
+Tries run in batches of ``parallel``: that many (i, j) pairs are drawn against the current path,
+their sub-paths are rolled out together (one dynamics call per step for the whole batch), the
+goal test is applied first, then feasibility (one call) and the MDE (one call) on the survivors;
+of the valid tries the one that removes the most actions is applied (ties: the first drawn).
+``parallel=1`` is the original one-try-after-the-other loop. A batch can apply one shortcut
+only (its other tries were made against the path before it), so a batch of 8 trades a little
+shortening for 8x fewer model, feasibility and MDE calls.
 """
 
 from __future__ import annotations
@@ -58,6 +66,24 @@ def rollout(
     return np.concatenate(states, axis=0), errors, ok
 
 
+def rollout_many(starts: np.ndarray, action_seqs: list, dynamics) -> list:
+    """Open-loop rollouts of several action sequences (ragged lengths) from ``starts`` (P, S):
+    one batched dynamics call per step over the sequences still running. Returns a list of
+    (T_p + 1, S) state arrays."""
+    lengths = np.array([len(a) for a in action_seqs], dtype=np.int64)
+    num = len(action_seqs)
+    horizon = int(lengths.max()) if num else 0
+    dim = starts.shape[1]
+    states = np.empty((horizon + 1, num, dim))
+    states[0] = starts
+    for t in range(horizon):
+        idx = np.flatnonzero(lengths > t)
+        u = np.stack([action_seqs[p][t] for p in idx])
+        states[t + 1, idx] = np.asarray(dynamics.predict(states[t, idx], u),
+                                        dtype=float).reshape(idx.size, dim)
+    return [states[: lengths[p] + 1, p] for p in range(num)]
+
+
 def shortcut_smooth(
     states: np.ndarray,
     actions: np.ndarray,
@@ -74,10 +100,14 @@ def shortcut_smooth(
     max_step: float,
     rng: np.random.Generator,
     action_norm: Callable[[np.ndarray], np.ndarray] | None = None,
+    parallel: int = 1,
 ) -> SmoothingResult:
     """Shortcut smoothing (see module docstring). ``max_step`` bounds ``action_norm`` of each
     straight step (rope: 0.10 m per gripper with :func:`~focus_drake.planning.sampling.
-    per_point_max_norm`); ``action_norm`` defaults to the L2 norm of the whole step."""
+    per_point_max_norm`); ``action_norm`` defaults to the L2 norm of the whole step;
+    ``parallel`` tries are rolled out per batch."""
+    if parallel < 1:
+        raise ValueError(f"shortcut_smooth: parallel must be >= 1, got {parallel}")
     norm = action_norm or full_norm
     ref = list(domain.action_reference_indices)
     states = np.asarray(states, dtype=float).copy()
@@ -88,44 +118,79 @@ def shortcut_smooth(
     best_distance = float(domain.goal_distance(states[-1:], goal)[0])
     shortcuts = 0
     propagations = 0
-    for _ in range(tries):
+    remaining = tries
+    while remaining > 0:
         horizon = len(actions)
         if horizon < 2:
             break
-        i, j = np.sort(rng.choice(horizon + 1, size=2, replace=False))
-        if j - i < 2:
-            continue  # one action replaced by one action cannot be shorter
-        delta = states[j, ref] - states[i, ref]
-        size = float(norm(delta[None, :])[0])
-        steps = max(1, int(np.ceil(size / max_step - 1e-9))) if max_step > 0 else j - i
-        if steps >= j - i:
-            continue
-        fractions = np.arange(1, steps + 1, dtype=float)[:, None] / steps
-        # The action is the reference entries' target, so the straight line is in their space.
-        straight = states[i, ref][None, :] + fractions * delta[None, :]
-        tail = actions[j:]
-        new_actions = np.concatenate([straight, tail], axis=0)
-        new_states, new_errors, new_ok = rollout(states[i], new_actions, dynamics, mde, feasible)
-        propagations += len(new_actions)
-        keeps_random_accept = np.concatenate([np.zeros(steps, bool), random_accepted[j:]])
-        if mde is not None:
-            under = new_errors < d_max
-            valid = new_ok & (under | keeps_random_accept)
-        else:
-            under = np.ones(len(new_actions), dtype=bool)
-            valid = new_ok
-        if not valid.all():
-            continue
-        end = new_states[-1:]
-        if goal_reached:
-            if not bool(domain.goal_reached(end, goal)[0]):
+        batch = min(parallel, remaining)
+        remaining -= batch
+        # Draw the batch's pairs first (the stream does not depend on what they turn into).
+        tries_i, seqs, keeps, saved = [], [], [], []
+        for _ in range(batch):
+            i, j = np.sort(rng.choice(horizon + 1, size=2, replace=False))
+            if j - i < 2:
+                continue  # one action replaced by one action cannot be shorter
+            delta = states[j, ref] - states[i, ref]
+            size = float(norm(delta[None, :])[0])
+            steps = max(1, int(np.ceil(size / max_step - 1e-9))) if max_step > 0 else j - i
+            if steps >= j - i:
                 continue
-        elif float(domain.goal_distance(end, goal)[0]) > best_distance:
+            fractions = np.arange(1, steps + 1, dtype=float)[:, None] / steps
+            # The action is the reference entries' target, so the straight line is in their
+            # space.
+            straight = states[i, ref][None, :] + fractions * delta[None, :]
+            tries_i.append(i)
+            seqs.append(np.concatenate([straight, actions[j:]], axis=0))
+            keeps.append(np.concatenate([np.zeros(steps, bool), random_accepted[j:]]))
+            saved.append((j - i) - steps)
+        if not seqs:
             continue
-        states = np.concatenate([states[: i + 1], new_states[1:]], axis=0)
-        actions = np.concatenate([actions[:i], new_actions], axis=0)
-        errors = np.concatenate([errors[:i], new_errors])
-        random_accepted = np.concatenate([random_accepted[:i], keeps_random_accept & ~under])
+        rolled = rollout_many(states[tries_i], seqs, dynamics)
+        propagations += sum(len(a) for a in seqs)
+        # Cheap test first: the end must stay in the goal (or get no farther from it).
+        ends = np.stack([r[-1] for r in rolled])
+        finite = np.array([np.isfinite(r).all() for r in rolled])
+        if goal_reached:
+            keep_end = np.asarray(domain.goal_reached(ends, goal), dtype=bool) & finite
+        else:
+            with np.errstate(invalid="ignore"):
+                keep_end = (np.asarray(domain.goal_distance(ends, goal), dtype=float)
+                            <= best_distance) & finite
+        cand = np.flatnonzero(keep_end)
+        if cand.size == 0:
+            continue
+        lengths = np.array([len(seqs[c]) for c in cand])
+        x = np.concatenate([rolled[c][:-1] for c in cand])
+        u = np.concatenate([seqs[c] for c in cand])
+        xn = np.concatenate([rolled[c][1:] for c in cand])
+        starts = np.cumsum(lengths) - lengths
+        ok = np.ones(len(x), dtype=bool)
+        if feasible is not None:
+            ok &= np.asarray(feasible(x, u, xn), dtype=bool).reshape(len(x))
+        feasible_try = np.logical_and.reduceat(ok, starts)
+        err = np.full(len(x), np.nan)
+        under = np.ones(len(x), dtype=bool)
+        if mde is not None:
+            sel = np.flatnonzero(np.repeat(feasible_try, lengths))
+            if sel.size:
+                err[sel] = np.asarray(mde.predict_error(x[sel], u[sel], xn[sel]),
+                                      dtype=float).reshape(sel.size)
+            under = err < d_max
+        keep_all = np.concatenate([keeps[c] for c in cand])
+        valid = np.logical_and.reduceat(ok & (under | keep_all), starts)
+        if not valid.any():
+            continue
+        gains = np.array([saved[c] for c in cand])
+        gains[~valid] = -1
+        best = int(np.argmax(gains))  # first of the largest
+        c = int(cand[best])
+        sl = slice(starts[best], starts[best] + lengths[best])
+        i = tries_i[c]
+        states = np.concatenate([states[: i + 1], rolled[c][1:]], axis=0)
+        actions = np.concatenate([actions[:i], seqs[c]], axis=0)
+        errors = np.concatenate([errors[:i], err[sl]])
+        random_accepted = np.concatenate([random_accepted[:i], keeps[c] & ~under[sl]])
         best_distance = float(domain.goal_distance(states[-1:], goal)[0])
         shortcuts += 1
     return SmoothingResult(states, actions, errors, random_accepted, shortcuts, propagations)
