@@ -35,6 +35,7 @@ finished ones), as the paper suggests; the result is deterministic too.
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -50,6 +51,7 @@ from focus_drake.data import (
     trajectories_to_transitions,
 )
 from focus_drake.evaluation import finite_mean
+from focus_drake.threads import use_thread_policy
 
 METHODS = {
     # name: (dynamics fine-tuning method, plan with the MDE)
@@ -284,6 +286,20 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
     return traj, metrics
 
 
+def online_episode(env, models: Models, tasks, problem: PlanningProblem, cfg: OnlineConfig, k: int):
+    """Online episode k: task ``k mod #tasks``, random stream ``[seed, k]``."""
+    rng = np.random.default_rng([cfg.seed, k])
+    return run_episode(env, models, tasks[k % len(tasks)], rng, cfg, problem)
+
+
+def eval_episode(env, models: Models, tasks, problem: PlanningProblem, cfg: OnlineConfig, iteration: int,
+                 e: int, plan_time_limit_s: float):
+    """Evaluation episode e of ``iteration``'s frozen models: random stream [seed, 7919, it, e]."""
+    rng = np.random.default_rng([cfg.seed, 7919, iteration, e])
+    return run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem, evaluation=True,
+                       plan_time_limit_s=plan_time_limit_s)
+
+
 # ------------------------------------------------------------------------------------------
 # fine-tuning after an iteration (a plain function so a background process can run it)
 # ------------------------------------------------------------------------------------------
@@ -320,8 +336,6 @@ def _episode_transitions(run_dir: Path, num_episodes: int):
 def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     """Fine-tune the dynamics and the MDE after ``iteration``'s episodes; writes
     models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json."""
-    import torch
-
     from focus_drake.domains import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
@@ -329,7 +343,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
 
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
-    torch.set_num_threads(cfg.torch_threads)
+    use_thread_policy(cfg.torch_threads)
     t0 = time.time()
     n_episodes = (iteration + 1) * cfg.episodes_per_iteration
     transitions = _episode_transitions(run_dir, n_episodes)
@@ -493,13 +507,16 @@ class OnlineRun:
             self._env = make_environment(self.config.scenario)
         return self._env
 
-    def run(self, progress: bool = True, stop_after_episodes: int | None = None) -> dict:
+    def run(self, progress: bool = True, stop_after_episodes: int | None = None,
+            workers: int = 1) -> dict:
         """Run (or continue) until every iteration is fine-tuned. ``stop_after_episodes``
-        returns early after that many new episodes (for tests and demos)."""
-        import torch
-
+        returns early after that many new episodes (for tests and demos). ``workers`` > 1 runs
+        each iteration's episodes in that many worker processes (see :class:`EpisodePool`;
+        the data is the same for any number of workers). Workers build their own scene from
+        ``config.scenario`` (an ``env`` given to the constructor is used by the parent only)."""
         cfg = self.config
-        torch.set_num_threads(cfg.torch_threads)
+        use_thread_policy(cfg.torch_threads)
+        workers = _check_workers(workers)
         env = self.env
         tasks = env.tasks()
         if not tasks:
@@ -513,6 +530,7 @@ class OnlineRun:
             bar = tqdm(total=total, initial=completed_episodes(self.run_dir), desc=f"online {cfg.method}",
                        unit="episode")
         background = None
+        pool = None
         new_episodes = 0
         try:
             for iteration in range(cfg.iterations):
@@ -525,6 +543,14 @@ class OnlineRun:
                     background = self._join(background)
                     if not iteration_done(self.run_dir, needed):
                         finetune_iteration(self.run_dir, needed)
+                if workers > 1 and completed_episodes(self.run_dir) < last:
+                    if pool is None:
+                        pool = EpisodePool(workers, cfg.scenario)
+                    budget = None if stop_after_episodes is None else stop_after_episodes - new_episodes
+                    done = self._parallel_episodes(pool, iteration, last, bar, budget)
+                    new_episodes += done
+                    if budget is not None and done >= budget:
+                        return self.summary()
                 models = None
                 while completed_episodes(self.run_dir) < last:
                     k = completed_episodes(self.run_dir)
@@ -549,6 +575,8 @@ class OnlineRun:
                 if not iteration_done(self.run_dir, iteration):
                     finetune_iteration(self.run_dir, iteration)
         finally:
+            if pool is not None:
+                pool.close()
             if background is not None:
                 background.join()
             if bar is not None:
@@ -557,15 +585,34 @@ class OnlineRun:
         return self.summary()
 
     def _episode(self, env, models, tasks, problem, k, iteration):
+        traj, metrics = online_episode(env, models, tasks, problem, self.config, k)
+        self._write_episode(k, iteration, traj, metrics)
+
+    def _write_episode(self, k, iteration, traj, metrics):
+        """Episode k's data, then its json (which marks it done); the parent is the only
+        writer of the run folder."""
         cfg = self.config
-        rng = np.random.default_rng([cfg.seed, k])
-        task = tasks[k % len(tasks)]
         data_used = _count_transitions(self.run_dir, iteration, cfg)
-        traj, metrics = run_episode(env, models, task, rng, cfg, problem)
         save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
                         **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
         metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
         atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
+
+    def _parallel_episodes(self, pool, iteration, last, bar, budget=None) -> int:
+        """The rest of ``iteration``'s episodes (up to ``budget`` of them) in ``pool``; results
+        come back in episode order and are written here. Returns how many were written."""
+        first = completed_episodes(self.run_dir)
+        todo = list(range(first, last))
+        if budget is not None:
+            todo = todo[:max(budget, 0)]
+        jobs = [("online", str(self.run_dir), iteration, k) for k in todo]
+        written = 0
+        for k, traj, metrics in pool.imap(jobs):
+            self._write_episode(k, iteration, traj, metrics)
+            written += 1
+            if bar is not None:
+                bar.update(1)
+        return written
 
     def _start_background(self, iteration):
         import multiprocessing as mp
@@ -643,55 +690,180 @@ def _count_transitions(run_dir, iteration, cfg) -> int:
 # evaluation of the frozen models of every iteration
 # ------------------------------------------------------------------------------------------
 def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, plan_time_limit_s: float = 15.0,
-                 progress: bool = True, env=None) -> list[dict]:
+                 progress: bool = True, env=None, workers: int = 1) -> list[dict]:
     """Episodes on the scenario's fixed tasks with each iteration's frozen models, no random
     accepts, a longer plan timeout, replanning when the observed error exceeds
     ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode.
     Iteration -1 (stored as 0 in the table) is the pre-trained model; iteration i uses the
-    models fine-tuned after online iteration i. Returns the episode rows."""
+    models fine-tuned after online iteration i. ``workers`` > 1 runs the episodes in worker
+    processes (same results; this process writes every file). Returns the episode rows."""
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
-    if env is None:
+    use_thread_policy(cfg.torch_threads)
+    workers = _check_workers(workers)
+    if env is None and workers == 1:
         from focus_drake.collect import make_environment
 
         env = make_environment(cfg.scenario)
-    tasks = env.tasks()
-    problem = planning_problem(env, cfg.planner_max_steps)
     out = run_dir / "evaluation"
     out.mkdir(exist_ok=True)
     done_its = [i for i in range(cfg.iterations) if iteration_done(run_dir, i)]
     its = done_its if iterations is None else [i for i in iterations if i in done_its]
-    rows = []
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(its) * episodes_per_iteration, desc=f"evaluate {cfg.method}", unit="episode")
+    results = {}
     for it in its:
-        models = None
-        record = json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text())
         for e in range(episodes_per_iteration):
             path = out / f"eval_{it:03d}_{e:03d}.json"
             if path.exists():
-                rows.append(json.loads(path.read_text()))
-            else:
-                if models is None:
-                    dyn = _load_dynamics(dynamics_path(run_dir, it), env.domain)
-                    mde = _load_mde(mde_path(run_dir, it), env.domain) if cfg.uses_mde and mde_path(run_dir, it).exists() else None
-                    models = Models(dyn, mde)
-                rng = np.random.default_rng([cfg.seed, 7919, it, e])
-                _traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem,
-                                             evaluation=True, plan_time_limit_s=plan_time_limit_s)
-                metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
-                               data_used=record["transitions"])
-                atomic_write_json(path, metrics)
-                rows.append(metrics)
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+                results[it, e] = json.loads(path.read_text())
+                if bar is not None:
+                    bar.update(1)
+    todo = [(it, e) for it in its for e in range(episodes_per_iteration) if (it, e) not in results]
+    records = {it: json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text()) for it in its}
+
+    def finished(it, e, metrics):
+        metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
+                       data_used=records[it]["transitions"])
+        atomic_write_json(out / f"eval_{it:03d}_{e:03d}.json", metrics)
+        results[it, e] = metrics
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        if todo and workers > 1:
+            pool = EpisodePool(workers, cfg.scenario)
+            try:
+                jobs = [("eval", str(run_dir), it, e, plan_time_limit_s) for it, e in todo]
+                for (it, e), (_, _traj, metrics) in zip(todo, pool.imap(jobs)):
+                    finished(it, e, metrics)
+            finally:
+                pool.close()
+        elif todo:
+            tasks = env.tasks()
+            problem = planning_problem(env, cfg.planner_max_steps)
+            models, models_it = None, None
+            for it, e in todo:
+                if models_it != it:
+                    models, models_it = frozen_models(run_dir, cfg, it, env.domain), it
+                _traj, metrics = eval_episode(env, models, tasks, problem, cfg, it, e, plan_time_limit_s)
+                finished(it, e, metrics)
+    finally:
+        if bar is not None:
+            bar.close()
+    rows = [results[it, e] for it in its for e in range(episodes_per_iteration)]
     from focus_drake.evaluation import write_csv
 
     if rows:
         write_csv([{k: v for k, v in r.items() if k != "plan_records"} for r in rows], run_dir / "evaluation.csv")
     return rows
+
+
+def frozen_models(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
+    """The models fine-tuned after ``iteration`` (what evaluation plans with)."""
+    run_dir = Path(run_dir)
+    dyn = _load_dynamics(dynamics_path(run_dir, iteration), domain)
+    mde = (_load_mde(mde_path(run_dir, iteration), domain)
+           if cfg.uses_mde and mde_path(run_dir, iteration).exists() else None)
+    return Models(dyn, mde)
+
+
+# ------------------------------------------------------------------------------------------
+# parallel episodes: worker processes (the models are frozen within an iteration and episode k
+# has its own random stream, so an episode's result does not depend on which process runs it)
+# ------------------------------------------------------------------------------------------
+def _check_workers(workers) -> int:
+    try:
+        n = int(workers)
+    except (TypeError, ValueError):
+        raise ValueError(f"workers must be a whole number >= 1, got {workers!r}") from None
+    if n < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    return n
+
+
+class EpisodePool:
+    """``workers`` spawned processes, each with one torch thread and its own scene built from
+    ``scenario``, that run online or evaluation episodes and send their results back; they exit
+    when this process dies (even by SIGKILL). Only the parent writes to the run folder."""
+
+    def __init__(self, workers: int, scenario: str):
+        import multiprocessing as mp
+
+        self._pool = mp.get_context("spawn").Pool(
+            workers, initializer=_episode_worker_init, initargs=(os.getpid(), str(scenario)))
+
+    def imap(self, jobs):
+        """Results of ``jobs`` in order: (key, trajectory dict, metrics dict) each."""
+        return self._pool.imap(_episode_worker_job, jobs, chunksize=1)
+
+    def close(self) -> None:
+        self._pool.terminate()
+        self._pool.join()
+
+
+_WORKER: dict = {}
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Make this worker die with its parent: Linux's parent-death signal where available, and
+    a watchdog thread polling the parent's pid everywhere."""
+    import signal
+    import threading
+
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+    def watch():
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
+def _episode_worker_init(parent_pid: int, scenario: str) -> None:
+    use_thread_policy(1)
+    _exit_with_parent(parent_pid)
+    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
+    from focus_drake.collect import make_environment
+
+    _WORKER["env"] = make_environment(scenario)
+    _WORKER["models"] = (None, None)
+    _WORKER["configs"] = {}
+
+
+def _episode_worker_job(job):
+    """("online", run_dir, iteration, k) or ("eval", run_dir, iteration, e, plan_time_limit_s)
+    -> (k or e, trajectory, metrics)."""
+    kind, run_dir, iteration, k = job[:4]
+    env = _WORKER["env"]
+    if run_dir not in _WORKER["configs"]:
+        cfg = read_config(run_dir)
+        _WORKER["configs"][run_dir] = (cfg, env.tasks(), planning_problem(env, cfg.planner_max_steps))
+    cfg, tasks, problem = _WORKER["configs"][run_dir]
+    key = (kind, run_dir, iteration)
+    if _WORKER["models"][0] != key:
+        _WORKER["models"] = (None, None)  # free the previous iteration's models first
+        if kind == "online":
+            models = models_for_iteration(run_dir, cfg, iteration, env.domain)
+        else:
+            models = frozen_models(run_dir, cfg, iteration, env.domain)
+        _WORKER["models"] = (key, models)
+    models = _WORKER["models"][1]
+    if kind == "online":
+        traj, metrics = online_episode(env, models, tasks, problem, cfg, k)
+    else:
+        traj, metrics = eval_episode(env, models, tasks, problem, cfg, iteration, k, job[4])
+    return k, traj, metrics

@@ -107,6 +107,100 @@ def test_resume_after_sigkill_gives_the_same_data(pretrained, tmp_path):
     assert read_episode_rows(crashed)[-1]["episode"] == 3
 
 
+TIMING_KEYS = {"planning_seconds", "sim_seconds", "episode_seconds"}
+
+
+def without_timings(record: dict) -> str:
+    """An episode record without its wall-clock fields (the only ones that may differ), as
+    JSON text (so that NaN equals NaN)."""
+    out = {k: v for k, v in record.items() if k not in TIMING_KEYS}
+    if "plan_records" in out:
+        out["plan_records"] = [{k: v for k, v in p.items() if k != "seconds"} for p in out["plan_records"]]
+    return json.dumps(out, sort_keys=True)
+
+
+def assert_same_run_data(a, b, episodes):
+    """Equal episode data (every array, exactly) and episode records (but for timings)."""
+    ta, tb = list_trajectories(a / "data"), list_trajectories(b / "data")
+    assert [p.name for p in ta] == [p.name for p in tb] and len(ta) == episodes
+    for pa, pb in zip(ta, tb):
+        with np.load(pa) as za, np.load(pb) as zb:
+            assert sorted(za.files) == sorted(zb.files)
+            for name in za.files:
+                np.testing.assert_array_equal(za[name], zb[name], err_msg=f"{pa.name}: {name}")
+    for k in range(episodes):
+        ra = json.loads((a / "episodes" / f"episode_{k:06d}.json").read_text())
+        rb = json.loads((b / "episodes" / f"episode_{k:06d}.json").read_text())
+        assert without_timings(ra) == without_timings(rb)
+
+
+@pytest.fixture(scope="module")
+def reference_run(pretrained, tmp_path_factory):
+    """The tiny run, one process (the reference for the multi-worker tests)."""
+    path = tmp_path_factory.mktemp("reference") / "run"
+    OnlineRun(path, tiny_config(pretrained)).run(progress=False)
+    return path
+
+
+def test_two_workers_give_the_same_data_and_evaluation(pretrained, reference_run, tmp_path):
+    from focus_drake.online import evaluate_run
+
+    two = tmp_path / "two"
+    summary = OnlineRun(two, tiny_config(pretrained)).run(progress=False, workers=2)
+    assert summary["episodes"] == 4
+    assert_same_run_data(reference_run, two, 4)
+    for it in (0, 1):
+        assert rec_transitions(two, it) == rec_transitions(reference_run, it)
+    # Evaluation: the same episodes whether one process or two workers run them.
+    one_rows = evaluate_run(reference_run, 2, iterations=[1], plan_time_limit_s=120.0, progress=False)
+    two_rows = evaluate_run(two, 2, iterations=[1], plan_time_limit_s=120.0, progress=False, workers=2)
+    assert [without_timings(r) for r in one_rows] == [without_timings(r) for r in two_rows]
+    with pytest.raises(ValueError, match="workers"):
+        OnlineRun(tmp_path / "bad", tiny_config(pretrained)).run(progress=False, workers=0)
+
+
+def _processes_with(marker: str) -> list[int]:
+    """Pids of live processes whose environment carries ``marker`` (a run and its workers)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/environ", "rb") as f:
+                    if marker.encode() in f.read():
+                        pids.append(int(entry))
+            except OSError:
+                pass
+    return pids
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the workers")
+def test_resume_after_sigkill_with_two_workers(pretrained, reference_run, tmp_path):
+    cfg = tiny_config(pretrained)
+    crashed = tmp_path / "crashed"
+    marker = f"FOCUS_DRAKE_TEST_RUN={os.getpid()}_{time.time_ns()}"
+    code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
+            f"OnlineRun(sys.argv[1], OnlineConfig(**{asdict(cfg)!r})).run(progress=False, workers=2)")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", marker.split("=")[0]: marker.split("=")[1]}
+    proc = subprocess.Popen([sys.executable, "-c", code, str(crashed)], env=env)
+    deadline = time.time() + 240
+    while completed_episodes(crashed) < 1 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    workers = [p for p in _processes_with(marker) if p != proc.pid]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = completed_episodes(crashed)
+    assert 1 <= done < 4, f"kill came too late ({done} episodes finished)"
+    assert workers, "the run started no worker processes"
+    # The workers exit with their parent.
+    deadline = time.time() + 10
+    while _processes_with(marker) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not _processes_with(marker), "worker processes outlived the killed run"
+
+    OnlineRun(crashed, resume=True).run(progress=False, workers=2)
+    assert_same_run_data(reference_run, crashed, 4)
+
+
 def test_extending_a_run_equals_a_longer_run(pretrained, tmp_path):
     longer = tmp_path / "longer"
     OnlineRun(longer, tiny_config(pretrained, iterations=2)).run(progress=False)

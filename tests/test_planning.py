@@ -138,7 +138,8 @@ def test_rope_feasibility_checks_each_condition(dynamics, start):
     nxt = dynamics.predict(states, actions)
     np.testing.assert_array_equal(feasible(states, actions, nxt),
                                   [True, False, False, False, False])
-    assert reach_calls == [5]
+    # Inverse kinematics runs only where the cheaper tests passed (candidates 0 and 4).
+    assert reach_calls == [2]
     # A straight path through a thin obstacle is caught although both ends are free.
     states2 = start[None].copy()
     states2[0, 75:78] = [-0.1, 0.0, 1.3]

@@ -11,6 +11,9 @@ def add_arguments(p):
     p.add_argument("--plan-time-limit", type=float, default=15.0, help="planner timeout (s)")
     p.add_argument("--iterations", default=None, help="e.g. 0,4,9 (default: all fine-tuned ones)")
     p.add_argument("--figure", default=None, help="write a Fig. 4-like figure here")
+    p.add_argument("--workers", type=int, default=1,
+                   help="episodes run in this many worker processes, one torch thread each "
+                   "(same results for any number; default 1)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -25,7 +28,7 @@ def run(args) -> int:
     try:
         for run_dir in args.run:
             rows += evaluate_run(run_dir, args.episodes, its, args.plan_time_limit,
-                                 progress=not args.no_progress)
+                                 progress=not args.no_progress, workers=args.workers)
     except (RunError, ValueError) as exc:
         print(f"focus-drake evaluate: {exc}", file=sys.stderr)
         return 2

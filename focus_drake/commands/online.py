@@ -37,6 +37,10 @@ def add_arguments(p):
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --run (after a crash; with a larger --iterations: extend it)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--workers", type=int, default=1,
+                   help="run each iteration's episodes in this many worker processes, one torch "
+                   "thread each (the data is the same for any number; not part of the run's "
+                   "settings, so a run may be resumed with another count; default 1)")
     add_config_arguments(p)
 
 
@@ -53,7 +57,7 @@ def run(args) -> int:
             run_ = OnlineRun(args.run, asked, resume=True)
         else:
             run_ = OnlineRun(args.run, config_from_args(args))
-        summary = run_.run(progress=not args.no_progress)
+        summary = run_.run(progress=not args.no_progress, workers=args.workers)
     except (RunError, ValueError, FileNotFoundError) as exc:
         print(f"focus-drake online: {exc}", file=sys.stderr)
         return 2

@@ -64,14 +64,19 @@ def make_rope_feasibility(
         ok = inside(left) & inside(right)
         ok &= inside(next_states[:, LEFT_GRIPPER]) & inside(next_states[:, RIGHT_GRIPPER])
         ok &= np.linalg.norm(left - right, axis=1) <= max_gripper_distance
-        if point_in_obstacle is not None:
-            start = np.stack([states[:, LEFT_GRIPPER], states[:, RIGHT_GRIPPER]], axis=1)
-            end = np.stack([left, right], axis=1)  # (B, 2, 3)
+        # The costlier tests (obstacle lookups, inverse kinematics) only where the cheap ones
+        # passed.
+        if point_in_obstacle is not None and ok.any():
+            idx = np.flatnonzero(ok)
+            start = np.stack([states[idx][:, LEFT_GRIPPER], states[idx][:, RIGHT_GRIPPER]],
+                             axis=1)
+            end = np.stack([left[idx], right[idx]], axis=1)  # (b, 2, 3)
             path = start[:, None] + fractions[None, :, None, None] * (end - start)[:, None]
             hit = np.asarray(point_in_obstacle(path.reshape(-1, 3)), dtype=bool)
-            ok &= ~hit.reshape(len(actions), -1).any(axis=1)
-        if reachable is not None:
-            ok &= np.asarray(reachable(left, right), dtype=bool).reshape(len(actions))
+            ok[idx] = ~hit.reshape(idx.size, -1).any(axis=1)
+        if reachable is not None and ok.any():
+            idx = np.flatnonzero(ok)
+            ok[idx] = np.asarray(reachable(left[idx], right[idx]), dtype=bool).reshape(idx.size)
         return ok
 
     return feasible
