@@ -202,9 +202,21 @@ def test_multi_step_candidates_repeat_the_displacement(domain, dynamics, start, 
     check_plan_consistent(q, start, dynamics, None, feasible, domain, domain.d_max)
 
 
-@pytest.mark.parametrize("num_e,max_steps", [(1, 1), (16, 1), (8, 3)])
+@pytest.mark.parametrize("num_e,max_steps,staged", [(1, 1, False), (16, 1, False), (8, 3, False),
+                                                    (16, 1, True), (4, 3, True)])
 def test_lazy_checks_choose_what_checking_every_candidate_chooses(
-        domain, dynamics, start, feasible, num_e, max_steps):
+        domain, dynamics, start, feasible, num_e, max_steps, staged):
+    if staged:
+        # A second, "expensive" feasibility stage (as the robot's inverse kinematics), which
+        # the planner defers until after the MDE: the left gripper cannot go far to +y.
+        calls = []
+
+        def reachable(left, right):
+            calls.append(len(left))
+            return left[:, 1] < 0.3
+
+        feasible = make_rope_feasibility(WS_LO, WS_HI, MAX_GRIPPER_DISTANCE, reachable=reachable)
+        assert len(feasible.stages) == 2
     sampler = make_displacement_sampler(domain, max_displacement=0.10, max_steps=max_steps)
     goal = middle_point(start) + np.array([0.0, 0.45, 0.0])
     mde = SphereRegionMDE(center=middle_point(start) + np.array([0.0, 0.22, 0.1]), radius=0.15)
@@ -220,6 +232,9 @@ def test_lazy_checks_choose_what_checking_every_candidate_chooses(
     assert lazy.stats.mde_edges < eager.stats.mde_edges / 4
     assert lazy.stats.feasibility_checks < eager.stats.feasibility_checks / 4
     assert lazy.reached_goal
+    if staged:
+        assert np.all(lazy.tree_states[1:, 76] < 0.3 + 1e-9)  # the left gripper's y
+        check_plan_consistent(lazy, start, dynamics, mde, feasible, domain, domain.d_max)
 
 
 def test_no_edge_above_d_max_without_random_accepts(domain, dynamics, start, feasible, sampler):

@@ -36,6 +36,10 @@ def make_rope_feasibility(
         a thin obstacle;
       * ``reachable(left (B, 3), right (B, 3)) -> bool (B,)``, if given (robot kinematics; None
         for the floating grippers of the source scene), is True for the targets.
+
+    The callable has ``stages``: (geometric tests, inverse kinematics), applied in that order
+    (each on the survivors of the previous one) by ``feasible`` itself and by the planner's
+    lazy checks, which run the MDE between the two.
     """
     lower = np.asarray(workspace_lower, dtype=float).reshape(3)
     upper = np.asarray(workspace_upper, dtype=float).reshape(3)
@@ -56,7 +60,9 @@ def make_rope_feasibility(
     def inside(points):
         return np.all((points >= lower) & (points <= upper), axis=-1)
 
-    def feasible(states, actions, next_states):
+    def geometric(states, actions, next_states):
+        """Workspace, stretch and obstacle tests (the obstacle lookups only where the others
+        passed)."""
         states = np.atleast_2d(np.asarray(states, dtype=float))
         actions = np.atleast_2d(np.asarray(actions, dtype=float))
         next_states = np.atleast_2d(np.asarray(next_states, dtype=float))
@@ -64,8 +70,6 @@ def make_rope_feasibility(
         ok = inside(left) & inside(right)
         ok &= inside(next_states[:, LEFT_GRIPPER]) & inside(next_states[:, RIGHT_GRIPPER])
         ok &= np.linalg.norm(left - right, axis=1) <= max_gripper_distance
-        # The costlier tests (obstacle lookups, inverse kinematics) only where the cheap ones
-        # passed.
         if point_in_obstacle is not None and ok.any():
             idx = np.flatnonzero(ok)
             start = np.stack([states[idx][:, LEFT_GRIPPER], states[idx][:, RIGHT_GRIPPER]],
@@ -74,9 +78,24 @@ def make_rope_feasibility(
             path = start[:, None] + fractions[None, :, None, None] * (end - start)[:, None]
             hit = np.asarray(point_in_obstacle(path.reshape(-1, 3)), dtype=bool)
             ok[idx] = ~hit.reshape(idx.size, -1).any(axis=1)
+        return ok
+
+    def kinematic(states, actions, next_states):
+        """The robot can reach the targets (inverse kinematics: the expensive test)."""
+        actions = np.atleast_2d(np.asarray(actions, dtype=float))
+        return np.asarray(reachable(actions[:, 0:3], actions[:, 3:6]),
+                          dtype=bool).reshape(len(actions))
+
+    def feasible(states, actions, next_states):
+        ok = geometric(states, actions, next_states)
+        # Inverse kinematics only where the cheaper tests passed.
         if reachable is not None and ok.any():
             idx = np.flatnonzero(ok)
-            ok[idx] = np.asarray(reachable(left[idx], right[idx]), dtype=bool).reshape(idx.size)
+            ok[idx] = kinematic(np.atleast_2d(states)[idx], np.atleast_2d(actions)[idx],
+                                np.atleast_2d(next_states)[idx])
         return ok
+
+    # The planner runs its MDE between the cheap and the expensive stage (rrt.feasibility_stages).
+    feasible.stages = (geometric,) if reachable is None else (geometric, kinematic)
 
     return feasible

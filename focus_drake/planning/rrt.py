@@ -15,12 +15,17 @@ The tree grows in ROUNDS of E extensions (``extensions_per_round``). Each extens
 Lazy checks (``lazy_checks``, default on). Feasibility and the MDE are the expensive checks
 (inverse kinematics, voxel crops), and only the closest valid candidate of an extension is
 ever used, so they are evaluated in the order of the candidates' distance to the target: first
-every extension's closest candidate (one feasibility call over the round, then one MDE call
-over those that are feasible), then the next 2 of the extensions still without a valid one,
-then the next 4, ..., until each extension has its closest valid candidate or has run out. The
-chosen candidate is exactly the one eager checking of all candidates would choose
-(``lazy_checks=False`` checks all K at once, as a reference); only the counters
-``feasibility_checks`` / ``mde_edges`` differ.
+every extension's c closest candidates, then the next 4c of the extensions still without a
+valid one, then the next 16c, ..., until each extension has its closest valid candidate or has
+run out (c, a power of two, is the plan's running number of candidates checked per accepted
+extension, so that a plan where most candidates fail does not pay for many small check
+rounds). A check round is one call per check over all pending extensions, each on the
+survivors of the one before: the feasibility callable's first stage (rope: workspace, stretch,
+obstacles), then the MDE. The feasibility's later, expensive stages (rope: inverse kinematics;
+see ``feasibility_stages``) then run once over every extension's first candidate that passed
+those, and an extension whose candidate fails them goes on from the next one. The chosen candidate is exactly the one eager checking of all
+candidates would choose (``lazy_checks=False`` checks all K at once, as a reference); only the
+counters ``checked_candidates`` / ``feasibility_checks`` / ``mde_edges`` differ.
 
 Random accepts are drawn once per extension, not per candidate: with K = 64 candidates a
 per-candidate draw would let an unchecked edge into almost every other extension, while the
@@ -142,6 +147,7 @@ class PlanStats:
     accepted_extensions: int = 0  # extensions that added an edge
     propagations: int = 0  # model transitions predicted while growing the tree
     dynamics_calls: int = 0  # batched dynamics calls while growing the tree
+    checked_candidates: int = 0  # candidates that went through the (lazy) checks
     feasibility_checks: int = 0  # transitions checked for feasibility while growing the tree
     mde_edges: int = 0  # transitions scored by the MDE while growing the tree
     mde_rejections: int = 0  # feasible candidates rejected by the MDE alone
@@ -518,28 +524,49 @@ def _extend_round(tree, num_e, goal, dynamics, mde, feasible, sample_actions, do
     order = np.argsort(score, axis=1, kind="stable")  # ties: the lower candidate index
     num_alive = alive2.sum(axis=1)
 
-    # -- lazy checks: feasibility, then the MDE, in rank order until one passes -----------
+    # -- lazy checks, in rank order until one passes ------------------------------------
     step_errors = np.full((max_steps, b), np.nan)
     step_under = np.ones((max_steps, b), dtype=bool)
+    checks = _Checks(state0, step_states, step_actions, num_steps, step_errors, step_under,
+                     feasible, mde, d_max, stats)
     chosen = np.full(num_e, -1, dtype=np.int64)
-    pos = np.zeros(num_e, dtype=np.int64)
+    pos = np.zeros(num_e, dtype=np.int64)  # rank of the next candidate to check
     pending = np.flatnonzero(num_alive > 0)
-    chunk = 1 if config.lazy_checks else num_k
+    if config.lazy_checks:
+        # Start near the expected number of checks until a pass (from this plan's rounds so
+        # far: candidates checked per accepted extension), then grow 4x per check round.
+        expected = (stats.checked_candidates + 1) / (stats.accepted_extensions + 1)
+        chunk = int(min(num_k, 2 ** np.floor(np.log2(max(expected, 1.0)))))
+    else:
+        chunk = num_k
     while pending.size:
-        counts = np.minimum(chunk, num_alive[pending] - pos[pending])
-        ext = np.repeat(pending, counts)
-        offsets = np.arange(ext.size) - np.repeat(np.cumsum(counts) - counts, counts)
-        cand = ext * num_k + order[ext, pos[ext] + offsets]  # flat candidate indices
-        passed = _check_candidates(cand, random_accept[ext], state0, step_states,
-                                   step_actions, num_steps, step_errors, step_under, feasible,
-                                   mde, d_max, stats)
-        hits = np.flatnonzero(passed)
-        if hits.size:
-            first_ext, first_at = np.unique(ext[hits], return_index=True)
-            chosen[first_ext] = cand[hits[first_at]]
-        pos[pending] += counts
-        pending = pending[(chosen[pending] < 0) & (pos[pending] < num_alive[pending])]
-        chunk *= 2
+        # The early checks (cheap feasibility, MDE) find each pending extension's first
+        # candidate that passes them ...
+        tentative = np.full(num_e, -1, dtype=np.int64)
+        searching = pending
+        while searching.size:
+            counts = np.minimum(chunk, num_alive[searching] - pos[searching])
+            ext = np.repeat(searching, counts)
+            offsets = np.arange(ext.size) - np.repeat(np.cumsum(counts) - counts, counts)
+            rank = pos[ext] + offsets
+            cand = ext * num_k + order[ext, rank]  # flat candidate indices
+            passed = checks.early(cand, random_accept[ext])
+            stats.checked_candidates += cand.size
+            pos[searching] += counts
+            hits = np.flatnonzero(passed)
+            if hits.size:
+                first_ext, first_at = np.unique(ext[hits], return_index=True)
+                tentative[first_ext] = cand[hits[first_at]]
+                pos[first_ext] = rank[hits[first_at]] + 1  # resume after it if it fails later
+            searching = searching[(tentative[searching] < 0)
+                                  & (pos[searching] < num_alive[searching])]
+            chunk = min(4 * chunk, num_k)
+        # ... then the expensive checks (inverse kinematics) run once over those.
+        found = pending[tentative[pending] >= 0]
+        ok = checks.deferred(tentative[found]) if found.size else np.zeros(0, dtype=bool)
+        chosen[found[ok]] = tentative[found[ok]]
+        retry = found[~ok]
+        pending = retry[pos[retry] < num_alive[retry]]
     accepted = chosen >= 0
     if not accepted.any():
         return accepted, -1
@@ -566,42 +593,91 @@ def _extend_round(tree, num_e, goal, dynamics, mde, feasible, sample_actions, do
     return accepted, (base + int(hit[0])) if hit.size else -1
 
 
-def _check_candidates(cand, random_accept, state0, step_states, step_actions, num_steps,
-                      step_errors, step_under, feasible, mde, d_max, stats):
-    """Feasibility of every step of the candidates ``cand``, then the MDE on every step of
-    those feasible throughout (one call each). Records errors in ``step_errors`` /
-    ``step_under``; returns pass (len(cand),) = feasible and (under d_max or random accept)."""
-    lengths = num_steps[cand]
-    if int(lengths.max()) == 1:
-        steps = np.zeros(cand.size, dtype=np.int64)
-        pair_cand = cand
-        x = state0[cand]
-    else:
-        pair_cand = np.repeat(cand, lengths)
-        steps = np.arange(pair_cand.size) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-        x = np.where((steps == 0)[:, None], state0[pair_cand],
-                     step_states[np.maximum(steps - 1, 0), pair_cand])
-    u = step_actions[steps, pair_cand]
-    x_next = step_states[steps, pair_cand]
-    if feasible is not None:
-        ok_pairs = np.asarray(feasible(x, u, x_next), dtype=bool).reshape(pair_cand.size)
-        stats.feasibility_checks += pair_cand.size
-        ok = _group_all(ok_pairs, lengths)
-    else:
+def feasibility_stages(feasible) -> tuple:
+    """The stages of a feasibility callable: ``feasible.stages`` if it has them (callables
+    with the same signature, each applied to the survivors of the previous; together equal
+    to ``feasible``), else ``(feasible,)``; () for None."""
+    if feasible is None:
+        return ()
+    return tuple(getattr(feasible, "stages", None) or (feasible,))
+
+
+class _Checks:
+    """The validity checks of one round's candidates (flat indices into the round's E x K),
+    split so that the expensive feasibility stages run only once per extension and pass:
+
+    * ``early(cand, random_accept)``: the first feasibility stage (rope: workspace, stretch,
+      obstacles) at every step, then the MDE at every step of the survivors: feasible and
+      (under d_max or a random accept). Records the MDE's errors.
+    * ``deferred(cand)``: the later feasibility stages (rope: inverse kinematics) at every
+      step, each on the survivors of the one before.
+
+    A candidate is valid if it passes both; the order only decides how much is computed.
+    """
+
+    def __init__(self, state0, step_states, step_actions, num_steps, step_errors, step_under,
+                 feasible, mde, d_max, stats):
+        self.state0, self.step_states, self.step_actions = state0, step_states, step_actions
+        self.num_steps, self.step_errors, self.step_under = num_steps, step_errors, step_under
+        self.stages = feasibility_stages(feasible)
+        self.mde, self.d_max, self.stats = mde, d_max, stats
+
+    def _pairs(self, cand):
+        """(lengths, step, candidate, state, action, next state) of every step of ``cand``."""
+        lengths = self.num_steps[cand]
+        if int(lengths.max()) == 1:
+            steps = np.zeros(cand.size, dtype=np.int64)
+            pair_cand = cand
+            x = self.state0[cand]
+        else:
+            pair_cand = np.repeat(cand, lengths)
+            steps = np.arange(pair_cand.size) - np.repeat(np.cumsum(lengths) - lengths,
+                                                          lengths)
+            x = np.where((steps == 0)[:, None], self.state0[pair_cand],
+                         self.step_states[np.maximum(steps - 1, 0), pair_cand])
+        return (lengths, steps, pair_cand, x, self.step_actions[steps, pair_cand],
+                self.step_states[steps, pair_cand])
+
+    @staticmethod
+    def _stage(stage, ok, lengths, x, u, x_next):
+        """Apply one feasibility stage to the steps of the candidates still ``ok``."""
+        sel = np.flatnonzero(np.repeat(ok, lengths))
+        if sel.size == 0:
+            return ok, 0
+        good = np.ones(len(x), dtype=bool)
+        good[sel] = np.asarray(stage(x[sel], u[sel], x_next[sel]), dtype=bool).reshape(sel.size)
+        return ok & _group_all(good, lengths), sel.size
+
+    def early(self, cand, random_accept):
+        lengths, steps, pair_cand, x, u, x_next = self._pairs(cand)
         ok = np.ones(cand.size, dtype=bool)
-    if mde is None or not ok.any():
+        if self.stages:
+            ok, n = self._stage(self.stages[0], ok, lengths, x, u, x_next)
+            self.stats.feasibility_checks += n
+        if self.mde is None:
+            return ok
+        sel = np.flatnonzero(np.repeat(ok, lengths))
+        if sel.size == 0:
+            return ok
+        err = np.asarray(self.mde.predict_error(x[sel], u[sel], x_next[sel]),
+                         dtype=float).reshape(sel.size)
+        self.stats.mde_edges += sel.size
+        under = err < self.d_max
+        self.stats.mde_rejections += int((~under).sum())
+        self.step_errors[steps[sel], pair_cand[sel]] = err
+        self.step_under[steps[sel], pair_cand[sel]] = under
+        pair_under = np.ones(pair_cand.size, dtype=bool)
+        pair_under[sel] = under
+        return ok & (_group_all(pair_under, lengths) | random_accept)
+
+    def deferred(self, cand):
+        ok = np.ones(cand.size, dtype=bool)
+        if len(self.stages) < 2:
+            return ok
+        lengths, _, _, x, u, x_next = self._pairs(cand)
+        for stage in self.stages[1:]:
+            ok, _ = self._stage(stage, ok, lengths, x, u, x_next)
         return ok
-    pair_ok = np.repeat(ok, lengths)
-    sel = np.flatnonzero(pair_ok)
-    err = np.asarray(mde.predict_error(x[sel], u[sel], x_next[sel]), dtype=float).reshape(sel.size)
-    stats.mde_edges += sel.size
-    under = err < d_max
-    stats.mde_rejections += int((~under).sum())
-    step_errors[steps[sel], pair_cand[sel]] = err
-    step_under[steps[sel], pair_cand[sel]] = under
-    pair_under = np.ones(pair_cand.size, dtype=bool)
-    pair_under[sel] = under
-    return ok & (_group_all(pair_under, lengths) | random_accept)
 
 
 def _grow(tree: _Tree, capacity: int) -> None:
