@@ -22,8 +22,8 @@ extension, so that a plan where most candidates fail does not pay for many small
 rounds). A check round is one call per check over all pending extensions, each on the
 survivors of the one before: the feasibility callable's first stage (rope: workspace, stretch,
 obstacles), then the MDE. The feasibility's later, expensive stages (rope: inverse kinematics;
-see ``feasibility_stages``) then run once over every extension's first candidate that passed
-those, and an extension whose candidate fails them goes on from the next one. The chosen candidate is exactly the one eager checking of all
+see ``feasibility_stages``) then run once over every candidate that passed those, and an
+extension none of whose scanned candidates passes them goes on with its next chunk. The chosen candidate is exactly the one eager checking of all
 candidates would choose (``lazy_checks=False`` checks all K at once, as a reference); only the
 counters ``checked_candidates`` / ``feasibility_checks`` / ``mde_edges`` differ.
 
@@ -540,33 +540,36 @@ def _extend_round(tree, num_e, goal, dynamics, mde, feasible, sample_actions, do
     else:
         chunk = num_k
     while pending.size:
-        # The early checks (cheap feasibility, MDE) find each pending extension's first
-        # candidate that passes them ...
-        tentative = np.full(num_e, -1, dtype=np.int64)
+        # The early checks (cheap feasibility, MDE) scan each pending extension's candidates
+        # until a chunk holds one that passes them ...
+        hit_ext, hit_cand = [], []
         searching = pending
         while searching.size:
             counts = np.minimum(chunk, num_alive[searching] - pos[searching])
             ext = np.repeat(searching, counts)
             offsets = np.arange(ext.size) - np.repeat(np.cumsum(counts) - counts, counts)
-            rank = pos[ext] + offsets
-            cand = ext * num_k + order[ext, rank]  # flat candidate indices
+            cand = ext * num_k + order[ext, pos[ext] + offsets]  # flat, in rank order
             passed = checks.early(cand, random_accept[ext])
             stats.checked_candidates += cand.size
             pos[searching] += counts
             hits = np.flatnonzero(passed)
-            if hits.size:
-                first_ext, first_at = np.unique(ext[hits], return_index=True)
-                tentative[first_ext] = cand[hits[first_at]]
-                pos[first_ext] = rank[hits[first_at]] + 1  # resume after it if it fails later
-            searching = searching[(tentative[searching] < 0)
-                                  & (pos[searching] < num_alive[searching])]
+            hit_ext.append(ext[hits])
+            hit_cand.append(cand[hits])
+            found = np.zeros(num_e, dtype=bool)
+            found[ext[hits]] = True
+            searching = searching[~found[searching] & (pos[searching] < num_alive[searching])]
             chunk = min(4 * chunk, num_k)
-        # ... then the expensive checks (inverse kinematics) run once over those.
-        found = pending[tentative[pending] >= 0]
-        ok = checks.deferred(tentative[found]) if found.size else np.zeros(0, dtype=bool)
-        chosen[found[ok]] = tentative[found[ok]]
-        retry = found[~ok]
-        pending = retry[pos[retry] < num_alive[retry]]
+        # ... then the expensive checks (inverse kinematics) run once over every candidate
+        # that passed the early ones; the best of those passing is chosen.
+        hit_ext, hit_cand = np.concatenate(hit_ext), np.concatenate(hit_cand)
+        if hit_cand.size:
+            ok = checks.deferred(hit_cand)
+            # Hits are grouped by extension in rank order: the first passing one is the best.
+            first_ext, first_at = np.unique(hit_ext[ok], return_index=True)
+            chosen[first_ext] = hit_cand[ok][first_at]
+        retry = np.unique(hit_ext)
+        retry = retry[(chosen[retry] < 0) & (pos[retry] < num_alive[retry])]
+        pending = retry
     accepted = chosen >= 0
     if not accepted.any():
         return accepted, -1
