@@ -1,13 +1,17 @@
-"""Wall time per iteration of the online loop, by phase (simulation, planning, fine-tuning).
+"""Wall time per iteration of the online loop, by phase, with 1 and with 2 episode workers.
 
-    .venv/bin/python benchmarks/online_speed.py [--model runs/source_model.pt] [--iterations 2]
-        [--episodes 10] [--method focus] [--async]
+    .venv/bin/python benchmarks/online_speed.py [--model source_rope] [--iterations 2]
+        [--episodes 6] [--method focus] [--workers 1,2] [--async]
 
-Runs a short online run in the target scene from a pre-trained model (exits non-zero if there
-is none) and prints, per iteration averaged over the run: `iteration_seconds N`,
-`sim_seconds N`, `planning_seconds N`, `finetune_seconds N`, and `full_run_minutes_estimate N`
-(20 iterations x 10 episodes at the measured rates; fine-tuning grows with the data, so the
-estimate scales the fine-tuning time linearly with the iteration).
+Runs the same short online run (target scene, from a pre-trained model; exits non-zero with one
+line if there is none) once per worker count, each from scratch in a temporary folder, and
+prints per worker count N: ``iteration_seconds_wN`` (wall time per iteration: episodes plus
+fine-tuning), ``episodes_per_s_wN``, ``sim_seconds_wN``, ``planning_seconds_wN`` (summed over
+the iteration's episodes, whichever process ran them), ``finetune_seconds_wN`` and
+``full_run_minutes_estimate_wN`` (20 iterations x 10 episodes: the episodes at the measured
+wall-clock rate, fine-tuning scaled linearly with the data, as it trains on all data so far),
+then ``workers_speedup`` (episodes/s of the largest worker count over the first's). The runs
+are the same runs (same data for any number of workers), so only the wall time differs.
 """
 
 import argparse
@@ -19,54 +23,84 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
-REPO = Path(__file__).resolve().parent.parent
 
 
-def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--model", default=str(REPO / "runs" / "source_model.pt"))
-    p.add_argument("--scenario", default="target_rope")
-    p.add_argument("--method", default="focus")
-    p.add_argument("--iterations", type=int, default=2)
-    p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--async", dest="async_finetune", action="store_true",
-                   help="fine-tune in a background process while the next episodes run")
-    args = p.parse_args()
-    if not Path(args.model).exists():
-        print(f"online_speed: no pre-trained model at {args.model} (focus-drake pretrain ...)",
-              file=sys.stderr)
-        return 2
+def measure(args, workers: int, tmp: Path) -> dict:
     from focus_drake.online import OnlineConfig, OnlineRun
 
     cfg = OnlineConfig(method=args.method, scenario=args.scenario, pretrained=args.model,
                        iterations=args.iterations, episodes_per_iteration=args.episodes,
-                       async_finetune=args.async_finetune)
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        run = OnlineRun(Path(tmp) / "run", cfg)
-        run.run(progress=False)
-        total = time.perf_counter() - t0
-        rows = [json.loads(f.read_text()) for f in sorted((Path(tmp) / "run" / "episodes").glob("*.json"))]
-        its = [json.loads(f.read_text()) for f in sorted((Path(tmp) / "run" / "iterations").glob("*.json"))]
+                       async_finetune=args.async_finetune, seed=args.seed)
+    run_dir = tmp / f"run_w{workers}"
+    t0 = time.perf_counter()
+    OnlineRun(run_dir, cfg).run(progress=False, workers=workers)
+    total = time.perf_counter() - t0
+    rows = [json.loads(f.read_text()) for f in sorted((run_dir / "episodes").glob("*.json"))]
+    its = [json.loads(f.read_text()) for f in sorted((run_dir / "iterations").glob("*.json"))]
+    finetune = sum(i["seconds"] for i in its)
+    episode_wall = max(total - finetune, 1e-9)  # fine-tuning runs in this process, in between
     n = args.iterations
-    sim = sum(r["sim_seconds"] for r in rows) / n
-    planning = sum(r["planning_seconds"] for r in rows) / n
-    finetune = sum(i["seconds"] for i in its) / n
-    per_episode = (sum(r["episode_seconds"] for r in rows)) / len(rows)
     transitions = sum(r["transitions"] for r in rows)
-    print(f"{n} iterations x {args.episodes} episodes ({args.method}, async {args.async_finetune}): "
-          f"{total:.1f} s, {transitions} transitions, {per_episode:.1f} s per episode")
-    for i in its:
-        print(f"  fine-tuning after iteration {i['iteration']}: {i['seconds']:.1f} s on {i['transitions']} transitions")
-    # 20 x 10: episodes at the measured rate; fine-tuning time ~ proportional to the data.
+    # 20 x 10: episodes at the measured wall-clock rate; fine-tuning ~ proportional to the data.
     ft_per_transition = sum(i["seconds"] / max(i["transitions"], 1) for i in its) / len(its)
     per_iteration_data = transitions / n * (10 / args.episodes)
-    est = 20 * 10 * per_episode + sum(ft_per_transition * per_iteration_data * (k + 1) for k in range(20))
-    print(f"iteration_seconds {total / n:.1f}")
-    print(f"sim_seconds {sim:.1f}")
-    print(f"planning_seconds {planning:.1f}")
-    print(f"finetune_seconds {finetune:.1f}")
-    print(f"full_run_minutes_estimate {est / 60:.1f}")
+    per_episode_wall = episode_wall / len(rows)
+    est = 20 * 10 * per_episode_wall + sum(ft_per_transition * per_iteration_data * (k + 1)
+                                           for k in range(20))
+    return {
+        "workers": workers, "total": total, "episodes": len(rows), "transitions": transitions,
+        "iteration_seconds": total / n, "episodes_per_s": len(rows) / episode_wall,
+        "sim_seconds": sum(r["sim_seconds"] for r in rows) / n,
+        "planning_seconds": sum(r["planning_seconds"] for r in rows) / n,
+        "finetune_seconds": finetune / n, "full_run_minutes_estimate": est / 60,
+        "success": sum(r["success"] for r in rows) / len(rows),
+    }
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", default="source_rope",
+                   help="pre-trained dynamics checkpoint or shipped name (default source_rope)")
+    p.add_argument("--scenario", default="target_rope")
+    p.add_argument("--method", default="focus")
+    p.add_argument("--iterations", type=int, default=2)
+    p.add_argument("--episodes", type=int, default=6)
+    p.add_argument("--workers", default="1,2", help="worker counts to compare (default 1,2)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--async", dest="async_finetune", action="store_true",
+                   help="fine-tune in a background process while the next episodes run")
+    args = p.parse_args()
+    from focus_drake.paths import resolve_model_path
+    from focus_drake.threads import use_thread_policy
+
+    try:
+        args.model = str(resolve_model_path(args.model))
+        counts = [int(w) for w in args.workers.split(",") if w.strip()]
+        if not counts or min(counts) < 1:
+            raise ValueError(f"--workers: need counts >= 1, got '{args.workers}'")
+    except (FileNotFoundError, ValueError) as err:
+        print(f"online_speed: cannot run: {err}", file=sys.stderr)
+        return 2
+    use_thread_policy(1)
+    load = os.getloadavg()
+    print(f"{args.iterations} iterations x {args.episodes} episodes ({args.method}, "
+          f"{args.scenario}, async {args.async_finetune}), model {args.model}; load average "
+          f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (2 cores)")
+    results = []
+    with tempfile.TemporaryDirectory(prefix="online_speed_") as tmp:
+        for w in counts:
+            r = measure(args, w, Path(tmp))
+            results.append(r)
+            print(f"  {w} worker(s): {r['total']:.1f} s, {r['episodes']} episodes, "
+                  f"{r['transitions']} transitions, success {r['success']:.2f}, load average "
+                  f"{os.getloadavg()[0]:.2f}", flush=True)
+    for r in results:
+        w = r["workers"]
+        for key in ("iteration_seconds", "episodes_per_s", "sim_seconds", "planning_seconds",
+                    "finetune_seconds", "full_run_minutes_estimate"):
+            print(f"{key}_w{w} {r[key]:.{3 if key == 'episodes_per_s' else 1}f}")
+    if len(results) > 1:
+        print(f"workers_speedup {results[-1]['episodes_per_s'] / results[0]['episodes_per_s']:.2f}")
     return 0
 
 

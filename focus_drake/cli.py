@@ -46,6 +46,13 @@ def main(argv: list[str] | None = None) -> int:
     if not args.verb:
         parser.print_help()
         return 2
+    from focus_drake.threads import use_thread_policy
+
+    try:
+        use_thread_policy()  # one torch thread per process (docs/threads.md)
+    except ValueError as exc:
+        print(f"focus-drake: {exc}", file=sys.stderr)
+        return 2
     return int(importlib.import_module(args._module).run(args) or 0)
 
 

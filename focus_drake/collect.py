@@ -228,11 +228,11 @@ _PARENT_PID = None
 def _worker_init(spec):
     import os
 
-    import torch
+    from focus_drake.threads import use_thread_policy
 
     global _WORKER_ENV, _PARENT_PID
     _PARENT_PID = os.getppid()
-    torch.set_num_threads(1)
+    use_thread_policy(1)
     if isinstance(spec, tuple):  # a scenario object, passed as its YAML
         if _domain_of(spec[1]) == "water":
             from focus_drake.water.scenario import load_watering_scenario

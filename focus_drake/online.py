@@ -898,7 +898,6 @@ def _exit_with_parent(parent_pid: int) -> None:
 def _episode_worker_init(parent_pid: int, scenario: str) -> None:
     use_thread_policy(1)
     _exit_with_parent(parent_pid)
-    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     from focus_drake.collect import make_environment
 
     _WORKER["env"] = make_environment(scenario)

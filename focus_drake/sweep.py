@@ -38,7 +38,9 @@ def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit
     """Run (or resume) one online run and evaluate it (every fine-tuned iteration, or only
     ``eval_iterations``); returns its evaluation rows."""
     from focus_drake.online import OnlineConfig, OnlineRun, evaluate_run
+    from focus_drake.threads import use_thread_policy
 
+    use_thread_policy(1)  # one torch thread per run process (docs/threads.md)
     cfg = OnlineConfig(**config_dict)
     resume = (Path(run_dir) / "config.json").exists()
     # An existing run must have been started with these settings; a larger --iterations extends it.

@@ -43,7 +43,6 @@ def run(args) -> int:
     import shutil
 
     import numpy as np
-    import torch
 
     from focus_drake.collect import collect_dataset, make_environment
     from focus_drake.evaluation import plot_online_results, summarize, write_csv
@@ -53,13 +52,14 @@ def run(args) -> int:
     from focus_drake.online import (Models, OnlineConfig, OnlineRun, _load_dynamics, _load_mde,
                                     dynamics_path, evaluate_run, mde_path)
     from focus_drake.replay import record_episode
+    from focus_drake.threads import use_thread_policy
     from focus_drake.viz import start_meshcat
 
     out = Path(args.out)
     if args.fresh and out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
+    use_thread_policy(1)
     t0 = time.time()
     outputs = {}
 
