@@ -17,6 +17,8 @@ Run folder (everything needed to regenerate or resume the run)::
     config.json                 every hyperparameter (OnlineConfig) + package versions
     data/traj_NNNNNN.npz        episode N's executed transitions (focus_drake.data format) with
                                 per-transition planned_next, model_next, plan_error, attempt
+    plans/plans_NNNNNN.npz      episode N's plans: trees (reference points, parents, MDE errors),
+                                actions, predicted states (focus_drake.plan_records; for replays)
     episodes/episode_NNNNNN.json  episode N's metrics (written after its data: marks it done)
     models/dynamics_III.pt, models/mde_III.pt   the models after iteration III's fine-tuning
     iterations/iteration_III.json  fine-tuning metrics (losses, weights, fraction < gamma, MDE)
@@ -42,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.data import (
+    atomic_save_npz,
     atomic_write_bytes,
     atomic_write_json,
     load_transitions,
@@ -49,7 +52,9 @@ from focus_drake.data import (
     save_trajectory,
     trajectories_to_transitions,
 )
+from focus_drake.errors import InputError, UserError
 from focus_drake.evaluation import finite_mean
+from focus_drake.locks import FolderLock
 from focus_drake.threads import use_thread_policy
 
 METHODS = {
@@ -60,7 +65,7 @@ METHODS = {
 }
 
 
-class RunError(RuntimeError):
+class RunError(UserError, RuntimeError):
     """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
 
 
@@ -112,20 +117,23 @@ class OnlineConfig:
 
     def validate(self) -> "OnlineConfig":
         if self.method not in METHODS:
-            raise ValueError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
+            raise InputError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
         for name in ("iterations", "episodes_per_iteration", "attempts_per_episode",
                      "max_actions_per_plan", "planner_num_candidates", "planner_max_steps"):
             if getattr(self, name) < 1:
-                raise ValueError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
+                raise InputError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
         for name in ("episode_time_limit_s", "planner_time_limit_s"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"OnlineConfig.{name}: must be > 0")
+                raise InputError(f"OnlineConfig.{name}: must be > 0")
         if not self.pretrained:
-            raise ValueError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
+            raise InputError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
                              "(a shipped name like source_rope, or focus-drake pretrain --data DIR --out model.pt)")
         for name in ("gamma", "d_max"):
             if getattr(self, name) is not None and not getattr(self, name) > 0:
-                raise ValueError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
+                raise InputError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
+        from focus_drake.validate_inputs import check_online_config
+
+        check_online_config(self, files=False)  # every field's range and phi
         return self
 
     @staticmethod
@@ -191,7 +199,7 @@ class Models:
         return self.dynamics.predict(states, actions)
 
 
-def _load_dynamics(path, domain):
+def _load_dynamics(path, domain, hidden=None):
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.paths import resolve_model_path
 
@@ -200,7 +208,7 @@ def _load_dynamics(path, domain):
     except FileNotFoundError as exc:
         raise RunError(f"dynamics {exc}") from None
     try:
-        return load_dynamics(path, domain)
+        return load_dynamics(path, domain, hidden=hidden)
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
         raise RunError(f"cannot load dynamics checkpoint {path}: {exc}") from exc
 
@@ -301,17 +309,25 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
 
 
 def online_episode(env, models: Models, tasks, problem: PlanningProblem, cfg: OnlineConfig, k: int):
-    """Online episode k: task ``k mod #tasks``, random stream ``[seed, k]``."""
+    """Online episode k: task ``k mod #tasks``, random stream ``[seed, k]``. Returns
+    (trajectory, metrics, plans) - the plans are recorded for replays."""
     rng = np.random.default_rng([cfg.seed, k])
-    return run_episode(env, models, tasks[k % len(tasks)], rng, cfg, problem)
+    plans = []
+    traj, metrics = run_episode(env, models, tasks[k % len(tasks)], rng, cfg, problem,
+                                on_plan=lambda p, _state: plans.append(p))
+    return traj, metrics, plans
 
 
 def eval_episode(env, models: Models, tasks, problem: PlanningProblem, cfg: OnlineConfig, iteration: int,
                  e: int, plan_time_limit_s: float):
-    """Evaluation episode e of ``iteration``'s frozen models: random stream [seed, 7919, it, e]."""
+    """Evaluation episode e of ``iteration``'s frozen models: random stream [seed, 7919, it, e].
+    Returns (trajectory, metrics, plans)."""
     rng = np.random.default_rng([cfg.seed, 7919, iteration, e])
-    return run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem, evaluation=True,
-                       plan_time_limit_s=plan_time_limit_s)
+    plans = []
+    traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem, evaluation=True,
+                                plan_time_limit_s=plan_time_limit_s,
+                                on_plan=lambda p, _state: plans.append(p))
+    return traj, metrics, plans
 
 
 # ------------------------------------------------------------------------------------------
@@ -523,6 +539,20 @@ class OnlineRun:
 
     def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
         self.run_dir = Path(run_dir)
+        self._env = env
+        if resume and not (self.run_dir / "config.json").exists():
+            read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
+        if not resume and config is not None:
+            from focus_drake.validate_inputs import check_online_config
+
+            if not config.pretrained:
+                config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
+            config.validate()  # before the folder is created
+            check_online_config(config)  # the scenario and the pre-trained checkpoint too
+        with FolderLock(self.run_dir, "online"):  # one writer per run folder
+            self._init_locked(config, resume)
+
+    def _init_locked(self, config, resume):
         cfg_path = self.run_dir / "config.json"
         if resume:
             self.config = read_config(self.run_dir)
@@ -548,10 +578,11 @@ class OnlineRun:
             atomic_write_json(cfg_path, {"config": asdict(self.config), "thresholds": thresholds,
                                          "versions": package_versions()})
         self.config.validate()
+        if resume:
+            check_run_folder(self.run_dir, self.config)
         for p in _paths(self.run_dir).values():
             if p.suffix != ".json":
                 p.mkdir(parents=True, exist_ok=True)
-        self._env = env
 
     def _extend(self, cfg_path: Path, iterations: int) -> None:
         record = json.loads(cfg_path.read_text())
@@ -571,10 +602,28 @@ class OnlineRun:
     def run(self, progress: bool = True, stop_after_episodes: int | None = None,
             workers: int = 1) -> dict:
         """Run (or continue) until every iteration is fine-tuned. ``stop_after_episodes``
-        returns early after that many new episodes (for tests and demos). ``workers`` > 1 runs
-        each iteration's episodes in that many worker processes (see :class:`EpisodePool`;
-        the data is the same for any number of workers). Workers build their own scene from
-        ``config.scenario`` (an ``env`` given to the constructor is used by the parent only)."""
+        returns early after that many new episodes (for tests and demos). Holds the run
+        folder's lock (a second writer is refused naming this process's PID). ``workers`` > 1
+        runs each iteration's episodes in that many worker processes (see
+        :class:`EpisodePool`; the data is the same for any number of workers). Workers build
+        their own scene from ``config.scenario`` (an ``env`` given to the constructor is used by
+        the parent only)."""
+        with FolderLock(self.run_dir, "online"):
+            return self._run_locked(progress, stop_after_episodes, workers)
+
+    @property
+    def fingerprint(self) -> dict:
+        """Scenario fingerprint and seed stored in every episode file."""
+        from focus_drake.integrity import scenario_fingerprint
+        from focus_drake.scenario_checks import load_any_scenario
+
+        if getattr(self, "_fingerprint", None) is None:
+            # From the scenario file as the run names it (as check_run_folder computes it).
+            self._fingerprint = scenario_fingerprint(load_any_scenario(self.config.scenario),
+                                                     self.config.seed)
+        return self._fingerprint
+
+    def _run_locked(self, progress: bool, stop_after_episodes: int | None, workers: int = 1) -> dict:
         cfg = self.config
         use_thread_policy(cfg.torch_threads)
         workers = _check_workers(workers)
@@ -646,16 +695,20 @@ class OnlineRun:
         return self.summary()
 
     def _episode(self, env, models, tasks, problem, k, iteration):
-        traj, metrics = online_episode(env, models, tasks, problem, self.config, k)
-        self._write_episode(k, iteration, traj, metrics)
+        traj, metrics, plans = online_episode(env, models, tasks, problem, self.config, k)
+        self._write_episode(k, iteration, traj, metrics, plans, env.domain)
 
-    def _write_episode(self, k, iteration, traj, metrics):
+    def _write_episode(self, k, iteration, traj, metrics, plans, domain):
         """Episode k's data, then its json (which marks it done); the parent is the only
         writer of the run folder."""
         cfg = self.config
         data_used = _count_transitions(self.run_dir, iteration, cfg)
         save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
+                        fingerprint=self.fingerprint,
                         **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
+        from focus_drake.plan_records import save_episode_plans
+
+        save_episode_plans(self.run_dir / "plans", k, plans, domain)
         metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
         atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
 
@@ -668,8 +721,10 @@ class OnlineRun:
             todo = todo[:max(budget, 0)]
         jobs = [("online", str(self.run_dir), iteration, k) for k in todo]
         written = 0
-        for k, traj, metrics in pool.imap(jobs):
-            self._write_episode(k, iteration, traj, metrics)
+        for k, traj, metrics, plans, domain in pool.imap(jobs):
+            from focus_drake.domains import get_domain
+
+            self._write_episode(k, iteration, traj, metrics, plans, get_domain(domain))
             written += 1
             if bar is not None:
                 bar.update(1)
@@ -678,7 +733,10 @@ class OnlineRun:
     def _start_background(self, iteration):
         import multiprocessing as mp
 
-        proc = mp.get_context("spawn").Process(target=finetune_iteration, args=(str(self.run_dir), iteration))
+        import os
+
+        proc = mp.get_context("spawn").Process(target=_background_finetune,
+                                               args=(str(self.run_dir), iteration, os.getpid()))
         proc.start()
         return proc
 
@@ -739,6 +797,53 @@ class OnlineRun:
         return "\n".join(lines) + "\n"
 
 
+def _background_finetune(run_dir, iteration, parent_pid):
+    """The asynchronous fine-tuning child: dies with the run's process (kill -9 included)."""
+    from focus_drake.locks import exit_with_parent
+
+    exit_with_parent(parent_pid)
+    finetune_iteration(run_dir, iteration)
+
+
+def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
+    """Before resuming: every episode file is of the run's scenario and seed, and every
+    dynamics checkpoint in models/ has the pre-trained model's shapes (RunError naming the
+    file and the field)."""
+    from focus_drake.data import list_trajectories
+    from focus_drake.integrity import (fingerprint_mismatch, read_fingerprint,
+                                       scenario_fingerprint)
+    from focus_drake.learning.checkpoint import read_checkpoint
+    from focus_drake.scenario_checks import load_any_scenario
+
+    run_dir = Path(run_dir)
+    expected = scenario_fingerprint(load_any_scenario(cfg.scenario), cfg.seed)
+    for path in list_trajectories(run_dir / "data") if (run_dir / "data").is_dir() else []:
+        fp = read_fingerprint(path)
+        if fp is not None:
+            err = fingerprint_mismatch(path, fp, expected, f"the run's config (scenario {cfg.scenario}, seed {cfg.seed})")
+            if err is not None:
+                raise RunError(str(err))
+    try:
+        reference = read_checkpoint(cfg.pretrained)
+    except UserError as exc:
+        raise RunError(f"the run's pre-trained model: {exc}") from None
+    ref_shapes = reference.get("shapes", {})
+    for path in sorted((run_dir / "models").glob("dynamics_*.pt")):
+        try:
+            payload = read_checkpoint(path)
+        except UserError as exc:
+            raise RunError(str(exc)) from None
+        if payload.get("domain") != reference.get("domain"):
+            raise RunError(f"{path}: field 'domain' is {payload.get('domain')!r} but the run's "
+                           f"pre-trained model {cfg.pretrained} is {reference.get('domain')!r}")
+        shapes = payload.get("shapes", {})
+        for key in sorted(set(ref_shapes) | set(shapes)):
+            if shapes.get(key) != ref_shapes.get(key):
+                raise RunError(f"{path}: field 'shapes.{key}' is {shapes.get(key)} but the run's "
+                               f"pre-trained model {cfg.pretrained} has {ref_shapes.get(key)}; "
+                               f"it is not this run's checkpoint")
+
+
 def _count_transitions(run_dir, iteration, cfg) -> int:
     """Target transitions the episodes of ``iteration`` were trained on."""
     source = iteration - (2 if cfg.async_finetune else 1)
@@ -755,7 +860,8 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
                  progress: bool = True, env=None, workers: int = 1) -> list[dict]:
     """Episodes on the scenario's fixed tasks with each iteration's frozen models, no random
     accepts, a longer plan timeout, replanning when the observed error exceeds
-    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode.
+    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode
+    (with the trajectory eval_III_EEE.npz and the plans eval_III_EEE_plans.npz, for replays).
     Iteration -1 (stored as 0 in the table) is the pre-trained model; iteration i uses the
     models fine-tuned after online iteration i. ``workers`` > 1 runs the episodes in worker
     processes (same results; this process writes every file). Returns the episode rows."""
@@ -787,10 +893,16 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
     todo = [(it, e) for it in its for e in range(episodes_per_iteration) if (it, e) not in results]
     records = {it: json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text()) for it in its}
 
-    def finished(it, e, metrics):
+    def finished(it, e, traj, metrics, plans, domain):
+        from focus_drake.plan_records import save_plans
+
+        path = out / f"eval_{it:03d}_{e:03d}.json"
+        # The trajectory and the plans (for replays: focus-drake view --run), then the json.
+        atomic_save_npz(path.with_suffix(".npz"), **traj)
+        save_plans(path.with_name(path.stem + "_plans.npz"), plans, domain)
         metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
                        data_used=records[it]["transitions"])
-        atomic_write_json(out / f"eval_{it:03d}_{e:03d}.json", metrics)
+        atomic_write_json(path, metrics)
         results[it, e] = metrics
         if bar is not None:
             bar.update(1)
@@ -800,8 +912,10 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
             pool = EpisodePool(workers, cfg.scenario)
             try:
                 jobs = [("eval", str(run_dir), it, e, plan_time_limit_s) for it, e in todo]
-                for (it, e), (_, _traj, metrics) in zip(todo, pool.imap(jobs)):
-                    finished(it, e, metrics)
+                from focus_drake.domains import get_domain
+
+                for (it, e), (_, traj, metrics, plans, domain) in zip(todo, pool.imap(jobs)):
+                    finished(it, e, traj, metrics, plans, get_domain(domain))
             finally:
                 pool.close()
         elif todo:
@@ -811,8 +925,9 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
             for it, e in todo:
                 if models_it != it:
                     models, models_it = frozen_models(run_dir, cfg, it, env.domain), it
-                _traj, metrics = eval_episode(env, models, tasks, problem, cfg, it, e, plan_time_limit_s)
-                finished(it, e, metrics)
+                traj, metrics, plans = eval_episode(env, models, tasks, problem, cfg, it, e,
+                                                    plan_time_limit_s)
+                finished(it, e, traj, metrics, plans, env.domain)
     finally:
         if bar is not None:
             bar.close()
@@ -859,7 +974,7 @@ class EpisodePool:
             workers, initializer=_episode_worker_init, initargs=(os.getpid(), str(scenario)))
 
     def imap(self, jobs):
-        """Results of ``jobs`` in order: (key, trajectory dict, metrics dict) each."""
+        """Results of ``jobs`` in order: (key, trajectory, metrics, plans, domain name) each."""
         return self._pool.imap(_episode_worker_job, jobs, chunksize=1)
 
     def close(self) -> None:
@@ -870,34 +985,11 @@ class EpisodePool:
 _WORKER: dict = {}
 
 
-def _exit_with_parent(parent_pid: int) -> None:
-    """Make this worker die with its parent: Linux's parent-death signal where available, and
-    a watchdog thread polling the parent's pid everywhere."""
-    import signal
-    import threading
-
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-    if os.getppid() != parent_pid:
-        os._exit(1)
-
-    def watch():
-        while True:
-            time.sleep(0.5)
-            if os.getppid() != parent_pid:
-                os._exit(1)
-
-    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
-
-
 def _episode_worker_init(parent_pid: int, scenario: str) -> None:
+    from focus_drake.locks import exit_with_parent
+
     use_thread_policy(1)
-    _exit_with_parent(parent_pid)
+    exit_with_parent(parent_pid)  # a worker dies with its run (kill -9 included)
     from focus_drake.collect import make_environment
 
     _WORKER["env"] = make_environment(scenario)
@@ -907,7 +999,7 @@ def _episode_worker_init(parent_pid: int, scenario: str) -> None:
 
 def _episode_worker_job(job):
     """("online", run_dir, iteration, k) or ("eval", run_dir, iteration, e, plan_time_limit_s)
-    -> (k or e, trajectory, metrics)."""
+    -> (k or e, trajectory, metrics, plans, domain name)."""
     kind, run_dir, iteration, k = job[:4]
     env = _WORKER["env"]
     if run_dir not in _WORKER["configs"]:
@@ -924,7 +1016,7 @@ def _episode_worker_job(job):
         _WORKER["models"] = (key, models)
     models = _WORKER["models"][1]
     if kind == "online":
-        traj, metrics = online_episode(env, models, tasks, problem, cfg, k)
+        traj, metrics, plans = online_episode(env, models, tasks, problem, cfg, k)
     else:
-        traj, metrics = eval_episode(env, models, tasks, problem, cfg, iteration, k, job[4])
-    return k, traj, metrics
+        traj, metrics, plans = eval_episode(env, models, tasks, problem, cfg, iteration, k, job[4])
+    return k, traj, metrics, plans, env.domain.name
