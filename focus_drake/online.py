@@ -88,6 +88,10 @@ class OnlineConfig:
     planner_time_limit_s: float = 5.0
     planner_max_extensions: int = 1600
     planner_num_candidates: int = 64
+    # rounds of E extensions (planning.rrt; docs/planning.md) and shortcut tries per batch; a run
+    # folder written before these existed was planned with 1 and 1 (the sequential planner)
+    planner_extensions_per_round: int = 16
+    planner_smoothing_parallel: int = 8
     planner_random_accepts: bool = True
     planner_smoothing_tries: int = 25
     planner_max_steps: int = 1  # a sampled action is applied for U{1..max_steps} model steps
@@ -119,7 +123,8 @@ class OnlineConfig:
         if self.method not in METHODS:
             raise InputError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
         for name in ("iterations", "episodes_per_iteration", "attempts_per_episode",
-                     "max_actions_per_plan", "planner_num_candidates", "planner_max_steps"):
+                     "max_actions_per_plan", "planner_num_candidates", "planner_max_steps",
+                     "planner_extensions_per_round", "planner_smoothing_parallel"):
             if getattr(self, name) < 1:
                 raise InputError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
         for name in ("episode_time_limit_s", "planner_time_limit_s"):
@@ -142,7 +147,10 @@ class OnlineConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"OnlineConfig: unknown fields {unknown}")
-        return OnlineConfig(**d)
+        # Runs recorded before the batched planner used its sequential form (E = 1, one
+        # shortcut try at a time), which these settings reproduce bit for bit.
+        legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1}
+        return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
 
     @property
     def finetune_method(self) -> str:
@@ -179,6 +187,8 @@ def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: fl
 
     return PlannerConfig(
         num_candidates=cfg.planner_num_candidates,
+        extensions_per_round=cfg.planner_extensions_per_round,
+        smoothing_parallel=cfg.planner_smoothing_parallel,
         max_extensions=cfg.planner_max_extensions,
         time_limit_s=time_limit_s or cfg.planner_time_limit_s,
         random_accepts=cfg.planner_random_accepts and not evaluation,

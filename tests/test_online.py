@@ -201,6 +201,21 @@ def test_resume_after_sigkill_with_two_workers(pretrained, reference_run, tmp_pa
     assert_same_run_data(reference_run, crashed, 4)
 
 
+def test_runs_recorded_before_the_batched_planner_keep_the_sequential_one(pretrained):
+    from focus_drake.online import planner_config
+
+    stored = asdict(tiny_config(pretrained))
+    for key in ("planner_extensions_per_round", "planner_smoothing_parallel"):
+        stored.pop(key)
+    old = OnlineConfig.from_dict(stored)  # a config.json written before the fields existed
+    assert (old.planner_extensions_per_round, old.planner_smoothing_parallel) == (1, 1)
+    pc = planner_config(old)
+    assert (pc.extensions_per_round, pc.smoothing_parallel) == (1, 1)
+    new = OnlineConfig.from_dict(asdict(tiny_config(pretrained)))
+    assert new.planner_extensions_per_round == OnlineConfig().planner_extensions_per_round > 1
+    assert planner_config(new).extensions_per_round == new.planner_extensions_per_round
+
+
 def test_extending_a_run_equals_a_longer_run(pretrained, tmp_path):
     longer = tmp_path / "longer"
     OnlineRun(longer, tiny_config(pretrained, iterations=2)).run(progress=False)
