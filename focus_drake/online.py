@@ -966,9 +966,9 @@ def _check_workers(workers) -> int:
     try:
         n = int(workers)
     except (TypeError, ValueError):
-        raise ValueError(f"workers must be a whole number >= 1, got {workers!r}") from None
+        raise InputError(f"workers must be a whole number >= 1, got {workers!r}") from None
     if n < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+        raise InputError(f"workers must be >= 1, got {workers}")
     return n
 
 
