@@ -61,6 +61,13 @@ def main(argv: list[str] | None = None) -> int:
     if not args.verb:
         parser.print_help()
         return 2
+    from focus_drake.threads import use_thread_policy
+
+    try:
+        use_thread_policy()  # one torch thread per process (docs/threads.md)
+    except ValueError as exc:
+        print(f"focus-drake: {exc}", file=sys.stderr)
+        return 2
     try:
         from focus_drake.validate_inputs import check_args
 
