@@ -68,10 +68,15 @@ def draw_tree(meshcat, path, points, parents, errors, d_max) -> None:
                                     points[child[mask]].T, 2.0, Rgba(*rgba))
 
 
-def _set_goal(meshcat, domain, goal) -> None:
+def _set_goal(meshcat, domain, goal, scenario=None) -> None:
+    """The goal region; with a pin above it in scenes whose geometry can hide it."""
     from focus_drake.viz import draw_goals
 
-    draw_goals(meshcat, [goal], domain.goal_tolerance, path="/focus", names=["goal"], rgba=GOAL_RGBA)
+    cluttered = scenario is not None and bool(getattr(scenario, "robot", None) is not None
+                                              or getattr(scenario, "obstacles", None)
+                                              or getattr(scenario, "model_files", None))
+    draw_goals(meshcat, [goal], domain.goal_tolerance, path="/focus", names=["goal"], rgba=GOAL_RGBA,
+               pin=0.4 if cluttered else 0.0)
 
 
 def _animate_plans(meshcat, anim, plans, step_times, t_end, domain, d_max) -> None:
@@ -127,7 +132,7 @@ def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool 
     def on_plan(p, state):
         plans.append((p, len(timed.step_times), env.context.get_time()))
 
-    _set_goal(meshcat, domain, task.goal)
+    _set_goal(meshcat, domain, task.goal, env.scenario)
     vis.StartRecording(False)
     rng = rng or np.random.default_rng(0)
     traj, metrics = run_episode(timed, models, task, rng, cfg, planning_problem(env, cfg.planner_max_steps),
@@ -218,7 +223,7 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat=None,
     states, actions = traj["states"], traj["actions"]
     attempts = traj.get("attempt", np.zeros(len(actions), np.int64))
 
-    _set_goal(meshcat, domain, task.goal)
+    _set_goal(meshcat, domain, task.goal, env.scenario)
     start = env.reset_to_task(task)
     deviation = float(np.abs(start - states[0]).max())
     station.visualizer.StartRecording(False)
