@@ -37,7 +37,7 @@ from focus_drake.learning.checkpoint import load_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
 from focus_drake.learning.trainer import TrainConfig, pretrain
-from focus_drake.paths import models_dir
+from focus_drake.paths import pretrained_dir
 from focus_drake.planning.analytic import AnalyticRopeDynamics
 from focus_drake.planning.feasibility import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig
@@ -69,7 +69,7 @@ def make_models(scenario, quick: bool, seed: int = 0):
     domain = get_domain("rope")
     torch.manual_seed(seed)
     data = analytic_transitions(scenario, 3000, seed)
-    shipped = models_dir() / "pretrained" / "source_rope.pt"
+    shipped = pretrained_dir() / "source_rope.pt"  # what --pretrained source_rope names
     if shipped.exists() and not quick:
         dynamics, origin = load_dynamics(shipped, domain), str(shipped)
     else:
@@ -169,7 +169,7 @@ def main(argv=None) -> dict:
                "action_changes": changes, "goal": goal,
                "reached_goal": bool(domain.goal_reached(state[None], goal)[0]),
                "predicted_errors": errors, "initial_grippers": actions[0],
-               "wall_seconds": wall}
+               "wall_seconds": wall, "dynamics": origin}
     print(f"{summary['plans']} plans, {changes} actions sent, goal reached: {summary['reached_goal']}; "
           f"MDE predicted error of the executed actions: median {np.median(errors):.3f} m "
           f"({args.duration:.0f} s simulated in {wall:.1f} s)")

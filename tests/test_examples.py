@@ -39,8 +39,14 @@ def test_station_in_your_diagram(tmp_path):
 
 
 def test_plan_execute_replan_in_one_diagram():
+    from focus_drake.paths import pretrained_dir
+
+    # The default: the shipped source model when it is there, else the quick stand-in.
     summary = load("plan_execute_replan").main(
-        ["--duration", "6", "--max-extensions", "150", "--plan-seconds", "3", "--quick-model"])
+        ["--duration", "6", "--max-extensions", "150", "--plan-seconds", "3"])
+    shipped = pretrained_dir() / "source_rope.pt"
+    assert summary["dynamics"] == (str(shipped) if shipped.exists() else
+                                   "quick stand-in trained on the analytic rope model")
     # The executor held the grippers where they were (not the origin) until the first plan.
     np.testing.assert_allclose(summary["initial_grippers"], [0.0, 0.25, 1.0, 0.0, -0.25, 1.0])
     assert summary["plans"] >= 2  # planned, executed, replanned

@@ -131,3 +131,42 @@ def test_watering_station_default_context_simulates(name):
     volumes = station.GetOutputPort("water_volumes").Eval(context)
     assert volumes[0] < 0.5 * station.initial_volume
     assert volumes.sum() == pytest.approx(station.initial_volume)
+
+
+def _documented_ports(doc: str):
+    """Input and output port names of a docstring's pydrake_system block."""
+    import re
+
+    block = doc[doc.index(".. pydrake_system::"):]
+    ports = {}
+    for kind in ("input_ports", "output_ports"):
+        part = block.split(f"{kind}:", 1)[1]
+        names = []
+        for line in part.splitlines()[1:]:
+            m = re.match(r"\s*- (\w+)", line)
+            if not m:
+                break
+            names.append(m.group(1))
+        ports[kind] = names
+    return ports
+
+
+def test_port_documentation_matches_the_systems():
+    import focus_drake.diagrams as diagrams
+    import focus_drake.water.scene as water_scene
+    from focus_drake.systems.gripper_driver import FloatingGripperDriver
+    from focus_drake.systems.planner import PlanExecutor
+
+    for module, station in ((diagrams, MakeRopeStation("target_rope")),
+                            (water_scene, MakeWateringStation("source_watering"))):
+        doc = _documented_ports(module.__doc__)
+        inputs = [station.get_input_port(i).get_name() for i in range(station.num_input_ports())]
+        outputs = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
+        assert doc["input_ports"] == inputs
+        assert set(doc["output_ports"]) == outputs
+    for system in (FloatingGripperDriver(np.zeros(6)), PlanExecutor(6)):
+        doc = _documented_ports(type(system).__doc__)
+        assert doc["input_ports"] == [system.get_input_port(i).get_name()
+                                      for i in range(system.num_input_ports())]
+        assert doc["output_ports"] == [system.get_output_port(i).get_name()
+                                       for i in range(system.num_output_ports())]
