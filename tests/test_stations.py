@@ -170,3 +170,25 @@ def test_port_documentation_matches_the_systems():
                                       for i in range(system.num_input_ports())]
         assert doc["output_ports"] == [system.get_output_port(i).get_name()
                                        for i in range(system.num_output_ports())]
+
+
+def test_add_rope_and_make_parser_in_your_own_plant(monkeypatch):
+    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+
+    from focus_drake.paths import make_parser
+    from focus_drake.rope import add_rope
+    from focus_drake.scenario import RopeConfig
+
+    monkeypatch.setenv("DRAKE_ALLOW_NETWORK", "meshcat")  # downloads refused, as in the tests
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.01), builder)
+    parser = make_parser(plant)  # a plain Parser(plant) fails under this setting on Drake 1.51
+    assert parser.package_map().Contains("focus_drake")
+    import os
+
+    assert os.environ["DRAKE_ALLOW_NETWORK"] == "meshcat"  # restored
+    with pytest.raises(ValueError, match="scene_graph"):
+        add_rope(plant, RopeConfig(), name="no_scene_graph")
+    rope = add_rope(plant, RopeConfig(), scene_graph=scene_graph)
+    plant.Finalize()
+    assert len(rope.links) == 24 and len(rope.collision_geometries) == 24
