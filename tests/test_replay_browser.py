@@ -35,14 +35,42 @@ def chromium() -> str:
 
 
 def screenshot(html: Path, png: Path, virtual_ms: int, tmp: Path) -> np.ndarray:
-    """Render ``html`` offline in headless Chromium after ``virtual_ms`` of (virtual) time."""
+    """Render ``html`` offline in headless Chromium after ``virtual_ms`` of (virtual) time.
+
+    Headless Chromium sometimes hangs on exit after writing the screenshot (seen once in a full
+    suite on the loaded machine): once the PNG is complete the browser gets 10 s to exit and is
+    then killed (its own process group only)."""
+    import signal
+    import time
+
     profile = tmp / f"chromium_profile_{png.stem}"
+    if png.exists():
+        png.unlink()
     cmd = [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
            "--no-first-run", "--disable-background-networking", "--disable-component-update",
            "--disable-sync", f"--user-data-dir={profile}", "--hide-scrollbars",
            f"--window-size={WINDOW[0]},{WINDOW[1]}", f"--virtual-time-budget={virtual_ms}",
            f"--screenshot={png}", html.resolve().as_uri()]
-    subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+    env = dict(os.environ, DBUS_SESSION_BUS_ADDRESS="disabled:")
+    with open(tmp / f"chromium_{png.stem}.log", "wb") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=log, env=env, start_new_session=True)
+        deadline, last_size = time.time() + 300, -1
+        try:
+            while proc.poll() is None and time.time() < deadline:
+                size = png.stat().st_size if png.exists() else -1
+                if size > 0 and size == last_size:  # written and no longer growing
+                    try:
+                        proc.wait(timeout=10)
+                    except subprocess.TimeoutExpired:
+                        pass
+                    break
+                last_size = size
+                time.sleep(1.0)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+    assert png.exists() and png.stat().st_size > 0, (tmp / f"chromium_{png.stem}.log").read_text()[-2000:]
     import matplotlib.image as mpimg
 
     image = mpimg.imread(str(png))[..., :3]
