@@ -36,6 +36,7 @@ finished ones), as the paper suggests; the result is deterministic too.
 
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -54,6 +55,7 @@ from focus_drake.data import (
 from focus_drake.errors import InputError, UserError
 from focus_drake.evaluation import finite_mean
 from focus_drake.locks import FolderLock
+from focus_drake.threads import use_thread_policy
 
 METHODS = {
     # name: (dynamics fine-tuning method, plan with the MDE)
@@ -86,6 +88,10 @@ class OnlineConfig:
     planner_time_limit_s: float = 5.0
     planner_max_extensions: int = 1600
     planner_num_candidates: int = 64
+    # rounds of E extensions (planning.rrt; docs/planning.md) and shortcut tries per batch; a run
+    # folder written before these existed was planned with 1 and 1 (the sequential planner)
+    planner_extensions_per_round: int = 16
+    planner_smoothing_parallel: int = 8
     planner_random_accepts: bool = True
     planner_smoothing_tries: int = 25
     planner_max_steps: int = 1  # a sampled action is applied for U{1..max_steps} model steps
@@ -117,7 +123,8 @@ class OnlineConfig:
         if self.method not in METHODS:
             raise InputError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
         for name in ("iterations", "episodes_per_iteration", "attempts_per_episode",
-                     "max_actions_per_plan", "planner_num_candidates", "planner_max_steps"):
+                     "max_actions_per_plan", "planner_num_candidates", "planner_max_steps",
+                     "planner_extensions_per_round", "planner_smoothing_parallel"):
             if getattr(self, name) < 1:
                 raise InputError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
         for name in ("episode_time_limit_s", "planner_time_limit_s"):
@@ -140,7 +147,10 @@ class OnlineConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"OnlineConfig: unknown fields {unknown}")
-        return OnlineConfig(**d)
+        # Runs recorded before the batched planner used its sequential form (E = 1, one
+        # shortcut try at a time), which these settings reproduce bit for bit.
+        legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1}
+        return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
 
     @property
     def finetune_method(self) -> str:
@@ -177,6 +187,8 @@ def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: fl
 
     return PlannerConfig(
         num_candidates=cfg.planner_num_candidates,
+        extensions_per_round=cfg.planner_extensions_per_round,
+        smoothing_parallel=cfg.planner_smoothing_parallel,
         max_extensions=cfg.planner_max_extensions,
         time_limit_s=time_limit_s or cfg.planner_time_limit_s,
         random_accepts=cfg.planner_random_accepts and not evaluation,
@@ -306,6 +318,28 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
     return traj, metrics
 
 
+def online_episode(env, models: Models, tasks, problem: PlanningProblem, cfg: OnlineConfig, k: int):
+    """Online episode k: task ``k mod #tasks``, random stream ``[seed, k]``. Returns
+    (trajectory, metrics, plans) - the plans are recorded for replays."""
+    rng = np.random.default_rng([cfg.seed, k])
+    plans = []
+    traj, metrics = run_episode(env, models, tasks[k % len(tasks)], rng, cfg, problem,
+                                on_plan=lambda p, _state: plans.append(p))
+    return traj, metrics, plans
+
+
+def eval_episode(env, models: Models, tasks, problem: PlanningProblem, cfg: OnlineConfig, iteration: int,
+                 e: int, plan_time_limit_s: float):
+    """Evaluation episode e of ``iteration``'s frozen models: random stream [seed, 7919, it, e].
+    Returns (trajectory, metrics, plans)."""
+    rng = np.random.default_rng([cfg.seed, 7919, iteration, e])
+    plans = []
+    traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem, evaluation=True,
+                                plan_time_limit_s=plan_time_limit_s,
+                                on_plan=lambda p, _state: plans.append(p))
+    return traj, metrics, plans
+
+
 # ------------------------------------------------------------------------------------------
 # fine-tuning after an iteration (a plain function so a background process can run it)
 # ------------------------------------------------------------------------------------------
@@ -342,8 +376,6 @@ def _episode_transitions(run_dir: Path, num_episodes: int):
 def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     """Fine-tune the dynamics and the MDE after ``iteration``'s episodes; writes
     models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json."""
-    import torch
-
     from focus_drake.domains import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
@@ -352,7 +384,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
 
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
-    torch.set_num_threads(cfg.torch_threads)
+    use_thread_policy(cfg.torch_threads)
     t0 = time.time()
     n_episodes = (iteration + 1) * cfg.episodes_per_iteration
     transitions = _episode_transitions(run_dir, n_episodes)
@@ -577,12 +609,17 @@ class OnlineRun:
             self._env = make_environment(self.config.scenario)
         return self._env
 
-    def run(self, progress: bool = True, stop_after_episodes: int | None = None) -> dict:
+    def run(self, progress: bool = True, stop_after_episodes: int | None = None,
+            workers: int = 1) -> dict:
         """Run (or continue) until every iteration is fine-tuned. ``stop_after_episodes``
         returns early after that many new episodes (for tests and demos). Holds the run
-        folder's lock (a second writer is refused naming this process's PID)."""
+        folder's lock (a second writer is refused naming this process's PID). ``workers`` > 1
+        runs each iteration's episodes in that many worker processes (see
+        :class:`EpisodePool`; the data is the same for any number of workers). Workers build
+        their own scene from ``config.scenario`` (an ``env`` given to the constructor is used by
+        the parent only)."""
         with FolderLock(self.run_dir, "online"):
-            return self._run_locked(progress, stop_after_episodes)
+            return self._run_locked(progress, stop_after_episodes, workers)
 
     @property
     def fingerprint(self) -> dict:
@@ -596,11 +633,10 @@ class OnlineRun:
                                                      self.config.seed)
         return self._fingerprint
 
-    def _run_locked(self, progress: bool, stop_after_episodes: int | None) -> dict:
-        import torch
-
+    def _run_locked(self, progress: bool, stop_after_episodes: int | None, workers: int = 1) -> dict:
         cfg = self.config
-        torch.set_num_threads(cfg.torch_threads)
+        use_thread_policy(cfg.torch_threads)
+        workers = _check_workers(workers)
         env = self.env
         tasks = env.tasks()
         if not tasks:
@@ -614,6 +650,7 @@ class OnlineRun:
             bar = tqdm(total=total, initial=completed_episodes(self.run_dir), desc=f"online {cfg.method}",
                        unit="episode")
         background = None
+        pool = None
         new_episodes = 0
         try:
             for iteration in range(cfg.iterations):
@@ -626,6 +663,14 @@ class OnlineRun:
                     background = self._join(background)
                     if not iteration_done(self.run_dir, needed):
                         finetune_iteration(self.run_dir, needed)
+                if workers > 1 and completed_episodes(self.run_dir) < last:
+                    if pool is None:
+                        pool = EpisodePool(workers, cfg.scenario)
+                    budget = None if stop_after_episodes is None else stop_after_episodes - new_episodes
+                    done = self._parallel_episodes(pool, iteration, last, bar, budget)
+                    new_episodes += done
+                    if budget is not None and done >= budget:
+                        return self.summary()
                 models = None
                 while completed_episodes(self.run_dir) < last:
                     k = completed_episodes(self.run_dir)
@@ -650,6 +695,8 @@ class OnlineRun:
                 if not iteration_done(self.run_dir, iteration):
                     finetune_iteration(self.run_dir, iteration)
         finally:
+            if pool is not None:
+                pool.close()
             if background is not None:
                 background.join()
             if bar is not None:
@@ -658,21 +705,40 @@ class OnlineRun:
         return self.summary()
 
     def _episode(self, env, models, tasks, problem, k, iteration):
+        traj, metrics, plans = online_episode(env, models, tasks, problem, self.config, k)
+        self._write_episode(k, iteration, traj, metrics, plans, env.domain)
+
+    def _write_episode(self, k, iteration, traj, metrics, plans, domain):
+        """Episode k's data, then its json (which marks it done); the parent is the only
+        writer of the run folder."""
         cfg = self.config
-        rng = np.random.default_rng([cfg.seed, k])
-        task = tasks[k % len(tasks)]
         data_used = _count_transitions(self.run_dir, iteration, cfg)
-        plans = []  # recorded for replays (focus-drake view --run DIR --episode N)
-        traj, metrics = run_episode(env, models, task, rng, cfg, problem,
-                                    on_plan=lambda p, _state: plans.append(p))
         save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
                         fingerprint=self.fingerprint,
                         **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
         from focus_drake.plan_records import save_episode_plans
 
-        save_episode_plans(self.run_dir / "plans", k, plans, env.domain)
+        save_episode_plans(self.run_dir / "plans", k, plans, domain)
         metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
         atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
+
+    def _parallel_episodes(self, pool, iteration, last, bar, budget=None) -> int:
+        """The rest of ``iteration``'s episodes (up to ``budget`` of them) in ``pool``; results
+        come back in episode order and are written here. Returns how many were written."""
+        first = completed_episodes(self.run_dir)
+        todo = list(range(first, last))
+        if budget is not None:
+            todo = todo[:max(budget, 0)]
+        jobs = [("online", str(self.run_dir), iteration, k) for k in todo]
+        written = 0
+        for k, traj, metrics, plans, domain in pool.imap(jobs):
+            from focus_drake.domains import get_domain
+
+            self._write_episode(k, iteration, traj, metrics, plans, get_domain(domain))
+            written += 1
+            if bar is not None:
+                bar.update(1)
+        return written
 
     def _start_background(self, iteration):
         import multiprocessing as mp
@@ -801,62 +867,166 @@ def _count_transitions(run_dir, iteration, cfg) -> int:
 # evaluation of the frozen models of every iteration
 # ------------------------------------------------------------------------------------------
 def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, plan_time_limit_s: float = 15.0,
-                 progress: bool = True, env=None) -> list[dict]:
+                 progress: bool = True, env=None, workers: int = 1) -> list[dict]:
     """Episodes on the scenario's fixed tasks with each iteration's frozen models, no random
     accepts, a longer plan timeout, replanning when the observed error exceeds
     ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode
     (with the trajectory eval_III_EEE.npz and the plans eval_III_EEE_plans.npz, for replays).
     Iteration -1 (stored as 0 in the table) is the pre-trained model; iteration i uses the
-    models fine-tuned after online iteration i. Returns the episode rows."""
+    models fine-tuned after online iteration i. ``workers`` > 1 runs the episodes in worker
+    processes (same results; this process writes every file). Returns the episode rows."""
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
-    if env is None:
+    use_thread_policy(cfg.torch_threads)
+    workers = _check_workers(workers)
+    if env is None and workers == 1:
         from focus_drake.collect import make_environment
 
         env = make_environment(cfg.scenario)
-    tasks = env.tasks()
-    problem = planning_problem(env, cfg.planner_max_steps)
     out = run_dir / "evaluation"
     out.mkdir(exist_ok=True)
     done_its = [i for i in range(cfg.iterations) if iteration_done(run_dir, i)]
     its = done_its if iterations is None else [i for i in iterations if i in done_its]
-    rows = []
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(its) * episodes_per_iteration, desc=f"evaluate {cfg.method}", unit="episode")
+    results = {}
     for it in its:
-        models = None
-        record = json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text())
         for e in range(episodes_per_iteration):
             path = out / f"eval_{it:03d}_{e:03d}.json"
             if path.exists():
-                rows.append(json.loads(path.read_text()))
-            else:
-                if models is None:
-                    dyn = _load_dynamics(dynamics_path(run_dir, it), env.domain)
-                    mde = _load_mde(mde_path(run_dir, it), env.domain) if cfg.uses_mde and mde_path(run_dir, it).exists() else None
-                    models = Models(dyn, mde)
-                rng = np.random.default_rng([cfg.seed, 7919, it, e])
-                plans = []  # recorded with the trajectory, for replays (focus-drake view --run)
-                traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem,
-                                            evaluation=True, plan_time_limit_s=plan_time_limit_s,
-                                            on_plan=lambda p, _state: plans.append(p))
-                from focus_drake.plan_records import save_plans
+                results[it, e] = json.loads(path.read_text())
+                if bar is not None:
+                    bar.update(1)
+    todo = [(it, e) for it in its for e in range(episodes_per_iteration) if (it, e) not in results]
+    records = {it: json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text()) for it in its}
 
-                atomic_save_npz(path.with_suffix(".npz"), **traj)
-                save_plans(path.with_name(path.stem + "_plans.npz"), plans, env.domain)
-                metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
-                               data_used=record["transitions"])
-                atomic_write_json(path, metrics)
-                rows.append(metrics)
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+    def finished(it, e, traj, metrics, plans, domain):
+        from focus_drake.plan_records import save_plans
+
+        path = out / f"eval_{it:03d}_{e:03d}.json"
+        # The trajectory and the plans (for replays: focus-drake view --run), then the json.
+        atomic_save_npz(path.with_suffix(".npz"), **traj)
+        save_plans(path.with_name(path.stem + "_plans.npz"), plans, domain)
+        metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
+                       data_used=records[it]["transitions"])
+        atomic_write_json(path, metrics)
+        results[it, e] = metrics
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        if todo and workers > 1:
+            pool = EpisodePool(workers, cfg.scenario)
+            try:
+                jobs = [("eval", str(run_dir), it, e, plan_time_limit_s) for it, e in todo]
+                from focus_drake.domains import get_domain
+
+                for (it, e), (_, traj, metrics, plans, domain) in zip(todo, pool.imap(jobs)):
+                    finished(it, e, traj, metrics, plans, get_domain(domain))
+            finally:
+                pool.close()
+        elif todo:
+            tasks = env.tasks()
+            problem = planning_problem(env, cfg.planner_max_steps)
+            models, models_it = None, None
+            for it, e in todo:
+                if models_it != it:
+                    models, models_it = frozen_models(run_dir, cfg, it, env.domain), it
+                traj, metrics, plans = eval_episode(env, models, tasks, problem, cfg, it, e,
+                                                    plan_time_limit_s)
+                finished(it, e, traj, metrics, plans, env.domain)
+    finally:
+        if bar is not None:
+            bar.close()
+    rows = [results[it, e] for it in its for e in range(episodes_per_iteration)]
     from focus_drake.evaluation import write_csv
 
     if rows:
         write_csv([{k: v for k, v in r.items() if k != "plan_records"} for r in rows], run_dir / "evaluation.csv")
     return rows
+
+
+def frozen_models(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
+    """The models fine-tuned after ``iteration`` (what evaluation plans with)."""
+    run_dir = Path(run_dir)
+    dyn = _load_dynamics(dynamics_path(run_dir, iteration), domain)
+    mde = (_load_mde(mde_path(run_dir, iteration), domain)
+           if cfg.uses_mde and mde_path(run_dir, iteration).exists() else None)
+    return Models(dyn, mde)
+
+
+# ------------------------------------------------------------------------------------------
+# parallel episodes: worker processes (the models are frozen within an iteration and episode k
+# has its own random stream, so an episode's result does not depend on which process runs it)
+# ------------------------------------------------------------------------------------------
+def _check_workers(workers) -> int:
+    try:
+        n = int(workers)
+    except (TypeError, ValueError):
+        raise InputError(f"workers must be a whole number >= 1, got {workers!r}") from None
+    if n < 1:
+        raise InputError(f"workers must be >= 1, got {workers}")
+    return n
+
+
+class EpisodePool:
+    """``workers`` spawned processes, each with one torch thread and its own scene built from
+    ``scenario``, that run online or evaluation episodes and send their results back; they exit
+    when this process dies (even by SIGKILL). Only the parent writes to the run folder."""
+
+    def __init__(self, workers: int, scenario: str):
+        import multiprocessing as mp
+
+        self._pool = mp.get_context("spawn").Pool(
+            workers, initializer=_episode_worker_init, initargs=(os.getpid(), str(scenario)))
+
+    def imap(self, jobs):
+        """Results of ``jobs`` in order: (key, trajectory, metrics, plans, domain name) each."""
+        return self._pool.imap(_episode_worker_job, jobs, chunksize=1)
+
+    def close(self) -> None:
+        self._pool.terminate()
+        self._pool.join()
+
+
+_WORKER: dict = {}
+
+
+def _episode_worker_init(parent_pid: int, scenario: str) -> None:
+    from focus_drake.locks import exit_with_parent
+
+    use_thread_policy(1)
+    exit_with_parent(parent_pid)  # a worker dies with its run (kill -9 included)
+    from focus_drake.collect import make_environment
+
+    _WORKER["env"] = make_environment(scenario)
+    _WORKER["models"] = (None, None)
+    _WORKER["configs"] = {}
+
+
+def _episode_worker_job(job):
+    """("online", run_dir, iteration, k) or ("eval", run_dir, iteration, e, plan_time_limit_s)
+    -> (k or e, trajectory, metrics, plans, domain name)."""
+    kind, run_dir, iteration, k = job[:4]
+    env = _WORKER["env"]
+    if run_dir not in _WORKER["configs"]:
+        cfg = read_config(run_dir)
+        _WORKER["configs"][run_dir] = (cfg, env.tasks(), planning_problem(env, cfg.planner_max_steps))
+    cfg, tasks, problem = _WORKER["configs"][run_dir]
+    key = (kind, run_dir, iteration)
+    if _WORKER["models"][0] != key:
+        _WORKER["models"] = (None, None)  # free the previous iteration's models first
+        if kind == "online":
+            models = models_for_iteration(run_dir, cfg, iteration, env.domain)
+        else:
+            models = frozen_models(run_dir, cfg, iteration, env.domain)
+        _WORKER["models"] = (key, models)
+    models = _WORKER["models"][1]
+    if kind == "online":
+        traj, metrics, plans = online_episode(env, models, tasks, problem, cfg, k)
+    else:
+        traj, metrics, plans = eval_episode(env, models, tasks, problem, cfg, iteration, k, job[4])
+    return k, traj, metrics, plans, env.domain.name
