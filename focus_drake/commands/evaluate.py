@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 
 def add_arguments(p):
     p.add_argument("--run", required=True, nargs="+", help="online run folder(s)")
@@ -11,6 +9,9 @@ def add_arguments(p):
     p.add_argument("--plan-time-limit", type=float, default=15.0, help="planner timeout (s)")
     p.add_argument("--iterations", default=None, help="e.g. 0,4,9 (default: all fine-tuned ones)")
     p.add_argument("--figure", default=None, help="write a Fig. 4-like figure here")
+    p.add_argument("--workers", type=int, default=1,
+                   help="episodes run in this many worker processes, one torch thread each "
+                   "(same results for any number; default 1)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -18,17 +19,15 @@ def run(args) -> int:
     from pathlib import Path
 
     from focus_drake.evaluation import plot_online_results, summarize, write_csv
-    from focus_drake.online import RunError, evaluate_run
+    from focus_drake.online import evaluate_run
 
-    its = None if args.iterations is None else [int(x) for x in args.iterations.split(",")]
+    from focus_drake.sweep import parse_iterations
+
+    its = parse_iterations(args.iterations)  # checked at parse time (validate_inputs)
     rows = []
-    try:
-        for run_dir in args.run:
-            rows += evaluate_run(run_dir, args.episodes, its, args.plan_time_limit,
-                                 progress=not args.no_progress)
-    except (RunError, ValueError) as exc:
-        print(f"focus-drake evaluate: {exc}", file=sys.stderr)
-        return 2
+    for run_dir in args.run:
+        rows += evaluate_run(run_dir, args.episodes, its, args.plan_time_limit,
+                             progress=not args.no_progress, workers=args.workers)
     table = summarize(rows)
     out = Path(args.run[0])
     write_csv(table, out / "evaluation_summary.csv")
