@@ -427,3 +427,15 @@ def test_plan_round_trips_through_npz(tmp_path, domain, dynamics, start, feasibl
     np.savez(tmp_path / "other.npz", actions=np.zeros((1, 6)))
     with pytest.raises(ValueError, match="meta_json"):
         Plan.load(tmp_path / "other.npz")
+
+
+def test_planner_benchmark_without_a_model_is_one_line(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "planner_speed.py"
+    out = subprocess.run([sys.executable, str(script), "--model", str(tmp_path / "none.pt")],
+                         capture_output=True, text=True)
+    assert out.returncode == 2
+    assert out.stdout == "" and out.stderr.count("\n") == 1 and "none.pt" in out.stderr
