@@ -17,7 +17,7 @@ import sys
 # verb -> (module, one-line help)
 VERBS = {
     "collect": ("focus_drake.commands.collect", "collect random-action transitions in a scene"),
-    "view": ("focus_drake.commands.view", "serve a live Meshcat of a scene, or record an HTML replay"),
+    "view": ("focus_drake.commands.view", "live Meshcat of a scene, an HTML replay, or the replay of a recorded episode (--run)"),
     "pretrain": ("focus_drake.commands.pretrain", "pre-train the dynamics model on source data"),
     "adapt": ("focus_drake.commands.adapt", "fine-tune a dynamics model on target data (focus, all_data, low_initial_error)"),
     "validate": ("focus_drake.commands.validate", "offline validation of the adaptation methods (paper Fig. 3, Fig. 7)"),
