@@ -202,7 +202,9 @@ def connect(address, num_cpus_local: float | None = None):
     kwargs = dict(log_to_driver=False, logging_level="warning", configure_logging=True)
     try:
         if address is None:
-            ray.init(num_cpus=max(1, int(num_cpus_local or 1)), include_dashboard=False, **kwargs)
+            # A private instance for this machine only: its nodes talk over loopback.
+            ray.init(num_cpus=max(1, int(num_cpus_local or 1)), include_dashboard=False,
+                     _node_ip_address="127.0.0.1", **kwargs)
         else:
             ray.init(address=address, **kwargs)
     except Exception as exc:  # noqa: BLE001 - ConnectionError, RuntimeError (version mismatch), ...
