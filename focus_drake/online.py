@@ -17,6 +17,8 @@ Run folder (everything needed to regenerate or resume the run)::
     config.json                 every hyperparameter (OnlineConfig) + package versions
     data/traj_NNNNNN.npz        episode N's executed transitions (focus_drake.data format) with
                                 per-transition planned_next, model_next, plan_error, attempt
+    plans/plans_NNNNNN.npz      episode N's plans: trees (reference points, parents, MDE errors),
+                                actions, predicted states (focus_drake.plan_records; for replays)
     episodes/episode_NNNNNN.json  episode N's metrics (written after its data: marks it done)
     models/dynamics_III.pt, models/mde_III.pt   the models after iteration III's fine-tuning
     iterations/iteration_III.json  fine-tuning metrics (losses, weights, fraction < gamma, MDE)
@@ -32,7 +34,6 @@ process while iteration i+1's episodes run with the models of iteration i-1 (the
 finished ones), as the paper suggests; the result is deterministic too.
 """
 
-from __future__ import annotations
 
 import json
 import time
@@ -42,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.data import (
+    atomic_save_npz,
     atomic_write_bytes,
     atomic_write_json,
     load_transitions,
@@ -49,7 +51,9 @@ from focus_drake.data import (
     save_trajectory,
     trajectories_to_transitions,
 )
+from focus_drake.errors import InputError, UserError
 from focus_drake.evaluation import finite_mean
+from focus_drake.locks import FolderLock
 
 METHODS = {
     # name: (dynamics fine-tuning method, plan with the MDE)
@@ -59,7 +63,7 @@ METHODS = {
 }
 
 
-class RunError(RuntimeError):
+class RunError(UserError, RuntimeError):
     """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
 
 
@@ -69,7 +73,9 @@ class OnlineConfig:
 
     method: str = "focus"
     scenario: str = "target_rope"
-    pretrained: str = ""  # checkpoint of the source-pretrained dynamics model (required)
+    # the source-pretrained dynamics model: a checkpoint file or a shipped model's name;
+    # "" = the shipped model of the scenario's domain (source_rope / source_watering)
+    pretrained: str = ""
     iterations: int = 20
     episodes_per_iteration: int = 10
     attempts_per_episode: int = 3  # plan-then-execute cycles per episode (original: 4)
@@ -83,13 +89,15 @@ class OnlineConfig:
     planner_random_accepts: bool = True
     planner_smoothing_tries: int = 25
     planner_max_steps: int = 1  # a sampled action is applied for U{1..max_steps} model steps
-    d_max: float = 0.0  # 0: the domain's (rope 0.08, water 0.07)
+    # None: the pre-trained checkpoint's calibrated d_max (the domain's for an old checkpoint);
+    # resolved once per run and recorded in config.json ("thresholds") and report.txt
+    d_max: float | None = None
     # dynamics fine-tuning
     dynamics_epochs: int = 2  # per iteration, on all data so far (original: 2)
     dynamics_batch_size: int = 32
     dynamics_lr: float = 1e-3
     phi: str = "0.5j"
-    gamma: float = 0.0  # 0: the domain's (rope 0.08)
+    gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (as d_max)
     # MDE
     mde_epochs_initial: int = 10  # from scratch after the first iteration
     mde_epochs: int = 10  # fine-tuning after later iterations
@@ -99,19 +107,31 @@ class OnlineConfig:
     async_finetune: bool = False
     torch_threads: int = 1
 
+    def __post_init__(self):
+        # Run folders written before calibration stored 0.0 for "the domain's": read it as not given.
+        for name in ("gamma", "d_max"):
+            if getattr(self, name) in (0, 0.0):
+                setattr(self, name, None)
+
     def validate(self) -> "OnlineConfig":
         if self.method not in METHODS:
-            raise ValueError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
+            raise InputError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
         for name in ("iterations", "episodes_per_iteration", "attempts_per_episode",
                      "max_actions_per_plan", "planner_num_candidates", "planner_max_steps"):
             if getattr(self, name) < 1:
-                raise ValueError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
+                raise InputError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
         for name in ("episode_time_limit_s", "planner_time_limit_s"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"OnlineConfig.{name}: must be > 0")
+                raise InputError(f"OnlineConfig.{name}: must be > 0")
         if not self.pretrained:
-            raise ValueError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
-                             "(focus-drake pretrain --data DIR --out model.pt)")
+            raise InputError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
+                             "(a shipped name like source_rope, or focus-drake pretrain --data DIR --out model.pt)")
+        for name in ("gamma", "d_max"):
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise InputError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
+        from focus_drake.validate_inputs import check_online_config
+
+        check_online_config(self, files=False)  # every field's range and phi
         return self
 
     @staticmethod
@@ -161,7 +181,7 @@ def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: fl
         time_limit_s=time_limit_s or cfg.planner_time_limit_s,
         random_accepts=cfg.planner_random_accepts and not evaluation,
         smoothing_tries=cfg.planner_smoothing_tries,
-        d_max=cfg.d_max or None,
+        d_max=cfg.d_max,  # None: the dynamics checkpoint's calibrated d_max (planning.rrt.plan)
     )
 
 
@@ -177,14 +197,16 @@ class Models:
         return self.dynamics.predict(states, actions)
 
 
-def _load_dynamics(path, domain):
+def _load_dynamics(path, domain, hidden=None):
     from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.paths import resolve_model_path
 
-    path = Path(path)
-    if not path.exists():
-        raise RunError(f"dynamics checkpoint not found: {path}")
     try:
-        return load_dynamics(path, domain)
+        path = resolve_model_path(path)
+    except FileNotFoundError as exc:
+        raise RunError(f"dynamics {exc}") from None
+    try:
+        return load_dynamics(path, domain, hidden=hidden)
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
         raise RunError(f"cannot load dynamics checkpoint {path}: {exc}") from exc
 
@@ -325,6 +347,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     from focus_drake.domains import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
+    from focus_drake.learning.thresholds import model_d_max, model_gamma
     from focus_drake.learning.trainer import TrainConfig, fine_tune
 
     run_dir = Path(run_dir)
@@ -336,11 +359,14 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     prev = dynamics_path(run_dir, iteration - 1) if iteration > 0 else Path(cfg.pretrained)
     model = _load_dynamics(prev, None)
     domain = model.domain
+    # every fine-tuned checkpoint carries the pre-trained model's calibrated thresholds
+    gamma = model_gamma(model, domain) if cfg.gamma is None else cfg.gamma
+    d_max = model_d_max(model, domain) if cfg.d_max is None else cfg.d_max
     record = {"iteration": iteration, "episodes": n_episodes,
               "transitions": 0 if transitions is None else len(transitions)}
     if transitions is not None:
         tc = TrainConfig(epochs=cfg.dynamics_epochs, batch_size=cfg.dynamics_batch_size,
-                         lr=cfg.dynamics_lr, phi=cfg.phi, gamma=cfg.gamma or None,
+                         lr=cfg.dynamics_lr, phi=cfg.phi, gamma=gamma,
                          seed=cfg.seed * 1000 + iteration)
         model, history = fine_tune(model, transitions, cfg.finetune_method, domain, tc, progress=progress)
         last = history.epochs[-1]
@@ -352,7 +378,8 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
                                    "mean_weight", "weight_hist")} for e in history.epochs]
         record["fraction_below_gamma"] = float(
             np.mean(domain.distance(model.predict(transitions.states, transitions.actions),
-                                    transitions.next_states) < (cfg.gamma or domain.gamma)))
+                                    transitions.next_states) < gamma))
+        record["gamma"] = float(gamma)
     save_dynamics(model, dynamics_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method})
     if cfg.uses_mde and transitions is not None:
         prev_mde = mde_path(run_dir, iteration - 1)
@@ -367,7 +394,6 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
         hist = mde.train(dataset, epochs=cfg.mde_epochs_initial if first else cfg.mde_epochs,
                          seed=cfg.seed * 1000 + iteration, from_scratch=first, progress=progress)
         predicted = mde.predict_error(dataset.states, dataset.actions, dataset.predicted_next)
-        d_max = cfg.d_max or domain.d_max
         record["mde"] = {
             "train_loss": float(hist["train_loss"][-1]) if hist.get("train_loss") else float("nan"),
             "label_mean": float(dataset.labels.mean()),
@@ -396,6 +422,45 @@ def _scene_grid(cfg: OnlineConfig):
 # ------------------------------------------------------------------------------------------
 # the run
 # ------------------------------------------------------------------------------------------
+def default_pretrained_for(scenario: str) -> str:
+    """The shipped source model of a scenario's domain (``target_rope`` -> ``source_rope``)."""
+    import yaml
+
+    from focus_drake.paths import default_pretrained, resolve_scenario_path
+
+    try:
+        path = resolve_scenario_path(scenario)
+        data = yaml.safe_load(path.read_text())
+    except (FileNotFoundError, yaml.YAMLError) as exc:
+        raise RunError(f"cannot read scenario {scenario}: {exc}") from None
+    domain = data.get("domain", "rope") if isinstance(data, dict) else "rope"
+    try:
+        return default_pretrained(domain)
+    except KeyError as exc:
+        raise RunError(f"{path}: field 'domain': {exc.args[0]}") from None
+
+
+def run_thresholds(cfg: OnlineConfig) -> dict:
+    """gamma and d_max of a run with where each came from (flag / checkpoint / domain default);
+    written to config.json when the run starts."""
+    from focus_drake.learning.thresholds import resolve_thresholds
+
+    model = _load_dynamics(cfg.pretrained, None)
+    return resolve_thresholds(model, model.domain, gamma=cfg.gamma, d_max=cfg.d_max,
+                              checkpoint=str(cfg.pretrained))
+
+
+def thresholds_line(run_dir) -> str:
+    """``gamma ... (source), d_max ... (source)`` from a run's config.json."""
+    from focus_drake.learning.thresholds import describe
+
+    try:
+        t = json.loads((Path(run_dir) / "config.json").read_text()).get("thresholds")
+    except (OSError, json.JSONDecodeError):
+        t = None
+    return describe(t) if t else "gamma / d_max: not recorded (run started before calibration)"
+
+
 def read_config(run_dir) -> OnlineConfig:
     path = Path(run_dir) / "config.json"
     if not path.exists():
@@ -452,6 +517,20 @@ class OnlineRun:
 
     def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
         self.run_dir = Path(run_dir)
+        self._env = env
+        if resume and not (self.run_dir / "config.json").exists():
+            read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
+        if not resume and config is not None:
+            from focus_drake.validate_inputs import check_online_config
+
+            if not config.pretrained:
+                config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
+            config.validate()  # before the folder is created
+            check_online_config(config)  # the scenario and the pre-trained checkpoint too
+        with FolderLock(self.run_dir, "online"):  # one writer per run folder
+            self._init_locked(config, resume)
+
+    def _init_locked(self, config, resume):
         cfg_path = self.run_dir / "config.json"
         if resume:
             self.config = read_config(self.run_dir)
@@ -469,14 +548,19 @@ class OnlineRun:
                 raise RunError(f"{self.run_dir} already holds a run: pass resume=True (--resume) or another folder")
             if config is None:
                 raise ValueError("a new run needs a config")
+            if not config.pretrained:
+                config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
             self.config = config.validate()
+            thresholds = run_thresholds(self.config)
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            atomic_write_json(cfg_path, {"config": asdict(self.config), "versions": package_versions()})
+            atomic_write_json(cfg_path, {"config": asdict(self.config), "thresholds": thresholds,
+                                         "versions": package_versions()})
         self.config.validate()
+        if resume:
+            check_run_folder(self.run_dir, self.config)
         for p in _paths(self.run_dir).values():
             if p.suffix != ".json":
                 p.mkdir(parents=True, exist_ok=True)
-        self._env = env
 
     def _extend(self, cfg_path: Path, iterations: int) -> None:
         record = json.loads(cfg_path.read_text())
@@ -495,7 +579,24 @@ class OnlineRun:
 
     def run(self, progress: bool = True, stop_after_episodes: int | None = None) -> dict:
         """Run (or continue) until every iteration is fine-tuned. ``stop_after_episodes``
-        returns early after that many new episodes (for tests and demos)."""
+        returns early after that many new episodes (for tests and demos). Holds the run
+        folder's lock (a second writer is refused naming this process's PID)."""
+        with FolderLock(self.run_dir, "online"):
+            return self._run_locked(progress, stop_after_episodes)
+
+    @property
+    def fingerprint(self) -> dict:
+        """Scenario fingerprint and seed stored in every episode file."""
+        from focus_drake.integrity import scenario_fingerprint
+        from focus_drake.scenario_checks import load_any_scenario
+
+        if getattr(self, "_fingerprint", None) is None:
+            # From the scenario file as the run names it (as check_run_folder computes it).
+            self._fingerprint = scenario_fingerprint(load_any_scenario(self.config.scenario),
+                                                     self.config.seed)
+        return self._fingerprint
+
+    def _run_locked(self, progress: bool, stop_after_episodes: int | None) -> dict:
         import torch
 
         cfg = self.config
@@ -561,16 +662,25 @@ class OnlineRun:
         rng = np.random.default_rng([cfg.seed, k])
         task = tasks[k % len(tasks)]
         data_used = _count_transitions(self.run_dir, iteration, cfg)
-        traj, metrics = run_episode(env, models, task, rng, cfg, problem)
+        plans = []  # recorded for replays (focus-drake view --run DIR --episode N)
+        traj, metrics = run_episode(env, models, task, rng, cfg, problem,
+                                    on_plan=lambda p, _state: plans.append(p))
         save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
+                        fingerprint=self.fingerprint,
                         **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
+        from focus_drake.plan_records import save_episode_plans
+
+        save_episode_plans(self.run_dir / "plans", k, plans, env.domain)
         metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
         atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
 
     def _start_background(self, iteration):
         import multiprocessing as mp
 
-        proc = mp.get_context("spawn").Process(target=finetune_iteration, args=(str(self.run_dir), iteration))
+        import os
+
+        proc = mp.get_context("spawn").Process(target=_background_finetune,
+                                               args=(str(self.run_dir), iteration, os.getpid()))
         proc.start()
         return proc
 
@@ -615,6 +725,7 @@ class OnlineRun:
         cfg = self.config
         rows = read_episode_rows(self.run_dir)
         lines = [f"FOCUS online run: method {cfg.method}, seed {cfg.seed}, scenario {cfg.scenario}",
+                 f"pre-trained model {cfg.pretrained}; {thresholds_line(self.run_dir)}",
                  f"{len(rows)} episodes, {sum(r['transitions'] for r in rows)} transitions", "",
                  "iteration  episodes  success  plans->goal  model_error  plan_s  sim_s"]
         for it in range(cfg.iterations):
@@ -628,6 +739,53 @@ class OnlineRun:
                 f"{finite_mean([r['model_error'] for r in group]):11.4f}  "
                 f"{sum(r['planning_seconds'] for r in group):6.1f}  {sum(r['sim_seconds'] for r in group):5.1f}")
         return "\n".join(lines) + "\n"
+
+
+def _background_finetune(run_dir, iteration, parent_pid):
+    """The asynchronous fine-tuning child: dies with the run's process (kill -9 included)."""
+    from focus_drake.locks import exit_with_parent
+
+    exit_with_parent(parent_pid)
+    finetune_iteration(run_dir, iteration)
+
+
+def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
+    """Before resuming: every episode file is of the run's scenario and seed, and every
+    dynamics checkpoint in models/ has the pre-trained model's shapes (RunError naming the
+    file and the field)."""
+    from focus_drake.data import list_trajectories
+    from focus_drake.integrity import (fingerprint_mismatch, read_fingerprint,
+                                       scenario_fingerprint)
+    from focus_drake.learning.checkpoint import read_checkpoint
+    from focus_drake.scenario_checks import load_any_scenario
+
+    run_dir = Path(run_dir)
+    expected = scenario_fingerprint(load_any_scenario(cfg.scenario), cfg.seed)
+    for path in list_trajectories(run_dir / "data") if (run_dir / "data").is_dir() else []:
+        fp = read_fingerprint(path)
+        if fp is not None:
+            err = fingerprint_mismatch(path, fp, expected, f"the run's config (scenario {cfg.scenario}, seed {cfg.seed})")
+            if err is not None:
+                raise RunError(str(err))
+    try:
+        reference = read_checkpoint(cfg.pretrained)
+    except UserError as exc:
+        raise RunError(f"the run's pre-trained model: {exc}") from None
+    ref_shapes = reference.get("shapes", {})
+    for path in sorted((run_dir / "models").glob("dynamics_*.pt")):
+        try:
+            payload = read_checkpoint(path)
+        except UserError as exc:
+            raise RunError(str(exc)) from None
+        if payload.get("domain") != reference.get("domain"):
+            raise RunError(f"{path}: field 'domain' is {payload.get('domain')!r} but the run's "
+                           f"pre-trained model {cfg.pretrained} is {reference.get('domain')!r}")
+        shapes = payload.get("shapes", {})
+        for key in sorted(set(ref_shapes) | set(shapes)):
+            if shapes.get(key) != ref_shapes.get(key):
+                raise RunError(f"{path}: field 'shapes.{key}' is {shapes.get(key)} but the run's "
+                               f"pre-trained model {cfg.pretrained} has {ref_shapes.get(key)}; "
+                               f"it is not this run's checkpoint")
 
 
 def _count_transitions(run_dir, iteration, cfg) -> int:
@@ -646,7 +804,8 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
                  progress: bool = True, env=None) -> list[dict]:
     """Episodes on the scenario's fixed tasks with each iteration's frozen models, no random
     accepts, a longer plan timeout, replanning when the observed error exceeds
-    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode.
+    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode
+    (with the trajectory eval_III_EEE.npz and the plans eval_III_EEE_plans.npz, for replays).
     Iteration -1 (stored as 0 in the table) is the pre-trained model; iteration i uses the
     models fine-tuned after online iteration i. Returns the episode rows."""
     run_dir = Path(run_dir)
@@ -680,8 +839,14 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
                     mde = _load_mde(mde_path(run_dir, it), env.domain) if cfg.uses_mde and mde_path(run_dir, it).exists() else None
                     models = Models(dyn, mde)
                 rng = np.random.default_rng([cfg.seed, 7919, it, e])
-                _traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem,
-                                             evaluation=True, plan_time_limit_s=plan_time_limit_s)
+                plans = []  # recorded with the trajectory, for replays (focus-drake view --run)
+                traj, metrics = run_episode(env, models, tasks[e % len(tasks)], rng, cfg, problem,
+                                            evaluation=True, plan_time_limit_s=plan_time_limit_s,
+                                            on_plan=lambda p, _state: plans.append(p))
+                from focus_drake.plan_records import save_plans
+
+                atomic_save_npz(path.with_suffix(".npz"), **traj)
+                save_plans(path.with_name(path.stem + "_plans.npz"), plans, env.domain)
                 metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
                                data_used=record["transitions"])
                 atomic_write_json(path, metrics)

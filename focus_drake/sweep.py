@@ -49,7 +49,6 @@ def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit
             eval_iterations=None) -> list[dict]:
     """Run (or resume) one online run and evaluate it (every fine-tuned iteration, or only
     ``eval_iterations``); returns its evaluation rows."""
-    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     from focus_drake.online import OnlineConfig, OnlineRun, evaluate_run
 
     cfg = OnlineConfig(**config_dict)
@@ -316,7 +315,9 @@ def _ray_sweep(root, jobs, todo, results, address, workers, num_cpus, max_retrie
     try:
         token = write_marker(root)
         check_storage(ray, root, token)
-        env = {**THREADS_ENV, "DRAKE_ALLOW_NETWORK": os.environ.get("DRAKE_ALLOW_NETWORK", "meshcat")}
+        env = dict(THREADS_ENV)
+        if "DRAKE_ALLOW_NETWORK" in os.environ:  # the driver's Drake network policy, passed on
+            env["DRAKE_ALLOW_NETWORK"] = os.environ["DRAKE_ALLOW_NETWORK"]
         task = ray.remote(_ray_run).options(num_cpus=num_cpus, max_retries=max_retries,
                                             runtime_env={"env_vars": env})
         pending = {task.remote(jobs[i], str(root), token, env): i for i in todo}

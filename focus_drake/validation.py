@@ -29,7 +29,6 @@ the validation set (every method trains for the configured epochs and the last m
 ``focus-drake validate --config <run>/config.json`` re-runs a run from its config.
 """
 
-from __future__ import annotations
 
 import json
 import time
@@ -40,13 +39,18 @@ import numpy as np
 
 from focus_drake.data import atomic_save_npz, atomic_write_bytes, atomic_write_json, package_versions
 from focus_drake.learning.losses import METHODS
+from focus_drake.yaml_config import KeepsTuples
 
 BASELINES = ("all_data", "low_initial_error")
 
 
 @dataclass
-class ValidationConfig:
-    """Every setting of one validation run (written to ``config.json``)."""
+class ValidationConfig(KeepsTuples):
+    """Every setting of one validation run (written to ``config.json``; loads with pydrake's
+    ``yaml_load_typed``, see :mod:`focus_drake.yaml_config`; the sequences are tuples at run
+    time)."""
+
+    _tuple_fields = ("collect_seeds", "hidden", "methods", "seeds")
 
     # datasets (None: collect into the run folder)
     source_data: str | None = None
@@ -59,10 +63,10 @@ class ValidationConfig:
     source_trajectories: int = 100
     target_train_trajectories: int = 63  # about 6288 transitions at 100 actions each
     target_validation_trajectories: int = 20
-    collect_seeds: tuple[int, int, int] = (0, 1, 2)  # source, target train, target validation
+    collect_seeds: list[int] = (0, 1, 2)  # source, target train, target validation
     validation_transitions: int | None = 792  # free-space transitions kept (None: all)
     # model and training
-    hidden: tuple[int, ...] | None = None  # None: the library default
+    hidden: list[int] | None = None  # None: the library default
     pretrain_epochs: int = 50
     pretrain_batch_size: int = 64
     pretrain_validation_fraction: float = 0.1
@@ -72,9 +76,9 @@ class ValidationConfig:
     grad_clip_norm: float | None = 0.01
     horizon: int = 1
     phi: str = "0.5j"
-    gamma: float | None = None  # None: the domain's
-    methods: tuple[str, ...] = METHODS
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (else the domain's)
+    methods: list[str] = METHODS
+    seeds: list[int] = (0, 1, 2, 3, 4)
     bootstrap_samples: int = 10000
     small: bool = False
 
@@ -243,6 +247,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
     from focus_drake.learning.trainer import (
         fine_tune, finetune_config, one_step_errors, pretrain_config, split_by_trajectory, usable_mask,
     )
+    from focus_drake.learning.thresholds import checkpoint_thresholds, resolve_thresholds
     from focus_drake.learning.workflow import dataset_domain, load_folders, pretrain_from_folders
 
     run_dir = Path(run_dir)
@@ -272,7 +277,11 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                                          split_seed=config.collect_seeds[0], progress=progress)
     domain = model.domain
     u = _unit_suffix(domain.error_unit)
-    gamma = float(domain.gamma if config.gamma is None else config.gamma)
+    # gamma: --gamma if given, else the pre-trained checkpoint's calibrated value (the p97 of its
+    # held-out source error), else the domain's (a checkpoint from before calibration)
+    thresholds = resolve_thresholds(model, domain, gamma=config.gamma, checkpoint=model_path)
+    gamma = thresholds["gamma"]
+    log(f"gamma {gamma:.4g} ({thresholds['gamma_source']})")
     timings["pretrain"] = time.time() - t0
 
     # -- data
@@ -339,6 +348,8 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                     "fine-tuning from the same pre-trained model",
         "domain": domain.name,
         "gamma": gamma,
+        "gamma_source": thresholds["gamma_source"],
+        "pretrained_thresholds": checkpoint_thresholds(model),
         "phi": config.phi,
         "step_counter": "optimiser step within each fine-tune (restarts at 0)",
         "pretrained_model": model_path,
@@ -396,7 +407,8 @@ def format_report(results: dict, config: ValidationConfig) -> str:
     u = _unit_suffix(unit)
     lines = [
         "Offline validation of the adaptation methods (paper Fig. 3)",
-        f"domain {results['domain']}, gamma {results['gamma']:g}, phi(j) = {results['phi']} "
+        f"domain {results['domain']}, gamma {results['gamma']:.4g} ({results.get('gamma_source', 'not recorded')}), "
+        f"phi(j) = {results['phi']} "
         f"(j = {results['step_counter']}), seeds {results['seeds']}"
         + (" [--small run: not a result]" if config.small else ""),
         f"target training transitions {results['train_transitions']} "
