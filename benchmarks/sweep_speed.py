@@ -23,6 +23,7 @@ scaling; a cluster of N machines scales by N at best.
 import argparse
 import json
 import os
+import secrets
 import shutil
 import subprocess
 import sys
@@ -85,6 +86,9 @@ def main() -> int:
 
     load = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="sweep_speed_"))
+    # Ray's token authentication with a token of this run (Ray would otherwise create ~/.ray/auth_token).
+    (tmp / "auth_token").write_text(secrets.token_hex(32))
+    os.environ.update(RAY_AUTH_MODE="token", RAY_AUTH_TOKEN_PATH=str(tmp / "auth_token"))
     try:
         model = make_model(tmp)
         base = OnlineConfig(scenario="source_rope", pretrained=str(model), iterations=2, episodes_per_iteration=2,

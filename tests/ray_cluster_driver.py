@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -70,7 +71,13 @@ def main(spec_path: str, out_path: str) -> int:
     subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
     bindir = Path(sys.executable).parent
     ray_cli, fd_cli = str(bindir / "ray"), str(bindir / "focus-drake")
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OMP_NUM_THREADS": "1"}
+    # Token authentication with this test's own token (never ~/.ray/auth_token): every node and
+    # every driver below get it through the environment.
+    token = Path(spec["temp_dir"]) / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OMP_NUM_THREADS": "1", "RAY_AUTH_MODE": "token",
+           "RAY_AUTH_TOKEN_PATH": str(token)}
+    os.environ.update({k: env[k] for k in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN_PATH")})
     logs = Path(spec["temp_dir"]) / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     common = ["--block", "--node-ip-address=127.0.0.1", "--num-cpus=1", "--disable-usage-stats"]
