@@ -19,6 +19,8 @@ import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
+from focus_drake.errors import UserError
+
 MARKER = ".focus_drake_sweep_marker"
 ATTEMPTS = "ray_attempts"  # one record per Ray task attempt (node, pid, episode it resumed at)
 
@@ -158,7 +160,7 @@ def _star(item):
 # ------------------------------------------------------------------------------------------
 # Ray
 # ------------------------------------------------------------------------------------------
-class SweepError(RuntimeError):
+class SweepError(UserError, RuntimeError):
     """A sweep cannot start or some of its runs failed (one line, names what is wrong)."""
 
 
