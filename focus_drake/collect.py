@@ -277,15 +277,14 @@ _PARENT_PID = None
 
 
 def _worker_init(spec, parent_pid=None):
-    import torch
-
     from focus_drake.locks import exit_with_parent
     from focus_drake.scenario_checks import load_any_scenario
+    from focus_drake.threads import use_thread_policy
 
     global _WORKER_ENV, _PARENT_PID
     exit_with_parent(parent_pid)  # a worker dies with the collecting process (kill -9 included)
     _PARENT_PID = os.getppid()
-    torch.set_num_threads(1)
+    use_thread_policy(1)
     if isinstance(spec, tuple):  # a scenario object, passed as its YAML
         spec = load_any_scenario("scenario.yaml", text=spec[1])
     _WORKER_ENV = make_environment(spec)

@@ -52,7 +52,9 @@ def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit
     """Run (or resume) one online run and evaluate it (every fine-tuned iteration, or only
     ``eval_iterations``); returns its evaluation rows."""
     from focus_drake.online import OnlineConfig, OnlineRun, evaluate_run
+    from focus_drake.threads import use_thread_policy
 
+    use_thread_policy(1)  # one torch thread per run process (docs/threads.md)
     cfg = OnlineConfig(**config_dict)
     resume = (Path(run_dir) / "config.json").exists()
     # An existing run must have been started with these settings; a larger --iterations extends it.
@@ -271,18 +273,25 @@ def check_storage(ray, root, token: str, timeout_s: float = 300.0) -> list[dict]
 def _ray_run(job, root: str, token: str, threads_env: dict) -> list[dict]:
     """One run as a Ray task: check the storage marker, record the attempt, run/resume."""
     import ray
-    import torch
 
     from focus_drake.data import atomic_write_json
     from focus_drake.online import completed_episodes
+    from focus_drake.threads import use_thread_policy
 
     os.environ.update(threads_env)
-    torch.set_num_threads(1)
+    use_thread_policy(1)  # one torch thread per task (docs/threads.md); run_one says so too
     problem = read_marker(root, token)
     if problem:
         raise SweepError(f"sweep root {root} is not shared storage: on host {socket.gethostname()} {problem}")
     ctx = ray.get_runtime_context()
     run_dir = Path(job[0])
+    # A retry after a lost node: on network storage the dead attempt's folder lock can outlive
+    # it until the file server expires its lease (NFSv4: about 90 s); wait for it, don't fail.
+    from focus_drake.locks import lock_holder
+
+    deadline = time.time() + LOCK_WAIT_S
+    while run_dir.exists() and lock_holder(run_dir) is not None and time.time() < deadline:
+        time.sleep(2.0)
     record = {"run": run_dir.name, "sweep_token": token, "node": ctx.get_node_id(), "host": socket.gethostname(),
               "pid": os.getpid(), "task": ctx.get_task_id(), "started": time.time(),
               "resumed_at_episode": completed_episodes(run_dir)}
@@ -306,6 +315,7 @@ def attempts(root, token: str | None = None) -> dict[str, list[dict]]:
     return out
 
 
+LOCK_WAIT_S = 300.0  # how long a Ray attempt waits for a previous attempt's folder lock
 THREADS_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
