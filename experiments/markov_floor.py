@@ -21,6 +21,10 @@ trajectory only warming up), it measures at the end of each transition:
 
 It also reports ``settle_seconds`` (the settle phase's simulated length per transition) and a
 restore check (the kept-velocity branch from the clone reproduces the uninterrupted run).
+For a watering scenario (``--scenario source_watering``) only the hidden-velocity effect is
+measured (in the domain's model-error distance) and ``end_speed`` (the container's largest joint
+speed at the end of an action); that domain has no settle phase.
+
 Headline lines come last, one ``name value`` per line::
 
     .venv/bin/python experiments/markov_floor.py --scenario source_rope
@@ -34,6 +38,8 @@ import json
 import os
 import sys
 import time
+
+from pathlib import Path
 
 import numpy as np
 
@@ -162,17 +168,85 @@ def _rope_after(env, action):
     return env.step(action).next_state[:75].copy()
 
 
+def measure_water(env, n_transitions: int, rng: np.random.Generator, actions_per_trajectory: int = 10,
+                  progress: bool = True) -> dict:
+    """The watering scene's hidden-velocity effect: from the same state, the next random action
+    once with the velocities kept and once with every plant velocity zeroed (the action
+    follower's command, also not in the state, is kept in both); the distance is the domain's
+    model-error distance (weighted absolute differences, the unit gamma is in) and the L2 norm
+    of the state difference. Also the container's largest joint speed at the end of each action."""
+    from focus_drake.domains import get_domain
+
+    domain = get_domain("water")
+    plant = env.scene.plant
+    rec = {k: [] for k in ("hidden_velocity_effect", "hidden_velocity_effect_l2", "end_speed",
+                           "contact", "next_contact")}
+    restore_check = None
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_transitions, desc=env.scenario.name, unit="tr", file=sys.stderr)
+
+    def restore(clone, command):
+        from pydrake.systems.analysis import InitializeParams
+
+        env._context.SetTimeStateAndParametersFrom(clone)
+        env._command = command.copy()
+        env._simulator.Initialize(InitializeParams(suppress_initialization_events=True))
+
+    while len(rec["hidden_velocity_effect"]) < n_transitions:
+        env.reset_random(rng)
+        previous, last = None, None
+        for _ in range(actions_per_trajectory):
+            action, token = env.sample_random_action(rng, previous)
+            if not env.check_action(action)[0]:
+                break
+            if last is None:
+                last, previous = env.step(action), token
+                continue
+            clone, command = env._context.Clone(), env._command.copy()
+            pc = plant.GetMyMutableContextFromRoot(env._context)
+            rec["end_speed"].append(float(np.abs(plant.GetVelocities(pc)).max()))
+            rec["contact"].append(bool(last.contact))
+            plant.SetVelocities(pc, np.zeros(plant.num_velocities()))
+            zeroed = env.step(action).next_state
+            restore(clone, command)
+            kept = env.step(action)
+            if restore_check is None:
+                after, after_command = env._context.Clone(), env._command.copy()
+                restore(clone, command)
+                restore_check = float(np.abs(env.step(action).next_state - kept.next_state).max())
+                restore(after, after_command)
+            rec["hidden_velocity_effect"].append(float(domain.distance(kept.next_state[None], zeroed[None])[0]))
+            rec["hidden_velocity_effect_l2"].append(float(np.linalg.norm(kept.next_state - zeroed)))
+            rec["next_contact"].append(bool(kept.contact))
+            last, previous = kept, token
+            if bar is not None:
+                bar.update(1)
+            if len(rec["hidden_velocity_effect"]) >= n_transitions:
+                break
+    if bar is not None:
+        bar.close()
+    out = {k: np.asarray(v) for k, v in rec.items()}
+    out["restore_check"] = restore_check
+    return out
+
+
 def summarize(rec: dict) -> dict:
     s = {}
     for key in ("settle_end_speed", "hidden_velocity_effect", "settle_length_effect",
-                "rest_distance", "long_settle_end_speed", "settle_seconds"):
+                "rest_distance", "long_settle_end_speed", "settle_seconds", "hidden_velocity_effect_l2",
+                "end_speed"):
+        if key not in rec:
+            continue
         v = rec[key]
         s[f"{key}_mean"] = float(v.mean())
         s[f"{key}_p50"] = float(np.percentile(v, 50))
         s[f"{key}_p90"] = float(np.percentile(v, 90))
         s[f"{key}_max"] = float(v.max())
     free = ~(rec["contact"] | rec["next_contact"])
-    s["transitions"] = int(len(rec["settle_end_speed"]))
+    s["transitions"] = int(len(rec["hidden_velocity_effect"]))
     s["free_space_transitions"] = int(free.sum())
     if free.any():
         s["hidden_velocity_effect_free_p90"] = float(np.percentile(rec["hidden_velocity_effect"][free], 90))
@@ -211,15 +285,15 @@ def main(argv=None) -> int:
     from focus_drake.scenario import ScenarioError, load_scenario
 
     try:
-        from pathlib import Path
-
         from focus_drake.collect import _domain_of
         from focus_drake.paths import resolve_scenario_path
 
         domain = _domain_of(Path(resolve_scenario_path(args.scenario)).read_text())
+        if domain == "water":
+            return _main_water(args)
         if domain != "rope":
-            print(f"error: --scenario {args.scenario}: markov_floor measures rope scenes "
-                  f"(domain 'rope'), got domain '{domain}'", file=sys.stderr)
+            print(f"error: --scenario {args.scenario}: markov_floor measures rope and watering "
+                  f"scenes, got domain '{domain}'", file=sys.stderr)
             return 2
         scenario = load_scenario(args.scenario)
     except FileNotFoundError as exc:
@@ -264,8 +338,6 @@ def main(argv=None) -> int:
     s["long_settle_seconds"] = args.long_settle
     s["overrides"] = " ".join(args.set) or "none"
     if args.json:
-        from pathlib import Path
-
         from focus_drake.data import atomic_write_json
 
         atomic_write_json(Path(args.json), {"summary": s, "per_transition": {
@@ -274,6 +346,33 @@ def main(argv=None) -> int:
         if key not in HEADLINES:
             print(f"{key} {value:.4f}" if isinstance(value, float) else f"{key} {value}")
     for key in HEADLINES:
+        print(f"{key} {s[key]:.4f}")
+    return 0
+
+
+def _main_water(args) -> int:
+    """The watering scene: only the hidden-velocity effect (it has no settle phase)."""
+    if args.set:
+        print("error: --set: only for rope scenes", file=sys.stderr)
+        return 2
+    from focus_drake.water.env import WaterEnvironment
+
+    env = WaterEnvironment(args.scenario)
+    t0 = time.perf_counter()
+    rec = measure_water(env, args.transitions, np.random.default_rng(args.seed),
+                        args.actions_per_trajectory, progress=not args.no_progress)
+    s = summarize(rec)
+    s.update(wall_seconds=round(time.perf_counter() - t0, 1), scenario=env.scenario.name, seed=args.seed)
+    if args.json:
+        from focus_drake.data import atomic_write_json
+
+        atomic_write_json(Path(args.json), {"summary": s, "per_transition": {
+            k: v.tolist() for k, v in rec.items() if isinstance(v, np.ndarray)}})
+    head = ("end_speed_p90", "hidden_velocity_effect_mean", "hidden_velocity_effect_p90")
+    for key, value in s.items():
+        if key not in head:
+            print(f"{key} {value:.4f}" if isinstance(value, float) else f"{key} {value}")
+    for key in head:
         print(f"{key} {s[key]:.4f}")
     return 0
 
