@@ -34,16 +34,33 @@ def chromium() -> str:
     return path
 
 
-def screenshot(html: Path, png: Path, virtual_ms: int, tmp: Path) -> np.ndarray:
+def screenshot(html: Path, png: Path, virtual_ms: int, tmp: Path, attempts: int = 3,
+               attempt_s: float = 90.0) -> np.ndarray:
     """Render ``html`` offline in headless Chromium after ``virtual_ms`` of (virtual) time.
 
     Headless Chromium sometimes hangs on exit after writing the screenshot (seen once in a full
     suite on the loaded machine): once the PNG is complete the browser gets 10 s to exit and is
-    then killed (its own process group only)."""
+    then killed (its own process group only). It also sometimes never finishes its virtual-time
+    budget with software WebGL (seen on an idle machine: no screenshot after minutes), so an
+    attempt that has written nothing after ``attempt_s`` is killed and the same render is
+    started again, up to ``attempts`` times; the assertions on the image are unchanged."""
+    for attempt in range(attempts):
+        if _render(html, png, virtual_ms, tmp, attempt_s, tag=f"{png.stem}_{attempt}"):
+            break
+    assert png.exists() and png.stat().st_size > 0, (tmp / f"chromium_{png.stem}_{attempt}.log").read_text()[-2000:]
+    import matplotlib.image as mpimg
+
+    image = mpimg.imread(str(png))[..., :3]
+    assert image.shape[:2] == (WINDOW[1], WINDOW[0]), image.shape
+    return (image * 255).astype(int) if image.dtype != np.uint8 else image.astype(int)
+
+
+def _render(html: Path, png: Path, virtual_ms: int, tmp: Path, attempt_s: float, tag: str) -> bool:
+    """One headless-Chromium render of ``html`` into ``png``; True if a PNG was written."""
     import signal
     import time
 
-    profile = tmp / f"chromium_profile_{png.stem}"
+    profile = tmp / f"chromium_profile_{tag}"
     if png.exists():
         png.unlink()
     cmd = [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
@@ -52,9 +69,9 @@ def screenshot(html: Path, png: Path, virtual_ms: int, tmp: Path) -> np.ndarray:
            f"--window-size={WINDOW[0]},{WINDOW[1]}", f"--virtual-time-budget={virtual_ms}",
            f"--screenshot={png}", html.resolve().as_uri()]
     env = dict(os.environ, DBUS_SESSION_BUS_ADDRESS="disabled:")
-    with open(tmp / f"chromium_{png.stem}.log", "wb") as log:
+    with open(tmp / f"chromium_{tag}.log", "wb") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=log, env=env, start_new_session=True)
-        deadline, last_size = time.time() + 300, -1
+        deadline, last_size = time.time() + attempt_s, -1
         try:
             while proc.poll() is None and time.time() < deadline:
                 size = png.stat().st_size if png.exists() else -1
@@ -70,12 +87,7 @@ def screenshot(html: Path, png: Path, virtual_ms: int, tmp: Path) -> np.ndarray:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
-    assert png.exists() and png.stat().st_size > 0, (tmp / f"chromium_{png.stem}.log").read_text()[-2000:]
-    import matplotlib.image as mpimg
-
-    image = mpimg.imread(str(png))[..., :3]
-    assert image.shape[:2] == (WINDOW[1], WINDOW[0]), image.shape
-    return (image * 255).astype(int) if image.dtype != np.uint8 else image.astype(int)
+    return png.exists() and png.stat().st_size > 0
 
 
 def project(points, camera, target, fov_deg=75.0, size=WINDOW) -> np.ndarray:
