@@ -123,13 +123,7 @@ def check_rope(s, source: str) -> None:
     if s.rope.num_points > MAX_ROPE_POINTS:
         raise _error(f"{source}: rope.num_points: {s.rope.num_points} is too many "
                      f"(at most {MAX_ROPE_POINTS})")
-    ra = s.random_actions
-    if ra.actions_per_trajectory > MAX_ACTIONS_PER_TRAJECTORY:
-        raise _error(f"{source}: random_actions.actions_per_trajectory: at most "
-                     f"{MAX_ACTIONS_PER_TRAJECTORY}, got {ra.actions_per_trajectory}")
-    if not 1 <= ra.max_resamples <= MAX_ACTIONS_PER_TRAJECTORY:
-        raise _error(f"{source}: random_actions.max_resamples: must be in [1, "
-                     f"{MAX_ACTIONS_PER_TRAJECTORY}], got {ra.max_resamples}")
+    _check_random_actions(s.random_actions, source)
     for name in ("obstacles", "tasks", "model_files"):
         if len(getattr(s, name)) > MAX_LIST:
             raise _error(f"{source}: {name}: at most {MAX_LIST} entries")
@@ -184,18 +178,22 @@ def model_file_path(url: str) -> Path | None:
     return None
 
 
-def check_water(s, source: str) -> None:
-    """Size bounds of a WateringScenario (its per-field ranges are in water.scenario)."""
-    c = s.control
-    if c.ticks_per_action > 10_000:
-        raise _error(f"{source}: control.ticks_per_action: at most 10000, got {c.ticks_per_action}")
-    ra = s.random_actions
+def _check_random_actions(ra, source: str) -> None:
+    """Size bounds of a scenario's random_actions block (rope and watering alike)."""
     if ra.actions_per_trajectory > MAX_ACTIONS_PER_TRAJECTORY:
         raise _error(f"{source}: random_actions.actions_per_trajectory: at most "
                      f"{MAX_ACTIONS_PER_TRAJECTORY}, got {ra.actions_per_trajectory}")
     if not 1 <= ra.max_resamples <= MAX_ACTIONS_PER_TRAJECTORY:
         raise _error(f"{source}: random_actions.max_resamples: must be in [1, "
                      f"{MAX_ACTIONS_PER_TRAJECTORY}], got {ra.max_resamples}")
+
+
+def check_water(s, source: str) -> None:
+    """Size bounds of a WateringScenario (its per-field ranges are in water.scenario)."""
+    c = s.control
+    if c.ticks_per_action > 10_000:
+        raise _error(f"{source}: control.ticks_per_action: at most 10000, got {c.ticks_per_action}")
+    _check_random_actions(s.random_actions, source)
     if s.plant is not None and s.plant.leaf_count > 1000:
         raise _error(f"{source}: plant.leaf_count: at most 1000, got {s.plant.leaf_count}")
     if len(s.tasks) > MAX_LIST:
