@@ -118,13 +118,18 @@ def save_trajectory(folder: Path, index: int, states, actions, contact, fingerpr
     return path
 
 
-def load_trajectory(path: Path) -> dict[str, np.ndarray]:
-    path = Path(path)
+def read_npz(path: Path, what: str) -> dict[str, np.ndarray]:
+    """Every array of an .npz file; an unreadable file is a DataError naming it as ``what``."""
     try:
         with np.load(path) as z:
-            out = {k: z[k] for k in z.files}
+            return {k: z[k] for k in z.files}
     except Exception as exc:  # noqa: BLE001 - name the file whatever numpy raised
-        raise DataError(f"cannot read trajectory file {path}: {exc}") from exc
+        raise DataError(f"cannot read {what} {path}: {exc}") from exc
+
+
+def load_trajectory(path: Path) -> dict[str, np.ndarray]:
+    path = Path(path)
+    out = read_npz(path, "trajectory file")
     missing = [k for k in TRAJECTORY_FIELDS if k not in out]
     if missing:
         raise DataError(f"trajectory file {path} lacks {missing}")

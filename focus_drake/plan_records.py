@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.data import atomic_save_npz
+from focus_drake.data import atomic_save_npz, read_npz
 
 
 def plans_path(folder, index: int) -> Path:
@@ -67,12 +67,7 @@ def save_plans(path, plans, domain) -> Path:
 def load_episode_plans(path) -> list[dict]:
     """The plans of one episode file: dicts with ``tree_points``, ``tree_parents``,
     ``tree_errors``, ``actions``, ``states``, ``reached_goal``."""
-    path = Path(path)
-    try:
-        with np.load(path) as z:
-            d = {k: z[k] for k in z.files}
-    except Exception as exc:  # noqa: BLE001 - name the file whatever numpy raised
-        raise ValueError(f"cannot read plan record {path}: {exc}") from exc
+    d = read_npz(Path(path), "plan record")
     out, n0, s0, x0 = [], 0, 0, 0
     for nodes, steps, reached in zip(d["tree_nodes"], d["plan_steps"], d["reached_goal"]):
         nodes, steps = int(nodes), int(steps)
