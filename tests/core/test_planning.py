@@ -434,7 +434,7 @@ def test_planner_benchmark_without_a_model_is_one_line(tmp_path):
     import sys
     from pathlib import Path
 
-    script = Path(__file__).resolve().parent.parent / "benchmarks" / "planner_speed.py"
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "planner_speed.py"
     out = subprocess.run([sys.executable, str(script), "--model", str(tmp_path / "none.pt")],
                          capture_output=True, text=True)
     assert out.returncode == 2

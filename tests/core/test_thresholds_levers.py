@@ -22,7 +22,7 @@ from focus_drake.learning.thresholds import (
 )
 from focus_drake.learning.trainer import fine_tune, finetune_config, pretrain, pretrain_config
 from focus_drake.learning.workflow import pretrain_from_folders
-from test_learning import toy_trajectories, toy_transitions
+from toy_data import toy_trajectories, toy_transitions, write_toy
 
 ROPE = get_domain("rope")
 WATER = get_domain("water")
@@ -35,13 +35,6 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
-
-
-def write_toy(folder, seed, n_traj, steps=10, **kw):
-    for i, tr in enumerate(toy_trajectories(seed, n_traj=n_traj, steps=steps, **kw)):
-        save_trajectory(folder, i, tr["states"], tr["actions"], tr["contact"])
-    (folder / "manifest.json").write_text(json.dumps({"domain": "rope"}))
-    return folder
 
 
 # -- calibration ------------------------------------------------------------------------------
@@ -168,29 +161,6 @@ def test_model_names_resolve_to_the_pretrained_folder(tmp_path, monkeypatch):
     save_dynamics(DynamicsModel(ROPE, DynamicsConfig(hidden=(16,))), tmp_path / "source_rope")
     assert load_dynamics("source_rope").config.hidden == (16,)
     assert paths.default_pretrained("water") == "source_watering"
-
-
-def test_online_run_records_thresholds_and_defaults_to_the_shipped_model(tmp_path, monkeypatch):
-    import focus_drake.paths as paths
-    from focus_drake.online import OnlineConfig, OnlineRun
-
-    folder = tmp_path / "pretrained"
-    folder.mkdir()
-    monkeypatch.setattr(paths, "pretrained_dir", lambda: folder)
-    model = DynamicsModel(ROPE, DynamicsConfig(**TINY))
-    model.thresholds = calibrate(np.linspace(0.0, 0.1, 101), ROPE)
-    save_dynamics(model, folder / "source_rope.pt")
-    run = OnlineRun(tmp_path / "run", OnlineConfig(scenario="source_rope", iterations=1))
-    assert run.config.pretrained == "source_rope" and run.config.gamma is None
-    rec = json.loads((tmp_path / "run" / "config.json").read_text())["thresholds"]
-    assert rec["gamma"] == pytest.approx(0.097) and rec["d_max"] == pytest.approx(0.0485)
-    assert rec["gamma_source"].startswith("checkpoint source_rope")
-    assert "gamma 0.097 (checkpoint source_rope" in run.report()
-    run2 = OnlineRun(tmp_path / "run2", OnlineConfig(scenario="source_rope", iterations=1, d_max=0.03))
-    rec2 = json.loads((tmp_path / "run2" / "config.json").read_text())["thresholds"]
-    assert rec2["d_max"] == 0.03 and rec2["d_max_source"] == "flag"
-    # legacy run configs stored 0.0 for "the domain's"
-    assert OnlineConfig(gamma=0.0, d_max=0.0).d_max is None
 
 
 def test_planner_uses_the_checkpoint_d_max():
@@ -398,35 +368,6 @@ def test_command_lines_take_model_names_and_threshold_flags():
     assert default_pretrained_for("target_rope") == "source_rope"
     assert default_pretrained_for("target_rope_soft") == "source_rope"
     assert default_pretrained_for("target_watering") == "source_watering"
-
-
-def test_demo_starts_from_the_shipped_model_or_falls_back_to_pretraining(tmp_path, monkeypatch, capsys):
-    import focus_drake.collect
-    import focus_drake.online
-    import focus_drake.paths as paths
-    from focus_drake.cli import main
-
-    class Stop(Exception):
-        pass
-
-    def stop(*a, **k):
-        raise Stop
-
-    monkeypatch.setattr(paths, "pretrained_dir", lambda: tmp_path / "pretrained")
-    monkeypatch.setattr(focus_drake.collect, "collect_dataset", stop)
-    monkeypatch.setattr(focus_drake.online.OnlineRun, "__init__", stop)
-    with pytest.raises(Stop):  # no shipped model: says so and collects (pre-trains) instead
-        main(["demo", "--out", str(tmp_path / "demo")])
-    out = capsys.readouterr().out
-    assert "no shipped model of that name" in out and "pre-training from scratch" in out
-    model = DynamicsModel(ROPE, DynamicsConfig(**TINY))
-    model.thresholds = calibrate(np.linspace(0.0, 0.1, 101), ROPE)
-    save_dynamics(model, tmp_path / "pretrained" / "source_rope.pt")
-    with pytest.raises(Stop):  # with one: goes straight to the online part
-        main(["demo", "--out", str(tmp_path / "demo2")])
-    out = capsys.readouterr().out
-    assert "the shipped pre-trained model 'source_rope'" in out and "gamma 0.097 (checkpoint" in out
-    assert "collecting random-action source data" not in out
 
 
 def test_validation_with_a_shipped_model_uses_its_calibrated_gamma(tmp_path, monkeypatch):

@@ -11,34 +11,10 @@ from focus_drake.learning.mde import (MDEConfig, MDEDataset, ModelDeviationEstim
                                       relabel)
 from focus_drake.voxels import CropSpec, Primitive, translation, voxelize
 
+from mde_problems import (BOX_CENTRE, BOX_HALF, ROPE, box_scene, free_space_dynamics,  # noqa: F401
+                          obstacle_problem, random_actions, random_ropes)
+
 torch.set_num_threads(1)
-ROPE = get_domain("rope")
-BOX_CENTRE = np.array([0.0, 0.0, 0.3])
-BOX_HALF = np.array([0.15, 0.15, 0.15])
-
-
-def random_ropes(rng, n, spread=0.5):
-    """Straight-ish ropes of 0.6 m with random centres and directions, grippers at the ends."""
-    dirs = rng.normal(size=(n, 3))
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    centres = BOX_CENTRE + rng.uniform(-spread, spread, (n, 3))
-    t = np.linspace(-0.3, 0.3, 25)
-    pts = centres[:, None] + t[None, :, None] * dirs[:, None] + rng.normal(0, 0.005, (n, 25, 3))
-    return np.concatenate([pts.reshape(n, 75), pts[:, 0], pts[:, -1]], axis=1)
-
-
-def random_actions(rng, states):
-    return states[:, 75:81] + rng.uniform(-0.1, 0.1, (len(states), 6))
-
-
-def free_space_dynamics(states, actions):
-    """Grippers reach their targets and the rope translates with their mean motion."""
-    delta = actions - states[:, 75:81]
-    shift = (delta[:, :3] + delta[:, 3:]) / 2
-    out = states.copy()
-    out[:, :75] += np.tile(shift, 25)
-    out[:, 75:81] = actions
-    return out
 
 
 def test_loss_weighting_is_exact_on_hand_numbers():
@@ -81,25 +57,9 @@ def test_labels_follow_the_current_dynamics_model():
         relabel(stale, lambda s, a: s[:, :75])
 
 
-def obstacle_problem(rng, n):
-    """Model error that grows near a box obstacle: only the voxel crop can tell."""
-    states = random_ropes(rng, n)
-    actions = random_actions(rng, states)
-    pts = states[:, :75].reshape(n, 25, 3)
-    gap = np.linalg.norm(np.maximum(np.abs(pts - BOX_CENTRE) - BOX_HALF, 0.0), axis=2).min(1)
-    size = 0.12 * np.exp(-gap / 0.08)
-    noise = rng.normal(size=(n, 75))
-    noise /= np.linalg.norm(noise, axis=1, keepdims=True)
-    observed = free_space_dynamics(states, actions)
-    observed[:, :75] += noise * size[:, None]
-    ds = MDEDataset(states, actions, observed, np.zeros_like(states), np.zeros(n), ROPE)
-    return relabel(ds, free_space_dynamics)
-
-
 @pytest.fixture(scope="module")
 def scene():
-    box = Primitive.box(2 * BOX_HALF, translation(BOX_CENTRE))
-    return voxelize([box], [-1, -1, -0.5], [1, 1, 1.1], 0.025, cache_dir=False)
+    return box_scene()
 
 
 def test_training_learns_obstacle_dependent_errors(scene):
@@ -174,48 +134,6 @@ def test_without_voxels_round_trip_and_input_checks(tmp_path):
         mde.predict_error(data.states, data.actions[:, :3], data.predicted_next)
     with pytest.raises(ValueError, match="divisible"):
         ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(size=20))
-
-
-def test_system_output_equals_direct_call(scene):
-    from pydrake.systems.framework import DiagramBuilder
-
-    from focus_drake.systems.mde_system import ModelDeviationEstimatorSystem
-
-    rng = np.random.default_rng(5)
-    data = obstacle_problem(rng, 8)
-    mde = ModelDeviationEstimator(ROPE, scene=scene, seed=1)
-    mde.fit_normalisation(data)
-    calls = []
-    direct = mde.predict_error(data.states, data.actions, data.predicted_next)
-    system = ModelDeviationEstimatorSystem(mde)
-    original = mde.predict_error
-
-    def counted(*args):
-        calls.append(1)
-        return original(*args)
-
-    mde.predict_error = counted
-    names = [system.get_input_port(i).get_name() for i in range(system.num_input_ports())]
-    assert names == ["rope_state", "gripper_positions", "action", "predicted_rope_state",
-                     "predicted_gripper_positions"]
-    builder = DiagramBuilder()
-    builder.AddSystem(system)
-    context = system.CreateDefaultContext()
-    out = system.GetOutputPort("predicted_error")
-    for i in (0, 3):
-        s, a, p = data.states[i], data.actions[i], data.predicted_next[i]
-        system.GetInputPort("rope_state").FixValue(context, s[:75])
-        system.GetInputPort("gripper_positions").FixValue(context, s[75:])
-        system.GetInputPort("action").FixValue(context, a)
-        system.GetInputPort("predicted_rope_state").FixValue(context, p[:75])
-        system.GetInputPort("predicted_gripper_positions").FixValue(context, p[75:])
-        n_before = len(calls)
-        value = out.Eval(context)
-        assert value.shape == (1,) and value[0] == pytest.approx(direct[i], rel=1e-6)
-        out.Eval(context)
-        assert len(calls) == n_before + 1  # the cache runs the network once per input change
-    batch = system.predict_batch(data.states, data.actions, data.predicted_next)
-    assert np.allclose(batch, direct)
 
 
 def test_patch_encoder_equals_strided_conv3d():

@@ -21,6 +21,9 @@ from focus_drake.domains.rope import NUM_POINTS, rope_domain
 from focus_drake.learning.checkpoint import CheckpointError, load_dynamics, read_checkpoint, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.losses import focus_weight, low_initial_error_weight, parse_phi
+from toy_data import toy_trajectories, toy_transitions
+from toy_data import write_toy_dataset as _write_toy_dataset
+
 from focus_drake.learning.trainer import (
     build_segments, fine_tune, finetune_config, one_step_errors, pretrain, pretrain_config,
     split_by_trajectory,
@@ -38,37 +41,6 @@ def one_torch_thread():
     torch.set_num_threads(before)
 
 SMALL = DynamicsConfig(hidden=(64, 64))
-
-
-# -- the toy rope (tests only) ----------------------------------------------------------------
-def toy_trajectories(seed, n_traj=30, steps=20, follow=1.0, distract_prob=0.0):
-    """List of trajectory dicts (states, actions, contact) of the toy linear rope."""
-    rng = np.random.default_rng(seed)
-    alpha = np.linspace(0.0, 1.0, NUM_POINTS)[:, None]
-    out = []
-    for _ in range(n_traj):
-        left = rng.uniform([-0.2, -0.2, 0.4], [0.2, 0.2, 0.6])
-        right = left + np.array([0.6, 0.0, 0.0]) + rng.normal(0, 0.02, 3)
-        rope = (1 - alpha) * left + alpha * right
-        rope[:, 2] -= 0.1 * np.sin(np.pi * alpha[:, 0])  # a little sag
-        states, actions, contact = [], [], []
-        for _ in range(steps):
-            states.append(np.concatenate([rope.ravel(), left, right]))
-            d = rng.normal(size=(2, 3))
-            d *= (rng.uniform(0, 0.06, size=(2, 1)) / np.linalg.norm(d, axis=1, keepdims=True))
-            stuck = rng.random() < distract_prob
-            if not stuck:
-                rope = rope + follow * ((1 - alpha) * d[0] + alpha * d[1])
-            left, right = left + d[0], right + d[1]
-            actions.append(np.concatenate([left, right]))
-            contact.append(stuck)
-        states.append(np.concatenate([rope.ravel(), left, right]))
-        out.append({"states": np.array(states), "actions": np.array(actions), "contact": np.array(contact)})
-    return out
-
-
-def toy_transitions(seed, **kw) -> Transitions:
-    return trajectories_to_transitions(toy_trajectories(seed, **kw))
 
 
 @pytest.fixture(scope="module")
@@ -273,6 +245,12 @@ def test_wrong_domain_or_shape_checkpoint_fails_clearly(tmp_path):
     # a checkpoint claiming the rope domain with other shapes
     payload = read_checkpoint(path)
     payload["domain"] = "rope"
+    torch.save(payload, tmp_path / "forged_parameters.pt")
+    # Its stored domain parameters contradict the rope's layout: refused, naming the field.
+    with pytest.raises(CheckpointError, match=r"forged_parameters\.pt: field 'domain_parameters': "
+                                              r"state_dim is 36 but a 25-point rope has 81"):
+        load_dynamics(tmp_path / "forged_parameters.pt")
+    del payload["domain_parameters"]  # as an older version wrote it: the shapes are checked
     torch.save(payload, tmp_path / "forged.pt")
     with pytest.raises(CheckpointError, match=r"forged\.pt: field 'shapes\.state_dim' is 36"):
         load_dynamics(tmp_path / "forged.pt", "rope")
@@ -285,12 +263,6 @@ def test_wrong_domain_or_shape_checkpoint_fails_clearly(tmp_path):
 
 
 # -- the offline validation logic (on toy folders; not a result) ------------------------------
-def _write_toy_dataset(folder, seed, n_traj, **kw):
-    for k, tr in enumerate(toy_trajectories(seed, n_traj=n_traj, **kw)):
-        save_trajectory(folder, k, tr["states"], tr["actions"], tr["contact"])
-    (folder / "manifest.json").write_text(json.dumps({"domain": "rope", "scenario": "toy"}))
-
-
 def test_validation_statistics():
     from focus_drake.validation import bootstrap_mean_ci, paired_tests
 
@@ -304,56 +276,6 @@ def test_validation_statistics():
     assert t["fraction_focus_lower"] == 1.0 and t["per_seed_focus_lower"] == 5
     same = paired_tests(base, base)
     assert same["p_two_sided"] == 1.0
-
-
-def test_validation_run_end_to_end_on_toy_data(tmp_path, monkeypatch):
-    """Runs the experiment logic with collection replaced by the toy rope (test only)."""
-    import focus_drake.collect
-    from focus_drake.validation import ValidationConfig, run_validation
-
-    calls = []
-
-    def fake_collect(scenario, n_trajectories, out_dir, seed=None, actions_per_trajectory=None,
-                     progress=True, resume=False, **kw):
-        calls.append((scenario, n_trajectories, seed))
-        if scenario == "source_rope":
-            _write_toy_dataset(out_dir, 100 + seed, n_trajectories)
-        else:
-            _write_toy_dataset(out_dir, 100 + seed, n_trajectories, follow=0.85, distract_prob=0.4)
-        return {}
-
-    monkeypatch.setattr(focus_drake.collect, "collect_dataset", fake_collect)
-    config = ValidationConfig(source_trajectories=40, target_train_trajectories=30,
-                              target_validation_trajectories=10, hidden=(64, 64), lr=3e-3,
-                              pretrain_epochs=25, finetune_epochs=20, seeds=(0, 1, 2),
-                              validation_transitions=100, bootstrap_samples=500)
-    run = tmp_path / "run"
-    results = run_validation(config, run, progress=False, log=lambda *_: None)
-    assert [c[0] for c in calls] == ["source_rope", "target_rope", "target_rope"]
-    assert [c[2] for c in calls] == [0, 1, 2]
-    for name in ("config.json", "results.json", "report.txt", "errors.npz", "histories.json",
-                 "source_model.pt", "source_model.loss.png", "fig3_validation_error.png",
-                 "fig7_weights.png", "validation_error_per_epoch.png"):
-        assert (run / name).exists(), name
-    assert results["validation_transitions"] == 100
-    m = results["methods"]
-    assert m["focus"]["mean_error"] < m["all_data"]["mean_error"]
-    assert m["focus"]["ci95"][0] <= m["focus"]["mean_error"] <= m["focus"]["ci95"][1]
-    assert results["focus_vs"]["all_data"]["p_two_sided"] < 1e-4
-    assert len(m["focus"]["per_seed_mean_error"]) == 3
-    groups = results["by_pretrained_error"]
-    assert sum(g["transitions"] for g in groups) == 100
-    assert "by the pre-trained model's error" in (run / "report.txt").read_text()
-    assert len(results["focus_fraction_below_gamma_per_epoch"]) == 21
-    errors = np.load(run / "errors.npz")
-    assert errors["focus"].shape == (3, 100)
-    assert np.isclose(errors["focus"].mean(), m["focus"]["mean_error"])
-    # the config written regenerates the run
-    again = ValidationConfig.from_file(run / "config.json")
-    assert again == config
-    assert "FOCUS vs all_data" in (run / "report.txt").read_text()
-    with pytest.raises(FileExistsError):
-        run_validation(config, run, progress=False, log=lambda *_: None)
 
 
 def test_validation_refuses_training_folder_as_validation(tmp_path):

@@ -21,7 +21,7 @@ import torch
 
 from focus_drake.cli import main as cli_main
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 WINDOW = (1024, 768)
 ROPE_COLOR = np.array([0.85, 0.45, 0.1])
 
