@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.focus_drake_installed
 export DRAKE_ALLOW_NETWORK ?= meshcat
 
-.PHONY: demo test test-all bench install clean browser
+.PHONY: demo test test-fast test-all bench install clean browser
 
 install: $(STAMP)
 
@@ -21,11 +21,15 @@ $(STAMP): requirements.lock pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/focus-drake demo
 
+# The whole suite, tests marked `slow` included (CI runs this; nothing is skipped).
 test: $(STAMP) browser
+	$(PY) -m pytest -q
+
+# While developing: everything but the tests marked `slow`.
+test-fast: $(STAMP) browser
 	$(PY) -m pytest -m "not slow" -q
 
-test-all: $(STAMP) browser
-	$(PY) -m pytest -q
+test-all: test
 
 bench: $(STAMP)
 	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
@@ -33,10 +37,10 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) build dist *.egg-info
 
-# The browser test (tests/test_replay_browser.py) renders replays in headless Chromium and is
+# The browser test (tests/rope/test_replay_browser.py) renders replays in headless Chromium and is
 # never skipped: install Debian's chromium when it is missing (root, or sudo).
 browser:
 	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || { \
-	  echo "installing chromium (headless browser for tests/test_replay_browser.py)"; \
+	  echo "installing chromium (headless browser for tests/rope/test_replay_browser.py)"; \
 	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium; }

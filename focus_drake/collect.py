@@ -27,22 +27,8 @@ from focus_drake.data import (
 from focus_drake.errors import DataError, ExistingOutputError, warn
 from focus_drake.integrity import check_shapes, fingerprint_mismatch, read_fingerprint, scenario_fingerprint
 from focus_drake.locks import FolderLock
+from focus_drake.runs.registry import load_any_scenario, make_environment  # noqa: F401 - old path
 from focus_drake.scenario import load_scenario, scenario_to_yaml
-
-
-def make_environment(scenario, meshcat=None):
-    """The environment a scenario describes (rope or watering), by its ``domain`` field."""
-    if isinstance(scenario, (str, Path)):
-        from focus_drake.scenario_checks import load_any_scenario
-
-        scenario = load_any_scenario(scenario)  # ScenarioError naming the file and field
-    if getattr(scenario, "domain", "rope") == "water":
-        from focus_drake.water.env import WaterEnvironment
-
-        return WaterEnvironment(scenario, meshcat=meshcat)
-    from focus_drake.rope_env import RopeEnvironment
-
-    return RopeEnvironment(scenario, meshcat=meshcat)
 
 
 def _domain_of(text: str) -> str:
@@ -88,7 +74,7 @@ def collect_trajectory(env, rng: np.random.Generator, num_actions: int, max_resa
         "contact": np.array(contact, dtype=bool),
         "tracking_error": np.array(tracking, dtype=float),
     }
-    if callable(getattr(env, "settle", None)):  # scenes with quasi-static settling (rope)
+    if env.settles:  # scenes with quasi-static settling (rope)
         out["settle_seconds"] = np.array(settle, dtype=float)
         out["settle_capped"] = np.array(capped, dtype=bool)
     return out
@@ -158,6 +144,8 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
     done = {int(p.stem.split("_")[1]) for p in existing}
     manifest = {
         "scenario": scenario_name, "scenario_name": scenario_obj.name, "domain": env.domain.name,
+        # the domain's parameters (rope: num_points; water: distance weights), for pre-training
+        "domain_parameters": env.domain.parameters(),
         "scenario_yaml": scenario_yaml, "scenario_hash": fingerprint["scenario_hash"], "seed": seed, "actions_per_trajectory": n_actions,
         "requested_trajectories": int(n_trajectories), "versions": package_versions(),
         "format": "one npz per trajectory: states (T+1,S), actions (T,A), contact (T,), "
@@ -278,7 +266,6 @@ _PARENT_PID = None
 
 def _worker_init(spec, parent_pid=None):
     from focus_drake.locks import exit_with_parent
-    from focus_drake.scenario_checks import load_any_scenario
     from focus_drake.threads import use_thread_policy
 
     global _WORKER_ENV, _PARENT_PID

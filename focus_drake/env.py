@@ -9,6 +9,7 @@ scenes) and the watering environment.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,32 +38,58 @@ class Transition:
     info: dict = field(default_factory=dict)
 
 
-class Environment:
-    """Interface of a simulated scene (see module docstring)."""
+class Environment(ABC):
+    """Interface of a simulated scene (see module docstring): everything the data collection,
+    the online loop, evaluation and ``focus-drake plan`` call. A subclass implements every
+    abstract method; the others have defaults that say "this scene has none"."""
 
-    domain = None  # a focus_drake.domains.Domain
+    domain = None  # a focus_drake.domains.Domain (set by the subclass, usually per scenario)
+    scenario = None  # the loaded scenario the environment was built from
+    # True if step() lets the scene come to rest after the motion and reports
+    # ``settle_seconds`` / ``settle_capped`` in Transition.info (the rope's quasi-static settle).
+    settles: bool = False
 
-    def reset(self, state_seed: int | None = None) -> np.ndarray:
+    @abstractmethod
+    def reset(self, *args, **kwargs) -> np.ndarray:
         """Put the scene in its initial configuration (settled); returns the state."""
-        raise NotImplementedError
 
+    @abstractmethod
     def reset_random(self, rng: np.random.Generator) -> np.ndarray:
         """The start of a random data-collection trajectory (a scene may randomise its start
         pose from ``rng``); returns the state."""
-        raise NotImplementedError
 
+    @abstractmethod
     def observe(self) -> np.ndarray:
         """The current flat state."""
-        raise NotImplementedError
 
+    @abstractmethod
     def check_action(self, action) -> tuple[bool, str]:
         """(feasible, reason) for an action from the current state, without simulating."""
-        raise NotImplementedError
 
+    @abstractmethod
     def step(self, action) -> Transition:
-        raise NotImplementedError
+        """Execute ``action`` (or refuse it, simulating nothing) and return the transition."""
 
+    @abstractmethod
     def sample_random_action(self, rng: np.random.Generator, previous=None):
         """(action, token): a random action and what to pass as ``previous`` next time so the
         environment can repeat it (repeat probability, as in the original data collection)."""
-        raise NotImplementedError
+
+    # -- tasks and planning (the online loop, evaluation, focus-drake plan) -----------------
+    @abstractmethod
+    def tasks(self) -> list:
+        """The scenario's tasks (start/goal pairs), in the order of the scenario file."""
+
+    @abstractmethod
+    def reset_to_task(self, task) -> np.ndarray:
+        """Put the scene at a task's start (settled); returns the state."""
+
+    @abstractmethod
+    def planning_problem(self, max_steps: int = 1):
+        """The :class:`focus_drake.planning.problem.PlanningProblem` of this scene: feasibility,
+        action sampler and projections for the planner (``max_steps``: a sampled action is
+        applied for U{1..max_steps} model steps)."""
+
+    def scene_voxels(self):
+        """Occupancy grid of the static scene for the MDE's crops, or None (no obstacles)."""
+        return None

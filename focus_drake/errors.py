@@ -38,6 +38,12 @@ class ExistingOutputError(UserError, FileExistsError):
     """An output that already holds results which would be overwritten (names the path)."""
 
 
+class ScenarioError(UserError, ValueError):
+    """A scenario file is missing, malformed or physically meaningless (message names the field).
+
+    Also importable as ``focus_drake.scenario.ScenarioError``."""
+
+
 class DataError(UserError, ValueError):
     """A dataset file that is unreadable, non-finite, of the wrong shape or of another scenario
     or seed (names the file and the array or field)."""

@@ -24,6 +24,7 @@ from focus_drake.diagrams import build_rope_diagram
 from focus_drake.domains import get_domain
 from focus_drake.env import Environment, Transition
 from focus_drake.scenario import Scenario, load_scenario
+from focus_drake.systems.controller_status import OVER_STRETCHED, STOPPED, UNREACHABLE, status_word
 
 
 @dataclass(frozen=True)
@@ -65,9 +66,12 @@ class RopeEnvironment(Environment):
         simulator: the Drake Simulator (its context is the environment's state).
     """
 
+    settles = True  # step() ends with the quasi-static settle (settle_seconds, settle_capped)
+
     def __init__(self, scenario: Scenario | str, meshcat=None):
         self.scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
-        self.domain = get_domain(self.scenario.domain)
+        # The state layout follows the scenario's rope (rope.num_points points).
+        self.domain = get_domain(self.scenario.domain, num_points=self.scenario.rope.num_points)
         self.station = build_rope_diagram(self.scenario, meshcat)
         self.diagram = self.station.diagram
         self.simulator = Simulator(self.diagram)
@@ -78,9 +82,8 @@ class RopeEnvironment(Environment):
         self._grippers_port = self.diagram.GetOutputPort("gripper_positions")
         self._contact_port = self.diagram.GetOutputPort("rope_contact")
         self._done_port = self.diagram.GetOutputPort("action_done")
-        self._reachable = None
-        if self.scenario.robot is not None:
-            self._reachable = self.station.extras.get("reachable")
+        # Inverse-kinematics reachability of gripper targets (the robot only).
+        self._reachable = self.station.reachable if self.station.has_robot else None
         self.reset()
 
     # --- state --------------------------------------------------------------------------
@@ -148,9 +151,9 @@ class RopeEnvironment(Environment):
         limit = self.scenario.max_stretch_ratio * self.scenario.rope.length
         d = max_gripper_distance_along_motion(g[:3], g[3:], a[:3], a[3:])
         if d > limit:
-            return False, f"over-stretched: grippers would be {d:.3f} m apart (limit {limit:.3f} m)"
+            return False, f"{OVER_STRETCHED}: grippers would be {d:.3f} m apart (limit {limit:.3f} m)"
         if self._reachable is not None and not bool(self._reachable(a[None, :3], a[None, 3:])[0]):
-            return False, "unreachable: the robot cannot reach these gripper positions"
+            return False, f"{UNREACHABLE}: the robot cannot reach these gripper positions"
         return True, ""
 
     def step(self, action) -> Transition:
@@ -165,20 +168,19 @@ class RopeEnvironment(Environment):
         dt = self.scenario.plant_config.time_step
         contact = self._advance(move_time + 2 * dt, watch_contact=True)
         info = {}
-        status_of = self.station.extras.get("controller_status")
-        if status_of is not None:
+        if self.station.has_robot:
             # The robot's controller reports why it stopped short (unreachable, joint limit,
             # over-stretched): the transition is kept, flagged with that reason.
-            status = status_of(self.context)
+            status = self.station.controller_status(self.context)
             info["controller_status"] = status
-            if status.split(":")[0] in ("unreachable", "joint_limit", "over-stretched"):
+            if status_word(status) in STOPPED:
                 info["stopped"] = status
         settle_contact, settled = self.settle()
         contact |= settle_contact
         info.update(settled)
         next_state = self.observe()
-        info["tracking_error"] = float(max(np.linalg.norm(next_state[75:78] - a[:3]),
-                                           np.linalg.norm(next_state[78:81] - a[3:])))
+        info["tracking_error"] = float(max(np.linalg.norm(next_state[-6:-3] - a[:3]),
+                                           np.linalg.norm(next_state[-3:] - a[3:])))
         return Transition(state, a, next_state, bool(contact), True, info.get("stopped", ""), info)
 
     def settle(self, cap: float | None = None) -> tuple[bool, dict]:
@@ -340,7 +342,7 @@ class RopeEnvironment(Environment):
 
     def planning_problem(self, max_steps: int = 1):
         """Feasibility, action sampler and projections for the planner in this scene."""
-        from focus_drake.online import PlanningProblem
+        from focus_drake.planning.problem import PlanningProblem
         from focus_drake.planning.feasibility import make_rope_feasibility
         from focus_drake.planning.sampling import (
             default_projection, make_box_target_sampler, make_displacement_sampler,

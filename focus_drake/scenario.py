@@ -24,12 +24,8 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
-from focus_drake.errors import UserError
+from focus_drake.errors import ScenarioError, UserError  # noqa: F401 - ScenarioError lives in errors
 from focus_drake.paths import resolve_scenario_path
-
-
-class ScenarioError(UserError, ValueError):
-    """A scenario file is missing, malformed or physically meaningless (message names the field)."""
 
 
 def _plant_config_default() -> MultibodyPlantConfig:

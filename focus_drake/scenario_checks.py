@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from focus_drake.errors import ScenarioError
+
 DOMAINS = ("rope", "water")
 MAX_MAGNITUDE = 1e6
 MAX_ROPE_POINTS = 200
@@ -21,8 +23,6 @@ MAX_LIST = 10_000  # obstacles, tasks, model files, leaves
 
 
 def _error(message):
-    from focus_drake.scenario import ScenarioError
-
     return ScenarioError(message)
 
 
@@ -91,21 +91,14 @@ def domain_of(raw: dict, source: str) -> str:
     return domain
 
 
-def load_any_scenario(spec, text: str | None = None):
-    """A rope ``Scenario`` or a ``WateringScenario``, by the file's ``domain`` field."""
-    if text is None:
-        path, text = read_scenario_text(spec)
-        source = str(path)
-    else:
-        path, source = spec, str(spec)
-    domain = domain_of(parse_mapping(text, source), source)
-    if domain == "water":
-        from focus_drake.water.scenario import load_watering_scenario
+def __getattr__(name):
+    # load_any_scenario moved to focus_drake.runs.registry (it dispatches to the domains' loaders,
+    # which import this module); the old name stays importable from here for one release.
+    if name == "load_any_scenario":
+        from importlib import import_module
 
-        return load_watering_scenario(path, text=text)
-    from focus_drake.scenario import load_scenario
-
-    return load_scenario(path, text=text)
+        return import_module("focus_drake.runs.registry").load_any_scenario
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _inside(point, lower, upper) -> bool:

@@ -12,7 +12,7 @@ exported ports as the source scene, plus ``tracking_error``, ``controller_status
 import numpy as np
 from pydrake.multibody.plant import AddMultibodyPlant
 
-from focus_drake.diagrams import (
+from focus_drake.station_parts import (
     RopeStation,
     add_rope_stiffness_reference,
     add_scenario_models,
@@ -93,17 +93,9 @@ def add_target_rope_scene(builder, station: RopeStation, scenario: Scenario) -> 
     station.kinematics = kinematics
     station._q_seed = q_initial
     station._holder_frames = (holders["left"][0], holders["right"][0])
-    # For code written against the older station record (RopeEnvironment.step).
+    # The untyped record of older code (deprecated: use the station's named fields and methods,
+    # ``SetRopeHolders``, ``controller_status``, ``kinematics``, ``reachable``).
     station.extras.update(set_holders=station.SetRopeHolders,
                           controller_status=station.controller_status,
                           kinematics=kinematics,
-                          reachable=lambda l, r: kinematics.reachable(l, r))
-
-
-def build_target_rope_diagram(scenario: Scenario, meshcat=None, name=None) -> RopeStation:
-    """The target station (see :func:`focus_drake.diagrams.MakeRopeStation`)."""
-    from focus_drake.diagrams import MakeRopeStation
-
-    if scenario.robot is None:
-        raise ValueError(f"{scenario.name}: a target rope scenario needs a 'robot' block")
-    return MakeRopeStation(scenario, meshcat, name)
+                          reachable=station.reachable)

@@ -360,7 +360,8 @@ class CropSpec:
     Attributes:
         size: voxels per side.
         resolution: voxel side (m).
-        num_points: rope points at the start of the state (rope: 25).
+        num_points: rope points at the start of the state (the rope scenario's; 25 shipped;
+            :meth:`for_state_dim` derives it and the gripper indices from the state size).
         left_gripper, right_gripper: state index of each gripper's x (its y, z follow).
         samples_per_segment: points rasterised per rope segment (between neighbouring rope
             points), so the rope channel is a connected line rather than isolated points.
@@ -386,6 +387,13 @@ class CropSpec:
         if tuple(self.channels) != CROP_CHANNELS:
             raise ValueError(f"CropSpec.channels must be {CROP_CHANNELS}, got {self.channels}")
         object.__setattr__(self, "channels", tuple(self.channels))
+
+    @staticmethod
+    def for_state_dim(state_dim: int, **settings) -> "CropSpec":
+        """The spec for rope states of ``state_dim`` entries (N points then the two grippers:
+        N = (state_dim - 6) / 3; 81 gives the defaults 25, 75, 78)."""
+        n = (int(state_dim) - 6) // 3
+        return CropSpec(num_points=n, left_gripper=3 * n, right_gripper=3 * n + 3, **settings)
 
     @property
     def num_voxels(self) -> int:

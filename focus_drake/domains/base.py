@@ -11,6 +11,8 @@ and torch tensors alike unless stated otherwise.
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -18,23 +20,46 @@ import numpy as np
 
 _REGISTRY: dict[str, Callable[[], "Domain"]] = {}
 
+# name -> the module that defines (and registers) the domain. Imported on first use by name, so
+# this base module imports no concrete domain (no import cycle) and a domain that is never asked
+# for is never imported. A new domain adds a line here, or calls register_domain itself.
+DOMAIN_MODULES: dict[str, str] = {
+    "rope": "focus_drake.domains.rope",
+    "water": "focus_drake.domains.water",
+}
+
 
 def register_domain(name: str, factory: Callable[[], "Domain"]) -> None:
     _REGISTRY[name] = factory
 
 
-def get_domain(name: str) -> "Domain":
-    """The domain called ``name`` ("rope", "water")."""
+def get_domain(name: str, **parameters) -> "Domain":
+    """The domain called ``name`` ("rope", "water"), with its factory's ``parameters`` (rope:
+    ``num_points``; water: ``distance_weights``; none: the defaults)."""
+    if name not in _REGISTRY and name in DOMAIN_MODULES:
+        importlib.import_module(DOMAIN_MODULES[name])  # registers itself on import
     if name not in _REGISTRY:
-        # Domains register themselves on import.
-        import focus_drake.domains.rope  # noqa: F401
-        try:
-            import focus_drake.domains.water  # noqa: F401
-        except ImportError:
-            pass
-    if name not in _REGISTRY:
-        raise KeyError(f"unknown domain '{name}'; known: {sorted(_REGISTRY)}")
-    return _REGISTRY[name]()
+        raise KeyError(f"unknown domain '{name}'; known: {sorted(set(_REGISTRY) | set(DOMAIN_MODULES))}")
+    return _REGISTRY[name](**parameters)
+
+
+# Domain fields that are not parameters of what a model of the domain means: labels, and the
+# fallback thresholds (a checkpoint's calibrated gamma / d_max are stored with it separately).
+NOT_PARAMETERS = ("name", "state_names", "gamma", "d_max", "d_max_ratio", "extra")
+
+
+def _plain(value):
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _tuples(value):
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    return value
 
 
 def _norm(x, axis=-1):
@@ -81,6 +106,24 @@ class Domain:
     # (focus_drake.learning.thresholds; rope 0.04 / 0.08, water 0.07 / 0.10).
     d_max_ratio: float = 0.5
     extra: dict = field(default_factory=dict, compare=False, hash=False)
+
+    # -- parameters (stored with checkpoints and datasets) -------------------------------
+    def parameters(self) -> dict:
+        """The fields that define what a model of this domain means (state layout, model-error
+        distance and its weights, goal test), as plain JSON-like values; not the labels and not
+        gamma / d_max."""
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
+                if f.compare and f.name not in NOT_PARAMETERS}
+
+    def with_parameters(self, parameters: dict) -> "Domain":
+        """This domain with ``parameters`` (as :meth:`parameters` gives them) replacing its own.
+        Raises KeyError naming an entry the domain does not have."""
+        known = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(parameters) - known)
+        if unknown:
+            raise KeyError(f"{self.name} domain has no parameters {unknown}")
+        changed = {k: _tuples(v) for k, v in parameters.items() if _plain(getattr(self, k)) != v}
+        return dataclasses.replace(self, **changed) if changed else self
 
     # -- model error -------------------------------------------------------------------
     @property

@@ -6,6 +6,8 @@ runs no pickled code)::
     format           "focus_drake.dynamics"
     format_version   1
     domain           "rope"
+    domain_parameters  the domain's parameters (state layout, model-error distance and its
+                     weights, goal test; not gamma / d_max, which are in ``metadata``)
     config           DynamicsConfig as a dict (hidden sizes, activation)
     shapes           state_dim, action_dim, input_dim, output_dim, hidden
     state_dict       the model's weights and its normaliser buffers
@@ -17,8 +19,13 @@ runs no pickled code)::
 ``path`` may also be the bare name of a shipped model (``source_rope``, resolved by
 :func:`focus_drake.paths.resolve_model_path` to ``models/pretrained/source_rope.pt``).
 
-Loading checks the format, the domain (if one is asked for) and every shape against the domain
-before touching the weights, and names the file and the field that disagree.
+Loading checks the format, the domain (if one is asked for), the domain's parameters and every
+shape against the domain before touching the weights, and names the file and the field that
+disagree: a model trained with one model-error distance (say water distance weights 1, 1, 1, 0.5,
+0.5) is refused by a domain with another, instead of being fine-tuned or planned with silently
+different distances. A checkpoint from before ``domain_parameters`` existed is taken to have been
+written with the domain's default parameters (the only ones the code could rebuild then); loading
+one into a domain with other parameters warns that this cannot be checked.
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ import torch
 
 from focus_drake.data import atomic_write_bytes, package_versions
 from focus_drake.domains import Domain, get_domain
-from focus_drake.errors import MissingInputError, UserError
+from focus_drake.errors import MissingInputError, UserError, warn
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 
 FORMAT = "focus_drake.dynamics"
@@ -51,6 +58,42 @@ def _plain(obj):
     return str(obj)
 
 
+def domain_parameters(domain: Domain) -> dict:
+    """The parameters of ``domain`` that a checkpoint stores (:meth:`Domain.parameters`)."""
+    return domain.parameters()
+
+
+def _warned_paths() -> set:
+    return _warned_paths.__dict__.setdefault("paths", set())
+
+
+def _domain_for(path, stored_name: str, stored: dict | None, domain: Domain | None) -> Domain:
+    """The domain to load a checkpoint into: ``domain`` if given (refused, naming the field, if
+    its parameters differ from the stored ones), else the stored name's domain with the stored
+    parameters."""
+    default = get_domain(stored_name)
+    if stored is None:  # written before checkpoints stored the domain's parameters
+        if domain is not None and domain_parameters(domain) != domain_parameters(default):
+            if str(path) not in _warned_paths():
+                _warned_paths().add(str(path))
+                warn(f"{path}: the checkpoint stores no domain parameters (written before they were "
+                     f"recorded); it is assumed to fit the {domain.name} domain's non-default "
+                     f"parameters, which cannot be checked")
+        return domain if domain is not None else default
+    if domain is None:
+        try:
+            return default.with_parameters(stored)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{path}: field 'domain_parameters': {exc}") from None
+    wanted = domain_parameters(domain)
+    for key in sorted(set(stored) | set(wanted)):
+        if stored.get(key) != wanted.get(key):
+            raise CheckpointError(
+                f"{path}: field 'domain_parameters.{key}' is {stored.get(key)} but the {domain.name} "
+                f"domain it is loaded into has {wanted.get(key)}")
+    return domain
+
+
 def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None = None) -> Path:
     """Write ``model`` to ``path`` (atomically: temporary file then rename)."""
     path = Path(path)
@@ -62,6 +105,7 @@ def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None 
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "domain": model.domain.name,
+        "domain_parameters": domain_parameters(model.domain),
         "config": model.config.to_dict(),
         "shapes": model.shapes,
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
@@ -124,7 +168,8 @@ def load_dynamics(path: str | Path, domain: Domain | str | None = None,
             raise CheckpointError(
                 f"{path}: field 'domain' is '{stored_domain}' but a '{wanted}' model was asked for"
             )
-    dom = domain if isinstance(domain, Domain) else get_domain(stored_domain)
+    dom = _domain_for(path, stored_domain, payload.get("domain_parameters"),
+                      domain if isinstance(domain, Domain) else None)
     config = DynamicsConfig(**payload["config"])
     shapes = payload.get("shapes", {})
     expected = {

@@ -384,7 +384,8 @@ class ModelDeviationEstimator:
     Args:
         domain: the Domain (or its name).
         config: MDEConfig.
-        crop_spec: CropSpec of the voxel branch (default CropSpec() when config.use_voxels).
+        crop_spec: CropSpec of the voxel branch (default: the defaults for the domain's state
+            size, CropSpec.for_state_dim, when config.use_voxels).
         scene: occupancy grid of the static scene (None: empty environment channel); can be
             replaced later with :meth:`set_scene` (for example a new target scene).
         seed: seed of the weight initialisation.
@@ -396,7 +397,12 @@ class ModelDeviationEstimator:
         self.domain = get_domain(domain) if isinstance(domain, str) else domain
         self.config = resolve_config(config or MDEConfig(), self.domain)
         if self.config.use_voxels:
-            crop_spec = crop_spec or CropSpec()
+            dim = self.domain.state_dim
+            if crop_spec is None and (dim < 15 or (dim - 6) % 3):
+                raise ValueError(f"the voxel crops need states of rope points then two grippers "
+                                 f"(3 N + 6 entries, N >= 3); domain '{self.domain.name}' has "
+                                 f"{dim}; set MDEConfig.use_voxels=False for a domain without voxels")
+            crop_spec = crop_spec or CropSpec.for_state_dim(dim)
             needed = max(3 * crop_spec.num_points, crop_spec.left_gripper + 3,
                          crop_spec.right_gripper + 3)
             if needed > self.domain.state_dim:

@@ -40,6 +40,26 @@ def dataset_domain(folders) -> str:
     return names.pop()
 
 
+def dataset_domain_object(folders):
+    """The :class:`~focus_drake.domains.Domain` of the datasets: the manifests' domain with the
+    parameters they record (rope: the number of points; water: the distance weights). A manifest
+    written before parameters were recorded gives the domain's defaults. Folders that disagree
+    are an error naming the folders."""
+    name = dataset_domain(folders)
+    domain = get_domain(name)
+    recorded = {str(f): read_manifest(f).get("domain_parameters") or domain.parameters()
+                for f in folders}
+    distinct = {json.dumps(p, sort_keys=True) for p in recorded.values()}
+    if len(distinct) != 1:
+        raise DataError(f"datasets {list(map(str, folders))} record different {name} domain "
+                        f"parameters (field 'domain_parameters' of their manifests)")
+    first = next(iter(recorded))
+    try:
+        return domain.with_parameters(recorded[first])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{first}: manifest field 'domain_parameters': {exc}") from None
+
+
 def load_folders(folders) -> Transitions:
     """All transitions of one or more dataset folders; trajectory ids stay distinct."""
     parts, offset = [], 0
@@ -83,7 +103,7 @@ def pretrain_from_folders(data, out, train_config: TrainConfig, dynamics_config:
     transition of ``data`` trains), else a by-trajectory split of ``validation_fraction`` of the
     trajectories (seed ``split_seed``). With neither, the checkpoint has no thresholds."""
     folders = _folders(data)
-    domain = get_domain(dataset_domain(folders))
+    domain = dataset_domain_object(folders)
     transitions = load_folders(folders)
     if calibration_data:
         cal_folders = _folders(calibration_data)
@@ -131,8 +151,7 @@ def adapt_from_folders(model_path, data, out, method: str, train_config: TrainCo
     """Fine-tune a checkpoint on target dataset folder(s) with ``method``; writes ``out``, its
     history JSON and the weights figure next to it."""
     folders = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data)]
-    name = dataset_domain(folders)
-    model = load_dynamics(model_path, name)
+    model = load_dynamics(model_path, dataset_domain_object(folders))
     thresholds = resolve_thresholds(model, model.domain, gamma=train_config.gamma,
                                     checkpoint=str(model_path))
     train_config = TrainConfig(**{**train_config.to_dict(), "gamma": thresholds["gamma"]})

@@ -44,12 +44,14 @@ from focus_drake.robot import (
 )
 
 # Status words (the part of ``status`` before any ':'); action_done is 1 for all but MOVING.
-IDLE = "idle"
-MOVING = "moving"
-REACHED = "reached"
-UNREACHABLE = "unreachable"
-JOINT_LIMIT = "joint_limit"
-OVER_STRETCHED = "over-stretched"
+from focus_drake.systems.controller_status import (  # noqa: F401 - re-exported
+    IDLE,
+    JOINT_LIMIT,
+    MOVING,
+    OVER_STRETCHED,
+    REACHED,
+    UNREACHABLE,
+)
 
 
 _LIBC = ctypes.CDLL(None)

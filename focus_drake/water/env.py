@@ -263,10 +263,10 @@ class WaterEnvironment(Environment):
 
 
 def make_water_planning_problem(scenario: WateringScenario, max_steps: int = 1):
-    """The :class:`focus_drake.online.PlanningProblem` of a watering scenario (pure numpy; see
+    """The :class:`focus_drake.planning.problem.PlanningProblem` of a watering scenario (pure numpy; see
     :meth:`WaterEnvironment.planning_problem`)."""
     from focus_drake.domains.water import CONTAINER_ANGLE, TARGET_VOLUME
-    from focus_drake.online import PlanningProblem
+    from focus_drake.planning.problem import PlanningProblem
 
     if max_steps < 1:
         raise ValueError(f"planning_problem: max_steps must be >= 1, got {max_steps}")

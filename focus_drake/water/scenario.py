@@ -170,7 +170,7 @@ class WateringScenario:
 
 def _check(cond: bool, source: str, fieldname: str, message: str) -> None:
     if not cond:
-        from focus_drake.scenario import ScenarioError
+        from focus_drake.errors import ScenarioError
 
         raise ScenarioError(f"{source}: field '{fieldname}' {message}")
 

@@ -1,0 +1,128 @@
+"""The cores run without Drake: tests/core passes with pydrake made unimportable.
+
+Each test starts a fresh interpreter through ``tests/core/pydrake_blocker.py``, which puts a
+``sys.meta_path`` finder in front of every other one that raises ImportError for ``pydrake`` and
+``pydrake.*`` before anything is imported, and at exit fails (code 3) if a pydrake module was
+loaded anyway. The first test shows that the blocker really blocks; the second runs a tiny but
+real pipeline of the cores (train, fine-tune with FOCUS, an MDE, checkpoints, a plan); the third
+runs every other test of tests/core in that interpreter.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+BLOCKER = HERE / "pydrake_blocker.py"
+REPO = HERE.parents[1]
+
+
+def run_blocked(*args, timeout=600) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    return subprocess.run([sys.executable, str(BLOCKER), *args], capture_output=True, text=True,
+                          cwd=REPO, env=env, timeout=timeout)
+
+
+PROOF = r'''
+import importlib, sys
+for name in ("pydrake", "pydrake.systems.framework", "pydrake.all"):
+    try:
+        importlib.import_module(name)
+    except ImportError as exc:
+        assert "pydrake is blocked" in str(exc), exc
+    else:
+        raise AssertionError(f"{name} imported despite the blocker")
+# A module of the Drake layer cannot load: the blocker is what the cores are tested against.
+for name in ("focus_drake.diagrams", "focus_drake.rope_env", "focus_drake.systems.mde_system"):
+    try:
+        importlib.import_module(name)
+    except ImportError as exc:
+        assert "pydrake is blocked" in str(exc), (name, exc)
+    else:
+        raise AssertionError(f"{name} imported without pydrake")
+import __main__  # the blocker script itself
+print("blocked", len(__main__.PydrakeBlocker.attempts))
+'''
+
+
+def test_the_blocker_really_blocks_pydrake():
+    # Without the blocker pydrake is installed and imports (so the blocked runs below mean it).
+    plain = subprocess.run([sys.executable, "-c", "import pydrake.systems.framework; print('ok')"],
+                           capture_output=True, text=True, cwd=REPO)
+    assert plain.returncode == 0 and "ok" in plain.stdout, plain.stderr
+    out = run_blocked("-c", PROOF)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert int(re.search(r"blocked (\d+)", out.stdout).group(1)) >= 6
+
+
+PIPELINE = r'''
+import sys
+import numpy as np
+import torch
+torch.set_num_threads(1)
+from focus_drake.domains import get_domain
+from focus_drake.data import Transitions
+from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
+from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
+from focus_drake.learning.trainer import fine_tune, finetune_config, pretrain, pretrain_config
+from focus_drake.planning.analytic import AnalyticRopeDynamics, rope_start_state
+from focus_drake.planning.feasibility import make_rope_feasibility
+from focus_drake.planning.rrt import PlannerConfig, plan
+from focus_drake.planning.sampling import make_displacement_sampler
+
+out_dir = sys.argv[-1] if len(sys.argv) > 1 else "."
+rope = get_domain("rope", num_points=15)
+source = AnalyticRopeDynamics(num_points=15)
+rng = np.random.default_rng(0)
+start = rope_start_state(source)
+sampler = make_displacement_sampler(rope, max_displacement=0.08)
+
+def random_transitions(n):
+    states = np.repeat(start[None], n, axis=0)
+    actions, _ = sampler(start, n, rng)
+    return Transitions(states, actions, source.predict(states, actions), np.zeros(n, bool),
+                       np.arange(n), np.zeros(n, int), {})
+
+data = random_transitions(600)
+model = DynamicsModel(rope, DynamicsConfig(hidden=(32, 32)))
+history = pretrain(model, data, rope, pretrain_config(epochs=4, batch_size=64))
+errors = [e["train_mean_error"] for e in history.epochs]  # the first record is before training
+assert errors[-1] < errors[0], errors
+model, tuned = fine_tune(model, random_transitions(200), "focus", rope,
+                         finetune_config(epochs=2, gamma=0.05))
+path = save_dynamics(model, out_dir + "/tiny.pt")
+model = load_dynamics(path, rope)
+# The voxel branch too: its crop layout follows the 15-point state (CropSpec.for_state_dim).
+mde = ModelDeviationEstimator(rope, MDEConfig(use_voxels=True, mlp_hidden=(16,), voxel_features=16,
+                                              patch_levels=((4, 4), (2, 4))))
+assert mde.crop_spec.num_points == 15 and mde.crop_spec.left_gripper == 45
+mde.train(MDEDataset.from_transitions(random_transitions(96), rope, model.predict), epochs=1)
+feasible = make_rope_feasibility([-0.8, -0.8, 0.3], [0.8, 0.8, 1.4], 0.78)
+goal = start[:45].reshape(15, 3)[7] + np.array([0.05, 0.05, 0.0])
+p = plan(start, goal, model, mde, feasible, sampler, rope,
+         PlannerConfig(num_candidates=32, max_extensions=64, smoothing_tries=2, d_max=1.0), 0)
+assert p.states.shape[1] == 51 and p.num_actions >= 0 and np.isfinite(p.goal_distance)
+print("pipeline ok", len(history.epochs) - 1, len(tuned.epochs) - 1, p.stats.tree_size)
+'''
+
+
+def test_tiny_train_finetune_mde_and_plan_without_pydrake(tmp_path):
+    out = run_blocked("-c", PIPELINE.replace('sys.argv[-1] if len(sys.argv) > 1 else "."',
+                                             repr(str(tmp_path))))
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "pipeline ok 4 2" in out.stdout, out.stdout
+
+
+def test_every_core_test_passes_without_pydrake():
+    others = sorted(str(p.relative_to(REPO)) for p in HERE.glob("test_*.py") if p != Path(__file__))
+    assert others, "tests/core holds no other tests"
+    out = run_blocked("-m", "pytest", "-q", "-p", "no:cacheprovider", "-rfEs", *others, timeout=1200)
+    tail = out.stdout[-3000:] + out.stderr[-2000:]
+    assert out.returncode == 0, tail
+    summary = out.stdout.strip().splitlines()[-1]
+    assert re.search(r"\d+ passed", summary) and not re.search(r"failed|error|skipped", summary), tail
