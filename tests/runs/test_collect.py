@@ -1,0 +1,90 @@
+"""Data collection: deterministic, crash-safe, resumable, readable with numpy alone."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from focus_drake.collect import collect_dataset
+from focus_drake.data import list_trajectories, load_transitions
+
+
+def _arrays(folder):
+    return [dict(np.load(p)) for p in list_trajectories(folder)]
+
+
+def test_same_seed_same_dataset_and_resume(tmp_path):
+    a = collect_dataset("source_rope", 3, tmp_path / "a", seed=7, actions_per_trajectory=4, progress=False)
+    b = collect_dataset("source_rope", 3, tmp_path / "b", seed=7, actions_per_trajectory=4, progress=False)
+    assert a["transitions"] == b["transitions"] == 12
+    for ta, tb in zip(_arrays(tmp_path / "a"), _arrays(tmp_path / "b")):
+        for key in ("states", "actions", "contact", "settle_seconds", "settle_capped"):
+            np.testing.assert_array_equal(ta[key], tb[key])
+        # Every transition records its settle time: within [settle_time, settle_time_max].
+        assert ta["settle_seconds"].shape == ta["contact"].shape
+        assert np.all((ta["settle_seconds"] >= 0.3 - 1e-9) & (ta["settle_seconds"] <= 4.0 + 1e-9))
+    assert "settle_seconds" in load_transitions(tmp_path / "a").extra
+    # Another seed gives other data.
+    collect_dataset("source_rope", 1, tmp_path / "c", seed=8, actions_per_trajectory=4, progress=False)
+    assert not np.array_equal(_arrays(tmp_path / "c")[0]["actions"], _arrays(tmp_path / "a")[0]["actions"])
+
+    # An interrupted run (here: the last file lost, a temporary file left behind) resumes to
+    # exactly the uninterrupted dataset.
+    (tmp_path / "a" / "traj_000002.npz").unlink()
+    (tmp_path / "a" / ".traj_000002.partial.npz").write_bytes(b"half a file")
+    with pytest.raises(FileExistsError, match="--resume"):
+        collect_dataset("source_rope", 3, tmp_path / "a", seed=7, actions_per_trajectory=4, progress=False)
+    with pytest.raises(ValueError, match="another scenario, seed"):
+        collect_dataset("source_rope", 3, tmp_path / "a", seed=9, actions_per_trajectory=4,
+                        progress=False, resume=True)
+    m = collect_dataset("source_rope", 3, tmp_path / "a", seed=7, actions_per_trajectory=4,
+                        progress=False, resume=True)
+    assert m["complete"] and m["trajectories"] == 3
+    for ta, tb in zip(_arrays(tmp_path / "a"), _arrays(tmp_path / "b")):
+        np.testing.assert_array_equal(ta["states"], tb["states"])
+
+
+def test_files_readable_with_numpy_alone(tmp_path):
+    collect_dataset("source_rope", 1, tmp_path, seed=1, actions_per_trajectory=3, progress=False)
+    code = (
+        "import numpy as np, json, sys; z = np.load(sys.argv[1] + '/traj_000000.npz');"
+        "assert z['states'].shape == (4, 81) and z['actions'].shape == (3, 6);"
+        "assert z['contact'].dtype == bool; m = json.load(open(sys.argv[1] + '/manifest.json'));"
+        "print(m['transitions'], m['versions']['drake'])"
+    )
+    out = subprocess.run([sys.executable, "-S", "-c", "import sys; sys.path[:0] = " +
+                          repr([p for p in sys.path if "site-packages" in p]) + "; " + code,
+                          str(tmp_path)], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["3", "1.51.1"]
+    t = load_transitions(tmp_path)
+    assert len(t) == 3 and np.array_equal(t.states[1:], t.next_states[:-1])
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["seed"] == 1 and manifest["complete"]
+
+
+def test_cli_collect_and_record(tmp_path):
+    from focus_drake.cli import main
+
+    html = tmp_path / "replay.html"
+    rc = main(["collect", "--scenario", "source_rope", "--trajectories", "1", "--actions", "2",
+               "--out", str(tmp_path / "d"), "--record", str(html), "--no-progress"])
+    assert rc == 0
+    text = html.read_text()
+    assert text.startswith("<!DOCTYPE html>") or "<html" in text[:500]
+    assert "rope" in text and len(text) > 10000
+    # A bad --trajectories is refused with a message, not a traceback.
+    assert main(["collect", "--scenario", "source_rope", "--trajectories", "0",
+                 "--out", str(tmp_path / "e")]) == 2
+    assert main(["collect", "--scenario", "nope.yaml", "--trajectories", "1",
+                 "--out", str(tmp_path / "f")]) == 2
+
+
+def test_parallel_workers_give_the_same_dataset(tmp_path):
+    collect_dataset("source_rope", 2, tmp_path / "one", seed=4, actions_per_trajectory=3, progress=False)
+    m = collect_dataset("source_rope", 2, tmp_path / "two", seed=4, actions_per_trajectory=3,
+                        progress=False, workers=2)
+    assert m["trajectories"] == 2 and m["transitions"] == 6
+    for ta, tb in zip(_arrays(tmp_path / "one"), _arrays(tmp_path / "two")):
+        np.testing.assert_array_equal(ta["states"], tb["states"])

@@ -1,0 +1,463 @@
+"""Table-driven fuzz suite of bad command-line input (focus_drake.validate_inputs, errors).
+
+Each case runs the CLI in-process (``focus_drake.cli.main(argv)``) in a fresh copy of a small
+world (a dataset, a checkpoint, an online run folder) and asserts: exit code 2, exactly one
+line on stderr, naming the file / field / flag, and every file already in the world unchanged
+(a hash of all of them before and after; the lock file, which holds no data, is left out).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from focus_drake.cli import main
+from focus_drake.locks import LOCK_NAME
+
+# ------------------------------------------------------------------------------------------
+# the world every case starts from
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def template(tmp_path_factory):
+    from focus_drake.collect import collect_dataset
+    from focus_drake.domains import get_domain
+    from focus_drake.learning.checkpoint import save_dynamics
+    from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+    from focus_drake.learning.trainer import pretrain, pretrain_config
+    from focus_drake.data import load_transitions
+    from focus_drake.online import OnlineConfig, OnlineRun
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("fuzz_world")
+    collect_dataset("source_rope", 2, root / "src", seed=3, actions_per_trajectory=3, progress=False)
+    domain = get_domain("rope")
+    model = DynamicsModel(domain, DynamicsConfig(hidden=(16, 16)))
+    pretrain(model, load_transitions(root / "src"), domain, pretrain_config(epochs=1))
+    save_dynamics(model, root / "model.pt")
+    small = DynamicsModel(domain, DynamicsConfig(hidden=(32,)))
+    small.fit_normalizers(*(getattr(load_transitions(root / "src"), k) for k in ("states", "actions", "next_states")))
+    save_dynamics(small, root / "hidden32.pt")
+    cfg = OnlineConfig(scenario="source_rope", pretrained=str(root / "model.pt"), iterations=2,
+                       episodes_per_iteration=1)
+    OnlineRun(root / "run", cfg)
+    (root / "notes.txt").write_text("a file, not a folder\n")
+    return root
+
+
+@pytest.fixture
+def world(template, tmp_path):
+    w = tmp_path / "w"
+    shutil.copytree(template, w)
+    # The run's config names the template's checkpoint; point it at this copy's.
+    cfg = (w / "run" / "config.json").read_text().replace(str(template), str(w))
+    (w / "run" / "config.json").write_text(cfg)
+    return w
+
+
+def tree_hash(root: Path) -> dict:
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and p.name != LOCK_NAME:
+            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def run_cli(argv, capsys):
+    capsys.readouterr()
+    try:
+        rc = main([str(a) for a in argv])
+    except SystemExit as exc:  # argparse
+        rc = exc.code
+    return rc, capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------
+# helpers that make bad inputs inside the world
+# ------------------------------------------------------------------------------------------
+
+
+def scenario_file(w: Path, text: str, name="bad.yaml") -> Path:
+    path = w / name
+    path.write_text(text)
+    return path
+
+
+def edit_npz(path: Path, **changes):
+    z = dict(np.load(path))
+    for key, fn in changes.items():
+        z[key] = fn(z[key])
+    np.savez(path, **z)
+
+
+def set_nan(a):
+    a = a.copy()
+    a[1, 4] = np.nan
+    return a
+
+
+def foreign_trajectory(w: Path, dest: Path):
+    """A trajectory file with another scenario's fingerprint (target_rope_soft's)."""
+    from focus_drake.data import save_trajectory
+    from focus_drake.integrity import scenario_fingerprint
+    from focus_drake.runs.registry import load_any_scenario
+
+    z = dict(np.load(w / "src" / "traj_000000.npz"))
+    fp = scenario_fingerprint(load_any_scenario("target_rope_soft"), 3)
+    tmp = w / "_foreign"
+    save_trajectory(tmp, 0, z["states"], z["actions"], z["contact"], fingerprint=fp)
+    shutil.move(tmp / "traj_000000.npz", dest)
+    shutil.rmtree(tmp)
+
+
+def hold_lock(folder: Path):
+    """A subprocess that holds ``folder``'s lock until killed; returns it (PID known)."""
+    code = ("import sys, time; from focus_drake.locks import FolderLock; "
+            "lock = FolderLock(sys.argv[1], 'test').acquire(); print('locked', flush=True); time.sleep(600)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+COLLECT = ["collect", "--scenario", "source_rope", "--trajectories", "2", "--no-progress"]
+PRETRAIN = ["pretrain", "--epochs", "1", "--no-progress"]
+ADAPT = ["adapt", "--epochs", "1", "--no-progress"]
+ONLINE = ["online", "--scenario", "source_rope", "--no-progress"]
+
+ROPE_TASK = "tasks: [{name: t, left_start: [0, 0.25, 1.0], right_start: [0, -0.25, 1.0], goal: [0, 0, 0.7]}]\n"
+
+# (id, setup(w) -> argv, words that the one stderr line must contain)
+CASES = [
+    # --- collect: numbers ----------------------------------------------------------------
+    ("collect-trajectories-0", lambda w: COLLECT[:4] + ["0", "--out", w / "new"], ["--trajectories"]),
+    ("collect-trajectories-text", lambda w: COLLECT[:4] + ["many", "--out", w / "new"], ["--trajectories"]),
+    ("collect-actions-0", lambda w: COLLECT + ["--actions", "0", "--out", w / "new"], ["--actions"]),
+    ("collect-workers-0", lambda w: COLLECT + ["--workers", "0", "--out", w / "new"], ["--workers"]),
+    ("collect-workers-negative", lambda w: COLLECT + ["--workers", "-4", "--out", w / "new"], ["--workers"]),
+    ("collect-seed-negative", lambda w: COLLECT + ["--seed", "-1", "--out", w / "new"], ["--seed"]),
+    ("collect-record-actions-0", lambda w: COLLECT + ["--record-actions", "0", "--out", w / "new"],
+     ["--record-actions"]),
+    # --- collect: paths ------------------------------------------------------------------
+    ("collect-out-is-a-file", lambda w: COLLECT + ["--out", w / "notes.txt"], ["--out", "notes.txt"]),
+    ("collect-out-under-a-file", lambda w: COLLECT + ["--out", w / "notes.txt" / "d"], ["--out", "notes.txt"]),
+    ("collect-record-is-a-folder", lambda w: COLLECT + ["--out", w / "new", "--record", w / "src"],
+     ["--record", "folder"]),
+    ("collect-existing-without-resume", lambda w: COLLECT + ["--out", w / "src"], ["src", "--resume"]),
+    ("collect-resume-other-seed", lambda w: COLLECT + ["--out", w / "src", "--resume", "--seed", "5",
+                                                       "--actions", "3"], ["manifest.json", "seed"]),
+    ("collect-resume-foreign-file",
+     lambda w: (foreign_trajectory(w, w / "src" / "traj_000001.npz"),
+                COLLECT[:4] + ["3", "--out", w / "src", "--resume", "--seed", "3", "--actions", "3"])[1],
+     ["traj_000001.npz", "scenario_name", "target_rope_soft"]),
+    ("collect-resume-foreign-file-no-manifest",
+     lambda w: ((w / "src" / "manifest.json").unlink(), foreign_trajectory(w, w / "src" / "traj_000001.npz"),
+                COLLECT[:4] + ["3", "--out", w / "src", "--resume", "--seed", "3", "--actions", "3"])[2],
+     ["traj_000001.npz", "scenario_name", "target_rope_soft"]),
+    # --- scenarios -----------------------------------------------------------------------
+    ("scenario-missing", lambda w: ["collect", "--scenario", w / "nope.yaml", "--trajectories", "1",
+                                    "--out", w / "new"], ["nope.yaml", "not found"]),
+    ("scenario-is-a-folder", lambda w: ["collect", "--scenario", w / "src", "--trajectories", "1",
+                                        "--out", w / "new"], ["src", "folder"]),
+    ("scenario-empty", lambda w: ["view", "--scenario", scenario_file(w, ""), "--record", w / "x.html"],
+     ["bad.yaml", "empty"]),
+    ("scenario-top-level-list", lambda w: ["view", "--scenario", scenario_file(w, "- rope\n- water\n")],
+     ["bad.yaml", "top level"]),
+    ("scenario-not-yaml", lambda w: ["view", "--scenario", scenario_file(w, "rope: {length: 0.8\n")],
+     ["bad.yaml", "not valid YAML"]),
+    ("scenario-unknown-domain", lambda w: ["view", "--scenario", scenario_file(w, "domain: fluid\n")],
+     ["bad.yaml", "domain", "fluid"]),
+    ("scenario-unknown-field", lambda w: ["view", "--scenario", scenario_file(w, "rope: {lenght: 0.8}\n")],
+     ["bad.yaml", "rope.lenght"]),
+    ("scenario-nan-length", lambda w: ["view", "--scenario", scenario_file(w, "rope: {length: .nan}\n")],
+     ["bad.yaml", "rope.length", "finite"]),
+    ("scenario-nan-text-length", lambda w: ["view", "--scenario", scenario_file(w, "rope: {length: nan}\n")],
+     ["bad.yaml", "rope.length", "finite"]),
+    ("scenario-huge-mass", lambda w: ["view", "--scenario", scenario_file(w, "rope: {mass: 1e30}\n")],
+     ["bad.yaml", "rope.mass"]),
+    ("scenario-num-points-huge", lambda w: ["view", "--scenario",
+                                            scenario_file(w, "rope: {num_points: 100000000}\n")],
+     ["bad.yaml", "rope.num_points"]),
+    ("scenario-workspace-nan", lambda w: ["view", "--scenario",
+                                          scenario_file(w, "workspace: {lower: [.nan, -0.7, 0.4]}\n")],
+     ["bad.yaml", "workspace.lower[0]"]),
+    ("scenario-workspace-inverted", lambda w: ["view", "--scenario",
+                                               scenario_file(w, "workspace: {lower: [0, 0, 2], upper: [1, 1, 1]}\n")],
+     ["bad.yaml", "workspace"]),
+    ("scenario-goal-outside", lambda w: ["view", "--scenario", scenario_file(
+        w, ROPE_TASK.replace("goal: [0, 0, 0.7]", "goal: [0, 0, 3.0]"))], ["bad.yaml", "tasks[0].goal"]),
+    ("scenario-start-outside", lambda w: ["view", "--scenario", scenario_file(
+        w, ROPE_TASK.replace("left_start: [0, 0.25, 1.0]", "left_start: [0, 5.0, 1.0]"))],
+     ["bad.yaml", "tasks[0].left_start"]),
+    ("scenario-start-over-stretched", lambda w: ["view", "--scenario", scenario_file(
+        w, ROPE_TASK.replace("left_start: [0, 0.25, 1.0]", "left_start: [0, 0.65, 1.0]"))],
+     ["bad.yaml", "tasks[0]", "over-stretching"]),
+    ("scenario-grippers-one-point", lambda w: ["view", "--scenario", scenario_file(
+        w, ROPE_TASK.replace("right_start: [0, -0.25, 1.0]", "right_start: [0, 0.25, 1.0]"))],
+     ["bad.yaml", "tasks[0]", "diameter"]),
+    ("scenario-missing-model-file", lambda w: ["view", "--scenario", scenario_file(
+        w, "model_files: [package://focus_drake/nope/missing.sdf]\n")], ["bad.yaml", "model_files[0]"]),
+    ("scenario-water-bad-field", lambda w: ["view", "--scenario", scenario_file(
+        w, "domain: water\nwater: {splash_fraction: 2.0}\n")], ["bad.yaml", "water.splash_fraction"]),
+    # --- pretrain -------------------------------------------------------------------------
+    ("pretrain-epochs-0", lambda w: ["pretrain", "--data", w / "src", "--out", w / "m.pt", "--epochs", "0"],
+     ["--epochs"]),
+    ("pretrain-val-fraction-2", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                      "--val-fraction", "2"], ["--val-fraction"]),
+    ("pretrain-lr-nan", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt", "--lr", "nan"],
+     ["--lr", "finite"]),
+    ("pretrain-batch-size-0", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                    "--batch-size", "0"], ["--batch-size"]),
+    ("pretrain-hidden-garbage", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                      "--hidden", "big"], ["--hidden"]),
+    ("pretrain-hidden-zero", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                   "--hidden", "0,64"], ["--hidden"]),
+    ("pretrain-data-missing", lambda w: PRETRAIN + ["--data", w / "nodata", "--out", w / "m.pt"],
+     ["--data", "nodata"]),
+    ("pretrain-out-is-a-folder", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "src"],
+     ["--out", "folder"]),
+    ("pretrain-nan-state", lambda w: (edit_npz(w / "src" / "traj_000001.npz", states=set_nan),
+                                      PRETRAIN + ["--data", w / "src", "--out", w / "m.pt"])[1],
+     ["traj_000001.npz", "'states'", "[1, 4]"]),
+    ("pretrain-inf-action", lambda w: (edit_npz(w / "src" / "traj_000000.npz",
+                                                actions=lambda a: np.where(np.arange(a.size).reshape(a.shape) == 2, np.inf, a)),
+                                       PRETRAIN + ["--data", w / "src", "--out", w / "m.pt"])[1],
+     ["traj_000000.npz", "'actions'"]),
+    ("pretrain-foreign-trajectory", lambda w: (foreign_trajectory(w, w / "src" / "traj_000001.npz"),
+                                               PRETRAIN + ["--data", w / "src", "--out", w / "m.pt"])[1],
+     ["traj_000001.npz", "scenario_name", "target_rope_soft"]),
+    ("pretrain-wrong-shape", lambda w: (edit_npz(w / "src" / "traj_000001.npz", states=lambda s: s[:, :10]),
+                                        PRETRAIN + ["--data", w / "src", "--out", w / "m.pt"])[1],
+     ["traj_000001.npz", "states"]),
+    ("pretrain-truncated-file", lambda w: ((w / "src" / "traj_000001.npz").write_bytes(
+        (w / "src" / "traj_000001.npz").read_bytes()[:100]),
+        PRETRAIN + ["--data", w / "src", "--out", w / "m.pt"])[1], ["traj_000001.npz"]),
+    ("pretrain-corrupt-manifest", lambda w: ((w / "src" / "manifest.json").write_text("[1, 2"),
+                                             PRETRAIN + ["--data", w / "src", "--out", w / "m.pt"])[1],
+     ["manifest.json"]),
+    ("pretrain-percentile-100", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                      "--percentile", "100"], ["--percentile"]),
+    ("pretrain-calibration-data-missing", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                                "--calibration-data", w / "nocal"],
+     ["--calibration-data", "nocal"]),
+    ("pretrain-absolute-inputs-centroid-frame", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
+                                                                      "--absolute-inputs"], ["absolute_inputs"]),
+    ("pretrain-diverges-no-checkpoint", lambda w: PRETRAIN[:1] + ["--epochs", "30", "--no-progress", "--data", w / "src",
+                                                                  "--out", w / "m.pt", "--lr", "1e30", "--grad-clip", "0"],
+     ["training stopped", "no checkpoint written"]),
+    # --- adapt ----------------------------------------------------------------------------
+    ("adapt-gamma-negative", lambda w: ADAPT + ["--model", w / "model.pt", "--data", w / "src",
+                                                "--out", w / "a.pt", "--gamma", "-1"], ["--gamma"]),
+    ("adapt-phi-garbage", lambda w: ADAPT + ["--model", w / "model.pt", "--data", w / "src",
+                                             "--out", w / "a.pt", "--phi", "garbage"], ["--phi", "garbage"]),
+    ("adapt-model-missing", lambda w: ADAPT + ["--model", w / "none.pt", "--data", w / "src",
+                                               "--out", w / "a.pt"], ["--model", "none.pt"]),
+    ("adapt-model-not-a-checkpoint", lambda w: ADAPT + ["--model", w / "notes.txt", "--data", w / "src",
+                                                        "--out", w / "a.pt"], ["--model", "notes.txt"]),
+    ("adapt-method-unknown", lambda w: ADAPT + ["--model", w / "model.pt", "--data", w / "src",
+                                                "--out", w / "a.pt", "--method", "magic"], ["--method"]),
+    # --- online ---------------------------------------------------------------------------
+    ("online-batch-size-0", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "model.pt",
+                                                "--dynamics-batch-size", "0"], ["--dynamics-batch-size"]),
+    ("online-phi-garbage", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "model.pt",
+                                               "--phi", "garbage"], ["--phi"]),
+    ("online-gamma-negative", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "model.pt",
+                                                  "--gamma", "-0.1"], ["--gamma"]),
+    ("online-pretrained-missing", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "none.pt"],
+     ["--pretrained", "none.pt"]),
+    ("online-pretrained-wrong-domain", lambda w: ["online", "--scenario", "source_watering", "--run", w / "r",
+                                                  "--pretrained", w / "model.pt"], ["--pretrained", "domain"]),
+    ("online-scenario-bad", lambda w: ONLINE[:1] + ["--scenario", scenario_file(w, "rope: {mass: -1}\n"),
+                                                    "--run", w / "r", "--pretrained", w / "model.pt"],
+     ["bad.yaml", "rope.mass"]),
+    ("online-run-is-a-file", lambda w: ONLINE + ["--run", w / "notes.txt", "--pretrained", w / "model.pt"],
+     ["--run", "notes.txt"]),
+    ("online-new-run-over-existing", lambda w: ONLINE + ["--run", w / "run", "--pretrained", w / "model.pt"],
+     ["--run", "already holds a run"]),
+    ("online-resume-nothing", lambda w: ["online", "--run", w / "norun", "--resume"], ["config.json"]),
+    ("online-resume-other-seed", lambda w: ["online", "--run", w / "run", "--resume", "--seed", "9"],
+     ["config.json", "seed"]),
+    ("online-resume-swapped-model", lambda w: (shutil.copy(w / "hidden32.pt", w / "run" / "models" / "dynamics_000.pt"),
+                                               ["online", "--run", w / "run", "--resume", "--no-progress"])[1],
+     ["dynamics_000.pt", "shapes.hidden"]),
+    ("online-resume-foreign-episode", lambda w: (foreign_trajectory(w, w / "run" / "data" / "traj_000000.npz"),
+                                                 ["online", "--run", w / "run", "--resume", "--no-progress"])[1],
+     ["traj_000000.npz", "scenario_name", "target_rope_soft"]),
+    # --- view, plan, evaluate -------------------------------------------------------------
+    ("view-port-negative", lambda w: ["view", "--scenario", "source_rope", "--port", "-1"], ["--port"]),
+    ("view-port-too-large", lambda w: ["view", "--scenario", "source_rope", "--port", "70000"], ["--port"]),
+    ("view-duration-0", lambda w: ["view", "--scenario", "source_rope", "--duration", "0"], ["--duration"]),
+    ("plan-task-out-of-range", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "model.pt",
+                                          "--task", "99"], ["--task"]),
+    ("plan-d-max-negative", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "model.pt",
+                                       "--d-max", "-1"], ["--d-max"]),
+    ("view-run-missing", lambda w: ["view", "--run", w / "norun", "--episode", "0"], ["--run", "norun"]),
+    ("view-episode-negative", lambda w: ["view", "--run", w / "run", "--episode", "-1"], ["--episode"]),
+    ("plan-model-missing", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "none.pt"],
+     ["--model", "none.pt"]),
+    ("evaluate-run-missing", lambda w: ["evaluate", "--run", w / "norun"], ["--run", "norun"]),
+    ("evaluate-iterations-garbage", lambda w: ["evaluate", "--run", w / "run", "--iterations", "x,y"],
+     ["--iterations"]),
+]
+
+
+@pytest.mark.parametrize("name, setup, words", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_one_named_line(name, setup, words, world, capsys):
+    argv = setup(world)
+    before = tree_hash(world)
+    rc, err = run_cli(argv, capsys)
+    lines = err.strip().splitlines()
+    assert rc == 2, f"{name}: exit code {rc}, stderr {err!r}"
+    assert len(lines) == 1, f"{name}: expected one stderr line, got {lines}"
+    assert "Traceback" not in err
+    for word in words:
+        assert word in lines[0], f"{name}: {word!r} not in {lines[0]!r}"
+    assert tree_hash(world) == before, f"{name}: files in the world changed"
+
+
+def test_the_suite_is_large_enough():
+    assert len(CASES) >= 40
+
+
+def test_valid_drake_style_number_loads(tmp_path):
+    # PyYAML reads 2e-3 as a string; Drake's reader (and ours) as the number 0.002.
+    from focus_drake.scenario import load_scenario
+
+    s = load_scenario("x.yaml", text="plant_config: {penetration_allowance: 2e-3}\nrope: {length: 8e-1}\n")
+    assert s.plant_config.penetration_allowance == pytest.approx(0.002)
+    assert s.rope.length == pytest.approx(0.8)
+
+
+def test_internal_errors_keep_their_traceback(monkeypatch, tmp_path):
+    # Only user errors become one line: a bug still raises with its traceback.
+    import focus_drake.commands.collect as collect_cmd
+
+    def broken(args):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(collect_cmd, "run", broken)
+    with pytest.raises(ZeroDivisionError):
+        main(["collect", "--scenario", "source_rope", "--trajectories", "1", "--out", str(tmp_path / "d")])
+
+
+# ------------------------------------------------------------------------------------------
+# one writer per folder
+# ------------------------------------------------------------------------------------------
+
+
+def test_second_writer_is_refused_naming_the_pid_and_lock_is_stale_safe(world, capsys):
+    holder = hold_lock(world / "src")
+    try:
+        before = tree_hash(world)
+        rc, err = run_cli(COLLECT[:4] + ["3", "--out", world / "src", "--resume", "--seed", "3",
+                                         "--actions", "3"], capsys)
+        assert rc == 2 and len(err.strip().splitlines()) == 1
+        assert f"PID {holder.pid}" in err and "src" in err
+        assert tree_hash(world) == before
+    finally:
+        holder.kill()  # kill -9: the kernel drops the flock with the process
+        holder.wait()
+    from focus_drake.locks import FolderLock, lock_holder
+
+    assert lock_holder(world / "src") is None
+    with FolderLock(world / "src"):
+        assert lock_holder(world / "src") == os.getpid()
+
+
+def test_online_resume_refused_while_another_process_runs(world, capsys):
+    holder = hold_lock(world / "run")
+    try:
+        rc, err = run_cli(["online", "--run", world / "run", "--resume", "--no-progress"], capsys)
+        assert rc == 2 and len(err.strip().splitlines()) == 1 and f"PID {holder.pid}" in err
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_two_concurrent_collections_one_wins(tmp_path):
+    """Two real `collect` processes on one folder: one collects, the other is refused at once
+    naming the first's PID; the manifest matches the files."""
+    import json
+
+    out = tmp_path / "d"
+    cmd = [sys.executable, "-m", "focus_drake.cli", "collect", "--scenario", "source_rope",
+           "--trajectories", "4", "--actions", "15", "--out", str(out), "--resume", "--no-progress"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    first = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.time() + 120
+    from focus_drake.locks import lock_holder
+
+    while lock_holder(out) is None and first.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    second = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert first.poll() is None, "the first collection ended before the second started: no overlap"
+    first_err = first.communicate()[1]
+    assert first.returncode == 0, first_err
+    assert second.returncode == 2
+    assert second.stderr.strip().splitlines() == [line for line in second.stderr.strip().splitlines()
+                                                   if f"PID {first.pid}" in line]
+    assert len(second.stderr.strip().splitlines()) == 1
+    manifest = json.loads((out / "manifest.json").read_text())
+    files = sorted(out.glob("traj_*.npz"))
+    assert manifest["trajectories"] == len(files) == 4 and manifest["complete"]
+
+
+# ------------------------------------------------------------------------------------------
+# caches and children
+# ------------------------------------------------------------------------------------------
+
+
+def test_corrupt_voxel_cache_is_rebuilt_with_a_warning(tmp_path, capsys):
+    from focus_drake.voxels import Primitive, voxelize
+
+    prims = [Primitive.box([0.2, 0.2, 0.2])]
+    grid = voxelize(prims, [-0.3] * 3, [0.3] * 3, 0.05, cache_dir=tmp_path)
+    (cache,) = tmp_path.glob("scene_*.npz")
+    cache.write_bytes(cache.read_bytes()[: cache.stat().st_size // 2])  # truncated
+    capsys.readouterr()
+    again = voxelize(prims, [-0.3] * 3, [0.3] * 3, 0.05, cache_dir=tmp_path)
+    err = capsys.readouterr().err
+    assert "voxel cache" in err and "rebuilding" in err and len(err.strip().splitlines()) == 1
+    np.testing.assert_array_equal(again.occupancy, grid.occupancy)
+    # ... and the rebuilt cache is whole again.
+    third = voxelize(prims, [-0.3] * 3, [0.3] * 3, 0.05, cache_dir=tmp_path)
+    assert capsys.readouterr().err == ""
+    np.testing.assert_array_equal(third.occupancy, grid.occupancy)
+
+
+def test_step_with_both_grippers_at_one_point_is_refused():
+    from focus_drake.collect import make_environment
+
+    env = make_environment("source_rope")
+    env.reset()
+    before = env.observe()
+    tr = env.step(np.array([0.0, 0.0, 1.0, 0.0, 0.0, 1.0]))
+    assert not tr.feasible and "diameter" in tr.reason
+    np.testing.assert_array_equal(tr.next_state, before)
+
+
+def test_files_without_fingerprint_load_with_one_warning(world, capsys):
+    # Datasets written before fingerprints: the arrays removed, pretrain still works and says so once.
+    for path in sorted((world / "src").glob("traj_*.npz")):
+        z = {k: v for k, v in np.load(path).items() if k not in ("scenario_name", "scenario_hash", "seed")}
+        np.savez(path, **z)
+    manifest = (world / "src" / "manifest.json")
+    import json
+
+    m = json.loads(manifest.read_text())
+    m.pop("scenario_hash")
+    manifest.write_text(json.dumps(m))
+    rc, err = run_cli(PRETRAIN + ["--data", world / "src", "--out", world / "m.pt", "--val-fraction", "0.5"], capsys)
+    assert rc == 0, err
+    warnings = [line for line in err.strip().splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "no scenario fingerprint" in warnings[0] and "src" in warnings[0]
+    assert (world / "m.pt").exists()

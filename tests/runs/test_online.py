@@ -1,0 +1,274 @@
+"""The online loop end to end on tiny settings, and crash safety (resume after SIGKILL)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+import torch
+
+from focus_drake.collect import collect_dataset
+from focus_drake.data import list_trajectories, load_transitions
+from focus_drake.online import OnlineConfig, OnlineRun, RunError, completed_episodes, read_episode_rows
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    """A small model pre-trained for real on a small source dataset."""
+    from focus_drake.domains import get_domain
+    from focus_drake.learning.checkpoint import save_dynamics
+    from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+    from focus_drake.learning.trainer import pretrain, pretrain_config
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("online")
+    collect_dataset("source_rope", 3, root / "source", seed=0, actions_per_trajectory=10, progress=False)
+    domain = get_domain("rope")
+    model = DynamicsModel(domain, DynamicsConfig(hidden=(64, 64)))
+    pretrain(model, load_transitions(root / "source"), domain, pretrain_config(epochs=5))
+    path = root / "pretrained.pt"
+    save_dynamics(model, path)
+    return path
+
+
+def tiny_config(pretrained, **overrides):
+    # Extension-limited (not time-limited) planning so that runs are deterministic.
+    base = dict(method="focus", scenario="source_rope", pretrained=str(pretrained), iterations=2,
+                episodes_per_iteration=2, attempts_per_episode=2, max_actions_per_plan=4,
+                planner_time_limit_s=120.0, planner_max_extensions=40, planner_num_candidates=16,
+                planner_smoothing_tries=3, dynamics_epochs=1, mde_epochs_initial=2, mde_epochs=1, seed=3)
+    base.update(overrides)
+    return OnlineConfig(**base)
+
+
+def test_tiny_online_run(pretrained, tmp_path):
+    run = OnlineRun(tmp_path / "run", tiny_config(pretrained))
+    summary = run.run(progress=False)
+    assert summary["episodes"] == 4 and summary["iterations_fine_tuned"] == 2
+    for it in (0, 1):
+        assert (tmp_path / "run" / "models" / f"dynamics_{it:03d}.pt").exists()
+        assert (tmp_path / "run" / "models" / f"mde_{it:03d}.pt").exists()
+        rec = json.loads((tmp_path / "run" / "iterations" / f"iteration_{it:03d}.json").read_text())
+        assert rec["transitions"] > 0 and 0.0 <= rec["mde"]["accuracy_at_d_max"] <= 1.0
+    rows = read_episode_rows(tmp_path / "run")
+    assert [r["iteration"] for r in rows] == [0, 0, 1, 1]
+    assert all(r["plans"] >= 1 for r in rows)
+    # Iteration 1 planned with the models fine-tuned on iteration 0's data.
+    assert rows[2]["data_used"] == rec_transitions(tmp_path / "run", 0)
+    data = load_transitions(tmp_path / "run" / "data")
+    assert len(data) == sum(r["transitions"] for r in rows)
+    assert (tmp_path / "run" / "metrics.csv").exists() and "method focus" in (tmp_path / "run" / "report.txt").read_text()
+    # A finished run does nothing more when resumed, and a second run in the folder is refused.
+    assert OnlineRun(tmp_path / "run", resume=True).run(progress=False)["episodes"] == 4
+    with pytest.raises(RunError, match="already holds a run"):
+        OnlineRun(tmp_path / "run", tiny_config(pretrained))
+
+
+def rec_transitions(run_dir, it):
+    return json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text())["transitions"]
+
+
+def test_all_data_no_mde_trains_no_mde(pretrained, tmp_path):
+    run = OnlineRun(tmp_path / "run", tiny_config(pretrained, method="all_data_no_mde", iterations=1))
+    run.run(progress=False)
+    assert (tmp_path / "run" / "models" / "dynamics_000.pt").exists()
+    assert not (tmp_path / "run" / "models" / "mde_000.pt").exists()
+
+
+def test_resume_after_sigkill_gives_the_same_data(pretrained, tmp_path):
+    cfg = tiny_config(pretrained)
+    reference = tmp_path / "reference"
+    OnlineRun(reference, cfg).run(progress=False)
+
+    crashed = tmp_path / "crashed"
+    code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
+            f"OnlineRun(sys.argv[1], OnlineConfig(**{asdict(cfg)!r})).run(progress=False)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(crashed)], env={**os.environ, "OMP_NUM_THREADS": "1"})
+    deadline = time.time() + 240
+    while completed_episodes(crashed) < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = completed_episodes(crashed)
+    assert 1 <= done < 4, f"kill came too late ({done} episodes finished)"
+
+    OnlineRun(crashed, resume=True).run(progress=False)
+    a, b = list_trajectories(reference / "data"), list_trajectories(crashed / "data")
+    assert [p.name for p in a] == [p.name for p in b]
+    for pa, pb in zip(a, b):
+        za, zb = np.load(pa), np.load(pb)
+        np.testing.assert_array_equal(za["states"], zb["states"])
+        np.testing.assert_array_equal(za["actions"], zb["actions"])
+    assert read_episode_rows(crashed)[-1]["episode"] == 3
+
+
+TIMING_KEYS = {"planning_seconds", "sim_seconds", "episode_seconds"}
+
+
+def without_timings(record: dict) -> str:
+    """An episode record without its wall-clock fields (the only ones that may differ), as
+    JSON text (so that NaN equals NaN)."""
+    out = {k: v for k, v in record.items() if k not in TIMING_KEYS}
+    if "plan_records" in out:
+        out["plan_records"] = [{k: v for k, v in p.items() if k != "seconds"} for p in out["plan_records"]]
+    return json.dumps(out, sort_keys=True)
+
+
+def assert_same_run_data(a, b, episodes):
+    """Equal episode data (every array, exactly) and episode records (but for timings)."""
+    ta, tb = list_trajectories(a / "data"), list_trajectories(b / "data")
+    assert [p.name for p in ta] == [p.name for p in tb] and len(ta) == episodes
+    for pa, pb in zip(ta, tb):
+        with np.load(pa) as za, np.load(pb) as zb:
+            assert sorted(za.files) == sorted(zb.files)
+            for name in za.files:
+                np.testing.assert_array_equal(za[name], zb[name], err_msg=f"{pa.name}: {name}")
+    for k in range(episodes):
+        ra = json.loads((a / "episodes" / f"episode_{k:06d}.json").read_text())
+        rb = json.loads((b / "episodes" / f"episode_{k:06d}.json").read_text())
+        assert without_timings(ra) == without_timings(rb)
+
+
+@pytest.fixture(scope="module")
+def reference_run(pretrained, tmp_path_factory):
+    """The tiny run, one process (the reference for the multi-worker tests)."""
+    path = tmp_path_factory.mktemp("reference") / "run"
+    OnlineRun(path, tiny_config(pretrained)).run(progress=False)
+    return path
+
+
+def test_two_workers_give_the_same_data_and_evaluation(pretrained, reference_run, tmp_path):
+    from focus_drake.online import evaluate_run
+
+    two = tmp_path / "two"
+    summary = OnlineRun(two, tiny_config(pretrained)).run(progress=False, workers=2)
+    assert summary["episodes"] == 4
+    assert_same_run_data(reference_run, two, 4)
+    for it in (0, 1):
+        assert rec_transitions(two, it) == rec_transitions(reference_run, it)
+    # Evaluation: the same episodes whether one process or two workers run them.
+    one_rows = evaluate_run(reference_run, 2, iterations=[1], plan_time_limit_s=120.0, progress=False)
+    two_rows = evaluate_run(two, 2, iterations=[1], plan_time_limit_s=120.0, progress=False, workers=2)
+    assert [without_timings(r) for r in one_rows] == [without_timings(r) for r in two_rows]
+    with pytest.raises(ValueError, match="workers"):
+        OnlineRun(tmp_path / "bad", tiny_config(pretrained)).run(progress=False, workers=0)
+
+
+def _processes_with(marker: str) -> list[int]:
+    """Pids of live processes whose environment carries ``marker`` (a run and its workers)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/environ", "rb") as f:
+                    if marker.encode() in f.read():
+                        pids.append(int(entry))
+            except OSError:
+                pass
+    return pids
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the workers")
+def test_resume_after_sigkill_with_two_workers(pretrained, reference_run, tmp_path):
+    cfg = tiny_config(pretrained)
+    crashed = tmp_path / "crashed"
+    marker = f"FOCUS_DRAKE_TEST_RUN={os.getpid()}_{time.time_ns()}"
+    code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
+            f"OnlineRun(sys.argv[1], OnlineConfig(**{asdict(cfg)!r})).run(progress=False, workers=2)")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", marker.split("=")[0]: marker.split("=")[1]}
+    proc = subprocess.Popen([sys.executable, "-c", code, str(crashed)], env=env)
+    deadline = time.time() + 240
+    while completed_episodes(crashed) < 1 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    workers = [p for p in _processes_with(marker) if p != proc.pid]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = completed_episodes(crashed)
+    assert 1 <= done < 4, f"kill came too late ({done} episodes finished)"
+    assert workers, "the run started no worker processes"
+    # The workers exit with their parent.
+    deadline = time.time() + 10
+    while _processes_with(marker) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not _processes_with(marker), "worker processes outlived the killed run"
+
+    OnlineRun(crashed, resume=True).run(progress=False, workers=2)
+    assert_same_run_data(reference_run, crashed, 4)
+
+
+def test_runs_recorded_before_the_batched_planner_keep_the_sequential_one(pretrained):
+    from focus_drake.online import planner_config
+
+    stored = asdict(tiny_config(pretrained))
+    for key in ("planner_extensions_per_round", "planner_smoothing_parallel"):
+        stored.pop(key)
+    old = OnlineConfig.from_dict(stored)  # a config.json written before the fields existed
+    assert (old.planner_extensions_per_round, old.planner_smoothing_parallel) == (1, 1)
+    pc = planner_config(old)
+    assert (pc.extensions_per_round, pc.smoothing_parallel) == (1, 1)
+    new = OnlineConfig.from_dict(asdict(tiny_config(pretrained)))
+    assert new.planner_extensions_per_round == OnlineConfig().planner_extensions_per_round > 1
+    assert planner_config(new).extensions_per_round == new.planner_extensions_per_round
+
+
+def test_extending_a_run_equals_a_longer_run(pretrained, tmp_path):
+    longer = tmp_path / "longer"
+    OnlineRun(longer, tiny_config(pretrained, iterations=2)).run(progress=False)
+    short = tmp_path / "short"
+    OnlineRun(short, tiny_config(pretrained, iterations=1)).run(progress=False)
+    with pytest.raises(RunError, match="seed"):  # other settings are refused, naming the field
+        OnlineRun(short, tiny_config(pretrained, iterations=2, seed=4), resume=True)
+    OnlineRun(short, tiny_config(pretrained, iterations=2), resume=True).run(progress=False)
+    with pytest.raises(RunError, match="iterations"):  # shrinking is refused
+        OnlineRun(short, tiny_config(pretrained, iterations=1), resume=True)
+    rec = json.loads((short / "config.json").read_text())
+    assert rec["config"]["iterations"] == 2 and rec["extended_from"] == [1]
+    a, b = list_trajectories(longer / "data"), list_trajectories(short / "data")
+    assert len(a) == len(b) == 4
+    for pa, pb in zip(a, b):
+        np.testing.assert_array_equal(np.load(pa)["states"], np.load(pb)["states"])
+        np.testing.assert_array_equal(np.load(pa)["actions"], np.load(pb)["actions"])
+    assert rec_transitions(short, 1) == rec_transitions(longer, 1)
+
+
+def test_corrupt_checkpoint_is_named(pretrained, tmp_path):
+    run_dir = tmp_path / "run"
+    OnlineRun(run_dir, tiny_config(pretrained, iterations=2)).run(progress=False, stop_after_episodes=2)
+    # Finish iteration 0's fine-tuning, then corrupt its checkpoint before iteration 1 loads it.
+    from focus_drake.online import finetune_iteration
+
+    finetune_iteration(run_dir, 0)
+    (run_dir / "models" / "dynamics_000.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(RunError, match="dynamics_000.pt"):
+        OnlineRun(run_dir, resume=True).run(progress=False)
+
+
+def test_asynchronous_fine_tuning(pretrained, tmp_path):
+    # Iteration i's episodes plan with the models of iteration i-2 while i-1 fine-tunes in a
+    # background process.
+    run = OnlineRun(tmp_path / "run", tiny_config(pretrained, iterations=3, async_finetune=True))
+    summary = run.run(progress=False)
+    assert summary["episodes"] == 6 and summary["iterations_fine_tuned"] == 3
+    rows = read_episode_rows(tmp_path / "run")
+    used = {r["iteration"]: r["data_used"] for r in rows}
+    assert used[0] == 0 and used[1] == 0
+    assert used[2] == rec_transitions(tmp_path / "run", 0)
+
+
+def test_recorded_episode_replay(pretrained, tmp_path):
+    from focus_drake.collect import make_environment
+    from focus_drake.online import Models, _load_dynamics
+    from focus_drake.replay import record_episode
+    from focus_drake.viz import start_meshcat
+
+    env = make_environment("source_rope", meshcat=start_meshcat())
+    cfg = tiny_config(pretrained, attempts_per_episode=1)
+    metrics = record_episode(env, Models(_load_dynamics(pretrained, env.domain)), env.tasks()[0], cfg,
+                             tmp_path / "episode.html", rng=np.random.default_rng(0))
+    html = (tmp_path / "episode.html").read_text()
+    assert metrics["plans"] == 1 and len(html) > 100_000 and "<html" in html[:1000].lower()

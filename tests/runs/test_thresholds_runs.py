@@ -1,0 +1,70 @@
+"""Calibrated thresholds in the online loop and the demo (the shipped source model's gamma/d_max)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from focus_drake.domains import get_domain
+from focus_drake.learning.checkpoint import save_dynamics
+from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+from focus_drake.learning.thresholds import calibrate
+
+torch.set_num_threads(1)
+ROPE = get_domain("rope")
+TINY = dict(hidden=(32, 32))
+
+
+def test_online_run_records_thresholds_and_defaults_to_the_shipped_model(tmp_path, monkeypatch):
+    import focus_drake.paths as paths
+    from focus_drake.online import OnlineConfig, OnlineRun
+
+    folder = tmp_path / "pretrained"
+    folder.mkdir()
+    monkeypatch.setattr(paths, "pretrained_dir", lambda: folder)
+    model = DynamicsModel(ROPE, DynamicsConfig(**TINY))
+    model.thresholds = calibrate(np.linspace(0.0, 0.1, 101), ROPE)
+    save_dynamics(model, folder / "source_rope.pt")
+    run = OnlineRun(tmp_path / "run", OnlineConfig(scenario="source_rope", iterations=1))
+    assert run.config.pretrained == "source_rope" and run.config.gamma is None
+    rec = json.loads((tmp_path / "run" / "config.json").read_text())["thresholds"]
+    assert rec["gamma"] == pytest.approx(0.097) and rec["d_max"] == pytest.approx(0.0485)
+    assert rec["gamma_source"].startswith("checkpoint source_rope")
+    assert "gamma 0.097 (checkpoint source_rope" in run.report()
+    run2 = OnlineRun(tmp_path / "run2", OnlineConfig(scenario="source_rope", iterations=1, d_max=0.03))
+    rec2 = json.loads((tmp_path / "run2" / "config.json").read_text())["thresholds"]
+    assert rec2["d_max"] == 0.03 and rec2["d_max_source"] == "flag"
+    # legacy run configs stored 0.0 for "the domain's"
+    assert OnlineConfig(gamma=0.0, d_max=0.0).d_max is None
+
+
+def test_demo_starts_from_the_shipped_model_or_falls_back_to_pretraining(tmp_path, monkeypatch, capsys):
+    import focus_drake.collect
+    import focus_drake.online
+    import focus_drake.paths as paths
+    from focus_drake.cli import main
+
+    class Stop(Exception):
+        pass
+
+    def stop(*a, **k):
+        raise Stop
+
+    monkeypatch.setattr(paths, "pretrained_dir", lambda: tmp_path / "pretrained")
+    monkeypatch.setattr(focus_drake.collect, "collect_dataset", stop)
+    monkeypatch.setattr(focus_drake.online.OnlineRun, "__init__", stop)
+    with pytest.raises(Stop):  # no shipped model: says so and collects (pre-trains) instead
+        main(["demo", "--out", str(tmp_path / "demo")])
+    out = capsys.readouterr().out
+    assert "no shipped model of that name" in out and "pre-training from scratch" in out
+    model = DynamicsModel(ROPE, DynamicsConfig(**TINY))
+    model.thresholds = calibrate(np.linspace(0.0, 0.1, 101), ROPE)
+    save_dynamics(model, tmp_path / "pretrained" / "source_rope.pt")
+    with pytest.raises(Stop):  # with one: goes straight to the online part
+        main(["demo", "--out", str(tmp_path / "demo2")])
+    out = capsys.readouterr().out
+    assert "the shipped pre-trained model 'source_rope'" in out and "gamma 0.097 (checkpoint" in out
+    assert "collecting random-action source data" not in out
