@@ -190,10 +190,10 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat=None,
     iteration (``focus_drake.online.evaluate_run``). Returns a summary: task, transitions,
     plans, success, ``max_state_deviation`` (m) between the re-simulated and the recorded
     states, the camera and the replay's duration (s)."""
-    from focus_drake.collect import make_environment
+    from focus_drake.runs.collect import make_environment
     from focus_drake.data import load_trajectory
     from focus_drake.online import read_config
-    from focus_drake.plan_records import load_episode_plans
+    from focus_drake.runs.plan_records import load_episode_plans
     from focus_drake.viz import start_meshcat
 
     run_dir = Path(run_dir)

@@ -51,7 +51,7 @@ from focus_drake.input_checks import (  # noqa: F401
 def check_int_list(name: str, value) -> None:
     if value is None or str(value).strip() in ("", "all"):
         return
-    from focus_drake.sweep import parse_seeds
+    from focus_drake.runs.sweep import parse_seeds
 
     try:
         items = parse_seeds(value, name)

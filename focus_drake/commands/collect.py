@@ -23,7 +23,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from focus_drake.collect import collect_dataset
+    from focus_drake.runs.collect import collect_dataset
 
     manifest = collect_dataset(args.scenario, args.trajectories, args.out, seed=args.seed,
                                actions_per_trajectory=args.actions,

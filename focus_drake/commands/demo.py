@@ -44,8 +44,8 @@ def run(args) -> int:
 
     import numpy as np
 
-    from focus_drake.collect import collect_dataset, make_environment
-    from focus_drake.evaluation import plot_online_results, summarize, write_csv
+    from focus_drake.runs.collect import collect_dataset, make_environment
+    from focus_drake.runs.stats import plot_online_results, summarize, write_csv
     from focus_drake.learning.dynamics import DynamicsConfig
     from focus_drake.learning.trainer import pretrain_config
     from focus_drake.learning.workflow import pretrain_from_folders

@@ -18,10 +18,10 @@ def add_arguments(p):
 def run(args) -> int:
     from pathlib import Path
 
-    from focus_drake.evaluation import plot_online_results, summarize, write_csv
+    from focus_drake.runs.stats import plot_online_results, summarize, write_csv
     from focus_drake.online import evaluate_run
 
-    from focus_drake.sweep import parse_iterations
+    from focus_drake.runs.sweep import parse_iterations
 
     its = parse_iterations(args.iterations)  # checked at parse time (validate_inputs)
     rows = []

@@ -27,7 +27,7 @@ def add_arguments(p):
 def run(args) -> int:
     import numpy as np
 
-    from focus_drake.collect import make_environment
+    from focus_drake.runs.collect import make_environment
     from focus_drake.errors import InputError
     from focus_drake.online import Models, OnlineConfig, _load_dynamics, _load_mde
     from focus_drake.replay import record_episode

@@ -50,7 +50,7 @@ def add_arguments(p):
 
 def build_config(args):
     from focus_drake.learning.dynamics import parse_hidden
-    from focus_drake.validation import ValidationConfig, small_config
+    from focus_drake.runs.validation import ValidationConfig, small_config
 
     if args.config:
         config = ValidationConfig.from_file(args.config)
@@ -84,7 +84,7 @@ def build_config(args):
 
 
 def run(args) -> int:
-    from focus_drake.validation import run_validation
+    from focus_drake.runs.validation import run_validation
 
     config = build_config(args)  # checked at parse time (validate_inputs)
     out = args.out or f"runs/validate_{'small_' if config.small else ''}{time.strftime('%Y%m%d_%H%M%S')}"

@@ -70,7 +70,7 @@ def _replay_run(args, meshcat) -> int:
 def run(args) -> int:
     import numpy as np
 
-    from focus_drake.collect import make_environment
+    from focus_drake.runs.collect import make_environment
     from focus_drake.scenario import ScenarioError
     from focus_drake.viz import draw_goals, draw_workspace, frame_scene, save_recording, start_meshcat
 

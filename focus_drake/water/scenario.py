@@ -151,7 +151,7 @@ class WateringScenario:
     """One watering scene. ``plant`` is None in the source scene."""
 
     name: str = "watering"
-    domain: str = "water"  # read by focus_drake.collect.make_environment
+    domain: str = "water"  # read by focus_drake.runs.collect.make_environment
     time_step: float = 0.025
     seed: int = 0
     control: ControlConfig = field(default_factory=ControlConfig)

@@ -1,0 +1,202 @@
+"""Metrics, bootstrap confidence intervals and the online-learning figures (pure numpy).
+
+Per episode the online loop and the evaluation record: ``success`` (the goal test holds at the
+end), ``plans`` and ``plans_reaching_goal`` (how many of the episode's plans reached the goal
+in the model), ``model_error`` (mean one-step model error along the executed actions) and the
+amount of target data the models had been trained on (``data_used``).
+
+Figure 4 of the paper shows, over the iterations of online learning, (1) the success rate,
+(2) the success rate given that the plan reaches the goal and (3) the percentage of plans that
+reach the goal, each with the 95 % bootstrap CI of the mean (seaborn's method: resample the
+units with replacement, take the percentile interval of the resampled means).
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+
+def bootstrap_ci(values, level: float = 0.95, samples: int = 10000, seed: int = 0):
+    """(mean, low, high): the mean of ``values`` and its percentile bootstrap CI.
+
+    NaNs are dropped; an empty input gives (nan, nan, nan); a single value gives a zero-width
+    interval.
+    """
+    x = np.asarray(values, dtype=float).ravel()
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    if x.size == 1:
+        return float(x[0]), float(x[0]), float(x[0])
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(samples, x.size))
+    means = x[idx].mean(axis=1)
+    alpha = (1.0 - level) / 2.0
+    lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
+    return float(x.mean()), float(lo), float(hi)
+
+
+def finite_mean(values) -> float:
+    """Mean of the finite values, NaN if there are none (episodes that executed nothing have no
+    model error)."""
+    x = np.asarray(values, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else float("nan")
+
+
+def episode_summary(rows: list[dict]) -> dict:
+    """The Fig. 4 metrics of a set of episode rows (one group: a method and an iteration)."""
+    success = np.array([bool(r["success"]) for r in rows], dtype=float)
+    plans = np.array([int(r.get("plans", 0)) for r in rows], dtype=float)
+    reaching = np.array([int(r.get("plans_reaching_goal", 0)) for r in rows], dtype=float)
+    any_plan = reaching > 0
+    out = {
+        "episodes": len(rows),
+        "success": float(success.mean()) if len(rows) else float("nan"),
+        "plan_reaches_goal": float(reaching.sum() / plans.sum()) if plans.sum() else float("nan"),
+        "success_given_plan": float(success[any_plan].mean()) if any_plan.any() else float("nan"),
+        "model_error": finite_mean([r.get("model_error", np.nan) for r in rows]),
+        "data_used": float(np.mean([r.get("data_used", 0) for r in rows])) if rows else 0.0,
+    }
+    return out
+
+
+def summarize(rows: list[dict], by=("method", "iteration"), unit: str = "seed") -> list[dict]:
+    """Group episode rows by ``by``; per group the metric means over ``unit`` (seeds) with
+    95 % bootstrap CIs. With one unit the CI is over episodes instead."""
+    groups = defaultdict(list)
+    for r in rows:
+        groups[tuple(r[k] for k in by)].append(r)
+    table = []
+    for key in sorted(groups, key=lambda k: tuple(str(x) if not isinstance(x, (int, float)) else x for x in k)):
+        group = groups[key]
+        units = defaultdict(list)
+        for r in group:
+            units[r.get(unit, 0)].append(r)
+        row = dict(zip(by, key))
+        row["units"] = len(units)
+        row["episodes"] = len(group)
+        per_unit = [episode_summary(u) for u in units.values()]
+        for metric in ("success", "plan_reaches_goal", "success_given_plan", "model_error", "data_used"):
+            if len(units) > 1:
+                values = [p[metric] for p in per_unit]
+            else:  # one seed: the CI over episodes
+                values = [episode_summary([r])[metric] for r in group] if metric != "plan_reaches_goal" \
+                    else [r.get("plans_reaching_goal", 0) / r["plans"] for r in group if r.get("plans")]
+            mean, lo, hi = bootstrap_ci(values)
+            row[metric], row[f"{metric}_low"], row[f"{metric}_high"] = mean, lo, hi
+        table.append(row)
+    return table
+
+
+def mcnemar_exact(a: list[bool], b: list[bool]) -> float:
+    """Two-sided exact McNemar p-value for paired binary outcomes (a[i], b[i]: the same task
+    and random stream): a binomial test on the discordant pairs."""
+    from scipy.stats import binomtest
+
+    if len(a) != len(b):
+        raise ValueError(f"mcnemar_exact: paired outcomes need equal lengths, got {len(a)} and {len(b)}")
+    n10 = sum(1 for x, y in zip(a, b) if x and not y)
+    n01 = sum(1 for x, y in zip(a, b) if y and not x)
+    if n10 + n01 == 0:
+        return 1.0
+    return float(binomtest(n10, n10 + n01, 0.5).pvalue)
+
+
+def fisher_greater(a: list[bool], b: list[bool]) -> float:
+    """One-sided Fisher exact p-value that method a succeeds more often than b."""
+    from scipy.stats import fisher_exact
+
+    table = [[sum(a), len(a) - sum(a)], [sum(b), len(b) - sum(b)]]
+    return float(fisher_exact(table, alternative="greater").pvalue)
+
+
+def write_csv(rows: list[dict], path) -> Path:
+    """Rows (dicts) to CSV, written atomically; the columns are the union of the keys."""
+    from io import StringIO
+
+    from focus_drake.data import atomic_write_bytes
+
+    keys = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    buf = StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys)
+    writer.writeheader()
+    for r in rows:
+        writer.writerow(r)
+    path = Path(path)
+    atomic_write_bytes(path, buf.getvalue().encode())
+    return path
+
+
+def read_csv(path) -> list[dict]:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k, v in r.items():
+            try:
+                r[k] = int(v)
+            except (TypeError, ValueError):
+                try:
+                    r[k] = float(v)
+                except (TypeError, ValueError):
+                    pass
+    return rows
+
+
+FIG4_PANELS = (
+    ("success", "success rate"),
+    ("success_given_plan", "success | plan reaches goal"),
+    ("plan_reaches_goal", "plans reaching the goal"),
+)
+
+
+# One colour per method in every figure, whichever subset of methods a figure shows.
+METHOD_COLORS = {"all_data": "C0", "all_data_no_mde": "C1", "focus": "C2"}
+
+
+def line_with_band(ax, xs, ys, lo, hi, method: str):
+    """One method's mean line with its 95 % CI band (in the method's colour); returns the line."""
+    (line,) = ax.plot(xs, ys, marker="o", ms=3, label=method, color=METHOD_COLORS.get(method))
+    ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+    return line
+
+
+def plot_online_results(table: list[dict], path, title: str = "", x: str = "iteration") -> Path:
+    """Figure like the paper's Fig. 4: three panels over iterations, one line per method, the
+    shaded band the 95 % bootstrap CI."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    methods = sorted({r["method"] for r in table})
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharex=True)
+    for ax, (metric, label) in zip(axes, FIG4_PANELS):
+        for method in methods:
+            rows = sorted((r for r in table if r["method"] == method), key=lambda r: r[x])
+            xs = np.array([r[x] for r in rows], dtype=float)
+            ys = np.array([r[metric] for r in rows], dtype=float)
+            lo = np.array([r[f"{metric}_low"] for r in rows], dtype=float)
+            hi = np.array([r[f"{metric}_high"] for r in rows], dtype=float)
+            line_with_band(ax, xs, ys, lo, hi, method)
+        ax.set_title(label)
+        ax.set_xlabel(x)
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
