@@ -65,6 +65,10 @@ METHODS = {
 }
 
 
+PHI_COUNTERS = ("fine_tune", "global")
+EXECUTIONS = ("open_loop", "closed_loop")
+
+
 class RunError(UserError, RuntimeError):
     """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
 
@@ -103,7 +107,17 @@ class OnlineConfig:
     dynamics_batch_size: int = 32
     dynamics_lr: float = 1e-3
     phi: str = "0.5j"
+    # FOCUS's step counter j: "fine_tune" restarts it at 0 in every iteration's fine-tune (the
+    # original code); "global" counts every fine-tuning step of the run (the paper's "global step")
+    phi_counter: str = "fine_tune"
     gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (as d_max)
+    # execution: "open_loop" runs a plan's first max_actions_per_plan actions, then replans (the
+    # original); "closed_loop" replans after every closed_loop_every actions, or as soon as the
+    # observed state is more than closed_loop_deviation from the plan (None: the run's gamma),
+    # within the same action budget (attempts_per_episode x max_actions_per_plan actions)
+    execution: str = "open_loop"
+    closed_loop_every: int = 5
+    closed_loop_deviation: float | None = None
     # MDE
     mde_epochs_initial: int = 10  # from scratch after the first iteration
     mde_epochs: int = 10  # fine-tuning after later iterations
@@ -133,7 +147,13 @@ class OnlineConfig:
         if not self.pretrained:
             raise InputError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
                              "(a shipped name like source_rope, or focus-drake pretrain --data DIR --out model.pt)")
-        for name in ("gamma", "d_max"):
+        if self.phi_counter not in PHI_COUNTERS:
+            raise InputError(f"OnlineConfig.phi_counter: unknown '{self.phi_counter}'; known: {list(PHI_COUNTERS)}")
+        if self.execution not in EXECUTIONS:
+            raise InputError(f"OnlineConfig.execution: unknown '{self.execution}'; known: {list(EXECUTIONS)}")
+        if self.closed_loop_every < 1:
+            raise InputError(f"OnlineConfig.closed_loop_every: must be >= 1, got {self.closed_loop_every}")
+        for name in ("gamma", "d_max", "closed_loop_deviation"):
             if getattr(self, name) is not None and not getattr(self, name) > 0:
                 raise InputError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
         from focus_drake.validate_inputs import check_online_config
@@ -246,6 +266,12 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
     Returns (trajectory dict for ``save_trajectory``, metrics dict). With ``evaluation`` the
     planner makes no random accepts and execution stops to replan as soon as the observed
     state deviates from the plan by more than ``cfg.replan_error``.
+
+    ``cfg.execution == "closed_loop"``: a plan runs for at most ``cfg.closed_loop_every``
+    actions, or until the observed state is more than ``cfg.closed_loop_deviation`` (None: the
+    run's gamma) from the planned one, then the planner starts again from the observed state;
+    the episode's action budget is the open loop's (attempts x max_actions_per_plan), and the
+    number of plans is at most that budget / closed_loop_every.
     """
     from focus_drake.planning.rrt import plan as rrt_plan
 
@@ -258,8 +284,15 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
     plan_records = []
     goal = np.asarray(task.goal, float)
     success = bool(domain.goal_reached(state[None], goal)[0])
-    for attempt in range(cfg.attempts_per_episode):
-        if success or time.perf_counter() - t_start > cfg.episode_time_limit_s:
+    budget = cfg.attempts_per_episode * cfg.max_actions_per_plan  # actions per episode
+    if cfg.execution == "closed_loop":
+        per_plan = min(cfg.closed_loop_every, cfg.max_actions_per_plan)
+        max_plans = -(-budget // per_plan)
+        deviation_limit = closed_loop_deviation(cfg, models)
+    else:
+        per_plan, max_plans, deviation_limit = cfg.max_actions_per_plan, cfg.attempts_per_episode, None
+    for attempt in range(max_plans):
+        if success or time.perf_counter() - t_start > cfg.episode_time_limit_s or len(actions) >= budget:
             break
         t0 = time.perf_counter()
         p = rrt_plan(state, goal, models.dynamics, models.mde, problem.feasible,
@@ -277,7 +310,7 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
         if len(p.actions) == 0:
             continue
         t0 = time.perf_counter()
-        for i, action in enumerate(p.actions[: cfg.max_actions_per_plan]):
+        for i, action in enumerate(p.actions[: min(per_plan, budget - len(actions))]):
             tr = env.step(action)
             if not tr.feasible:
                 break
@@ -292,6 +325,8 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
             if bool(domain.goal_reached(state[None], goal)[0]):
                 break
             if evaluation and deviation > cfg.replan_error:
+                break
+            if deviation_limit is not None and deviation > deviation_limit:
                 break
         sim_seconds += time.perf_counter() - t0
         success = bool(domain.goal_reached(state[None], goal)[0])
@@ -316,6 +351,18 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
         "episode_seconds": round(time.perf_counter() - t_start, 3), "plan_records": plan_records,
     }
     return traj, metrics
+
+
+def closed_loop_deviation(cfg: OnlineConfig, models: Models) -> float:
+    """The deviation from the plan that makes closed-loop execution replan: the configured
+    value, else the run's gamma (the flag's, else the dynamics checkpoint's calibrated one)."""
+    if cfg.closed_loop_deviation is not None:
+        return float(cfg.closed_loop_deviation)
+    if cfg.gamma is not None:
+        return float(cfg.gamma)
+    from focus_drake.learning.thresholds import model_gamma
+
+    return float(model_gamma(models.dynamics, models.dynamics.domain))
 
 
 def online_episode(env, models: Models, tasks, problem: PlanningProblem, cfg: OnlineConfig, k: int):
@@ -397,10 +444,14 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     record = {"iteration": iteration, "episodes": n_episodes,
               "transitions": 0 if transitions is None else len(transitions)}
     if transitions is not None:
+        j0 = phi_steps_before(run_dir, iteration) if cfg.phi_counter == "global" else 0
         tc = TrainConfig(epochs=cfg.dynamics_epochs, batch_size=cfg.dynamics_batch_size,
                          lr=cfg.dynamics_lr, phi=cfg.phi, gamma=gamma,
-                         seed=cfg.seed * 1000 + iteration)
+                         seed=cfg.seed * 1000 + iteration, phi_step_offset=j0)
         model, history = fine_tune(model, transitions, cfg.finetune_method, domain, tc, progress=progress)
+        # fine-tuning steps of the run so far (the global phi counter of the next iteration)
+        record["phi_steps_total"] = phi_steps_before(run_dir, iteration) + int(history.steps)
+        record["phi_step_offset"] = int(j0)
         last = history.epochs[-1]
         record["dynamics"] = {k: last[k] for k in ("train_loss", "train_mean_error", "fraction_below_gamma",
                                                    "mean_weight", "phi", "step") if k in last}
@@ -439,6 +490,22 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
 
 
 _SCENE_GRIDS = {}
+
+
+def phi_steps_before(run_dir, iteration: int) -> int:
+    """Fine-tuning steps taken by the iterations before ``iteration`` (from their records)."""
+    if iteration <= 0:
+        return 0
+    path = Path(run_dir) / "iterations" / f"iteration_{iteration - 1:03d}.json"
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RunError(f"the global phi counter needs {path}: {exc}") from None
+    if "phi_steps_total" not in record:
+        if "dynamics" not in record:  # an iteration without data: no steps, none before it either
+            return phi_steps_before(run_dir, iteration - 1)
+        raise RunError(f"{path}: field 'phi_steps_total' missing (written before the global phi counter)")
+    return int(record["phi_steps_total"])
 
 
 def _scene_grid(cfg: OnlineConfig):

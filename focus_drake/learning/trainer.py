@@ -68,6 +68,10 @@ class TrainConfig:
     # about the vertical axis per sample, and/or the mirror with the grippers swapped (p = 1/2)
     augment_yaw: bool = False
     augment_mirror: bool = False
+    # FOCUS's phi is evaluated at j = phi_step_offset + the optimiser step of this call. 0: j
+    # restarts in every call (the original code); the online loop's global counter passes the
+    # number of fine-tuning steps taken before this call (the paper's "global step").
+    phi_step_offset: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -296,12 +300,16 @@ def _train(
     optimiser = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.lr,
                                  weight_decay=config.weight_decay)
     step = 0
+    j0 = int(config.phi_step_offset)  # phi's counter j = j0 + step
+    if j0 < 0:
+        raise ValueError(f"TrainConfig.phi_step_offset: must be >= 0, got {j0}")
     t0 = time.perf_counter()
 
     def record(epoch, loss):
-        rec = _epoch_record(model, executed, method, gamma, phi_fn, step, fixed_one_step,
+        rec = _epoch_record(model, executed, method, gamma, phi_fn, step + j0, fixed_one_step,
                             validation, loss, time.perf_counter() - t0)
         rec["epoch"] = epoch
+        rec["local_step"] = int(step)
         history.epochs.append(rec)
         for cb in callbacks:
             cb(rec)
@@ -328,7 +336,7 @@ def _train(
             pred = model.rollout(s0, acts)  # (B, T, S)
             sq = squared_error(pred, target)  # (B, T)
             if method == "focus":
-                weights = focus_weight(domain.distance(pred.detach(), target), step, gamma, phi_fn)
+                weights = focus_weight(domain.distance(pred.detach(), target), step + j0, gamma, phi_fn)
             elif method == "low_initial_error":
                 weights = fixed[batch]
             else:

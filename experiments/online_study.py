@@ -1,0 +1,400 @@
+"""The pre-registered online study of issue 13 (docs/online.md, "Pre-registered: the decisive
+online study"): run its tiers in order, resumably, and report its tests.
+
+    python experiments/online_study.py run --root /work/data/lead_online_study --iterations 8
+    python experiments/online_study.py run --root ... --iterations 8 --tiers water
+    python experiments/online_study.py report --root /work/data/lead_online_study \\
+        --out docs/results/online_rope_v2 --heldout /work/data/physics_target_rope_soft_seed2
+
+``run`` executes the study's runs two at a time (``--parallel``), in the pre-registered order
+(tier by tier, seed-major within a tier), each followed by its evaluation. It is resumable:
+a finished run is read from disk, an unfinished one resumes from its files (kill -9 included;
+a run folder is locked by its writer, and a worker process dies with this one). ``report``
+reads the run folders and writes ``README``-ready tables (``study.md``), ``study.json`` and the
+Fig. 4 panels; it never runs anything.
+
+Folders: ``ROOT/<tier>/<method>_seed<s>`` with tiers ``primary``, ``phi_global``,
+``phi_const``, ``closed_loop`` (rope, ``target_rope_soft``) and ``water``
+(``target_watering``). Every setting is in :func:`study_jobs`; the numbers that decide are the
+ones in docs/online.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from collections import defaultdict
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+SEEDS = (0, 1, 2, 3, 4)
+EVAL_EPISODES = 20
+EVAL_PLAN_LIMIT_S = 5.0
+ROPE_SCENARIO = "target_rope_soft"
+WATER_SCENARIO = "target_watering"
+GAMMA_ROPE = 0.0511  # the shipped source_rope checkpoint's calibrated gamma (checked at run time)
+PHI_CONST_C = round(math.log(9.0) / GAMMA_ROPE, 1)  # 43.0: weights 0.9 / 0.1 at e = 0 / 2 gamma at j = 0
+TIERS = ("primary", "phi_global", "phi_const", "closed_loop", "water")
+METHODS = ("focus", "all_data", "all_data_no_mde")
+
+
+def eval_iterations(iterations: int) -> list[int]:
+    """The evaluated iterations: 0, the middle one and the last."""
+    return sorted({0, (iterations - 1) // 2, iterations - 1})
+
+
+def study_jobs(root: Path, iterations: int, tiers=TIERS) -> list[tuple]:
+    """(run_dir, OnlineConfig dict, eval episodes, eval plan limit, eval iterations, tier) of
+    every run, in the pre-registered order."""
+    from focus_drake.online import OnlineConfig
+
+    rope = OnlineConfig(scenario=ROPE_SCENARIO, pretrained="source_rope", iterations=iterations,
+                        episodes_per_iteration=10)
+    water = OnlineConfig(scenario=WATER_SCENARIO, pretrained="source_watering", iterations=iterations,
+                         episodes_per_iteration=27, phi="5j+3")
+    plan = {
+        "primary": [(m, rope, {}) for m in METHODS],
+        "phi_global": [("focus", rope, {"phi_counter": "global"})],
+        "phi_const": [("focus", rope, {"phi": f"0.5j+{PHI_CONST_C}"})],
+        "closed_loop": [(m, rope, {"execution": "closed_loop", "closed_loop_every": 5}) for m in METHODS],
+        "water": [(m, water, {}) for m in METHODS],
+    }
+    its = eval_iterations(iterations)
+    jobs = []
+    for tier in TIERS:
+        if tier not in tiers:
+            continue
+        for seed in SEEDS:
+            for method, base, overrides in plan[tier]:
+                cfg = replace(base, method=method, seed=seed, **overrides).validate()
+                jobs.append((str(root / tier / f"{method}_seed{seed}"), asdict(cfg), EVAL_EPISODES,
+                             EVAL_PLAN_LIMIT_S, its, tier))
+    return jobs
+
+
+def _init_worker(parent_pid: int) -> None:
+    from focus_drake.locks import exit_with_parent
+    from focus_drake.threads import use_thread_policy
+
+    exit_with_parent(parent_pid)  # kill -9 of the study kills its runs too (they resume later)
+    use_thread_policy(1)
+
+
+def _job(job):
+    from focus_drake.sweep import run_one
+
+    t0 = time.time()
+    run_one(*job[:5])
+    return job[0], time.time() - t0
+
+
+def check_gamma() -> None:
+    """The study's c was computed from the shipped checkpoint's gamma: refuse a different one."""
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.learning.thresholds import model_gamma
+    from focus_drake.paths import resolve_model_path
+
+    model = load_dynamics(resolve_model_path("source_rope"))
+    gamma = float(model_gamma(model, model.domain))
+    if abs(gamma - GAMMA_ROPE) > 5e-5:
+        raise SystemExit(f"online_study: the shipped source_rope's gamma is {gamma:.4f}, the study was "
+                         f"pre-registered with {GAMMA_ROPE} (phi constant c = ln 9 / gamma)")
+
+
+def run(args) -> int:
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    from focus_drake.sweep import finished_rows
+
+    check_gamma()
+    root = Path(args.root)
+    tiers = args.tiers.split(",") if args.tiers else [t for t in TIERS if t != "water"]
+    unknown = sorted(set(tiers) - set(TIERS))
+    if unknown:
+        print(f"online_study: --tiers: unknown {unknown}; known: {list(TIERS)}", file=sys.stderr)
+        return 2
+    jobs = study_jobs(root, args.iterations, tiers)
+    todo = [j for j in jobs if finished_rows(j[0], j[1], j[2], j[4]) is None]
+    log = root / "study_log.jsonl"
+    root.mkdir(parents=True, exist_ok=True)
+    print(f"online_study: {len(jobs)} runs, {len(jobs) - len(todo)} finished, {len(todo)} to do "
+          f"(iterations {args.iterations}, evaluated {eval_iterations(args.iterations)})", flush=True)
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="online study", unit="run")
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(max(1, min(args.parallel, len(todo) or 1)), initializer=_init_worker,
+                  initargs=(os.getpid(),), maxtasksperchild=1) as pool:
+        for run_dir, seconds in pool.imap(_job, todo, chunksize=1):
+            with open(log, "a") as f:  # append-only log of finished runs (timings)
+                f.write(json.dumps({"run": run_dir, "seconds": round(seconds, 1), "finished": time.time()}) + "\n")
+            bar.update(1)
+            bar.set_postfix(last=f"{Path(run_dir).parent.name}/{Path(run_dir).name} {seconds / 60:.1f} min")
+    bar.close()
+    return 0
+
+
+# ------------------------------------------------------------------------------------------
+# report
+# ------------------------------------------------------------------------------------------
+def read_eval(run_dir: Path) -> dict:
+    """{(iteration, eval episode): row} of one run."""
+    out = {}
+    for p in sorted((run_dir / "evaluation").glob("eval_*.json")):
+        r = json.loads(p.read_text())
+        out[int(r["iteration"]), int(r["eval_episode"])] = r
+    return out
+
+
+def two_level_ci(per_seed: dict, samples: int = 10000, seed: int = 0):
+    """(mean, low, high) of the pooled mean: resample seeds, then episodes within each seed."""
+    keys = sorted(per_seed)
+    arrays = [np.asarray(per_seed[k], float) for k in keys]
+    arrays = [a[np.isfinite(a)] for a in arrays]
+    arrays = [a for a in arrays if a.size]
+    if not arrays:
+        return float("nan"), float("nan"), float("nan")
+    mean = float(np.mean(np.concatenate(arrays)))
+    rng = np.random.default_rng(seed)
+    stats = np.empty(samples)
+    for i in range(samples):
+        picks = rng.integers(0, len(arrays), len(arrays))
+        vals = [arrays[k][rng.integers(0, arrays[k].size, arrays[k].size)] for k in picks]
+        stats[i] = np.mean(np.concatenate(vals))
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return mean, float(lo), float(hi)
+
+
+def holm(pvalues: list[float]) -> list[float]:
+    order = np.argsort(pvalues)
+    m = len(pvalues)
+    adjusted = [0.0] * m
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * pvalues[i]))
+        adjusted[i] = running
+    return adjusted
+
+
+def compare(a: dict, b: dict, iterations) -> dict:
+    """Paired comparison of two arms ({seed: {(it, e): row}}) on success over the (seed, it, e)
+    keys both have, at ``iterations``."""
+    from focus_drake.evaluation import mcnemar_exact
+
+    keys = sorted(k for s in a if s in b for k in ((s,) + ie for ie in a[s] if ie in b[s] and ie[0] in iterations))
+    sa = [bool(a[k[0]][k[1:]]["success"]) for k in keys]
+    sb = [bool(b[k[0]][k[1:]]["success"]) for k in keys]
+    diff = defaultdict(list)
+    for k, x, y in zip(keys, sa, sb):
+        diff[k[0]].append(float(x) - float(y))
+    d, lo, hi = two_level_ci(diff)
+    return {"pairs": len(keys), "a": float(np.mean(sa)) if keys else float("nan"),
+            "b": float(np.mean(sb)) if keys else float("nan"), "difference": d, "diff_low": lo, "diff_high": hi,
+            "a_only": int(sum(x and not y for x, y in zip(sa, sb))),
+            "b_only": int(sum(y and not x for x, y in zip(sa, sb))),
+            "p_mcnemar": mcnemar_exact(sa, sb) if keys else float("nan"),
+            "seeds": sorted({k[0] for k in keys})}
+
+
+def arm_table(arms: dict, its) -> list[dict]:
+    rows = []
+    for name, arm in arms.items():
+        for it in its:
+            per = {m: defaultdict(list) for m in ("success", "reach", "given", "model_error", "data_used",
+                                                  "planning_seconds", "episode_seconds")}
+            n = 0
+            for s, ev in arm.items():
+                for (i, e), r in ev.items():
+                    if i != it:
+                        continue
+                    n += 1
+                    per["success"][s].append(float(bool(r["success"])))
+                    plans = max(int(r.get("plans", 0)), 1)
+                    per["reach"][s].append(int(r.get("plans_reaching_goal", 0)) / plans)
+                    if int(r.get("plans_reaching_goal", 0)) > 0:
+                        per["given"][s].append(float(bool(r["success"])))
+                    per["model_error"][s].append(float(r.get("model_error", np.nan)))
+                    per["data_used"][s].append(float(r.get("data_used", 0)))
+                    per["planning_seconds"][s].append(float(r.get("planning_seconds", np.nan)))
+                    per["episode_seconds"][s].append(float(r.get("episode_seconds", np.nan)))
+            if not n:
+                continue
+            row = {"arm": name, "iteration": it, "episodes": n, "seeds": len(arm)}
+            for key, vals in per.items():
+                m, lo, hi = two_level_ci(vals, samples=2000)
+                row[key], row[key + "_low"], row[key + "_high"] = m, lo, hi
+            rows.append(row)
+    return rows
+
+
+def plot(rows: list[dict], path: Path, title: str, x: str = "iteration") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (("success", "success rate"), ("reach", "plans reaching the goal"),
+              ("given", "success | a plan reaches the goal"), ("model_error", "model error along actions (m)"))
+    fig, axes = plt.subplots(1, 4, figsize=(17, 3.9))
+    for ax, (key, label) in zip(axes, panels):
+        for arm in sorted({r["arm"] for r in rows}):
+            rs = sorted((r for r in rows if r["arm"] == arm), key=lambda r: r[x])
+            xs = np.array([r[x] for r in rs], float)
+            (line,) = ax.plot(xs, [r[key] for r in rs], marker="o", ms=3, label=arm)
+            ax.fill_between(xs, [r[key + "_low"] for r in rs], [r[key + "_high"] for r in rs],
+                            color=line.get_color(), alpha=0.15, linewidth=0)
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("online iteration" if x == "iteration" else "target transitions used")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title + " (95 % two-level bootstrap CI)", fontsize=10)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _f(x, d=2):
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{d}f}"
+
+
+def _p(x):
+    return "-" if not math.isfinite(x) else (f"{x:.2g}" if x >= 1e-4 else f"{x:.1e}")
+
+
+def report(args) -> int:
+    from focus_drake.data import atomic_write_bytes
+
+    root, out = Path(args.root), Path(args.out)
+    arms: dict[str, dict] = {}
+    configs = {}
+    for cfg_path in sorted(root.glob("*/*_seed*/config.json")):
+        run_dir = cfg_path.parent
+        tier = run_dir.parent.name
+        if tier not in TIERS or (args.domain == "rope") == (tier == "water"):
+            continue
+        cfg = json.loads(cfg_path.read_text())
+        method, seed = cfg["config"]["method"], int(cfg["config"]["seed"])
+        ev = read_eval(run_dir)
+        if ev:
+            arms.setdefault(f"{tier}/{method}", {})[seed] = ev
+        configs[f"{tier}/{method}"] = cfg
+    if not arms:
+        print(f"online_study report: no evaluated runs under {root}", file=sys.stderr)
+        return 2
+    iterations = max(int(c["config"]["iterations"]) for c in configs.values())
+    its = eval_iterations(iterations)
+    last = its[-1]
+    base = "water" if args.domain == "water" else "primary"
+    comparisons = [
+        # (label, arm a, arm b, primary?)
+        ("FOCUS vs AllData", f"{base}/focus", f"{base}/all_data", True),
+        ("FOCUS vs AllDataNoMDE", f"{base}/focus", f"{base}/all_data_no_mde", True),
+        ("AllData vs AllDataNoMDE", f"{base}/all_data", f"{base}/all_data_no_mde", False),
+    ]
+    if args.domain == "rope":
+        comparisons += [
+            ("phi global vs FOCUS (per fine-tune)", "phi_global/focus", "primary/focus", False),
+            ("phi global vs AllData", "phi_global/focus", "primary/all_data", False),
+            (f"phi 0.5j+{PHI_CONST_C} vs FOCUS (0.5j)", "phi_const/focus", "primary/focus", False),
+            (f"phi 0.5j+{PHI_CONST_C} vs AllData", "phi_const/focus", "primary/all_data", False),
+            ("closed loop: FOCUS vs AllData", "closed_loop/focus", "closed_loop/all_data", False),
+            ("closed loop: FOCUS vs AllDataNoMDE", "closed_loop/focus", "closed_loop/all_data_no_mde", False),
+            ("FOCUS closed vs open loop", "closed_loop/focus", "primary/focus", False),
+            ("AllData closed vs open loop", "closed_loop/all_data", "primary/all_data", False),
+            ("AllDataNoMDE closed vs open loop", "closed_loop/all_data_no_mde", "primary/all_data_no_mde", False),
+        ]
+    tests = []
+    for label, a, b, primary in comparisons:
+        if a not in arms or b not in arms:
+            continue
+        for it in its + ["pooled"]:
+            sel = its if it == "pooled" else [it]
+            c = compare(arms[a], arms[b], sel)
+            if c["pairs"]:
+                tests.append({"comparison": label, "a": a, "b": b, "iteration": it,
+                              "primary": primary and it == last, **c})
+    prim = [t for t in tests if t["primary"]]
+    for t, adj in zip(prim, holm([t["p_mcnemar"] for t in prim])):
+        t["p_holm"] = adj
+    table = arm_table(arms, its)
+    out.mkdir(parents=True, exist_ok=True)
+    title = f"online study, {args.domain} ({ROPE_SCENARIO if args.domain == 'rope' else WATER_SCENARIO})"
+    plot(table, out / "fig4_evaluation.png", title)
+    plot(table, out / "fig4_vs_data.png", title + ", against data used", x="data_used")
+    for tier in sorted({a.split("/")[0] for a in arms}):
+        sub = [r for r in table if r["arm"].startswith(tier + "/") or (tier != base and r["arm"].startswith(base + "/"))]
+        if tier != base:
+            plot(sub, out / f"fig4_{tier}.png", f"{title}: {tier} against {base}")
+
+    complete = {a: sorted(v) for a, v in arms.items()}
+    lines = [f"# {title}: pre-registered tests", "",
+             f"Generated by `python experiments/online_study.py report --root {root} --out {out}"
+             + (f" --heldout {args.heldout}" if args.heldout else "") + (" --domain water" if args.domain == "water" else "") + "`.",
+             f"Iterations {iterations}; evaluated after {its}; {EVAL_EPISODES} evaluation episodes per seed.",
+             "Seeds with evaluation per arm: " + "; ".join(f"{a} {s}" for a, s in complete.items()), "",
+             "## Evaluation success and Fig. 4 metrics (mean, 95 % two-level bootstrap CI)", "",
+             "| arm | iteration | episodes | data used | success | plans reaching goal | success given plan | model error (m) | planning s / episode |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in table:
+        lines.append(f"| {r['arm']} | {r['iteration']} | {r['episodes']} | {r['data_used']:.0f} | "
+                     f"{_f(r['success'])} [{_f(r['success_low'])}, {_f(r['success_high'])}] | "
+                     f"{_f(r['reach'])} [{_f(r['reach_low'])}, {_f(r['reach_high'])}] | "
+                     f"{_f(r['given'])} [{_f(r['given_low'])}, {_f(r['given_high'])}] | "
+                     f"{_f(r['model_error'], 3)} [{_f(r['model_error_low'], 3)}, {_f(r['model_error_high'], 3)}] | "
+                     f"{_f(r['planning_seconds'], 1)} |")
+    lines += ["", "## Paired tests (exact two-sided McNemar over (seed, evaluation episode))", "",
+              "| comparison | iteration | pairs | success a | success b | a - b [95 % CI] | a only / b only | p | Holm p |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for t in tests:
+        mark = " **(primary)**" if t["primary"] else ""
+        lines.append(f"| {t['comparison']}{mark} | {t['iteration']} | {t['pairs']} | {_f(t['a'])} | {_f(t['b'])} | "
+                     f"{_f(t['difference'])} [{_f(t['diff_low'])}, {_f(t['diff_high'])}] | {t['a_only']} / {t['b_only']} | "
+                     f"{_p(t['p_mcnemar'])} | {_p(t['p_holm']) if 'p_holm' in t else ''} |")
+    holds = len(prim) == 2 and all(t["a"] > t["b"] and t["p_holm"] < 0.05 for t in prim)
+    lines += ["", f"**Pre-registered decision** (FOCUS above both baselines at iteration {last}, Holm p < 0.05): "
+              + ("the paper's claim **holds**." if holds else
+                 ("the paper's claim **does not hold** here." if len(prim) == 2 else
+                  "**not decided**: the primary arms are incomplete."))]
+    text = "\n".join(lines) + "\n"
+    atomic_write_bytes(out / "study.md", text.encode())
+    atomic_write_bytes(out / "study.json", json.dumps({"iterations": iterations, "evaluated": its, "arms": complete,
+                                                       "table": table, "tests": tests, "decision_holds": holds},
+                                                      indent=1, default=float).encode())
+    print(text)
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="verb", required=True)
+    r = sub.add_parser("run", help="run (or resume) the study's runs in the pre-registered order")
+    r.add_argument("--root", required=True, help="study folder (one sub-folder per tier)")
+    r.add_argument("--iterations", type=int, required=True, help="online iterations per run (pre-registered rule)")
+    r.add_argument("--tiers", default=None, help=f"comma-separated subset of {','.join(TIERS)} "
+                                                  "(default: the rope tiers, in order)")
+    r.add_argument("--parallel", type=int, default=2, help="runs at a time (one process each, one thread)")
+    q = sub.add_parser("report", help="tables, tests and figures from the run folders")
+    q.add_argument("--root", required=True)
+    q.add_argument("--out", required=True)
+    q.add_argument("--domain", choices=("rope", "water"), default="rope")
+    q.add_argument("--heldout", default=None, help="(recorded in the command line; run experiments/online_report.py "
+                                                   "--heldout per tier for the held-out error tables)")
+    args = p.parse_args(argv)
+    if args.verb == "run":
+        if args.iterations < 1 or args.parallel < 1:
+            print("online_study: --iterations and --parallel must be >= 1", file=sys.stderr)
+            return 2
+        return run(args)
+    return report(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""The online study's variants (issue 13): the global phi counter and closed-loop execution."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from focus_drake.errors import UserError
+from focus_drake.online import OnlineConfig, OnlineRun, read_episode_rows
+
+from test_online import pretrained, tiny_config  # noqa: F401  (module fixture, small real model)
+
+
+def _record(run_dir, it):
+    return json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text())
+
+
+def test_phi_step_offset_moves_the_focus_schedule(pretrained):  # noqa: F811
+    """TrainConfig.phi_step_offset: the schedule is evaluated at j0 + step, so fine-tuning
+    with offset j0 gives the same weights as phi(j) = 0.5 (j + j0) without one."""
+    from focus_drake.data import load_transitions
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.learning.trainer import TrainConfig, fine_tune
+
+    model = load_dynamics(pretrained)
+    data = load_transitions(pretrained.parent / "source")
+    a, ha = fine_tune(model, data, "focus", model.domain,
+                      TrainConfig(epochs=1, phi="0.5j", phi_step_offset=40, gamma=0.02), in_place=False)
+    b, hb = fine_tune(model, data, "focus", model.domain,
+                      TrainConfig(epochs=1, phi="0.5j + 20", gamma=0.02), in_place=False)
+    assert ha.epochs[0]["step"] == 40 and hb.epochs[0]["step"] == 0
+    assert ha.epochs[-1]["phi"] == pytest.approx(hb.epochs[-1]["phi"])
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        assert torch.allclose(pa, pb, atol=1e-6)
+    with pytest.raises(ValueError, match="phi_step_offset"):
+        fine_tune(model, data, "focus", model.domain, TrainConfig(epochs=1, phi_step_offset=-1), in_place=False)
+
+
+@pytest.mark.parametrize("counter", ["fine_tune", "global"])
+def test_phi_counter(pretrained, tmp_path, counter):  # noqa: F811
+    run_dir = tmp_path / counter
+    OnlineRun(run_dir, tiny_config(pretrained, iterations=3, phi_counter=counter)).run(progress=False)
+    recs = [_record(run_dir, it) for it in range(3)]
+    steps = [r["phi_steps_total"] for r in recs]
+    local = np.diff([0] + steps)
+    assert all(n > 0 for n in local)  # every fine-tune took steps
+    for it, r in enumerate(recs):
+        first = r["dynamics_history"][0]["step"]  # j at the fine-tune's first record
+        expected = (steps[it - 1] if it else 0) if counter == "global" else 0
+        assert r["phi_step_offset"] == expected and first == expected
+        assert r["dynamics"]["phi"] == pytest.approx(0.5 * (expected + local[it]))
+
+
+def test_global_counter_survives_resume(pretrained, tmp_path):  # noqa: F811
+    """A resumed run reads the counter from the iteration records: same weights as one go."""
+    cfg = tiny_config(pretrained, iterations=3, phi_counter="global")
+    OnlineRun(tmp_path / "a", cfg).run(progress=False)
+    OnlineRun(tmp_path / "b", cfg).run(progress=False, stop_after_episodes=3)
+    OnlineRun(tmp_path / "b", resume=True).run(progress=False)
+    for it in range(3):
+        ra, rb = _record(tmp_path / "a", it), _record(tmp_path / "b", it)
+        assert ra["phi_steps_total"] == rb["phi_steps_total"] and ra["dynamics"] == rb["dynamics"]
+    a = torch.load(tmp_path / "a" / "models" / "dynamics_002.pt", weights_only=False)
+    b = torch.load(tmp_path / "b" / "models" / "dynamics_002.pt", weights_only=False)
+    for k, v in a["state_dict"].items():
+        assert torch.equal(v, b["state_dict"][k]), k
+
+
+def test_closed_loop_replans_within_the_same_action_budget(pretrained, tmp_path):  # noqa: F811
+    every = 2
+    cfg = tiny_config(pretrained, iterations=1, execution="closed_loop", closed_loop_every=every,
+                      method="all_data_no_mde")
+    OnlineRun(tmp_path / "run", cfg).run(progress=False)
+    budget = cfg.attempts_per_episode * cfg.max_actions_per_plan
+    rows = read_episode_rows(tmp_path / "run")
+    data = np.load(tmp_path / "run" / "data" / "traj_000000.npz")
+    for r in rows:
+        assert r["transitions"] <= budget
+        assert r["plans"] <= -(-budget // every)
+    # no plan ran more than `every` actions: count actions per attempt index
+    counts = np.bincount(data["attempt"]) if len(data["attempt"]) else np.zeros(0)
+    assert counts.max(initial=0) <= every
+    # an episode that used its budget without reaching the goal planned more often than open loop could
+    if not rows[0]["success"] and rows[0]["transitions"] > cfg.max_actions_per_plan:
+        assert rows[0]["plans"] > cfg.attempts_per_episode
+
+
+@pytest.mark.parametrize("field, value, words", [
+    ("phi_counter", "per_epoch", "OnlineConfig.phi_counter"),
+    ("execution", "mpc", "OnlineConfig.execution"),
+    ("closed_loop_every", 0, "OnlineConfig.closed_loop_every"),
+    ("closed_loop_deviation", -0.1, "OnlineConfig.closed_loop_deviation"),
+])
+def test_bad_variant_settings_are_named(pretrained, field, value, words):  # noqa: F811
+    with pytest.raises(UserError, match=words):
+        tiny_config(pretrained, **{field: value}).validate()
