@@ -55,6 +55,7 @@ from focus_drake.data import (
 from focus_drake.errors import InputError, UserError
 from focus_drake.evaluation import finite_mean
 from focus_drake.locks import FolderLock
+from focus_drake.planning.problem import PlanningProblem  # noqa: F401 - re-exported (was defined here)
 from focus_drake.threads import use_thread_policy
 
 METHODS = {
@@ -127,12 +128,6 @@ class OnlineConfig:
     async_finetune: bool = False
     torch_threads: int = 1
 
-    def __post_init__(self):
-        # Run folders written before calibration stored 0.0 for "the domain's": read it as not given.
-        for name in ("gamma", "d_max"):
-            if getattr(self, name) in (0, 0.0):
-                setattr(self, name, None)
-
     def validate(self) -> "OnlineConfig":
         if self.method not in METHODS:
             raise InputError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
@@ -156,7 +151,7 @@ class OnlineConfig:
         for name in ("gamma", "d_max", "closed_loop_deviation"):
             if getattr(self, name) is not None and not getattr(self, name) > 0:
                 raise InputError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
-        from focus_drake.validate_inputs import check_online_config
+        from focus_drake.input_checks import check_online_config
 
         check_online_config(self, files=False)  # every field's range and phi
         return self
@@ -170,6 +165,8 @@ class OnlineConfig:
         # Runs recorded before the batched planner used its sequential form (E = 1, one
         # shortcut try at a time), which these settings reproduce bit for bit.
         legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1}
+        # Run folders written before calibration stored 0.0 for "the domain's": not given (None).
+        d = {**d, **{k: None for k in ("gamma", "d_max") if d.get(k) in (0, 0.0)}}
         return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
 
     @property
@@ -184,22 +181,10 @@ class OnlineConfig:
 # ------------------------------------------------------------------------------------------
 # planning set-up
 # ------------------------------------------------------------------------------------------
-@dataclass
-class PlanningProblem:
-    """What the planner needs besides the models (built once per environment)."""
-
-    feasible: object
-    sample_actions: object
-    projection: object = None
-    sample_target: object = None
-    action_norm: object = None
-
 
 def planning_problem(env, max_steps: int = 1) -> PlanningProblem:
-    """The planning problem of an environment (its own ``planning_problem`` if it has one)."""
-    if hasattr(env, "planning_problem"):
-        return env.planning_problem(max_steps=max_steps)
-    raise TypeError(f"{type(env).__name__} does not provide planning_problem()")
+    """The planning problem of an environment (``Environment.planning_problem``)."""
+    return env.planning_problem(max_steps=max_steps)
 
 
 def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: float | None = None):
@@ -210,7 +195,7 @@ def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: fl
         extensions_per_round=cfg.planner_extensions_per_round,
         smoothing_parallel=cfg.planner_smoothing_parallel,
         max_extensions=cfg.planner_max_extensions,
-        time_limit_s=time_limit_s or cfg.planner_time_limit_s,
+        time_limit_s=cfg.planner_time_limit_s if time_limit_s is None else time_limit_s,
         random_accepts=cfg.planner_random_accepts and not evaluation,
         smoothing_tries=cfg.planner_smoothing_tries,
         d_max=cfg.d_max,  # None: the dynamics checkpoint's calibrated d_max (planning.rrt.plan)
@@ -511,10 +496,10 @@ def phi_steps_before(run_dir, iteration: int) -> int:
 def _scene_grid(cfg: OnlineConfig):
     """The voxel grid of the static target scene (cached on disk by focus_drake.voxels)."""
     if cfg.scenario not in _SCENE_GRIDS:
-        from focus_drake.collect import make_environment
+        from focus_drake.runs.registry import make_environment
 
         env = make_environment(cfg.scenario)
-        _SCENE_GRIDS[cfg.scenario] = env.scene_voxels() if hasattr(env, "scene_voxels") else None
+        _SCENE_GRIDS[cfg.scenario] = env.scene_voxels()  # None: a scene without obstacles
     return _SCENE_GRIDS[cfg.scenario]
 
 
@@ -620,7 +605,7 @@ class OnlineRun:
         if resume and not (self.run_dir / "config.json").exists():
             read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
         if not resume and config is not None:
-            from focus_drake.validate_inputs import check_online_config
+            from focus_drake.input_checks import check_online_config
 
             if not config.pretrained:
                 config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
@@ -671,7 +656,7 @@ class OnlineRun:
     @property
     def env(self):
         if self._env is None:
-            from focus_drake.collect import make_environment
+            from focus_drake.runs.registry import make_environment
 
             self._env = make_environment(self.config.scenario)
         return self._env
@@ -692,7 +677,7 @@ class OnlineRun:
     def fingerprint(self) -> dict:
         """Scenario fingerprint and seed stored in every episode file."""
         from focus_drake.integrity import scenario_fingerprint
-        from focus_drake.scenario_checks import load_any_scenario
+        from focus_drake.runs.registry import load_any_scenario
 
         if getattr(self, "_fingerprint", None) is None:
             # From the scenario file as the run names it (as check_run_folder computes it).
@@ -890,7 +875,7 @@ def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
     from focus_drake.integrity import (fingerprint_mismatch, read_fingerprint,
                                        scenario_fingerprint)
     from focus_drake.learning.checkpoint import read_checkpoint
-    from focus_drake.scenario_checks import load_any_scenario
+    from focus_drake.runs.registry import load_any_scenario
 
     run_dir = Path(run_dir)
     expected = scenario_fingerprint(load_any_scenario(cfg.scenario), cfg.seed)
@@ -947,7 +932,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
     use_thread_policy(cfg.torch_threads)
     workers = _check_workers(workers)
     if env is None and workers == 1:
-        from focus_drake.collect import make_environment
+        from focus_drake.runs.registry import make_environment
 
         env = make_environment(cfg.scenario)
     out = run_dir / "evaluation"
@@ -1067,7 +1052,7 @@ def _episode_worker_init(parent_pid: int, scenario: str) -> None:
 
     use_thread_policy(1)
     exit_with_parent(parent_pid)  # a worker dies with its run (kill -9 included)
-    from focus_drake.collect import make_environment
+    from focus_drake.runs.registry import make_environment
 
     _WORKER["env"] = make_environment(scenario)
     _WORKER["models"] = (None, None)

@@ -2,30 +2,48 @@
 
 from __future__ import annotations
 
+import typing
 from dataclasses import fields
 
 
+# What "not given" (None) means for the OnlineConfig fields whose default is None.
+_NONE_MEANS = {
+    "gamma": "the pre-trained checkpoint's calibrated gamma",
+    "d_max": "the pre-trained checkpoint's calibrated d_max",
+    "closed_loop_deviation": "the run's gamma",
+}
+
+
+def _flag_type(annotation):
+    """What a flag parses to, from the config field's type (``float | None`` -> float)."""
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    return args[0] if args else annotation
+
+
 def add_config_arguments(p):
-    """One flag per OnlineConfig field (--episodes-per-iteration, --planner-time-limit-s, ...)."""
+    """One flag per OnlineConfig field (--episodes-per-iteration, --planner-time-limit-s, ...),
+    typed by the field's annotation."""
     from focus_drake.online import OnlineConfig
 
     defaults = OnlineConfig()
+    hints = typing.get_type_hints(OnlineConfig)
     for f in fields(OnlineConfig):
         flag = "--" + f.name.replace("_", "-")
         default = getattr(defaults, f.name)
-        if default is None:  # gamma, d_max: None = the pre-trained checkpoint's calibrated value
-            p.add_argument(flag, type=float, default=None,
-                           help="(default: the pre-trained checkpoint's calibrated value)")
-        elif f.name == "pretrained":
+        kind = _flag_type(hints[f.name])
+        if f.name == "pretrained":
             p.add_argument(flag, default=None,
                            help="pre-trained dynamics: a checkpoint file or a shipped model's name "
                                 "(default: the shipped model of the scenario's domain, source_rope / "
                                 "source_watering)")
-        elif isinstance(default, bool):
+        elif kind is bool:
             p.add_argument(flag, type=lambda v: v.lower() in ("1", "true", "yes", "on"), default=None,
                            metavar="BOOL", help=f"(default {default})")
+        elif default is None:
+            p.add_argument(flag, type=kind, default=None,
+                           help=f"(default: {_NONE_MEANS.get(f.name, 'not given')})")
         else:
-            p.add_argument(flag, type=type(default), default=None, help=f"(default {default!r})")
+            p.add_argument(flag, type=kind, default=None, help=f"(default {default!r})")
 
 
 def config_from_args(args, base=None):

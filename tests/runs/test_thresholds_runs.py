@@ -37,8 +37,27 @@ def test_online_run_records_thresholds_and_defaults_to_the_shipped_model(tmp_pat
     run2 = OnlineRun(tmp_path / "run2", OnlineConfig(scenario="source_rope", iterations=1, d_max=0.03))
     rec2 = json.loads((tmp_path / "run2" / "config.json").read_text())["thresholds"]
     assert rec2["d_max"] == 0.03 and rec2["d_max_source"] == "flag"
-    # legacy run configs stored 0.0 for "the domain's"
-    assert OnlineConfig(gamma=0.0, d_max=0.0).d_max is None
+    # legacy run configs stored 0.0 for "the domain's": read from a config.json, 0.0 is not given
+    legacy = OnlineConfig.from_dict({"gamma": 0.0, "d_max": 0.0})
+    assert legacy.gamma is None and legacy.d_max is None
+
+
+def test_gamma_or_d_max_zero_is_refused_not_read_as_the_default(tmp_path, capsys):
+    """None means "not given"; an explicit 0 is a value, and out of range (was: silently the
+    checkpoint's value)."""
+    from focus_drake.cli import main
+    from focus_drake.errors import InputError
+    from focus_drake.online import OnlineConfig
+
+    assert OnlineConfig(gamma=0.0).gamma == 0.0
+    for field in ("gamma", "d_max"):
+        with pytest.raises(InputError, match=rf"OnlineConfig\.{field}: must be > 0"):
+            OnlineConfig(pretrained="source_rope", **{field: 0.0}).validate()
+        flag = "--" + field.replace("_", "-")
+        assert main(["online", "--run", str(tmp_path / field), flag, "0"]) == 2
+        err = capsys.readouterr().err
+        assert f"OnlineConfig.{field} ({flag}): must be > 0, got 0.0" in err
+        assert not (tmp_path / field).exists()
 
 
 def test_demo_starts_from_the_shipped_model_or_falls_back_to_pretraining(tmp_path, monkeypatch, capsys):
