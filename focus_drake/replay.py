@@ -8,7 +8,7 @@ green polyline) over the executed (simulated) rope, each shown while its action 
 final, held frame the last plan's tree, its last planned rope next to the executed rope, and
 the goal stay visible. The camera frames the rope, the grippers and the goal over the episode.
 
-* :func:`record_episode` runs a new episode (``focus_drake.online.run_episode``) and records it
+* :func:`record_episode` runs a new episode (``focus_drake.runs.online.run_episode``) and records it
   (``focus-drake plan --record``, the demo).
 * :func:`replay_recorded_episode` replays episode N of an online run folder from what the run
   recorded (``data/traj_N.npz``, ``plans/plans_N.npz``, ``episodes/episode_N.json``): the
@@ -114,10 +114,10 @@ def _frame_points(domain, states, goal) -> np.ndarray:
 
 
 def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool = True) -> dict:
-    """Run one episode (``focus_drake.online.run_episode``) with Meshcat recording on; write
+    """Run one episode (``focus_drake.runs.online.run_episode``) with Meshcat recording on; write
     the replay to ``out_html``. ``env`` must have been built with a Meshcat. Returns the
     episode's metrics."""
-    from focus_drake.online import planning_problem, run_episode
+    from focus_drake.runs.online import planning_problem, run_episode
 
     station = env.station
     if station.visualizer is None:
@@ -187,12 +187,12 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat=None,
                             evaluation_iteration: int | None = None) -> dict:
     """Replay episode ``episode`` of an online run folder (see the module docstring) into
     ``out_html``; with ``evaluation_iteration`` the evaluation episode ``episode`` of that
-    iteration (``focus_drake.online.evaluate_run``). Returns a summary: task, transitions,
+    iteration (``focus_drake.runs.online.evaluate_run``). Returns a summary: task, transitions,
     plans, success, ``max_state_deviation`` (m) between the re-simulated and the recorded
     states, the camera and the replay's duration (s)."""
     from focus_drake.runs.collect import make_environment
     from focus_drake.data import load_trajectory
-    from focus_drake.online import read_config
+    from focus_drake.runs.online import read_config
     from focus_drake.runs.plan_records import load_episode_plans
     from focus_drake.viz import start_meshcat
 

@@ -69,7 +69,7 @@ def check_args(args) -> None:
     rules = {**FLAG_RULES, **VERB_RULES.get(verb, {})}
     online_fields = set()
     if verb in ("online", "sweep"):
-        from focus_drake.online import OnlineConfig
+        from focus_drake.runs.online import OnlineConfig
 
         online_fields = {f.name for f in fields(OnlineConfig)}
     for dest, value in vars(args).items():
@@ -143,7 +143,7 @@ def _plan(args):
 
 def _online(args):
     from focus_drake.commands.online import config_from_args
-    from focus_drake.online import OnlineConfig, read_config
+    from focus_drake.runs.online import OnlineConfig, read_config
 
     check_output_folder("--run", args.run)
     if args.resume:
@@ -162,7 +162,7 @@ def _online(args):
     if not cfg.pretrained:  # the shipped model of the scenario's domain
         from dataclasses import replace
 
-        from focus_drake.online import default_pretrained_for
+        from focus_drake.runs.online import default_pretrained_for
 
         check_scenario("--scenario", cfg.scenario)
         cfg = replace(cfg, pretrained=default_pretrained_for(cfg.scenario))
@@ -171,7 +171,7 @@ def _online(args):
 
 def _sweep(args):
     from focus_drake.commands.online import config_from_args
-    from focus_drake.online import METHODS
+    from focus_drake.runs.online import METHODS
 
     check_output_folder("--root", args.root)
     methods = [m for m in str(args.methods).split(",") if m]

@@ -49,7 +49,7 @@ def run(args) -> int:
     from focus_drake.learning.dynamics import DynamicsConfig
     from focus_drake.learning.trainer import pretrain_config
     from focus_drake.learning.workflow import pretrain_from_folders
-    from focus_drake.online import (Models, OnlineConfig, OnlineRun, _load_dynamics, _load_mde,
+    from focus_drake.runs.online import (Models, OnlineConfig, OnlineRun, _load_dynamics, _load_mde,
                                     dynamics_path, evaluate_run, mde_path)
     from focus_drake.replay import record_episode
     from focus_drake.threads import use_thread_policy
@@ -68,7 +68,7 @@ def run(args) -> int:
 
     shipped = None
     if not args.pretrain:
-        from focus_drake.online import default_pretrained_for
+        from focus_drake.runs.online import default_pretrained_for
         from focus_drake.paths import resolve_model_path
 
         args.model = args.model or default_pretrained_for(args.scenario)
@@ -99,7 +99,7 @@ def run(args) -> int:
     else:
         from focus_drake.learning.checkpoint import load_dynamics
         from focus_drake.learning.thresholds import describe, resolve_thresholds
-        from focus_drake.online import default_pretrained_for
+        from focus_drake.runs.online import default_pretrained_for
         from focus_drake.paths import resolve_model_path
 
         args.model = args.model or default_pretrained_for(args.scenario)

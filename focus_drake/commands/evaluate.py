@@ -19,7 +19,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from focus_drake.runs.stats import plot_online_results, summarize, write_csv
-    from focus_drake.online import evaluate_run
+    from focus_drake.runs.online import evaluate_run
 
     from focus_drake.runs.sweep import parse_iterations
 

@@ -23,7 +23,7 @@ def _flag_type(annotation):
 def add_config_arguments(p):
     """One flag per OnlineConfig field (--episodes-per-iteration, --planner-time-limit-s, ...),
     typed by the field's annotation."""
-    from focus_drake.online import OnlineConfig
+    from focus_drake.runs.online import OnlineConfig
 
     defaults = OnlineConfig()
     hints = typing.get_type_hints(OnlineConfig)
@@ -47,7 +47,7 @@ def add_config_arguments(p):
 
 
 def config_from_args(args, base=None):
-    from focus_drake.online import OnlineConfig
+    from focus_drake.runs.online import OnlineConfig
 
     values = dict(vars(base)) if base is not None else {}
     for f in fields(OnlineConfig):
@@ -70,10 +70,10 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from focus_drake.online import OnlineRun
+    from focus_drake.runs.online import OnlineRun
 
     if args.resume:
-        from focus_drake.online import OnlineConfig, read_config
+        from focus_drake.runs.online import OnlineConfig, read_config
 
         # Flags given with --resume must match the run (a larger --iterations extends it).
         given = any(getattr(args, f.name, None) is not None for f in fields(OnlineConfig))

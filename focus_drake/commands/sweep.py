@@ -33,7 +33,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     from focus_drake.commands.online import config_from_args
-    from focus_drake.online import RunError
+    from focus_drake.runs.online import RunError
     from focus_drake.runs.sweep import parse_iterations, parse_seeds, sweep, write_results
 
     if args.address is not None and args.executor != "ray":

@@ -15,7 +15,7 @@ A transition's ``contact`` flag (the D_ST label: True = not in D_ST) is set when
 touched the plant at any tick of the action, or when any water (more than 1e-6 of the initial
 volume) was poured onto the plant.
 
-For planning and the online loop (:mod:`focus_drake.online`) the environment lists the
+For planning and the online loop (:mod:`focus_drake.runs.online`) the environment lists the
 scenario's ``tasks`` (:class:`WaterTask`: container start (x, y), target-container position,
 goal (min target fraction, max spilled fraction)), resets to them (``reset_to_task``; a task
 that moves the target container gets its own diagram, built once) and describes the planning
@@ -210,7 +210,7 @@ class WaterEnvironment(Environment):
         action = np.array([rng.uniform(*ws.x), rng.uniform(*ws.y), rng.uniform(*ws.angle)])
         return action, action.copy()
 
-    # -- tasks and planning (the online loop's interface, see focus_drake.online) ------------
+    # -- tasks and planning (the online loop's interface, see focus_drake.runs.online) ------------
     def tasks(self) -> list[WaterTask]:
         """The scenario's start/goal pairs."""
         default = tuple(float(v) for v in self.scenario.target.position)

@@ -1,0 +1,101 @@
+"""The FOCUS online-learning loop (paper Sec. III-C) and its baselines.
+
+One run = ``iterations`` x ``episodes_per_iteration`` episodes in the target scene. An episode
+resets the scene to a task's start, then plans (kinodynamic RRT over the learned dynamics,
+constrained by the MDE) and executes the plan open loop, repeatedly, until the goal is reached
+or its attempt/time limit runs out; when no plan reaches the goal the plan ending closest to it
+is executed. After each iteration's episodes the dynamics model is fine-tuned with the method's
+loss on ALL target data so far (starting from the previous iteration's model), the MDE's labels
+are recomputed with the new model and the MDE is fine-tuned (trained from scratch after the
+first iteration; iteration 0 plans without an MDE since there is no target data yet).
+
+Methods: ``focus`` (FOCUS loss + MDE), ``all_data`` (unweighted fine-tuning + MDE) and
+``all_data_no_mde`` (unweighted fine-tuning, no MDE in planning).
+
+Run folder (everything needed to regenerate or resume the run)::
+
+    config.json                 every hyperparameter (OnlineConfig) + package versions
+    data/traj_NNNNNN.npz        episode N's executed transitions (focus_drake.data format) with
+                                per-transition planned_next, model_next, plan_error, attempt
+    plans/plans_NNNNNN.npz      episode N's plans: trees (reference points, parents, MDE errors),
+                                actions, predicted states (focus_drake.runs.plan_records; for replays)
+    episodes/episode_NNNNNN.json  episode N's metrics (written after its data: marks it done)
+    models/dynamics_III.pt, models/mde_III.pt   the models after iteration III's fine-tuning
+    iterations/iteration_III.json  fine-tuning metrics (losses, weights, fraction < gamma, MDE)
+    metrics.csv, iterations.csv, report.txt
+
+Crash safety: every file is written atomically, an episode counts once its json exists, so
+after a kill -9 anywhere ``resume=True`` redoes at most the interrupted episode (or
+fine-tuning) with the same random stream and models, producing the same data as an
+uninterrupted run (episode N always uses the random generator ``[seed, N]``).
+
+Asynchronous fine-tuning (``async_finetune``): iteration i's fine-tuning runs in a background
+process while iteration i+1's episodes run with the models of iteration i-1 (the most recent
+finished ones), as the paper suggests; the result is deterministic too.
+
+The package (was the module ``focus_drake.runs.online``, which stays importable as an alias):
+``config``: The online run's configuration: every hyperparameter (saved as the run's config.json), the methods, the planner settings of a run.
+``episode``: One episode: plan with the models, execute in the environment, replan (open or closed loop); the models and how they are loaded.
+``run_folder``: The run folder: where each file of a run lives, reading its config, episodes and models back, checking a folder belongs to a configuration.
+``finetune``: Fine-tuning after an iteration (dynamics with the run's method, then the MDE): a plain function so that a background process can run it.
+``workers``: Parallel episodes: worker processes (the models are frozen within an iteration and episode k has its own random stream, so an episode's result does not depend on which process runs it).
+``loop``: The online loop: OnlineRun plans and executes episodes, fine-tunes after each iteration, writes everything into its run folder, resumes after a crash.
+``evaluate``: Evaluation of the frozen models of every iteration of a run.
+"""
+
+from focus_drake.planning.problem import PlanningProblem  # noqa: F401 - re-exported
+from focus_drake.runs.online.config import (  # noqa: F401
+    METHODS,
+    PHI_COUNTERS,
+    EXECUTIONS,
+    RunError,
+    OnlineConfig,
+    planner_config,
+    default_pretrained_for,
+)
+from focus_drake.runs.online.episode import (  # noqa: F401
+    planning_problem,
+    Models,
+    _load_dynamics,
+    _load_mde,
+    run_episode,
+    closed_loop_deviation,
+    online_episode,
+    eval_episode,
+)
+from focus_drake.runs.online.run_folder import (  # noqa: F401
+    _paths,
+    dynamics_path,
+    mde_path,
+    iteration_done,
+    read_config,
+    completed_episodes,
+    read_episode_rows,
+    thresholds_line,
+    run_thresholds,
+    check_run_folder,
+    _count_transitions,
+    models_for_iteration,
+    frozen_models,
+    _episode_transitions,
+    phi_steps_before,
+)
+from focus_drake.runs.online.finetune import (  # noqa: F401
+    finetune_iteration,
+    _SCENE_GRIDS,
+    _scene_grid,
+    _background_finetune,
+)
+from focus_drake.runs.online.workers import (  # noqa: F401
+    _check_workers,
+    EpisodePool,
+    _WORKER,
+    _episode_worker_init,
+    _episode_worker_job,
+)
+from focus_drake.runs.online.loop import (  # noqa: F401
+    OnlineRun,
+)
+from focus_drake.runs.online.evaluate import (  # noqa: F401
+    evaluate_run,
+)

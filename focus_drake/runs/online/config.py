@@ -1,0 +1,162 @@
+"""The online run's configuration: every hyperparameter (saved as the run's config.json), the methods, the planner settings of a run.
+
+Part of :mod:`focus_drake.runs.online` (importable as ``focus_drake.runs.online``)."""
+
+from dataclasses import dataclass, fields
+
+from focus_drake.errors import InputError, UserError
+
+
+METHODS = {
+    # name: (dynamics fine-tuning method, plan with the MDE)
+    "focus": ("focus", True),
+    "all_data": ("all_data", True),
+    "all_data_no_mde": ("all_data", False),
+}
+
+
+PHI_COUNTERS = ("fine_tune", "global")
+
+
+EXECUTIONS = ("open_loop", "closed_loop")
+
+
+class RunError(UserError, RuntimeError):
+    """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
+
+
+@dataclass
+class OnlineConfig:
+    """Every hyperparameter of an online run (saved as the run's config.json)."""
+
+    method: str = "focus"
+    scenario: str = "target_rope"
+    # the source-pretrained dynamics model: a checkpoint file or a shipped model's name;
+    # "" = the shipped model of the scenario's domain (source_rope / source_watering)
+    pretrained: str = ""
+    iterations: int = 20
+    episodes_per_iteration: int = 10
+    attempts_per_episode: int = 3  # plan-then-execute cycles per episode (original: 4)
+    episode_time_limit_s: float = 120.0
+    max_actions_per_plan: int = 30  # execution stops after this many actions of one plan
+    seed: int = 0
+    # planner (focus_drake.planning.rrt.PlannerConfig fields)
+    planner_time_limit_s: float = 5.0
+    planner_max_extensions: int = 1600
+    planner_num_candidates: int = 64
+    # rounds of E extensions (planning.rrt; docs/planning.md) and shortcut tries per batch; a run
+    # folder written before these existed was planned with 1 and 1 (the sequential planner)
+    planner_extensions_per_round: int = 16
+    planner_smoothing_parallel: int = 8
+    planner_random_accepts: bool = True
+    planner_smoothing_tries: int = 25
+    planner_max_steps: int = 1  # a sampled action is applied for U{1..max_steps} model steps
+    # None: the pre-trained checkpoint's calibrated d_max (the domain's for an old checkpoint);
+    # resolved once per run and recorded in config.json ("thresholds") and report.txt
+    d_max: float | None = None
+    # dynamics fine-tuning
+    dynamics_epochs: int = 2  # per iteration, on all data so far (original: 2)
+    dynamics_batch_size: int = 32
+    dynamics_lr: float = 1e-3
+    phi: str = "0.5j"
+    # FOCUS's step counter j: "fine_tune" restarts it at 0 in every iteration's fine-tune (the
+    # original code); "global" counts every fine-tuning step of the run (the paper's "global step")
+    phi_counter: str = "fine_tune"
+    gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (as d_max)
+    # execution: "open_loop" runs a plan's first max_actions_per_plan actions, then replans (the
+    # original); "closed_loop" replans after every closed_loop_every actions, or as soon as the
+    # observed state is more than closed_loop_deviation from the plan (None: the run's gamma),
+    # within the same action budget (attempts_per_episode x max_actions_per_plan actions)
+    execution: str = "open_loop"
+    closed_loop_every: int = 5
+    closed_loop_deviation: float | None = None
+    # MDE
+    mde_epochs_initial: int = 10  # from scratch after the first iteration
+    mde_epochs: int = 10  # fine-tuning after later iterations
+    mde_lr: float = 5e-4
+    # evaluation-style execution (used by focus_drake.runs.online.evaluate_run)
+    replan_error: float = 0.25
+    async_finetune: bool = False
+    torch_threads: int = 1
+
+    def validate(self) -> "OnlineConfig":
+        if self.method not in METHODS:
+            raise InputError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
+        for name in ("iterations", "episodes_per_iteration", "attempts_per_episode",
+                     "max_actions_per_plan", "planner_num_candidates", "planner_max_steps",
+                     "planner_extensions_per_round", "planner_smoothing_parallel"):
+            if getattr(self, name) < 1:
+                raise InputError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
+        for name in ("episode_time_limit_s", "planner_time_limit_s"):
+            if getattr(self, name) <= 0:
+                raise InputError(f"OnlineConfig.{name}: must be > 0")
+        if not self.pretrained:
+            raise InputError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
+                             "(a shipped name like source_rope, or focus-drake pretrain --data DIR --out model.pt)")
+        if self.phi_counter not in PHI_COUNTERS:
+            raise InputError(f"OnlineConfig.phi_counter: unknown '{self.phi_counter}'; known: {list(PHI_COUNTERS)}")
+        if self.execution not in EXECUTIONS:
+            raise InputError(f"OnlineConfig.execution: unknown '{self.execution}'; known: {list(EXECUTIONS)}")
+        if self.closed_loop_every < 1:
+            raise InputError(f"OnlineConfig.closed_loop_every: must be >= 1, got {self.closed_loop_every}")
+        for name in ("gamma", "d_max", "closed_loop_deviation"):
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise InputError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
+        from focus_drake.input_checks import check_online_config
+
+        check_online_config(self, files=False)  # every field's range and phi
+        return self
+
+    @staticmethod
+    def from_dict(d: dict) -> "OnlineConfig":
+        known = {f.name for f in fields(OnlineConfig)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"OnlineConfig: unknown fields {unknown}")
+        # Runs recorded before the batched planner used its sequential form (E = 1, one
+        # shortcut try at a time), which these settings reproduce bit for bit.
+        legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1}
+        # Run folders written before calibration stored 0.0 for "the domain's": not given (None).
+        d = {**d, **{k: None for k in ("gamma", "d_max") if d.get(k) in (0, 0.0)}}
+        return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
+
+    @property
+    def finetune_method(self) -> str:
+        return METHODS[self.method][0]
+
+    @property
+    def uses_mde(self) -> bool:
+        return METHODS[self.method][1]
+
+
+def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: float | None = None):
+    from focus_drake.planning.rrt import PlannerConfig
+
+    return PlannerConfig(
+        num_candidates=cfg.planner_num_candidates,
+        extensions_per_round=cfg.planner_extensions_per_round,
+        smoothing_parallel=cfg.planner_smoothing_parallel,
+        max_extensions=cfg.planner_max_extensions,
+        time_limit_s=cfg.planner_time_limit_s if time_limit_s is None else time_limit_s,
+        random_accepts=cfg.planner_random_accepts and not evaluation,
+        smoothing_tries=cfg.planner_smoothing_tries,
+        d_max=cfg.d_max,  # None: the dynamics checkpoint's calibrated d_max (planning.rrt.plan)
+    )
+
+
+def default_pretrained_for(scenario: str) -> str:
+    """The shipped source model of a scenario's domain (``target_rope`` -> ``source_rope``)."""
+    import yaml
+
+    from focus_drake.paths import default_pretrained, resolve_scenario_path
+
+    try:
+        path = resolve_scenario_path(scenario)
+        data = yaml.safe_load(path.read_text())
+    except (FileNotFoundError, yaml.YAMLError) as exc:
+        raise RunError(f"cannot read scenario {scenario}: {exc}") from None
+    domain = data.get("domain", "rope") if isinstance(data, dict) else "rope"
+    try:
+        return default_pretrained(domain)
+    except KeyError as exc:
+        raise RunError(f"{path}: field 'domain': {exc.args[0]}") from None

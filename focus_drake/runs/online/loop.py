@@ -1,0 +1,291 @@
+"""The online loop: OnlineRun plans and executes episodes, fine-tunes after each iteration, writes everything into its run folder, resumes after a crash.
+
+Part of :mod:`focus_drake.runs.online` (importable as ``focus_drake.runs.online``)."""
+
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from focus_drake.data import atomic_write_bytes, atomic_write_json, package_versions, save_trajectory
+from focus_drake.runs.stats import finite_mean
+from focus_drake.locks import FolderLock
+from focus_drake.runs.online.config import OnlineConfig, RunError, default_pretrained_for
+from focus_drake.runs.online.episode import online_episode, planning_problem
+from focus_drake.runs.online.finetune import _background_finetune, finetune_iteration
+from focus_drake.runs.online.run_folder import _count_transitions, _paths, check_run_folder, completed_episodes, iteration_done, models_for_iteration, read_config, read_episode_rows, run_thresholds, thresholds_line
+from focus_drake.runs.online.workers import EpisodePool, _check_workers
+from focus_drake.threads import use_thread_policy
+
+
+class OnlineRun:
+    """An online-learning run in ``run_dir`` (see the module docstring).
+
+    ``OnlineRun(run_dir, config)`` starts a new run (the folder must not hold one);
+    ``OnlineRun(run_dir, resume=True)`` continues one from its config.json;
+    ``OnlineRun(run_dir, config, resume=True)`` checks that ``config`` is the run's, except that
+    a larger ``iterations`` extends the run (config.json is updated, ``extended_from`` records
+    the old count). Episode N always uses the random stream [seed, N], so an extended run
+    equals one started with the larger count.
+    """
+
+    def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
+        self.run_dir = Path(run_dir)
+        self._env = env
+        if resume and not (self.run_dir / "config.json").exists():
+            read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
+        if not resume and config is not None:
+            from focus_drake.input_checks import check_online_config
+
+            if not config.pretrained:
+                config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
+            config.validate()  # before the folder is created
+            check_online_config(config)  # the scenario and the pre-trained checkpoint too
+        with FolderLock(self.run_dir, "online"):  # one writer per run folder
+            self._init_locked(config, resume)
+
+    def _init_locked(self, config, resume):
+        cfg_path = self.run_dir / "config.json"
+        if resume:
+            self.config = read_config(self.run_dir)
+            asked, stored = asdict(config) if config is not None else None, asdict(self.config)
+            if asked is not None and asked != stored:
+                diff = {k: (v, asked[k]) for k, v in stored.items() if asked[k] != v}
+                if set(diff) == {"iterations"} and config.iterations > self.config.iterations:
+                    self._extend(cfg_path, config.iterations)
+                else:
+                    raise RunError(f"{cfg_path}: the run was started with other settings "
+                                   f"(field: (run's, asked for)) {diff}; only a larger 'iterations' "
+                                   "can extend a run")
+        else:
+            if cfg_path.exists():
+                raise RunError(f"{self.run_dir} already holds a run: pass resume=True (--resume) or another folder")
+            if config is None:
+                raise ValueError("a new run needs a config")
+            if not config.pretrained:
+                config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
+            self.config = config.validate()
+            thresholds = run_thresholds(self.config)
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(cfg_path, {"config": asdict(self.config), "thresholds": thresholds,
+                                         "versions": package_versions()})
+        self.config.validate()
+        if resume:
+            check_run_folder(self.run_dir, self.config)
+        for p in _paths(self.run_dir).values():
+            if p.suffix != ".json":
+                p.mkdir(parents=True, exist_ok=True)
+
+    def _extend(self, cfg_path: Path, iterations: int) -> None:
+        record = json.loads(cfg_path.read_text())
+        record.setdefault("extended_from", []).append(self.config.iterations)
+        record["config"]["iterations"] = iterations
+        atomic_write_json(cfg_path, record)
+        self.config = read_config(self.run_dir)
+
+    @property
+    def env(self):
+        if self._env is None:
+            from focus_drake.runs.registry import make_environment
+
+            self._env = make_environment(self.config.scenario)
+        return self._env
+
+    def run(self, progress: bool = True, stop_after_episodes: int | None = None,
+            workers: int = 1) -> dict:
+        """Run (or continue) until every iteration is fine-tuned. ``stop_after_episodes``
+        returns early after that many new episodes (for tests and demos). Holds the run
+        folder's lock (a second writer is refused naming this process's PID). ``workers`` > 1
+        runs each iteration's episodes in that many worker processes (see
+        :class:`EpisodePool`; the data is the same for any number of workers). Workers build
+        their own scene from ``config.scenario`` (an ``env`` given to the constructor is used by
+        the parent only)."""
+        with FolderLock(self.run_dir, "online"):
+            return self._run_locked(progress, stop_after_episodes, workers)
+
+    @property
+    def fingerprint(self) -> dict:
+        """Scenario fingerprint and seed stored in every episode file."""
+        from focus_drake.integrity import scenario_fingerprint
+        from focus_drake.runs.registry import load_any_scenario
+
+        if getattr(self, "_fingerprint", None) is None:
+            # From the scenario file as the run names it (as check_run_folder computes it).
+            self._fingerprint = scenario_fingerprint(load_any_scenario(self.config.scenario),
+                                                     self.config.seed)
+        return self._fingerprint
+
+    def _run_locked(self, progress: bool, stop_after_episodes: int | None, workers: int = 1) -> dict:
+        cfg = self.config
+        use_thread_policy(cfg.torch_threads)
+        workers = _check_workers(workers)
+        env = self.env
+        tasks = env.tasks()
+        if not tasks:
+            raise RunError(f"scenario {cfg.scenario} lists no tasks (start/goal pairs)")
+        problem = planning_problem(env, cfg.planner_max_steps)
+        total = cfg.iterations * cfg.episodes_per_iteration
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=completed_episodes(self.run_dir), desc=f"online {cfg.method}",
+                       unit="episode")
+        background = None
+        pool = None
+        new_episodes = 0
+        try:
+            for iteration in range(cfg.iterations):
+                first, last = iteration * cfg.episodes_per_iteration, (iteration + 1) * cfg.episodes_per_iteration
+                if completed_episodes(self.run_dir) >= last and iteration_done(self.run_dir, iteration):
+                    continue
+                # Episodes need the models of iteration - 1 (or - 2 when asynchronous).
+                needed = iteration - (2 if cfg.async_finetune else 1)
+                if needed >= 0 and not iteration_done(self.run_dir, needed):
+                    background = self._join(background)
+                    if not iteration_done(self.run_dir, needed):
+                        finetune_iteration(self.run_dir, needed)
+                if workers > 1 and completed_episodes(self.run_dir) < last:
+                    if pool is None:
+                        pool = EpisodePool(workers, cfg.scenario)
+                    budget = None if stop_after_episodes is None else stop_after_episodes - new_episodes
+                    done = self._parallel_episodes(pool, iteration, last, bar, budget)
+                    new_episodes += done
+                    if budget is not None and done >= budget:
+                        return self.summary()
+                models = None
+                while completed_episodes(self.run_dir) < last:
+                    k = completed_episodes(self.run_dir)
+                    if models is None:
+                        models = models_for_iteration(self.run_dir, cfg, iteration, env.domain)
+                    self._episode(env, models, tasks, problem, k, iteration)
+                    new_episodes += 1
+                    if bar is not None:
+                        bar.update(1)
+                    if stop_after_episodes is not None and new_episodes >= stop_after_episodes:
+                        return self.summary()
+                # Fine-tune after this iteration (in the background when asynchronous).
+                background = self._join(background)
+                if not iteration_done(self.run_dir, iteration):
+                    if cfg.async_finetune and iteration < cfg.iterations - 1:
+                        background = self._start_background(iteration)
+                    else:
+                        finetune_iteration(self.run_dir, iteration)
+                self.write_tables()
+            background = self._join(background)
+            for iteration in range(cfg.iterations):
+                if not iteration_done(self.run_dir, iteration):
+                    finetune_iteration(self.run_dir, iteration)
+        finally:
+            if pool is not None:
+                pool.close()
+            if background is not None:
+                background.join()
+            if bar is not None:
+                bar.close()
+        self.write_tables()
+        return self.summary()
+
+    def _episode(self, env, models, tasks, problem, k, iteration):
+        traj, metrics, plans = online_episode(env, models, tasks, problem, self.config, k)
+        self._write_episode(k, iteration, traj, metrics, plans, env.domain)
+
+    def _write_episode(self, k, iteration, traj, metrics, plans, domain):
+        """Episode k's data, then its json (which marks it done); the parent is the only
+        writer of the run folder."""
+        cfg = self.config
+        data_used = _count_transitions(self.run_dir, iteration, cfg)
+        save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
+                        fingerprint=self.fingerprint,
+                        **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
+        from focus_drake.runs.plan_records import save_episode_plans
+
+        save_episode_plans(self.run_dir / "plans", k, plans, domain)
+        metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
+        atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
+
+    def _parallel_episodes(self, pool, iteration, last, bar, budget=None) -> int:
+        """The rest of ``iteration``'s episodes (up to ``budget`` of them) in ``pool``; results
+        come back in episode order and are written here. Returns how many were written."""
+        first = completed_episodes(self.run_dir)
+        todo = list(range(first, last))
+        if budget is not None:
+            todo = todo[:max(budget, 0)]
+        jobs = [("online", str(self.run_dir), iteration, k) for k in todo]
+        written = 0
+        for k, traj, metrics, plans, domain in pool.imap(jobs):
+            from focus_drake.domains import get_domain
+
+            self._write_episode(k, iteration, traj, metrics, plans, get_domain(domain))
+            written += 1
+            if bar is not None:
+                bar.update(1)
+        return written
+
+    def _start_background(self, iteration):
+        import multiprocessing as mp
+
+        import os
+
+        proc = mp.get_context("spawn").Process(target=_background_finetune,
+                                               args=(str(self.run_dir), iteration, os.getpid()))
+        proc.start()
+        return proc
+
+    @staticmethod
+    def _join(proc):
+        if proc is not None:
+            proc.join()
+            if proc.exitcode != 0:
+                raise RunError(f"background fine-tuning failed (exit code {proc.exitcode})")
+        return None
+
+    def write_tables(self) -> None:
+        from focus_drake.runs.stats import write_csv
+
+        rows = [{k: v for k, v in r.items() if k != "plan_records"} for r in read_episode_rows(self.run_dir)]
+        if rows:
+            write_csv(rows, self.run_dir / "metrics.csv")
+        its = []
+        for path in sorted((self.run_dir / "iterations").glob("iteration_*.json")):
+            rec = json.loads(path.read_text())
+            flat = {"iteration": rec["iteration"], "transitions": rec["transitions"], "seconds": rec["seconds"],
+                    "fraction_below_gamma": rec.get("fraction_below_gamma", float("nan"))}
+            for key, value in rec.get("dynamics", {}).items():
+                flat[f"dynamics_{key}"] = value
+            for key, value in rec.get("mde", {}).items():
+                flat[f"mde_{key}"] = value
+            its.append(flat)
+        if its:
+            write_csv(its, self.run_dir / "iterations.csv")
+        atomic_write_bytes(self.run_dir / "report.txt", self.report().encode())
+
+    def summary(self) -> dict:
+        rows = read_episode_rows(self.run_dir)
+        return {
+            "episodes": len(rows),
+            "success_rate": float(np.mean([r["success"] for r in rows])) if rows else float("nan"),
+            "transitions": int(sum(r["transitions"] for r in rows)),
+            "iterations_fine_tuned": sum(iteration_done(self.run_dir, i) for i in range(self.config.iterations)),
+        }
+
+    def report(self) -> str:
+        cfg = self.config
+        rows = read_episode_rows(self.run_dir)
+        lines = [f"FOCUS online run: method {cfg.method}, seed {cfg.seed}, scenario {cfg.scenario}",
+                 f"pre-trained model {cfg.pretrained}; {thresholds_line(self.run_dir)}",
+                 f"{len(rows)} episodes, {sum(r['transitions'] for r in rows)} transitions", "",
+                 "iteration  episodes  success  plans->goal  model_error  plan_s  sim_s"]
+        for it in range(cfg.iterations):
+            group = [r for r in rows if r["iteration"] == it]
+            if not group:
+                continue
+            plans = sum(r["plans"] for r in group)
+            lines.append(
+                f"{it:9d}  {len(group):8d}  {np.mean([r['success'] for r in group]):7.2f}  "
+                f"{(sum(r['plans_reaching_goal'] for r in group) / plans if plans else float('nan')):11.2f}  "
+                f"{finite_mean([r['model_error'] for r in group]):11.4f}  "
+                f"{sum(r['planning_seconds'] for r in group):6.1f}  {sum(r['sim_seconds'] for r in group):5.1f}")
+        return "\n".join(lines) + "\n"

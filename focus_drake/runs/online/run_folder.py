@@ -1,0 +1,178 @@
+"""The run folder: where each file of a run lives, reading its config, episodes and models back, checking a folder belongs to a configuration.
+
+Part of :mod:`focus_drake.runs.online` (importable as ``focus_drake.runs.online``)."""
+
+import json
+from pathlib import Path
+
+from focus_drake.data import trajectories_to_transitions
+from focus_drake.errors import UserError
+from focus_drake.runs.online.config import OnlineConfig, RunError
+from focus_drake.runs.online.episode import Models, _load_dynamics, _load_mde
+
+
+def _paths(run_dir: Path):
+    return {
+        "config": run_dir / "config.json", "data": run_dir / "data", "episodes": run_dir / "episodes",
+        "models": run_dir / "models", "iterations": run_dir / "iterations",
+    }
+
+
+def dynamics_path(run_dir: Path, iteration: int) -> Path:
+    return Path(run_dir) / "models" / f"dynamics_{iteration:03d}.pt"
+
+
+def mde_path(run_dir: Path, iteration: int) -> Path:
+    return Path(run_dir) / "models" / f"mde_{iteration:03d}.pt"
+
+
+def iteration_done(run_dir: Path, iteration: int) -> bool:
+    return (Path(run_dir) / "iterations" / f"iteration_{iteration:03d}.json").exists()
+
+
+def read_config(run_dir) -> OnlineConfig:
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise RunError(f"no run here: {path} is missing")
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise RunError(f"corrupt run config {path}: {exc}") from None
+    return OnlineConfig.from_dict(d["config"])
+
+
+def completed_episodes(run_dir) -> int:
+    """Number of consecutive finished episodes from episode 0."""
+    k = 0
+    while (Path(run_dir) / "episodes" / f"episode_{k:06d}.json").exists():
+        k += 1
+    return k
+
+
+def read_episode_rows(run_dir) -> list[dict]:
+    rows = []
+    for k in range(completed_episodes(run_dir)):
+        path = Path(run_dir) / "episodes" / f"episode_{k:06d}.json"
+        try:
+            rows.append(json.loads(path.read_text()))
+        except json.JSONDecodeError as exc:
+            raise RunError(f"corrupt episode record {path}: {exc}") from None
+    return rows
+
+
+def thresholds_line(run_dir) -> str:
+    """``gamma ... (source), d_max ... (source)`` from a run's config.json."""
+    from focus_drake.learning.thresholds import describe
+
+    try:
+        t = json.loads((Path(run_dir) / "config.json").read_text()).get("thresholds")
+    except (OSError, json.JSONDecodeError):
+        t = None
+    return describe(t) if t else "gamma / d_max: not recorded (run started before calibration)"
+
+
+def run_thresholds(cfg: OnlineConfig) -> dict:
+    """gamma and d_max of a run with where each came from (flag / checkpoint / domain default);
+    written to config.json when the run starts."""
+    from focus_drake.learning.thresholds import resolve_thresholds
+
+    model = _load_dynamics(cfg.pretrained, None)
+    return resolve_thresholds(model, model.domain, gamma=cfg.gamma, d_max=cfg.d_max,
+                              checkpoint=str(cfg.pretrained))
+
+
+def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
+    """Before resuming: every episode file is of the run's scenario and seed, and every
+    dynamics checkpoint in models/ has the pre-trained model's shapes (RunError naming the
+    file and the field)."""
+    from focus_drake.data import list_trajectories
+    from focus_drake.integrity import (fingerprint_mismatch, read_fingerprint,
+                                       scenario_fingerprint)
+    from focus_drake.learning.checkpoint import read_checkpoint
+    from focus_drake.runs.registry import load_any_scenario
+
+    run_dir = Path(run_dir)
+    expected = scenario_fingerprint(load_any_scenario(cfg.scenario), cfg.seed)
+    for path in list_trajectories(run_dir / "data") if (run_dir / "data").is_dir() else []:
+        fp = read_fingerprint(path)
+        if fp is not None:
+            err = fingerprint_mismatch(path, fp, expected, f"the run's config (scenario {cfg.scenario}, seed {cfg.seed})")
+            if err is not None:
+                raise RunError(str(err))
+    try:
+        reference = read_checkpoint(cfg.pretrained)
+    except UserError as exc:
+        raise RunError(f"the run's pre-trained model: {exc}") from None
+    ref_shapes = reference.get("shapes", {})
+    for path in sorted((run_dir / "models").glob("dynamics_*.pt")):
+        try:
+            payload = read_checkpoint(path)
+        except UserError as exc:
+            raise RunError(str(exc)) from None
+        if payload.get("domain") != reference.get("domain"):
+            raise RunError(f"{path}: field 'domain' is {payload.get('domain')!r} but the run's "
+                           f"pre-trained model {cfg.pretrained} is {reference.get('domain')!r}")
+        shapes = payload.get("shapes", {})
+        for key in sorted(set(ref_shapes) | set(shapes)):
+            if shapes.get(key) != ref_shapes.get(key):
+                raise RunError(f"{path}: field 'shapes.{key}' is {shapes.get(key)} but the run's "
+                               f"pre-trained model {cfg.pretrained} has {ref_shapes.get(key)}; "
+                               f"it is not this run's checkpoint")
+
+
+def _count_transitions(run_dir, iteration, cfg) -> int:
+    """Target transitions the episodes of ``iteration`` were trained on."""
+    source = iteration - (2 if cfg.async_finetune else 1)
+    if source < 0:
+        return 0
+    path = Path(run_dir) / "iterations" / f"iteration_{source:03d}.json"
+    return int(json.loads(path.read_text())["transitions"]) if path.exists() else 0
+
+
+def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
+    """The models the episodes of ``iteration`` plan with: those fine-tuned after iteration
+    i-1 (i-2 with asynchronous fine-tuning), the pre-trained model before any."""
+    source = iteration - (2 if cfg.async_finetune else 1)
+    if source < 0:
+        return Models(_load_dynamics(cfg.pretrained, domain), None)
+    dyn = _load_dynamics(dynamics_path(run_dir, source), domain)
+    mde = _load_mde(mde_path(run_dir, source), domain) if cfg.uses_mde and mde_path(run_dir, source).exists() else None
+    if cfg.uses_mde and mde is None and _episode_transitions(run_dir, (source + 1) * cfg.episodes_per_iteration) is not None:
+        raise RunError(f"MDE checkpoint missing: {mde_path(run_dir, source)}")
+    return Models(dyn, mde)
+
+
+def frozen_models(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
+    """The models fine-tuned after ``iteration`` (what evaluation plans with)."""
+    run_dir = Path(run_dir)
+    dyn = _load_dynamics(dynamics_path(run_dir, iteration), domain)
+    mde = (_load_mde(mde_path(run_dir, iteration), domain)
+           if cfg.uses_mde and mde_path(run_dir, iteration).exists() else None)
+    return Models(dyn, mde)
+
+
+def _episode_transitions(run_dir: Path, num_episodes: int):
+    from focus_drake.data import load_trajectory, trajectory_path
+
+    trajs = [load_trajectory(trajectory_path(Path(run_dir) / "data", k)) for k in range(num_episodes)]
+    trajs = [t for t in trajs if t["actions"].shape[0] > 0]
+    if not trajs:
+        return None
+    keep = ("states", "actions", "contact")
+    return trajectories_to_transitions([{k: t[k] for k in keep} for t in trajs])
+
+
+def phi_steps_before(run_dir, iteration: int) -> int:
+    """Fine-tuning steps taken by the iterations before ``iteration`` (from their records)."""
+    if iteration <= 0:
+        return 0
+    path = Path(run_dir) / "iterations" / f"iteration_{iteration - 1:03d}.json"
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RunError(f"the global phi counter needs {path}: {exc}") from None
+    if "phi_steps_total" not in record:
+        if "dynamics" not in record:  # an iteration without data: no steps, none before it either
+            return phi_steps_before(run_dir, iteration - 1)
+        raise RunError(f"{path}: field 'phi_steps_total' missing (written before the global phi counter)")
+    return int(record["phi_steps_total"])
