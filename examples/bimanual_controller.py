@@ -17,8 +17,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from focus_drake.paths import make_parser
-from focus_drake.robot import NOMINAL_TOOL_POSITIONS, Q_NOMINAL, TOOL_FRAMES, add_robot
-from focus_drake.systems.bimanual_controller import BimanualGripperController
+from focus_drake.rope.robot import NOMINAL_TOOL_POSITIONS, Q_NOMINAL, TOOL_FRAMES, add_robot
+from focus_drake.rope.systems.bimanual_controller import BimanualGripperController
 
 
 def main(argv=None) -> dict:

@@ -31,7 +31,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from focus_drake.data import Transitions
-from focus_drake.diagrams import MakeRopeStation
+from focus_drake.rope.station import MakeRopeStation
 from focus_drake.domains import get_domain
 from focus_drake.learning.checkpoint import load_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel

@@ -18,7 +18,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from focus_drake.diagrams import MakeRopeStation
+from focus_drake.rope.station import MakeRopeStation
 
 
 def main(argv=None) -> dict:

@@ -1,8 +1,10 @@
 """focus-drake: FOCUS (focused adaptation of learned dynamics) as a Drake systems framework.
 
-Layout: ``scenario`` (typed YAML configs), ``rope`` and ``diagrams`` (Drake builders),
-``systems`` (reusable LeafSystems), ``env`` (environment step), ``data`` (crash-safe
-datasets), ``learning`` and ``planning`` (pure torch/numpy cores, no Drake), ``cli``.
+Layout (README "Layout"): generic layers ``domains``, ``learning`` and ``planning`` (pure
+torch/numpy, no Drake), ``systems`` (domain-generic Drake systems); one package per domain
+with the same shape, ``rope`` and ``water`` (domain, station, systems, env, planning problem,
+replay); ``runs`` (registry, collect, validation, online loop, sweeps, stats); ``cli`` and
+``commands``. ``scenario`` holds the typed YAML configs, ``data`` the crash-safe datasets.
 """
 
 __version__ = "0.1.0"

@@ -3,7 +3,7 @@
 An :class:`Environment` wraps a Drake diagram built from a scenario. ``step(action)`` checks
 the action (refusing one that would over-stretch the rope, leave the workspace or cannot be
 reached), executes it in simulation, lets the scene settle and returns a :class:`Transition`.
-Concrete environments: :class:`focus_drake.rope_env.RopeEnvironment` (source and target rope
+Concrete environments: :class:`focus_drake.rope.env.RopeEnvironment` (source and target rope
 scenes) and the watering environment.
 """
 

@@ -90,7 +90,7 @@ class ObstacleConfig:
 @dataclass
 class RobotConfig:
     """The dual-arm robot holding the rope (target scene): models/robot/dual_arm.urdf, its joint
-    gains in focus_drake.robot. ``q_initial`` (16 joint angles, rad) seeds the IK that places the
+    gains in focus_drake.rope.robot. ``q_initial`` (16 joint angles, rad) seeds the IK that places the
     tools at the start positions; empty means the robot's nominal configuration."""
 
     speed: float = 0.1

@@ -51,7 +51,7 @@ def run(args) -> int:
     from focus_drake.learning.workflow import pretrain_from_folders
     from focus_drake.runs.online import (Models, OnlineConfig, OnlineRun, _load_dynamics, _load_mde,
                                     dynamics_path, evaluate_run, mde_path)
-    from focus_drake.replay import record_episode
+    from focus_drake.rope.replay import record_episode
     from focus_drake.threads import use_thread_policy
     from focus_drake.viz import start_meshcat
 

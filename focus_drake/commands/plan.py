@@ -30,7 +30,7 @@ def run(args) -> int:
     from focus_drake.runs.collect import make_environment
     from focus_drake.errors import InputError
     from focus_drake.runs.online import Models, OnlineConfig, _load_dynamics, _load_mde
-    from focus_drake.replay import record_episode
+    from focus_drake.rope.replay import record_episode
     from focus_drake.viz import start_meshcat
 
     env = make_environment(args.scenario, meshcat=start_meshcat())

@@ -47,7 +47,7 @@ def _serve(duration) -> None:
 
 def _replay_run(args, meshcat) -> int:
     from focus_drake.runs.online import RunError
-    from focus_drake.replay import replay_recorded_episode
+    from focus_drake.rope.replay import replay_recorded_episode
 
     out = args.record or f"episode_{args.episode:06d}.html"
     try:

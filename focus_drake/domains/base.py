@@ -24,8 +24,8 @@ _REGISTRY: dict[str, Callable[[], "Domain"]] = {}
 # this base module imports no concrete domain (no import cycle) and a domain that is never asked
 # for is never imported. A new domain adds a line here, or calls register_domain itself.
 DOMAIN_MODULES: dict[str, str] = {
-    "rope": "focus_drake.domains.rope",
-    "water": "focus_drake.domains.water",
+    "rope": "focus_drake.rope.domain",
+    "water": "focus_drake.water.domain",
 }
 
 

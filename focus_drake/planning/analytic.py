@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from focus_drake.domains.rope import NUM_POINTS, ROPE_DIM
+from focus_drake.rope.domain import NUM_POINTS, ROPE_DIM
 
 
 class AnalyticRopeDynamics:

@@ -10,7 +10,7 @@ from typing import Callable
 
 import numpy as np
 
-from focus_drake.domains.rope import LEFT_GRIPPER, RIGHT_GRIPPER
+from focus_drake.rope.domain import LEFT_GRIPPER, RIGHT_GRIPPER
 
 Feasibility = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 

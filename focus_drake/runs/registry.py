@@ -8,7 +8,7 @@ loaded scenario) into an environment.
 =========  ============================================  =================================
 domain     scenario loader                               environment
 =========  ============================================  =================================
-rope       :func:`focus_drake.scenario.load_scenario`    :class:`focus_drake.rope_env.RopeEnvironment`
+rope       :func:`focus_drake.scenario.load_scenario`    :class:`focus_drake.rope.env.RopeEnvironment`
 water      :func:`focus_drake.water.scenario.load_watering_scenario`  :class:`focus_drake.water.env.WaterEnvironment`
 =========  ============================================  =================================
 """
@@ -45,7 +45,7 @@ def environment_class(domain: str):
 
         return WaterEnvironment
     if domain == "rope":
-        from focus_drake.rope_env import RopeEnvironment
+        from focus_drake.rope.env import RopeEnvironment
 
         return RopeEnvironment
     raise KeyError(f"unknown domain {domain!r}; known: rope, water")

@@ -1,20 +1,9 @@
-"""The bimanual controller's status words (the part of ``controller_status`` before any ':').
+"""Moved to :mod:`focus_drake.rope.systems.controller_status`. This old name stays importable for one release: it is the
+same module object (``sys.modules`` alias), so ``import focus_drake.systems.controller_status`` and patching its names act on
+:mod:`focus_drake.rope.systems.controller_status` itself."""
 
-Importable without Drake, so that environments, replays and reports compare against these
-names instead of retyping the strings. ``action_done`` is 1 for every status but MOVING.
-"""
+import sys
 
-IDLE = "idle"
-MOVING = "moving"
-REACHED = "reached"
-UNREACHABLE = "unreachable"
-JOINT_LIMIT = "joint_limit"
-OVER_STRETCHED = "over-stretched"
-# The statuses after which the robot stopped short of its target (the transition is kept,
-# flagged with the status as its reason).
-STOPPED = (UNREACHABLE, JOINT_LIMIT, OVER_STRETCHED)
+from focus_drake.rope.systems import controller_status as _moved
 
-
-def status_word(status: str) -> str:
-    """``"unreachable: left tool ..."`` -> ``"unreachable"``."""
-    return status.split(":")[0]
+sys.modules[__name__] = _moved

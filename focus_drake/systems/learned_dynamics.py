@@ -25,7 +25,7 @@ Both outputs come from one forward pass: a cache entry that depends on the three
 holds the predicted full state, so evaluating both outputs (or one output many times) in the
 same context runs the model once. :meth:`LearnedDynamicsSystem.predict_batch` is the batched
 numpy call for planners (no context needed). The port sizes follow the model's domain layout:
-the rope entries first, then the gripper entries (see ``focus_drake.domains.rope``).
+the rope entries first, then the gripper entries (see ``focus_drake.rope.domain``).
 """
 
 from __future__ import annotations

@@ -1,8 +1,11 @@
-"""The plant-watering scenes: a reduced-order water model inside a Drake pouring diagram.
+"""The watering domain, in one package (the same shape as :mod:`focus_drake.rope`): a
+reduced-order water model inside a Drake pouring diagram.
 
+* :mod:`focus_drake.water.domain` - the watering Domain (pure numpy/torch).
+* :mod:`focus_drake.water.planning` - the planning problem (pure numpy).
 * :mod:`focus_drake.water.water_model` - the water equations and the ``WaterSystem`` LeafSystem.
 * :mod:`focus_drake.water.scenario` - typed scenario dataclasses (``diagrams/*_watering.yaml``).
-* :mod:`focus_drake.water.scene` - ``build_watering_diagram(scenario)``.
+* :mod:`focus_drake.water.station` - ``MakeWateringStation`` / ``build_watering_diagram(scenario)``.
 * :mod:`focus_drake.water.env` - ``WaterEnvironment(scenario)``, the Environment API.
 * :mod:`focus_drake.water.replay` - ``record_pour(scenario, out_html)``.
 

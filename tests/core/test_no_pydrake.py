@@ -74,6 +74,8 @@ from focus_drake.planning.analytic import AnalyticRopeDynamics, rope_start_state
 from focus_drake.planning.feasibility import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig, plan
 from focus_drake.planning.sampling import make_displacement_sampler
+import focus_drake.planning.problem, focus_drake.runs.registry  # noqa: E401 - pure layers
+import focus_drake.rope.domain, focus_drake.water.domain, focus_drake.water.planning  # noqa: E401
 
 out_dir = sys.argv[-1] if len(sys.argv) > 1 else "."
 rope = get_domain("rope", num_points=15)

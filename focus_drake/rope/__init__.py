@@ -1,0 +1,34 @@
+"""The rope domain, in one package (the same shape as :mod:`focus_drake.water`).
+
+============================  ==============================================================
+module                        what it holds
+============================  ==============================================================
+``domain``                    the rope :class:`~focus_drake.domains.Domain` (pure numpy/torch;
+                              the state layout follows ``rope.num_points``)
+``model``                     the chain: ``add_rope``, ``attach_rope_end``, ``arc_points``
+``station``                   ``MakeRopeStation``: scenario -> a named Diagram (source scene)
+``station_parts``             the parts every station is built from (``RopeStation``, ...)
+``target_scene``              the target scene: dual-arm robot, engine bay, controller
+``robot``, ``kinematics``     the robot model and its Pinocchio kinematics (IK, reachability)
+``systems``                   sensors, the gripper driver, the bimanual controller, status words
+``env``                       ``RopeEnvironment``: one action in, one settled transition out,
+                              and its planning problem
+``replay``                    recorded and re-simulated episodes in Meshcat
+============================  ==============================================================
+
+The scenario dataclasses are in :mod:`focus_drake.scenario`. Importing this package imports
+nothing else (so ``focus_drake.rope.domain`` stays free of Drake); the names of the chain model,
+which this name held before it became a package (``from focus_drake.rope import add_rope``), are
+looked up in :mod:`focus_drake.rope.model` on first use.
+"""
+
+_MODEL_NAMES = ("ROPE_COLOR", "Rope", "add_rope", "attach_rope_end", "arc_points",
+                "register_scene_graph")
+
+
+def __getattr__(name):
+    if name in _MODEL_NAMES:
+        from focus_drake.rope import model
+
+        return getattr(model, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
