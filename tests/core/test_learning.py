@@ -1,10 +1,10 @@
 """Tests of the learning core: FOCUS weights, methods, training, segments, checkpoints, and the
 offline validation logic.
 
-All data here comes from a toy "rope" made INSIDE THIS FILE for testing only (it is not the
-simulated rope and nothing here is a result): 25 points that follow the two grippers linearly.
-Source: the rope follows fully. Target: it follows a little less (similar dynamics, D_ST), and a
-random subset of transitions is "distracting" (the rope is stuck, flagged contact=True).
+All data here comes from a toy "rope" made for testing only (tests/support/toy_data.py; it is
+not the simulated rope and nothing here is a result): 25 points that follow the two grippers
+linearly. Source: the rope follows fully. Target: it follows a little less (similar dynamics,
+D_ST), and a random subset of transitions is "distracting" (the rope is stuck, contact=True).
 """
 
 from __future__ import annotations
@@ -15,19 +15,18 @@ import numpy as np
 import pytest
 import torch
 
-from focus_drake.data import Transitions, save_trajectory, trajectories_to_transitions
+from focus_drake.data import trajectories_to_transitions
 from focus_drake.domains import get_domain, register_domain
-from focus_drake.domains.rope import NUM_POINTS, rope_domain
+from focus_drake.domains.rope import rope_domain
 from focus_drake.learning.checkpoint import CheckpointError, load_dynamics, read_checkpoint, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.losses import focus_weight, low_initial_error_weight, parse_phi
-from toy_data import toy_trajectories, toy_transitions
-from toy_data import write_toy_dataset as _write_toy_dataset
-
 from focus_drake.learning.trainer import (
     build_segments, fine_tune, finetune_config, one_step_errors, pretrain, pretrain_config,
     split_by_trajectory,
 )
+from toy_data import toy_trajectories, toy_transitions  # tests/support
+from toy_data import write_toy_dataset as _write_toy_dataset
 
 ROPE = get_domain("rope")
 

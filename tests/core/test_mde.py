@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from focus_drake.domains import get_domain
 from focus_drake.learning.mde import (MDEConfig, MDEDataset, ModelDeviationEstimator, mde_loss,
                                       relabel)
 from focus_drake.voxels import CropSpec, Primitive, translation, voxelize

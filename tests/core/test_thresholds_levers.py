@@ -1,18 +1,16 @@
 """Calibrated thresholds (gamma, d_max from the held-out source error), shipped models by name,
 and the source-model levers (gripper frame, absolute inputs, symmetry augmentation, conv1d).
 
-Data: the toy linear rope of test_learning.py (tests only, not the simulated rope)."""
+Data: the toy linear rope of tests/support/toy_data.py (tests only, not the simulated rope)."""
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
 import pytest
 import torch
 
-from focus_drake.data import save_trajectory
 from focus_drake.domains import get_domain
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
@@ -22,7 +20,7 @@ from focus_drake.learning.thresholds import (
 )
 from focus_drake.learning.trainer import fine_tune, finetune_config, pretrain, pretrain_config
 from focus_drake.learning.workflow import pretrain_from_folders
-from toy_data import toy_trajectories, toy_transitions, write_toy
+from toy_data import toy_transitions, write_toy
 
 ROPE = get_domain("rope")
 WATER = get_domain("water")

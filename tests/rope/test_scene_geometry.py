@@ -4,8 +4,6 @@ import numpy as np
 import pytest
 import trimesh
 
-from focus_drake.voxels import VoxelGrid, voxelize  # noqa: F401
-
 
 def test_scene_geometry_from_a_drake_plant(tmp_path):
     from pydrake.geometry import Box, Cylinder, SceneGraph, Sphere
