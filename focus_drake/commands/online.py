@@ -47,9 +47,18 @@ def add_config_arguments(p):
 
 
 def config_from_args(args, base=None):
+    """The OnlineConfig of a command line: ``base`` (a resumed run's config) or, for a new run,
+    the scenario's domain defaults (``focus_drake/<domain>/configs/online.yaml``), with every
+    flag given on top."""
+    from focus_drake.runs.domain_configs import domain_defaults, scenario_domain
     from focus_drake.runs.online import OnlineConfig
 
-    values = dict(vars(base)) if base is not None else {}
+    if base is not None:
+        values = dict(vars(base))
+    else:
+        scenario = getattr(args, "scenario", None) or OnlineConfig.scenario
+        domain = scenario_domain(scenario)
+        values = domain_defaults(domain, "online", OnlineConfig) if domain else {}
     for f in fields(OnlineConfig):
         v = getattr(args, f.name, None)
         if v is not None:

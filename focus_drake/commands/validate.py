@@ -45,6 +45,10 @@ def add_arguments(p):
     p.add_argument("--actions", type=int, default=None, help="actions per collected trajectory")
     p.add_argument("--source-scenario", default=None, help="scenario to collect source data in (default source_rope)")
     p.add_argument("--target-scenario", default=None, help="scenario to collect target data in (default target_rope)")
+    p.add_argument("--domain", choices=("rope", "water"), default=None,
+                   help="start from the domain's defaults (focus_drake/<domain>/configs/"
+                        "validation.yaml: scenes, model, phi, sizes; default: the domain of "
+                        "--target-scenario, else rope)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -80,7 +84,30 @@ def build_config(args):
     overrides.update({k: v for k, v in mapping.items() if v is not None})
     if config is not None:
         return ValidationConfig.from_dict({**config.to_dict(), **overrides})
-    return small_config(**overrides) if args.small else ValidationConfig(**overrides)
+    defaults = domain_validation_defaults(args, small=args.small)
+    return (small_config(**{**defaults, **overrides}) if args.small
+            else ValidationConfig(**{**defaults, **overrides}))
+
+
+# Fields that --small sets to its own quick sizes (a domain's paper sizes do not apply there).
+_SIZES = ("actions_per_trajectory", "source_trajectories", "target_train_trajectories",
+          "target_validation_trajectories", "validation_transitions", "pretrain_epochs",
+          "finetune_epochs", "hidden", "seeds", "bootstrap_samples")
+
+
+def domain_validation_defaults(args, small: bool = False) -> dict:
+    """The domain's validation defaults (``--domain``, else the domain of --target-scenario,
+    else rope); with ``small``, without the sizes."""
+    from focus_drake.runs.domain_configs import domain_defaults, scenario_domain
+    from focus_drake.runs.validation import ValidationConfig
+
+    domain = getattr(args, "domain", None)
+    if domain is None and getattr(args, "target_scenario", None):
+        domain = scenario_domain(args.target_scenario)
+    defaults = domain_defaults(domain or "rope", "validation", ValidationConfig)
+    if "hidden" in defaults:
+        defaults["hidden"] = tuple(int(h) for h in defaults["hidden"])
+    return {k: v for k, v in defaults.items() if not (small and k in _SIZES)}
 
 
 def run(args) -> int:

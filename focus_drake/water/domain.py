@@ -33,7 +33,9 @@ DEFAULT_DISTANCE_WEIGHTS = (1.0, 1.0, 1.0, 0.5, 0.5)  # x, y, angle, control, ta
 GOAL_SLACK = 1e-12  # absorbs float rounding in the volume fractions
 
 # Hyperparameters of the watering experiments (paper / original implementation), used by
-# experiments/water_*.py; the generic defaults (OnlineConfig, ValidationConfig) are the rope's.
+# experiments/water_*.py. The command line reads the same values from
+# focus_drake/water/configs/{online,validation}.yaml (tests/water/test_water_configs.py checks
+# that they agree); the generic defaults (OnlineConfig, ValidationConfig) are the rope's.
 # phi: the paper writes 5 j + 3, the original code used 3 j + 5 (registered as phi "water");
 # we follow the paper. gamma and d_max are also the domain's own (below).
 WATER_DEFAULTS = {
