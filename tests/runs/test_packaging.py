@@ -41,6 +41,15 @@ def test_wheel_ships_models_and_scenarios(tmp_path):
     assert lines[0].startswith(str(tmp_path / "site")), out.stdout
     assert lines[1].startswith(str(tmp_path / "site")) and lines[2] == "True"
     assert lines[3] == "source_rope"
+    # Every package of the sources is in the wheel (pyproject lists them one by one), and the
+    # per-domain run defaults ship with their packages.
+    installed = tmp_path / "site" / "focus_drake"
+    for init in (REPO / "focus_drake").rglob("__init__.py"):
+        rel = init.relative_to(REPO / "focus_drake")
+        assert (installed / rel).is_file(), f"package {rel.parent} is missing from the wheel"
+    for domain in ("rope", "water"):
+        for kind in ("online", "validation"):
+            assert (installed / domain / "configs" / f"{kind}.yaml").is_file(), (domain, kind)
 
 
 def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
