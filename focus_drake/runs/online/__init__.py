@@ -33,14 +33,19 @@ Asynchronous fine-tuning (``async_finetune``): iteration i's fine-tuning runs in
 process while iteration i+1's episodes run with the models of iteration i-1 (the most recent
 finished ones), as the paper suggests; the result is deterministic too.
 
-The package (was the module ``focus_drake.runs.online``, which stays importable as an alias):
-``config``: The online run's configuration: every hyperparameter (saved as the run's config.json), the methods, the planner settings of a run.
-``episode``: One episode: plan with the models, execute in the environment, replan (open or closed loop); the models and how they are loaded.
-``run_folder``: The run folder: where each file of a run lives, reading its config, episodes and models back, checking a folder belongs to a configuration.
-``finetune``: Fine-tuning after an iteration (dynamics with the run's method, then the MDE): a plain function so that a background process can run it.
-``workers``: Parallel episodes: worker processes (the models are frozen within an iteration and episode k has its own random stream, so an episode's result does not depend on which process runs it).
-``loop``: The online loop: OnlineRun plans and executes episodes, fine-tunes after each iteration, writes everything into its run folder, resumes after a crash.
-``evaluate``: Evaluation of the frozen models of every iteration of a run.
+The package (was the module ``focus_drake.online``, which stays importable as the same object):
+
+=============  ==================================================================================
+module         what it holds
+=============  ==================================================================================
+config         OnlineConfig (every hyperparameter, saved as config.json), the methods
+episode        one episode (plan, execute open or closed loop, replan); the models and loading
+run_folder     where each file of a run lives; reading config, episodes and models back
+finetune       fine-tuning after an iteration (a plain function: a background process runs it)
+workers        parallel episodes in worker processes (the same data for any number)
+loop           OnlineRun: the loop, resume after a crash, asynchronous fine-tuning
+evaluate       evaluation of the frozen models of every iteration
+=============  ==================================================================================
 """
 
 from focus_drake.planning.problem import PlanningProblem  # noqa: F401 - re-exported
@@ -65,6 +70,9 @@ from focus_drake.runs.online.episode import (  # noqa: F401
 )
 from focus_drake.runs.online.run_folder import (  # noqa: F401
     _paths,
+    models_source,
+    iteration_record_path,
+    episode_record_path,
     dynamics_path,
     mde_path,
     iteration_done,

@@ -1,6 +1,7 @@
-"""The online run's configuration: every hyperparameter (saved as the run's config.json), the methods, the planner settings of a run.
+"""The online run's configuration: every hyperparameter (saved as the run's config.json), the
+methods, the planner settings of a run.
 
-Part of :mod:`focus_drake.runs.online` (importable as ``focus_drake.runs.online``)."""
+Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
 
 from dataclasses import dataclass, fields
 

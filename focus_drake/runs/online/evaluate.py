@@ -1,13 +1,18 @@
 """Evaluation of the frozen models of every iteration of a run.
 
-Part of :mod:`focus_drake.runs.online` (importable as ``focus_drake.runs.online``)."""
+Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
 
 import json
 from pathlib import Path
 
 from focus_drake.data import atomic_save_npz, atomic_write_json
 from focus_drake.runs.online.episode import eval_episode, planning_problem
-from focus_drake.runs.online.run_folder import frozen_models, iteration_done, read_config
+from focus_drake.runs.online.run_folder import (
+    frozen_models,
+    iteration_done,
+    iteration_record_path,
+    read_config,
+)
 from focus_drake.runs.online.workers import EpisodePool, _check_workers
 from focus_drake.threads import use_thread_policy
 
@@ -47,7 +52,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
                 if bar is not None:
                     bar.update(1)
     todo = [(it, e) for it in its for e in range(episodes_per_iteration) if (it, e) not in results]
-    records = {it: json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text()) for it in its}
+    records = {it: json.loads(iteration_record_path(run_dir, it).read_text()) for it in its}
 
     def finished(it, e, traj, metrics, plans, domain):
         from focus_drake.runs.plan_records import save_plans

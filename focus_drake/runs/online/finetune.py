@@ -1,6 +1,7 @@
-"""Fine-tuning after an iteration (dynamics with the run's method, then the MDE): a plain function so that a background process can run it.
+"""Fine-tuning after an iteration (dynamics with the run's method, then the MDE): a plain function
+so that a background process can run it.
 
-Part of :mod:`focus_drake.runs.online` (importable as ``focus_drake.runs.online``)."""
+Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
 
 import time
 from pathlib import Path
@@ -10,7 +11,14 @@ import numpy as np
 from focus_drake.data import atomic_write_json
 from focus_drake.runs.online.config import OnlineConfig
 from focus_drake.runs.online.episode import _load_dynamics, _load_mde
-from focus_drake.runs.online.run_folder import _episode_transitions, dynamics_path, mde_path, phi_steps_before, read_config
+from focus_drake.runs.online.run_folder import (
+    dynamics_path,
+    _episode_transitions,
+    iteration_record_path,
+    mde_path,
+    phi_steps_before,
+    read_config,
+)
 from focus_drake.threads import use_thread_policy
 
 
@@ -79,7 +87,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
         }
         mde.save(mde_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method})
     record["seconds"] = round(time.time() - t0, 2)
-    atomic_write_json(run_dir / "iterations" / f"iteration_{iteration:03d}.json", record)
+    atomic_write_json(iteration_record_path(run_dir, iteration), record)
     return record
 
 

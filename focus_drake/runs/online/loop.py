@@ -1,6 +1,7 @@
-"""The online loop: OnlineRun plans and executes episodes, fine-tunes after each iteration, writes everything into its run folder, resumes after a crash.
+"""The online loop: OnlineRun plans and executes episodes, fine-tunes after each iteration, writes
+everything into its run folder, resumes after a crash.
 
-Part of :mod:`focus_drake.runs.online` (importable as ``focus_drake.runs.online``)."""
+Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
 
 import json
 import os
@@ -9,13 +10,31 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.data import atomic_write_bytes, atomic_write_json, package_versions, save_trajectory
+from focus_drake.data import (
+    atomic_write_bytes,
+    atomic_write_json,
+    package_versions,
+    save_trajectory,
+)
 from focus_drake.runs.stats import finite_mean
 from focus_drake.locks import FolderLock
 from focus_drake.runs.online.config import OnlineConfig, RunError, default_pretrained_for
 from focus_drake.runs.online.episode import online_episode, planning_problem
 from focus_drake.runs.online.finetune import _background_finetune, finetune_iteration
-from focus_drake.runs.online.run_folder import _count_transitions, _paths, check_run_folder, completed_episodes, iteration_done, models_for_iteration, read_config, read_episode_rows, run_thresholds, thresholds_line
+from focus_drake.runs.online.run_folder import (
+    check_run_folder,
+    completed_episodes,
+    _count_transitions,
+    episode_record_path,
+    iteration_done,
+    models_for_iteration,
+    models_source,
+    _paths,
+    read_config,
+    read_episode_rows,
+    run_thresholds,
+    thresholds_line,
+)
 from focus_drake.runs.online.workers import EpisodePool, _check_workers
 from focus_drake.threads import use_thread_policy
 
@@ -142,7 +161,7 @@ class OnlineRun:
                 if completed_episodes(self.run_dir) >= last and iteration_done(self.run_dir, iteration):
                     continue
                 # Episodes need the models of iteration - 1 (or - 2 when asynchronous).
-                needed = iteration - (2 if cfg.async_finetune else 1)
+                needed = models_source(cfg, iteration)
                 if needed >= 0 and not iteration_done(self.run_dir, needed):
                     background = self._join(background)
                     if not iteration_done(self.run_dir, needed):
@@ -204,7 +223,7 @@ class OnlineRun:
 
         save_episode_plans(self.run_dir / "plans", k, plans, domain)
         metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
-        atomic_write_json(self.run_dir / "episodes" / f"episode_{k:06d}.json", metrics)
+        atomic_write_json(episode_record_path(self.run_dir, k), metrics)
 
     def _parallel_episodes(self, pool, iteration, last, bar, budget=None) -> int:
         """The rest of ``iteration``'s episodes (up to ``budget`` of them) in ``pool``; results

@@ -1,6 +1,7 @@
-"""The run folder: where each file of a run lives, reading its config, episodes and models back, checking a folder belongs to a configuration.
+"""The run folder: where each file of a run lives, reading its config, episodes and models back,
+checking a folder belongs to a configuration.
 
-Part of :mod:`focus_drake.runs.online` (importable as ``focus_drake.runs.online``)."""
+Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
 
 import json
 from pathlib import Path
@@ -18,6 +19,20 @@ def _paths(run_dir: Path):
     }
 
 
+def models_source(cfg: OnlineConfig, iteration: int) -> int:
+    """The iteration whose fine-tuned models the episodes of ``iteration`` plan with: i - 1, or
+    i - 2 with asynchronous fine-tuning (negative: the pre-trained model)."""
+    return iteration - (2 if cfg.async_finetune else 1)
+
+
+def iteration_record_path(run_dir, iteration: int) -> Path:
+    return Path(run_dir) / "iterations" / f"iteration_{iteration:03d}.json"
+
+
+def episode_record_path(run_dir, k: int) -> Path:
+    return Path(run_dir) / "episodes" / f"episode_{k:06d}.json"
+
+
 def dynamics_path(run_dir: Path, iteration: int) -> Path:
     return Path(run_dir) / "models" / f"dynamics_{iteration:03d}.pt"
 
@@ -27,7 +42,7 @@ def mde_path(run_dir: Path, iteration: int) -> Path:
 
 
 def iteration_done(run_dir: Path, iteration: int) -> bool:
-    return (Path(run_dir) / "iterations" / f"iteration_{iteration:03d}.json").exists()
+    return iteration_record_path(run_dir, iteration).exists()
 
 
 def read_config(run_dir) -> OnlineConfig:
@@ -44,7 +59,7 @@ def read_config(run_dir) -> OnlineConfig:
 def completed_episodes(run_dir) -> int:
     """Number of consecutive finished episodes from episode 0."""
     k = 0
-    while (Path(run_dir) / "episodes" / f"episode_{k:06d}.json").exists():
+    while episode_record_path(run_dir, k).exists():
         k += 1
     return k
 
@@ -52,7 +67,7 @@ def completed_episodes(run_dir) -> int:
 def read_episode_rows(run_dir) -> list[dict]:
     rows = []
     for k in range(completed_episodes(run_dir)):
-        path = Path(run_dir) / "episodes" / f"episode_{k:06d}.json"
+        path = episode_record_path(run_dir, k)
         try:
             rows.append(json.loads(path.read_text()))
         except json.JSONDecodeError as exc:
@@ -122,17 +137,17 @@ def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
 
 def _count_transitions(run_dir, iteration, cfg) -> int:
     """Target transitions the episodes of ``iteration`` were trained on."""
-    source = iteration - (2 if cfg.async_finetune else 1)
+    source = models_source(cfg, iteration)
     if source < 0:
         return 0
-    path = Path(run_dir) / "iterations" / f"iteration_{source:03d}.json"
+    path = iteration_record_path(run_dir, source)
     return int(json.loads(path.read_text())["transitions"]) if path.exists() else 0
 
 
 def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
     """The models the episodes of ``iteration`` plan with: those fine-tuned after iteration
     i-1 (i-2 with asynchronous fine-tuning), the pre-trained model before any."""
-    source = iteration - (2 if cfg.async_finetune else 1)
+    source = models_source(cfg, iteration)
     if source < 0:
         return Models(_load_dynamics(cfg.pretrained, domain), None)
     dyn = _load_dynamics(dynamics_path(run_dir, source), domain)
@@ -166,7 +181,7 @@ def phi_steps_before(run_dir, iteration: int) -> int:
     """Fine-tuning steps taken by the iterations before ``iteration`` (from their records)."""
     if iteration <= 0:
         return 0
-    path = Path(run_dir) / "iterations" / f"iteration_{iteration - 1:03d}.json"
+    path = iteration_record_path(run_dir, iteration - 1)
     try:
         record = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
