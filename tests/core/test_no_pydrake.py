@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 HERE = Path(__file__).resolve().parent
 BLOCKER = HERE / "pydrake_blocker.py"
 REPO = HERE.parents[1]
@@ -120,6 +122,7 @@ def test_tiny_train_finetune_mde_and_plan_without_pydrake(tmp_path):
     assert "pipeline ok 4 2" in out.stdout, out.stdout
 
 
+@pytest.mark.slow  # > 30 s here; `make test` runs it, `make test-fast` does not
 def test_every_core_test_passes_without_pydrake():
     others = sorted(str(p.relative_to(REPO)) for p in HERE.glob("test_*.py") if p != Path(__file__))
     assert others, "tests/core holds no other tests"
