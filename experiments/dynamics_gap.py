@@ -7,8 +7,10 @@ With the source parameters themselves this gives the noise floor of the state re
 
     .venv/bin/python experiments/dynamics_gap.py [--transitions 25]
 
-Prints one line per parameter set (mean, median, fraction below gamma = 0.08) and writes
-runs/dynamics_gap.json.
+Prints one line per parameter set (mean, median, fraction below gamma) and writes
+runs/dynamics_gap.json. gamma: the calibrated value of ``--model`` (default the shipped
+``source_rope``; p97 of its held-out source error), with the fraction below the original's
+0.08 next to it for comparison with older results.
 
 With ``--target-data DIR`` it measures the other direction: for free-space transitions of a
 target dataset (contact False, tools tracked within 5 mm), the source rope is put into the
@@ -25,8 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.paths import resolve_model_path
+
 os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
 REPO = Path(__file__).resolve().parent.parent
+ORIGINAL_GAMMA = 0.08  # the original's rope gamma, reported next to the calibrated one
 
 PARAMETER_SETS = [  # (bending stiffness N m / rad, joint damping N m s / rad, friction)
     (0.0, 0.01, 0.5),  # the source rope itself: noise floor
@@ -43,8 +48,19 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(REPO / "runs" / "dynamics_gap.json"))
     p.add_argument("--target-data", default=None, help="target dataset folder (other direction)")
-    p.add_argument("--model", default=str(REPO / "runs" / "source_model.pt"))
+    p.add_argument("--model", default="source_rope",
+                   help="source model: a checkpoint file or a shipped model's name (default source_rope); "
+                        "its calibrated gamma is the threshold reported")
     args = p.parse_args()
+    try:
+        args.model_path = str(resolve_model_path(args.model))
+    except FileNotFoundError as exc:
+        print(f"dynamics_gap: --model: {exc}", file=sys.stderr)
+        return 2
+    if args.target_data and not (Path(args.target_data) / "manifest.json").exists():
+        print(f"dynamics_gap: --target-data: {args.target_data} is not a dataset folder (no manifest.json)",
+              file=sys.stderr)
+        return 2
     if args.target_data:
         return on_target_states(args)
     from focus_drake.data import atomic_write_json
@@ -53,6 +69,8 @@ def main() -> int:
     from focus_drake.scenario import load_scenario
 
     domain = get_domain("rope")
+    gamma, gamma_source = _calibrated_gamma(args.model_path, domain)
+    print(f"gamma {gamma:.4g} ({gamma_source})", flush=True)
     source = RopeEnvironment(load_scenario("source_rope"))
     rng = np.random.default_rng(args.seed)
     previous, transitions = None, []
@@ -79,12 +97,15 @@ def main() -> int:
         gaps = np.array(gaps)
         row = {"bending_stiffness": stiffness, "joint_damping": damping, "friction": friction,
                "mean": float(gaps.mean()), "median": float(np.median(gaps)),
-               "fraction_below_gamma": float(np.mean(gaps < domain.gamma))}
+               "p90": float(np.quantile(gaps, 0.9)),
+               "fraction_below_gamma": float(np.mean(gaps < gamma)),
+               "fraction_below_0.08": float(np.mean(gaps < ORIGINAL_GAMMA))}
         results.append(row)
         print(f"stiffness {stiffness:4.1f} damping {damping:5.2f} friction {friction:.1f}: gap mean "
-              f"{row['mean']:.4f} m, median {row['median']:.4f} m, below gamma {row['fraction_below_gamma']:.2f}",
-              flush=True)
-    atomic_write_json(Path(args.out), {"transitions": args.transitions, "seed": args.seed, "results": results})
+              f"{row['mean']:.4f} m, median {row['median']:.4f} m, below gamma {row['fraction_below_gamma']:.2f} "
+              f"(below 0.08: {row['fraction_below_0.08']:.2f})", flush=True)
+    atomic_write_json(Path(args.out), {"transitions": args.transitions, "seed": args.seed, "gamma": gamma,
+                                       "gamma_source": gamma_source, "results": results})
     print(f"written: {args.out}")
     return 0
 
@@ -104,10 +125,14 @@ def on_target_states(args) -> int:
     ok = ~data.contact & (data.extra.get("tracking_error", np.zeros(len(data))) < 0.005)
     idx = np.random.default_rng(args.seed).choice(np.flatnonzero(ok), size=min(args.transitions, ok.sum()),
                                                   replace=False)
-    # The source rope and grippers, with a workspace around the target scene's.
+    # The source rope and grippers, with a workspace around the target scene's (and the grippers'
+    # initial positions inside it: the scenario checks them; every state is reset below anyway).
     source = RopeEnvironment(load_scenario("gap.yaml", text=(
-        "name: gap\nworkspace: {lower: [0.2, -0.8, 0.2], upper: [1.4, 0.8, 1.4]}")))
-    model = load_dynamics(args.model, domain) if Path(args.model).exists() else None
+        "name: gap\nworkspace: {lower: [0.2, -0.8, 0.2], upper: [1.4, 0.8, 1.4]}\n"
+        "grippers: {left_initial: [0.62, 0.18, 0.9], right_initial: [0.62, -0.18, 0.9]}")))
+    model = load_dynamics(args.model_path, domain)
+    gamma, gamma_source = _calibrated_gamma(args.model_path, domain, model)
+    print(f"gamma {gamma:.4g} ({gamma_source})", flush=True)
     gaps, errors = [], []
     for i in idx:
         s = data.states[i]
@@ -117,20 +142,36 @@ def on_target_states(args) -> int:
         source.simulator.Initialize()
         tr = source.step(data.actions[i])
         gaps.append(float(domain.distance(tr.next_state[None], data.next_states[i][None])[0]))
-        if model is not None:
-            errors.append(float(domain.distance(model.predict(s[None], data.actions[i][None]),
-                                                data.next_states[i][None])[0]))
+        errors.append(float(domain.distance(model.predict(s[None], data.actions[i][None]),
+                                            data.next_states[i][None])[0]))
     gaps = np.array(gaps)
-    row = {"target_data": args.target_data, "transitions": int(len(idx)), "gap_mean": float(gaps.mean()),
-           "gap_median": float(np.median(gaps)), "gap_below_gamma": float(np.mean(gaps < domain.gamma))}
-    if errors:
-        row.update(model_error_mean=float(np.mean(errors)), model_error_median=float(np.median(errors)))
+    errors = np.array(errors)
+    row = {"target_data": args.target_data, "transitions": int(len(idx)), "seed": args.seed,
+           "model": args.model_path, "gamma": gamma, "gamma_source": gamma_source,
+           "gap_mean": float(gaps.mean()), "gap_median": float(np.median(gaps)),
+           "gap_p90": float(np.quantile(gaps, 0.9)),
+           "gap_below_gamma": float(np.mean(gaps < gamma)), "gap_below_0.08": float(np.mean(gaps < ORIGINAL_GAMMA)),
+           "model_error_mean": float(errors.mean()), "model_error_median": float(np.median(errors)),
+           "model_error_below_gamma": float(np.mean(errors < gamma)),
+           "model_error_below_0.08": float(np.mean(errors < ORIGINAL_GAMMA)),
+           "gaps": gaps.tolist(), "model_errors": errors.tolist()}
     print(f"source physics on {len(idx)} free-space target transitions: gap mean {row['gap_mean']:.3f} m, "
-          f"median {row['gap_median']:.3f} m, below gamma {row['gap_below_gamma']:.2f}"
-          + (f"; source model error mean {row['model_error_mean']:.3f} m" if errors else ""))
+          f"median {row['gap_median']:.3f} m, below gamma {row['gap_below_gamma']:.2f} "
+          f"(below 0.08: {row['gap_below_0.08']:.2f}); source model error mean {row['model_error_mean']:.3f} m, "
+          f"median {row['model_error_median']:.3f} m, below gamma {row['model_error_below_gamma']:.2f}")
     atomic_write_json(Path(args.out), row)
     print(f"written: {args.out}")
     return 0
+
+
+def _calibrated_gamma(model_path: str, domain, model=None):
+    """gamma and where it came from: the checkpoint's calibrated value, else the domain's."""
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.learning.thresholds import resolve_thresholds
+
+    model = model if model is not None else load_dynamics(model_path, domain)
+    t = resolve_thresholds(model, domain, checkpoint=model_path)
+    return t["gamma"], t["gamma_source"]
 
 
 if __name__ == "__main__":
