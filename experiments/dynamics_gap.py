@@ -17,6 +17,9 @@ target dataset (contact False, tools tracked within 5 mm), the source rope is pu
 target state and executes the same action; d(source next, target next) says how similar the
 dynamics are ON THE TARGET'S OWN STATES (what the free-space validation set measures), next
 to the source model's error on the same transitions (``--model``).
+
+``--plot A.json B.json ... --out fig.png`` draws, from finished ``--target-data`` results, the
+distributions of the physics gap and of the source model's error with gamma (no simulation).
 """
 
 import argparse
@@ -48,10 +51,14 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(REPO / "runs" / "dynamics_gap.json"))
     p.add_argument("--target-data", default=None, help="target dataset folder (other direction)")
+    p.add_argument("--plot", nargs="+", default=None,
+                   help="finished --target-data result JSONs to draw into --out (a PNG); no simulation")
     p.add_argument("--model", default="source_rope",
                    help="source model: a checkpoint file or a shipped model's name (default source_rope); "
                         "its calibrated gamma is the threshold reported")
     args = p.parse_args()
+    if args.plot:
+        return plot(args.plot, args.out)
     try:
         args.model_path = str(resolve_model_path(args.model))
     except FileNotFoundError as exc:
@@ -161,6 +168,44 @@ def on_target_states(args) -> int:
           f"median {row['model_error_median']:.3f} m, below gamma {row['model_error_below_gamma']:.2f}")
     atomic_write_json(Path(args.out), row)
     print(f"written: {args.out}")
+    return 0
+
+
+def plot(paths, out) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for path in paths:
+        try:
+            row = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            print(f"dynamics_gap: --plot: cannot read {path}: {exc}", file=sys.stderr)
+            return 2
+        if "gaps" not in row:
+            print(f"dynamics_gap: --plot: {path} is not a --target-data result with per-transition values",
+                  file=sys.stderr)
+            return 2
+        rows.append((Path(path).stem, row))
+    fig, axes = plt.subplots(1, len(rows), figsize=(5 * len(rows), 3.8), squeeze=False)
+    for ax, (name, row) in zip(axes[0], rows):
+        gaps, errors = np.array(row["gaps"]), np.array(row["model_errors"])
+        bins = np.linspace(0, max(0.3, float(np.quantile(np.r_[gaps, errors], 0.95))), 31)
+        ax.hist(np.clip(gaps, 0, bins[-1]), bins=bins, alpha=0.6,
+                label=f"source physics vs target (mean {gaps.mean():.3f})")
+        ax.hist(np.clip(errors, 0, bins[-1]), bins=bins, alpha=0.6,
+                label=f"source model error (mean {errors.mean():.3f})")
+        ax.axvline(row["gamma"], color="k", ls="--", lw=0.8, label=f"gamma {row['gamma']:.3f}")
+        ax.set_xlabel("one-step distance on free-space target transitions (m; last bin: >=)")
+        ax.set_ylabel("transitions")
+        ax.set_title(f"{name}: {Path(row['target_data']).name}, n = {row['transitions']}", fontsize=9)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    print(f"written: {out}")
     return 0
 
 
