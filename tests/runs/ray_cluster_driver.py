@@ -1,7 +1,7 @@
 """Runs a sweep on a real multi-node Ray cluster on this machine and kills a node mid-run.
 
-Used by tests/test_ray_cluster.py; it must run inside a private network namespace that holds
-only loopback (``unshare -n python tests/ray_cluster_driver.py SPEC OUT``), so that every
+Used by tests/runs/test_ray_cluster.py; it must run inside a private network namespace that holds
+only loopback (``unshare -n python tests/runs/ray_cluster_driver.py SPEC OUT``), so that every
 Ray server listens on, and every Ray packet goes to, 127.0.0.1 only.
 
 SPEC (json): {"sweep_args": [...], "root": ..., "hidden": ..., "temp_dir": ...}. The script
