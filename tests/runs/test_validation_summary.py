@@ -9,9 +9,9 @@ import numpy as np
 
 from focus_drake.data import save_trajectory
 
-from test_learning import toy_trajectories
+from toy_data import toy_trajectories
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _load():
