@@ -122,7 +122,7 @@ def test_tiny_train_finetune_mde_and_plan_without_pydrake(tmp_path):
     assert "pipeline ok 4 2" in out.stdout, out.stdout
 
 
-@pytest.mark.slow  # > 30 s here; `make test` runs it, `make test-fast` does not
+@pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
 def test_every_core_test_passes_without_pydrake():
     others = sorted(str(p.relative_to(REPO)) for p in HERE.glob("test_*.py") if p != Path(__file__))
     assert others, "tests/core holds no other tests"

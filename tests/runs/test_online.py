@@ -142,7 +142,7 @@ def reference_run(pretrained, tmp_path_factory):
     return path
 
 
-@pytest.mark.slow  # > 30 s here; `make test` runs it, `make test-fast` does not
+@pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
 def test_two_workers_give_the_same_data_and_evaluation(pretrained, reference_run, tmp_path):
     from focus_drake.online import evaluate_run
 

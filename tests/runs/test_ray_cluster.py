@@ -107,7 +107,7 @@ def own_lines(stderr):
     return [ln for ln in stderr.strip().splitlines() if not (ln.startswith("[") and ".cc:" in ln)]
 
 
-@pytest.mark.slow  # > 30 s here; `make test` runs it, `make test-fast` does not
+@pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
 def test_sweep_on_a_ray_cluster_survives_a_lost_node(tiny_pretrained, tmp_path):
     assert shutil.which("unshare") and shutil.which("ip"), "the test needs util-linux unshare and iproute2 ip"
     args = sweep_args(tiny_pretrained)
