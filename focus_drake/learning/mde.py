@@ -542,6 +542,9 @@ class ModelDeviationEstimator:
             "domain": self.domain.name,
             "state_dim": self.domain.state_dim,
             "action_dim": self.domain.action_dim,
+            # the distance the labels were computed with, the state layout, ... (see
+            # focus_drake.learning.checkpoint): loading into other parameters is refused
+            "domain_parameters": _plain(self.domain.parameters()),
             "config": _plain(asdict(self.config)),
             "crop_spec": _plain(self.crop_spec.to_dict()) if self.crop_spec else None,
             "normalised": self.normalised,
@@ -584,6 +587,19 @@ class ModelDeviationEstimator:
                                  f"expected '{dom.name}'")
         else:
             dom = get_domain(payload["domain"])
+        stored = payload.get("domain_parameters")  # None: written before they were stored
+        if stored is not None and domain is not None and not isinstance(domain, str):
+            wanted = _plain(dom.parameters())
+            for key in sorted(set(stored) | set(wanted)):
+                if stored.get(key) != wanted.get(key):
+                    raise ValueError(f"MDE checkpoint {path}: field 'domain_parameters.{key}' is "
+                                     f"{stored.get(key)} but the {dom.name} domain it is loaded "
+                                     f"into has {wanted.get(key)}")
+        elif stored is not None:
+            try:
+                dom = dom.with_parameters(stored)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"MDE checkpoint {path}: field 'domain_parameters': {exc}") from None
         for key, have in (("state_dim", dom.state_dim), ("action_dim", dom.action_dim)):
             if payload[key] != have:
                 raise ValueError(f"MDE checkpoint {path}: {key} {payload[key]}, domain "

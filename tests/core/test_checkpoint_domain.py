@@ -80,3 +80,23 @@ def test_shipped_models_still_load():
     for name, domain in (("source_rope", "rope"), ("source_watering", "water")):
         model = load_dynamics(name, domain)
         assert model.domain == get_domain(domain)
+
+
+def test_mde_checkpoints_store_the_domain_parameters_too(tmp_path):
+    from focus_drake.learning.mde import ModelDeviationEstimator
+
+    heavy = water_domain(HEAVY_TARGET)
+    path = ModelDeviationEstimator(heavy).save(tmp_path / "mde.pt")
+    assert torch.load(path, weights_only=True)["domain_parameters"]["distance_weights"] == list(HEAVY_TARGET)
+    assert ModelDeviationEstimator.load(path, "water").domain == heavy  # by name: the stored ones
+    assert ModelDeviationEstimator.load(path, water_domain(HEAVY_TARGET)).domain == heavy
+    with pytest.raises(ValueError, match=r"mde\.pt: field 'domain_parameters\.distance_weights' is "
+                                         r"\[1\.0, 1\.0, 1\.0, 0\.5, 2\.0\] but the water domain"):
+        ModelDeviationEstimator.load(path, water_domain())
+    # An MDE written before the field existed loads as before.
+    payload = torch.load(path, weights_only=True)
+    del payload["domain_parameters"]
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    path.write_bytes(buffer.getvalue())
+    assert ModelDeviationEstimator.load(path, water_domain()).domain == water_domain()
