@@ -95,3 +95,47 @@ def test_closed_loop_replans_within_the_same_action_budget(pretrained, tmp_path)
 def test_bad_variant_settings_are_named(pretrained, field, value, words):  # noqa: F811
     with pytest.raises(UserError, match=words):
         tiny_config(pretrained, **{field: value}).validate()
+
+
+def _study():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "online_study.py"
+    spec = importlib.util.spec_from_file_location("online_study", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_study_statistics():
+    """The study report's Holm correction, paired comparison and two-level bootstrap."""
+    s = _study()
+    assert s.holm([0.01, 0.04]) == pytest.approx([0.02, 0.04])
+    assert s.holm([0.04, 0.01]) == pytest.approx([0.04, 0.02])
+    assert s.holm([0.6, 0.7]) == pytest.approx([1.0, 1.0])
+    # arm a succeeds on every episode of iteration 7, arm b on none: 2 seeds x 5 episodes
+    a = {seed: {(7, e): {"success": True} for e in range(5)} for seed in (0, 1)}
+    b = {seed: {(7, e): {"success": False} for e in range(5)} for seed in (0, 1)}
+    b[1][(3, 0)] = {"success": True}  # not in a: unpaired, ignored
+    c = s.compare(a, b, [7])
+    assert c["pairs"] == 10 and c["a_only"] == 10 and c["b_only"] == 0
+    assert c["difference"] == 1.0 and c["p_mcnemar"] == pytest.approx(2 * 0.5 ** 10)
+    assert s.compare(a, b, [3])["pairs"] == 0
+    mean, lo, hi = s.two_level_ci({0: [1, 1, 0, 0], 1: [1, 0, 0, 0]}, samples=500)
+    assert mean == pytest.approx(3 / 8) and 0.0 <= lo <= mean <= hi <= 1.0 and lo < hi
+    assert s.eval_iterations(8) == [0, 3, 7] and s.eval_iterations(1) == [0]
+
+
+def test_study_jobs_follow_the_preregistration(tmp_path):
+    s = _study()
+    jobs = s.study_jobs(tmp_path, 8)
+    names = [(j[5], j[1]["method"], j[1]["seed"]) for j in jobs]
+    assert names[:3] == [("primary", "focus", 0), ("primary", "all_data", 0), ("primary", "all_data_no_mde", 0)]
+    assert len(jobs) == 55 and {j[2] for j in jobs} == {20} and {tuple(j[4]) for j in jobs} == {(0, 3, 7)}
+    by = {(j[5], j[1]["method"], j[1]["seed"]): j[1] for j in jobs}
+    assert by["phi_global", "focus", 2]["phi_counter"] == "global"
+    assert by["phi_const", "focus", 2]["phi"] == "0.5j+43.0"
+    assert by["closed_loop", "all_data", 4]["execution"] == "closed_loop"
+    assert by["water", "focus", 0]["episodes_per_iteration"] == 27 and by["water", "focus", 0]["phi"] == "5j+3"
+    assert all(c["gamma"] is None and c["d_max"] is None for c in by.values())  # the checkpoint's
