@@ -110,7 +110,7 @@ def foreign_trajectory(w: Path, dest: Path):
     """A trajectory file with another scenario's fingerprint (target_rope_soft's)."""
     from focus_drake.data import save_trajectory
     from focus_drake.integrity import scenario_fingerprint
-    from focus_drake.scenario_checks import load_any_scenario
+    from focus_drake.runs.registry import load_any_scenario
 
     z = dict(np.load(w / "src" / "traj_000000.npz"))
     fp = scenario_fingerprint(load_any_scenario("target_rope_soft"), 3)
