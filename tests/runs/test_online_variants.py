@@ -101,7 +101,7 @@ def _study():
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "experiments" / "online_study.py"
+    path = Path(__file__).resolve().parents[2] / "experiments" / "online_study.py"
     spec = importlib.util.spec_from_file_location("online_study", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
