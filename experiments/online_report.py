@@ -155,6 +155,7 @@ def heldout_table(root: Path, runs: dict, heldout: Path) -> list[dict]:
     from focus_drake.data import load_transitions
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.learning.trainer import one_step_errors
+    from focus_drake.paths import resolve_model_path
 
     torch.set_num_threads(1)
     data = load_transitions(heldout)
@@ -163,7 +164,7 @@ def heldout_table(root: Path, runs: dict, heldout: Path) -> list[dict]:
     pretrained_done = set()
     for name, run in runs.items():
         cfg = run["config"]
-        models = [(-1, Path(cfg["pretrained"]))] + [
+        models = [(-1, resolve_model_path(cfg["pretrained"]))] + [
             (rec["iteration"], root / name / "models" / f"dynamics_{rec['iteration']:03d}.pt") for rec in run["iterations"]]
         for it, path in models:
             if it == -1 and cfg["pretrained"] in pretrained_done:
