@@ -46,8 +46,8 @@ def _serve(duration) -> None:
 
 
 def _replay_run(args, meshcat) -> int:
-    from focus_drake.online import RunError
-    from focus_drake.replay import replay_recorded_episode
+    from focus_drake.runs.online import RunError
+    from focus_drake.rope.replay import replay_recorded_episode
 
     out = args.record or f"episode_{args.episode:06d}.html"
     try:
@@ -70,7 +70,7 @@ def _replay_run(args, meshcat) -> int:
 def run(args) -> int:
     import numpy as np
 
-    from focus_drake.collect import make_environment
+    from focus_drake.runs.collect import make_environment
     from focus_drake.scenario import ScenarioError
     from focus_drake.viz import draw_goals, draw_workspace, frame_scene, save_recording, start_meshcat
 

@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 HERE = Path(__file__).resolve().parent
 BLOCKER = HERE / "pydrake_blocker.py"
 REPO = HERE.parents[1]
@@ -74,6 +76,8 @@ from focus_drake.planning.analytic import AnalyticRopeDynamics, rope_start_state
 from focus_drake.planning.feasibility import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig, plan
 from focus_drake.planning.sampling import make_displacement_sampler
+import focus_drake.planning.problem, focus_drake.runs.registry  # noqa: E401 - pure layers
+import focus_drake.rope.domain, focus_drake.water.domain, focus_drake.water.planning  # noqa: E401
 
 out_dir = sys.argv[-1] if len(sys.argv) > 1 else "."
 rope = get_domain("rope", num_points=15)
@@ -118,6 +122,7 @@ def test_tiny_train_finetune_mde_and_plan_without_pydrake(tmp_path):
     assert "pipeline ok 4 2" in out.stdout, out.stdout
 
 
+@pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
 def test_every_core_test_passes_without_pydrake():
     others = sorted(str(p.relative_to(REPO)) for p in HERE.glob("test_*.py") if p != Path(__file__))
     assert others, "tests/core holds no other tests"
