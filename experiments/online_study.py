@@ -410,16 +410,22 @@ def report(args) -> int:
     for r in data_rows:
         lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {_f(r['online_success'])} | "
                      f"{_f(r['contact_share'])} | {_f(r['below_gamma'])} | {_f(r['mde_label_mean'], 3)} |")
-    holds = len(prim) == 2 and all(t["a"] > t["b"] and t["p_holm"] < 0.05 for t in prim)
-    lines += ["", f"**Pre-registered decision** (FOCUS above both baselines at iteration {last}, Holm p < 0.05): "
-              + ("the paper's claim **holds**." if holds else
-                 ("the paper's claim **does not hold** here." if len(prim) == 2 else
-                  "**not decided**: the primary arms are incomplete."))]
+    base_arms = [f"{base}/{m}" for m in METHODS]
+    complete_tier = all(sorted(arms.get(a, {})) == list(SEEDS) for a in base_arms)
+    holds = complete_tier and len(prim) == 2 and all(t["a"] > t["b"] and t["p_holm"] < 0.05 for t in prim)
+    seeds_done = sorted(set.intersection(*(set(arms.get(a, {})) for a in base_arms)))
+    lines += ["", f"**Pre-registered decision** (FOCUS above both baselines at iteration {last}, Holm p < 0.05, "
+              f"on the complete tier of seeds {list(SEEDS)}): "
+              + (("the paper's claim **holds**." if holds else "the paper's claim **does not hold** here.")
+                 if complete_tier else
+                 f"**not decided**: the {base} tier is incomplete (all three methods finished for seeds "
+                 f"{seeds_done}); the tables above are interim and descriptive.")]
     text = "\n".join(lines) + "\n"
     atomic_write_bytes(out / "study.md", text.encode())
     atomic_write_bytes(out / "study.json", json.dumps({"iterations": iterations, "evaluated": its, "arms": complete,
                                                        "not_counted": in_progress,
-                                                       "table": table, "tests": tests, "decision_holds": holds,
+                                                       "table": table, "tests": tests, "tier_complete": complete_tier,
+                                                       "decision_holds": holds if complete_tier else None,
                                                        "online_data": data_rows},
                                                       indent=1, default=float).encode())
     print(text)
