@@ -410,6 +410,22 @@ def report(args) -> int:
     for r in data_rows:
         lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {_f(r['online_success'])} | "
                      f"{_f(r['contact_share'])} | {_f(r['below_gamma'])} | {_f(r['mde_label_mean'], 3)} |")
+    lines += ["", "## The evaluation planners' trees (descriptive)", "",
+              "Per arm and evaluated iteration, over every plan of the finished runs' evaluation episodes: "
+              "the median and 90th percentile of the tree size, and how the plans stopped.", "",
+              "| arm | iteration | plans | tree size median / p90 | not progressing | time limit | extension limit | goal reached (in the model) |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for arm, arm_runs in arms.items():
+        for it in its:
+            recs = [q for ev in arm_runs.values() for (i, _), r in ev.items() if i == it for q in r.get("plan_records", [])]
+            if not recs:
+                continue
+            sizes = np.array([q["tree_size"] for q in recs], float)
+            share = {k: np.mean([q["stop_reason"] == k for q in recs]) for k in
+                     ("not_progressing", "time_limit", "max_extensions", "goal_reached")}
+            lines.append(f"| {arm} | {it} | {len(recs)} | {np.median(sizes):.0f} / {np.percentile(sizes, 90):.0f} | "
+                         f"{share['not_progressing']:.2f} | {share['time_limit']:.2f} | {share['max_extensions']:.2f} | "
+                         f"{share['goal_reached']:.2f} |")
     base_arms = [f"{base}/{m}" for m in METHODS]
     complete_tier = all(sorted(arms.get(a, {})) == list(SEEDS) for a in base_arms)
     holds = complete_tier and len(prim) == 2 and all(t["a"] > t["b"] and t["p_holm"] < 0.05 for t in prim)
