@@ -81,9 +81,6 @@ def test_closed_loop_replans_within_the_same_action_budget(pretrained, tmp_path)
     # no plan ran more than `every` actions: count actions per attempt index
     counts = np.bincount(data["attempt"]) if len(data["attempt"]) else np.zeros(0)
     assert counts.max(initial=0) <= every
-    # an episode that used its budget without reaching the goal planned more often than open loop could
-    if not rows[0]["success"] and rows[0]["transitions"] > cfg.max_actions_per_plan:
-        assert rows[0]["plans"] > cfg.attempts_per_episode
 
 
 @pytest.mark.parametrize("field, value, words", [

@@ -12,6 +12,7 @@ from focus_drake.data import atomic_write_json
 from focus_drake.runs.online.config import OnlineConfig
 from focus_drake.runs.online.episode import _load_dynamics, _load_mde
 from focus_drake.runs.online.run_folder import (
+    RunError,
     dynamics_path,
     _episode_transitions,
     iteration_record_path,
@@ -46,13 +47,23 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     record = {"iteration": iteration, "episodes": n_episodes,
               "transitions": 0 if transitions is None else len(transitions)}
     if transitions is not None:
-        j0 = phi_steps_before(run_dir, iteration) if cfg.phi_counter == "global" else 0
+        # Fine-tuning steps before this one, read once from the previous iteration's record. The
+        # global counter needs it; with the per-fine-tune counter it is only recorded, so a run
+        # folder written before the counter existed still resumes.
+        try:
+            before = phi_steps_before(run_dir, iteration)
+        except RunError:
+            if cfg.phi_counter == "global":
+                raise
+            before = None
+        j0 = before if cfg.phi_counter == "global" else 0
         tc = TrainConfig(epochs=cfg.dynamics_epochs, batch_size=cfg.dynamics_batch_size,
                          lr=cfg.dynamics_lr, phi=cfg.phi, gamma=gamma,
                          seed=cfg.seed * 1000 + iteration, phi_step_offset=j0)
         model, history = fine_tune(model, transitions, cfg.finetune_method, domain, tc, progress=progress)
         # fine-tuning steps of the run so far (the global phi counter of the next iteration)
-        record["phi_steps_total"] = phi_steps_before(run_dir, iteration) + int(history.steps)
+        if before is not None:
+            record["phi_steps_total"] = before + int(history.steps)
         record["phi_step_offset"] = int(j0)
         last = history.epochs[-1]
         record["dynamics"] = {k: last[k] for k in ("train_loss", "train_mean_error", "fraction_below_gamma",
