@@ -188,11 +188,11 @@ def measure_water(env, n_transitions: int, rng: np.random.Generator, actions_per
 
         bar = tqdm(total=n_transitions, desc=env.scenario.name, unit="tr", file=sys.stderr)
 
-    def restore(clone, command):
+    def restore(clone):
+        # The pour controller's command is discrete state of the context: the clone has it.
         from pydrake.systems.analysis import InitializeParams
 
         env._context.SetTimeStateAndParametersFrom(clone)
-        env._command = command.copy()
         env._simulator.Initialize(InitializeParams(suppress_initialization_events=True))
 
     while len(rec["hidden_velocity_effect"]) < n_transitions:
@@ -205,19 +205,19 @@ def measure_water(env, n_transitions: int, rng: np.random.Generator, actions_per
             if last is None:
                 last, previous = env.step(action), token
                 continue
-            clone, command = env._context.Clone(), env._command.copy()
+            clone = env._context.Clone()
             pc = plant.GetMyMutableContextFromRoot(env._context)
             rec["end_speed"].append(float(np.abs(plant.GetVelocities(pc)).max()))
             rec["contact"].append(bool(last.contact))
             plant.SetVelocities(pc, np.zeros(plant.num_velocities()))
             zeroed = env.step(action).next_state
-            restore(clone, command)
+            restore(clone)
             kept = env.step(action)
             if restore_check is None:
-                after, after_command = env._context.Clone(), env._command.copy()
-                restore(clone, command)
+                after = env._context.Clone()
+                restore(clone)
                 restore_check = float(np.abs(env.step(action).next_state - kept.next_state).max())
-                restore(after, after_command)
+                restore(after)
             rec["hidden_velocity_effect"].append(float(domain.distance(kept.next_state[None], zeroed[None])[0]))
             rec["hidden_velocity_effect_l2"].append(float(np.linalg.norm(kept.next_state - zeroed)))
             rec["next_contact"].append(bool(kept.contact))

@@ -2,10 +2,14 @@
 
 An action is a target (x, y, angle) for the controlled container; z is held at its initial
 height. It is followed for ``control.ticks_per_action`` ticks of ``control.tick_period`` s
-(defaults 80 x 0.05 s = 4 s of simulated time) by the paper's proportional controller, applied
-to the commanded pose: over each tick the command relaxes exactly as ``dq/dt = k (q* - q)``
+(defaults 80 x 0.05 s = 4 s of simulated time) by the paper's proportional controller, the
+station's :class:`~focus_drake.water.systems.pour_controller.PourController` (a LeafSystem:
+``step`` sets the station's ``goal`` input and advances the simulator), applied to the
+commanded pose: over each tick the command relaxes exactly as ``dq/dt = k (q* - q)``
 (``k_pos`` 1.5 1/s for x and y, ``k_angle`` 2.0 1/s for the tilt), with the matching
-feed-forward velocity; the joint PD servos of the plant track that command. The plant and
+feed-forward velocity; the joint PD servos of the plant track that command. ``step`` advances
+one tick at a time (``AdvanceTo`` per tick) to run the per-tick checks: plant contact, the
+``tick_callback`` and the tracking error against the controller's latched command. The plant and
 the water model step at ``time_step`` (0.025 s: SAP treats the PD servos implicitly, and 0.01 s
 gave the same states within about 3e-3 at half the speed). After 4 s the remaining position
 error of a move is ``e^-6`` (0.25%) of its size and of a tilt ``e^-8``. Contact with the plant is
@@ -75,8 +79,6 @@ class WaterEnvironment(Environment):
         s = self.scenario
         self.domain = water_domain(s.distance_weights)
         self.meshcat = meshcat
-        self._gains = np.array([s.control.k_pos, s.control.k_pos, 0.0, s.control.k_angle])
-        self._command = np.zeros(4)
         # One built diagram per target-container position (tasks may move the target, which is
         # welded to the world, so moving it means another diagram; each is built once).
         self._built = {}
@@ -107,7 +109,7 @@ class WaterEnvironment(Environment):
         self._plant_context = scene.plant.GetMyMutableContextFromRoot(self._context)
         self._water_context = scene.water.GetMyMutableContextFromRoot(self._context)
         d = scene.diagram
-        self._desired_port = d.GetInputPort("desired_state")
+        self._goal_port = d.GetInputPort("goal")
         self._state_port = d.GetOutputPort("container_state")
         self._water_port = d.GetOutputPort("water_volumes")
         self._query_port = d.GetOutputPort("query_object")
@@ -128,11 +130,8 @@ class WaterEnvironment(Environment):
             q[:2] += rng.uniform(-1.0, 1.0, 2) * np.asarray(c.initial_jitter_xy)
             q[:2] = self._clip_to_workspace(q[:2], q[3])[:2]
         self._context.SetTime(0.0)
-        self.scene.plant.SetPositions(self._plant_context, self.scene.container_instance, q)
-        self.scene.plant.SetVelocities(self._plant_context, self.scene.container_instance, np.zeros(4))
-        self.scene.water.set_volumes(self._water_context, [self.scene.initial_volume, 0.0, 0.0, 0.0])
-        self._command = q.copy()
-        self._desired_port.FixValue(self._context, np.r_[q, np.zeros(4)])
+        self.scene.SetContainerPose(self._context, q)  # at rest, full, the controller's command q
+        self._goal_port.FixValue(self._context, q)  # hold there until the first action
         self._simulator.Initialize()
         return self.observe()
 
@@ -169,22 +168,20 @@ class WaterEnvironment(Environment):
         if not ok:
             return Transition(state, a, state.copy(), False, False, reason)
         ctrl = self.scenario.control
-        goal = np.array([a[0], a[1], self._command[2], a[2]])
-        decay = np.exp(-self._gains * ctrl.tick_period)
+        # z is held: the goal's z is the command's (the controller's z gain is 0).
+        self._goal_port.FixValue(self._context, np.array([a[0], a[1], self.command()[2], a[2]]))
         on_plant_before = self._water_port.Eval(self._context)[ON_PLANT]
         plant_contact = False
         max_tracking = 0.0
         for _ in range(ctrl.ticks_per_action):
-            self._command = goal + (self._command - goal) * decay
-            velocity = self._gains * (goal - self._command)
-            self._desired_port.FixValue(self._context, np.r_[self._command, velocity])
             self._simulator.AdvanceTo(self._context.get_time() + ctrl.tick_period)
             if not plant_contact:
                 plant_contact = self._touches_plant()
             if self.tick_callback is not None:
                 self.tick_callback(self)
+            # The controller has latched the command of the tick that just ended.
             max_tracking = max(max_tracking, float(np.abs(self._state_port.Eval(self._context)[:4]
-                                                          - self._command).max()))
+                                                          - self.command()).max()))
         vol = self._water_port.Eval(self._context)
         poured_on_plant = (vol[ON_PLANT] - on_plant_before) / self.scene.initial_volume
         next_state = self.observe()
@@ -253,6 +250,11 @@ class WaterEnvironment(Environment):
             if pair.id_A in ids or pair.id_B in ids:
                 return True
         return False
+
+    def command(self) -> np.ndarray:
+        """The pour controller's latched command [x, y, z, theta] (m, rad): after a step (or
+        a tick), the command of its last tick; after a reset, the start pose."""
+        return self.scene.command(self._context)
 
     @property
     def simulator(self) -> Simulator:

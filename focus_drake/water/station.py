@@ -9,6 +9,11 @@ containers are 5 boxes each and the plant a cylinder with box leaves).
   ``desired_state`` input for this instance (q_d, v_d over [x, y, z, theta]) drives it (SAP
   treats the PD implicitly); gravity is disabled for the instance because the servos would
   otherwise sag and the water's weight is not modelled.
+* The pour controller (:class:`~focus_drake.water.systems.pour_controller.PourController`,
+  subsystem ``pour_controller``): the station's ``goal`` input -> the filtered command and its
+  feed-forward velocity, every ``control.tick_period`` -> the plant's desired state (through
+  ``desired_state_override``: the station's ``desired_state`` input, when connected, bypasses
+  the controller).
 * Target container (instance ``target``): an open box welded to the world.
 * Plant (instance ``plant``, target scenes only): a stem and leaves welded to the world inside
   the target container; their geometry ids are returned for contact checks.
@@ -16,13 +21,14 @@ containers are 5 boxes each and the plant a cylinder with box leaves).
 ``MakeWateringStation(scenario, meshcat=None, name=None)`` returns a :class:`WateringStation`
 (a Diagram, as manipulation's ``MakeHardwareStation``): add it to your own builder or simulate
 it as it is. Its default context simulates: the container at its initial pose, full, the
-target and the spill empty; an unconnected ``desired_state`` holds the initial pose.
-``station.SetContainerPose(context, q)`` starts elsewhere.
+target and the spill empty; with ``goal`` (and ``desired_state``) unconnected the controller
+holds its command, the initial pose. ``station.SetContainerPose(context, q)`` starts elsewhere.
 
 .. pydrake_system::
 
     name: WateringStation
     input_ports:
+    - goal
     - desired_state
     output_ports:
     - container_state
@@ -30,22 +36,27 @@ target and the spill empty; an unconnected ``desired_state`` holds the initial p
     - query_object
     - contact_results
     - plant_state
+    - command
 
 =======================  ====  ==============================================================
 port                     size  meaning
 =======================  ====  ==============================================================
+goal (input)             4     target [x, y, z, theta] of the container (m, rad) for the pour
+                               controller; optional: unconnected, it holds its command
 desired_state (input)    8     commanded [x, y, z, theta, xdot, ydot, zdot, thetadot] of the
-                               container (m, rad, m/s, rad/s); optional: unconnected, the
-                               container holds its initial pose
+                               container (m, rad, m/s, rad/s) for the joint servos; optional:
+                               connected, it bypasses the pour controller
 container_state          8     the same quantities, measured
 water_volumes            4     [control, target, spilled, on_plant], m^3 (see WaterSystem)
 query_object             -     SceneGraph's QueryObject (contact checks, visualizers)
 contact_results          -     the plant's ContactResults
 plant_state              -     the plant's full state [q; v]
+command                  4     the pour controller's latched command (the last completed
+                               tick's, m, rad)
 =======================  ====  ==============================================================
 
-Named subsystems: ``plant``, ``scene_graph``, ``water``, ``desired_state_hold``, and the
-``MeshcatVisualizer`` with a Meshcat.
+Named subsystems: ``plant``, ``scene_graph``, ``water``, ``pour_controller``,
+``desired_state_override``, and the ``MeshcatVisualizer`` with a Meshcat.
 """
 
 from __future__ import annotations
@@ -59,9 +70,11 @@ from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, Multibo
                                      MultibodyPlantConfig)
 from pydrake.multibody.tree import (PdControllerGains, PrismaticJoint, RevoluteJoint,
                                     SpatialInertia, UnitInertia)
-from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from focus_drake.water.scenario import WateringScenario
+from focus_drake.water.systems.desired_state_override import DesiredStateOverride
+from focus_drake.water.systems.pour_controller import PourController
 from focus_drake.water.water_model import (ContainerGeometry, PlantFootprint, TargetOpening,
                                            WaterParameters, WaterSystem)
 
@@ -69,39 +82,6 @@ CONTAINER_COLOR = np.array([0.3, 0.5, 0.9, 0.6])
 TARGET_COLOR = np.array([0.6, 0.6, 0.6, 0.6])
 STEM_COLOR = np.array([0.35, 0.25, 0.1, 1.0])
 LEAF_COLOR = np.array([0.1, 0.6, 0.15, 1.0])
-
-
-class DesiredStateHold(LeafSystem):
-    """Passes ``desired_state`` through, or holds ``default`` when it is not connected.
-
-    .. pydrake_system::
-
-        name: DesiredStateHold
-        input_ports:
-        - desired_state
-        output_ports:
-        - desired_state
-
-    Ports: ``desired_state`` (n) in and out, in the units of the plant's desired state
-    (here m, rad, m/s, rad/s). Stateless (direct feedthrough)."""
-
-    def __init__(self, default):
-        super().__init__()
-        default = np.asarray(default, dtype=float)
-        self._in = self.DeclareVectorInputPort("desired_state", len(default))
-        # The held value is a numeric parameter of the context (see set_held).
-        self._held = self.DeclareNumericParameter(BasicVector(default))
-        self.DeclareVectorOutputPort("desired_state", len(default), self._calc)
-
-    def set_held(self, context, value) -> None:
-        """The value output while ``desired_state`` is unconnected, in this system's context."""
-        context.get_mutable_numeric_parameter(self._held).SetFromVector(np.asarray(value, float))
-
-    def _calc(self, context, output):
-        if self._in.HasValue(context):
-            output.SetFromVector(self._in.Eval(context))
-        else:
-            output.SetFromVector(context.get_numeric_parameter(self._held).get_value())
 
 
 class WateringStation(Diagram):
@@ -122,7 +102,7 @@ class WateringStation(Diagram):
         self.initial_volume = 0.0
         self.visualizer = None  # the MeshcatVisualizer, when built with a meshcat
         self.meshcat = None
-        self.hold = None
+        self.pour_controller = None  # the PourController
 
     @property
     def diagram(self) -> Diagram:
@@ -135,17 +115,22 @@ class WateringStation(Diagram):
         return np.array([*c.initial_position, c.initial_angle], dtype=float)
 
     def SetContainerPose(self, context, q, volumes=None) -> None:
-        """Start with the container at ``q`` = [x, y, z, theta] (m, rad) at rest, holding it
-        there if ``desired_state`` is unconnected, and the water ``volumes`` (4, m^3; default:
-        full, the rest empty). ``context``: the root context of the diagram holding the
-        station (or of the station itself)."""
+        """Start with the container at ``q`` = [x, y, z, theta] (m, rad) at rest, the pour
+        controller's command there (held while ``goal`` is unconnected or at ``q``), and the
+        water ``volumes`` (4, m^3; default: full, the rest empty). ``context``: the root context
+        of the diagram holding the station (or of the station itself)."""
         q = np.asarray(q, dtype=float).reshape(4)
         pc = self.plant.GetMyMutableContextFromRoot(context)
         self.plant.SetPositions(pc, self.container_instance, q)
         self.plant.SetVelocities(pc, self.container_instance, np.zeros(4))
         self.water.set_volumes(self.water.GetMyMutableContextFromRoot(context),
                                [self.initial_volume, 0.0, 0.0, 0.0] if volumes is None else volumes)
-        self.hold.set_held(self.hold.GetMyMutableContextFromRoot(context), np.r_[q, np.zeros(4)])
+        self.pour_controller.set_command(self.pour_controller.GetMyMutableContextFromRoot(context), q)
+
+    def command(self, context) -> np.ndarray:
+        """The pour controller's latched command [x, y, z, theta] (m, rad): at a tick boundary,
+        the command of the tick that just ended. ``context``: the root context."""
+        return self.pour_controller.command(self.pour_controller.GetMyContextFromRoot(context))
 
 
 def _open_box(plant: MultibodyPlant, body, name: str, width, depth, height, t, color, friction):
@@ -261,14 +246,21 @@ def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
     builder.Connect(plant.get_state_output_port(inst), water.get_input_port(0))
 
     q0 = np.array([*c.initial_position, c.initial_angle], dtype=float)
-    hold = builder.AddNamedSystem("desired_state_hold", DesiredStateHold(np.r_[q0, np.zeros(4)]))
-    builder.Connect(hold.get_output_port(), plant.get_desired_state_input_port(inst))
-    builder.ExportInput(hold.get_input_port(), "desired_state")
+    ctrl = scenario.control
+    controller = builder.AddNamedSystem("pour_controller", PourController(
+        [ctrl.k_pos, ctrl.k_pos, 0.0, ctrl.k_angle], ctrl.tick_period, scenario.time_step, q0))
+    override = builder.AddNamedSystem("desired_state_override", DesiredStateOverride(8))
+    builder.Connect(controller.GetOutputPort("desired_state"),
+                    override.GetInputPort("controller_desired_state"))
+    builder.Connect(override.get_output_port(), plant.get_desired_state_input_port(inst))
+    builder.ExportInput(controller.GetInputPort("goal"), "goal")
+    builder.ExportInput(override.GetInputPort("desired_state"), "desired_state")
     builder.ExportOutput(plant.get_state_output_port(inst), "container_state")
     builder.ExportOutput(water.get_output_port(0), "water_volumes")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")
+    builder.ExportOutput(controller.GetOutputPort("command"), "command")
     visualizer = None
     if meshcat is not None:
         from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
@@ -278,7 +270,7 @@ def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
     station.set_name(name or default_station_name(scenario.name))
     plant.SetDefaultPositions(inst, q0)
     station.scenario, station.plant, station.scene_graph, station.water = scenario, plant, scene_graph, water
-    station.container_instance, station.hold = inst, hold
+    station.container_instance, station.pour_controller = inst, controller
     station.plant_geometry_ids = frozenset(
         plant.GetCollisionGeometriesForBody(plant.GetBodyByName("plant_stem"))) \
         if scenario.plant is not None else frozenset()

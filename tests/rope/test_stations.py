@@ -111,9 +111,10 @@ def test_target_station_refuses_unreachable_holders():
 @pytest.mark.parametrize("name", ["source_watering", "target_watering"])
 def test_watering_station_default_context_simulates(name):
     station = MakeWateringStation(name)
-    for port in ("container_state", "water_volumes", "query_object", "contact_results", "plant_state"):
+    for port in ("container_state", "water_volumes", "query_object", "contact_results", "plant_state",
+                 "command"):
         station.GetOutputPort(port)
-    for sub in ("plant", "scene_graph", "water", "desired_state_hold"):
+    for sub in ("plant", "scene_graph", "water", "pour_controller", "desired_state_override"):
         station.GetSubsystemByName(sub)
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
