@@ -160,4 +160,4 @@ def _add_source_rope_scene(builder, station: RopeStation, scenario: Scenario) ->
     station.scenario, station.plant, station.scene_graph, station.rope = scenario, plant, scene_graph, rope
     station.holder_bodies = [left[1], right[1]]
     station.gripper_driver = driver
-    station._holder_frames = (left[1].body_frame(), right[1].body_frame())
+    station.holder_frames = (left[1].body_frame(), right[1].body_frame())

@@ -7,18 +7,28 @@ them. Kept apart from ``diagrams`` so that the scenes import their parts without
 function that dispatches to them (no import cycle).
 """
 
+from __future__ import annotations
+
 from collections import Counter
+from typing import TYPE_CHECKING
 
 import numpy as np
-from pydrake.geometry import AddContactMaterial, Box, Cylinder, ProximityProperties, Sphere
+from pydrake.geometry import (AddContactMaterial, Box, Cylinder, Meshcat, MeshcatVisualizer,
+                              ProximityProperties, SceneGraph, Sphere)
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
-from pydrake.multibody.tree import PdControllerGains, PrismaticJoint, SpatialInertia
+from pydrake.multibody.tree import (Frame, ModelInstanceIndex, PdControllerGains, PrismaticJoint,
+                                    RigidBody, SpatialInertia)
 from pydrake.systems.framework import Diagram
 from pydrake.systems.primitives import ConstantVectorSource
 
 from focus_drake.rope.model import Rope, arc_points
 from focus_drake.scenario import ObstacleConfig, Scenario
+
+if TYPE_CHECKING:  # annotations only (the controller and the kinematics load Pinocchio)
+    from focus_drake.rope.kinematics import RobotKinematics
+    from focus_drake.rope.systems.bimanual_controller import BimanualGripperController
+    from focus_drake.rope.systems.gripper_driver import FloatingGripperDriver
 
 GRIPPER_COLORS = {"left": np.array([0.2, 0.4, 0.9, 1.0]), "right": np.array([0.9, 0.2, 0.3, 1.0])}
 OBSTACLE_COLOR = np.array([0.55, 0.57, 0.6, 1.0])
@@ -38,26 +48,45 @@ class RopeStation(Diagram):
     """A built rope scene (see the module docstring for ports and subsystems).
 
     Made by :func:`MakeRopeStation`; do not construct directly. Besides the Diagram API it
-    keeps handles to its parts: ``scenario``, ``plant``, ``scene_graph``, ``rope``
-    (:class:`focus_drake.rope.model.Rope`), ``holder_bodies``, ``gripper_driver`` (source) or
-    ``controller`` and ``robot_instance`` (target), ``meshcat`` and ``visualizer`` (or None),
-    ``kinematics`` (target: the Pinocchio model used to place the robot).
+    keeps typed handles to its parts (None where a scene has no such part) and methods for
+    what callers do with them:
+
+    ================  ==========================================================================
+    field             what
+    ================  ==========================================================================
+    scenario          the :class:`~focus_drake.scenario.Scenario` it was built from
+    plant             the ``MultibodyPlant``; ``scene_graph`` its ``SceneGraph``
+    rope              the :class:`~focus_drake.rope.model.Rope` (links, joints, model instance)
+    holder_bodies     the bodies allowed to touch the rope (grippers or the robot's hands)
+    holder_frames     (left, right) frames whose origins hold the rope's ends
+    gripper_driver    source: the :class:`FloatingGripperDriver`
+    controller        target: the :class:`BimanualGripperController`
+    robot_instance    target: the robot's model instance
+    kinematics        target: the :class:`~focus_drake.rope.kinematics.RobotKinematics` (IK)
+    ik_seed           target: the joint angles IK starts from (the scenario's ``q_initial``)
+    meshcat           the Meshcat it draws into; ``visualizer`` its MeshcatVisualizer
+    ================  ==========================================================================
+
+    Methods: ``SetRopeHolders`` (start elsewhere), ``holder_configuration``, ``reachable``,
+    ``controller_status``, ``has_robot``. (They replace the untyped ``extras`` dict of closures
+    the target scene used to carry.)
     """
 
     def __init__(self):
         super().__init__()
-        self.scenario = None
-        self.plant = None
-        self.scene_graph = None
-        self.rope = None
-        self.holder_bodies = []
-        self.gripper_driver = None
-        self.controller = None
-        self.robot_instance = None
-        self.meshcat = None
-        self.visualizer = None
-        self.kinematics = None
-        self.extras = {}  # deprecated untyped record (target scene); use the fields and methods
+        self.scenario: Scenario | None = None
+        self.plant: MultibodyPlant | None = None
+        self.scene_graph: SceneGraph | None = None
+        self.rope: Rope | None = None
+        self.holder_bodies: list[RigidBody] = []
+        self.holder_frames: tuple[Frame, Frame] | None = None
+        self.gripper_driver: FloatingGripperDriver | None = None
+        self.controller: BimanualGripperController | None = None
+        self.robot_instance: ModelInstanceIndex | None = None
+        self.kinematics: RobotKinematics | None = None
+        self.ik_seed: np.ndarray | None = None
+        self.meshcat: Meshcat | None = None
+        self.visualizer: MeshcatVisualizer | None = None
 
     @property
     def diagram(self) -> Diagram:
@@ -72,7 +101,7 @@ class RopeStation(Diagram):
         left, right = np.asarray(left, float).reshape(3), np.asarray(right, float).reshape(3)
         if self.robot_instance is None:
             return np.concatenate([left, right])
-        q, ok = self.kinematics.inverse_kinematics(left[None], right[None], self._q_seed)
+        q, ok = self.kinematics.inverse_kinematics(left[None], right[None], self.ik_seed)
         if not ok[0]:
             raise ValueError(f"{self.scenario.name}: the robot cannot hold the rope ends at "
                              f"{np.round(left, 3).tolist()} and {np.round(right, 3).tolist()}")
@@ -108,7 +137,7 @@ class RopeStation(Diagram):
 
     def _holder_points(self, plant_context) -> np.ndarray:
         return np.concatenate([f.CalcPoseInWorld(plant_context).translation()
-                               for f in self._holder_frames])
+                               for f in self.holder_frames])
 
     def _set_default_state(self) -> None:
         """Default positions of the plant: holders at the scenario's initial positions, the

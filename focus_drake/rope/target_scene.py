@@ -91,11 +91,5 @@ def add_target_rope_scene(builder, station: RopeStation, scenario: Scenario) -> 
     station.controller = controller
     station.robot_instance = robot
     station.kinematics = kinematics
-    station._q_seed = q_initial
-    station._holder_frames = (holders["left"][0], holders["right"][0])
-    # The untyped record of older code (deprecated: use the station's named fields and methods,
-    # ``SetRopeHolders``, ``controller_status``, ``kinematics``, ``reachable``).
-    station.extras.update(set_holders=station.SetRopeHolders,
-                          controller_status=station.controller_status,
-                          kinematics=kinematics,
-                          reachable=station.reachable)
+    station.ik_seed = q_initial
+    station.holder_frames = (holders["left"][0], holders["right"][0])
