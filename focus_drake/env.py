@@ -73,7 +73,8 @@ class Environment(ABC):
     @abstractmethod
     def sample_random_action(self, rng: np.random.Generator, previous=None):
         """(action, token): a random action and what to pass as ``previous`` next time so the
-        environment can repeat it (repeat probability, as in the original data collection)."""
+        environment can repeat it (repeat probability, as in the original data collection).
+        Implement it with :func:`random_action`, the contract every scene shares."""
 
     # -- tasks and planning (the online loop, evaluation, focus-drake plan) -----------------
     @abstractmethod
@@ -93,3 +94,31 @@ class Environment(ABC):
     def scene_voxels(self):
         """Occupancy grid of the static scene for the MDE's crops, or None (no obstacles)."""
         return None
+
+
+def random_action(rng: np.random.Generator, previous, repeat_probability: float, draw,
+                  to_action=None, can_repeat=None) -> tuple[np.ndarray, np.ndarray]:
+    """The random-action rule of the data collection, shared by every scene: (action, token).
+
+    The *token* is what a scene repeats: the rope's gripper displacement, the water's absolute
+    target. With ``previous`` (the token returned last time) one ``rng.random()`` decides: below
+    ``repeat_probability`` the previous token is repeated, if ``can_repeat(token)`` (default:
+    always; the water repeats only a target still in its workspace). Otherwise ``draw(rng)``
+    gives a new token. The action is ``to_action(token)`` (default: the token itself).
+
+    The random stream is consumed in this order, one ``random()`` (only when ``previous`` is
+    given) then whatever ``draw`` takes, so that a seed gives the same dataset as the scenes'
+    earlier, separate implementations of the same rule (the before/after datasets are identical).
+    """
+    if previous is not None and rng.random() < repeat_probability:
+        token = np.array(previous, dtype=float)
+        if can_repeat is None or can_repeat(token):
+            return (token.copy() if to_action is None else to_action(token)), token
+    token = np.asarray(draw(rng), dtype=float)
+    return (token.copy() if to_action is None else to_action(token)), token
+
+
+def uniform_in_box(rng: np.random.Generator, lower, upper) -> np.ndarray:
+    """A point uniform in the box [lower, upper] (per coordinate, drawn in coordinate order:
+    the same numbers as one ``rng.uniform(lo, hi)`` per coordinate)."""
+    return rng.uniform(np.asarray(lower, dtype=float), np.asarray(upper, dtype=float))

@@ -22,7 +22,7 @@ from pydrake.systems.analysis import Simulator
 
 from focus_drake.rope.station import build_rope_diagram
 from focus_drake.domains import get_domain
-from focus_drake.env import Environment, Transition
+from focus_drake.env import Environment, Transition, random_action
 from focus_drake.scenario import Scenario, load_scenario
 from focus_drake.rope.systems.controller_status import OVER_STRETCHED, STOPPED, UNREACHABLE, status_word
 
@@ -301,15 +301,15 @@ class RopeEnvironment(Environment):
     def sample_random_action(self, rng: np.random.Generator, previous=None):
         """A random action as in the original data collection: each gripper moves by a
         displacement of length U[0, max_displacement] in a direction uniform on the sphere;
-        with probability ``repeat_probability`` the previous displacement is repeated.
+        with probability ``repeat_probability`` the previous displacement is repeated (the shared
+        rule, :func:`focus_drake.env.random_action`).
 
         Returns (action, displacement) where displacement (6,) is what ``previous`` takes."""
         ra = self.scenario.random_actions
-        if previous is not None and rng.random() < ra.repeat_probability:
-            disp = np.asarray(previous, float)
-        else:
-            disp = random_displacements(rng, 1, ra.max_displacement)[0]
-        return self.gripper_positions + disp, disp
+        start = self.gripper_positions
+        return random_action(rng, previous, ra.repeat_probability,
+                             draw=lambda r: random_displacements(r, 1, ra.max_displacement)[0],
+                             to_action=lambda disp: start + disp)
 
 
     # --- tasks and planning -------------------------------------------------------------

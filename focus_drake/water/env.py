@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from focus_drake.env import Environment, Transition
+from focus_drake.env import Environment, Transition, random_action, uniform_in_box
 from focus_drake.water.domain import water_domain
 from focus_drake.water.planning import make_water_planning_problem  # noqa: F401 - re-exported
 from focus_drake.water.scenario import WateringScenario, load_watering_scenario
@@ -192,21 +192,20 @@ class WaterEnvironment(Environment):
         return Transition(state, a, next_state, bool(contact), True, "", info)
 
     def sample_random_action(self, rng: np.random.Generator, previous=None) -> tuple[np.ndarray, np.ndarray]:
-        """Returns (action, repeat_token) like ``RopeEnvironment``: pass ``repeat_token`` back as
-        ``previous`` next time (here it is the action itself, an absolute target).
+        """Returns (action, repeat_token) by the shared rule (:func:`focus_drake.env.random_action`):
+        pass ``repeat_token`` back as ``previous`` next time (here it is the action itself, an
+        absolute target).
 
         Repeats ``previous`` with the scenario's repeat probability (if it is still feasible);
         otherwise a target uniform over the workspace box (x, y, angle). (Bounded steps around
         the current pose were tried: they seldom reach the pouring tilts or the plant, so the
         data held almost no pours into the target and no plant interactions.)"""
         ra = self.scenario.random_actions
-        if previous is not None and rng.random() < ra.repeat_probability:
-            prev = np.asarray(previous, dtype=float)
-            if self.check_action(prev)[0]:
-                return prev.copy(), prev.copy()
         ws = self.scenario.workspace
-        action = np.array([rng.uniform(*ws.x), rng.uniform(*ws.y), rng.uniform(*ws.angle)])
-        return action, action.copy()
+        lower, upper = (ws.x[0], ws.y[0], ws.angle[0]), (ws.x[1], ws.y[1], ws.angle[1])
+        return random_action(rng, previous, ra.repeat_probability,
+                             draw=lambda r: uniform_in_box(r, lower, upper),
+                             can_repeat=lambda target: self.check_action(target)[0])
 
     # -- tasks and planning (the online loop's interface, see focus_drake.runs.online) ------------
     def tasks(self) -> list[WaterTask]:
