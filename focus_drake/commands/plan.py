@@ -1,15 +1,19 @@
 """focus-drake plan: plan with the learned models and execute in a scene, recorded in Meshcat.
 
-The replay draws the RRT tree (rope centroids, green where the MDE trusts the edge, red where
-not), the planned rope (green polylines, the model's prediction after each action) over the
-executed rope, and the goal region.
+Rope and watering scenes alike (the recorder is the scenario's domain's, see
+:mod:`focus_drake.runs.replays`). The replay draws the RRT tree (green where the MDE trusts the
+edge, red where not; rope: over the rope centroids, water: over the container positions), the
+model's prediction after each action over the executed scene (rope: green polylines; water: a
+green stick along the planned container's tilt) and the goal (rope: the goal region; water: a
+plate at the level the goal fills the target container to).
 """
 
 from __future__ import annotations
 
 
 def add_arguments(p):
-    p.add_argument("--scenario", default="target_rope", help="scenario with tasks (default target_rope)")
+    p.add_argument("--scenario", default="target_rope",
+                   help="scenario with tasks, rope or watering (default target_rope)")
     p.add_argument("--model", default=None,
                    help="dynamics checkpoint: a file or a shipped model's name (default: the shipped "
                         "model of the scenario's domain, source_rope / source_watering)")
@@ -30,7 +34,7 @@ def run(args) -> int:
     from focus_drake.runs.collect import make_environment
     from focus_drake.errors import InputError
     from focus_drake.runs.online import Models, OnlineConfig, _load_dynamics, _load_mde
-    from focus_drake.rope.replay import record_episode
+    from focus_drake.runs.replays import record_episode
     from focus_drake.viz import start_meshcat
 
     env = make_environment(args.scenario, meshcat=start_meshcat())
@@ -55,8 +59,9 @@ def run(args) -> int:
                        d_max=args.d_max)
     metrics = record_episode(env, models, tasks[args.task], cfg, args.record,
                              rng=np.random.default_rng(args.seed), evaluation=True)
+    unit = f" {env.domain.error_unit}" if env.domain.error_unit else ""  # water: fractions
     print(f"task {tasks[args.task].name}: success {metrics['success']}, plans {metrics['plans']} "
           f"({metrics['plans_reaching_goal']} reaching the goal in the model), final distance "
-          f"{metrics['final_goal_distance']:.3f} m, model error {metrics['model_error']:.4f}")
+          f"{metrics['final_goal_distance']:.3f}{unit}, model error {metrics['model_error']:.4f}")
     print(f"replay: {args.record}")
     return 0

@@ -23,49 +23,18 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.runs.episode_replay import (  # noqa: F401 - draw_tree, *_RGBA: old names
+    TRUSTED_RGBA, UNSCORED_RGBA, UNTRUSTED_RGBA, ReplayStyle, TimedEnv, animate_plans, draw_tree,
+    record_episode_with,
+)
 from focus_drake.viz import draw_rope, save_recording
 
 PLANNED_ROPE_RGBA = (0.1, 0.85, 0.25, 1.0)
 GOAL_RGBA = (0.7, 0.25, 0.95, 0.5)  # purple: apart from the blue left gripper
-TRUSTED_RGBA = (0.1, 0.7, 0.2, 0.8)
-UNTRUSTED_RGBA = (0.9, 0.2, 0.1, 0.8)
-UNSCORED_RGBA = (0.45, 0.45, 0.5, 0.8)
 
-
-class _TimedEnv:
-    """Forwards to an environment and remembers when each step started (simulated time)."""
-
-    def __init__(self, env):
-        self._env = env
-        self.step_times = []
-
-    def __getattr__(self, name):
-        return getattr(self._env, name)
-
-    def step(self, action):
-        self.step_times.append(self._env.context.get_time())
-        return self._env.step(action)
-
-
-def draw_tree(meshcat, path, points, parents, errors, d_max) -> None:
-    """Tree edges parent -> child between ``points`` (N, 3), coloured by the child's edge error
-    (``errors`` (N,), NaN: not scored) against ``d_max``."""
-    from pydrake.geometry import Rgba
-
-    points = np.asarray(points, float)
-    parents = np.asarray(parents, int)
-    if len(points) < 2:
-        return
-    child = np.flatnonzero(parents >= 0)
-    err = np.asarray(errors, float)[child] if errors is not None else np.full(len(child), np.nan)
-    scored = np.isfinite(err)
-    groups = (("trusted", scored & (err < d_max), TRUSTED_RGBA),
-              ("untrusted", scored & (err >= d_max), UNTRUSTED_RGBA),
-              ("unscored", ~scored, UNSCORED_RGBA))
-    for name, mask, rgba in groups:
-        if mask.any():
-            meshcat.SetLineSegments(f"{path}/{name}", points[parents[child[mask]]].T,
-                                    points[child[mask]].T, 2.0, Rgba(*rgba))
+# The generic pieces live in focus_drake.runs.episode_replay (shared with the water); their old
+# names here stay importable.
+_TimedEnv = TimedEnv
 
 
 def _set_goal(meshcat, domain, goal, scenario=None) -> None:
@@ -79,29 +48,18 @@ def _set_goal(meshcat, domain, goal, scenario=None) -> None:
                pin=0.4 if cluttered else 0.0)
 
 
-def _animate_plans(meshcat, anim, plans, step_times, t_end, domain, d_max) -> None:
-    """``plans``: dicts with tree ``points``/``parents``/``errors``, predicted ``states``,
-    ``first_step`` (index of its first executed transition), ``executed`` (how many of its
-    actions ran) and ``t_plan`` (when it was made). ``step_times``: start time of every
-    executed transition, then the end time."""
+def _draw_planned_rope_of(domain):
     rope_dim = domain.state_dim - domain.action_dim
-    last = len(plans) - 1
-    for k, p in enumerate(plans):
-        path = f"/focus/plan_{k}"
-        draw_tree(meshcat, f"{path}/tree", p["points"], p["parents"], p["errors"], d_max)
-        t_next = plans[k + 1]["t_plan"] if k < last else None
-        anim.SetProperty(0, f"{path}/tree", "visible", False)
-        anim.SetProperty(anim.frame(p["t_plan"]), f"{path}/tree", "visible", True)
-        if t_next is not None:  # the last plan's tree stays on at the final frame
-            anim.SetProperty(anim.frame(t_next), f"{path}/tree", "visible", False)
-        for i in range(p["executed"]):
-            rope_path = f"{path}/planned_rope_{i:03d}"
-            draw_rope(meshcat, rope_path, p["states"][i + 1][:rope_dim], rgba=PLANNED_ROPE_RGBA)
-            step = p["first_step"] + i
-            anim.SetProperty(0, rope_path, "visible", False)
-            anim.SetProperty(anim.frame(step_times[step]), rope_path, "visible", True)
-            if not (k == last and i == p["executed"] - 1):
-                anim.SetProperty(anim.frame(step_times[step + 1]), rope_path, "visible", False)
+
+    def draw(meshcat, path, state):
+        draw_rope(meshcat, path, np.asarray(state)[:rope_dim], rgba=PLANNED_ROPE_RGBA)
+    return draw
+
+
+def _animate_plans(meshcat, anim, plans, step_times, t_end, domain, d_max) -> None:
+    """:func:`focus_drake.runs.episode_replay.animate_plans` with the planned ropes."""
+    del t_end
+    animate_plans(meshcat, anim, plans, step_times, d_max, _draw_planned_rope_of(domain), "planned_rope")
 
 
 def _frame_points(domain, states, goal) -> np.ndarray:
@@ -113,48 +71,30 @@ def _frame_points(domain, states, goal) -> np.ndarray:
     return np.vstack([states.reshape(-1, 3), np.asarray(goal, float).reshape(1, 3)])
 
 
+class RopeReplayStyle(ReplayStyle):
+    """The rope's drawing: tree nodes at the rope's centroid, planned ropes as green polylines,
+    the goal as a purple sphere (pinned in cluttered scenes), the camera on the rope, the
+    grippers and the goal."""
+
+    def __init__(self, domain):
+        self._draw = _draw_planned_rope_of(domain)
+
+    def draw_planned(self, meshcat, path, state):
+        self._draw(meshcat, path, state)
+
+    def set_goal(self, env, task):
+        _set_goal(env.station.meshcat, env.domain, task.goal, env.scenario)
+
+    def frame_points(self, env, states, goal):
+        return _frame_points(env.domain, states, goal)
+
+
 def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool = True) -> dict:
     """Run one episode (``focus_drake.runs.online.run_episode``) with Meshcat recording on; write
     the replay to ``out_html``. ``env`` must have been built with a Meshcat. Returns the
     episode's metrics."""
-    from focus_drake.runs.online import planning_problem, run_episode
-
-    station = env.station
-    if station.visualizer is None:
-        raise RuntimeError("record_episode needs an environment built with a Meshcat")
-    meshcat, vis, domain = station.meshcat, station.visualizer, env.domain
-    from focus_drake.learning.thresholds import model_d_max
-
-    d_max = cfg.d_max if cfg.d_max is not None else model_d_max(models.dynamics, domain)
-    timed = _TimedEnv(env)
-    plans = []
-
-    def on_plan(p, state):
-        plans.append((p, len(timed.step_times), env.context.get_time()))
-
-    _set_goal(meshcat, domain, task.goal, env.scenario)
-    vis.StartRecording(False)
-    rng = rng or np.random.default_rng(0)
-    traj, metrics = run_episode(timed, models, task, rng, cfg, planning_problem(env, cfg.planner_max_steps),
-                                evaluation=evaluation, on_plan=on_plan)
-    anim = vis.get_mutable_recording()
-    t_end = env.context.get_time()
-    step_times = timed.step_times + [t_end]
-    records = []
-    for k, (p, first_step, t_plan) in enumerate(plans):
-        t_next = plans[k + 1][2] if k + 1 < len(plans) else t_end
-        executed = sum(1 for i in range(len(p.actions)) if first_step + i < len(timed.step_times)
-                       and timed.step_times[first_step + i] < t_next)
-        has_tree = p.tree_states is not None and p.tree_parents is not None and len(p.tree_states)
-        records.append({
-            "points": domain.reference_point(np.asarray(p.tree_states)) if has_tree else np.zeros((0, 3)),
-            "parents": p.tree_parents if has_tree else np.zeros(0, int),
-            "errors": p.tree_errors if p.tree_errors is not None else None,
-            "states": p.states, "first_step": first_step, "executed": executed, "t_plan": t_plan})
-    _animate_plans(meshcat, anim, records, step_times, t_end, domain, d_max)
-    save_recording(station, out_html, frame_points=_frame_points(domain, traj["states"], task.goal))
-    metrics["replay"] = str(Path(out_html))
-    return metrics
+    return record_episode_with(RopeReplayStyle(env.domain), env, models, task, cfg, out_html,
+                               rng=rng, evaluation=evaluation, planned_name="planned_rope")
 
 
 def _run_d_max(run_dir, cfg, domain) -> float:

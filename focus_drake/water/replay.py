@@ -1,8 +1,18 @@
-"""A self-contained HTML replay of a pour (Meshcat recording -> ``meshcat.StaticHtml()``).
+"""Self-contained HTML replays of the watering scene (Meshcat recording -> ``meshcat.StaticHtml()``).
+
+* :func:`record_pour` executes a fixed list of actions (a demo pour).
+* :func:`record_episode` runs a planned-and-executed episode (``focus-drake plan --scenario
+  target_watering --record plan.html``), the same shape as the rope's
+  (:func:`focus_drake.rope.replay.record_episode`; both built on
+  :mod:`focus_drake.runs.episode_replay`): each plan's RRT tree over the container positions
+  of its nodes (edges coloured by the MDE's error against d_max, grey without an MDE), the
+  planned container after each action (a green stick from the inner-floor centre along the
+  planned tilt, the model's prediction) over the executed one, and the goal: a purple plate in
+  the target container at the level the goal's minimum target fraction fills it to.
 
 The MeshcatVisualizer records the containers and the plant; the water is drawn on top as two
-boxes whose heights follow the volumes (the controlled container's water is drawn as a level
-box in the container's frame: a visual cue, not the tilted free surface). Set
+boxes whose heights follow the volumes every control tick (the controlled container's water is
+drawn as a level box in the container's frame: a visual cue, not the tilted free surface). Set
 ``DRAKE_ALLOW_NETWORK=meshcat`` to keep Meshcat while blocking downloads.
 """
 
@@ -10,8 +20,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 
 from focus_drake.data import atomic_write_bytes
+from focus_drake.runs.episode_replay import ReplayStyle, record_episode_with
+from focus_drake.water.domain import CONTAINER_ANGLE, CONTAINER_POSITION
 from focus_drake.water.water_model import CONTROL, TARGET
 
 DEFAULT_POUR = (
@@ -22,6 +35,41 @@ DEFAULT_POUR = (
 )
 
 WATER_COLOR = (0.2, 0.45, 1.0, 0.7)
+PLANNED_RGBA = (0.1, 0.85, 0.25, 1.0)
+GOAL_RGBA = (0.7, 0.25, 0.95, 0.45)
+
+
+class WaterBoxes:
+    """The water as two boxes in Meshcat, redrawn (recorded) at each ``draw(env, t)``."""
+
+    def __init__(self, env):
+        from pydrake.geometry import Box, Rgba
+        from pydrake.math import RigidTransform
+
+        self.meshcat = env.station.meshcat
+        s = env.scenario
+        c, tg = s.container, s.target
+        color = Rgba(*WATER_COLOR)
+        # Unit-height boxes scaled in z by the water level (scale is a recordable property).
+        self.meshcat.SetObject("/water/control/box", Box(c.width, c.depth, 1.0), color)
+        self.meshcat.SetObject("/water/target/box", Box(tg.width, tg.depth, 1.0), color)
+        self.meshcat.SetTransform("/water/target", RigidTransform(list(tg.position)))
+        self._area_c, self._area_t = c.width * c.depth, tg.width * tg.depth
+
+    def draw(self, env, t: float) -> None:
+        from pydrake.math import RigidTransform, RotationMatrix
+
+        x = env._state_port.Eval(env.context)
+        vol = env._water_port.Eval(env.context)
+        level_c = max(vol[CONTROL] / self._area_c, 1e-6)
+        level_t = max(vol[TARGET] / self._area_t, 1e-6)
+        pose = RigidTransform(RotationMatrix.MakeYRotation(x[3]), x[:3])
+        m = self.meshcat
+        m.SetTransform("/water/control", pose, t)
+        m.SetTransform("/water/control/box", RigidTransform([0.0, 0.0, 0.5 * level_c]), t)
+        m.SetProperty("/water/control/box", "scale", [1.0, 1.0, level_c], t)
+        m.SetTransform("/water/target/box", RigidTransform([0.0, 0.0, 0.5 * level_t]), t)
+        m.SetProperty("/water/target/box", "scale", [1.0, 1.0, level_t], t)
 
 
 def record_pour(scenario, out_html: str | Path, actions=DEFAULT_POUR) -> dict:
@@ -30,38 +78,17 @@ def record_pour(scenario, out_html: str | Path, actions=DEFAULT_POUR) -> dict:
     Returns the final volumes as fractions {"control", "target", "spilled"} and the list of
     transitions' contact flags.
     """
-    from pydrake.geometry import Box, Meshcat, Rgba
-    from pydrake.math import RigidTransform, RotationMatrix
+    from pydrake.geometry import Meshcat
 
     from focus_drake.water.env import WaterEnvironment
 
     meshcat = Meshcat()
     env = WaterEnvironment(scenario, meshcat=meshcat)
-    s = env.scenario
-    c, tg = s.container, s.target
-    color = Rgba(*WATER_COLOR)
-    # Unit-height boxes scaled in z by the water level (scale is a recordable property).
-    meshcat.SetObject("/water/control/box", Box(c.width, c.depth, 1.0), color)
-    meshcat.SetObject("/water/target/box", Box(tg.width, tg.depth, 1.0), color)
-    meshcat.SetTransform("/water/target", RigidTransform(list(tg.position)))
-    area_c, area_t = c.width * c.depth, tg.width * tg.depth
-
-    def draw(e, t):
-        x = e._state_port.Eval(e.context)
-        vol = e._water_port.Eval(e.context)
-        level_c = max(vol[CONTROL] / area_c, 1e-6)
-        level_t = max(vol[TARGET] / area_t, 1e-6)
-        pose = RigidTransform(RotationMatrix.MakeYRotation(x[3]), x[:3])
-        meshcat.SetTransform("/water/control", pose, t)
-        meshcat.SetTransform("/water/control/box", RigidTransform([0.0, 0.0, 0.5 * level_c]), t)
-        meshcat.SetProperty("/water/control/box", "scale", [1.0, 1.0, level_c], t)
-        meshcat.SetTransform("/water/target/box", RigidTransform([0.0, 0.0, 0.5 * level_t]), t)
-        meshcat.SetProperty("/water/target/box", "scale", [1.0, 1.0, level_t], t)
-
+    water = WaterBoxes(env)
     env.scene.visualizer.StartRecording(set_transforms_while_recording=False)
     env.reset()
-    draw(env, 0.0)
-    env.tick_callback = lambda e: draw(e, e.context.get_time())
+    water.draw(env, 0.0)
+    env.tick_callback = lambda e: water.draw(e, e.context.get_time())
     contacts = []
     for action in actions:
         tr = env.step(action)
@@ -74,6 +101,65 @@ def record_pour(scenario, out_html: str | Path, actions=DEFAULT_POUR) -> dict:
     atomic_write_bytes(Path(out_html), meshcat.StaticHtml().encode())
     v = env.volumes()
     return {"control": float(v[0]), "target": float(v[1]), "spilled": float(v[2]), "contact": contacts}
+
+
+class WaterReplayStyle(ReplayStyle):
+    """The watering scene's drawing of an episode (see the module docstring)."""
+
+    def __init__(self, env):
+        # m: the planned container's stick, from its inner-floor centre out past its rim
+        self.stick = 1.6 * float(env.scenario.container.height)
+
+    def tree_points(self, env, states):
+        return np.asarray(states, float)[:, CONTAINER_POSITION]
+
+    def draw_planned(self, meshcat, path, state):
+        from focus_drake.viz import draw_rope
+
+        state = np.asarray(state, float)
+        base, angle = state[CONTAINER_POSITION], state[CONTAINER_ANGLE]
+        # The container's +z axis tilted about world +y: R_y(angle) (0, 0, 1).
+        top = base + self.stick * np.array([np.sin(angle), 0.0, np.cos(angle)])
+        draw_rope(meshcat, path, np.vstack([base, top]), rgba=PLANNED_RGBA, line_width=4.0)
+
+    def set_goal(self, env, task):
+        from pydrake.geometry import Box, Rgba
+        from pydrake.math import RigidTransform
+
+        s, st = env.scenario, env.station
+        tg = s.target
+        min_fraction = float(np.asarray(task.goal, float).reshape(-1)[0])  # (min target, max spilled)
+        level = min(min_fraction * st.initial_volume / (tg.width * tg.depth), tg.height)
+        st.meshcat.SetObject("/focus/goal", Box(tg.width, tg.depth, 0.003), Rgba(*GOAL_RGBA))
+        st.meshcat.SetTransform("/focus/goal", RigidTransform(
+            np.asarray(tg.position, float) + np.array([0.0, 0.0, level])))
+
+    def frame_points(self, env, states, goal):
+        """The container over the episode (floor and top) and the target container's box."""
+        s = env.scenario
+        tg = s.target
+        containers = np.asarray(states, float).reshape(-1, env.domain.state_dim)[:, CONTAINER_POSITION]
+        lift = np.array([0.0, 0.0, s.container.height])
+        corners = np.array([[sx * tg.width / 2, sy * tg.depth / 2, z] for sx in (-1, 1)
+                            for sy in (-1, 1) for z in (0.0, tg.height)]) + np.asarray(tg.position, float)
+        return np.vstack([containers, containers + lift, corners])
+
+    def start(self, env):
+        self._water = WaterBoxes(env)
+        self._water.draw(env, env.context.get_time())
+        self._callback = env.tick_callback
+        env.tick_callback = lambda e: self._water.draw(e, e.context.get_time())
+
+    def finish(self, env):
+        env.tick_callback = self._callback
+
+
+def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool = True) -> dict:
+    """Run one episode (``focus_drake.runs.online.run_episode``) in a watering environment built
+    with a Meshcat, with recording on; write the replay to ``out_html``. Returns the episode's
+    metrics. (The same call as :func:`focus_drake.rope.replay.record_episode`.)"""
+    return record_episode_with(WaterReplayStyle(env), env, models, task, cfg, out_html,
+                               rng=rng, evaluation=evaluation, planned_name="planned_container")
 
 
 def main(argv=None) -> int:

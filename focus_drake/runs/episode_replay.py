@@ -1,0 +1,162 @@
+"""Record a planned-and-executed episode as a self-contained Meshcat HTML replay, for any domain.
+
+The machinery every domain shares: run one episode (:func:`focus_drake.runs.online.run_episode`)
+with the station's MeshcatVisualizer recording, remember when each plan was made and when each
+action started (simulated time), then animate each plan's RRT tree (edges between the tree
+nodes' points, coloured by the MDE's predicted error: green below d_max, red at or above it,
+grey without an MDE) and the model's planned state after each executed action, each visible
+while its action runs. At the final, held frame the last plan's tree and its last planned
+state stay visible. A :class:`ReplayStyle` says how a domain draws: the points of a state, a
+planned state, the goal, what the camera frames, and anything drawn per control tick.
+
+Each domain's ``replay`` module (:mod:`focus_drake.rope.replay`, :mod:`focus_drake.water.replay`)
+has ``record_episode(env, models, task, cfg, out_html, rng=None, evaluation=True)`` built on
+:func:`record_episode_with`; :func:`focus_drake.runs.replays.episode_recorder` finds it by domain
+(``focus-drake plan --record``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+TRUSTED_RGBA = (0.1, 0.7, 0.2, 0.8)
+UNTRUSTED_RGBA = (0.9, 0.2, 0.1, 0.8)
+UNSCORED_RGBA = (0.45, 0.45, 0.5, 0.8)
+
+
+class ReplayStyle:
+    """How a domain draws an episode (override what differs; see the rope and water styles)."""
+
+    def tree_points(self, env, states) -> np.ndarray:
+        """(N, 3) world points (m) standing for tree nodes' states (N, state_dim)."""
+        return np.asarray(env.domain.reference_point(np.asarray(states, float)))
+
+    def draw_planned(self, meshcat, path: str, state) -> None:
+        """Draw a planned (predicted) state at ``path``."""
+        raise NotImplementedError
+
+    def set_goal(self, env, task) -> None:
+        """Draw the task's goal (before the recording starts)."""
+
+    def frame_points(self, env, states, goal):
+        """(N, 3) points the camera must show over the episode, or None (the scene's view)."""
+        return None
+
+    def start(self, env) -> None:
+        """Called once the recording has started, before the episode (e.g. set a tick callback)."""
+
+    def finish(self, env) -> None:
+        """Called when the episode has ended, before the recording is saved."""
+
+
+class TimedEnv:
+    """Forwards to an environment and remembers when each step started (simulated time)."""
+
+    def __init__(self, env):
+        self._env = env
+        self.step_times = []
+
+    def __getattr__(self, name):
+        return getattr(self._env, name)
+
+    def step(self, action):
+        self.step_times.append(self._env.context.get_time())
+        return self._env.step(action)
+
+
+def draw_tree(meshcat, path, points, parents, errors, d_max) -> None:
+    """Tree edges parent -> child between ``points`` (N, 3), coloured by the child's edge error
+    (``errors`` (N,), NaN: not scored) against ``d_max``."""
+    from pydrake.geometry import Rgba
+
+    points = np.asarray(points, float)
+    parents = np.asarray(parents, int)
+    if len(points) < 2:
+        return
+    child = np.flatnonzero(parents >= 0)
+    err = np.asarray(errors, float)[child] if errors is not None else np.full(len(child), np.nan)
+    scored = np.isfinite(err)
+    groups = (("trusted", scored & (err < d_max), TRUSTED_RGBA),
+              ("untrusted", scored & (err >= d_max), UNTRUSTED_RGBA),
+              ("unscored", ~scored, UNSCORED_RGBA))
+    for name, mask, rgba in groups:
+        if mask.any():
+            meshcat.SetLineSegments(f"{path}/{name}", points[parents[child[mask]]].T,
+                                    points[child[mask]].T, 2.0, Rgba(*rgba))
+
+
+def animate_plans(meshcat, anim, plans, step_times, d_max, draw_planned, planned_name="planned") -> None:
+    """``plans``: dicts with tree ``points``/``parents``/``errors``, predicted ``states``,
+    ``first_step`` (index of its first executed transition), ``executed`` (how many of its
+    actions ran) and ``t_plan`` (when it was made). ``step_times``: start time of every
+    executed transition, then the end time. ``draw_planned(meshcat, path, state)`` draws a
+    planned state; they go to ``/focus/plan_K/<planned_name>_III``."""
+    last = len(plans) - 1
+    for k, p in enumerate(plans):
+        path = f"/focus/plan_{k}"
+        draw_tree(meshcat, f"{path}/tree", p["points"], p["parents"], p["errors"], d_max)
+        t_next = plans[k + 1]["t_plan"] if k < last else None
+        anim.SetProperty(0, f"{path}/tree", "visible", False)
+        anim.SetProperty(anim.frame(p["t_plan"]), f"{path}/tree", "visible", True)
+        if t_next is not None:  # the last plan's tree stays on at the final frame
+            anim.SetProperty(anim.frame(t_next), f"{path}/tree", "visible", False)
+        for i in range(p["executed"]):
+            item = f"{path}/{planned_name}_{i:03d}"
+            draw_planned(meshcat, item, p["states"][i + 1])
+            step = p["first_step"] + i
+            anim.SetProperty(0, item, "visible", False)
+            anim.SetProperty(anim.frame(step_times[step]), item, "visible", True)
+            if not (k == last and i == p["executed"] - 1):
+                anim.SetProperty(anim.frame(step_times[step + 1]), item, "visible", False)
+
+
+def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rng=None,
+                        evaluation: bool = True, planned_name: str = "planned") -> dict:
+    """Run one episode (``focus_drake.runs.online.run_episode``) with Meshcat recording on and
+    write the replay to ``out_html``, drawn by ``style``. ``env`` must have been built with a
+    Meshcat. Returns the episode's metrics (plus ``replay``: the file)."""
+    from focus_drake.learning.thresholds import model_d_max
+    from focus_drake.runs.online import planning_problem, run_episode
+    from focus_drake.viz import save_recording
+
+    station = env.station
+    if station.visualizer is None:
+        raise RuntimeError("record_episode needs an environment built with a Meshcat")
+    meshcat, vis, domain = station.meshcat, station.visualizer, env.domain
+    d_max = cfg.d_max if cfg.d_max is not None else model_d_max(models.dynamics, domain)
+    timed = TimedEnv(env)
+    plans = []
+
+    def on_plan(p, state):
+        plans.append((p, len(timed.step_times), env.context.get_time()))
+
+    style.set_goal(env, task)
+    vis.StartRecording(False)
+    style.start(env)
+    rng = rng or np.random.default_rng(0)
+    try:
+        traj, metrics = run_episode(timed, models, task, rng, cfg,
+                                    planning_problem(env, cfg.planner_max_steps),
+                                    evaluation=evaluation, on_plan=on_plan)
+    finally:
+        style.finish(env)
+    anim = vis.get_mutable_recording()
+    t_end = env.context.get_time()
+    step_times = timed.step_times + [t_end]
+    records = []
+    for k, (p, first_step, t_plan) in enumerate(plans):
+        t_next = plans[k + 1][2] if k + 1 < len(plans) else t_end
+        executed = sum(1 for i in range(len(p.actions)) if first_step + i < len(timed.step_times)
+                       and timed.step_times[first_step + i] < t_next)
+        has_tree = p.tree_states is not None and p.tree_parents is not None and len(p.tree_states)
+        records.append({
+            "points": style.tree_points(env, np.asarray(p.tree_states)) if has_tree else np.zeros((0, 3)),
+            "parents": p.tree_parents if has_tree else np.zeros(0, int),
+            "errors": p.tree_errors if p.tree_errors is not None else None,
+            "states": p.states, "first_step": first_step, "executed": executed, "t_plan": t_plan})
+    animate_plans(meshcat, anim, records, step_times, d_max, style.draw_planned, planned_name)
+    save_recording(station, out_html, frame_points=style.frame_points(env, traj["states"], task.goal))
+    metrics["replay"] = str(Path(out_html))
+    return metrics
