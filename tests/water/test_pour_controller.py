@@ -113,3 +113,33 @@ def test_environment_reads_the_controllers_command():
 def test_bad_parameters_are_one_clear_error(kwargs, match):
     with pytest.raises(ValueError, match=match):
         PourController(initial_command=np.zeros(4), **kwargs)
+
+
+def _documented_ports(doc: str) -> dict:
+    """Input and output port names of a docstring's pydrake_system block."""
+    import re
+
+    block = doc[doc.index(".. pydrake_system::"):]
+    ports = {}
+    for kind in ("input_ports", "output_ports"):
+        names = []
+        for line in block.split(f"{kind}:", 1)[1].splitlines()[1:]:
+            m = re.match(r"\s*- (\w+)", line)
+            if not m:
+                break
+            names.append(m.group(1))
+        ports[kind] = names
+    return ports
+
+
+def test_port_documentation_matches_the_systems():
+    import focus_drake.water.systems.pour_controller as module
+    from focus_drake.water.systems.desired_state_override import DesiredStateOverride
+
+    for doc, system in ((module.__doc__, PourController([1.0, 1.0, 0.0, 1.0], 0.05, 0.025, np.zeros(4))),
+                        (DesiredStateOverride.__doc__, DesiredStateOverride(8))):
+        ports = _documented_ports(doc)
+        assert ports["input_ports"] == [system.get_input_port(i).get_name()
+                                        for i in range(system.num_input_ports())]
+        assert ports["output_ports"] == [system.get_output_port(i).get_name()
+                                         for i in range(system.num_output_ports())]
