@@ -6,7 +6,8 @@ reduced-order water model inside a Drake pouring diagram.
 * :mod:`focus_drake.water.water_model` - the water equations and the ``WaterSystem`` LeafSystem.
 * :mod:`focus_drake.water.scenario` - typed scenario dataclasses (``diagrams/*_watering.yaml``).
 * :mod:`focus_drake.water.systems` - the ``PourController`` LeafSystem (goal pose -> filtered
-  command -> the joint servos' desired state) and the station's ``DesiredStateOverride``.
+  command -> the joint servos' desired state), and ``DesiredStateHold`` (a station built
+  without the controller).
 * :mod:`focus_drake.water.station` - ``MakeWateringStation`` / ``build_watering_diagram(scenario)``.
 * :mod:`focus_drake.water.env` - ``WaterEnvironment(scenario)``, the Environment API.
 * :mod:`focus_drake.water.replay` - ``record_pour(scenario, out_html)`` and ``record_episode``

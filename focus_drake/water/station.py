@@ -11,25 +11,27 @@ containers are 5 boxes each and the plant a cylinder with box leaves).
   otherwise sag and the water's weight is not modelled.
 * The pour controller (:class:`~focus_drake.water.systems.pour_controller.PourController`,
   subsystem ``pour_controller``): the station's ``goal`` input -> the filtered command and its
-  feed-forward velocity, every ``control.tick_period`` -> the plant's desired state (through
-  ``desired_state_override``: the station's ``desired_state`` input, when connected, bypasses
-  the controller).
+  feed-forward velocity, every ``control.tick_period`` -> the plant's desired state. Built with
+  ``pour_controller=False`` the station has no controller: its ``desired_state`` input drives
+  the joint servos directly (through ``desired_state_hold``: unconnected, the initial pose).
+  Chosen over one station with both inputs and a Python switch between them, which cost 8% of
+  the simulation speed.
 * Target container (instance ``target``): an open box welded to the world.
 * Plant (instance ``plant``, target scenes only): a stem and leaves welded to the world inside
   the target container; their geometry ids are returned for contact checks.
 
-``MakeWateringStation(scenario, meshcat=None, name=None)`` returns a :class:`WateringStation`
-(a Diagram, as manipulation's ``MakeHardwareStation``): add it to your own builder or simulate
-it as it is. Its default context simulates: the container at its initial pose, full, the
-target and the spill empty; with ``goal`` (and ``desired_state``) unconnected the controller
-holds its command, the initial pose. ``station.SetContainerPose(context, q)`` starts elsewhere.
+``MakeWateringStation(scenario, meshcat=None, name=None, pour_controller=True)`` returns a
+:class:`WateringStation` (a Diagram, as manipulation's ``MakeHardwareStation``): add it to your
+own builder or simulate it as it is. Its default context simulates: the container at its
+initial pose, full, the target and the spill empty; with ``goal`` unconnected the controller
+holds its command, the initial pose (without the controller: an unconnected ``desired_state``
+holds it). ``station.SetContainerPose(context, q)`` starts elsewhere.
 
 .. pydrake_system::
 
     name: WateringStation
     input_ports:
     - goal
-    - desired_state
     output_ports:
     - container_state
     - water_volumes
@@ -43,20 +45,20 @@ port                     size  meaning
 =======================  ====  ==============================================================
 goal (input)             4     target [x, y, z, theta] of the container (m, rad) for the pour
                                controller; optional: unconnected, it holds its command
-desired_state (input)    8     commanded [x, y, z, theta, xdot, ydot, zdot, thetadot] of the
-                               container (m, rad, m/s, rad/s) for the joint servos; optional:
-                               connected, it bypasses the pour controller
+desired_state (input,    8     instead of ``goal``: commanded [x, y, z, theta, xdot, ydot,
+pour_controller=False)         zdot, thetadot] of the container (m, rad, m/s, rad/s) for the
+                               joint servos; optional: unconnected, the initial pose
 container_state          8     the same quantities, measured
 water_volumes            4     [control, target, spilled, on_plant], m^3 (see WaterSystem)
 query_object             -     SceneGraph's QueryObject (contact checks, visualizers)
 contact_results          -     the plant's ContactResults
 plant_state              -     the plant's full state [q; v]
 command                  4     the pour controller's latched command (the last completed
-                               tick's, m, rad)
+                               tick's, m, rad); not with ``pour_controller=False``
 =======================  ====  ==============================================================
 
-Named subsystems: ``plant``, ``scene_graph``, ``water``, ``pour_controller``,
-``desired_state_override``, and the ``MeshcatVisualizer`` with a Meshcat.
+Named subsystems: ``plant``, ``scene_graph``, ``water``, ``pour_controller`` (or
+``desired_state_hold``), and the ``MeshcatVisualizer`` with a Meshcat.
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ from pydrake.multibody.tree import (PdControllerGains, PrismaticJoint, RevoluteJ
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from focus_drake.water.scenario import WateringScenario
-from focus_drake.water.systems.desired_state_override import DesiredStateOverride
+from focus_drake.water.systems.desired_state_hold import DesiredStateHold  # noqa: F401 - old path
 from focus_drake.water.systems.pour_controller import PourController
 from focus_drake.water.water_model import (ContainerGeometry, PlantFootprint, TargetOpening,
                                            WaterParameters, WaterSystem)
@@ -102,7 +104,8 @@ class WateringStation(Diagram):
         self.initial_volume = 0.0
         self.visualizer = None  # the MeshcatVisualizer, when built with a meshcat
         self.meshcat = None
-        self.pour_controller = None  # the PourController
+        self.pour_controller = None  # the PourController (None if built without it)
+        self.hold = None  # the DesiredStateHold of a station built without the controller
 
     @property
     def diagram(self) -> Diagram:
@@ -125,11 +128,16 @@ class WateringStation(Diagram):
         self.plant.SetVelocities(pc, self.container_instance, np.zeros(4))
         self.water.set_volumes(self.water.GetMyMutableContextFromRoot(context),
                                [self.initial_volume, 0.0, 0.0, 0.0] if volumes is None else volumes)
-        self.pour_controller.set_command(self.pour_controller.GetMyMutableContextFromRoot(context), q)
+        if self.pour_controller is not None:
+            self.pour_controller.set_command(self.pour_controller.GetMyMutableContextFromRoot(context), q)
+        else:
+            self.hold.set_held(self.hold.GetMyMutableContextFromRoot(context), np.r_[q, np.zeros(4)])
 
     def command(self, context) -> np.ndarray:
         """The pour controller's latched command [x, y, z, theta] (m, rad): at a tick boundary,
         the command of the tick that just ended. ``context``: the root context."""
+        if self.pour_controller is None:
+            raise RuntimeError(f"{self.get_name()}: built with pour_controller=False (no command)")
         return self.pour_controller.command(self.pour_controller.GetMyContextFromRoot(context))
 
 
@@ -179,11 +187,12 @@ def _add_plant(plant: MultibodyPlant, scenario: WateringScenario, friction) -> t
 
 
 def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
-                        name: str | None = None) -> WateringStation:
+                        name: str | None = None, pour_controller: bool = True) -> WateringStation:
     """Build the watering station of a scenario (a :class:`WateringScenario`, a file or a
     shipped name such as ``"source_watering"``); adds a MeshcatVisualizer when ``meshcat`` is
     given. ``name`` as for :func:`focus_drake.rope.station.MakeRopeStation` (default
-    ``<scenario>_station``, numbered from the second one on)."""
+    ``<scenario>_station``, numbered from the second one on). ``pour_controller=False``: no
+    controller, a ``desired_state`` input for the joint servos instead of ``goal``."""
     from focus_drake.rope.station import default_station_name
 
     if not isinstance(scenario, WateringScenario):
@@ -246,21 +255,24 @@ def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
     builder.Connect(plant.get_state_output_port(inst), water.get_input_port(0))
 
     q0 = np.array([*c.initial_position, c.initial_angle], dtype=float)
-    ctrl = scenario.control
-    controller = builder.AddNamedSystem("pour_controller", PourController(
-        [ctrl.k_pos, ctrl.k_pos, 0.0, ctrl.k_angle], ctrl.tick_period, scenario.time_step, q0))
-    override = builder.AddNamedSystem("desired_state_override", DesiredStateOverride(8))
-    builder.Connect(controller.GetOutputPort("desired_state"),
-                    override.GetInputPort("controller_desired_state"))
-    builder.Connect(override.get_output_port(), plant.get_desired_state_input_port(inst))
-    builder.ExportInput(controller.GetInputPort("goal"), "goal")
-    builder.ExportInput(override.GetInputPort("desired_state"), "desired_state")
+    controller = hold = None
+    if pour_controller:
+        ctrl = scenario.control
+        controller = builder.AddNamedSystem("pour_controller", PourController(
+            [ctrl.k_pos, ctrl.k_pos, 0.0, ctrl.k_angle], ctrl.tick_period, scenario.time_step, q0))
+        builder.Connect(controller.GetOutputPort("desired_state"), plant.get_desired_state_input_port(inst))
+        builder.ExportInput(controller.GetInputPort("goal"), "goal")
+    else:
+        hold = builder.AddNamedSystem("desired_state_hold", DesiredStateHold(np.r_[q0, np.zeros(4)]))
+        builder.Connect(hold.get_output_port(), plant.get_desired_state_input_port(inst))
+        builder.ExportInput(hold.get_input_port(), "desired_state")
     builder.ExportOutput(plant.get_state_output_port(inst), "container_state")
     builder.ExportOutput(water.get_output_port(0), "water_volumes")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")
-    builder.ExportOutput(controller.GetOutputPort("command"), "command")
+    if controller is not None:
+        builder.ExportOutput(controller.GetOutputPort("command"), "command")
     visualizer = None
     if meshcat is not None:
         from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
@@ -270,7 +282,7 @@ def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
     station.set_name(name or default_station_name(scenario.name))
     plant.SetDefaultPositions(inst, q0)
     station.scenario, station.plant, station.scene_graph, station.water = scenario, plant, scene_graph, water
-    station.container_instance, station.pour_controller = inst, controller
+    station.container_instance, station.pour_controller, station.hold = inst, controller, hold
     station.plant_geometry_ids = frozenset(
         plant.GetCollisionGeometriesForBody(plant.GetBodyByName("plant_stem"))) \
         if scenario.plant is not None else frozenset()
@@ -280,9 +292,10 @@ def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
     return station
 
 
-def build_watering_diagram(scenario: WateringScenario, meshcat=None, name: str | None = None) -> WateringStation:
+def build_watering_diagram(scenario: WateringScenario, meshcat=None, name: str | None = None,
+                           pour_controller: bool = True) -> WateringStation:
     """The same as :func:`MakeWateringStation` (the name the environment and older code use)."""
-    return MakeWateringStation(scenario, meshcat, name)
+    return MakeWateringStation(scenario, meshcat, name, pour_controller)
 
 
 # The name of the scene record before the scene became a Diagram.

@@ -108,13 +108,15 @@ def test_target_station_refuses_unreachable_holders():
         station.SetRopeHolders(context, [3.0, 0.2, 0.9], [3.0, -0.2, 0.9])
 
 
-@pytest.mark.parametrize("name", ["source_watering", "target_watering"])
-def test_watering_station_default_context_simulates(name):
-    station = MakeWateringStation(name)
-    for port in ("container_state", "water_volumes", "query_object", "contact_results", "plant_state",
-                 "command"):
+@pytest.mark.parametrize("name, pour_controller", [("source_watering", True), ("target_watering", True),
+                                                   ("source_watering", False)])
+def test_watering_station_default_context_simulates(name, pour_controller):
+    station = MakeWateringStation(name, pour_controller=pour_controller)
+    for port in ("container_state", "water_volumes", "query_object", "contact_results", "plant_state"):
         station.GetOutputPort(port)
-    for sub in ("plant", "scene_graph", "water", "pour_controller", "desired_state_override"):
+    assert station.HasInputPort("goal") == station.HasOutputPort("command") == pour_controller
+    assert station.HasInputPort("desired_state") != pour_controller
+    for sub in ("plant", "scene_graph", "water", "pour_controller" if pour_controller else "desired_state_hold"):
         station.GetSubsystemByName(sub)
     simulator = Simulator(station)
     context = simulator.get_mutable_context()

@@ -27,9 +27,10 @@ def _run(station, outer_loop: bool):
     context = simulator.get_mutable_context()
     q = station.initial_pose()
     station.SetContainerPose(context, q)
-    station.GetInputPort("goal").FixValue(context, q)
     if outer_loop:
         station.GetInputPort("desired_state").FixValue(context, np.r_[q, np.zeros(4)])
+    else:
+        station.GetInputPort("goal").FixValue(context, q)
     simulator.Initialize()
     gains = np.array([ctrl.k_pos, ctrl.k_pos, 0.0, ctrl.k_angle])
     decay = np.exp(-gains * ctrl.tick_period)
@@ -37,7 +38,8 @@ def _run(station, outer_loop: bool):
     rows = []
     for a in ACTIONS:
         goal = np.array([a[0], a[1], command[2], a[2]])
-        station.GetInputPort("goal").FixValue(context, goal)
+        if not outer_loop:
+            station.GetInputPort("goal").FixValue(context, goal)
         for _ in range(ctrl.ticks_per_action):
             if outer_loop:  # the environment's loop before the controller was a LeafSystem
                 command = goal + (command - goal) * decay
@@ -53,8 +55,10 @@ def _run(station, outer_loop: bool):
 
 def test_goal_input_reproduces_the_outer_fixvalue_loop_bit_for_bit():
     scenario = load_watering_scenario("source_watering")
-    station = MakeWateringStation(scenario)
-    loop = _run(station, outer_loop=True)
+    # The station without its controller is the old one: desired_state drives the servos.
+    old = MakeWateringStation(scenario, pour_controller=False)
+    assert not old.HasInputPort("goal") and not old.HasOutputPort("command")
+    loop = _run(old, outer_loop=True)
     system = _run(MakeWateringStation(scenario), outer_loop=False)
     assert len(loop) == 2 * scenario.control.ticks_per_action
     # The tick boundaries drift from the multiples of the tick period (the case that needs the
@@ -134,10 +138,10 @@ def _documented_ports(doc: str) -> dict:
 
 def test_port_documentation_matches_the_systems():
     import focus_drake.water.systems.pour_controller as module
-    from focus_drake.water.systems.desired_state_override import DesiredStateOverride
+    from focus_drake.water.systems.desired_state_hold import DesiredStateHold
 
     for doc, system in ((module.__doc__, PourController([1.0, 1.0, 0.0, 1.0], 0.05, 0.025, np.zeros(4))),
-                        (DesiredStateOverride.__doc__, DesiredStateOverride(8))):
+                        (DesiredStateHold.__doc__, DesiredStateHold(np.zeros(8)))):
         ports = _documented_ports(doc)
         assert ports["input_ports"] == [system.get_input_port(i).get_name()
                                         for i in range(system.num_input_ports())]

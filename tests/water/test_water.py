@@ -178,7 +178,7 @@ def test_scene_ports_and_joints(source_env):
     d = source_env.scene.diagram
     for name in ("container_state", "water_volumes", "query_object"):
         assert d.HasOutputPort(name)
-    assert d.HasInputPort("desired_state")
+    assert d.HasInputPort("goal") and d.HasOutputPort("command")
     plant = source_env.scene.plant
     assert plant.num_positions(source_env.scene.container_instance) == 4
     assert not plant.is_gravity_enabled(source_env.scene.container_instance)

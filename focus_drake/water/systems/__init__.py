@@ -1,2 +1,3 @@
 """The watering scene's Drake systems: the pour controller (goal pose -> the container's
-desired state) and the desired-state override of the station."""
+desired state; :mod:`~focus_drake.water.systems.pour_controller`) and the desired-state hold of
+a station built without it (:mod:`~focus_drake.water.systems.desired_state_hold`)."""

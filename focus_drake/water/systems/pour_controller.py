@@ -119,7 +119,7 @@ class PourController(LeafSystem):
         if context.get_time() >= x[NEXT_TICK]:
             command, velocity = self._tick(context, x)
             return command, velocity, True
-        return x[COMMAND].copy(), x[VELOCITY].copy(), False
+        return x[COMMAND], x[VELOCITY], False
 
     def _latch(self, context, discrete_state):
         command, velocity, due = self._current(context)
@@ -129,11 +129,12 @@ class PourController(LeafSystem):
         t, next_tick = context.get_time(), x[NEXT_TICK] + self.tick_period
         if next_tick <= t:  # the context's time was moved ahead: restart the tick clock here
             next_tick = t + self.tick_period
-        discrete_state.get_mutable_vector(self._state).SetFromVector(np.r_[command, velocity, next_tick])
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            np.concatenate((command, velocity, (next_tick,))))
 
     def _calc_desired(self, context, output: BasicVector):
         command, velocity, _due = self._current(context)
-        output.SetFromVector(np.r_[command, velocity])
+        output.SetFromVector(np.concatenate((command, velocity)))  # (np.r_ is 10x slower)
 
     def _calc_command(self, context, output: BasicVector):
         output.SetFromVector(context.get_discrete_state(self._state).get_value()[COMMAND])
