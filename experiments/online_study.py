@@ -40,7 +40,10 @@ ROPE_SCENARIO = "target_rope_soft"
 WATER_SCENARIO = "target_watering"
 GAMMA_ROPE = 0.0511  # the shipped source_rope checkpoint's calibrated gamma (checked at run time)
 PHI_CONST_C = round(math.log(9.0) / GAMMA_ROPE, 1)  # 43.0: weights 0.9 / 0.1 at e = 0 / 2 gamma at j = 0
-TIERS = ("primary", "phi_global", "phi_const", "closed_loop", "water")
+TIERS = ("primary", "phi_global", "phi_const", "closed_loop", "water", "dmax_gamma")
+# Exploratory, chosen after the primary tier (docs/online.md): fresh seeds, d_max = gamma.
+EXPLORATORY = ("dmax_gamma",)
+TIER_SEEDS = {"dmax_gamma": (100, 101, 102, 103, 104)}
 METHODS = ("focus", "all_data", "all_data_no_mde")
 
 
@@ -64,13 +67,14 @@ def study_jobs(root: Path, iterations: int, tiers=TIERS) -> list[tuple]:
         "phi_const": [("focus", rope, {"phi": f"0.5j+{PHI_CONST_C}"})],
         "closed_loop": [(m, rope, {"execution": "closed_loop", "closed_loop_every": 5}) for m in METHODS],
         "water": [(m, water, {}) for m in METHODS],
+        "dmax_gamma": [(m, rope, {"d_max": GAMMA_ROPE}) for m in METHODS],
     }
     its = eval_iterations(iterations)
     jobs = []
     for tier in TIERS:
         if tier not in tiers:
             continue
-        for seed in SEEDS:
+        for seed in TIER_SEEDS.get(tier, SEEDS):
             for method, base, overrides in plan[tier]:
                 cfg = replace(base, method=method, seed=seed, **overrides).validate()
                 jobs.append((str(root / tier / f"{method}_seed{seed}"), asdict(cfg), EVAL_EPISODES,
@@ -116,7 +120,8 @@ def run(args) -> int:
 
     check_gamma()
     root = Path(args.root)
-    tiers = args.tiers.split(",") if args.tiers else [t for t in TIERS if t != "water"]
+    tiers = (args.tiers.split(",") if args.tiers
+             else [t for t in TIERS if t != "water" and t not in EXPLORATORY])
     unknown = sorted(set(tiers) - set(TIERS))
     if unknown:
         print(f"online_study: --tiers: unknown {unknown}; known: {list(TIERS)}", file=sys.stderr)
@@ -208,7 +213,7 @@ def arm_table(arms: dict, its) -> list[dict]:
         for it in its:
             per = {m: defaultdict(list) for m in ("success", "reach", "given", "model_error", "data_used",
                                                   "planning_seconds", "episode_seconds")}
-            n = 0
+            n, plan_total, actions_total = 0, 0.0, 0
             for s, ev in arm.items():
                 for (i, e), r in ev.items():
                     if i != it:
@@ -223,9 +228,13 @@ def arm_table(arms: dict, its) -> list[dict]:
                     per["data_used"][s].append(float(r.get("data_used", 0)))
                     per["planning_seconds"][s].append(float(r.get("planning_seconds", np.nan)))
                     per["episode_seconds"][s].append(float(r.get("episode_seconds", np.nan)))
+                    plan_total += float(r.get("planning_seconds", 0.0))
+                    actions_total += int(r.get("transitions", 0))
             if not n:
                 continue
-            row = {"arm": name, "iteration": it, "episodes": n, "seeds": len(arm)}
+            # Planning cost per executed action (the closed-loop tier's cost): a ratio of sums.
+            row = {"arm": name, "iteration": it, "episodes": n, "seeds": len(arm),
+                   "planning_seconds_per_action": plan_total / actions_total if actions_total else float("nan")}
             for key, vals in per.items():
                 m, lo, hi = two_level_ci(vals, samples=2000)
                 row[key], row[key + "_low"], row[key + "_high"] = m, lo, hi
@@ -351,6 +360,8 @@ def report(args) -> int:
             ("FOCUS closed vs open loop", "closed_loop/focus", "primary/focus", False),
             ("AllData closed vs open loop", "closed_loop/all_data", "primary/all_data", False),
             ("AllDataNoMDE closed vs open loop", "closed_loop/all_data_no_mde", "primary/all_data_no_mde", False),
+            ("EXPLORATORY d_max = gamma: FOCUS vs AllData", "dmax_gamma/focus", "dmax_gamma/all_data", False),
+            ("EXPLORATORY d_max = gamma: FOCUS vs AllDataNoMDE", "dmax_gamma/focus", "dmax_gamma/all_data_no_mde", False),
         ]
     tests = []
     for label, a, b, primary in comparisons:
@@ -384,15 +395,15 @@ def report(args) -> int:
              "Finished runs (seeds) per arm: " + "; ".join(f"{a} {s}" for a, s in complete.items()) + ".",
              "Not counted (unfinished): " + (", ".join(in_progress) if in_progress else "none") + ".", "",
              "## Evaluation success and Fig. 4 metrics (mean, 95 % two-level bootstrap CI)", "",
-             "| arm | iteration | episodes | data used | success | plans reaching goal | success given plan | model error (m) | planning s / episode |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| arm | iteration | episodes | data used | success | plans reaching goal | success given plan | model error (m) | planning s / episode | planning s / action |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in table:
         lines.append(f"| {r['arm']} | {r['iteration']} | {r['episodes']} | {r['data_used']:.0f} | "
                      f"{_f(r['success'])} [{_f(r['success_low'])}, {_f(r['success_high'])}] | "
                      f"{_f(r['reach'])} [{_f(r['reach_low'])}, {_f(r['reach_high'])}] | "
                      f"{_f(r['given'])} [{_f(r['given_low'])}, {_f(r['given_high'])}] | "
                      f"{_f(r['model_error'], 3)} [{_f(r['model_error_low'], 3)}, {_f(r['model_error_high'], 3)}] | "
-                     f"{_f(r['planning_seconds'], 1)} |")
+                     f"{_f(r['planning_seconds'], 1)} | {_f(r['planning_seconds_per_action'], 2)} |")
     lines += ["", "## Paired tests (exact two-sided McNemar over (seed, evaluation episode))", "",
               "| comparison | iteration | pairs | success a | success b | a - b [95 % CI] | a only / b only | p | Holm p |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -455,7 +466,7 @@ def main(argv=None) -> int:
     r.add_argument("--root", required=True, help="study folder (one sub-folder per tier)")
     r.add_argument("--iterations", type=int, required=True, help="online iterations per run (pre-registered rule)")
     r.add_argument("--tiers", default=None, help=f"comma-separated subset of {','.join(TIERS)} "
-                                                  "(default: the rope tiers, in order)")
+                                                  "(default: the pre-registered rope tiers, in order; water and the exploratory dmax_gamma only when named)")
     r.add_argument("--parallel", type=int, default=2, help="runs at a time (one process each, one thread)")
     q = sub.add_parser("report", help="tables, tests and figures from the run folders")
     q.add_argument("--root", required=True)

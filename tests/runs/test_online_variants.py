@@ -129,8 +129,13 @@ def test_study_jobs_follow_the_preregistration(tmp_path):
     jobs = s.study_jobs(tmp_path, 8)
     names = [(j[5], j[1]["method"], j[1]["seed"]) for j in jobs]
     assert names[:3] == [("primary", "focus", 0), ("primary", "all_data", 0), ("primary", "all_data_no_mde", 0)]
-    assert len(jobs) == 55 and {j[2] for j in jobs} == {20} and {tuple(j[4]) for j in jobs} == {(0, 3, 7)}
+    assert len(jobs) == 70 and {j[2] for j in jobs} == {20} and {tuple(j[4]) for j in jobs} == {(0, 3, 7)}
     by = {(j[5], j[1]["method"], j[1]["seed"]): j[1] for j in jobs}
+    # the exploratory arm (written after the primary tier): fresh seeds, d_max = gamma
+    explore = {k: by.pop(k) for k in list(by) if k[0] == "dmax_gamma"}
+    assert sorted({k[2] for k in explore}) == [100, 101, 102, 103, 104] and len(explore) == 15
+    assert {c["d_max"] for c in explore.values()} == {s.GAMMA_ROPE}
+    assert not {k[2] for k in explore} & {k[2] for k in by}
     assert by["phi_global", "focus", 2]["phi_counter"] == "global"
     assert by["phi_const", "focus", 2]["phi"] == "0.5j+43.0"
     assert by["closed_loop", "all_data", 4]["execution"] == "closed_loop"
