@@ -73,7 +73,7 @@ def main() -> int:
     from focus_drake.data import atomic_write_json
     from focus_drake.domains import get_domain
     from focus_drake.rope_env import RopeEnvironment
-    from focus_drake.scenario import load_scenario
+    from focus_drake.rope.scenario import load_scenario
 
     domain = get_domain("rope")
     gamma, gamma_source = _calibrated_gamma(args.model_path, domain)
@@ -124,7 +124,7 @@ def on_target_states(args) -> int:
     from focus_drake.domains import get_domain
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.rope_env import RopeEnvironment
-    from focus_drake.scenario import load_scenario
+    from focus_drake.rope.scenario import load_scenario
 
     torch.set_num_threads(1)
     domain = get_domain("rope")

@@ -282,7 +282,7 @@ def main(argv=None) -> int:
         p.error("--actions-per-trajectory must be >= 2 (the first action only warms up)")
     if args.long_settle <= 0:
         p.error("--long-settle must be > 0")
-    from focus_drake.scenario import ScenarioError, load_scenario
+    from focus_drake.rope.scenario import ScenarioError, load_scenario
 
     try:
         from focus_drake.collect import _domain_of
@@ -315,7 +315,7 @@ def main(argv=None) -> int:
             print(f"error: --set {item}: '{value}' is not a number", file=sys.stderr)
             return 2
     try:
-        from focus_drake.scenario import validate_scenario
+        from focus_drake.rope.scenario import validate_scenario
 
         validate_scenario(scenario, f"{args.scenario} with --set")
     except ScenarioError as exc:

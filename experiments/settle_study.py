@@ -41,7 +41,7 @@ def main(argv=None) -> int:
     from markov_floor import _reference_rest, _restore
 
     from focus_drake.rope_env import RopeEnvironment
-    from focus_drake.scenario import load_scenario
+    from focus_drake.rope.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     env = RopeEnvironment(scenario)

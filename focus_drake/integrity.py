@@ -38,7 +38,7 @@ def scenario_hash(scenario) -> str:
     """Hash of the canonical content of a typed scenario (rope or watering)."""
     import yaml
 
-    from focus_drake.scenario import scenario_to_yaml
+    from focus_drake.rope.scenario import scenario_to_yaml
 
     content = yaml.safe_load(scenario_to_yaml(scenario))
     blob = json.dumps(content, sort_keys=True, separators=(",", ":"), default=str).encode()

@@ -1,11 +1,9 @@
-"""Scenario checks beyond types: readable file, known domain, bounded sizes, finite numbers,
-tasks inside the workspace, model files that exist. Each failure is a ``ScenarioError`` (a
-``UserError``) naming the file and the dotted field.
-
-Numbers are read the way Drake's YAML reader reads them: ``2e-3`` (which PyYAML's YAML 1.1
-resolver leaves a string) is the number 0.002. Every number must be finite and of magnitude
-at most ``MAX_MAGNITUDE``: no quantity of these scenes in SI units comes near it, and larger
-values make Drake's solvers fail far from the field that caused it.
+"""Scenario checks beyond types: readable file, known domain, bounded sizes, tasks inside the
+workspace, model files that exist; and :func:`load_yaml_typed`, the loader of both domains'
+scenarios. Each failure is a ``ScenarioError`` (a ``UserError``) of one line naming the file and
+the dotted field, in the style of :mod:`focus_drake.config_checks` (which holds the type and
+range checks of every YAML file; ``yaml_number``, ``check_number`` and ``MAX_MAGNITUDE`` are
+re-exported here under their old names).
 """
 
 from __future__ import annotations
@@ -13,10 +11,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from focus_drake.config_checks import MAX_MAGNITUDE, check_number, check_types, field_error, yaml_number  # noqa: F401
 from focus_drake.errors import ScenarioError
 
 DOMAINS = ("rope", "water")
-MAX_MAGNITUDE = 1e6
 MAX_ROPE_POINTS = 200
 MAX_ACTIONS_PER_TRAJECTORY = 100_000
 MAX_LIST = 10_000  # obstacles, tasks, model files, leaves
@@ -24,28 +22,6 @@ MAX_LIST = 10_000  # obstacles, tasks, model files, leaves
 
 def _error(message):
     return ScenarioError(message)
-
-
-def yaml_number(value):
-    """``value`` as Drake's YAML reader sees a float field: numbers, and strings that parse as
-    one (``"2e-3"``). Returns None if it is not a number."""
-    if isinstance(value, bool):
-        return None
-    if isinstance(value, (int, float)):
-        return float(value)
-    if isinstance(value, str):
-        try:
-            return float(value.strip())
-        except ValueError:
-            return None
-    return None
-
-
-def check_number(value: float, path: str, source: str) -> None:
-    if not math.isfinite(value):
-        raise _error(f"{source}: {path}: must be a finite number, got {value}")
-    if abs(value) > MAX_MAGNITUDE:
-        raise _error(f"{source}: {path}: {value:g} is out of range (|value| <= {MAX_MAGNITUDE:g})")
 
 
 def read_scenario_text(spec) -> tuple[Path, str]:
@@ -82,6 +58,26 @@ def parse_mapping(text: str, source: str) -> dict:
         raise _error(f"{source}: top level: expected a mapping of fields, got a "
                      f"{type(raw).__name__}")
     return raw
+
+
+def load_yaml_typed(schema, path, text=None):
+    """Load ``path`` (a file or a shipped scenario's name; or ``text``, then ``path`` only names
+    it in errors) into the dataclass ``schema`` (a rope or a watering scenario, or a part of
+    one): the file's top level must be a mapping, every field known and of its type
+    (:func:`focus_drake.config_checks.check_types`), then pydrake's ``yaml_load_typed`` reads
+    it. Range checks are the caller's (each domain's ``validate_scenario``)."""
+    from pydrake.common.yaml import yaml_load_typed
+
+    source = str(path)
+    if text is None:
+        path, text = read_scenario_text(path)
+        source = str(path)
+    raw = parse_mapping(text, source)
+    check_types(schema, raw, source)
+    try:
+        return yaml_load_typed(schema=schema, data=text)
+    except Exception as exc:  # noqa: BLE001 - add the file name to Drake's message
+        raise ScenarioError(f"{source}: {exc}") from None
 
 
 def domain_of(raw: dict, source: str) -> str:

@@ -71,7 +71,7 @@ def run(args) -> int:
     import numpy as np
 
     from focus_drake.runs.collect import make_environment
-    from focus_drake.scenario import ScenarioError
+    from focus_drake.rope.scenario import ScenarioError
     from focus_drake.viz import draw_goals, draw_workspace, frame_scene, save_recording, start_meshcat
 
     if args.run is not None:

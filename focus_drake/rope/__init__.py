@@ -5,6 +5,8 @@ module                        what it holds
 ============================  ==============================================================
 ``domain``                    the rope :class:`~focus_drake.domains.Domain` (pure numpy/torch;
                               the state layout follows ``rope.num_points``)
+``scenario``                  the scenario dataclasses and their typed YAML loader
+                              (``load_scenario``; the old name ``focus_drake.scenario`` is an alias)
 ``model``                     the chain: ``add_rope``, ``attach_rope_end``, ``arc_points``
 ``station``                   ``MakeRopeStation``: scenario -> a named Diagram (source scene)
 ``station_parts``             the parts every station is built from (``RopeStation``, ...)
@@ -16,10 +18,10 @@ module                        what it holds
 ``replay``                    recorded and re-simulated episodes in Meshcat
 ============================  ==============================================================
 
-The scenario dataclasses are in :mod:`focus_drake.scenario`. Importing this package imports
-nothing else (so ``focus_drake.rope.domain`` stays free of Drake); the names of the chain model,
-which this name held before it became a package (``from focus_drake.rope import add_rope``), are
-looked up in :mod:`focus_drake.rope.model` on first use.
+Importing this package imports nothing else (so ``focus_drake.rope.domain`` stays free of
+Drake); the names of the chain model, which this name held before it became a package
+(``from focus_drake.rope import add_rope``), are looked up in :mod:`focus_drake.rope.model` on
+first use.
 """
 
 _MODEL_NAMES = ("ROPE_COLOR", "Rope", "add_rope", "attach_rope_end", "arc_points",

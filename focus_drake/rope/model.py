@@ -37,7 +37,7 @@ from pydrake.multibody.tree import (
     UniversalJoint,
 )
 
-from focus_drake.scenario import RopeConfig
+from focus_drake.rope.scenario import RopeConfig
 
 ROPE_COLOR = np.array([0.85, 0.45, 0.1, 1.0])
 

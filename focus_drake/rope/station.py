@@ -63,7 +63,7 @@ from pydrake.systems.primitives import MatrixGain
 
 from focus_drake.paths import make_parser
 from focus_drake.rope.model import add_rope, attach_rope_end
-from focus_drake.scenario import Scenario, load_scenario
+from focus_drake.rope.scenario import Scenario, load_scenario
 # The parts, re-exported here where they were defined before (focus_drake.rope.station_parts).
 from focus_drake.rope.station_parts import (  # noqa: F401
     GRIPPER_COLORS,
@@ -83,7 +83,7 @@ from focus_drake.viz import add_visualizer
 
 
 def MakeRopeStation(scenario: Scenario | str, meshcat=None, name: str | None = None) -> RopeStation:
-    """Build the station of a rope scenario (a :class:`~focus_drake.scenario.Scenario`, a
+    """Build the station of a rope scenario (a :class:`~focus_drake.rope.scenario.Scenario`, a
     scenario file or a shipped name such as ``"source_rope"``); see the module docstring.
 
     ``meshcat``: a ``pydrake.geometry.Meshcat`` to add a MeshcatVisualizer for (optional; a

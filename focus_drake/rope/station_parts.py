@@ -18,7 +18,7 @@ from pydrake.systems.framework import Diagram
 from pydrake.systems.primitives import ConstantVectorSource
 
 from focus_drake.rope.model import Rope, arc_points
-from focus_drake.scenario import ObstacleConfig, Scenario
+from focus_drake.rope.scenario import ObstacleConfig, Scenario
 
 GRIPPER_COLORS = {"left": np.array([0.2, 0.4, 0.9, 1.0]), "right": np.array([0.9, 0.2, 0.3, 1.0])}
 OBSTACLE_COLOR = np.array([0.55, 0.57, 0.6, 1.0])

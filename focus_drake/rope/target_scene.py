@@ -29,7 +29,7 @@ from focus_drake.rope.robot import (
     check_robot_ordering,
 )
 from focus_drake.rope.model import add_rope, attach_rope_end
-from focus_drake.scenario import Scenario
+from focus_drake.rope.scenario import Scenario
 from focus_drake.rope.systems.rope_sensor import RopeContactSensor, RopeStateSensor
 
 

@@ -5,12 +5,12 @@ own modules never import this one, so there is no import cycle: ``collect``, ``o
 command-line checks and the verbs come here to turn a scenario (a path, a shipped name or a
 loaded scenario) into an environment.
 
-=========  ============================================  =================================
-domain     scenario loader                               environment
-=========  ============================================  =================================
-rope       :func:`focus_drake.scenario.load_scenario`    :class:`focus_drake.rope.env.RopeEnvironment`
+=========  ========================================================  ==============================================
+domain     scenario loader                                           environment
+=========  ========================================================  ==============================================
+rope       :func:`focus_drake.rope.scenario.load_scenario`           :class:`focus_drake.rope.env.RopeEnvironment`
 water      :func:`focus_drake.water.scenario.load_watering_scenario`  :class:`focus_drake.water.env.WaterEnvironment`
-=========  ============================================  =================================
+=========  ========================================================  ==============================================
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def load_any_scenario(spec, text: str | None = None):
         from focus_drake.water.scenario import load_watering_scenario
 
         return load_watering_scenario(path, text=text)
-    from focus_drake.scenario import load_scenario
+    from focus_drake.rope.scenario import load_scenario
 
     return load_scenario(path, text=text)
 

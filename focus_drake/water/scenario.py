@@ -1,7 +1,11 @@
 """Typed scenario for the watering scenes (``diagrams/source_watering.yaml``, ``target_watering.yaml``).
 
-Loaded with ``pydrake.common.yaml.yaml_load_typed``; unknown fields and bad values fail with the
-file and field named. Units: metres, seconds, radians, kilograms.
+Loaded with ``pydrake.common.yaml.yaml_load_typed`` after the type pass of
+:func:`focus_drake.scenario_checks.load_yaml_typed`, the same loader and the same one-line errors as
+the rope's scenario (:mod:`focus_drake.rope.scenario`, :mod:`focus_drake.config_checks`): an unknown
+field, a wrong type or a value out of range fails with the file and the dotted field, e.g.
+``bad.yaml: water.splash_fraction: must be in [0, 1], got 2.0``. Units: metres, seconds, radians,
+kilograms.
 """
 
 
@@ -168,75 +172,70 @@ class WateringScenario:
     tasks: list[WaterTaskConfig] = field(default_factory=list)
 
 
-def _check(cond: bool, source: str, fieldname: str, message: str) -> None:
-    if not cond:
-        from focus_drake.errors import ScenarioError
-
-        raise ScenarioError(f"{source}: field '{fieldname}' {message}")
-
-
 def validate_scenario(s: WateringScenario, source: str = "scenario") -> WateringScenario:
-    """Raise ValueError naming the field if a value is out of range; returns ``s``."""
-    pos = lambda v: v > 0  # noqa: E731
-    _check(pos(s.time_step), source, "time_step", f"must be > 0, got {s.time_step}")
+    """Raise ScenarioError naming the field if a value is out of range; returns ``s``. The same
+    one-line style as the rope's (:mod:`focus_drake.config_checks`):
+    ``bad.yaml: water.splash_fraction: must be in [0, 1], got 2.0``."""
+    from focus_drake.config_checks import check_count, check_positive, check_range, require
+    from focus_drake.scenario_checks import check_water
+
+    check_positive(s.time_step, source, "time_step")
     c = s.control
-    _check(c.ticks_per_action >= 1, source, "control.ticks_per_action", "must be >= 1")
-    _check(pos(c.tick_period), source, "control.tick_period", "must be > 0")
+    check_range(c.ticks_per_action, source, "control.ticks_per_action", low=1)
+    check_positive(c.tick_period, source, "control.tick_period")
     ratio = c.tick_period / s.time_step
-    _check(abs(ratio - round(ratio)) < 1e-9, source, "control.tick_period",
-           f"must be a multiple of time_step {s.time_step}, got {c.tick_period}")
+    require(abs(ratio - round(ratio)) < 1e-9, source, "control.tick_period",
+            f"must be a multiple of time_step {s.time_step}, got {c.tick_period}")
     for name in ("k_pos", "k_angle", "kp_translation", "kd_translation", "kp_tilt", "kd_tilt"):
-        _check(getattr(c, name) >= 0, source, f"control.{name}", "must be >= 0")
+        check_positive(getattr(c, name), source, f"control.{name}", strict=False)
     for prefix, box in (("container", s.container), ("target", s.target)):
         for name in ("width", "depth", "height", "wall_thickness"):
-            _check(pos(getattr(box, name)), source, f"{prefix}.{name}", "must be > 0")
-    _check(pos(s.container.mass), source, "container.mass", "must be > 0")
-    _check(len(s.container.initial_position) == 3, source, "container.initial_position", "needs 3 numbers")
-    _check(len(s.container.initial_jitter_xy) == 2, source, "container.initial_jitter_xy", "needs 2 numbers")
-    _check(len(s.target.position) == 3, source, "target.position", "needs 3 numbers")
+            check_positive(getattr(box, name), source, f"{prefix}.{name}")
+    check_positive(s.container.mass, source, "container.mass")
+    check_count(s.container.initial_position, 3, source, "container.initial_position", "numbers [x, y, z]")
+    check_count(s.container.initial_jitter_xy, 2, source, "container.initial_jitter_xy", "numbers [x, y]")
+    check_count(s.target.position, 3, source, "target.position", "numbers [x, y, z]")
     w = s.water
-    _check(0 < w.fill_height < s.container.height, source, "water.fill_height",
-           f"must be in (0, container.height={s.container.height}), got {w.fill_height}")
-    _check(w.viscosity >= 0 and pos(w.viscosity_ref), source, "water.viscosity", "must be >= 0 (viscosity_ref > 0)")
-    _check(pos(w.discharge_coefficient), source, "water.discharge_coefficient", "must be > 0")
-    _check(0 <= w.splash_fraction <= 1, source, "water.splash_fraction", "must be in [0, 1]")
+    require(0 < w.fill_height < s.container.height, source, "water.fill_height",
+            f"must be in (0, container.height = {s.container.height:g}), got {w.fill_height}")
+    check_positive(w.viscosity, source, "water.viscosity", strict=False)
+    check_positive(w.viscosity_ref, source, "water.viscosity_ref")
+    check_positive(w.discharge_coefficient, source, "water.discharge_coefficient")
+    check_range(w.splash_fraction, source, "water.splash_fraction", low=0, high=1)
     for name in ("x", "y", "angle"):
         r = getattr(s.workspace, name)
-        _check(len(r) == 2 and r[0] < r[1], source, f"workspace.{name}", f"must be [min, max], got {r}")
+        require(len(r) == 2 and r[0] < r[1], source, f"workspace.{name}", f"must be [min, max], got {r}")
     ra = s.random_actions
-    _check(0 <= ra.repeat_probability <= 1, source, "random_actions.repeat_probability", "must be in [0, 1]")
-    _check(ra.actions_per_trajectory >= 1, source, "random_actions.actions_per_trajectory", "must be >= 1")
-    _check(s.domain == "water", source, "domain", f"must be 'water' for a watering scenario, got '{s.domain}'")
-    _check(len(s.distance_weights) == 5, source, "distance_weights", "needs 5 numbers (x, y, angle, control, target)")
+    check_range(ra.repeat_probability, source, "random_actions.repeat_probability", low=0, high=1)
+    check_range(ra.actions_per_trajectory, source, "random_actions.actions_per_trajectory", low=1)
+    require(s.domain == "water", source, "domain", f"must be 'water' for a watering scenario, got '{s.domain}'")
+    check_count(s.distance_weights, 5, source, "distance_weights", "numbers (x, y, angle, control, target)")
     pl = s.planning
     for name in ("max_displacement_xy", "max_delta_angle", "angle_scale", "volume_scale"):
-        _check(pos(getattr(pl, name)), source, f"planning.{name}", "must be > 0")
+        check_positive(getattr(pl, name), source, f"planning.{name}")
     names = set()
     for i, t in enumerate(s.tasks):
         where = f"tasks[{i}]"
-        _check(t.name not in names, source, f"{where}.name", f"'{t.name}' is used twice")
+        require(t.name not in names, source, f"{where}.name", f"'{t.name}' is used twice")
         names.add(t.name)
-        _check(len(t.container_start) == 2, source, f"{where}.container_start", "needs 2 numbers [x, y]")
-        if len(t.container_start) == 2:
-            x, y = t.container_start
-            ws = s.workspace
-            _check(ws.x[0] <= x <= ws.x[1] and ws.y[0] <= y <= ws.y[1], source,
-                   f"{where}.container_start", f"{t.container_start} is outside the workspace")
-        _check(t.target_position is None or len(t.target_position) == 3, source,
-               f"{where}.target_position", "needs 3 numbers [x, y, z] (or omit it)")
-        _check(len(t.goal) == 2 and 0 < t.goal[0] <= 1 and 0 <= t.goal[1] < 1, source, f"{where}.goal",
-               f"must be [min_target_fraction in (0, 1], max_spilled_fraction in [0, 1)], got {t.goal}")
+        check_count(t.container_start, 2, source, f"{where}.container_start", "numbers [x, y]")
+        x, y = t.container_start
+        ws = s.workspace
+        require(ws.x[0] <= x <= ws.x[1] and ws.y[0] <= y <= ws.y[1], source, f"{where}.container_start",
+                f"{t.container_start} is outside the workspace (x {ws.x}, y {ws.y})")
+        if t.target_position is not None:
+            check_count(t.target_position, 3, source, f"{where}.target_position", "numbers [x, y, z] (or omit it)")
+        require(len(t.goal) == 2 and 0 < t.goal[0] <= 1 and 0 <= t.goal[1] < 1, source, f"{where}.goal",
+                f"must be [min_target_fraction in (0, 1], max_spilled_fraction in [0, 1)], got {t.goal}")
     if s.plant is not None:
         p = s.plant
-        _check(len(p.offset_xy) == 2, source, "plant.offset_xy", "needs 2 numbers")
+        check_count(p.offset_xy, 2, source, "plant.offset_xy", "numbers [x, y]")
         for name in ("stem_height", "stem_radius", "leaf_length", "leaf_width", "leaf_thickness"):
-            _check(pos(getattr(p, name)), source, f"plant.{name}", "must be > 0")
-        _check(p.leaf_count >= 0, source, "plant.leaf_count", "must be >= 0")
+            check_positive(getattr(p, name), source, f"plant.{name}")
+        check_range(p.leaf_count, source, "plant.leaf_count", low=0)
         lo, hi = (p.leaf_height_fraction + [None, None])[:2]
-        _check(len(p.leaf_height_fraction) == 2 and 0 < lo <= hi <= 1, source,
-               "plant.leaf_height_fraction", "must be [lo, hi] with 0 < lo <= hi <= 1")
-    from focus_drake.scenario_checks import check_water
-
+        require(len(p.leaf_height_fraction) == 2 and 0 < lo <= hi <= 1, source, "plant.leaf_height_fraction",
+                f"must be [lo, hi] with 0 < lo <= hi <= 1, got {p.leaf_height_fraction}")
     check_water(s, source)
     return s
 
@@ -244,8 +243,8 @@ def validate_scenario(s: WateringScenario, source: str = "scenario") -> Watering
 def load_watering_scenario(path: "str | Path", text: str | None = None) -> WateringScenario:
     """Load a watering scenario from a YAML file or a shipped name ("source_watering"), or
     from ``text`` (then ``path`` only names it in errors). Unknown fields and wrong types are
-    reported with the file and the dotted field name (focus_drake.scenario.load_yaml_typed)."""
-    from focus_drake.scenario import load_yaml_typed
+    reported with the file and the dotted field name (focus_drake.scenario_checks.load_yaml_typed)."""
+    from focus_drake.scenario_checks import load_yaml_typed
 
     scenario = load_yaml_typed(WateringScenario, path, text)
     return validate_scenario(scenario, str(path))

@@ -132,7 +132,7 @@ def run_dir(tmp_path_factory):
 
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.online import OnlineConfig, OnlineRun
-    from focus_drake.scenario import load_scenario
+    from focus_drake.rope.scenario import load_scenario
 
     torch.set_num_threads(1)
     spec = importlib.util.spec_from_file_location("example_loop", REPO / "examples" / "plan_execute_replan.py")
@@ -210,7 +210,7 @@ def test_replay_final_frame_in_headless_chromium(run_dir, tmp_path):
 def test_live_view_draws_the_workspace_and_the_goals():
     from pydrake.geometry import Meshcat, MeshcatParams
 
-    from focus_drake.scenario import load_scenario
+    from focus_drake.rope.scenario import load_scenario
     from focus_drake.viz import draw_goals, draw_workspace
 
     meshcat = Meshcat(MeshcatParams(host="127.0.0.1"))

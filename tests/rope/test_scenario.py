@@ -2,7 +2,7 @@
 
 import pytest
 
-from focus_drake.scenario import RopeConfig, ScenarioError, load_scenario, load_yaml_typed, scenario_to_yaml
+from focus_drake.rope.scenario import RopeConfig, ScenarioError, load_scenario, load_yaml_typed, scenario_to_yaml
 
 
 def test_shipped_source_scenario_loads():

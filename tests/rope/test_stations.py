@@ -9,7 +9,7 @@ from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from focus_drake.diagrams import MakeRopeStation, RopeStation
 from focus_drake.rope import arc_points
-from focus_drake.scenario import load_scenario
+from focus_drake.rope.scenario import load_scenario
 from focus_drake.water.scene import MakeWateringStation
 
 COMMON_OUTPUTS = ("rope_state", "gripper_positions", "rope_contact", "action_done", "plant_state",
@@ -177,7 +177,7 @@ def test_add_rope_and_make_parser_in_your_own_plant(monkeypatch):
 
     from focus_drake.paths import make_parser
     from focus_drake.rope import add_rope
-    from focus_drake.scenario import RopeConfig
+    from focus_drake.rope.scenario import RopeConfig
 
     monkeypatch.setenv("DRAKE_ALLOW_NETWORK", "meshcat")  # downloads refused, as in the tests
     builder = DiagramBuilder()

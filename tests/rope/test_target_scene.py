@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from focus_drake.rope_env import RopeEnvironment
-from focus_drake.scenario import load_scenario
+from focus_drake.rope.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")

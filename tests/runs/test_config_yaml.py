@@ -11,7 +11,7 @@ from focus_drake.learning.trainer import TrainConfig
 from focus_drake.online import OnlineConfig
 from focus_drake.paths import resolve_scenario_path
 from focus_drake.planning.rrt import PlannerConfig
-from focus_drake.scenario import Scenario, load_scenario
+from focus_drake.rope.scenario import Scenario, load_scenario
 from focus_drake.validation import ValidationConfig
 from focus_drake.water.scenario import WateringScenario, load_watering_scenario
 

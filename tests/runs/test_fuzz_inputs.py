@@ -330,7 +330,7 @@ def test_the_suite_is_large_enough():
 
 def test_valid_drake_style_number_loads(tmp_path):
     # PyYAML reads 2e-3 as a string; Drake's reader (and ours) as the number 0.002.
-    from focus_drake.scenario import load_scenario
+    from focus_drake.rope.scenario import load_scenario
 
     s = load_scenario("x.yaml", text="plant_config: {penetration_allowance: 2e-3}\nrope: {length: 8e-1}\n")
     assert s.plant_config.penetration_allowance == pytest.approx(0.002)

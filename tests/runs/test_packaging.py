@@ -31,7 +31,7 @@ def test_wheel_ships_models_and_scenarios(tmp_path):
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target",
                     str(tmp_path / "site"), str(wheel)], check=True, capture_output=True)
     code = (
-        "import focus_drake, focus_drake.paths as p; from focus_drake.scenario import load_scenario;"
+        "import focus_drake, focus_drake.paths as p; from focus_drake.rope.scenario import load_scenario;"
         "print(focus_drake.__file__); print(p.models_dir()); print((p.models_dir() / 'package.xml').exists());"
         "print(load_scenario('source_rope').name)"
     )

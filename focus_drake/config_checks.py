@@ -1,0 +1,177 @@
+"""One validation style for every typed YAML file: the rope and watering scenarios
+(:mod:`focus_drake.rope.scenario`, :mod:`focus_drake.water.scenario`) and the per-domain run
+defaults (:mod:`focus_drake.runs.domain_configs`).
+
+Every failure is ONE line ``<file>: <dotted.field>: <what is wrong>``, with the value found::
+
+    bad.yaml: rope.lenght: unknown field (known fields: num_points, length, radius, ...)
+    bad.yaml: rope.length: expected float, got str 'long'
+    bad.yaml: rope.length: must be > 0, got -0.8
+    bad.yaml: water.splash_fraction: must be in [0, 1], got 2.0
+
+The three kinds of check:
+
+* :func:`check_types` walks the parsed YAML against a dataclass schema before Drake's
+  ``yaml_load_typed`` reads it (Drake's own messages name neither the file nor, often, the
+  field): an unknown field, or a value of the wrong type (``expected float, got str 'long'``).
+  Numbers are read as Drake's reader reads a float field (``"2e-3"``, which PyYAML leaves a
+  string, is 0.002), and must be finite and of magnitude at most ``MAX_MAGNITUDE`` (no quantity
+  of these scenes in SI units comes near it; larger values make Drake's solvers fail far from
+  the field that caused it).
+* :func:`check_range` / :func:`check_rule`: a number outside its range (``must be > 0``,
+  ``must be >= 1``, ``must be in [0, 1]``, ``must be in (0, 1.2]``).
+* :func:`check_count` (``expected 3 numbers [x, y, z]``) and :func:`require` (any other rule,
+  the message given by the caller).
+
+The error class is a parameter (``ScenarioError`` for scenarios, ``InputError`` for the run
+defaults); both are :class:`~focus_drake.errors.UserError`, which the command line prints as
+that one line. Nothing here imports Drake.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+
+from focus_drake.errors import ScenarioError
+
+MAX_MAGNITUDE = 1e6
+
+_SCALAR_TYPES = {float: (int, float), int: (int,), str: (str,), bool: (bool,)}
+
+
+def field_error(source: str, path: str, message: str, error=ScenarioError) -> Exception:
+    """The error ``<source>: <path>: <message>`` (``top level`` for an empty path)."""
+    return error(f"{source}: {path or 'top level'}: {message}")
+
+
+def require(ok: bool, source: str, path: str, message: str, error=ScenarioError) -> None:
+    """Raise ``<source>: <path>: <message>`` unless ``ok``."""
+    if not ok:
+        raise field_error(source, path, message, error)
+
+
+# --- numbers -------------------------------------------------------------------------------
+def yaml_number(value):
+    """``value`` as Drake's YAML reader sees a float field: numbers, and strings that parse as
+    one (``"2e-3"``). Returns None if it is not a number."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value.strip())
+        except ValueError:
+            return None
+    return None
+
+
+def check_number(value: float, path: str, source: str, error=ScenarioError) -> None:
+    """A finite number of magnitude at most ``MAX_MAGNITUDE``."""
+    if not math.isfinite(value):
+        raise field_error(source, path, f"must be a finite number, got {value}", error)
+    if abs(value) > MAX_MAGNITUDE:
+        raise field_error(source, path, f"{value:g} is out of range (|value| <= {MAX_MAGNITUDE:g})", error)
+
+
+def _bound(low, high, low_open, high_open) -> str:
+    if high is None:
+        return f"{'>' if low_open else '>='} {low:g}"
+    if low is None:
+        return f"{'<' if high_open else '<='} {high:g}"
+    return f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+
+
+def check_range(value, source: str, path: str, low=None, high=None, low_open: bool = False,
+                high_open: bool = False, error=ScenarioError) -> None:
+    """Raise ``<path>: must be > 0, got -0.8`` (or ``>= 1``, ``in [0, 1]``, ``in (0, 1.2]``)
+    unless ``low <= value <= high`` (``<`` for an open end; None: no bound on that side)."""
+    ok = ((low is None or (value > low if low_open else value >= low))
+          and (high is None or (value < high if high_open else value <= high)))
+    if not ok:
+        raise field_error(source, path, f"must be {_bound(low, high, low_open, high_open)}, got {value}", error)
+
+
+def check_positive(value, source: str, path: str, strict: bool = True, error=ScenarioError) -> None:
+    """``> 0`` (``>= 0`` with ``strict=False``)."""
+    check_range(value, source, path, low=0, low_open=strict, error=error)
+
+
+def check_rule(value, source: str, path: str, rule, error=ScenarioError) -> None:
+    """:func:`check_range` with a rule ``(low, low inclusive?, high[, high inclusive?])`` as in
+    :mod:`focus_drake.input_checks` (``AT_LEAST_1``, ``POSITIVE``, ...); None passes."""
+    if value is None:
+        return
+    low, low_inclusive, high = rule[:3]
+    high_inclusive = rule[3] if len(rule) > 3 else True
+    check_range(value, source, path, low=low, high=high, low_open=not low_inclusive,
+                high_open=not high_inclusive, error=error)
+
+
+def check_count(values, n: int, source: str, path: str, what: str = "numbers", error=ScenarioError) -> None:
+    """Raise ``<path>: expected 3 numbers [x, y, z], got [0, 1]`` unless ``len(values) == n``
+    (``what``: what the numbers are, e.g. ``"numbers [x, y, z]"``)."""
+    if len(values) != n:
+        raise field_error(source, path, f"expected {n} {what}, got {list(values)}", error)
+
+
+# --- types and field names -----------------------------------------------------------------
+def check_types(schema, data, source: str, where: str = "", error=ScenarioError) -> None:
+    """Walk parsed YAML ``data`` against the dataclass ``schema``; raise naming the first
+    unknown field or value of the wrong type (``where``: the dotted path of ``data``)."""
+    if not dataclasses.is_dataclass(schema):
+        return
+    if not isinstance(data, dict):
+        raise field_error(source, where, f"expected a mapping, got {data!r}", error)
+    hints = typing.get_type_hints(schema)
+    names = [f.name for f in dataclasses.fields(schema)]
+    for key, value in data.items():
+        path = f"{where}.{key}" if where else str(key)
+        if key not in names:
+            raise field_error(source, path, f"unknown field (known fields: {', '.join(names)})", error)
+        check_value(hints[key], value, path, source, error)
+
+
+def check_value(hint, value, path: str, source: str, error=ScenarioError) -> None:
+    """One value against its annotation (Optional/union, list, float, int, str, bool, a
+    dataclass, or a Drake config class listing its ``__fields__``)."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Union or origin is types.UnionType:
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None:
+            return
+        return check_value(args[0], value, path, source, error)
+    if origin in (list, tuple):
+        if not isinstance(value, list):
+            raise field_error(source, path, f"expected a list, got {value!r}", error)
+        item = typing.get_args(hint)[0]
+        for i, v in enumerate(value):
+            check_value(item, v, f"{path}[{i}]", source, error)
+        return
+    if hint is float:
+        number = yaml_number(value)  # "2e-3" is a number, as for Drake's reader
+        if number is None:
+            raise field_error(source, path, f"expected float, got {type(value).__name__} {value!r}", error)
+        check_number(number, path, source, error)
+        return
+    if hint in _SCALAR_TYPES:
+        ok = isinstance(value, _SCALAR_TYPES[hint]) and not (hint is not bool and isinstance(value, bool))
+        if not ok:
+            raise field_error(source, path, f"expected {hint.__name__}, got {type(value).__name__} {value!r}",
+                              error)
+        return
+    if dataclasses.is_dataclass(hint):
+        check_types(hint, value, source, path, error)
+    elif hasattr(hint, "__fields__"):
+        # Drake's own config classes (MultibodyPlantConfig) list their fields in __fields__.
+        if not isinstance(value, dict):
+            raise field_error(source, path, f"expected a mapping, got {value!r}", error)
+        fields = {f.name: f.type for f in hint.__fields__}
+        for key, item in value.items():
+            if key not in fields:
+                raise field_error(source, f"{path}.{key}", f"unknown field (known fields: {', '.join(fields)})",
+                                  error)
+            check_value(fields[key], item, f"{path}.{key}", source, error)

@@ -1,0 +1,74 @@
+"""The shared YAML checks (focus_drake.config_checks) without Drake: one line per error naming
+the file and the dotted field, for an unknown field, a wrong type and a value out of range."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import pytest
+
+from focus_drake.config_checks import check_count, check_range, check_rule, check_types, yaml_number
+from focus_drake.errors import InputError, ScenarioError
+
+
+@dataclass
+class Inner:
+    size: float = 1.0
+    count: int = 2
+
+
+@dataclass
+class Outer:
+    name: str = "x"
+    inner: Inner = field(default_factory=Inner)
+    sizes: list[float] = field(default_factory=list)
+    limit: Optional[float] = None
+    extra: int | None = None
+    flag: bool = False
+
+
+@pytest.mark.parametrize("data, line", [
+    ({"inner": {"sise": 1}}, "f.yaml: inner.sise: unknown field (known fields: size, count)"),
+    ({"inner": {"size": "big"}}, "f.yaml: inner.size: expected float, got str 'big'"),
+    ({"inner": {"count": 1.5}}, "f.yaml: inner.count: expected int, got float 1.5"),
+    ({"inner": {"count": True}}, "f.yaml: inner.count: expected int, got bool True"),
+    ({"flag": 1}, "f.yaml: flag: expected bool, got int 1"),
+    ({"sizes": [1, "a"]}, "f.yaml: sizes[1]: expected float, got str 'a'"),
+    ({"sizes": 3}, "f.yaml: sizes: expected a list, got 3"),
+    ({"limit": float("nan")}, "f.yaml: limit: must be a finite number, got nan"),
+    ({"extra": "3"}, "f.yaml: extra: expected int, got str '3'"),
+    ({"inner": 3}, "f.yaml: inner: expected a mapping, got 3"),
+])
+def test_type_walk_names_the_field(data, line):
+    with pytest.raises(ScenarioError) as info:
+        check_types(Outer, data, "f.yaml")
+    assert str(info.value) == line
+
+
+def test_valid_data_passes_and_numbers_read_as_drake_does():
+    check_types(Outer, {"inner": {"size": "2e-3", "count": 3}, "sizes": [1, 2.5], "limit": None, "extra": 4}, "f")
+    assert yaml_number("2e-3") == 0.002 and yaml_number(True) is None and yaml_number("x") is None
+
+
+@pytest.mark.parametrize("call, line", [
+    (lambda: check_range(-0.8, "f", "a.b", low=0, low_open=True), "f: a.b: must be > 0, got -0.8"),
+    (lambda: check_range(0, "f", "a", low=1), "f: a: must be >= 1, got 0"),
+    (lambda: check_range(1.5, "f", "p", low=0, high=1), "f: p: must be in [0, 1], got 1.5"),
+    (lambda: check_range(0, "f", "r", low=0, high=1.2, low_open=True), "f: r: must be in (0, 1.2], got 0"),
+    (lambda: check_range(5, "f", "u", high=5, high_open=True), "f: u: must be < 5, got 5"),
+    (lambda: check_rule(1.0, "f", "v", (0, True, 1, False), error=InputError), "f: v: must be in [0, 1), got 1.0"),
+    (lambda: check_count([0.0, 1.0], 3, "f", "xyz", "numbers [x, y, z]"),
+     "f: xyz: expected 3 numbers [x, y, z], got [0.0, 1.0]"),
+])
+def test_range_and_count_lines(call, line):
+    with pytest.raises((ScenarioError, InputError)) as info:
+        call()
+    assert str(info.value) == line
+
+
+def test_in_range_passes_and_the_error_class_is_the_callers():
+    check_range(0.5, "f", "p", low=0, high=1)
+    check_rule(None, "f", "p", (1, True, None))
+    with pytest.raises(InputError):
+        check_rule(0, "f", "n", (1, True, None), error=InputError)
