@@ -8,6 +8,11 @@ are collected first (source_rope / target_rope scenes). Examples::
     focus-drake validate --source-data data/source --target-train-data data/target_train \\
         --target-validation-data data/target_val --out runs/validate
     focus-drake validate --config runs/validate/config.json --out runs/validate_again
+    focus-drake validate --domain water --out runs/water/validate     # the watering domain's
+    focus-drake validate --domain water --small --out runs/water/validate_small   # settings
+
+A domain's defaults (scenes, model size, phi, dataset sizes; the sizes of a --small run) are
+in ``focus_drake/<domain>/configs/validation.yaml``; a flag overrides a field.
 
 Everything (config.json, results.json, report.txt, errors.npz, figures) goes into --out.
 """
@@ -29,7 +34,8 @@ def add_arguments(p):
     p.add_argument("--model", "--pretrained", dest="model", default=None,
                    help="pre-trained checkpoint: a file or a shipped model's name, e.g. source_rope "
                         "(default: pre-train on the source data)")
-    p.add_argument("--seeds", type=int, default=None, help="number of fine-tuning seeds (default 5, --small 2)")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="number of fine-tuning seeds (default 5; --small: 2, or the domain's small_run)")
     p.add_argument("--epochs", type=int, default=None, help="fine-tuning epochs (default 20)")
     p.add_argument("--pretrain-epochs", type=int, default=None, help="pre-training epochs (default 50)")
     p.add_argument("--hidden", default=None, help="hidden sizes of a model to pre-train, e.g. 512,512")
@@ -47,8 +53,8 @@ def add_arguments(p):
     p.add_argument("--target-scenario", default=None, help="scenario to collect target data in (default target_rope)")
     p.add_argument("--domain", choices=("rope", "water"), default=None,
                    help="start from the domain's defaults (focus_drake/<domain>/configs/"
-                        "validation.yaml: scenes, model, phi, sizes; default: the domain of "
-                        "--target-scenario, else rope)")
+                        "validation.yaml: scenes, model, phi, sizes, and its small_run sizes with "
+                        "--small; default: the domain of --target-scenario, else rope)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -89,7 +95,8 @@ def build_config(args):
             else ValidationConfig(**{**defaults, **overrides}))
 
 
-# Fields that --small sets to its own quick sizes (a domain's paper sizes do not apply there).
+# Fields that --small sets to its own quick sizes (a domain's paper sizes do not apply there;
+# its validation.yaml's small_run does).
 _SIZES = ("actions_per_trajectory", "source_trajectories", "target_train_trajectories",
           "target_validation_trajectories", "validation_transitions", "pretrain_epochs",
           "finetune_epochs", "hidden", "seeds", "bootstrap_samples")
@@ -97,17 +104,22 @@ _SIZES = ("actions_per_trajectory", "source_trajectories", "target_train_traject
 
 def domain_validation_defaults(args, small: bool = False) -> dict:
     """The domain's validation defaults (``--domain``, else the domain of --target-scenario,
-    else rope); with ``small``, without the sizes."""
-    from focus_drake.runs.domain_configs import domain_defaults, scenario_domain
+    else rope); with ``small``, without the sizes and with the domain's ``small_run`` fields
+    on top."""
+    from focus_drake.runs.domain_configs import domain_defaults, scenario_domain, small_run_defaults
     from focus_drake.runs.validation import ValidationConfig
 
     domain = getattr(args, "domain", None)
     if domain is None and getattr(args, "target_scenario", None):
         domain = scenario_domain(args.target_scenario)
-    defaults = domain_defaults(domain or "rope", "validation", ValidationConfig)
-    if "hidden" in defaults:
+    domain = domain or "rope"
+    defaults = domain_defaults(domain, "validation", ValidationConfig)
+    if small:
+        defaults = {k: v for k, v in defaults.items() if k not in _SIZES}
+        defaults.update(small_run_defaults(domain, ValidationConfig))
+    if defaults.get("hidden") is not None:
         defaults["hidden"] = tuple(int(h) for h in defaults["hidden"])
-    return {k: v for k, v in defaults.items() if not (small and k in _SIZES)}
+    return defaults
 
 
 def run(args) -> int:

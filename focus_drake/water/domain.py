@@ -32,21 +32,10 @@ TARGET_VOLUME = 8
 DEFAULT_DISTANCE_WEIGHTS = (1.0, 1.0, 1.0, 0.5, 0.5)  # x, y, angle, control, target
 GOAL_SLACK = 1e-12  # absorbs float rounding in the volume fractions
 
-# Hyperparameters of the watering experiments (paper / original implementation), used by
-# experiments/water_*.py. The command line reads the same values from
-# focus_drake/water/configs/{online,validation}.yaml (tests/water/test_water_configs.py checks
-# that they agree); the generic defaults (OnlineConfig, ValidationConfig) are the rope's.
-# phi: the paper writes 5 j + 3, the original code used 3 j + 5 (registered as phi "water");
-# we follow the paper. gamma and d_max are also the domain's own (below).
-WATER_DEFAULTS = {
-    "gamma": 0.10,
-    "d_max": 0.07,
-    "phi": "5j+3",
-    "episodes_per_iteration": 27,
-    "hidden": (128, 128, 128),
-    "planner_max_extensions": 3000,  # the original: 3000 extensions or 120 s
-    "planner_time_limit_s": 120.0,
-}
+# The watering experiments' run settings (phi 5 j + 3, 27 episodes per iteration, planner limits,
+# the 3 x 128 model, the validation sizes) are in focus_drake/water/configs/{online,validation}.yaml,
+# read by the command line (focus_drake.runs.domain_configs); gamma and d_max are the domain's own
+# (water_domain below) for a checkpoint without calibrated ones.
 
 
 @dataclass(frozen=True)

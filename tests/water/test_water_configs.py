@@ -1,19 +1,39 @@
 """Per-domain run defaults: `focus-drake online --scenario target_watering` and `validate
---domain water` start from focus_drake/water/configs/*.yaml; rope runs are unchanged."""
+--domain water` start from focus_drake/water/configs/*.yaml; rope runs are unchanged.
+
+The YAML replaced ``WATER_DEFAULTS`` (focus_drake/water/domain.py) and the wrapper scripts
+``experiments/water_online.py`` / ``water_validate.py``; the constants below are what those passed,
+copied from their last version (commit 05c16e2), so that the YAML-derived configs are checked
+against them and not against themselves."""
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import pytest
 
+from focus_drake.cli import build_parser
 from focus_drake.commands import online as online_cmd
 from focus_drake.commands import validate as validate_cmd
-from focus_drake.domains.water import WATER_DEFAULTS
 from focus_drake.errors import InputError
-from focus_drake.runs.domain_configs import config_path, domain_defaults
+from focus_drake.runs.domain_configs import config_path, domain_defaults, small_run_defaults
 from focus_drake.runs.online import OnlineConfig
 from focus_drake.runs.validation import ValidationConfig, small_config
+
+# experiments/water_online.py: the flags it added to `focus-drake online` (WATER_DEFAULTS).
+WRAPPER_ONLINE = {"scenario": "target_watering", "phi": "5j+3", "episodes_per_iteration": 27,
+                  "planner_max_extensions": 3000, "planner_time_limit_s": 120.0}
+# experiments/water_validate.py: water_validation_config(data=None, seeds=5[, small=True]).
+WRAPPER_VALIDATE = dict(
+    source_scenario="source_watering", target_scenario="target_watering",
+    actions_per_trajectory=20, source_trajectories=100, target_train_trajectories=43,
+    target_validation_trajectories=10, validation_transitions=130, hidden=(128, 128, 128), phi="5j+3",
+    gamma=None, pretrain_epochs=100, finetune_epochs=20, seeds=(0, 1, 2, 3, 4))
+WRAPPER_VALIDATE_SMALL = {**WRAPPER_VALIDATE, **dict(
+    source_trajectories=10, target_train_trajectories=5, target_validation_trajectories=2,
+    actions_per_trajectory=12, validation_transitions=None, hidden=(64, 64), pretrain_epochs=20,
+    finetune_epochs=3, bootstrap_samples=1000, small=True)}
 
 
 def parse(add, argv):
@@ -22,12 +42,33 @@ def parse(add, argv):
     return p.parse_args(argv)
 
 
+def test_the_yaml_gives_exactly_what_the_removed_wrappers_passed():
+    from focus_drake.domains import get_domain
+
+    argv = ["online", "--run", "r", "--pretrained", "source_watering", "--scenario", "target_watering"]
+    online = online_cmd.config_from_args(build_parser().parse_args(argv))
+    assert online == replace(OnlineConfig(pretrained="source_watering"), **WRAPPER_ONLINE)
+    # The whole config (every field), not only the ones the YAML lists.
+    validate = validate_cmd.build_config(build_parser().parse_args(["validate", "--domain", "water"]))
+    assert validate == ValidationConfig(**WRAPPER_VALIDATE)
+    small = validate_cmd.build_config(build_parser().parse_args(["validate", "--domain", "water", "--small"]))
+    assert small == ValidationConfig(**WRAPPER_VALIDATE_SMALL)
+    # water_validate.py --seeds N / --phi / --model / --gamma are the same flags of validate.
+    flagged = validate_cmd.build_config(build_parser().parse_args(
+        ["validate", "--domain", "water", "--seeds", "10", "--phi", "3j+5", "--model", "m.pt", "--gamma", "0.2"]))
+    assert flagged == ValidationConfig(**{**WRAPPER_VALIDATE, "seeds": tuple(range(10)), "phi": "3j+5",
+                                          "pretrained_model": "m.pt", "gamma": 0.2})
+    # WATER_DEFAULTS' gamma 0.10 and d_max 0.07 (which no wrapper passed): the domain's own, used
+    # for a checkpoint without calibrated values (gamma / d_max None in both configs).
+    water = get_domain("water")
+    assert (water.gamma, water.d_max) == (0.10, 0.07)
+    assert online.gamma is None and online.d_max is None and validate.gamma is None
+
+
 def test_online_defaults_follow_the_scenarios_domain():
     water = online_cmd.config_from_args(parse(online_cmd.add_arguments, ["--run", "r", "--scenario", "target_watering"]))
     assert (water.phi, water.episodes_per_iteration, water.planner_max_extensions,
             water.planner_time_limit_s) == ("5j+3", 27, 3000, 120.0)
-    for key in ("phi", "episodes_per_iteration", "planner_max_extensions", "planner_time_limit_s"):
-        assert getattr(water, key) == WATER_DEFAULTS[key]
     # A flag wins over the domain's default.
     flagged = online_cmd.config_from_args(parse(online_cmd.add_arguments, [
         "--run", "r", "--scenario", "target_watering", "--phi", "0.5j"]))
@@ -44,24 +85,69 @@ def test_online_defaults_follow_the_scenarios_domain():
 def test_validation_defaults_follow_the_domain():
     water = validate_cmd.build_config(parse(validate_cmd.add_arguments, ["--domain", "water"]))
     assert (water.source_scenario, water.target_scenario, water.hidden, water.phi) == (
-        "source_watering", "target_watering", tuple(WATER_DEFAULTS["hidden"]), WATER_DEFAULTS["phi"])
+        "source_watering", "target_watering", (128, 128, 128), "5j+3")
     assert water.target_train_trajectories == 43 and water.validation_transitions == 130
     by_scene = validate_cmd.build_config(parse(validate_cmd.add_arguments, ["--target-scenario", "target_watering"]))
-    assert by_scene.source_scenario == "source_watering"
+    assert by_scene == water
     small = validate_cmd.build_config(parse(validate_cmd.add_arguments, ["--domain", "water", "--small"]))
     assert small.small and small.target_scenario == "target_watering" and small.phi == "5j+3"
-    assert small.hidden == small_config().hidden and small.source_trajectories == small_config().source_trajectories
+    # --small: the domain's small_run sizes, a flag still on top.
+    assert small.hidden == (64, 64) and small.actions_per_trajectory == 12
+    assert small_run_defaults("rope", ValidationConfig) == {}
+    two = validate_cmd.build_config(parse(validate_cmd.add_arguments, ["--domain", "water", "--small", "--seeds", "2"]))
+    assert two.seeds == (0, 1) and two.hidden == (64, 64)
     # The rope: exactly the old defaults.
     assert validate_cmd.build_config(parse(validate_cmd.add_arguments, [])) == ValidationConfig()
     assert validate_cmd.build_config(parse(validate_cmd.add_arguments, ["--small"])) == small_config()
 
 
-def test_a_bad_defaults_file_names_the_file_and_field(tmp_path, monkeypatch):
+@pytest.mark.parametrize("kind, schema, text, line", [
+    ("online", OnlineConfig, "episodes_per_iter: 3\n",
+     "online.yaml: episodes_per_iter: unknown field (known fields: method, scenario, "),
+    ("online", OnlineConfig, "episodes_per_iteration: many\n",
+     "online.yaml: episodes_per_iteration: expected int, got str 'many'"),
+    ("online", OnlineConfig, "episodes_per_iteration: 0\n",
+     "online.yaml: episodes_per_iteration: must be >= 1, got 0"),
+    ("online", OnlineConfig, "planner_time_limit_s: -5\n", "online.yaml: planner_time_limit_s: must be > 0, got -5"),
+    ("online", OnlineConfig, "- phi\n", "online.yaml: top level: expected a mapping"),
+    ("validation", ValidationConfig, "hidden: [128, 0]\n", "validation.yaml: hidden[1]: must be >= 1, got 0"),
+    ("validation", ValidationConfig, "small_run: {hiden: [64]}\n", "validation.yaml: small_run.hiden: unknown field"),
+    ("validation", ValidationConfig, "small_run: {seeds: 3}\n", "validation.yaml: small_run.seeds: expected a list"),
+    ("validation", ValidationConfig, "small_run: {finetune_epochs: 0}\n",
+     "validation.yaml: small_run.finetune_epochs: must be >= 1, got 0"),
+])
+def test_a_bad_defaults_file_gives_one_line_naming_the_file_and_field(tmp_path, monkeypatch, kind, schema,
+                                                                        text, line):
     import focus_drake.runs.domain_configs as dc
 
     (tmp_path / "water" / "configs").mkdir(parents=True)
-    (tmp_path / "water" / "configs" / "online.yaml").write_text("episodes_per_iter: 3\n")
+    path = tmp_path / "water" / "configs" / f"{kind}.yaml"
+    path.write_text(text)
     monkeypatch.setattr(dc, "_PACKAGE", tmp_path)
-    with pytest.raises(InputError, match=r"online\.yaml: episodes_per_iter: not a OnlineConfig field"):
-        domain_defaults("water", "online", OnlineConfig)
-    assert config_path("water", "online") == tmp_path / "water" / "configs" / "online.yaml"
+    with pytest.raises(InputError) as info:
+        domain_defaults("water", kind, schema)
+    message = str(info.value)
+    assert message.startswith(f"{path.parent}/{line}") and "\n" not in message
+    assert config_path("water", kind) == path
+
+
+@pytest.mark.parametrize("folder, command", [
+    ("validation_water_quasistatic",
+     "validate --domain water --pretrained source_watering --target-train-data /work/data/physics_water/target_train "
+     "--target-validation-data /work/data/physics_water/target_validation --seeds 5 --out runs/x"),
+    ("validation_water", "validate --domain water --seeds 10 --gamma 0.10 --out runs/water/validate2"),
+])
+def test_the_results_readmes_commands_give_the_recorded_configs(folder, command):
+    """The regenerate commands that replaced `python experiments/water_validate.py ...` in the
+    results READMEs build exactly the config.json recorded there (the data paths are the ones
+    the run used; nothing is read)."""
+    import json
+
+    from focus_drake.paths import scenarios_dir
+
+    results = scenarios_dir().parent / "docs" / "results" / folder
+    assert command.split(" --out")[0].replace("/work/data/physics_water", "D") in \
+        (results / "README.md").read_text().replace("\\\n    ", "").replace("  ", " ")
+    recorded = json.loads((results / "config.json").read_text())
+    built = validate_cmd.build_config(build_parser().parse_args(command.split()))
+    assert built.to_dict() == recorded

@@ -63,7 +63,7 @@ def test_tasks_come_from_the_scenario_and_reset_to_their_start(target_env):
 
 def test_bad_task_names_the_field(tmp_path):
     from focus_drake.paths import scenarios_dir
-    from focus_drake.scenario import ScenarioError
+    from focus_drake.rope.scenario import ScenarioError
 
     path = tmp_path / "bad_task.yaml"
     base = (scenarios_dir() / "source_watering.yaml").read_text()
@@ -195,23 +195,3 @@ def test_validation_pipeline_on_water_end_to_end(source, tmp_path, capsys):
     for name in ("report.txt", "fig3_validation_error.png", "fig7_weights.png", "config.json"):
         assert (out / name).exists(), name
     assert "domain water" in (out / "report.txt").read_text()
-
-
-def test_water_online_wrapper_fills_in_the_watering_defaults():
-    import importlib.util
-
-    from focus_drake.cli import build_parser
-    from focus_drake.paths import scenarios_dir
-
-    path = scenarios_dir().parent / "experiments" / "water_online.py"
-    spec = importlib.util.spec_from_file_location("water_online", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    argv = module.water_online_argv(["--run", "r", "--pretrained", "m.pt", "--phi", "3j+5"])
-    assert argv[0] == "online"
-    flags = dict(zip(argv[1::2], argv[2::2]))
-    assert flags["--phi"] == "3j+5"  # given flags win
-    assert flags["--scenario"] == "target_watering" and flags["--episodes-per-iteration"] == "27"
-    args = build_parser().parse_args(argv)
-    assert (args.phi, args.episodes_per_iteration, args.planner_max_extensions) == ("3j+5", 27, 3000)
-    assert module.water_online_argv(["--run", "r", "--resume"]) == ["online", "--run", "r", "--resume"]
