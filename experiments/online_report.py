@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.evaluation import (bootstrap_ci, fisher_greater, line_with_band, mcnemar_exact,
-                                    plot_online_results, summarize)
+from focus_drake.runs.stats import (bootstrap_ci, discordant_pairs, fisher_greater, fmt, line_with_band,
+                                    mcnemar_exact, plot_online_results, summarize)
 
 METHOD_ORDER = ("focus", "all_data", "all_data_no_mde")
 
@@ -78,10 +78,10 @@ def tests(runs: dict) -> list[dict]:
                 continue
             keys = sorted(set(focus) & set(base))
             a, b = [focus[k] for k in keys], [base[k] for k in keys]
+            focus_only, baseline_only = discordant_pairs(a, b)
             out.append({"iteration": it, "baseline": other, "pairs": len(keys),
                         "focus_success": float(np.mean(a)), "baseline_success": float(np.mean(b)),
-                        "focus_only": sum(x and not y for x, y in zip(a, b)),
-                        "baseline_only": sum(y and not x for x, y in zip(a, b)),
+                        "focus_only": focus_only, "baseline_only": baseline_only,
                         "mcnemar_p": mcnemar_exact(a, b), "fisher_focus_greater_p": fisher_greater(a, b)})
     return out
 
@@ -247,7 +247,7 @@ def plot_online(table: list[dict], path: Path, title: str) -> Path:
 
 
 def _fmt(x, digits=2):
-    return "nan" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{digits}f}"
+    return fmt(x, digits, missing="nan")
 
 
 def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_rows, heldout_rows=()) -> str:

@@ -33,6 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.runs.stats import (EPISODE_METRICS, discordant_pairs, episode_metrics, fmt, fmt_p, holm,
+                                    mcnemar_exact, two_level_bootstrap_ci)
+
 SEEDS = (0, 1, 2, 3, 4)
 EVAL_EPISODES = 20
 EVAL_PLAN_LIMIT_S = 5.0
@@ -152,82 +155,45 @@ def read_eval(run_dir: Path) -> dict:
     return out
 
 
-def two_level_ci(per_seed: dict, samples: int = 10000, seed: int = 0):
-    """(mean, low, high) of the pooled mean: resample seeds, then episodes within each seed."""
-    keys = sorted(per_seed)
-    arrays = [np.asarray(per_seed[k], float) for k in keys]
-    arrays = [a[np.isfinite(a)] for a in arrays]
-    arrays = [a for a in arrays if a.size]
-    if not arrays:
-        return float("nan"), float("nan"), float("nan")
-    mean = float(np.mean(np.concatenate(arrays)))
-    rng = np.random.default_rng(seed)
-    stats = np.empty(samples)
-    for i in range(samples):
-        picks = rng.integers(0, len(arrays), len(arrays))
-        vals = [arrays[k][rng.integers(0, arrays[k].size, arrays[k].size)] for k in picks]
-        stats[i] = np.mean(np.concatenate(vals))
-    lo, hi = np.percentile(stats, [2.5, 97.5])
-    return mean, float(lo), float(hi)
-
-
-def holm(pvalues: list[float]) -> list[float]:
-    order = np.argsort(pvalues)
-    m = len(pvalues)
-    adjusted = [0.0] * m
-    running = 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (m - rank) * pvalues[i]))
-        adjusted[i] = running
-    return adjusted
-
-
 def compare(a: dict, b: dict, iterations) -> dict:
     """Paired comparison of two arms ({seed: {(it, e): row}}) on success over the (seed, it, e)
     keys both have, at ``iterations``."""
-    from focus_drake.evaluation import mcnemar_exact
-
     keys = sorted(k for s in a if s in b for k in ((s,) + ie for ie in a[s] if ie in b[s] and ie[0] in iterations))
     sa = [bool(a[k[0]][k[1:]]["success"]) for k in keys]
     sb = [bool(b[k[0]][k[1:]]["success"]) for k in keys]
     diff = defaultdict(list)
     for k, x, y in zip(keys, sa, sb):
         diff[k[0]].append(float(x) - float(y))
-    d, lo, hi = two_level_ci(diff)
+    d, lo, hi = two_level_bootstrap_ci(diff)
+    a_only, b_only = discordant_pairs(sa, sb)
     return {"pairs": len(keys), "a": float(np.mean(sa)) if keys else float("nan"),
             "b": float(np.mean(sb)) if keys else float("nan"), "difference": d, "diff_low": lo, "diff_high": hi,
-            "a_only": int(sum(x and not y for x, y in zip(sa, sb))),
-            "b_only": int(sum(y and not x for x, y in zip(sa, sb))),
+            "a_only": a_only, "b_only": b_only,
             "p_mcnemar": mcnemar_exact(sa, sb) if keys else float("nan"),
             "seeds": sorted({k[0] for k in keys})}
 
 
 def arm_table(arms: dict, its) -> list[dict]:
+    """Per arm and evaluated iteration: every metric of :func:`focus_drake.runs.stats.episode_metrics`
+    (mean over the episodes of the finished seeds, 95 % two-level bootstrap CI: seeds, then
+    episodes)."""
     rows = []
     for name, arm in arms.items():
         for it in its:
-            per = {m: defaultdict(list) for m in ("success", "reach", "given", "model_error", "data_used",
-                                                  "planning_seconds", "episode_seconds")}
+            per = {m: defaultdict(list) for m in EPISODE_METRICS}
             n = 0
             for s, ev in arm.items():
                 for (i, e), r in ev.items():
                     if i != it:
                         continue
                     n += 1
-                    per["success"][s].append(float(bool(r["success"])))
-                    plans = max(int(r.get("plans", 0)), 1)
-                    per["reach"][s].append(int(r.get("plans_reaching_goal", 0)) / plans)
-                    if int(r.get("plans_reaching_goal", 0)) > 0:
-                        per["given"][s].append(float(bool(r["success"])))
-                    per["model_error"][s].append(float(r.get("model_error", np.nan)))
-                    per["data_used"][s].append(float(r.get("data_used", 0)))
-                    per["planning_seconds"][s].append(float(r.get("planning_seconds", np.nan)))
-                    per["episode_seconds"][s].append(float(r.get("episode_seconds", np.nan)))
+                    for key, value in episode_metrics(r).items():
+                        per[key][s].append(value)
             if not n:
                 continue
             row = {"arm": name, "iteration": it, "episodes": n, "seeds": len(arm)}
             for key, vals in per.items():
-                m, lo, hi = two_level_ci(vals, samples=2000)
+                m, lo, hi = two_level_bootstrap_ci(vals, samples=2000)
                 row[key], row[key + "_low"], row[key + "_high"] = m, lo, hi
             rows.append(row)
     return rows
@@ -296,14 +262,6 @@ def online_data_table(root: Path, domain: str, finished=None) -> list[dict]:
             row[k] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
         out.append(row)
     return out
-
-
-def _f(x, d=2):
-    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{d}f}"
-
-
-def _p(x):
-    return "-" if not math.isfinite(x) else (f"{x:.2g}" if x >= 1e-4 else f"{x:.1e}")
 
 
 def report(args) -> int:
@@ -388,19 +346,19 @@ def report(args) -> int:
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in table:
         lines.append(f"| {r['arm']} | {r['iteration']} | {r['episodes']} | {r['data_used']:.0f} | "
-                     f"{_f(r['success'])} [{_f(r['success_low'])}, {_f(r['success_high'])}] | "
-                     f"{_f(r['reach'])} [{_f(r['reach_low'])}, {_f(r['reach_high'])}] | "
-                     f"{_f(r['given'])} [{_f(r['given_low'])}, {_f(r['given_high'])}] | "
-                     f"{_f(r['model_error'], 3)} [{_f(r['model_error_low'], 3)}, {_f(r['model_error_high'], 3)}] | "
-                     f"{_f(r['planning_seconds'], 1)} |")
+                     f"{fmt(r['success'])} [{fmt(r['success_low'])}, {fmt(r['success_high'])}] | "
+                     f"{fmt(r['reach'])} [{fmt(r['reach_low'])}, {fmt(r['reach_high'])}] | "
+                     f"{fmt(r['given'])} [{fmt(r['given_low'])}, {fmt(r['given_high'])}] | "
+                     f"{fmt(r['model_error'], 3)} [{fmt(r['model_error_low'], 3)}, {fmt(r['model_error_high'], 3)}] | "
+                     f"{fmt(r['planning_seconds'], 1)} |")
     lines += ["", "## Paired tests (exact two-sided McNemar over (seed, evaluation episode))", "",
               "| comparison | iteration | pairs | success a | success b | a - b [95 % CI] | a only / b only | p | Holm p |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for t in tests:
         mark = " **(primary)**" if t["primary"] else ""
-        lines.append(f"| {t['comparison']}{mark} | {t['iteration']} | {t['pairs']} | {_f(t['a'])} | {_f(t['b'])} | "
-                     f"{_f(t['difference'])} [{_f(t['diff_low'])}, {_f(t['diff_high'])}] | {t['a_only']} / {t['b_only']} | "
-                     f"{_p(t['p_mcnemar'])} | {_p(t['p_holm']) if 'p_holm' in t else ''} |")
+        lines.append(f"| {t['comparison']}{mark} | {t['iteration']} | {t['pairs']} | {fmt(t['a'])} | {fmt(t['b'])} | "
+                     f"{fmt(t['difference'])} [{fmt(t['diff_low'])}, {fmt(t['diff_high'])}] | {t['a_only']} / {t['b_only']} | "
+                     f"{fmt_p(t['p_mcnemar'])} | {fmt_p(t['p_holm']) if 'p_holm' in t else ''} |")
     lines += ["", "## The online data (training episodes; descriptive, not a pre-registered test)", "",
               "Per arm and iteration, means over seeds: the online episodes' success, the share of the "
               "iteration's new transitions in contact, and after that iteration's fine-tune the share of "
@@ -408,8 +366,8 @@ def report(args) -> int:
               "| arm | iteration | seeds | online success | contact share | below gamma after fine-tune | MDE label mean (m) |",
               "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in data_rows:
-        lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {_f(r['online_success'])} | "
-                     f"{_f(r['contact_share'])} | {_f(r['below_gamma'])} | {_f(r['mde_label_mean'], 3)} |")
+        lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {fmt(r['online_success'])} | "
+                     f"{fmt(r['contact_share'])} | {fmt(r['below_gamma'])} | {fmt(r['mde_label_mean'], 3)} |")
     lines += ["", "## The evaluation planners' trees (descriptive)", "",
               "Per arm and evaluated iteration, over every plan of the finished runs' evaluation episodes: "
               "the median and 90th percentile of the tree size, and how the plans stopped.", "",

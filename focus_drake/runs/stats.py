@@ -9,11 +9,28 @@ Figure 4 of the paper shows, over the iterations of online learning, (1) the suc
 (2) the success rate given that the plan reaches the goal and (3) the percentage of plans that
 reach the goal, each with the 95 % bootstrap CI of the mean (seaborn's method: resample the
 units with replacement, take the percentile interval of the resampled means).
+
+The one implementation of each statistic the command line and the experiments scripts
+(``experiments/online_report.py``, ``experiments/online_study.py``) report:
+
+==============================  ===============================================================
+:func:`bootstrap_ci`            mean and percentile CI, resampling values (one level)
+:func:`two_level_bootstrap_ci`  the same for grouped values: resample groups (seeds), then the
+                                values (episodes) within each drawn group
+:func:`episode_metrics`         one episode row's Fig. 4 values (success, plans reaching the
+                                goal, success given such a plan, model error, data, timings)
+:func:`episode_summary`         those metrics of a set of episode rows
+:func:`discordant_pairs`        (a only, b only) counts of paired binary outcomes
+:func:`mcnemar_exact`           the exact two-sided McNemar test on them
+:func:`holm`                    Holm-Bonferroni adjusted p-values
+:func:`fmt`, :func:`fmt_p`      numbers and p-values in report tables
+==============================  ===============================================================
 """
 
 from __future__ import annotations
 
 import csv
+import math
 from collections import defaultdict
 from pathlib import Path
 
@@ -48,19 +65,68 @@ def finite_mean(values) -> float:
     return float(x.mean()) if x.size else float("nan")
 
 
+def two_level_bootstrap_ci(per_group: dict, samples: int = 10000, seed: int = 0):
+    """(mean, low, high) of the pooled mean of grouped values (``{seed: [values]}``) with its
+    95 % percentile CI: each bootstrap sample draws the groups with replacement, then the values
+    within each drawn group. NaNs and empty groups are dropped; nothing left: (nan, nan, nan)."""
+    keys = sorted(per_group)
+    arrays = [np.asarray(per_group[k], float) for k in keys]
+    arrays = [a[np.isfinite(a)] for a in arrays]
+    arrays = [a for a in arrays if a.size]
+    if not arrays:
+        return float("nan"), float("nan"), float("nan")
+    mean = float(np.mean(np.concatenate(arrays)))
+    rng = np.random.default_rng(seed)
+    stats = np.empty(samples)
+    for i in range(samples):
+        picks = rng.integers(0, len(arrays), len(arrays))
+        vals = [arrays[k][rng.integers(0, arrays[k].size, arrays[k].size)] for k in picks]
+        stats[i] = np.mean(np.concatenate(vals))
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return mean, float(lo), float(hi)
+
+
+EPISODE_METRICS = ("success", "reach", "given", "model_error", "data_used", "planning_seconds",
+                   "episode_seconds")
+
+
+def episode_metrics(row: dict) -> dict:
+    """The per-episode values of one episode row: ``success`` (0/1), ``reach`` (the share of its
+    plans that reached the goal in the model; 0 without plans), ``given`` (its success if a plan
+    reached the goal, else absent), ``model_error``, ``data_used``, ``planning_seconds`` and
+    ``episode_seconds`` (NaN where not recorded)."""
+    reaching = int(row.get("plans_reaching_goal", 0))
+    out = {"success": float(bool(row["success"])),
+           "reach": reaching / max(int(row.get("plans", 0)), 1)}
+    if reaching > 0:
+        out["given"] = float(bool(row["success"]))
+    out["model_error"] = _number(row.get("model_error"))
+    out["data_used"] = float(row.get("data_used", 0))
+    out["planning_seconds"] = _number(row.get("planning_seconds"))
+    out["episode_seconds"] = _number(row.get("episode_seconds"))
+    return out
+
+
+def _number(value) -> float:
+    return float("nan") if value is None else float(value)
+
+
 def episode_summary(rows: list[dict]) -> dict:
-    """The Fig. 4 metrics of a set of episode rows (one group: a method and an iteration)."""
-    success = np.array([bool(r["success"]) for r in rows], dtype=float)
+    """The Fig. 4 metrics of a set of episode rows (one group: a method and an iteration):
+    success rate, the share of all plans that reached the goal, success given a plan reached
+    it, mean finite model error, mean data used."""
+    per = [episode_metrics(r) for r in rows]
+    success = np.array([m["success"] for m in per], dtype=float)
     plans = np.array([int(r.get("plans", 0)) for r in rows], dtype=float)
     reaching = np.array([int(r.get("plans_reaching_goal", 0)) for r in rows], dtype=float)
-    any_plan = reaching > 0
+    given = [m["given"] for m in per if "given" in m]
     out = {
         "episodes": len(rows),
         "success": float(success.mean()) if len(rows) else float("nan"),
         "plan_reaches_goal": float(reaching.sum() / plans.sum()) if plans.sum() else float("nan"),
-        "success_given_plan": float(success[any_plan].mean()) if any_plan.any() else float("nan"),
-        "model_error": finite_mean([r.get("model_error", np.nan) for r in rows]),
-        "data_used": float(np.mean([r.get("data_used", 0) for r in rows])) if rows else 0.0,
+        "success_given_plan": float(np.mean(given)) if given else float("nan"),
+        "model_error": finite_mean([m["model_error"] for m in per]),
+        "data_used": float(np.mean([m["data_used"] for m in per])) if rows else 0.0,
     }
     return out
 
@@ -93,6 +159,13 @@ def summarize(rows: list[dict], by=("method", "iteration"), unit: str = "seed") 
     return table
 
 
+def discordant_pairs(a: list[bool], b: list[bool]) -> tuple[int, int]:
+    """(pairs where only a succeeded, pairs where only b succeeded) of paired binary outcomes."""
+    if len(a) != len(b):
+        raise ValueError(f"paired outcomes need equal lengths, got {len(a)} and {len(b)}")
+    return (sum(1 for x, y in zip(a, b) if x and not y), sum(1 for x, y in zip(a, b) if y and not x))
+
+
 def mcnemar_exact(a: list[bool], b: list[bool]) -> float:
     """Two-sided exact McNemar p-value for paired binary outcomes (a[i], b[i]: the same task
     and random stream): a binomial test on the discordant pairs."""
@@ -100,11 +173,38 @@ def mcnemar_exact(a: list[bool], b: list[bool]) -> float:
 
     if len(a) != len(b):
         raise ValueError(f"mcnemar_exact: paired outcomes need equal lengths, got {len(a)} and {len(b)}")
-    n10 = sum(1 for x, y in zip(a, b) if x and not y)
-    n01 = sum(1 for x, y in zip(a, b) if y and not x)
+    n10, n01 = discordant_pairs(a, b)
     if n10 + n01 == 0:
         return 1.0
     return float(binomtest(n10, n10 + n01, 0.5).pvalue)
+
+
+def holm(pvalues: list[float]) -> list[float]:
+    """Holm-Bonferroni adjusted p-values, in the order given (monotone in the sorted order,
+    capped at 1)."""
+    order = np.argsort(pvalues)
+    m = len(pvalues)
+    adjusted = [0.0] * m
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * pvalues[i]))
+        adjusted[i] = running
+    return adjusted
+
+
+def fmt(x, digits: int = 2, missing: str = "-") -> str:
+    """A number for a report table with ``digits`` decimals; ``missing`` for None or a
+    non-finite number."""
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return missing
+    return f"{x:.{digits}f}"
+
+
+def fmt_p(p: float, missing: str = "-") -> str:
+    """A p-value: 2 significant digits, scientific below 1e-4."""
+    if not math.isfinite(p):
+        return missing
+    return f"{p:.2g}" if p >= 1e-4 else f"{p:.1e}"
 
 
 def fisher_greater(a: list[bool], b: list[bool]) -> float:

@@ -90,3 +90,37 @@ def test_paired_success_tests_by_hand():
     assert fisher_greater(b, a) == pytest.approx(1.0)
     with pytest.raises(ValueError, match="equal lengths"):
         mcnemar_exact(a, b[:3])
+
+
+def test_two_level_bootstrap_ci_resamples_seeds_then_episodes():
+    from focus_drake.runs.stats import two_level_bootstrap_ci
+
+    # Two seeds that disagree completely: the CI spans both (seeds are resampled).
+    mean, lo, hi = two_level_bootstrap_ci({0: [1.0] * 10, 1: [0.0] * 10}, samples=2000)
+    assert mean == 0.5 and lo == 0.0 and hi == 1.0
+    # One seed: only the episodes vary; NaNs and empty seeds are dropped.
+    mean, lo, hi = two_level_bootstrap_ci({0: [1, 0, 1, 0, np.nan], 1: []}, samples=2000)
+    assert mean == 0.5 and 0.0 <= lo < 0.5 < hi <= 1.0
+    assert all(np.isnan(two_level_bootstrap_ci({0: [np.nan]})))
+    # Deterministic for a seed, different for another.
+    data = {0: [0.1, 0.5, 0.2], 1: [0.3, 0.9], 2: [0.4]}
+    assert two_level_bootstrap_ci(data, samples=300) == two_level_bootstrap_ci(data, samples=300)
+    assert two_level_bootstrap_ci(data, samples=300) != two_level_bootstrap_ci(data, samples=300, seed=1)
+
+
+def test_episode_metrics_holm_discordant_and_formatting():
+    from focus_drake.runs.stats import discordant_pairs, episode_metrics, fmt, fmt_p, holm
+
+    m = episode_metrics({"success": True, "plans": 4, "plans_reaching_goal": 1, "model_error": None})
+    assert m["success"] == 1.0 and m["reach"] == 0.25 and m["given"] == 1.0
+    assert np.isnan(m["model_error"]) and np.isnan(m["planning_seconds"]) and m["data_used"] == 0.0
+    none = episode_metrics({"success": False, "plans": 0})
+    assert none["reach"] == 0.0 and "given" not in none
+    assert discordant_pairs([True, True, False, False], [True, False, True, False]) == (1, 1)
+    assert discordant_pairs([True, True], [False, False]) == (2, 0)
+    with pytest.raises(ValueError):
+        discordant_pairs([True], [])
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert fmt(0.123) == "0.12" and fmt(float("nan")) == "-" and fmt(None, missing="nan") == "nan"
+    assert fmt(3.14159, 3) == "3.142" and fmt(12, 0) == "12"
+    assert fmt_p(0.0123) == "0.012" and fmt_p(3e-7) == "3.0e-07" and fmt_p(float("nan")) == "-"

@@ -106,8 +106,13 @@ def _study():
 
 
 def test_study_statistics():
-    """The study report's Holm correction, paired comparison and two-level bootstrap."""
+    """The study report's Holm correction, paired comparison and two-level bootstrap (the
+    statistics are focus_drake.runs.stats's; the study script keeps none of its own)."""
+    from focus_drake.runs import stats
+
     s = _study()
+    assert s.holm is stats.holm and s.two_level_bootstrap_ci is stats.two_level_bootstrap_ci
+    assert not hasattr(s, "two_level_ci") and not hasattr(s, "_f") and not hasattr(s, "_p")
     assert s.holm([0.01, 0.04]) == pytest.approx([0.02, 0.04])
     assert s.holm([0.04, 0.01]) == pytest.approx([0.04, 0.02])
     assert s.holm([0.6, 0.7]) == pytest.approx([1.0, 1.0])
@@ -119,7 +124,7 @@ def test_study_statistics():
     assert c["pairs"] == 10 and c["a_only"] == 10 and c["b_only"] == 0
     assert c["difference"] == 1.0 and c["p_mcnemar"] == pytest.approx(2 * 0.5 ** 10)
     assert s.compare(a, b, [3])["pairs"] == 0
-    mean, lo, hi = s.two_level_ci({0: [1, 1, 0, 0], 1: [1, 0, 0, 0]}, samples=500)
+    mean, lo, hi = s.two_level_bootstrap_ci({0: [1, 1, 0, 0], 1: [1, 0, 0, 0]}, samples=500)
     assert mean == pytest.approx(3 / 8) and 0.0 <= lo <= mean <= hi <= 1.0 and lo < hi
     assert s.eval_iterations(8) == [0, 3, 7] and s.eval_iterations(1) == [0]
 
