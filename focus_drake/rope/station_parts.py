@@ -23,7 +23,7 @@ from pydrake.systems.framework import Diagram
 from pydrake.systems.primitives import ConstantVectorSource
 
 from focus_drake.rope.model import Rope, arc_points
-from focus_drake.scenario import ObstacleConfig, Scenario
+from focus_drake.rope.scenario import ObstacleConfig, Scenario
 
 if TYPE_CHECKING:  # annotations only (the controller and the kinematics load Pinocchio)
     from focus_drake.rope.kinematics import RobotKinematics
