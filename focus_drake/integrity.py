@@ -15,8 +15,8 @@ fingerprints existed load with one warning line per folder.
 
 Every floating-point array of a trajectory must be finite (NaN or Inf is refused naming the
 file, the array and the index), except ``tracking_error`` and ``settle_seconds``, where NaN
-means "not measured" (the watering scene has no tracking controller; collect writes NaN for a
-transition whose environment did not report it).
+means "not measured" (collect writes NaN for a transition whose environment did not report it,
+e.g. ``settle_seconds`` in the watering scene, which has no settle).
 """
 
 from __future__ import annotations

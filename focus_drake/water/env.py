@@ -107,7 +107,6 @@ class WaterEnvironment(Environment):
         self._simulator = simulator
         self._context = simulator.get_mutable_context()
         self._plant_context = scene.plant.GetMyMutableContextFromRoot(self._context)
-        self._water_context = scene.water.GetMyMutableContextFromRoot(self._context)
         d = scene.diagram
         self._goal_port = d.GetInputPort("goal")
         self._state_port = d.GetOutputPort("container_state")

@@ -78,11 +78,10 @@ def record_pour(scenario, out_html: str | Path, actions=DEFAULT_POUR) -> dict:
     Returns the final volumes as fractions {"control", "target", "spilled"} and the list of
     transitions' contact flags.
     """
-    from pydrake.geometry import Meshcat
-
+    from focus_drake.viz import start_meshcat
     from focus_drake.water.env import WaterEnvironment
 
-    meshcat = Meshcat()
+    meshcat = start_meshcat()  # localhost only
     env = WaterEnvironment(scenario, meshcat=meshcat)
     water = WaterBoxes(env)
     env.scene.visualizer.StartRecording(set_transforms_while_recording=False)
