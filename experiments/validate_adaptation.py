@@ -1,6 +1,6 @@
 """Paper Fig. 3 / Fig. 7: offline validation of FOCUS against AllData and LowInitialError.
 
-A thin wrapper of ``focus-drake validate`` (the logic is in ``focus_drake.validation``); it takes
+A thin wrapper of ``focus-drake validate`` (the logic is in ``focus_drake.runs.validation``); it takes
 the same arguments, e.g.::
 
     python experiments/validate_adaptation.py --small

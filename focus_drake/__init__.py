@@ -4,7 +4,9 @@ Layout (README "Layout"): generic layers ``domains``, ``learning`` and ``plannin
 torch/numpy, no Drake), ``systems`` (domain-generic Drake systems); one package per domain
 with the same shape, ``rope`` and ``water`` (domain, station, systems, env, planning problem,
 replay); ``runs`` (registry, collect, validation, online loop, sweeps, stats); ``cli`` and
-``commands``. ``scenario`` holds the typed YAML configs, ``data`` the crash-safe datasets.
+``commands``. Each domain's ``scenario`` module holds its typed scenario YAML schema and loader
+(``rope.scenario``, ``water.scenario``; shared checks in ``scenario_checks``), ``data`` the
+crash-safe datasets.
 """
 
 __version__ = "0.1.0"

@@ -30,7 +30,7 @@ def add_arguments(p):
     p.add_argument("--gamma", type=float, default=None, help="FOCUS threshold (default: the checkpoint's calibrated gamma; the domain's "
                         "for a checkpoint without one)")
     p.add_argument("--horizon", type=int, default=1, help="rollout length T (default 1)")
-    p.add_argument("--grad-clip", type=float, default=0.01, help="gradient-norm clip, 0 for none")
+    p.add_argument("--grad-clip", type=float, default=0.01, help="gradient-norm clip, 0 for none (default 0.01)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

@@ -14,11 +14,11 @@ def add_arguments(p):
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted collection in --out, keeping what it has")
     p.add_argument("--record", default=None, metavar="HTML",
-                   help="also write a self-contained Meshcat HTML replay of the first trajectory")
+                   help="also write a self-contained Meshcat HTML replay of the first trajectory (default: none)")
     p.add_argument("--record-actions", type=int, default=20,
                    help="how many actions of the first trajectory to record (default 20)")
     p.add_argument("--workers", type=int, default=1,
-                   help="parallel processes (the dataset is the same for any number)")
+                   help="parallel processes (the dataset is the same for any number; default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

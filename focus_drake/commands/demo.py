@@ -1,14 +1,20 @@
 """focus-drake demo: the whole FOCUS pipeline in miniature, printing where its outputs are.
 
-1. the source dynamics model: by default the shipped pre-trained model
-   (models/pretrained/source_rope.pt, see its data card source_rope.md), so the online part
-   adapts a good source model; with ``--pretrain`` instead random-action source data is collected
-   (floating grippers, free space, with an HTML replay) and a model pre-trained on it,
+1. the source dynamics model: by default the shipped pre-trained model of the scenario's domain
+   (models/pretrained/source_rope.pt, or source_watering.pt for ``--scenario target_watering``;
+   see their data cards), so the online part adapts a good source model; with ``--pretrain``
+   instead random-action source data is collected in the domain's source scene (rope: floating
+   grippers, free space; water: free-space pours), with an HTML replay, and a model pre-trained
+   on it,
 2. (with ``--pretrain``) the pre-training loss curves,
-3. a few FOCUS online iterations in the target scene (dual-arm robot, engine bay, target rope),
+3. a few FOCUS online iterations in the target scene (rope: dual-arm robot, engine bay, target
+   rope; water: the shorter container, triple viscosity, a plant in the target),
 4. evaluation of each iteration's frozen models and a Fig. 4-like figure,
-5. an HTML replay of a final planned-and-executed episode (RRT tree, planned vs executed rope).
+5. an HTML replay of a final planned-and-executed episode (RRT tree, planned vs executed rope or
+   container).
 
+The online run starts from the domain's online defaults (focus_drake/<domain>/configs/online.yaml,
+as ``focus-drake online``) with the demo's small budgets on top (``DEMO_BUDGET`` and the flags).
 Every stage resumes: run it again and finished stages are reused (``--fresh`` starts over).
 """
 
@@ -20,23 +26,56 @@ from pathlib import Path
 
 def add_arguments(p):
     p.add_argument("--out", default="demo_output", help="output folder (default demo_output/)")
-    p.add_argument("--trajectories", type=int, default=24, help="source trajectories to collect")
-    p.add_argument("--actions", type=int, default=60, help="actions per source trajectory")
-    p.add_argument("--epochs", type=int, default=30, help="pre-training epochs")
-    p.add_argument("--iterations", type=int, default=3, help="online iterations")
-    p.add_argument("--episodes", type=int, default=4, help="online episodes per iteration")
-    p.add_argument("--eval-episodes", type=int, default=2, help="evaluation episodes per iteration")
-    p.add_argument("--workers", type=int, default=2, help="processes for data collection")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--trajectories", type=int, default=24,
+                   help="with --pretrain: source trajectories to collect (default 24)")
+    p.add_argument("--actions", type=int, default=60,
+                   help="with --pretrain: actions per source trajectory (default 60)")
+    p.add_argument("--epochs", type=int, default=30, help="with --pretrain: pre-training epochs (default 30)")
+    p.add_argument("--iterations", type=int, default=3, help="online iterations (default 3)")
+    p.add_argument("--episodes", type=int, default=4, help="online episodes per iteration (default 4)")
+    p.add_argument("--eval-episodes", type=int, default=2,
+                   help="evaluation episodes per iteration (default 2)")
+    p.add_argument("--workers", type=int, default=2,
+                   help="with --pretrain: processes for data collection (default 2)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="random seed of the collection, pre-training, online run and replay (default 0)")
     p.add_argument("--scenario", default="target_rope_soft",
-                   help="target scene (default target_rope_soft, the online experiments' scene)")
+                   help="target scene, rope or watering (default target_rope_soft, the online "
+                        "experiments' scene; target_watering: the watering domain)")
     p.add_argument("--fresh", action="store_true", help="delete --out first")
     p.add_argument("--pretrain", action="store_true",
-                   help="collect source data and pre-train from scratch instead of starting from the "
-                        "shipped model source_rope")
+                   help="collect source data in the domain's source scene (source_rope / "
+                        "source_watering) and pre-train from scratch instead of starting from the "
+                        "shipped model")
     p.add_argument("--model", default=None,
                    help="pre-trained model to start from without --pretrain (a file or a shipped "
-                        "name; default: the shipped model of --scenario's domain, source_rope)")
+                        "name; default: the shipped model of --scenario's domain, source_rope / "
+                        "source_watering)")
+
+
+# The demo's small budgets, on top of the domain's online defaults (with --iterations,
+# --episodes and --seed).
+DEMO_BUDGET = {"attempts_per_episode": 2, "planner_time_limit_s": 4.0, "max_actions_per_plan": 15}
+EVAL_PLAN_TIME_LIMIT_S = 6.0
+
+# What each stage shows, by domain.
+SCENES = {
+    "rope": {"source": "floating grippers, free space", "target": "robot, engine bay, target rope",
+             "replay": "RRT tree, planned vs executed rope"},
+    "water": {"source": "free-space pours, tall container", "target": "shorter container, triple "
+              "viscosity, a plant in the target", "replay": "RRT tree, planned vs executed container"},
+}
+
+
+def demo_config(args, domain: str, model):
+    """The demo's OnlineConfig: the domain's online defaults, the demo's budgets on top."""
+    from focus_drake.runs.domain_configs import domain_defaults
+    from focus_drake.runs.online import OnlineConfig
+
+    values = domain_defaults(domain, "online", OnlineConfig)
+    values.update(DEMO_BUDGET, method="focus", scenario=args.scenario, pretrained=str(model),
+                  iterations=args.iterations, episodes_per_iteration=args.episodes, seed=args.seed)
+    return OnlineConfig(**values)
 
 
 def run(args) -> int:
@@ -49,11 +88,19 @@ def run(args) -> int:
     from focus_drake.learning.dynamics import DynamicsConfig
     from focus_drake.learning.trainer import pretrain_config
     from focus_drake.learning.workflow import pretrain_from_folders
-    from focus_drake.runs.online import (Models, OnlineConfig, OnlineRun, _load_dynamics, _load_mde,
-                                    dynamics_path, evaluate_run, mde_path)
-    from focus_drake.rope.replay import record_episode
+    from focus_drake.runs.domain_configs import scenario_domain, validation_start
+    from focus_drake.runs.online import (Models, OnlineRun, dynamics_path, evaluate_run,
+                                         load_dynamics_checkpoint, load_mde_checkpoint, mde_path)
+    from focus_drake.runs.replays import record_episode
+    from focus_drake.runs.validation import ValidationConfig
     from focus_drake.threads import use_thread_policy
     from focus_drake.viz import start_meshcat
+
+    domain = scenario_domain(args.scenario) or "rope"  # --scenario was checked (validate_inputs)
+    scenes = SCENES[domain]
+    # The domain's source scene and model size (its validation defaults; rope: source_rope and
+    # the library's default model).
+    source_defaults = ValidationConfig(**validation_start(domain, ValidationConfig))
 
     out = Path(args.out)
     if args.fresh and out.exists():
@@ -78,10 +125,11 @@ def run(args) -> int:
             print(f"focus-drake demo: {exc}; collecting source data and pre-training from scratch "
                   "instead (as with --pretrain)", flush=True)
     if shipped is None:
-        stage("1/5 collecting random-action source data (floating grippers, free space)")
+        stage(f"1/5 collecting random-action source data in {source_defaults.source_scenario} "
+              f"({scenes['source']})")
         data = out / "source_data"
         replay = out / "source_replay.html"
-        manifest = collect_dataset("source_rope", args.trajectories, data, seed=args.seed,
+        manifest = collect_dataset(source_defaults.source_scenario, args.trajectories, data, seed=args.seed,
                                    actions_per_trajectory=args.actions, resume=True,
                                    record=None if replay.exists() else str(replay), record_actions=10,
                                    workers=args.workers)
@@ -91,8 +139,10 @@ def run(args) -> int:
         stage("2/5 pre-training the dynamics model on the source data")
         model = out / "source_model.pt"
         if not model.exists():
+            architecture = (DynamicsConfig() if source_defaults.hidden is None
+                            else DynamicsConfig(hidden=source_defaults.hidden))
             pretrain_from_folders([data], model, pretrain_config(epochs=args.epochs, seed=args.seed),
-                                  DynamicsConfig(), validation_fraction=0.15, progress=True)
+                                  architecture, validation_fraction=0.15, progress=True)
         outputs["pre-trained model"] = model
         for png in sorted(out.glob("source_model*.png")):
             outputs["pre-training loss curves"] = png
@@ -118,19 +168,17 @@ def run(args) -> int:
         if card.exists():
             outputs["its data card"] = card
 
-    stage("3/5 FOCUS online learning in the target scene (robot, engine bay, target rope)")
+    stage(f"3/5 FOCUS online learning in the target scene ({scenes['target']})")
     run_dir = out / "online_focus"
-    cfg = OnlineConfig(method="focus", scenario=args.scenario, pretrained=str(model),
-                       iterations=args.iterations, episodes_per_iteration=args.episodes,
-                       attempts_per_episode=2, planner_time_limit_s=4.0, max_actions_per_plan=15,
-                       seed=args.seed)
+    cfg = demo_config(args, domain, model)
     online = OnlineRun(run_dir, resume=True) if (run_dir / "config.json").exists() else OnlineRun(run_dir, cfg)
     online.run(progress=True)
     outputs["online run (config, data, models, metrics)"] = run_dir
     outputs["online report"] = run_dir / "report.txt"
 
     stage("4/5 evaluating each iteration's frozen models (no random accepts)")
-    rows = evaluate_run(run_dir, episodes_per_iteration=args.eval_episodes, plan_time_limit_s=6.0,
+    rows = evaluate_run(run_dir, episodes_per_iteration=args.eval_episodes,
+                        plan_time_limit_s=EVAL_PLAN_TIME_LIMIT_S,
                         progress=True, env=online.env)
     table = summarize(rows)
     write_csv(table, run_dir / "evaluation_summary.csv")
@@ -140,15 +188,17 @@ def run(args) -> int:
     stage("5/5 recording a planned-and-executed episode with the final models")
     env = make_environment(online.config.scenario, meshcat=start_meshcat())
     last = args.iterations - 1
-    models = Models(_load_dynamics(dynamics_path(run_dir, last), env.domain),
-                    _load_mde(mde_path(run_dir, last), env.domain) if mde_path(run_dir, last).exists() else None)
+    models = Models(load_dynamics_checkpoint(dynamics_path(run_dir, last), env.domain),
+                    load_mde_checkpoint(mde_path(run_dir, last), env.domain)
+                    if mde_path(run_dir, last).exists() else None)
     metrics = record_episode(env, models, env.tasks()[0], online.config, out / "episode_replay.html",
                              rng=np.random.default_rng(args.seed))
-    outputs["episode replay (RRT tree, planned vs executed rope)"] = out / "episode_replay.html"
+    outputs[f"episode replay ({scenes['replay']})"] = out / "episode_replay.html"
 
     print((run_dir / "report.txt").read_text())
+    unit = f" {env.domain.error_unit}" if env.domain.error_unit else ""  # water: fractions
     print(f"last episode: task {env.tasks()[0].name}, success {metrics['success']}, final distance "
-          f"{metrics['final_goal_distance']:.3f} m")
+          f"{metrics['final_goal_distance']:.3f}{unit}")
     print(f"demo finished in {time.time() - t0:.0f} s; outputs:")
     for name, path in outputs.items():
         print(f"  {name}: {path}")

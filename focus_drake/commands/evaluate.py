@@ -5,14 +5,15 @@ from __future__ import annotations
 
 def add_arguments(p):
     p.add_argument("--run", required=True, nargs="+", help="online run folder(s)")
-    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per iteration")
-    p.add_argument("--plan-time-limit", type=float, default=15.0, help="planner timeout (s)")
-    p.add_argument("--iterations", default=None, help="e.g. 0,4,9 (default: all fine-tuned ones)")
-    p.add_argument("--figure", default=None, help="write a Fig. 4-like figure here")
+    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per iteration (default 10)")
+    p.add_argument("--plan-time-limit", type=float, default=15.0, help="planner time limit of each plan, s (default 15)")
+    p.add_argument("--iterations", default=None, help="iterations to evaluate, e.g. 0,4,9 (default: every fine-tuned one)")
+    p.add_argument("--figure", default=None, help="write the Fig. 4-like figure here (default: evaluation.png in the first --run)")
     p.add_argument("--workers", type=int, default=1,
                    help="episodes run in this many worker processes, one torch thread each "
                    "(same results for any number; default 1)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bars (default: a bar per run's evaluation episodes)")
 
 
 def run(args) -> int:

@@ -6,12 +6,61 @@ import typing
 from dataclasses import fields
 
 
+# What each OnlineConfig field's flag does (its default is added from the domain configs).
+FIELD_HELP = {
+    "method": "focus (FOCUS loss + MDE), all_data (unweighted fine-tuning + MDE) or all_data_no_mde "
+              "(unweighted, planning without an MDE)",
+    "scenario": "target scenario with tasks: a YAML path or a shipped name (target_rope, "
+                "target_rope_soft, target_watering); its domain chooses the defaults marked "
+                "'the domain's'",
+    "pretrained": "pre-trained dynamics: a checkpoint file or a shipped model's name",
+    "iterations": "online iterations (each: the episodes, then fine-tuning)",
+    "episodes_per_iteration": "episodes per iteration",
+    "attempts_per_episode": "plan-then-execute cycles per episode",
+    "episode_time_limit_s": "wall-clock limit of one episode (s)",
+    "max_actions_per_plan": "execution stops after this many actions of one plan",
+    "seed": "random seed of the run (episode N uses the generator [seed, N])",
+    "planner_time_limit_s": "time limit of one plan (s)",
+    "planner_max_extensions": "RRT extensions per plan at most",
+    "planner_num_candidates": "sampled actions tried per RRT extension",
+    "planner_extensions_per_round": "RRT extensions batched per round (docs/planning.md)",
+    "planner_smoothing_parallel": "shortcut tries batched together when smoothing a plan",
+    "planner_random_accepts": "let the planner accept an edge the MDE does not trust now and then "
+                              "(the paper's exploration; never in evaluation)",
+    "planner_smoothing_tries": "shortcut tries when smoothing a plan",
+    "planner_max_steps": "a sampled action is applied for 1..this many model steps",
+    "d_max": "planner threshold on the MDE's predicted error",
+    "dynamics_epochs": "dynamics fine-tuning epochs per iteration, on all target data so far",
+    "dynamics_batch_size": "dynamics fine-tuning batch size",
+    "dynamics_lr": "dynamics fine-tuning learning rate (Adam)",
+    "phi": "FOCUS schedule phi(j), 'a*j+b' (e.g. 0.5j, 5j+3) or a name",
+    "phi_counter": "FOCUS's step j: fine_tune restarts it in every iteration's fine-tune (the "
+                   "original code), global counts every fine-tuning step of the run (the paper)",
+    "gamma": "FOCUS threshold on the one-step error",
+    "execution": "open_loop runs a plan's first --max-actions-per-plan actions, then replans; "
+                 "closed_loop replans every --closed-loop-every actions or on a deviation",
+    "closed_loop_every": "closed_loop: replan after this many actions",
+    "closed_loop_deviation": "closed_loop: replan as soon as the observed state is this far from "
+                             "the plan",
+    "mde_epochs_initial": "MDE training epochs from scratch after the first iteration",
+    "mde_epochs": "MDE fine-tuning epochs after later iterations",
+    "mde_lr": "MDE learning rate (Adam)",
+    "replan_error": "evaluation: replan as soon as the observed state deviates this much from the plan",
+    "async_finetune": "fine-tune iteration i in a background process while iteration i+1's episodes "
+                      "run with the models of iteration i-1",
+    "torch_threads": "torch threads of the run's process (docs/threads.md)",
+}
+
 # What "not given" (None) means for the OnlineConfig fields whose default is None.
 _NONE_MEANS = {
     "gamma": "the pre-trained checkpoint's calibrated gamma",
     "d_max": "the pre-trained checkpoint's calibrated d_max",
     "closed_loop_deviation": "the run's gamma",
 }
+
+CONFIG_EPILOG = ("A default marked 'the domain's' is that of the domain of --scenario "
+                 "(focus_drake/<domain>/configs/online.yaml); a flag overrides it. A resumed run "
+                 "keeps its own config.json.")
 
 
 def _flag_type(annotation):
@@ -22,28 +71,30 @@ def _flag_type(annotation):
 
 def add_config_arguments(p):
     """One flag per OnlineConfig field (--episodes-per-iteration, --planner-time-limit-s, ...),
-    typed by the field's annotation."""
+    typed by the field's annotation; its help shows the default of every domain (rope, water:
+    :mod:`focus_drake.commands.help_defaults`)."""
+    from focus_drake.commands.help_defaults import default_text, online_defaults
     from focus_drake.runs.online import OnlineConfig
 
-    defaults = OnlineConfig()
+    by_domain = online_defaults()
     hints = typing.get_type_hints(OnlineConfig)
+    p.epilog = CONFIG_EPILOG
     for f in fields(OnlineConfig):
         flag = "--" + f.name.replace("_", "-")
-        default = getattr(defaults, f.name)
         kind = _flag_type(hints[f.name])
+        text = FIELD_HELP[f.name]
         if f.name == "pretrained":
             p.add_argument(flag, default=None,
-                           help="pre-trained dynamics: a checkpoint file or a shipped model's name "
-                                "(default: the shipped model of the scenario's domain, source_rope / "
-                                "source_watering)")
-        elif kind is bool:
+                           help=f"{text} (default: the shipped model of the scenario's domain, "
+                                "source_rope / source_watering)")
+            continue
+        default = default_text({d: getattr(c, f.name) for d, c in by_domain.items()},
+                               none=_NONE_MEANS.get(f.name, "not given"))
+        if kind is bool:
             p.add_argument(flag, type=lambda v: v.lower() in ("1", "true", "yes", "on"), default=None,
-                           metavar="BOOL", help=f"(default {default})")
-        elif default is None:
-            p.add_argument(flag, type=kind, default=None,
-                           help=f"(default: {_NONE_MEANS.get(f.name, 'not given')})")
+                           metavar="BOOL", help=f"{text} ({default})")
         else:
-            p.add_argument(flag, type=kind, default=None, help=f"(default {default!r})")
+            p.add_argument(flag, type=kind, default=None, help=f"{text} ({default})")
 
 
 def config_from_args(args, base=None):
@@ -70,7 +121,8 @@ def add_arguments(p):
     p.add_argument("--run", required=True, help="run folder (created; holds everything of the run)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --run (after a crash; with a larger --iterations: extend it)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bars (default: a bar per iteration's episodes)")
     p.add_argument("--workers", type=int, default=1,
                    help="run each iteration's episodes in this many worker processes, one torch "
                    "thread each (the data is the same for any number; not part of the run's "

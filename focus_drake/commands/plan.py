@@ -22,10 +22,12 @@ def add_arguments(p):
                         "calibrated d_max; the domain's for a checkpoint without one)")
     p.add_argument("--mde", default=None, help="MDE checkpoint (default: plan without an MDE)")
     p.add_argument("--task", type=int, default=0, help="index of the scenario's task (default 0)")
-    p.add_argument("--record", default="plan_replay.html", help="HTML replay to write")
-    p.add_argument("--attempts", type=int, default=3, help="plan-then-execute attempts")
-    p.add_argument("--plan-time-limit", type=float, default=15.0)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--record", default="plan_replay.html", help="HTML replay to write (default plan_replay.html)")
+    p.add_argument("--attempts", type=int, default=3, help="plan-then-execute attempts (default 3)")
+    p.add_argument("--plan-time-limit", type=float, default=15.0,
+                   help="planner time limit of each plan, s (default 15)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="random seed of the planner's sampling (default 0)")
 
 
 def run(args) -> int:
@@ -33,7 +35,7 @@ def run(args) -> int:
 
     from focus_drake.runs.collect import make_environment
     from focus_drake.errors import InputError
-    from focus_drake.runs.online import Models, OnlineConfig, _load_dynamics, _load_mde
+    from focus_drake.runs.online import Models, OnlineConfig, load_dynamics_checkpoint, load_mde_checkpoint
     from focus_drake.runs.replays import record_episode
     from focus_drake.viz import start_meshcat
 
@@ -46,8 +48,8 @@ def run(args) -> int:
 
         args.model = default_pretrained(env.domain.name)
         print(f"dynamics model: the shipped {args.model} (--model to choose another)")
-    models = Models(_load_dynamics(args.model, env.domain),
-                    _load_mde(args.mde, env.domain) if args.mde else None)
+    models = Models(load_dynamics_checkpoint(args.model, env.domain),
+                    load_mde_checkpoint(args.mde, env.domain) if args.mde else None)
     if args.d_max is not None and not args.d_max > 0:
         raise InputError(f"--d-max must be > 0, got {args.d_max}")
     from focus_drake.learning.thresholds import describe, resolve_thresholds

@@ -10,24 +10,31 @@ def add_arguments(p):
 
     p.add_argument("--root", required=True, help="sweep folder: one run folder per method and seed "
                    "(with --executor ray: on storage every node mounts at the same path)")
-    p.add_argument("--methods", default="focus,all_data,all_data_no_mde")
-    p.add_argument("--seeds", default="0-2", help="e.g. 0-9 or 0,3,5")
+    p.add_argument("--methods", default="focus,all_data,all_data_no_mde",
+                   help="comma-separated online methods to run, each with every seed (focus, "
+                        "all_data, all_data_no_mde; default all three)")
+    p.add_argument("--seeds", default="0-2", help="run seeds, e.g. 0-9 or 0,3,5 (default 0-2)")
     p.add_argument("--workers", type=int, default=2,
                    help="local processes (default 2); with --executor ray and no --address: the CPUs "
                         "of the private single-machine Ray instance, in runs")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
-                   help="local process pool, or one Ray task per run (docs/distributed.md)")
+                   help="local process pool, or one Ray task per run (docs/distributed.md; "
+                        "default local)")
     p.add_argument("--address", default=None,
                    help="Ray cluster: auto (the cluster this machine has joined) or HOST:PORT of the head "
                         "(default: a private Ray instance on this machine)")
     p.add_argument("--num-cpus", type=float, default=1.0, help="Ray CPUs reserved per run (default 1)")
     p.add_argument("--max-retries", type=int, default=3,
                    help="Ray retries of a run whose worker or node died (default 3); a retry resumes the run")
-    p.add_argument("--eval-episodes", type=int, default=10)
-    p.add_argument("--eval-plan-time-limit", type=float, default=15.0)
+    p.add_argument("--eval-episodes", type=int, default=10,
+                   help="evaluation episodes per fine-tuned iteration of each run, with the frozen "
+                        "models (default 10)")
+    p.add_argument("--eval-plan-time-limit", type=float, default=15.0,
+                   help="planner time limit of an evaluation episode's plans, s (default 15)")
     p.add_argument("--eval-iterations", default=None,
                    help="evaluate only these iterations, e.g. 0,4,9 (default: every fine-tuned one)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bars (default: a bar over the runs)")
     add_config_arguments(p)
 
 

@@ -2,7 +2,8 @@
 
 Fine-tunes one pre-trained model with focus, all_data and low_initial_error over several seeds
 and compares their one-step error on free-space target transitions. Dataset folders not given
-are collected first (source_rope / target_rope scenes). Examples::
+are collected first (the domain's scenes: source_rope / target_rope, or
+source_watering / target_watering). Examples::
 
     focus-drake validate --small                        # quick end-to-end run (not a result)
     focus-drake validate --source-data data/source --target-train-data data/target_train \\
@@ -22,11 +23,35 @@ from __future__ import annotations
 import time
 
 
+SCENARIOS_OWN = "the scenario's"  # actions_per_trajectory None: the scenario's actions per trajectory
+VALIDATION_EPILOG = (
+    "A default marked 'the domain's' is that of the run's domain (--domain, else the domain of "
+    "--target-scenario, else rope; focus_drake/<domain>/configs/validation.yaml, its small_run "
+    "with --small); a flag overrides it.")
+
+
 def add_arguments(p):
+    from focus_drake.commands.help_defaults import default_text, validation_defaults
+    from focus_drake.learning.dynamics import DEFAULT_HIDDEN  # a model of hidden None
+
+    full, small = validation_defaults(), validation_defaults(small=True)
+
+    def default(field, none="none", value=lambda v: v):
+        """The field's default in every domain, and with --small where that differs."""
+        text = default_text({d: value(getattr(c, field)) for d, c in full.items()}, none)
+        small_text = default_text({d: value(getattr(c, field)) for d, c in small.items()}, none,
+                                  prefix="--small")
+        same = small_text.replace("--small", "default", 1) == text
+        return text if same else f"{text}; {small_text}"
+
+    p.epilog = VALIDATION_EPILOG
     p.add_argument("--out", default=None, help="run folder (default runs/validate_<time>)")
-    p.add_argument("--config", default=None, help="a run's config.json to start from (regenerate a run)")
+    p.add_argument("--config", default=None,
+                   help="a run's config.json to start from (regenerate a run; default: the domain's "
+                        "defaults and the flags)")
     p.add_argument("--small", action="store_true",
-                   help="a quick run: small datasets, small model, 2 seeds, few epochs")
+                   help="a quick run: small datasets, small model, few seeds and epochs (the "
+                        "domain's small_run sizes)")
     p.add_argument("--source-data", default=None, help="source dataset folder (default: collect)")
     p.add_argument("--target-train-data", default=None, help="target training dataset folder (default: collect)")
     p.add_argument("--target-validation-data", default=None,
@@ -35,22 +60,34 @@ def add_arguments(p):
                    help="pre-trained checkpoint: a file or a shipped model's name, e.g. source_rope "
                         "(default: pre-train on the source data)")
     p.add_argument("--seeds", type=int, default=None,
-                   help="number of fine-tuning seeds (default 5; --small: 2, or the domain's small_run)")
-    p.add_argument("--epochs", type=int, default=None, help="fine-tuning epochs (default 20)")
-    p.add_argument("--pretrain-epochs", type=int, default=None, help="pre-training epochs (default 50)")
-    p.add_argument("--hidden", default=None, help="hidden sizes of a model to pre-train, e.g. 512,512")
-    p.add_argument("--phi", default=None, help="FOCUS schedule (default 0.5j)")
+                   help=f"number of fine-tuning seeds ({default('seeds', value=len)})")
+    p.add_argument("--epochs", type=int, default=None,
+                   help=f"fine-tuning epochs ({default('finetune_epochs')})")
+    p.add_argument("--pretrain-epochs", type=int, default=None,
+                   help=f"pre-training epochs, without --model ({default('pretrain_epochs')})")
+    p.add_argument("--hidden", default=None,
+                   help="hidden sizes of a model to pre-train, e.g. 512,512 "
+                        f"({default('hidden', value=lambda h: DEFAULT_HIDDEN if h is None else h)})")
+    p.add_argument("--phi", default=None, help=f"FOCUS schedule ({default('phi')})")
     p.add_argument("--gamma", type=float, default=None,
                    help="FOCUS threshold (default: the pre-trained checkpoint's calibrated gamma; the "
                         "domain's for a checkpoint without one)")
-    p.add_argument("--horizon", type=int, default=None, help="rollout length T (default 1)")
-    p.add_argument("--source-trajectories", type=int, default=None, help="source trajectories to collect")
-    p.add_argument("--target-train-trajectories", type=int, default=None, help="target training trajectories to collect")
+    p.add_argument("--horizon", type=int, default=None, help=f"rollout length T ({default('horizon')})")
+    p.add_argument("--source-trajectories", type=int, default=None,
+                   help=f"source trajectories to collect ({default('source_trajectories')})")
+    p.add_argument("--target-train-trajectories", type=int, default=None,
+                   help=f"target training trajectories to collect ({default('target_train_trajectories')})")
     p.add_argument("--target-validation-trajectories", type=int, default=None,
-                   help="target validation trajectories to collect")
-    p.add_argument("--actions", type=int, default=None, help="actions per collected trajectory")
-    p.add_argument("--source-scenario", default=None, help="scenario to collect source data in (default source_rope)")
-    p.add_argument("--target-scenario", default=None, help="scenario to collect target data in (default target_rope)")
+                   help="target validation trajectories to collect "
+                        f"({default('target_validation_trajectories')})")
+    p.add_argument("--actions", type=int, default=None,
+                   help="actions per collected trajectory "
+                        f"({default('actions_per_trajectory', none=SCENARIOS_OWN)})")
+    p.add_argument("--source-scenario", default=None,
+                   help=f"scenario to collect source data in ({default('source_scenario')})")
+    p.add_argument("--target-scenario", default=None,
+                   help="scenario to collect target data in; its domain chooses the defaults when "
+                        f"--domain is not given ({default('target_scenario')})")
     p.add_argument("--domain", choices=("rope", "water"), default=None,
                    help="start from the domain's defaults (focus_drake/<domain>/configs/"
                         "validation.yaml: scenes, model, phi, sizes, and its small_run sizes with "
@@ -95,31 +132,17 @@ def build_config(args):
             else ValidationConfig(**{**defaults, **overrides}))
 
 
-# Fields that --small sets to its own quick sizes (a domain's paper sizes do not apply there;
-# its validation.yaml's small_run does).
-_SIZES = ("actions_per_trajectory", "source_trajectories", "target_train_trajectories",
-          "target_validation_trajectories", "validation_transitions", "pretrain_epochs",
-          "finetune_epochs", "hidden", "seeds", "bootstrap_samples")
-
-
 def domain_validation_defaults(args, small: bool = False) -> dict:
     """The domain's validation defaults (``--domain``, else the domain of --target-scenario,
     else rope); with ``small``, without the sizes and with the domain's ``small_run`` fields
-    on top."""
-    from focus_drake.runs.domain_configs import domain_defaults, scenario_domain, small_run_defaults
+    on top (:func:`focus_drake.runs.domain_configs.validation_start`)."""
+    from focus_drake.runs.domain_configs import scenario_domain, validation_start
     from focus_drake.runs.validation import ValidationConfig
 
     domain = getattr(args, "domain", None)
     if domain is None and getattr(args, "target_scenario", None):
         domain = scenario_domain(args.target_scenario)
-    domain = domain or "rope"
-    defaults = domain_defaults(domain, "validation", ValidationConfig)
-    if small:
-        defaults = {k: v for k, v in defaults.items() if k not in _SIZES}
-        defaults.update(small_run_defaults(domain, ValidationConfig))
-    if defaults.get("hidden") is not None:
-        defaults["hidden"] = tuple(int(h) for h in defaults["hidden"])
-    return defaults
+    return validation_start(domain or "rope", ValidationConfig, small=small)
 
 
 def run(args) -> int:

@@ -18,18 +18,19 @@ import time
 
 
 def add_arguments(p):
-    p.add_argument("--scenario", default=None, help="scenario YAML (path or shipped name)")
+    p.add_argument("--scenario", default=None, help="scenario YAML (path or shipped name) to show live, or to replay with --record (default: none; give it or --run)")
     p.add_argument("--run", default=None, metavar="DIR",
-                   help="an online run folder: replay its episode --episode")
-    p.add_argument("--episode", type=int, default=None, help="episode number in --run")
+                   help="an online run folder: replay its episode --episode (default: none)")
+    p.add_argument("--episode", type=int, default=None, help="episode number in --run (required with --run)")
     p.add_argument("--eval-iteration", type=int, default=None, metavar="IT",
                    help="with --run: replay evaluation episode --episode of iteration IT "
-                        "(focus-drake evaluate) instead of an online episode")
+                        "(focus-drake evaluate) instead of an online episode (default: an online episode)")
     p.add_argument("--record", default=None, metavar="HTML",
                    help="write a self-contained HTML replay and exit (with --scenario: of "
-                        "--actions random actions; with --run: of the episode)")
+                        "--actions random actions; with --run: of the episode; default: --scenario: none, "
+                        "the live Meshcat only; --run: episode_NNNNNN.html, then the live Meshcat)")
     p.add_argument("--actions", type=int, default=10, help="random actions to execute (default 10)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the random actions (default 0)")
     p.add_argument("--port", type=int, default=None, help="Meshcat port (default: first free from 7000)")
     p.add_argument("--duration", type=float, default=None,
                    help="keep the live server up this many seconds (default: until Ctrl-C)")

@@ -135,7 +135,7 @@ class Domain:
     def distance(self, predicted, observed):
         """Model-error distance d(s1, s2) between batched states (B, state_dim) -> (B,).
 
-        Rope: L2 norm of the rope-point difference over the full 75-vector (the paper's e).
+        Rope: L2 norm of the rope-point difference over the full 3N-vector of the N rope points (the paper's e).
         Water: weighted sum of absolute differences.
         """
         idx = list(self.distance_indices)

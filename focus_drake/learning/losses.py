@@ -4,7 +4,7 @@
     w^t = 1 - sigmoid(phi(j) * (e^t - gamma))
 
 * ``e^t`` is the domain's model error ``domain.distance(s_hat^t, s^t)`` (rope: L2 norm over the
-  75 rope coordinates, as in the original code; the paper's text writes the squared norm, the
+  3N rope coordinates, 75 for the shipped N = 25 points, as in the original code; the paper's text writes the squared norm, the
   original compared the plain norm with gamma = 0.08 - we follow the code, so gamma keeps the
   units of the distance, metres for rope). It is computed on detached predictions: no gradient
   flows through the weights.

@@ -36,7 +36,7 @@ port                     size    meaning
 =======================  ======  ============================================================
 action (input)           6       target positions of the left then right gripper (tool), m,
                                  world; optional: unconnected, the holders stay where they are
-rope_state               75      rope points, left end to right end, m, world
+rope_state               3N      the N rope points (x, y, z), left end to right end, m, world
 gripper_positions        6       left then right gripper (tool) position, m, world
 rope_contact             1       1 if any rope link touches anything but its holders, else 0
 action_done              1       1 once the latest action has been executed (or refused)
@@ -49,6 +49,8 @@ controller_status        str     the controller's status word (``idle``, ``movin
                                  ``over-stretched: ...``)
 robot_state (target)     32      the robot's joint positions (rad) and velocities (rad/s)
 =======================  ======  ============================================================
+
+N is the scenario's ``rope.num_points`` (25 in the shipped scenarios: rope_state has 75 entries).
 
 Named subsystems (``station.GetSubsystemByName``): ``plant``, ``scene_graph``,
 ``rope_state_sensor``, ``rope_contact_sensor``; source: ``gripper_driver``,

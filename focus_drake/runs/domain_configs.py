@@ -110,6 +110,26 @@ def small_run_defaults(domain: str, schema) -> dict:
     return _load(domain, "validation", schema)[1]
 
 
+# ValidationConfig fields that ``validate --small`` sets to its own quick sizes (a domain's paper
+# sizes do not apply there; its validation.yaml's small_run does).
+SMALL_RUN_SIZES = ("actions_per_trajectory", "source_trajectories", "target_train_trajectories",
+                   "target_validation_trajectories", "validation_transitions", "pretrain_epochs",
+                   "finetune_epochs", "hidden", "seeds", "bootstrap_samples")
+
+
+def validation_start(domain: str, schema, small: bool = False) -> dict:
+    """The ValidationConfig (``schema``) fields a ``validate`` run of ``domain`` starts from
+    (before its flags): the domain's validation.yaml; with ``small``, without its sizes and with
+    its ``small_run`` fields on top (for :func:`~focus_drake.runs.validation.small_config`)."""
+    defaults = domain_defaults(domain, "validation", schema)
+    if small:
+        defaults = {k: v for k, v in defaults.items() if k not in SMALL_RUN_SIZES}
+        defaults.update(small_run_defaults(domain, schema))
+    if defaults.get("hidden") is not None:
+        defaults["hidden"] = tuple(int(h) for h in defaults["hidden"])
+    return defaults
+
+
 def scenario_domain(spec) -> str | None:
     """The ``domain:`` of a scenario (a path or a shipped name), or None if it cannot be read
     (the scenario's own check reports why)."""

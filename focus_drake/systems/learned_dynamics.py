@@ -14,12 +14,15 @@
 Ports (all vector-valued, metres, world frame):
 
 =============================== ==== ==========================================================
-``rope_state``                   75  25 rope points (x, y, z), left end to right end
+``rope_state``                   3N  the N rope points (x, y, z), left end to right end
 ``gripper_positions``             6  left gripper (x, y, z), right gripper (x, y, z)
 ``action``                        6  target positions of the left and right gripper
-``predicted_rope_state``         75  the model's rope state after the action
+``predicted_rope_state``         3N  the model's rope state after the action
 ``predicted_gripper_positions``   6  the model's gripper positions after the action
 =============================== ==== ==========================================================
+
+N is the rope's ``rope.num_points`` (the model's domain layout; 25 in the shipped scenarios and
+models, so 75 entries).
 
 Both outputs come from one forward pass: a cache entry that depends on the three input ports
 holds the predicted full state, so evaluating both outputs (or one output many times) in the

@@ -12,7 +12,8 @@ from focus_drake.learning.mde import ModelDeviationEstimator
 class ModelDeviationEstimatorSystem(LeafSystem):
     """Predicted error of the dynamics model for one transition, from a trained MDE.
 
-    For the rope domain (state = 75 rope coordinates + 6 gripper coordinates):
+    For the rope domain (state = 3N rope coordinates + 6 gripper coordinates, N = rope.num_points,
+    25 shipped):
 
     .. pydrake_system::
 
@@ -27,10 +28,10 @@ class ModelDeviationEstimatorSystem(LeafSystem):
         - predicted_error
 
     Input ports (all vector-valued, metres, world frame):
-        rope_state (75): the current rope points x0, y0, z0, ..., x24, y24, z24.
+        rope_state (3N): the current rope points x0, y0, z0, ..., x(N-1), y(N-1), z(N-1).
         gripper_positions (6): current left then right gripper positions.
         action (6): target positions of the left then right gripper.
-        predicted_rope_state (75): the dynamics model's predicted next rope points.
+        predicted_rope_state (3N): the dynamics model's predicted next rope points.
         predicted_gripper_positions (6): the predicted next gripper positions.
 
     For any other domain (for example water) the ports are ``state`` (S), ``action`` (A) and
@@ -38,7 +39,7 @@ class ModelDeviationEstimatorSystem(LeafSystem):
 
     Output port:
         predicted_error (1): the MDE's predicted model error d_hat (metres for the rope: the
-            L2 norm over the 75 rope coordinates).
+            L2 norm over the 3N rope coordinates).
 
     The MDE runs once per change of the inputs (a cache entry that depends on all inputs);
     :meth:`predict_batch` is the batched call for planners.

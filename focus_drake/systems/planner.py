@@ -44,7 +44,7 @@ class RRTPlannerSystem(LeafSystem):
         - plan
 
     Input ports:
-        rope_state: (S - A,) object state, m (rope: 25 points x 3 = 75).
+        rope_state: (S - A,) object state, m (rope: N points x 3, N = rope.num_points, 25 shipped).
         gripper_positions: (A,) positions the action refers to, m (rope: left, right = 6).
         goal: (goal_size,) goal, m (rope: a 3-D point).
         plan_request: (1,) optional, unitless; a rise above 0.5 at a periodic update triggers

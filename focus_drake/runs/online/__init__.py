@@ -61,6 +61,8 @@ from focus_drake.runs.online.config import (  # noqa: F401
 from focus_drake.runs.online.episode import (  # noqa: F401
     planning_problem,
     Models,
+    load_dynamics_checkpoint,
+    load_mde_checkpoint,
     _load_dynamics,
     _load_mde,
     run_episode,

@@ -27,7 +27,9 @@ class Models:
         return self.dynamics.predict(states, actions)
 
 
-def _load_dynamics(path, domain, hidden=None):
+def load_dynamics_checkpoint(path, domain, hidden=None):
+    """The dynamics model of a checkpoint file or a shipped model's name (``source_rope``) for
+    ``domain`` (None: the checkpoint's); a missing or unreadable file is a RunError naming it."""
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.paths import resolve_model_path
 
@@ -41,7 +43,9 @@ def _load_dynamics(path, domain, hidden=None):
         raise RunError(f"cannot load dynamics checkpoint {path}: {exc}") from exc
 
 
-def _load_mde(path, domain):
+def load_mde_checkpoint(path, domain):
+    """The MDE of a checkpoint file for ``domain``; a missing or unreadable file is a RunError
+    naming it."""
     from focus_drake.learning.mde import ModelDeviationEstimator
 
     path = Path(path)
@@ -51,6 +55,11 @@ def _load_mde(path, domain):
         return ModelDeviationEstimator.load(path, domain)
     except Exception as exc:  # noqa: BLE001
         raise RunError(f"cannot load MDE checkpoint {path}: {exc}") from exc
+
+
+# The former private names (kept for callers outside the package).
+_load_dynamics = load_dynamics_checkpoint
+_load_mde = load_mde_checkpoint
 
 
 def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: OnlineConfig,

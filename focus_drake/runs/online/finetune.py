@@ -10,7 +10,7 @@ import numpy as np
 
 from focus_drake.data import atomic_write_json
 from focus_drake.runs.online.config import OnlineConfig
-from focus_drake.runs.online.episode import _load_dynamics, _load_mde
+from focus_drake.runs.online.episode import load_dynamics_checkpoint, load_mde_checkpoint
 from focus_drake.runs.online.run_folder import (
     RunError,
     dynamics_path,
@@ -39,7 +39,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     n_episodes = (iteration + 1) * cfg.episodes_per_iteration
     transitions = _episode_transitions(run_dir, n_episodes)
     prev = dynamics_path(run_dir, iteration - 1) if iteration > 0 else Path(cfg.pretrained)
-    model = _load_dynamics(prev, None)
+    model = load_dynamics_checkpoint(prev, None)
     domain = model.domain
     # every fine-tuned checkpoint carries the pre-trained model's calibrated thresholds
     gamma = model_gamma(model, domain) if cfg.gamma is None else cfg.gamma
@@ -84,7 +84,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
             mde = ModelDeviationEstimator(domain, MDEConfig(lr=cfg.mde_lr), scene=_scene_grid(cfg),
                                           seed=cfg.seed)
         else:
-            mde = _load_mde(prev_mde, domain)
+            mde = load_mde_checkpoint(prev_mde, domain)
         # Labels from the CURRENT (just fine-tuned) dynamics model.
         dataset = MDEDataset.from_transitions(transitions, domain, model.predict)
         hist = mde.train(dataset, epochs=cfg.mde_epochs_initial if first else cfg.mde_epochs,

@@ -9,7 +9,7 @@ from pathlib import Path
 from focus_drake.data import trajectories_to_transitions
 from focus_drake.errors import UserError
 from focus_drake.runs.online.config import OnlineConfig, RunError
-from focus_drake.runs.online.episode import Models, _load_dynamics, _load_mde
+from focus_drake.runs.online.episode import Models, load_dynamics_checkpoint, load_mde_checkpoint
 
 
 def _paths(run_dir: Path):
@@ -91,7 +91,7 @@ def run_thresholds(cfg: OnlineConfig) -> dict:
     written to config.json when the run starts."""
     from focus_drake.learning.thresholds import resolve_thresholds
 
-    model = _load_dynamics(cfg.pretrained, None)
+    model = load_dynamics_checkpoint(cfg.pretrained, None)
     return resolve_thresholds(model, model.domain, gamma=cfg.gamma, d_max=cfg.d_max,
                               checkpoint=str(cfg.pretrained))
 
@@ -149,9 +149,9 @@ def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> 
     i-1 (i-2 with asynchronous fine-tuning), the pre-trained model before any."""
     source = models_source(cfg, iteration)
     if source < 0:
-        return Models(_load_dynamics(cfg.pretrained, domain), None)
-    dyn = _load_dynamics(dynamics_path(run_dir, source), domain)
-    mde = _load_mde(mde_path(run_dir, source), domain) if cfg.uses_mde and mde_path(run_dir, source).exists() else None
+        return Models(load_dynamics_checkpoint(cfg.pretrained, domain), None)
+    dyn = load_dynamics_checkpoint(dynamics_path(run_dir, source), domain)
+    mde = load_mde_checkpoint(mde_path(run_dir, source), domain) if cfg.uses_mde and mde_path(run_dir, source).exists() else None
     if cfg.uses_mde and mde is None and _episode_transitions(run_dir, (source + 1) * cfg.episodes_per_iteration) is not None:
         raise RunError(f"MDE checkpoint missing: {mde_path(run_dir, source)}")
     return Models(dyn, mde)
@@ -160,8 +160,8 @@ def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> 
 def frozen_models(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
     """The models fine-tuned after ``iteration`` (what evaluation plans with)."""
     run_dir = Path(run_dir)
-    dyn = _load_dynamics(dynamics_path(run_dir, iteration), domain)
-    mde = (_load_mde(mde_path(run_dir, iteration), domain)
+    dyn = load_dynamics_checkpoint(dynamics_path(run_dir, iteration), domain)
+    mde = (load_mde_checkpoint(mde_path(run_dir, iteration), domain)
            if cfg.uses_mde and mde_path(run_dir, iteration).exists() else None)
     return Models(dyn, mde)
 

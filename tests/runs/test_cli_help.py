@@ -1,0 +1,107 @@
+"""``--help`` tells the truth: a default that depends on the domain shows every domain's value
+(read here from the YAML files the runs read), and every flag says what it does and its default."""
+
+import argparse
+from pathlib import Path
+
+import pytest
+import yaml
+
+from focus_drake.cli import build_parser
+
+CONFIGS = Path(__file__).resolve().parents[2] / "focus_drake" / "water" / "configs"
+
+# validation.yaml fields -> the validate flag that sets them (seeds: a count)
+VALIDATE_FLAGS = {
+    "source_scenario": "--source-scenario", "target_scenario": "--target-scenario",
+    "hidden": "--hidden", "phi": "--phi", "actions_per_trajectory": "--actions",
+    "source_trajectories": "--source-trajectories",
+    "target_train_trajectories": "--target-train-trajectories",
+    "target_validation_trajectories": "--target-validation-trajectories",
+    "pretrain_epochs": "--pretrain-epochs", "finetune_epochs": "--epochs", "seeds": "--seeds",
+}
+NO_FLAG = {"validation_transitions", "bootstrap_samples"}  # set only by a config file
+
+
+def verb_parser(verb) -> argparse.ArgumentParser:
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return sub.choices[verb]
+
+
+def flag_help(parser, flag) -> str:
+    (action,) = [a for a in parser._actions if flag in a.option_strings]
+    return action.help
+
+
+def shown(value) -> str:
+    return ",".join(map(str, value)) if isinstance(value, list) else str(value)
+
+
+def flat(text: str) -> str:
+    return " ".join(text.split())
+
+
+def water_yaml(kind: str) -> dict:
+    return yaml.safe_load((CONFIGS / f"{kind}.yaml").read_text())
+
+
+@pytest.mark.parametrize("verb", ["online", "sweep"])
+def test_online_help_shows_the_water_defaults_of_its_yaml(verb):
+    from focus_drake.runs.online import OnlineConfig
+
+    parser = verb_parser(verb)
+    page = flat(parser.format_help())
+    water = water_yaml("online")
+    assert water, "the water online.yaml lists no field: nothing to check"
+    for field, value in water.items():
+        flag = "--" + field.replace("_", "-")
+        text = flag_help(parser, flag)
+        rope = getattr(OnlineConfig(), field)  # the rope online.yaml is empty
+        assert str(rope) != shown(value), field  # each listed field differs from the rope's
+        assert f"the domain's; rope {rope}, water {shown(value)}" in text, (flag, text)
+        assert flat(text) in page  # and --help prints it
+    assert "focus_drake/<domain>/configs/online.yaml" in page
+
+
+def test_validate_help_shows_the_water_defaults_of_its_yaml():
+    parser = verb_parser("validate")
+    page = flat(parser.format_help())
+    water = water_yaml("validation")
+    small = water.pop("small_run")
+    assert set(water) | set(small) <= set(VALIDATE_FLAGS) | NO_FLAG
+    for part, fields in (("full", water), ("small", small)):
+        for field, value in fields.items():
+            if field in NO_FLAG:
+                continue
+            text = flag_help(parser, VALIDATE_FLAGS[field])
+            if part == "small":
+                assert "--small:" in text, (field, text)
+                text = text.split("--small:")[1]
+            else:
+                text = text.split("--small:")[0]
+            value = len(value) if field == "seeds" else value
+            # a value the rope shares is one "default X"; else the two domains' values
+            assert f"water {shown(value)}" in text or f"default {shown(value)}" in text, (field, text)
+            assert flat(flag_help(parser, VALIDATE_FLAGS[field])) in page
+    # the defaults the review found wrong for --domain water
+    assert "rope source_rope, water source_watering" in flag_help(parser, "--source-scenario")
+    assert "rope 0.5j, water 5j+3" in flag_help(parser, "--phi")
+
+
+def test_every_flag_says_what_it_does_and_its_default():
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    missing = []
+    for verb, p in sub.choices.items():
+        for a in p._actions:
+            if isinstance(a, argparse._HelpAction):
+                continue
+            flag = f"{verb} {a.option_strings[0] if a.option_strings else a.dest}"
+            text = a.help or ""
+            if not text or text.startswith("("):
+                missing.append(f"{flag}: no description")
+            elif not (a.required or isinstance(a, argparse._StoreTrueAction)) and "default" not in text \
+                    and "required" not in text:
+                missing.append(f"{flag}: no default")
+    assert not missing, missing
