@@ -11,6 +11,7 @@ from focus_drake.diagrams import MakeRopeStation, RopeStation
 from focus_drake.rope import arc_points
 from focus_drake.rope.scenario import load_scenario
 from focus_drake.water.scene import MakeWateringStation
+from port_docs import documented_ports
 
 COMMON_OUTPUTS = ("rope_state", "gripper_positions", "rope_contact", "action_done", "plant_state",
                   "contact_results", "query_object")
@@ -136,24 +137,6 @@ def test_watering_station_default_context_simulates(name, pour_controller):
     assert volumes.sum() == pytest.approx(station.initial_volume)
 
 
-def _documented_ports(doc: str):
-    """Input and output port names of a docstring's pydrake_system block."""
-    import re
-
-    block = doc[doc.index(".. pydrake_system::"):]
-    ports = {}
-    for kind in ("input_ports", "output_ports"):
-        part = block.split(f"{kind}:", 1)[1]
-        names = []
-        for line in part.splitlines()[1:]:
-            m = re.match(r"\s*- (\w+)", line)
-            if not m:
-                break
-            names.append(m.group(1))
-        ports[kind] = names
-    return ports
-
-
 def test_port_documentation_matches_the_systems():
     import focus_drake.diagrams as diagrams
     import focus_drake.water.scene as water_scene
@@ -162,13 +145,13 @@ def test_port_documentation_matches_the_systems():
 
     for module, station in ((diagrams, MakeRopeStation("target_rope")),
                             (water_scene, MakeWateringStation("source_watering"))):
-        doc = _documented_ports(module.__doc__)
+        doc = documented_ports(module.__doc__)
         inputs = [station.get_input_port(i).get_name() for i in range(station.num_input_ports())]
         outputs = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
         assert doc["input_ports"] == inputs
         assert set(doc["output_ports"]) == outputs
     for system in (FloatingGripperDriver(np.zeros(6)), PlanExecutor(6)):
-        doc = _documented_ports(type(system).__doc__)
+        doc = documented_ports(type(system).__doc__)
         assert doc["input_ports"] == [system.get_input_port(i).get_name()
                                       for i in range(system.num_input_ports())]
         assert doc["output_ports"] == [system.get_output_port(i).get_name()

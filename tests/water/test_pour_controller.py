@@ -15,6 +15,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from focus_drake.water.scenario import load_watering_scenario
 from focus_drake.water.station import MakeWateringStation
 from focus_drake.water.systems.pour_controller import PourController
+from port_docs import documented_ports
 
 ACTIONS = ([0.25, 0.06, 0.4], [0.3, -0.05, -0.3])
 
@@ -119,30 +120,13 @@ def test_bad_parameters_are_one_clear_error(kwargs, match):
         PourController(initial_command=np.zeros(4), **kwargs)
 
 
-def _documented_ports(doc: str) -> dict:
-    """Input and output port names of a docstring's pydrake_system block."""
-    import re
-
-    block = doc[doc.index(".. pydrake_system::"):]
-    ports = {}
-    for kind in ("input_ports", "output_ports"):
-        names = []
-        for line in block.split(f"{kind}:", 1)[1].splitlines()[1:]:
-            m = re.match(r"\s*- (\w+)", line)
-            if not m:
-                break
-            names.append(m.group(1))
-        ports[kind] = names
-    return ports
-
-
 def test_port_documentation_matches_the_systems():
     import focus_drake.water.systems.pour_controller as module
     from focus_drake.water.systems.desired_state_hold import DesiredStateHold
 
     for doc, system in ((module.__doc__, PourController([1.0, 1.0, 0.0, 1.0], 0.05, 0.025, np.zeros(4))),
                         (DesiredStateHold.__doc__, DesiredStateHold(np.zeros(8)))):
-        ports = _documented_ports(doc)
+        ports = documented_ports(doc)
         assert ports["input_ports"] == [system.get_input_port(i).get_name()
                                         for i in range(system.num_input_ports())]
         assert ports["output_ports"] == [system.get_output_port(i).get_name()
