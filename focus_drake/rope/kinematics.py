@@ -32,6 +32,9 @@ import pinocchio as pin
 
 from focus_drake.rope.robot import JOINT_NAMES, Q_NOMINAL, TOOL_FRAMES, robot_urdf_path
 
+IK_BACKENDS = ("numba", "numpy")
+
+
 @dataclass(frozen=True)
 class IkSettings:
     """Batched damped-least-squares IK settings (metres, radians)."""
@@ -45,6 +48,17 @@ class IkSettings:
     chunk: int = 4096  # batch items solved together; bounds memory and stays cache friendly
     stall_window: int = 4  # iterations over which an item must make progress ...
     stall_ratio: float = 0.8  # ... shrinking its error to below this fraction, or be dropped
+    # "numba": the compiled per-item kernel (focus_drake.rope.ik_kernel), the default;
+    # "numpy": the batch-vectorised reference it is tested against (same algorithm, same answers
+    # to float round-off; faster only for batches of many thousands).
+    backend: str = "numba"
+
+    def __post_init__(self):
+        if self.backend not in IK_BACKENDS:
+            raise ValueError(
+                f"IkSettings.backend must be one of {', '.join(map(repr, IK_BACKENDS))}, "
+                f"got {self.backend!r}"
+            )
 
 
 class RobotKinematics:
@@ -137,6 +151,26 @@ class RobotKinematics:
                 chain.append(k)
                 k = self._parent[k]
             self._tool_chain.append(np.array(sorted(chain)))
+        # The same chain as fixed-type contiguous arrays for the compiled kernel (one
+        # signature, so numba's on-disk cache is hit every time).
+        chains = np.full((2, n), -1, dtype=np.int64)
+        for t, chain in enumerate(self._tool_chain):
+            chains[t, : len(chain)] = chain
+        self._kernel_chain = {
+            "parent": self._parent.astype(np.int64),
+            "R0": np.ascontiguousarray(self._R0, dtype=float),
+            "p0": np.ascontiguousarray(self._p0, dtype=float),
+            "axis": self._axis_index.astype(np.int64),
+            "R0_identity": self._R0_identity.astype(np.bool_),
+            "tool_joint": np.array(self._tool_joint, dtype=np.int64),
+            "tool_R": np.ascontiguousarray(np.stack(self._tool_R), dtype=float),
+            "tool_p": np.ascontiguousarray(np.stack(self._tool_p), dtype=float),
+            "chains": chains,
+            "chain_length": np.array([len(c) for c in self._tool_chain], dtype=np.int64),
+            "torso": np.intersect1d(*self._tool_chain).astype(np.int64),
+        }
+        self._kernel_lower = np.ascontiguousarray(self.lower, dtype=float)
+        self._kernel_upper = np.ascontiguousarray(self.upper, dtype=float)
 
     def batch_fk(self, q: np.ndarray, with_jacobian: bool = False):
         """Batched tool kinematics for q (B,16).
@@ -234,6 +268,8 @@ class RobotKinematics:
         if R_target.shape != (2, 3, 3):
             raise ValueError(f"rotations must be (2,3,3), got {R_target.shape}")
         targets = np.stack([left, right], axis=1)  # (B,2,3)
+        if self.settings.backend == "numba":
+            return self._solve_compiled(targets, q_seed, R_target)
         q_out = np.empty((B, 16))
         ok = np.empty(B, dtype=bool)
         for start in range(0, B, self.settings.chunk):
@@ -251,7 +287,26 @@ class RobotKinematics:
         """
         return self.inverse_kinematics(left_positions, right_positions, q_seed)[1]
 
+    def _solve_compiled(self, targets, q_seed, R_target):
+        """The compiled kernel over the whole batch (it holds one item at a time, so needs no
+        chunks)."""
+        from focus_drake.rope import ik_kernel  # numba: imported (and compiled) on first use
+
+        cfg = self.settings
+        c = self._kernel_chain
+        return ik_kernel.solve_ik(
+            np.ascontiguousarray(targets, dtype=float), np.ascontiguousarray(q_seed, dtype=float),
+            np.ascontiguousarray(R_target, dtype=float), self._kernel_lower, self._kernel_upper,
+            c["parent"], c["R0"], c["p0"], c["axis"], c["R0_identity"], c["tool_joint"],
+            c["tool_R"], c["tool_p"], c["chains"], c["chain_length"], c["torso"],
+            int(cfg.iterations), float(cfg.damping), float(cfg.rotation_weight),
+            float(cfg.max_step), float(cfg.position_tolerance), float(cfg.rotation_tolerance),
+            int(cfg.stall_window), float(cfg.stall_ratio),
+        )
+
     def _solve_chunk(self, targets, q, R_target):
+        """The numpy reference: the batch vectorised in the last axis, converged or stalled
+        items leaving the active set."""
         cfg = self.settings
         qt = np.ascontiguousarray(np.clip(q, self.lower, self.upper).T)  # (16,B)
         tt = np.ascontiguousarray(np.moveaxis(targets, 0, -1))  # (2,3,B)

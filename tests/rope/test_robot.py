@@ -166,6 +166,7 @@ def test_reachability_is_fast(kinematics):
     rng = np.random.default_rng(3)
     nominal = np.concatenate([kinematics.nominal_poses[f][:3, 3] for f in R.TOOL_FRAMES])
     targets = nominal + rng.uniform(-0.1, 0.1, (4000, 6))
+    kinematics.reachable(targets[:1, :3], targets[:1, 3:])  # the kernel's first-use compile
     start = time.perf_counter()
     kinematics.reachable(targets[:, :3], targets[:, 3:])
     rate = len(targets) / (time.perf_counter() - start)
