@@ -1,13 +1,19 @@
-"""Kinematics of the dual-arm robot with Pinocchio and a batched numpy solver (no Drake).
+"""Kinematics of the dual-arm robot with Pinocchio and a batched IK solver (no Drake).
 
 ``RobotKinematics`` loads the same URDF as the Drake plant. Per configuration it gives the
 tool poses and Jacobians through Pinocchio. For the planner it answers, for many gripper-pair
 targets at once, "can both tools reach these positions with their held (nominal) orientations
-within the joint limits?" by a damped-least-squares IK vectorised over the batch: the forward
-kinematics and Jacobians of all B configurations are computed together in numpy from the joint
-placements Pinocchio read from the URDF (an independent implementation, cross-checked against
-Pinocchio in the tests), and each iteration solves the B damped 12x12 systems with one
-batched Cholesky. Items that converge, or stop making progress, leave the batch early.
+within the joint limits?" by a damped-least-squares IK whose forward kinematics and Jacobians
+are computed from the joint placements Pinocchio read from the URDF (an independent
+implementation, cross-checked against Pinocchio in the tests). Two backends run the same
+algorithm (``IkSettings.backend``):
+
+- ``"numba"`` (default): :func:`focus_drake.rope.ik_kernel.solve_ik`, compiled, item by item
+  with per-item early exit; 4-27x faster (most at the planner's small batches);
+- ``"numpy"``: the reference, vectorised over the batch: the FK and Jacobians of all B
+  configurations together, each iteration solving the B damped 12x12 systems with one batched
+  Cholesky; items that converge, or stop making progress, leave the batch early. The tests
+  hold the compiled kernel to it (same flags, q to round-off).
 
 The answer is local: an IK from one seed (the nominal configuration by default) either
 converges or not, so a target that needs a far-away arm configuration may be missed. Checked
