@@ -1,7 +1,7 @@
 """Wall time per iteration of the online loop, by phase, with 1 and with 2 episode workers.
 
-    .venv/bin/python benchmarks/online_speed.py [--model source_rope] [--iterations 2]
-        [--episodes 6] [--method focus] [--workers 1,2] [--async]
+    .venv/bin/python benchmarks/online_speed.py [--model source_rope] [--iterations 3]
+        [--episodes 10] [--method focus] [--workers 1,2] [--async]
 
 Runs the same short online run (target scene, from a pre-trained model; exits non-zero with one
 line if there is none) once per worker count, each from scratch in a temporary folder, and
@@ -12,6 +12,13 @@ the iteration's episodes, whichever process ran them), ``finetune_seconds_wN`` a
 wall-clock rate, fine-tuning scaled linearly with the data, as it trains on all data so far),
 then ``workers_speedup`` (episodes/s of the largest worker count over the first's). The runs
 are the same runs (same data for any number of workers), so only the wall time differs.
+
+The default shape is the study's per iteration (10 episodes; 3 iterations). For N > 1 it also
+prints ``worker_startup_seconds_wN`` (a pool of N workers started and every worker's scene
+built, measured separately before the run) and, for information, ``workers_speedup_steady``
+(the same ratio with that start-up taken off the multi-worker episode time: a full run pays it
+once, this short one over-weights it). ``workers_speedup`` (start-up included) is the figure
+the issue's target is judged on (docs/online.md).
 """
 
 import argparse
@@ -23,6 +30,28 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
+
+
+def _wait(seconds: float) -> int:
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def pool_startup_seconds(workers: int, scenario: str) -> float:
+    """Wall time until a pool of ``workers`` has built its scenes (a job per worker that
+    sleeps 0.5 s, taken off the result; each worker's first job waits for its initialiser)."""
+    from focus_drake.runs.online.workers import EpisodePool
+
+    t0 = time.perf_counter()
+    pool = EpisodePool(workers, scenario)
+    try:
+        pids = set(pool._pool.map(_wait, [0.5] * workers, chunksize=1))
+    finally:
+        pool.close()
+    elapsed = time.perf_counter() - t0 - 0.5
+    if len(pids) < workers:  # one worker took two jobs: its sleep counted twice
+        elapsed -= 0.5 * (workers - len(pids))
+    return max(elapsed, 0.0)
 
 
 def measure(args, workers: int, tmp: Path) -> dict:
@@ -63,8 +92,8 @@ def main() -> int:
                    help="pre-trained dynamics checkpoint or shipped name (default source_rope)")
     p.add_argument("--scenario", default="target_rope")
     p.add_argument("--method", default="focus")
-    p.add_argument("--iterations", type=int, default=2)
-    p.add_argument("--episodes", type=int, default=6)
+    p.add_argument("--iterations", type=int, default=3)
+    p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--workers", default="1,2", help="worker counts to compare (default 1,2)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--async", dest="async_finetune", action="store_true",
@@ -87,6 +116,9 @@ def main() -> int:
           f"{args.scenario}, async {args.async_finetune}), model {args.model}; load average "
           f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (2 cores)")
     results = []
+    startup = {w: pool_startup_seconds(w, args.scenario) for w in counts if w > 1}
+    for w, sec in startup.items():
+        print(f"  pool of {w} workers started (scenes built) in {sec:.1f} s", flush=True)
     with tempfile.TemporaryDirectory(prefix="online_speed_") as tmp:
         for w in counts:
             r = measure(args, w, Path(tmp))
@@ -99,8 +131,15 @@ def main() -> int:
         for key in ("iteration_seconds", "episodes_per_s", "sim_seconds", "planning_seconds",
                     "finetune_seconds", "full_run_minutes_estimate"):
             print(f"{key}_w{w} {r[key]:.{3 if key == 'episodes_per_s' else 1}f}")
+    for w, sec in startup.items():
+        print(f"worker_startup_seconds_w{w} {sec:.1f}")
     if len(results) > 1:
-        print(f"workers_speedup {results[-1]['episodes_per_s'] / results[0]['episodes_per_s']:.2f}")
+        first, last = results[0], results[-1]
+        print(f"workers_speedup {last['episodes_per_s'] / first['episodes_per_s']:.2f}")
+        if last["workers"] in startup:
+            steady = last["episodes"] / max(last["episodes"] / last["episodes_per_s"]
+                                            - startup[last["workers"]], 1e-9)
+            print(f"workers_speedup_steady {steady / first['episodes_per_s']:.2f}")
     return 0
 
 

@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/planner_speed.py [--model NAME|PATH] [--mde PATH]
         [--scenario target_rope] [--extensions-per-round E]
     .venv/bin/python benchmarks/planner_speed.py --analytic
+    .venv/bin/python benchmarks/planner_speed.py --pair focus_it7|phi_const_it7
 
 Measured in one run, over the same models, the same engine-bay tasks (starts and goals of the
 scenario, default ``target_rope``) and the same feasibility (workspace, obstacles, the robot's
@@ -19,6 +20,15 @@ inverse kinematics), on one torch thread:
     smaller extension budget per task;
   * the ratios ``with_mde_vs_ompl_style_ratio`` (and without the MDE) and, for the bound, the
     dynamics model's own throughput at batch 1 and at the batched planner's batch size.
+
+``--pair NAME``: a dynamics model and the MDE trained with it in one run of the issue-13
+online study, as the online loop plans with them (shipped in models/benchmark/, data card
+models/benchmark/README.md), on the study's scene ``target_rope_soft`` with the study's
+planner settings (5 s, 1,600 extensions, d_max 0.0255 m, random accepts on):
+``focus_it7`` (FOCUS, phi 0.5 j per fine-tune, seed 0, after iteration 7: an MDE that rejects
+almost every candidate) and ``phi_const_it7`` (FOCUS, phi 0.5 j + 43, seed 0, after iteration 7:
+the variant whose MDE lets plans through). docs/planning.md says which figures are judged on
+which pair (decided before they were measured).
 
 A propagation is one transition predicted by the dynamics model while growing the tree.
 
@@ -50,8 +60,33 @@ WORKSPACE_UPPER = np.array([0.8, 0.8, 1.4])
 MAX_GRIPPER_DISTANCE = 0.78
 
 
+# name: (dynamics, MDE) in models/benchmark/; the study's scene and planner settings.
+PAIRS = {
+    "focus_it7": ("focus_it7_dynamics.pt", "focus_it7_mde.pt"),
+    "phi_const_it7": ("phi_const_it7_dynamics.pt", "phi_const_it7_mde.pt"),
+}
+PAIR_SCENARIO = "target_rope_soft"
+PAIR_PLANNER = dict(time_limit_s=5.0, max_extensions=1600, d_max=0.025537995249032972,
+                    random_accepts=True)
+
+
 class BenchmarkError(RuntimeError):
     pass
+
+
+def apply_pair(args) -> dict:
+    """Sets args.model / args.mde / args.scenario from ``--pair``; the planner overrides."""
+    if args.pair is None:
+        return {}
+    from focus_drake.paths import models_dir
+
+    folder = Path(models_dir()) / "benchmark"
+    dyn, mde = (folder / name for name in PAIRS[args.pair])
+    for path in (dyn, mde):
+        if not path.exists():
+            raise BenchmarkError(f"--pair {args.pair}: {path} is missing")
+    args.model, args.mde, args.scenario = str(dyn), mde, PAIR_SCENARIO
+    return dict(PAIR_PLANNER)
 
 
 def parse_args(argv=None):
@@ -59,6 +94,9 @@ def parse_args(argv=None):
     parser.add_argument("--model", default="source_rope",
                         help="dynamics checkpoint or shipped model name (default source_rope)")
     parser.add_argument("--mde", type=Path, default=None, help="MDE checkpoint")
+    parser.add_argument("--pair", choices=sorted(PAIRS), default=None,
+                        help="an online-study model pair from models/benchmark/ (sets --model, "
+                             "--mde, --scenario and the study's planner settings)")
     parser.add_argument("--scenario", default="target_rope",
                         help="scenario whose tasks are planned (default target_rope, the engine bay)")
     parser.add_argument("--analytic", action="store_true",
@@ -183,6 +221,7 @@ def run(args) -> int:
     threads = use_thread_policy(1)
     domain = get_domain("rope")
     try:
+        pair_planner = apply_pair(args)
         dynamics, mde, label = load_models(args, domain)
         starts, goals, feasible, sampler, kwargs = load_problem(args, domain, mde)
     except BenchmarkError as err:
@@ -192,7 +231,7 @@ def run(args) -> int:
         middle = starts[0][:75].reshape(25, 3)[12]
         mde = SphereRegionMDE(center=middle + np.array([0.0, 0.0, 0.2]), radius=0.08)
     base = PlannerConfig(time_limit_s=args.plan_time_limit)
-    overrides = {}
+    overrides = dict(pair_planner)
     if args.candidates:
         overrides["num_candidates"] = args.candidates
     if args.extensions_per_round:
@@ -203,6 +242,7 @@ def run(args) -> int:
     load_before = os.getloadavg()
     print(f"models: {label}; scenario {'free space (analytic)' if args.analytic else args.scenario}; "
           f"{len(goals)} tasks; K = {config.num_candidates}, E = {config.extensions_per_round}; "
+          f"d_max {config.d_max}; time limit {config.time_limit_s} s; "
           f"torch threads {threads}; load average {load_before[0]:.2f} {load_before[1]:.2f} "
           f"{load_before[2]:.2f} (2 cores)")
     if args.analytic:

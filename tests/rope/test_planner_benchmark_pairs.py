@@ -1,0 +1,43 @@
+"""`benchmarks/planner_speed.py --pair`: the shipped online-study model pairs load and plan."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("pair", ["focus_it7", "phi_const_it7"])
+def test_pair_files_are_a_dynamics_model_and_its_mde(pair):
+    from focus_drake.domains.base import get_domain
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.learning.mde import ModelDeviationEstimator
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import planner_speed
+    finally:
+        sys.path.pop(0)
+    dyn, mde = planner_speed.PAIRS[pair]
+    domain = get_domain("rope")
+    dynamics = load_dynamics(ROOT / "models" / "benchmark" / dyn, domain)
+    estimator = ModelDeviationEstimator.load(ROOT / "models" / "benchmark" / mde, domain)
+    assert dynamics is not None and estimator.crop_spec is not None
+
+
+def test_pair_benchmark_prints_the_with_mde_figures():
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "planner_speed.py"), "--pair", "phi_const_it7",
+         "--goals", "1", "--ompl-extensions", "3"],
+        capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = dict(line.split(" ", 1) for line in out.stdout.splitlines()
+                 if line and " " in line and line.split(" ", 1)[0].islower()
+                 and line.split(" ", 1)[0].replace("_", "").isalnum())
+    for key in ("with_mde_propagations_per_s", "median_plan_seconds",
+                "ompl_style_batch1_propagations_per_s", "with_mde_vs_ompl_style_ratio"):
+        assert float(lines[key]) > 0, key
+    assert "target_rope_soft" in out.stdout and "d_max 0.02553" in out.stdout
+    assert "time limit 5.0 s" in out.stdout
