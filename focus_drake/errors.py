@@ -5,9 +5,10 @@ folder another process is writing) is a :class:`UserError`. ``focus_drake.cli.ma
 ``UserError`` once for every verb and prints ``focus-drake VERB: <message>`` on one line of
 stderr with exit code 2; anything else is an internal error and keeps its traceback.
 
-The domain error classes (``ScenarioError``, ``RunError``, ``CheckpointError``) derive from
-``UserError`` as well as from the built-in class they always were (``ValueError``,
-``RuntimeError``), so existing ``except ValueError`` code keeps working.
+The domain error classes (``ScenarioError``, ``RunError``, ``CheckpointError``,
+``UnknownDomainError``) derive from ``UserError`` as well as from the built-in class they always
+were (``ValueError``, ``RuntimeError``, ``KeyError``), so existing ``except ValueError`` code
+keeps working.
 
 :func:`warn` prints one ``focus-drake: warning: ...`` line (for example for trajectory files
 written before scenario fingerprints existed).
@@ -47,6 +48,15 @@ class ScenarioError(UserError, ValueError):
 class DataError(UserError, ValueError):
     """A dataset file that is unreadable, non-finite, of the wrong shape or of another scenario
     or seed (names the file and the array or field)."""
+
+
+class UnknownDomainError(UserError, KeyError):
+    """A domain name that is not in the domain table (:mod:`focus_drake.domains.table`); the
+    message names it and the known ones. A ``KeyError`` as the lookups always raised, printed
+    as its message (not quoted, as ``KeyError`` prints)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
 
 
 class TrainingError(UserError, RuntimeError):

@@ -52,7 +52,6 @@ def resolve_scenario_path(path: str | Path) -> Path:
 
 
 PRETRAINED_FOLDER = "pretrained"
-DEFAULT_PRETRAINED = {"rope": "source_rope", "water": "source_watering"}
 
 
 def pretrained_dir() -> Path:
@@ -94,11 +93,11 @@ def resolve_model_path(path_or_name) -> Path:
 
 
 def default_pretrained(domain_name: str) -> str:
-    """The name of the shipped source model of a domain (``rope`` -> ``source_rope``)."""
-    if domain_name not in DEFAULT_PRETRAINED:
-        raise KeyError(f"no shipped pre-trained model for domain '{domain_name}'; known: "
-                       f"{sorted(DEFAULT_PRETRAINED)}")
-    return DEFAULT_PRETRAINED[domain_name]
+    """The name of the shipped source model of a domain (``rope`` -> ``source_rope``; the
+    domain table's ``pretrained``). Unknown domain: ``UnknownDomainError`` (a KeyError)."""
+    from focus_drake.domains.table import domain_entry
+
+    return domain_entry(domain_name).pretrained
 
 
 def package_map_add(package_map) -> None:

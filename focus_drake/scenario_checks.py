@@ -14,7 +14,6 @@ from pathlib import Path
 from focus_drake.config_checks import MAX_MAGNITUDE, check_number, check_types, field_error, yaml_number  # noqa: F401
 from focus_drake.errors import ScenarioError
 
-DOMAINS = ("rope", "water")
 MAX_ROPE_POINTS = 200
 MAX_ACTIONS_PER_TRAJECTORY = 100_000
 MAX_LIST = 10_000  # obstacles, tasks, model files, leaves
@@ -81,13 +80,24 @@ def load_yaml_typed(schema, path, text=None):
 
 
 def domain_of(raw: dict, source: str) -> str:
+    """The scenario's ``domain:`` field (default ``rope``), a name of the domain table
+    (:mod:`focus_drake.domains.table`)."""
+    from focus_drake.domains.table import known_domains
+
     domain = raw.get("domain", "rope")
-    if domain not in DOMAINS:
-        raise _error(f"{source}: domain: unknown domain {domain!r} (known: {', '.join(DOMAINS)})")
+    known = known_domains()
+    if not isinstance(domain, str) or domain not in known:
+        raise _error(f"{source}: domain: unknown domain {domain!r} (known: {', '.join(known)})")
     return domain
 
 
 def __getattr__(name):
+    # DOMAINS: the domain table's names, read when asked (a domain added to the table at run
+    # time is known too).
+    if name == "DOMAINS":
+        from focus_drake.domains.table import known_domains
+
+        return tuple(known_domains())
     # load_any_scenario moved to focus_drake.runs.registry (it dispatches to the domains' loaders,
     # which import this module); the old name stays importable from here for one release.
     if name == "load_any_scenario":

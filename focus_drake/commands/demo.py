@@ -58,13 +58,15 @@ def add_arguments(p):
 DEMO_BUDGET = {"attempts_per_episode": 2, "planner_time_limit_s": 4.0, "max_actions_per_plan": 15}
 EVAL_PLAN_TIME_LIMIT_S = 6.0
 
-# What each stage shows, by domain.
+# What each stage shows, by domain (a domain without a line here: GENERIC_SCENES).
 SCENES = {
     "rope": {"source": "floating grippers, free space", "target": "robot, engine bay, target rope",
              "replay": "RRT tree, planned vs executed rope"},
     "water": {"source": "free-space pours, tall container", "target": "shorter container, triple "
               "viscosity, a plant in the target", "replay": "RRT tree, planned vs executed container"},
 }
+GENERIC_SCENES = {"source": "the source scene", "target": "the target scene",
+                  "replay": "RRT tree, planned vs executed states"}
 
 
 def demo_config(args, domain: str, model):
@@ -97,7 +99,7 @@ def run(args) -> int:
     from focus_drake.viz import start_meshcat
 
     domain = scenario_domain(args.scenario) or "rope"  # --scenario was checked (validate_inputs)
-    scenes = SCENES[domain]
+    scenes = SCENES.get(domain, GENERIC_SCENES)
     # The domain's source scene and model size (its validation defaults; rope: source_rope and
     # the library's default model).
     source_defaults = ValidationConfig(**validation_start(domain, ValidationConfig))

@@ -13,7 +13,7 @@ Nothing here changes which value a run uses.
 
 from __future__ import annotations
 
-from focus_drake.scenario_checks import DOMAINS
+from focus_drake.domains.table import known_domains
 
 
 def show(value, none: str = "none") -> str:
@@ -40,7 +40,7 @@ def online_defaults() -> dict:
     from focus_drake.runs.domain_configs import domain_defaults
     from focus_drake.runs.online import OnlineConfig
 
-    return {d: OnlineConfig(**domain_defaults(d, "online", OnlineConfig)) for d in DOMAINS}
+    return {d: OnlineConfig(**domain_defaults(d, "online", OnlineConfig)) for d in known_domains()}
 
 
 def validation_defaults(small: bool = False) -> dict:
@@ -49,4 +49,4 @@ def validation_defaults(small: bool = False) -> dict:
     from focus_drake.runs.validation import ValidationConfig, small_config
 
     make = small_config if small else ValidationConfig
-    return {d: make(**validation_start(d, ValidationConfig, small=small)) for d in DOMAINS}
+    return {d: make(**validation_start(d, ValidationConfig, small=small)) for d in known_domains()}

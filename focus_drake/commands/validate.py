@@ -88,7 +88,9 @@ def add_arguments(p):
     p.add_argument("--target-scenario", default=None,
                    help="scenario to collect target data in; its domain chooses the defaults when "
                         f"--domain is not given ({default('target_scenario')})")
-    p.add_argument("--domain", choices=("rope", "water"), default=None,
+    from focus_drake.domains.table import known_domains
+
+    p.add_argument("--domain", choices=known_domains(), default=None,
                    help="start from the domain's defaults (focus_drake/<domain>/configs/"
                         "validation.yaml: scenes, model, phi, sizes, and its small_run sizes with "
                         "--small; default: the domain of --target-scenario, else rope)")

@@ -6,9 +6,10 @@ actions, or the replay of a recorded episode of an online run.
     focus-drake view --run runs/focus_seed0 --episode 3 --record episode3.html
     focus-drake view --run runs/focus_seed0 --eval-iteration 5 --episode 0   # an evaluation episode
 
-The episode replay re-simulates the episode's executed actions from its task's start and shows
-the plans the run recorded (RRT trees coloured by the MDE's predicted error: green below d_max,
-red above; the planned rope in green over the executed rope) and the goal.
+The episode replay (a run of any domain: rope, watering) re-simulates the episode's executed
+actions from its task's start and shows the plans the run recorded (RRT trees coloured by the
+MDE's predicted error: green below d_max, red above; the planned rope, or the planned container
+as a green stick, over the executed one) and the goal.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def _serve(duration) -> None:
 
 def _replay_run(args, meshcat) -> int:
     from focus_drake.runs.online import RunError
-    from focus_drake.rope.replay import replay_recorded_episode
+    from focus_drake.runs.replays import replay_recorded_episode
 
     out = args.record or f"episode_{args.episode:06d}.html"
     try:
@@ -57,9 +58,10 @@ def _replay_run(args, meshcat) -> int:
     except (RunError, FileNotFoundError, ValueError) as exc:
         print(f"focus-drake view: {exc}", file=sys.stderr)
         return 2
+    unit = f" {summary['state_unit']}" if summary["state_unit"] else ""
     print(f"episode {args.episode} ({summary['task']}): {summary['transitions']} transitions, "
           f"{summary['plans']} plans, success {summary['success']}; re-simulated states within "
-          f"{summary['max_state_deviation']:.2g} m of the recorded ones")
+          f"{summary['max_state_deviation']:.2g}{unit} of the recorded ones")
     if summary["max_state_deviation"] > 1e-3:
         print("  (the scene differs from the one the run used: the replay shows today's physics)")
     print(f"replay: {out}")

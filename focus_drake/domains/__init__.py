@@ -3,6 +3,8 @@
 A :class:`~focus_drake.domains.base.Domain` holds the state/action layout, the model-error
 distance, gamma (FOCUS) and d_max (planner), the goal test and the feature transform used by
 the dynamics model. Everything in ``learning``, ``planning`` and ``online`` is generic over it.
+Where each domain's pieces live (its Domain module, scenario loader, environment, episode
+recorder, replay style, shipped model) is the domain table's: :mod:`focus_drake.domains.table`.
 """
 
 from focus_drake.domains.base import Domain, get_domain, register_domain

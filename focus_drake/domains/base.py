@@ -12,21 +12,12 @@ and torch tensors alike unless stated otherwise.
 from __future__ import annotations
 
 import dataclasses
-import importlib
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 _REGISTRY: dict[str, Callable[[], "Domain"]] = {}
-
-# name -> the module that defines (and registers) the domain. Imported on first use by name, so
-# this base module imports no concrete domain (no import cycle) and a domain that is never asked
-# for is never imported. A new domain adds a line here, or calls register_domain itself.
-DOMAIN_MODULES: dict[str, str] = {
-    "rope": "focus_drake.rope.domain",
-    "water": "focus_drake.water.domain",
-}
 
 
 def register_domain(name: str, factory: Callable[[], "Domain"]) -> None:
@@ -35,11 +26,18 @@ def register_domain(name: str, factory: Callable[[], "Domain"]) -> None:
 
 def get_domain(name: str, **parameters) -> "Domain":
     """The domain called ``name`` ("rope", "water"), with its factory's ``parameters`` (rope:
-    ``num_points``; water: ``distance_weights``; none: the defaults)."""
-    if name not in _REGISTRY and name in DOMAIN_MODULES:
-        importlib.import_module(DOMAIN_MODULES[name])  # registers itself on import
+    ``num_points``; water: ``distance_weights``; none: the defaults).
+
+    A name in the domain table (:mod:`focus_drake.domains.table`) imports its ``domain`` module
+    on first use (it registers itself), so this base module imports no concrete domain (no
+    import cycle) and a domain that is never asked for is never imported. Unknown:
+    :class:`~focus_drake.errors.UnknownDomainError`, one line naming the known ones."""
+    from focus_drake.domains.table import DOMAIN_TABLE, resolve, unknown_domain
+
+    if name not in _REGISTRY and isinstance(name, str) and name in DOMAIN_TABLE:
+        resolve(DOMAIN_TABLE[name].domain)  # registers itself on import
     if name not in _REGISTRY:
-        raise KeyError(f"unknown domain '{name}'; known: {sorted(set(_REGISTRY) | set(DOMAIN_MODULES))}")
+        raise unknown_domain(name, [*DOMAIN_TABLE, *(n for n in _REGISTRY if n not in DOMAIN_TABLE)])
     return _REGISTRY[name](**parameters)
 
 
@@ -183,3 +181,11 @@ class Domain:
 
     def goal_reached(self, states, goal):
         return self.goal_distance(states, goal) < self.goal_tolerance
+
+    # -- drawing -------------------------------------------------------------------------
+    def node_point(self, states):
+        """The world point (m) a state stands at as a node of a planner tree, (B, 3): what the
+        plan records store for each tree node and what the replays draw the tree between. By
+        default :meth:`reference_point` (rope: the centroid); a domain whose reference point
+        does not move with the actions overrides it (water: the controlled container)."""
+        return self.reference_point(states)

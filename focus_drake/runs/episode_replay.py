@@ -1,4 +1,5 @@
-"""Record a planned-and-executed episode as a self-contained Meshcat HTML replay, for any domain.
+"""Record a planned-and-executed episode as a self-contained Meshcat HTML replay, for any domain,
+or replay one that an online run recorded.
 
 The machinery every domain shares: run one episode (:func:`focus_drake.runs.online.run_episode`)
 with the station's MeshcatVisualizer recording, remember when each plan was made and when each
@@ -11,12 +12,21 @@ planned state, the goal, what the camera frames, and anything drawn per control 
 
 Each domain's ``replay`` module (:mod:`focus_drake.rope.replay`, :mod:`focus_drake.water.replay`)
 has ``record_episode(env, models, task, cfg, out_html, rng=None, evaluation=True)`` built on
-:func:`record_episode_with`; :func:`focus_drake.runs.replays.episode_recorder` finds it by domain
+:func:`record_episode_with`, and ``replay_style(env)``, its :class:`ReplayStyle`; the domain
+table (:mod:`focus_drake.domains.table`) names both, and
+:func:`focus_drake.runs.replays.episode_recorder` and :func:`replay_style` find them by domain
 (``focus-drake plan --record``).
+
+:func:`replay_recorded_episode` replays episode N of an online run folder from what the run
+recorded (``data/traj_N.npz``, ``plans/plans_N.npz``, ``episodes/episode_N.json``), drawn by the
+domain's style: the executed actions are re-simulated from the task's start (the replay checks
+that it meets the recorded states) and drawn with the recorded plans (``focus-drake view --run
+DIR --episode N``).
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +37,19 @@ UNSCORED_RGBA = (0.45, 0.45, 0.5, 0.8)
 
 
 class ReplayStyle:
-    """How a domain draws an episode (override what differs; see the rope and water styles)."""
+    """How a domain draws an episode (override what differs; see the rope and water styles).
+
+    ``planned_name``: the name of the planned states' Meshcat paths
+    (``/focus/plan_K/<planned_name>_III``); ``state_unit``: the unit of every state entry, for
+    the replay's "re-simulated states within X of the recorded ones" ("" when they mix units)."""
+
+    planned_name = "planned"
+    state_unit = ""
 
     def tree_points(self, env, states) -> np.ndarray:
-        """(N, 3) world points (m) standing for tree nodes' states (N, state_dim)."""
-        return np.asarray(env.domain.reference_point(np.asarray(states, float)))
+        """(N, 3) world points (m) standing for tree nodes' states (N, state_dim): the domain's
+        ``node_point`` (what the plan records store)."""
+        return np.asarray(env.domain.node_point(np.asarray(states, float)))
 
     def draw_planned(self, meshcat, path: str, state) -> None:
         """Draw a planned (predicted) state at ``path``."""
@@ -160,3 +178,110 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
     save_recording(station, out_html, frame_points=style.frame_points(env, traj["states"], task.goal))
     metrics["replay"] = str(Path(out_html))
     return metrics
+
+
+def replay_style(env) -> ReplayStyle:
+    """The :class:`ReplayStyle` of ``env``'s domain (the domain table's ``replay_style``)."""
+    from focus_drake.domains.table import domain_piece
+
+    return domain_piece(env.domain.name, "replay_style")(env)
+
+
+def recorded_episode_files(run_dir, episode: int, evaluation_iteration: int | None = None):
+    """(metrics json, trajectory npz, plans npz) of online episode ``episode`` of a run folder,
+    or of evaluation episode ``episode`` of iteration ``evaluation_iteration``."""
+    run_dir = Path(run_dir)
+    if evaluation_iteration is None:
+        stem = f"episode_{int(episode):06d}"
+        return (run_dir / "episodes" / f"{stem}.json",
+                run_dir / "data" / f"traj_{int(episode):06d}.npz",
+                run_dir / "plans" / f"plans_{int(episode):06d}.npz")
+    stem = run_dir / "evaluation" / f"eval_{int(evaluation_iteration):03d}_{int(episode):03d}"
+    return (stem.with_suffix(".json"), stem.with_suffix(".npz"),
+            stem.with_name(stem.name + "_plans.npz"))
+
+
+def run_d_max(run_dir, cfg, domain) -> float:
+    """The d_max the run planned with: config.json's resolved thresholds, else the configured
+    one, else the domain's."""
+    try:
+        thresholds = json.loads((Path(run_dir) / "config.json").read_text()).get("thresholds") or {}
+    except (OSError, json.JSONDecodeError):
+        thresholds = {}
+    if thresholds.get("d_max") is not None:
+        return float(thresholds["d_max"])
+    return float(cfg.d_max) if cfg.d_max else float(domain.d_max)
+
+
+def replay_recorded_episode(run_dir, episode: int, out_html, meshcat=None,
+                            evaluation_iteration: int | None = None) -> dict:
+    """Replay episode ``episode`` of an online run folder (see the module docstring) into
+    ``out_html``, drawn by its domain's :class:`ReplayStyle`; with ``evaluation_iteration`` the
+    evaluation episode ``episode`` of that iteration (``focus_drake.runs.online.evaluate_run``).
+    Returns a summary: task, transitions, plans, success, ``max_state_deviation`` (the largest
+    absolute difference of a state entry between the re-simulated and the recorded states, in
+    ``state_unit``: rope m), the camera and the replay's duration (s)."""
+    from focus_drake.data import load_trajectory
+    from focus_drake.runs.online import read_config
+    from focus_drake.runs.plan_records import load_episode_plans
+    from focus_drake.runs.registry import make_environment
+    from focus_drake.viz import frame_scene, save_recording, start_meshcat
+
+    run_dir = Path(run_dir)
+    cfg = read_config(run_dir)
+    metrics_file, traj_file, plan_file = recorded_episode_files(run_dir, episode, evaluation_iteration)
+    if not metrics_file.exists():
+        done = sorted(metrics_file.parent.glob(metrics_file.name.rsplit("_", 1)[0] + "_*.json"))
+        have = f"{len(done)} finished" if done else "none finished"
+        raise FileNotFoundError(f"{metrics_file}: no such episode in {run_dir} ({have})")
+    metrics = json.loads(metrics_file.read_text())
+    if not traj_file.exists() or not plan_file.exists():
+        missing = traj_file if not traj_file.exists() else plan_file
+        raise FileNotFoundError(f"{missing}: this run did not record it (runs made before "
+                                "trajectories and plans were recorded cannot be replayed)")
+    traj = load_trajectory(traj_file)
+    recorded_plans = load_episode_plans(plan_file)
+    meshcat = meshcat or start_meshcat()
+    env = make_environment(cfg.scenario, meshcat=meshcat)
+    style = replay_style(env)
+    tasks = {t.name: t for t in env.tasks()}
+    if metrics["task"] not in tasks:
+        raise ValueError(f"{metrics_file}: task '{metrics['task']}' is not in scenario {cfg.scenario}")
+    task = tasks[metrics["task"]]
+    domain, station = env.domain, env.station
+    d_max = run_d_max(run_dir, cfg, domain)
+    states, actions = traj["states"], traj["actions"]
+    attempts = traj.get("attempt", np.zeros(len(actions), np.int64))
+
+    style.set_goal(env, task)
+    start = env.reset_to_task(task)
+    deviation = float(np.abs(start - states[0]).max())
+    station.visualizer.StartRecording(False)
+    style.start(env)
+    step_times = []
+    try:
+        for i, action in enumerate(actions):
+            step_times.append(env.context.get_time())
+            tr = env.step(action)
+            deviation = max(deviation, float(np.abs(tr.next_state - states[i + 1]).max()))
+    finally:
+        style.finish(env)
+    t_end = env.context.get_time()
+    step_times.append(t_end)
+    anim = station.visualizer.get_mutable_recording()
+    records = []
+    for k, p in enumerate(recorded_plans):
+        mine = np.flatnonzero(attempts == k)
+        first = int(mine[0]) if len(mine) else int(np.sum(attempts < k))
+        records.append({"points": p["tree_points"], "parents": p["tree_parents"],
+                        "errors": p["tree_errors"], "states": p["states"], "first_step": first,
+                        "executed": len(mine), "t_plan": step_times[min(first, len(step_times) - 1)]})
+    animate_plans(meshcat, anim, records, step_times, d_max, style.draw_planned, style.planned_name)
+    points = style.frame_points(env, states, task.goal)
+    camera, target = frame_scene(meshcat, env.scenario, points) if points is not None else (None, None)
+    save_recording(station, out_html)
+    return {"task": task.name, "transitions": int(len(actions)), "plans": len(recorded_plans),
+            "success": bool(metrics.get("success")), "max_state_deviation": deviation,
+            "state_unit": style.state_unit, "replay": str(out_html),
+            "goal": np.asarray(task.goal, float), "camera": camera, "camera_target": target,
+            "duration": float(t_end)}

@@ -4,7 +4,8 @@ One ``plans_NNNNNN.npz`` per episode next to its data (``plans/`` in an online r
 written atomically. Per plan, in the order the plans were made (plan k is the episode's
 attempt k, so the transitions with ``attempt == k`` executed it):
 
-* the RRT tree as its nodes' reference points (rope: centroid, m), parents (-1 at the root) and
+* the RRT tree as its nodes' points (``Domain.node_point``; rope: the centroid, water: the
+  controlled container, m), parents (-1 at the root) and
   the MDE's predicted error of the edge into each node (NaN without an MDE): a few tens of kB
   per plan where the full tree states would be megabytes;
 * the plan: its actions (T, A) and predicted states (T + 1, S);
@@ -37,7 +38,7 @@ def save_plans(path, plans, domain) -> Path:
     for p in plans:
         if p.tree_states is not None and p.tree_parents is not None and len(p.tree_states):
             tree = np.asarray(p.tree_states, float).reshape(-1, S)
-            points.append(domain.reference_point(tree))
+            points.append(domain.node_point(tree))
             parents.append(np.asarray(p.tree_parents, np.int64).reshape(-1))
             err = (np.full(len(tree), np.nan) if p.tree_errors is None
                    else np.asarray(p.tree_errors, float).reshape(-1))

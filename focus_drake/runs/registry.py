@@ -1,9 +1,9 @@
 """Scenario -> loader and environment, by the scenario's ``domain:`` field.
 
-The one place that knows every domain's scenario loader and environment class. The domains'
-own modules never import this one, so there is no import cycle: ``collect``, ``online``, the
-command-line checks and the verbs come here to turn a scenario (a path, a shipped name or a
-loaded scenario) into an environment.
+``collect``, ``online``, the command-line checks and the verbs come here to turn a scenario (a
+path, a shipped name or a loaded scenario) into an environment. Which loader and environment
+class a domain has is the domain table's (:mod:`focus_drake.domains.table`: ``scenario_loader``
+and ``environment``, imported on first use), not this module's: a new domain needs no edit here.
 
 =========  ========================================================  ==============================================
 domain     scenario loader                                           environment
@@ -17,38 +17,27 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from focus_drake.domains.table import domain_piece
 from focus_drake.scenario_checks import domain_of, parse_mapping, read_scenario_text
 
 
 def load_any_scenario(spec, text: str | None = None):
-    """A rope ``Scenario`` or a ``WateringScenario``, by the file's ``domain`` field (``spec``: a
-    path or a shipped name; with ``text``, ``spec`` only names it in errors)."""
+    """The scenario (rope ``Scenario``, ``WateringScenario``, ...) of the domain the file's
+    ``domain`` field names (``spec``: a path or a shipped name; with ``text``, ``spec`` only
+    names it in errors). An unknown domain is a ScenarioError naming the file and the field."""
     if text is None:
         path, text = read_scenario_text(spec)
         source = str(path)
     else:
         path, source = spec, str(spec)
     domain = domain_of(parse_mapping(text, source), source)
-    if domain == "water":
-        from focus_drake.water.scenario import load_watering_scenario
-
-        return load_watering_scenario(path, text=text)
-    from focus_drake.rope.scenario import load_scenario
-
-    return load_scenario(path, text=text)
+    return domain_piece(domain, "scenario_loader")(path, text=text)
 
 
 def environment_class(domain: str):
-    """The Environment subclass of a domain ("rope", "water")."""
-    if domain == "water":
-        from focus_drake.water.env import WaterEnvironment
-
-        return WaterEnvironment
-    if domain == "rope":
-        from focus_drake.rope.env import RopeEnvironment
-
-        return RopeEnvironment
-    raise KeyError(f"unknown domain {domain!r}; known: rope, water")
+    """The Environment subclass of a domain ("rope", "water"); unknown:
+    ``UnknownDomainError`` (a KeyError) naming the known ones."""
+    return domain_piece(domain, "environment")
 
 
 def make_environment(scenario, meshcat=None):

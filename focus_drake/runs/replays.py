@@ -1,32 +1,32 @@
-"""Domain -> its episode recorder: ``record_episode(env, models, task, cfg, out_html, rng=None,
-evaluation=True) -> metrics`` of the domain's ``replay`` module.
+"""Domain -> its episode recorder and its replay of recorded episodes.
 
-=========  ===============================================
-domain     episode recorder
-=========  ===============================================
-rope       :func:`focus_drake.rope.replay.record_episode`
-water      :func:`focus_drake.water.replay.record_episode`
-=========  ===============================================
+* :func:`episode_recorder`: ``record_episode(env, models, task, cfg, out_html, rng=None,
+  evaluation=True) -> metrics`` of the domain (``focus-drake plan --record``, the demo);
+* :func:`replay_style` and :func:`replay_recorded_episode`: the replay of a recorded episode of
+  an online run, the same for every domain and drawn by the domain's style
+  (``focus-drake view --run DIR --episode N``; :mod:`focus_drake.runs.episode_replay`).
 
-Next to :mod:`focus_drake.runs.registry` (scenario -> loader and environment) but a module of
-its own: the recorders run the online episode (:mod:`focus_drake.runs.online`), which builds
-environments through the registry, so the registry importing them would be an import cycle.
+Which function or style a domain has is the domain table's (:mod:`focus_drake.domains.table`:
+``episode_recorder``, ``replay_style``), imported on first use:
+
+=========  ===============================================  ===============================================
+domain     episode recorder                                 replay style
+=========  ===============================================  ===============================================
+rope       :func:`focus_drake.rope.replay.record_episode`   :func:`focus_drake.rope.replay.replay_style`
+water      :func:`focus_drake.water.replay.record_episode`  :func:`focus_drake.water.replay.replay_style`
+=========  ===============================================  ===============================================
 """
 
 from __future__ import annotations
 
+from focus_drake.domains.table import domain_piece
+from focus_drake.runs.episode_replay import replay_recorded_episode, replay_style  # noqa: F401 - the verbs' names
+
 
 def episode_recorder(domain: str):
-    """The ``record_episode`` function of a domain ("rope", "water")."""
-    if domain == "rope":
-        from focus_drake.rope.replay import record_episode
-
-        return record_episode
-    if domain == "water":
-        from focus_drake.water.replay import record_episode
-
-        return record_episode
-    raise KeyError(f"no episode recorder for domain {domain!r}; known: rope, water")
+    """The ``record_episode`` function of a domain ("rope", "water"); unknown:
+    ``UnknownDomainError`` (a KeyError) naming the known ones."""
+    return domain_piece(domain, "episode_recorder")
 
 
 def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool = True) -> dict:

@@ -86,6 +86,11 @@ class WaterDomain(Domain):
         lo, hi = self._goal(goal)
         return (states[..., TARGET_VOLUME] >= lo - GOAL_SLACK) & (self.spilled_fraction(states) <= hi + GOAL_SLACK)
 
+    def node_point(self, states):
+        """The controlled container's position (inner-floor centre, m), (B, 3): a tree node is
+        drawn there (the reference point, the target container, is the same for every node)."""
+        return states[..., CONTAINER_POSITION]
+
 
 def water_domain(distance_weights=DEFAULT_DISTANCE_WEIGHTS) -> WaterDomain:
     """The watering domain; ``distance_weights`` over (x, y, angle, control, target volume)."""

@@ -2,7 +2,9 @@
 
 * :func:`record_pour` executes a fixed list of actions (a demo pour).
 * :func:`record_episode` runs a planned-and-executed episode (``focus-drake plan --scenario
-  target_watering --record plan.html``), the same shape as the rope's
+  target_watering --record plan.html``; replays of a recorded episode of an online run,
+  ``focus-drake view --run DIR --episode N``, draw it the same way: :func:`replay_style`), the
+  same shape as the rope's
   (:func:`focus_drake.rope.replay.record_episode`; both built on
   :mod:`focus_drake.runs.episode_replay`): each plan's RRT tree over the container positions
   of its nodes (edges coloured by the MDE's error against d_max, grey without an MDE), the
@@ -105,12 +107,14 @@ def record_pour(scenario, out_html: str | Path, actions=DEFAULT_POUR) -> dict:
 class WaterReplayStyle(ReplayStyle):
     """The watering scene's drawing of an episode (see the module docstring)."""
 
+    planned_name = "planned_container"
+    state_unit = ""  # m, rad and volume fractions
+
     def __init__(self, env):
         # m: the planned container's stick, from its inner-floor centre out past its rim
         self.stick = 1.6 * float(env.scenario.container.height)
 
-    def tree_points(self, env, states):
-        return np.asarray(states, float)[:, CONTAINER_POSITION]
+    # tree_points: the default, the domain's node_point (the controlled container's position)
 
     def draw_planned(self, meshcat, path, state):
         from focus_drake.viz import draw_rope
@@ -157,8 +161,15 @@ def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool 
     """Run one episode (``focus_drake.runs.online.run_episode``) in a watering environment built
     with a Meshcat, with recording on; write the replay to ``out_html``. Returns the episode's
     metrics. (The same call as :func:`focus_drake.rope.replay.record_episode`.)"""
-    return record_episode_with(WaterReplayStyle(env), env, models, task, cfg, out_html,
-                               rng=rng, evaluation=evaluation, planned_name="planned_container")
+    style = replay_style(env)
+    return record_episode_with(style, env, models, task, cfg, out_html, rng=rng,
+                               evaluation=evaluation, planned_name=style.planned_name)
+
+
+def replay_style(env) -> WaterReplayStyle:
+    """The watering scene's :class:`~focus_drake.runs.episode_replay.ReplayStyle` of ``env``
+    (the domain table's ``replay_style``: ``focus-drake view --run``)."""
+    return WaterReplayStyle(env)
 
 
 def main(argv=None) -> int:

@@ -64,3 +64,60 @@ def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     # Each planned container is shown while its action runs (visibility switches in time).
     visible = keys[(planned[0], ".visible")]
     assert [k["value"] for k in visible][:2] in ([True, False], [False, True])
+
+
+def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
+    """``focus-drake view --run DIR --episode N`` on a tiny real watering online run (the shipped
+    source model, 1 episode of 3 actions, planned before any MDE exists): the replay
+    re-simulates the recorded episode exactly and draws the recorded plan's tree over the
+    container positions of its nodes (grey: no MDE scored it), the planned containers, the
+    water and the goal plate."""
+    import torch
+
+    from focus_drake.data import load_trajectory
+    from focus_drake.online import OnlineConfig, OnlineRun
+    from focus_drake.plan_records import load_episode_plans
+
+    torch.set_num_threads(1)
+    run_dir = tmp_path / "run"
+    cfg = OnlineConfig(method="focus", scenario="target_watering", pretrained="source_watering",
+                       iterations=1, episodes_per_iteration=1, attempts_per_episode=1,
+                       max_actions_per_plan=3, planner_time_limit_s=120.0, planner_max_extensions=40,
+                       planner_num_candidates=16, planner_smoothing_tries=3, dynamics_epochs=1,
+                       mde_epochs_initial=1, phi="5j+3", seed=3)
+    OnlineRun(run_dir, cfg).run(progress=False)
+    states = load_trajectory(run_dir / "data" / "traj_000000.npz")["states"]
+    plans = load_episode_plans(run_dir / "plans" / "plans_000000.npz")
+    transitions = len(states) - 1
+    assert transitions >= 2 and len(plans) == 1
+    tree = plans[0]["tree_points"]
+    # The recorded tree nodes are the controlled container's positions (the root: the start),
+    # not the target container's (the domain's reference point, the same for every node).
+    assert len(tree) >= 10 and np.allclose(tree[0], states[0][:3])
+    assert np.ptp(tree[:, 0]) > 0.01 or np.ptp(tree[:, 1]) > 0.01
+    assert np.linalg.norm(tree - states[0][4:7], axis=1).min() > 0.05
+
+    html = tmp_path / "episode.html"
+    assert main(["view", "--run", str(run_dir), "--episode", "0", "--record", str(html)]) == 0
+    out = capsys.readouterr().out
+    # The physics is deterministic: the re-simulation is the recorded episode (no unit: the
+    # watering state mixes m, rad and volume fractions).
+    assert "re-simulated states within 0 of the recorded ones" in out and f"replay: {html}" in out
+    commands = meshcat_commands(html.read_text())
+    objects = {c["path"] for c in commands if c.get("type") == "set_object"}
+    assert any(p.startswith("/drake/visualizer/container/") for p in objects)
+    assert {"/water/control/box", "/water/target/box", "/focus/goal"} <= objects
+    assert "/focus/plan_0/tree/unscored" in objects  # grey: no MDE before the first fine-tune
+    planned = sorted(p for p in objects if re.fullmatch(r"/focus/plan_0/planned_container_\d{3}", p))
+    assert len(planned) == transitions  # one planned container per executed action
+    keys = tracks(commands)
+    container = keys[("/drake/visualizer/container/container", ".position")]
+    # 4 s per action at 64 fps, up to the frame at the episode's end.
+    assert container[-1]["time"] == transitions * 4 * FPS
+    assert np.allclose(container[-1]["value"], states[-1][:3], atol=1e-9)  # the executed end
+    positions = np.array([k["value"] for k in container])
+    assert np.ptp(positions[:, 0]) > 0.01  # the container moved
+    assert len(keys[("/water/control/box", ".scale")]) >= transitions * 80  # the water, per tick
+    # Each planned container is shown while its action runs (visibility switches in time).
+    visible = keys[(planned[0], ".visible")]
+    assert [k["value"] for k in visible][:2] in ([True, False], [False, True])
