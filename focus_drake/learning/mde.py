@@ -202,6 +202,37 @@ def mde_features(domain: Domain, states, actions, predicted_next):
     return torch.cat(parts, dim=-1)
 
 
+def _base_features(domain: Domain) -> bool:
+    """Whether ``domain`` centres states and forms action deltas as the base Domain does
+    (then :func:`compiled_features` equals :func:`mde_features`)."""
+    s, (a, b) = domain.state_dim, domain.reference_slice
+    # The kernel does not check bounds: every index it reads must lie in the state.
+    return (type(domain).centred_state is Domain.centred_state
+            and type(domain).action_delta is Domain.action_delta
+            and 0 <= a < b <= s and (b - a) % 3 == 0
+            and all(0 <= lo <= hi <= s and (hi - lo) % 3 == 0
+                    for lo, hi in domain.centred_position_slices)
+            and len(domain.action_reference_indices) == domain.action_dim
+            and all(0 <= i < s for i in domain.action_reference_indices))
+
+
+def compiled_features(domain: Domain, states, actions, predicted_next) -> np.ndarray:
+    """:func:`mde_features` as float32 (B, 3 S + A) from the compiled kernel
+    (:func:`focus_drake.learning.mde_kernels.state_features`); numpy inputs, a domain with
+    the base Domain's centring (see :func:`_base_features`)."""
+    from focus_drake.learning.mde_kernels import state_features
+
+    states = np.ascontiguousarray(states, dtype=np.float64)
+    actions = np.ascontiguousarray(actions, dtype=np.float64)
+    predicted_next = np.ascontiguousarray(predicted_next, dtype=np.float64)
+    slices = np.asarray(domain.centred_position_slices, dtype=np.int64).reshape(-1, 2)
+    reference = np.asarray(domain.action_reference_indices, dtype=np.int64)
+    out = np.empty((states.shape[0], feature_dim(domain)), dtype=np.float32)
+    state_features(states, actions, predicted_next, int(domain.reference_slice[0]),
+                   int(domain.reference_slice[1]), slices, reference, out)
+    return out
+
+
 def _mlp(sizes, final_activation=True) -> nn.Sequential:
     layers = []
     for i in range(len(sizes) - 1):
@@ -246,6 +277,10 @@ class PatchEncoder(nn.Module):
         return torch.relu(self.out(x.reshape(b, -1)))
 
 
+# Backends of the sparse inference path (ModelDeviationEstimator.inference_backend).
+INFERENCE_BACKENDS = ("numba", "numpy")
+
+
 class SparseFirstLayer:
     """The first patch convolution without building crops (inference only).
 
@@ -260,6 +295,10 @@ class SparseFirstLayer:
     * the bias.
 
     Equal (to float round-off) to ``encoder.levels[0]`` applied to :func:`patch_crops`.
+
+    Two backends compute the same numbers: ``"numba"`` (default: one compiled pass per batch,
+    :func:`focus_drake.learning.mde_kernels.first_layer_preactivation`) and ``"numpy"`` (the
+    reference: vectorised numpy gathers and torch ``index_add_``).
     """
 
     def __init__(self, encoder: PatchEncoder, spec: CropSpec, scene: VoxelGrid | None):
@@ -284,8 +323,59 @@ class SparseFirstLayer:
             self.table_shape = tuple(table.shape[1:])
             # numpy: its row gather is about twice as fast as torch indexing here.
             self.table = table.permute(1, 2, 3, 0).reshape(-1, self.c1).contiguous().numpy()
+        # The compiled backend's arguments, as plain arrays.
+        self._weights_np = np.ascontiguousarray(np.stack(
+            [wc.numpy().reshape(f ** 3, self.c1) for wc in self.weights]), dtype=np.float32)
+        n = spec.size
+        i, j, k = np.meshgrid(*[np.arange(n)] * 3, indexing="ij")  # flat (i n + j) n + k
+        tx, ty, tz = self.cell_tables
+        self._voxel_cell = np.ascontiguousarray(
+            (tx[i // f] + ty[j // f] + tz[k // f]).reshape(-1), dtype=np.int64)
+        self._voxel_pos = np.ascontiguousarray(
+            (((i % f) * f + j % f) * f + k % f).reshape(-1), dtype=np.int64)
+        self._bias_np = np.ascontiguousarray(self.bias.numpy(), dtype=np.float32)
+        self._tables_np = tuple(np.ascontiguousarray(t, dtype=np.int64) for t in self.cell_tables)
+        if self.env is not None:
+            self._env_np = (np.ascontiguousarray(self.table, dtype=np.float32),
+                            np.asarray(self.table_shape, dtype=np.int64),
+                            np.ascontiguousarray(self.env.grid.origin, dtype=np.float64),
+                            float(self.env.grid.resolution), int(self.env.oversample),
+                            int(self.pad))
+        else:
+            self._env_np = (np.zeros((0, self.c1), np.float32), np.ones(3, np.int64),
+                            np.zeros(3), 1.0, 1, 0)
 
-    def __call__(self, states: np.ndarray) -> torch.Tensor:
+    def __call__(self, states: np.ndarray, backend: str = "numba") -> torch.Tensor:
+        """The pre-activation (B, cells, c1) float32 for rope states (B, S)."""
+        if backend == "numba":
+            return self.compiled(states)
+        if backend == "numpy":
+            return self.reference(states)
+        raise ValueError(f"SparseFirstLayer: backend must be one of {INFERENCE_BACKENDS}, "
+                         f"got {backend!r}")
+
+    def compiled(self, states: np.ndarray) -> torch.Tensor:
+        """The numba backend (see :mod:`focus_drake.learning.mde_kernels`)."""
+        from focus_drake.learning.mde_kernels import first_layer_preactivation
+
+        states = np.ascontiguousarray(states, dtype=np.float64)
+        spec = self.spec
+        needed = max(3 * spec.num_points, spec.left_gripper + 3, spec.right_gripper + 3)
+        if states.ndim != 2 or states.shape[1] < needed or spec.num_points < 1:
+            raise ValueError(f"SparseFirstLayer: states must be (B, >= {needed}), got "
+                             f"{states.shape}")
+        out = np.empty((states.shape[0], self.cells ** 3, self.c1), dtype=np.float32)
+        table, shape, origin, g, q, pad = self._env_np
+        tx, ty, tz = self._tables_np
+        first_layer_preactivation(states, int(spec.num_points), int(spec.samples_per_segment),
+                                  int(spec.left_gripper), int(spec.right_gripper),
+                                  int(spec.size), float(spec.resolution), int(self.f), tx, ty,
+                                  tz, self._voxel_cell, self._voxel_pos, self._weights_np,
+                                  self._bias_np, table, shape, origin, g, q, pad, out)
+        return torch.from_numpy(out)
+
+    def reference(self, states: np.ndarray) -> torch.Tensor:
+        """The numpy backend, the reference the compiled one is tested against."""
         spec, f, b = self.spec, self.f, states.shape[0]
         centres = crop_centres(states, spec)
         cells = self.cells ** 3
@@ -421,6 +511,9 @@ class ModelDeviationEstimator:
         self.inference_batch_size = 1024
         # Inference builds no crops (SparseFirstLayer); False: the dense crops, as in training.
         self.sparse_inference = True
+        # How the sparse path's inputs (first-layer pre-activation, features) are computed:
+        # "numba" (compiled kernels) or "numpy" (the reference); the same numbers either way.
+        self.inference_backend = "numba"
         self._sparse = None
 
     # -- inputs -------------------------------------------------------------------------
@@ -441,12 +534,20 @@ class ModelDeviationEstimator:
         if not states.shape[0] == actions.shape[0] == predicted_next.shape[0]:
             raise ValueError(f"MDE: batch sizes differ: states {states.shape[0]}, actions "
                              f"{actions.shape[0]}, predicted_next {predicted_next.shape[0]}")
-        feats = torch.from_numpy(
-            mde_features(self.domain, states, actions, predicted_next).astype(np.float32))
+        backend = self.inference_backend
+        if backend not in INFERENCE_BACKENDS:
+            raise ValueError(f"MDE: inference_backend must be one of {INFERENCE_BACKENDS}, "
+                             f"got {backend!r}")
+        if self.sparse_inference and backend == "numba" and _base_features(self.domain):
+            feats = torch.from_numpy(compiled_features(self.domain, states, actions,
+                                                       predicted_next))
+        else:
+            feats = torch.from_numpy(
+                mde_features(self.domain, states, actions, predicted_next).astype(np.float32))
         crops = None
         if self.crop_spec is not None:
             if sparse:
-                return feats, self._sparse_first_layer()(states)
+                return feats, self._sparse_first_layer()(states, backend=backend)
             crops = torch.from_numpy(self.crops(states))
         return feats, crops
 

@@ -169,14 +169,17 @@ def test_patch_encoder_equals_strided_conv3d():
     assert x[..., 0].sum() > 0
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("with_scene", [True, False])
-def test_sparse_inference_equals_dense_crops(scene, with_scene):
+def test_sparse_inference_equals_dense_crops(scene, with_scene, backend):
     # Inference skips crop building (precomputed environment share + sparse rope/grippers);
-    # it must compute the same function as the dense crops used in training.
+    # it must compute the same function as the dense crops used in training, with either
+    # backend (compiled kernels or the numpy reference).
     rng = np.random.default_rng(6)
     data = obstacle_problem(rng, 200)
     data.states[:20] += np.array([1.5, 0.0, 0.0] * 27)  # crops partly or wholly off the grid
     mde = ModelDeviationEstimator(ROPE, scene=scene if with_scene else None, seed=2)
+    mde.inference_backend = backend
     mde.fit_normalisation(data)
     with torch.no_grad():  # non-zero biases so that every term shows
         for layer in mde.net.cnn.levels:
