@@ -72,6 +72,8 @@ def parse_args(argv=None):
     parser.add_argument("--plan-time-limit", type=float, default=10.0,
                         help="planner time limit per task (s, default 10)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mde-backend", choices=("numba", "numpy"), default="numba",
+                        help="the MDE's inference backend (default numba; numpy: the reference)")
     return parser.parse_args(argv)
 
 
@@ -94,7 +96,10 @@ def load_models(args, domain):
         mde = ModelDeviationEstimator.load(args.mde, domain) if args.mde else None
     except (OSError, ValueError) as err:
         raise BenchmarkError(str(err)) from err
-    return dynamics, mde, f"{model_path}{', MDE ' + str(args.mde) if args.mde else ''}"
+    if mde is not None:
+        mde.inference_backend = args.mde_backend
+    mde_label = f", MDE {args.mde} (backend {args.mde_backend})" if args.mde else ""
+    return dynamics, mde, f"{model_path}{mde_label}"
 
 
 def load_problem(args, domain, mde=None):
