@@ -11,7 +11,9 @@ a task must then be bit-identical (the backends give the same reachability flags
 checked. Prints the load average, per task the plan and IK seconds, then ``name value`` lines:
 per backend ``plan_seconds_total_*``, ``median_plan_seconds_*``, ``ik_seconds_total_*``,
 ``ik_share_*`` (of the plan time), ``ik_ms_per_call_*``; ``plan_speedup`` (numpy over numba total
-plan time), ``ik_speedup`` and ``identical_plans`` (of the tasks).
+plan time), ``median_task_plan_speedup`` (the median over tasks of the per-task ratio: robust to a
+load spike during one plan), ``ik_speedup`` and ``identical_plans`` (of the tasks). First-use
+costs (compiling or loading numba kernels, torch's warm-up) are paid by an untimed short plan.
 """
 
 from __future__ import annotations
@@ -87,6 +89,14 @@ def main(argv=None) -> int:
     timers = [TimedKinematics(k) for k in built]
     for timer in timers:  # the kernel's first-use compile (or cache load) is not timed
         timer.inner(np.zeros((1, 3)), np.zeros((1, 3)))
+    # First-use costs (numba kernels of the IK and the MDE, torch) outside the timed plans: a
+    # short plan with each backend.
+    for backend in BACKENDS:
+        for timer in timers:
+            timer.kinematics.settings = dataclasses.replace(timer.kinematics.settings,
+                                                            backend=backend)
+        plan(starts[0], goals[0], dynamics, mde, feasible, sampler, domain,
+             dataclasses.replace(config, max_extensions=64), np.random.default_rng(1), **kwargs)
     load = os.getloadavg()
     print(f"models: {label}; {'no MDE' if mde is None else 'with the MDE'}; {len(goals)} tasks; "
           f"K = {config.num_candidates}, E = {config.extensions_per_round}, max_extensions "
@@ -129,6 +139,8 @@ def main(argv=None) -> int:
         print(f"ik_ms_per_call_{backend} {1e3 * f['ik'] / max(f['calls'], 1):.3f}")
     numba, numpy_ = figures["numba"], figures["numpy"]
     print(f"plan_speedup {sum(numpy_['plan']) / sum(numba['plan']):.2f}")
+    paired = np.array(numpy_["plan"]) / np.array(numba["plan"])
+    print(f"median_task_plan_speedup {np.median(paired):.2f}")
     print(f"ik_speedup {numpy_['ik'] / max(numba['ik'], 1e-12):.2f}")
     print(f"identical_plans {identical}/{len(goals)}")
     return 0 if identical == len(goals) else 4
