@@ -451,17 +451,23 @@ class MDENetwork(nn.Module):
         self.head = _mlp((head_in, config.head_hidden, 1), final_activation=False)
 
     def forward(self, features: torch.Tensor, crops: torch.Tensor | None = None,
-                first_layer: torch.Tensor | None = None) -> torch.Tensor:
+                first_layer: torch.Tensor | None = None,
+                voxel_index: torch.Tensor | None = None) -> torch.Tensor:
         """``crops``: (B, n^3, 4) in the PatchLayout of the config (see :func:`patch_crops`),
-        or ``first_layer``: the first patch level's pre-activation (see SparseFirstLayer)."""
+        or ``first_layer``: the first patch level's pre-activation (see SparseFirstLayer).
+
+        ``voxel_index`` (B,) (inference): the crops / first layer hold U <= B distinct rows and
+        row b of the batch uses row ``voxel_index[b]`` of them (the voxel branch sees only the
+        edge's start state, which the K candidates of one extension share)."""
         h = self.state_mlp((features - self.feature_mean) / self.feature_std)
         if self.cnn is not None:
             if first_layer is not None:
-                h = torch.cat([h, self.cnn.forward_from_first(first_layer)], dim=-1)
+                v = self.cnn.forward_from_first(first_layer)
             elif crops is not None:
-                h = torch.cat([h, self.cnn(crops)], dim=-1)
+                v = self.cnn(crops)
             else:
                 raise ValueError("MDENetwork: this network uses voxels but no crops were given")
+            h = torch.cat([h, v if voxel_index is None else v[voxel_index]], dim=-1)
         return nn.functional.softplus(self.head(h)).squeeze(-1) * self.label_scale
 
 
@@ -511,6 +517,9 @@ class ModelDeviationEstimator:
         self.inference_batch_size = 1024
         # Inference builds no crops (SparseFirstLayer); False: the dense crops, as in training.
         self.sparse_inference = True
+        # The voxel branch sees only an edge's start state: build it once per run of equal
+        # consecutive start states (the planner's candidates of one extension). False: per row.
+        self.share_voxel_rows = True
         # How the sparse path's inputs (first-layer pre-activation, features) are computed:
         # "numba" (compiled kernels) or "numpy" (the reference); the same numbers either way.
         self.inference_backend = "numba"
@@ -523,6 +532,16 @@ class ModelDeviationEstimator:
         self._sparse = None
 
     def _inputs(self, states, actions, predicted_next, sparse: bool = False):
+        states, feats = self._features(states, actions, predicted_next)
+        crops = None
+        if self.crop_spec is not None:
+            if sparse:
+                return feats, self._sparse_first_layer()(states, backend=self.inference_backend)
+            crops = torch.from_numpy(self.crops(states))
+        return feats, crops
+
+    def _features(self, states, actions, predicted_next):
+        """(states as float arrays, the state-MLP features (B, F) float32 tensor), checked."""
         states = np.asarray(states, dtype=float)
         actions = np.asarray(actions, dtype=float)
         predicted_next = np.asarray(predicted_next, dtype=float)
@@ -544,12 +563,7 @@ class ModelDeviationEstimator:
         else:
             feats = torch.from_numpy(
                 mde_features(self.domain, states, actions, predicted_next).astype(np.float32))
-        crops = None
-        if self.crop_spec is not None:
-            if sparse:
-                return feats, self._sparse_first_layer()(states, backend=backend)
-            crops = torch.from_numpy(self.crops(states))
-        return feats, crops
+        return states, feats
 
     def _sparse_first_layer(self) -> SparseFirstLayer:
         # Rebuilt when the scene or the first-level weights change (torch bumps a tensor's
@@ -581,16 +595,37 @@ class ModelDeviationEstimator:
             for i in range(0, max(n, 1), step):
                 sl = slice(i, i + step)
                 sparse = self.sparse_inference and self.crop_spec is not None
-                feats, crops = self._inputs(states[sl], np.asarray(actions)[sl],
-                                            np.asarray(predicted_next)[sl], sparse=sparse)
+                feats, crops, index = self._inputs_shared(
+                    states[sl], np.asarray(actions)[sl], np.asarray(predicted_next)[sl], sparse)
                 if sparse:
-                    pred = self.net(feats, first_layer=crops)
+                    pred = self.net(feats, first_layer=crops, voxel_index=index)
                 else:
-                    pred = self.net(feats, crops)
+                    pred = self.net(feats, crops, voxel_index=index)
                 out.append(pred.numpy().astype(float))
         return np.concatenate(out)
 
     __call__ = predict_error
+
+    def _inputs_shared(self, states, actions, predicted_next, sparse):
+        """``_inputs`` with the voxel branch's input built once per run of equal consecutive
+        start states (the planner's K candidates per extension): (features, crops or first
+        layer of the U distinct rows, index (B,) into them, or None when every row differs or
+        ``share_voxel_rows`` is off)."""
+        states = np.asarray(states, dtype=float)
+        if (self.crop_spec is None or not self.share_voxel_rows or states.ndim != 2
+                or states.shape[0] < 2):
+            return (*self._inputs(states, actions, predicted_next, sparse=sparse), None)
+        new_run = np.empty(states.shape[0], dtype=bool)
+        new_run[0] = True
+        np.any(states[1:] != states[:-1], axis=1, out=new_run[1:])
+        if new_run.all():
+            return (*self._inputs(states, actions, predicted_next, sparse=sparse), None)
+        states, feats = self._features(states, actions, predicted_next)
+        firsts = states[new_run]
+        voxels = (self._sparse_first_layer()(firsts, backend=self.inference_backend) if sparse
+                  else torch.from_numpy(self.crops(firsts)))
+        index = torch.from_numpy(np.cumsum(new_run) - 1)
+        return feats, voxels, index
 
     # -- training -------------------------------------------------------------------------
     def fit_normalisation(self, dataset: MDEDataset) -> None:

@@ -51,7 +51,7 @@ class IkSettings:
     max_step: float = 0.4  # largest joint change per iteration (rad); keeps DLS in its basin
     position_tolerance: float = 0.005
     rotation_tolerance: float = np.radians(2.0)
-    chunk: int = 4096  # batch items solved together; bounds memory and stays cache friendly
+    chunk: int = 4096  # numpy backend: items solved together (bounds memory); numba: unused
     stall_window: int = 4  # iterations over which an item must make progress ...
     stall_ratio: float = 0.8  # ... shrinking its error to below this fraction, or be dropped
     # "numba": the compiled per-item kernel (focus_drake.rope.ik_kernel), the default;

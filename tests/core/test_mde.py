@@ -236,3 +236,34 @@ def test_a_domain_without_voxels_trains_and_round_trips(tmp_path):
     assert pred[states[:, 2] > 0.6].mean() > 0.1 > pred[states[:, 2] < 0.4].mean()
     with pytest.raises(ValueError, match="use_voxels"):
         ModelDeviationEstimator(dom, MDEConfig(use_voxels=True))
+
+
+@pytest.mark.parametrize("sparse", [True, False])
+def test_shared_voxel_rows_equal_per_row_inputs(scene, sparse):
+    # The planner scores K candidates per extension, which share their start state: the voxel
+    # branch is then built once per run of equal consecutive start states. Same numbers as
+    # building it for every row, for runs of every length, any order of runs, the dense and
+    # the sparse inputs.
+    rng = np.random.default_rng(11)
+    data = obstacle_problem(rng, 60)
+    runs = rng.integers(1, 9, size=40)
+    idx = np.repeat(rng.integers(0, 60, size=runs.size), runs)  # runs of equal start states
+    states = data.states[idx]
+    actions = data.actions[rng.integers(0, 60, size=idx.size)]
+    nxt = data.predicted_next[rng.integers(0, 60, size=idx.size)]
+    mde = ModelDeviationEstimator(ROPE, scene=scene, seed=3)
+    mde.fit_normalisation(data)
+    with torch.no_grad():
+        for layer in mde.net.cnn.levels:
+            layer.bias.normal_(0.0, 0.3)
+    mde.sparse_inference = sparse
+    shared = mde.predict_error(states, actions, nxt)
+    feats, voxels, index = mde._inputs_shared(states, actions, nxt, sparse)
+    assert index is not None and voxels.shape[0] == runs.size  # built once per run
+    mde.share_voxel_rows = False
+    per_row = mde.predict_error(states, actions, nxt)
+    assert np.allclose(shared, per_row, rtol=1e-6, atol=1e-9)
+    assert np.ptp(per_row) > 1e-4
+    # All rows distinct: no sharing, the plain path.
+    mde.share_voxel_rows = True
+    assert mde._inputs_shared(data.states, data.actions, data.predicted_next, sparse)[2] is None

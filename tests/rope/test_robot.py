@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import time
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -162,16 +161,20 @@ def test_reachable_rejects_targets_out_of_reach_and_checks_its_inputs(kinematics
         kinematics.reachable(far, near, q_seed=np.zeros(3))
 
 
-def test_reachability_is_fast(kinematics):
+def test_targets_near_the_nominal_pose_are_reached_within_tolerance(kinematics):
+    # 4,000 targets within 0.1 m of the nominal tool positions: every one is reachable, the
+    # returned q is within the joint limits and its tools are within the position tolerance.
+    # (Speed is measured by benchmarks/reachability_speed.py, not here.)
     rng = np.random.default_rng(3)
     nominal = np.concatenate([kinematics.nominal_poses[f][:3, 3] for f in R.TOOL_FRAMES])
     targets = nominal + rng.uniform(-0.1, 0.1, (4000, 6))
-    kinematics.reachable(targets[:1, :3], targets[:1, 3:])  # the kernel's first-use compile
-    start = time.perf_counter()
-    kinematics.reachable(targets[:, :3], targets[:, 3:])
-    rate = len(targets) / (time.perf_counter() - start)
-    # The benchmark target is 10,000/s; a shared 2-core machine gets a margin here.
-    assert rate > 3000, rate
+    q, ok = kinematics.inverse_kinematics(targets[:, :3], targets[:, 3:])
+    assert ok.all()
+    assert np.all(q >= kinematics.lower) and np.all(q <= kinematics.upper)
+    positions, _, _ = kinematics.batch_fk(q)
+    tol = kinematics.settings.position_tolerance
+    assert np.linalg.norm(positions[:, 0] - targets[:, :3], axis=1).max() < tol
+    assert np.linalg.norm(positions[:, 1] - targets[:, 3:], axis=1).max() < tol
 
 
 def test_engine_bay_is_static_and_its_regions_are_where_documented(scene):
