@@ -357,9 +357,11 @@ class RopeEnvironment(Environment):
             # offsets at the gripper radius (cheap, and catches grazing contacts).
             offsets = np.vstack([np.zeros(3), 0.02 * np.vstack([np.eye(3), -np.eye(3)])])
 
+            from focus_drake.voxel_kernels import any_occupied_near
+
             def point_in_obstacle(points):
-                pts = np.asarray(points, float).reshape(-1, 1, 3) + offsets[None]
-                return grid.occupied_at(pts.reshape(-1, 3)).reshape(-1, len(offsets)).any(axis=1)
+                # Compiled; the same answer as grid.occupied_at over points + offsets.
+                return any_occupied_near(grid, points, offsets)
         lower, upper = rope_target_box(s.workspace.lower, s.workspace.upper)
         return PlanningProblem(
             feasible=make_rope_feasibility(s.workspace.lower, s.workspace.upper,
