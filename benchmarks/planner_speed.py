@@ -91,13 +91,13 @@ def apply_pair(args) -> dict:
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model", default="source_rope",
+    parser.add_argument("--model", default=None,
                         help="dynamics checkpoint or shipped model name (default source_rope)")
     parser.add_argument("--mde", type=Path, default=None, help="MDE checkpoint")
     parser.add_argument("--pair", choices=sorted(PAIRS), default=None,
                         help="an online-study model pair from models/benchmark/ (sets --model, "
                              "--mde, --scenario and the study's planner settings)")
-    parser.add_argument("--scenario", default="target_rope",
+    parser.add_argument("--scenario", default=None,
                         help="scenario whose tasks are planned (default target_rope, the engine bay)")
     parser.add_argument("--analytic", action="store_true",
                         help="analytic rope model and sphere-region MDE in free space instead")
@@ -107,12 +107,24 @@ def parse_args(argv=None):
                         help="E (default the planner's)")
     parser.add_argument("--ompl-extensions", type=int, default=150,
                         help="extension budget per task of the OMPL-style loop (default 150)")
-    parser.add_argument("--plan-time-limit", type=float, default=10.0,
+    parser.add_argument("--plan-time-limit", type=float, default=None,
                         help="planner time limit per task (s, default 10)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mde-backend", choices=("numba", "numpy"), default="numba",
                         help="the MDE's inference backend (default numba; numpy: the reference)")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.pair is not None:
+        given = [flag for flag, value in (("--model", args.model), ("--mde", args.mde),
+                                          ("--scenario", args.scenario),
+                                          ("--plan-time-limit", args.plan_time_limit))
+                 if value is not None] + (["--analytic"] if args.analytic else [])
+        if given:
+            parser.error(f"--pair sets the model, MDE, scenario and planner limits itself; "
+                         f"drop {', '.join(given)}")
+    args.model = "source_rope" if args.model is None else args.model
+    args.scenario = "target_rope" if args.scenario is None else args.scenario
+    args.plan_time_limit = 10.0 if args.plan_time_limit is None else args.plan_time_limit
+    return args
 
 
 def load_models(args, domain):

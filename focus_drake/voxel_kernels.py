@@ -11,29 +11,28 @@ never builds the (M x offsets x 3) arrays. Compiled on first use, cached on disk
 
 from __future__ import annotations
 
-import math
 
-import numba
 import numpy as np
 
+from focus_drake.numba_compile import compiled
 
-@numba.njit(cache=True)
+
+@compiled(__name__)
 def _any_occupied_near(points, offsets, origin, resolution, occupancy):
     m, k = points.shape[0], offsets.shape[0]
     nx, ny, nz = occupancy.shape
     out = np.zeros(m, dtype=np.bool_)
-    inv = resolution
     for i in range(m):
         for j in range(k):
-            fx = math.floor(((points[i, 0] + offsets[j, 0]) - origin[0]) / inv)
-            fy = math.floor(((points[i, 1] + offsets[j, 1]) - origin[1]) / inv)
-            fz = math.floor(((points[i, 2] + offsets[j, 2]) - origin[2]) / inv)
-            # not (f >= 0) is also True for NaN: outside, as numpy's mask makes it
-            if not (fx >= 0.0 and fy >= 0.0 and fz >= 0.0):
+            x = ((points[i, 0] + offsets[j, 0]) - origin[0]) / resolution
+            y = ((points[i, 1] + offsets[j, 1]) - origin[1]) / resolution
+            z = ((points[i, 2] + offsets[j, 2]) - origin[2]) / resolution
+            # Inside the grid iff 0 <= floor(v) < n, i.e. 0 <= v < n (False for NaN): tested
+            # on the floats, so the int conversion below is of a value in range (truncation
+            # equals floor for v >= 0).
+            if not (0.0 <= x < nx and 0.0 <= y < ny and 0.0 <= z < nz):
                 continue
-            if fx >= nx or fy >= ny or fz >= nz:
-                continue
-            if occupancy[np.int64(fx), np.int64(fy), np.int64(fz)]:
+            if occupancy[np.int64(x), np.int64(y), np.int64(z)]:
                 out[i] = True
                 break
     return out

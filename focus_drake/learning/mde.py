@@ -225,6 +225,13 @@ def compiled_features(domain: Domain, states, actions, predicted_next) -> np.nda
     states = np.ascontiguousarray(states, dtype=np.float64)
     actions = np.ascontiguousarray(actions, dtype=np.float64)
     predicted_next = np.ascontiguousarray(predicted_next, dtype=np.float64)
+    # The kernel does not check bounds: check the shapes here.
+    b, s, a = states.shape[0] if states.ndim == 2 else -1, domain.state_dim, domain.action_dim
+    for name, arr, width in (("states", states, s), ("actions", actions, a),
+                             ("predicted_next", predicted_next, s)):
+        if arr.ndim != 2 or arr.shape != (b, width):
+            raise ValueError(f"compiled_features: {name} must be ({max(b, 0)}, {width}), "
+                             f"got {arr.shape}")
     slices = np.asarray(domain.centred_position_slices, dtype=np.int64).reshape(-1, 2)
     reference = np.asarray(domain.action_reference_indices, dtype=np.int64)
     out = np.empty((states.shape[0], feature_dim(domain)), dtype=np.float32)
@@ -555,8 +562,8 @@ class ModelDeviationEstimator:
                              f"{actions.shape[0]}, predicted_next {predicted_next.shape[0]}")
         backend = self.inference_backend
         if backend not in INFERENCE_BACKENDS:
-            raise ValueError(f"MDE: inference_backend must be one of {INFERENCE_BACKENDS}, "
-                             f"got {backend!r}")
+            raise ValueError("MDE: inference_backend must be one of "
+                             f"{', '.join(map(repr, INFERENCE_BACKENDS))}, got {backend!r}")
         if self.sparse_inference and backend == "numba" and _base_features(self.domain):
             feats = torch.from_numpy(compiled_features(self.domain, states, actions,
                                                        predicted_next))

@@ -23,24 +23,28 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from focus_drake.numba_compile import compiled
+
+_compiled = compiled(__name__)
+_inline = compiled(__name__, inline="always")
 
 # numpy's float -> int64 cast of NaN or of an out-of-range value gives this on x86; the
 # kernels return it too rather than leaving the conversion undefined.
 _INT64_MIN = np.int64(-9223372036854775808)
 
 
-@numba.njit(cache=True, inline="always")
+@_inline
 def _floor_index(x):
     """``np.floor(x).astype(np.int64)`` for one float64."""
-    y = math.floor(x)
-    if y >= -9.2e18 and y <= 9.2e18:  # False for NaN
+    y = np.floor(x)  # a float64 in numba (math.floor would already be an int64)
+    if y >= -9.223372036854775808e18 and y < 9.223372036854775808e18:  # False for NaN, inf
         return np.int64(y)
     return _INT64_MIN
 
 
-@numba.njit(cache=True, inline="always")
+@_inline
 def _clip(i, lo, hi):
     if i < lo:
         return lo
@@ -49,7 +53,7 @@ def _clip(i, lo, hi):
     return i
 
 
-@numba.njit(cache=True, inline="always")
+@_inline
 def _rope_centre(states, b, num_points, out):
     """:func:`focus_drake.voxels.crop_centres` of edge b into ``out`` (3,): the mean of the
     rope points, summed in point order as numpy's ``mean(axis=1)`` does."""
@@ -60,7 +64,7 @@ def _rope_centre(states, b, num_points, out):
         out[d] = s / num_points
 
 
-@numba.njit(cache=True, inline="always")
+@_inline
 def _voxel_flat(px, py, pz, centre, resolution, half_size, n):
     """:func:`focus_drake.voxels.crop_voxel_indices` for one point: the crop voxel's flat
     index (i n + j) n + k, or -1 outside the crop."""
@@ -72,7 +76,7 @@ def _voxel_flat(px, py, pz, centre, resolution, half_size, n):
     return (i * n + j) * n + k
 
 
-@numba.njit(cache=True, inline="always")
+@_inline
 def _mark(v, hit, voxels, count):
     """Record crop voxel v (flat index, -1: outside) once; ``voxels[:count]`` stays
     ascending, the order in which the reference adds them. Returns the new count."""
@@ -87,7 +91,7 @@ def _mark(v, hit, voxels, count):
     return count + 1
 
 
-@numba.njit(cache=True, inline="always")
+@_inline
 def _add_column(out, b, v, voxel_cell, voxel_pos, weights, channel):
     """Add the channel's weight column of crop voxel v (flat index) to its cell of edge b."""
     cell = voxel_cell[v]
@@ -96,7 +100,7 @@ def _add_column(out, b, v, voxel_cell, voxel_pos, weights, channel):
         out[b, cell, ch] += weights[channel, pos, ch]
 
 
-@numba.njit(cache=True)
+@_compiled
 def first_layer_preactivation(states, num_points, samples_per_segment, left_gripper,
                               right_gripper, n, resolution, f, tx, ty, tz, voxel_cell,
                               voxel_pos, weights, bias, table, table_shape, env_origin,
@@ -187,7 +191,7 @@ def first_layer_preactivation(states, num_points, samples_per_segment, left_grip
             _add_column(out, b, v, voxel_cell, voxel_pos, weights, 3)
 
 
-@numba.njit(cache=True)
+@_compiled
 def state_features(states, actions, predicted, ref_start, ref_stop, centred_slices,
                    action_reference, out):
     """:func:`focus_drake.learning.mde.mde_features` of the base Domain, into ``out``

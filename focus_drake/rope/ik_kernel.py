@@ -29,21 +29,13 @@ floors, NaN propagating as numpy's ``maximum``/``clip`` do), so the two agree to
 from __future__ import annotations
 
 import math
-import warnings
 
-import numba
 import numpy as np
 
+from focus_drake.numba_compile import compiled
 
-def _compiled(function):
-    """``numba.njit(cache=True)``, or without the on-disk cache if no cache location is
-    writable (numba then refuses ``cache=True`` at decoration time)."""
-    try:
-        return numba.njit(cache=True)(function)
-    except RuntimeError as error:
-        warnings.warn(f"focus_drake.rope.ik_kernel: {error}; compiling without a cache",
-                      RuntimeWarning, stacklevel=2)
-        return numba.njit(function)
+
+_compiled = compiled(__name__)
 
 
 @_compiled

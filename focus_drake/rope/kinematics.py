@@ -65,6 +65,11 @@ class IkSettings:
                 f"IkSettings.backend must be one of {', '.join(map(repr, IK_BACKENDS))}, "
                 f"got {self.backend!r}"
             )
+        # The compiled kernel indexes its error history by these: no negative values.
+        for name in ("iterations", "stall_window"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, np.integer)) and value >= 0):
+                raise ValueError(f"IkSettings.{name} must be a whole number >= 0, got {value!r}")
 
 
 class RobotKinematics:

@@ -131,7 +131,7 @@ def animate_plans(meshcat, anim, plans, step_times, d_max, draw_planned, planned
 
 
 def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rng=None,
-                        evaluation: bool = True, planned_name: str = "planned") -> dict:
+                        evaluation: bool = True) -> dict:
     """Run one episode (``focus_drake.runs.online.run_episode``) with Meshcat recording on and
     write the replay to ``out_html``, drawn by ``style``. ``env`` must have been built with a
     Meshcat. Returns the episode's metrics (plus ``replay``: the file)."""
@@ -174,7 +174,7 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
             "parents": p.tree_parents if has_tree else np.zeros(0, int),
             "errors": p.tree_errors if p.tree_errors is not None else None,
             "states": p.states, "first_step": first_step, "executed": executed, "t_plan": t_plan})
-    animate_plans(meshcat, anim, records, step_times, d_max, style.draw_planned, planned_name)
+    animate_plans(meshcat, anim, records, step_times, d_max, style.draw_planned, style.planned_name)
     save_recording(station, out_html, frame_points=style.frame_points(env, traj["states"], task.goal))
     metrics["replay"] = str(Path(out_html))
     return metrics

@@ -163,7 +163,7 @@ def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool 
     metrics. (The same call as :func:`focus_drake.rope.replay.record_episode`.)"""
     style = replay_style(env)
     return record_episode_with(style, env, models, task, cfg, out_html, rng=rng,
-                               evaluation=evaluation, planned_name=style.planned_name)
+                               evaluation=evaluation)
 
 
 def replay_style(env) -> WaterReplayStyle:

@@ -247,7 +247,10 @@ def test_shared_voxel_rows_equal_per_row_inputs(scene, sparse):
     rng = np.random.default_rng(11)
     data = obstacle_problem(rng, 60)
     runs = rng.integers(1, 9, size=40)
-    idx = np.repeat(rng.integers(0, 60, size=runs.size), runs)  # runs of equal start states
+    # runs of equal start states, neighbouring runs distinct; one state recurs non-adjacently
+    picks = rng.permutation(60)[:40]
+    picks[20] = picks[5]
+    idx = np.repeat(picks, runs)
     states = data.states[idx]
     actions = data.actions[rng.integers(0, 60, size=idx.size)]
     nxt = data.predicted_next[rng.integers(0, 60, size=idx.size)]
@@ -264,6 +267,10 @@ def test_shared_voxel_rows_equal_per_row_inputs(scene, sparse):
     per_row = mde.predict_error(states, actions, nxt)
     assert np.allclose(shared, per_row, rtol=1e-6, atol=1e-9)
     assert np.ptp(per_row) > 1e-4
+    # Chunks of 7 rows split runs across inference chunks: still the same numbers.
+    mde.share_voxel_rows, mde.inference_batch_size = True, 7
+    assert np.allclose(mde.predict_error(states, actions, nxt), per_row, rtol=1e-6, atol=1e-9)
+    mde.inference_batch_size = 1024
     # All rows distinct: no sharing, the plain path.
     mde.share_voxel_rows = True
     assert mde._inputs_shared(data.states, data.actions, data.predicted_next, sparse)[2] is None

@@ -174,6 +174,25 @@ def test_kernel_compiles_without_a_usable_cache_location():
         q_c, ok_c = compiled.inverse_kinematics(targets[:, :3], targets[:, 3:])
         q_r, ok_r = reference.inverse_kinematics(targets[:, :3], targets[:, 3:])
         assert (ok_c == ok_r).all() and np.abs(q_c - q_r).max() < 1e-8
+        # The other kernel modules import and agree too (one warning per module).
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            from focus_drake import voxel_kernels
+            from focus_drake.learning import mde_kernels
+        names = [str(w.message).split(":")[0] for w in caught]
+        assert names == ["focus_drake.voxel_kernels", "focus_drake.learning.mde_kernels"], names
+        from focus_drake.voxels import VoxelGrid
+        grid = VoxelGrid(np.zeros(3), 0.1, rng.random((8, 8, 8)) < 0.3, "k")
+        points = rng.uniform(-0.1, 0.9, (200, 3))
+        hit = voxel_kernels.any_occupied_near(grid, points, np.zeros((1, 3)))
+        assert (hit == grid.occupied_at(points)).all() and 0 < hit.mean() < 1
+        from focus_drake.domains.base import get_domain
+        from focus_drake.learning.mde import compiled_features, mde_features
+        rope = get_domain("rope")
+        s, a, n = (rng.normal(size=(5, rope.state_dim)), rng.normal(size=(5, rope.action_dim)),
+                   rng.normal(size=(5, rope.state_dim)))
+        assert np.array_equal(compiled_features(rope, s, a, n),
+                              mde_features(rope, s, a, n).astype(np.float32))
         print("ok", int(ok_c.sum()))
     """)
     # A locator list in which no locator applies to a plain source file: what numba meets when

@@ -41,3 +41,12 @@ def test_pair_benchmark_prints_the_with_mde_figures():
         assert float(lines[key]) > 0, key
     assert "target_rope_soft" in out.stdout and "d_max 0.02553" in out.stdout
     assert "time limit 5.0 s" in out.stdout
+
+
+def test_pair_refuses_the_flags_it_sets():
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "planner_speed.py"), "--pair", "focus_it7",
+         "--model", "source_rope", "--plan-time-limit", "3"],
+        capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.strip().splitlines()[-1].endswith("drop --model, --plan-time-limit")
