@@ -113,6 +113,8 @@ def parse_args(argv=None):
     parser.add_argument("--mde-backend", choices=("numba", "numpy"), default="numba",
                         help="the MDE's inference backend (default numba; numpy: the reference)")
     args = parser.parse_args(argv)
+    if args.goals < 1:
+        parser.error(f"--goals must be >= 1, got {args.goals}")
     if args.pair is not None:
         given = [flag for flag, value in (("--model", args.model), ("--mde", args.mde),
                                           ("--scenario", args.scenario),

@@ -91,10 +91,27 @@ def add_config_arguments(p):
         default = default_text({d: getattr(c, f.name) for d, c in by_domain.items()},
                                none=_NONE_MEANS.get(f.name, "not given"))
         if kind is bool:
-            p.add_argument(flag, type=lambda v: v.lower() in ("1", "true", "yes", "on"), default=None,
-                           metavar="BOOL", help=f"{text} ({default})")
+            p.add_argument(flag, type=parse_bool, default=None,
+                           metavar="BOOL", help=f"{text} ({default}; true/false, yes/no, on/off, 1/0)")
         else:
             p.add_argument(flag, type=kind, default=None, help=f"{text} ({default})")
+
+
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+
+
+def parse_bool(value: str) -> bool:
+    """A BOOL flag's value: true/false, yes/no, on/off or 1/0 (any case); anything else is
+    refused (argparse turns the ValueError into one line naming the flag, exit 2)."""
+    v = str(value).strip().lower()
+    if v in _TRUE:
+        return True
+    if v in _FALSE:
+        return False
+    raise ValueError(value)
+
+
+parse_bool.__name__ = "BOOL (true/false, yes/no, on/off, 1/0)"
 
 
 def config_from_args(args, base=None):

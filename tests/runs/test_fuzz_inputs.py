@@ -307,6 +307,12 @@ CASES = [
     ("evaluate-run-missing", lambda w: ["evaluate", "--run", w / "norun"], ["--run", "norun"]),
     ("evaluate-iterations-garbage", lambda w: ["evaluate", "--run", w / "run", "--iterations", "x,y"],
      ["--iterations"]),
+    # --- BOOL flags: only true/false, yes/no, on/off, 1/0 (once "maybe" silently meant False)
+    ("online-bool-flag-not-a-bool", lambda w: ONLINE + ["--planner-random-accepts", "maybe",
+                                                        "--out", w / "new"],
+     ["--planner-random-accepts", "maybe"]),
+    ("online-bool-flag-typo", lambda w: ONLINE + ["--async-finetune", "Ture", "--out", w / "new"],
+     ["--async-finetune", "Ture"]),
 ]
 
 
@@ -461,3 +467,16 @@ def test_files_without_fingerprint_load_with_one_warning(world, capsys):
     warnings = [line for line in err.strip().splitlines() if "warning" in line]
     assert len(warnings) == 1 and "no scenario fingerprint" in warnings[0] and "src" in warnings[0]
     assert (world / "m.pt").exists()
+
+
+def test_bool_flags_read_every_documented_spelling():
+    from focus_drake.commands.online import parse_bool
+
+    for text in ("1", "true", "True", "YES", "on", " On "):
+        assert parse_bool(text) is True
+    for text in ("0", "false", "FALSE", "no", "off"):
+        assert parse_bool(text) is False
+    for text in ("", "maybe", "2", "t"):
+        with pytest.raises(ValueError):
+            parse_bool(text)
+
