@@ -49,6 +49,15 @@ class Environment(ABC):
     # ``settle_seconds`` / ``settle_capped`` in Transition.info (the rope's quasi-static settle).
     settles: bool = False
 
+    @classmethod
+    def domain_for(cls, scenario):
+        """The Domain (state layout, distances, goal test) of a loaded scenario, without
+        building the scene: what ``Env(scenario).domain`` will be (the command line checks
+        checkpoints against it before any server or simulation starts)."""
+        from focus_drake.domains import get_domain
+
+        return get_domain(scenario.domain)
+
     @abstractmethod
     def reset(self, *args, **kwargs) -> np.ndarray:
         """Put the scene in its initial configuration (settled); returns the state."""

@@ -60,6 +60,19 @@ def flag(dest: str) -> str:
     return "--" + dest.replace("_", "-")
 
 
+def format_numbers(numbers) -> str:
+    """Sorted integers as a short text for messages: [0, 1, 2, 5] -> '0-2, 5' ('' if none)."""
+    items = sorted(set(int(n) for n in numbers))
+    parts, i = [], 0
+    while i < len(items):
+        j = i
+        while j + 1 < len(items) and items[j + 1] == items[j] + 1:
+            j += 1
+        parts.append(str(items[i]) if i == j else f"{items[i]}-{items[j]}")
+        i = j + 1
+    return ", ".join(parts)
+
+
 def check_number(name: str, value, rule) -> None:
     """Raise InputError naming ``name`` unless ``value`` is a finite number within ``rule``."""
     if value is None or isinstance(value, bool):
@@ -156,19 +169,63 @@ def resolve_checkpoint(name: str, spec) -> Path:
         raise MissingInputError(f"{name} {spec}: {exc}") from None
 
 
-def check_dynamics_checkpoint(name: str, spec, domain: str | None = None) -> dict:
-    """A readable dynamics checkpoint (of ``domain`` if given); returns its payload."""
-    from focus_drake.learning.checkpoint import CheckpointError, read_checkpoint
+def _strip_path(message: str, path: Path) -> str:
+    """A checkpoint error's text without its leading file name (the caller names it)."""
+    for prefix in (f"MDE checkpoint {path}: ", f"checkpoint {path}: ", f"{path}: "):
+        if message.startswith(prefix):
+            return message[len(prefix):]
+    return message
 
+
+def load_checkpoint_arg(name: str, spec, kind: str = "dynamics", domain=None,
+                        domain_from: str = "the scenario"):
+    """The model of a checkpoint a user named with flag or field ``name`` (``spec``: a file or
+    a shipped model's name): a ``DynamicsModel`` (``kind`` "dynamics") or a
+    ``ModelDeviationEstimator`` ("mde"), loaded in full (format, domain, the domain's
+    parameters, shapes, weights). ``domain``: a Domain (parameters checked too) or a domain
+    name, or None (the checkpoint's). Every command loads user-given checkpoints here, so that
+    each problem is one line naming the flag, the file and what it is not::
+
+        --model notes.txt: not a focus-drake checkpoint (not a file written by torch.save)
+        --mde runs/model.pt: a dynamics checkpoint, expected an MDE checkpoint
+        --pretrained source_watering: a 'water' checkpoint (field 'domain'), expected the 'rope' domain of the scenario
+    """
+    from focus_drake.errors import UserError
+    from focus_drake.learning.checkpoint import FORMAT, KINDS, load_dynamics, load_payload, not_a_checkpoint
+    from focus_drake.learning.mde import CHECKPOINT_FORMAT, ModelDeviationEstimator
+
+    if kind not in ("dynamics", "mde"):
+        raise ValueError(f"kind must be 'dynamics' or 'mde', got {kind!r}")
     path = check_input_file(name, resolve_checkpoint(name, spec))
+    fmt = FORMAT if kind == "dynamics" else CHECKPOINT_FORMAT
+    wanted = domain if domain is None or isinstance(domain, str) else domain.name
     try:
-        payload = read_checkpoint(path)
-    except CheckpointError as exc:
-        raise InputError(f"{name}: {exc}") from None
-    if domain is not None and payload.get("domain") != domain:
-        raise InputError(f"{name} {spec}: field 'domain' of the checkpoint is "
-                         f"{payload.get('domain')!r} but the scenario is a {domain!r} scene")
-    return payload
+        payload = load_payload(path)
+        if not isinstance(payload, dict) or payload.get("format") != fmt:
+            raise not_a_checkpoint(path, payload, KINDS[fmt])
+        if wanted is not None and payload.get("domain") != wanted:
+            raise InputError(f"{path}: a {payload.get('domain')!r} checkpoint (field 'domain'), "
+                             f"expected the {wanted!r} domain of {domain_from}")
+        if kind == "dynamics":
+            return load_dynamics(path, domain)
+        return ModelDeviationEstimator.load(path, domain)
+    except (UserError, ValueError) as exc:
+        raise InputError(f"{name} {spec}: {_strip_path(str(exc), path)}") from None
+    except (KeyError, TypeError, AttributeError) as exc:  # a focus-drake format with odd fields
+        raise InputError(f"{name} {spec}: not a usable focus-drake "
+                         f"{'dynamics' if kind == 'dynamics' else 'MDE'} checkpoint "
+                         f"({type(exc).__name__}: {exc})") from None
+
+
+def check_dynamics_checkpoint(name: str, spec, domain=None, domain_from: str = "the scenario"):
+    """A usable dynamics checkpoint (of ``domain`` if given: a Domain or its name); returns the
+    loaded model (:func:`load_checkpoint_arg`)."""
+    return load_checkpoint_arg(name, spec, "dynamics", domain, domain_from)
+
+
+def check_mde_checkpoint(name: str, spec, domain=None, domain_from: str = "the scenario"):
+    """A usable MDE checkpoint (:func:`load_checkpoint_arg`)."""
+    return load_checkpoint_arg(name, spec, "mde", domain, domain_from)
 
 
 def check_scenario(name: str, spec):
@@ -207,12 +264,14 @@ def check_hidden(name: str, value) -> None:
 
 
 # --- the online configuration ----------------------------------------------------------------
-def check_online_config(cfg, via_flags: bool = True, files: bool = True) -> None:
+def check_online_config(cfg, name=None, files: bool = True) -> None:
     """Every OnlineConfig field in range, phi parsable and, with ``files``, the scenario
-    loadable with tasks and the pre-trained checkpoint readable and of the scenario's domain
-    (InputError names the field and its flag)."""
-    def name(field):
-        return f"OnlineConfig.{field} ({flag(field)})" if via_flags else f"OnlineConfig.{field}"
+    loadable with tasks and the pre-trained checkpoint usable in the scenario's domain
+    (InputError naming the field as ``name(field)`` says: the command line passes the flag,
+    ``--episodes-per-iteration``; default ``OnlineConfig.episodes_per_iteration``)."""
+    if name is None:
+        def name(field):
+            return f"OnlineConfig.{field}"
 
     for f in fields(cfg):
         value = getattr(cfg, f.name)
@@ -223,9 +282,11 @@ def check_online_config(cfg, via_flags: bool = True, files: bool = True) -> None
     check_phi(name("phi"), cfg.phi)
     if not files:
         return
+    from focus_drake.runs.registry import scenario_domain_object
+
     scenario = check_scenario(name("scenario"), cfg.scenario)
     if not scenario.tasks:
         raise InputError(f"{name('scenario')}: scenario {cfg.scenario} lists no tasks (start/goal "
                          f"pairs), which the online loop needs")
     if cfg.pretrained:
-        check_dynamics_checkpoint(name("pretrained"), cfg.pretrained, scenario.domain)
+        check_dynamics_checkpoint(name("pretrained"), cfg.pretrained, scenario_domain_object(scenario))

@@ -34,6 +34,7 @@ from focus_drake.input_checks import (  # noqa: F401
     VERB_RULES,
     check_dataset_folder,
     check_dynamics_checkpoint,
+    check_mde_checkpoint,
     check_finite_numbers,
     check_hidden,
     check_input_file,
@@ -44,6 +45,8 @@ from focus_drake.input_checks import (  # noqa: F401
     check_phi,
     check_scenario,
     flag,
+    format_numbers,
+    load_checkpoint_arg,
     resolve_checkpoint,
 )
 
@@ -91,12 +94,29 @@ def _collect(args):
 
 
 def _view(args):
+    # Everything (the recorded episode's files too) before Meshcat starts.
     check_output_file("--record", args.record)
     if getattr(args, "run", None) is not None:
+        if args.scenario is not None:
+            raise InputError("give --scenario or --run, not both")
+        if args.episode is None:
+            raise InputError("--run needs --episode N")
         if not (Path(args.run) / "config.json").is_file():
             raise MissingInputError(f"--run {args.run}: no online run here "
                                     f"({Path(args.run) / 'config.json'} is missing)")
-    if args.scenario is not None:
+        from focus_drake.runs.episode_replay import check_recorded_episode
+
+        try:
+            check_recorded_episode(args.run, args.episode, args.eval_iteration)
+        except MissingInputError as exc:
+            which = (f"--episode {args.episode}" if args.eval_iteration is None else
+                     f"--eval-iteration {args.eval_iteration} --episode {args.episode}")
+            raise MissingInputError(f"{which}: {exc}") from None
+    elif args.scenario is None:
+        raise InputError("give --scenario (a scene) or --run DIR --episode N")
+    else:
+        if args.eval_iteration is not None or args.episode is not None:
+            raise InputError("--episode / --eval-iteration replay an episode of --run DIR")
         check_scenario("--scenario", args.scenario)
 
 
@@ -123,54 +143,86 @@ def _pretrain(args):
 
 
 def _adapt(args):
-    check_dynamics_checkpoint("--model", args.model)
+    from focus_drake.learning.workflow import dataset_domain_object
+
     for d in args.data:
         check_dataset_folder("--data", d)
+    check_dynamics_checkpoint("--model", args.model, dataset_domain_object(args.data),
+                              domain_from="--data")
     check_output_file("--out", args.out)
 
 
 def _plan(args):
+    # Everything, the checkpoints loaded in full into the scene's domain, before Meshcat starts.
+    from focus_drake.paths import default_pretrained
+    from focus_drake.runs.registry import scenario_domain_object
+
     scenario = check_scenario("--scenario", args.scenario)
     if not 0 <= args.task < len(scenario.tasks):
         raise InputError(f"--task {args.task}: the scenario {args.scenario} has "
                          f"{len(scenario.tasks)} tasks (0..{len(scenario.tasks) - 1})")
-    if args.model:
-        check_dynamics_checkpoint("--model", args.model, scenario.domain)
+    domain = scenario_domain_object(scenario)
+    check_dynamics_checkpoint("--model", args.model or default_pretrained(domain.name), domain)
     if args.mde:
-        check_input_file("--mde", args.mde)
+        check_mde_checkpoint("--mde", args.mde, domain)
     check_output_file("--record", args.record)
 
 
-def _online(args):
-    from focus_drake.commands.online import config_from_args
-    from focus_drake.runs.online import OnlineConfig, read_config
+def online_names(args, run_config=None):
+    """field -> what the user typed for it: the flag (``--episodes-per-iteration``) when the
+    command line gave it (or for a new run's defaults, which a flag overrides), else the
+    field of the resumed run's ``config.json``."""
+    from focus_drake.runs.online import OnlineConfig
 
-    check_output_folder("--run", args.run)
-    if args.resume:
-        base = read_config(args.run)  # RunError naming the missing or corrupt config.json
-    else:
-        if (Path(args.run) / "config.json").exists():
-            raise InputError(f"--run {args.run}: already holds a run; pass --resume to continue it "
-                             f"or choose another folder")
-        base = None
+    given = {f.name for f in fields(OnlineConfig) if getattr(args, f.name, None) is not None}
+
+    def name(field):
+        if field in given or run_config is None:
+            return flag(field)
+        return f"{run_config}: field '{field}'"
+
+    return name
+
+
+def _checked_online_config(args, base=None, run_config=None):
+    """The OnlineConfig of a command line, checked in full (ranges, choices, scenario, the
+    pre-trained checkpoint; an empty --pretrained is the scenario's shipped model), errors
+    naming the flag."""
+    from dataclasses import replace
+
+    from focus_drake.commands.online import config_from_args
+    from focus_drake.runs.online import OnlineConfig, default_pretrained_for
+
+    name = online_names(args, run_config)
     try:
         cfg = config_from_args(args, base)
     except TypeError as exc:
         raise InputError(f"online settings: {exc}") from None
     if not isinstance(cfg, OnlineConfig):
-        return
+        return cfg
     if not cfg.pretrained:  # the shipped model of the scenario's domain
-        from dataclasses import replace
-
-        from focus_drake.runs.online import default_pretrained_for
-
-        check_scenario("--scenario", cfg.scenario)
+        check_scenario(name("scenario"), cfg.scenario)
         cfg = replace(cfg, pretrained=default_pretrained_for(cfg.scenario))
-    check_online_config(cfg)
+    cfg.validate(name=name)
+    check_online_config(cfg, name=name)
+    return cfg
+
+
+def _online(args):
+    from focus_drake.runs.online import read_config
+
+    check_output_folder("--run", args.run)
+    if args.resume:
+        base = read_config(args.run)  # RunError naming the missing or corrupt config.json
+        _checked_online_config(args, base, Path(args.run) / "config.json")
+    else:
+        if (Path(args.run) / "config.json").exists():
+            raise InputError(f"--run {args.run}: already holds a run; pass --resume to continue it "
+                             f"or choose another folder")
+        _checked_online_config(args)
 
 
 def _sweep(args):
-    from focus_drake.commands.online import config_from_args
     from focus_drake.runs.online import METHODS
 
     check_output_folder("--root", args.root)
@@ -181,17 +233,34 @@ def _sweep(args):
                          f"{', '.join(METHODS)})")
     check_int_list("--seeds", args.seeds)
     check_int_list("--eval-iterations", getattr(args, "eval_iterations", None))
-    cfg = config_from_args(args)
-    if cfg.pretrained:
-        check_online_config(cfg)
+    cfg = _checked_online_config(args)
+    from focus_drake.runs.sweep import parse_iterations
+
+    asked = parse_iterations(getattr(args, "eval_iterations", None)) or []
+    beyond = [i for i in asked if i >= cfg.iterations]
+    if beyond:
+        raise InputError(f"--eval-iterations: {format_numbers(beyond)} beyond the runs' "
+                         f"{cfg.iterations} iterations (0..{cfg.iterations - 1})")
 
 
 def _evaluate(args):
+    from focus_drake.runs.online import finished_iterations, read_config
+    from focus_drake.runs.sweep import parse_iterations
+
+    check_int_list("--iterations", args.iterations)
+    asked = parse_iterations(args.iterations)
     for run in args.run:
         if not (Path(run) / "config.json").is_file():
             raise MissingInputError(f"--run {run}: no online run here ({Path(run) / 'config.json'} "
                                     f"is missing)")
-    check_int_list("--iterations", args.iterations)
+        done = finished_iterations(run, read_config(run))
+        if asked is None and not done:
+            raise InputError(f"--run {run}: no fine-tuned iteration to evaluate yet (focus-drake "
+                             f"online --run {run} --resume continues the run)")
+        missing = [i for i in asked or [] if i not in done]
+        if missing:
+            raise InputError(f"--iterations {args.iterations}: run {run} has no fine-tuned iteration "
+                             f"{format_numbers(missing)} (finished: {format_numbers(done) or 'none yet'})")
     check_output_file("--figure", args.figure)
 
 
@@ -204,10 +273,23 @@ def _validate(args):
         if getattr(args, name, None):
             check_dataset_folder(flag(name), getattr(args, name))
     if args.model:
-        check_dynamics_checkpoint("--model", args.model)
-    for name in ("source_scenario", "target_scenario"):
+        # Of the target data's domain when it is given (validation loads it so).
+        data = args.target_train_data or args.target_validation_data
+        if data:
+            from focus_drake.learning.workflow import dataset_domain
+
+            check_dynamics_checkpoint("--model", args.model, dataset_domain([data]),
+                                      domain_from=flag("target_train_data" if args.target_train_data
+                                                       else "target_validation_data"))
+        else:
+            check_dynamics_checkpoint("--model", args.model)
+    for name, data_names in (("source_scenario", ("source_data",)),
+                             ("target_scenario", ("target_train_data", "target_validation_data"))):
         if getattr(args, name, None):
-            check_scenario(flag(name), getattr(args, name))
+            scenario = check_scenario(flag(name), getattr(args, name))
+            for data in data_names:
+                if getattr(args, data, None):
+                    check_data_scenario(flag(data), getattr(args, data), flag(name), scenario)
     check_output_folder("--out", args.out)
     try:
         build_config(args)
@@ -215,11 +297,40 @@ def _validate(args):
         raise InputError(f"validation settings: {exc}") from None
 
 
+def dataset_scenario(folder) -> tuple[str | None, str]:
+    """The scenario a dataset folder was collected in and where that is recorded: its
+    manifest's ``scenario_name`` (``scenario`` in older manifests), else the fingerprint of
+    its first trajectory file; (None, "") when neither records one."""
+    from focus_drake.data import list_trajectories, read_manifest
+    from focus_drake.integrity import read_fingerprint
+
+    manifest = read_manifest(folder)
+    name = manifest.get("scenario_name") or manifest.get("scenario")
+    if name:
+        return str(name), "manifest.json"
+    files = list_trajectories(folder)
+    fp = read_fingerprint(files[0]) if files else None
+    if fp is not None:
+        return fp["scenario_name"], Path(files[0]).name
+    return None, ""
+
+
+def check_data_scenario(data_flag: str, folder, scenario_flag: str, scenario) -> None:
+    """Refuse a dataset collected in another scenario than the one the user named (by name;
+    a dataset that records none is taken as given)."""
+    recorded, where = dataset_scenario(folder)
+    if recorded is not None and recorded != scenario.name:
+        raise InputError(f"{data_flag} {folder}: collected in scenario '{recorded}' (its {where}), "
+                         f"but {scenario_flag} is '{scenario.name}'")
+
+
 def _demo(args):
+    from focus_drake.runs.registry import scenario_domain_object
+
     check_output_folder("--out", args.out)
-    check_scenario("--scenario", args.scenario)
+    scenario = check_scenario("--scenario", args.scenario)
     if getattr(args, "model", None):
-        check_dynamics_checkpoint("--model", args.model)
+        check_dynamics_checkpoint("--model", args.model, scenario_domain_object(scenario))
 
 
 _VERBS = {"collect": _collect, "view": _view, "pretrain": _pretrain, "adapt": _adapt,

@@ -1,16 +1,17 @@
 """focus-drake demo: the whole FOCUS pipeline in miniature, printing where its outputs are.
 
+It prints each stage as ``stage N of 4: ...`` (of 5 when it pre-trains):
+
 1. the source dynamics model: by default the shipped pre-trained model of the scenario's domain
    (models/pretrained/source_rope.pt, or source_watering.pt for ``--scenario target_watering``;
    see their data cards), so the online part adapts a good source model; with ``--pretrain``
-   instead random-action source data is collected in the domain's source scene (rope: floating
-   grippers, free space; water: free-space pours), with an HTML replay, and a model pre-trained
-   on it,
-2. (with ``--pretrain``) the pre-training loss curves,
-3. a few FOCUS online iterations in the target scene (rope: dual-arm robot, engine bay, target
+   (or when no shipped model is found) two stages instead: random-action source data collected
+   in the domain's source scene (rope: floating grippers, free space; water: free-space pours),
+   with an HTML replay, then a model pre-trained on it (loss curves),
+2. a few FOCUS online iterations in the target scene (rope: dual-arm robot, engine bay, target
    rope; water: the shorter container, triple viscosity, a plant in the target),
-4. evaluation of each iteration's frozen models and a Fig. 4-like figure,
-5. an HTML replay of a final planned-and-executed episode (RRT tree, planned vs executed rope or
+3. evaluation of each iteration's frozen models and a Fig. 4-like figure,
+4. an HTML replay of a final planned-and-executed episode (RRT tree, planned vs executed rope or
    container).
 
 The online run starts from the domain's online defaults (focus_drake/<domain>/configs/online.yaml,
@@ -112,8 +113,14 @@ def run(args) -> int:
     t0 = time.time()
     outputs = {}
 
+    # The stages, numbered as they run ("stage 2 of 4: ..."): with pre-training (asked for, or
+    # no shipped model) 1 collect and 2 pre-train come first; without, 1 is the shipped model.
+    stages = {"done": 0, "total": 4}
+
     def stage(text):
-        print(f"\n[{time.time() - t0:5.0f} s] {text}", flush=True)
+        stages["done"] += 1
+        print(f"\n[{time.time() - t0:5.0f} s] stage {stages['done']} of {stages['total']}: {text}",
+              flush=True)
 
     shipped = None
     if not args.pretrain:
@@ -127,7 +134,8 @@ def run(args) -> int:
             print(f"focus-drake demo: {exc}; collecting source data and pre-training from scratch "
                   "instead (as with --pretrain)", flush=True)
     if shipped is None:
-        stage(f"1/5 collecting random-action source data in {source_defaults.source_scenario} "
+        stages["total"] = 5
+        stage(f"collecting random-action source data in {source_defaults.source_scenario} "
               f"({scenes['source']})")
         data = out / "source_data"
         replay = out / "source_replay.html"
@@ -138,7 +146,7 @@ def run(args) -> int:
         outputs["source data"] = f"{data} ({manifest['transitions']} transitions)"
         outputs["source scene replay"] = replay
 
-        stage("2/5 pre-training the dynamics model on the source data")
+        stage("pre-training the dynamics model on the source data")
         model = out / "source_model.pt"
         if not model.exists():
             architecture = (DynamicsConfig() if source_defaults.hidden is None
@@ -156,8 +164,8 @@ def run(args) -> int:
 
         args.model = args.model or default_pretrained_for(args.scenario)
 
-        stage(f"1-2/5 source model: the shipped pre-trained model '{args.model}' (no source data "
-              "collection, no pre-training; --pretrain does both from scratch)")
+        stage(f"the source model: the shipped pre-trained model '{args.model}' (nothing to collect or "
+              "pre-train; --pretrain does both from scratch)")
         try:
             model = resolve_model_path(args.model)
         except FileNotFoundError as exc:
@@ -170,7 +178,7 @@ def run(args) -> int:
         if card.exists():
             outputs["its data card"] = card
 
-    stage(f"3/5 FOCUS online learning in the target scene ({scenes['target']})")
+    stage(f"FOCUS online learning in the target scene ({scenes['target']})")
     run_dir = out / "online_focus"
     cfg = demo_config(args, domain, model)
     online = OnlineRun(run_dir, resume=True) if (run_dir / "config.json").exists() else OnlineRun(run_dir, cfg)
@@ -178,7 +186,7 @@ def run(args) -> int:
     outputs["online run (config, data, models, metrics)"] = run_dir
     outputs["online report"] = run_dir / "report.txt"
 
-    stage("4/5 evaluating each iteration's frozen models (no random accepts)")
+    stage("evaluating each iteration's frozen models (no random accepts)")
     rows = evaluate_run(run_dir, episodes_per_iteration=args.eval_episodes,
                         plan_time_limit_s=EVAL_PLAN_TIME_LIMIT_S,
                         progress=True, env=online.env)
@@ -187,7 +195,7 @@ def run(args) -> int:
     outputs["evaluation figure (like Fig. 4)"] = plot_online_results(table, out / "evaluation.png",
                                                                    title="demo evaluation (FOCUS)")
 
-    stage("5/5 recording a planned-and-executed episode with the final models")
+    stage("recording a planned-and-executed episode with the final models")
     env = make_environment(online.config.scenario, meshcat=start_meshcat())
     last = args.iterations - 1
     models = Models(load_dynamics_checkpoint(dynamics_path(run_dir, last), env.domain),

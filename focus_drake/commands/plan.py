@@ -33,25 +33,25 @@ def add_arguments(p):
 def run(args) -> int:
     import numpy as np
 
+    from focus_drake.input_checks import check_dynamics_checkpoint, check_mde_checkpoint
     from focus_drake.runs.collect import make_environment
-    from focus_drake.errors import InputError
-    from focus_drake.runs.online import Models, OnlineConfig, load_dynamics_checkpoint, load_mde_checkpoint
+    from focus_drake.runs.online import Models, OnlineConfig
+    from focus_drake.runs.registry import load_any_scenario, scenario_domain_object
     from focus_drake.runs.replays import record_episode
     from focus_drake.viz import start_meshcat
 
-    env = make_environment(args.scenario, meshcat=start_meshcat())
-    tasks = env.tasks()
-    if not 0 <= args.task < len(tasks):
-        raise InputError(f"--task {args.task}: the scenario has {len(tasks)} tasks")
+    # The models first (every input was checked, validate_inputs), then the server and scene.
+    scenario = load_any_scenario(args.scenario)
+    domain = scenario_domain_object(scenario)
     if args.model is None:
         from focus_drake.paths import default_pretrained
 
-        args.model = default_pretrained(env.domain.name)
+        args.model = default_pretrained(domain.name)
         print(f"dynamics model: the shipped {args.model} (--model to choose another)")
-    models = Models(load_dynamics_checkpoint(args.model, env.domain),
-                    load_mde_checkpoint(args.mde, env.domain) if args.mde else None)
-    if args.d_max is not None and not args.d_max > 0:
-        raise InputError(f"--d-max must be > 0, got {args.d_max}")
+    models = Models(check_dynamics_checkpoint("--model", args.model, domain),
+                    check_mde_checkpoint("--mde", args.mde, domain) if args.mde else None)
+    env = make_environment(scenario, meshcat=start_meshcat())
+    tasks = env.tasks()
     from focus_drake.learning.thresholds import describe, resolve_thresholds
 
     print(describe(resolve_thresholds(models.dynamics, env.domain, d_max=args.d_max,

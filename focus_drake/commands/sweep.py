@@ -48,6 +48,12 @@ def run(args) -> int:
         return 2
     try:
         base = config_from_args(args)
+        if not base.pretrained:  # the shipped model of the scenario's domain, as online
+            from dataclasses import replace
+
+            from focus_drake.runs.online import default_pretrained_for
+
+            base = replace(base, pretrained=default_pretrained_for(base.scenario))
         rows = sweep(args.root, base, args.methods.split(","), parse_seeds(args.seeds), args.workers,
                      args.executor, args.eval_episodes, args.eval_plan_time_limit,
                      progress=not args.no_progress, eval_iterations=parse_iterations(args.eval_iterations),

@@ -77,16 +77,8 @@ def run(args) -> int:
     from focus_drake.rope.scenario import ScenarioError
     from focus_drake.viz import draw_goals, draw_workspace, frame_scene, save_recording, start_meshcat
 
-    if args.run is not None:
-        if args.episode is None:
-            print("focus-drake view: --run needs --episode N", file=sys.stderr)
-            return 2
-        if args.scenario is not None:
-            print("focus-drake view: give --scenario or --run, not both", file=sys.stderr)
-            return 2
-    elif args.scenario is None:
-        print("focus-drake view: give --scenario (a scene) or --run DIR --episode N", file=sys.stderr)
-        return 2
+    # --run / --episode / --scenario were checked (the episode's files too) before this
+    # (focus_drake.validate_inputs), so that no server starts for bad input.
     meshcat = start_meshcat(args.port)
     print(f"Meshcat: {meshcat.web_url()}", flush=True)
     if args.run is not None:

@@ -119,15 +119,59 @@ def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None 
     return path
 
 
+# What each checkpoint format is, in words (the MDE's format is focus_drake.learning.mde's
+# CHECKPOINT_FORMAT; tests check that the two agree).
+KINDS = {FORMAT: "a dynamics checkpoint", "focus_drake.mde": "an MDE checkpoint"}
+
+
+def unreadable_reason(path: Path, exc: BaseException) -> str:
+    """Why ``torch.load`` could not read ``path``, in words (not torch's own text)."""
+    import pickle
+
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as err:
+        return f"cannot be read ({err.strerror or err})"
+    if not head:
+        return "an empty file"
+    if isinstance(exc, pickle.UnpicklingError) and "weights only" in str(exc).lower():
+        return ("a torch file holding Python objects (e.g. a whole pickled model), not the plain "
+                "dict of a focus-drake checkpoint")
+    if head.startswith(b"PK"):
+        return "a zip file that torch cannot read: truncated, or not written by torch.save"
+    return "not a file written by torch.save"
+
+
+def checkpoint_kind(payload) -> str | None:
+    """``"a dynamics checkpoint"``, ``"an MDE checkpoint"``, or None for anything else."""
+    return KINDS.get(payload.get("format")) if isinstance(payload, dict) else None
+
+
+def not_a_checkpoint(path, payload, expected: str) -> CheckpointError:
+    """The error for a readable torch file that is not ``expected`` (a KINDS value): another
+    focus-drake checkpoint kind, or no focus-drake checkpoint at all."""
+    kind = checkpoint_kind(payload)
+    if kind is not None:
+        return CheckpointError(f"{path}: {kind}, expected {expected}")
+    what = (f"a torch file of a {type(payload).__name__}" if not isinstance(payload, dict) else
+            "a torch file without focus-drake's 'format' field")
+    return CheckpointError(f"{path}: not a focus-drake checkpoint ({what})")
+
+
 def load_payload(path: Path, what: str = "checkpoint"):
-    """``torch.load`` of a checkpoint file (CPU, weights only) with errors naming the file."""
+    """``torch.load`` of a checkpoint file (CPU, weights only) with errors naming the file (a
+    file torch cannot read: "not a focus-drake checkpoint" and why, without torch's text)."""
     path = Path(path)
     if not path.exists():
         raise MissingInputError(f"{what} not found: {path}")
+    if path.is_dir():
+        raise MissingInputError(f"{what} {path}: is a folder, expected a file")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
-        raise CheckpointError(f"cannot read {what} {path}: {exc}") from exc
+        raise CheckpointError(f"{path}: not a focus-drake checkpoint "
+                              f"({unreadable_reason(path, exc)})") from exc
 
 
 def read_checkpoint(path: str | Path) -> dict:
@@ -137,11 +181,7 @@ def read_checkpoint(path: str | Path) -> dict:
     path = resolve_model_path(path)
     payload = load_payload(path, "checkpoint")
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(
-            f"{path} is not a focus_drake dynamics checkpoint (field 'format' is "
-            f"{payload.get('format') if isinstance(payload, dict) else type(payload).__name__!r}, "
-            f"expected '{FORMAT}')"
-        )
+        raise not_a_checkpoint(path, payload, KINDS[FORMAT])
     if payload.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(
             f"{path}: field 'format_version' is {payload.get('format_version')}, this code reads "

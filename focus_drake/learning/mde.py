@@ -715,8 +715,9 @@ class ModelDeviationEstimator:
         path = Path(path)
         payload = load_payload(path, "MDE checkpoint")
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{path} is not an MDE checkpoint (format "
-                             f"{payload.get('format') if isinstance(payload, dict) else None!r})")
+            from focus_drake.learning.checkpoint import KINDS, not_a_checkpoint
+
+            raise not_a_checkpoint(path, payload, KINDS[CHECKPOINT_FORMAT])
         if payload.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"MDE checkpoint {path}: version {payload.get('version')}, this "
                              f"code reads version {CHECKPOINT_VERSION}")

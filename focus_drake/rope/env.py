@@ -68,10 +68,14 @@ class RopeEnvironment(Environment):
 
     settles = True  # step() ends with the quasi-static settle (settle_seconds, settle_capped)
 
+    @classmethod
+    def domain_for(cls, scenario):
+        # The state layout follows the scenario's rope (rope.num_points points).
+        return get_domain(scenario.domain, num_points=scenario.rope.num_points)
+
     def __init__(self, scenario: Scenario | str, meshcat=None):
         self.scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
-        # The state layout follows the scenario's rope (rope.num_points points).
-        self.domain = get_domain(self.scenario.domain, num_points=self.scenario.rope.num_points)
+        self.domain = self.domain_for(self.scenario)
         self.station = build_rope_diagram(self.scenario, meshcat)
         self.diagram = self.station.diagram
         self.simulator = Simulator(self.diagram)

@@ -201,6 +201,44 @@ def recorded_episode_files(run_dir, episode: int, evaluation_iteration: int | No
             stem.with_name(stem.name + "_plans.npz"))
 
 
+def check_recorded_episode(run_dir, episode: int, evaluation_iteration: int | None = None):
+    """The recorded files of an episode that can be replayed, checked before any scene or
+    server is built: ``(config, metrics, metrics file, trajectory file, plans file)``. A missing
+    episode is a MissingInputError saying which episodes the run has; a task the run's
+    scenario no longer has, an InputError."""
+    from focus_drake.errors import InputError, MissingInputError
+    from focus_drake.input_checks import format_numbers
+    from focus_drake.runs.online import read_config
+    from focus_drake.runs.registry import load_any_scenario
+
+    run_dir = Path(run_dir)
+    cfg = read_config(run_dir)
+    metrics_file, traj_file, plan_file = recorded_episode_files(run_dir, episode, evaluation_iteration)
+    if not metrics_file.exists():
+        prefix = metrics_file.name.rsplit("_", 1)[0] + "_"
+        have = format_numbers(int(f.stem[len(prefix):]) for f in metrics_file.parent.glob(prefix + "*.json")
+                              if f.stem[len(prefix):].isdigit())
+        if evaluation_iteration is None:
+            raise MissingInputError(f"run {run_dir} has no online episode {episode} "
+                                    f"({'recorded: ' + have if have else 'none recorded yet'})")
+        raise MissingInputError(
+            f"run {run_dir} has no evaluation episode {episode} of iteration {evaluation_iteration} "
+            + (f"(recorded: {have})" if have else
+               f"(none recorded; focus-drake evaluate --run {run_dir} --iterations {evaluation_iteration})"))
+    try:
+        metrics = json.loads(metrics_file.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{metrics_file}: corrupt episode record ({exc})") from None
+    if not traj_file.exists() or not plan_file.exists():
+        missing = traj_file if not traj_file.exists() else plan_file
+        raise MissingInputError(f"{missing}: this run did not record it (runs made before "
+                                "trajectories and plans were recorded cannot be replayed)")
+    tasks = [t.name for t in load_any_scenario(cfg.scenario).tasks]
+    if metrics.get("task") not in tasks:
+        raise InputError(f"{metrics_file}: task '{metrics.get('task')}' is not in scenario {cfg.scenario}")
+    return cfg, metrics, metrics_file, traj_file, plan_file
+
+
 def run_d_max(run_dir, cfg, domain) -> float:
     """The d_max the run planned with: config.json's resolved thresholds, else the configured
     one, else the domain's."""
@@ -222,32 +260,19 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat=None,
     absolute difference of a state entry between the re-simulated and the recorded states, in
     ``state_unit``: rope m), the camera and the replay's duration (s)."""
     from focus_drake.data import load_trajectory
-    from focus_drake.runs.online import read_config
     from focus_drake.runs.plan_records import load_episode_plans
     from focus_drake.runs.registry import make_environment
     from focus_drake.viz import frame_scene, save_recording, start_meshcat
 
     run_dir = Path(run_dir)
-    cfg = read_config(run_dir)
-    metrics_file, traj_file, plan_file = recorded_episode_files(run_dir, episode, evaluation_iteration)
-    if not metrics_file.exists():
-        done = sorted(metrics_file.parent.glob(metrics_file.name.rsplit("_", 1)[0] + "_*.json"))
-        have = f"{len(done)} finished" if done else "none finished"
-        raise FileNotFoundError(f"{metrics_file}: no such episode in {run_dir} ({have})")
-    metrics = json.loads(metrics_file.read_text())
-    if not traj_file.exists() or not plan_file.exists():
-        missing = traj_file if not traj_file.exists() else plan_file
-        raise FileNotFoundError(f"{missing}: this run did not record it (runs made before "
-                                "trajectories and plans were recorded cannot be replayed)")
+    cfg, metrics, metrics_file, traj_file, plan_file = check_recorded_episode(
+        run_dir, episode, evaluation_iteration)
     traj = load_trajectory(traj_file)
     recorded_plans = load_episode_plans(plan_file)
     meshcat = meshcat or start_meshcat()
     env = make_environment(cfg.scenario, meshcat=meshcat)
     style = replay_style(env)
-    tasks = {t.name: t for t in env.tasks()}
-    if metrics["task"] not in tasks:
-        raise ValueError(f"{metrics_file}: task '{metrics['task']}' is not in scenario {cfg.scenario}")
-    task = tasks[metrics["task"]]
+    task = {t.name: t for t in env.tasks()}[metrics["task"]]  # checked above
     domain, station = env.domain, env.station
     d_max = run_d_max(run_dir, cfg, domain)
     states, actions = traj["states"], traj["actions"]

@@ -46,3 +46,11 @@ def make_environment(scenario, meshcat=None):
     if isinstance(scenario, (str, Path)):
         scenario = load_any_scenario(scenario)  # ScenarioError naming the file and field
     return environment_class(getattr(scenario, "domain", "rope"))(scenario, meshcat=meshcat)
+
+
+def scenario_domain_object(scenario):
+    """The Domain a scenario's environment will have (its state layout and distances), without
+    building the scene. ``scenario``: a loaded scenario, a YAML path or a shipped name."""
+    if isinstance(scenario, (str, Path)):
+        scenario = load_any_scenario(scenario)
+    return environment_class(getattr(scenario, "domain", "rope")).domain_for(scenario)

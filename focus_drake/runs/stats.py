@@ -267,9 +267,19 @@ def line_with_band(ax, xs, ys, lo, hi, method: str):
     return line
 
 
+def point_with_whiskers(ax, x, y, lo, hi, method: str):
+    """One method's single value with its 95 % CI as whiskers (a band of one point is
+    invisible); returns the marker's line."""
+    container = ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], fmt="o", ms=7, capsize=6,
+                            label=method, color=METHOD_COLORS.get(method))
+    return container.lines[0]
+
+
 def plot_online_results(table: list[dict], path, title: str = "", x: str = "iteration") -> Path:
     """Figure like the paper's Fig. 4: three panels over iterations, one line per method, the
-    shaded band the 95 % bootstrap CI."""
+    shaded band the 95 % bootstrap CI. A table of a single iteration (``focus-drake demo
+    --iterations 1``, ``evaluate --iterations 4``) is drawn as points with CI whiskers over
+    an axis with that one integer tick."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -277,18 +287,27 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
     import matplotlib.ticker
 
     methods = sorted({r["method"] for r in table})
+    values = sorted({float(r[x]) for r in table})
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharex=True)
     for ax, (metric, label) in zip(axes, FIG4_PANELS):
-        for method in methods:
+        for k, method in enumerate(methods):
             rows = sorted((r for r in table if r["method"] == method), key=lambda r: r[x])
             xs = np.array([r[x] for r in rows], dtype=float)
             ys = np.array([r[metric] for r in rows], dtype=float)
             lo = np.array([r[f"{metric}_low"] for r in rows], dtype=float)
             hi = np.array([r[f"{metric}_high"] for r in rows], dtype=float)
-            line_with_band(ax, xs, ys, lo, hi, method)
+            if len(values) == 1:  # methods side by side around the one x
+                offset = 0.12 * (k - (len(methods) - 1) / 2)
+                point_with_whiskers(ax, xs[0] + offset, ys[0], lo[0], hi[0], method)
+            else:
+                line_with_band(ax, xs, ys, lo, hi, method)
         ax.set_title(label)
         ax.set_xlabel(x)
-        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+        if len(values) == 1:
+            ax.set_xticks(values, [f"{v:g}" for v in values])
+            ax.set_xlim(values[0] - 1.0, values[0] + 1.0)
+        else:
+            ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper left", fontsize=8)

@@ -74,10 +74,14 @@ class WaterEnvironment(Environment):
         meshcat: optional pydrake Meshcat to visualise into.
     """
 
+    @classmethod
+    def domain_for(cls, scenario):
+        return water_domain(scenario.distance_weights)
+
     def __init__(self, scenario: str | Path | WateringScenario, meshcat=None):
         self.scenario = scenario if isinstance(scenario, WateringScenario) else load_watering_scenario(scenario)
         s = self.scenario
-        self.domain = water_domain(s.distance_weights)
+        self.domain = self.domain_for(s)
         self.meshcat = meshcat
         # One built diagram per target-container position (tasks may move the target, which is
         # welded to the world, so moving it means another diagram; each is built once).

@@ -59,6 +59,29 @@ def test_summarize_over_seeds_and_plot(tmp_path):
     assert fig.stat().st_size > 10000
 
 
+def test_a_single_iteration_is_drawn_as_points_over_one_integer_tick(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)  # keep the figure to look at it
+    rows = [{"method": m, "seed": s, "iteration": 2, "success": (s + k) % 2 == 0, "plans": 1,
+             "plans_reaching_goal": 1, "model_error": 0.1, "data_used": 40}
+            for m in ("focus", "all_data") for s in range(3) for k in range(2)]
+    plot_online_results(summarize(rows), tmp_path / "one.png")
+    (fig,) = figures
+    for ax in fig.axes:
+        assert list(ax.get_xticks()) == [2.0] and ax.get_xlim() == (1.0, 3.0)
+        assert [t.get_text() for t in ax.get_xticklabels()] == ["2"]
+        kinds = {type(c).__name__ for c in ax.collections}
+        assert "LineCollection" in kinds and not any("Poly" in k for k in kinds)  # whiskers, no band
+        markers = [line for line in ax.lines if line.get_marker() == "o"]
+        assert len(markers) == 2  # one point per method, side by side
+        assert markers[0].get_xdata()[0] != markers[1].get_xdata()[0]
+
+
 def test_parse_iterations_and_seed_major_jobs(tmp_path):
     assert parse_iterations(None) is None and parse_iterations("all") is None
     assert parse_iterations("7,0,3") == [0, 3, 7]

@@ -174,7 +174,8 @@ def test_run_records_plans_and_view_replays_an_episode(run_dir, tmp_path, capsys
     assert evaluated.stat().st_size > 100_000
     # A missing episode is one clear line.
     assert cli_main(["view", "--run", str(run_dir), "--episode", "7", "--record", str(out)]) == 2
-    assert "no such episode" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--episode 7: run" in err and "no online episode 7 (recorded: 0-1)" in err
 
 
 def test_replay_final_frame_in_headless_chromium(run_dir, tmp_path):

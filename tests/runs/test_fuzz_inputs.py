@@ -52,6 +52,9 @@ def template(tmp_path_factory):
                        episodes_per_iteration=1)
     OnlineRun(root / "run", cfg)
     (root / "notes.txt").write_text("a file, not a folder\n")
+    from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+
+    ModelDeviationEstimator(domain, MDEConfig(use_voxels=False), seed=0).save(root / "mde.pt")
     return root
 
 
@@ -127,6 +130,42 @@ def hold_lock(folder: Path):
     proc = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "locked"
     return proc
+
+
+def finished_iteration(w: Path, it: int = 0, figure=True):
+    """Mark iteration ``it`` of the world's run fine-tuned (its record), with an evaluation
+    figure already there (which a refused evaluate must leave alone)."""
+    (w / "run" / "iterations").mkdir(exist_ok=True)
+    (w / "run" / "iterations" / f"iteration_{it:03d}.json").write_text('{"transitions": 3}')
+    if figure:
+        (w / "run" / "evaluation.png").write_bytes(b"the figure of an earlier evaluation")
+
+
+def odd_torch_file(w: Path, kind: str) -> Path:
+    """Files that are not focus-drake checkpoints: a tensor, a pickled object, truncated, empty."""
+    import argparse
+
+    path = w / f"{kind}.pt"
+    if kind == "tensor":
+        torch.save(torch.zeros(3), path)
+    elif kind == "object":
+        torch.save(argparse.Namespace(model=None), path)  # needs unpickling code: weights_only refuses
+    elif kind == "truncated":
+        path.write_bytes((w / "model.pt").read_bytes()[:400])
+    elif kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "dict":
+        torch.save({"weights": torch.zeros(2)}, path)
+    return path
+
+
+def edit_run_config(w: Path, **fields):
+    import json
+
+    path = w / "run" / "config.json"
+    d = json.loads(path.read_text())
+    d["config"].update(fields)
+    path.write_text(json.dumps(d))
 
 
 COLLECT = ["collect", "--scenario", "source_rope", "--trajectories", "2", "--no-progress"]
@@ -262,7 +301,51 @@ CASES = [
     ("adapt-model-missing", lambda w: ADAPT + ["--model", w / "none.pt", "--data", w / "src",
                                                "--out", w / "a.pt"], ["--model", "none.pt"]),
     ("adapt-model-not-a-checkpoint", lambda w: ADAPT + ["--model", w / "notes.txt", "--data", w / "src",
-                                                        "--out", w / "a.pt"], ["--model", "notes.txt"]),
+                                                        "--out", w / "a.pt"],
+     ["--model", "notes.txt", "not a focus-drake checkpoint (not a file written by torch.save)"]),
+    # --- checkpoints: one line naming the flag, the file and what it is not ------------------
+    ("adapt-model-is-an-mde", lambda w: ADAPT + ["--model", w / "mde.pt", "--data", w / "src", "--out", w / "a.pt"],
+     ["--model", "mde.pt", "an MDE checkpoint, expected a dynamics checkpoint"]),
+    ("adapt-model-is-a-tensor", lambda w: ADAPT + ["--model", odd_torch_file(w, "tensor"), "--data", w / "src",
+                                                   "--out", w / "a.pt"],
+     ["--model", "tensor.pt", "not a focus-drake checkpoint", "Tensor"]),
+    ("adapt-model-is-a-pickled-object", lambda w: ADAPT + ["--model", odd_torch_file(w, "object"), "--data",
+                                                           w / "src", "--out", w / "a.pt"],
+     ["--model", "object.pt", "not a focus-drake checkpoint", "Python objects"]),
+    ("adapt-model-truncated", lambda w: ADAPT + ["--model", odd_torch_file(w, "truncated"), "--data", w / "src",
+                                                 "--out", w / "a.pt"],
+     ["--model", "truncated.pt", "not a focus-drake checkpoint", "truncated"]),
+    ("adapt-model-empty", lambda w: ADAPT + ["--model", odd_torch_file(w, "empty"), "--data", w / "src",
+                                             "--out", w / "a.pt"], ["--model", "empty.pt", "an empty file"]),
+    ("adapt-model-plain-dict", lambda w: ADAPT + ["--model", odd_torch_file(w, "dict"), "--data", w / "src",
+                                                  "--out", w / "a.pt"],
+     ["--model", "dict.pt", "not a focus-drake checkpoint", "'format'"]),
+    ("adapt-model-other-domain", lambda w: ADAPT + ["--model", "source_watering", "--data", w / "src",
+                                                    "--out", w / "a.pt"],
+     ["--model source_watering", "'water' checkpoint", "'rope' domain of --data"]),
+    ("plan-model-not-a-checkpoint", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "notes.txt"],
+     ["--model", "notes.txt", "not a focus-drake checkpoint"]),
+    ("plan-model-is-an-mde", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "mde.pt"],
+     ["--model", "mde.pt", "an MDE checkpoint, expected a dynamics checkpoint"]),
+    ("plan-mde-not-a-checkpoint", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "model.pt",
+                                             "--mde", w / "notes.txt"],
+     ["--mde", "notes.txt", "not a focus-drake checkpoint"]),
+    ("plan-mde-is-a-dynamics-checkpoint", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "model.pt",
+                                                     "--mde", w / "model.pt"],
+     ["--mde", "model.pt", "a dynamics checkpoint, expected an MDE checkpoint"]),
+    ("plan-mde-missing", lambda w: ["plan", "--scenario", "source_rope", "--model", w / "model.pt",
+                                    "--mde", w / "none.pt"], ["--mde", "none.pt", "not found"]),
+    ("plan-model-other-domain", lambda w: ["plan", "--scenario", "source_watering", "--model", w / "model.pt"],
+     ["--model", "model.pt", "'rope' checkpoint", "'water' domain"]),
+    ("online-pretrained-is-an-mde", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "mde.pt"],
+     ["--pretrained", "mde.pt", "an MDE checkpoint, expected a dynamics checkpoint"]),
+    ("validate-model-not-a-checkpoint", lambda w: ["validate", "--model", w / "notes.txt", "--out", w / "v"],
+     ["--model", "notes.txt", "not a focus-drake checkpoint"]),
+    ("demo-model-is-an-mde", lambda w: ["demo", "--model", w / "mde.pt", "--out", w / "d"],
+     ["--model", "mde.pt", "an MDE checkpoint"]),
+    ("sweep-pretrained-not-a-checkpoint", lambda w: ["sweep", "--root", w / "s", "--scenario", "source_rope",
+                                                     "--pretrained", w / "notes.txt"],
+     ["--pretrained", "notes.txt", "not a focus-drake checkpoint"]),
     ("adapt-method-unknown", lambda w: ADAPT + ["--model", w / "model.pt", "--data", w / "src",
                                                 "--out", w / "a.pt", "--method", "magic"], ["--method"]),
     # --- online ---------------------------------------------------------------------------
@@ -307,6 +390,67 @@ CASES = [
     ("evaluate-run-missing", lambda w: ["evaluate", "--run", w / "norun"], ["--run", "norun"]),
     ("evaluate-iterations-garbage", lambda w: ["evaluate", "--run", w / "run", "--iterations", "x,y"],
      ["--iterations"]),
+    # evaluate: an iteration the run has not fine-tuned is refused before anything is written
+    ("evaluate-iteration-missing", lambda w: (finished_iteration(w, 0),
+                                              ["evaluate", "--run", w / "run", "--iterations", "7"])[1],
+     ["--iterations 7", "no fine-tuned iteration 7", "(finished: 0)"]),
+    ("evaluate-some-iterations-missing", lambda w: (finished_iteration(w, 0),
+                                                    ["evaluate", "--run", w / "run", "--iterations", "0-1,5"])[1],
+     ["--iterations 0-1,5", "no fine-tuned iteration 1, 5", "(finished: 0)"]),
+    ("evaluate-nothing-fine-tuned", lambda w: ["evaluate", "--run", w / "run"],
+     ["--run", "no fine-tuned iteration to evaluate yet"]),
+    ("sweep-eval-iterations-beyond", lambda w: ["sweep", "--root", w / "s", "--scenario", "source_rope",
+                                                "--pretrained", w / "model.pt", "--iterations", "3",
+                                                "--eval-iterations", "2,5-7"],
+     ["--eval-iterations", "5-7", "3 iterations"]),
+    # view: a missing episode is refused before Meshcat starts (test_no_server_before_refusal)
+    ("view-episode-missing", lambda w: ["view", "--run", w / "run", "--episode", "99"],
+     ["--episode 99", "no online episode 99", "none recorded yet"]),
+    ("view-eval-episode-missing", lambda w: ["view", "--run", w / "run", "--eval-iteration", "1", "--episode", "0"],
+     ["--eval-iteration 1 --episode 0", "no evaluation episode 0 of iteration 1", "focus-drake evaluate"]),
+    ("view-run-without-episode", lambda w: ["view", "--run", w / "run"], ["--run needs --episode"]),
+    ("view-episode-without-run", lambda w: ["view", "--scenario", "source_rope", "--episode", "2"],
+     ["--episode", "--run"]),
+    # validate: data collected in another scenario than the one named
+    ("validate-target-data-other-scenario",
+     lambda w: (shutil.copytree(w / "src", w / "src2"),
+                ["validate", "--target-scenario", "target_rope", "--target-train-data", w / "src",
+                 "--target-validation-data", w / "src2", "--model", w / "model.pt", "--out", w / "v"])[1],
+     ["--target-train-data", "src", "scenario 'source_rope'", "manifest.json", "--target-scenario is 'target_rope'"]),
+    ("validate-validation-data-other-scenario",
+     lambda w: ["validate", "--target-scenario", "target_rope_soft", "--target-validation-data", w / "src",
+                "--model", w / "model.pt", "--out", w / "v"],
+     ["--target-validation-data", "'source_rope'", "--target-scenario is 'target_rope_soft'"]),
+    ("validate-source-data-other-scenario",
+     lambda w: ["validate", "--source-scenario", "target_rope_soft", "--source-data", w / "src", "--out", w / "v"],
+     ["--source-data", "'source_rope'", "--source-scenario is 'target_rope_soft'"]),
+    ("validate-data-other-scenario-no-manifest",
+     lambda w: ((w / "src" / "manifest.json").unlink(),
+                ["validate", "--target-scenario", "target_rope", "--target-train-data", w / "src",
+                 "--model", w / "model.pt", "--out", w / "v"])[1],
+     ["--target-train-data", "'source_rope'", "traj_000000.npz"]),
+    # online settings are named as the user typed them: the flag, or the resumed run's field
+    ("online-episodes-per-iteration-0", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "model.pt",
+                                                            "--episodes-per-iteration", "0"],
+     ["--episodes-per-iteration: must be >= 1, got 0"]),
+    ("online-execution-unknown", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "model.pt",
+                                                     "--execution", "sometimes"],
+     ["--execution: unknown 'sometimes'", "open_loop, closed_loop"]),
+    ("online-method-unknown", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "model.pt",
+                                                  "--method", "magic"], ["--method: unknown method 'magic'"]),
+    ("online-phi-counter-unknown", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "model.pt",
+                                                       "--phi-counter", "local"], ["--phi-counter: unknown 'local'"]),
+    ("online-closed-loop-every-0", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "model.pt",
+                                                       "--closed-loop-every", "0"], ["--closed-loop-every: must be >= 1"]),
+    ("online-extensions-per-round-0", lambda w: ONLINE + ["--run", w / "r", "--pretrained", w / "model.pt",
+                                                          "--planner-extensions-per-round", "0"],
+     ["--planner-extensions-per-round: must be >= 1"]),
+    ("online-resume-bad-config-field", lambda w: (edit_run_config(w, episodes_per_iteration=0),
+                                                  ["online", "--run", w / "run", "--resume"])[1],
+     ["config.json: field 'episodes_per_iteration': must be >= 1, got 0"]),
+    ("sweep-execution-unknown", lambda w: ["sweep", "--root", w / "s", "--scenario", "source_rope",
+                                           "--pretrained", w / "model.pt", "--execution", "sometimes"],
+     ["--execution: unknown 'sometimes'"]),
     # --- BOOL flags: only true/false, yes/no, on/off, 1/0 (once "maybe" silently meant False)
     ("online-bool-flag-not-a-bool", lambda w: ONLINE + ["--planner-random-accepts", "maybe",
                                                         "--out", w / "new"],
@@ -325,9 +469,52 @@ def test_bad_input_is_one_named_line(name, setup, words, world, capsys):
     assert rc == 2, f"{name}: exit code {rc}, stderr {err!r}"
     assert len(lines) == 1, f"{name}: expected one stderr line, got {lines}"
     assert "Traceback" not in err
+    assert "OnlineConfig" not in lines[0], f"{name}: a Python class name instead of the flag or field"
     for word in words:
         assert word in lines[0], f"{name}: {word!r} not in {lines[0]!r}"
     assert tree_hash(world) == before, f"{name}: files in the world changed"
+
+
+NO_SERVER_CASES = ["plan-mde-is-a-dynamics-checkpoint", "plan-model-is-an-mde", "plan-model-other-domain",
+                   "view-episode-missing", "view-eval-episode-missing"]
+
+
+@pytest.mark.parametrize("name", NO_SERVER_CASES)
+def test_no_server_before_refusal(name, world, capsys, monkeypatch):
+    """Bad input of plan / view is refused before Meshcat (a server) starts."""
+    import focus_drake.viz
+
+    def no_server(*args, **kwargs):
+        raise AssertionError("Meshcat started before the input was checked")
+
+    monkeypatch.setattr(focus_drake.viz, "start_meshcat", no_server)
+    setup, words = {c[0]: c[1:] for c in CASES}[name]
+    rc, err = run_cli(setup(world), capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and words[0] in err, err
+
+
+def test_evaluate_run_refuses_missing_iterations_before_writing(world):
+    from focus_drake.runs.online import RunError, evaluate_run
+
+    finished_iteration(world, 0, figure=False)
+    before = tree_hash(world)
+    with pytest.raises(RunError, match=r"no fine-tuned iteration 3 to evaluate \(finished: 0\)"):
+        evaluate_run(world / "run", 1, iterations=[0, 3], progress=False)
+    assert tree_hash(world) == before and not (world / "run" / "evaluation").exists()
+
+
+def test_checkpoint_kinds_name_both_formats():
+    from focus_drake.learning.checkpoint import FORMAT, KINDS
+    from focus_drake.learning.mde import CHECKPOINT_FORMAT
+
+    assert set(KINDS) == {FORMAT, CHECKPOINT_FORMAT}
+
+
+def test_format_numbers():
+    from focus_drake.input_checks import format_numbers
+
+    assert format_numbers([5, 0, 1, 2, 9, 8]) == "0-2, 5, 8-9"
+    assert format_numbers([]) == "" and format_numbers([3]) == "3"
 
 
 def test_the_suite_is_large_enough():

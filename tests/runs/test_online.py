@@ -63,6 +63,13 @@ def test_tiny_online_run(pretrained, tmp_path):
     data = load_transitions(tmp_path / "run" / "data")
     assert len(data) == sum(r["transitions"] for r in rows)
     assert (tmp_path / "run" / "metrics.csv").exists() and "method focus" in (tmp_path / "run" / "report.txt").read_text()
+    # report.txt explains each column of its table under it.
+    report = (tmp_path / "run" / "report.txt").read_text()
+    header = next(line for line in report.splitlines() if line.startswith("iteration "))
+    legend = report[report.index("columns (one row per online iteration"):]
+    for column in header.split():
+        assert f"\n  {column} " in legend, column
+    assert "(m, the domain's distance)" in legend
     # A finished run does nothing more when resumed, and a second run in the folder is refused.
     assert OnlineRun(tmp_path / "run", resume=True).run(progress=False)["episodes"] == 4
     with pytest.raises(RunError, match="already holds a run"):

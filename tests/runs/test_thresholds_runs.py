@@ -56,7 +56,7 @@ def test_gamma_or_d_max_zero_is_refused_not_read_as_the_default(tmp_path, capsys
         flag = "--" + field.replace("_", "-")
         assert main(["online", "--run", str(tmp_path / field), flag, "0"]) == 2
         err = capsys.readouterr().err
-        assert f"OnlineConfig.{field} ({flag}): must be > 0, got 0.0" in err
+        assert f"focus-drake online: {flag}: must be > 0 (or not given), got 0.0" in err  # the flag typed
         assert not (tmp_path / field).exists()
 
 

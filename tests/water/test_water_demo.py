@@ -42,6 +42,9 @@ def test_demo_runs_the_watering_pipeline_from_the_shipped_model(tmp_path, capsys
     assert main(["demo", "--scenario", "target_watering", "--out", str(out), *TINY]) == 0
     printed = capsys.readouterr().out
     assert "the shipped pre-trained model 'source_watering'" in printed
+    # The stages as the user follows them: 1 of 4 ... 4 of 4.
+    stages = [line.split("] ", 1)[1].split(":")[0] for line in printed.splitlines() if "] stage " in line]
+    assert stages == [f"stage {k} of 4" for k in range(1, 5)]
     assert run_config(out)["pretrained"].endswith("source_watering.pt")
     check_online_part(out, printed)
 
@@ -53,6 +56,8 @@ def test_demo_pretrain_collects_the_domains_source_scene(tmp_path, capsys):
     assert main(["demo", "--scenario", "target_watering", "--out", str(out), "--pretrain",
                  "--trajectories", "2", "--actions", "4", "--epochs", "2", "--workers", "1", *TINY]) == 0
     printed = capsys.readouterr().out
+    stages = [line.split("] ", 1)[1].split(":")[0] for line in printed.splitlines() if "] stage " in line]
+    assert stages == [f"stage {k} of 5" for k in range(1, 6)]
     validation = yaml.safe_load((CONFIGS / "validation.yaml").read_text())
     manifest = json.loads((out / "source_data" / "manifest.json").read_text())
     assert manifest["scenario"] == validation["source_scenario"] == "source_watering"

@@ -78,6 +78,7 @@ from focus_drake.runs.online.run_folder import (  # noqa: F401
     dynamics_path,
     mde_path,
     iteration_done,
+    finished_iterations,
     read_config,
     completed_episodes,
     read_episode_rows,

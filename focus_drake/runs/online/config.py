@@ -26,6 +26,12 @@ class RunError(UserError, RuntimeError):
     """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
 
 
+def field_name(field: str) -> str:
+    """An OnlineConfig field as errors name it for Python callers (the command line names the
+    flag instead, :func:`focus_drake.validate_inputs.online_names`)."""
+    return f"OnlineConfig.{field}"
+
+
 @dataclass
 class OnlineConfig:
     """Every hyperparameter of an online run (saved as the run's config.json)."""
@@ -80,32 +86,39 @@ class OnlineConfig:
     async_finetune: bool = False
     torch_threads: int = 1
 
-    def validate(self) -> "OnlineConfig":
+    def validate(self, name=None) -> "OnlineConfig":
+        """Every field in range and every choice known (InputError naming the field).
+        ``name``: field -> what the user calls it in messages (the command line passes the
+        flag, e.g. ``--episodes-per-iteration``); default ``OnlineConfig.<field>``."""
+        name = name or field_name
         if self.method not in METHODS:
-            raise InputError(f"OnlineConfig.method: unknown method '{self.method}'; known: {sorted(METHODS)}")
-        for name in ("iterations", "episodes_per_iteration", "attempts_per_episode",
-                     "max_actions_per_plan", "planner_num_candidates", "planner_max_steps",
-                     "planner_extensions_per_round", "planner_smoothing_parallel"):
-            if getattr(self, name) < 1:
-                raise InputError(f"OnlineConfig.{name}: must be >= 1, got {getattr(self, name)}")
-        for name in ("episode_time_limit_s", "planner_time_limit_s"):
-            if getattr(self, name) <= 0:
-                raise InputError(f"OnlineConfig.{name}: must be > 0")
+            raise InputError(f"{name('method')}: unknown method '{self.method}'; known: "
+                             f"{', '.join(sorted(METHODS))}")
+        for field in ("iterations", "episodes_per_iteration", "attempts_per_episode",
+                      "max_actions_per_plan", "planner_num_candidates", "planner_max_steps",
+                      "planner_extensions_per_round", "planner_smoothing_parallel"):
+            if getattr(self, field) < 1:
+                raise InputError(f"{name(field)}: must be >= 1, got {getattr(self, field)}")
+        for field in ("episode_time_limit_s", "planner_time_limit_s"):
+            if getattr(self, field) <= 0:
+                raise InputError(f"{name(field)}: must be > 0, got {getattr(self, field)}")
         if not self.pretrained:
-            raise InputError("OnlineConfig.pretrained: the pre-trained dynamics checkpoint is required "
+            raise InputError(f"{name('pretrained')}: the pre-trained dynamics checkpoint is required "
                              "(a shipped name like source_rope, or focus-drake pretrain --data DIR --out model.pt)")
         if self.phi_counter not in PHI_COUNTERS:
-            raise InputError(f"OnlineConfig.phi_counter: unknown '{self.phi_counter}'; known: {list(PHI_COUNTERS)}")
+            raise InputError(f"{name('phi_counter')}: unknown '{self.phi_counter}'; known: "
+                             f"{', '.join(PHI_COUNTERS)}")
         if self.execution not in EXECUTIONS:
-            raise InputError(f"OnlineConfig.execution: unknown '{self.execution}'; known: {list(EXECUTIONS)}")
+            raise InputError(f"{name('execution')}: unknown '{self.execution}'; known: "
+                             f"{', '.join(EXECUTIONS)}")
         if self.closed_loop_every < 1:
-            raise InputError(f"OnlineConfig.closed_loop_every: must be >= 1, got {self.closed_loop_every}")
-        for name in ("gamma", "d_max", "closed_loop_deviation"):
-            if getattr(self, name) is not None and not getattr(self, name) > 0:
-                raise InputError(f"OnlineConfig.{name}: must be > 0 (or not given), got {getattr(self, name)}")
+            raise InputError(f"{name('closed_loop_every')}: must be >= 1, got {self.closed_loop_every}")
+        for field in ("gamma", "d_max", "closed_loop_deviation"):
+            if getattr(self, field) is not None and not getattr(self, field) > 0:
+                raise InputError(f"{name(field)}: must be > 0 (or not given), got {getattr(self, field)}")
         from focus_drake.input_checks import check_online_config
 
-        check_online_config(self, files=False)  # every field's range and phi
+        check_online_config(self, name=name, files=False)  # every field's range and phi
         return self
 
     @staticmethod

@@ -7,9 +7,10 @@ from pathlib import Path
 
 from focus_drake.data import atomic_save_npz, atomic_write_json
 from focus_drake.runs.online.episode import eval_episode, planning_problem
+from focus_drake.runs.online.config import RunError
 from focus_drake.runs.online.run_folder import (
+    finished_iterations,
     frozen_models,
-    iteration_done,
     iteration_record_path,
     read_config,
 )
@@ -28,6 +29,13 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
     processes (same results; this process writes every file). Returns the episode rows."""
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
+    done_its = finished_iterations(run_dir, cfg)
+    missing = [i for i in iterations or [] if i not in done_its]
+    if missing:  # before anything is built or written
+        from focus_drake.input_checks import format_numbers
+
+        raise RunError(f"{run_dir}: no fine-tuned iteration {format_numbers(missing)} to evaluate "
+                       f"(finished: {format_numbers(done_its) or 'none yet'})")
     use_thread_policy(cfg.torch_threads)
     workers = _check_workers(workers)
     if env is None and workers == 1:
@@ -36,8 +44,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
         env = make_environment(cfg.scenario)
     out = run_dir / "evaluation"
     out.mkdir(exist_ok=True)
-    done_its = [i for i in range(cfg.iterations) if iteration_done(run_dir, i)]
-    its = done_its if iterations is None else [i for i in iterations if i in done_its]
+    its = done_its if iterations is None else list(iterations)
     bar = None
     if progress:
         from tqdm import tqdm

@@ -307,4 +307,30 @@ class OnlineRun:
                 f"{(sum(r['plans_reaching_goal'] for r in group) / plans if plans else float('nan')):11.2f}  "
                 f"{finite_mean([r['model_error'] for r in group]):11.4f}  "
                 f"{sum(r['planning_seconds'] for r in group):6.1f}  {sum(r['sim_seconds'] for r in group):5.1f}")
+        lines += ["", *report_legend(cfg)]
         return "\n".join(lines) + "\n"
+
+
+def report_legend(cfg: OnlineConfig) -> list[str]:
+    """The lines under report.txt's table that say what each column is."""
+    from focus_drake.domains import get_domain
+    from focus_drake.errors import UserError
+    from focus_drake.runs.domain_configs import scenario_domain
+
+    try:
+        unit = get_domain(scenario_domain(cfg.scenario) or "rope").error_unit
+    except (UserError, KeyError, OSError):
+        unit = ""
+    lag = "two iterations before (async_finetune)" if cfg.async_finetune else "the previous iteration"
+    return [
+        "columns (one row per online iteration, over its episodes):",
+        f"  iteration    the online iteration; its episodes plan with the models fine-tuned after {lag}",
+        "               (the first: the pre-trained dynamics model and no MDE)",
+        "  episodes     episodes run in the iteration",
+        "  success      fraction of those episodes that ended with the state in the goal region",
+        "  plans->goal  fraction of the iteration's plans whose planned (model-predicted) path reached the goal",
+        "  model_error  mean one-step error of the planning dynamics model on the executed transitions"
+        + (f" ({unit}, the domain's distance)" if unit else " (the domain's weighted distance)"),
+        "  plan_s       planning time summed over the iteration's episodes, s (wall clock)",
+        "  sim_s        simulation time of the executed actions, summed, s (wall clock)",
+    ]

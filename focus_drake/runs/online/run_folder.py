@@ -45,6 +45,12 @@ def iteration_done(run_dir: Path, iteration: int) -> bool:
     return iteration_record_path(run_dir, iteration).exists()
 
 
+def finished_iterations(run_dir, cfg: OnlineConfig | None = None) -> list[int]:
+    """The iterations of a run whose fine-tuning finished (their record exists)."""
+    cfg = cfg or read_config(run_dir)
+    return [i for i in range(cfg.iterations) if iteration_done(run_dir, i)]
+
+
 def read_config(run_dir) -> OnlineConfig:
     path = Path(run_dir) / "config.json"
     if not path.exists():
