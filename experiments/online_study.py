@@ -208,6 +208,21 @@ def arm_table(arms: dict, its) -> list[dict]:
     return rows
 
 
+def tier_figure_arms(arms: dict, tier: str, base: str) -> tuple[dict, list[int]]:
+    """The arms of one tier's figure: the tier's own arms, and the base tier's arms restricted to
+    the seeds the tier has finished, so that a partial tier is drawn beside the same seeds (a tier
+    on seeds of its own, like the exploratory ``dmax_gamma``, is drawn alone)."""
+    own = {a: v for a, v in arms.items() if a.startswith(tier + "/")}
+    seeds = sorted({s for v in own.values() for s in v})
+    out = dict(own)
+    for a, v in arms.items():
+        if a.startswith(base + "/"):
+            same = {s: ev for s, ev in v.items() if s in seeds}
+            if same:
+                out[a] = same
+    return out, seeds
+
+
 def plot(rows: list[dict], path: Path, title: str, x: str = "iteration") -> None:
     import matplotlib
 
@@ -221,7 +236,8 @@ def plot(rows: list[dict], path: Path, title: str, x: str = "iteration") -> None
         for arm in sorted({r["arm"] for r in rows}):
             rs = sorted((r for r in rows if r["arm"] == arm), key=lambda r: r[x])
             xs = np.array([r[x] for r in rs], float)
-            (line,) = ax.plot(xs, [r[key] for r in rs], marker="o", ms=3, label=arm)
+            n = max(r["seeds"] for r in rs)
+            (line,) = ax.plot(xs, [r[key] for r in rs], marker="o", ms=3, label=f"{arm} ({n} seed{'s' * (n != 1)})")
             ax.fill_between(xs, [r[key + "_low"] for r in rs], [r[key + "_high"] for r in rs],
                             color=line.get_color(), alpha=0.15, linewidth=0)
         ax.set_title(label, fontsize=9)
@@ -339,10 +355,10 @@ def report(args) -> int:
     title = f"online study, {args.domain} ({ROPE_SCENARIO if args.domain == 'rope' else WATER_SCENARIO})"
     plot(table, out / "fig4_evaluation.png", title)
     plot(table, out / "fig4_vs_data.png", title + ", against data used", x="data_used")
-    for tier in sorted({a.split("/")[0] for a in arms}):
-        sub = [r for r in table if r["arm"].startswith(tier + "/") or (tier != base and r["arm"].startswith(base + "/"))]
-        if tier != base:
-            plot(sub, out / f"fig4_{tier}.png", f"{title}: {tier} against {base}")
+    for tier in sorted({a.split("/")[0] for a in arms} - {base}):
+        sub_arms, seeds = tier_figure_arms(arms, tier, base)
+        plot(arm_table(sub_arms, its), out / f"fig4_{tier}.png",
+             f"{title}: {tier} against {base}, seeds {seeds}")
 
     data_rows = online_data_table(root, args.domain, finished={(a, seed) for a, v in arms.items() for seed in v})
     complete = {a: sorted(v) for a, v in arms.items()}

@@ -146,3 +146,19 @@ def test_study_jobs_follow_the_preregistration(tmp_path):
     assert by["closed_loop", "all_data", 4]["execution"] == "closed_loop"
     assert by["water", "focus", 0]["episodes_per_iteration"] == 27 and by["water", "focus", 0]["phi"] == "5j+3"
     assert all(c["gamma"] is None and c["d_max"] is None for c in by.values())  # the checkpoint's
+
+
+def test_tier_figure_compares_the_same_seeds():
+    """A partial tier's figure draws the base tier on the tier's own finished seeds only, and a
+    tier on seeds of its own (the exploratory dmax_gamma, seeds 100-104) is drawn alone."""
+    s = _study()
+    ev = {(7, 0): {"success": True}}
+    arms = {"primary/focus": {k: ev for k in range(5)}, "primary/all_data": {k: ev for k in range(5)},
+            "closed_loop/focus": {0: ev, 1: ev}, "closed_loop/all_data": {0: ev},
+            "dmax_gamma/focus": {100: ev}}
+    sub, seeds = s.tier_figure_arms(arms, "closed_loop", "primary")
+    assert seeds == [0, 1]
+    assert sorted(sub) == ["closed_loop/all_data", "closed_loop/focus", "primary/all_data", "primary/focus"]
+    assert sorted(sub["primary/focus"]) == [0, 1] and sorted(sub["closed_loop/all_data"]) == [0]
+    sub, seeds = s.tier_figure_arms(arms, "dmax_gamma", "primary")
+    assert seeds == [100] and sorted(sub) == ["dmax_gamma/focus"]
