@@ -22,6 +22,9 @@ The three kinds of check:
   ``must be >= 1``, ``must be in [0, 1]``, ``must be in (0, 1.2]``).
 * :func:`check_count` (``expected 3 numbers [x, y, z]``) and :func:`require` (any other rule,
   the message given by the caller).
+* :func:`check_choice`: a name that must be one of a fixed set (a backend, a convention), for
+  settings of the Python API as well as YAML fields:
+  ``inference_backend: 'fast' is not one of numba, numpy``.
 
 The error class is a parameter (``ScenarioError`` for scenarios, ``InputError`` for the run
 defaults); both are :class:`~focus_drake.errors.UserError`, which the command line prints as
@@ -116,6 +119,18 @@ def check_count(values, n: int, source: str, path: str, what: str = "numbers", e
     (``what``: what the numbers are, e.g. ``"numbers [x, y, z]"``)."""
     if len(values) != n:
         raise field_error(source, path, f"expected {n} {what}, got {list(values)}", error)
+
+
+def check_choice(field: str, value, choices, source: str = "", error=ValueError) -> None:
+    """Raise ``<field>: 'fast' is not one of numba, numpy`` (``<source>: `` first when given)
+    unless ``value`` is one of ``choices``. A value of another type than the choice it equals
+    (a list or an array; ``True`` for ``1``) is not one of them. ``error``: ValueError by
+    default (settings of the Python API); ``ScenarioError`` or ``InputError`` for a file's
+    or a flag's field."""
+    if not any(isinstance(value, type(choice)) and isinstance(value, bool) == isinstance(choice, bool)
+               and value == choice for choice in choices):  # no array == str comparisons
+        message = f"{field}: {value!r} is not one of {', '.join(map(str, choices))}"
+        raise error(f"{source}: {message}" if source else message)
 
 
 # --- types and field names -----------------------------------------------------------------

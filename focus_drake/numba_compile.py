@@ -6,13 +6,21 @@ read-only install with no writable user cache), which would make the kernel modu
 import. ``compiled(module_name, **options)`` returns a decorator that falls back to compiling
 without the on-disk cache then (the same machine code; only the first call of every process
 compiles again).
+
+:func:`warm_kernels` compiles every kernel module's kernels (or loads them from the cache) by
+one tiny call of each through the code that calls it in a run, so that the signatures compiled
+are the ones a run uses. A process that spawns workers calls it first
+(:class:`focus_drake.runs.online.workers.EpisodePool`, the local sweep): on a fresh clone the
+workers then load numba's cache instead of each compiling the kernels again (4-7 s each).
 """
 
 from __future__ import annotations
 
+import importlib
+import time
 import warnings
 
-import numba
+import numpy as np  # numba itself is imported by the kernel modules only (see compiled)
 
 _WARNED: set[str] = set()
 
@@ -20,6 +28,7 @@ _WARNED: set[str] = set()
 def compiled(module_name: str, **options):
     """Decorator: ``numba.njit(cache=True, **options)``, or ``numba.njit(**options)`` when numba
     cannot cache (warned once per ``module_name``)."""
+    import numba
 
     def decorate(function):
         try:
@@ -32,3 +41,33 @@ def compiled(module_name: str, **options):
             return numba.njit(**options)(function)
 
     return decorate
+
+
+def kernel_array(x, dtype=np.float64) -> np.ndarray:
+    """``x`` as a C-ordered, aligned, writeable array of ``dtype`` (None: its own) for a
+    kernel's argument; a copy only when it is not one already. numba compiles (and caches) a
+    separate version of a kernel for read-only arrays (a broadcast IK seed, a slice of a
+    read-only array), which a process would then compile again instead of loading the one
+    :func:`warm_kernels` compiled."""
+    return np.require(x, dtype=dtype, requirements=("C", "A", "W"))
+
+
+# Every module that compiles kernels with ``compiled``, and the module whose
+# ``warm_compiled()`` compiles them through the code that calls them (a test checks that the
+# table is complete). Names, not imports: the kernels' callers import this module.
+KERNEL_MODULES = {
+    "focus_drake.voxel_kernels": "focus_drake.voxel_kernels",
+    "focus_drake.learning.mde_kernels": "focus_drake.learning.mde",
+    "focus_drake.rope.ik_kernel": "focus_drake.rope.kinematics",
+}
+
+
+def warm_kernels(modules=tuple(KERNEL_MODULES)) -> float:
+    """Compile, or load from numba's on-disk cache, the kernels of ``modules`` (names of kernel
+    modules, default all: one tiny call of each kernel through the code a run calls it with).
+    Returns the seconds it took (a few seconds per module without a cache, well under one with
+    it)."""
+    start = time.perf_counter()
+    for name in modules:
+        importlib.import_module(KERNEL_MODULES[name]).warm_compiled()
+    return time.perf_counter() - start

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from focus_drake.numba_compile import compiled
+from focus_drake.numba_compile import compiled, kernel_array
 
 
 @compiled(__name__)
@@ -41,8 +41,17 @@ def _any_occupied_near(points, offsets, origin, resolution, occupancy):
 def any_occupied_near(grid, points, offsets) -> np.ndarray:
     """Bool (M,): some ``points[i] + offsets[j]`` lies in an occupied voxel of ``grid``
     (a :class:`focus_drake.voxels.VoxelGrid`; outside the grid counts as free)."""
-    points = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
-    offsets = np.ascontiguousarray(np.asarray(offsets, dtype=np.float64).reshape(-1, 3))
-    occupancy = np.ascontiguousarray(grid.occupancy)
-    return _any_occupied_near(points, offsets, np.asarray(grid.origin, dtype=np.float64),
+    points = kernel_array(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    offsets = kernel_array(np.asarray(offsets, dtype=np.float64).reshape(-1, 3))
+    occupancy = kernel_array(grid.occupancy, dtype=None)
+    return _any_occupied_near(points, offsets, kernel_array(grid.origin),
                               float(grid.resolution), occupancy)
+
+
+def warm_compiled() -> None:
+    """Compile (or load from the cache) the kernel by a tiny call of :func:`any_occupied_near`
+    (see :func:`focus_drake.numba_compile.warm_kernels`)."""
+    from focus_drake.voxels import VoxelGrid
+
+    any_occupied_near(VoxelGrid(np.zeros(3), 0.1, np.zeros((2, 2, 2), dtype=bool)),
+                      np.zeros((1, 3)), np.zeros((1, 3)))

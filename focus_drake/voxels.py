@@ -463,15 +463,23 @@ def environment_grid(scene: VoxelGrid, spec: CropSpec) -> EnvironmentGrid:
     resolution ``g = spec.resolution / spec.env_oversample`` starting at the scene's origin:
     small enough to stay in the CPU cache while crops gather from it, and with crop voxels an
     integer number of grid cells apart, so that a crop's voxels are ``base + q * index`` in
-    this grid (exactly; see :func:`crop_base_index`). Memoised per (scene, crop spec).
+    this grid (exactly; see :func:`crop_base_index`).
+
+    Memoised per (scene, crop resolution, oversampling), by the scene's content: a scene grid
+    read again from a checkpoint (every MDE the online loop loads holds one) gets the same
+    object back without recomputing it (0.36 s for the target scene). The same occupancy array
+    is the fast check; another array must be equal to the memoised one, element for element.
     """
     from scipy.ndimage import uniform_filter
 
     q = int(spec.env_oversample)
-    memo_key = (scene.key or id(scene.occupancy), scene.occupancy.shape, scene.resolution,
-                spec.resolution, q)
+    memo_key = (scene.key or id(scene.occupancy), scene.occupancy.shape, float(scene.resolution),
+                tuple(float(x) for x in scene.origin), float(spec.resolution), q)
     hit = _ENV_CACHE.get(memo_key)
     if hit is not None and hit[0] is scene.occupancy:
+        return hit[1]
+    if hit is not None and np.array_equal(hit[0], scene.occupancy):
+        _ENV_CACHE[memo_key] = (scene.occupancy, hit[1])  # the next call: the fast check
         return hit[1]
     width = max(int(round(spec.resolution / scene.resolution)), 1)
     occ = scene.occupancy.astype(np.float32)

@@ -37,7 +37,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from focus_drake.config_checks import check_choice
 from focus_drake.domains.base import Domain, get_domain
+from focus_drake.numba_compile import kernel_array
 from focus_drake.voxels import (CROP_CHANNELS, CropSpec, PatchLayout, VoxelGrid,
                                 crop_base_index, crop_centres, crop_voxel_indices,
                                 environment_grid, flat_tables, patch_crops, rope_samples)
@@ -216,22 +218,39 @@ def _base_features(domain: Domain) -> bool:
             and all(0 <= i < s for i in domain.action_reference_indices))
 
 
-def compiled_features(domain: Domain, states, actions, predicted_next) -> np.ndarray:
-    """:func:`mde_features` as float32 (B, 3 S + A) from the compiled kernel
-    (:func:`focus_drake.learning.mde_kernels.state_features`); numpy inputs, a domain with
-    the base Domain's centring (see :func:`_base_features`)."""
-    from focus_drake.learning.mde_kernels import state_features
-
-    states = np.ascontiguousarray(states, dtype=np.float64)
-    actions = np.ascontiguousarray(actions, dtype=np.float64)
-    predicted_next = np.ascontiguousarray(predicted_next, dtype=np.float64)
-    # The kernel does not check bounds: check the shapes here.
-    b, s, a = states.shape[0] if states.ndim == 2 else -1, domain.state_dim, domain.action_dim
+def check_mde_inputs(domain: Domain, states, actions, predicted_next, who: str = "MDE"):
+    """``(states, actions, predicted_next)`` as float64 arrays, checked to be (B, S), (B, A),
+    (B, S) for the domain; otherwise ValueError, one line naming the array, e.g.
+    ``MDE: actions must be (B, 6), got (10, 7)`` or ``MDE: batch sizes differ: states 10,
+    actions 9, predicted_next 10`` (``who``: the entry point named first)."""
+    states = np.asarray(states, dtype=float)
+    actions = np.asarray(actions, dtype=float)
+    predicted_next = np.asarray(predicted_next, dtype=float)
+    s, a = domain.state_dim, domain.action_dim
     for name, arr, width in (("states", states, s), ("actions", actions, a),
                              ("predicted_next", predicted_next, s)):
-        if arr.ndim != 2 or arr.shape != (b, width):
-            raise ValueError(f"compiled_features: {name} must be ({max(b, 0)}, {width}), "
-                             f"got {arr.shape}")
+        if arr.ndim != 2 or arr.shape[1] != width:
+            raise ValueError(f"{who}: {name} must be (B, {width}), got {arr.shape}")
+    if not states.shape[0] == actions.shape[0] == predicted_next.shape[0]:
+        raise ValueError(f"{who}: batch sizes differ: states {states.shape[0]}, actions "
+                         f"{actions.shape[0]}, predicted_next {predicted_next.shape[0]}")
+    return states, actions, predicted_next
+
+
+def compiled_features(domain: Domain, states, actions, predicted_next) -> np.ndarray:
+    """:func:`mde_features` as float32 (B, 3 S + A) from the compiled kernel
+    (:func:`focus_drake.learning.mde_kernels.state_features`); numpy inputs (checked with
+    :func:`check_mde_inputs`: the kernel does not check bounds), a domain with the base
+    Domain's centring (see :func:`_base_features`)."""
+    return _compiled_features(domain, *check_mde_inputs(domain, states, actions, predicted_next,
+                                                        who="compiled_features"))
+
+
+def _compiled_features(domain: Domain, states, actions, predicted_next) -> np.ndarray:
+    """:func:`compiled_features` of inputs already checked by :func:`check_mde_inputs`."""
+    from focus_drake.learning.mde_kernels import state_features
+
+    states, actions, predicted_next = (kernel_array(x) for x in (states, actions, predicted_next))
     slices = np.asarray(domain.centred_position_slices, dtype=np.int64).reshape(-1, 2)
     reference = np.asarray(domain.action_reference_indices, dtype=np.int64)
     out = np.empty((states.shape[0], feature_dim(domain)), dtype=np.float32)
@@ -321,15 +340,10 @@ class SparseFirstLayer:
         self.cell_tables = flat_tables(self.cell_layout)
         self.env = None
         if scene is not None:
-            self.env = environment_grid(scene, spec)
-            q = self.env.oversample
-            self.pad = f * q
-            grid = torch.from_numpy(np.pad(self.env.grid.occupancy, self.pad))[None, None]
-            kernel = w[..., 0].unsqueeze(1).contiguous()  # (c1, 1, f, f, f)
-            table = nn.functional.conv3d(grid, kernel, dilation=q)[0]
-            self.table_shape = tuple(table.shape[1:])
-            # numpy: its row gather is about twice as fast as torch indexing here.
-            self.table = table.permute(1, 2, 3, 0).reshape(-1, self.c1).contiguous().numpy()
+            self.env = environment_grid(scene, spec)  # memoised by the scene's content
+            self.pad = f * self.env.oversample
+            self.table, self.table_shape = environment_table(
+                self.env, w[..., 0].unsqueeze(1).contiguous(), self.pad)
         # The compiled backend's arguments, as plain arrays.
         self._weights_np = np.ascontiguousarray(np.stack(
             [wc.numpy().reshape(f ** 3, self.c1) for wc in self.weights]), dtype=np.float32)
@@ -345,7 +359,7 @@ class SparseFirstLayer:
         if self.env is not None:
             self._env_np = (np.ascontiguousarray(self.table, dtype=np.float32),
                             np.asarray(self.table_shape, dtype=np.int64),
-                            np.ascontiguousarray(self.env.grid.origin, dtype=np.float64),
+                            kernel_array(self.env.grid.origin),
                             float(self.env.grid.resolution), int(self.env.oversample),
                             int(self.pad))
         else:
@@ -354,18 +368,14 @@ class SparseFirstLayer:
 
     def __call__(self, states: np.ndarray, backend: str = "numba") -> torch.Tensor:
         """The pre-activation (B, cells, c1) float32 for rope states (B, S)."""
-        if backend == "numba":
-            return self.compiled(states)
-        if backend == "numpy":
-            return self.reference(states)
-        raise ValueError(f"SparseFirstLayer: backend must be one of {INFERENCE_BACKENDS}, "
-                         f"got {backend!r}")
+        check_choice("SparseFirstLayer backend", backend, INFERENCE_BACKENDS)
+        return self.compiled(states) if backend == "numba" else self.reference(states)
 
     def compiled(self, states: np.ndarray) -> torch.Tensor:
         """The numba backend (see :mod:`focus_drake.learning.mde_kernels`)."""
         from focus_drake.learning.mde_kernels import first_layer_preactivation
 
-        states = np.ascontiguousarray(states, dtype=np.float64)
+        states = kernel_array(states)
         spec = self.spec
         needed = max(3 * spec.num_points, spec.left_gripper + 3, spec.right_gripper + 3)
         if states.ndim != 2 or states.shape[1] < needed or spec.num_points < 1:
@@ -418,6 +428,42 @@ class SparseFirstLayer:
             cols = self.weights[channel][pos[:, 0], pos[:, 1], pos[:, 2]]
             _index_add_single_thread(flat, torch.from_numpy(target), cols)
         return first
+
+
+_TABLES: dict = {}
+_TABLES_KEPT = 1  # 79 MB each for the target scene
+
+
+def environment_table(env, kernel: torch.Tensor, pad: int) -> tuple[np.ndarray, tuple]:
+    """The environment's share of the first patch convolution at every cell of ``env`` (an
+    :class:`focus_drake.voxels.EnvironmentGrid`): ``kernel`` (c1, 1, f, f, f), the first level's
+    environment weights, as a Conv3d dilated by ``env.oversample`` over the grid padded by
+    ``pad`` cells. Returns (table (R, c1) float32 C-ordered, a row per padded cell; its
+    (nx, ny, nz)).
+
+    It depends on the scene and on the weights, so a fine-tuned MDE needs a new one (0.2 s
+    for the target scene: the Conv3d and the copy to rows). The last one is kept per process,
+    keyed by the grid object (memoised by content, see
+    :func:`focus_drake.voxels.environment_grid`), the kernel's bytes and torch's thread count:
+    the same weights loaded again (the MDE saved after fine-tuning is what the next
+    iteration's episodes load) reuse it. The returned array is shared: never written.
+    """
+    kernel = kernel.detach().contiguous()
+    q = int(env.oversample)
+    key = (id(env), tuple(kernel.shape), str(kernel.dtype), kernel.numpy().tobytes(), q, int(pad),
+           torch.get_num_threads())
+    hit = _TABLES.get(key)
+    if hit is not None and hit[0] is env:
+        return hit[1], hit[2]
+    while len(_TABLES) >= _TABLES_KEPT:  # evict before building: one table fewer alive meanwhile
+        _TABLES.pop(next(iter(_TABLES)))
+    grid = torch.from_numpy(np.pad(env.grid.occupancy, pad))[None, None]
+    table = nn.functional.conv3d(grid, kernel, dilation=q)[0]
+    shape = tuple(table.shape[1:])
+    # numpy: its row gather is about twice as fast as torch indexing here.
+    rows = table.permute(1, 2, 3, 0).reshape(-1, kernel.shape[0]).contiguous().numpy()
+    _TABLES[key] = (env, rows, shape)
+    return rows, shape
 
 
 def _index_add_single_thread(out: torch.Tensor, index: torch.Tensor, rows: torch.Tensor):
@@ -538,35 +584,41 @@ class ModelDeviationEstimator:
         self.scene = scene
         self._sparse = None
 
-    def _inputs(self, states, actions, predicted_next, sparse: bool = False):
+    def _inputs(self, states, actions, predicted_next, sparse: bool = False,
+                share: bool | None = None):
+        """The network's inputs: (features (B, F) float32, the voxel branch's input or None,
+        index (B,) or None).
+
+        The voxel branch's input is the first patch level's pre-activation (``sparse``, see
+        :class:`SparseFirstLayer`) or the dense crops. With ``share`` (default:
+        :attr:`share_voxel_rows`) it is built once per run of equal consecutive start states
+        (the planner's K candidates per extension): U distinct rows and ``index`` (B,) into
+        them; ``index`` is None when it has one row per input row (sharing off, or every row
+        differs from the one before)."""
         states, feats = self._features(states, actions, predicted_next)
-        crops = None
-        if self.crop_spec is not None:
-            if sparse:
-                return feats, self._sparse_first_layer()(states, backend=self.inference_backend)
-            crops = torch.from_numpy(self.crops(states))
-        return feats, crops
+        if self.crop_spec is None:
+            return feats, None, None
+        firsts, index = states, None
+        if (self.share_voxel_rows if share is None else share) and states.shape[0] >= 2:
+            new_run = np.empty(states.shape[0], dtype=bool)
+            new_run[0] = True
+            np.any(states[1:] != states[:-1], axis=1, out=new_run[1:])
+            if not new_run.all():
+                firsts, index = states[new_run], torch.from_numpy(np.cumsum(new_run) - 1)
+        voxels = (self._sparse_first_layer()(firsts, backend=self.inference_backend) if sparse
+                  else torch.from_numpy(self.crops(firsts)))
+        return feats, voxels, index
 
     def _features(self, states, actions, predicted_next):
-        """(states as float arrays, the state-MLP features (B, F) float32 tensor), checked."""
-        states = np.asarray(states, dtype=float)
-        actions = np.asarray(actions, dtype=float)
-        predicted_next = np.asarray(predicted_next, dtype=float)
-        s, a = self.domain.state_dim, self.domain.action_dim
-        for name, arr, width in (("states", states, s), ("actions", actions, a),
-                                 ("predicted_next", predicted_next, s)):
-            if arr.ndim != 2 or arr.shape[1] != width:
-                raise ValueError(f"MDE: {name} must be (B, {width}), got {arr.shape}")
-        if not states.shape[0] == actions.shape[0] == predicted_next.shape[0]:
-            raise ValueError(f"MDE: batch sizes differ: states {states.shape[0]}, actions "
-                             f"{actions.shape[0]}, predicted_next {predicted_next.shape[0]}")
+        """(states as float arrays, the state-MLP features (B, F) float32 tensor): the one
+        check of the inputs (:func:`check_mde_inputs`) and of :attr:`inference_backend`."""
+        states, actions, predicted_next = check_mde_inputs(self.domain, states, actions,
+                                                           predicted_next)
         backend = self.inference_backend
-        if backend not in INFERENCE_BACKENDS:
-            raise ValueError("MDE: inference_backend must be one of "
-                             f"{', '.join(map(repr, INFERENCE_BACKENDS))}, got {backend!r}")
+        check_choice("ModelDeviationEstimator.inference_backend", backend, INFERENCE_BACKENDS)
         if self.sparse_inference and backend == "numba" and _base_features(self.domain):
-            feats = torch.from_numpy(compiled_features(self.domain, states, actions,
-                                                       predicted_next))
+            feats = torch.from_numpy(_compiled_features(self.domain, states, actions,
+                                                        predicted_next))
         else:
             feats = torch.from_numpy(
                 mde_features(self.domain, states, actions, predicted_next).astype(np.float32))
@@ -602,37 +654,16 @@ class ModelDeviationEstimator:
             for i in range(0, max(n, 1), step):
                 sl = slice(i, i + step)
                 sparse = self.sparse_inference and self.crop_spec is not None
-                feats, crops, index = self._inputs_shared(
+                feats, voxels, index = self._inputs(
                     states[sl], np.asarray(actions)[sl], np.asarray(predicted_next)[sl], sparse)
                 if sparse:
-                    pred = self.net(feats, first_layer=crops, voxel_index=index)
+                    pred = self.net(feats, first_layer=voxels, voxel_index=index)
                 else:
-                    pred = self.net(feats, crops, voxel_index=index)
+                    pred = self.net(feats, voxels, voxel_index=index)
                 out.append(pred.numpy().astype(float))
         return np.concatenate(out)
 
     __call__ = predict_error
-
-    def _inputs_shared(self, states, actions, predicted_next, sparse):
-        """``_inputs`` with the voxel branch's input built once per run of equal consecutive
-        start states (the planner's K candidates per extension): (features, crops or first
-        layer of the U distinct rows, index (B,) into them, or None when every row differs or
-        ``share_voxel_rows`` is off)."""
-        states = np.asarray(states, dtype=float)
-        if (self.crop_spec is None or not self.share_voxel_rows or states.ndim != 2
-                or states.shape[0] < 2):
-            return (*self._inputs(states, actions, predicted_next, sparse=sparse), None)
-        new_run = np.empty(states.shape[0], dtype=bool)
-        new_run[0] = True
-        np.any(states[1:] != states[:-1], axis=1, out=new_run[1:])
-        if new_run.all():
-            return (*self._inputs(states, actions, predicted_next, sparse=sparse), None)
-        states, feats = self._features(states, actions, predicted_next)
-        firsts = states[new_run]
-        voxels = (self._sparse_first_layer()(firsts, backend=self.inference_backend) if sparse
-                  else torch.from_numpy(self.crops(firsts)))
-        index = torch.from_numpy(np.cumsum(new_run) - 1)
-        return feats, voxels, index
 
     # -- training -------------------------------------------------------------------------
     def fit_normalisation(self, dataset: MDEDataset) -> None:
@@ -841,3 +872,14 @@ def train_mde(mde: ModelDeviationEstimator, dataset: MDEDataset, epochs: int = 1
     history["seconds"] = time.perf_counter() - start
     mde.net.eval()
     return history
+
+
+def warm_compiled() -> None:
+    """Compile (or load from numba's cache) the kernels of
+    :mod:`focus_drake.learning.mde_kernels` by one tiny :meth:`ModelDeviationEstimator.predict_error`
+    (no scene: the same argument types as with one, and no scene's tables built or memoised;
+    see :func:`focus_drake.numba_compile.warm_kernels`)."""
+    mde = ModelDeviationEstimator(get_domain("rope"))
+    states = np.zeros((2, mde.domain.state_dim))
+    states[1] = 0.01  # two distinct rows
+    mde.predict_error(states, np.zeros((2, mde.domain.action_dim)), states)

@@ -36,6 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from focus_drake.config_checks import check_choice
+from focus_drake.numba_compile import kernel_array
 from focus_drake.rope.robot import JOINT_NAMES, Q_NOMINAL, TOOL_FRAMES, robot_urdf_path
 
 IK_BACKENDS = ("numba", "numpy")
@@ -60,11 +62,7 @@ class IkSettings:
     backend: str = "numba"
 
     def __post_init__(self):
-        if self.backend not in IK_BACKENDS:
-            raise ValueError(
-                f"IkSettings.backend must be one of {', '.join(map(repr, IK_BACKENDS))}, "
-                f"got {self.backend!r}"
-            )
+        check_choice("IkSettings.backend", self.backend, IK_BACKENDS)
         # The compiled kernel indexes its error history by these: no negative values.
         for name in ("iterations", "stall_window"):
             value = getattr(self, name)
@@ -114,8 +112,7 @@ class RobotKinematics:
 
         ``convention="drake"``: rows [w; v]; ``"pinocchio"``: rows [v; w].
         """
-        if convention not in ("drake", "pinocchio"):
-            raise ValueError(f"convention must be 'drake' or 'pinocchio', got {convention!r}")
+        check_choice("convention", convention, ("drake", "pinocchio"))
         q = self._check_q(q)
         pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
@@ -306,8 +303,10 @@ class RobotKinematics:
         cfg = self.settings
         c = self._kernel_chain
         return ik_kernel.solve_ik(
-            np.ascontiguousarray(targets, dtype=float), np.ascontiguousarray(q_seed, dtype=float),
-            np.ascontiguousarray(R_target, dtype=float), self._kernel_lower, self._kernel_upper,
+            # Writeable copies where needed: the default seed is a read-only broadcast, for
+            # which numba would compile (and cache) a second version of the kernel.
+            kernel_array(targets), kernel_array(q_seed), kernel_array(R_target),
+            self._kernel_lower, self._kernel_upper,
             c["parent"], c["R0"], c["p0"], c["axis"], c["R0_identity"], c["tool_joint"],
             c["tool_R"], c["tool_p"], c["chains"], c["chain_length"], c["torso"],
             int(cfg.iterations), float(cfg.damping), float(cfg.rotation_weight),
@@ -430,3 +429,11 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     """Angle (rad) between rotations (...,3,3)."""
     R = np.swapaxes(R_a, -1, -2) @ R_b
     return np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) * 0.5, -1.0, 1.0))
+
+
+def warm_compiled() -> None:
+    """Compile (or load from numba's cache) :func:`focus_drake.rope.ik_kernel.solve_ik` by one
+    IK solve with the default settings (see :func:`focus_drake.numba_compile.warm_kernels`)."""
+    kinematics = RobotKinematics()
+    left, right = (kinematics.nominal_poses[f][:3, 3][None] for f in TOOL_FRAMES)
+    kinematics.reachable(left, right)

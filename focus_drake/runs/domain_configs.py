@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from focus_drake.config_checks import check_rule, check_types, field_error
+from focus_drake.config_checks import check_choice, check_rule, check_types, field_error
 from focus_drake.errors import InputError
 from focus_drake.input_checks import AT_LEAST_0, AT_LEAST_1, ONLINE_RULES, POSITIVE
 
@@ -39,8 +39,7 @@ VALIDATION_RULES = {
 
 
 def config_path(domain: str, kind: str) -> Path:
-    if kind not in KINDS:
-        raise ValueError(f"config kind must be one of {KINDS}, got {kind!r}")
+    check_choice("config kind", kind, KINDS)
     return _PACKAGE / domain / "configs" / f"{kind}.yaml"
 
 

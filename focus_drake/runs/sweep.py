@@ -137,6 +137,12 @@ def sweep(root, base: "OnlineConfig", methods, seeds, workers: int = 2, executor
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep ({executor})", unit="run")
+    if todo:
+        # Compiled once here into numba's cache, which the runs' processes then load (on a
+        # fresh clone each would otherwise compile the kernels itself).
+        from focus_drake.numba_compile import warm_kernels
+
+        warm_kernels()
     try:
         if todo and executor == "ray":
             _ray_sweep(root, jobs, todo, results, address, workers, num_cpus, max_retries, bar)

@@ -72,3 +72,22 @@ def test_in_range_passes_and_the_error_class_is_the_callers():
     check_rule(None, "f", "p", (1, True, None))
     with pytest.raises(InputError):
         check_rule(0, "f", "n", (1, True, None), error=InputError)
+
+
+def test_check_choice_is_one_line_naming_the_field_and_the_choices():
+    from focus_drake.config_checks import check_choice
+
+    check_choice("inference_backend", "numba", ("numba", "numpy"))
+    for value, shown in (("fast", "'fast'"), (["numba"], "['numba']"), (None, "None")):
+        with pytest.raises(ValueError) as error:
+            check_choice("inference_backend", value, ("numba", "numpy"))
+        assert str(error.value) == f"inference_backend: {shown} is not one of numba, numpy"
+    import numpy as np
+
+    with pytest.raises(ValueError, match="is not one of"):  # no elementwise comparison
+        check_choice("backend", np.array(["numba", "numpy"]), ("numba", "numpy"))
+    with pytest.raises(ValueError, match="True is not one of 0, 1"):
+        check_choice("level", True, (0, 1))
+    with pytest.raises(InputError) as error:
+        check_choice("executor", "slurm", ("local", "ray"), source="sweep.yaml", error=InputError)
+    assert str(error.value) == "sweep.yaml: executor: 'slurm' is not one of local, ray"

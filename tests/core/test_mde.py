@@ -261,7 +261,7 @@ def test_shared_voxel_rows_equal_per_row_inputs(scene, sparse):
             layer.bias.normal_(0.0, 0.3)
     mde.sparse_inference = sparse
     shared = mde.predict_error(states, actions, nxt)
-    feats, voxels, index = mde._inputs_shared(states, actions, nxt, sparse)
+    feats, voxels, index = mde._inputs(states, actions, nxt, sparse)
     assert index is not None and voxels.shape[0] == runs.size  # built once per run
     mde.share_voxel_rows = False
     per_row = mde.predict_error(states, actions, nxt)
@@ -273,4 +273,82 @@ def test_shared_voxel_rows_equal_per_row_inputs(scene, sparse):
     mde.inference_batch_size = 1024
     # All rows distinct: no sharing, the plain path.
     mde.share_voxel_rows = True
-    assert mde._inputs_shared(data.states, data.actions, data.predicted_next, sparse)[2] is None
+    assert mde._inputs(data.states, data.actions, data.predicted_next, sparse)[2] is None
+
+
+def test_inputs_are_checked_once_with_one_line(scene, monkeypatch):
+    # One shape check at the public entry (predict_error -> _features; compiled_features on
+    # its own), whichever backend computes the features.
+    import focus_drake.learning.mde as mde_module
+
+    rng = np.random.default_rng(21)
+    data = obstacle_problem(rng, 10)
+    mde = ModelDeviationEstimator(ROPE, scene=scene, seed=3)
+    mde.fit_normalisation(data)
+    calls = []
+    checked = mde_module.check_mde_inputs
+    monkeypatch.setattr(mde_module, "check_mde_inputs", lambda *a, **k: calls.append(1) or checked(*a, **k))
+    for backend in ("numba", "numpy"):
+        mde.inference_backend = backend
+        calls.clear()
+        mde.predict_error(data.states, data.actions, data.predicted_next)
+        assert len(calls) == 1, backend
+    monkeypatch.undo()
+    for args, line in (
+            ((data.states, data.actions[:, :5], data.predicted_next), "MDE: actions must be (B, 6), got (10, 5)"),
+            ((data.states[0], data.actions, data.predicted_next), "MDE: states must be (B, 81), got (81,)"),
+            ((data.states, data.actions[:9], data.predicted_next),
+             "MDE: batch sizes differ: states 10, actions 9, predicted_next 10")):
+        with pytest.raises(ValueError) as error:
+            mde.predict_error(*args)
+        assert str(error.value) == line
+    from focus_drake.learning.mde import compiled_features
+
+    with pytest.raises(ValueError) as error:
+        compiled_features(ROPE, data.states, data.actions, data.predicted_next[:, :80])
+    assert str(error.value) == "compiled_features: predicted_next must be (B, 81), got (10, 80)"
+
+
+def test_shared_and_per_row_voxel_inputs_are_the_same_rows(scene):
+    # _inputs builds the voxel branch once per run of equal start states: its rows, indexed,
+    # are exactly the per-row inputs (the same kernel per row), for both kinds of input.
+    rng = np.random.default_rng(22)
+    data = obstacle_problem(rng, 12)
+    idx = np.repeat(np.arange(12), rng.integers(1, 5, 12))
+    s, a, p = data.states[idx], data.actions[idx], data.predicted_next[idx]
+    mde = ModelDeviationEstimator(ROPE, scene=scene, seed=3)
+    for sparse in (True, False):
+        feats, shared, index = mde._inputs(s, a, p, sparse, share=True)
+        feats_row, per_row, none = mde._inputs(s, a, p, sparse, share=False)
+        assert none is None and index is not None and shared.shape[0] == 12
+        assert torch.equal(feats, feats_row) and torch.equal(shared[index], per_row)
+    flat = ModelDeviationEstimator(ROPE, MDEConfig(use_voxels=False))
+    assert flat._inputs(s, a, p, False)[1:] == (None, None)
+
+
+def test_the_environment_table_is_reused_for_the_same_scene_and_weights_only(tmp_path, scene):
+    # The table depends on the scene and on the first level's environment weights: the same
+    # checkpoint loaded twice shares one table; fine-tuned weights get a new one, equal to
+    # one computed from scratch.
+    from focus_drake.learning import mde as mde_module
+    from focus_drake.voxels import VoxelGrid, environment_grid
+
+    rng = np.random.default_rng(23)
+    data = obstacle_problem(rng, 40)
+    path = ModelDeviationEstimator(ROPE, scene=scene, seed=4).save(tmp_path / "m.pt")
+    first, second = ModelDeviationEstimator.load(path), ModelDeviationEstimator.load(path)
+    assert first.scene.occupancy is not second.scene.occupancy  # read twice
+    layer = first._sparse_first_layer()
+    assert second._sparse_first_layer().table is layer.table
+    assert environment_grid(second.scene, second.crop_spec) is layer.env
+    second.train(data, epochs=1)  # the weights change: a new table
+    rebuilt = second._sparse_first_layer().table
+    assert rebuilt is not layer.table and not np.array_equal(rebuilt, layer.table)
+    mde_module._TABLES.clear()
+    fresh = mde_module.SparseFirstLayer(second.net.cnn, second.crop_spec, second.scene).table
+    assert fresh is not rebuilt and np.array_equal(fresh, rebuilt)
+    # Another scene under the same key: not the memoised grid.
+    other = scene.occupancy.copy()
+    other[:5] = True
+    changed = VoxelGrid(scene.origin, scene.resolution, other, scene.key)
+    assert environment_grid(changed, first.crop_spec) is not layer.env

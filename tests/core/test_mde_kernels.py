@@ -102,8 +102,14 @@ def test_predict_error_is_the_same_with_either_backend(scene, with_scene):
     assert np.ptp(reference) > 1e-4
     assert np.all(np.abs(compiled - reference) <= 1e-6 * np.abs(reference))
     mde.inference_backend = "fortran"
-    with pytest.raises(ValueError, match="inference_backend must be one of"):
+    with pytest.raises(ValueError) as error:
         mde.predict_error(data.states, data.actions, data.predicted_next)
+    assert str(error.value) == ("ModelDeviationEstimator.inference_backend: 'fortran' is not "
+                                "one of numba, numpy")
+    layer = SparseFirstLayer(mde.net.cnn, mde.crop_spec, mde.scene)
+    with pytest.raises(ValueError) as error:
+        layer(data.states, backend="fortran")
+    assert str(error.value) == "SparseFirstLayer backend: 'fortran' is not one of numba, numpy"
 
 
 def test_compiled_features_equal_mde_features_for_rope_and_water():

@@ -148,7 +148,7 @@ def test_a_bad_backend_name_is_one_clear_error():
     with pytest.raises(ValueError) as error:
         IkSettings(backend="cuda")
     message = str(error.value)
-    assert message == "IkSettings.backend must be one of 'numba', 'numpy', got 'cuda'"
+    assert message == "IkSettings.backend: 'cuda' is not one of numba, numpy"
 
 
 def test_kernel_compiles_without_a_usable_cache_location():

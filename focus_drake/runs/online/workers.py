@@ -24,13 +24,29 @@ def _check_workers(workers) -> int:
 class EpisodePool:
     """``workers`` spawned processes, each with one torch thread and its own scene built from
     ``scenario``, that run online or evaluation episodes and send their results back; they exit
-    when this process dies (even by SIGKILL). Only the parent writes to the run folder."""
+    when this process dies (even by SIGKILL). Only the parent writes to the run folder.
+
+    While the workers build their scenes, this process compiles the numba kernels (or loads
+    them from numba's cache: :func:`focus_drake.numba_compile.warm_kernels`); the workers wait
+    for it before their first episode, so on a fresh clone they load the cache it wrote instead
+    of each compiling the kernels again."""
 
     def __init__(self, workers: int, scenario: str):
         import multiprocessing as mp
 
-        self._pool = mp.get_context("spawn").Pool(
-            workers, initializer=_episode_worker_init, initargs=(os.getpid(), str(scenario)))
+        from focus_drake.numba_compile import warm_kernels
+
+        ctx = mp.get_context("spawn")
+        kernels_ready = ctx.Event()
+        self._pool = ctx.Pool(workers, initializer=_episode_worker_init,
+                              initargs=(os.getpid(), str(scenario), kernels_ready))
+        try:
+            warm_kernels()
+        except BaseException:
+            self.close()
+            raise
+        finally:
+            kernels_ready.set()
 
     def imap(self, jobs):
         """Results of ``jobs`` in order: (key, trajectory, metrics, plans, domain name) each."""
@@ -42,9 +58,10 @@ class EpisodePool:
 
 
 _WORKER: dict = {}
+_KERNEL_WAIT_SECONDS = 600.0  # a worker waits this long at most for the parent, then compiles itself
 
 
-def _episode_worker_init(parent_pid: int, scenario: str) -> None:
+def _episode_worker_init(parent_pid: int, scenario: str, kernels_ready=None) -> None:
     from focus_drake.locks import exit_with_parent
 
     use_thread_policy(1)
@@ -54,6 +71,8 @@ def _episode_worker_init(parent_pid: int, scenario: str) -> None:
     _WORKER["env"] = make_environment(scenario)
     _WORKER["models"] = (None, None)
     _WORKER["configs"] = {}
+    if kernels_ready is not None:  # the parent is compiling the kernels into numba's cache
+        kernels_ready.wait(timeout=_KERNEL_WAIT_SECONDS)
 
 
 def _episode_worker_job(job):
