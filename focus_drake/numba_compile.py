@@ -9,9 +9,12 @@ compiles again).
 
 :func:`warm_kernels` compiles every kernel module's kernels (or loads them from the cache) by
 one tiny call of each through the code that calls it in a run, so that the signatures compiled
-are the ones a run uses. A process that spawns workers calls it first
-(:class:`focus_drake.runs.online.workers.EpisodePool`, the local sweep): on a fresh clone the
-workers then load numba's cache instead of each compiling the kernels again (4-7 s each).
+are the ones a run uses. A process that spawns workers calls it first when
+:func:`kernels_cached` says the cache lacks some kernel (a fresh clone, an edited kernel):
+:class:`focus_drake.runs.online.workers.EpisodePool` (its workers wait for it after building
+their scenes) and the local sweep. The workers then load numba's cache instead of each
+compiling the kernels again (4-15 s each). With the cache in place nothing is warmed (loading
+it in the parent would only compete with the workers for the CPU).
 """
 
 from __future__ import annotations
@@ -71,3 +74,24 @@ def warm_kernels(modules=tuple(KERNEL_MODULES)) -> float:
     for name in modules:
         importlib.import_module(KERNEL_MODULES[name]).warm_compiled()
     return time.perf_counter() - start
+
+
+def kernels_cached(modules=tuple(KERNEL_MODULES)) -> bool:
+    """Whether numba's on-disk cache holds code of every kernel of ``modules`` (names of kernel
+    modules) compiled from its current source, so that a new process would load rather than
+    compile it. Reads numba's cache index (numba internals: any failure counts as not cached,
+    and then warming is the safe choice). Kernels inlined into others (``inline="always"``)
+    have no cache of their own and are not counted."""
+    try:
+        import numba
+
+        for name in modules:
+            for obj in vars(importlib.import_module(name)).values():
+                if (isinstance(obj, numba.core.registry.CPUDispatcher)
+                        and obj.py_func.__module__ == name
+                        and obj.targetoptions.get("inline", "never") != "always"
+                        and not obj._cache._cache_file._load_index()):
+                    return False
+    except Exception:  # noqa: BLE001 - numba internals: report "not cached"
+        return False
+    return True

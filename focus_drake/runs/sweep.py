@@ -138,11 +138,12 @@ def sweep(root, base: "OnlineConfig", methods, seeds, workers: int = 2, executor
 
         bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"sweep ({executor})", unit="run")
     if todo:
-        # Compiled once here into numba's cache, which the runs' processes then load (on a
-        # fresh clone each would otherwise compile the kernels itself).
-        from focus_drake.numba_compile import warm_kernels
+        # On a fresh clone: compiled once here into numba's cache, which the runs' processes
+        # then load (each would otherwise compile the kernels itself).
+        from focus_drake.numba_compile import kernels_cached, warm_kernels
 
-        warm_kernels()
+        if not kernels_cached():
+            warm_kernels()
     try:
         if todo and executor == "ray":
             _ray_sweep(root, jobs, todo, results, address, workers, num_cpus, max_retries, bar)

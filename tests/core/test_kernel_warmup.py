@@ -105,3 +105,26 @@ def test_the_warm_up_compiles_the_signatures_the_code_calls():
                             text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.strip().endswith("ok"), result.stdout
+
+
+def test_kernels_cached_reads_numbas_cache_index(tmp_path):
+    """An empty cache directory: not cached; after warming one module, that module is (and the
+    others still are not). A fresh process with its own NUMBA_CACHE_DIR (a few seconds: the
+    small obstacle kernel compiles)."""
+    script = textwrap.dedent("""
+        from focus_drake.numba_compile import kernels_cached, warm_kernels
+        voxels = ["focus_drake.voxel_kernels"]
+        assert not kernels_cached(voxels) and not kernels_cached()
+        warm_kernels(voxels)
+        assert kernels_cached(voxels) and not kernels_cached()
+        print("ok")
+    """)
+    root = str(PACKAGE_ROOT.parent)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]),
+               NUMBA_CACHE_DIR=str(tmp_path / "numba"), OMP_NUM_THREADS="1")
+    result = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.strip().endswith("ok"), result.stdout
+    assert any((tmp_path / "numba").rglob("*.nbi"))  # the index it read is where numba wrote
+

@@ -26,27 +26,31 @@ class EpisodePool:
     ``scenario``, that run online or evaluation episodes and send their results back; they exit
     when this process dies (even by SIGKILL). Only the parent writes to the run folder.
 
-    While the workers build their scenes, this process compiles the numba kernels (or loads
-    them from numba's cache: :func:`focus_drake.numba_compile.warm_kernels`); the workers wait
-    for it before their first episode, so on a fresh clone they load the cache it wrote instead
-    of each compiling the kernels again."""
+    When numba's cache lacks some kernel (a fresh clone), this process compiles the kernels
+    into it while the workers build their scenes (:func:`focus_drake.numba_compile.warm_kernels`),
+    and the workers wait for it before their first episode: they load the cache it wrote
+    instead of each compiling the kernels again."""
 
     def __init__(self, workers: int, scenario: str):
         import multiprocessing as mp
 
-        from focus_drake.numba_compile import warm_kernels
+        from focus_drake.numba_compile import kernels_cached, warm_kernels
 
         ctx = mp.get_context("spawn")
         kernels_ready = ctx.Event()
+        warm = not kernels_cached()
+        if not warm:
+            kernels_ready.set()
         self._pool = ctx.Pool(workers, initializer=_episode_worker_init,
                               initargs=(os.getpid(), str(scenario), kernels_ready))
-        try:
-            warm_kernels()
-        except BaseException:
-            self.close()
-            raise
-        finally:
-            kernels_ready.set()
+        if warm:
+            try:
+                warm_kernels()
+            except BaseException:
+                self.close()
+                raise
+            finally:
+                kernels_ready.set()
 
     def imap(self, jobs):
         """Results of ``jobs`` in order: (key, trajectory, metrics, plans, domain name) each."""
