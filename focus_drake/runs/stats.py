@@ -279,7 +279,8 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
     """Figure like the paper's Fig. 4: three panels over iterations, one line per method, the
     shaded band the 95 % bootstrap CI. A table of a single iteration (``focus-drake demo
     --iterations 1``, ``evaluate --iterations 4``) is drawn as points with CI whiskers over
-    an axis with that one integer tick."""
+    an axis with that one integer tick, and so is a method's metric that is defined at one
+    iteration only."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -296,9 +297,14 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
             ys = np.array([r[metric] for r in rows], dtype=float)
             lo = np.array([r[f"{metric}_low"] for r in rows], dtype=float)
             hi = np.array([r[f"{metric}_high"] for r in rows], dtype=float)
-            if len(values) == 1:  # methods side by side around the one x
-                offset = 0.12 * (k - (len(methods) - 1) / 2)
-                point_with_whiskers(ax, xs[0] + offset, ys[0], lo[0], hi[0], method)
+            finite = np.flatnonzero(np.isfinite(ys))
+            if len(values) == 1 or len(finite) == 1:
+                # One value (one iteration; or the metric is defined at one only, e.g. success
+                # given a plan reached the goal when one iteration's plans did): a point with
+                # whiskers, the methods side by side around a single iteration's x.
+                i = finite[0] if len(finite) else 0
+                offset = 0.12 * (k - (len(methods) - 1) / 2) if len(values) == 1 else 0.0
+                point_with_whiskers(ax, xs[i] + offset, ys[i], lo[i], hi[i], method)
             else:
                 line_with_band(ax, xs, ys, lo, hi, method)
         ax.set_title(label)

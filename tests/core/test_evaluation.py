@@ -80,6 +80,19 @@ def test_a_single_iteration_is_drawn_as_points_over_one_integer_tick(tmp_path, m
         markers = [line for line in ax.lines if line.get_marker() == "o"]
         assert len(markers) == 2  # one point per method, side by side
         assert markers[0].get_xdata()[0] != markers[1].get_xdata()[0]
+    # Three iterations, but success given a plan reached the goal is defined at iteration 1 only
+    # (no plan reached it at 0 and 2): that panel shows one point with whiskers, not a lone dot.
+    rows = [{"method": "focus", "seed": s, "iteration": it, "success": False, "plans": 1,
+             "plans_reaching_goal": int(it == 1), "model_error": 0.1, "data_used": 40}
+            for it in range(3) for s in range(3)]
+    table = summarize(rows)
+    assert [np.isfinite(r["success_given_plan"]) for r in table] == [False, True, False]
+    figures.clear()
+    plot_online_results(table, tmp_path / "three.png")
+    success, given_plan, reached = figures[0].axes
+    assert "LineCollection" in {type(c).__name__ for c in given_plan.collections}
+    assert [line.get_xdata()[0] for line in given_plan.lines if line.get_marker() == "o"] == [1.0]
+    assert len(success.lines[0].get_xdata()) == 3  # a line over the three iterations
 
 
 def test_parse_iterations_and_seed_major_jobs(tmp_path):
