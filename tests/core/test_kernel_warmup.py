@@ -107,16 +107,39 @@ def test_the_warm_up_compiles_the_signatures_the_code_calls():
     assert result.stdout.strip().endswith("ok"), result.stdout
 
 
-def test_kernels_cached_reads_numbas_cache_index(tmp_path):
-    """An empty cache directory: not cached; after warming one module, that module is (and the
-    others still are not). A fresh process with its own NUMBA_CACHE_DIR (a few seconds: the
-    small obstacle kernel compiles)."""
+def test_kernels_cached_checks_the_warm_up_stamp(tmp_path):
+    """An empty cache directory: not cached. One float32 call of the obstacle kernel caches a
+    signature a run never uses: still not cached (numba's index has an entry, but not the
+    float64 one a worker needs). After warming that module it is (its stamp), the others
+    still are not. A stale stamp (the kernel's source changed: another modification time) or
+    a deleted index is not cached. A fresh process with its own NUMBA_CACHE_DIR (a few
+    seconds: the small obstacle kernel compiles twice)."""
     script = textwrap.dedent("""
+        import json
+        import numpy as np
+        from focus_drake import numba_compile, voxel_kernels
         from focus_drake.numba_compile import kernels_cached, warm_kernels
         voxels = ["focus_drake.voxel_kernels"]
         assert not kernels_cached(voxels) and not kernels_cached()
+        f32 = np.zeros((1, 3), np.float32)
+        voxel_kernels._any_occupied_near(f32, f32, np.zeros(3, np.float32), np.float32(0.1),
+                                         np.zeros((2, 2, 2), bool))
+        assert len(voxel_kernels._any_occupied_near.signatures) == 1
+        assert not kernels_cached(voxels)
         warm_kernels(voxels)
         assert kernels_cached(voxels) and not kernels_cached()
+        stamp = numba_compile._stamp_path(voxels[0])
+        good = stamp.read_text()
+        record = json.loads(good)
+        record["kernels"][0] -= 1.0
+        stamp.write_text(json.dumps(record))
+        assert not kernels_cached(voxels)
+        stamp.write_text(good)
+        assert kernels_cached(voxels)
+        index = voxel_kernels._any_occupied_near._cache._cache_file._index_path
+        import os
+        os.unlink(index)
+        assert not kernels_cached(voxels)
         print("ok")
     """)
     root = str(PACKAGE_ROOT.parent)
@@ -126,5 +149,26 @@ def test_kernels_cached_reads_numbas_cache_index(tmp_path):
                             text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.strip().endswith("ok"), result.stdout
-    assert any((tmp_path / "numba").rglob("*.nbi"))  # the index it read is where numba wrote
+    assert any((tmp_path / "numba").rglob("*.focus-drake-warm.json"))  # next to numba's cache
 
+
+def test_kernels_without_a_disk_cache_count_as_cached(monkeypatch):
+    """A kernel module compiled without numba's disk cache (no writable cache location): the
+    parent's warm-up could not help the workers, so kernels_cached says True and warm_kernels
+    writes no stamp."""
+    import types
+
+    import numba
+
+    from focus_drake import numba_compile
+
+    module = types.ModuleType("focus_drake_test_nocache_kernels")
+    exec("def kernel(x):\n    return x + 1.0\n"
+         "def warm_compiled():\n    kernel(1.0)\n", module.__dict__)
+    module.kernel = numba.njit(module.kernel)  # no cache=True: numba's NullCache
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    monkeypatch.setitem(numba_compile.KERNEL_MODULES, module.__name__, module.__name__)
+    assert numba_compile.kernels_cached([module.__name__])
+    assert numba_compile._stamp_path(module.__name__) is None
+    numba_compile.warm_kernels([module.__name__])
+    assert module.kernel.signatures  # warmed (in memory), and nothing written
