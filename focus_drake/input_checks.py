@@ -209,12 +209,8 @@ def load_checkpoint_arg(name: str, spec, kind: str = "dynamics", domain=None,
         if kind == "dynamics":
             return load_dynamics(path, domain)
         return ModelDeviationEstimator.load(path, domain)
-    except (UserError, ValueError) as exc:
+    except (UserError, ValueError) as exc:  # the loaders check every field they read
         raise InputError(f"{name} {spec}: {_strip_path(str(exc), path)}") from None
-    except (KeyError, TypeError, AttributeError) as exc:  # a focus-drake format with odd fields
-        raise InputError(f"{name} {spec}: not a usable focus-drake "
-                         f"{'dynamics' if kind == 'dynamics' else 'MDE'} checkpoint "
-                         f"({type(exc).__name__}: {exc})") from None
 
 
 def check_dynamics_checkpoint(name: str, spec, domain=None, domain_from: str = "the scenario"):

@@ -159,6 +159,61 @@ def not_a_checkpoint(path, payload, expected: str) -> CheckpointError:
     return CheckpointError(f"{path}: not a focus-drake checkpoint ({what})")
 
 
+def check_fields(where: str, payload: dict, fields: dict) -> None:
+    """Refuse a checkpoint dict that lacks a field of ``fields`` (name: the accepted type or
+    tuple of types; a field that may be absent lists ``type(None)`` and counts absent as None)
+    or holds another type: :class:`CheckpointError` ``"{where}: field 'x' is missing"`` or
+    ``"... field 'x' is a str, expected a dict or None"``. ``where`` names the file."""
+    for key, types in fields.items():
+        types = types if isinstance(types, tuple) else (types,)
+        value = payload.get(key)
+        if key not in payload and type(None) not in types:
+            raise CheckpointError(f"{where}: field '{key}' is missing")
+        if not isinstance(value, types):
+            names = " or ".join(_a("None" if t is type(None) else t.__name__) for t in types)
+            raise CheckpointError(f"{where}: field '{key}' is {_a(type(value).__name__)}, "
+                                  f"expected {names}")
+
+
+def _a(name: str) -> str:
+    return name if name == "None" else f"{'an' if name[0] in 'aeiou' else 'a'} {name}"
+
+
+def load_weights(where: str, module: torch.nn.Module, state_dict: dict, field: str = "state_dict"
+                 ) -> None:
+    """``module.load_state_dict(state_dict)`` after checking, in one line naming ``field``,
+    that the keys and shapes fit (the first missing, unexpected and mis-sized key and how many
+    of each), instead of torch's multi-line "Error(s) in loading state_dict" text."""
+    if not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state_dict.items()):
+        raise CheckpointError(f"{where}: field '{field}' must map names to tensors")
+    wanted = module.state_dict()
+    missing = [k for k in wanted if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in wanted]
+    missized = [k for k in wanted if k in state_dict
+                and tuple(state_dict[k].shape) != tuple(wanted[k].shape)]
+    problems = []
+    if missing:
+        problems.append(f"{len(missing)} missing key{'s' * (len(missing) > 1)} "
+                        f"(first '{missing[0]}')")
+    if unexpected:
+        problems.append(f"{len(unexpected)} unexpected key{'s' * (len(unexpected) > 1)} "
+                        f"(first '{unexpected[0]}')")
+    if missized:
+        k = missized[0]
+        problems.append(f"{len(missized)} mis-sized key{'s' * (len(missized) > 1)} (first '{k}': "
+                        f"{tuple(state_dict[k].shape)} in the file, the model needs "
+                        f"{tuple(wanted[k].shape)})")
+    if problems:
+        raise CheckpointError(f"{where}: field '{field}' does not fit the model: "
+                              + ", ".join(problems))
+    try:
+        module.load_state_dict(state_dict)
+    except RuntimeError as exc:  # names and shapes fit: a tensor torch cannot copy (its dtype)
+        raise CheckpointError(f"{where}: field '{field}' holds tensors that cannot be copied "
+                              f"into the model's (dtypes "
+                              f"{sorted({str(v.dtype) for v in state_dict.values()})})") from exc
+
+
 def load_payload(path: Path, what: str = "checkpoint"):
     """``torch.load`` of a checkpoint file (CPU, weights only) with errors naming the file (a
     file torch cannot read: "not a focus-drake checkpoint" and why, without torch's text)."""
@@ -208,10 +263,21 @@ def load_dynamics(path: str | Path, domain: Domain | str | None = None,
             raise CheckpointError(
                 f"{path}: field 'domain' is '{stored_domain}' but a '{wanted}' model was asked for"
             )
+    check_fields(str(path), payload, {"domain": str, "config": dict, "state_dict": dict,
+                                      "shapes": (dict, type(None)),
+                                      "domain_parameters": (dict, type(None)),
+                                      "metadata": (dict, type(None)),
+                                      "versions": (dict, type(None))})
     dom = _domain_for(path, stored_domain, payload.get("domain_parameters"),
                       domain if isinstance(domain, Domain) else None)
-    config = DynamicsConfig(**payload["config"])
-    shapes = payload.get("shapes", {})
+    unknown = sorted(set(payload["config"]) - set(DynamicsConfig.__dataclass_fields__))
+    if unknown:
+        raise CheckpointError(f"{path}: field 'config' has unknown keys {unknown}")
+    try:
+        config = DynamicsConfig(**payload["config"])
+    except (TypeError, ValueError) as exc:  # a value of the wrong type or out of range
+        raise CheckpointError(f"{path}: field 'config': {exc}") from None
+    shapes = payload.get("shapes") or {}
     expected = {
         "state_dim": dom.state_dim,
         "action_dim": dom.action_dim,
@@ -227,13 +293,10 @@ def load_dynamics(path: str | Path, domain: Domain | str | None = None,
                 f"{' and requested architecture' if key == 'hidden' else ''} needs {value}"
             )
     model = DynamicsModel(dom, config)
-    try:
-        model.load_state_dict(payload["state_dict"])
-    except RuntimeError as exc:
-        raise CheckpointError(f"{path}: field 'state_dict' does not fit the model: {exc}") from exc
+    load_weights(str(path), model, payload["state_dict"])
     model.eval()
-    model.checkpoint_metadata = payload.get("metadata", {})
-    model.checkpoint_versions = payload.get("versions", {})
+    model.checkpoint_metadata = payload.get("metadata") or {}
+    model.checkpoint_versions = payload.get("versions") or {}
     model.checkpoint_path = str(path)
     thresholds = model.checkpoint_metadata.get("thresholds")
     model.thresholds = thresholds if isinstance(thresholds, dict) and "gamma" in thresholds else None

@@ -752,9 +752,16 @@ class ModelDeviationEstimator:
         if payload.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"MDE checkpoint {path}: version {payload.get('version')}, this "
                              f"code reads version {CHECKPOINT_VERSION}")
+        from focus_drake.learning.checkpoint import check_fields, load_weights
+
+        where = f"MDE checkpoint {path}"
         for key in ("domain", "state_dim", "action_dim", "config", "crop_spec", "state_dict"):
             if key not in payload:
                 raise ValueError(f"MDE checkpoint {path} lacks field '{key}'")
+        check_fields(where, payload, {"domain": str, "state_dim": int, "action_dim": int,
+                                      "config": dict, "crop_spec": (dict, type(None)),
+                                      "state_dict": dict, "domain_parameters": (dict, type(None)),
+                                      "scene": (dict, type(None))})
         if domain is not None:
             dom = get_domain(domain) if isinstance(domain, str) else domain
             if dom.name != payload["domain"]:
@@ -779,26 +786,31 @@ class ModelDeviationEstimator:
             if payload[key] != have:
                 raise ValueError(f"MDE checkpoint {path}: {key} {payload[key]}, domain "
                                  f"'{dom.name}' has {have}")
-        saved_config = MDEConfig.from_dict(payload["config"])
+        try:
+            saved_config = MDEConfig.from_dict(payload["config"])
+        except (TypeError, ValueError) as exc:  # a value of the wrong type or out of range
+            raise ValueError(f"{where}: field 'config': {exc}") from None
         if config is not None and resolve_config(config, dom) != saved_config:
             raise ValueError(f"MDE checkpoint {path}: config {saved_config} differs from the "
                              f"expected {config}")
-        saved_crop = (CropSpec.from_dict(payload["crop_spec"])
-                      if payload["crop_spec"] is not None else None)
+        try:
+            saved_crop = (CropSpec.from_dict(payload["crop_spec"])
+                          if payload["crop_spec"] is not None else None)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: field 'crop_spec': {exc}") from None
         if crop_spec is not None and crop_spec != saved_crop:
             raise ValueError(f"MDE checkpoint {path}: crop_spec {saved_crop} differs from the "
                              f"expected {crop_spec}")
         scene = None
         if payload.get("scene") is not None:
             sc = payload["scene"]
+            check_fields(f"{where}: field 'scene'", sc, {"origin": torch.Tensor,
+                                                        "resolution": (int, float),
+                                                        "occupancy": torch.Tensor, "key": str})
             scene = VoxelGrid(sc["origin"].numpy().astype(float), float(sc["resolution"]),
                               sc["occupancy"].numpy().astype(bool), str(sc["key"]))
         mde = ModelDeviationEstimator(dom, saved_config, saved_crop, scene)
-        try:
-            mde.net.load_state_dict(payload["state_dict"])
-        except RuntimeError as exc:
-            raise ValueError(f"MDE checkpoint {path}: weights do not fit the network of its "
-                             f"config: {exc}") from exc
+        load_weights(where, mde.net, payload["state_dict"])
         mde.normalised = bool(payload.get("normalised", True))
         return mde
 

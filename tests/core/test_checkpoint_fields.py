@@ -1,0 +1,122 @@
+"""Checkpoint fields are checked one by one (a missing or mistyped field, a state_dict that does
+not fit: one line naming the field, never torch's own text), and anything that is not a user
+error keeps its traceback (focus_drake.input_checks.load_checkpoint_arg)."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+import torch
+
+from focus_drake.domains import get_domain
+from focus_drake.errors import InputError
+from focus_drake.input_checks import load_checkpoint_arg
+from focus_drake.learning import checkpoint
+from focus_drake.learning.checkpoint import CheckpointError, load_dynamics, save_dynamics
+from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+
+WATER = get_domain("water")
+
+
+def _rewrite(path, edit):
+    payload = torch.load(path, weights_only=True)
+    edit(payload)
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    path.write_bytes(buffer.getvalue())
+    return path
+
+
+@pytest.fixture()
+def dynamics_path(tmp_path):
+    return save_dynamics(DynamicsModel(WATER, DynamicsConfig(hidden=(8,))), tmp_path / "m.pt")
+
+
+@pytest.fixture()
+def mde_path(tmp_path):
+    return ModelDeviationEstimator(WATER, MDEConfig(use_voxels=False)).save(tmp_path / "mde.pt")
+
+
+def _one_line_error(kind, path) -> str:
+    with pytest.raises(InputError) as info:
+        load_checkpoint_arg("--model", path, kind)
+    text = str(info.value)
+    assert "\n" not in text and "Error(s)" not in text and "Traceback" not in text, text
+    assert text.startswith(f"--model {path}: "), text
+    return text
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda p: p.pop("config"), "field 'config' is missing"),
+    (lambda p: p.update(config="hidden=8"), "field 'config' is a str, expected a dict"),
+    (lambda p: p["config"].update(width=3), "field 'config' has unknown keys ['width']"),
+    (lambda p: p["config"].update(hidden=8), "field 'config': "),
+    (lambda p: p.update(metadata=[1]), "field 'metadata' is a list, expected a dict or None"),
+    (lambda p: p.update(domain_parameters="x"), "field 'domain_parameters' is a str"),
+    (lambda p: p.update(state_dict=[1]), "field 'state_dict' is a list, expected a dict"),
+])
+def test_a_dynamics_checkpoint_with_odd_fields_is_one_line_naming_the_field(dynamics_path, edit,
+                                                                           expected):
+    _rewrite(dynamics_path, edit)
+    assert expected in _one_line_error("dynamics", dynamics_path)
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda p: p.update(config=[1]), "field 'config' is a list, expected a dict"),
+    (lambda p: p.update(state_dim="9"), "field 'state_dim' is a str, expected an int"),
+    (lambda p: p.update(scene={"origin": 0}), "field 'scene': field 'origin' is an int"),
+    (lambda p: p.update(crop_spec=3), "field 'crop_spec' is an int, expected a dict or None"),
+])
+def test_an_mde_checkpoint_with_odd_fields_is_one_line_naming_the_field(mde_path, edit, expected):
+    _rewrite(mde_path, edit)
+    assert expected in _one_line_error("mde", mde_path)
+
+
+def _rename_first(payload):
+    first = next(iter(payload["state_dict"]))
+    payload["state_dict"] = {(k + "_renamed" if k == first else k): v
+                             for k, v in payload["state_dict"].items()}
+
+
+def _resize_first_weight(payload):
+    key = next(k for k, v in payload["state_dict"].items()
+               if v.ndim == 2 and not k.endswith("_renamed"))
+    payload["state_dict"][key] = torch.zeros(3, 2)
+
+
+def test_a_state_dict_that_does_not_fit_is_summarised_in_one_line(dynamics_path, mde_path):
+    first = next(iter(torch.load(dynamics_path, weights_only=True)["state_dict"]))
+    text = _one_line_error("dynamics", _rewrite(dynamics_path, _rename_first))
+    assert (f"field 'state_dict' does not fit the model: 1 missing key (first '{first}'), "
+            f"1 unexpected key (first '{first}_renamed')") in text
+    with pytest.raises(CheckpointError, match=r"1 mis-sized key \(first '.*': \(3, 2\) in the "
+                                              r"file, the model needs \(\d+, \d+\)\)$"):
+        load_dynamics(_rewrite(dynamics_path, lambda p: (_rename_first(p), _resize_first_weight(p))))
+    text = _one_line_error("mde", _rewrite(mde_path, _rename_first))
+    assert "field 'state_dict' does not fit the model: 1 missing key" in text
+    assert "1 unexpected key" in text
+    with pytest.raises(ValueError, match=r"^MDE checkpoint .*mde\.pt: field 'state_dict' does not "
+                                         r"fit the model: 1 missing key .*, 1 unexpected key .*, "
+                                         r"1 mis-sized key .*\(3, 2\) in the file"):
+        ModelDeviationEstimator.load(_rewrite(mde_path, _resize_first_weight))
+
+
+def test_an_internal_error_while_loading_keeps_its_traceback(dynamics_path, mde_path,
+                                                             monkeypatch):
+    """Not a user error: load_checkpoint_arg lets it through (no 'not a usable checkpoint')."""
+    def broken(*args, **kwargs):
+        raise TypeError("a bug in the model's constructor")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpoint, "DynamicsModel", broken)
+        with pytest.raises(TypeError, match="a bug in the model's constructor"):
+            load_checkpoint_arg("--model", dynamics_path, "dynamics")
+    with monkeypatch.context() as patch:
+        patch.setattr(ModelDeviationEstimator, "__init__", broken)
+        with pytest.raises(TypeError, match="a bug in the model's constructor"):
+            load_checkpoint_arg("--mde", mde_path, "mde")
+    # Unpatched, both load.
+    assert load_checkpoint_arg("--model", dynamics_path, "dynamics").domain.name == "water"
+    assert load_checkpoint_arg("--mde", mde_path, "mde").domain.name == "water"
