@@ -234,13 +234,9 @@ def _sweep(args):
     check_int_list("--seeds", args.seeds)
     check_int_list("--eval-iterations", getattr(args, "eval_iterations", None))
     cfg = _checked_online_config(args)
-    from focus_drake.runs.sweep import parse_iterations
+    from focus_drake.runs.sweep import check_eval_iterations, parse_iterations
 
-    asked = parse_iterations(getattr(args, "eval_iterations", None)) or []
-    beyond = [i for i in asked if i >= cfg.iterations]
-    if beyond:
-        raise InputError(f"--eval-iterations: {format_numbers(beyond)} beyond the runs' "
-                         f"{cfg.iterations} iterations (0..{cfg.iterations - 1})")
+    check_eval_iterations(parse_iterations(getattr(args, "eval_iterations", None)), cfg.iterations)
 
 
 def _evaluate(args):

@@ -66,6 +66,19 @@ def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit
                         progress=False)
 
 
+def check_eval_iterations(eval_iterations, iterations: int) -> None:
+    """Refuse evaluation iterations a run of ``iterations`` iterations will not fine-tune
+    (:class:`~focus_drake.errors.InputError` naming ``--eval-iterations``): checked by the CLI
+    and by :func:`sweep` before anything runs."""
+    from focus_drake.errors import InputError
+    from focus_drake.input_checks import format_numbers
+
+    beyond = [i for i in eval_iterations or [] if not 0 <= i < iterations]
+    if beyond:
+        raise InputError(f"--eval-iterations: {format_numbers(beyond)} beyond the runs' "
+                         f"{iterations} iterations (0..{iterations - 1})")
+
+
 def finished_rows(run_dir, config_dict: dict, eval_episodes: int, eval_iterations=None) -> list[dict] | None:
     """The evaluation rows of a run that is completely finished with exactly these settings
     (every episode, every fine-tuning, every requested evaluation episode on disk), read in
@@ -86,7 +99,7 @@ def finished_rows(run_dir, config_dict: dict, eval_episodes: int, eval_iteration
         return None
     if eval_episodes <= 0:
         return []
-    its = range(cfg.iterations) if eval_iterations is None else [i for i in eval_iterations if i < cfg.iterations]
+    its = range(cfg.iterations) if eval_iterations is None else eval_iterations
     rows = []
     for it in its:
         for e in range(eval_episodes):
@@ -127,6 +140,7 @@ def sweep(root, base: "OnlineConfig", methods, seeds, workers: int = 2, executor
         raise ValueError(f"--num-cpus: must be > 0, got {num_cpus}")
     if max_retries < 0:
         raise ValueError(f"--max-retries: must be >= 0, got {max_retries}")
+    check_eval_iterations(eval_iterations, base.iterations)
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     jobs = sweep_jobs(root, base, methods, seeds, eval_episodes, plan_time_limit_s, eval_iterations)

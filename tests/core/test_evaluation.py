@@ -160,3 +160,21 @@ def test_episode_metrics_holm_discordant_and_formatting():
     assert fmt(0.123) == "0.12" and fmt(float("nan")) == "-" and fmt(None, missing="nan") == "nan"
     assert fmt(3.14159, 3) == "3.142" and fmt(12, 0) == "12"
     assert fmt_p(0.0123) == "0.012" and fmt_p(3e-7) == "3.0e-07" and fmt_p(float("nan")) == "-"
+
+
+def test_sweep_refuses_eval_iterations_beyond_its_runs_before_anything_runs(tmp_path, monkeypatch):
+    """The Python API checks what the CLI checks (same message), before any run starts: an
+    iteration the runs will not fine-tune would otherwise fail at evaluation after every run."""
+    from focus_drake.errors import InputError
+    from focus_drake.runs import sweep as sweep_module
+
+    def no_jobs(*args, **kwargs):
+        raise AssertionError("the sweep started")
+
+    monkeypatch.setattr(sweep_module, "sweep_jobs", no_jobs)
+    base = OnlineConfig(pretrained="model.pt", iterations=3)
+    with pytest.raises(InputError, match=r"^--eval-iterations: 9 beyond the runs' 3 iterations "
+                                         r"\(0\.\.2\)$"):
+        sweep_module.sweep(tmp_path / "s", base, ["focus"], [0], progress=False,
+                           eval_iterations=[0, 9])
+    assert not (tmp_path / "s").exists()
