@@ -294,20 +294,31 @@ def _validate(args):
 
 
 def dataset_scenario(folder) -> tuple[str | None, str]:
-    """The scenario a dataset folder was collected in and where that is recorded: its
-    manifest's ``scenario_name`` (``scenario`` in older manifests), else the fingerprint of
-    its first trajectory file; (None, "") when neither records one."""
+    """The scenario name a dataset folder was collected in and where that is recorded: its
+    manifest's ``scenario_name``, else the fingerprint of its first trajectory file, else
+    the ``scenario`` field of older manifests (what was typed at collection: a shipped name
+    or a YAML path), resolved to the name of the scenario it loads; (None, "") when none
+    records one, or when that older field no longer loads (a moved or edited file: not a
+    reason to refuse the data)."""
     from focus_drake.data import list_trajectories, read_manifest
+    from focus_drake.errors import UserError
     from focus_drake.integrity import read_fingerprint
+    from focus_drake.runs.registry import load_any_scenario
 
     manifest = read_manifest(folder)
-    name = manifest.get("scenario_name") or manifest.get("scenario")
-    if name:
-        return str(name), "manifest.json"
+    if manifest.get("scenario_name"):
+        return str(manifest["scenario_name"]), "manifest.json"
     files = list_trajectories(folder)
     fp = read_fingerprint(files[0]) if files else None
     if fp is not None:
         return fp["scenario_name"], Path(files[0]).name
+    legacy = manifest.get("scenario")
+    if legacy:
+        try:
+            return (str(load_any_scenario(str(legacy)).name),
+                    f"manifest.json field 'scenario': {legacy}")
+        except (UserError, OSError, ValueError):
+            return None, ""
     return None, ""
 
 
