@@ -280,7 +280,7 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
     shaded band the 95 % bootstrap CI. A table of a single iteration (``focus-drake demo
     --iterations 1``, ``evaluate --iterations 4``) is drawn as points with CI whiskers over
     an axis with that one integer tick, and so is a method's metric that is defined at one
-    iteration only."""
+    iteration only; when several methods of a panel draw a point, they sit side by side."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -291,19 +291,24 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
     values = sorted({float(r[x]) for r in table})
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), sharex=True)
     for ax, (metric, label) in zip(axes, FIG4_PANELS):
-        for k, method in enumerate(methods):
+        series = []
+        for method in methods:
             rows = sorted((r for r in table if r["method"] == method), key=lambda r: r[x])
-            xs = np.array([r[x] for r in rows], dtype=float)
             ys = np.array([r[metric] for r in rows], dtype=float)
-            lo = np.array([r[f"{metric}_low"] for r in rows], dtype=float)
-            hi = np.array([r[f"{metric}_high"] for r in rows], dtype=float)
-            finite = np.flatnonzero(np.isfinite(ys))
-            if len(values) == 1 or len(finite) == 1:
-                # One value (one iteration; or the metric is defined at one only, e.g. success
-                # given a plan reached the goal when one iteration's plans did): a point with
-                # whiskers, the methods side by side around a single iteration's x.
+            series.append((method, np.array([r[x] for r in rows], dtype=float), ys,
+                           np.array([r[f"{metric}_low"] for r in rows], dtype=float),
+                           np.array([r[f"{metric}_high"] for r in rows], dtype=float),
+                           np.flatnonzero(np.isfinite(ys))))
+        # One value (one iteration; or the metric is defined at one only, e.g. success given a
+        # plan reached the goal when one iteration's plans did): a point with whiskers. When
+        # more than one method draws a point, each sits at its own offset (its place in the
+        # method order) so that none hides another.
+        single = [len(values) == 1 or len(finite) == 1 for *_, finite in series]
+        spread = sum(single) > 1
+        for k, ((method, xs, ys, lo, hi, finite), point) in enumerate(zip(series, single)):
+            if point:
                 i = finite[0] if len(finite) else 0
-                offset = 0.12 * (k - (len(methods) - 1) / 2) if len(values) == 1 else 0.0
+                offset = 0.12 * (k - (len(methods) - 1) / 2) if spread else 0.0
                 point_with_whiskers(ax, xs[i] + offset, ys[i], lo[i], hi[i], method)
             else:
                 line_with_band(ax, xs, ys, lo, hi, method)

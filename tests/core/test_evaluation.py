@@ -93,6 +93,15 @@ def test_a_single_iteration_is_drawn_as_points_over_one_integer_tick(tmp_path, m
     assert "LineCollection" in {type(c).__name__ for c in given_plan.collections}
     assert [line.get_xdata()[0] for line in given_plan.lines if line.get_marker() == "o"] == [1.0]
     assert len(success.lines[0].get_xdata()) == 3  # a line over the three iterations
+    # Two methods whose metric is defined at iteration 1 only: two points side by side, neither
+    # hidden behind the other; their lines elsewhere are not shifted.
+    rows = [{**r, "method": m} for r in rows for m in ("focus", "all_data")]
+    figures.clear()
+    plot_online_results(summarize(rows), tmp_path / "two.png")
+    success, given_plan, reached = figures[0].axes
+    xs = sorted(line.get_xdata()[0] for line in given_plan.lines if line.get_marker() == "o")
+    assert len(xs) == 2 and xs[0] < 1.0 < xs[1] and xs[1] - xs[0] == pytest.approx(0.12)
+    assert [list(line.get_xdata()) for line in success.lines] == [[0.0, 1.0, 2.0]] * 2
 
 
 def test_parse_iterations_and_seed_major_jobs(tmp_path):
