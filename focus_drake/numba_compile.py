@@ -24,6 +24,7 @@ cache (the workers could not load what the parent compiled).
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import json
 import os
 import sys
@@ -151,7 +152,7 @@ def _stamp(name: str) -> dict:
     from numba.core.registry import cpu_target
 
     def source(module_name: str) -> list:
-        st = os.stat(importlib.import_module(module_name).__file__)
+        st = os.stat(importlib.util.find_spec(module_name).origin)  # without importing it
         return [st.st_mtime, st.st_size]
 
     return {"kernels": source(name), "caller": source(KERNEL_MODULES[name]),
