@@ -243,9 +243,11 @@ def plot(rows: list[dict], path: Path, title: str, x: str = "iteration") -> None
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("online iteration" if x == "iteration" else "target transitions used")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    # One legend for the four panels, below them (inside a panel it hid the curves).
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8, frameon=False)
     fig.suptitle(title + " (95 % two-level bootstrap CI)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.06 * ((len(labels) + 3) // 4), 1, 1))
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
