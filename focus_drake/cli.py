@@ -5,7 +5,9 @@ and ``run(args) -> int``; modules are imported only when their verb runs, so ``-
 
 User errors (a bad file, field, path, number; see focus_drake.errors.UserError) are one line
 on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checked before the
-verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback.
+verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. Each
+checkpoint the checks loaded is read from disk once per command
+(focus_drake.learning.checkpoint_reads).
 """
 
 from __future__ import annotations
@@ -68,11 +70,15 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"focus-drake: {exc}", file=sys.stderr)
         return 2
+    from focus_drake.learning.checkpoint_reads import reading_each_once
+
     try:
         from focus_drake.validate_inputs import check_args
 
-        check_args(args)  # every value, before any work
-        return int(importlib.import_module(args._module).run(args) or 0)
+        # A checkpoint the checks loaded is not read from disk again by the verb.
+        with reading_each_once():
+            check_args(args)  # every value, before any work
+            return int(importlib.import_module(args._module).run(args) or 0)
     except UserError as exc:
         print(f"focus-drake {args.verb}: {one_line(exc)}", file=sys.stderr)
         return 2

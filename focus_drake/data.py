@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.errors import DataError, MissingInputError
-from focus_drake.integrity import check_finite, check_folder, fingerprint_arrays
+from focus_drake.errors import DataError, MissingInputError, UserError
+from focus_drake.integrity import check_finite, check_folder, fingerprint_arrays, read_fingerprint
 
 TRAJECTORY_FIELDS = ("states", "actions", "contact")
 # mkstemp creates 0600 files; datasets are meant to be shared like any other file.
@@ -224,3 +224,29 @@ def package_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+def dataset_scenario(folder) -> tuple[str | None, str]:
+    """The scenario name a dataset folder was collected in and where that is recorded: its
+    manifest's ``scenario_name``, else the fingerprint of its first trajectory file, else
+    the ``scenario`` field of older manifests (what was typed at collection: a shipped name
+    or a YAML path), resolved to the name of the scenario it loads; (None, "") when none
+    records one, or when that older field no longer loads (a moved or edited file: not a
+    reason to refuse the data)."""
+    from focus_drake.runs.registry import load_any_scenario
+
+    manifest = read_manifest(folder)
+    if manifest.get("scenario_name"):
+        return str(manifest["scenario_name"]), "manifest.json"
+    files = list_trajectories(folder)
+    fp = read_fingerprint(files[0]) if files else None
+    if fp is not None:
+        return fp["scenario_name"], Path(files[0]).name
+    legacy = manifest.get("scenario")
+    if legacy:
+        try:
+            return (str(load_any_scenario(str(legacy)).name),
+                    f"manifest.json field 'scenario': {legacy}")
+        except (UserError, OSError, ValueError):
+            return None, ""
+    return None, ""

@@ -178,7 +178,7 @@ def _strip_path(message: str, path: Path) -> str:
 
 
 def load_checkpoint_arg(name: str, spec, kind: str = "dynamics", domain=None,
-                        domain_from: str = "the scenario"):
+                        domain_from: str = "the scenario", what: str | None = None):
     """The model of a checkpoint a user named with flag or field ``name`` (``spec``: a file or
     a shipped model's name): a ``DynamicsModel`` (``kind`` "dynamics") or a
     ``ModelDeviationEstimator`` ("mde"), loaded in full (format, domain, the domain's
@@ -189,34 +189,51 @@ def load_checkpoint_arg(name: str, spec, kind: str = "dynamics", domain=None,
         --model notes.txt: not a focus-drake checkpoint (not a file written by torch.save)
         --mde runs/model.pt: a dynamics checkpoint, expected an MDE checkpoint
         --pretrained source_watering: a 'water' checkpoint (field 'domain'), expected the 'rope' domain of the scenario
+
+    Only a :class:`~focus_drake.learning.checkpoint.CheckpointError` (the loaders' error for a
+    file that is not a usable checkpoint) becomes that line; any other exception is a bug and
+    keeps its traceback. ``what``: how the messages name the checkpoint when it is not what
+    the user typed (default ``"{name} {spec}"``; a command's default model, say "default model
+    source_rope (the scenario's rope domain)"). The file is read from disk once: within a command
+    (:func:`~focus_drake.learning.checkpoint_reads.reading_each_once`) every later load of
+    it, by the command's own code too, reuses what this check read.
     """
-    from focus_drake.errors import UserError
-    from focus_drake.learning.checkpoint import FORMAT, KINDS, load_dynamics, load_payload, not_a_checkpoint
+    from focus_drake.learning.checkpoint import (FORMAT, KINDS, CheckpointError, load_dynamics,
+                                                 load_payload, not_a_checkpoint)
     from focus_drake.learning.mde import CHECKPOINT_FORMAT, ModelDeviationEstimator
+    from focus_drake.paths import resolve_model_path
 
     if kind not in ("dynamics", "mde"):
         raise ValueError(f"kind must be 'dynamics' or 'mde', got {kind!r}")
-    path = check_input_file(name, resolve_checkpoint(name, spec))
+    label = what or f"{name} {spec}"
+    try:
+        path = resolve_model_path(spec)
+    except FileNotFoundError as exc:
+        raise MissingInputError(f"{label}: {exc}") from None
+    if path.is_dir():
+        raise MissingInputError(f"{label}: is a folder, expected a file")
     fmt = FORMAT if kind == "dynamics" else CHECKPOINT_FORMAT
     wanted = domain if domain is None or isinstance(domain, str) else domain.name
     try:
-        payload = load_payload(path)
+        # Read once (kept for the rest of the command: focus_drake.learning.checkpoint_reads).
+        payload = load_payload(path, keep=True)
         if not isinstance(payload, dict) or payload.get("format") != fmt:
             raise not_a_checkpoint(path, payload, KINDS[fmt])
         if wanted is not None and payload.get("domain") != wanted:
-            raise InputError(f"{path}: a {payload.get('domain')!r} checkpoint (field 'domain'), "
-                             f"expected the {wanted!r} domain of {domain_from}")
+            raise CheckpointError(f"{path}: a {payload.get('domain')!r} checkpoint (field "
+                                  f"'domain'), expected the {wanted!r} domain of {domain_from}")
         if kind == "dynamics":
-            return load_dynamics(path, domain)
-        return ModelDeviationEstimator.load(path, domain)
-    except (UserError, ValueError) as exc:  # the loaders check every field they read
-        raise InputError(f"{name} {spec}: {_strip_path(str(exc), path)}") from None
+            return load_dynamics(path, domain, payload=payload)
+        return ModelDeviationEstimator.load(path, domain, payload=payload)
+    except CheckpointError as exc:  # a bad file; anything else is a bug and keeps its traceback
+        raise InputError(f"{label}: {_strip_path(str(exc), path)}") from None
 
 
-def check_dynamics_checkpoint(name: str, spec, domain=None, domain_from: str = "the scenario"):
+def check_dynamics_checkpoint(name: str, spec, domain=None, domain_from: str = "the scenario",
+                              what: str | None = None):
     """A usable dynamics checkpoint (of ``domain`` if given: a Domain or its name); returns the
     loaded model (:func:`load_checkpoint_arg`)."""
-    return load_checkpoint_arg(name, spec, "dynamics", domain, domain_from)
+    return load_checkpoint_arg(name, spec, "dynamics", domain, domain_from, what)
 
 
 def check_mde_checkpoint(name: str, spec, domain=None, domain_from: str = "the scenario"):

@@ -153,33 +153,42 @@ def _adapt(args):
 
 
 def _plan(args):
-    # Everything, the checkpoints loaded in full into the scene's domain, before Meshcat starts.
-    from focus_drake.paths import default_pretrained
+    # Everything, the checkpoints loaded in full into the scene's domain, before Meshcat starts
+    # (the command reuses what is read here: focus_drake.learning.checkpoint_reads).
+    from focus_drake.commands.plan import plan_models
     from focus_drake.runs.registry import scenario_domain_object
 
     scenario = check_scenario("--scenario", args.scenario)
     if not 0 <= args.task < len(scenario.tasks):
         raise InputError(f"--task {args.task}: the scenario {args.scenario} has "
                          f"{len(scenario.tasks)} tasks (0..{len(scenario.tasks) - 1})")
-    domain = scenario_domain_object(scenario)
-    check_dynamics_checkpoint("--model", args.model or default_pretrained(domain.name), domain)
-    if args.mde:
-        check_mde_checkpoint("--mde", args.mde, domain)
+    plan_models(args, scenario_domain_object(scenario))
     check_output_file("--record", args.record)
 
 
 def online_names(args, run_config=None):
-    """field -> what the user typed for it: the flag (``--episodes-per-iteration``) when the
-    command line gave it (or for a new run's defaults, which a flag overrides), else the
-    field of the resumed run's ``config.json``."""
+    """field -> how messages name it, by where its value came from: the flag
+    (``--episodes-per-iteration``) when the command line gave it; else, resuming, the field of
+    the run's ``config.json``; else, for a new run, the field of the domain's online.yaml that
+    set it (``.../rope/configs/online.yaml: field 'episodes_per_iteration'``), or, for a value
+    no file set, ``OnlineConfig.<field>`` (the dataclass's default; for ``pretrained``, "the
+    scenario's default model": the shipped model of its domain)."""
+    from focus_drake.commands.online import new_run_defaults
     from focus_drake.runs.online import OnlineConfig
 
     given = {f.name for f in fields(OnlineConfig) if getattr(args, f.name, None) is not None}
+    from_yaml, yaml_path = ({}, None) if run_config is not None else new_run_defaults(args)
 
     def name(field):
-        if field in given or run_config is None:
+        if field in given:
             return flag(field)
-        return f"{run_config}: field '{field}'"
+        if run_config is not None:
+            return f"{run_config}: field '{field}'"
+        if field in from_yaml:
+            return f"{yaml_path}: field '{field}'"
+        if field == "pretrained":
+            return "the scenario's default model"
+        return f"OnlineConfig.{field}"
 
     return name
 
@@ -294,32 +303,10 @@ def _validate(args):
 
 
 def dataset_scenario(folder) -> tuple[str | None, str]:
-    """The scenario name a dataset folder was collected in and where that is recorded: its
-    manifest's ``scenario_name``, else the fingerprint of its first trajectory file, else
-    the ``scenario`` field of older manifests (what was typed at collection: a shipped name
-    or a YAML path), resolved to the name of the scenario it loads; (None, "") when none
-    records one, or when that older field no longer loads (a moved or edited file: not a
-    reason to refuse the data)."""
-    from focus_drake.data import list_trajectories, read_manifest
-    from focus_drake.errors import UserError
-    from focus_drake.integrity import read_fingerprint
-    from focus_drake.runs.registry import load_any_scenario
+    """The scenario a dataset folder records and where (:func:`focus_drake.data.dataset_scenario`)."""
+    from focus_drake.data import dataset_scenario as recorded
 
-    manifest = read_manifest(folder)
-    if manifest.get("scenario_name"):
-        return str(manifest["scenario_name"]), "manifest.json"
-    files = list_trajectories(folder)
-    fp = read_fingerprint(files[0]) if files else None
-    if fp is not None:
-        return fp["scenario_name"], Path(files[0]).name
-    legacy = manifest.get("scenario")
-    if legacy:
-        try:
-            return (str(load_any_scenario(str(legacy)).name),
-                    f"manifest.json field 'scenario': {legacy}")
-        except (UserError, OSError, ValueError):
-            return None, ""
-    return None, ""
+    return recorded(folder)
 
 
 def check_data_scenario(data_flag: str, folder, scenario_flag: str, scenario) -> None:

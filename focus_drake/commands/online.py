@@ -114,19 +114,28 @@ def parse_bool(value: str) -> bool:
 parse_bool.__name__ = "BOOL (true/false, yes/no, on/off, 1/0)"
 
 
+def new_run_defaults(args):
+    """(the fields a new run of this command line starts from, the file they are read from or
+    None): the domain's ``focus_drake/<domain>/configs/online.yaml`` for the domain of
+    --scenario (else of OnlineConfig's default scenario); fields it does not list keep
+    OnlineConfig's defaults."""
+    from focus_drake.runs.domain_configs import config_path, domain_defaults, scenario_domain
+    from focus_drake.runs.online import OnlineConfig
+
+    scenario = getattr(args, "scenario", None) or OnlineConfig.scenario
+    domain = scenario_domain(scenario)
+    if not domain:
+        return {}, None
+    return domain_defaults(domain, "online", OnlineConfig), config_path(domain, "online")
+
+
 def config_from_args(args, base=None):
     """The OnlineConfig of a command line: ``base`` (a resumed run's config) or, for a new run,
     the scenario's domain defaults (``focus_drake/<domain>/configs/online.yaml``), with every
     flag given on top."""
-    from focus_drake.runs.domain_configs import domain_defaults, scenario_domain
     from focus_drake.runs.online import OnlineConfig
 
-    if base is not None:
-        values = dict(vars(base))
-    else:
-        scenario = getattr(args, "scenario", None) or OnlineConfig.scenario
-        domain = scenario_domain(scenario)
-        values = domain_defaults(domain, "online", OnlineConfig) if domain else {}
+    values = dict(vars(base)) if base is not None else new_run_defaults(args)[0]
     for f in fields(OnlineConfig):
         v = getattr(args, f.name, None)
         if v is not None:

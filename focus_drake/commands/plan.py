@@ -30,12 +30,36 @@ def add_arguments(p):
                    help="random seed of the planner's sampling (default 0)")
 
 
+def model_choice(args, domain) -> tuple[str, str | None]:
+    """(the dynamics checkpoint to plan with, how messages name it): ``--model`` as given (named
+    by the flag: None), else the shipped model of the scenario's domain, named as that default
+    (no flag was given)."""
+    if args.model is not None:
+        return args.model, None
+    from focus_drake.paths import default_pretrained
+
+    model = default_pretrained(domain.name)
+    return model, (f"default model {model} (the shipped model of the scenario's {domain.name} "
+                   f"domain; --model to choose another)")
+
+
+def plan_models(args, domain):
+    """The models of a plan, loaded in full into ``domain`` (one line naming the flag or the
+    default model for a bad file). The command-line check and :func:`run` both call it; within
+    a command each file is read once (focus_drake.learning.checkpoint_reads)."""
+    from focus_drake.input_checks import check_dynamics_checkpoint, check_mde_checkpoint
+    from focus_drake.runs.online import Models
+
+    model, what = model_choice(args, domain)
+    return Models(check_dynamics_checkpoint("--model", model, domain, what=what),
+                  check_mde_checkpoint("--mde", args.mde, domain) if args.mde else None)
+
+
 def run(args) -> int:
     import numpy as np
 
-    from focus_drake.input_checks import check_dynamics_checkpoint, check_mde_checkpoint
     from focus_drake.runs.collect import make_environment
-    from focus_drake.runs.online import Models, OnlineConfig
+    from focus_drake.runs.online import OnlineConfig
     from focus_drake.runs.registry import load_any_scenario, scenario_domain_object
     from focus_drake.runs.replays import record_episode
     from focus_drake.viz import start_meshcat
@@ -43,20 +67,17 @@ def run(args) -> int:
     # The models first (every input was checked, validate_inputs), then the server and scene.
     scenario = load_any_scenario(args.scenario)
     domain = scenario_domain_object(scenario)
-    if args.model is None:
-        from focus_drake.paths import default_pretrained
-
-        args.model = default_pretrained(domain.name)
-        print(f"dynamics model: the shipped {args.model} (--model to choose another)")
-    models = Models(check_dynamics_checkpoint("--model", args.model, domain),
-                    check_mde_checkpoint("--mde", args.mde, domain) if args.mde else None)
+    model, default = model_choice(args, domain)
+    if default is not None:
+        print(f"dynamics model: the {default}")
+    models = plan_models(args, domain)
     env = make_environment(scenario, meshcat=start_meshcat())
     tasks = env.tasks()
     from focus_drake.learning.thresholds import describe, resolve_thresholds
 
     print(describe(resolve_thresholds(models.dynamics, env.domain, d_max=args.d_max,
-                                      checkpoint=args.model)))
-    cfg = OnlineConfig(pretrained=args.model, attempts_per_episode=args.attempts,
+                                      checkpoint=model)))
+    cfg = OnlineConfig(pretrained=model, attempts_per_episode=args.attempts,
                        planner_time_limit_s=args.plan_time_limit, scenario=args.scenario,
                        d_max=args.d_max)
     metrics = record_episode(env, models, tasks[args.task], cfg, args.record,

@@ -26,8 +26,10 @@ import time
 SCENARIOS_OWN = "the scenario's"  # actions_per_trajectory None: the scenario's actions per trajectory
 VALIDATION_EPILOG = (
     "A default marked 'the domain's' is that of the run's domain (--domain, else the domain of "
-    "--target-scenario, else rope; focus_drake/<domain>/configs/validation.yaml, its small_run "
-    "with --small); a flag overrides it.")
+    "--target-scenario, else of the target data, else rope; focus_drake/<domain>/configs/"
+    "validation.yaml, its small_run with --small); a flag overrides it. Without "
+    "--target-scenario (--source-scenario) the scenario is the one the given target (source) "
+    "data was collected in, as its manifest records.")
 
 
 def add_arguments(p):
@@ -93,7 +95,8 @@ def add_arguments(p):
     p.add_argument("--domain", choices=known_domains(), default=None,
                    help="start from the domain's defaults (focus_drake/<domain>/configs/"
                         "validation.yaml: scenes, model, phi, sizes, and its small_run sizes with "
-                        "--small; default: the domain of --target-scenario, else rope)")
+                        "--small; default: the domain of --target-scenario, else of the target data, else "
+                        "rope)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -129,21 +132,57 @@ def build_config(args):
     overrides.update({k: v for k, v in mapping.items() if v is not None})
     if config is not None:
         return ValidationConfig.from_dict({**config.to_dict(), **overrides})
-    defaults = domain_validation_defaults(args, small=args.small)
+    # A scenario no flag names is the one the given data was collected in (recorded in
+    # config.json as what the run used), not the domain's default scene.
+    overrides = {**data_scenarios(args), **overrides}
+    defaults = domain_validation_defaults(args, small=args.small,
+                                          target_scenario=overrides.get("target_scenario"))
     return (small_config(**{**defaults, **overrides}) if args.small
             else ValidationConfig(**{**defaults, **overrides}))
 
 
-def domain_validation_defaults(args, small: bool = False) -> dict:
-    """The domain's validation defaults (``--domain``, else the domain of --target-scenario,
-    else rope); with ``small``, without the sizes and with the domain's ``small_run`` fields
-    on top (:func:`focus_drake.runs.domain_configs.validation_start`)."""
+# The scenario fields and the dataset flags collected in them.
+DATA_OF_SCENARIO = {"source_scenario": ("source_data",),
+                    "target_scenario": ("target_train_data", "target_validation_data")}
+
+
+def data_scenarios(args) -> dict:
+    """``{"source_scenario" / "target_scenario": name}`` for each scenario that no flag gives
+    but a given dataset folder records (:func:`focus_drake.data.dataset_scenario`: its
+    manifest, else its trajectories' fingerprint); the training data before the validation
+    data. A folder that records none adds nothing (the domain's default scene stays)."""
+    from focus_drake.data import dataset_scenario
+
+    found = {}
+    for field, data_flags in DATA_OF_SCENARIO.items():
+        if getattr(args, field, None):
+            continue
+        for data in data_flags:
+            folder = getattr(args, data, None)
+            name = dataset_scenario(folder)[0] if folder else None
+            if name:
+                found[field] = name
+                break
+    return found
+
+
+def domain_validation_defaults(args, small: bool = False, target_scenario=None) -> dict:
+    """The domain's validation defaults (``--domain``, else the domain of the target scenario:
+    ``target_scenario``, default --target-scenario; else the domain the target data's manifests
+    record; else rope); with ``small``, without the sizes and with the domain's ``small_run``
+    fields on top (:func:`focus_drake.runs.domain_configs.validation_start`)."""
     from focus_drake.runs.domain_configs import scenario_domain, validation_start
     from focus_drake.runs.validation import ValidationConfig
 
     domain = getattr(args, "domain", None)
-    if domain is None and getattr(args, "target_scenario", None):
-        domain = scenario_domain(args.target_scenario)
+    target_scenario = target_scenario or getattr(args, "target_scenario", None)
+    if domain is None and target_scenario:
+        domain = scenario_domain(target_scenario)
+    folders = [f for f in (getattr(args, d, None) for d in DATA_OF_SCENARIO["target_scenario"]) if f]
+    if domain is None and folders:
+        from focus_drake.learning.workflow import dataset_domain
+
+        domain = dataset_domain(folders)
     return validation_start(domain or "rope", ValidationConfig, small=small)
 
 

@@ -71,7 +71,7 @@ def _domain_for(path, stored_name: str, stored: dict | None, domain: Domain | No
     """The domain to load a checkpoint into: ``domain`` if given (refused, naming the field, if
     its parameters differ from the stored ones), else the stored name's domain with the stored
     parameters."""
-    default = get_domain(stored_name)
+    default = checkpoint_domain(path, stored_name)
     if stored is None:  # written before checkpoints stored the domain's parameters
         if domain is not None and domain_parameters(domain) != domain_parameters(default):
             if str(path) not in _warned_paths():
@@ -92,6 +92,17 @@ def _domain_for(path, stored_name: str, stored: dict | None, domain: Domain | No
                 f"{path}: field 'domain_parameters.{key}' is {stored.get(key)} but the {domain.name} "
                 f"domain it is loaded into has {wanted.get(key)}")
     return domain
+
+
+def checkpoint_domain(where, name) -> Domain:
+    """The domain a checkpoint's field 'domain' names (CheckpointError naming ``where`` and the
+    field for a name no domain has)."""
+    from focus_drake.errors import UnknownDomainError
+
+    try:
+        return get_domain(name)
+    except UnknownDomainError as exc:
+        raise CheckpointError(f"{where}: field 'domain': {exc}") from None
 
 
 def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None = None) -> Path:
@@ -214,27 +225,38 @@ def load_weights(where: str, module: torch.nn.Module, state_dict: dict, field: s
                               f"{sorted({str(v.dtype) for v in state_dict.values()})})") from exc
 
 
-def load_payload(path: Path, what: str = "checkpoint"):
+def load_payload(path: Path, what: str = "checkpoint", keep: bool = False):
     """``torch.load`` of a checkpoint file (CPU, weights only) with errors naming the file (a
-    file torch cannot read: "not a focus-drake checkpoint" and why, without torch's text)."""
+    file torch cannot read: "not a focus-drake checkpoint" and why, without torch's text).
+
+    Inside :func:`focus_drake.learning.checkpoint_reads.reading_each_once` (every command), a
+    file read with ``keep`` (a checkpoint the user named, read by its check) is not read again:
+    later calls get a copy of the same payload."""
+    from focus_drake.learning import checkpoint_reads
+
     path = Path(path)
     if not path.exists():
         raise MissingInputError(f"{what} not found: {path}")
     if path.is_dir():
         raise MissingInputError(f"{what} {path}: is a folder, expected a file")
+    reused = checkpoint_reads.kept(path)
+    if reused is not None:
+        return reused
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
         raise CheckpointError(f"{path}: not a focus-drake checkpoint "
                               f"({unreadable_reason(path, exc)})") from exc
+    return checkpoint_reads.keep(path, payload) if keep else payload
 
 
-def read_checkpoint(path: str | Path) -> dict:
-    """The raw checkpoint dict, with its format checked (``path``: a file or a shipped name)."""
+def read_checkpoint(path: str | Path, payload=None) -> dict:
+    """The raw checkpoint dict, with its format checked (``path``: a file or a shipped name;
+    ``payload``: its contents, already read by :func:`load_payload`)."""
     from focus_drake.paths import resolve_model_path
 
     path = resolve_model_path(path)
-    payload = load_payload(path, "checkpoint")
+    payload = load_payload(path, "checkpoint") if payload is None else payload
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise not_a_checkpoint(path, payload, KINDS[FORMAT])
     if payload.get("format_version") != FORMAT_VERSION:
@@ -246,8 +268,9 @@ def read_checkpoint(path: str | Path) -> dict:
 
 
 def load_dynamics(path: str | Path, domain: Domain | str | None = None,
-                  hidden: tuple[int, ...] | None = None) -> DynamicsModel:
+                  hidden: tuple[int, ...] | None = None, payload=None) -> DynamicsModel:
     """Load a dynamics model; with ``domain`` (or ``hidden``) given, refuse one that differs.
+    ``payload``: the file's contents if already read (:func:`load_payload`), else it is read.
 
     Raises :class:`CheckpointError` naming the file and the field (``domain``,
     ``shapes.state_dim``, ``shapes.hidden``, ...) that does not match.
@@ -255,7 +278,7 @@ def load_dynamics(path: str | Path, domain: Domain | str | None = None,
     from focus_drake.paths import resolve_model_path
 
     path = resolve_model_path(path)
-    payload = read_checkpoint(path)
+    payload = read_checkpoint(path, payload)
     stored_domain = payload.get("domain")
     if domain is not None:
         wanted = domain if isinstance(domain, str) else domain.name

@@ -734,30 +734,28 @@ class ModelDeviationEstimator:
 
     @staticmethod
     def load(path: Path | str, domain: Domain | str | None = None,
-             crop_spec: CropSpec | None = None, config: MDEConfig | None = None
-             ) -> "ModelDeviationEstimator":
-        """Load a checkpoint written by :meth:`save`.
+             crop_spec: CropSpec | None = None, config: MDEConfig | None = None,
+             payload=None) -> "ModelDeviationEstimator":
+        """Load a checkpoint written by :meth:`save` (``payload``: the file's contents if
+        already read by :func:`focus_drake.learning.checkpoint.load_payload`).
 
-        ``domain``, ``crop_spec``, ``config``: what the caller expects; a checkpoint that
-        disagrees raises ValueError naming the file and the field.
+        ``domain``, ``crop_spec``, ``config``: what the caller expects; a file that is not
+        such a checkpoint, or disagrees, raises
+        :class:`~focus_drake.learning.checkpoint.CheckpointError` naming the file and the field.
         """
-        from focus_drake.learning.checkpoint import load_payload
+        from focus_drake.learning.checkpoint import (KINDS, CheckpointError, check_fields,
+                                                     checkpoint_domain, load_payload,
+                                                     load_weights, not_a_checkpoint)
 
         path = Path(path)
-        payload = load_payload(path, "MDE checkpoint")
+        if payload is None:
+            payload = load_payload(path, "MDE checkpoint")
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-            from focus_drake.learning.checkpoint import KINDS, not_a_checkpoint
-
             raise not_a_checkpoint(path, payload, KINDS[CHECKPOINT_FORMAT])
-        if payload.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(f"MDE checkpoint {path}: version {payload.get('version')}, this "
-                             f"code reads version {CHECKPOINT_VERSION}")
-        from focus_drake.learning.checkpoint import check_fields, load_weights
-
         where = f"MDE checkpoint {path}"
-        for key in ("domain", "state_dim", "action_dim", "config", "crop_spec", "state_dict"):
-            if key not in payload:
-                raise ValueError(f"MDE checkpoint {path} lacks field '{key}'")
+        if payload.get("version") != CHECKPOINT_VERSION:
+            raise CheckpointError(f"{where}: field 'version' is {payload.get('version')}, this "
+                                  f"code reads version {CHECKPOINT_VERSION}")
         check_fields(where, payload, {"domain": str, "state_dim": int, "action_dim": int,
                                       "config": dict, "crop_spec": (dict, type(None)),
                                       "state_dict": dict, "domain_parameters": (dict, type(None)),
@@ -765,42 +763,42 @@ class ModelDeviationEstimator:
         if domain is not None:
             dom = get_domain(domain) if isinstance(domain, str) else domain
             if dom.name != payload["domain"]:
-                raise ValueError(f"MDE checkpoint {path}: domain '{payload['domain']}', "
-                                 f"expected '{dom.name}'")
+                raise CheckpointError(f"{where}: domain '{payload['domain']}', expected "
+                                      f"'{dom.name}'")
         else:
-            dom = get_domain(payload["domain"])
+            dom = checkpoint_domain(where, payload["domain"])
         stored = payload.get("domain_parameters")  # None: written before they were stored
         if stored is not None and domain is not None and not isinstance(domain, str):
             wanted = _plain(dom.parameters())
             for key in sorted(set(stored) | set(wanted)):
                 if stored.get(key) != wanted.get(key):
-                    raise ValueError(f"MDE checkpoint {path}: field 'domain_parameters.{key}' is "
-                                     f"{stored.get(key)} but the {dom.name} domain it is loaded "
-                                     f"into has {wanted.get(key)}")
+                    raise CheckpointError(f"{where}: field 'domain_parameters.{key}' is "
+                                          f"{stored.get(key)} but the {dom.name} domain it is "
+                                          f"loaded into has {wanted.get(key)}")
         elif stored is not None:
             try:
                 dom = dom.with_parameters(stored)
             except (KeyError, TypeError, ValueError) as exc:
-                raise ValueError(f"MDE checkpoint {path}: field 'domain_parameters': {exc}") from None
+                raise CheckpointError(f"{where}: field 'domain_parameters': {exc}") from None
         for key, have in (("state_dim", dom.state_dim), ("action_dim", dom.action_dim)):
             if payload[key] != have:
-                raise ValueError(f"MDE checkpoint {path}: {key} {payload[key]}, domain "
-                                 f"'{dom.name}' has {have}")
+                raise CheckpointError(f"{where}: {key} {payload[key]}, domain '{dom.name}' has "
+                                      f"{have}")
         try:
             saved_config = MDEConfig.from_dict(payload["config"])
         except (TypeError, ValueError) as exc:  # a value of the wrong type or out of range
-            raise ValueError(f"{where}: field 'config': {exc}") from None
+            raise CheckpointError(f"{where}: field 'config': {exc}") from None
         if config is not None and resolve_config(config, dom) != saved_config:
-            raise ValueError(f"MDE checkpoint {path}: config {saved_config} differs from the "
-                             f"expected {config}")
+            raise CheckpointError(f"{where}: config {saved_config} differs from the expected "
+                                  f"{config}")
         try:
             saved_crop = (CropSpec.from_dict(payload["crop_spec"])
-                          if payload["crop_spec"] is not None else None)
+                          if payload.get("crop_spec") is not None else None)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: field 'crop_spec': {exc}") from None
+            raise CheckpointError(f"{where}: field 'crop_spec': {exc}") from None
         if crop_spec is not None and crop_spec != saved_crop:
-            raise ValueError(f"MDE checkpoint {path}: crop_spec {saved_crop} differs from the "
-                             f"expected {crop_spec}")
+            raise CheckpointError(f"{where}: crop_spec {saved_crop} differs from the expected "
+                                  f"{crop_spec}")
         scene = None
         if payload.get("scene") is not None:
             sc = payload["scene"]

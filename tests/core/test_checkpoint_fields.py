@@ -5,6 +5,7 @@ error keeps its traceback (focus_drake.input_checks.load_checkpoint_arg)."""
 from __future__ import annotations
 
 import io
+import re
 
 import pytest
 import torch
@@ -120,3 +121,52 @@ def test_an_internal_error_while_loading_keeps_its_traceback(dynamics_path, mde_
     # Unpatched, both load.
     assert load_checkpoint_arg("--model", dynamics_path, "dynamics").domain.name == "water"
     assert load_checkpoint_arg("--mde", mde_path, "mde").domain.name == "water"
+
+
+@pytest.mark.parametrize("kind", ["dynamics", "mde"])
+def test_a_value_error_of_the_code_is_not_a_user_error(dynamics_path, mde_path, monkeypatch, kind):
+    """Only the loaders' CheckpointError (a bad file) becomes the one line; a ValueError the
+    code raises while loading a good file is a bug: it propagates as itself, traceback kept."""
+    def broken(*args, **kwargs):
+        raise ValueError("a bug while building the model")
+
+    if kind == "dynamics":
+        monkeypatch.setattr(checkpoint, "DynamicsModel", broken)
+    else:
+        monkeypatch.setattr(ModelDeviationEstimator, "__init__", broken)
+    path = dynamics_path if kind == "dynamics" else mde_path
+    with pytest.raises(ValueError, match="a bug while building the model") as info:
+        load_checkpoint_arg("--model", path, kind)
+    assert not isinstance(info.value, (InputError, CheckpointError))
+    assert info.traceback[-1].name == "broken"  # raised where the bug is, not re-raised
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda p: p.update(version=99), "field 'version' is 99, this code reads version"),
+    (lambda p: p.update(domain="moon"), "field 'domain': unknown domain 'moon'"),
+    (lambda p: p.update(state_dim=3), "state_dim 3, domain 'water' has"),
+    (lambda p: p["config"].update(width=3), "field 'config': MDEConfig: unknown fields ['width']"),
+])
+def test_a_bad_mde_file_is_a_checkpoint_error(mde_path, edit, expected):
+    """The MDE loader raises CheckpointError (not a bare ValueError) for every bad file, which
+    the command line turns into one line naming the flag."""
+    _rewrite(mde_path, edit)
+    with pytest.raises(CheckpointError, match=re.escape(expected)):
+        ModelDeviationEstimator.load(mde_path)
+    assert expected in _one_line_error("mde", mde_path)
+
+
+def test_a_dynamics_checkpoint_of_an_unknown_domain_is_a_checkpoint_error(dynamics_path):
+    _rewrite(dynamics_path, lambda p: p.update(domain="moon"))
+    with pytest.raises(CheckpointError, match=r"m\.pt: field 'domain': unknown domain 'moon'"):
+        load_dynamics(dynamics_path)
+
+
+@pytest.mark.parametrize("key", ["domain", "state_dim", "action_dim", "config", "state_dict"])
+def test_an_mde_checkpoint_missing_a_field_says_so_once(mde_path, key):
+    """One message for a missing field (checkpoint.check_fields), the same as for dynamics
+    (crop_spec and scene may be absent: None, no voxels)."""
+    _rewrite(mde_path, lambda p: p.pop(key))
+    with pytest.raises(CheckpointError) as info:
+        ModelDeviationEstimator.load(mde_path)
+    assert str(info.value) == f"MDE checkpoint {mde_path}: field '{key}' is missing"

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.errors import UserError
 from focus_drake.planning.problem import PlanningProblem
 from focus_drake.runs.online.config import OnlineConfig, RunError, planner_config
 
@@ -39,7 +40,7 @@ def load_dynamics_checkpoint(path, domain, hidden=None):
         raise RunError(f"dynamics {exc}") from None
     try:
         return load_dynamics(path, domain, hidden=hidden)
-    except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
+    except UserError as exc:  # a bad file (torch's own errors are CheckpointErrors); not a bug
         raise RunError(f"cannot load dynamics checkpoint {path}: {exc}") from exc
 
 
@@ -53,7 +54,7 @@ def load_mde_checkpoint(path, domain):
         raise RunError(f"MDE checkpoint not found: {path}")
     try:
         return ModelDeviationEstimator.load(path, domain)
-    except Exception as exc:  # noqa: BLE001
+    except UserError as exc:  # a bad file; anything else is a bug and keeps its traceback
         raise RunError(f"cannot load MDE checkpoint {path}: {exc}") from exc
 
 
