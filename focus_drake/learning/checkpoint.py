@@ -146,7 +146,10 @@ def unreadable_reason(path: Path, exc: BaseException) -> str:
         return f"cannot be read ({err.strerror or err})"
     if not head:
         return "an empty file"
-    if isinstance(exc, pickle.UnpicklingError) and "weights only" in str(exc).lower():
+    # torch says "weights only" of any file it cannot unpickle, a text file too: only a torch
+    # zip or a pickle holds Python objects
+    if (isinstance(exc, pickle.UnpicklingError) and "weights only" in str(exc).lower()
+            and head.startswith((b"PK", b"\x80"))):
         return ("a torch file holding Python objects (e.g. a whole pickled model), not the plain "
                 "dict of a focus-drake checkpoint")
     if head.startswith(b"PK"):
