@@ -280,3 +280,47 @@ def test_recorded_episode_replay(pretrained, tmp_path):
                              tmp_path / "episode.html", rng=np.random.default_rng(0))
     html = (tmp_path / "episode.html").read_text()
     assert metrics["plans"] == 1 and len(html) > 100_000 and "<html" in html[:1000].lower()
+
+
+def test_the_environment_table_is_reused_in_the_loop_and_rebuilt_after_fine_tuning(
+        pretrained, tmp_path, monkeypatch):
+    """The MDE's environment table (focus_drake.learning.mde.environment_table, kept per
+    process by grid, weights and threads) inside a run: the episodes after a fine-tune load the
+    MDE it saved and reuse the table the fine-tune's own predictions built; a fine-tune that
+    changes the weights builds a new one. Each call is recorded with the digest of its weights
+    and whether it built the table (its rows are not an array kept before the call)."""
+    import hashlib
+
+    from focus_drake.learning import mde as mde_module
+
+    calls = []
+    real = mde_module.environment_table
+
+    def spy(env, kernel, pad):
+        kept = {id(entry[1]) for entry in mde_module._TABLES.values()}
+        rows, shape = real(env, kernel, pad)
+        digest = hashlib.sha1(kernel.detach().contiguous().numpy().tobytes()).hexdigest()
+        calls.append((digest, id(rows) not in kept))
+        return rows, shape
+
+    monkeypatch.setattr(mde_module, "environment_table", spy)
+    # source_rope's scene is empty, so fine-tuning never changes the environment channel's
+    # weights (their gradient is 0) and one table serves the whole run; a slab of obstacles
+    # under the rope (every voxel below the workspace's middle height) makes them learn.
+    from focus_drake.runs.online import finetune
+    from focus_drake.voxels import VoxelGrid
+
+    empty = finetune._scene_grid(tiny_config(pretrained))
+    occupied = np.zeros_like(empty.occupancy)
+    occupied[:, :, : occupied.shape[2] // 2] = True
+    slab = VoxelGrid(empty.origin, empty.resolution, occupied, empty.key + "+test_slab")
+    monkeypatch.setattr(finetune, "_scene_grid", lambda cfg: slab)
+    mde_module._TABLES.clear()
+    run = OnlineRun(tmp_path / "run", tiny_config(pretrained, iterations=3, episodes_per_iteration=1,
+                                                  attempts_per_episode=1, planner_max_extensions=20))
+    run.run(progress=False)
+    digests = list(dict.fromkeys(d for d, _ in calls))  # the weights, in order of first use
+    # (weights, built): fine-tune 0 builds W0's table, iteration 1's episode reuses it, fine-tune
+    # 1 changes the weights and builds W1's, iteration 2's episode reuses it, fine-tune 2 builds.
+    assert [(digests.index(d), b) for d, b in calls] == [(0, True), (0, False), (1, True),
+                                                          (1, False), (2, True)], calls
