@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.runs.stats import (EPISODE_METRICS, discordant_pairs, episode_metrics, fmt, fmt_p, holm,
-                                    mcnemar_exact, two_level_bootstrap_ci)
+from focus_drake.runs.stats import (EPISODE_METRICS, METHOD_COLORS, discordant_pairs, episode_metrics, fmt, fmt_p,
+                                    holm, mcnemar_exact, two_level_bootstrap_ci)
 
 SEEDS = (0, 1, 2, 3, 4)
 EVAL_EPISODES = 20
@@ -223,6 +223,10 @@ def tier_figure_arms(arms: dict, tier: str, base: str) -> tuple[dict, list[int]]
     return out, seeds
 
 
+TIER_LINESTYLES = {"primary": "-", "water": "-", "closed_loop": "--", "phi_global": ":", "phi_const": "-.",
+                   "dmax_gamma": (0, (6, 2, 1, 2, 1, 2))}
+
+
 def plot(rows: list[dict], path: Path, title: str, x: str = "iteration") -> None:
     import matplotlib
 
@@ -237,7 +241,12 @@ def plot(rows: list[dict], path: Path, title: str, x: str = "iteration") -> None
             rs = sorted((r for r in rows if r["arm"] == arm), key=lambda r: r[x])
             xs = np.array([r[x] for r in rs], float)
             n = max(r["seeds"] for r in rs)
-            (line,) = ax.plot(xs, [r[key] for r in rs], marker="o", ms=3, label=f"{arm} ({n} seed{'s' * (n != 1)})")
+            tier, method = arm.split("/", 1)
+            # Colour = method (as in every other report), line style = tier: a method's arms in
+            # different tiers read as one family.
+            (line,) = ax.plot(xs, [r[key] for r in rs], marker="o", ms=3, color=METHOD_COLORS.get(method),
+                              linestyle=TIER_LINESTYLES.get(tier, "-"),
+                              label=f"{arm} ({n} seed{'s' * (n != 1)})")
             ax.fill_between(xs, [r[key + "_low"] for r in rs], [r[key + "_high"] for r in rs],
                             color=line.get_color(), alpha=0.15, linewidth=0)
         ax.set_title(label, fontsize=9)

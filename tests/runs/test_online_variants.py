@@ -162,3 +162,12 @@ def test_tier_figure_compares_the_same_seeds():
     assert sorted(sub["primary/focus"]) == [0, 1] and sorted(sub["closed_loop/all_data"]) == [0]
     sub, seeds = s.tier_figure_arms(arms, "dmax_gamma", "primary")
     assert seeds == [100] and sorted(sub) == ["dmax_gamma/focus"]
+
+
+def test_study_figures_style_every_tier():
+    """Every tier has a line style of its own within a domain (colour is the method's), so a
+    method's arms in different tiers are told apart in the combined figure."""
+    s = _study()
+    assert set(s.TIER_LINESTYLES) == set(s.TIERS)
+    rope = [s.TIER_LINESTYLES[t] for t in s.TIERS if t != "water"]
+    assert len({str(v) for v in rope}) == len(rope)
