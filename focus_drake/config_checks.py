@@ -25,6 +25,12 @@ The three kinds of check:
 * :func:`check_choice`: a name that must be one of a fixed set (a backend, a convention), for
   settings of the Python API as well as YAML fields:
   ``inference_backend: 'fast' is not one of numba, numpy``.
+* :func:`check_field_rules`: a table ``{dotted.field: rule}`` over a loaded config (every
+  numeric field of a scenario schema has its rule there; see the domains' ``FIELD_RULES``).
+
+Every YAML file of the package is parsed by :func:`load_yaml` (PyYAML's safe loader that refuses
+a key given twice in one mapping, which PyYAML and Drake would silently resolve to the last
+value): ``line 12: key 'seed' given twice in one mapping (first on line 3)``.
 
 The error class is a parameter (``ScenarioError`` for scenarios, ``InputError`` for the run
 defaults); both are :class:`~focus_drake.errors.UserError`, which the command line prints as
@@ -37,6 +43,8 @@ import dataclasses
 import math
 import types
 import typing
+
+import yaml
 
 from focus_drake.errors import ScenarioError
 
@@ -80,12 +88,16 @@ def check_number(value: float, path: str, source: str, error=ScenarioError) -> N
         raise field_error(source, path, f"{value:g} is out of range (|value| <= {MAX_MAGNITUDE:g})", error)
 
 
+def _g(bound) -> str:
+    return str(bound) if isinstance(bound, int) else f"{bound:g}"  # 4294967295, not 4.29497e+09
+
+
 def _bound(low, high, low_open, high_open) -> str:
     if high is None:
-        return f"{'>' if low_open else '>='} {low:g}"
+        return f"{'>' if low_open else '>='} {_g(low)}"
     if low is None:
-        return f"{'<' if high_open else '<='} {high:g}"
-    return f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        return f"{'<' if high_open else '<='} {_g(high)}"
+    return f"in {'(' if low_open else '['}{_g(low)}, {_g(high)}{')' if high_open else ']'}"
 
 
 def check_range(value, source: str, path: str, low=None, high=None, low_open: bool = False,
@@ -131,6 +143,75 @@ def check_choice(field: str, value, choices, source: str = "", error=ValueError)
                and value == choice for choice in choices):  # no array == str comparisons
         message = f"{field}: {value!r} is not one of {', '.join(map(str, choices))}"
         raise error(f"{source}: {message}" if source else message)
+
+
+def check_field_rules(config, rules: dict, source: str, error=ScenarioError) -> None:
+    """Check every field a ``rules`` table names in the loaded ``config`` (a dataclass):
+    ``{"rope.length": POSITIVE, "tasks[].goal": None, ...}`` with rules as :func:`check_rule`'s
+    (None: finite and bounded only, which :func:`check_types` already made sure of). ``[]``
+    stands for every item of a list (of dataclasses, or of numbers: each number is checked);
+    an Optional block that is None is skipped."""
+    for dotted, rule in rules.items():
+        if rule is None:
+            continue
+        for path, value in _field_values(config, dotted.split("."), ""):
+            if isinstance(value, (list, tuple)):
+                for i, item in enumerate(value):
+                    check_rule(item, source, f"{path}[{i}]", rule, error=error)
+            else:
+                check_rule(value, source, path, rule, error=error)
+
+
+def _field_values(obj, parts, prefix):
+    """(dotted path, value) of the field ``parts`` of ``obj`` (``name[]``: each list item)."""
+    if obj is None:
+        return
+    if not parts:
+        yield prefix, obj
+        return
+    head, rest = parts[0], parts[1:]
+    name = head[:-2] if head.endswith("[]") else head
+    value = getattr(obj, name)
+    path = f"{prefix}.{name}" if prefix else name
+    if head.endswith("[]"):
+        for i, item in enumerate(value or ()):
+            yield from _field_values(item, rest, f"{path}[{i}]")
+    else:
+        yield from _field_values(value, rest, path)
+
+
+# --- YAML ----------------------------------------------------------------------------------
+class DuplicateKeyError(yaml.YAMLError):
+    """A YAML mapping gives a key twice (the message names the key and both lines)."""
+
+
+class UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's SafeLoader, refusing a mapping that gives a key twice."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # "<<: *anchor" is not a key
+                continue
+            key = self.construct_object(key_node, deep=True)
+            line = key_node.start_mark.line + 1
+            try:
+                first = seen.get(key)
+                seen[key] = line
+            except TypeError:  # an unhashable key: PyYAML's own error follows
+                continue
+            if first is not None:
+                raise DuplicateKeyError(f"line {line}: key {key!r} given twice in one mapping "
+                                        f"(first on line {first})")
+        return super().construct_mapping(node, deep=deep)
+
+
+def load_yaml(text: str):
+    """``yaml.safe_load(text)``, except that a key given twice in one mapping raises
+    :class:`DuplicateKeyError` (a ``yaml.YAMLError``, one line naming the key and both lines)
+    where PyYAML (and Drake) would keep the last value. Every YAML file of the package is
+    parsed here."""
+    return yaml.load(text, Loader=UniqueKeyLoader)
 
 
 # --- types and field names -----------------------------------------------------------------

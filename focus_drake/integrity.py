@@ -36,11 +36,10 @@ NAN_ALLOWED = frozenset({"tracking_error", "settle_seconds"})
 
 def scenario_hash(scenario) -> str:
     """Hash of the canonical content of a typed scenario (rope or watering)."""
-    import yaml
-
+    from focus_drake.config_checks import load_yaml
     from focus_drake.rope.scenario import scenario_to_yaml
 
-    content = yaml.safe_load(scenario_to_yaml(scenario))
+    content = load_yaml(scenario_to_yaml(scenario))
     blob = json.dumps(content, sort_keys=True, separators=(",", ":"), default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 

@@ -11,12 +11,17 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from focus_drake.config_checks import MAX_MAGNITUDE, check_number, check_types, field_error, yaml_number  # noqa: F401
+from focus_drake.config_checks import MAX_MAGNITUDE, check_number, check_types, field_error, load_yaml, yaml_number  # noqa: F401
 from focus_drake.errors import ScenarioError
 
 MAX_ROPE_POINTS = 200
 MAX_ACTIONS_PER_TRAJECTORY = 100_000
 MAX_LIST = 10_000  # obstacles, tasks, model files, leaves
+MAX_TICKS_PER_ACTION = 10_000
+MAX_LEAVES = 1000
+# A scenario's random seed: numpy's generators take any integer >= 0; 2**32 - 1 keeps it a
+# valid seed of every generator the runs use (numpy's legacy RandomState, torch).
+SEED_RULE = (0, True, 2**32 - 1)
 
 
 def _error(message):
@@ -47,7 +52,7 @@ def parse_mapping(text: str, source: str) -> dict:
     import yaml
 
     try:
-        raw = yaml.safe_load(text)
+        raw = load_yaml(text)
     except yaml.YAMLError as exc:
         raise _error(f"{source}: not valid YAML: {exc}") from None
     if raw is None:
@@ -116,13 +121,10 @@ def _dist(a, b) -> float:
 
 
 def check_rope(s, source: str) -> None:
-    """Checks of a rope Scenario not expressible per field."""
+    """Checks of a rope Scenario not expressible per field (the per-field ranges, sizes
+    included, are rope.scenario's FIELD_RULES)."""
     if s.domain != "rope":
         raise _error(f"{source}: domain: must be 'rope' for a rope scenario, got {s.domain!r}")
-    if s.rope.num_points > MAX_ROPE_POINTS:
-        raise _error(f"{source}: rope.num_points: {s.rope.num_points} is too many "
-                     f"(at most {MAX_ROPE_POINTS})")
-    _check_random_actions(s.random_actions, source)
     for name in ("obstacles", "tasks", "model_files"):
         if len(getattr(s, name)) > MAX_LIST:
             raise _error(f"{source}: {name}: at most {MAX_LIST} entries")
@@ -177,23 +179,8 @@ def model_file_path(url: str) -> Path | None:
     return None
 
 
-def _check_random_actions(ra, source: str) -> None:
-    """Size bounds of a scenario's random_actions block (rope and watering alike)."""
-    if ra.actions_per_trajectory > MAX_ACTIONS_PER_TRAJECTORY:
-        raise _error(f"{source}: random_actions.actions_per_trajectory: at most "
-                     f"{MAX_ACTIONS_PER_TRAJECTORY}, got {ra.actions_per_trajectory}")
-    if not 1 <= ra.max_resamples <= MAX_ACTIONS_PER_TRAJECTORY:
-        raise _error(f"{source}: random_actions.max_resamples: must be in [1, "
-                     f"{MAX_ACTIONS_PER_TRAJECTORY}], got {ra.max_resamples}")
-
-
 def check_water(s, source: str) -> None:
-    """Size bounds of a WateringScenario (its per-field ranges are in water.scenario)."""
-    c = s.control
-    if c.ticks_per_action > 10_000:
-        raise _error(f"{source}: control.ticks_per_action: at most 10000, got {c.ticks_per_action}")
-    _check_random_actions(s.random_actions, source)
-    if s.plant is not None and s.plant.leaf_count > 1000:
-        raise _error(f"{source}: plant.leaf_count: at most 1000, got {s.plant.leaf_count}")
+    """Size bounds of a WateringScenario not expressible per field (the per-field ranges,
+    sizes included, are water.scenario's FIELD_RULES)."""
     if len(s.tasks) > MAX_LIST:
         raise _error(f"{source}: tasks: at most {MAX_LIST} entries")

@@ -19,9 +19,16 @@ from typing import Optional
 
 from pydrake.multibody.plant import MultibodyPlantConfig
 
-from focus_drake.config_checks import check_count, check_positive, check_range, require
+from focus_drake.config_checks import check_choice, check_count, check_field_rules, require
 from focus_drake.errors import ScenarioError, UserError  # noqa: F401 - ScenarioError lives in errors
-from focus_drake.scenario_checks import check_rope, load_yaml_typed  # noqa: F401 - load_yaml_typed: old name
+from focus_drake.input_checks import AT_LEAST_0, AT_LEAST_1, POSITIVE
+from focus_drake.scenario_checks import (  # noqa: F401 - load_yaml_typed: old name
+    MAX_ACTIONS_PER_TRAJECTORY,
+    MAX_ROPE_POINTS,
+    SEED_RULE,
+    check_rope,
+    load_yaml_typed,
+)
 
 
 def _plant_config_default() -> MultibodyPlantConfig:
@@ -152,24 +159,67 @@ class Scenario:
 
 
 # --- checks (the shared style of focus_drake.config_checks) --------------------------------
+# The range of every numeric field of a Scenario (rules as focus_drake.input_checks'; a list of
+# numbers: each number; "[]": each item of a list of blocks; None: any finite number of
+# magnitude <= MAX_MAGNITUDE, the other rules on it are in validate_scenario / check_rope).
+# tests/runs/test_scenario_field_ranges.py fails for a numeric field missing here.
+FIELD_RULES = {
+    "plant_config.time_step": POSITIVE,  # a discrete plant (SAP)
+    "plant_config.penetration_allowance": POSITIVE,
+    "plant_config.stiction_tolerance": POSITIVE,
+    "plant_config.sap_near_rigid_threshold": AT_LEAST_0,
+    "rope.num_points": (3, True, MAX_ROPE_POINTS),
+    "rope.length": POSITIVE, "rope.radius": POSITIVE, "rope.mass": POSITIVE,
+    "rope.joint_damping": AT_LEAST_0, "rope.bending_stiffness": AT_LEAST_0, "rope.friction": AT_LEAST_0,
+    "rope.collision_filter_neighbours": AT_LEAST_1,
+    "grippers.left_initial": None, "grippers.right_initial": None,  # 3 numbers inside the workspace
+    "grippers.radius": POSITIVE, "grippers.mass": POSITIVE, "grippers.kp": POSITIVE,
+    "grippers.kd": POSITIVE, "grippers.speed": POSITIVE,
+    "robot.speed": POSITIVE,
+    "robot.q_initial": None,  # none (the nominal posture) or one angle per joint, rad
+    "workspace.lower": None, "workspace.upper": None,  # lower < upper on every axis
+    "obstacles[].size": POSITIVE, "obstacles[].xyz": None, "obstacles[].rpy_deg": None,
+    "obstacles[].friction": AT_LEAST_0,
+    "max_stretch_ratio": (0, False, 1.2),
+    "settle_time": AT_LEAST_0, "settle_speed_threshold": AT_LEAST_0, "settle_quiet_time": AT_LEAST_0,
+    "settle_time_max": POSITIVE,  # and >= settle_time
+    "settle_damping": AT_LEAST_0,  # 0 or >= rope.joint_damping
+    "contact_check_period": POSITIVE,
+    "random_actions.max_displacement": POSITIVE, "random_actions.repeat_probability": (0, True, 1),
+    "random_actions.actions_per_trajectory": (1, True, MAX_ACTIONS_PER_TRAJECTORY),
+    "random_actions.max_resamples": (1, True, MAX_ACTIONS_PER_TRAJECTORY),
+    "tasks[].left_start": None, "tasks[].right_start": None, "tasks[].goal": None,  # inside the workspace
+    "seed": SEED_RULE,
+}
+# Drake's names (MultibodyPlantConfig); the rope needs a discrete plant with SAP.
+CONTACT_MODELS = ("point", "hydroelastic", "hydroelastic_with_fallback")
+CONTACT_APPROXIMATIONS = ("lagged", "similar", "sap")
+CONTACT_SURFACES = ("triangle", "polygon")
+
+
 def _vec3(source, path, value):
     check_count(value, 3, source, path, "numbers [x, y, z]")
 
 
 def validate_scenario(s: Scenario, source: str = "scenario") -> Scenario:
     """Raise ScenarioError naming the field of the first physically meaningless value."""
+    check_field_rules(s, FIELD_RULES, source)
+    pc = s.plant_config
+    check_choice("plant_config.contact_model", pc.contact_model, CONTACT_MODELS, source, ScenarioError)
+    approximation = pc.discrete_contact_approximation
+    require(approximation in CONTACT_APPROXIMATIONS, source, "plant_config.discrete_contact_approximation",
+            f"the rope needs SAP ({', '.join(map(repr, CONTACT_APPROXIMATIONS))}), got '{approximation}'")
+    check_choice("plant_config.contact_surface_representation", pc.contact_surface_representation,
+                 CONTACT_SURFACES, source, ScenarioError)
     r = s.rope
-    require(r.num_points >= 3, source, "rope.num_points", f"need at least 3, got {r.num_points}")
-    for name in ("length", "radius", "mass"):
-        check_positive(getattr(r, name), source, f"rope.{name}")
-    for name in ("joint_damping", "bending_stiffness", "friction"):
-        check_positive(getattr(r, name), source, f"rope.{name}", strict=False)
-    check_range(r.collision_filter_neighbours, source, "rope.collision_filter_neighbours", low=1)
     g = s.grippers
     _vec3(source, "grippers.left_initial", g.left_initial)
     _vec3(source, "grippers.right_initial", g.right_initial)
-    for name in ("radius", "mass", "kp", "kd", "speed"):
-        check_positive(getattr(g, name), source, f"grippers.{name}")
+    if s.robot is not None and s.robot.q_initial:
+        from focus_drake.rope.robot import NUM_JOINTS
+
+        check_count(s.robot.q_initial, NUM_JOINTS, source, "robot.q_initial",
+                    "joint angles (rad), or [] for the nominal posture")
     _vec3(source, "workspace.lower", s.workspace.lower)
     _vec3(source, "workspace.upper", s.workspace.upper)
     require(all(lo < hi for lo, hi in zip(s.workspace.lower, s.workspace.upper)), source, "workspace",
@@ -178,27 +228,15 @@ def validate_scenario(s: Scenario, source: str = "scenario") -> Scenario:
     for i, o in enumerate(s.obstacles):
         path = f"obstacles[{i}]"
         require(o.shape in sizes, source, f"{path}.shape", f"unknown shape '{o.shape}' (box, cylinder, sphere)")
-        require(len(o.size) == sizes[o.shape] and all(v > 0 for v in o.size), source, f"{path}.size",
+        require(len(o.size) == sizes[o.shape], source, f"{path}.size",
                 f"a {o.shape} needs {sizes[o.shape]} positive numbers, got {o.size}")
         _vec3(source, f"{path}.xyz", o.xyz)
         _vec3(source, f"{path}.rpy_deg", o.rpy_deg)
-    check_positive(s.plant_config.time_step, source, "plant_config.time_step")
-    approximation = s.plant_config.discrete_contact_approximation
-    require(approximation in ("lagged", "similar", "sap"), source, "plant_config.discrete_contact_approximation",
-            f"the rope needs SAP ('lagged' or 'similar'), got '{approximation}'")
-    for name in ("settle_time", "settle_speed_threshold", "settle_quiet_time"):
-        check_positive(getattr(s, name), source, name, strict=False)
     require(s.settle_speed_threshold == 0 or s.settle_time_max >= max(s.settle_time, 1e-9), source,
             "settle_time_max", f"must be > 0 and >= settle_time ({s.settle_time}), got {s.settle_time_max}")
     require(s.settle_damping == 0 or s.settle_damping >= r.joint_damping, source, "settle_damping",
             f"must be 0 (the rope's own damping) or >= rope.joint_damping ({r.joint_damping}), "
             f"got {s.settle_damping}")
-    check_positive(s.contact_check_period, source, "contact_check_period")
-    check_range(s.max_stretch_ratio, source, "max_stretch_ratio", low=0, high=1.2, low_open=True)
-    ra = s.random_actions
-    check_positive(ra.max_displacement, source, "random_actions.max_displacement")
-    check_range(ra.repeat_probability, source, "random_actions.repeat_probability", low=0, high=1)
-    check_range(ra.actions_per_trajectory, source, "random_actions.actions_per_trajectory", low=1)
     for i, t in enumerate(s.tasks):
         for name in ("left_start", "right_start", "goal"):
             _vec3(source, f"tasks[{i}].{name}", getattr(t, name))

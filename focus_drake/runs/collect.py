@@ -34,8 +34,10 @@ from focus_drake.rope.scenario import load_scenario, scenario_to_yaml
 def _domain_of(text: str) -> str:
     import yaml
 
+    from focus_drake.config_checks import load_yaml
+
     try:
-        return (yaml.safe_load(text) or {}).get("domain", "rope")
+        return (load_yaml(text) or {}).get("domain", "rope")
     except yaml.YAMLError:
         return "rope"
 
@@ -99,24 +101,28 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
     """
     out = Path(out_dir)
     scenario_name = str(scenario) if isinstance(scenario, (str, Path)) else scenario.name
+    loaded = None
+    if env is None and isinstance(scenario, (str, Path)):
+        # Checked in full (ScenarioError: one line naming the file and field) before --out exists.
+        loaded = load_any_scenario(scenario)
     lock = FolderLock(out, "collect").acquire()  # one writer per dataset folder
     try:
         return _collect_locked(scenario, scenario_name, n_trajectories, out, seed,
                                actions_per_trajectory, progress, resume, record, record_actions,
-                               env, workers)
+                               env, workers, loaded)
     finally:
         lock.release()
 
 
 def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_per_trajectory,
-                    progress, resume, record, record_actions, env, workers) -> dict:
+                    progress, resume, record, record_actions, env, workers, loaded=None) -> dict:
     meshcat = None
     if env is None:
         if record:
             from focus_drake.viz import start_meshcat
 
             meshcat = start_meshcat()
-        env = make_environment(scenario, meshcat=meshcat)
+        env = make_environment(scenario if loaded is None else loaded, meshcat=meshcat)
     scenario_obj = getattr(env, "scenario", None)
     seed = int(seed if seed is not None else getattr(scenario_obj, "seed", 0))
     ra = scenario_obj.random_actions
@@ -217,15 +223,15 @@ def _frame_points(env, states):
 
 
 def _resume_differences(manifest, seed, scenario_yaml, n_actions) -> list[str]:
-    import yaml
+    from focus_drake.config_checks import load_yaml
 
     out = []
     if manifest.get("seed") != seed:
         out.append(f"seed {manifest.get('seed')} != {seed}")
     if manifest.get("actions_per_trajectory") != n_actions:
         out.append(f"actions_per_trajectory {manifest.get('actions_per_trajectory')} != {n_actions}")
-    old = yaml.safe_load(manifest.get("scenario_yaml") or "") or {}
-    new = yaml.safe_load(scenario_yaml) or {}
+    old = load_yaml(manifest.get("scenario_yaml") or "") or {}
+    new = load_yaml(scenario_yaml) or {}
     for key in sorted(set(old) | set(new)):
         if old.get(key) != new.get(key):
             out.append(f"scenario field '{key}' changed")

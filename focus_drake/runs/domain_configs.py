@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from focus_drake.config_checks import check_choice, check_rule, check_types, field_error
+from focus_drake.config_checks import check_choice, check_rule, check_types, field_error, load_yaml
 from focus_drake.errors import InputError
 from focus_drake.input_checks import AT_LEAST_0, AT_LEAST_1, ONLINE_RULES, POSITIVE
 
@@ -72,7 +72,7 @@ def _read(domain: str, kind: str) -> tuple[Path, dict]:
     if not path.is_file():
         return path, {}
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
         raise InputError(f"{path}: cannot read the {domain} {kind} defaults: {exc}") from None
     data = {} if data is None else data

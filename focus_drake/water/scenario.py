@@ -172,47 +172,72 @@ class WateringScenario:
     tasks: list[WaterTaskConfig] = field(default_factory=list)
 
 
+def _field_rules() -> dict:
+    """The range of every numeric field of a WateringScenario (see the rope's
+    ``FIELD_RULES``: rules as focus_drake.input_checks'; a list of numbers: each number; "[]":
+    each item of a list of blocks; None: any finite number of magnitude <= MAX_MAGNITUDE, the
+    other rules on it in :func:`validate_scenario`)."""
+    import math
+
+    from focus_drake.input_checks import AT_LEAST_0, POSITIVE
+    from focus_drake.scenario_checks import MAX_ACTIONS_PER_TRAJECTORY, MAX_LEAVES, MAX_TICKS_PER_ACTION, SEED_RULE
+
+    box = ("width", "depth", "height", "wall_thickness")
+    return {
+        "time_step": POSITIVE, "seed": SEED_RULE,
+        "control.ticks_per_action": (1, True, MAX_TICKS_PER_ACTION),
+        "control.tick_period": POSITIVE,  # a multiple of time_step
+        **{f"control.{n}": AT_LEAST_0 for n in ("k_pos", "k_angle", "kp_translation", "kd_translation",
+                                                "kp_tilt", "kd_tilt")},
+        **{f"container.{n}": POSITIVE for n in (*box, "mass")},
+        "container.initial_position": None, "container.initial_angle": (-math.pi, True, math.pi),
+        "container.initial_jitter_xy": AT_LEAST_0,
+        "target.position": None, **{f"target.{n}": POSITIVE for n in box},
+        "plant.offset_xy": None,
+        **{f"plant.{n}": POSITIVE for n in ("stem_height", "stem_radius", "leaf_length", "leaf_width",
+                                            "leaf_thickness")},
+        "plant.leaf_count": (0, True, MAX_LEAVES),
+        "plant.leaf_height_fraction": (0, False, 1),  # [lo, hi], lo <= hi
+        "water.fill_height": POSITIVE,  # below container.height
+        "water.viscosity": AT_LEAST_0, "water.viscosity_ref": POSITIVE,
+        "water.discharge_coefficient": (0, False, 1), "water.splash_fraction": (0, True, 1),
+        "workspace.x": None, "workspace.y": None, "workspace.angle": None,  # [min, max]
+        "random_actions.repeat_probability": (0, True, 1),
+        "random_actions.actions_per_trajectory": (1, True, MAX_ACTIONS_PER_TRAJECTORY),
+        "random_actions.max_resamples": (1, True, MAX_ACTIONS_PER_TRAJECTORY),
+        "distance_weights": AT_LEAST_0,  # not all 0
+        **{f"planning.{n}": POSITIVE for n in ("max_displacement_xy", "max_delta_angle", "angle_scale",
+                                               "volume_scale")},
+        "tasks[].container_start": None,  # inside the workspace
+        "tasks[].target_position": None, "tasks[].goal": None,  # goal: [fraction in, fraction spilled]
+    }
+
+
 def validate_scenario(s: WateringScenario, source: str = "scenario") -> WateringScenario:
     """Raise ScenarioError naming the field if a value is out of range; returns ``s``. The same
     one-line style as the rope's (:mod:`focus_drake.config_checks`):
     ``bad.yaml: water.splash_fraction: must be in [0, 1], got 2.0``."""
-    from focus_drake.config_checks import check_count, check_positive, check_range, require
+    from focus_drake.config_checks import check_count, check_field_rules, require
     from focus_drake.scenario_checks import check_water
 
-    check_positive(s.time_step, source, "time_step")
+    check_field_rules(s, _field_rules(), source)
     c = s.control
-    check_range(c.ticks_per_action, source, "control.ticks_per_action", low=1)
-    check_positive(c.tick_period, source, "control.tick_period")
     ratio = c.tick_period / s.time_step
     require(abs(ratio - round(ratio)) < 1e-9, source, "control.tick_period",
             f"must be a multiple of time_step {s.time_step}, got {c.tick_period}")
-    for name in ("k_pos", "k_angle", "kp_translation", "kd_translation", "kp_tilt", "kd_tilt"):
-        check_positive(getattr(c, name), source, f"control.{name}", strict=False)
-    for prefix, box in (("container", s.container), ("target", s.target)):
-        for name in ("width", "depth", "height", "wall_thickness"):
-            check_positive(getattr(box, name), source, f"{prefix}.{name}")
-    check_positive(s.container.mass, source, "container.mass")
     check_count(s.container.initial_position, 3, source, "container.initial_position", "numbers [x, y, z]")
     check_count(s.container.initial_jitter_xy, 2, source, "container.initial_jitter_xy", "numbers [x, y]")
     check_count(s.target.position, 3, source, "target.position", "numbers [x, y, z]")
     w = s.water
-    require(0 < w.fill_height < s.container.height, source, "water.fill_height",
+    require(w.fill_height < s.container.height, source, "water.fill_height",
             f"must be in (0, container.height = {s.container.height:g}), got {w.fill_height}")
-    check_positive(w.viscosity, source, "water.viscosity", strict=False)
-    check_positive(w.viscosity_ref, source, "water.viscosity_ref")
-    check_positive(w.discharge_coefficient, source, "water.discharge_coefficient")
-    check_range(w.splash_fraction, source, "water.splash_fraction", low=0, high=1)
     for name in ("x", "y", "angle"):
         r = getattr(s.workspace, name)
         require(len(r) == 2 and r[0] < r[1], source, f"workspace.{name}", f"must be [min, max], got {r}")
-    ra = s.random_actions
-    check_range(ra.repeat_probability, source, "random_actions.repeat_probability", low=0, high=1)
-    check_range(ra.actions_per_trajectory, source, "random_actions.actions_per_trajectory", low=1)
     require(s.domain == "water", source, "domain", f"must be 'water' for a watering scenario, got '{s.domain}'")
     check_count(s.distance_weights, 5, source, "distance_weights", "numbers (x, y, angle, control, target)")
-    pl = s.planning
-    for name in ("max_displacement_xy", "max_delta_angle", "angle_scale", "volume_scale"):
-        check_positive(getattr(pl, name), source, f"planning.{name}")
+    require(any(v > 0 for v in s.distance_weights), source, "distance_weights",
+            f"at least one weight must be > 0, got {s.distance_weights}")
     names = set()
     for i, t in enumerate(s.tasks):
         where = f"tasks[{i}]"
@@ -230,9 +255,6 @@ def validate_scenario(s: WateringScenario, source: str = "scenario") -> Watering
     if s.plant is not None:
         p = s.plant
         check_count(p.offset_xy, 2, source, "plant.offset_xy", "numbers [x, y]")
-        for name in ("stem_height", "stem_radius", "leaf_length", "leaf_width", "leaf_thickness"):
-            check_positive(getattr(p, name), source, f"plant.{name}")
-        check_range(p.leaf_count, source, "plant.leaf_count", low=0)
         lo, hi = (p.leaf_height_fraction + [None, None])[:2]
         require(len(p.leaf_height_fraction) == 2 and 0 < lo <= hi <= 1, source, "plant.leaf_height_fraction",
                 f"must be [lo, hi] with 0 < lo <= hi <= 1, got {p.leaf_height_fraction}")
