@@ -248,6 +248,39 @@ def check_scenario(name: str, spec):
     return load_any_scenario(spec)
 
 
+# --- servers ---------------------------------------------------------------------------------
+MESHCAT_HOST = "localhost"  # where focus_drake.viz.start_meshcat serves (never another interface)
+
+
+def check_port_free(name: str, port, host: str = MESHCAT_HOST) -> None:
+    """A TCP port a server (Meshcat) can listen on at ``host``: InputError ``--port 7123: in use
+    (...)`` if another process listens there, or if the port needs privileges. None passes
+    (the server picks a free port)."""
+    import errno
+    import socket
+
+    if port is None:
+        return
+    try:
+        addresses = socket.getaddrinfo(host, int(port), type=socket.SOCK_STREAM)
+    except socket.gaierror:
+        return  # the server reports an unresolvable host itself
+    for family, kind, proto, _, address in addresses:
+        with socket.socket(family, kind, proto) as probe:
+            # As a server binds: a port left in TIME_WAIT by a closed server is free.
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                probe.bind(address)
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    raise InputError(f"{name} {port}: in use (another Meshcat or server?); choose "
+                                     f"another or omit {name}") from None
+                if exc.errno == errno.EACCES:
+                    raise InputError(f"{name} {port}: not allowed (ports below 1024 need root); "
+                                     f"choose another or omit {name}") from None
+                # EADDRNOTAVAIL and the like (no IPv6 loopback): not this port's problem
+
+
 # --- text values -----------------------------------------------------------------------------
 def check_phi(name: str, value) -> None:
     if value is None:

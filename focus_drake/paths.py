@@ -39,6 +39,23 @@ def scenarios_dir() -> Path:
     return _resolve("focus_drake.scenarios", "diagrams")
 
 
+def shipped_scenarios() -> list[str]:
+    """Names of the shipped scenarios (``source_rope``, ``target_watering``, ...): the YAML files
+    of :func:`scenarios_dir` that are whole scenes, i.e. state their ``domain:``. Other files
+    there are blocks that scenarios reuse (``target_rope_parameters.yaml``: a RopeConfig)."""
+    from focus_drake.config_checks import load_yaml
+
+    names = []
+    for path in sorted(scenarios_dir().glob("*.yaml")):
+        try:
+            data = load_yaml(path.read_text())
+        except Exception:  # noqa: BLE001 - an unreadable file is no scenario to offer
+            continue
+        if isinstance(data, dict) and "domain" in data:
+            names.append(path.stem)
+    return names
+
+
 def resolve_scenario_path(path: str | Path) -> Path:
     """A scenario file given as a path, or as the name of a shipped one (``source_rope``)."""
     candidate = Path(path)

@@ -30,14 +30,13 @@ def _error(message):
 
 def read_scenario_text(spec) -> tuple[Path, str]:
     """The resolved path and text of a scenario given as a path or a shipped name."""
-    from focus_drake.paths import resolve_scenario_path, scenarios_dir
+    from focus_drake.paths import resolve_scenario_path, shipped_scenarios
 
     try:
         path = resolve_scenario_path(spec)
     except FileNotFoundError:
-        shipped = sorted(p.stem for p in scenarios_dir().glob("*.yaml"))
         raise _error(f"scenario file not found: {spec} (a path, or a shipped name: "
-                     f"{', '.join(shipped)})") from None
+                     f"{', '.join(shipped_scenarios())})") from None
     if path.is_dir():
         raise _error(f"{path}: is a folder, not a scenario YAML file")
     try:
@@ -82,6 +81,22 @@ def load_yaml_typed(schema, path, text=None):
         return yaml_load_typed(schema=schema, data=text)
     except Exception as exc:  # noqa: BLE001 - add the file name to Drake's message
         raise ScenarioError(f"{source}: {exc}") from None
+
+
+def check_not_a_shipped_block(path, source: str) -> None:
+    """Refuse, as a scenario, a file of the shipped scenarios' folder that is not one (a block
+    the scenarios reuse, e.g. ``target_rope_parameters.yaml``), naming the shipped scenarios."""
+    from focus_drake.paths import scenarios_dir, shipped_scenarios
+
+    path = Path(path)
+    try:
+        shipped_folder = path.resolve().parent == scenarios_dir().resolve()
+    except FileNotFoundError:
+        return
+    known = shipped_scenarios()
+    if shipped_folder and path.suffix == ".yaml" and path.stem not in known:
+        raise _error(f"{source}: not a scenario but a block of fields that scenario files reuse; "
+                     f"the shipped scenarios: {', '.join(known)}")
 
 
 def domain_of(raw: dict, source: str) -> str:

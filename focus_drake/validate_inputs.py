@@ -23,7 +23,7 @@ import math  # noqa: F401
 from dataclasses import fields
 from pathlib import Path
 
-from focus_drake.errors import InputError, MissingInputError, OutputPathError  # noqa: F401
+from focus_drake.errors import InputError, MissingInputError, OutputPathError, UserError  # noqa: F401
 # The checks themselves (re-exported: this module's names before the split).
 from focus_drake.input_checks import (  # noqa: F401
     AT_LEAST_0,
@@ -43,6 +43,7 @@ from focus_drake.input_checks import (  # noqa: F401
     check_output_file,
     check_output_folder,
     check_phi,
+    check_port_free,
     check_scenario,
     flag,
     format_numbers,
@@ -95,6 +96,7 @@ def _collect(args):
 
 def _view(args):
     # Everything (the recorded episode's files too) before Meshcat starts.
+    check_port_free("--port", args.port)
     check_output_file("--record", args.record)
     if getattr(args, "run", None) is not None:
         if args.scenario is not None:
@@ -298,6 +300,8 @@ def _validate(args):
     check_output_folder("--out", args.out)
     try:
         build_config(args)
+    except UserError:
+        raise  # names the --config file and field already
     except (ValueError, TypeError) as exc:
         raise InputError(f"validation settings: {exc}") from None
 

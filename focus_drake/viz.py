@@ -8,14 +8,22 @@ import numpy as np
 
 
 def start_meshcat(port: int | None = None):
-    """Drake's Meshcat server on localhost (prints nothing; see ``meshcat.web_url()``)."""
+    """Drake's Meshcat server on localhost (prints nothing; see ``meshcat.web_url()``). A
+    ``port`` another process holds is an InputError ``--port 7123: in use (...)`` (the command
+    line checks it before any work: focus_drake.validate_inputs; this covers a port taken since)."""
     from pydrake.geometry import Meshcat, MeshcatParams
 
+    from focus_drake.input_checks import MESHCAT_HOST, check_port_free
+
     params = MeshcatParams()
-    params.host = "localhost"
+    params.host = MESHCAT_HOST
     if port is not None:
         params.port = port
-    return Meshcat(params)
+    try:
+        return Meshcat(params)
+    except RuntimeError:
+        check_port_free("--port", port)  # names the port when it is the cause
+        raise
 
 
 def save_recording(station, path, frame_points=None) -> Path:

@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from focus_drake.domains.table import domain_piece
-from focus_drake.scenario_checks import domain_of, parse_mapping, read_scenario_text
+from focus_drake.scenario_checks import check_not_a_shipped_block, domain_of, parse_mapping, read_scenario_text
 
 
 def load_any_scenario(spec, text: str | None = None):
@@ -28,6 +28,7 @@ def load_any_scenario(spec, text: str | None = None):
     if text is None:
         path, text = read_scenario_text(spec)
         source = str(path)
+        check_not_a_shipped_block(path, source)
     else:
         path, source = spec, str(spec)
     domain = domain_of(parse_mapping(text, source), source)

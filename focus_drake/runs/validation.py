@@ -108,11 +108,20 @@ class ValidationConfig(KeepsTuples):
 
     @classmethod
     def from_file(cls, path) -> "ValidationConfig":
+        """A run's ``config.json``: every field known, of its type and in its range
+        (InputError, one line naming the file and the field, e.g. ``config.json:
+        actions_per_trajectory: expected int, got str 'many'``)."""
+        from focus_drake.runs.domain_configs import check_fields
+
         try:
             d = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InputError(f"cannot read validation config {path}: {exc}") from exc
-        return cls.from_dict(d)
+        check_fields(d, cls, str(path))
+        try:
+            return cls.from_dict(d)
+        except InputError as exc:  # the methods rules of __post_init__
+            raise InputError(f"{path}: methods: {exc}") from None
 
 
 def small_config(**overrides) -> ValidationConfig:

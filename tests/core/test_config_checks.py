@@ -91,3 +91,18 @@ def test_check_choice_is_one_line_naming_the_field_and_the_choices():
     with pytest.raises(InputError) as error:
         check_choice("executor", "slurm", ("local", "ray"), source="sweep.yaml", error=InputError)
     assert str(error.value) == "sweep.yaml: executor: 'slurm' is not one of local, ray"
+
+
+def test_load_yaml_refuses_duplicate_keys_and_reads_the_rest_as_safe_load():
+    import yaml
+
+    from focus_drake.config_checks import DuplicateKeyError, load_yaml
+
+    text = "a: 1\nb: {c: [1, 2], d: x}\nbase: &r {k: 1}\nmerged: {<<: *r, j: 2}\n"
+    assert load_yaml(text) == yaml.safe_load(text)
+    for bad, line in (("a: 1\nb: 2\na: 3\n", "line 3: key 'a' given twice in one mapping (first on line 1)"),
+                      ("r:\n  l: 1\n  l: 2\n", "line 3: key 'l' given twice in one mapping (first on line 2)"),
+                      ("{a: 1, a: 2}", "line 1: key 'a' given twice in one mapping (first on line 1)")):
+        with pytest.raises(DuplicateKeyError) as info:
+            load_yaml(bad)
+        assert str(info.value) == line and isinstance(info.value, yaml.YAMLError)

@@ -178,6 +178,21 @@ def test_run_records_plans_and_view_replays_an_episode(run_dir, tmp_path, capsys
     assert "--episode 7: run" in err and "no online episode 7 (recorded: 0-1)" in err
 
 
+def test_view_run_refuses_a_port_in_use_before_writing_the_replay(run_dir, tmp_path, capsys, monkeypatch):
+    import socket
+
+    monkeypatch.chdir(tmp_path)  # where the default episode_000001.html would go
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        assert cli_main(["view", "--run", str(run_dir), "--episode", "1", "--port", str(port),
+                         "--duration", "0.1"]) == 2
+    assert capsys.readouterr().err == (f"focus-drake view: --port {port}: in use (another Meshcat or "
+                                       f"server?); choose another or omit --port\n")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_replay_final_frame_in_headless_chromium(run_dir, tmp_path):
     from focus_drake.data import load_trajectory
     from focus_drake.replay import replay_recorded_episode

@@ -77,3 +77,63 @@ def test_the_old_import_path_is_the_rope_scenario_module():
     import focus_drake.scenario as old
 
     assert old is new and old.load_scenario("source_rope").rope.num_points == 25
+
+
+def test_a_duplicate_key_is_refused_naming_file_key_and_line(tmp_path, capsys):
+    """A key given twice (top level or nested) is one line naming the file, the key and both
+    lines, before anything is written (PyYAML and Drake would keep the last value)."""
+    from focus_drake.paths import scenarios_dir
+
+    lines = (scenarios_dir() / "source_rope.yaml").read_text().splitlines()
+    seed_line = lines.index("seed: 0") + 1
+    length_line = next(i for i, t in enumerate(lines) if t.startswith("  length:")) + 1
+    for text, key, first, second in (
+            ("\n".join(lines + ["seed: 3"]) + "\n", "seed", seed_line, len(lines) + 1),
+            ("\n".join(lines[:length_line] + ["  length: 0.5"] + lines[length_line:]) + "\n", "length",
+             length_line, length_line + 1)):
+        path = tmp_path / "dup.yaml"
+        path.write_text(text)
+        out = tmp_path / "out"
+        assert main(["collect", "--scenario", str(path), "--trajectories", "1", "--out", str(out)]) == 2
+        assert capsys.readouterr().err == (f"focus-drake collect: {path}: not valid YAML: line {second}: key "
+                                           f"'{key}' given twice in one mapping (first on line {first})\n")
+        assert not out.exists()
+
+
+def test_a_duplicate_key_in_a_domain_config_is_refused(tmp_path, monkeypatch):
+    from focus_drake.errors import InputError
+    from focus_drake.runs import domain_configs
+    from focus_drake.runs.online import OnlineConfig
+
+    path = tmp_path / "online.yaml"
+    path.write_text("iterations: 5\nepisodes_per_iteration: 4\niterations: 9\n")
+    monkeypatch.setattr(domain_configs, "config_path", lambda domain, kind: path)
+    with pytest.raises(InputError) as info:
+        domain_configs.domain_defaults("rope", "online", OnlineConfig)
+    assert str(info.value) == (f"{path}: cannot read the rope online defaults: line 3: key 'iterations' "
+                               f"given twice in one mapping (first on line 1)")
+    path.write_text("iterations: 5\nepisodes_per_iteration: 4\n")
+    assert domain_configs.domain_defaults("rope", "online", OnlineConfig) == {"iterations": 5,
+                                                                            "episodes_per_iteration": 4}
+
+
+def test_only_loadable_scenarios_are_offered(tmp_path, capsys):
+    """The not-found message lists the shipped scenarios, each of which loads; a shipped block
+    that is not a scenario (target_rope_parameters.yaml) is not offered, and naming it is one
+    line saying what it is, with nothing written."""
+    from focus_drake.paths import scenarios_dir, shipped_scenarios
+
+    names = shipped_scenarios()
+    assert "target_rope_parameters" not in names and (scenarios_dir() / "target_rope_parameters.yaml").is_file()
+    assert {"source_rope", "target_rope", "source_watering", "target_watering"} <= set(names)
+    for name in names:
+        assert load_any_scenario(name).name == name
+    out = tmp_path / "out"
+    assert main(["collect", "--scenario", "no_such_scene", "--trajectories", "1", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (f"focus-drake collect: scenario file not found: no_such_scene (a path, "
+                                       f"or a shipped name: {', '.join(names)})\n")
+    assert main(["collect", "--scenario", "target_rope_parameters", "--trajectories", "1", "--out", str(out)]) == 2
+    block = scenarios_dir() / "target_rope_parameters.yaml"
+    assert capsys.readouterr().err == (f"focus-drake collect: {block}: not a scenario but a block of fields that "
+                                       f"scenario files reuse; the shipped scenarios: {', '.join(names)}\n")
+    assert not out.exists()
