@@ -50,11 +50,13 @@ def read_runs(root: Path) -> dict:
     runs = {}
     for cfg_path in sorted(root.glob("*/config.json")):
         run_dir = cfg_path.parent
-        cfg = json.loads(cfg_path.read_text())["config"]
+        record = json.loads(cfg_path.read_text())
+        cfg = record["config"]
         episodes = [json.loads(p.read_text()) for p in sorted((run_dir / "episodes").glob("episode_*.json"))]
         iterations = [json.loads(p.read_text()) for p in sorted((run_dir / "iterations").glob("iteration_*.json"))]
         evaluation = [json.loads(p.read_text()) for p in sorted((run_dir / "evaluation").glob("eval_*.json"))]
-        runs[run_dir.name] = {"config": cfg, "episodes": episodes, "iterations": iterations, "evaluation": evaluation}
+        runs[run_dir.name] = {"config": cfg, "thresholds": record.get("thresholds") or {},
+                              "episodes": episodes, "iterations": iterations, "evaluation": evaluation}
     if not runs:
         raise SystemExit(f"online_report: no run folders (*/config.json) under {root}")
     return runs
@@ -250,6 +252,21 @@ def _fmt(x, digits=2):
     return fmt(x, digits, missing="nan")
 
 
+def _thresholds(runs) -> str:
+    """gamma and d_max as the runs resolved them (config.json's "thresholds": a flag's value or the
+    checkpoint's calibration, with its source), or the flags' values for runs that predate it."""
+    parts = []
+    for key in ("gamma", "d_max"):
+        values = sorted({(r["thresholds"].get(key), r["thresholds"].get(key + "_source")) for r in runs.values()},
+                        key=str)
+        if all(v is not None for v, _ in values):
+            parts.append(f"{key} " + " / ".join(f"{v:.4g} ({src})" if src else f"{v:.4g}" for v, src in values))
+        else:
+            flag = {r["config"][key] for r in runs.values()}
+            parts.append(f"{key} " + " / ".join(str(v) if v is not None else "not recorded" for v in sorted(flag, key=str)))
+    return ", ".join(parts)
+
+
 def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_rows, heldout_rows=()) -> str:
     cfgs = [r["config"] for r in runs.values()]
     c0 = cfgs[0]
@@ -257,8 +274,8 @@ def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_r
     methods = [m for m in METHOD_ORDER if any(c["method"] == m for c in cfgs)]
     lines = [f"# Online learning sweep `{Path(root).name}`", "",
              f"Scenario `{c0['scenario']}`, methods {', '.join(methods)}, seeds {seeds}, "
-             f"{c0['iterations']} iterations x {c0['episodes_per_iteration']} episodes, d_max "
-             f"{c0['d_max'] or 'domain default'}, gamma {c0['gamma'] or 'domain default'}, phi {c0['phi']}, "
+             f"{c0['iterations']} iterations x {c0['episodes_per_iteration']} episodes, "
+             f"{_thresholds(runs)}, phi {c0['phi']}, "
              f"planner {c0['planner_time_limit_s']} s / {c0['planner_max_extensions']} extensions.", "",
              "## Evaluation (frozen models of each iteration, fixed tasks, no random accepts)", "",
              "Mean over seeds with 95 % bootstrap CI over seeds.", "",

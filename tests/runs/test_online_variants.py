@@ -171,3 +171,23 @@ def test_study_figures_style_every_tier():
     assert set(s.TIER_LINESTYLES) == set(s.TIERS)
     rope = [s.TIER_LINESTYLES[t] for t in s.TIERS if t != "water"]
     assert len({str(v) for v in rope}) == len(rope)
+
+
+def test_online_report_states_the_thresholds_the_runs_used():
+    """The per-tier report names gamma and d_max as the runs resolved them (config.json's
+    "thresholds", the checkpoint's calibration when no flag was given), not "domain default"."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "experiments" / "online_report.py"
+    spec = importlib.util.spec_from_file_location("online_report", path)
+    report = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(report)
+    resolved = {"gamma": 0.0511, "gamma_source": "checkpoint source_rope", "d_max": 0.02554,
+                "d_max_source": "checkpoint source_rope x 0.5"}
+    runs = {"a": {"config": {"gamma": None, "d_max": None}, "thresholds": resolved},
+            "b": {"config": {"gamma": None, "d_max": None}, "thresholds": dict(resolved)}}
+    text = report._thresholds(runs)
+    assert text == "gamma 0.0511 (checkpoint source_rope), d_max 0.02554 (checkpoint source_rope x 0.5)"
+    old = {"a": {"config": {"gamma": 0.08, "d_max": None}, "thresholds": {}}}
+    assert report._thresholds(old) == "gamma 0.08, d_max not recorded"
