@@ -50,6 +50,12 @@ from focus_drake.errors import ScenarioError
 
 MAX_MAGNITUDE = 1e6
 
+# Range rules (lower bound, inclusive?, upper bound or None[, upper inclusive?]), as
+# focus_drake.input_checks re-exports them for the flags.
+AT_LEAST_1 = (1, True, None)
+AT_LEAST_0 = (0, True, None)
+POSITIVE = (0, False, None)
+
 _SCALAR_TYPES = {float: (int, float), int: (int,), str: (str,), bool: (bool,)}
 
 

@@ -13,13 +13,12 @@ import os
 from dataclasses import fields
 from pathlib import Path
 
+from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, POSITIVE  # noqa: F401 - the rules, re-exported
 from focus_drake.errors import InputError, MissingInputError, OutputPathError
 
 # --- rules -----------------------------------------------------------------------------------
 # (lower bound, inclusive?, upper bound or None); numbers are also required to be finite.
-AT_LEAST_1 = (1, True, None)
-AT_LEAST_0 = (0, True, None)
-POSITIVE = (0, False, None)
+# (Defined in config_checks, which the scenario schemas use without this module's imports.)
 
 # Flags by argparse dest, the same rule in every verb that has the flag.
 FLAG_RULES = {

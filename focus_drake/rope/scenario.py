@@ -19,9 +19,16 @@ from typing import Optional
 
 from pydrake.multibody.plant import MultibodyPlantConfig
 
-from focus_drake.config_checks import check_choice, check_count, check_field_rules, require
+from focus_drake.config_checks import (
+    AT_LEAST_0,
+    AT_LEAST_1,
+    POSITIVE,
+    check_choice,
+    check_count,
+    check_field_rules,
+    require,
+)
 from focus_drake.errors import ScenarioError, UserError  # noqa: F401 - ScenarioError lives in errors
-from focus_drake.input_checks import AT_LEAST_0, AT_LEAST_1, POSITIVE
 from focus_drake.scenario_checks import (  # noqa: F401 - load_yaml_typed: old name
     MAX_ACTIONS_PER_TRAJECTORY,
     MAX_ROPE_POINTS,

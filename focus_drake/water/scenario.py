@@ -179,7 +179,7 @@ def _field_rules() -> dict:
     other rules on it in :func:`validate_scenario`)."""
     import math
 
-    from focus_drake.input_checks import AT_LEAST_0, POSITIVE
+    from focus_drake.config_checks import AT_LEAST_0, POSITIVE
     from focus_drake.scenario_checks import MAX_ACTIONS_PER_TRAJECTORY, MAX_LEAVES, MAX_TICKS_PER_ACTION, SEED_RULE
 
     box = ("width", "depth", "height", "wall_thickness")
