@@ -301,7 +301,8 @@ def load_dynamics(path: str | Path, domain: Domain | str | None = None,
         raise CheckpointError(f"{path}: field 'config' has unknown keys {unknown}")
     try:
         config = DynamicsConfig(**payload["config"])
-    except (TypeError, ValueError) as exc:  # a value of the wrong type or out of range
+        config.check_domain(dom)  # the checks DynamicsModel(dom, config) would make
+    except (TypeError, ValueError) as exc:  # a value of the wrong type, out of range, of another domain
         raise CheckpointError(f"{path}: field 'config': {exc}") from None
     shapes = payload.get("shapes") or {}
     expected = {

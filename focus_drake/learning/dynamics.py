@@ -85,10 +85,20 @@ class DynamicsConfig(KeepsTuples):
         if self.absolute_inputs and self.frame != "gripper":
             raise ValueError("absolute_inputs needs frame 'gripper' (the centroid frame already "
                              "sees world orientation)")
+        if self.absolute_inputs and self.architecture != "mlp":
+            raise ValueError("absolute_inputs is implemented for the mlp architecture")
         for name in ("conv_channels", "conv_layers", "conv_kernel"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         self.absolute_inputs = bool(self.absolute_inputs)
+
+    def check_domain(self, domain: Domain) -> None:
+        """Raise ValueError unless a model of this config can be built for ``domain`` (the
+        gripper frame and the conv1d architecture are the rope's). :class:`DynamicsModel`
+        calls it, and so does the checkpoint loader first, to name the field of a bad file."""
+        if (self.frame == "gripper" or self.architecture == "conv1d") and domain.name != "rope":
+            raise ValueError(f"frame '{self.frame}' / architecture '{self.architecture}' "
+                             f"are for the rope domain, not '{domain.name}'")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -183,9 +193,7 @@ class DynamicsModel(nn.Module):
         self.input_dim = self.state_dim + self.action_dim
         self.output_dim = self.state_dim
         self.thresholds = None  # calibrated gamma / d_max (focus_drake.learning.thresholds)
-        if (self.config.frame == "gripper" or self.config.architecture == "conv1d") and self.domain.name != "rope":
-            raise ValueError(f"frame '{self.config.frame}' / architecture '{self.config.architecture}' "
-                             f"are for the rope domain, not '{self.domain.name}'")
+        self.config.check_domain(self.domain)
         self.input_normalizer = Normalizer(self.input_dim)
         self.output_normalizer = Normalizer(self.output_dim)
         if self.config.architecture == "conv1d":
@@ -196,11 +204,8 @@ class DynamicsModel(nn.Module):
         else:
             self.net = mlp([self.input_dim, *self.config.hidden, self.output_dim], self.config.activation)
         if self.config.absolute_inputs:
-            first = self.config.hidden[0] if self.config.architecture == "mlp" else None
-            if first is None:
-                raise ValueError("absolute_inputs is implemented for the mlp architecture")
-            self.absolute_normalizer = Normalizer(ABSOLUTE_FEATURES)
-            self.absolute_layer = nn.Linear(ABSOLUTE_FEATURES, first, bias=False)
+            self.absolute_normalizer = Normalizer(ABSOLUTE_FEATURES)  # mlp only (DynamicsConfig)
+            self.absolute_layer = nn.Linear(ABSOLUTE_FEATURES, self.config.hidden[0], bias=False)
             nn.init.zeros_(self.absolute_layer.weight)
         else:
             self.absolute_layer = None

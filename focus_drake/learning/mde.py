@@ -94,6 +94,11 @@ class MDEConfig(KeepsTuples):
         object.__setattr__(self, "mlp_hidden", tuple(int(c) for c in self.mlp_hidden))
         if any(f < 1 or c < 1 for f, c in self.patch_levels):
             raise ValueError(f"MDEConfig.patch_levels must be positive, got {self.patch_levels}")
+        for name in ("voxel_features", "head_hidden"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"MDEConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if any(c < 1 for c in self.mlp_hidden):
+            raise ValueError(f"MDEConfig.mlp_hidden must be positive, got {self.mlp_hidden}")
 
     @property
     def patch_factors(self) -> tuple:
@@ -114,6 +119,29 @@ def resolve_config(config: MDEConfig, domain: Domain) -> MDEConfig:
     if config.use_voxels is None:
         return replace(config, use_voxels=domain.name == "rope")
     return config
+
+
+def voxel_crop_spec(domain: Domain, config: MDEConfig, crop_spec: CropSpec | None) -> CropSpec | None:
+    """The crop spec of an estimator of ``config`` (resolved, :func:`resolve_config`) for
+    ``domain``: None without voxels, else ``crop_spec`` or the defaults for the domain's state
+    size (CropSpec.for_state_dim). ValueError if it does not fit the domain's states or the
+    patch levels. :class:`ModelDeviationEstimator` calls it, and so does its loader first, to
+    name the field of a bad file."""
+    if not config.use_voxels:
+        return None
+    dim = domain.state_dim
+    if crop_spec is None and (dim < 15 or (dim - 6) % 3):
+        raise ValueError(f"the voxel crops need states of rope points then two grippers "
+                         f"(3 N + 6 entries, N >= 3); domain '{domain.name}' has "
+                         f"{dim}; set MDEConfig.use_voxels=False for a domain without voxels")
+    crop_spec = crop_spec or CropSpec.for_state_dim(dim)
+    needed = max(3 * crop_spec.num_points, crop_spec.left_gripper + 3, crop_spec.right_gripper + 3)
+    if needed > dim:
+        raise ValueError(f"CropSpec needs state entries up to {needed}, domain "
+                         f"'{domain.name}' has {dim}; set "
+                         "MDEConfig.use_voxels=False for a domain without voxels")
+    PatchLayout(crop_spec.size, config.patch_factors)  # the patch levels must divide the crop
+    return crop_spec
 
 
 @dataclass
@@ -545,21 +573,7 @@ class ModelDeviationEstimator:
                  seed: int = 0):
         self.domain = get_domain(domain) if isinstance(domain, str) else domain
         self.config = resolve_config(config or MDEConfig(), self.domain)
-        if self.config.use_voxels:
-            dim = self.domain.state_dim
-            if crop_spec is None and (dim < 15 or (dim - 6) % 3):
-                raise ValueError(f"the voxel crops need states of rope points then two grippers "
-                                 f"(3 N + 6 entries, N >= 3); domain '{self.domain.name}' has "
-                                 f"{dim}; set MDEConfig.use_voxels=False for a domain without voxels")
-            crop_spec = crop_spec or CropSpec.for_state_dim(dim)
-            needed = max(3 * crop_spec.num_points, crop_spec.left_gripper + 3,
-                         crop_spec.right_gripper + 3)
-            if needed > self.domain.state_dim:
-                raise ValueError(f"CropSpec needs state entries up to {needed}, domain "
-                                 f"'{self.domain.name}' has {self.domain.state_dim}; set "
-                                 "MDEConfig.use_voxels=False for a domain without voxels")
-        else:
-            crop_spec = None
+        crop_spec = voxel_crop_spec(self.domain, self.config, crop_spec)
         self.crop_spec = crop_spec
         self.scene = scene
         self.normalised = False
@@ -759,7 +773,8 @@ class ModelDeviationEstimator:
         check_fields(where, payload, {"domain": str, "state_dim": int, "action_dim": int,
                                       "config": dict, "crop_spec": (dict, type(None)),
                                       "state_dict": dict, "domain_parameters": (dict, type(None)),
-                                      "scene": (dict, type(None))})
+                                      "scene": (dict, type(None)),
+                                      "normalised": (bool, type(None))})
         if domain is not None:
             dom = get_domain(domain) if isinstance(domain, str) else domain
             if dom.name != payload["domain"]:
@@ -799,17 +814,29 @@ class ModelDeviationEstimator:
         if crop_spec is not None and crop_spec != saved_crop:
             raise CheckpointError(f"{where}: crop_spec {saved_crop} differs from the expected "
                                   f"{crop_spec}")
+        try:  # the checks the constructor below would make, naming the field
+            voxel_crop_spec(dom, resolve_config(saved_config, dom), saved_crop)
+        except ValueError as exc:
+            raise CheckpointError(f"{where}: field '{'config' if saved_crop is None else 'crop_spec'}'"
+                                  f": {exc}") from None
         scene = None
         if payload.get("scene") is not None:
             sc = payload["scene"]
             check_fields(f"{where}: field 'scene'", sc, {"origin": torch.Tensor,
                                                         "resolution": (int, float),
                                                         "occupancy": torch.Tensor, "key": str})
+            if (tuple(sc["origin"].shape) != (3,) or sc["occupancy"].ndim != 3
+                    or not float(sc["resolution"]) > 0):
+                raise CheckpointError(f"{where}: field 'scene' needs an origin of 3 numbers, a 3-D "
+                                      f"occupancy and a resolution > 0, got origin "
+                                      f"{tuple(sc['origin'].shape)}, occupancy "
+                                      f"{tuple(sc['occupancy'].shape)}, resolution "
+                                      f"{sc['resolution']}")
             scene = VoxelGrid(sc["origin"].numpy().astype(float), float(sc["resolution"]),
                               sc["occupancy"].numpy().astype(bool), str(sc["key"]))
         mde = ModelDeviationEstimator(dom, saved_config, saved_crop, scene)
         load_weights(where, mde.net, payload["state_dict"])
-        mde.normalised = bool(payload.get("normalised", True))
+        mde.normalised = payload.get("normalised") is not False  # absent: written normalised
         return mde
 
 

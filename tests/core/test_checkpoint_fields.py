@@ -170,3 +170,77 @@ def test_an_mde_checkpoint_missing_a_field_says_so_once(mde_path, key):
     with pytest.raises(CheckpointError) as info:
         ModelDeviationEstimator.load(mde_path)
     assert str(info.value) == f"MDE checkpoint {mde_path}: field '{key}' is missing"
+
+
+ROPE = get_domain("rope")
+
+
+@pytest.fixture()
+def rope_mde_path(tmp_path):
+    small = MDEConfig(mlp_hidden=(8,), voxel_features=8, head_hidden=8)
+    return ModelDeviationEstimator(ROPE, small).save(tmp_path / "rope_mde.pt")
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda p: p["config"].update(frame="gripper"),
+     "field 'config': frame 'gripper' / architecture 'mlp' are for the rope domain, not 'water'"),
+    (lambda p: p["config"].update(architecture="conv1d"), "field 'config': frame 'centroid' / "
+                                                          "architecture 'conv1d' are for the rope"),
+])
+def test_a_dynamics_config_the_domain_cannot_build_is_one_line_naming_the_field(dynamics_path,
+                                                                                edit, expected):
+    """A water checkpoint whose config asks for the rope-only gripper frame (or conv1d): the
+    loader checks the config against the domain before building the model (review 8, #1)."""
+    _rewrite(dynamics_path, edit)
+    with pytest.raises(CheckpointError, match=re.escape(expected)):
+        load_dynamics(dynamics_path)
+    assert expected in _one_line_error("dynamics", dynamics_path)
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda p: p["crop_spec"].update(num_points=200),
+     "field 'crop_spec': CropSpec needs state entries up to 600, domain 'rope' has 81"),
+    (lambda p: p["crop_spec"].update(size=15),
+     "field 'crop_spec': crop size 15 is not divisible by the patch factors (2, 4)"),
+    (lambda p: p["config"].update(head_hidden=-1), "field 'config': MDEConfig.head_hidden must be >= 1"),
+    (lambda p: p["config"].update(mlp_hidden=[0]), "field 'config': MDEConfig.mlp_hidden must be positive"),
+    (lambda p: p["scene"].update(occupancy=torch.zeros(3, dtype=torch.bool)),
+     "field 'scene' needs an origin of 3 numbers, a 3-D occupancy"),
+    (lambda p: p.update(normalised="yes"), "field 'normalised' is a str, expected a bool or None"),
+])
+def test_an_mde_crop_spec_or_config_that_does_not_fit_is_one_line_naming_the_field(
+        rope_mde_path, edit, expected):
+    """A rope MDE whose crop spec reaches past the rope's states (and the like): checked before
+    the estimator is built, a CheckpointError naming the field (review 8, #1)."""
+    def with_scene(payload):
+        payload["scene"] = {"origin": torch.zeros(3, dtype=torch.float64), "resolution": 0.05,
+                            "occupancy": torch.zeros(2, 2, 2, dtype=torch.bool), "key": "k"}
+        edit(payload)
+
+    _rewrite(rope_mde_path, with_scene)
+    with pytest.raises(CheckpointError, match=re.escape(expected)):
+        ModelDeviationEstimator.load(rope_mde_path)
+    assert expected in _one_line_error("mde", rope_mde_path)
+
+
+def test_an_mde_asking_voxels_of_a_domain_without_them_names_the_config(mde_path):
+    _rewrite(mde_path, lambda p: p["config"].update(use_voxels=True))
+    expected = "field 'config': the voxel crops need states of rope points then two grippers"
+    with pytest.raises(CheckpointError, match=re.escape(expected)):
+        ModelDeviationEstimator.load(mde_path)
+
+
+def test_the_constructors_still_refuse_what_the_loaders_check():
+    """The checks moved into functions the loaders call first; building a model directly
+    raises the same ValueError as before (not a CheckpointError: no file is involved)."""
+    from focus_drake.voxels import CropSpec
+
+    with pytest.raises(ValueError, match="are for the rope domain, not 'water'") as info:
+        DynamicsModel(WATER, DynamicsConfig(frame="gripper"))
+    assert not isinstance(info.value, CheckpointError)
+    with pytest.raises(ValueError, match="absolute_inputs is implemented for the mlp"):
+        DynamicsConfig(frame="gripper", absolute_inputs=True, architecture="conv1d")
+    with pytest.raises(ValueError, match="CropSpec needs state entries up to 600"):
+        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(num_points=200))
+    with pytest.raises(ValueError, match="not divisible by the patch factors"):
+        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(size=15))
