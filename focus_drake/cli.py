@@ -5,9 +5,9 @@ and ``run(args) -> int``; modules are imported only when their verb runs, so ``-
 
 User errors (a bad file, field, path, number; see focus_drake.errors.UserError) are one line
 on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checked before the
-verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. Each
-checkpoint the checks loaded is read from disk once per command
-(focus_drake.learning.checkpoint_reads).
+verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. A
+checkpoint the checks loaded is not read from disk again in the command's own process (worker
+processes read their own; focus_drake.learning.checkpoint_reads).
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from focus_drake.validate_inputs import check_args
 
-        # A checkpoint the checks loaded is not read from disk again by the verb.
+        # A checkpoint the checks loaded is not read from disk again in this process.
         with reading_each_once():
             check_args(args)  # every value, before any work
             return int(importlib.import_module(args._module).run(args) or 0)

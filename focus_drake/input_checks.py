@@ -194,9 +194,9 @@ def load_checkpoint_arg(name: str, spec, kind: str = "dynamics", domain=None,
     file that is not a usable checkpoint) becomes that line; any other exception is a bug and
     keeps its traceback. ``what``: how the messages name the checkpoint when it is not what
     the user typed (default ``"{name} {spec}"``; a command's default model, say "default model
-    source_rope (the scenario's rope domain)"). The file is read from disk once: within a command
+    source_rope (the scenario's rope domain)"). Within a command
     (:func:`~focus_drake.learning.checkpoint_reads.reading_each_once`) every later load of
-    it, by the command's own code too, reuses what this check read.
+    the file in this process, by the command's own code too, reuses what this check read.
     """
     from focus_drake.learning.checkpoint import (FORMAT, KINDS, CheckpointError, load_dynamics,
                                                  load_payload, not_a_checkpoint)

@@ -233,8 +233,8 @@ def load_payload(path: Path, what: str = "checkpoint", keep: bool = False):
     file torch cannot read: "not a focus-drake checkpoint" and why, without torch's text).
 
     Inside :func:`focus_drake.learning.checkpoint_reads.reading_each_once` (every command), a
-    file read with ``keep`` (a checkpoint the user named, read by its check) is not read again:
-    later calls get a copy of the same payload."""
+    file read with ``keep`` (a checkpoint the user named, read by its check) is not read again
+    in this process: later calls get a copy of the same payload."""
     from focus_drake.learning import checkpoint_reads
 
     path = Path(path)
@@ -242,7 +242,8 @@ def load_payload(path: Path, what: str = "checkpoint", keep: bool = False):
         raise MissingInputError(f"{what} not found: {path}")
     if path.is_dir():
         raise MissingInputError(f"{what} {path}: is a folder, expected a file")
-    reused = checkpoint_reads.kept(path)
+    ident = checkpoint_reads.identity(path)  # before the read (a file replaced meanwhile)
+    reused = checkpoint_reads.kept(ident)
     if reused is not None:
         return reused
     try:
@@ -250,7 +251,7 @@ def load_payload(path: Path, what: str = "checkpoint", keep: bool = False):
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
         raise CheckpointError(f"{path}: not a focus-drake checkpoint "
                               f"({unreadable_reason(path, exc)})") from exc
-    return checkpoint_reads.keep(path, payload) if keep else payload
+    return checkpoint_reads.keep(ident, payload) if keep else payload
 
 
 def read_checkpoint(path: str | Path, payload=None) -> dict:

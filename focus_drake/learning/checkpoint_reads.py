@@ -1,17 +1,29 @@
-"""Each checkpoint a user named is read from disk once per command.
+"""A checkpoint a command checked is not read from disk again in the command's own process.
 
 A command checks its checkpoint flags when the command line is parsed
-(:func:`focus_drake.input_checks.load_checkpoint_arg` loads each in full), and then the work
-loads the same files again, often in several places (an online run: the configuration check,
-the thresholds written to config.json, the first iteration's episodes and fine-tune). Inside
+(:func:`focus_drake.input_checks.load_checkpoint_arg` loads each in full); the work then loads
+the same files again by path, in library code spread over the run (``adapt`` / ``validate``:
+the training workflow; ``online``, ``sweep``, ``demo``: the configuration check, the thresholds
+written to config.json, the first iteration's episodes and fine-tune). Inside
 :func:`reading_each_once` (``focus_drake.cli.main`` runs every verb inside it), the payload a
-check read is kept and every later read of the same file reuses it.
+check read is kept and every later read of the same file in this process reuses it, so that the
+command uses the bytes it checked. This is for consistency, not speed: a read takes
+milliseconds (``source_rope.pt``, 1.4 MB: about 3.5 ms). Processes a command starts (online's
+episode workers, its background fine-tune) read the file themselves.
 
-The same file means the same path, device, inode, modification time and size (``os.stat``):
-a checkpoint rewritten meanwhile (atomic writes replace the inode) is read again. Only the
-files the checks loaded are kept (``keep``), not the checkpoints a run writes and reads back,
-so that a long command holds a few payloads, not one per iteration. Outside the context
-nothing is kept (library calls read the file every time, as before).
+Why not hand the checked models to the command instead: that would serve ``plan`` alone (its
+check and its run call the same ``plan_models``), while the other verbs load by path in library
+code that also runs outside the command line; one mechanism serves every verb. ``plan`` builds
+its models twice from one read (milliseconds).
+
+The same file means the same path, device, inode, modification time and size (``os.stat``,
+taken before the read, so that a file replaced while it is read is not kept under the new
+file's identity): a checkpoint replaced meanwhile is read again, and checked again field by
+field by its loader. Only the files the checks loaded are kept (``keep``), not the checkpoints
+a run writes and reads back, so that a long command holds a few payloads, not one per
+iteration. Outside the context nothing is kept (library calls read the file every time). The
+kept payloads are a :class:`contextvars.ContextVar`: each thread has its own (two commands run
+in two threads neither share nor drop each other's).
 
 Torch-free (imported by the command line before any verb runs).
 """
@@ -21,23 +33,27 @@ from __future__ import annotations
 import copy
 import os
 from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 
-_KEPT: list = []  # a stack of {file identity: payload}, one per active reading_each_once
+# {file identity: payload} of the innermost active reading_each_once, None outside one
+_KEPT: ContextVar[dict | None] = ContextVar("focus_drake_checkpoint_reads", default=None)
 
 
 @contextmanager
 def reading_each_once():
     """Within: the payloads :func:`keep` is given are reused by :func:`kept` (see the module
     docstring); they are dropped when the context ends."""
-    _KEPT.append({})
+    token = _KEPT.set({})
     try:
         yield
     finally:
-        _KEPT.pop()
+        _KEPT.reset(token)
 
 
-def _identity(path) -> tuple:
+def identity(path) -> tuple:
+    """What makes ``path`` the same file: its resolved path and ``os.stat`` (device, inode,
+    modification time, size). Take it before reading the file."""
     p = Path(path)
     st = os.stat(p)
     return (str(p.resolve()), st.st_dev, st.st_ino, st.st_mtime_ns, st.st_size)
@@ -52,18 +68,19 @@ def _fresh(payload):
             for k, v in payload.items()}
 
 
-def kept(path):
-    """The payload kept for ``path`` (this very file, unchanged), or None."""
-    if not _KEPT:
-        return None
-    payload = _KEPT[-1].get(_identity(path))
+def kept(ident: tuple):
+    """A copy of the payload kept for the file of identity ``ident`` (:func:`identity`), or
+    None."""
+    kept_here = _KEPT.get()
+    payload = None if kept_here is None else kept_here.get(ident)
     return None if payload is None else _fresh(payload)
 
 
-def keep(path, payload):
-    """Keep ``payload``, just read from ``path``, for the rest of the context (nothing outside
-    one); returns a copy to use."""
-    if not _KEPT:
+def keep(ident: tuple, payload):
+    """Keep ``payload``, just read from the file of identity ``ident`` (taken before the
+    read), for the rest of the context (nothing outside one); returns a copy to use."""
+    kept_here = _KEPT.get()
+    if kept_here is None:
         return payload
-    _KEPT[-1][_identity(path)] = payload
+    kept_here[ident] = payload
     return _fresh(payload)
