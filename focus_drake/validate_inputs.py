@@ -295,6 +295,12 @@ def _validate(args):
             for data in data_names:
                 if getattr(args, data, None):
                     check_data_scenario(flag(data), getattr(args, data), flag(name), scenario)
+    if not args.config:
+        # A scenario no flag names is the one the data records: it must load too (by name, or
+        # the data folder's scenario.yaml; else InputError naming the data flag).
+        from focus_drake.commands.validate import data_scenarios
+
+        data_scenarios(args)
     check_output_folder("--out", args.out)
     try:
         build_config(args)

@@ -21,6 +21,7 @@ Everything (config.json, results.json, report.txt, errors.npz, figures) goes int
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 
 SCENARIOS_OWN = "the scenario's"  # actions_per_trajectory None: the scenario's actions per trajectory
@@ -147,23 +148,49 @@ DATA_OF_SCENARIO = {"source_scenario": ("source_data",),
 
 
 def data_scenarios(args) -> dict:
-    """``{"source_scenario" / "target_scenario": name}`` for each scenario that no flag gives
-    but a given dataset folder records (:func:`focus_drake.data.dataset_scenario`: its
-    manifest, else its trajectories' fingerprint); the training data before the validation
-    data. A folder that records none adds nothing (the domain's default scene stays)."""
-    from focus_drake.data import dataset_scenario
-
+    """``{"source_scenario" / "target_scenario": scenario}`` for each scenario that no flag
+    gives but a given dataset folder records (:func:`recorded_scenario`); the training data
+    before the validation data. A folder that records none adds nothing (the domain's default
+    scene stays). InputError naming the data flag for a recorded scenario that does not load."""
     found = {}
     for field, data_flags in DATA_OF_SCENARIO.items():
         if getattr(args, field, None):
             continue
         for data in data_flags:
             folder = getattr(args, data, None)
-            name = dataset_scenario(folder)[0] if folder else None
-            if name:
-                found[field] = name
+            spec = recorded_scenario(data, folder, field) if folder else None
+            if spec:
+                found[field] = spec
                 break
     return found
+
+
+def recorded_scenario(data: str, folder, field: str) -> str | None:
+    """The scenario dataset ``folder`` (of flag ``--data``) was collected in, as something that
+    loads: the name it records (:func:`focus_drake.data.dataset_scenario`: its manifest, else
+    its trajectories' fingerprint) when that is a shipped scenario, else the copy of the
+    scenario ``collect`` wrote into the folder (``scenario.yaml``, data collected from a
+    scenario file) when it is the scenario of that name; None when the folder records none.
+    Neither: InputError naming the flag and asking for ``--source/target-scenario``
+    (``field``)."""
+    from focus_drake.data import dataset_scenario
+    from focus_drake.errors import InputError, UserError
+    from focus_drake.input_checks import flag
+    from focus_drake.runs.registry import load_any_scenario
+
+    name, where = dataset_scenario(folder)
+    if not name:
+        return None
+    copy = Path(folder) / "scenario.yaml"
+    for spec in (name, copy):
+        try:
+            if load_any_scenario(spec).name == name:
+                return str(spec)
+        except UserError:  # not a shipped name; a copy that is missing or does not load
+            continue
+    raise InputError(f"{flag(data)} {folder}: records scenario '{name}' (its {where}), which is "
+                     f"not a shipped scenario, and the folder has no {copy.name} of it; give "
+                     f"{flag(field)} (the scenario's name or YAML file)")
 
 
 def domain_validation_defaults(args, small: bool = False, target_scenario=None) -> dict:

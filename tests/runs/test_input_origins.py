@@ -10,6 +10,7 @@ import pytest
 
 from focus_drake.cli import build_parser, main
 from focus_drake.domains import get_domain
+from focus_drake.errors import InputError
 from focus_drake.learning.checkpoint import save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 
@@ -120,24 +121,29 @@ def _dataset(folder, **manifest):
     return folder
 
 
-@pytest.mark.parametrize("domain, scenario", [("rope", "target_rope_soft"),
-                                              ("water", "target_watering")])
-def test_validate_records_the_scenario_its_data_was_collected_in(tmp_path, domain, scenario):
-    """No --target-scenario: config.json's target_scenario (and the domain's defaults) are
-    those of the scenario the target data records, not the rope's target_rope."""
+def _water_defaults():
+    from focus_drake.runs.domain_configs import validation_start
+    from focus_drake.runs.validation import ValidationConfig
+
+    return validation_start("water", ValidationConfig)
+
+
+@pytest.mark.parametrize("domain, scenario, source", [("rope", "target_rope_soft", "source_rope"),
+                                                      ("water", "target_watering", "source_watering")])
+def test_validate_records_the_scenario_its_data_was_collected_in(tmp_path, domain, scenario, source):
+    """No --target-scenario: config.json's target_scenario and source_scenario are those the
+    data records, not the rope's target_rope (a recorded scenario is checked: it must load)."""
     from focus_drake.commands.validate import build_config
 
     train = _dataset(tmp_path / "train", domain=domain, scenario_name=scenario)
     val = _dataset(tmp_path / "val", domain=domain, scenario_name=scenario)
-    source = _dataset(tmp_path / "source", domain=domain, scenario_name=f"source_{domain}")
+    source_data = _dataset(tmp_path / "source", domain=domain, scenario_name=source)
     args = build_parser().parse_args(["validate", "--target-train-data", str(train),
                                       "--target-validation-data", str(val),
-                                      "--source-data", str(source)])
+                                      "--source-data", str(source_data)])
     config = build_config(args)
     assert config.target_scenario == scenario
-    assert config.source_scenario == f"source_{domain}"
-    by_domain = build_config(build_parser().parse_args(["validate", "--domain", domain]))
-    assert (config.phi, config.hidden) == (by_domain.phi, by_domain.hidden)
+    assert config.source_scenario == source
     # A flag still wins, and data that records no scenario leaves the domain's default.
     flagged = build_config(build_parser().parse_args(
         ["validate", "--target-train-data", str(train), "--target-scenario", "target_rope"]))
@@ -145,3 +151,73 @@ def test_validate_records_the_scenario_its_data_was_collected_in(tmp_path, domai
     silent = _dataset(tmp_path / "silent")
     assert build_config(build_parser().parse_args(
         ["validate", "--target-train-data", str(silent)])).target_scenario == "target_rope"
+
+
+def test_validate_takes_the_domain_from_the_recorded_scenario_or_else_the_manifest(tmp_path):
+    """The water defaults (3 x 128 MLP, phi 5j+3) come from the data's recorded scenario even
+    when its manifests name no domain, and from the manifests' domain when they record no
+    scenario: each route alone decides (rope would be the default of neither)."""
+    from focus_drake.commands.validate import build_config
+
+    water = _water_defaults()
+    assert water["hidden"] != build_config(build_parser().parse_args(["validate"])).hidden
+    by_scenario = _dataset(tmp_path / "by_scenario", scenario_name="target_watering")
+    config = build_config(build_parser().parse_args(["validate", "--target-train-data",
+                                                     str(by_scenario)]))
+    assert (config.hidden, config.phi, config.target_scenario) == (
+        water["hidden"], water["phi"], "target_watering")
+    by_domain = _dataset(tmp_path / "by_domain", domain="water")
+    config = build_config(build_parser().parse_args(["validate", "--target-train-data",
+                                                     str(by_domain)]))
+    assert (config.hidden, config.phi, config.target_scenario) == (
+        water["hidden"], water["phi"], "target_watering")
+
+
+def _trajectory_folder(folder, **manifest):
+    """A dataset folder the checks accept (a trajectory file; the manifest says the rest)."""
+    import numpy as np
+
+    _dataset(folder, domain="rope", **manifest)
+    np.savez(folder / "traj_000000.npz", states=np.zeros((2, 81)))
+    return folder
+
+
+def test_validate_checks_a_scenario_taken_from_the_data_before_any_work(tmp_path, capsys):
+    """Data collected from a scenario file records a name that is not shipped: without the
+    folder's scenario.yaml, one line naming the data flag, and no run folder (review 8, #2)."""
+    train = _trajectory_folder(tmp_path / "train", scenario_name="my_custom_scene")
+    out = tmp_path / "out"
+    rc, got = run_cli(["validate", "--target-train-data", train, "--small", "--out", out], capsys)
+    assert rc == 2
+    assert got.err.strip() == (
+        f"focus-drake validate: --target-train-data {train}: records scenario 'my_custom_scene' "
+        f"(its manifest.json), which is not a shipped scenario, and the folder has no "
+        f"scenario.yaml of it; give --target-scenario (the scenario's name or YAML file)")
+    assert not out.exists()
+    source = _trajectory_folder(tmp_path / "source", scenario_name="source_water")
+    rc, got = run_cli(["validate", "--source-data", source, "--small", "--out", out], capsys)
+    assert rc == 2 and got.err.startswith(f"focus-drake validate: --source-data {source}: records "
+                                          f"scenario 'source_water'") and "--source-scenario" in got.err
+    assert not out.exists()
+
+
+def test_validate_uses_the_data_folders_scenario_yaml_for_a_scenario_file(tmp_path):
+    """collect writes the scenario into the data folder (scenario.yaml): a scenario collected
+    from a file is that file's copy, checked and recorded as what the run uses."""
+    from focus_drake.commands.validate import build_config
+    from focus_drake.paths import resolve_scenario_path
+    from focus_drake.validate_inputs import check_args
+
+    train = _trajectory_folder(tmp_path / "train", scenario_name="my_custom_scene")
+    text = resolve_scenario_path("target_rope_soft").read_text()
+    assert "name: target_rope_soft\n" in text
+    (train / "scenario.yaml").write_text(text.replace("name: target_rope_soft\n",
+                                                      "name: my_custom_scene\n"))
+    args = build_parser().parse_args(["validate", "--target-train-data", str(train), "--small",
+                                      "--out", str(tmp_path / "out")])
+    check_args(args)
+    assert build_config(args).target_scenario == str(train / "scenario.yaml")
+    # A copy of another scenario (its name differs from the recorded one) is not taken.
+    (train / "scenario.yaml").write_text(text)
+    with pytest.raises(InputError, match="records scenario 'my_custom_scene'"):
+        check_args(args)
