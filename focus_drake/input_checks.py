@@ -138,12 +138,15 @@ def _check_parent(name, path, parent: Path) -> None:
                               f"read-only)")
 
 
-def check_input_file(name: str, path) -> Path:
+def check_input_file(name: str, path, label: str | None = None) -> Path:
+    """An input file that exists and is not a folder (``label``: how messages name it,
+    default ``"{name} {path}"``)."""
     p = Path(path)
+    label = label or f"{name} {path}"
     if not p.exists():
-        raise MissingInputError(f"{name} {path}: file not found")
+        raise MissingInputError(f"{label}: file not found")
     if p.is_dir():
-        raise MissingInputError(f"{name} {path}: is a folder, expected a file")
+        raise MissingInputError(f"{label}: is a folder, expected a file")
     return p
 
 
@@ -159,14 +162,22 @@ def check_dataset_folder(name: str, path) -> None:
         raise MissingInputError(f"{name} {path}: no trajectory files (traj_*.npz) in it")
 
 
-def resolve_checkpoint(name: str, spec) -> Path:
-    """A checkpoint given as a path, or as the bare name of a shipped one (models/pretrained)."""
+def resolve_checkpoint(name: str, spec, label: str | None = None) -> Path:
+    """A checkpoint given as a path, or as the bare name of a shipped one (models/pretrained);
+    ``label``: how messages name it (default ``"{name} {spec}"``)."""
     from focus_drake.paths import resolve_model_path
 
     try:
         return resolve_model_path(spec)
     except FileNotFoundError as exc:
-        raise MissingInputError(f"{name} {spec}: {exc}") from None
+        raise MissingInputError(f"{label or f'{name} {spec}'}: {exc}") from None
+
+
+def default_model_label(model: str, domain_name: str) -> str:
+    """How messages name a dynamics model the user did not name (``plan``, ``demo`` without
+    ``--model``): the shipped model of the scenario's domain, as that default."""
+    return (f"default model {model} (the shipped model of the scenario's {domain_name} domain; "
+            f"--model to choose another)")
 
 
 def _strip_path(message: str, path: Path) -> str:
@@ -201,17 +212,11 @@ def load_checkpoint_arg(name: str, spec, kind: str = "dynamics", domain=None,
     from focus_drake.learning.checkpoint import (FORMAT, KINDS, CheckpointError, load_dynamics,
                                                  load_payload, not_a_checkpoint)
     from focus_drake.learning.mde import CHECKPOINT_FORMAT, ModelDeviationEstimator
-    from focus_drake.paths import resolve_model_path
 
     if kind not in ("dynamics", "mde"):
         raise ValueError(f"kind must be 'dynamics' or 'mde', got {kind!r}")
     label = what or f"{name} {spec}"
-    try:
-        path = resolve_model_path(spec)
-    except FileNotFoundError as exc:
-        raise MissingInputError(f"{label}: {exc}") from None
-    if path.is_dir():
-        raise MissingInputError(f"{label}: is a folder, expected a file")
+    path = check_input_file(name, resolve_checkpoint(name, spec, label), label)
     fmt = FORMAT if kind == "dynamics" else CHECKPOINT_FORMAT
     wanted = domain if domain is None or isinstance(domain, str) else domain.name
     try:

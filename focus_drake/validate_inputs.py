@@ -308,16 +308,11 @@ def _validate(args):
         raise InputError(f"validation settings: {exc}") from None
 
 
-def dataset_scenario(folder) -> tuple[str | None, str]:
-    """The scenario a dataset folder records and where (:func:`focus_drake.data.dataset_scenario`)."""
-    from focus_drake.data import dataset_scenario as recorded
-
-    return recorded(folder)
-
-
 def check_data_scenario(data_flag: str, folder, scenario_flag: str, scenario) -> None:
     """Refuse a dataset collected in another scenario than the one the user named (by name;
     a dataset that records none is taken as given)."""
+    from focus_drake.data import dataset_scenario
+
     recorded, where = dataset_scenario(folder)
     if recorded is not None and recorded != scenario.name:
         raise InputError(f"{data_flag} {folder}: collected in scenario '{recorded}' (its {where}), "

@@ -158,7 +158,7 @@ def run(args) -> int:
         for png in sorted(out.glob("source_model*.png")):
             outputs["pre-training loss curves"] = png
     else:
-        from focus_drake.input_checks import check_dynamics_checkpoint
+        from focus_drake.input_checks import check_dynamics_checkpoint, default_model_label
         from focus_drake.learning.thresholds import describe, resolve_thresholds
         from focus_drake.runs.online import default_pretrained_for
         from focus_drake.paths import resolve_model_path
@@ -174,8 +174,7 @@ def run(args) -> int:
             return 2
         # Loaded as the online run's check will load it: read once (checkpoint_reads).
         source = check_dynamics_checkpoint(
-            "--model", model, what=None if given else f"default model {args.model} (the shipped "
-            f"model of the {domain} domain; --model to choose another)")
+            "--model", model, what=None if given else default_model_label(args.model, domain))
         card = model.with_suffix(".md")
         print(f"  {model} ({describe(resolve_thresholds(source, source.domain, checkpoint=str(model)))})")
         outputs["pre-trained model (shipped)"] = model

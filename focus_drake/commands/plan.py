@@ -36,11 +36,11 @@ def model_choice(args, domain) -> tuple[str, str | None]:
     (no flag was given)."""
     if args.model is not None:
         return args.model, None
+    from focus_drake.input_checks import default_model_label
     from focus_drake.paths import default_pretrained
 
     model = default_pretrained(domain.name)
-    return model, (f"default model {model} (the shipped model of the scenario's {domain.name} "
-                   f"domain; --model to choose another)")
+    return model, default_model_label(model, domain.name)
 
 
 def plan_models(args, domain):

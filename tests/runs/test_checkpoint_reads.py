@@ -188,3 +188,19 @@ def test_two_threads_keep_their_own_reads(files):
         t.join(20)
     assert seen == {"a": {"who": "a"}, "b": None}
     assert checkpoint_reads.kept(ident) is None  # nor does this thread see either
+
+
+def test_the_docs_promise_one_read_in_the_command_s_own_process_only():
+    """Processes a command starts (online's episode workers, its background fine-tune) read
+    the checkpoint themselves: the docs say "in the command's own process", not "once per
+    command" (review 8, #4)."""
+    import focus_drake.cli
+
+    root = Path(__file__).resolve().parents[2]
+    texts = {"docs/reliability.md": (root / "docs" / "reliability.md").read_text(),
+             "focus_drake.cli": focus_drake.cli.__doc__,
+             "checkpoint_reads": checkpoint_reads.__doc__}
+    for where, text in texts.items():
+        flat = " ".join(text.split())
+        assert "once per command" not in flat, where
+        assert "own process" in flat, where

@@ -1,4 +1,4 @@
-"""Which scenario a dataset folder records (focus_drake.validate_inputs.dataset_scenario):
+"""Which scenario a dataset folder records (focus_drake.data.dataset_scenario):
 the manifest's scenario_name, then the trajectories' fingerprint, then an older manifest's
 ``scenario`` field (what was typed at collection, maybe a YAML path) resolved to its name."""
 
@@ -10,12 +10,12 @@ import shutil
 import numpy as np
 import pytest
 
-from focus_drake.data import save_trajectory
+from focus_drake.data import dataset_scenario, save_trajectory
 from focus_drake.errors import InputError
 from focus_drake.integrity import scenario_fingerprint
 from focus_drake.paths import resolve_scenario_path
 from focus_drake.runs.registry import load_any_scenario
-from focus_drake.validate_inputs import check_data_scenario, dataset_scenario
+from focus_drake.validate_inputs import check_data_scenario
 
 
 def _folder(tmp_path, manifest: dict, fingerprint=None, name="data"):

@@ -97,6 +97,20 @@ def test_plan_names_its_default_model_as_the_default_not_a_flag(tmp_path, monkey
                                f"focus-drake checkpoint (not a file written by torch.save)")
 
 
+def test_demo_names_its_default_model_as_plan_does(tmp_path, monkeypatch, capsys):
+    """One wording for a default model (input_checks.default_model_label), demo's too."""
+    import focus_drake.runs.online
+
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a checkpoint\n")
+    monkeypatch.setattr(focus_drake.runs.online, "default_pretrained_for", lambda scenario: str(notes))
+    rc, out = run_cli(["demo", "--scenario", "target_rope", "--out", tmp_path / "demo"], capsys)
+    assert rc == 2
+    assert out.err.strip() == (f"focus-drake demo: default model {notes} (the shipped model of "
+                               f"the scenario's rope domain; --model to choose another): not a "
+                               f"focus-drake checkpoint (not a file written by torch.save)")
+
+
 def test_plan_prints_the_default_model_it_uses(tmp_path, monkeypatch, capsys):
     import focus_drake.viz
 
