@@ -297,6 +297,12 @@ def _validate(args):
             for data in data_names:
                 if getattr(args, data, None):
                     check_data_scenario(flag(data), getattr(args, data), flag(name), scenario)
+    if not args.config:
+        # A scenario no flag names is the one the data records: it must load too (by name, or
+        # the data folder's scenario.yaml; else InputError naming the data flag).
+        from focus_drake.commands.validate import data_scenarios
+
+        data_scenarios(args)
     check_output_folder("--out", args.out)
     try:
         build_config(args)
@@ -306,16 +312,11 @@ def _validate(args):
         raise InputError(f"validation settings: {exc}") from None
 
 
-def dataset_scenario(folder) -> tuple[str | None, str]:
-    """The scenario a dataset folder records and where (:func:`focus_drake.data.dataset_scenario`)."""
-    from focus_drake.data import dataset_scenario as recorded
-
-    return recorded(folder)
-
-
 def check_data_scenario(data_flag: str, folder, scenario_flag: str, scenario) -> None:
     """Refuse a dataset collected in another scenario than the one the user named (by name;
     a dataset that records none is taken as given)."""
+    from focus_drake.data import dataset_scenario
+
     recorded, where = dataset_scenario(folder)
     if recorded is not None and recorded != scenario.name:
         raise InputError(f"{data_flag} {folder}: collected in scenario '{recorded}' (its {where}), "
