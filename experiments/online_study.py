@@ -464,7 +464,12 @@ def main(argv=None) -> int:
         if args.iterations < 1 or args.parallel < 1:
             print("online_study: --iterations and --parallel must be >= 1", file=sys.stderr)
             return 2
-        return run(args)
+        try:
+            return run(args)
+        except KeyboardInterrupt:  # Ctrl-C: the pool's workers are ended, every file is atomic
+            print(f"\nonline_study: interrupted; the same command resumes from {args.root}",
+                  file=sys.stderr, flush=True)
+            return 130
     return report(args)
 
 

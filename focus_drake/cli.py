@@ -5,7 +5,10 @@ and ``run(args) -> int``; modules are imported only when their verb runs, so ``-
 
 User errors (a bad file, field, path, number; see focus_drake.errors.UserError) are one line
 on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checked before the
-verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. Each
+verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. Ctrl-C
+is one line too, ``focus-drake VERB: interrupted; <what continues the work>`` (a verb's
+``resume_hint(args)``), exit code 130; worker processes leave SIGINT to their parent, which
+ends them (focus_drake.locks.exit_with_parent). Each
 checkpoint the checks loaded is read from disk once per command
 (focus_drake.learning.checkpoint_reads).
 """
@@ -82,6 +85,11 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"focus-drake {args.verb}: {one_line(exc)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: one line, the files as they are (every write is atomic)
+        hint = getattr(importlib.import_module(args._module), "resume_hint", None)
+        print(f"focus-drake {args.verb}: interrupted" + (f"; {hint(args)}" if hint else ""),
+              file=sys.stderr, flush=True)
+        return 130
 
 
 if __name__ == "__main__":

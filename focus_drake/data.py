@@ -250,3 +250,35 @@ def dataset_scenario(folder) -> tuple[str | None, str]:
         except (UserError, OSError, ValueError):
             return None, ""
     return None, ""
+
+
+# What a folder holds, by the files each kind always has from its start: a dataset its
+# manifest.json (or trajectory files), an online run its config.json and iterations/.
+FOLDER_KINDS = {"dataset": "manifest.json", "online run": "config.json, iterations/"}
+
+
+def folder_kind(folder) -> str | None:
+    """``"dataset"``, ``"online run"`` or None (a new, empty or other folder)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    if (folder / "config.json").is_file() and (folder / "iterations").is_dir():
+        return "online run"
+    if (folder / "manifest.json").is_file() or list_trajectories(folder):
+        return "dataset"
+    return None
+
+
+def check_folder_kind(folder, wanted: str, name: str) -> None:
+    """Refuse to write a ``wanted`` (a FOLDER_KINDS key) into a folder that holds the other
+    kind (ExistingOutputError, one line; ``name``: the flag, e.g. ``--out``)."""
+    from focus_drake.errors import ExistingOutputError
+
+    kind = folder_kind(folder)
+    if kind is not None and kind != wanted:
+        raise ExistingOutputError(f"{name} {folder}: holds {_article(kind)} ({FOLDER_KINDS[kind]}), "
+                                  f"not {_article(wanted)}; give the {wanted} a folder of its own")
+
+
+def _article(kind: str) -> str:
+    return f"{'an' if kind[0] in 'aeiou' else 'a'} {kind}"

@@ -15,7 +15,8 @@ the lock holder's folder on its behalf.
 
 :func:`exit_with_parent` (called first thing in a child process) makes the child die with
 its parent: ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` on Linux, plus a watchdog thread that polls
-the parent's PID elsewhere.
+the parent's PID elsewhere; it also leaves Ctrl-C (SIGINT, sent to the whole process group) to
+the parent, which ends its children and prints one line (focus_drake.cli).
 """
 
 from __future__ import annotations
@@ -126,13 +127,21 @@ def exit_with_parent(parent_pid: int | None = None, poll_s: float = 1.0) -> None
     """Make this (child) process exit when its parent dies.
 
     Linux: the kernel sends SIGKILL when the parent thread exits (PR_SET_PDEATHSIG). Elsewhere,
-    and as a backstop, a daemon thread polls ``os.getppid()``. ``parent_pid``: the parent's PID
+    and as a backstop, a daemon thread polls ``os.getppid()``. The child ignores SIGINT: Ctrl-C
+    is the parent's to handle (it ends its children). ``parent_pid``: the parent's PID
     as the parent saw it; if it already died before this call, exit now.
     """
     parent = parent_pid if parent_pid is not None else os.getppid()
+    import signal
+
+    try:
+        # Ctrl-C reaches the whole process group: the parent handles it (one line) and ends
+        # its children, which would otherwise each print a KeyboardInterrupt traceback.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: signals are not this thread's to set
+        pass
     try:
         import ctypes
-        import signal
 
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG = 1

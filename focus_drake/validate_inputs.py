@@ -88,7 +88,10 @@ def check_args(args) -> None:
 
 
 def _collect(args):
+    from focus_drake.data import check_folder_kind
+
     check_output_folder("--out", args.out)
+    check_folder_kind(args.out, "dataset", "--out")  # not into an online run's folder
     check_output_file("--record", args.record)
     check_scenario("--scenario", args.scenario)
 
@@ -220,9 +223,21 @@ def _checked_online_config(args, base=None, run_config=None):
 def _online(args):
     from focus_drake.runs.online import read_config
 
+    from focus_drake.data import check_folder_kind
+
     check_output_folder("--run", args.run)
+    check_folder_kind(args.run, "online run", "--run")  # not into a dataset's folder
     if args.resume:
-        base = read_config(args.run)  # RunError naming the missing or corrupt config.json
+        from focus_drake.commands.online import config_from_args
+        from focus_drake.runs.online.run_folder import resume_differences
+
+        base = read_config(args.run)  # RunError naming the missing, corrupt or mistyped config.json
+        # A flag that differs from the run's settings is named before they are checked (a
+        # --scenario of another domain is the flag's fault, not the run's 'pretrained').
+        differs = resume_differences(base, config_from_args(args, base), name=flag)
+        if differs:
+            raise InputError(f"{differs}: the run in {args.run} keeps the settings of its config.json "
+                             "(a larger --iterations extends it); start a new run for other settings")
         _checked_online_config(args, base, Path(args.run) / "config.json")
     else:
         if (Path(args.run) / "config.json").exists():
@@ -254,11 +269,23 @@ def _evaluate(args):
 
     check_int_list("--iterations", args.iterations)
     asked = parse_iterations(args.iterations)
+    seen, first = {}, None
     for run in args.run:
         if not (Path(run) / "config.json").is_file():
             raise MissingInputError(f"--run {run}: no online run here ({Path(run) / 'config.json'} "
                                     f"is missing)")
-        done = finished_iterations(run, read_config(run))
+        same = seen.setdefault(Path(run).resolve(), run)
+        if same is not run:
+            raise InputError(f"--run: {same} and {run} are the same run, given twice (its episodes "
+                             "would count twice); give each run once")
+        cfg = read_config(run)
+        # One row per method and iteration pools the runs: of one scenario (and domain) only.
+        first = first or (run, cfg.scenario, _scenario_key(cfg.scenario))
+        if _scenario_key(cfg.scenario) != first[2]:
+            raise InputError(f"--run: {first[0]} is of scenario {first[1]} ({_domain_name(first[1])}) but "
+                             f"{run} of {cfg.scenario} ({_domain_name(cfg.scenario)}); evaluate pools "
+                             "the runs it is given: evaluate each scenario's runs separately")
+        done = finished_iterations(run, cfg)
         if asked is None and not done:
             raise InputError(f"--run {run}: no fine-tuned iteration to evaluate yet (focus-drake "
                              f"online --run {run} --resume continues the run)")
@@ -267,6 +294,22 @@ def _evaluate(args):
             raise InputError(f"--iterations {args.iterations}: run {run} has no fine-tuned iteration "
                              f"{format_numbers(missing)} (finished: {format_numbers(done) or 'none yet'})")
     check_output_file("--figure", args.figure)
+
+
+def _scenario_key(scenario: str):
+    """A scenario as evaluate compares runs: its file (a shipped name and its path are one)."""
+    from focus_drake.paths import resolve_scenario_path
+
+    try:
+        return resolve_scenario_path(scenario).resolve()
+    except FileNotFoundError:
+        return str(scenario)
+
+
+def _domain_name(scenario: str) -> str:
+    from focus_drake.runs.domain_configs import scenario_domain
+
+    return f"domain {scenario_domain(scenario) or 'unknown'}"
 
 
 def _validate(args):
@@ -321,10 +364,13 @@ def check_data_scenario(data_flag: str, folder, scenario_flag: str, scenario) ->
 def _demo(args):
     from focus_drake.runs.registry import scenario_domain_object
 
+    from focus_drake.commands.demo import check_demo_folder
+
     check_output_folder("--out", args.out)
     scenario = check_scenario("--scenario", args.scenario)
     if getattr(args, "model", None):
         check_dynamics_checkpoint("--model", args.model, scenario_domain_object(scenario))
+    check_demo_folder(args)  # one demo per --out (a larger --iterations extends it)
 
 
 _VERBS = {"collect": _collect, "view": _view, "pretrain": _pretrain, "adapt": _adapt,

@@ -35,3 +35,10 @@ def run(args) -> int:
     if args.record:
         print(f"replay: {args.record}")
     return 0
+
+
+def resume_hint(args) -> str:
+    """What continues an interrupted collection (the CLI's line after Ctrl-C): every finished
+    trajectory is kept."""
+    again = "the same command" if args.resume else "the same command with --resume"
+    return f"{again} continues the collection in {args.out}"

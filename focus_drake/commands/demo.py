@@ -17,6 +17,14 @@ It prints each stage as ``stage N of 4: ...`` (of 5 when it pre-trains):
 The online run starts from the domain's online defaults (focus_drake/<domain>/configs/online.yaml,
 as ``focus-drake online``) with the demo's small budgets on top (``DEMO_BUDGET`` and the flags).
 Every stage resumes: run it again and finished stages are reused (``--fresh`` starts over).
+
+One demo per --out: its settings are recorded in ``<out>/demo.json`` before any work. Run again
+in the same --out, the demo resumes only a demo of the same settings, except that a larger
+``--iterations`` extends the online run (as ``online --resume --iterations``; the extended run
+equals one started with the larger count) and ``--eval-episodes`` may change (evaluation keeps
+each episode it ran); any other setting that differs (``--scenario``, ``--episodes``,
+``--seed``, the source model, a smaller ``--iterations``) is refused before any work, in one
+line naming it: give another ``--out`` or ``--fresh`` (which deletes --out first).
 """
 
 from __future__ import annotations
@@ -26,6 +34,10 @@ from pathlib import Path
 
 
 def add_arguments(p):
+    p.epilog = ("Run again with the same --out, the demo resumes (finished stages are reused) if "
+                "its settings are the same, or a larger --iterations extends it (--eval-episodes "
+                "may change); other settings are refused before any work: give another --out or "
+                "--fresh.")
     p.add_argument("--out", default="demo_output", help="output folder (default demo_output/)")
     p.add_argument("--trajectories", type=int, default=24,
                    help="with --pretrain: source trajectories to collect (default 24)")
@@ -43,7 +55,9 @@ def add_arguments(p):
     p.add_argument("--scenario", default="target_rope_soft",
                    help="target scene, rope or watering (default target_rope_soft, the online "
                         "experiments' scene; target_watering: the watering domain)")
-    p.add_argument("--fresh", action="store_true", help="delete --out first")
+    p.add_argument("--fresh", action="store_true",
+                   help="delete --out first (without it, a demo of other settings in --out is "
+                        "refused; a larger --iterations extends it)")
     p.add_argument("--pretrain", action="store_true",
                    help="collect source data in the domain's source scene (source_rope / "
                         "source_watering) and pre-train from scratch instead of starting from the "
@@ -81,6 +95,68 @@ def demo_config(args, domain: str, model):
     return OnlineConfig(**values)
 
 
+# The demo settings that define its outputs (demo.json). --eval-episodes is not one (the
+# evaluation keeps each episode it ran), nor --workers (the data does not depend on it).
+SETTINGS_FILE = "demo.json"
+
+
+def demo_settings(args) -> dict:
+    """What a demo in --out is: scenario, seed, online sizes and the source model (the
+    shipped or given checkpoint, or what --pretrain collects and trains)."""
+    from focus_drake.paths import resolve_model_path
+    from focus_drake.runs.online import default_pretrained_for
+
+    settings = {"scenario": args.scenario, "seed": args.seed, "iterations": args.iterations,
+                "episodes": args.episodes}
+    if not args.pretrain:
+        try:
+            path = resolve_model_path(args.model or default_pretrained_for(args.scenario))
+            return {**settings, "model": str(path.resolve())}
+        except FileNotFoundError:
+            pass  # the demo pre-trains instead
+    return {**settings, "model": "pre-trained in --out (--pretrain)", "trajectories": args.trajectories,
+            "actions": args.actions, "epochs": args.epochs}
+
+
+def recorded_settings(out: Path) -> dict | None:
+    """The settings of the demo in ``out`` (demo.json; for a demo folder written before it,
+    what its online run's config.json says), or None when ``out`` holds no demo."""
+    import json
+
+    for path in (out / SETTINGS_FILE, out / "online_focus" / "config.json"):
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if path.name == SETTINGS_FILE:
+            return record.get("settings") if isinstance(record, dict) else None
+        c = record.get("config", {}) if isinstance(record, dict) else {}
+        return {k: c[f] for k, f in (("scenario", "scenario"), ("seed", "seed"), ("iterations", "iterations"),
+                                     ("episodes", "episodes_per_iteration")) if f in c}
+    return None
+
+
+def check_demo_folder(args) -> None:
+    """Refuse, before any work, a demo whose settings differ from those of the demo in --out
+    (one line naming each; a larger --iterations is not refused: it extends the run)."""
+    from focus_drake.errors import ExistingOutputError
+
+    out = Path(args.out)
+    stored = None if args.fresh else recorded_settings(out)
+    if not stored:
+        return
+    asked = demo_settings(args)
+    flags = {"model": "source model", "iterations": "--iterations", "episodes": "--episodes"}
+    differs = [f"{flags.get(k, '--' + k)} {asked[k]} (the demo's: {stored[k]})" for k in stored
+               if k in asked and asked[k] != stored[k]
+               and not (k == "iterations" and asked[k] > stored[k])]
+    if differs:
+        raise ExistingOutputError(
+            f"--out {out}: holds a {stored.get('scenario', '')} demo of other settings: asked for "
+            f"{'; '.join(differs)}; use --out NEW for this demo, or --fresh to delete {out} and "
+            "start over (a larger --iterations extends a demo)")
+
+
 def run(args) -> int:
     import shutil
 
@@ -108,7 +184,11 @@ def run(args) -> int:
     out = Path(args.out)
     if args.fresh and out.exists():
         shutil.rmtree(out)
+    check_demo_folder(args)  # (checked before any work too: validate_inputs)
     out.mkdir(parents=True, exist_ok=True)
+    from focus_drake.data import atomic_write_json
+
+    atomic_write_json(out / SETTINGS_FILE, {"settings": demo_settings(args)})  # what --out holds
     use_thread_policy(1)
     t0 = time.time()
     outputs = {}
@@ -185,7 +265,8 @@ def run(args) -> int:
     stage(f"FOCUS online learning in the target scene ({scenes['target']})")
     run_dir = out / "online_focus"
     cfg = demo_config(args, domain, model)
-    online = OnlineRun(run_dir, resume=True) if (run_dir / "config.json").exists() else OnlineRun(run_dir, cfg)
+    # Resumed as asked: the same settings (a larger --iterations extends the run).
+    online = OnlineRun(run_dir, cfg, resume=(run_dir / "config.json").exists())
     online.run(progress=True)
     outputs["online run (config, data, models, metrics)"] = run_dir
     outputs["online report"] = run_dir / "report.txt"
@@ -217,3 +298,8 @@ def run(args) -> int:
     for name, path in outputs.items():
         print(f"  {name}: {path}")
     return 0
+
+
+def resume_hint(args) -> str:
+    """Every stage resumes (the CLI's line after Ctrl-C)."""
+    return f"the same command{' without --fresh' if args.fresh else ''} resumes from {args.out}"

@@ -40,3 +40,8 @@ def run(args) -> int:
               f"model error {r['model_error']:.4f}  data {r['data_used']:.0f}")
     print(f"figure: {figure}")
     return 0
+
+
+def resume_hint(args) -> str:
+    """Each evaluation episode is kept as it finishes (evaluation/ of each run)."""
+    return f"the same command resumes from {' '.join(args.run)}"

@@ -172,3 +172,13 @@ def run(args) -> int:
     print(run_.report())
     print(f"{summary['episodes']} episodes, success rate {summary['success_rate']:.2f}; run folder {args.run}")
     return 0
+
+
+def resume_hint(args) -> str:
+    """What continues an interrupted run (the CLI's line after Ctrl-C): every finished
+    episode and fine-tuning is kept, the interrupted one is redone."""
+    from pathlib import Path
+
+    started = (Path(args.run) / "config.json").exists()
+    again = "the same command" if args.resume or not started else "the same command with --resume"
+    return f"{again} resumes from {args.run}"

@@ -84,3 +84,9 @@ def run(args) -> int:
               "users of this checkpoint fall back to the domain's gamma and d_max")
     print(f"checkpoint: {args.out}\nloss curves: {sidecar(args.out, 'loss.png')}")
     return 0
+
+
+def resume_hint(args) -> str:
+    """Pre-training writes its checkpoint at the end: an interrupted one left nothing."""
+    return (f"{args.out} is as it was (pre-training writes it when it ends; the same command "
+            "starts over)")

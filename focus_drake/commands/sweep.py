@@ -65,3 +65,8 @@ def run(args) -> int:
     for name, path in outputs.items():
         print(f"{name}: {path}")
     return 0
+
+
+def resume_hint(args) -> str:
+    """Each run of the sweep resumes from its folder."""
+    return f"the same command resumes from {args.root}"

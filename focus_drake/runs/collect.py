@@ -19,6 +19,7 @@ import numpy as np
 from focus_drake.data import (
     atomic_write_bytes,
     atomic_write_json,
+    check_folder_kind,
     list_trajectories,
     package_versions,
     read_manifest,
@@ -99,6 +100,7 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
     """
     out = Path(out_dir)
     scenario_name = str(scenario) if isinstance(scenario, (str, Path)) else scenario.name
+    check_folder_kind(out, "dataset", "out_dir")  # before the lock file: not into a run's folder
     lock = FolderLock(out, "collect").acquire()  # one writer per dataset folder
     try:
         return _collect_locked(scenario, scenario_name, n_trajectories, out, seed,

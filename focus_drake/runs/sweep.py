@@ -164,7 +164,12 @@ def sweep(root, base: "OnlineConfig", methods, seeds, workers: int = 2, executor
         elif todo:
             import multiprocessing as mp
 
-            with mp.get_context("spawn").Pool(max(1, min(workers, len(todo)))) as pool:
+            import os
+
+            from focus_drake.locks import exit_with_parent
+
+            with mp.get_context("spawn").Pool(max(1, min(workers, len(todo))), initializer=exit_with_parent,
+                                              initargs=(os.getpid(),)) as pool:
                 for i, rows in pool.imap_unordered(_star, [(i, jobs[i]) for i in todo]):
                     results[i] = rows
                     if bar is not None:

@@ -168,6 +168,22 @@ def edit_run_config(w: Path, **fields):
     path.write_text(json.dumps(d))
 
 
+def other_run(w: Path, name: str, scenario: str) -> Path:
+    """A copy of the world's run (iteration 0 fine-tuned) that names another scenario."""
+    finished_iteration(w, 0, figure=False)
+    shutil.copytree(w / "run", w / name)
+    path = w / name / "config.json"
+    path.write_text(path.read_text().replace('"scenario": "source_rope"', f'"scenario": "{scenario}"'))
+    return w / name
+
+
+def legacy_demo(w: Path) -> Path:
+    """A demo folder of before demo.json: its online run (the world's: source_rope,
+    iterations 2, 1 episode each) is all that says what it is."""
+    shutil.copytree(w / "run", w / "demo" / "online_focus")
+    return w / "demo"
+
+
 COLLECT = ["collect", "--scenario", "source_rope", "--trajectories", "2", "--no-progress"]
 PRETRAIN = ["pretrain", "--epochs", "1", "--no-progress"]
 ADAPT = ["adapt", "--epochs", "1", "--no-progress"]
@@ -457,6 +473,45 @@ CASES = [
      ["--planner-random-accepts", "maybe"]),
     ("online-bool-flag-typo", lambda w: ONLINE + ["--async-finetune", "Ture", "--out", w / "new"],
      ["--async-finetune", "Ture"]),
+]
+
+# --- the new-user trial of session 8: runs pooled across scenarios, hand-edited config.json,
+# folders of two kinds, a demo folder of other settings
+CASES += [
+    ("evaluate-runs-of-two-domains", lambda w: ["evaluate", "--run", w / "run",
+                                                other_run(w, "water", "target_watering"), "--episodes", "1"],
+     ["--run:", "run is of scenario source_rope (domain rope)", "water of target_watering (domain water)"]),
+    ("evaluate-runs-of-two-scenarios", lambda w: ["evaluate", "--run", w / "run",
+                                                  other_run(w, "soft", "target_rope_soft"), "--episodes", "1"],
+     ["source_rope", "soft of target_rope_soft (domain rope)", "separately"]),
+    ("evaluate-same-run-twice", lambda w: (finished_iteration(w, 0, figure=False),
+                                           ["evaluate", "--run", w / "run", f"{w}/./run/", "--episodes", "1"])[1],
+     ["--run:", "are the same run, given twice"]),
+    ("online-resume-config-wrong-type", lambda w: (edit_run_config(w, episodes_per_iteration="ten"),
+                                                   ["online", "--run", w / "run", "--resume"])[1],
+     ["run/config.json: field 'episodes_per_iteration': expected int, got str 'ten'"]),
+    ("online-resume-config-unknown-field", lambda w: (edit_run_config(w, episodes_per_iteraton=3),
+                                                      ["online", "--run", w / "run", "--resume"])[1],
+     ["run/config.json: field 'episodes_per_iteraton': unknown field (did you mean 'episodes_per_iteration'?)"]),
+    ("online-resume-config-fractional-count", lambda w: (edit_run_config(w, iterations=2.5),
+                                                         ["online", "--run", w / "run", "--resume"])[1],
+     ["run/config.json: field 'iterations': expected int, got float 2.5"]),
+    ("evaluate-config-wrong-type", lambda w: (finished_iteration(w, 0, figure=False),
+                                              edit_run_config(w, planner_random_accepts="yes"),
+                                              ["evaluate", "--run", w / "run", "--episodes", "1"])[2],
+     ["run/config.json: field 'planner_random_accepts': expected bool, got str 'yes'"]),
+    ("online-resume-other-scenario-flag", lambda w: ["online", "--run", w / "run", "--resume",
+                                                     "--scenario", "target_watering"],
+     ["--scenario 'target_watering' (the run's: 'source_rope')", "start a new run"]),
+    ("collect-into-an-online-run", lambda w: COLLECT + ["--out", w / "run"],
+     ["--out", "run: holds an online run (config.json, iterations/), not a dataset"]),
+    ("collect-resume-into-an-online-run", lambda w: COLLECT + ["--out", w / "run", "--resume"],
+     ["--out", "holds an online run"]),
+    ("online-run-into-a-dataset", lambda w: ONLINE + ["--run", w / "src", "--pretrained", w / "model.pt"],
+     ["--run", "src: holds a dataset (manifest.json), not an online run"]),
+    ("demo-other-settings-in-out", lambda w: ["demo", "--out", legacy_demo(w), "--scenario", "target_watering"],
+     ["--out", "--scenario target_watering (the demo's: source_rope)", "--episodes 4 (the demo's: 1)",
+      "--out NEW", "--fresh"]),
 ]
 
 

@@ -13,6 +13,7 @@ import numpy as np
 from focus_drake.data import (
     atomic_write_bytes,
     atomic_write_json,
+    check_folder_kind,
     package_versions,
     save_trajectory,
 )
@@ -32,6 +33,7 @@ from focus_drake.runs.online.run_folder import (
     _paths,
     read_config,
     read_episode_rows,
+    resume_differences,
     run_thresholds,
     thresholds_line,
 )
@@ -53,6 +55,7 @@ class OnlineRun:
     def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
         self.run_dir = Path(run_dir)
         self._env = env
+        check_folder_kind(self.run_dir, "online run", "run_dir")  # not into a dataset's folder
         if resume and not (self.run_dir / "config.json").exists():
             read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
         if not resume and config is not None:
@@ -69,15 +72,13 @@ class OnlineRun:
         cfg_path = self.run_dir / "config.json"
         if resume:
             self.config = read_config(self.run_dir)
-            asked, stored = asdict(config) if config is not None else None, asdict(self.config)
-            if asked is not None and asked != stored:
-                diff = {k: (v, asked[k]) for k, v in stored.items() if asked[k] != v}
-                if set(diff) == {"iterations"} and config.iterations > self.config.iterations:
+            if config is not None:
+                differs = resume_differences(self.config, config)
+                if differs:
+                    raise RunError(f"{cfg_path}: the run was started with other settings: asked for "
+                                   f"{differs}; only a larger 'iterations' can extend a run")
+                if config.iterations > self.config.iterations:
                     self._extend(cfg_path, config.iterations)
-                else:
-                    raise RunError(f"{cfg_path}: the run was started with other settings "
-                                   f"(field: (run's, asked for)) {diff}; only a larger 'iterations' "
-                                   "can extend a run")
         else:
             if cfg_path.exists():
                 raise RunError(f"{self.run_dir} already holds a run: pass resume=True (--resume) or another folder")
@@ -197,6 +198,10 @@ class OnlineRun:
             for iteration in range(cfg.iterations):
                 if not iteration_done(self.run_dir, iteration):
                     finetune_iteration(self.run_dir, iteration)
+        except KeyboardInterrupt:
+            if background is not None:  # it ignores Ctrl-C (exit_with_parent); its files are atomic
+                background.terminate()
+            raise
         finally:
             if pool is not None:
                 pool.close()

@@ -59,7 +59,46 @@ def read_config(run_dir) -> OnlineConfig:
         d = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise RunError(f"corrupt run config {path}: {exc}") from None
-    return OnlineConfig.from_dict(d["config"])
+    config = d.get("config") if isinstance(d, dict) else None
+    if not isinstance(config, dict):
+        raise RunError(f"{path}: field 'config': expected a mapping of the run's settings, got {config!r}")
+    check_config_fields(config, path)
+    return OnlineConfig.from_dict(config)
+
+
+def check_config_fields(config: dict, path) -> None:
+    """Every key of a run's config.json an OnlineConfig field of its type (the checker of
+    every YAML file, :func:`focus_drake.config_checks.check_value`): one RunError line
+    ``<run>/config.json: field 'iterations': expected int, got float 2.5`` (a hand edit);
+    ranges are OnlineConfig.validate's."""
+    import difflib
+    import typing
+
+    from focus_drake.config_checks import check_value
+
+    hints = typing.get_type_hints(OnlineConfig)
+    for key, value in config.items():
+        if key not in hints:
+            close = difflib.get_close_matches(str(key), list(hints), n=1)
+            raise RunError(f"{path}: field '{key}': unknown field ("
+                           + (f"did you mean '{close[0]}'?" if close else
+                              "focus-drake online --help lists the settings") + ")")
+        check_value(hints[key], value, f"field '{key}'", str(path), error=RunError)
+        if isinstance(value, str) and float in typing.get_args(hints[key]) + (hints[key],):
+            config[key] = float(value)  # "2e-3" is a number, as in the YAML files
+
+
+def resume_differences(stored: OnlineConfig, asked: OnlineConfig, name=None) -> str:
+    """What a resume of the run ``stored`` cannot take from the settings ``asked``: every
+    field that differs but a larger ``iterations`` (which extends the run), as
+    ``scenario 'target_watering' (the run's: 'target_rope_soft')`` ("" when nothing;
+    ``name``: field -> how to call it, the flag on the command line)."""
+    from dataclasses import asdict
+
+    name = name or (lambda field: field)
+    s, a = asdict(stored), asdict(asked)
+    return "; ".join(f"{name(k)} {a[k]!r} (the run's: {s[k]!r})" for k in s
+                     if a[k] != s[k] and not (k == "iterations" and a[k] > s[k]))
 
 
 def completed_episodes(run_dir) -> int:
