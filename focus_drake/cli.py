@@ -86,10 +86,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"focus-drake {args.verb}: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C: one line, the files as they are (every write is atomic)
+        _close_progress_bars()  # drawn now, not again after the line at exit
         hint = getattr(importlib.import_module(args._module), "resume_hint", None)
         print(f"focus-drake {args.verb}: interrupted" + (f"; {hint(args)}" if hint else ""),
               file=sys.stderr, flush=True)
         return 130
+
+
+def _close_progress_bars() -> None:
+    """Close the tqdm bars an interrupted verb left open."""
+    tqdm = getattr(sys.modules.get("tqdm"), "tqdm", None)
+    for bar in list(getattr(tqdm, "_instances", ())):
+        bar.close()
 
 
 if __name__ == "__main__":

@@ -37,9 +37,14 @@ def run(args) -> int:
     for r in table:
         print(f"{r['method']:16s} it {r['iteration']:2d}  success {r['success']:.2f} "
               f"[{r['success_low']:.2f}, {r['success_high']:.2f}]  plans->goal {r['plan_reaches_goal']:.2f}  "
-              f"model error {r['model_error']:.4f}  data {r['data_used']:.0f}")
+              f"model error {_value(r['model_error'])}  data {r['data_used']:.0f}")
     print(f"figure: {figure}")
     return 0
+
+
+def _value(x) -> str:
+    """A table value: "-" where there is none (no episode executed a transition)."""
+    return "-" if x is None or x != x else f"{x:.4f}"
 
 
 def resume_hint(args) -> str:

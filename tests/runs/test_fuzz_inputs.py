@@ -8,7 +8,6 @@ line on stderr, naming the file / field / flag, and every file already in the wo
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import subprocess
@@ -20,8 +19,8 @@ import numpy as np
 import pytest
 import torch
 
+from file_trees import tree_hash  # noqa: F401 - tests/support
 from focus_drake.cli import main
-from focus_drake.locks import LOCK_NAME
 
 # ------------------------------------------------------------------------------------------
 # the world every case starts from
@@ -66,14 +65,6 @@ def world(template, tmp_path):
     cfg = (w / "run" / "config.json").read_text().replace(str(template), str(w))
     (w / "run" / "config.json").write_text(cfg)
     return w
-
-
-def tree_hash(root: Path) -> dict:
-    out = {}
-    for p in sorted(root.rglob("*")):
-        if p.is_file() and p.name != LOCK_NAME:
-            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
 
 
 def run_cli(argv, capsys):
@@ -556,6 +547,33 @@ def test_evaluate_run_refuses_missing_iterations_before_writing(world):
     with pytest.raises(RunError, match=r"no fine-tuned iteration 3 to evaluate \(finished: 0\)"):
         evaluate_run(world / "run", 1, iterations=[0, 3], progress=False)
     assert tree_hash(world) == before and not (world / "run" / "evaluation").exists()
+
+
+def test_an_evaluation_episode_without_transitions_is_valid_json(world, capsys, monkeypatch):
+    """An episode that executed nothing has no model error: null in its eval json (a bare NaN
+    is not JSON), "-" in the printed table."""
+    import json
+
+    import focus_drake.runs.online.evaluate as evaluation
+    from focus_drake.domains import get_domain
+
+    finished_iteration(world, 0, figure=False)
+    (world / "run" / "models").mkdir(exist_ok=True)
+    shutil.copy(world / "model.pt", world / "run" / "models" / "dynamics_000.pt")
+    domain = get_domain("rope")
+
+    def nothing_executed(env, models, tasks, problem, cfg, it, e, limit):
+        S, A = domain.state_dim, domain.action_dim
+        traj = {"states": np.zeros((1, S)), "actions": np.zeros((0, A)), "contact": np.zeros(0, bool)}
+        return traj, {"task": "t", "success": False, "plans": 0, "plans_reaching_goal": 0,
+                      "transitions": 0, "model_error": float("nan"), "planning_seconds": 0.0}, []
+
+    monkeypatch.setattr(evaluation, "eval_episode", nothing_executed)
+    capsys.readouterr()
+    assert main(["evaluate", "--run", str(world / "run"), "--episodes", "1", "--no-progress"]) == 0
+    text = (world / "run" / "evaluation" / "eval_000_000.json").read_text()
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} is not JSON"))["model_error"] is None
+    assert "model error -  data 3" in capsys.readouterr().out
 
 
 def test_checkpoint_kinds_name_both_formats():

@@ -67,3 +67,49 @@ def test_demo_pretrain_collects_the_domains_source_scene(tmp_path, capsys):
     assert list(model.config.hidden) == validation["hidden"]  # the domain's model size
     assert run_config(out)["pretrained"] == str(out / "source_model.pt")
     check_online_part(out, printed)
+
+
+def _recorded(out: Path) -> dict:
+    """Every file the demo's online run and evaluation recorded, by path: its bytes."""
+    run = out / "online_focus"
+    return {str(p.relative_to(run)): p.read_bytes() for sub in ("data", "episodes", "plans", "models",
+                                                                "iterations", "evaluation")
+            for p in sorted((run / sub).rglob("*")) if p.is_file()}
+
+
+def test_demo_rerun_extends_or_refuses_other_settings(tmp_path, capsys):
+    """A demo run again in its --out: a larger --iterations extends it (keeping every file it
+    recorded), other settings are refused in one line before any work (the new-user trial ran
+    the rope demo's folder again with --scenario target_watering, --iterations, --episodes)."""
+    from file_trees import tree_hash
+
+    out = tmp_path / "demo"
+    asked = {"--scenario": "target_watering", **dict(zip(TINY[::2], TINY[1::2]))}
+
+    def demo(**changes):
+        flags = {**asked, **{"--" + k.replace("_", "-"): str(v) for k, v in changes.items()}}
+        return main(["demo", "--out", str(out), *[x for kv in flags.items() for x in kv]])
+
+    assert demo() == 0
+    first = _recorded(out)
+    assert demo(iterations=2) == 0
+    record = json.loads((out / "online_focus" / "config.json").read_text())
+    assert record["config"]["iterations"] == 2 and record["extended_from"] == [1]
+    after = _recorded(out)
+    assert {k: after[k] for k in first} == first  # nothing recorded is lost or rewritten
+    assert "models/dynamics_001.pt" in after and "evaluation/eval_001_000.json" in after
+    assert json.loads((out / "demo.json").read_text())["settings"]["iterations"] == 2
+    asked["--iterations"] = "2"
+    for change, words in (({"episodes": 2}, "--episodes 2 (the demo's: 1)"),
+                          ({"iterations": 1}, "--iterations 1 (the demo's: 2)"),
+                          ({"scenario": "target_rope_soft"}, "--scenario target_rope_soft (the demo's: "
+                                                             "target_watering)")):
+        before = tree_hash(out)
+        capsys.readouterr()
+        rc = demo(**change)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1, err
+        assert err[0].startswith(f"focus-drake demo: --out {out}: holds a target_watering demo of other "
+                                 "settings: asked for ") and words in err[0], err[0]
+        assert "use --out NEW for this demo, or --fresh" in err[0]
+        assert tree_hash(out) == before

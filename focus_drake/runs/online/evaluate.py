@@ -3,6 +3,7 @@
 Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
 
 import json
+import math
 from pathlib import Path
 
 from focus_drake.data import atomic_save_npz, atomic_write_json
@@ -70,6 +71,9 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
         save_plans(path.with_name(path.stem + "_plans.npz"), plans, domain)
         metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
                        data_used=records[it]["transitions"])
+        # JSON has no NaN: a value that is not a number (the model error of an episode that
+        # executed nothing) is null, as the tables read it (runs.stats.episode_metrics).
+        metrics = {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in metrics.items()}
         atomic_write_json(path, metrics)
         results[it, e] = metrics
         if bar is not None:

@@ -1,0 +1,144 @@
+"""Ctrl-C (SIGINT to the whole process group, as a terminal sends it) of the long commands:
+one line on stderr saying what continues the work, exit code 130, no worker left behind, and
+every file already recorded kept as it was (the new-user trial of session 8 saw 30-113 line
+KeyboardInterrupt tracebacks of online, collect --workers 2, pretrain and online_study.py)."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from file_trees import tree_hash  # tests/support
+from focus_drake.cli import main
+from focus_drake.online import completed_episodes
+from processes import alive, children
+
+pytestmark = pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the workers")
+
+ROOT = Path(__file__).resolve().parents[2]
+CLI = [sys.executable, "-m", "focus_drake"]
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    from focus_drake.collect import collect_dataset
+    from focus_drake.data import load_transitions
+    from focus_drake.domains import get_domain
+    from focus_drake.learning.checkpoint import save_dynamics
+    from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+    from focus_drake.learning.trainer import pretrain, pretrain_config
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("interrupt")
+    collect_dataset("source_rope", 2, root / "source", seed=0, actions_per_trajectory=5, progress=False)
+    domain = get_domain("rope")
+    model = DynamicsModel(domain, DynamicsConfig(hidden=(32, 32)))
+    pretrain(model, load_transitions(root / "source"), domain, pretrain_config(epochs=2))
+    save_dynamics(model, root / "pretrained.pt")
+    return root
+
+
+def interrupt(cmd, ready, deadline_s=240.0):
+    """Run ``cmd`` in its own process group, send SIGINT to the group once ``ready(stderr so
+    far)`` holds, and return (exit code, stderr, the children it had when interrupted), after
+    checking that none of those children outlives it."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True, cwd=ROOT)
+    err = bytearray()
+
+    def pump():
+        while chunk := os.read(proc.stderr.fileno(), 4096):
+            err.extend(chunk)
+
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
+    deadline = time.time() + deadline_s
+    try:
+        while not ready(err.decode(errors="replace")) and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.1)
+        assert proc.poll() is None, f"finished or failed before the interrupt: {err.decode()[-2000:]}"
+        kids = children(proc.pid)
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    reader.join(timeout=10)
+    gone = time.time() + 20
+    while any(alive(k) for k in kids) and time.time() < gone:
+        time.sleep(0.1)
+    assert not any(alive(k) for k in kids), "a worker process outlived the interrupted command"
+    return proc.returncode, err.decode(errors="replace"), kids
+
+
+def recorded(folder: Path, subfolders=None) -> dict:
+    hashes = tree_hash(folder)
+    return {k: v for k, v in hashes.items() if subfolders is None or k.split("/")[0] in subfolders}
+
+
+def test_ctrl_c_of_online_with_workers_is_one_line_and_resumes(pretrained, tmp_path):
+    run = tmp_path / "run"
+    argv = ["online", "--run", str(run), "--scenario", "source_rope", "--pretrained",
+            str(pretrained / "pretrained.pt"), "--iterations", "2", "--episodes-per-iteration", "2",
+            "--attempts-per-episode", "2", "--max-actions-per-plan", "4", "--planner-time-limit-s", "120",
+            "--planner-max-extensions", "40", "--planner-num-candidates", "16", "--planner-smoothing-tries", "3",
+            "--dynamics-epochs", "1", "--mde-epochs-initial", "2", "--mde-epochs", "1", "--seed", "3",
+            "--no-progress"]
+    rc, err, kids = interrupt(CLI + argv + ["--workers", "2"], lambda _: completed_episodes(run) >= 1)
+    assert kids, "the run had no worker processes"
+    assert rc == 130, err
+    assert err.strip().splitlines() == [f"focus-drake online: interrupted; the same command with --resume "
+                                        f"resumes from {run}"]
+    done = completed_episodes(run)
+    assert 1 <= done < 4, f"interrupt came too late ({done} episodes)"
+    kept = recorded(run, {"data", "episodes", "plans", "models", "iterations"})
+    assert main(argv + ["--resume"]) == 0
+    assert completed_episodes(run) == 4
+    after = recorded(run)
+    assert {k: after.get(k) for k in kept} == kept  # nothing recorded was lost or rewritten
+
+
+def test_ctrl_c_of_collect_with_workers_is_one_line_and_resumes(tmp_path):
+    data = tmp_path / "d"
+    argv = ["collect", "--scenario", "source_rope", "--trajectories", "6", "--actions", "12",
+            "--out", str(data), "--no-progress"]
+    rc, err, kids = interrupt(CLI + argv + ["--workers", "2"], lambda _: len(list(data.glob("traj_*.npz"))) >= 1)
+    assert len(kids) >= 2 and rc == 130, err
+    assert err.strip().splitlines() == [f"focus-drake collect: interrupted; the same command with --resume "
+                                        f"continues the collection in {data}"]
+    kept = {k: v for k, v in recorded(data).items() if k.startswith("traj_")}
+    assert 1 <= len(kept) < 6
+    assert main(argv + ["--resume"]) == 0
+    after = recorded(data)
+    assert len([k for k in after if k.startswith("traj_")]) == 6
+    assert {k: after[k] for k in kept} == kept
+
+
+def test_ctrl_c_of_pretrain_is_one_line_and_writes_nothing(pretrained, tmp_path):
+    out = tmp_path / "model.pt"
+    out.write_bytes(b"an earlier checkpoint")
+    rc, err, _ = interrupt(CLI + ["pretrain", "--data", str(pretrained / "source"), "--out", str(out),
+                                  "--epochs", "100000"], lambda text: "%|" in text)
+    assert rc == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].split("\r")[-1] == (
+        f"focus-drake pretrain: interrupted; {out} is as it was (pre-training writes it when it ends; "
+        "the same command starts over)")
+    assert out.read_bytes() == b"an earlier checkpoint"
+
+
+def test_ctrl_c_of_the_online_study_is_one_line(tmp_path):
+    root = tmp_path / "study"
+    rc, err, kids = interrupt([sys.executable, str(ROOT / "experiments" / "online_study.py"), "run", "--root",
+                               str(root), "--iterations", "1", "--tiers", "primary", "--parallel", "2"],
+                              lambda _: len(list(root.glob("*/*/config.json"))) >= 1)
+    assert kids and rc == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == f"online_study: interrupted; the same command resumes from {root}"
+    assert all((p.parent / "iterations").is_dir() for p in root.glob("*/*/config.json"))
