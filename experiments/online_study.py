@@ -137,14 +137,16 @@ def run(args) -> int:
           f"(iterations {args.iterations}, evaluated {eval_iterations(args.iterations)})", flush=True)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="online study", unit="run")
     ctx = mp.get_context("spawn")
-    with ctx.Pool(max(1, min(args.parallel, len(todo) or 1)), initializer=_init_worker,
-                  initargs=(os.getpid(),), maxtasksperchild=1) as pool:
-        for run_dir, seconds in pool.imap(_job, todo, chunksize=1):
-            with open(log, "a") as f:  # append-only log of finished runs (timings)
-                f.write(json.dumps({"run": run_dir, "seconds": round(seconds, 1), "finished": time.time()}) + "\n")
-            bar.update(1)
-            bar.set_postfix(last=f"{Path(run_dir).parent.name}/{Path(run_dir).name} {seconds / 60:.1f} min")
-    bar.close()
+    try:
+        with ctx.Pool(max(1, min(args.parallel, len(todo) or 1)), initializer=_init_worker,
+                      initargs=(os.getpid(),), maxtasksperchild=1) as pool:
+            for run_dir, seconds in pool.imap(_job, todo, chunksize=1):
+                with open(log, "a") as f:  # append-only log of finished runs (timings)
+                    f.write(json.dumps({"run": run_dir, "seconds": round(seconds, 1), "finished": time.time()}) + "\n")
+                bar.update(1)
+                bar.set_postfix(last=f"{Path(run_dir).parent.name}/{Path(run_dir).name} {seconds / 60:.1f} min")
+    finally:
+        bar.close()  # before an interruption's line, not after it at exit
     return 0
 
 
@@ -467,7 +469,7 @@ def main(argv=None) -> int:
         try:
             return run(args)
         except KeyboardInterrupt:  # Ctrl-C: the pool's workers are ended, every file is atomic
-            print(f"\nonline_study: interrupted; the same command resumes from {args.root}",
+            print(f"online_study: interrupted; the same command resumes from {args.root}",
                   file=sys.stderr, flush=True)
             return 130
     return report(args)

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 
 def add_arguments(p):
-    p.add_argument("--run", required=True, nargs="+", help="online run folder(s)")
+    p.add_argument("--run", required=True, nargs="+",
+                   help="online run folder(s) of one scenario, each once (pooled: one row per "
+                        "method and iteration)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per iteration (default 10)")
     p.add_argument("--plan-time-limit", type=float, default=15.0, help="planner time limit of each plan, s (default 15)")
     p.add_argument("--iterations", default=None, help="iterations to evaluate, e.g. 0,4,9 (default: every fine-tuned one)")

@@ -12,12 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
-import torch
-
 from file_trees import tree_hash  # tests/support
 from focus_drake.cli import main
 from focus_drake.online import completed_episodes
 from processes import alive, children
+from source_models import small_source_model  # tests/support
 
 pytestmark = pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the workers")
 
@@ -27,20 +26,9 @@ CLI = [sys.executable, "-m", "focus_drake"]
 
 @pytest.fixture(scope="module")
 def pretrained(tmp_path_factory):
-    from focus_drake.collect import collect_dataset
-    from focus_drake.data import load_transitions
-    from focus_drake.domains import get_domain
-    from focus_drake.learning.checkpoint import save_dynamics
-    from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-    from focus_drake.learning.trainer import pretrain, pretrain_config
-
-    torch.set_num_threads(1)
+    """A folder with source/ (a small dataset) and pretrained.pt (a model trained on it)."""
     root = tmp_path_factory.mktemp("interrupt")
-    collect_dataset("source_rope", 2, root / "source", seed=0, actions_per_trajectory=5, progress=False)
-    domain = get_domain("rope")
-    model = DynamicsModel(domain, DynamicsConfig(hidden=(32, 32)))
-    pretrain(model, load_transitions(root / "source"), domain, pretrain_config(epochs=2))
-    save_dynamics(model, root / "pretrained.pt")
+    small_source_model(root)
     return root
 
 

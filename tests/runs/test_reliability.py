@@ -8,29 +8,15 @@ import time
 from dataclasses import asdict
 
 import pytest
-import torch
 
 from focus_drake.online import OnlineConfig
+from source_models import small_source_model  # tests/support
 from processes import alive as _alive, children as _children, cmdline as _cmdline  # tests/support
 
 
 @pytest.fixture(scope="module")
 def pretrained(tmp_path_factory):
-    from focus_drake.collect import collect_dataset
-    from focus_drake.data import load_transitions
-    from focus_drake.domains import get_domain
-    from focus_drake.learning.checkpoint import save_dynamics
-    from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-    from focus_drake.learning.trainer import pretrain, pretrain_config
-
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("reliability")
-    collect_dataset("source_rope", 2, root / "source", seed=0, actions_per_trajectory=5, progress=False)
-    domain = get_domain("rope")
-    model = DynamicsModel(domain, DynamicsConfig(hidden=(32, 32)))
-    pretrain(model, load_transitions(root / "source"), domain, pretrain_config(epochs=2))
-    save_dynamics(model, root / "pretrained.pt")
-    return root / "pretrained.pt"
+    return small_source_model(tmp_path_factory.mktemp("reliability"))
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
