@@ -8,9 +8,9 @@ on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checke
 verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. Ctrl-C
 is one line too, ``focus-drake VERB: interrupted; <what continues the work>`` (a verb's
 ``resume_hint(args)``), exit code 130; worker processes leave SIGINT to their parent, which
-ends them (focus_drake.locks.exit_with_parent). Each
-checkpoint the checks loaded is read from disk once per command
-(focus_drake.learning.checkpoint_reads).
+ends them (focus_drake.locks.exit_with_parent). A checkpoint the checks loaded is not read
+from disk again in the command's own process (worker processes read their own;
+focus_drake.learning.checkpoint_reads).
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from focus_drake.validate_inputs import check_args
 
-        # A checkpoint the checks loaded is not read from disk again by the verb.
+        # A checkpoint the checks loaded is not read from disk again in this process.
         with reading_each_once():
             check_args(args)  # every value, before any work
             return int(importlib.import_module(args._module).run(args) or 0)
