@@ -5,9 +5,12 @@ and ``run(args) -> int``; modules are imported only when their verb runs, so ``-
 
 User errors (a bad file, field, path, number; see focus_drake.errors.UserError) are one line
 on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checked before the
-verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. A
-checkpoint the checks loaded is not read from disk again in the command's own process (worker
-processes read their own; focus_drake.learning.checkpoint_reads).
+verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. Ctrl-C
+is one line too, ``focus-drake VERB: interrupted; <what continues the work>`` (a verb's
+``resume_hint(args)``), exit code 130; worker processes leave SIGINT to their parent, which
+ends them (focus_drake.locks.exit_with_parent). A checkpoint the checks loaded is not read
+from disk again in the command's own process (worker processes read their own;
+focus_drake.learning.checkpoint_reads).
 """
 
 from __future__ import annotations
@@ -82,6 +85,19 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"focus-drake {args.verb}: {one_line(exc)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: one line, the files as they are (every write is atomic)
+        _close_progress_bars()  # drawn now, not again after the line at exit
+        hint = getattr(importlib.import_module(args._module), "resume_hint", None)
+        print(f"focus-drake {args.verb}: interrupted" + (f"; {hint(args)}" if hint else ""),
+              file=sys.stderr, flush=True)
+        return 130
+
+
+def _close_progress_bars() -> None:
+    """Close the tqdm bars an interrupted verb left open."""
+    tqdm = getattr(sys.modules.get("tqdm"), "tqdm", None)
+    for bar in list(getattr(tqdm, "_instances", ())):
+        bar.close()
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 
 def add_arguments(p):
-    p.add_argument("--run", required=True, nargs="+", help="online run folder(s)")
+    p.add_argument("--run", required=True, nargs="+",
+                   help="online run folder(s) of one scenario, each once (pooled: one row per "
+                        "method and iteration)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per iteration (default 10)")
     p.add_argument("--plan-time-limit", type=float, default=15.0, help="planner time limit of each plan, s (default 15)")
     p.add_argument("--iterations", default=None, help="iterations to evaluate, e.g. 0,4,9 (default: every fine-tuned one)")
@@ -37,6 +39,16 @@ def run(args) -> int:
     for r in table:
         print(f"{r['method']:16s} it {r['iteration']:2d}  success {r['success']:.2f} "
               f"[{r['success_low']:.2f}, {r['success_high']:.2f}]  plans->goal {r['plan_reaches_goal']:.2f}  "
-              f"model error {r['model_error']:.4f}  data {r['data_used']:.0f}")
+              f"model error {_value(r['model_error'])}  data {r['data_used']:.0f}")
     print(f"figure: {figure}")
     return 0
+
+
+def _value(x) -> str:
+    """A table value: "-" where there is none (no episode executed a transition)."""
+    return "-" if x is None or x != x else f"{x:.4f}"
+
+
+def resume_hint(args) -> str:
+    """Each evaluation episode is kept as it finishes (evaluation/ of each run)."""
+    return f"the same command resumes from {' '.join(args.run)}"

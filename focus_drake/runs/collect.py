@@ -19,6 +19,7 @@ import numpy as np
 from focus_drake.data import (
     atomic_write_bytes,
     atomic_write_json,
+    check_folder_kind,
     list_trajectories,
     package_versions,
     read_manifest,
@@ -105,6 +106,7 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
     if env is None and isinstance(scenario, (str, Path)):
         # Checked in full (ScenarioError: one line naming the file and field) before --out exists.
         loaded = load_any_scenario(scenario)
+    check_folder_kind(out, "dataset", "out_dir")  # before the lock file: not into a run's folder
     lock = FolderLock(out, "collect").acquire()  # one writer per dataset folder
     try:
         return _collect_locked(scenario, scenario_name, n_trajectories, out, seed,

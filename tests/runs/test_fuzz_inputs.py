@@ -8,7 +8,6 @@ line on stderr, naming the file / field / flag, and every file already in the wo
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import subprocess
@@ -20,8 +19,8 @@ import numpy as np
 import pytest
 import torch
 
+from file_trees import tree_hash  # noqa: F401 - tests/support
 from focus_drake.cli import main
-from focus_drake.locks import LOCK_NAME
 
 # ------------------------------------------------------------------------------------------
 # the world every case starts from
@@ -66,14 +65,6 @@ def world(template, tmp_path):
     cfg = (w / "run" / "config.json").read_text().replace(str(template), str(w))
     (w / "run" / "config.json").write_text(cfg)
     return w
-
-
-def tree_hash(root: Path) -> dict:
-    out = {}
-    for p in sorted(root.rglob("*")):
-        if p.is_file() and p.name != LOCK_NAME:
-            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
 
 
 def run_cli(argv, capsys):
@@ -166,6 +157,22 @@ def edit_run_config(w: Path, **fields):
     d = json.loads(path.read_text())
     d["config"].update(fields)
     path.write_text(json.dumps(d))
+
+
+def other_run(w: Path, name: str, scenario: str) -> Path:
+    """A copy of the world's run (iteration 0 fine-tuned) that names another scenario."""
+    finished_iteration(w, 0, figure=False)
+    shutil.copytree(w / "run", w / name)
+    path = w / name / "config.json"
+    path.write_text(path.read_text().replace('"scenario": "source_rope"', f'"scenario": "{scenario}"'))
+    return w / name
+
+
+def legacy_demo(w: Path) -> Path:
+    """A demo folder of before demo.json: its online run (the world's: source_rope,
+    iterations 2, 1 episode each) is all that says what it is."""
+    shutil.copytree(w / "run", w / "demo" / "online_focus")
+    return w / "demo"
 
 
 COLLECT = ["collect", "--scenario", "source_rope", "--trajectories", "2", "--no-progress"]
@@ -459,6 +466,45 @@ CASES = [
      ["--async-finetune", "Ture"]),
 ]
 
+# --- the new-user trial of session 8: runs pooled across scenarios, hand-edited config.json,
+# folders of two kinds, a demo folder of other settings
+CASES += [
+    ("evaluate-runs-of-two-domains", lambda w: ["evaluate", "--run", w / "run",
+                                                other_run(w, "water", "target_watering"), "--episodes", "1"],
+     ["--run:", "run is of scenario source_rope (domain rope)", "water of target_watering (domain water)"]),
+    ("evaluate-runs-of-two-scenarios", lambda w: ["evaluate", "--run", w / "run",
+                                                  other_run(w, "soft", "target_rope_soft"), "--episodes", "1"],
+     ["source_rope", "soft of target_rope_soft (domain rope)", "separately"]),
+    ("evaluate-same-run-twice", lambda w: (finished_iteration(w, 0, figure=False),
+                                           ["evaluate", "--run", w / "run", f"{w}/./run/", "--episodes", "1"])[1],
+     ["--run:", "are the same run, given twice"]),
+    ("online-resume-config-wrong-type", lambda w: (edit_run_config(w, episodes_per_iteration="ten"),
+                                                   ["online", "--run", w / "run", "--resume"])[1],
+     ["run/config.json: field 'episodes_per_iteration': expected int, got str 'ten'"]),
+    ("online-resume-config-unknown-field", lambda w: (edit_run_config(w, episodes_per_iteraton=3),
+                                                      ["online", "--run", w / "run", "--resume"])[1],
+     ["run/config.json: field 'episodes_per_iteraton': unknown field (did you mean 'episodes_per_iteration'?)"]),
+    ("online-resume-config-fractional-count", lambda w: (edit_run_config(w, iterations=2.5),
+                                                         ["online", "--run", w / "run", "--resume"])[1],
+     ["run/config.json: field 'iterations': expected int, got float 2.5"]),
+    ("evaluate-config-wrong-type", lambda w: (finished_iteration(w, 0, figure=False),
+                                              edit_run_config(w, planner_random_accepts="yes"),
+                                              ["evaluate", "--run", w / "run", "--episodes", "1"])[2],
+     ["run/config.json: field 'planner_random_accepts': expected bool, got str 'yes'"]),
+    ("online-resume-other-scenario-flag", lambda w: ["online", "--run", w / "run", "--resume",
+                                                     "--scenario", "target_watering"],
+     ["--scenario 'target_watering' (the run's: 'source_rope')", "start a new run"]),
+    ("collect-into-an-online-run", lambda w: COLLECT + ["--out", w / "run"],
+     ["--out", "run: holds an online run (config.json, iterations/), not a dataset"]),
+    ("collect-resume-into-an-online-run", lambda w: COLLECT + ["--out", w / "run", "--resume"],
+     ["--out", "holds an online run"]),
+    ("online-run-into-a-dataset", lambda w: ONLINE + ["--run", w / "src", "--pretrained", w / "model.pt"],
+     ["--run", "src: holds a dataset (manifest.json), not an online run"]),
+    ("demo-other-settings-in-out", lambda w: ["demo", "--out", legacy_demo(w), "--scenario", "target_watering"],
+     ["--out", "--scenario target_watering (the demo's: source_rope)", "--episodes 4 (the demo's: 1)",
+      "--out NEW", "--fresh"]),
+]
+
 
 @pytest.mark.parametrize("name, setup, words", CASES, ids=[c[0] for c in CASES])
 def test_bad_input_is_one_named_line(name, setup, words, world, capsys):
@@ -501,6 +547,33 @@ def test_evaluate_run_refuses_missing_iterations_before_writing(world):
     with pytest.raises(RunError, match=r"no fine-tuned iteration 3 to evaluate \(finished: 0\)"):
         evaluate_run(world / "run", 1, iterations=[0, 3], progress=False)
     assert tree_hash(world) == before and not (world / "run" / "evaluation").exists()
+
+
+def test_an_evaluation_episode_without_transitions_is_valid_json(world, capsys, monkeypatch):
+    """An episode that executed nothing has no model error: null in its eval json (a bare NaN
+    is not JSON), "-" in the printed table."""
+    import json
+
+    import focus_drake.runs.online.evaluate as evaluation
+    from focus_drake.domains import get_domain
+
+    finished_iteration(world, 0, figure=False)
+    (world / "run" / "models").mkdir(exist_ok=True)
+    shutil.copy(world / "model.pt", world / "run" / "models" / "dynamics_000.pt")
+    domain = get_domain("rope")
+
+    def nothing_executed(env, models, tasks, problem, cfg, it, e, limit):
+        S, A = domain.state_dim, domain.action_dim
+        traj = {"states": np.zeros((1, S)), "actions": np.zeros((0, A)), "contact": np.zeros(0, bool)}
+        return traj, {"task": "t", "success": False, "plans": 0, "plans_reaching_goal": 0,
+                      "transitions": 0, "model_error": float("nan"), "planning_seconds": 0.0}, []
+
+    monkeypatch.setattr(evaluation, "eval_episode", nothing_executed)
+    capsys.readouterr()
+    assert main(["evaluate", "--run", str(world / "run"), "--episodes", "1", "--no-progress"]) == 0
+    text = (world / "run" / "evaluation" / "eval_000_000.json").read_text()
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} is not JSON"))["model_error"] is None
+    assert "model error -  data 3" in capsys.readouterr().out
 
 
 def test_checkpoint_kinds_name_both_formats():

@@ -6,58 +6,17 @@ import subprocess
 import sys
 import time
 from dataclasses import asdict
-from pathlib import Path
 
 import pytest
-import torch
 
 from focus_drake.online import OnlineConfig
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except (OSError, IndexError):
-            continue
-        if int(fields[1]) == pid and fields[0] != "Z":
-            out.append(int(stat.parent.name))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return False
-    return fields[0] != "Z"
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
+from source_models import small_source_model  # tests/support
+from processes import alive as _alive, children as _children, cmdline as _cmdline  # tests/support
 
 
 @pytest.fixture(scope="module")
 def pretrained(tmp_path_factory):
-    from focus_drake.collect import collect_dataset
-    from focus_drake.data import load_transitions
-    from focus_drake.domains import get_domain
-    from focus_drake.learning.checkpoint import save_dynamics
-    from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-    from focus_drake.learning.trainer import pretrain, pretrain_config
-
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("reliability")
-    collect_dataset("source_rope", 2, root / "source", seed=0, actions_per_trajectory=5, progress=False)
-    domain = get_domain("rope")
-    model = DynamicsModel(domain, DynamicsConfig(hidden=(32, 32)))
-    pretrain(model, load_transitions(root / "source"), domain, pretrain_config(epochs=2))
-    save_dynamics(model, root / "pretrained.pt")
-    return root / "pretrained.pt"
+    return small_source_model(tmp_path_factory.mktemp("reliability"))
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
