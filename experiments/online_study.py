@@ -229,14 +229,14 @@ TIER_LINESTYLES = {"primary": "-", "water": "-", "closed_loop": "--", "phi_globa
                    "dmax_gamma": (0, (6, 2, 1, 2, 1, 2))}
 
 
-def plot(rows: list[dict], path: Path, title: str, x: str = "iteration") -> None:
+def plot(rows: list[dict], path: Path, title: str, x: str = "iteration", error_unit: str = "m") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     panels = (("success", "success rate"), ("reach", "plans reaching the goal"),
-              ("given", "success | a plan reaches the goal"), ("model_error", "model error along actions (m)"))
+              ("given", "success | a plan reaches the goal"), ("model_error", f"model error along actions ({error_unit})"))
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.9))
     for ax, (key, label) in zip(axes, panels):
         for arm in sorted({r["arm"] for r in rows}):
@@ -366,12 +366,14 @@ def report(args) -> int:
     table = arm_table(arms, its)
     out.mkdir(parents=True, exist_ok=True)
     title = f"online study, {args.domain} ({ROPE_SCENARIO if args.domain == 'rope' else WATER_SCENARIO})"
-    plot(table, out / "fig4_evaluation.png", title)
-    plot(table, out / "fig4_vs_data.png", title + ", against data used", x="data_used")
+    # The rope's distance is metres; the watering domain's a weighted L1 over position, angle and volumes.
+    unit = "m" if args.domain == "rope" else "weighted L1"
+    plot(table, out / "fig4_evaluation.png", title, error_unit=unit)
+    plot(table, out / "fig4_vs_data.png", title + ", against data used", x="data_used", error_unit=unit)
     for tier in sorted({a.split("/")[0] for a in arms} - {base}):
         sub_arms, seeds = tier_figure_arms(arms, tier, base)
         plot(arm_table(sub_arms, its), out / f"fig4_{tier}.png",
-             f"{title}: {tier} against {base}, seeds {seeds}")
+             f"{title}: {tier} against {base}, seeds {seeds}", error_unit=unit)
 
     data_rows = online_data_table(root, args.domain, finished={(a, seed) for a, v in arms.items() for seed in v})
     complete = {a: sorted(v) for a, v in arms.items()}
@@ -382,7 +384,7 @@ def report(args) -> int:
              "Finished runs (seeds) per arm: " + "; ".join(f"{a} {s}" for a, s in complete.items()) + ".",
              "Not counted (unfinished): " + (", ".join(in_progress) if in_progress else "none") + ".", "",
              "## Evaluation success and Fig. 4 metrics (mean, 95 % two-level bootstrap CI)", "",
-             "| arm | iteration | episodes | data used | success | plans reaching goal | success given plan | model error (m) | planning s / episode | planning s / action |",
+             f"| arm | iteration | episodes | data used | success | plans reaching goal | success given plan | model error ({unit}) | planning s / episode | planning s / action |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in table:
         lines.append(f"| {r['arm']} | {r['iteration']} | {r['episodes']} | {r['data_used']:.0f} | "
