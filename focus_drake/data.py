@@ -270,8 +270,9 @@ def folder_kind(folder) -> str | None:
 
 
 def check_folder_kind(folder, wanted: str, name: str) -> None:
-    """Refuse to write a ``wanted`` (a FOLDER_KINDS key) into a folder that holds the other
-    kind (ExistingOutputError, one line; ``name``: the flag, e.g. ``--out``)."""
+    """Refuse to write a ``wanted`` into a folder that holds another kind (ExistingOutputError,
+    one line; ``name``: the flag, e.g. ``--out``). ``wanted`` is a FOLDER_KINDS key, or the name
+    of a folder of neither kind ("sweep root", "validation run"), which refuses both."""
     from focus_drake.errors import ExistingOutputError
 
     kind = folder_kind(folder)

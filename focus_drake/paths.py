@@ -47,10 +47,8 @@ def shipped_scenarios() -> list[str]:
 
     names = []
     for path in sorted(scenarios_dir().glob("*.yaml")):
-        try:
-            data = load_yaml(path.read_text())
-        except Exception:  # noqa: BLE001 - an unreadable file is no scenario to offer
-            continue
+        # A shipped file that does not parse is a broken package: raised, not hidden from the list.
+        data = load_yaml(path.read_text())
         if isinstance(data, dict) and "domain" in data:
             names.append(path.stem)
     return names

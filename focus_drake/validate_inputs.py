@@ -249,9 +249,11 @@ def _online(args):
 
 
 def _sweep(args):
+    from focus_drake.data import check_folder_kind
     from focus_drake.runs.online import METHODS
 
     check_output_folder("--root", args.root)
+    check_folder_kind(args.root, "sweep root", "--root")  # its runs go in sub-folders, not into a run or dataset
     methods = [m for m in str(args.methods).split(",") if m]
     unknown = [m for m in methods if m not in METHODS]
     if not methods or unknown:
@@ -346,7 +348,10 @@ def _validate(args):
         from focus_drake.commands.validate import data_scenarios
 
         data_scenarios(args)
+    from focus_drake.data import check_folder_kind
+
     check_output_folder("--out", args.out)
+    check_folder_kind(args.out, "validation run", "--out")  # not into a dataset or an online run
     try:
         build_config(args)
     except UserError:

@@ -155,6 +155,34 @@ def check_demo_folder(args) -> None:
             f"--out {out}: holds a {stored.get('scenario', '')} demo of other settings: asked for "
             f"{'; '.join(differs)}; use --out NEW for this demo, or --fresh to delete {out} and "
             "start over (a larger --iterations extends a demo)")
+    run_dir = out / "online_focus"
+    if (run_dir / "config.json").exists():
+        # The run is resumed with the demo's whole OnlineConfig (run()): what that resume would
+        # refuse after the first stages (other budgets, another version's defaults) is refused
+        # here, before any work.
+        from focus_drake.runs.domain_configs import scenario_domain
+        from focus_drake.runs.online.run_folder import read_config, resume_differences
+
+        asked_run = demo_config(args, scenario_domain(args.scenario) or "rope", demo_model(args, out))
+        differ = resume_differences(read_config(run_dir), asked_run)
+        if differ:
+            raise ExistingOutputError(
+                f"--out {out}: its online run online_focus was started with other settings: asked "
+                f"for {differ}; use --out NEW for this demo, or --fresh to delete {out} and start over")
+
+
+def demo_model(args, out: Path) -> Path:
+    """The source model run() uses: the given or shipped checkpoint, or (--pretrain, or no
+    shipped model) the one it trains in --out."""
+    from focus_drake.paths import resolve_model_path
+    from focus_drake.runs.online import default_pretrained_for
+
+    if not args.pretrain:
+        try:
+            return resolve_model_path(args.model or default_pretrained_for(args.scenario))
+        except FileNotFoundError:
+            pass
+    return out / "source_model.pt"
 
 
 def run(args) -> int:

@@ -124,6 +124,11 @@ def test_only_loadable_scenarios_are_offered(tmp_path, capsys):
     from focus_drake.paths import scenarios_dir, shipped_scenarios
 
     names = shipped_scenarios()
+    # every shipped YAML is listed or is a block (none hidden because it fails to parse)
+    from focus_drake.config_checks import load_yaml
+
+    files = sorted(scenarios_dir().glob("*.yaml"))
+    assert {p.stem for p in files} == set(names) | {p.stem for p in files if "domain" not in load_yaml(p.read_text())}
     assert "target_rope_parameters" not in names and (scenarios_dir() / "target_rope_parameters.yaml").is_file()
     assert {"source_rope", "target_rope", "source_watering", "target_watering"} <= set(names)
     for name in names:
