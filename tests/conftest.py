@@ -2,9 +2,76 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 # Meshcat may serve on localhost; nothing may be downloaded.
 os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
 
 # Helper modules shared by the test folders (tests/support: toy data, synthetic MDE problems)
 # are imported by name.
-sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
+SUPPORT = Path(__file__).resolve().parent / "support"
+sys.path.insert(0, str(SUPPORT))
+
+# No test may touch files outside the checkout and the temporary folders (the next machine has
+# none of this one's data folders): tests/support/path_guard records what a test process, or
+# any Python subprocess it starts, opens outside them, and the test fails naming the paths.
+sys.path.insert(0, str(SUPPORT / "path_guard"))
+import sitecustomize as path_guard  # noqa: E402  (tests/support/path_guard, not the site's)
+
+CHECKOUT = str(Path(__file__).resolve().parents[1])
+
+
+def pytest_configure(config):
+    import tempfile
+
+    log = Path(tempfile.mkdtemp(prefix="focus_drake_path_guard_")) / "outside.log"
+    log.touch()
+    config._path_guard = path_guard.install(CHECKOUT)
+    config._path_guard_log = log
+    os.environ[path_guard.LOG_ENV] = str(log)
+    os.environ[path_guard.ROOT_ENV] = CHECKOUT
+    os.environ["PYTHONPATH"] = os.pathsep.join(
+        [str(SUPPORT / "path_guard")] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
+
+
+def _outside_paths(config, since: int) -> list[str]:
+    """The outside paths recorded since the log held ``since`` bytes (this process's, then the
+    subprocesses')."""
+    with open(config._path_guard_log, "rb") as f:
+        f.seek(since)
+        logged = f.read().decode(errors="replace").splitlines()
+    return config._path_guard.seen + logged
+
+
+def _fail_on_outside_paths(config, since: int, phase: str) -> None:
+    found = _outside_paths(config, since)
+    if found:
+        pytest.fail(f"the test touched paths outside the checkout and the temporary folders ({phase}; the "
+                    "next machine will not have them): " + "; ".join(found[:10]), pytrace=False)
+
+
+@pytest.hookimpl(hookwrapper=True, tryfirst=True)
+def pytest_runtest_setup(item):
+    item.config._path_guard.seen.clear()
+    item._path_guard_since = item.config._path_guard_log.stat().st_size
+    yield
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    """The test fails (not only errors) when its fixtures or its body touched an outside path."""
+    outcome = yield
+    found = _outside_paths(item.config, item._path_guard_since)
+    if found and outcome.excinfo is None:
+        outcome.force_exception(pytest.fail.Exception(
+            "the test touched paths outside the checkout and the temporary folders (the next machine will "
+            "not have them): " + "; ".join(found[:10]), pytrace=False))
+    item.config._path_guard.seen.clear()
+    item._path_guard_since = item.config._path_guard_log.stat().st_size
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item):
+    yield
+    if hasattr(item, "_path_guard_since"):
+        _fail_on_outside_paths(item.config, item._path_guard_since, "in its teardown")

@@ -9,6 +9,7 @@ against them and not against themselves."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from dataclasses import replace
 
 import pytest
@@ -131,23 +132,38 @@ def test_a_bad_defaults_file_gives_one_line_naming_the_file_and_field(tmp_path, 
     assert config_path("water", kind) == path
 
 
+# What the datasets a results README names recorded (the scenario they were collected in).
+RECORDED_SCENARIOS = {"target_train": "target_watering", "target_validation": "target_watering"}
+
+
 @pytest.mark.parametrize("folder, command", [
     ("validation_water_quasistatic",
-     "validate --domain water --pretrained source_watering --target-train-data /work/data/physics_water/target_train "
-     "--target-validation-data /work/data/physics_water/target_validation --seeds 5 --out runs/x"),
+     "validate --domain water --pretrained source_watering --target-train-data D/target_train "
+     "--target-validation-data D/target_validation --seeds 5 --out runs/x"),
     ("validation_water", "validate --domain water --seeds 10 --gamma 0.10 --out runs/water/validate2"),
 ])
-def test_the_results_readmes_commands_give_the_recorded_configs(folder, command):
+def test_the_results_readmes_commands_give_the_recorded_configs(folder, command, tmp_path):
     """The regenerate commands that replaced `python experiments/water_validate.py ...` in the
-    results READMEs build exactly the config.json recorded there (the data paths are the ones
-    the run used; nothing is read)."""
+    results READMEs (``D`` stands for the README's data folder) build exactly the config.json
+    recorded there. That data folder lives on the machine that ran the study, not in the
+    checkout: the command runs here on stand-ins in a temporary folder that record what those
+    datasets recorded (the scenario they were collected in, the only thing ``build_config``
+    reads of them), and the built config then names the recorded folders for the comparison."""
     import json
 
     from focus_drake.paths import scenarios_dir
 
     results = scenarios_dir().parent / "docs" / "results" / folder
-    assert command.split(" --out")[0].replace("/work/data/physics_water", "D") in \
-        (results / "README.md").read_text().replace("\\\n    ", "").replace("  ", " ")
+    readme = (results / "README.md").read_text().replace("\\\n    ", "").replace("  ", " ")
+    assert command.split(" --out")[0] in readme
     recorded = json.loads((results / "config.json").read_text())
-    built = validate_cmd.build_config(build_parser().parse_args(command.split()))
-    assert built.to_dict() == recorded
+    for name, scenario in RECORDED_SCENARIOS.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "manifest.json").write_text(json.dumps({"scenario_name": scenario}))
+    built = validate_cmd.build_config(build_parser().parse_args(command.replace("D/", f"{tmp_path}/").split()))
+    data_root = {str(Path(recorded[k]).parent) for k in ("target_train_data", "target_validation_data")
+                 if recorded.get(k)}
+    assert len(data_root) <= 1
+    built = {k: v.replace(str(tmp_path), *data_root) if data_root and isinstance(v, str) else v
+             for k, v in built.to_dict().items()}
+    assert built == recorded
