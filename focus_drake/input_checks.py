@@ -51,7 +51,8 @@ ONLINE_RULES = {
     "dynamics_epochs": AT_LEAST_1, "dynamics_batch_size": AT_LEAST_1, "dynamics_lr": POSITIVE,
     "gamma": POSITIVE, "mde_epochs_initial": AT_LEAST_1, "mde_epochs": AT_LEAST_1,
     "mde_lr": POSITIVE, "replan_error": POSITIVE, "torch_threads": (1, True, 64),
-    "workers": (1, True, 256),
+    "workers": (1, True, 256), "mde_label_folds": (2, True, 100), "mde_crop_size": (4, True, 128),
+    "mde_crop_resolution": POSITIVE,
 }
 
 

@@ -45,6 +45,14 @@ FIELD_HELP = {
     "mde_epochs_initial": "MDE training epochs from scratch after the first iteration",
     "mde_epochs": "MDE fine-tuning epochs after later iterations",
     "mde_lr": "MDE learning rate (Adam)",
+    "mde_labels": "MDE labels: open_loop = each episode's open-loop error from its first state, with "
+                  "the previous error as an input (the original); one_step = each transition's error",
+    "mde_label_policy": "which dynamics model labels an episode for the MDE: in_sample = the one "
+                        "fine-tuned on it (the original); out_of_fold = one fine-tuned without it",
+    "mde_label_folds": "out_of_fold: episode folds (one extra dynamics fine-tune each)",
+    "mde_crop_size": "voxels per side of the MDE's crop around the rope (a multiple of 4)",
+    "mde_crop_resolution": "side of one voxel of the MDE's crop (m)",
+    "mde_output": "MDE output layer: softplus x label scale, or linear x label scale",
     "replan_error": "evaluation: replan as soon as the observed state deviates this much from the plan",
     "async_finetune": "fine-tune iteration i in a background process while iteration i+1's episodes "
                       "run with the models of iteration i-1",

@@ -50,6 +50,9 @@ CHECKPOINT_VERSION = 1
 
 DynamicsPredict = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
+# The output layer's forms (MDEConfig.output).
+MDE_OUTPUTS = ("softplus", "linear")
+
 
 # ---------------------------------------------------------------------------------------
 # Config and data
@@ -71,6 +74,14 @@ class MDEConfig(KeepsTuples):
         k: loss weight exponent, weight exp(-k d) (paper: 10).
         lr, batch_size: Adam learning rate and mini-batch (original: 5e-4, 32).
         grad_clip: max gradient norm (None: off).
+        previous_error_input: feed the previous step's error as one more input feature (the
+            original's ``use_prev_error``, ``mde/hparams/rope.hjson``; ``torch_mde.py`` line
+            192): in training the label of the step before (0 at an episode's first step), in
+            planning the parent node's predicted error (0 at the root). False: the one-step
+            MDE, whose inputs are the transition alone.
+        output: ``"softplus"``: d_hat = softplus(head) x label scale (never negative, starts at
+            the mean label); ``"linear"``: d_hat = (head + log 2) x label scale, the original's
+            linear output layer (``torch_mde.py`` lines 108 and 213) with the same scale.
 
     Loads and dumps with pydrake's ``yaml_load_typed``/``yaml_dump_typed``
     (:mod:`focus_drake.yaml_config`); ``patch_levels`` and ``mlp_hidden`` are tuples at run time.
@@ -87,6 +98,8 @@ class MDEConfig(KeepsTuples):
     lr: float = 5e-4
     batch_size: int = 32
     grad_clip: float | None = 1.0
+    previous_error_input: bool = False
+    output: str = "softplus"
 
     def __post_init__(self):
         object.__setattr__(self, "patch_levels",
@@ -99,6 +112,9 @@ class MDEConfig(KeepsTuples):
                 raise ValueError(f"MDEConfig.{name} must be >= 1, got {getattr(self, name)}")
         if any(c < 1 for c in self.mlp_hidden):
             raise ValueError(f"MDEConfig.mlp_hidden must be positive, got {self.mlp_hidden}")
+        if self.output not in MDE_OUTPUTS:
+            raise ValueError(f"MDEConfig.output: unknown '{self.output}'; known: "
+                             f"{', '.join(MDE_OUTPUTS)}")
 
     @property
     def patch_factors(self) -> tuple:
@@ -112,6 +128,20 @@ class MDEConfig(KeepsTuples):
         if unknown:
             raise ValueError(f"MDEConfig: unknown fields {unknown}")
         return MDEConfig(**d)
+
+
+def patch_levels_for(size: int) -> tuple:
+    """Patch levels for a crop of ``size`` (a multiple of 4) voxels per side: a 4^3 patch
+    convolution to 32 channels, then 2^3 ones to 64 channels while the cells per side stay
+    even and above 2 (16 -> the default ((4, 32), (2, 64)); 32 -> ((4, 32), (2, 64), (2, 64)))."""
+    size = int(size)
+    if size < 4 or size % 4:
+        raise ValueError(f"patch_levels_for: the crop size must be a multiple of 4, got {size}")
+    levels, cells = [(4, 32)], size // 4
+    while cells > 2 and cells % 2 == 0:
+        levels.append((2, 64))
+        cells //= 2
+    return tuple(levels)
 
 
 def resolve_config(config: MDEConfig, domain: Domain) -> MDEConfig:
@@ -146,13 +176,19 @@ def voxel_crop_spec(domain: Domain, config: MDEConfig, crop_spec: CropSpec | Non
 
 @dataclass
 class MDEDataset:
-    """Transitions with the dynamics model's predictions and the resulting error labels.
+    """Edges with the dynamics model's predictions and the resulting error labels.
 
     Attributes:
-        states, actions, next_states: (N, S), (N, A), (N, S): observed transitions.
-        predicted_next: (N, S) the dynamics model's prediction of next_states.
+        states, actions, next_states: (N, S), (N, A), (N, S): the edge's start state as the
+            MDE sees it, the action and the observed next state. With one-step labels
+            (:meth:`from_transitions`) ``states`` is the observed state; with open-loop labels
+            (:func:`open_loop_dataset`) it is the model's open-loop prediction, as a planner's
+            tree node is.
+        predicted_next: (N, S) the dynamics model's prediction of next_states from ``states``.
         labels: (N,) d = domain.distance(predicted_next, next_states).
         domain: the domain (for the distance).
+        previous_errors: (N,) the error of ``states`` itself (the label of the step before;
+            0 where the rollout starts at an observed state). None: zeros.
     """
 
     states: np.ndarray
@@ -161,6 +197,12 @@ class MDEDataset:
     predicted_next: np.ndarray
     labels: np.ndarray
     domain: Domain
+    previous_errors: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.previous_errors is None:
+            self.previous_errors = np.zeros(len(self.labels))
+        self.previous_errors = np.asarray(self.previous_errors, dtype=float)
 
     def __len__(self) -> int:
         return int(self.states.shape[0])
@@ -168,18 +210,125 @@ class MDEDataset:
     def subset(self, index) -> "MDEDataset":
         index = np.asarray(index)
         return MDEDataset(self.states[index], self.actions[index], self.next_states[index],
-                          self.predicted_next[index], self.labels[index], self.domain)
+                          self.predicted_next[index], self.labels[index], self.domain,
+                          self.previous_errors[index])
 
     @staticmethod
     def from_transitions(transitions, domain: Domain, dynamics_predict: DynamicsPredict,
                          batch_size: int = 4096) -> "MDEDataset":
-        """Build from a :class:`focus_drake.data.Transitions` (or anything with ``states``,
-        ``actions``, ``next_states``), labelled with ``dynamics_predict``."""
+        """One-step labels: each transition of a :class:`focus_drake.data.Transitions` (or
+        anything with ``states``, ``actions``, ``next_states``) predicted from its observed
+        state with ``dynamics_predict``; previous errors 0."""
         states = np.asarray(transitions.states, float)
         empty = MDEDataset(states, np.asarray(transitions.actions, float),
                            np.asarray(transitions.next_states, float), np.zeros_like(states),
                            np.zeros(len(states)), domain)
         return relabel(empty, dynamics_predict, batch_size=batch_size)
+
+
+def episode_segments(transitions) -> list[np.ndarray]:
+    """The transitions' indices, one array per contiguous run of an episode in step order.
+
+    A run is one trajectory (``transitions.trajectory``) in ``transitions.step`` order; it is
+    cut where a step is missing or where a transition does not start at the state the one
+    before ended at (a gap in the data: the open-loop rollout restarts there)."""
+    n = len(transitions.states)
+    if n == 0:
+        return []
+    traj = np.asarray(transitions.trajectory)
+    step = np.asarray(transitions.step)
+    order = np.lexsort((step, traj))
+    cut = np.ones(n, dtype=bool)
+    a, b = order[:-1], order[1:]
+    cut[1:] = ((traj[a] != traj[b]) | (step[b] != step[a] + 1)
+               | np.any(np.asarray(transitions.next_states)[a]
+                        != np.asarray(transitions.states)[b], axis=1))
+    starts = np.flatnonzero(cut)
+    return np.split(order, starts[1:])
+
+
+def open_loop_rollout(dynamics_predict: DynamicsPredict, first_states: np.ndarray,
+                      actions: list) -> list:
+    """Open-loop rollouts of several action sequences (ragged lengths T_e) from
+    ``first_states`` (E, S): one batched ``dynamics_predict`` call per step over the sequences
+    still running. Returns a list of (T_e + 1, S) predicted states (row 0: the first state).
+    A prediction that is not finite restarts nothing here: it stays in the output (see
+    :func:`open_loop_dataset`)."""
+    first_states = np.asarray(first_states, dtype=float)
+    lengths = np.array([len(a) for a in actions], dtype=np.int64)
+    num, dim = first_states.shape
+    horizon = int(lengths.max()) if num else 0
+    out = np.full((horizon + 1, num, dim), np.nan)
+    out[0] = first_states
+    for t in range(horizon):
+        idx = np.flatnonzero(lengths > t)
+        u = np.stack([np.asarray(actions[e][t], dtype=float) for e in idx])
+        pred = dynamics_predict(out[t, idx], u)
+        if isinstance(pred, torch.Tensor):
+            pred = pred.detach().cpu().numpy()
+        out[t + 1, idx] = np.asarray(pred, dtype=float).reshape(idx.size, dim)
+    return [out[: lengths[e] + 1, e] for e in range(num)]
+
+
+def open_loop_dataset(transitions, domain: Domain, dynamics_predict: DynamicsPredict,
+                      max_error: float | None = None) -> tuple["MDEDataset", dict]:
+    """Open-loop (cumulative) labels, as the original's ``make_mde_dataset(step=999)``
+    (``mde/src/mde/make_mde_dataset.py`` lines 85-143: with ``step=999`` the only start is
+    t = 0, so each episode is rolled out from its first observed state along its executed
+    actions, and the example of step t holds the predicted states t and t+1, the action t
+    and the errors at t and t+1).
+
+    For each contiguous episode run (:func:`episode_segments`) with observed states
+    s_0..s_T and actions a_0..a_{T-1}: s^_0 = s_0, s^_{t+1} = f(s^_t, a_t), and edge t is
+    (s^_t, a_t, s^_{t+1}) with label d(s^_{t+1}, s_{t+1}) and previous error
+    d(s^_t, s_t) (0 at t = 0). Rows keep the order of ``transitions``.
+
+    A rollout whose prediction is not finite, or (``max_error``) further than that from the
+    observed state, restarts at the observed state of that step (its previous error is 0):
+    a diverged model would otherwise give labels that mean nothing; a step whose one-step
+    prediction is not finite is left out. Returns (dataset, info) with info ``{"episodes",
+    "restarts", "rows"}`` (rows: the index in ``transitions`` of each dataset row).
+    """
+    states = np.asarray(transitions.states, dtype=float)
+    actions = np.asarray(transitions.actions, dtype=float)
+    next_states = np.asarray(transitions.next_states, dtype=float)
+    n, dim = states.shape
+    start_pred = np.empty_like(states)
+    next_pred = np.empty_like(states)
+    previous = np.zeros(n)
+    labels = np.zeros(n)
+    segments = episode_segments(transitions)
+    restarts = 0
+    pending = [(seg, states[seg[0]]) for seg in segments if len(seg)]
+    while pending:
+        rolled = open_loop_rollout(dynamics_predict, np.stack([p[1] for p in pending]),
+                                   [actions[p[0]] for p in pending])
+        again = []
+        for (seg, _), pred in zip(pending, rolled):
+            observed = next_states[seg]
+            err = np.full(len(seg), np.inf)
+            ok = np.isfinite(pred[1:]).all(axis=1)
+            err[ok] = np.asarray(domain.distance(pred[1:][ok], observed[ok]), dtype=float)
+            bad = ~np.isfinite(err) | ((err > max_error) if max_error is not None else False)
+            stop = int(np.argmax(bad)) if bad.any() else len(seg)
+            # Steps before the first bad one keep this rollout; a bad step restarts at the
+            # observed state it starts from (a bad first step is a one-step label: kept if
+            # finite, dropped if the model diverges in one step).
+            stop = max(stop, 1)
+            keep = seg[:stop]
+            start_pred[keep] = pred[:stop]
+            next_pred[keep] = pred[1:stop + 1]
+            labels[keep] = err[:stop]
+            previous[keep[1:]] = err[:stop - 1]
+            previous[keep[0]] = 0.0
+            if stop < len(seg):
+                restarts += 1
+                again.append((seg[stop:], states[seg[stop]]))
+        pending = again
+    rows = np.flatnonzero(np.isfinite(labels))
+    dataset = MDEDataset(start_pred[rows], actions[rows], next_states[rows], next_pred[rows],
+                         labels[rows], domain, previous[rows])
+    return dataset, {"episodes": len(segments), "restarts": restarts, "rows": rows}
 
 
 def _predict_batched(dynamics_predict: DynamicsPredict, states, actions, batch_size):
@@ -206,6 +355,70 @@ def relabel(dataset: MDEDataset, dynamics_predict: DynamicsPredict,
                          f"{dataset.next_states.shape}")
     labels = np.asarray(dataset.domain.distance(pred, dataset.next_states), dtype=float)
     return replace(dataset, predicted_next=pred, labels=labels)
+
+
+# ---------------------------------------------------------------------------------------
+# Calibration
+# ---------------------------------------------------------------------------------------
+def accuracy_at_threshold(predicted, labels, d_max: float) -> float | None:
+    """Share of edges on the same side of ``d_max`` in prediction and label; None (undefined)
+    when no label is below ``d_max``: then an MDE that rejects everything scores 1.0 and the
+    figure says nothing about the region the planner needs."""
+    predicted, labels = np.asarray(predicted, float), np.asarray(labels, float)
+    if labels.size == 0 or not np.any(labels < d_max):
+        return None
+    return float(np.mean((predicted < d_max) == (labels < d_max)))
+
+
+def _summary(predicted, labels) -> dict:
+    if labels.size == 0:
+        return {"edges": 0}
+    mean_label = float(labels.mean())
+    return {"edges": int(labels.size),
+            "mean_predicted": float(predicted.mean()), "mean_label": mean_label,
+            "median_predicted": float(np.median(predicted)),
+            "median_label": float(np.median(labels)),
+            # > 1: over-predicts (rejects edges it could accept); < 1: under-predicts
+            "ratio_of_means": float(predicted.mean() / mean_label) if mean_label > 0 else None}
+
+
+def calibration(predicted, labels, d_max: float, contact=None, bins: int = 4) -> dict:
+    """Predicted vs label error of an MDE on a set of edges (for the iteration record).
+
+    ``contact`` (N,) bool splits the figures into free space and contact (the earlier study's
+    free-space under-prediction: 0.004 vs 0.044 m). ``bins``: label quantile bins, each with
+    its mean label and mean prediction (the calibration curve). Shares below ``d_max`` in
+    prediction and label, the share of accepted edges (predicted < d_max) whose label is not,
+    and :func:`accuracy_at_threshold`."""
+    predicted = np.asarray(predicted, dtype=float).reshape(-1)
+    labels = np.asarray(labels, dtype=float).reshape(-1)
+    out = _summary(predicted, labels)
+    if labels.size == 0:
+        out["accuracy_at_d_max"] = None
+        return out
+    accept = predicted < d_max
+    out.update({
+        "d_max": float(d_max),
+        "labels_below_d_max": float(np.mean(labels < d_max)),
+        "predicted_below_d_max": float(np.mean(accept)),
+        "accepted_above_d_max": (float(np.mean(labels[accept] >= d_max)) if accept.any()
+                                 else None),
+        "accuracy_at_d_max": accuracy_at_threshold(predicted, labels, d_max),
+        "mean_absolute_error": float(np.mean(np.abs(predicted - labels))),
+    })
+    if contact is not None:
+        contact = np.asarray(contact, dtype=bool).reshape(-1)
+        out["free_space"] = _summary(predicted[~contact], labels[~contact])
+        out["contact"] = _summary(predicted[contact], labels[contact])
+    edges = np.unique(np.quantile(labels, np.linspace(0.0, 1.0, bins + 1)))
+    which = np.clip(np.searchsorted(edges, labels, side="right") - 1, 0, len(edges) - 2) \
+        if len(edges) > 1 else np.zeros(labels.size, dtype=int)
+    out["by_label_quantile"] = [
+        {"label_low": float(edges[b]) if len(edges) > 1 else float(labels.min()),
+         "mean_label": float(labels[which == b].mean()),
+         "mean_predicted": float(predicted[which == b].mean()), "edges": int(np.sum(which == b))}
+        for b in range(max(len(edges) - 1, 1)) if np.any(which == b)]
+    return out
 
 
 # ---------------------------------------------------------------------------------------
@@ -549,7 +762,10 @@ class MDENetwork(nn.Module):
             else:
                 raise ValueError("MDENetwork: this network uses voxels but no crops were given")
             h = torch.cat([h, v if voxel_index is None else v[voxel_index]], dim=-1)
-        return nn.functional.softplus(self.head(h)).squeeze(-1) * self.label_scale
+        out = self.head(h).squeeze(-1)
+        if self.config.output == "linear":
+            return (out + math.log(2.0)) * self.label_scale
+        return nn.functional.softplus(out) * self.label_scale
 
 
 # ---------------------------------------------------------------------------------------
@@ -579,7 +795,8 @@ class ModelDeviationEstimator:
         self.normalised = False
         gen_state = torch.random.get_rng_state()
         torch.manual_seed(seed)
-        self.net = MDENetwork(feature_dim(self.domain), self.config, crop_spec)
+        self.net = MDENetwork(feature_dim(self.domain) + int(self.config.previous_error_input),
+                              self.config, crop_spec)
         torch.random.set_rng_state(gen_state)
         self.inference_batch_size = 1024
         # Inference builds no crops (SparseFirstLayer); False: the dense crops, as in training.
@@ -593,13 +810,19 @@ class ModelDeviationEstimator:
         self._sparse = None
 
     # -- inputs -------------------------------------------------------------------------
+    @property
+    def uses_previous_error(self) -> bool:
+        """Whether :meth:`predict_error` reads ``previous_errors`` (a planner passes the parent
+        node's predicted error, 0 at the root; see :attr:`MDEConfig.previous_error_input`)."""
+        return bool(self.config.previous_error_input)
+
     def set_scene(self, scene: VoxelGrid | None) -> None:
         """Use another scene grid (for example the target scene after the source one)."""
         self.scene = scene
         self._sparse = None
 
     def _inputs(self, states, actions, predicted_next, sparse: bool = False,
-                share: bool | None = None):
+                share: bool | None = None, previous_errors=None):
         """The network's inputs: (features (B, F) float32, the voxel branch's input or None,
         index (B,) or None).
 
@@ -609,7 +832,7 @@ class ModelDeviationEstimator:
         (the planner's K candidates per extension): U distinct rows and ``index`` (B,) into
         them; ``index`` is None when it has one row per input row (sharing off, or every row
         differs from the one before)."""
-        states, feats = self._features(states, actions, predicted_next)
+        states, feats = self._features(states, actions, predicted_next, previous_errors)
         if self.crop_spec is None:
             return feats, None, None
         firsts, index = states, None
@@ -623,11 +846,14 @@ class ModelDeviationEstimator:
                   else torch.from_numpy(self.crops(firsts)))
         return feats, voxels, index
 
-    def _features(self, states, actions, predicted_next):
+    def _features(self, states, actions, predicted_next, previous_errors=None):
         """(states as float arrays, the state-MLP features (B, F) float32 tensor): the one
-        check of the inputs (:func:`check_mde_inputs`) and of :attr:`inference_backend`."""
+        check of the inputs (:func:`check_mde_inputs`) and of :attr:`inference_backend`.
+        With :attr:`uses_previous_error` the last feature is ``previous_errors`` (B,)
+        (None: zeros, an edge from an observed state)."""
         states, actions, predicted_next = check_mde_inputs(self.domain, states, actions,
                                                            predicted_next)
+        previous = self._previous(previous_errors, states.shape[0])
         backend = self.inference_backend
         check_choice("ModelDeviationEstimator.inference_backend", backend, INFERENCE_BACKENDS)
         if self.sparse_inference and backend == "numba" and _base_features(self.domain):
@@ -636,7 +862,25 @@ class ModelDeviationEstimator:
         else:
             feats = torch.from_numpy(
                 mde_features(self.domain, states, actions, predicted_next).astype(np.float32))
+        if previous is not None:
+            feats = torch.cat([feats, torch.from_numpy(previous.astype(np.float32))[:, None]],
+                              dim=1)
         return states, feats
+
+    def _previous(self, previous_errors, batch: int):
+        """``previous_errors`` as (B,) float64 (zeros if None) when the network reads them,
+        else None; ValueError naming the array if its shape or values are wrong."""
+        if not self.uses_previous_error:
+            return None
+        if previous_errors is None:
+            return np.zeros(batch)
+        previous = np.asarray(previous_errors, dtype=float).reshape(-1)
+        if previous.shape != (batch,):
+            raise ValueError(f"MDE: previous_errors must be (B,) = ({batch},), got "
+                             f"{np.shape(previous_errors)}")
+        if not np.all(np.isfinite(previous)):
+            raise ValueError("MDE: previous_errors contains NaN or inf")
+        return previous
 
     def _sparse_first_layer(self) -> SparseFirstLayer:
         # Rebuilt when the scene or the first-level weights change (torch bumps a tensor's
@@ -654,9 +898,15 @@ class ModelDeviationEstimator:
         return patch_crops(states, self.crop_spec, self.scene, self.net.cnn.layout)
 
     # -- inference ------------------------------------------------------------------------
-    def predict_error(self, states, actions, predicted_next) -> np.ndarray:
-        """Predicted model error d_hat (B,) for batched numpy inputs (B, S), (B, A), (B, S)."""
+    def predict_error(self, states, actions, predicted_next, previous_errors=None) -> np.ndarray:
+        """Predicted model error d_hat (B,) for batched numpy inputs (B, S), (B, A), (B, S).
+
+        ``previous_errors`` (B,): the error of each edge's start state (a planner: the parent
+        node's predicted error; None: 0, an observed start). Read only when
+        :attr:`uses_previous_error`."""
         states = np.asarray(states, dtype=float)
+        if previous_errors is not None and self.uses_previous_error:
+            previous_errors = np.asarray(previous_errors, dtype=float).reshape(-1)
         n = states.shape[0] if states.ndim == 2 else -1
         if n == 0:
             return np.zeros(0)
@@ -669,7 +919,9 @@ class ModelDeviationEstimator:
                 sl = slice(i, i + step)
                 sparse = self.sparse_inference and self.crop_spec is not None
                 feats, voxels, index = self._inputs(
-                    states[sl], np.asarray(actions)[sl], np.asarray(predicted_next)[sl], sparse)
+                    states[sl], np.asarray(actions)[sl], np.asarray(predicted_next)[sl], sparse,
+                    previous_errors=None if previous_errors is None or not self.uses_previous_error
+                    else previous_errors[sl])
                 if sparse:
                     pred = self.net(feats, first_layer=voxels, voxel_index=index)
                 else:
@@ -683,7 +935,7 @@ class ModelDeviationEstimator:
     def fit_normalisation(self, dataset: MDEDataset) -> None:
         """Feature mean/std and label scale from ``dataset`` (done once, when training from
         scratch; fine-tuning keeps them so the network's inputs mean the same)."""
-        feats = mde_features(self.domain, dataset.states, dataset.actions, dataset.predicted_next)
+        feats = dataset_features(self, dataset)
         mean = feats.mean(axis=0)
         std = np.maximum(feats.std(axis=0), 1e-3)
         self.net.feature_mean.copy_(torch.from_numpy(mean.astype(np.float32)))
@@ -705,9 +957,14 @@ class ModelDeviationEstimator:
         return train_mde(self, dataset, epochs=epochs, validation=validation, seed=seed,
                          from_scratch=from_scratch, max_seconds=max_seconds, progress=progress)
 
+    def predict_on(self, dataset: MDEDataset) -> np.ndarray:
+        """d_hat (N,) for every edge of ``dataset`` (its previous errors included)."""
+        return self.predict_error(dataset.states, dataset.actions, dataset.predicted_next,
+                                  dataset.previous_errors)
+
     def loss_on(self, dataset: MDEDataset) -> float:
         """The weighted MDE loss over a whole dataset (no gradient)."""
-        pred = self.predict_error(dataset.states, dataset.actions, dataset.predicted_next)
+        pred = self.predict_on(dataset)
         return float(mde_loss(torch.from_numpy(pred), torch.from_numpy(dataset.labels),
                               self.config.k))
 
@@ -849,6 +1106,15 @@ def _plain(obj):
     return obj
 
 
+def dataset_features(mde: ModelDeviationEstimator, dataset: MDEDataset) -> np.ndarray:
+    """The state-MLP features (N, F) of a dataset's edges (float64): :func:`mde_features`,
+    then the previous error when ``mde`` reads it."""
+    feats = mde_features(mde.domain, dataset.states, dataset.actions, dataset.predicted_next)
+    if mde.uses_previous_error:
+        feats = np.concatenate([feats, dataset.previous_errors[:, None]], axis=1)
+    return feats
+
+
 def train_mde(mde: ModelDeviationEstimator, dataset: MDEDataset, epochs: int = 10,
               validation: MDEDataset | None = None, seed: int = 0, from_scratch: bool = False,
               max_seconds: float | None = None, progress: bool = False) -> dict:
@@ -869,8 +1135,7 @@ def train_mde(mde: ModelDeviationEstimator, dataset: MDEDataset, epochs: int = 1
     rng = np.random.default_rng(seed)
     opt = torch.optim.Adam(mde.net.parameters(), lr=cfg.lr)
     # Features are cheap to precompute once; crops are built per batch (16 kB a sample).
-    all_feats = torch.from_numpy(mde_features(mde.domain, dataset.states, dataset.actions,
-                                              dataset.predicted_next).astype(np.float32))
+    all_feats = torch.from_numpy(dataset_features(mde, dataset).astype(np.float32))
     labels = torch.from_numpy(dataset.labels.astype(np.float32))
     history = {"train_loss": [], "val_loss": [], "seconds": 0.0}
     start = time.perf_counter()

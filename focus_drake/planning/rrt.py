@@ -73,6 +73,7 @@ import numpy as np
 
 from focus_drake.domains.base import Domain
 from focus_drake.learning.thresholds import model_d_max
+from focus_drake.planning.mde_inputs import chained_errors, node_previous_errors
 from focus_drake.planning.sampling import default_projection
 from focus_drake.planning.smoothing import shortcut_smooth
 
@@ -531,6 +532,8 @@ def _extend_round(tree, num_e, goal, dynamics, mde, feasible, sample_actions, do
     step_under = np.ones((max_steps, b), dtype=bool)
     checks = _Checks(state0, step_states, step_actions, num_steps, step_errors, step_under,
                      feasible, mde, d_max, stats)
+    # MDE input: the parent node's predicted error (0 at the root; planning.mde_inputs)
+    checks.parent_errors = np.repeat(node_previous_errors(tree.error[nearest]), num_k)
     chosen = np.full(num_e, -1, dtype=np.int64)
     pos = np.zeros(num_e, dtype=np.int64)  # rank of the next candidate to check
     pending = np.flatnonzero(num_alive > 0)
@@ -626,6 +629,7 @@ class _Checks:
         self.num_steps, self.step_errors, self.step_under = num_steps, step_errors, step_under
         self.stages = feasibility_stages(feasible)
         self.mde, self.d_max, self.stats = mde, d_max, stats
+        self.parent_errors = np.zeros(len(state0))  # the MDE's previous-error input per candidate
 
     def _pairs(self, cand):
         """(lengths, step, candidate, state, action, next state) of every step of ``cand``."""
@@ -664,8 +668,9 @@ class _Checks:
         sel = np.flatnonzero(np.repeat(ok, lengths))
         if sel.size == 0:
             return ok
-        err = np.asarray(self.mde.predict_error(x[sel], u[sel], x_next[sel]),
-                         dtype=float).reshape(sel.size)
+        # The steps of each candidate are consecutive in sel: each reads the error before it.
+        err = chained_errors(self.mde, x[sel], u[sel], x_next[sel], lengths[ok],
+                             self.parent_errors[cand[ok]])
         self.stats.mde_edges += sel.size
         under = err < self.d_max
         self.stats.mde_rejections += int((~under).sum())

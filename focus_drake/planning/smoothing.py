@@ -26,6 +26,7 @@ from typing import Callable
 import numpy as np
 
 from focus_drake.domains.base import Domain
+from focus_drake.planning.mde_inputs import chained_errors
 
 
 @dataclass
@@ -58,7 +59,8 @@ def rollout(
         a = action.reshape(1, -1)
         nxt = np.asarray(dynamics.predict(states[-1], a), dtype=float).reshape(1, -1)
         if mde is not None:
-            errors[t] = float(np.asarray(mde.predict_error(states[-1], a, nxt)).reshape(-1)[0])
+            previous = errors[t - 1] if t > 0 else 0.0
+            errors[t] = float(chained_errors(mde, states[-1], a, nxt, [1], [previous])[0])
         ok[t] = bool(np.isfinite(nxt).all())
         if feasible is not None:
             ok[t] &= bool(np.asarray(feasible(states[-1], a, nxt)).reshape(-1)[0])
@@ -174,8 +176,12 @@ def shortcut_smooth(
         if mde is not None:
             sel = np.flatnonzero(np.repeat(feasible_try, lengths))
             if sel.size:
-                err[sel] = np.asarray(mde.predict_error(x[sel], u[sel], xn[sel]),
-                                      dtype=float).reshape(sel.size)
+                # each try's sub-path starts from the error at its first state (state i: the
+                # error of the edge into it, 0 at the start; planning.mde_inputs)
+                first = np.array([errors[tries_i[c] - 1] if tries_i[c] > 0 else 0.0
+                                  for c in cand[feasible_try]])
+                err[sel] = chained_errors(mde, x[sel], u[sel], xn[sel], lengths[feasible_try],
+                                          first)
             under = err < d_max
         keep_all = np.concatenate([keeps[c] for c in cand])
         valid = np.logical_and.reduceat(ok & (under | keep_all), starts)

@@ -34,6 +34,10 @@ class ModelDeviationEstimatorSystem(LeafSystem):
         predicted_rope_state (3N): the dynamics model's predicted next rope points.
         predicted_gripper_positions (6): the predicted next gripper positions.
 
+    An MDE trained on open-loop labels (``mde.uses_previous_error``) has one more input port,
+    ``previous_error`` (1): the error of the edge's start state (the parent node's predicted
+    error in a tree; unconnected: 0, an observed start state).
+
     For any other domain (for example water) the ports are ``state`` (S), ``action`` (A) and
     ``predicted_state`` (S) instead, in the domain's units.
 
@@ -63,6 +67,9 @@ class ModelDeviationEstimatorSystem(LeafSystem):
             self._action_port = self.DeclareVectorInputPort("action", dom.action_dim)
             self._predicted_ports = [self.DeclareVectorInputPort("predicted_state",
                                                                  dom.state_dim)]
+        # An MDE trained on open-loop labels reads the error of the edge's start state.
+        self._previous_port = (self.DeclareVectorInputPort("previous_error", 1)
+                               if mde.uses_previous_error else None)
         self._cache = self.DeclareCacheEntry(
             "mde_predicted_error",
             ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(1)),
@@ -83,11 +90,21 @@ class ModelDeviationEstimatorSystem(LeafSystem):
         state = self._read(self._state_ports, context)[None]
         action = self._action_port.Eval(context)[None]
         predicted = self._read(self._predicted_ports, context)[None]
-        value.set_value(self._mde.predict_error(state, action, predicted).astype(float))
+        previous = None
+        if self._previous_port is not None and self._previous_port.HasValue(context):
+            previous = self._previous_port.Eval(context)
+        value.set_value(self._mde.predict_error(state, action, predicted,
+                                                previous_errors=previous).astype(float))
 
     def _output_error(self, context, output) -> None:
         output.SetFromVector(self._cache.Eval(context))
 
-    def predict_batch(self, states, actions, predicted_next) -> np.ndarray:
-        """Batched d_hat (B,) for full states (B, S), actions (B, A), predictions (B, S)."""
-        return self._mde.predict_error(states, actions, predicted_next)
+    @property
+    def uses_previous_error(self) -> bool:
+        return self._mde.uses_previous_error
+
+    def predict_batch(self, states, actions, predicted_next, previous_errors=None) -> np.ndarray:
+        """Batched d_hat (B,) for full states (B, S), actions (B, A), predictions (B, S) and
+        (an MDE with the previous-error input) the start states' errors (B,) (None: 0)."""
+        return self._mde.predict_error(states, actions, predicted_next,
+                                       previous_errors=previous_errors)

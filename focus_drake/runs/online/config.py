@@ -19,6 +19,12 @@ METHODS = {
 PHI_COUNTERS = ("fine_tune", "global")
 
 
+MDE_LABELS = ("open_loop", "one_step")
+
+
+MDE_LABEL_POLICIES = ("in_sample", "out_of_fold")
+
+
 EXECUTIONS = ("open_loop", "closed_loop")
 
 
@@ -81,6 +87,19 @@ class OnlineConfig:
     mde_epochs_initial: int = 10  # from scratch after the first iteration
     mde_epochs: int = 10  # fine-tuning after later iterations
     mde_lr: float = 5e-4
+    # MDE labels (docs/online.md, "The MDE"): "open_loop" = the error of each episode's open-loop
+    # rollout from its first state under the model just fine-tuned, with the previous step's
+    # error as an input (the original's make_mde_dataset(step=999)); "one_step" = each
+    # transition predicted from its observed state, no previous-error input (the earlier code)
+    mde_labels: str = "open_loop"
+    # which model labels an episode: "in_sample" = the model fine-tuned on it (the original);
+    # "out_of_fold" = a model fine-tuned the same way without the episode's fold
+    mde_label_policy: str = "in_sample"
+    mde_label_folds: int = 2  # out_of_fold: episodes split into this many folds
+    # the voxel crop around the rope centroid: mde_crop_size^3 voxels of mde_crop_resolution m
+    mde_crop_size: int = 32
+    mde_crop_resolution: float = 0.025
+    mde_output: str = "softplus"  # "softplus" or "linear" (learning.mde.MDEConfig.output)
     # evaluation-style execution (used by focus_drake.runs.online.evaluate_run)
     replan_error: float = 0.25
     async_finetune: bool = False
@@ -111,6 +130,14 @@ class OnlineConfig:
         if self.execution not in EXECUTIONS:
             raise InputError(f"{name('execution')}: unknown '{self.execution}'; known: "
                              f"{', '.join(EXECUTIONS)}")
+        for field, known in (("mde_labels", MDE_LABELS), ("mde_label_policy", MDE_LABEL_POLICIES),
+                             ("mde_output", ("softplus", "linear"))):
+            if getattr(self, field) not in known:
+                raise InputError(f"{name(field)}: unknown '{getattr(self, field)}'; known: "
+                                 f"{', '.join(known)}")
+        if self.mde_crop_size < 4 or self.mde_crop_size % 4:
+            raise InputError(f"{name('mde_crop_size')}: must be a multiple of 4 (the first patch "
+                             f"convolution's factor), got {self.mde_crop_size}")
         if self.closed_loop_every < 1:
             raise InputError(f"{name('closed_loop_every')}: must be >= 1, got {self.closed_loop_every}")
         for field in ("gamma", "d_max", "closed_loop_deviation"):
@@ -129,10 +156,19 @@ class OnlineConfig:
             raise ValueError(f"OnlineConfig: unknown fields {unknown}")
         # Runs recorded before the batched planner used its sequential form (E = 1, one
         # shortcut try at a time), which these settings reproduce bit for bit.
-        legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1}
+        legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1,
+                  # ... and before the open-loop MDE, with one-step labels on a 16^3 crop at 5 cm
+                  "mde_labels": "one_step", "mde_crop_size": 16, "mde_crop_resolution": 0.05}
         # Run folders written before calibration stored 0.0 for "the domain's": not given (None).
         d = {**d, **{k: None for k in ("gamma", "d_max") if d.get(k) in (0, 0.0)}}
         return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
+
+    def mde_config(self):
+        """The :class:`focus_drake.learning.mde.MDEConfig` of this run's MDE."""
+        from focus_drake.learning.mde import MDEConfig, patch_levels_for
+
+        return MDEConfig(lr=self.mde_lr, previous_error_input=self.mde_labels == "open_loop",
+                         output=self.mde_output, patch_levels=patch_levels_for(self.mde_crop_size))
 
     @property
     def finetune_method(self) -> str:

@@ -28,7 +28,6 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json."""
     from focus_drake.domains import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
-    from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
     from focus_drake.learning.thresholds import model_d_max, model_gamma
     from focus_drake.learning.trainer import TrainConfig, fine_tune
 
@@ -78,28 +77,125 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
         record["gamma"] = float(gamma)
     save_dynamics(model, dynamics_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method})
     if cfg.uses_mde and transitions is not None:
-        prev_mde = mde_path(run_dir, iteration - 1)
-        first = not prev_mde.exists()
-        if first:
-            mde = ModelDeviationEstimator(domain, MDEConfig(lr=cfg.mde_lr), scene=_scene_grid(cfg),
-                                          seed=cfg.seed)
-        else:
-            mde = load_mde_checkpoint(prev_mde, domain)
-        # Labels from the CURRENT (just fine-tuned) dynamics model.
-        dataset = MDEDataset.from_transitions(transitions, domain, model.predict)
-        hist = mde.train(dataset, epochs=cfg.mde_epochs_initial if first else cfg.mde_epochs,
-                         seed=cfg.seed * 1000 + iteration, from_scratch=first, progress=progress)
-        predicted = mde.predict_error(dataset.states, dataset.actions, dataset.predicted_next)
-        record["mde"] = {
-            "train_loss": float(hist["train_loss"][-1]) if hist.get("train_loss") else float("nan"),
-            "label_mean": float(dataset.labels.mean()),
-            "accuracy_at_d_max": float(np.mean((predicted < d_max) == (dataset.labels < d_max))),
-            "from_scratch": first,
-        }
-        mde.save(mde_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method})
+        def refit_dynamics(subset):
+            """The fine-tune above on a subset of the data (the MDE's out-of-fold labels)."""
+            return fine_tune(load_dynamics_checkpoint(prev, None), subset, cfg.finetune_method,
+                             domain, tc)[0]
+
+        record.update(finetune_mde(run_dir, cfg, iteration, domain, model, transitions, d_max,
+                                   refit_dynamics, progress=progress))
     record["seconds"] = round(time.time() - t0, 2)
     atomic_write_json(iteration_record_path(run_dir, iteration), record)
     return record
+
+
+# ---------------------------------------------------------------------------------------
+# The MDE half (docs/online.md, "The MDE")
+# ---------------------------------------------------------------------------------------
+def finetune_mde(run_dir, cfg: OnlineConfig, iteration: int, domain, model, transitions, d_max,
+                 refit_dynamics, progress: bool = False) -> dict:
+    """Train (iteration 0 or no earlier MDE: from scratch) or fine-tune the MDE on labels from
+    ``model``, the dynamics model just fine-tuned on ``transitions``; writes models/mde_III.pt.
+
+    Before training, the previous iteration's MDE is checked on this iteration's episodes,
+    which it has not seen (labelled with the dynamics model it was trained for, the one these
+    episodes were planned with): the held-out calibration. ``refit_dynamics(transitions) ->
+    model``: the same dynamics fine-tune on a subset (``mde_label_policy = "out_of_fold"``).
+    Returns the record's ``mde`` (flat figures) and ``mde_calibration`` entries."""
+    from focus_drake.learning.mde import ModelDeviationEstimator, calibration
+
+    t0 = time.time()
+    prev_mde = mde_path(run_dir, iteration - 1)
+    first = not prev_mde.exists()
+    held_out = None
+    if first:
+        mde = ModelDeviationEstimator(domain, cfg.mde_config(), _crop_spec(cfg, domain),
+                                      scene=_scene_grid(cfg), seed=cfg.seed)
+    else:
+        mde = load_mde_checkpoint(prev_mde, domain)
+        new = _iteration_transitions(run_dir, cfg, iteration)
+        if new is not None:
+            old_model = load_dynamics_checkpoint(dynamics_path(run_dir, iteration - 1), None)
+            ds, contact, _ = mde_labels(cfg, domain, old_model.predict, new)
+            held_out = calibration(mde.predict_on(ds), ds.labels, d_max, contact)
+            held_out["mde_iteration"] = iteration - 1
+    dataset, contact, info = mde_labels(cfg, domain, model.predict, transitions, refit_dynamics)
+    hist = mde.train(dataset, epochs=cfg.mde_epochs_initial if first else cfg.mde_epochs,
+                     seed=cfg.seed * 1000 + iteration, from_scratch=first, progress=progress)
+    in_sample = calibration(mde.predict_on(dataset), dataset.labels, d_max, contact)
+    mde.save(mde_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method})
+    summary = {
+        "train_loss": float(hist["train_loss"][-1]) if hist.get("train_loss") else float("nan"),
+        "label_mean": float(dataset.labels.mean()),
+        # None (undefined) when no label is below d_max (learning.mde.accuracy_at_threshold)
+        "accuracy_at_d_max": in_sample["accuracy_at_d_max"],
+        "labels_below_d_max": in_sample["labels_below_d_max"],
+        "predicted_below_d_max": in_sample["predicted_below_d_max"],
+        "held_out_ratio_of_means": None if held_out is None else held_out.get("ratio_of_means"),
+        "labels": cfg.mde_labels,
+        "label_policy": cfg.mde_label_policy,
+        "rollout_restarts": int(info.get("restarts", 0)),
+        "from_scratch": first,
+        "seconds": round(time.time() - t0, 2),
+    }
+    return {"mde": summary, "mde_calibration": {"in_sample": in_sample, "held_out": held_out}}
+
+
+def mde_labels(cfg: OnlineConfig, domain, predict, transitions, refit_dynamics=None):
+    """The MDE's training edges for ``transitions`` under the dynamics ``predict``: (dataset,
+    contact (N,) of each edge, info). ``cfg.mde_labels``: "open_loop" rolls each episode out
+    from its first state (:func:`focus_drake.learning.mde.open_loop_dataset`), "one_step"
+    predicts each transition from its observed state. ``cfg.mde_label_policy = "out_of_fold"``
+    labels the episodes of each of ``cfg.mde_label_folds`` folds with ``refit_dynamics`` of the
+    other folds instead (None: in-sample)."""
+    from focus_drake.learning.mde import MDEDataset, open_loop_dataset
+
+    def label(sub, fn):
+        if cfg.mde_labels == "open_loop":
+            ds, info = open_loop_dataset(sub, domain, fn)
+            return ds, np.asarray(sub.contact, bool)[info["rows"]], info
+        return MDEDataset.from_transitions(sub, domain, fn), np.asarray(sub.contact, bool), {}
+
+    episodes = np.unique(transitions.trajectory)
+    if cfg.mde_label_policy != "out_of_fold" or refit_dynamics is None or len(episodes) < 2:
+        return label(transitions, predict)
+    folds = min(cfg.mde_label_folds, len(episodes))
+    fold_of = {e: k % folds for k, e in enumerate(episodes)}  # interleaved: every fold spans the run
+    which = np.array([fold_of[e] for e in transitions.trajectory])
+    parts, contacts, restarts = [], [], 0
+    for f in range(folds):
+        fold_model = refit_dynamics(transitions.subset(which != f))
+        ds, contact, info = label(transitions.subset(which == f), fold_model.predict)
+        parts.append(ds)
+        contacts.append(contact)
+        restarts += int(info.get("restarts", 0))
+    joined = MDEDataset(*(np.concatenate([getattr(p, k) for p in parts]) for k in
+                          ("states", "actions", "next_states", "predicted_next", "labels")),
+                        domain, np.concatenate([p.previous_errors for p in parts]))
+    return joined, np.concatenate(contacts), {"restarts": restarts, "folds": folds}
+
+
+def _iteration_transitions(run_dir, cfg: OnlineConfig, iteration: int):
+    """The transitions of ``iteration``'s episodes alone (None if they executed nothing)."""
+    from focus_drake.data import load_trajectory, trajectories_to_transitions, trajectory_path
+
+    first = iteration * cfg.episodes_per_iteration
+    trajs = [load_trajectory(trajectory_path(Path(run_dir) / "data", k))
+             for k in range(first, first + cfg.episodes_per_iteration)]
+    trajs = [{k: t[k] for k in ("states", "actions", "contact")} for t in trajs
+             if t["actions"].shape[0] > 0]
+    return trajectories_to_transitions(trajs) if trajs else None
+
+
+def _crop_spec(cfg: OnlineConfig, domain):
+    """The run's crop (mde_crop_size^3 at mde_crop_resolution) for a domain with voxels."""
+    from focus_drake.learning.mde import resolve_config
+    from focus_drake.voxels import CropSpec
+
+    if not resolve_config(cfg.mde_config(), domain).use_voxels:
+        return None
+    return CropSpec.for_state_dim(domain.state_dim, size=cfg.mde_crop_size,
+                                  resolution=cfg.mde_crop_resolution)
 
 
 _SCENE_GRIDS = {}
