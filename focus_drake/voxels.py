@@ -395,6 +395,14 @@ class CropSpec:
         n = (int(state_dim) - 6) // 3
         return CropSpec(num_points=n, left_gripper=3 * n, right_gripper=3 * n + 3, **settings)
 
+    @staticmethod
+    def oversample_for(resolution: float, finest: float = 0.025) -> int:
+        """The ``env_oversample`` that puts the environment grid's cells near ``finest`` m but
+        never finer than the crop (5 cm -> 2, the default; 2.5 cm and 2 cm -> 1). The first
+        layer's precomputed table has a row per cell of that grid (79 MB for the target scene
+        at 2.5 cm), so a finer crop does not make it larger."""
+        return max(1, int(round(float(resolution) / finest)))
+
     @property
     def num_voxels(self) -> int:
         return self.size ** 3

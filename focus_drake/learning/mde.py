@@ -131,17 +131,20 @@ class MDEConfig(KeepsTuples):
 
 
 def patch_levels_for(size: int) -> tuple:
-    """Patch levels for a crop of ``size`` (a multiple of 4) voxels per side: a 4^3 patch
-    convolution to 32 channels, then 2^3 ones to 64 channels while the cells per side stay
-    even and above 2 (16 -> the default ((4, 32), (2, 64)); 32 -> ((4, 32), (2, 64), (2, 64)))."""
+    """Patch levels for a crop of ``size`` (a multiple of 4) voxels per side: one patch
+    convolution of factor size / 4 to 32 channels (4^3 cells, whatever the resolution), then
+    a 2^3 one to 64 channels (16 -> the default ((4, 32), (2, 64)); 32 -> ((8, 32), (2, 64))).
+
+    Why this shape: the first level is never computed densely at inference
+    (:class:`SparseFirstLayer`: the scene's share is a precomputed table, the rope and grippers
+    add a weight column per occupied voxel), so a finer crop costs the planner little as long
+    as the cells after it stay 4^3; only the table (once per weights) and training, which
+    builds dense crops, grow with size^3. A 4^3 first level on a 32^3 crop (8^3 cells) made
+    each distinct start state about 9x dearer (docs/online.md, "The MDE")."""
     size = int(size)
     if size < 4 or size % 4:
         raise ValueError(f"patch_levels_for: the crop size must be a multiple of 4, got {size}")
-    levels, cells = [(4, 32)], size // 4
-    while cells > 2 and cells % 2 == 0:
-        levels.append((2, 64))
-        cells //= 2
-    return tuple(levels)
+    return ((size // 4, 32), (2, 64))
 
 
 def resolve_config(config: MDEConfig, domain: Domain) -> MDEConfig:

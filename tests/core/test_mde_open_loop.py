@@ -176,6 +176,6 @@ def test_calibration_figures():
 
 def test_patch_levels_for_crop_sizes():
     assert patch_levels_for(16) == ((4, 32), (2, 64))
-    assert patch_levels_for(32) == ((4, 32), (2, 64), (2, 64))
+    assert patch_levels_for(32) == ((8, 32), (2, 64))
     with pytest.raises(ValueError, match="multiple of 4"):
         patch_levels_for(18)

@@ -36,6 +36,44 @@ def pretrained(tmp_path_factory):
     return path
 
 
+def test_mde_held_out_calibration(pretrained, tmp_path):
+    """The iteration record's held-out calibration: the previous iteration's MDE (and the
+    dynamics model it was trained for) on the new iteration's episodes; in-sample figures of
+    the MDE just trained; both with open-loop labels (no simulation: recorded episodes)."""
+    from mde_problems import free_space_dynamics, random_actions, random_ropes
+
+    from focus_drake.data import (load_trajectory, save_trajectory, trajectories_to_transitions,
+                                  trajectory_path)
+    from focus_drake.learning.checkpoint import save_dynamics
+    from focus_drake.runs.online.episode import load_dynamics_checkpoint
+    from focus_drake.runs.online.finetune import finetune_mde
+    from focus_drake.runs.online.run_folder import dynamics_path, mde_path
+
+    cfg = tiny_config(pretrained, episodes_per_iteration=1, mde_crop_size=16,
+                      mde_crop_resolution=0.05)
+    rng = np.random.default_rng(0)
+    for k in range(2):  # one episode per iteration, 6 actions each
+        states = [random_ropes(rng, 1, spread=0.1)[0]]
+        actions = random_actions(rng, np.repeat(states[0][None], 6, axis=0))
+        for a in actions:
+            states.append(free_space_dynamics(states[-1][None], a[None])[0])
+        save_trajectory(tmp_path / "data", k, np.array(states), actions, np.zeros(6, bool))
+    model = load_dynamics_checkpoint(pretrained, None)
+    (tmp_path / "models").mkdir()
+    save_dynamics(model, dynamics_path(tmp_path, 0))
+    both = trajectories_to_transitions([load_trajectory(trajectory_path(tmp_path / "data", k))
+                                        for k in range(2)])
+    first = both.subset(np.arange(6))
+    rec0 = finetune_mde(tmp_path, cfg, 0, model.domain, model, first, 0.04, None)
+    assert rec0["mde"]["from_scratch"] and rec0["mde_calibration"]["held_out"] is None
+    assert mde_path(tmp_path, 0).exists()
+    rec1 = finetune_mde(tmp_path, cfg, 1, model.domain, model, both, 0.04, None)
+    held = rec1["mde_calibration"]["held_out"]
+    assert held["mde_iteration"] == 0 and held["edges"] == 6
+    assert rec1["mde_calibration"]["in_sample"]["edges"] == 12 and not rec1["mde"]["from_scratch"]
+    assert rec1["mde"]["held_out_ratio_of_means"] == held["ratio_of_means"]
+
+
 def tiny_config(pretrained, **overrides):
     # Extension-limited (not time-limited) planning so that runs are deterministic.
     base = dict(method="focus", scenario="source_rope", pretrained=str(pretrained), iterations=2,
@@ -54,7 +92,17 @@ def test_tiny_online_run(pretrained, tmp_path):
         assert (tmp_path / "run" / "models" / f"dynamics_{it:03d}.pt").exists()
         assert (tmp_path / "run" / "models" / f"mde_{it:03d}.pt").exists()
         rec = json.loads((tmp_path / "run" / "iterations" / f"iteration_{it:03d}.json").read_text())
-        assert rec["transitions"] > 0 and 0.0 <= rec["mde"]["accuracy_at_d_max"] <= 1.0
+        assert rec["transitions"] > 0
+        acc = rec["mde"]["accuracy_at_d_max"]  # None: no label below d_max
+        assert (acc is None) == (rec["mde"]["labels_below_d_max"] == 0.0)
+        assert acc is None or 0.0 <= acc <= 1.0
+        assert rec["mde"]["labels"] == "open_loop" and rec["mde"]["label_policy"] == "in_sample"
+        cal = rec["mde_calibration"]  # predicted vs label: in-sample, and the previous MDE held out
+        assert cal["in_sample"]["edges"] == rec["transitions"]
+        assert {"free_space", "contact", "ratio_of_means"} <= set(cal["in_sample"])
+        # iteration 1 checks iteration 0's MDE on iteration 1's episodes, which it never saw
+        # (none if they executed nothing; test_mde_held_out_calibration makes sure they do)
+        assert it == 1 or cal["held_out"] is None
     rows = read_episode_rows(tmp_path / "run")
     assert [r["iteration"] for r in rows] == [0, 0, 1, 1]
     assert all(r["plans"] >= 1 for r in rows)

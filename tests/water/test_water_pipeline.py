@@ -162,7 +162,8 @@ def test_online_pipeline_on_water_end_to_end(source, tmp_path):
     for it in (0, 1):
         rec = json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text())
         assert rec["transitions"] > 0
-        assert 0.0 <= rec["mde"]["accuracy_at_d_max"] <= 1.0
+        acc = rec["mde"]["accuracy_at_d_max"]  # None (undefined): no label below d_max
+        assert acc is None or 0.0 <= acc <= 1.0
         assert 0.0 <= rec["fraction_below_gamma"] <= 1.0
         mde = ModelDeviationEstimator.load(run_dir / "models" / f"mde_{it:03d}.pt", "water")
         assert mde.config.use_voxels is False

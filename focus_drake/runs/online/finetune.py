@@ -195,7 +195,8 @@ def _crop_spec(cfg: OnlineConfig, domain):
     if not resolve_config(cfg.mde_config(), domain).use_voxels:
         return None
     return CropSpec.for_state_dim(domain.state_dim, size=cfg.mde_crop_size,
-                                  resolution=cfg.mde_crop_resolution)
+                                  resolution=cfg.mde_crop_resolution,
+                                  env_oversample=CropSpec.oversample_for(cfg.mde_crop_resolution))
 
 
 _SCENE_GRIDS = {}

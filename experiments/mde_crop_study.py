@@ -1,0 +1,174 @@
+"""The MDE's crop and output layer: cost per edge and error near surfaces (issue 25, item 3).
+
+    focus-drake collect --scenario target_rope --trajectories 16 --actions 50 --seed 7 --out runs/tgt
+    python experiments/mde_crop_study.py --data runs/tgt
+
+For each crop (``--crops``, ``SIZExRESOLUTION``) an MDE is trained from scratch on open-loop
+labels (:func:`focus_drake.learning.mde.open_loop_dataset`) of the source model along the
+first trajectories of ``--data`` and tested on the last ``--test-trajectories``; its error is
+reported by the clearance of the observed rope (the smallest distance of a rope point to an
+occupied voxel of the scene grid, a Euclidean distance transform): below 3 cm, 3-10 cm and
+from 10 cm. Then its cost: ``predict_error`` edges/s on one thread, for calls as the planner
+makes them (480 edges from 16 distinct start states: 16 extensions' lazily checked
+candidates) and for 480 edges with 480 distinct starts (one candidate per extension).
+Finally the output layers (``--outputs``) are compared on the first crop of ``--compare-crop``.
+
+Prints ``name value`` lines at the end (``crop_<size>_<mm>mm_...``, ``output_<name>_...``),
+after the load average at the start and end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+
+def clearance(scene, states, num_points: int) -> np.ndarray:
+    """Smallest distance (m) of each state's rope points to an occupied scene voxel."""
+    from scipy.ndimage import distance_transform_edt
+
+    field = distance_transform_edt(~scene.occupancy) * scene.resolution
+    pts = states[:, : 3 * num_points].reshape(-1, 3)
+    idx = np.floor((pts - scene.origin) / scene.resolution).astype(int)
+    idx = np.clip(idx, 0, np.asarray(scene.shape) - 1)
+    return field[idx[:, 0], idx[:, 1], idx[:, 2]].reshape(len(states), num_points).min(axis=1)
+
+
+BINS = ((0.0, 0.03, "below_3cm"), (0.03, 0.10, "3_to_10cm"), (0.10, np.inf, "from_10cm"))
+
+
+def errors_by_clearance(pred, labels, gap, d_max) -> dict:
+    out = {}
+    for lo, hi, name in BINS:
+        sel = (gap >= lo) & (gap < hi)
+        if not sel.any():
+            continue
+        acc = None
+        if np.any(labels[sel] < d_max):
+            acc = float(np.mean((pred[sel] < d_max) == (labels[sel] < d_max)))
+        out[name] = {"edges": int(sel.sum()), "mae": float(np.mean(np.abs(pred[sel] - labels[sel]))),
+                     "mean_predicted": float(pred[sel].mean()), "mean_label": float(labels[sel].mean()),
+                     "accuracy_at_d_max": acc}
+    return out
+
+
+def planner_calls(ds, rng, starts: int, edges: int):
+    """(states, actions, predicted, previous) of ``edges`` edges from ``starts`` distinct start
+    states, each start's edges consecutive (as the planner's candidates of one extension)."""
+    pick = rng.choice(len(ds), size=starts, replace=len(ds) < starts)
+    rows = np.repeat(pick, edges // starts)
+    other = rng.choice(len(ds), size=rows.size)
+    return (ds.states[rows], ds.actions[other], ds.predicted_next[other], ds.previous_errors[other])
+
+
+def time_calls(mde, batch, repeats: int) -> float:
+    mde.predict_error(*batch[:3], previous_errors=batch[3])  # warm: tables, kernels
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        mde.predict_error(*batch[:3], previous_errors=batch[3])
+        times.append(time.perf_counter() - t0)
+    return len(batch[0]) / float(np.median(times))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", required=True, help="target dataset folder (focus-drake collect)")
+    p.add_argument("--model", default="source_rope", help="dynamics checkpoint or shipped name")
+    p.add_argument("--scenario", default="target_rope", help="scene whose voxels the MDE sees")
+    p.add_argument("--crops", default="16x0.05,32x0.025,40x0.02")
+    p.add_argument("--outputs", default="softplus,linear")
+    p.add_argument("--compare-crop", default="32x0.025", help="crop of the output comparison")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--test-trajectories", type=int, default=4)
+    p.add_argument("--max-error", type=float, default=0.15,
+                   help="an open-loop rollout restarts where its error exceeds this (m)")
+    p.add_argument("--repeats", type=int, default=5)
+    args = p.parse_args(argv)
+
+    import torch
+
+    from focus_drake.collect import make_environment
+    from focus_drake.data import list_trajectories, load_trajectory, trajectories_to_transitions
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.learning.mde import (MDEConfig, ModelDeviationEstimator, open_loop_dataset,
+                                          patch_levels_for)
+    from focus_drake.learning.thresholds import model_d_max
+    from focus_drake.paths import resolve_model_path
+    from focus_drake.threads import use_thread_policy
+    from focus_drake.voxels import CropSpec
+
+    use_thread_policy(1)
+    torch.set_num_threads(1)
+    load_start = os.getloadavg()[0]
+    model = load_dynamics(resolve_model_path(args.model), None)
+    domain = model.domain
+    d_max = model_d_max(model, domain)
+    # The trajectory files as they are (a collection still running is read too).
+    tr = trajectories_to_transitions([load_trajectory(q) for q in list_trajectories(args.data)])
+    trajs = np.unique(tr.trajectory)
+    test_traj = trajs[-args.test_trajectories:]
+    test_mask = np.isin(tr.trajectory, test_traj)
+    train_ds, _ = open_loop_dataset(tr.subset(~test_mask), domain, model.predict, args.max_error)
+    test_tr = tr.subset(test_mask)
+    test_ds, info = open_loop_dataset(test_tr, domain, model.predict, args.max_error)
+    env = make_environment(args.scenario)
+    scene = env.scene_voxels()
+    spec0 = CropSpec.for_state_dim(domain.state_dim)
+    gap = clearance(scene, test_tr.next_states[info["rows"]], spec0.num_points)
+    print(f"train edges {len(train_ds)}, test edges {len(test_ds)}, d_max {d_max:.3f}, test label "
+          f"median {np.median(test_ds.labels):.3f}, below d_max {np.mean(test_ds.labels < d_max):.2f}, "
+          f"test clearance below 3 cm {np.mean(gap < 0.03):.2f}")
+    rng = np.random.default_rng(0)
+    calls = {"16_starts": planner_calls(test_ds, rng, 16, 480),
+             "480_starts": planner_calls(test_ds, rng, 480, 480)}
+    figures = []
+
+    def build(crop: str, output: str):
+        size, res = crop.split("x")
+        size, res = int(size), float(res)
+        spec = CropSpec.for_state_dim(domain.state_dim, size=size, resolution=res,
+                                      env_oversample=CropSpec.oversample_for(res))
+        cfg = MDEConfig(previous_error_input=True, output=output, patch_levels=patch_levels_for(size))
+        return ModelDeviationEstimator(domain, cfg, spec, scene=scene, seed=0), size, res
+
+    def evaluate(mde, tag):
+        t0 = time.perf_counter()
+        mde.train(train_ds, epochs=args.epochs, seed=0, from_scratch=True)
+        train_s = time.perf_counter() - t0
+        pred = mde.predict_on(test_ds)
+        by = errors_by_clearance(pred, test_ds.labels, gap, d_max)
+        print(tag, f"train {train_s:.0f} s", {k: {kk: (round(vv, 4) if isinstance(vv, float) else vv)
+                                                   for kk, vv in v.items()} for k, v in by.items()})
+        figures.append((f"{tag}_train_seconds", train_s))
+        figures.append((f"{tag}_mae_all", float(np.mean(np.abs(pred - test_ds.labels)))))
+        figures.append((f"{tag}_ratio_of_means", float(pred.mean() / test_ds.labels.mean())))
+        for name, v in by.items():
+            figures.append((f"{tag}_mae_{name}", v["mae"]))
+            figures.append((f"{tag}_mean_predicted_{name}", v["mean_predicted"]))
+            figures.append((f"{tag}_mean_label_{name}", v["mean_label"]))
+            if v["accuracy_at_d_max"] is not None:
+                figures.append((f"{tag}_accuracy_at_d_max_{name}", v["accuracy_at_d_max"]))
+        return pred
+
+    for crop in args.crops.split(","):
+        mde, size, res = build(crop, "softplus")
+        tag = f"crop_{size}_{round(res * 1000)}mm"
+        for call, batch in calls.items():
+            figures.append((f"{tag}_edges_per_s_{call}", time_calls(mde, batch, args.repeats)))
+        evaluate(mde, tag)
+    for output in args.outputs.split(","):
+        mde, _, _ = build(args.compare_crop, output)
+        evaluate(mde, f"output_{output}")
+    figures.append(("load_average_1min", load_start))
+    figures.append(("load_average_1min_end", os.getloadavg()[0]))
+    for name, value in figures:
+        print(name, f"{value:.6g}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
