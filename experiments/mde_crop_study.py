@@ -51,8 +51,52 @@ def errors_by_clearance(pred, labels, gap, d_max) -> dict:
             acc = float(np.mean((pred[sel] < d_max) == (labels[sel] < d_max)))
         out[name] = {"edges": int(sel.sum()), "mae": float(np.mean(np.abs(pred[sel] - labels[sel]))),
                      "mean_predicted": float(pred[sel].mean()), "mean_label": float(labels[sel].mean()),
-                     "accuracy_at_d_max": acc}
+                     "accuracy_at_d_max": acc,
+                     "predicted_below_d_max": float(np.mean(pred[sel] < d_max)),
+                     "labels_below_d_max": float(np.mean(labels[sel] < d_max))}
     return out
+
+
+def synthetic_problem(scene, fine, domain, rng, n: int, d_max: float):
+    """Straight 0.6 m ropes placed in the scene, a third each with clearance below 3 cm,
+    3-10 cm and from 10 cm (none penetrating), whose label depends on the clearance alone:
+    0.005 + 0.1 exp(-c / 0.0286), which crosses ``d_max`` = 0.04 at c = 3 cm. Clearance ``c``
+    from ``fine`` (a finer grid of the same scene than the MDE's ``scene``)."""
+    from scipy.ndimage import distance_transform_edt
+
+    from focus_drake.learning.mde import MDEDataset
+
+    field = distance_transform_edt(~fine.occupancy) * fine.resolution
+    lo, hi = scene.origin + 0.3, scene.upper - 0.3
+    want = {name: n // 3 for _, _, name in BINS}
+    rows, gaps = [], []
+    t = np.linspace(-0.3, 0.3, 25)
+    while any(v > 0 for v in want.values()):
+        m = 4096
+        dirs = rng.normal(size=(m, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        centres = rng.uniform(lo, hi, (m, 3))
+        pts = centres[:, None] + t[None, :, None] * dirs[:, None]
+        idx = np.clip(np.floor((pts - fine.origin) / fine.resolution).astype(int), 0,
+                      np.asarray(fine.shape) - 1)
+        c = field[idx[..., 0], idx[..., 1], idx[..., 2]].min(axis=1)
+        for k in np.flatnonzero(c > 0.01):  # the rope's radius: no penetration
+            for a, b, name in BINS:
+                if a <= c[k] < b and want[name] > 0:
+                    want[name] -= 1
+                    rows.append(np.concatenate([pts[k].reshape(75), pts[k, 0], pts[k, -1]]))
+                    gaps.append(c[k])
+    states = np.array(rows)
+    gaps = np.array(gaps)
+    actions = states[:, 75:81] + rng.uniform(-0.05, 0.05, (len(states), 6))
+    delta = actions - states[:, 75:81]
+    pred = states.copy()
+    pred[:, :75] += np.tile((delta[:, :3] + delta[:, 3:]) / 2, 25)
+    pred[:, 75:81] = actions
+    labels = 0.005 + 0.1 * np.exp(-gaps / 0.0286)
+    order = rng.permutation(len(states))
+    ds = MDEDataset(states, actions, pred, pred, labels, domain)
+    return ds.subset(order), gaps[order]
 
 
 def planner_calls(ds, rng, starts: int, edges: int):
@@ -76,7 +120,7 @@ def time_calls(mde, batch, repeats: int) -> float:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", required=True, help="target dataset folder (focus-drake collect)")
+    p.add_argument("--data", help="target dataset folder (focus-drake collect)")
     p.add_argument("--model", default="source_rope", help="dynamics checkpoint or shipped name")
     p.add_argument("--scenario", default="target_rope", help="scene whose voxels the MDE sees")
     p.add_argument("--crops", default="16x0.05,32x0.025,40x0.02")
@@ -87,6 +131,9 @@ def main(argv=None) -> int:
     p.add_argument("--max-error", type=float, default=0.15,
                    help="an open-loop rollout restarts where its error exceeds this (m)")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--synthetic", type=int, default=0,
+                   help="instead of --data: this many synthetic edges whose error depends on the "
+                        "clearance alone (a quarter held out; see synthetic_problem)")
     args = p.parse_args(argv)
 
     import torch
@@ -107,18 +154,31 @@ def main(argv=None) -> int:
     model = load_dynamics(resolve_model_path(args.model), None)
     domain = model.domain
     d_max = model_d_max(model, domain)
-    # The trajectory files as they are (a collection still running is read too).
-    tr = trajectories_to_transitions([load_trajectory(q) for q in list_trajectories(args.data)])
-    trajs = np.unique(tr.trajectory)
-    test_traj = trajs[-args.test_trajectories:]
-    test_mask = np.isin(tr.trajectory, test_traj)
-    train_ds, _ = open_loop_dataset(tr.subset(~test_mask), domain, model.predict, args.max_error)
-    test_tr = tr.subset(test_mask)
-    test_ds, info = open_loop_dataset(test_tr, domain, model.predict, args.max_error)
     env = make_environment(args.scenario)
     scene = env.scene_voxels()
     spec0 = CropSpec.for_state_dim(domain.state_dim)
-    gap = clearance(scene, test_tr.next_states[info["rows"]], spec0.num_points)
+    if args.synthetic:
+        from focus_drake.scene_geometry import voxelize_plant
+
+        st = env.station
+        fine = voxelize_plant(st.plant, st.scene_graph, scene.origin, scene.upper, 0.01,
+                              include_halfspaces=False)
+        d_max = 0.04
+        ds, gaps = synthetic_problem(scene, fine, domain, np.random.default_rng(1), args.synthetic,
+                                     d_max)
+        cut = len(ds) * 3 // 4
+        train_ds, test_ds, gap = ds.subset(np.arange(cut)), ds.subset(np.arange(cut, len(ds))), gaps[cut:]
+    else:
+        if not args.data:
+            p.error("give --data or --synthetic")
+        # The trajectory files as they are (a collection still running is read too).
+        tr = trajectories_to_transitions([load_trajectory(q) for q in list_trajectories(args.data)])
+        trajs = np.unique(tr.trajectory)
+        test_mask = np.isin(tr.trajectory, trajs[-args.test_trajectories:])
+        train_ds, _ = open_loop_dataset(tr.subset(~test_mask), domain, model.predict, args.max_error)
+        test_tr = tr.subset(test_mask)
+        test_ds, info = open_loop_dataset(test_tr, domain, model.predict, args.max_error)
+        gap = clearance(scene, test_tr.next_states[info["rows"]], spec0.num_points)
     print(f"train edges {len(train_ds)}, test edges {len(test_ds)}, d_max {d_max:.3f}, test label "
           f"median {np.median(test_ds.labels):.3f}, below d_max {np.mean(test_ds.labels < d_max):.2f}, "
           f"test clearance below 3 cm {np.mean(gap < 0.03):.2f}")
@@ -150,6 +210,8 @@ def main(argv=None) -> int:
             figures.append((f"{tag}_mae_{name}", v["mae"]))
             figures.append((f"{tag}_mean_predicted_{name}", v["mean_predicted"]))
             figures.append((f"{tag}_mean_label_{name}", v["mean_label"]))
+            figures.append((f"{tag}_predicted_below_d_max_{name}", v["predicted_below_d_max"]))
+            figures.append((f"{tag}_labels_below_d_max_{name}", v["labels_below_d_max"]))
             if v["accuracy_at_d_max"] is not None:
                 figures.append((f"{tag}_accuracy_at_d_max_{name}", v["accuracy_at_d_max"]))
         return pred
@@ -161,6 +223,8 @@ def main(argv=None) -> int:
             figures.append((f"{tag}_edges_per_s_{call}", time_calls(mde, batch, args.repeats)))
         evaluate(mde, tag)
     for output in args.outputs.split(","):
+        if output == "softplus" and args.compare_crop in args.crops.split(","):
+            continue  # trained above (same seed, same data): its figures are the crop's
         mde, _, _ = build(args.compare_crop, output)
         evaluate(mde, f"output_{output}")
     figures.append(("load_average_1min", load_start))

@@ -90,9 +90,11 @@ class ModelDeviationEstimatorSystem(LeafSystem):
         state = self._read(self._state_ports, context)[None]
         action = self._action_port.Eval(context)[None]
         predicted = self._read(self._predicted_ports, context)[None]
-        previous = None
-        if self._previous_port is not None and self._previous_port.HasValue(context):
-            previous = self._previous_port.Eval(context)
+        if self._previous_port is None:
+            value.set_value(self._mde.predict_error(state, action, predicted).astype(float))
+            return
+        previous = (self._previous_port.Eval(context) if self._previous_port.HasValue(context)
+                    else np.zeros(1))
         value.set_value(self._mde.predict_error(state, action, predicted,
                                                 previous_errors=previous).astype(float))
 
@@ -106,5 +108,7 @@ class ModelDeviationEstimatorSystem(LeafSystem):
     def predict_batch(self, states, actions, predicted_next, previous_errors=None) -> np.ndarray:
         """Batched d_hat (B,) for full states (B, S), actions (B, A), predictions (B, S) and
         (an MDE with the previous-error input) the start states' errors (B,) (None: 0)."""
+        if not self._mde.uses_previous_error:
+            return self._mde.predict_error(states, actions, predicted_next)
         return self._mde.predict_error(states, actions, predicted_next,
                                        previous_errors=previous_errors)

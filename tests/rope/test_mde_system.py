@@ -55,3 +55,26 @@ def test_system_output_equals_direct_call(scene):
         assert len(calls) == n_before + 1  # the cache runs the network once per input change
     batch = system.predict_batch(data.states, data.actions, data.predicted_next)
     assert np.allclose(batch, direct)
+
+
+def test_previous_error_port_of_an_open_loop_mde(scene):
+    """An MDE with the previous-error input gets a ``previous_error`` port; unconnected it
+    means 0 (an observed start state)."""
+    from focus_drake.learning.mde import MDEConfig
+    from focus_drake.systems.mde_system import ModelDeviationEstimatorSystem
+
+    data = obstacle_problem(np.random.default_rng(6), 8)
+    mde = ModelDeviationEstimator(ROPE, MDEConfig(previous_error_input=True), scene=scene, seed=2)
+    mde.fit_normalisation(data)
+    system = ModelDeviationEstimatorSystem(mde)
+    context = system.CreateDefaultContext()
+    s, a, p = data.states[0], data.actions[0], data.predicted_next[0]
+    for name, value in (("rope_state", s[:75]), ("gripper_positions", s[75:]), ("action", a),
+                        ("predicted_rope_state", p[:75]), ("predicted_gripper_positions", p[75:])):
+        system.GetInputPort(name).FixValue(context, value)
+    out = system.GetOutputPort("predicted_error")
+    at_zero = out.Eval(context)[0]
+    np.testing.assert_allclose(at_zero, mde.predict_error(s[None], a[None], p[None], [0.0])[0], rtol=1e-6)
+    system.GetInputPort("previous_error").FixValue(context, [0.05])
+    np.testing.assert_allclose(out.Eval(context)[0],
+                               mde.predict_error(s[None], a[None], p[None], [0.05])[0], rtol=1e-6)
