@@ -15,15 +15,22 @@ Network (pure torch, no Drake):
   (16^3 at 0.05 m, 0.8 m wide) costs about 1.5 MFLOP a sample;
 * state branch: an MLP over the normalised features [centred state, action delta, centred
   predicted next state, predicted next state minus state] (the last one keeps the predicted
-  motion of the reference point, which centring removes);
+  motion of the reference point, which centring removes), then the previous error if the
+  config reads it;
 * head: an MLP over both, softplus output times a label scale (so d_hat >= 0 and starts near
-  the typical label).
+  the typical label), or the same scale on a linear output (:attr:`MDEConfig.output`).
 
 Loss: mean((d_hat - d)^2 * exp(-k d)) with k = 10 (the paper's k_MDE): large errors matter less,
 as only the region below d_max must be accurate. Adam, lr 5e-4, batch 32 (the original's).
 
-Labels come from the CURRENT dynamics model: :func:`relabel` recomputes the predicted next
-states and d whenever the dynamics model changes (the original kept stale labels).
+Labels come from the CURRENT dynamics model, recomputed whenever it changes (the original
+kept stale labels). Two kinds: one-step (:meth:`MDEDataset.from_transitions`,
+:func:`relabel`: each transition predicted from its observed state) and open-loop
+(:func:`open_loop_dataset`, the original's ``make_mde_dataset(step=999)``: each episode rolled
+out from its first state, the edge's start state being the prediction, with the error of that
+state as the "previous error" input, :attr:`MDEConfig.previous_error_input`). A planner passes
+the parent node's predicted error there (:mod:`focus_drake.planning.mde_inputs`).
+:func:`calibration` compares predictions with labels (docs/online.md, "The MDE").
 """
 
 

@@ -179,3 +179,31 @@ def test_patch_levels_for_crop_sizes():
     assert patch_levels_for(32) == ((8, 32), (2, 64))
     with pytest.raises(ValueError, match="multiple of 4"):
         patch_levels_for(18)
+
+
+def test_out_of_fold_labels_come_from_a_model_without_the_episode():
+    """mde_label_policy = out_of_fold: each episode is labelled by a model refitted on the
+    other folds (here a fake refit whose drift is the number of episodes it saw)."""
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.finetune import mde_labels
+
+    rng = np.random.default_rng(4)
+    tr = episodes(rng, [4, 4, 4, 4])
+    seen = []
+
+    class Refit:
+        def __init__(self, subset):
+            self.episodes = set(np.unique(subset.trajectory).tolist())
+            seen.append(self.episodes)
+
+        def predict(self, states, actions):
+            out = free_space_dynamics(states, actions)
+            out[:, :75] += 0.001 * len(self.episodes)
+            return out
+
+    cfg = OnlineConfig(pretrained="x", mde_label_policy="out_of_fold", mde_label_folds=2)
+    ds, contact, info = mde_labels(cfg, ROPE, None, tr, Refit)
+    assert info["folds"] == 2 and len(ds) == len(tr) == len(contact)
+    assert seen == [{1, 3}, {0, 2}]  # interleaved folds, each model without its fold
+    in_sample, _, _ = mde_labels(OnlineConfig(pretrained="x"), ROPE, biased_dynamics, tr)
+    assert len(in_sample) == len(tr) and np.all(in_sample.previous_errors >= 0)
