@@ -610,30 +610,76 @@ def patch_crops(states: np.ndarray, spec: CropSpec, scene: VoxelGrid | None,
     out = np.zeros((b, n ** 3, len(CROP_CHANNELS)), dtype=np.float32)
     if b == 0:
         return out
-
     if scene is not None:
-        env = environment_grid(scene, spec)
-        base = crop_base_index(centres, spec, env)
-        # Separable gather: the grid index along each axis depends on that axis only, so
-        # three (B, n) index arrays, reshaped to broadcast into the layout, replace a
-        # (B, n^3, 3) coordinate array. +1: index 0 and shape + 1 are the empty ring.
-        steps = np.arange(n) * env.oversample
-        idx = [np.clip(base[:, d:d + 1] + steps + 1, 0, env.grid.shape[d] + 1).reshape(
-            layout.axis_shape(b, d)) for d in range(3)]
-        out[:, :, 0] = env.padded[idx[0], idx[1], idx[2]].reshape(b, -1)
+        out[:, :, 0] = environment_patches(states, spec, scene, layout, centres)
+    for channel, (bi, flat) in enumerate(occupied_voxels(states, spec, layout, centres), start=1):
+        out[bi, flat, channel] = 1.0
+    return out
 
+
+def environment_patches(states: np.ndarray, spec: CropSpec, scene: VoxelGrid,
+                        layout: PatchLayout, centres: np.ndarray) -> np.ndarray:
+    """The environment channel of :func:`patch_crops` alone: (B, n^3) float32 in ``layout``
+    order.
+
+    Each crop is a strided block of the environment grid (voxel v samples cell base + q v):
+    one slice per crop of a copy of the grid padded by n q empty cells (so that a crop reaching
+    past the scene reads zeros, as the clipped gather onto the empty ring does), scattered into
+    the layout order. About 30x faster than the separable fancy-index gather at 32^3."""
+    b, n = states.shape[0], spec.size
+    env = environment_grid(scene, spec)
+    base = crop_base_index(centres, spec, env)
+    q = int(env.oversample)
+    big, pad = _padded_for_slices(env, n * q)
+    span = (n - 1) * q + 1
+    # +1: the padded grid's empty ring; a crop wholly outside reads only the zero padding.
+    start = np.clip(base + 1 + pad, 0, np.asarray(big.shape) - span)
+    order = _layout_positions(layout)
+    out = np.empty((b, n ** 3), dtype=np.float32)
+    for i in range(b):
+        x, y, z = start[i]
+        out[i, order] = big[x:x + span:q, y:y + span:q, z:z + span:q].reshape(-1)
+    return out
+
+
+_SLICE_GRIDS: dict = {}
+
+
+def _padded_for_slices(env: EnvironmentGrid, pad: int):
+    """``env.padded`` padded by ``pad`` more empty cells per side (float32; the last two kept
+    per process, keyed by the grid object, which environment_grid memoises)."""
+    key = (id(env), int(pad))
+    hit = _SLICE_GRIDS.get(key)
+    if hit is not None and hit[0] is env:
+        return hit[1], pad
+    while len(_SLICE_GRIDS) >= 2:
+        _SLICE_GRIDS.pop(next(iter(_SLICE_GRIDS)))
+    big = np.pad(np.asarray(env.padded, dtype=np.float32), pad)
+    _SLICE_GRIDS[key] = (env, big)
+    return big, pad
+
+
+def _layout_positions(layout: PatchLayout) -> np.ndarray:
+    """(n^3,) the ``layout`` position of each voxel in row-major (i, j, k) order."""
     tx, ty, tz = flat_tables(layout)
+    return (tx[:, None, None] + ty[None, :, None] + tz[None, None, :]).reshape(-1)
 
-    def splat(points: np.ndarray, channel: int) -> None:
+
+def occupied_voxels(states: np.ndarray, spec: CropSpec, layout: PatchLayout,
+                    centres: np.ndarray) -> list:
+    """The rope's, left gripper's and right gripper's voxels of :func:`patch_crops`: per
+    channel (batch index (H,), position in ``layout`` order (H,)), each voxel once."""
+    b, n = states.shape[0], spec.size
+    tx, ty, tz = flat_tables(layout)
+    out = []
+    lg, rg = spec.left_gripper, spec.right_gripper
+    for points in (_rope_samples(states, spec), states[:, None, lg:lg + 3],
+                   states[:, None, rg:rg + 3]):
         ijk, ok = crop_voxel_indices(points, centres, spec)
         bi = np.broadcast_to(np.arange(b)[:, None], ok.shape)[ok]
         v = ijk[ok]
-        out[bi, tx[v[:, 0]] + ty[v[:, 1]] + tz[v[:, 2]], channel] = 1.0
-
-    splat(_rope_samples(states, spec), 1)
-    lg, rg = spec.left_gripper, spec.right_gripper
-    splat(states[:, None, lg:lg + 3], 2)
-    splat(states[:, None, rg:rg + 3], 3)
+        key = np.unique(bi * n ** 3 + tx[v[:, 0]] + ty[v[:, 1]] + tz[v[:, 2]])
+        out.append((key // n ** 3, key % n ** 3))
     return out
 
 

@@ -809,8 +809,10 @@ class ModelDeviationEstimator:
                               self.config, crop_spec)
         torch.random.set_rng_state(gen_state)
         self.inference_batch_size = 1024
-        # Inference builds no crops (SparseFirstLayer); False: the dense crops, as in training.
+        # Inference builds no crops (SparseFirstLayer); False: the dense crops.
         self.sparse_inference = True
+        # Training's first layer without the dense crops (training_first_layer); False: dense.
+        self.sparse_training = True
         # The voxel branch sees only an edge's start state: build it once per run of equal
         # consecutive start states (the planner's candidates of one extension). False: per row.
         self.share_voxel_rows = True
@@ -1116,6 +1118,35 @@ def _plain(obj):
     return obj
 
 
+def training_first_layer(mde: ModelDeviationEstimator, states: np.ndarray) -> torch.Tensor:
+    """The first patch level's pre-activation (B, cells, c1) for training, differentiable in
+    its weights, without the dense 4-channel crops: the environment channel's patches times
+    its weights (one matrix product a quarter of the dense one's size), plus the weight column
+    of each voxel the rope or a gripper occupies (an index_add), plus the bias. Equal to
+    ``levels[0]`` on :meth:`ModelDeviationEstimator.crops` up to float32 summation order;
+    with a 32^3 crop most of training's time was building and multiplying those crops."""
+    from focus_drake.voxels import environment_patches, occupied_voxels
+
+    enc = mde.net.cnn
+    layer, f = enc.levels[0], enc.factors[0]
+    spec, layout = mde.crop_spec, enc.layout
+    b, c1, patch = states.shape[0], layer.out_features, f ** 3
+    cells = spec.size ** 3 // patch
+    # Linear input order within a patch: (voxel, channel), channels last (see PatchEncoder).
+    w = layer.weight.view(c1, patch, len(CROP_CHANNELS))
+    centres = crop_centres(states, spec)
+    first = layer.bias.expand(b * cells, c1)
+    if mde.scene is not None:
+        env = torch.from_numpy(environment_patches(states, spec, mde.scene, layout, centres))
+        first = first + (env.view(b * cells, patch) @ w[:, :, 0].T)
+    rows, cols = [], []
+    for channel, (bi, flat) in enumerate(occupied_voxels(states, spec, layout, centres), start=1):
+        rows.append(torch.from_numpy(bi * cells + flat // patch))
+        cols.append(w[:, torch.from_numpy(flat % patch), channel].T)
+    first = first.index_add(0, torch.cat(rows), torch.cat(cols))
+    return first.view(b, cells, c1)
+
+
 def dataset_features(mde: ModelDeviationEstimator, dataset: MDEDataset) -> np.ndarray:
     """The state-MLP features (N, F) of a dataset's edges (float64): :func:`mde_features`,
     then the previous error when ``mde`` reads it."""
@@ -1160,10 +1191,13 @@ def train_mde(mde: ModelDeviationEstimator, dataset: MDEDataset, epochs: int = 1
         total, count = 0.0, 0
         for i in range(0, len(order), cfg.batch_size):
             idx = order[i:i + cfg.batch_size]
-            crops = None
-            if mde.crop_spec is not None:
-                crops = torch.from_numpy(mde.crops(dataset.states[idx]))
-            pred = mde.net(all_feats[idx], crops)
+            if mde.crop_spec is None:
+                pred = mde.net(all_feats[idx])
+            elif mde.sparse_training:
+                pred = mde.net(all_feats[idx],
+                               first_layer=training_first_layer(mde, dataset.states[idx]))
+            else:
+                pred = mde.net(all_feats[idx], torch.from_numpy(mde.crops(dataset.states[idx])))
             loss = mde_loss(pred, labels[idx], cfg.k)
             opt.zero_grad(set_to_none=True)
             loss.backward()
