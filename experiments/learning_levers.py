@@ -61,8 +61,9 @@ sys.path.insert(0, str(REPO))
 
 from focus_drake.data import atomic_write_bytes, atomic_write_json, package_versions, read_manifest  # noqa: E402
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel  # noqa: E402
+from focus_drake.learning.rollouts import usable_mask  # noqa: E402
 from focus_drake.learning.trainer import (  # noqa: E402
-    one_step_errors, pretrain, pretrain_config, torch_threads, usable_mask,
+    one_step_errors, pretrain, pretrain_config, torch_threads,
 )
 from focus_drake.learning.workflow import calibrate_model, dataset_domain, load_folders, pretrain_from_folders  # noqa: E402
 

@@ -23,6 +23,19 @@
 Methods (by name, :data:`METHODS`): ``focus`` (weights recomputed at every step from the current
 model), ``all_data`` (all weights 1), ``low_initial_error`` (hard mask ``e < gamma`` computed
 once by the frozen source model before training, then fixed).
+
+**Trajectory training** (the trainer's ``examples="trajectories"``) weights the predicted state t
+of an open-loop rollout by the PRODUCT of the masks of the errors before and after it,
+``w^t = m(e^{t-1}) * m(e^t)``: a transition counts only where the rollout was right before and
+after it, as the original code (``UDNN.low_error_mask``,
+state_space_dynamics/src/state_space_dynamics/torch_udnn.py:153-172; soft masks at lines
+157-160, the hard mask of LowInitialError at lines 161-163, from the frozen initial model's
+rollout at lines 138-141). The state before the first action is the observed one, so its error
+is 0 exactly: the first predicted state gets ``m(0) * m(e^1)``, which for the soft mask is
+``sigmoid(phi * gamma) * m(e^1)`` (0.5 at j = 0, tending to 1) and for the hard mask ``m(e^1)``.
+The original computes the same thing: its rollout includes the initial state (error 0) and
+``F.pad(mask, [1, 0])`` gives that state itself weight 0 (line 167), a state whose loss is 0
+anyway. See :func:`trajectory_focus_weight` and :func:`trajectory_low_initial_error_weight`.
 """
 
 from __future__ import annotations
@@ -130,6 +143,28 @@ def low_initial_error_weight(errors: torch.Tensor, gamma: float) -> torch.Tensor
         return (errors.detach() < float(gamma)).to(errors.dtype if errors.is_floating_point() else torch.float32)
 
 
+def consecutive_product(masks: torch.Tensor, initial: float | torch.Tensor) -> torch.Tensor:
+    """``w[..., t] = masks[..., t-1] * masks[..., t]`` along the last axis, with ``initial`` the
+    mask before the first entry (the mask of the observed start state)."""
+    first = torch.as_tensor(initial, dtype=masks.dtype).expand(masks[..., :1].shape)
+    return torch.cat([first, masks[..., :-1]], dim=-1) * masks
+
+
+def trajectory_focus_weight(errors: torch.Tensor, step: float, gamma: float, phi) -> torch.Tensor:
+    """FOCUS weights of the steps of open-loop rollouts: ``errors`` (..., T), the error of
+    predicted state t; weight of t = ``focus_weight(e^{t-1}) * focus_weight(e^t)`` with
+    ``e^{-1} = 0`` (the rollout starts at the observed state). No gradient."""
+    masks = focus_weight(errors, step, gamma, phi)
+    start = focus_weight(torch.zeros((), dtype=masks.dtype), step, gamma, phi)
+    return consecutive_product(masks, start)
+
+
+def trajectory_low_initial_error_weight(errors: torch.Tensor, gamma: float) -> torch.Tensor:
+    """LowInitialError weights of rollout steps: 1 where both ``e^{t-1}`` and ``e^t`` are below
+    gamma (``e^{-1} = 0``: below), else 0. ``errors`` are the frozen source model's."""
+    return consecutive_product(low_initial_error_weight(errors, gamma), 1.0)
+
+
 def squared_error(predicted: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:
     """||s_hat - s||^2 summed over the state entries: (..., S) -> (...)."""
     return ((predicted - observed) ** 2).sum(dim=-1)
@@ -140,3 +175,17 @@ def weighted_loss(sq_errors: torch.Tensor, weights: torch.Tensor | None) -> torc
     if weights is None:
         return sq_errors.mean()
     return (sq_errors * weights.detach()).mean()
+
+
+def masked_weighted_loss(sq_errors: torch.Tensor, weights: torch.Tensor | None,
+                         valid: torch.Tensor) -> torch.Tensor:
+    """Mean over the valid entries (padding excluded) of ``squared error * weight``.
+
+    Every predicted step of the batch counts once, whatever the length of its rollout; the
+    divisor is the number of steps, not the sum of weights, as :func:`weighted_loss`. (The
+    original summed over time and averaged over the batch, ``torch_udnn.py:147`` and ``:182``:
+    the same weighting of the steps, times the mean length: a scale that Adam normalises away,
+    gradient clipping aside.)"""
+    valid = valid.to(sq_errors.dtype)
+    terms = sq_errors * valid if weights is None else sq_errors * weights.detach() * valid
+    return terms.sum() / valid.sum().clamp_min(1.0)

@@ -1,11 +1,27 @@
 """Pre-training and fine-tuning of the dynamics model (pure torch, no Drake).
 
-One loop serves both: mini-batches of trajectory segments of length ``horizon`` (T), rolled out
-open loop from the segment's first state, loss = mean over t = 1..T and over the batch of
-``||s_hat^t - s^t||^2 * w^t`` (see :mod:`focus_drake.learning.losses`). ``horizon=1`` is
-single-transition training. Segments are rebuilt from ``Transitions.trajectory`` / ``.step``;
-they never cross a trajectory boundary, a gap in the steps or a refused (``feasible == False``)
-action.
+One loop serves both, over one of two kinds of examples (``TrainConfig.examples``):
+
+* ``"windows"``: every window of ``horizon`` (T) consecutive transitions (stride 1), rolled out
+  open loop from the window's first state; loss = mean over t = 1..T and over the batch of
+  ``||s_hat^t - s^t||^2 * w^t`` with ``w^t`` the method's weight of step t alone (see
+  :mod:`focus_drake.learning.losses`). ``horizon=1`` is single-transition (one-step) training.
+* ``"trajectories"``: every recorded trajectory is one example (cut into pieces of at most
+  ``trajectory_window`` transitions), rolled out open loop from its first state, all the batch's
+  examples at once (:func:`~focus_drake.learning.rollouts.ragged_rollout`); loss = mean over
+  every predicted step of the batch, with the weight of step t the product of the masks of
+  steps t-1 and t (:func:`~focus_drake.learning.losses.trajectory_focus_weight`), as the
+  original's online fine-tuning (torch_udnn.py:153-172).
+
+Examples are rebuilt from ``Transitions.trajectory`` / ``.step``; they never cross a trajectory
+boundary, a gap in the steps or a refused (``feasible == False``) action.
+
+``repeat`` passes over the examples make one epoch, in one shuffled order: the original's
+``dataset_repeat`` (a ``ConcatDataset`` of ``repeat`` copies, shuffled by the DataLoader;
+moonshine/src/moonshine/torch_datasets_utils.py:12-17, state_space_dynamics/src/
+state_space_dynamics/udnn_data_module.py:56 and :62). An epoch is ceil(N * repeat / batch)
+optimiser steps; ``repeat=1`` is the plain epoch (and the same mini-batches as before the field
+existed).
 
 * :func:`pretrain` - on source data: fits the normalisers, uses ``all_data``, batch 64, and
   tracks a held-out validation set (split by trajectory, :func:`split_by_trajectory`).
@@ -16,7 +32,9 @@ action.
 After every epoch (and once before the first, as epoch 0) the trainer records, for the training
 transitions as one-step predictions of the current model: the fraction with error below gamma,
 a histogram of the weights the method gives them at the current step, and the mean loss of the
-epoch. These records are the data of the paper's Fig. 7.
+epoch. These records are the data of the paper's Fig. 7. With trajectory examples the record
+also holds the open-loop errors of the rollouts (``rollout_*``), and the weights (mean and
+histogram) are those of the rollout steps, the weights the loss uses (``weights_of``).
 """
 
 
@@ -35,12 +53,17 @@ from focus_drake.domains import Domain
 from focus_drake.errors import TrainingError
 from focus_drake.learning.dynamics import DynamicsModel
 from focus_drake.learning.losses import (
-    METHODS, focus_weight, low_initial_error_weight, parse_phi, squared_error, weighted_loss,
+    METHODS, focus_weight, low_initial_error_weight, masked_weighted_loss, parse_phi,
+    squared_error, trajectory_focus_weight, trajectory_low_initial_error_weight, weighted_loss,
+)
+from focus_drake.learning.rollouts import (
+    ragged_rollout, trajectory_examples, usable_mask, valid_steps,
 )
 from focus_drake.learning.symmetry import augment_batch
 from focus_drake.learning.thresholds import model_gamma
 
 WEIGHT_HIST_BINS = 20
+EXAMPLES = ("windows", "trajectories")
 
 
 @dataclass
@@ -72,6 +95,13 @@ class TrainConfig:
     # restarts in every call (the original code); the online loop's global counter passes the
     # number of fine-tuning steps taken before this call (the paper's "global step").
     phi_step_offset: int = 0
+    # "windows": every window of `horizon` transitions, each step weighted alone (horizon 1:
+    # one-step training); "trajectories": each trajectory one example (pieces of at most
+    # trajectory_window transitions), the product of consecutive masks (module docstring)
+    examples: str = "windows"
+    trajectory_window: int | None = 100  # the original's traj_length; None: no limit
+    # passes over the examples per epoch (the original's dataset repeat; module docstring)
+    repeat: int = 1
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -111,14 +141,6 @@ def torch_threads(n: int | None):
 
 
 # -- data ------------------------------------------------------------------------------------
-def usable_mask(transitions: Transitions) -> np.ndarray:
-    """Transitions that were executed (``feasible`` is True where the dataset records it)."""
-    feasible = transitions.extra.get("feasible")
-    if feasible is None:
-        return np.ones(len(transitions), dtype=bool)
-    return np.asarray(feasible, dtype=bool)
-
-
 def build_segments(transitions: Transitions, horizon: int) -> np.ndarray:
     """Indices (N_seg, horizon) of every window of ``horizon`` consecutive usable transitions of
     one trajectory (stride 1). ``horizon=1`` gives every usable transition."""
@@ -204,7 +226,8 @@ class TrainHistory:
         return [rec.get(key) for rec in self.epochs]
 
 
-def _epoch_record(model, train, method, gamma, phi_fn, step, fixed_one_step, validation, loss, seconds):
+def _epoch_record(model, train, method, gamma, phi_fn, step, fixed_one_step, validation, loss, seconds,
+                  rollouts=None):
     e, sq = one_step_errors(model, train)
     et = torch.as_tensor(e)
     if method == "focus":
@@ -213,7 +236,6 @@ def _epoch_record(model, train, method, gamma, phi_fn, step, fixed_one_step, val
         w = fixed_one_step
     else:
         w = np.ones_like(e)
-    hist, _ = np.histogram(np.clip(w, 0.0, 1.0), bins=WEIGHT_HIST_BINS, range=(0.0, 1.0))
     rec = {
         "step": int(step),
         "phi": float(phi_fn(step)),
@@ -221,16 +243,73 @@ def _epoch_record(model, train, method, gamma, phi_fn, step, fixed_one_step, val
         "train_mean_error": float(e.mean()),
         "train_mean_sq_error": float(sq.mean()),
         "fraction_below_gamma": float((e < gamma).mean()),
-        "mean_weight": float(np.mean(w)),
-        "weight_hist": hist.astype(int).tolist(),
         "seconds": float(seconds),
     }
+    if rollouts is not None:
+        # the weights the loss uses: those of the rollout steps (product of consecutive masks)
+        re, w = rollouts.errors_and_weights(model, method, gamma, phi_fn, step)
+        rec.update(rollout_mean_error=float(re.mean()),
+                   rollout_fraction_below_gamma=float((re < gamma).mean()),
+                   weights_of="rollout steps")
+    else:
+        rec["weights_of"] = "transitions"
+    hist, _ = np.histogram(np.clip(w, 0.0, 1.0), bins=WEIGHT_HIST_BINS, range=(0.0, 1.0))
+    rec["mean_weight"] = float(np.mean(w))
+    rec["weight_hist"] = hist.astype(int).tolist()
     if validation is not None and len(validation):
         ve, vsq = one_step_errors(model, validation)
         rec["val_mean_error"] = float(ve.mean())
         rec["val_mean_sq_error"] = float(vsq.mean())
         rec["val_fraction_below_gamma"] = float((ve < gamma).mean())
     return rec
+
+
+class _Trajectories:
+    """The trajectory examples of one training call: index (N, W), lengths (N,), the fixed
+    LowInitialError weights (N, W) when the method has them, and batched evaluation."""
+
+    def __init__(self, index, lengths, s_all, a_all, ns_all, domain):
+        self.index = torch.as_tensor(index, dtype=torch.long)
+        self.lengths = torch.as_tensor(lengths, dtype=torch.long)
+        self.s_all, self.a_all, self.ns_all = s_all, a_all, ns_all
+        self.domain = domain
+        self.fixed = None
+
+    def __len__(self) -> int:
+        return int(self.index.shape[0])
+
+    def batch(self, rows: torch.Tensor):
+        """The examples ``rows``, longest first (the rollout's shrinking prefix): (rows in that
+        order, lengths, s0 (B, S), actions (B, T, A), targets (B, T, S)), T = longest length."""
+        rows = rows[torch.argsort(-self.lengths[rows], stable=True)]
+        lengths = self.lengths[rows]
+        idx = self.index[rows, :int(lengths.max())]
+        return rows, lengths, self.s_all[idx[:, 0]], self.a_all[idx], self.ns_all[idx]
+
+    @torch.no_grad()
+    def errors(self, model, chunk: int = 256) -> torch.Tensor:
+        """(N, W) open-loop errors of ``model`` along every example (0 beyond its length)."""
+        was_training = model.training
+        model.eval()
+        out = torch.zeros(self.index.shape, dtype=torch.float32)
+        for i in range(0, len(self), chunk):
+            rows, lengths, s0, acts, target = self.batch(torch.arange(i, min(i + chunk, len(self))))
+            e = self.domain.distance(ragged_rollout(model, s0, acts, lengths), target)
+            out[rows, :e.shape[1]] = (e * valid_steps(lengths, e.shape[1])).float()
+        model.train(was_training)
+        return out
+
+    def errors_and_weights(self, model, method, gamma, phi_fn, step):
+        """(errors, weights) of every valid rollout step, numpy (flat)."""
+        e = self.errors(model)
+        if method == "focus":
+            w = trajectory_focus_weight(e, step, gamma, phi_fn)
+        elif method == "low_initial_error":
+            w = self.fixed
+        else:
+            w = torch.ones_like(e)
+        valid = valid_steps(self.lengths, e.shape[1])
+        return e[valid].double().numpy(), w[valid].double().numpy()
 
 
 def train(model, transitions, method, domain, config, **kwargs) -> "TrainHistory":
@@ -260,19 +339,29 @@ def _train(
 ) -> TrainHistory:
     if method not in METHODS:
         raise ValueError(f"unknown method '{method}'; known: {list(METHODS)}")
+    if config.examples not in EXAMPLES:
+        raise ValueError(f"TrainConfig.examples: unknown '{config.examples}'; known: {list(EXAMPLES)}")
+    if int(config.repeat) < 1:
+        raise ValueError(f"TrainConfig.repeat: must be >= 1, got {config.repeat}")
     if model.domain.name != domain.name:
         raise ValueError(f"model is for domain '{model.domain.name}' but training domain is '{domain.name}'")
     # None: the model's calibrated gamma (checkpoint), else the domain's
     gamma = float(model_gamma(model, domain) if config.gamma is None else config.gamma)
     phi_fn = parse_phi(config.phi)
-    segments = build_segments(transitions, config.horizon)
+    trajectories = config.examples == "trajectories"
+    s_all, a_all, ns_all = _tensors(transitions)
+    if trajectories:
+        index, lengths = trajectory_examples(transitions, config.trajectory_window)
+        examples = _Trajectories(index, lengths, s_all, a_all, ns_all, domain)
+        segments = index
+    else:
+        segments = build_segments(transitions, config.horizon)
+        examples = None
     if len(segments) == 0:
-        raise ValueError(
-            f"no training segments of length {config.horizon} in {len(transitions)} transitions"
-        )
+        what = ("trajectory examples" if trajectories else f"training segments of length {config.horizon}")
+        raise ValueError(f"no {what} in {len(transitions)} transitions")
     generator = torch.Generator().manual_seed(int(config.seed))
     torch.manual_seed(int(config.seed))
-    s_all, a_all, ns_all = _tensors(transitions)
     executed = transitions.subset(usable_mask(transitions))  # what the epoch records describe
     seg = torch.as_tensor(segments, dtype=torch.long)
     history = TrainHistory(method=method, config=config.to_dict(), gamma=gamma)
@@ -283,13 +372,17 @@ def _train(
         frozen = source_model if source_model is not None else model
         frozen_was_training = frozen.training
         frozen.eval()
-        with torch.no_grad():
-            errs = []
-            for i in range(0, len(seg), 8192):
-                idx = seg[i:i + 8192]
-                pred = frozen.rollout(s_all[idx[:, 0]], a_all[idx])
-                errs.append(domain.distance(pred, ns_all[idx]))
-            fixed = low_initial_error_weight(torch.cat(errs), gamma)  # (N_seg, T), never updated
+        if trajectories:
+            # the frozen model's rollout along each example, hard masks of consecutive steps
+            examples.fixed = trajectory_low_initial_error_weight(examples.errors(frozen), gamma)
+        else:
+            with torch.no_grad():
+                errs = []
+                for i in range(0, len(seg), 8192):
+                    idx = seg[i:i + 8192]
+                    pred = frozen.rollout(s_all[idx[:, 0]], a_all[idx])
+                    errs.append(domain.distance(pred, ns_all[idx]))
+                fixed = low_initial_error_weight(torch.cat(errs), gamma)  # (N_seg, T), never updated
         e0, _ = one_step_errors(frozen, executed)
         fixed_one_step = (e0 < gamma).astype(float)
         frozen.train(frozen_was_training)
@@ -307,7 +400,7 @@ def _train(
 
     def record(epoch, loss):
         rec = _epoch_record(model, executed, method, gamma, phi_fn, step + j0, fixed_one_step,
-                            validation, loss, time.perf_counter() - t0)
+                            validation, loss, time.perf_counter() - t0, rollouts=examples)
         rec["epoch"] = epoch
         rec["local_step"] = int(step)
         history.epochs.append(rec)
@@ -323,25 +416,46 @@ def _train(
         bar = tqdm(total=config.epochs, desc=progress_desc or f"train {method}", unit="epoch")
     model.train()
     n = len(seg)
+    repeat = int(config.repeat)
     for epoch in range(1, config.epochs + 1):
-        perm = torch.randperm(n, generator=generator)
+        # repeat copies of the examples in one shuffled order (repeat 1: the plain permutation)
+        perm = (torch.randperm(n, generator=generator) if repeat == 1
+                else torch.randperm(n * repeat, generator=generator) % n)
         total, count = 0.0, 0
-        for i in range(0, n, config.batch_size):
+        for i in range(0, len(perm), config.batch_size):
             batch = perm[i:i + config.batch_size]
-            idx = seg[batch]
-            s0, acts, target = s_all[idx[:, 0]], a_all[idx], ns_all[idx]
+            if trajectories:
+                batch, lengths, s0, acts, target = examples.batch(batch)
+            else:
+                idx = seg[batch]
+                s0, acts, target = s_all[idx[:, 0]], a_all[idx], ns_all[idx]
             if augment:
                 s0, acts, target = augment_batch(domain, s0, acts, target, generator,
                                                  yaw=config.augment_yaw, mirror=config.augment_mirror)
-            pred = model.rollout(s0, acts)  # (B, T, S)
-            sq = squared_error(pred, target)  # (B, T)
-            if method == "focus":
-                weights = focus_weight(domain.distance(pred.detach(), target), step + j0, gamma, phi_fn)
-            elif method == "low_initial_error":
-                weights = fixed[batch]
+            if trajectories:
+                pred = ragged_rollout(model, s0, acts, lengths)  # (B, T, S), zeros past each length
+                valid = valid_steps(lengths, pred.shape[1])
+                sq = squared_error(pred, target)  # (B, T)
+                if method == "focus":
+                    weights = trajectory_focus_weight(domain.distance(pred.detach(), target),
+                                                      step + j0, gamma, phi_fn)
+                elif method == "low_initial_error":
+                    weights = examples.fixed[batch, :pred.shape[1]]
+                else:
+                    weights = None
+                loss = masked_weighted_loss(sq, weights, valid)
+                size = int(valid.sum())  # the loss is a mean over predicted steps
             else:
-                weights = None
-            loss = weighted_loss(sq, weights)
+                pred = model.rollout(s0, acts)  # (B, T, S)
+                sq = squared_error(pred, target)  # (B, T)
+                if method == "focus":
+                    weights = focus_weight(domain.distance(pred.detach(), target), step + j0, gamma, phi_fn)
+                elif method == "low_initial_error":
+                    weights = fixed[batch]
+                else:
+                    weights = None
+                loss = weighted_loss(sq, weights)
+                size = len(batch)
             loss_value = float(loss.detach())
             if not math.isfinite(loss_value):
                 raise TrainingError(
@@ -354,8 +468,8 @@ def _train(
                 torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
             optimiser.step()
             step += 1
-            total += loss_value * len(batch)
-            count += len(batch)
+            total += loss_value * size
+            count += size
         rec = record(epoch, total / max(count, 1))
         if bar is not None:
             post = {"loss": f"{rec['train_loss']:.3g}", "below_gamma": f"{rec['fraction_below_gamma']:.2f}"}

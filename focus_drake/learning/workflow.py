@@ -20,8 +20,9 @@ from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.plots import plot_loss_curves, plot_training_weights
 from focus_drake.learning.thresholds import DEFAULT_PERCENTILE, calibrate, resolve_thresholds
+from focus_drake.learning.rollouts import usable_mask
 from focus_drake.learning.trainer import (
-    TrainConfig, TrainHistory, fine_tune, one_step_errors, pretrain, split_by_trajectory, usable_mask,
+    TrainConfig, TrainHistory, fine_tune, one_step_errors, pretrain, split_by_trajectory,
 )
 
 

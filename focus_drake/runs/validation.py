@@ -240,7 +240,7 @@ def prepare_datasets(config: ValidationConfig, run_dir: Path, progress: bool = T
 
 def validation_set(transitions, limit: int | None, seed: int):
     """Free-space (contact == False), executed transitions, at most ``limit`` of them."""
-    from focus_drake.learning.trainer import usable_mask
+    from focus_drake.learning.rollouts import usable_mask
 
     keep = np.flatnonzero(~np.asarray(transitions.contact, bool) & usable_mask(transitions))
     if limit is not None and keep.size > limit:
@@ -254,8 +254,9 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
     """Run the whole experiment into ``run_dir`` (see module docstring); returns results."""
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.learning.dynamics import DynamicsConfig
+    from focus_drake.learning.rollouts import usable_mask
     from focus_drake.learning.trainer import (
-        fine_tune, finetune_config, one_step_errors, pretrain_config, split_by_trajectory, usable_mask,
+        fine_tune, finetune_config, one_step_errors, pretrain_config, split_by_trajectory,
     )
     from focus_drake.learning.thresholds import checkpoint_thresholds, resolve_thresholds
     from focus_drake.learning.workflow import dataset_domain, load_folders, pretrain_from_folders
