@@ -49,6 +49,8 @@ ONLINE_RULES = {
     "planner_max_extensions": AT_LEAST_1, "planner_num_candidates": AT_LEAST_1,
     "planner_smoothing_tries": AT_LEAST_0, "planner_max_steps": AT_LEAST_1, "d_max": POSITIVE,
     "dynamics_epochs": AT_LEAST_1, "dynamics_batch_size": AT_LEAST_1, "dynamics_lr": POSITIVE,
+    "dynamics_epochs_per_iteration": AT_LEAST_0, "dynamics_repeat": AT_LEAST_1,
+    "dynamics_trajectory_window": AT_LEAST_1, "mde_epochs_per_iteration": AT_LEAST_0,
     "gamma": POSITIVE, "mde_epochs_initial": AT_LEAST_1, "mde_epochs": AT_LEAST_1,
     "mde_lr": POSITIVE, "replan_error": POSITIVE, "torch_threads": (1, True, 64),
     "workers": (1, True, 256),

@@ -30,7 +30,15 @@ FIELD_HELP = {
     "planner_smoothing_tries": "shortcut tries when smoothing a plan",
     "planner_max_steps": "a sampled action is applied for 1..this many model steps",
     "d_max": "planner threshold on the MDE's predicted error",
-    "dynamics_epochs": "dynamics fine-tuning epochs per iteration, on all target data so far",
+    "dynamics_epochs": "dynamics fine-tuning epochs at iteration 0, on all target data so far "
+                       "(iteration i: int(this + i x --dynamics-epochs-per-iteration))",
+    "dynamics_epochs_per_iteration": "dynamics fine-tuning epochs added per iteration",
+    "dynamics_repeat": "passes over the data per dynamics fine-tuning epoch (the original's repeat)",
+    "dynamics_training": "trajectory: each episode one example, rolled out open loop from its first "
+                         "state, loss over every step, FOCUS weight = product of consecutive masks; "
+                         "one_step: every transition alone",
+    "dynamics_trajectory_window": "trajectory training: longest example (a longer episode is cut "
+                                  "into pieces)",
     "dynamics_batch_size": "dynamics fine-tuning batch size",
     "dynamics_lr": "dynamics fine-tuning learning rate (Adam)",
     "phi": "FOCUS schedule phi(j), 'a*j+b' (e.g. 0.5j, 5j+3) or a name",
@@ -44,6 +52,7 @@ FIELD_HELP = {
                              "the plan",
     "mde_epochs_initial": "MDE training epochs from scratch after the first iteration",
     "mde_epochs": "MDE fine-tuning epochs after later iterations",
+    "mde_epochs_per_iteration": "MDE epochs added per iteration (iteration i: int(base + i x this))",
     "mde_lr": "MDE learning rate (Adam)",
     "replan_error": "evaluation: replan as soon as the observed state deviates this much from the plan",
     "async_finetune": "fine-tune iteration i in a background process while iteration i+1's episodes "

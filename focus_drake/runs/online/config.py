@@ -19,7 +19,16 @@ METHODS = {
 PHI_COUNTERS = ("fine_tune", "global")
 
 
+DYNAMICS_TRAININGS = ("trajectory", "one_step")
+
+
 EXECUTIONS = ("open_loop", "closed_loop")
+
+
+# The fine-tune of a run folder written before these fields existed (OnlineConfig.from_dict).
+LEGACY_FINETUNE = {"dynamics_epochs_per_iteration": 0.0, "dynamics_repeat": 1,
+                   "dynamics_training": "one_step", "dynamics_trajectory_window": 100,
+                   "mde_epochs_per_iteration": 0.0}
 
 
 class RunError(UserError, RuntimeError):
@@ -61,8 +70,18 @@ class OnlineConfig:
     # None: the pre-trained checkpoint's calibrated d_max (the domain's for an old checkpoint);
     # resolved once per run and recorded in config.json ("thresholds") and report.txt
     d_max: float | None = None
-    # dynamics fine-tuning
-    dynamics_epochs: int = 2  # per iteration, on all data so far (original: 2)
+    # dynamics fine-tuning, on all data so far (docs/online.md "The fine-tune"): epochs at
+    # iteration i = int(dynamics_epochs + i * dynamics_epochs_per_iteration), each over the data
+    # repeated dynamics_repeat times (the original: 2 + 0.25 i, repeat 100); a run folder
+    # written before these fields existed trained 2 epochs, no repeat, one-step
+    dynamics_epochs: int = 2
+    dynamics_epochs_per_iteration: float = 0.25
+    dynamics_repeat: int = 100
+    # "trajectory": each episode one example, rolled out open loop from its first state, loss
+    # over every step, FOCUS weight = product of consecutive masks (the original); "one_step":
+    # every transition alone
+    dynamics_training: str = "trajectory"
+    dynamics_trajectory_window: int = 100  # trajectory: longest example (the original's 100)
     dynamics_batch_size: int = 32
     dynamics_lr: float = 1e-3
     phi: str = "0.5j"
@@ -77,9 +96,12 @@ class OnlineConfig:
     execution: str = "open_loop"
     closed_loop_every: int = 5
     closed_loop_deviation: float | None = None
-    # MDE
-    mde_epochs_initial: int = 10  # from scratch after the first iteration
-    mde_epochs: int = 10  # fine-tuning after later iterations
+    # MDE: int(base + i * mde_epochs_per_iteration) epochs at iteration i, base
+    # mde_epochs_initial from scratch (the first fine-tune), mde_epochs fine-tuning after that
+    # (the original: 10 + 0.25 i); 0 per iteration: a constant count (runs before the field)
+    mde_epochs_initial: int = 10
+    mde_epochs: int = 10
+    mde_epochs_per_iteration: float = 0.25
     mde_lr: float = 5e-4
     # evaluation-style execution (used by focus_drake.runs.online.evaluate_run)
     replan_error: float = 0.25
@@ -108,6 +130,9 @@ class OnlineConfig:
         if self.phi_counter not in PHI_COUNTERS:
             raise InputError(f"{name('phi_counter')}: unknown '{self.phi_counter}'; known: "
                              f"{', '.join(PHI_COUNTERS)}")
+        if self.dynamics_training not in DYNAMICS_TRAININGS:
+            raise InputError(f"{name('dynamics_training')}: unknown '{self.dynamics_training}'; known: "
+                             f"{', '.join(DYNAMICS_TRAININGS)}")
         if self.execution not in EXECUTIONS:
             raise InputError(f"{name('execution')}: unknown '{self.execution}'; known: "
                              f"{', '.join(EXECUTIONS)}")
@@ -130,9 +155,23 @@ class OnlineConfig:
         # Runs recorded before the batched planner used its sequential form (E = 1, one
         # shortcut try at a time), which these settings reproduce bit for bit.
         legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1}
+        # Runs recorded before the fine-tune budget fields fine-tuned one-step, a constant number
+        # of epochs, without repeats.
+        legacy.update(LEGACY_FINETUNE)
         # Run folders written before calibration stored 0.0 for "the domain's": not given (None).
         d = {**d, **{k: None for k in ("gamma", "d_max") if d.get(k) in (0, 0.0)}}
         return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
+
+    def dynamics_epochs_at(self, iteration: int) -> int:
+        """Dynamics fine-tuning epochs after ``iteration`` (0-based): int(2 + 0.25 i) by
+        default, truncated as the original (online_rope_sim.py:216-217)."""
+        return int(self.dynamics_epochs + iteration * self.dynamics_epochs_per_iteration)
+
+    def mde_epochs_at(self, iteration: int, from_scratch: bool) -> int:
+        """MDE epochs after ``iteration``: the base of a first (from scratch) or a later
+        training, plus ``mde_epochs_per_iteration`` per iteration, truncated."""
+        base = self.mde_epochs_initial if from_scratch else self.mde_epochs
+        return int(base + iteration * self.mde_epochs_per_iteration)
 
     @property
     def finetune_method(self) -> str:

@@ -30,7 +30,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
     from focus_drake.learning.thresholds import model_d_max, model_gamma
-    from focus_drake.learning.trainer import TrainConfig, fine_tune
+    from focus_drake.learning.trainer import fine_tune
 
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
@@ -57,21 +57,24 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
                 raise
             before = None
         j0 = before if cfg.phi_counter == "global" else 0
-        tc = TrainConfig(epochs=cfg.dynamics_epochs, batch_size=cfg.dynamics_batch_size,
-                         lr=cfg.dynamics_lr, phi=cfg.phi, gamma=gamma,
-                         seed=cfg.seed * 1000 + iteration, phi_step_offset=j0)
+        tc = dynamics_train_config(cfg, iteration, gamma, j0)
         model, history = fine_tune(model, transitions, cfg.finetune_method, domain, tc, progress=progress)
+        record["dynamics_budget"] = {"epochs": tc.epochs, "repeat": tc.repeat, "examples": tc.examples,
+                                     "trajectory_window": tc.trajectory_window,
+                                     "steps": int(history.steps), "seconds": round(history.seconds, 2)}
         # fine-tuning steps of the run so far (the global phi counter of the next iteration)
         if before is not None:
             record["phi_steps_total"] = before + int(history.steps)
         record["phi_step_offset"] = int(j0)
         last = history.epochs[-1]
         record["dynamics"] = {k: last[k] for k in ("train_loss", "train_mean_error", "fraction_below_gamma",
-                                                   "mean_weight", "phi", "step") if k in last}
+                                                   "mean_weight", "phi", "step", "rollout_mean_error",
+                                                   "rollout_fraction_below_gamma", "weights_of") if k in last}
         # Per-epoch weight histograms and fractions below gamma (the paper's Fig. 7).
         record["dynamics_history"] = [
             {k: e.get(k) for k in ("step", "train_loss", "train_mean_error", "fraction_below_gamma",
-                                   "mean_weight", "weight_hist")} for e in history.epochs]
+                                   "mean_weight", "weight_hist", "rollout_mean_error",
+                                   "rollout_fraction_below_gamma") if k in e} for e in history.epochs]
         record["fraction_below_gamma"] = float(
             np.mean(domain.distance(model.predict(transitions.states, transitions.actions),
                                     transitions.next_states) < gamma))
@@ -87,7 +90,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
             mde = load_mde_checkpoint(prev_mde, domain)
         # Labels from the CURRENT (just fine-tuned) dynamics model.
         dataset = MDEDataset.from_transitions(transitions, domain, model.predict)
-        hist = mde.train(dataset, epochs=cfg.mde_epochs_initial if first else cfg.mde_epochs,
+        hist = mde.train(dataset, epochs=cfg.mde_epochs_at(iteration, first),
                          seed=cfg.seed * 1000 + iteration, from_scratch=first, progress=progress)
         predicted = mde.predict_error(dataset.states, dataset.actions, dataset.predicted_next)
         record["mde"] = {
@@ -100,6 +103,20 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     record["seconds"] = round(time.time() - t0, 2)
     atomic_write_json(iteration_record_path(run_dir, iteration), record)
     return record
+
+
+def dynamics_train_config(cfg: OnlineConfig, iteration: int, gamma: float, phi_step_offset: int = 0):
+    """The TrainConfig of the dynamics fine-tune after ``iteration``: the run's budget
+    (epochs at this iteration, repeats, batch) and kind of examples, the same for every method
+    (docs/online.md "The fine-tune")."""
+    from focus_drake.learning.trainer import TrainConfig
+
+    trajectory = cfg.dynamics_training == "trajectory"
+    return TrainConfig(epochs=cfg.dynamics_epochs_at(iteration), batch_size=cfg.dynamics_batch_size,
+                       lr=cfg.dynamics_lr, phi=cfg.phi, gamma=gamma,
+                       seed=cfg.seed * 1000 + iteration, phi_step_offset=phi_step_offset,
+                       examples="trajectories" if trajectory else "windows", horizon=1,
+                       trajectory_window=cfg.dynamics_trajectory_window, repeat=cfg.dynamics_repeat)
 
 
 _SCENE_GRIDS = {}
