@@ -33,7 +33,7 @@ FLAG_RULES = {
     "target_train_trajectories": AT_LEAST_1, "target_validation_trajectories": AT_LEAST_1,
     "eval_episodes_per_iteration": AT_LEAST_1, "percentile": (0, False, 100, False),
     "conv_channels": AT_LEAST_1, "conv_layers": AT_LEAST_1, "episode": AT_LEAST_0,
-    "eval_iteration": AT_LEAST_0,
+    "eval_iteration": AT_LEAST_0, "repeat": AT_LEAST_1, "trajectory_window": AT_LEAST_1,
 }
 # Per-verb exceptions to FLAG_RULES.
 VERB_RULES = {

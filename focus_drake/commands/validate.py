@@ -76,6 +76,14 @@ def add_arguments(p):
                    help="FOCUS threshold (default: the pre-trained checkpoint's calibrated gamma; the "
                         "domain's for a checkpoint without one)")
     p.add_argument("--horizon", type=int, default=None, help=f"rollout length T ({default('horizon')})")
+    p.add_argument("--training", choices=("one_step", "trajectory"), default=None,
+                   help="fine-tuning examples: one_step (windows of --horizon transitions) or "
+                        "trajectory (each target trajectory rolled out open loop, FOCUS weight = "
+                        f"product of consecutive masks) ({default('finetune_training')})")
+    p.add_argument("--repeat", type=int, default=None,
+                   help=f"passes over the target data per fine-tuning epoch ({default('finetune_repeat')})")
+    p.add_argument("--trajectory-window", type=int, default=None,
+                   help=f"--training trajectory: longest example ({default('trajectory_window')})")
     p.add_argument("--source-trajectories", type=int, default=None,
                    help=f"source trajectories to collect ({default('source_trajectories')})")
     p.add_argument("--target-train-trajectories", type=int, default=None,
@@ -122,6 +130,9 @@ def build_config(args):
         "phi": args.phi,
         "gamma": args.gamma,
         "horizon": args.horizon,
+        "finetune_training": args.training,
+        "finetune_repeat": args.repeat,
+        "trajectory_window": args.trajectory_window,
         "source_trajectories": args.source_trajectories,
         "target_train_trajectories": args.target_train_trajectories,
         "target_validation_trajectories": args.target_validation_trajectories,

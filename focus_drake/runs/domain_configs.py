@@ -34,6 +34,7 @@ VALIDATION_RULES = {
     "pretrain_batch_size": AT_LEAST_1, "pretrain_validation_fraction": (0, True, 1, False),
     "finetune_epochs": AT_LEAST_1, "finetune_batch_size": AT_LEAST_1, "lr": POSITIVE,
     "grad_clip_norm": AT_LEAST_0, "horizon": AT_LEAST_1, "gamma": POSITIVE, "seeds": AT_LEAST_0,
+    "finetune_repeat": AT_LEAST_1, "trajectory_window": AT_LEAST_1,
     "collect_seeds": AT_LEAST_0, "bootstrap_samples": AT_LEAST_1,
 }
 

@@ -43,6 +43,7 @@ from focus_drake.learning.losses import METHODS
 from focus_drake.yaml_config import KeepsTuples
 
 BASELINES = ("all_data", "low_initial_error")
+FINETUNE_TRAININGS = ("one_step", "trajectory")
 
 
 @dataclass
@@ -76,6 +77,13 @@ class ValidationConfig(KeepsTuples):
     lr: float = 1e-3
     grad_clip_norm: float | None = 0.01
     horizon: int = 1
+    # "one_step": fine-tune on windows of `horizon` transitions (1: one-step, the validation as
+    # it was); "trajectory": each target trajectory one example (pieces of at most
+    # trajectory_window), rolled out open loop, the product of consecutive masks (the online
+    # fine-tune's default, docs/online.md "The fine-tune"); finetune_repeat passes per epoch
+    finetune_training: str = "one_step"
+    finetune_repeat: int = 1
+    trajectory_window: int = 100
     phi: str = "0.5j"
     gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (else the domain's)
     methods: list[str] = METHODS
@@ -89,6 +97,9 @@ class ValidationConfig(KeepsTuples):
             raise InputError(f"unknown methods {unknown}; known: {list(METHODS)}")
         if "focus" not in self.methods:
             raise InputError("the validation compares 'focus' with baselines: include it in methods")
+        if self.finetune_training not in FINETUNE_TRAININGS:
+            raise InputError(f"finetune_training: unknown '{self.finetune_training}'; known: "
+                             f"{', '.join(FINETUNE_TRAININGS)}")
         self.methods = tuple(self.methods)
         self.seeds = tuple(int(s) for s in self.seeds)
         self.collect_seeds = tuple(int(s) for s in self.collect_seeds)
@@ -323,11 +334,15 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
     errors = {m: np.zeros((len(config.seeds), len(val))) for m in config.methods}
     histories: dict[str, list] = {m: [] for m in config.methods}
     t0 = time.time()
+    trajectory = config.finetune_training == "trajectory"
     for si, seed in enumerate(config.seeds):
         for method in config.methods:
             cfg = finetune_config(epochs=config.finetune_epochs, batch_size=config.finetune_batch_size,
                                   lr=config.lr, grad_clip_norm=config.grad_clip_norm,
-                                  horizon=config.horizon, phi=config.phi, gamma=gamma, seed=seed)
+                                  horizon=config.horizon, phi=config.phi, gamma=gamma, seed=seed,
+                                  examples="trajectories" if trajectory else "windows",
+                                  trajectory_window=config.trajectory_window,
+                                  repeat=config.finetune_repeat)
             tuned, history = fine_tune(model, train, method, domain, cfg, validation=val,
                                        progress=progress, in_place=False)
             errors[method][si], _ = one_step_errors(tuned, val)
@@ -362,6 +377,8 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
         "gamma_source": thresholds["gamma_source"],
         "pretrained_thresholds": checkpoint_thresholds(model),
         "phi": config.phi,
+        "finetune_training": config.finetune_training,
+        "finetune_repeat": int(config.finetune_repeat),
         "step_counter": "optimiser step within each fine-tune (restarts at 0)",
         "pretrained_model": model_path,
         "datasets": folders,
@@ -382,6 +399,9 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
         "by_pretrained_error": by_initial,
         "focus_fraction_below_gamma_per_epoch": np.mean(
             [[r["fraction_below_gamma"] for r in h["epochs"]] for h in focus_hist], axis=0).tolist(),
+        **({"focus_rollout_fraction_below_gamma_per_epoch": np.mean(
+            [[r["rollout_fraction_below_gamma"] for r in h["epochs"]] for h in focus_hist], axis=0).tolist()}
+           if trajectory else {}),
         "claim_holds": bool(holds),
         "claim": "FOCUS mean error below both baselines with two-sided Wilcoxon p < 1e-4",
         "seeds": list(config.seeds),
@@ -420,7 +440,8 @@ def format_report(results: dict, config: ValidationConfig) -> str:
         "Offline validation of the adaptation methods (paper Fig. 3)",
         f"domain {results['domain']}, gamma {results['gamma']:.4g} ({results.get('gamma_source', 'not recorded')}), "
         f"phi(j) = {results['phi']} "
-        f"(j = {results['step_counter']}), seeds {results['seeds']}"
+        f"(j = {results['step_counter']}), seeds {results['seeds']}, fine-tuning "
+        f"{results.get('finetune_training', 'one_step')} x{results.get('finetune_repeat', 1)} per epoch"
         + (" [--small run: not a result]" if config.small else ""),
         f"target training transitions {results['train_transitions']} "
         f"({results['train_contact_transitions']} with contact), free-space validation "
@@ -463,6 +484,11 @@ def format_report(results: dict, config: ValidationConfig) -> str:
     if len(frac) > 1:
         lines.append(f"FOCUS: training transitions with e < gamma: {frac[1]:.0%} after epoch 1, "
                      f"{frac[-1]:.0%} after epoch {len(frac) - 1} (paper: 52% -> 80%)")
+    rollout = results.get("focus_rollout_fraction_below_gamma_per_epoch")
+    if rollout and len(rollout) > 1:
+        lines.append(f"FOCUS: open-loop rollout steps of the training trajectories with e < gamma: "
+                     f"{rollout[0]:.0%} before, {rollout[1]:.0%} after epoch 1, {rollout[-1]:.0%} "
+                     f"after epoch {len(rollout) - 1}")
     lines.append(f"claim ({results['claim']}): {'HOLDS' if results['claim_holds'] else 'DOES NOT HOLD'}"
                  + (" - but this is a --small run, not a result" if config.small else ""))
     return "\n".join(lines) + "\n"
