@@ -10,9 +10,10 @@ not depend on them, but an open-loop rollout of random states could leave the mo
 The fine-tune is the online loop's (``runs.online.finetune.dynamics_train_config``: epochs
 int(2 + 0.25 i), the data repeated ``--repeat`` times, batch 32) on one torch thread.
 
-``--scale-repeat R`` trains with R repeats instead and scales the seconds by repeat / R (the
-cost is linear in the number of passes; the per-epoch records, one rollout of the data, are
-not scaled and are a small part): a long iteration 19 measured in a tenth of the time.
+``--scale-repeat R`` trains with R repeats instead and scales the training seconds by
+repeat / R (the cost is linear in the number of passes); the per-epoch records (one
+evaluation of the data each, ``finetune_record_seconds_itI``) are not scaled: a long
+iteration 19 measured in a fraction of the time.
 
 Prints per iteration ``finetune_seconds_itI`` (wall, scaled), ``finetune_measured_seconds_itI``,
 ``finetune_cpu_seconds_itI`` (the process's CPU seconds, scaled: on a shared machine the
@@ -84,6 +85,19 @@ def main() -> int:
     from focus_drake.paths import resolve_model_path
     from focus_drake.runs.online.finetune import dynamics_train_config
 
+    from focus_drake.learning import trainer
+
+    record_seconds = []
+    epoch_record = trainer._epoch_record
+
+    def timed_record(*a, **kw):
+        t = time.perf_counter()
+        try:
+            return epoch_record(*a, **kw)
+        finally:
+            record_seconds.append(time.perf_counter() - t)
+
+    trainer._epoch_record = timed_record  # looked up by name at every epoch
     torch.set_num_threads(1)
     model = load_dynamics(resolve_model_path(args.model), None)
     cfg = OnlineConfig(pretrained=args.model, dynamics_training=args.training,
@@ -103,18 +117,24 @@ def main() -> int:
         if args.scale_repeat:
             scale = tc.repeat / args.scale_repeat
             tc.repeat = args.scale_repeat
+        record_seconds.clear()
         t0, c0 = time.perf_counter(), time.process_time()
         _, history = fine_tune(model, data, args.method, model.domain, tc, in_place=False)
         measured, cpu = time.perf_counter() - t0, time.process_time() - c0
-        seconds = measured * scale
+        # the per-epoch records (one evaluation of the data each) do not scale with the
+        # repeats: scale only the rest
+        records = min(sum(record_seconds), measured)
+        seconds = records + (measured - records) * scale
+        cpu = cpu * seconds / measured
         per_pass[it] = (seconds / (len(data) * cfg.dynamics_repeat * tc.epochs),
-                        cpu * scale / (len(data) * cfg.dynamics_repeat * tc.epochs))
+                        cpu / (len(data) * cfg.dynamics_repeat * tc.epochs))
         print(f"iteration {it}: {n_ep} episodes, {len(data)} transitions, {tc.epochs} epochs x "
               f"{cfg.dynamics_repeat} repeats, {full_steps} steps; measured {measured:.1f} s with "
               f"repeat {tc.repeat} ({history.steps} steps)", file=sys.stderr)
         print(f"finetune_seconds_it{it} {seconds:.1f}")
         print(f"finetune_measured_seconds_it{it} {measured:.1f}")
-        print(f"finetune_cpu_seconds_it{it} {cpu * scale:.1f}")
+        print(f"finetune_cpu_seconds_it{it} {cpu:.1f}")
+        print(f"finetune_record_seconds_it{it} {records:.1f}")
         print(f"finetune_steps_it{it} {full_steps}")
         print(f"transitions_it{it} {len(data)}")
     mean_len = np.mean([len(e["actions"]) for e in episodes])
