@@ -150,4 +150,7 @@ def test_the_results_readmes_commands_give_the_recorded_configs(folder, command)
         (results / "README.md").read_text().replace("\\\n    ", "").replace("  ", " ")
     recorded = json.loads((results / "config.json").read_text())
     built = validate_cmd.build_config(build_parser().parse_args(command.split()))
-    assert built.to_dict() == recorded
+    from focus_drake.runs.validation import ValidationConfig
+
+    # the recorded config as it loads today (fields added since at their defaults)
+    assert built.to_dict() == ValidationConfig.from_dict(recorded).to_dict()
