@@ -166,4 +166,7 @@ def test_the_results_readmes_commands_give_the_recorded_configs(folder, command,
     assert len(data_root) <= 1
     built = {k: v.replace(str(tmp_path), *data_root) if data_root and isinstance(v, str) else v
              for k, v in built.to_dict().items()}
-    assert built == recorded
+    from focus_drake.runs.validation import ValidationConfig
+
+    # the recorded config as it loads today (fields added since at their defaults)
+    assert built == ValidationConfig.from_dict(recorded).to_dict()
