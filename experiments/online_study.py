@@ -136,10 +136,14 @@ def run(args) -> int:
     print(f"online_study: {len(jobs)} runs, {len(jobs) - len(todo)} finished, {len(todo)} to do "
           f"(iterations {args.iterations}, evaluated {eval_iterations(args.iterations)})", flush=True)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="online study", unit="run")
+    from focus_drake.interrupts import children_ignore_ctrl_c
+
     ctx = mp.get_context("spawn")
     try:
-        with ctx.Pool(max(1, min(args.parallel, len(todo) or 1)), initializer=_init_worker,
-                      initargs=(os.getpid(),), maxtasksperchild=1) as pool:
+        with children_ignore_ctrl_c():  # the runs' start-up (and each replacement's) ignores Ctrl-C too
+            pool = ctx.Pool(max(1, min(args.parallel, len(todo) or 1)), initializer=_init_worker,
+                            initargs=(os.getpid(),), maxtasksperchild=1)
+        with pool:
             for run_dir, seconds in pool.imap(_job, todo, chunksize=1):
                 with open(log, "a") as f:  # append-only log of finished runs (timings)
                     f.write(json.dumps({"run": run_dir, "seconds": round(seconds, 1), "finished": time.time()}) + "\n")
@@ -468,12 +472,16 @@ def main(argv=None) -> int:
         if args.iterations < 1 or args.parallel < 1:
             print("online_study: --iterations and --parallel must be >= 1", file=sys.stderr)
             return 2
-        try:
-            return run(args)
-        except KeyboardInterrupt:  # Ctrl-C: the pool's workers are ended, every file is atomic
-            print(f"online_study: interrupted; the same command resumes from {args.root}",
-                  file=sys.stderr, flush=True)
-            return 130
+        from focus_drake.interrupts import ctrl_c_once
+
+        # A second Ctrl-C during the clean-up is ignored (focus_drake.interrupts).
+        with ctrl_c_once(keep_ignoring=argv is None):
+            try:
+                return run(args)
+            except KeyboardInterrupt:  # Ctrl-C: the pool's workers are ended, every file is atomic
+                print(f"online_study: interrupted; the same command resumes from {args.root}",
+                      file=sys.stderr, flush=True)
+                return 130
     return report(args)
 
 

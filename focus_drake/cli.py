@@ -7,8 +7,9 @@ User errors (a bad file, field, path, number; see focus_drake.errors.UserError) 
 on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checked before the
 verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. Ctrl-C
 is one line too, ``focus-drake VERB: interrupted; <what continues the work>`` (a verb's
-``resume_hint(args)``), exit code 130; worker processes leave SIGINT to their parent, which
-ends them (focus_drake.locks.exit_with_parent). A checkpoint the checks loaded is not read
+``resume_hint(args)``), exit code 130, a second Ctrl-C during the clean-up included; worker
+processes leave SIGINT to their parent, which ends them (focus_drake.interrupts,
+focus_drake.locks.exit_with_parent). A checkpoint the checks loaded is not read
 from disk again in the command's own process (worker processes read their own;
 focus_drake.learning.checkpoint_reads).
 """
@@ -54,7 +55,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    """Run one verb; ``argv`` None is the process's own command line (the console script,
+    ``python -m focus_drake``), which after a Ctrl-C keeps ignoring SIGINT until it exits."""
+    from focus_drake.interrupts import ctrl_c_once
+
+    parsed = []  # the verb's arguments once parsed, for the line after Ctrl-C
+    # Ctrl-C: the first SIGINT raises KeyboardInterrupt and turns SIGINT to ignored, so a second
+    # one (a user pressing twice, or one that the process group's signal left pending) can
+    # neither interrupt the clean-up below nor kill the process during its shut-down (the
+    # interpreter restores SIGINT's default action after the atexit handlers; a Ctrl-C then
+    # ended it by signal, exit status -2 after the one line). See focus_drake.interrupts.
+    with ctrl_c_once(keep_ignoring=argv is None):
+        try:
+            return _main(sys.argv[1:] if argv is None else argv, parsed)
+        except KeyboardInterrupt:  # Ctrl-C: one line, the files as they are (every write is atomic)
+            return _interrupted(parsed[0] if parsed else None)
+
+
+def _main(argv: list[str], parsed: list) -> int:
     import logging
 
     # Drake's INFO lines (Meshcat's URL aside, printed by the verbs) are noise on the console.
@@ -66,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.verb:
         parser.print_help()
         return 2
+    parsed.append(args)
     from focus_drake.threads import use_thread_policy
 
     try:
@@ -85,12 +104,18 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"focus-drake {args.verb}: {one_line(exc)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # Ctrl-C: one line, the files as they are (every write is atomic)
-        _close_progress_bars()  # drawn now, not again after the line at exit
-        hint = getattr(importlib.import_module(args._module), "resume_hint", None)
-        print(f"focus-drake {args.verb}: interrupted" + (f"; {hint(args)}" if hint else ""),
-              file=sys.stderr, flush=True)
+
+
+def _interrupted(args) -> int:
+    """The one line after Ctrl-C (what continues the work, when the verb says), exit code 130."""
+    _close_progress_bars()  # drawn now, not again after the line at exit
+    if args is None:
+        print("focus-drake: interrupted", file=sys.stderr, flush=True)
         return 130
+    hint = getattr(importlib.import_module(args._module), "resume_hint", None)
+    print(f"focus-drake {args.verb}: interrupted" + (f"; {hint(args)}" if hint else ""),
+          file=sys.stderr, flush=True)
+    return 130
 
 
 def _close_progress_bars() -> None:

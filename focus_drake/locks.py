@@ -134,12 +134,12 @@ def exit_with_parent(parent_pid: int | None = None, poll_s: float = 1.0) -> None
     parent = parent_pid if parent_pid is not None else os.getppid()
     import signal
 
-    try:
-        # Ctrl-C reaches the whole process group: the parent handles it (one line) and ends
-        # its children, which would otherwise each print a KeyboardInterrupt traceback.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:  # not the main thread: signals are not this thread's to set
-        pass
+    from focus_drake.interrupts import ignore_ctrl_c_in_child
+
+    # Ctrl-C reaches the whole process group: the parent handles it (one line) and ends its
+    # children, which would otherwise each print a KeyboardInterrupt traceback. A child that
+    # its parent started inside children_ignore_ctrl_c() had SIGINT blocked until here.
+    ignore_ctrl_c_in_child()
     try:
         import ctypes
 

@@ -200,9 +200,12 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
         # Each worker builds its own scene; trajectory k's random stream does not depend on
         # which worker runs it, so the dataset is the same for any number of workers.
         spec = scenario if isinstance(scenario, (str, Path)) else ("yaml", scenario_yaml)
+        from focus_drake.interrupts import children_ignore_ctrl_c
+
         ctx = mp.get_context("spawn")
-        with ctx.Pool(min(workers, len(todo)), initializer=_worker_init,
-                      initargs=(spec, os.getpid())) as pool:
+        with children_ignore_ctrl_c():  # a Ctrl-C during the workers' start-up is this process's
+            pool = ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(spec, os.getpid()))
+        with pool:
             for result in pool.imap_unordered(
                     _worker_collect, [(str(out), seed, k, n_actions, ra.max_resamples, fingerprint)
                                       for k in todo]):

@@ -166,10 +166,13 @@ def sweep(root, base: "OnlineConfig", methods, seeds, workers: int = 2, executor
 
             import os
 
+            from focus_drake.interrupts import children_ignore_ctrl_c
             from focus_drake.locks import exit_with_parent
 
-            with mp.get_context("spawn").Pool(max(1, min(workers, len(todo))), initializer=exit_with_parent,
-                                              initargs=(os.getpid(),)) as pool:
+            with children_ignore_ctrl_c():  # a Ctrl-C during the workers' start-up is the sweep's
+                pool = mp.get_context("spawn").Pool(max(1, min(workers, len(todo))), initializer=exit_with_parent,
+                                                    initargs=(os.getpid(),))
+            with pool:
                 for i, rows in pool.imap_unordered(_star, [(i, jobs[i]) for i in todo]):
                     results[i] = rows
                     if bar is not None:

@@ -15,7 +15,7 @@ import pytest
 from file_trees import tree_hash  # tests/support
 from focus_drake.cli import main
 from focus_drake.online import completed_episodes
-from processes import alive, children
+from processes import alive, children, cmdline
 from source_models import small_source_model  # tests/support
 
 pytestmark = pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the workers")
@@ -32,10 +32,11 @@ def pretrained(tmp_path_factory):
     return root
 
 
-def interrupt(cmd, ready, deadline_s=240.0):
+def interrupt(cmd, ready, deadline_s=240.0, again=None):
     """Run ``cmd`` in its own process group, send SIGINT to the group once ``ready(stderr so
-    far)`` holds, and return (exit code, stderr, the children it had when interrupted), after
-    checking that none of those children outlives it."""
+    far, pid)`` holds (and a second time once ``again(stderr so far, seconds since the first)``
+    holds: a double Ctrl-C), and return (exit code, stderr, the children it had when
+    interrupted), after checking that none of those children outlives it."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True, cwd=ROOT)
@@ -49,12 +50,19 @@ def interrupt(cmd, ready, deadline_s=240.0):
     reader.start()
     deadline = time.time() + deadline_s
     try:
-        while not ready(err.decode(errors="replace")) and proc.poll() is None and time.time() < deadline:
-            time.sleep(0.1)
+        while not ready(err.decode(errors="replace"), proc.pid) and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
         assert proc.poll() is None, f"finished or failed before the interrupt: {err.decode()[-2000:]}"
         kids = children(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)
+        first = time.time()
+        if again is not None:
+            while not again(err.decode(errors="replace"), time.time() - first) and time.time() < deadline:
+                time.sleep(0.01)
+            second_in_time = alive(proc.pid)  # still cleaning up or shutting down: not a zombie yet
+            os.killpg(proc.pid, signal.SIGINT)  # not reaped yet, so the group exists
         proc.wait(timeout=120)
+        assert again is None or second_in_time, f"the command had ended before the second Ctrl-C: {err.decode()}"
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -80,7 +88,7 @@ def test_ctrl_c_of_online_with_workers_is_one_line_and_resumes(pretrained, tmp_p
             "--planner-max-extensions", "40", "--planner-num-candidates", "16", "--planner-smoothing-tries", "3",
             "--dynamics-epochs", "1", "--mde-epochs-initial", "2", "--mde-epochs", "1", "--seed", "3",
             "--no-progress"]
-    rc, err, kids = interrupt(CLI + argv + ["--workers", "2"], lambda _: completed_episodes(run) >= 1)
+    rc, err, kids = interrupt(CLI + argv + ["--workers", "2"], lambda *_: completed_episodes(run) >= 1)
     assert kids, "the run had no worker processes"
     assert rc == 130, err
     assert err.strip().splitlines() == [f"focus-drake online: interrupted; the same command with --resume "
@@ -98,7 +106,7 @@ def test_ctrl_c_of_collect_with_workers_is_one_line_and_resumes(tmp_path):
     data = tmp_path / "d"
     argv = ["collect", "--scenario", "source_rope", "--trajectories", "6", "--actions", "12",
             "--out", str(data), "--no-progress"]
-    rc, err, kids = interrupt(CLI + argv + ["--workers", "2"], lambda _: len(list(data.glob("traj_*.npz"))) >= 1)
+    rc, err, kids = interrupt(CLI + argv + ["--workers", "2"], lambda *_: len(list(data.glob("traj_*.npz"))) >= 1)
     assert len(kids) >= 2 and rc == 130, err
     assert err.strip().splitlines() == [f"focus-drake collect: interrupted; the same command with --resume "
                                         f"continues the collection in {data}"]
@@ -110,11 +118,43 @@ def test_ctrl_c_of_collect_with_workers_is_one_line_and_resumes(tmp_path):
     assert {k: after[k] for k in kept} == kept
 
 
+def spawned_workers(pid: int) -> int:
+    """How many of ``pid``'s children are multiprocessing "spawn" workers (its resource tracker
+    is a child too)."""
+    return sum("spawn_main" in cmdline(k) for k in children(pid))
+
+
+@pytest.mark.parametrize("verb", ["online", "collect"])
+def test_double_ctrl_c_while_the_workers_start_is_one_line(verb, pretrained, tmp_path):
+    """Ctrl-C while the workers are still starting (several seconds of imports before their
+    initializer can ignore SIGINT), and Ctrl-C again: online a second time once the one line is
+    out (the interpreter's shut-down, where the default action of SIGINT used to end the process
+    with status -2), collect a tenth of a second after the first (its clean-up)."""
+    out = tmp_path / "out"
+    if verb == "online":
+        argv = ["online", "--run", str(out), "--scenario", "source_rope", "--pretrained",
+                str(pretrained / "pretrained.pt"), "--iterations", "1", "--episodes-per-iteration", "2",
+                "--max-actions-per-plan", "4", "--planner-max-extensions", "40", "--seed", "3", "--no-progress"]
+        again = lambda text, _: "interrupted" in text  # noqa: E731
+    else:
+        argv = ["collect", "--scenario", "source_rope", "--trajectories", "4", "--actions", "12",
+                "--out", str(out), "--no-progress"]
+        again = lambda _, seconds: seconds >= 0.1  # noqa: E731
+    rc, err, kids = interrupt(CLI + argv + ["--workers", "2"], lambda _, pid: spawned_workers(pid) >= 2,
+                              again=again)
+    assert kids and rc == 130, err
+    if verb == "online":
+        hint = f"the same command{' with --resume' if (out / 'config.json').exists() else ''} resumes from {out}"
+    else:
+        hint = f"the same command with --resume continues the collection in {out}"
+    assert err.strip().splitlines() == [f"focus-drake {verb}: interrupted; {hint}"]
+
+
 def test_ctrl_c_of_pretrain_is_one_line_and_writes_nothing(pretrained, tmp_path):
     out = tmp_path / "model.pt"
     out.write_bytes(b"an earlier checkpoint")
     rc, err, _ = interrupt(CLI + ["pretrain", "--data", str(pretrained / "source"), "--out", str(out),
-                                  "--epochs", "100000"], lambda text: "%|" in text)
+                                  "--epochs", "100000"], lambda text, _: "%|" in text)
     assert rc == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1].split("\r")[-1] == (
         f"focus-drake pretrain: interrupted; {out} is as it was (pre-training writes it when it ends; "
@@ -126,7 +166,7 @@ def test_ctrl_c_of_the_online_study_is_one_line(tmp_path):
     root = tmp_path / "study"
     rc, err, kids = interrupt([sys.executable, str(ROOT / "experiments" / "online_study.py"), "run", "--root",
                                str(root), "--iterations", "1", "--tiers", "primary", "--parallel", "2"],
-                              lambda _: len(list(root.glob("*/*/config.json"))) >= 1)
+                              lambda *_: len(list(root.glob("*/*/config.json"))) >= 1)
     assert kids and rc == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == f"online_study: interrupted; the same command resumes from {root}"
     assert all((p.parent / "iterations").is_dir() for p in root.glob("*/*/config.json"))

@@ -253,9 +253,12 @@ class OnlineRun:
 
         import os
 
+        from focus_drake.interrupts import children_ignore_ctrl_c
+
         proc = mp.get_context("spawn").Process(target=_background_finetune,
                                                args=(str(self.run_dir), iteration, os.getpid()))
-        proc.start()
+        with children_ignore_ctrl_c():  # a Ctrl-C during its start-up is the parent's too
+            proc.start()
         return proc
 
     @staticmethod

@@ -34,6 +34,7 @@ class EpisodePool:
     def __init__(self, workers: int, scenario: str):
         import multiprocessing as mp
 
+        from focus_drake.interrupts import children_ignore_ctrl_c
         from focus_drake.numba_compile import kernels_cached, warm_kernels
 
         ctx = mp.get_context("spawn")
@@ -41,8 +42,9 @@ class EpisodePool:
         warm = not kernels_cached()
         if not warm:
             kernels_ready.set()
-        self._pool = ctx.Pool(workers, initializer=_episode_worker_init,
-                              initargs=(os.getpid(), str(scenario), kernels_ready))
+        with children_ignore_ctrl_c():  # a Ctrl-C during their start-up is the parent's too
+            self._pool = ctx.Pool(workers, initializer=_episode_worker_init,
+                                  initargs=(os.getpid(), str(scenario), kernels_ready))
         if warm:
             try:
                 warm_kernels()
