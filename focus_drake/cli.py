@@ -60,16 +60,19 @@ def main(argv: list[str] | None = None) -> int:
     from focus_drake.interrupts import ctrl_c_once
 
     parsed = []  # the verb's arguments once parsed, for the line after Ctrl-C
-    # Ctrl-C: the first SIGINT raises KeyboardInterrupt and turns SIGINT to ignored, so a second
-    # one (a user pressing twice, or one that the process group's signal left pending) can
-    # neither interrupt the clean-up below nor kill the process during its shut-down (the
-    # interpreter restores SIGINT's default action after the atexit handlers; a Ctrl-C then
-    # ended it by signal, exit status -2 after the one line). See focus_drake.interrupts.
-    with ctrl_c_once(keep_ignoring=argv is None):
+    # Ctrl-C: a second SIGINT in quick succession (a user pressing twice) neither interrupts the
+    # clean-up the first one started nor, once the line is out, kills the process during the
+    # interpreter's shut-down, where SIGINT has its default action again (exit status -2 after
+    # the one line: the race of issue 27). See focus_drake.interrupts.
+    with ctrl_c_once(keep_ignoring=argv is None) as ctrl_c:
         try:
             return _main(sys.argv[1:] if argv is None else argv, parsed)
         except KeyboardInterrupt:  # Ctrl-C: one line, the files as they are (every write is atomic)
             return _interrupted(parsed[0] if parsed else None)
+        except Exception:
+            if ctrl_c.pressed:  # the interrupt turned into another error by a library (pydrake's
+                return _interrupted(parsed[0] if parsed else None)  # import: ImportError)
+            raise
 
 
 def _main(argv: list[str], parsed: list) -> int:

@@ -1,71 +1,106 @@
-"""Ctrl-C of a command with worker processes: the first SIGINT stops the command, every later one
-is ignored, and no child process ever sees one.
+"""Ctrl-C of a command with worker processes: one press stops the command, a second one in
+quick succession does not disturb its clean-up, and no child process sees either.
 
 A terminal sends SIGINT to the whole process group: the command's process and each of its
-children. Two helpers make that one clean stop (one line on stderr, exit code 130, no worker
+children. Three things make that one clean stop (one line on stderr, exit code 130, no worker
 left; focus_drake.cli):
 
 * :func:`ctrl_c_once` (the command's process): the first SIGINT raises ``KeyboardInterrupt`` as
-  Python's default handler does, and sets SIGINT to ignored first. A second Ctrl-C while the
-  command cleans up (the pool's workers being ended, the one line being printed, the interpreter
-  shutting down) is dropped by the kernel instead of raising a second ``KeyboardInterrupt``
-  somewhere in that clean-up.
+  Python's default handler does; another within ``REPEAT_IGNORED_S`` is ignored, so that it
+  cannot raise a second ``KeyboardInterrupt`` in the middle of the clean-up the first one
+  started (``Pool.terminate()`` left half done, a traceback from a ``finally`` block). Once
+  the command has printed its line, its process ignores SIGINT until it exits (``keep_ignoring``).
 * :func:`children_ignore_ctrl_c` (around starting child processes): children start with SIGINT
   blocked, from their first instruction on, until :func:`ignore_ctrl_c_in_child` (called by
   focus_drake.locks.exit_with_parent, first thing in every child) sets it to ignored, which also
   discards a SIGINT that came while it was blocked. Without it a child started by
   multiprocessing's "spawn" runs several seconds of imports (torch, pydrake) with Python's
   default handler, and a Ctrl-C then prints one traceback per child.
+* :func:`forget_handled_keyboard_interrupt`: see there (one Ctrl-C during pydrake's import).
 
-Why ignoring and not a second handler: a ``KeyboardInterrupt`` raised inside
-``Pool.terminate()`` leaves workers un-joined, and one raised after the interpreter's shut-down
-has reset SIGINT to its default action (``_PySignal_Fini``, after the atexit handlers) kills
-the process by signal: exit status -2 and nothing printed after the one line.
+The race these close (issue 27): after ``main()`` returned 130, the interpreter's shut-down
+runs the atexit handlers (a SIGINT there: "Exception ignored in atexit callback" and a
+traceback), then resets SIGINT to its default action (``_PySignal_Fini``) and tears down the
+modules of torch and pydrake, which takes a second or more on a loaded machine: a SIGINT in
+that window kills the process by signal, exit status -2, with nothing printed after the one
+line. Measured with the command of tests/runs/test_interrupt.py (load 12-19 on 2 cores): a
+second SIGINT 0.6 s and 1.5 s after the first ended ``online --workers 2`` with -2.
 """
 
 from __future__ import annotations
 
 import signal
 import threading
+import time
 from contextlib import contextmanager
 
 _HAVE_SIGMASK = hasattr(signal, "pthread_sigmask")
+# A second Ctrl-C this soon after the first is taken for the same request to stop; a later one
+# interrupts again (the first one's KeyboardInterrupt may have been swallowed by a library's
+# bare ``except:``, or the clean-up may hang).
+REPEAT_IGNORED_S = 5.0
 
 
 class CtrlC:
-    """What :func:`ctrl_c_once` saw: ``pressed`` once the first SIGINT came."""
+    """What :func:`ctrl_c_once` saw: ``pressed`` once a SIGINT came."""
 
     def __init__(self):
-        self.pressed = False
+        self.first_at = None
 
-    def _first(self, signum, frame):
-        # Ignored from now on: the clean-up that this KeyboardInterrupt starts must run to its
-        # end, and a SIGINT that the kernel drops cannot kill the process during its shut-down.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        self.pressed = True
+    @property
+    def pressed(self) -> bool:
+        return self.first_at is not None
+
+    def _handler(self, signum, frame):
+        now = time.monotonic()
+        if self.first_at is not None and now - self.first_at < REPEAT_IGNORED_S:
+            return  # the clean-up that the first one started goes on undisturbed
+        self.first_at = now
         raise KeyboardInterrupt
 
 
 @contextmanager
 def ctrl_c_once(keep_ignoring: bool = False):
-    """Inside: the first SIGINT raises ``KeyboardInterrupt`` and later ones are ignored.
+    """Inside: a SIGINT raises ``KeyboardInterrupt``; another one within ``REPEAT_IGNORED_S``
+    is ignored. Yields the :class:`CtrlC` state.
 
-    On leaving, the handler found on entry is put back, except when SIGINT came and
+    On leaving, Python's default handler is put back, except when SIGINT came and
     ``keep_ignoring`` is set: a process's own command (the console script, ``python -m``)
-    keeps SIGINT ignored until it exits, since a second Ctrl-C during the interpreter's
-    shut-down would otherwise kill it by signal. A caller's own handler (or SIG_IGN, SIG_DFL)
-    is left as it is, and so is everything off the main thread (signals are not its to set)."""
+    then ignores SIGINT until it exits, since one during the interpreter's shut-down would
+    kill it by signal. A caller's own handler (or SIG_IGN, SIG_DFL) is left as it is, and so
+    is everything off the main thread (signals are not its to set)."""
     state = CtrlC()
     if threading.current_thread() is not threading.main_thread() or \
             signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
         yield state
         return
-    signal.signal(signal.SIGINT, state._first)
+    signal.signal(signal.SIGINT, state._handler)
     try:
         yield state
     finally:
-        if not (state.pressed and keep_ignoring):
-            signal.signal(signal.SIGINT, signal.default_int_handler)
+        if state.pressed:
+            forget_handled_keyboard_interrupt()
+        signal.signal(signal.SIGINT, signal.SIG_IGN if state.pressed and keep_ignoring
+                      else signal.default_int_handler)
+
+
+def forget_handled_keyboard_interrupt() -> None:
+    """Clear CPython's record that a ``KeyboardInterrupt`` left a ``PyRun_*`` call.
+
+    CPython (3.8 to 3.12) sets the C global ``_Py_UnhandledKeyboardInterrupt`` whenever a
+    ``KeyboardInterrupt`` propagates out of code run by ``PyRun_String``, and ``python -m``
+    then ends the process by SIGINT (status -2) however the program exits, even when Python
+    code caught the interrupt further up. pydrake's extension modules run such code while they
+    are imported (pybind11's ``py::exec``), and the commands import pydrake during their
+    checks: one Ctrl-C in those seconds printed the one line and then ended with -2 (measured:
+    a SIGINT 4 s after the start of ``online``). Once the command has handled the interrupt,
+    it is handled. Elsewhere (no such symbol) this does nothing."""
+    try:
+        import ctypes
+
+        ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt").value = 0
+    except (ValueError, AttributeError, OSError):
+        pass
 
 
 @contextmanager

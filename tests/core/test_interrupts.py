@@ -1,0 +1,130 @@
+"""focus_drake.interrupts in-process and with plain-Python children (no torch, no pydrake): the
+first SIGINT raises, a quick second one is ignored, the handler found is put back (or SIGINT
+stays ignored for the process's own command), children started inside
+children_ignore_ctrl_c() start with SIGINT blocked, and a handled KeyboardInterrupt that left a
+PyRun_String call no longer ends ``python -m`` by signal."""
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from focus_drake import interrupts
+from focus_drake.interrupts import children_ignore_ctrl_c, ctrl_c_once, ignore_ctrl_c_in_child
+
+pytestmark = pytest.mark.skipif(not hasattr(signal, "pthread_sigmask"), reason="POSIX signals")
+
+
+@pytest.fixture(autouse=True)
+def python_default_handler():
+    """Each test starts and ends with Python's own SIGINT handler and SIGINT unblocked."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def press_ctrl_c():
+    os.kill(os.getpid(), signal.SIGINT)
+    for _ in range(1000):  # the handler runs at the next bytecode boundary
+        pass
+
+
+def test_the_first_ctrl_c_raises_a_quick_second_one_is_ignored_and_the_handler_comes_back():
+    with pytest.raises(KeyboardInterrupt):
+        with ctrl_c_once() as state:
+            assert not state.pressed
+            press_ctrl_c()
+    assert state.pressed
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with ctrl_c_once() as state:
+        try:
+            press_ctrl_c()
+        except KeyboardInterrupt:
+            press_ctrl_c()  # during the clean-up: ignored
+    assert state.pressed
+
+
+def test_a_ctrl_c_long_after_the_first_interrupts_again(monkeypatch):
+    monkeypatch.setattr(interrupts, "REPEAT_IGNORED_S", 0.0)  # the first one was swallowed
+    with ctrl_c_once():
+        for _ in range(2):
+            with pytest.raises(KeyboardInterrupt):
+                press_ctrl_c()
+
+
+def test_the_process_command_keeps_ignoring_ctrl_c_after_one():
+    with ctrl_c_once(keep_ignoring=True):
+        pass
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # no Ctrl-C: as found
+    with ctrl_c_once(keep_ignoring=True):
+        try:
+            press_ctrl_c()
+        except KeyboardInterrupt:
+            pass
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    press_ctrl_c()  # the interpreter's shut-down cannot be interrupted
+
+
+def test_a_callers_own_handler_is_left_alone():
+    seen = []
+    signal.signal(signal.SIGINT, lambda *_: seen.append(1))
+    with ctrl_c_once(keep_ignoring=True):
+        press_ctrl_c()
+    assert seen == [1]
+
+
+def test_children_started_inside_start_with_ctrl_c_blocked_and_this_thread_gets_it_after():
+    probe = "import signal; print(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []))"
+    with pytest.raises(KeyboardInterrupt):
+        with children_ignore_ctrl_c():
+            child = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+            press_ctrl_c()  # waits: blocked in this thread
+        pytest.fail("the Ctrl-C that came while blocked was lost")
+    assert child.stdout.strip() == "True"
+    outside = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert outside.stdout.strip() == "False"
+
+
+def test_the_child_discards_a_ctrl_c_that_came_while_blocked():
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    os.kill(os.getpid(), signal.SIGINT)
+    assert signal.SIGINT in signal.sigpending()
+    ignore_ctrl_c_in_child()
+    assert signal.SIGINT not in signal.sigpending()
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+@pytest.mark.parametrize("forget", [False, True])
+def test_a_handled_interrupt_out_of_pyrun_string_exits_by_signal_unless_forgotten(tmp_path, forget):
+    """CPython's flag, as pydrake's import sets it: ``python -m`` exits -2 (SIGINT) after
+    returning 130, unless the interrupt is forgotten once handled."""
+    (tmp_path / "pyrun_interrupted.py").write_text(textwrap.dedent(f"""
+        import ctypes, sys
+        from focus_drake.interrupts import forget_handled_keyboard_interrupt
+        run = ctypes.pythonapi.PyRun_String
+        run.restype, run.argtypes = ctypes.py_object, [ctypes.c_char_p, ctypes.c_int, ctypes.py_object, ctypes.py_object]
+        try:
+            run(b"raise KeyboardInterrupt", 257, {{}}, {{}})  # 257: Py_file_input
+        except KeyboardInterrupt:
+            if {forget}:
+                forget_handled_keyboard_interrupt()
+            sys.exit(130)
+    """))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path)] + sys.path)}
+    proc = subprocess.run([sys.executable, "-m", "pyrun_interrupted"], env=env, cwd=tmp_path, capture_output=True)
+    assert proc.returncode == (130 if forget else -signal.SIGINT), proc.stderr.decode()
+
+
+def test_forget_handled_keyboard_interrupt_clears_the_flag():
+    flag = ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt")
+    flag.value = 1
+    try:
+        interrupts.forget_handled_keyboard_interrupt()
+        assert flag.value == 0
+    finally:
+        flag.value = 0
