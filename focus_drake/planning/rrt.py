@@ -46,16 +46,28 @@ round, each seeing every node added before it):
     targets, then all E x K candidate actions), so plans for E != 1 differ from E = 1 ones,
     but the same seed and E give bit-identical plans when the extension budget, not the
     clock, ends growth;
-  * rounds are cut short so that ``max_extensions`` and ``max_rejections_in_a_row`` stop
+  * rounds are cut short so that ``max_extensions`` and the "not progressing" limit stop
     growth after exactly as many extensions as sequentially.
 Multi-step candidates (``num_steps`` > 1) are propagated through all their steps before any
 check (the sequential planner stopped propagating a candidate at its first failed check), so
 ``propagations`` counts a few more transitions there; the chosen candidate is the same rule.
 
 Stops at the goal (``domain.goal_reached``), after ``max_extensions``, after ``time_limit_s``
-(checked between rounds) or after ``max_rejections_in_a_row`` extensions in a row added
-nothing ("not progressing"). Returns the path to the goal, or else the path to the node
-closest to the goal, shortcut-smoothed (:mod:`focus_drake.planning.smoothing`). With the same
+(checked between rounds; a safety cap, not a budget: docs/online.md) or when "not
+progressing". ``not_progressing = "first_extensions"`` (the default, the original's
+``TimeoutOrNotProgressing``: link_bot_planning/src/link_bot_planning/timeout_or_not_progressing.py
+line 34 at cdee39f6, whose ``all_rejected`` flag is cleared by the first accepted extension,
+ompl_rrt_wrapper.py line 156, and never set again) stops only when the FIRST
+``not_progressing_extensions`` extensions all added nothing; once one extension added an edge
+the tree grows to ``max_extensions``. ``"in_a_row"`` (this project's rule before issue 25)
+stops after ``not_progressing_extensions`` extensions in a row added nothing.
+
+Returns the path to the goal, or else the path to the node closest to the goal,
+shortcut-smoothed (:mod:`focus_drake.planning.smoothing`). ``closest_node = "tree"`` (the
+default, the original's approximate solution: OMPL's control RRT updates it only for motions
+it adds, so the start never counts) picks the closest node other than the root whenever the
+tree has one; ``"with_root"`` (the rule before issue 25) counts the root too, so a tree none
+of whose nodes is closer to the goal than the start gives an empty plan. With the same
 ``rng`` seed the result is identical (unless the time limit cut it).
 
 ``dynamics.predict(states (B, S), actions (B, A)) -> (B, S)``;
@@ -77,6 +89,10 @@ from focus_drake.planning.sampling import default_projection
 from focus_drake.planning.smoothing import shortcut_smooth
 
 
+NOT_PROGRESSING_RULES = ("first_extensions", "in_a_row")
+CLOSEST_NODE_RULES = ("tree", "with_root")
+
+
 @dataclass
 class PlannerConfig:
     """Planner hyperparameters (defaults: the original implementation's, where it had one).
@@ -88,9 +104,18 @@ class PlannerConfig:
             departs from it; the default was chosen by measurement, docs/planning.md).
         lazy_checks: check feasibility and the MDE in the order of the candidates' distance to
             the target until one passes (same choice as checking all, far fewer checks).
-        max_extensions: extension budget (original: 1600).
-        time_limit_s: wall-clock budget for tree growth (s).
-        max_rejections_in_a_row: "not progressing" limit (original: 128).
+        max_extensions: extension budget (original: 1600, mde_online_learning.hjson line 10).
+        time_limit_s: wall-clock cap on tree growth (s); a safety cap well above a normal
+            plan's time (the original's was 99,999 s, mde_online_learning.hjson line 9), so
+            that the extension budget, not the machine's load, ends growth (docs/online.md).
+        not_progressing: "first_extensions" (the original): stop when the first
+            ``not_progressing_extensions`` extensions all added nothing; "in_a_row": stop
+            after that many extensions in a row added nothing (the rule before issue 25).
+        not_progressing_extensions: the "not progressing" count (original: 128,
+            ``attempted_extensions_threshold``, mde_online_learning.hjson line 13).
+        closest_node: the node a plan that does not reach the goal ends at: "tree" (the
+            original's): the closest to the goal among the nodes the planner added (the root
+            only if it added none); "with_root": the closest including the root.
         goal_bias: probability of extending toward the goal (OMPL's default 0.05).
         d_max: threshold on the predicted model error; None = the dynamics model's calibrated d_max
             (its checkpoint's, focus_drake.learning.thresholds), else the domain's (rope 0.08, water 0.07).
@@ -108,8 +133,10 @@ class PlannerConfig:
     extensions_per_round: int = 16
     lazy_checks: bool = True
     max_extensions: int = 1600
-    time_limit_s: float = 30.0
-    max_rejections_in_a_row: int = 128
+    time_limit_s: float = 60.0
+    not_progressing: str = "first_extensions"
+    not_progressing_extensions: int = 128
+    closest_node: str = "tree"
     goal_bias: float = 0.05
     d_max: float | None = None
     random_accepts: bool = True
@@ -126,7 +153,9 @@ class PlannerConfig:
             "smoothing_parallel": self.smoothing_parallel >= 1,
             "max_extensions": self.max_extensions >= 0,
             "time_limit_s": self.time_limit_s > 0,
-            "max_rejections_in_a_row": self.max_rejections_in_a_row >= 1,
+            "not_progressing": self.not_progressing in NOT_PROGRESSING_RULES,
+            "not_progressing_extensions": self.not_progressing_extensions >= 1,
+            "closest_node": self.closest_node in CLOSEST_NODE_RULES,
             "goal_bias": 0.0 <= self.goal_bias <= 1.0,
             "random_accept_prob": 0.0 <= self.random_accept_prob <= 1.0,
             "target_margin": self.target_margin >= 0,
@@ -316,6 +345,13 @@ def _sample_targets(sample_target, m, rng, tree, margin):
     return np.stack([np.asarray(sample_target(rng), dtype=float) for _ in range(m)])
 
 
+def _closest_node(tree, rule: str) -> int:
+    """The node closest to the goal: among the added nodes (``"tree"``, the original's
+    approximate solution; the root when nothing was added) or among all (``"with_root"``)."""
+    first = 1 if rule == "tree" and tree.size > 1 else 0
+    return first + int(np.argmin(tree.goal_dist[first:tree.size]))
+
+
 def _group_all(values, counts):
     """Per group of consecutive ``counts`` (all >= 1) entries: are all ``values`` True? (G,)"""
     if values.size == len(counts):
@@ -384,6 +420,8 @@ def plan(
                                                       dtype=float), [-1], None, [np.nan], [False])
     goal_node = 0 if bool(domain.goal_reached(start[None], goal)[0]) else -1
     rejections_in_a_row = 0
+    limit = config.not_progressing_extensions
+    in_a_row = config.not_progressing == "in_a_row"
     stats.stop_reason = "goal_reached" if goal_node >= 0 else "max_extensions"
 
     while goal_node < 0 and stats.extensions < config.max_extensions:
@@ -391,9 +429,12 @@ def plan(
             stats.stop_reason = "time_limit"
             break
         # A round never overshoots the extension budget or the "not progressing" limit, so
-        # both stop after exactly as many extensions as in the sequential planner.
-        num_e = min(config.extensions_per_round, config.max_extensions - stats.extensions,
-                    config.max_rejections_in_a_row - rejections_in_a_row)
+        # both stop after exactly as many extensions as in the sequential planner. Under the
+        # original's rule the limit only matters while nothing was accepted (then
+        # rejections_in_a_row == extensions).
+        num_e = min(config.extensions_per_round, config.max_extensions - stats.extensions)
+        if in_a_row or stats.accepted_extensions == 0:
+            num_e = min(num_e, limit - rejections_in_a_row)
         stats.extensions += num_e
         stats.rounds += 1
         result = _extend_round(tree, num_e, goal, dynamics, mde, feasible, sample_actions,
@@ -410,13 +451,13 @@ def plan(
             goal_node = reached_node
             stats.stop_reason = "goal_reached"
             break
-        if rejections_in_a_row >= config.max_rejections_in_a_row:
+        if rejections_in_a_row >= limit and (in_a_row or stats.accepted_extensions == 0):
             stats.stop_reason = "not_progressing"
             break
 
     stats.planning_seconds = time.perf_counter() - t0
     stats.tree_size = tree.size
-    end_node = goal_node if goal_node >= 0 else int(np.argmin(tree.goal_dist[:tree.size]))
+    end_node = goal_node if goal_node >= 0 else _closest_node(tree, config.closest_node)
     path = tree.path_to(end_node)
     states = tree.states[path].copy()
     actions = tree.actions[path[1:]].copy()

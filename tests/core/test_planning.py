@@ -279,7 +279,7 @@ def test_closest_plan_when_goal_unreachable(domain, dynamics, start, feasible, s
 def test_not_progressing_stops_the_planner(domain, dynamics, start, sampler):
     # Every transition is infeasible: a workspace the grippers are already outside of.
     feasible = make_rope_feasibility([2.0, 2.0, 2.0], [3.0, 3.0, 3.0], MAX_GRIPPER_DISTANCE)
-    config = PlannerConfig(max_rejections_in_a_row=20)
+    config = PlannerConfig(not_progressing_extensions=20)
     p = plan(start, np.zeros(3), dynamics, None, feasible, sampler, domain, config, 0)
     assert p.stats.stop_reason == "not_progressing"
     assert p.stats.extensions == 20 and p.stats.tree_size == 1
