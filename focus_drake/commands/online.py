@@ -20,7 +20,17 @@ FIELD_HELP = {
     "episode_time_limit_s": "wall-clock limit of one episode (s)",
     "max_actions_per_plan": "execution stops after this many actions of one plan",
     "seed": "random seed of the run (episode N uses the generator [seed, N])",
-    "planner_time_limit_s": "time limit of one plan (s)",
+    "empty_plan": "a plan with no action: recovery executes one random feasible action (the "
+                  "original), use_attempt executes nothing and uses the attempt up",
+    "planner_time_limit_s": "safety cap on the time of one plan (s); the extension budget, not "
+                            "this, should end a plan",
+    "planner_not_progressing": "first_extensions (the original) stops a plan only when its first "
+                               "--planner-not-progressing-extensions extensions all added nothing; "
+                               "in_a_row stops after that many rejected extensions in a row",
+    "planner_not_progressing_extensions": "the 'not progressing' count of extensions",
+    "planner_closest_node": "a plan that misses the goal ends at the closest node the planner "
+                            "added (tree, the original) or the closest including the start "
+                            "(with_root)",
     "planner_max_extensions": "RRT extensions per plan at most",
     "planner_num_candidates": "sampled actions tried per RRT extension",
     "planner_extensions_per_round": "RRT extensions batched per round (docs/planning.md)",

@@ -22,6 +22,9 @@ PHI_COUNTERS = ("fine_tune", "global")
 EXECUTIONS = ("open_loop", "closed_loop")
 
 
+EMPTY_PLANS = ("recovery", "use_attempt")
+
+
 class RunError(UserError, RuntimeError):
     """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
 
@@ -47,9 +50,22 @@ class OnlineConfig:
     episode_time_limit_s: float = 120.0
     max_actions_per_plan: int = 30  # execution stops after this many actions of one plan
     seed: int = 0
-    # planner (focus_drake.planning.rrt.PlannerConfig fields)
-    planner_time_limit_s: float = 5.0
+    # what an attempt does with a plan that has no action (the planner added no edge):
+    # "recovery" executes one random feasible action (the original's random recovery policy);
+    # "use_attempt" executes nothing and the attempt is used up (before issue 25)
+    empty_plan: str = "recovery"
+    # planner (focus_drake.planning.rrt.PlannerConfig fields); the time limit is a safety cap
+    # well above a normal plan's time, so that the extension budget ends growth (docs/online.md)
+    planner_time_limit_s: float = 60.0
     planner_max_extensions: int = 1600
+    # "not progressing": "first_extensions" (the original) stops only when the first
+    # planner_not_progressing_extensions extensions all added nothing; "in_a_row" (before
+    # issue 25) stops after that many rejected extensions in a row
+    planner_not_progressing: str = "first_extensions"
+    planner_not_progressing_extensions: int = 128
+    # the end of a plan that misses the goal: "tree" (the original) the closest added node,
+    # "with_root" (before issue 25) the closest node including the start
+    planner_closest_node: str = "tree"
     planner_num_candidates: int = 64
     # rounds of E extensions (planning.rrt; docs/planning.md) and shortcut tries per batch; a run
     # folder written before these existed was planned with 1 and 1 (the sequential planner)
@@ -96,7 +112,8 @@ class OnlineConfig:
                              f"{', '.join(sorted(METHODS))}")
         for field in ("iterations", "episodes_per_iteration", "attempts_per_episode",
                       "max_actions_per_plan", "planner_num_candidates", "planner_max_steps",
-                      "planner_extensions_per_round", "planner_smoothing_parallel"):
+                      "planner_extensions_per_round", "planner_smoothing_parallel",
+                      "planner_not_progressing_extensions"):
             if getattr(self, field) < 1:
                 raise InputError(f"{name(field)}: must be >= 1, got {getattr(self, field)}")
         for field in ("episode_time_limit_s", "planner_time_limit_s"):
@@ -108,6 +125,12 @@ class OnlineConfig:
         if self.phi_counter not in PHI_COUNTERS:
             raise InputError(f"{name('phi_counter')}: unknown '{self.phi_counter}'; known: "
                              f"{', '.join(PHI_COUNTERS)}")
+        from focus_drake.planning.rrt import CLOSEST_NODE_RULES, NOT_PROGRESSING_RULES
+
+        for field, known in (("empty_plan", EMPTY_PLANS), ("planner_not_progressing", NOT_PROGRESSING_RULES),
+                             ("planner_closest_node", CLOSEST_NODE_RULES)):
+            if getattr(self, field) not in known:
+                raise InputError(f"{name(field)}: unknown '{getattr(self, field)}'; known: {', '.join(known)}")
         if self.execution not in EXECUTIONS:
             raise InputError(f"{name('execution')}: unknown '{self.execution}'; known: "
                              f"{', '.join(EXECUTIONS)}")
@@ -128,8 +151,12 @@ class OnlineConfig:
         if unknown:
             raise ValueError(f"OnlineConfig: unknown fields {unknown}")
         # Runs recorded before the batched planner used its sequential form (E = 1, one
-        # shortcut try at a time), which these settings reproduce bit for bit.
-        legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1}
+        # shortcut try at a time), which these settings reproduce bit for bit; runs recorded
+        # before issue 25 used the "in a row" stop rule, the closest node including the start
+        # and no recovery action.
+        legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1,
+                  "planner_not_progressing": "in_a_row", "planner_closest_node": "with_root",
+                  "empty_plan": "use_attempt"}
         # Run folders written before calibration stored 0.0 for "the domain's": not given (None).
         d = {**d, **{k: None for k in ("gamma", "d_max") if d.get(k) in (0, 0.0)}}
         return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
@@ -152,6 +179,9 @@ def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: fl
         smoothing_parallel=cfg.planner_smoothing_parallel,
         max_extensions=cfg.planner_max_extensions,
         time_limit_s=cfg.planner_time_limit_s if time_limit_s is None else time_limit_s,
+        not_progressing=cfg.planner_not_progressing,
+        not_progressing_extensions=cfg.planner_not_progressing_extensions,
+        closest_node=cfg.planner_closest_node,
         random_accepts=cfg.planner_random_accepts and not evaluation,
         smoothing_tries=cfg.planner_smoothing_tries,
         d_max=cfg.d_max,  # None: the dynamics checkpoint's calibrated d_max (planning.rrt.plan)

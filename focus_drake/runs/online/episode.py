@@ -77,6 +77,11 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
     run's gamma) from the planned one, then the planner starts again from the observed state;
     the episode's action budget is the open loop's (attempts x max_actions_per_plan), and the
     number of plans is at most that budget / closed_loop_every.
+
+    A plan without actions (the planner added no edge: "not progressing") is handled by
+    ``cfg.empty_plan``: ``"recovery"`` executes one random feasible action instead (the
+    original's random recovery policy, see :func:`recovery_plan`); ``"use_attempt"`` (the rule
+    before issue 25) executes nothing and the attempt is used up.
     """
     from focus_drake.planning.rrt import plan as rrt_plan
 
@@ -106,13 +111,19 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
         plan_seconds += time.perf_counter() - t0
         plans += 1
         plans_reaching += int(p.reached_goal)
-        plan_records.append({"reached_goal": bool(p.reached_goal), "goal_distance": float(p.goal_distance),
-                             "length": int(len(p.actions)), "seconds": round(p.stats.planning_seconds, 3),
-                             "extensions": int(p.stats.extensions), "tree_size": int(p.stats.tree_size),
-                             "stop_reason": p.stats.stop_reason})
+        record = {"reached_goal": bool(p.reached_goal), "goal_distance": float(p.goal_distance),
+                  "length": int(len(p.actions)), "seconds": round(p.stats.planning_seconds, 3),
+                  "extensions": int(p.stats.extensions), "tree_size": int(p.stats.tree_size),
+                  "stop_reason": p.stats.stop_reason,
+                  "accepted_extensions": int(p.stats.accepted_extensions),
+                  "random_accepts": int(p.stats.random_accepts), "recovery": False}
+        plan_records.append(record)
         if on_plan is not None:
             on_plan(p, state)
-        if len(p.actions) == 0:
+        if len(p.actions) == 0 and cfg.empty_plan == "recovery":
+            p = recovery_plan(state, models.dynamics, problem, domain, rng, pcfg.num_candidates)
+            record["recovery"] = p is not None
+        if p is None or len(p.actions) == 0:
             continue
         t0 = time.perf_counter()
         for i, action in enumerate(p.actions[: min(per_plan, budget - len(actions))]):
@@ -156,6 +167,34 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
         "episode_seconds": round(time.perf_counter() - t_start, 3), "plan_records": plan_records,
     }
     return traj, metrics
+
+
+def recovery_plan(state, dynamics, problem: PlanningProblem, domain, rng, num_candidates: int):
+    """A one-action plan for a planner that added no edge, or None if no sampled action is
+    feasible: the first of ``num_candidates`` random actions (the planner's own sampler, first
+    step only) whose predicted transition passes the problem's feasibility. The MDE is not
+    asked, as in the original: when its planner was "not progressing" the episode executed a
+    random valid action from its random recovery policy (plan_and_execute.py lines 195-244,
+    random_recovery_policy.py line 14 and recovery_trials/random/params.hjson at cdee39f6,
+    switched on by use_recovery in planner_configs/common.hjson line 11) and the attempt
+    counted (plan_and_execute.py line 191)."""
+    from focus_drake.planning.rrt import Plan
+
+    x = np.asarray(state, dtype=float).reshape(1, -1)
+    actions, _ = problem.sample_actions(x[0], num_candidates, rng)
+    actions = np.asarray(actions, dtype=float).reshape(num_candidates, domain.action_dim)
+    starts = np.repeat(x, num_candidates, axis=0)
+    predicted = np.asarray(dynamics.predict(starts, actions), dtype=float).reshape(num_candidates, -1)
+    ok = np.isfinite(predicted).all(axis=1)
+    if problem.feasible is not None:
+        ok &= np.asarray(problem.feasible(starts, actions, predicted), dtype=bool).reshape(-1)
+    if not ok.any():
+        return None
+    i = int(np.flatnonzero(ok)[0])
+    end = predicted[i:i + 1]
+    return Plan(actions=actions[i:i + 1], states=np.concatenate([x, end]), errors=np.full(1, np.nan),
+                random_accepted=np.ones(1, dtype=bool), reached_goal=False, goal_distance=float("nan"),
+                goal=None)
 
 
 def closed_loop_deviation(cfg: OnlineConfig, models: Models) -> float:
