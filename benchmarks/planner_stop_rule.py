@@ -5,7 +5,8 @@
 
     keys of a --run: mde (none|reject_all|focus_it7|phi_const_it7|PATH), rule
     (first_extensions|in_a_row), closest_node (tree|with_root), time_limit (s),
-    max_extensions, candidates (K), extensions_per_round (E), max_steps
+    max_extensions, candidates (K), random_candidates (of an extension toward a random
+    target), extensions_per_round (E), max_steps
 
 Plans every task of the scenario (default ``target_rope``: its starts and goals) once from its
 start with the shipped ``source_rope`` dynamics (``--model``), the scenario's feasibility (the
@@ -64,7 +65,7 @@ def load_mde(name, domain, env):
 
 
 SPEC_KEYS = {"mde": str, "rule": str, "closest_node": str, "time_limit": float, "max_extensions": int,
-             "candidates": int, "extensions_per_round": int, "max_steps": int}
+             "candidates": int, "random_candidates": int, "extensions_per_round": int, "max_steps": int}
 
 
 def parse_spec(text: str) -> tuple[str, dict]:
@@ -116,6 +117,7 @@ def measure(env, dynamics, label, settings, args) -> None:
     tasks = env.tasks()[: args.tasks]
     names = {"rule": "not_progressing", "time_limit": "time_limit_s", "closest_node": "closest_node",
              "max_extensions": "max_extensions", "candidates": "num_candidates",
+             "random_candidates": "random_target_candidates",
              "extensions_per_round": "extensions_per_round"}
     config = replace(PlannerConfig(), **{names[k]: v for k, v in settings.items() if k in names})
     load = os.getloadavg()

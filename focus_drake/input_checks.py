@@ -48,7 +48,7 @@ ONLINE_RULES = {
     "max_actions_per_plan": AT_LEAST_1, "seed": AT_LEAST_0, "planner_time_limit_s": POSITIVE,
     "planner_max_extensions": AT_LEAST_1, "planner_num_candidates": AT_LEAST_1,
     "planner_smoothing_tries": AT_LEAST_0, "planner_max_steps": AT_LEAST_1, "d_max": POSITIVE,
-    "planner_not_progressing_extensions": AT_LEAST_1,
+    "planner_not_progressing_extensions": AT_LEAST_1, "planner_random_target_candidates": AT_LEAST_1,
     "dynamics_epochs": AT_LEAST_1, "dynamics_batch_size": AT_LEAST_1, "dynamics_lr": POSITIVE,
     "gamma": POSITIVE, "mde_epochs_initial": AT_LEAST_1, "mde_epochs": AT_LEAST_1,
     "mde_lr": POSITIVE, "replan_error": POSITIVE, "torch_threads": (1, True, 64),

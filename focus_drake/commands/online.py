@@ -32,7 +32,9 @@ FIELD_HELP = {
                             "added (tree, the original) or the closest including the start "
                             "(with_root)",
     "planner_max_extensions": "RRT extensions per plan at most",
-    "planner_num_candidates": "sampled actions tried per RRT extension",
+    "planner_num_candidates": "sampled actions tried per goal-biased RRT extension",
+    "planner_random_target_candidates": "sampled actions tried per RRT extension toward a random "
+                                        "target (1: the original's one random control)",
     "planner_extensions_per_round": "RRT extensions batched per round (docs/planning.md)",
     "planner_smoothing_parallel": "shortcut tries batched together when smoothing a plan",
     "planner_random_accepts": "let the planner accept an edge the MDE does not trust now and then "

@@ -5,7 +5,9 @@ The tree grows in ROUNDS of E extensions (``extensions_per_round``). Each extens
      mean smallest ``domain.goal_distance``), otherwise a random point in projection space
      (then they mean smallest Euclidean distance between projections);
   2. finds the nearest tree node (all E queries in one (E, N) matrix product over the tree);
-  3. samples K candidate actions from it. All E x K candidates of the round are propagated in
+  3. samples K candidate actions from it (an extension toward a random target keeps only the
+     first ``random_target_candidates`` of them: 1 by default, the original's one random
+     control per extension). All E x K candidates of the round are propagated in
      ONE batched dynamics call per step;
   4. keeps the valid candidate that ends closest to the target. A candidate is valid if its
      prediction is finite, every step is feasible and its predicted error is below d_max - or,
@@ -98,7 +100,13 @@ class PlannerConfig:
     """Planner hyperparameters (defaults: the original implementation's, where it had one).
 
     Attributes:
-        num_candidates: K, candidate actions propagated per extension.
+        num_candidates: K, candidate actions propagated per goal-biased extension.
+        random_target_candidates: candidates of an extension toward a random target (the first
+            min(this, K) of its K draws). 1 follows the original, which applied ONE random
+            control per extension (floating_rope_ompl.py line 432 at cdee39f6) and steered
+            only goal-sampled extensions, with a gradient local planner (lines 411-430), for
+            which the best of K is the stand-in here; >= K: every extension checks all K (the
+            rule before issue 25). docs/online.md has the measurements.
         extensions_per_round: E, extensions grown together: E x K candidates in one dynamics
             call per step (1: the sequential RRT; see the module docstring for how E > 1
             departs from it; the default was chosen by measurement, docs/planning.md).
@@ -130,6 +138,7 @@ class PlannerConfig:
     """
 
     num_candidates: int = 64
+    random_target_candidates: int = 1
     extensions_per_round: int = 16
     lazy_checks: bool = True
     max_extensions: int = 1600
@@ -149,6 +158,7 @@ class PlannerConfig:
     def validate(self) -> None:
         checks = {
             "num_candidates": self.num_candidates >= 1,
+            "random_target_candidates": self.random_target_candidates >= 1,
             "extensions_per_round": self.extensions_per_round >= 1,
             "smoothing_parallel": self.smoothing_parallel >= 1,
             "max_extensions": self.max_extensions >= 0,
@@ -522,17 +532,28 @@ def _extend_round(tree, num_e, goal, dynamics, mde, feasible, sample_actions, do
     b = num_e * num_k
     state0 = np.repeat(origins, num_k, axis=0)  # (B, S)
     max_steps = int(num_steps.max())
-    step_states = np.empty((max_steps, b, domain.state_dim))
+    step_states = np.full((max_steps, b, domain.state_dim), np.nan)
     step_actions = np.empty((max_steps, b, domain.action_dim))
-    alive = np.ones(b, dtype=bool)
+    # An extension toward a random target uses only its first random_target_candidates
+    # candidates (all K are drawn either way, so the random stream does not depend on it).
+    used = np.ones((num_e, num_k), dtype=bool)
+    used[~toward_goal, min(config.random_target_candidates, num_k):] = False
+    used = used.reshape(b)
+    alive = used.copy()
     if max_steps == 1:
-        x_next = np.asarray(dynamics.predict(state0, first_actions), dtype=float).reshape(b, -1)
+        if used.all():
+            x_next = np.asarray(dynamics.predict(state0, first_actions), dtype=float).reshape(b, -1)
+        else:
+            sel = np.flatnonzero(used)
+            x_next = np.full((b, domain.state_dim), np.nan)
+            x_next[sel] = np.asarray(dynamics.predict(state0[sel], first_actions[sel]),
+                                     dtype=float).reshape(sel.size, -1)
         stats.dynamics_calls += 1
-        stats.propagations += b
+        stats.propagations += int(used.sum())
         step_states[0] = x_next
         step_actions[0] = first_actions
         # A model that diverges (NaN/inf) makes the candidate invalid, never the tree.
-        alive = np.isfinite(x_next).all(axis=1)
+        alive = used & np.isfinite(x_next).all(axis=1)
         ends = x_next
     else:
         displacement = first_actions - state0[:, ref]

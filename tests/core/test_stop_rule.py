@@ -140,3 +140,32 @@ def test_a_plan_that_misses_the_goal_ends_at_the_closest_added_node():
 def test_bad_stop_rule_settings_name_the_field(field, value):
     with pytest.raises(ValueError, match=f"PlannerConfig: invalid {field}="):
         PlannerConfig(**{field: value}).validate()
+
+
+class CountingRigidRope(RigidRope):
+    def __init__(self):
+        self.batch_sizes = []
+
+    def predict(self, states, actions):
+        self.batch_sizes.append(len(states))
+        return super().predict(states, actions)
+
+
+def test_an_extension_toward_a_random_target_uses_one_candidate_by_default():
+    """The original applied one random control per extension and steered only toward the goal:
+    by default only goal-biased extensions propagate all K candidates."""
+    assert PlannerConfig().random_target_candidates == 1
+    counting = CountingRigidRope()
+    config = PlannerConfig(num_candidates=8, max_extensions=320, random_accepts=False, smoothing_tries=0,
+                           goal_bias=0.2)
+    p = _plan(None, config, dynamics=counting)
+    assert p.stats.extensions == 320 and p.stats.rounds == 20
+    # per round: 16 extensions, g of them goal-biased with 8 candidates, the rest with 1
+    goal_biased = [(b - 16) / 7 for b in counting.batch_sizes]
+    assert all(g == int(g) and 0 <= g <= 16 for g in goal_biased)
+    assert 0 < sum(goal_biased) < 320 and p.stats.propagations == sum(counting.batch_sizes)
+    # all K for every extension (the rule before issue 25): 16 x 8 per round
+    old = CountingRigidRope()
+    _plan(None, PlannerConfig(num_candidates=8, random_target_candidates=8, max_extensions=320,
+                              random_accepts=False, smoothing_tries=0, goal_bias=0.2), dynamics=old)
+    assert set(old.batch_sizes) == {128}

@@ -66,7 +66,10 @@ class OnlineConfig:
     # the end of a plan that misses the goal: "tree" (the original) the closest added node,
     # "with_root" (before issue 25) the closest node including the start
     planner_closest_node: str = "tree"
-    planner_num_candidates: int = 64
+    planner_num_candidates: int = 64  # per goal-biased extension
+    # per extension toward a random target: 1 (the original's one random control); >=
+    # planner_num_candidates: all of them (before issue 25)
+    planner_random_target_candidates: int = 1
     # rounds of E extensions (planning.rrt; docs/planning.md) and shortcut tries per batch; a run
     # folder written before these existed was planned with 1 and 1 (the sequential planner)
     planner_extensions_per_round: int = 16
@@ -113,7 +116,7 @@ class OnlineConfig:
         for field in ("iterations", "episodes_per_iteration", "attempts_per_episode",
                       "max_actions_per_plan", "planner_num_candidates", "planner_max_steps",
                       "planner_extensions_per_round", "planner_smoothing_parallel",
-                      "planner_not_progressing_extensions"):
+                      "planner_not_progressing_extensions", "planner_random_target_candidates"):
             if getattr(self, field) < 1:
                 raise InputError(f"{name(field)}: must be >= 1, got {getattr(self, field)}")
         for field in ("episode_time_limit_s", "planner_time_limit_s"):
@@ -156,7 +159,8 @@ class OnlineConfig:
         # and no recovery action.
         legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1,
                   "planner_not_progressing": "in_a_row", "planner_closest_node": "with_root",
-                  "empty_plan": "use_attempt"}
+                  "empty_plan": "use_attempt",
+                  "planner_random_target_candidates": d.get("planner_num_candidates", 64)}
         # Run folders written before calibration stored 0.0 for "the domain's": not given (None).
         d = {**d, **{k: None for k in ("gamma", "d_max") if d.get(k) in (0, 0.0)}}
         return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
@@ -175,6 +179,7 @@ def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: fl
 
     return PlannerConfig(
         num_candidates=cfg.planner_num_candidates,
+        random_target_candidates=cfg.planner_random_target_candidates,
         extensions_per_round=cfg.planner_extensions_per_round,
         smoothing_parallel=cfg.planner_smoothing_parallel,
         max_extensions=cfg.planner_max_extensions,
