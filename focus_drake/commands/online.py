@@ -32,7 +32,7 @@ FIELD_HELP = {
                             "added (tree, the original) or the closest including the start "
                             "(with_root)",
     "planner_max_extensions": "RRT extensions per plan at most",
-    "planner_num_candidates": "sampled actions tried per goal-biased RRT extension",
+    "planner_num_candidates": "sampled actions tried per RRT extension",
     "planner_random_target_candidates": "sampled actions tried per RRT extension toward a random "
                                         "target (1: the original's one random control)",
     "planner_extensions_per_round": "RRT extensions batched per round (docs/planning.md)",
@@ -68,6 +68,7 @@ _NONE_MEANS = {
     "gamma": "the pre-trained checkpoint's calibrated gamma",
     "d_max": "the pre-trained checkpoint's calibrated d_max",
     "closed_loop_deviation": "the run's gamma",
+    "planner_random_target_candidates": "all --planner-num-candidates",
 }
 
 CONFIG_EPILOG = ("A default marked 'the domain's' is that of the domain of --scenario "

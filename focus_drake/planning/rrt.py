@@ -5,8 +5,8 @@ The tree grows in ROUNDS of E extensions (``extensions_per_round``). Each extens
      mean smallest ``domain.goal_distance``), otherwise a random point in projection space
      (then they mean smallest Euclidean distance between projections);
   2. finds the nearest tree node (all E queries in one (E, N) matrix product over the tree);
-  3. samples K candidate actions from it (an extension toward a random target keeps only the
-     first ``random_target_candidates`` of them: 1 by default, the original's one random
+  3. samples K candidate actions from it (``random_target_candidates``, default all, limits
+     an extension toward a random target to the first few: 1 is the original's one random
      control per extension). All E x K candidates of the round are propagated in
      ONE batched dynamics call per step;
   4. keeps the valid candidate that ends closest to the target. A candidate is valid if its
@@ -102,11 +102,11 @@ class PlannerConfig:
     Attributes:
         num_candidates: K, candidate actions propagated per goal-biased extension.
         random_target_candidates: candidates of an extension toward a random target (the first
-            min(this, K) of its K draws). 1 follows the original, which applied ONE random
-            control per extension (floating_rope_ompl.py line 432 at cdee39f6) and steered
-            only goal-sampled extensions, with a gradient local planner (lines 411-430), for
-            which the best of K is the stand-in here; >= K: every extension checks all K (the
-            rule before issue 25). docs/online.md has the measurements.
+            min(this, K) of its K draws); None: all K (the default, kept by measurement:
+            docs/online.md). 1 is the original's structure, which applied ONE random control
+            per extension (floating_rope_ompl.py line 432 at cdee39f6) and steered only
+            goal-sampled extensions, with a gradient local planner (lines 411-430), for which
+            the best of K is the stand-in here.
         extensions_per_round: E, extensions grown together: E x K candidates in one dynamics
             call per step (1: the sequential RRT; see the module docstring for how E > 1
             departs from it; the default was chosen by measurement, docs/planning.md).
@@ -138,11 +138,11 @@ class PlannerConfig:
     """
 
     num_candidates: int = 64
-    random_target_candidates: int = 1
+    random_target_candidates: int | None = None
     extensions_per_round: int = 16
     lazy_checks: bool = True
     max_extensions: int = 1600
-    time_limit_s: float = 60.0
+    time_limit_s: float = 300.0
     not_progressing: str = "first_extensions"
     not_progressing_extensions: int = 128
     closest_node: str = "tree"
@@ -158,7 +158,8 @@ class PlannerConfig:
     def validate(self) -> None:
         checks = {
             "num_candidates": self.num_candidates >= 1,
-            "random_target_candidates": self.random_target_candidates >= 1,
+            "random_target_candidates": (self.random_target_candidates is None
+                                         or self.random_target_candidates >= 1),
             "extensions_per_round": self.extensions_per_round >= 1,
             "smoothing_parallel": self.smoothing_parallel >= 1,
             "max_extensions": self.max_extensions >= 0,
@@ -537,7 +538,8 @@ def _extend_round(tree, num_e, goal, dynamics, mde, feasible, sample_actions, do
     # An extension toward a random target uses only its first random_target_candidates
     # candidates (all K are drawn either way, so the random stream does not depend on it).
     used = np.ones((num_e, num_k), dtype=bool)
-    used[~toward_goal, min(config.random_target_candidates, num_k):] = False
+    if config.random_target_candidates is not None:
+        used[~toward_goal, min(config.random_target_candidates, num_k):] = False
     used = used.reshape(b)
     alive = used.copy()
     if max_steps == 1:

@@ -152,10 +152,7 @@ def test_planner_reaches_free_space_goal_with_one_batched_call_per_round(
         domain, dynamics, start, feasible, sampler, num_e):
     goal = middle_point(start) + np.array([0.25, 0.3, 0.25])
     counting = CountingDynamics(dynamics)
-    # every extension with all K candidates (the batching under test; the default gives an
-    # extension toward a random target one candidate, tests/core/test_stop_rule.py)
-    config = PlannerConfig(num_candidates=64, random_target_candidates=64, extensions_per_round=num_e,
-                           smoothing_tries=0)
+    config = PlannerConfig(num_candidates=64, extensions_per_round=num_e, smoothing_tries=0)
     p = plan(start, goal, counting, None, feasible, sampler, domain, config, 0)
     assert p.reached_goal
     assert p.stats.stop_reason == "goal_reached"
@@ -184,8 +181,7 @@ def test_multi_step_candidates_repeat_the_displacement(domain, dynamics, start, 
     goal = middle_point(start) + np.array([0.3, 0.0, 0.1])
     counting = CountingDynamics(dynamics)
     p = plan(start, goal, counting, None, feasible, sampler, domain,
-             PlannerConfig(num_candidates=32, random_target_candidates=32, extensions_per_round=2,
-                           smoothing_tries=0), 1)
+             PlannerConfig(num_candidates=32, extensions_per_round=2, smoothing_tries=0), 1)
     assert p.reached_goal
     check_plan_consistent(p, start, dynamics, None, feasible, domain, domain.d_max)
     # At most one call per step and round, the first step with all E x K candidates.
@@ -194,8 +190,8 @@ def test_multi_step_candidates_repeat_the_displacement(domain, dynamics, start, 
     assert p.stats.tree_size > p.stats.accepted_extensions + 1  # intermediate nodes exist
     # More nodes than extensions: the preallocated tree has to grow, keeping its contents.
     small = plan(start, goal, dynamics, None, feasible, sampler, domain,
-                 PlannerConfig(num_candidates=32, random_target_candidates=32, extensions_per_round=2,
-                               max_extensions=6, smoothing_tries=0), 1)
+                 PlannerConfig(num_candidates=32, extensions_per_round=2, max_extensions=6,
+                               smoothing_tries=0), 1)
     assert small.stats.tree_size > 7
     np.testing.assert_array_equal(small.tree_states[:7], p.tree_states[:7])
     np.testing.assert_array_equal(small.tree_parents, p.tree_parents[:small.stats.tree_size])
@@ -225,7 +221,7 @@ def test_lazy_checks_choose_what_checking_every_candidate_chooses(
     goal = middle_point(start) + np.array([0.0, 0.45, 0.0])
     mde = SphereRegionMDE(center=middle_point(start) + np.array([0.0, 0.22, 0.1]), radius=0.15)
     plans = [plan(start, goal, dynamics, mde, feasible, sampler, domain,
-                  PlannerConfig(extensions_per_round=num_e, lazy_checks=lazy, random_target_candidates=64,
+                  PlannerConfig(extensions_per_round=num_e, lazy_checks=lazy,
                                 random_accept_prob=0.2, max_extensions=400), 3)
              for lazy in (False, True)]
     eager, lazy = plans

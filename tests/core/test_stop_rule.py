@@ -151,21 +151,22 @@ class CountingRigidRope(RigidRope):
         return super().predict(states, actions)
 
 
-def test_an_extension_toward_a_random_target_uses_one_candidate_by_default():
+def test_random_target_candidates_one_is_the_originals_single_random_control():
     """The original applied one random control per extension and steered only toward the goal:
-    by default only goal-biased extensions propagate all K candidates."""
-    assert PlannerConfig().random_target_candidates == 1
+    with random_target_candidates=1 only goal-biased extensions propagate all K candidates.
+    The default (None) keeps all K for every extension."""
+    assert PlannerConfig().random_target_candidates is None
     counting = CountingRigidRope()
-    config = PlannerConfig(num_candidates=8, max_extensions=320, random_accepts=False, smoothing_tries=0,
-                           goal_bias=0.2)
+    config = PlannerConfig(num_candidates=8, random_target_candidates=1, max_extensions=320,
+                           random_accepts=False, smoothing_tries=0, goal_bias=0.2)
     p = _plan(None, config, dynamics=counting)
     assert p.stats.extensions == 320 and p.stats.rounds == 20
     # per round: 16 extensions, g of them goal-biased with 8 candidates, the rest with 1
     goal_biased = [(b - 16) / 7 for b in counting.batch_sizes]
     assert all(g == int(g) and 0 <= g <= 16 for g in goal_biased)
     assert 0 < sum(goal_biased) < 320 and p.stats.propagations == sum(counting.batch_sizes)
-    # all K for every extension (the rule before issue 25): 16 x 8 per round
-    old = CountingRigidRope()
-    _plan(None, PlannerConfig(num_candidates=8, random_target_candidates=8, max_extensions=320,
-                              random_accepts=False, smoothing_tries=0, goal_bias=0.2), dynamics=old)
-    assert set(old.batch_sizes) == {128}
+    # all K for every extension (the default): 16 x 8 per round
+    every = CountingRigidRope()
+    _plan(None, PlannerConfig(num_candidates=8, max_extensions=320, random_accepts=False,
+                              smoothing_tries=0, goal_bias=0.2), dynamics=every)
+    assert set(every.batch_sizes) == {128}

@@ -46,8 +46,10 @@ class OnlineConfig:
     pretrained: str = ""
     iterations: int = 20
     episodes_per_iteration: int = 10
-    attempts_per_episode: int = 3  # plan-then-execute cycles per episode (original: 4)
-    episode_time_limit_s: float = 120.0
+    attempts_per_episode: int = 4  # plan-then-execute cycles per episode (the original's 4)
+    # a safety cap (the original's total_timeout was 99,999 s): 4 attempts of normal plans
+    # and their execution stay well below it (docs/online.md)
+    episode_time_limit_s: float = 1800.0
     max_actions_per_plan: int = 30  # execution stops after this many actions of one plan
     seed: int = 0
     # what an attempt does with a plan that has no action (the planner added no edge):
@@ -56,7 +58,7 @@ class OnlineConfig:
     empty_plan: str = "recovery"
     # planner (focus_drake.planning.rrt.PlannerConfig fields); the time limit is a safety cap
     # well above a normal plan's time, so that the extension budget ends growth (docs/online.md)
-    planner_time_limit_s: float = 60.0
+    planner_time_limit_s: float = 300.0
     planner_max_extensions: int = 1600
     # "not progressing": "first_extensions" (the original) stops only when the first
     # planner_not_progressing_extensions extensions all added nothing; "in_a_row" (before
@@ -66,10 +68,10 @@ class OnlineConfig:
     # the end of a plan that misses the goal: "tree" (the original) the closest added node,
     # "with_root" (before issue 25) the closest node including the start
     planner_closest_node: str = "tree"
-    planner_num_candidates: int = 64  # per goal-biased extension
-    # per extension toward a random target: 1 (the original's one random control); >=
-    # planner_num_candidates: all of them (before issue 25)
-    planner_random_target_candidates: int = 1
+    planner_num_candidates: int = 64
+    # candidates of an extension toward a random target: None = all planner_num_candidates
+    # (kept by measurement, docs/online.md); 1 = the original's one random control
+    planner_random_target_candidates: int | None = None
     # rounds of E extensions (planning.rrt; docs/planning.md) and shortcut tries per batch; a run
     # folder written before these existed was planned with 1 and 1 (the sequential planner)
     planner_extensions_per_round: int = 16
@@ -116,7 +118,7 @@ class OnlineConfig:
         for field in ("iterations", "episodes_per_iteration", "attempts_per_episode",
                       "max_actions_per_plan", "planner_num_candidates", "planner_max_steps",
                       "planner_extensions_per_round", "planner_smoothing_parallel",
-                      "planner_not_progressing_extensions", "planner_random_target_candidates"):
+                      "planner_not_progressing_extensions"):
             if getattr(self, field) < 1:
                 raise InputError(f"{name(field)}: must be >= 1, got {getattr(self, field)}")
         for field in ("episode_time_limit_s", "planner_time_limit_s"):
@@ -159,8 +161,7 @@ class OnlineConfig:
         # and no recovery action.
         legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1,
                   "planner_not_progressing": "in_a_row", "planner_closest_node": "with_root",
-                  "empty_plan": "use_attempt",
-                  "planner_random_target_candidates": d.get("planner_num_candidates", 64)}
+                  "empty_plan": "use_attempt"}
         # Run folders written before calibration stored 0.0 for "the domain's": not given (None).
         d = {**d, **{k: None for k in ("gamma", "d_max") if d.get(k) in (0, 0.0)}}
         return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
