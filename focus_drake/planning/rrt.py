@@ -100,7 +100,8 @@ class PlannerConfig:
     """Planner hyperparameters (defaults: the original implementation's, where it had one).
 
     Attributes:
-        num_candidates: K, candidate actions propagated per goal-biased extension.
+        num_candidates: K, candidate actions propagated per extension (but see
+            ``random_target_candidates``).
         random_target_candidates: candidates of an extension toward a random target (the first
             min(this, K) of its K draws); None: all K (the default, kept by measurement:
             docs/online.md). 1 is the original's structure, which applied ONE random control
