@@ -37,6 +37,9 @@ LEGACY_FINETUNE = {"dynamics_epochs_per_iteration": 0.0, "dynamics_repeat": 1,
                    "mde_epochs_per_iteration": 0.0}
 
 
+EMPTY_PLANS = ("recovery", "use_attempt")
+
+
 class RunError(UserError, RuntimeError):
     """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
 
@@ -58,14 +61,32 @@ class OnlineConfig:
     pretrained: str = ""
     iterations: int = 20
     episodes_per_iteration: int = 10
-    attempts_per_episode: int = 3  # plan-then-execute cycles per episode (original: 4)
-    episode_time_limit_s: float = 120.0
+    attempts_per_episode: int = 4  # plan-then-execute cycles per episode (the original's 4)
+    # a safety cap (the original's total_timeout was 99,999 s): 4 attempts of normal plans
+    # and their execution stay well below it (docs/online.md)
+    episode_time_limit_s: float = 1800.0
     max_actions_per_plan: int = 30  # execution stops after this many actions of one plan
     seed: int = 0
-    # planner (focus_drake.planning.rrt.PlannerConfig fields)
-    planner_time_limit_s: float = 5.0
+    # what an attempt does with a plan that has no action (the planner added no edge):
+    # "recovery" executes one random feasible action (the original's random recovery policy);
+    # "use_attempt" executes nothing and the attempt is used up (before issue 25)
+    empty_plan: str = "recovery"
+    # planner (focus_drake.planning.rrt.PlannerConfig fields); the time limit is a safety cap
+    # well above a normal plan's time, so that the extension budget ends growth (docs/online.md)
+    planner_time_limit_s: float = 300.0
     planner_max_extensions: int = 1600
+    # "not progressing": "first_extensions" (the original) stops only when the first
+    # planner_not_progressing_extensions extensions all added nothing; "in_a_row" (before
+    # issue 25) stops after that many rejected extensions in a row
+    planner_not_progressing: str = "first_extensions"
+    planner_not_progressing_extensions: int = 128
+    # the end of a plan that misses the goal: "tree" (the original) the closest added node,
+    # "with_root" (before issue 25) the closest node including the start
+    planner_closest_node: str = "tree"
     planner_num_candidates: int = 64
+    # candidates of an extension toward a random target: None = all planner_num_candidates
+    # (kept by measurement, docs/online.md); 1 = the original's one random control
+    planner_random_target_candidates: int | None = None
     # rounds of E extensions (planning.rrt; docs/planning.md) and shortcut tries per batch; a run
     # folder written before these existed was planned with 1 and 1 (the sequential planner)
     planner_extensions_per_round: int = 16
@@ -137,7 +158,8 @@ class OnlineConfig:
                              f"{', '.join(sorted(METHODS))}")
         for field in ("iterations", "episodes_per_iteration", "attempts_per_episode",
                       "max_actions_per_plan", "planner_num_candidates", "planner_max_steps",
-                      "planner_extensions_per_round", "planner_smoothing_parallel"):
+                      "planner_extensions_per_round", "planner_smoothing_parallel",
+                      "planner_not_progressing_extensions"):
             if getattr(self, field) < 1:
                 raise InputError(f"{name(field)}: must be >= 1, got {getattr(self, field)}")
         for field in ("episode_time_limit_s", "planner_time_limit_s"):
@@ -152,6 +174,12 @@ class OnlineConfig:
         if self.dynamics_training not in DYNAMICS_TRAININGS:
             raise InputError(f"{name('dynamics_training')}: unknown '{self.dynamics_training}'; known: "
                              f"{', '.join(DYNAMICS_TRAININGS)}")
+        from focus_drake.planning.rrt import CLOSEST_NODE_RULES, NOT_PROGRESSING_RULES
+
+        for field, known in (("empty_plan", EMPTY_PLANS), ("planner_not_progressing", NOT_PROGRESSING_RULES),
+                             ("planner_closest_node", CLOSEST_NODE_RULES)):
+            if getattr(self, field) not in known:
+                raise InputError(f"{name(field)}: unknown '{getattr(self, field)}'; known: {', '.join(known)}")
         if self.execution not in EXECUTIONS:
             raise InputError(f"{name('execution')}: unknown '{self.execution}'; known: "
                              f"{', '.join(EXECUTIONS)}")
@@ -180,8 +208,12 @@ class OnlineConfig:
         if unknown:
             raise ValueError(f"OnlineConfig: unknown fields {unknown}")
         # Runs recorded before the batched planner used its sequential form (E = 1, one
-        # shortcut try at a time), which these settings reproduce bit for bit.
+        # shortcut try at a time), which these settings reproduce bit for bit; runs recorded
+        # before issue 25 used the "in a row" stop rule, the closest node including the start
+        # and no recovery action.
         legacy = {"planner_extensions_per_round": 1, "planner_smoothing_parallel": 1,
+                  "planner_not_progressing": "in_a_row", "planner_closest_node": "with_root",
+                  "empty_plan": "use_attempt",
                   # ... and before the open-loop MDE, with one-step labels on a 16^3 crop at 5 cm
                   "mde_labels": "one_step", "mde_crop_size": 16, "mde_crop_resolution": 0.05}
         # Runs recorded before the fine-tune budget fields fine-tuned one-step, a constant number
@@ -223,10 +255,14 @@ def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: fl
 
     return PlannerConfig(
         num_candidates=cfg.planner_num_candidates,
+        random_target_candidates=cfg.planner_random_target_candidates,
         extensions_per_round=cfg.planner_extensions_per_round,
         smoothing_parallel=cfg.planner_smoothing_parallel,
         max_extensions=cfg.planner_max_extensions,
         time_limit_s=cfg.planner_time_limit_s if time_limit_s is None else time_limit_s,
+        not_progressing=cfg.planner_not_progressing,
+        not_progressing_extensions=cfg.planner_not_progressing_extensions,
+        closest_node=cfg.planner_closest_node,
         random_accepts=cfg.planner_random_accepts and not evaluation,
         smoothing_tries=cfg.planner_smoothing_tries,
         d_max=cfg.d_max,  # None: the dynamics checkpoint's calibrated d_max (planning.rrt.plan)
