@@ -23,8 +23,12 @@ NEW_FIELDS = ("dynamics_epochs_per_iteration", "dynamics_repeat", "dynamics_trai
 
 
 def test_epochs_by_iteration_follow_the_original():
+    # the original's script as it ran: int(load_prompt(..., 0.25)) = 0 per iteration
     cfg = OnlineConfig()
-    # int(2 + 0.25 i): 2 for i = 0..3, 3 for 4..7, ..., 6 for 16..19
+    assert {cfg.dynamics_epochs_at(i) for i in range(20)} == {2}
+    assert {cfg.mde_epochs_at(i, i == 0) for i in range(20)} == {10}
+    # the schedule read as 0.25 per iteration: int(2 + 0.25 i) = 2 for i = 0..3, ..., 6 for 16..19
+    cfg = OnlineConfig(dynamics_epochs_per_iteration=0.25, mde_epochs_per_iteration=0.25)
     assert [cfg.dynamics_epochs_at(i) for i in range(20)] == [2] * 4 + [3] * 4 + [4] * 4 + [5] * 4 + [6] * 4
     assert cfg.mde_epochs_at(0, from_scratch=True) == 10
     assert cfg.mde_epochs_at(5, from_scratch=False) == 11 and cfg.mde_epochs_at(19, False) == 14
@@ -37,7 +41,8 @@ def test_train_config_of_each_kind():
     cfg = OnlineConfig(seed=2)
     tc = dynamics_train_config(cfg, 7, gamma=0.05)
     assert (tc.epochs, tc.repeat, tc.batch_size, tc.examples, tc.trajectory_window) == (
-        3, 100, 32, "trajectories", 100)
+        2, 100, 32, "trajectories", 100)
+    assert dynamics_train_config(OnlineConfig(dynamics_epochs_per_iteration=0.25), 7, 0.05).epochs == 3
     assert tc.seed == 2007 and tc.gamma == 0.05 and tc.phi == "0.5j" and tc.phi_step_offset == 0
     # the same budget for every method
     assert all(asdict(dynamics_train_config(OnlineConfig(method=m, seed=2), 7, 0.05)) == asdict(tc)

@@ -99,10 +99,11 @@ class OnlineConfig:
     d_max: float | None = None
     # dynamics fine-tuning, on all data so far (docs/online.md "The fine-tune"): epochs at
     # iteration i = int(dynamics_epochs + i * dynamics_epochs_per_iteration), each over the data
-    # repeated dynamics_repeat times (the original: 2 + 0.25 i, repeat 100); a run folder
-    # written before these fields existed trained 2 epochs, no repeat, one-step
+    # repeated dynamics_repeat times (the original's script: 2 + int(0.25) i = 2 at every
+    # iteration, repeat 100; docs/online.md "The fine-tune"); a run folder written before these
+    # fields existed trained 2 epochs, no repeat, one-step
     dynamics_epochs: int = 2
-    dynamics_epochs_per_iteration: float = 0.25
+    dynamics_epochs_per_iteration: float = 0.0
     dynamics_repeat: int = 100
     # "trajectory": each episode one example, rolled out open loop from its first state, loss
     # over every step, FOCUS weight = product of consecutive masks (the original); "one_step":
@@ -125,10 +126,11 @@ class OnlineConfig:
     closed_loop_deviation: float | None = None
     # MDE: int(base + i * mde_epochs_per_iteration) epochs at iteration i, base
     # mde_epochs_initial from scratch (the first fine-tune), mde_epochs fine-tuning after that
-    # (the original: 10 + 0.25 i); 0 per iteration: a constant count (runs before the field)
+    # (the original's script: 10 + int(0.25) i = 10 at every iteration); 0 per iteration: a
+    # constant count
     mde_epochs_initial: int = 10
     mde_epochs: int = 10
-    mde_epochs_per_iteration: float = 0.25
+    mde_epochs_per_iteration: float = 0.0
     mde_lr: float = 5e-4
     # MDE labels (docs/online.md, "The MDE"): "open_loop" = the error of each episode's open-loop
     # rollout from its first state under the model just fine-tuned, with the previous step's
