@@ -170,3 +170,18 @@ def test_random_target_candidates_one_is_the_originals_single_random_control():
     _plan(None, PlannerConfig(num_candidates=8, max_extensions=320, random_accepts=False,
                               smoothing_tries=0, goal_bias=0.2), dynamics=every)
     assert set(every.batch_sizes) == {128}
+
+
+def test_the_stop_rule_benchmark_reads_its_run_specs():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "planner_stop_rule.py"
+    spec = importlib.util.spec_from_file_location("planner_stop_rule", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.parse_spec("old:mde=focus_it7,rule=in_a_row,time_limit=5,candidates=1") == (
+        "old", {"mde": "focus_it7", "rule": "in_a_row", "time_limit": 5.0, "candidates": 1})
+    with pytest.raises(SystemExit, match="unknown key 'budget'"):
+        bench.parse_spec("x:budget=3")
+    assert np.isinf(bench.RejectAll().predict_error(np.zeros((3, 81)), None, None)).all()
