@@ -165,10 +165,13 @@ def check_rope(s, source: str) -> None:
         if not _inside(t.goal, lower, upper):
             raise _error(f"{source}: tasks[{i}].goal: {list(t.goal)} is outside the workspace "
                          f"[{list(lower)}, {list(upper)}]")
-    for i, url in enumerate(s.model_files):
+    named = [(f"model_files[{i}]", url) for i, url in enumerate(s.model_files)]
+    if getattr(s, "engine_bay", None):
+        named.append(("engine_bay", s.engine_bay))
+    for where, url in named:
         found = model_file_path(url)
         if found is not None and not found.is_file():
-            raise _error(f"{source}: model_files[{i}]: file not found: {url}"
+            raise _error(f"{source}: {where}: file not found: {url}"
                          f"{'' if str(found) == url else f' (looked for {found})'}")
 
 

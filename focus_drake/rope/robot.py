@@ -16,6 +16,8 @@ import numpy as np
 
 ROBOT_URDF_URI = "package://focus_drake/robot/dual_arm.urdf"
 ENGINE_BAY_SDF_URI = "package://focus_drake/engine_bay/engine_bay.sdf"
+# The second mock-up (diagrams/target_rope_bay2.yaml): starts 10 cm clear, paths 5 cm clear.
+ENGINE_BAY_V2_SDF_URI = "package://focus_drake/engine_bay/engine_bay_v2.sdf"
 ROBOT_MODEL_NAME = "dual_arm"
 ENGINE_BAY_MODEL_NAME = "engine_bay"
 
@@ -116,12 +118,15 @@ def add_robot(plant, parser, *, gravity_compensated: bool = True, set_gains: boo
     return robot
 
 
-def add_engine_bay(plant, parser):
-    """Adds the static engine-bay model (its frame is the world frame). Returns its instance."""
+def add_engine_bay(plant, parser, url: str | None = None):
+    """Adds a static engine-bay model (its frame is the world frame): ``url`` (a package:// URI
+    or a file path; a scenario's ``engine_bay``), None for the original mock-up
+    ``ENGINE_BAY_SDF_URI``. Returns its instance."""
     from focus_drake.paths import package_map_add
 
     package_map_add(parser.package_map())
-    (bay,) = parser.AddModels(url=ENGINE_BAY_SDF_URI)
+    url = ENGINE_BAY_SDF_URI if url is None else url
+    (bay,) = parser.AddModels(url=url) if "://" in url else parser.AddModels(url)
     return bay
 
 

@@ -141,6 +141,10 @@ class Scenario:
     obstacles: list[ObstacleConfig] = field(default_factory=list)
     # Extra model files (SDF/URDF, package:// URIs allowed) welded into the scene.
     model_files: list[str] = field(default_factory=list)
+    # The static engine-bay model of a robot scene (SDF/URDF, package:// URIs allowed); None
+    # (the field left out): the original mock-up, models/engine_bay/engine_bay.sdf. Left out of
+    # the YAML dump when None, so the older scenarios keep their fingerprints.
+    engine_bay: Optional[str] = None
     # An action is refused if the grippers would end further apart than this fraction of the
     # rope length.
     max_stretch_ratio: float = 0.97
@@ -247,6 +251,11 @@ def validate_scenario(s: Scenario, source: str = "scenario") -> Scenario:
     for i, t in enumerate(s.tasks):
         for name in ("left_start", "right_start", "goal"):
             _vec3(source, f"tasks[{i}].{name}", getattr(t, name))
+    if s.engine_bay is not None:
+        require(s.robot is not None, source, "engine_bay",
+                "an engine bay needs the robot scene (a 'robot' block); leave it out otherwise")
+        require(bool(s.engine_bay.strip()), source, "engine_bay",
+                "must name a model file (or be left out for models/engine_bay/engine_bay.sdf)")
     check_rope(s, source)
     return s
 

@@ -48,7 +48,7 @@ def add_target_rope_scene(builder, station: RopeStation, scenario: Scenario) -> 
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     parser = make_parser(plant)
     robot = add_robot(plant, parser)
-    add_engine_bay(plant, parser)
+    add_engine_bay(plant, parser, scenario.engine_bay)
     add_scenario_models(plant, scene_graph, parser, scenario)
     rope = add_rope(plant, scenario.rope, scene_graph=scene_graph)
     holders = {}
