@@ -54,6 +54,6 @@ tasks:
   - {name: front_slot,         left_start: [0.52, 0.18, 1.00], right_start: [0.52, -0.18, 1.00], goal: [0.765, 0.20, 0.35]}
   - {name: front_right_floor,  left_start: [0.50, 0.20, 0.98], right_start: [0.54, -0.14, 1.00], goal: [0.68, -0.38, 0.34]}
   - {name: under_alternator,   left_start: [0.52, 0.18, 1.00], right_start: [0.52, -0.18, 1.00], goal: [0.765, -0.22, 0.35]}
-  - {name: left_well,          left_start: [0.52, 0.18, 1.00], right_start: [0.52, -0.18, 1.00], goal: [0.83, 0.33, 0.40]}
-  - {name: left_well_floor,    left_start: [0.54, 0.22, 0.98], right_start: [0.50, -0.12, 1.00], goal: [0.83, 0.33, 0.32]}
+  - {name: left_well,          left_start: [0.52, 0.18, 1.00], right_start: [0.52, -0.18, 1.00], goal: [0.845, 0.33, 0.40]}
+  - {name: left_well_floor,    left_start: [0.54, 0.22, 0.98], right_start: [0.50, -0.12, 1.00], goal: [0.845, 0.33, 0.32]}
   - {name: above_engine,       left_start: [0.52, 0.18, 1.00], right_start: [0.52, -0.18, 1.00], goal: [0.88, -0.05, 0.75]}

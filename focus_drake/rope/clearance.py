@@ -148,6 +148,40 @@ def path_actions(start, waypoints, max_step: float) -> np.ndarray:
     return np.asarray(out, float).reshape(-1, 6)
 
 
+def load_witness_paths(path, scenario_name: str) -> dict:
+    """{task name: (k, 6) waypoints} of a witness-path YAML file::
+
+        scenario: target_rope_bay2
+        paths:
+          front_slot:
+            - [[0.765, 0.34, 1.00], [0.765, 0.06, 1.00]]   # [left xyz], [right xyz], m
+
+    ValueError (one line naming the file and the field) for a missing file, another scenario
+    or a malformed entry."""
+    from pathlib import Path
+
+    from focus_drake.config_checks import load_yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no witness-path file for scenario '{scenario_name}'")
+    data = load_yaml(path.read_text())
+    if not isinstance(data, dict) or data.get("scenario") != scenario_name:
+        raise ValueError(f"{path}: scenario: must be '{scenario_name}'")
+    if not isinstance(data.get("paths"), dict):
+        raise ValueError(f"{path}: paths: expected a mapping of task name to waypoints")
+    out = {}
+    for name, waypoints in data["paths"].items():
+        try:
+            w = np.asarray([np.concatenate([left, right]) for left, right in waypoints], float)
+        except (TypeError, ValueError):
+            w = np.zeros((0, 5))
+        if w.ndim != 2 or w.shape[1] != 6 or len(w) == 0 or not np.all(np.isfinite(w)):
+            raise ValueError(f"{path}: paths.{name}: expected a list of [[left x, y, z], [right x, y, z]]")
+        out[str(name)] = w
+    return out
+
+
 @dataclass
 class PathResult:
     """What :func:`run_path` measured (distances in m)."""
