@@ -3,10 +3,12 @@
 # leave room for free-space paths: every start is >= 10 cm from every obstacle, every goal has a
 # path whose rope keeps >= 5 cm (one 5 cm MDE voxel; 3 cm asked) from every surface, shown in the
 # real station by experiments/scenario_clearance.py (table: docs/scenarios.md). Goals are in the
-# front slot (a 17 cm passage between the cross-member and the engine), under the alternator (a
-# protrusion the rope must straddle) and in the left well (a 26 cm passage between the engine and
-# the strut tower). Touching can snag: a clip hook on the cross-member, the alternator's pulley
-# and the strut tower's lip (collision geometries named snag_*).
+# front slot (a 19 cm passage between the cross-member and the engine, 15 cm at its hook), under
+# the alternator (a protrusion the rope must straddle, coming in front of its pulley) and in the
+# left well (26 cm between the engine and the strut tower: narrower than the rope's 22 cm loop
+# plus 5 cm each side, so the rope enters it turned, its loop along x). Touching can snag: a clip
+# hook on the cross-member, the alternator's pulley and the strut tower's lip (collision
+# geometries named snag_*).
 name: target_rope_bay2
 domain: rope
 engine_bay: package://focus_drake/engine_bay/engine_bay_v2.sdf

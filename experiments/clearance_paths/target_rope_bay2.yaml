@@ -26,3 +26,16 @@ paths:
     - [[0.765, 0.33, 0.665], [0.925, 0.33, 0.665]]
   above_engine:                            # high over the cross-member onto the engine
     - [[0.88, 0.13, 1.08], [0.88, -0.23, 1.08]]
+# Snag checks (contact paths, the opposite of the witnesses): drop the rope onto a snag feature
+# from the task's start, then pull the grippers; the feature holds the rope if the rope's middle
+# stays on it (clearance < 1 cm) while the grippers move on. Measured by the same script.
+snags:
+  clip_hook:
+    task: front_slot
+    feature: snag_clip_hook_arm
+    drop:                                  # the rope's bottom into the hook's pocket
+      - [[0.665, 0.34, 1.00], [0.665, 0.06, 1.00]]
+      - [[0.665, 0.34, 0.78], [0.665, 0.06, 0.78]]
+    pull:                                  # towards the slot, as the front_slot path would
+      - [[0.765, 0.34, 0.78], [0.765, 0.06, 0.78]]
+      - [[0.765, 0.34, 0.69], [0.765, 0.06, 0.69]]

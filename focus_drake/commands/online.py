@@ -11,7 +11,7 @@ FIELD_HELP = {
     "method": "focus (FOCUS loss + MDE), all_data (unweighted fine-tuning + MDE) or all_data_no_mde "
               "(unweighted, planning without an MDE)",
     "scenario": "target scenario with tasks: a YAML path or a shipped name (target_rope, "
-                "target_rope_soft, target_watering); its domain chooses the defaults marked "
+                "target_rope_soft, target_rope_bay2, target_watering); its domain chooses the defaults marked "
                 "'the domain's'",
     "pretrained": "pre-trained dynamics: a checkpoint file or a shipped model's name",
     "iterations": "online iterations (each: the episodes, then fine-tuning)",

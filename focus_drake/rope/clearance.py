@@ -170,15 +170,38 @@ def load_witness_paths(path, scenario_name: str) -> dict:
         raise ValueError(f"{path}: scenario: must be '{scenario_name}'")
     if not isinstance(data.get("paths"), dict):
         raise ValueError(f"{path}: paths: expected a mapping of task name to waypoints")
+    return {str(name): _waypoints(path, f"paths.{name}", w) for name, w in data["paths"].items()}
+
+
+def _waypoints(path, where: str, waypoints) -> np.ndarray:
+    try:
+        w = np.asarray([np.concatenate([left, right]) for left, right in waypoints], float)
+    except (TypeError, ValueError):
+        w = np.zeros((0, 5))
+    if w.ndim != 2 or w.shape[1] != 6 or len(w) == 0 or not np.all(np.isfinite(w)):
+        raise ValueError(f"{path}: {where}: expected a list of [[left x, y, z], [right x, y, z]]")
+    return w
+
+
+def load_snag_checks(path, scenario_name: str) -> dict:
+    """{name: {"task", "feature", "drop" (k, 6), "pull" (m, 6)}} of a witness-path file's
+    ``snags`` block (empty if it has none); ValueError naming the field otherwise."""
+    from pathlib import Path
+
+    from focus_drake.config_checks import load_yaml
+
+    load_witness_paths(path, scenario_name)  # the same file checks
+    data = load_yaml(Path(path).read_text())
     out = {}
-    for name, waypoints in data["paths"].items():
-        try:
-            w = np.asarray([np.concatenate([left, right]) for left, right in waypoints], float)
-        except (TypeError, ValueError):
-            w = np.zeros((0, 5))
-        if w.ndim != 2 or w.shape[1] != 6 or len(w) == 0 or not np.all(np.isfinite(w)):
-            raise ValueError(f"{path}: paths.{name}: expected a list of [[left x, y, z], [right x, y, z]]")
-        out[str(name)] = w
+    for name, entry in (data.get("snags") or {}).items():
+        where = f"snags.{name}"
+        if not isinstance(entry, dict) or set(entry) != {"task", "feature", "drop", "pull"}:
+            raise ValueError(f"{path}: {where}: expected the fields task, feature, drop, pull")
+        if not str(entry["feature"]).startswith(SNAG_PREFIX):
+            raise ValueError(f"{path}: {where}.feature: must name a {SNAG_PREFIX}* geometry, got {entry['feature']!r}")
+        out[str(name)] = {"task": str(entry["task"]), "feature": str(entry["feature"]),
+                          "drop": _waypoints(path, f"{where}.drop", entry["drop"]),
+                          "pull": _waypoints(path, f"{where}.pull", entry["pull"])}
     return out
 
 

@@ -56,7 +56,7 @@ def test_partial_yaml_keeps_the_other_defaults():
     assert dyn.hidden == (32, 32) and dyn.activation == "relu"
 
 
-@pytest.mark.parametrize("name", ["source_rope", "target_rope", "target_rope_soft"])
+@pytest.mark.parametrize("name", ["source_rope", "target_rope", "target_rope_soft", "target_rope_bay2"])
 def test_rope_scenarios_round_trip(name):
     scenario = load_scenario(name)
     plain = yaml_load_typed(schema=Scenario, filename=str(resolve_scenario_path(name)))

@@ -130,7 +130,8 @@ def test_only_loadable_scenarios_are_offered(tmp_path, capsys):
     files = sorted(scenarios_dir().glob("*.yaml"))
     assert {p.stem for p in files} == set(names) | {p.stem for p in files if "domain" not in load_yaml(p.read_text())}
     assert "target_rope_parameters" not in names and (scenarios_dir() / "target_rope_parameters.yaml").is_file()
-    assert {"source_rope", "target_rope", "source_watering", "target_watering"} <= set(names)
+    assert {"source_rope", "target_rope", "target_rope_soft", "target_rope_bay2", "source_watering",
+            "target_watering"} <= set(names)
     for name in names:
         assert load_any_scenario(name).name == name
     out = tmp_path / "out"
