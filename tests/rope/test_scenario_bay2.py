@@ -17,7 +17,7 @@ from pydrake.systems.analysis import Simulator
 
 from focus_drake.integrity import scenario_hash
 from focus_drake.paths import shipped_scenarios
-from focus_drake.rope.clearance import SceneClearance, load_witness_paths, path_actions
+from focus_drake.rope.clearance import SceneClearance, load_snag_checks, load_witness_paths, path_actions
 from focus_drake.rope.env import RopeEnvironment, max_gripper_distance_along_motion
 from focus_drake.rope.scenario import load_scenario, scenario_to_yaml
 from focus_drake.rope.station import MakeRopeStation
@@ -151,6 +151,14 @@ def test_witness_paths_cover_every_task_and_the_robot_can_follow_them(env):
         assert env.station.reachable(actions[:, :3], actions[:, 3:]).all(), task.name
 
 
+def test_snag_checks_name_a_task_and_a_snag_feature_of_the_scene(env, clearance):
+    checks = load_snag_checks(WITNESS, NAME)
+    assert checks, "at least one snag check (docs/scenarios.md: the clip hook holds a touching rope)"
+    for check in checks.values():
+        assert check["task"] in {t.name for t in env.tasks()}
+        assert check["feature"] in clearance.snag_names
+
+
 def test_witness_path_file_errors_name_the_field(tmp_path):
     bad = tmp_path / "p.yaml"
     bad.write_text("scenario: target_rope_bay2\npaths:\n  front_slot:\n    - [[0.7, 0.3], [0.7, 0.1, 1.0]]\n")
@@ -158,3 +166,7 @@ def test_witness_path_file_errors_name_the_field(tmp_path):
         load_witness_paths(bad, NAME)
     with pytest.raises(ValueError, match=r"p.yaml: scenario: must be 'target_rope'"):
         load_witness_paths(bad, "target_rope")
+    bad.write_text("scenario: target_rope_bay2\npaths: {}\nsnags:\n  hook: {task: front_slot, feature: floor, "
+                   "drop: [[[0.7, 0.3, 1.0], [0.7, 0.1, 1.0]]], pull: [[[0.7, 0.3, 1.0], [0.7, 0.1, 1.0]]]}\n")
+    with pytest.raises(ValueError, match=r"p.yaml: snags.hook.feature: must name a snag_\* geometry, got 'floor'"):
+        load_snag_checks(bad, NAME)
