@@ -369,6 +369,8 @@ def test_the_environment_table_is_reused_in_the_loop_and_rebuilt_after_fine_tuni
     run.run(progress=False)
     digests = list(dict.fromkeys(d for d, _ in calls))  # the weights, in order of first use
     # (weights, built): fine-tune 0 builds W0's table, iteration 1's episode reuses it, fine-tune
-    # 1 changes the weights and builds W1's, iteration 2's episode reuses it, fine-tune 2 builds.
-    assert [(digests.index(d), b) for d, b in calls] == [(0, True), (0, False), (1, True),
-                                                          (1, False), (2, True)], calls
+    # 1 first checks W0 on iteration 1's episodes (the held-out calibration: W0's table again),
+    # then changes the weights and builds W1's; iteration 2's episode and fine-tune 2's held-out
+    # check reuse W1's, and fine-tune 2 builds W2's.
+    assert [(digests.index(d), b) for d, b in calls] == [(0, True), (0, False), (0, False), (1, True),
+                                                          (1, False), (1, False), (2, True)], calls
