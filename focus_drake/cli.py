@@ -53,12 +53,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _WarningsOnly:
+    """A logging filter that lets WARNING and above through."""
+
+    def filter(self, record) -> bool:
+        import logging
+
+        return record.levelno >= logging.WARNING
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     import logging
 
     # Drake's INFO lines (Meshcat's URL aside, printed by the verbs) are noise on the console.
-    logging.getLogger("drake").setLevel(logging.WARNING)
+    # A filter, not only the level: importing pydrake later resets the "drake" logger's level
+    # to INFO.
+    drake_logger = logging.getLogger("drake")
+    drake_logger.setLevel(logging.WARNING)
+    if not any(isinstance(f, _WarningsOnly) for f in drake_logger.filters):
+        drake_logger.addFilter(_WarningsOnly())
     from focus_drake.errors import UserError, one_line
 
     parser = build_parser()

@@ -76,11 +76,32 @@ def load_yaml_typed(schema, path, text=None):
         path, text = read_scenario_text(path)
         source = str(path)
     raw = parse_mapping(text, source)
+    check_schema_domain(schema, raw, source)
     check_types(schema, raw, source)
     try:
         return yaml_load_typed(schema=schema, data=text)
     except Exception as exc:  # noqa: BLE001 - add the file name to Drake's message
         raise ScenarioError(f"{source}: {exc}") from None
+
+
+def check_schema_domain(schema, raw: dict, source: str) -> None:
+    """Refuse, in one line naming the domain and how to build and load its scenarios, a
+    scenario of another domain than ``schema``'s (a dataclass whose ``domain`` field's default
+    names its domain: the rope ``Scenario``, the ``WateringScenario``). Without it a watering
+    file given to the rope loader failed on its first watering field (``time_step: unknown
+    field``). A schema without a ``domain`` field (a block such as ``RopeConfig``) is not
+    checked."""
+    import dataclasses
+
+    from focus_drake.domains.table import other_domain_hint
+
+    own = {f.name: f.default for f in dataclasses.fields(schema)}.get("domain")
+    if not isinstance(own, str):
+        return
+    domain = domain_of(raw, source)
+    if domain != own:
+        raise _error(f"{source}: domain: a {domain} scenario, not a {own} one: "
+                     f"{other_domain_hint(domain)}")
 
 
 def check_not_a_shipped_block(path, source: str) -> None:

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only
+    from pydrake.geometry import Meshcat
 
 
 def start_meshcat(port: int | None = None):
@@ -46,7 +50,7 @@ def save_recording(station, path, frame_points=None) -> Path:
     return path
 
 
-def draw_rope(meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), line_width: float = 3.0):
+def draw_rope(meshcat: Meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), line_width: float = 3.0):
     """A rope (N, 3) as a polyline at ``name`` in Meshcat."""
     from pydrake.geometry import Rgba
 
@@ -54,7 +58,7 @@ def draw_rope(meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), line_width:
     meshcat.SetLine(name, pts, line_width, Rgba(*rgba))
 
 
-def draw_segments(meshcat, name: str, starts, ends, rgba=(0.3, 0.3, 0.9, 0.6), line_width=1.0):
+def draw_segments(meshcat: Meshcat, name: str, starts, ends, rgba=(0.3, 0.3, 0.9, 0.6), line_width=1.0):
     """Many line segments (for an RRT tree): ``starts``/``ends`` are (M, 3)."""
     from pydrake.geometry import Rgba
 
@@ -63,12 +67,12 @@ def draw_segments(meshcat, name: str, starts, ends, rgba=(0.3, 0.3, 0.9, 0.6), l
         meshcat.SetLineSegments(name, starts.T, ends.T, line_width, Rgba(*rgba))
 
 
-def look_at(meshcat, camera, target) -> None:
+def look_at(meshcat: Meshcat, camera, target) -> None:
     """Point Meshcat's camera from ``camera`` at ``target`` (world, metres)."""
     meshcat.SetCameraPose(np.asarray(camera, float), np.asarray(target, float))
 
 
-def default_view(meshcat, scenario) -> None:
+def default_view(meshcat: Meshcat, scenario) -> None:
     """The scene's view (:func:`scene_view`) of its whole workspace box (live views; replays
     frame what they show instead)."""
     lo = np.asarray(scenario.workspace.lower, float)
@@ -77,7 +81,7 @@ def default_view(meshcat, scenario) -> None:
     frame_camera(meshcat, np.vstack([lo, hi]), direction, margin=0.9)
 
 
-def add_visualizer(builder, scene_graph, meshcat, scenario):
+def add_visualizer(builder, scene_graph, meshcat: Meshcat | None, scenario):
     """A MeshcatVisualizer (illustration geometry) with the scene's default view, or None
     without a Meshcat."""
     if meshcat is None:
@@ -90,7 +94,7 @@ def add_visualizer(builder, scene_graph, meshcat, scenario):
     return visualizer
 
 
-def frame_camera(meshcat, points, direction=(1.0, 0.8, 0.6), margin: float = 1.25,
+def frame_camera(meshcat: Meshcat, points, direction=(1.0, 0.8, 0.6), margin: float = 1.25,
                  fov_deg: float = 75.0):
     """Point the camera at the bounding box of ``points`` (N, 3; world, m) from ``direction``,
     far enough that the whole box fits Meshcat's default view (vertical field of view
@@ -122,13 +126,13 @@ def scene_view_direction(scenario) -> np.ndarray:
     return scene_view(scenario)[0]
 
 
-def frame_scene(meshcat, scenario, points):
+def frame_scene(meshcat: Meshcat, scenario, points):
     """:func:`frame_camera` on ``points`` with the scene's view (:func:`scene_view`)."""
     direction, margin = scene_view(scenario)
     return frame_camera(meshcat, points, direction, margin=margin)
 
 
-def draw_workspace(meshcat, lower, upper, path: str = "/focus/workspace",
+def draw_workspace(meshcat: Meshcat, lower, upper, path: str = "/focus/workspace",
                    rgba=(0.3, 0.3, 0.35, 0.8)) -> None:
     """The workspace box [lower, upper] (m) as its 12 edges."""
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
@@ -140,7 +144,7 @@ def draw_workspace(meshcat, lower, upper, path: str = "/focus/workspace",
     draw_segments(meshcat, path, starts, ends, rgba=rgba, line_width=1.5)
 
 
-def draw_goals(meshcat, goals, radius: float, path: str = "/focus/goals",
+def draw_goals(meshcat: Meshcat, goals, radius: float, path: str = "/focus/goals",
                rgba=(0.7, 0.25, 0.95, 0.4), names=None, pin: float = 0.4) -> None:
     """A translucent sphere of ``radius`` (m) at each goal point (M, 3), with a vertical pin
     ``pin`` m long above it, topped by a small opaque sphere, so that a goal hidden behind the

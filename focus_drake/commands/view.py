@@ -38,7 +38,10 @@ def add_arguments(p):
 
 
 def _serve(duration) -> None:
-    print("Serving the scene; Ctrl-C to stop.", flush=True)
+    if duration is None:
+        print("Serving the scene; Ctrl-C to stop.", flush=True)
+    else:  # the server stops by itself: say when, not how to stop it
+        print(f"Serving the scene for {duration:g} s.", flush=True)
     try:
         t_end = None if duration is None else time.time() + duration
         while t_end is None or time.time() < t_end:

@@ -182,6 +182,15 @@ class Domain:
     def goal_reached(self, states, goal):
         return self.goal_distance(states, goal) < self.goal_tolerance
 
+    # -- parts of the state (the ports of the Drake systems) -----------------------------
+    def state_parts(self) -> tuple[tuple[str, int, int], ...]:
+        """The state as named consecutive slices ``(name, start, stop)`` covering it in order:
+        what a Drake system over this domain's states takes as one input port each (and
+        outputs as ``predicted_<name>``), so that its ports match a station's outputs. By
+        default one part, ``state``; the rope splits it into ``rope_state`` and
+        ``gripper_positions`` (the rope station's ports)."""
+        return (("state", 0, self.state_dim),)
+
     # -- drawing -------------------------------------------------------------------------
     def node_point(self, states):
         """The world point (m) a state stands at as a node of a planner tree, (B, 3): what the

@@ -21,6 +21,9 @@ episode_recorder   ``record_episode(env, models, task, cfg, out_html, rng=None, 
 replay_style       ``replay_style(env) -> ReplayStyle``: how a replay draws the domain's
                    episodes (:mod:`focus_drake.runs.episode_replay`; ``focus-drake view --run``)
 pretrained         the name of the domain's shipped source model (``models/pretrained/NAME.pt``)
+station            ``"module:function"`` of the domain's station builder
+                   (``MakeRopeStation``), named (not imported) by the one-line refusal of a
+                   scenario given to another domain's loader; optional
 =================  ======================================================================
 
 A new domain is one entry here (plus its package; its run defaults live in
@@ -49,9 +52,10 @@ class DomainEntry:
     episode_recorder: str
     replay_style: str
     pretrained: str
+    station: str = ""
 
 
-PIECES = tuple(f.name for f in fields(DomainEntry) if f.name not in ("domain", "pretrained"))
+PIECES = tuple(f.name for f in fields(DomainEntry) if f.name not in ("domain", "pretrained", "station"))
 
 DOMAIN_TABLE: dict[str, DomainEntry] = {
     "rope": DomainEntry(
@@ -61,6 +65,7 @@ DOMAIN_TABLE: dict[str, DomainEntry] = {
         episode_recorder="focus_drake.rope.replay:record_episode",
         replay_style="focus_drake.rope.replay:replay_style",
         pretrained="source_rope",
+        station="focus_drake.rope.station:MakeRopeStation",
     ),
     "water": DomainEntry(
         domain="focus_drake.water.domain",
@@ -69,6 +74,7 @@ DOMAIN_TABLE: dict[str, DomainEntry] = {
         episode_recorder="focus_drake.water.replay:record_episode",
         replay_style="focus_drake.water.replay:replay_style",
         pretrained="source_watering",
+        station="focus_drake.water.station:MakeWateringStation",
     ),
 }
 
@@ -104,6 +110,21 @@ def resolve(spec: str):
     except AttributeError:
         raise ImportError(f"domain table: {spec!r}: module {module_name} has no "
                           f"attribute {attribute!r}") from None
+
+
+def other_domain_hint(domain: str) -> str:
+    """How to build or load a scenario of ``domain`` (for the refusal of a scenario of one
+    domain by another's loader), from the table's names alone (nothing imported):
+    ``"build its station with MakeWateringStation (focus_drake.water.station), load it with
+    load_watering_scenario (focus_drake.water.scenario)"``."""
+    entry = domain_entry(domain)
+    parts = []
+    for verb, spec in (("build its station with", entry.station),
+                       ("load it with", entry.scenario_loader)):
+        module, _, attribute = spec.partition(":")
+        if spec:
+            parts.append(f"{verb} {attribute} ({module})" if attribute else f"{verb} {module}")
+    return ", ".join(parts)
 
 
 def domain_piece(name: str, piece: str):

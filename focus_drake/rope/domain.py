@@ -54,6 +54,11 @@ class RopeDomain(Domain):
     def rope_dim(self) -> int:
         return 3 * self.num_points
 
+    def state_parts(self) -> tuple[tuple[str, int, int], ...]:
+        """``rope_state`` (3 N) then ``gripper_positions`` (6): the rope station's ports."""
+        return (("rope_state", 0, self.rope_dim),
+                ("gripper_positions", self.rope_dim, self.rope_dim + 6))
+
     def with_parameters(self, parameters: dict) -> "RopeDomain":
         """The rope of ``parameters["num_points"]`` points with the other parameters applied; the
         layout fields must be the ones that point count gives (ValueError naming the field)."""

@@ -15,7 +15,9 @@ robot with a differential-IK controller, engine bay); the scenario decides.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -25,6 +27,9 @@ from focus_drake.domains import get_domain
 from focus_drake.env import Environment, Transition, random_action
 from focus_drake.rope.scenario import Scenario, load_scenario
 from focus_drake.rope.systems.controller_status import OVER_STRETCHED, STOPPED, UNREACHABLE, status_word
+
+if TYPE_CHECKING:  # annotations only
+    from pydrake.geometry import Meshcat
 
 
 @dataclass(frozen=True)
@@ -73,8 +78,8 @@ class RopeEnvironment(Environment):
         # The state layout follows the scenario's rope (rope.num_points points).
         return get_domain(scenario.domain, num_points=scenario.rope.num_points)
 
-    def __init__(self, scenario: Scenario | str, meshcat=None):
-        self.scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    def __init__(self, scenario: Scenario | str | os.PathLike, meshcat: Meshcat | None = None):
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         self.domain = self.domain_for(self.scenario)
         self.station = build_rope_diagram(self.scenario, meshcat)
         self.diagram = self.station.diagram
@@ -172,13 +177,16 @@ class RopeEnvironment(Environment):
         dt = self.scenario.plant_config.time_step
         contact = self._advance(move_time + 2 * dt, watch_contact=True)
         info = {}
+        # The robot's controller (or the source's gripper driver) reports why it stopped short
+        # (unreachable, joint limit, over-stretched): the transition is kept, flagged with that
+        # reason. check_action refuses an over-stretching action first, with the same limit, so
+        # the driver's own refusal is a safeguard; the source's transitions record the status
+        # only then (their info stays as it was).
+        status = self.station.controller_status(self.context)
         if self.station.has_robot:
-            # The robot's controller reports why it stopped short (unreachable, joint limit,
-            # over-stretched): the transition is kept, flagged with that reason.
-            status = self.station.controller_status(self.context)
             info["controller_status"] = status
-            if status_word(status) in STOPPED:
-                info["stopped"] = status
+        if status_word(status) in STOPPED:
+            info["stopped"] = status
         settle_contact, settled = self.settle()
         contact |= settle_contact
         info.update(settled)

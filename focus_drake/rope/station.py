@@ -14,51 +14,13 @@ robot's tools) at the scenario's initial positions and the rope on a sagging arc
 them; the holders' references start there too; an unconnected ``action`` input means "hold".
 ``station.SetRopeHolders(context, left, right)`` starts elsewhere.
 
-.. pydrake_system::
-
-    name: RopeStation
-    input_ports:
-    - action
-    output_ports:
-    - rope_state
-    - gripper_positions
-    - rope_contact
-    - action_done
-    - plant_state
-    - contact_results
-    - query_object
-    - tracking_error (target)
-    - controller_status (target)
-    - robot_state (target)
-
-=======================  ======  ============================================================
-port                     size    meaning
-=======================  ======  ============================================================
-action (input)           6       target positions of the left then right gripper (tool), m,
-                                 world; optional: unconnected, the holders stay where they are
-rope_state               3N      the N rope points (x, y, z), left end to right end, m, world
-gripper_positions        6       left then right gripper (tool) position, m, world
-rope_contact             1       1 if any rope link touches anything but its holders, else 0
-action_done              1       1 once the latest action has been executed (or refused)
-plant_state              -       the plant's full state [q; v] (rad, m, rad/s, m/s)
-contact_results          -       the plant's ContactResults (abstract)
-query_object             -       SceneGraph's QueryObject (abstract; for visualizers, queries)
-tracking_error (target)  2       distance of each measured tool position to its target, m
-controller_status        str     the controller's status word (``idle``, ``moving``,
-(target)                         ``reached``, ``unreachable: ...``, ``joint_limit: ...``,
-                                 ``over-stretched: ...``)
-robot_state (target)     32      the robot's joint positions (rad) and velocities (rad/s)
-=======================  ======  ============================================================
-
-N is the scenario's ``rope.num_points`` (25 in the shipped scenarios: rope_state has 75 entries).
-
-Named subsystems (``station.GetSubsystemByName``): ``plant``, ``scene_graph``,
-``rope_state_sensor``, ``rope_contact_sensor``; source: ``gripper_driver``,
-``left_desired_state``, ``right_desired_state``; target: ``bimanual_controller``; with
-bending stiffness: ``rope_stiffness_reference``; with a Meshcat: the ``MeshcatVisualizer``.
+Ports and named subsystems: see :class:`~focus_drake.rope.station_parts.RopeStation`.
 """
 
+import os
+
 import numpy as np
+from pydrake.geometry import Meshcat
 from pydrake.multibody.plant import AddMultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import MatrixGain
@@ -84,15 +46,18 @@ from focus_drake.rope.target_scene import add_target_rope_scene
 from focus_drake.viz import add_visualizer
 
 
-def MakeRopeStation(scenario: Scenario | str, meshcat=None, name: str | None = None) -> RopeStation:
+def MakeRopeStation(scenario: Scenario | str | os.PathLike, meshcat: Meshcat | None = None,
+                    name: str | None = None) -> RopeStation:
     """Build the station of a rope scenario (a :class:`~focus_drake.rope.scenario.Scenario`, a
-    scenario file or a shipped name such as ``"source_rope"``); see the module docstring.
+    scenario file as a ``str`` or ``pathlib.Path``, or a shipped name such as
+    ``"source_rope"``); see the module docstring. A scenario of another domain (``domain:
+    water``) is refused in one line naming that domain's station function.
 
     ``meshcat``: a ``pydrake.geometry.Meshcat`` to add a MeshcatVisualizer for (optional; a
     visualizer can also be attached later to the exported ``query_object``). ``name``: the
     station's system name (default ``<scenario>_station``, numbered from the second station of
     the same scenario on, so that several stations fit in one builder)."""
-    if isinstance(scenario, str):
+    if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     station = RopeStation()
     builder = DiagramBuilder()
@@ -109,12 +74,12 @@ def MakeRopeStation(scenario: Scenario | str, meshcat=None, name: str | None = N
     return station
 
 
-def build_rope_diagram(scenario: Scenario, meshcat=None, name: str | None = None) -> RopeStation:
+def build_rope_diagram(scenario: Scenario, meshcat: Meshcat | None = None, name: str | None = None) -> RopeStation:
     """The same as :func:`MakeRopeStation` (the name environments and older code use)."""
     return MakeRopeStation(scenario, meshcat, name)
 
 
-def build_target_rope_diagram(scenario: Scenario, meshcat=None, name=None) -> RopeStation:
+def build_target_rope_diagram(scenario: Scenario, meshcat: Meshcat | None = None, name=None) -> RopeStation:
     """The target station (a scenario with a ``robot`` block; was in focus_drake.rope.target_scene)."""
     if scenario.robot is None:
         raise ValueError(f"{scenario.name}: a target rope scenario needs a 'robot' block")
@@ -136,7 +101,9 @@ def _add_source_rope_scene(builder, station: RopeStation, scenario: Scenario) ->
 
     driver = builder.AddNamedSystem("gripper_driver", FloatingGripperDriver(
         np.concatenate([scenario.grippers.left_initial, scenario.grippers.right_initial]),
-        speed=scenario.grippers.speed, period=scenario.plant_config.time_step))
+        speed=scenario.grippers.speed, period=scenario.plant_config.time_step,
+        # The limit RopeEnvironment.check_action and the target's controller use.
+        max_gripper_distance=scenario.max_stretch_ratio * scenario.rope.length))
     # The driver's desired state is [q_left(3), q_right(3), v_left(3), v_right(3)]; each
     # gripper instance takes its own [q(3), v(3)].
     for k, (instance, *_rest) in enumerate((left, right)):
@@ -158,6 +125,7 @@ def _add_source_rope_scene(builder, station: RopeStation, scenario: Scenario) ->
 
     builder.ExportInput(driver.GetInputPort("action"), "action")
     builder.ExportOutput(driver.GetOutputPort("action_done"), "action_done")
+    builder.ExportOutput(driver.GetOutputPort("status"), "controller_status")
     export_rope_ports(builder, plant, sensor, contact)
     station.scenario, station.plant, station.scene_graph, station.rope = scenario, plant, scene_graph, rope
     station.holder_bodies = [left[1], right[1]]

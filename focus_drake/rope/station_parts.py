@@ -45,10 +45,56 @@ def default_station_name(scenario_name: str) -> str:
 
 
 class RopeStation(Diagram):
-    """A built rope scene (see the module docstring for ports and subsystems).
+    """A built rope scene: what :func:`~focus_drake.rope.station.MakeRopeStation` makes (do
+    not construct it directly), the source scene (floating grippers) or the target scene
+    (dual-arm robot, engine bay, controller).
 
-    Made by :func:`MakeRopeStation`; do not construct directly. Besides the Diagram API it
-    keeps typed handles to its parts (None where a scene has no such part) and methods for
+    .. pydrake_system::
+
+        name: RopeStation
+        input_ports:
+        - action
+        output_ports:
+        - rope_state
+        - gripper_positions
+        - rope_contact
+        - action_done
+        - plant_state
+        - contact_results
+        - query_object
+        - controller_status
+        - tracking_error (target)
+        - robot_state (target)
+
+    =======================  ======  ============================================================
+    port                     size    meaning
+    =======================  ======  ============================================================
+    action (input)           6       target positions of the left then right gripper (tool), m,
+                                     world; optional: unconnected, the holders stay where they are
+    rope_state               3N      the N rope points (x, y, z), left end to right end, m, world
+    gripper_positions        6       left then right gripper (tool) position, m, world
+    rope_contact             1       1 if any rope link touches anything but its holders, else 0
+    action_done              1       1 once the latest action has been executed (or refused)
+    controller_status        str     ``idle``, ``moving``, ``reached``, or why the motion stopped:
+                                     ``over-stretched: ...`` (both: the holders would get further
+                                     apart than ``max_stretch_ratio`` x ``rope.length``), target
+                                     also ``unreachable: ...``, ``joint_limit: ...``; from the
+                                     gripper driver (source) or the robot's controller (target)
+    plant_state              -       the plant's full state [q; v] (rad, m, rad/s, m/s)
+    contact_results          -       the plant's ContactResults (abstract)
+    query_object             -       SceneGraph's QueryObject (abstract; for visualizers, queries)
+    tracking_error (target)  2       distance of each measured tool position to its target, m
+    robot_state (target)     32      the robot's joint positions (rad) and velocities (rad/s)
+    =======================  ======  ============================================================
+
+    N is the scenario's ``rope.num_points`` (25 in the shipped scenarios: rope_state has 75 entries).
+
+    Named subsystems (``station.GetSubsystemByName``): ``plant``, ``scene_graph``,
+    ``rope_state_sensor``, ``rope_contact_sensor``; source: ``gripper_driver``,
+    ``left_desired_state``, ``right_desired_state``; target: ``bimanual_controller``; with
+    bending stiffness: ``rope_stiffness_reference``; with a Meshcat: the ``MeshcatVisualizer``.
+
+    Besides the Diagram API it keeps typed handles to its parts (None where a scene has no such part) and methods for
     what callers do with them:
 
     ================  ==========================================================================
@@ -73,6 +119,8 @@ class RopeStation(Diagram):
     """
 
     def __init__(self):
+        """An empty station: :func:`~focus_drake.rope.station.MakeRopeStation` builds it and
+        fills its handles."""
         super().__init__()
         self.scenario: Scenario | None = None
         self.plant: MultibodyPlant | None = None
@@ -172,9 +220,8 @@ class RopeStation(Diagram):
         return self.kinematics.reachable(left, right)
 
     def controller_status(self, context) -> str:
-        """The target station's controller status word ('' for the source station)."""
-        if self.controller is None:
-            return ""
+        """The ``controller_status`` port: the robot's controller (target) or the gripper
+        driver (source) says ``idle``, ``moving``, ``reached`` or why it stopped."""
         return self.GetOutputPort("controller_status").Eval(self.GetMyContextFromRoot(context))
 
 

@@ -28,8 +28,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only
+    from pydrake.geometry import Meshcat
 
 TRUSTED_RGBA = (0.1, 0.7, 0.2, 0.8)
 UNTRUSTED_RGBA = (0.9, 0.2, 0.1, 0.8)
@@ -251,7 +255,7 @@ def run_d_max(run_dir, cfg, domain) -> float:
     return float(cfg.d_max) if cfg.d_max else float(domain.d_max)
 
 
-def replay_recorded_episode(run_dir, episode: int, out_html, meshcat=None,
+def replay_recorded_episode(run_dir, episode: int, out_html, meshcat: Meshcat | None = None,
                             evaluation_iteration: int | None = None) -> dict:
     """Replay episode ``episode`` of an online run folder (see the module docstring) into
     ``out_html``, drawn by its domain's :class:`ReplayStyle`; with ``evaluation_iteration`` the

@@ -16,9 +16,13 @@ water      :func:`focus_drake.water.scenario.load_watering_scenario`  :class:`fo
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from focus_drake.domains.table import domain_piece
 from focus_drake.scenario_checks import check_not_a_shipped_block, domain_of, parse_mapping, read_scenario_text
+
+if TYPE_CHECKING:  # annotations only
+    from pydrake.geometry import Meshcat
 
 
 def load_any_scenario(spec, text: str | None = None):
@@ -41,7 +45,7 @@ def environment_class(domain: str):
     return domain_piece(domain, "environment")
 
 
-def make_environment(scenario, meshcat=None):
+def make_environment(scenario, meshcat: Meshcat | None = None):
     """The environment a scenario describes (rope or watering), by its ``domain`` field.
     ``scenario``: a loaded scenario, a YAML path or a shipped name."""
     if isinstance(scenario, (str, Path)):

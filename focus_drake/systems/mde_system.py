@@ -7,6 +7,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from focus_drake.learning.mde import ModelDeviationEstimator
+from focus_drake.systems.learned_dynamics import state_part_ports
 
 
 class ModelDeviationEstimatorSystem(LeafSystem):
@@ -34,35 +35,29 @@ class ModelDeviationEstimatorSystem(LeafSystem):
         predicted_rope_state (3N): the dynamics model's predicted next rope points.
         predicted_gripper_positions (6): the predicted next gripper positions.
 
-    For any other domain (for example water) the ports are ``state`` (S), ``action`` (A) and
-    ``predicted_state`` (S) instead, in the domain's units.
+    The state ports are the parts of the domain's state
+    (:meth:`~focus_drake.domains.base.Domain.state_parts`), as for
+    :class:`~focus_drake.systems.learned_dynamics.LearnedDynamicsSystem`: any other domain (for
+    example water) has the ports ``state`` (S), ``action`` (A) and ``predicted_state`` (S)
+    instead, in the domain's units.
 
     Output port:
-        predicted_error (1): the MDE's predicted model error d_hat (metres for the rope: the
-            L2 norm over the 3N rope coordinates).
+        predicted_error (1): the MDE's predicted model error d_hat in the domain's error unit
+            (rope: metres, the L2 norm over the 3N rope coordinates; water: the weighted L1
+            distance of :mod:`focus_drake.water.domain`, unitless).
 
     The MDE runs once per change of the inputs (a cache entry that depends on all inputs);
     :meth:`predict_batch` is the batched call for planners.
     """
 
     def __init__(self, mde: ModelDeviationEstimator):
+        """Declare the ports of ``mde.domain`` (see the class docstring)."""
         super().__init__()
         self._mde = mde
         dom = mde.domain
-        self._rope_layout = dom.name == "rope"
-        if self._rope_layout:
-            rope = dom.state_dim - 6
-            self._state_ports = [self.DeclareVectorInputPort("rope_state", rope),
-                                 self.DeclareVectorInputPort("gripper_positions", 6)]
-            self._action_port = self.DeclareVectorInputPort("action", dom.action_dim)
-            self._predicted_ports = [
-                self.DeclareVectorInputPort("predicted_rope_state", rope),
-                self.DeclareVectorInputPort("predicted_gripper_positions", 6)]
-        else:
-            self._state_ports = [self.DeclareVectorInputPort("state", dom.state_dim)]
-            self._action_port = self.DeclareVectorInputPort("action", dom.action_dim)
-            self._predicted_ports = [self.DeclareVectorInputPort("predicted_state",
-                                                                 dom.state_dim)]
+        self._state_ports = state_part_ports(self, dom)
+        self._action_port = self.DeclareVectorInputPort("action", dom.action_dim)
+        self._predicted_ports = state_part_ports(self, dom, prefix="predicted_")
         self._cache = self.DeclareCacheEntry(
             "mde_predicted_error",
             ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(1)),
@@ -89,5 +84,6 @@ class ModelDeviationEstimatorSystem(LeafSystem):
         output.SetFromVector(self._cache.Eval(context))
 
     def predict_batch(self, states, actions, predicted_next) -> np.ndarray:
-        """Batched d_hat (B,) for full states (B, S), actions (B, A), predictions (B, S)."""
+        """Batched d_hat (B,) for full states (B, S), actions (B, A) and the dynamics model's
+        predictions (B, S) of the MDE's domain (rope: S = 3N + 6, A = 6; water: S = 9, A = 3)."""
         return self._mde.predict_error(states, actions, predicted_next)

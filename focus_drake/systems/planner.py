@@ -26,6 +26,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from focus_drake.domains.base import Domain
+from focus_drake.planning.problem import PlanningProblem
 from focus_drake.planning.rrt import Plan, PlannerConfig, plan
 
 
@@ -59,6 +60,8 @@ class RRTPlannerSystem(LeafSystem):
     rope: ``concatenate(rope_state, gripper_positions)``). Port names are configurable for
     other domains.
 
+    From an environment's planning problem in one call: :meth:`from_problem`.
+
     Args:
         domain, dynamics, mde, feasible, sample_actions, config: as for
             :func:`focus_drake.planning.rrt.plan` (``mde=None``: no MDE constraint).
@@ -75,6 +78,7 @@ class RRTPlannerSystem(LeafSystem):
                  replan_period: float | None = None, plan_kwargs: dict | None = None,
                  state_port_name: str = "rope_state",
                  gripper_port_name: str = "gripper_positions"):
+        """Declare the ports (see the class docstring; the arguments are listed there)."""
         super().__init__()
         self._domain = domain
         self._dynamics = dynamics
@@ -115,6 +119,28 @@ class RRTPlannerSystem(LeafSystem):
                 raise ValueError(
                     f"RRTPlannerSystem: replan_period must be > 0, got {replan_period}")
             self.DeclarePeriodicUnrestrictedUpdateEvent(replan_period, 0.0, self._on_update)
+
+    @classmethod
+    def from_problem(cls, domain: Domain, dynamics, mde, problem: PlanningProblem,
+                     config: PlannerConfig | None = None, seed: int = 0,
+                     **kwargs) -> "RRTPlannerSystem":
+        """The planner of an environment's planning problem, in one call::
+
+            planner = RRTPlannerSystem.from_problem(env.domain, dynamics, mde,
+                                                    env.planning_problem(), PlannerConfig())
+
+        ``problem`` (a :class:`~focus_drake.planning.problem.PlanningProblem`) gives
+        ``feasible`` and ``sample_actions``, and ``projection``, ``sample_target`` and
+        ``action_norm`` where it sets them (None: the planner's defaults), as the online loop
+        passes them to :func:`~focus_drake.planning.rrt.plan`. ``kwargs`` are the other
+        arguments of the constructor (``goal_size``, ``replan_period``, the port names); a
+        ``plan_kwargs`` entry adds to the problem's or overrides them."""
+        plan_kwargs = {name: getattr(problem, name)
+                       for name in ("projection", "sample_target", "action_norm")
+                       if getattr(problem, name) is not None}
+        plan_kwargs.update(kwargs.pop("plan_kwargs", None) or {})
+        return cls(domain, dynamics, mde, problem.feasible, problem.sample_actions, config,
+                   seed, plan_kwargs=plan_kwargs, **kwargs)
 
     # -- planning ------------------------------------------------------------------------
     def _current_inputs(self, context):
@@ -209,6 +235,7 @@ class PlanExecutor(LeafSystem):
 
     def __init__(self, action_dim: int, initial_action=None, update_period: float = 0.01,
                  min_action_time: float | None = None, settle_time: float = 1.0):
+        """An executor of plans with ``action_dim`` actions (see the class docstring)."""
         super().__init__()
         if not update_period > 0:
             raise ValueError(f"PlanExecutor: update_period must be > 0, got {update_period}")

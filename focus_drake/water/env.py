@@ -32,6 +32,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -42,6 +43,9 @@ from focus_drake.water.planning import make_water_planning_problem  # noqa: F401
 from focus_drake.water.scenario import WateringScenario, load_watering_scenario
 from focus_drake.water.station import build_watering_diagram
 from focus_drake.water.water_model import CONTROL, ON_PLANT, SPILLED, TARGET
+
+if TYPE_CHECKING:  # annotations only
+    from pydrake.geometry import Meshcat
 
 POUR_ON_PLANT_THRESHOLD = 1e-6  # fraction of the initial volume
 
@@ -78,7 +82,7 @@ class WaterEnvironment(Environment):
     def domain_for(cls, scenario):
         return water_domain(scenario.distance_weights)
 
-    def __init__(self, scenario: str | Path | WateringScenario, meshcat=None):
+    def __init__(self, scenario: str | Path | WateringScenario, meshcat: Meshcat | None = None):
         self.scenario = scenario if isinstance(scenario, WateringScenario) else load_watering_scenario(scenario)
         s = self.scenario
         self.domain = self.domain_for(s)

@@ -27,38 +27,7 @@ initial pose, full, the target and the spill empty; with ``goal`` unconnected th
 holds its command, the initial pose (without the controller: an unconnected ``desired_state``
 holds it). ``station.SetContainerPose(context, q)`` starts elsewhere.
 
-.. pydrake_system::
-
-    name: WateringStation
-    input_ports:
-    - goal
-    output_ports:
-    - container_state
-    - water_volumes
-    - query_object
-    - contact_results
-    - plant_state
-    - command
-
-=======================  ====  ==============================================================
-port                     size  meaning
-=======================  ====  ==============================================================
-goal (input)             4     target [x, y, z, theta] of the container (m, rad) for the pour
-                               controller; optional: unconnected, it holds its command
-desired_state (input,    8     instead of ``goal``: commanded [x, y, z, theta, xdot, ydot,
-pour_controller=False)         zdot, thetadot] of the container (m, rad, m/s, rad/s) for the
-                               joint servos; optional: unconnected, the initial pose
-container_state          8     the same quantities, measured
-water_volumes            4     [control, target, spilled, on_plant], m^3 (see WaterSystem)
-query_object             -     SceneGraph's QueryObject (contact checks, visualizers)
-contact_results          -     the plant's ContactResults
-plant_state              -     the plant's full state [q; v]
-command                  4     the pour controller's latched command (the last completed
-                               tick's, m, rad); not with ``pour_controller=False``
-=======================  ====  ==============================================================
-
-Named subsystems: ``plant``, ``scene_graph``, ``water``, ``pour_controller`` (or
-``desired_state_hold``), and the ``MeshcatVisualizer`` with a Meshcat.
+Ports and named subsystems: see :class:`WateringStation`.
 """
 
 from __future__ import annotations
@@ -87,10 +56,45 @@ LEAF_COLOR = np.array([0.1, 0.6, 0.15, 1.0])
 
 
 class WateringStation(Diagram):
-    """What :func:`MakeWateringStation` builds (see the module docstring): the Diagram, plus
-    handles for environments and tests."""
+    """What :func:`MakeWateringStation` builds (the scene is described in the module
+    docstring): the Diagram, plus handles for environments and tests.
+
+    .. pydrake_system::
+
+        name: WateringStation
+        input_ports:
+        - goal
+        output_ports:
+        - container_state
+        - water_volumes
+        - query_object
+        - contact_results
+        - plant_state
+        - command
+
+    =======================  ====  ==============================================================
+    port                     size  meaning
+    =======================  ====  ==============================================================
+    goal (input)             4     target [x, y, z, theta] of the container (m, rad) for the pour
+                                   controller; optional: unconnected, it holds its command
+    desired_state (input,    8     instead of ``goal``: commanded [x, y, z, theta, xdot, ydot,
+    pour_controller=False)         zdot, thetadot] of the container (m, rad, m/s, rad/s) for the
+                                   joint servos; optional: unconnected, the initial pose
+    container_state          8     the same quantities, measured
+    water_volumes            4     [control, target, spilled, on_plant], m^3 (see WaterSystem)
+    query_object             -     SceneGraph's QueryObject (contact checks, visualizers)
+    contact_results          -     the plant's ContactResults
+    plant_state              -     the plant's full state [q; v]
+    command                  4     the pour controller's latched command (the last completed
+                                   tick's, m, rad); not with ``pour_controller=False``
+    =======================  ====  ==============================================================
+
+    Named subsystems: ``plant``, ``scene_graph``, ``water``, ``pour_controller`` (or
+    ``desired_state_hold``), and the ``MeshcatVisualizer`` with a Meshcat.
+    """
 
     def __init__(self):
+        """An empty station: :func:`MakeWateringStation` builds it and fills its handles."""
         super().__init__()
         self.scenario = None
         self.plant = None

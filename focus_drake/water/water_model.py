@@ -264,6 +264,7 @@ class WaterSystem(LeafSystem):
     def __init__(self, geometry: ContainerGeometry, parameters: WaterParameters,
                  target: TargetOpening, plant: PlantFootprint | None, initial_volume: float,
                  period: float):
+        """The water of one scene (see the class docstring for the ports and the equations)."""
         super().__init__()
         if initial_volume <= 0.0:
             raise ValueError(f"WaterSystem: initial_volume must be > 0, got {initial_volume}")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import logging
 import os
 import sys
 
@@ -356,6 +357,21 @@ def make_controller_plant():
     return builder.Build(), robot
 
 
+@contextlib.contextmanager
+def _quiet_drake_info():
+    """Drake's logger at WARNING for the block (then as it was): the collision checker's
+    constructor logs ``Allocating contexts to support implicit context parallelism 1`` at
+    INFO, on every target station a script, a worker or a command builds."""
+    logger = logging.getLogger("drake")
+    previous = logger.level
+    if logger.getEffectiveLevel() < logging.WARNING:
+        logger.setLevel(logging.WARNING)  # pydrake passes the level on to Drake's C++ logger
+    try:
+        yield
+    finally:
+        logger.setLevel(previous)
+
+
 class BimanualGripperController(Diagram):
     """Moves both tools of the dual-arm robot to target positions, orientations held.
 
@@ -423,11 +439,12 @@ class BimanualGripperController(Diagram):
         self._robot_diagram = robot_diagram  # keeps the checker's model alive
         frame_names = [own_plant.GetFrameByName(f, own_robot).scoped_name().to_string()
                        for f in TOOL_FRAMES]
-        checker = SceneGraphCollisionChecker(
-            model=robot_diagram, robot_model_instances=[own_robot], edge_step_size=0.05,
-            env_collision_padding=0.0, self_collision_padding=0.0,
-            implicit_context_parallelism=Parallelism(1),
-        )
+        with _quiet_drake_info():
+            checker = SceneGraphCollisionChecker(
+                model=robot_diagram, robot_model_instances=[own_robot], edge_step_size=0.05,
+                env_collision_padding=0.0, self_collision_padding=0.0,
+                implicit_context_parallelism=Parallelism(1),
+            )
         S = DifferentialInverseKinematicsSystem
         recipe = S.Recipe()
         recipe.AddIngredient(S.LeastSquaresCost(S.LeastSquaresCost.Config(

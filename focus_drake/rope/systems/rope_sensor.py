@@ -34,6 +34,8 @@ class RopeStateSensor(LeafSystem):
     """
 
     def __init__(self, plant: MultibodyPlant, rope, left_frame, right_frame):
+        """Sense ``rope`` (a :class:`~focus_drake.rope.model.Rope` of ``plant``) and the
+        origins of ``left_frame`` / ``right_frame`` (its holders)."""
         super().__init__()
         self._plant = plant
         self._rope = rope
@@ -87,6 +89,7 @@ class RopeContactSensor(LeafSystem):
     """
 
     def __init__(self, plant: MultibodyPlant, rope, holder_bodies=()):
+        """Watch ``rope``'s links in ``plant``; contacts with ``holder_bodies`` do not count."""
         super().__init__()
         self._rope_bodies = {int(i) for i in rope.body_indices()}
         self._ignored = self._rope_bodies | {int(b.index()) for b in holder_bodies}

@@ -22,6 +22,7 @@ class DesiredStateHold(LeafSystem):
     (here m, rad, m/s, rad/s). Stateless (direct feedthrough)."""
 
     def __init__(self, default):
+        """Hold ``default`` (the desired state) while the input is unconnected."""
         super().__init__()
         default = np.asarray(default, dtype=float)
         self._in = self.DeclareVectorInputPort("desired_state", len(default))

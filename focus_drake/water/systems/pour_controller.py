@@ -28,26 +28,7 @@ discrete updates at one instant from the state before them, so the output comput
 tick's command from the latched one and the goal (direct feedthrough) while a tick is due, and
 the update latches that same value.
 
-.. pydrake_system::
-
-    name: PourController
-    input_ports:
-    - goal
-    output_ports:
-    - desired_state
-    - command
-
-=================  ====  ===================================================================
-port               size  meaning
-=================  ====  ===================================================================
-goal (input)       4     target [x, y, z, theta] of the container (m, rad). Optional:
-                         unconnected, the controller holds its latched command (the goal is
-                         the command: zero velocity).
-desired_state      8     [command (4), velocity (4)] of the tick in progress (m, rad, m/s,
-                         rad/s), for the plant's ``desired_state`` input of the container
-command            4     the latched command (m, rad); at a tick boundary, the command the
-                         container tracked over the tick that just ended
-=================  ====  ===================================================================
+Ports: see :class:`PourController`.
 
 Discrete state (9): the latched command (4), its velocity (4) and the start time of the next
 tick (s). ``set_command(context, q)`` holds ``q`` at rest and starts the tick clock at the
@@ -65,7 +46,29 @@ NEXT_TICK = 8
 
 
 class PourController(LeafSystem):
-    """The pour controller (see the module docstring for the equations, timing and ports).
+    """The pour controller: the container's goal pose -> its filtered command and the joint
+    servos' desired state (the equations and the timing are in the module docstring).
+
+    .. pydrake_system::
+
+        name: PourController
+        input_ports:
+        - goal
+        output_ports:
+        - desired_state
+        - command
+
+    =================  ====  ===================================================================
+    port               size  meaning
+    =================  ====  ===================================================================
+    goal (input)       4     target [x, y, z, theta] of the container (m, rad). Optional:
+                             unconnected, the controller holds its latched command (the goal is
+                             the command: zero velocity).
+    desired_state      8     [command (4), velocity (4)] of the tick in progress (m, rad, m/s,
+                             rad/s), for the plant's ``desired_state`` input of the container
+    command            4     the latched command (m, rad); at a tick boundary, the command the
+                             container tracked over the tick that just ended
+    =================  ====  ===================================================================
 
     Args:
         gains: ``k`` per coordinate [x, y, z, theta] (1/s, >= 0).
@@ -76,6 +79,7 @@ class PourController(LeafSystem):
     """
 
     def __init__(self, gains, tick_period: float, plant_time_step: float, initial_command):
+        """Declare the ports and the state (see the class docstring for the arguments)."""
         super().__init__()
         gains = np.asarray(gains, dtype=float).reshape(-1)
         q0 = np.asarray(initial_command, dtype=float).reshape(-1)
