@@ -39,14 +39,10 @@ from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstima
 from focus_drake.learning.trainer import TrainConfig, pretrain
 from focus_drake.paths import pretrained_dir
 from focus_drake.planning.analytic import AnalyticRopeDynamics
-from focus_drake.planning.feasibility import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig
-from focus_drake.planning.sampling import (default_projection, make_box_target_sampler,
-                                           make_displacement_sampler, per_point_max_norm,
-                                           rope_target_box)
-from focus_drake.systems.learned_dynamics import LearnedDynamicsSystem
-from focus_drake.systems.mde_system import ModelDeviationEstimatorSystem
-from focus_drake.systems.planner import PlanExecutor, RRTPlannerSystem
+from focus_drake.rope.env import RopeEnvironment
+from focus_drake.systems import (LearnedDynamicsSystem, ModelDeviationEstimatorSystem,
+                                 PlanExecutor, RRTPlannerSystem)
 
 
 def analytic_transitions(scenario, n: int, seed: int = 0) -> Transitions:
@@ -106,17 +102,14 @@ def main(argv=None) -> dict:
     rest = station.CreateDefaultContext()
     middle = station.GetOutputPort("rope_state").Eval(rest).reshape(-1, 3)[s.rope.num_points // 2]
     goal = middle + np.asarray(args.goal_offset)
-    lower, upper = rope_target_box(s.workspace.lower, s.workspace.upper)
-    planner = builder.AddNamedSystem("planner", RRTPlannerSystem(
-        domain, dynamics, mde,
-        make_rope_feasibility(s.workspace.lower, s.workspace.upper, s.max_stretch_ratio * s.rope.length),
-        make_displacement_sampler(domain, s.random_actions.max_displacement),
+    # The scene's planning problem (feasibility: workspace, stretch, obstacles; the action
+    # sampler; the planner's projection, targets and action norm), as the online loop uses it.
+    problem = RopeEnvironment(s).planning_problem()
+    planner = builder.AddNamedSystem("planner", RRTPlannerSystem.from_problem(
+        domain, dynamics, mde, problem,
         PlannerConfig(max_extensions=args.max_extensions, time_limit_s=args.plan_seconds,
                       smoothing_tries=5, random_accepts=False),
-        seed=args.seed, replan_period=0.05,
-        plan_kwargs={"projection": default_projection(domain),
-                     "sample_target": make_box_target_sampler(lower, upper),
-                     "action_norm": per_point_max_norm}))
+        seed=args.seed, replan_period=0.05))
     executor = builder.AddNamedSystem("executor", PlanExecutor(domain.action_dim, settle_time=1.0))
     # (1 s, the old fixed settle: RopeEnvironment's quasi-static settle, docs/physics.md, is
     # not part of this diagram; the scenario's settle_time is now only its minimum.)

@@ -33,9 +33,10 @@ Ports and named subsystems: see :class:`WateringStation`.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
-from pydrake.geometry import Box, Cylinder, SceneGraph
+from pydrake.geometry import Box, Cylinder, Meshcat, SceneGraph
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, MultibodyPlant,
                                      MultibodyPlantConfig)
@@ -190,7 +191,7 @@ def _add_plant(plant: MultibodyPlant, scenario: WateringScenario, friction) -> t
     return ids, footprint
 
 
-def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
+def MakeWateringStation(scenario: WateringScenario | str | os.PathLike, meshcat: Meshcat | None = None,
                         name: str | None = None, pour_controller: bool = True) -> WateringStation:
     """Build the watering station of a scenario (a :class:`WateringScenario`, a file or a
     shipped name such as ``"source_watering"``); adds a MeshcatVisualizer when ``meshcat`` is
@@ -296,7 +297,7 @@ def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
     return station
 
 
-def build_watering_diagram(scenario: WateringScenario, meshcat=None, name: str | None = None,
+def build_watering_diagram(scenario: WateringScenario, meshcat: Meshcat | None = None, name: str | None = None,
                            pour_controller: bool = True) -> WateringStation:
     """The same as :func:`MakeWateringStation` (the name the environment and older code use)."""
     return MakeWateringStation(scenario, meshcat, name, pour_controller)

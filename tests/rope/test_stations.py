@@ -138,14 +138,11 @@ def test_watering_station_default_context_simulates(name, pour_controller):
 
 
 def test_port_documentation_matches_the_systems():
-    import focus_drake.diagrams as diagrams
-    import focus_drake.water.scene as water_scene
     from focus_drake.systems.gripper_driver import FloatingGripperDriver
     from focus_drake.systems.planner import PlanExecutor
 
-    for module, station in ((diagrams, MakeRopeStation("target_rope")),
-                            (water_scene, MakeWateringStation("source_watering"))):
-        doc = documented_ports(module.__doc__)
+    for station in (MakeRopeStation("target_rope"), MakeWateringStation("source_watering")):
+        doc = documented_ports(type(station).__doc__)  # the class's: what help() shows
         inputs = [station.get_input_port(i).get_name() for i in range(station.num_input_ports())]
         outputs = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
         assert doc["input_ports"] == inputs

@@ -89,5 +89,20 @@ def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
                            "--actions", "1"], capture_output=True, text=True, cwd=elsewhere,
                           env=env, timeout=600)
     assert view.returncode == 0, view.stderr
+    assert "INFO:drake" not in view.stderr, view.stderr  # Drake's INFO lines: not on the console
     html = elsewhere / "replay.html"
     assert html.stat().st_size > 100_000 and b"<html" in html.read_bytes()[:2000].lower()
+    assert (Path(site) / "focus_drake" / "py.typed").is_file()  # type hints for users (PEP 561)
+    # The target station from the installed wheel: the robot's URDF through the package map,
+    # Pinocchio's kinematics (IK of the start), the controller; a few steps simulate.
+    target = subprocess.run([str(python), "-c", (
+        "import sys; from pydrake.systems.analysis import Simulator;"
+        "from focus_drake.rope.station import MakeRopeStation;"
+        "s = MakeRopeStation('target_rope'); Simulator(s).AdvanceTo(0.05);"
+        "g = s.scenario.grippers; print(s.has_robot, bool(s.reachable([g.left_initial], [g.right_initial])[0]),"
+        " sys.modules['pinocchio'].__file__)")],
+        capture_output=True, text=True, cwd=elsewhere, env=env, timeout=600)
+    assert target.returncode == 0, target.stderr
+    has_robot, reachable, pinocchio = target.stdout.split()
+    assert (has_robot, reachable) == ("True", "True") and "pinocchio" in pinocchio, target.stdout
+    assert "Allocating contexts" not in target.stderr, target.stderr

@@ -121,10 +121,9 @@ def test_bad_parameters_are_one_clear_error(kwargs, match):
 
 
 def test_port_documentation_matches_the_systems():
-    import focus_drake.water.systems.pour_controller as module
     from focus_drake.water.systems.desired_state_hold import DesiredStateHold
 
-    for doc, system in ((module.__doc__, PourController([1.0, 1.0, 0.0, 1.0], 0.05, 0.025, np.zeros(4))),
+    for doc, system in ((PourController.__doc__, PourController([1.0, 1.0, 0.0, 1.0], 0.05, 0.025, np.zeros(4))),
                         (DesiredStateHold.__doc__, DesiredStateHold(np.zeros(8)))):
         ports = documented_ports(doc)
         assert ports["input_ports"] == [system.get_input_port(i).get_name()

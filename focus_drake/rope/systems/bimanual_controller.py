@@ -424,6 +424,8 @@ class BimanualGripperController(Diagram):
                  max_tool_distance: float | None = None, nominal_posture=None,
                  q_initial=None, held_rotations=None, posture_gain: float = 1.0,
                  cartesian_qp_weight: float = 100.0):
+        """The controller of ``robot`` in ``plant`` (both optional: the shipped robot model);
+        the parameters are listed in the class docstring."""
         super().__init__()
         if plant is not None and robot is not None:
             check_robot_ordering(plant, robot)
