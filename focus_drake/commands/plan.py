@@ -75,8 +75,11 @@ def run(args) -> int:
     tasks = env.tasks()
     from focus_drake.learning.thresholds import describe, resolve_thresholds
 
-    print(describe(resolve_thresholds(models.dynamics, env.domain, d_max=args.d_max,
-                                      checkpoint=model)))
+    if models.mde is not None:
+        print(describe(resolve_thresholds(models.dynamics, env.domain, d_max=args.d_max,
+                                          checkpoint=model)))
+    else:  # no d_max to report: without an MDE the planner has no constraint on the model error
+        print("no MDE (--mde): the planner trusts the model everywhere (no d_max)")
     cfg = OnlineConfig(pretrained=model, attempts_per_episode=args.attempts,
                        planner_time_limit_s=args.plan_time_limit, scenario=args.scenario,
                        d_max=args.d_max)

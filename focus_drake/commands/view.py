@@ -2,7 +2,7 @@
 actions, or the replay of a recorded episode of an online run.
 
     focus-drake view --scenario target_rope                      # live: workspace box, task goals
-    focus-drake view --scenario source_rope --record scene.html  # 10 random actions, recorded
+    focus-drake view --scenario source_rope --record scene.html  # 10 random actions, recorded (box, goals)
     focus-drake view --run runs/focus_seed0 --episode 3 --record episode3.html
     focus-drake view --run runs/focus_seed0 --eval-iteration 5 --episode 0   # an evaluation episode
 
@@ -92,14 +92,17 @@ def run(args) -> int:
         print(f"focus-drake view: {exc}", file=sys.stderr)
         return 2
     rope = env.domain.name == "rope"
-    if rope and args.record is None:
-        # The live view: the workspace the grippers must stay in and every task's goal.
+    goals = np.zeros((0, 3))
+    if rope:
+        # The task as the live view and the replay show it: the workspace the grippers must
+        # stay in and every task's goal (drawn before the recording starts, a replay keeps
+        # them: it animates transforms of the objects that exist).
         s = env.scenario
         draw_workspace(meshcat, s.workspace.lower, s.workspace.upper)
-        goals = [t.goal for t in env.tasks()]
-        if goals:
+        goals = np.reshape([t.goal for t in env.tasks()], (-1, 3))
+        if len(goals):
             draw_goals(meshcat, goals, env.domain.goal_tolerance, names=[t.name for t in env.tasks()])
-        frame_scene(meshcat, s, np.vstack([env.observe().reshape(-1, 3), np.reshape(goals, (-1, 3))]))
+        frame_scene(meshcat, s, np.vstack([env.observe().reshape(-1, 3), goals]))
     rng = np.random.default_rng(args.seed)
     if args.record:
         env.station.visualizer.StartRecording(False)
@@ -111,7 +114,7 @@ def run(args) -> int:
         previous = disp if tr.feasible else None
         seen.append(tr.next_state)
     if args.record:
-        frame = np.asarray(seen, float).reshape(-1, 3) if rope else None
+        frame = np.vstack([np.asarray(seen, float).reshape(-1, 3), goals]) if rope else None
         path = save_recording(env.station, args.record, frame_points=frame)
         print(f"replay: {path}")
         return 0

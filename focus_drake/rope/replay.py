@@ -3,7 +3,7 @@
 A replay shows the simulated scene (robot or grippers, rope, obstacles), the goal region,
 each plan's RRT tree (edges between the reference points (rope: centroids) of parent and
 child nodes, coloured by the MDE's predicted error: green below d_max, red at or above it,
-grey without an MDE) and the planned rope (the model's predicted rope after each action, a
+teal without an MDE) and the planned rope (the model's predicted rope after each action, a
 green polyline) over the executed (simulated) rope, each shown while its action runs. At the
 final, held frame the last plan's tree, its last planned rope next to the executed rope, and
 the goal stay visible. The camera frames the rope, the grippers and the goal over the episode.

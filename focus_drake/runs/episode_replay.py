@@ -5,7 +5,7 @@ The machinery every domain shares: run one episode (:func:`focus_drake.runs.onli
 with the station's MeshcatVisualizer recording, remember when each plan was made and when each
 action started (simulated time), then animate each plan's RRT tree (edges between the tree
 nodes' points, coloured by the MDE's predicted error: green below d_max, red at or above it,
-grey without an MDE) and the model's planned state after each executed action, each visible
+teal without an MDE) and the model's planned state after each executed action, each visible
 while its action runs. At the final, held frame the last plan's tree and its last planned
 state stay visible. A :class:`ReplayStyle` says how a domain draws: the points of a state, a
 planned state, the goal, what the camera frames, and anything drawn per control tick.
@@ -37,7 +37,10 @@ if TYPE_CHECKING:  # annotations only
 
 TRUSTED_RGBA = (0.1, 0.7, 0.2, 0.8)
 UNTRUSTED_RGBA = (0.9, 0.2, 0.1, 0.8)
-UNSCORED_RGBA = (0.45, 0.45, 0.5, 0.8)
+# Without an MDE: dark teal, opaque. The grey it was (0.45, 0.45, 0.5, 0.8) was faint on
+# Meshcat's grey background; teal is apart from the rope (orange), the grippers (blue, red),
+# the goal (purple) and the trusted / untrusted edges (green / red).
+UNSCORED_RGBA = (0.0, 0.42, 0.5, 1.0)
 
 
 class ReplayStyle:

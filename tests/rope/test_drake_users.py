@@ -224,3 +224,32 @@ def test_the_meshcat_parameters_have_type_hints():
                      viz.draw_goals, viz.frame_scene):
         annotation = inspect.signature(function).parameters["meshcat"].annotation
         assert "Meshcat" in str(annotation), (function.__qualname__, annotation)
+
+
+def test_view_with_a_duration_says_how_long_it_serves_not_how_to_stop(capsys):
+    import time
+
+    from focus_drake.commands import view
+
+    t0 = time.monotonic()
+    view._serve(0.3)
+    assert time.monotonic() - t0 >= 0.3
+    assert capsys.readouterr().out == "Serving the scene for 0.3 s.\n"
+
+
+def test_the_command_line_keeps_drake_info_lines_off_after_pydrake_resets_the_level():
+    import logging
+
+    from focus_drake.cli import main
+
+    logger = logging.getLogger("drake")
+    level = logger.level
+    with pytest.raises(SystemExit):  # argparse exits after --help, as main() set up logging
+        main(["view", "--help"])
+    try:
+        logger.setLevel(logging.INFO)  # what importing pydrake after main() started does
+        info = logging.LogRecord("drake", logging.INFO, __file__, 1, "Allocating contexts", None, None)
+        warning = logging.LogRecord("drake", logging.WARNING, __file__, 1, "a warning", None, None)
+        assert not logger.filter(info) and logger.filter(warning)
+    finally:
+        logger.setLevel(level)

@@ -65,7 +65,9 @@ def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
     site = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
                           check=True, capture_output=True, text=True).stdout.strip()
     deps = sysconfig.get_paths()["purelib"]  # the project venv's: pydrake, torch, pip, ...
-    (Path(site) / "focus_drake_test_deps.pth").write_text(deps + "\n")
+    # cmeel_pth: what the project venv's cmeel.pth runs (Pinocchio lives in its cmeel.prefix;
+    # a .pth in a folder that a .pth adds is not read).
+    (Path(site) / "focus_drake_test_deps.pth").write_text(deps + "\nimport cmeel_pth\n")
     # --ignore-installed: never touch the project venv's (editable) focus_drake.
     subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--no-deps", "--no-index",
                     "--ignore-installed", "--disable-pip-version-check", str(wheel)],
@@ -74,9 +76,22 @@ def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
     elsewhere.mkdir()
     env = {"PATH": f"{venv / 'bin'}:/usr/bin:/bin", "HOME": str(tmp_path),
            "DRAKE_ALLOW_NETWORK": "meshcat", "OMP_NUM_THREADS": "1"}
-    where = subprocess.run([str(python), "-c", "import focus_drake; print(focus_drake.__file__)"],
-                           check=True, capture_output=True, text=True, cwd=elsewhere, env=env)
-    assert where.stdout.strip().startswith(site), where.stdout
+    # Where focus_drake comes from, and the target station from the installed wheel: the
+    # robot's URDF through the package map, Pinocchio's kinematics (IK of the start), the
+    # controller; a few steps simulate (one process for both: one startup).
+    where = subprocess.run([str(python), "-c", (
+        "import sys, focus_drake; print(focus_drake.__file__);"
+        "from pydrake.systems.analysis import Simulator;"
+        "from focus_drake.rope.station import MakeRopeStation;"
+        "s = MakeRopeStation('target_rope'); Simulator(s).AdvanceTo(0.05);"
+        "g = s.scenario.grippers; print(s.has_robot, bool(s.reachable([g.left_initial], [g.right_initial])[0]),"
+        " sys.modules['pinocchio'].__file__)")],
+        capture_output=True, text=True, cwd=elsewhere, env=env, timeout=600)
+    assert where.returncode == 0, where.stderr
+    location, has_robot, reachable, pinocchio = where.stdout.split()
+    assert location.startswith(site), where.stdout
+    assert (has_robot, reachable) == ("True", "True") and "pinocchio" in pinocchio, where.stdout
+    assert "Allocating contexts" not in where.stderr, where.stderr
     command = venv / "bin" / "focus-drake"
     assert command.exists()
     help_run = subprocess.run([str(command), "--help"], capture_output=True, text=True,
@@ -93,16 +108,3 @@ def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
     html = elsewhere / "replay.html"
     assert html.stat().st_size > 100_000 and b"<html" in html.read_bytes()[:2000].lower()
     assert (Path(site) / "focus_drake" / "py.typed").is_file()  # type hints for users (PEP 561)
-    # The target station from the installed wheel: the robot's URDF through the package map,
-    # Pinocchio's kinematics (IK of the start), the controller; a few steps simulate.
-    target = subprocess.run([str(python), "-c", (
-        "import sys; from pydrake.systems.analysis import Simulator;"
-        "from focus_drake.rope.station import MakeRopeStation;"
-        "s = MakeRopeStation('target_rope'); Simulator(s).AdvanceTo(0.05);"
-        "g = s.scenario.grippers; print(s.has_robot, bool(s.reachable([g.left_initial], [g.right_initial])[0]),"
-        " sys.modules['pinocchio'].__file__)")],
-        capture_output=True, text=True, cwd=elsewhere, env=env, timeout=600)
-    assert target.returncode == 0, target.stderr
-    has_robot, reachable, pinocchio = target.stdout.split()
-    assert (has_robot, reachable) == ("True", "True") and "pinocchio" in pinocchio, target.stdout
-    assert "Allocating contexts" not in target.stderr, target.stderr
