@@ -43,6 +43,7 @@ from focus_drake.planning.rrt import PlannerConfig
 from focus_drake.rope.env import RopeEnvironment
 from focus_drake.systems import (LearnedDynamicsSystem, ModelDeviationEstimatorSystem,
                                  PlanExecutor, RRTPlannerSystem)
+from focus_drake.viz import frame_scene
 
 
 def analytic_transitions(scenario, n: int, seed: int = 0) -> Transitions:
@@ -143,7 +144,9 @@ def main(argv=None) -> dict:
 
         meshcat.SetObject("/goal", Sphere(domain.goal_tolerance), Rgba(0.7, 0.25, 0.95, 0.5))
         meshcat.SetTransform("/goal", RigidTransform(goal))
-        meshcat.SetCameraPose(goal + [1.2, 1.0, 0.4], goal)
+        # The camera on the hanging rope and the goal, from the scene's side (focus_drake.viz).
+        hanging = station.GetOutputPort("rope_state").Eval(rest).reshape(-1, 3)
+        frame_scene(meshcat, s, np.vstack([hanging, goal]))
 
     diagram = builder.Build()
     simulator = Simulator(diagram)

@@ -19,6 +19,7 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from focus_drake.rope.station import MakeRopeStation
+from focus_drake.viz import frame_scene
 
 
 def main(argv=None) -> dict:
@@ -51,8 +52,8 @@ def main(argv=None) -> dict:
         meshcat = Meshcat(MeshcatParams(host="127.0.0.1"))
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder, station.GetOutputPort("query_object"), meshcat)
-        meshcat.SetCameraPose(np.mean(targets, axis=1)[:3] + [1.6, 1.2, 0.5],
-                              0.5 * (start[:3] + start[3:]) - [0, 0, 0.2])
+        hanging = station.GetOutputPort("rope_state").Eval(station.CreateDefaultContext())
+        frame_scene(meshcat, s, np.vstack([hanging.reshape(-1, 3), targets.T.reshape(-1, 3)]))
         print(f"Meshcat: {meshcat.web_url()}")
 
     diagram = builder.Build()
@@ -75,6 +76,10 @@ def main(argv=None) -> dict:
     print(f"{summary['samples']} samples; rope middle z from {summary['lowest_middle_z']:.3f} "
           f"to {summary['highest_middle_z']:.3f} m; grippers moved up to "
           f"{summary['max_gripper_travel']:.3f} m")
+    if meshcat is not None:
+        # The camera on what moved: the rope and the grippers over the run (from the scene's
+        # side, at a distance that fits them in Meshcat's default view).
+        frame_scene(meshcat, s, np.vstack([rope.reshape(-1, 3), grippers.reshape(-1, 3)]))
     if visualizer is not None and args.record:
         visualizer.StopRecording()
         visualizer.PublishRecording()

@@ -30,18 +30,19 @@ def start_meshcat(port: int | None = None):
         raise
 
 
-def save_recording(station, path, frame_points=None) -> Path:
+def save_recording(station, path, frame_points=None, direction=None) -> Path:
     """Stop the station's MeshcatVisualizer recording, publish it and write the
     self-contained HTML replay (Meshcat StaticHtml) to ``path``. With ``frame_points``
     ((N, 3) world points, m: the rope and grippers over the recording, goals) the camera is
-    pointed at them first (:func:`frame_camera`)."""
+    pointed at them first (:func:`frame_scene`; from ``direction`` if given, e.g.
+    :func:`clear_view`'s)."""
     vis = station.visualizer
     if vis is None:
         raise RuntimeError("this station was built without Meshcat; pass a meshcat to record")
     vis.StopRecording()
     vis.PublishRecording()
     if frame_points is not None and len(frame_points):
-        frame_scene(station.meshcat, station.scenario, frame_points)
+        frame_scene(station.meshcat, station.scenario, frame_points, direction)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     from focus_drake.data import atomic_write_bytes
@@ -99,6 +100,13 @@ def frame_camera(meshcat: Meshcat, points, direction=(1.0, 0.8, 0.6), margin: fl
     """Point the camera at the bounding box of ``points`` (N, 3; world, m) from ``direction``,
     far enough that the whole box fits Meshcat's default view (vertical field of view
     ``fov_deg``; the width is larger). Returns (camera position, target)."""
+    camera, target = camera_for(points, direction, margin, fov_deg)
+    look_at(meshcat, camera, target)
+    return camera, target
+
+
+def camera_for(points, direction, margin: float = 1.25, fov_deg: float = 75.0):
+    """(camera position, target) of :func:`frame_camera`, without moving the camera."""
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -107,9 +115,66 @@ def frame_camera(meshcat: Meshcat, points, direction=(1.0, 0.8, 0.6), margin: fl
     d = np.asarray(direction, float)
     d /= np.linalg.norm(d)
     distance = margin * radius / np.tan(np.radians(0.5 * fov_deg))
-    camera = target + d * distance
-    look_at(meshcat, camera, target)
-    return camera, target
+    return target + d * distance, target
+
+
+def hidden_points(query_object, camera, points, ignore=frozenset(), clearance: float = 0.05,
+                  step: float = 0.02) -> np.ndarray:
+    """(N,) bool: whether the straight line from ``camera`` to each of ``points`` (N, 3; world,
+    m) passes through scene geometry (SceneGraph's proximity geometry: the robot's links, the
+    engine bay, obstacles), tested every ``step`` m up to ``clearance`` before the point (the
+    point's own holder or surface does not hide it); geometries in ``ignore`` (ids) do not
+    count."""
+    camera = np.asarray(camera, float)
+    hidden = np.zeros(len(points), dtype=bool)
+    for k, point in enumerate(np.asarray(points, float).reshape(-1, 3)):
+        ray = point - camera
+        length = float(np.linalg.norm(ray))
+        for s in np.arange(step, length - clearance, step):
+            results = query_object.ComputeSignedDistanceToPoint(camera + ray * (s / length), 0.0)
+            if any(r.id_G not in ignore for r in results):
+                hidden[k] = True
+                break
+    return hidden
+
+
+def view_directions(scenario) -> list[np.ndarray]:
+    """Viewing directions to choose from, the scene's own (:func:`scene_view`) first, then 16
+    around the scene from above (azimuth every 45 degrees, elevations 35 and 55 degrees)."""
+    own = scene_view(scenario)[0]
+    out = [own / np.linalg.norm(own)]
+    for elevation in np.radians([35.0, 55.0]):
+        for azimuth in np.radians(np.arange(0.0, 360.0, 45.0)):
+            out.append(np.array([np.cos(elevation) * np.cos(azimuth),
+                                 np.cos(elevation) * np.sin(azimuth), np.sin(elevation)]))
+    return out
+
+
+def clear_view(station, context, frame_points, must_see, weights=None) -> np.ndarray:
+    """The direction of :func:`view_directions` from which the most of ``must_see`` (M, 3;
+    ``weights`` (M,), default 1) is not hidden by the scene (:func:`hidden_points`), the camera
+    framing ``frame_points`` as :func:`frame_scene` does; ties go to the earlier direction (the
+    scene's own first). ``context``: a root context holding the scene's final state. The
+    rope's own links never count as hiding."""
+    scenario = station.scenario
+    must_see = np.asarray(must_see, float).reshape(-1, 3)
+    weights = np.ones(len(must_see)) if weights is None else np.asarray(weights, float)
+    query = station.GetOutputPort("query_object").Eval(station.GetMyContextFromRoot(context))
+    rope = getattr(station, "rope", None)
+    ignore = frozenset()
+    if rope is not None:
+        ignore = frozenset(g for body in rope.links
+                           for g in station.plant.GetCollisionGeometriesForBody(body))
+    margin = scene_view(scenario)[1]
+    best, best_score = None, -1.0
+    for direction in view_directions(scenario):
+        camera, _target = camera_for(frame_points, direction, margin)
+        score = float(weights[~hidden_points(query, camera, must_see, ignore)].sum())
+        if score > best_score + 1e-9:
+            best, best_score = direction, score
+        if best_score >= weights.sum() - 1e-9:
+            break  # everything seen
+    return best
 
 
 def scene_view(scenario) -> tuple[np.ndarray, float]:
@@ -126,10 +191,11 @@ def scene_view_direction(scenario) -> np.ndarray:
     return scene_view(scenario)[0]
 
 
-def frame_scene(meshcat: Meshcat, scenario, points):
-    """:func:`frame_camera` on ``points`` with the scene's view (:func:`scene_view`)."""
-    direction, margin = scene_view(scenario)
-    return frame_camera(meshcat, points, direction, margin=margin)
+def frame_scene(meshcat: Meshcat, scenario, points, direction=None):
+    """:func:`frame_camera` on ``points`` with the scene's view (:func:`scene_view`), or from
+    ``direction`` (e.g. :func:`clear_view`'s) at the scene's framing margin."""
+    own, margin = scene_view(scenario)
+    return frame_camera(meshcat, points, own if direction is None else direction, margin=margin)
 
 
 def draw_workspace(meshcat: Meshcat, lower, upper, path: str = "/focus/workspace",

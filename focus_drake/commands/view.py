@@ -78,7 +78,8 @@ def run(args) -> int:
 
     from focus_drake.runs.collect import make_environment
     from focus_drake.rope.scenario import ScenarioError
-    from focus_drake.viz import draw_goals, draw_workspace, frame_scene, save_recording, start_meshcat
+    from focus_drake.viz import (clear_view, draw_goals, draw_workspace, frame_scene, save_recording,
+                                 start_meshcat)
 
     # --run / --episode / --scenario were checked (the episode's files too) before this
     # (focus_drake.validate_inputs), so that no server starts for bad input.
@@ -114,8 +115,14 @@ def run(args) -> int:
         previous = disp if tr.feasible else None
         seen.append(tr.next_state)
     if args.record:
-        frame = np.vstack([np.asarray(seen, float).reshape(-1, 3), goals]) if rope else None
-        path = save_recording(env.station, args.record, frame_points=frame)
+        frame, direction = None, None
+        if rope:
+            frame = np.vstack([np.asarray(seen, float).reshape(-1, 3), goals])
+            # From where the robot and the engine bay hide the least of the final rope, the
+            # holders and the goals (focus_drake.viz.clear_view).
+            direction = clear_view(env.station, env.context, frame,
+                                   np.vstack([seen[-1].reshape(-1, 3), goals]))
+        path = save_recording(env.station, args.record, frame_points=frame, direction=direction)
         print(f"replay: {path}")
         return 0
     _serve(args.duration)

@@ -137,6 +137,22 @@ def animate_plans(meshcat, anim, plans, step_times, d_max, draw_planned, planned
                 anim.SetProperty(anim.frame(step_times[step + 1]), item, "visible", False)
 
 
+def final_frame_direction(style: ReplayStyle, env, states, goal, frame_points):
+    """The viewing direction of a replay's camera: of the scene's directions
+    (:func:`focus_drake.viz.view_directions`), one from which the scene (the robot, the engine
+    bay) hides neither the goal nor the final rope and holders, at the final state in
+    ``env.context`` (:func:`focus_drake.viz.clear_view`; the goal weighs as much as all the
+    other points). None (the scene's own) where the style frames no points (water)."""
+    from focus_drake.viz import clear_view
+
+    final = style.frame_points(env, np.asarray(states)[-1:], goal)
+    if frame_points is None or final is None:
+        return None
+    weights = np.ones(len(final))
+    weights[-1] = max(len(final) - 1, 1)  # the goal is the last point
+    return clear_view(env.station, env.context, frame_points, final, weights)
+
+
 def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rng=None,
                         evaluation: bool = True) -> dict:
     """Run one episode (``focus_drake.runs.online.run_episode``) with Meshcat recording on and
@@ -182,7 +198,9 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
             "errors": p.tree_errors if p.tree_errors is not None else None,
             "states": p.states, "first_step": first_step, "executed": executed, "t_plan": t_plan})
     animate_plans(meshcat, anim, records, step_times, d_max, style.draw_planned, style.planned_name)
-    save_recording(station, out_html, frame_points=style.frame_points(env, traj["states"], task.goal))
+    frame = style.frame_points(env, traj["states"], task.goal)
+    save_recording(station, out_html, frame_points=frame,
+                   direction=final_frame_direction(style, env, traj["states"], task.goal, frame))
     metrics["replay"] = str(Path(out_html))
     return metrics
 
@@ -310,7 +328,8 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat: Meshcat | 
                         "executed": len(mine), "t_plan": step_times[min(first, len(step_times) - 1)]})
     animate_plans(meshcat, anim, records, step_times, d_max, style.draw_planned, style.planned_name)
     points = style.frame_points(env, states, task.goal)
-    camera, target = frame_scene(meshcat, env.scenario, points) if points is not None else (None, None)
+    camera, target = (None, None) if points is None else frame_scene(
+        meshcat, env.scenario, points, final_frame_direction(style, env, states, task.goal, points))
     save_recording(station, out_html)
     return {"task": task.name, "transitions": int(len(actions)), "plans": len(recorded_plans),
             "success": bool(metrics.get("success")), "max_state_deviation": deviation,
