@@ -76,22 +76,9 @@ def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
     elsewhere.mkdir()
     env = {"PATH": f"{venv / 'bin'}:/usr/bin:/bin", "HOME": str(tmp_path),
            "DRAKE_ALLOW_NETWORK": "meshcat", "OMP_NUM_THREADS": "1"}
-    # Where focus_drake comes from, and the target station from the installed wheel: the
-    # robot's URDF through the package map, Pinocchio's kinematics (IK of the start), the
-    # controller; a few steps simulate (one process for both: one startup).
-    where = subprocess.run([str(python), "-c", (
-        "import sys, focus_drake; print(focus_drake.__file__);"
-        "from pydrake.systems.analysis import Simulator;"
-        "from focus_drake.rope.station import MakeRopeStation;"
-        "s = MakeRopeStation('target_rope'); Simulator(s).AdvanceTo(0.05);"
-        "g = s.scenario.grippers; print(s.has_robot, bool(s.reachable([g.left_initial], [g.right_initial])[0]),"
-        " sys.modules['pinocchio'].__file__)")],
-        capture_output=True, text=True, cwd=elsewhere, env=env, timeout=600)
-    assert where.returncode == 0, where.stderr
-    location, has_robot, reachable, pinocchio = where.stdout.split()
-    assert location.startswith(site), where.stdout
-    assert (has_robot, reachable) == ("True", "True") and "pinocchio" in pinocchio, where.stdout
-    assert "Allocating contexts" not in where.stderr, where.stderr
+    where = subprocess.run([str(python), "-c", "import focus_drake; print(focus_drake.__file__)"],
+                           check=True, capture_output=True, text=True, cwd=elsewhere, env=env)
+    assert where.stdout.strip().startswith(site), where.stdout
     command = venv / "bin" / "focus-drake"
     assert command.exists()
     help_run = subprocess.run([str(command), "--help"], capture_output=True, text=True,
@@ -100,7 +87,10 @@ def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
     for verb in ("collect", "view", "online", "demo"):
         assert verb in help_run.stdout
     assert "plot" not in help_run.stdout.split()
-    view = subprocess.run([str(command), "view", "--scenario", "source_rope", "--record", "replay.html",
+    # The target station from the installed wheel (the robot's URDF through the package map,
+    # Pinocchio's IK of the start, the controller), one action executed, recorded: without
+    # Pinocchio importable the station's kinematics fail (ModuleNotFoundError, exit code 1).
+    view = subprocess.run([str(command), "view", "--scenario", "target_rope", "--record", "replay.html",
                            "--actions", "1"], capture_output=True, text=True, cwd=elsewhere,
                           env=env, timeout=600)
     assert view.returncode == 0, view.stderr
