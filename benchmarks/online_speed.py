@@ -90,7 +90,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default="source_rope",
                    help="pre-trained dynamics checkpoint or shipped name (default source_rope)")
-    p.add_argument("--scenario", default="target_rope")
+    p.add_argument("--scenario", default="target_rope_bay2")
     p.add_argument("--method", default="focus")
     p.add_argument("--iterations", type=int, default=3)
     p.add_argument("--episodes", type=int, default=10)

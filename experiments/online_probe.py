@@ -177,6 +177,10 @@ def main(argv=None) -> int:
     parser.add_argument("--pretrained", default="source_rope")
     parser.add_argument("--out", type=Path, default=None, help="keep the run folders here (a new folder)")
     parser.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
+    parser.add_argument("--episodes-from", type=Path, default=None,
+                        help="the --out of an earlier probe whose iteration-0 episodes to reuse (a stage "
+                             "that plans iteration 0 as that one did: before, budget, trajectory and mde "
+                             "differ only in the fine-tune)")
     args = parser.parse_args(argv)
 
     from focus_drake.online import OnlineConfig
@@ -196,7 +200,11 @@ def main(argv=None) -> int:
     t0 = time.time()
     focus_cfg = OnlineConfig(method="focus", **base)
     print(f"stage {args.stage}: {json.dumps(fields)}", flush=True)
-    run_iteration_zero(root / "focus", focus_cfg)
+    if args.episodes_from is not None:
+        copy_episodes(args.episodes_from / "focus", root / "focus", focus_cfg)
+        run_iteration_zero(root / "focus")
+    else:
+        run_iteration_zero(root / "focus", focus_cfg)
     episodes_seconds = time.time() - t0
     copy_episodes(root / "focus", root / "all_data", OnlineConfig(method="all_data", **base))
     run_iteration_zero(root / "all_data")  # its episodes are there: the fine-tune alone

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only
+    from pydrake.geometry import Meshcat
 
 
 def start_meshcat(port: int | None = None):
@@ -26,18 +30,19 @@ def start_meshcat(port: int | None = None):
         raise
 
 
-def save_recording(station, path, frame_points=None) -> Path:
+def save_recording(station, path, frame_points=None, direction=None) -> Path:
     """Stop the station's MeshcatVisualizer recording, publish it and write the
     self-contained HTML replay (Meshcat StaticHtml) to ``path``. With ``frame_points``
     ((N, 3) world points, m: the rope and grippers over the recording, goals) the camera is
-    pointed at them first (:func:`frame_camera`)."""
+    pointed at them first (:func:`frame_scene`; from ``direction`` if given, e.g.
+    :func:`clear_view`'s)."""
     vis = station.visualizer
     if vis is None:
         raise RuntimeError("this station was built without Meshcat; pass a meshcat to record")
     vis.StopRecording()
     vis.PublishRecording()
     if frame_points is not None and len(frame_points):
-        frame_scene(station.meshcat, station.scenario, frame_points)
+        frame_scene(station.meshcat, station.scenario, frame_points, direction)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     from focus_drake.data import atomic_write_bytes
@@ -46,7 +51,7 @@ def save_recording(station, path, frame_points=None) -> Path:
     return path
 
 
-def draw_rope(meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), line_width: float = 3.0):
+def draw_rope(meshcat: Meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), line_width: float = 3.0):
     """A rope (N, 3) as a polyline at ``name`` in Meshcat."""
     from pydrake.geometry import Rgba
 
@@ -54,7 +59,7 @@ def draw_rope(meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), line_width:
     meshcat.SetLine(name, pts, line_width, Rgba(*rgba))
 
 
-def draw_segments(meshcat, name: str, starts, ends, rgba=(0.3, 0.3, 0.9, 0.6), line_width=1.0):
+def draw_segments(meshcat: Meshcat, name: str, starts, ends, rgba=(0.3, 0.3, 0.9, 0.6), line_width=1.0):
     """Many line segments (for an RRT tree): ``starts``/``ends`` are (M, 3)."""
     from pydrake.geometry import Rgba
 
@@ -63,12 +68,12 @@ def draw_segments(meshcat, name: str, starts, ends, rgba=(0.3, 0.3, 0.9, 0.6), l
         meshcat.SetLineSegments(name, starts.T, ends.T, line_width, Rgba(*rgba))
 
 
-def look_at(meshcat, camera, target) -> None:
+def look_at(meshcat: Meshcat, camera, target) -> None:
     """Point Meshcat's camera from ``camera`` at ``target`` (world, metres)."""
     meshcat.SetCameraPose(np.asarray(camera, float), np.asarray(target, float))
 
 
-def default_view(meshcat, scenario) -> None:
+def default_view(meshcat: Meshcat, scenario) -> None:
     """The scene's view (:func:`scene_view`) of its whole workspace box (live views; replays
     frame what they show instead)."""
     lo = np.asarray(scenario.workspace.lower, float)
@@ -77,7 +82,7 @@ def default_view(meshcat, scenario) -> None:
     frame_camera(meshcat, np.vstack([lo, hi]), direction, margin=0.9)
 
 
-def add_visualizer(builder, scene_graph, meshcat, scenario):
+def add_visualizer(builder, scene_graph, meshcat: Meshcat | None, scenario):
     """A MeshcatVisualizer (illustration geometry) with the scene's default view, or None
     without a Meshcat."""
     if meshcat is None:
@@ -90,11 +95,18 @@ def add_visualizer(builder, scene_graph, meshcat, scenario):
     return visualizer
 
 
-def frame_camera(meshcat, points, direction=(1.0, 0.8, 0.6), margin: float = 1.25,
+def frame_camera(meshcat: Meshcat, points, direction=(1.0, 0.8, 0.6), margin: float = 1.25,
                  fov_deg: float = 75.0):
     """Point the camera at the bounding box of ``points`` (N, 3; world, m) from ``direction``,
     far enough that the whole box fits Meshcat's default view (vertical field of view
     ``fov_deg``; the width is larger). Returns (camera position, target)."""
+    camera, target = camera_for(points, direction, margin, fov_deg)
+    look_at(meshcat, camera, target)
+    return camera, target
+
+
+def camera_for(points, direction, margin: float = 1.25, fov_deg: float = 75.0):
+    """(camera position, target) of :func:`frame_camera`, without moving the camera."""
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -103,9 +115,66 @@ def frame_camera(meshcat, points, direction=(1.0, 0.8, 0.6), margin: float = 1.2
     d = np.asarray(direction, float)
     d /= np.linalg.norm(d)
     distance = margin * radius / np.tan(np.radians(0.5 * fov_deg))
-    camera = target + d * distance
-    look_at(meshcat, camera, target)
-    return camera, target
+    return target + d * distance, target
+
+
+def hidden_points(query_object, camera, points, ignore=frozenset(), clearance: float = 0.05,
+                  step: float = 0.02) -> np.ndarray:
+    """(N,) bool: whether the straight line from ``camera`` to each of ``points`` (N, 3; world,
+    m) passes through scene geometry (SceneGraph's proximity geometry: the robot's links, the
+    engine bay, obstacles), tested every ``step`` m up to ``clearance`` before the point (the
+    point's own holder or surface does not hide it); geometries in ``ignore`` (ids) do not
+    count."""
+    camera = np.asarray(camera, float)
+    hidden = np.zeros(len(points), dtype=bool)
+    for k, point in enumerate(np.asarray(points, float).reshape(-1, 3)):
+        ray = point - camera
+        length = float(np.linalg.norm(ray))
+        for s in np.arange(step, length - clearance, step):
+            results = query_object.ComputeSignedDistanceToPoint(camera + ray * (s / length), 0.0)
+            if any(r.id_G not in ignore for r in results):
+                hidden[k] = True
+                break
+    return hidden
+
+
+def view_directions(scenario) -> list[np.ndarray]:
+    """Viewing directions to choose from, the scene's own (:func:`scene_view`) first, then 16
+    around the scene from above (azimuth every 45 degrees, elevations 35 and 55 degrees)."""
+    own = scene_view(scenario)[0]
+    out = [own / np.linalg.norm(own)]
+    for elevation in np.radians([35.0, 55.0]):
+        for azimuth in np.radians(np.arange(0.0, 360.0, 45.0)):
+            out.append(np.array([np.cos(elevation) * np.cos(azimuth),
+                                 np.cos(elevation) * np.sin(azimuth), np.sin(elevation)]))
+    return out
+
+
+def clear_view(station, context, frame_points, must_see, weights=None) -> np.ndarray:
+    """The direction of :func:`view_directions` from which the most of ``must_see`` (M, 3;
+    ``weights`` (M,), default 1) is not hidden by the scene (:func:`hidden_points`), the camera
+    framing ``frame_points`` as :func:`frame_scene` does; ties go to the earlier direction (the
+    scene's own first). ``context``: a root context holding the scene's final state. The
+    rope's own links never count as hiding."""
+    scenario = station.scenario
+    must_see = np.asarray(must_see, float).reshape(-1, 3)
+    weights = np.ones(len(must_see)) if weights is None else np.asarray(weights, float)
+    query = station.GetOutputPort("query_object").Eval(station.GetMyContextFromRoot(context))
+    rope = getattr(station, "rope", None)
+    ignore = frozenset()
+    if rope is not None:
+        ignore = frozenset(g for body in rope.links
+                           for g in station.plant.GetCollisionGeometriesForBody(body))
+    margin = scene_view(scenario)[1]
+    best, best_score = None, -1.0
+    for direction in view_directions(scenario):
+        camera, _target = camera_for(frame_points, direction, margin)
+        score = float(weights[~hidden_points(query, camera, must_see, ignore)].sum())
+        if score > best_score + 1e-9:
+            best, best_score = direction, score
+        if best_score >= weights.sum() - 1e-9:
+            break  # everything seen
+    return best
 
 
 def scene_view(scenario) -> tuple[np.ndarray, float]:
@@ -122,13 +191,14 @@ def scene_view_direction(scenario) -> np.ndarray:
     return scene_view(scenario)[0]
 
 
-def frame_scene(meshcat, scenario, points):
-    """:func:`frame_camera` on ``points`` with the scene's view (:func:`scene_view`)."""
-    direction, margin = scene_view(scenario)
-    return frame_camera(meshcat, points, direction, margin=margin)
+def frame_scene(meshcat: Meshcat, scenario, points, direction=None):
+    """:func:`frame_camera` on ``points`` with the scene's view (:func:`scene_view`), or from
+    ``direction`` (e.g. :func:`clear_view`'s) at the scene's framing margin."""
+    own, margin = scene_view(scenario)
+    return frame_camera(meshcat, points, own if direction is None else direction, margin=margin)
 
 
-def draw_workspace(meshcat, lower, upper, path: str = "/focus/workspace",
+def draw_workspace(meshcat: Meshcat, lower, upper, path: str = "/focus/workspace",
                    rgba=(0.3, 0.3, 0.35, 0.8)) -> None:
     """The workspace box [lower, upper] (m) as its 12 edges."""
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
@@ -140,7 +210,7 @@ def draw_workspace(meshcat, lower, upper, path: str = "/focus/workspace",
     draw_segments(meshcat, path, starts, ends, rgba=rgba, line_width=1.5)
 
 
-def draw_goals(meshcat, goals, radius: float, path: str = "/focus/goals",
+def draw_goals(meshcat: Meshcat, goals, radius: float, path: str = "/focus/goals",
                rgba=(0.7, 0.25, 0.95, 0.4), names=None, pin: float = 0.4) -> None:
     """A translucent sphere of ``radius`` (m) at each goal point (M, 3), with a vertical pin
     ``pin`` m long above it, topped by a small opaque sphere, so that a goal hidden behind the

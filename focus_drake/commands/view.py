@@ -2,7 +2,7 @@
 actions, or the replay of a recorded episode of an online run.
 
     focus-drake view --scenario target_rope                      # live: workspace box, task goals
-    focus-drake view --scenario source_rope --record scene.html  # 10 random actions, recorded
+    focus-drake view --scenario source_rope --record scene.html  # 10 random actions, recorded (box, goals)
     focus-drake view --run runs/focus_seed0 --episode 3 --record episode3.html
     focus-drake view --run runs/focus_seed0 --eval-iteration 5 --episode 0   # an evaluation episode
 
@@ -38,7 +38,10 @@ def add_arguments(p):
 
 
 def _serve(duration) -> None:
-    print("Serving the scene; Ctrl-C to stop.", flush=True)
+    if duration is None:
+        print("Serving the scene; Ctrl-C to stop.", flush=True)
+    else:  # the server stops by itself: say when, not how to stop it
+        print(f"Serving the scene for {duration:g} s.", flush=True)
     try:
         t_end = None if duration is None else time.time() + duration
         while t_end is None or time.time() < t_end:
@@ -75,7 +78,8 @@ def run(args) -> int:
 
     from focus_drake.runs.collect import make_environment
     from focus_drake.rope.scenario import ScenarioError
-    from focus_drake.viz import draw_goals, draw_workspace, frame_scene, save_recording, start_meshcat
+    from focus_drake.viz import (clear_view, draw_goals, draw_workspace, frame_scene, save_recording,
+                                 start_meshcat)
 
     # --run / --episode / --scenario were checked (the episode's files too) before this
     # (focus_drake.validate_inputs), so that no server starts for bad input.
@@ -89,14 +93,17 @@ def run(args) -> int:
         print(f"focus-drake view: {exc}", file=sys.stderr)
         return 2
     rope = env.domain.name == "rope"
-    if rope and args.record is None:
-        # The live view: the workspace the grippers must stay in and every task's goal.
+    goals = np.zeros((0, 3))
+    if rope:
+        # The task as the live view and the replay show it: the workspace the grippers must
+        # stay in and every task's goal (drawn before the recording starts, a replay keeps
+        # them: it animates transforms of the objects that exist).
         s = env.scenario
         draw_workspace(meshcat, s.workspace.lower, s.workspace.upper)
-        goals = [t.goal for t in env.tasks()]
-        if goals:
+        goals = np.reshape([t.goal for t in env.tasks()], (-1, 3))
+        if len(goals):
             draw_goals(meshcat, goals, env.domain.goal_tolerance, names=[t.name for t in env.tasks()])
-        frame_scene(meshcat, s, np.vstack([env.observe().reshape(-1, 3), np.reshape(goals, (-1, 3))]))
+        frame_scene(meshcat, s, np.vstack([env.observe().reshape(-1, 3), goals]))
     rng = np.random.default_rng(args.seed)
     if args.record:
         env.station.visualizer.StartRecording(False)
@@ -108,8 +115,14 @@ def run(args) -> int:
         previous = disp if tr.feasible else None
         seen.append(tr.next_state)
     if args.record:
-        frame = np.asarray(seen, float).reshape(-1, 3) if rope else None
-        path = save_recording(env.station, args.record, frame_points=frame)
+        frame, direction = None, None
+        if rope:
+            frame = np.vstack([np.asarray(seen, float).reshape(-1, 3), goals])
+            # From where the robot and the engine bay hide the least of the final rope, the
+            # holders and the goals (focus_drake.viz.clear_view).
+            direction = clear_view(env.station, env.context, frame,
+                                   np.vstack([seen[-1].reshape(-1, 3), goals]))
+        path = save_recording(env.station, args.record, frame_points=frame, direction=direction)
         print(f"replay: {path}")
         return 0
     _serve(args.duration)

@@ -27,46 +27,16 @@ initial pose, full, the target and the spill empty; with ``goal`` unconnected th
 holds its command, the initial pose (without the controller: an unconnected ``desired_state``
 holds it). ``station.SetContainerPose(context, q)`` starts elsewhere.
 
-.. pydrake_system::
-
-    name: WateringStation
-    input_ports:
-    - goal
-    output_ports:
-    - container_state
-    - water_volumes
-    - query_object
-    - contact_results
-    - plant_state
-    - command
-
-=======================  ====  ==============================================================
-port                     size  meaning
-=======================  ====  ==============================================================
-goal (input)             4     target [x, y, z, theta] of the container (m, rad) for the pour
-                               controller; optional: unconnected, it holds its command
-desired_state (input,    8     instead of ``goal``: commanded [x, y, z, theta, xdot, ydot,
-pour_controller=False)         zdot, thetadot] of the container (m, rad, m/s, rad/s) for the
-                               joint servos; optional: unconnected, the initial pose
-container_state          8     the same quantities, measured
-water_volumes            4     [control, target, spilled, on_plant], m^3 (see WaterSystem)
-query_object             -     SceneGraph's QueryObject (contact checks, visualizers)
-contact_results          -     the plant's ContactResults
-plant_state              -     the plant's full state [q; v]
-command                  4     the pour controller's latched command (the last completed
-                               tick's, m, rad); not with ``pour_controller=False``
-=======================  ====  ==============================================================
-
-Named subsystems: ``plant``, ``scene_graph``, ``water``, ``pour_controller`` (or
-``desired_state_hold``), and the ``MeshcatVisualizer`` with a Meshcat.
+Ports and named subsystems: see :class:`WateringStation`.
 """
 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
-from pydrake.geometry import Box, Cylinder, SceneGraph
+from pydrake.geometry import Box, Cylinder, Meshcat, SceneGraph
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction, MultibodyPlant,
                                      MultibodyPlantConfig)
@@ -87,10 +57,45 @@ LEAF_COLOR = np.array([0.1, 0.6, 0.15, 1.0])
 
 
 class WateringStation(Diagram):
-    """What :func:`MakeWateringStation` builds (see the module docstring): the Diagram, plus
-    handles for environments and tests."""
+    """What :func:`MakeWateringStation` builds (the scene is described in the module
+    docstring): the Diagram, plus handles for environments and tests.
+
+    .. pydrake_system::
+
+        name: WateringStation
+        input_ports:
+        - goal
+        output_ports:
+        - container_state
+        - water_volumes
+        - query_object
+        - contact_results
+        - plant_state
+        - command
+
+    =======================  ====  ==============================================================
+    port                     size  meaning
+    =======================  ====  ==============================================================
+    goal (input)             4     target [x, y, z, theta] of the container (m, rad) for the pour
+                                   controller; optional: unconnected, it holds its command
+    desired_state (input,    8     instead of ``goal``: commanded [x, y, z, theta, xdot, ydot,
+    pour_controller=False)         zdot, thetadot] of the container (m, rad, m/s, rad/s) for the
+                                   joint servos; optional: unconnected, the initial pose
+    container_state          8     the same quantities, measured
+    water_volumes            4     [control, target, spilled, on_plant], m^3 (see WaterSystem)
+    query_object             -     SceneGraph's QueryObject (contact checks, visualizers)
+    contact_results          -     the plant's ContactResults
+    plant_state              -     the plant's full state [q; v]
+    command                  4     the pour controller's latched command (the last completed
+                                   tick's, m, rad); not with ``pour_controller=False``
+    =======================  ====  ==============================================================
+
+    Named subsystems: ``plant``, ``scene_graph``, ``water``, ``pour_controller`` (or
+    ``desired_state_hold``), and the ``MeshcatVisualizer`` with a Meshcat.
+    """
 
     def __init__(self):
+        """An empty station: :func:`MakeWateringStation` builds it and fills its handles."""
         super().__init__()
         self.scenario = None
         self.plant = None
@@ -186,7 +191,7 @@ def _add_plant(plant: MultibodyPlant, scenario: WateringScenario, friction) -> t
     return ids, footprint
 
 
-def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
+def MakeWateringStation(scenario: WateringScenario | str | os.PathLike, meshcat: Meshcat | None = None,
                         name: str | None = None, pour_controller: bool = True) -> WateringStation:
     """Build the watering station of a scenario (a :class:`WateringScenario`, a file or a
     shipped name such as ``"source_watering"``); adds a MeshcatVisualizer when ``meshcat`` is
@@ -292,7 +297,7 @@ def MakeWateringStation(scenario: WateringScenario | str, meshcat=None,
     return station
 
 
-def build_watering_diagram(scenario: WateringScenario, meshcat=None, name: str | None = None,
+def build_watering_diagram(scenario: WateringScenario, meshcat: Meshcat | None = None, name: str | None = None,
                            pour_controller: bool = True) -> WateringStation:
     """The same as :func:`MakeWateringStation` (the name the environment and older code use)."""
     return MakeWateringStation(scenario, meshcat, name, pour_controller)

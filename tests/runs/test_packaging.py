@@ -65,7 +65,9 @@ def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
     site = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
                           check=True, capture_output=True, text=True).stdout.strip()
     deps = sysconfig.get_paths()["purelib"]  # the project venv's: pydrake, torch, pip, ...
-    (Path(site) / "focus_drake_test_deps.pth").write_text(deps + "\n")
+    # cmeel_pth: what the project venv's cmeel.pth runs (Pinocchio lives in its cmeel.prefix;
+    # a .pth in a folder that a .pth adds is not read).
+    (Path(site) / "focus_drake_test_deps.pth").write_text(deps + "\nimport cmeel_pth\n")
     # --ignore-installed: never touch the project venv's (editable) focus_drake.
     subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--no-deps", "--no-index",
                     "--ignore-installed", "--disable-pip-version-check", str(wheel)],
@@ -85,9 +87,14 @@ def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
     for verb in ("collect", "view", "online", "demo"):
         assert verb in help_run.stdout
     assert "plot" not in help_run.stdout.split()
-    view = subprocess.run([str(command), "view", "--scenario", "source_rope", "--record", "replay.html",
+    # The target station from the installed wheel (the robot's URDF through the package map,
+    # Pinocchio's IK of the start, the controller), one action executed, recorded: without
+    # Pinocchio importable the station's kinematics fail (ModuleNotFoundError, exit code 1).
+    view = subprocess.run([str(command), "view", "--scenario", "target_rope", "--record", "replay.html",
                            "--actions", "1"], capture_output=True, text=True, cwd=elsewhere,
                           env=env, timeout=600)
     assert view.returncode == 0, view.stderr
+    assert "INFO:drake" not in view.stderr, view.stderr  # Drake's INFO lines: not on the console
     html = elsewhere / "replay.html"
     assert html.stat().st_size > 100_000 and b"<html" in html.read_bytes()[:2000].lower()
+    assert (Path(site) / "focus_drake" / "py.typed").is_file()  # type hints for users (PEP 561)

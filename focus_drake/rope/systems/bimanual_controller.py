@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import logging
 import os
 import sys
 
@@ -356,6 +357,21 @@ def make_controller_plant():
     return builder.Build(), robot
 
 
+@contextlib.contextmanager
+def _quiet_drake_info():
+    """Drake's logger at WARNING for the block (then as it was): the collision checker's
+    constructor logs ``Allocating contexts to support implicit context parallelism 1`` at
+    INFO, on every target station a script, a worker or a command builds."""
+    logger = logging.getLogger("drake")
+    previous = logger.level
+    if logger.getEffectiveLevel() < logging.WARNING:
+        logger.setLevel(logging.WARNING)  # pydrake passes the level on to Drake's C++ logger
+    try:
+        yield
+    finally:
+        logger.setLevel(previous)
+
+
 class BimanualGripperController(Diagram):
     """Moves both tools of the dual-arm robot to target positions, orientations held.
 
@@ -408,6 +424,8 @@ class BimanualGripperController(Diagram):
                  max_tool_distance: float | None = None, nominal_posture=None,
                  q_initial=None, held_rotations=None, posture_gain: float = 1.0,
                  cartesian_qp_weight: float = 100.0):
+        """The controller of ``robot`` in ``plant`` (both optional: the shipped robot model);
+        the parameters are listed in the class docstring."""
         super().__init__()
         if plant is not None and robot is not None:
             check_robot_ordering(plant, robot)
@@ -423,11 +441,12 @@ class BimanualGripperController(Diagram):
         self._robot_diagram = robot_diagram  # keeps the checker's model alive
         frame_names = [own_plant.GetFrameByName(f, own_robot).scoped_name().to_string()
                        for f in TOOL_FRAMES]
-        checker = SceneGraphCollisionChecker(
-            model=robot_diagram, robot_model_instances=[own_robot], edge_step_size=0.05,
-            env_collision_padding=0.0, self_collision_padding=0.0,
-            implicit_context_parallelism=Parallelism(1),
-        )
+        with _quiet_drake_info():
+            checker = SceneGraphCollisionChecker(
+                model=robot_diagram, robot_model_instances=[own_robot], edge_step_size=0.05,
+                env_collision_padding=0.0, self_collision_padding=0.0,
+                implicit_context_parallelism=Parallelism(1),
+            )
         S = DifferentialInverseKinematicsSystem
         recipe = S.Recipe()
         recipe.AddIngredient(S.LeastSquaresCost(S.LeastSquaresCost.Config(

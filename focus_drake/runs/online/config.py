@@ -55,7 +55,9 @@ class OnlineConfig:
     """Every hyperparameter of an online run (saved as the run's config.json)."""
 
     method: str = "focus"
-    scenario: str = "target_rope"
+    # the engine bay whose tasks have free-space paths (docs/scenarios.md); target_rope and
+    # target_rope_soft are the bays of the earlier studies
+    scenario: str = "target_rope_bay2"
     # the source-pretrained dynamics model: a checkpoint file or a shipped model's name;
     # "" = the shipped model of the scenario's domain (source_rope / source_watering)
     pretrained: str = ""
