@@ -253,15 +253,18 @@ def dataset_scenario(folder) -> tuple[str | None, str]:
 
 
 # What a folder holds, by the files each kind always has from its start: a dataset its
-# manifest.json (or trajectory files), an online run its config.json and iterations/.
-FOLDER_KINDS = {"dataset": "manifest.json", "online run": "config.json, iterations/"}
+# manifest.json (or trajectory files), an online run its config.json and iterations/, a demo
+# its demo.json (focus_drake.commands.demo).
+FOLDER_KINDS = {"dataset": "manifest.json", "online run": "config.json, iterations/", "demo": "demo.json"}
 
 
 def folder_kind(folder) -> str | None:
-    """``"dataset"``, ``"online run"`` or None (a new, empty or other folder)."""
+    """``"dataset"``, ``"online run"``, ``"demo"`` or None (a new, empty or other folder)."""
     folder = Path(folder)
     if not folder.is_dir():
         return None
+    if (folder / "demo.json").is_file():
+        return "demo"
     if (folder / "config.json").is_file() and (folder / "iterations").is_dir():
         return "online run"
     if (folder / "manifest.json").is_file() or list_trajectories(folder):

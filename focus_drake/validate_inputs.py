@@ -376,7 +376,10 @@ def _demo(args):
 
     from focus_drake.commands.demo import check_demo_folder
 
+    from focus_drake.data import check_folder_kind
+
     check_output_folder("--out", args.out)
+    check_folder_kind(args.out, "demo", "--out")  # not into a dataset or an online run
     scenario = check_scenario("--scenario", args.scenario)
     if getattr(args, "model", None):
         check_dynamics_checkpoint("--model", args.model, scenario_domain_object(scenario))

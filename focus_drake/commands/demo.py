@@ -24,11 +24,20 @@ in the same --out, the demo resumes only a demo of the same settings, except tha
 equals one started with the larger count) and ``--eval-episodes`` may change (evaluation keeps
 each episode it ran); any other setting that differs (``--scenario``, ``--episodes``,
 ``--seed``, the source model, a smaller ``--iterations``) is refused before any work, in one
-line naming it: give another ``--out`` or ``--fresh`` (which deletes --out first).
+line naming it: give another ``--out`` or ``--fresh``.
+
+``--fresh`` deletes only what a demo creates (:data:`DEMO_OUTPUTS`: demo.json, online_focus/,
+source_data/, the models, figures and replays), and only in a folder it recognises as a demo's
+(its demo.json, or the online_focus/config.json of a demo written before demo.json existed);
+other files there are left alone. A folder that is not a demo's (a dataset, an online run, a
+home folder) is refused in one line, and so is a demo folder that another process holds
+(its lock, or the lock of its online_focus/ or source_data/ while ``online`` or ``collect``
+writes there): the demo holds the lock of --out from its checks to its end.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -56,8 +65,9 @@ def add_arguments(p):
                    help="target scene, rope or watering (default target_rope_soft, the online "
                         "experiments' scene; target_watering: the watering domain)")
     p.add_argument("--fresh", action="store_true",
-                   help="delete --out first (without it, a demo of other settings in --out is "
-                        "refused; a larger --iterations extends it)")
+                   help="delete the demo's outputs in --out first (only in a demo's folder; "
+                        "without it, a demo of other settings in --out is refused; a larger "
+                        "--iterations extends it)")
     p.add_argument("--pretrain", action="store_true",
                    help="collect source data in the domain's source scene (source_rope / "
                         "source_watering) and pre-train from scratch instead of starting from the "
@@ -136,12 +146,108 @@ def recorded_settings(out: Path) -> dict | None:
     return None
 
 
-def check_demo_folder(args) -> None:
+# What a demo writes into --out (the source model with its sidecars: learning.workflow), with
+# the kind of folder each sub-folder is. --fresh deletes these and nothing else.
+DEMO_OUTPUTS = (SETTINGS_FILE, "online_focus", "source_data", "source_replay.html", "source_model.pt",
+                "source_model.history.json", "source_model.loss.png", "source_model.weights.png",
+                "evaluation.png", "episode_replay.html")
+DEMO_FOLDERS = {"online_focus": "online run", "source_data": "dataset"}
+
+
+def is_demo_folder(out: Path) -> bool:
+    """``out`` holds a demo: its demo.json (or, written before it, online_focus/config.json)."""
+    return recorded_settings(out) is not None or (out / "online_focus" / "config.json").is_file()
+
+
+def _own_leftover(name: str) -> bool:
+    """A temporary file of an atomic write (``.NAME.XXXX.tmp``, ``.stem.XXXX.npz``) or the lock."""
+    from focus_drake.locks import LOCK_NAME
+
+    return name == LOCK_NAME or (name.startswith(".") and name.endswith((".tmp", ".npz")))
+
+
+def demo_entries(out: Path) -> list[Path]:
+    """The demo's outputs present in ``out`` (DEMO_OUTPUTS), leftovers of its writes included."""
+    from focus_drake.locks import LOCK_NAME
+
+    found = {out / name for name in DEMO_OUTPUTS if os.path.lexists(out / name)}
+    found |= {p for p in out.iterdir() if _own_leftover(p.name) and p.name != LOCK_NAME}
+    return sorted(found)
+
+
+def check_fresh(args) -> None:
+    """With --fresh, refuse (one line) an --out that is not a demo's folder, or whose
+    online_focus/ or source_data/ another process holds (--out itself: check_demo_folder);
+    nothing is deleted here (:func:`delete_demo_outputs`, under the lock)."""
+    from focus_drake.errors import ExistingOutputError
+    from focus_drake.locks import FolderLockedError, lock_holder
+
+    out = Path(args.out)
+    if not args.fresh or not out.is_dir():
+        return
+    for folder in [out / name for name in DEMO_FOLDERS]:
+        holder = lock_holder(folder) if folder.is_dir() else None
+        if holder is not None:
+            who = f"PID {holder}" if holder > 0 else "another process"
+            raise FolderLockedError(f"--fresh: {folder} is being written by {who}; --fresh deletes "
+                                    "nothing another process holds: wait for it or stop it")
+    names = sorted(p.name for p in out.iterdir() if not _own_leftover(p.name))
+    if names and not is_demo_folder(out):  # (a dataset or an online run: check_folder_kind)
+        shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
+        raise ExistingOutputError(f"--fresh: --out {out} holds no demo (no {SETTINGS_FILE}; it holds "
+                                  f"{shown}); --fresh deletes only a demo's own outputs: give "
+                                  "another --out, or delete it yourself")
+    for name, kind in DEMO_FOLDERS.items():
+        sub = out / name
+        if sub.is_dir() and any(not _own_leftover(p.name) for p in sub.iterdir()):
+            from focus_drake.data import folder_kind
+
+            if folder_kind(sub) != kind:
+                raise ExistingOutputError(f"--fresh: {sub} is not the demo's {kind} (its files are "
+                                          "another kind's); --fresh deletes only a demo's own "
+                                          "outputs: move it away, or delete it yourself")
+
+
+def delete_demo_outputs(out: Path) -> None:
+    """Delete the demo's outputs in ``out`` (checked by :func:`check_fresh`; the caller holds
+    the lock of ``out``); a sub-folder is deleted while its own lock is held, so a writer that
+    started there since the check is not deleted under."""
+    import shutil
+
+    from focus_drake.locks import FolderLock
+
+    entries = demo_entries(out)
+    # Every sub-folder's lock first: refused before anything is deleted.
+    locks = [FolderLock(p, "demo --fresh") for p in entries if p.is_dir() and not p.is_symlink()]
+    try:
+        for lock in locks:
+            lock.acquire()
+        for path in entries:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            else:
+                path.unlink(missing_ok=True)
+    finally:
+        for lock in locks:
+            lock.release()
+
+
+def check_demo_folder(args, holding: bool = False) -> None:
     """Refuse, before any work, a demo whose settings differ from those of the demo in --out
-    (one line naming each; a larger --iterations is not refused: it extends the run)."""
+    (one line naming each; a larger --iterations is not refused: it extends the run), and with
+    --fresh a folder it may not delete (:func:`check_fresh`; ``holding``: run() holds its lock)."""
     from focus_drake.errors import ExistingOutputError
 
     out = Path(args.out)
+    if not holding:  # (run() takes the lock itself, refused there if another demo holds it)
+        from focus_drake.locks import FolderLockedError, lock_holder
+
+        holder = lock_holder(out) if out.is_dir() else None
+        if holder is not None:
+            who = f"PID {holder}" if holder > 0 else "another process"
+            raise FolderLockedError(f"--out {out} is being written by {who}; one demo per --out at "
+                                    "a time: wait for it or stop it, or choose another --out")
+    check_fresh(args)
     stored = None if args.fresh else recorded_settings(out)
     if not stored:
         return
@@ -186,8 +292,22 @@ def demo_model(args, out: Path) -> Path:
 
 
 def run(args) -> int:
-    import shutil
+    from focus_drake.data import atomic_write_json, check_folder_kind
+    from focus_drake.locks import FolderLock
 
+    out = Path(args.out)
+    with FolderLock(out, "demo"):  # one demo per --out at a time
+        # Again under the lock (checked before any work too: validate_inputs).
+        check_folder_kind(out, "demo", "--out")
+        check_demo_folder(args, holding=True)
+        if args.fresh:
+            delete_demo_outputs(out)
+        atomic_write_json(out / SETTINGS_FILE, {"settings": demo_settings(args)})  # what --out holds
+        return run_stages(args)
+
+
+def run_stages(args) -> int:
+    """The demo's stages (run() holds the lock of --out)."""
     import numpy as np
 
     from focus_drake.runs.collect import collect_dataset, make_environment
@@ -210,13 +330,6 @@ def run(args) -> int:
     source_defaults = ValidationConfig(**validation_start(domain, ValidationConfig))
 
     out = Path(args.out)
-    if args.fresh and out.exists():
-        shutil.rmtree(out)
-    check_demo_folder(args)  # (checked before any work too: validate_inputs)
-    out.mkdir(parents=True, exist_ok=True)
-    from focus_drake.data import atomic_write_json
-
-    atomic_write_json(out / SETTINGS_FILE, {"settings": demo_settings(args)})  # what --out holds
     use_thread_policy(1)
     t0 = time.time()
     outputs = {}
