@@ -16,6 +16,7 @@ import json
 import os
 import socket
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -217,6 +218,42 @@ def parse_address(address):
     return f"{host}:{int(port)}"
 
 
+# Ray's switch for its single-machine mode (its default on macOS and Windows), read from the
+# environment when ray._private.ray_constants is imported.
+RAY_CLUSTER_SWITCH = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+@contextmanager
+def loopback_only():
+    """While a private Ray instance starts: every one of its servers listens on 127.0.0.1 only.
+
+    Ray 2.60's servers (GCS, raylet, workers, the driver's own) bind to 127.0.0.1 when their
+    node address is exactly that, and to every interface otherwise; but ``ray.init`` replaces a
+    node address of 127.0.0.1 by the machine's (``services.resolve_ip_for_localhost``), except
+    in Ray's single-machine mode, the one switched by ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``
+    (``services.get_node_ip_address`` then returns loopback). So it is switched on in this
+    process (the module constant, if Ray is already imported) and in the environment that
+    the GCS and raylet inherit (and the workers and agents they start), and switched back
+    after start-up. tests/runs/test_faults_ray_loopback.py lists the sockets."""
+    import sys
+
+    saved = os.environ.get(RAY_CLUSTER_SWITCH)
+    constants = sys.modules.get("ray._private.ray_constants")
+    saved_constant = getattr(constants, "ENABLE_RAY_CLUSTER", None)
+    os.environ[RAY_CLUSTER_SWITCH] = "0"
+    if constants is not None:
+        constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(RAY_CLUSTER_SWITCH, None)
+        else:
+            os.environ[RAY_CLUSTER_SWITCH] = saved
+        if constants is not None:
+            constants.ENABLE_RAY_CLUSTER = saved_constant
+
+
 def connect(address, num_cpus_local: float | None = None):
     """ray.init for a sweep driver; every failure is one SweepError line."""
     ray = _import_ray()
@@ -231,9 +268,10 @@ def connect(address, num_cpus_local: float | None = None):
     kwargs = dict(log_to_driver=False, logging_level="warning", configure_logging=True)
     try:
         if address is None:
-            # A private instance for this machine only: its nodes talk over loopback.
-            ray.init(num_cpus=max(1, int(num_cpus_local or 1)), include_dashboard=False,
-                     _node_ip_address="127.0.0.1", **kwargs)
+            # A private instance for this machine only: every server of it on loopback.
+            with loopback_only():
+                ray.init(num_cpus=max(1, int(num_cpus_local or 1)), include_dashboard=False,
+                         _node_ip_address="127.0.0.1", **kwargs)
         else:
             ray.init(address=address, **kwargs)
     except Exception as exc:  # noqa: BLE001 - ConnectionError, RuntimeError (version mismatch), ...
