@@ -32,6 +32,12 @@ Every YAML file of the package is parsed by :func:`load_yaml` (PyYAML's safe loa
 a key given twice in one mapping, which PyYAML and Drake would silently resolve to the last
 value): ``line 12: key 'seed' given twice in one mapping (first on line 3)``.
 
+Every JSON file the package wrote and reads back (config.json, manifests, episode and iteration
+records, sidecars) is parsed by :func:`load_json`, which refuses a key given twice in one object
+in the same way (``json.loads`` keeps the last value: a hand-edited config.json with a second
+``"seed"`` would silently change a resumed run): :class:`DuplicateJSONKeyError`, a
+``json.JSONDecodeError``, so every reader's "corrupt file" message names the file.
+
 The error class is a parameter (``ScenarioError`` for scenarios, ``InputError`` for the run
 defaults); both are :class:`~focus_drake.errors.UserError`, which the command line prints as
 that one line. Nothing here imports Drake.
@@ -40,6 +46,7 @@ that one line. Nothing here imports Drake.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 import typing
@@ -218,6 +225,37 @@ def load_yaml(text: str):
     where PyYAML (and Drake) would keep the last value. Every YAML file of the package is
     parsed here."""
     return yaml.load(text, Loader=UniqueKeyLoader)
+
+
+class DuplicateJSONKeyError(json.JSONDecodeError):
+    """A JSON object with a key given twice (a ``json.JSONDecodeError``: readers that report a
+    corrupt file report this one too)."""
+
+    def __init__(self, key):
+        self.key = key
+        ValueError.__init__(self, f"key {key!r} given twice in one object")
+        self.msg, self.doc, self.pos, self.lineno, self.colno = self.args[0], "", 0, 0, 0
+
+    def __str__(self) -> str:
+        return self.args[0]
+
+    def __reduce__(self):  # (JSONDecodeError's would pass the message as the key)
+        return type(self), (self.key,)
+
+
+def _unique_keys(pairs):
+    seen = {}
+    for key, value in pairs:
+        if key in seen:
+            raise DuplicateJSONKeyError(key)
+        seen[key] = value
+    return seen
+
+
+def load_json(text):
+    """``json.loads(text)``, except that a key given twice in one object raises
+    :class:`DuplicateJSONKeyError` where ``json.loads`` would keep the last value."""
+    return json.loads(text, object_pairs_hook=_unique_keys)
 
 
 # --- types and field names -----------------------------------------------------------------

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.config_checks import load_json
 from focus_drake.errors import DataError, MissingInputError, UserError
 from focus_drake.integrity import check_finite, check_folder, fingerprint_arrays, read_fingerprint
 
@@ -206,7 +207,7 @@ def read_manifest(folder: Path) -> dict:
     if not path.exists():
         return {}
     try:
-        manifest = json.loads(path.read_text())
+        manifest = load_json(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
         raise DataError(f"corrupt manifest {path}: {exc}") from exc
     if not isinstance(manifest, dict):

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import json
 import os
 import sys
 import time
@@ -33,6 +32,8 @@ import warnings
 from pathlib import Path
 
 import numpy as np  # numba itself is imported by the kernel modules only (see compiled)
+
+from focus_drake.config_checks import load_json
 
 _WARNED: set[str] = set()
 
@@ -113,7 +114,7 @@ def kernels_cached(modules=tuple(KERNEL_MODULES)) -> bool:
             if path is None:
                 continue
             try:
-                recorded = json.loads(path.read_text())
+                recorded = load_json(path.read_text())
             except (OSError, ValueError):
                 return False
             if recorded != _stamp(name) or not all(

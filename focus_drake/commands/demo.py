@@ -131,11 +131,11 @@ def demo_settings(args) -> dict:
 def recorded_settings(out: Path) -> dict | None:
     """The settings of the demo in ``out`` (demo.json; for a demo folder written before it,
     what its online run's config.json says), or None when ``out`` holds no demo."""
-    import json
+    from focus_drake.config_checks import load_json
 
     for path in (out / SETTINGS_FILE, out / "online_focus" / "config.json"):
         try:
-            record = json.loads(path.read_text())
+            record = load_json(path.read_text())
         except (OSError, ValueError):
             continue
         if path.name == SETTINGS_FILE:

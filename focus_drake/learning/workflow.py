@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from focus_drake.config_checks import load_json
 from focus_drake.data import Transitions, atomic_write_json, load_transitions, read_manifest
 from focus_drake.domains import get_domain
 from focus_drake.errors import DataError
@@ -178,4 +179,4 @@ def adapt_from_folders(model_path, data, out, method: str, train_config: TrainCo
 
 
 def read_history(checkpoint) -> dict:
-    return json.loads(sidecar(checkpoint, "history.json").read_text())
+    return load_json(sidecar(checkpoint, "history.json").read_text())

@@ -71,6 +71,7 @@ from typing import Callable
 
 import numpy as np
 
+from focus_drake.config_checks import load_json
 from focus_drake.domains.base import Domain
 from focus_drake.learning.thresholds import model_d_max
 from focus_drake.planning.sampling import default_projection
@@ -222,7 +223,7 @@ class Plan:
         with np.load(path, allow_pickle=False) as data:
             if "meta_json" not in data or "actions" not in data:
                 raise ValueError(f"{path} is not a saved Plan (no 'meta_json' or 'actions')")
-            meta = json.loads(str(data["meta_json"]))
+            meta = load_json(str(data["meta_json"]))
             arrays = {k: (data[k] if k in data else None) for k in Plan._ARRAYS}
             goal = data["goal"] if "goal" in data else None
         return Plan(goal=goal, reached_goal=bool(meta["reached_goal"]),

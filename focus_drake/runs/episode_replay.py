@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.config_checks import load_json
+
 TRUSTED_RGBA = (0.1, 0.7, 0.2, 0.8)
 UNTRUSTED_RGBA = (0.9, 0.2, 0.1, 0.8)
 UNSCORED_RGBA = (0.45, 0.45, 0.5, 0.8)
@@ -226,7 +228,7 @@ def check_recorded_episode(run_dir, episode: int, evaluation_iteration: int | No
             + (f"(recorded: {have})" if have else
                f"(none recorded; focus-drake evaluate --run {run_dir} --iterations {evaluation_iteration})"))
     try:
-        metrics = json.loads(metrics_file.read_text())
+        metrics = load_json(metrics_file.read_text())
     except json.JSONDecodeError as exc:
         raise InputError(f"{metrics_file}: corrupt episode record ({exc})") from None
     if not traj_file.exists() or not plan_file.exists():
@@ -243,7 +245,7 @@ def run_d_max(run_dir, cfg, domain) -> float:
     """The d_max the run planned with: config.json's resolved thresholds, else the configured
     one, else the domain's."""
     try:
-        thresholds = json.loads((Path(run_dir) / "config.json").read_text()).get("thresholds") or {}
+        thresholds = load_json((Path(run_dir) / "config.json").read_text()).get("thresholds") or {}
     except (OSError, json.JSONDecodeError):
         thresholds = {}
     if thresholds.get("d_max") is not None:

@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
+from focus_drake.config_checks import load_json
 from focus_drake.errors import UserError
 
 MARKER = ".focus_drake_sweep_marker"
@@ -106,7 +107,7 @@ def finished_rows(run_dir, config_dict: dict, eval_episodes: int, eval_iteration
         for e in range(eval_episodes):
             path = run_dir / "evaluation" / f"eval_{it:03d}_{e:03d}.json"
             try:
-                rows.append(json.loads(path.read_text()))
+                rows.append(load_json(path.read_text()))
             except (OSError, json.JSONDecodeError):
                 return None
     return rows
@@ -295,7 +296,7 @@ def read_marker(root, token: str) -> str | None:
     """None when the root's marker holds ``token``, else what is wrong (one phrase)."""
     path = Path(root) / MARKER
     try:
-        found = json.loads(path.read_text()).get("token")
+        found = load_json(path.read_text()).get("token")
     except FileNotFoundError:
         return f"{path} does not exist there"
     except (OSError, json.JSONDecodeError, AttributeError) as exc:
@@ -369,7 +370,7 @@ def attempts(root, token: str | None = None) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for path in sorted(Path(root).glob(f"{ATTEMPTS}/*.json")):
         try:
-            rec = json.loads(path.read_text())
+            rec = load_json(path.read_text())
         except (OSError, json.JSONDecodeError):
             continue
         if token is None or rec.get("sweep_token") == token:
@@ -432,7 +433,7 @@ def gather(root) -> list[dict]:
     """Every evaluation row under a sweep folder (for re-plotting without re-running)."""
     rows = []
     for path in sorted(Path(root).glob("*/evaluation/eval_*.json")):
-        rows.append(json.loads(path.read_text()))
+        rows.append(load_json(path.read_text()))
     return rows
 
 

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.config_checks import load_json
 from focus_drake.errors import DataError, ExistingOutputError, InputError
 from focus_drake.data import atomic_save_npz, atomic_write_bytes, atomic_write_json, package_versions
 from focus_drake.learning.losses import METHODS
@@ -114,7 +115,7 @@ class ValidationConfig(KeepsTuples):
         from focus_drake.runs.domain_configs import check_fields
 
         try:
-            d = json.loads(Path(path).read_text())
+            d = load_json(Path(path).read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InputError(f"cannot read validation config {path}: {exc}") from exc
         check_fields(d, cls, str(path))

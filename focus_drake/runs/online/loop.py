@@ -3,13 +3,13 @@ everything into its run folder, resumes after a crash.
 
 Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
 
-import json
 import os
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from focus_drake.config_checks import load_json
 from focus_drake.data import (
     atomic_write_bytes,
     atomic_write_json,
@@ -99,7 +99,7 @@ class OnlineRun:
                 p.mkdir(parents=True, exist_ok=True)
 
     def _extend(self, cfg_path: Path, iterations: int) -> None:
-        record = json.loads(cfg_path.read_text())
+        record = load_json(cfg_path.read_text())
         record.setdefault("extended_from", []).append(self.config.iterations)
         record["config"]["iterations"] = iterations
         atomic_write_json(cfg_path, record)
@@ -274,7 +274,7 @@ class OnlineRun:
             write_csv(rows, self.run_dir / "metrics.csv")
         its = []
         for path in sorted((self.run_dir / "iterations").glob("iteration_*.json")):
-            rec = json.loads(path.read_text())
+            rec = load_json(path.read_text())
             flat = {"iteration": rec["iteration"], "transitions": rec["transitions"], "seconds": rec["seconds"],
                     "fraction_below_gamma": rec.get("fraction_below_gamma", float("nan"))}
             for key, value in rec.get("dynamics", {}).items():

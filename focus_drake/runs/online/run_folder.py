@@ -6,6 +6,7 @@ Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_d
 import json
 from pathlib import Path
 
+from focus_drake.config_checks import load_json
 from focus_drake.data import trajectories_to_transitions
 from focus_drake.errors import UserError
 from focus_drake.runs.online.config import OnlineConfig, RunError
@@ -56,7 +57,7 @@ def read_config(run_dir) -> OnlineConfig:
     if not path.exists():
         raise RunError(f"no run here: {path} is missing")
     try:
-        d = json.loads(path.read_text())
+        d = load_json(path.read_text())
     except json.JSONDecodeError as exc:
         raise RunError(f"corrupt run config {path}: {exc}") from None
     config = d.get("config") if isinstance(d, dict) else None
@@ -114,7 +115,7 @@ def read_episode_rows(run_dir) -> list[dict]:
     for k in range(completed_episodes(run_dir)):
         path = episode_record_path(run_dir, k)
         try:
-            rows.append(json.loads(path.read_text()))
+            rows.append(load_json(path.read_text()))
         except json.JSONDecodeError as exc:
             raise RunError(f"corrupt episode record {path}: {exc}") from None
     return rows
@@ -125,7 +126,7 @@ def thresholds_line(run_dir) -> str:
     from focus_drake.learning.thresholds import describe
 
     try:
-        t = json.loads((Path(run_dir) / "config.json").read_text()).get("thresholds")
+        t = load_json((Path(run_dir) / "config.json").read_text()).get("thresholds")
     except (OSError, json.JSONDecodeError):
         t = None
     return describe(t) if t else "gamma / d_max: not recorded (run started before calibration)"
@@ -186,7 +187,7 @@ def _count_transitions(run_dir, iteration, cfg) -> int:
     if source < 0:
         return 0
     path = iteration_record_path(run_dir, source)
-    return int(json.loads(path.read_text())["transitions"]) if path.exists() else 0
+    return int(load_json(path.read_text())["transitions"]) if path.exists() else 0
 
 
 def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
@@ -228,7 +229,7 @@ def phi_steps_before(run_dir, iteration: int) -> int:
         return 0
     path = iteration_record_path(run_dir, iteration - 1)
     try:
-        record = json.loads(path.read_text())
+        record = load_json(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise RunError(f"the global phi counter needs {path}: {exc}") from None
     if "phi_steps_total" not in record:
