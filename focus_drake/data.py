@@ -20,6 +20,16 @@ Each trajectory file is readable with numpy alone (``np.load(path)``) and holds
 
 Files are written to a temporary name and renamed, so a crash never leaves a half-written
 trajectory; an interrupted collection keeps every finished file and can resume after it.
+
+A dataset is verified before anything trains on it (:func:`verify_dataset`, by the command-line
+checks of ``pretrain``, ``adapt`` and ``validate`` and by :func:`load_transitions`): refused, in
+one line, are a folder another process holds (a running ``collect``: its lock), a manifest that
+says ``complete: false``, trajectory files that are not exactly ``traj_000000`` to
+``traj_{n-1}`` for the manifest's count ``n`` (one missing, one copied in), a file whose sha256
+differs from the one the manifest recorded when the collection completed (``files``), and two
+trajectories of the same content (states and actions; a copied-and-renamed file, or one folder
+given twice). A folder without a manifest (trajectories saved from Python) is checked for
+duplicates only; a manifest written before ``files`` existed is not checked for hashes.
 """
 
 from __future__ import annotations
@@ -192,14 +202,96 @@ def trajectories_to_transitions(trajs: list[dict], first_index: int = 0) -> Tran
     return Transitions.concatenate(parts)
 
 
-def load_transitions(folder: Path) -> Transitions:
-    """Every transition of a dataset folder (raises naming the folder if it has none)."""
-    paths = list_trajectories(folder)
+def load_transitions(folder: Path, seen: dict | None = None) -> Transitions:
+    """Every transition of a verified dataset folder (:func:`verify_dataset`; raises naming the
+    folder if it has none). ``seen``: content hashes of trajectories loaded before (other
+    folders of the same training set), to refuse a trajectory given twice across folders."""
+    paths = verify_dataset(folder)
     if not paths:
         raise MissingInputError(f"no trajectory files (traj_*.npz) in {folder}")
     trajs = [load_trajectory(p) for p in paths]
     check_folder(folder, paths, trajs, read_manifest(folder))
+    refuse_duplicates(paths, trajs, {} if seen is None else seen)
     return trajectories_to_transitions(trajs)
+
+
+def file_sha256(path) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def content_hash(traj: dict) -> str:
+    """What a trajectory is: its states and actions (not the file's bytes, which hold the zip
+    entries' times)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for key in ("states", "actions"):
+        value = np.ascontiguousarray(traj[key], dtype=np.float64)
+        digest.update(str(value.shape).encode())
+        digest.update(value.tobytes())
+    return digest.hexdigest()
+
+
+def refuse_duplicates(paths, trajs, seen: dict) -> None:
+    """DataError naming both files when two trajectories have the same content (``seen``:
+    hash -> path of those before, updated)."""
+    for path, traj in zip(paths, trajs):
+        if np.ndim(traj["actions"]) < 1 or np.shape(traj["actions"])[0] == 0:
+            continue  # (an empty or mistyped trajectory: nothing to train on twice)
+        key = content_hash(traj)
+        if key in seen:
+            raise DataError(f"{path}: the same trajectory as {seen[key]} (equal states and actions: a "
+                            "copy); remove it, or give each dataset folder once")
+        seen[key] = path
+
+
+def verify_dataset(folder, label: str | None = None) -> list[Path]:
+    """The trajectory files of a dataset that is whole and nobody is writing (module docstring;
+    DataError or FolderLockedError naming ``label``, default the folder)."""
+    from focus_drake.locks import FolderLockedError, lock_holder
+
+    folder = Path(folder)
+    label = label or str(folder)
+    paths = list_trajectories(folder)
+    holder = lock_holder(folder)
+    if holder is not None:
+        who = f"PID {holder}" if holder > 0 else "another process"
+        raise FolderLockedError(f"{label}: is being written by {who} (a collection in progress); wait "
+                                "for it to finish: a dataset is read once it is complete")
+    manifest = read_manifest(folder)
+    if not manifest:
+        return paths
+    where = folder / "manifest.json"
+    if manifest.get("complete") is False:
+        raise DataError(f"{label}: an incomplete collection ({where}: complete false, "
+                        f"{manifest.get('trajectories')} of {manifest.get('requested_trajectories')} "
+                        f"trajectories); finish it with focus-drake collect --out {folder} --resume "
+                        "(its settings)")
+    count = manifest.get("trajectories")
+    if isinstance(count, int) and not isinstance(count, bool):
+        names = {p.name for p in paths}
+        expected = {trajectory_path(folder, k).name for k in range(count)}
+        missing, extra = sorted(expected - names), sorted(names - expected)
+        if missing:
+            raise DataError(f"{label}: {missing[0]} is missing ({len(missing)} of the {count} "
+                            f"trajectories {where} counts); the dataset is not whole")
+        if extra:
+            raise DataError(f"{label}: {extra[0]} is not one of the {count} trajectories {where} counts "
+                            f"(traj_000000 to {trajectory_path(folder, count - 1).stem}); a file "
+                            "copied in? remove it")
+    recorded = manifest.get("files")
+    if isinstance(recorded, dict):
+        for path in paths:
+            if path.name in recorded and file_sha256(path) != recorded[path.name]:
+                raise DataError(f"{path}: its content is not the one collected (sha256 differs from "
+                                f"{where} field 'files'); collect it again")
+    return paths
 
 
 def read_manifest(folder: Path) -> dict:
@@ -208,7 +300,7 @@ def read_manifest(folder: Path) -> dict:
         return {}
     try:
         manifest = load_json(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
+    except (ValueError, OSError) as exc:  # JSONDecodeError, UnicodeDecodeError
         raise DataError(f"corrupt manifest {path}: {exc}") from exc
     if not isinstance(manifest, dict):
         raise DataError(f"corrupt manifest {path}: expected a JSON object, got {type(manifest).__name__}")

@@ -149,8 +149,11 @@ def check_input_file(name: str, path, label: str | None = None) -> Path:
     return p
 
 
-def check_dataset_folder(name: str, path) -> None:
-    from focus_drake.data import list_trajectories
+def check_dataset_folder(name: str, path, seen: dict | None = None) -> None:
+    """A dataset folder that exists, holds trajectories and is whole and not being written
+    (focus_drake.data.verify_dataset), with no trajectory twice (``seen``: content hashes of
+    the folders checked before, for a folder flag given more than once)."""
+    from focus_drake.data import list_trajectories, read_npz, refuse_duplicates, verify_dataset
 
     p = Path(path)
     if not p.exists():
@@ -159,6 +162,10 @@ def check_dataset_folder(name: str, path) -> None:
         raise MissingInputError(f"{name} {path}: is a file, expected a dataset folder")
     if not list_trajectories(p):
         raise MissingInputError(f"{name} {path}: no trajectory files (traj_*.npz) in it")
+    paths = verify_dataset(p, f"{name} {path}")
+    trajs = [read_npz(q, "trajectory file") for q in paths]
+    if all("states" in t and "actions" in t for t in trajs):  # (else the load names the array)
+        refuse_duplicates(paths, trajs, {} if seen is None else seen)
 
 
 def resolve_checkpoint(name: str, spec, label: str | None = None) -> Path:

@@ -63,9 +63,9 @@ def dataset_domain_object(folders):
 
 def load_folders(folders) -> Transitions:
     """All transitions of one or more dataset folders; trajectory ids stay distinct."""
-    parts, offset = [], 0
+    parts, offset, seen = [], 0, {}
     for folder in folders:
-        tr = load_transitions(folder)
+        tr = load_transitions(folder, seen)  # a trajectory given twice, across folders too
         tr.trajectory = tr.trajectory + offset
         offset = int(tr.trajectory.max()) + 1
         parts.append(tr)

@@ -20,10 +20,12 @@ from focus_drake.data import (
     atomic_write_bytes,
     atomic_write_json,
     check_folder_kind,
+    file_sha256,
     list_trajectories,
     package_versions,
     read_manifest,
     save_trajectory,
+    trajectory_path,
 )
 from focus_drake.errors import DataError, ExistingOutputError, warn
 from focus_drake.integrity import check_shapes, fingerprint_mismatch, read_fingerprint, scenario_fingerprint
@@ -213,7 +215,13 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
     if bar is not None:
         bar.close()
     manifest["seconds_this_call"] = round(time.time() - t0, 2)
-    _write_manifest(out, manifest, counts)
+    _write_manifest(out, manifest, _scan_counts(out))  # what is on disk, not what was counted
+    if not manifest["complete"]:
+        on_disk = {p.name for p in list_trajectories(out)}
+        gone = [k for k in range(n_trajectories) if trajectory_path(out, k).name not in on_disk]
+        raise DataError(f"{out}: {len(gone)} trajectory files vanished during the collection (first "
+                        f"{trajectory_path(out, gone[0]).name}; deleted by another process?); the "
+                        "manifest says complete false: collect --resume collects them again")
     return manifest
 
 
@@ -303,6 +311,15 @@ def _scan_counts(out: Path) -> dict:
 
 
 def _write_manifest(out: Path, manifest: dict, counts: dict) -> None:
+    """The manifest with ``counts``; ``complete`` when every requested trajectory file is on
+    disk (not merely counted: a file deleted meanwhile makes it incomplete), and then ``files``,
+    the sha256 of each, which training verifies (focus_drake.data.verify_dataset)."""
     manifest.update(counts)
-    manifest["complete"] = counts["trajectories"] >= manifest["requested_trajectories"]
+    on_disk = {p.name for p in list_trajectories(out)}
+    wanted = [trajectory_path(out, k).name for k in range(manifest["requested_trajectories"])]
+    manifest["complete"] = all(name in on_disk for name in wanted)
+    if manifest["complete"]:
+        manifest["files"] = {name: file_sha256(out / name) for name in sorted(on_disk)}
+    else:
+        manifest.pop("files", None)
     atomic_write_json(out / "manifest.json", manifest)
