@@ -62,6 +62,11 @@ MAX_MAGNITUDE = 1e6
 AT_LEAST_1 = (1, True, None)
 AT_LEAST_0 = (0, True, None)
 POSITIVE = (0, False, None)
+# Every random seed (a scenario's, a flag's, a run's or a validation's): numpy's generators
+# take any integer >= 0; 2**32 - 1 keeps it a valid seed of every generator the runs use
+# (numpy's legacy RandomState, torch) and of the seeds derived from it (a fine-tune's
+# seed * 1000 + iteration stays below 2**63; a seed of 10**18 overflowed torch's there).
+SEED_RULE = (0, True, 2**32 - 1)
 
 _SCALAR_TYPES = {float: (int, float), int: (int,), str: (str,), bool: (bool,)}
 

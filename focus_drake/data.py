@@ -206,13 +206,24 @@ def load_transitions(folder: Path, seen: dict | None = None) -> Transitions:
     """Every transition of a verified dataset folder (:func:`verify_dataset`; raises naming the
     folder if it has none). ``seen``: content hashes of trajectories loaded before (other
     folders of the same training set), to refuse a trajectory given twice across folders."""
-    paths = verify_dataset(folder)
+    return trajectories_to_transitions(load_dataset(folder, seen=seen))
+
+
+def load_dataset(folder, label: str | None = None, seen: dict | None = None) -> list[dict]:
+    """The trajectories of a dataset folder, every check of the module docstring passed, in this
+    order: :func:`verify_dataset` (lock, completeness, count), each file's arrays (required,
+    finite), the folder's fingerprints and widths, the files' hashes, copies. Content checks
+    come before the hash and the copy checks, since their lines name the array, the index or the
+    field (a hash only says that a file changed). ``label``: how lines name the folder."""
+    paths = verify_dataset(folder, label)
     if not paths:
         raise MissingInputError(f"no trajectory files (traj_*.npz) in {folder}")
     trajs = [load_trajectory(p) for p in paths]
-    check_folder(folder, paths, trajs, read_manifest(folder))
+    manifest = read_manifest(folder)
+    check_folder(folder, paths, trajs, manifest)
+    check_hashes(folder, paths, manifest)
     refuse_duplicates(paths, trajs, {} if seen is None else seen)
-    return trajectories_to_transitions(trajs)
+    return trajs
 
 
 def file_sha256(path) -> str:
@@ -253,7 +264,8 @@ def refuse_duplicates(paths, trajs, seen: dict) -> None:
 
 def verify_dataset(folder, label: str | None = None) -> list[Path]:
     """The trajectory files of a dataset that is whole and nobody is writing (module docstring;
-    DataError or FolderLockedError naming ``label``, default the folder)."""
+    DataError or FolderLockedError naming ``label``, default the folder); the files' hashes are
+    :func:`check_hashes`'s, after their content is checked."""
     from focus_drake.locks import FolderLockedError, lock_holder
 
     folder = Path(folder)
@@ -285,13 +297,18 @@ def verify_dataset(folder, label: str | None = None) -> list[Path]:
             raise DataError(f"{label}: {extra[0]} is not one of the {count} trajectories {where} counts "
                             f"(traj_000000 to {trajectory_path(folder, count - 1).stem}); a file "
                             "copied in? remove it")
+    return paths
+
+
+def check_hashes(folder, paths, manifest: dict) -> None:
+    """Each file's sha256 the one its manifest recorded when the collection completed
+    (``files``; a manifest without it: not checked)."""
     recorded = manifest.get("files")
     if isinstance(recorded, dict):
         for path in paths:
             if path.name in recorded and file_sha256(path) != recorded[path.name]:
                 raise DataError(f"{path}: its content is not the one collected (sha256 differs from "
-                                f"{where} field 'files'); collect it again")
-    return paths
+                                f"{Path(folder) / 'manifest.json'} field 'files'); collect it again")
 
 
 def read_manifest(folder: Path) -> dict:

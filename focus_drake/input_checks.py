@@ -13,17 +13,22 @@ import os
 from dataclasses import fields
 from pathlib import Path
 
-from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, POSITIVE  # noqa: F401 - the rules, re-exported
+from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, MAX_MAGNITUDE, POSITIVE, SEED_RULE  # noqa: F401 - the rules, re-exported
 from focus_drake.errors import InputError, MissingInputError, OutputPathError
 
 # --- rules -----------------------------------------------------------------------------------
-# (lower bound, inclusive?, upper bound or None); numbers are also required to be finite.
+# (lower bound, inclusive?, upper bound or None); numbers are also required to be finite, and a
+# float of magnitude at most MAX_MAGNITUDE: the bound that config_checks.check_types puts on
+# every float field of a YAML file and of a run's config.json, so that a value a flag accepts
+# when a run starts is accepted when its config.json is read again (a --episode-time-limit-s
+# of 1e9 ran, then every --resume refused its config.json). The same tables serve the flags,
+# the domains' YAML defaults and config.json (runs.domain_configs, runs.online.run_folder).
 # (Defined in config_checks, which the scenario schemas use without this module's imports.)
 
 # Flags by argparse dest, the same rule in every verb that has the flag.
 FLAG_RULES = {
     "trajectories": AT_LEAST_1, "actions": AT_LEAST_1, "record_actions": AT_LEAST_1,
-    "workers": (1, True, 256), "seed": AT_LEAST_0, "epochs": AT_LEAST_1,
+    "workers": (1, True, 256), "seed": SEED_RULE, "epochs": AT_LEAST_1,
     "pretrain_epochs": AT_LEAST_1, "batch_size": AT_LEAST_1, "lr": POSITIVE,
     "horizon": AT_LEAST_1, "grad_clip": AT_LEAST_0, "val_fraction": (0, True, 1, False),
     "gamma": POSITIVE, "d_max": POSITIVE, "episodes": AT_LEAST_1, "eval_episodes": AT_LEAST_1,
@@ -45,7 +50,7 @@ VERB_RULES = {
 ONLINE_RULES = {
     "iterations": AT_LEAST_1, "episodes_per_iteration": AT_LEAST_1,
     "attempts_per_episode": AT_LEAST_1, "episode_time_limit_s": POSITIVE,
-    "max_actions_per_plan": AT_LEAST_1, "seed": AT_LEAST_0, "planner_time_limit_s": POSITIVE,
+    "max_actions_per_plan": AT_LEAST_1, "seed": SEED_RULE, "planner_time_limit_s": POSITIVE,
     "planner_max_extensions": AT_LEAST_1, "planner_num_candidates": AT_LEAST_1,
     "planner_smoothing_tries": AT_LEAST_0, "planner_max_steps": AT_LEAST_1, "d_max": POSITIVE,
     "dynamics_epochs": AT_LEAST_1, "dynamics_batch_size": AT_LEAST_1, "dynamics_lr": POSITIVE,
@@ -82,6 +87,8 @@ def check_number(name: str, value, rule) -> None:
     hi_inclusive = rule[3] if len(rule) > 3 else True
     if not math.isfinite(value):
         raise InputError(f"{name}: must be a finite number, got {value}")
+    if isinstance(value, float) and abs(value) > MAX_MAGNITUDE:  # as config.json's check
+        raise InputError(f"{name}: {value:g} is out of range (|value| <= {MAX_MAGNITUDE:g})")
     if lo is not None and (value < lo or (value == lo and not lo_inclusive)):
         raise InputError(f"{name}: must be {'>=' if lo_inclusive else '>'} {lo}, got {value}")
     if hi is not None and (value > hi or (value == hi and not hi_inclusive)):
@@ -89,9 +96,10 @@ def check_number(name: str, value, rule) -> None:
 
 
 def check_finite_numbers(args) -> None:
+    """Every float flag finite and of magnitude at most MAX_MAGNITUDE (those without a rule too)."""
     for dest, value in vars(args).items():
-        if isinstance(value, float) and not math.isfinite(value):
-            raise InputError(f"{flag(dest)}: must be a finite number, got {value}")
+        if isinstance(value, float):
+            check_number(flag(dest), value, (None, True, None))
 
 
 # --- paths -----------------------------------------------------------------------------------
@@ -150,10 +158,11 @@ def check_input_file(name: str, path, label: str | None = None) -> Path:
 
 
 def check_dataset_folder(name: str, path, seen: dict | None = None) -> None:
-    """A dataset folder that exists, holds trajectories and is whole and not being written
-    (focus_drake.data.verify_dataset), with no trajectory twice (``seen``: content hashes of
-    the folders checked before, for a folder flag given more than once)."""
-    from focus_drake.data import list_trajectories, read_npz, refuse_duplicates, verify_dataset
+    """A dataset folder that exists, holds trajectories and passes every check of loading it
+    (focus_drake.data.load_dataset: not being written, whole, finite, of one scenario, as
+    collected, no copies), before any work; ``seen``: content hashes of the folders checked
+    before, for a trajectory given twice across the folders of one flag."""
+    from focus_drake.data import list_trajectories, load_dataset
 
     p = Path(path)
     if not p.exists():
@@ -162,10 +171,7 @@ def check_dataset_folder(name: str, path, seen: dict | None = None) -> None:
         raise MissingInputError(f"{name} {path}: is a file, expected a dataset folder")
     if not list_trajectories(p):
         raise MissingInputError(f"{name} {path}: no trajectory files (traj_*.npz) in it")
-    paths = verify_dataset(p, f"{name} {path}")
-    trajs = [read_npz(q, "trajectory file") for q in paths]
-    if all("states" in t and "actions" in t for t in trajs):  # (else the load names the array)
-        refuse_duplicates(paths, trajs, {} if seen is None else seen)
+    load_dataset(p, f"{name} {path}", seen)
 
 
 def resolve_checkpoint(name: str, spec, label: str | None = None) -> Path:
@@ -334,8 +340,8 @@ def check_online_config(cfg, name=None, files: bool = True) -> None:
         value = getattr(cfg, f.name)
         if f.name in ONLINE_RULES:
             check_number(name(f.name), value, ONLINE_RULES[f.name])
-        elif isinstance(value, float) and not math.isfinite(value):
-            raise InputError(f"{name(f.name)}: must be a finite number, got {value}")
+        elif isinstance(value, float):
+            check_number(name(f.name), value, (None, True, None))
     check_phi(name("phi"), cfg.phi)
     if not files:
         return

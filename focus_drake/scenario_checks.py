@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from focus_drake.config_checks import MAX_MAGNITUDE, check_number, check_types, field_error, load_yaml, yaml_number  # noqa: F401
+from focus_drake.config_checks import MAX_MAGNITUDE, SEED_RULE, check_number, check_types, field_error, load_yaml, yaml_number  # noqa: F401
 from focus_drake.errors import ScenarioError
 
 MAX_ROPE_POINTS = 200
@@ -19,9 +19,6 @@ MAX_ACTIONS_PER_TRAJECTORY = 100_000
 MAX_LIST = 10_000  # obstacles, tasks, model files, leaves
 MAX_TICKS_PER_ACTION = 10_000
 MAX_LEAVES = 1000
-# A scenario's random seed: numpy's generators take any integer >= 0; 2**32 - 1 keeps it a
-# valid seed of every generator the runs use (numpy's legacy RandomState, torch).
-SEED_RULE = (0, True, 2**32 - 1)
 
 
 def _error(message):

@@ -31,6 +31,7 @@ from focus_drake.input_checks import (  # noqa: F401
     FLAG_RULES,
     ONLINE_RULES,
     POSITIVE,
+    SEED_RULE,
     VERB_RULES,
     check_dataset_folder,
     check_dynamics_checkpoint,
@@ -63,6 +64,8 @@ def check_int_list(name: str, value) -> None:
         raise InputError(f"{name}: expected numbers like '0,4,9' or '0-3', got {value!r}") from None
     if any(i < 0 for i in items):
         raise InputError(f"{name}: must be >= 0, got {value!r}")
+    if name == "--seeds" and max(items, default=0) > SEED_RULE[2]:  # each is a run's seed
+        raise InputError(f"{name}: each must be <= {SEED_RULE[2]} (a run's seed), got {max(items)}")
 
 
 # --- per verb --------------------------------------------------------------------------------

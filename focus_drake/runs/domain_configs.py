@@ -20,7 +20,7 @@ from pathlib import Path
 
 from focus_drake.config_checks import check_choice, check_rule, check_types, field_error, load_yaml
 from focus_drake.errors import InputError
-from focus_drake.input_checks import AT_LEAST_0, AT_LEAST_1, ONLINE_RULES, POSITIVE
+from focus_drake.input_checks import AT_LEAST_0, AT_LEAST_1, ONLINE_RULES, POSITIVE, SEED_RULE
 
 KINDS = ("online", "validation")
 SMALL_RUN = "small_run"  # validation.yaml: the domain's sizes of a --small run
@@ -33,8 +33,8 @@ VALIDATION_RULES = {
     "validation_transitions": AT_LEAST_1, "hidden": AT_LEAST_1, "pretrain_epochs": AT_LEAST_1,
     "pretrain_batch_size": AT_LEAST_1, "pretrain_validation_fraction": (0, True, 1, False),
     "finetune_epochs": AT_LEAST_1, "finetune_batch_size": AT_LEAST_1, "lr": POSITIVE,
-    "grad_clip_norm": AT_LEAST_0, "horizon": AT_LEAST_1, "gamma": POSITIVE, "seeds": AT_LEAST_0,
-    "collect_seeds": AT_LEAST_0, "bootstrap_samples": AT_LEAST_1,
+    "grad_clip_norm": AT_LEAST_0, "horizon": AT_LEAST_1, "gamma": POSITIVE, "seeds": SEED_RULE,
+    "collect_seeds": SEED_RULE, "bootstrap_samples": AT_LEAST_1,
 }
 
 

@@ -74,10 +74,19 @@ def copied_in(d):
     return ["--data", d], ["traj_000003.npz is not one of the 3 trajectories", "copied in"]
 
 
+def edited(d):
+    # A file changed since the collection (valid, finite, of the dataset's scenario): its hash.
+    with np.load(d / "traj_000002.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["states"] = arrays["states"] + 1e-3
+    np.savez(d / "traj_000002.npz", **arrays)
+    return ["--data", d], ["traj_000002.npz: its content is not the one collected", "field 'files'"]
+
+
 def copied_over(d):
     # A copy that replaces another file: the count is right, the hash is not.
     shutil.copy(d / "traj_000000.npz", d / "traj_000002.npz")
-    return ["--data", d], ["traj_000002.npz: its content is not the one collected", "field 'files'"]
+    return ["--data", d], ["traj_000002.npz: its content is not the one collected"]
 
 
 def copied_in_counted(d):
@@ -95,7 +104,7 @@ def folder_twice(d):
     return ["--data", d, d.parent / "again"], ["again/traj_000000.npz: the same trajectory as"]
 
 
-CASES = [incomplete, deleted, copied_in, copied_over, copied_in_counted, folder_twice]
+CASES = [incomplete, deleted, copied_in, edited, copied_over, copied_in_counted, folder_twice]
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.__name__ for c in CASES])
@@ -146,3 +155,25 @@ def test_a_folder_without_a_manifest_is_checked_for_copies(data, tmp_path):
     shutil.copy(bare / "traj_000000.npz", bare / "traj_000007.npz")
     with pytest.raises(UserError, match="traj_000007.npz: the same trajectory as .*traj_000000.npz"):
         load_transitions(bare)
+
+
+def test_a_collection_whose_files_vanish_is_not_complete(tmp_path, monkeypatch):
+    """The campaign's collect: another process deleted trajectories under it, and it still wrote
+    complete: true. Now the manifest counts what is on disk, and collect says what happened."""
+    import focus_drake.runs.collect as collect
+
+    original = collect._collect_one
+
+    def then_delete(env, out, seed, k, *args, **kwargs):
+        result = original(env, out, seed, k, *args, **kwargs)
+        if k == 1:
+            (Path(out) / "traj_000000.npz").unlink()  # "deleted by another process"
+        return result
+
+    monkeypatch.setattr(collect, "_collect_one", then_delete)
+    with pytest.raises(UserError, match="1 trajectory files vanished during the collection .first "
+                                        "traj_000000.npz; deleted by another process"):
+        collect.collect_dataset("source_rope", 2, tmp_path / "d", seed=1, actions_per_trajectory=2,
+                                progress=False)
+    manifest = json.loads((tmp_path / "d" / "manifest.json").read_text())
+    assert manifest["complete"] is False and manifest["trajectories"] == 1 and "files" not in manifest

@@ -298,7 +298,7 @@ CASES = [
     ("pretrain-absolute-inputs-centroid-frame", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
                                                                       "--absolute-inputs"], ["absolute_inputs"]),
     ("pretrain-diverges-no-checkpoint", lambda w: PRETRAIN[:1] + ["--epochs", "30", "--no-progress", "--data", w / "src",
-                                                                  "--out", w / "m.pt", "--lr", "1e30", "--grad-clip", "0"],
+                                                                  "--out", w / "m.pt", "--lr", "1e6", "--grad-clip", "0"],
      ["training stopped", "no checkpoint written"]),
     # --- adapt ----------------------------------------------------------------------------
     ("adapt-gamma-negative", lambda w: ADAPT + ["--model", w / "model.pt", "--data", w / "src",
