@@ -15,6 +15,17 @@ from pathlib import Path
 
 from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, MAX_MAGNITUDE, POSITIVE, SEED_RULE  # noqa: F401 - the rules, re-exported
 from focus_drake.errors import InputError, MissingInputError, OutputPathError
+from focus_drake.scenario_checks import MAX_ACTIONS_PER_TRAJECTORY
+
+# Sizes bounded so that a typo is refused before any work instead of exhausting the machine
+# (issue 30: `collect --trajectories 1000000000` allocated 5.4 GB in 20 s). A dataset of
+# MAX_TRAJECTORIES files is far beyond the paper's (24-100 per scene); the actions per
+# trajectory share the scenario's bound. MAX_HIDDEN: the widest layer; and a model is refused
+# whose training would need more than half of this machine's memory (check_hidden).
+MAX_TRAJECTORIES = 100_000
+TRAJECTORIES = (1, True, MAX_TRAJECTORIES)
+ACTIONS = (1, True, MAX_ACTIONS_PER_TRAJECTORY)
+MAX_HIDDEN = 8192
 
 # --- rules -----------------------------------------------------------------------------------
 # (lower bound, inclusive?, upper bound or None); numbers are also required to be finite, and a
@@ -27,22 +38,22 @@ from focus_drake.errors import InputError, MissingInputError, OutputPathError
 
 # Flags by argparse dest, the same rule in every verb that has the flag.
 FLAG_RULES = {
-    "trajectories": AT_LEAST_1, "actions": AT_LEAST_1, "record_actions": AT_LEAST_1,
+    "trajectories": TRAJECTORIES, "actions": ACTIONS, "record_actions": ACTIONS,
     "workers": (1, True, 256), "seed": SEED_RULE, "epochs": AT_LEAST_1,
     "pretrain_epochs": AT_LEAST_1, "batch_size": AT_LEAST_1, "lr": POSITIVE,
     "horizon": AT_LEAST_1, "grad_clip": AT_LEAST_0, "val_fraction": (0, True, 1, False),
     "gamma": POSITIVE, "d_max": POSITIVE, "episodes": AT_LEAST_1, "eval_episodes": AT_LEAST_1,
     "plan_time_limit": POSITIVE, "eval_plan_time_limit": POSITIVE, "attempts": AT_LEAST_1,
     "task": AT_LEAST_0, "port": (1, True, 65535), "duration": POSITIVE,
-    "seeds": AT_LEAST_1, "source_trajectories": AT_LEAST_1,
-    "target_train_trajectories": AT_LEAST_1, "target_validation_trajectories": AT_LEAST_1,
+    "seeds": AT_LEAST_1, "source_trajectories": TRAJECTORIES,
+    "target_train_trajectories": TRAJECTORIES, "target_validation_trajectories": TRAJECTORIES,
     "eval_episodes_per_iteration": AT_LEAST_1, "percentile": (0, False, 100, False),
     "conv_channels": AT_LEAST_1, "conv_layers": AT_LEAST_1, "episode": AT_LEAST_0,
     "eval_iteration": AT_LEAST_0,
 }
 # Per-verb exceptions to FLAG_RULES.
 VERB_RULES = {
-    "view": {"actions": AT_LEAST_0},
+    "view": {"actions": (0, True, MAX_ACTIONS_PER_TRAJECTORY)},
     "demo": {"iterations": AT_LEAST_1},
 }
 
@@ -322,8 +333,26 @@ def check_hidden(name: str, value) -> None:
         sizes = parse_hidden(value)
     except ValueError as exc:
         raise InputError(f"{name}: {exc}") from None
-    if not sizes or any(not 1 <= h <= 65536 for h in sizes):
-        raise InputError(f"{name}: hidden sizes must be 1..65536, like '512,512', got {value!r}")
+    if not sizes or any(not 1 <= h <= MAX_HIDDEN for h in sizes):
+        raise InputError(f"{name}: hidden sizes must be 1..{MAX_HIDDEN}, like '512,512', got {value!r}")
+    check_model_memory(name, sizes)
+
+
+def check_model_memory(name: str, sizes) -> None:
+    """Refuse hidden sizes whose training needs more than half of this machine's memory: the
+    weights between consecutive layers, in float32, four times over (weights, gradients and
+    Adam's two moments; the input and output layers, a few hundred wide, are left out)."""
+    weights = sum(a * b for a, b in zip(sizes, sizes[1:]))
+    need = 16 * weights
+    try:
+        memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not reported: not checked
+        return
+    if need > memory / 2:
+        shown = ",".join(map(str, sizes)) if len(sizes) <= 6 else f"of {len(sizes)} layers ({sizes[0]},...)"
+        raise InputError(f"{name}: hidden sizes {shown} make {weights:.3g} weights, "
+                         f"about {need / 1e9:.0f} GB to train (float32 weights, gradients and Adam's "
+                         f"two moments); this machine has {memory / 1e9:.0f} GB: give smaller sizes")
 
 
 # --- the online configuration ----------------------------------------------------------------

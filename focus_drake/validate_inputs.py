@@ -56,10 +56,12 @@ from focus_drake.input_checks import (  # noqa: F401
 def check_int_list(name: str, value) -> None:
     if value is None or str(value).strip() in ("", "all"):
         return
-    from focus_drake.runs.sweep import parse_seeds
+    from focus_drake.runs.sweep import TooManyNumbers, parse_seeds
 
     try:
         items = parse_seeds(value, name)
+    except TooManyNumbers as exc:
+        raise InputError(f"{name}: {exc}") from None
     except ValueError:
         raise InputError(f"{name}: expected numbers like '0,4,9' or '0-3', got {value!r}") from None
     if any(i < 0 for i in items):

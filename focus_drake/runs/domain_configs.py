@@ -20,7 +20,7 @@ from pathlib import Path
 
 from focus_drake.config_checks import check_choice, check_rule, check_types, field_error, load_yaml
 from focus_drake.errors import InputError
-from focus_drake.input_checks import AT_LEAST_0, AT_LEAST_1, ONLINE_RULES, POSITIVE, SEED_RULE
+from focus_drake.input_checks import ACTIONS, AT_LEAST_0, AT_LEAST_1, MAX_HIDDEN, ONLINE_RULES, POSITIVE, SEED_RULE, TRAJECTORIES
 
 KINDS = ("online", "validation")
 SMALL_RUN = "small_run"  # validation.yaml: the domain's sizes of a --small run
@@ -28,9 +28,9 @@ _PACKAGE = Path(__file__).resolve().parents[1]  # focus_drake/
 
 # ValidationConfig fields with a range (numbers; a list field: every item).
 VALIDATION_RULES = {
-    "actions_per_trajectory": AT_LEAST_1, "source_trajectories": AT_LEAST_1,
-    "target_train_trajectories": AT_LEAST_1, "target_validation_trajectories": AT_LEAST_1,
-    "validation_transitions": AT_LEAST_1, "hidden": AT_LEAST_1, "pretrain_epochs": AT_LEAST_1,
+    "actions_per_trajectory": ACTIONS, "source_trajectories": TRAJECTORIES,
+    "target_train_trajectories": TRAJECTORIES, "target_validation_trajectories": TRAJECTORIES,
+    "validation_transitions": AT_LEAST_1, "hidden": (1, True, MAX_HIDDEN), "pretrain_epochs": AT_LEAST_1,
     "pretrain_batch_size": AT_LEAST_1, "pretrain_validation_fraction": (0, True, 1, False),
     "finetune_epochs": AT_LEAST_1, "finetune_batch_size": AT_LEAST_1, "lr": POSITIVE,
     "grad_clip_norm": AT_LEAST_0, "horizon": AT_LEAST_1, "gamma": POSITIVE, "seeds": SEED_RULE,

@@ -27,13 +27,22 @@ MARKER = ".focus_drake_sweep_marker"
 ATTEMPTS = "ray_attempts"  # one record per Ray task attempt (node, pid, episode it resumed at)
 
 
+MAX_LISTED = 100_000  # numbers a list like "0-9" may hold (a sweep of as many runs is beyond any machine)
+
+
+class TooManyNumbers(ValueError):
+    """A list like "0-4294967295" (it would be built in memory before anything else)."""
+
+
 def parse_seeds(text: str, what: str = "seeds") -> list[int]:
-    """"0-9" -> 0..9, "0,3,5" -> [0, 3, 5], "2-4,7" -> [2, 3, 4, 7]."""
+    """"0-9" -> 0..9, "0,3,5" -> [0, 3, 5], "2-4,7" -> [2, 3, 4, 7] (at most MAX_LISTED)."""
     seeds = []
     for part in str(text).split(","):
         part = part.strip()
         if "-" in part:
             a, b = part.split("-")
+            if int(b) - int(a) + 1 + len(seeds) > MAX_LISTED:
+                raise TooManyNumbers(f"'{part}' makes more than {MAX_LISTED} numbers")
             seeds += list(range(int(a), int(b) + 1))
         elif part:
             seeds.append(int(part))
