@@ -5,7 +5,9 @@ and ``run(args) -> int``; modules are imported only when their verb runs, so ``-
 
 User errors (a bad file, field, path, number; see focus_drake.errors.UserError) are one line
 on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checked before the
-verb starts work (focus_drake.validate_inputs). Internal errors keep their traceback. Ctrl-C
+verb starts work (focus_drake.validate_inputs). An OS error of the machine (a full disk, a
+read-only mount: focus_drake.errors.MACHINE_ERRNOS) is one line naming the file and the errno's
+meaning, exit code 2 too. Internal errors keep their traceback. Ctrl-C
 is one line too, ``focus-drake VERB: interrupted; <what continues the work>`` (a verb's
 ``resume_hint(args)``), exit code 130; worker processes leave SIGINT to their parent, which
 ends them (focus_drake.locks.exit_with_parent). A checkpoint the checks loaded is not read
@@ -84,6 +86,13 @@ def main(argv: list[str] | None = None) -> int:
             return int(importlib.import_module(args._module).run(args) or 0)
     except UserError as exc:
         print(f"focus-drake {args.verb}: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the machine's (a full disk, a read-only mount): one line too
+        from focus_drake.errors import os_error_line
+
+        if os_error_line(exc) is None:
+            raise
+        print(f"focus-drake {args.verb}: {os_error_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C: one line, the files as they are (every write is atomic)
         _close_progress_bars()  # drawn now, not again after the line at exit

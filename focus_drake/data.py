@@ -38,13 +38,15 @@ import json
 import os
 import re
 import tempfile
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from focus_drake.config_checks import load_json
-from focus_drake.errors import DataError, MissingInputError, UserError
+from focus_drake.errors import DataError, MissingInputError, OutputPathError, UserError
 from focus_drake.integrity import check_finite, check_folder, fingerprint_arrays, read_fingerprint
 
 TRAJECTORY_FIELDS = ("states", "actions", "contact")
@@ -55,21 +57,85 @@ _FILE_MODE = 0o666 & ~_UMASK
 _TRAJ_RE = re.compile(r"^traj_(\d{6})\.npz$")
 
 
+# The writes of a step that replace their files together (staged_writes); None: at once.
+_STAGE = threading.local()
+
+
+@contextmanager
+def staged_writes():
+    """Every atomic write inside the block goes to its temporary file, and the files are
+    replaced together when the block ends without an error; on an error none is, and the
+    temporary files are removed. So a command that fails (a full disk while writing the last
+    figure) has not replaced any of its outputs: pretrain's checkpoint, history and loss
+    figure are one step. Nested blocks join the outer one."""
+    outer = getattr(_STAGE, "pending", None)
+    if outer is not None:
+        yield
+        return
+    _STAGE.pending = pending = []
+    try:
+        yield
+    except BaseException:
+        for tmp, _ in pending:
+            _remove(tmp)
+        raise
+    finally:
+        _STAGE.pending = None
+    for tmp, path in pending:
+        os.replace(tmp, path)
+
+
+def _remove(tmp) -> None:
+    try:
+        os.unlink(tmp)
+    except OSError:
+        pass
+
+
+def write_error(path, exc: OSError) -> OutputPathError:
+    """One line for an OS error while writing ``path``: the file, the errno's meaning and name
+    (``No space left on device (ENOSPC)``), and that the file was not replaced."""
+    import errno as errnos
+
+    code = getattr(exc, "errno", None)
+    meaning = os.strerror(code) if code else str(exc)
+    name = errnos.errorcode.get(code, "") if code else ""
+    err = OutputPathError(f"cannot write {path}: {meaning}{f' ({name})' if name else ''}; it was "
+                          "not replaced (every write is whole or not at all)")
+    err.errno = code
+    return err
+
+
+def _finish(tmp: str, path: Path) -> None:
+    os.chmod(tmp, _FILE_MODE)
+    pending = getattr(_STAGE, "pending", None)
+    if pending is None:
+        os.replace(tmp, path)
+    else:
+        pending.append((tmp, path))
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+        _finish(tmp, path)
+    except BaseException as exc:
+        if tmp is not None and os.path.exists(tmp) and not _staged(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, UserError):
+            raise write_error(path, exc) from exc
         raise
+
+
+def _staged(tmp) -> bool:
+    return any(t == tmp for t, _ in (getattr(_STAGE, "pending", None) or []))
 
 
 def atomic_write_json(path: Path, obj) -> None:
@@ -79,19 +145,31 @@ def atomic_write_json(path: Path, obj) -> None:
 def atomic_save_npz(path: Path, **arrays) -> None:
     """``np.savez`` to a temporary file in the same folder, then an atomic rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+        os.close(fd)
         np.savez(tmp, **arrays)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+        _finish(tmp, path)
+    except BaseException as exc:
+        if tmp is not None and os.path.exists(tmp) and not _staged(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, UserError):
+            raise write_error(path, exc) from exc
         raise
+
+
+def save_figure(fig, path, dpi: int) -> Path:
+    """A matplotlib figure written atomically (and staged with the step's other outputs)."""
+    import io
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=dpi, format=Path(path).suffix.lstrip(".") or "png")
+    atomic_write_bytes(Path(path), buffer.getvalue())
+    return Path(path)
 
 
 def trajectory_path(folder: Path, index: int) -> Path:

@@ -72,3 +72,22 @@ def one_line(message) -> str:
 def warn(message: str) -> None:
     """One warning line on stderr."""
     print(f"focus-drake: warning: {one_line(message)}", file=sys.stderr, flush=True)
+
+
+# OS errors that come from the machine, not from the program (a full disk, a read-only mount,
+# a permission, a path the file system refuses): the command line prints them as one line,
+# exit code 2, like a user error. Any other OSError keeps its traceback.
+MACHINE_ERRNOS = ("ENOSPC", "EDQUOT", "EROFS", "EACCES", "EPERM", "EIO", "ENAMETOOLONG", "ELOOP",
+                  "EMFILE", "ENFILE", "EFBIG", "ENOTDIR", "EISDIR")
+
+
+def os_error_line(exc: OSError) -> str | None:
+    """``<file>: No space left on device (ENOSPC)`` for an OS error of MACHINE_ERRNOS, else None."""
+    import errno
+    import os
+
+    name = errno.errorcode.get(getattr(exc, "errno", None) or -1)
+    if name not in MACHINE_ERRNOS:
+        return None
+    where = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+    return f"{where + ': ' if where else ''}{os.strerror(exc.errno)} ({name})"

@@ -32,6 +32,7 @@ from focus_drake.errors import DataError, warn
 FINGERPRINT_FIELDS = ("scenario_name", "scenario_hash", "seed")
 # Arrays in which NaN is a legitimate "not measured" marker.
 NAN_ALLOWED = frozenset({"tracking_error", "settle_seconds"})
+_WARNED: set = set()  # folders whose files without fingerprints were reported in this process
 
 
 def scenario_hash(scenario) -> str:
@@ -144,6 +145,7 @@ def check_folder(folder, paths, trajs: list[dict], manifest: dict) -> None:
         err = fingerprint_mismatch(path, fp, expected, expected_from)
         if err is not None:
             raise err
-    if legacy:
+    if legacy and folder.resolve() not in _WARNED:  # once per folder (checked, then loaded)
+        _WARNED.add(folder.resolve())
         warn(f"{legacy} of {len(paths)} trajectory files in {folder} carry no scenario fingerprint "
              f"(written before fingerprints); they are assumed to belong to this dataset")

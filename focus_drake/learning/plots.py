@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.data import save_figure
+
 
 def _plt():
     import matplotlib
@@ -51,7 +53,7 @@ def plot_loss_curves(history, path, title: str = "pre-training", error_unit: str
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -94,6 +96,6 @@ def plot_training_weights(history, path, title: str = "fine-tuning") -> Path:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from focus_drake.config_checks import load_json
-from focus_drake.data import Transitions, atomic_write_json, load_transitions, read_manifest
+from focus_drake.data import Transitions, atomic_write_json, load_transitions, read_manifest, staged_writes
 from focus_drake.domains import get_domain
 from focus_drake.errors import DataError
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
@@ -140,10 +140,11 @@ def pretrain_from_folders(data, out, train_config: TrainConfig, dynamics_config:
     }
     if model.thresholds is not None:
         meta["thresholds"] = model.thresholds
-    save_dynamics(model, out, meta)
-    atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
-    plot_loss_curves(history, sidecar(out, "loss.png"), title=f"pre-training {Path(out).name}",
-                     error_unit=domain.error_unit)
+    with staged_writes():  # the checkpoint, its history and figure replaced together, or none
+        save_dynamics(model, out, meta)
+        atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
+        plot_loss_curves(history, sidecar(out, "loss.png"), title=f"pre-training {Path(out).name}",
+                         error_unit=domain.error_unit)
     return model, history
 
 
@@ -171,9 +172,10 @@ def adapt_from_folders(model_path, data, out, method: str, train_config: TrainCo
         "final_epoch": history.epochs[-1],
         "seconds": history.seconds,
     }
-    save_dynamics(model, out, meta)
-    atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
-    plot_training_weights(history, sidecar(out, "weights.png"), title=f"adapt {Path(out).name}")
+    with staged_writes():  # the checkpoint, its history and figure replaced together, or none
+        save_dynamics(model, out, meta)
+        atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
+        plot_training_weights(history, sidecar(out, "weights.png"), title=f"adapt {Path(out).name}")
     history.thresholds = thresholds  # which gamma was used, and from where (for the command's output)
     return model, history
 

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.data import save_figure
+
 
 def bootstrap_ci(values, level: float = 0.95, samples: int = 10000, seed: int = 0):
     """(mean, low, high): the mean of ``values`` and its percentile bootstrap CI.
@@ -327,6 +329,6 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
     return path

@@ -39,7 +39,7 @@ import numpy as np
 
 from focus_drake.config_checks import load_json
 from focus_drake.errors import DataError, ExistingOutputError, InputError
-from focus_drake.data import atomic_save_npz, atomic_write_bytes, atomic_write_json, package_versions
+from focus_drake.data import atomic_save_npz, atomic_write_bytes, atomic_write_json, package_versions, save_figure
 from focus_drake.learning.losses import METHODS
 from focus_drake.yaml_config import KeepsTuples
 
@@ -492,7 +492,7 @@ def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, ga
     ax.set_title("Validation error on D_ST after fine-tuning")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(run_dir / "fig3_validation_error.png", dpi=130)
+    save_figure(fig, run_dir / "fig3_validation_error.png", dpi=130)
     plt.close(fig)
 
     # Fig. 7: FOCUS weight histograms per epoch (first seed) and fraction below gamma
@@ -511,7 +511,7 @@ def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, ga
     axes[1].legend(fontsize=8)
     axes[1].set_title("training data below gamma (mean, range: seeds)")
     fig.tight_layout()
-    fig.savefig(run_dir / "fig7_weights.png", dpi=130)
+    save_figure(fig, run_dir / "fig7_weights.png", dpi=130)
     plt.close(fig)
 
     # validation error per epoch (monitoring only)
@@ -524,5 +524,5 @@ def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, ga
     ax.set_title("Validation error during fine-tuning (mean over seeds)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(run_dir / "validation_error_per_epoch.png", dpi=130)
+    save_figure(fig, run_dir / "validation_error_per_epoch.png", dpi=130)
     plt.close(fig)

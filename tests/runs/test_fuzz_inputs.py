@@ -729,6 +729,7 @@ def test_files_without_fingerprint_load_with_one_warning(world, capsys):
 
     m = json.loads(manifest.read_text())
     m.pop("scenario_hash")
+    m.pop("files")  # (the files' hashes, recorded since: not in a manifest of then)
     manifest.write_text(json.dumps(m))
     rc, err = run_cli(PRETRAIN + ["--data", world / "src", "--out", world / "m.pt", "--val-fraction", "0.5"], capsys)
     assert rc == 0, err

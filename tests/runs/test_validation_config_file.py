@@ -16,7 +16,7 @@ CASES = [
     ({"seedz": [0]}, f"seedz: unknown field (known fields: {KNOWN})"),
     ({"finetune_epochs": 0}, "finetune_epochs: must be >= 1, got 0"),
     ({"lr": "fast"}, "lr: expected float, got str 'fast'"),
-    ({"seeds": [0, -1]}, "seeds[1]: must be >= 0, got -1"),
+    ({"seeds": [0, -1]}, "seeds[1]: must be in [0, 4294967295], got -1"),
     ({"methods": ["focus", "magic"]},
      "methods: unknown methods ['magic']; known: ['focus', 'all_data', 'low_initial_error']"),
 ]
