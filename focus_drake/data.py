@@ -21,15 +21,16 @@ Each trajectory file is readable with numpy alone (``np.load(path)``) and holds
 Files are written to a temporary name and renamed, so a crash never leaves a half-written
 trajectory; an interrupted collection keeps every finished file and can resume after it.
 
-A dataset is verified before anything trains on it (:func:`verify_dataset`, by the command-line
-checks of ``pretrain``, ``adapt`` and ``validate`` and by :func:`load_transitions`): refused, in
-one line, are a folder another process holds (a running ``collect``: its lock), a manifest that
+A dataset is verified before anything trains on it: refused, in one line, are a folder another process holds (a running ``collect``: its lock), a manifest that
 says ``complete: false``, trajectory files that are not exactly ``traj_000000`` to
 ``traj_{n-1}`` for the manifest's count ``n`` (one missing, one copied in), a file whose sha256
 differs from the one the manifest recorded when the collection completed (``files``), and two
 trajectories of the same content (states and actions; a copied-and-renamed file, or one folder
 given twice). A folder without a manifest (trajectories saved from Python) is checked for
-duplicates only; a manifest written before ``files`` existed is not checked for hashes.
+duplicates only; a manifest written before ``files`` existed is not checked for hashes. The
+lock, ``complete`` and the count (:func:`verify_dataset`) are checked by the command-line checks
+of ``pretrain``, ``adapt`` and ``validate`` before any work; everything when the files are
+loaded, before training (:func:`load_dataset`, :func:`load_transitions`).
 """
 
 from __future__ import annotations

@@ -168,12 +168,12 @@ def check_input_file(name: str, path, label: str | None = None) -> Path:
     return p
 
 
-def check_dataset_folder(name: str, path, seen: dict | None = None) -> None:
-    """A dataset folder that exists, holds trajectories and passes every check of loading it
-    (focus_drake.data.load_dataset: not being written, whole, finite, of one scenario, as
-    collected, no copies), before any work; ``seen``: content hashes of the folders checked
-    before, for a trajectory given twice across the folders of one flag."""
-    from focus_drake.data import list_trajectories, load_dataset
+def check_dataset_folder(name: str, path) -> None:
+    """A dataset folder that exists, holds trajectories, is whole and is not being written
+    (focus_drake.data.verify_dataset: its lock, the manifest's ``complete`` and count), before
+    any work. The files' content (finite, of one scenario, as collected, no copies) is checked
+    when they are loaded, before training (data.load_dataset)."""
+    from focus_drake.data import list_trajectories, verify_dataset
 
     p = Path(path)
     if not p.exists():
@@ -182,7 +182,7 @@ def check_dataset_folder(name: str, path, seen: dict | None = None) -> None:
         raise MissingInputError(f"{name} {path}: is a file, expected a dataset folder")
     if not list_trajectories(p):
         raise MissingInputError(f"{name} {path}: no trajectory files (traj_*.npz) in it")
-    load_dataset(p, f"{name} {path}", seen)
+    verify_dataset(p, f"{name} {path}")
 
 
 def resolve_checkpoint(name: str, spec, label: str | None = None) -> Path:

@@ -131,9 +131,8 @@ def _view(args):
 
 
 def _pretrain(args):
-    seen = {}  # a trajectory given twice across --data folders is refused too
     for d in args.data:
-        check_dataset_folder("--data", d, seen)
+        check_dataset_folder("--data", d)
     for d in getattr(args, "calibration_data", None) or []:
         check_dataset_folder("--calibration-data", d)
     check_output_file("--out", args.out)
@@ -156,9 +155,8 @@ def _pretrain(args):
 def _adapt(args):
     from focus_drake.learning.workflow import dataset_domain_object
 
-    seen = {}  # a trajectory given twice across --data folders is refused too
     for d in args.data:
-        check_dataset_folder("--data", d, seen)
+        check_dataset_folder("--data", d)
     check_dynamics_checkpoint("--model", args.model, dataset_domain_object(args.data),
                               domain_from="--data")
     check_output_file("--out", args.out)
