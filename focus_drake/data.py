@@ -20,6 +20,17 @@ Each trajectory file is readable with numpy alone (``np.load(path)``) and holds
 
 Files are written to a temporary name and renamed, so a crash never leaves a half-written
 trajectory; an interrupted collection keeps every finished file and can resume after it.
+
+A dataset is verified before anything trains on it: refused, in one line, are a folder another process holds (a running ``collect``: its lock), a manifest that
+says ``complete: false``, trajectory files that are not exactly ``traj_000000`` to
+``traj_{n-1}`` for the manifest's count ``n`` (one missing, one copied in), a file whose sha256
+differs from the one the manifest recorded when the collection completed (``files``), and two
+trajectories of the same content (states and actions; a copied-and-renamed file, or one folder
+given twice). A folder without a manifest (trajectories saved from Python) is checked for
+duplicates only; a manifest written before ``files`` existed is not checked for hashes. The
+lock, ``complete`` and the count (:func:`verify_dataset`) are checked by the command-line checks
+of ``pretrain``, ``adapt`` and ``validate`` before any work; everything when the files are
+loaded, before training (:func:`load_dataset`, :func:`load_transitions`).
 """
 
 from __future__ import annotations
@@ -28,12 +39,15 @@ import json
 import os
 import re
 import tempfile
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from focus_drake.errors import DataError, MissingInputError, UserError
+from focus_drake.config_checks import load_json
+from focus_drake.errors import DataError, MissingInputError, OutputPathError, UserError
 from focus_drake.integrity import check_finite, check_folder, fingerprint_arrays, read_fingerprint
 
 TRAJECTORY_FIELDS = ("states", "actions", "contact")
@@ -44,21 +58,85 @@ _FILE_MODE = 0o666 & ~_UMASK
 _TRAJ_RE = re.compile(r"^traj_(\d{6})\.npz$")
 
 
+# The writes of a step that replace their files together (staged_writes); None: at once.
+_STAGE = threading.local()
+
+
+@contextmanager
+def staged_writes():
+    """Every atomic write inside the block goes to its temporary file, and the files are
+    replaced together when the block ends without an error; on an error none is, and the
+    temporary files are removed. So a command that fails (a full disk while writing the last
+    figure) has not replaced any of its outputs: pretrain's checkpoint, history and loss
+    figure are one step. Nested blocks join the outer one."""
+    outer = getattr(_STAGE, "pending", None)
+    if outer is not None:
+        yield
+        return
+    _STAGE.pending = pending = []
+    try:
+        yield
+    except BaseException:
+        for tmp, _ in pending:
+            _remove(tmp)
+        raise
+    finally:
+        _STAGE.pending = None
+    for tmp, path in pending:
+        os.replace(tmp, path)
+
+
+def _remove(tmp) -> None:
+    try:
+        os.unlink(tmp)
+    except OSError:
+        pass
+
+
+def write_error(path, exc: OSError) -> OutputPathError:
+    """One line for an OS error while writing ``path``: the file, the errno's meaning and name
+    (``No space left on device (ENOSPC)``), and that the file was not replaced."""
+    import errno as errnos
+
+    code = getattr(exc, "errno", None)
+    meaning = os.strerror(code) if code else str(exc)
+    name = errnos.errorcode.get(code, "") if code else ""
+    err = OutputPathError(f"cannot write {path}: {meaning}{f' ({name})' if name else ''}; it was "
+                          "not replaced (every write is whole or not at all)")
+    err.errno = code
+    return err
+
+
+def _finish(tmp: str, path: Path) -> None:
+    os.chmod(tmp, _FILE_MODE)
+    pending = getattr(_STAGE, "pending", None)
+    if pending is None:
+        os.replace(tmp, path)
+    else:
+        pending.append((tmp, path))
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+        _finish(tmp, path)
+    except BaseException as exc:
+        if tmp is not None and os.path.exists(tmp) and not _staged(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, UserError):
+            raise write_error(path, exc) from exc
         raise
+
+
+def _staged(tmp) -> bool:
+    return any(t == tmp for t, _ in (getattr(_STAGE, "pending", None) or []))
 
 
 def atomic_write_json(path: Path, obj) -> None:
@@ -68,19 +146,31 @@ def atomic_write_json(path: Path, obj) -> None:
 def atomic_save_npz(path: Path, **arrays) -> None:
     """``np.savez`` to a temporary file in the same folder, then an atomic rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+        os.close(fd)
         np.savez(tmp, **arrays)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+        _finish(tmp, path)
+    except BaseException as exc:
+        if tmp is not None and os.path.exists(tmp) and not _staged(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, UserError):
+            raise write_error(path, exc) from exc
         raise
+
+
+def save_figure(fig, path, dpi: int) -> Path:
+    """A matplotlib figure written atomically (and staged with the step's other outputs)."""
+    import io
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=dpi, format=Path(path).suffix.lstrip(".") or "png")
+    atomic_write_bytes(Path(path), buffer.getvalue())
+    return Path(path)
 
 
 def trajectory_path(folder: Path, index: int) -> Path:
@@ -191,14 +281,113 @@ def trajectories_to_transitions(trajs: list[dict], first_index: int = 0) -> Tran
     return Transitions.concatenate(parts)
 
 
-def load_transitions(folder: Path) -> Transitions:
-    """Every transition of a dataset folder (raises naming the folder if it has none)."""
-    paths = list_trajectories(folder)
+def load_transitions(folder: Path, seen: dict | None = None) -> Transitions:
+    """Every transition of a verified dataset folder (:func:`verify_dataset`; raises naming the
+    folder if it has none). ``seen``: content hashes of trajectories loaded before (other
+    folders of the same training set), to refuse a trajectory given twice across folders."""
+    return trajectories_to_transitions(load_dataset(folder, seen=seen))
+
+
+def load_dataset(folder, label: str | None = None, seen: dict | None = None) -> list[dict]:
+    """The trajectories of a dataset folder, every check of the module docstring passed, in this
+    order: :func:`verify_dataset` (lock, completeness, count), each file's arrays (required,
+    finite), the folder's fingerprints and widths, the files' hashes, copies. Content checks
+    come before the hash and the copy checks, since their lines name the array, the index or the
+    field (a hash only says that a file changed). ``label``: how lines name the folder."""
+    paths = verify_dataset(folder, label)
     if not paths:
         raise MissingInputError(f"no trajectory files (traj_*.npz) in {folder}")
     trajs = [load_trajectory(p) for p in paths]
-    check_folder(folder, paths, trajs, read_manifest(folder))
-    return trajectories_to_transitions(trajs)
+    manifest = read_manifest(folder)
+    check_folder(folder, paths, trajs, manifest)
+    check_hashes(folder, paths, manifest)
+    refuse_duplicates(paths, trajs, {} if seen is None else seen)
+    return trajs
+
+
+def file_sha256(path) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def content_hash(traj: dict) -> str:
+    """What a trajectory is: its states and actions (not the file's bytes, which hold the zip
+    entries' times)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for key in ("states", "actions"):
+        value = np.ascontiguousarray(traj[key], dtype=np.float64)
+        digest.update(str(value.shape).encode())
+        digest.update(value.tobytes())
+    return digest.hexdigest()
+
+
+def refuse_duplicates(paths, trajs, seen: dict) -> None:
+    """DataError naming both files when two trajectories have the same content (``seen``:
+    hash -> path of those before, updated)."""
+    for path, traj in zip(paths, trajs):
+        if np.ndim(traj["actions"]) < 1 or np.shape(traj["actions"])[0] == 0:
+            continue  # (an empty or mistyped trajectory: nothing to train on twice)
+        key = content_hash(traj)
+        if key in seen:
+            raise DataError(f"{path}: the same trajectory as {seen[key]} (equal states and actions: a "
+                            "copy); remove it, or give each dataset folder once")
+        seen[key] = path
+
+
+def verify_dataset(folder, label: str | None = None) -> list[Path]:
+    """The trajectory files of a dataset that is whole and nobody is writing (module docstring;
+    DataError or FolderLockedError naming ``label``, default the folder); the files' hashes are
+    :func:`check_hashes`'s, after their content is checked."""
+    from focus_drake.locks import FolderLockedError, lock_holder
+
+    folder = Path(folder)
+    label = label or str(folder)
+    paths = list_trajectories(folder)
+    holder = lock_holder(folder)
+    if holder is not None:
+        who = f"PID {holder}" if holder > 0 else "another process"
+        raise FolderLockedError(f"{label}: is being written by {who} (a collection in progress); wait "
+                                "for it to finish: a dataset is read once it is complete")
+    manifest = read_manifest(folder)
+    if not manifest:
+        return paths
+    where = folder / "manifest.json"
+    if manifest.get("complete") is False:
+        raise DataError(f"{label}: an incomplete collection ({where}: complete false, "
+                        f"{manifest.get('trajectories')} of {manifest.get('requested_trajectories')} "
+                        f"trajectories); finish it with focus-drake collect --out {folder} --resume "
+                        "(its settings)")
+    count = manifest.get("trajectories")
+    if isinstance(count, int) and not isinstance(count, bool):
+        names = {p.name for p in paths}
+        expected = {trajectory_path(folder, k).name for k in range(count)}
+        missing, extra = sorted(expected - names), sorted(names - expected)
+        if missing:
+            raise DataError(f"{label}: {missing[0]} is missing ({len(missing)} of the {count} "
+                            f"trajectories {where} counts); the dataset is not whole")
+        if extra:
+            raise DataError(f"{label}: {extra[0]} is not one of the {count} trajectories {where} counts "
+                            f"(traj_000000 to {trajectory_path(folder, count - 1).stem}); a file "
+                            "copied in? remove it")
+    return paths
+
+
+def check_hashes(folder, paths, manifest: dict) -> None:
+    """Each file's sha256 the one its manifest recorded when the collection completed
+    (``files``; a manifest without it: not checked)."""
+    recorded = manifest.get("files")
+    if isinstance(recorded, dict):
+        for path in paths:
+            if path.name in recorded and file_sha256(path) != recorded[path.name]:
+                raise DataError(f"{path}: its content is not the one collected (sha256 differs from "
+                                f"{Path(folder) / 'manifest.json'} field 'files'); collect it again")
 
 
 def read_manifest(folder: Path) -> dict:
@@ -206,8 +395,8 @@ def read_manifest(folder: Path) -> dict:
     if not path.exists():
         return {}
     try:
-        manifest = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
+        manifest = load_json(path.read_text())
+    except (ValueError, OSError) as exc:  # JSONDecodeError, UnicodeDecodeError
         raise DataError(f"corrupt manifest {path}: {exc}") from exc
     if not isinstance(manifest, dict):
         raise DataError(f"corrupt manifest {path}: expected a JSON object, got {type(manifest).__name__}")
@@ -253,15 +442,18 @@ def dataset_scenario(folder) -> tuple[str | None, str]:
 
 
 # What a folder holds, by the files each kind always has from its start: a dataset its
-# manifest.json (or trajectory files), an online run its config.json and iterations/.
-FOLDER_KINDS = {"dataset": "manifest.json", "online run": "config.json, iterations/"}
+# manifest.json (or trajectory files), an online run its config.json and iterations/, a demo
+# its demo.json (focus_drake.commands.demo).
+FOLDER_KINDS = {"dataset": "manifest.json", "online run": "config.json, iterations/", "demo": "demo.json"}
 
 
 def folder_kind(folder) -> str | None:
-    """``"dataset"``, ``"online run"`` or None (a new, empty or other folder)."""
+    """``"dataset"``, ``"online run"``, ``"demo"`` or None (a new, empty or other folder)."""
     folder = Path(folder)
     if not folder.is_dir():
         return None
+    if (folder / "demo.json").is_file():
+        return "demo"
     if (folder / "config.json").is_file() and (folder / "iterations").is_dir():
         return "online run"
     if (folder / "manifest.json").is_file() or list_trajectories(folder):

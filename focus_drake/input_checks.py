@@ -13,31 +13,47 @@ import os
 from dataclasses import fields
 from pathlib import Path
 
-from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, POSITIVE  # noqa: F401 - the rules, re-exported
+from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, MAX_MAGNITUDE, POSITIVE, SEED_RULE  # noqa: F401 - the rules, re-exported
 from focus_drake.errors import InputError, MissingInputError, OutputPathError
+from focus_drake.scenario_checks import MAX_ACTIONS_PER_TRAJECTORY
+
+# Sizes bounded so that a typo is refused before any work instead of exhausting the machine
+# (issue 30: `collect --trajectories 1000000000` allocated 5.4 GB in 20 s). A dataset of
+# MAX_TRAJECTORIES files is far beyond the paper's (24-100 per scene); the actions per
+# trajectory share the scenario's bound. MAX_HIDDEN: the widest layer; and a model is refused
+# whose training would need more than half of this machine's memory (check_hidden).
+MAX_TRAJECTORIES = 100_000
+TRAJECTORIES = (1, True, MAX_TRAJECTORIES)
+ACTIONS = (1, True, MAX_ACTIONS_PER_TRAJECTORY)
+MAX_HIDDEN = 8192
 
 # --- rules -----------------------------------------------------------------------------------
-# (lower bound, inclusive?, upper bound or None); numbers are also required to be finite.
+# (lower bound, inclusive?, upper bound or None); numbers are also required to be finite, and a
+# float of magnitude at most MAX_MAGNITUDE: the bound that config_checks.check_types puts on
+# every float field of a YAML file and of a run's config.json, so that a value a flag accepts
+# when a run starts is accepted when its config.json is read again (a --episode-time-limit-s
+# of 1e9 ran, then every --resume refused its config.json). The same tables serve the flags,
+# the domains' YAML defaults and config.json (runs.domain_configs, runs.online.run_folder).
 # (Defined in config_checks, which the scenario schemas use without this module's imports.)
 
 # Flags by argparse dest, the same rule in every verb that has the flag.
 FLAG_RULES = {
-    "trajectories": AT_LEAST_1, "actions": AT_LEAST_1, "record_actions": AT_LEAST_1,
-    "workers": (1, True, 256), "seed": AT_LEAST_0, "epochs": AT_LEAST_1,
+    "trajectories": TRAJECTORIES, "actions": ACTIONS, "record_actions": ACTIONS,
+    "workers": (1, True, 256), "seed": SEED_RULE, "epochs": AT_LEAST_1,
     "pretrain_epochs": AT_LEAST_1, "batch_size": AT_LEAST_1, "lr": POSITIVE,
     "horizon": AT_LEAST_1, "grad_clip": AT_LEAST_0, "val_fraction": (0, True, 1, False),
     "gamma": POSITIVE, "d_max": POSITIVE, "episodes": AT_LEAST_1, "eval_episodes": AT_LEAST_1,
     "plan_time_limit": POSITIVE, "eval_plan_time_limit": POSITIVE, "attempts": AT_LEAST_1,
     "task": AT_LEAST_0, "port": (1, True, 65535), "duration": POSITIVE,
-    "seeds": AT_LEAST_1, "source_trajectories": AT_LEAST_1,
-    "target_train_trajectories": AT_LEAST_1, "target_validation_trajectories": AT_LEAST_1,
+    "seeds": AT_LEAST_1, "source_trajectories": TRAJECTORIES,
+    "target_train_trajectories": TRAJECTORIES, "target_validation_trajectories": TRAJECTORIES,
     "eval_episodes_per_iteration": AT_LEAST_1, "percentile": (0, False, 100, False),
     "conv_channels": AT_LEAST_1, "conv_layers": AT_LEAST_1, "episode": AT_LEAST_0,
     "eval_iteration": AT_LEAST_0, "repeat": AT_LEAST_1, "trajectory_window": AT_LEAST_1,
 }
 # Per-verb exceptions to FLAG_RULES.
 VERB_RULES = {
-    "view": {"actions": AT_LEAST_0},
+    "view": {"actions": (0, True, MAX_ACTIONS_PER_TRAJECTORY)},
     "demo": {"iterations": AT_LEAST_1},
 }
 
@@ -45,7 +61,7 @@ VERB_RULES = {
 ONLINE_RULES = {
     "iterations": AT_LEAST_1, "episodes_per_iteration": AT_LEAST_1,
     "attempts_per_episode": AT_LEAST_1, "episode_time_limit_s": POSITIVE,
-    "max_actions_per_plan": AT_LEAST_1, "seed": AT_LEAST_0, "planner_time_limit_s": POSITIVE,
+    "max_actions_per_plan": AT_LEAST_1, "seed": SEED_RULE, "planner_time_limit_s": POSITIVE,
     "planner_max_extensions": AT_LEAST_1, "planner_num_candidates": AT_LEAST_1,
     "planner_smoothing_tries": AT_LEAST_0, "planner_max_steps": AT_LEAST_1, "d_max": POSITIVE,
     "planner_not_progressing_extensions": AT_LEAST_1, "planner_random_target_candidates": AT_LEAST_1,
@@ -86,6 +102,8 @@ def check_number(name: str, value, rule) -> None:
     hi_inclusive = rule[3] if len(rule) > 3 else True
     if not math.isfinite(value):
         raise InputError(f"{name}: must be a finite number, got {value}")
+    if isinstance(value, float) and abs(value) > MAX_MAGNITUDE:  # as config.json's check
+        raise InputError(f"{name}: {value:g} is out of range (|value| <= {MAX_MAGNITUDE:g})")
     if lo is not None and (value < lo or (value == lo and not lo_inclusive)):
         raise InputError(f"{name}: must be {'>=' if lo_inclusive else '>'} {lo}, got {value}")
     if hi is not None and (value > hi or (value == hi and not hi_inclusive)):
@@ -93,9 +111,10 @@ def check_number(name: str, value, rule) -> None:
 
 
 def check_finite_numbers(args) -> None:
+    """Every float flag finite and of magnitude at most MAX_MAGNITUDE (those without a rule too)."""
     for dest, value in vars(args).items():
-        if isinstance(value, float) and not math.isfinite(value):
-            raise InputError(f"{flag(dest)}: must be a finite number, got {value}")
+        if isinstance(value, float):
+            check_number(flag(dest), value, (None, True, None))
 
 
 # --- paths -----------------------------------------------------------------------------------
@@ -154,7 +173,11 @@ def check_input_file(name: str, path, label: str | None = None) -> Path:
 
 
 def check_dataset_folder(name: str, path) -> None:
-    from focus_drake.data import list_trajectories
+    """A dataset folder that exists, holds trajectories, is whole and is not being written
+    (focus_drake.data.verify_dataset: its lock, the manifest's ``complete`` and count), before
+    any work. The files' content (finite, of one scenario, as collected, no copies) is checked
+    when they are loaded, before training (data.load_dataset)."""
+    from focus_drake.data import list_trajectories, verify_dataset
 
     p = Path(path)
     if not p.exists():
@@ -163,6 +186,7 @@ def check_dataset_folder(name: str, path) -> None:
         raise MissingInputError(f"{name} {path}: is a file, expected a dataset folder")
     if not list_trajectories(p):
         raise MissingInputError(f"{name} {path}: no trajectory files (traj_*.npz) in it")
+    verify_dataset(p, f"{name} {path}")
 
 
 def resolve_checkpoint(name: str, spec, label: str | None = None) -> Path:
@@ -313,8 +337,26 @@ def check_hidden(name: str, value) -> None:
         sizes = parse_hidden(value)
     except ValueError as exc:
         raise InputError(f"{name}: {exc}") from None
-    if not sizes or any(not 1 <= h <= 65536 for h in sizes):
-        raise InputError(f"{name}: hidden sizes must be 1..65536, like '512,512', got {value!r}")
+    if not sizes or any(not 1 <= h <= MAX_HIDDEN for h in sizes):
+        raise InputError(f"{name}: hidden sizes must be 1..{MAX_HIDDEN}, like '512,512', got {value!r}")
+    check_model_memory(name, sizes)
+
+
+def check_model_memory(name: str, sizes) -> None:
+    """Refuse hidden sizes whose training needs more than half of this machine's memory: the
+    weights between consecutive layers, in float32, four times over (weights, gradients and
+    Adam's two moments; the input and output layers, a few hundred wide, are left out)."""
+    weights = sum(a * b for a, b in zip(sizes, sizes[1:]))
+    need = 16 * weights
+    try:
+        memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not reported: not checked
+        return
+    if need > memory / 2:
+        shown = ",".join(map(str, sizes)) if len(sizes) <= 6 else f"of {len(sizes)} layers ({sizes[0]},...)"
+        raise InputError(f"{name}: hidden sizes {shown} make {weights:.3g} weights, "
+                         f"about {need / 1e9:.0f} GB to train (float32 weights, gradients and Adam's "
+                         f"two moments); this machine has {memory / 1e9:.0f} GB: give smaller sizes")
 
 
 # --- the online configuration ----------------------------------------------------------------
@@ -331,8 +373,8 @@ def check_online_config(cfg, name=None, files: bool = True) -> None:
         value = getattr(cfg, f.name)
         if f.name in ONLINE_RULES:
             check_number(name(f.name), value, ONLINE_RULES[f.name])
-        elif isinstance(value, float) and not math.isfinite(value):
-            raise InputError(f"{name(f.name)}: must be a finite number, got {value}")
+        elif isinstance(value, float):
+            check_number(name(f.name), value, (None, True, None))
     check_phi(name("phi"), cfg.phi)
     if not files:
         return

@@ -31,6 +31,7 @@ from focus_drake.input_checks import (  # noqa: F401
     FLAG_RULES,
     ONLINE_RULES,
     POSITIVE,
+    SEED_RULE,
     VERB_RULES,
     check_dataset_folder,
     check_dynamics_checkpoint,
@@ -55,14 +56,18 @@ from focus_drake.input_checks import (  # noqa: F401
 def check_int_list(name: str, value) -> None:
     if value is None or str(value).strip() in ("", "all"):
         return
-    from focus_drake.runs.sweep import parse_seeds
+    from focus_drake.runs.sweep import TooManyNumbers, parse_seeds
 
     try:
         items = parse_seeds(value, name)
+    except TooManyNumbers as exc:
+        raise InputError(f"{name}: {exc}") from None
     except ValueError:
         raise InputError(f"{name}: expected numbers like '0,4,9' or '0-3', got {value!r}") from None
     if any(i < 0 for i in items):
         raise InputError(f"{name}: must be >= 0, got {value!r}")
+    if name == "--seeds" and max(items, default=0) > SEED_RULE[2]:  # each is a run's seed
+        raise InputError(f"{name}: each must be <= {SEED_RULE[2]} (a run's seed), got {max(items)}")
 
 
 # --- per verb --------------------------------------------------------------------------------
@@ -376,7 +381,10 @@ def _demo(args):
 
     from focus_drake.commands.demo import check_demo_folder
 
+    from focus_drake.data import check_folder_kind
+
     check_output_folder("--out", args.out)
+    check_folder_kind(args.out, "demo", "--out")  # not into a dataset or an online run
     scenario = check_scenario("--scenario", args.scenario)
     if getattr(args, "model", None):
         check_dynamics_checkpoint("--model", args.model, scenario_domain_object(scenario))

@@ -32,6 +32,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from focus_drake.config_checks import load_json
+
 if TYPE_CHECKING:  # annotations only
     from pydrake.geometry import Meshcat
 
@@ -251,7 +253,7 @@ def check_recorded_episode(run_dir, episode: int, evaluation_iteration: int | No
             + (f"(recorded: {have})" if have else
                f"(none recorded; focus-drake evaluate --run {run_dir} --iterations {evaluation_iteration})"))
     try:
-        metrics = json.loads(metrics_file.read_text())
+        metrics = load_json(metrics_file.read_text())
     except json.JSONDecodeError as exc:
         raise InputError(f"{metrics_file}: corrupt episode record ({exc})") from None
     if not traj_file.exists() or not plan_file.exists():
@@ -268,7 +270,7 @@ def run_d_max(run_dir, cfg, domain) -> float:
     """The d_max the run planned with: config.json's resolved thresholds, else the configured
     one, else the domain's."""
     try:
-        thresholds = json.loads((Path(run_dir) / "config.json").read_text()).get("thresholds") or {}
+        thresholds = load_json((Path(run_dir) / "config.json").read_text()).get("thresholds") or {}
     except (OSError, json.JSONDecodeError):
         thresholds = {}
     if thresholds.get("d_max") is not None:

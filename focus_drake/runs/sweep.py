@@ -16,22 +16,33 @@ import json
 import os
 import socket
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
+from focus_drake.config_checks import load_json
 from focus_drake.errors import UserError
 
 MARKER = ".focus_drake_sweep_marker"
 ATTEMPTS = "ray_attempts"  # one record per Ray task attempt (node, pid, episode it resumed at)
 
 
+MAX_LISTED = 100_000  # numbers a list like "0-9" may hold (a sweep of as many runs is beyond any machine)
+
+
+class TooManyNumbers(ValueError):
+    """A list like "0-4294967295" (it would be built in memory before anything else)."""
+
+
 def parse_seeds(text: str, what: str = "seeds") -> list[int]:
-    """"0-9" -> 0..9, "0,3,5" -> [0, 3, 5], "2-4,7" -> [2, 3, 4, 7]."""
+    """"0-9" -> 0..9, "0,3,5" -> [0, 3, 5], "2-4,7" -> [2, 3, 4, 7] (at most MAX_LISTED)."""
     seeds = []
     for part in str(text).split(","):
         part = part.strip()
         if "-" in part:
             a, b = part.split("-")
+            if int(b) - int(a) + 1 + len(seeds) > MAX_LISTED:
+                raise TooManyNumbers(f"'{part}' makes more than {MAX_LISTED} numbers")
             seeds += list(range(int(a), int(b) + 1))
         elif part:
             seeds.append(int(part))
@@ -105,7 +116,7 @@ def finished_rows(run_dir, config_dict: dict, eval_episodes: int, eval_iteration
         for e in range(eval_episodes):
             path = run_dir / "evaluation" / f"eval_{it:03d}_{e:03d}.json"
             try:
-                rows.append(json.loads(path.read_text()))
+                rows.append(load_json(path.read_text()))
             except (OSError, json.JSONDecodeError):
                 return None
     return rows
@@ -220,6 +231,42 @@ def parse_address(address):
     return f"{host}:{int(port)}"
 
 
+# Ray's switch for its single-machine mode (its default on macOS and Windows), read from the
+# environment when ray._private.ray_constants is imported.
+RAY_CLUSTER_SWITCH = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+@contextmanager
+def loopback_only():
+    """While a private Ray instance starts: every one of its servers listens on 127.0.0.1 only.
+
+    Ray 2.60's servers (GCS, raylet, workers, the driver's own) bind to 127.0.0.1 when their
+    node address is exactly that, and to every interface otherwise; but ``ray.init`` replaces a
+    node address of 127.0.0.1 by the machine's (``services.resolve_ip_for_localhost``), except
+    in Ray's single-machine mode, the one switched by ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``
+    (``services.get_node_ip_address`` then returns loopback). So it is switched on in this
+    process (the module constant, if Ray is already imported) and in the environment that
+    the GCS and raylet inherit (and the workers and agents they start), and switched back
+    after start-up. tests/runs/test_faults_ray_loopback.py lists the sockets."""
+    import sys
+
+    saved = os.environ.get(RAY_CLUSTER_SWITCH)
+    constants = sys.modules.get("ray._private.ray_constants")
+    saved_constant = getattr(constants, "ENABLE_RAY_CLUSTER", None)
+    os.environ[RAY_CLUSTER_SWITCH] = "0"
+    if constants is not None:
+        constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(RAY_CLUSTER_SWITCH, None)
+        else:
+            os.environ[RAY_CLUSTER_SWITCH] = saved
+        if constants is not None:
+            constants.ENABLE_RAY_CLUSTER = saved_constant
+
+
 def connect(address, num_cpus_local: float | None = None):
     """ray.init for a sweep driver; every failure is one SweepError line."""
     ray = _import_ray()
@@ -234,9 +281,10 @@ def connect(address, num_cpus_local: float | None = None):
     kwargs = dict(log_to_driver=False, logging_level="warning", configure_logging=True)
     try:
         if address is None:
-            # A private instance for this machine only: its nodes talk over loopback.
-            ray.init(num_cpus=max(1, int(num_cpus_local or 1)), include_dashboard=False,
-                     _node_ip_address="127.0.0.1", **kwargs)
+            # A private instance for this machine only: every server of it on loopback.
+            with loopback_only():
+                ray.init(num_cpus=max(1, int(num_cpus_local or 1)), include_dashboard=False,
+                         _node_ip_address="127.0.0.1", **kwargs)
         else:
             ray.init(address=address, **kwargs)
     except Exception as exc:  # noqa: BLE001 - ConnectionError, RuntimeError (version mismatch), ...
@@ -260,7 +308,7 @@ def read_marker(root, token: str) -> str | None:
     """None when the root's marker holds ``token``, else what is wrong (one phrase)."""
     path = Path(root) / MARKER
     try:
-        found = json.loads(path.read_text()).get("token")
+        found = load_json(path.read_text()).get("token")
     except FileNotFoundError:
         return f"{path} does not exist there"
     except (OSError, json.JSONDecodeError, AttributeError) as exc:
@@ -334,7 +382,7 @@ def attempts(root, token: str | None = None) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for path in sorted(Path(root).glob(f"{ATTEMPTS}/*.json")):
         try:
-            rec = json.loads(path.read_text())
+            rec = load_json(path.read_text())
         except (OSError, json.JSONDecodeError):
             continue
         if token is None or rec.get("sweep_token") == token:
@@ -397,7 +445,7 @@ def gather(root) -> list[dict]:
     """Every evaluation row under a sweep folder (for re-plotting without re-running)."""
     rows = []
     for path in sorted(Path(root).glob("*/evaluation/eval_*.json")):
-        rows.append(json.loads(path.read_text()))
+        rows.append(load_json(path.read_text()))
     return rows
 
 

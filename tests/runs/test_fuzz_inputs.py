@@ -298,7 +298,7 @@ CASES = [
     ("pretrain-absolute-inputs-centroid-frame", lambda w: PRETRAIN + ["--data", w / "src", "--out", w / "m.pt",
                                                                       "--absolute-inputs"], ["absolute_inputs"]),
     ("pretrain-diverges-no-checkpoint", lambda w: PRETRAIN[:1] + ["--epochs", "30", "--no-progress", "--data", w / "src",
-                                                                  "--out", w / "m.pt", "--lr", "1e30", "--grad-clip", "0"],
+                                                                  "--out", w / "m.pt", "--lr", "1e6", "--grad-clip", "0"],
      ["training stopped", "no checkpoint written"]),
     # --- adapt ----------------------------------------------------------------------------
     ("adapt-gamma-negative", lambda w: ADAPT + ["--model", w / "model.pt", "--data", w / "src",
@@ -729,6 +729,7 @@ def test_files_without_fingerprint_load_with_one_warning(world, capsys):
 
     m = json.loads(manifest.read_text())
     m.pop("scenario_hash")
+    m.pop("files")  # (the files' hashes, recorded since: not in a manifest of then)
     manifest.write_text(json.dumps(m))
     rc, err = run_cli(PRETRAIN + ["--data", world / "src", "--out", world / "m.pt", "--val-fraction", "0.5"], capsys)
     assert rc == 0, err
