@@ -23,7 +23,7 @@ that first fine-tune it measures:
 
 ``--stage`` selects the online phase as it stood before issue 25 and after each of its items,
 cumulatively (``before``, ``budget``, ``trajectory``, ``mde``, ``stop_rule``, ``final`` = the
-new scenario, i.e. every default): the overrides are :data:`STAGES`, each a set of named
+new scenario, i.e. every default): the overrides are :data:`ITEMS` over the v2 study's phase (``V2_ONLINE_PHASE``), each a set of named
 ``OnlineConfig`` fields. The script ends with one ``name value`` line per figure
 (``focus_accepted_share``, ``all_data_accepted_share``, ``focus_tasks_with_accepted``,
 ``all_data_tasks_with_accepted``, ``focus_labels_below_d_max``,
@@ -47,22 +47,15 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 # The online phase before issue 25 (the v2 study's code) and after each of its items, in order;
 # each stage adds its fields to the ones before. Fields not named keep OnlineConfig's defaults.
-BEFORE = {
-    # item 1, the fine-tune budget: 2 epochs over the data once
-    "dynamics_repeat": 1, "dynamics_epochs_per_iteration": 0.0, "mde_epochs_per_iteration": 0.0,
-    # item 2: one-step training
-    "dynamics_training": "one_step",
-    # item 3: one-step MDE labels, no previous-error input, 16^3 crop at 5 cm
-    "mde_labels": "one_step", "mde_crop_size": 16, "mde_crop_resolution": 0.05,
-    # item 4: the stop rule, time limits, attempts and empty plans as the v2 study ran them
-    "planner_not_progressing": "in_a_row", "planner_closest_node": "with_root", "empty_plan": "use_attempt",
-    "planner_time_limit_s": 5.0, "episode_time_limit_s": 120.0, "attempts_per_episode": 3,
-    # item 5: the v2 study's engine bay
-    "scenario": "target_rope_soft",
-}
+def _before() -> dict:
+    from focus_drake.runs.online.config import V2_ONLINE_PHASE
+
+    return {**V2_ONLINE_PHASE, "scenario": "target_rope_soft"}  # the v2 study's engine bay
+
+
 ITEMS = {
-    "budget": ("dynamics_repeat", "dynamics_epochs_per_iteration", "mde_epochs_per_iteration"),
-    "trajectory": ("dynamics_training",),
+    "budget": ("dynamics_repeat", "dynamics_epochs_per_iteration", "mde_epochs_per_iteration", "dynamics_epochs"),
+    "trajectory": ("dynamics_training", "dynamics_trajectory_window"),
     "mde": ("mde_labels", "mde_crop_size", "mde_crop_resolution"),
     "stop_rule": ("planner_not_progressing", "planner_closest_node", "empty_plan", "planner_time_limit_s",
                   "episode_time_limit_s", "attempts_per_episode"),
@@ -72,11 +65,12 @@ STAGE_NAMES = ("before",) + tuple(ITEMS)
 
 
 def stage_overrides(stage: str, scenario: str) -> dict:
-    """The OnlineConfig fields of ``stage``: BEFORE, less the fields of every item up to and
-    including ``stage`` (those take their new defaults; ``final``'s scenario is ``scenario``)."""
+    """The OnlineConfig fields of ``stage``: the v2 study's phase, less the fields of every item
+    up to and including ``stage`` (those take their new defaults; ``final``'s scenario is
+    ``scenario``)."""
     done = STAGE_NAMES[1:STAGE_NAMES.index(stage) + 1]
     reset = {f for item in done for f in ITEMS[item]}
-    out = {k: v for k, v in BEFORE.items() if k not in reset}
+    out = {k: v for k, v in _before().items() if k not in reset}
     if "scenario" in reset:
         out["scenario"] = scenario
     return out

@@ -59,11 +59,13 @@ def study_jobs(root: Path, iterations: int, tiers=TIERS) -> list[tuple]:
     """(run_dir, OnlineConfig dict, eval episodes, eval plan limit, eval iterations, tier) of
     every run, in the pre-registered order."""
     from focus_drake.online import OnlineConfig
+    from focus_drake.runs.online.config import V2_ONLINE_PHASE
 
+    # the online phase the study ran (before issue 25 changed the defaults)
     rope = OnlineConfig(scenario=ROPE_SCENARIO, pretrained="source_rope", iterations=iterations,
-                        episodes_per_iteration=10)
+                        episodes_per_iteration=10, **V2_ONLINE_PHASE)
     water = OnlineConfig(scenario=WATER_SCENARIO, pretrained="source_watering", iterations=iterations,
-                         episodes_per_iteration=27, phi="5j+3")
+                         episodes_per_iteration=27, phi="5j+3", **V2_ONLINE_PHASE)
     plan = {
         "primary": [(m, rope, {}) for m in METHODS],
         "phi_global": [("focus", rope, {"phi_counter": "global"})],

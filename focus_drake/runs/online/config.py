@@ -40,6 +40,20 @@ LEGACY_FINETUNE = {"dynamics_epochs_per_iteration": 0.0, "dynamics_repeat": 1,
 EMPTY_PLANS = ("recovery", "use_attempt")
 
 
+# The online phase as the v2 study ran it (docs/results/online_rope_v2, online_water_v2; the code
+# before issue 25), as OnlineConfig fields: 2 one-step passes per dynamics fine-tune, one-step MDE
+# labels on a 16^3 crop at 5 cm, the "in a row" stop rule with a 5 s plan limit, 3 attempts of a
+# 120 s episode, the closest node including the start, an empty plan using up its attempt.
+# experiments/online_study.py pins it (its commands regenerate that study), and
+# experiments/online_probe.py starts from it.
+V2_ONLINE_PHASE = {
+    **LEGACY_FINETUNE,
+    "mde_labels": "one_step", "mde_crop_size": 16, "mde_crop_resolution": 0.05,
+    "planner_not_progressing": "in_a_row", "planner_closest_node": "with_root", "empty_plan": "use_attempt",
+    "planner_time_limit_s": 5.0, "episode_time_limit_s": 120.0, "attempts_per_episode": 3,
+}
+
+
 class RunError(UserError, RuntimeError):
     """A run folder is missing, corrupt or belongs to another configuration (names the file)."""
 
