@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -10,30 +11,16 @@ from dataclasses import asdict
 
 import numpy as np
 import pytest
-import torch
 
-from focus_drake.collect import collect_dataset
 from focus_drake.data import list_trajectories, load_transitions
 from focus_drake.online import OnlineConfig, OnlineRun, RunError, completed_episodes, read_episode_rows
 
 
 @pytest.fixture(scope="module")
-def pretrained(tmp_path_factory):
-    """A small model pre-trained for real on a small source dataset."""
-    from focus_drake.domains import get_domain
-    from focus_drake.learning.checkpoint import save_dynamics
-    from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-    from focus_drake.learning.trainer import pretrain, pretrain_config
-
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("online")
-    collect_dataset("source_rope", 3, root / "source", seed=0, actions_per_trajectory=10, progress=False)
-    domain = get_domain("rope")
-    model = DynamicsModel(domain, DynamicsConfig(hidden=(64, 64)))
-    pretrain(model, load_transitions(root / "source"), domain, pretrain_config(epochs=5))
-    path = root / "pretrained.pt"
-    save_dynamics(model, path)
-    return path
+def pretrained(small_rope_model):
+    """A small model pre-trained for real on a small source dataset (tests/conftest.py: one per
+    session, shared with the other runs' tests)."""
+    return small_rope_model
 
 
 def tiny_config(pretrained, **overrides):
@@ -46,31 +33,32 @@ def tiny_config(pretrained, **overrides):
     return OnlineConfig(**base)
 
 
-def test_tiny_online_run(pretrained, tmp_path):
-    run = OnlineRun(tmp_path / "run", tiny_config(pretrained))
-    summary = run.run(progress=False)
+def test_tiny_online_run(pretrained, reference, tmp_path):
+    run_dir, summary = reference  # the tiny run (made once, also the multi-worker tests' reference)
     assert summary["episodes"] == 4 and summary["iterations_fine_tuned"] == 2
     for it in (0, 1):
-        assert (tmp_path / "run" / "models" / f"dynamics_{it:03d}.pt").exists()
-        assert (tmp_path / "run" / "models" / f"mde_{it:03d}.pt").exists()
-        rec = json.loads((tmp_path / "run" / "iterations" / f"iteration_{it:03d}.json").read_text())
+        assert (run_dir / "models" / f"dynamics_{it:03d}.pt").exists()
+        assert (run_dir / "models" / f"mde_{it:03d}.pt").exists()
+        rec = json.loads((run_dir / "iterations" / f"iteration_{it:03d}.json").read_text())
         assert rec["transitions"] > 0 and 0.0 <= rec["mde"]["accuracy_at_d_max"] <= 1.0
-    rows = read_episode_rows(tmp_path / "run")
+    rows = read_episode_rows(run_dir)
     assert [r["iteration"] for r in rows] == [0, 0, 1, 1]
     assert all(r["plans"] >= 1 for r in rows)
     # Iteration 1 planned with the models fine-tuned on iteration 0's data.
-    assert rows[2]["data_used"] == rec_transitions(tmp_path / "run", 0)
-    data = load_transitions(tmp_path / "run" / "data")
+    assert rows[2]["data_used"] == rec_transitions(run_dir, 0)
+    data = load_transitions(run_dir / "data")
     assert len(data) == sum(r["transitions"] for r in rows)
-    assert (tmp_path / "run" / "metrics.csv").exists() and "method focus" in (tmp_path / "run" / "report.txt").read_text()
+    assert (run_dir / "metrics.csv").exists() and "method focus" in (run_dir / "report.txt").read_text()
     # report.txt explains each column of its table under it.
-    report = (tmp_path / "run" / "report.txt").read_text()
+    report = (run_dir / "report.txt").read_text()
     header = next(line for line in report.splitlines() if line.startswith("iteration "))
     legend = report[report.index("columns (one row per online iteration"):]
     for column in header.split():
         assert f"\n  {column} " in legend, column
     assert "(m, the domain's distance)" in legend
-    # A finished run does nothing more when resumed, and a second run in the folder is refused.
+    # A finished run does nothing more when resumed, and a second run in the folder is refused
+    # (in a copy: the reference stays as it was made).
+    shutil.copytree(run_dir, tmp_path / "run")
     assert OnlineRun(tmp_path / "run", resume=True).run(progress=False)["episodes"] == 4
     with pytest.raises(RunError, match="already holds a run"):
         OnlineRun(tmp_path / "run", tiny_config(pretrained))
@@ -87,10 +75,9 @@ def test_all_data_no_mde_trains_no_mde(pretrained, tmp_path):
     assert not (tmp_path / "run" / "models" / "mde_000.pt").exists()
 
 
-def test_resume_after_sigkill_gives_the_same_data(pretrained, tmp_path):
+def test_resume_after_sigkill_gives_the_same_data(pretrained, reference_run, tmp_path):
     cfg = tiny_config(pretrained)
-    reference = tmp_path / "reference"
-    OnlineRun(reference, cfg).run(progress=False)
+    reference = reference_run
 
     crashed = tmp_path / "crashed"
     code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
@@ -142,11 +129,18 @@ def assert_same_run_data(a, b, episodes):
 
 
 @pytest.fixture(scope="module")
-def reference_run(pretrained, tmp_path_factory):
-    """The tiny run, one process (the reference for the multi-worker tests)."""
+def reference(pretrained, tmp_path_factory):
+    """The tiny run, one process, and the summary its run() returned: made once (the tests that
+    compare with it read it; none writes into it)."""
     path = tmp_path_factory.mktemp("reference") / "run"
-    OnlineRun(path, tiny_config(pretrained)).run(progress=False)
-    return path
+    summary = OnlineRun(path, tiny_config(pretrained)).run(progress=False)
+    return path, summary
+
+
+@pytest.fixture(scope="module")
+def reference_run(reference):
+    """The tiny run's folder (the reference for the multi-worker, resume and extension tests)."""
+    return reference[0]
 
 
 @pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
@@ -224,9 +218,8 @@ def test_runs_recorded_before_the_batched_planner_keep_the_sequential_one(pretra
     assert planner_config(new).extensions_per_round == new.planner_extensions_per_round
 
 
-def test_extending_a_run_equals_a_longer_run(pretrained, tmp_path):
-    longer = tmp_path / "longer"
-    OnlineRun(longer, tiny_config(pretrained, iterations=2)).run(progress=False)
+def test_extending_a_run_equals_a_longer_run(pretrained, reference_run, tmp_path):
+    longer = reference_run  # tiny_config(pretrained, iterations=2), run in one go
     short = tmp_path / "short"
     OnlineRun(short, tiny_config(pretrained, iterations=1)).run(progress=False)
     with pytest.raises(RunError, match="seed"):  # other settings are refused, naming the field

@@ -37,10 +37,26 @@ def test_phi_step_offset_moves_the_focus_schedule(pretrained):  # noqa: F811
         fine_tune(model, data, "focus", model.domain, TrainConfig(epochs=1, phi_step_offset=-1), in_place=False)
 
 
+@pytest.fixture(scope="module")
+def three_iteration_run(pretrained, tmp_path_factory):  # noqa: F811
+    """``run(counter)``: the folder of the tiny run with 3 iterations and that phi counter, made
+    on first use and then kept (test_phi_counter checks both; the resume test compares its
+    resumed run with the global one). None of the tests writes into it."""
+    made = {}
+
+    def run(counter):
+        if counter not in made:
+            path = tmp_path_factory.mktemp(f"phi_{counter}") / "run"
+            OnlineRun(path, tiny_config(pretrained, iterations=3, phi_counter=counter)).run(progress=False)
+            made[counter] = path
+        return made[counter]
+
+    return run
+
+
 @pytest.mark.parametrize("counter", ["fine_tune", "global"])
-def test_phi_counter(pretrained, tmp_path, counter):  # noqa: F811
-    run_dir = tmp_path / counter
-    OnlineRun(run_dir, tiny_config(pretrained, iterations=3, phi_counter=counter)).run(progress=False)
+def test_phi_counter(three_iteration_run, counter):
+    run_dir = three_iteration_run(counter)
     recs = [_record(run_dir, it) for it in range(3)]
     steps = [r["phi_steps_total"] for r in recs]
     local = np.diff([0] + steps)
@@ -52,16 +68,16 @@ def test_phi_counter(pretrained, tmp_path, counter):  # noqa: F811
         assert r["dynamics"]["phi"] == pytest.approx(0.5 * (expected + local[it]))
 
 
-def test_global_counter_survives_resume(pretrained, tmp_path):  # noqa: F811
+def test_global_counter_survives_resume(pretrained, three_iteration_run, tmp_path):  # noqa: F811
     """A resumed run reads the counter from the iteration records: same weights as one go."""
     cfg = tiny_config(pretrained, iterations=3, phi_counter="global")
-    OnlineRun(tmp_path / "a", cfg).run(progress=False)
+    one_go = three_iteration_run("global")  # OnlineRun(..., cfg).run() in one go
     OnlineRun(tmp_path / "b", cfg).run(progress=False, stop_after_episodes=3)
     OnlineRun(tmp_path / "b", resume=True).run(progress=False)
     for it in range(3):
-        ra, rb = _record(tmp_path / "a", it), _record(tmp_path / "b", it)
+        ra, rb = _record(one_go, it), _record(tmp_path / "b", it)
         assert ra["phi_steps_total"] == rb["phi_steps_total"] and ra["dynamics"] == rb["dynamics"]
-    a = torch.load(tmp_path / "a" / "models" / "dynamics_002.pt", weights_only=False)
+    a = torch.load(one_go / "models" / "dynamics_002.pt", weights_only=False)
     b = torch.load(tmp_path / "b" / "models" / "dynamics_002.pt", weights_only=False)
     for k, v in a["state_dict"].items():
         assert torch.equal(v, b["state_dict"][k]), k

@@ -4,6 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -26,8 +28,13 @@ def _build_wheel(tmp_path) -> Path:
     return wheel
 
 
-def test_wheel_ships_models_and_scenarios(tmp_path):
-    wheel = _build_wheel(tmp_path)
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    """The wheel, built once for both tests (each installs it into a folder of its own)."""
+    return _build_wheel(tmp_path_factory.mktemp("wheel_build"))
+
+
+def test_wheel_ships_models_and_scenarios(wheel, tmp_path):
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target",
                     str(tmp_path / "site"), str(wheel)], check=True, capture_output=True)
     code = (
@@ -52,12 +59,11 @@ def test_wheel_ships_models_and_scenarios(tmp_path):
             assert (installed / domain / "configs" / f"{kind}.yaml").is_file(), (domain, kind)
 
 
-def test_installed_command_runs_from_a_fresh_virtual_environment(tmp_path):
+def test_installed_command_runs_from_a_fresh_virtual_environment(wheel, tmp_path):
     """The wheel installed non-editable into a new venv (dependencies: the project venv's
     site-packages through a .pth file) runs its console script from an unrelated folder."""
     import sysconfig
 
-    wheel = _build_wheel(tmp_path)
     venv = tmp_path / "fresh"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True,
                    capture_output=True)

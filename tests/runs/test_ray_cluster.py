@@ -23,22 +23,9 @@ TIMING_KEYS = {"planning_seconds", "sim_seconds", "episode_seconds", "seconds"}
 
 
 @pytest.fixture(scope="module")
-def tiny_pretrained(tmp_path_factory):
-    """A tiny dynamics model pre-trained for real on two source trajectories."""
-    from focus_drake.collect import collect_dataset
-    from focus_drake.data import load_transitions
-    from focus_drake.domains import get_domain
-    from focus_drake.learning.checkpoint import save_dynamics
-    from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-    from focus_drake.learning.trainer import pretrain, pretrain_config
-
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("ray_source")
-    collect_dataset("source_rope", 2, root / "source", seed=0, actions_per_trajectory=8, progress=False)
-    domain = get_domain("rope")
-    model = DynamicsModel(domain, DynamicsConfig(hidden=(32, 32)))
-    pretrain(model, load_transitions(root / "source"), domain, pretrain_config(epochs=3))
-    return save_dynamics(model, root / "pretrained.pt")
+def tiny_pretrained(small_rope_model):
+    """A small dynamics model pre-trained for real (tests/conftest.py: one per session)."""
+    return small_rope_model
 
 
 def sweep_args(pretrained):

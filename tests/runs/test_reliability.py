@@ -10,13 +10,12 @@ from dataclasses import asdict
 import pytest
 
 from focus_drake.online import OnlineConfig
-from source_models import small_source_model  # tests/support
 from processes import alive as _alive, children as _children, cmdline as _cmdline  # tests/support
 
 
 @pytest.fixture(scope="module")
-def pretrained(tmp_path_factory):
-    return small_source_model(tmp_path_factory.mktemp("reliability"))
+def pretrained(small_rope_model):
+    return small_rope_model  # tests/conftest.py: one per session
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")

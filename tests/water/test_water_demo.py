@@ -2,9 +2,13 @@
 domain's source scene and model size with --pretrain, the domain's online defaults under the
 demo's budgets, the watering episode recorder (real physics, training and planning; tiny sizes)."""
 
+import contextlib
+import io
 import json
+import shutil
 from pathlib import Path
 
+import pytest
 import yaml
 
 from focus_drake.cli import main
@@ -37,10 +41,21 @@ def check_online_part(out: Path, printed: str):
     assert "last episode: task centre" in printed
 
 
-def test_demo_runs_the_watering_pipeline_from_the_shipped_model(tmp_path, capsys):
-    out = tmp_path / "demo"
-    assert main(["demo", "--scenario", "target_watering", "--out", str(out), *TINY]) == 0
-    printed = capsys.readouterr().out
+@pytest.fixture(scope="module")
+def shipped_model_demo(tmp_path_factory):
+    """``demo --scenario target_watering`` from the shipped model with the tiny sizes, run once:
+    (its --out, exit code, what it printed). The rerun test extends a copy of it; nothing writes
+    into it."""
+    out = tmp_path_factory.mktemp("water_demo") / "demo"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        rc = main(["demo", "--scenario", "target_watering", "--out", str(out), *TINY])
+    return out, rc, printed.getvalue()
+
+
+def test_demo_runs_the_watering_pipeline_from_the_shipped_model(shipped_model_demo):
+    out, rc, printed = shipped_model_demo
+    assert rc == 0
     assert "the shipped pre-trained model 'source_watering'" in printed
     # The stages as the user follows them: 1 of 4 ... 4 of 4.
     stages = [line.split("] ", 1)[1].split(":")[0] for line in printed.splitlines() if "] stage " in line]
@@ -77,7 +92,7 @@ def _recorded(out: Path) -> dict:
             for p in sorted((run / sub).rglob("*")) if p.is_file()}
 
 
-def test_demo_rerun_extends_or_refuses_other_settings(tmp_path, capsys):
+def test_demo_rerun_extends_or_refuses_other_settings(shipped_model_demo, tmp_path, capsys):
     """A demo run again in its --out: a larger --iterations extends it (keeping every file it
     recorded), other settings are refused in one line before any work (the new-user trial ran
     the rope demo's folder again with --scenario target_watering, --iterations, --episodes)."""
@@ -90,7 +105,10 @@ def test_demo_rerun_extends_or_refuses_other_settings(tmp_path, capsys):
         flags = {**asked, **{"--" + k.replace("_", "-"): str(v) for k, v in changes.items()}}
         return main(["demo", "--out", str(out), *[x for kv in flags.items() for x in kv]])
 
-    assert demo() == 0
+    # The first demo() in this --out: the module's demo (the same flags), copied here.
+    made, rc, _ = shipped_model_demo
+    assert rc == 0
+    shutil.copytree(made, out)
     first = _recorded(out)
     assert demo(iterations=2) == 0
     record = json.loads((out / "online_focus" / "config.json").read_text())
