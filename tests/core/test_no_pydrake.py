@@ -126,7 +126,9 @@ def test_tiny_train_finetune_mde_and_plan_without_pydrake(tmp_path):
 def test_every_core_test_passes_without_pydrake():
     others = sorted(str(p.relative_to(REPO)) for p in HERE.glob("test_*.py") if p != Path(__file__))
     assert others, "tests/core holds no other tests"
-    out = run_blocked("-m", "pytest", "-q", "-p", "no:cacheprovider", "-rfEs", *others, timeout=1200)
+    # -n 0: in the blocked interpreter itself (xdist's workers would be fresh interpreters
+    # without the blocker).
+    out = run_blocked("-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", "-rfEs", *others, timeout=1200)
     tail = out.stdout[-3000:] + out.stderr[-2000:]
     assert out.returncode == 0, tail
     summary = out.stdout.strip().splitlines()[-1]
