@@ -155,7 +155,7 @@ def test_sweep_on_a_ray_cluster_survives_a_lost_node(tiny_pretrained, tmp_path):
     assert (tmp_path / "ray" / "sweep_summary.csv").read_text() == (local / "sweep_summary.csv").read_text()
 
 
-def test_bad_ray_addresses_are_one_line(tmp_path, tiny_pretrained):
+def test_bad_ray_addresses_are_one_line(tmp_path, tiny_pretrained, capsys):
     for bad, words in (("nonsense", "HOST:PORT"), ("h:99999", "1-65535"), ("ray://h:10001", "Ray Client")):
         with pytest.raises(SweepError, match=words):
             parse_address(bad)
@@ -165,6 +165,11 @@ def test_bad_ray_addresses_are_one_line(tmp_path, tiny_pretrained):
                           capture_output=True, text=True, timeout=300)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "127.0.0.1:1" in lines[0] and "no Ray head" in lines[0], lines
-    proc = subprocess.run([FD, "sweep", "--root", str(tmp_path / "s"), "--address", "auto", "--no-progress",
-                           *sweep_args(tiny_pretrained)], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2 and "--address needs --executor ray" in proc.stderr
+    # --address without --executor ray: refused before the sweep starts (in this process, through
+    # the console script's entry point; the real process above showed the exit code).
+    from focus_drake.cli import main
+
+    capsys.readouterr()
+    rc = main(["sweep", "--root", str(tmp_path / "s"), "--address", "auto", "--no-progress",
+               *sweep_args(tiny_pretrained)])
+    assert rc == 2 and "--address needs --executor ray" in capsys.readouterr().err
