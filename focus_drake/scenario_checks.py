@@ -93,8 +93,8 @@ def check_schema_domain(schema, raw: dict, source: str) -> None:
     from focus_drake.domains.table import other_domain_hint
 
     own = {f.name: f.default for f in dataclasses.fields(schema)}.get("domain")
-    if not isinstance(own, str):
-        return
+    if not isinstance(own, str) or "domain" not in raw:
+        return  # a file that states no domain is checked field by field against the schema
     domain = domain_of(raw, source)
     if domain != own:
         raise _error(f"{source}: domain: a {domain} scenario, not a {own} one: "

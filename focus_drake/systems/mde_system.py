@@ -25,6 +25,7 @@ class ModelDeviationEstimatorSystem(LeafSystem):
         - action
         - predicted_rope_state
         - predicted_gripper_positions
+        - previous_error (an open-loop MDE only)
         output_ports:
         - predicted_error
 

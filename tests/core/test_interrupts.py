@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 
 import pytest
 from focus_drake import interrupts
@@ -27,8 +28,15 @@ def python_default_handler():
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+def ctrl_c_to_this_thread():
+    """SIGINT to the main thread only: a process-directed signal may go to any thread that does
+    not block it (pytest-xdist's workers have a reader thread), which would interrupt the
+    worker instead of the code under test."""
+    signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+
 def press_ctrl_c():
-    os.kill(os.getpid(), signal.SIGINT)
+    ctrl_c_to_this_thread()
     for _ in range(1000):  # the handler runs at the next bytecode boundary
         pass
 
@@ -91,7 +99,7 @@ def test_children_started_inside_start_with_ctrl_c_blocked_and_this_thread_gets_
 
 def test_the_child_discards_a_ctrl_c_that_came_while_blocked():
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    os.kill(os.getpid(), signal.SIGINT)
+    ctrl_c_to_this_thread()
     assert signal.SIGINT in signal.sigpending()
     ignore_ctrl_c_in_child()
     assert signal.SIGINT not in signal.sigpending()

@@ -111,7 +111,7 @@ def test_validation_defaults_follow_the_domain():
      "online.yaml: episodes_per_iteration: must be >= 1, got 0"),
     ("online", OnlineConfig, "planner_time_limit_s: -5\n", "online.yaml: planner_time_limit_s: must be > 0, got -5"),
     ("online", OnlineConfig, "- phi\n", "online.yaml: top level: expected a mapping"),
-    ("validation", ValidationConfig, "hidden: [128, 0]\n", "validation.yaml: hidden[1]: must be >= 1, got 0"),
+    ("validation", ValidationConfig, "hidden: [128, 0]\n", "validation.yaml: hidden[1]: must be in [1, 8192], got 0"),
     ("validation", ValidationConfig, "small_run: {hiden: [64]}\n", "validation.yaml: small_run.hiden: unknown field"),
     ("validation", ValidationConfig, "small_run: {seeds: 3}\n", "validation.yaml: small_run.seeds: expected a list"),
     ("validation", ValidationConfig, "small_run: {finetune_epochs: 0}\n",

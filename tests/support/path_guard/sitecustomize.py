@@ -10,7 +10,8 @@ conftest reads after each test.
 
 Allowed: the checkout, the temporary folders, the Python installation and its packages, the
 system's own folders (/usr, /etc, /proc, ...) and the per-user caches and settings of the
-libraries (~/.cache, ~/.config: matplotlib, fontconfig). Everything else, for example
+libraries (~/.cache, ~/.config: matplotlib, fontconfig; Ray's fixed-name probes of
+~/ray_bootstrap_config.yaml and ~/.ray). Everything else, for example
 /work/data, /home/someone or the project's ../shared, is outside.
 """
 
@@ -25,6 +26,7 @@ _EVENTS = {"open": 0, "os.listdir": 0, "os.scandir": 0, "glob.glob": 0, "os.mkdi
            "os.rmdir": 0, "os.rename": 0, "os.symlink": 1, "os.link": 1, "shutil.rmtree": 0,
            "shutil.copyfile": 0, "shutil.copytree": 0, "os.truncate": 0, "os.utime": 0}
 _TWO_PATHS = {"os.rename", "os.link", "shutil.copyfile", "shutil.copytree"}
+_HOME_FILES = ("ray_bootstrap_config.yaml", ".ray")
 _SYSTEM = ("/usr", "/lib", "/lib32", "/lib64", "/bin", "/sbin", "/etc", "/proc", "/sys", "/dev", "/run",
            "/var/lib", "/var/cache")
 
@@ -35,7 +37,10 @@ def allowed_roots(checkout: str) -> tuple:
 
     home = os.path.expanduser("~")
     roots = {checkout, tempfile.gettempdir(), "/tmp", "/var/tmp", "/dev/shm", sys.prefix, sys.base_prefix,
-             sys.exec_prefix, os.path.join(home, ".cache"), os.path.join(home, ".config"), *_SYSTEM}
+             sys.exec_prefix, os.path.join(home, ".cache"), os.path.join(home, ".config"), *_SYSTEM,
+             # what libraries look for in the home folder by a fixed name (not data): Ray's
+             # dashboard probes its autoscaler's bootstrap file, Ray keeps its session files
+             *(os.path.join(home, name) for name in _HOME_FILES)}
     try:
         roots.update(site.getsitepackages())
         roots.add(site.getusersitepackages())
