@@ -281,7 +281,7 @@ def open_loop_rollout(dynamics_predict: DynamicsPredict, first_states: np.ndarra
 
 
 def open_loop_dataset(transitions, domain: Domain, dynamics_predict: DynamicsPredict,
-                      max_error: float | None = None) -> tuple["MDEDataset", dict]:
+                      max_error: float | None = None, window: int | None = None) -> tuple["MDEDataset", dict]:
     """Open-loop (cumulative) labels, as the original's ``make_mde_dataset(step=999)``
     (``mde/src/mde/make_mde_dataset.py`` lines 85-143: with ``step=999`` the only start is
     t = 0, so each episode is rolled out from its first observed state along its executed
@@ -292,6 +292,9 @@ def open_loop_dataset(transitions, domain: Domain, dynamics_predict: DynamicsPre
     s_0..s_T and actions a_0..a_{T-1}: s^_0 = s_0, s^_{t+1} = f(s^_t, a_t), and edge t is
     (s^_t, a_t, s^_{t+1}) with label d(s^_{t+1}, s_{t+1}) and previous error
     d(s^_t, s_t) (0 at t = 0). Rows keep the order of ``transitions``.
+
+    ``window`` (None: no limit) cuts a longer run into consecutive pieces of at most ``window``
+    edges, each rolled out from its own first observed state.
 
     A rollout whose prediction is not finite, or (``max_error``) further than that from the
     observed state, restarts at the observed state of that step (its previous error is 0):
@@ -308,6 +311,13 @@ def open_loop_dataset(transitions, domain: Domain, dynamics_predict: DynamicsPre
     previous = np.zeros(n)
     labels = np.zeros(n)
     segments = episode_segments(transitions)
+    if window is not None:
+        # an episode longer than ``window`` is cut into pieces, each rolled out from its own
+        # first observed state, as the dynamics fine-tune's examples (the original labelled its
+        # MDE on the dynamics dataset cut at traj_length=100: online_rope_sim.py:190-196, 243-247)
+        if int(window) < 1:
+            raise ValueError(f"window must be >= 1 (or None), got {window}")
+        segments = [seg[i:i + int(window)] for seg in segments for i in range(0, len(seg), int(window))]
     restarts = 0
     pending = [(seg, states[seg[0]]) for seg in segments if len(seg)]
     while pending:

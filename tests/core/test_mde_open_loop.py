@@ -68,6 +68,28 @@ def test_cumulative_labels_equal_a_hand_rollout():
     assert ds.labels[last] > 2 * one_step
 
 
+def test_a_window_cuts_an_episode_into_pieces_rolled_out_from_their_own_start():
+    """window = 3 on an episode of 7: pieces of 3, 3 and 1 edges, each from its observed first
+    state (its previous error 0), the same labels as three episodes of those lengths."""
+    rng = np.random.default_rng(3)
+    tr = episodes(rng, [7])
+    whole, _ = open_loop_dataset(tr, ROPE, biased_dynamics)
+    cut, info = open_loop_dataset(tr, ROPE, biased_dynamics, window=3)
+    order = np.argsort(tr.step)
+    starts = [0, 3, 6]
+    np.testing.assert_allclose(cut.previous_errors[order][starts], 0.0)
+    np.testing.assert_allclose(cut.states[order][starts], tr.states[order][starts])
+    # within the first piece the labels are the whole episode's; after a cut they restart
+    np.testing.assert_allclose(cut.labels[order][:3], whole.labels[order][:3])
+    assert cut.labels[order][3] < whole.labels[order][3]
+    for start, length in zip(starts, (3, 3, 1)):
+        piece = tr.subset(order[start:start + length])
+        alone, _ = open_loop_dataset(piece, ROPE, biased_dynamics)
+        np.testing.assert_allclose(cut.labels[order][start:start + length], alone.labels[np.argsort(piece.step)])
+    with pytest.raises(ValueError, match="window"):
+        open_loop_dataset(tr, ROPE, biased_dynamics, window=0)
+
+
 def test_rollout_restarts_at_a_gap_and_after_a_diverged_step():
     rng = np.random.default_rng(1)
     tr = episodes(rng, [6])

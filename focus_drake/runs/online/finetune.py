@@ -155,7 +155,7 @@ def mde_labels(cfg: OnlineConfig, domain, predict, transitions, refit_dynamics=N
 
     def label(sub, fn):
         if cfg.mde_labels == "open_loop":
-            ds, info = open_loop_dataset(sub, domain, fn)
+            ds, info = open_loop_dataset(sub, domain, fn, window=cfg.dynamics_trajectory_window)
             return ds, np.asarray(sub.contact, bool)[info["rows"]], info
         return MDEDataset.from_transitions(sub, domain, fn), np.asarray(sub.contact, bool), {}
 
