@@ -11,10 +11,9 @@ observed state along the executed actions, every predicted state compared with t
 * :func:`ragged_rollout` - one batched rollout of examples of different lengths (no Python loop
   over examples): at step t only the examples still running are fed to the model, so padding
   costs nothing; the result is padded with zeros.
-* :func:`open_loop_predictions` - for every transition, the state predicted open loop from the
-  first state of its example, the error of that prediction and the error of the state it starts
-  from (0 at an example's first transition): the cumulative labels of the MDE
-  (the original's ``make_mde_dataset(step=999)``) and the loss of trajectory training.
+
+The MDE's cumulative labels along the same runs are :func:`focus_drake.learning.mde.open_loop_dataset`
+(numpy, through the model's ``predict``; tested equal to the errors trajectory training measures).
 
 Why pieces of at most ``window``: the original cut an episode longer than 100 states into pieces
 of 100 (``ResultsToDynamicsDataset(traj_length=100)``,
@@ -26,7 +25,6 @@ original dropped the one between two pieces).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -120,57 +118,3 @@ def ragged_rollout(model, states0: torch.Tensor, actions: torch.Tensor, lengths)
     inverse = torch.empty_like(order)
     inverse[order] = torch.arange(b)
     return pred[inverse]
-
-
-@dataclass
-class OpenLoop:
-    """Per-transition results of :func:`open_loop_predictions` (rows of the Transitions; NaN
-    for a refused transition, which no example contains)."""
-
-    predicted_next: np.ndarray  # (N, S) the state after the transition, predicted open loop
-    error: np.ndarray  # (N,) domain.distance(predicted_next, observed next state)
-    previous_error: np.ndarray  # (N,) the error of the state the transition starts from
-    start_state: np.ndarray  # (N, S) that state as predicted (the observed one at a first step)
-    example: np.ndarray  # (N,) the example it belongs to (-1: none)
-    position: np.ndarray  # (N,) its step within the example (-1: none)
-
-
-@torch.no_grad()
-def open_loop_predictions(model, transitions: Transitions, window: int | None = None,
-                          batch_size: int = 256) -> OpenLoop:
-    """Roll ``model`` out open loop along every example of ``transitions``
-    (:func:`trajectory_examples` with ``window``), batched; the model's train/eval mode is
-    restored afterwards."""
-    index, lengths = trajectory_examples(transitions, window)
-    n, dim = len(transitions), int(np.asarray(transitions.states).shape[1])
-    f = torch.float32
-    s_all = torch.as_tensor(np.asarray(transitions.states), dtype=f)
-    a_all = torch.as_tensor(np.asarray(transitions.actions), dtype=f)
-    ns_all = torch.as_tensor(np.asarray(transitions.next_states), dtype=f)
-    predicted = np.full((n, dim), np.nan)
-    start = np.full((n, dim), np.nan)
-    error = np.full(n, np.nan)
-    previous = np.full(n, np.nan)
-    example = np.full(n, -1, dtype=np.int64)
-    position = np.full(n, -1, dtype=np.int64)
-    was_training = model.training
-    model.eval()
-    try:
-        for i in range(0, len(index), batch_size):
-            idx = torch.as_tensor(index[i:i + batch_size])
-            lens = torch.as_tensor(lengths[i:i + batch_size])
-            pred = ragged_rollout(model, s_all[idx[:, 0]], a_all[idx], lens)
-            e = model.domain.distance(pred, ns_all[idx])
-            before = torch.cat([s_all[idx[:, :1]], pred[:, :-1]], dim=1)
-            e_before = torch.cat([torch.zeros_like(e[:, :1]), e[:, :-1]], dim=1)
-            valid = valid_steps(lens, idx.shape[1]).numpy()
-            rows = idx.numpy()[valid]
-            predicted[rows] = pred.numpy()[valid]
-            start[rows] = before.numpy()[valid]
-            error[rows] = e.double().numpy()[valid]
-            previous[rows] = e_before.double().numpy()[valid]
-            example[rows] = (np.arange(len(idx))[:, None] + i + np.zeros_like(valid, dtype=np.int64))[valid]
-            position[rows] = np.broadcast_to(np.arange(idx.shape[1]), valid.shape)[valid]
-    finally:
-        model.train(was_training)
-    return OpenLoop(predicted, error, previous, start, example, position)

@@ -17,7 +17,7 @@ from focus_drake.learning.losses import (
     focus_weight, squared_error, trajectory_focus_weight, trajectory_low_initial_error_weight,
 )
 from focus_drake.learning.rollouts import (
-    open_loop_predictions, ragged_rollout, trajectory_examples,
+    ragged_rollout, trajectory_examples,
 )
 from focus_drake.learning import trainer
 from focus_drake.learning.trainer import build_segments, fine_tune, finetune_config, pretrain, pretrain_config
@@ -97,17 +97,25 @@ def test_ragged_rollout_equals_one_rollout_per_example(source_model):
         alone = source_model.rollout(s[idx[k:k + 1, 0]], a[idx[k:k + 1, :n]])[0]
         torch.testing.assert_close(pred[k, :n], alone, rtol=1e-5, atol=1e-6)
         assert torch.all(pred[k, n:] == 0)
-    # per-transition open-loop results: the same predictions, the errors, the previous errors
-    ol = open_loop_predictions(source_model, tr)
-    first = np.flatnonzero(tr.step == 0)
-    assert np.all(ol.previous_error[first] == 0) and np.all(ol.position[first] == 0)
-    np.testing.assert_allclose(ol.start_state[first], tr.states[first], rtol=0, atol=1e-6)
-    k, n = 1, lengths[1]
-    rows = index[k, :n]
-    np.testing.assert_allclose(ol.predicted_next[rows], pred[k, :n].detach().numpy(), rtol=1e-5, atol=1e-6)
-    e = ROPE.distance(ol.predicted_next[rows], tr.next_states[rows])
-    np.testing.assert_allclose(ol.error[rows], e, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(ol.previous_error[rows[1:]], ol.error[rows[:-1]])
+    # the MDE's open-loop labels (learning.mde.open_loop_dataset, through the numpy predict) are
+    # the errors the trajectory fine-tune measures along the same examples (trainer._Trajectories)
+    from focus_drake.learning.mde import open_loop_dataset
+    from focus_drake.learning.trainer import _Trajectories
+
+    ds, info = open_loop_dataset(tr, ROPE, source_model.predict)
+    label_of = np.empty(len(tr))
+    label_of[info["rows"]] = ds.labels
+    previous_of = np.empty(len(tr))
+    previous_of[info["rows"]] = ds.previous_errors
+    f = torch.float32
+    examples = _Trajectories(index, lengths, *(torch.as_tensor(np.asarray(x), dtype=f)
+                                               for x in (tr.states, tr.actions, tr.next_states)), ROPE)
+    errors = examples.errors(source_model).numpy()
+    for k, n in enumerate(lengths):
+        rows = index[k, :n]
+        np.testing.assert_allclose(label_of[rows], errors[k, :n], rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(previous_of[rows], np.concatenate([[0.0], errors[k, :n - 1]]),
+                                   rtol=1e-4, atol=1e-6)
 
 
 # -- the loss covers every step -----------------------------------------------------------------
