@@ -68,8 +68,8 @@ def test_an_os_error_of_the_machine_is_one_line(tmp_path, capsys, monkeypatch):
     traceback."""
     from focus_drake.errors import os_error_line
 
-    assert os_error_line(OSError(errno.EROFS, os.strerror(errno.EROFS), "/mnt/r/x")) == \
-        "/mnt/r/x: Read-only file system (EROFS)"
+    assert os_error_line(OSError(errno.EROFS, os.strerror(errno.EROFS), "read_only_mount/x")) == \
+        "read_only_mount/x: Read-only file system (EROFS)"
     assert os_error_line(OSError(errno.ENOSPC, "x")) == "No space left on device (ENOSPC)"
     assert os_error_line(OSError(errno.ECONNREFUSED, "x")) is None
     import focus_drake.locks as locks
