@@ -1,22 +1,42 @@
-"""The pre-registered online study of issue 13 (docs/online.md, "Pre-registered: the decisive
-online study"): run its tiers in order, resumably, and report its tests.
+"""The pre-registered online studies (docs/online.md): run their tiers in order, resumably,
+and report their tests.
 
-    python experiments/online_study.py run --root /work/data/lead_online_study --iterations 8
-    python experiments/online_study.py run --root ... --iterations 8 --tiers water
-    python experiments/online_study.py report --root /work/data/lead_online_study \\
+**v2** (issue 13, "Pre-registered: the decisive online study"), the record of the online phase
+before issue 25:
+
+    python experiments/online_study.py run --study v2 --root /work/data/lead_online_study --iterations 8
+    python experiments/online_study.py run --study v2 --root ... --iterations 8 --tiers water
+    python experiments/online_study.py report --study v2 --root /work/data/lead_online_study \\
         --out docs/results/online_rope_v2 --heldout /work/data/physics_target_rope_soft_seed2
 
-``run`` executes the study's runs two at a time (``--parallel``), in the pre-registered order
+**v3** (issue 26, "Pre-registered: the confirmatory online study"), the faithful online phase:
+
+    python experiments/online_study.py run --study v3 --root /work/study/v3 \\
+        --heldout-rope docs/results/online_rope_v3/heldout_bay2_seed2 \\
+        --heldout-water docs/results/online_water_v3/heldout_water_seed2 \\
+        --digests docs/results
+    python experiments/online_study.py report --study v3 --digests docs/results --domain rope \\
+        --out docs/results/online_rope_v3
+
+``run`` executes the study's runs (``--parallel`` at a time), in the pre-registered order
 (tier by tier, seed-major within a tier), each followed by its evaluation. It is resumable:
 a finished run is read from disk, an unfinished one resumes from its files (kill -9 included;
-a run folder is locked by its writer, and a worker process dies with this one). ``report``
-reads the run folders and writes ``README``-ready tables (``study.md``), ``study.json`` and the
-Fig. 4 panels; it never runs anything.
+a run folder is locked by its writer, and a worker process dies with this one). v3 also
+*digests* each finished run (:func:`digest_run`): one small gzipped JSON with its config, every
+iteration, episode and evaluation record and the held-out error of each iteration's model,
+written under ``--digests`` as ``online_<domain>_v3/runs/<tier>/<method>_seed<s>.json.gz``. The
+digests are what is committed (run folders are ~70 MB and may not outlive a session); a run
+whose digest exists is done, so ``run`` resumes from a checkout's docs/results on a new machine.
+v3 runs its tiers one after the other (a tier starts when the previous one has finished).
+``report`` reads run folders (v2) or digests (v3) and writes ``README``-ready tables
+(``study.md``), ``study.json`` and the Fig. 4 panels; it never runs anything.
 
-Folders: ``ROOT/<tier>/<method>_seed<s>`` with tiers ``primary``, ``phi_global``,
-``phi_const``, ``closed_loop`` (rope, ``target_rope_soft``) and ``water``
-(``target_watering``). Every setting is in :func:`study_jobs`; the numbers that decide are the
-ones in docs/online.md.
+Folders: ``ROOT/<tier>/<method>_seed<s>``. v2 tiers: ``primary``, ``phi_global``,
+``phi_const``, ``closed_loop`` (rope, ``target_rope_soft``), ``water`` (``target_watering``)
+and the exploratory ``dmax_gamma``. v3 tiers: ``primary`` (rope, ``target_rope_bay2``),
+``water``, then the variants ``closed_loop`` and ``dmax_gamma``. Every setting is in
+:func:`study_jobs` / :func:`study_jobs_v3`; the numbers that decide are the ones in
+docs/online.md.
 """
 
 from __future__ import annotations
@@ -85,6 +105,217 @@ def study_jobs(root: Path, iterations: int, tiers=TIERS) -> list[tuple]:
                 jobs.append((str(root / tier / f"{method}_seed{seed}"), asdict(cfg), EVAL_EPISODES,
                              EVAL_PLAN_LIMIT_S, its, tier))
     return jobs
+
+
+# ------------------------------------------------------------------------------------------
+# v3: the confirmatory study of issue 26 (docs/online.md, "Pre-registered: the confirmatory
+# online study (issue 26)")
+# ------------------------------------------------------------------------------------------
+V3_SEEDS = (200, 201, 202, 203, 204)  # used by no earlier run or pilot
+V3_ITERATIONS = 20
+V3_EVAL_ITERATIONS = (0, 6, 13, 19)
+V3_EVAL_EPISODES = 24  # per seed and evaluated iteration: 4 per rope task (6 tasks), 6 per water task (4)
+V3_ROPE_SCENARIO = "target_rope_bay2"
+V3_TIERS = ("primary", "water", "closed_loop", "dmax_gamma")
+V3_PRIMARY = ("primary", "water")
+V3_TIER_METHODS = {"dmax_gamma": ("focus", "all_data")}
+V3_TIER_DOMAIN = {"primary": "rope", "water": "water", "closed_loop": "rope", "dmax_gamma": "rope"}
+# Every online-phase setting of the study, pinned: OnlineConfig's defaults when the study was
+# pre-registered (issue 25's faithful online phase), so that a later change of a default does
+# not change the study. The tiers override only what docs/online.md says they do.
+V3_ONLINE_PHASE = {
+    "attempts_per_episode": 4, "episode_time_limit_s": 1800.0, "max_actions_per_plan": 30,
+    "empty_plan": "recovery", "planner_time_limit_s": 300.0, "planner_max_extensions": 1600,
+    "planner_not_progressing": "first_extensions", "planner_not_progressing_extensions": 128,
+    "planner_closest_node": "tree", "planner_num_candidates": 64, "planner_random_target_candidates": None,
+    "planner_extensions_per_round": 16, "planner_smoothing_parallel": 8, "planner_random_accepts": True,
+    "planner_smoothing_tries": 25, "planner_max_steps": 1, "d_max": None,
+    "dynamics_epochs": 2, "dynamics_epochs_per_iteration": 0.0, "dynamics_repeat": 100,
+    "dynamics_training": "trajectory", "dynamics_trajectory_window": 100, "dynamics_batch_size": 32,
+    "dynamics_lr": 0.001, "phi_counter": "fine_tune", "gamma": None, "execution": "open_loop",
+    "closed_loop_every": 5, "closed_loop_deviation": None, "mde_epochs_initial": 10, "mde_epochs": 10,
+    "mde_epochs_per_iteration": 0.0, "mde_lr": 0.0005, "mde_labels": "open_loop", "mde_label_policy": "in_sample",
+    "mde_label_folds": 2, "mde_crop_size": 32, "mde_crop_resolution": 0.025, "mde_output": "softplus",
+    "replan_error": 0.25, "async_finetune": False, "torch_threads": 1,
+}
+
+
+def v3_digest_path(digests: Path, tier: str, method: str, seed: int) -> Path:
+    """Where a v3 run's digest lives under ``digests`` (a checkout's docs/results)."""
+    return Path(digests) / f"online_{V3_TIER_DOMAIN[tier]}_v3" / "runs" / tier / f"{method}_seed{seed}.json.gz"
+
+
+def study_jobs_v3(root: Path, tiers=V3_TIERS) -> list[dict]:
+    """Every run of the v3 study, in the pre-registered order (tier by tier, seed-major within a
+    tier): a dict with the run folder, its OnlineConfig dict, the evaluation settings and the tier."""
+    from focus_drake.runs.online.config import OnlineConfig
+
+    rope = OnlineConfig(scenario=V3_ROPE_SCENARIO, pretrained="source_rope", iterations=V3_ITERATIONS,
+                        episodes_per_iteration=10, phi="0.5j", **V3_ONLINE_PHASE)
+    water = OnlineConfig(scenario=WATER_SCENARIO, pretrained="source_watering", iterations=V3_ITERATIONS,
+                         episodes_per_iteration=27, phi="5j+3", **V3_ONLINE_PHASE)
+    plan = {
+        "primary": (rope, {}),
+        "water": (water, {}),
+        "closed_loop": (rope, {"execution": "closed_loop", "closed_loop_every": 5}),
+        # d_max = gamma: the rope checkpoint's calibrated gamma, checked by check_gamma()
+        "dmax_gamma": (rope, {"d_max": GAMMA_ROPE}),
+    }
+    jobs = []
+    for tier in V3_TIERS:
+        if tier not in tiers:
+            continue
+        base, overrides = plan[tier]
+        for seed in V3_SEEDS:
+            for method in V3_TIER_METHODS.get(tier, METHODS):
+                cfg = replace(base, method=method, seed=seed, **overrides).validate()
+                jobs.append({"run_dir": str(root / tier / f"{method}_seed{seed}"), "config": asdict(cfg),
+                             "eval_episodes": V3_EVAL_EPISODES,
+                             # evaluation plans with the training planner (its 300 s is a safety cap)
+                             "eval_plan_limit_s": cfg.planner_time_limit_s,
+                             "eval_iterations": list(V3_EVAL_ITERATIONS), "tier": tier, "method": method,
+                             "seed": seed})
+    return jobs
+
+
+def heldout_errors(run_dir: Path, config: dict, heldout: Path) -> dict:
+    """One-step error of the pre-trained model (iteration -1) and of every iteration's
+    fine-tuned dynamics on a held-out target set, split by the domain's contact flag."""
+    import torch
+
+    from focus_drake.data import load_transitions
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.learning.trainer import one_step_errors
+    from focus_drake.paths import resolve_model_path
+
+    torch.set_num_threads(1)
+    data = load_transitions(heldout)
+    contact = np.asarray(data.contact, dtype=bool)
+    models = [(-1, resolve_model_path(config["pretrained"]))]
+    models += [(int(p.stem.split("_")[1]), p) for p in sorted((run_dir / "models").glob("dynamics_*.pt"))]
+    rows = []
+    for it, path in models:
+        e, _ = one_step_errors(load_dynamics(path), data)
+        row = {"iteration": it, "all_mean": float(e.mean()), "all_median": float(np.median(e))}
+        for name, sel in (("free", ~contact), ("contact", contact)):
+            row[f"{name}_mean"] = float(e[sel].mean()) if sel.any() else None
+            row[f"{name}_median"] = float(np.median(e[sel])) if sel.any() else None
+            row[f"{name}_transitions"] = int(sel.sum())
+        rows.append(row)
+    manifest = json.loads((Path(heldout) / "manifest.json").read_text())
+    return {"folder": Path(heldout).name, "scenario": manifest.get("scenario"), "seed": manifest.get("seed"),
+            "transitions": int(len(e)), "rows": rows}
+
+
+def _read_all(folder: Path, pattern: str) -> list:
+    from focus_drake.config_checks import load_json
+
+    return [load_json(p.read_text()) for p in sorted(folder.glob(pattern))] if folder.is_dir() else []
+
+
+def digest_run(run_dir, tier: str, heldout=None, seconds=None) -> dict:
+    """Everything the v3 report reads from one finished run, in one dict: its config.json, every
+    iteration, episode and evaluation record (the trajectories, plans and models are left out),
+    the held-out errors (with ``heldout``), the run folder check and the code it ran."""
+    import subprocess
+
+    from focus_drake.runs.online import read_config
+    from focus_drake.runs.online.run_folder import check_run_folder
+
+    run_dir = Path(run_dir)
+    cfg = read_config(run_dir)
+    check_run_folder(run_dir, cfg)  # raises (naming the file) if the folder does not pass
+    here = Path(__file__).resolve().parent
+    commit = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True).stdout.strip()
+    out = {"format": 1, "study": "v3", "tier": tier, "run": run_dir.name,
+           "config_json": json.loads((run_dir / "config.json").read_text()),
+           "check_run_folder": "passed", "commit": commit, "dirty": bool(dirty), "seconds": seconds,
+           "iterations": _read_all(run_dir / "iterations", "iteration_*.json"),
+           "episodes": _read_all(run_dir / "episodes", "episode_*.json"),
+           "evaluation": _read_all(run_dir / "evaluation", "eval_*.json"),
+           "heldout": heldout_errors(run_dir, asdict(cfg), Path(heldout)) if heldout else None}
+    return out
+
+
+def write_digest(path: Path, digest: dict) -> None:
+    import gzip
+
+    from focus_drake.data import atomic_write_bytes
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    raw = json.dumps(digest, sort_keys=True, default=float).encode()
+    atomic_write_bytes(path, gzip.compress(raw, compresslevel=9, mtime=0))
+
+
+def read_digest(path: Path) -> dict:
+    import gzip
+
+    return json.loads(gzip.decompress(Path(path).read_bytes()))
+
+
+def _job_v3(job):
+    from focus_drake.runs.sweep import run_one
+
+    t0 = time.time()
+    run_one(job["run_dir"], job["config"], job["eval_episodes"], job["eval_plan_limit_s"], job["eval_iterations"])
+    seconds = time.time() - t0
+    digest = digest_run(job["run_dir"], job["tier"], job["heldout"], seconds=round(seconds, 1))
+    write_digest(Path(job["digest"]), digest)
+    return job["run_dir"], seconds
+
+
+def run_v3(args) -> int:
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    from focus_drake.interrupts import children_ignore_ctrl_c
+
+    check_gamma()
+    root, digests = Path(args.root), Path(args.digests or Path(args.root) / "digests")
+    tiers = args.tiers.split(",") if args.tiers else list(V3_TIERS)
+    unknown = sorted(set(tiers) - set(V3_TIERS))
+    if unknown:
+        print(f"online_study: --tiers: unknown {unknown}; v3 tiers: {list(V3_TIERS)}", file=sys.stderr)
+        return 2
+    heldout = {"rope": args.heldout_rope, "water": args.heldout_water}
+    for tier in tiers:
+        folder = heldout[V3_TIER_DOMAIN[tier]]
+        flag = f"--heldout-{V3_TIER_DOMAIN[tier]}"
+        if not folder or not (Path(folder) / "manifest.json").is_file():
+            print(f"online_study: {flag}: tier {tier} needs the pre-registered held-out set (a dataset folder "
+                  f"with manifest.json; docs/online.md says how to collect it), got {folder!r}", file=sys.stderr)
+            return 2
+    jobs = study_jobs_v3(root, tiers)
+    for j in jobs:
+        j["digest"] = str(v3_digest_path(digests, j["tier"], j["method"], j["seed"]))
+        j["heldout"] = heldout[V3_TIER_DOMAIN[j["tier"]]]
+    todo = [j for j in jobs if not Path(j["digest"]).exists()]
+    root.mkdir(parents=True, exist_ok=True)
+    log = root / "study_log.jsonl"
+    print(f"online_study v3: {len(jobs)} runs, {len(jobs) - len(todo)} digested, {len(todo)} to do "
+          f"(tiers {tiers}, {args.parallel} at a time; digests in {digests})", flush=True)
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="online study v3", unit="run")
+    ctx = mp.get_context("spawn")
+    try:
+        for tier in tiers:  # a tier starts when the previous one has finished
+            tier_todo = [j for j in todo if j["tier"] == tier]
+            if not tier_todo:
+                continue
+            with children_ignore_ctrl_c():
+                pool = ctx.Pool(max(1, min(args.parallel, len(tier_todo))), initializer=_init_worker,
+                                initargs=(os.getpid(),), maxtasksperchild=1)
+            with pool:
+                for run_dir, seconds in pool.imap(_job_v3, tier_todo, chunksize=1):
+                    with open(log, "a") as f:
+                        f.write(json.dumps({"run": run_dir, "seconds": round(seconds, 1), "finished": time.time()}) + "\n")
+                    bar.update(1)
+                    bar.set_postfix(last=f"{Path(run_dir).parent.name}/{Path(run_dir).name} {seconds / 60:.1f} min")
+    finally:
+        bar.close()
+    return 0
 
 
 def _init_worker(parent_pid: int) -> None:
@@ -384,7 +615,7 @@ def report(args) -> int:
     data_rows = online_data_table(root, args.domain, finished={(a, seed) for a, v in arms.items() for seed in v})
     complete = {a: sorted(v) for a, v in arms.items()}
     lines = [f"# {title}: pre-registered tests", "",
-             f"Generated by `python experiments/online_study.py report --root {root} --out {out}"
+             f"Generated by `python experiments/online_study.py report --study v2 --root {root} --out {out}"
              + (f" --heldout {args.heldout}" if args.heldout else "") + (" --domain water" if args.domain == "water" else "") + "`.",
              f"Iterations {iterations}; evaluated after {its}; {EVAL_EPISODES} evaluation episodes per seed.",
              "Finished runs (seeds) per arm: " + "; ".join(f"{a} {s}" for a, s in complete.items()) + ".",
@@ -454,37 +685,347 @@ def report(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------------
+# v3 report (from the digests)
+# ------------------------------------------------------------------------------------------
+def load_digests(digests: Path, domain: str) -> dict:
+    """{(tier, method, seed): digest} of every v3 run of ``domain`` under ``digests``."""
+    out = {}
+    for path in sorted((Path(digests) / f"online_{domain}_v3" / "runs").glob("*/*_seed*.json.gz")):
+        d = read_digest(path)
+        cfg = d["config_json"]["config"]
+        out[d["tier"], cfg["method"], int(cfg["seed"])] = d
+    return out
+
+
+def v3_arms(runs: dict) -> tuple[dict, list[str]]:
+    """The evaluation rows as {arm: {seed: {(iteration, episode): row}}}; a run counts only with
+    every pre-registered evaluation episode (the rest are listed as not counted)."""
+    arms, missing = {}, []
+    wanted = len(V3_EVAL_ITERATIONS) * V3_EVAL_EPISODES
+    for (tier, method, seed), d in sorted(runs.items()):
+        ev = {(int(r["iteration"]), int(r["eval_episode"])): r for r in d["evaluation"]
+              if int(r["iteration"]) in V3_EVAL_ITERATIONS and int(r["eval_episode"]) < V3_EVAL_EPISODES}
+        if len(ev) < wanted:
+            missing.append(f"{tier}/{method}_seed{seed} ({len(ev)}/{wanted} evaluation episodes)")
+            continue
+        arms.setdefault(f"{tier}/{method}", {})[seed] = ev
+    return arms, missing
+
+
+def v3_comparisons(domain: str) -> list[tuple]:
+    """(label, arm a, arm b, family): the family's comparisons after the last iteration are
+    Holm-corrected together ("primary" is the decision's)."""
+    if domain == "water":
+        return [("FOCUS vs AllData", "water/focus", "water/all_data", "primary"),
+                ("FOCUS vs AllDataNoMDE", "water/focus", "water/all_data_no_mde", "primary"),
+                ("AllData vs AllDataNoMDE", "water/all_data", "water/all_data_no_mde", None)]
+    return [("FOCUS vs AllData", "primary/focus", "primary/all_data", "primary"),
+            ("FOCUS vs AllDataNoMDE", "primary/focus", "primary/all_data_no_mde", "primary"),
+            ("AllData vs AllDataNoMDE", "primary/all_data", "primary/all_data_no_mde", None),
+            ("closed loop: FOCUS vs AllData", "closed_loop/focus", "closed_loop/all_data", "closed_loop"),
+            ("closed loop: FOCUS vs AllDataNoMDE", "closed_loop/focus", "closed_loop/all_data_no_mde", "closed_loop"),
+            ("FOCUS closed vs open loop", "closed_loop/focus", "primary/focus", None),
+            ("AllData closed vs open loop", "closed_loop/all_data", "primary/all_data", None),
+            ("AllDataNoMDE closed vs open loop", "closed_loop/all_data_no_mde", "primary/all_data_no_mde", None),
+            ("d_max = gamma: FOCUS vs AllData", "dmax_gamma/focus", "dmax_gamma/all_data", None),
+            ("FOCUS d_max = gamma vs gamma / 2", "dmax_gamma/focus", "primary/focus", None),
+            ("AllData d_max = gamma vs gamma / 2", "dmax_gamma/all_data", "primary/all_data", None)]
+
+
+def v3_tests(arms: dict, domain: str) -> list[dict]:
+    last = V3_EVAL_ITERATIONS[-1]
+    tests = []
+    for label, a, b, family in v3_comparisons(domain):
+        if a not in arms or b not in arms:
+            continue
+        for it in list(V3_EVAL_ITERATIONS) + ["pooled"]:
+            c = compare(arms[a], arms[b], list(V3_EVAL_ITERATIONS) if it == "pooled" else [it])
+            if c["pairs"]:
+                tests.append({"comparison": label, "a": a, "b": b, "iteration": it,
+                              "family": family if it == last else None, "primary": family == "primary" and it == last, **c})
+    for family in {t["family"] for t in tests if t["family"]}:
+        group = [t for t in tests if t["family"] == family]
+        for t, adj in zip(group, holm([t["p_mcnemar"] for t in group])):
+            t["p_holm"] = adj
+    return tests
+
+
+def _mean_ci(values: list) -> tuple:
+    from focus_drake.runs.stats import bootstrap_ci
+
+    v = [x for x in values if x is not None and np.isfinite(x)]
+    return bootstrap_ci(v, samples=2000) if v else (float("nan"),) * 3
+
+
+def v3_run_tables(runs: dict, complete: set) -> dict:
+    """Per arm and iteration, over the complete runs (mean and 95 % CI over seeds): the online
+    episodes, the fine-tune, the MDE's held-out calibration, the held-out one-step error, and
+    the phases' seconds."""
+    acc = defaultdict(lambda: defaultdict(list))
+    held = defaultdict(lambda: defaultdict(list))
+    for (tier, method, seed), d in runs.items():
+        arm = f"{tier}/{method}"
+        if (arm, seed) not in complete:
+            continue
+        eps = defaultdict(list)
+        for r in d["episodes"]:
+            eps[int(r["iteration"])].append(r)
+        for rec in d["iterations"]:
+            it = int(rec["iteration"])
+            rows = eps.get(it, [])
+            n = sum(int(r["transitions"]) for r in rows)
+            a = acc[arm, it]
+            a["online_success"].append(float(np.mean([bool(r["success"]) for r in rows])) if rows else None)
+            a["contact_share"].append(sum(int(r["contact_transitions"]) for r in rows) / n if n else None)
+            a["below_gamma"].append(rec.get("fraction_below_gamma"))
+            a["transitions"].append(rec.get("transitions"))
+            a["finetune_seconds"].append(rec.get("seconds"))
+            a["planning_seconds"].append(sum(float(r.get("planning_seconds", 0.0)) for r in rows))
+            a["simulation_seconds"].append(sum(float(r.get("sim_seconds", 0.0)) for r in rows))
+            mde = rec.get("mde") or {}
+            a["labels_below_d_max"].append(mde.get("labels_below_d_max"))
+            cal = (rec.get("mde_calibration") or {}).get("held_out") or {}
+            for part in ("free_space", "contact"):
+                c = cal.get(part) or {}
+                a[f"mde_{part}_label"].append(c.get("mean_label"))
+                a[f"mde_{part}_predicted"].append(c.get("mean_predicted"))
+                a[f"mde_{part}_ratio"].append(c.get("ratio_of_means"))
+            a["mde_accepted_above_d_max"].append(cal.get("accepted_above_d_max"))
+        for row in (d.get("heldout") or {}).get("rows", []):
+            for k in ("free_mean", "contact_mean"):
+                held[arm, int(row["iteration"])][k].append(row.get(k))
+    out = {"iterations": [], "heldout": []}
+    for (arm, it), vals in sorted(acc.items()):
+        row = {"arm": arm, "iteration": it, "seeds": len(vals["online_success"])}
+        for k, v in vals.items():
+            row[k], row[k + "_low"], row[k + "_high"] = _mean_ci(v)
+        out["iterations"].append(row)
+    for (arm, it), vals in sorted(held.items()):
+        row = {"arm": arm, "iteration": it, "seeds": len(vals["free_mean"])}
+        for k, v in vals.items():
+            row[k], row[k + "_low"], row[k + "_high"] = _mean_ci(v)
+        out["heldout"].append(row)
+    return out
+
+
+def plot_v3_series(rows: list[dict], keys, path: Path, title: str) -> None:
+    """One panel per (key, label): the mean over seeds against iteration, with its CI band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.3 * len(keys), 3.6))
+    for ax, (key, label) in zip(np.atleast_1d(axes), keys):
+        for arm in sorted({r["arm"] for r in rows}):
+            rs = sorted((r for r in rows if r["arm"] == arm and np.isfinite(r.get(key, np.nan))), key=lambda r: r["iteration"])
+            if not rs:
+                continue
+            tier, method = arm.split("/", 1)
+            xs = [r["iteration"] for r in rs]
+            (line,) = ax.plot(xs, [r[key] for r in rs], marker="o", ms=3, color=METHOD_COLORS.get(method),
+                              linestyle=TIER_LINESTYLES.get(tier, "-"), label=arm)
+            ax.fill_between(xs, [r[key + "_low"] for r in rs], [r[key + "_high"] for r in rs],
+                            color=line.get_color(), alpha=0.15, linewidth=0)
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("online iteration (-1: pre-trained)" if any(r["iteration"] < 0 for r in rows) else "online iteration")
+        ax.grid(alpha=0.3)
+    handles, labels = np.atleast_1d(axes)[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(max(len(labels), 1), 4), fontsize=8, frameon=False)
+    fig.suptitle(title + " (mean over seeds, 95 % bootstrap CI)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06 * ((len(labels) + 3) // 4), 1, 1))
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _ci(r: dict, key: str, digits: int = 2) -> str:
+    return f"{fmt(r[key], digits)} [{fmt(r[key + '_low'], digits)}, {fmt(r[key + '_high'], digits)}]"
+
+
+def report_v3(args) -> int:
+    from focus_drake.data import atomic_write_bytes
+
+    domain, out = args.domain, Path(args.out)
+    runs = load_digests(Path(args.digests), domain)
+    if not runs:
+        print(f"online_study report: --digests: no v3 digests of the {domain} domain under "
+              f"{Path(args.digests) / f'online_{domain}_v3' / 'runs'}", file=sys.stderr)
+        return 2
+    arms, missing = v3_arms(runs)
+    complete = {(a, s) for a, v in arms.items() for s in v}
+    its = list(V3_EVAL_ITERATIONS)
+    last = its[-1]
+    base = "water" if domain == "water" else "primary"
+    table = arm_table(arms, its)
+    tests = v3_tests(arms, domain)
+    series = v3_run_tables(runs, complete)
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = WATER_SCENARIO if domain == "water" else V3_ROPE_SCENARIO
+    title = f"online study v3, {domain} ({scenario})"
+    unit = "m" if domain == "rope" else "weighted L1"
+    if table:  # no complete run yet: the per-iteration tables only
+        plot(table, out / "fig4_evaluation.png", title, error_unit=unit)
+        plot(table, out / "fig4_vs_data.png", title + ", against data used", x="data_used", error_unit=unit)
+    for tier in sorted({a.split("/")[0] for a in arms} - {base}):
+        sub_arms, seeds = tier_figure_arms(arms, tier, base)
+        plot(arm_table(sub_arms, its), out / f"fig4_{tier}.png", f"{title}: {tier} against {base}, seeds {seeds}",
+             error_unit=unit)
+    if series["heldout"]:
+        plot_v3_series(series["heldout"], (("free_mean", f"held-out free-space one-step error ({unit})"),
+                                           ("contact_mean", f"held-out contact one-step error ({unit})")),
+                       out / "heldout_error.png", title)
+    plot_v3_series(series["iterations"], (("mde_free_space_ratio", "MDE held-out predicted / label, free space"),
+                                          ("mde_contact_ratio", "MDE held-out predicted / label, contact"),
+                                          ("below_gamma", "data below gamma after the fine-tune"),
+                                          ("contact_share", "online transitions in contact")),
+                   out / "mde_and_data.png", title)
+
+    seeds_of = {a: sorted(v) for a, v in arms.items()}
+    base_arms = [f"{base}/{m}" for m in METHODS]
+    tier_complete = all(seeds_of.get(a) == list(V3_SEEDS) for a in base_arms)
+    prim = [t for t in tests if t["primary"]]
+    holds = tier_complete and len(prim) == 2 and all(t["a"] > t["b"] and t["p_holm"] < 0.05 for t in prim)
+    lines = [f"# {title}: pre-registered tests", "",
+             f"Generated by `python experiments/online_study.py report --study v3 --digests {args.digests} "
+             f"--domain {domain} --out {out}` from the runs' digests.",
+             f"Iterations {V3_ITERATIONS}; evaluated after {its}; {V3_EVAL_EPISODES} evaluation episodes per seed.",
+             "Complete runs (seeds) per arm: " + ("; ".join(f"{a} {s}" for a, s in seeds_of.items()) or "none") + ".",
+             "Not counted (incomplete): " + (", ".join(missing) if missing else "none") + ".", "",
+             "## Evaluation success and Fig. 4 metrics (mean, 95 % two-level bootstrap CI)", "",
+             f"| arm | iteration | episodes | data used | success | plans reaching goal | success given plan | "
+             f"model error ({unit}) | planning s / episode |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in table:
+        lines.append(f"| {r['arm']} | {r['iteration']} | {r['episodes']} | {r['data_used']:.0f} | {_ci(r, 'success')} | "
+                     f"{_ci(r, 'reach')} | {_ci(r, 'given')} | {_ci(r, 'model_error', 3)} | {fmt(r['planning_seconds'], 1)} |")
+    lines += ["", "## Paired tests (exact two-sided McNemar over (seed, evaluation episode))", "",
+              "Holm: over the primary pair (the decision), and over the closed-loop variant's pair, after "
+              f"iteration {last}.", "",
+              "| comparison | iteration | pairs | success a | success b | a - b [95 % CI] | a only / b only | p | Holm p |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for t in tests:
+        mark = " **(primary)**" if t["primary"] else ""
+        lines.append(f"| {t['comparison']}{mark} | {t['iteration']} | {t['pairs']} | {fmt(t['a'])} | {fmt(t['b'])} | "
+                     f"{fmt(t['difference'])} [{fmt(t['diff_low'])}, {fmt(t['diff_high'])}] | {t['a_only']} / {t['b_only']} | "
+                     f"{fmt_p(t['p_mcnemar'])} | {fmt_p(t['p_holm']) if 'p_holm' in t else ''} |")
+    lines += ["", "## The online data, the fine-tune and the MDE (per iteration; descriptive)", "",
+              "Means over the complete runs' seeds: the online episodes' success, the share of the iteration's "
+              "new transitions in contact, the share of all data so far below gamma after the fine-tune, the "
+              "MDE's held-out calibration (the previous iteration's MDE on this iteration's episodes: mean "
+              "predicted / mean label, free space and contact; the share of its accepted edges whose label is "
+              "above d_max), and the seconds of the iteration's fine-tune, planning and simulation.", "",
+              "| arm | iteration | seeds | transitions | online success | contact share | below gamma | MDE labels < d_max | "
+              "MDE free pred / label | MDE contact pred / label | accepted above d_max | fine-tune s | planning s | simulation s |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in series["iterations"]:
+        lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {fmt(r['transitions'], 0)} | {fmt(r['online_success'])} | "
+                     f"{fmt(r['contact_share'])} | {fmt(r['below_gamma'])} | {fmt(r['labels_below_d_max'])} | "
+                     f"{fmt(r['mde_free_space_predicted'], 3)} / {fmt(r['mde_free_space_label'], 3)} | "
+                     f"{fmt(r['mde_contact_predicted'], 3)} / {fmt(r['mde_contact_label'], 3)} | "
+                     f"{fmt(r['mde_accepted_above_d_max'])} | {fmt(r['finetune_seconds'], 1)} | "
+                     f"{fmt(r['planning_seconds'], 1)} | {fmt(r['simulation_seconds'], 1)} |")
+    if series["heldout"]:
+        lines += ["", f"## Held-out one-step error ({unit}; iteration -1 = the pre-trained model)", "",
+                  "| arm | iteration | seeds | free space [95 % CI] | contact [95 % CI] |", "| --- | --- | --- | --- | --- |"]
+        for r in series["heldout"]:
+            lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {_ci(r, 'free_mean', 3)} | {_ci(r, 'contact_mean', 3)} |")
+    lines += ["", "## The evaluation planners' trees (descriptive)", "",
+              "| arm | iteration | plans | tree size median / p90 | not progressing | time cap | extension limit | goal reached (in the model) |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for arm, arm_runs in arms.items():
+        for it in its:
+            recs = [q for ev in arm_runs.values() for (i, _), r in ev.items() if i == it for q in r.get("plan_records", [])]
+            if not recs:
+                continue
+            sizes = np.array([q["tree_size"] for q in recs], float)
+            share = {k: np.mean([q["stop_reason"] == k for q in recs]) for k in
+                     ("not_progressing", "time_limit", "max_extensions", "goal_reached")}
+            lines.append(f"| {arm} | {it} | {len(recs)} | {np.median(sizes):.0f} / {np.percentile(sizes, 90):.0f} | "
+                         f"{share['not_progressing']:.2f} | {share['time_limit']:.2f} | {share['max_extensions']:.2f} | "
+                         f"{share['goal_reached']:.2f} |")
+    never = None
+    if domain == "rope" and f"{base}/all_data" in arms:
+        ev = [r for v in arms[f"{base}/all_data"].values() for (i, _), r in v.items() if i == last]
+        never = float(np.mean([int(r.get("plans_reaching_goal", 0)) > 0 for r in ev]))
+        lines += ["", f"**\"AllData never finds paths\"** (pre-registered reading: at most 5 % of AllData's evaluation "
+                      f"episodes after iteration {last} have a plan reaching the goal in the model): {never:.3f} of "
+                      f"{len(ev)} episodes" + ("" if tier_complete else " (interim)") + "."]
+    seeds_done = sorted(set.intersection(*(set(arms.get(a, {})) for a in base_arms)))
+    lines += ["", f"**Pre-registered decision** (FOCUS above both baselines after iteration {last}, Holm p < 0.05, "
+              f"on the complete {base} tier of seeds {list(V3_SEEDS)}): "
+              + (("the paper's claim **holds**." if holds else "the paper's claim **does not hold** here.")
+                 if tier_complete else
+                 f"**not decided**: the {base} tier is incomplete (all three methods complete for seeds "
+                 f"{seeds_done}); the tables above are interim and descriptive.")]
+    text = "\n".join(lines) + "\n"
+    atomic_write_bytes(out / "study.md", text.encode())
+    atomic_write_bytes(out / "study.json", json.dumps(
+        {"study": "v3", "domain": domain, "evaluated": its, "arms": seeds_of, "not_counted": missing, "table": table,
+         "tests": tests, "series": series, "all_data_episodes_with_a_path_at_last": never,
+         "tier_complete": tier_complete, "decision_holds": holds if tier_complete else None},
+        indent=1, default=float).encode())
+    print(text)
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="verb", required=True)
     r = sub.add_parser("run", help="run (or resume) the study's runs in the pre-registered order")
+    r.add_argument("--study", choices=("v2", "v3"), required=True,
+                   help="v2: issue 13's study (the online phase before issue 25); v3: issue 26's confirmatory study")
     r.add_argument("--root", required=True, help="study folder (one sub-folder per tier)")
-    r.add_argument("--iterations", type=int, required=True, help="online iterations per run (pre-registered rule)")
-    r.add_argument("--tiers", default=None, help=f"comma-separated subset of {','.join(TIERS)} "
-                                                  "(default: the pre-registered rope tiers, in order; water and the exploratory dmax_gamma only when named)")
+    r.add_argument("--iterations", type=int, default=None,
+                   help="v2 only: online iterations per run (pre-registered rule); v3's are fixed (20)")
+    r.add_argument("--tiers", default=None, help=f"comma-separated subset of the study's tiers (v2: {','.join(TIERS)}, "
+                                                  "default the pre-registered rope tiers, water and the exploratory "
+                                                  f"dmax_gamma only when named; v3: {','.join(V3_TIERS)}, default all, in order)")
     r.add_argument("--parallel", type=int, default=2, help="runs at a time (one process each, one thread)")
-    q = sub.add_parser("report", help="tables, tests and figures from the run folders")
-    q.add_argument("--root", required=True)
+    r.add_argument("--heldout-rope", default=None, help="v3: the rope's pre-registered held-out target set")
+    r.add_argument("--heldout-water", default=None, help="v3: the watering domain's pre-registered held-out target set")
+    r.add_argument("--digests", default=None, help="v3: where the runs' digests are written and looked up "
+                                                   "(a checkout's docs/results; default ROOT/digests)")
+    q = sub.add_parser("report", help="tables, tests and figures from the run folders (v2) or digests (v3)")
+    q.add_argument("--study", choices=("v2", "v3"), required=True)
+    q.add_argument("--root", default=None, help="v2: the study folder")
+    q.add_argument("--digests", default=None, help="v3: the folder holding online_<domain>_v3/runs (docs/results)")
     q.add_argument("--out", required=True)
     q.add_argument("--domain", choices=("rope", "water"), default="rope")
-    q.add_argument("--heldout", default=None, help="(recorded in the command line; run experiments/online_report.py "
+    q.add_argument("--heldout", default=None, help="v2: (recorded in the command line; run experiments/online_report.py "
                                                    "--heldout per tier for the held-out error tables)")
     args = p.parse_args(argv)
     if args.verb == "run":
-        if args.iterations < 1 or args.parallel < 1:
-            print("online_study: --iterations and --parallel must be >= 1", file=sys.stderr)
+        if args.study == "v2" and (args.iterations is None or args.iterations < 1):
+            print("online_study: --iterations: v2 needs --iterations >= 1", file=sys.stderr)
+            return 2
+        if args.study == "v3" and args.iterations not in (None, V3_ITERATIONS):
+            print(f"online_study: --iterations: v3's runs have {V3_ITERATIONS} iterations (pre-registered)", file=sys.stderr)
+            return 2
+        if args.parallel < 1:
+            print("online_study: --parallel must be >= 1", file=sys.stderr)
             return 2
         from focus_drake.interrupts import ctrl_c_once
 
         # A second Ctrl-C during the clean-up is ignored (focus_drake.interrupts).
         with ctrl_c_once(keep_ignoring=argv is None):
             try:
-                return run(args)
+                return run(args) if args.study == "v2" else run_v3(args)
             except KeyboardInterrupt:  # Ctrl-C: the pool's workers are ended, every file is atomic
                 print(f"online_study: interrupted; the same command resumes from {args.root}",
                       file=sys.stderr, flush=True)
                 return 130
-    return report(args)
+    if args.study == "v2":
+        if not args.root:
+            print("online_study report: --root: v2 reads the study's run folders", file=sys.stderr)
+            return 2
+        return report(args)
+    if not args.digests:
+        print("online_study report: --digests: v3 reads the runs' digests (docs/results)", file=sys.stderr)
+        return 2
+    return report_v3(args)
 
 
 if __name__ == "__main__":

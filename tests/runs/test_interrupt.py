@@ -164,7 +164,7 @@ def test_ctrl_c_of_pretrain_is_one_line_and_writes_nothing(pretrained, tmp_path)
 
 def test_ctrl_c_of_the_online_study_is_one_line(tmp_path):
     root = tmp_path / "study"
-    rc, err, kids = interrupt([sys.executable, str(ROOT / "experiments" / "online_study.py"), "run", "--root",
+    rc, err, kids = interrupt([sys.executable, str(ROOT / "experiments" / "online_study.py"), "run", "--study", "v2", "--root",
                                str(root), "--iterations", "1", "--tiers", "primary", "--parallel", "2"],
                               lambda *_: len(list(root.glob("*/*/config.json"))) >= 1)
     assert kids and rc == 130 and "Traceback" not in err, err

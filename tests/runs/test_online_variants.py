@@ -164,6 +164,43 @@ def test_study_jobs_follow_the_preregistration(tmp_path):
     assert all(c["gamma"] is None and c["d_max"] is None for c in by.values())  # the checkpoint's
 
 
+def test_v3_study_jobs_follow_the_preregistration(tmp_path):
+    """Issue 26's study (docs/online.md, "Pre-registered: the confirmatory online study"): the
+    tiers in order, seed-major, fresh seeds, the pinned online phase, and each variant changing
+    only what the pre-registration says."""
+    from dataclasses import asdict
+
+    from focus_drake.runs.online.config import OnlineConfig
+
+    s = _study()
+    jobs = s.study_jobs_v3(tmp_path)
+    names = [(j["tier"], j["method"], j["seed"]) for j in jobs]
+    assert names[:4] == [("primary", "focus", 200), ("primary", "all_data", 200),
+                         ("primary", "all_data_no_mde", 200), ("primary", "focus", 201)]
+    assert [t for t in dict.fromkeys(j["tier"] for j in jobs)] == ["primary", "water", "closed_loop", "dmax_gamma"]
+    assert len(jobs) == 15 + 15 + 15 + 10
+    # fresh seeds: none of the v2 study's (0-4, 100-104), its pilot's (90) or issue 25's pilots' (0)
+    assert {j["seed"] for j in jobs} == {200, 201, 202, 203, 204}
+    assert not {j["seed"] for j in jobs} & ({k[1]["seed"] for k in s.study_jobs(tmp_path, 8)} | {90})
+    assert {j["eval_episodes"] for j in jobs} == {24} and {tuple(j["eval_iterations"]) for j in jobs} == {(0, 6, 13, 19)}
+    assert {j["eval_plan_limit_s"] for j in jobs} == {300.0}  # the training planner's safety cap
+    by = {(j["tier"], j["method"], j["seed"]): j["config"] for j in jobs}
+    pinned = {k: v for k, v in by["primary", "focus", 200].items() if k in s.V3_ONLINE_PHASE}
+    assert pinned == s.V3_ONLINE_PHASE
+    assert by["primary", "focus", 200]["scenario"] == "target_rope_bay2" and by["primary", "focus", 200]["iterations"] == 20
+    assert by["water", "all_data", 203]["episodes_per_iteration"] == 27 and by["water", "focus", 200]["phi"] == "5j+3"
+    differ = lambda a, b: {k for k in by[a] if by[a][k] != by[b][k]}  # noqa: E731
+    assert differ(("closed_loop", "all_data", 202), ("primary", "all_data", 202)) == {"execution"}
+    assert differ(("dmax_gamma", "focus", 204), ("primary", "focus", 204)) == {"d_max"}
+    assert by["dmax_gamma", "focus", 204]["d_max"] == s.GAMMA_ROPE
+    assert {k[1] for k in by if k[0] == "dmax_gamma"} == {"focus", "all_data"}
+    # every field is pinned or set by the study: a later change of a default cannot reach it
+    free = set(asdict(OnlineConfig())) - set(s.V3_ONLINE_PHASE)
+    assert free == {"method", "scenario", "pretrained", "iterations", "episodes_per_iteration", "seed", "phi"}
+    assert s.v3_digest_path(tmp_path, "water", "focus", 201) == \
+        tmp_path / "online_water_v3" / "runs" / "water" / "focus_seed201.json.gz"
+
+
 def test_tier_figure_compares_the_same_seeds():
     """A partial tier's figure draws the base tier on the tier's own finished seeds only, and a
     tier on seeds of its own (the exploratory dmax_gamma, seeds 100-104) is drawn alone."""
