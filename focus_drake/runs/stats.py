@@ -79,11 +79,20 @@ def two_level_bootstrap_ci(per_group: dict, samples: int = 10000, seed: int = 0)
         return float("nan"), float("nan"), float("nan")
     mean = float(np.mean(np.concatenate(arrays)))
     rng = np.random.default_rng(seed)
-    stats = np.empty(samples)
-    for i in range(samples):
-        picks = rng.integers(0, len(arrays), len(arrays))
-        vals = [arrays[k][rng.integers(0, arrays[k].size, arrays[k].size)] for k in picks]
-        stats[i] = np.mean(np.concatenate(vals))
+    # Vectorised over the samples (the loop is over the groups): slot j of sample i holds group
+    # picks[i, j], whose values are redrawn with replacement; the sample's statistic is the mean of
+    # all values its slots drew. (Before 23 Dec 2026 a Python loop over the samples drew the same
+    # distribution from another random stream: recomputed CIs differ from older reports by
+    # Monte Carlo noise only.)
+    sizes = np.array([a.size for a in arrays])
+    picks = rng.integers(0, len(arrays), size=(samples, len(arrays)))
+    sums = np.zeros(picks.shape)
+    for k, a in enumerate(arrays):
+        slots = picks == k
+        n = int(slots.sum())
+        if n:
+            sums[slots] = a[rng.integers(0, a.size, size=(n, a.size))].sum(axis=1)
+    stats = sums.sum(axis=1) / sizes[picks].sum(axis=1)
     lo, hi = np.percentile(stats, [2.5, 97.5])
     return mean, float(lo), float(hi)
 

@@ -187,3 +187,24 @@ def test_sweep_refuses_eval_iterations_beyond_its_runs_before_anything_runs(tmp_
         sweep_module.sweep(tmp_path / "s", base, ["focus"], [0], progress=False,
                            eval_iterations=[0, 9])
     assert not (tmp_path / "s").exists()
+
+
+def test_two_level_bootstrap_ci_matches_the_per_sample_procedure():
+    """The vectorised two-level bootstrap draws the distribution the per-sample loop it replaced
+    draws (groups with replacement, then values within each drawn group): same CI up to Monte
+    Carlo noise, on groups of unequal sizes."""
+    from focus_drake.runs.stats import two_level_bootstrap_ci
+
+    gen = np.random.default_rng(5)
+    data = {s: gen.normal(s * 0.3, 1.0, size=n) for s, n in enumerate((24, 10, 40, 3, 24))}
+    rng = np.random.default_rng(1)
+    arrays = list(data.values())
+    stats = []
+    for _ in range(20000):
+        picks = rng.integers(0, len(arrays), len(arrays))
+        stats.append(np.mean(np.concatenate([arrays[k][rng.integers(0, arrays[k].size, arrays[k].size)] for k in picks])))
+    ref_lo, ref_hi = np.percentile(stats, [2.5, 97.5])
+    mean, lo, hi = two_level_bootstrap_ci(data, samples=20000)
+    assert mean == pytest.approx(np.mean(np.concatenate(arrays)))
+    assert lo == pytest.approx(ref_lo, abs=0.03) and hi == pytest.approx(ref_hi, abs=0.03)
+    assert hi - lo > 0.3  # the seeds' means differ: the CI is wide, not the episodes' alone

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -189,6 +190,41 @@ def reference(pretrained, tmp_path_factory):
 def reference_run(reference):
     """The tiny run's folder (the reference for the multi-worker, resume and extension tests)."""
     return reference[0]
+
+
+def test_study_digest_of_a_finished_run(pretrained, reference_run, tmp_path):
+    """experiments/online_study.py's digest, what the v3 study commits per run: every record of
+    the run, the held-out error of each iteration's model, the run-folder check, and a round
+    trip through the gzipped file."""
+    import importlib.util
+
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.learning.trainer import one_step_errors
+
+    path = Path(__file__).resolve().parents[2] / "experiments" / "online_study.py"
+    spec = importlib.util.spec_from_file_location("online_study", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    run = tmp_path / "run"
+    shutil.copytree(reference_run, run)
+    heldout = pretrained.parent / "source"
+    d = study.digest_run(run, "primary", heldout=heldout, seconds=1.5)
+    assert d["check_run_folder"] == "passed" and d["tier"] == "primary" and d["seconds"] == 1.5
+    assert d["config_json"] == json.loads((run / "config.json").read_text())
+    assert [r["iteration"] for r in d["iterations"]] == [0, 1] and len(d["episodes"]) == 4
+    assert [r["iteration"] for r in d["heldout"]["rows"]] == [-1, 0, 1]
+    data = load_transitions(heldout)
+    assert d["heldout"]["transitions"] == len(data)
+    for row, model in zip(d["heldout"]["rows"], [pretrained, run / "models" / "dynamics_000.pt"]):
+        e, _ = one_step_errors(load_dynamics(model), data)
+        assert row["all_mean"] == pytest.approx(float(e.mean()))
+    out = tmp_path / "digests" / "x.json.gz"
+    study.write_digest(out, d)
+    assert study.read_digest(out) == json.loads(json.dumps(d))
+    # A folder that does not pass the run-folder check is not digested.
+    (run / "models" / "dynamics_001.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(Exception, match="dynamics_001.pt"):
+        study.digest_run(run, "primary", heldout=heldout)
 
 
 @pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not

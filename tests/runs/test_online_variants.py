@@ -244,3 +244,77 @@ def test_online_report_states_the_thresholds_the_runs_used():
     assert text == "gamma 0.0511 (checkpoint source_rope), d_max 0.02554 (checkpoint source_rope x 0.5)"
     old = {"a": {"config": {"gamma": 0.08, "d_max": None}, "thresholds": {}}}
     assert report._thresholds(old) == "gamma 0.08, d_max not recorded"
+
+
+def _synthetic_digest(tier, method, seed, success):
+    """A v3 digest with hand-made records (the report's input format): evaluation success from
+    ``success(iteration, episode)``; AllData's plans never reach the goal."""
+    reach = 0 if method == "all_data" else 1
+    evaluation = [{"iteration": it, "eval_episode": e, "success": bool(success(it, e)), "plans": 1,
+                   "plans_reaching_goal": reach, "model_error": 0.1, "data_used": 10 * it, "planning_seconds": 1.0,
+                   "transitions": 5, "plan_records": [{"tree_size": 10 + e, "stop_reason": "goal_reached"}]}
+                  for it in (0, 6, 13, 19) for e in range(24)]
+    cal = {"free_space": {"mean_label": 0.02, "mean_predicted": 0.01, "ratio_of_means": 0.5},
+           "contact": {"mean_label": 0.2, "mean_predicted": 0.05, "ratio_of_means": 0.25}, "accepted_above_d_max": 0.1}
+    iterations = [{"iteration": i, "fraction_below_gamma": 0.5, "transitions": 10 * (i + 1), "seconds": 2.0,
+                   "mde": {"labels_below_d_max": 0.3}, "mde_calibration": {"held_out": cal if i else None}}
+                  for i in range(20)]
+    episodes = [{"iteration": i, "success": k < 5, "transitions": 4, "contact_transitions": 1, "planning_seconds": 1.0,
+                 "sim_seconds": 2.0} for i in range(20) for k in range(10)]
+    heldout = {"rows": [{"iteration": i, "free_mean": 0.05 - 0.001 * i, "contact_mean": 0.3} for i in range(-1, 20)]}
+    return {"format": 1, "study": "v3", "tier": tier, "run": f"{method}_seed{seed}",
+            "config_json": {"config": {"method": method, "seed": seed}}, "iterations": iterations,
+            "episodes": episodes, "evaluation": evaluation, "heldout": heldout}
+
+
+def test_v3_report_applies_the_preregistered_decision(tmp_path):
+    """The v3 report from digests: the primary pair after iteration 19 with exact McNemar and
+    Holm, the decision only on the complete tier, "AllData never finds paths" as pre-registered,
+    and the per-iteration tables."""
+    import json
+
+    s = _study()
+    success = {"focus": lambda it, e: it == 19 or e < 6, "all_data": lambda it, e: e < 6,
+               "all_data_no_mde": lambda it, e: e < 12}
+    for seed in s.V3_SEEDS:
+        for method in s.METHODS:
+            s.write_digest(s.v3_digest_path(tmp_path, "primary", method, seed),
+                           _synthetic_digest("primary", method, seed, success[method]))
+    out = tmp_path / "report"
+    assert s.main(["report", "--study", "v3", "--digests", str(tmp_path), "--out", str(out)]) == 0
+    res = json.loads((out / "study.json").read_text())
+    prim = {t["comparison"]: t for t in res["tests"] if t["primary"]}
+    assert set(prim) == {"FOCUS vs AllData", "FOCUS vs AllDataNoMDE"}
+    assert prim["FOCUS vs AllData"]["pairs"] == 120 and prim["FOCUS vs AllData"]["a_only"] == 90
+    assert prim["FOCUS vs AllDataNoMDE"]["a_only"] == 60 and prim["FOCUS vs AllDataNoMDE"]["b_only"] == 0
+    assert prim["FOCUS vs AllData"]["a"] == 1.0 and prim["FOCUS vs AllData"]["b"] == 0.25
+    assert all(t["p_holm"] < 1e-6 for t in prim.values())
+    assert res["tier_complete"] and res["decision_holds"] is True
+    assert res["all_data_episodes_with_a_path_at_last"] == 0.0
+    text = (out / "study.md").read_text()
+    assert "the paper's claim **holds**" in text and "AllData never finds paths" in text
+    held = [r for r in res["series"]["heldout"] if r["arm"] == "primary/focus"]
+    assert [r["iteration"] for r in held][:2] == [-1, 0] and held[0]["free_mean"] == pytest.approx(0.051)
+    it1 = next(r for r in res["series"]["iterations"] if r["arm"] == "primary/focus" and r["iteration"] == 1)
+    assert it1["mde_free_space_ratio"] == pytest.approx(0.5) and it1["contact_share"] == pytest.approx(0.25)
+    for name in ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png"):
+        assert (out / name).stat().st_size > 10_000, name
+    # A baseline as good as FOCUS: the claim does not hold (the rule itself, without figures).
+    for seed in s.V3_SEEDS:
+        s.write_digest(s.v3_digest_path(tmp_path, "primary", "all_data_no_mde", seed),
+                       _synthetic_digest("primary", "all_data_no_mde", seed, success["focus"]))
+
+    def decide():
+        arms, _ = s.v3_arms(s.load_digests(tmp_path, "rope"))
+        return s.v3_decision(arms, s.v3_tests(arms, "rope"), "rope")
+
+    assert decide() == (True, False)
+    # One run missing: interim, no decision.
+    s.v3_digest_path(tmp_path, "primary", "all_data", 204).unlink()
+    assert decide() == (False, None)
+    # ... also when its digest lacks evaluation episodes (an unfinished evaluation is not counted)
+    d = _synthetic_digest("primary", "all_data", 204, success["all_data"])
+    d["evaluation"] = d["evaluation"][:-1]
+    s.write_digest(s.v3_digest_path(tmp_path, "primary", "all_data", 204), d)
+    arms, missing = s.v3_arms(s.load_digests(tmp_path, "rope"))
+    assert missing == ["primary/all_data_seed204 (95/96 evaluation episodes)"] and decide() == (False, None)
