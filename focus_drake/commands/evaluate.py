@@ -8,7 +8,9 @@ def add_arguments(p):
                    help="online run folder(s) of one scenario, each once (pooled: one row per "
                         "method and iteration)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per iteration (default 10)")
-    p.add_argument("--plan-time-limit", type=float, default=15.0, help="planner time limit of each plan, s (default 15)")
+    p.add_argument("--plan-time-limit", type=float, default=None,
+                   help="time cap of each plan, s (default: the run's planner_time_limit_s, 300 with the "
+                        "defaults; plans stop by the planner's own rule well before it)")
     p.add_argument("--iterations", default=None, help="iterations to evaluate, e.g. 0,4,9 (default: every fine-tuned one)")
     p.add_argument("--figure", default=None, help="write the Fig. 4-like figure here (default: evaluation.png in the first --run)")
     p.add_argument("--workers", type=int, default=1,

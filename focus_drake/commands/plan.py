@@ -24,8 +24,9 @@ def add_arguments(p):
     p.add_argument("--task", type=int, default=0, help="index of the scenario's task (default 0)")
     p.add_argument("--record", default="plan_replay.html", help="HTML replay to write (default plan_replay.html)")
     p.add_argument("--attempts", type=int, default=3, help="plan-then-execute attempts (default 3)")
-    p.add_argument("--plan-time-limit", type=float, default=15.0,
-                   help="planner time limit of each plan, s (default 15)")
+    p.add_argument("--plan-time-limit", type=float, default=None,
+                   help="time cap of each plan, s (default: OnlineConfig's planner_time_limit_s, 300; "
+                        "the planner stops by its own rule well before it)")
     p.add_argument("--seed", type=int, default=0,
                    help="random seed of the planner's sampling (default 0)")
 
@@ -80,9 +81,9 @@ def run(args) -> int:
                                           checkpoint=model)))
     else:  # no d_max to report: without an MDE the planner has no constraint on the model error
         print("no MDE (--mde): the planner trusts the model everywhere (no d_max)")
-    cfg = OnlineConfig(pretrained=model, attempts_per_episode=args.attempts,
-                       planner_time_limit_s=args.plan_time_limit, scenario=args.scenario,
-                       d_max=args.d_max)
+    cap = {} if args.plan_time_limit is None else {"planner_time_limit_s": args.plan_time_limit}
+    cfg = OnlineConfig(pretrained=model, attempts_per_episode=args.attempts, scenario=args.scenario,
+                       d_max=args.d_max, **cap)
     metrics = record_episode(env, models, tasks[args.task], cfg, args.record,
                              rng=np.random.default_rng(args.seed), evaluation=True)
     unit = f" {env.domain.error_unit}" if env.domain.error_unit else ""  # water: fractions

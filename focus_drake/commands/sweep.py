@@ -29,8 +29,9 @@ def add_arguments(p):
     p.add_argument("--eval-episodes", type=int, default=10,
                    help="evaluation episodes per fine-tuned iteration of each run, with the frozen "
                         "models (default 10)")
-    p.add_argument("--eval-plan-time-limit", type=float, default=15.0,
-                   help="planner time limit of an evaluation episode's plans, s (default 15)")
+    p.add_argument("--eval-plan-time-limit", type=float, default=None,
+                   help="time cap of an evaluation episode's plans, s (default: the runs' "
+                        "--planner-time-limit-s, 300 with the defaults)")
     p.add_argument("--eval-iterations", default=None,
                    help="evaluate only these iterations, e.g. 0,4,9 (default: every fine-tuned one)")
     p.add_argument("--no-progress", action="store_true",

@@ -58,7 +58,7 @@ def parse_iterations(text) -> list[int] | None:
     return sorted(set(parse_seeds(text, "iterations")))
 
 
-def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit_s: float,
+def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit_s: float | None,
             eval_iterations=None) -> list[dict]:
     """Run (or resume) one online run and evaluate it (every fine-tuned iteration, or only
     ``eval_iterations``); returns its evaluation rows."""
@@ -122,7 +122,7 @@ def finished_rows(run_dir, config_dict: dict, eval_episodes: int, eval_iteration
     return rows
 
 
-def sweep_jobs(root, base, methods, seeds, eval_episodes=10, plan_time_limit_s=15.0, eval_iterations=None):
+def sweep_jobs(root, base, methods, seeds, eval_episodes=10, plan_time_limit_s=None, eval_iterations=None):
     """The (run_dir, config, ...) arguments of every run, seed-major."""
     jobs = []
     for seed in seeds:
@@ -134,7 +134,7 @@ def sweep_jobs(root, base, methods, seeds, eval_episodes=10, plan_time_limit_s=1
 
 
 def sweep(root, base: "OnlineConfig", methods, seeds, workers: int = 2, executor: str = "local",
-          eval_episodes: int = 10, plan_time_limit_s: float = 15.0, progress: bool = True,
+          eval_episodes: int = 10, plan_time_limit_s: float | None = None, progress: bool = True,
           eval_iterations=None, address: str | None = None, num_cpus: float = 1.0,
           max_retries: int = 3) -> list[dict]:
     """Every method x seed run (seed-major order, so a sweep stopped early has all methods of

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from focus_drake.data import list_trajectories, load_transitions
-from focus_drake.online import OnlineConfig, OnlineRun, RunError, completed_episodes, read_episode_rows
+from focus_drake.online import OnlineConfig, OnlineRun, RunError, completed_episodes, read_config, read_episode_rows
 
 
 @pytest.fixture(scope="module")
@@ -190,6 +190,19 @@ def reference(pretrained, tmp_path_factory):
 def reference_run(reference):
     """The tiny run's folder (the reference for the multi-worker, resume and extension tests)."""
     return reference[0]
+
+
+def test_evaluation_plans_with_the_runs_cap_by_default(reference_run, tmp_path):
+    """Without a plan limit, evaluation plans with the run's own planner_time_limit_s (a cap,
+    120 s in the tiny config; it was a fixed 15 s), and each row records the cap it ran with."""
+    from focus_drake.online import evaluate_run
+
+    run = tmp_path / "run"
+    shutil.copytree(reference_run, run, ignore=shutil.ignore_patterns("evaluation"))
+    (row,) = evaluate_run(run, 1, iterations=[0], progress=False)
+    assert row["plan_time_limit_s"] == read_config(run).planner_time_limit_s == 120.0
+    (row,) = evaluate_run(run, 1, iterations=[1], plan_time_limit_s=60.0, progress=False)
+    assert row["plan_time_limit_s"] == 60.0
 
 
 def test_study_digest_of_a_finished_run(pretrained, reference_run, tmp_path):

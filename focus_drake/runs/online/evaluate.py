@@ -20,11 +20,12 @@ from focus_drake.runs.online.workers import EpisodePool, _check_workers
 from focus_drake.threads import use_thread_policy
 
 
-def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, plan_time_limit_s: float = 15.0,
+def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, plan_time_limit_s: float | None = None,
                  progress: bool = True, env=None, workers: int = 1) -> list[dict]:
     """Episodes on the scenario's fixed tasks with each iteration's frozen models, no random
-    accepts, a longer plan timeout, replanning when the observed error exceeds
-    ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode
+    accepts, the run's planner (``plan_time_limit_s`` None: its ``planner_time_limit_s``, a
+    safety cap under the original's stop rule, recorded in each row), replanning when the
+    observed error exceeds ``replan_error``. Resumable: results go to evaluation/eval_III_EEE.json one per episode
     (with the trajectory eval_III_EEE.npz and the plans eval_III_EEE_plans.npz, for replays).
     Iteration -1 (stored as 0 in the table) is the pre-trained model; iteration i uses the
     models fine-tuned after online iteration i. ``workers`` > 1 runs the episodes in worker
@@ -39,6 +40,8 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
         raise RunError(f"{run_dir}: no fine-tuned iteration {format_numbers(missing)} to evaluate "
                        f"(finished: {format_numbers(done_its) or 'none yet'})")
     use_thread_policy(cfg.torch_threads)
+    if plan_time_limit_s is None:
+        plan_time_limit_s = cfg.planner_time_limit_s
     workers = _check_workers(workers)
     if env is None and workers == 1:
         from focus_drake.runs.registry import make_environment
@@ -71,7 +74,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
         atomic_save_npz(path.with_suffix(".npz"), **traj)
         save_plans(path.with_name(path.stem + "_plans.npz"), plans, domain)
         metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
-                       data_used=records[it]["transitions"])
+                       data_used=records[it]["transitions"], plan_time_limit_s=plan_time_limit_s)
         # JSON has no NaN: a value that is not a number (the model error of an episode that
         # executed nothing) is null, as the tables read it (runs.stats.episode_metrics).
         metrics = {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in metrics.items()}
