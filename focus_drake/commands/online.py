@@ -78,6 +78,8 @@ FIELD_HELP = {
     "async_finetune": "fine-tune iteration i in a background process while iteration i+1's episodes "
                       "run with the models of iteration i-1",
     "torch_threads": "torch threads of the run's process (docs/threads.md)",
+    "inference_precision": "the networks' precision when planning: fp32, or bf16 where the CPU "
+                           "has native bf16 (fp32 elsewhere; recorded in config.json)",
 }
 
 # What "not given" (None) means for the OnlineConfig fields whose default is None.

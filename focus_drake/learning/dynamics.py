@@ -11,7 +11,9 @@ Two entry points:
 * ``forward(states, actions)`` - torch in, torch out, differentiable; used by the trainers
   (and chained for open-loop rollouts, :meth:`DynamicsModel.rollout`).
 * ``predict(states, actions)`` - numpy in, numpy (float64) out, batched, under
-  ``torch.inference_mode`` and float32 inside; used by planners and Drake systems.
+  ``torch.inference_mode`` and float32 inside (the network's layers in bf16 with
+  ``inference_precision = "bf16"``, :mod:`focus_drake.learning.precision`); used by planners
+  and Drake systems.
 """
 
 
@@ -23,6 +25,7 @@ from torch import nn
 
 from focus_drake.domains import Domain, get_domain
 from focus_drake.learning.normalization import Normalizer
+from focus_drake.learning.precision import ReducedCopies, check_precision
 from focus_drake.yaml_config import KeepsTuples
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
@@ -209,6 +212,10 @@ class DynamicsModel(nn.Module):
             nn.init.zeros_(self.absolute_layer.weight)
         else:
             self.absolute_layer = None
+        # predict()'s network precision: "fp32", or "bf16" (set it from
+        # precision.resolve_precision, which gives bf16 only on a CPU with native bf16)
+        self.inference_precision = "fp32"
+        self._reduced = ReducedCopies()
 
     # -- shapes and bookkeeping ---------------------------------------------------------
     @property
@@ -278,16 +285,25 @@ class DynamicsModel(nn.Module):
         return self
 
     # -- prediction ---------------------------------------------------------------------
-    def _network(self, x: torch.Tensor, frame) -> torch.Tensor:
-        if self.absolute_layer is None:
-            return self.net(x)
-        h = self.net[0](x) + self.absolute_layer(self.absolute_normalizer.normalize(self._absolute(frame)))
-        return self.net[1:](h)
+    def _network(self, x: torch.Tensor, frame, reduced: bool = False) -> torch.Tensor:
+        """The layers on normalised features; ``reduced``: their bf16 copies (float32 in and
+        out, inference only)."""
+        net, absolute = self.net, self.absolute_layer
+        if reduced:
+            net, absolute = self._reduced.get(net, absolute)
+        dtype = x.dtype
+        x = x.to(torch.bfloat16) if reduced else x
+        if absolute is None:
+            return net(x).to(dtype)
+        extra = self.absolute_normalizer.normalize(self._absolute(frame)).to(x.dtype)
+        return net[1:](net[0](x) + absolute(extra)).to(dtype)
 
-    def forward(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Predicted next states (B, state_dim), differentiable."""
+    def forward(self, states: torch.Tensor, actions: torch.Tensor, reduced: bool = False) -> torch.Tensor:
+        """Predicted next states (B, state_dim), differentiable (``reduced``: the layers in
+        bf16, for inference)."""
         feats, frame = self._frame_features(states, actions)
-        delta = self.output_normalizer.denormalize(self._network(self.input_normalizer.normalize(feats), frame))
+        delta = self.output_normalizer.denormalize(
+            self._network(self.input_normalizer.normalize(feats), frame, reduced))
         if frame is not None:
             delta = _rotate_xy(delta, frame[1], frame[2])
         return states + delta
@@ -311,8 +327,10 @@ class DynamicsModel(nn.Module):
         a = torch.from_numpy(np.ascontiguousarray(actions, dtype=np.float32).reshape(-1, self.action_dim))
         if s.shape[0] != a.shape[0]:
             raise ValueError(f"predict: {s.shape[0]} states but {a.shape[0]} actions")
+        reduced = check_precision("DynamicsModel.inference_precision",
+                                  self.inference_precision) == "bf16"
         with torch.inference_mode():
-            out = self(s, a).numpy().astype(np.float64)
+            out = self(s, a, reduced=reduced).numpy().astype(np.float64)
         return out[0] if single else out
 
     def errors(self, states, actions, next_states, batch_size: int = 8192) -> np.ndarray:

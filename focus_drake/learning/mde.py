@@ -46,6 +46,7 @@ from torch import nn
 
 from focus_drake.config_checks import check_choice
 from focus_drake.domains.base import Domain, get_domain
+from focus_drake.learning.precision import ReducedCopies, check_precision
 from focus_drake.numba_compile import kernel_array
 from focus_drake.voxels import (CROP_CHANNELS, CropSpec, PatchLayout, VoxelGrid,
                                 crop_base_index, crop_centres, crop_voxel_indices,
@@ -773,16 +774,34 @@ class MDENetwork(nn.Module):
         ``voxel_index`` (B,) (inference): the crops / first layer hold U <= B distinct rows and
         row b of the batch uses row ``voxel_index[b]`` of them (the voxel branch sees only the
         edge's start state, which the K candidates of one extension share)."""
-        h = self.state_mlp((features - self.feature_mean) / self.feature_std)
-        if self.cnn is not None:
+        h = self._layers(features, crops, first_layer, voxel_index,
+                         (self.state_mlp, self.cnn, self.head))
+        return self._output(h)
+
+    def _layers(self, features, crops, first_layer, voxel_index, layers) -> torch.Tensor:
+        """The head's output (B,) from ``layers`` = (state MLP, CNN, head): this network's
+        own or their bf16 copies (the normalisation and the output stay float32)."""
+        state_mlp, cnn, head = layers
+        dtype = next(head.parameters()).dtype
+        h = state_mlp(((features - self.feature_mean) / self.feature_std).to(dtype))
+        if cnn is not None:
             if first_layer is not None:
-                v = self.cnn.forward_from_first(first_layer)
+                v = cnn.forward_from_first(first_layer.to(dtype))
             elif crops is not None:
-                v = self.cnn(crops)
+                v = cnn(crops.to(dtype))
             else:
                 raise ValueError("MDENetwork: this network uses voxels but no crops were given")
             h = torch.cat([h, v if voxel_index is None else v[voxel_index]], dim=-1)
-        out = self.head(h).squeeze(-1)
+        return head(h).squeeze(-1).to(self.label_scale.dtype)
+
+    def forward_reduced(self, reduced: ReducedCopies, features, crops=None, first_layer=None,
+                        voxel_index=None) -> torch.Tensor:
+        """:meth:`forward` with the layers in bf16 (inference only; ``reduced`` keeps the
+        copies)."""
+        layers = reduced.get(self.state_mlp, self.cnn, self.head)
+        return self._output(self._layers(features, crops, first_layer, voxel_index, layers))
+
+    def _output(self, out: torch.Tensor) -> torch.Tensor:
         if self.config.output == "linear":
             return (out + math.log(2.0)) * self.label_scale
         return nn.functional.softplus(out) * self.label_scale
@@ -829,6 +848,10 @@ class ModelDeviationEstimator:
         # How the sparse path's inputs (first-layer pre-activation, features) are computed:
         # "numba" (compiled kernels) or "numpy" (the reference); the same numbers either way.
         self.inference_backend = "numba"
+        # The network's precision in predict_error: "fp32", or "bf16" (set it from
+        # learning.precision.resolve_precision: bf16 only on a CPU with native bf16)
+        self.inference_precision = "fp32"
+        self._reduced = ReducedCopies()
         self._sparse = None
 
     # -- inputs -------------------------------------------------------------------------
@@ -933,6 +956,8 @@ class ModelDeviationEstimator:
         if n == 0:
             return np.zeros(0)
         self.net.eval()
+        reduced = check_precision("ModelDeviationEstimator.inference_precision",
+                                  self.inference_precision) == "bf16"
         out = []
         # Chunks keep each crop tensor small enough to stay in cache.
         step = self.inference_batch_size
@@ -944,10 +969,12 @@ class ModelDeviationEstimator:
                     states[sl], np.asarray(actions)[sl], np.asarray(predicted_next)[sl], sparse,
                     previous_errors=None if previous_errors is None or not self.uses_previous_error
                     else previous_errors[sl])
-                if sparse:
-                    pred = self.net(feats, first_layer=voxels, voxel_index=index)
+                inputs = (dict(first_layer=voxels) if sparse else dict(crops=voxels))
+                if reduced:
+                    pred = self.net.forward_reduced(self._reduced, feats, voxel_index=index,
+                                                    **inputs)
                 else:
-                    pred = self.net(feats, voxels, voxel_index=index)
+                    pred = self.net(feats, voxel_index=index, **inputs)
                 out.append(pred.numpy().astype(float))
         return np.concatenate(out)
 

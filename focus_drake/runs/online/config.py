@@ -165,6 +165,10 @@ class OnlineConfig:
     replan_error: float = 0.25
     async_finetune: bool = False
     torch_threads: int = 1
+    # the networks' precision when planning and evaluating (learning.precision): "fp32", or
+    # "bf16", used only where the CPU has native bf16 (else fp32); what was detected and used
+    # is recorded in config.json ("inference"); the accuracy behind the default: docs/learning.md
+    inference_precision: str = "fp32"
 
     def validate(self, name=None) -> "OnlineConfig":
         """Every field in range and every choice known (InputError naming the field).
@@ -201,8 +205,11 @@ class OnlineConfig:
         if self.execution not in EXECUTIONS:
             raise InputError(f"{name('execution')}: unknown '{self.execution}'; known: "
                              f"{', '.join(EXECUTIONS)}")
+        from focus_drake.learning.precision import PRECISIONS
+
         for field, known in (("mde_labels", MDE_LABELS), ("mde_label_policy", MDE_LABEL_POLICIES),
-                             ("mde_output", ("softplus", "linear"))):
+                             ("mde_output", ("softplus", "linear")),
+                             ("inference_precision", PRECISIONS)):
             if getattr(self, field) not in known:
                 raise InputError(f"{name(field)}: unknown '{getattr(self, field)}'; known: "
                                  f"{', '.join(known)}")

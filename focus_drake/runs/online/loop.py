@@ -18,6 +18,7 @@ from focus_drake.data import (
     save_trajectory,
 )
 from focus_drake.runs.stats import finite_mean
+from focus_drake.learning.precision import precision_record
 from focus_drake.locks import FolderLock
 from focus_drake.runs.online.config import OnlineConfig, RunError, default_pretrained_for
 from focus_drake.runs.online.episode import online_episode, planning_problem
@@ -90,6 +91,7 @@ class OnlineRun:
             thresholds = run_thresholds(self.config)
             self.run_dir.mkdir(parents=True, exist_ok=True)
             atomic_write_json(cfg_path, {"config": asdict(self.config), "thresholds": thresholds,
+                                         "inference": precision_record(self.config.inference_precision),
                                          "versions": package_versions()})
         self.config.validate()
         if resume:

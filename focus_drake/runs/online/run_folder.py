@@ -190,17 +190,29 @@ def _count_transitions(run_dir, iteration, cfg) -> int:
     return int(load_json(path.read_text())["transitions"]) if path.exists() else 0
 
 
+def with_inference_precision(models: Models, cfg: OnlineConfig) -> Models:
+    """``models`` set to the run's inference precision (bf16 only on a CPU with native bf16:
+    :func:`focus_drake.learning.precision.resolve_precision`, as config.json records it)."""
+    from focus_drake.learning.precision import resolve_precision
+
+    used = resolve_precision(cfg.inference_precision)
+    for model in (models.dynamics, models.mde):
+        if model is not None and hasattr(model, "inference_precision"):
+            model.inference_precision = used
+    return models
+
+
 def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
     """The models the episodes of ``iteration`` plan with: those fine-tuned after iteration
     i-1 (i-2 with asynchronous fine-tuning), the pre-trained model before any."""
     source = models_source(cfg, iteration)
     if source < 0:
-        return Models(load_dynamics_checkpoint(cfg.pretrained, domain), None)
+        return with_inference_precision(Models(load_dynamics_checkpoint(cfg.pretrained, domain), None), cfg)
     dyn = load_dynamics_checkpoint(dynamics_path(run_dir, source), domain)
     mde = load_mde_checkpoint(mde_path(run_dir, source), domain) if cfg.uses_mde and mde_path(run_dir, source).exists() else None
     if cfg.uses_mde and mde is None and _episode_transitions(run_dir, (source + 1) * cfg.episodes_per_iteration) is not None:
         raise RunError(f"MDE checkpoint missing: {mde_path(run_dir, source)}")
-    return Models(dyn, mde)
+    return with_inference_precision(Models(dyn, mde), cfg)
 
 
 def frozen_models(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
@@ -209,7 +221,7 @@ def frozen_models(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
     dyn = load_dynamics_checkpoint(dynamics_path(run_dir, iteration), domain)
     mde = (load_mde_checkpoint(mde_path(run_dir, iteration), domain)
            if cfg.uses_mde and mde_path(run_dir, iteration).exists() else None)
-    return Models(dyn, mde)
+    return with_inference_precision(Models(dyn, mde), cfg)
 
 
 def _episode_transitions(run_dir: Path, num_episodes: int):
