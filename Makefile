@@ -31,7 +31,12 @@ test-fast: $(STAMP) browser
 
 test-all: test
 
+# The benchmarks' optional baseline (pyproject.toml's `bench` extra, the same pin): OMPL's
+# control RRT for benchmarks/planner_speed.py, which skips that figure without it.
+BENCH_EXTRA := ompl==2.0.1
+
 bench: $(STAMP)
+	$(PY) -m pip install --quiet --disable-pip-version-check "$(BENCH_EXTRA)"
 	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:

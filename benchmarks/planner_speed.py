@@ -1,7 +1,8 @@
-"""Planner speed: the batched RRT against an OMPL-style batch-1 loop, same models, same run.
+"""Planner speed: the batched RRT against OMPL's control RRT and a batch-1 loop, same run.
 
     .venv/bin/python benchmarks/planner_speed.py [--model NAME|PATH] [--mde PATH]
-        [--scenario target_rope] [--extensions-per-round E]
+        [--scenario target_rope] [--extensions-per-round E] [--ompl-seconds S]
+        [--bf16 auto|on|off]
     .venv/bin/python benchmarks/planner_speed.py --analytic
     .venv/bin/python benchmarks/planner_speed.py --pair focus_it7|phi_const_it7
 
@@ -18,8 +19,19 @@ inverse kinematics), on one torch thread:
     dynamics call and every MDE call is for ONE transition (the original's OMPL control-RRT
     loop), with the MDE if one is given -> ``ompl_style_batch1_propagations_per_s``, on a
     smaller extension budget per task;
+  * OMPL's own control RRT (``ompl.control.RRT`` from the PyPI wheel, the optional ``bench``
+    extra: ``pip install ompl==2.0.1``; ``make bench`` installs it) over the same models,
+    feasibility, MDE threshold and random accepts, a Python state propagator calling the models
+    at batch 1 (the peer a user would pick; see :func:`run_ompl_rrt`), ``--ompl-seconds`` per
+    task -> ``ompl_rrt_propagations_per_s`` and ``with_mde_vs_ompl_rrt_ratio``; without OMPL
+    installed these two lines are not printed (one line on stderr says so);
   * the ratios ``with_mde_vs_ompl_style_ratio`` (and without the MDE) and, for the bound, the
-    dynamics model's own throughput at batch 1 and at the batched planner's batch size.
+    dynamics model's own throughput at batch 1 and at the batched planner's batch size;
+  * bf16 inference (``--bf16``, :mod:`focus_drake.learning.precision`): the batched planner
+    again with both networks' layers in bf16 -> the same figures with a ``_bf16`` suffix and
+    ``bf16_vs_fp32_with_mde_ratio``; by default only where the CPU has native bf16
+    (``avx512_bf16`` / ``amx_bf16``); ``--bf16 on`` measures it emulated elsewhere, suffixed
+    ``_bf16_emulated``.
 
 ``--pair NAME``: a dynamics model and the MDE trained with it in one run of the issue-13
 online study, as the online loop plans with them (shipped in models/benchmark/, data card
@@ -42,6 +54,7 @@ analytic rope model and a sphere-region MDE in free space, and says so.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import sys
 import time
@@ -112,6 +125,12 @@ def parse_args(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mde-backend", choices=("numba", "numpy"), default="numba",
                         help="the MDE's inference backend (default numba; numpy: the reference)")
+    parser.add_argument("--ompl-seconds", type=float, default=1.0,
+                        help="time per task of OMPL's control RRT (default 1 s; 0: skip it)")
+    parser.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
+                        help="also measure the batched planner with bf16 inference (_bf16 "
+                             "figures): auto (default) where the CPU has native bf16, on: "
+                             "also emulated (slow, says so), off: never")
     args = parser.parse_args(argv)
     if args.goals < 1:
         parser.error(f"--goals must be >= 1, got {args.goals}")
@@ -158,7 +177,7 @@ def load_problem(args, domain, mde=None):
     """(starts (G, S), goals (G, 3), feasible, sampler, kwargs for plan())."""
     if not args.analytic:
         os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
-        from focus_drake.collect import make_environment
+        from focus_drake.runs.registry import make_environment
 
         try:
             env = make_environment(str(args.scenario))
@@ -217,6 +236,119 @@ def run_tasks(starts, goals, dynamics, mde, feasible, sampler, domain, config, s
         extensions += result.stats.extensions
     return dict(props=props, grow=grow, seconds=seconds, reached=reached, mde_edges=mde_edges,
                 extensions=extensions)
+
+
+OMPL_PIN = "ompl==2.0.1"  # the `bench` extra of pyproject.toml
+
+
+def ompl_available() -> bool:
+    try:
+        import ompl.control  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def run_ompl_rrt(starts, goals, dynamics, mde, feasible, sampler, domain, config, seed,
+                 seconds_per_task):
+    """OMPL's own control RRT (``ompl.control.RRT``, the PyPI wheel) over the same models,
+    feasibility, MDE threshold and random accepts, as a user would set it up from Python: the
+    state space is the full state (S) plus two entries the propagator writes (the edge passed
+    its checks; the MDE's predicted error, the next edge's previous error), bounded by the
+    task's start +- 0.6 m per coordinate; a control is the grippers' displacement, uniform in
+    +-max_displacement per coordinate and shortened to max_displacement per gripper (the
+    planner's sampler draws the direction uniformly on the sphere); one propagation (one
+    batch-1 dynamics call, the cheap feasibility stage, then a batch-1 MDE call, then the
+    inverse kinematics) per extension, 1 step per control; goal bias = the planner's; goal =
+    ``domain.goal_reached``. Each task runs ``seconds_per_task`` (or to its goal).
+    (propagations, seconds inside solve, goals reached)."""
+    from ompl import base as ob
+    from ompl import control as oc
+    from ompl import util as ou
+
+    from focus_drake.learning.thresholds import model_d_max
+
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    S, A = domain.state_dim, domain.action_dim
+    ref = np.asarray(domain.action_reference_indices, dtype=int)
+    step = float(getattr(sampler, "max_displacement", 0.10))
+    d_max = config.d_max if config.d_max is not None else model_d_max(dynamics, domain)
+    stages = getattr(feasible, "stages", None) or ((feasible,) if feasible else ())
+    uses_previous = bool(getattr(mde, "uses_previous_error", False))
+    props, seconds, reached = 0, 0.0, 0
+    for g, goal in enumerate(goals):
+        rng = np.random.default_rng((seed, g))
+        space = ob.RealVectorStateSpace(S + 2)
+        bounds = ob.RealVectorBounds(S + 2)
+        for i in range(S):
+            bounds.setLow(i, float(starts[g][i]) - 0.6)
+            bounds.setHigh(i, float(starts[g][i]) + 0.6)
+        bounds.setLow(S, 0.0), bounds.setHigh(S, 1.0)
+        bounds.setLow(S + 1, 0.0), bounds.setHigh(S + 1, 10.0)
+        space.setBounds(bounds)
+        cspace = oc.RealVectorControlSpace(space, A)
+        cbounds = ob.RealVectorBounds(A)
+        cbounds.setLow(-step), cbounds.setHigh(step)
+        cspace.setBounds(cbounds)
+        setup = oc.SimpleSetup(cspace)
+        si = setup.getSpaceInformation()
+        count = [0]
+
+        def propagate(start, control, duration, result):
+            count[0] += 1
+            s = np.fromiter((start[i] for i in range(S + 1 + 1)), float, S + 2)
+            u = np.fromiter((control[i] for i in range(A)), float, A).reshape(-1, 3)
+            norm = np.linalg.norm(u, axis=1, keepdims=True)
+            u = np.where(norm > step, u * (step / np.maximum(norm, 1e-12)), u)
+            state, action = s[None, :S], (s[ref] + u.reshape(-1))[None]
+            nxt = dynamics.predict(state, action)
+            ok = bool(np.all(np.isfinite(nxt)))
+            err = 0.0
+            if ok and stages:
+                ok = bool(stages[0](state, action, nxt)[0])
+            if ok and mde is not None:
+                kw = {"previous_errors": s[S + 1:S + 2]} if uses_previous else {}
+                err = float(np.asarray(mde.predict_error(state, action, nxt, **kw))[0])
+                ok = err < d_max or (config.random_accepts
+                                     and rng.random() < config.random_accept_prob)
+            for stage in stages[1:]:
+                ok = ok and bool(stage(state, action, nxt)[0])
+            for i in range(S):
+                result[i] = float(nxt[0, i])
+            result[S] = 1.0 if ok else 0.0
+            result[S + 1] = min(max(err, 0.0), 10.0)
+
+        setup.setStatePropagator(propagate)
+        setup.setStateValidityChecker(lambda state: state[S] > 0.5)
+
+        class Goal(ob.GoalRegion):
+            def __init__(self, si):
+                super().__init__(si)
+                self.setThreshold(float(domain.goal_tolerance))
+
+            def distanceGoal(self, state):
+                x = np.fromiter((state[i] for i in range(S)), float, S)
+                return float(domain.goal_distance(x[None], goal)[0])
+
+        start = si.allocState()
+        for i in range(S):
+            start[i] = float(starts[g][i])
+        start[S], start[S + 1] = 1.0, 0.0
+        setup.setStartState(start)
+        setup.setGoal(Goal(si))
+        planner = oc.RRT(si)
+        planner.setGoalBias(config.goal_bias)
+        setup.setPlanner(planner)
+        si.setPropagationStepSize(1.0)
+        si.setMinMaxControlDuration(1, 1)
+        t0 = time.perf_counter()
+        setup.solve(seconds_per_task)
+        seconds += time.perf_counter() - t0
+        props += count[0]
+        reached += bool(setup.haveExactSolutionPath())
+        del setup, planner, si, start, space, cspace, propagate, Goal
+        gc.collect()  # OMPL's objects refer to Python callables: free them before exit
+    return dict(props=props, grow=seconds, reached=reached)
 
 
 def model_throughput(dynamics, start, sampler, batch, seconds=1.0):
@@ -288,6 +420,42 @@ def run(args) -> int:
     if mde is not None:
         ompl_nomde = run_tasks(starts, goals, dynamics, None, feasible, sampler, domain,
                                ompl_cfg, args.seed, kwargs)
+    ompl_rrt = None
+    if args.ompl_seconds > 0 and not args.analytic and ompl_available():
+        ompl_rrt = run_ompl_rrt(starts, goals, dynamics, mde, feasible, sampler, domain, config,
+                                args.seed, args.ompl_seconds)
+        print(f"OMPL control RRT{' with the MDE' if mde is not None else ''}: "
+              f"{ompl_rrt['props']} propagations in {ompl_rrt['grow']:.1f} s, reached "
+              f"{ompl_rrt['reached']}/{len(goals)} in {args.ompl_seconds:g} s per task")
+    elif args.ompl_seconds > 0 and not args.analytic:
+        print(f"planner_speed: OMPL is not installed (pip install '{OMPL_PIN}', the `bench` "
+              "extra): ompl_rrt_propagations_per_s not measured", file=sys.stderr)
+    bf16 = None
+    from focus_drake.learning.precision import native_bf16
+
+    measure_bf16 = (args.bf16 == "on" or (args.bf16 == "auto" and native_bf16())) \
+        and hasattr(dynamics, "inference_precision")
+    if measure_bf16:
+        dynamics.inference_precision = "bf16"
+        if mde is not None:
+            mde.inference_precision = "bf16"
+        bf16 = {"native": native_bf16()}
+        bf16["nomde"] = run_tasks(starts, goals, dynamics, None, feasible, sampler, domain,
+                                  config, args.seed, kwargs)
+        if mde is not None:
+            timed_bf16 = TimedMDE(mde)
+            bf16["withmde"] = run_tasks(starts, goals, dynamics, timed_bf16, feasible, sampler,
+                                        domain, config, args.seed, kwargs)
+            bf16["mde_seconds"] = timed_bf16.seconds
+        dynamics.inference_precision = "fp32"
+        if mde is not None:
+            mde.inference_precision = "fp32"
+        print(f"bf16 inference ({'native' if bf16['native'] else 'EMULATED: this CPU has no native bf16'}): "
+              f"no MDE reached {bf16['nomde']['reached']}/{len(goals)}"
+              + (f", with the MDE {bf16['withmde']['reached']}/{len(goals)}" if mde is not None else ""))
+    elif args.bf16 == "auto":
+        print("planner_speed: this CPU has no native bf16 (avx512_bf16 / amx_bf16): the _bf16 "
+              "figures are not measured (--bf16 on measures them emulated)", file=sys.stderr)
     batch = config.num_candidates * config.extensions_per_round
     bare_1 = model_throughput(dynamics, starts[0], sampler, 1)
     bare_b = model_throughput(dynamics, starts[0], sampler, batch)
@@ -320,6 +488,28 @@ def run(args) -> int:
         print(f"median_plan_seconds_no_mde {float(np.median(nomde['seconds'])):.3f}")
         print("planner_speed: no MDE (--mde PATH): with_mde_propagations_per_s, mde_edges_per_s "
               "and median_plan_seconds not measured", file=sys.stderr)
+    if ompl_rrt is not None and ompl_rrt["grow"] > 0:
+        ompl_rrt_rate = ompl_rrt["props"] / ompl_rrt["grow"]
+        print(f"ompl_rrt_propagations_per_s {ompl_rrt_rate:.1f}")
+        if withmde is not None:
+            print(f"with_mde_vs_ompl_rrt_ratio {with_rate / ompl_rrt_rate:.2f}")
+        else:
+            print(f"no_mde_vs_ompl_rrt_ratio {batched_rate / ompl_rrt_rate:.2f}")
+    if bf16 is not None:
+        suffix = "_bf16" if bf16["native"] else "_bf16_emulated"
+        rate16 = bf16["nomde"]["props"] / bf16["nomde"]["grow"]
+        print(f"batched_propagations_per_s{suffix} {rate16:.1f}")
+        print(f"bf16_vs_fp32_no_mde_ratio{suffix[5:]} {rate16 / batched_rate:.3f}")
+        if "withmde" in bf16:
+            w16 = bf16["withmde"]
+            with16 = w16["props"] / w16["grow"]
+            print(f"with_mde_propagations_per_s{suffix} {with16:.1f}")
+            print(f"bf16_vs_fp32_with_mde_ratio{suffix[5:]} {with16 / with_rate:.3f}")
+            print(f"mde_edges_per_s{suffix} {w16['mde_edges'] / bf16['mde_seconds']:.1f}")
+            print(f"median_plan_seconds{suffix} {float(np.median(w16['seconds'])):.3f}")
+            print(f"reached_goals_with_mde{suffix} {w16['reached']}/{len(goals)}")
+            if ompl_rrt is not None and ompl_rrt["grow"] > 0:
+                print(f"with_mde_vs_ompl_rrt_ratio{suffix} {with16 / ompl_rrt_rate:.2f}")
     print(f"extensions_per_round {config.extensions_per_round}")
     return 0
 
