@@ -30,7 +30,7 @@ def test_pair_files_are_a_dynamics_model_and_its_mde(pair):
 def test_pair_benchmark_prints_the_with_mde_figures():
     out = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "planner_speed.py"), "--pair", "phi_const_it7",
-         "--goals", "1", "--ompl-extensions", "3"],
+         "--goals", "1", "--ompl-extensions", "3", "--ompl-seconds", "0.5", "--bf16", "on"],
         capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = dict(line.split(" ", 1) for line in out.stdout.splitlines()
@@ -39,6 +39,20 @@ def test_pair_benchmark_prints_the_with_mde_figures():
     for key in ("with_mde_propagations_per_s", "median_plan_seconds",
                 "ompl_style_batch1_propagations_per_s", "with_mde_vs_ompl_style_ratio"):
         assert float(lines[key]) > 0, key
+    # OMPL's control RRT where the optional `bench` extra is installed, else one line says so.
+    try:
+        import ompl.control  # noqa: F401
+        assert float(lines["ompl_rrt_propagations_per_s"]) > 0
+        assert float(lines["with_mde_vs_ompl_rrt_ratio"]) > 0
+    except ImportError:
+        assert "ompl_rrt_propagations_per_s" not in lines
+        assert "OMPL is not installed (pip install 'ompl==2.0.1'" in out.stderr
+    # bf16 (--bf16 on): native where the CPU has it, emulated (and named so) elsewhere.
+    from focus_drake.learning.precision import native_bf16
+
+    suffix = "_bf16" if native_bf16() else "_bf16_emulated"
+    for key in ("with_mde_propagations_per_s", "median_plan_seconds", "batched_propagations_per_s"):
+        assert float(lines[key + suffix]) > 0, key + suffix
     assert "target_rope_soft" in out.stdout and "d_max 0.02553" in out.stdout
     assert "time limit 5.0 s" in out.stdout
 
