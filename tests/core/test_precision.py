@@ -1,7 +1,5 @@
 """bf16 inference (focus_drake.learning.precision): close to fp32, fp32 unchanged, used only
-where the CPU has native bf16, and recorded by a run."""
-
-import warnings
+where the CPU has native bf16 (how a run records it: tests/runs/test_inference_precision.py)."""
 
 import numpy as np
 import pytest
@@ -90,30 +88,6 @@ def test_bf16_is_used_only_with_native_bf16():
         assert precision.resolve_precision("bf16", native=False) == "fp32"
     with pytest.raises(ValueError, match="unknown precision 'int8'"):
         precision.resolve_precision("int8")
-
-
-def test_a_run_records_and_applies_its_precision(monkeypatch):
-    from focus_drake.runs.online.config import OnlineConfig
-    from focus_drake.runs.online.episode import Models
-    from focus_drake.runs.online.run_folder import with_inference_precision
-
-    assert OnlineConfig().inference_precision == "fp32"  # the default (a study runs on it)
-    model, _, _ = fitted_model()
-    mde = ModelDeviationEstimator(ROPE, seed=0)
-    cfg = OnlineConfig(pretrained="x", inference_precision="bf16")
-    for native, used in ((True, "bf16"), (False, "fp32")):
-        monkeypatch.setattr(precision, "native_bf16", lambda native=native: native)
-        monkeypatch.setattr(precision, "cpu_bf16_flags",
-                            lambda native=native: ("avx512_bf16",) if native else ())
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            models = with_inference_precision(Models(model, mde), cfg)
-            record = precision.precision_record(cfg.inference_precision)
-        assert (models.dynamics.inference_precision, models.mde.inference_precision) == (used, used)
-        assert record == {"requested": "bf16", "used": used, "cpu_native_bf16": native,
-                          "cpu_bf16_flags": ["avx512_bf16"] if native else []}
-    with pytest.raises(Exception, match="inference_precision: unknown 'int8'"):
-        OnlineConfig(pretrained="x", inference_precision="int8").validate()
 
 
 def test_cpu_flags_are_read_from_cpuinfo():
