@@ -137,6 +137,9 @@ V3_ONLINE_PHASE = {
     "mde_epochs_per_iteration": 0.0, "mde_lr": 0.0005, "mde_labels": "open_loop", "mde_label_policy": "in_sample",
     "mde_label_folds": 2, "mde_crop_size": 32, "mde_crop_resolution": 0.025, "mde_output": "softplus",
     "replan_error": 0.25, "async_finetune": False, "torch_threads": 1,
+    # added after the pre-registration with its default (issue 31); the frozen checkout the
+    # study runs from predates the field and computes in fp32
+    "inference_precision": "fp32",
 }
 
 
