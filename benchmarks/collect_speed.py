@@ -19,7 +19,7 @@ def main() -> int:
     p.add_argument("--scenario", default="source_rope")
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args()
-    from focus_drake.collect import collect_dataset
+    from focus_drake.runs.collect import collect_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()

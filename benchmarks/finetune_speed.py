@@ -81,7 +81,7 @@ def main() -> int:
     from focus_drake.data import trajectories_to_transitions
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.learning.trainer import fine_tune
-    from focus_drake.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.paths import resolve_model_path
     from focus_drake.runs.online.finetune import dynamics_train_config
 

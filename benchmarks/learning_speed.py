@@ -78,7 +78,7 @@ def main() -> int:
 
     import torch
 
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel, parse_hidden
     from focus_drake.learning.trainer import finetune_config
 

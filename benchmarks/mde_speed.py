@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
     from focus_drake.voxels import CropSpec, Primitive, local_crops, translation, voxelize
 

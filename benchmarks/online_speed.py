@@ -55,7 +55,8 @@ def pool_startup_seconds(workers: int, scenario: str) -> float:
 
 
 def measure(args, workers: int, tmp: Path) -> dict:
-    from focus_drake.online import OnlineConfig, OnlineRun
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
 
     cfg = OnlineConfig(method=args.method, scenario=args.scenario, pretrained=args.model,
                        iterations=args.iterations, episodes_per_iteration=args.episodes,

@@ -158,7 +158,7 @@ def load_problem(args, domain, mde=None):
     """(starts (G, S), goals (G, 3), feasible, sampler, kwargs for plan())."""
     if not args.analytic:
         os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
-        from focus_drake.collect import make_environment
+        from focus_drake.runs.registry import make_environment
 
         try:
             env = make_environment(str(args.scenario))

@@ -81,7 +81,7 @@ def main(argv=None) -> int:
               "separated by commas", file=sys.stderr)
         return 2
     try:
-        from focus_drake.kinematics import IkSettings, RobotKinematics
+        from focus_drake.rope.kinematics import IkSettings, RobotKinematics
 
         kinematics = {b: RobotKinematics(settings=IkSettings(backend=b)) for b in BACKENDS}
     except Exception as error:  # noqa: BLE001 - report why the benchmark cannot run

@@ -52,9 +52,9 @@ def strip(obj):
 def make_model(root: Path) -> Path:
     import torch
 
-    from focus_drake.collect import collect_dataset
+    from focus_drake.runs.collect import collect_dataset
     from focus_drake.data import load_transitions
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
     from focus_drake.learning.trainer import pretrain, pretrain_config
@@ -81,8 +81,8 @@ def main() -> int:
         return subprocess.call([*unshare, sys.executable, *sys.argv])
     subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
 
-    from focus_drake.online import OnlineConfig
-    from focus_drake.sweep import parse_seeds, sweep
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.sweep import parse_seeds, sweep
 
     load = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="sweep_speed_"))

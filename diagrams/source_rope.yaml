@@ -1,6 +1,6 @@
 # Source scene of the rope domain (paper Fig. 5, left): two floating grippers hold a 25-point
 # rope in free space. No robot, no obstacles, low joint damping, no bending stiffness.
-# Loaded into focus_drake.rope.scenario.Scenario (old name: focus_drake.scenario); every field is
+# Loaded into focus_drake.rope.scenario.Scenario; every field is
 # documented there.
 name: source_rope
 domain: rope

@@ -32,7 +32,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from focus_drake.data import Transitions
 from focus_drake.rope.station import MakeRopeStation
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.learning.checkpoint import load_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator

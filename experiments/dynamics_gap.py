@@ -71,8 +71,8 @@ def main() -> int:
     if args.target_data:
         return on_target_states(args)
     from focus_drake.data import atomic_write_json
-    from focus_drake.domains import get_domain
-    from focus_drake.rope_env import RopeEnvironment
+    from focus_drake.domains.base import get_domain
+    from focus_drake.rope.env import RopeEnvironment
     from focus_drake.rope.scenario import load_scenario
 
     domain = get_domain("rope")
@@ -121,9 +121,9 @@ def on_target_states(args) -> int:
     import torch
 
     from focus_drake.data import atomic_write_json, load_transitions
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import load_dynamics
-    from focus_drake.rope_env import RopeEnvironment
+    from focus_drake.rope.env import RopeEnvironment
     from focus_drake.rope.scenario import load_scenario
 
     torch.set_num_threads(1)

@@ -183,7 +183,7 @@ def job(kind, name, fraction, pool_dirs, val_dir, test_dir, hidden, epochs, out)
     """One training run (in a worker process or in-process): a curve point or a lever row.
     Evaluated on the val and test seeds; throughput is measured later, sequentially."""
     torch.set_num_threads(1)
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
 
     domain = get_domain(dataset_domain([Path(d) for d in pool_dirs]))
     val = load_folders([val_dir])
@@ -405,7 +405,7 @@ def main(argv=None) -> int:
             raise SystemExit("--snapshot-pool needs exactly one --pool folder")
         args.pool = [str(snapshot_prefix(Path(args.pool[0]), Path(args.snapshot_pool)))]
     pool_dirs = [Path(d) for d in args.pool]
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
 
     domain = get_domain(dataset_domain(pool_dirs + [Path(args.val), Path(args.test)]))
     pool = load_folders(pool_dirs)

@@ -175,7 +175,7 @@ def measure_water(env, n_transitions: int, rng: np.random.Generator, actions_per
     follower's command, also not in the state, is kept in both); the distance is the domain's
     model-error distance (weighted absolute differences, the unit gamma is in) and the L2 norm
     of the state difference. Also the container's largest joint speed at the end of each action."""
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
 
     domain = get_domain("water")
     plant = env.scene.plant
@@ -282,10 +282,11 @@ def main(argv=None) -> int:
         p.error("--actions-per-trajectory must be >= 2 (the first action only warms up)")
     if args.long_settle <= 0:
         p.error("--long-settle must be > 0")
-    from focus_drake.rope.scenario import ScenarioError, load_scenario
+    from focus_drake.errors import ScenarioError
+    from focus_drake.rope.scenario import load_scenario
 
     try:
-        from focus_drake.collect import _domain_of
+        from focus_drake.runs.collect import _domain_of
         from focus_drake.paths import resolve_scenario_path
 
         domain = _domain_of(Path(resolve_scenario_path(args.scenario)).read_text())
@@ -325,7 +326,7 @@ def main(argv=None) -> int:
         print(f"error: --scenario {args.scenario}: markov_floor measures rope scenes "
               f"(domain 'rope'), got domain '{scenario.domain}'", file=sys.stderr)
         return 2
-    from focus_drake.rope_env import RopeEnvironment
+    from focus_drake.rope.env import RopeEnvironment
 
     env = RopeEnvironment(scenario)
     t0 = time.perf_counter()

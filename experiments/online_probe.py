@@ -6,7 +6,7 @@ AllData plan after their first fine-tune?
 
 One online iteration (``--episodes`` episodes planned with the pre-trained model and no MDE,
 the same for both methods: iteration 0 has no MDE and episode k uses the random stream
-[seed, k]) is run once with the real online loop (``focus_drake.runs.online.OnlineRun``); its
+[seed, k]) is run once with the real online loop (``focus_drake.runs.online.loop.OnlineRun``); its
 episodes are then fine-tuned by each method with the run's own fine-tune
 (``finetune_iteration``: dynamics, then the MDE on its labels). Of each method's models after
 that first fine-tune it measures:
@@ -78,7 +78,7 @@ def stage_overrides(stage: str, scenario: str) -> dict:
 
 def run_iteration_zero(folder: Path, cfg=None) -> None:
     """Iteration 0 of a new run of ``cfg`` in ``folder`` (None: resume the run there)."""
-    from focus_drake.online import OnlineRun
+    from focus_drake.runs.online.loop import OnlineRun
 
     run = OnlineRun(folder, cfg) if cfg is not None else OnlineRun(folder, resume=True)
     run.run(progress=True)
@@ -87,7 +87,7 @@ def run_iteration_zero(folder: Path, cfg=None) -> None:
 def copy_episodes(src: Path, dst: Path, cfg) -> None:
     """A new run folder for ``cfg`` holding ``src``'s iteration-0 episodes (not its models):
     the run then only fine-tunes."""
-    from focus_drake.online import OnlineRun
+    from focus_drake.runs.online.loop import OnlineRun
 
     OnlineRun(dst, cfg)  # writes config.json (and checks the settings)
     for sub in ("data", "episodes", "plans"):
@@ -126,7 +126,7 @@ def random_accept_nodes(env, problem, models, cfg, seed: int) -> dict:
     import numpy as np
 
     from focus_drake.planning.rrt import plan
-    from focus_drake.runs.online.episode import planner_config
+    from focus_drake.runs.online.config import planner_config
 
     pcfg = planner_config(cfg, False, None)
     rows = []
@@ -177,7 +177,7 @@ def main(argv=None) -> int:
                              "differ only in the fine-tune)")
     args = parser.parse_args(argv)
 
-    from focus_drake.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.episode import planning_problem
     from focus_drake.runs.registry import make_environment
     from focus_drake.threads import use_thread_policy

@@ -58,7 +58,7 @@ def eval_iterations(iterations: int) -> list[int]:
 def study_jobs(root: Path, iterations: int, tiers=TIERS) -> list[tuple]:
     """(run_dir, OnlineConfig dict, eval episodes, eval plan limit, eval iterations, tier) of
     every run, in the pre-registered order."""
-    from focus_drake.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.config import V2_ONLINE_PHASE
 
     # the online phase the study ran (before issue 25 changed the defaults)
@@ -96,7 +96,7 @@ def _init_worker(parent_pid: int) -> None:
 
 
 def _job(job):
-    from focus_drake.sweep import run_one
+    from focus_drake.runs.sweep import run_one
 
     t0 = time.time()
     run_one(*job[:5])
@@ -121,7 +121,7 @@ def run(args) -> int:
 
     from tqdm import tqdm
 
-    from focus_drake.sweep import finished_rows
+    from focus_drake.runs.sweep import finished_rows
 
     check_gamma()
     root = Path(args.root)

@@ -46,7 +46,8 @@ def main(argv=None) -> int:
     from focus_drake.data import atomic_write_json
     from focus_drake.rope.env import RopeEnvironment
     from focus_drake.rope.scenario import load_scenario
-    from focus_drake.runs.online import Models, OnlineConfig
+    from focus_drake.runs.online.episode import Models
+    from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.episode import eval_episode, load_dynamics_checkpoint, planning_problem
 
     torch.set_num_threads(1)

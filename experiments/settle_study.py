@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from markov_floor import _reference_rest, _restore
 
-    from focus_drake.rope_env import RopeEnvironment
+    from focus_drake.rope.env import RopeEnvironment
     from focus_drake.rope.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)

@@ -43,7 +43,7 @@ class Environment(ABC):
     the online loop, evaluation and ``focus-drake plan`` call. A subclass implements every
     abstract method; the others have defaults that say "this scene has none"."""
 
-    domain = None  # a focus_drake.domains.Domain (set by the subclass, usually per scenario)
+    domain = None  # a focus_drake.domains.base.Domain (set by the subclass, usually per scenario)
     scenario = None  # the loaded scenario the environment was built from
     # True if step() lets the scene come to rest after the motion and reports
     # ``settle_seconds`` / ``settle_capped`` in Transition.info (the rope's quasi-static settle).
@@ -54,7 +54,7 @@ class Environment(ABC):
         """The Domain (state layout, distances, goal test) of a loaded scenario, without
         building the scene: what ``Env(scenario).domain`` will be (the command line checks
         checkpoints against it before any server or simulation starts)."""
-        from focus_drake.domains import get_domain
+        from focus_drake.domains.base import get_domain
 
         return get_domain(scenario.domain)
 

@@ -40,9 +40,7 @@ class ExistingOutputError(UserError, FileExistsError):
 
 
 class ScenarioError(UserError, ValueError):
-    """A scenario file is missing, malformed or physically meaningless (message names the field).
-
-    Also importable as ``focus_drake.rope.scenario.ScenarioError`` (and the old ``focus_drake.scenario.ScenarioError``)."""
+    """A scenario file is missing, malformed or physically meaningless (message names the field)."""
 
 
 class DataError(UserError, ValueError):

@@ -13,7 +13,7 @@ import os
 from dataclasses import fields
 from pathlib import Path
 
-from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, MAX_MAGNITUDE, POSITIVE, SEED_RULE  # noqa: F401 - the rules, re-exported
+from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, MAX_MAGNITUDE, POSITIVE, SEED_RULE
 from focus_drake.errors import InputError, MissingInputError, OutputPathError
 from focus_drake.scenario_checks import MAX_ACTIONS_PER_TRAJECTORY
 

@@ -2,8 +2,7 @@
 workspace, model files that exist; and :func:`load_yaml_typed`, the loader of both domains'
 scenarios. Each failure is a ``ScenarioError`` (a ``UserError``) of one line naming the file and
 the dotted field, in the style of :mod:`focus_drake.config_checks` (which holds the type and
-range checks of every YAML file; ``yaml_number``, ``check_number`` and ``MAX_MAGNITUDE`` are
-re-exported here under their old names).
+range checks of every YAML file).
 """
 
 from __future__ import annotations
@@ -11,7 +10,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from focus_drake.config_checks import MAX_MAGNITUDE, SEED_RULE, check_number, check_types, field_error, load_yaml, yaml_number  # noqa: F401
+from focus_drake.config_checks import check_types, load_yaml
 from focus_drake.errors import ScenarioError
 
 MAX_ROPE_POINTS = 200
@@ -127,22 +126,6 @@ def domain_of(raw: dict, source: str) -> str:
     if not isinstance(domain, str) or domain not in known:
         raise _error(f"{source}: domain: unknown domain {domain!r} (known: {', '.join(known)})")
     return domain
-
-
-def __getattr__(name):
-    # DOMAINS: the domain table's names, read when asked (a domain added to the table at run
-    # time is known too).
-    if name == "DOMAINS":
-        from focus_drake.domains.table import known_domains
-
-        return tuple(known_domains())
-    # load_any_scenario moved to focus_drake.runs.registry (it dispatches to the domains' loaders,
-    # which import this module); the old name stays importable from here for one release.
-    if name == "load_any_scenario":
-        from importlib import import_module
-
-        return import_module("focus_drake.runs.registry").load_any_scenario
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _inside(point, lower, upper) -> bool:

@@ -23,19 +23,13 @@ import math  # noqa: F401
 from dataclasses import fields
 from pathlib import Path
 
-from focus_drake.errors import InputError, MissingInputError, OutputPathError, UserError  # noqa: F401
-# The checks themselves (re-exported: this module's names before the split).
-from focus_drake.input_checks import (  # noqa: F401
-    AT_LEAST_0,
-    AT_LEAST_1,
+from focus_drake.errors import InputError, MissingInputError, UserError
+from focus_drake.config_checks import SEED_RULE
+from focus_drake.input_checks import (
     FLAG_RULES,
-    ONLINE_RULES,
-    POSITIVE,
-    SEED_RULE,
     VERB_RULES,
     check_dataset_folder,
     check_dynamics_checkpoint,
-    check_mde_checkpoint,
     check_finite_numbers,
     check_hidden,
     check_input_file,
@@ -48,8 +42,6 @@ from focus_drake.input_checks import (  # noqa: F401
     check_scenario,
     flag,
     format_numbers,
-    load_checkpoint_arg,
-    resolve_checkpoint,
 )
 
 
@@ -78,7 +70,7 @@ def check_args(args) -> None:
     rules = {**FLAG_RULES, **VERB_RULES.get(verb, {})}
     online_fields = set()
     if verb in ("online", "sweep"):
-        from focus_drake.runs.online import OnlineConfig
+        from focus_drake.runs.online.config import OnlineConfig
 
         online_fields = {f.name for f in fields(OnlineConfig)}
     for dest, value in vars(args).items():
@@ -184,7 +176,7 @@ def online_names(args, run_config=None):
     no file set, ``OnlineConfig.<field>`` (the dataclass's default; for ``pretrained``, "the
     scenario's default model": the shipped model of its domain)."""
     from focus_drake.commands.online import new_run_defaults
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     given = {f.name for f in fields(OnlineConfig) if getattr(args, f.name, None) is not None}
     from_yaml, yaml_path = ({}, None) if run_config is not None else new_run_defaults(args)
@@ -210,7 +202,7 @@ def _checked_online_config(args, base=None, run_config=None):
     from dataclasses import replace
 
     from focus_drake.commands.online import config_from_args
-    from focus_drake.runs.online import OnlineConfig, default_pretrained_for
+    from focus_drake.runs.online.config import OnlineConfig, default_pretrained_for
 
     name = online_names(args, run_config)
     try:
@@ -228,7 +220,7 @@ def _checked_online_config(args, base=None, run_config=None):
 
 
 def _online(args):
-    from focus_drake.runs.online import read_config
+    from focus_drake.runs.online.run_folder import read_config
 
     from focus_drake.data import check_folder_kind
 
@@ -255,7 +247,7 @@ def _online(args):
 
 def _sweep(args):
     from focus_drake.data import check_folder_kind
-    from focus_drake.runs.online import METHODS
+    from focus_drake.runs.online.config import METHODS
 
     check_output_folder("--root", args.root)
     check_folder_kind(args.root, "sweep root", "--root")  # its runs go in sub-folders, not into a run or dataset
@@ -273,7 +265,7 @@ def _sweep(args):
 
 
 def _evaluate(args):
-    from focus_drake.runs.online import finished_iterations, read_config
+    from focus_drake.runs.online.run_folder import finished_iterations, read_config
     from focus_drake.runs.sweep import parse_iterations
 
     check_int_list("--iterations", args.iterations)

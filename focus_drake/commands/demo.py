@@ -97,7 +97,7 @@ GENERIC_SCENES = {"source": "the source scene", "target": "the target scene",
 def demo_config(args, domain: str, model):
     """The demo's OnlineConfig: the domain's online defaults, the demo's budgets on top."""
     from focus_drake.runs.domain_configs import domain_defaults
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     values = domain_defaults(domain, "online", OnlineConfig)
     values.update(DEMO_BUDGET, method="focus", scenario=args.scenario, pretrained=str(model),
@@ -114,7 +114,7 @@ def demo_settings(args) -> dict:
     """What a demo in --out is: scenario, seed, online sizes and the source model (the
     shipped or given checkpoint, or what --pretrain collects and trains)."""
     from focus_drake.paths import resolve_model_path
-    from focus_drake.runs.online import default_pretrained_for
+    from focus_drake.runs.online.config import default_pretrained_for
 
     settings = {"scenario": args.scenario, "seed": args.seed, "iterations": args.iterations,
                 "episodes": args.episodes}
@@ -281,7 +281,7 @@ def demo_model(args, out: Path) -> Path:
     """The source model run() uses: the given or shipped checkpoint, or (--pretrain, or no
     shipped model) the one it trains in --out."""
     from focus_drake.paths import resolve_model_path
-    from focus_drake.runs.online import default_pretrained_for
+    from focus_drake.runs.online.config import default_pretrained_for
 
     if not args.pretrain:
         try:
@@ -310,14 +310,21 @@ def run_stages(args) -> int:
     """The demo's stages (run() holds the lock of --out)."""
     import numpy as np
 
-    from focus_drake.runs.collect import collect_dataset, make_environment
+    from focus_drake.runs.collect import collect_dataset
+    from focus_drake.runs.registry import make_environment
     from focus_drake.runs.stats import plot_online_results, summarize, write_csv
     from focus_drake.learning.dynamics import DynamicsConfig
     from focus_drake.learning.trainer import pretrain_config
     from focus_drake.learning.workflow import pretrain_from_folders
     from focus_drake.runs.domain_configs import scenario_domain, validation_start
-    from focus_drake.runs.online import (Models, OnlineRun, dynamics_path, evaluate_run,
-                                         load_dynamics_checkpoint, load_mde_checkpoint, mde_path)
+    from focus_drake.runs.online.episode import (
+        Models,
+        load_dynamics_checkpoint,
+        load_mde_checkpoint,
+    )
+    from focus_drake.runs.online.loop import OnlineRun
+    from focus_drake.runs.online.run_folder import dynamics_path, mde_path
+    from focus_drake.runs.online.evaluate import evaluate_run
     from focus_drake.runs.replays import record_episode
     from focus_drake.runs.validation import ValidationConfig
     from focus_drake.threads import use_thread_policy
@@ -346,7 +353,7 @@ def run_stages(args) -> int:
     shipped = None
     given = args.model  # --model (None: the domain's shipped model)
     if not args.pretrain:
-        from focus_drake.runs.online import default_pretrained_for
+        from focus_drake.runs.online.config import default_pretrained_for
         from focus_drake.paths import resolve_model_path
 
         args.model = args.model or default_pretrained_for(args.scenario)
@@ -381,7 +388,7 @@ def run_stages(args) -> int:
     else:
         from focus_drake.input_checks import check_dynamics_checkpoint, default_model_label
         from focus_drake.learning.thresholds import describe, resolve_thresholds
-        from focus_drake.runs.online import default_pretrained_for
+        from focus_drake.runs.online.config import default_pretrained_for
         from focus_drake.paths import resolve_model_path
 
         args.model = args.model or default_pretrained_for(args.scenario)

@@ -22,7 +22,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from focus_drake.runs.stats import plot_online_results, summarize, write_csv
-    from focus_drake.runs.online import evaluate_run
+    from focus_drake.runs.online.evaluate import evaluate_run
 
     from focus_drake.runs.sweep import parse_iterations
 

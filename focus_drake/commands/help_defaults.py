@@ -38,7 +38,7 @@ def default_text(by_domain: dict, none: str = "none", prefix: str = "default") -
 def online_defaults() -> dict:
     """``{domain: OnlineConfig}`` a new online run of a scenario of that domain starts from."""
     from focus_drake.runs.domain_configs import domain_defaults
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     return {d: OnlineConfig(**domain_defaults(d, "online", OnlineConfig)) for d in known_domains()}
 

@@ -104,7 +104,7 @@ def add_config_arguments(p):
     typed by the field's annotation; its help shows the default of every domain (rope, water:
     :mod:`focus_drake.commands.help_defaults`)."""
     from focus_drake.commands.help_defaults import default_text, online_defaults
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     by_domain = online_defaults()
     hints = typing.get_type_hints(OnlineConfig)
@@ -150,7 +150,7 @@ def new_run_defaults(args):
     --scenario (else of OnlineConfig's default scenario); fields it does not list keep
     OnlineConfig's defaults."""
     from focus_drake.runs.domain_configs import config_path, domain_defaults, scenario_domain
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     scenario = getattr(args, "scenario", None) or OnlineConfig.scenario
     domain = scenario_domain(scenario)
@@ -163,7 +163,7 @@ def config_from_args(args, base=None):
     """The OnlineConfig of a command line: ``base`` (a resumed run's config) or, for a new run,
     the scenario's domain defaults (``focus_drake/<domain>/configs/online.yaml``), with every
     flag given on top."""
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     values = dict(vars(base)) if base is not None else new_run_defaults(args)[0]
     for f in fields(OnlineConfig):
@@ -187,10 +187,11 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from focus_drake.runs.online import OnlineRun
+    from focus_drake.runs.online.loop import OnlineRun
 
     if args.resume:
-        from focus_drake.runs.online import OnlineConfig, read_config
+        from focus_drake.runs.online.config import OnlineConfig
+        from focus_drake.runs.online.run_folder import read_config
 
         # Flags given with --resume must match the run (a larger --iterations extends it).
         given = any(getattr(args, f.name, None) is not None for f in fields(OnlineConfig))

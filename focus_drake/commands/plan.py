@@ -48,7 +48,7 @@ def plan_models(args, domain):
     default model for a bad file). The command-line check and :func:`run` both call it; within
     a command each file is read once (focus_drake.learning.checkpoint_reads)."""
     from focus_drake.input_checks import check_dynamics_checkpoint, check_mde_checkpoint
-    from focus_drake.runs.online import Models
+    from focus_drake.runs.online.episode import Models
 
     model, what = model_choice(args, domain)
     return Models(check_dynamics_checkpoint("--model", model, domain, what=what),
@@ -58,8 +58,8 @@ def plan_models(args, domain):
 def run(args) -> int:
     import numpy as np
 
-    from focus_drake.runs.collect import make_environment
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.registry import make_environment
+    from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.registry import load_any_scenario, scenario_domain_object
     from focus_drake.runs.replays import record_episode
     from focus_drake.viz import start_meshcat

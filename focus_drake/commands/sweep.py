@@ -40,7 +40,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     from focus_drake.commands.online import config_from_args
-    from focus_drake.runs.online import RunError
+    from focus_drake.runs.online.config import RunError
     from focus_drake.runs.sweep import parse_iterations, parse_seeds, sweep, write_results
 
     if args.address is not None and args.executor != "ray":
@@ -51,7 +51,7 @@ def run(args) -> int:
         if not base.pretrained:  # the shipped model of the scenario's domain, as online
             from dataclasses import replace
 
-            from focus_drake.runs.online import default_pretrained_for
+            from focus_drake.runs.online.config import default_pretrained_for
 
             base = replace(base, pretrained=default_pretrained_for(base.scenario))
         rows = sweep(args.root, base, args.methods.split(","), parse_seeds(args.seeds), args.workers,

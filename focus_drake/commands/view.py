@@ -51,8 +51,8 @@ def _serve(duration) -> None:
 
 
 def _replay_run(args, meshcat) -> int:
-    from focus_drake.runs.online import RunError
-    from focus_drake.runs.replays import replay_recorded_episode
+    from focus_drake.runs.online.config import RunError
+    from focus_drake.runs.episode_replay import replay_recorded_episode
 
     out = args.record or f"episode_{args.episode:06d}.html"
     try:
@@ -76,8 +76,8 @@ def _replay_run(args, meshcat) -> int:
 def run(args) -> int:
     import numpy as np
 
-    from focus_drake.runs.collect import make_environment
-    from focus_drake.rope.scenario import ScenarioError
+    from focus_drake.runs.registry import make_environment
+    from focus_drake.errors import ScenarioError
     from focus_drake.viz import (clear_view, draw_goals, draw_workspace, frame_scene, save_recording,
                                  start_meshcat)
 

@@ -6,7 +6,3 @@ the dynamics model. Everything in ``learning``, ``planning`` and ``online`` is g
 Where each domain's pieces live (its Domain module, scenario loader, environment, episode
 recorder, replay style, shipped model) is the domain table's: :mod:`focus_drake.domains.table`.
 """
-
-from focus_drake.domains.base import Domain, get_domain, register_domain
-
-__all__ = ["Domain", "get_domain", "register_domain"]

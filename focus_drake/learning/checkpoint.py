@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from focus_drake.data import atomic_write_bytes, package_versions
-from focus_drake.domains import Domain, get_domain
+from focus_drake.domains.base import Domain, get_domain
 from focus_drake.errors import MissingInputError, UserError, warn
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from focus_drake.domains import Domain, get_domain
+from focus_drake.domains.base import Domain, get_domain
 from focus_drake.learning.normalization import Normalizer
 from focus_drake.yaml_config import KeepsTuples
 

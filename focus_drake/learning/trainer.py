@@ -49,7 +49,7 @@ import numpy as np
 import torch
 
 from focus_drake.data import Transitions
-from focus_drake.domains import Domain
+from focus_drake.domains.base import Domain
 from focus_drake.errors import TrainingError
 from focus_drake.learning.dynamics import DynamicsModel
 from focus_drake.learning.losses import (

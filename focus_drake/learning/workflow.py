@@ -15,7 +15,7 @@ import torch
 
 from focus_drake.config_checks import load_json
 from focus_drake.data import Transitions, atomic_write_json, load_transitions, read_manifest, staged_writes
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.errors import DataError
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
@@ -43,7 +43,7 @@ def dataset_domain(folders) -> str:
 
 
 def dataset_domain_object(folders):
-    """The :class:`~focus_drake.domains.Domain` of the datasets: the manifests' domain with the
+    """The :class:`~focus_drake.domains.base.Domain` of the datasets: the manifests' domain with the
     parameters they record (rope: the number of points; water: the distance weights). A manifest
     written before parameters were recorded gives the domain's defaults. Folders that disagree
     are an error naming the folders."""

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from focus_drake.rope.domain import NUM_POINTS, ROPE_DIM
+from focus_drake.rope.domain import NUM_POINTS
 
 
 class AnalyticRopeDynamics:
@@ -128,4 +128,4 @@ def rope_start_state(dynamics: AnalyticRopeDynamics, left=(-0.25, 0.0, 1.0),
     return dynamics.state_from_grippers(np.asarray(left)[None], np.asarray(right)[None])[0]
 
 
-__all__ = ["AnalyticRopeDynamics", "SphereRegionMDE", "rope_start_state", "ROPE_DIM"]
+__all__ = ["AnalyticRopeDynamics", "SphereRegionMDE", "rope_start_state"]

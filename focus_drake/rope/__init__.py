@@ -3,10 +3,10 @@
 ============================  ==============================================================
 module                        what it holds
 ============================  ==============================================================
-``domain``                    the rope :class:`~focus_drake.domains.Domain` (pure numpy/torch;
+``domain``                    the rope :class:`~focus_drake.domains.base.Domain` (pure numpy/torch;
                               the state layout follows ``rope.num_points``)
 ``scenario``                  the scenario dataclasses and their typed YAML loader
-                              (``load_scenario``; the old name ``focus_drake.scenario`` is an alias)
+                              (``load_scenario``)
 ``model``                     the chain: ``add_rope``, ``attach_rope_end``, ``arc_points``
 ``station``                   ``MakeRopeStation``: scenario -> a named Diagram (source scene)
 ``station_parts``             the parts every station is built from (``RopeStation``, ...)
@@ -19,18 +19,5 @@ module                        what it holds
 ============================  ==============================================================
 
 Importing this package imports nothing else (so ``focus_drake.rope.domain`` stays free of
-Drake); the names of the chain model, which this name held before it became a package
-(``from focus_drake.rope import add_rope``), are looked up in :mod:`focus_drake.rope.model` on
-first use.
+Drake); each name is imported from its module.
 """
-
-_MODEL_NAMES = ("ROPE_COLOR", "Rope", "add_rope", "attach_rope_end", "arc_points",
-                "register_scene_graph")
-
-
-def __getattr__(name):
-    if name in _MODEL_NAMES:
-        from focus_drake.rope import model
-
-        return getattr(model, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -23,7 +23,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from focus_drake.rope.station import build_rope_diagram
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.env import Environment, Transition, random_action
 from focus_drake.rope.scenario import Scenario, load_scenario
 from focus_drake.rope.systems.controller_status import OVER_STRETCHED, STOPPED, UNREACHABLE, status_word

@@ -8,7 +8,7 @@ green polyline) over the executed (simulated) rope, each shown while its action 
 final, held frame the last plan's tree, its last planned rope next to the executed rope, and
 the goal stay visible. The camera frames the rope, the grippers and the goal over the episode.
 
-* :func:`record_episode` runs a new episode (``focus_drake.runs.online.run_episode``) and records it
+* :func:`record_episode` runs a new episode (``focus_drake.runs.online.episode.run_episode``) and records it
   (``focus-drake plan --record``, the demo).
 * :func:`replay_recorded_episode` replays episode N of an online run folder from what the run
   recorded (``data/traj_N.npz``, ``plans/plans_N.npz``, ``episodes/episode_N.json``): the
@@ -22,17 +22,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from focus_drake.runs.episode_replay import (  # noqa: F401 - draw_tree, *_RGBA, recorded_*: old names
-    TRUSTED_RGBA, UNSCORED_RGBA, UNTRUSTED_RGBA, ReplayStyle, TimedEnv, animate_plans, draw_tree,
-    record_episode_with, recorded_episode_files, replay_recorded_episode, run_d_max,
+from focus_drake.runs.episode_replay import (
+    ReplayStyle, TimedEnv, animate_plans, record_episode_with, run_d_max,
 )
 from focus_drake.viz import draw_rope
 
 PLANNED_ROPE_RGBA = (0.1, 0.85, 0.25, 1.0)
 GOAL_RGBA = (0.7, 0.25, 0.95, 0.5)  # purple: apart from the blue left gripper
 
-# The generic pieces live in focus_drake.runs.episode_replay (shared with the water); their old
-# names here stay importable.
+# The generic pieces live in focus_drake.runs.episode_replay (shared with the water).
 _TimedEnv = TimedEnv
 
 
@@ -92,7 +90,7 @@ class RopeReplayStyle(ReplayStyle):
 
 
 def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool = True) -> dict:
-    """Run one episode (``focus_drake.runs.online.run_episode``) with Meshcat recording on; write
+    """Run one episode (``focus_drake.runs.online.episode.run_episode``) with Meshcat recording on; write
     the replay to ``out_html``. ``env`` must have been built with a Meshcat. Returns the
     episode's metrics."""
     style = replay_style(env)

@@ -28,14 +28,14 @@ from focus_drake.config_checks import (
     check_field_rules,
     require,
 )
-from focus_drake.errors import ScenarioError, UserError  # noqa: F401 - ScenarioError lives in errors
-from focus_drake.scenario_checks import (  # noqa: F401 - load_yaml_typed: old name
+from focus_drake.errors import ScenarioError
+from focus_drake.scenario_checks import (
     MAX_ACTIONS_PER_TRAJECTORY,
     MAX_ROPE_POINTS,
-    SEED_RULE,
     check_rope,
     load_yaml_typed,
 )
+from focus_drake.config_checks import SEED_RULE
 
 
 def _plant_config_default() -> MultibodyPlantConfig:

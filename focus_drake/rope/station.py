@@ -28,13 +28,9 @@ from pydrake.systems.primitives import MatrixGain
 from focus_drake.paths import make_parser
 from focus_drake.rope.model import add_rope, attach_rope_end
 from focus_drake.rope.scenario import Scenario, load_scenario
-# The parts, re-exported here where they were defined before (focus_drake.rope.station_parts).
-from focus_drake.rope.station_parts import (  # noqa: F401
-    GRIPPER_COLORS,
-    OBSTACLE_COLOR,
+from focus_drake.rope.station_parts import (
     RopeStation,
     add_floating_gripper,
-    add_obstacle,
     add_rope_stiffness_reference,
     add_scenario_models,
     default_station_name,

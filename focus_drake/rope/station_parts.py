@@ -100,7 +100,7 @@ class RopeStation(Diagram):
     ================  ==========================================================================
     field             what
     ================  ==========================================================================
-    scenario          the :class:`~focus_drake.scenario.Scenario` it was built from
+    scenario          the :class:`~focus_drake.rope.scenario.Scenario` it was built from
     plant             the ``MultibodyPlant``; ``scene_graph`` its ``SceneGraph``
     rope              the :class:`~focus_drake.rope.model.Rope` (links, joints, model instance)
     holder_bodies     the bodies allowed to touch the rope (grippers or the robot's hands)

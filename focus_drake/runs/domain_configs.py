@@ -20,7 +20,8 @@ from pathlib import Path
 
 from focus_drake.config_checks import check_choice, check_rule, check_types, field_error, load_yaml
 from focus_drake.errors import InputError
-from focus_drake.input_checks import ACTIONS, AT_LEAST_0, AT_LEAST_1, MAX_HIDDEN, ONLINE_RULES, POSITIVE, SEED_RULE, TRAJECTORIES
+from focus_drake.input_checks import ACTIONS, MAX_HIDDEN, ONLINE_RULES, TRAJECTORIES
+from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, POSITIVE, SEED_RULE
 
 KINDS = ("online", "validation")
 SMALL_RUN = "small_run"  # validation.yaml: the domain's sizes of a --small run

@@ -1,7 +1,7 @@
 """Record a planned-and-executed episode as a self-contained Meshcat HTML replay, for any domain,
 or replay one that an online run recorded.
 
-The machinery every domain shares: run one episode (:func:`focus_drake.runs.online.run_episode`)
+The machinery every domain shares: run one episode (:func:`focus_drake.runs.online.episode.run_episode`)
 with the station's MeshcatVisualizer recording, remember when each plan was made and when each
 action started (simulated time), then animate each plan's RRT tree (edges between the tree
 nodes' points, coloured by the MDE's predicted error: green below d_max, red at or above it,
@@ -157,11 +157,11 @@ def final_frame_direction(style: ReplayStyle, env, states, goal, frame_points):
 
 def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rng=None,
                         evaluation: bool = True) -> dict:
-    """Run one episode (``focus_drake.runs.online.run_episode``) with Meshcat recording on and
+    """Run one episode (``focus_drake.runs.online.episode.run_episode``) with Meshcat recording on and
     write the replay to ``out_html``, drawn by ``style``. ``env`` must have been built with a
     Meshcat. Returns the episode's metrics (plus ``replay``: the file)."""
     from focus_drake.learning.thresholds import model_d_max
-    from focus_drake.runs.online import planning_problem, run_episode
+    from focus_drake.runs.online.episode import planning_problem, run_episode
     from focus_drake.viz import save_recording
 
     station = env.station
@@ -235,7 +235,7 @@ def check_recorded_episode(run_dir, episode: int, evaluation_iteration: int | No
     scenario no longer has, an InputError."""
     from focus_drake.errors import InputError, MissingInputError
     from focus_drake.input_checks import format_numbers
-    from focus_drake.runs.online import read_config
+    from focus_drake.runs.online.run_folder import read_config
     from focus_drake.runs.registry import load_any_scenario
 
     run_dir = Path(run_dir)
@@ -282,7 +282,7 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat: Meshcat | 
                             evaluation_iteration: int | None = None) -> dict:
     """Replay episode ``episode`` of an online run folder (see the module docstring) into
     ``out_html``, drawn by its domain's :class:`ReplayStyle`; with ``evaluation_iteration`` the
-    evaluation episode ``episode`` of that iteration (``focus_drake.runs.online.evaluate_run``).
+    evaluation episode ``episode`` of that iteration (``focus_drake.runs.online.evaluate.evaluate_run``).
     Returns a summary: task, transitions, plans, success, ``max_state_deviation`` (the largest
     absolute difference of a state entry between the re-simulated and the recorded states, in
     ``state_unit``: rope m), the camera and the replay's duration (s)."""

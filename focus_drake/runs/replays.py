@@ -2,9 +2,9 @@
 
 * :func:`episode_recorder`: ``record_episode(env, models, task, cfg, out_html, rng=None,
   evaluation=True) -> metrics`` of the domain (``focus-drake plan --record``, the demo);
-* :func:`replay_style` and :func:`replay_recorded_episode`: the replay of a recorded episode of
-  an online run, the same for every domain and drawn by the domain's style
-  (``focus-drake view --run DIR --episode N``; :mod:`focus_drake.runs.episode_replay`).
+* the replay of a recorded episode of an online run, the same for every domain and drawn by the
+  domain's style, is :mod:`focus_drake.runs.episode_replay` (``replay_style``,
+  ``replay_recorded_episode``; ``focus-drake view --run DIR --episode N``).
 
 Which function or style a domain has is the domain table's (:mod:`focus_drake.domains.table`:
 ``episode_recorder``, ``replay_style``), imported on first use:
@@ -20,7 +20,6 @@ water      :func:`focus_drake.water.replay.record_episode`  :func:`focus_drake.w
 from __future__ import annotations
 
 from focus_drake.domains.table import domain_piece
-from focus_drake.runs.episode_replay import replay_recorded_episode, replay_style  # noqa: F401 - the verbs' names
 
 
 def episode_recorder(domain: str):

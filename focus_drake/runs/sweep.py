@@ -62,7 +62,9 @@ def run_one(run_dir: str, config_dict: dict, eval_episodes: int, plan_time_limit
             eval_iterations=None) -> list[dict]:
     """Run (or resume) one online run and evaluate it (every fine-tuned iteration, or only
     ``eval_iterations``); returns its evaluation rows."""
-    from focus_drake.runs.online import OnlineConfig, OnlineRun, evaluate_run
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
+    from focus_drake.runs.online.evaluate import evaluate_run
     from focus_drake.threads import use_thread_policy
 
     use_thread_policy(1)  # one torch thread per run process (docs/threads.md)
@@ -95,7 +97,8 @@ def finished_rows(run_dir, config_dict: dict, eval_episodes: int, eval_iteration
     (every episode, every fine-tuning, every requested evaluation episode on disk), read in
     the order ``evaluate_run`` returns them; None when anything is left to do (or the folder
     is not such a run: then the run's own code decides, and names what is wrong)."""
-    from focus_drake.runs.online import RunError, completed_episodes, iteration_done, read_config
+    from focus_drake.runs.online.config import RunError
+    from focus_drake.runs.online.run_folder import completed_episodes, iteration_done, read_config
 
     run_dir = Path(run_dir)
     try:
@@ -352,7 +355,7 @@ def _ray_run(job, root: str, token: str, threads_env: dict) -> list[dict]:
     import ray
 
     from focus_drake.data import atomic_write_json
-    from focus_drake.runs.online import completed_episodes
+    from focus_drake.runs.online.run_folder import completed_episodes
     from focus_drake.threads import use_thread_policy
 
     os.environ.update(threads_env)

@@ -433,7 +433,7 @@ def _unit_suffix(unit: str, brackets: bool = False) -> str:
 
 
 def format_report(results: dict, config: ValidationConfig) -> str:
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
 
     unit = get_domain(results["domain"]).error_unit
     u = _unit_suffix(unit)

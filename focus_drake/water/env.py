@@ -39,7 +39,7 @@ from pydrake.systems.analysis import Simulator
 
 from focus_drake.env import Environment, Transition, random_action, uniform_in_box
 from focus_drake.water.domain import water_domain
-from focus_drake.water.planning import make_water_planning_problem  # noqa: F401 - re-exported
+from focus_drake.water.planning import make_water_planning_problem
 from focus_drake.water.scenario import WateringScenario, load_watering_scenario
 from focus_drake.water.station import build_watering_diagram
 from focus_drake.water.water_model import CONTROL, ON_PLANT, SPILLED, TARGET

@@ -158,7 +158,7 @@ class WaterReplayStyle(ReplayStyle):
 
 
 def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool = True) -> dict:
-    """Run one episode (``focus_drake.runs.online.run_episode``) in a watering environment built
+    """Run one episode (``focus_drake.runs.online.episode.run_episode``) in a watering environment built
     with a Meshcat, with recording on; write the replay to ``out_html``. Returns the episode's
     metrics. (The same call as :func:`focus_drake.rope.replay.record_episode`.)"""
     style = replay_style(env)

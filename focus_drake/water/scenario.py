@@ -180,7 +180,12 @@ def _field_rules() -> dict:
     import math
 
     from focus_drake.config_checks import AT_LEAST_0, POSITIVE
-    from focus_drake.scenario_checks import MAX_ACTIONS_PER_TRAJECTORY, MAX_LEAVES, MAX_TICKS_PER_ACTION, SEED_RULE
+    from focus_drake.scenario_checks import (
+        MAX_ACTIONS_PER_TRAJECTORY,
+        MAX_LEAVES,
+        MAX_TICKS_PER_ACTION,
+    )
+    from focus_drake.config_checks import SEED_RULE
 
     box = ("width", "depth", "height", "wall_thickness")
     return {

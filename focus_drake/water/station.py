@@ -45,7 +45,7 @@ from pydrake.multibody.tree import (PdControllerGains, PrismaticJoint, RevoluteJ
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from focus_drake.water.scenario import WateringScenario
-from focus_drake.water.systems.desired_state_hold import DesiredStateHold  # noqa: F401 - old path
+from focus_drake.water.systems.desired_state_hold import DesiredStateHold
 from focus_drake.water.systems.pour_controller import PourController
 from focus_drake.water.water_model import (ContainerGeometry, PlantFootprint, TargetOpening,
                                            WaterParameters, WaterSystem)
@@ -198,7 +198,7 @@ def MakeWateringStation(scenario: WateringScenario | str | os.PathLike, meshcat:
     given. ``name`` as for :func:`focus_drake.rope.station.MakeRopeStation` (default
     ``<scenario>_station``, numbered from the second one on). ``pour_controller=False``: no
     controller, a ``desired_state`` input for the joint servos instead of ``goal``."""
-    from focus_drake.rope.station import default_station_name
+    from focus_drake.rope.station_parts import default_station_name
 
     if not isinstance(scenario, WateringScenario):
         from focus_drake.water.scenario import load_watering_scenario

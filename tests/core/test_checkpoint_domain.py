@@ -7,8 +7,8 @@ import io
 import pytest
 import torch
 
-from focus_drake.domains import get_domain
-from focus_drake.domains.water import water_domain
+from focus_drake.domains.base import get_domain
+from focus_drake.water.domain import water_domain
 from focus_drake.learning.checkpoint import (
     CheckpointError,
     domain_parameters,

@@ -10,7 +10,7 @@ import re
 import pytest
 import torch
 
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.errors import InputError
 from focus_drake.input_checks import load_checkpoint_arg
 from focus_drake.learning import checkpoint

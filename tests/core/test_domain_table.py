@@ -69,18 +69,18 @@ def test_the_shipped_table_names_pieces_that_exist():
 
 
 def test_a_third_domain_in_the_table_is_found_by_every_dispatcher(moon, tmp_path):
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
+    from focus_drake.domains.table import known_domains
     from focus_drake.paths import default_pretrained
-    from focus_drake.runs import registry, replays
+    from focus_drake.runs import episode_replay, registry, replays
     from focus_drake.runs.domain_configs import scenario_domain
-    from focus_drake.runs.online import default_pretrained_for
-    from focus_drake.scenario_checks import DOMAINS
+    from focus_drake.runs.online.config import default_pretrained_for
 
     assert "moon_domain" not in sys.modules  # nothing imported it yet: the table is lazy
     assert get_domain("moon").name == "moon"
     import moon_domain
 
-    assert DOMAINS == ("rope", "water", "moon")
+    assert tuple(known_domains()) == ("rope", "water", "moon")
     assert scenario_domain(moon) == "moon"
     scenario = registry.load_any_scenario(moon)  # by the file's domain: field
     assert (scenario.domain, scenario.name) == ("moon", "crater")
@@ -91,7 +91,7 @@ def test_a_third_domain_in_the_table_is_found_by_every_dispatcher(moon, tmp_path
     metrics = replays.record_episode(env, None, "a task", None, tmp_path / "x.html", evaluation=False)
     assert metrics == {"recorded_by": "moon", "task": "a task", "replay": str(tmp_path / "x.html"),
                        "evaluation": False}
-    style = replays.replay_style(env)  # what view --run draws the episode with
+    style = episode_replay.replay_style(env)  # what view --run draws the episode with
     assert isinstance(style, moon_domain.MoonReplayStyle) and style.env is env
     assert default_pretrained("moon") == "source_moon"
     assert default_pretrained_for(str(moon)) == "source_moon"
@@ -102,9 +102,10 @@ def test_a_third_domain_in_the_table_is_found_by_every_dispatcher(moon, tmp_path
 
 
 def test_an_unknown_domain_is_one_exact_line(moon, tmp_path, capsys):
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
+    from focus_drake.domains.table import known_domains
     from focus_drake.paths import default_pretrained
-    from focus_drake.runs import registry, replays
+    from focus_drake.runs import episode_replay, registry, replays
 
     line = "unknown domain 'mars'; known: rope, water, moon"
     for lookup in (get_domain, registry.environment_class, replays.episode_recorder,
@@ -129,7 +130,8 @@ def test_an_unknown_domain_is_one_exact_line(moon, tmp_path, capsys):
 
 
 def test_without_the_fake_domain_the_known_list_is_the_shipped_one():
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
+    from focus_drake.domains.table import known_domains
 
     with pytest.raises(UnknownDomainError) as info:
         get_domain("moon")

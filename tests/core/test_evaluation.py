@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from focus_drake.evaluation import bootstrap_ci, fisher_greater, mcnemar_exact, episode_summary, plot_online_results, read_csv, summarize, write_csv
-from focus_drake.online import OnlineConfig
-from focus_drake.sweep import parse_iterations, parse_seeds, sweep_jobs
+from focus_drake.runs.stats import bootstrap_ci, fisher_greater, mcnemar_exact, episode_summary, plot_online_results, read_csv, summarize, write_csv
+from focus_drake.runs.online.config import OnlineConfig
+from focus_drake.runs.sweep import parse_iterations, parse_seeds, sweep_jobs
 
 
 def test_bootstrap_ci_brackets_the_mean_and_shrinks_with_data():

@@ -69,7 +69,7 @@ def test_the_warm_up_compiles_the_signatures_the_code_calls():
         assert len(warmed["focus_drake.rope.ik_kernel.solve_ik"]) == 1, warmed
         assert len(warmed["focus_drake.voxel_kernels._any_occupied_near"]) == 1, warmed
 
-        from focus_drake.domains import get_domain
+        from focus_drake.domains.base import get_domain
         from focus_drake.learning.mde import ModelDeviationEstimator, compiled_features
         from focus_drake.voxels import VoxelGrid
         rng = np.random.default_rng(0)
@@ -84,7 +84,7 @@ def test_the_warm_up_compiles_the_signatures_the_code_calls():
         water = get_domain("water")
         w = rng.normal(size=(3, water.state_dim))
         compiled_features(water, w, np.zeros((3, water.action_dim)), w)
-        from focus_drake.kinematics import RobotKinematics
+        from focus_drake.rope.kinematics import RobotKinematics
         kin = RobotKinematics()
         left, right = (kin.nominal_poses[f][:3, 3] for f in ("left_tool", "right_tool"))
         for b in (1, 5):

@@ -11,7 +11,7 @@ import pytest
 import torch
 from mde_problems import ROPE, box_scene, obstacle_problem, random_ropes
 
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.learning.mde import (ModelDeviationEstimator, SparseFirstLayer,
                                       compiled_features, mde_features)
 from focus_drake.voxels import (crop_centres, crop_voxel_indices, patch_crops,

@@ -39,7 +39,7 @@ for name in ("pydrake", "pydrake.systems.framework", "pydrake.all"):
     else:
         raise AssertionError(f"{name} imported despite the blocker")
 # A module of the Drake layer cannot load: the blocker is what the cores are tested against.
-for name in ("focus_drake.diagrams", "focus_drake.rope_env", "focus_drake.systems.mde_system"):
+for name in ("focus_drake.rope.station", "focus_drake.rope.env", "focus_drake.systems.mde_system"):
     try:
         importlib.import_module(name)
     except ImportError as exc:
@@ -66,7 +66,7 @@ import sys
 import numpy as np
 import torch
 torch.set_num_threads(1)
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.data import Transitions
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel

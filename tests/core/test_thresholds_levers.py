@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.symmetry import augment_batch, mirror_action, mirror_state, rotate_yaw
@@ -346,7 +346,7 @@ def test_command_lines_take_model_names_and_threshold_flags():
     from focus_drake.commands import online as online_cmd
     from focus_drake.commands import plan as plan_cmd
     from focus_drake.commands import validate as validate_cmd
-    from focus_drake.online import default_pretrained_for
+    from focus_drake.runs.online.config import default_pretrained_for
 
     p = argparse.ArgumentParser()
     validate_cmd.add_arguments(p)
@@ -370,7 +370,7 @@ def test_command_lines_take_model_names_and_threshold_flags():
 
 def test_validation_with_a_shipped_model_uses_its_calibrated_gamma(tmp_path, monkeypatch):
     import focus_drake.paths as paths
-    from focus_drake.validation import ValidationConfig, run_validation
+    from focus_drake.runs.validation import ValidationConfig, run_validation
 
     folder = tmp_path / "pretrained"
     src = write_toy(tmp_path / "src", 0, 8)

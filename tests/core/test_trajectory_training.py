@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from focus_drake.data import trajectories_to_transitions
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.losses import (
     focus_weight, squared_error, trajectory_focus_weight, trajectory_low_initial_error_weight,

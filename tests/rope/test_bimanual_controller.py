@@ -12,15 +12,15 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from focus_drake.paths import make_parser
-from focus_drake.kinematics import RobotKinematics, rotation_angle
-from focus_drake.robot import Q_NOMINAL, TOOL_FRAMES, add_engine_bay, add_robot
-from focus_drake.systems.bimanual_controller import (
+from focus_drake.rope.kinematics import RobotKinematics, rotation_angle
+from focus_drake.rope.robot import Q_NOMINAL, TOOL_FRAMES, add_engine_bay, add_robot
+from focus_drake.rope.systems.controller_status import (
     JOINT_LIMIT,
     OVER_STRETCHED,
     REACHED,
     UNREACHABLE,
-    add_bimanual_gripper_controller,
 )
+from focus_drake.rope.systems.bimanual_controller import add_bimanual_gripper_controller
 
 TIME_STEP = 0.01
 

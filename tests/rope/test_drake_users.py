@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.errors import ScenarioError
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator

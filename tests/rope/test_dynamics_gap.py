@@ -37,7 +37,7 @@ def test_bad_input_is_one_line(monkeypatch, capsys, tmp_path, argv, words):
 
 def test_model_name_resolves_and_gamma_is_the_checkpoints():
     mod = _load()
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import load_dynamics
 
     path = str(mod.resolve_model_path("source_rope"))

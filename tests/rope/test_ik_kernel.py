@@ -14,8 +14,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import focus_drake
-from focus_drake import robot as R
-from focus_drake.kinematics import IkSettings, RobotKinematics, rotation_angle
+from focus_drake.rope import robot as R
+from focus_drake.rope.kinematics import IkSettings, RobotKinematics, rotation_angle
 
 MAX_Q_DIFFERENCE = 1e-8  # rad: "equal to float round-off" after up to 25 DLS iterations
 
@@ -164,7 +164,7 @@ def test_kernel_compiles_without_a_usable_cache_location():
         assert any("compiling without a cache" in str(w.message) for w in caught), caught
         from numba.core.caching import NullCache
         assert isinstance(ik_kernel.solve_ik._cache, NullCache)  # in memory, nothing on disk
-        from focus_drake.kinematics import IkSettings, RobotKinematics
+        from focus_drake.rope.kinematics import IkSettings, RobotKinematics
         compiled = RobotKinematics()
         reference = RobotKinematics(settings=IkSettings(backend="numpy"))
         rng = np.random.default_rng(0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.systems.learned_dynamics import LearnedDynamicsSystem
 

@@ -131,7 +131,8 @@ def run_dir(tmp_path_factory):
     import importlib.util
 
     from focus_drake.learning.checkpoint import save_dynamics
-    from focus_drake.online import OnlineConfig, OnlineRun
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
     from focus_drake.rope.scenario import load_scenario
 
     torch.set_num_threads(1)
@@ -147,14 +148,14 @@ def run_dir(tmp_path_factory):
                        planner_num_candidates=16, planner_smoothing_tries=3, dynamics_epochs=1,
                        mde_epochs_initial=2, mde_epochs=1, seed=1)
     OnlineRun(root / "run", cfg).run(progress=False)
-    from focus_drake.online import evaluate_run
+    from focus_drake.runs.online.evaluate import evaluate_run
 
     evaluate_run(root / "run", episodes_per_iteration=1, iterations=[1], progress=False)
     return root / "run"
 
 
 def test_run_records_plans_and_view_replays_an_episode(run_dir, tmp_path, capsys):
-    from focus_drake.plan_records import load_episode_plans
+    from focus_drake.runs.plan_records import load_episode_plans
 
     rows = [json.loads(p.read_text()) for p in sorted((run_dir / "episodes").glob("*.json"))]
     for k, row in enumerate(rows):
@@ -195,7 +196,7 @@ def test_view_run_refuses_a_port_in_use_before_writing_the_replay(run_dir, tmp_p
 
 def test_replay_final_frame_in_headless_chromium(run_dir, tmp_path):
     from focus_drake.data import load_trajectory
-    from focus_drake.replay import replay_recorded_episode
+    from focus_drake.runs.episode_replay import replay_recorded_episode
 
     out = tmp_path / "episode.html"
     summary = replay_recorded_episode(run_dir, 1, out)

@@ -11,8 +11,8 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
-from focus_drake import robot as R
-from focus_drake.kinematics import RobotKinematics, rotation_angle
+from focus_drake.rope import robot as R
+from focus_drake.rope.kinematics import RobotKinematics, rotation_angle
 from focus_drake.paths import make_parser, models_dir
 
 

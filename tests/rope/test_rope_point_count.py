@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from focus_drake.cli import main
-from focus_drake.domains.rope import goal_points
+from focus_drake.rope.domain import goal_points
 from focus_drake.learning.checkpoint import CheckpointError, load_dynamics
 from focus_drake.paths import scenarios_dir
 

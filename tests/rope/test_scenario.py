@@ -2,7 +2,9 @@
 
 import pytest
 
-from focus_drake.rope.scenario import RopeConfig, ScenarioError, load_scenario, load_yaml_typed, scenario_to_yaml
+from focus_drake.rope.scenario import RopeConfig, load_scenario, scenario_to_yaml
+from focus_drake.errors import ScenarioError
+from focus_drake.scenario_checks import load_yaml_typed
 
 
 def test_shipped_source_scenario_loads():

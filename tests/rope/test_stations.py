@@ -7,10 +7,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
-from focus_drake.diagrams import MakeRopeStation, RopeStation
-from focus_drake.rope import arc_points
+from focus_drake.rope.station import MakeRopeStation
+from focus_drake.rope.station_parts import RopeStation
+from focus_drake.rope.model import arc_points
 from focus_drake.rope.scenario import load_scenario
-from focus_drake.water.scene import MakeWateringStation
+from focus_drake.water.station import MakeWateringStation
 from port_docs import documented_ports
 
 COMMON_OUTPUTS = ("rope_state", "gripper_positions", "rope_contact", "action_done", "plant_state",
@@ -138,7 +139,7 @@ def test_watering_station_default_context_simulates(name, pour_controller):
 
 
 def test_port_documentation_matches_the_systems():
-    from focus_drake.systems.gripper_driver import FloatingGripperDriver
+    from focus_drake.rope.systems.gripper_driver import FloatingGripperDriver
     from focus_drake.systems.planner import PlanExecutor
 
     for station in (MakeRopeStation("target_rope"), MakeWateringStation("source_watering")):
@@ -159,7 +160,7 @@ def test_add_rope_and_make_parser_in_your_own_plant(monkeypatch):
     from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 
     from focus_drake.paths import make_parser
-    from focus_drake.rope import add_rope
+    from focus_drake.rope.model import add_rope
     from focus_drake.rope.scenario import RopeConfig
 
     monkeypatch.setenv("DRAKE_ALLOW_NETWORK", "meshcat")  # downloads refused, as in the tests

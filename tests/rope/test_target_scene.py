@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from focus_drake.rope_env import RopeEnvironment
+from focus_drake.rope.env import RopeEnvironment
 from focus_drake.rope.scenario import load_scenario
 
 

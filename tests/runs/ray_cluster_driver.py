@@ -144,8 +144,12 @@ def main(spec_path: str, out_path: str) -> int:
                                   "--no-progress", *spec["sweep_args"]],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         event("sweep started")
-        from focus_drake.online import completed_episodes, iteration_done, read_config
-        from focus_drake.sweep import attempts
+        from focus_drake.runs.online.run_folder import (
+            completed_episodes,
+            iteration_done,
+            read_config,
+        )
+        from focus_drake.runs.sweep import attempts
 
         by_id = {v: k for k, v in result["node_ids"].items()}
         killed = None

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from focus_drake.cli import main
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.learning import checkpoint_reads
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
@@ -68,7 +68,7 @@ def test_online_reads_the_pretrained_checkpoint_once(files, reads, monkeypatch, 
     """online: the check, the run's own check, its thresholds: one read of --pretrained.
     (It stops at OnlineRun.run: that the first iteration's episodes and fine-tune in this
     process reuse the read too is not tested here; its worker processes read their own.)"""
-    from focus_drake.runs.online import OnlineRun
+    from focus_drake.runs.online.loop import OnlineRun
 
     model, _ = files
     monkeypatch.setattr(OnlineRun, "run", _stop)  # after config.json is written

@@ -48,7 +48,7 @@ def water_yaml(kind: str) -> dict:
 
 @pytest.mark.parametrize("verb", ["online", "sweep"])
 def test_online_help_shows_the_water_defaults_of_its_yaml(verb):
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     parser = verb_parser(verb)
     page = flat(parser.format_help())

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from focus_drake.collect import collect_dataset
+from focus_drake.runs.collect import collect_dataset
 from focus_drake.data import list_trajectories, load_transitions
 
 

@@ -8,11 +8,11 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 from focus_drake.learning.dynamics import DynamicsConfig
 from focus_drake.learning.mde import MDEConfig
 from focus_drake.learning.trainer import TrainConfig
-from focus_drake.online import OnlineConfig
+from focus_drake.runs.online.config import OnlineConfig
 from focus_drake.paths import resolve_scenario_path
 from focus_drake.planning.rrt import PlannerConfig
 from focus_drake.rope.scenario import Scenario, load_scenario
-from focus_drake.validation import ValidationConfig
+from focus_drake.runs.validation import ValidationConfig
 from focus_drake.water.scenario import WateringScenario, load_watering_scenario
 
 # Each config with values that differ from its defaults in every kind of field it has.

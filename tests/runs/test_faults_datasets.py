@@ -24,7 +24,7 @@ from focus_drake.errors import UserError
 
 @pytest.fixture(scope="module")
 def template(tmp_path_factory):
-    from focus_drake.collect import collect_dataset
+    from focus_drake.runs.collect import collect_dataset
 
     root = tmp_path_factory.mktemp("datasets")
     collect_dataset("source_rope", 3, root / "d", seed=1, actions_per_trajectory=3, progress=False)

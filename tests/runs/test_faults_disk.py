@@ -26,7 +26,7 @@ FD = str(Path(sys.executable).parent / "focus-drake")
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    from focus_drake.collect import collect_dataset
+    from focus_drake.runs.collect import collect_dataset
 
     root = tmp_path_factory.mktemp("disk")
     collect_dataset("source_rope", 2, root / "d", seed=2, actions_per_trajectory=3, progress=False)

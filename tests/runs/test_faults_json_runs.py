@@ -14,7 +14,8 @@ from focus_drake.cli import main
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    from focus_drake.online import OnlineConfig, OnlineRun
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
 
     run = tmp_path_factory.mktemp("json_run") / "run"
     OnlineRun(run, OnlineConfig(scenario="source_rope", pretrained="source_rope", iterations=2,

@@ -49,7 +49,9 @@ def test_collect_and_sweep_refuse_a_seed_beyond_the_bound(tmp_path, capsys):
 
 
 def test_a_run_started_at_the_bounds_is_accepted_on_resume(tmp_path):
-    from focus_drake.online import OnlineConfig, OnlineRun, read_config
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
+    from focus_drake.runs.online.run_folder import read_config
     from focus_drake.validate_inputs import check_args
 
     at_bounds = dict(episode_time_limit_s=MAX_MAGNITUDE, planner_time_limit_s=MAX_MAGNITUDE,
@@ -69,7 +71,7 @@ def test_every_online_rule_is_the_flags_and_the_config_files():
     """For every OnlineConfig number: the flag check and the config.json check agree at and
     just beyond its bound (the float cap for floats, the rule's upper bound where it has one)."""
     from focus_drake.input_checks import ONLINE_RULES, check_number
-    from focus_drake.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.run_folder import check_config_fields
 
     checked = 0

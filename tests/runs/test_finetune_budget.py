@@ -11,7 +11,7 @@ import torch
 
 from focus_drake.data import atomic_write_json, save_trajectory
 from focus_drake.errors import InputError
-from focus_drake.online import OnlineConfig, RunError
+from focus_drake.runs.online.config import OnlineConfig, RunError
 from focus_drake.runs.online.config import LEGACY_FINETUNE
 from focus_drake.runs.online.finetune import dynamics_train_config, finetune_iteration
 from focus_drake.runs.online.run_folder import iteration_record_path, read_config
@@ -94,7 +94,7 @@ def test_bad_values_are_one_line(field, value, words):
 
 @pytest.fixture(scope="module")
 def toy_model(tmp_path_factory):
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.data import trajectories_to_transitions
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel

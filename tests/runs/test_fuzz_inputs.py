@@ -29,13 +29,14 @@ from focus_drake.cli import main
 
 @pytest.fixture(scope="module")
 def template(tmp_path_factory):
-    from focus_drake.collect import collect_dataset
-    from focus_drake.domains import get_domain
+    from focus_drake.runs.collect import collect_dataset
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
     from focus_drake.learning.trainer import pretrain, pretrain_config
     from focus_drake.data import load_transitions
-    from focus_drake.online import OnlineConfig, OnlineRun
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("fuzz_world")
@@ -548,7 +549,8 @@ def test_no_server_before_refusal(name, world, capsys, monkeypatch):
 
 
 def test_evaluate_run_refuses_missing_iterations_before_writing(world):
-    from focus_drake.runs.online import RunError, evaluate_run
+    from focus_drake.runs.online.config import RunError
+    from focus_drake.runs.online.evaluate import evaluate_run
 
     finished_iteration(world, 0, figure=False)
     before = tree_hash(world)
@@ -563,7 +565,7 @@ def test_an_evaluation_episode_without_transitions_is_valid_json(world, capsys, 
     import json
 
     import focus_drake.runs.online.evaluate as evaluation
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
 
     finished_iteration(world, 0, figure=False)
     (world / "run" / "models").mkdir(exist_ok=True)
@@ -709,7 +711,7 @@ def test_corrupt_voxel_cache_is_rebuilt_with_a_warning(tmp_path, capsys):
 
 
 def test_step_with_both_grippers_at_one_point_is_refused():
-    from focus_drake.collect import make_environment
+    from focus_drake.runs.registry import make_environment
 
     env = make_environment("source_rope")
     env.reset()

@@ -9,7 +9,7 @@ import json
 import pytest
 
 from focus_drake.cli import build_parser, main
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.errors import InputError
 from focus_drake.learning.checkpoint import save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
@@ -99,11 +99,11 @@ def test_plan_names_its_default_model_as_the_default_not_a_flag(tmp_path, monkey
 
 def test_demo_names_its_default_model_as_plan_does(tmp_path, monkeypatch, capsys):
     """One wording for a default model (input_checks.default_model_label), demo's too."""
-    import focus_drake.runs.online
+    import focus_drake.runs.online.config
 
     notes = tmp_path / "notes.txt"
     notes.write_text("not a checkpoint\n")
-    monkeypatch.setattr(focus_drake.runs.online, "default_pretrained_for", lambda scenario: str(notes))
+    monkeypatch.setattr(focus_drake.runs.online.config, "default_pretrained_for", lambda scenario: str(notes))
     rc, out = run_cli(["demo", "--scenario", "target_rope", "--out", tmp_path / "demo"], capsys)
     assert rc == 2
     assert out.err.strip() == (f"focus-drake demo: default model {notes} (the shipped model of "

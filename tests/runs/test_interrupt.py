@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from file_trees import tree_hash  # tests/support
 from focus_drake.cli import main
-from focus_drake.online import completed_episodes
+from focus_drake.runs.online.run_folder import completed_episodes
 from processes import alive, children, cmdline
 from source_models import small_source_model  # tests/support
 

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from focus_drake.data import list_trajectories, load_transitions
-from focus_drake.online import OnlineConfig, OnlineRun, RunError, completed_episodes, read_episode_rows
+from focus_drake.runs.online.config import OnlineConfig, RunError
+from focus_drake.runs.online.loop import OnlineRun
+from focus_drake.runs.online.run_folder import completed_episodes, read_episode_rows
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +130,7 @@ def test_resume_after_sigkill_gives_the_same_data(pretrained, reference_run, tmp
     reference = reference_run
 
     crashed = tmp_path / "crashed"
-    code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
+    code = ("import sys; from focus_drake.runs.online.config import OnlineConfig; from focus_drake.runs.online.loop import OnlineRun; "
             f"OnlineRun(sys.argv[1], OnlineConfig(**{asdict(cfg)!r})).run(progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(crashed)], env={**os.environ, "OMP_NUM_THREADS": "1"})
     deadline = time.time() + 240
@@ -193,7 +195,7 @@ def reference_run(reference):
 
 @pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
 def test_two_workers_give_the_same_data_and_evaluation(pretrained, reference_run, tmp_path):
-    from focus_drake.online import evaluate_run
+    from focus_drake.runs.online.evaluate import evaluate_run
 
     two = tmp_path / "two"
     summary = OnlineRun(two, tiny_config(pretrained)).run(progress=False, workers=2)
@@ -228,7 +230,7 @@ def test_resume_after_sigkill_with_two_workers(pretrained, reference_run, tmp_pa
     cfg = tiny_config(pretrained)
     crashed = tmp_path / "crashed"
     marker = f"FOCUS_DRAKE_TEST_RUN={os.getpid()}_{time.time_ns()}"
-    code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
+    code = ("import sys; from focus_drake.runs.online.config import OnlineConfig; from focus_drake.runs.online.loop import OnlineRun; "
             f"OnlineRun(sys.argv[1], OnlineConfig(**{asdict(cfg)!r})).run(progress=False, workers=2)")
     env = {**os.environ, "OMP_NUM_THREADS": "1", marker.split("=")[0]: marker.split("=")[1]}
     proc = subprocess.Popen([sys.executable, "-c", code, str(crashed)], env=env)
@@ -252,7 +254,7 @@ def test_resume_after_sigkill_with_two_workers(pretrained, reference_run, tmp_pa
 
 
 def test_runs_recorded_before_the_batched_planner_keep_the_sequential_one(pretrained):
-    from focus_drake.online import planner_config
+    from focus_drake.runs.online.config import planner_config
 
     stored = asdict(tiny_config(pretrained))
     for key in ("planner_extensions_per_round", "planner_smoothing_parallel"):
@@ -289,7 +291,7 @@ def test_corrupt_checkpoint_is_named(pretrained, tmp_path):
     run_dir = tmp_path / "run"
     OnlineRun(run_dir, tiny_config(pretrained, iterations=2)).run(progress=False, stop_after_episodes=2)
     # Finish iteration 0's fine-tuning, then corrupt its checkpoint before iteration 1 loads it.
-    from focus_drake.online import finetune_iteration
+    from focus_drake.runs.online.finetune import finetune_iteration
 
     finetune_iteration(run_dir, 0)
     (run_dir / "models" / "dynamics_000.pt").write_bytes(b"not a checkpoint")
@@ -310,9 +312,9 @@ def test_asynchronous_fine_tuning(pretrained, tmp_path):
 
 
 def test_recorded_episode_replay(pretrained, tmp_path):
-    from focus_drake.collect import make_environment
-    from focus_drake.online import Models, _load_dynamics
-    from focus_drake.replay import record_episode
+    from focus_drake.runs.registry import make_environment
+    from focus_drake.runs.online.episode import Models, _load_dynamics
+    from focus_drake.rope.replay import record_episode
     from focus_drake.viz import start_meshcat
 
     env = make_environment("source_rope", meshcat=start_meshcat())

@@ -7,7 +7,9 @@ import pytest
 import torch
 
 from focus_drake.errors import UserError
-from focus_drake.online import OnlineConfig, OnlineRun, read_episode_rows
+from focus_drake.runs.online.config import OnlineConfig
+from focus_drake.runs.online.loop import OnlineRun
+from focus_drake.runs.online.run_folder import read_episode_rows
 
 from test_online import pretrained, tiny_config  # noqa: F401  (module fixture, small real model)
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from focus_drake.sweep import attempts, parse_address, SweepError
+from focus_drake.runs.sweep import attempts, parse_address, SweepError
 
 HERE = Path(__file__).parent
 FD = str(Path(sys.executable).parent / "focus-drake")

@@ -9,7 +9,7 @@ from dataclasses import asdict
 
 import pytest
 
-from focus_drake.online import OnlineConfig
+from focus_drake.runs.online.config import OnlineConfig
 from processes import alive as _alive, children as _children, cmdline as _cmdline  # tests/support
 
 
@@ -27,7 +27,7 @@ def test_async_finetune_child_exits_when_the_run_is_killed(pretrained, tmp_path)
                        planner_time_limit_s=60.0, planner_max_extensions=20, planner_num_candidates=8,
                        planner_smoothing_tries=1, dynamics_epochs=100000, mde_epochs_initial=1,
                        mde_epochs=1, async_finetune=True, seed=1)
-    code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
+    code = ("import sys; from focus_drake.runs.online.config import OnlineConfig; from focus_drake.runs.online.loop import OnlineRun; "
             f"OnlineRun(sys.argv[1], OnlineConfig(**{asdict(cfg)!r})).run(progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "run")],
                             env={**os.environ, "OMP_NUM_THREADS": "1"})

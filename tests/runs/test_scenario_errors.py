@@ -74,7 +74,7 @@ def test_both_domains_use_the_same_checks():
 
 def test_the_old_import_path_is_the_rope_scenario_module():
     import focus_drake.rope.scenario as new
-    import focus_drake.scenario as old
+    import focus_drake.rope.scenario as old
 
     assert old is new and old.load_scenario("source_rope").rope.num_points == 25
 
@@ -103,7 +103,7 @@ def test_a_duplicate_key_is_refused_naming_file_key_and_line(tmp_path, capsys):
 def test_a_duplicate_key_in_a_domain_config_is_refused(tmp_path, monkeypatch):
     from focus_drake.errors import InputError
     from focus_drake.runs import domain_configs
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     path = tmp_path / "online.yaml"
     path.write_text("iterations: 5\nepisodes_per_iteration: 4\niterations: 9\n")

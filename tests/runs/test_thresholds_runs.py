@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.learning.checkpoint import save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.thresholds import calibrate
@@ -20,7 +20,8 @@ TINY = dict(hidden=(32, 32))
 
 def test_online_run_records_thresholds_and_defaults_to_the_shipped_model(tmp_path, monkeypatch):
     import focus_drake.paths as paths
-    from focus_drake.online import OnlineConfig, OnlineRun
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
 
     folder = tmp_path / "pretrained"
     folder.mkdir()
@@ -47,7 +48,7 @@ def test_gamma_or_d_max_zero_is_refused_not_read_as_the_default(tmp_path, capsys
     checkpoint's value)."""
     from focus_drake.cli import main
     from focus_drake.errors import InputError
-    from focus_drake.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     assert OnlineConfig(gamma=0.0).gamma == 0.0
     for field in ("gamma", "d_max"):
@@ -61,8 +62,8 @@ def test_gamma_or_d_max_zero_is_refused_not_read_as_the_default(tmp_path, capsys
 
 
 def test_demo_starts_from_the_shipped_model_or_falls_back_to_pretraining(tmp_path, monkeypatch, capsys):
-    import focus_drake.collect
-    import focus_drake.online
+    import focus_drake.runs.collect
+    import focus_drake.runs.online.loop
     import focus_drake.paths as paths
     from focus_drake.cli import main
 
@@ -73,8 +74,8 @@ def test_demo_starts_from_the_shipped_model_or_falls_back_to_pretraining(tmp_pat
         raise Stop
 
     monkeypatch.setattr(paths, "pretrained_dir", lambda: tmp_path / "pretrained")
-    monkeypatch.setattr(focus_drake.collect, "collect_dataset", stop)
-    monkeypatch.setattr(focus_drake.online.OnlineRun, "__init__", stop)
+    monkeypatch.setattr(focus_drake.runs.collect, "collect_dataset", stop)
+    monkeypatch.setattr(focus_drake.runs.online.loop.OnlineRun, "__init__", stop)
     with pytest.raises(Stop):  # no shipped model: says so and collects (pre-trains) instead
         main(["demo", "--out", str(tmp_path / "demo")])
     out = capsys.readouterr().out

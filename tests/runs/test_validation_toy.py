@@ -13,8 +13,8 @@ torch.set_num_threads(1)
 
 def test_validation_run_end_to_end_on_toy_data(tmp_path, monkeypatch):
     """Runs the experiment logic with collection replaced by the toy rope (test only)."""
-    import focus_drake.collect
-    from focus_drake.validation import ValidationConfig, run_validation
+    import focus_drake.runs.collect
+    from focus_drake.runs.validation import ValidationConfig, run_validation
 
     calls = []
 
@@ -27,7 +27,7 @@ def test_validation_run_end_to_end_on_toy_data(tmp_path, monkeypatch):
             _write_toy_dataset(out_dir, 100 + seed, n_trajectories, follow=0.85, distract_prob=0.4)
         return {}
 
-    monkeypatch.setattr(focus_drake.collect, "collect_dataset", fake_collect)
+    monkeypatch.setattr(focus_drake.runs.collect, "collect_dataset", fake_collect)
     config = ValidationConfig(source_trajectories=40, target_train_trajectories=30,
                               target_validation_trajectories=10, hidden=(64, 64), lr=3e-3,
                               pretrain_epochs=25, finetune_epochs=20, seeds=(0, 1, 2),

@@ -13,16 +13,16 @@ torch.set_num_threads(1)
 
 
 def test_validation_with_trajectory_training(tmp_path, monkeypatch):
-    import focus_drake.collect
-    from focus_drake.validation import ValidationConfig, run_validation
+    import focus_drake.runs.collect
+    from focus_drake.runs.validation import ValidationConfig, run_validation
 
     def fake_collect(scenario, n_trajectories, out_dir, seed=None, **kw):
         write_toy_dataset(out_dir, 100 + seed, n_trajectories,
                           **({} if scenario == "source_rope" else {"follow": 0.85, "distract_prob": 0.4}))
         return {}
 
-    monkeypatch.setattr(focus_drake.collect, "collect_dataset", fake_collect)
-    from focus_drake.domains import get_domain
+    monkeypatch.setattr(focus_drake.runs.collect, "collect_dataset", fake_collect)
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 

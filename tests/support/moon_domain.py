@@ -38,7 +38,7 @@ class MoonEnvironment:
     def __init__(self, scenario, meshcat=None):
         CALLS.append("environment")
         self.scenario, self.meshcat = scenario, meshcat
-        from focus_drake.domains import get_domain
+        from focus_drake.domains.base import get_domain
 
         self.domain = get_domain(scenario.domain)
 

@@ -10,9 +10,9 @@ def small_source_model(root: Path, trajectories: int = 2, actions: int = 5, hidd
     """Collect ``root/source`` and write the model pre-trained on it to ``root/pretrained.pt``."""
     import torch
 
-    from focus_drake.collect import collect_dataset
+    from focus_drake.runs.collect import collect_dataset
     from focus_drake.data import load_transitions
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
     from focus_drake.learning.trainer import pretrain, pretrain_config

@@ -11,7 +11,7 @@ import json
 import numpy as np
 
 from focus_drake.data import Transitions, save_trajectory, trajectories_to_transitions
-from focus_drake.domains.rope import NUM_POINTS
+from focus_drake.rope.domain import NUM_POINTS
 
 
 def toy_trajectories(seed, n_traj=30, steps=20, follow=1.0, distract_prob=0.0):

@@ -196,7 +196,7 @@ def test_env_upright_moves_do_not_pour_and_track(source_env):
 
 
 def test_random_trajectory_starts_use_the_scenario_jitter(source_env):
-    from focus_drake.collect import collect_trajectory
+    from focus_drake.runs.collect import collect_trajectory
 
     jitter = np.asarray(source_env.scenario.container.initial_jitter_xy)
     home = source_env.reset()[:2]

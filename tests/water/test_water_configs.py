@@ -19,7 +19,7 @@ from focus_drake.commands import online as online_cmd
 from focus_drake.commands import validate as validate_cmd
 from focus_drake.errors import InputError
 from focus_drake.runs.domain_configs import config_path, domain_defaults, small_run_defaults
-from focus_drake.runs.online import OnlineConfig
+from focus_drake.runs.online.config import OnlineConfig
 from focus_drake.runs.validation import ValidationConfig, small_config
 
 # experiments/water_online.py: the flags it added to `focus-drake online` (WATER_DEFAULTS).
@@ -44,7 +44,7 @@ def parse(add, argv):
 
 
 def test_the_yaml_gives_exactly_what_the_removed_wrappers_passed():
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
 
     argv = ["online", "--run", "r", "--pretrained", "source_watering", "--scenario", "target_watering"]
     online = online_cmd.config_from_args(build_parser().parse_args(argv))

@@ -8,16 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from focus_drake.collect import collect_dataset
+from focus_drake.runs.collect import collect_dataset
 from focus_drake.data import load_transitions
-from focus_drake.water.env import WaterEnvironment, make_water_planning_problem
+from focus_drake.water.env import WaterEnvironment
+from focus_drake.water.planning import make_water_planning_problem
 from focus_drake.water.scenario import load_watering_scenario
 
 
 @pytest.fixture(scope="module")
 def source(tmp_path_factory):
     """A tiny source dataset and a small model pre-trained on it for real."""
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
     from focus_drake.learning.trainer import pretrain, pretrain_config
@@ -63,7 +64,7 @@ def test_tasks_come_from_the_scenario_and_reset_to_their_start(target_env):
 
 def test_bad_task_names_the_field(tmp_path):
     from focus_drake.paths import scenarios_dir
-    from focus_drake.rope.scenario import ScenarioError
+    from focus_drake.errors import ScenarioError
 
     path = tmp_path / "bad_task.yaml"
     base = (scenarios_dir() / "source_watering.yaml").read_text()
@@ -132,7 +133,7 @@ def test_planner_finds_a_pour_with_a_model_that_knows_pouring(target_env):
 def test_online_pipeline_on_water_end_to_end(source, tmp_path):
     from focus_drake.cli import main
     from focus_drake.learning.mde import ModelDeviationEstimator
-    from focus_drake.online import read_episode_rows
+    from focus_drake.runs.online.run_folder import read_episode_rows
 
     _root, model = source
     run_dir = tmp_path / "online"

@@ -75,8 +75,9 @@ def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
     import torch
 
     from focus_drake.data import load_trajectory
-    from focus_drake.online import OnlineConfig, OnlineRun
-    from focus_drake.plan_records import load_episode_plans
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
+    from focus_drake.runs.plan_records import load_episode_plans
 
     torch.set_num_threads(1)
     run_dir = tmp_path / "run"

@@ -45,7 +45,7 @@ from focus_drake.rope.robot import (
 )
 
 # Status words (the part of ``status`` before any ':'); action_done is 1 for all but MOVING.
-from focus_drake.rope.systems.controller_status import (  # noqa: F401 - re-exported
+from focus_drake.rope.systems.controller_status import (
     IDLE,
     JOINT_LIMIT,
     MOVING,

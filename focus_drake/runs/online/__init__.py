@@ -33,7 +33,7 @@ Asynchronous fine-tuning (``async_finetune``): iteration i's fine-tuning runs in
 process while iteration i+1's episodes run with the models of iteration i-1 (the most recent
 finished ones), as the paper suggests; the result is deterministic too.
 
-The package (was the module ``focus_drake.online``, which stays importable as the same object):
+The package (import each name from its module; this file holds no names):
 
 =============  ==================================================================================
 module         what it holds
@@ -47,66 +47,3 @@ loop           OnlineRun: the loop, resume after a crash, asynchronous fine-tuni
 evaluate       evaluation of the frozen models of every iteration
 =============  ==================================================================================
 """
-
-from focus_drake.planning.problem import PlanningProblem  # noqa: F401 - re-exported
-from focus_drake.runs.online.config import (  # noqa: F401
-    METHODS,
-    PHI_COUNTERS,
-    EXECUTIONS,
-    RunError,
-    OnlineConfig,
-    planner_config,
-    default_pretrained_for,
-)
-from focus_drake.runs.online.episode import (  # noqa: F401
-    planning_problem,
-    Models,
-    load_dynamics_checkpoint,
-    load_mde_checkpoint,
-    _load_dynamics,
-    _load_mde,
-    run_episode,
-    closed_loop_deviation,
-    online_episode,
-    eval_episode,
-)
-from focus_drake.runs.online.run_folder import (  # noqa: F401
-    _paths,
-    models_source,
-    iteration_record_path,
-    episode_record_path,
-    dynamics_path,
-    mde_path,
-    iteration_done,
-    finished_iterations,
-    read_config,
-    completed_episodes,
-    read_episode_rows,
-    thresholds_line,
-    run_thresholds,
-    check_run_folder,
-    _count_transitions,
-    models_for_iteration,
-    frozen_models,
-    _episode_transitions,
-    phi_steps_before,
-)
-from focus_drake.runs.online.finetune import (  # noqa: F401
-    finetune_iteration,
-    _SCENE_GRIDS,
-    _scene_grid,
-    _background_finetune,
-)
-from focus_drake.runs.online.workers import (  # noqa: F401
-    _check_workers,
-    EpisodePool,
-    _WORKER,
-    _episode_worker_init,
-    _episode_worker_job,
-)
-from focus_drake.runs.online.loop import (  # noqa: F401
-    OnlineRun,
-)
-from focus_drake.runs.online.evaluate import (  # noqa: F401
-    evaluate_run,
-)

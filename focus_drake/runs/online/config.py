@@ -1,7 +1,7 @@
 """The online run's configuration: every hyperparameter (saved as the run's config.json), the
 methods, the planner settings of a run.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 from dataclasses import dataclass, fields
 
@@ -161,7 +161,7 @@ class OnlineConfig:
     mde_crop_size: int = 32
     mde_crop_resolution: float = 0.025
     mde_output: str = "softplus"  # "softplus" or "linear" (learning.mde.MDEConfig.output)
-    # evaluation-style execution (used by focus_drake.runs.online.evaluate_run)
+    # evaluation-style execution (used by focus_drake.runs.online.evaluate.evaluate_run)
     replan_error: float = 0.25
     async_finetune: bool = False
     torch_threads: int = 1

@@ -1,7 +1,7 @@
 """One episode: plan with the models, execute in the environment, replan (open or closed loop); the
 models and how they are loaded.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import time
 from dataclasses import dataclass

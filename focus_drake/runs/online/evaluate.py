@@ -1,6 +1,6 @@
 """Evaluation of the frozen models of every iteration of a run.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import json
 import math
@@ -85,7 +85,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
             pool = EpisodePool(workers, cfg.scenario)
             try:
                 jobs = [("eval", str(run_dir), it, e, plan_time_limit_s) for it, e in todo]
-                from focus_drake.domains import get_domain
+                from focus_drake.domains.base import get_domain
 
                 for (it, e), (_, traj, metrics, plans, domain) in zip(todo, pool.imap(jobs)):
                     finished(it, e, traj, metrics, plans, get_domain(domain))

@@ -1,7 +1,7 @@
 """Fine-tuning after an iteration (dynamics with the run's method, then the MDE): a plain function
 so that a background process can run it.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import time
 from pathlib import Path
@@ -11,8 +11,8 @@ import numpy as np
 from focus_drake.data import atomic_write_json
 from focus_drake.runs.online.config import OnlineConfig
 from focus_drake.runs.online.episode import load_dynamics_checkpoint, load_mde_checkpoint
+from focus_drake.runs.online.config import RunError
 from focus_drake.runs.online.run_folder import (
-    RunError,
     dynamics_path,
     _episode_transitions,
     iteration_record_path,
@@ -26,7 +26,7 @@ from focus_drake.threads import use_thread_policy
 def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     """Fine-tune the dynamics and the MDE after ``iteration``'s episodes; writes
     models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json."""
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.thresholds import model_d_max, model_gamma
     from focus_drake.learning.trainer import fine_tune

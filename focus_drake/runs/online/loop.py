@@ -1,7 +1,7 @@
 """The online loop: OnlineRun plans and executes episodes, fine-tunes after each iteration, writes
 everything into its run folder, resumes after a crash.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import os
 from dataclasses import asdict
@@ -240,7 +240,7 @@ class OnlineRun:
         jobs = [("online", str(self.run_dir), iteration, k) for k in todo]
         written = 0
         for k, traj, metrics, plans, domain in pool.imap(jobs):
-            from focus_drake.domains import get_domain
+            from focus_drake.domains.base import get_domain
 
             self._write_episode(k, iteration, traj, metrics, plans, get_domain(domain))
             written += 1
@@ -321,7 +321,7 @@ class OnlineRun:
 
 def report_legend(cfg: OnlineConfig) -> list[str]:
     """The lines under report.txt's table that say what each column is."""
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.errors import UserError
     from focus_drake.runs.domain_configs import scenario_domain
 

@@ -1,7 +1,7 @@
 """The run folder: where each file of a run lives, reading its config, episodes and models back,
 checking a folder belongs to a configuration.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import json
 from pathlib import Path

@@ -1,7 +1,7 @@
 """Parallel episodes: worker processes (the models are frozen within an iteration and episode k has
 its own random stream, so an episode's result does not depend on which process runs it).
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import os
 
