@@ -50,8 +50,8 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.domains.base import get_domain
-from focus_drake.planning.analytic import AnalyticRopeDynamics, SphereRegionMDE, rope_start_state
-from focus_drake.planning.feasibility import make_rope_feasibility
+from focus_drake.rope.analytic import AnalyticRopeDynamics, SphereRegionMDE, rope_start_state
+from focus_drake.rope.planning import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig, plan
 from focus_drake.planning.sampling import make_displacement_sampler, per_point_max_norm
 
@@ -158,7 +158,7 @@ def load_problem(args, domain, mde=None):
     """(starts (G, S), goals (G, 3), feasible, sampler, kwargs for plan())."""
     if not args.analytic:
         os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
-        from focus_drake.runs.registry import make_environment
+        from focus_drake.domains.registry import make_environment
 
         try:
             env = make_environment(str(args.scenario))

@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     specs = [parse_spec(t) for t in (args.run or ["plan:mde=none"])]
 
     os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.paths import resolve_model_path
     from focus_drake.threads import use_thread_policy

@@ -22,7 +22,7 @@ def main() -> int:
     p.add_argument("--actions", type=int, default=60)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
 
     try:
         env = make_environment(args.scenario)

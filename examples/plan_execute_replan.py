@@ -16,7 +16,7 @@ Systems (all in one DiagramBuilder):
 
 Models: the shipped ``models/pretrained/source_rope.pt`` if it is there; otherwise (or with
 ``--quick-model``) a small dynamics MLP trained in a few seconds on transitions of the analytic
-rope model (``focus_drake.planning.analytic``): a stand-in that shows the wiring, not the
+rope model (``focus_drake.rope.analytic``): a stand-in that shows the wiring, not the
 paper's model. The MDE is trained the same quick way on that model's errors.
 """
 
@@ -38,7 +38,7 @@ from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
 from focus_drake.learning.trainer import TrainConfig, pretrain
 from focus_drake.paths import pretrained_dir
-from focus_drake.planning.analytic import AnalyticRopeDynamics
+from focus_drake.rope.analytic import AnalyticRopeDynamics
 from focus_drake.planning.rrt import PlannerConfig
 from focus_drake.rope.env import RopeEnvironment
 from focus_drake.systems import (LearnedDynamicsSystem, ModelDeviationEstimatorSystem,

@@ -138,7 +138,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.data import list_trajectories, load_trajectory, trajectories_to_transitions
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.learning.mde import (MDEConfig, ModelDeviationEstimator, open_loop_dataset,

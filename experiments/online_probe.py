@@ -179,7 +179,7 @@ def main(argv=None) -> int:
 
     from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.episode import planning_problem
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.threads import use_thread_policy
 
     use_thread_policy(1)

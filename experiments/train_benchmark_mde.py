@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from focus_drake.runs.registry import make_environment
+from focus_drake.domains.registry import make_environment
 from focus_drake.data import load_transitions
 from focus_drake.learning.checkpoint import load_dynamics
 from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator

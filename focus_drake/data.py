@@ -422,7 +422,7 @@ def dataset_scenario(folder) -> tuple[str | None, str]:
     or a YAML path), resolved to the name of the scenario it loads; (None, "") when none
     records one, or when that older field no longer loads (a moved or edited file: not a
     reason to refuse the data)."""
-    from focus_drake.runs.registry import load_any_scenario
+    from focus_drake.domains.registry import load_any_scenario
 
     manifest = read_manifest(folder)
     if manifest.get("scenario_name"):

@@ -275,7 +275,7 @@ def check_mde_checkpoint(name: str, spec, domain=None, domain_from: str = "the s
 
 def check_scenario(name: str, spec):
     """Load and check a scenario in full (ScenarioError names the file and field)."""
-    from focus_drake.runs.registry import load_any_scenario
+    from focus_drake.domains.registry import load_any_scenario
 
     return load_any_scenario(spec)
 
@@ -378,7 +378,7 @@ def check_online_config(cfg, name=None, files: bool = True) -> None:
     check_phi(name("phi"), cfg.phi)
     if not files:
         return
-    from focus_drake.runs.registry import scenario_domain_object
+    from focus_drake.domains.registry import scenario_domain_object
 
     scenario = check_scenario(name("scenario"), cfg.scenario)
     if not scenario.tasks:

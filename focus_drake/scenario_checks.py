@@ -80,6 +80,14 @@ def load_yaml_typed(schema, path, text=None):
         raise ScenarioError(f"{source}: {exc}") from None
 
 
+def scenario_to_yaml(scenario) -> str:
+    """A typed scenario of any domain as YAML (saved next to every dataset and run; what
+    :func:`load_yaml_typed` reads back)."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    return yaml_dump_typed(scenario)
+
+
 def check_schema_domain(schema, raw: dict, source: str) -> None:
     """Refuse, in one line naming the domain and how to build and load its scenarios, a
     scenario of another domain than ``schema``'s (a dataclass whose ``domain`` field's default

@@ -158,7 +158,7 @@ def _plan(args):
     # Everything, the checkpoints loaded in full into the scene's domain, before Meshcat starts
     # (the command reuses what is read here: focus_drake.learning.checkpoint_reads).
     from focus_drake.commands.plan import plan_models
-    from focus_drake.runs.registry import scenario_domain_object
+    from focus_drake.domains.registry import scenario_domain_object
 
     scenario = check_scenario("--scenario", args.scenario)
     if not 0 <= args.task < len(scenario.tasks):
@@ -369,7 +369,7 @@ def check_data_scenario(data_flag: str, folder, scenario_flag: str, scenario) ->
 
 
 def _demo(args):
-    from focus_drake.runs.registry import scenario_domain_object
+    from focus_drake.domains.registry import scenario_domain_object
 
     from focus_drake.commands.demo import check_demo_folder
 

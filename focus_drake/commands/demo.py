@@ -311,7 +311,7 @@ def run_stages(args) -> int:
     import numpy as np
 
     from focus_drake.runs.collect import collect_dataset
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.runs.stats import plot_online_results, summarize, write_csv
     from focus_drake.learning.dynamics import DynamicsConfig
     from focus_drake.learning.trainer import pretrain_config

@@ -58,9 +58,9 @@ def plan_models(args, domain):
 def run(args) -> int:
     import numpy as np
 
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.runs.online.config import OnlineConfig
-    from focus_drake.runs.registry import load_any_scenario, scenario_domain_object
+    from focus_drake.domains.registry import load_any_scenario, scenario_domain_object
     from focus_drake.runs.replays import record_episode
     from focus_drake.viz import start_meshcat
 

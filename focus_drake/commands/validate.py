@@ -187,7 +187,7 @@ def recorded_scenario(data: str, folder, field: str) -> str | None:
     from focus_drake.data import dataset_scenario
     from focus_drake.errors import InputError, UserError
     from focus_drake.input_checks import flag
-    from focus_drake.runs.registry import load_any_scenario
+    from focus_drake.domains.registry import load_any_scenario
 
     name, where = dataset_scenario(folder)
     if not name:

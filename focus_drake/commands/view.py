@@ -76,7 +76,7 @@ def _replay_run(args, meshcat) -> int:
 def run(args) -> int:
     import numpy as np
 
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.errors import ScenarioError
     from focus_drake.viz import (clear_view, draw_goals, draw_workspace, frame_scene, save_recording,
                                  start_meshcat)

@@ -17,7 +17,9 @@ domain             module that defines the :class:`~focus_drake.domains.base.Dom
 scenario_loader    ``load(path, text=None) -> scenario`` (the file's ``domain:`` field picks it)
 environment        the Environment class, ``Env(scenario, meshcat=None)``
 episode_recorder   ``record_episode(env, models, task, cfg, out_html, rng=None, evaluation=True)
-                   -> metrics`` (``focus-drake plan --record``, the demo)
+                   -> metrics`` (``focus-drake plan --record``, the demo); rope and water use
+                   the generic one, :func:`focus_drake.runs.episode_replay.record_episode`,
+                   which draws in the domain's ``replay_style``
 replay_style       ``replay_style(env) -> ReplayStyle``: how a replay draws the domain's
                    episodes (:mod:`focus_drake.runs.episode_replay`; ``focus-drake view --run``)
 pretrained         the name of the domain's shipped source model (``models/pretrained/NAME.pt``)
@@ -62,7 +64,7 @@ DOMAIN_TABLE: dict[str, DomainEntry] = {
         domain="focus_drake.rope.domain",
         scenario_loader="focus_drake.rope.scenario:load_scenario",
         environment="focus_drake.rope.env:RopeEnvironment",
-        episode_recorder="focus_drake.rope.replay:record_episode",
+        episode_recorder="focus_drake.runs.episode_replay:record_episode",
         replay_style="focus_drake.rope.replay:replay_style",
         pretrained="source_rope",
         station="focus_drake.rope.station:MakeRopeStation",
@@ -71,7 +73,7 @@ DOMAIN_TABLE: dict[str, DomainEntry] = {
         domain="focus_drake.water.domain",
         scenario_loader="focus_drake.water.scenario:load_watering_scenario",
         environment="focus_drake.water.env:WaterEnvironment",
-        episode_recorder="focus_drake.water.replay:record_episode",
+        episode_recorder="focus_drake.runs.episode_replay:record_episode",
         replay_style="focus_drake.water.replay:replay_style",
         pretrained="source_watering",
         station="focus_drake.water.station:MakeWateringStation",

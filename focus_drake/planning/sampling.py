@@ -125,11 +125,3 @@ def make_box_target_sampler(lower, upper) -> Callable[[np.random.Generator], np.
 
     sample_target.batched = batched
     return sample_target
-
-
-def rope_target_box(workspace_lower, workspace_upper) -> tuple[np.ndarray, np.ndarray]:
-    """Projection-space box for the rope's default projection (centroid, left, right gripper):
-    the workspace box three times over."""
-    lo = np.asarray(workspace_lower, dtype=float).reshape(3)
-    hi = np.asarray(workspace_upper, dtype=float).reshape(3)
-    return np.tile(lo, 3), np.tile(hi, 3)

@@ -355,11 +355,11 @@ class RopeEnvironment(Environment):
     def planning_problem(self, max_steps: int = 1):
         """Feasibility, action sampler and projections for the planner in this scene."""
         from focus_drake.planning.problem import PlanningProblem
-        from focus_drake.planning.feasibility import make_rope_feasibility
         from focus_drake.planning.sampling import (
             default_projection, make_box_target_sampler, make_displacement_sampler,
-            per_point_max_norm, rope_target_box,
+            per_point_max_norm,
         )
+        from focus_drake.rope.planning import make_rope_feasibility, rope_target_box
 
         s = self.scenario
         grid = self.scene_voxels()

@@ -8,8 +8,9 @@ green polyline) over the executed (simulated) rope, each shown while its action 
 final, held frame the last plan's tree, its last planned rope next to the executed rope, and
 the goal stay visible. The camera frames the rope, the grippers and the goal over the episode.
 
-* :func:`record_episode` runs a new episode (``focus_drake.runs.online.episode.run_episode``) and records it
-  (``focus-drake plan --record``, the demo).
+* A new episode is recorded in the rope's style (:func:`replay_style`) by
+  :func:`focus_drake.runs.episode_replay.record_episode_with` (``focus-drake plan --record``, the
+  demo).
 * :func:`replay_recorded_episode` replays episode N of an online run folder from what the run
   recorded (``data/traj_N.npz``, ``plans/plans_N.npz``, ``episodes/episode_N.json``): the
   executed actions are re-simulated from the task's start (the replay checks that it meets the
@@ -22,16 +23,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from focus_drake.runs.episode_replay import (
-    ReplayStyle, TimedEnv, animate_plans, record_episode_with, run_d_max,
-)
+from focus_drake.replay_style import ReplayStyle, animate_plans
 from focus_drake.viz import draw_rope
 
 PLANNED_ROPE_RGBA = (0.1, 0.85, 0.25, 1.0)
 GOAL_RGBA = (0.7, 0.25, 0.95, 0.5)  # purple: apart from the blue left gripper
-
-# The generic pieces live in focus_drake.runs.episode_replay (shared with the water).
-_TimedEnv = TimedEnv
 
 
 def _set_goal(meshcat, domain, goal, scenario=None) -> None:
@@ -54,7 +50,7 @@ def _draw_planned_rope_of(domain):
 
 
 def _animate_plans(meshcat, anim, plans, step_times, t_end, domain, d_max) -> None:
-    """:func:`focus_drake.runs.episode_replay.animate_plans` with the planned ropes."""
+    """:func:`focus_drake.replay_style.animate_plans` with the planned ropes."""
     del t_end
     animate_plans(meshcat, anim, plans, step_times, d_max, _draw_planned_rope_of(domain), "planned_rope")
 
@@ -89,21 +85,7 @@ class RopeReplayStyle(ReplayStyle):
         return _frame_points(env.domain, states, goal)
 
 
-def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool = True) -> dict:
-    """Run one episode (``focus_drake.runs.online.episode.run_episode``) with Meshcat recording on; write
-    the replay to ``out_html``. ``env`` must have been built with a Meshcat. Returns the
-    episode's metrics."""
-    style = replay_style(env)
-    return record_episode_with(style, env, models, task, cfg, out_html, rng=rng,
-                               evaluation=evaluation)
-
-
 def replay_style(env) -> RopeReplayStyle:
-    """The rope's :class:`~focus_drake.runs.episode_replay.ReplayStyle` of ``env`` (the domain
+    """The rope's :class:`~focus_drake.replay_style.ReplayStyle` of ``env`` (the domain
     table's ``replay_style``: ``focus-drake view --run``)."""
     return RopeReplayStyle(env.domain)
-
-
-# The replay of a recorded episode is generic (drawn by the domain's style); its names here stay
-# importable.
-_run_d_max = run_d_max

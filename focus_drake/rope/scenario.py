@@ -264,10 +264,3 @@ def load_scenario(path, text=None) -> Scenario:
     """Load and check a rope scenario (a path, or the name of a shipped scenario)."""
     scenario = load_yaml_typed(Scenario, path, text)
     return validate_scenario(scenario, str(path))
-
-
-def scenario_to_yaml(scenario) -> str:
-    """The scenario as YAML (saved next to every dataset and run)."""
-    from pydrake.common.yaml import yaml_dump_typed
-
-    return yaml_dump_typed(scenario)

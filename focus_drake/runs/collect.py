@@ -30,8 +30,8 @@ from focus_drake.data import (
 from focus_drake.errors import DataError, ExistingOutputError, warn
 from focus_drake.integrity import check_shapes, fingerprint_mismatch, read_fingerprint, scenario_fingerprint
 from focus_drake.locks import FolderLock
-from focus_drake.runs.registry import load_any_scenario, make_environment
-from focus_drake.rope.scenario import scenario_to_yaml
+from focus_drake.domains.registry import load_any_scenario, make_environment
+from focus_drake.scenario_checks import scenario_to_yaml
 
 
 def _domain_of(text: str) -> str:

@@ -3,19 +3,15 @@ or replay one that an online run recorded.
 
 The machinery every domain shares: run one episode (:func:`focus_drake.runs.online.episode.run_episode`)
 with the station's MeshcatVisualizer recording, remember when each plan was made and when each
-action started (simulated time), then animate each plan's RRT tree (edges between the tree
-nodes' points, coloured by the MDE's predicted error: green below d_max, red at or above it,
-teal without an MDE) and the model's planned state after each executed action, each visible
-while its action runs. At the final, held frame the last plan's tree and its last planned
-state stay visible. A :class:`ReplayStyle` says how a domain draws: the points of a state, a
-planned state, the goal, what the camera frames, and anything drawn per control tick.
+action started (simulated time), then animate the plans as :mod:`focus_drake.replay_style`
+draws them (each plan's RRT tree and the model's planned states), in the domain's
+:class:`~focus_drake.replay_style.ReplayStyle`.
 
 Each domain's ``replay`` module (:mod:`focus_drake.rope.replay`, :mod:`focus_drake.water.replay`)
-has ``record_episode(env, models, task, cfg, out_html, rng=None, evaluation=True)`` built on
-:func:`record_episode_with`, and ``replay_style(env)``, its :class:`ReplayStyle`; the domain
-table (:mod:`focus_drake.domains.table`) names both, and
-:func:`focus_drake.runs.replays.episode_recorder` and :func:`replay_style` find them by domain
-(``focus-drake plan --record``).
+has ``replay_style(env)``, its :class:`~focus_drake.replay_style.ReplayStyle`; the domain table
+(:mod:`focus_drake.domains.table`) names it, :func:`replay_style` finds it by domain, and
+:func:`record_episode_with` records an episode in it (``focus-drake plan --record``:
+:func:`focus_drake.runs.replays.record_episode`).
 
 :func:`replay_recorded_episode` replays episode N of an online run folder from what the run
 recorded (``data/traj_N.npz``, ``plans/plans_N.npz``, ``episodes/episode_N.json``), drawn by the
@@ -33,127 +29,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from focus_drake.config_checks import load_json
+from focus_drake.replay_style import ReplayStyle, TimedEnv, animate_plans, final_frame_direction
 
 if TYPE_CHECKING:  # annotations only
     from pydrake.geometry import Meshcat
-
-TRUSTED_RGBA = (0.1, 0.7, 0.2, 0.8)
-UNTRUSTED_RGBA = (0.9, 0.2, 0.1, 0.8)
-# Without an MDE: dark teal, opaque. The grey it was (0.45, 0.45, 0.5, 0.8) was faint on
-# Meshcat's grey background; teal is apart from the rope (orange), the grippers (blue, red),
-# the goal (purple) and the trusted / untrusted edges (green / red).
-UNSCORED_RGBA = (0.0, 0.42, 0.5, 1.0)
-
-
-class ReplayStyle:
-    """How a domain draws an episode (override what differs; see the rope and water styles).
-
-    ``planned_name``: the name of the planned states' Meshcat paths
-    (``/focus/plan_K/<planned_name>_III``); ``state_unit``: the unit of every state entry, for
-    the replay's "re-simulated states within X of the recorded ones" ("" when they mix units)."""
-
-    planned_name = "planned"
-    state_unit = ""
-
-    def tree_points(self, env, states) -> np.ndarray:
-        """(N, 3) world points (m) standing for tree nodes' states (N, state_dim): the domain's
-        ``node_point`` (what the plan records store)."""
-        return np.asarray(env.domain.node_point(np.asarray(states, float)))
-
-    def draw_planned(self, meshcat, path: str, state) -> None:
-        """Draw a planned (predicted) state at ``path``."""
-        raise NotImplementedError
-
-    def set_goal(self, env, task) -> None:
-        """Draw the task's goal (before the recording starts)."""
-
-    def frame_points(self, env, states, goal):
-        """(N, 3) points the camera must show over the episode, or None (the scene's view)."""
-        return None
-
-    def start(self, env) -> None:
-        """Called once the recording has started, before the episode (e.g. set a tick callback)."""
-
-    def finish(self, env) -> None:
-        """Called when the episode has ended, before the recording is saved."""
-
-
-class TimedEnv:
-    """Forwards to an environment and remembers when each step started (simulated time)."""
-
-    def __init__(self, env):
-        self._env = env
-        self.step_times = []
-
-    def __getattr__(self, name):
-        return getattr(self._env, name)
-
-    def step(self, action):
-        self.step_times.append(self._env.context.get_time())
-        return self._env.step(action)
-
-
-def draw_tree(meshcat, path, points, parents, errors, d_max) -> None:
-    """Tree edges parent -> child between ``points`` (N, 3), coloured by the child's edge error
-    (``errors`` (N,), NaN: not scored) against ``d_max``."""
-    from pydrake.geometry import Rgba
-
-    points = np.asarray(points, float)
-    parents = np.asarray(parents, int)
-    if len(points) < 2:
-        return
-    child = np.flatnonzero(parents >= 0)
-    err = np.asarray(errors, float)[child] if errors is not None else np.full(len(child), np.nan)
-    scored = np.isfinite(err)
-    groups = (("trusted", scored & (err < d_max), TRUSTED_RGBA),
-              ("untrusted", scored & (err >= d_max), UNTRUSTED_RGBA),
-              ("unscored", ~scored, UNSCORED_RGBA))
-    for name, mask, rgba in groups:
-        if mask.any():
-            meshcat.SetLineSegments(f"{path}/{name}", points[parents[child[mask]]].T,
-                                    points[child[mask]].T, 2.0, Rgba(*rgba))
-
-
-def animate_plans(meshcat, anim, plans, step_times, d_max, draw_planned, planned_name="planned") -> None:
-    """``plans``: dicts with tree ``points``/``parents``/``errors``, predicted ``states``,
-    ``first_step`` (index of its first executed transition), ``executed`` (how many of its
-    actions ran) and ``t_plan`` (when it was made). ``step_times``: start time of every
-    executed transition, then the end time. ``draw_planned(meshcat, path, state)`` draws a
-    planned state; they go to ``/focus/plan_K/<planned_name>_III``."""
-    last = len(plans) - 1
-    for k, p in enumerate(plans):
-        path = f"/focus/plan_{k}"
-        draw_tree(meshcat, f"{path}/tree", p["points"], p["parents"], p["errors"], d_max)
-        t_next = plans[k + 1]["t_plan"] if k < last else None
-        anim.SetProperty(0, f"{path}/tree", "visible", False)
-        anim.SetProperty(anim.frame(p["t_plan"]), f"{path}/tree", "visible", True)
-        if t_next is not None:  # the last plan's tree stays on at the final frame
-            anim.SetProperty(anim.frame(t_next), f"{path}/tree", "visible", False)
-        for i in range(p["executed"]):
-            item = f"{path}/{planned_name}_{i:03d}"
-            draw_planned(meshcat, item, p["states"][i + 1])
-            step = p["first_step"] + i
-            anim.SetProperty(0, item, "visible", False)
-            anim.SetProperty(anim.frame(step_times[step]), item, "visible", True)
-            if not (k == last and i == p["executed"] - 1):
-                anim.SetProperty(anim.frame(step_times[step + 1]), item, "visible", False)
-
-
-def final_frame_direction(style: ReplayStyle, env, states, goal, frame_points):
-    """The viewing direction of a replay's camera: of the scene's directions
-    (:func:`focus_drake.viz.view_directions`), one from which the scene (the robot, the engine
-    bay) hides neither the goal nor the final rope and holders, at the final state in
-    ``env.context`` (:func:`focus_drake.viz.clear_view`; the goal weighs as much as all the
-    other points). None (the scene's own) where the style frames no points (water)."""
-    from focus_drake.viz import clear_view
-
-    final = style.frame_points(env, np.asarray(states)[-1:], goal)
-    if frame_points is None or final is None:
-        return None
-    weights = np.ones(len(final))
-    weights[-1] = max(len(final) - 1, 1)  # the goal is the last point
-    return clear_view(env.station, env.context, frame_points, final, weights)
-
 
 def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rng=None,
                         evaluation: bool = True) -> dict:
@@ -207,6 +86,15 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
     return metrics
 
 
+def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool = True) -> dict:
+    """Run one episode (``focus_drake.runs.online.episode.run_episode``) with Meshcat recording on,
+    drawn in the domain's :func:`replay_style`, and write the replay to ``out_html``. ``env``
+    must have been built with a Meshcat. Returns the episode's metrics (the domain table's
+    ``episode_recorder`` of the rope and the water)."""
+    return record_episode_with(replay_style(env), env, models, task, cfg, out_html, rng=rng,
+                               evaluation=evaluation)
+
+
 def replay_style(env) -> ReplayStyle:
     """The :class:`ReplayStyle` of ``env``'s domain (the domain table's ``replay_style``)."""
     from focus_drake.domains.table import domain_piece
@@ -236,7 +124,7 @@ def check_recorded_episode(run_dir, episode: int, evaluation_iteration: int | No
     from focus_drake.errors import InputError, MissingInputError
     from focus_drake.input_checks import format_numbers
     from focus_drake.runs.online.run_folder import read_config
-    from focus_drake.runs.registry import load_any_scenario
+    from focus_drake.domains.registry import load_any_scenario
 
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
@@ -288,7 +176,7 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat: Meshcat | 
     ``state_unit``: rope m), the camera and the replay's duration (s)."""
     from focus_drake.data import load_trajectory
     from focus_drake.runs.plan_records import load_episode_plans
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.viz import frame_scene, save_recording, start_meshcat
 
     run_dir = Path(run_dir)

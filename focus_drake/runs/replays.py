@@ -12,8 +12,8 @@ Which function or style a domain has is the domain table's (:mod:`focus_drake.do
 =========  ===============================================  ===============================================
 domain     episode recorder                                 replay style
 =========  ===============================================  ===============================================
-rope       :func:`focus_drake.rope.replay.record_episode`   :func:`focus_drake.rope.replay.replay_style`
-water      :func:`focus_drake.water.replay.record_episode`  :func:`focus_drake.water.replay.replay_style`
+rope       :func:`focus_drake.runs.episode_replay.record_episode`   :func:`focus_drake.rope.replay.replay_style`
+water      :func:`focus_drake.runs.episode_replay.record_episode`   :func:`focus_drake.water.replay.replay_style`
 =========  ===============================================  ===============================================
 """
 

@@ -10,8 +10,8 @@ reduced-order water model inside a Drake pouring diagram.
   without the controller).
 * :mod:`focus_drake.water.station` - ``MakeWateringStation`` / ``build_watering_diagram(scenario)``.
 * :mod:`focus_drake.water.env` - ``WaterEnvironment(scenario)``, the Environment API.
-* :mod:`focus_drake.water.replay` - ``record_pour(scenario, out_html)`` and ``record_episode``
-  (``focus-drake plan --record``).
+* :mod:`focus_drake.water.replay` - ``record_pour(scenario, out_html)`` and ``replay_style``, how
+  episode replays draw the scene (``focus-drake plan --record``, ``view --run``).
 
 Nothing is imported here so that ``import focus_drake.water`` stays cheap.
 """

@@ -1,12 +1,12 @@
 """Self-contained HTML replays of the watering scene (Meshcat recording -> ``meshcat.StaticHtml()``).
 
 * :func:`record_pour` executes a fixed list of actions (a demo pour).
-* :func:`record_episode` runs a planned-and-executed episode (``focus-drake plan --scenario
-  target_watering --record plan.html``; replays of a recorded episode of an online run,
-  ``focus-drake view --run DIR --episode N``, draw it the same way: :func:`replay_style`), the
-  same shape as the rope's
-  (:func:`focus_drake.rope.replay.record_episode`; both built on
-  :mod:`focus_drake.runs.episode_replay`): each plan's RRT tree over the container positions
+* :func:`replay_style` draws a planned-and-executed episode (recorded by
+  :func:`focus_drake.runs.episode_replay.record_episode`: ``focus-drake plan --scenario
+  target_watering --record plan.html``; and replays of a recorded episode of an online run,
+  ``focus-drake view --run DIR --episode N``), the same shape as the rope's
+  (:func:`focus_drake.rope.replay.replay_style`; both on :mod:`focus_drake.replay_style`):
+  each plan's RRT tree over the container positions
   of its nodes (edges coloured by the MDE's error against d_max, grey without an MDE), the
   planned container after each action (a green stick from the inner-floor centre along the
   planned tilt, the model's prediction) over the executed one, and the goal: a purple plate in
@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.data import atomic_write_bytes
-from focus_drake.runs.episode_replay import ReplayStyle, record_episode_with
+from focus_drake.replay_style import ReplayStyle
 from focus_drake.water.domain import CONTAINER_ANGLE, CONTAINER_POSITION
 from focus_drake.water.water_model import CONTROL, TARGET
 
@@ -157,17 +157,8 @@ class WaterReplayStyle(ReplayStyle):
         env.tick_callback = self._callback
 
 
-def record_episode(env, models, task, cfg, out_html, rng=None, evaluation: bool = True) -> dict:
-    """Run one episode (``focus_drake.runs.online.episode.run_episode``) in a watering environment built
-    with a Meshcat, with recording on; write the replay to ``out_html``. Returns the episode's
-    metrics. (The same call as :func:`focus_drake.rope.replay.record_episode`.)"""
-    style = replay_style(env)
-    return record_episode_with(style, env, models, task, cfg, out_html, rng=rng,
-                               evaluation=evaluation)
-
-
 def replay_style(env) -> WaterReplayStyle:
-    """The watering scene's :class:`~focus_drake.runs.episode_replay.ReplayStyle` of ``env``
+    """The watering scene's :class:`~focus_drake.replay_style.ReplayStyle` of ``env``
     (the domain table's ``replay_style``: ``focus-drake view --run``)."""
     return WaterReplayStyle(env)
 

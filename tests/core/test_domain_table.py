@@ -72,7 +72,8 @@ def test_a_third_domain_in_the_table_is_found_by_every_dispatcher(moon, tmp_path
     from focus_drake.domains.base import get_domain
     from focus_drake.domains.table import known_domains
     from focus_drake.paths import default_pretrained
-    from focus_drake.runs import episode_replay, registry, replays
+    from focus_drake.domains import registry
+    from focus_drake.runs import episode_replay, replays
     from focus_drake.runs.domain_configs import scenario_domain
     from focus_drake.runs.online.config import default_pretrained_for
 
@@ -105,7 +106,8 @@ def test_an_unknown_domain_is_one_exact_line(moon, tmp_path, capsys):
     from focus_drake.domains.base import get_domain
     from focus_drake.domains.table import known_domains
     from focus_drake.paths import default_pretrained
-    from focus_drake.runs import episode_replay, registry, replays
+    from focus_drake.domains import registry
+    from focus_drake.runs import episode_replay, replays
 
     line = "unknown domain 'mars'; known: rope, water, moon"
     for lookup in (get_domain, registry.environment_class, replays.episode_recorder,

@@ -72,11 +72,11 @@ from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
 from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
 from focus_drake.learning.trainer import fine_tune, finetune_config, pretrain, pretrain_config
-from focus_drake.planning.analytic import AnalyticRopeDynamics, rope_start_state
-from focus_drake.planning.feasibility import make_rope_feasibility
+from focus_drake.rope.analytic import AnalyticRopeDynamics, rope_start_state
+from focus_drake.rope.planning import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig, plan
 from focus_drake.planning.sampling import make_displacement_sampler
-import focus_drake.planning.problem, focus_drake.runs.registry  # noqa: E401 - pure layers
+import focus_drake.planning.problem, focus_drake.domains.registry  # noqa: E401 - pure layers
 import focus_drake.rope.domain, focus_drake.water.domain, focus_drake.water.planning  # noqa: E401
 
 out_dir = sys.argv[-1] if len(sys.argv) > 1 else "."

@@ -4,8 +4,8 @@ import numpy as np
 
 from focus_drake.domains.base import get_domain
 from focus_drake.runs.plan_records import load_episode_plans, save_episode_plans
-from focus_drake.planning.analytic import AnalyticRopeDynamics, rope_start_state
-from focus_drake.planning.feasibility import make_rope_feasibility
+from focus_drake.rope.analytic import AnalyticRopeDynamics, rope_start_state
+from focus_drake.rope.planning import make_rope_feasibility
 from focus_drake.planning.rrt import Plan, PlannerConfig, plan
 from focus_drake.planning.sampling import make_displacement_sampler
 

@@ -6,15 +6,14 @@ import numpy as np
 import pytest
 
 from focus_drake.domains.base import get_domain
-from focus_drake.planning.analytic import AnalyticRopeDynamics, SphereRegionMDE, rope_start_state
-from focus_drake.planning.feasibility import make_rope_feasibility
+from focus_drake.rope.analytic import AnalyticRopeDynamics, SphereRegionMDE, rope_start_state
+from focus_drake.rope.planning import make_rope_feasibility, rope_target_box
 from focus_drake.planning.rrt import PlannerConfig, plan
 from focus_drake.planning.sampling import (
     default_projection,
     make_box_target_sampler,
     make_displacement_sampler,
     per_point_max_norm,
-    rope_target_box,
     uniform_unit_vectors,
 )
 from focus_drake.planning.smoothing import rollout, shortcut_smooth
@@ -367,8 +366,8 @@ def test_planning_core_imports_no_drake():
     code = (
         "import sys\n"
         "import focus_drake.planning.rrt, focus_drake.planning.sampling\n"
-        "import focus_drake.planning.smoothing, focus_drake.planning.feasibility\n"
-        "import focus_drake.planning.analytic\n"
+        "import focus_drake.planning.smoothing, focus_drake.rope.planning\n"
+        "import focus_drake.rope.analytic\n"
         "bad = [m for m in sys.modules if m.split('.')[0] == 'pydrake']\n"
         "assert not bad, bad\n"
     )

@@ -63,7 +63,7 @@ def test_help_of_every_exported_system_names_its_ports(stations):
     """help(cls) (pydoc's text) contains each port of a built instance, and each port its
     pydrake_system block lists; the block is in the class docstring, where help() looks."""
     import focus_drake.systems as generic
-    from focus_drake.planning.analytic import AnalyticRopeDynamics
+    from focus_drake.rope.analytic import AnalyticRopeDynamics
     from focus_drake.rope.systems.bimanual_controller import BimanualGripperController
     from focus_drake.water.systems.desired_state_hold import DesiredStateHold
     from focus_drake.water.systems.pour_controller import PourController
@@ -215,7 +215,7 @@ def test_the_meshcat_parameters_have_type_hints():
     from focus_drake import viz
     from focus_drake.rope.env import RopeEnvironment
     from focus_drake.rope.station import MakeRopeStation
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.water.env import WaterEnvironment
     from focus_drake.water.station import MakeWateringStation
 

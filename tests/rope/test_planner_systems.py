@@ -9,8 +9,8 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from focus_drake.domains.base import get_domain
-from focus_drake.planning.analytic import AnalyticRopeDynamics, SphereRegionMDE, rope_start_state
-from focus_drake.planning.feasibility import make_rope_feasibility
+from focus_drake.rope.analytic import AnalyticRopeDynamics, SphereRegionMDE, rope_start_state
+from focus_drake.rope.planning import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig, plan
 from focus_drake.planning.sampling import make_displacement_sampler, per_point_max_norm
 from focus_drake.systems.planner import PlanExecutor, RRTPlannerSystem

@@ -54,7 +54,7 @@ def test_collect_pretrain_plan_with_15_points(rope15, tmp_path, capsys):
     assert "task forward: success" in out and "final distance" in out
     assert html.stat().st_size > 10_000
     # The shipped 25-point model does not fit this scene: refused, naming the field.
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
 
     env = make_environment(rope15)
     assert env.domain.num_points == 15 and env.observe().shape == (51,)

@@ -2,7 +2,8 @@
 
 import pytest
 
-from focus_drake.rope.scenario import RopeConfig, load_scenario, scenario_to_yaml
+from focus_drake.rope.scenario import RopeConfig, load_scenario
+from focus_drake.scenario_checks import scenario_to_yaml
 from focus_drake.errors import ScenarioError
 from focus_drake.scenario_checks import load_yaml_typed
 

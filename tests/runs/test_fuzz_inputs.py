@@ -105,7 +105,7 @@ def foreign_trajectory(w: Path, dest: Path):
     """A trajectory file with another scenario's fingerprint (target_rope_soft's)."""
     from focus_drake.data import save_trajectory
     from focus_drake.integrity import scenario_fingerprint
-    from focus_drake.runs.registry import load_any_scenario
+    from focus_drake.domains.registry import load_any_scenario
 
     z = dict(np.load(w / "src" / "traj_000000.npz"))
     fp = scenario_fingerprint(load_any_scenario("target_rope_soft"), 3)
@@ -711,7 +711,7 @@ def test_corrupt_voxel_cache_is_rebuilt_with_a_warning(tmp_path, capsys):
 
 
 def test_step_with_both_grippers_at_one_point_is_refused():
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
 
     env = make_environment("source_rope")
     env.reset()

@@ -312,9 +312,9 @@ def test_asynchronous_fine_tuning(pretrained, tmp_path):
 
 
 def test_recorded_episode_replay(pretrained, tmp_path):
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.runs.online.episode import Models, _load_dynamics
-    from focus_drake.rope.replay import record_episode
+    from focus_drake.runs.episode_replay import record_episode
     from focus_drake.viz import start_meshcat
 
     env = make_environment("source_rope", meshcat=start_meshcat())

@@ -10,7 +10,7 @@ import pytest
 
 from focus_drake.cli import main
 from focus_drake.errors import ScenarioError
-from focus_drake.runs.registry import load_any_scenario
+from focus_drake.domains.registry import load_any_scenario
 
 WATER = "domain: water\n"
 CASES = [

@@ -41,7 +41,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
     use_thread_policy(cfg.torch_threads)
     workers = _check_workers(workers)
     if env is None and workers == 1:
-        from focus_drake.runs.registry import make_environment
+        from focus_drake.domains.registry import make_environment
 
         env = make_environment(cfg.scenario)
     out = run_dir / "evaluation"

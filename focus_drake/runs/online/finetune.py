@@ -222,7 +222,7 @@ _SCENE_GRIDS = {}
 def _scene_grid(cfg: OnlineConfig):
     """The voxel grid of the static target scene (cached on disk by focus_drake.voxels)."""
     if cfg.scenario not in _SCENE_GRIDS:
-        from focus_drake.runs.registry import make_environment
+        from focus_drake.domains.registry import make_environment
 
         env = make_environment(cfg.scenario)
         _SCENE_GRIDS[cfg.scenario] = env.scene_voxels()  # None: a scene without obstacles

@@ -108,7 +108,7 @@ class OnlineRun:
     @property
     def env(self):
         if self._env is None:
-            from focus_drake.runs.registry import make_environment
+            from focus_drake.domains.registry import make_environment
 
             self._env = make_environment(self.config.scenario)
         return self._env
@@ -129,7 +129,7 @@ class OnlineRun:
     def fingerprint(self) -> dict:
         """Scenario fingerprint and seed stored in every episode file."""
         from focus_drake.integrity import scenario_fingerprint
-        from focus_drake.runs.registry import load_any_scenario
+        from focus_drake.domains.registry import load_any_scenario
 
         if getattr(self, "_fingerprint", None) is None:
             # From the scenario file as the run names it (as check_run_folder computes it).

@@ -150,7 +150,7 @@ def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
     from focus_drake.integrity import (fingerprint_mismatch, read_fingerprint,
                                        scenario_fingerprint)
     from focus_drake.learning.checkpoint import read_checkpoint
-    from focus_drake.runs.registry import load_any_scenario
+    from focus_drake.domains.registry import load_any_scenario
 
     run_dir = Path(run_dir)
     expected = scenario_fingerprint(load_any_scenario(cfg.scenario), cfg.seed)

@@ -72,7 +72,7 @@ def _episode_worker_init(parent_pid: int, scenario: str, kernels_ready=None) -> 
 
     use_thread_policy(1)
     exit_with_parent(parent_pid)  # a worker dies with its run (kill -9 included)
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
 
     _WORKER["env"] = make_environment(scenario)
     _WORKER["models"] = (None, None)

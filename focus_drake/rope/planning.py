@@ -1,4 +1,6 @@
-"""Feasibility of candidate transitions (rope helper; the RRT core only sees the callable).
+"""The rope's planning pieces (beside :mod:`focus_drake.water.planning`; the RRT core only sees
+the callables): the feasibility of candidate transitions and the target box of the rope's
+projection.
 
 A feasibility callable has the signature
 ``feasible(states (B, S), actions (B, A), next_states (B, S)) -> bool (B,)``.
@@ -99,3 +101,11 @@ def make_rope_feasibility(
     feasible.stages = (geometric,) if reachable is None else (geometric, kinematic)
 
     return feasible
+
+
+def rope_target_box(workspace_lower, workspace_upper) -> tuple[np.ndarray, np.ndarray]:
+    """Projection-space box for the rope's default projection (centroid, left, right gripper):
+    the workspace box three times over."""
+    lo = np.asarray(workspace_lower, dtype=float).reshape(3)
+    hi = np.asarray(workspace_upper, dtype=float).reshape(3)
+    return np.tile(lo, 3), np.tile(hi, 3)
