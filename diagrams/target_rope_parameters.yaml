@@ -1,6 +1,6 @@
 # The target rope (paper Fig. 5, right): about 10x the joint damping and a bending stiffness.
 # This block is reused by diagrams/target_rope.yaml; load it alone with
-# focus_drake.scenario_checks.load_yaml_typed(RopeConfig, "diagrams/target_rope_parameters.yaml")
+# focus_drake.checks.scenarios.load_yaml_typed(RopeConfig, "diagrams/target_rope_parameters.yaml")
 # (RopeConfig from focus_drake.rope.scenario).
 num_points: 25
 length: 0.8

@@ -316,9 +316,9 @@ def main(argv=None) -> int:
             print(f"error: --set {item}: '{value}' is not a number", file=sys.stderr)
             return 2
     try:
-        from focus_drake.rope.scenario import validate_scenario
+        from focus_drake.rope.scenario import check_scenario_values
 
-        validate_scenario(scenario, f"{args.scenario} with --set")
+        check_scenario_values(scenario, f"{args.scenario} with --set")
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -5,7 +5,7 @@ torch/numpy, no Drake), ``systems`` (domain-generic Drake systems); one package 
 with the same shape, ``rope`` and ``water`` (domain, station, systems, env, planning problem,
 replay); ``runs`` (registry, collect, validation, online loop, sweeps, stats); ``cli`` and
 ``commands``. Each domain's ``scenario`` module holds its typed scenario YAML schema and loader
-(``rope.scenario``, ``water.scenario``; shared checks in ``scenario_checks``), ``data`` the
+(``rope.scenario``, ``water.scenario``; shared checks in ``checks.scenarios``), ``data`` the
 crash-safe datasets.
 """
 

@@ -5,7 +5,7 @@ and ``run(args) -> int``; modules are imported only when their verb runs, so ``-
 
 User errors (a bad file, field, path, number; see focus_drake.errors.UserError) are one line
 on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checked before the
-verb starts work (focus_drake.validate_inputs). An OS error of the machine (a full disk, a
+verb starts work (focus_drake.commands.arguments). An OS error of the machine (a full disk, a
 read-only mount: focus_drake.errors.MACHINE_ERRNOS) is one line naming the file and the errno's
 meaning, exit code 2 too. Internal errors keep their traceback. Ctrl-C
 is one line too, ``focus-drake VERB: interrupted; <what continues the work>`` (a verb's
@@ -114,7 +114,7 @@ def _main(argv: list[str], parsed: list) -> int:
     from focus_drake.learning.checkpoint_reads import reading_each_once
 
     try:
-        from focus_drake.validate_inputs import check_args
+        from focus_drake.commands.arguments import check_args
 
         # A checkpoint the checks loaded is not read from disk again in this process.
         with reading_each_once():

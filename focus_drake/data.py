@@ -46,9 +46,9 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.errors import DataError, MissingInputError, OutputPathError, UserError
-from focus_drake.integrity import check_finite, check_folder, fingerprint_arrays, read_fingerprint
+from focus_drake.checks.integrity import check_finite, check_folder, fingerprint_arrays, read_fingerprint
 
 TRAJECTORY_FIELDS = ("states", "actions", "contact")
 # mkstemp creates 0600 files; datasets are meant to be shared like any other file.
@@ -188,7 +188,7 @@ def list_trajectories(folder: Path) -> list[Path]:
 
 def save_trajectory(folder: Path, index: int, states, actions, contact, fingerprint: dict | None = None,
                     **extra) -> Path:
-    """Write trajectory ``index``; ``fingerprint`` (focus_drake.integrity.scenario_fingerprint)
+    """Write trajectory ``index``; ``fingerprint`` (focus_drake.checks.integrity.scenario_fingerprint)
     is stored with it as the 0-d arrays scenario_name, scenario_hash and seed."""
     states = np.asarray(states, dtype=float)
     actions = np.asarray(actions, dtype=float)

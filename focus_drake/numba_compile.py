@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np  # numba itself is imported by the kernel modules only (see compiled)
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 
 _WARNED: set[str] = set()
 

@@ -43,7 +43,7 @@ def shipped_scenarios() -> list[str]:
     """Names of the shipped scenarios (``source_rope``, ``target_watering``, ...): the YAML files
     of :func:`scenarios_dir` that are whole scenes, i.e. state their ``domain:``. Other files
     there are blocks that scenarios reuse (``target_rope_parameters.yaml``: a RopeConfig)."""
-    from focus_drake.config_checks import load_yaml
+    from focus_drake.checks.fields import load_yaml
 
     names = []
     for path in sorted(scenarios_dir().glob("*.yaml")):

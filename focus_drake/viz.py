@@ -14,10 +14,10 @@ if TYPE_CHECKING:  # annotations only
 def start_meshcat(port: int | None = None):
     """Drake's Meshcat server on localhost (prints nothing; see ``meshcat.web_url()``). A
     ``port`` another process holds is an InputError ``--port 7123: in use (...)`` (the command
-    line checks it before any work: focus_drake.validate_inputs; this covers a port taken since)."""
+    line checks it before any work: focus_drake.commands.arguments; this covers a port taken since)."""
     from pydrake.geometry import Meshcat, MeshcatParams
 
-    from focus_drake.input_checks import MESHCAT_HOST, check_port_free
+    from focus_drake.checks.inputs import MESHCAT_HOST, check_port_free
 
     params = MeshcatParams()
     params.host = MESHCAT_HOST

@@ -131,7 +131,7 @@ def demo_settings(args) -> dict:
 def recorded_settings(out: Path) -> dict | None:
     """The settings of the demo in ``out`` (demo.json; for a demo folder written before it,
     what its online run's config.json says), or None when ``out`` holds no demo."""
-    from focus_drake.config_checks import load_json
+    from focus_drake.checks.fields import load_json
 
     for path in (out / SETTINGS_FILE, out / "online_focus" / "config.json"):
         try:
@@ -297,7 +297,7 @@ def run(args) -> int:
 
     out = Path(args.out)
     with FolderLock(out, "demo"):  # one demo per --out at a time
-        # Again under the lock (checked before any work too: validate_inputs).
+        # Again under the lock (checked before any work too: commands.arguments).
         check_folder_kind(out, "demo", "--out")
         check_demo_folder(args, holding=True)
         if args.fresh:
@@ -330,7 +330,7 @@ def run_stages(args) -> int:
     from focus_drake.threads import use_thread_policy
     from focus_drake.viz import start_meshcat
 
-    domain = scenario_domain(args.scenario) or "rope"  # --scenario was checked (validate_inputs)
+    domain = scenario_domain(args.scenario) or "rope"  # --scenario was checked (commands.arguments)
     scenes = SCENES.get(domain, GENERIC_SCENES)
     # The domain's source scene and model size (its validation defaults; rope: source_rope and
     # the library's default model).
@@ -386,7 +386,7 @@ def run_stages(args) -> int:
         for png in sorted(out.glob("source_model*.png")):
             outputs["pre-training loss curves"] = png
     else:
-        from focus_drake.input_checks import check_dynamics_checkpoint, default_model_label
+        from focus_drake.checks.inputs import check_dynamics_checkpoint, default_model_label
         from focus_drake.learning.thresholds import describe, resolve_thresholds
         from focus_drake.runs.online.config import default_pretrained_for
         from focus_drake.paths import resolve_model_path

@@ -26,7 +26,7 @@ def run(args) -> int:
 
     from focus_drake.runs.sweep import parse_iterations
 
-    its = parse_iterations(args.iterations)  # checked at parse time (validate_inputs)
+    its = parse_iterations(args.iterations)  # checked at parse time (commands.arguments)
     rows = []
     for run_dir in args.run:
         rows += evaluate_run(run_dir, args.episodes, its, args.plan_time_limit,

@@ -36,7 +36,7 @@ def model_choice(args, domain) -> tuple[str, str | None]:
     (no flag was given)."""
     if args.model is not None:
         return args.model, None
-    from focus_drake.input_checks import default_model_label
+    from focus_drake.checks.inputs import default_model_label
     from focus_drake.paths import default_pretrained
 
     model = default_pretrained(domain.name)
@@ -47,7 +47,7 @@ def plan_models(args, domain):
     """The models of a plan, loaded in full into ``domain`` (one line naming the flag or the
     default model for a bad file). The command-line check and :func:`run` both call it; within
     a command each file is read once (focus_drake.learning.checkpoint_reads)."""
-    from focus_drake.input_checks import check_dynamics_checkpoint, check_mde_checkpoint
+    from focus_drake.checks.inputs import check_dynamics_checkpoint, check_mde_checkpoint
     from focus_drake.runs.online.episode import Models
 
     model, what = model_choice(args, domain)
@@ -64,7 +64,7 @@ def run(args) -> int:
     from focus_drake.runs.replays import record_episode
     from focus_drake.viz import start_meshcat
 
-    # The models first (every input was checked, validate_inputs), then the server and scene.
+    # The models first (every input was checked, commands.arguments), then the server and scene.
     scenario = load_any_scenario(args.scenario)
     domain = scenario_domain_object(scenario)
     model, default = model_choice(args, domain)

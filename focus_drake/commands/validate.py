@@ -186,7 +186,7 @@ def recorded_scenario(data: str, folder, field: str) -> str | None:
     (``field``)."""
     from focus_drake.data import dataset_scenario
     from focus_drake.errors import InputError, UserError
-    from focus_drake.input_checks import flag
+    from focus_drake.checks.inputs import flag
     from focus_drake.domains.registry import load_any_scenario
 
     name, where = dataset_scenario(folder)
@@ -227,7 +227,7 @@ def domain_validation_defaults(args, small: bool = False, target_scenario=None) 
 def run(args) -> int:
     from focus_drake.runs.validation import run_validation
 
-    config = build_config(args)  # checked at parse time (validate_inputs)
+    config = build_config(args)  # checked at parse time (commands.arguments)
     out = args.out or f"runs/validate_{'small_' if config.small else ''}{time.strftime('%Y%m%d_%H%M%S')}"
     results = run_validation(config, out, progress=not args.no_progress)
     print(f"run folder: {out} (report.txt, results.json, fig3_validation_error.png, fig7_weights.png)")

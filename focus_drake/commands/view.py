@@ -82,7 +82,7 @@ def run(args) -> int:
                                  start_meshcat)
 
     # --run / --episode / --scenario were checked (the episode's files too) before this
-    # (focus_drake.validate_inputs), so that no server starts for bad input.
+    # (focus_drake.commands.arguments), so that no server starts for bad input.
     meshcat = start_meshcat(args.port)
     print(f"Meshcat: {meshcat.web_url()}", flush=True)
     if args.run is not None:

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from focus_drake.domains.table import domain_piece
-from focus_drake.scenario_checks import check_not_a_shipped_block, domain_of, parse_mapping, read_scenario_text
+from focus_drake.checks.scenarios import check_not_a_shipped_block, domain_of, parse_mapping, read_scenario_text
 
 if TYPE_CHECKING:  # annotations only
     from pydrake.geometry import Meshcat

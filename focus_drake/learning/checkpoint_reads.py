@@ -1,7 +1,7 @@
 """A checkpoint a command checked is not read from disk again in the command's own process.
 
 A command checks its checkpoint flags when the command line is parsed
-(:func:`focus_drake.input_checks.load_checkpoint_arg` loads each in full); the work then loads
+(:func:`focus_drake.checks.inputs.load_checkpoint_arg` loads each in full); the work then loads
 the same files again by path, in library code spread over the run (``adapt`` / ``validate``:
 the training workflow; ``online``, ``sweep``, ``demo``: the configuration check, the thresholds
 written to config.json, the first iteration's episodes and fine-tune). Inside

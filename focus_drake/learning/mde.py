@@ -44,7 +44,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from focus_drake.config_checks import check_choice
+from focus_drake.checks.fields import check_choice
 from focus_drake.domains.base import Domain, get_domain
 from focus_drake.numba_compile import kernel_array
 from focus_drake.voxels import (CROP_CHANNELS, CropSpec, PatchLayout, VoxelGrid,

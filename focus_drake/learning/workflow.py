@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.data import Transitions, atomic_write_json, load_transitions, read_manifest, staged_writes
 from focus_drake.domains.base import get_domain
 from focus_drake.errors import DataError

@@ -85,7 +85,7 @@ from typing import Callable
 
 import numpy as np
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.domains.base import Domain
 from focus_drake.learning.thresholds import model_d_max
 from focus_drake.planning.mde_inputs import chained_errors, node_previous_errors

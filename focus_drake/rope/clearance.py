@@ -160,7 +160,7 @@ def load_witness_paths(path, scenario_name: str) -> dict:
     or a malformed entry."""
     from pathlib import Path
 
-    from focus_drake.config_checks import load_yaml
+    from focus_drake.checks.fields import load_yaml
 
     path = Path(path)
     if not path.is_file():
@@ -188,7 +188,7 @@ def load_snag_checks(path, scenario_name: str) -> dict:
     ``snags`` block (empty if it has none); ValueError naming the field otherwise."""
     from pathlib import Path
 
-    from focus_drake.config_checks import load_yaml
+    from focus_drake.checks.fields import load_yaml
 
     load_witness_paths(path, scenario_name)  # the same file checks
     data = load_yaml(Path(path).read_text())

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from focus_drake.config_checks import check_choice
+from focus_drake.checks.fields import check_choice
 from focus_drake.numba_compile import kernel_array
 from focus_drake.rope.robot import JOINT_NAMES, Q_NOMINAL, TOOL_FRAMES, robot_urdf_path
 

@@ -19,7 +19,7 @@ from typing import Optional
 
 from pydrake.multibody.plant import MultibodyPlantConfig
 
-from focus_drake.config_checks import (
+from focus_drake.checks.fields import (
     AT_LEAST_0,
     AT_LEAST_1,
     POSITIVE,
@@ -29,13 +29,13 @@ from focus_drake.config_checks import (
     require,
 )
 from focus_drake.errors import ScenarioError
-from focus_drake.scenario_checks import (
+from focus_drake.checks.scenarios import (
     MAX_ACTIONS_PER_TRAJECTORY,
     MAX_ROPE_POINTS,
     check_rope,
     load_yaml_typed,
 )
-from focus_drake.config_checks import SEED_RULE
+from focus_drake.checks.fields import SEED_RULE
 
 
 def _plant_config_default() -> MultibodyPlantConfig:
@@ -169,10 +169,10 @@ class Scenario:
     seed: int = 0
 
 
-# --- checks (the shared style of focus_drake.config_checks) --------------------------------
-# The range of every numeric field of a Scenario (rules as focus_drake.input_checks'; a list of
+# --- checks (the shared style of focus_drake.checks.fields) --------------------------------
+# The range of every numeric field of a Scenario (rules as focus_drake.checks.inputs'; a list of
 # numbers: each number; "[]": each item of a list of blocks; None: any finite number of
-# magnitude <= MAX_MAGNITUDE, the other rules on it are in validate_scenario / check_rope).
+# magnitude <= MAX_MAGNITUDE, the other rules on it are in check_scenario_values / check_rope).
 # tests/runs/test_scenario_field_ranges.py fails for a numeric field missing here.
 FIELD_RULES = {
     "plant_config.time_step": POSITIVE,  # a discrete plant (SAP)
@@ -212,7 +212,7 @@ def _vec3(source, path, value):
     check_count(value, 3, source, path, "numbers [x, y, z]")
 
 
-def validate_scenario(s: Scenario, source: str = "scenario") -> Scenario:
+def check_scenario_values(s: Scenario, source: str = "scenario") -> Scenario:
     """Raise ScenarioError naming the field of the first physically meaningless value."""
     check_field_rules(s, FIELD_RULES, source)
     pc = s.plant_config
@@ -263,4 +263,4 @@ def validate_scenario(s: Scenario, source: str = "scenario") -> Scenario:
 def load_scenario(path, text=None) -> Scenario:
     """Load and check a rope scenario (a path, or the name of a shipped scenario)."""
     scenario = load_yaml_typed(Scenario, path, text)
-    return validate_scenario(scenario, str(path))
+    return check_scenario_values(scenario, str(path))

@@ -28,16 +28,16 @@ from focus_drake.data import (
     trajectory_path,
 )
 from focus_drake.errors import DataError, ExistingOutputError, warn
-from focus_drake.integrity import check_shapes, fingerprint_mismatch, read_fingerprint, scenario_fingerprint
+from focus_drake.checks.integrity import check_shapes, fingerprint_mismatch, read_fingerprint, scenario_fingerprint
 from focus_drake.locks import FolderLock
 from focus_drake.domains.registry import load_any_scenario, make_environment
-from focus_drake.scenario_checks import scenario_to_yaml
+from focus_drake.checks.scenarios import scenario_to_yaml
 
 
 def _domain_of(text: str) -> str:
     import yaml
 
-    from focus_drake.config_checks import load_yaml
+    from focus_drake.checks.fields import load_yaml
 
     try:
         return (load_yaml(text) or {}).get("domain", "rope")
@@ -236,7 +236,7 @@ def _frame_points(env, states):
 
 
 def _resume_differences(manifest, seed, scenario_yaml, n_actions) -> list[str]:
-    from focus_drake.config_checks import load_yaml
+    from focus_drake.checks.fields import load_yaml
 
     out = []
     if manifest.get("seed") != seed:

@@ -9,7 +9,7 @@ the quick sizes of :func:`~focus_drake.runs.validation.small_config` (the domain
 above do not apply to a ``--small`` run).
 
 The files are checked in the style of every YAML file of the package
-(:mod:`focus_drake.config_checks`): an unknown field, a value of the wrong type or out of range
+(:mod:`focus_drake.checks.fields`): an unknown field, a value of the wrong type or out of range
 is ONE :class:`~focus_drake.errors.InputError` line naming the file and the field, e.g.
 ``.../water/configs/online.yaml: episodes_per_iteration: must be >= 1, got 0``.
 """
@@ -18,10 +18,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from focus_drake.config_checks import check_choice, check_rule, check_types, field_error, load_yaml
+from focus_drake.checks.fields import check_choice, check_rule, check_types, field_error, load_yaml
 from focus_drake.errors import InputError
-from focus_drake.input_checks import ACTIONS, MAX_HIDDEN, ONLINE_RULES, TRAJECTORIES
-from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, POSITIVE, SEED_RULE
+from focus_drake.checks.inputs import ACTIONS, MAX_HIDDEN, ONLINE_RULES, TRAJECTORIES
+from focus_drake.checks.fields import AT_LEAST_0, AT_LEAST_1, POSITIVE, SEED_RULE
 
 KINDS = ("online", "validation")
 SMALL_RUN = "small_run"  # validation.yaml: the domain's sizes of a --small run
@@ -135,7 +135,7 @@ def scenario_domain(spec) -> str | None:
     """The ``domain:`` of a scenario (a path or a shipped name), or None if it cannot be read
     (the scenario's own check reports why)."""
     from focus_drake.errors import UserError
-    from focus_drake.scenario_checks import domain_of, parse_mapping, read_scenario_text
+    from focus_drake.checks.scenarios import domain_of, parse_mapping, read_scenario_text
 
     try:
         path, text = read_scenario_text(spec)

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.replay_style import ReplayStyle, TimedEnv, animate_plans, final_frame_direction
 
 if TYPE_CHECKING:  # annotations only
@@ -122,7 +122,7 @@ def check_recorded_episode(run_dir, episode: int, evaluation_iteration: int | No
     episode is a MissingInputError saying which episodes the run has; a task the run's
     scenario no longer has, an InputError."""
     from focus_drake.errors import InputError, MissingInputError
-    from focus_drake.input_checks import format_numbers
+    from focus_drake.checks.inputs import format_numbers
     from focus_drake.runs.online.run_folder import read_config
     from focus_drake.domains.registry import load_any_scenario
 

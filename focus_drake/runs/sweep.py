@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.errors import UserError
 
 MARKER = ".focus_drake_sweep_marker"
@@ -84,7 +84,7 @@ def check_eval_iterations(eval_iterations, iterations: int) -> None:
     (:class:`~focus_drake.errors.InputError` naming ``--eval-iterations``): checked by the CLI
     and by :func:`sweep` before anything runs."""
     from focus_drake.errors import InputError
-    from focus_drake.input_checks import format_numbers
+    from focus_drake.checks.inputs import format_numbers
 
     beyond = [i for i in eval_iterations or [] if not 0 <= i < iterations]
     if beyond:

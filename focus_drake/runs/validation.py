@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.errors import DataError, ExistingOutputError, InputError
 from focus_drake.data import atomic_save_npz, atomic_write_bytes, atomic_write_json, package_versions, save_figure
 from focus_drake.learning.losses import METHODS

@@ -1,8 +1,8 @@
 """Typed scenario for the watering scenes (``diagrams/source_watering.yaml``, ``target_watering.yaml``).
 
 Loaded with ``pydrake.common.yaml.yaml_load_typed`` after the type pass of
-:func:`focus_drake.scenario_checks.load_yaml_typed`, the same loader and the same one-line errors as
-the rope's scenario (:mod:`focus_drake.rope.scenario`, :mod:`focus_drake.config_checks`): an unknown
+:func:`focus_drake.checks.scenarios.load_yaml_typed`, the same loader and the same one-line errors as
+the rope's scenario (:mod:`focus_drake.rope.scenario`, :mod:`focus_drake.checks.fields`): an unknown
 field, a wrong type or a value out of range fails with the file and the dotted field, e.g.
 ``bad.yaml: water.splash_fraction: must be in [0, 1], got 2.0``. Units: metres, seconds, radians,
 kilograms.
@@ -174,18 +174,18 @@ class WateringScenario:
 
 def _field_rules() -> dict:
     """The range of every numeric field of a WateringScenario (see the rope's
-    ``FIELD_RULES``: rules as focus_drake.input_checks'; a list of numbers: each number; "[]":
+    ``FIELD_RULES``: rules as focus_drake.checks.inputs'; a list of numbers: each number; "[]":
     each item of a list of blocks; None: any finite number of magnitude <= MAX_MAGNITUDE, the
-    other rules on it in :func:`validate_scenario`)."""
+    other rules on it in :func:`check_scenario_values`)."""
     import math
 
-    from focus_drake.config_checks import AT_LEAST_0, POSITIVE
-    from focus_drake.scenario_checks import (
+    from focus_drake.checks.fields import AT_LEAST_0, POSITIVE
+    from focus_drake.checks.scenarios import (
         MAX_ACTIONS_PER_TRAJECTORY,
         MAX_LEAVES,
         MAX_TICKS_PER_ACTION,
     )
-    from focus_drake.config_checks import SEED_RULE
+    from focus_drake.checks.fields import SEED_RULE
 
     box = ("width", "depth", "height", "wall_thickness")
     return {
@@ -218,12 +218,12 @@ def _field_rules() -> dict:
     }
 
 
-def validate_scenario(s: WateringScenario, source: str = "scenario") -> WateringScenario:
+def check_scenario_values(s: WateringScenario, source: str = "scenario") -> WateringScenario:
     """Raise ScenarioError naming the field if a value is out of range; returns ``s``. The same
-    one-line style as the rope's (:mod:`focus_drake.config_checks`):
+    one-line style as the rope's (:mod:`focus_drake.checks.fields`):
     ``bad.yaml: water.splash_fraction: must be in [0, 1], got 2.0``."""
-    from focus_drake.config_checks import check_count, check_field_rules, require
-    from focus_drake.scenario_checks import check_water
+    from focus_drake.checks.fields import check_count, check_field_rules, require
+    from focus_drake.checks.scenarios import check_water
 
     check_field_rules(s, _field_rules(), source)
     c = s.control
@@ -270,11 +270,11 @@ def validate_scenario(s: WateringScenario, source: str = "scenario") -> Watering
 def load_watering_scenario(path: "str | Path", text: str | None = None) -> WateringScenario:
     """Load a watering scenario from a YAML file or a shipped name ("source_watering"), or
     from ``text`` (then ``path`` only names it in errors). Unknown fields and wrong types are
-    reported with the file and the dotted field name (focus_drake.scenario_checks.load_yaml_typed)."""
-    from focus_drake.scenario_checks import load_yaml_typed
+    reported with the file and the dotted field name (focus_drake.checks.scenarios.load_yaml_typed)."""
+    from focus_drake.checks.scenarios import load_yaml_typed
 
     scenario = load_yaml_typed(WateringScenario, path, text)
-    return validate_scenario(scenario, str(path))
+    return check_scenario_values(scenario, str(path))
 
 
 def scenario_to_dict(s: WateringScenario) -> dict:

@@ -1,6 +1,6 @@
 """Checkpoint fields are checked one by one (a missing or mistyped field, a state_dict that does
 not fit: one line naming the field, never torch's own text), and anything that is not a user
-error keeps its traceback (focus_drake.input_checks.load_checkpoint_arg)."""
+error keeps its traceback (focus_drake.checks.inputs.load_checkpoint_arg)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import torch
 
 from focus_drake.domains.base import get_domain
 from focus_drake.errors import InputError
-from focus_drake.input_checks import load_checkpoint_arg
+from focus_drake.checks.inputs import load_checkpoint_arg
 from focus_drake.learning import checkpoint
 from focus_drake.learning.checkpoint import CheckpointError, load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel

@@ -1,4 +1,4 @@
-"""The shared YAML checks (focus_drake.config_checks) without Drake: one line per error naming
+"""The shared YAML checks (focus_drake.checks.fields) without Drake: one line per error naming
 the file and the dotted field, for an unknown field, a wrong type and a value out of range."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from typing import Optional
 
 import pytest
 
-from focus_drake.config_checks import check_count, check_range, check_rule, check_types, yaml_number
+from focus_drake.checks.fields import check_count, check_range, check_rule, check_types, yaml_number
 from focus_drake.errors import InputError, ScenarioError
 
 
@@ -75,7 +75,7 @@ def test_in_range_passes_and_the_error_class_is_the_callers():
 
 
 def test_check_choice_is_one_line_naming_the_field_and_the_choices():
-    from focus_drake.config_checks import check_choice
+    from focus_drake.checks.fields import check_choice
 
     check_choice("inference_backend", "numba", ("numba", "numpy"))
     for value, shown in (("fast", "'fast'"), (["numba"], "['numba']"), (None, "None")):
@@ -96,7 +96,7 @@ def test_check_choice_is_one_line_naming_the_field_and_the_choices():
 def test_load_yaml_refuses_duplicate_keys_and_reads_the_rest_as_safe_load():
     import yaml
 
-    from focus_drake.config_checks import DuplicateKeyError, load_yaml
+    from focus_drake.checks.fields import DuplicateKeyError, load_yaml
 
     text = "a: 1\nb: {c: [1, 2], d: x}\nbase: &r {k: 1}\nmerged: {<<: *r, j: 2}\n"
     assert load_yaml(text) == yaml.safe_load(text)

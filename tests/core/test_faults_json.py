@@ -2,7 +2,7 @@
 
 ``json.loads`` keeps the last value of a duplicated key: a hand-edited manifest.json or
 config.json with a second ``"seed"`` silently changed what a resumed command did. Every reader
-of the package's JSON files goes through focus_drake.config_checks.load_json.
+of the package's JSON files goes through focus_drake.checks.fields.load_json.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from focus_drake.config_checks import DuplicateJSONKeyError, load_json
+from focus_drake.checks.fields import DuplicateJSONKeyError, load_json
 from focus_drake.data import load_transitions, read_manifest, save_trajectory
 from focus_drake.errors import DataError
 
@@ -44,7 +44,7 @@ def test_a_manifest_with_a_key_given_twice_is_refused_naming_it(tmp_path):
 
 
 def test_no_module_reads_json_with_json_loads():
-    """Every json.loads / json.load of the package is config_checks.load_json's own."""
+    """Every json.loads / json.load of the package is checks.fields.load_json's own."""
     found = []
     for path in sorted(PACKAGE.rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -57,5 +57,5 @@ def test_no_module_reads_json_with_json_loads():
                          and arg.func.attr == "dumps")
                 if not dumps:
                     found.append(f"{path.relative_to(PACKAGE.parent)}:{node.lineno}")
-    others = [f for f in found if not f.startswith("focus_drake/config_checks.py:")]
+    others = [f for f in found if not f.startswith("focus_drake/checks/fields.py:")]
     assert others == [] and len(found) == 1, found

@@ -16,7 +16,7 @@ The layers, lowest first (``LAYERS``; a module imports only its own layer and th
               and the replays' drawing
     domains   one package per domain: rope, water
     runs      the experiment machinery: collect, validation, online, sweeps, stats
-    commands  the command line: cli, commands
+    commands  the command line: cli, commands (the verbs and the checks of their arguments)
 
 (The domain table names the domains' pieces as ``"module:attribute"`` strings imported on first
 use, not literals of an import: a core reaches a domain only through it.)
@@ -193,15 +193,13 @@ LAYERS = [
     ("cores", ["focus_drake", "focus_drake.errors", "focus_drake.paths", "focus_drake.yaml_config",
                "focus_drake.threads", "focus_drake.interrupts", "focus_drake.locks",
                "focus_drake.numba_compile", "focus_drake.checks", "focus_drake.data",
-               "focus_drake.integrity", "focus_drake.env", "focus_drake.domains",
+               "focus_drake.env", "focus_drake.domains",
                "focus_drake.learning", "focus_drake.planning", "focus_drake.systems",
                "focus_drake.voxels", "focus_drake.voxel_kernels", "focus_drake.scene_geometry",
-               "focus_drake.viz", "focus_drake.replay_style", "focus_drake.config_checks", "focus_drake.input_checks",
-               "focus_drake.scenario_checks"]),
+               "focus_drake.viz", "focus_drake.replay_style"]),
     ("domains", ["focus_drake.rope", "focus_drake.water"]),
     ("runs", ["focus_drake.runs"]),
-    ("commands", ["focus_drake.commands", "focus_drake.cli", "focus_drake.__main__",
-                  "focus_drake.validate_inputs"]),
+    ("commands", ["focus_drake.commands", "focus_drake.cli", "focus_drake.__main__"]),
 ]
 
 

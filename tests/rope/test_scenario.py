@@ -3,9 +3,9 @@
 import pytest
 
 from focus_drake.rope.scenario import RopeConfig, load_scenario
-from focus_drake.scenario_checks import scenario_to_yaml
+from focus_drake.checks.scenarios import scenario_to_yaml
 from focus_drake.errors import ScenarioError
-from focus_drake.scenario_checks import load_yaml_typed
+from focus_drake.checks.scenarios import load_yaml_typed
 
 
 def test_shipped_source_scenario_loads():

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from focus_drake.integrity import scenario_hash
+from focus_drake.checks.integrity import scenario_hash
 from focus_drake.paths import shipped_scenarios
 from focus_drake.rope.clearance import SceneClearance, load_snag_checks, load_witness_paths, path_actions
 from focus_drake.rope.env import RopeEnvironment, max_gripper_distance_along_motion
 from focus_drake.rope.scenario import load_scenario
-from focus_drake.scenario_checks import scenario_to_yaml
+from focus_drake.checks.scenarios import scenario_to_yaml
 from focus_drake.rope.station import MakeRopeStation
 
 NAME = "target_rope_bay2"

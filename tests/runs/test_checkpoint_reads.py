@@ -82,7 +82,7 @@ def test_online_reads_the_pretrained_checkpoint_once(files, reads, monkeypatch, 
 def test_reads_are_kept_only_within_a_command_and_for_the_same_file(files, reads, tmp_path):
     import shutil
 
-    from focus_drake.input_checks import load_checkpoint_arg
+    from focus_drake.checks.inputs import load_checkpoint_arg
 
     model, _ = files
     original = load_dynamics(shutil.copy(model, tmp_path / "copy.pt"))  # what the file holds
@@ -129,7 +129,7 @@ def test_a_file_replaced_while_it_is_read_is_not_kept_as_the_new_file(files, mon
     """The file's identity is taken before it is read: a file replaced during the read is
     read again next time (its new contents), not served the old payload under its new
     identity (review 8, #6)."""
-    from focus_drake.input_checks import load_checkpoint_arg
+    from focus_drake.checks.inputs import load_checkpoint_arg
 
     model, _ = files
     replacement = DynamicsModel(ROPE, DynamicsConfig(hidden=(8,)))

@@ -12,10 +12,10 @@ import pytest
 
 from focus_drake.data import dataset_scenario, save_trajectory
 from focus_drake.errors import InputError
-from focus_drake.integrity import scenario_fingerprint
+from focus_drake.checks.integrity import scenario_fingerprint
 from focus_drake.paths import resolve_scenario_path
 from focus_drake.domains.registry import load_any_scenario
-from focus_drake.validate_inputs import check_data_scenario
+from focus_drake.commands.arguments import check_data_scenario
 
 
 def _folder(tmp_path, manifest: dict, fingerprint=None, name="data"):

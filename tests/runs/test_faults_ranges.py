@@ -3,8 +3,8 @@
 Before, the flags had no upper bound while config.json's check capped floats at 1e6:
 `online --episode-time-limit-s 1e9` ran its episodes, then refused its own config.json on every
 --resume; `--seed 1000000000000000000` died at the first fine-tune with a traceback. Now the
-flags, the domains' YAML defaults and config.json share the rules (input_checks.ONLINE_RULES,
-config_checks.MAX_MAGNITUDE and SEED_RULE): what is refused is refused before any work, and a
+flags, the domains' YAML defaults and config.json share the rules (checks.inputs.ONLINE_RULES,
+checks.fields.MAX_MAGNITUDE and SEED_RULE): what is refused is refused before any work, and a
 value at a bound is accepted when the run starts and when it resumes.
 """
 
@@ -15,7 +15,7 @@ from dataclasses import fields
 import pytest
 
 from focus_drake.cli import build_parser, main
-from focus_drake.config_checks import MAX_MAGNITUDE, SEED_RULE
+from focus_drake.checks.fields import MAX_MAGNITUDE, SEED_RULE
 from focus_drake.errors import UserError
 
 ONLINE = ["online", "--scenario", "source_rope", "--pretrained", "source_rope", "--no-progress"]
@@ -52,7 +52,7 @@ def test_a_run_started_at_the_bounds_is_accepted_on_resume(tmp_path):
     from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.loop import OnlineRun
     from focus_drake.runs.online.run_folder import read_config
-    from focus_drake.validate_inputs import check_args
+    from focus_drake.commands.arguments import check_args
 
     at_bounds = dict(episode_time_limit_s=MAX_MAGNITUDE, planner_time_limit_s=MAX_MAGNITUDE,
                      dynamics_lr=MAX_MAGNITUDE, seed=SEED_RULE[2])
@@ -70,7 +70,7 @@ def test_a_run_started_at_the_bounds_is_accepted_on_resume(tmp_path):
 def test_every_online_rule_is_the_flags_and_the_config_files():
     """For every OnlineConfig number: the flag check and the config.json check agree at and
     just beyond its bound (the float cap for floats, the rule's upper bound where it has one)."""
-    from focus_drake.input_checks import ONLINE_RULES, check_number
+    from focus_drake.checks.inputs import ONLINE_RULES, check_number
     from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.run_folder import check_config_fields
 

@@ -1,4 +1,4 @@
-"""Table-driven fuzz suite of bad command-line input (focus_drake.validate_inputs, errors).
+"""Table-driven fuzz suite of bad command-line input (focus_drake.commands.arguments, errors).
 
 Each case runs the CLI in-process (``focus_drake.cli.main(argv)``) in a fresh copy of a small
 world (a dataset, a checkpoint, an online run folder) and asserts: exit code 2, exactly one
@@ -104,7 +104,7 @@ def set_nan(a):
 def foreign_trajectory(w: Path, dest: Path):
     """A trajectory file with another scenario's fingerprint (target_rope_soft's)."""
     from focus_drake.data import save_trajectory
-    from focus_drake.integrity import scenario_fingerprint
+    from focus_drake.checks.integrity import scenario_fingerprint
     from focus_drake.domains.registry import load_any_scenario
 
     z = dict(np.load(w / "src" / "traj_000000.npz"))
@@ -594,7 +594,7 @@ def test_checkpoint_kinds_name_both_formats():
 
 
 def test_format_numbers():
-    from focus_drake.input_checks import format_numbers
+    from focus_drake.checks.inputs import format_numbers
 
     assert format_numbers([5, 0, 1, 2, 9, 8]) == "0-2, 5, 8-9"
     assert format_numbers([]) == "" and format_numbers([3]) == "3"

@@ -66,7 +66,7 @@ def test_an_online_value_from_online_yaml_names_the_file_and_field(model, tmp_pa
 
 
 def test_online_names_by_origin(tmp_path, rope_online_yaml):
-    from focus_drake.validate_inputs import online_names
+    from focus_drake.commands.arguments import online_names
 
     rope_online_yaml.write_text("episodes_per_iteration: 3\n")
     parse = build_parser().parse_args
@@ -98,7 +98,7 @@ def test_plan_names_its_default_model_as_the_default_not_a_flag(tmp_path, monkey
 
 
 def test_demo_names_its_default_model_as_plan_does(tmp_path, monkeypatch, capsys):
-    """One wording for a default model (input_checks.default_model_label), demo's too."""
+    """One wording for a default model (checks.inputs.default_model_label), demo's too."""
     import focus_drake.runs.online.config
 
     notes = tmp_path / "notes.txt"
@@ -220,7 +220,7 @@ def test_validate_uses_the_data_folders_scenario_yaml_for_a_scenario_file(tmp_pa
     from a file is that file's copy, checked and recorded as what the run uses."""
     from focus_drake.commands.validate import build_config
     from focus_drake.paths import resolve_scenario_path
-    from focus_drake.validate_inputs import check_args
+    from focus_drake.commands.arguments import check_args
 
     train = _trajectory_folder(tmp_path / "train", scenario_name="my_custom_scene")
     text = resolve_scenario_path("target_rope_soft").read_text()

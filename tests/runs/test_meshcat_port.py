@@ -45,7 +45,7 @@ def test_start_meshcat_names_a_port_taken_after_the_checks(held_port):
 
 
 def test_a_free_port_passes_the_check():
-    from focus_drake.input_checks import check_port_free
+    from focus_drake.checks.inputs import check_port_free
 
     probe = socket.socket()
     probe.bind(("127.0.0.1", 0))

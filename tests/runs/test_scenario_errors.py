@@ -1,4 +1,4 @@
-"""One validation style for both domains' scenario files (focus_drake.config_checks): an unknown
+"""One validation style for both domains' scenario files (focus_drake.checks.fields): an unknown
 field, a wrong type and a value out of range each give ONE line ``<file>: <field>: <what>``,
 the same for the rope and the watering scenarios, from the loader and from the command line."""
 
@@ -125,7 +125,7 @@ def test_only_loadable_scenarios_are_offered(tmp_path, capsys):
 
     names = shipped_scenarios()
     # every shipped YAML is listed or is a block (none hidden because it fails to parse)
-    from focus_drake.config_checks import load_yaml
+    from focus_drake.checks.fields import load_yaml
 
     files = sorted(scenarios_dir().glob("*.yaml"))
     assert {p.stem for p in files} == set(names) | {p.stem for p in files if "domain" not in load_yaml(p.read_text())}

@@ -60,7 +60,7 @@ class RunError(UserError, RuntimeError):
 
 def field_name(field: str) -> str:
     """An OnlineConfig field as errors name it for Python callers (the command line names the
-    flag instead, :func:`focus_drake.validate_inputs.online_names`)."""
+    flag instead, :func:`focus_drake.commands.arguments.online_names`)."""
     return f"OnlineConfig.{field}"
 
 
@@ -214,7 +214,7 @@ class OnlineConfig:
         for field in ("gamma", "d_max", "closed_loop_deviation"):
             if getattr(self, field) is not None and not getattr(self, field) > 0:
                 raise InputError(f"{name(field)}: must be > 0 (or not given), got {getattr(self, field)}")
-        from focus_drake.input_checks import check_online_config
+        from focus_drake.checks.inputs import check_online_config
 
         check_online_config(self, name=name, files=False)  # every field's range and phi
         return self
@@ -291,7 +291,7 @@ def default_pretrained_for(scenario: str) -> str:
     """The shipped source model of a scenario's domain (``target_rope`` -> ``source_rope``)."""
     import yaml
 
-    from focus_drake.config_checks import load_yaml
+    from focus_drake.checks.fields import load_yaml
     from focus_drake.paths import default_pretrained, resolve_scenario_path
 
     try:

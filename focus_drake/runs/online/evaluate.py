@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.data import atomic_save_npz, atomic_write_json
 from focus_drake.runs.online.episode import eval_episode, planning_problem
 from focus_drake.runs.online.config import RunError
@@ -34,7 +34,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
     done_its = finished_iterations(run_dir, cfg)
     missing = [i for i in iterations or [] if i not in done_its]
     if missing:  # before anything is built or written
-        from focus_drake.input_checks import format_numbers
+        from focus_drake.checks.inputs import format_numbers
 
         raise RunError(f"{run_dir}: no fine-tuned iteration {format_numbers(missing)} to evaluate "
                        f"(finished: {format_numbers(done_its) or 'none yet'})")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.data import (
     atomic_write_bytes,
     atomic_write_json,
@@ -59,7 +59,7 @@ class OnlineRun:
         if resume and not (self.run_dir / "config.json").exists():
             read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
         if not resume and config is not None:
-            from focus_drake.input_checks import check_online_config
+            from focus_drake.checks.inputs import check_online_config
 
             if not config.pretrained:
                 config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
@@ -128,7 +128,7 @@ class OnlineRun:
     @property
     def fingerprint(self) -> dict:
         """Scenario fingerprint and seed stored in every episode file."""
-        from focus_drake.integrity import scenario_fingerprint
+        from focus_drake.checks.integrity import scenario_fingerprint
         from focus_drake.domains.registry import load_any_scenario
 
         if getattr(self, "_fingerprint", None) is None:

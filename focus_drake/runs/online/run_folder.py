@@ -6,7 +6,7 @@ Part of the package :mod:`focus_drake.runs.online`."""
 import json
 from pathlib import Path
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.data import trajectories_to_transitions
 from focus_drake.errors import UserError
 from focus_drake.runs.online.config import OnlineConfig, RunError
@@ -69,13 +69,13 @@ def read_config(run_dir) -> OnlineConfig:
 
 def check_config_fields(config: dict, path) -> None:
     """Every key of a run's config.json an OnlineConfig field of its type (the checker of
-    every YAML file, :func:`focus_drake.config_checks.check_value`): one RunError line
+    every YAML file, :func:`focus_drake.checks.fields.check_value`): one RunError line
     ``<run>/config.json: field 'iterations': expected int, got float 2.5`` (a hand edit);
     ranges are OnlineConfig.validate's."""
     import difflib
     import typing
 
-    from focus_drake.config_checks import check_value
+    from focus_drake.checks.fields import check_value
 
     hints = typing.get_type_hints(OnlineConfig)
     for key, value in config.items():
@@ -147,7 +147,7 @@ def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
     dynamics checkpoint in models/ has the pre-trained model's shapes (RunError naming the
     file and the field)."""
     from focus_drake.data import list_trajectories
-    from focus_drake.integrity import (fingerprint_mismatch, read_fingerprint,
+    from focus_drake.checks.integrity import (fingerprint_mismatch, read_fingerprint,
                                        scenario_fingerprint)
     from focus_drake.learning.checkpoint import read_checkpoint
     from focus_drake.domains.registry import load_any_scenario

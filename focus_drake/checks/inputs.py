@@ -1,8 +1,7 @@
 """The checks of values, paths, checkpoints, scenarios and the online configuration, each raising
 one :class:`~focus_drake.errors.UserError` that names the flag or field.
 
-Used by the command line (:mod:`focus_drake.validate_inputs`, which re-exports everything here)
-and by the library (``OnlineConfig.validate``). It imports nothing of the run machinery
+Used by the command line (:mod:`focus_drake.commands.arguments`) and by the library (``OnlineConfig.validate``). It imports nothing of the run machinery
 (``online``, ``sweep``, ``commands``), so that those can use it without an import cycle.
 """
 
@@ -13,9 +12,9 @@ import os
 from dataclasses import fields
 from pathlib import Path
 
-from focus_drake.config_checks import AT_LEAST_0, AT_LEAST_1, MAX_MAGNITUDE, POSITIVE, SEED_RULE
+from focus_drake.checks.fields import AT_LEAST_0, AT_LEAST_1, MAX_MAGNITUDE, POSITIVE, SEED_RULE
 from focus_drake.errors import InputError, MissingInputError, OutputPathError
-from focus_drake.scenario_checks import MAX_ACTIONS_PER_TRAJECTORY
+from focus_drake.checks.scenarios import MAX_ACTIONS_PER_TRAJECTORY
 
 # Sizes bounded so that a typo is refused before any work instead of exhausting the machine
 # (issue 30: `collect --trajectories 1000000000` allocated 5.4 GB in 20 s). A dataset of
@@ -29,12 +28,12 @@ MAX_HIDDEN = 8192
 
 # --- rules -----------------------------------------------------------------------------------
 # (lower bound, inclusive?, upper bound or None); numbers are also required to be finite, and a
-# float of magnitude at most MAX_MAGNITUDE: the bound that config_checks.check_types puts on
+# float of magnitude at most MAX_MAGNITUDE: the bound that checks.fields.check_types puts on
 # every float field of a YAML file and of a run's config.json, so that a value a flag accepts
 # when a run starts is accepted when its config.json is read again (a --episode-time-limit-s
 # of 1e9 ran, then every --resume refused its config.json). The same tables serve the flags,
 # the domains' YAML defaults and config.json (runs.domain_configs, runs.online.run_folder).
-# (Defined in config_checks, which the scenario schemas use without this module's imports.)
+# (Defined in checks.fields, which the scenario schemas use without this module's imports.)
 
 # Flags by argparse dest, the same rule in every verb that has the flag.
 FLAG_RULES = {

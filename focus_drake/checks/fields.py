@@ -1,4 +1,4 @@
-"""One validation style for every typed YAML file: the rope and watering scenarios
+"""One check style for every typed YAML file: the rope and watering scenarios
 (:mod:`focus_drake.rope.scenario`, :mod:`focus_drake.water.scenario`) and the per-domain run
 defaults (:mod:`focus_drake.runs.domain_configs`).
 
@@ -58,7 +58,7 @@ from focus_drake.errors import ScenarioError
 MAX_MAGNITUDE = 1e6
 
 # Range rules (lower bound, inclusive?, upper bound or None[, upper inclusive?]), as
-# focus_drake.input_checks re-exports them for the flags.
+# focus_drake.checks.inputs re-exports them for the flags.
 AT_LEAST_1 = (1, True, None)
 AT_LEAST_0 = (0, True, None)
 POSITIVE = (0, False, None)
@@ -135,7 +135,7 @@ def check_positive(value, source: str, path: str, strict: bool = True, error=Sce
 
 def check_rule(value, source: str, path: str, rule, error=ScenarioError) -> None:
     """:func:`check_range` with a rule ``(low, low inclusive?, high[, high inclusive?])`` as in
-    :mod:`focus_drake.input_checks` (``AT_LEAST_1``, ``POSITIVE``, ...); None passes."""
+    :mod:`focus_drake.checks.inputs` (``AT_LEAST_1``, ``POSITIVE``, ...); None passes."""
     if value is None:
         return
     low, low_inclusive, high = rule[:3]

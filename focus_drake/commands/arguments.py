@@ -1,4 +1,4 @@
-"""Validate before work: every command-line value and config field is checked when the
+"""Check before work: every command-line value and config field is checked when the
 command line is parsed, before any scene is built, any simulation or training starts.
 
 ``focus_drake.cli.main`` calls :func:`check_args` after argparse; a bad value raises
@@ -24,8 +24,8 @@ from dataclasses import fields
 from pathlib import Path
 
 from focus_drake.errors import InputError, MissingInputError, UserError
-from focus_drake.config_checks import SEED_RULE
-from focus_drake.input_checks import (
+from focus_drake.checks.fields import SEED_RULE
+from focus_drake.checks.inputs import (
     FLAG_RULES,
     VERB_RULES,
     check_dataset_folder,

@@ -1,7 +1,7 @@
 """Scenario checks beyond types: readable file, known domain, bounded sizes, tasks inside the
 workspace, model files that exist; and :func:`load_yaml_typed`, the loader of both domains'
 scenarios. Each failure is a ``ScenarioError`` (a ``UserError``) of one line naming the file and
-the dotted field, in the style of :mod:`focus_drake.config_checks` (which holds the type and
+the dotted field, in the style of :mod:`focus_drake.checks.fields` (which holds the type and
 range checks of every YAML file).
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from focus_drake.config_checks import check_types, load_yaml
+from focus_drake.checks.fields import check_types, load_yaml
 from focus_drake.errors import ScenarioError
 
 MAX_ROPE_POINTS = 200
@@ -63,8 +63,8 @@ def load_yaml_typed(schema, path, text=None):
     """Load ``path`` (a file or a shipped scenario's name; or ``text``, then ``path`` only names
     it in errors) into the dataclass ``schema`` (a rope or a watering scenario, or a part of
     one): the file's top level must be a mapping, every field known and of its type
-    (:func:`focus_drake.config_checks.check_types`), then pydrake's ``yaml_load_typed`` reads
-    it. Range checks are the caller's (each domain's ``validate_scenario``)."""
+    (:func:`focus_drake.checks.fields.check_types`), then pydrake's ``yaml_load_typed`` reads
+    it. Range checks are the caller's (each domain's ``check_scenario_values``)."""
     from pydrake.common.yaml import yaml_load_typed
 
     source = str(path)

@@ -37,8 +37,8 @@ _WARNED: set = set()  # folders whose files without fingerprints were reported i
 
 def scenario_hash(scenario) -> str:
     """Hash of the canonical content of a typed scenario (rope or watering)."""
-    from focus_drake.config_checks import load_yaml
-    from focus_drake.scenario_checks import scenario_to_yaml
+    from focus_drake.checks.fields import load_yaml
+    from focus_drake.checks.scenarios import scenario_to_yaml
 
     content = load_yaml(scenario_to_yaml(scenario))
     blob = json.dumps(content, sort_keys=True, separators=(",", ":"), default=str).encode()
