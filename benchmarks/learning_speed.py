@@ -27,15 +27,15 @@ import time
 import numpy as np
 
 
-def synthetic_transitions(n: int, seed: int = 0):
+def synthetic_transitions(n: int, domain, seed: int = 0):
     from focus_drake.data import trajectories_to_transitions
 
     rng = np.random.default_rng(seed)
     steps = 100
     trajs = []
     for _ in range(int(np.ceil(n / steps))):
-        s = rng.normal(0, 0.2, size=(steps + 1, 81))
-        a = s[:-1, 75:] + rng.uniform(-0.1, 0.1, size=(steps, 6))
+        s = rng.normal(0, 0.2, size=(steps + 1, domain.state_dim))
+        a = s[:-1, domain.rope_dim:] + rng.uniform(-0.1, 0.1, size=(steps, 6))
         trajs.append({"states": s, "actions": a, "contact": rng.random(steps) < 0.4})
     tr = trajectories_to_transitions(trajs)
     return tr.subset(np.arange(n))
@@ -43,8 +43,8 @@ def synthetic_transitions(n: int, seed: int = 0):
 
 def throughput(model, batch: int, seconds: float = 1.0, repeats: int = 3) -> float:
     rng = np.random.default_rng(batch)
-    s = rng.normal(size=(batch, 81))
-    a = rng.normal(size=(batch, 6))
+    s = rng.normal(size=(batch, model.domain.state_dim))
+    a = rng.normal(size=(batch, model.domain.action_dim))
     if batch == 1:
         s, a = s[0], a[0]
     for _ in range(5):
@@ -84,7 +84,7 @@ def main() -> int:
 
     torch.manual_seed(0)
     domain = get_domain("rope")
-    data = synthetic_transitions(args.transitions)
+    data = synthetic_transitions(args.transitions, domain)
     cfg = DynamicsConfig() if args.hidden is None else DynamicsConfig(hidden=parse_hidden(args.hidden))
     model = DynamicsModel(domain, cfg)
     model.fit_normalizers(data.states, data.actions, data.next_states)

@@ -28,13 +28,15 @@ import numpy as np
 import torch
 
 
-def rope_states(rng, n):
+def rope_states(rng, n, domain):
+    """``n`` random straight-ish ropes of the rope ``domain``'s point count, as states."""
+    k = domain.num_points
     dirs = rng.normal(size=(n, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     centres = rng.uniform([-0.3, -0.3, 0.2], [0.3, 0.3, 0.6], (n, 3))
-    t = np.linspace(-0.35, 0.35, 25)
-    pts = centres[:, None] + t[None, :, None] * dirs[:, None] + rng.normal(0, 0.01, (n, 25, 3))
-    return np.concatenate([pts.reshape(n, 75), pts[:, 0], pts[:, -1]], axis=1)
+    t = np.linspace(-0.35, 0.35, k)
+    pts = centres[:, None] + t[None, :, None] * dirs[:, None] + rng.normal(0, 0.01, (n, k, 3))
+    return np.concatenate([pts.reshape(n, 3 * k), pts[:, 0], pts[:, -1]], axis=1)
 
 
 def main(argv=None) -> int:
@@ -66,10 +68,12 @@ def main(argv=None) -> int:
 
     load_start = os.getloadavg()
     spec = CropSpec()
-    mde = ModelDeviationEstimator(get_domain("rope"), MDEConfig(), spec, scene)
+    domain = get_domain("rope")
+    mde = ModelDeviationEstimator(domain, MDEConfig(), spec, scene)
     n = args.edges
-    states = rope_states(rng, n)
-    actions = states[:, 75:81] + rng.uniform(-0.1, 0.1, (n, 6))
+    r = domain.rope_dim
+    states = rope_states(rng, n, domain)
+    actions = states[:, r:r + 6] + rng.uniform(-0.1, 0.1, (n, 6))
     predicted = states + rng.normal(0, 0.01, states.shape)
     mde.inference_backend = "numpy"
     mde.predict_error(states[:8], actions[:8], predicted[:8])  # builds the environment table

@@ -177,7 +177,7 @@ def load_problem(args, domain, mde=None):
         return starts, goals, problem.feasible, problem.sample_actions, kwargs
     # Free space: a rope hanging between two grippers, goals around its middle.
     start = rope_start_state(AnalyticRopeDynamics())
-    middle = start[:75].reshape(25, 3)[12]
+    middle = domain.rope_points(start)[domain.num_points // 2]
     rng = np.random.default_rng(args.seed)
     directions = rng.standard_normal((args.goals, 3))
     directions[:, 2] = np.abs(directions[:, 2])
@@ -247,7 +247,7 @@ def run(args) -> int:
         print(f"planner_speed: cannot run: {err}", file=sys.stderr)
         return 2
     if args.analytic:
-        middle = starts[0][:75].reshape(25, 3)[12]
+        middle = domain.rope_points(starts[0])[domain.num_points // 2]
         mde = SphereRegionMDE(center=middle + np.array([0.0, 0.0, 0.2]), radius=0.08)
     base = PlannerConfig(time_limit_s=args.plan_time_limit)
     overrides = dict(pair_planner)

@@ -40,8 +40,9 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     _, val = split_by_trajectory(load_folders(args.data), args.val_fraction, seed=args.seed)
     rng = np.random.default_rng(0)
-    s = rng.normal(size=(1024, 81))
-    a = rng.normal(size=(1024, 6))
+    # random inputs of the data's layout (the held-out transitions' state and action sizes)
+    s = rng.normal(size=(1024, val.states.shape[1]))
+    a = rng.normal(size=(1024, val.actions.shape[1]))
     rows = []
     for text in args.hidden:
         hidden = parse_hidden(text)

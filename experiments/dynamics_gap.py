@@ -2,7 +2,7 @@
 
 For random source transitions (s, a, s'_source), put a rope with other parameters into the
 same state s (same grippers, same rope points, at rest), execute the same action in free space
-and measure d(s'_other, s'_source) (the rope domain's distance: L2 over the 75 rope coords).
+and measure d(s'_other, s'_source) (the rope domain's distance: L2 over the 3 N rope coordinates).
 With the source parameters themselves this gives the noise floor of the state reset.
 
     .venv/bin/python experiments/dynamics_gap.py [--transitions 25]
@@ -95,9 +95,9 @@ def main() -> int:
         gaps = []
         for tr in transitions:
             s = tr.state
-            env.reset(s[75:78], s[78:81], settle_time=0.0)
+            env.reset(*env.domain.gripper_positions(s), settle_time=0.0)
             pc = env.station.plant.GetMyMutableContextFromRoot(env.context)
-            env.station.rope.set_points(env.station.plant, pc, s[:75].reshape(25, 3))
+            env.station.rope.set_points(env.station.plant, pc, env.domain.rope_points(s))
             env.simulator.Initialize()
             other = env.step(tr.action)
             gaps.append(float(domain.distance(other.next_state[None], tr.next_state[None])[0]))
@@ -143,9 +143,9 @@ def on_target_states(args) -> int:
     gaps, errors = [], []
     for i in idx:
         s = data.states[i]
-        source.reset(s[75:78], s[78:81], settle_time=0.0)
+        source.reset(*source.domain.gripper_positions(s), settle_time=0.0)
         pc = source.station.plant.GetMyMutableContextFromRoot(source.context)
-        source.station.rope.set_points(source.station.plant, pc, s[:75].reshape(25, 3))
+        source.station.rope.set_points(source.station.plant, pc, source.domain.rope_points(s))
         source.simulator.Initialize()
         tr = source.step(data.actions[i])
         gaps.append(float(domain.distance(tr.next_state[None], data.next_states[i][None])[0]))

@@ -8,12 +8,12 @@ trajectory only warming up), it measures at the end of each transition:
 * ``settle_end_speed``: the largest rope-point speed (m/s) when the settle ends;
 * ``hidden_velocity_effect``: the simulator context is cloned; from the same positions the next
   random action is executed once with the velocities kept and once with every plant velocity
-  zeroed; the L2 distance over the 75 rope coordinates of the two outcomes (m). This is the part
+  zeroed; the L2 distance over the 3 N rope coordinates (N: the scenario's rope points) of the two outcomes (m). This is the part
   of the next outcome no positions-only model can predict;
-* ``settle_length_effect``: the L2 distance (75 rope coordinates, m) between the state at the end
+* ``settle_length_effect``: the L2 distance (3 N rope coordinates, m) between the state at the end
   of the settle and the state after ``--long-settle`` more seconds of plain simulation with the
   scene's own rope (no settle damping): how much the recorded state still changes;
-* ``rest_distance``: the L2 distance (75 rope coordinates, m) between the state at the end of
+* ``rest_distance``: the L2 distance (3 N rope coordinates, m) between the state at the end of
   the settle and the rope's rest state for the same gripper positions (the clone settled
   ``--long-settle`` s with the rope's bends damped at 0.1 N m s/rad, then 1 s with its own
   parameters: the scenes' own rope barely dissipates its swing, so a plain long settle does
@@ -57,7 +57,7 @@ def _sample_feasible(env, rng, previous):
 
 
 def _rope(env):
-    return env.observe()[:75].copy()
+    return env.observe()[:env.domain.rope_dim].copy()
 
 
 def _natural_settle(env, seconds):
@@ -118,7 +118,7 @@ def measure(env, n_transitions: int, rng: np.random.Generator, long_settle: floa
                 del after_kept
             else:
                 kept = env.step(action)
-            rec["hidden_velocity_effect"].append(float(np.linalg.norm(kept.next_state[:75] - zeroed)))
+            rec["hidden_velocity_effect"].append(float(np.linalg.norm(kept.next_state[:env.domain.rope_dim] - zeroed)))
             rec["next_contact"].append(bool(kept.contact))
             last, previous = kept, disp
             if bar is not None:
@@ -165,7 +165,7 @@ def _restore(env, clone):
 
 
 def _rope_after(env, action):
-    return env.step(action).next_state[:75].copy()
+    return env.step(action).next_state[:env.domain.rope_dim].copy()
 
 
 def measure_water(env, n_transitions: int, rng: np.random.Generator, actions_per_trajectory: int = 10,

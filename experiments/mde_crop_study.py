@@ -70,7 +70,8 @@ def synthetic_problem(scene, fine, domain, rng, n: int, d_max: float):
     lo, hi = scene.origin + 0.3, scene.upper - 0.3
     want = {name: n // 3 for _, _, name in BINS}
     rows, gaps = [], []
-    t = np.linspace(-0.3, 0.3, 25)
+    n_points, r = domain.num_points, domain.rope_dim
+    t = np.linspace(-0.3, 0.3, n_points)
     while any(v > 0 for v in want.values()):
         m = 4096
         dirs = rng.normal(size=(m, 3))
@@ -84,15 +85,15 @@ def synthetic_problem(scene, fine, domain, rng, n: int, d_max: float):
             for a, b, name in BINS:
                 if a <= c[k] < b and want[name] > 0:
                     want[name] -= 1
-                    rows.append(np.concatenate([pts[k].reshape(75), pts[k, 0], pts[k, -1]]))
+                    rows.append(np.concatenate([pts[k].reshape(r), pts[k, 0], pts[k, -1]]))
                     gaps.append(c[k])
     states = np.array(rows)
     gaps = np.array(gaps)
-    actions = states[:, 75:81] + rng.uniform(-0.05, 0.05, (len(states), 6))
-    delta = actions - states[:, 75:81]
+    actions = states[:, r:r + 6] + rng.uniform(-0.05, 0.05, (len(states), 6))
+    delta = actions - states[:, r:r + 6]
     pred = states.copy()
-    pred[:, :75] += np.tile((delta[:, :3] + delta[:, 3:]) / 2, 25)
-    pred[:, 75:81] = actions
+    pred[:, :r] += np.tile((delta[:, :3] + delta[:, 3:]) / 2, n_points)
+    pred[:, r:r + 6] = actions
     labels = 0.005 + 0.1 * np.exp(-gaps / 0.0286)
     order = rng.permutation(len(states))
     ds = MDEDataset(states, actions, pred, pred, labels, domain)

@@ -12,7 +12,7 @@ rope's own parameters). Variant ``0`` is plain settling with the rope's own damp
     .venv/bin/python experiments/settle_study.py --scenario source_rope --starts 10 --seed 1
 
 Prints one line per variant: damping, threshold, settle seconds (mean, p90), how many hit the
-cap, and the L2 distance (75 rope coordinates, m) to the reference rest (mean, p90, max).
+cap, and the L2 distance (3 N rope coordinates, N the scenario's rope points; m) to the reference rest (mean, p90, max).
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def main(argv=None) -> int:
                 _restore(env, clone)
                 env._action_port.FixValue(env.context, action)
                 _, info = env.settle()
-                distance = float(np.linalg.norm(env.observe()[:75] - reference))
+                distance = float(np.linalg.norm(env.observe()[:env.domain.rope_dim] - reference))
                 results.setdefault((damping, threshold), []).append(
                     (info["settle_seconds"], bool(info["settle_capped"]), distance))
         print(f"start {k + 1}/{len(starts)} done", file=sys.stderr, flush=True)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from focus_drake.domains.base import Domain, register_domain
 
 DEFAULT_NUM_POINTS = 25
@@ -53,6 +55,17 @@ class RopeDomain(Domain):
     @property
     def rope_dim(self) -> int:
         return 3 * self.num_points
+
+    def rope_points(self, states) -> np.ndarray:
+        """The rope's points ``(..., N, 3)`` of states ``(..., 3 N + 6)`` (m)."""
+        states = np.asarray(states)
+        return states[..., : self.rope_dim].reshape(*states.shape[:-1], self.num_points, 3)
+
+    def gripper_positions(self, states) -> tuple[np.ndarray, np.ndarray]:
+        """The left and right gripper positions ``(..., 3)`` of states ``(..., 3 N + 6)`` (m)."""
+        states = np.asarray(states)
+        r = self.rope_dim
+        return states[..., r:r + 3], states[..., r + 3:r + 6]
 
     def state_parts(self) -> tuple[tuple[str, int, int], ...]:
         """``rope_state`` (3 N) then ``gripper_positions`` (6): the rope station's ports."""

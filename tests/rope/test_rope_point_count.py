@@ -60,3 +60,18 @@ def test_collect_pretrain_plan_with_15_points(rope15, tmp_path, capsys):
     assert env.domain.num_points == 15 and env.observe().shape == (51,)
     with pytest.raises(CheckpointError, match="field 'shapes.state_dim' is 81"):
         load_dynamics("source_rope", env.domain)
+
+
+def test_the_rope_domain_splits_a_state_into_rope_points_and_grippers():
+    """Experiments and benchmarks take the point count from the domain (issue 28, item 7)."""
+    import numpy as np
+
+    from focus_drake.rope.domain import rope_domain
+
+    d = rope_domain(7)
+    s = np.arange(d.state_dim, dtype=float)
+    pts = d.rope_points(s)
+    assert pts.shape == (7, 3) and pts[1].tolist() == [3.0, 4.0, 5.0]
+    left, right = d.gripper_positions(np.stack([s, s]))
+    assert left.shape == right.shape == (2, 3)
+    assert left[0].tolist() == [21.0, 22.0, 23.0] and right[0].tolist() == [24.0, 25.0, 26.0]
