@@ -53,7 +53,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
 
     from focus_drake.domains.base import get_domain
-    from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+    from focus_drake.learning.mde.config import MDEConfig
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
     from focus_drake.voxels import CropSpec, Primitive, local_crops, translation, voxelize
 
     rng = np.random.default_rng(0)

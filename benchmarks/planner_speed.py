@@ -134,7 +134,7 @@ def load_models(args, domain):
     if args.analytic:
         return AnalyticRopeDynamics(), None, "analytic"
     from focus_drake.learning.checkpoint import load_dynamics
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
     from focus_drake.paths import resolve_model_path
 
     try:

@@ -52,7 +52,7 @@ def load_mde(name, domain, env):
         return None
     if name == "reject_all":
         return RejectAll()
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
     from focus_drake.paths import models_dir
 
     path = Path(models_dir()) / "benchmark" / f"{name}_mde.pt"

@@ -35,7 +35,9 @@ from focus_drake.rope.station import MakeRopeStation
 from focus_drake.domains.base import get_domain
 from focus_drake.learning.checkpoint import load_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.dataset import MDEDataset
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.learning.trainer import TrainConfig, pretrain
 from focus_drake.paths import pretrained_dir
 from focus_drake.rope.analytic import AnalyticRopeDynamics

@@ -4,7 +4,7 @@
     python experiments/mde_crop_study.py --data runs/tgt
 
 For each crop (``--crops``, ``SIZExRESOLUTION``) an MDE is trained from scratch on open-loop
-labels (:func:`focus_drake.learning.mde.open_loop_dataset`) of the source model along the
+labels (:func:`focus_drake.learning.mde.dataset.open_loop_dataset`) of the source model along the
 first trajectories of ``--data`` and tested on the last ``--test-trajectories``; its error is
 reported by the clearance of the observed rope (the smallest distance of a rope point to an
 occupied voxel of the scene grid, a Euclidean distance transform): below 3 cm, 3-10 cm and
@@ -64,7 +64,7 @@ def synthetic_problem(scene, fine, domain, rng, n: int, d_max: float):
     from ``fine`` (a finer grid of the same scene than the MDE's ``scene``)."""
     from scipy.ndimage import distance_transform_edt
 
-    from focus_drake.learning.mde import MDEDataset
+    from focus_drake.learning.mde.dataset import MDEDataset
 
     field = distance_transform_edt(~fine.occupancy) * fine.resolution
     lo, hi = scene.origin + 0.3, scene.upper - 0.3
@@ -142,8 +142,9 @@ def main(argv=None) -> int:
     from focus_drake.domains.registry import make_environment
     from focus_drake.data import list_trajectories, load_trajectory, trajectories_to_transitions
     from focus_drake.learning.checkpoint import load_dynamics
-    from focus_drake.learning.mde import (MDEConfig, ModelDeviationEstimator, open_loop_dataset,
-                                          patch_levels_for)
+    from focus_drake.learning.mde.config import MDEConfig, patch_levels_for
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+    from focus_drake.learning.mde.dataset import open_loop_dataset
     from focus_drake.learning.thresholds import model_d_max
     from focus_drake.paths import resolve_model_path
     from focus_drake.threads import use_thread_policy

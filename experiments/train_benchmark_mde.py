@@ -16,7 +16,9 @@ import numpy as np
 from focus_drake.domains.registry import make_environment
 from focus_drake.data import load_transitions
 from focus_drake.learning.checkpoint import load_dynamics
-from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.dataset import MDEDataset
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.learning.thresholds import model_d_max
 from focus_drake.paths import resolve_model_path
 from focus_drake.threads import use_thread_policy

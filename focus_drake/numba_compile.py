@@ -70,7 +70,7 @@ def kernel_array(x, dtype=np.float64) -> np.ndarray:
 # table is complete). Names, not imports: the kernels' callers import this module.
 KERNEL_MODULES = {
     "focus_drake.voxel_kernels": "focus_drake.voxel_kernels",
-    "focus_drake.learning.mde_kernels": "focus_drake.learning.mde",
+    "focus_drake.learning.mde_kernels": "focus_drake.learning.mde.estimator",
     "focus_drake.rope.ik_kernel": "focus_drake.rope.kinematics",
 }
 

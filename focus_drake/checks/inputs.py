@@ -237,7 +237,7 @@ def load_checkpoint_arg(name: str, spec, kind: str = "dynamics", domain=None,
     """
     from focus_drake.learning.checkpoint import (FORMAT, KINDS, CheckpointError, load_dynamics,
                                                  load_payload, not_a_checkpoint)
-    from focus_drake.learning.mde import CHECKPOINT_FORMAT, ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import CHECKPOINT_FORMAT, ModelDeviationEstimator
 
     if kind not in ("dynamics", "mde"):
         raise ValueError(f"kind must be 'dynamics' or 'mde', got {kind!r}")

@@ -130,7 +130,7 @@ def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None 
     return path
 
 
-# What each checkpoint format is, in words (the MDE's format is focus_drake.learning.mde's
+# What each checkpoint format is, in words (the MDE's format is focus_drake.learning.mde.estimator's
 # CHECKPOINT_FORMAT; tests check that the two agree).
 KINDS = {FORMAT: "a dynamics checkpoint", "focus_drake.mde": "an MDE checkpoint"}
 

@@ -3,9 +3,9 @@
 Two kernels, each one pass over the batch with no temporary arrays per edge:
 
 * :func:`first_layer_preactivation`: the first patch convolution's pre-activation of
-  :class:`focus_drake.learning.mde.SparseFirstLayer` (crop centre, environment-table gather,
+  :class:`focus_drake.learning.mde.sparse_layer.SparseFirstLayer` (crop centre, environment-table gather,
   bias, then the rope's and grippers' weight columns added straight into the output);
-* :func:`state_features`: :func:`focus_drake.learning.mde.mde_features` for a domain that
+* :func:`state_features`: :func:`focus_drake.learning.mde.features.mde_features` for a domain that
   uses the base :class:`focus_drake.domains.base.Domain`'s ``centred_state`` and
   ``action_delta`` (rope and water do), cast to float32.
 
@@ -194,7 +194,7 @@ def first_layer_preactivation(states, num_points, samples_per_segment, left_grip
 @_compiled
 def state_features(states, actions, predicted, ref_start, ref_stop, centred_slices,
                    action_reference, out):
-    """:func:`focus_drake.learning.mde.mde_features` of the base Domain, into ``out``
+    """:func:`focus_drake.learning.mde.features.mde_features` of the base Domain, into ``out``
     (B, 3 S + A) float32: [centred s, a - s[action_reference], centred s_hat', s_hat' - s].
 
     ``ref_start, ref_stop``: the domain's ``reference_slice`` (its points' mean is the

@@ -12,7 +12,7 @@ observed state along the executed actions, every predicted state compared with t
   over examples): at step t only the examples still running are fed to the model, so padding
   costs nothing; the result is padded with zeros.
 
-The MDE's cumulative labels along the same runs are :func:`focus_drake.learning.mde.open_loop_dataset`
+The MDE's cumulative labels along the same runs are :func:`focus_drake.learning.mde.dataset.open_loop_dataset`
 (numpy, through the model's ``predict``; tested equal to the errors trajectory training measures).
 
 Why pieces of at most ``window``: the original cut an episode longer than 100 states into pieces

@@ -1,6 +1,6 @@
 """The MDE's previous-error input along planned edges (pure numpy, no Drake).
 
-An MDE trained on open-loop labels (:func:`focus_drake.learning.mde.open_loop_dataset`) takes
+An MDE trained on open-loop labels (:func:`focus_drake.learning.mde.dataset.open_loop_dataset`) takes
 the error of an edge's start state as an input. In a tree that error is the MDE's prediction
 for the edge into the parent node, and 0 at the root, whose state is observed: the original
 sets ``start_state['error'] = 0`` (``link_bot_planning/src/link_bot_planning/

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from focus_drake.learning.mde import ModelDeviationEstimator
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.systems.learned_dynamics import state_part_ports
 
 

@@ -83,7 +83,7 @@ def test_shipped_models_still_load():
 
 
 def test_mde_checkpoints_store_the_domain_parameters_too(tmp_path):
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
     heavy = water_domain(HEAVY_TARGET)
     path = ModelDeviationEstimator(heavy).save(tmp_path / "mde.pt")

@@ -16,7 +16,8 @@ from focus_drake.checks.inputs import load_checkpoint_arg
 from focus_drake.learning import checkpoint
 from focus_drake.learning.checkpoint import CheckpointError, load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
 WATER = get_domain("water")
 

@@ -70,7 +70,8 @@ def test_the_warm_up_compiles_the_signatures_the_code_calls():
         assert len(warmed["focus_drake.voxel_kernels._any_occupied_near"]) == 1, warmed
 
         from focus_drake.domains.base import get_domain
-        from focus_drake.learning.mde import ModelDeviationEstimator, compiled_features
+        from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+        from focus_drake.learning.mde.features import compiled_features
         from focus_drake.voxels import VoxelGrid
         rng = np.random.default_rng(0)
         occupancy = np.zeros((40, 40, 40), bool)

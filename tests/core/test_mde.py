@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from focus_drake.learning.mde import (MDEConfig, MDEDataset, ModelDeviationEstimator, mde_loss,
-                                      relabel)
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.dataset import MDEDataset, relabel
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+from focus_drake.learning.mde.training import mde_loss
 from focus_drake.voxels import CropSpec, Primitive, translation, voxelize
 
 from mde_problems import (BOX_CENTRE, BOX_HALF, ROPE, box_scene, free_space_dynamics,  # noqa: F401
@@ -138,7 +140,7 @@ def test_without_voxels_round_trip_and_input_checks(tmp_path):
 def test_patch_encoder_equals_strided_conv3d():
     from torch import nn
 
-    from focus_drake.learning.mde import PatchEncoder
+    from focus_drake.learning.mde.network import PatchEncoder
     from focus_drake.voxels import patch_crops
 
     torch.manual_seed(0)
@@ -279,7 +281,7 @@ def test_shared_voxel_rows_equal_per_row_inputs(scene, sparse):
 def test_inputs_are_checked_once_with_one_line(scene, monkeypatch):
     # One shape check at the public entry (predict_error -> _features; compiled_features on
     # its own), whichever backend computes the features.
-    import focus_drake.learning.mde as mde_module
+    import focus_drake.learning.mde.estimator as mde_module  # predict_error's check
 
     rng = np.random.default_rng(21)
     data = obstacle_problem(rng, 10)
@@ -302,7 +304,7 @@ def test_inputs_are_checked_once_with_one_line(scene, monkeypatch):
         with pytest.raises(ValueError) as error:
             mde.predict_error(*args)
         assert str(error.value) == line
-    from focus_drake.learning.mde import compiled_features
+    from focus_drake.learning.mde.features import compiled_features
 
     with pytest.raises(ValueError) as error:
         compiled_features(ROPE, data.states, data.actions, data.predicted_next[:, :80])
@@ -330,7 +332,7 @@ def test_the_environment_table_is_reused_for_the_same_scene_and_weights_only(tmp
     # The table depends on the scene and on the first level's environment weights: the same
     # checkpoint loaded twice shares one table; fine-tuned weights get a new one, equal to
     # one computed from scratch.
-    from focus_drake.learning import mde as mde_module
+    from focus_drake.learning.mde import sparse_layer as mde_module
     from focus_drake.voxels import VoxelGrid, environment_grid
 
     rng = np.random.default_rng(23)

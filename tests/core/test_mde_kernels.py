@@ -12,8 +12,9 @@ import torch
 from mde_problems import ROPE, box_scene, obstacle_problem, random_ropes
 
 from focus_drake.domains.base import get_domain
-from focus_drake.learning.mde import (ModelDeviationEstimator, SparseFirstLayer,
-                                      compiled_features, mde_features)
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+from focus_drake.learning.mde.sparse_layer import SparseFirstLayer
+from focus_drake.learning.mde.features import compiled_features, mde_features
 from focus_drake.voxels import (crop_centres, crop_voxel_indices, patch_crops,
                                 rope_samples)
 
@@ -134,7 +135,7 @@ def test_a_domain_with_its_own_centring_keeps_the_numpy_features(scene):
     from dataclasses import fields
 
     from focus_drake.domains.base import Domain
-    from focus_drake.learning.mde import _base_features
+    from focus_drake.learning.mde.features import _base_features
 
     class Shifted(Domain):
         def centred_state(self, states):

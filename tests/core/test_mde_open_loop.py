@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from focus_drake.data import Transitions
-from focus_drake.learning.mde import (MDEConfig, ModelDeviationEstimator, accuracy_at_threshold,
-                                      calibration, episode_segments, open_loop_dataset,
-                                      patch_levels_for)
+from focus_drake.learning.mde.config import MDEConfig, patch_levels_for
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+from focus_drake.learning.mde.calibration import accuracy_at_threshold, calibration
+from focus_drake.learning.mde.dataset import episode_segments, open_loop_dataset
 from focus_drake.planning.mde_inputs import chained_errors
 from mde_problems import ROPE, free_space_dynamics, random_actions, random_ropes
 
@@ -113,7 +114,7 @@ def test_previous_error_is_an_input_the_mde_learns_to_use():
     pred = free_space_dynamics(states, actions)
     previous = rng.uniform(0.0, 0.06, n)
     labels = previous + 0.005  # the error only the previous error can tell
-    from focus_drake.learning.mde import MDEDataset
+    from focus_drake.learning.mde.dataset import MDEDataset
 
     ds = MDEDataset(states, actions, pred, pred, labels, ROPE, previous)
     cfg = MDEConfig(use_voxels=False, previous_error_input=True, mlp_hidden=(64,),

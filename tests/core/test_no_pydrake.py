@@ -70,7 +70,9 @@ from focus_drake.domains.base import get_domain
 from focus_drake.data import Transitions
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.dataset import MDEDataset
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.learning.trainer import fine_tune, finetune_config, pretrain, pretrain_config
 from focus_drake.rope.analytic import AnalyticRopeDynamics, rope_start_state
 from focus_drake.rope.planning import make_rope_feasibility

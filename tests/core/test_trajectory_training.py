@@ -97,9 +97,9 @@ def test_ragged_rollout_equals_one_rollout_per_example(source_model):
         alone = source_model.rollout(s[idx[k:k + 1, 0]], a[idx[k:k + 1, :n]])[0]
         torch.testing.assert_close(pred[k, :n], alone, rtol=1e-5, atol=1e-6)
         assert torch.all(pred[k, n:] == 0)
-    # the MDE's open-loop labels (learning.mde.open_loop_dataset, through the numpy predict) are
+    # the MDE's open-loop labels (learning.mde.dataset.open_loop_dataset, through the numpy predict) are
     # the errors the trajectory fine-tune measures along the same examples (trainer._Trajectories)
-    from focus_drake.learning.mde import open_loop_dataset
+    from focus_drake.learning.mde.dataset import open_loop_dataset
     from focus_drake.learning.trainer import _Trajectories
 
     ds, info = open_loop_dataset(tr, ROPE, source_model.predict)

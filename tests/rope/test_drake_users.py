@@ -15,7 +15,8 @@ import torch
 from focus_drake.domains.base import get_domain
 from focus_drake.errors import ScenarioError
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.paths import scenarios_dir
 from focus_drake.planning.rrt import PlannerConfig, plan
 from port_docs import documented_ports

@@ -187,7 +187,7 @@ def test_kernel_compiles_without_a_usable_cache_location():
         hit = voxel_kernels.any_occupied_near(grid, points, np.zeros((1, 3)))
         assert (hit == grid.occupied_at(points)).all() and 0 < hit.mean() < 1
         from focus_drake.domains.base import get_domain
-        from focus_drake.learning.mde import compiled_features, mde_features
+        from focus_drake.learning.mde.features import compiled_features, mde_features
         rope = get_domain("rope")
         s, a, n = (rng.normal(size=(5, rope.state_dim)), rng.normal(size=(5, rope.action_dim)),
                    rng.normal(size=(5, rope.state_dim)))

@@ -5,7 +5,7 @@ import pytest
 import torch
 from mde_problems import ROPE, box_scene, obstacle_problem
 
-from focus_drake.learning.mde import ModelDeviationEstimator
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
 torch.set_num_threads(1)
 
@@ -60,7 +60,7 @@ def test_system_output_equals_direct_call(scene):
 def test_previous_error_port_of_an_open_loop_mde(scene):
     """An MDE with the previous-error input gets a ``previous_error`` port; unconnected it
     means 0 (an observed start state)."""
-    from focus_drake.learning.mde import MDEConfig
+    from focus_drake.learning.mde.config import MDEConfig
     from focus_drake.systems.mde_system import ModelDeviationEstimatorSystem
 
     data = obstacle_problem(np.random.default_rng(6), 8)

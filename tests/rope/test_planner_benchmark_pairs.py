@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_pair_files_are_a_dynamics_model_and_its_mde(pair):
     from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import load_dynamics
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
     try:

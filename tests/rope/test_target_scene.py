@@ -61,7 +61,8 @@ def test_compiled_mde_inputs_equal_the_numpy_path_on_the_engine_bay_grid(env):
     # grid the planner uses (the engine bay at 2.5 cm), ropes all over the workspace.
     import torch
 
-    from focus_drake.learning.mde import ModelDeviationEstimator, SparseFirstLayer
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+    from focus_drake.learning.mde.sparse_layer import SparseFirstLayer
     from focus_drake.voxels import patch_crops
 
     torch.set_num_threads(1)

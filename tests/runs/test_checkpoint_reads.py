@@ -15,7 +15,8 @@ from focus_drake.domains.base import get_domain
 from focus_drake.learning import checkpoint_reads
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
 ROPE = get_domain("rope")
 

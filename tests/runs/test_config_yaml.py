@@ -6,7 +6,7 @@ import pytest
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from focus_drake.learning.dynamics import DynamicsConfig
-from focus_drake.learning.mde import MDEConfig
+from focus_drake.learning.mde.config import MDEConfig
 from focus_drake.learning.trainer import TrainConfig
 from focus_drake.runs.online.config import OnlineConfig
 from focus_drake.paths import resolve_scenario_path

@@ -52,7 +52,8 @@ def template(tmp_path_factory):
                        episodes_per_iteration=1)
     OnlineRun(root / "run", cfg)
     (root / "notes.txt").write_text("a file, not a folder\n")
-    from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+    from focus_drake.learning.mde.config import MDEConfig
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
     ModelDeviationEstimator(domain, MDEConfig(use_voxels=False), seed=0).save(root / "mde.pt")
     return root
@@ -588,7 +589,7 @@ def test_an_evaluation_episode_without_transitions_is_valid_json(world, capsys, 
 
 def test_checkpoint_kinds_name_both_formats():
     from focus_drake.learning.checkpoint import FORMAT, KINDS
-    from focus_drake.learning.mde import CHECKPOINT_FORMAT
+    from focus_drake.learning.mde.estimator import CHECKPOINT_FORMAT
 
     assert set(KINDS) == {FORMAT, CHECKPOINT_FORMAT}
 

@@ -327,14 +327,14 @@ def test_recorded_episode_replay(pretrained, tmp_path):
 
 def test_the_environment_table_is_reused_in_the_loop_and_rebuilt_after_fine_tuning(
         pretrained, tmp_path, monkeypatch):
-    """The MDE's environment table (focus_drake.learning.mde.environment_table, kept per
+    """The MDE's environment table (focus_drake.learning.mde.sparse_layer.environment_table, kept per
     process by grid, weights and threads) inside a run: the episodes after a fine-tune load the
     MDE it saved and reuse the table the fine-tune's own predictions built; a fine-tune that
     changes the weights builds a new one. Each call is recorded with the digest of its weights
     and whether it built the table (its rows are not an array kept before the call)."""
     import hashlib
 
-    from focus_drake.learning import mde as mde_module
+    from focus_drake.learning.mde import sparse_layer as mde_module
 
     calls = []
     real = mde_module.environment_table

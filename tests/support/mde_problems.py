@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from focus_drake.domains.base import get_domain
-from focus_drake.learning.mde import MDEDataset, relabel
+from focus_drake.learning.mde.dataset import MDEDataset, relabel
 from focus_drake.voxels import Primitive, translation, voxelize
 
 ROPE = get_domain("rope")

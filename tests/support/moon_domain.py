@@ -13,7 +13,7 @@ from types import SimpleNamespace
 import yaml
 
 from focus_drake.domains.base import Domain, register_domain
-from focus_drake.runs.episode_replay import ReplayStyle
+from focus_drake.replay_style import ReplayStyle
 
 CALLS: list[str] = []
 

@@ -132,7 +132,7 @@ def test_planner_finds_a_pour_with_a_model_that_knows_pouring(target_env):
 
 def test_online_pipeline_on_water_end_to_end(source, tmp_path):
     from focus_drake.cli import main
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
     from focus_drake.runs.online.run_folder import read_episode_rows
 
     _root, model = source

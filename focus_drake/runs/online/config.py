@@ -160,7 +160,7 @@ class OnlineConfig:
     # the voxel crop around the rope centroid: mde_crop_size^3 voxels of mde_crop_resolution m
     mde_crop_size: int = 32
     mde_crop_resolution: float = 0.025
-    mde_output: str = "softplus"  # "softplus" or "linear" (learning.mde.MDEConfig.output)
+    mde_output: str = "softplus"  # "softplus" or "linear" (learning.mde.config.MDEConfig.output)
     # evaluation-style execution (used by focus_drake.runs.online.evaluate.evaluate_run)
     replan_error: float = 0.25
     async_finetune: bool = False
@@ -242,8 +242,8 @@ class OnlineConfig:
         return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
 
     def mde_config(self):
-        """The :class:`focus_drake.learning.mde.MDEConfig` of this run's MDE."""
-        from focus_drake.learning.mde import MDEConfig, patch_levels_for
+        """The :class:`focus_drake.learning.mde.config.MDEConfig` of this run's MDE."""
+        from focus_drake.learning.mde.config import MDEConfig, patch_levels_for
 
         return MDEConfig(lr=self.mde_lr, previous_error_input=self.mde_labels == "open_loop",
                          output=self.mde_output, patch_levels=patch_levels_for(self.mde_crop_size))

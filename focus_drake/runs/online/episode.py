@@ -47,7 +47,7 @@ def load_dynamics_checkpoint(path, domain, hidden=None):
 def load_mde_checkpoint(path, domain):
     """The MDE of a checkpoint file for ``domain``; a missing or unreadable file is a RunError
     naming it."""
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
     path = Path(path)
     if not path.exists():

@@ -105,7 +105,8 @@ def finetune_mde(run_dir, cfg: OnlineConfig, iteration: int, domain, model, tran
     episodes were planned with): the held-out calibration. ``refit_dynamics(transitions) ->
     model``: the same dynamics fine-tune on a subset (``mde_label_policy = "out_of_fold"``).
     Returns the record's ``mde`` (flat figures) and ``mde_calibration`` entries."""
-    from focus_drake.learning.mde import ModelDeviationEstimator, calibration
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+    from focus_drake.learning.mde.calibration import calibration
 
     t0 = time.time()
     prev_mde = mde_path(run_dir, iteration - 1)
@@ -130,7 +131,7 @@ def finetune_mde(run_dir, cfg: OnlineConfig, iteration: int, domain, model, tran
     summary = {
         "train_loss": float(hist["train_loss"][-1]) if hist.get("train_loss") else float("nan"),
         "label_mean": float(dataset.labels.mean()),
-        # None (undefined) when no label is below d_max (learning.mde.accuracy_at_threshold)
+        # None (undefined) when no label is below d_max (learning.mde.calibration.accuracy_at_threshold)
         "accuracy_at_d_max": in_sample["accuracy_at_d_max"],
         "labels_below_d_max": in_sample["labels_below_d_max"],
         "predicted_below_d_max": in_sample["predicted_below_d_max"],
@@ -147,11 +148,11 @@ def finetune_mde(run_dir, cfg: OnlineConfig, iteration: int, domain, model, tran
 def mde_labels(cfg: OnlineConfig, domain, predict, transitions, refit_dynamics=None):
     """The MDE's training edges for ``transitions`` under the dynamics ``predict``: (dataset,
     contact (N,) of each edge, info). ``cfg.mde_labels``: "open_loop" rolls each episode out
-    from its first state (:func:`focus_drake.learning.mde.open_loop_dataset`), "one_step"
+    from its first state (:func:`focus_drake.learning.mde.dataset.open_loop_dataset`), "one_step"
     predicts each transition from its observed state. ``cfg.mde_label_policy = "out_of_fold"``
     labels the episodes of each of ``cfg.mde_label_folds`` folds with ``refit_dynamics`` of the
     other folds instead (None: in-sample)."""
-    from focus_drake.learning.mde import MDEDataset, open_loop_dataset
+    from focus_drake.learning.mde.dataset import MDEDataset, open_loop_dataset
 
     def label(sub, fn):
         if cfg.mde_labels == "open_loop":
@@ -192,7 +193,7 @@ def _iteration_transitions(run_dir, cfg: OnlineConfig, iteration: int):
 
 def _crop_spec(cfg: OnlineConfig, domain):
     """The run's crop (mde_crop_size^3 at mde_crop_resolution) for a domain with voxels."""
-    from focus_drake.learning.mde import resolve_config
+    from focus_drake.learning.mde.config import resolve_config
     from focus_drake.voxels import CropSpec
 
     if not resolve_config(cfg.mde_config(), domain).use_voxels:
