@@ -326,7 +326,7 @@ def run_stages(args) -> int:
     from focus_drake.runs.online.run_folder import dynamics_path, mde_path
     from focus_drake.runs.online.evaluate import evaluate_run
     from focus_drake.runs.replays import record_episode
-    from focus_drake.runs.validation import ValidationConfig
+    from focus_drake.runs.validation.config import ValidationConfig
     from focus_drake.threads import use_thread_policy
     from focus_drake.viz import start_meshcat
 

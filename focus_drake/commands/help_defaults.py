@@ -46,7 +46,7 @@ def online_defaults() -> dict:
 def validation_defaults(small: bool = False) -> dict:
     """``{domain: ValidationConfig}`` ``validate --domain DOMAIN [--small]`` starts from."""
     from focus_drake.runs.domain_configs import validation_start
-    from focus_drake.runs.validation import ValidationConfig, small_config
+    from focus_drake.runs.validation.config import ValidationConfig, small_config
 
     make = small_config if small else ValidationConfig
     return {d: make(**validation_start(d, ValidationConfig, small=small)) for d in known_domains()}

@@ -111,7 +111,7 @@ def add_arguments(p):
 
 def build_config(args):
     from focus_drake.learning.dynamics import parse_hidden
-    from focus_drake.runs.validation import ValidationConfig, small_config
+    from focus_drake.runs.validation.config import ValidationConfig, small_config
 
     if args.config:
         config = ValidationConfig.from_file(args.config)
@@ -210,7 +210,7 @@ def domain_validation_defaults(args, small: bool = False, target_scenario=None) 
     record; else rope); with ``small``, without the sizes and with the domain's ``small_run``
     fields on top (:func:`focus_drake.runs.domain_configs.validation_start`)."""
     from focus_drake.runs.domain_configs import scenario_domain, validation_start
-    from focus_drake.runs.validation import ValidationConfig
+    from focus_drake.runs.validation.config import ValidationConfig
 
     domain = getattr(args, "domain", None)
     target_scenario = target_scenario or getattr(args, "target_scenario", None)
@@ -225,7 +225,7 @@ def domain_validation_defaults(args, small: bool = False, target_scenario=None) 
 
 
 def run(args) -> int:
-    from focus_drake.runs.validation import run_validation
+    from focus_drake.runs.validation.run import run_validation
 
     config = build_config(args)  # checked at parse time (commands.arguments)
     out = args.out or f"runs/validate_{'small_' if config.small else ''}{time.strftime('%Y%m%d_%H%M%S')}"

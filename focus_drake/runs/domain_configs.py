@@ -2,10 +2,10 @@
 {online,validation}.yaml``.
 
 A YAML file maps config fields (of :class:`~focus_drake.runs.online.config.OnlineConfig` or
-:class:`~focus_drake.runs.validation.ValidationConfig`) to the domain's values; the command line
+:class:`~focus_drake.runs.validation.config.ValidationConfig`) to the domain's values; the command line
 starts a new run from them and a flag overrides a field. ``validation.yaml`` may also hold
 ``small_run:``, a mapping of ValidationConfig fields that ``validate --small`` puts on top of
-the quick sizes of :func:`~focus_drake.runs.validation.small_config` (the domain's size fields
+the quick sizes of :func:`~focus_drake.runs.validation.config.small_config` (the domain's size fields
 above do not apply to a ``--small`` run).
 
 The files are checked in the style of every YAML file of the package
@@ -121,7 +121,7 @@ SMALL_RUN_SIZES = ("actions_per_trajectory", "source_trajectories", "target_trai
 def validation_start(domain: str, schema, small: bool = False) -> dict:
     """The ValidationConfig (``schema``) fields a ``validate`` run of ``domain`` starts from
     (before its flags): the domain's validation.yaml; with ``small``, without its sizes and with
-    its ``small_run`` fields on top (for :func:`~focus_drake.runs.validation.small_config`)."""
+    its ``small_run`` fields on top (for :func:`~focus_drake.runs.validation.config.small_config`)."""
     defaults = domain_defaults(domain, "validation", schema)
     if small:
         defaults = {k: v for k, v in defaults.items() if k not in SMALL_RUN_SIZES}

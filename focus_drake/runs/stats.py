@@ -332,3 +332,49 @@ def plot_online_results(table: list[dict], path, title: str = "", x: str = "iter
     save_figure(fig, path, dpi=130)
     plt.close(fig)
     return path
+
+
+# -- the offline validation's statistics --------------------------------------------------
+def bootstrap_mean_ci(errors: np.ndarray, samples: int, seed: int = 0, level: float = 0.95):
+    """95% CI of the mean of an error matrix (seeds x transitions), resampling seeds and
+    transitions independently with replacement (a two-level bootstrap)."""
+    errors = np.atleast_2d(np.asarray(errors, dtype=float))
+    n_s, n_t = errors.shape
+    rng = np.random.default_rng(seed)
+    means = np.empty(samples)
+    for b in range(samples):
+        ws = np.bincount(rng.integers(0, n_s, n_s), minlength=n_s)
+        wt = np.bincount(rng.integers(0, n_t, n_t), minlength=n_t)
+        means[b] = ws @ errors @ wt / (n_s * n_t)
+    lo, hi = np.quantile(means, [(1 - level) / 2, 1 - (1 - level) / 2])
+    return float(lo), float(hi)
+
+
+def paired_tests(a: np.ndarray, b: np.ndarray) -> dict:
+    """Wilcoxon signed-rank tests of errors ``a`` (FOCUS) against ``b`` (a baseline), both
+    (seeds x transitions): on all pairs, and on the per-seed means."""
+    from scipy.stats import wilcoxon
+
+    a = np.atleast_2d(a)
+    b = np.atleast_2d(b)
+    diff = (a - b).ravel()
+    out = {
+        "pairs": int(diff.size),
+        "mean_difference": float(diff.mean()),
+        "median_difference": float(np.median(diff)),
+        "fraction_focus_lower": float((diff < 0).mean()),
+    }
+    if np.all(diff == 0):
+        out.update(p_two_sided=1.0, p_focus_lower=1.0, statistic=0.0)
+    else:
+        two = wilcoxon(a.ravel(), b.ravel(), alternative="two-sided")
+        less = wilcoxon(a.ravel(), b.ravel(), alternative="less")
+        out.update(p_two_sided=float(two.pvalue), p_focus_lower=float(less.pvalue),
+                   statistic=float(two.statistic))
+    ma, mb = a.mean(axis=1), b.mean(axis=1)
+    if len(ma) >= 2 and not np.all(ma == mb):
+        seed_test = wilcoxon(ma, mb, alternative="two-sided")
+        out["per_seed_p_two_sided"] = float(seed_test.pvalue)
+        out["per_seed_focus_lower"] = int((ma < mb).sum())
+    out["seeds"] = int(len(ma))
+    return out

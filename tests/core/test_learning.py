@@ -263,7 +263,7 @@ def test_wrong_domain_or_shape_checkpoint_fails_clearly(tmp_path):
 
 # -- the offline validation logic (on toy folders; not a result) ------------------------------
 def test_validation_statistics():
-    from focus_drake.runs.validation import bootstrap_mean_ci, paired_tests
+    from focus_drake.runs.stats import bootstrap_mean_ci, paired_tests
 
     rng = np.random.default_rng(0)
     base = rng.uniform(0.02, 0.1, size=(5, 400))
@@ -278,7 +278,8 @@ def test_validation_statistics():
 
 
 def test_validation_refuses_training_folder_as_validation(tmp_path):
-    from focus_drake.runs.validation import ValidationConfig, run_validation
+    from focus_drake.runs.validation.config import ValidationConfig
+    from focus_drake.runs.validation.run import run_validation
 
     _write_toy_dataset(tmp_path / "t", 0, 2)
     config = ValidationConfig(target_train_data=str(tmp_path / "t"),

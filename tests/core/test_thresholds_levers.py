@@ -370,7 +370,8 @@ def test_command_lines_take_model_names_and_threshold_flags():
 
 def test_validation_with_a_shipped_model_uses_its_calibrated_gamma(tmp_path, monkeypatch):
     import focus_drake.paths as paths
-    from focus_drake.runs.validation import ValidationConfig, run_validation
+    from focus_drake.runs.validation.config import ValidationConfig
+    from focus_drake.runs.validation.run import run_validation
 
     folder = tmp_path / "pretrained"
     src = write_toy(tmp_path / "src", 0, 8)

@@ -12,7 +12,7 @@ from focus_drake.runs.online.config import OnlineConfig
 from focus_drake.paths import resolve_scenario_path
 from focus_drake.planning.rrt import PlannerConfig
 from focus_drake.rope.scenario import Scenario, load_scenario
-from focus_drake.runs.validation import ValidationConfig
+from focus_drake.runs.validation.config import ValidationConfig
 from focus_drake.water.scenario import WateringScenario, load_watering_scenario
 
 # Each config with values that differ from its defaults in every kind of field it has.

@@ -137,7 +137,7 @@ def _dataset(folder, **manifest):
 
 def _water_defaults():
     from focus_drake.runs.domain_configs import validation_start
-    from focus_drake.runs.validation import ValidationConfig
+    from focus_drake.runs.validation.config import ValidationConfig
 
     return validation_start("water", ValidationConfig)
 

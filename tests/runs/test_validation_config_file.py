@@ -8,7 +8,7 @@ import json
 import pytest
 
 from focus_drake.cli import main
-from focus_drake.runs.validation import ValidationConfig
+from focus_drake.runs.validation.config import ValidationConfig
 
 KNOWN = ", ".join(ValidationConfig().to_dict())
 CASES = [

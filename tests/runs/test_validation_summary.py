@@ -30,7 +30,8 @@ def _toy(folder: Path, seed: int, n: int, **kw) -> str:
 
 
 def test_summary_of_a_validation_run(tmp_path, capsys):
-    from focus_drake.runs.validation import ValidationConfig, run_validation
+    from focus_drake.runs.validation.config import ValidationConfig
+    from focus_drake.runs.validation.run import run_validation
 
     config = ValidationConfig(
         source_data=_toy(tmp_path / "src", 1, 12),

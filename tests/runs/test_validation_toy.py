@@ -14,7 +14,8 @@ torch.set_num_threads(1)
 def test_validation_run_end_to_end_on_toy_data(tmp_path, monkeypatch):
     """Runs the experiment logic with collection replaced by the toy rope (test only)."""
     import focus_drake.runs.collect
-    from focus_drake.runs.validation import ValidationConfig, run_validation
+    from focus_drake.runs.validation.config import ValidationConfig
+    from focus_drake.runs.validation.run import run_validation
 
     calls = []
 

@@ -14,7 +14,8 @@ torch.set_num_threads(1)
 
 def test_validation_with_trajectory_training(tmp_path, monkeypatch):
     import focus_drake.runs.collect
-    from focus_drake.runs.validation import ValidationConfig, run_validation
+    from focus_drake.runs.validation.config import ValidationConfig
+    from focus_drake.runs.validation.run import run_validation
 
     def fake_collect(scenario, n_trajectories, out_dir, seed=None, **kw):
         write_toy_dataset(out_dir, 100 + seed, n_trajectories,
@@ -47,7 +48,7 @@ def test_validation_with_trajectory_training(tmp_path, monkeypatch):
 
 def test_validate_flags_choose_the_training():
     from focus_drake.commands import validate as validate_cmd
-    from focus_drake.runs.validation import ValidationConfig
+    from focus_drake.runs.validation.config import ValidationConfig
 
     p = argparse.ArgumentParser()
     validate_cmd.add_arguments(p)

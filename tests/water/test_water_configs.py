@@ -20,7 +20,7 @@ from focus_drake.commands import validate as validate_cmd
 from focus_drake.errors import InputError
 from focus_drake.runs.domain_configs import config_path, domain_defaults, small_run_defaults
 from focus_drake.runs.online.config import OnlineConfig
-from focus_drake.runs.validation import ValidationConfig, small_config
+from focus_drake.runs.validation.config import ValidationConfig, small_config
 
 # experiments/water_online.py: the flags it added to `focus-drake online` (WATER_DEFAULTS).
 WRAPPER_ONLINE = {"scenario": "target_watering", "phi": "5j+3", "episodes_per_iteration": 27,
@@ -166,7 +166,7 @@ def test_the_results_readmes_commands_give_the_recorded_configs(folder, command,
     assert len(data_root) <= 1
     built = {k: v.replace(str(tmp_path), *data_root) if data_root and isinstance(v, str) else v
              for k, v in built.to_dict().items()}
-    from focus_drake.runs.validation import ValidationConfig
+    from focus_drake.runs.validation.config import ValidationConfig
 
     # the recorded config as it loads today (fields added since at their defaults)
     assert built == ValidationConfig.from_dict(recorded).to_dict()

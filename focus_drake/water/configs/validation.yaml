@@ -1,5 +1,5 @@
 # Offline-validation defaults of the plant-watering domain (fields of
-# focus_drake.runs.validation.ValidationConfig) for `focus-drake validate --domain water` (or
+# focus_drake.runs.validation.config.ValidationConfig) for `focus-drake validate --domain water` (or
 # --target-scenario target_watering): the watering scenes, a 3 x 128 MLP, phi 5 j + 3 (the paper;
 # the original code had 3 j + 5), and the paper's sizes (about 854 training and 130 validation
 # transitions: 43 x 20 target training, 10 x 20 target validation trajectories). gamma is not
@@ -16,7 +16,7 @@ target_validation_trajectories: 10
 validation_transitions: 130
 pretrain_epochs: 100
 # `validate --domain water --small`: these replace the quick sizes of a --small run
-# (focus_drake.runs.validation.small_config); the sizes above do not apply there, the scenes and
+# (focus_drake.runs.validation.config.small_config); the sizes above do not apply there, the scenes and
 # phi do. (The sizes of the former experiments/water_validate.py --small.)
 small_run:
   source_trajectories: 10

@@ -1,0 +1,113 @@
+"""The offline validation's settings (:class:`ValidationConfig`, saved as the run's config.json)
+and the quick run's (:func:`small_config`)."""
+
+import json
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+from focus_drake.checks.fields import load_json
+from focus_drake.errors import InputError
+from focus_drake.learning.losses import METHODS
+from focus_drake.yaml_config import KeepsTuples
+
+BASELINES = ("all_data", "low_initial_error")
+FINETUNE_TRAININGS = ("one_step", "trajectory")
+
+
+@dataclass
+class ValidationConfig(KeepsTuples):
+    """Every setting of one validation run (written to ``config.json``; loads with pydrake's
+    ``yaml_load_typed``, see :mod:`focus_drake.yaml_config`; the sequences are tuples at run
+    time)."""
+
+    _tuple_fields = ("collect_seeds", "hidden", "methods", "seeds")
+
+    # datasets (None: collect into the run folder)
+    source_data: str | None = None
+    target_train_data: str | None = None
+    target_validation_data: str | None = None
+    pretrained_model: str | None = None  # None: pre-train on source_data
+    source_scenario: str = "source_rope"
+    target_scenario: str = "target_rope"  # the scene with the robot and the obstacles
+    actions_per_trajectory: int | None = None  # None: the scenario's
+    source_trajectories: int = 100
+    target_train_trajectories: int = 63  # about 6288 transitions at 100 actions each
+    target_validation_trajectories: int = 20
+    collect_seeds: list[int] = (0, 1, 2)  # source, target train, target validation
+    validation_transitions: int | None = 792  # free-space transitions kept (None: all)
+    # model and training
+    hidden: list[int] | None = None  # None: the library default
+    pretrain_epochs: int = 50
+    pretrain_batch_size: int = 64
+    pretrain_validation_fraction: float = 0.1
+    finetune_epochs: int = 20
+    finetune_batch_size: int = 32
+    lr: float = 1e-3
+    grad_clip_norm: float | None = 0.01
+    horizon: int = 1
+    # "one_step": fine-tune on windows of `horizon` transitions (1: one-step, the validation as
+    # it was); "trajectory": each target trajectory one example (pieces of at most
+    # trajectory_window), rolled out open loop, the product of consecutive masks (the online
+    # fine-tune's default, docs/online.md "The fine-tune"); finetune_repeat passes per epoch
+    finetune_training: str = "one_step"
+    finetune_repeat: int = 1
+    trajectory_window: int = 100
+    phi: str = "0.5j"
+    gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (else the domain's)
+    methods: list[str] = METHODS
+    seeds: list[int] = (0, 1, 2, 3, 4)
+    bootstrap_samples: int = 10000
+    small: bool = False
+
+    def __post_init__(self):
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise InputError(f"unknown methods {unknown}; known: {list(METHODS)}")
+        if "focus" not in self.methods:
+            raise InputError("the validation compares 'focus' with baselines: include it in methods")
+        if self.finetune_training not in FINETUNE_TRAININGS:
+            raise InputError(f"finetune_training: unknown '{self.finetune_training}'; known: "
+                             f"{', '.join(FINETUNE_TRAININGS)}")
+        self.methods = tuple(self.methods)
+        self.seeds = tuple(int(s) for s in self.seeds)
+        self.collect_seeds = tuple(int(s) for s in self.collect_seeds)
+        if self.hidden is not None:
+            self.hidden = tuple(int(h) for h in self.hidden)
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(asdict(self)))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ValidationConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise InputError(f"unknown validation config fields {unknown}")
+        return cls(**d)
+
+    @classmethod
+    def from_file(cls, path) -> "ValidationConfig":
+        """A run's ``config.json``: every field known, of its type and in its range
+        (InputError, one line naming the file and the field, e.g. ``config.json:
+        actions_per_trajectory: expected int, got str 'many'``)."""
+        from focus_drake.runs.domain_configs import check_fields
+
+        try:
+            d = load_json(Path(path).read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(f"cannot read validation config {path}: {exc}") from exc
+        check_fields(d, cls, str(path))
+        try:
+            return cls.from_dict(d)
+        except InputError as exc:  # the methods rules of __post_init__
+            raise InputError(f"{path}: methods: {exc}") from None
+
+
+def small_config(**overrides) -> ValidationConfig:
+    """A quick end-to-end run: few short trajectories, a small model, 2 seeds, few epochs."""
+    base = dict(source_trajectories=8, target_train_trajectories=6, target_validation_trajectories=3,
+                actions_per_trajectory=25, validation_transitions=None, hidden=(128, 128),
+                pretrain_epochs=15, finetune_epochs=5, seeds=(0, 1), bootstrap_samples=2000,
+                small=True)
+    base.update(overrides)
+    return ValidationConfig(**base)

@@ -1,0 +1,55 @@
+"""The offline validation's datasets: the given folders or collected ones, and the held-out
+free-space validation set."""
+
+from pathlib import Path
+
+import numpy as np
+
+from focus_drake.errors import DataError
+from focus_drake.runs.validation.config import ValidationConfig
+
+
+def _collect(scenario, n, out_dir, seed, actions, progress) -> str:
+    from focus_drake.runs.collect import collect_dataset
+
+    collect_dataset(scenario, n, out_dir, seed=seed, actions_per_trajectory=actions,
+                    progress=progress, resume=True)
+    return str(out_dir)
+
+
+def prepare_datasets(config: ValidationConfig, run_dir: Path, progress: bool = True) -> dict:
+    """The three dataset folders, collecting those not given into ``run_dir/data``."""
+    data = run_dir / "data"
+    folders = {}
+    plan = [
+        ("source", config.source_data, config.source_scenario, config.source_trajectories, 0),
+        ("target_train", config.target_train_data, config.target_scenario, config.target_train_trajectories, 1),
+        ("target_validation", config.target_validation_data, config.target_scenario,
+         config.target_validation_trajectories, 2),
+    ]
+    for key, given, scenario, n, which in plan:
+        if key == "source" and given is None and config.pretrained_model is not None:
+            folders[key] = None  # not needed: the model is given
+            continue
+        if given is not None:
+            folders[key] = str(given)
+        else:
+            folders[key] = _collect(scenario, n, data / key, config.collect_seeds[which],
+                                    config.actions_per_trajectory, progress)
+    if folders["target_train"] and folders["target_validation"] and \
+            Path(folders["target_train"]).resolve() == Path(folders["target_validation"]).resolve():
+        raise DataError("the target validation data must come from trajectories not used for "
+                         "training: give two different folders")
+    return folders
+
+
+def validation_set(transitions, limit: int | None, seed: int):
+    """Free-space (contact == False), executed transitions, at most ``limit`` of them."""
+    from focus_drake.learning.rollouts import usable_mask
+
+    keep = np.flatnonzero(~np.asarray(transitions.contact, bool) & usable_mask(transitions))
+    if limit is not None and keep.size > limit:
+        keep = np.sort(np.random.default_rng(seed).choice(keep, size=limit, replace=False))
+    if keep.size == 0:
+        raise DataError("the target validation data has no free-space (contact == False) transitions")
+    return transitions.subset(keep)

@@ -1,0 +1,77 @@
+"""The offline validation's report.txt: the methods' errors, tests and the claim, in words."""
+
+from focus_drake.runs.validation.config import ValidationConfig
+
+
+def _fmt_p(p: float) -> str:
+    return f"{p:.2e}" if p < 1e-3 else f"{p:.4f}"
+
+
+def _unit_suffix(unit: str, brackets: bool = False) -> str:
+    """" m" / " (m)" after a number or a label; "" for a unitless error (water)."""
+    if not unit:
+        return ""
+    return f" ({unit})" if brackets else f" {unit}"
+
+
+def format_report(results: dict, config: ValidationConfig) -> str:
+    from focus_drake.domains.base import get_domain
+
+    unit = get_domain(results["domain"]).error_unit
+    u = _unit_suffix(unit)
+    lines = [
+        "Offline validation of the adaptation methods (paper Fig. 3)",
+        f"domain {results['domain']}, gamma {results['gamma']:.4g} ({results.get('gamma_source', 'not recorded')}), "
+        f"phi(j) = {results['phi']} "
+        f"(j = {results['step_counter']}), seeds {results['seeds']}, fine-tuning "
+        f"{results.get('finetune_training', 'one_step')} x{results.get('finetune_repeat', 1)} per epoch"
+        + (" [--small run: not a result]" if config.small else ""),
+        f"target training transitions {results['train_transitions']} "
+        f"({results['train_contact_transitions']} with contact), free-space validation "
+        f"transitions {results['validation_transitions']}",
+        f"pre-trained model: validation mean error {results['pretrained']['validation_mean_error']:.4f}{u}, "
+        f"training transitions below gamma {results['pretrained']['train_fraction_below_gamma']:.0%}",
+    ]
+    ref = results["pretrained"]
+    if "source_validation_error_p97" in ref:
+        lines.append(f"source validation error: mean {ref['source_validation_mean_error']:.4f}{u}, "
+                     f"97th percentile {ref['source_validation_error_p97']:.4f}{u} (paper: gamma may be "
+                     f"chosen there)")
+    lines += ["", f"{'method':<18} {'mean error' + _unit_suffix(unit, brackets=True):>14} {'95% CI':>20} {'median':>8}   per-seed means"]
+    for m, s in results["methods"].items():
+        seeds = " ".join(f"{v:.4f}" for v in s["per_seed_mean_error"])
+        lines.append(f"{m:<18} {s['mean_error']:>14.4f}   [{s['ci95'][0]:.4f}, {s['ci95'][1]:.4f}] "
+                     f"{s['median_error']:>8.4f}   {seeds}")
+    lines.append("")
+    for b, t in results["focus_vs"].items():
+        extra = ""
+        if "per_seed_p_two_sided" in t:
+            extra = (f"; per-seed means: FOCUS lower in {t['per_seed_focus_lower']}/{t['seeds']} seeds, "
+                     f"p = {_fmt_p(t['per_seed_p_two_sided'])}")
+        lines.append(f"FOCUS vs {b}: Wilcoxon signed-rank on {t['pairs']} paired errors, two-sided "
+                     f"p = {_fmt_p(t['p_two_sided'])}, one-sided (FOCUS lower) p = {_fmt_p(t['p_focus_lower'])}, "
+                     f"median difference {t['median_difference']:+.4f}{u}, FOCUS lower on "
+                     f"{t['fraction_focus_lower']:.0%} of pairs{extra}")
+    lines.append("")
+    lines.append("by the pre-trained model's error e0 on each validation transition (e0 < gamma: "
+                 "the dynamics agree):")
+    for row in results.get("by_pretrained_error", []):
+        if not row["transitions"]:
+            continue
+        means = ", ".join(f"{m} {v:.4f}" for m, v in row["mean_error"].items())
+        vs = "; ".join(f"vs {b}: p = {_fmt_p(t['p_two_sided'])}, FOCUS lower on {t['fraction_focus_lower']:.0%}"
+                       for b, t in row["focus_vs"].items())
+        lines.append(f"  {row['group']:<22} n = {row['transitions']:<4} pre-trained {row['pretrained_mean_error']:.4f}; "
+                     f"{means} ({vs})")
+    frac = results["focus_fraction_below_gamma_per_epoch"]
+    if len(frac) > 1:
+        lines.append(f"FOCUS: training transitions with e < gamma: {frac[1]:.0%} after epoch 1, "
+                     f"{frac[-1]:.0%} after epoch {len(frac) - 1} (paper: 52% -> 80%)")
+    rollout = results.get("focus_rollout_fraction_below_gamma_per_epoch")
+    if rollout and len(rollout) > 1:
+        lines.append(f"FOCUS: open-loop rollout steps of the training trajectories with e < gamma: "
+                     f"{rollout[0]:.0%} before, {rollout[1]:.0%} after epoch 1, {rollout[-1]:.0%} "
+                     f"after epoch {len(rollout) - 1}")
+    lines.append(f"claim ({results['claim']}): {'HOLDS' if results['claim_holds'] else 'DOES NOT HOLD'}"
+                 + (" - but this is a --small run, not a result" if config.small else ""))
+    return "\n".join(lines) + "\n"
