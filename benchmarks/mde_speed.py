@@ -55,7 +55,10 @@ def main(argv=None) -> int:
     from focus_drake.domains.base import get_domain
     from focus_drake.learning.mde.config import MDEConfig
     from focus_drake.learning.mde.estimator import ModelDeviationEstimator
-    from focus_drake.voxels import CropSpec, Primitive, local_crops, translation, voxelize
+    from focus_drake.voxels.crops import CropSpec
+    from focus_drake.voxels.primitives import Primitive, translation
+    from focus_drake.voxels.patches import local_crops
+    from focus_drake.voxels.grid import voxelize
 
     rng = np.random.default_rng(0)
     scene_prims = [Primitive.box((0.6, 0.4, 0.3), translation([0.0, 0.0, 0.15])),

@@ -148,7 +148,7 @@ def main(argv=None) -> int:
     from focus_drake.learning.thresholds import model_d_max
     from focus_drake.paths import resolve_model_path
     from focus_drake.threads import use_thread_policy
-    from focus_drake.voxels import CropSpec
+    from focus_drake.voxels.crops import CropSpec
 
     use_thread_policy(1)
     torch.set_num_threads(1)

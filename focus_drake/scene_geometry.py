@@ -1,8 +1,8 @@
-"""Drake adapter: the static collision shapes of a plant as :class:`~focus_drake.voxels.Primitive`.
+"""Drake adapter: the static collision shapes of a plant as :class:`~focus_drake.voxels.primitives.Primitive`.
 
 The voxel core (:mod:`focus_drake.voxels`) knows nothing about Drake; this module reads the
 collision geometries of a finalised MultibodyPlant registered with a SceneGraph and returns them
-as primitives with their world poses, ready for :func:`focus_drake.voxels.voxelize`.
+as primitives with their world poses, ready for :func:`focus_drake.voxels.grid.voxelize`.
 
 Which bodies count as the static scene: the bodies of the given model instances, or by default
 every body welded to the world (including geometry registered directly on the world body).
@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from focus_drake.voxels import Primitive, VoxelGrid, voxelize
+from focus_drake.voxels.primitives import Primitive
+from focus_drake.voxels.grid import VoxelGrid, voxelize
 
 
 def _mesh_primitive(shape, X_WG: np.ndarray, name: str, convex: bool) -> Primitive:
@@ -108,6 +109,6 @@ def static_scene_primitives(plant, scene_graph, plant_context=None, model_instan
 
 def voxelize_plant(plant, scene_graph, lower, upper, resolution: float, plant_context=None,
                    model_instances=None, cache_dir=None, **kwargs) -> VoxelGrid:
-    """:func:`static_scene_primitives` then :func:`focus_drake.voxels.voxelize` (cached)."""
+    """:func:`static_scene_primitives` then :func:`focus_drake.voxels.grid.voxelize` (cached)."""
     prims = static_scene_primitives(plant, scene_graph, plant_context, model_instances, **kwargs)
     return voxelize(prims, lower, upper, resolution, cache_dir=cache_dir)

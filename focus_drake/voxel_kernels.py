@@ -3,7 +3,7 @@
 :func:`any_occupied_near` answers, for many points at once, "is any of the points offset by
 each of ``offsets`` in an occupied voxel?": the rope's planning problem tests every gripper
 path sample and six offsets at the gripper radius (``rope.env.RopeEnv.planning_problem``).
-It repeats :meth:`focus_drake.voxels.VoxelGrid.value_at`'s arithmetic per point and offset
+It repeats :meth:`focus_drake.voxels.grid.VoxelGrid.value_at`'s arithmetic per point and offset
 (the float64 sum ``point + offset``, then ``floor((p - origin) / resolution)``), so it gives
 the same answer as the numpy reference; it stops at the first occupied offset of a point and
 never builds the (M x offsets x 3) arrays. Compiled on first use, cached on disk.
@@ -40,7 +40,7 @@ def _any_occupied_near(points, offsets, origin, resolution, occupancy):
 
 def any_occupied_near(grid, points, offsets) -> np.ndarray:
     """Bool (M,): some ``points[i] + offsets[j]`` lies in an occupied voxel of ``grid``
-    (a :class:`focus_drake.voxels.VoxelGrid`; outside the grid counts as free)."""
+    (a :class:`focus_drake.voxels.grid.VoxelGrid`; outside the grid counts as free)."""
     points = kernel_array(np.asarray(points, dtype=np.float64).reshape(-1, 3))
     offsets = kernel_array(np.asarray(offsets, dtype=np.float64).reshape(-1, 3))
     occupancy = kernel_array(grid.occupancy, dtype=None)
@@ -51,7 +51,7 @@ def any_occupied_near(grid, points, offsets) -> np.ndarray:
 def warm_compiled() -> None:
     """Compile (or load from the cache) the kernel by a tiny call of :func:`any_occupied_near`
     (see :func:`focus_drake.numba_compile.warm_kernels`)."""
-    from focus_drake.voxels import VoxelGrid
+    from focus_drake.voxels.grid import VoxelGrid
 
     any_occupied_near(VoxelGrid(np.zeros(3), 0.1, np.zeros((2, 2, 2), dtype=bool)),
                       np.zeros((1, 3)), np.zeros((1, 3)))

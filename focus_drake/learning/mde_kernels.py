@@ -55,7 +55,7 @@ def _clip(i, lo, hi):
 
 @_inline
 def _rope_centre(states, b, num_points, out):
-    """:func:`focus_drake.voxels.crop_centres` of edge b into ``out`` (3,): the mean of the
+    """:func:`focus_drake.voxels.crops.crop_centres` of edge b into ``out`` (3,): the mean of the
     rope points, summed in point order as numpy's ``mean(axis=1)`` does."""
     for d in range(3):
         s = 0.0
@@ -66,7 +66,7 @@ def _rope_centre(states, b, num_points, out):
 
 @_inline
 def _voxel_flat(px, py, pz, centre, resolution, half_size, n):
-    """:func:`focus_drake.voxels.crop_voxel_indices` for one point: the crop voxel's flat
+    """:func:`focus_drake.voxels.crops.crop_voxel_indices` for one point: the crop voxel's flat
     index (i n + j) n + k, or -1 outside the crop."""
     i = _floor_index((px - centre[0]) / resolution + half_size)
     j = _floor_index((py - centre[1]) / resolution + half_size)

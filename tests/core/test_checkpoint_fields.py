@@ -234,7 +234,7 @@ def test_an_mde_asking_voxels_of_a_domain_without_them_names_the_config(mde_path
 def test_the_constructors_still_refuse_what_the_loaders_check():
     """The checks moved into functions the loaders call first; building a model directly
     raises the same ValueError as before (not a CheckpointError: no file is involved)."""
-    from focus_drake.voxels import CropSpec
+    from focus_drake.voxels.crops import CropSpec
 
     with pytest.raises(ValueError, match="are for the rope domain, not 'water'") as info:
         DynamicsModel(WATER, DynamicsConfig(frame="gripper"))

@@ -72,7 +72,7 @@ def test_the_warm_up_compiles_the_signatures_the_code_calls():
         from focus_drake.domains.base import get_domain
         from focus_drake.learning.mde.estimator import ModelDeviationEstimator
         from focus_drake.learning.mde.features import compiled_features
-        from focus_drake.voxels import VoxelGrid
+        from focus_drake.voxels.grid import VoxelGrid
         rng = np.random.default_rng(0)
         occupancy = np.zeros((40, 40, 40), bool)
         occupancy[10:20, 10:20, :5] = True

@@ -10,7 +10,9 @@ from focus_drake.learning.mde.config import MDEConfig
 from focus_drake.learning.mde.dataset import MDEDataset, relabel
 from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.learning.mde.training import mde_loss
-from focus_drake.voxels import CropSpec, Primitive, translation, voxelize
+from focus_drake.voxels.crops import CropSpec
+from focus_drake.voxels.primitives import Primitive, translation
+from focus_drake.voxels.grid import voxelize
 
 from mde_problems import (BOX_CENTRE, BOX_HALF, ROPE, box_scene, free_space_dynamics,  # noqa: F401
                           obstacle_problem, random_actions, random_ropes)
@@ -141,7 +143,7 @@ def test_patch_encoder_equals_strided_conv3d():
     from torch import nn
 
     from focus_drake.learning.mde.network import PatchEncoder
-    from focus_drake.voxels import patch_crops
+    from focus_drake.voxels.patches import patch_crops
 
     torch.manual_seed(0)
     enc = PatchEncoder(16, ((4, 8), (2, 6)), features=5)
@@ -162,7 +164,7 @@ def test_patch_encoder_equals_strided_conv3d():
         h = x
         for f, layer in zip(enc.factors, enc.levels):
             h = torch.relu(layer(h.reshape(4, -1, f ** 3 * h.shape[-1])))
-        from focus_drake.voxels import local_crops
+        from focus_drake.voxels.patches import local_crops
 
         ref = torch.relu(conv2(torch.relu(conv1(torch.from_numpy(local_crops(states, spec,
                                                                              scene))))))
@@ -333,7 +335,8 @@ def test_the_environment_table_is_reused_for_the_same_scene_and_weights_only(tmp
     # checkpoint loaded twice shares one table; fine-tuned weights get a new one, equal to
     # one computed from scratch.
     from focus_drake.learning.mde import sparse_layer as mde_module
-    from focus_drake.voxels import VoxelGrid, environment_grid
+    from focus_drake.voxels.grid import VoxelGrid
+    from focus_drake.voxels.crops import environment_grid
 
     rng = np.random.default_rng(23)
     data = obstacle_problem(rng, 40)

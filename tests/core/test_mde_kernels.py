@@ -15,8 +15,8 @@ from focus_drake.domains.base import get_domain
 from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.learning.mde.sparse_layer import SparseFirstLayer
 from focus_drake.learning.mde.features import compiled_features, mde_features
-from focus_drake.voxels import (crop_centres, crop_voxel_indices, patch_crops,
-                                rope_samples)
+from focus_drake.voxels.crops import crop_centres, crop_voxel_indices, rope_samples
+from focus_drake.voxels.patches import patch_crops
 
 torch.set_num_threads(1)
 

@@ -8,8 +8,8 @@ import torch
 from focus_drake.learning.mde.config import MDEConfig, patch_levels_for
 from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.learning.mde.training import training_first_layer
-from focus_drake.voxels import (CropSpec, PatchLayout, crop_base_index, crop_centres,
-                                environment_grid, environment_patches)
+from focus_drake.voxels.crops import CropSpec, crop_base_index, crop_centres, environment_grid
+from focus_drake.voxels.patches import PatchLayout, environment_patches
 from mde_problems import ROPE, box_scene, obstacle_problem, random_ropes
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from focus_drake.voxel_kernels import any_occupied_near
-from focus_drake.voxels import VoxelGrid
+from focus_drake.voxels.grid import VoxelGrid
 
 OFFSETS = np.vstack([np.zeros(3), 0.02 * np.vstack([np.eye(3), -np.eye(3)])])
 

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from focus_drake.voxels import (CROP_CHANNELS, CropSpec, Primitive, VoxelGrid, crop_centres,
-                                crop_voxel_centres, local_crops, scene_key, translation,
-                                voxelize)
+from focus_drake.voxels.crops import CROP_CHANNELS, CropSpec, crop_centres, crop_voxel_centres
+from focus_drake.voxels.primitives import Primitive, translation
+from focus_drake.voxels.grid import VoxelGrid, scene_key, voxelize
+from focus_drake.voxels.patches import local_crops
 
 
 def rotation_pose(xyz, axis, angle):
@@ -149,7 +150,7 @@ def test_crop_environment_holds_the_occupied_volume():
 
 
 def test_patch_layout_orders_voxels_patch_by_patch():
-    from focus_drake.voxels import PatchLayout, patch_crops
+    from focus_drake.voxels.patches import PatchLayout, patch_crops
 
     rng = np.random.default_rng(7)
     spec = CropSpec(size=16, resolution=0.05)

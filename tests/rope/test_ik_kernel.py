@@ -181,7 +181,7 @@ def test_kernel_compiles_without_a_usable_cache_location():
             from focus_drake.learning import mde_kernels
         names = [str(w.message).split(":")[0] for w in caught]
         assert names == ["focus_drake.voxel_kernels", "focus_drake.learning.mde_kernels"], names
-        from focus_drake.voxels import VoxelGrid
+        from focus_drake.voxels.grid import VoxelGrid
         grid = VoxelGrid(np.zeros(3), 0.1, rng.random((8, 8, 8)) < 0.3, "k")
         points = rng.uniform(-0.1, 0.9, (200, 3))
         hit = voxel_kernels.any_occupied_near(grid, points, np.zeros((1, 3)))

@@ -63,7 +63,7 @@ def test_compiled_mde_inputs_equal_the_numpy_path_on_the_engine_bay_grid(env):
 
     from focus_drake.learning.mde.estimator import ModelDeviationEstimator
     from focus_drake.learning.mde.sparse_layer import SparseFirstLayer
-    from focus_drake.voxels import patch_crops
+    from focus_drake.voxels.patches import patch_crops
 
     torch.set_num_threads(1)
     grid = env.scene_voxels()

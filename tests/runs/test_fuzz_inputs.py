@@ -694,7 +694,8 @@ def test_two_concurrent_collections_one_wins(tmp_path):
 
 
 def test_corrupt_voxel_cache_is_rebuilt_with_a_warning(tmp_path, capsys):
-    from focus_drake.voxels import Primitive, voxelize
+    from focus_drake.voxels.primitives import Primitive
+    from focus_drake.voxels.grid import voxelize
 
     prims = [Primitive.box([0.2, 0.2, 0.2])]
     grid = voxelize(prims, [-0.3] * 3, [0.3] * 3, 0.05, cache_dir=tmp_path)

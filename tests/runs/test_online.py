@@ -351,7 +351,7 @@ def test_the_environment_table_is_reused_in_the_loop_and_rebuilt_after_fine_tuni
     # weights (their gradient is 0) and one table serves the whole run; a slab of obstacles
     # under the rope (every voxel below the workspace's middle height) makes them learn.
     from focus_drake.runs.online import finetune
-    from focus_drake.voxels import VoxelGrid
+    from focus_drake.voxels.grid import VoxelGrid
 
     empty = finetune._scene_grid(tiny_config(pretrained))
     occupied = np.zeros_like(empty.occupancy)

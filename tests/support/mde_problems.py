@@ -7,7 +7,8 @@ import numpy as np
 
 from focus_drake.domains.base import get_domain
 from focus_drake.learning.mde.dataset import MDEDataset, relabel
-from focus_drake.voxels import Primitive, translation, voxelize
+from focus_drake.voxels.primitives import Primitive, translation
+from focus_drake.voxels.grid import voxelize
 
 ROPE = get_domain("rope")
 BOX_CENTRE = np.array([0.0, 0.0, 0.3])

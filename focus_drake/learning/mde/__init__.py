@@ -9,7 +9,7 @@ Network (pure torch, no Drake):
 * voxel branch (optional, :attr:`MDEConfig.use_voxels`): a local crop around the rope centroid
   (channels environment, rope, left gripper, right gripper; :mod:`focus_drake.voxels`) through
   a 3-D CNN of non-overlapping patch convolutions (kernel = stride: 4, then 2). The crop is
-  built directly in patch order (:class:`focus_drake.voxels.PatchLayout`), so each
+  built directly in patch order (:class:`focus_drake.voxels.patches.PatchLayout`), so each
   convolution is a reshape and one matrix product with 256-long rows, which runs near the
   CPU's matmul peak (small-channel Conv3d kernels run at a few GFLOP/s here). The default crop
   (16^3 at 0.05 m, 0.8 m wide) costs about 1.5 MFLOP a sample;

@@ -4,7 +4,8 @@ what they resolve to for a domain (the patch levels of a crop size, the voxel cr
 from dataclasses import dataclass, replace
 
 from focus_drake.domains.base import Domain
-from focus_drake.voxels import CropSpec, PatchLayout
+from focus_drake.voxels.crops import CropSpec
+from focus_drake.voxels.patches import PatchLayout
 from focus_drake.yaml_config import KeepsTuples
 
 # The output layer's forms (MDEConfig.output).

@@ -22,7 +22,9 @@ from focus_drake.learning.mde.features import (
 from focus_drake.learning.mde.network import MDENetwork
 from focus_drake.learning.mde.sparse_layer import INFERENCE_BACKENDS, SparseFirstLayer
 from focus_drake.learning.mde.training import dataset_features, mde_loss, train_mde
-from focus_drake.voxels import CropSpec, VoxelGrid, patch_crops
+from focus_drake.voxels.crops import CropSpec
+from focus_drake.voxels.grid import VoxelGrid
+from focus_drake.voxels.patches import patch_crops
 
 CHECKPOINT_FORMAT = "focus_drake.mde"
 CHECKPOINT_VERSION = 1

@@ -7,7 +7,8 @@ import torch
 from torch import nn
 
 from focus_drake.learning.mde.config import MDEConfig
-from focus_drake.voxels import CropSpec, PatchLayout
+from focus_drake.voxels.crops import CropSpec
+from focus_drake.voxels.patches import PatchLayout
 
 
 def _mlp(sizes, final_activation=True) -> nn.Sequential:

@@ -8,18 +8,17 @@ from torch import nn
 from focus_drake.checks.fields import check_choice
 from focus_drake.learning.mde.network import PatchEncoder
 from focus_drake.numba_compile import kernel_array
-from focus_drake.voxels import (
+from focus_drake.voxels.crops import (
     CROP_CHANNELS,
     CropSpec,
-    PatchLayout,
-    VoxelGrid,
     crop_base_index,
     crop_centres,
     crop_voxel_indices,
     environment_grid,
-    flat_tables,
     rope_samples,
 )
+from focus_drake.voxels.patches import PatchLayout, flat_tables
+from focus_drake.voxels.grid import VoxelGrid
 
 # Backends of the sparse inference path (ModelDeviationEstimator.inference_backend).
 INFERENCE_BACKENDS = ("numba", "numpy")
@@ -154,7 +153,7 @@ _TABLES_KEPT = 1  # 79 MB each for the target scene
 
 def environment_table(env, kernel: torch.Tensor, pad: int) -> tuple[np.ndarray, tuple]:
     """The environment's share of the first patch convolution at every cell of ``env`` (an
-    :class:`focus_drake.voxels.EnvironmentGrid`): ``kernel`` (c1, 1, f, f, f), the first level's
+    :class:`focus_drake.voxels.crops.EnvironmentGrid`): ``kernel`` (c1, 1, f, f, f), the first level's
     environment weights, as a Conv3d dilated by ``env.oversample`` over the grid padded by
     ``pad`` cells. Returns (table (R, c1) float32 C-ordered, a row per padded cell; its
     (nx, ny, nz)).
@@ -162,7 +161,7 @@ def environment_table(env, kernel: torch.Tensor, pad: int) -> tuple[np.ndarray, 
     It depends on the scene and on the weights, so a fine-tuned MDE needs a new one (0.2 s
     for the target scene: the Conv3d and the copy to rows). The last one is kept per process,
     keyed by the grid object (memoised by content, see
-    :func:`focus_drake.voxels.environment_grid`), the kernel's bytes and torch's thread count:
+    :func:`focus_drake.voxels.crops.environment_grid`), the kernel's bytes and torch's thread count:
     the same weights loaded again (the MDE saved after fine-tuning is what the next
     iteration's episodes load) reuse it. The returned array is shared: never written.
     """

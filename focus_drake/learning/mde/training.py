@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from focus_drake.learning.mde.features import mde_features
-from focus_drake.voxels import CROP_CHANNELS, crop_centres
+from focus_drake.voxels.crops import CROP_CHANNELS, crop_centres
 
 
 def mde_loss(predicted: torch.Tensor, labels: torch.Tensor, k: float = 10.0) -> torch.Tensor:
@@ -25,7 +25,7 @@ def training_first_layer(mde: ModelDeviationEstimator, states: np.ndarray) -> to
     of each voxel the rope or a gripper occupies (an index_add), plus the bias. Equal to
     ``levels[0]`` on :meth:`ModelDeviationEstimator.crops` up to float32 summation order;
     with a 32^3 crop most of training's time was building and multiplying those crops."""
-    from focus_drake.voxels import environment_patches, occupied_voxels
+    from focus_drake.voxels.patches import environment_patches, occupied_voxels
 
     enc = mde.net.cnn
     layer, f = enc.levels[0], enc.factors[0]

@@ -194,7 +194,7 @@ def _iteration_transitions(run_dir, cfg: OnlineConfig, iteration: int):
 def _crop_spec(cfg: OnlineConfig, domain):
     """The run's crop (mde_crop_size^3 at mde_crop_resolution) for a domain with voxels."""
     from focus_drake.learning.mde.config import resolve_config
-    from focus_drake.voxels import CropSpec
+    from focus_drake.voxels.crops import CropSpec
 
     if not resolve_config(cfg.mde_config(), domain).use_voxels:
         return None
