@@ -2,7 +2,7 @@
 
 An "edge" is one (state, action, predicted next state) triple, as the planner asks for per
 candidate transition. The scene is an engine-bay-sized box world voxelised at 1 cm; the crops
-use the default CropSpec. The default inference path (precomputed environment share of the
+use the rope domain's CropSpec. The default inference path (precomputed environment share of the
 first layer, sparse rope and grippers) is compared with dense crops in the same run, and its
 two backends with each other: ``numba`` (the default, compiled kernels) and ``numpy`` (the
 reference), timed alternately so that both see the same load, for calls of ``--call-edges``
@@ -55,7 +55,6 @@ def main(argv=None) -> int:
     from focus_drake.domains.base import get_domain
     from focus_drake.learning.mde.config import MDEConfig
     from focus_drake.learning.mde.estimator import ModelDeviationEstimator
-    from focus_drake.voxels.crops import CropSpec
     from focus_drake.voxels.primitives import Primitive, translation
     from focus_drake.voxels.patches import local_crops
     from focus_drake.voxels.grid import voxelize
@@ -71,8 +70,8 @@ def main(argv=None) -> int:
           f"{1e3 * (time.perf_counter() - t0):.1f} ms")
 
     load_start = os.getloadavg()
-    spec = CropSpec()
     domain = get_domain("rope")
+    spec = domain.crop_spec()
     mde = ModelDeviationEstimator(domain, MDEConfig(), spec, scene)
     n = args.edges
     r = domain.rope_dim

@@ -191,6 +191,20 @@ class Domain:
         ``gripper_positions`` (the rope station's ports)."""
         return (("state", 0, self.state_dim),)
 
+    # -- capabilities (what the generic cores ask instead of testing the domain's name) ---
+    @property
+    def point_chain(self) -> bool:
+        """The state starts with a chain of 3-D points held by two grippers (the rope): what the
+        dynamics model's gripper frame and conv1d architecture and the yaw / mirror
+        augmentations need. False by default."""
+        return False
+
+    def crop_spec(self, **settings):
+        """The :class:`~focus_drake.voxels.crops.CropSpec` of this domain's MDE voxel crops
+        (``settings``: size, resolution, ...), or None for a domain whose MDE reads no voxel
+        crop by default (the default; the rope overrides it)."""
+        return None
+
     # -- drawing -------------------------------------------------------------------------
     def node_point(self, states):
         """The world point (m) a state stands at as a node of a planner tree, (B, 3): what the

@@ -96,7 +96,7 @@ class DynamicsConfig(KeepsTuples):
         """Raise ValueError unless a model of this config can be built for ``domain`` (the
         gripper frame and the conv1d architecture are the rope's). :class:`DynamicsModel`
         calls it, and so does the checkpoint loader first, to name the field of a bad file."""
-        if (self.frame == "gripper" or self.architecture == "conv1d") and domain.name != "rope":
+        if (self.frame == "gripper" or self.architecture == "conv1d") and not domain.point_chain:
             raise ValueError(f"frame '{self.frame}' / architecture '{self.architecture}' "
                              f"are for the rope domain, not '{domain.name}'")
 

@@ -24,7 +24,7 @@ import torch
 
 
 def _check(domain) -> int:
-    if domain.name != "rope":
+    if not domain.point_chain:
         raise ValueError(f"symmetry augmentation is defined for the rope domain, not '{domain.name}'")
     return domain.reference_slice[1] // 3  # number of rope points
 

@@ -388,7 +388,7 @@ def _train(
         frozen.train(frozen_was_training)
 
     augment = bool(config.augment_yaw or config.augment_mirror)
-    if augment and domain.name != "rope":
+    if augment and not domain.point_chain:
         raise ValueError(f"augment_yaw / augment_mirror are defined for the rope domain, not '{domain.name}'")
     optimiser = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.lr,
                                  weight_decay=config.weight_decay)

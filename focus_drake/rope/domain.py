@@ -56,6 +56,20 @@ class RopeDomain(Domain):
     def rope_dim(self) -> int:
         return 3 * self.num_points
 
+    @property
+    def point_chain(self) -> bool:
+        """The rope's state is its chain of points and the two grippers."""
+        return True
+
+    def crop_spec(self, **settings):
+        """The MDE's voxel crop for this rope's state layout (its point count and the grippers'
+        indices); ``settings``: size, resolution, ... of
+        :class:`~focus_drake.voxels.crops.CropSpec`."""
+        from focus_drake.voxels.crops import CropSpec
+
+        n = self.num_points
+        return CropSpec(num_points=n, left_gripper=3 * n, right_gripper=3 * n + 3, **settings)
+
     def rope_points(self, states) -> np.ndarray:
         """The rope's points ``(..., N, 3)`` of states ``(..., 3 N + 6)`` (m)."""
         states = np.asarray(states)

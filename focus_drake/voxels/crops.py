@@ -22,11 +22,12 @@ class CropSpec:
     the original used 44^3 at 0.02 m on a GPU, about 23x more voxels.
 
     Attributes:
+        num_points: rope points at the start of the state (the domain's: the rope domain's
+            ``crop_spec`` gives its layout; :meth:`for_state_dim` derives it and the gripper
+            indices from the state size).
+        left_gripper, right_gripper: state index of each gripper's x (its y, z follow).
         size: voxels per side.
         resolution: voxel side (m).
-        num_points: rope points at the start of the state (the rope scenario's; 25 shipped;
-            :meth:`for_state_dim` derives it and the gripper indices from the state size).
-        left_gripper, right_gripper: state index of each gripper's x (its y, z follow).
         samples_per_segment: points rasterised per rope segment (between neighbouring rope
             points), so the rope channel is a connected line rather than isolated points.
         env_oversample: the environment is sampled from a grid of resolution
@@ -34,11 +35,11 @@ class CropSpec:
             placed in the crop to within half of that.
     """
 
+    num_points: int
+    left_gripper: int
+    right_gripper: int
     size: int = 16
     resolution: float = 0.05
-    num_points: int = 25
-    left_gripper: int = 75
-    right_gripper: int = 78
     samples_per_segment: int = 3
     env_oversample: int = 2
     channels: tuple = field(default=CROP_CHANNELS)
@@ -55,7 +56,7 @@ class CropSpec:
     @staticmethod
     def for_state_dim(state_dim: int, **settings) -> "CropSpec":
         """The spec for rope states of ``state_dim`` entries (N points then the two grippers:
-        N = (state_dim - 6) / 3; 81 gives the defaults 25, 75, 78)."""
+        N = (state_dim - 6) / 3)."""
         n = (int(state_dim) - 6) // 3
         return CropSpec(num_points=n, left_gripper=3 * n, right_gripper=3 * n + 3, **settings)
 

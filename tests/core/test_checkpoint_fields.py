@@ -242,6 +242,6 @@ def test_the_constructors_still_refuse_what_the_loaders_check():
     with pytest.raises(ValueError, match="absolute_inputs is implemented for the mlp"):
         DynamicsConfig(frame="gripper", absolute_inputs=True, architecture="conv1d")
     with pytest.raises(ValueError, match="CropSpec needs state entries up to 600"):
-        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(num_points=200))
+        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(num_points=200, left_gripper=75, right_gripper=78))
     with pytest.raises(ValueError, match="not divisible by the patch factors"):
-        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(size=15))
+        ModelDeviationEstimator(ROPE, MDEConfig(), ROPE.crop_spec(size=15))

@@ -10,7 +10,6 @@ from focus_drake.learning.mde.config import MDEConfig
 from focus_drake.learning.mde.dataset import MDEDataset, relabel
 from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.learning.mde.training import mde_loss
-from focus_drake.voxels.crops import CropSpec
 from focus_drake.voxels.primitives import Primitive, translation
 from focus_drake.voxels.grid import voxelize
 
@@ -100,7 +99,7 @@ def test_checkpoint_round_trip_and_mismatch_errors(tmp_path, scene):
     rng = np.random.default_rng(2)
     data = obstacle_problem(rng, 96)
     mde = ModelDeviationEstimator(ROPE, MDEConfig(patch_levels=((4, 16), (2, 16))),
-                                  CropSpec(size=16, resolution=0.05), scene=scene, seed=3)
+                                  ROPE.crop_spec(size=16, resolution=0.05), scene=scene, seed=3)
     mde.train(data, epochs=1)
     path = mde.save(tmp_path / "mde.pt", extra={"iteration": 4})
     loaded = ModelDeviationEstimator.load(path, domain="rope")
@@ -110,7 +109,7 @@ def test_checkpoint_round_trip_and_mismatch_errors(tmp_path, scene):
     b = loaded.predict_error(data.states, data.actions, data.predicted_next)
     assert np.allclose(a, b, atol=1e-7) and np.ptp(a) > 0
     with pytest.raises(ValueError, match="crop_spec"):
-        ModelDeviationEstimator.load(path, crop_spec=CropSpec(size=24, resolution=0.04))
+        ModelDeviationEstimator.load(path, crop_spec=ROPE.crop_spec(size=24, resolution=0.04))
     with pytest.raises(ValueError, match="config"):
         ModelDeviationEstimator.load(path, config=MDEConfig())
     water_like = ROPE.__class__(**{**ROPE.__dict__, "name": "other"})
@@ -136,7 +135,7 @@ def test_without_voxels_round_trip_and_input_checks(tmp_path):
     with pytest.raises(ValueError, match="actions must be"):
         mde.predict_error(data.states, data.actions[:, :3], data.predicted_next)
     with pytest.raises(ValueError, match="divisible"):
-        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(size=20))
+        ModelDeviationEstimator(ROPE, MDEConfig(), ROPE.crop_spec(size=20))
 
 
 def test_patch_encoder_equals_strided_conv3d():
@@ -156,7 +155,7 @@ def test_patch_encoder_equals_strided_conv3d():
             conv.bias.copy_(layer.bias)
     rng = np.random.default_rng(0)
     states = random_ropes(rng, 4)
-    spec = CropSpec(size=16, resolution=0.05)
+    spec = ROPE.crop_spec(size=16, resolution=0.05)
     scene = voxelize([Primitive.box(2 * BOX_HALF, translation(BOX_CENTRE))], [-1, -1, -0.5],
                      [1, 1, 1.1], 0.025, cache_dir=False)
     x = torch.from_numpy(patch_crops(states, spec, scene, enc.layout))

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from focus_drake.voxels.crops import CROP_CHANNELS, CropSpec, crop_centres, crop_voxel_centres
+from focus_drake.rope.domain import rope_domain
+from focus_drake.voxels.crops import CROP_CHANNELS, crop_centres, crop_voxel_centres
 from focus_drake.voxels.primitives import Primitive, translation
 from focus_drake.voxels.grid import VoxelGrid, scene_key, voxelize
 from focus_drake.voxels.patches import local_crops
@@ -88,7 +89,7 @@ def straight_ropes(centres, directions, length=0.8):
 
 
 def test_crop_is_centred_on_the_rope_centroid():
-    spec = CropSpec(size=16, resolution=0.05)
+    spec = rope_domain().crop_spec(size=16, resolution=0.05)
     centre = np.array([0.01, -0.02, 0.4])  # crop voxel centres land on scene voxel centres
     states = straight_ropes(centre[None], np.array([[1.0, 0, 0]]), length=0.68)
     assert np.allclose(crop_centres(states, spec)[0], centre)
@@ -120,7 +121,7 @@ def test_crop_is_centred_on_the_rope_centroid():
 
 def test_batched_crops_equal_single_crops_and_clip_outside_scene():
     rng = np.random.default_rng(3)
-    spec = CropSpec(size=8, resolution=0.05)
+    spec = rope_domain().crop_spec(size=8, resolution=0.05)
     scene = voxelize([Primitive.box((0.4, 0.4, 0.4), translation([0.3, 0, 0.2]))],
                      [-0.5, -0.5, 0], [0.5, 0.5, 0.6], 0.05, cache_dir=False)
     dirs = rng.normal(size=(6, 3))
@@ -140,7 +141,7 @@ def test_batched_crops_equal_single_crops_and_clip_outside_scene():
 def test_crop_environment_holds_the_occupied_volume():
     # A box inside the crop: the environment channel sums to its volume in crop voxels,
     # although the scene grid is 5x finer than the crop.
-    spec = CropSpec(size=16, resolution=0.05)
+    spec = rope_domain().crop_spec(size=16, resolution=0.05)
     box = Primitive.box((0.2, 0.3, 0.1), rotation_pose([0.1, 0.0, 0.4], [0, 0, 1], 0.3))
     scene = voxelize([box], [-1, -1, 0], [1, 1, 1], 0.01, cache_dir=False)
     states = straight_ropes(np.array([[0.0, 0.05, 0.45]]), np.array([[1.0, 0, 0]]))
@@ -153,7 +154,7 @@ def test_patch_layout_orders_voxels_patch_by_patch():
     from focus_drake.voxels.patches import PatchLayout, patch_crops
 
     rng = np.random.default_rng(7)
-    spec = CropSpec(size=16, resolution=0.05)
+    spec = rope_domain().crop_spec(size=16, resolution=0.05)
     scene = voxelize([Primitive.sphere(0.25, translation([0.1, 0.0, 0.4]))],
                      [-1, -1, 0], [1, 1, 1], 0.025, cache_dir=False)
     dirs = rng.normal(size=(3, 3))

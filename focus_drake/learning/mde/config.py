@@ -103,16 +103,17 @@ def patch_levels_for(size: int) -> tuple:
 
 
 def resolve_config(config: MDEConfig, domain: Domain) -> MDEConfig:
-    """``config`` with ``use_voxels=None`` replaced by the domain's default (rope: True)."""
+    """``config`` with ``use_voxels=None`` replaced by the domain's default: voxels for a domain
+    that has a crop spec (:meth:`~focus_drake.domains.base.Domain.crop_spec`; the rope)."""
     if config.use_voxels is None:
-        return replace(config, use_voxels=domain.name == "rope")
+        return replace(config, use_voxels=domain.crop_spec() is not None)
     return config
 
 
 def voxel_crop_spec(domain: Domain, config: MDEConfig, crop_spec: CropSpec | None) -> CropSpec | None:
     """The crop spec of an estimator of ``config`` (resolved, :func:`resolve_config`) for
-    ``domain``: None without voxels, else ``crop_spec`` or the defaults for the domain's state
-    size (CropSpec.for_state_dim). ValueError if it does not fit the domain's states or the
+    ``domain``: None without voxels, else ``crop_spec`` or the domain's (``domain.crop_spec()``;
+    a domain without one: the layout of its state size, CropSpec.for_state_dim). ValueError if it does not fit the domain's states or the
     patch levels. :class:`ModelDeviationEstimator` calls it, and so does its loader first, to
     name the field of a bad file."""
     if not config.use_voxels:
@@ -122,7 +123,7 @@ def voxel_crop_spec(domain: Domain, config: MDEConfig, crop_spec: CropSpec | Non
         raise ValueError(f"the voxel crops need states of rope points then two grippers "
                          f"(3 N + 6 entries, N >= 3); domain '{domain.name}' has "
                          f"{dim}; set MDEConfig.use_voxels=False for a domain without voxels")
-    crop_spec = crop_spec or CropSpec.for_state_dim(dim)
+    crop_spec = crop_spec or domain.crop_spec() or CropSpec.for_state_dim(dim)
     needed = max(3 * crop_spec.num_points, crop_spec.left_gripper + 3, crop_spec.right_gripper + 3)
     if needed > dim:
         raise ValueError(f"CropSpec needs state entries up to {needed}, domain "

@@ -36,8 +36,8 @@ class ModelDeviationEstimator:
     Args:
         domain: the Domain (or its name).
         config: MDEConfig.
-        crop_spec: CropSpec of the voxel branch (default: the defaults for the domain's state
-            size, CropSpec.for_state_dim, when config.use_voxels).
+        crop_spec: CropSpec of the voxel branch (default: the domain's, ``domain.crop_spec()``,
+            when config.use_voxels).
         scene: occupancy grid of the static scene (None: empty environment channel); can be
             replaced later with :meth:`set_scene` (for example a new target scene).
         seed: seed of the weight initialisation.

@@ -198,9 +198,9 @@ def _crop_spec(cfg: OnlineConfig, domain):
 
     if not resolve_config(cfg.mde_config(), domain).use_voxels:
         return None
-    return CropSpec.for_state_dim(domain.state_dim, size=cfg.mde_crop_size,
-                                  resolution=cfg.mde_crop_resolution,
-                                  env_oversample=CropSpec.oversample_for(cfg.mde_crop_resolution))
+    settings = dict(size=cfg.mde_crop_size, resolution=cfg.mde_crop_resolution,
+                    env_oversample=CropSpec.oversample_for(cfg.mde_crop_resolution))
+    return domain.crop_spec(**settings) or CropSpec.for_state_dim(domain.state_dim, **settings)
 
 
 def dynamics_train_config(cfg: OnlineConfig, iteration: int, gamma: float, phi_step_offset: int = 0):
