@@ -2,7 +2,7 @@
 
 An "edge" is one (state, action, predicted next state) triple, as the planner asks for per
 candidate transition. The scene is an engine-bay-sized box world voxelised at 1 cm; the crops
-use the default CropSpec. The default inference path (precomputed environment share of the
+use the rope domain's CropSpec. The default inference path (precomputed environment share of the
 first layer, sparse rope and grippers) is compared with dense crops in the same run, and its
 two backends with each other: ``numba`` (the default, compiled kernels) and ``numpy`` (the
 reference), timed alternately so that both see the same load, for calls of ``--call-edges``
@@ -28,13 +28,15 @@ import numpy as np
 import torch
 
 
-def rope_states(rng, n):
+def rope_states(rng, n, domain):
+    """``n`` random straight-ish ropes of the rope ``domain``'s point count, as states."""
+    k = domain.num_points
     dirs = rng.normal(size=(n, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     centres = rng.uniform([-0.3, -0.3, 0.2], [0.3, 0.3, 0.6], (n, 3))
-    t = np.linspace(-0.35, 0.35, 25)
-    pts = centres[:, None] + t[None, :, None] * dirs[:, None] + rng.normal(0, 0.01, (n, 25, 3))
-    return np.concatenate([pts.reshape(n, 75), pts[:, 0], pts[:, -1]], axis=1)
+    t = np.linspace(-0.35, 0.35, k)
+    pts = centres[:, None] + t[None, :, None] * dirs[:, None] + rng.normal(0, 0.01, (n, k, 3))
+    return np.concatenate([pts.reshape(n, 3 * k), pts[:, 0], pts[:, -1]], axis=1)
 
 
 def main(argv=None) -> int:
@@ -50,9 +52,12 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    from focus_drake.domains import get_domain
-    from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
-    from focus_drake.voxels import CropSpec, Primitive, local_crops, translation, voxelize
+    from focus_drake.domains.base import get_domain
+    from focus_drake.learning.mde.config import MDEConfig
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+    from focus_drake.voxels.primitives import Primitive, translation
+    from focus_drake.voxels.patches import local_crops
+    from focus_drake.voxels.grid import voxelize
 
     rng = np.random.default_rng(0)
     scene_prims = [Primitive.box((0.6, 0.4, 0.3), translation([0.0, 0.0, 0.15])),
@@ -65,11 +70,13 @@ def main(argv=None) -> int:
           f"{1e3 * (time.perf_counter() - t0):.1f} ms")
 
     load_start = os.getloadavg()
-    spec = CropSpec()
-    mde = ModelDeviationEstimator(get_domain("rope"), MDEConfig(), spec, scene)
+    domain = get_domain("rope")
+    spec = domain.crop_spec()
+    mde = ModelDeviationEstimator(domain, MDEConfig(), spec, scene)
     n = args.edges
-    states = rope_states(rng, n)
-    actions = states[:, 75:81] + rng.uniform(-0.1, 0.1, (n, 6))
+    r = domain.rope_dim
+    states = rope_states(rng, n, domain)
+    actions = states[:, r:r + 6] + rng.uniform(-0.1, 0.1, (n, 6))
     predicted = states + rng.normal(0, 0.01, states.shape)
     mde.inference_backend = "numpy"
     mde.predict_error(states[:8], actions[:8], predicted[:8])  # builds the environment table

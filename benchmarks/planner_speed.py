@@ -63,8 +63,8 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.domains.base import get_domain
-from focus_drake.planning.analytic import AnalyticRopeDynamics, SphereRegionMDE, rope_start_state
-from focus_drake.planning.feasibility import make_rope_feasibility
+from focus_drake.rope.analytic import AnalyticRopeDynamics, SphereRegionMDE, rope_start_state
+from focus_drake.rope.planning import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig, plan
 from focus_drake.planning.sampling import make_displacement_sampler, per_point_max_norm
 
@@ -153,7 +153,7 @@ def load_models(args, domain):
     if args.analytic:
         return AnalyticRopeDynamics(), None, "analytic"
     from focus_drake.learning.checkpoint import load_dynamics
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
     from focus_drake.paths import resolve_model_path
 
     try:
@@ -177,7 +177,7 @@ def load_problem(args, domain, mde=None):
     """(starts (G, S), goals (G, 3), feasible, sampler, kwargs for plan())."""
     if not args.analytic:
         os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
-        from focus_drake.runs.registry import make_environment
+        from focus_drake.domains.registry import make_environment
 
         try:
             env = make_environment(str(args.scenario))
@@ -196,7 +196,7 @@ def load_problem(args, domain, mde=None):
         return starts, goals, problem.feasible, problem.sample_actions, kwargs
     # Free space: a rope hanging between two grippers, goals around its middle.
     start = rope_start_state(AnalyticRopeDynamics())
-    middle = start[:75].reshape(25, 3)[12]
+    middle = domain.rope_points(start)[domain.num_points // 2]
     rng = np.random.default_rng(args.seed)
     directions = rng.standard_normal((args.goals, 3))
     directions[:, 2] = np.abs(directions[:, 2])
@@ -379,7 +379,7 @@ def run(args) -> int:
         print(f"planner_speed: cannot run: {err}", file=sys.stderr)
         return 2
     if args.analytic:
-        middle = starts[0][:75].reshape(25, 3)[12]
+        middle = domain.rope_points(starts[0])[domain.num_points // 2]
         mde = SphereRegionMDE(center=middle + np.array([0.0, 0.0, 0.2]), radius=0.08)
     base = PlannerConfig(time_limit_s=args.plan_time_limit)
     overrides = dict(pair_planner)

@@ -219,12 +219,12 @@ def main(argv=None) -> int:
     from focus_drake.data import load_transitions
     from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import load_dynamics
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
     from focus_drake.learning.precision import cpu_bf16_flags
     from focus_drake.learning.thresholds import checkpoint_thresholds
     from focus_drake.paths import models_dir, resolve_model_path
     from focus_drake.planning.rrt import PlannerConfig
-    from focus_drake.runs.registry import make_environment
+    from focus_drake.domains.registry import make_environment
 
     domain = get_domain("rope")
     tr = load_transitions(args.data)

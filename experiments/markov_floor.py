@@ -8,12 +8,12 @@ trajectory only warming up), it measures at the end of each transition:
 * ``settle_end_speed``: the largest rope-point speed (m/s) when the settle ends;
 * ``hidden_velocity_effect``: the simulator context is cloned; from the same positions the next
   random action is executed once with the velocities kept and once with every plant velocity
-  zeroed; the L2 distance over the 75 rope coordinates of the two outcomes (m). This is the part
+  zeroed; the L2 distance over the 3 N rope coordinates (N: the scenario's rope points) of the two outcomes (m). This is the part
   of the next outcome no positions-only model can predict;
-* ``settle_length_effect``: the L2 distance (75 rope coordinates, m) between the state at the end
+* ``settle_length_effect``: the L2 distance (3 N rope coordinates, m) between the state at the end
   of the settle and the state after ``--long-settle`` more seconds of plain simulation with the
   scene's own rope (no settle damping): how much the recorded state still changes;
-* ``rest_distance``: the L2 distance (75 rope coordinates, m) between the state at the end of
+* ``rest_distance``: the L2 distance (3 N rope coordinates, m) between the state at the end of
   the settle and the rope's rest state for the same gripper positions (the clone settled
   ``--long-settle`` s with the rope's bends damped at 0.1 N m s/rad, then 1 s with its own
   parameters: the scenes' own rope barely dissipates its swing, so a plain long settle does
@@ -57,7 +57,7 @@ def _sample_feasible(env, rng, previous):
 
 
 def _rope(env):
-    return env.observe()[:75].copy()
+    return env.observe()[:env.domain.rope_dim].copy()
 
 
 def _natural_settle(env, seconds):
@@ -118,7 +118,7 @@ def measure(env, n_transitions: int, rng: np.random.Generator, long_settle: floa
                 del after_kept
             else:
                 kept = env.step(action)
-            rec["hidden_velocity_effect"].append(float(np.linalg.norm(kept.next_state[:75] - zeroed)))
+            rec["hidden_velocity_effect"].append(float(np.linalg.norm(kept.next_state[:env.domain.rope_dim] - zeroed)))
             rec["next_contact"].append(bool(kept.contact))
             last, previous = kept, disp
             if bar is not None:
@@ -165,7 +165,7 @@ def _restore(env, clone):
 
 
 def _rope_after(env, action):
-    return env.step(action).next_state[:75].copy()
+    return env.step(action).next_state[:env.domain.rope_dim].copy()
 
 
 def measure_water(env, n_transitions: int, rng: np.random.Generator, actions_per_trajectory: int = 10,
@@ -175,7 +175,7 @@ def measure_water(env, n_transitions: int, rng: np.random.Generator, actions_per
     follower's command, also not in the state, is kept in both); the distance is the domain's
     model-error distance (weighted absolute differences, the unit gamma is in) and the L2 norm
     of the state difference. Also the container's largest joint speed at the end of each action."""
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
 
     domain = get_domain("water")
     plant = env.scene.plant
@@ -282,10 +282,11 @@ def main(argv=None) -> int:
         p.error("--actions-per-trajectory must be >= 2 (the first action only warms up)")
     if args.long_settle <= 0:
         p.error("--long-settle must be > 0")
-    from focus_drake.rope.scenario import ScenarioError, load_scenario
+    from focus_drake.errors import ScenarioError
+    from focus_drake.rope.scenario import load_scenario
 
     try:
-        from focus_drake.collect import _domain_of
+        from focus_drake.runs.collect import _domain_of
         from focus_drake.paths import resolve_scenario_path
 
         domain = _domain_of(Path(resolve_scenario_path(args.scenario)).read_text())
@@ -315,9 +316,9 @@ def main(argv=None) -> int:
             print(f"error: --set {item}: '{value}' is not a number", file=sys.stderr)
             return 2
     try:
-        from focus_drake.rope.scenario import validate_scenario
+        from focus_drake.rope.scenario import check_scenario_values
 
-        validate_scenario(scenario, f"{args.scenario} with --set")
+        check_scenario_values(scenario, f"{args.scenario} with --set")
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -325,7 +326,7 @@ def main(argv=None) -> int:
         print(f"error: --scenario {args.scenario}: markov_floor measures rope scenes "
               f"(domain 'rope'), got domain '{scenario.domain}'", file=sys.stderr)
         return 2
-    from focus_drake.rope_env import RopeEnvironment
+    from focus_drake.rope.env import RopeEnvironment
 
     env = RopeEnvironment(scenario)
     t0 = time.perf_counter()

@@ -4,7 +4,7 @@
     python experiments/mde_crop_study.py --data runs/tgt
 
 For each crop (``--crops``, ``SIZExRESOLUTION``) an MDE is trained from scratch on open-loop
-labels (:func:`focus_drake.learning.mde.open_loop_dataset`) of the source model along the
+labels (:func:`focus_drake.learning.mde.dataset.open_loop_dataset`) of the source model along the
 first trajectories of ``--data`` and tested on the last ``--test-trajectories``; its error is
 reported by the clearance of the observed rope (the smallest distance of a rope point to an
 occupied voxel of the scene grid, a Euclidean distance transform): below 3 cm, 3-10 cm and
@@ -64,13 +64,14 @@ def synthetic_problem(scene, fine, domain, rng, n: int, d_max: float):
     from ``fine`` (a finer grid of the same scene than the MDE's ``scene``)."""
     from scipy.ndimage import distance_transform_edt
 
-    from focus_drake.learning.mde import MDEDataset
+    from focus_drake.learning.mde.dataset import MDEDataset
 
     field = distance_transform_edt(~fine.occupancy) * fine.resolution
     lo, hi = scene.origin + 0.3, scene.upper - 0.3
     want = {name: n // 3 for _, _, name in BINS}
     rows, gaps = [], []
-    t = np.linspace(-0.3, 0.3, 25)
+    n_points, r = domain.num_points, domain.rope_dim
+    t = np.linspace(-0.3, 0.3, n_points)
     while any(v > 0 for v in want.values()):
         m = 4096
         dirs = rng.normal(size=(m, 3))
@@ -84,15 +85,15 @@ def synthetic_problem(scene, fine, domain, rng, n: int, d_max: float):
             for a, b, name in BINS:
                 if a <= c[k] < b and want[name] > 0:
                     want[name] -= 1
-                    rows.append(np.concatenate([pts[k].reshape(75), pts[k, 0], pts[k, -1]]))
+                    rows.append(np.concatenate([pts[k].reshape(r), pts[k, 0], pts[k, -1]]))
                     gaps.append(c[k])
     states = np.array(rows)
     gaps = np.array(gaps)
-    actions = states[:, 75:81] + rng.uniform(-0.05, 0.05, (len(states), 6))
-    delta = actions - states[:, 75:81]
+    actions = states[:, r:r + 6] + rng.uniform(-0.05, 0.05, (len(states), 6))
+    delta = actions - states[:, r:r + 6]
     pred = states.copy()
-    pred[:, :75] += np.tile((delta[:, :3] + delta[:, 3:]) / 2, 25)
-    pred[:, 75:81] = actions
+    pred[:, :r] += np.tile((delta[:, :3] + delta[:, 3:]) / 2, n_points)
+    pred[:, r:r + 6] = actions
     labels = 0.005 + 0.1 * np.exp(-gaps / 0.0286)
     order = rng.permutation(len(states))
     ds = MDEDataset(states, actions, pred, pred, labels, domain)
@@ -138,15 +139,16 @@ def main(argv=None) -> int:
 
     import torch
 
-    from focus_drake.collect import make_environment
+    from focus_drake.domains.registry import make_environment
     from focus_drake.data import list_trajectories, load_trajectory, trajectories_to_transitions
     from focus_drake.learning.checkpoint import load_dynamics
-    from focus_drake.learning.mde import (MDEConfig, ModelDeviationEstimator, open_loop_dataset,
-                                          patch_levels_for)
+    from focus_drake.learning.mde.config import MDEConfig, patch_levels_for
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+    from focus_drake.learning.mde.dataset import open_loop_dataset
     from focus_drake.learning.thresholds import model_d_max
     from focus_drake.paths import resolve_model_path
     from focus_drake.threads import use_thread_policy
-    from focus_drake.voxels import CropSpec
+    from focus_drake.voxels.crops import CropSpec
 
     use_thread_policy(1)
     torch.set_num_threads(1)

@@ -78,7 +78,7 @@ def eval_iterations(iterations: int) -> list[int]:
 def study_jobs(root: Path, iterations: int, tiers=TIERS) -> list[tuple]:
     """(run_dir, OnlineConfig dict, eval episodes, eval plan limit, eval iterations, tier) of
     every run, in the pre-registered order."""
-    from focus_drake.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.config import V2_ONLINE_PHASE
 
     # the online phase the study ran (before issue 25 changed the defaults)
@@ -211,7 +211,7 @@ def heldout_errors(run_dir: Path, config: dict, heldout: Path) -> dict:
 
 
 def _read_all(folder: Path, pattern: str) -> list:
-    from focus_drake.config_checks import load_json
+    from focus_drake.checks.fields import load_json
 
     return [load_json(p.read_text()) for p in sorted(folder.glob(pattern))] if folder.is_dir() else []
 
@@ -222,7 +222,7 @@ def digest_run(run_dir, tier: str, heldout=None, seconds=None) -> dict:
     the held-out errors (with ``heldout``), the run folder check and the code it ran."""
     import subprocess
 
-    from focus_drake.runs.online import read_config
+    from focus_drake.runs.online.run_folder import read_config
     from focus_drake.runs.online.run_folder import check_run_folder
 
     run_dir = Path(run_dir)
@@ -330,7 +330,7 @@ def _init_worker(parent_pid: int) -> None:
 
 
 def _job(job):
-    from focus_drake.sweep import run_one
+    from focus_drake.runs.sweep import run_one
 
     t0 = time.time()
     run_one(*job[:5])
@@ -355,7 +355,7 @@ def run(args) -> int:
 
     from tqdm import tqdm
 
-    from focus_drake.sweep import finished_rows
+    from focus_drake.runs.sweep import finished_rows
 
     check_gamma()
     root = Path(args.root)

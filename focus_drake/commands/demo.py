@@ -97,7 +97,7 @@ GENERIC_SCENES = {"source": "the source scene", "target": "the target scene",
 def demo_config(args, domain: str, model):
     """The demo's OnlineConfig: the domain's online defaults, the demo's budgets on top."""
     from focus_drake.runs.domain_configs import domain_defaults
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     values = domain_defaults(domain, "online", OnlineConfig)
     values.update(DEMO_BUDGET, method="focus", scenario=args.scenario, pretrained=str(model),
@@ -114,7 +114,7 @@ def demo_settings(args) -> dict:
     """What a demo in --out is: scenario, seed, online sizes and the source model (the
     shipped or given checkpoint, or what --pretrain collects and trains)."""
     from focus_drake.paths import resolve_model_path
-    from focus_drake.runs.online import default_pretrained_for
+    from focus_drake.runs.online.config import default_pretrained_for
 
     settings = {"scenario": args.scenario, "seed": args.seed, "iterations": args.iterations,
                 "episodes": args.episodes}
@@ -131,7 +131,7 @@ def demo_settings(args) -> dict:
 def recorded_settings(out: Path) -> dict | None:
     """The settings of the demo in ``out`` (demo.json; for a demo folder written before it,
     what its online run's config.json says), or None when ``out`` holds no demo."""
-    from focus_drake.config_checks import load_json
+    from focus_drake.checks.fields import load_json
 
     for path in (out / SETTINGS_FILE, out / "online_focus" / "config.json"):
         try:
@@ -281,7 +281,7 @@ def demo_model(args, out: Path) -> Path:
     """The source model run() uses: the given or shipped checkpoint, or (--pretrain, or no
     shipped model) the one it trains in --out."""
     from focus_drake.paths import resolve_model_path
-    from focus_drake.runs.online import default_pretrained_for
+    from focus_drake.runs.online.config import default_pretrained_for
 
     if not args.pretrain:
         try:
@@ -297,7 +297,7 @@ def run(args) -> int:
 
     out = Path(args.out)
     with FolderLock(out, "demo"):  # one demo per --out at a time
-        # Again under the lock (checked before any work too: validate_inputs).
+        # Again under the lock (checked before any work too: commands.arguments).
         check_folder_kind(out, "demo", "--out")
         check_demo_folder(args, holding=True)
         if args.fresh:
@@ -310,20 +310,27 @@ def run_stages(args) -> int:
     """The demo's stages (run() holds the lock of --out)."""
     import numpy as np
 
-    from focus_drake.runs.collect import collect_dataset, make_environment
+    from focus_drake.runs.collect import collect_dataset
+    from focus_drake.domains.registry import make_environment
     from focus_drake.runs.stats import plot_online_results, summarize, write_csv
     from focus_drake.learning.dynamics import DynamicsConfig
     from focus_drake.learning.trainer import pretrain_config
     from focus_drake.learning.workflow import pretrain_from_folders
     from focus_drake.runs.domain_configs import scenario_domain, validation_start
-    from focus_drake.runs.online import (Models, OnlineRun, dynamics_path, evaluate_run,
-                                         load_dynamics_checkpoint, load_mde_checkpoint, mde_path)
+    from focus_drake.runs.online.episode import (
+        Models,
+        load_dynamics_checkpoint,
+        load_mde_checkpoint,
+    )
+    from focus_drake.runs.online.loop import OnlineRun
+    from focus_drake.runs.online.run_folder import dynamics_path, mde_path
+    from focus_drake.runs.online.evaluate import evaluate_run
     from focus_drake.runs.replays import record_episode
-    from focus_drake.runs.validation import ValidationConfig
+    from focus_drake.runs.validation.config import ValidationConfig
     from focus_drake.threads import use_thread_policy
     from focus_drake.viz import start_meshcat
 
-    domain = scenario_domain(args.scenario) or "rope"  # --scenario was checked (validate_inputs)
+    domain = scenario_domain(args.scenario) or "rope"  # --scenario was checked (commands.arguments)
     scenes = SCENES.get(domain, GENERIC_SCENES)
     # The domain's source scene and model size (its validation defaults; rope: source_rope and
     # the library's default model).
@@ -346,7 +353,7 @@ def run_stages(args) -> int:
     shipped = None
     given = args.model  # --model (None: the domain's shipped model)
     if not args.pretrain:
-        from focus_drake.runs.online import default_pretrained_for
+        from focus_drake.runs.online.config import default_pretrained_for
         from focus_drake.paths import resolve_model_path
 
         args.model = args.model or default_pretrained_for(args.scenario)
@@ -379,9 +386,9 @@ def run_stages(args) -> int:
         for png in sorted(out.glob("source_model*.png")):
             outputs["pre-training loss curves"] = png
     else:
-        from focus_drake.input_checks import check_dynamics_checkpoint, default_model_label
+        from focus_drake.checks.inputs import check_dynamics_checkpoint, default_model_label
         from focus_drake.learning.thresholds import describe, resolve_thresholds
-        from focus_drake.runs.online import default_pretrained_for
+        from focus_drake.runs.online.config import default_pretrained_for
         from focus_drake.paths import resolve_model_path
 
         args.model = args.model or default_pretrained_for(args.scenario)

@@ -24,11 +24,11 @@ def run(args) -> int:
     from pathlib import Path
 
     from focus_drake.runs.stats import plot_online_results, summarize, write_csv
-    from focus_drake.runs.online import evaluate_run
+    from focus_drake.runs.online.evaluate import evaluate_run
 
     from focus_drake.runs.sweep import parse_iterations
 
-    its = parse_iterations(args.iterations)  # checked at parse time (validate_inputs)
+    its = parse_iterations(args.iterations)  # checked at parse time (commands.arguments)
     rows = []
     for run_dir in args.run:
         rows += evaluate_run(run_dir, args.episodes, its, args.plan_time_limit,

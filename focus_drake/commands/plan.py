@@ -37,7 +37,7 @@ def model_choice(args, domain) -> tuple[str, str | None]:
     (no flag was given)."""
     if args.model is not None:
         return args.model, None
-    from focus_drake.input_checks import default_model_label
+    from focus_drake.checks.inputs import default_model_label
     from focus_drake.paths import default_pretrained
 
     model = default_pretrained(domain.name)
@@ -48,8 +48,8 @@ def plan_models(args, domain):
     """The models of a plan, loaded in full into ``domain`` (one line naming the flag or the
     default model for a bad file). The command-line check and :func:`run` both call it; within
     a command each file is read once (focus_drake.learning.checkpoint_reads)."""
-    from focus_drake.input_checks import check_dynamics_checkpoint, check_mde_checkpoint
-    from focus_drake.runs.online import Models
+    from focus_drake.checks.inputs import check_dynamics_checkpoint, check_mde_checkpoint
+    from focus_drake.runs.online.episode import Models
 
     model, what = model_choice(args, domain)
     return Models(check_dynamics_checkpoint("--model", model, domain, what=what),
@@ -59,13 +59,13 @@ def plan_models(args, domain):
 def run(args) -> int:
     import numpy as np
 
-    from focus_drake.runs.collect import make_environment
-    from focus_drake.runs.online import OnlineConfig
-    from focus_drake.runs.registry import load_any_scenario, scenario_domain_object
+    from focus_drake.domains.registry import make_environment
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.domains.registry import load_any_scenario, scenario_domain_object
     from focus_drake.runs.replays import record_episode
     from focus_drake.viz import start_meshcat
 
-    # The models first (every input was checked, validate_inputs), then the server and scene.
+    # The models first (every input was checked, commands.arguments), then the server and scene.
     scenario = load_any_scenario(args.scenario)
     domain = scenario_domain_object(scenario)
     model, default = model_choice(args, domain)

@@ -49,7 +49,7 @@ import numpy as np
 import torch
 
 from focus_drake.data import Transitions
-from focus_drake.domains import Domain
+from focus_drake.domains.base import Domain
 from focus_drake.errors import TrainingError
 from focus_drake.learning.dynamics import DynamicsModel
 from focus_drake.learning.losses import (
@@ -388,7 +388,7 @@ def _train(
         frozen.train(frozen_was_training)
 
     augment = bool(config.augment_yaw or config.augment_mirror)
-    if augment and domain.name != "rope":
+    if augment and not domain.point_chain:
         raise ValueError(f"augment_yaw / augment_mirror are defined for the rope domain, not '{domain.name}'")
     optimiser = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=config.lr,
                                  weight_decay=config.weight_decay)

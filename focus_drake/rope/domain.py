@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from focus_drake.domains.base import Domain, register_domain
 
 DEFAULT_NUM_POINTS = 25
@@ -53,6 +55,31 @@ class RopeDomain(Domain):
     @property
     def rope_dim(self) -> int:
         return 3 * self.num_points
+
+    @property
+    def point_chain(self) -> bool:
+        """The rope's state is its chain of points and the two grippers."""
+        return True
+
+    def crop_spec(self, **settings):
+        """The MDE's voxel crop for this rope's state layout (its point count and the grippers'
+        indices); ``settings``: size, resolution, ... of
+        :class:`~focus_drake.voxels.crops.CropSpec`."""
+        from focus_drake.voxels.crops import CropSpec
+
+        n = self.num_points
+        return CropSpec(num_points=n, left_gripper=3 * n, right_gripper=3 * n + 3, **settings)
+
+    def rope_points(self, states) -> np.ndarray:
+        """The rope's points ``(..., N, 3)`` of states ``(..., 3 N + 6)`` (m)."""
+        states = np.asarray(states)
+        return states[..., : self.rope_dim].reshape(*states.shape[:-1], self.num_points, 3)
+
+    def gripper_positions(self, states) -> tuple[np.ndarray, np.ndarray]:
+        """The left and right gripper positions ``(..., 3)`` of states ``(..., 3 N + 6)`` (m)."""
+        states = np.asarray(states)
+        r = self.rope_dim
+        return states[..., r:r + 3], states[..., r + 3:r + 6]
 
     def state_parts(self) -> tuple[tuple[str, int, int], ...]:
         """``rope_state`` (3 N) then ``gripper_positions`` (6): the rope station's ports."""

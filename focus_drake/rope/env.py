@@ -23,7 +23,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from focus_drake.rope.station import build_rope_diagram
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.env import Environment, Transition, random_action
 from focus_drake.rope.scenario import Scenario, load_scenario
 from focus_drake.rope.systems.controller_status import OVER_STRETCHED, STOPPED, UNREACHABLE, status_word
@@ -355,11 +355,11 @@ class RopeEnvironment(Environment):
     def planning_problem(self, max_steps: int = 1):
         """Feasibility, action sampler and projections for the planner in this scene."""
         from focus_drake.planning.problem import PlanningProblem
-        from focus_drake.planning.feasibility import make_rope_feasibility
         from focus_drake.planning.sampling import (
             default_projection, make_box_target_sampler, make_displacement_sampler,
-            per_point_max_norm, rope_target_box,
+            per_point_max_norm,
         )
+        from focus_drake.rope.planning import make_rope_feasibility, rope_target_box
 
         s = self.scenario
         grid = self.scene_voxels()

@@ -7,8 +7,8 @@ import io
 import pytest
 import torch
 
-from focus_drake.domains import get_domain
-from focus_drake.domains.water import water_domain
+from focus_drake.domains.base import get_domain
+from focus_drake.water.domain import water_domain
 from focus_drake.learning.checkpoint import (
     CheckpointError,
     domain_parameters,
@@ -83,7 +83,7 @@ def test_shipped_models_still_load():
 
 
 def test_mde_checkpoints_store_the_domain_parameters_too(tmp_path):
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
     heavy = water_domain(HEAVY_TARGET)
     path = ModelDeviationEstimator(heavy).save(tmp_path / "mde.pt")

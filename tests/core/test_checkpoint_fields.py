@@ -1,6 +1,6 @@
 """Checkpoint fields are checked one by one (a missing or mistyped field, a state_dict that does
 not fit: one line naming the field, never torch's own text), and anything that is not a user
-error keeps its traceback (focus_drake.input_checks.load_checkpoint_arg)."""
+error keeps its traceback (focus_drake.checks.inputs.load_checkpoint_arg)."""
 
 from __future__ import annotations
 
@@ -10,13 +10,14 @@ import re
 import pytest
 import torch
 
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.errors import InputError
-from focus_drake.input_checks import load_checkpoint_arg
+from focus_drake.checks.inputs import load_checkpoint_arg
 from focus_drake.learning import checkpoint
 from focus_drake.learning.checkpoint import CheckpointError, load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
 WATER = get_domain("water")
 
@@ -233,7 +234,7 @@ def test_an_mde_asking_voxels_of_a_domain_without_them_names_the_config(mde_path
 def test_the_constructors_still_refuse_what_the_loaders_check():
     """The checks moved into functions the loaders call first; building a model directly
     raises the same ValueError as before (not a CheckpointError: no file is involved)."""
-    from focus_drake.voxels import CropSpec
+    from focus_drake.voxels.crops import CropSpec
 
     with pytest.raises(ValueError, match="are for the rope domain, not 'water'") as info:
         DynamicsModel(WATER, DynamicsConfig(frame="gripper"))
@@ -241,6 +242,6 @@ def test_the_constructors_still_refuse_what_the_loaders_check():
     with pytest.raises(ValueError, match="absolute_inputs is implemented for the mlp"):
         DynamicsConfig(frame="gripper", absolute_inputs=True, architecture="conv1d")
     with pytest.raises(ValueError, match="CropSpec needs state entries up to 600"):
-        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(num_points=200))
+        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(num_points=200, left_gripper=75, right_gripper=78))
     with pytest.raises(ValueError, match="not divisible by the patch factors"):
-        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(size=15))
+        ModelDeviationEstimator(ROPE, MDEConfig(), ROPE.crop_spec(size=15))

@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from focus_drake.learning.mde import (MDEConfig, MDEDataset, ModelDeviationEstimator, mde_loss,
-                                      relabel)
-from focus_drake.voxels import CropSpec, Primitive, translation, voxelize
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.dataset import MDEDataset, relabel
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+from focus_drake.learning.mde.training import mde_loss
+from focus_drake.voxels.primitives import Primitive, translation
+from focus_drake.voxels.grid import voxelize
 
 from mde_problems import (BOX_CENTRE, BOX_HALF, ROPE, box_scene, free_space_dynamics,  # noqa: F401
                           obstacle_problem, random_actions, random_ropes)
@@ -96,7 +99,7 @@ def test_checkpoint_round_trip_and_mismatch_errors(tmp_path, scene):
     rng = np.random.default_rng(2)
     data = obstacle_problem(rng, 96)
     mde = ModelDeviationEstimator(ROPE, MDEConfig(patch_levels=((4, 16), (2, 16))),
-                                  CropSpec(size=16, resolution=0.05), scene=scene, seed=3)
+                                  ROPE.crop_spec(size=16, resolution=0.05), scene=scene, seed=3)
     mde.train(data, epochs=1)
     path = mde.save(tmp_path / "mde.pt", extra={"iteration": 4})
     loaded = ModelDeviationEstimator.load(path, domain="rope")
@@ -106,7 +109,7 @@ def test_checkpoint_round_trip_and_mismatch_errors(tmp_path, scene):
     b = loaded.predict_error(data.states, data.actions, data.predicted_next)
     assert np.allclose(a, b, atol=1e-7) and np.ptp(a) > 0
     with pytest.raises(ValueError, match="crop_spec"):
-        ModelDeviationEstimator.load(path, crop_spec=CropSpec(size=24, resolution=0.04))
+        ModelDeviationEstimator.load(path, crop_spec=ROPE.crop_spec(size=24, resolution=0.04))
     with pytest.raises(ValueError, match="config"):
         ModelDeviationEstimator.load(path, config=MDEConfig())
     water_like = ROPE.__class__(**{**ROPE.__dict__, "name": "other"})
@@ -132,14 +135,14 @@ def test_without_voxels_round_trip_and_input_checks(tmp_path):
     with pytest.raises(ValueError, match="actions must be"):
         mde.predict_error(data.states, data.actions[:, :3], data.predicted_next)
     with pytest.raises(ValueError, match="divisible"):
-        ModelDeviationEstimator(ROPE, MDEConfig(), CropSpec(size=20))
+        ModelDeviationEstimator(ROPE, MDEConfig(), ROPE.crop_spec(size=20))
 
 
 def test_patch_encoder_equals_strided_conv3d():
     from torch import nn
 
-    from focus_drake.learning.mde import PatchEncoder
-    from focus_drake.voxels import patch_crops
+    from focus_drake.learning.mde.network import PatchEncoder
+    from focus_drake.voxels.patches import patch_crops
 
     torch.manual_seed(0)
     enc = PatchEncoder(16, ((4, 8), (2, 6)), features=5)
@@ -152,7 +155,7 @@ def test_patch_encoder_equals_strided_conv3d():
             conv.bias.copy_(layer.bias)
     rng = np.random.default_rng(0)
     states = random_ropes(rng, 4)
-    spec = CropSpec(size=16, resolution=0.05)
+    spec = ROPE.crop_spec(size=16, resolution=0.05)
     scene = voxelize([Primitive.box(2 * BOX_HALF, translation(BOX_CENTRE))], [-1, -1, -0.5],
                      [1, 1, 1.1], 0.025, cache_dir=False)
     x = torch.from_numpy(patch_crops(states, spec, scene, enc.layout))
@@ -160,7 +163,7 @@ def test_patch_encoder_equals_strided_conv3d():
         h = x
         for f, layer in zip(enc.factors, enc.levels):
             h = torch.relu(layer(h.reshape(4, -1, f ** 3 * h.shape[-1])))
-        from focus_drake.voxels import local_crops
+        from focus_drake.voxels.patches import local_crops
 
         ref = torch.relu(conv2(torch.relu(conv1(torch.from_numpy(local_crops(states, spec,
                                                                              scene))))))
@@ -279,7 +282,7 @@ def test_shared_voxel_rows_equal_per_row_inputs(scene, sparse):
 def test_inputs_are_checked_once_with_one_line(scene, monkeypatch):
     # One shape check at the public entry (predict_error -> _features; compiled_features on
     # its own), whichever backend computes the features.
-    import focus_drake.learning.mde as mde_module
+    import focus_drake.learning.mde.estimator as mde_module  # predict_error's check
 
     rng = np.random.default_rng(21)
     data = obstacle_problem(rng, 10)
@@ -302,7 +305,7 @@ def test_inputs_are_checked_once_with_one_line(scene, monkeypatch):
         with pytest.raises(ValueError) as error:
             mde.predict_error(*args)
         assert str(error.value) == line
-    from focus_drake.learning.mde import compiled_features
+    from focus_drake.learning.mde.features import compiled_features
 
     with pytest.raises(ValueError) as error:
         compiled_features(ROPE, data.states, data.actions, data.predicted_next[:, :80])
@@ -330,8 +333,9 @@ def test_the_environment_table_is_reused_for_the_same_scene_and_weights_only(tmp
     # The table depends on the scene and on the first level's environment weights: the same
     # checkpoint loaded twice shares one table; fine-tuned weights get a new one, equal to
     # one computed from scratch.
-    from focus_drake.learning import mde as mde_module
-    from focus_drake.voxels import VoxelGrid, environment_grid
+    from focus_drake.learning.mde import sparse_layer as mde_module
+    from focus_drake.voxels.grid import VoxelGrid
+    from focus_drake.voxels.crops import environment_grid
 
     rng = np.random.default_rng(23)
     data = obstacle_problem(rng, 40)

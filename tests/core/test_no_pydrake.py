@@ -39,7 +39,7 @@ for name in ("pydrake", "pydrake.systems.framework", "pydrake.all"):
     else:
         raise AssertionError(f"{name} imported despite the blocker")
 # A module of the Drake layer cannot load: the blocker is what the cores are tested against.
-for name in ("focus_drake.diagrams", "focus_drake.rope_env", "focus_drake.systems.mde_system"):
+for name in ("focus_drake.rope.station", "focus_drake.rope.env", "focus_drake.systems.mde_system"):
     try:
         importlib.import_module(name)
     except ImportError as exc:
@@ -66,17 +66,19 @@ import sys
 import numpy as np
 import torch
 torch.set_num_threads(1)
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.data import Transitions
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-from focus_drake.learning.mde import MDEConfig, MDEDataset, ModelDeviationEstimator
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.dataset import MDEDataset
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.learning.trainer import fine_tune, finetune_config, pretrain, pretrain_config
-from focus_drake.planning.analytic import AnalyticRopeDynamics, rope_start_state
-from focus_drake.planning.feasibility import make_rope_feasibility
+from focus_drake.rope.analytic import AnalyticRopeDynamics, rope_start_state
+from focus_drake.rope.planning import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig, plan
 from focus_drake.planning.sampling import make_displacement_sampler
-import focus_drake.planning.problem, focus_drake.runs.registry  # noqa: E401 - pure layers
+import focus_drake.planning.problem, focus_drake.domains.registry  # noqa: E401 - pure layers
 import focus_drake.rope.domain, focus_drake.water.domain, focus_drake.water.planning  # noqa: E401
 
 out_dir = sys.argv[-1] if len(sys.argv) > 1 else "."

@@ -8,7 +8,7 @@ import torch
 from focus_drake.domains.base import get_domain
 from focus_drake.learning import precision
 from focus_drake.learning.dynamics import DynamicsModel
-from focus_drake.learning.mde import ModelDeviationEstimator
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
 from mde_problems import ROPE, box_scene, obstacle_problem, random_actions, random_ropes
 

@@ -14,8 +14,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import focus_drake
-from focus_drake import robot as R
-from focus_drake.kinematics import IkSettings, RobotKinematics, rotation_angle
+from focus_drake.rope import robot as R
+from focus_drake.rope.kinematics import IkSettings, RobotKinematics, rotation_angle
 
 MAX_Q_DIFFERENCE = 1e-8  # rad: "equal to float round-off" after up to 25 DLS iterations
 
@@ -164,7 +164,7 @@ def test_kernel_compiles_without_a_usable_cache_location():
         assert any("compiling without a cache" in str(w.message) for w in caught), caught
         from numba.core.caching import NullCache
         assert isinstance(ik_kernel.solve_ik._cache, NullCache)  # in memory, nothing on disk
-        from focus_drake.kinematics import IkSettings, RobotKinematics
+        from focus_drake.rope.kinematics import IkSettings, RobotKinematics
         compiled = RobotKinematics()
         reference = RobotKinematics(settings=IkSettings(backend="numpy"))
         rng = np.random.default_rng(0)
@@ -181,13 +181,13 @@ def test_kernel_compiles_without_a_usable_cache_location():
             from focus_drake.learning import mde_kernels
         names = [str(w.message).split(":")[0] for w in caught]
         assert names == ["focus_drake.voxel_kernels", "focus_drake.learning.mde_kernels"], names
-        from focus_drake.voxels import VoxelGrid
+        from focus_drake.voxels.grid import VoxelGrid
         grid = VoxelGrid(np.zeros(3), 0.1, rng.random((8, 8, 8)) < 0.3, "k")
         points = rng.uniform(-0.1, 0.9, (200, 3))
         hit = voxel_kernels.any_occupied_near(grid, points, np.zeros((1, 3)))
         assert (hit == grid.occupied_at(points)).all() and 0 < hit.mean() < 1
         from focus_drake.domains.base import get_domain
-        from focus_drake.learning.mde import compiled_features, mde_features
+        from focus_drake.learning.mde.features import compiled_features, mde_features
         rope = get_domain("rope")
         s, a, n = (rng.normal(size=(5, rope.state_dim)), rng.normal(size=(5, rope.action_dim)),
                    rng.normal(size=(5, rope.state_dim)))

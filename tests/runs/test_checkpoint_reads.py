@@ -11,11 +11,12 @@ import pytest
 import torch
 
 from focus_drake.cli import main
-from focus_drake.domains import get_domain
+from focus_drake.domains.base import get_domain
 from focus_drake.learning import checkpoint_reads
 from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
 from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
-from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
 ROPE = get_domain("rope")
 
@@ -68,7 +69,7 @@ def test_online_reads_the_pretrained_checkpoint_once(files, reads, monkeypatch, 
     """online: the check, the run's own check, its thresholds: one read of --pretrained.
     (It stops at OnlineRun.run: that the first iteration's episodes and fine-tune in this
     process reuse the read too is not tested here; its worker processes read their own.)"""
-    from focus_drake.runs.online import OnlineRun
+    from focus_drake.runs.online.loop import OnlineRun
 
     model, _ = files
     monkeypatch.setattr(OnlineRun, "run", _stop)  # after config.json is written
@@ -82,7 +83,7 @@ def test_online_reads_the_pretrained_checkpoint_once(files, reads, monkeypatch, 
 def test_reads_are_kept_only_within_a_command_and_for_the_same_file(files, reads, tmp_path):
     import shutil
 
-    from focus_drake.input_checks import load_checkpoint_arg
+    from focus_drake.checks.inputs import load_checkpoint_arg
 
     model, _ = files
     original = load_dynamics(shutil.copy(model, tmp_path / "copy.pt"))  # what the file holds
@@ -129,7 +130,7 @@ def test_a_file_replaced_while_it_is_read_is_not_kept_as_the_new_file(files, mon
     """The file's identity is taken before it is read: a file replaced during the read is
     read again next time (its new contents), not served the old payload under its new
     identity (review 8, #6)."""
-    from focus_drake.input_checks import load_checkpoint_arg
+    from focus_drake.checks.inputs import load_checkpoint_arg
 
     model, _ = files
     replacement = DynamicsModel(ROPE, DynamicsConfig(hidden=(8,)))

@@ -1,4 +1,4 @@
-"""Table-driven fuzz suite of bad command-line input (focus_drake.validate_inputs, errors).
+"""Table-driven fuzz suite of bad command-line input (focus_drake.commands.arguments, errors).
 
 Each case runs the CLI in-process (``focus_drake.cli.main(argv)``) in a fresh copy of a small
 world (a dataset, a checkpoint, an online run folder) and asserts: exit code 2, exactly one
@@ -29,13 +29,14 @@ from focus_drake.cli import main
 
 @pytest.fixture(scope="module")
 def template(tmp_path_factory):
-    from focus_drake.collect import collect_dataset
-    from focus_drake.domains import get_domain
+    from focus_drake.runs.collect import collect_dataset
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
     from focus_drake.learning.trainer import pretrain, pretrain_config
     from focus_drake.data import load_transitions
-    from focus_drake.online import OnlineConfig, OnlineRun
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("fuzz_world")
@@ -51,7 +52,8 @@ def template(tmp_path_factory):
                        episodes_per_iteration=1)
     OnlineRun(root / "run", cfg)
     (root / "notes.txt").write_text("a file, not a folder\n")
-    from focus_drake.learning.mde import MDEConfig, ModelDeviationEstimator
+    from focus_drake.learning.mde.config import MDEConfig
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
     ModelDeviationEstimator(domain, MDEConfig(use_voxels=False), seed=0).save(root / "mde.pt")
     return root
@@ -103,8 +105,8 @@ def set_nan(a):
 def foreign_trajectory(w: Path, dest: Path):
     """A trajectory file with another scenario's fingerprint (target_rope_soft's)."""
     from focus_drake.data import save_trajectory
-    from focus_drake.integrity import scenario_fingerprint
-    from focus_drake.runs.registry import load_any_scenario
+    from focus_drake.checks.integrity import scenario_fingerprint
+    from focus_drake.domains.registry import load_any_scenario
 
     z = dict(np.load(w / "src" / "traj_000000.npz"))
     fp = scenario_fingerprint(load_any_scenario("target_rope_soft"), 3)
@@ -548,7 +550,8 @@ def test_no_server_before_refusal(name, world, capsys, monkeypatch):
 
 
 def test_evaluate_run_refuses_missing_iterations_before_writing(world):
-    from focus_drake.runs.online import RunError, evaluate_run
+    from focus_drake.runs.online.config import RunError
+    from focus_drake.runs.online.evaluate import evaluate_run
 
     finished_iteration(world, 0, figure=False)
     before = tree_hash(world)
@@ -563,7 +566,7 @@ def test_an_evaluation_episode_without_transitions_is_valid_json(world, capsys, 
     import json
 
     import focus_drake.runs.online.evaluate as evaluation
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
 
     finished_iteration(world, 0, figure=False)
     (world / "run" / "models").mkdir(exist_ok=True)
@@ -586,13 +589,13 @@ def test_an_evaluation_episode_without_transitions_is_valid_json(world, capsys, 
 
 def test_checkpoint_kinds_name_both_formats():
     from focus_drake.learning.checkpoint import FORMAT, KINDS
-    from focus_drake.learning.mde import CHECKPOINT_FORMAT
+    from focus_drake.learning.mde.estimator import CHECKPOINT_FORMAT
 
     assert set(KINDS) == {FORMAT, CHECKPOINT_FORMAT}
 
 
 def test_format_numbers():
-    from focus_drake.input_checks import format_numbers
+    from focus_drake.checks.inputs import format_numbers
 
     assert format_numbers([5, 0, 1, 2, 9, 8]) == "0-2, 5, 8-9"
     assert format_numbers([]) == "" and format_numbers([3]) == "3"
@@ -691,7 +694,8 @@ def test_two_concurrent_collections_one_wins(tmp_path):
 
 
 def test_corrupt_voxel_cache_is_rebuilt_with_a_warning(tmp_path, capsys):
-    from focus_drake.voxels import Primitive, voxelize
+    from focus_drake.voxels.primitives import Primitive
+    from focus_drake.voxels.grid import voxelize
 
     prims = [Primitive.box([0.2, 0.2, 0.2])]
     grid = voxelize(prims, [-0.3] * 3, [0.3] * 3, 0.05, cache_dir=tmp_path)
@@ -709,7 +713,7 @@ def test_corrupt_voxel_cache_is_rebuilt_with_a_warning(tmp_path, capsys):
 
 
 def test_step_with_both_grippers_at_one_point_is_refused():
-    from focus_drake.collect import make_environment
+    from focus_drake.domains.registry import make_environment
 
     env = make_environment("source_rope")
     env.reset()

@@ -10,7 +10,7 @@ import torch
 from focus_drake.domains.base import get_domain
 from focus_drake.learning import precision
 from focus_drake.learning.dynamics import DynamicsModel
-from focus_drake.learning.mde import ModelDeviationEstimator
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
 from mde_problems import ROPE, random_actions, random_ropes
 

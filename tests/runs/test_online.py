@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from focus_drake.data import list_trajectories, load_transitions
-from focus_drake.online import OnlineConfig, OnlineRun, RunError, completed_episodes, read_config, read_episode_rows
+from focus_drake.runs.online.config import OnlineConfig, RunError
+from focus_drake.runs.online.loop import OnlineRun
+from focus_drake.runs.online.run_folder import completed_episodes, read_config, read_episode_rows
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +131,7 @@ def test_resume_after_sigkill_gives_the_same_data(pretrained, reference_run, tmp
     reference = reference_run
 
     crashed = tmp_path / "crashed"
-    code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
+    code = ("import sys; from focus_drake.runs.online.config import OnlineConfig; from focus_drake.runs.online.loop import OnlineRun; "
             f"OnlineRun(sys.argv[1], OnlineConfig(**{asdict(cfg)!r})).run(progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(crashed)], env={**os.environ, "OMP_NUM_THREADS": "1"})
     deadline = time.time() + 240
@@ -195,7 +197,7 @@ def reference_run(reference):
 def test_evaluation_plans_with_the_runs_cap_by_default(reference_run, tmp_path):
     """Without a plan limit, evaluation plans with the run's own planner_time_limit_s (a cap,
     120 s in the tiny config; it was a fixed 15 s), and each row records the cap it ran with."""
-    from focus_drake.online import evaluate_run
+    from focus_drake.runs.online.evaluate import evaluate_run
 
     run = tmp_path / "run"
     shutil.copytree(reference_run, run, ignore=shutil.ignore_patterns("evaluation"))
@@ -242,7 +244,7 @@ def test_study_digest_of_a_finished_run(pretrained, reference_run, tmp_path):
 
 @pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
 def test_two_workers_give_the_same_data_and_evaluation(pretrained, reference_run, tmp_path):
-    from focus_drake.online import evaluate_run
+    from focus_drake.runs.online.evaluate import evaluate_run
 
     two = tmp_path / "two"
     summary = OnlineRun(two, tiny_config(pretrained)).run(progress=False, workers=2)
@@ -277,7 +279,7 @@ def test_resume_after_sigkill_with_two_workers(pretrained, reference_run, tmp_pa
     cfg = tiny_config(pretrained)
     crashed = tmp_path / "crashed"
     marker = f"FOCUS_DRAKE_TEST_RUN={os.getpid()}_{time.time_ns()}"
-    code = ("import sys; from focus_drake.online import OnlineConfig, OnlineRun; "
+    code = ("import sys; from focus_drake.runs.online.config import OnlineConfig; from focus_drake.runs.online.loop import OnlineRun; "
             f"OnlineRun(sys.argv[1], OnlineConfig(**{asdict(cfg)!r})).run(progress=False, workers=2)")
     env = {**os.environ, "OMP_NUM_THREADS": "1", marker.split("=")[0]: marker.split("=")[1]}
     proc = subprocess.Popen([sys.executable, "-c", code, str(crashed)], env=env)
@@ -301,7 +303,7 @@ def test_resume_after_sigkill_with_two_workers(pretrained, reference_run, tmp_pa
 
 
 def test_runs_recorded_before_the_batched_planner_keep_the_sequential_one(pretrained):
-    from focus_drake.online import planner_config
+    from focus_drake.runs.online.config import planner_config
 
     stored = asdict(tiny_config(pretrained))
     for key in ("planner_extensions_per_round", "planner_smoothing_parallel"):
@@ -338,7 +340,7 @@ def test_corrupt_checkpoint_is_named(pretrained, tmp_path):
     run_dir = tmp_path / "run"
     OnlineRun(run_dir, tiny_config(pretrained, iterations=2)).run(progress=False, stop_after_episodes=2)
     # Finish iteration 0's fine-tuning, then corrupt its checkpoint before iteration 1 loads it.
-    from focus_drake.online import finetune_iteration
+    from focus_drake.runs.online.finetune import finetune_iteration
 
     finetune_iteration(run_dir, 0)
     (run_dir / "models" / "dynamics_000.pt").write_bytes(b"not a checkpoint")
@@ -359,9 +361,9 @@ def test_asynchronous_fine_tuning(pretrained, tmp_path):
 
 
 def test_recorded_episode_replay(pretrained, tmp_path):
-    from focus_drake.collect import make_environment
-    from focus_drake.online import Models, _load_dynamics
-    from focus_drake.replay import record_episode
+    from focus_drake.domains.registry import make_environment
+    from focus_drake.runs.online.episode import Models, _load_dynamics
+    from focus_drake.runs.episode_replay import record_episode
     from focus_drake.viz import start_meshcat
 
     env = make_environment("source_rope", meshcat=start_meshcat())
@@ -374,14 +376,14 @@ def test_recorded_episode_replay(pretrained, tmp_path):
 
 def test_the_environment_table_is_reused_in_the_loop_and_rebuilt_after_fine_tuning(
         pretrained, tmp_path, monkeypatch):
-    """The MDE's environment table (focus_drake.learning.mde.environment_table, kept per
+    """The MDE's environment table (focus_drake.learning.mde.sparse_layer.environment_table, kept per
     process by grid, weights and threads) inside a run: the episodes after a fine-tune load the
     MDE it saved and reuse the table the fine-tune's own predictions built; a fine-tune that
     changes the weights builds a new one. Each call is recorded with the digest of its weights
     and whether it built the table (its rows are not an array kept before the call)."""
     import hashlib
 
-    from focus_drake.learning import mde as mde_module
+    from focus_drake.learning.mde import sparse_layer as mde_module
 
     calls = []
     real = mde_module.environment_table
@@ -398,7 +400,7 @@ def test_the_environment_table_is_reused_in_the_loop_and_rebuilt_after_fine_tuni
     # weights (their gradient is 0) and one table serves the whole run; a slab of obstacles
     # under the rope (every voxel below the workspace's middle height) makes them learn.
     from focus_drake.runs.online import finetune
-    from focus_drake.voxels import VoxelGrid
+    from focus_drake.voxels.grid import VoxelGrid
 
     empty = finetune._scene_grid(tiny_config(pretrained))
     occupied = np.zeros_like(empty.occupancy)

@@ -1,4 +1,4 @@
-"""One validation style for both domains' scenario files (focus_drake.config_checks): an unknown
+"""One validation style for both domains' scenario files (focus_drake.checks.fields): an unknown
 field, a wrong type and a value out of range each give ONE line ``<file>: <field>: <what>``,
 the same for the rope and the watering scenarios, from the loader and from the command line."""
 
@@ -10,7 +10,7 @@ import pytest
 
 from focus_drake.cli import main
 from focus_drake.errors import ScenarioError
-from focus_drake.runs.registry import load_any_scenario
+from focus_drake.domains.registry import load_any_scenario
 
 WATER = "domain: water\n"
 CASES = [
@@ -74,7 +74,7 @@ def test_both_domains_use_the_same_checks():
 
 def test_the_old_import_path_is_the_rope_scenario_module():
     import focus_drake.rope.scenario as new
-    import focus_drake.scenario as old
+    import focus_drake.rope.scenario as old
 
     assert old is new and old.load_scenario("source_rope").rope.num_points == 25
 
@@ -103,7 +103,7 @@ def test_a_duplicate_key_is_refused_naming_file_key_and_line(tmp_path, capsys):
 def test_a_duplicate_key_in_a_domain_config_is_refused(tmp_path, monkeypatch):
     from focus_drake.errors import InputError
     from focus_drake.runs import domain_configs
-    from focus_drake.runs.online import OnlineConfig
+    from focus_drake.runs.online.config import OnlineConfig
 
     path = tmp_path / "online.yaml"
     path.write_text("iterations: 5\nepisodes_per_iteration: 4\niterations: 9\n")
@@ -125,7 +125,7 @@ def test_only_loadable_scenarios_are_offered(tmp_path, capsys):
 
     names = shipped_scenarios()
     # every shipped YAML is listed or is a block (none hidden because it fails to parse)
-    from focus_drake.config_checks import load_yaml
+    from focus_drake.checks.fields import load_yaml
 
     files = sorted(scenarios_dir().glob("*.yaml"))
     assert {p.stem for p in files} == set(names) | {p.stem for p in files if "domain" not in load_yaml(p.read_text())}

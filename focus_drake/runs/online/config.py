@@ -1,7 +1,7 @@
 """The online run's configuration: every hyperparameter (saved as the run's config.json), the
 methods, the planner settings of a run.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 from dataclasses import dataclass, fields
 
@@ -60,7 +60,7 @@ class RunError(UserError, RuntimeError):
 
 def field_name(field: str) -> str:
     """An OnlineConfig field as errors name it for Python callers (the command line names the
-    flag instead, :func:`focus_drake.validate_inputs.online_names`)."""
+    flag instead, :func:`focus_drake.commands.arguments.online_names`)."""
     return f"OnlineConfig.{field}"
 
 
@@ -160,8 +160,8 @@ class OnlineConfig:
     # the voxel crop around the rope centroid: mde_crop_size^3 voxels of mde_crop_resolution m
     mde_crop_size: int = 32
     mde_crop_resolution: float = 0.025
-    mde_output: str = "softplus"  # "softplus" or "linear" (learning.mde.MDEConfig.output)
-    # evaluation-style execution (used by focus_drake.runs.online.evaluate_run)
+    mde_output: str = "softplus"  # "softplus" or "linear" (learning.mde.config.MDEConfig.output)
+    # evaluation-style execution (used by focus_drake.runs.online.evaluate.evaluate_run)
     replan_error: float = 0.25
     async_finetune: bool = False
     torch_threads: int = 1
@@ -221,7 +221,7 @@ class OnlineConfig:
         for field in ("gamma", "d_max", "closed_loop_deviation"):
             if getattr(self, field) is not None and not getattr(self, field) > 0:
                 raise InputError(f"{name(field)}: must be > 0 (or not given), got {getattr(self, field)}")
-        from focus_drake.input_checks import check_online_config
+        from focus_drake.checks.inputs import check_online_config
 
         check_online_config(self, name=name, files=False)  # every field's range and phi
         return self
@@ -249,8 +249,8 @@ class OnlineConfig:
         return OnlineConfig(**{**{k: v for k, v in legacy.items() if k not in d}, **d})
 
     def mde_config(self):
-        """The :class:`focus_drake.learning.mde.MDEConfig` of this run's MDE."""
-        from focus_drake.learning.mde import MDEConfig, patch_levels_for
+        """The :class:`focus_drake.learning.mde.config.MDEConfig` of this run's MDE."""
+        from focus_drake.learning.mde.config import MDEConfig, patch_levels_for
 
         return MDEConfig(lr=self.mde_lr, previous_error_input=self.mde_labels == "open_loop",
                          output=self.mde_output, patch_levels=patch_levels_for(self.mde_crop_size))
@@ -298,7 +298,7 @@ def default_pretrained_for(scenario: str) -> str:
     """The shipped source model of a scenario's domain (``target_rope`` -> ``source_rope``)."""
     import yaml
 
-    from focus_drake.config_checks import load_yaml
+    from focus_drake.checks.fields import load_yaml
     from focus_drake.paths import default_pretrained, resolve_scenario_path
 
     try:

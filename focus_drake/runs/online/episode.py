@@ -1,7 +1,7 @@
 """One episode: plan with the models, execute in the environment, replan (open or closed loop); the
 models and how they are loaded.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import time
 from dataclasses import dataclass
@@ -47,7 +47,7 @@ def load_dynamics_checkpoint(path, domain, hidden=None):
 def load_mde_checkpoint(path, domain):
     """The MDE of a checkpoint file for ``domain``; a missing or unreadable file is a RunError
     naming it."""
-    from focus_drake.learning.mde import ModelDeviationEstimator
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 
     path = Path(path)
     if not path.exists():

@@ -1,12 +1,12 @@
 """Evaluation of the frozen models of every iteration of a run.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import json
 import math
 from pathlib import Path
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.data import atomic_save_npz, atomic_write_json
 from focus_drake.runs.online.episode import eval_episode, planning_problem
 from focus_drake.runs.online.config import RunError
@@ -35,7 +35,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
     done_its = finished_iterations(run_dir, cfg)
     missing = [i for i in iterations or [] if i not in done_its]
     if missing:  # before anything is built or written
-        from focus_drake.input_checks import format_numbers
+        from focus_drake.checks.inputs import format_numbers
 
         raise RunError(f"{run_dir}: no fine-tuned iteration {format_numbers(missing)} to evaluate "
                        f"(finished: {format_numbers(done_its) or 'none yet'})")
@@ -44,7 +44,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
         plan_time_limit_s = cfg.planner_time_limit_s
     workers = _check_workers(workers)
     if env is None and workers == 1:
-        from focus_drake.runs.registry import make_environment
+        from focus_drake.domains.registry import make_environment
 
         env = make_environment(cfg.scenario)
     out = run_dir / "evaluation"
@@ -88,7 +88,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
             pool = EpisodePool(workers, cfg.scenario)
             try:
                 jobs = [("eval", str(run_dir), it, e, plan_time_limit_s) for it, e in todo]
-                from focus_drake.domains import get_domain
+                from focus_drake.domains.base import get_domain
 
                 for (it, e), (_, traj, metrics, plans, domain) in zip(todo, pool.imap(jobs)):
                     finished(it, e, traj, metrics, plans, get_domain(domain))

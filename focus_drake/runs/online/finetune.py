@@ -1,7 +1,7 @@
 """Fine-tuning after an iteration (dynamics with the run's method, then the MDE): a plain function
 so that a background process can run it.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import time
 from pathlib import Path
@@ -11,8 +11,8 @@ import numpy as np
 from focus_drake.data import atomic_write_json
 from focus_drake.runs.online.config import OnlineConfig
 from focus_drake.runs.online.episode import load_dynamics_checkpoint, load_mde_checkpoint
+from focus_drake.runs.online.config import RunError
 from focus_drake.runs.online.run_folder import (
-    RunError,
     dynamics_path,
     _episode_transitions,
     iteration_record_path,
@@ -26,7 +26,7 @@ from focus_drake.threads import use_thread_policy
 def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     """Fine-tune the dynamics and the MDE after ``iteration``'s episodes; writes
     models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json."""
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.thresholds import model_d_max, model_gamma
     from focus_drake.learning.trainer import fine_tune
@@ -105,7 +105,8 @@ def finetune_mde(run_dir, cfg: OnlineConfig, iteration: int, domain, model, tran
     episodes were planned with): the held-out calibration. ``refit_dynamics(transitions) ->
     model``: the same dynamics fine-tune on a subset (``mde_label_policy = "out_of_fold"``).
     Returns the record's ``mde`` (flat figures) and ``mde_calibration`` entries."""
-    from focus_drake.learning.mde import ModelDeviationEstimator, calibration
+    from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+    from focus_drake.learning.mde.calibration import calibration
 
     t0 = time.time()
     prev_mde = mde_path(run_dir, iteration - 1)
@@ -130,7 +131,7 @@ def finetune_mde(run_dir, cfg: OnlineConfig, iteration: int, domain, model, tran
     summary = {
         "train_loss": float(hist["train_loss"][-1]) if hist.get("train_loss") else float("nan"),
         "label_mean": float(dataset.labels.mean()),
-        # None (undefined) when no label is below d_max (learning.mde.accuracy_at_threshold)
+        # None (undefined) when no label is below d_max (learning.mde.calibration.accuracy_at_threshold)
         "accuracy_at_d_max": in_sample["accuracy_at_d_max"],
         "labels_below_d_max": in_sample["labels_below_d_max"],
         "predicted_below_d_max": in_sample["predicted_below_d_max"],
@@ -147,11 +148,11 @@ def finetune_mde(run_dir, cfg: OnlineConfig, iteration: int, domain, model, tran
 def mde_labels(cfg: OnlineConfig, domain, predict, transitions, refit_dynamics=None):
     """The MDE's training edges for ``transitions`` under the dynamics ``predict``: (dataset,
     contact (N,) of each edge, info). ``cfg.mde_labels``: "open_loop" rolls each episode out
-    from its first state (:func:`focus_drake.learning.mde.open_loop_dataset`), "one_step"
+    from its first state (:func:`focus_drake.learning.mde.dataset.open_loop_dataset`), "one_step"
     predicts each transition from its observed state. ``cfg.mde_label_policy = "out_of_fold"``
     labels the episodes of each of ``cfg.mde_label_folds`` folds with ``refit_dynamics`` of the
     other folds instead (None: in-sample)."""
-    from focus_drake.learning.mde import MDEDataset, open_loop_dataset
+    from focus_drake.learning.mde.dataset import MDEDataset, open_loop_dataset
 
     def label(sub, fn):
         if cfg.mde_labels == "open_loop":
@@ -192,14 +193,14 @@ def _iteration_transitions(run_dir, cfg: OnlineConfig, iteration: int):
 
 def _crop_spec(cfg: OnlineConfig, domain):
     """The run's crop (mde_crop_size^3 at mde_crop_resolution) for a domain with voxels."""
-    from focus_drake.learning.mde import resolve_config
-    from focus_drake.voxels import CropSpec
+    from focus_drake.learning.mde.config import resolve_config
+    from focus_drake.voxels.crops import CropSpec
 
     if not resolve_config(cfg.mde_config(), domain).use_voxels:
         return None
-    return CropSpec.for_state_dim(domain.state_dim, size=cfg.mde_crop_size,
-                                  resolution=cfg.mde_crop_resolution,
-                                  env_oversample=CropSpec.oversample_for(cfg.mde_crop_resolution))
+    settings = dict(size=cfg.mde_crop_size, resolution=cfg.mde_crop_resolution,
+                    env_oversample=CropSpec.oversample_for(cfg.mde_crop_resolution))
+    return domain.crop_spec(**settings) or CropSpec.for_state_dim(domain.state_dim, **settings)
 
 
 def dynamics_train_config(cfg: OnlineConfig, iteration: int, gamma: float, phi_step_offset: int = 0):
@@ -222,7 +223,7 @@ _SCENE_GRIDS = {}
 def _scene_grid(cfg: OnlineConfig):
     """The voxel grid of the static target scene (cached on disk by focus_drake.voxels)."""
     if cfg.scenario not in _SCENE_GRIDS:
-        from focus_drake.runs.registry import make_environment
+        from focus_drake.domains.registry import make_environment
 
         env = make_environment(cfg.scenario)
         _SCENE_GRIDS[cfg.scenario] = env.scene_voxels()  # None: a scene without obstacles

@@ -1,7 +1,7 @@
 """The online loop: OnlineRun plans and executes episodes, fine-tunes after each iteration, writes
 everything into its run folder, resumes after a crash.
 
-Part of the package :mod:`focus_drake.runs.online` (also importable as ``focus_drake.online``)."""
+Part of the package :mod:`focus_drake.runs.online`."""
 
 import os
 from dataclasses import asdict
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.config_checks import load_json
+from focus_drake.checks.fields import load_json
 from focus_drake.data import (
     atomic_write_bytes,
     atomic_write_json,
@@ -60,7 +60,7 @@ class OnlineRun:
         if resume and not (self.run_dir / "config.json").exists():
             read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
         if not resume and config is not None:
-            from focus_drake.input_checks import check_online_config
+            from focus_drake.checks.inputs import check_online_config
 
             if not config.pretrained:
                 config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
@@ -110,7 +110,7 @@ class OnlineRun:
     @property
     def env(self):
         if self._env is None:
-            from focus_drake.runs.registry import make_environment
+            from focus_drake.domains.registry import make_environment
 
             self._env = make_environment(self.config.scenario)
         return self._env
@@ -130,8 +130,8 @@ class OnlineRun:
     @property
     def fingerprint(self) -> dict:
         """Scenario fingerprint and seed stored in every episode file."""
-        from focus_drake.integrity import scenario_fingerprint
-        from focus_drake.runs.registry import load_any_scenario
+        from focus_drake.checks.integrity import scenario_fingerprint
+        from focus_drake.domains.registry import load_any_scenario
 
         if getattr(self, "_fingerprint", None) is None:
             # From the scenario file as the run names it (as check_run_folder computes it).
@@ -242,7 +242,7 @@ class OnlineRun:
         jobs = [("online", str(self.run_dir), iteration, k) for k in todo]
         written = 0
         for k, traj, metrics, plans, domain in pool.imap(jobs):
-            from focus_drake.domains import get_domain
+            from focus_drake.domains.base import get_domain
 
             self._write_episode(k, iteration, traj, metrics, plans, get_domain(domain))
             written += 1
@@ -323,7 +323,7 @@ class OnlineRun:
 
 def report_legend(cfg: OnlineConfig) -> list[str]:
     """The lines under report.txt's table that say what each column is."""
-    from focus_drake.domains import get_domain
+    from focus_drake.domains.base import get_domain
     from focus_drake.errors import UserError
     from focus_drake.runs.domain_configs import scenario_domain
 

@@ -1,0 +1,388 @@
+"""Check before work: every command-line value and config field is checked when the
+command line is parsed, before any scene is built, any simulation or training starts.
+
+``focus_drake.cli.main`` calls :func:`check_args` after argparse; a bad value raises
+:class:`~focus_drake.errors.InputError` (or another ``UserError``) naming the flag or field,
+which the CLI prints as one line with exit code 2. Checked:
+
+* numbers: ranges (``--epochs >= 1``, ``--val-fraction`` in [0, 1), ``--port`` in 1..65535,
+  ...) and finiteness (argparse's ``float`` accepts ``nan``), keyed by flag name so that flags
+  added later get the same rule;
+* text values that must parse: ``--phi``, ``--hidden``, ``--iterations``, ``--seeds``;
+* inputs that must exist: scenarios (loaded and checked in full), checkpoints (format read),
+  dataset and run folders;
+* outputs that must be writable: output files (not a folder, parent creatable and writable)
+  and output folders (not a file);
+* the online loop's configuration (:func:`check_online_config`, also called by
+  ``OnlineConfig.validate`` for runs started from Python).
+"""
+
+from __future__ import annotations
+
+import math  # noqa: F401
+from dataclasses import fields
+from pathlib import Path
+
+from focus_drake.errors import InputError, MissingInputError, UserError
+from focus_drake.checks.fields import SEED_RULE
+from focus_drake.checks.inputs import (
+    FLAG_RULES,
+    VERB_RULES,
+    check_dataset_folder,
+    check_dynamics_checkpoint,
+    check_finite_numbers,
+    check_hidden,
+    check_input_file,
+    check_number,
+    check_online_config,
+    check_output_file,
+    check_output_folder,
+    check_phi,
+    check_port_free,
+    check_scenario,
+    flag,
+    format_numbers,
+)
+
+
+def check_int_list(name: str, value) -> None:
+    if value is None or str(value).strip() in ("", "all"):
+        return
+    from focus_drake.runs.sweep import TooManyNumbers, parse_seeds
+
+    try:
+        items = parse_seeds(value, name)
+    except TooManyNumbers as exc:
+        raise InputError(f"{name}: {exc}") from None
+    except ValueError:
+        raise InputError(f"{name}: expected numbers like '0,4,9' or '0-3', got {value!r}") from None
+    if any(i < 0 for i in items):
+        raise InputError(f"{name}: must be >= 0, got {value!r}")
+    if name == "--seeds" and max(items, default=0) > SEED_RULE[2]:  # each is a run's seed
+        raise InputError(f"{name}: each must be <= {SEED_RULE[2]} (a run's seed), got {max(items)}")
+
+
+# --- per verb --------------------------------------------------------------------------------
+def check_args(args) -> None:
+    """Check a parsed command line (``args.verb`` says which) before the verb runs."""
+    verb = getattr(args, "verb", None)
+    check_finite_numbers(args)
+    rules = {**FLAG_RULES, **VERB_RULES.get(verb, {})}
+    online_fields = set()
+    if verb in ("online", "sweep"):
+        from focus_drake.runs.online.config import OnlineConfig
+
+        online_fields = {f.name for f in fields(OnlineConfig)}
+    for dest, value in vars(args).items():
+        if dest in rules and dest not in online_fields and not isinstance(value, str):
+            check_number(flag(dest), value, rules[dest])
+    for dest in ("phi",):
+        if dest not in online_fields:
+            check_phi(flag(dest), getattr(args, dest, None))
+    check_hidden("--hidden", getattr(args, "hidden", None))
+    checker = _VERBS.get(verb)
+    if checker is not None:
+        checker(args)
+
+
+def _collect(args):
+    from focus_drake.data import check_folder_kind
+
+    check_output_folder("--out", args.out)
+    check_folder_kind(args.out, "dataset", "--out")  # not into an online run's folder
+    check_output_file("--record", args.record)
+    check_scenario("--scenario", args.scenario)
+
+
+def _view(args):
+    # Everything (the recorded episode's files too) before Meshcat starts.
+    check_port_free("--port", args.port)
+    check_output_file("--record", args.record)
+    if getattr(args, "run", None) is not None:
+        if args.scenario is not None:
+            raise InputError("give --scenario or --run, not both")
+        if args.episode is None:
+            raise InputError("--run needs --episode N")
+        if not (Path(args.run) / "config.json").is_file():
+            raise MissingInputError(f"--run {args.run}: no online run here "
+                                    f"({Path(args.run) / 'config.json'} is missing)")
+        from focus_drake.runs.episode_replay import check_recorded_episode
+
+        try:
+            check_recorded_episode(args.run, args.episode, args.eval_iteration)
+        except MissingInputError as exc:
+            which = (f"--episode {args.episode}" if args.eval_iteration is None else
+                     f"--eval-iteration {args.eval_iteration} --episode {args.episode}")
+            raise MissingInputError(f"{which}: {exc}") from None
+    elif args.scenario is None:
+        raise InputError("give --scenario (a scene) or --run DIR --episode N")
+    else:
+        if args.eval_iteration is not None or args.episode is not None:
+            raise InputError("--episode / --eval-iteration replay an episode of --run DIR")
+        check_scenario("--scenario", args.scenario)
+
+
+def _pretrain(args):
+    for d in args.data:
+        check_dataset_folder("--data", d)
+    for d in getattr(args, "calibration_data", None) or []:
+        check_dataset_folder("--calibration-data", d)
+    check_output_file("--out", args.out)
+    from focus_drake.learning.dynamics import DynamicsConfig, parse_hidden
+    from focus_drake.learning.workflow import dataset_domain
+
+    settings = {k: getattr(args, k) for k in ("frame", "absolute_inputs", "architecture",
+                                              "conv_channels", "conv_layers") if hasattr(args, k)}
+    if args.hidden is not None:
+        settings["hidden"] = parse_hidden(args.hidden)
+    try:
+        DynamicsConfig(**settings)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"model settings (--frame, --architecture, ...): {exc}") from None
+    domain = dataset_domain(args.data)
+    if domain != "rope" and (getattr(args, "augment_yaw", False) or getattr(args, "augment_mirror", False)):
+        raise InputError(f"--augment-yaw / --augment-mirror: defined for rope data, --data is {domain} data")
+
+
+def _adapt(args):
+    from focus_drake.learning.workflow import dataset_domain_object
+
+    for d in args.data:
+        check_dataset_folder("--data", d)
+    check_dynamics_checkpoint("--model", args.model, dataset_domain_object(args.data),
+                              domain_from="--data")
+    check_output_file("--out", args.out)
+
+
+def _plan(args):
+    # Everything, the checkpoints loaded in full into the scene's domain, before Meshcat starts
+    # (the command reuses what is read here: focus_drake.learning.checkpoint_reads).
+    from focus_drake.commands.plan import plan_models
+    from focus_drake.domains.registry import scenario_domain_object
+
+    scenario = check_scenario("--scenario", args.scenario)
+    if not 0 <= args.task < len(scenario.tasks):
+        raise InputError(f"--task {args.task}: the scenario {args.scenario} has "
+                         f"{len(scenario.tasks)} tasks (0..{len(scenario.tasks) - 1})")
+    plan_models(args, scenario_domain_object(scenario))
+    check_output_file("--record", args.record)
+
+
+def online_names(args, run_config=None):
+    """field -> how messages name it, by where its value came from: the flag
+    (``--episodes-per-iteration``) when the command line gave it; else, resuming, the field of
+    the run's ``config.json``; else, for a new run, the field of the domain's online.yaml that
+    set it (``.../rope/configs/online.yaml: field 'episodes_per_iteration'``), or, for a value
+    no file set, ``OnlineConfig.<field>`` (the dataclass's default; for ``pretrained``, "the
+    scenario's default model": the shipped model of its domain)."""
+    from focus_drake.commands.online import new_run_defaults
+    from focus_drake.runs.online.config import OnlineConfig
+
+    given = {f.name for f in fields(OnlineConfig) if getattr(args, f.name, None) is not None}
+    from_yaml, yaml_path = ({}, None) if run_config is not None else new_run_defaults(args)
+
+    def name(field):
+        if field in given:
+            return flag(field)
+        if run_config is not None:
+            return f"{run_config}: field '{field}'"
+        if field in from_yaml:
+            return f"{yaml_path}: field '{field}'"
+        if field == "pretrained":
+            return "the scenario's default model"
+        return f"OnlineConfig.{field}"
+
+    return name
+
+
+def _checked_online_config(args, base=None, run_config=None):
+    """The OnlineConfig of a command line, checked in full (ranges, choices, scenario, the
+    pre-trained checkpoint; an empty --pretrained is the scenario's shipped model), errors
+    naming the flag."""
+    from dataclasses import replace
+
+    from focus_drake.commands.online import config_from_args
+    from focus_drake.runs.online.config import OnlineConfig, default_pretrained_for
+
+    name = online_names(args, run_config)
+    try:
+        cfg = config_from_args(args, base)
+    except TypeError as exc:
+        raise InputError(f"online settings: {exc}") from None
+    if not isinstance(cfg, OnlineConfig):
+        return cfg
+    if not cfg.pretrained:  # the shipped model of the scenario's domain
+        check_scenario(name("scenario"), cfg.scenario)
+        cfg = replace(cfg, pretrained=default_pretrained_for(cfg.scenario))
+    cfg.validate(name=name)
+    check_online_config(cfg, name=name)
+    return cfg
+
+
+def _online(args):
+    from focus_drake.runs.online.run_folder import read_config
+
+    from focus_drake.data import check_folder_kind
+
+    check_output_folder("--run", args.run)
+    check_folder_kind(args.run, "online run", "--run")  # not into a dataset's folder
+    if args.resume:
+        from focus_drake.commands.online import config_from_args
+        from focus_drake.runs.online.run_folder import resume_differences
+
+        base = read_config(args.run)  # RunError naming the missing, corrupt or mistyped config.json
+        # A flag that differs from the run's settings is named before they are checked (a
+        # --scenario of another domain is the flag's fault, not the run's 'pretrained').
+        differs = resume_differences(base, config_from_args(args, base), name=flag)
+        if differs:
+            raise InputError(f"{differs}: the run in {args.run} keeps the settings of its config.json "
+                             "(a larger --iterations extends it); start a new run for other settings")
+        _checked_online_config(args, base, Path(args.run) / "config.json")
+    else:
+        if (Path(args.run) / "config.json").exists():
+            raise InputError(f"--run {args.run}: already holds a run; pass --resume to continue it "
+                             f"or choose another folder")
+        _checked_online_config(args)
+
+
+def _sweep(args):
+    from focus_drake.data import check_folder_kind
+    from focus_drake.runs.online.config import METHODS
+
+    check_output_folder("--root", args.root)
+    check_folder_kind(args.root, "sweep root", "--root")  # its runs go in sub-folders, not into a run or dataset
+    methods = [m for m in str(args.methods).split(",") if m]
+    unknown = [m for m in methods if m not in METHODS]
+    if not methods or unknown:
+        raise InputError(f"--methods: unknown method(s) {unknown or methods} (known: "
+                         f"{', '.join(METHODS)})")
+    check_int_list("--seeds", args.seeds)
+    check_int_list("--eval-iterations", getattr(args, "eval_iterations", None))
+    cfg = _checked_online_config(args)
+    from focus_drake.runs.sweep import check_eval_iterations, parse_iterations
+
+    check_eval_iterations(parse_iterations(getattr(args, "eval_iterations", None)), cfg.iterations)
+
+
+def _evaluate(args):
+    from focus_drake.runs.online.run_folder import finished_iterations, read_config
+    from focus_drake.runs.sweep import parse_iterations
+
+    check_int_list("--iterations", args.iterations)
+    asked = parse_iterations(args.iterations)
+    seen, first = {}, None
+    for run in args.run:
+        if not (Path(run) / "config.json").is_file():
+            raise MissingInputError(f"--run {run}: no online run here ({Path(run) / 'config.json'} "
+                                    f"is missing)")
+        same = seen.setdefault(Path(run).resolve(), run)
+        if same is not run:
+            raise InputError(f"--run: {same} and {run} are the same run, given twice (its episodes "
+                             "would count twice); give each run once")
+        cfg = read_config(run)
+        # One row per method and iteration pools the runs: of one scenario (and domain) only.
+        first = first or (run, cfg.scenario, _scenario_key(cfg.scenario))
+        if _scenario_key(cfg.scenario) != first[2]:
+            raise InputError(f"--run: {first[0]} is of scenario {first[1]} ({_domain_name(first[1])}) but "
+                             f"{run} of {cfg.scenario} ({_domain_name(cfg.scenario)}); evaluate pools "
+                             "the runs it is given: evaluate each scenario's runs separately")
+        done = finished_iterations(run, cfg)
+        if asked is None and not done:
+            raise InputError(f"--run {run}: no fine-tuned iteration to evaluate yet (focus-drake "
+                             f"online --run {run} --resume continues the run)")
+        missing = [i for i in asked or [] if i not in done]
+        if missing:
+            raise InputError(f"--iterations {args.iterations}: run {run} has no fine-tuned iteration "
+                             f"{format_numbers(missing)} (finished: {format_numbers(done) or 'none yet'})")
+    check_output_file("--figure", args.figure)
+
+
+def _scenario_key(scenario: str):
+    """A scenario as evaluate compares runs: its file (a shipped name and its path are one)."""
+    from focus_drake.paths import resolve_scenario_path
+
+    try:
+        return resolve_scenario_path(scenario).resolve()
+    except FileNotFoundError:
+        return str(scenario)
+
+
+def _domain_name(scenario: str) -> str:
+    from focus_drake.runs.domain_configs import scenario_domain
+
+    return f"domain {scenario_domain(scenario) or 'unknown'}"
+
+
+def _validate(args):
+    from focus_drake.commands.validate import build_config
+
+    if args.config:
+        check_input_file("--config", args.config)
+    for name in ("source_data", "target_train_data", "target_validation_data"):
+        if getattr(args, name, None):
+            check_dataset_folder(flag(name), getattr(args, name))
+    if args.model:
+        # Of the target data's domain when it is given (validation loads it so).
+        data = args.target_train_data or args.target_validation_data
+        if data:
+            from focus_drake.learning.workflow import dataset_domain
+
+            check_dynamics_checkpoint("--model", args.model, dataset_domain([data]),
+                                      domain_from=flag("target_train_data" if args.target_train_data
+                                                       else "target_validation_data"))
+        else:
+            check_dynamics_checkpoint("--model", args.model)
+    for name, data_names in (("source_scenario", ("source_data",)),
+                             ("target_scenario", ("target_train_data", "target_validation_data"))):
+        if getattr(args, name, None):
+            scenario = check_scenario(flag(name), getattr(args, name))
+            for data in data_names:
+                if getattr(args, data, None):
+                    check_data_scenario(flag(data), getattr(args, data), flag(name), scenario)
+    if not args.config:
+        # A scenario no flag names is the one the data records: it must load too (by name, or
+        # the data folder's scenario.yaml; else InputError naming the data flag).
+        from focus_drake.commands.validate import data_scenarios
+
+        data_scenarios(args)
+    from focus_drake.data import check_folder_kind
+
+    check_output_folder("--out", args.out)
+    check_folder_kind(args.out, "validation run", "--out")  # not into a dataset or an online run
+    try:
+        build_config(args)
+    except UserError:
+        raise  # names the --config file and field already
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"validation settings: {exc}") from None
+
+
+def check_data_scenario(data_flag: str, folder, scenario_flag: str, scenario) -> None:
+    """Refuse a dataset collected in another scenario than the one the user named (by name;
+    a dataset that records none is taken as given)."""
+    from focus_drake.data import dataset_scenario
+
+    recorded, where = dataset_scenario(folder)
+    if recorded is not None and recorded != scenario.name:
+        raise InputError(f"{data_flag} {folder}: collected in scenario '{recorded}' (its {where}), "
+                         f"but {scenario_flag} is '{scenario.name}'")
+
+
+def _demo(args):
+    from focus_drake.domains.registry import scenario_domain_object
+
+    from focus_drake.commands.demo import check_demo_folder
+
+    from focus_drake.data import check_folder_kind
+
+    check_output_folder("--out", args.out)
+    check_folder_kind(args.out, "demo", "--out")  # not into a dataset or an online run
+    scenario = check_scenario("--scenario", args.scenario)
+    if getattr(args, "model", None):
+        check_dynamics_checkpoint("--model", args.model, scenario_domain_object(scenario))
+    check_demo_folder(args)  # one demo per --out (a larger --iterations extends it)
+
+
+_VERBS = {"collect": _collect, "view": _view, "pretrain": _pretrain, "adapt": _adapt,
+          "plan": _plan, "online": _online, "sweep": _sweep, "evaluate": _evaluate,
+          "validate": _validate, "demo": _demo}
