@@ -52,7 +52,8 @@ def test_a_run_records_and_applies_its_precision(monkeypatch):
 def test_a_new_run_folder_records_the_precision(tmp_path):
     import json
 
-    from focus_drake.runs.online import OnlineConfig, OnlineRun
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.loop import OnlineRun
 
     cfg = OnlineConfig(scenario="source_rope", pretrained="source_rope", iterations=1,
                        episodes_per_iteration=1, inference_precision="bf16")
