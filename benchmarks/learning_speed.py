@@ -60,9 +60,11 @@ def throughput(model, batch: int, seconds: float = 1.0, repeats: int = 3) -> flo
 
 
 def finetune_seconds(model, transitions, epochs: int, **overrides) -> tuple[float, int]:
+    from focus_drake.learning.thresholds import model_gamma
     from focus_drake.learning.trainer import fine_tune, finetune_config
 
-    cfg = finetune_config(epochs=epochs, **overrides)
+    # gamma resolved here: the checkpoint's calibrated value, else the domain's
+    cfg = finetune_config(epochs=epochs, **{"gamma": model_gamma(model, model.domain), **overrides})
     _, history = fine_tune(model, transitions, "focus", model.domain, cfg, in_place=False)
     return history.seconds, history.steps
 

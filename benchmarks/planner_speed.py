@@ -266,13 +266,11 @@ def run_ompl_rrt(starts, goals, dynamics, mde, feasible, sampler, domain, config
     from ompl import control as oc
     from ompl import util as ou
 
-    from focus_drake.learning.thresholds import model_d_max
-
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
     S, A = domain.state_dim, domain.action_dim
     ref = np.asarray(domain.action_reference_indices, dtype=int)
     step = float(getattr(sampler, "max_displacement", 0.10))
-    d_max = config.d_max if config.d_max is not None else model_d_max(dynamics, domain)
+    d_max = config.d_max  # resolved in main
     stages = getattr(feasible, "stages", None) or ((feasible,) if feasible else ())
     uses_previous = bool(getattr(mde, "uses_previous_error", False))
     props, seconds, reached = 0, 0.0, 0
@@ -387,6 +385,10 @@ def run(args) -> int:
         overrides["num_candidates"] = args.candidates
     if args.extensions_per_round:
         overrides["extensions_per_round"] = args.extensions_per_round
+    if "d_max" not in overrides:  # resolved once here: the dynamics checkpoint's, else the domain's
+        from focus_drake.learning.thresholds import model_d_max
+
+        overrides["d_max"] = model_d_max(dynamics, domain)
     from dataclasses import replace
 
     config = replace(base, **overrides)

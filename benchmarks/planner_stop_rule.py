@@ -120,6 +120,10 @@ def measure(env, dynamics, label, settings, args) -> None:
              "random_candidates": "random_target_candidates",
              "extensions_per_round": "extensions_per_round"}
     config = replace(PlannerConfig(), **{names[k]: v for k, v in settings.items() if k in names})
+    if mde is not None:  # the dynamics checkpoint's calibrated d_max (else the domain's), resolved here
+        from focus_drake.learning.thresholds import model_d_max
+
+        config = replace(config, d_max=model_d_max(dynamics, domain))
     load = os.getloadavg()
     print(f"# {label}: {args.scenario}, {len(tasks)} tasks, model {args.model}, MDE {mde_name}, "
           f"max_steps {settings.get('max_steps', 1)}, {config}; load average {load[0]:.2f} "

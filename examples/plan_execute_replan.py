@@ -39,6 +39,7 @@ from focus_drake.learning.mde.config import MDEConfig
 from focus_drake.learning.mde.dataset import MDEDataset
 from focus_drake.learning.mde.estimator import ModelDeviationEstimator
 from focus_drake.learning.trainer import TrainConfig, pretrain
+from focus_drake.learning.thresholds import model_d_max
 from focus_drake.paths import pretrained_dir
 from focus_drake.rope.analytic import AnalyticRopeDynamics
 from focus_drake.planning.rrt import PlannerConfig
@@ -111,7 +112,8 @@ def main(argv=None) -> dict:
     planner = builder.AddNamedSystem("planner", RRTPlannerSystem.from_problem(
         domain, dynamics, mde, problem,
         PlannerConfig(max_extensions=args.max_extensions, time_limit_s=args.plan_seconds,
-                      smoothing_tries=5, random_accepts=False),
+                      smoothing_tries=5, random_accepts=False,
+                      d_max=model_d_max(dynamics, domain)),  # the checkpoint's calibrated d_max
         seed=args.seed, replan_period=0.05))
     executor = builder.AddNamedSystem("executor", PlanExecutor(domain.action_dim, settle_time=1.0))
     # (1 s, the old fixed settle: RopeEnvironment's quasi-static settle, docs/physics.md, is

@@ -146,13 +146,12 @@ def random_accept_nodes(env, problem, models, cfg, seed: int) -> dict:
 
 
 def probe_method(folder: Path, env, problem) -> dict:
-    from focus_drake.learning.thresholds import model_d_max
-    from focus_drake.runs.online.run_folder import frozen_models, iteration_record_path, read_config
+    from focus_drake.runs.online.run_folder import frozen_models, iteration_record_path, run_config
 
-    cfg = read_config(folder)
+    cfg = run_config(folder)  # gamma and d_max: the run's resolved floats
     record = json.loads(iteration_record_path(folder, 0).read_text())
     models = frozen_models(folder, cfg, 0, env.domain)
-    d_max = cfg.d_max if cfg.d_max is not None else model_d_max(models.dynamics, env.domain)
+    d_max = cfg.d_max
     out = {"labels_below_d_max": record["mde"]["labels_below_d_max"], "d_max": d_max,
            "fine_tune_seconds": record["seconds"],
            "dynamics_steps": record.get("dynamics_budget", {}).get("steps"),

@@ -433,7 +433,7 @@ def run_stages(args) -> int:
     models = Models(load_dynamics_checkpoint(dynamics_path(run_dir, last), env.domain),
                     load_mde_checkpoint(mde_path(run_dir, last), env.domain)
                     if mde_path(run_dir, last).exists() else None)
-    metrics = record_episode(env, models, env.tasks()[0], online.config, out / "episode_replay.html",
+    metrics = record_episode(env, models, env.tasks()[0], online.episode_config, out / "episode_replay.html",
                              rng=np.random.default_rng(args.seed))
     outputs[f"episode replay ({scenes['replay']})"] = out / "episode_replay.html"
 

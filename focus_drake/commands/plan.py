@@ -76,14 +76,16 @@ def run(args) -> int:
     tasks = env.tasks()
     from focus_drake.learning.thresholds import describe, resolve_thresholds
 
+    # The thresholds, resolved once here (--d-max, else the model's calibrated, else the
+    # domain's) and passed down as floats: d_max for the planner and the replay's colours.
+    thresholds = resolve_thresholds(models.dynamics, env.domain, d_max=args.d_max, checkpoint=model)
     if models.mde is not None:
-        print(describe(resolve_thresholds(models.dynamics, env.domain, d_max=args.d_max,
-                                          checkpoint=model)))
+        print(describe(thresholds))
     else:  # no d_max to report: without an MDE the planner has no constraint on the model error
         print("no MDE (--mde): the planner trusts the model everywhere (no d_max)")
     cap = {} if args.plan_time_limit is None else {"planner_time_limit_s": args.plan_time_limit}
     cfg = OnlineConfig(pretrained=model, attempts_per_episode=args.attempts, scenario=args.scenario,
-                       d_max=args.d_max, **cap)
+                       gamma=thresholds["gamma"], d_max=thresholds["d_max"], **cap)
     metrics = record_episode(env, models, tasks[args.task], cfg, args.record,
                              rng=np.random.default_rng(args.seed), evaluation=True)
     unit = f" {env.domain.error_unit}" if env.domain.error_unit else ""  # water: fractions

@@ -12,11 +12,13 @@ separate calibration folder) and stores the result in the checkpoint's metadata 
     percentile, d_max_ratio, heldout_transitions, heldout_trajectories, data, heldout_mean,
     heldout_median, heldout_p97, how
 
-Everything that uses a threshold (``adapt``, ``validate``, ``online``, ``plan`` and every caller of
-``focus_drake.planning.rrt.plan`` through the dynamics model it is given) takes the checkpoint's value
-unless a flag overrides it (``--gamma``/``--d-max``), and falls back to the domain's constants for a
-checkpoint written before calibration existed. :func:`resolve_thresholds` returns the values together
-with a sentence saying where each came from, for reports.
+Every command that uses a threshold (``adapt``, ``validate``, ``online``, ``plan``, ``demo``) takes
+the checkpoint's value unless a flag overrides it (``--gamma``/``--d-max``), and falls back to the
+domain's constants for a checkpoint written before calibration existed. :func:`resolve_thresholds`
+applies that rule once, where the run, the validation or the command starts, and returns the values
+together with a sentence saying where each came from, for reports; the floats are passed down (the
+trainer and the planner take them as given and resolve nothing). :func:`model_gamma` and
+:func:`model_d_max` are the same rule without a flag, for scripts that start from a model.
 
 Pure numpy, no Drake, no torch.
 """
@@ -102,14 +104,15 @@ def resolve_thresholds(model, domain, gamma: float | None = None, d_max: float |
 
 
 def model_d_max(dynamics, domain) -> float:
-    """The planner's d_max when none is configured: the dynamics checkpoint's calibrated value, else
-    the domain's. ``dynamics`` may be any object; one without thresholds gives the domain's."""
+    """d_max when none is given (where a script starts): the dynamics checkpoint's calibrated value,
+    else the domain's. ``dynamics`` may be any object; one without thresholds gives the domain's."""
     t = checkpoint_thresholds(dynamics)
     return float(t["d_max"]) if t is not None and t.get("d_max") is not None else float(domain.d_max)
 
 
 def model_gamma(dynamics, domain) -> float:
-    """gamma when none is configured: the checkpoint's calibrated value, else the domain's."""
+    """gamma when none is given (where a script starts): the checkpoint's calibrated value, else the
+    domain's."""
     t = checkpoint_thresholds(dynamics)
     return float(t["gamma"]) if t is not None and t.get("gamma") is not None else float(domain.gamma)
 

@@ -42,7 +42,7 @@ import contextlib
 import copy
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -60,7 +60,6 @@ from focus_drake.learning.rollouts import (
     ragged_rollout, trajectory_examples, usable_mask, valid_steps,
 )
 from focus_drake.learning.symmetry import augment_batch
-from focus_drake.learning.thresholds import model_gamma
 
 WEIGHT_HIST_BINS = 20
 EXAMPLES = ("windows", "trajectories")
@@ -70,8 +69,11 @@ EXAMPLES = ("windows", "trajectories")
 class TrainConfig:
     """Every hyperparameter of one training call (saved with checkpoints and run folders).
 
-    ``gamma=None`` means the model's calibrated gamma (its checkpoint's, see
-    :mod:`focus_drake.learning.thresholds`), or the domain's for a model without one. ``phi`` is a schedule spec for
+    ``gamma``: the FOCUS threshold, a float the caller resolved where its run or command starts
+    (:func:`focus_drake.learning.thresholds.resolve_thresholds`); :func:`fine_tune` refuses None,
+    which only a command's own config uses for "not given" (``--gamma``), and :func:`pretrain`
+    measures its per-epoch records against the domain's gamma when it is None (a model being
+    pre-trained has no calibrated one yet). ``phi`` is a schedule spec for
     :func:`~focus_drake.learning.losses.parse_phi`. ``grad_clip_norm`` clips the global gradient
     norm (None or 0: no clipping); the loss is in the state's units (metres squared for rope),
     whose gradients are small, so the original's 0.01 rarely binds for long.
@@ -314,6 +316,7 @@ class _Trajectories:
 
 def train(model, transitions, method, domain, config, **kwargs) -> "TrainHistory":
     """Train ``model`` in place on ``transitions`` with ``method``; returns the history.
+    ``config.gamma`` must be a float (resolved where the run or command starts).
 
     Keyword arguments: ``validation`` (Transitions evaluated after every epoch, for curves),
     ``callbacks`` (called with each epoch's record, epoch 0 included), ``progress`` (tqdm bar),
@@ -345,8 +348,10 @@ def _train(
         raise ValueError(f"TrainConfig.repeat: must be >= 1, got {config.repeat}")
     if model.domain.name != domain.name:
         raise ValueError(f"model is for domain '{model.domain.name}' but training domain is '{domain.name}'")
-    # None: the model's calibrated gamma (checkpoint), else the domain's
-    gamma = float(model_gamma(model, domain) if config.gamma is None else config.gamma)
+    if config.gamma is None:
+        raise ValueError("TrainConfig.gamma: training needs a float gamma, resolved where the run or "
+                         "command starts (focus_drake.learning.thresholds.resolve_thresholds)")
+    gamma = float(config.gamma)
     phi_fn = parse_phi(config.phi)
     trajectories = config.examples == "trajectories"
     s_all, a_all, ns_all = _tensors(transitions)
@@ -538,9 +543,14 @@ def pretrain(
     frozen = getattr(model, "absolute_layer", None)
     if frozen is not None:
         frozen.weight.requires_grad_(False)
+    # all_data weighs nothing by gamma: it only measures the per-epoch records ("fraction below
+    # gamma"), against the domain's when none is given (the model has no calibrated gamma yet)
+    measured = config if config.gamma is not None else replace(config, gamma=float(domain.gamma))
     try:
-        return train(model, transitions, "all_data", domain, config, validation=validation,
-                     callbacks=callbacks, progress=progress, progress_desc="pre-train")
+        history = train(model, transitions, "all_data", domain, measured, validation=validation,
+                        callbacks=callbacks, progress=progress, progress_desc="pre-train")
+        history.config = config.to_dict()  # the hyperparameters as given
+        return history
     finally:
         if frozen is not None:
             frozen.weight.requires_grad_(True)

@@ -87,7 +87,6 @@ import numpy as np
 
 from focus_drake.checks.fields import load_json
 from focus_drake.domains.base import Domain
-from focus_drake.learning.thresholds import model_d_max
 from focus_drake.planning.mde_inputs import chained_errors, node_previous_errors
 from focus_drake.planning.sampling import default_projection
 from focus_drake.planning.smoothing import shortcut_smooth
@@ -128,8 +127,10 @@ class PlannerConfig:
             original's): the closest to the goal among the nodes the planner added (the root
             only if it added none); "with_root": the closest including the root.
         goal_bias: probability of extending toward the goal (OMPL's default 0.05).
-        d_max: threshold on the predicted model error; None = the dynamics model's calibrated d_max
-            (its checkpoint's, focus_drake.learning.thresholds), else the domain's (rope 0.08, water 0.07).
+        d_max: threshold on the predicted model error, required with an MDE: a float resolved
+            where the run or command starts (focus_drake.learning.thresholds.resolve_thresholds:
+            a flag's, else the dynamics checkpoint's calibrated value, else the domain's). None
+            only for planning without an MDE, where no error is predicted.
         random_accepts: allow random accepts (switch off for evaluation).
         random_accept_prob: probability that an extension ignores the MDE (original: 0.01).
         target_margin: without a ``sample_target``, targets are uniform in the tree's bounding
@@ -183,6 +184,14 @@ class PlannerConfig:
             raise ValueError(
                 "PlannerConfig: invalid " + ", ".join(f"{n}={getattr(self, n)!r}" for n in bad)
             )
+
+    def check_d_max(self, mde) -> None:
+        """A planner with an MDE needs d_max (a float: thresholds are resolved where the run or
+        command starts, not re-derived from the dynamics model here)."""
+        if mde is not None and self.d_max is None:
+            raise ValueError("PlannerConfig.d_max: planning with an MDE needs a float d_max, resolved "
+                             "where the run or command starts "
+                             "(focus_drake.learning.thresholds.resolve_thresholds)")
 
 
 @dataclass
@@ -419,8 +428,8 @@ def plan(
     # Some domains take goal=None to mean their task's default goal (water).
     goal = None if goal is None else np.asarray(goal, dtype=float)
     projection = projection or default_projection(domain)
-    # None: the dynamics checkpoint's calibrated d_max, the domain's for a model without one
-    d_max = model_d_max(dynamics, domain) if config.d_max is None else config.d_max
+    config.check_d_max(mde)
+    d_max = config.d_max
     ref = list(domain.action_reference_indices)
     num_k = config.num_candidates
     stats = PlanStats(extensions_per_round=config.extensions_per_round)

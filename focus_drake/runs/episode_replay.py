@@ -39,7 +39,6 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
     """Run one episode (``focus_drake.runs.online.episode.run_episode``) with Meshcat recording on and
     write the replay to ``out_html``, drawn by ``style``. ``env`` must have been built with a
     Meshcat. Returns the episode's metrics (plus ``replay``: the file)."""
-    from focus_drake.learning.thresholds import model_d_max
     from focus_drake.runs.online.episode import planning_problem, run_episode
     from focus_drake.viz import save_recording
 
@@ -47,7 +46,10 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
     if station.visualizer is None:
         raise RuntimeError("record_episode needs an environment built with a Meshcat")
     meshcat, vis, domain = station.meshcat, station.visualizer, env.domain
-    d_max = cfg.d_max if cfg.d_max is not None else model_d_max(models.dynamics, domain)
+    if cfg.d_max is None:
+        raise ValueError("record_episode: cfg.d_max must be the float the command resolved (its "
+                         "tree is coloured by it; focus_drake.learning.thresholds.resolve_thresholds)")
+    d_max = float(cfg.d_max)
     timed = TimedEnv(env)
     plans = []
 
@@ -154,18 +156,6 @@ def check_recorded_episode(run_dir, episode: int, evaluation_iteration: int | No
     return cfg, metrics, metrics_file, traj_file, plan_file
 
 
-def run_d_max(run_dir, cfg, domain) -> float:
-    """The d_max the run planned with: config.json's resolved thresholds, else the configured
-    one, else the domain's."""
-    try:
-        thresholds = load_json((Path(run_dir) / "config.json").read_text()).get("thresholds") or {}
-    except (OSError, json.JSONDecodeError):
-        thresholds = {}
-    if thresholds.get("d_max") is not None:
-        return float(thresholds["d_max"])
-    return float(cfg.d_max) if cfg.d_max else float(domain.d_max)
-
-
 def replay_recorded_episode(run_dir, episode: int, out_html, meshcat: Meshcat | None = None,
                             evaluation_iteration: int | None = None) -> dict:
     """Replay episode ``episode`` of an online run folder (see the module docstring) into
@@ -176,6 +166,7 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat: Meshcat | 
     ``state_unit``: rope m), the camera and the replay's duration (s)."""
     from focus_drake.data import load_trajectory
     from focus_drake.runs.plan_records import load_episode_plans
+    from focus_drake.runs.online.run_folder import recorded_thresholds
     from focus_drake.domains.registry import make_environment
     from focus_drake.viz import frame_scene, save_recording, start_meshcat
 
@@ -189,7 +180,7 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat: Meshcat | 
     style = replay_style(env)
     task = {t.name: t for t in env.tasks()}[metrics["task"]]  # checked above
     domain, station = env.domain, env.station
-    d_max = run_d_max(run_dir, cfg, domain)
+    d_max = float(recorded_thresholds(run_dir, cfg)["d_max"])  # the d_max the run planned with
     states, actions = traj["states"], traj["actions"]
     attempts = traj.get("attempt", np.zeros(len(actions), np.int64))
 

@@ -87,6 +87,7 @@ class RRTPlannerSystem(LeafSystem):
         self._sample_actions = sample_actions
         self._config = config or PlannerConfig()
         self._config.validate()
+        self._config.check_d_max(mde)  # with an MDE: a float d_max, refused here, not at plan time
         self._seed = int(seed)
         self._plan_kwargs = dict(plan_kwargs or {})
         action_dim = domain.action_dim

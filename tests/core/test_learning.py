@@ -175,7 +175,7 @@ def test_low_initial_error_weights_fixed(source_model, monkeypatch):
 
     monkeypatch.setattr(trainer, "weighted_loss", spy)
     tuned, history = fine_tune(model, target, "low_initial_error", ROPE,
-                               finetune_config(epochs=3, seed=0), in_place=False)
+                               finetune_config(epochs=3, seed=0, gamma=ROPE.gamma), in_place=False)
     assert all(w is not None for w in seen)
     assert set(torch.cat(seen).unique().tolist()) <= {0.0, 1.0}
     # every batch's weights are the initial mask of its transitions: the mean over one epoch
@@ -200,7 +200,7 @@ def test_focus_beats_all_data_on_dst(source_model):
     histories = {}
     for method in ("focus", "all_data", "low_initial_error"):
         tuned, histories[method] = fine_tune(model, train, method, ROPE,
-                                             finetune_config(epochs=20, seed=0), in_place=False)
+                                             finetune_config(epochs=20, seed=0, gamma=ROPE.gamma), in_place=False)
         errors[method] = one_step_errors(tuned, val)[0].mean()
     before = one_step_errors(model, val)[0].mean()
     assert errors["focus"] < 0.5 * errors["all_data"], errors

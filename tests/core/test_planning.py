@@ -220,7 +220,7 @@ def test_lazy_checks_choose_what_checking_every_candidate_chooses(
     goal = middle_point(start) + np.array([0.0, 0.45, 0.0])
     mde = SphereRegionMDE(center=middle_point(start) + np.array([0.0, 0.22, 0.1]), radius=0.15)
     plans = [plan(start, goal, dynamics, mde, feasible, sampler, domain,
-                  PlannerConfig(extensions_per_round=num_e, lazy_checks=lazy,
+                  PlannerConfig(d_max=domain.d_max, extensions_per_round=num_e, lazy_checks=lazy,
                                 random_accept_prob=0.2, max_extensions=400), 3)
              for lazy in (False, True)]
     eager, lazy = plans
@@ -240,7 +240,7 @@ def test_no_edge_above_d_max_without_random_accepts(domain, dynamics, start, fea
     # An untrusted ball right between the start and the goal.
     goal = middle_point(start) + np.array([0.0, 0.45, 0.0])
     mde = SphereRegionMDE(center=middle_point(start) + np.array([0.0, 0.22, 0.1]), radius=0.15)
-    config = PlannerConfig(random_accepts=False, random_accept_prob=0.5, smoothing_tries=25)
+    config = PlannerConfig(d_max=domain.d_max, random_accepts=False, random_accept_prob=0.5, smoothing_tries=25)
     p = plan(start, goal, dynamics, mde, feasible, sampler, domain, config, 0,
              action_norm=per_point_max_norm)
     assert p.stats.mde_rejections > 0  # the region was in the way
@@ -251,7 +251,7 @@ def test_no_edge_above_d_max_without_random_accepts(domain, dynamics, start, fea
     check_plan_consistent(p, start, dynamics, mde, feasible, domain, domain.d_max)
     # The same problem with random accepts on lets some high-error edges in.
     p_on = plan(start, goal, dynamics, mde, feasible, sampler, domain,
-                PlannerConfig(random_accepts=True, random_accept_prob=0.5, smoothing_tries=0), 0)
+                PlannerConfig(d_max=domain.d_max, random_accepts=True, random_accept_prob=0.5, smoothing_tries=0), 0)
     assert p_on.stats.random_accepts > 0
     assert np.any(p_on.tree_errors[1:] >= domain.d_max)
 
@@ -290,10 +290,10 @@ def test_same_seed_same_plan(domain, dynamics, start, feasible, sampler):
     mde = SphereRegionMDE(center=middle_point(start) + np.array([-0.1, 0.15, 0.1]), radius=0.1)
     lo, hi = rope_target_box(WS_LO, WS_HI)
     kwargs = dict(sample_target=make_box_target_sampler(lo, hi), action_norm=per_point_max_norm)
-    a = plan(start, goal, dynamics, mde, feasible, sampler, domain, PlannerConfig(), 7, **kwargs)
-    b = plan(start, goal, dynamics, mde, feasible, sampler, domain, PlannerConfig(),
+    a = plan(start, goal, dynamics, mde, feasible, sampler, domain, PlannerConfig(d_max=domain.d_max), 7, **kwargs)
+    b = plan(start, goal, dynamics, mde, feasible, sampler, domain, PlannerConfig(d_max=domain.d_max),
              np.random.default_rng(7), **kwargs)
-    c = plan(start, goal, dynamics, mde, feasible, sampler, domain, PlannerConfig(), 8, **kwargs)
+    c = plan(start, goal, dynamics, mde, feasible, sampler, domain, PlannerConfig(d_max=domain.d_max), 8, **kwargs)
     np.testing.assert_array_equal(a.actions, b.actions)
     np.testing.assert_array_equal(a.states, b.states)
     np.testing.assert_array_equal(a.tree_states, b.tree_states)
@@ -310,9 +310,9 @@ def test_smoothing_never_longer_or_invalid(domain, dynamics, start, feasible, sa
     for k in range(6):
         goal = middle_point(start) + np.array([0.3, 0.25 * (k - 2.5) / 2.5, 0.15])
         raw = plan(start, goal, dynamics, mde, feasible, sampler, domain,
-                   PlannerConfig(smoothing_tries=0), k)
+                   PlannerConfig(d_max=domain.d_max, smoothing_tries=0), k)
         smooth = plan(start, goal, dynamics, mde, feasible, sampler, domain,
-                      PlannerConfig(smoothing_tries=25), k, action_norm=per_point_max_norm)
+                      PlannerConfig(d_max=domain.d_max, smoothing_tries=25), k, action_norm=per_point_max_norm)
         # Smoothing runs after tree growth on the same stream: the raw path is the same.
         np.testing.assert_array_equal(raw.tree_states, smooth.tree_states)
         assert smooth.stats.unsmoothed_length == raw.num_actions
@@ -416,7 +416,7 @@ def test_plan_round_trips_through_npz(tmp_path, domain, dynamics, start, feasibl
 
     goal = middle_point(start) + np.array([0.2, 0.0, 0.2])
     p = plan(start, goal, dynamics, SphereRegionMDE([5, 5, 5], 0.1), feasible, sampler, domain,
-             PlannerConfig(), 4)
+             PlannerConfig(d_max=domain.d_max), 4)
     p.save(tmp_path / "plan.npz")
     q = Plan.load(tmp_path / "plan.npz")
     for name in Plan._ARRAYS + ("goal",):

@@ -6,6 +6,7 @@ Data: the toy linear rope of tests/support/toy_data.py (tests only, not the simu
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -86,9 +87,15 @@ def test_pretrain_calibrates_stores_and_fine_tuning_keeps_thresholds(tmp_path):
     _, val = split_by_trajectory(load_folders([src]), 0.3, seed=0)
     e, _ = one_step_errors(loaded, val)
     assert t["gamma"] == pytest.approx(np.percentile(e, 90), rel=1e-5)
-    # fine-tuning uses the checkpoint's gamma and the fine-tuned checkpoint keeps the thresholds
+    # the checkpoint's gamma, resolved by the caller, is what fine-tuning uses; the trainer
+    # resolves nothing (gamma None is refused) and the fine-tuned checkpoint keeps the thresholds
+    with pytest.raises(ValueError, match="TrainConfig.gamma"):
+        fine_tune(loaded, toy_transitions(3, n_traj=3, steps=10), "focus", ROPE,
+                  finetune_config(epochs=1), in_place=False)
+    gamma = resolve_thresholds(loaded, ROPE)["gamma"]
+    assert gamma == t["gamma"]
     tuned, hist = fine_tune(loaded, toy_transitions(3, n_traj=3, steps=10), "focus", ROPE,
-                            finetune_config(epochs=1), in_place=False)
+                            finetune_config(epochs=1, gamma=gamma), in_place=False)
     assert hist.gamma == pytest.approx(t["gamma"])
     save_dynamics(tuned, tmp_path / "f.pt", {"method": "focus"})
     assert load_dynamics(tmp_path / "f.pt").thresholds["gamma"] == pytest.approx(t["gamma"])
@@ -161,8 +168,9 @@ def test_model_names_resolve_to_the_pretrained_folder(tmp_path, monkeypatch):
     assert paths.default_pretrained("water") == "source_watering"
 
 
-def test_planner_uses_the_checkpoint_d_max():
-    """plan() without a configured d_max takes the dynamics model's calibrated one."""
+def test_planner_uses_the_d_max_it_is_given():
+    """plan() with an MDE needs a float d_max (the caller resolves the checkpoint's calibrated
+    one, model_d_max) and re-derives nothing from the dynamics model."""
     from focus_drake.planning.rrt import PlannerConfig, plan
 
     model = DynamicsModel(ROPE, DynamicsConfig(**TINY))
@@ -181,11 +189,19 @@ def test_planner_uses_the_checkpoint_d_max():
     cfg = PlannerConfig(max_extensions=20, num_candidates=4, random_accepts=False, smoothing_tries=0)
     goal = start[3 * 12:3 * 12 + 3] + np.array([5.0, 0, 0])  # unreachable
     feasible = None
+    with pytest.raises(ValueError, match="PlannerConfig.d_max"):
+        plan(start, goal, model, ConstantMDE(), feasible, sample, ROPE, cfg, np.random.default_rng(0))
     model.thresholds = {"gamma": 0.2, "d_max": 0.1}
-    wide = plan(start, goal, model, ConstantMDE(), feasible, sample, ROPE, cfg, np.random.default_rng(0))
+    wide = plan(start, goal, model, ConstantMDE(), feasible, sample, ROPE,
+                replace(cfg, d_max=model_d_max(model, ROPE)), np.random.default_rng(0))
     model.thresholds = {"gamma": 0.02, "d_max": 0.01}
-    tight = plan(start, goal, model, ConstantMDE(), feasible, sample, ROPE, cfg, np.random.default_rng(0))
+    tight = plan(start, goal, model, ConstantMDE(), feasible, sample, ROPE,
+                 replace(cfg, d_max=model_d_max(model, ROPE)), np.random.default_rng(0))
     assert wide.stats.tree_size > 1 and tight.stats.tree_size == 1
+    # the thresholds the model carries do not matter once d_max is given
+    again = plan(start, goal, model, ConstantMDE(), feasible, sample, ROPE, replace(cfg, d_max=0.1),
+                 np.random.default_rng(0))
+    assert again.stats.tree_size == wide.stats.tree_size
 
 
 # -- levers -----------------------------------------------------------------------------------
@@ -237,7 +253,7 @@ def test_absolute_inputs_are_frozen_in_pretraining_and_train_when_fine_tuning():
     assert model.absolute_layer.weight.requires_grad
     assert model.flops_per_transition() == 2 * (87 * 32 + 32 * 32 + 32 * 81) + 2 * 5 * 32
     tuned, _ = fine_tune(model, toy_transitions(1, n_traj=3, steps=10, follow=0.8), "all_data", ROPE,
-                         finetune_config(epochs=1), in_place=False)
+                         finetune_config(epochs=1, gamma=ROPE.gamma), in_place=False)
     assert torch.count_nonzero(tuned.absolute_layer.weight) > 0
     with pytest.raises(ValueError, match="needs frame 'gripper'"):
         DynamicsConfig(absolute_inputs=True)

@@ -161,14 +161,14 @@ def test_repeat_shows_every_example_repeat_times_per_epoch(source_model, monkeyp
         return out
 
     monkeypatch.setattr(trainer._Trajectories, "batch", spy)
-    cfg = finetune_config(epochs=2, batch_size=5, examples="trajectories", repeat=3)
+    cfg = finetune_config(epochs=2, batch_size=5, examples="trajectories", repeat=3, gamma=ROPE.gamma)
     _, history = fine_tune(source_model, tr, "all_data", ROPE, cfg, in_place=False)
     # ceil(4 examples x 3 / 5) = 3 optimiser steps per epoch
     assert history.steps == 2 * math.ceil(4 * 3 / 5)
     rows = torch.cat(seen).tolist()
     assert len(rows) == 2 * 12 and all(rows.count(k) == 6 for k in range(4))
     # windows: the same arithmetic over transitions
-    cfg = finetune_config(epochs=2, batch_size=32, repeat=4)
+    cfg = finetune_config(epochs=2, batch_size=32, repeat=4, gamma=ROPE.gamma)
     _, history = fine_tune(source_model, tr, "focus", ROPE, cfg, in_place=False)
     assert history.steps == 2 * math.ceil(len(tr) * 4 / 32)
 

@@ -25,7 +25,7 @@ MDE = SphereRegionMDE(center=START[:75].reshape(25, 3)[12] + [0.1, 0.1, 0.1], ra
 
 
 def make_planner(**kwargs):
-    return RRTPlannerSystem(DOMAIN, DYNAMICS, MDE, FEASIBLE, SAMPLER, PlannerConfig(), seed=5,
+    return RRTPlannerSystem(DOMAIN, DYNAMICS, MDE, FEASIBLE, SAMPLER, PlannerConfig(d_max=DOMAIN.d_max), seed=5,
                             plan_kwargs={"action_norm": per_point_max_norm}, **kwargs)
 
 
@@ -42,7 +42,7 @@ def test_planner_output_equals_direct_plan_call():
     assert before.num_actions == 0 and before.serial == 0
     returned = planner.plan_now(context)
     output = planner.GetOutputPort("plan").Eval(context)
-    direct = plan(START, GOAL, DYNAMICS, MDE, FEASIBLE, SAMPLER, DOMAIN, PlannerConfig(),
+    direct = plan(START, GOAL, DYNAMICS, MDE, FEASIBLE, SAMPLER, DOMAIN, PlannerConfig(d_max=DOMAIN.d_max),
                   np.random.default_rng((5, 1)), action_norm=per_point_max_norm)
     assert output.serial == returned.serial == 1
     assert output.reached_goal and direct.reached_goal
@@ -53,7 +53,7 @@ def test_planner_output_equals_direct_plan_call():
     assert second.serial == 2
     np.testing.assert_array_equal(
         second.tree_states,
-        plan(START, GOAL, DYNAMICS, MDE, FEASIBLE, SAMPLER, DOMAIN, PlannerConfig(),
+        plan(START, GOAL, DYNAMICS, MDE, FEASIBLE, SAMPLER, DOMAIN, PlannerConfig(d_max=DOMAIN.d_max),
              planner.rng_for(2), action_norm=per_point_max_norm).tree_states)
 
 

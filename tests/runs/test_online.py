@@ -367,7 +367,10 @@ def test_recorded_episode_replay(pretrained, tmp_path):
     from focus_drake.viz import start_meshcat
 
     env = make_environment("source_rope", meshcat=start_meshcat())
+    from focus_drake.runs.online.run_folder import run_thresholds, with_thresholds
+
     cfg = tiny_config(pretrained, attempts_per_episode=1)
+    cfg = with_thresholds(cfg, run_thresholds(cfg))  # as a command resolves them when it starts
     metrics = record_episode(env, Models(_load_dynamics(pretrained, env.domain)), env.tasks()[0], cfg,
                              tmp_path / "episode.html", rng=np.random.default_rng(0))
     html = (tmp_path / "episode.html").read_text()

@@ -36,7 +36,8 @@ def test_phi_step_offset_moves_the_focus_schedule(pretrained):  # noqa: F811
     for pa, pb in zip(a.parameters(), b.parameters()):
         assert torch.allclose(pa, pb, atol=1e-6)
     with pytest.raises(ValueError, match="phi_step_offset"):
-        fine_tune(model, data, "focus", model.domain, TrainConfig(epochs=1, phi_step_offset=-1), in_place=False)
+        fine_tune(model, data, "focus", model.domain, TrainConfig(epochs=1, phi_step_offset=-1, gamma=0.02),
+                  in_place=False)
 
 
 @pytest.fixture(scope="module")

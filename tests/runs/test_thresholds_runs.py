@@ -43,6 +43,47 @@ def test_online_run_records_thresholds_and_defaults_to_the_shipped_model(tmp_pat
     assert legacy.gamma is None and legacy.d_max is None
 
 
+def test_a_run_resolves_its_thresholds_once_and_its_consumers_read_them(tmp_path, monkeypatch):
+    """The episodes, fine-tunes, evaluation and replays of a run take gamma / d_max as floats
+    from config.json's "thresholds" (run_config); the recorded "config" keeps None (what
+    --resume compares); a folder from before "thresholds" resolves them from its pre-trained
+    checkpoint by the same rule."""
+    import focus_drake.paths as paths
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.episode import closed_loop_deviation
+    from focus_drake.runs.online.loop import OnlineRun
+    from focus_drake.runs.online.run_folder import read_config, run_config
+
+    folder = tmp_path / "pretrained"
+    folder.mkdir()
+    monkeypatch.setattr(paths, "pretrained_dir", lambda: folder)
+    model = DynamicsModel(ROPE, DynamicsConfig(**TINY))
+    model.thresholds = calibrate(np.linspace(0.0, 0.1, 101), ROPE)
+    save_dynamics(model, folder / "source_rope.pt")
+    run_dir = tmp_path / "run"
+    run = OnlineRun(run_dir, OnlineConfig(scenario="source_rope", iterations=1))
+    cfg = run_config(run_dir)
+    assert cfg.gamma == pytest.approx(0.097) and cfg.d_max == pytest.approx(0.0485)
+    assert closed_loop_deviation(cfg) == cfg.gamma
+    assert (run.episode_config.gamma, run.episode_config.d_max) == (cfg.gamma, cfg.d_max)
+    assert read_config(run_dir).gamma is None and read_config(run_dir).d_max is None
+    assert run.config == read_config(run_dir)
+    # the recorded values, not the checkpoint's now (a checkpoint re-calibrated since)
+    model.thresholds = calibrate(np.linspace(0.0, 0.2, 101), ROPE)
+    save_dynamics(model, folder / "source_rope.pt")
+    assert run_config(run_dir).gamma == pytest.approx(0.097)
+    # a folder written before "thresholds" was recorded: the same rule, from its checkpoint
+    record = json.loads((run_dir / "config.json").read_text())
+    record.pop("thresholds")
+    (run_dir / "config.json").write_text(json.dumps(record))
+    assert run_config(run_dir).gamma == pytest.approx(0.194)
+    resumed = OnlineRun(run_dir, resume=True)
+    assert resumed.config == read_config(run_dir) and resumed.config.gamma is None
+    assert resumed.episode_config.d_max == pytest.approx(0.097)
+    with pytest.raises(ValueError, match="OnlineConfig.gamma"):
+        closed_loop_deviation(read_config(run_dir))
+
+
 def test_gamma_or_d_max_zero_is_refused_not_read_as_the_default(tmp_path, capsys):
     """None means "not given"; an explicit 0 is a value, and out of range (was: silently the
     checkpoint's value)."""

@@ -111,7 +111,9 @@ class OnlineConfig:
     planner_smoothing_tries: int = 25
     planner_max_steps: int = 1  # a sampled action is applied for U{1..max_steps} model steps
     # None: the pre-trained checkpoint's calibrated d_max (the domain's for an old checkpoint);
-    # resolved once per run and recorded in config.json ("thresholds") and report.txt
+    # resolved once when the run starts and recorded in config.json ("thresholds") and
+    # report.txt; the run's episodes and fine-tunes get it as a float (run_folder.run_config)
+    # while config.json's "config" keeps None (what --resume compares)
     d_max: float | None = None
     # dynamics fine-tuning, on all data so far (docs/online.md "The fine-tune"): epochs at
     # iteration i = int(dynamics_epochs + i * dynamics_epochs_per_iteration), each over the data
@@ -132,7 +134,7 @@ class OnlineConfig:
     # FOCUS's step counter j: "fine_tune" restarts it at 0 in every iteration's fine-tune (the
     # original code); "global" counts every fine-tuning step of the run (the paper's "global step")
     phi_counter: str = "fine_tune"
-    gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (as d_max)
+    gamma: float | None = None  # None: the pre-trained checkpoint's calibrated gamma (resolved as d_max)
     # execution: "open_loop" runs a plan's first max_actions_per_plan actions, then replans (the
     # original); "closed_loop" replans after every closed_loop_every actions, or as soon as the
     # observed state is more than closed_loop_deviation from the plan (None: the run's gamma),
@@ -290,7 +292,7 @@ def planner_config(cfg: OnlineConfig, evaluation: bool = False, time_limit_s: fl
         closest_node=cfg.planner_closest_node,
         random_accepts=cfg.planner_random_accepts and not evaluation,
         smoothing_tries=cfg.planner_smoothing_tries,
-        d_max=cfg.d_max,  # None: the dynamics checkpoint's calibrated d_max (planning.rrt.plan)
+        d_max=cfg.d_max,  # the run's resolved float (run_folder.run_config); needed with an MDE
     )
 
 

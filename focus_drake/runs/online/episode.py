@@ -82,6 +82,10 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
     ``cfg.empty_plan``: ``"recovery"`` executes one random feasible action instead (the
     original's random recovery policy, see :func:`recovery_plan`); ``"use_attempt"`` (the rule
     before issue 25) executes nothing and the attempt is used up.
+
+    ``cfg.gamma`` and ``cfg.d_max`` are the thresholds as floats, resolved where the run or the
+    command started (a run folder's: :func:`focus_drake.runs.online.run_folder.run_config`); the
+    planner needs d_max with an MDE, closed-loop execution gamma.
     """
     from focus_drake.planning.rrt import plan as rrt_plan
 
@@ -98,7 +102,7 @@ def run_episode(env, models: Models, task, rng: np.random.Generator, cfg: Online
     if cfg.execution == "closed_loop":
         per_plan = min(cfg.closed_loop_every, cfg.max_actions_per_plan)
         max_plans = -(-budget // per_plan)
-        deviation_limit = closed_loop_deviation(cfg, models)
+        deviation_limit = closed_loop_deviation(cfg)
     else:
         per_plan, max_plans, deviation_limit = cfg.max_actions_per_plan, cfg.attempts_per_episode, None
     for attempt in range(max_plans):
@@ -197,16 +201,16 @@ def recovery_plan(state, dynamics, problem: PlanningProblem, domain, rng, num_ca
                 goal=None)
 
 
-def closed_loop_deviation(cfg: OnlineConfig, models: Models) -> float:
+def closed_loop_deviation(cfg: OnlineConfig) -> float:
     """The deviation from the plan that makes closed-loop execution replan: the configured
-    value, else the run's gamma (the flag's, else the dynamics checkpoint's calibrated one)."""
+    value, else the run's gamma (a float: resolved where the run or command starts,
+    focus_drake.runs.online.run_folder.run_config)."""
     if cfg.closed_loop_deviation is not None:
         return float(cfg.closed_loop_deviation)
-    if cfg.gamma is not None:
-        return float(cfg.gamma)
-    from focus_drake.learning.thresholds import model_gamma
-
-    return float(model_gamma(models.dynamics, models.dynamics.domain))
+    if cfg.gamma is None:
+        raise ValueError("OnlineConfig.gamma: closed-loop execution needs the run's gamma as a float "
+                         "(resolved where the run or command starts)")
+    return float(cfg.gamma)
 
 
 def online_episode(env, models: Models, tasks, problem: PlanningProblem, cfg: OnlineConfig, k: int):

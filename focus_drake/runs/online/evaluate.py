@@ -14,7 +14,7 @@ from focus_drake.runs.online.run_folder import (
     finished_iterations,
     frozen_models,
     iteration_record_path,
-    read_config,
+    run_config,
 )
 from focus_drake.runs.online.workers import EpisodePool, _check_workers
 from focus_drake.threads import use_thread_policy
@@ -31,7 +31,7 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
     models fine-tuned after online iteration i. ``workers`` > 1 runs the episodes in worker
     processes (same results; this process writes every file). Returns the episode rows."""
     run_dir = Path(run_dir)
-    cfg = read_config(run_dir)
+    cfg = run_config(run_dir)  # gamma and d_max: the run's resolved floats
     done_its = finished_iterations(run_dir, cfg)
     missing = [i for i in iterations or [] if i not in done_its]
     if missing:  # before anything is built or written

@@ -18,7 +18,7 @@ from focus_drake.runs.online.run_folder import (
     iteration_record_path,
     mde_path,
     phi_steps_before,
-    read_config,
+    run_config,
 )
 from focus_drake.threads import use_thread_policy
 
@@ -28,11 +28,10 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json."""
     from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
-    from focus_drake.learning.thresholds import model_d_max, model_gamma
     from focus_drake.learning.trainer import fine_tune
 
     run_dir = Path(run_dir)
-    cfg = read_config(run_dir)
+    cfg = run_config(run_dir)  # gamma and d_max: the run's resolved floats
     use_thread_policy(cfg.torch_threads)
     t0 = time.time()
     n_episodes = (iteration + 1) * cfg.episodes_per_iteration
@@ -40,9 +39,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     prev = dynamics_path(run_dir, iteration - 1) if iteration > 0 else Path(cfg.pretrained)
     model = load_dynamics_checkpoint(prev, None)
     domain = model.domain
-    # every fine-tuned checkpoint carries the pre-trained model's calibrated thresholds
-    gamma = model_gamma(model, domain) if cfg.gamma is None else cfg.gamma
-    d_max = model_d_max(model, domain) if cfg.d_max is None else cfg.d_max
+    gamma, d_max = cfg.gamma, cfg.d_max
     record = {"iteration": iteration, "episodes": n_episodes,
               "transitions": 0 if transitions is None else len(transitions)}
     if transitions is not None:

@@ -34,9 +34,11 @@ from focus_drake.runs.online.run_folder import (
     _paths,
     read_config,
     read_episode_rows,
+    recorded_thresholds,
     resume_differences,
     run_thresholds,
     thresholds_line,
+    with_thresholds,
 )
 from focus_drake.runs.online.workers import EpisodePool, _check_workers
 from focus_drake.threads import use_thread_policy
@@ -56,6 +58,7 @@ class OnlineRun:
     def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
         self.run_dir = Path(run_dir)
         self._env = env
+        self._thresholds = None
         check_folder_kind(self.run_dir, "online run", "run_dir")  # not into a dataset's folder
         if resume and not (self.run_dir / "config.json").exists():
             read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
@@ -106,6 +109,15 @@ class OnlineRun:
         record["config"]["iterations"] = iterations
         atomic_write_json(cfg_path, record)
         self.config = read_config(self.run_dir)
+
+    @property
+    def episode_config(self) -> OnlineConfig:
+        """The run's settings with its thresholds as floats (config.json's "thresholds", resolved
+        when the run started): what its episodes plan with. ``config`` is the settings as
+        recorded (gamma / d_max None: not given), which a resume compares."""
+        if self._thresholds is None:
+            self._thresholds = recorded_thresholds(self.run_dir, self.config)
+        return with_thresholds(self.config, self._thresholds)
 
     @property
     def env(self):
@@ -215,7 +227,7 @@ class OnlineRun:
         return self.summary()
 
     def _episode(self, env, models, tasks, problem, k, iteration):
-        traj, metrics, plans = online_episode(env, models, tasks, problem, self.config, k)
+        traj, metrics, plans = online_episode(env, models, tasks, problem, self.episode_config, k)
         self._write_episode(k, iteration, traj, metrics, plans, env.domain)
 
     def _write_episode(self, k, iteration, traj, metrics, plans, domain):

@@ -4,6 +4,7 @@ checking a folder belongs to a configuration.
 Part of the package :mod:`focus_drake.runs.online`."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from focus_drake.checks.fields import load_json
@@ -134,12 +135,41 @@ def thresholds_line(run_dir) -> str:
 
 def run_thresholds(cfg: OnlineConfig) -> dict:
     """gamma and d_max of a run with where each came from (flag / checkpoint / domain default);
-    written to config.json when the run starts."""
+    written to config.json when the run starts (the one read of the pre-trained checkpoint for
+    them)."""
     from focus_drake.learning.thresholds import resolve_thresholds
 
     model = load_dynamics_checkpoint(cfg.pretrained, None)
     return resolve_thresholds(model, model.domain, gamma=cfg.gamma, d_max=cfg.d_max,
                               checkpoint=str(cfg.pretrained))
+
+
+def recorded_thresholds(run_dir, cfg: OnlineConfig | None = None) -> dict:
+    """The thresholds a run resolved when it started: config.json's ``"thresholds"``; a folder
+    written before they were recorded resolves them now by the same rule (:func:`run_thresholds`:
+    the flags', else the pre-trained checkpoint's, else the domain's), as its consumers did."""
+    path = Path(run_dir) / "config.json"
+    try:
+        t = load_json(path.read_text()).get("thresholds")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        t = None
+    if isinstance(t, dict) and t.get("gamma") is not None and t.get("d_max") is not None:
+        return t
+    return run_thresholds(cfg or read_config(run_dir))
+
+
+def with_thresholds(cfg: OnlineConfig, thresholds: dict) -> OnlineConfig:
+    """``cfg`` with gamma and d_max the run's resolved floats: the settings its episodes and
+    fine-tunes use. Never written back: config.json keeps the settings as given (None: not
+    given), which ``--resume`` compares."""
+    return replace(cfg, gamma=float(thresholds["gamma"]), d_max=float(thresholds["d_max"]))
+
+
+def run_config(run_dir) -> OnlineConfig:
+    """A run's settings with its resolved thresholds (:func:`with_thresholds`), for the code that
+    plans and fine-tunes; :func:`read_config` gives the recorded settings."""
+    cfg = read_config(run_dir)
+    return with_thresholds(cfg, recorded_thresholds(run_dir, cfg))
 
 
 def check_run_folder(run_dir, cfg: OnlineConfig) -> None:

@@ -7,7 +7,7 @@ import os
 
 from focus_drake.errors import InputError
 from focus_drake.runs.online.episode import eval_episode, online_episode, planning_problem
-from focus_drake.runs.online.run_folder import frozen_models, models_for_iteration, read_config
+from focus_drake.runs.online.run_folder import frozen_models, models_for_iteration, run_config
 from focus_drake.threads import use_thread_policy
 
 
@@ -87,7 +87,7 @@ def _episode_worker_job(job):
     kind, run_dir, iteration, k = job[:4]
     env = _WORKER["env"]
     if run_dir not in _WORKER["configs"]:
-        cfg = read_config(run_dir)
+        cfg = run_config(run_dir)  # gamma and d_max: the run's resolved floats
         _WORKER["configs"][run_dir] = (cfg, env.tasks(), planning_problem(env, cfg.planner_max_steps))
     cfg, tasks, problem = _WORKER["configs"][run_dir]
     key = (kind, run_dir, iteration)
