@@ -400,7 +400,26 @@ def read_manifest(folder: Path) -> dict:
         raise DataError(f"corrupt manifest {path}: {exc}") from exc
     if not isinstance(manifest, dict):
         raise DataError(f"corrupt manifest {path}: expected a JSON object, got {type(manifest).__name__}")
+    for field, types in MANIFEST_FIELDS.items():
+        value = manifest.get(field)
+        if value is not None and (not isinstance(value, types) or isinstance(value, bool) and bool not in types):
+            raise DataError(f"{path}: field '{field}': expected {_MANIFEST_TYPE_NAMES[types]}, got "
+                            f"{type(value).__name__} {json.dumps(value)[:40]}; not the manifest "
+                            "collect wrote (collect the dataset again)")
     return manifest
+
+
+# The fields of manifest.json that are read back, by type (absent or null: not recorded, as
+# in older manifests). A hand edit of another type was a traceback where it was read (issue 30:
+# "scenario_yaml": 5 in collect --resume, "domain_parameters": "x" in pretrain).
+MANIFEST_FIELDS = {
+    "complete": (bool,), "domain": (str,), "domain_parameters": (dict,), "scenario": (str,),
+    "scenario_name": (str,), "scenario_yaml": (str,), "scenario_hash": (str,), "seed": (int,),
+    "actions_per_trajectory": (int,), "trajectories": (int,), "requested_trajectories": (int,),
+    "transitions": (int,), "contact_transitions": (int,), "files": (dict,), "versions": (dict,),
+}
+_MANIFEST_TYPE_NAMES = {(bool,): "true or false", (str,): "a string", (dict,): "a mapping",
+                        (int,): "an integer"}
 
 
 def package_versions() -> dict[str, str]:

@@ -59,11 +59,24 @@ def resolve_scenario_path(path: str | Path) -> Path:
     candidate = Path(path)
     if candidate.exists():
         return candidate
+    if _in_link_loop(candidate):
+        raise FileNotFoundError(f"scenario file {path}: a loop of symbolic links (ELOOP)")
     for name in (candidate.name, candidate.name + ".yaml"):
         shipped = scenarios_dir() / name
         if shipped.exists():
             return shipped
     raise FileNotFoundError(f"scenario file not found: {path}")
+
+
+def _in_link_loop(path: Path) -> bool:
+    import errno
+    import os
+
+    try:
+        os.stat(path)
+    except OSError as exc:
+        return exc.errno == errno.ELOOP
+    return False
 
 
 PRETRAINED_FOLDER = "pretrained"

@@ -117,6 +117,33 @@ def check_finite_numbers(args) -> None:
 
 
 # --- paths -----------------------------------------------------------------------------------
+def link_loop_error(name: str, path) -> InputError | None:
+    """An InputError when ``path`` (or a folder on the way to it) is a loop of symbolic links,
+    else None. Without it a loop read as "not found", "exists and is not a folder" or a
+    traceback (issue 30), and a checkpoint written to ``--out LOOP`` replaced the link."""
+    import errno
+
+    try:
+        os.stat(path)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return InputError(f"{name} {path}: a loop of symbolic links ({os.strerror(errno.ELOOP)}, "
+                              "ELOOP); fix the link or give another path")
+    except (TypeError, ValueError):  # not a path (a NUL byte, ...): the flag's own check says
+        pass
+    return None
+
+
+def check_no_link_loops(args) -> None:
+    """No text value of the command line (each may be a path) a loop of symbolic links."""
+    for dest, value in vars(args).items():
+        for item in value if isinstance(value, (list, tuple)) else [value]:
+            if isinstance(item, (str, Path)) and str(item):
+                err = link_loop_error(flag(dest), item)
+                if err is not None:
+                    raise err
+
+
 def _nearest_existing(path: Path) -> Path:
     p = path.absolute()
     while not p.exists() and p != p.parent:
@@ -148,6 +175,22 @@ def check_output_folder(name: str, path) -> None:
             raise OutputPathError(f"{name} {path}: the folder is not writable")
         return
     _check_parent(name, path, p.parent)
+
+
+def check_writable_folders(name: str, root, subfolders) -> None:
+    """Each existing folder of ``root`` a command will write in (``root`` itself for ".")
+    writable, before any work: a read-only mount or an immutable ``models/`` was one line only
+    after an episode had run (issue 30), or after the scene was built."""
+    for sub in subfolders:
+        p = Path(root) / sub
+        if p.is_dir() and not os.access(p, os.W_OK | os.X_OK):
+            try:
+                read_only = bool(os.statvfs(p).f_flag & os.ST_RDONLY)
+            except OSError:
+                read_only = False
+            why = ("on a read-only file system (EROFS)" if read_only else
+                   "not writable (permission denied, or immutable: lsattr -d)")
+            raise OutputPathError(f"{name} {root}: {p} is {why}; the command writes there")
 
 
 def _check_parent(name, path, parent: Path) -> None:

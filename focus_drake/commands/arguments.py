@@ -33,16 +33,22 @@ from focus_drake.checks.inputs import (
     check_finite_numbers,
     check_hidden,
     check_input_file,
+    check_no_link_loops,
     check_number,
     check_online_config,
     check_output_file,
     check_output_folder,
     check_phi,
+    check_writable_folders,
     check_port_free,
     check_scenario,
     flag,
     format_numbers,
 )
+
+
+# The folders of an online run that a resumed run writes in.
+RUN_FOLDERS = (".", "data", "episodes", "plans", "models", "iterations")
 
 
 def check_int_list(name: str, value) -> None:
@@ -67,6 +73,7 @@ def check_args(args) -> None:
     """Check a parsed command line (``args.verb`` says which) before the verb runs."""
     verb = getattr(args, "verb", None)
     check_finite_numbers(args)
+    check_no_link_loops(args)
     rules = {**FLAG_RULES, **VERB_RULES.get(verb, {})}
     online_fields = set()
     if verb in ("online", "sweep"):
@@ -90,6 +97,9 @@ def _collect(args):
 
     check_output_folder("--out", args.out)
     check_folder_kind(args.out, "dataset", "--out")  # not into an online run's folder
+    from focus_drake.data import read_manifest
+
+    read_manifest(args.out)  # its fields' types, before the scene is built
     check_output_file("--record", args.record)
     check_scenario("--scenario", args.scenario)
 
@@ -109,17 +119,36 @@ def _view(args):
         from focus_drake.runs.episode_replay import check_recorded_episode
 
         try:
-            check_recorded_episode(args.run, args.episode, args.eval_iteration)
+            cfg, _, _, traj_file, plan_file = check_recorded_episode(args.run, args.episode,
+                                                                     args.eval_iteration)
         except MissingInputError as exc:
             which = (f"--episode {args.episode}" if args.eval_iteration is None else
                      f"--eval-iteration {args.eval_iteration} --episode {args.episode}")
             raise MissingInputError(f"{which}: {exc}") from None
+        from focus_drake.runs.online.records import check_run_records
+
+        check_run_records(args.run, cfg)
+        _check_replay_files(traj_file, plan_file)
     elif args.scenario is None:
         raise InputError("give --scenario (a scene) or --run DIR --episode N")
     else:
         if args.eval_iteration is not None or args.episode is not None:
             raise InputError("--episode / --eval-iteration replay an episode of --run DIR")
         check_scenario("--scenario", args.scenario)
+
+
+def _check_replay_files(traj_file, plan_file) -> None:
+    """The recorded trajectory and plans of an episode to replay read in full (a truncated
+    file is refused here, before Meshcat starts, not after)."""
+    from focus_drake.data import load_trajectory
+    from focus_drake.runs.plan_records import load_episode_plans
+
+    for path, load in ((traj_file, load_trajectory), (plan_file, load_episode_plans)):
+        try:
+            load(path)  # a damaged file: DataError naming it (read_npz)
+        except (KeyError, ValueError, IndexError) as exc:  # a readable zip of other arrays
+            raise InputError(f"{path}: not a recorded episode's file ({type(exc).__name__}: "
+                             f"{exc}); it cannot be replayed") from None
 
 
 def _pretrain(args):
@@ -238,6 +267,10 @@ def _online(args):
             raise InputError(f"{differs}: the run in {args.run} keeps the settings of its config.json "
                              "(a larger --iterations extends it); start a new run for other settings")
         _checked_online_config(args, base, Path(args.run) / "config.json")
+        from focus_drake.runs.online.records import check_run_records
+
+        check_run_records(args.run, base)  # every record and trajectory, before any episode
+        check_writable_folders("--run", args.run, RUN_FOLDERS)
     else:
         if (Path(args.run) / "config.json").exists():
             raise InputError(f"--run {args.run}: already holds a run; pass --resume to continue it "
@@ -280,6 +313,10 @@ def _evaluate(args):
             raise InputError(f"--run: {same} and {run} are the same run, given twice (its episodes "
                              "would count twice); give each run once")
         cfg = read_config(run)
+        from focus_drake.runs.online.records import check_run_records
+
+        check_run_records(run, cfg)
+        check_writable_folders("--run", run, (".", "evaluation"))  # its evaluation/ files
         # One row per method and iteration pools the runs: of one scenario (and domain) only.
         first = first or (run, cfg.scenario, _scenario_key(cfg.scenario))
         if _scenario_key(cfg.scenario) != first[2]:

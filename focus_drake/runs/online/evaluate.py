@@ -10,6 +10,7 @@ from focus_drake.checks.fields import load_json
 from focus_drake.data import atomic_save_npz, atomic_write_json
 from focus_drake.runs.online.episode import eval_episode, planning_problem
 from focus_drake.runs.online.config import RunError
+from focus_drake.runs.online.records import read_episode, read_iteration
 from focus_drake.runs.online.run_folder import (
     finished_iterations,
     frozen_models,
@@ -60,11 +61,11 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
         for e in range(episodes_per_iteration):
             path = out / f"eval_{it:03d}_{e:03d}.json"
             if path.exists():
-                results[it, e] = load_json(path.read_text())
+                results[it, e] = read_episode(path)
                 if bar is not None:
                     bar.update(1)
     todo = [(it, e) for it in its for e in range(episodes_per_iteration) if (it, e) not in results]
-    records = {it: load_json(iteration_record_path(run_dir, it).read_text()) for it in its}
+    records = {it: read_iteration(iteration_record_path(run_dir, it)) for it in its}
 
     def finished(it, e, traj, metrics, plans, domain):
         from focus_drake.runs.plan_records import save_plans

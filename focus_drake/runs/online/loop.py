@@ -23,6 +23,7 @@ from focus_drake.locks import FolderLock
 from focus_drake.runs.online.config import OnlineConfig, RunError, default_pretrained_for
 from focus_drake.runs.online.episode import online_episode, planning_problem
 from focus_drake.runs.online.finetune import _background_finetune, finetune_iteration
+from focus_drake.runs.online.records import read_iteration
 from focus_drake.runs.online.run_folder import (
     check_run_folder,
     completed_episodes,
@@ -279,7 +280,7 @@ class OnlineRun:
             write_csv(rows, self.run_dir / "metrics.csv")
         its = []
         for path in sorted((self.run_dir / "iterations").glob("iteration_*.json")):
-            rec = load_json(path.read_text())
+            rec = read_iteration(path)
             flat = {"iteration": rec["iteration"], "transitions": rec["transitions"], "seconds": rec["seconds"],
                     "fraction_below_gamma": rec.get("fraction_below_gamma", float("nan"))}
             for key, value in rec.get("dynamics", {}).items():

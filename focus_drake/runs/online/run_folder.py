@@ -11,6 +11,7 @@ from focus_drake.data import trajectories_to_transitions
 from focus_drake.errors import UserError
 from focus_drake.runs.online.config import OnlineConfig, RunError
 from focus_drake.runs.online.episode import Models, load_dynamics_checkpoint, load_mde_checkpoint
+from focus_drake.runs.online.records import check_run_records, read_episode, read_iteration, read_text
 
 
 def _paths(run_dir: Path):
@@ -57,7 +58,7 @@ def read_config(run_dir) -> OnlineConfig:
     if not path.exists():
         raise RunError(f"no run here: {path} is missing")
     try:
-        d = load_json(path.read_text())
+        d = load_json(read_text(path, "run config"))
     except json.JSONDecodeError as exc:
         raise RunError(f"corrupt run config {path}: {exc}") from None
     config = d.get("config") if isinstance(d, dict) else None
@@ -111,14 +112,7 @@ def completed_episodes(run_dir) -> int:
 
 
 def read_episode_rows(run_dir) -> list[dict]:
-    rows = []
-    for k in range(completed_episodes(run_dir)):
-        path = episode_record_path(run_dir, k)
-        try:
-            rows.append(load_json(path.read_text()))
-        except json.JSONDecodeError as exc:
-            raise RunError(f"corrupt episode record {path}: {exc}") from None
-    return rows
+    return [read_episode(episode_record_path(run_dir, k)) for k in range(completed_episodes(run_dir))]
 
 
 def thresholds_line(run_dir) -> str:
@@ -127,7 +121,7 @@ def thresholds_line(run_dir) -> str:
 
     try:
         t = load_json((Path(run_dir) / "config.json").read_text()).get("thresholds")
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError, AttributeError):  # (not UTF-8, not JSON, not an object)
         t = None
     return describe(t) if t else "gamma / d_max: not recorded (run started before calibration)"
 
@@ -143,9 +137,10 @@ def run_thresholds(cfg: OnlineConfig) -> dict:
 
 
 def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
-    """Before resuming: every episode file is of the run's scenario and seed, and every
-    dynamics checkpoint in models/ has the pre-trained model's shapes (RunError naming the
-    file and the field)."""
+    """Before resuming: every record readable and each recorded episode's trajectory there
+    (:func:`~focus_drake.runs.online.records.check_run_records`), every episode file of the
+    run's scenario and seed, and every dynamics checkpoint in models/ of the pre-trained
+    model's shapes (RunError naming the file and the field)."""
     from focus_drake.data import list_trajectories
     from focus_drake.checks.integrity import (fingerprint_mismatch, read_fingerprint,
                                        scenario_fingerprint)
@@ -153,6 +148,7 @@ def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
     from focus_drake.domains.registry import load_any_scenario
 
     run_dir = Path(run_dir)
+    check_run_records(run_dir, cfg)
     expected = scenario_fingerprint(load_any_scenario(cfg.scenario), cfg.seed)
     for path in list_trajectories(run_dir / "data") if (run_dir / "data").is_dir() else []:
         fp = read_fingerprint(path)
@@ -187,7 +183,7 @@ def _count_transitions(run_dir, iteration, cfg) -> int:
     if source < 0:
         return 0
     path = iteration_record_path(run_dir, source)
-    return int(load_json(path.read_text())["transitions"]) if path.exists() else 0
+    return int(read_iteration(path).get("transitions", 0)) if path.exists() else 0
 
 
 def with_inference_precision(models: Models, cfg: OnlineConfig) -> Models:
@@ -241,8 +237,8 @@ def phi_steps_before(run_dir, iteration: int) -> int:
         return 0
     path = iteration_record_path(run_dir, iteration - 1)
     try:
-        record = load_json(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        record = read_iteration(path)
+    except OSError as exc:
         raise RunError(f"the global phi counter needs {path}: {exc}") from None
     if "phi_steps_total" not in record:
         if "dynamics" not in record:  # an iteration without data: no steps, none before it either
