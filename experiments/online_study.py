@@ -1026,10 +1026,12 @@ def main(argv=None) -> int:
         with ctrl_c_once(keep_ignoring=argv is None):
             try:
                 return run(args) if args.study == "v2" else run_v3(args)
-            except KeyboardInterrupt:  # Ctrl-C: the pool's workers are ended, every file is atomic
-                print(f"online_study: interrupted; the same command resumes from {args.root}",
-                      file=sys.stderr, flush=True)
-                return 130
+            except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM: the pool's workers are ended,
+                from focus_drake.interrupts import Terminated  # every file is atomic
+
+                print(f"online_study: {'terminated (SIGTERM)' if isinstance(exc, Terminated) else 'interrupted'}; "
+                      f"the same command resumes from {args.root}", file=sys.stderr, flush=True)
+                return 143 if isinstance(exc, Terminated) else 130
     if args.study == "v2":
         if not args.root:
             print("online_study report: --root: v2 reads the study's run folders", file=sys.stderr)

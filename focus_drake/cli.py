@@ -9,7 +9,8 @@ verb starts work (focus_drake.commands.arguments). An OS error of the machine (a
 read-only mount: focus_drake.errors.MACHINE_ERRNOS) is one line naming the file and the errno's
 meaning, exit code 2 too. Internal errors keep their traceback. Ctrl-C
 is one line too, ``focus-drake VERB: interrupted; <what continues the work>`` (a verb's
-``resume_hint(args)``), exit code 130, a second Ctrl-C during the clean-up included; worker
+``resume_hint(args)``), exit code 130, a second Ctrl-C during the clean-up included; SIGTERM
+the same, ``terminated (SIGTERM)``, exit code 143; worker
 processes leave SIGINT to their parent, which ends them (focus_drake.interrupts,
 focus_drake.locks.exit_with_parent). A checkpoint the checks loaded is not read
 from disk again in the command's own process (worker processes read their own;
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 # verb -> (module, one-line help)
@@ -78,11 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     with ctrl_c_once(keep_ignoring=argv is None) as ctrl_c:
         try:
             return _main(sys.argv[1:] if argv is None else argv, parsed)
-        except KeyboardInterrupt:  # Ctrl-C: one line, the files as they are (every write is atomic)
-            return _interrupted(parsed[0] if parsed else None)
+        except KeyboardInterrupt:  # Ctrl-C, SIGTERM: one line, the files as they are (every
+            return _interrupted(parsed[0] if parsed else None, ctrl_c.signum)  # write is atomic)
         except Exception:
             if ctrl_c.pressed:  # the interrupt turned into another error by a library (pydrake's
-                return _interrupted(parsed[0] if parsed else None)  # import: ImportError)
+                return _interrupted(parsed[0] if parsed else None, ctrl_c.signum)  # import: ImportError)
             raise
 
 
@@ -132,16 +134,19 @@ def _main(argv: list[str], parsed: list) -> int:
         return 2
 
 
-def _interrupted(args) -> int:
-    """The one line after Ctrl-C (what continues the work, when the verb says), exit code 130."""
+def _interrupted(args, signum=signal.SIGINT) -> int:
+    """The one line after Ctrl-C or SIGTERM (what continues the work, when the verb says),
+    exit code 130 or 143."""
+    from focus_drake.interrupts import exit_code, stop_words
+
     _close_progress_bars()  # drawn now, not again after the line at exit
     if args is None:
-        print("focus-drake: interrupted", file=sys.stderr, flush=True)
-        return 130
+        print(f"focus-drake: {stop_words(signum)}", file=sys.stderr, flush=True)
+        return exit_code(signum)
     hint = getattr(importlib.import_module(args._module), "resume_hint", None)
-    print(f"focus-drake {args.verb}: interrupted" + (f"; {hint(args)}" if hint else ""),
+    print(f"focus-drake {args.verb}: {stop_words(signum)}" + (f"; {hint(args)}" if hint else ""),
           file=sys.stderr, flush=True)
-    return 130
+    return exit_code(signum)
 
 
 def _close_progress_bars() -> None:

@@ -68,7 +68,9 @@ def staged_writes():
     replaced together when the block ends without an error; on an error none is, and the
     temporary files are removed. So a command that fails (a full disk while writing the last
     figure) has not replaced any of its outputs: pretrain's checkpoint, history and loss
-    figure are one step. Nested blocks join the outer one."""
+    figure are one step. The files are replaced in the order they were written (a kill
+    between two renames leaves the first ones new: pretrain writes its checkpoint last, so a
+    checkpoint is never newer than its history). Nested blocks join the outer one."""
     outer = getattr(_STAGE, "pending", None)
     if outer is not None:
         yield
@@ -84,6 +86,33 @@ def staged_writes():
         _STAGE.pending = None
     for tmp, path in pending:
         os.replace(tmp, path)
+
+
+# The names mkstemp gives the temporary files of the atomic writes: ``.NAME.XXXXXXXX.tmp``
+# (atomic_write_bytes) and ``.STEM.XXXXXXXX.npz`` (atomic_save_npz).
+_TEMPORARY_RE = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.(tmp|npz)$")
+
+
+def is_temporary_name(name: str) -> bool:
+    """``name`` is that of an atomic write's temporary file."""
+    return bool(_TEMPORARY_RE.match(name))
+
+
+def remove_stale_temporaries(folder, subfolders=(".",)) -> list[Path]:
+    """Remove the temporary files of atomic writes that a kill -9, an OOM kill or a power cut
+    left behind in ``folder`` (and its ``subfolders``); returns them. Only while holding the
+    folder's lock (focus_drake.locks.FolderLock): no other process writes there then, so every
+    such file is a dead write's (issue 30: they were never cleaned)."""
+    removed = []
+    for sub in subfolders:
+        d = Path(folder) / sub
+        if not d.is_dir():
+            continue
+        for path in d.iterdir():
+            if is_temporary_name(path.name) and path.is_file() and not path.is_symlink():
+                _remove(path)
+                removed.append(path)
+    return removed
 
 
 def _remove(tmp) -> None:

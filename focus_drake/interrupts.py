@@ -18,6 +18,12 @@ left; focus_drake.cli):
   default handler, and a Ctrl-C then prints one traceback per child.
 * :func:`forget_handled_keyboard_interrupt`: see there (one Ctrl-C during pydrake's import).
 
+SIGTERM (``kill PID``, a batch scheduler's stop, ``systemctl stop``) is taken as Ctrl-C is, the
+same clean-up, as :class:`Terminated` (a ``KeyboardInterrupt``): the command prints one line
+``focus-drake VERB: terminated (SIGTERM); <what continues the work>`` and exits with 143
+(128 + 15, the code the default action gave, silently: issue 30). Children start with SIGTERM
+blocked too and set it back to its default action (a pool's ``terminate()`` sends SIGTERM).
+
 The race these close (issue 27): after ``main()`` returned 130, the interpreter's shut-down
 runs the atexit handlers (a SIGINT there: "Exception ignored in atexit callback" and a
 traceback), then resets SIGINT to its default action (``_PySignal_Fini``) and tears down the
@@ -41,11 +47,28 @@ _HAVE_SIGMASK = hasattr(signal, "pthread_sigmask")
 REPEAT_IGNORED_S = 5.0
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C raises ``KeyboardInterrupt`` (so every clean-up of an
+    interrupt runs for it too); the command reports it as SIGTERM, exit code 143."""
+
+
+def exit_code(signum) -> int:
+    """The exit code of a command stopped by ``signum``: 128 + its number (130, 143)."""
+    return 128 + int(signum)
+
+
+def stop_words(signum) -> str:
+    """How the one line names the stop: ``interrupted`` (Ctrl-C), ``terminated (SIGTERM)``."""
+    return "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted"
+
+
 class CtrlC:
-    """What :func:`ctrl_c_once` saw: ``pressed`` once a SIGINT came."""
+    """What :func:`ctrl_c_once` saw: ``pressed`` once a SIGINT (or SIGTERM) came, ``signum``
+    the first one's number."""
 
     def __init__(self):
         self.first_at = None
+        self.signum = signal.SIGINT
 
     @property
     def pressed(self) -> bool:
@@ -56,32 +79,40 @@ class CtrlC:
         if self.first_at is not None and now - self.first_at < REPEAT_IGNORED_S:
             return  # the clean-up that the first one started goes on undisturbed
         self.first_at = now
-        raise KeyboardInterrupt
+        self.signum = signum
+        raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 
 @contextmanager
 def ctrl_c_once(keep_ignoring: bool = False):
-    """Inside: a SIGINT raises ``KeyboardInterrupt``; another one within ``REPEAT_IGNORED_S``
-    is ignored. Yields the :class:`CtrlC` state.
+    """Inside: a SIGINT raises ``KeyboardInterrupt`` and a SIGTERM :class:`Terminated`;
+    another one of either within ``REPEAT_IGNORED_S`` is ignored. Yields the :class:`CtrlC`
+    state.
 
     On leaving, Python's default handler is put back, except when SIGINT came and
     ``keep_ignoring`` is set: a process's own command (the console script, ``python -m``)
     then ignores SIGINT until it exits, since one during the interpreter's shut-down would
-    kill it by signal. A caller's own handler (or SIG_IGN, SIG_DFL) is left as it is, and so
-    is everything off the main thread (signals are not its to set)."""
+    kill it by signal (SIGTERM likewise). A caller's own handler (or SIG_IGN, SIG_DFL for
+    SIGINT; anything but SIG_DFL for SIGTERM) is left as it is, and so is everything off the
+    main thread (signals are not its to set)."""
     state = CtrlC()
-    if threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+    if threading.current_thread() is not threading.main_thread():
         yield state
         return
-    signal.signal(signal.SIGINT, state._handler)
+    # Each signal on its own: a background job of a script has SIGINT ignored, and SIGTERM
+    # still deserves its line there.
+    taken = {sig: restore for sig, default, restore in (
+        (signal.SIGINT, signal.default_int_handler, signal.default_int_handler),
+        (signal.SIGTERM, signal.SIG_DFL, signal.SIG_DFL)) if signal.getsignal(sig) is default}
+    for sig in taken:
+        signal.signal(sig, state._handler)
     try:
         yield state
     finally:
         if state.pressed:
             forget_handled_keyboard_interrupt()
-        signal.signal(signal.SIGINT, signal.SIG_IGN if state.pressed and keep_ignoring
-                      else signal.default_int_handler)
+        for sig, restore in taken.items():
+            signal.signal(sig, signal.SIG_IGN if state.pressed and keep_ignoring else restore)
 
 
 def forget_handled_keyboard_interrupt() -> None:
@@ -119,7 +150,7 @@ def children_ignore_ctrl_c():
     from multiprocessing import resource_tracker
 
     resource_tracker.ensure_running()
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         yield
     finally:
@@ -128,10 +159,13 @@ def children_ignore_ctrl_c():
 
 def ignore_ctrl_c_in_child() -> None:
     """In a child process: SIGINT ignored, then unblocked (a SIGINT that came while it was
-    blocked by :func:`children_ignore_ctrl_c` is discarded by the first step)."""
+    blocked by :func:`children_ignore_ctrl_c` is discarded by the first step); SIGTERM back
+    to its default action (a forked child inherits the parent's handler), then unblocked (one
+    that came meanwhile ends the child, as it was meant to)."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
     except ValueError:  # not the main thread: signals are not this thread's to set
         return
     if _HAVE_SIGMASK:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})

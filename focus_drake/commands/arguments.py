@@ -125,7 +125,7 @@ def _view(args):
             which = (f"--episode {args.episode}" if args.eval_iteration is None else
                      f"--eval-iteration {args.eval_iteration} --episode {args.episode}")
             raise MissingInputError(f"{which}: {exc}") from None
-        from focus_drake.runs.online.records import check_run_records
+        from focus_drake.runs.online.run_folder import check_run_records
 
         check_run_records(args.run, cfg)
         _check_replay_files(traj_file, plan_file)
@@ -267,7 +267,7 @@ def _online(args):
             raise InputError(f"{differs}: the run in {args.run} keeps the settings of its config.json "
                              "(a larger --iterations extends it); start a new run for other settings")
         _checked_online_config(args, base, Path(args.run) / "config.json")
-        from focus_drake.runs.online.records import check_run_records
+        from focus_drake.runs.online.run_folder import check_run_records
 
         check_run_records(args.run, base)  # every record and trajectory, before any episode
         check_writable_folders("--run", args.run, RUN_FOLDERS)
@@ -313,7 +313,7 @@ def _evaluate(args):
             raise InputError(f"--run: {same} and {run} are the same run, given twice (its episodes "
                              "would count twice); give each run once")
         cfg = read_config(run)
-        from focus_drake.runs.online.records import check_run_records
+        from focus_drake.runs.online.run_folder import check_run_records
 
         check_run_records(run, cfg)
         check_writable_folders("--run", run, (".", "evaluation"))  # its evaluation/ files

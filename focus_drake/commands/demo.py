@@ -300,6 +300,10 @@ def run(args) -> int:
         # Again under the lock (checked before any work too: commands.arguments).
         check_folder_kind(out, "demo", "--out")
         check_demo_folder(args, holding=True)
+        if is_demo_folder(out):  # a killed demo's half-written files (not in a folder of the user's)
+            from focus_drake.data import remove_stale_temporaries
+
+            remove_stale_temporaries(out)
         if args.fresh:
             delete_demo_outputs(out)
         atomic_write_json(out / SETTINGS_FILE, {"settings": demo_settings(args)})  # what --out holds

@@ -141,11 +141,11 @@ def pretrain_from_folders(data, out, train_config: TrainConfig, dynamics_config:
     }
     if model.thresholds is not None:
         meta["thresholds"] = model.thresholds
-    with staged_writes():  # the checkpoint, its history and figure replaced together, or none
-        save_dynamics(model, out, meta)
+    with staged_writes():  # the checkpoint, its history and figure replaced together, or none;
         atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
         plot_loss_curves(history, sidecar(out, "loss.png"), title=f"pre-training {Path(out).name}",
                          error_unit=domain.error_unit)
+        save_dynamics(model, out, meta)  # replaced last: never newer than its sidecars
     return model, history
 
 
@@ -173,10 +173,10 @@ def adapt_from_folders(model_path, data, out, method: str, train_config: TrainCo
         "final_epoch": history.epochs[-1],
         "seconds": history.seconds,
     }
-    with staged_writes():  # the checkpoint, its history and figure replaced together, or none
-        save_dynamics(model, out, meta)
+    with staged_writes():  # the checkpoint, its history and figure replaced together, or none;
         atomic_write_json(sidecar(out, "history.json"), {**meta, "history": history.to_dict()})
         plot_training_weights(history, sidecar(out, "weights.png"), title=f"adapt {Path(out).name}")
+        save_dynamics(model, out, meta)  # replaced last: never newer than its sidecars
     history.thresholds = thresholds  # which gamma was used, and from where (for the command's output)
     return model, history
 

@@ -134,7 +134,11 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
     scenario_yaml = scenario_to_yaml(scenario_obj)
     fingerprint = scenario_fingerprint(scenario_obj, seed)
 
+    from focus_drake.data import remove_stale_temporaries
+
     existing = list_trajectories(out) if out.is_dir() else []
+    if existing or (out / "manifest.json").is_file():  # a dataset's folder, not one of the user's
+        remove_stale_temporaries(out)  # a killed collection's half-written files (we hold the lock)
     manifest = read_manifest(out) if out.is_dir() else {}
     if existing or manifest:
         if not resume:

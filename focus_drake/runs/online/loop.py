@@ -15,6 +15,7 @@ from focus_drake.data import (
     atomic_write_json,
     check_folder_kind,
     package_versions,
+    remove_stale_temporaries,
     save_trajectory,
 )
 from focus_drake.runs.stats import finite_mean
@@ -142,6 +143,8 @@ class OnlineRun:
 
     def _run_locked(self, progress: bool, stop_after_episodes: int | None, workers: int = 1) -> dict:
         cfg = self.config
+        # A killed run's half-written files (evaluation/ is evaluate's, which takes no lock).
+        remove_stale_temporaries(self.run_dir, (".", "data", "episodes", "plans", "models", "iterations"))
         use_thread_policy(cfg.torch_threads)
         workers = _check_workers(workers)
         env = self.env

@@ -5,9 +5,9 @@ A run folder's records are the program's own files, but a hand edit, a truncated
 foreign file there used to surface as a traceback wherever a field was read (issue 30: a
 truncated ``iterations/iteration_001.json``, an episode file that is binary, a list or of a
 mistyped field, a config.json that is not UTF-8), sometimes only after another episode had run
-and ``metrics.csv`` had been rewritten. :func:`check_run_records` reads every record of a run
-(and checks that each recorded episode has its trajectory and plans files) before a command
-works on the run: ``online --resume``, ``evaluate``, ``view --run``.
+and ``metrics.csv`` had been rewritten. ``runs.online.run_folder.check_run_records`` reads
+every record of a run (and checks that each recorded episode has its trajectory) before a
+command works on the run: ``online --resume``, ``evaluate``, ``view --run``.
 
 Part of the package :mod:`focus_drake.runs.online`."""
 
@@ -72,30 +72,6 @@ def read_episode(path) -> dict:
 
 def read_iteration(path) -> dict:
     return read_record(path, "iteration record", ITERATION_FIELDS)
-
-
-def check_run_records(run_dir, cfg) -> None:
-    """Every record of the run in ``run_dir`` (of OnlineConfig ``cfg``) readable and of its
-    fields' types, and each finished episode's trajectory present (the episode record is
-    written after it); a ``RunError`` line naming the first file that is not."""
-    from focus_drake.data import trajectory_path
-    from focus_drake.runs.online.run_folder import (completed_episodes, episode_record_path,
-                                                    iteration_record_path)
-
-    run_dir = Path(run_dir)
-    for k in range(completed_episodes(run_dir)):
-        read_episode(episode_record_path(run_dir, k))
-        path = trajectory_path(run_dir / "data", k)
-        if not path.is_file():  # (plans files are optional: runs made before them have none)
-            raise RunError(f"{path} is missing: episode {k}'s trajectory, written before its "
-                           f"{episode_record_path(run_dir, k).name}; the run is not whole "
-                           "(restore the file, or start a new run)")
-    for it in range(cfg.iterations):
-        path = iteration_record_path(run_dir, it)
-        if path.exists():
-            read_iteration(path)
-    for path in sorted((run_dir / "evaluation").glob("eval_*_*.json")):
-        read_episode(path)
 
 
 def _is(value, types) -> bool:

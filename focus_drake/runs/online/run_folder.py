@@ -11,7 +11,7 @@ from focus_drake.data import trajectories_to_transitions
 from focus_drake.errors import UserError
 from focus_drake.runs.online.config import OnlineConfig, RunError
 from focus_drake.runs.online.episode import Models, load_dynamics_checkpoint, load_mde_checkpoint
-from focus_drake.runs.online.records import check_run_records, read_episode, read_iteration, read_text
+from focus_drake.runs.online.records import read_episode, read_iteration, read_text
 
 
 def _paths(run_dir: Path):
@@ -136,9 +136,31 @@ def run_thresholds(cfg: OnlineConfig) -> dict:
                               checkpoint=str(cfg.pretrained))
 
 
+def check_run_records(run_dir, cfg) -> None:
+    """Every record of the run in ``run_dir`` (of OnlineConfig ``cfg``) readable and of its
+    fields' types, and each finished episode's trajectory present (the episode record is
+    written after it); a ``RunError`` line naming the first file that is not."""
+    from focus_drake.data import trajectory_path
+
+    run_dir = Path(run_dir)
+    for k in range(completed_episodes(run_dir)):
+        read_episode(episode_record_path(run_dir, k))
+        path = trajectory_path(run_dir / "data", k)
+        if not path.is_file():  # (plans files are optional: runs made before them have none)
+            raise RunError(f"{path} is missing: episode {k}'s trajectory, written before its "
+                           f"{episode_record_path(run_dir, k).name}; the run is not whole "
+                           "(restore the file, or start a new run)")
+    for it in range(cfg.iterations):
+        path = iteration_record_path(run_dir, it)
+        if path.exists():
+            read_iteration(path)
+    for path in sorted((run_dir / "evaluation").glob("eval_*_*.json")):
+        read_episode(path)
+
+
 def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
     """Before resuming: every record readable and each recorded episode's trajectory there
-    (:func:`~focus_drake.runs.online.records.check_run_records`), every episode file of the
+    (:func:`check_run_records`), every episode file of the
     run's scenario and seed, and every dynamics checkpoint in models/ of the pre-trained
     model's shapes (RunError naming the file and the field)."""
     from focus_drake.data import list_trajectories
