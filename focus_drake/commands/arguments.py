@@ -146,6 +146,8 @@ def _check_replay_files(traj_file, plan_file) -> None:
     for path, load in ((traj_file, load_trajectory), (plan_file, load_episode_plans)):
         try:
             load(path)  # a damaged file: DataError naming it (read_npz)
+        except UserError:
+            raise
         except (KeyError, ValueError, IndexError) as exc:  # a readable zip of other arrays
             raise InputError(f"{path}: not a recorded episode's file ({type(exc).__name__}: "
                              f"{exc}); it cannot be replayed") from None

@@ -2,7 +2,8 @@
 first SIGINT raises, a quick second one is ignored, the handler found is put back (or SIGINT
 stays ignored for the process's own command), children started inside
 children_ignore_ctrl_c() start with SIGINT blocked, and a handled KeyboardInterrupt that left a
-PyRun_String call no longer ends ``python -m`` by signal."""
+PyRun_String call no longer ends ``python -m`` by signal. SIGTERM is taken as Ctrl-C is
+(``Terminated``, a KeyboardInterrupt; exit code 143), also where SIGINT is ignored (issue 30)."""
 
 import ctypes
 import os
@@ -21,11 +22,14 @@ pytestmark = pytest.mark.skipif(not hasattr(signal, "pthread_sigmask"), reason="
 
 @pytest.fixture(autouse=True)
 def python_default_handler():
-    """Each test starts and ends with Python's own SIGINT handler and SIGINT unblocked."""
+    """Each test starts and ends with Python's own SIGINT handler, SIGTERM's default action,
+    and both unblocked."""
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     yield
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def ctrl_c_to_this_thread():
@@ -136,3 +140,52 @@ def test_forget_handled_keyboard_interrupt_clears_the_flag():
         assert flag.value == 0
     finally:
         flag.value = 0
+
+
+def sigterm_to_this_thread():
+    signal.pthread_kill(threading.main_thread().ident, signal.SIGTERM)
+    for _ in range(1000):
+        pass
+
+
+def test_sigterm_raises_terminated_a_quick_second_is_ignored_and_the_default_comes_back():
+    with pytest.raises(interrupts.Terminated):
+        with ctrl_c_once() as state:
+            try:
+                sigterm_to_this_thread()
+            except interrupts.Terminated:
+                sigterm_to_this_thread()  # during the clean-up: ignored
+                raise
+    assert state.pressed and state.signum == signal.SIGTERM
+    assert interrupts.exit_code(state.signum) == 143
+    assert interrupts.stop_words(state.signum) == "terminated (SIGTERM)"
+    assert issubclass(interrupts.Terminated, KeyboardInterrupt)  # every Ctrl-C clean-up runs
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_sigterm_is_taken_where_sigint_is_ignored():
+    """A background job of a script starts with SIGINT ignored: SIGTERM was then left at its
+    default action too (exit 143, no line; found reproducing issue 30's case)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with pytest.raises(interrupts.Terminated):
+        with ctrl_c_once(keep_ignoring=True):
+            sigterm_to_this_thread()
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # as found
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN  # until the process exits
+
+
+def test_a_child_ends_by_a_sigterm_that_came_while_blocked():
+    """A forked child inherits the parent's SIGTERM handler; ignore_ctrl_c_in_child sets it
+    back to its default, so a pool's terminate() (SIGTERM) ends the child, even one sent
+    while it was starting (blocked)."""
+    script = textwrap.dedent("""
+        import os, signal
+        from focus_drake.interrupts import ignore_ctrl_c_in_child
+        signal.signal(signal.SIGTERM, lambda *a: print("handler ran", flush=True))
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+        os.kill(os.getpid(), signal.SIGTERM)
+        ignore_ctrl_c_in_child()
+        print("survived", flush=True)
+    """)
+    child = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert child.returncode == -signal.SIGTERM and child.stdout == "", (child.returncode, child.stdout, child.stderr)
