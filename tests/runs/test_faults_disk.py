@@ -102,3 +102,29 @@ def test_collect_on_a_full_tmpfs_is_one_line_and_resumes_elsewhere(tmp_path):
     assert lines[0].startswith(f"focus-drake collect: cannot write {small / 'd'}/"), lines
     assert "No space left on device (ENOSPC); it was not replaced" in lines[0], lines
     assert "Traceback" not in proc.stderr
+
+
+def test_pretrain_into_a_full_tmpfs_is_one_line_and_leaves_nothing(tmp_path):
+    """A real full disk at pretrain's outputs (no simulation: toy data): one line naming the
+    file and ENOSPC, exit 2, and no temporary file left on the full file system."""
+    from focus_drake.data import save_trajectory
+    from toy_data import toy_trajectories
+
+    assert shutil.which("unshare") and shutil.which("mount"), "the test needs util-linux unshare and mount"
+    data = tmp_path / "toy"
+    for k, t in enumerate(toy_trajectories(0, n_traj=3, steps=8)):
+        save_trajectory(data, k, t["states"], t["actions"], t["contact"])
+    small = tmp_path / "small"
+    small.mkdir()
+    unshare = ["unshare", "-m"] if os.geteuid() == 0 else ["unshare", "-r", "-m"]
+    # The command, then what the full file system holds after it (listed inside the namespace).
+    script = 'mount -t tmpfs -o size=16k none "$0" && "$@"; rc=$?; ls -A "$0" >&2; exit $rc'
+    proc = subprocess.run([*unshare, "sh", "-c", script, str(small), FD, "pretrain", "--data", str(data),
+                           "--out", str(small / "m.pt"), "--epochs", "1", "--hidden", "64,64", "--no-progress"],
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    # (toy trajectories carry no scenario fingerprint: one warning line about the data)
+    lines = [line for line in proc.stderr.strip().splitlines() if not line.startswith("focus-drake: warning:")]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-3000:]  # ls listed nothing
+    assert lines[0].startswith(f"focus-drake pretrain: cannot write {small}/m."), lines
+    assert lines[0].endswith("No space left on device (ENOSPC); it was not replaced (every write is whole or "
+                             "not at all)"), lines
