@@ -117,17 +117,16 @@ def _view(args):
             raise MissingInputError(f"--run {args.run}: no online run here "
                                     f"({Path(args.run) / 'config.json'} is missing)")
         from focus_drake.runs.episode_replay import check_recorded_episode
+        from focus_drake.runs.online.run_folder import check_run_records, read_config
 
+        check_run_records(args.run, read_config(args.run))  # every record readable, first
         try:
-            cfg, _, _, traj_file, plan_file = check_recorded_episode(args.run, args.episode,
-                                                                     args.eval_iteration)
+            _, _, _, traj_file, plan_file = check_recorded_episode(args.run, args.episode,
+                                                                   args.eval_iteration)
         except MissingInputError as exc:
             which = (f"--episode {args.episode}" if args.eval_iteration is None else
                      f"--eval-iteration {args.eval_iteration} --episode {args.episode}")
             raise MissingInputError(f"{which}: {exc}") from None
-        from focus_drake.runs.online.run_folder import check_run_records
-
-        check_run_records(args.run, cfg)
         _check_replay_files(traj_file, plan_file)
     elif args.scenario is None:
         raise InputError("give --scenario (a scene) or --run DIR --episode N")

@@ -117,13 +117,24 @@ def test_a_damaged_run_record_is_one_line_before_any_work(run, verb, damage, cap
     assert tree_hash(run) == before  # nothing written: refused before any episode
 
 
-def test_view_refuses_a_truncated_plans_file_before_meshcat_starts(run, capsys):
+def free_port() -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    line, out = one_line(capsys, ["view", "--run", str(run), "--episode", "0", "--port", str(port)])
+        return str(s.getsockname()[1])
+
+
+def test_view_refuses_a_truncated_plans_file_before_meshcat_starts(run, capsys):
+    line, out = one_line(capsys, ["view", "--run", str(run), "--episode", "0", "--port", free_port()])
     assert line.startswith(f"focus-drake view: cannot read plan record {run / 'plans' / 'plans_000000.npz'}: "), line
     assert "Meshcat" not in out  # before, the server was up when the file was refused
+
+
+def test_view_refuses_a_binary_episode_record_in_one_line(run, capsys):
+    path = run / "episodes" / "episode_000000.json"
+    path.write_bytes(bytes(range(256)))
+    line, _ = one_line(capsys, ["view", "--run", str(run), "--episode", "0", "--port", free_port()])
+    assert line == (f"focus-drake view: {path}: not the episode record focus-drake wrote (not UTF-8 text: "
+                    "byte 0x80 at offset 128); restore it or remove the run"), line
 
 
 @pytest.mark.parametrize("field, value, argv", [
