@@ -27,7 +27,8 @@ Run folder (everything needed to regenerate or resume the run)::
 Crash safety: every file is written atomically, an episode counts once its json exists, so
 after a kill -9 anywhere ``resume=True`` redoes at most the interrupted episode (or
 fine-tuning) with the same random stream and models, producing the same data as an
-uninterrupted run (episode N always uses the random generator ``[seed, N]``).
+uninterrupted run (episode N always uses the random generator ``[seed, N]``). The temporary
+files of a write cut short are removed when the run resumes (it holds the run's lock).
 
 Asynchronous fine-tuning (``async_finetune``): iteration i's fine-tuning runs in a background
 process while iteration i+1's episodes run with the models of iteration i-1 (the most recent
@@ -41,6 +42,7 @@ module         what it holds
 config         OnlineConfig (every hyperparameter, saved as config.json), the methods
 episode        one episode (plan, execute open or closed loop, replan); the models and loading
 run_folder     where each file of a run lives; reading config, episodes and models back
+records        a run's JSON records read back checked (UTF-8, an object, the fields' types)
 finetune       fine-tuning after an iteration (a plain function: a background process runs it)
 workers        parallel episodes in worker processes (the same data for any number)
 loop           OnlineRun: the loop, resume after a crash, asynchronous fine-tuning
