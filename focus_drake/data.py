@@ -68,7 +68,9 @@ def staged_writes():
     replaced together when the block ends without an error; on an error none is, and the
     temporary files are removed. So a command that fails (a full disk while writing the last
     figure) has not replaced any of its outputs: pretrain's checkpoint, history and loss
-    figure are one step. Nested blocks join the outer one."""
+    figure are one step. The files are replaced in the order they were written (a kill
+    between two renames leaves the first ones new: pretrain writes its checkpoint last, so a
+    checkpoint is never newer than its history). Nested blocks join the outer one."""
     outer = getattr(_STAGE, "pending", None)
     if outer is not None:
         yield
@@ -84,6 +86,33 @@ def staged_writes():
         _STAGE.pending = None
     for tmp, path in pending:
         os.replace(tmp, path)
+
+
+# The names mkstemp gives the temporary files of the atomic writes: ``.NAME.XXXXXXXX.tmp``
+# (atomic_write_bytes) and ``.STEM.XXXXXXXX.npz`` (atomic_save_npz).
+_TEMPORARY_RE = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.(tmp|npz)$")
+
+
+def is_temporary_name(name: str) -> bool:
+    """``name`` is that of an atomic write's temporary file."""
+    return bool(_TEMPORARY_RE.match(name))
+
+
+def remove_stale_temporaries(folder, subfolders=(".",)) -> list[Path]:
+    """Remove the temporary files of atomic writes that a kill -9, an OOM kill or a power cut
+    left behind in ``folder`` (and its ``subfolders``); returns them. Only while holding the
+    folder's lock (focus_drake.locks.FolderLock): no other process writes there then, so every
+    such file is a dead write's (issue 30: they were never cleaned)."""
+    removed = []
+    for sub in subfolders:
+        d = Path(folder) / sub
+        if not d.is_dir():
+            continue
+        for path in d.iterdir():
+            if is_temporary_name(path.name) and path.is_file() and not path.is_symlink():
+                _remove(path)
+                removed.append(path)
+    return removed
 
 
 def _remove(tmp) -> None:
@@ -400,7 +429,26 @@ def read_manifest(folder: Path) -> dict:
         raise DataError(f"corrupt manifest {path}: {exc}") from exc
     if not isinstance(manifest, dict):
         raise DataError(f"corrupt manifest {path}: expected a JSON object, got {type(manifest).__name__}")
+    for field, types in MANIFEST_FIELDS.items():
+        value = manifest.get(field)
+        if value is not None and (not isinstance(value, types) or isinstance(value, bool) and bool not in types):
+            raise DataError(f"{path}: field '{field}': expected {_MANIFEST_TYPE_NAMES[types]}, got "
+                            f"{type(value).__name__} {json.dumps(value)[:40]}; not the manifest "
+                            "collect wrote (collect the dataset again)")
     return manifest
+
+
+# The fields of manifest.json that are read back, by type (absent or null: not recorded, as
+# in older manifests). A hand edit of another type was a traceback where it was read (issue 30:
+# "scenario_yaml": 5 in collect --resume, "domain_parameters": "x" in pretrain).
+MANIFEST_FIELDS = {
+    "complete": (bool,), "domain": (str,), "domain_parameters": (dict,), "scenario": (str,),
+    "scenario_name": (str,), "scenario_yaml": (str,), "scenario_hash": (str,), "seed": (int,),
+    "actions_per_trajectory": (int,), "trajectories": (int,), "requested_trajectories": (int,),
+    "transitions": (int,), "contact_transitions": (int,), "files": (dict,), "versions": (dict,),
+}
+_MANIFEST_TYPE_NAMES = {(bool,): "true or false", (str,): "a string", (dict,): "a mapping",
+                        (int,): "an integer"}
 
 
 def package_versions() -> dict[str, str]:

@@ -15,6 +15,7 @@ from focus_drake.data import (
     atomic_write_json,
     check_folder_kind,
     package_versions,
+    remove_stale_temporaries,
     save_trajectory,
 )
 from focus_drake.runs.stats import finite_mean
@@ -23,6 +24,7 @@ from focus_drake.locks import FolderLock
 from focus_drake.runs.online.config import OnlineConfig, RunError, default_pretrained_for
 from focus_drake.runs.online.episode import online_episode, planning_problem
 from focus_drake.runs.online.finetune import _background_finetune, finetune_iteration
+from focus_drake.runs.online.records import read_iteration
 from focus_drake.runs.online.run_folder import (
     check_run_folder,
     completed_episodes,
@@ -153,6 +155,8 @@ class OnlineRun:
 
     def _run_locked(self, progress: bool, stop_after_episodes: int | None, workers: int = 1) -> dict:
         cfg = self.config
+        # A killed run's half-written files (evaluation/ is evaluate's, which takes no lock).
+        remove_stale_temporaries(self.run_dir, (".", "data", "episodes", "plans", "models", "iterations"))
         use_thread_policy(cfg.torch_threads)
         workers = _check_workers(workers)
         env = self.env
@@ -291,7 +295,7 @@ class OnlineRun:
             write_csv(rows, self.run_dir / "metrics.csv")
         its = []
         for path in sorted((self.run_dir / "iterations").glob("iteration_*.json")):
-            rec = load_json(path.read_text())
+            rec = read_iteration(path)
             flat = {"iteration": rec["iteration"], "transitions": rec["transitions"], "seconds": rec["seconds"],
                     "fraction_below_gamma": rec.get("fraction_below_gamma", float("nan"))}
             for key, value in rec.get("dynamics", {}).items():

@@ -12,6 +12,7 @@ from focus_drake.data import trajectories_to_transitions
 from focus_drake.errors import UserError
 from focus_drake.runs.online.config import OnlineConfig, RunError
 from focus_drake.runs.online.episode import Models, load_dynamics_checkpoint, load_mde_checkpoint
+from focus_drake.runs.online.records import read_episode, read_iteration, read_text
 
 
 def _paths(run_dir: Path):
@@ -58,7 +59,7 @@ def read_config(run_dir) -> OnlineConfig:
     if not path.exists():
         raise RunError(f"no run here: {path} is missing")
     try:
-        d = load_json(path.read_text())
+        d = load_json(read_text(path, "run config"))
     except json.JSONDecodeError as exc:
         raise RunError(f"corrupt run config {path}: {exc}") from None
     config = d.get("config") if isinstance(d, dict) else None
@@ -112,14 +113,7 @@ def completed_episodes(run_dir) -> int:
 
 
 def read_episode_rows(run_dir) -> list[dict]:
-    rows = []
-    for k in range(completed_episodes(run_dir)):
-        path = episode_record_path(run_dir, k)
-        try:
-            rows.append(load_json(path.read_text()))
-        except json.JSONDecodeError as exc:
-            raise RunError(f"corrupt episode record {path}: {exc}") from None
-    return rows
+    return [read_episode(episode_record_path(run_dir, k)) for k in range(completed_episodes(run_dir))]
 
 
 def thresholds_line(run_dir) -> str:
@@ -128,7 +122,7 @@ def thresholds_line(run_dir) -> str:
 
     try:
         t = load_json((Path(run_dir) / "config.json").read_text()).get("thresholds")
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError, AttributeError):  # (not UTF-8, not JSON, not an object)
         t = None
     return describe(t) if t else "gamma / d_max: not recorded (run started before calibration)"
 
@@ -172,10 +166,33 @@ def run_config(run_dir) -> OnlineConfig:
     return with_thresholds(cfg, recorded_thresholds(run_dir, cfg))
 
 
+def check_run_records(run_dir, cfg) -> None:
+    """Every record of the run in ``run_dir`` (of OnlineConfig ``cfg``) readable and of its
+    fields' types, and each finished episode's trajectory present (the episode record is
+    written after it); a ``RunError`` line naming the first file that is not."""
+    from focus_drake.data import trajectory_path
+
+    run_dir = Path(run_dir)
+    for k in range(completed_episodes(run_dir)):
+        read_episode(episode_record_path(run_dir, k))
+        path = trajectory_path(run_dir / "data", k)
+        if not path.is_file():  # (plans files are optional: runs made before them have none)
+            raise RunError(f"{path} is missing: episode {k}'s trajectory, written before its "
+                           f"{episode_record_path(run_dir, k).name}; the run is not whole "
+                           "(restore the file, or start a new run)")
+    for it in range(cfg.iterations):
+        path = iteration_record_path(run_dir, it)
+        if path.exists():
+            read_iteration(path)
+    for path in sorted((run_dir / "evaluation").glob("eval_*_*.json")):
+        read_episode(path)
+
+
 def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
-    """Before resuming: every episode file is of the run's scenario and seed, and every
-    dynamics checkpoint in models/ has the pre-trained model's shapes (RunError naming the
-    file and the field)."""
+    """Before resuming: every record readable and each recorded episode's trajectory there
+    (:func:`check_run_records`), every episode file of the
+    run's scenario and seed, and every dynamics checkpoint in models/ of the pre-trained
+    model's shapes (RunError naming the file and the field)."""
     from focus_drake.data import list_trajectories
     from focus_drake.checks.integrity import (fingerprint_mismatch, read_fingerprint,
                                        scenario_fingerprint)
@@ -183,6 +200,7 @@ def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
     from focus_drake.domains.registry import load_any_scenario
 
     run_dir = Path(run_dir)
+    check_run_records(run_dir, cfg)
     expected = scenario_fingerprint(load_any_scenario(cfg.scenario), cfg.seed)
     for path in list_trajectories(run_dir / "data") if (run_dir / "data").is_dir() else []:
         fp = read_fingerprint(path)
@@ -217,7 +235,7 @@ def _count_transitions(run_dir, iteration, cfg) -> int:
     if source < 0:
         return 0
     path = iteration_record_path(run_dir, source)
-    return int(load_json(path.read_text())["transitions"]) if path.exists() else 0
+    return int(read_iteration(path).get("transitions", 0)) if path.exists() else 0
 
 
 def with_inference_precision(models: Models, cfg: OnlineConfig) -> Models:
@@ -271,8 +289,8 @@ def phi_steps_before(run_dir, iteration: int) -> int:
         return 0
     path = iteration_record_path(run_dir, iteration - 1)
     try:
-        record = load_json(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        record = read_iteration(path)
+    except OSError as exc:
         raise RunError(f"the global phi counter needs {path}: {exc}") from None
     if "phi_steps_total" not in record:
         if "dynamics" not in record:  # an iteration without data: no steps, none before it either
