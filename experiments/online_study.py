@@ -542,6 +542,35 @@ def online_data_table(root: Path, domain: str, finished=None) -> list[dict]:
     return out
 
 
+def paired_test_rows(tests: list[dict]) -> list[str]:
+    """The paired tests' table rows (both studies' reports)."""
+    rows = []
+    for t in tests:
+        mark = " **(primary)**" if t["primary"] else ""
+        rows.append(f"| {t['comparison']}{mark} | {t['iteration']} | {t['pairs']} | {fmt(t['a'])} | {fmt(t['b'])} | "
+                    f"{fmt(t['difference'])} [{fmt(t['diff_low'])}, {fmt(t['diff_high'])}] | {t['a_only']} / {t['b_only']} | "
+                    f"{fmt_p(t['p_mcnemar'])} | {fmt_p(t['p_holm']) if 'p_holm' in t else ''} |")
+    return rows
+
+
+def tree_table_rows(arms: dict, its) -> list[str]:
+    """Per arm and evaluated iteration, over every plan of its evaluation episodes: the tree
+    size's median and 90th percentile and how the plans stopped (both studies' reports)."""
+    rows = []
+    for arm, arm_runs in arms.items():
+        for it in its:
+            recs = [q for ev in arm_runs.values() for (i, _), r in ev.items() if i == it for q in r.get("plan_records", [])]
+            if not recs:
+                continue
+            sizes = np.array([q["tree_size"] for q in recs], float)
+            share = {k: np.mean([q["stop_reason"] == k for q in recs]) for k in
+                     ("not_progressing", "time_limit", "max_extensions", "goal_reached")}
+            rows.append(f"| {arm} | {it} | {len(recs)} | {np.median(sizes):.0f} / {np.percentile(sizes, 90):.0f} | "
+                        f"{share['not_progressing']:.2f} | {share['time_limit']:.2f} | {share['max_extensions']:.2f} | "
+                        f"{share['goal_reached']:.2f} |")
+    return rows
+
+
 def report(args) -> int:
     from focus_drake.data import atomic_write_bytes
 
@@ -636,11 +665,7 @@ def report(args) -> int:
     lines += ["", "## Paired tests (exact two-sided McNemar over (seed, evaluation episode))", "",
               "| comparison | iteration | pairs | success a | success b | a - b [95 % CI] | a only / b only | p | Holm p |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for t in tests:
-        mark = " **(primary)**" if t["primary"] else ""
-        lines.append(f"| {t['comparison']}{mark} | {t['iteration']} | {t['pairs']} | {fmt(t['a'])} | {fmt(t['b'])} | "
-                     f"{fmt(t['difference'])} [{fmt(t['diff_low'])}, {fmt(t['diff_high'])}] | {t['a_only']} / {t['b_only']} | "
-                     f"{fmt_p(t['p_mcnemar'])} | {fmt_p(t['p_holm']) if 'p_holm' in t else ''} |")
+    lines += paired_test_rows(tests)
     lines += ["", "## The online data (training episodes; descriptive, not a pre-registered test)", "",
               "Per arm and iteration, means over seeds: the online episodes' success, the share of the "
               "iteration's new transitions in contact, and after that iteration's fine-tune the share of "
@@ -655,17 +680,7 @@ def report(args) -> int:
               "the median and 90th percentile of the tree size, and how the plans stopped.", "",
               "| arm | iteration | plans | tree size median / p90 | not progressing | time limit | extension limit | goal reached (in the model) |",
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for arm, arm_runs in arms.items():
-        for it in its:
-            recs = [q for ev in arm_runs.values() for (i, _), r in ev.items() if i == it for q in r.get("plan_records", [])]
-            if not recs:
-                continue
-            sizes = np.array([q["tree_size"] for q in recs], float)
-            share = {k: np.mean([q["stop_reason"] == k for q in recs]) for k in
-                     ("not_progressing", "time_limit", "max_extensions", "goal_reached")}
-            lines.append(f"| {arm} | {it} | {len(recs)} | {np.median(sizes):.0f} / {np.percentile(sizes, 90):.0f} | "
-                         f"{share['not_progressing']:.2f} | {share['time_limit']:.2f} | {share['max_extensions']:.2f} | "
-                         f"{share['goal_reached']:.2f} |")
+    lines += tree_table_rows(arms, its)
     base_arms = [f"{base}/{m}" for m in METHODS]
     complete_tier = all(sorted(arms.get(a, {})) == list(SEEDS) for a in base_arms)
     holds = complete_tier and len(prim) == 2 and all(t["a"] > t["b"] and t["p_holm"] < 0.05 for t in prim)
@@ -919,11 +934,7 @@ def report_v3(args) -> int:
               f"iteration {last}.", "",
               "| comparison | iteration | pairs | success a | success b | a - b [95 % CI] | a only / b only | p | Holm p |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for t in tests:
-        mark = " **(primary)**" if t["primary"] else ""
-        lines.append(f"| {t['comparison']}{mark} | {t['iteration']} | {t['pairs']} | {fmt(t['a'])} | {fmt(t['b'])} | "
-                     f"{fmt(t['difference'])} [{fmt(t['diff_low'])}, {fmt(t['diff_high'])}] | {t['a_only']} / {t['b_only']} | "
-                     f"{fmt_p(t['p_mcnemar'])} | {fmt_p(t['p_holm']) if 'p_holm' in t else ''} |")
+    lines += paired_test_rows(tests)
     lines += ["", "## The online data, the fine-tune and the MDE (per iteration; descriptive)", "",
               "Means over the complete runs' seeds: the online episodes' success, the share of the iteration's "
               "new transitions in contact, the share of all data so far below gamma after the fine-tune, the "
@@ -946,19 +957,9 @@ def report_v3(args) -> int:
         for r in series["heldout"]:
             lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {_ci(r, 'free_mean', 3)} | {_ci(r, 'contact_mean', 3)} |")
     lines += ["", "## The evaluation planners' trees (descriptive)", "",
-              "| arm | iteration | plans | tree size median / p90 | not progressing | time cap | extension limit | goal reached (in the model) |",
+              "| arm | iteration | plans | tree size median / p90 | not progressing | time limit | extension limit | goal reached (in the model) |",
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for arm, arm_runs in arms.items():
-        for it in its:
-            recs = [q for ev in arm_runs.values() for (i, _), r in ev.items() if i == it for q in r.get("plan_records", [])]
-            if not recs:
-                continue
-            sizes = np.array([q["tree_size"] for q in recs], float)
-            share = {k: np.mean([q["stop_reason"] == k for q in recs]) for k in
-                     ("not_progressing", "time_limit", "max_extensions", "goal_reached")}
-            lines.append(f"| {arm} | {it} | {len(recs)} | {np.median(sizes):.0f} / {np.percentile(sizes, 90):.0f} | "
-                         f"{share['not_progressing']:.2f} | {share['time_limit']:.2f} | {share['max_extensions']:.2f} | "
-                         f"{share['goal_reached']:.2f} |")
+    lines += tree_table_rows(arms, its)
     never = None
     if domain == "rope" and f"{base}/all_data" in arms:
         ev = [r for v in arms[f"{base}/all_data"].values() for (i, _), r in v.items() if i == last]

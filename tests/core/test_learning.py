@@ -31,13 +31,7 @@ from toy_data import write_toy_dataset as _write_toy_dataset
 ROPE = get_domain("rope")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    """These tiny models train faster on one thread (and much faster on a busy machine)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 SMALL = DynamicsConfig(hidden=(64, 64))
 

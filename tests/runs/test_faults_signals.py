@@ -12,7 +12,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -20,7 +19,7 @@ import pytest
 
 from file_trees import tree_hash  # tests/support
 from focus_drake.cli import main
-from processes import alive, children
+from processes import assert_none_outlives, children, start_reading_stderr, wait_until_ready
 
 ROOT = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, "-m", "focus_drake"]
@@ -33,21 +32,9 @@ def terminate(cmd, ready, sigint_ignored=False, deadline_s=240.0):
     job is (SIGINT ignored)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     pre = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT,
-                            preexec_fn=pre)
-    err = bytearray()
-
-    def pump():
-        while chunk := os.read(proc.stderr.fileno(), 4096):
-            err.extend(chunk)
-
-    reader = threading.Thread(target=pump, daemon=True)
-    reader.start()
-    deadline = time.time() + deadline_s
+    proc, err, reader = start_reading_stderr(cmd, env, ROOT, preexec_fn=pre)
     try:
-        while not ready(err.decode(errors="replace")) and proc.poll() is None and time.time() < deadline:
-            time.sleep(0.05)
-        assert proc.poll() is None, f"finished or failed before SIGTERM: {err.decode()[-2000:]}"
+        wait_until_ready(proc, err, lambda text, _pid: ready(text), time.time() + deadline_s, "SIGTERM")
         kids = children(proc.pid)
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=120)
@@ -56,10 +43,7 @@ def terminate(cmd, ready, sigint_ignored=False, deadline_s=240.0):
             proc.kill()
             proc.wait()
     reader.join(timeout=10)
-    gone = time.time() + 20
-    while any(alive(k) for k in kids) and time.time() < gone:
-        time.sleep(0.1)
-    assert not any(alive(k) for k in kids), "a worker process outlived the terminated command"
+    assert_none_outlives(kids, "terminated")
     return proc.returncode, err.decode(errors="replace"), kids
 
 

@@ -5,9 +5,7 @@ KeyboardInterrupt tracebacks of online, collect --workers 2, pretrain and online
 
 import os
 import signal
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -15,7 +13,7 @@ import pytest
 from file_trees import tree_hash  # tests/support
 from focus_drake.cli import main
 from focus_drake.runs.online.run_folder import completed_episodes
-from processes import alive, children, cmdline
+from processes import alive, assert_none_outlives, children, cmdline, start_reading_stderr, wait_until_ready
 from source_models import small_source_model  # tests/support
 
 pytestmark = pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the workers")
@@ -38,21 +36,10 @@ def interrupt(cmd, ready, deadline_s=240.0, again=None):
     holds: a double Ctrl-C), and return (exit code, stderr, the children it had when
     interrupted), after checking that none of those children outlives it."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True, cwd=ROOT)
-    err = bytearray()
-
-    def pump():
-        while chunk := os.read(proc.stderr.fileno(), 4096):
-            err.extend(chunk)
-
-    reader = threading.Thread(target=pump, daemon=True)
-    reader.start()
+    proc, err, reader = start_reading_stderr(cmd, env, ROOT, start_new_session=True)
     deadline = time.time() + deadline_s
     try:
-        while not ready(err.decode(errors="replace"), proc.pid) and proc.poll() is None and time.time() < deadline:
-            time.sleep(0.05)
-        assert proc.poll() is None, f"finished or failed before the interrupt: {err.decode()[-2000:]}"
+        wait_until_ready(proc, err, ready, deadline, "the interrupt")
         kids = children(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)
         first = time.time()
@@ -68,10 +55,7 @@ def interrupt(cmd, ready, deadline_s=240.0, again=None):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     reader.join(timeout=10)
-    gone = time.time() + 20
-    while any(alive(k) for k in kids) and time.time() < gone:
-        time.sleep(0.1)
-    assert not any(alive(k) for k in kids), "a worker process outlived the interrupted command"
+    assert_none_outlives(kids, "interrupted")
     return proc.returncode, err.decode(errors="replace"), kids
 
 

@@ -296,6 +296,11 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     assert res["all_data_episodes_with_a_path_at_last"] == 0.0
     text = (out / "study.md").read_text()
     assert "the paper's claim **holds**" in text and "AllData never finds paths" in text
+    # the trees table (shared with the v2 report): 5 seeds x 24 plans of sizes 10-33, all "goal_reached"
+    sizes = np.arange(10, 34)
+    row = (f"| primary/focus | 19 | 120 | {np.median(sizes):.0f} / {np.percentile(sizes, 90):.0f} | "
+           "0.00 | 0.00 | 0.00 | 1.00 |")
+    assert row in text.splitlines()
     held = [r for r in res["series"]["heldout"] if r["arm"] == "primary/focus"]
     assert [r["iteration"] for r in held][:2] == [-1, 0] and held[0]["free_mean"] == pytest.approx(0.051)
     it1 = next(r for r in res["series"]["iterations"] if r["arm"] == "primary/focus" and r["iteration"] == 1)

@@ -31,3 +31,43 @@ def cmdline(pid: int) -> str:
         return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
     except OSError:
         return ""
+
+
+def start_reading_stderr(cmd, env, cwd, **popen_kwargs):
+    """Start ``cmd`` with its stderr read into a growing bytearray by a thread (so that a
+    command that writes a lot never blocks): (process, the bytearray, the thread)."""
+    import os
+    import subprocess
+    import threading
+
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=cwd,
+                            **popen_kwargs)
+    err = bytearray()
+
+    def pump():
+        while chunk := os.read(proc.stderr.fileno(), 4096):
+            err.extend(chunk)
+
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
+    return proc, err, reader
+
+
+def wait_until_ready(proc, err: bytearray, ready, deadline: float, before: str) -> None:
+    """Poll until ``ready(stderr so far, pid)`` holds, and fail if ``proc`` ended first (or at
+    ``deadline``, a time.time())."""
+    import time
+
+    while not ready(err.decode(errors="replace"), proc.pid) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, f"finished or failed before {before}: {err.decode(errors='replace')[-2000:]}"
+
+
+def assert_none_outlives(kids, what: str, grace_s: float = 20.0) -> None:
+    """Every process of ``kids`` ends within ``grace_s`` (the command's workers die with it)."""
+    import time
+
+    gone = time.time() + grace_s
+    while any(alive(k) for k in kids) and time.time() < gone:
+        time.sleep(0.1)
+    assert not any(alive(k) for k in kids), f"a worker process outlived the {what} command"
