@@ -218,6 +218,8 @@ class TrainHistory:
     epochs: list = field(default_factory=list)
     seconds: float = 0.0
     steps: int = 0
+    nonfinite_examples_dropped: int = 0  # examples left out of a step (non-finite loss)
+    nonfinite_steps_skipped: int = 0  # steps without an update (non-finite gradient)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -248,9 +250,12 @@ def _epoch_record(model, train, method, gamma, phi_fn, step, fixed_one_step, val
     if rollouts is not None:
         # the weights the loss uses: those of the rollout steps (product of consecutive masks)
         re, w = rollouts.errors_and_weights(model, method, gamma, phi_fn, step)
-        rec.update(rollout_mean_error=float(re.mean()),
+        finite = np.isfinite(re)  # a diverged rollout's steps: counted, not averaged
+        rec.update(rollout_mean_error=float(re[finite].mean()) if finite.any() else None,
                    rollout_fraction_below_gamma=float((re < gamma).mean()),
                    weights_of="rollout steps")
+        if not finite.all():
+            rec["rollout_nonfinite_steps"] = int((~finite).sum())
     else:
         rec["weights_of"] = "transitions"
     hist, _ = np.histogram(np.clip(w, 0.0, 1.0), bins=WEIGHT_HIST_BINS, range=(0.0, 1.0))
@@ -295,7 +300,8 @@ class _Trajectories:
         for i in range(0, len(self), chunk):
             rows, lengths, s0, acts, target = self.batch(torch.arange(i, min(i + chunk, len(self))))
             e = self.domain.distance(ragged_rollout(model, s0, acts, lengths), target)
-            out[rows, :e.shape[1]] = (e * valid_steps(lengths, e.shape[1])).float()
+            e = torch.nan_to_num(e, nan=math.inf)  # a diverged rollout: an infinite error
+            out[rows, :e.shape[1]] = torch.where(valid_steps(lengths, e.shape[1]), e, 0.0).float()
         model.train(was_training)
         return out
 
@@ -408,6 +414,32 @@ def _train(
             cb(rec)
         return rec
 
+    def batch_loss(batch, lengths, s0, acts, target):
+        """(loss, size, squared errors (B, T), valid steps (B, T) or None) of one batch."""
+        if trajectories:
+            pred = ragged_rollout(model, s0, acts, lengths)  # (B, T, S), zeros past each length
+            valid = valid_steps(lengths, pred.shape[1])
+            sq = squared_error(pred, target)  # (B, T)
+            if method == "focus":
+                weights = trajectory_focus_weight(domain.distance(pred.detach(), target),
+                                                  step + j0, gamma, phi_fn)
+            elif method == "low_initial_error":
+                weights = examples.fixed[batch, :pred.shape[1]]
+            else:
+                weights = None
+            # the loss is a mean over predicted steps
+            return masked_weighted_loss(sq, weights, valid), int(valid.sum()), sq, valid
+        pred = model.rollout(s0, acts)  # (B, T, S)
+        sq = squared_error(pred, target)  # (B, T)
+        if method == "focus":
+            weights = focus_weight(domain.distance(pred.detach(), target), step + j0, gamma, phi_fn)
+        elif method == "low_initial_error":
+            weights = fixed[batch]
+        else:
+            weights = None
+        return weighted_loss(sq, weights), len(batch), sq, None
+
+    dropped = skipped = 0  # examples left out of a step, steps without an update (non-finite)
     record(0, None)
     bar = None
     if progress:
@@ -432,31 +464,19 @@ def _train(
             if augment:
                 s0, acts, target = augment_batch(domain, s0, acts, target, generator,
                                                  yaw=config.augment_yaw, mirror=config.augment_mirror)
-            if trajectories:
-                pred = ragged_rollout(model, s0, acts, lengths)  # (B, T, S), zeros past each length
-                valid = valid_steps(lengths, pred.shape[1])
-                sq = squared_error(pred, target)  # (B, T)
-                if method == "focus":
-                    weights = trajectory_focus_weight(domain.distance(pred.detach(), target),
-                                                      step + j0, gamma, phi_fn)
-                elif method == "low_initial_error":
-                    weights = examples.fixed[batch, :pred.shape[1]]
-                else:
-                    weights = None
-                loss = masked_weighted_loss(sq, weights, valid)
-                size = int(valid.sum())  # the loss is a mean over predicted steps
-            else:
-                pred = model.rollout(s0, acts)  # (B, T, S)
-                sq = squared_error(pred, target)  # (B, T)
-                if method == "focus":
-                    weights = focus_weight(domain.distance(pred.detach(), target), step + j0, gamma, phi_fn)
-                elif method == "low_initial_error":
-                    weights = fixed[batch]
-                else:
-                    weights = None
-                loss = weighted_loss(sq, weights)
-                size = len(batch)
+            loss, size, sq, valid = batch_loss(batch, lengths if trajectories else None, s0, acts, target)
             loss_value = float(loss.detach())
+            if not math.isfinite(loss_value):
+                # An example whose open-loop rollout diverged (its squared error overflows):
+                # left out of this step and counted; the rest of the batch is computed again.
+                # The original has no defined behaviour here (see _finite_rows).
+                keep = _finite_rows(sq, valid)
+                if 0 < int(keep.sum()) < len(keep):
+                    dropped += int((~keep).sum())
+                    batch, s0, acts, target = batch[keep], s0[keep], acts[keep], target[keep]
+                    lengths = lengths[keep] if trajectories else None
+                    loss, size, sq, valid = batch_loss(batch, lengths, s0, acts, target)
+                    loss_value = float(loss.detach())
             if not math.isfinite(loss_value):
                 raise TrainingError(
                     f"training stopped: the {method} loss is {loss_value} at epoch {epoch}, step "
@@ -464,8 +484,15 @@ def _train(
                     f"no checkpoint written")
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
+            norm = None
             if config.grad_clip_norm:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
+                norm = torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
+            if (norm is None or not bool(torch.isfinite(norm))) and not _finite_gradients(model):
+                # a finite loss whose gradient overflows: no update (Adam would write NaN
+                # into the weights), counted
+                skipped += 1
+                optimiser.zero_grad(set_to_none=True)
+                continue
             optimiser.step()
             step += 1
             total += loss_value * size
@@ -483,8 +510,33 @@ def _train(
     model.eval()
     history.seconds = time.perf_counter() - t0
     history.steps = step
+    history.nonfinite_examples_dropped = dropped
+    history.nonfinite_steps_skipped = skipped
     return history
 
+
+
+def _finite_rows(sq: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
+    """(B,) bool: the examples of a batch whose squared errors are all finite (inside their
+    lengths).
+
+    An open-loop rollout can diverge during a fine-tune until its squared error overflows
+    float32 (issue 26: AllDataNoMDE, rope, iteration 19). The original has no defined
+    behaviour for that batch: its fine-tune runs with ``detect_anomaly=True`` and
+    ``gradient_clip_val=0.01`` (``state_space_dynamics/train_test_dynamics.py`` lines 82-92 at
+    cdee39f6), so the step either stops at a NaN gradient or writes NaN into the weights. Here
+    the example is left out of that step and counted; a batch without such an example, or with
+    nothing else, still stops training."""
+    bad = ~torch.isfinite(sq.detach())
+    if valid is not None:
+        bad &= valid
+    return ~bad.any(dim=1)
+
+
+def _finite_gradients(model) -> bool:
+    """Every gradient of ``model`` finite (after clipping: an overflowed norm with finite
+    gradients scales them to 0, as before; an infinite one leaves NaN)."""
+    return all(bool(torch.isfinite(p.grad).all()) for p in model.parameters() if p.grad is not None)
 
 def check_finite_model(model: DynamicsModel, when: str) -> None:
     """Raise TrainingError naming the first non-finite weight or normaliser buffer."""

@@ -218,3 +218,77 @@ def test_bad_training_settings_are_refused(source_model):
         fine_tune(source_model, tr, "focus", ROPE, finetune_config(examples="episodes"), in_place=False)
     with pytest.raises(ValueError, match="TrainConfig.repeat"):
         fine_tune(source_model, tr, "focus", ROPE, finetune_config(repeat=0), in_place=False)
+
+
+# -- a diverged rollout (issue 26) --------------------------------------------------------------
+def diverged(lengths=(5, 9, 3, 12), bad=1, drop=False):
+    """Toy episodes where episode ``bad``'s observed states after its first are 3e38 away: the
+    model's rollout from its (ordinary) first state has a squared error that overflows.
+    ``drop``: the same episodes without that one."""
+    trajs = [toy_trajectories(1 + k, n_traj=1, steps=n, follow=0.8)[0] for k, n in enumerate(lengths)]
+    trajs[bad]["states"][1:] = 3e38  # the error itself overflows float32
+    return trajectories_to_transitions([t for k, t in enumerate(trajs) if not (drop and k == bad)])
+
+
+def test_an_example_whose_loss_overflows_is_left_out_of_its_step_and_counted(source_model):
+    cfg = finetune_config(epochs=3, batch_size=64, examples="trajectories", gamma=0.05)
+    tuned, history = fine_tune(source_model, diverged(), "all_data", ROPE, cfg, in_place=False)
+    # one batch per epoch holds all four examples; the diverged one is left out of each step
+    assert (history.steps, history.nonfinite_examples_dropped, history.nonfinite_steps_skipped) == (3, 3, 0)
+    assert all(bool(torch.isfinite(p).all()) for p in tuned.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(tuned.parameters(), source_model.parameters()))
+    # the step's loss is the mean over the other examples' steps
+    rest = diverged(drop=True)
+    _, clean = fine_tune(source_model, rest, "all_data", ROPE, finetune_config(
+        epochs=1, batch_size=64, examples="trajectories", gamma=0.05), in_place=False)
+    assert history.epochs[1]["train_loss"] == pytest.approx(clean.epochs[1]["train_loss"], rel=1e-5)
+    # finite data: nothing dropped, nothing recorded
+    _, ok = fine_tune(source_model, rest, "focus", ROPE, cfg, in_place=False)
+    assert (ok.nonfinite_examples_dropped, ok.nonfinite_steps_skipped) == (0, 0)
+    assert "rollout_nonfinite_steps" not in ok.epochs[-1]
+
+
+def test_a_batch_with_nothing_finite_still_stops_training(source_model):
+    tr = diverged(lengths=(6,), bad=0)
+    cfg = finetune_config(epochs=1, batch_size=64, examples="trajectories", gamma=0.05)
+    with pytest.raises(trainer.TrainingError, match="loss is (inf|nan) at epoch 1, step 0"):
+        fine_tune(source_model, tr, "all_data", ROPE, cfg, in_place=False)
+
+
+def test_a_step_whose_gradient_is_not_finite_makes_no_update(source_model, monkeypatch):
+    model = copy.deepcopy(source_model)
+    loss = sum(p.sum() for p in model.parameters()) * torch.tensor(float("inf"))
+    loss.backward()
+    assert not trainer._finite_gradients(model)
+    model.zero_grad(set_to_none=True)
+    assert trainer._finite_gradients(model)
+    # the first step's gradient reported non-finite: no update for it, the rest as usual
+    calls = []
+    monkeypatch.setattr(trainer, "_finite_gradients", lambda m: bool(calls.append(1)) or len(calls) > 1)
+    cfg = finetune_config(epochs=2, batch_size=64, examples="trajectories", gamma=0.05, grad_clip_norm=None)
+    tuned, history = fine_tune(source_model, episodes(), "all_data", ROPE, cfg, in_place=False)
+    assert (history.steps, history.nonfinite_steps_skipped, len(calls)) == (1, 1, 2)
+    # epoch 1 made no update: its record is the source model's
+    assert history.epochs[1]["train_mean_error"] == pytest.approx(history.epochs[0]["train_mean_error"], rel=1e-6)
+
+
+def test_the_epoch_record_counts_infinite_rollout_errors_instead_of_averaging_them(source_model):
+    class Rollouts:  # a diverged rollout: one step's error infinite, one not a number
+        def errors_and_weights(self, model, method, gamma, phi_fn, step):
+            return np.array([0.01, np.inf, 0.03, np.inf]), np.ones(4)
+
+    tr = episodes()
+    rec = trainer._epoch_record(source_model, tr, "all_data", 0.05, trainer.parse_phi("0.5j"), 0, None,
+                                None, None, 0.0, rollouts=Rollouts())
+    assert rec["rollout_mean_error"] == pytest.approx(0.02) and rec["rollout_nonfinite_steps"] == 2
+    assert rec["rollout_fraction_below_gamma"] == 0.5
+    # the batched errors: a NaN rollout error is an infinite one (never below gamma)
+    index, lengths = trajectory_examples(tr)
+    s_all, a_all, ns_all = trainer._tensors(tr)
+    examples = trainer._Trajectories(index, lengths, s_all, a_all, ns_all, ROPE)
+    broken = copy.deepcopy(source_model)
+    with torch.no_grad():
+        next(broken.parameters()).fill_(float("nan"))
+    e = examples.errors(broken)
+    valid = trainer.valid_steps(examples.lengths, e.shape[1])
+    assert bool(torch.isinf(e[valid]).all()) and bool((e[~valid] == 0).all())

@@ -60,7 +60,10 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
         model, history = fine_tune(model, transitions, cfg.finetune_method, domain, tc, progress=progress)
         record["dynamics_budget"] = {"epochs": tc.epochs, "repeat": tc.repeat, "examples": tc.examples,
                                      "trajectory_window": tc.trajectory_window,
-                                     "steps": int(history.steps), "seconds": round(history.seconds, 2)}
+                                     "steps": int(history.steps), "seconds": round(history.seconds, 2),
+                                     # non-finite batches (learning.trainer._finite_rows)
+                                     "nonfinite_examples_dropped": int(history.nonfinite_examples_dropped),
+                                     "nonfinite_steps_skipped": int(history.nonfinite_steps_skipped)}
         # fine-tuning steps of the run so far (the global phi counter of the next iteration)
         if before is not None:
             record["phi_steps_total"] = before + int(history.steps)
@@ -68,7 +71,8 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
         last = history.epochs[-1]
         record["dynamics"] = {k: last[k] for k in ("train_loss", "train_mean_error", "fraction_below_gamma",
                                                    "mean_weight", "phi", "step", "rollout_mean_error",
-                                                   "rollout_fraction_below_gamma", "weights_of") if k in last}
+                                                   "rollout_fraction_below_gamma", "rollout_nonfinite_steps",
+                                                   "weights_of") if k in last}
         # Per-epoch weight histograms and fractions below gamma (the paper's Fig. 7).
         record["dynamics_history"] = [
             {k: e.get(k) for k in ("step", "train_loss", "train_mean_error", "fraction_below_gamma",
