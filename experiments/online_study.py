@@ -262,11 +262,16 @@ def _job_v3(job):
     from focus_drake.runs.sweep import run_one
 
     t0 = time.time()
-    run_one(job["run_dir"], job["config"], job["eval_episodes"], job["eval_plan_limit_s"], job["eval_iterations"])
-    seconds = time.time() - t0
-    digest = digest_run(job["run_dir"], job["tier"], job["heldout"], seconds=round(seconds, 1))
-    write_digest(Path(job["digest"]), digest)
-    return job["run_dir"], seconds
+    try:
+        run_one(job["run_dir"], job["config"], job["eval_episodes"], job["eval_plan_limit_s"],
+                job["eval_iterations"])
+        seconds = time.time() - t0
+        digest = digest_run(job["run_dir"], job["tier"], job["heldout"], seconds=round(seconds, 1))
+        write_digest(Path(job["digest"]), digest)
+    except Exception as exc:  # one line for the study's log; the run folder resumes later
+        first = (str(exc).strip().splitlines() or [""])[0]
+        return job["run_dir"], time.time() - t0, f"{type(exc).__name__}: {first}"
+    return job["run_dir"], seconds, None
 
 
 def run_v3(args) -> int:
@@ -302,6 +307,7 @@ def run_v3(args) -> int:
           f"(tiers {tiers}, {args.parallel} at a time; digests in {digests})", flush=True)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="online study v3", unit="run")
     ctx = mp.get_context("spawn")
+    failed = []
     try:
         for tier in tiers:  # a tier starts when the previous one has finished
             tier_todo = [j for j in todo if j["tier"] == tier]
@@ -311,14 +317,35 @@ def run_v3(args) -> int:
                 pool = ctx.Pool(max(1, min(args.parallel, len(tier_todo))), initializer=_init_worker,
                                 initargs=(os.getpid(),), maxtasksperchild=1)
             with pool:
-                for run_dir, seconds in pool.imap(_job_v3, tier_todo, chunksize=1):
-                    with open(log, "a") as f:
-                        f.write(json.dumps({"run": run_dir, "seconds": round(seconds, 1), "finished": time.time()}) + "\n")
+                for result in pool.imap(_job_v3, tier_todo, chunksize=1):
+                    line = log_v3_result(log, *result)
+                    if line:
+                        failed.append(line)
+                        tqdm.write(line, file=sys.stderr)
+                        continue
                     bar.update(1)
-                    bar.set_postfix(last=f"{Path(run_dir).parent.name}/{Path(run_dir).name} {seconds / 60:.1f} min")
+                    bar.set_postfix(last=f"{Path(result[0]).parent.name}/{Path(result[0]).name} "
+                                         f"{result[1] / 60:.1f} min")
+            if failed:  # the tier has not finished: the next one does not start
+                break
     finally:
         bar.close()
+    if failed:
+        print(f"online_study: {len(failed)} run(s) failed (study_log.jsonl in {root}); the other runs "
+              f"of the tier went on; fix, then run again (finished runs are skipped, the failed ones "
+              f"resume from their folders)", file=sys.stderr)
+        return 1
     return 0
+
+
+def log_v3_result(log: Path, run_dir: str, seconds: float, error: str | None) -> str | None:
+    """Append one run's outcome to the study's log; the one line to print if it failed."""
+    entry = {"run": run_dir, "seconds": round(seconds, 1), "finished": time.time()}
+    if error:
+        entry = {"run": run_dir, "seconds": round(seconds, 1), "failed": error, "at": time.time()}
+    with open(log, "a") as f:
+        f.write(json.dumps(entry) + "\n")
+    return f"online_study: run {run_dir} failed after {seconds / 60:.1f} min: {error}" if error else None
 
 
 def _init_worker(parent_pid: int) -> None:

@@ -326,3 +326,28 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     s.write_digest(s.v3_digest_path(tmp_path, "primary", "all_data", 204), d)
     arms, missing = s.v3_arms(s.load_digests(tmp_path, "rope"))
     assert missing == ["primary/all_data_seed204 (95/96 evaluation episodes)"] and decide() == (False, None)
+
+
+def test_a_failed_v3_run_is_one_line_in_the_log_and_the_study_goes_on(tmp_path, monkeypatch):
+    import focus_drake.runs.sweep as sweep
+
+    study = _study()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("training stopped: the loss is inf\nTraceback-like second line")
+
+    monkeypatch.setattr(sweep, "run_one", broken)
+    job = {"run_dir": str(tmp_path / "primary" / "focus_seed200"), "config": {}, "eval_episodes": 1,
+           "eval_plan_limit_s": 1.0, "eval_iterations": [0], "tier": "primary", "heldout": None,
+           "digest": str(tmp_path / "digest.json.gz")}
+    run_dir, seconds, error = study._job_v3(job)
+    assert error == "RuntimeError: training stopped: the loss is inf" and seconds >= 0
+    assert not (tmp_path / "digest.json.gz").exists()
+    log = tmp_path / "study_log.jsonl"
+    line = study.log_v3_result(log, run_dir, seconds, error)
+    assert line.startswith(f"online_study: run {run_dir} failed after ") and line.endswith(error)
+    assert "\n" not in line
+    assert study.log_v3_result(log, run_dir, 60.0, None) is None  # a finished run prints nothing
+    entries = [json.loads(x) for x in log.read_text().splitlines()]
+    assert entries[0]["failed"] == error and "finished" not in entries[0]
+    assert entries[1]["seconds"] == 60.0 and "failed" not in entries[1]
