@@ -838,6 +838,11 @@ def v3_run_tables(runs: dict, complete: set) -> dict:
             a["below_gamma"].append(rec.get("fraction_below_gamma"))
             a["transitions"].append(rec.get("transitions"))
             a["finetune_seconds"].append(rec.get("seconds"))
+            # the study's fix (7230c11): examples left out and steps without an update because a
+            # rollout diverged (absent in records written before it: none then)
+            budget = rec.get("dynamics_budget") or {}
+            a["nonfinite_dropped"].append(int(budget.get("nonfinite_examples_dropped", 0)))
+            a["nonfinite_skipped"].append(int(budget.get("nonfinite_steps_skipped", 0)))
             a["planning_seconds"].append(sum(float(r.get("planning_seconds", 0.0)) for r in rows))
             a["simulation_seconds"].append(sum(float(r.get("sim_seconds", 0.0)) for r in rows))
             mde = rec.get("mde") or {}
@@ -967,16 +972,20 @@ def report_v3(args) -> int:
               "new transitions in contact, the share of all data so far below gamma after the fine-tune, the "
               "MDE's held-out calibration (the previous iteration's MDE on this iteration's episodes: mean "
               "predicted / mean label, free space and contact; the share of its accepted edges whose label is "
-              "above d_max), and the seconds of the iteration's fine-tune, planning and simulation.", "",
+              "above d_max), the examples the fine-tune left out of a step because their rollout diverged and the "
+              "steps it made no update for a non-finite gradient (per seed; the study's one fix, 7230c11), and the "
+              "seconds of the iteration's fine-tune, planning and simulation.", "",
               "| arm | iteration | seeds | transitions | online success | contact share | below gamma | MDE labels < d_max | "
-              "MDE free pred / label | MDE contact pred / label | accepted above d_max | fine-tune s | planning s | simulation s |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "MDE free pred / label | MDE contact pred / label | accepted above d_max | diverged examples / "
+              "skipped steps | fine-tune s | planning s | simulation s |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in series["iterations"]:
         lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {fmt(r['transitions'], 0)} | {fmt(r['online_success'])} | "
                      f"{fmt(r['contact_share'])} | {fmt(r['below_gamma'])} | {fmt(r['labels_below_d_max'])} | "
                      f"{fmt(r['mde_free_space_predicted'], 3)} / {fmt(r['mde_free_space_label'], 3)} | "
                      f"{fmt(r['mde_contact_predicted'], 3)} / {fmt(r['mde_contact_label'], 3)} | "
-                     f"{fmt(r['mde_accepted_above_d_max'])} | {fmt(r['finetune_seconds'], 1)} | "
+                     f"{fmt(r['mde_accepted_above_d_max'])} | {fmt(r['nonfinite_dropped'], 1)} / "
+                     f"{fmt(r['nonfinite_skipped'], 1)} | {fmt(r['finetune_seconds'], 1)} | "
                      f"{fmt(r['planning_seconds'], 1)} | {fmt(r['simulation_seconds'], 1)} |")
     if series["heldout"]:
         lines += ["", f"## Held-out one-step error ({unit}; iteration -1 = the pre-trained model)", "",

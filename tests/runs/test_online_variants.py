@@ -262,6 +262,8 @@ def _synthetic_digest(tier, method, seed, success):
     iterations = [{"iteration": i, "fraction_below_gamma": 0.5, "transitions": 10 * (i + 1), "seconds": 2.0,
                    "mde": {"labels_below_d_max": 0.3}, "mde_calibration": {"held_out": cal if i else None}}
                   for i in range(20)]
+    if method == "all_data_no_mde":  # the study's fix counted diverged rollouts (older records: none)
+        iterations[19]["dynamics_budget"] = {"nonfinite_examples_dropped": 8, "nonfinite_steps_skipped": 6}
     episodes = [{"iteration": i, "success": k < 5, "transitions": 4, "contact_transitions": 1, "planning_seconds": 1.0,
                  "sim_seconds": 2.0} for i in range(20) for k in range(10)]
     heldout = {"rows": [{"iteration": i, "free_mean": 0.05 - 0.001 * i, "contact_mean": 0.3} for i in range(-1, 20)]}
@@ -305,6 +307,10 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     assert [r["iteration"] for r in held][:2] == [-1, 0] and held[0]["free_mean"] == pytest.approx(0.051)
     it1 = next(r for r in res["series"]["iterations"] if r["arm"] == "primary/focus" and r["iteration"] == 1)
     assert it1["mde_free_space_ratio"] == pytest.approx(0.5) and it1["contact_share"] == pytest.approx(0.25)
+    last = {r["arm"]: r for r in res["series"]["iterations"] if r["iteration"] == 19}
+    assert (last["primary/all_data_no_mde"]["nonfinite_dropped"], last["primary/all_data_no_mde"]["nonfinite_skipped"],
+            last["primary/focus"]["nonfinite_dropped"]) == (8.0, 6.0, 0.0)
+    assert "| 8.0 / 6.0 |" in text and "diverged examples / skipped steps" in text
     for name in ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png"):
         assert (out / name).stat().st_size > 10_000, name
     # A baseline as good as FOCUS: the claim does not hold (the rule itself, without figures).
