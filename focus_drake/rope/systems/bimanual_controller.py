@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import logging
+import math
 import os
 import sys
 
@@ -54,6 +55,12 @@ from focus_drake.rope.systems.controller_status import (
     UNREACHABLE,
 )
 
+# How the supervisor's Python runs each control step (docs/speed.md): "streamlined" computes
+# the same numbers in fewer numpy and pydrake calls (scalar arithmetic on floats in the same
+# operation order, one waypoint computation per step, cached rotation matrices);
+# "reference" is the code before that change, kept to measure against and to test that the
+# transitions are identical.
+SUPERVISOR_IMPLEMENTATIONS = ("streamlined", "reference")
 
 _LIBC = ctypes.CDLL(None)
 _DEVNULL_FD = None
@@ -104,8 +111,17 @@ class _MotionSupervisor(LeafSystem):
 
     def __init__(self, plant, robot, diff_ik_frames, *, time_step, speed, lag_tolerance,
                  rotation_tolerance, max_tool_distance, nominal_posture, held_rotations,
-                 limit_margin):
+                 limit_margin, implementation="streamlined"):
         super().__init__()
+        if implementation not in SUPERVISOR_IMPLEMENTATIONS:
+            raise ValueError("implementation: "
+                             f"{' or '.join(map(repr, SUPERVISOR_IMPLEMENTATIONS))}, "
+                             f"got {implementation!r}")
+        self.implementation = implementation
+        streamlined = implementation == "streamlined"
+        self._pose_value = Value[RigidTransform]
+        self._held_key = None  # the held rotations the cached RotationMatrix objects are for
+        self._held_matrices = None
         self._plant = plant
         self._context = plant.CreateDefaultContext()
         self._frames = [plant.GetFrameByName(f, robot) for f in TOOL_FRAMES]
@@ -139,12 +155,16 @@ class _MotionSupervisor(LeafSystem):
         state_only = {self.all_state_ticket()}
         self.DeclareVectorOutputPort("position", NUM_JOINTS, self._calc_position,
                                      prerequisites_of_calc=state_only)
-        self.DeclareAbstractOutputPort("desired_poses", lambda: AbstractValue.Make(BusValue()),
-                                       self._calc_poses, prerequisites_of_calc=state_only)
+        self.DeclareAbstractOutputPort(
+            "desired_poses", lambda: AbstractValue.Make(BusValue()),
+            self._calc_poses_streamlined if streamlined else self._calc_poses,
+            prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("nominal_posture", NUM_JOINTS, self._calc_nominal,
                                      prerequisites_of_calc={self.nothing_ticket()})
-        self.DeclareVectorOutputPort("desired_state", 2 * NUM_JOINTS, self._calc_desired_state,
-                                     prerequisites_of_calc=state_only)
+        self.DeclareVectorOutputPort(
+            "desired_state", 2 * NUM_JOINTS,
+            self._calc_desired_state_streamlined if streamlined else self._calc_desired_state,
+            prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("action_done", 1, self._calc_done,
                                      prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort(
@@ -155,7 +175,8 @@ class _MotionSupervisor(LeafSystem):
         self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(""),
                                        self._calc_status, prerequisites_of_calc=state_only)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(time_step, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            time_step, 0.0, self._update_streamlined if streamlined else self._update)
 
     # ------------------------------------------------------------------ kinematics
     def _tool_poses(self, q):
@@ -269,6 +290,93 @@ class _MotionSupervisor(LeafSystem):
         xd[self._progress] = progress
         self._write(state, xd, moving=True, status=MOVING)
 
+    def _update_streamlined(self, context, state):
+        """The same update as :meth:`_update`, in fewer calls: the line geometry (starts,
+        directions, lengths) and the waypoints are computed once per step instead of three
+        to four times, the stretch check reuses them, and numpy's Python wrappers
+        (``np.clip``, ``np.all``, ``np.linalg.norm``) are replaced by the operations they
+        dispatch to. Every number is computed with the same numpy expressions (the same
+        reductions: numpy does not sum three numbers left to right) or, for the two line
+        progresses, with the same IEEE operations on floats, so the state written is
+        bit-for-bit the reference's (tests/rope/test_target_scene_speed.py)."""
+        xd = context.get_discrete_state(self._state).get_value().copy()
+        status = context.get_abstract_state(int(self._status)).get_value()
+        target = xd[self._target]
+        action = (np.asarray(self._action.Eval(context), dtype=float)
+                  if self._action.HasValue(context) else target.copy())
+        if not np.isfinite(action).all():
+            self._write(state, xd, moving=False, status=f"{UNREACHABLE}: action is not finite")
+            return
+        q = xd[self._q]
+        if np.abs(action - target).max() > 1e-9:
+            poses = self._tool_poses(q)
+            xd[self._start] = np.concatenate([p.translation() for p in poses])
+            xd[self._target] = action
+            xd[self._progress] = 0.0
+            xd[self._settle] = 0.0
+            xd[self._moving] = 1.0
+            status = MOVING
+        if xd[self._moving] < 0.5:
+            xd[self._v] = 0.0
+            self._write(state, xd, moving=False, status=status)
+            return
+
+        with _silenced_c_stdout():
+            v = np.asarray(self._velocity.Eval(context), dtype=float)
+        if not np.isfinite(v).all():
+            v = np.zeros(NUM_JOINTS)
+        q_next = np.minimum(np.maximum(q + v * self._dt, self._lower), self._upper)
+        start = xd[self._start].reshape(2, 3)
+        delta = xd[self._target].reshape(2, 3) - start
+        lengths = np.sqrt((delta * delta).sum(axis=1))
+        progress = xd[self._progress]
+        aimed = self._waypoints_on(start, delta, lengths, progress)
+        poses = self._tool_poses(q_next)
+        held = xd[self._held].reshape(2, 3, 3)
+        lag, tilt = [], []
+        for i, p in enumerate(poses):
+            lag.append(float(np.sqrt(np.sum((p.translation() - aimed[i]) ** 2))))
+            c = 0.5 * (np.sum(held[i] * p.rotation().matrix()) - 1.0)
+            tilt.append(float(np.arccos(min(max(c, -1.0), 1.0))))
+        if max(lag) > self._lag_tolerance or max(tilt) > self._rotation_tolerance:
+            xd[self._v] = 0.0
+            self._write(state, xd, moving=False, status=self._stop_reason(q, lag, tilt))
+            return
+        xd[self._q] = q_next
+        xd[self._v] = v
+
+        step = self._speed * self._dt
+        done = progress >= lengths
+        advanced = np.minimum(progress + step, lengths)
+        if done[0] and done[1]:
+            xd[self._settle] += 1
+            if max(lag) < 0.1 * self._lag_tolerance or xd[self._settle] >= 10:
+                xd[self._v] = 0.0
+                self._write(state, xd, moving=False, status=REACHED)
+                return
+        if self._max_tool_distance is not None:
+            left, right = self._waypoints_on(start, delta, lengths, advanced)
+            gap = left - right
+            distance = math.sqrt(gap.dot(gap))  # np.linalg.norm of a vector
+            if distance > self._max_tool_distance:
+                gap_now = aimed[0] - aimed[1]
+                if distance > math.sqrt(gap_now.dot(gap_now)):
+                    xd[self._v] = 0.0
+                    self._write(
+                        state, xd, moving=False,
+                        status=f"{OVER_STRETCHED}: tools would be {distance:.3f} m apart "
+                        f"(max_tool_distance {self._max_tool_distance:.3f} m)",
+                    )
+                    return
+        xd[self._progress] = advanced
+        self._write(state, xd, moving=True, status=MOVING)
+
+    @staticmethod
+    def _waypoints_on(start, delta, lengths, progress):
+        """:meth:`_waypoints` from the lines' precomputed start, delta and lengths."""
+        fraction = np.minimum(progress, lengths) / np.maximum(lengths, 1e-12)
+        return start + fraction[:, None] * delta
+
     def _stop_reason(self, q, lag, tilt):
         side = int(np.argmax(np.array(lag) / self._lag_tolerance
                              + np.array(tilt) / self._rotation_tolerance))
@@ -314,6 +422,28 @@ class _MotionSupervisor(LeafSystem):
         for name, R, p in zip(self._bus_names, held, points):
             bus.Set(name, AbstractValue.Make(RigidTransform(RotationMatrix(R), p)))
         output.set_value(bus)
+
+    def _calc_poses_streamlined(self, context, output):
+        """:meth:`_calc_poses` with the RotationMatrix objects of the held orientations
+        cached (they change only at initialisation and reset) and the waypoints on floats."""
+        xd = context.get_discrete_state(self._state).get_value()
+        key = xd[self._held].tobytes()
+        if key != self._held_key:
+            held = xd[self._held].reshape(2, 3, 3)
+            self._held_matrices = [RotationMatrix(R) for R in held]
+            self._held_key = key
+        if xd[self._moving] > 0.5:
+            points = self._waypoints(xd)
+        else:
+            points = [p.translation() for p in self._tool_poses(xd[self._q])]
+        bus = BusValue()
+        for name, R, p in zip(self._bus_names, self._held_matrices, points):
+            bus.Set(name, self._pose_value(RigidTransform(R, p)))
+        output.set_value(bus)
+
+    def _calc_desired_state_streamlined(self, context, output):
+        # q (0:16) and v (16:32) are adjacent in the state: one slice, no concatenate.
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[0:32])
 
     def _calc_nominal(self, context, output):
         output.SetFromVector(self._nominal)
@@ -413,7 +543,9 @@ class BimanualGripperController(Diagram):
     within 0.02 rad of a limit); ``max_tool_distance`` [m] (optional): stop as over-stretched
     if the tools would get further apart; ``nominal_posture`` (16) for joint centering
     (default ``q_initial``, else Q_NOMINAL); ``held_rotations`` (2,3,3) of the tools in world
-    (default: those at initialisation / ``reset``). ``q_initial`` is accepted for the joint
+    (default: those at initialisation / ``reset``). ``implementation``: ``"streamlined"``
+    (default) or ``"reference"``, how the supervisor's Python computes each step (the same
+    numbers either way: docs/speed.md). ``q_initial`` is accepted for the joint
     centering default; the commanded motion always starts from the measured configuration at
     initialisation (or from ``reset``).
     """
@@ -423,7 +555,7 @@ class BimanualGripperController(Diagram):
                  rotation_tolerance: float = np.radians(1.0),
                  max_tool_distance: float | None = None, nominal_posture=None,
                  q_initial=None, held_rotations=None, posture_gain: float = 1.0,
-                 cartesian_qp_weight: float = 100.0):
+                 cartesian_qp_weight: float = 100.0, implementation: str = "streamlined"):
         """The controller of ``robot`` in ``plant`` (both optional: the shipped robot model);
         the parameters are listed in the class docstring."""
         super().__init__()
@@ -471,7 +603,7 @@ class BimanualGripperController(Diagram):
             own_plant, own_robot, frame_names, time_step=time_step, speed=speed,
             lag_tolerance=lag_tolerance, rotation_tolerance=rotation_tolerance,
             max_tool_distance=max_tool_distance, nominal_posture=nominal,
-            held_rotations=held_rotations, limit_margin=0.02,
+            held_rotations=held_rotations, limit_margin=0.02, implementation=implementation,
         )
         builder = DiagramBuilder()
         builder.AddNamedSystem("diff_ik", diff_ik)

@@ -33,10 +33,18 @@ class RopeStateSensor(LeafSystem):
     an output is evaluated, and both outputs share one pose evaluation.
     """
 
-    def __init__(self, plant: MultibodyPlant, rope, left_frame, right_frame):
+    def __init__(self, plant: MultibodyPlant, rope, left_frame, right_frame,
+                 implementation: str = "streamlined"):
         """Sense ``rope`` (a :class:`~focus_drake.rope.model.Rope` of ``plant``) and the
-        origins of ``left_frame`` / ``right_frame`` (its holders)."""
+        origins of ``left_frame`` / ``right_frame`` (its holders). ``implementation``:
+        ``"streamlined"`` (the points from the link poses in one array expression) or
+        ``"reference"`` (a loop per link, the code before docs/speed.md); the same numbers."""
         super().__init__()
+        if implementation not in ("streamlined", "reference"):
+            raise ValueError(f"implementation: 'streamlined' or 'reference', got {implementation!r}")
+        self.implementation = implementation
+        self._links = list(rope.links)
+        self._half = 0.5 * rope.link_length
         self._plant = plant
         self._rope = rope
         self._frames = (left_frame, right_frame)
@@ -59,7 +67,20 @@ class RopeStateSensor(LeafSystem):
         return self._rope.points(self._plant, self._sync(context))
 
     def _calc_rope(self, context, output: BasicVector):
-        output.SetFromVector(self.rope_points(context).ravel())
+        if self.implementation == "reference":
+            output.SetFromVector(self.rope_points(context).ravel())
+            return
+        # Rope.points_from_poses as one array expression: point i is link i's centre minus
+        # half a link along its z axis, the last point the last centre plus it (the same
+        # elementwise operations, so the same numbers).
+        pc = self._sync(context)
+        poses = [self._plant.EvalBodyPoseInWorld(pc, b) for b in self._links]
+        centres = np.array([X.translation() for X in poses])
+        axes = np.array([X.rotation().col(2) for X in poses])
+        points = np.empty((len(poses) + 1, 3))
+        points[:-1] = centres - self._half * axes
+        points[-1] = centres[-1] + self._half * axes[-1]
+        output.SetFromVector(points.ravel())
 
     def _calc_grippers(self, context, output: BasicVector):
         pc = self._sync(context)
