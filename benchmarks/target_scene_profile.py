@@ -1,7 +1,7 @@
 """Where a target-scene step's wall time goes: the plant (SAP + geometry), the diff-IK QP, Python.
 
     .venv/bin/python benchmarks/target_scene_profile.py [--scenario target_rope_bay2]
-        [--actions 12] [--seed 0] [--cprofile] [--implementation reference]
+        [--actions 12] [--seed 0] [--cprofile]
 
 Executes random actions (as ``sim_speed.py``) and splits the wall time of ``env.step`` into
 the controller's and the sensors' Python callbacks (each callback's own time, the nested
@@ -92,15 +92,13 @@ def main() -> int:
     p.add_argument("--actions", type=int, default=12)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cprofile", action="store_true")
-    p.add_argument("--implementation", default="streamlined", choices=("streamlined", "reference"),
-                   help="the station's Python per step (reference: the code before docs/speed.md)")
     args = p.parse_args()
     load_start = os.getloadavg()[0]
     _instrument_classes()
     from focus_drake.rope.env import RopeEnvironment
 
     try:
-        env = RopeEnvironment(args.scenario, implementation=args.implementation)
+        env = RopeEnvironment(args.scenario)
     except Exception as exc:  # noqa: BLE001
         print(f"cannot build {args.scenario}: {exc}", file=sys.stderr)
         return 1

@@ -78,13 +78,10 @@ class RopeEnvironment(Environment):
         # The state layout follows the scenario's rope (rope.num_points points).
         return get_domain(scenario.domain, num_points=scenario.rope.num_points)
 
-    def __init__(self, scenario: Scenario | str | os.PathLike, meshcat: Meshcat | None = None,
-                 implementation: str = "streamlined"):
-        # implementation: the station's Python per step, "streamlined" or "reference" (the
-        # same transitions, docs/speed.md; benchmarks/target_scene_speed.py times both).
+    def __init__(self, scenario: Scenario | str | os.PathLike, meshcat: Meshcat | None = None):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         self.domain = self.domain_for(self.scenario)
-        self.station = build_rope_diagram(self.scenario, meshcat, implementation=implementation)
+        self.station = build_rope_diagram(self.scenario, meshcat)
         self.diagram = self.station.diagram
         self.simulator = Simulator(self.diagram)
         self.simulator.set_target_realtime_rate(0.0)

@@ -43,7 +43,7 @@ from focus_drake.viz import add_visualizer
 
 
 def MakeRopeStation(scenario: Scenario | str | os.PathLike, meshcat: Meshcat | None = None,
-                    name: str | None = None, implementation: str = "streamlined") -> RopeStation:
+                    name: str | None = None) -> RopeStation:
     """Build the station of a rope scenario (a :class:`~focus_drake.rope.scenario.Scenario`, a
     scenario file as a ``str`` or ``pathlib.Path``, or a shipped name such as
     ``"source_rope"``); see the module docstring. A scenario of another domain (``domain:
@@ -52,18 +52,15 @@ def MakeRopeStation(scenario: Scenario | str | os.PathLike, meshcat: Meshcat | N
     ``meshcat``: a ``pydrake.geometry.Meshcat`` to add a MeshcatVisualizer for (optional; a
     visualizer can also be attached later to the exported ``query_object``). ``name``: the
     station's system name (default ``<scenario>_station``, numbered from the second station of
-    the same scenario on, so that several stations fit in one builder). ``implementation``:
-    how the Python systems (the rope sensor; the target's controller supervisor) compute each
-    step, ``"streamlined"`` or ``"reference"`` (the code before docs/speed.md, kept to measure
-    and test against); the simulated transitions are identical."""
+    the same scenario on, so that several stations fit in one builder)."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     station = RopeStation()
     builder = DiagramBuilder()
     if scenario.robot is not None:
-        add_target_rope_scene(builder, station, scenario, implementation)
+        add_target_rope_scene(builder, station, scenario)
     else:
-        _add_source_rope_scene(builder, station, scenario, implementation)
+        _add_source_rope_scene(builder, station, scenario)
     builder.ExportOutput(station.scene_graph.get_query_output_port(), "query_object")
     station.meshcat = meshcat
     station.visualizer = add_visualizer(builder, station.scene_graph, meshcat, scenario)
@@ -73,10 +70,9 @@ def MakeRopeStation(scenario: Scenario | str | os.PathLike, meshcat: Meshcat | N
     return station
 
 
-def build_rope_diagram(scenario: Scenario, meshcat: Meshcat | None = None, name: str | None = None,
-                       implementation: str = "streamlined") -> RopeStation:
+def build_rope_diagram(scenario: Scenario, meshcat: Meshcat | None = None, name: str | None = None) -> RopeStation:
     """The same as :func:`MakeRopeStation` (the name environments and older code use)."""
-    return MakeRopeStation(scenario, meshcat, name, implementation)
+    return MakeRopeStation(scenario, meshcat, name)
 
 
 def build_target_rope_diagram(scenario: Scenario, meshcat: Meshcat | None = None, name=None) -> RopeStation:
@@ -86,8 +82,7 @@ def build_target_rope_diagram(scenario: Scenario, meshcat: Meshcat | None = None
     return MakeRopeStation(scenario, meshcat, name)
 
 
-def _add_source_rope_scene(builder, station: RopeStation, scenario: Scenario,
-                           implementation: str = "streamlined") -> None:
+def _add_source_rope_scene(builder, station: RopeStation, scenario: Scenario) -> None:
     """Source scene: two floating grippers holding the rope in free space (plus any obstacles
     the scenario lists)."""
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
@@ -118,8 +113,7 @@ def _add_source_rope_scene(builder, station: RopeStation, scenario: Scenario,
     add_rope_stiffness_reference(builder, plant, rope)
 
     sensor = builder.AddNamedSystem(
-        "rope_state_sensor", RopeStateSensor(plant, rope, left[1].body_frame(), right[1].body_frame(),
-                                             implementation=implementation))
+        "rope_state_sensor", RopeStateSensor(plant, rope, left[1].body_frame(), right[1].body_frame()))
     builder.Connect(plant.get_state_output_port(), sensor.get_input_port())
     contact = builder.AddNamedSystem("rope_contact_sensor",
                                      RopeContactSensor(plant, rope, [left[1], right[1]]))

@@ -40,11 +40,8 @@ def _geometries_of(plant, bodies):
     return out
 
 
-def add_target_rope_scene(builder, station: RopeStation, scenario: Scenario,
-                          implementation: str = "streamlined") -> None:
-    """Add the target scene's systems to ``builder`` and fill ``station``'s handles.
-    ``implementation``: the Python of the controller's supervisor and the rope sensor,
-    ``"streamlined"`` or ``"reference"`` (the same numbers: docs/speed.md)."""
+def add_target_rope_scene(builder, station: RopeStation, scenario: Scenario) -> None:
+    """Add the target scene's systems to ``builder`` and fill ``station``'s handles."""
     from focus_drake.rope.kinematics import RobotKinematics
     from focus_drake.rope.systems.bimanual_controller import BimanualGripperController
 
@@ -70,14 +67,13 @@ def add_target_rope_scene(builder, station: RopeStation, scenario: Scenario,
     controller = builder.AddNamedSystem("bimanual_controller", BimanualGripperController(
         plant, robot, speed=scenario.robot.speed,
         max_tool_distance=scenario.max_stretch_ratio * scenario.rope.length,
-        q_initial=q_initial, implementation=implementation))
+        q_initial=q_initial))
     builder.Connect(plant.get_state_output_port(robot), controller.GetInputPort("robot_state"))
     builder.Connect(controller.GetOutputPort("desired_state"), plant.get_desired_state_input_port(robot))
     add_rope_stiffness_reference(builder, plant, rope)
 
     sensor = builder.AddNamedSystem(
-        "rope_state_sensor", RopeStateSensor(plant, rope, holders["left"][0], holders["right"][0],
-                                             implementation=implementation))
+        "rope_state_sensor", RopeStateSensor(plant, rope, holders["left"][0], holders["right"][0]))
     builder.Connect(plant.get_state_output_port(), sensor.get_input_port())
     contact = builder.AddNamedSystem(
         "rope_contact_sensor", RopeContactSensor(plant, rope, holders["left"][1] + holders["right"][1]))

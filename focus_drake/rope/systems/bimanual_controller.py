@@ -55,12 +55,6 @@ from focus_drake.rope.systems.controller_status import (
     UNREACHABLE,
 )
 
-# How the supervisor's Python runs each control step (docs/speed.md): "streamlined" computes
-# the same numbers in fewer numpy and pydrake calls (scalar arithmetic on floats in the same
-# operation order, one waypoint computation per step, cached rotation matrices);
-# "reference" is the code before that change, kept to measure against and to test that the
-# transitions are identical.
-SUPERVISOR_IMPLEMENTATIONS = ("streamlined", "reference")
 
 _LIBC = ctypes.CDLL(None)
 _DEVNULL_FD = None
@@ -111,14 +105,8 @@ class _MotionSupervisor(LeafSystem):
 
     def __init__(self, plant, robot, diff_ik_frames, *, time_step, speed, lag_tolerance,
                  rotation_tolerance, max_tool_distance, nominal_posture, held_rotations,
-                 limit_margin, implementation="streamlined"):
+                 limit_margin):
         super().__init__()
-        if implementation not in SUPERVISOR_IMPLEMENTATIONS:
-            raise ValueError("implementation: "
-                             f"{' or '.join(map(repr, SUPERVISOR_IMPLEMENTATIONS))}, "
-                             f"got {implementation!r}")
-        self.implementation = implementation
-        streamlined = implementation == "streamlined"
         self._pose_value = Value[RigidTransform]
         self._held_key = None  # the held rotations the cached RotationMatrix objects are for
         self._held_matrices = None
@@ -157,13 +145,13 @@ class _MotionSupervisor(LeafSystem):
                                      prerequisites_of_calc=state_only)
         self.DeclareAbstractOutputPort(
             "desired_poses", lambda: AbstractValue.Make(BusValue()),
-            self._calc_poses_streamlined if streamlined else self._calc_poses,
+            self._calc_poses,
             prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("nominal_posture", NUM_JOINTS, self._calc_nominal,
                                      prerequisites_of_calc={self.nothing_ticket()})
         self.DeclareVectorOutputPort(
             "desired_state", 2 * NUM_JOINTS,
-            self._calc_desired_state_streamlined if streamlined else self._calc_desired_state,
+            self._calc_desired_state,
             prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("action_done", 1, self._calc_done,
                                      prerequisites_of_calc=state_only)
@@ -176,7 +164,7 @@ class _MotionSupervisor(LeafSystem):
                                        self._calc_status, prerequisites_of_calc=state_only)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(
-            time_step, 0.0, self._update_streamlined if streamlined else self._update)
+            time_step, 0.0, self._update)
 
     # ------------------------------------------------------------------ kinematics
     def _tool_poses(self, q):
@@ -214,94 +202,15 @@ class _MotionSupervisor(LeafSystem):
         state.get_mutable_abstract_state(int(self._status)).set_value(IDLE)
 
     def _update(self, context, state):
-        xd = context.get_discrete_state(self._state).get_value().copy()
-        status = context.get_abstract_state(int(self._status)).get_value()
-        # An unconnected action means "hold the current target".
-        action = (np.asarray(self._action.Eval(context), dtype=float)
-                  if self._action.HasValue(context) else xd[self._target].copy())
-        q = xd[self._q]
-        held = xd[self._held].reshape(2, 3, 3)
-
-        if not np.all(np.isfinite(action)):
-            self._write(state, xd, moving=False, status=f"{UNREACHABLE}: action is not finite")
-            return
-        if np.max(np.abs(action - xd[self._target])) > 1e-9:
-            # A new action: a straight line from where the commanded tools are now.
-            poses = self._tool_poses(q)
-            xd[self._start] = np.concatenate([p.translation() for p in poses])
-            xd[self._target] = action
-            xd[self._progress] = 0.0
-            xd[self._settle] = 0.0
-            xd[self._moving] = 1.0
-            status = MOVING
-        if xd[self._moving] < 0.5:
-            xd[self._v] = 0.0
-            self._write(state, xd, moving=False, status=status)
-            return
-
-        # The QP's answer for the waypoint currently on desired_poses.
-        with _silenced_c_stdout():
-            v = np.asarray(self._velocity.Eval(context), dtype=float)
-        if not np.all(np.isfinite(v)):
-            v = np.zeros(NUM_JOINTS)
-        q_next = np.clip(q + v * self._dt, self._lower, self._upper)
-        aimed = self._waypoints(xd)
-        poses = self._tool_poses(q_next)
-        lag = [float(np.sqrt(np.sum((p.translation() - w) ** 2))) for p, w in zip(poses, aimed)]
-        # Angle of held^T R: trace(held^T R) = sum(held * R).
-        tilt = [
-            float(np.arccos(np.clip(0.5 * (np.sum(held[i] * p.rotation().matrix()) - 1.0),
-                                    -1.0, 1.0)))
-            for i, p in enumerate(poses)
-        ]
-        if max(lag) > self._lag_tolerance or max(tilt) > self._rotation_tolerance:
-            # The robot cannot follow the line: keep the last command that did, say why.
-            xd[self._v] = 0.0
-            self._write(state, xd, moving=False, status=self._stop_reason(q, lag, tilt))
-            return
-        xd[self._q] = q_next
-        xd[self._v] = v
-
-        lengths = self._lengths(xd)
-        progress = np.minimum(xd[self._progress] + self._speed * self._dt, lengths)
-        if np.all(xd[self._progress] >= lengths):
-            # Both lines done: a few more QP steps at the target shave off the last residual.
-            xd[self._settle] += 1
-            if max(lag) < 0.1 * self._lag_tolerance or xd[self._settle] >= 10:
-                xd[self._v] = 0.0
-                self._write(state, xd, moving=False, status=REACHED)
-                return
-        if self._max_tool_distance is not None:
-            trial = xd.copy()
-            trial[self._progress] = progress
-            left, right = self._waypoints(trial)
-            distance = float(np.linalg.norm(left - right))
-            now = self._waypoints(xd)
-            # Only a step that stretches further is refused: tools that start too far apart
-            # may still move closer together.
-            if distance > self._max_tool_distance and distance > np.linalg.norm(now[0] - now[1]):
-                xd[self._v] = 0.0
-                self._write(
-                    state, xd, moving=False,
-                    status=f"{OVER_STRETCHED}: tools would be {distance:.3f} m apart "
-                    f"(max_tool_distance {self._max_tool_distance:.3f} m)",
-                )
-                return
-        xd[self._progress] = progress
-        self._write(state, xd, moving=True, status=MOVING)
-
-    def _update_streamlined(self, context, state):
-        """The same update as :meth:`_update`, in fewer calls: the line geometry (starts,
-        directions, lengths) and the waypoints are computed once per step instead of three
-        to four times, the stretch check reuses them, and numpy's Python wrappers
-        (``np.clip``, ``np.all``, ``np.linalg.norm``) are replaced by the operations they
-        dispatch to. Every number is computed with the same numpy expressions (the same
-        reductions: numpy does not sum three numbers left to right) or, for the two line
-        progresses, with the same IEEE operations on floats, so the state written is
-        bit-for-bit the reference's (tests/rope/test_target_scene_speed.py)."""
+        """One control step: take a new action (a straight line per tool from where the
+        commanded tools are now), advance both waypoints along their lines, and stop, saying
+        why, when the robot cannot follow. The line geometry and the waypoints are computed
+        once per step (docs/speed.md: the version before computed them three to four times;
+        the transitions are the same bit for bit, tests/rope/test_target_scene_speed.py)."""
         xd = context.get_discrete_state(self._state).get_value().copy()
         status = context.get_abstract_state(int(self._status)).get_value()
         target = xd[self._target]
+        # An unconnected action means "hold the current target".
         action = (np.asarray(self._action.Eval(context), dtype=float)
                   if self._action.HasValue(context) else target.copy())
         if not np.isfinite(action).all():
@@ -321,6 +230,7 @@ class _MotionSupervisor(LeafSystem):
             self._write(state, xd, moving=False, status=status)
             return
 
+        # The QP's answer for the waypoint currently on desired_poses.
         with _silenced_c_stdout():
             v = np.asarray(self._velocity.Eval(context), dtype=float)
         if not np.isfinite(v).all():
@@ -339,6 +249,7 @@ class _MotionSupervisor(LeafSystem):
             c = 0.5 * (np.sum(held[i] * p.rotation().matrix()) - 1.0)
             tilt.append(float(np.arccos(min(max(c, -1.0), 1.0))))
         if max(lag) > self._lag_tolerance or max(tilt) > self._rotation_tolerance:
+            # The robot cannot follow the line: keep the last command that did, say why.
             xd[self._v] = 0.0
             self._write(state, xd, moving=False, status=self._stop_reason(q, lag, tilt))
             return
@@ -349,6 +260,7 @@ class _MotionSupervisor(LeafSystem):
         done = progress >= lengths
         advanced = np.minimum(progress + step, lengths)
         if done[0] and done[1]:
+            # Both lines done: a few more QP steps at the target shave off the last residual.
             xd[self._settle] += 1
             if max(lag) < 0.1 * self._lag_tolerance or xd[self._settle] >= 10:
                 xd[self._v] = 0.0
@@ -358,6 +270,8 @@ class _MotionSupervisor(LeafSystem):
             left, right = self._waypoints_on(start, delta, lengths, advanced)
             gap = left - right
             distance = math.sqrt(gap.dot(gap))  # np.linalg.norm of a vector
+            # Only a step that stretches further is refused: tools that start too far apart
+            # may still move closer together.
             if distance > self._max_tool_distance:
                 gap_now = aimed[0] - aimed[1]
                 if distance > math.sqrt(gap_now.dot(gap_now)):
@@ -394,10 +308,6 @@ class _MotionSupervisor(LeafSystem):
         state.get_mutable_abstract_state(int(self._status)).set_value(status)
 
     # ------------------------------------------------------------------ lines
-    def _lengths(self, xd):
-        delta = (xd[self._target] - xd[self._start]).reshape(2, 3)
-        return np.sqrt((delta * delta).sum(axis=1))
-
     def _waypoints(self, xd):
         # Runs several times per control step: plain arithmetic, no np.linalg dispatch.
         start = xd[self._start].reshape(2, 3)
@@ -411,21 +321,8 @@ class _MotionSupervisor(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._state).get_value()[self._q])
 
     def _calc_poses(self, context, output):
-        xd = context.get_discrete_state(self._state).get_value()
-        held = xd[self._held].reshape(2, 3, 3)
-        if xd[self._moving] > 0.5:
-            points = self._waypoints(xd)
-        else:
-            # Idle or stopped: ask for the commanded tools' current poses, so v ~ 0.
-            points = [p.translation() for p in self._tool_poses(xd[self._q])]
-        bus = BusValue()
-        for name, R, p in zip(self._bus_names, held, points):
-            bus.Set(name, AbstractValue.Make(RigidTransform(RotationMatrix(R), p)))
-        output.set_value(bus)
-
-    def _calc_poses_streamlined(self, context, output):
-        """:meth:`_calc_poses` with the RotationMatrix objects of the held orientations
-        cached (they change only at initialisation and reset) and the waypoints on floats."""
+        # The RotationMatrix objects of the held orientations are cached: they change only at
+        # initialisation and reset.
         xd = context.get_discrete_state(self._state).get_value()
         key = xd[self._held].tobytes()
         if key != self._held_key:
@@ -441,16 +338,12 @@ class _MotionSupervisor(LeafSystem):
             bus.Set(name, self._pose_value(RigidTransform(R, p)))
         output.set_value(bus)
 
-    def _calc_desired_state_streamlined(self, context, output):
+    def _calc_desired_state(self, context, output):
         # q (0:16) and v (16:32) are adjacent in the state: one slice, no concatenate.
         output.SetFromVector(context.get_discrete_state(self._state).get_value()[0:32])
 
     def _calc_nominal(self, context, output):
         output.SetFromVector(self._nominal)
-
-    def _calc_desired_state(self, context, output):
-        xd = context.get_discrete_state(self._state).get_value()
-        output.SetFromVector(np.concatenate([xd[self._q], xd[self._v]]))
 
     def _calc_done(self, context, output):
         xd = context.get_discrete_state(self._state).get_value()
@@ -543,9 +436,7 @@ class BimanualGripperController(Diagram):
     within 0.02 rad of a limit); ``max_tool_distance`` [m] (optional): stop as over-stretched
     if the tools would get further apart; ``nominal_posture`` (16) for joint centering
     (default ``q_initial``, else Q_NOMINAL); ``held_rotations`` (2,3,3) of the tools in world
-    (default: those at initialisation / ``reset``). ``implementation``: ``"streamlined"``
-    (default) or ``"reference"``, how the supervisor's Python computes each step (the same
-    numbers either way: docs/speed.md). ``q_initial`` is accepted for the joint
+    (default: those at initialisation / ``reset``). ``q_initial`` is accepted for the joint
     centering default; the commanded motion always starts from the measured configuration at
     initialisation (or from ``reset``).
     """
@@ -555,7 +446,7 @@ class BimanualGripperController(Diagram):
                  rotation_tolerance: float = np.radians(1.0),
                  max_tool_distance: float | None = None, nominal_posture=None,
                  q_initial=None, held_rotations=None, posture_gain: float = 1.0,
-                 cartesian_qp_weight: float = 100.0, implementation: str = "streamlined"):
+                 cartesian_qp_weight: float = 100.0):
         """The controller of ``robot`` in ``plant`` (both optional: the shipped robot model);
         the parameters are listed in the class docstring."""
         super().__init__()
@@ -603,7 +494,7 @@ class BimanualGripperController(Diagram):
             own_plant, own_robot, frame_names, time_step=time_step, speed=speed,
             lag_tolerance=lag_tolerance, rotation_tolerance=rotation_tolerance,
             max_tool_distance=max_tool_distance, nominal_posture=nominal,
-            held_rotations=held_rotations, limit_margin=0.02, implementation=implementation,
+            held_rotations=held_rotations, limit_margin=0.02,
         )
         builder = DiagramBuilder()
         builder.AddNamedSystem("diff_ik", diff_ik)

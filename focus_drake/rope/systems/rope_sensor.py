@@ -33,16 +33,10 @@ class RopeStateSensor(LeafSystem):
     an output is evaluated, and both outputs share one pose evaluation.
     """
 
-    def __init__(self, plant: MultibodyPlant, rope, left_frame, right_frame,
-                 implementation: str = "streamlined"):
+    def __init__(self, plant: MultibodyPlant, rope, left_frame, right_frame):
         """Sense ``rope`` (a :class:`~focus_drake.rope.model.Rope` of ``plant``) and the
-        origins of ``left_frame`` / ``right_frame`` (its holders). ``implementation``:
-        ``"streamlined"`` (the points from the link poses in one array expression) or
-        ``"reference"`` (a loop per link, the code before docs/speed.md); the same numbers."""
+        origins of ``left_frame`` / ``right_frame`` (its holders)."""
         super().__init__()
-        if implementation not in ("streamlined", "reference"):
-            raise ValueError(f"implementation: 'streamlined' or 'reference', got {implementation!r}")
-        self.implementation = implementation
         self._links = list(rope.links)
         self._half = 0.5 * rope.link_length
         self._plant = plant
@@ -67,9 +61,6 @@ class RopeStateSensor(LeafSystem):
         return self._rope.points(self._plant, self._sync(context))
 
     def _calc_rope(self, context, output: BasicVector):
-        if self.implementation == "reference":
-            output.SetFromVector(self.rope_points(context).ravel())
-            return
         # Rope.points_from_poses as one array expression: point i is link i's centre minus
         # half a link along its z axis, the last point the last centre plus it (the same
         # elementwise operations, so the same numbers).
