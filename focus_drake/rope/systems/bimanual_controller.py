@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import logging
+import math
 import os
 import sys
 
@@ -106,6 +107,9 @@ class _MotionSupervisor(LeafSystem):
                  rotation_tolerance, max_tool_distance, nominal_posture, held_rotations,
                  limit_margin):
         super().__init__()
+        self._pose_value = Value[RigidTransform]
+        self._held_key = None  # the held rotations the cached RotationMatrix objects are for
+        self._held_matrices = None
         self._plant = plant
         self._context = plant.CreateDefaultContext()
         self._frames = [plant.GetFrameByName(f, robot) for f in TOOL_FRAMES]
@@ -139,12 +143,16 @@ class _MotionSupervisor(LeafSystem):
         state_only = {self.all_state_ticket()}
         self.DeclareVectorOutputPort("position", NUM_JOINTS, self._calc_position,
                                      prerequisites_of_calc=state_only)
-        self.DeclareAbstractOutputPort("desired_poses", lambda: AbstractValue.Make(BusValue()),
-                                       self._calc_poses, prerequisites_of_calc=state_only)
+        self.DeclareAbstractOutputPort(
+            "desired_poses", lambda: AbstractValue.Make(BusValue()),
+            self._calc_poses,
+            prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("nominal_posture", NUM_JOINTS, self._calc_nominal,
                                      prerequisites_of_calc={self.nothing_ticket()})
-        self.DeclareVectorOutputPort("desired_state", 2 * NUM_JOINTS, self._calc_desired_state,
-                                     prerequisites_of_calc=state_only)
+        self.DeclareVectorOutputPort(
+            "desired_state", 2 * NUM_JOINTS,
+            self._calc_desired_state,
+            prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("action_done", 1, self._calc_done,
                                      prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort(
@@ -155,7 +163,8 @@ class _MotionSupervisor(LeafSystem):
         self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(""),
                                        self._calc_status, prerequisites_of_calc=state_only)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(time_step, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            time_step, 0.0, self._update)
 
     # ------------------------------------------------------------------ kinematics
     def _tool_poses(self, q):
@@ -193,19 +202,22 @@ class _MotionSupervisor(LeafSystem):
         state.get_mutable_abstract_state(int(self._status)).set_value(IDLE)
 
     def _update(self, context, state):
+        """One control step: take a new action (a straight line per tool from where the
+        commanded tools are now), advance both waypoints along their lines, and stop, saying
+        why, when the robot cannot follow. The line geometry and the waypoints are computed
+        once per step (docs/speed.md: the version before computed them three to four times;
+        the transitions are the same bit for bit, tests/rope/test_target_scene_speed.py)."""
         xd = context.get_discrete_state(self._state).get_value().copy()
         status = context.get_abstract_state(int(self._status)).get_value()
+        target = xd[self._target]
         # An unconnected action means "hold the current target".
         action = (np.asarray(self._action.Eval(context), dtype=float)
-                  if self._action.HasValue(context) else xd[self._target].copy())
-        q = xd[self._q]
-        held = xd[self._held].reshape(2, 3, 3)
-
-        if not np.all(np.isfinite(action)):
+                  if self._action.HasValue(context) else target.copy())
+        if not np.isfinite(action).all():
             self._write(state, xd, moving=False, status=f"{UNREACHABLE}: action is not finite")
             return
-        if np.max(np.abs(action - xd[self._target])) > 1e-9:
-            # A new action: a straight line from where the commanded tools are now.
+        q = xd[self._q]
+        if np.abs(action - target).max() > 1e-9:
             poses = self._tool_poses(q)
             xd[self._start] = np.concatenate([p.translation() for p in poses])
             xd[self._target] = action
@@ -221,18 +233,21 @@ class _MotionSupervisor(LeafSystem):
         # The QP's answer for the waypoint currently on desired_poses.
         with _silenced_c_stdout():
             v = np.asarray(self._velocity.Eval(context), dtype=float)
-        if not np.all(np.isfinite(v)):
+        if not np.isfinite(v).all():
             v = np.zeros(NUM_JOINTS)
-        q_next = np.clip(q + v * self._dt, self._lower, self._upper)
-        aimed = self._waypoints(xd)
+        q_next = np.minimum(np.maximum(q + v * self._dt, self._lower), self._upper)
+        start = xd[self._start].reshape(2, 3)
+        delta = xd[self._target].reshape(2, 3) - start
+        lengths = np.sqrt((delta * delta).sum(axis=1))
+        progress = xd[self._progress]
+        aimed = self._waypoints_on(start, delta, lengths, progress)
         poses = self._tool_poses(q_next)
-        lag = [float(np.sqrt(np.sum((p.translation() - w) ** 2))) for p, w in zip(poses, aimed)]
-        # Angle of held^T R: trace(held^T R) = sum(held * R).
-        tilt = [
-            float(np.arccos(np.clip(0.5 * (np.sum(held[i] * p.rotation().matrix()) - 1.0),
-                                    -1.0, 1.0)))
-            for i, p in enumerate(poses)
-        ]
+        held = xd[self._held].reshape(2, 3, 3)
+        lag, tilt = [], []
+        for i, p in enumerate(poses):
+            lag.append(float(np.sqrt(np.sum((p.translation() - aimed[i]) ** 2))))
+            c = 0.5 * (np.sum(held[i] * p.rotation().matrix()) - 1.0)
+            tilt.append(float(np.arccos(min(max(c, -1.0), 1.0))))
         if max(lag) > self._lag_tolerance or max(tilt) > self._rotation_tolerance:
             # The robot cannot follow the line: keep the last command that did, say why.
             xd[self._v] = 0.0
@@ -241,9 +256,10 @@ class _MotionSupervisor(LeafSystem):
         xd[self._q] = q_next
         xd[self._v] = v
 
-        lengths = self._lengths(xd)
-        progress = np.minimum(xd[self._progress] + self._speed * self._dt, lengths)
-        if np.all(xd[self._progress] >= lengths):
+        step = self._speed * self._dt
+        done = progress >= lengths
+        advanced = np.minimum(progress + step, lengths)
+        if done[0] and done[1]:
             # Both lines done: a few more QP steps at the target shave off the last residual.
             xd[self._settle] += 1
             if max(lag) < 0.1 * self._lag_tolerance or xd[self._settle] >= 10:
@@ -251,23 +267,29 @@ class _MotionSupervisor(LeafSystem):
                 self._write(state, xd, moving=False, status=REACHED)
                 return
         if self._max_tool_distance is not None:
-            trial = xd.copy()
-            trial[self._progress] = progress
-            left, right = self._waypoints(trial)
-            distance = float(np.linalg.norm(left - right))
-            now = self._waypoints(xd)
+            left, right = self._waypoints_on(start, delta, lengths, advanced)
+            gap = left - right
+            distance = math.sqrt(gap.dot(gap))  # np.linalg.norm of a vector
             # Only a step that stretches further is refused: tools that start too far apart
             # may still move closer together.
-            if distance > self._max_tool_distance and distance > np.linalg.norm(now[0] - now[1]):
-                xd[self._v] = 0.0
-                self._write(
-                    state, xd, moving=False,
-                    status=f"{OVER_STRETCHED}: tools would be {distance:.3f} m apart "
-                    f"(max_tool_distance {self._max_tool_distance:.3f} m)",
-                )
-                return
-        xd[self._progress] = progress
+            if distance > self._max_tool_distance:
+                gap_now = aimed[0] - aimed[1]
+                if distance > math.sqrt(gap_now.dot(gap_now)):
+                    xd[self._v] = 0.0
+                    self._write(
+                        state, xd, moving=False,
+                        status=f"{OVER_STRETCHED}: tools would be {distance:.3f} m apart "
+                        f"(max_tool_distance {self._max_tool_distance:.3f} m)",
+                    )
+                    return
+        xd[self._progress] = advanced
         self._write(state, xd, moving=True, status=MOVING)
+
+    @staticmethod
+    def _waypoints_on(start, delta, lengths, progress):
+        """:meth:`_waypoints` from the lines' precomputed start, delta and lengths."""
+        fraction = np.minimum(progress, lengths) / np.maximum(lengths, 1e-12)
+        return start + fraction[:, None] * delta
 
     def _stop_reason(self, q, lag, tilt):
         side = int(np.argmax(np.array(lag) / self._lag_tolerance
@@ -286,10 +308,6 @@ class _MotionSupervisor(LeafSystem):
         state.get_mutable_abstract_state(int(self._status)).set_value(status)
 
     # ------------------------------------------------------------------ lines
-    def _lengths(self, xd):
-        delta = (xd[self._target] - xd[self._start]).reshape(2, 3)
-        return np.sqrt((delta * delta).sum(axis=1))
-
     def _waypoints(self, xd):
         # Runs several times per control step: plain arithmetic, no np.linalg dispatch.
         start = xd[self._start].reshape(2, 3)
@@ -303,24 +321,29 @@ class _MotionSupervisor(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._state).get_value()[self._q])
 
     def _calc_poses(self, context, output):
+        # The RotationMatrix objects of the held orientations are cached: they change only at
+        # initialisation and reset.
         xd = context.get_discrete_state(self._state).get_value()
-        held = xd[self._held].reshape(2, 3, 3)
+        key = xd[self._held].tobytes()
+        if key != self._held_key:
+            held = xd[self._held].reshape(2, 3, 3)
+            self._held_matrices = [RotationMatrix(R) for R in held]
+            self._held_key = key
         if xd[self._moving] > 0.5:
             points = self._waypoints(xd)
         else:
-            # Idle or stopped: ask for the commanded tools' current poses, so v ~ 0.
             points = [p.translation() for p in self._tool_poses(xd[self._q])]
         bus = BusValue()
-        for name, R, p in zip(self._bus_names, held, points):
-            bus.Set(name, AbstractValue.Make(RigidTransform(RotationMatrix(R), p)))
+        for name, R, p in zip(self._bus_names, self._held_matrices, points):
+            bus.Set(name, self._pose_value(RigidTransform(R, p)))
         output.set_value(bus)
+
+    def _calc_desired_state(self, context, output):
+        # q (0:16) and v (16:32) are adjacent in the state: one slice, no concatenate.
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[0:32])
 
     def _calc_nominal(self, context, output):
         output.SetFromVector(self._nominal)
-
-    def _calc_desired_state(self, context, output):
-        xd = context.get_discrete_state(self._state).get_value()
-        output.SetFromVector(np.concatenate([xd[self._q], xd[self._v]]))
 
     def _calc_done(self, context, output):
         xd = context.get_discrete_state(self._state).get_value()
