@@ -68,9 +68,17 @@ def staged_writes():
     replaced together when the block ends without an error; on an error none is, and the
     temporary files are removed. So a command that fails (a full disk while writing the last
     figure) has not replaced any of its outputs: pretrain's checkpoint, history and loss
-    figure are one step. The files are replaced in the order they were written (a kill
-    between two renames leaves the first ones new: pretrain writes its checkpoint last, so a
-    checkpoint is never newer than its history). Nested blocks join the outer one."""
+    figure are one step, and so are an online episode's trajectory, plans and record, a
+    fine-tune's checkpoints and iteration record, and a collected trajectory with the manifest
+    that counts it.
+
+    The files are replaced in the order they were written, so the step's last write is the
+    last to become visible: each step writes its marker last (pretrain its checkpoint, an
+    episode its record, a fine-tune its iteration record, collect the manifest), and a kill
+    between two renames leaves some new files without their marker, which the step's resume
+    does not trust (it rolls them back or redoes them). A rename that fails (an OS error) is
+    one line naming its file; the files after it are not replaced. Nested blocks join the
+    outer one."""
     outer = getattr(_STAGE, "pending", None)
     if outer is not None:
         yield
@@ -84,8 +92,24 @@ def staged_writes():
         raise
     finally:
         _STAGE.pending = None
-    for tmp, path in pending:
-        os.replace(tmp, path)
+    for i, (tmp, path) in enumerate(pending):
+        try:
+            _rename(tmp, path)
+        except OSError as exc:
+            for later, _ in pending[i:]:
+                _remove(later)
+            raise write_error(path, exc) from exc
+
+
+def pending_file(path) -> Path | None:
+    """The temporary file that holds ``path``'s new content in the current
+    :func:`staged_writes` block (None: no write of ``path`` is pending): what the file will be
+    when the block ends, to read before it is replaced (collect hashes a trajectory for the
+    manifest that is replaced with it)."""
+    for tmp, target in getattr(_STAGE, "pending", None) or []:
+        if Path(target) == Path(path):
+            return Path(tmp)
+    return None
 
 
 # The names mkstemp gives the temporary files of the atomic writes: ``.NAME.XXXXXXXX.tmp``
@@ -136,32 +160,61 @@ def write_error(path, exc: OSError) -> OutputPathError:
     return err
 
 
+def _rename(tmp, path) -> None:
+    os.replace(tmp, path)
+
+
 def _finish(tmp: str, path: Path) -> None:
     os.chmod(tmp, _FILE_MODE)
     pending = getattr(_STAGE, "pending", None)
     if pending is None:
-        os.replace(tmp, path)
+        _rename(tmp, path)
     else:
         pending.append((tmp, path))
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+def _write_temporary(path: Path, fill, npz: bool = False) -> str:
+    """The one low-level writer of the atomic writes: a temporary file next to ``path``
+    (``.NAME.XXXXXXXX.tmp``, or ``.STEM.XXXXXXXX.npz`` for ``np.savez``) that ``fill(fd, tmp)``
+    fills (and closes), synced to disk; returns its name. An error leaves no temporary file.
+    (The fault tests make it fail at the k-th write of a step.)"""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem if npz else path.name}.",
+                               suffix=".npz" if npz else ".tmp")
+    try:
+        fill(fd, tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+    except BaseException:
+        _remove(tmp)
+        raise
+    return tmp
+
+
+def _atomic_write(path, fill, npz: bool = False) -> None:
+    """Write ``path`` through :func:`_write_temporary`, then rename it into place (or stage the
+    rename); an OS error is one line naming ``path`` (:func:`write_error`)."""
     path = Path(path)
-    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        tmp = _write_temporary(path, fill, npz)
+        try:
+            _finish(tmp, path)
+        except BaseException:
+            if not _staged(tmp):
+                _remove(tmp)
+            raise
+    except OSError as exc:
+        if isinstance(exc, UserError):
+            raise
+        raise write_error(path, exc) from exc
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    def fill(fd, _tmp):
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        _finish(tmp, path)
-    except BaseException as exc:
-        if tmp is not None and os.path.exists(tmp) and not _staged(tmp):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and not isinstance(exc, UserError):
-            raise write_error(path, exc) from exc
-        raise
+
+    _atomic_write(path, fill)
 
 
 def _staged(tmp) -> bool:
@@ -174,22 +227,11 @@ def atomic_write_json(path: Path, obj) -> None:
 
 def atomic_save_npz(path: Path, **arrays) -> None:
     """``np.savez`` to a temporary file in the same folder, then an atomic rename."""
-    path = Path(path)
-    tmp = None
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+    def fill(fd, tmp):
         os.close(fd)
         np.savez(tmp, **arrays)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        _finish(tmp, path)
-    except BaseException as exc:
-        if tmp is not None and os.path.exists(tmp) and not _staged(tmp):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and not isinstance(exc, UserError):
-            raise write_error(path, exc) from exc
-        raise
+
+    _atomic_write(path, fill, npz=True)
 
 
 def save_figure(fig, path, dpi: int) -> Path:

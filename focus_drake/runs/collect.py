@@ -4,8 +4,18 @@ Each trajectory starts from the scene's reset state and executes random actions 
 ``RopeEnvironment.sample_random_action``); a refused action is resampled (up to
 ``random_actions.max_resamples`` times, then the trajectory ends early). Trajectory k uses the
 random generator ``default_rng([seed, k])``, so a resumed collection produces exactly the
-files an uninterrupted one would. Each finished trajectory is written atomically; the
-manifest is rewritten after every trajectory.
+files an uninterrupted one would.
+
+Each finished trajectory and the manifest that counts it are one step, written by the
+collecting process alone (focus_drake.data.staged_writes): both go to temporary names and are
+replaced together, the manifest last, or, on an OS error (a full disk), neither. With
+``workers`` > 1 the workers only simulate: each returns its trajectory's arrays (tens of kB)
+and the parent writes the file and the manifest, so no two processes write the folder and a
+worker killed mid-write leaves nothing. A kill between the two renames leaves a trajectory
+file the manifest does not count yet; that file is whole (written and synced before its
+rename) and fingerprinted, and a resume recounts the manifest from the files on disk
+(``_scan_counts``) after checking every file's fingerprint and shapes, so it is kept, not
+collected again: a count in the manifest is never trusted over the files.
 """
 
 from __future__ import annotations
@@ -23,8 +33,10 @@ from focus_drake.data import (
     file_sha256,
     list_trajectories,
     package_versions,
+    pending_file,
     read_manifest,
     save_trajectory,
+    staged_writes,
     trajectory_path,
 )
 from focus_drake.errors import DataError, ExistingOutputError, warn
@@ -154,7 +166,6 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
                                  f"with these settings")
         _check_existing(out, existing, fingerprint, env.domain)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / "scenario.yaml", scenario_yaml.encode())
     done = {int(p.stem.split("_")[1]) for p in existing}
     manifest = {
         "scenario": scenario_name, "scenario_name": scenario_obj.name, "domain": env.domain.name,
@@ -165,8 +176,10 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
         "format": "one npz per trajectory: states (T+1,S), actions (T,A), contact (T,), "
                   "tracking_error (T,); rope scenes also settle_seconds (T,), settle_capped (T,)",
     }
-    counts = _scan_counts(out)
-    _write_manifest(out, manifest, counts)
+    counts = _scan_counts(out)  # from the files (a count is never trusted over them)
+    with staged_writes():  # the scenario and the manifest that names it, together
+        atomic_write_bytes(out / "scenario.yaml", scenario_yaml.encode())
+        _write_manifest(out, manifest, counts)
     todo = [k for k in range(n_trajectories) if k not in done]
     bar = None
     if progress:
@@ -175,11 +188,15 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
         bar = tqdm(total=n_trajectories, initial=n_trajectories - len(todo), desc="collect", unit="traj")
     t0 = time.time()
 
-    def finished(traj_counts):
-        counts["trajectories"] += 1
-        counts["transitions"] += traj_counts[0]
-        counts["contact_transitions"] += traj_counts[1]
-        _write_manifest(out, manifest, counts)
+    def finished(k, traj):
+        """Trajectory k's file and the manifest counting it: replaced together, or neither."""
+        added = {"trajectories": counts["trajectories"] + 1,
+                 "transitions": counts["transitions"] + int(traj["actions"].shape[0]),
+                 "contact_transitions": counts["contact_transitions"] + int(traj["contact"].sum())}
+        with staged_writes():
+            _save(out, k, traj, fingerprint)
+            _write_manifest(out, manifest, added)
+        counts.update(added)
         if bar is not None:
             bar.update(1)
             bar.set_postfix(transitions=counts["transitions"])
@@ -197,7 +214,7 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
             seen.extend([tr.state, tr.next_state])
             if i == record_actions - 1:
                 save_recording(env.station, record, frame_points=_frame_points(env, seen))
-        finished(_collect_one(env, out, seed, k, n_actions, ra.max_resamples, on_step, fingerprint))
+        finished(k, _collect_one(env, seed, k, n_actions, ra.max_resamples, on_step))
         if not Path(record).exists():  # the trajectory ended before record_actions
             save_recording(env.station, record, frame_points=_frame_points(env, seen))
     if workers > 1 and len(todo) > 1:
@@ -212,13 +229,13 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
         with children_ignore_ctrl_c():  # a Ctrl-C during the workers' start-up is this process's
             pool = ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(spec, os.getpid()))
         with pool:
-            for result in pool.imap_unordered(
-                    _worker_collect, [(str(out), seed, k, n_actions, ra.max_resamples, fingerprint)
-                                      for k in todo]):
-                finished(result)
+            # The workers return their arrays; this process writes every file.
+            for k, traj in pool.imap_unordered(
+                    _worker_collect, [(seed, k, n_actions, ra.max_resamples) for k in todo]):
+                finished(k, traj)
     else:
         for k in todo:
-            finished(_collect_one(env, out, seed, k, n_actions, ra.max_resamples, fingerprint=fingerprint))
+            finished(k, _collect_one(env, seed, k, n_actions, ra.max_resamples))
     if bar is not None:
         bar.close()
     manifest["seconds_this_call"] = round(time.time() - t0, 2)
@@ -274,13 +291,16 @@ def _check_existing(out, paths, fingerprint, domain) -> None:
              f"fingerprints): cannot check that they are of this scenario and seed")
 
 
-def _collect_one(env, out, seed, k, n_actions, max_resamples, on_step=None, fingerprint=None):
-    """Collect and save trajectory k; returns (transitions, contact transitions)."""
-    traj = collect_trajectory(env, np.random.default_rng([seed, k]), n_actions, max_resamples, on_step)
+def _collect_one(env, seed, k, n_actions, max_resamples, on_step=None) -> dict:
+    """Collect trajectory k (its random stream [seed, k]); returns its arrays (written by the
+    collecting process, :func:`_save`)."""
+    return collect_trajectory(env, np.random.default_rng([seed, k]), n_actions, max_resamples, on_step)
+
+
+def _save(out, k, traj, fingerprint) -> None:
     extra = {key: v for key, v in traj.items() if key not in ("states", "actions", "contact")}
     save_trajectory(out, k, traj["states"], traj["actions"], traj["contact"], fingerprint=fingerprint,
                     **extra)
-    return int(traj["actions"].shape[0]), int(traj["contact"].sum())
 
 
 _WORKER_ENV = None
@@ -303,8 +323,8 @@ def _worker_init(spec, parent_pid=None):
 def _worker_collect(job):
     if os.getppid() != _PARENT_PID:  # the collecting process was killed: stop, do not linger
         os._exit(1)
-    out, seed, k, n_actions, max_resamples, fingerprint = job
-    return _collect_one(_WORKER_ENV, Path(out), seed, k, n_actions, max_resamples, fingerprint=fingerprint)
+    seed, k, n_actions, max_resamples = job
+    return k, _collect_one(_WORKER_ENV, seed, k, n_actions, max_resamples)
 
 
 def _scan_counts(out: Path) -> dict:
@@ -320,13 +340,19 @@ def _scan_counts(out: Path) -> dict:
 def _write_manifest(out: Path, manifest: dict, counts: dict) -> None:
     """The manifest with ``counts``; ``complete`` when every requested trajectory file is on
     disk (not merely counted: a file deleted meanwhile makes it incomplete), and then ``files``,
-    the sha256 of each, which training verifies (focus_drake.data.verify_dataset)."""
+    the sha256 of each, which training verifies (focus_drake.data.verify_dataset). A trajectory
+    staged with the manifest (replaced with it) counts as on disk, hashed from its temporary
+    file."""
     manifest.update(counts)
-    on_disk = {p.name for p in list_trajectories(out)}
-    wanted = [trajectory_path(out, k).name for k in range(manifest["requested_trajectories"])]
-    manifest["complete"] = all(name in on_disk for name in wanted)
+    on_disk = {p.name: p for p in list_trajectories(out)}
+    wanted = [trajectory_path(out, k) for k in range(manifest["requested_trajectories"])]
+    for path in wanted:
+        staged = pending_file(path)
+        if staged is not None:
+            on_disk[path.name] = staged
+    manifest["complete"] = all(path.name in on_disk for path in wanted)
     if manifest["complete"]:
-        manifest["files"] = {name: file_sha256(out / name) for name in sorted(on_disk)}
+        manifest["files"] = {name: file_sha256(on_disk[name]) for name in sorted(on_disk)}
     else:
         manifest.pop("files", None)
     atomic_write_json(out / "manifest.json", manifest)

@@ -162,15 +162,14 @@ def test_a_collection_whose_files_vanish_is_not_complete(tmp_path, monkeypatch):
     complete: true. Now the manifest counts what is on disk, and collect says what happened."""
     import focus_drake.runs.collect as collect
 
-    original = collect._collect_one
+    original = collect._save
 
-    def then_delete(env, out, seed, k, *args, **kwargs):
-        result = original(env, out, seed, k, *args, **kwargs)
+    def then_delete(out, k, traj, fingerprint):
+        original(out, k, traj, fingerprint)
         if k == 1:
             (Path(out) / "traj_000000.npz").unlink()  # "deleted by another process"
-        return result
 
-    monkeypatch.setattr(collect, "_collect_one", then_delete)
+    monkeypatch.setattr(collect, "_save", then_delete)
     with pytest.raises(UserError, match="1 trajectory files vanished during the collection .first "
                                         "traj_000000.npz; deleted by another process"):
         collect.collect_dataset("source_rope", 2, tmp_path / "d", seed=1, actions_per_trajectory=2,

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from focus_drake.checks.fields import load_json
-from focus_drake.data import atomic_save_npz, atomic_write_json
+from focus_drake.data import atomic_save_npz, atomic_write_json, staged_writes
 from focus_drake.runs.online.episode import eval_episode, planning_problem
 from focus_drake.runs.online.config import RunError
 from focus_drake.runs.online.records import read_episode, read_iteration
@@ -71,15 +71,17 @@ def evaluate_run(run_dir, episodes_per_iteration: int = 10, iterations=None, pla
         from focus_drake.runs.plan_records import save_plans
 
         path = out / f"eval_{it:03d}_{e:03d}.json"
-        # The trajectory and the plans (for replays: focus-drake view --run), then the json.
-        atomic_save_npz(path.with_suffix(".npz"), **traj)
-        save_plans(path.with_name(path.stem + "_plans.npz"), plans, domain)
         metrics.update(iteration=it, eval_episode=e, method=cfg.method, seed=cfg.seed,
                        data_used=records[it]["transitions"], plan_time_limit_s=plan_time_limit_s)
         # JSON has no NaN: a value that is not a number (the model error of an episode that
         # executed nothing) is null, as the tables read it (runs.stats.episode_metrics).
         metrics = {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in metrics.items()}
-        atomic_write_json(path, metrics)
+        # The trajectory and the plans (for replays: focus-drake view --run), then the json that
+        # marks the episode done, replaced together (an episode without its json is redone).
+        with staged_writes():
+            atomic_save_npz(path.with_suffix(".npz"), **traj)
+            save_plans(path.with_name(path.stem + "_plans.npz"), plans, domain)
+            atomic_write_json(path, metrics)
         results[it, e] = metrics
         if bar is not None:
             bar.update(1)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from focus_drake.data import atomic_write_json
+from focus_drake.data import atomic_write_json, staged_writes
 from focus_drake.runs.online.config import OnlineConfig
 from focus_drake.runs.online.episode import load_dynamics_checkpoint, load_mde_checkpoint
 from focus_drake.runs.online.config import RunError
@@ -25,7 +25,16 @@ from focus_drake.threads import use_thread_policy
 
 def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     """Fine-tune the dynamics and the MDE after ``iteration``'s episodes; writes
-    models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json."""
+    models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json, replaced
+    together when the step ends (data.staged_writes: on an error none is), the iteration
+    record last: it marks the iteration done. A kill between the renames leaves checkpoints
+    without a record, which the next run rolls back (run_folder.roll_back_unrecorded); nothing
+    reads a checkpoint of an iteration without a record."""
+    with staged_writes():
+        return _finetune_iteration(run_dir, iteration, progress)
+
+
+def _finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.trainer import fine_tune

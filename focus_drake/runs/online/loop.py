@@ -17,6 +17,7 @@ from focus_drake.data import (
     package_versions,
     remove_stale_temporaries,
     save_trajectory,
+    staged_writes,
 )
 from focus_drake.runs.stats import finite_mean
 from focus_drake.learning.precision import precision_record
@@ -38,6 +39,7 @@ from focus_drake.runs.online.run_folder import (
     read_episode_rows,
     recorded_thresholds,
     resume_differences,
+    roll_back_unrecorded,
     run_thresholds,
     thresholds_line,
     with_thresholds,
@@ -157,6 +159,8 @@ class OnlineRun:
         cfg = self.config
         # A killed run's half-written files (evaluation/ is evaluate's, which takes no lock).
         remove_stale_temporaries(self.run_dir, (".", "data", "episodes", "plans", "models", "iterations"))
+        # A step cut short between the renames of its files: its files without its record.
+        roll_back_unrecorded(self.run_dir)
         use_thread_policy(cfg.torch_threads)
         workers = _check_workers(workers)
         env = self.env
@@ -235,18 +239,22 @@ class OnlineRun:
         self._write_episode(k, iteration, traj, metrics, plans, env.domain)
 
     def _write_episode(self, k, iteration, traj, metrics, plans, domain):
-        """Episode k's data, then its json (which marks it done); the parent is the only
-        writer of the run folder."""
+        """Episode k's trajectory, plans and record, replaced together (data.staged_writes:
+        on an OS error none is), the record last: it marks the episode done, and a kill
+        between the renames leaves files without a record, which the next run() rolls back
+        (run_folder.roll_back_unrecorded) and redoes. The parent is the only writer of the
+        run folder."""
         cfg = self.config
         data_used = _count_transitions(self.run_dir, iteration, cfg)
-        save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
-                        fingerprint=self.fingerprint,
-                        **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
         from focus_drake.runs.plan_records import save_episode_plans
 
-        save_episode_plans(self.run_dir / "plans", k, plans, domain)
         metrics.update(episode=k, iteration=iteration, method=cfg.method, seed=cfg.seed, data_used=data_used)
-        atomic_write_json(episode_record_path(self.run_dir, k), metrics)
+        with staged_writes():
+            save_trajectory(self.run_dir / "data", k, traj["states"], traj["actions"], traj["contact"],
+                            fingerprint=self.fingerprint,
+                            **{key: traj[key] for key in ("planned_next", "model_next", "plan_error", "attempt")})
+            save_episode_plans(self.run_dir / "plans", k, plans, domain)
+            atomic_write_json(episode_record_path(self.run_dir, k), metrics)
 
     def _parallel_episodes(self, pool, iteration, last, bar, budget=None) -> int:
         """The rest of ``iteration``'s episodes (up to ``budget`` of them) in ``pool``; results
@@ -291,8 +299,6 @@ class OnlineRun:
         from focus_drake.runs.stats import write_csv
 
         rows = [{k: v for k, v in r.items() if k != "plan_records"} for r in read_episode_rows(self.run_dir)]
-        if rows:
-            write_csv(rows, self.run_dir / "metrics.csv")
         its = []
         for path in sorted((self.run_dir / "iterations").glob("iteration_*.json")):
             rec = read_iteration(path)
@@ -303,9 +309,13 @@ class OnlineRun:
             for key, value in rec.get("mde", {}).items():
                 flat[f"mde_{key}"] = value
             its.append(flat)
-        if its:
-            write_csv(its, self.run_dir / "iterations.csv")
-        atomic_write_bytes(self.run_dir / "report.txt", self.report().encode())
+        # The tables are derived from the records (rewritten whole each time); replaced together.
+        with staged_writes():
+            if rows:
+                write_csv(rows, self.run_dir / "metrics.csv")
+            if its:
+                write_csv(its, self.run_dir / "iterations.csv")
+            atomic_write_bytes(self.run_dir / "report.txt", self.report().encode())
 
     def summary(self) -> dict:
         rows = read_episode_rows(self.run_dir)

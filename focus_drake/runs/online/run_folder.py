@@ -229,6 +229,41 @@ def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
                                f"it is not this run's checkpoint")
 
 
+def unrecorded_outputs(run_dir) -> list[Path]:
+    """The files of a step that was cut short (a kill between the renames of its staged
+    writes, focus_drake.data.staged_writes): an episode's trajectory (data/traj_K.npz) and
+    plans (plans/plans_K.npz) without its record (episodes/episode_K.json), a fine-tune's
+    models/dynamics_III.pt and models/mde_III.pt without its iterations/iteration_III.json.
+    Each step writes its record last, so a record means that all of the step's files are
+    there; files without one are a half-written set, which nothing may read."""
+    import re
+
+    run_dir = Path(run_dir)
+    found = []
+    patterns = {"data": (re.compile(r"^traj_(\d{6})\.npz$"), episode_record_path),
+                "plans": (re.compile(r"^plans_(\d{6})\.npz$"), episode_record_path),
+                "models": (re.compile(r"^(?:dynamics|mde)_(\d{3})\.pt$"), iteration_record_path)}
+    for sub, (pattern, record_of) in patterns.items():
+        folder = run_dir / sub
+        if not folder.is_dir():
+            continue
+        for path in sorted(folder.iterdir()):
+            m = pattern.match(path.name)
+            if m and path.is_file() and not record_of(run_dir, int(m.group(1))).exists():
+                found.append(path)
+    return found
+
+
+def roll_back_unrecorded(run_dir) -> list[Path]:
+    """Remove :func:`unrecorded_outputs` (only under the run folder's lock: no other process
+    writes there then, so each is a dead step's); returns them. The step is then redone from
+    nothing, as if it had never started (its random stream depends only on its index)."""
+    removed = unrecorded_outputs(run_dir)
+    for path in removed:
+        path.unlink()
+    return removed
+
+
 def _count_transitions(run_dir, iteration, cfg) -> int:
     """Target transitions the episodes of ``iteration`` were trained on."""
     source = models_source(cfg, iteration)
