@@ -114,7 +114,7 @@ def pending_file(path) -> Path | None:
 
 # The names mkstemp gives the temporary files of the atomic writes: ``.NAME.XXXXXXXX.tmp``
 # (atomic_write_bytes) and ``.STEM.XXXXXXXX.npz`` (atomic_save_npz).
-_TEMPORARY_RE = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.(tmp|npz)$")
+_TEMPORARY_RE = re.compile(r"^\.(.+)\.[A-Za-z0-9_]{8}\.(tmp|npz)$")
 
 
 def is_temporary_name(name: str) -> bool:
@@ -122,18 +122,32 @@ def is_temporary_name(name: str) -> bool:
     return bool(_TEMPORARY_RE.match(name))
 
 
-def remove_stale_temporaries(folder, subfolders=(".",)) -> list[Path]:
+def temporary_target(name: str) -> str | None:
+    """The name of the file an atomic write's temporary file ``name`` was to replace
+    (``.manifest.json.ab12cd34.tmp`` -> ``manifest.json``, ``.traj_000003.ab12cd34.npz`` ->
+    ``traj_000003.npz``); None if ``name`` is not one."""
+    m = _TEMPORARY_RE.match(name)
+    if m is None:
+        return None
+    return m.group(1) if m.group(2) == "tmp" else f"{m.group(1)}.npz"
+
+
+def remove_stale_temporaries(folder, subfolders=(".",), targets=None) -> list[Path]:
     """Remove the temporary files of atomic writes that a kill -9, an OOM kill or a power cut
     left behind in ``folder`` (and its ``subfolders``); returns them. Only while holding the
     folder's lock (focus_drake.locks.FolderLock): no other process writes there then, so every
-    such file is a dead write's (issue 30: they were never cleaned)."""
+    such file is a dead write's (issue 30: they were never cleaned). ``targets(name) -> bool``
+    limits it to the temporary files of those names (:func:`temporary_target`)."""
     removed = []
     for sub in subfolders:
         d = Path(folder) / sub
         if not d.is_dir():
             continue
         for path in d.iterdir():
-            if is_temporary_name(path.name) and path.is_file() and not path.is_symlink():
+            target = temporary_target(path.name)
+            if target is None or (targets is not None and not targets(target)):
+                continue
+            if path.is_file() and not path.is_symlink():
                 _remove(path)
                 removed.append(path)
     return removed

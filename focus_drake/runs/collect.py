@@ -21,6 +21,7 @@ collected again: a count in the manifest is never trusted over the files.
 from __future__ import annotations
 
 import os
+import re
 import time
 from pathlib import Path
 
@@ -149,8 +150,13 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
     from focus_drake.data import remove_stale_temporaries
 
     existing = list_trajectories(out) if out.is_dir() else []
-    if existing or (out / "manifest.json").is_file():  # a dataset's folder, not one of the user's
-        remove_stale_temporaries(out)  # a killed collection's half-written files (we hold the lock)
+    # A killed collection's half-written files (we hold the lock): any in a dataset's folder,
+    # else only those of collect's own files (a kill before the first manifest was in place).
+    if existing or (out / "manifest.json").is_file():
+        remove_stale_temporaries(out)
+    elif out.is_dir():
+        remove_stale_temporaries(out, targets=lambda name: name in ("manifest.json", "scenario.yaml")
+                                 or _TRAJ_NAME.match(name) is not None)
     manifest = read_manifest(out) if out.is_dir() else {}
     if existing or manifest:
         if not resume:
@@ -247,6 +253,9 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
                         f"{trajectory_path(out, gone[0]).name}; deleted by another process?); the "
                         "manifest says complete false: collect --resume collects them again")
     return manifest
+
+
+_TRAJ_NAME = re.compile(r"^traj_\d{6}\.npz$")
 
 
 def _frame_points(env, states):

@@ -283,3 +283,138 @@ def test_online_kill_within_every_step(online, monkeypatch):
         assert temporaries(run_dir) == [] and unrecorded_outputs(run_dir) == [], j
         assert folder_content(run_dir) == online.reference, f"killed at rename {j} ({online.written[j - 1]})"
         shutil.rmtree(run_dir)
+
+
+# ---------------------------------------------------------------------------------------
+# collect: a trajectory and the manifest that counts it
+# ---------------------------------------------------------------------------------------
+class CollectEnvironment:
+    """source_rope's scenario and domain with made-up motion (no simulation): what
+    collect_dataset asks of an environment; deterministic in the random stream it is given."""
+
+    settles = False
+
+    def __init__(self):
+        from focus_drake.domains.base import get_domain
+        from focus_drake.domains.registry import load_any_scenario
+
+        self.scenario = load_any_scenario("source_rope")
+        self.domain = get_domain("rope")
+        self.state = None
+
+    def reset_random(self, rng):
+        self.state = rng.normal(size=self.domain.state_dim)
+        return self.state
+
+    def sample_random_action(self, rng, previous=None):
+        action = rng.normal(size=self.domain.action_dim) * 0.01
+        return action, action
+
+    def check_action(self, action):
+        return True, ""
+
+    def step(self, action):
+        from focus_drake.env import Transition
+
+        next_state = self.state + np.resize(action, self.domain.state_dim)
+        tr = Transition(state=self.state, action=action, next_state=next_state,
+                        contact=bool(action[0] > 0), feasible=True, reason="",
+                        info={"tracking_error": float(abs(action[1]))})
+        self.state = next_state
+        return tr
+
+
+@pytest.fixture(scope="module")
+def collecting(tmp_path_factory):
+    """Three trajectories of two actions collected uninterrupted, and the files it wrote."""
+    from focus_drake.runs.collect import collect_dataset
+
+    env = CollectEnvironment()
+    root = tmp_path_factory.mktemp("collect_steps")
+
+    def collect(out, resume=False):
+        return collect_dataset("source_rope", 3, out, seed=4, actions_per_trajectory=2, progress=False,
+                               resume=resume, env=env)
+
+    mp = pytest.MonkeyPatch()
+    written = [p.relative_to(root / "reference") for p in renames(mp, lambda: collect(root / "reference"))]
+    return SimpleNamespace(collect=collect, root=root, written=written, env=env,
+                           reference=folder_content(root / "reference", skip=("versions", "files", "seconds_this_call")))
+
+
+def assert_manifest_counts_the_files(out: Path, exactly: bool) -> None:
+    """The manifest never counts a file that is not there; ``exactly``: it counts each one
+    (after ENOSPC: a trajectory and its manifest replaced together, or neither)."""
+    from focus_drake.data import list_trajectories, load_trajectory
+
+    files = list_trajectories(out) if out.is_dir() else []
+    for p in files:
+        load_trajectory(p)  # whole, finite, of its shapes
+    if (out / "manifest.json").exists():
+        counted = json.loads((out / "manifest.json").read_text())["trajectories"]
+        assert counted == len(files) if exactly else counted <= len(files), (counted, files)
+    else:
+        assert files == []
+
+
+def assert_resumed_like_the_reference(collecting, out: Path) -> None:
+    from focus_drake.data import load_dataset
+
+    manifest = collecting.collect(out, resume=True)
+    assert manifest["complete"] and manifest["trajectories"] == 3
+    assert folder_content(out, skip=("versions", "files", "seconds_this_call")) == collecting.reference
+    assert len(load_dataset(out)) == 3  # and the hashes in the manifest are those of the files
+    assert temporaries(out) == []
+
+
+def test_collect_full_disk_at_every_write(collecting, monkeypatch):
+    """ENOSPC at the k-th write, every k: one line; the manifest counts exactly the trajectory
+    files there (the failed one and its manifest update: neither); the resume ends with the
+    uninterrupted collection's files."""
+    steps = [str(p) for p in collecting.written]
+    assert steps == ["scenario.yaml", "manifest.json", "traj_000000.npz", "manifest.json", "traj_000001.npz",
+                     "manifest.json", "traj_000002.npz", "manifest.json", "manifest.json"]
+    for k in range(1, len(steps) + 1):
+        out = collecting.root / f"enospc_{k}"
+        with monkeypatch.context() as m:
+            inject_enospc(m, k)
+            with pytest.raises(OutputPathError) as failed:
+                collecting.collect(out)
+        assert_one_enospc_line(failed.value, out)
+        assert f"cannot write {out / steps[k - 1]}:" in str(failed.value)
+        assert temporaries(out) == []
+        assert_manifest_counts_the_files(out, exactly=True)
+        assert_resumed_like_the_reference(collecting, out)
+
+
+def test_collect_kill_at_every_rename(collecting, monkeypatch):
+    """A kill at the j-th rename, every j: a trajectory may be there before the manifest
+    counts it, never the other way round; the resume keeps that file (whole and of this
+    collection's fingerprint: recounted from the files, not collected again) and ends with the
+    uninterrupted collection's files."""
+    for j in range(1, len(collecting.written) + 1):
+        out = collecting.root / f"kill_{j}"
+        with monkeypatch.context() as m:
+            inject_kill(m, j)
+            with pytest.raises(Killed):
+                collecting.collect(out)
+        assert_manifest_counts_the_files(out, exactly=False)
+        uncounted = collecting.written[j - 2] if j >= 2 and collecting.written[j - 1].name == "manifest.json" else None
+        kept = (out / uncounted).read_bytes() if uncounted and uncounted.suffix == ".npz" else None
+        assert_resumed_like_the_reference(collecting, out)
+        if kept is not None:
+            assert (out / uncounted).read_bytes() == kept, f"{uncounted} was collected again"
+
+
+def test_collect_workers_only_simulate(collecting, monkeypatch):
+    """With workers, each worker returns its trajectory's arrays and the parent writes the file
+    and the manifest (one writer of the folder): a worker's job names no folder."""
+    import focus_drake.runs.collect as collect
+
+    monkeypatch.setattr(collect, "_WORKER_ENV", collecting.env)
+    monkeypatch.setattr(collect, "_PARENT_PID", os.getppid())
+    k, traj = collect._worker_collect((4, 1, 2, 5))
+    assert k == 1
+    with np.load(collecting.root / "reference" / "traj_000001.npz") as z:
+        for name in ("states", "actions", "contact", "tracking_error"):
+            np.testing.assert_array_equal(traj[name], z[name])
