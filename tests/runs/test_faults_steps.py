@@ -162,8 +162,15 @@ class StepsEnvironment:
 
 @pytest.fixture(scope="module")
 def online(small_rope_model, tmp_path_factory):
-    """A new tiny run (2 iterations of 2 episodes, FOCUS with its MDE), before its first episode;
-    its uninterrupted result; how many atomic writes and renames run() makes."""
+    """A new tiny run (2 iterations of 1 episode, FOCUS with its MDE), before its first episode;
+    its uninterrupted result (the content of its files); the files run() writes, in order."""
+    import functools
+
+    import focus_drake.checks.integrity as integrity
+    import focus_drake.domains.registry as registry
+    import focus_drake.runs.domain_configs as domain_configs
+    import focus_drake.runs.online.finetune as finetune
+    import focus_drake.runs.online.loop as loop
     from focus_drake.data import load_trajectory, list_trajectories
     from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.episode import load_dynamics_checkpoint
@@ -196,18 +203,21 @@ def online(small_rope_model, tmp_path_factory):
     new = root / "new"
     OnlineRun(new, cfg, env=env)  # config.json written; no episode yet
     mp = pytest.MonkeyPatch()
-    import focus_drake.runs.online.finetune as finetune
-    import focus_drake.runs.online.loop as loop
-
     mp.setattr(loop, "online_episode", episode)
     mp.setitem(finetune._SCENE_GRIDS, "source_rope", None)  # the MDE without the scene's voxels
-    # The scenario read once (each run and resume reads it several times; here, every time the same).
-    import functools
-
-    import focus_drake.domains.registry as registry
-    import focus_drake.runs.domain_configs as domain_configs
-
+    # The scenario read and fingerprinted once (each run and resume does it several times,
+    # here always of the same file): a run and its resume take about a second, not two.
     mp.setattr(registry, "load_any_scenario", functools.lru_cache(registry.load_any_scenario))
+    fingerprints = {}
+    original_fingerprint = integrity.scenario_fingerprint
+
+    def fingerprint(scenario, seed):  # (the scenario object is the cached one)
+        key = (id(scenario), seed)
+        if key not in fingerprints:
+            fingerprints[key] = original_fingerprint(scenario, seed)
+        return dict(fingerprints[key])
+
+    mp.setattr(integrity, "scenario_fingerprint", fingerprint)
     mp.setattr(domain_configs, "scenario_domain", functools.lru_cache(domain_configs.scenario_domain))
     reference = root / "reference"
     shutil.copytree(new, reference)
