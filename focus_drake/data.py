@@ -77,8 +77,9 @@ def staged_writes():
     episode its record, a fine-tune its iteration record, collect the manifest), and a kill
     between two renames leaves some new files without their marker, which the step's resume
     does not trust (it rolls them back or redoes them). A rename that fails (an OS error) is
-    one line naming its file; the files after it are not replaced. Nested blocks join the
-    outer one."""
+    one line naming its file; the files after it are not replaced and their temporary files
+    are removed (also on Ctrl-C; a kill leaves them to the next run's
+    :func:`remove_stale_temporaries`). Nested blocks join the outer one."""
     outer = getattr(_STAGE, "pending", None)
     if outer is not None:
         yield
@@ -95,10 +96,12 @@ def staged_writes():
     for i, (tmp, path) in enumerate(pending):
         try:
             _rename(tmp, path)
-        except OSError as exc:
+        except BaseException as exc:  # (a Ctrl-C too: the rest is not replaced, nothing left)
             for later, _ in pending[i:]:
                 _remove(later)
-            raise write_error(path, exc) from exc
+            if isinstance(exc, OSError) and not isinstance(exc, UserError):
+                raise write_error(path, exc) from exc
+            raise
 
 
 def pending_file(path) -> Path | None:

@@ -35,7 +35,8 @@ from focus_drake.locks import LOCK_NAME
 
 
 class Killed(BaseException):
-    """A simulated kill -9 at a rename: nothing after it runs (no except clause catches it)."""
+    """A simulated kill -9 at a rename: a BaseException that no except clause of the package
+    catches, raised after the clean-up of temporary files is switched off (a kill runs none)."""
 
 
 def inject_enospc(monkeypatch, k: int) -> dict:
@@ -61,6 +62,7 @@ def inject_kill(monkeypatch, j: int) -> dict:
     def rename(tmp, path):
         calls["n"] += 1
         if calls["n"] == j:
+            monkeypatch.setattr(data, "_remove", lambda _tmp: None)  # its temporary files stay
             raise Killed(str(path))
         original(tmp, path)
 
@@ -289,6 +291,7 @@ def test_online_kill_within_every_step(online, monkeypatch):
                 online.run(run_dir)
         assert_each_record_has_its_files(run_dir)
         assert unrecorded_outputs(run_dir), j  # the step's first files, without its record
+        assert temporaries(run_dir), j  # and the temporary files of the rest
         online.run(run_dir)
         assert temporaries(run_dir) == [] and unrecorded_outputs(run_dir) == [], j
         assert folder_content(run_dir) == online.reference, f"killed at rename {j} ({online.written[j - 1]})"
@@ -428,3 +431,33 @@ def test_collect_workers_only_simulate(collecting, monkeypatch):
     with np.load(collecting.root / "reference" / "traj_000001.npz") as z:
         for name in ("states", "actions", "contact", "tracking_error"):
             np.testing.assert_array_equal(traj[name], z[name])
+
+
+# ---------------------------------------------------------------------------------------
+# data.staged_writes itself
+# ---------------------------------------------------------------------------------------
+def test_a_failed_rename_is_one_line_and_replaces_nothing_after_it(tmp_path, monkeypatch):
+    """Renames in the order of the writes; an OS error at one is one line naming its file, the
+    files after it keep their old content and no temporary file is left. Inside the block,
+    pending_file gives a staged file's new content (collect hashes a trajectory from it)."""
+    for name in "abc":
+        (tmp_path / name).write_text("old")
+    original = data._rename
+
+    def rename(tmp, path):
+        if Path(path).name == "b":
+            raise OSError(errno.EIO, os.strerror(errno.EIO))
+        original(tmp, path)
+
+    monkeypatch.setattr(data, "_rename", rename)
+    with pytest.raises(OutputPathError) as failed:
+        with data.staged_writes():
+            for name in "abc":
+                data.atomic_write_bytes(tmp_path / name, b"new")
+            assert data.pending_file(tmp_path / "c").read_bytes() == b"new"
+            assert (tmp_path / "c").read_text() == "old" and data.pending_file(tmp_path / "d") is None
+    assert str(failed.value) == (f"cannot write {tmp_path / 'b'}: Input/output error (EIO); it was not replaced "
+                                 "(every write is whole or not at all)")
+    assert [(tmp_path / name).read_text() for name in "abc"] == ["new", "old", "old"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c"]
+    assert data.pending_file(tmp_path / "c") is None
