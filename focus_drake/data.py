@@ -104,6 +104,20 @@ def staged_writes():
             raise
 
 
+@contextmanager
+def outside_stage():
+    """Writes inside the block are not part of the current :func:`staged_writes` step: each is
+    replaced at once, as without a stage. For caches written while a step runs (the scene's
+    voxel grid, the kernels' warm stamps): not an output of the step, valid whether or not the
+    step ends well."""
+    outer = getattr(_STAGE, "pending", None)
+    _STAGE.pending = None
+    try:
+        yield
+    finally:
+        _STAGE.pending = outer
+
+
 def pending_file(path) -> Path | None:
     """The temporary file that holds ``path``'s new content in the current
     :func:`staged_writes` block (None: no write of ``path`` is pending): what the file will be

@@ -87,9 +87,10 @@ def warm_kernels(modules=tuple(KERNEL_MODULES)) -> float:
         try:
             path = _stamp_path(name)
             if path is not None:
-                from focus_drake.data import atomic_write_json
+                from focus_drake.data import atomic_write_json, outside_stage
 
-                atomic_write_json(path, _stamp(name))
+                with outside_stage():  # a cache's stamp, not an output of a step
+                    atomic_write_json(path, _stamp(name))
         except Exception as error:  # noqa: BLE001 - numba internals or an unwritable cache:
             # the kernels are warm; without the stamp the next parent only warms them again
             warnings.warn(f"{name}: could not record the warm-up in numba's cache ({error})",

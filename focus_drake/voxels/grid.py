@@ -58,10 +58,11 @@ class VoxelGrid:
         return self.value_at(points).astype(bool)
 
     def save(self, path: Path) -> None:
-        from focus_drake.data import atomic_save_npz
+        from focus_drake.data import atomic_save_npz, outside_stage
 
-        atomic_save_npz(Path(path), origin=self.origin, resolution=np.float64(self.resolution),
-                        occupancy=self.occupancy, key=np.array(self.key))
+        with outside_stage():  # a cache, not an output of the step that happens to build it
+            atomic_save_npz(Path(path), origin=self.origin, resolution=np.float64(self.resolution),
+                            occupancy=self.occupancy, key=np.array(self.key))
 
     @staticmethod
     def load(path: Path) -> "VoxelGrid":

@@ -461,3 +461,17 @@ def test_a_failed_rename_is_one_line_and_replaces_nothing_after_it(tmp_path, mon
     assert [(tmp_path / name).read_text() for name in "abc"] == ["new", "old", "old"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c"]
     assert data.pending_file(tmp_path / "c") is None
+
+
+def test_a_cache_written_during_a_step_is_not_part_of_it(tmp_path):
+    """outside_stage: a cache (the voxel grid of a scene, built by the first fine-tune) is
+    written at once and stays when the step fails."""
+    from focus_drake.voxels.grid import VoxelGrid
+
+    with pytest.raises(RuntimeError, match="the step failed"):
+        with data.staged_writes():
+            data.atomic_write_bytes(tmp_path / "output", b"new")
+            VoxelGrid(np.zeros(3), 0.1, np.zeros((2, 2, 2), bool), "key").save(tmp_path / "cache.npz")
+            assert (tmp_path / "cache.npz").is_file() and not (tmp_path / "output").exists()
+            raise RuntimeError("the step failed")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cache.npz"]
