@@ -4,14 +4,16 @@ An online episode writes its trajectory (data/), its plans (plans/) and its reco
 a fine-tune its two checkpoints (models/) and its iteration record; a collected trajectory
 comes with the manifest that counts it. Each step's files go to temporary names and are
 replaced together, the record (the manifest) last (focus_drake.data.staged_writes). Here a
-full disk (OSError ENOSPC) is injected at the k-th write of a run, for every k, and a kill at
-the j-th rename, for every j: the folder is then resumable, holds no file of a step without
-the step's record (after ENOSPC: none of the failed step's files at all), and a resume ends
-with the same files as an uninterrupted run.
+full disk (OSError ENOSPC) is injected at the k-th write of a run (of a collection), for
+every k, and a kill at the renames within each step (at every rename of a collection): after
+ENOSPC the folder holds none of the failed step's files; after a kill every record has all of
+its step's files (the rest is rolled back, or for collect recounted, by the resume); and a
+resume ends with the same files as an uninterrupted run.
 
 The online steps run without a simulation (an episode is a slice of the session's source
 trajectories, predicted by the run's model: it depends on the fine-tuned models as a real one
-does), so that a run and its resume take a fraction of a second; the fine-tunes are real.
+does), so that a run and its resume take under a second; the fine-tunes are real. The
+collections' environment makes up its motion (collect's file protocol is what is tested).
 """
 
 from __future__ import annotations
@@ -337,6 +339,11 @@ class CollectEnvironment:
         return tr
 
 
+# The manifest's fields that differ between two collections of the same data: package
+# versions, the file hashes (of zip entries with their write times), the call's seconds.
+COLLECT_SKIP = ("versions", "files", "seconds_this_call")
+
+
 @pytest.fixture(scope="module")
 def collecting(tmp_path_factory):
     """Three trajectories of two actions collected uninterrupted, and the files it wrote."""
@@ -352,7 +359,7 @@ def collecting(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     written = [p.relative_to(root / "reference") for p in renames(mp, lambda: collect(root / "reference"))]
     return SimpleNamespace(collect=collect, root=root, written=written, env=env,
-                           reference=folder_content(root / "reference", skip=("versions", "files", "seconds_this_call")))
+                           reference=folder_content(root / "reference", skip=COLLECT_SKIP))
 
 
 def assert_manifest_counts_the_files(out: Path, exactly: bool) -> None:
@@ -375,7 +382,7 @@ def assert_resumed_like_the_reference(collecting, out: Path) -> None:
 
     manifest = collecting.collect(out, resume=True)
     assert manifest["complete"] and manifest["trajectories"] == 3
-    assert folder_content(out, skip=("versions", "files", "seconds_this_call")) == collecting.reference
+    assert folder_content(out, skip=COLLECT_SKIP) == collecting.reference
     assert len(load_dataset(out)) == 3  # and the hashes in the manifest are those of the files
     assert temporaries(out) == []
 
@@ -403,8 +410,8 @@ def test_collect_full_disk_at_every_write(collecting, monkeypatch):
 def test_collect_kill_at_every_rename(collecting, monkeypatch):
     """A kill at the j-th rename, every j: a trajectory may be there before the manifest
     counts it, never the other way round; the resume keeps that file (whole and of this
-    collection's fingerprint: recounted from the files, not collected again) and ends with the
-    uninterrupted collection's files."""
+    collection's fingerprint: recounted from the files, not collected again: the same file,
+    untouched) and ends with the uninterrupted collection's files."""
     for j in range(1, len(collecting.written) + 1):
         out = collecting.root / f"kill_{j}"
         with monkeypatch.context() as m:
@@ -412,11 +419,15 @@ def test_collect_kill_at_every_rename(collecting, monkeypatch):
             with pytest.raises(Killed):
                 collecting.collect(out)
         assert_manifest_counts_the_files(out, exactly=False)
-        uncounted = collecting.written[j - 2] if j >= 2 and collecting.written[j - 1].name == "manifest.json" else None
-        kept = (out / uncounted).read_bytes() if uncounted and uncounted.suffix == ".npz" else None
+        # killed at a manifest's rename: the trajectory before it is there, not yet counted
+        uncounted = collecting.written[j - 2] if j >= 2 and collecting.written[j - 1].name == "manifest.json" \
+            else None
+        # (a file written again is a new inode: the rename of another temporary file)
+        kept = (out / uncounted).stat() if uncounted and uncounted.suffix == ".npz" else None
         assert_resumed_like_the_reference(collecting, out)
         if kept is not None:
-            assert (out / uncounted).read_bytes() == kept, f"{uncounted} was collected again"
+            now = (out / uncounted).stat()
+            assert (now.st_ino, now.st_mtime_ns) == (kept.st_ino, kept.st_mtime_ns), f"{uncounted} written again"
 
 
 def test_collect_workers_only_simulate(collecting, monkeypatch):
