@@ -279,6 +279,7 @@ def test_online_kill_within_every_step(online, monkeypatch):
     its first file, after its second: some of its files new, its record not): each record has
     all of its step's files; the resume rolls the rest back, redoes the step and ends with the
     uninterrupted run's files, no temporary file left."""
+    import focus_drake.runs.online.loop as loop
     from focus_drake.runs.online.run_folder import unrecorded_outputs
 
     within = [j for j, p in enumerate(online.written, 1)
@@ -294,7 +295,16 @@ def test_online_kill_within_every_step(online, monkeypatch):
         assert_each_record_has_its_files(run_dir)
         assert unrecorded_outputs(run_dir), j  # the step's first files, without its record
         assert temporaries(run_dir), j  # and the temporary files of the rest
-        online.run(run_dir)
+        with monkeypatch.context() as m:  # when the resume redoes a step, they are gone
+            seen = []
+            for name in ("online_episode", "finetune_iteration"):
+                def first_step(*args, _step=getattr(loop, name), **kwargs):
+                    seen.append(unrecorded_outputs(run_dir))
+                    return _step(*args, **kwargs)
+
+                m.setattr(loop, name, first_step)
+            online.run(run_dir)
+        assert seen and seen[0] == [], (j, seen[0])
         assert temporaries(run_dir) == [] and unrecorded_outputs(run_dir) == [], j
         assert folder_content(run_dir) == online.reference, f"killed at rename {j} ({online.written[j - 1]})"
         shutil.rmtree(run_dir)
