@@ -68,9 +68,18 @@ def staged_writes():
     replaced together when the block ends without an error; on an error none is, and the
     temporary files are removed. So a command that fails (a full disk while writing the last
     figure) has not replaced any of its outputs: pretrain's checkpoint, history and loss
-    figure are one step. The files are replaced in the order they were written (a kill
-    between two renames leaves the first ones new: pretrain writes its checkpoint last, so a
-    checkpoint is never newer than its history). Nested blocks join the outer one."""
+    figure are one step, and so are an online episode's trajectory, plans and record, a
+    fine-tune's checkpoints and iteration record, and a collected trajectory with the manifest
+    that counts it.
+
+    The files are replaced in the order they were written, so the step's last write is the
+    last to become visible: each step writes its marker last (pretrain its checkpoint, an
+    episode its record, a fine-tune its iteration record, collect the manifest), and a kill
+    between two renames leaves some new files without their marker, which the step's resume
+    does not trust (it rolls them back or redoes them). A rename that fails (an OS error) is
+    one line naming its file; the files after it are not replaced and their temporary files
+    are removed (also on Ctrl-C; a kill leaves them to the next run's
+    :func:`remove_stale_temporaries`). Nested blocks join the outer one."""
     outer = getattr(_STAGE, "pending", None)
     if outer is not None:
         yield
@@ -84,13 +93,45 @@ def staged_writes():
         raise
     finally:
         _STAGE.pending = None
-    for tmp, path in pending:
-        os.replace(tmp, path)
+    for i, (tmp, path) in enumerate(pending):
+        try:
+            _rename(tmp, path)
+        except BaseException as exc:  # (a Ctrl-C too: the rest is not replaced, nothing left)
+            for later, _ in pending[i:]:
+                _remove(later)
+            if isinstance(exc, OSError) and not isinstance(exc, UserError):
+                raise write_error(path, exc) from exc
+            raise
+
+
+@contextmanager
+def outside_stage():
+    """Writes inside the block are not part of the current :func:`staged_writes` step: each is
+    replaced at once, as without a stage. For caches written while a step runs (the scene's
+    voxel grid, the kernels' warm stamps): not an output of the step, valid whether or not the
+    step ends well."""
+    outer = getattr(_STAGE, "pending", None)
+    _STAGE.pending = None
+    try:
+        yield
+    finally:
+        _STAGE.pending = outer
+
+
+def pending_file(path) -> Path | None:
+    """The temporary file that holds ``path``'s new content in the current
+    :func:`staged_writes` block (None: no write of ``path`` is pending): what the file will be
+    when the block ends, to read before it is replaced (collect hashes a trajectory for the
+    manifest that is replaced with it)."""
+    for tmp, target in getattr(_STAGE, "pending", None) or []:
+        if Path(target) == Path(path):
+            return Path(tmp)
+    return None
 
 
 # The names mkstemp gives the temporary files of the atomic writes: ``.NAME.XXXXXXXX.tmp``
 # (atomic_write_bytes) and ``.STEM.XXXXXXXX.npz`` (atomic_save_npz).
-_TEMPORARY_RE = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.(tmp|npz)$")
+_TEMPORARY_RE = re.compile(r"^\.(.+)\.[A-Za-z0-9_]{8}\.(tmp|npz)$")
 
 
 def is_temporary_name(name: str) -> bool:
@@ -98,18 +139,32 @@ def is_temporary_name(name: str) -> bool:
     return bool(_TEMPORARY_RE.match(name))
 
 
-def remove_stale_temporaries(folder, subfolders=(".",)) -> list[Path]:
+def temporary_target(name: str) -> str | None:
+    """The name of the file an atomic write's temporary file ``name`` was to replace
+    (``.manifest.json.ab12cd34.tmp`` -> ``manifest.json``, ``.traj_000003.ab12cd34.npz`` ->
+    ``traj_000003.npz``); None if ``name`` is not one."""
+    m = _TEMPORARY_RE.match(name)
+    if m is None:
+        return None
+    return m.group(1) if m.group(2) == "tmp" else f"{m.group(1)}.npz"
+
+
+def remove_stale_temporaries(folder, subfolders=(".",), targets=None) -> list[Path]:
     """Remove the temporary files of atomic writes that a kill -9, an OOM kill or a power cut
     left behind in ``folder`` (and its ``subfolders``); returns them. Only while holding the
     folder's lock (focus_drake.locks.FolderLock): no other process writes there then, so every
-    such file is a dead write's (issue 30: they were never cleaned)."""
+    such file is a dead write's (issue 30: they were never cleaned). ``targets(name) -> bool``
+    limits it to the temporary files of those names (:func:`temporary_target`)."""
     removed = []
     for sub in subfolders:
         d = Path(folder) / sub
         if not d.is_dir():
             continue
         for path in d.iterdir():
-            if is_temporary_name(path.name) and path.is_file() and not path.is_symlink():
+            target = temporary_target(path.name)
+            if target is None or (targets is not None and not targets(target)):
+                continue
+            if path.is_file() and not path.is_symlink():
                 _remove(path)
                 removed.append(path)
     return removed
@@ -136,32 +191,61 @@ def write_error(path, exc: OSError) -> OutputPathError:
     return err
 
 
+def _rename(tmp, path) -> None:
+    os.replace(tmp, path)
+
+
 def _finish(tmp: str, path: Path) -> None:
     os.chmod(tmp, _FILE_MODE)
     pending = getattr(_STAGE, "pending", None)
     if pending is None:
-        os.replace(tmp, path)
+        _rename(tmp, path)
     else:
         pending.append((tmp, path))
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+def _write_temporary(path: Path, fill, npz: bool = False) -> str:
+    """The one low-level writer of the atomic writes: a temporary file next to ``path``
+    (``.NAME.XXXXXXXX.tmp``, or ``.STEM.XXXXXXXX.npz`` for ``np.savez``) that ``fill(fd, tmp)``
+    fills (and closes), synced to disk; returns its name. An error leaves no temporary file.
+    (The fault tests make it fail at the k-th write of a step.)"""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem if npz else path.name}.",
+                               suffix=".npz" if npz else ".tmp")
+    try:
+        fill(fd, tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+    except BaseException:
+        _remove(tmp)
+        raise
+    return tmp
+
+
+def _atomic_write(path, fill, npz: bool = False) -> None:
+    """Write ``path`` through :func:`_write_temporary`, then rename it into place (or stage the
+    rename); an OS error is one line naming ``path`` (:func:`write_error`)."""
     path = Path(path)
-    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        tmp = _write_temporary(path, fill, npz)
+        try:
+            _finish(tmp, path)
+        except BaseException:
+            if not _staged(tmp):
+                _remove(tmp)
+            raise
+    except OSError as exc:
+        if isinstance(exc, UserError):
+            raise
+        raise write_error(path, exc) from exc
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    def fill(fd, _tmp):
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        _finish(tmp, path)
-    except BaseException as exc:
-        if tmp is not None and os.path.exists(tmp) and not _staged(tmp):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and not isinstance(exc, UserError):
-            raise write_error(path, exc) from exc
-        raise
+
+    _atomic_write(path, fill)
 
 
 def _staged(tmp) -> bool:
@@ -174,22 +258,11 @@ def atomic_write_json(path: Path, obj) -> None:
 
 def atomic_save_npz(path: Path, **arrays) -> None:
     """``np.savez`` to a temporary file in the same folder, then an atomic rename."""
-    path = Path(path)
-    tmp = None
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+    def fill(fd, tmp):
         os.close(fd)
         np.savez(tmp, **arrays)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        _finish(tmp, path)
-    except BaseException as exc:
-        if tmp is not None and os.path.exists(tmp) and not _staged(tmp):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and not isinstance(exc, UserError):
-            raise write_error(path, exc) from exc
-        raise
+
+    _atomic_write(path, fill, npz=True)
 
 
 def save_figure(fig, path, dpi: int) -> Path:
