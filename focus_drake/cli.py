@@ -12,9 +12,9 @@ is one line too, ``focus-drake VERB: interrupted; <what continues the work>`` (a
 ``resume_hint(args)``), exit code 130, a second Ctrl-C during the clean-up included; SIGTERM
 the same, ``terminated (SIGTERM)``, exit code 143; worker
 processes leave SIGINT to their parent, which ends them (focus_drake.interrupts,
-focus_drake.locks.exit_with_parent). A checkpoint the checks loaded is not read
-from disk again in the command's own process (worker processes read their own;
-focus_drake.learning.checkpoint_reads).
+focus_drake.locks.exit_with_parent). A checkpoint the checks loaded is handed to the verb
+as the loaded model (``args.checked_models``), which the verb uses instead of reading the
+file again (worker processes read their own).
 """
 
 from __future__ import annotations
@@ -113,15 +113,11 @@ def _main(argv: list[str], parsed: list) -> int:
     except ValueError as exc:
         print(f"focus-drake: {exc}", file=sys.stderr)
         return 2
-    from focus_drake.learning.checkpoint_reads import reading_each_once
-
     try:
         from focus_drake.commands.arguments import check_args
 
-        # A checkpoint the checks loaded is not read from disk again in this process.
-        with reading_each_once():
-            check_args(args)  # every value, before any work
-            return int(importlib.import_module(args._module).run(args) or 0)
+        check_args(args)  # every value, before any work; the models it loaded: args.checked_models
+        return int(importlib.import_module(args._module).run(args) or 0)
     except UserError as exc:
         print(f"focus-drake {args.verb}: {one_line(exc)}", file=sys.stderr)
         return 2

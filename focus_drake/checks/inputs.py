@@ -274,9 +274,9 @@ def load_checkpoint_arg(name: str, spec, kind: str = "dynamics", domain=None,
     file that is not a usable checkpoint) becomes that line; any other exception is a bug and
     keeps its traceback. ``what``: how the messages name the checkpoint when it is not what
     the user typed (default ``"{name} {spec}"``; a command's default model, say "default model
-    source_rope (the scenario's rope domain)"). Within a command
-    (:func:`~focus_drake.learning.checkpoint_reads.reading_each_once`) every later load of
-    the file in this process, by the command's own code too, reuses what this check read.
+    source_rope (the scenario's rope domain)"). The command works with the model returned
+    here (the verb's check hands it on: :func:`focus_drake.commands.arguments.check_args`),
+    so that it uses what was checked and the file is read once.
     """
     from focus_drake.learning.checkpoint import (FORMAT, KINDS, CheckpointError, load_dynamics,
                                                  load_payload, not_a_checkpoint)
@@ -289,8 +289,7 @@ def load_checkpoint_arg(name: str, spec, kind: str = "dynamics", domain=None,
     fmt = FORMAT if kind == "dynamics" else CHECKPOINT_FORMAT
     wanted = domain if domain is None or isinstance(domain, str) else domain.name
     try:
-        # Read once (kept for the rest of the command: focus_drake.learning.checkpoint_reads).
-        payload = load_payload(path, keep=True)
+        payload = load_payload(path)  # read once: the model built from it is returned
         if not isinstance(payload, dict) or payload.get("format") != fmt:
             raise not_a_checkpoint(path, payload, KINDS[fmt])
         if wanted is not None and payload.get("domain") != wanted:
@@ -402,11 +401,16 @@ def check_model_memory(name: str, sizes) -> None:
 
 
 # --- the online configuration ----------------------------------------------------------------
-def check_online_config(cfg, name=None, files: bool = True) -> None:
+def check_online_config(cfg, name=None, files: bool = True, pretrained=None):
     """Every OnlineConfig field in range, phi parsable and, with ``files``, the scenario
     loadable with tasks and the pre-trained checkpoint usable in the scenario's domain
     (InputError naming the field as ``name(field)`` says: the command line passes the flag,
-    ``--episodes-per-iteration``; default ``OnlineConfig.episodes_per_iteration``)."""
+    ``--episodes-per-iteration``; default ``OnlineConfig.episodes_per_iteration``).
+
+    Returns the pre-trained model, loaded here in full into the scenario's domain (None
+    without ``files`` or ``cfg.pretrained``), for the run to use. ``pretrained``: that model
+    if the caller has it already (the command line's check): not loaded again, only its
+    domain compared with the scenario's."""
     if name is None:
         def name(field):
             return f"OnlineConfig.{field}"
@@ -419,12 +423,21 @@ def check_online_config(cfg, name=None, files: bool = True) -> None:
             check_number(name(f.name), value, (None, True, None))
     check_phi(name("phi"), cfg.phi)
     if not files:
-        return
+        return None
     from focus_drake.domains.registry import scenario_domain_object
 
     scenario = check_scenario(name("scenario"), cfg.scenario)
     if not scenario.tasks:
         raise InputError(f"{name('scenario')}: scenario {cfg.scenario} lists no tasks (start/goal "
                          f"pairs), which the online loop needs")
-    if cfg.pretrained:
-        check_dynamics_checkpoint(name("pretrained"), cfg.pretrained, scenario_domain_object(scenario))
+    if not cfg.pretrained:
+        return None
+    domain = scenario_domain_object(scenario)
+    if pretrained is None:
+        return check_dynamics_checkpoint(name("pretrained"), cfg.pretrained, domain)
+    if (pretrained.domain.name != domain.name
+            or pretrained.domain.parameters() != domain.parameters()):
+        raise InputError(f"{name('pretrained')} {cfg.pretrained}: the model given for it is of the "
+                         f"{pretrained.domain.name!r} domain (its parameters), expected the "
+                         f"{domain.name!r} domain of the scenario")
+    return pretrained

@@ -43,7 +43,8 @@ def run(args) -> int:
                           phi=args.phi, gamma=args.gamma, horizon=args.horizon,
                           grad_clip_norm=args.grad_clip or None, seed=args.seed)
     _, history = adapt_from_folders(args.model, args.data, args.out, args.method, cfg,
-                                    progress=not args.no_progress)
+                                    progress=not args.no_progress,
+                                    model=args.checked_models["model"])  # as checked
     first, last = history.epochs[0], history.epochs[-1]
     print(f"gamma {history.thresholds['gamma']:.4g} ({history.thresholds['gamma_source']})")
     print(f"{args.method}: {history.steps} steps in {history.seconds:.1f} s; training transitions "

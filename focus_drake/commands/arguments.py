@@ -15,6 +15,13 @@ which the CLI prints as one line with exit code 2. Checked:
   and output folders (not a file);
 * the online loop's configuration (:func:`check_online_config`, also called by
   ``OnlineConfig.validate`` for runs started from Python).
+
+A checkpoint is checked by loading it in full (:func:`~focus_drake.checks.inputs.load_checkpoint_arg`),
+and the loaded model is what the verb works with: :func:`check_args` sets
+``args.checked_models`` (``{dest: model}``: ``"model"``, ``"mde"``, ``"pretrained"``, each
+checkpoint the verb's check loaded), and the verb's ``run`` hands those models on (to
+``adapt_from_folders``, ``OnlineRun``, ``run_validation``, the planner) instead of loading the
+files again. Each checkpoint a user names is read once in the command's process.
 """
 
 from __future__ import annotations
@@ -69,8 +76,10 @@ def check_int_list(name: str, value) -> None:
 
 
 # --- per verb --------------------------------------------------------------------------------
-def check_args(args) -> None:
-    """Check a parsed command line (``args.verb`` says which) before the verb runs."""
+def check_args(args) -> dict:
+    """Check a parsed command line (``args.verb`` says which) before the verb runs. Returns the
+    models of the checkpoints the checks loaded, ``{dest: model}``, also set as
+    ``args.checked_models`` for the verb's ``run`` (see the module docstring)."""
     verb = getattr(args, "verb", None)
     check_finite_numbers(args)
     check_no_link_loops(args)
@@ -88,8 +97,8 @@ def check_args(args) -> None:
             check_phi(flag(dest), getattr(args, dest, None))
     check_hidden("--hidden", getattr(args, "hidden", None))
     checker = _VERBS.get(verb)
-    if checker is not None:
-        checker(args)
+    args.checked_models = (checker(args) if checker is not None else None) or {}
+    return args.checked_models
 
 
 def _collect(args):
@@ -179,14 +188,15 @@ def _adapt(args):
 
     for d in args.data:
         check_dataset_folder("--data", d)
-    check_dynamics_checkpoint("--model", args.model, dataset_domain_object(args.data),
-                              domain_from="--data")
+    model = check_dynamics_checkpoint("--model", args.model, dataset_domain_object(args.data),
+                                      domain_from="--data")
     check_output_file("--out", args.out)
+    return {"model": model}
 
 
 def _plan(args):
     # Everything, the checkpoints loaded in full into the scene's domain, before Meshcat starts
-    # (the command reuses what is read here: focus_drake.learning.checkpoint_reads).
+    # (the command plans with the models loaded here).
     from focus_drake.commands.plan import plan_models
     from focus_drake.domains.registry import scenario_domain_object
 
@@ -194,8 +204,9 @@ def _plan(args):
     if not 0 <= args.task < len(scenario.tasks):
         raise InputError(f"--task {args.task}: the scenario {args.scenario} has "
                          f"{len(scenario.tasks)} tasks (0..{len(scenario.tasks) - 1})")
-    plan_models(args, scenario_domain_object(scenario))
+    models = plan_models(args, scenario_domain_object(scenario))
     check_output_file("--record", args.record)
+    return {"model": models.dynamics, "mde": models.mde}
 
 
 def online_names(args, run_config=None):
@@ -226,9 +237,9 @@ def online_names(args, run_config=None):
 
 
 def _checked_online_config(args, base=None, run_config=None):
-    """The OnlineConfig of a command line, checked in full (ranges, choices, scenario, the
+    """(the OnlineConfig of a command line, checked in full (ranges, choices, scenario, the
     pre-trained checkpoint; an empty --pretrained is the scenario's shipped model), errors
-    naming the flag."""
+    naming the flag; the pre-trained model, loaded by that check)."""
     from dataclasses import replace
 
     from focus_drake.commands.online import config_from_args
@@ -240,13 +251,12 @@ def _checked_online_config(args, base=None, run_config=None):
     except TypeError as exc:
         raise InputError(f"online settings: {exc}") from None
     if not isinstance(cfg, OnlineConfig):
-        return cfg
+        return cfg, None
     if not cfg.pretrained:  # the shipped model of the scenario's domain
         check_scenario(name("scenario"), cfg.scenario)
         cfg = replace(cfg, pretrained=default_pretrained_for(cfg.scenario))
     cfg.validate(name=name)
-    check_online_config(cfg, name=name)
-    return cfg
+    return cfg, check_online_config(cfg, name=name)
 
 
 def _online(args):
@@ -267,7 +277,7 @@ def _online(args):
         if differs:
             raise InputError(f"{differs}: the run in {args.run} keeps the settings of its config.json "
                              "(a larger --iterations extends it); start a new run for other settings")
-        _checked_online_config(args, base, Path(args.run) / "config.json")
+        _, pretrained = _checked_online_config(args, base, Path(args.run) / "config.json")
         from focus_drake.runs.online.run_folder import check_run_records
 
         check_run_records(args.run, base)  # every record and trajectory, before any episode
@@ -276,7 +286,8 @@ def _online(args):
         if (Path(args.run) / "config.json").exists():
             raise InputError(f"--run {args.run}: already holds a run; pass --resume to continue it "
                              f"or choose another folder")
-        _checked_online_config(args)
+        _, pretrained = _checked_online_config(args)
+    return {"pretrained": pretrained}
 
 
 def _sweep(args):
@@ -292,7 +303,9 @@ def _sweep(args):
                          f"{', '.join(METHODS)})")
     check_int_list("--seeds", args.seeds)
     check_int_list("--eval-iterations", getattr(args, "eval_iterations", None))
-    cfg = _checked_online_config(args)
+    # (The pre-trained model loaded by the check is not handed on: each run of the sweep is a
+    # process of its own, which loads it: focus_drake.runs.sweep.run_one.)
+    cfg, _ = _checked_online_config(args)
     from focus_drake.runs.sweep import check_eval_iterations, parse_iterations
 
     check_eval_iterations(parse_iterations(getattr(args, "eval_iterations", None)), cfg.iterations)
@@ -359,17 +372,19 @@ def _validate(args):
     for name in ("source_data", "target_train_data", "target_validation_data"):
         if getattr(args, name, None):
             check_dataset_folder(flag(name), getattr(args, name))
+    checked = {}
     if args.model:
         # Of the target data's domain when it is given (validation loads it so).
         data = args.target_train_data or args.target_validation_data
         if data:
             from focus_drake.learning.workflow import dataset_domain
 
-            check_dynamics_checkpoint("--model", args.model, dataset_domain([data]),
-                                      domain_from=flag("target_train_data" if args.target_train_data
-                                                       else "target_validation_data"))
+            checked["model"] = check_dynamics_checkpoint(
+                "--model", args.model, dataset_domain([data]),
+                domain_from=flag("target_train_data" if args.target_train_data
+                                 else "target_validation_data"))
         else:
-            check_dynamics_checkpoint("--model", args.model)
+            checked["model"] = check_dynamics_checkpoint("--model", args.model)
     for name, data_names in (("source_scenario", ("source_data",)),
                              ("target_scenario", ("target_train_data", "target_validation_data"))):
         if getattr(args, name, None):
@@ -393,6 +408,7 @@ def _validate(args):
         raise  # names the --config file and field already
     except (ValueError, TypeError) as exc:
         raise InputError(f"validation settings: {exc}") from None
+    return checked
 
 
 def check_data_scenario(data_flag: str, folder, scenario_flag: str, scenario) -> None:
@@ -416,9 +432,12 @@ def _demo(args):
     check_output_folder("--out", args.out)
     check_folder_kind(args.out, "demo", "--out")  # not into a dataset or an online run
     scenario = check_scenario("--scenario", args.scenario)
+    checked = {}
     if getattr(args, "model", None):
-        check_dynamics_checkpoint("--model", args.model, scenario_domain_object(scenario))
+        checked["model"] = check_dynamics_checkpoint("--model", args.model,
+                                                     scenario_domain_object(scenario))
     check_demo_folder(args)  # one demo per --out (a larger --iterations extends it)
+    return checked
 
 
 _VERBS = {"collect": _collect, "view": _view, "pretrain": _pretrain, "adapt": _adapt,

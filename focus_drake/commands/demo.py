@@ -355,6 +355,7 @@ def run_stages(args) -> int:
               flush=True)
 
     shipped = None
+    source = None  # the pre-trained model, when it is loaded here (not pre-trained by the demo)
     given = args.model  # --model (None: the domain's shipped model)
     if not args.pretrain:
         from focus_drake.runs.online.config import default_pretrained_for
@@ -404,9 +405,16 @@ def run_stages(args) -> int:
         except FileNotFoundError as exc:
             print(f"focus-drake demo: {exc}; run with --pretrain to pre-train one")
             return 2
-        # Loaded as the online run's check will load it: read once (checkpoint_reads).
-        source = check_dynamics_checkpoint(
-            "--model", model, what=None if given else default_model_label(args.model, domain))
+        # --model as the command line's check loaded it (into the scenario's domain); the
+        # shipped default loaded so here. The online run below uses this model.
+        if given:
+            source = args.checked_models["model"]
+        else:
+            from focus_drake.domains.registry import load_any_scenario, scenario_domain_object
+
+            source = check_dynamics_checkpoint(
+                "--model", model, scenario_domain_object(load_any_scenario(args.scenario)),
+                what=default_model_label(args.model, domain))
         card = model.with_suffix(".md")
         print(f"  {model} ({describe(resolve_thresholds(source, source.domain, checkpoint=str(model)))})")
         outputs["pre-trained model (shipped)"] = model
@@ -417,7 +425,7 @@ def run_stages(args) -> int:
     run_dir = out / "online_focus"
     cfg = demo_config(args, domain, model)
     # Resumed as asked: the same settings (a larger --iterations extends the run).
-    online = OnlineRun(run_dir, cfg, resume=(run_dir / "config.json").exists())
+    online = OnlineRun(run_dir, cfg, resume=(run_dir / "config.json").exists(), pretrained=source)
     online.run(progress=True)
     outputs["online run (config, data, models, metrics)"] = run_dir
     outputs["online report"] = run_dir / "report.txt"

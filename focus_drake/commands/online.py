@@ -191,6 +191,7 @@ def add_arguments(p):
 def run(args) -> int:
     from focus_drake.runs.online.loop import OnlineRun
 
+    pretrained = args.checked_models["pretrained"]  # --pretrained, loaded by the check
     if args.resume:
         from focus_drake.runs.online.config import OnlineConfig
         from focus_drake.runs.online.run_folder import read_config
@@ -198,9 +199,9 @@ def run(args) -> int:
         # Flags given with --resume must match the run (a larger --iterations extends it).
         given = any(getattr(args, f.name, None) is not None for f in fields(OnlineConfig))
         asked = config_from_args(args, read_config(args.run)) if given else None
-        run_ = OnlineRun(args.run, asked, resume=True)
+        run_ = OnlineRun(args.run, asked, resume=True, pretrained=pretrained)
     else:
-        run_ = OnlineRun(args.run, config_from_args(args))
+        run_ = OnlineRun(args.run, config_from_args(args), pretrained=pretrained)
     summary = run_.run(progress=not args.no_progress, workers=args.workers)
     print(run_.report())
     print(f"{summary['episodes']} episodes, success rate {summary['success_rate']:.2f}; run folder {args.run}")

@@ -46,8 +46,8 @@ def model_choice(args, domain) -> tuple[str, str | None]:
 
 def plan_models(args, domain):
     """The models of a plan, loaded in full into ``domain`` (one line naming the flag or the
-    default model for a bad file). The command-line check and :func:`run` both call it; within
-    a command each file is read once (focus_drake.learning.checkpoint_reads)."""
+    default model for a bad file). The command-line check calls it; :func:`run` plans with
+    the models it loaded (``args.checked_models``)."""
     from focus_drake.checks.inputs import check_dynamics_checkpoint, check_mde_checkpoint
     from focus_drake.runs.online.episode import Models
 
@@ -61,17 +61,19 @@ def run(args) -> int:
 
     from focus_drake.domains.registry import make_environment
     from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.episode import Models
     from focus_drake.domains.registry import load_any_scenario, scenario_domain_object
     from focus_drake.runs.replays import record_episode
     from focus_drake.viz import start_meshcat
 
-    # The models first (every input was checked, commands.arguments), then the server and scene.
+    # The models the check loaded (every input was checked, commands.arguments), then the
+    # server and scene.
     scenario = load_any_scenario(args.scenario)
     domain = scenario_domain_object(scenario)
     model, default = model_choice(args, domain)
     if default is not None:
         print(f"dynamics model: the {default}")
-    models = plan_models(args, domain)
+    models = Models(args.checked_models["model"], args.checked_models["mde"])
     env = make_environment(scenario, meshcat=start_meshcat())
     tasks = env.tasks()
     from focus_drake.learning.thresholds import describe, resolve_thresholds

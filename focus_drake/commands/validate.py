@@ -229,7 +229,8 @@ def run(args) -> int:
 
     config = build_config(args)  # checked at parse time (commands.arguments)
     out = args.out or f"runs/validate_{'small_' if config.small else ''}{time.strftime('%Y%m%d_%H%M%S')}"
-    results = run_validation(config, out, progress=not args.no_progress)
+    results = run_validation(config, out, progress=not args.no_progress,
+                             pretrained=args.checked_models.get("model"))  # --model, as checked
     print(f"run folder: {out} (report.txt, results.json, fig3_validation_error.png, fig7_weights.png)")
     print(f"regenerate: focus-drake validate --config {out}/config.json --out {out}_again")
     return 0 if results else 1

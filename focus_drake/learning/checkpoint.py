@@ -228,30 +228,21 @@ def load_weights(where: str, module: torch.nn.Module, state_dict: dict, field: s
                               f"{sorted({str(v.dtype) for v in state_dict.values()})})") from exc
 
 
-def load_payload(path: Path, what: str = "checkpoint", keep: bool = False):
+def load_payload(path: Path, what: str = "checkpoint"):
     """``torch.load`` of a checkpoint file (CPU, weights only) with errors naming the file (a
     file torch cannot read: "not a focus-drake checkpoint" and why, without torch's text).
-
-    Inside :func:`focus_drake.learning.checkpoint_reads.reading_each_once` (every command), a
-    file read with ``keep`` (a checkpoint the user named, read by its check) is not read again
-    in this process: later calls get a copy of the same payload."""
-    from focus_drake.learning import checkpoint_reads
-
+    Every call reads the file: code that has the model already is handed it (a command's
+    check loads each checkpoint the user named, and the command uses that model)."""
     path = Path(path)
     if not path.exists():
         raise MissingInputError(f"{what} not found: {path}")
     if path.is_dir():
         raise MissingInputError(f"{what} {path}: is a folder, expected a file")
-    ident = checkpoint_reads.identity(path)  # before the read (a file replaced meanwhile)
-    reused = checkpoint_reads.kept(ident)
-    if reused is not None:
-        return reused
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - name the file whatever torch raised
         raise CheckpointError(f"{path}: not a focus-drake checkpoint "
                               f"({unreadable_reason(path, exc)})") from exc
-    return checkpoint_reads.keep(ident, payload) if keep else payload
 
 
 def read_checkpoint(path: str | Path, payload=None) -> dict:

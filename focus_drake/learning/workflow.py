@@ -150,11 +150,15 @@ def pretrain_from_folders(data, out, train_config: TrainConfig, dynamics_config:
 
 
 def adapt_from_folders(model_path, data, out, method: str, train_config: TrainConfig,
-                       progress: bool = True) -> tuple[DynamicsModel, TrainHistory]:
+                       progress: bool = True,
+                       model: DynamicsModel | None = None) -> tuple[DynamicsModel, TrainHistory]:
     """Fine-tune a checkpoint on target dataset folder(s) with ``method``; writes ``out``, its
-    history JSON and the weights figure next to it."""
+    history JSON and the weights figure next to it. ``model``: the checkpoint ``model_path``
+    already loaded into the data's domain (the command's check loaded it), fine-tuned in
+    place; None: loaded here."""
     folders = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data)]
-    model = load_dynamics(model_path, dataset_domain_object(folders))
+    if model is None:
+        model = load_dynamics(model_path, dataset_domain_object(folders))
     thresholds = resolve_thresholds(model, model.domain, gamma=train_config.gamma,
                                     checkpoint=str(model_path))
     train_config = TrainConfig(**{**train_config.to_dict(), "gamma": thresholds["gamma"]})

@@ -3,6 +3,7 @@ so that a background process can run it.
 
 Part of the package :mod:`focus_drake.runs.online`."""
 
+import copy
 import time
 from pathlib import Path
 
@@ -23,9 +24,14 @@ from focus_drake.runs.online.run_folder import (
 from focus_drake.threads import use_thread_policy
 
 
-def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
+def finetune_iteration(run_dir, iteration: int, progress: bool = False, pretrained=None) -> dict:
     """Fine-tune the dynamics and the MDE after ``iteration``'s episodes; writes
-    models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json."""
+    models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json.
+
+    ``pretrained``: the run's pre-trained model, loaded once by the run
+    (:class:`~focus_drake.runs.online.loop.OnlineRun`); iteration 0 fine-tunes a copy of it
+    (and each out-of-fold refit another), leaving it as it was. None: loaded from
+    ``cfg.pretrained`` here (a background fine-tune's process)."""
     from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.trainer import fine_tune
@@ -37,7 +43,11 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     n_episodes = (iteration + 1) * cfg.episodes_per_iteration
     transitions = _episode_transitions(run_dir, n_episodes)
     prev = dynamics_path(run_dir, iteration - 1) if iteration > 0 else Path(cfg.pretrained)
-    model = load_dynamics_checkpoint(prev, None)
+
+    # The model this fine-tune starts from, read once; each fine-tune (this one, the MDE's
+    # out-of-fold refits) trains a copy of it.
+    start = pretrained if iteration == 0 and pretrained is not None else load_dynamics_checkpoint(prev, None)
+    model = copy.deepcopy(start)
     domain = model.domain
     gamma, d_max = cfg.gamma, cfg.d_max
     record = {"iteration": iteration, "episodes": n_episodes,
@@ -83,8 +93,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
     if cfg.uses_mde and transitions is not None:
         def refit_dynamics(subset):
             """The fine-tune above on a subset of the data (the MDE's out-of-fold labels)."""
-            return fine_tune(load_dynamics_checkpoint(prev, None), subset, cfg.finetune_method,
-                             domain, tc)[0]
+            return fine_tune(copy.deepcopy(start), subset, cfg.finetune_method, domain, tc)[0]
 
         record.update(finetune_mde(run_dir, cfg, iteration, domain, model, transitions, d_max,
                                    refit_dynamics, progress=progress))

@@ -31,6 +31,7 @@ from focus_drake.runs.online.run_folder import (
     _count_transitions,
     episode_record_path,
     iteration_done,
+    load_pretrained,
     models_for_iteration,
     models_source,
     _paths,
@@ -55,12 +56,22 @@ class OnlineRun:
     a larger ``iterations`` extends the run (config.json is updated, ``extended_from`` records
     the old count). Episode N always uses the random stream [seed, N], so an extended run
     equals one started with the larger count.
+
+    ``pretrained``: the run's pre-trained model (of ``config.pretrained``) if the caller has
+    loaded it already (the command line's check): the run uses it, and reads the checkpoint
+    no more; None: the run loads it once (a new run: while checking the config; a resumed
+    one: when it opens the folder). Every use in this process (the thresholds, the resume
+    check, the first episodes, the first fine-tune) takes it from here, the episodes and
+    fine-tunes a copy, so it stays as loaded. Worker processes (``workers`` > 1, an
+    asynchronous fine-tune) load their own.
     """
 
-    def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None):
+    def __init__(self, run_dir, config: OnlineConfig | None = None, resume: bool = False, env=None,
+                 pretrained=None):
         self.run_dir = Path(run_dir)
         self._env = env
         self._thresholds = None
+        self.pretrained = pretrained
         check_folder_kind(self.run_dir, "online run", "run_dir")  # not into a dataset's folder
         if resume and not (self.run_dir / "config.json").exists():
             read_config(self.run_dir)  # RunError naming the missing config.json (no folder made)
@@ -70,7 +81,8 @@ class OnlineRun:
             if not config.pretrained:
                 config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
             config.validate()  # before the folder is created
-            check_online_config(config)  # the scenario and the pre-trained checkpoint too
+            # the scenario and the pre-trained checkpoint too (loaded here unless given)
+            self.pretrained = check_online_config(config, pretrained=pretrained)
         with FolderLock(self.run_dir, "online"):  # one writer per run folder
             self._init_locked(config, resume)
 
@@ -93,14 +105,16 @@ class OnlineRun:
             if not config.pretrained:
                 config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
             self.config = config.validate()
-            thresholds = run_thresholds(self.config)
+            thresholds = run_thresholds(self.config, self.pretrained)
             self.run_dir.mkdir(parents=True, exist_ok=True)
             atomic_write_json(cfg_path, {"config": asdict(self.config), "thresholds": thresholds,
                                          "inference": precision_record(self.config.inference_precision),
                                          "versions": package_versions()})
         self.config.validate()
         if resume:
-            check_run_folder(self.run_dir, self.config)
+            if self.pretrained is None:
+                self.pretrained = load_pretrained(self.config)  # (RunError naming it)
+            check_run_folder(self.run_dir, self.config, self.pretrained)
         for p in _paths(self.run_dir).values():
             if p.suffix != ".json":
                 p.mkdir(parents=True, exist_ok=True)
@@ -184,7 +198,7 @@ class OnlineRun:
                 if needed >= 0 and not iteration_done(self.run_dir, needed):
                     background = self._join(background)
                     if not iteration_done(self.run_dir, needed):
-                        finetune_iteration(self.run_dir, needed)
+                        finetune_iteration(self.run_dir, needed, pretrained=self.pretrained)
                 if workers > 1 and completed_episodes(self.run_dir) < last:
                     if pool is None:
                         pool = EpisodePool(workers, cfg.scenario)
@@ -197,7 +211,8 @@ class OnlineRun:
                 while completed_episodes(self.run_dir) < last:
                     k = completed_episodes(self.run_dir)
                     if models is None:
-                        models = models_for_iteration(self.run_dir, cfg, iteration, env.domain)
+                        models = models_for_iteration(self.run_dir, cfg, iteration, env.domain,
+                                                      pretrained=self.pretrained)
                     self._episode(env, models, tasks, problem, k, iteration)
                     new_episodes += 1
                     if bar is not None:
@@ -210,12 +225,12 @@ class OnlineRun:
                     if cfg.async_finetune and iteration < cfg.iterations - 1:
                         background = self._start_background(iteration)
                     else:
-                        finetune_iteration(self.run_dir, iteration)
+                        finetune_iteration(self.run_dir, iteration, pretrained=self.pretrained)
                 self.write_tables()
             background = self._join(background)
             for iteration in range(cfg.iterations):
                 if not iteration_done(self.run_dir, iteration):
-                    finetune_iteration(self.run_dir, iteration)
+                    finetune_iteration(self.run_dir, iteration, pretrained=self.pretrained)
         except KeyboardInterrupt:
             if background is not None:  # it ignores Ctrl-C (exit_with_parent); its files are atomic
                 background.terminate()

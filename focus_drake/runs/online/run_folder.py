@@ -3,6 +3,7 @@ checking a folder belongs to a configuration.
 
 Part of the package :mod:`focus_drake.runs.online`."""
 
+import copy
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -127,13 +128,26 @@ def thresholds_line(run_dir) -> str:
     return describe(t) if t else "gamma / d_max: not recorded (run started before calibration)"
 
 
-def run_thresholds(cfg: OnlineConfig) -> dict:
+def load_pretrained(cfg: OnlineConfig):
+    """The run's pre-trained dynamics model (``cfg.pretrained``), loaded into the domain of the
+    run's scenario (its parameters checked); RunError naming it. What a run loads when it is
+    not handed the model (``OnlineRun(..., pretrained=None)``), once."""
+    from focus_drake.domains.registry import load_any_scenario, scenario_domain_object
+
+    try:
+        return load_dynamics_checkpoint(cfg.pretrained,
+                                        scenario_domain_object(load_any_scenario(cfg.scenario)))
+    except UserError as exc:
+        raise RunError(f"the run's pre-trained model: {exc}") from None
+
+
+def run_thresholds(cfg: OnlineConfig, pretrained=None) -> dict:
     """gamma and d_max of a run with where each came from (flag / checkpoint / domain default);
-    written to config.json when the run starts (the one read of the pre-trained checkpoint for
-    them)."""
+    written to config.json when the run starts. ``pretrained``: the run's pre-trained model
+    (only read here); None: the checkpoint is loaded for them."""
     from focus_drake.learning.thresholds import resolve_thresholds
 
-    model = load_dynamics_checkpoint(cfg.pretrained, None)
+    model = load_dynamics_checkpoint(cfg.pretrained, None) if pretrained is None else pretrained
     return resolve_thresholds(model, model.domain, gamma=cfg.gamma, d_max=cfg.d_max,
                               checkpoint=str(cfg.pretrained))
 
@@ -188,11 +202,11 @@ def check_run_records(run_dir, cfg) -> None:
         read_episode(path)
 
 
-def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
+def check_run_folder(run_dir, cfg: OnlineConfig, pretrained) -> None:
     """Before resuming: every record readable and each recorded episode's trajectory there
     (:func:`check_run_records`), every episode file of the
-    run's scenario and seed, and every dynamics checkpoint in models/ of the pre-trained
-    model's shapes (RunError naming the file and the field)."""
+    run's scenario and seed, and every dynamics checkpoint in models/ of the domain and shapes
+    of ``pretrained``, the run's pre-trained model (RunError naming the file and the field)."""
     from focus_drake.data import list_trajectories
     from focus_drake.checks.integrity import (fingerprint_mismatch, read_fingerprint,
                                        scenario_fingerprint)
@@ -208,11 +222,8 @@ def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
             err = fingerprint_mismatch(path, fp, expected, f"the run's config (scenario {cfg.scenario}, seed {cfg.seed})")
             if err is not None:
                 raise RunError(str(err))
-    try:
-        reference = read_checkpoint(cfg.pretrained)
-    except UserError as exc:
-        raise RunError(f"the run's pre-trained model: {exc}") from None
-    ref_shapes = reference.get("shapes", {})
+    reference = {"domain": pretrained.domain.name, "shapes": pretrained.shapes}
+    ref_shapes = reference["shapes"]
     for path in sorted((run_dir / "models").glob("dynamics_*.pt")):
         try:
             payload = read_checkpoint(path)
@@ -250,12 +261,17 @@ def with_inference_precision(models: Models, cfg: OnlineConfig) -> Models:
     return models
 
 
-def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
+def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain,
+                         pretrained=None) -> Models:
     """The models the episodes of ``iteration`` plan with: those fine-tuned after iteration
-    i-1 (i-2 with asynchronous fine-tuning), the pre-trained model before any."""
+    i-1 (i-2 with asynchronous fine-tuning), the pre-trained model before any: a copy of
+    ``pretrained`` (the run's, loaded once: :class:`~focus_drake.runs.online.loop.OnlineRun`;
+    a copy, as the episodes set its precision), or, None, loaded here (a worker process)."""
     source = models_source(cfg, iteration)
     if source < 0:
-        return with_inference_precision(Models(load_dynamics_checkpoint(cfg.pretrained, domain), None), cfg)
+        model = (load_dynamics_checkpoint(cfg.pretrained, domain) if pretrained is None
+                 else copy.deepcopy(pretrained))
+        return with_inference_precision(Models(model, None), cfg)
     dyn = load_dynamics_checkpoint(dynamics_path(run_dir, source), domain)
     mde = load_mde_checkpoint(mde_path(run_dir, source), domain) if cfg.uses_mde and mde_path(run_dir, source).exists() else None
     if cfg.uses_mde and mde is None and _episode_transitions(run_dir, (source + 1) * cfg.episodes_per_iteration) is not None:

@@ -43,9 +43,13 @@ def initial_error_breakdown(errors: dict, pretrained_errors: np.ndarray, gamma: 
     return out
 
 
-def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log=print) -> dict:
-    """Run the whole experiment into ``run_dir`` (see module docstring); returns results."""
-    from focus_drake.learning.checkpoint import load_dynamics
+def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log=print,
+                   pretrained=None) -> dict:
+    """Run the whole experiment into ``run_dir`` (see module docstring); returns results.
+    ``pretrained``: the model of ``config.pretrained_model`` already loaded (the command's
+    check loaded it): used, not loaded again (its domain must be the target data's); None:
+    loaded here."""
+    from focus_drake.learning.checkpoint import CheckpointError, load_dynamics
     from focus_drake.learning.dynamics import DynamicsConfig
     from focus_drake.learning.rollouts import usable_mask
     from focus_drake.learning.trainer import (
@@ -68,7 +72,16 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
     # -- the pre-trained model
     t0 = time.time()
     if config.pretrained_model:
-        model = load_dynamics(config.pretrained_model, domain_name)
+        if pretrained is None:
+            model = load_dynamics(config.pretrained_model, domain_name)
+        elif pretrained.domain.name != domain_name:  # load_dynamics's refusal, in its words
+            from focus_drake.paths import resolve_model_path
+
+            raise CheckpointError(f"{resolve_model_path(config.pretrained_model)}: field 'domain' is "
+                                  f"'{pretrained.domain.name}' but a '{domain_name}' model was "
+                                  f"asked for")
+        else:
+            model = pretrained
         model_path = str(config.pretrained_model)
     else:
         dyn = DynamicsConfig() if config.hidden is None else DynamicsConfig(hidden=config.hidden)
