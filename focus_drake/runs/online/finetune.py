@@ -37,7 +37,7 @@ def finetune_iteration(run_dir, iteration: int, progress: bool = False, pretrain
     from focus_drake.learning.trainer import fine_tune
 
     run_dir = Path(run_dir)
-    cfg = run_config(run_dir)  # gamma and d_max: the run's resolved floats
+    cfg = run_config(run_dir, pretrained)  # gamma and d_max: the run's resolved floats
     use_thread_policy(cfg.torch_threads)
     t0 = time.time()
     n_episodes = (iteration + 1) * cfg.episodes_per_iteration

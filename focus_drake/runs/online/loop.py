@@ -132,7 +132,7 @@ class OnlineRun:
         when the run started): what its episodes plan with. ``config`` is the settings as
         recorded (gamma / d_max None: not given), which a resume compares."""
         if self._thresholds is None:
-            self._thresholds = recorded_thresholds(self.run_dir, self.config)
+            self._thresholds = recorded_thresholds(self.run_dir, self.config, self.pretrained)
         return with_thresholds(self.config, self._thresholds)
 
     @property

@@ -152,10 +152,11 @@ def run_thresholds(cfg: OnlineConfig, pretrained=None) -> dict:
                               checkpoint=str(cfg.pretrained))
 
 
-def recorded_thresholds(run_dir, cfg: OnlineConfig | None = None) -> dict:
+def recorded_thresholds(run_dir, cfg: OnlineConfig | None = None, pretrained=None) -> dict:
     """The thresholds a run resolved when it started: config.json's ``"thresholds"``; a folder
     written before they were recorded resolves them now by the same rule (:func:`run_thresholds`:
-    the flags', else the pre-trained checkpoint's, else the domain's), as its consumers did."""
+    the flags', else the pre-trained checkpoint's, else the domain's; ``pretrained``: the run's
+    pre-trained model if loaded already), as its consumers did."""
     path = Path(run_dir) / "config.json"
     try:
         t = load_json(path.read_text()).get("thresholds")
@@ -163,7 +164,7 @@ def recorded_thresholds(run_dir, cfg: OnlineConfig | None = None) -> dict:
         t = None
     if isinstance(t, dict) and t.get("gamma") is not None and t.get("d_max") is not None:
         return t
-    return run_thresholds(cfg or read_config(run_dir))
+    return run_thresholds(cfg or read_config(run_dir), pretrained)
 
 
 def with_thresholds(cfg: OnlineConfig, thresholds: dict) -> OnlineConfig:
@@ -173,11 +174,12 @@ def with_thresholds(cfg: OnlineConfig, thresholds: dict) -> OnlineConfig:
     return replace(cfg, gamma=float(thresholds["gamma"]), d_max=float(thresholds["d_max"]))
 
 
-def run_config(run_dir) -> OnlineConfig:
+def run_config(run_dir, pretrained=None) -> OnlineConfig:
     """A run's settings with its resolved thresholds (:func:`with_thresholds`), for the code that
-    plans and fine-tunes; :func:`read_config` gives the recorded settings."""
+    plans and fine-tunes; :func:`read_config` gives the recorded settings. ``pretrained``: as
+    for :func:`recorded_thresholds`."""
     cfg = read_config(run_dir)
-    return with_thresholds(cfg, recorded_thresholds(run_dir, cfg))
+    return with_thresholds(cfg, recorded_thresholds(run_dir, cfg, pretrained))
 
 
 def check_run_records(run_dir, cfg) -> None:
