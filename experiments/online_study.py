@@ -223,11 +223,12 @@ def digest_run(run_dir, tier: str, heldout=None, seconds=None) -> dict:
     import subprocess
 
     from focus_drake.runs.online.run_folder import read_config
-    from focus_drake.runs.online.run_folder import check_run_folder
+    from focus_drake.runs.online.run_folder import check_run_folder, load_pretrained
 
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
-    check_run_folder(run_dir, cfg)  # raises (naming the file) if the folder does not pass
+    # raises (naming the file) if the folder does not pass
+    check_run_folder(run_dir, cfg, load_pretrained(cfg))
     here = Path(__file__).resolve().parent
     commit = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],

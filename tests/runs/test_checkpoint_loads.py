@@ -115,6 +115,16 @@ def test_online_reads_the_pretrained_checkpoint_once_new_and_resumed(files, read
     assert dict(reads) == {str(model.resolve()): 2}
     assert all(r.pretrained is not None and r.pretrained.checkpoint_path == str(model.resolve())
                for r in runs)
+    # Resumed from Python (no model given), the run loads it itself: once, and a checkpoint
+    # that is gone is one line naming it.
+    reads.clear()
+    assert OnlineRun(tmp_path / "run", resume=True).pretrained is not None
+    assert dict(reads) == {str(model.resolve()): 1}
+    model.unlink()
+    from focus_drake.runs.online.config import RunError
+
+    with pytest.raises(RunError, match=r"^the run's pre-trained model: checkpoint not found: "):
+        OnlineRun(tmp_path / "run", resume=True)
 
 
 def test_adapt_reads_the_model_once_and_fine_tunes_the_checked_one(files, reads, monkeypatch,
@@ -229,9 +239,12 @@ def test_the_first_fine_tune_of_a_given_model_equals_the_one_that_loads_it(files
     assert reads[str(model.resolve())] == (1 if recorded else 2)  # (+ the thresholds' load)
     assert all(torch.equal(before[k], v) for k, v in pretrained.state_dict().items())
     assert with_model["dynamics_budget"]["steps"] > 0  # it trained
-    drop = ("seconds",)
-    assert ({k: v for k, v in with_model.items() if k not in drop}
-            == {k: v for k, v in by_path.items() if k not in drop})
+    def timeless(record):  # the wall-clock figures ("seconds", at any depth) aside
+        if isinstance(record, dict):
+            return {k: timeless(v) for k, v in record.items() if k != "seconds"}
+        return [timeless(v) for v in record] if isinstance(record, list) else record
+
+    assert timeless(with_model) == timeless(by_path)
     a, b = (load_dynamics(dynamics_path(f, 0)) for f in (given, loading))
     assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
 

@@ -133,11 +133,13 @@ def load_pretrained(cfg: OnlineConfig):
     run's scenario (its parameters checked); RunError naming it. What a run loads when it is
     not handed the model (``OnlineRun(..., pretrained=None)``), once."""
     from focus_drake.domains.registry import load_any_scenario, scenario_domain_object
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.paths import resolve_model_path
 
+    domain = scenario_domain_object(load_any_scenario(cfg.scenario))
     try:
-        return load_dynamics_checkpoint(cfg.pretrained,
-                                        scenario_domain_object(load_any_scenario(cfg.scenario)))
-    except UserError as exc:
+        return load_dynamics(resolve_model_path(cfg.pretrained), domain)
+    except (UserError, FileNotFoundError) as exc:  # a bad or missing file; not a bug
         raise RunError(f"the run's pre-trained model: {exc}") from None
 
 
