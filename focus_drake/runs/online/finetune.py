@@ -3,6 +3,7 @@ so that a background process can run it.
 
 Part of the package :mod:`focus_drake.runs.online`."""
 
+import copy
 import time
 from pathlib import Path
 
@@ -23,30 +24,39 @@ from focus_drake.runs.online.run_folder import (
 from focus_drake.threads import use_thread_policy
 
 
-def finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
+def finetune_iteration(run_dir, iteration: int, progress: bool = False, pretrained=None) -> dict:
     """Fine-tune the dynamics and the MDE after ``iteration``'s episodes; writes
     models/dynamics_III.pt, models/mde_III.pt and iterations/iteration_III.json, replaced
     together when the step ends (data.staged_writes: on an error none is), the iteration
     record last: it marks the iteration done. A kill between the renames leaves checkpoints
     without a record, which the next run rolls back (run_folder.roll_back_unrecorded); nothing
-    reads a checkpoint of an iteration without a record."""
+    reads a checkpoint of an iteration without a record.
+
+    ``pretrained``: the run's pre-trained model, loaded once by the run
+    (:class:`~focus_drake.runs.online.loop.OnlineRun`); iteration 0 fine-tunes a copy of it
+    (and each out-of-fold refit another), leaving it as it was. None: loaded from
+    ``cfg.pretrained`` here (a background fine-tune's process)."""
     with staged_writes():
-        return _finetune_iteration(run_dir, iteration, progress)
+        return _finetune_iteration(run_dir, iteration, progress, pretrained)
 
 
-def _finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict:
+def _finetune_iteration(run_dir, iteration: int, progress: bool = False, pretrained=None) -> dict:
     from focus_drake.domains.base import get_domain
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.learning.trainer import fine_tune
 
     run_dir = Path(run_dir)
-    cfg = run_config(run_dir)  # gamma and d_max: the run's resolved floats
+    cfg = run_config(run_dir, pretrained)  # gamma and d_max: the run's resolved floats
     use_thread_policy(cfg.torch_threads)
     t0 = time.time()
     n_episodes = (iteration + 1) * cfg.episodes_per_iteration
     transitions = _episode_transitions(run_dir, n_episodes)
     prev = dynamics_path(run_dir, iteration - 1) if iteration > 0 else Path(cfg.pretrained)
-    model = load_dynamics_checkpoint(prev, None)
+
+    # The model this fine-tune starts from, read once; each fine-tune (this one, the MDE's
+    # out-of-fold refits) trains a copy of it.
+    start = pretrained if iteration == 0 and pretrained is not None else load_dynamics_checkpoint(prev, None)
+    model = copy.deepcopy(start)
     domain = model.domain
     gamma, d_max = cfg.gamma, cfg.d_max
     record = {"iteration": iteration, "episodes": n_episodes,
@@ -92,8 +102,7 @@ def _finetune_iteration(run_dir, iteration: int, progress: bool = False) -> dict
     if cfg.uses_mde and transitions is not None:
         def refit_dynamics(subset):
             """The fine-tune above on a subset of the data (the MDE's out-of-fold labels)."""
-            return fine_tune(load_dynamics_checkpoint(prev, None), subset, cfg.finetune_method,
-                             domain, tc)[0]
+            return fine_tune(copy.deepcopy(start), subset, cfg.finetune_method, domain, tc)[0]
 
         record.update(finetune_mde(run_dir, cfg, iteration, domain, model, transitions, d_max,
                                    refit_dynamics, progress=progress))

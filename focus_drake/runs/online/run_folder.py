@@ -3,6 +3,7 @@ checking a folder belongs to a configuration.
 
 Part of the package :mod:`focus_drake.runs.online`."""
 
+import copy
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -127,21 +128,37 @@ def thresholds_line(run_dir) -> str:
     return describe(t) if t else "gamma / d_max: not recorded (run started before calibration)"
 
 
-def run_thresholds(cfg: OnlineConfig) -> dict:
+def load_pretrained(cfg: OnlineConfig):
+    """The run's pre-trained dynamics model (``cfg.pretrained``), loaded into the domain of the
+    run's scenario (its parameters checked); RunError naming it. What a run loads when it is
+    not handed the model (``OnlineRun(..., pretrained=None)``), once."""
+    from focus_drake.domains.registry import load_any_scenario, scenario_domain_object
+    from focus_drake.learning.checkpoint import load_dynamics
+    from focus_drake.paths import resolve_model_path
+
+    domain = scenario_domain_object(load_any_scenario(cfg.scenario))
+    try:
+        return load_dynamics(resolve_model_path(cfg.pretrained), domain)
+    except (UserError, FileNotFoundError) as exc:  # a bad or missing file; not a bug
+        raise RunError(f"the run's pre-trained model: {exc}") from None
+
+
+def run_thresholds(cfg: OnlineConfig, pretrained=None) -> dict:
     """gamma and d_max of a run with where each came from (flag / checkpoint / domain default);
-    written to config.json when the run starts (the one read of the pre-trained checkpoint for
-    them)."""
+    written to config.json when the run starts. ``pretrained``: the run's pre-trained model
+    (only read here); None: the checkpoint is loaded for them."""
     from focus_drake.learning.thresholds import resolve_thresholds
 
-    model = load_dynamics_checkpoint(cfg.pretrained, None)
+    model = load_dynamics_checkpoint(cfg.pretrained, None) if pretrained is None else pretrained
     return resolve_thresholds(model, model.domain, gamma=cfg.gamma, d_max=cfg.d_max,
                               checkpoint=str(cfg.pretrained))
 
 
-def recorded_thresholds(run_dir, cfg: OnlineConfig | None = None) -> dict:
+def recorded_thresholds(run_dir, cfg: OnlineConfig | None = None, pretrained=None) -> dict:
     """The thresholds a run resolved when it started: config.json's ``"thresholds"``; a folder
     written before they were recorded resolves them now by the same rule (:func:`run_thresholds`:
-    the flags', else the pre-trained checkpoint's, else the domain's), as its consumers did."""
+    the flags', else the pre-trained checkpoint's, else the domain's; ``pretrained``: the run's
+    pre-trained model if loaded already), as its consumers did."""
     path = Path(run_dir) / "config.json"
     try:
         t = load_json(path.read_text()).get("thresholds")
@@ -149,7 +166,7 @@ def recorded_thresholds(run_dir, cfg: OnlineConfig | None = None) -> dict:
         t = None
     if isinstance(t, dict) and t.get("gamma") is not None and t.get("d_max") is not None:
         return t
-    return run_thresholds(cfg or read_config(run_dir))
+    return run_thresholds(cfg or read_config(run_dir), pretrained)
 
 
 def with_thresholds(cfg: OnlineConfig, thresholds: dict) -> OnlineConfig:
@@ -159,11 +176,12 @@ def with_thresholds(cfg: OnlineConfig, thresholds: dict) -> OnlineConfig:
     return replace(cfg, gamma=float(thresholds["gamma"]), d_max=float(thresholds["d_max"]))
 
 
-def run_config(run_dir) -> OnlineConfig:
+def run_config(run_dir, pretrained=None) -> OnlineConfig:
     """A run's settings with its resolved thresholds (:func:`with_thresholds`), for the code that
-    plans and fine-tunes; :func:`read_config` gives the recorded settings."""
+    plans and fine-tunes; :func:`read_config` gives the recorded settings. ``pretrained``: as
+    for :func:`recorded_thresholds`."""
     cfg = read_config(run_dir)
-    return with_thresholds(cfg, recorded_thresholds(run_dir, cfg))
+    return with_thresholds(cfg, recorded_thresholds(run_dir, cfg, pretrained))
 
 
 def check_run_records(run_dir, cfg) -> None:
@@ -188,11 +206,11 @@ def check_run_records(run_dir, cfg) -> None:
         read_episode(path)
 
 
-def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
+def check_run_folder(run_dir, cfg: OnlineConfig, pretrained) -> None:
     """Before resuming: every record readable and each recorded episode's trajectory there
     (:func:`check_run_records`), every episode file of the
-    run's scenario and seed, and every dynamics checkpoint in models/ of the pre-trained
-    model's shapes (RunError naming the file and the field)."""
+    run's scenario and seed, and every dynamics checkpoint in models/ of the domain and shapes
+    of ``pretrained``, the run's pre-trained model (RunError naming the file and the field)."""
     from focus_drake.data import list_trajectories
     from focus_drake.checks.integrity import (fingerprint_mismatch, read_fingerprint,
                                        scenario_fingerprint)
@@ -208,11 +226,8 @@ def check_run_folder(run_dir, cfg: OnlineConfig) -> None:
             err = fingerprint_mismatch(path, fp, expected, f"the run's config (scenario {cfg.scenario}, seed {cfg.seed})")
             if err is not None:
                 raise RunError(str(err))
-    try:
-        reference = read_checkpoint(cfg.pretrained)
-    except UserError as exc:
-        raise RunError(f"the run's pre-trained model: {exc}") from None
-    ref_shapes = reference.get("shapes", {})
+    reference = {"domain": pretrained.domain.name, "shapes": pretrained.shapes}
+    ref_shapes = reference["shapes"]
     for path in sorted((run_dir / "models").glob("dynamics_*.pt")):
         try:
             payload = read_checkpoint(path)
@@ -285,12 +300,17 @@ def with_inference_precision(models: Models, cfg: OnlineConfig) -> Models:
     return models
 
 
-def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
+def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain,
+                         pretrained=None) -> Models:
     """The models the episodes of ``iteration`` plan with: those fine-tuned after iteration
-    i-1 (i-2 with asynchronous fine-tuning), the pre-trained model before any."""
+    i-1 (i-2 with asynchronous fine-tuning), the pre-trained model before any: a copy of
+    ``pretrained`` (the run's, loaded once: :class:`~focus_drake.runs.online.loop.OnlineRun`;
+    a copy, as the episodes set its precision), or, None, loaded here (a worker process)."""
     source = models_source(cfg, iteration)
     if source < 0:
-        return with_inference_precision(Models(load_dynamics_checkpoint(cfg.pretrained, domain), None), cfg)
+        model = (load_dynamics_checkpoint(cfg.pretrained, domain) if pretrained is None
+                 else copy.deepcopy(pretrained))
+        return with_inference_precision(Models(model, None), cfg)
     dyn = load_dynamics_checkpoint(dynamics_path(run_dir, source), domain)
     mde = load_mde_checkpoint(mde_path(run_dir, source), domain) if cfg.uses_mde and mde_path(run_dir, source).exists() else None
     if cfg.uses_mde and mde is None and _episode_transitions(run_dir, (source + 1) * cfg.episodes_per_iteration) is not None:
