@@ -315,6 +315,22 @@ def check_mde_checkpoint(name: str, spec, domain=None, domain_from: str = "the s
     return load_checkpoint_arg(name, spec, "mde", domain, domain_from)
 
 
+def check_mde_pairing(name: str, spec, mde, dynamics, allow_mismatch: bool = False,
+                      dynamics_text: str | None = None,
+                      override: str = "--allow-mde-mismatch") -> None:
+    """Refuse (InputError, one line naming flag ``name``, the MDE ``spec`` and both models) an
+    MDE trained with another dynamics model than ``dynamics``, unless ``allow_mismatch``
+    (:func:`focus_drake.learning.pairing.check_pairing`; an MDE that records no model is
+    accepted with a warning)."""
+    from focus_drake.learning.pairing import MDEPairingError, check_pairing
+
+    try:
+        check_pairing(mde, dynamics, allow_mismatch=allow_mismatch, mde_label=f"{name} {spec}",
+                      dynamics_label_text=dynamics_text, override=override)
+    except MDEPairingError as exc:
+        raise InputError(str(exc)) from None
+
+
 def check_scenario(name: str, spec):
     """Load and check a scenario in full (ScenarioError names the file and field)."""
     from focus_drake.domains.registry import load_any_scenario

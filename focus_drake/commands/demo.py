@@ -321,13 +321,9 @@ def run_stages(args) -> int:
     from focus_drake.learning.trainer import pretrain_config
     from focus_drake.learning.workflow import pretrain_from_folders
     from focus_drake.runs.domain_configs import scenario_domain, validation_start
-    from focus_drake.runs.online.episode import (
-        Models,
-        load_dynamics_checkpoint,
-        load_mde_checkpoint,
-    )
+    from focus_drake.runs.online.episode import load_dynamics_checkpoint, load_mde_checkpoint
     from focus_drake.runs.online.loop import OnlineRun
-    from focus_drake.runs.online.run_folder import dynamics_path, mde_path
+    from focus_drake.runs.online.run_folder import dynamics_path, mde_path, paired_models
     from focus_drake.runs.online.evaluate import evaluate_run
     from focus_drake.runs.replays import record_episode
     from focus_drake.runs.validation.config import ValidationConfig
@@ -434,9 +430,9 @@ def run_stages(args) -> int:
     stage("recording a planned-and-executed episode with the final models")
     env = make_environment(online.config.scenario, meshcat=start_meshcat())
     last = args.iterations - 1
-    models = Models(load_dynamics_checkpoint(dynamics_path(run_dir, last), env.domain),
-                    load_mde_checkpoint(mde_path(run_dir, last), env.domain)
-                    if mde_path(run_dir, last).exists() else None)
+    models = paired_models(load_dynamics_checkpoint(dynamics_path(run_dir, last), env.domain),
+                           load_mde_checkpoint(mde_path(run_dir, last), env.domain)
+                           if mde_path(run_dir, last).exists() else None, mde_path(run_dir, last))
     metrics = record_episode(env, models, env.tasks()[0], online.episode_config, out / "episode_replay.html",
                              rng=np.random.default_rng(args.seed))
     outputs[f"episode replay ({scenes['replay']})"] = out / "episode_replay.html"

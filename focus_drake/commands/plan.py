@@ -20,7 +20,12 @@ def add_arguments(p):
     p.add_argument("--d-max", type=float, default=None,
                    help="planner threshold on the MDE's error (default: the dynamics checkpoint's "
                         "calibrated d_max; the domain's for a checkpoint without one)")
-    p.add_argument("--mde", default=None, help="MDE checkpoint (default: plan without an MDE)")
+    p.add_argument("--mde", default=None,
+                   help="MDE checkpoint: a file or a shipped MDE's name (bay_rope_mde, trained for "
+                        "source_rope in target_rope_soft); default: plan without an MDE")
+    p.add_argument("--allow-mde-mismatch", action="store_true",
+                   help="plan with an MDE trained for another dynamics model than --model (an "
+                        "experiment: its predicted errors are that model's); default: refused")
     p.add_argument("--task", type=int, default=0, help="index of the scenario's task (default 0)")
     p.add_argument("--record", default="plan_replay.html", help="HTML replay to write (default plan_replay.html)")
     p.add_argument("--attempts", type=int, default=3, help="plan-then-execute attempts (default 3)")
@@ -47,13 +52,20 @@ def model_choice(args, domain) -> tuple[str, str | None]:
 def plan_models(args, domain):
     """The models of a plan, loaded in full into ``domain`` (one line naming the flag or the
     default model for a bad file). The command-line check and :func:`run` both call it; within
-    a command each file is read once (focus_drake.learning.checkpoint_reads)."""
-    from focus_drake.checks.inputs import check_dynamics_checkpoint, check_mde_checkpoint
+    a command each file is read once (focus_drake.learning.checkpoint_reads). An MDE trained
+    for another dynamics model is refused in one line naming both, unless
+    ``--allow-mde-mismatch`` (:func:`focus_drake.learning.pairing.check_pairing`)."""
+    from focus_drake.checks.inputs import (check_dynamics_checkpoint, check_mde_checkpoint,
+                                           check_mde_pairing)
     from focus_drake.runs.online.episode import Models
 
     model, what = model_choice(args, domain)
-    return Models(check_dynamics_checkpoint("--model", model, domain, what=what),
-                  check_mde_checkpoint("--mde", args.mde, domain) if args.mde else None)
+    dynamics = check_dynamics_checkpoint("--model", model, domain, what=what)
+    mde = check_mde_checkpoint("--mde", args.mde, domain) if args.mde else None
+    check_mde_pairing("--mde", args.mde, mde, dynamics,
+                      allow_mismatch=getattr(args, "allow_mde_mismatch", False),
+                      dynamics_text=f"--model {model}" if what is None else f"the {what}")
+    return Models(dynamics, mde)
 
 
 def run(args) -> int:

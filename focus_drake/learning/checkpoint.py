@@ -127,6 +127,8 @@ def save_dynamics(model: DynamicsModel, path: str | Path, metadata: dict | None 
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     atomic_write_bytes(path, buffer.getvalue())
+    # the model is now this file's: an MDE paired with it names it so (learning.pairing)
+    model.checkpoint_path = str(path)
     return path
 
 

@@ -55,8 +55,18 @@ class ModelDeviationEstimatorSystem(LeafSystem):
     :meth:`predict_batch` is the batched call for planners.
     """
 
-    def __init__(self, mde: ModelDeviationEstimator):
-        """Declare the ports of ``mde.domain`` (see the class docstring)."""
+    def __init__(self, mde: ModelDeviationEstimator, dynamics=None, *,
+                 allow_mde_mismatch: bool = False):
+        """Declare the ports of ``mde.domain`` (see the class docstring).
+
+        ``dynamics``: the dynamics model whose predictions feed the ``predicted_*`` ports (the
+        model of a :class:`~focus_drake.systems.learned_dynamics.LearnedDynamicsSystem`); given,
+        an MDE trained for another model is refused in one line naming both, unless
+        ``allow_mde_mismatch`` (:func:`focus_drake.learning.pairing.check_pairing`)."""
+        from focus_drake.learning.pairing import check_pairing
+
+        if dynamics is not None:
+            check_pairing(mde, dynamics, allow_mismatch=allow_mde_mismatch)
         super().__init__()
         self._mde = mde
         dom = mde.domain

@@ -71,14 +71,21 @@ class RRTPlannerSystem(LeafSystem):
             :meth:`plan_now`.
         plan_kwargs: extra keyword arguments of ``plan`` (``projection``, ``sample_target``,
             ``action_norm``).
+        allow_mde_mismatch: accept an MDE trained for another dynamics model than
+            ``dynamics`` (an experiment); default False: refused in one line naming both
+            (:func:`focus_drake.learning.pairing.check_pairing`; checked when ``dynamics`` is
+            a model, not a bare predict function).
     """
 
     def __init__(self, domain: Domain, dynamics, mde, feasible, sample_actions,
                  config: PlannerConfig | None = None, seed: int = 0, *, goal_size: int = 3,
                  replan_period: float | None = None, plan_kwargs: dict | None = None,
                  state_port_name: str = "rope_state",
-                 gripper_port_name: str = "gripper_positions"):
+                 gripper_port_name: str = "gripper_positions", allow_mde_mismatch: bool = False):
         """Declare the ports (see the class docstring; the arguments are listed there)."""
+        from focus_drake.learning.pairing import check_pairing
+
+        check_pairing(mde, dynamics, allow_mismatch=allow_mde_mismatch)
         super().__init__()
         self._domain = domain
         self._dynamics = dynamics

@@ -74,6 +74,30 @@ class ModelDeviationEstimator:
         self.inference_precision = "fp32"
         self._reduced = ReducedCopies()
         self._sparse = None
+        # The dynamics model whose errors the MDE learns (focus_drake.learning.pairing): its
+        # fingerprint and name, recorded by record_dynamics and saved; None: not recorded.
+        self.dynamics_fingerprint: str | None = None
+        self.dynamics_name: str | None = None
+        self.checkpoint_path: str | None = None  # the file it was loaded from
+
+    # -- pairing --------------------------------------------------------------------------
+    def record_dynamics(self, model) -> None:
+        """Record ``model`` (a DynamicsModel) as the one this MDE's labels come from: its
+        fingerprint and name are saved with the MDE, and :func:`focus_drake.learning.pairing.
+        check_pairing` refuses the MDE with any other model."""
+        from focus_drake.learning.pairing import dynamics_fingerprint, dynamics_label
+
+        self.dynamics_fingerprint = dynamics_fingerprint(model)
+        self.dynamics_name = dynamics_label(model)
+
+    def label(self) -> str:
+        """How messages name this MDE: its shipped name (``bay_rope_mde``), its file, or
+        "(unsaved)"."""
+        from focus_drake.learning.pairing import shipped_name
+
+        if not self.checkpoint_path:
+            return "(unsaved)"
+        return shipped_name(self.checkpoint_path) or self.checkpoint_path
 
     # -- inputs -------------------------------------------------------------------------
     @property
@@ -239,12 +263,16 @@ class ModelDeviationEstimator:
                               self.config.k))
 
     # -- checkpoints ----------------------------------------------------------------------
-    def save(self, path: Path | str, extra: dict | None = None) -> Path:
-        """Weights, config, crop spec, domain and scene grid in one file (written atomically)."""
+    def save(self, path: Path | str, extra: dict | None = None, dynamics=None) -> Path:
+        """Weights, config, crop spec, domain, scene grid and the fingerprint of the dynamics
+        model it was trained with in one file (written atomically). ``dynamics``: that model
+        (recorded first, :meth:`record_dynamics`); None: the one recorded before, if any."""
         import io
 
         from focus_drake.data import atomic_write_bytes
 
+        if dynamics is not None:
+            self.record_dynamics(dynamics)
         scene = None
         if self.scene is not None:
             scene = {"origin": torch.from_numpy(np.asarray(self.scene.origin, np.float64)),
@@ -266,11 +294,15 @@ class ModelDeviationEstimator:
             "state_dict": self.net.state_dict(),
             "scene": scene,
             "extra": _plain(extra or {}),
+            # None: no dynamics model recorded (focus_drake.learning.pairing)
+            "dynamics": (None if self.dynamics_fingerprint is None else
+                         {"fingerprint": self.dynamics_fingerprint, "name": self.dynamics_name}),
         }
         buf = io.BytesIO()
         torch.save(payload, buf)
         path = Path(path)
         atomic_write_bytes(path, buf.getvalue())
+        self.checkpoint_path = str(path)
         return path
 
     @staticmethod
@@ -278,7 +310,9 @@ class ModelDeviationEstimator:
              crop_spec: CropSpec | None = None, config: MDEConfig | None = None,
              payload=None) -> "ModelDeviationEstimator":
         """Load a checkpoint written by :meth:`save` (``payload``: the file's contents if
-        already read by :func:`focus_drake.learning.checkpoint.load_payload`).
+        already read by :func:`focus_drake.learning.checkpoint.load_payload`). ``path``: a file
+        or the bare name of a shipped MDE (``bay_rope_mde`` -> ``models/pretrained/bay_rope_mde.pt``,
+        as :func:`~focus_drake.learning.checkpoint.load_dynamics` takes ``source_rope``).
 
         ``domain``, ``crop_spec``, ``config``: what the caller expects; a file that is not
         such a checkpoint, or disagrees, raises
@@ -287,8 +321,13 @@ class ModelDeviationEstimator:
         from focus_drake.learning.checkpoint import (KINDS, CheckpointError, check_fields,
                                                      checkpoint_domain, load_payload,
                                                      load_weights, not_a_checkpoint)
+        from focus_drake.errors import MissingInputError
+        from focus_drake.paths import resolve_model_path
 
-        path = Path(path)
+        try:
+            path = resolve_model_path(path)
+        except FileNotFoundError as exc:
+            raise MissingInputError(f"MDE checkpoint: {exc}") from None
         if payload is None:
             payload = load_payload(path, "MDE checkpoint")
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
@@ -301,7 +340,12 @@ class ModelDeviationEstimator:
                                       "config": dict, "crop_spec": (dict, type(None)),
                                       "state_dict": dict, "domain_parameters": (dict, type(None)),
                                       "scene": (dict, type(None)),
-                                      "normalised": (bool, type(None))})
+                                      "normalised": (bool, type(None)),
+                                      "dynamics": (dict, type(None))})
+        paired = payload.get("dynamics")
+        if paired is not None:
+            check_fields(f"{where}: field 'dynamics'", paired,
+                         {"fingerprint": str, "name": (str, type(None))})
         if domain is not None:
             dom = get_domain(domain) if isinstance(domain, str) else domain
             if dom.name != payload["domain"]:
@@ -364,6 +408,9 @@ class ModelDeviationEstimator:
         mde = ModelDeviationEstimator(dom, saved_config, saved_crop, scene)
         load_weights(where, mde.net, payload["state_dict"])
         mde.normalised = payload.get("normalised") is not False  # absent: written normalised
+        if paired is not None:
+            mde.dynamics_fingerprint, mde.dynamics_name = paired["fingerprint"], paired.get("name")
+        mde.checkpoint_path = str(path)
         return mde
 
 

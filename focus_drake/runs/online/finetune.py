@@ -128,7 +128,9 @@ def finetune_mde(run_dir, cfg: OnlineConfig, iteration: int, domain, model, tran
     hist = mde.train(dataset, epochs=cfg.mde_epochs_at(iteration, first),
                      seed=cfg.seed * 1000 + iteration, from_scratch=first, progress=progress)
     in_sample = calibration(mde.predict_on(dataset), dataset.labels, d_max, contact)
-    mde.save(mde_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method})
+    # the model just fine-tuned, saved as dynamics_III beside it: the MDE's labels are its errors
+    mde.save(mde_path(run_dir, iteration), {"iteration": iteration, "method": cfg.method},
+             dynamics=model)
     summary = {
         "train_loss": float(hist["train_loss"][-1]) if hist.get("train_loss") else float("nan"),
         "label_mean": float(dataset.labels.mean()),

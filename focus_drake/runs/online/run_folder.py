@@ -260,7 +260,7 @@ def models_for_iteration(run_dir, cfg: OnlineConfig, iteration: int, domain) -> 
     mde = load_mde_checkpoint(mde_path(run_dir, source), domain) if cfg.uses_mde and mde_path(run_dir, source).exists() else None
     if cfg.uses_mde and mde is None and _episode_transitions(run_dir, (source + 1) * cfg.episodes_per_iteration) is not None:
         raise RunError(f"MDE checkpoint missing: {mde_path(run_dir, source)}")
-    return with_inference_precision(Models(dyn, mde), cfg)
+    return with_inference_precision(paired_models(dyn, mde, mde_path(run_dir, source)), cfg)
 
 
 def frozen_models(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
@@ -269,7 +269,23 @@ def frozen_models(run_dir, cfg: OnlineConfig, iteration: int, domain) -> Models:
     dyn = load_dynamics_checkpoint(dynamics_path(run_dir, iteration), domain)
     mde = (load_mde_checkpoint(mde_path(run_dir, iteration), domain)
            if cfg.uses_mde and mde_path(run_dir, iteration).exists() else None)
-    return with_inference_precision(Models(dyn, mde), cfg)
+    return with_inference_precision(paired_models(dyn, mde, mde_path(run_dir, iteration)), cfg)
+
+
+def paired_models(dynamics, mde, mde_file) -> Models:
+    """Models(dynamics, mde) of a run folder, after checking that ``mde`` (models/mde_III.pt)
+    was trained with ``dynamics`` (models/dynamics_III.pt): a mismatch (a file replaced by
+    hand) is a RunError naming both; an MDE of an older run that records no fingerprint is
+    accepted silently (the folder's pairing is by construction,
+    :mod:`focus_drake.learning.pairing`)."""
+    from focus_drake.learning.pairing import MDEPairingError, check_pairing
+
+    try:
+        check_pairing(mde, dynamics, mde_label=f"MDE {mde_file}", unrecorded="accept",
+                      override="a run folder's own dynamics_III.pt")
+    except MDEPairingError as exc:
+        raise RunError(str(exc)) from None
+    return Models(dynamics, mde)
 
 
 def _episode_transitions(run_dir: Path, num_episodes: int):
