@@ -45,7 +45,7 @@ def main():
     print(f"{len(dataset)} transitions, label mean {dataset.labels.mean():.4f}; below d_max {d_max:.4f}: "
           f"labels {np.mean(dataset.labels < d_max):.2f}, predicted {np.mean(pred < d_max):.2f}; "
           f"{time.time() - t0:.0f} s")
-    mde.save(args.out, {"note": f"benchmark MDE for {args.model} on {args.data}"})
+    mde.save(args.out, {"note": f"benchmark MDE for {args.model} on {args.data}"}, dynamics=model)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,97 @@
+"""Pairing an MDE with a dynamics model it was not trained with is refused in one line naming
+both: ``plan --mde`` (with ``--allow-mde-mismatch`` to override), the Drake systems (with
+``allow_mde_mismatch=True``) and an online run folder (issue 29 item 2)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from focus_drake.cli import main
+from focus_drake.domains.base import get_domain
+from focus_drake.learning.checkpoint import load_dynamics, save_dynamics
+from focus_drake.learning.dynamics import DynamicsConfig, DynamicsModel
+from focus_drake.learning.mde.config import MDEConfig
+from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+from focus_drake.learning.pairing import MDEPairingError, dynamics_fingerprint, short
+
+ROPE = get_domain("rope")
+
+
+class Stop(Exception):
+    """Raised where the test has seen enough of a command."""
+
+
+def _model(seed: int) -> DynamicsModel:
+    torch.manual_seed(seed)
+    return DynamicsModel(ROPE, DynamicsConfig(hidden=(8,)))
+
+
+@pytest.fixture()
+def pair(tmp_path):
+    """(dynamics file, the MDE file trained for it, another dynamics file)."""
+    mine = save_dynamics(_model(0), tmp_path / "mine.pt")
+    other = save_dynamics(_model(1), tmp_path / "other.pt")
+    mde = ModelDeviationEstimator(ROPE, MDEConfig(use_voxels=False, mlp_hidden=(8,), head_hidden=8))
+    return mine, mde.save(tmp_path / "mde.pt", dynamics=load_dynamics(mine)), other
+
+
+def _stop(*args, **kwargs):
+    raise Stop
+
+
+def test_plan_refuses_a_mismatched_pair_in_one_line(pair, capsys):
+    mine, mde, other = pair
+    code = main(["plan", "--scenario", "source_rope", "--model", str(other), "--mde", str(mde),
+                 "--record", str(mde.parent / "r.html")])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err
+    assert (f"--mde {mde}: trained with dynamics {mine} (fingerprint "
+            f"{short(dynamics_fingerprint(load_dynamics(mine)))}), not with --model {other} "
+            f"(fingerprint {short(dynamics_fingerprint(load_dynamics(other)))})") in err
+    assert err.endswith("pass --allow-mde-mismatch for an experiment")
+
+
+def test_plan_accepts_its_own_pair_and_a_mismatch_with_the_flag(pair, monkeypatch, capsys):
+    import focus_drake.viz
+
+    mine, mde, other = pair
+    monkeypatch.setattr(focus_drake.viz, "start_meshcat", _stop)  # past the models' checks
+    for model, extra in ((mine, []), (other, ["--allow-mde-mismatch"])):
+        with pytest.raises(Stop):
+            main(["plan", "--scenario", "source_rope", "--model", str(model), "--mde", str(mde),
+                  "--record", str(mde.parent / "r.html"), *extra])
+    assert capsys.readouterr().err.count("(accepted: --allow-mde-mismatch)") >= 1
+
+
+def test_the_systems_refuse_a_mismatch_unless_allowed(pair):
+    from focus_drake.rope.env import RopeEnvironment
+    from focus_drake.rope.scenario import load_scenario
+    from focus_drake.systems import ModelDeviationEstimatorSystem, RRTPlannerSystem
+    from focus_drake.planning.rrt import PlannerConfig
+
+    mine, mde_file, other = pair
+    mde = ModelDeviationEstimator.load(mde_file, ROPE)
+    dynamics, wrong = load_dynamics(mine), load_dynamics(other)
+    ModelDeviationEstimatorSystem(mde, dynamics)
+    with pytest.raises(MDEPairingError, match=r"^MDE .*mde\.pt: trained with dynamics .*mine\.pt"):
+        ModelDeviationEstimatorSystem(mde, wrong)
+    ModelDeviationEstimatorSystem(mde, wrong, allow_mde_mismatch=True)
+    problem = RopeEnvironment(load_scenario("source_rope")).planning_problem()
+    config = PlannerConfig(d_max=0.03)
+    RRTPlannerSystem.from_problem(ROPE, dynamics, mde, problem, config)
+    with pytest.raises(MDEPairingError, match="not with .*other.pt"):
+        RRTPlannerSystem.from_problem(ROPE, wrong, mde, problem, config)
+    RRTPlannerSystem.from_problem(ROPE, wrong, mde, problem, config, allow_mde_mismatch=True)
+
+
+def test_a_run_folder_refuses_an_mde_of_another_model(pair):
+    from focus_drake.runs.online.config import RunError
+    from focus_drake.runs.online.run_folder import paired_models
+
+    mine, mde_file, other = pair
+    mde = ModelDeviationEstimator.load(mde_file, ROPE)
+    assert paired_models(load_dynamics(mine), mde, mde_file).mde is mde
+    with pytest.raises(RunError, match="not with .*other.pt"):
+        paired_models(load_dynamics(other), mde, mde_file)
