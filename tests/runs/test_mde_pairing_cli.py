@@ -95,3 +95,32 @@ def test_a_run_folder_refuses_an_mde_of_another_model(pair):
     assert paired_models(load_dynamics(mine), mde, mde_file).mde is mde
     with pytest.raises(RunError, match="not with .*other.pt"):
         paired_models(load_dynamics(other), mde, mde_file)
+
+
+def test_an_online_fine_tune_records_the_model_it_saved_beside_the_mde(tmp_path):
+    """finetune_iteration writes mde_000.pt with the fingerprint of dynamics_000.pt (the model
+    fine-tuned in the same call), and the run folder's loaders accept the pair."""
+    from dataclasses import asdict
+
+    from focus_drake.data import atomic_write_json, save_trajectory
+    from focus_drake.runs.online.config import OnlineConfig
+    from focus_drake.runs.online.finetune import finetune_iteration
+    from focus_drake.runs.online.run_folder import dynamics_path, frozen_models, mde_path
+    from toy_data import toy_trajectories  # tests/support
+
+    pretrained = save_dynamics(_model(0), tmp_path / "pre.pt")
+    cfg = OnlineConfig(method="focus", scenario="source_rope", pretrained=str(pretrained),
+                       episodes_per_iteration=2, dynamics_epochs=1, dynamics_repeat=1,
+                       mde_epochs_initial=1, seed=1)
+    run = tmp_path / "run"
+    atomic_write_json(run / "config.json", {"config": asdict(cfg)})
+    (run / "iterations").mkdir()
+    for k in range(2):
+        tr = toy_trajectories(10 + k, n_traj=1, steps=4, follow=0.8)[0]
+        save_trajectory(run / "data", k, tr["states"], tr["actions"], tr["contact"])
+    finetune_iteration(run, 0)
+    fingerprint = torch.load(mde_path(run, 0), weights_only=True)["dynamics"]["fingerprint"]
+    assert fingerprint == dynamics_fingerprint(load_dynamics(dynamics_path(run, 0)))
+    assert fingerprint != dynamics_fingerprint(load_dynamics(pretrained))  # the fine-tuned one
+    models = frozen_models(run, cfg, 0, ROPE)
+    assert models.mde.dynamics_name == str(dynamics_path(run, 0))
