@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 
@@ -98,6 +99,9 @@ def _main(argv: list[str], parsed: list) -> int:
     drake_logger.setLevel(logging.WARNING)
     if not any(isinstance(f, _WarningsOnly) for f in drake_logger.filters):
         drake_logger.addFilter(_WarningsOnly())
+    # ... and in the processes the command starts (workers build target stations too); the
+    # library leaves Drake's logging alone elsewhere (rope.systems.bimanual_controller)
+    os.environ["FOCUS_DRAKE_QUIET_DRAKE_INFO"] = "1"
     from focus_drake.errors import UserError, one_line
 
     parser = build_parser()

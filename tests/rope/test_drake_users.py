@@ -254,3 +254,34 @@ def test_the_command_line_keeps_drake_info_lines_off_after_pydrake_resets_the_le
         assert not logger.filter(info) and logger.filter(warning)
     finally:
         logger.setLevel(level)
+
+
+def test_drake_info_lines_are_kept_off_for_the_command_line_only(monkeypatch):
+    """A library user's target station leaves Drake's logging as it is (the collision checker's
+    "Allocating contexts" INFO line is theirs to filter); the command line and the workers it
+    starts (the environment variable it sets) keep it off the console."""
+    import logging
+
+    from focus_drake.rope.systems import bimanual_controller as bc
+
+    logger = logging.getLogger("drake")
+    monkeypatch.setattr(logger, "level", logging.INFO)
+    monkeypatch.delenv(bc.QUIET_DRAKE_INFO_ENV, raising=False)
+    with bc._quiet_drake_info():
+        assert logger.isEnabledFor(logging.INFO)  # a library user: untouched
+    monkeypatch.setenv(bc.QUIET_DRAKE_INFO_ENV, "1")  # what focus_drake.cli.main sets
+    with bc._quiet_drake_info():
+        assert not logger.isEnabledFor(logging.INFO)
+    assert logger.level == logging.INFO  # restored after the block
+
+
+def test_the_command_line_sets_the_variable_its_workers_read(monkeypatch):
+    from focus_drake.cli import main
+    from focus_drake.rope.systems.bimanual_controller import QUIET_DRAKE_INFO_ENV
+
+    monkeypatch.delenv(QUIET_DRAKE_INFO_ENV, raising=False)
+    with pytest.raises(SystemExit):
+        main(["view", "--help"])
+    import os
+
+    assert os.environ[QUIET_DRAKE_INFO_ENV] == "1"

@@ -357,14 +357,21 @@ def make_controller_plant():
     return builder.Build(), robot
 
 
+# Set by the command line (focus_drake.cli) for itself and the processes it starts (workers
+# inherit the environment): Drake's INFO lines are then kept off the console.
+QUIET_DRAKE_INFO_ENV = "FOCUS_DRAKE_QUIET_DRAKE_INFO"
+
+
 @contextlib.contextmanager
 def _quiet_drake_info():
-    """Drake's logger at WARNING for the block (then as it was): the collision checker's
-    constructor logs ``Allocating contexts to support implicit context parallelism 1`` at
-    INFO, on every target station a script, a worker or a command builds."""
+    """Under the command line (and its workers: :data:`QUIET_DRAKE_INFO_ENV`), Drake's logger at
+    WARNING for the block (then as it was): the collision checker's constructor logs
+    ``Allocating contexts to support implicit context parallelism 1`` at INFO, on every target
+    station a worker or a command builds. A library user's process keeps Drake's logging as
+    Drake (or the user) set it: the line is theirs to filter."""
     logger = logging.getLogger("drake")
     previous = logger.level
-    if logger.getEffectiveLevel() < logging.WARNING:
+    if os.environ.get(QUIET_DRAKE_INFO_ENV) == "1" and logger.getEffectiveLevel() < logging.WARNING:
         logger.setLevel(logging.WARNING)  # pydrake passes the level on to Drake's C++ logger
     try:
         yield
