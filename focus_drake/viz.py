@@ -59,6 +59,49 @@ def draw_rope(meshcat: Meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), li
     meshcat.SetLine(name, pts, line_width, Rgba(*rgba))
 
 
+def tube_mesh(points, radius: float, sides: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """A tube of ``radius`` (m) along a polyline (N, 3): (vertices (3, N * sides) float64,
+    faces (3, 2 * (N - 1) * sides) int32), a ring of ``sides`` vertices at each point, oriented by
+    parallel transport of one normal along the tangents (no twist between rings)."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    n = len(pts)
+    if n < 2:
+        return np.zeros((3, 0)), np.zeros((3, 0), dtype=np.int32)
+    tangents = np.gradient(pts, axis=0)
+    tangents /= np.maximum(np.linalg.norm(tangents, axis=1, keepdims=True), 1e-12)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(tangents[0, 2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    normal = np.cross(tangents[0], ref)
+    angles = np.linspace(0.0, 2 * np.pi, sides, endpoint=False)
+    rings = np.empty((n, sides, 3))
+    for i, t in enumerate(tangents):
+        normal = normal - normal.dot(t) * t
+        normal /= max(np.linalg.norm(normal), 1e-12)
+        binormal = np.cross(t, normal)
+        rings[i] = pts[i] + radius * (np.cos(angles)[:, None] * normal + np.sin(angles)[:, None] * binormal)
+    ring = np.arange(sides)
+    nxt = (ring + 1) % sides
+    faces = []
+    for i in range(n - 1):
+        a, b = i * sides + ring, (i + 1) * sides + ring
+        c, d = i * sides + nxt, (i + 1) * sides + nxt
+        faces.append(np.stack([a, b, d], axis=1))
+        faces.append(np.stack([a, d, c], axis=1))
+    return (np.ascontiguousarray(rings.reshape(-1, 3).T),
+            np.ascontiguousarray(np.concatenate(faces).T.astype(np.int32)))
+
+
+def draw_tube(meshcat: Meshcat, name: str, points, radius: float = 0.008,
+              rgba=(0.1, 0.8, 0.2, 1.0), sides: int = 8) -> None:
+    """A rope (N, 3) as a tube of ``radius`` (m) at ``name``: a triangle mesh, so it is as thick
+    on screen as the rope it stands for. A Meshcat line is 1 px whatever its width (WebGL's
+    line width, in Chromium and most browsers), too thin to read in a replay."""
+    from pydrake.geometry import Rgba
+
+    vertices, faces = tube_mesh(points, radius, sides)
+    if faces.shape[1]:
+        meshcat.SetTriangleMesh(name, vertices, faces, Rgba(*rgba))
+
+
 def draw_segments(meshcat: Meshcat, name: str, starts, ends, rgba=(0.3, 0.3, 0.9, 0.6), line_width=1.0):
     """Many line segments (for an RRT tree): ``starts``/``ends`` are (M, 3)."""
     from pydrake.geometry import Rgba

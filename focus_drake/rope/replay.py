@@ -24,9 +24,13 @@ from __future__ import annotations
 import numpy as np
 
 from focus_drake.replay_style import ReplayStyle, animate_plans
-from focus_drake.viz import draw_rope
+from focus_drake.viz import draw_tube
 
 PLANNED_ROPE_RGBA = (0.1, 0.85, 0.25, 1.0)
+# The planned rope is a tube (viz.draw_tube), not a Meshcat line (1 px in a browser whatever
+# its width): 8 mm, a little thinner than the shipped ropes (10 mm), so the executed rope shows
+# around it where the plan was right.
+PLANNED_ROPE_RADIUS = 0.008
 GOAL_RGBA = (0.7, 0.25, 0.95, 0.5)  # purple: apart from the blue left gripper
 
 
@@ -45,7 +49,8 @@ def _draw_planned_rope_of(domain):
     rope_dim = domain.state_dim - domain.action_dim
 
     def draw(meshcat, path, state):
-        draw_rope(meshcat, path, np.asarray(state)[:rope_dim], rgba=PLANNED_ROPE_RGBA)
+        draw_tube(meshcat, path, np.asarray(state)[:rope_dim].reshape(-1, 3),
+                  radius=PLANNED_ROPE_RADIUS, rgba=PLANNED_ROPE_RGBA)
     return draw
 
 
