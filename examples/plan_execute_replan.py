@@ -14,10 +14,15 @@ Systems (all in one DiagramBuilder):
 * ``LearnedDynamicsSystem`` and ``ModelDeviationEstimatorSystem``: the model's prediction for
   the action being executed and the MDE's predicted error of it, logged.
 
-Models: the shipped ``models/pretrained/source_rope.pt`` if it is there; otherwise (or with
-``--quick-model``) a small dynamics MLP trained in a few seconds on transitions of the analytic
-rope model (``focus_drake.rope.analytic``): a stand-in that shows the wiring, not the
-paper's model. The MDE is trained the same quick way on that model's errors.
+Models: the shipped pair if it is there, ``models/pretrained/source_rope.pt`` and the MDE
+trained for it, ``models/pretrained/bay_rope_mde.pt`` (its data card ``bay_rope_mde.md``). That
+MDE learned source_rope's errors on the engine bay's rope (``target_rope_soft``); this example's
+scene is the free-space source station, so the MDE is given the source scene's (empty) voxels and
+judges edges it was not trained on: expect it to be strict. The systems check the pairing
+(``focus_drake.learning.pairing``): another dynamics model with this MDE is refused. Otherwise (or
+with ``--quick-model``) a small dynamics MLP trained in a few seconds on transitions of the
+analytic rope model (``focus_drake.rope.analytic``) and a quick MDE on that model's errors:
+stand-ins that show the wiring, not the paper's models; the output says which it used.
 """
 
 import argparse
@@ -64,22 +69,30 @@ def analytic_transitions(scenario, n: int, seed: int = 0) -> Transitions:
     return Transitions(states, actions, next_states, zeros.astype(bool), np.arange(n), zeros, {})
 
 
+SHIPPED_MDE = "bay_rope_mde"  # trained for source_rope (models/pretrained/bay_rope_mde.md)
+
+
 def make_models(scenario, quick: bool, seed: int = 0):
-    """(dynamics, mde, where the dynamics came from)."""
+    """(dynamics, mde, where the dynamics came from, where the MDE came from)."""
     domain = get_domain("rope")
     torch.manual_seed(seed)
-    data = analytic_transitions(scenario, 3000, seed)
     shipped = pretrained_dir() / "source_rope.pt"  # what --pretrained source_rope names
-    if shipped.exists() and not quick:
-        dynamics, origin = load_dynamics(shipped, domain), str(shipped)
-    else:
-        dynamics = DynamicsModel(domain, DynamicsConfig(hidden=(64, 64)))
-        pretrain(dynamics, data, domain, TrainConfig(epochs=4, batch_size=64, threads=1, seed=seed))
-        origin = "quick stand-in trained on the analytic rope model"
+    shipped_mde = pretrained_dir() / f"{SHIPPED_MDE}.pt"
+    if shipped.exists() and shipped_mde.exists() and not quick:
+        mde = ModelDeviationEstimator.load(SHIPPED_MDE, domain)  # a shipped name, as load_dynamics
+        mde.set_scene(None)  # this station's free space, not the engine bay it was trained in
+        return (load_dynamics(shipped, domain), mde, str(shipped),
+                f"the shipped {SHIPPED_MDE}, trained for source_rope on engine-bay data "
+                f"(target_rope_soft) and used here in free space: strict")
+    data = analytic_transitions(scenario, 3000, seed)
+    dynamics = DynamicsModel(domain, DynamicsConfig(hidden=(64, 64)))
+    pretrain(dynamics, data, domain, TrainConfig(epochs=4, batch_size=64, threads=1, seed=seed))
     mde = ModelDeviationEstimator(domain, MDEConfig(use_voxels=False, mlp_hidden=(64, 64),
                                                     head_hidden=32), seed=seed)
     mde.train(MDEDataset.from_transitions(data, domain, dynamics.predict), epochs=2, seed=seed)
-    return dynamics, mde, origin
+    mde.record_dynamics(dynamics)  # its labels are this model's errors
+    return (dynamics, mde, "quick stand-in trained on the analytic rope model",
+            "quick stand-in (2 epochs on the stand-in model's errors on the analytic rope)")
 
 
 def main(argv=None) -> dict:
@@ -100,8 +113,8 @@ def main(argv=None) -> dict:
     station = builder.AddSystem(MakeRopeStation("source_rope", name="station"))
     s, domain = station.scenario, get_domain("rope")
     t0 = time.perf_counter()
-    dynamics, mde, origin = make_models(s, args.quick_model, args.seed)
-    print(f"models ready in {time.perf_counter() - t0:.1f} s (dynamics: {origin})")
+    dynamics, mde, origin, mde_origin = make_models(s, args.quick_model, args.seed)
+    print(f"models ready in {time.perf_counter() - t0:.1f} s (dynamics: {origin}; MDE: {mde_origin})")
 
     rest = station.CreateDefaultContext()
     middle = station.GetOutputPort("rope_state").Eval(rest).reshape(-1, 3)[s.rope.num_points // 2]
@@ -119,7 +132,8 @@ def main(argv=None) -> dict:
     # (1 s, the old fixed settle: RopeEnvironment's quasi-static settle, docs/physics.md, is
     # not part of this diagram; the scenario's settle_time is now only its minimum.)
     learned = builder.AddNamedSystem("learned_dynamics", LearnedDynamicsSystem(dynamics))
-    deviation = builder.AddNamedSystem("mde", ModelDeviationEstimatorSystem(mde))
+    # given the dynamics model, the MDE system refuses an MDE trained for another one
+    deviation = builder.AddNamedSystem("mde", ModelDeviationEstimatorSystem(mde, dynamics))
     goal_source = builder.AddNamedSystem("goal", ConstantVectorSource(goal))
 
     rope_state, grippers = station.GetOutputPort("rope_state"), station.GetOutputPort("gripper_positions")
@@ -171,10 +185,14 @@ def main(argv=None) -> dict:
                "action_changes": changes, "goal": goal,
                "reached_goal": bool(domain.goal_reached(state[None], goal)[0]),
                "predicted_errors": errors, "initial_grippers": actions[0],
-               "wall_seconds": wall, "dynamics": origin}
+               "wall_seconds": wall, "dynamics": origin, "mde": mde_origin}
     print(f"{summary['plans']} plans, {changes} actions sent, goal reached: {summary['reached_goal']}; "
           f"MDE predicted error of the executed actions: median {np.median(errors):.3f} m "
           f"({args.duration:.0f} s simulated in {wall:.1f} s)")
+    if changes == 0:
+        print(f"the MDE trusted no candidate edge (predicted errors {errors.min():.3f}-{errors.max():.3f} m, "
+              f"d_max {model_d_max(dynamics, domain):.4f} m), so every plan was empty; "
+              f"--quick-model runs the loop with the stand-in pair, which executes")
     if visualizer is not None:
         visualizer.StopRecording()
         visualizer.PublishRecording()

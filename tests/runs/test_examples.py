@@ -38,15 +38,28 @@ def test_station_in_your_diagram(tmp_path):
     assert out.stat().st_size > 100_000
 
 
-def test_plan_execute_replan_in_one_diagram():
+def test_plan_execute_replan_uses_the_shipped_pair_by_default():
+    """Without --quick-model: the shipped source_rope and the MDE trained for it (bay_rope_mde,
+    loaded by name), said so, and accepted by the MDE system's pairing check."""
     from focus_drake.paths import pretrained_dir
+    from focus_drake.rope.scenario import load_scenario
+    from focus_drake.systems import ModelDeviationEstimatorSystem
 
-    # The default: the shipped source model when it is there, else the quick stand-in.
+    example = load("plan_execute_replan")
+    dynamics, mde, origin, mde_origin = example.make_models(load_scenario("source_rope"), quick=False)
+    assert origin == str(pretrained_dir() / "source_rope.pt")
+    assert mde_origin.startswith("the shipped bay_rope_mde, trained for source_rope")
+    assert mde.dynamics_name == "source_rope" and mde.scene is None  # free space here
+    ModelDeviationEstimatorSystem(mde, dynamics)  # the pairing check passes
+
+
+def test_plan_execute_replan_in_one_diagram():
+    # The stand-in pair, which plans edges in this scene (the shipped MDE trusts almost none
+    # in free space: models/pretrained/bay_rope_mde.md), so the loop executes and replans.
     summary = load("plan_execute_replan").main(
-        ["--duration", "6", "--max-extensions", "150", "--plan-seconds", "3"])
-    shipped = pretrained_dir() / "source_rope.pt"
-    assert summary["dynamics"] == (str(shipped) if shipped.exists() else
-                                   "quick stand-in trained on the analytic rope model")
+        ["--duration", "6", "--max-extensions", "150", "--plan-seconds", "3", "--quick-model"])
+    assert summary["dynamics"] == "quick stand-in trained on the analytic rope model"
+    assert summary["mde"].startswith("quick stand-in")
     # The executor held the grippers where they were (not the origin) until the first plan.
     np.testing.assert_allclose(summary["initial_grippers"], [0.0, 0.25, 1.0, 0.0, -0.25, 1.0])
     assert summary["plans"] >= 2  # planned, executed, replanned
