@@ -88,7 +88,8 @@ def pretrained_dir() -> Path:
 
 
 def known_pretrained() -> list[str]:
-    """Names of the shipped pre-trained models (``source_rope``, ``source_watering``)."""
+    """Names of the shipped checkpoints: the pre-trained dynamics models (``source_rope``,
+    ``source_watering``) and the MDE trained for one (``bay_rope_mde``)."""
     try:
         return sorted(p.stem for p in pretrained_dir().glob("*.pt"))
     except FileNotFoundError:
