@@ -140,7 +140,7 @@ def run_dir(tmp_path_factory):
     example = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(example)
     root = tmp_path_factory.mktemp("replay_run")
-    dynamics, _mde, _origin = example.make_models(load_scenario("source_rope"), quick=True)
+    dynamics, _mde, _origin, _mde_origin = example.make_models(load_scenario("source_rope"), quick=True)
     save_dynamics(dynamics, root / "stand_in.pt")
     cfg = OnlineConfig(method="focus", scenario="source_rope", pretrained=str(root / "stand_in.pt"),
                        iterations=2, episodes_per_iteration=1, attempts_per_episode=2,
