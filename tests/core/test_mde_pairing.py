@@ -109,3 +109,15 @@ def test_load_takes_a_shipped_name_and_names_the_shipped_ones_when_missing():
     with pytest.raises(MissingInputError) as err:
         ModelDeviationEstimator.load("no_such_mde")
     assert "no shipped model of that name" in str(err.value) and "source_rope" in str(err.value)
+
+
+def test_the_shipped_mde_loads_by_name_and_is_paired_with_the_shipped_model():
+    mde = ModelDeviationEstimator.load("bay_rope_mde", ROPE)
+    source = load_dynamics("source_rope", ROPE)
+    assert mde.label() == "bay_rope_mde" and mde.dynamics_name == "source_rope"
+    assert check_pairing(mde, source) is True
+    assert mde.uses_previous_error and mde.config.output == "softplus"  # the v3 study's design
+    assert (mde.crop_spec.size, mde.crop_spec.resolution) == (32, 0.025)
+    assert mde.scene is not None  # the engine bay's voxels
+    with pytest.raises(MDEPairingError, match="^MDE bay_rope_mde: trained with dynamics source_rope"):
+        check_pairing(mde, _model(0))
