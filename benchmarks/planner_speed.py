@@ -154,6 +154,7 @@ def load_models(args, domain):
         return AnalyticRopeDynamics(), None, "analytic"
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.learning.mde.estimator import ModelDeviationEstimator
+    from focus_drake.learning.pairing import check_pairing
     from focus_drake.paths import resolve_model_path
 
     try:
@@ -165,6 +166,9 @@ def load_models(args, domain):
     try:
         dynamics = load_dynamics(model_path, domain)
         mde = ModelDeviationEstimator.load(args.mde, domain) if args.mde else None
+        # an MDE of another model measures nothing a planner would meet (learning.pairing)
+        check_pairing(mde, dynamics, mde_label=f"--mde {args.mde}",
+                      dynamics_label_text=f"--model {args.model}", override=None)
     except (OSError, ValueError) as err:
         raise BenchmarkError(str(err)) from err
     if mde is not None:

@@ -104,10 +104,10 @@ def _warned() -> set:
 
 def check_pairing(mde, dynamics, *, allow_mismatch: bool = False, mde_label: str | None = None,
                   dynamics_label_text: str | None = None, unrecorded: str = "warn",
-                  override: str = "allow_mde_mismatch=True") -> bool:
+                  override: str | None = "allow_mde_mismatch=True") -> bool:
     """Refuse ``mde`` with a ``dynamics`` model it was not trained with: MDEPairingError, one
     line naming both models and their fingerprints and ``override`` (how to pass the check:
-    ``--allow-mde-mismatch`` on the command line). Returns whether the pair was checked and
+    ``--allow-mde-mismatch`` on the command line; None: there is none to name). Returns whether the pair was checked and
     fits (False: not checked, or a mismatch let through by ``allow_mismatch``).
 
     ``dynamics`` that is no fingerprintable model (a predict function) is not checked. An MDE
@@ -139,7 +139,8 @@ def check_pairing(mde, dynamics, *, allow_mismatch: bool = False, mde_label: str
     trained = getattr(mde, "dynamics_name", None) or "a model"
     line = (f"{mde_text}: trained with dynamics {trained} (fingerprint {short(recorded)}), "
             f"not with {dyn_text} (fingerprint {short(have)}): its predicted errors are another "
-            f"model's; pair it with its own model, or pass {override} for an experiment")
+            f"model's; pair it with its own model"
+            + (f", or pass {override} for an experiment" if override else ""))
     if not allow_mismatch:
         raise MDEPairingError(line)
     key = ("mismatch", mde_text, have)
