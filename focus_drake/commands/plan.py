@@ -3,7 +3,7 @@
 Rope and watering scenes alike (the recorder is the scenario's domain's, see
 :mod:`focus_drake.runs.replays`). The replay draws the RRT tree (green where the MDE trusts the
 edge, red where not; rope: over the rope centroids, water: over the container positions), the
-model's prediction after each action over the executed scene (rope: green polylines; water: a
+model's prediction after each action over the executed scene (rope: green tubes; water: a
 green stick along the planned container's tilt) and the goal (rope: the goal region; water: a
 plate at the level the goal fills the target container to).
 """
