@@ -108,7 +108,9 @@ def test_a_malformed_dynamics_field_names_the_field(tmp_path):
 def test_load_takes_a_shipped_name_and_names_the_shipped_ones_when_missing():
     with pytest.raises(MissingInputError) as err:
         ModelDeviationEstimator.load("no_such_mde")
-    assert "no shipped model of that name" in str(err.value) and "source_rope" in str(err.value)
+    assert "no shipped model of that name" in str(err.value) and "bay_rope_mde" in str(err.value)
+    with pytest.raises(MissingInputError, match="^MDE checkpoint not found: runs/none.pt$"):
+        ModelDeviationEstimator.load("runs/none.pt")
 
 
 def test_the_shipped_mde_loads_by_name_and_is_paired_with_the_shipped_model():

@@ -324,10 +324,13 @@ class ModelDeviationEstimator:
         from focus_drake.errors import MissingInputError
         from focus_drake.paths import resolve_model_path
 
+        from focus_drake.paths import is_model_name
+
         try:
             path = resolve_model_path(path)
-        except FileNotFoundError as exc:
-            raise MissingInputError(f"MDE checkpoint: {exc}") from None
+        except FileNotFoundError as exc:  # a bare name: the line names the shipped ones
+            raise MissingInputError(f"MDE checkpoint: {exc}" if is_model_name(path) else
+                                    f"MDE checkpoint not found: {path}") from None
         if payload is None:
             payload = load_payload(path, "MDE checkpoint")
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
