@@ -77,6 +77,16 @@ def dynamics_label(model) -> str:
     return shipped_name(path) or str(path)
 
 
+def recorded_label(model) -> str:
+    """How an MDE checkpoint names the model it was trained with: a shipped model's name, or
+    the file name alone (``dynamics_003.pt``), so that a checkpoint's content does not depend on
+    where its folder is; the fingerprint is what is checked."""
+    path = getattr(model, "checkpoint_path", None)
+    if not path:
+        return "an unsaved model"
+    return shipped_name(path) or Path(path).name
+
+
 def shipped_name(path) -> str | None:
     """``source_rope`` for ``models/pretrained/source_rope.pt`` (a shipped checkpoint), else
     None."""

@@ -46,7 +46,7 @@ def test_a_saved_mde_records_its_model_and_refuses_another_in_one_line(tmp_path)
     path = _mde().save(tmp_path / "mde.pt", dynamics=mine)
     payload = torch.load(path, weights_only=True)
     assert payload["dynamics"] == {"fingerprint": dynamics_fingerprint(mine),
-                                   "name": str(tmp_path / "mine.pt")}
+                                   "name": "mine.pt"}  # the file name: no folder in the content
     mde = ModelDeviationEstimator.load(path, ROPE)
     assert mde.dynamics_fingerprint == dynamics_fingerprint(mine)
     assert check_pairing(mde, mine) is True
@@ -54,7 +54,7 @@ def test_a_saved_mde_records_its_model_and_refuses_another_in_one_line(tmp_path)
         check_pairing(mde, other)
     line = str(err.value)
     assert "\n" not in line
-    assert line == (f"MDE {path}: trained with dynamics {tmp_path / 'mine.pt'} (fingerprint "
+    assert line == (f"MDE {path}: trained with dynamics mine.pt (fingerprint "
                     f"{short(dynamics_fingerprint(mine))}), not with {tmp_path / 'other.pt'} "
                     f"(fingerprint {short(dynamics_fingerprint(other))}): its predicted errors "
                     f"are another model's; pair it with its own model, or pass "

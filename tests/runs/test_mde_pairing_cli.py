@@ -47,7 +47,7 @@ def test_plan_refuses_a_mismatched_pair_in_one_line(pair, capsys):
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err
-    assert (f"--mde {mde}: trained with dynamics {mine} (fingerprint "
+    assert (f"--mde {mde}: trained with dynamics {mine.name} (fingerprint "
             f"{short(dynamics_fingerprint(load_dynamics(mine)))}), not with --model {other} "
             f"(fingerprint {short(dynamics_fingerprint(load_dynamics(other)))})") in err
     assert err.endswith("pass --allow-mde-mismatch for an experiment")
@@ -123,4 +123,4 @@ def test_an_online_fine_tune_records_the_model_it_saved_beside_the_mde(tmp_path)
     assert fingerprint == dynamics_fingerprint(load_dynamics(dynamics_path(run, 0)))
     assert fingerprint != dynamics_fingerprint(load_dynamics(pretrained))  # the fine-tuned one
     models = frozen_models(run, cfg, 0, ROPE)
-    assert models.mde.dynamics_name == str(dynamics_path(run, 0))
+    assert models.mde.dynamics_name == dynamics_path(run, 0).name

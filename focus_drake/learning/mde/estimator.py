@@ -85,10 +85,10 @@ class ModelDeviationEstimator:
         """Record ``model`` (a DynamicsModel) as the one this MDE's labels come from: its
         fingerprint and name are saved with the MDE, and :func:`focus_drake.learning.pairing.
         check_pairing` refuses the MDE with any other model."""
-        from focus_drake.learning.pairing import dynamics_fingerprint, dynamics_label
+        from focus_drake.learning.pairing import dynamics_fingerprint, recorded_label
 
         self.dynamics_fingerprint = dynamics_fingerprint(model)
-        self.dynamics_name = dynamics_label(model)
+        self.dynamics_name = recorded_label(model)
 
     def label(self) -> str:
         """How messages name this MDE: its shipped name (``bay_rope_mde``), its file, or
