@@ -10,6 +10,7 @@ from focus_drake.data import (
     atomic_save_npz,
     atomic_write_bytes,
     atomic_write_json,
+    staged_writes,
     package_versions,
 )
 from focus_drake.errors import ExistingOutputError
@@ -203,12 +204,15 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
         "timings_seconds": {k: round(v, 2) for k, v in timings.items()},
         "versions": package_versions(),
     }
-    atomic_save_npz(run_dir / "errors.npz", **{m: errors[m] for m in config.methods},
-                    seeds=np.asarray(config.seeds), pretrained=e_val0)
-    atomic_write_json(run_dir / "histories.json", histories)
-    atomic_write_json(run_dir / "results.json", results)
-    make_figures(run_dir, errors, histories, summary, gamma, e_val0, domain.error_unit)
     report = format_report(results, config)
-    atomic_write_bytes(run_dir / "report.txt", report.encode())
+    # The outputs are one step (data.staged_writes): a full disk at the last figure replaces
+    # none of them; results.json, which says the run finished, becomes visible last.
+    with staged_writes():
+        atomic_save_npz(run_dir / "errors.npz", **{m: errors[m] for m in config.methods},
+                        seeds=np.asarray(config.seeds), pretrained=e_val0)
+        atomic_write_json(run_dir / "histories.json", histories)
+        make_figures(run_dir, errors, histories, summary, gamma, e_val0, domain.error_unit)
+        atomic_write_bytes(run_dir / "report.txt", report.encode())
+        atomic_write_json(run_dir / "results.json", results)
     log(report)
     return results
