@@ -93,8 +93,10 @@ def test_a_run_folder_refuses_an_mde_of_another_model(pair):
     mine, mde_file, other = pair
     mde = ModelDeviationEstimator.load(mde_file, ROPE)
     assert paired_models(load_dynamics(mine), mde, mde_file).mde is mde
-    with pytest.raises(RunError, match="not with .*other.pt"):
+    with pytest.raises(RunError, match="not with .*other.pt") as refused:
         paired_models(load_dynamics(other), mde, mde_file)
+    # no override exists for a run folder's pair: the line names none
+    assert str(refused.value).endswith("pair it with its own model")
 
 
 def test_an_online_fine_tune_records_the_model_it_saved_beside_the_mde(tmp_path):

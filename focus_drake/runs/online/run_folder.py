@@ -336,8 +336,9 @@ def paired_models(dynamics, mde, mde_file) -> Models:
     from focus_drake.learning.pairing import MDEPairingError, check_pairing
 
     try:
+        # no override to name: a run folder's pair is its own (a mismatch is a damaged folder)
         check_pairing(mde, dynamics, mde_label=f"MDE {mde_file}", unrecorded="accept",
-                      override="a run folder's own dynamics_III.pt")
+                      override=None)
     except MDEPairingError as exc:
         raise RunError(str(exc)) from None
     return Models(dynamics, mde)
