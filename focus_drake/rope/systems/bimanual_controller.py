@@ -309,12 +309,11 @@ class _MotionSupervisor(LeafSystem):
 
     # ------------------------------------------------------------------ lines
     def _waypoints(self, xd):
-        # Runs several times per control step: plain arithmetic, no np.linalg dispatch.
+        # Plain arithmetic, no np.linalg dispatch (the same as _update's, one formula).
         start = xd[self._start].reshape(2, 3)
         delta = xd[self._target].reshape(2, 3) - start
         lengths = np.sqrt((delta * delta).sum(axis=1))
-        fraction = np.minimum(xd[self._progress], lengths) / np.maximum(lengths, 1e-12)
-        return start + fraction[:, None] * delta
+        return self._waypoints_on(start, delta, lengths, xd[self._progress])
 
     # ------------------------------------------------------------------ outputs
     def _calc_position(self, context, output):
@@ -339,8 +338,9 @@ class _MotionSupervisor(LeafSystem):
         output.set_value(bus)
 
     def _calc_desired_state(self, context, output):
-        # q (0:16) and v (16:32) are adjacent in the state: one slice, no concatenate.
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[0:32])
+        # q and v are adjacent in the state: one slice, no concatenate.
+        output.SetFromVector(
+            context.get_discrete_state(self._state).get_value()[self._q.start:self._v.stop])
 
     def _calc_nominal(self, context, output):
         output.SetFromVector(self._nominal)
