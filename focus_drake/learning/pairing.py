@@ -68,23 +68,21 @@ def is_fingerprintable(dynamics) -> bool:
     return isinstance(dynamics, torch.nn.Module) and hasattr(dynamics, "domain")
 
 
-def dynamics_label(model) -> str:
+def dynamics_label(model, file_name_only: bool = False) -> str:
     """How messages name a dynamics model: a shipped model's name (``source_rope``), the file
-    it was loaded from, or "an unsaved model"."""
+    it was loaded from (``file_name_only``: its name without the folder), or "an unsaved
+    model"."""
     path = getattr(model, "checkpoint_path", None)
     if not path:
         return "an unsaved model"
-    return shipped_name(path) or str(path)
+    return shipped_name(path) or (Path(path).name if file_name_only else str(path))
 
 
 def recorded_label(model) -> str:
     """How an MDE checkpoint names the model it was trained with: a shipped model's name, or
     the file name alone (``dynamics_003.pt``), so that a checkpoint's content does not depend on
     where its folder is; the fingerprint is what is checked."""
-    path = getattr(model, "checkpoint_path", None)
-    if not path:
-        return "an unsaved model"
-    return shipped_name(path) or Path(path).name
+    return dynamics_label(model, file_name_only=True)
 
 
 def shipped_name(path) -> str | None:

@@ -322,9 +322,7 @@ class ModelDeviationEstimator:
                                                      checkpoint_domain, load_payload,
                                                      load_weights, not_a_checkpoint)
         from focus_drake.errors import MissingInputError
-        from focus_drake.paths import resolve_model_path
-
-        from focus_drake.paths import is_model_name
+        from focus_drake.paths import is_model_name, resolve_model_path
 
         try:
             path = resolve_model_path(path)
