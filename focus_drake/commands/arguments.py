@@ -200,6 +200,10 @@ def _plan(args):
     from focus_drake.commands.plan import plan_models
     from focus_drake.domains.registry import scenario_domain_object
 
+    if getattr(args, "allow_mde_mismatch", False) and not args.mde:
+        # the override of the MDE pairing check: without an MDE it would say nothing
+        raise InputError("--allow-mde-mismatch needs --mde (it accepts an MDE trained for "
+                         "another dynamics model; without an MDE there is no pair to check)")
     scenario = check_scenario("--scenario", args.scenario)
     if not 0 <= args.task < len(scenario.tasks):
         raise InputError(f"--task {args.task}: the scenario {args.scenario} has "

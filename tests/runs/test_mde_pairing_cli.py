@@ -53,6 +53,16 @@ def test_plan_refuses_a_mismatched_pair_in_one_line(pair, capsys):
     assert err.endswith("pass --allow-mde-mismatch for an experiment")
 
 
+def test_plan_refuses_the_override_without_an_mde(pair, capsys):
+    mine, mde, _ = pair
+    code = main(["plan", "--scenario", "source_rope", "--model", str(mine), "--allow-mde-mismatch",
+                 "--record", str(mde.parent / "r.html")])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("focus-drake plan: --allow-mde-mismatch needs --mde (it accepts an MDE trained "
+                   "for another dynamics model; without an MDE there is no pair to check)")
+
+
 def test_plan_accepts_its_own_pair_and_a_mismatch_with_the_flag(pair, monkeypatch, capsys):
     import focus_drake.viz
 
