@@ -105,12 +105,14 @@ def test_a_malformed_dynamics_field_names_the_field(tmp_path):
         ModelDeviationEstimator.load(path, ROPE)
 
 
-def test_load_takes_a_shipped_name_and_names_the_shipped_ones_when_missing():
+def test_load_takes_a_shipped_name_and_names_the_shipped_ones_when_missing(tmp_path):
     with pytest.raises(MissingInputError) as err:
         ModelDeviationEstimator.load("no_such_mde")
     assert "no shipped model of that name" in str(err.value) and "bay_rope_mde" in str(err.value)
-    with pytest.raises(MissingInputError, match="^MDE checkpoint not found: runs/none.pt$"):
-        ModelDeviationEstimator.load("runs/none.pt")
+    missing = tmp_path / "runs" / "none.pt"  # a path, not a name (and not under the cwd)
+    with pytest.raises(MissingInputError) as err:
+        ModelDeviationEstimator.load(missing)
+    assert str(err.value) == f"MDE checkpoint not found: {missing}"
 
 
 def test_the_shipped_mde_loads_by_name_and_is_paired_with_the_shipped_model():
