@@ -78,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     # clean-up the first one started nor, once the line is out, kills the process during the
     # interpreter's shut-down, where SIGINT has its default action again (exit status -2 after
     # the one line: the race of issue 27). See focus_drake.interrupts.
+    # Set for the command and the processes it starts (_main); restored after, so that a
+    # caller of main() in its own process (a notebook, a test) keeps Drake's logging after it.
+    quiet_before = os.environ.get(QUIET_DRAKE_INFO_ENV)
     with ctrl_c_once(keep_ignoring=argv is None) as ctrl_c:
         try:
             return _main(sys.argv[1:] if argv is None else argv, parsed)
@@ -87,6 +90,15 @@ def main(argv: list[str] | None = None) -> int:
             if ctrl_c.pressed:  # the interrupt turned into another error by a library (pydrake's
                 return _interrupted(parsed[0] if parsed else None, ctrl_c.signum)  # import: ImportError)
             raise
+        finally:
+            if quiet_before is None:
+                os.environ.pop(QUIET_DRAKE_INFO_ENV, None)
+            else:
+                os.environ[QUIET_DRAKE_INFO_ENV] = quiet_before
+
+
+# focus_drake.rope.systems.bimanual_controller.QUIET_DRAKE_INFO_ENV (not imported: pydrake)
+QUIET_DRAKE_INFO_ENV = "FOCUS_DRAKE_QUIET_DRAKE_INFO"
 
 
 def _main(argv: list[str], parsed: list) -> int:
@@ -101,7 +113,7 @@ def _main(argv: list[str], parsed: list) -> int:
         drake_logger.addFilter(_WarningsOnly())
     # ... and in the processes the command starts (workers build target stations too); the
     # library leaves Drake's logging alone elsewhere (rope.systems.bimanual_controller)
-    os.environ["FOCUS_DRAKE_QUIET_DRAKE_INFO"] = "1"
+    os.environ[QUIET_DRAKE_INFO_ENV] = "1"  # until main() returns
     from focus_drake.errors import UserError, one_line
 
     parser = build_parser()

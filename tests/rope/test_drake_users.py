@@ -276,12 +276,26 @@ def test_drake_info_lines_are_kept_off_for_the_command_line_only(monkeypatch):
 
 
 def test_the_command_line_sets_the_variable_its_workers_read(monkeypatch):
-    from focus_drake.cli import main
-    from focus_drake.rope.systems.bimanual_controller import QUIET_DRAKE_INFO_ENV
-
-    monkeypatch.delenv(QUIET_DRAKE_INFO_ENV, raising=False)
-    with pytest.raises(SystemExit):
-        main(["view", "--help"])
+    """Set while the command runs (its workers start then and inherit it); removed when main()
+    returns, so that a process calling main() (a notebook, a test) keeps Drake's logging."""
     import os
 
-    assert os.environ[QUIET_DRAKE_INFO_ENV] == "1"
+    import focus_drake.cli as cli
+    from focus_drake.commands import arguments
+    from focus_drake.errors import InputError
+    from focus_drake.rope.systems.bimanual_controller import QUIET_DRAKE_INFO_ENV
+
+    assert cli.QUIET_DRAKE_INFO_ENV == QUIET_DRAKE_INFO_ENV
+    monkeypatch.delenv(QUIET_DRAKE_INFO_ENV, raising=False)
+    during = []
+
+    def seen(args):
+        during.append(os.environ.get(QUIET_DRAKE_INFO_ENV))
+        raise InputError("stop here")  # the command ends (one line, exit code 2)
+
+    monkeypatch.setattr(arguments, "check_args", seen)
+    assert cli.main(["view", "--scenario", "source_rope"]) == 2
+    assert during == ["1"] and QUIET_DRAKE_INFO_ENV not in os.environ
+    monkeypatch.setenv(QUIET_DRAKE_INFO_ENV, "0")  # a caller's own value is given back
+    assert cli.main(["view", "--scenario", "source_rope"]) == 2
+    assert during == ["1", "1"] and os.environ[QUIET_DRAKE_INFO_ENV] == "0"
