@@ -471,17 +471,22 @@ def _train(
                 # left out of this step and counted; the rest of the batch is computed again.
                 # The original has no defined behaviour here (see _finite_rows).
                 keep = _finite_rows(sq, valid)
-                if 0 < int(keep.sum()) < len(keep):
+                if not bool(keep.any()):  # nothing finite: the data or the model is broken
+                    raise TrainingError(
+                        f"training stopped: the {method} loss is {loss_value} at epoch {epoch}, step "
+                        f"{step} (non-finite data, or a learning rate too large: --lr {config.lr}); "
+                        f"no checkpoint written")
+                if not bool(keep.all()):
                     dropped += int((~keep).sum())
                     batch, s0, acts, target = batch[keep], s0[keep], acts[keep], target[keep]
                     lengths = lengths[keep] if trajectories else None
                     loss, size, sq, valid = batch_loss(batch, lengths, s0, acts, target)
                     loss_value = float(loss.detach())
-            if not math.isfinite(loss_value):
-                raise TrainingError(
-                    f"training stopped: the {method} loss is {loss_value} at epoch {epoch}, step "
-                    f"{step} (non-finite data, or a learning rate too large: --lr {config.lr}); "
-                    f"no checkpoint written")
+                if not math.isfinite(loss_value):
+                    # every example's errors finite, their sum not (a rollout close to
+                    # overflowing): no update, counted
+                    skipped += 1
+                    continue
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             norm = None
@@ -525,8 +530,10 @@ def _finite_rows(sq: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
     behaviour for that batch: its fine-tune runs with ``detect_anomaly=True`` and
     ``gradient_clip_val=0.01`` (``state_space_dynamics/train_test_dynamics.py`` lines 82-92 at
     cdee39f6), so the step either stops at a NaN gradient or writes NaN into the weights. Here
-    the example is left out of that step and counted; a batch without such an example, or with
-    nothing else, still stops training."""
+    the example is left out of that step and counted; a batch with nothing else still stops
+    training. Where every example is finite but their sum is not (a rollout close to
+    overflowing), the step makes no update, counted with the steps skipped for a non-finite
+    gradient."""
     bad = ~torch.isfinite(sq.detach())
     if valid is not None:
         bad &= valid

@@ -292,3 +292,23 @@ def test_the_epoch_record_counts_infinite_rollout_errors_instead_of_averaging_th
     e = examples.errors(broken)
     valid = trainer.valid_steps(examples.lengths, e.shape[1])
     assert bool(torch.isinf(e[valid]).all()) and bool((e[~valid] == 0).all())
+
+
+def test_a_loss_whose_sum_overflows_makes_no_update_and_is_counted(source_model):
+    """Every example's squared errors finite (targets 1e18 away: about 1e37 per step), their
+    sum not: the step makes no update and is counted, instead of stopping training."""
+    trajs = [toy_trajectories(1 + k, n_traj=1, steps=n, follow=0.8)[0] for k, n in enumerate((5, 9, 3, 12))]
+    for t in trajs:
+        t["states"][1:] = 1e18
+    tr = trajectories_to_transitions(trajs)
+    cfg = finetune_config(epochs=2, batch_size=64, examples="trajectories", gamma=0.05)
+    with torch.no_grad():  # the premise: every step finite, the batch's mean not
+        index, lengths = trajectory_examples(tr)
+        s_all, a_all, ns_all = trainer._tensors(tr)
+        rows, lengths, s0, acts, target = trainer._Trajectories(index, lengths, s_all, a_all, ns_all,
+                                                                ROPE).batch(torch.arange(4))
+        sq = squared_error(ragged_rollout(source_model, s0, acts, lengths), target)
+        assert bool(torch.isfinite(sq).all()) and not math.isfinite(float(sq.sum()))
+    tuned, history = fine_tune(source_model, tr, "all_data", ROPE, cfg, in_place=False)
+    assert (history.steps, history.nonfinite_steps_skipped, history.nonfinite_examples_dropped) == (0, 2, 0)
+    assert all(torch.equal(a, b) for a, b in zip(tuned.parameters(), source_model.parameters()))
