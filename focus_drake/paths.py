@@ -89,7 +89,8 @@ def pretrained_dir() -> Path:
 
 def known_pretrained() -> list[str]:
     """Names of the shipped checkpoints: the pre-trained dynamics models (``source_rope``,
-    ``source_watering``) and the MDE trained for one (``bay_rope_mde``)."""
+    ``source_watering``) and the MDEs trained for one (``bay_rope_mde``: an MDE's name ends in
+    ``_mde``)."""
     try:
         return sorted(p.stem for p in pretrained_dir().glob("*.pt"))
     except FileNotFoundError:
@@ -115,9 +116,13 @@ def resolve_model_path(path_or_name) -> Path:
         if shipped.exists():
             return shipped
         known = known_pretrained()
+        mdes = [k for k in known if k.endswith("_mde")]
+        dynamics = [k for k in known if k not in mdes]
+        listed = "; ".join(f"{what} {', '.join(names)}" for what, names in
+                           (("dynamics models", dynamics), ("MDEs", mdes)) if names)
         raise FileNotFoundError(
             f"no checkpoint file '{path_or_name}' and no shipped model of that name in "
-            f"{pretrained_dir()} (known: {', '.join(known) if known else 'none'})")
+            f"{pretrained_dir()} (known: {listed or 'none'})")
     raise FileNotFoundError(f"checkpoint not found: {path_or_name}")
 
 

@@ -152,7 +152,10 @@ def test_model_names_resolve_to_the_pretrained_folder(tmp_path, monkeypatch):
     save_dynamics(model, folder / "source_rope.pt")
     assert paths.resolve_model_path("source_rope") == folder / "source_rope.pt"
     assert load_dynamics("source_rope").config.hidden == (32, 32)
-    with pytest.raises(FileNotFoundError, match=r"no shipped model of that name .*known: source_rope"):
+    with pytest.raises(FileNotFoundError, match=r"no shipped model of that name .*known: dynamics models source_rope\)"):
+        paths.resolve_model_path("source_ropes")
+    (folder / "bay_rope_mde.pt").write_bytes(b"")  # an MDE is listed apart from the dynamics models
+    with pytest.raises(FileNotFoundError, match=r"known: dynamics models source_rope; MDEs bay_rope_mde\)"):
         paths.resolve_model_path("source_ropes")
     with pytest.raises(FileNotFoundError, match="checkpoint not found: runs/x.pt"):
         paths.resolve_model_path("runs/x.pt")
