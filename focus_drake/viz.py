@@ -64,6 +64,8 @@ def tube_mesh(points, radius: float, sides: int = 8) -> tuple[np.ndarray, np.nda
     faces (3, 2 * (N - 1) * sides) int32), a ring of ``sides`` vertices at each point, oriented by
     parallel transport of one normal along the tangents (no twist between rings)."""
     pts = np.asarray(points, float).reshape(-1, 3)
+    if len(pts) > 1:  # repeated points have no tangent (the first would flatten the whole tube)
+        pts = pts[np.r_[True, np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9]]
     n = len(pts)
     if n < 2:
         return np.zeros((3, 0)), np.zeros((3, 0), dtype=np.int32)

@@ -30,6 +30,11 @@ def test_a_vertical_rope_and_a_single_point():
     assert vertices.shape == (3, 18) and np.all(np.isfinite(vertices))
     vertices, faces = tube_mesh(np.zeros((1, 3)), 0.01)
     assert faces.shape == (3, 0)
+    # a repeated point (a tool that did not move) is one ring: the tube keeps its radius
+    repeated = np.array([[0, 0, 0], [0, 0, 0], [0.5, 0, 0], [1.0, 0, 0]])
+    vertices, faces = tube_mesh(repeated, 0.01, sides=6)
+    rings = vertices.T.reshape(3, 6, 3)
+    assert np.allclose(np.linalg.norm(rings - repeated[1:, None], axis=2), 0.01)
 
 
 def test_the_rope_replay_draws_the_planned_rope_as_a_mesh():
