@@ -61,7 +61,7 @@ def _stop(*args, **kwargs):
 def test_plan_reads_each_checkpoint_once_and_plans_with_the_checked_models(files, reads,
                                                                            monkeypatch):
     """plan: the check loads --model and --mde in full; the command plans with those very
-    models (before the house issue: each file read 4 times)."""
+    models (before issue 28 it loaded each at two places, a cache making that one read)."""
     import focus_drake.runs.replays
     import focus_drake.viz
     from focus_drake.commands import arguments
