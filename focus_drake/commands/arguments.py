@@ -241,9 +241,9 @@ def online_names(args, run_config=None):
 
 
 def _checked_online_config(args, base=None, run_config=None):
-    """(the OnlineConfig of a command line, checked in full (ranges, choices, scenario, the
-    pre-trained checkpoint; an empty --pretrained is the scenario's shipped model), errors
-    naming the flag; the pre-trained model, loaded by that check)."""
+    """(cfg, model): the OnlineConfig of a command line, checked in full (ranges, choices,
+    scenario, the pre-trained checkpoint; an empty --pretrained is the scenario's shipped model;
+    errors name the flag), and the pre-trained model that check loaded."""
     from dataclasses import replace
 
     from focus_drake.commands.online import config_from_args
