@@ -2,9 +2,11 @@
 
     .venv/bin/python benchmarks/finetune_speed.py [--model source_rope] [--iterations 0,19]
         [--training trajectory] [--repeat 100] [--scale-repeat 10] [--method focus]
+        [--backward manual|autograd|both] [--episode-lengths 30,90]
 
 The data of iteration i are 10 (i + 1) synthetic episodes of the rope's shape (81-D state, 6-D
-action; lengths uniform in 30..90 actions, as the online episodes of 3 attempts x 30 actions),
+action; lengths uniform in 30..90 actions by default, ``--episode-lengths LO,HI`` otherwise: the
+online episodes of the study's defaults are shorter, 9 transitions on average),
 the same every run; their values follow a toy rope that moves with its grippers (speed does
 not depend on them, but an open-loop rollout of random states could leave the model's range).
 The fine-tune is the online loop's (``runs.online.finetune.dynamics_train_config``: epochs
@@ -23,6 +25,17 @@ figure closest to "one free core"),
 per (transition x pass) of the largest measured iteration times each iteration's transitions x
 repeat x epochs) and ``finetune_cpu_minutes_20_iterations_estimate`` (the same from CPU
 seconds), then the load average (the machine is shared).
+
+``--backward`` (trajectory training): ``manual``, the default, back-propagates through the
+rollouts by hand (``focus_drake.learning.bptt``), ``autograd`` records the graph; ``both``
+runs the two one after the other on the same data from the same model, reports the figures
+above for ``manual`` and, per iteration, ``finetune_seconds_itI_autograd``,
+``finetune_cpu_seconds_itI_autograd``, ``finetune_backward_speedup_itI`` (autograd's CPU
+seconds over manual's, measured in the same run) and
+``finetune_prediction_difference_{max,median}_itI`` (the distance, in the thresholds' unit,
+between the two fine-tuned models' one-step predictions of the data: float rounding in the
+gradients, which Adam amplifies where a gradient is near zero). Both modes are warmed up on
+one episode first, so that neither pays the process's first-call costs.
 """
 
 from __future__ import annotations
@@ -38,14 +51,14 @@ import numpy as np
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def synthetic_episodes(n: int, seed: int = 0, points: int = 25) -> list[dict]:
+def synthetic_episodes(n: int, seed: int = 0, points: int = 25, lengths=(30, 90)) -> list[dict]:
     """``n`` episodes of a toy rope (``points`` points between two grippers that follow the
-    actions), 30..90 actions each."""
+    actions), ``lengths`` (lo, hi) actions each (uniform, inclusive)."""
     rng = np.random.default_rng(seed)
     alpha = np.linspace(0.0, 1.0, points)[:, None]
     out = []
     for _ in range(n):
-        steps = int(rng.integers(30, 91))
+        steps = int(rng.integers(lengths[0], lengths[1] + 1))
         left = rng.uniform([-0.2, 0.2, 0.9], [0.2, 0.3, 1.1])
         right = left + np.array([0.0, -0.5, 0.0])
         rope = (1 - alpha) * left + alpha * right
@@ -74,7 +87,15 @@ def main() -> int:
     p.add_argument("--scale-repeat", type=int, default=None)
     p.add_argument("--method", default="focus", choices=("focus", "all_data", "low_initial_error"))
     p.add_argument("--window", type=int, default=100)
+    p.add_argument("--backward", choices=("manual", "autograd", "both"), default="manual")
+    p.add_argument("--episode-lengths", default="30,90", metavar="LO,HI")
     args = p.parse_args()
+    try:
+        lo, hi = (int(x) for x in args.episode_lengths.split(","))
+        if not 1 <= lo <= hi:
+            raise ValueError
+    except ValueError:
+        p.error(f"--episode-lengths: expected LO,HI with 1 <= LO <= HI, got '{args.episode_lengths}'")
 
     import torch
 
@@ -104,9 +125,14 @@ def main() -> int:
                        dynamics_repeat=args.repeat, dynamics_trajectory_window=args.window,
                        episodes_per_iteration=args.episodes_per_iteration)
     iterations = [int(x) for x in args.iterations.split(",")]
-    episodes = synthetic_episodes(args.episodes_per_iteration * (max(iterations) + 1))
+    episodes = synthetic_episodes(args.episodes_per_iteration * (max(iterations) + 1), lengths=(lo, hi))
     print(f"model {args.model}: {model.extra_repr() if hasattr(model, 'extra_repr') else ''}", file=sys.stderr)
     per_pass = {}
+    warm = trajectories_to_transitions(episodes[:1])
+    for mode in (["manual", "autograd"] if args.backward == "both" else [args.backward]):
+        tc = dynamics_train_config(cfg, 0, gamma=0.05)
+        tc.repeat, tc.epochs, tc.trajectory_backward = 1, 1, mode
+        fine_tune(model, warm, args.method, model.domain, tc, in_place=False)
     for it in iterations:
         n_ep = args.episodes_per_iteration * (it + 1)
         data = trajectories_to_transitions(episodes[:n_ep])
@@ -117,26 +143,42 @@ def main() -> int:
         if args.scale_repeat:
             scale = tc.repeat / args.scale_repeat
             tc.repeat = args.scale_repeat
-        record_seconds.clear()
-        t0, c0 = time.perf_counter(), time.process_time()
-        _, history = fine_tune(model, data, args.method, model.domain, tc, in_place=False)
-        measured, cpu = time.perf_counter() - t0, time.process_time() - c0
-        # the per-epoch records (one evaluation of the data each) do not scale with the
-        # repeats: scale only the rest
-        records = min(sum(record_seconds), measured)
-        seconds = records + (measured - records) * scale
-        cpu = cpu * seconds / measured
+        modes = ["manual", "autograd"] if args.backward == "both" else [args.backward]
+        results = {}
+        for mode in modes:
+            tc.trajectory_backward = mode
+            record_seconds.clear()
+            t0, c0 = time.perf_counter(), time.process_time()
+            tuned, history = fine_tune(model, data, args.method, model.domain, tc, in_place=False)
+            measured, cpu = time.perf_counter() - t0, time.process_time() - c0
+            # the per-epoch records (one evaluation of the data each) do not scale with the
+            # repeats: scale only the rest
+            records = min(sum(record_seconds), measured)
+            seconds = records + (measured - records) * scale
+            cpu = cpu * seconds / measured
+            results[mode] = (seconds, cpu, tuned, measured, records)
+            print(f"iteration {it} ({history.trajectory_backward_used or 'one-step'}): {n_ep} episodes, "
+                  f"{len(data)} transitions, {tc.epochs} epochs x {cfg.dynamics_repeat} repeats, "
+                  f"{full_steps} steps; measured {measured:.1f} s with repeat {tc.repeat} "
+                  f"({history.steps} steps)", file=sys.stderr)
+        seconds, cpu, tuned, measured, records = results[modes[0]]
         per_pass[it] = (seconds / (len(data) * cfg.dynamics_repeat * tc.epochs),
                         cpu / (len(data) * cfg.dynamics_repeat * tc.epochs))
-        print(f"iteration {it}: {n_ep} episodes, {len(data)} transitions, {tc.epochs} epochs x "
-              f"{cfg.dynamics_repeat} repeats, {full_steps} steps; measured {measured:.1f} s with "
-              f"repeat {tc.repeat} ({history.steps} steps)", file=sys.stderr)
         print(f"finetune_seconds_it{it} {seconds:.1f}")
         print(f"finetune_measured_seconds_it{it} {measured:.1f}")
         print(f"finetune_cpu_seconds_it{it} {cpu:.1f}")
         print(f"finetune_record_seconds_it{it} {records:.1f}")
         print(f"finetune_steps_it{it} {full_steps}")
         print(f"transitions_it{it} {len(data)}")
+        if len(modes) == 2:
+            a_seconds, a_cpu, a_tuned, _, _ = results["autograd"]
+            states, actions = data.states, data.actions
+            gap = model.domain.distance(tuned.predict(states, actions), a_tuned.predict(states, actions))
+            print(f"finetune_seconds_it{it}_autograd {a_seconds:.1f}")
+            print(f"finetune_cpu_seconds_it{it}_autograd {a_cpu:.1f}")
+            print(f"finetune_backward_speedup_it{it} {a_cpu / cpu:.2f}")
+            print(f"finetune_prediction_difference_max_it{it} {float(gap.max()):.2e}")
+            print(f"finetune_prediction_difference_median_it{it} {float(np.median(gap)):.2e}")
     mean_len = np.mean([len(e["actions"]) for e in episodes])
     passes = sum(args.episodes_per_iteration * (i + 1) * mean_len * cfg.dynamics_repeat
                  * cfg.dynamics_epochs_at(i) for i in range(20))

@@ -10,6 +10,8 @@ fine-tuning), ``episodes_per_s_wN``, ``sim_seconds_wN``, ``planning_seconds_wN``
 the iteration's episodes, whichever process ran them), ``finetune_seconds_wN`` and
 ``full_run_minutes_estimate_wN`` (20 iterations x 10 episodes: the episodes at the measured
 wall-clock rate, fine-tuning scaled linearly with the data, as it trains on all data so far),
+``run_minutes_wN`` (this run's wall time) and ``run_cpu_minutes_wN`` (the CPU time of this
+process and its episode workers: on a shared machine the figure closest to one free core),
 then ``workers_speedup`` (episodes/s of the largest worker count over the first's). The runs
 are the same runs (same data for any number of workers), so only the wall time differs.
 
@@ -24,6 +26,7 @@ the issue's target is judged on (docs/online.md).
 import argparse
 import json
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -54,6 +57,13 @@ def pool_startup_seconds(workers: int, scenario: str) -> float:
     return max(elapsed, 0.0)
 
 
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished children (the episode workers)."""
+    own = time.process_time()
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own + children.ru_utime + children.ru_stime
+
+
 def measure(args, workers: int, tmp: Path) -> dict:
     from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.loop import OnlineRun
@@ -62,9 +72,9 @@ def measure(args, workers: int, tmp: Path) -> dict:
                        iterations=args.iterations, episodes_per_iteration=args.episodes,
                        async_finetune=args.async_finetune, seed=args.seed)
     run_dir = tmp / f"run_w{workers}"
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_seconds()
     OnlineRun(run_dir, cfg).run(progress=False, workers=workers)
-    total = time.perf_counter() - t0
+    total, cpu = time.perf_counter() - t0, _cpu_seconds() - c0
     rows = [json.loads(f.read_text()) for f in sorted((run_dir / "episodes").glob("*.json"))]
     its = [json.loads(f.read_text()) for f in sorted((run_dir / "iterations").glob("*.json"))]
     finetune = sum(i["seconds"] for i in its)
@@ -78,7 +88,7 @@ def measure(args, workers: int, tmp: Path) -> dict:
     est = 20 * 10 * per_episode_wall + sum(ft_per_transition * per_iteration_data * (k + 1)
                                            for k in range(20))
     return {
-        "workers": workers, "total": total, "episodes": len(rows), "transitions": transitions,
+        "workers": workers, "total": total, "cpu": cpu, "episodes": len(rows), "transitions": transitions,
         "iteration_seconds": total / n, "episodes_per_s": len(rows) / episode_wall,
         "sim_seconds": sum(r["sim_seconds"] for r in rows) / n,
         "planning_seconds": sum(r["planning_seconds"] for r in rows) / n,
@@ -132,6 +142,8 @@ def main() -> int:
         for key in ("iteration_seconds", "episodes_per_s", "sim_seconds", "planning_seconds",
                     "finetune_seconds", "full_run_minutes_estimate"):
             print(f"{key}_w{w} {r[key]:.{3 if key == 'episodes_per_s' else 1}f}")
+        print(f"run_minutes_w{w} {r['total'] / 60:.1f}")
+        print(f"run_cpu_minutes_w{w} {r['cpu'] / 60:.1f}")
     for w, sec in startup.items():
         print(f"worker_startup_seconds_w{w} {sec:.1f}")
     if len(results) > 1:

@@ -11,7 +11,11 @@ One loop serves both, over one of two kinds of examples (``TrainConfig.examples`
   examples at once (:func:`~focus_drake.learning.rollouts.ragged_rollout`); loss = mean over
   every predicted step of the batch, with the weight of step t the product of the masks of
   steps t-1 and t (:func:`~focus_drake.learning.losses.trajectory_focus_weight`), as the
-  original's online fine-tuning (torch_udnn.py:153-172).
+  original's online fine-tuning (torch_udnn.py:153-172). ``trajectory_backward``: ``"manual"``
+  (the default) back-propagates through the rollout by hand where the model allows it
+  (:mod:`focus_drake.learning.bptt`: the same predictions bit for bit, gradients equal to
+  autograd's up to float rounding, several times faster at batch 32), ``"autograd"`` always
+  records the graph; the history's ``trajectory_backward_used`` says which ran.
 
 Examples are rebuilt from ``Transitions.trajectory`` / ``.step``; they never cross a trajectory
 boundary, a gap in the steps or a refused (``feasible == False``) action.
@@ -51,6 +55,7 @@ import torch
 from focus_drake.data import Transitions
 from focus_drake.domains.base import Domain
 from focus_drake.errors import TrainingError
+from focus_drake.learning import bptt
 from focus_drake.learning.dynamics import DynamicsModel
 from focus_drake.learning.losses import (
     METHODS, focus_weight, low_initial_error_weight, masked_weighted_loss, parse_phi,
@@ -63,6 +68,7 @@ from focus_drake.learning.symmetry import augment_batch
 
 WEIGHT_HIST_BINS = 20
 EXAMPLES = ("windows", "trajectories")
+TRAJECTORY_BACKWARDS = ("manual", "autograd")
 
 
 @dataclass
@@ -104,6 +110,9 @@ class TrainConfig:
     trajectory_window: int | None = 100  # the original's traj_length; None: no limit
     # passes over the examples per epoch (the original's dataset repeat; module docstring)
     repeat: int = 1
+    # trajectory examples' gradient: "manual" (focus_drake.learning.bptt, where the model
+    # allows it; otherwise autograd) or "autograd" (module docstring)
+    trajectory_backward: str = "manual"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -222,6 +231,7 @@ class TrainHistory:
     steps: int = 0
     nonfinite_examples_dropped: int = 0  # examples left out of a step (non-finite loss)
     nonfinite_steps_skipped: int = 0  # steps without an update (non-finite gradient)
+    trajectory_backward_used: str | None = None  # "manual" / "autograd"; None: window examples
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -350,6 +360,9 @@ def _train(
         raise ValueError(f"unknown method '{method}'; known: {list(METHODS)}")
     if config.examples not in EXAMPLES:
         raise ValueError(f"TrainConfig.examples: unknown '{config.examples}'; known: {list(EXAMPLES)}")
+    if config.trajectory_backward not in TRAJECTORY_BACKWARDS:
+        raise ValueError(f"TrainConfig.trajectory_backward: unknown '{config.trajectory_backward}'; "
+                         f"known: {list(TRAJECTORY_BACKWARDS)}")
     if int(config.repeat) < 1:
         raise ValueError(f"TrainConfig.repeat: must be >= 1, got {config.repeat}")
     if model.domain.name != domain.name:
@@ -376,6 +389,12 @@ def _train(
     executed = transitions.subset(usable_mask(transitions))  # what the epoch records describe
     seg = torch.as_tensor(segments, dtype=torch.long)
     history = TrainHistory(method=method, config=config.to_dict(), gamma=gamma)
+    manual = None  # the hand-written backward of trajectory rollouts (module docstring)
+    if trajectories:
+        if config.trajectory_backward == "manual" and bptt.supports(model):
+            manual = bptt.ManualRollout(model)
+        history.trajectory_backward_used = "manual" if manual is not None else "autograd"
+    manual_pred = []  # the leaf predictions of the batch's manual rollout
     callbacks = list(callbacks or [])
 
     fixed = fixed_one_step = None
@@ -422,7 +441,11 @@ def _train(
     def batch_loss(batch, lengths, s0, acts, target):
         """(loss, size, squared errors (B, T), valid steps (B, T) or None) of one batch."""
         if trajectories:
-            pred = ragged_rollout(model, s0, acts, lengths)  # (B, T, S), zeros past each length
+            if manual is not None:
+                pred = manual.forward(s0, acts, lengths).requires_grad_(True)
+                manual_pred[:] = [pred]
+            else:
+                pred = ragged_rollout(model, s0, acts, lengths)  # (B, T, S), zeros past each length
             valid = valid_steps(lengths, pred.shape[1])
             sq = squared_error(pred, target)  # (B, T)
             if method == "focus":
@@ -494,6 +517,8 @@ def _train(
                     continue
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
+            if manual is not None:  # the loss's graph ends at the predictions: through time by hand
+                manual.backward(manual_pred.pop().grad)
             norm = None
             if config.grad_clip_norm:
                 norm = torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)

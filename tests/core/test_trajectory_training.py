@@ -30,10 +30,12 @@ ROPE = get_domain("rope")
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-@pytest.fixture(scope="module")
-def source_model():
+@pytest.fixture(scope="module", params=["centroid", "gripper"])
+def source_model(request):
+    """The centroid frame trains with autograd, the gripper frame with the hand-written backward
+    (focus_drake.learning.bptt): every test below runs through both."""
     torch.manual_seed(0)
-    model = DynamicsModel(ROPE, DynamicsConfig(hidden=(32, 32)))
+    model = DynamicsModel(ROPE, DynamicsConfig(hidden=(32, 32), frame=request.param))
     pretrain(model, trajectories_to_transitions(toy_trajectories(0, n_traj=8, steps=10)), ROPE,
              pretrain_config(epochs=3))
     return model

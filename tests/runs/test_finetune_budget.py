@@ -133,6 +133,8 @@ def test_finetune_iteration_records_its_budget(toy_model, tmp_path, training):
     assert budget["epochs"] == 2 and budget["repeat"] == 5
     assert budget["examples"] == ("trajectories" if training == "trajectory" else "windows")
     assert budget["steps"] == 2 * math.ceil(examples * 5 / 32)
+    # the toy model's centroid frame has no hand-written backward (learning.bptt): autograd
+    assert budget["backward"] == ("autograd" if training == "trajectory" else None)
     assert record["transitions"] == sum(lengths)
     if training == "trajectory":
         assert record["dynamics"]["weights_of"] == "rollout steps"

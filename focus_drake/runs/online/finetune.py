@@ -77,6 +77,9 @@ def _finetune_iteration(run_dir, iteration: int, progress: bool = False, pretrai
         record["dynamics_budget"] = {"epochs": tc.epochs, "repeat": tc.repeat, "examples": tc.examples,
                                      "trajectory_window": tc.trajectory_window,
                                      "steps": int(history.steps), "seconds": round(history.seconds, 2),
+                                     # how the gradient through the rollouts was computed
+                                     # (learning.bptt: "manual"; "autograd"; None: one-step)
+                                     "backward": history.trajectory_backward_used,
                                      # non-finite batches (learning.trainer._finite_rows)
                                      "nonfinite_examples_dropped": int(history.nonfinite_examples_dropped),
                                      "nonfinite_steps_skipped": int(history.nonfinite_steps_skipped)}
