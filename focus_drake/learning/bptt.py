@@ -38,6 +38,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from focus_drake.learning.dynamics import _rotate_xy
+
 
 def supports(model) -> bool:
     """True for the models :class:`ManualRollout` differentiates by hand: an MLP with ReLU in the
@@ -58,13 +60,6 @@ def supports(model) -> bool:
     return (all(isinstance(m, nn.Linear) for m in linears)
             and all(isinstance(m, nn.ReLU) for m in layers[1::2])
             and len(layers) % 2 == 1)
-
-
-def _rot(t: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
-    """``dynamics._rotate_xy`` on triples (B, k, 3) with c, s (B, 1): the same operations."""
-    xr = c * t[..., 0] - s * t[..., 1]
-    yr = s * t[..., 0] + c * t[..., 1]
-    return torch.stack([xr, yr, t[..., 2]], dim=-1)
 
 
 # v @ _J = (v_y, -v_x, 0) and v @ _J.T = (-v_y, v_x, 0) for row triples v
@@ -115,16 +110,16 @@ class ManualRollout:
             # [s - o, a - s_ref] as (n, k + 2, 3), then rotated once: the model's values
             v = torch.cat([s.reshape(n, k, 3) - origin[:, None, :],
                            (actions[:n, t] - s[:, r0:r0 + 6]).reshape(n, 2, 3)], dim=1)
-            feats = _rot(v, c[:, None], -sn[:, None])
-            h = x = inorm.normalize(feats.reshape(n, -1))
+            feats = _rotate_xy(v.reshape(n, -1), c, -sn)  # (n, 3 (k + 2))
+            h = x = inorm.normalize(feats)
             hidden = []
             for i, lin in enumerate(self.linears):
                 h = F.linear(h, lin.weight, lin.bias)
                 if i < len(self.linears) - 1:
                     h = torch.relu(h)
                     hidden.append(h)
-            out = _rot(onorm.denormalize(h).reshape(n, k, 3), c[:, None], sn[:, None])
-            s = s + out.reshape(n, -1)
+            out = _rotate_xy(onorm.denormalize(h), c, sn)
+            s = s + out
             pred[:n, t] = s
             steps.append((n, d, c, sn, feats, x, hidden, out))
         self._steps = steps
@@ -136,6 +131,8 @@ class ManualRollout:
             raise RuntimeError("ManualRollout.backward: call forward first (once per backward)")
         m = self.model
         steps, self._steps = self._steps, None
+        if not steps:  # an empty batch: nothing to add
+            return
         dtype = grad.dtype
         j = _J.to(dtype)
         sign = torch.tensor([[-1.0], [1.0]], dtype=dtype)  # left, right gripper
@@ -157,7 +154,7 @@ class ManualRollout:
             # rows (x, y, z) @ rot = Rot(-theta) applied: (c x + s y, -s x + c y, z)
             rot = torch.stack([c, -sn, zero, sn, c, zero, zero, zero, one], dim=-1).view(n, 3, 3)
             # s_next = s + Rot(theta) D: d/dD = Rot(-theta) g; d/dtheta = sum g . (-P_y, P_x, 0)
-            g_theta = torch.bmm(g.view(n, 1, -1), (out @ j.T).view(n, -1, 1)).view(n)
+            g_theta = torch.bmm(g.view(n, 1, -1), (out.view(n, k, 3) @ j.T).view(n, -1, 1)).view(n)
             g_h = torch.bmm(g3, rot).view(n, -1) * std_out
             ins = [x, *hidden]
             for i in range(len(self.linears) - 1, -1, -1):
@@ -168,7 +165,7 @@ class ManualRollout:
                     g_h = torch.ops.aten.threshold_backward(g_h, hidden[i - 1], 0)
             g_f = g_h.view(n, -1, 3)  # d loss / d features
             # F = Rot(-theta) V: d/dV = Rot(theta) g_F; d/dtheta = sum g_F . (F_y, -F_x, 0)
-            g_theta = g_theta + torch.bmm(g_h.view(n, 1, -1), (feats @ j).view(n, -1, 1)).view(n)
+            g_theta = g_theta + torch.bmm(g_h.view(n, 1, -1), (feats.view(n, -1, 3) @ j).view(n, -1, 1)).view(n)
             g_v = torch.bmm(g_f, rot.transpose(1, 2))
             g_s = g + g_v[:, :k].reshape(n, -1)
             # v = [s - o, a - s_ref]; o = (l + r) / 2; theta = atan2(d_y, d_x), d = r - l

@@ -178,3 +178,14 @@ def test_the_finetune_benchmark_compares_both_backwards_in_one_run(tmp_path):
     bad = subprocess.run([sys.executable, str(root / "benchmarks/finetune_speed.py"),
                           "--episode-lengths", "5,2"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--episode-lengths: expected LO,HI" in bad.stderr
+
+
+def test_an_empty_batch_adds_nothing(gripper_model):
+    model = copy.deepcopy(gripper_model)
+    model.zero_grad(set_to_none=True)
+    rollout = bptt.ManualRollout(model)
+    pred = rollout.forward(torch.zeros(0, ROPE.state_dim), torch.zeros(0, 4, ROPE.action_dim),
+                           torch.zeros(0, dtype=torch.long))
+    assert pred.shape == (0, 4, ROPE.state_dim)
+    rollout.backward(torch.zeros_like(pred))
+    assert all(p.grad is None for p in model.parameters())
