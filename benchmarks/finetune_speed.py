@@ -121,6 +121,13 @@ def main() -> int:
     trainer._epoch_record = timed_record  # looked up by name at every epoch
     torch.set_num_threads(1)
     model = load_dynamics(resolve_model_path(args.model), None)
+    from focus_drake.learning import bptt
+
+    if args.backward == "both" and not bptt.supports(model):
+        print(f"finetune_speed: --backward both: {args.model} has no hand-written backward "
+              f"(focus_drake.learning.bptt.supports: an MLP with ReLU in the gripper frame); "
+              f"it trains with autograd either way", file=sys.stderr)
+        return 2
     cfg = OnlineConfig(pretrained=args.model, dynamics_training=args.training,
                        dynamics_repeat=args.repeat, dynamics_trajectory_window=args.window,
                        episodes_per_iteration=args.episodes_per_iteration)

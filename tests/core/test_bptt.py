@@ -58,7 +58,7 @@ def gradients(model, manual: bool, s0, acts, target, lengths, weights) -> torch.
     loss.backward()
     if manual:
         rollout.backward(pred.grad)
-    return torch.cat([p.grad.double().ravel() for p in model.parameters()])
+    return torch.cat([p.grad.double().ravel() for p in model.parameters() if p.requires_grad])
 
 
 def test_the_manual_forward_is_the_models_rollout_bit_for_bit(gripper_model):
@@ -68,6 +68,42 @@ def test_the_manual_forward_is_the_models_rollout_bit_for_bit(gripper_model):
     got = bptt.ManualRollout(gripper_model).forward(s0, acts, lengths)
     assert got.shape == expected.shape and torch.equal(got, expected)
     assert bool((got[-1, 1:] == 0).all())  # zeros past each length
+
+
+def small_gripper_model(hidden, seed=0):
+    """A gripper-frame MLP of ``hidden`` layers, its normalisers fitted on toy data, in float64."""
+    torch.manual_seed(seed)
+    tr = trajectories_to_transitions(toy_trajectories(seed, n_traj=4, steps=6))
+    model = DynamicsModel(ROPE, DynamicsConfig(hidden=hidden, frame="gripper"))
+    return model.fit_normalizers(tr.states, tr.actions, tr.next_states).double()
+
+
+@pytest.mark.parametrize("hidden", [(7,), (16, 12, 9)])
+def test_any_number_of_layers_gets_autograds_gradient_in_float64(hidden):
+    model = small_gripper_model(hidden)
+    data = batch(torch.float64)
+    auto = gradients(model, False, *data)
+    assert float((gradients(model, True, *data) - auto).abs().max()) <= 1e-9 * float(auto.abs().max())
+
+
+def test_the_gradient_is_added_to_what_is_there_and_frozen_parameters_get_none():
+    model = small_gripper_model((10, 8))
+    s0, acts, target, lengths, weights = data = batch(torch.float64)
+    auto = gradients(model, False, *data)
+    # autograd's gradient left in .grad, then the manual backward on top: twice the gradient
+    rollout = bptt.ManualRollout(model)
+    pred = rollout.forward(s0, acts, lengths).requires_grad_(True)
+    masked_weighted_loss(squared_error(pred, target), weights, valid_steps(lengths, pred.shape[1])).backward()
+    rollout.backward(pred.grad)
+    both = torch.cat([p.grad.double().ravel() for p in model.parameters()])
+    assert float((both - 2 * auto).abs().max()) <= 1e-9 * float(auto.abs().max())
+    # a frozen layer gets no gradient, the others the same as autograd's
+    first = model.net[0]
+    first.weight.requires_grad_(False)
+    frozen_auto = gradients(model, False, *data)
+    frozen_manual = gradients(model, True, *data)
+    assert first.weight.grad is None
+    assert float((frozen_manual - frozen_auto).abs().max()) <= 1e-9 * float(frozen_auto.abs().max())
 
 
 def test_the_manual_gradient_equals_autograds_in_float64(gripper_model):
@@ -171,13 +207,25 @@ def test_the_finetune_benchmark_compares_both_backwards_in_one_run(tmp_path):
         env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert out.returncode == 0, out.stderr[-2000:]
     lines = dict(line.split(" ", 1) for line in out.stdout.splitlines() if " " in line)
-    assert float(lines["finetune_backward_speedup_it0"]) > 0
+    # the ratio is autograd's CPU seconds over manual's, as printed (to 0.05 s, their rounding)
+    auto_s, manual_s = (float(lines[k]) for k in ("finetune_cpu_seconds_it0_autograd", "finetune_cpu_seconds_it0"))
+    speedup = float(lines["finetune_backward_speedup_it0"])
+    assert (auto_s - 0.05) / (manual_s + 0.05) - 0.005 <= speedup <= (auto_s + 0.05) / max(manual_s - 0.05, 1e-9) + 0.005
     assert float(lines["finetune_prediction_difference_max_it0"]) < 1e-3  # 2 x 1 steps: rounding
     assert {"finetune_seconds_it0", "finetune_seconds_it0_autograd", "finetune_steps_it0"} <= set(lines)
     assert "iteration 0 (manual)" in out.stderr and "iteration 0 (autograd)" in out.stderr
     bad = subprocess.run([sys.executable, str(root / "benchmarks/finetune_speed.py"),
                           "--episode-lengths", "5,2"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--episode-lengths: expected LO,HI" in bad.stderr
+    # a model without the hand-written backward: nothing to compare, said in one line
+    from focus_drake.learning.checkpoint import save_dynamics
+
+    centroid = tmp_path / "centroid.pt"
+    save_dynamics(DynamicsModel(ROPE, DynamicsConfig(hidden=(8,))), centroid)
+    none = subprocess.run([sys.executable, str(root / "benchmarks/finetune_speed.py"), "--model", str(centroid),
+                           "--backward", "both"], capture_output=True, text=True, timeout=120)
+    assert none.returncode == 2 and "has no hand-written backward" in none.stderr
+    assert len(none.stderr.strip().splitlines()) == 1
 
 
 def test_an_empty_batch_adds_nothing(gripper_model):
