@@ -10,7 +10,8 @@ and one small weight-gradient product per layer per step, not the arithmetic
 :class:`ManualRollout` computes the same thing for the model the online loop fine-tunes (an MLP
 with ReLU in the gripper frame, :func:`supports`):
 
-* ``forward`` runs the model's own operations in the same order without recording a graph, so
+* ``forward`` runs the model's own operations (its ``_frame_features``, then the layers one by
+  one to keep their activations) without recording a graph, so
   the predictions are the model's bit for bit, and keeps what the backward pass needs;
 * ``backward(g)`` takes the loss's gradient with respect to the predictions (B, T, S) and
   back-propagates it through time by the chain rule written out below, then forms each layer's
@@ -38,6 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from focus_drake.domains.base import Domain
 from focus_drake.learning.dynamics import _rotate_xy
 
 
@@ -54,6 +56,8 @@ def supports(model) -> bool:
         return False
     ref = [int(i) for i in model.domain.action_reference_indices]
     if ref != list(range(ref[0], ref[0] + 6)):
+        return False
+    if type(model.domain).action_delta is not Domain.action_delta:  # backward assumes a - s_ref
         return False
     layers = list(model.net)
     linears = layers[0::2]
@@ -93,7 +97,6 @@ class ManualRollout:
             raise ValueError("ManualRollout.forward: rows must be sorted longest first")
         running = (lengths[None, :] > torch.arange(t_max)[:, None]).sum(dim=1).tolist()
         inorm, onorm = m.input_normalizer, m.output_normalizer
-        r0, k = self.ref0, self.points
         pred = actions.new_zeros((b, t_max, m.state_dim))
         steps = []
         s = states0
@@ -102,15 +105,8 @@ class ManualRollout:
             if n == 0:
                 break
             s = s[:n]
-            grippers = s[:, r0:r0 + 6].reshape(n, 2, 3)
-            d = grippers[:, 1] - grippers[:, 0]
-            yaw = torch.atan2(d[:, 1], d[:, 0])
-            c, sn = torch.cos(yaw), torch.sin(yaw)
-            origin = 0.5 * (grippers[:, 0] + grippers[:, 1])
-            # [s - o, a - s_ref] as (n, k + 2, 3), then rotated once: the model's values
-            v = torch.cat([s.reshape(n, k, 3) - origin[:, None, :],
-                           (actions[:n, t] - s[:, r0:r0 + 6]).reshape(n, 2, 3)], dim=1)
-            feats = _rotate_xy(v.reshape(n, -1), c, -sn)  # (n, 3 (k + 2))
+            # the model's own frame code: [Rot(-theta)(s - o), Rot(-theta)(a - s_ref)]
+            feats, (_, c, sn) = m._frame_features(s, actions[:n, t])
             h = x = inorm.normalize(feats)
             hidden = []
             for i, lin in enumerate(self.linears):
@@ -119,9 +115,9 @@ class ManualRollout:
                     h = torch.relu(h)
                     hidden.append(h)
             out = _rotate_xy(onorm.denormalize(h), c, sn)
+            steps.append((n, s, c, sn, feats, x, hidden, out))  # s: this step's input state
             s = s + out
             pred[:n, t] = s
-            steps.append((n, d, c, sn, feats, x, hidden, out))
         self._steps = steps
         return pred
 
@@ -145,7 +141,8 @@ class ManualRollout:
         layer_grad = [[] for _ in self.linears]  # the gradient of each layer's output
         carry = None
         for t in range(len(steps) - 1, -1, -1):
-            n, d, c, sn, feats, x, hidden, out = steps[t]
+            n, s, c, sn, feats, x, hidden, out = steps[t]
+            d = s[:, r0 + 3:r0 + 6] - s[:, r0:r0 + 3]  # right - left gripper, as the model's frame
             g = grad[:n, t].clone()
             if carry is not None:
                 g[:carry.shape[0]] += carry
