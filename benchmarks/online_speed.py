@@ -1,7 +1,7 @@
 """Wall time per iteration of the online loop, by phase, with 1 and with 2 episode workers.
 
     .venv/bin/python benchmarks/online_speed.py [--model source_rope] [--iterations 3]
-        [--episodes 10] [--method focus] [--workers 1,2] [--async]
+        [--episodes 10] [--method focus] [--workers 1,2] [--async] [--keep DIR]
 
 Runs the same short online run (target scene, from a pre-trained model; exits non-zero with one
 line if there is none) once per worker count, each from scratch in a temporary folder, and
@@ -14,6 +14,12 @@ wall-clock rate, fine-tuning scaled linearly with the data, as it trains on all 
 process and its episode workers: on a shared machine the figure closest to one free core),
 then ``workers_speedup`` (episodes/s of the largest worker count over the first's). The runs
 are the same runs (same data for any number of workers), so only the wall time differs.
+Before those lines it prints, per iteration k, ``finetune_seconds_it<k>_wN`` (that iteration's
+whole fine-tune: dynamics and MDE) and ``dynamics_finetune_seconds_it<k>_wN``.
+
+``--keep DIR`` runs in ``DIR/run_wN`` (DIR must not exist yet; it is created and kept, so the
+run's episode and iteration records can be read afterwards) instead of a temporary folder that
+is deleted at the end.
 
 The default shape is the study's per iteration (10 episodes; 3 iterations). For N > 1 it also
 prints ``worker_startup_seconds_wN`` (a pool of N workers started and every worker's scene
@@ -24,6 +30,7 @@ the issue's target is judged on (docs/online.md).
 """
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -77,6 +84,7 @@ def measure(args, workers: int, tmp: Path) -> dict:
     total, cpu = time.perf_counter() - t0, _cpu_seconds() - c0
     rows = [json.loads(f.read_text()) for f in sorted((run_dir / "episodes").glob("*.json"))]
     its = [json.loads(f.read_text()) for f in sorted((run_dir / "iterations").glob("*.json"))]
+    its.sort(key=lambda i: i["iteration"])
     finetune = sum(i["seconds"] for i in its)
     episode_wall = max(total - finetune, 1e-9)  # fine-tuning runs in this process, in between
     n = args.iterations
@@ -94,6 +102,8 @@ def measure(args, workers: int, tmp: Path) -> dict:
         "planning_seconds": sum(r["planning_seconds"] for r in rows) / n,
         "finetune_seconds": finetune / n, "full_run_minutes_estimate": est / 60,
         "success": sum(r["success"] for r in rows) / len(rows),
+        "per_iteration": [(i["iteration"], i["seconds"], i.get("dynamics_budget", {}).get("seconds", 0.0))
+                          for i in its],
     }
 
 
@@ -109,6 +119,8 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--async", dest="async_finetune", action="store_true",
                    help="fine-tune in a background process while the next episodes run")
+    p.add_argument("--keep", default=None, metavar="DIR",
+                   help="run in DIR/run_wN and keep it (DIR must not exist); default a temporary folder")
     args = p.parse_args()
     from focus_drake.paths import resolve_model_path
     from focus_drake.threads import use_thread_policy
@@ -118,6 +130,8 @@ def main() -> int:
         counts = [int(w) for w in args.workers.split(",") if w.strip()]
         if not counts or min(counts) < 1:
             raise ValueError(f"--workers: need counts >= 1, got '{args.workers}'")
+        if args.keep and Path(args.keep).exists():
+            raise ValueError(f"--keep: {args.keep} exists; give a new folder (nothing is overwritten)")
     except (FileNotFoundError, ValueError) as err:
         print(f"online_speed: cannot run: {err}", file=sys.stderr)
         return 2
@@ -130,13 +144,25 @@ def main() -> int:
     startup = {w: pool_startup_seconds(w, args.scenario) for w in counts if w > 1}
     for w, sec in startup.items():
         print(f"  pool of {w} workers started (scenes built) in {sec:.1f} s", flush=True)
-    with tempfile.TemporaryDirectory(prefix="online_speed_") as tmp:
+    with contextlib.ExitStack() as stack:
+        if args.keep:
+            tmp = Path(args.keep)
+            tmp.mkdir(parents=True)
+        else:
+            tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="online_speed_")))
         for w in counts:
-            r = measure(args, w, Path(tmp))
+            r = measure(args, w, tmp)
             results.append(r)
             print(f"  {w} worker(s): {r['total']:.1f} s, {r['episodes']} episodes, "
                   f"{r['transitions']} transitions, success {r['success']:.2f}, load average "
                   f"{os.getloadavg()[0]:.2f}", flush=True)
+    if args.keep:
+        print(f"  run folders kept in {args.keep}")
+    for r in results:
+        w = r["workers"]
+        for k, seconds, dynamics in r["per_iteration"]:
+            print(f"finetune_seconds_it{k}_w{w} {seconds:.1f}")
+            print(f"dynamics_finetune_seconds_it{k}_w{w} {dynamics:.1f}")
     for r in results:
         w = r["workers"]
         for key in ("iteration_seconds", "episodes_per_s", "sim_seconds", "planning_seconds",
