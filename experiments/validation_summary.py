@@ -52,6 +52,8 @@ def per_epoch(run_dir: Path) -> dict:
 
 
 def headline(run_dir: Path) -> dict:
+    from focus_drake.runs.validation.report import recorded_verdict
+
     res = json.loads((run_dir / "results.json").read_text())
     frac = res["focus_fraction_below_gamma_per_epoch"]
     return {
@@ -66,7 +68,8 @@ def headline(run_dir: Path) -> dict:
                      for b, t in res["focus_vs"].items()},
         "focus_fraction_below_gamma": {"epoch0": frac[0], "epoch1": frac[1] if len(frac) > 1 else None,
                                        "last": frac[-1]},
-        "claim_holds": res["claim_holds"],
+        "claim_holds": recorded_verdict(res),  # right also for runs made without a baseline
+        "diverged": res.get("diverged", {}),
     }
 
 

@@ -104,3 +104,96 @@ def test_a_full_disk_at_the_last_figure_replaces_no_output_of_validation(tmp_pat
     assert [name for name in outputs if (run / name).exists()] == []
     assert not [p.name for p in run.iterdir() if p.name.endswith((".tmp", ".npz")) and p.name.startswith(".")]
     assert (run / "config.json").exists()  # written at the start: the folder is the run's
+
+
+def test_a_baseline_that_diverges_is_recorded_and_the_others_are_still_compared(tmp_path, monkeypatch):
+    """A baseline's fine-tune that stops (TrainingError, as AllData's trajectory fine-tune does on
+    the real rope data: docs/results/validation_rope_trajectory/all_data_divergence.txt) no longer
+    ends the run: it is recorded per seed, left out of the statistics, and the claim reads "not
+    tested as stated" instead of HOLDS. Fault injected for all_data in seeds 0 and 2."""
+    import focus_drake.learning.trainer as trainer
+    import focus_drake.runs.collect
+    from focus_drake.errors import TrainingError
+    from focus_drake.runs.validation.config import ValidationConfig
+    from focus_drake.runs.validation.run import run_validation
+
+    def fake_collect(scenario, n_trajectories, out_dir, seed=None, **kw):
+        _write_toy_dataset(out_dir, 100 + seed, n_trajectories,
+                           **({} if scenario == "source_rope" else {"follow": 0.85, "distract_prob": 0.4}))
+        return {}
+
+    real = trainer.fine_tune
+
+    def fine_tune(model, data, method, domain, cfg, **kw):
+        if method == "all_data" and cfg.seed in (0, 2):
+            raise TrainingError(f"training stopped: the all_data loss is inf at epoch 1, step 4 (seed {cfg.seed})")
+        return real(model, data, method, domain, cfg, **kw)
+
+    monkeypatch.setattr(focus_drake.runs.collect, "collect_dataset", fake_collect)
+    monkeypatch.setattr(trainer, "fine_tune", fine_tune)
+    config = ValidationConfig(source_trajectories=8, target_train_trajectories=6,
+                              target_validation_trajectories=3, hidden=(16, 16), pretrain_epochs=3,
+                              finetune_epochs=2, seeds=(0, 1, 2), validation_transitions=30,
+                              bootstrap_samples=50)
+    run = tmp_path / "run"
+    results = run_validation(config, run, progress=False, log=lambda *_: None)
+    d = results["diverged"]["all_data"]
+    assert d["seeds"] == [0, 2] and d["finished_seeds"] == [1] and len(d["finished_mean_error"]) == 1
+    assert "seed 2" in d["errors"][1]
+    assert sorted(results["methods"]) == ["focus", "low_initial_error"]
+    assert list(results["focus_vs"]) == ["low_initial_error"]
+    assert results["claim_holds"] in (None, False)  # never True: all_data was not compared
+    assert sorted(np.load(run / "errors.npz").files) == ["focus", "low_initial_error", "pretrained", "seeds"]
+    report = (run / "report.txt").read_text()
+    assert "all_data: the fine-tune diverged in seeds 0, 2" in report
+    assert "FOCUS vs all_data" not in report and "HOLDS" not in report.replace("DOES NOT HOLD", "")
+    assert (run / "fig3_validation_error.png").exists()
+    # experiments/validation_report.py renders the same report from the run's files; a run made
+    # with fewer baselines (methods: focus, low_initial_error) reads "not run", never HOLDS
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "validation_report", Path(__file__).resolve().parents[2] / "experiments" / "validation_report.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main([str(run), "--out", str(tmp_path / "again.txt")]) == 0
+    assert (tmp_path / "again.txt").read_text() == report
+    assert mod.main([str(run), "--out", str(tmp_path / "again.txt")]) == 2  # never overwritten
+    import json
+
+    fewer = tmp_path / "fewer"
+    fewer.mkdir()
+    res = json.loads((run / "results.json").read_text())
+    res.pop("diverged"), res.pop("baselines_not_run")
+    res["claim_holds"] = True  # as such a run recorded it before
+    (fewer / "results.json").write_text(json.dumps(res))
+    (fewer / "config.json").write_text((run / "config.json").read_text())
+    assert mod.main([str(fewer), "--out", str(tmp_path / "fewer.txt")]) == 0
+    claim = (tmp_path / "fewer.txt").read_text().splitlines()[-1]
+    assert claim.endswith("not compared with all_data (not run)") or claim.endswith("DOES NOT HOLD")
+
+
+def test_the_claim_is_true_only_when_every_baseline_was_run_and_beaten():
+    from focus_drake.runs.validation.report import claim_words
+    from focus_drake.runs.validation.run import claim_verdict
+
+    summary = {"focus": {"mean_error": 0.05}, "all_data": {"mean_error": 0.08},
+               "low_initial_error": {"mean_error": 0.09}}
+    strong = {"p_two_sided": 1e-6}
+    everything = ("focus", "all_data", "low_initial_error")
+    assert claim_verdict(summary, {"all_data": strong, "low_initial_error": strong}, everything, {}) is True
+    # a baseline not run, or diverged: held where tested, not tested as stated
+    assert claim_verdict(summary, {"low_initial_error": strong}, ("focus", "low_initial_error"), {}) is None
+    assert claim_verdict(summary, {"low_initial_error": strong}, everything, {"all_data": {}}) is None
+    # a failure against any compared baseline is a failure
+    assert claim_verdict(summary, {"low_initial_error": {"p_two_sided": 0.2}}, ("focus", "low_initial_error"),
+                         {}) is False
+    worse = {**summary, "low_initial_error": {"mean_error": 0.04}}
+    assert claim_verdict(worse, {"all_data": strong, "low_initial_error": strong}, everything, {}) is False
+    words = claim_words({"claim_holds": None, "focus_vs": {"low_initial_error": {}},
+                         "diverged": {"all_data": {}}, "baselines_not_run": []})
+    assert words == ("NOT TESTED as stated: holds against low_initial_error; not compared with "
+                     "all_data (diverged)")
+    assert claim_words({"claim_holds": None, "focus_vs": {"all_data": {}}, "diverged": {},
+                        "baselines_not_run": ["low_initial_error"]}).endswith("low_initial_error (not run)")
+    assert claim_words({"claim_holds": False, "focus_vs": {}}) == "DOES NOT HOLD"

@@ -1,5 +1,6 @@
 """The offline validation's report.txt: the methods' errors, tests and the claim, in words."""
 
+from focus_drake.learning.losses import METHODS
 from focus_drake.runs.validation.config import ValidationConfig
 
 
@@ -12,6 +13,43 @@ def _unit_suffix(unit: str, brackets: bool = False) -> str:
     if not unit:
         return ""
     return f" ({unit})" if brackets else f" {unit}"
+
+
+CLAIM = "FOCUS mean error below both baselines with two-sided Wilcoxon p < 1e-4"
+
+
+def claim_verdict(summary: dict, tests: dict, methods, diverged: dict):
+    """The claim over the baselines compared (``tests``): False if it fails against any of them;
+    otherwise True only if every baseline of the paper (learning.losses.METHODS) was run and
+    compared, else None (held where tested, but not tested as stated)."""
+    if not all(summary["focus"]["mean_error"] < summary[b]["mean_error"] and tests[b]["p_two_sided"] < 1e-4
+               for b in tests):
+        return False
+    missing = [b for b in METHODS if b != "focus" and (b not in methods or b in diverged)]
+    return None if missing else True
+
+
+def recorded_verdict(results: dict):
+    """claim_verdict of a finished run's results.json, from what it compared: also right for a
+    run written before "diverged" and "baselines_not_run" were recorded (its claim_holds said
+    True when it had been run without a baseline)."""
+    diverged = results.get("diverged", {})
+    return claim_verdict(results["methods"], results["focus_vs"], list(results["methods"]) + list(diverged),
+                         diverged)
+
+
+def claim_words(results: dict) -> str:
+    """HOLDS / DOES NOT HOLD, or, where a baseline was not run or diverged, what was tested."""
+    holds = results["claim_holds"]
+    if holds is not None:
+        return "HOLDS" if holds else "DOES NOT HOLD"
+    diverged = results.get("diverged", {})
+    not_run = results.get("baselines_not_run")
+    if not_run is None:  # a run from before it was recorded
+        not_run = [b for b in METHODS if b != "focus" and b not in results["methods"] and b not in diverged]
+    untested = [f"{b} (diverged)" for b in diverged] + [f"{b} (not run)" for b in not_run]
+    tested = ", ".join(results["focus_vs"]) or "no baseline"
+    return f"NOT TESTED as stated: holds against {tested}; not compared with {', '.join(untested)}"
 
 
 def format_report(results: dict, config: ValidationConfig) -> str:
@@ -72,6 +110,11 @@ def format_report(results: dict, config: ValidationConfig) -> str:
         lines.append(f"FOCUS: open-loop rollout steps of the training trajectories with e < gamma: "
                      f"{rollout[0]:.0%} before, {rollout[1]:.0%} after epoch 1, {rollout[-1]:.0%} "
                      f"after epoch {len(rollout) - 1}")
-    lines.append(f"claim ({results['claim']}): {'HOLDS' if results['claim_holds'] else 'DOES NOT HOLD'}"
+    for b, d in results.get("diverged", {}).items():
+        finished = ", ".join(f"seed {s} {e:.4g}{u}" for s, e in zip(d["finished_seeds"], d["finished_mean_error"]))
+        lines.append(f"{b}: the fine-tune diverged in seeds {', '.join(map(str, d['seeds']))} "
+                     f"({d['errors'][0]}); left out of the comparison"
+                     + (f" (finished: {finished})" if finished else ""))
+    lines.append(f"claim ({results['claim']}): {claim_words(results)}"
                  + (" - but this is a --small run, not a result" if config.small else ""))
     return "\n".join(lines) + "\n"

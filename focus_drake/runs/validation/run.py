@@ -13,11 +13,12 @@ from focus_drake.data import (
     staged_writes,
     package_versions,
 )
-from focus_drake.errors import ExistingOutputError
+from focus_drake.errors import ExistingOutputError, TrainingError, one_line
+from focus_drake.learning.losses import METHODS
 from focus_drake.runs.validation.config import ValidationConfig
 from focus_drake.runs.validation.data import prepare_datasets, validation_set
 from focus_drake.runs.validation.figures import make_figures
-from focus_drake.runs.validation.report import _unit_suffix, format_report
+from focus_drake.runs.validation.report import CLAIM, _unit_suffix, claim_verdict, format_report
 from focus_drake.runs.stats import bootstrap_mean_ci, paired_tests
 
 
@@ -129,6 +130,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
     # -- fine-tune every method for every seed
     errors = {m: np.zeros((len(config.seeds), len(val))) for m in config.methods}
     histories: dict[str, list] = {m: [] for m in config.methods}
+    diverged: dict[str, list] = {}  # baseline -> [{"seed", "error"}]: fine-tunes that stopped
     t0 = time.time()
     trajectory = config.finetune_training == "trajectory"
     for si, seed in enumerate(config.seeds):
@@ -139,17 +141,36 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                                   examples="trajectories" if trajectory else "windows",
                                   trajectory_window=config.trajectory_window,
                                   repeat=config.finetune_repeat)
-            tuned, history = fine_tune(model, train, method, domain, cfg, validation=val,
-                                       progress=progress, in_place=False)
+            try:
+                tuned, history = fine_tune(model, train, method, domain, cfg, validation=val,
+                                           progress=progress, in_place=False)
+            except TrainingError as err:
+                if method == "focus":  # the comparison is FOCUS's: nothing left to compare
+                    raise
+                diverged.setdefault(method, []).append({"seed": seed, "error": one_line(err)})
+                log(f"seed {seed} {method:>17}: diverged ({one_line(err)})")
+                continue
             errors[method][si], _ = one_step_errors(tuned, val)
             histories[method].append({"seed": seed, **history.to_dict()})
             log(f"seed {seed} {method:>17}: validation mean error {errors[method][si].mean():.4f}{u} "
                 f"({history.seconds:.1f} s)")
     timings["fine_tune"] = time.time() - t0
+    # A baseline whose fine-tune diverged in any seed is left out of the statistics, the tests
+    # and the figures (its finished seeds would be a selected subset), and recorded in
+    # results["diverged"] with what finished; the claim is then not tested against it.
+    diverged_record = {}
+    for m, seeds_failed in diverged.items():
+        failed = {d["seed"] for d in seeds_failed}
+        finished = [(s, float(errors[m][si].mean())) for si, s in enumerate(config.seeds) if s not in failed]
+        diverged_record[m] = {"seeds": [d["seed"] for d in seeds_failed], "errors": [d["error"] for d in seeds_failed],
+                              "finished_seeds": [s for s, _ in finished],
+                              "finished_mean_error": [e for _, e in finished]}
+        del errors[m], histories[m]
+    compared = [m for m in config.methods if m not in diverged]
 
     # -- statistics
     summary = {}
-    for m in config.methods:
+    for m in compared:
         lo, hi = bootstrap_mean_ci(errors[m], config.bootstrap_samples, seed=0)
         last = [h["epochs"][-1] for h in histories[m]]
         summary[m] = {
@@ -160,10 +181,9 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
             "fraction_below_gamma_validation": float((errors[m] < gamma).mean()),
             "fraction_below_gamma_train_final": float(np.mean([r["fraction_below_gamma"] for r in last])),
         }
-    tests = {b: paired_tests(errors["focus"], errors[b]) for b in config.methods if b != "focus"}
+    tests = {b: paired_tests(errors["focus"], errors[b]) for b in compared if b != "focus"}
     by_initial = initial_error_breakdown(errors, e_val0, gamma)
-    holds = all(summary["focus"]["mean_error"] < summary[b]["mean_error"] and
-                tests[b]["p_two_sided"] < 1e-4 for b in tests)
+    holds = claim_verdict(summary, tests, config.methods, diverged_record)
     focus_hist = histories["focus"]
     results = {
         "question": "one-step prediction error on free-space target transitions (D_ST) after "
@@ -198,8 +218,12 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
         **({"focus_rollout_fraction_below_gamma_per_epoch": np.mean(
             [[r["rollout_fraction_below_gamma"] for r in h["epochs"]] for h in focus_hist], axis=0).tolist()}
            if trajectory else {}),
-        "claim_holds": bool(holds),
-        "claim": "FOCUS mean error below both baselines with two-sided Wilcoxon p < 1e-4",
+        # True / False; None: it held against every baseline compared, but a baseline was not
+        # run (config methods) or diverged, so the claim as stated was not tested
+        "claim_holds": holds,
+        "claim": CLAIM,
+        "baselines_not_run": [b for b in METHODS if b != "focus" and b not in config.methods],
+        "diverged": diverged_record,
         "seeds": list(config.seeds),
         "timings_seconds": {k: round(v, 2) for k, v in timings.items()},
         "versions": package_versions(),
@@ -208,7 +232,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
     # The outputs are one step (data.staged_writes): a full disk at the last figure replaces
     # none of them; results.json, which says the run finished, becomes visible last.
     with staged_writes():
-        atomic_save_npz(run_dir / "errors.npz", **{m: errors[m] for m in config.methods},
+        atomic_save_npz(run_dir / "errors.npz", **{m: errors[m] for m in compared},
                         seeds=np.asarray(config.seeds), pretrained=e_val0)
         atomic_write_json(run_dir / "histories.json", histories)
         make_figures(run_dir, errors, histories, summary, gamma, e_val0, domain.error_unit)
