@@ -1,6 +1,7 @@
 """The online study's variants (issue 13): the global phi counter and closed-loop execution."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -313,6 +314,22 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     assert "| 8.0 / 6.0 |" in text and "diverged examples / skipped steps" in text
     for name in ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png"):
         assert (out / name).stat().st_size > 10_000, name
+    # compare: beside the committed v2 rope study (read from this checkout's docs/results)
+    v2 = Path(__file__).resolve().parents[2] / "docs" / "results" / "online_rope_v2" / "study.json"
+    side = tmp_path / "v2_v3.md"
+    assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--out", str(side)]) == 0
+    rows = side.read_text().splitlines()
+    assert "| figure | method | v2 (after iteration 7) | v3 (after iteration 19) |" in rows
+    success_focus = next(r for r in rows if r.startswith("| success | FOCUS |"))
+    assert success_focus.startswith("| success | FOCUS | 0.01 [") and success_focus.endswith("| 1.00 [1.00, 1.00] |")
+    contact = next(r for r in rows if r.startswith("| online transitions in contact") and "| FOCUS |" in r)
+    assert contact.endswith("| 0.39 | 0.25 [0.25, 0.25] |")  # v3: 1 of 4 transitions per synthetic episode
+    assert "| pre-registered decision | | does not hold | holds |" in rows
+    vs_all_data = next(r for r in rows if r.startswith("| FOCUS vs AllData: "))
+    assert "| -0.01 [-0.06, 0.04], 1 / 2, Holm p 1 |" in vs_all_data and ", 90 / 0, Holm p " in vs_all_data
+    assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--out", str(side)]) == 2
+    assert s.main(["compare", "--v2", str(tmp_path / "none.json"), "--v3", str(out / "study.json"),
+                   "--out", str(tmp_path / "x.md")]) == 2 and not (tmp_path / "x.md").exists()
     # A baseline as good as FOCUS: the claim does not hold (the rule itself, without figures).
     for seed in s.V3_SEEDS:
         s.write_digest(s.v3_digest_path(tmp_path, "primary", "all_data_no_mde", seed),
