@@ -30,6 +30,9 @@ whose digest exists is done, so ``run`` resumes from a checkout's docs/results o
 v3 runs its tiers one after the other (a tier starts when the previous one has finished).
 ``report`` reads run folders (v2) or digests (v3) and writes ``README``-ready tables
 (``study.md``), ``study.json`` and the Fig. 4 panels; it never runs anything.
+``compare --v2 FILE --v3 FILE [--domain rope] --out FILE`` puts two reports' ``study.json``
+side by side (per method after each study's last iteration: the Fig. 4 metrics, the online
+data's contact share and share below gamma, the primary tests and the decision).
 
 Folders: ``ROOT/<tier>/<method>_seed<s>``. v2 tiers: ``primary``, ``phi_global``,
 ``phi_const``, ``closed_loop`` (rope, ``target_rope_soft``), ``water`` (``target_watering``)
@@ -1039,7 +1042,7 @@ def compare_studies(v2: dict, v3: dict, domain: str) -> list[str]:
     the online data's contact share and share below gamma. Reads only the two files."""
     base = "water" if domain == "water" else "primary"
     last2, last3 = v2["evaluated"][-1], v3["evaluated"][-1]
-    v3_data = v3.get("series", {}).get("iterations", [])
+    data = {id(d): d.get("series", {}).get("iterations") or d.get("online_data", []) for d in (v2, v3)}
     head = f"| figure | method | v2 (after iteration {last2}) | v3 (after iteration {last3}) |"
     lines = [head, "| --- | --- | --- | --- |"]
 
@@ -1061,8 +1064,8 @@ def compare_studies(v2: dict, v3: dict, domain: str) -> list[str]:
         for m in METHODS:
             arm = f"{base}/{m}"
             lines.append(f"| {label} (iteration's mean over seeds) | {COMPARE_NAMES[m]} | "
-                         f"{cell(_study_row(v2.get('online_data', []), arm, last2), key, 2)} | "
-                         f"{cell(_study_row(v3_data, arm, last3), key, 2)} |")
+                         f"{cell(_study_row(data[id(v2)], arm, last2), key, 2)} | "
+                         f"{cell(_study_row(data[id(v3)], arm, last3), key, 2)} |")
     for label in ("FOCUS vs AllData", "FOCUS vs AllDataNoMDE"):
         t2 = next((t for t in v2["tests"] if t["comparison"] == label and t["primary"]), None)
         t3 = next((t for t in v3["tests"] if t["comparison"] == label and t["primary"]), None)
@@ -1073,7 +1076,9 @@ def compare_studies(v2: dict, v3: dict, domain: str) -> list[str]:
             return (f"{fmt(t['difference'])} [{fmt(t['diff_low'])}, {fmt(t['diff_high'])}], "
                     f"{t['a_only']} / {t['b_only']}, Holm p {fmt_p(t.get('p_holm', t['p_mcnemar']))}")
 
-        lines.append(f"| {label}: success difference [95 % CI], discordant pairs, p | | {test_cell(t2)} | {test_cell(t3)} |")
+        other = label.split(" vs ")[1]
+        lines.append(f"| {label}: success difference [95 % CI], pairs won by FOCUS only / {other} only, p | | "
+                     f"{test_cell(t2)} | {test_cell(t3)} |")
 
     def decision(d):
         if not d.get("tier_complete"):
@@ -1088,14 +1093,31 @@ def compare_command(args) -> int:
     from focus_drake.data import atomic_write_bytes
     from focus_drake.errors import one_line
 
+    base = "water" if args.domain == "water" else "primary"
     studies = {}
     for flag, path in (("--v2", args.v2), ("--v3", args.v3)):
-        try:
-            studies[flag] = json.loads(Path(path).read_text())
-            studies[flag]["table"], studies[flag]["tests"], studies[flag]["evaluated"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            print(f"online_study compare: {flag}: {path} is not a study.json of the report ({one_line(exc)})",
-                  file=sys.stderr)
+        problem = None
+        if not Path(path).is_file():
+            problem = "does not exist" if not Path(path).exists() else "is not a file"
+        else:
+            try:
+                d = json.loads(Path(path).read_text())
+            except (OSError, ValueError) as exc:
+                d, problem = None, f"is not JSON ({one_line(exc)})"
+            if problem is None and not isinstance(d, dict):
+                problem = "is not a study.json of the report (not a JSON object)"
+            elif problem is None:
+                for key in ("table", "tests", "evaluated"):
+                    if not isinstance(d.get(key), list) or (key == "evaluated" and not d[key]):
+                        problem = f"is not a study.json of the report (no list '{key}')"
+                        break
+                else:
+                    if not any(r.get("arm", "").startswith(base + "/") for r in d["table"] if isinstance(r, dict)):
+                        problem = (f"has no {args.domain} arms ('{base}/...'); is it the other domain's? "
+                                   f"(--domain {args.domain})")
+            studies[flag] = d
+        if problem:
+            print(f"online_study compare: {flag}: {path} {problem}", file=sys.stderr)
             return 2
     out = Path(args.out)
     if out.exists():

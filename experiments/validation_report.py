@@ -1,5 +1,6 @@
-"""Render a finished validation run's report with the current report code, from its
-results.json and config.json (no statistic is computed again), into a new file.
+"""Render a finished validation run's report again, with the current report code, into a new file.
+
+It reads the run's results.json and config.json; no statistic is computed again.
 
     python experiments/validation_report.py RUN_DIR --out FILE
 
@@ -22,7 +23,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from focus_drake.data import atomic_write_bytes
     from focus_drake.runs.validation.config import ValidationConfig
-    from focus_drake.runs.validation.report import format_report, recorded_verdict
+    from focus_drake.runs.validation.report import claim_words, format_report, recorded_verdict
 
     run, out = Path(args.run_dir), Path(args.out)
     for name in ("results.json", "config.json"):
@@ -32,11 +33,14 @@ def main(argv=None) -> int:
     if out.exists():
         print(f"validation_report: --out: {out} exists; give a new file (nothing is overwritten)", file=sys.stderr)
         return 2
+    if not out.parent.is_dir():
+        print(f"validation_report: --out: the folder {out.parent} does not exist", file=sys.stderr)
+        return 2
     results = json.loads((run / "results.json").read_text())
     results["claim_holds"] = recorded_verdict(results)
     config = ValidationConfig.from_file(run / "config.json")
     atomic_write_bytes(out, format_report(results, config).encode())
-    print(f"{out}: claim_holds {results['claim_holds']}")
+    print(f"{out}: claim {claim_words(results)}")
     return 0
 
 

@@ -328,6 +328,9 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     vs_all_data = next(r for r in rows if r.startswith("| FOCUS vs AllData: "))
     assert "| -0.01 [-0.06, 0.04], 1 / 2, Holm p 1 |" in vs_all_data and ", 90 / 0, Holm p " in vs_all_data
     assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--out", str(side)]) == 2
+    # the other domain's arms: refused, not a table of n/a
+    assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--domain", "water",
+                   "--out", str(tmp_path / "w.md")]) == 2 and not (tmp_path / "w.md").exists()
     assert s.main(["compare", "--v2", str(tmp_path / "none.json"), "--v3", str(out / "study.json"),
                    "--out", str(tmp_path / "x.md")]) == 2 and not (tmp_path / "x.md").exists()
     # A baseline as good as FOCUS: the claim does not hold (the rule itself, without figures).
