@@ -6,7 +6,7 @@ It reads the run's results.json and config.json; no statistic is computed again.
 
 For a run written before a report change: e.g. runs made with fewer baselines than the paper's
 (``methods: [focus, low_initial_error]``), whose report.txt said HOLDS; the claim is read again
-from what the run compared (``report.recorded_verdict``). FILE must not exist; the run folder is
+from what the run compared (``report.recorded_verdict``: its summary and ``diverged``). FILE must not exist; the run folder is
 not written.
 """
 

@@ -164,7 +164,7 @@ def test_a_baseline_that_diverges_is_recorded_and_the_others_are_still_compared(
     fewer = tmp_path / "fewer"
     fewer.mkdir()
     res = json.loads((run / "results.json").read_text())
-    res.pop("diverged"), res.pop("baselines_not_run")
+    res.pop("diverged")
     res["claim_holds"] = True  # as such a run recorded it before
     (fewer / "results.json").write_text(json.dumps(res))
     (fewer / "config.json").write_text((run / "config.json").read_text())
@@ -174,26 +174,29 @@ def test_a_baseline_that_diverges_is_recorded_and_the_others_are_still_compared(
 
 
 def test_the_claim_is_true_only_when_every_baseline_was_run_and_beaten():
-    from focus_drake.runs.validation.report import claim_words
-    from focus_drake.runs.validation.run import claim_verdict
+    from focus_drake.runs.validation.report import claim_verdict, claim_words, untested_baselines
 
     summary = {"focus": {"mean_error": 0.05}, "all_data": {"mean_error": 0.08},
                "low_initial_error": {"mean_error": 0.09}}
     strong = {"p_two_sided": 1e-6}
-    everything = ("focus", "all_data", "low_initial_error")
-    assert claim_verdict(summary, {"all_data": strong, "low_initial_error": strong}, everything, {}) is True
+    both = {"all_data": strong, "low_initial_error": strong}
+    assert claim_verdict(summary, both, {}) is True
     # a baseline not run, or diverged: held where tested, not tested as stated
-    assert claim_verdict(summary, {"low_initial_error": strong}, ("focus", "low_initial_error"), {}) is None
-    assert claim_verdict(summary, {"low_initial_error": strong}, everything, {"all_data": {}}) is None
-    # a failure against any compared baseline is a failure
-    assert claim_verdict(summary, {"low_initial_error": {"p_two_sided": 0.2}}, ("focus", "low_initial_error"),
-                         {}) is False
+    only_lie = {m: s for m, s in summary.items() if m != "all_data"}
+    assert claim_verdict(only_lie, {"low_initial_error": strong}, {}) is None
+    assert claim_verdict(only_lie, {"low_initial_error": strong}, {"all_data": {}}) is None
+    assert untested_baselines(only_lie, {"all_data": {}}) == {"all_data": "diverged"}
+    assert untested_baselines(only_lie, {}) == {"all_data": "not run"}
+    assert untested_baselines(summary, {}) == {}
+    # a failure against any compared baseline is a failure, whatever was left out
+    assert claim_verdict(only_lie, {"low_initial_error": {"p_two_sided": 0.2}}, {}) is False
     worse = {**summary, "low_initial_error": {"mean_error": 0.04}}
-    assert claim_verdict(worse, {"all_data": strong, "low_initial_error": strong}, everything, {}) is False
-    words = claim_words({"claim_holds": None, "focus_vs": {"low_initial_error": {}},
-                         "diverged": {"all_data": {}}, "baselines_not_run": []})
+    assert claim_verdict(worse, both, {}) is False
+    words = claim_words({"claim_holds": None, "methods": only_lie, "focus_vs": {"low_initial_error": {}},
+                         "diverged": {"all_data": {}}})
     assert words == ("NOT TESTED as stated: holds against low_initial_error; not compared with "
                      "all_data (diverged)")
-    assert claim_words({"claim_holds": None, "focus_vs": {"all_data": {}}, "diverged": {},
-                        "baselines_not_run": ["low_initial_error"]}).endswith("low_initial_error (not run)")
+    no_lie = {m: s for m, s in summary.items() if m != "low_initial_error"}
+    assert claim_words({"claim_holds": None, "methods": no_lie, "focus_vs": {"all_data": {}},
+                        "diverged": {}}).endswith("low_initial_error (not run)")
     assert claim_words({"claim_holds": False, "focus_vs": {}}) == "DOES NOT HOLD"

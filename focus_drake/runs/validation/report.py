@@ -18,24 +18,27 @@ def _unit_suffix(unit: str, brackets: bool = False) -> str:
 CLAIM = "FOCUS mean error below both baselines with two-sided Wilcoxon p < 1e-4"
 
 
-def claim_verdict(summary: dict, tests: dict, methods, diverged: dict):
+def untested_baselines(compared, diverged) -> dict:
+    """The paper's baselines (learning.losses.METHODS) left out of a comparison, each with why:
+    {baseline: "diverged" | "not run"}. ``compared``: the methods compared (a run's summary)."""
+    return {b: "diverged" if b in diverged else "not run"
+            for b in METHODS if b != "focus" and b not in compared}
+
+
+def claim_verdict(summary: dict, tests: dict, diverged: dict):
     """The claim over the baselines compared (``tests``): False if it fails against any of them;
-    otherwise True only if every baseline of the paper (learning.losses.METHODS) was run and
-    compared, else None (held where tested, but not tested as stated)."""
+    otherwise True only if every baseline of the paper was compared, else None (held where
+    tested, but not tested as stated)."""
     if not all(summary["focus"]["mean_error"] < summary[b]["mean_error"] and tests[b]["p_two_sided"] < 1e-4
                for b in tests):
         return False
-    missing = [b for b in METHODS if b != "focus" and (b not in methods or b in diverged)]
-    return None if missing else True
+    return None if untested_baselines(summary, diverged) else True
 
 
 def recorded_verdict(results: dict):
-    """claim_verdict of a finished run's results.json, from what it compared: also right for a
-    run written before "diverged" and "baselines_not_run" were recorded (its claim_holds said
-    True when it had been run without a baseline)."""
-    diverged = results.get("diverged", {})
-    return claim_verdict(results["methods"], results["focus_vs"], list(results["methods"]) + list(diverged),
-                         diverged)
+    """claim_verdict of a finished run's results.json. Also right for a run written before
+    "diverged" was recorded, whose claim_holds said True when it had been run without a baseline."""
+    return claim_verdict(results["methods"], results["focus_vs"], results.get("diverged", {}))
 
 
 def claim_words(results: dict) -> str:
@@ -43,13 +46,10 @@ def claim_words(results: dict) -> str:
     holds = results["claim_holds"]
     if holds is not None:
         return "HOLDS" if holds else "DOES NOT HOLD"
-    diverged = results.get("diverged", {})
-    not_run = results.get("baselines_not_run")
-    if not_run is None:  # a run from before it was recorded
-        not_run = [b for b in METHODS if b != "focus" and b not in results["methods"] and b not in diverged]
-    untested = [f"{b} (diverged)" for b in diverged] + [f"{b} (not run)" for b in not_run]
+    untested = untested_baselines(results["methods"], results.get("diverged", {}))
     tested = ", ".join(results["focus_vs"]) or "no baseline"
-    return f"NOT TESTED as stated: holds against {tested}; not compared with {', '.join(untested)}"
+    return (f"NOT TESTED as stated: holds against {tested}; not compared with "
+            + ", ".join(f"{b} ({why})" for b, why in untested.items()))
 
 
 def format_report(results: dict, config: ValidationConfig) -> str:
