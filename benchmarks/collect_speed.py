@@ -15,7 +15,7 @@ os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="source_rope")
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args()

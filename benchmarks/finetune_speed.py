@@ -78,7 +78,7 @@ def synthetic_episodes(n: int, seed: int = 0, points: int = 25, lengths=(30, 90)
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default="source_rope")
     p.add_argument("--iterations", default="0,19")
     p.add_argument("--episodes-per-iteration", type=int, default=10)

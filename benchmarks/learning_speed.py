@@ -70,7 +70,7 @@ def finetune_seconds(model, transitions, epochs: int, **overrides) -> tuple[floa
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--hidden", default=None, help="hidden sizes of the benchmarked model (default: library default)")
     p.add_argument("--compare", default="1024,1024",
                    help="a second model measured in the same run ('' for none; default 1024,1024)")

@@ -40,7 +40,7 @@ def rope_states(rng, n, domain):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--edges", type=int, default=8192, help="edges per timed call")
     parser.add_argument("--call-edges", type=int, default=480,
                         help="edges per call of the backend comparison's small calls (480: the "

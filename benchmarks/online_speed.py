@@ -108,7 +108,7 @@ def measure(args, workers: int, tmp: Path) -> dict:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default="source_rope",
                    help="pre-trained dynamics checkpoint or shipped name (default source_rope)")
     p.add_argument("--scenario", default="target_rope_bay2")

@@ -50,7 +50,7 @@ class TimedKinematics:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--pair", choices=sorted(P.PAIRS), default="focus_it7")
     parser.add_argument("--no-mde", action="store_true", help="plan without the MDE")
     parser.add_argument("--goals", type=int, default=12, help="number of tasks (default 12)")

@@ -103,7 +103,7 @@ def apply_pair(args) -> dict:
 
 
 def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default=None,
                         help="dynamics checkpoint or shipped model name (default source_rope)")
     parser.add_argument("--mde", type=Path, default=None, help="MDE checkpoint")

@@ -82,7 +82,7 @@ def parse_spec(text: str) -> tuple[str, dict]:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default="source_rope")
     parser.add_argument("--scenario", default="target_rope")
     parser.add_argument("--tasks", type=int, default=12)

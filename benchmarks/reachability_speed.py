@@ -64,7 +64,7 @@ def _time_alternating(solvers, batches, disagreements):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batches", default="16,64,1024",
                         help="comma-separated planner-sized batch sizes (default 16,64,1024)")
     parser.add_argument("--calls", type=int, default=200,

@@ -17,7 +17,7 @@ os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="source_rope")
     p.add_argument("--actions", type=int, default=60)
     p.add_argument("--seed", type=int, default=0)

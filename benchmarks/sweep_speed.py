@@ -68,7 +68,7 @@ def make_model(root: Path) -> Path:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", default="0-1")
     p.add_argument("--methods", default="focus,all_data_no_mde")
     args = p.parse_args()

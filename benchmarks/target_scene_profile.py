@@ -87,7 +87,7 @@ def _per_call_us(f, n):
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="target_rope_bay2")
     p.add_argument("--actions", type=int, default=12)
     p.add_argument("--seed", type=int, default=0)

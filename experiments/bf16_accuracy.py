@@ -197,7 +197,7 @@ def model_speed(dyn, mde, tr, seconds=1.5) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, required=True, help="held-out target_rope_soft dataset")
     p.add_argument("--out", type=Path, required=True, help="JSON to write")
     p.add_argument("--pairs", nargs="+", default=sorted(PAIRS), choices=sorted(PAIRS))

@@ -21,7 +21,7 @@ import numpy as np
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, nargs="+", help="source dataset folder(s)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--hidden", nargs="+", default=["512,512", "1024,1024"])

@@ -46,7 +46,7 @@ PARAMETER_SETS = [  # (bending stiffness N m / rad, joint damping N m s / rad, f
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--transitions", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(REPO / "runs" / "dynamics_gap.json"))

@@ -378,7 +378,7 @@ def table(rows: dict, unit: str) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pool", nargs="+", required=True, help="training pool folder(s)")
     p.add_argument("--val", required=True, help="validation-seed folder (selection, calibration)")
     p.add_argument("--test", required=True, help="test-seed folder (reported, never trained or selected on)")

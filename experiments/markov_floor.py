@@ -260,8 +260,7 @@ HEADLINES = ("settle_end_speed_p90", "hidden_velocity_effect_mean", "hidden_velo
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                epilog="See the module docstring for what is measured.")
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", required=True, help="scenario name or YAML path (rope scenes)")
     p.add_argument("--transitions", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)

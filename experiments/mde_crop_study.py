@@ -120,7 +120,7 @@ def time_calls(mde, batch, repeats: int) -> float:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", help="target dataset folder (focus-drake collect)")
     p.add_argument("--model", default="source_rope", help="dynamics checkpoint or shipped name")
     p.add_argument("--scenario", default="target_rope", help="scene whose voxels the MDE sees")

@@ -162,7 +162,7 @@ def probe_method(folder: Path, env, problem) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="target_rope_bay2", help="the new scenario (stage final)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--stage", choices=STAGE_NAMES, default="final")

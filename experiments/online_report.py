@@ -328,7 +328,7 @@ def markdown(root, runs, eval_table, online_table, test_rows, mde_rows, timing_r
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--root", required=True, help="a focus-drake sweep folder")
     p.add_argument("--out", required=True, help="output folder for report.md, results.json and figures")
     p.add_argument("--title", default=None)

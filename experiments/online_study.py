@@ -1133,7 +1133,7 @@ def compare_command(args) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="verb", required=True)
     r = sub.add_parser("run", help="run (or resume) the study's runs in the pre-registered order")
     r.add_argument("--study", choices=("v2", "v3"), required=True,

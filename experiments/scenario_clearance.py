@@ -34,7 +34,7 @@ PATHS_DIR = REPO / "experiments" / "clearance_paths"
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="target_rope_bay2", help="rope scenario with a robot (default target_rope_bay2)")
     p.add_argument("--paths", default=None, help="witness-path YAML (default experiments/clearance_paths/<scenario>.yaml)")
     p.add_argument("--tasks", default=None, help="comma-separated task names (default: all)")

@@ -25,7 +25,7 @@ os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="dataset folder of the target scene")
     p.add_argument("--model", default="source_rope", help="dynamics checkpoint or shipped name (default source_rope)")
     p.add_argument("--json", default=None, help="also write the figures here")

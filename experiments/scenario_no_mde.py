@@ -29,7 +29,7 @@ os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="target_rope_bay2", help="scenario with tasks (default target_rope_bay2)")
     p.add_argument("--model", default="source_rope", help="dynamics checkpoint or shipped name (default source_rope)")
     p.add_argument("--episodes-per-task", type=int, default=2, help="episodes of every task (default 2)")

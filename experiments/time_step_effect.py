@@ -49,7 +49,7 @@ def copy_state(src, dst, perturbation=0.0):
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="target_rope_bay2")
     p.add_argument("--time-step", type=float, default=0.02)
     p.add_argument("--actions", type=int, default=25)

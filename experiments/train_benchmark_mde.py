@@ -25,7 +25,7 @@ from focus_drake.threads import use_thread_policy
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default="source_rope", help="dynamics checkpoint or shipped name")
     p.add_argument("--data", required=True, help="target dataset folder (focus-drake collect)")
     p.add_argument("--scenario", default="target_rope_soft", help="scene whose voxels the MDE sees")

@@ -45,7 +45,7 @@ def main(argv=None) -> dict:
     from focus_drake.runs.online.finetune import _crop_spec, _scene_grid, mde_labels
     from focus_drake.threads import use_thread_policy
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default="source_rope", help="dynamics checkpoint or shipped name")
     p.add_argument("--scenario", default="target_rope_soft", help="the scene of the data and voxels")
     p.add_argument("--data", required=True, help="training dataset folder (focus-drake collect)")

@@ -105,7 +105,7 @@ def figure(rows: list, labels: list, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="finished validation run folders")
     p.add_argument("--per-epoch-into", nargs="*", default=None,
                    help="for each run, a folder to write its per_epoch.json into (same order)")

@@ -105,3 +105,35 @@ def test_every_flag_says_what_it_does_and_its_default():
                     and "required" not in text:
                 missing.append(f"{flag}: no default")
     assert not missing, missing
+
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPTS = sorted(p for d in ("experiments", "benchmarks") for p in (ROOT / d).glob("*.py")
+                 if "ArgumentParser(" in p.read_text())
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_a_scripts_help_shows_its_whole_docstring(script):
+    """The scripts' docstrings are their manuals (commands, what is measured, where results go):
+    --help shows all of it, laid out as written, not its first line cut mid-sentence."""
+    import ast
+
+    tree = ast.parse(script.read_text())
+    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
+             and getattr(n.func, "attr", getattr(n.func, "id", None)) == "ArgumentParser"]
+    assert calls, f"{script.name}: no ArgumentParser call"
+    for call in calls:
+        kw = {k.arg: k.value for k in call.keywords}
+        assert isinstance(kw.get("description"), ast.Name) and kw["description"].id == "__doc__", \
+            f"{script.name}: description is not the whole __doc__"
+        assert getattr(kw.get("formatter_class"), "attr", None) == "RawDescriptionHelpFormatter", \
+            f"{script.name}: --help would re-wrap the docstring"
+
+
+def test_the_online_study_help_shows_both_studies_commands():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, str(ROOT / "experiments" / "online_study.py"), "--help"],
+                         capture_output=True, text=True, check=True).stdout
+    assert "**v3** (issue 26" in out and "--heldout-rope docs/results/online_rope_v3/heldout_bay2_seed2" in out
