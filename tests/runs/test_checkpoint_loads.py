@@ -290,6 +290,32 @@ def test_a_run_refuses_a_given_model_of_another_domain(files, tmp_path):
     assert recorded["gamma"] == ROPE.gamma and run.pretrained.domain.name == "rope"
 
 
+def test_a_resume_refuses_a_pre_trained_model_other_than_the_run_s(files, tmp_path):
+    """A resumed run is held to the pre-trained model it started from (config.json's
+    pretrained_fingerprint), whether the model is handed in (pretrained=) or its checkpoint file
+    was replaced since: same domain and shapes with other weights is refused in one line, and
+    nothing in the folder changes."""
+    from focus_drake.runs.online.config import OnlineConfig, RunError
+    from focus_drake.runs.online.loop import OnlineRun
+
+    model, _ = files
+    cfg = OnlineConfig(scenario="source_rope", pretrained=str(model), iterations=1)
+    run_dir = tmp_path / "run"
+    OnlineRun(run_dir, cfg)
+    before = (run_dir / "config.json").read_bytes()
+    other = load_dynamics(model, ROPE)
+    with torch.no_grad():
+        next(other.parameters()).add_(0.01)  # a fine-tune step away: same domain and shapes
+    with pytest.raises(RunError, match=r"config.json: field 'pretrained_fingerprint': the run started from the "
+                                       r"pre-trained model [0-9a-f]{12}, but the one given .* is [0-9a-f]{12}"):
+        OnlineRun(run_dir, resume=True, pretrained=other)
+    assert OnlineRun(run_dir, resume=True, pretrained=load_dynamics(model, ROPE)).pretrained is not None
+    save_dynamics(other, model, metadata={"note": "x"})  # the checkpoint file replaced since
+    with pytest.raises(RunError, match="pretrained_fingerprint"):
+        OnlineRun(run_dir, resume=True)
+    assert (run_dir / "config.json").read_bytes() == before
+
+
 def test_evaluate_reads_each_iteration_s_models_once(files, reads, monkeypatch, tmp_path):
     """evaluate: each fine-tuned iteration's checkpoints read once, for all of its episodes
     (the check reads none; the episodes themselves are stubbed)."""

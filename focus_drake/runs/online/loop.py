@@ -21,6 +21,7 @@ from focus_drake.data import (
 )
 from focus_drake.runs.stats import finite_mean
 from focus_drake.learning.precision import precision_record
+from focus_drake.learning.pairing import dynamics_fingerprint
 from focus_drake.locks import FolderLock
 from focus_drake.runs.online.config import OnlineConfig, RunError, default_pretrained_for
 from focus_drake.runs.online.episode import online_episode, planning_problem
@@ -107,9 +108,13 @@ class OnlineRun:
             if not config.pretrained:
                 config = OnlineConfig(**{**asdict(config), "pretrained": default_pretrained_for(config.scenario)})
             self.config = config.validate()
+            if self.pretrained is None:
+                self.pretrained = load_pretrained(self.config)
             thresholds = run_thresholds(self.config, self.pretrained)
             self.run_dir.mkdir(parents=True, exist_ok=True)
+            # the fingerprint: a resume checks that its pre-trained model is this one (check_run_folder)
             atomic_write_json(cfg_path, {"config": asdict(self.config), "thresholds": thresholds,
+                                         "pretrained_fingerprint": dynamics_fingerprint(self.pretrained),
                                          "inference": precision_record(self.config.inference_precision),
                                          "versions": package_versions()})
         self.config.validate()

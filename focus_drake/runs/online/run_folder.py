@@ -210,7 +210,8 @@ def check_run_folder(run_dir, cfg: OnlineConfig, pretrained) -> None:
     """Before resuming: every record readable and each recorded episode's trajectory there
     (:func:`check_run_records`), every episode file of the
     run's scenario and seed, and every dynamics checkpoint in models/ of the domain and shapes
-    of ``pretrained``, the run's pre-trained model (RunError naming the file and the field)."""
+    of ``pretrained``, the run's pre-trained model, which must be the one the run started from
+    (config.json's ``pretrained_fingerprint``) (RunError naming the file and the field)."""
     from focus_drake.data import list_trajectories
     from focus_drake.checks.integrity import (fingerprint_mismatch, read_fingerprint,
                                        scenario_fingerprint)
@@ -226,6 +227,14 @@ def check_run_folder(run_dir, cfg: OnlineConfig, pretrained) -> None:
             err = fingerprint_mismatch(path, fp, expected, f"the run's config (scenario {cfg.scenario}, seed {cfg.seed})")
             if err is not None:
                 raise RunError(str(err))
+    from focus_drake.learning.pairing import dynamics_fingerprint, short
+
+    recorded = load_json((run_dir / "config.json").read_text()).get("pretrained_fingerprint")
+    given = dynamics_fingerprint(pretrained)
+    if recorded is not None and recorded != given:  # (runs started before it was recorded: None)
+        raise RunError(f"{run_dir / 'config.json'}: field 'pretrained_fingerprint': the run started from the "
+                       f"pre-trained model {short(recorded)}, but the one given ({cfg.pretrained}) is {short(given)}; "
+                       f"resume with the run's own model (restore the file, or start a new run)")
     reference = {"domain": pretrained.domain.name, "shapes": pretrained.shapes}
     ref_shapes = reference["shapes"]
     for path in sorted((run_dir / "models").glob("dynamics_*.pt")):
