@@ -875,6 +875,32 @@ def v3_run_tables(runs: dict, complete: set) -> dict:
     return out
 
 
+def v3_seed_rows(runs: dict, complete: set) -> list[dict]:
+    """Per complete run (arm, seed; descriptive): evaluation success after each evaluated
+    iteration, the examples the fine-tunes left out and the steps they skipped (the study's fix,
+    summed over iterations), and the last model's held-out one-step error."""
+    rows = []
+    last = V3_EVAL_ITERATIONS[-1]
+    for (tier, method, seed), d in sorted(runs.items()):
+        arm = f"{tier}/{method}"
+        if (arm, seed) not in complete:
+            continue
+        success = defaultdict(list)
+        for r in d["evaluation"]:
+            if int(r["iteration"]) in V3_EVAL_ITERATIONS and int(r["eval_episode"]) < V3_EVAL_EPISODES:
+                success[int(r["iteration"])].append(bool(r["success"]))
+        budgets = [rec.get("dynamics_budget") or {} for rec in d["iterations"]]
+        held = next((row for row in (d.get("heldout") or {}).get("rows", []) if int(row["iteration"]) == last), {})
+        rows.append({"arm": arm, "seed": seed,
+                     "success": {it: float(np.mean(success[it])) for it in V3_EVAL_ITERATIONS},
+                     "nonfinite_dropped": sum(int(b.get("nonfinite_examples_dropped", 0)) for b in budgets),
+                     "nonfinite_skipped": sum(int(b.get("nonfinite_steps_skipped", 0)) for b in budgets),
+                     "first_iteration_with_a_drop": next((int(rec["iteration"]) for rec, b in zip(d["iterations"], budgets)
+                                                          if b.get("nonfinite_examples_dropped") or b.get("nonfinite_steps_skipped")), None),
+                     "heldout_free_last": held.get("free_mean"), "heldout_contact_last": held.get("contact_mean")})
+    return rows
+
+
 def plot_v3_series(rows: list[dict], keys, path: Path, title: str) -> None:
     """One panel per (key, label): the mean over seeds against iteration, with its CI band."""
     import matplotlib
@@ -996,6 +1022,19 @@ def report_v3(args) -> int:
                   "| arm | iteration | seeds | free space [95 % CI] | contact [95 % CI] |", "| --- | --- | --- | --- | --- |"]
         for r in series["heldout"]:
             lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {_ci(r, 'free_mean', 3)} | {_ci(r, 'contact_mean', 3)} |")
+    seed_rows = v3_seed_rows(runs, complete)
+    lines += ["", "## Per seed (descriptive)", "",
+              f"Evaluation success after each evaluated iteration; the examples the fine-tunes left out of a step and "
+              f"the steps they skipped because a rollout diverged (summed over the run's iterations; from which "
+              f"iteration); the held-out one-step error ({unit}) of the model after iteration {last}.", "",
+              "| arm | seed | " + " | ".join(f"success after {it}" for it in its)
+              + " | diverged examples / skipped steps (from iteration) | held-out free / contact |",
+              "| --- | --- | " + " | ".join("---" for _ in its) + " | --- | --- |"]
+    for r in seed_rows:
+        since = "" if r["first_iteration_with_a_drop"] is None else f" (from {r['first_iteration_with_a_drop']})"
+        lines.append(f"| {r['arm']} | {r['seed']} | " + " | ".join(fmt(r["success"][it]) for it in its)
+                     + f" | {r['nonfinite_dropped']} / {r['nonfinite_skipped']}{since} | "
+                     f"{fmt(r['heldout_free_last'], 3)} / {fmt(r['heldout_contact_last'], 3)} |")
     lines += ["", "## The evaluation planners' trees (descriptive)", "",
               "| arm | iteration | plans | tree size median / p90 | not progressing | time limit | extension limit | goal reached (in the model) |",
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -1018,7 +1057,7 @@ def report_v3(args) -> int:
     atomic_write_bytes(out / "study.md", text.encode())
     atomic_write_bytes(out / "study.json", json.dumps(
         {"study": "v3", "domain": domain, "evaluated": its, "arms": seeds_of, "not_counted": missing, "table": table,
-         "tests": tests, "series": series, "all_data_episodes_with_a_path_at_last": never,
+         "tests": tests, "series": series, "per_seed": seed_rows, "all_data_episodes_with_a_path_at_last": never,
          "tier_complete": tier_complete, "decision_holds": holds},
         indent=1, default=float).encode())
     print(text)
