@@ -895,7 +895,7 @@ def v3_seed_rows(runs: dict, complete: set) -> list[dict]:
                      "success": {it: float(np.mean(success[it])) for it in V3_EVAL_ITERATIONS},
                      "nonfinite_dropped": sum(int(b.get("nonfinite_examples_dropped", 0)) for b in budgets),
                      "nonfinite_skipped": sum(int(b.get("nonfinite_steps_skipped", 0)) for b in budgets),
-                     "first_iteration_with_a_drop": next((int(rec["iteration"]) for rec, b in zip(d["iterations"], budgets)
+                     "first_iteration_left_out_or_skipped": next((int(rec["iteration"]) for rec, b in zip(d["iterations"], budgets)
                                                           if b.get("nonfinite_examples_dropped") or b.get("nonfinite_steps_skipped")), None),
                      "heldout_free_last": held.get("free_mean"), "heldout_contact_last": held.get("contact_mean")})
     return rows
@@ -1025,13 +1025,13 @@ def report_v3(args) -> int:
     seed_rows = v3_seed_rows(runs, complete)
     lines += ["", "## Per seed (descriptive)", "",
               f"Evaluation success after each evaluated iteration; the examples the fine-tunes left out of a step and "
-              f"the steps they skipped because a rollout diverged (summed over the run's iterations; from which "
-              f"iteration); the held-out one-step error ({unit}) of the model after iteration {last}.", "",
+              f"the steps they skipped because a rollout diverged (summed over the run's iterations; in brackets the "
+              f"first fine-tune with either); the held-out one-step error ({unit}) of the model after iteration {last}.", "",
               "| arm | seed | " + " | ".join(f"success after {it}" for it in its)
-              + " | diverged examples / skipped steps (from iteration) | held-out free / contact |",
+              + " | diverged examples / skipped steps (first fine-tune with either) | held-out free / contact |",
               "| --- | --- | " + " | ".join("---" for _ in its) + " | --- | --- |"]
     for r in seed_rows:
-        since = "" if r["first_iteration_with_a_drop"] is None else f" (from {r['first_iteration_with_a_drop']})"
+        since = "" if r["first_iteration_left_out_or_skipped"] is None else f" (from {r['first_iteration_left_out_or_skipped']})"
         lines.append(f"| {r['arm']} | {r['seed']} | " + " | ".join(fmt(r["success"][it]) for it in its)
                      + f" | {r['nonfinite_dropped']} / {r['nonfinite_skipped']}{since} | "
                      f"{fmt(r['heldout_free_last'], 3)} / {fmt(r['heldout_contact_last'], 3)} |")

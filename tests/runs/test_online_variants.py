@@ -315,7 +315,7 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     # per seed: success after each evaluated iteration, the fix's counts (from which iteration), held-out error
     no_mde = next(r for r in res["per_seed"] if r["arm"] == "primary/all_data_no_mde" and r["seed"] == 200)
     assert no_mde["success"] == {"0": 0.5, "6": 0.5, "13": 0.5, "19": 0.5}  # e < 12 of 24 (JSON keys)
-    assert (no_mde["nonfinite_dropped"], no_mde["nonfinite_skipped"], no_mde["first_iteration_with_a_drop"]) == (8, 6, 19)
+    assert (no_mde["nonfinite_dropped"], no_mde["nonfinite_skipped"], no_mde["first_iteration_left_out_or_skipped"]) == (8, 6, 19)
     assert "| primary/all_data_no_mde | 200 | 0.50 | 0.50 | 0.50 | 0.50 | 8 / 6 (from 19) | 0.031 / 0.300 |" in text
     assert "| primary/focus | 204 | 0.25 | 0.25 | 0.25 | 1.00 | 0 / 0 | 0.031 / 0.300 |" in text
     for name in ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png"):
