@@ -901,6 +901,38 @@ def v3_seed_rows(runs: dict, complete: set) -> list[dict]:
     return rows
 
 
+def plot_v3_seeds(seed_rows: list[dict], base: str, path: Path, title: str) -> None:
+    """One panel per method of the base tier: each seed's evaluation success against the evaluated
+    iteration (descriptive: where a mean hides seeds that differ)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(METHODS), figsize=(4.3 * len(METHODS), 3.4), sharey=True)
+    for ax, method in zip(np.atleast_1d(axes), METHODS):
+        ends = defaultdict(list)  # seeds ending at the same success share one label
+        its = list(V3_EVAL_ITERATIONS)
+        for r in (r for r in seed_rows if r["arm"] == f"{base}/{method}"):
+            ax.plot(its, [r["success"][it] for it in its], marker="o", ms=3, color=METHOD_COLORS.get(method), alpha=0.8)
+            ends[round(r["success"][its[-1]], 4)].append(str(r["seed"]))
+        for y, seeds in ends.items():
+            ax.annotate(", ".join(seeds), (its[-1], y), xytext=(4, 0), textcoords="offset points", fontsize=7, va="center")
+        ax.set_title(COMPARE_NAMES.get(method, method), fontsize=9)
+        ax.set_xticks(its)
+        ax.set_xlim(its[0] - 1, its[-1] + 5)
+        ax.set_xlabel("online iteration (labels: seeds)")
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].set_ylabel("evaluation success (24 episodes)")
+    fig.suptitle(title + ": evaluation success per seed", fontsize=10)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
 def plot_v3_series(rows: list[dict], keys, path: Path, title: str) -> None:
     """One panel per (key, label): the mean over seeds against iteration, with its CI band."""
     import matplotlib
@@ -1023,6 +1055,8 @@ def report_v3(args) -> int:
         for r in series["heldout"]:
             lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {_ci(r, 'free_mean', 3)} | {_ci(r, 'contact_mean', 3)} |")
     seed_rows = v3_seed_rows(runs, complete)
+    if seed_rows:
+        plot_v3_seeds(seed_rows, base, out / "per_seed_success.png", title)
     lines += ["", "## Per seed (descriptive)", "",
               f"Evaluation success after each evaluated iteration; the examples the fine-tunes left out of a step and "
               f"the steps they skipped because a rollout diverged (summed over the run's iterations; in brackets the "

@@ -318,7 +318,8 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     assert (no_mde["nonfinite_dropped"], no_mde["nonfinite_skipped"], no_mde["first_iteration_left_out_or_skipped"]) == (8, 6, 19)
     assert "| primary/all_data_no_mde | 200 | 0.50 | 0.50 | 0.50 | 0.50 | 8 / 6 (from 19) | 0.031 / 0.300 |" in text
     assert "| primary/focus | 204 | 0.25 | 0.25 | 0.25 | 1.00 | 0 / 0 | 0.031 / 0.300 |" in text
-    for name in ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png"):
+    for name in ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png",
+                 "per_seed_success.png"):
         assert (out / name).stat().st_size > 10_000, name
     # compare: beside the committed v2 rope study (read from this checkout's docs/results)
     v2 = Path(__file__).resolve().parents[2] / "docs" / "results" / "online_rope_v2" / "study.json"
