@@ -384,3 +384,48 @@ def test_a_failed_v3_run_is_one_line_in_the_log_and_the_study_goes_on(tmp_path, 
     entries = [json.loads(x) for x in log.read_text().splitlines()]
     assert entries[0]["failed"] == error and "finished" not in entries[0]
     assert entries[1]["seconds"] == 60.0 and "failed" not in entries[1]
+
+
+def test_v3_water_report_and_comparison_with_v2(tmp_path):
+    """The water tier's report from digests: its own primary pair and decision (no "AllData
+    never finds paths", a rope reading), its figures, and the side-by-side table with the
+    committed v2 water study."""
+    import json
+
+    s = _study()
+    success = {"focus": lambda it, e: e < 12, "all_data": lambda it, e: e < 12,
+               "all_data_no_mde": lambda it, e: e < 6}
+    for seed in s.V3_SEEDS:
+        for method in s.METHODS:
+            s.write_digest(s.v3_digest_path(tmp_path, "water", method, seed),
+                           _synthetic_digest("water", method, seed, success[method]))
+    out = tmp_path / "water_report"
+    assert s.main(["report", "--study", "v3", "--digests", str(tmp_path), "--domain", "water", "--out", str(out)]) == 0
+    res = json.loads((out / "study.json").read_text())
+    assert res["domain"] == "water" and sorted(res["arms"]) == ["water/all_data", "water/all_data_no_mde", "water/focus"]
+    prim = {t["comparison"]: t for t in res["tests"] if t["primary"]}
+    assert set(prim) == {"FOCUS vs AllData", "FOCUS vs AllDataNoMDE"}
+    assert (prim["FOCUS vs AllData"]["a_only"], prim["FOCUS vs AllData"]["b_only"]) == (0, 0)
+    assert prim["FOCUS vs AllDataNoMDE"]["a_only"] == 30 and prim["FOCUS vs AllDataNoMDE"]["b_only"] == 0
+    # FOCUS ties AllData: the claim does not hold in this domain
+    assert res["tier_complete"] and res["decision_holds"] is False
+    assert res["all_data_episodes_with_a_path_at_last"] is None
+    text = (out / "study.md").read_text()
+    assert "online study v3, water (target_watering)" in text and "AllData never finds paths" not in text
+    assert "on the complete water tier" in text and "the paper's claim **does not hold** here" in text
+    assert "| water/all_data_no_mde | 200 | 0.25 | 0.25 | 0.25 | 0.25 | 8 / 6 (from 19) |" in text
+    for name in ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png",
+                 "per_seed_success.png"):
+        assert (out / name).stat().st_size > 10_000, name
+    v2 = Path(__file__).resolve().parents[2] / "docs" / "results" / "online_water_v2" / "study.json"
+    side = tmp_path / "water_v2_v3.md"
+    assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--domain", "water",
+                   "--out", str(side)]) == 0
+    rows = side.read_text().splitlines()
+    assert rows[0] == "# The v2 and v3 online studies side by side (water)"
+    no_mde = next(r for r in rows if r.startswith("| success | AllDataNoMDE |"))
+    assert no_mde.startswith("| success | AllDataNoMDE | 0.57 [") and "| 0.25 [" in no_mde  # v2's, then v3's 6 of 24
+    assert "| pre-registered decision | | does not hold | does not hold |" in rows
+    # the rope's study.json is not the water's
+    assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--domain", "rope",
+                   "--out", str(tmp_path / "x.md")]) == 2 and not (tmp_path / "x.md").exists()
