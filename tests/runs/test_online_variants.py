@@ -273,6 +273,19 @@ def _synthetic_digest(tier, method, seed, success):
             "episodes": episodes, "evaluation": evaluation, "heldout": heldout}
 
 
+V3_FIGURES = ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png",
+              "per_seed_success.png")
+COMMITTED_RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"  # this checkout's
+
+
+def _write_tier(s, root, tier, success):
+    """Hand-made digests of every seed and method of ``tier`` under ``root`` (success: per method)."""
+    for seed in s.V3_SEEDS:
+        for method in s.METHODS:
+            s.write_digest(s.v3_digest_path(root, tier, method, seed),
+                           _synthetic_digest(tier, method, seed, success[method]))
+
+
 def test_v3_report_applies_the_preregistered_decision(tmp_path):
     """The v3 report from digests: the primary pair after iteration 19 with exact McNemar and
     Holm, the decision only on the complete tier, "AllData never finds paths" as pre-registered,
@@ -282,10 +295,7 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     s = _study()
     success = {"focus": lambda it, e: it == 19 or e < 6, "all_data": lambda it, e: e < 6,
                "all_data_no_mde": lambda it, e: e < 12}
-    for seed in s.V3_SEEDS:
-        for method in s.METHODS:
-            s.write_digest(s.v3_digest_path(tmp_path, "primary", method, seed),
-                           _synthetic_digest("primary", method, seed, success[method]))
+    _write_tier(s, tmp_path, "primary", success)
     out = tmp_path / "report"
     assert s.main(["report", "--study", "v3", "--digests", str(tmp_path), "--out", str(out)]) == 0
     res = json.loads((out / "study.json").read_text())
@@ -318,11 +328,10 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     assert (no_mde["nonfinite_dropped"], no_mde["nonfinite_skipped"], no_mde["first_iteration_left_out_or_skipped"]) == (8, 6, 19)
     assert "| primary/all_data_no_mde | 200 | 0.50 | 0.50 | 0.50 | 0.50 | 8 / 6 (from 19) | 0.031 / 0.300 |" in text
     assert "| primary/focus | 204 | 0.25 | 0.25 | 0.25 | 1.00 | 0 / 0 | 0.031 / 0.300 |" in text
-    for name in ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png",
-                 "per_seed_success.png"):
+    for name in V3_FIGURES:
         assert (out / name).stat().st_size > 10_000, name
     # compare: beside the committed v2 rope study (read from this checkout's docs/results)
-    v2 = Path(__file__).resolve().parents[2] / "docs" / "results" / "online_rope_v2" / "study.json"
+    v2 = COMMITTED_RESULTS / "online_rope_v2" / "study.json"
     side = tmp_path / "v2_v3.md"
     assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--out", str(side)]) == 0
     rows = side.read_text().splitlines()
@@ -395,10 +404,7 @@ def test_v3_water_report_and_comparison_with_v2(tmp_path):
     s = _study()
     success = {"focus": lambda it, e: e < 12, "all_data": lambda it, e: e < 12,
                "all_data_no_mde": lambda it, e: e < 6}
-    for seed in s.V3_SEEDS:
-        for method in s.METHODS:
-            s.write_digest(s.v3_digest_path(tmp_path, "water", method, seed),
-                           _synthetic_digest("water", method, seed, success[method]))
+    _write_tier(s, tmp_path, "water", success)
     out = tmp_path / "water_report"
     assert s.main(["report", "--study", "v3", "--digests", str(tmp_path), "--domain", "water", "--out", str(out)]) == 0
     res = json.loads((out / "study.json").read_text())
@@ -414,10 +420,9 @@ def test_v3_water_report_and_comparison_with_v2(tmp_path):
     assert "online study v3, water (target_watering)" in text and "AllData never finds paths" not in text
     assert "on the complete water tier" in text and "the paper's claim **does not hold** here" in text
     assert "| water/all_data_no_mde | 200 | 0.25 | 0.25 | 0.25 | 0.25 | 8 / 6 (from 19) |" in text
-    for name in ("fig4_evaluation.png", "fig4_vs_data.png", "heldout_error.png", "mde_and_data.png",
-                 "per_seed_success.png"):
+    for name in V3_FIGURES:
         assert (out / name).stat().st_size > 10_000, name
-    v2 = Path(__file__).resolve().parents[2] / "docs" / "results" / "online_water_v2" / "study.json"
+    v2 = COMMITTED_RESULTS / "online_water_v2" / "study.json"
     side = tmp_path / "water_v2_v3.md"
     assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--domain", "water",
                    "--out", str(side)]) == 0
