@@ -875,20 +875,19 @@ def v3_run_tables(runs: dict, complete: set) -> dict:
     return out
 
 
-def v3_seed_rows(runs: dict, complete: set) -> list[dict]:
-    """Per complete run (arm, seed; descriptive): evaluation success after each evaluated
-    iteration, the examples the fine-tunes left out and the steps they skipped (the study's fix,
-    summed over iterations), and the last model's held-out one-step error."""
+def v3_seed_rows(runs: dict, arms: dict) -> list[dict]:
+    """Per complete run (``arms``' seeds; descriptive): evaluation success after each evaluated
+    iteration (the rows the tests count), the examples the fine-tunes left out and the steps they
+    skipped (the study's fix, summed over iterations), and the last model's held-out error."""
     rows = []
     last = V3_EVAL_ITERATIONS[-1]
     for (tier, method, seed), d in sorted(runs.items()):
         arm = f"{tier}/{method}"
-        if (arm, seed) not in complete:
+        if seed not in arms.get(arm, {}):
             continue
         success = defaultdict(list)
-        for r in d["evaluation"]:
-            if int(r["iteration"]) in V3_EVAL_ITERATIONS and int(r["eval_episode"]) < V3_EVAL_EPISODES:
-                success[int(r["iteration"])].append(bool(r["success"]))
+        for (it, _), r in arms[arm][seed].items():
+            success[it].append(bool(r["success"]))
         budgets = [rec.get("dynamics_budget") or {} for rec in d["iterations"]]
         held = next((row for row in (d.get("heldout") or {}).get("rows", []) if int(row["iteration"]) == last), {})
         rows.append({"arm": arm, "seed": seed,
@@ -1054,7 +1053,7 @@ def report_v3(args) -> int:
                   "| arm | iteration | seeds | free space [95 % CI] | contact [95 % CI] |", "| --- | --- | --- | --- | --- |"]
         for r in series["heldout"]:
             lines.append(f"| {r['arm']} | {r['iteration']} | {r['seeds']} | {_ci(r, 'free_mean', 3)} | {_ci(r, 'contact_mean', 3)} |")
-    seed_rows = v3_seed_rows(runs, complete)
+    seed_rows = v3_seed_rows(runs, arms)
     if seed_rows:
         plot_v3_seeds(seed_rows, base, out / "per_seed_success.png", title)
     lines += ["", "## Per seed (descriptive)", "",

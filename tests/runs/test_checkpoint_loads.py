@@ -313,7 +313,15 @@ def test_a_resume_refuses_a_pre_trained_model_other_than_the_run_s(files, tmp_pa
     save_dynamics(other, model, metadata={"note": "x"})  # the checkpoint file replaced since
     with pytest.raises(RunError, match="pretrained_fingerprint"):
         OnlineRun(run_dir, resume=True)
+    # ... also when the resume would extend the run: refused before config.json is rewritten
+    with pytest.raises(RunError, match="pretrained_fingerprint"):
+        OnlineRun(run_dir, OnlineConfig(scenario="source_rope", pretrained=str(model), iterations=2), resume=True)
     assert (run_dir / "config.json").read_bytes() == before
+    record = json.loads(before)
+    record["pretrained_fingerprint"] = 123  # hand-edited: one line, not a traceback
+    (run_dir / "config.json").write_text(json.dumps(record))
+    with pytest.raises(RunError, match=r"config.json: field 'pretrained_fingerprint' is 123, not a 'sha256:\.\.\.' "):
+        OnlineRun(run_dir, resume=True)
 
 
 def test_evaluate_reads_each_iteration_s_models_once(files, reads, monkeypatch, tmp_path):

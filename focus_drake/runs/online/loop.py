@@ -98,8 +98,12 @@ class OnlineRun:
                 if differs:
                     raise RunError(f"{cfg_path}: the run was started with other settings: asked for "
                                    f"{differs}; only a larger 'iterations' can extend a run")
-                if config.iterations > self.config.iterations:
-                    self._extend(cfg_path, config.iterations)
+            self.config.validate()
+            if self.pretrained is None:
+                self.pretrained = load_pretrained(self.config)  # (RunError naming it)
+            check_run_folder(self.run_dir, self.config, self.pretrained)  # before config.json changes
+            if config is not None and config.iterations > self.config.iterations:
+                self._extend(cfg_path, config.iterations)
         else:
             if cfg_path.exists():
                 raise RunError(f"{self.run_dir} already holds a run: pass resume=True (--resume) or another folder")
@@ -118,10 +122,6 @@ class OnlineRun:
                                          "inference": precision_record(self.config.inference_precision),
                                          "versions": package_versions()})
         self.config.validate()
-        if resume:
-            if self.pretrained is None:
-                self.pretrained = load_pretrained(self.config)  # (RunError naming it)
-            check_run_folder(self.run_dir, self.config, self.pretrained)
         for p in _paths(self.run_dir).values():
             if p.suffix != ".json":
                 p.mkdir(parents=True, exist_ok=True)

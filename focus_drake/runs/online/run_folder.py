@@ -227,14 +227,18 @@ def check_run_folder(run_dir, cfg: OnlineConfig, pretrained) -> None:
             err = fingerprint_mismatch(path, fp, expected, f"the run's config (scenario {cfg.scenario}, seed {cfg.seed})")
             if err is not None:
                 raise RunError(str(err))
-    from focus_drake.learning.pairing import dynamics_fingerprint, short
+    from focus_drake.learning.pairing import FINGERPRINT_PREFIX, dynamics_fingerprint, dynamics_label, short
 
-    recorded = load_json((run_dir / "config.json").read_text()).get("pretrained_fingerprint")
+    cfg_path = run_dir / "config.json"
+    recorded = load_json(cfg_path.read_text()).get("pretrained_fingerprint")
+    if recorded is not None and not (isinstance(recorded, str) and recorded.startswith(FINGERPRINT_PREFIX)):
+        raise RunError(f"{cfg_path}: field 'pretrained_fingerprint' is {recorded!r}, not a "
+                       f"'{FINGERPRINT_PREFIX}...' fingerprint (restore the file, or start a new run)")
     given = dynamics_fingerprint(pretrained)
     if recorded is not None and recorded != given:  # (runs started before it was recorded: None)
-        raise RunError(f"{run_dir / 'config.json'}: field 'pretrained_fingerprint': the run started from the "
-                       f"pre-trained model {short(recorded)}, but the one given ({cfg.pretrained}) is {short(given)}; "
-                       f"resume with the run's own model (restore the file, or start a new run)")
+        raise RunError(f"{cfg_path}: field 'pretrained_fingerprint': the run started from the pre-trained "
+                       f"model {short(recorded)}, but the one given ({dynamics_label(pretrained)}) is "
+                       f"{short(given)}; resume with the run's own model (restore the file, or start a new run)")
     reference = {"domain": pretrained.domain.name, "shapes": pretrained.shapes}
     ref_shapes = reference["shapes"]
     for path in sorted((run_dir / "models").glob("dynamics_*.pt")):
