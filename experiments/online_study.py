@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+from focus_drake.data import save_figure
 from focus_drake.runs.stats import (EPISODE_METRICS, METHOD_COLORS, discordant_pairs, episode_metrics, fmt, fmt_p,
                                     holm, mcnemar_exact, two_level_bootstrap_ci)
 
@@ -530,10 +531,8 @@ def plot(rows: list[dict], path: Path, title: str, x: str = "iteration", error_u
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8, frameon=False)
     fig.suptitle(title + " (95 % two-level bootstrap CI)", fontsize=10)
     fig.tight_layout(rect=(0, 0.06 * ((len(labels) + 3) // 4), 1, 1))
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def online_data_table(root: Path, domain: str, finished=None) -> list[dict]:
@@ -819,6 +818,13 @@ def _mean_ci(values: list) -> tuple:
     return bootstrap_ci(v, samples=2000) if v else (float("nan"),) * 3
 
 
+def fix_counts(record: dict) -> tuple[int, int]:
+    """(examples left out, steps skipped) by an iteration record's dynamics fine-tune because a
+    rollout diverged: the study's fix (7230c11); (0, 0) in records written before it."""
+    budget = record.get("dynamics_budget") or {}
+    return int(budget.get("nonfinite_examples_dropped", 0)), int(budget.get("nonfinite_steps_skipped", 0))
+
+
 def v3_run_tables(runs: dict, complete: set) -> dict:
     """Per arm and iteration, over the complete runs (mean and 95 % CI over seeds): the online
     episodes, the fine-tune, the MDE's held-out calibration, the held-out one-step error, and
@@ -844,9 +850,9 @@ def v3_run_tables(runs: dict, complete: set) -> dict:
             a["finetune_seconds"].append(rec.get("seconds"))
             # the study's fix (7230c11): examples left out and steps without an update because a
             # rollout diverged (absent in records written before it: none then)
-            budget = rec.get("dynamics_budget") or {}
-            a["nonfinite_dropped"].append(int(budget.get("nonfinite_examples_dropped", 0)))
-            a["nonfinite_skipped"].append(int(budget.get("nonfinite_steps_skipped", 0)))
+            dropped, skipped = fix_counts(rec)
+            a["nonfinite_dropped"].append(dropped)
+            a["nonfinite_skipped"].append(skipped)
             a["planning_seconds"].append(sum(float(r.get("planning_seconds", 0.0)) for r in rows))
             a["simulation_seconds"].append(sum(float(r.get("sim_seconds", 0.0)) for r in rows))
             mde = rec.get("mde") or {}
@@ -888,14 +894,14 @@ def v3_seed_rows(runs: dict, arms: dict) -> list[dict]:
         success = defaultdict(list)
         for (it, _), r in arms[arm][seed].items():
             success[it].append(bool(r["success"]))
-        budgets = [rec.get("dynamics_budget") or {} for rec in d["iterations"]]
+        counts = [fix_counts(rec) for rec in d["iterations"]]
         held = next((row for row in (d.get("heldout") or {}).get("rows", []) if int(row["iteration"]) == last), {})
         rows.append({"arm": arm, "seed": seed,
                      "success": {it: float(np.mean(success[it])) for it in V3_EVAL_ITERATIONS},
-                     "nonfinite_dropped": sum(int(b.get("nonfinite_examples_dropped", 0)) for b in budgets),
-                     "nonfinite_skipped": sum(int(b.get("nonfinite_steps_skipped", 0)) for b in budgets),
-                     "first_iteration_left_out_or_skipped": next((int(rec["iteration"]) for rec, b in zip(d["iterations"], budgets)
-                                                          if b.get("nonfinite_examples_dropped") or b.get("nonfinite_steps_skipped")), None),
+                     "nonfinite_dropped": sum(c[0] for c in counts),
+                     "nonfinite_skipped": sum(c[1] for c in counts),
+                     "first_iteration_left_out_or_skipped": next((int(rec["iteration"]) for rec, c in zip(d["iterations"], counts)
+                                                                  if any(c)), None),
                      "heldout_free_last": held.get("free_mean"), "heldout_contact_last": held.get("contact_mean")})
     return rows
 
@@ -926,10 +932,8 @@ def plot_v3_seeds(seed_rows: list[dict], base: str, path: Path, title: str) -> N
     np.atleast_1d(axes)[0].set_ylabel("evaluation success (24 episodes)")
     fig.suptitle(title + ": evaluation success per seed", fontsize=10)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def plot_v3_series(rows: list[dict], keys, path: Path, title: str) -> None:
@@ -958,10 +962,8 @@ def plot_v3_series(rows: list[dict], keys, path: Path, title: str) -> None:
     fig.legend(handles, labels, loc="lower center", ncol=min(max(len(labels), 1), 4), fontsize=8, frameon=False)
     fig.suptitle(title + " (mean over seeds, 95 % bootstrap CI)", fontsize=10)
     fig.tight_layout(rect=(0, 0.06 * ((len(labels) + 3) // 4), 1, 1))
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def _ci(r: dict, key: str, digits: int = 2) -> str:
