@@ -15,6 +15,7 @@ before issue 25:
         --heldout-rope docs/results/online_rope_v3/heldout_bay2_seed2 \\
         --heldout-water docs/results/online_water_v3/heldout_water_seed2 \\
         --digests docs/results
+    python experiments/online_study.py status --study v3 --root /work/study/v3 --digests docs/results
     python experiments/online_study.py report --study v3 --digests docs/results --domain rope \\
         --out docs/results/online_rope_v3
 
@@ -28,7 +29,10 @@ written under ``--digests`` as ``online_<domain>_v3/runs/<tier>/<method>_seed<s>
 digests are what is committed (run folders are ~70 MB and may not outlive a session); a run
 whose digest exists is done, so ``run`` resumes from a checkout's docs/results on a new machine.
 v3 runs its tiers one after the other (a tier starts when the previous one has finished).
-``report`` reads run folders (v2) or digests (v3) and writes ``README``-ready tables
+``status`` (v3) says, while the study runs, which runs are done (digested), started and to
+start, where each started run is (iteration, episodes, evaluation episodes) and about how much
+work is left at the seconds the runs recorded. It is blind: it reads counts and seconds, never
+an outcome, so it can be run before a decision. ``report`` reads run folders (v2) or digests (v3) and writes ``README``-ready tables
 (``study.md``), ``study.json`` and the Fig. 4 panels; it never runs anything.
 ``compare --v2 FILE --v3 FILE [--domain rope] --out FILE`` puts two reports' ``study.json``
 side by side (per method after each study's last iteration: the Fig. 4 metrics, the online
@@ -351,6 +355,130 @@ def log_v3_result(log: Path, run_dir: str, seconds: float, error: str | None) ->
     with open(log, "a") as f:
         f.write(json.dumps(entry) + "\n")
     return f"online_study: run {run_dir} failed after {seconds / 60:.1f} min: {error}" if error else None
+
+
+# ---------------------------------------------------------------------------------------
+# ``status``: where a v3 study stands, blind (counts and recorded seconds, never an outcome)
+
+def _recorded_costs(iterations: list, episodes: list, evaluation: list) -> tuple[dict, dict]:
+    """The seconds one run recorded per online iteration (its episodes' ``episode_seconds``
+    plus the iteration's fine-tune ``seconds``) and per evaluated iteration (its evaluation
+    episodes' seconds). Only finished iterations and complete evaluation points count."""
+    done = {int(r["iteration"]): float(r["seconds"]) for r in iterations}
+    per_it, per_eval, eval_n = defaultdict(float), defaultdict(float), defaultdict(int)
+    for e in episodes:
+        per_it[int(e["iteration"])] += float(e["episode_seconds"])
+    for e in evaluation:
+        per_eval[int(e["iteration"])] += float(e["episode_seconds"])
+        eval_n[int(e["iteration"])] += 1
+    its = {i: s + per_it[i] for i, s in done.items()}
+    evals = {k: s for k, s in per_eval.items() if eval_n[k] >= V3_EVAL_EPISODES}
+    return its, evals
+
+
+def _run_progress(job: dict, digest: Path) -> dict:
+    """One v3 run's state from its digest or its folder: ``done``, the finished iterations,
+    the evaluation episodes written, and the recorded costs."""
+    run_dir = Path(job["run_dir"])
+    if digest.exists():
+        d = read_digest(digest)
+        records = d["iterations"], d["episodes"], d["evaluation"]
+        state = "done"
+    elif (run_dir / "config.json").is_file():
+        records = (_read_all(run_dir / "iterations", "iteration_*.json"),
+                   _read_all(run_dir / "episodes", "episode_*.json"),
+                   _read_all(run_dir / "evaluation", "eval_*.json"))
+        state = "started"
+    else:
+        records, state = ([], [], []), "to start"
+    its, evals = _recorded_costs(*records)
+    return {"state": state, "iterations": len(records[0]), "episodes": len(records[1]),
+            "evaluation": len(records[2]), "its": its, "evals": evals}
+
+
+def _pace(progress: list[tuple[dict, dict]], tier: str, method: str, kind: str, index: int) -> float | None:
+    """Mean recorded seconds of ``kind`` (``its``/``evals``) ``index`` over the runs of ``tier``
+    with ``method``, else over the tier's runs, else None."""
+    for same_method in (True, False):
+        values = [p[kind][index] for job, p in progress
+                  if job["tier"] == tier and (job["method"] == method or not same_method) and index in p[kind]]
+        if values:
+            return float(np.mean(values))
+    return None
+
+
+def study_status_v3(root: Path, digests: Path, tiers, parallel: int) -> list[str]:
+    """The lines of ``status``: per tier, the runs done, started and to start; each started
+    run's iteration and evaluation counts; and the work left at the recorded pace. It reads
+    counts and seconds only: no success, error or other outcome is read or printed."""
+    jobs = study_jobs_v3(Path(root), tiers)
+    progress = [(j, _run_progress(j, v3_digest_path(digests, j["tier"], j["method"], j["seed"]))) for j in jobs]
+    n_eval = len(V3_EVAL_ITERATIONS) * V3_EVAL_EPISODES
+    lines = [f"online study v3 in {root} (digests in {digests}): "
+             f"{sum(p['state'] == 'done' for _, p in progress)} of {len(jobs)} runs done"]
+    left_total, unknown = 0.0, []
+    for tier in [t for t in V3_TIERS if t in tiers]:
+        rows = [(j, p) for j, p in progress if j["tier"] == tier]
+        count = {s: sum(p["state"] == s for _, p in rows) for s in ("done", "started", "to start")}
+        # a tier nobody has run yet is paced by a run tier of its domain (the same scenario)
+        paced_by = tier
+        if not any(p["its"] for _, p in rows):
+            paced_by = next((t for t in V3_TIERS if V3_TIER_DOMAIN[t] == V3_TIER_DOMAIN[tier]
+                             and any(p["its"] for j, p in progress if j["tier"] == t)), None)
+        left, missing = 0.0, False
+        for j, p in rows:
+            if p["state"] == "done":
+                continue
+            need = [("its", i) for i in range(p["iterations"], V3_ITERATIONS)]
+            need += [("evals", k) for k in V3_EVAL_ITERATIONS if k not in p["evals"]]
+            for kind, index in need:
+                s = _pace(progress, paced_by, j["method"], kind, index) if paced_by else None
+                if s is None:
+                    missing = True
+                else:
+                    left += s
+        note = ""
+        if count["done"] < len(rows):
+            if missing:
+                unknown.append(tier)
+                note = "; work left: not enough recorded yet to say"
+            else:
+                note = f"; work left about {left / 3600:.1f} h of one worker" + (
+                    f" (at the {paced_by} tier's pace)" if paced_by != tier else "")
+                left_total += left
+        lines.append(f"  {tier} ({V3_TIER_DOMAIN[tier]}): {count['done']}/{len(rows)} done, "
+                     f"{count['started']} started, {count['to start']} to start{note}")
+        for j, p in rows:
+            if p["state"] != "started":
+                continue
+            per, now = j["config"]["episodes_per_iteration"], p["episodes"] - p["iterations"] * j["config"]["episodes_per_iteration"]
+            where = (f"iteration {p['iterations'] + 1} of {V3_ITERATIONS} "
+                     + (f"({now} of {per} episodes)" if now < per else f"(its {per} episodes done: fine-tuning)")
+                     if p["iterations"] < V3_ITERATIONS else f"evaluating ({p['evaluation']} of {n_eval} episodes)")
+            lines.append(f"    {j['method']}_seed{j['seed']}: {where}")
+    if left_total:
+        lines.append(f"work left: about {left_total / 3600:.1f} h of one worker, {left_total / 3600 / parallel:.1f} h "
+                     f"of wall time with {parallel} workers" + (f", plus the {', '.join(unknown)} tier(s)" if unknown else "")
+                     + " (recorded seconds at the load they ran under; a started iteration counts whole)")
+    return lines
+
+
+def status_v3(args) -> int:
+    tiers = args.tiers.split(",") if args.tiers else list(V3_TIERS)
+    unknown = sorted(set(tiers) - set(V3_TIERS))
+    if unknown:
+        print(f"online_study status: --tiers: unknown {unknown}; v3 tiers: {list(V3_TIERS)}", file=sys.stderr)
+        return 2
+    if args.parallel < 1:
+        print("online_study status: --parallel must be >= 1", file=sys.stderr)
+        return 2
+    root = Path(args.root)
+    if not root.is_dir():
+        print(f"online_study status: --root: no study folder {root}", file=sys.stderr)
+        return 2
+    digests = Path(args.digests or root / "digests")
+    print("\n".join(study_status_v3(root, digests, tiers, args.parallel)))
+    return 0
 
 
 def _init_worker(parent_pid: int) -> None:
@@ -1236,7 +1364,15 @@ def main(argv=None) -> int:
     c.add_argument("--v3", required=True, help="the v3 report's study.json (docs/results/online_<domain>_v3)")
     c.add_argument("--domain", choices=("rope", "water"), default="rope")
     c.add_argument("--out", required=True, help="the markdown file to write (must not exist)")
+    s = sub.add_parser("status", help="v3: runs done, started and to start, and the work left (reads no outcome)")
+    s.add_argument("--study", choices=("v3",), required=True)
+    s.add_argument("--root", required=True, help="the study folder given to run")
+    s.add_argument("--digests", default=None, help="the digests folder given to run (default ROOT/digests)")
+    s.add_argument("--tiers", default=None, help=f"comma-separated subset of {','.join(V3_TIERS)} (default all)")
+    s.add_argument("--parallel", type=int, default=2, help="runs at a time, for the wall-time estimate")
     args = p.parse_args(argv)
+    if args.verb == "status":
+        return status_v3(args)
     if args.verb == "compare":
         return compare_command(args)
     if args.verb == "run":

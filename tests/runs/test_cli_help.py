@@ -137,3 +137,4 @@ def test_the_online_study_help_shows_both_studies_commands():
     out = subprocess.run([sys.executable, str(ROOT / "experiments" / "online_study.py"), "--help"],
                          capture_output=True, text=True, check=True).stdout
     assert "**v3** (issue 26" in out and "--heldout-rope docs/results/online_rope_v3/heldout_bay2_seed2" in out
+    assert "online_study.py status --study v3 --root /work/study/v3 --digests docs/results" in out

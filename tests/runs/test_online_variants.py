@@ -434,3 +434,83 @@ def test_v3_water_report_and_comparison_with_v2(tmp_path):
     # the rope's study.json is not the water's
     assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--domain", "rope",
                    "--out", str(tmp_path / "x.md")]) == 2 and not (tmp_path / "x.md").exists()
+
+
+def _write_records(run_dir, iterations, episodes, evaluation):
+    """A v3 run folder in the making: config.json and the records ``status`` reads, with
+    nothing else (no outcome field: status must not need one). ``episodes``: per iteration,
+    the episodes written (27 = the water tier's whole iteration); ``evaluation``: per
+    evaluated iteration, the episodes written."""
+    (run_dir / "iterations").mkdir(parents=True)
+    (run_dir / "episodes").mkdir()
+    (run_dir / "evaluation").mkdir()
+    (run_dir / "config.json").write_text("{}")
+    for i in range(iterations):
+        (run_dir / "iterations" / f"iteration_{i:03d}.json").write_text(json.dumps({"iteration": i, "seconds": 3.0}))
+    k = 0
+    for i, n in enumerate(episodes):
+        for _ in range(n):
+            (run_dir / "episodes" / f"episode_{k:06d}.json").write_text(json.dumps({"iteration": i, "episode_seconds": 2.0}))
+            k += 1
+    for it, n in evaluation.items():
+        for e in range(n):
+            (run_dir / "evaluation" / f"eval_{it:03d}_{e:03d}.json").write_text(
+                json.dumps({"iteration": it, "eval_episode": e, "episode_seconds": 0.5}))
+
+
+def test_v3_status_counts_runs_and_paces_the_work_left(tmp_path, capsys):
+    """``status``: per tier the runs done (digest), started (folder) and to start, where each
+    started run is, and the work left at the recorded pace: the same method's seconds at the
+    same iteration where recorded, else the tier's, else (a tier nobody ran) its domain's
+    other tier; a tier without enough records says so instead of a figure."""
+    s = _study()
+    root, digests = tmp_path / "study", tmp_path / "digests"
+
+    def timed(tier, method, seed):  # 2 s fine-tune + 10 episodes of 1 s per iteration; 24 s per evaluation
+        d = _synthetic_digest(tier, method, seed, lambda it, e: True)
+        for r in d["episodes"] + d["evaluation"]:
+            r["episode_seconds"] = 1.0
+        return d
+
+    for seed in s.V3_SEEDS:
+        for method in s.METHODS:
+            s.write_digest(s.v3_digest_path(digests, "primary", method, seed), timed("primary", method, seed))
+    s.write_digest(s.v3_digest_path(digests, "water", "focus", 200), timed("water", "focus", 200))
+    # all_data: 5 iterations of 3 + 27 x 2 = 57 s, 10 episodes into its sixth
+    _write_records(root / "water" / "all_data_seed200", 5, [27] * 5 + [10], {})
+    # all_data_no_mde: 20 iterations of 57 s; evaluation after 0 complete (12 s), after 6 begun
+    _write_records(root / "water" / "all_data_no_mde_seed200", 20, [27] * 20, {0: 24, 6: 6})
+    _write_records(root / "water" / "focus_seed201", 3, [27] * 4, {})  # its fourth iteration's episodes done
+    assert s.main(["status", "--study", "v3", "--root", str(root), "--digests", str(digests)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    # water left, at the same method's pace where recorded, else the tier's (focus iterations 0-2:
+    # (12 + 57) / 2; all_data iterations 5-19: (12 + 57) / 2; evaluation after 0: (24 + 12) / 2):
+    # all_data_seed200 15 x 34.5 + 18 + 3 x 24, all_data_no_mde_seed200 3 x 24, focus_seed201 17 x 12 + 96;
+    # to start: focus 3 x (3 x 34.5 + 17 x 12 + 96), all_data 4 x (5 x 57 + 15 x 34.5 + 90),
+    # all_data_no_mde 4 x (20 x 57 + 12 + 72): 10,656 s; closed_loop 15 x 336, dmax_gamma 10 x 336
+    assert lines == [
+        f"online study v3 in {root} (digests in {digests}): 16 of 55 runs done",
+        "  primary (rope): 15/15 done, 0 started, 0 to start",
+        "  water (water): 1/15 done, 3 started, 11 to start; work left about 3.0 h of one worker",
+        "    all_data_seed200: iteration 6 of 20 (10 of 27 episodes)",
+        "    all_data_no_mde_seed200: evaluating (30 of 96 episodes)",
+        "    focus_seed201: iteration 4 of 20 (its 27 episodes done: fine-tuning)",
+        "  closed_loop (rope): 0/15 done, 0 started, 15 to start; work left about 1.4 h of one worker "
+        "(at the primary tier's pace)",
+        "  dmax_gamma (rope): 0/10 done, 0 started, 10 to start; work left about 0.9 h of one worker "
+        "(at the primary tier's pace)",
+        "work left: about 5.3 h of one worker, 2.6 h of wall time with 2 workers (recorded seconds at the "
+        "load they ran under; a started iteration counts whole)"]
+    # without that digest the tier has no complete evaluation after 6, 13 or 19: no figure, and no total
+    s.v3_digest_path(digests, "water", "focus", 200).unlink()
+    assert s.main(["status", "--study", "v3", "--root", str(root), "--digests", str(digests), "--tiers", "water",
+                   "--parallel", "1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == "  water (water): 0/15 done, 3 started, 12 to start; work left: not enough recorded yet to say"
+    assert len(lines) == 5  # the three started runs, and no total without a figure
+    # bad input: one line naming the flag, nothing written
+    assert s.main(["status", "--study", "v3", "--root", str(tmp_path / "nowhere")]) == 2
+    assert capsys.readouterr().err.strip() == f"online_study status: --root: no study folder {tmp_path / 'nowhere'}"
+    assert s.main(["status", "--study", "v3", "--root", str(root), "--tiers", "water,wet"]) == 2
+    assert "--tiers: unknown ['wet']" in capsys.readouterr().err
+    assert sorted(p.name for p in root.iterdir()) == ["water"]
