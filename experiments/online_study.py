@@ -61,6 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.data import save_figure
+from focus_drake.errors import InputError, UserError
 from focus_drake.runs.stats import (EPISODE_METRICS, METHOD_COLORS, discordant_pairs, episode_metrics, fmt, fmt_p,
                                     holm, mcnemar_exact, two_level_bootstrap_ci)
 
@@ -291,11 +292,11 @@ def run_v3(args) -> int:
     from focus_drake.interrupts import children_ignore_ctrl_c
 
     check_gamma()
-    root, digests = Path(args.root), Path(args.digests or Path(args.root) / "digests")
-    tiers = args.tiers.split(",") if args.tiers else list(V3_TIERS)
-    unknown = sorted(set(tiers) - set(V3_TIERS))
-    if unknown:
-        print(f"online_study: --tiers: unknown {unknown}; v3 tiers: {list(V3_TIERS)}", file=sys.stderr)
+    root, digests = Path(args.root), v3_digests(args)
+    try:
+        tiers = v3_tiers(args.tiers, "run")
+    except InputError as exc:
+        print(exc, file=sys.stderr)
         return 2
     heldout = {"rope": args.heldout_rope, "water": args.heldout_water}
     for tier in tiers:
@@ -359,36 +360,77 @@ def log_v3_result(log: Path, run_dir: str, seconds: float, error: str | None) ->
 
 # ---------------------------------------------------------------------------------------
 # ``status``: where a v3 study stands, blind (counts and recorded seconds, never an outcome)
+_PACE_FIELDS = ("iteration", "seconds", "episode_seconds")  # all that status keeps of a record
+
+
+def _pace_record(record, source) -> dict:
+    """Only the fields status reads (iteration, seconds) of one record, dropped right after
+    loading: its outcomes are never kept. A record without its iteration is a RunError naming
+    ``source``."""
+    from focus_drake.runs.online.config import RunError
+
+    if not isinstance(record, dict) or not isinstance(record.get("iteration"), int) or \
+            isinstance(record.get("iteration"), bool):
+        raise RunError(f"{source}: a record without an integer 'iteration' (not what focus-drake wrote); "
+                       "restore it, or remove the run")
+    return {k: record[k] for k in _PACE_FIELDS if k in record}
+
 
 def _recorded_costs(iterations: list, episodes: list, evaluation: list) -> tuple[dict, dict]:
     """The seconds one run recorded per online iteration (its episodes' ``episode_seconds``
     plus the iteration's fine-tune ``seconds``) and per evaluated iteration (its evaluation
-    episodes' seconds). Only finished iterations and complete evaluation points count."""
-    done = {int(r["iteration"]): float(r["seconds"]) for r in iterations}
+    episodes' seconds). Only finished iterations and complete evaluation points count, and
+    only where every record holds its seconds (older or hand-made ones may not)."""
+    def seconds(r, key):
+        value = r.get(key)
+        return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
     per_it, per_eval, eval_n = defaultdict(float), defaultdict(float), defaultdict(int)
+    unknown_it, unknown_eval = set(), set()
     for e in episodes:
-        per_it[int(e["iteration"])] += float(e["episode_seconds"])
+        s = seconds(e, "episode_seconds")
+        if s is None:
+            unknown_it.add(e["iteration"])
+        per_it[e["iteration"]] += s or 0.0
     for e in evaluation:
-        per_eval[int(e["iteration"])] += float(e["episode_seconds"])
-        eval_n[int(e["iteration"])] += 1
-    its = {i: s + per_it[i] for i, s in done.items()}
-    evals = {k: s for k, s in per_eval.items() if eval_n[k] >= V3_EVAL_EPISODES}
+        s = seconds(e, "episode_seconds")
+        if s is None:
+            unknown_eval.add(e["iteration"])
+        per_eval[e["iteration"]] += s or 0.0
+        eval_n[e["iteration"]] += 1
+    its = {r["iteration"]: seconds(r, "seconds") + per_it[r["iteration"]] for r in iterations
+           if seconds(r, "seconds") is not None and r["iteration"] not in unknown_it}
+    evals = {k: s for k, s in per_eval.items() if eval_n[k] >= V3_EVAL_EPISODES and k not in unknown_eval}
     return its, evals
 
 
 def _run_progress(job: dict, digest: Path) -> dict:
-    """One v3 run's state from its digest or its folder: ``done``, the finished iterations,
-    the evaluation episodes written, and the recorded costs."""
+    """One v3 run's state: ``done`` (its digest exists), ``finished`` (its folder holds every
+    iteration and evaluation episode, but no digest is written), ``started`` (a folder with
+    config.json) or ``to start``; its record counts and recorded costs. A record or digest
+    that cannot be read is a RunError naming it."""
+    import zlib
+
+    from focus_drake.runs.online.config import RunError
+    from focus_drake.runs.online.records import read_episode, read_iteration
+
     run_dir = Path(job["run_dir"])
     if digest.exists():
-        d = read_digest(digest)
-        records = d["iterations"], d["episodes"], d["evaluation"]
+        try:
+            d = read_digest(digest)
+            lists = [d[k] for k in ("iterations", "episodes", "evaluation")]
+        except (OSError, EOFError, zlib.error, ValueError, KeyError, TypeError) as exc:  # gzip, JSON, fields
+            raise RunError(f"{digest}: not a readable v3 digest ({type(exc).__name__}: {exc}); restore it "
+                           f"from git, or remove it and run again to re-digest the run") from None
+        records = [[_pace_record(r, digest) for r in rs] for rs in lists]
         state = "done"
     elif (run_dir / "config.json").is_file():
-        records = (_read_all(run_dir / "iterations", "iteration_*.json"),
-                   _read_all(run_dir / "episodes", "episode_*.json"),
-                   _read_all(run_dir / "evaluation", "eval_*.json"))
-        state = "started"
+        records = [[_pace_record(read(p), p) for p in sorted((run_dir / folder).glob(pattern))]
+                   for read, folder, pattern in ((read_iteration, "iterations", "iteration_*.json"),
+                                                 (read_episode, "episodes", "episode_*.json"),
+                                                 (read_episode, "evaluation", "eval_*.json"))]
+        whole = len(V3_EVAL_ITERATIONS) * V3_EVAL_EPISODES
+        state = "finished" if len(records[0]) >= V3_ITERATIONS and len(records[2]) >= whole else "started"
     else:
         records, state = ([], [], []), "to start"
     its, evals = _recorded_costs(*records)
@@ -396,88 +438,132 @@ def _run_progress(job: dict, digest: Path) -> dict:
             "evaluation": len(records[2]), "its": its, "evals": evals}
 
 
-def _pace(progress: list[tuple[dict, dict]], tier: str, method: str, kind: str, index: int) -> float | None:
-    """Mean recorded seconds of ``kind`` (``its``/``evals``) ``index`` over the runs of ``tier``
-    with ``method``, else over the tier's runs, else None."""
-    for same_method in (True, False):
-        values = [p[kind][index] for job, p in progress
-                  if job["tier"] == tier and (job["method"] == method or not same_method) and index in p[kind]]
-        if values:
-            return float(np.mean(values))
-    return None
+def _pace(progress: list[tuple[dict, dict]], tier: str, method: str, kind: str, index: int) -> tuple:
+    """(mean recorded seconds, tier they came from) of ``kind`` (``its``/``evals``) ``index``
+    for a run of ``tier`` and ``method``: over the tier's runs with that method, else the
+    tier's runs, else the same two over the other tiers of its domain (the same scenario, in
+    the study's order); (None, None) when nothing is recorded."""
+    domain = V3_TIER_DOMAIN[tier]
+    for source in [tier] + [t for t in V3_TIERS if t != tier and V3_TIER_DOMAIN[t] == domain]:
+        for same_method in (True, False):
+            values = [p[kind][index] for job, p in progress if job["tier"] == source and index in p[kind]
+                      and (job["method"] == method or not same_method)]
+            if values:
+                return float(np.mean(values)), source
+    return None, None
+
+
+def _where(job: dict, p: dict) -> str:
+    """Where a started run is: its iteration (numbered 0-19, as the docs do) and episodes, or
+    its evaluation."""
+    per = job["config"]["episodes_per_iteration"]
+    if p["iterations"] >= V3_ITERATIONS:
+        return f"evaluating: {p['evaluation']} of {len(V3_EVAL_ITERATIONS) * V3_EVAL_EPISODES} episodes"
+    now = p["episodes"] - p["iterations"] * per
+    at = f"in iteration {p['iterations']} (0-{V3_ITERATIONS - 1})"
+    return f"{at}, {now} of {per} episodes" if now < per else f"{at}, its {per} episodes done: fine-tuning"
 
 
 def study_status_v3(root: Path, digests: Path, tiers, parallel: int) -> list[str]:
     """The lines of ``status``: per tier, the runs done, started and to start; each started
-    run's iteration and evaluation counts; and the work left at the recorded pace. It reads
-    counts and seconds only: no success, error or other outcome is read or printed."""
-    jobs = study_jobs_v3(Path(root), tiers)
+    run's iteration and evaluation counts; and the work left at the recorded pace. Of the
+    records it keeps the seconds and counts only: no success, error or other outcome."""
+    jobs = study_jobs_v3(Path(root))  # every tier: a tier's pace may come from another
     progress = [(j, _run_progress(j, v3_digest_path(digests, j["tier"], j["method"], j["seed"]))) for j in jobs]
-    n_eval = len(V3_EVAL_ITERATIONS) * V3_EVAL_EPISODES
     lines = [f"online study v3 in {root} (digests in {digests}): "
              f"{sum(p['state'] == 'done' for _, p in progress)} of {len(jobs)} runs done"]
-    left_total, unknown = 0.0, []
+    work, wall, unknown = 0.0, 0.0, []
     for tier in [t for t in V3_TIERS if t in tiers]:
         rows = [(j, p) for j, p in progress if j["tier"] == tier]
-        count = {s: sum(p["state"] == s for _, p in rows) for s in ("done", "started", "to start")}
-        # a tier nobody has run yet is paced by a run tier of its domain (the same scenario)
-        paced_by = tier
-        if not any(p["its"] for _, p in rows):
-            paced_by = next((t for t in V3_TIERS if V3_TIER_DOMAIN[t] == V3_TIER_DOMAIN[tier]
-                             and any(p["its"] for j, p in progress if j["tier"] == t)), None)
-        left, missing = 0.0, False
+        count = {s: sum(p["state"] == s for _, p in rows) for s in ("done", "finished", "started", "to start")}
+        left, longest, borrowed, missing = 0.0, 0.0, set(), False
         for j, p in rows:
-            if p["state"] == "done":
+            if p["state"] in ("done", "finished"):
                 continue
             need = [("its", i) for i in range(p["iterations"], V3_ITERATIONS)]
             need += [("evals", k) for k in V3_EVAL_ITERATIONS if k not in p["evals"]]
+            run_left = 0.0
             for kind, index in need:
-                s = _pace(progress, paced_by, j["method"], kind, index) if paced_by else None
+                s, source = _pace(progress, tier, j["method"], kind, index)
                 if s is None:
                     missing = True
-                else:
-                    left += s
+                    continue
+                run_left += s
+                if source != tier:
+                    borrowed.add(source)
+            left += run_left
+            longest = max(longest, run_left)
         note = ""
-        if count["done"] < len(rows):
+        if count["done"] + count["finished"] < len(rows):
             if missing:
                 unknown.append(tier)
                 note = "; work left: not enough recorded yet to say"
             else:
                 note = f"; work left about {left / 3600:.1f} h of one worker" + (
-                    f" (at the {paced_by} tier's pace)" if paced_by != tier else "")
-                left_total += left
-        lines.append(f"  {tier} ({V3_TIER_DOMAIN[tier]}): {count['done']}/{len(rows)} done, "
+                    f" (at the {', '.join(sorted(borrowed))} tier's pace where this tier has no record; a variant need not keep it)"
+                    if borrowed else "")
+                work += left
+                wall += max(left / parallel, longest)  # the next tier starts when this one has finished
+        finished = f", {count['finished']} finished without a digest" if count["finished"] else ""
+        lines.append(f"  {tier} ({V3_TIER_DOMAIN[tier]}): {count['done']}/{len(rows)} done{finished}, "
                      f"{count['started']} started, {count['to start']} to start{note}")
         for j, p in rows:
-            if p["state"] != "started":
-                continue
-            per, now = j["config"]["episodes_per_iteration"], p["episodes"] - p["iterations"] * j["config"]["episodes_per_iteration"]
-            where = (f"iteration {p['iterations'] + 1} of {V3_ITERATIONS} "
-                     + (f"({now} of {per} episodes)" if now < per else f"(its {per} episodes done: fine-tuning)")
-                     if p["iterations"] < V3_ITERATIONS else f"evaluating ({p['evaluation']} of {n_eval} episodes)")
-            lines.append(f"    {j['method']}_seed{j['seed']}: {where}")
-    if left_total:
-        lines.append(f"work left: about {left_total / 3600:.1f} h of one worker, {left_total / 3600 / parallel:.1f} h "
-                     f"of wall time with {parallel} workers" + (f", plus the {', '.join(unknown)} tier(s)" if unknown else "")
-                     + " (recorded seconds at the load they ran under; a started iteration counts whole)")
+            if p["state"] == "started":
+                lines.append(f"    {j['method']}_seed{j['seed']}: {_where(j, p)}")
+            elif p["state"] == "finished":
+                lines.append(f"    {j['method']}_seed{j['seed']}: finished, no digest in --digests")
+    undigested = sum(p["state"] == "finished" for j, p in progress if j["tier"] in tiers)
+    if undigested:
+        lines.append(f"{undigested} run(s) finished without a digest in {digests}: being digested now, or their "
+                     f"digest failed ({Path(root) / 'study_log.jsonl'} says), or --digests is not the folder "
+                     "the study writes to")
+    if work:
+        lines.append(f"work left: about {work / 3600:.1f} h of one worker, {wall / 3600:.1f} h of wall time with "
+                     f"{parallel} workers (tiers one after the other)"
+                     + (f", plus the {', '.join(unknown)} tier(s)" if unknown else "")
+                     + "; recorded seconds at the load they ran under, a started iteration counted as left in full")
     return lines
 
 
-def status_v3(args) -> int:
-    tiers = args.tiers.split(",") if args.tiers else list(V3_TIERS)
+def v3_tiers(spec: str | None, verb: str) -> list[str]:
+    """The v3 tiers a ``--tiers`` value names (None: all, in order); an InputError line naming
+    the flag for an unknown or empty name."""
+    tiers = [t.strip() for t in spec.split(",") if t.strip()] if spec else list(V3_TIERS)
+    if not tiers:
+        raise InputError(f"online_study {verb}: --tiers: no tier named in {spec!r}; v3 tiers: {list(V3_TIERS)}")
     unknown = sorted(set(tiers) - set(V3_TIERS))
     if unknown:
-        print(f"online_study status: --tiers: unknown {unknown}; v3 tiers: {list(V3_TIERS)}", file=sys.stderr)
+        raise InputError(f"online_study {verb}: --tiers: unknown {unknown}; v3 tiers: {list(V3_TIERS)}")
+    return tiers
+
+
+def v3_digests(args) -> Path:
+    """The digests folder of a v3 command: ``--digests``, default ROOT/digests."""
+    return Path(args.digests or Path(args.root) / "digests")
+
+
+def status_v3(args) -> int:
+    try:
+        tiers = v3_tiers(args.tiers, "status")
+    except InputError as exc:
+        print(exc, file=sys.stderr)
         return 2
-    if args.parallel < 1:
-        print("online_study status: --parallel must be >= 1", file=sys.stderr)
+    root, digests = Path(args.root), v3_digests(args)
+    for ok, line in ((args.parallel >= 1, "--parallel must be >= 1"),
+                     (root.is_dir(), f"--root: no study folder {root}"),
+                     (root.is_dir() and ((root / "study_log.jsonl").is_file() or any((root / t).is_dir() for t in V3_TIERS)),
+                      f"--root: {root} holds no v3 study (no tier folder {'/'.join(V3_TIERS)}, no study_log.jsonl): "
+                      "give the --root the study runs with"),
+                     (digests.is_dir(), f"--digests: no folder {digests} (give the --digests the study runs with)")):
+        if not ok:
+            print(f"online_study status: {line}", file=sys.stderr)
+            return 2
+    try:
+        lines = study_status_v3(root, digests, tiers, args.parallel)
+    except UserError as exc:  # a record or digest that cannot be read (RunError)
+        print(f"online_study status: {exc}", file=sys.stderr)
         return 2
-    root = Path(args.root)
-    if not root.is_dir():
-        print(f"online_study status: --root: no study folder {root}", file=sys.stderr)
-        return 2
-    digests = Path(args.digests or root / "digests")
-    print("\n".join(study_status_v3(root, digests, tiers, args.parallel)))
+    print("\n".join(lines))
     return 0
 
 

@@ -1,6 +1,7 @@
 """The online study's variants (issue 13): the global phi counter and closed-loop execution."""
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -436,40 +437,40 @@ def test_v3_water_report_and_comparison_with_v2(tmp_path):
                    "--out", str(tmp_path / "x.md")]) == 2 and not (tmp_path / "x.md").exists()
 
 
-def _write_records(run_dir, iterations, episodes, evaluation):
-    """A v3 run folder in the making: config.json and the records ``status`` reads, with
-    nothing else (no outcome field: status must not need one). ``episodes``: per iteration,
-    the episodes written (27 = the water tier's whole iteration); ``evaluation``: per
-    evaluated iteration, the episodes written."""
-    (run_dir / "iterations").mkdir(parents=True)
-    (run_dir / "episodes").mkdir()
-    (run_dir / "evaluation").mkdir()
+def _write_records(run_dir, iterations, episodes, evaluation, outcome=True):
+    """A v3 run folder in the making: config.json and records with the fields ``status``
+    reads (and ``outcome`` as their success, which it must not read). ``episodes``: per
+    iteration, the episodes written (27 = the water tier's whole iteration); ``evaluation``:
+    per evaluated iteration, the episodes written."""
+    for sub in ("iterations", "episodes", "evaluation"):
+        (run_dir / sub).mkdir(parents=True)
     (run_dir / "config.json").write_text("{}")
     for i in range(iterations):
         (run_dir / "iterations" / f"iteration_{i:03d}.json").write_text(json.dumps({"iteration": i, "seconds": 3.0}))
     k = 0
     for i, n in enumerate(episodes):
         for _ in range(n):
-            (run_dir / "episodes" / f"episode_{k:06d}.json").write_text(json.dumps({"iteration": i, "episode_seconds": 2.0}))
+            (run_dir / "episodes" / f"episode_{k:06d}.json").write_text(
+                json.dumps({"iteration": i, "episode_seconds": 2.0, "success": outcome}))
             k += 1
     for it, n in evaluation.items():
         for e in range(n):
             (run_dir / "evaluation" / f"eval_{it:03d}_{e:03d}.json").write_text(
-                json.dumps({"iteration": it, "eval_episode": e, "episode_seconds": 0.5}))
+                json.dumps({"iteration": it, "eval_episode": e, "episode_seconds": 0.5, "success": outcome,
+                            "model_error": 0.1 if outcome else 9.0}))
 
 
-def test_v3_status_counts_runs_and_paces_the_work_left(tmp_path, capsys):
-    """``status``: per tier the runs done (digest), started (folder) and to start, where each
-    started run is, and the work left at the recorded pace: the same method's seconds at the
-    same iteration where recorded, else the tier's, else (a tier nobody ran) its domain's
-    other tier; a tier without enough records says so instead of a figure."""
-    s = _study()
-    root, digests = tmp_path / "study", tmp_path / "digests"
+def _status_study(s, top, outcome=True):
+    """A v3 study in the making under ``top``: the rope tier digested (2 s fine-tune and 10
+    episodes of 1 s per iteration, 24 s per evaluation), water/focus_seed200 digested, and three
+    water runs started; every success is ``outcome``. Returns (root, digests)."""
+    root, digests = top / "study", top / "digests"
 
-    def timed(tier, method, seed):  # 2 s fine-tune + 10 episodes of 1 s per iteration; 24 s per evaluation
-        d = _synthetic_digest(tier, method, seed, lambda it, e: True)
+    def timed(tier, method, seed):
+        d = _synthetic_digest(tier, method, seed, lambda it, e: outcome)
         for r in d["episodes"] + d["evaluation"]:
             r["episode_seconds"] = 1.0
+            r["model_error"] = 0.1 if outcome else 9.0
         return d
 
     for seed in s.V3_SEEDS:
@@ -477,40 +478,121 @@ def test_v3_status_counts_runs_and_paces_the_work_left(tmp_path, capsys):
             s.write_digest(s.v3_digest_path(digests, "primary", method, seed), timed("primary", method, seed))
     s.write_digest(s.v3_digest_path(digests, "water", "focus", 200), timed("water", "focus", 200))
     # all_data: 5 iterations of 3 + 27 x 2 = 57 s, 10 episodes into its sixth
-    _write_records(root / "water" / "all_data_seed200", 5, [27] * 5 + [10], {})
+    _write_records(root / "water" / "all_data_seed200", 5, [27] * 5 + [10], {}, outcome)
     # all_data_no_mde: 20 iterations of 57 s; evaluation after 0 complete (12 s), after 6 begun
-    _write_records(root / "water" / "all_data_no_mde_seed200", 20, [27] * 20, {0: 24, 6: 6})
-    _write_records(root / "water" / "focus_seed201", 3, [27] * 4, {})  # its fourth iteration's episodes done
-    assert s.main(["status", "--study", "v3", "--root", str(root), "--digests", str(digests)]) == 0
-    lines = capsys.readouterr().out.splitlines()
+    _write_records(root / "water" / "all_data_no_mde_seed200", 20, [27] * 20, {0: 24, 6: 6}, outcome)
+    _write_records(root / "water" / "focus_seed201", 3, [27] * 4, {}, outcome)  # its fourth iteration's episodes done
+    return root, digests
+
+
+def _status(s, capsys, *args):
+    code = s.main(["status", "--study", "v3", *args])
+    out = capsys.readouterr()
+    return code, out.out.splitlines(), out.err
+
+
+def test_v3_status_counts_runs_and_paces_the_work_left(tmp_path, capsys):
+    """``status``: per tier the runs done (digest), started (folder) and to start, where each
+    started run is, and the work left at the recorded pace: the same method's seconds at the
+    same iteration where recorded, else the tier's, else (a tier nobody ran) its domain's
+    other tier's; the wall time waits for each tier to finish."""
+    s = _study()
+    root, digests = _status_study(s, tmp_path)
+    code, lines, _ = _status(s, capsys, "--root", str(root), "--digests", str(digests))
+    assert code == 0
     # water left, at the same method's pace where recorded, else the tier's (focus iterations 0-2:
     # (12 + 57) / 2; all_data iterations 5-19: (12 + 57) / 2; evaluation after 0: (24 + 12) / 2):
     # all_data_seed200 15 x 34.5 + 18 + 3 x 24, all_data_no_mde_seed200 3 x 24, focus_seed201 17 x 12 + 96;
     # to start: focus 3 x (3 x 34.5 + 17 x 12 + 96), all_data 4 x (5 x 57 + 15 x 34.5 + 90),
-    # all_data_no_mde 4 x (20 x 57 + 12 + 72): 10,656 s; closed_loop 15 x 336, dmax_gamma 10 x 336
+    # all_data_no_mde 4 x (20 x 57 + 12 + 72): 10,656 s; closed_loop 15 x 336, dmax_gamma 10 x 336.
+    # Wall: each tier's half (no run of a tier is longer): 5,328 + 2,520 + 1,680 s.
+    paced = "(at the primary tier's pace where this tier has no record; a variant need not keep it)"
     assert lines == [
         f"online study v3 in {root} (digests in {digests}): 16 of 55 runs done",
         "  primary (rope): 15/15 done, 0 started, 0 to start",
         "  water (water): 1/15 done, 3 started, 11 to start; work left about 3.0 h of one worker",
-        "    all_data_seed200: iteration 6 of 20 (10 of 27 episodes)",
-        "    all_data_no_mde_seed200: evaluating (30 of 96 episodes)",
-        "    focus_seed201: iteration 4 of 20 (its 27 episodes done: fine-tuning)",
-        "  closed_loop (rope): 0/15 done, 0 started, 15 to start; work left about 1.4 h of one worker "
-        "(at the primary tier's pace)",
-        "  dmax_gamma (rope): 0/10 done, 0 started, 10 to start; work left about 0.9 h of one worker "
-        "(at the primary tier's pace)",
-        "work left: about 5.3 h of one worker, 2.6 h of wall time with 2 workers (recorded seconds at the "
-        "load they ran under; a started iteration counts whole)"]
-    # without that digest the tier has no complete evaluation after 6, 13 or 19: no figure, and no total
-    s.v3_digest_path(digests, "water", "focus", 200).unlink()
-    assert s.main(["status", "--study", "v3", "--root", str(root), "--digests", str(digests), "--tiers", "water",
-                   "--parallel", "1"]) == 0
-    lines = capsys.readouterr().out.splitlines()
+        "    all_data_seed200: in iteration 5 (0-19), 10 of 27 episodes",
+        "    all_data_no_mde_seed200: evaluating: 30 of 96 episodes",
+        "    focus_seed201: in iteration 3 (0-19), its 27 episodes done: fine-tuning",
+        f"  closed_loop (rope): 0/15 done, 0 started, 15 to start; work left about 1.4 h of one worker {paced}",
+        f"  dmax_gamma (rope): 0/10 done, 0 started, 10 to start; work left about 0.9 h of one worker {paced}",
+        "work left: about 5.3 h of one worker, 2.6 h of wall time with 2 workers (tiers one after the other); "
+        "recorded seconds at the load they ran under, a started iteration counted as left in full"]
+    # one tier asked for: its pace still comes from the primary tier; one worker: the whole 1.4 h
+    code, lines, _ = _status(s, capsys, "--root", str(root), "--digests", str(digests), "--tiers", "closed_loop",
+                             "--parallel", "1")
+    assert lines[1:] == [f"  closed_loop (rope): 0/15 done, 0 started, 15 to start; work left about 1.4 h of one "
+                         f"worker {paced}", "work left: about 1.4 h of one worker, 1.4 h of wall time with 1 workers "
+                         "(tiers one after the other); recorded seconds at the load they ran under, a started "
+                         "iteration counted as left in full"]
+    # a run that has finished but has no digest (being digested, its digest failed, or another --digests)
+    s.v3_digest_path(digests, "water", "focus", 200).rename(tmp_path / "elsewhere.json.gz")
+    _write_records(root / "water" / "focus_seed200", 20, [27] * 20, {k: 24 for k in s.V3_EVAL_ITERATIONS})
+    code, lines, _ = _status(s, capsys, "--root", str(root), "--digests", str(digests), "--tiers", "water")
+    assert code == 0
+    # every water iteration is now 57 s and every evaluation 12 s: 903 + 36 + 1,017 + 11 x 1,188 s
+    assert lines[1] == ("  water (water): 0/15 done, 1 finished without a digest, 3 started, 11 to start; "
+                        "work left about 4.2 h of one worker")
+    assert "    focus_seed200: finished, no digest in --digests" in lines
+    assert lines[-2] == (f"1 run(s) finished without a digest in {digests}: being digested now, or their digest "
+                         f"failed ({root / 'study_log.jsonl'} says), or --digests is not the folder the study "
+                         "writes to")
+    # without any complete evaluation after 6, 13 or 19 in the tier: no figure, and no total
+    shutil.rmtree(root / "water" / "focus_seed200")
+    code, lines, _ = _status(s, capsys, "--root", str(root), "--digests", str(digests), "--tiers", "water")
     assert lines[1] == "  water (water): 0/15 done, 3 started, 12 to start; work left: not enough recorded yet to say"
     assert len(lines) == 5  # the three started runs, and no total without a figure
-    # bad input: one line naming the flag, nothing written
-    assert s.main(["status", "--study", "v3", "--root", str(tmp_path / "nowhere")]) == 2
-    assert capsys.readouterr().err.strip() == f"online_study status: --root: no study folder {tmp_path / 'nowhere'}"
-    assert s.main(["status", "--study", "v3", "--root", str(root), "--tiers", "water,wet"]) == 2
-    assert "--tiers: unknown ['wet']" in capsys.readouterr().err
-    assert sorted(p.name for p in root.iterdir()) == ["water"]
+
+
+def test_v3_status_reads_no_outcome(tmp_path, capsys):
+    """Two studies that differ only in their outcomes (success, model error) give the same
+    status, word for word."""
+    s = _study()
+    outs = []
+    for outcome in (True, False):
+        root, digests = _status_study(s, tmp_path / str(outcome), outcome)
+        code, lines, _ = _status(s, capsys, "--root", str(root), "--digests", str(digests))
+        assert code == 0
+        outs.append([line.replace(str(tmp_path / str(outcome)), "TOP") for line in lines])
+    assert outs[0] == outs[1] and len(outs[0]) == 9
+
+
+def test_v3_status_bad_input_is_one_line(tmp_path, capsys):
+    """Every bad flag, folder, digest or record: one line naming it, exit 2, nothing written."""
+    s = _study()
+    root, digests = _status_study(s, tmp_path)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    ok = ["--root", str(root), "--digests", str(digests)]
+    for args, line in [
+        (["--root", str(tmp_path / "nowhere"), "--digests", str(digests)],
+         f"online_study status: --root: no study folder {tmp_path / 'nowhere'}"),
+        (["--root", str(root / "water"), "--digests", str(digests)],
+         f"online_study status: --root: {root / 'water'} holds no v3 study (no tier folder "
+         "primary/water/closed_loop/dmax_gamma, no study_log.jsonl): give the --root the study runs with"),
+        (["--root", str(root)],
+         f"online_study status: --digests: no folder {root / 'digests'} (give the --digests the study runs with)"),
+        ([*ok, "--tiers", "water,wet"],
+         "online_study status: --tiers: unknown ['wet']; v3 tiers: ['primary', 'water', 'closed_loop', 'dmax_gamma']"),
+        ([*ok, "--tiers", ","],
+         "online_study status: --tiers: no tier named in ','; v3 tiers: ['primary', 'water', 'closed_loop', 'dmax_gamma']"),
+        ([*ok, "--parallel", "0"], "online_study status: --parallel must be >= 1"),
+    ]:
+        code, lines, err = _status(s, capsys, *args)
+        assert (code, lines, err.strip()) == (2, [], line)
+    # a digest that is not one (a truncated copy), a record without its iteration
+    digest = s.v3_digest_path(digests, "primary", "focus", 203)
+    good = digest.read_bytes()
+    digest.write_bytes(good[:100])
+    code, lines, err = _status(s, capsys, *ok)
+    assert code == 2 and lines == [] and err.startswith(f"online_study status: {digest}: not a readable v3 digest (")
+    assert len(err.strip().splitlines()) == 1
+    digest.write_bytes(good)
+    record = root / "water" / "focus_seed201" / "iterations" / "iteration_001.json"
+    record.write_text(json.dumps({"seconds": 3.0}))
+    code, lines, err = _status(s, capsys, *ok)
+    assert (code, err.strip()) == (2, f"online_study status: {record}: a record without an integer 'iteration' "
+                                      "(not what focus-drake wrote); restore it, or remove the run")
+    record.write_text("{trunc")
+    code, lines, err = _status(s, capsys, *ok)
+    assert code == 2 and err.strip().startswith(f"online_study status: corrupt iteration record {record}:")
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
