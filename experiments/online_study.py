@@ -1188,6 +1188,10 @@ def report_v3(args) -> int:
     from focus_drake.data import atomic_write_bytes
 
     domain, out = args.domain, Path(args.out)
+    if out.exists() and not out.is_dir():
+        print(f"online_study report: --out: {out} is a file; give a folder (the report writes study.md, "
+              "study.json and its figures there)", file=sys.stderr)
+        return 2
     runs = load_digests(Path(args.digests), domain)
     if not runs:
         print(f"online_study report: --digests: no v3 digests of the {domain} domain under "
@@ -1250,7 +1254,8 @@ def report_v3(args) -> int:
               "MDE's held-out calibration (the previous iteration's MDE on this iteration's episodes: mean "
               "predicted / mean label, free space and contact; the share of its accepted edges whose label is "
               "above d_max), the examples the fine-tune left out of a step because their rollout diverged and the "
-              "steps it made no update for a non-finite gradient (per seed; the study's one fix, 7230c11), and the "
+              "steps it made no update for a non-finite gradient (per seed; the study's two fixes, 7230c11 and 953bc5a, "
+              "docs/online.md), and the "
               "seconds of the iteration's fine-tune, planning and simulation.", "",
               "| arm | iteration | seeds | transitions | online success | contact share | below gamma | MDE labels < d_max | "
               "MDE free pred / label | MDE contact pred / label | accepted above d_max | diverged examples / "
@@ -1310,6 +1315,8 @@ def report_v3(args) -> int:
          "tier_complete": tier_complete, "decision_holds": holds},
         indent=1, default=float).encode())
     print(text)
+    print(f"online_study report: wrote study.md, study.json and the figures to {out} (files of the same names "
+          "are replaced)", file=sys.stderr)
     return 0
 
 
@@ -1400,7 +1407,11 @@ def compare_command(args) -> int:
                         problem = f"is not a study.json of the report (no list '{key}')"
                         break
                 else:
-                    if not any(r.get("arm", "").startswith(base + "/") for r in d["table"] if isinstance(r, dict)):
+                    if (d.get("study") == "v3") != (flag == "--v3"):  # only the v3 report records its study
+                        problem = ("is a v3 report's study.json ('study': 'v3'); are --v2 and --v3 swapped?"
+                                   if flag == "--v2" else
+                                   "is not a v3 report's study.json (no 'study': 'v3'); are --v2 and --v3 swapped?")
+                    elif not any(r.get("arm", "").startswith(base + "/") for r in d["table"] if isinstance(r, dict)):
                         problem = (f"has no {args.domain} arms ('{base}/...'); is it the other domain's? "
                                    f"(--domain {args.domain})")
             studies[flag] = d
@@ -1490,6 +1501,9 @@ def main(argv=None) -> int:
         return report(args)
     if not args.digests:
         print("online_study report: --digests: v3 reads the runs' digests (docs/results)", file=sys.stderr)
+        return 2
+    if args.heldout:
+        print("online_study report: --heldout: v2 only (a v3 digest holds its run's held-out errors)", file=sys.stderr)
         return 2
     return report_v3(args)
 

@@ -396,7 +396,7 @@ def test_a_failed_v3_run_is_one_line_in_the_log_and_the_study_goes_on(tmp_path, 
     assert entries[1]["seconds"] == 60.0 and "failed" not in entries[1]
 
 
-def test_v3_water_report_and_comparison_with_v2(tmp_path):
+def test_v3_water_report_and_comparison_with_v2(tmp_path, capsys):
     """The water tier's report from digests: its own primary pair and decision (no "AllData
     never finds paths", a rope reading), its figures, and the side-by-side table with the
     committed v2 water study."""
@@ -435,6 +435,26 @@ def test_v3_water_report_and_comparison_with_v2(tmp_path):
     # the rope's study.json is not the water's
     assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--domain", "rope",
                    "--out", str(tmp_path / "x.md")]) == 2 and not (tmp_path / "x.md").exists()
+    capsys.readouterr()
+    # swapped files, an --out that is a file, v2's --heldout given to v3: one line each, nothing written
+    assert s.main(["compare", "--v2", str(out / "study.json"), "--v3", str(v2), "--domain", "water",
+                   "--out", str(tmp_path / "x.md")]) == 2 and not (tmp_path / "x.md").exists()
+    assert capsys.readouterr().err.strip() == (f"online_study compare: --v2: {out / 'study.json'} is a v3 report's "
+                                               "study.json ('study': 'v3'); are --v2 and --v3 swapped?")
+    assert s.main(["compare", "--v2", str(v2), "--v3", str(v2), "--domain", "water", "--out", str(tmp_path / "x.md")]) == 2
+    assert capsys.readouterr().err.strip() == (f"online_study compare: --v3: {v2} is not a v3 report's study.json "
+                                               "(no 'study': 'v3'); are --v2 and --v3 swapped?")
+    report = ["report", "--study", "v3", "--digests", str(tmp_path), "--domain", "water"]
+    assert s.main([*report, "--out", str(side)]) == 2
+    assert capsys.readouterr().err.strip() == (f"online_study report: --out: {side} is a file; give a folder (the "
+                                               "report writes study.md, study.json and its figures there)")
+    assert s.main([*report, "--out", str(tmp_path / "r2"), "--heldout", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip() == ("online_study report: --heldout: v2 only (a v3 digest holds its run's "
+                                               "held-out errors)")
+    assert not (tmp_path / "r2").exists() and side.read_text().splitlines() == rows
+    assert s.main([*report, "--out", str(out)]) == 0  # again, in place: said on stderr
+    assert capsys.readouterr().err.strip() == (f"online_study report: wrote study.md, study.json and the figures to "
+                                               f"{out} (files of the same names are replaced)")
 
 
 def _write_records(run_dir, iterations, episodes, evaluation, outcome=True):
