@@ -9,6 +9,7 @@ from focus_drake.rope.analytic import AnalyticRopeDynamics, rope_start_state
 from focus_drake.rope.planning import make_rope_feasibility
 from focus_drake.planning.rrt import PlannerConfig, plan
 from focus_drake.planning.sampling import make_displacement_sampler
+from repo_scripts import load_script  # tests/support
 
 DOMAIN = get_domain("rope")
 DYNAMICS = AnalyticRopeDynamics()
@@ -173,13 +174,7 @@ def test_random_target_candidates_one_is_the_originals_single_random_control():
 
 
 def test_the_stop_rule_benchmark_reads_its_run_specs():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "planner_stop_rule.py"
-    spec = importlib.util.spec_from_file_location("planner_stop_rule", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("benchmarks/planner_stop_rule.py")
     assert bench.parse_spec("old:mde=focus_it7,rule=in_a_row,time_limit=5,candidates=1") == (
         "old", {"mde": "focus_it7", "rule": "in_a_row", "time_limit": 5.0, "candidates": 1})
     with pytest.raises(SystemExit, match="unknown key 'budget'"):

@@ -1,21 +1,16 @@
 """experiments/dynamics_gap.py: bad input is one line and exit 2 before any simulation; --model
 takes a shipped model's name; --plot draws finished results."""
 
-import importlib.util
 import json
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from repo_scripts import load_script  # tests/support
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("dynamics_gap", ROOT / "experiments" / "dynamics_gap.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("experiments/dynamics_gap.py")
 
 
 def _run(monkeypatch, *argv):

@@ -1,21 +1,16 @@
 """experiments/markov_floor.py: the Markov-floor measurement runs, restores clones exactly, and
 finds the quasi-static rope (and the watering scene) Markov; bad input is one line."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+from repo_scripts import load_script  # tests/support
 
 
 @pytest.fixture(scope="module")
 def markov_floor():
-    spec = importlib.util.spec_from_file_location("markov_floor", ROOT / "experiments" / "markov_floor.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("experiments/markov_floor.py")
 
 
 def _run(markov_floor, tmp_path, capsys, *args):

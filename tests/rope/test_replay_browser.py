@@ -20,8 +20,8 @@ import pytest
 import torch
 
 from focus_drake.cli import main as cli_main
+from repo_scripts import load_script  # tests/support
 
-REPO = Path(__file__).resolve().parents[2]
 WINDOW = (1024, 768)
 ROPE_COLOR = np.array([0.85, 0.45, 0.1])
 
@@ -128,17 +128,13 @@ def near(mask, pixels, radius=25) -> float:
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    import importlib.util
-
     from focus_drake.learning.checkpoint import save_dynamics
     from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.loop import OnlineRun
     from focus_drake.rope.scenario import load_scenario
 
     torch.set_num_threads(1)
-    spec = importlib.util.spec_from_file_location("example_loop", REPO / "examples" / "plan_execute_replan.py")
-    example = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(example)
+    example = load_script("examples/plan_execute_replan.py", "example_loop")
     root = tmp_path_factory.mktemp("replay_run")
     dynamics, _mde, _origin, _mde_origin = example.make_models(load_scenario("source_rope"), quick=True)
     save_dynamics(dynamics, root / "stand_in.pt")

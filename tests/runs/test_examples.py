@@ -1,19 +1,17 @@
 """Every script in examples/ runs (short simulations, small planning budgets)."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from repo_scripts import load_script  # tests/support
+
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def load(name):
-    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(f"examples/{name}.py", f"example_{name}")
 
 
 @pytest.fixture(autouse=True)

@@ -1,18 +1,16 @@
 """experiments/mde_unselected.py (exploratory): the plan's reading rule and its input checks."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+
+from repo_scripts import load_script  # tests/support
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("mde_unselected", ROOT / "experiments" / "mde_unselected.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("experiments/mde_unselected.py")
 
 
 def _cells(unselected, selected):

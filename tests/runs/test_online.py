@@ -8,7 +8,6 @@ import subprocess
 import sys
 import time
 from dataclasses import asdict
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ from focus_drake.data import list_trajectories, load_transitions
 from focus_drake.runs.online.config import OnlineConfig, RunError
 from focus_drake.runs.online.loop import OnlineRun
 from focus_drake.runs.online.run_folder import completed_episodes, read_config, read_episode_rows
+from repo_scripts import load_script  # tests/support
 
 
 @pytest.fixture(scope="module")
@@ -211,15 +211,10 @@ def test_study_digest_of_a_finished_run(pretrained, reference_run, tmp_path):
     """experiments/online_study.py's digest, what the v3 study commits per run: every record of
     the run, the held-out error of each iteration's model, the run-folder check, and a round
     trip through the gzipped file."""
-    import importlib.util
-
     from focus_drake.learning.checkpoint import load_dynamics
     from focus_drake.learning.trainer import one_step_errors
 
-    path = Path(__file__).resolve().parents[2] / "experiments" / "online_study.py"
-    spec = importlib.util.spec_from_file_location("online_study", path)
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
+    study = load_script("experiments/online_study.py")
     run = tmp_path / "run"
     shutil.copytree(reference_run, run)
     heldout = pretrained.parent / "source"

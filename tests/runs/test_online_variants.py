@@ -14,6 +14,7 @@ from focus_drake.runs.online.loop import OnlineRun
 from focus_drake.runs.online.run_folder import read_episode_rows
 
 from test_online import pretrained, tiny_config  # noqa: F401  (module fixture, small real model)
+from repo_scripts import load_script  # tests/support
 
 
 def _record(run_dir, it):
@@ -116,14 +117,7 @@ def test_bad_variant_settings_are_named(pretrained, field, value, words):  # noq
 
 
 def _study():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "experiments" / "online_study.py"
-    spec = importlib.util.spec_from_file_location("online_study", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("experiments/online_study.py")
 
 
 def test_study_statistics():
@@ -234,13 +228,7 @@ def test_study_figures_style_every_tier():
 def test_online_report_states_the_thresholds_the_runs_used():
     """The per-tier report names gamma and d_max as the runs resolved them (config.json's
     "thresholds", the checkpoint's calibration when no flag was given), not "domain default"."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "experiments" / "online_report.py"
-    spec = importlib.util.spec_from_file_location("online_report", path)
-    report = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(report)
+    report = load_script("experiments/online_report.py")
     resolved = {"gamma": 0.0511, "gamma_source": "checkpoint source_rope", "d_max": 0.02554,
                 "d_max_source": "checkpoint source_rope x 0.5"}
     runs = {"a": {"config": {"gamma": None, "d_max": None}, "thresholds": resolved},

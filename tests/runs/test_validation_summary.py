@@ -1,7 +1,6 @@
 """experiments/validation_summary.py on a real (toy-data) validation run: the per-epoch record
 agrees with the run's own results, and a folder that is not a finished run is one line, exit 2."""
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -10,15 +9,11 @@ import numpy as np
 from focus_drake.data import save_trajectory
 
 from toy_data import toy_trajectories
-
-ROOT = Path(__file__).resolve().parents[2]
+from repo_scripts import load_script  # tests/support
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("validation_summary", ROOT / "experiments" / "validation_summary.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("experiments/validation_summary.py")
 
 
 def _toy(folder: Path, seed: int, n: int, **kw) -> str:

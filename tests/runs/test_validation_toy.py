@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from toy_data import write_toy_dataset as _write_toy_dataset
+from repo_scripts import load_script  # tests/support
 
 torch.set_num_threads(1)
 
@@ -150,12 +151,7 @@ def test_a_baseline_that_diverges_is_recorded_and_the_others_are_still_compared(
     assert (run / "fig3_validation_error.png").exists()
     # experiments/validation_report.py renders the same report from the run's files; a run made
     # with fewer baselines (methods: focus, low_initial_error) reads "not run", never HOLDS
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "validation_report", Path(__file__).resolve().parents[2] / "experiments" / "validation_report.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("experiments/validation_report.py")
     assert mod.main([str(run), "--out", str(tmp_path / "again.txt")]) == 0
     assert (tmp_path / "again.txt").read_text() == report
     assert mod.main([str(run), "--out", str(tmp_path / "again.txt")]) == 2  # never overwritten
