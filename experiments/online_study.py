@@ -31,9 +31,10 @@ whose digest exists is done, so ``run`` resumes from a checkout's docs/results o
 v3 runs its tiers one after the other (a tier starts when the previous one has finished).
 ``status`` (v3) says, while the study runs, which runs are done (digested), started and to
 start, where each started run is (iteration, episodes, evaluation episodes) and about how much
-work is left at the seconds the runs recorded. It is blind: it reads counts and seconds, never
-an outcome, so it can be run before a decision. ``report`` reads run folders (v2) or digests (v3) and writes ``README``-ready tables
-(``study.md``), ``study.json`` and the Fig. 4 panels; it never runs anything.
+work is left at the seconds the runs recorded. It is blind: it keeps counts and seconds, never
+an outcome, so it can be run before a decision. ``report`` reads run folders (v2) or digests
+(v3) and writes ``README``-ready tables (``study.md``), ``study.json`` and the Fig. 4 panels;
+it never runs anything.
 ``compare --v2 FILE --v3 FILE [--domain rope] --out FILE`` puts two reports' ``study.json``
 side by side (per method after each study's last iteration: the Fig. 4 metrics, the online
 data's contact share and share below gamma, the primary tests and the decision).
