@@ -14,7 +14,7 @@ study's did.
 
 Writes ``results.json``, ``table.md`` and ``calibration.png`` under ``--out`` (the folder may
 hold the plan's README; an existing results.json is not overwritten). Needs the run folders
-(their models are not committed); one thread, a few minutes.
+(their models are not committed); one thread, about 30 s.
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ def _figures(cal: dict) -> dict:
     return {"free_ratio": ratio("free_space"), "contact_ratio": ratio("contact"),
             "accepted_above_d_max": cal.get("accepted_above_d_max"),
             # context, added after the first result (not in the plan): the labels' level and base rate
+            # (results.json lists these names under "added_after_result")
             "mean_label": cal.get("mean_label"), "labels_below_d_max": cal.get("labels_below_d_max"),
             "predicted_below_d_max": cal.get("predicted_below_d_max"),
             "free_edges": (cal.get("free_space") or {}).get("edges", 0),
@@ -56,7 +57,8 @@ def cell(run_dir: Path, digest: dict, i: int, heldout) -> dict:
     from focus_drake.runs.online.run_folder import dynamics_path, mde_path, read_config
 
     cfg = read_config(run_dir)
-    recorded = next(r for r in digest["iterations"] if r["iteration"] == i + 1)["mde_calibration"]["held_out"]
+    record = next((r for r in digest["iterations"] if r["iteration"] == i + 1), None)
+    recorded = None if record is None else (record.get("mde_calibration") or {}).get("held_out")
     if recorded is None or recorded.get("mde_iteration") != i:
         raise SystemExit(f"mde_unselected: {run_dir.name}: record {i + 1} holds no held-out calibration of mde_{i:03d}")
     d_max = recorded["d_max"]
@@ -216,7 +218,9 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "table.md", table(cells, verdict).encode())
     plot(cells, out / "calibration.png")
-    atomic_write_bytes(out / "results.json", json.dumps({"cells": cells, "reading": verdict,
+    atomic_write_bytes(out / "results.json", json.dumps({"cells": cells, "reading": verdict, "added_after_result": [
+        "mean_label", "labels_below_d_max", "predicted_below_d_max", "selected_recomputed",
+        "recomputed_mean_label_difference", "recomputed_mean_predicted_difference"],
                                                          "heldout": Path(args.heldout).name}, indent=1).encode())
     print(f"mde_unselected: {WORDS[verdict['verdict']]}; {out}/table.md")
     return 0
