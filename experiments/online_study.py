@@ -1035,7 +1035,8 @@ def _mean_ci(values: list) -> tuple:
 
 def fix_counts(record: dict) -> tuple[int, int]:
     """(examples left out, steps skipped) by an iteration record's dynamics fine-tune because a
-    rollout diverged: the study's fix (7230c11); (0, 0) in records written before it."""
+    rollout diverged: the study's two fixes (7230c11, 953bc5a); (0, 0) in records written
+    before them."""
     budget = record.get("dynamics_budget") or {}
     return int(budget.get("nonfinite_examples_dropped", 0)), int(budget.get("nonfinite_steps_skipped", 0))
 
@@ -1063,8 +1064,8 @@ def v3_run_tables(runs: dict, complete: set) -> dict:
             a["below_gamma"].append(rec.get("fraction_below_gamma"))
             a["transitions"].append(rec.get("transitions"))
             a["finetune_seconds"].append(rec.get("seconds"))
-            # the study's fix (7230c11): examples left out and steps without an update because a
-            # rollout diverged (absent in records written before it: none then)
+            # the study's fixes (7230c11, 953bc5a): examples left out and steps without an update
+            # because a rollout diverged (absent in records written before them: none then)
             dropped, skipped = fix_counts(rec)
             a["nonfinite_dropped"].append(dropped)
             a["nonfinite_skipped"].append(skipped)
