@@ -30,8 +30,9 @@ digests are what is committed (run folders are ~70 MB and may not outlive a sess
 whose digest exists is done, so ``run`` resumes from a checkout's docs/results on a new machine.
 v3 runs its tiers one after the other (a tier starts when the previous one has finished).
 ``status`` (v3) says, while the study runs, which runs are done (digested), started and to
-start, where each started run is (iteration, episodes, evaluation episodes) and about how much
-work is left at the seconds the runs recorded. It is blind: it keeps counts and seconds, never
+start, whether each digest is whole (run-folder check passed, clean checkout, every record),
+where each started run is (iteration, episodes, evaluation episodes) and about how much work
+is left at the seconds the runs recorded. It is blind: it keeps counts and seconds, never
 an outcome, so it can be run before a decision. ``report`` reads run folders (v2) or digests
 (v3) and writes ``README``-ready tables (``study.md``), ``study.json`` and the Fig. 4 panels;
 it never runs anything.
@@ -416,6 +417,7 @@ def _run_progress(job: dict, digest: Path) -> dict:
     from focus_drake.runs.online.records import read_episode, read_iteration
 
     run_dir = Path(job["run_dir"])
+    provenance = None
     if digest.exists():
         try:
             d = read_digest(digest)
@@ -425,6 +427,7 @@ def _run_progress(job: dict, digest: Path) -> dict:
                            f"from git, or remove it and run again to re-digest the run") from None
         records = [[_pace_record(r, digest) for r in rs] for rs in lists]
         state = "done"
+        provenance = {k: d.get(k) for k in ("commit", "dirty", "check_run_folder")}
     elif (run_dir / "config.json").is_file():
         records = [[_pace_record(read(p), p) for p in sorted((run_dir / folder).glob(pattern))]
                    for read, folder, pattern in ((read_iteration, "iterations", "iteration_*.json"),
@@ -436,7 +439,22 @@ def _run_progress(job: dict, digest: Path) -> dict:
         records, state = ([], [], []), "to start"
     its, evals = _recorded_costs(*records)
     return {"state": state, "iterations": len(records[0]), "episodes": len(records[1]),
-            "evaluation": len(records[2]), "its": its, "evals": evals}
+            "evaluation": len(records[2]), "its": its, "evals": evals, "provenance": provenance}
+
+
+def digest_problems(job: dict, p: dict) -> list[str]:
+    """What is wrong with a done run's digest, from its provenance and counts only: not from a
+    clean checkout, no passed run-folder check, or fewer iterations, episodes or evaluation
+    episodes than the study's sizes."""
+    prov, out = p["provenance"] or {}, []
+    if prov.get("check_run_folder") != "passed":
+        out.append(f"check_run_folder {prov.get('check_run_folder')!r}")
+    if prov.get("dirty") is not False:
+        out.append("not from a clean checkout" if prov.get("dirty") else "no record of a clean checkout")
+    sizes = (("iterations", V3_ITERATIONS), ("episodes", V3_ITERATIONS * job["config"]["episodes_per_iteration"]),
+             ("evaluation", len(V3_EVAL_ITERATIONS) * V3_EVAL_EPISODES))
+    out += [f"{p[key]} of {n} {key.replace('evaluation', 'evaluation episodes')}" for key, n in sizes if p[key] != n]
+    return out
 
 
 def _pace(progress: list[tuple[dict, dict]], tier: str, method: str, kind: str, index: int) -> tuple:
@@ -466,8 +484,9 @@ def _where(job: dict, p: dict) -> str:
 
 
 def study_status_v3(root: Path, digests: Path, tiers, parallel: int) -> list[str]:
-    """The lines of ``status``: per tier, the runs done, started and to start; each started
-    run's iteration and evaluation counts; and the work left at the recorded pace. Of the
+    """The lines of ``status``: per tier, the runs done, started and to start; whether the
+    done runs' digests are whole (:func:`digest_problems`); each started run's iteration and
+    evaluation counts; and the work left at the recorded pace. Of the
     records it keeps the seconds and counts only: no success, error or other outcome."""
     jobs = study_jobs_v3(Path(root))  # every tier: a tier's pace may come from another
     progress = [(j, _run_progress(j, v3_digest_path(digests, j["tier"], j["method"], j["seed"]))) for j in jobs]
@@ -508,6 +527,15 @@ def study_status_v3(root: Path, digests: Path, tiers, parallel: int) -> list[str
         finished = f", {count['finished']} finished without a digest" if count["finished"] else ""
         lines.append(f"  {tier} ({V3_TIER_DOMAIN[tier]}): {count['done']}/{len(rows)} done{finished}, "
                      f"{count['started']} started, {count['to start']} to start{note}")
+        done = [(j, p) for j, p in rows if p["state"] == "done"]
+        if done:
+            commits = sorted({(p["provenance"] or {}).get("commit") or "no commit" for _, p in done})
+            bad = [(j, digest_problems(j, p)) for j, p in done]
+            bad = [(j, b) for j, b in bad if b]
+            lines.append(f"    digests: {len(done) - len(bad)} of {len(done)} whole (run-folder check passed, clean "
+                         f"checkout, every iteration, episode and evaluation episode); at "
+                         f"{', '.join(c[:7] for c in commits)}")
+            lines += [f"    {j['method']}_seed{j['seed']}: digest: {'; '.join(b)}" for j, b in bad]
         for j, p in rows:
             if p["state"] == "started":
                 lines.append(f"    {j['method']}_seed{j['seed']}: {_where(j, p)}")

@@ -479,6 +479,7 @@ def _status_study(s, top, outcome=True):
         for r in d["episodes"] + d["evaluation"]:
             r["episode_seconds"] = 1.0
             r["model_error"] = 0.1 if outcome else 9.0
+        d.update(commit="953bc5a70d3c5cd6fe78c11b9be2cc9f5e89eb43", dirty=False, check_run_folder="passed")
         return d
 
     for seed in s.V3_SEEDS:
@@ -515,10 +516,14 @@ def test_v3_status_counts_runs_and_paces_the_work_left(tmp_path, capsys):
     # all_data_no_mde 4 x (20 x 57 + 12 + 72): 10,656 s; closed_loop 15 x 336, dmax_gamma 10 x 336.
     # Wall: each tier's half (no run of a tier is longer): 5,328 + 2,520 + 1,680 s.
     paced = "(at the primary tier's pace where this tier has no record; a variant need not keep it)"
+    whole = "whole (run-folder check passed, clean checkout, every iteration, episode and evaluation episode)"
     assert lines == [
         f"online study v3 in {root} (digests in {digests}): 16 of 55 runs done",
         "  primary (rope): 15/15 done, 0 started, 0 to start",
+        f"    digests: 15 of 15 {whole}; at 953bc5a",
         "  water (water): 1/15 done, 3 started, 11 to start; work left about 3.0 h of one worker",
+        f"    digests: 0 of 1 {whole}; at 953bc5a",
+        "    focus_seed200: digest: 200 of 540 episodes",  # the hand-made digest has 10 an iteration
         "    all_data_seed200: in iteration 5 (0-19), 10 of 27 episodes",
         "    all_data_no_mde_seed200: evaluating: 30 of 96 episodes",
         "    focus_seed201: in iteration 3 (0-19), its 27 episodes done: fine-tuning",
@@ -526,6 +531,13 @@ def test_v3_status_counts_runs_and_paces_the_work_left(tmp_path, capsys):
         f"  dmax_gamma (rope): 0/10 done, 0 started, 10 to start; work left about 0.9 h of one worker {paced}",
         "work left: about 5.3 h of one worker, 2.6 h of wall time with 2 workers (tiers one after the other); "
         "recorded seconds at the load they ran under, a started iteration counted as left in full"]
+    # a digest from a dirty checkout whose folder check did not pass, one from another commit
+    for seed, change in ((203, {"dirty": True, "check_run_folder": None}), (204, {"commit": "7230c11" + "0" * 33})):
+        path = s.v3_digest_path(digests, "primary", "focus", seed)
+        s.write_digest(path, {**s.read_digest(path), **change})
+    code, lines, _ = _status(s, capsys, "--root", str(root), "--digests", str(digests), "--tiers", "primary")
+    assert lines[2:] == [f"    digests: 14 of 15 {whole}; at 7230c11, 953bc5a",
+                         "    focus_seed203: digest: check_run_folder None; not from a clean checkout"]
     # one tier asked for: its pace still comes from the primary tier; one worker: the whole 1.4 h
     code, lines, _ = _status(s, capsys, "--root", str(root), "--digests", str(digests), "--tiers", "closed_loop",
                              "--parallel", "1")
@@ -562,7 +574,7 @@ def test_v3_status_reads_no_outcome(tmp_path, capsys):
         code, lines, _ = _status(s, capsys, "--root", str(root), "--digests", str(digests))
         assert code == 0
         outs.append([line.replace(str(tmp_path / str(outcome)), "TOP") for line in lines])
-    assert outs[0] == outs[1] and len(outs[0]) == 9
+    assert outs[0] == outs[1] and len(outs[0]) == 12
 
 
 def test_v3_status_bad_input_is_one_line(tmp_path, capsys):
