@@ -90,3 +90,43 @@ def small_rope_model(tmp_path_factory) -> Path:
 
     return small_source_model(tmp_path_factory.mktemp("small_rope_model"), trajectories=3, actions=10,
                               hidden=(64, 64), epochs=5)
+
+
+# Without this, `make test` would run tests/core twice: in its workers, and again in the
+# pydrake-blocked interpreter of test_no_pydrake.py::test_every_core_test_passes_without_pydrake,
+# which runs every other test of tests/core and fails naming any that did not pass. When that
+# test is selected, the other core tests are deselected, so they run once, in the stricter
+# interpreter, and that test checks that each one it took over passed there. Without it (a file
+# of tests/core, or `make test-fast`, which leaves out the slow blocked run) they run as usual.
+BLOCKED_RUN = "tests/core/test_no_pydrake.py::test_every_core_test_passes_without_pydrake"
+
+
+@pytest.hookimpl(trylast=True)  # after -k and -m have deselected what they leave out
+def pytest_collection_modifyitems(config, items):
+    if not any(item.nodeid == BLOCKED_RUN for item in items):
+        return
+    core = [item for item in items
+            if item.nodeid.startswith("tests/core/") and not item.nodeid.startswith("tests/core/test_no_pydrake.py")]
+    if not core:
+        return
+    config._core_tests_run_blocked = sorted(item.nodeid for item in core)
+    moved = set(config._core_tests_run_blocked)
+    items[:] = [item for item in items if item.nodeid not in moved]
+    config.hook.pytest_deselected(items=core)
+    if hasattr(config, "workeroutput"):  # an xdist worker: tell the controller, which prints the line
+        config.workeroutput["core_tests_run_blocked"] = len(core)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):  # xdist's controller, as each worker ends
+    moved = getattr(node, "workeroutput", {}).get("core_tests_run_blocked")
+    if moved:
+        node.config._core_tests_run_blocked_count = moved
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    moved = getattr(config, "_core_tests_run_blocked_count", None) or len(getattr(config, "_core_tests_run_blocked", []))
+    if moved:
+        terminalreporter.write_line(
+            f"tests/core: {moved} tests are run once, in the pydrake-blocked interpreter of {BLOCKED_RUN} "
+            "(not counted in the line below; that test fails naming any of them that did not pass)")

@@ -5,7 +5,9 @@ Each test starts a fresh interpreter through ``tests/core/pydrake_blocker.py``, 
 ``pydrake.*`` before anything is imported, and at exit fails (code 3) if a pydrake module was
 loaded anyway. The first test shows that the blocker really blocks; the second runs a tiny but
 real pipeline of the cores (train, fine-tune with FOCUS, an MDE, checkpoints, a plan); the third
-runs every other test of tests/core in that interpreter.
+runs every other test of tests/core in that interpreter. When the third is selected, the session
+deselects those tests (tests/core/conftest.py) so that they run once, there, and the third checks
+that every one it took over passed.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import pytest
 HERE = Path(__file__).resolve().parent
 BLOCKER = HERE / "pydrake_blocker.py"
 REPO = HERE.parents[1]
+BLOCKED_RUN = "tests/core/test_no_pydrake.py::test_every_core_test_passes_without_pydrake"  # tests/conftest.py's
 
 
 def run_blocked(*args, timeout=600) -> subprocess.CompletedProcess:
@@ -124,14 +127,40 @@ def test_tiny_train_finetune_mde_and_plan_without_pydrake(tmp_path):
     assert "pipeline ok 4 2" in out.stdout, out.stdout
 
 
-@pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
-def test_every_core_test_passes_without_pydrake():
+@pytest.mark.slow  # 60 s on the idle 2-core machine; `make test` runs it, `make test-fast` does not
+def test_every_core_test_passes_without_pydrake(request):
     others = sorted(str(p.relative_to(REPO)) for p in HERE.glob("test_*.py") if p != Path(__file__))
     assert others, "tests/core holds no other tests"
     # -n 0: in the blocked interpreter itself (xdist's workers would be fresh interpreters
-    # without the blocker).
-    out = run_blocked("-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", "-rfEs", *others, timeout=1200)
-    tail = out.stdout[-3000:] + out.stderr[-2000:]
+    # without the blocker). -rfEsp: a short line per test, PASSED ones included.
+    out = run_blocked("-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", "-rfEsp", *others, timeout=1200)
+    lines = out.stdout.strip().splitlines()
+    passed = {line.removeprefix("PASSED ") for line in lines if line.startswith("PASSED ")}  # ids may hold spaces
+    # The failures' tracebacks and FAILED lines, without the PASSED lines that follow them.
+    tail = "\n".join(line for line in lines if not line.startswith("PASSED "))[-4000:] + out.stderr[-2000:]
     assert out.returncode == 0, tail
-    summary = out.stdout.strip().splitlines()[-1]
+    summary = lines[-1]
     assert re.search(r"\d+ passed", summary) and not re.search(r"failed|error|skipped", summary), tail
+    assert len(passed) == int(re.search(r"(\d+) passed", summary).group(1)), tail
+    # The core tests this session deselected (tests/core/conftest.py) ran here, and every one passed.
+    moved = getattr(request.config, "_core_tests_run_blocked", [])
+    missing = [nodeid for nodeid in moved if nodeid not in passed]
+    assert not missing, f"{len(missing)} deselected core tests did not pass in the blocked run: {missing[:10]}"
+
+
+def test_the_core_tests_are_run_once_when_the_blocked_run_is_selected():
+    def collect(*args):
+        out = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-n", "0", "-p", "no:cacheprovider",
+                              "tests/core", *args], capture_output=True, text=True, cwd=REPO, timeout=300)
+        assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+        return out.stdout
+    # `make test-fast` (-m "not slow"): the blocked run is left out, so the core tests run here.
+    fast = collect("-m", "not slow")
+    ids = [line for line in fast.splitlines() if line.startswith("tests/core/")]
+    core = [i for i in ids if not i.startswith("tests/core/test_no_pydrake.py")]
+    assert len(core) > 200 and "1 deselected" in fast and "are run once" not in fast, fast[-1500:]
+    # `make test`: the blocked run takes them over, and the session says so.
+    full = collect()
+    assert sorted(i for i in full.splitlines() if i.startswith("tests/core/")) == \
+        sorted([i for i in ids if i.startswith("tests/core/test_no_pydrake.py")] + [BLOCKED_RUN]), full[-1500:]
+    assert f"({len(core)} deselected)" in full and f"tests/core: {len(core)} tests are run once" in full, full[-1500:]
