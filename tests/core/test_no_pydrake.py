@@ -149,16 +149,17 @@ def test_every_core_test_passes_without_pydrake(request):
 
 
 def test_the_core_tests_are_run_once_when_the_blocked_run_is_selected():
-    def collect(*args):
+    def collect(*args):  # this file and one light core file (collecting all of tests/core takes 10x longer)
         out = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-n", "0", "-p", "no:cacheprovider",
-                              "tests/core", *args], capture_output=True, text=True, cwd=REPO, timeout=300)
+                              "tests/core/test_no_pydrake.py", "tests/core/test_random_action.py", *args],
+                             capture_output=True, text=True, cwd=REPO, timeout=300)
         assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
         return out.stdout
     # `make test-fast` (-m "not slow"): the blocked run is left out, so the core tests run here.
     fast = collect("-m", "not slow")
     ids = [line for line in fast.splitlines() if line.startswith("tests/core/")]
     core = [i for i in ids if not i.startswith("tests/core/test_no_pydrake.py")]
-    assert len(core) > 200 and "1 deselected" in fast and "are run once" not in fast, fast[-1500:]
+    assert len(core) >= 3 and "1 deselected" in fast and "are run once" not in fast, fast[-1500:]
     # `make test`: the blocked run takes them over, and the session says so.
     full = collect()
     assert sorted(i for i in full.splitlines() if i.startswith("tests/core/")) == \
