@@ -47,8 +47,43 @@ def save_recording(station, path, frame_points=None, direction=None) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     from focus_drake.data import atomic_write_bytes
 
-    atomic_write_bytes(path, station.meshcat.StaticHtml().encode())
+    atomic_write_bytes(path, replay_html(station.meshcat))
     return path
+
+
+# Appended to every replay: ``replay.html#t=end`` (or ``#t=2.5``, seconds) opens the replay paused
+# at its final frame (or at that time) once the recording has loaded; without a fragment it plays
+# from the start as before. (Meshcat's viewer is the page's ``viewer``; its animator's ``seek``
+# clamps to each clip's duration, so ``Infinity`` is the end.)
+SEEK_SCRIPT = """<script>
+(function () {
+  const wanted = /^#t=(end|[0-9]*[.]?[0-9]+)$/.exec(window.location.hash);
+  if (!wanted) return;
+  let tries = 0;
+  (function seek() {
+    const animator = viewer.animator;
+    if (!animator.actions || animator.actions.length === 0) {
+      if (++tries < 500) setTimeout(seek, 20);  // the recording loads asynchronously
+      return;
+    }
+    animator.pause();
+    animator.seek(wanted[1] === "end" ? Infinity : parseFloat(wanted[1]));
+  })();
+})();
+</script>
+"""
+
+
+def replay_html(meshcat: Meshcat) -> bytes:
+    """Meshcat's self-contained HTML (``StaticHtml``) with :data:`SEEK_SCRIPT`: open the file
+    as ``FILE.html#t=end`` (or ``#t=SECONDS``) to see the recording paused at its final frame
+    (or at that time), as a figure or a headless screenshot would want it."""
+    html = meshcat.StaticHtml()
+    end = html.rfind("</body>")
+    if end < 0:
+        raise RuntimeError("Meshcat's StaticHtml has no </body>: this pydrake writes replays in a form "
+                           "focus_drake.viz.replay_html does not know")
+    return (html[:end] + SEEK_SCRIPT + html[end:]).encode()
 
 
 def draw_rope(meshcat: Meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), line_width: float = 3.0):

@@ -80,7 +80,7 @@ def record_pour(scenario, out_html: str | Path, actions=DEFAULT_POUR) -> dict:
     Returns the final volumes as fractions {"control", "target", "spilled"} and the list of
     transitions' contact flags.
     """
-    from focus_drake.viz import start_meshcat
+    from focus_drake.viz import replay_html, start_meshcat
     from focus_drake.water.env import WaterEnvironment
 
     meshcat = start_meshcat()  # localhost only
@@ -99,7 +99,7 @@ def record_pour(scenario, out_html: str | Path, actions=DEFAULT_POUR) -> dict:
     env.tick_callback = None
     env.scene.visualizer.StopRecording()
     env.scene.visualizer.PublishRecording()
-    atomic_write_bytes(Path(out_html), meshcat.StaticHtml().encode())
+    atomic_write_bytes(Path(out_html), replay_html(meshcat))
     v = env.volumes()
     return {"control": float(v[0]), "target": float(v[1]), "spilled": float(v[2]), "contact": contacts}
 

@@ -35,8 +35,9 @@ def chromium() -> str:
 
 
 def screenshot(html: Path, png: Path, virtual_ms: int, tmp: Path, attempts: int = 3,
-               attempt_s: float = 90.0) -> np.ndarray:
-    """Render ``html`` offline in headless Chromium after ``virtual_ms`` of (virtual) time.
+               attempt_s: float = 90.0, fragment: str = "") -> np.ndarray:
+    """Render ``html`` (with the URL ``fragment``, e.g. ``#t=end``) offline in headless Chromium
+    after ``virtual_ms`` of (virtual) time.
 
     Headless Chromium sometimes hangs on exit after writing the screenshot (seen once in a full
     suite on the loaded machine): once the PNG is complete the browser gets 10 s to exit and is
@@ -45,7 +46,7 @@ def screenshot(html: Path, png: Path, virtual_ms: int, tmp: Path, attempts: int 
     attempt that has written nothing after ``attempt_s`` is killed and the same render is
     started again, up to ``attempts`` times; the assertions on the image are unchanged."""
     for attempt in range(attempts):
-        if _render(html, png, virtual_ms, tmp, attempt_s, tag=f"{png.stem}_{attempt}"):
+        if _render(html, png, virtual_ms, tmp, attempt_s, tag=f"{png.stem}_{attempt}", fragment=fragment):
             break
     assert png.exists() and png.stat().st_size > 0, (tmp / f"chromium_{png.stem}_{attempt}.log").read_text()[-2000:]
     import matplotlib.image as mpimg
@@ -55,7 +56,8 @@ def screenshot(html: Path, png: Path, virtual_ms: int, tmp: Path, attempts: int 
     return (image * 255).astype(int) if image.dtype != np.uint8 else image.astype(int)
 
 
-def _render(html: Path, png: Path, virtual_ms: int, tmp: Path, attempt_s: float, tag: str) -> bool:
+def _render(html: Path, png: Path, virtual_ms: int, tmp: Path, attempt_s: float, tag: str,
+            fragment: str = "") -> bool:
     """One headless-Chromium render of ``html`` into ``png``; True if a PNG was written."""
     import signal
     import time
@@ -67,7 +69,7 @@ def _render(html: Path, png: Path, virtual_ms: int, tmp: Path, attempt_s: float,
            "--no-first-run", "--disable-background-networking", "--disable-component-update",
            "--disable-sync", f"--user-data-dir={profile}", "--hide-scrollbars",
            f"--window-size={WINDOW[0]},{WINDOW[1]}", f"--virtual-time-budget={virtual_ms}",
-           f"--screenshot={png}", html.resolve().as_uri()]
+           f"--screenshot={png}", html.resolve().as_uri() + fragment]
     env = dict(os.environ, DBUS_SESSION_BUS_ADDRESS="disabled:")
     with open(tmp / f"chromium_{tag}.log", "wb") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=log, env=env, start_new_session=True)
@@ -202,8 +204,10 @@ def test_replay_final_frame_in_headless_chromium(run_dir, tmp_path):
     keep = os.environ.get("FOCUS_DRAKE_SCREENSHOTS")
     shots = Path(keep) if keep else tmp_path
     shots.mkdir(parents=True, exist_ok=True)
-    duration_ms = int(1000 * (summary["duration"] + 3.0))
-    final = screenshot(out, shots / "source_episode_final_frame.png", duration_ms, tmp_path)
+    # The final frame through the replay's own #t=end (focus_drake.viz.replay_html): paused at the
+    # end once loaded. Playing the whole episode in virtual time instead (duration + 3 s) took
+    # 15-60 s with software WebGL and sometimes never finished (3 attempts of 90 s, session 16).
+    final = screenshot(out, shots / "source_episode_final_frame.png", 3000, tmp_path, fragment="#t=end")
     start = screenshot(out, shots / "source_episode_first_frame.png", 300, tmp_path)
 
     # Not blank: many colours, real contrast.

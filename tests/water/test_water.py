@@ -299,4 +299,7 @@ def test_record_pour_writes_html(tmp_path):
     text = out.read_text()
     assert text.startswith("<!DOCTYPE html>") or "<html" in text[:500]
     assert len(text) > 10_000
+    from focus_drake.viz import SEEK_SCRIPT
+
+    assert text.count(SEEK_SCRIPT) == 1  # pour.html#t=end opens it at the final frame
     assert result["target"] > 0.5

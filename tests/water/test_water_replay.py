@@ -39,6 +39,10 @@ def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     assert "task centre: success True" in out and f"replay: {html}" in out
     text = html.read_text()
     assert "<html" in text[:1000].lower()
+    from focus_drake.viz import SEEK_SCRIPT
+
+    # Once, before </body>: FILE.html#t=end opens it paused at the final frame (focus_drake.viz.replay_html).
+    assert text.count(SEEK_SCRIPT) == 1 and text.index(SEEK_SCRIPT) < text.rindex("</body>")
     commands = meshcat_commands(text)
     objects = {c["path"] for c in commands if c.get("type") == "set_object"}
     # The scene (MeshcatVisualizer), the water boxes, the goal plate and the plan.
