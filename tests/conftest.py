@@ -124,9 +124,24 @@ def pytest_testnodedown(node, error):  # xdist's controller, as each worker ends
         node.config._core_tests_run_blocked_count = moved
 
 
+def pytest_runtest_logreport(report):  # in xdist's controller too: whether the blocked run ran, and how it ended
+    if report.nodeid == BLOCKED_RUN and report.when == "call":
+        BLOCKED_RUN_OUTCOME.append(report.outcome)
+
+
+BLOCKED_RUN_OUTCOME: list[str] = []
+
+
 def pytest_terminal_summary(terminalreporter, config):
     moved = getattr(config, "_core_tests_run_blocked_count", None) or len(getattr(config, "_core_tests_run_blocked", []))
-    if moved:
+    if not moved:
+        return
+    if BLOCKED_RUN_OUTCOME:
         terminalreporter.write_line(
-            f"tests/core: {moved} tests are run once, in the pydrake-blocked interpreter of {BLOCKED_RUN} "
-            "(not counted in the line below; that test fails naming any of them that did not pass)")
+            f"tests/core: {moved} tests ran once, in the pydrake-blocked interpreter of {BLOCKED_RUN} "
+            f"({BLOCKED_RUN_OUTCOME[-1]}; not counted in the line below; that test fails naming any of them "
+            "that did not pass)")
+    else:
+        terminalreporter.write_line(
+            f"tests/core: {moved} tests were left to {BLOCKED_RUN}, which did not run in this session "
+            "(-x, --lf?): `pytest tests/core -m 'not slow'` runs them")

@@ -6,7 +6,7 @@ Each test starts a fresh interpreter through ``tests/core/pydrake_blocker.py``, 
 loaded anyway. The first test shows that the blocker really blocks; the second runs a tiny but
 real pipeline of the cores (train, fine-tune with FOCUS, an MDE, checkpoints, a plan); the third
 runs every other test of tests/core in that interpreter. When the third is selected, the session
-deselects those tests (tests/core/conftest.py) so that they run once, there, and the third checks
+deselects those tests (tests/conftest.py) so that they run once, there, and the third checks
 that every one it took over passed.
 """
 
@@ -133,7 +133,9 @@ def test_every_core_test_passes_without_pydrake(request):
     assert others, "tests/core holds no other tests"
     # -n 0: in the blocked interpreter itself (xdist's workers would be fresh interpreters
     # without the blocker). -rfEsp: a short line per test, PASSED ones included.
-    out = run_blocked("-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", "-rfEsp", *others, timeout=1200)
+    # --color=no: PY_COLORS / FORCE_COLOR in the environment would colour the PASSED lines.
+    out = run_blocked("-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", "--color=no", "-rfEsp", *others,
+                      timeout=1200)
     lines = out.stdout.strip().splitlines()
     passed = {line.removeprefix("PASSED ") for line in lines if line.startswith("PASSED ")}  # ids may hold spaces
     # The failures' tracebacks and FAILED lines, without the PASSED lines that follow them.
@@ -142,7 +144,7 @@ def test_every_core_test_passes_without_pydrake(request):
     summary = lines[-1]
     assert re.search(r"\d+ passed", summary) and not re.search(r"failed|error|skipped", summary), tail
     assert len(passed) == int(re.search(r"(\d+) passed", summary).group(1)), tail
-    # The core tests this session deselected (tests/core/conftest.py) ran here, and every one passed.
+    # The core tests this session deselected (tests/conftest.py) ran here, and every one passed.
     moved = getattr(request.config, "_core_tests_run_blocked", [])
     missing = [nodeid for nodeid in moved if nodeid not in passed]
     assert not missing, f"{len(missing)} deselected core tests did not pass in the blocked run: {missing[:10]}"
@@ -159,9 +161,9 @@ def test_the_core_tests_are_run_once_when_the_blocked_run_is_selected():
     fast = collect("-m", "not slow")
     ids = [line for line in fast.splitlines() if line.startswith("tests/core/")]
     core = [i for i in ids if not i.startswith("tests/core/test_no_pydrake.py")]
-    assert len(core) >= 3 and "1 deselected" in fast and "are run once" not in fast, fast[-1500:]
-    # `make test`: the blocked run takes them over, and the session says so.
+    assert len(core) >= 3 and "1 deselected" in fast and "tests/core:" not in fast, fast[-1500:]
+    # `make test`: the blocked run takes them over, and the session says so (here, that it did not run).
     full = collect()
     assert sorted(i for i in full.splitlines() if i.startswith("tests/core/")) == \
         sorted([i for i in ids if i.startswith("tests/core/test_no_pydrake.py")] + [BLOCKED_RUN]), full[-1500:]
-    assert f"({len(core)} deselected)" in full and f"tests/core: {len(core)} tests are run once" in full, full[-1500:]
+    assert f"({len(core)} deselected)" in full and f"tests/core: {len(core)} tests were left to {BLOCKED_RUN}, which did not run" in full, full[-1500:]
