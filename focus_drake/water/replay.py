@@ -1,4 +1,5 @@
-"""Self-contained HTML replays of the watering scene (Meshcat recording -> ``meshcat.StaticHtml()``).
+"""Self-contained HTML replays of the watering scene (a Meshcat recording ->
+:func:`focus_drake.viz.replay_html`, which opens at the final frame).
 
 * :func:`record_pour` executes a fixed list of actions (a demo pour).
 * :func:`replay_style` draws a planned-and-executed episode (recorded by
