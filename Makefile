@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.focus_drake_installed
 export DRAKE_ALLOW_NETWORK ?= meshcat
 
-.PHONY: demo test test-fast test-all bench install clean browser
+.PHONY: demo test test-fast test-all test-file-seconds bench install clean browser
 
 install: $(STAMP)
 
@@ -30,6 +30,11 @@ test-fast: $(STAMP) browser
 	$(PY) -m pytest -m "not slow" -q
 
 test-all: test
+
+# The whole suite, which then rewrites tests/file_seconds.json (each file's seconds): the order,
+# longest first, in which the two workers take the files (tests/conftest.py). Run it idle.
+test-file-seconds: $(STAMP) browser
+	$(PY) -m pytest -q --write-file-seconds tests/file_seconds.json
 
 # The benchmarks' optional baseline (pyproject.toml's `bench` extra, the same pin): OMPL's
 # control RRT for benchmarks/planner_speed.py, which skips that figure without it.

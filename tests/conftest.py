@@ -101,8 +101,42 @@ def small_rope_model(tmp_path_factory) -> Path:
 BLOCKED_RUN = "tests/core/test_no_pydrake.py::test_every_core_test_passes_without_pydrake"
 
 
+# The order in which the two workers take the files. pytest-xdist (--dist loadfile) hands a
+# worker its next file when it is nearly out of tests, in the order of this list, so a long file
+# that happens to come last keeps one worker busy while the other has nothing left. The files go
+# longest first instead (pyproject.toml turns off xdist's own order, by number of tests): their
+# seconds in a whole run are in tests/file_seconds.json (`make test-file-seconds` rewrites it; a
+# file it does not list counts as the median of those it does). The order within a file stays.
+FILE_SECONDS = Path(__file__).resolve().parent / "file_seconds.json"
+
+
+def pytest_addoption(parser):
+    parser.addoption("--write-file-seconds", metavar="PATH", default=None,
+                     help="after a run that passes, write each test file's seconds (setup, call and teardown "
+                          "of its tests) to PATH as json: the order tests/conftest.py gives the workers")
+
+
+def _longest_files_first(items):
+    import json
+    import statistics
+
+    try:
+        seconds = json.loads(FILE_SECONDS.read_text())
+    except (OSError, ValueError):  # no table (or a broken one): the order is only slower, never wrong
+        seconds = {}
+    default = statistics.median(seconds.values()) if seconds else 0.0
+    index = {id(item): i for i, item in enumerate(items)}
+    items.sort(key=lambda item: (-seconds.get(item.nodeid.split("::")[0], default), item.nodeid.split("::")[0],
+                                 index[id(item)]))
+
+
 @pytest.hookimpl(trylast=True)  # after -k and -m have deselected what they leave out
 def pytest_collection_modifyitems(config, items):
+    _longest_files_first(items)
+    _run_core_tests_once(config, items)
+
+
+def _run_core_tests_once(config, items):
     if not any(item.nodeid == BLOCKED_RUN for item in items):
         return
     core = [item for item in items
@@ -127,6 +161,22 @@ def pytest_testnodedown(node, error):  # xdist's controller, as each worker ends
 def pytest_runtest_logreport(report):  # in xdist's controller too: whether the blocked run ran, and how it ended
     if report.nodeid == BLOCKED_RUN and report.when == "call":
         BLOCKED_RUN_OUTCOME.append(report.outcome)
+    FILE_SECONDS_RUN[report.nodeid.split("::")[0]] = FILE_SECONDS_RUN.get(report.nodeid.split("::")[0], 0.0) + report.duration
+
+
+FILE_SECONDS_RUN: dict[str, float] = {}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    path = session.config.getoption("--write-file-seconds")
+    if not path or hasattr(session.config, "workerinput") or exitstatus != 0:  # the controller, after a pass
+        return
+    import json
+
+    out = Path(path)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps({k: round(v, 1) for k, v in sorted(FILE_SECONDS_RUN.items())}, indent=1) + "\n")
+    os.replace(tmp, out)
 
 
 BLOCKED_RUN_OUTCOME: list[str] = []

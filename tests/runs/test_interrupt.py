@@ -88,17 +88,17 @@ def test_ctrl_c_of_online_with_workers_is_one_line_and_resumes(pretrained, tmp_p
 
 def test_ctrl_c_of_collect_with_workers_is_one_line_and_resumes(tmp_path):
     data = tmp_path / "d"
-    argv = ["collect", "--scenario", "source_rope", "--trajectories", "6", "--actions", "12",
+    argv = ["collect", "--scenario", "source_rope", "--trajectories", "4", "--actions", "8",
             "--out", str(data), "--no-progress"]
     rc, err, kids = interrupt(CLI + argv + ["--workers", "2"], lambda *_: len(list(data.glob("traj_*.npz"))) >= 1)
     assert len(kids) >= 2 and rc == 130, err
     assert err.strip().splitlines() == [f"focus-drake collect: interrupted; the same command with --resume "
                                         f"continues the collection in {data}"]
     kept = {k: v for k, v in recorded(data).items() if k.startswith("traj_")}
-    assert 1 <= len(kept) < 6
+    assert 1 <= len(kept) < 4
     assert main(argv + ["--resume"]) == 0
     after = recorded(data)
-    assert len([k for k in after if k.startswith("traj_")]) == 6
+    assert len([k for k in after if k.startswith("traj_")]) == 4
     assert {k: after[k] for k in kept} == kept
 
 
