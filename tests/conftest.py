@@ -106,14 +106,17 @@ BLOCKED_RUN = "tests/core/test_no_pydrake.py::test_every_core_test_passes_withou
 # that happens to come last keeps one worker busy while the other has nothing left. The files go
 # longest first instead (pyproject.toml turns off xdist's own order, by number of tests): their
 # seconds in a whole run are in tests/file_seconds.json (`make test-file-seconds` rewrites it; a
-# file it does not list counts as the median of those it does). The order within a file stays.
+# file it does not list counts as the median of those it does, as do the files of tests/core,
+# which a whole run leaves to the blocked run). The order within a file stays, and -n 0 follows
+# the same order. A session fixture's cost is charged to the first file that used it.
 FILE_SECONDS = Path(__file__).resolve().parent / "file_seconds.json"
 
 
 def pytest_addoption(parser):
     parser.addoption("--write-file-seconds", metavar="PATH", default=None,
                      help="after a run that passes, write each test file's seconds (setup, call and teardown "
-                          "of its tests) to PATH as json: the order tests/conftest.py gives the workers")
+                          "of its tests) to PATH as json, the order tests/conftest.py gives the workers; files "
+                          "already in PATH that this run did not run keep theirs (give it a whole run)")
 
 
 def _longest_files_first(items):
@@ -169,13 +172,18 @@ FILE_SECONDS_RUN: dict[str, float] = {}
 
 def pytest_sessionfinish(session, exitstatus):
     path = session.config.getoption("--write-file-seconds")
-    if not path or hasattr(session.config, "workerinput") or exitstatus != 0:  # the controller, after a pass
-        return
+    if not path or hasattr(session.config, "workerinput") or exitstatus != 0 or not FILE_SECONDS_RUN:
+        return  # the controller writes, after a run that passed and ran tests
     import json
 
     out = Path(path)
+    try:
+        table = json.loads(out.read_text())
+    except (OSError, ValueError):
+        table = {}
+    table.update({k: round(v, 1) for k, v in FILE_SECONDS_RUN.items()})
     tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps({k: round(v, 1) for k, v in sorted(FILE_SECONDS_RUN.items())}, indent=1) + "\n")
+    tmp.write_text(json.dumps(dict(sorted(table.items())), indent=1) + "\n")
     os.replace(tmp, out)
 
 

@@ -16,13 +16,18 @@ def pytest_(*args, timeout=300):
 
 
 def test_the_files_are_taken_longest_first():
+    import tomllib
+
+    # xdist takes the files in this order only with its own reordering (by number of tests) off
+    addopts = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["addopts"].split()
+    assert {"--dist", "loadfile", "--no-loadscope-reorder"} <= set(addopts), addopts
     seconds = json.loads((REPO / "tests/file_seconds.json").read_text())
     assert all(f in seconds for f in FILES)
     out = pytest_("--collect-only", "-q", "-n", "0", *FILES)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     ids = [line for line in out.stdout.splitlines() if "::" in line]
     files = list(dict.fromkeys(i.split("::")[0] for i in ids))
-    assert files == sorted(FILES, key=lambda f: -seconds[f]), files
+    assert files == sorted(FILES, key=lambda f: (-seconds[f], f)), files  # ties: by path, as tests/conftest.py
     # each file's tests keep their own order (the order of its definitions)
     online = [i.split("::")[1] for i in ids if i.startswith("tests/runs/test_online.py")]
     assert online[0] == "test_mde_held_out_calibration" and len(online) > 10, online
@@ -36,6 +41,11 @@ def test_write_file_seconds_after_a_run_that_passes(tmp_path):
     written = json.loads(table.read_text())
     assert sorted(written) == ["tests/core/test_random_action.py", "tests/core/test_stop_rule.py"], written
     assert all(isinstance(v, float) and v >= 0 for v in written.values()) and written["tests/core/test_stop_rule.py"] > 0
+    # a run of one file replaces that file's seconds and keeps the other's
+    out = pytest_("-q", "-n", "0", "tests/core/test_random_action.py", "--write-file-seconds", str(table))
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    again = json.loads(table.read_text())
+    assert sorted(again) == sorted(written) and again["tests/core/test_stop_rule.py"] == written["tests/core/test_stop_rule.py"]
     # a run that does not pass (here: no test selected, exit 5) leaves the table as it was
     before = table.read_text()
     out = pytest_("-q", "-n", "0", "tests/core/test_random_action.py", "-k", "no_such_test", "--write-file-seconds",
