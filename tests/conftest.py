@@ -129,8 +129,12 @@ def _longest_files_first(items):
         seconds = {}
     default = statistics.median(seconds.values()) if seconds else 0.0
     index = {id(item): i for i, item in enumerate(items)}
-    items.sort(key=lambda item: (-seconds.get(item.nodeid.split("::")[0], default), item.nodeid.split("::")[0],
-                                 index[id(item)]))
+    items.sort(key=lambda item: (-seconds.get(_file(item.nodeid), default), _file(item.nodeid), index[id(item)]))
+
+
+def _file(nodeid: str) -> str:
+    """The test file of a node id (``tests/x/test_y.py::test_z[...]``), the table's key."""
+    return nodeid.split("::", 1)[0]
 
 
 @pytest.hookimpl(trylast=True)  # after -k and -m have deselected what they leave out
@@ -164,7 +168,7 @@ def pytest_testnodedown(node, error):  # xdist's controller, as each worker ends
 def pytest_runtest_logreport(report):  # in xdist's controller too: whether the blocked run ran, and how it ended
     if report.nodeid == BLOCKED_RUN and report.when == "call":
         BLOCKED_RUN_OUTCOME.append(report.outcome)
-    FILE_SECONDS_RUN[report.nodeid.split("::")[0]] = FILE_SECONDS_RUN.get(report.nodeid.split("::")[0], 0.0) + report.duration
+    FILE_SECONDS_RUN[_file(report.nodeid)] = FILE_SECONDS_RUN.get(_file(report.nodeid), 0.0) + report.duration
 
 
 FILE_SECONDS_RUN: dict[str, float] = {}
@@ -176,15 +180,14 @@ def pytest_sessionfinish(session, exitstatus):
         return  # the controller writes, after a run that passed and ran tests
     import json
 
-    out = Path(path)
+    from focus_drake.data import atomic_write_json
+
     try:
-        table = json.loads(out.read_text())
+        table = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         table = {}
     table.update({k: round(v, 1) for k, v in FILE_SECONDS_RUN.items()})
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(dict(sorted(table.items())), indent=1) + "\n")
-    os.replace(tmp, out)
+    atomic_write_json(Path(path), table)
 
 
 BLOCKED_RUN_OUTCOME: list[str] = []

@@ -50,4 +50,4 @@ def test_write_file_seconds_after_a_run_that_passes(tmp_path):
     before = table.read_text()
     out = pytest_("-q", "-n", "0", "tests/core/test_random_action.py", "-k", "no_such_test", "--write-file-seconds",
                   str(table))
-    assert out.returncode == 5 and table.read_text() == before and not list(tmp_path.glob("*.tmp"))
+    assert out.returncode == 5 and table.read_text() == before and sorted(p.name for p in tmp_path.iterdir()) == ["seconds.json"]
