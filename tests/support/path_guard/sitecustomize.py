@@ -11,8 +11,9 @@ conftest reads after each test.
 Allowed: the checkout, the temporary folders, the Python installation and its packages, the
 system's own folders (/usr, /etc, /proc, ...) and the per-user caches and settings of the
 libraries (~/.cache, ~/.config: matplotlib, fontconfig; Ray's fixed-name probes of
-~/ray_bootstrap_config.yaml and ~/.ray). Everything else, for example
-/work/data, /home/someone or the project's ../shared, is outside.
+~/ray_bootstrap_config.yaml and ~/.ray; the user font folders ~/.local/share/fonts and ~/.fonts,
+which matplotlib lists when it builds its font cache, as it does on a machine that has none).
+Everything else, for example /work/data, /home/someone or the project's ../shared, is outside.
 """
 
 import os
@@ -26,7 +27,7 @@ _EVENTS = {"open": 0, "os.listdir": 0, "os.scandir": 0, "glob.glob": 0, "os.mkdi
            "os.rmdir": 0, "os.rename": 0, "os.symlink": 1, "os.link": 1, "shutil.rmtree": 0,
            "shutil.copyfile": 0, "shutil.copytree": 0, "os.truncate": 0, "os.utime": 0}
 _TWO_PATHS = {"os.rename", "os.link", "shutil.copyfile", "shutil.copytree"}
-_HOME_FILES = ("ray_bootstrap_config.yaml", ".ray")
+_HOME_FILES = ("ray_bootstrap_config.yaml", ".ray", ".fonts")
 _SYSTEM = ("/usr", "/lib", "/lib32", "/lib64", "/bin", "/sbin", "/etc", "/proc", "/sys", "/dev", "/run",
            "/var/lib", "/var/cache")
 
@@ -39,8 +40,12 @@ def allowed_roots(checkout: str) -> tuple:
     roots = {checkout, tempfile.gettempdir(), "/tmp", "/var/tmp", "/dev/shm", sys.prefix, sys.base_prefix,
              sys.exec_prefix, os.path.join(home, ".cache"), os.path.join(home, ".config"), *_SYSTEM,
              # what libraries look for in the home folder by a fixed name (not data): Ray's
-             # dashboard probes its autoscaler's bootstrap file, Ray keeps its session files
-             *(os.path.join(home, name) for name in _HOME_FILES)}
+             # dashboard probes its autoscaler's bootstrap file, Ray keeps its session files,
+             # matplotlib lists ~/.fonts when it builds its font cache
+             *(os.path.join(home, name) for name in _HOME_FILES),
+             # and its other user font folder (font_manager.X11FontDirectories); it builds the
+             # cache on a machine that has none, there in the first test that draws text
+             os.path.join(os.environ.get("XDG_DATA_HOME") or os.path.join(home, ".local", "share"), "fonts")}
     try:
         roots.update(site.getsitepackages())
         roots.add(site.getusersitepackages())
