@@ -238,23 +238,6 @@ def test_study_digest_of_a_finished_run(pretrained, reference_run, tmp_path):
 
 
 @pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
-def test_two_workers_give_the_same_data_and_evaluation(pretrained, reference_run, tmp_path):
-    from focus_drake.runs.online.evaluate import evaluate_run
-
-    two = tmp_path / "two"
-    summary = OnlineRun(two, tiny_config(pretrained)).run(progress=False, workers=2)
-    assert summary["episodes"] == 4
-    assert_same_run_data(reference_run, two, 4)
-    for it in (0, 1):
-        assert rec_transitions(two, it) == rec_transitions(reference_run, it)
-    # Evaluation: the same episodes whether one process or two workers run them.
-    one_rows = evaluate_run(reference_run, 2, iterations=[1], plan_time_limit_s=120.0, progress=False)
-    two_rows = evaluate_run(two, 2, iterations=[1], plan_time_limit_s=120.0, progress=False, workers=2)
-    assert [without_timings(r) for r in one_rows] == [without_timings(r) for r in two_rows]
-    with pytest.raises(ValueError, match="workers"):
-        OnlineRun(tmp_path / "bad", tiny_config(pretrained)).run(progress=False, workers=0)
-
-
 def _processes_with(marker: str) -> list[int]:
     """Pids of live processes whose environment carries ``marker`` (a run and its workers)."""
     pids = []
@@ -270,7 +253,12 @@ def _processes_with(marker: str) -> list[int]:
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the workers")
-def test_resume_after_sigkill_with_two_workers(pretrained, reference_run, tmp_path):
+def test_two_workers_resume_after_sigkill_and_give_the_same_data_and_evaluation(pretrained, reference_run, tmp_path):
+    # A run with two workers, killed (SIGKILL) after its first episode and resumed with two
+    # workers, equals the one-process run: its episodes came from both pools. Then evaluation:
+    # the same episodes whether one process or two workers run them.
+    from focus_drake.runs.online.evaluate import evaluate_run
+
     cfg = tiny_config(pretrained)
     crashed = tmp_path / "crashed"
     marker = f"FOCUS_DRAKE_TEST_RUN={os.getpid()}_{time.time_ns()}"
@@ -293,8 +281,16 @@ def test_resume_after_sigkill_with_two_workers(pretrained, reference_run, tmp_pa
         time.sleep(0.1)
     assert not _processes_with(marker), "worker processes outlived the killed run"
 
-    OnlineRun(crashed, resume=True).run(progress=False, workers=2)
+    summary = OnlineRun(crashed, resume=True).run(progress=False, workers=2)
+    assert summary["episodes"] == 4
     assert_same_run_data(reference_run, crashed, 4)
+    for it in (0, 1):
+        assert rec_transitions(crashed, it) == rec_transitions(reference_run, it)
+    one_rows = evaluate_run(reference_run, 2, iterations=[1], plan_time_limit_s=120.0, progress=False)
+    two_rows = evaluate_run(crashed, 2, iterations=[1], plan_time_limit_s=120.0, progress=False, workers=2)
+    assert [without_timings(r) for r in one_rows] == [without_timings(r) for r in two_rows]
+    with pytest.raises(ValueError, match="workers"):
+        OnlineRun(tmp_path / "bad", tiny_config(pretrained)).run(progress=False, workers=0)
 
 
 def test_runs_recorded_before_the_batched_planner_keep_the_sequential_one(pretrained):
