@@ -237,7 +237,6 @@ def test_study_digest_of_a_finished_run(pretrained, reference_run, tmp_path):
         study.digest_run(run, "primary", heldout=heldout)
 
 
-@pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
 def _processes_with(marker: str) -> list[int]:
     """Pids of live processes whose environment carries ``marker`` (a run and its workers)."""
     pids = []
@@ -252,11 +251,14 @@ def _processes_with(marker: str) -> list[int]:
     return pids
 
 
+@pytest.mark.slow  # 11-72 s on the shared 2-core machine; `make test` runs it, `make test-fast` does not
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the workers")
 def test_two_workers_resume_after_sigkill_and_give_the_same_data_and_evaluation(pretrained, reference_run, tmp_path):
     # A run with two workers, killed (SIGKILL) after its first episode and resumed with two
-    # workers, equals the one-process run: its episodes came from both pools. Then evaluation:
-    # the same episodes whether one process or two workers run them.
+    # workers, equals the one-process run: its episodes came from both pools (the resumed one
+    # ran the rest of iteration 0 and all of iteration 1). Then evaluation: the same episodes
+    # whether one process or two workers run them. (An uninterrupted two-worker run was a test
+    # of its own until session 18; this covers what it asserted, a run's worth less.)
     from focus_drake.runs.online.evaluate import evaluate_run
 
     cfg = tiny_config(pretrained)

@@ -11,13 +11,19 @@ GUARD = Path(__file__).resolve().parents[1] / "support" / "path_guard"
 CHECKOUT = str(Path(__file__).resolve().parents[2])
 
 
+# A home folder outside every allowed place whatever the machine's HOME is (it need not exist).
+HOME = "/focus_drake_path_guard_test_home"
+
+
 def guarded(code: str, tmp_path: Path, **env) -> list[str]:
     """Run ``code`` in a Python subprocess with the guard installed (as every test subprocess
-    has it) but logging to a file of its own; the outside paths it logged."""
+    has it) but logging to a file of its own, with HOME at :data:`HOME`; the outside paths it
+    logged."""
     log = tmp_path / "outside.log"
     log.touch()
-    environ = {**os.environ, "PYTHONPATH": os.pathsep.join([str(GUARD), CHECKOUT]),
-               "FOCUS_DRAKE_PATH_GUARD_LOG": str(log), "FOCUS_DRAKE_PATH_GUARD_ROOT": CHECKOUT, **env}
+    environ = {k: v for k, v in os.environ.items() if k not in ("XDG_DATA_HOME", "MPL_IGNORE_SYSTEM_FONTS")}
+    environ.update({"PYTHONPATH": os.pathsep.join([str(GUARD), CHECKOUT]), "HOME": HOME,
+                    "FOCUS_DRAKE_PATH_GUARD_LOG": str(log), "FOCUS_DRAKE_PATH_GUARD_ROOT": CHECKOUT, **env})
     subprocess.run([sys.executable, "-c", code], env=environ, check=True, timeout=120, cwd=tmp_path)
     return log.read_text().splitlines()
 
@@ -36,10 +42,15 @@ def test_matplotlib_building_its_font_cache_is_allowed(tmp_path):
 
 
 def test_a_read_outside_is_still_caught(tmp_path):
-    # The font folders are allowed by name: the home folder itself, and data folders, are not.
-    home = Path(os.path.expanduser("~"))
-    code = (f"import contextlib, os\nos.listdir({str(home)!r})\n"
-            "with contextlib.suppress(OSError):\n    open('/work/data/x.csv')\n")
-    logged = guarded(code, tmp_path)
-    assert any(line.startswith(f"os.listdir {home} ") for line in logged), logged
-    assert any(line.startswith("open /work/data/x.csv ") for line in logged), logged
+    # The two font folders are allowed by name; the home folder, the font folders' neighbours
+    # and data folders are not (and a read inside the font folders logs nothing).
+    outside = [HOME, f"{HOME}/.local/share/x.csv", f"{HOME}/.local/x.csv", f"{HOME}/.fontsx/x.csv",
+               f"{HOME}/data.csv", "/work/data/x.csv"]
+    code = ("import contextlib, os\n"
+            f"with contextlib.suppress(OSError):\n    os.listdir({HOME!r})\n"
+            f"for path in {outside[1:]!r}:\n"
+            "    with contextlib.suppress(OSError):\n        open(path)\n"
+            f"with contextlib.suppress(OSError):\n    open({HOME + '/.fonts/f.ttf'!r})\n"
+            f"with contextlib.suppress(OSError):\n    open({HOME + '/.local/share/fonts/f.ttf'!r})\n")
+    logged = [line.split(" ")[1] for line in guarded(code, tmp_path)]
+    assert logged == outside

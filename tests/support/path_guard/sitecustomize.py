@@ -27,9 +27,17 @@ _EVENTS = {"open": 0, "os.listdir": 0, "os.scandir": 0, "glob.glob": 0, "os.mkdi
            "os.rmdir": 0, "os.rename": 0, "os.symlink": 1, "os.link": 1, "shutil.rmtree": 0,
            "shutil.copyfile": 0, "shutil.copytree": 0, "os.truncate": 0, "os.utime": 0}
 _TWO_PATHS = {"os.rename", "os.link", "shutil.copyfile", "shutil.copytree"}
-_HOME_FILES = ("ray_bootstrap_config.yaml", ".ray", ".fonts")
+_HOME_FILES = ("ray_bootstrap_config.yaml", ".ray")
 _SYSTEM = ("/usr", "/lib", "/lib32", "/lib64", "/bin", "/sbin", "/etc", "/proc", "/sys", "/dev", "/run",
            "/var/lib", "/var/cache")
+
+
+def user_font_folders(home: str) -> tuple:
+    """matplotlib's user font folders (font_manager.X11FontDirectories), which it lists when it
+    builds its font cache: on a machine that has none (a fresh one), in the first test that
+    draws text."""
+    return (os.path.join(os.environ.get("XDG_DATA_HOME") or os.path.join(home, ".local", "share"), "fonts"),
+            os.path.join(home, ".fonts"))
 
 
 def allowed_roots(checkout: str) -> tuple:
@@ -40,12 +48,8 @@ def allowed_roots(checkout: str) -> tuple:
     roots = {checkout, tempfile.gettempdir(), "/tmp", "/var/tmp", "/dev/shm", sys.prefix, sys.base_prefix,
              sys.exec_prefix, os.path.join(home, ".cache"), os.path.join(home, ".config"), *_SYSTEM,
              # what libraries look for in the home folder by a fixed name (not data): Ray's
-             # dashboard probes its autoscaler's bootstrap file, Ray keeps its session files,
-             # matplotlib lists ~/.fonts when it builds its font cache
-             *(os.path.join(home, name) for name in _HOME_FILES),
-             # and its other user font folder (font_manager.X11FontDirectories); it builds the
-             # cache on a machine that has none, there in the first test that draws text
-             os.path.join(os.environ.get("XDG_DATA_HOME") or os.path.join(home, ".local", "share"), "fonts")}
+             # dashboard probes its autoscaler's bootstrap file, Ray keeps its session files
+             *(os.path.join(home, name) for name in _HOME_FILES), *user_font_folders(home)}
     try:
         roots.update(site.getsitepackages())
         roots.add(site.getusersitepackages())
