@@ -86,6 +86,13 @@ def replay_html(meshcat: Meshcat) -> bytes:
     return (html[:end] + SEEK_SCRIPT + html[end:]).encode()
 
 
+def replay_line(path, seconds: float) -> str:
+    """The line a command prints for a replay it wrote: the file, how long it plays (simulated
+    time, s: the replay's timeline) and how to open it paused (:data:`SEEK_SCRIPT`)."""
+    return (f"replay: {path} ({seconds:.1f} s; open it as {Path(path).name}#t=end to see its final frame, "
+            f"or #t=SECONDS)")
+
+
 def draw_rope(meshcat: Meshcat, name: str, points, rgba=(0.1, 0.8, 0.2, 1.0), line_width: float = 3.0):
     """A rope (N, 3) as a polyline at ``name`` in Meshcat."""
     from pydrake.geometry import Rgba

@@ -76,7 +76,7 @@ def run(args) -> int:
     from focus_drake.runs.online.episode import Models
     from focus_drake.domains.registry import load_any_scenario, scenario_domain_object
     from focus_drake.runs.replays import record_episode
-    from focus_drake.viz import start_meshcat
+    from focus_drake.viz import replay_line, start_meshcat
 
     # The models the check loaded (every input was checked, commands.arguments), then the
     # server and scene.
@@ -106,5 +106,5 @@ def run(args) -> int:
     print(f"task {tasks[args.task].name}: success {metrics['success']}, plans {metrics['plans']} "
           f"({metrics['plans_reaching_goal']} reaching the goal in the model), final distance "
           f"{metrics['final_goal_distance']:.3f}{unit}, model error {metrics['model_error']:.4f}")
-    print(f"replay: {args.record}")
+    print(replay_line(args.record, metrics["replay_seconds"]))
     return 0

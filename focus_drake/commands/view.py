@@ -53,6 +53,7 @@ def _serve(duration) -> None:
 def _replay_run(args, meshcat) -> int:
     from focus_drake.runs.online.config import RunError
     from focus_drake.runs.episode_replay import replay_recorded_episode
+    from focus_drake.viz import replay_line
 
     out = args.record or f"episode_{args.episode:06d}.html"
     try:
@@ -67,7 +68,7 @@ def _replay_run(args, meshcat) -> int:
           f"{summary['max_state_deviation']:.2g}{unit} of the recorded ones")
     if summary["max_state_deviation"] > 1e-3:
         print("  (the scene differs from the one the run used: the replay shows today's physics)")
-    print(f"replay: {out}")
+    print(replay_line(out, summary["duration"]))
     if args.record is None:
         _serve(args.duration)
     return 0
@@ -78,8 +79,8 @@ def run(args) -> int:
 
     from focus_drake.domains.registry import make_environment
     from focus_drake.errors import ScenarioError
-    from focus_drake.viz import (clear_view, draw_goals, draw_workspace, frame_scene, save_recording,
-                                 start_meshcat)
+    from focus_drake.viz import (clear_view, draw_goals, draw_workspace, frame_scene, replay_line,
+                                 save_recording, start_meshcat)
 
     # --run / --episode / --scenario were checked (the episode's files too) before this
     # (focus_drake.commands.arguments), so that no server starts for bad input.
@@ -123,7 +124,7 @@ def run(args) -> int:
             direction = clear_view(env.station, env.context, frame,
                                    np.vstack([seen[-1].reshape(-1, 3), goals]))
         path = save_recording(env.station, args.record, frame_points=frame, direction=direction)
-        print(f"replay: {path}")
+        print(replay_line(path, env.context.get_time()))
         return 0
     _serve(args.duration)
     return 0

@@ -38,7 +38,8 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
                         evaluation: bool = True) -> dict:
     """Run one episode (``focus_drake.runs.online.episode.run_episode``) with Meshcat recording on and
     write the replay to ``out_html``, drawn by ``style``. ``env`` must have been built with a
-    Meshcat. Returns the episode's metrics (plus ``replay``: the file)."""
+    Meshcat. Returns the episode's metrics (plus ``replay``: the file, and ``replay_seconds``:
+    how long it plays)."""
     from focus_drake.runs.online.episode import planning_problem, run_episode
     from focus_drake.viz import save_recording
 
@@ -85,6 +86,7 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
     save_recording(station, out_html, frame_points=frame,
                    direction=final_frame_direction(style, env, traj["states"], task.goal, frame))
     metrics["replay"] = str(Path(out_html))
+    metrics["replay_seconds"] = float(t_end)  # the replay's timeline is the simulated time
     return metrics
 
 

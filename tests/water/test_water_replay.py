@@ -29,6 +29,14 @@ def tracks(commands) -> dict:
             for t in a["clip"]["tracks"]}
 
 
+def replay_seconds(out: str, html) -> float:
+    """The length the command printed for the replay it wrote (focus_drake.viz.replay_line)."""
+    found = re.search(rf"^replay: {re.escape(str(html))} \(([0-9.]+) s; open it as "
+                      rf"{re.escape(html.name)}#t=end to see its final frame, or #t=SECONDS\)$", out, re.M)
+    assert found, out
+    return float(found.group(1))
+
+
 def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     html = tmp_path / "plan.html"
     assert main(["plan", "--scenario", "target_watering", "--task", "0", "--attempts", "1",
@@ -57,6 +65,8 @@ def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     container = keys[("/drake/visualizer/container/container", ".position")]
     # One 4 s action per planned container, recorded at 64 frames per second.
     assert container[-1]["time"] == len(planned) * 4 * FPS - 1
+    # The printed length (to 0.1 s) is the replay's timeline: its last recorded frame.
+    assert abs(replay_seconds(out, html) - container[-1]["time"] / FPS) <= 0.05 + 1.0 / FPS
     positions = np.array([k["value"] for k in container])
     assert np.ptp(positions[:, 0]) > 0.05  # the container moved
     # The water drawn each control tick (20 Hz) follows the volumes: it left the container.
@@ -119,6 +129,7 @@ def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
     container = keys[("/drake/visualizer/container/container", ".position")]
     # 4 s per action at 64 fps, up to the frame at the episode's end.
     assert container[-1]["time"] == transitions * 4 * FPS
+    assert abs(replay_seconds(out, html) - container[-1]["time"] / FPS) <= 0.05 + 1.0 / FPS
     assert np.allclose(container[-1]["value"], states[-1][:3], atol=1e-9)  # the executed end
     positions = np.array([k["value"] for k in container])
     assert np.ptp(positions[:, 0]) > 0.01  # the container moved
