@@ -85,7 +85,8 @@ def run(args) -> int:
     # --run / --episode / --scenario were checked (the episode's files too) before this
     # (focus_drake.commands.arguments), so that no server starts for bad input.
     meshcat = start_meshcat(args.port)
-    print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    if not args.record:  # it serves: where to look (with --record it writes the file and exits)
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
     if args.run is not None:
         return _replay_run(args, meshcat)
     try:

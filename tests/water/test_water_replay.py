@@ -118,6 +118,7 @@ def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
     # The physics is deterministic: the re-simulation is the recorded episode (no unit: the
     # watering state mixes m, rad and volume fractions).
     assert "re-simulated states within 0 of the recorded ones" in out and f"replay: {html}" in out
+    assert "Meshcat:" not in out  # no server URL for a command that writes its file and exits
     commands = meshcat_commands(html.read_text())
     objects = {c["path"] for c in commands if c.get("type") == "set_object"}
     assert any(p.startswith("/drake/visualizer/container/") for p in objects)
