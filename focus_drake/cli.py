@@ -85,10 +85,12 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return _main(sys.argv[1:] if argv is None else argv, parsed)
         except KeyboardInterrupt:  # Ctrl-C, SIGTERM: one line, the files as they are (every
-            return _interrupted(parsed[0] if parsed else None, ctrl_c.signum)  # write is atomic)
+            ctrl_c.handled = True  # write is atomic); another Ctrl-C now changes nothing
+            return _interrupted(parsed[0] if parsed else None, ctrl_c.signum)
         except Exception:
             if ctrl_c.pressed:  # the interrupt turned into another error by a library (pydrake's
-                return _interrupted(parsed[0] if parsed else None, ctrl_c.signum)  # import: ImportError)
+                ctrl_c.handled = True  # import: ImportError)
+                return _interrupted(parsed[0] if parsed else None, ctrl_c.signum)
             raise
         finally:
             if quiet_before is None:

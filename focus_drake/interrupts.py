@@ -64,11 +64,16 @@ def stop_words(signum) -> str:
 
 class CtrlC:
     """What :func:`ctrl_c_once` saw: ``pressed`` once a SIGINT (or SIGTERM) came, ``signum``
-    the first one's number."""
+    the first one's number. Set ``handled`` once the interrupt has reached the code that ends
+    the command (its one line, the return): from then on every SIGINT or SIGTERM is ignored,
+    however long after the first it comes (a clean-up slowed by a loaded machine can outlast
+    ``REPEAT_IGNORED_S``, and a second Ctrl-C right after the line then raised in the
+    command's last ``finally``)."""
 
     def __init__(self):
         self.first_at = None
         self.signum = signal.SIGINT
+        self.handled = False
 
     @property
     def pressed(self) -> bool:
@@ -76,6 +81,8 @@ class CtrlC:
 
     def _handler(self, signum, frame):
         now = time.monotonic()
+        if self.handled:
+            return  # the command is ending: nothing is left to interrupt
         if self.first_at is not None and now - self.first_at < REPEAT_IGNORED_S:
             return  # the clean-up that the first one started goes on undisturbed
         self.first_at = now

@@ -68,6 +68,25 @@ def test_a_ctrl_c_long_after_the_first_interrupts_again(monkeypatch):
                 press_ctrl_c()
 
 
+def test_once_handled_a_ctrl_c_however_late_is_ignored(monkeypatch):
+    # The command has caught the first one and is printing its line and returning (cli.main):
+    # a second Ctrl-C then, even after REPEAT_IGNORED_S (a clean-up slowed by a loaded machine:
+    # seen in a CI run beside the study, test_interrupt.py's double Ctrl-C of `online`), must
+    # not raise in its last `finally`.
+    monkeypatch.setattr(interrupts, "REPEAT_IGNORED_S", 0.0)
+    with ctrl_c_once() as state:
+        try:
+            press_ctrl_c()
+        except KeyboardInterrupt:
+            state.handled = True
+            try:
+                press_ctrl_c()
+                press_ctrl_c()
+            except KeyboardInterrupt:
+                pytest.fail("a Ctrl-C after the interrupt was handled raised again")
+    assert state.pressed and state.handled
+
+
 def test_the_process_command_keeps_ignoring_ctrl_c_after_one():
     with ctrl_c_once(keep_ignoring=True):
         pass
