@@ -5,14 +5,19 @@ is still caught."""
 import os
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 GUARD = Path(__file__).resolve().parents[1] / "support" / "path_guard"
 CHECKOUT = str(Path(__file__).resolve().parents[2])
 
 
-# A home folder outside every allowed place whatever the machine's HOME is (it need not exist).
-HOME = "/focus_drake_path_guard_test_home"
+# A folder outside every allowed place on any machine, made up for this session and never
+# created: the test only needs it not to exist (its home folder and its data folder are in it),
+# so that it depends on no machine's files or HOME.
+NOWHERE = Path(os.sep) / f"focus_drake_path_guard_nowhere_{uuid.uuid4().hex}"
+HOME = str(NOWHERE / "home")
+DATA = str(NOWHERE / "data")
 
 
 def guarded(code: str, tmp_path: Path, **env) -> list[str]:
@@ -44,8 +49,9 @@ def test_matplotlib_building_its_font_cache_is_allowed(tmp_path):
 def test_a_read_outside_is_still_caught(tmp_path):
     # The two font folders are allowed by name; the home folder, the font folders' neighbours
     # and data folders are not (and a read inside the font folders logs nothing).
+    assert not NOWHERE.exists()
     outside = [HOME, f"{HOME}/.local/share/x.csv", f"{HOME}/.local/x.csv", f"{HOME}/.fontsx/x.csv",
-               f"{HOME}/data.csv", "/work/data/x.csv"]
+               f"{HOME}/data.csv", f"{DATA}/x.csv"]
     code = ("import contextlib, os\n"
             f"with contextlib.suppress(OSError):\n    os.listdir({HOME!r})\n"
             f"for path in {outside[1:]!r}:\n"
