@@ -61,6 +61,40 @@ def test_urdf_is_16_dof_with_primitive_geometry_and_limits():
     assert 50.0 < sum(masses) < 120.0 and min(masses) > 0.0
 
 
+def test_the_shipped_urdf_is_what_its_generator_writes():
+    import importlib.util
+
+    script = models_dir() / "robot" / "generate_dual_arm.py"
+    spec = importlib.util.spec_from_file_location("generate_dual_arm", script)
+    generator = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(generator)
+    assert generator.build() == (models_dir() / "robot" / "dual_arm.urdf").read_text(), \
+        "dual_arm.urdf differs from generate_dual_arm.py's output: run the script"
+
+
+def test_no_robot_or_bay_colour_is_near_the_ropes_orange(scene):
+    """A replay tells the rope by its orange: the left arm's orange (0.95, 0.55, 0.15) matched
+    tests/rope/test_replay_browser.py's rope mask, and filled a third of the target scene's frame."""
+    from pydrake.geometry import Role
+
+    from focus_drake.rope.model import ROPE_COLOR
+
+    _plant, scene_graph, *_ = scene
+    inspector = scene_graph.model_inspector()
+    colours = {}
+    for geometry in inspector.GetAllGeometryIds(Role.kIllustration):
+        props = inspector.GetIllustrationProperties(geometry)
+        if props is not None and props.HasProperty("phong", "diffuse"):
+            rgba = props.GetProperty("phong", "diffuse")
+            name = f"{inspector.GetName(inspector.GetFrameId(geometry))}/{inspector.GetName(geometry)}"
+            colours[name] = np.array([rgba.r(), rgba.g(), rgba.b()])
+    assert len(colours) >= 20 and any("left_link" in name for name in colours), sorted(colours)
+    for name, rgb in colours.items():
+        r, g, b = 255 * rgb
+        assert not (r > 140 and r - g > 50 and g - b > 25 and b < 90), (name, rgb)  # the browser test's rope mask
+        assert np.linalg.norm(rgb - ROPE_COLOR[:3]) > 0.3, (name, rgb, ROPE_COLOR)
+
+
 def test_drake_loads_robot_welded_with_actuators_gains_and_no_gravity(scene):
     plant, _, robot, _, _ = scene
     assert plant.num_positions(robot) == 16 and plant.num_velocities(robot) == 16
