@@ -11,7 +11,10 @@
   of its nodes (edges coloured by the MDE's error against d_max, grey without an MDE), the
   planned container after each action (a green stick from the inner-floor centre along the
   planned tilt, the model's prediction) over the executed one, and the goal: a purple plate in
-  the target container at the level the goal's minimum target fraction fills it to.
+  the target container at the level the goal's minimum target fraction fills it to. At the
+  episode's end the plate turns green if the final state reached the goal (the domain's
+  ``goal_reached``: enough water in the target, no more spilled than allowed) and red if not:
+  the final frame says the outcome, which the translucent water over the plate did not.
 
 The MeshcatVisualizer records the containers and the plant; the water is drawn on top as two
 boxes whose heights follow the volumes every control tick (the controlled container's water is
@@ -40,6 +43,10 @@ DEFAULT_POUR = (
 WATER_COLOR = (0.2, 0.45, 1.0, 0.7)
 PLANNED_RGBA = (0.1, 0.85, 0.25, 1.0)
 GOAL_RGBA = (0.7, 0.25, 0.95, 0.45)
+# The goal plate at the episode's end: reached (green) or not (red), opaque.
+GOAL_MET_RGBA = (0.1, 0.8, 0.2, 0.9)
+GOAL_MISSED_RGBA = (0.9, 0.15, 0.1, 0.9)
+GOAL_PATHS = {True: "/focus/goal_met", False: "/focus/goal_missed"}
 
 
 class WaterBoxes:
@@ -132,11 +139,14 @@ class WaterReplayStyle(ReplayStyle):
 
         s, st = env.scenario, env.station
         tg = s.target
-        min_fraction = float(np.asarray(task.goal, float).reshape(-1)[0])  # (min target, max spilled)
+        self._goal = np.asarray(task.goal, float)
+        min_fraction = float(self._goal.reshape(-1)[0])  # (min target, max spilled)
         level = min(min_fraction * st.initial_volume / (tg.width * tg.depth), tg.height)
-        st.meshcat.SetObject("/focus/goal", Box(tg.width, tg.depth, 0.003), Rgba(*GOAL_RGBA))
-        st.meshcat.SetTransform("/focus/goal", RigidTransform(
-            np.asarray(tg.position, float) + np.array([0.0, 0.0, level])))
+        at = RigidTransform(np.asarray(tg.position, float) + np.array([0.0, 0.0, level]))
+        for path, rgba in (("/focus/goal", GOAL_RGBA), (GOAL_PATHS[True], GOAL_MET_RGBA),
+                           (GOAL_PATHS[False], GOAL_MISSED_RGBA)):
+            st.meshcat.SetObject(path, Box(tg.width, tg.depth, 0.003), Rgba(*rgba))
+            st.meshcat.SetTransform(path, at)
 
     def frame_points(self, env, states, goal):
         """The container over the episode (floor and top) and the target container's box."""
@@ -156,6 +166,14 @@ class WaterReplayStyle(ReplayStyle):
 
     def finish(self, env):
         env.tick_callback = self._callback
+        # The outcome at the last frame: the purple plate gives way to the green or the red one.
+        reached = bool(env.domain.goal_reached(env.observe(), self._goal))
+        anim = env.station.visualizer.get_mutable_recording()
+        end = anim.frame(env.context.get_time())
+        for path in GOAL_PATHS.values():
+            anim.SetProperty(0, path, "visible", False)
+        anim.SetProperty(end, "/focus/goal", "visible", False)
+        anim.SetProperty(end, GOAL_PATHS[reached], "visible", True)
 
 
 def replay_style(env) -> WaterReplayStyle:

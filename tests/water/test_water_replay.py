@@ -37,6 +37,16 @@ def replay_seconds(out: str, html) -> float:
     return float(found.group(1))
 
 
+def assert_goal_plate_says(keys, reached: bool, end_frame: int):
+    """The goal plate is purple through the episode and, at its last frame, green if the final
+    state reached the goal, red if not (focus_drake.water.replay.WaterReplayStyle.finish)."""
+    shown, hidden = ("/focus/goal_met", "/focus/goal_missed")[::1 if reached else -1]
+    on = keys[(shown, ".visible")]
+    assert [(k["time"], k["value"]) for k in on] == [(0, False), (end_frame, True)], on
+    assert [k["value"] for k in keys[(hidden, ".visible")]] == [False]  # never shown
+    assert [(k["time"], k["value"]) for k in keys[("/focus/goal", ".visible")]] == [(end_frame, False)]
+
+
 def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     html = tmp_path / "plan.html"
     assert main(["plan", "--scenario", "target_watering", "--task", "0", "--attempts", "1",
@@ -56,7 +66,8 @@ def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     # The scene (MeshcatVisualizer), the water boxes, the goal plate and the plan.
     assert any(p.startswith("/drake/visualizer/container/") for p in objects)
     assert any(p.startswith("/drake/visualizer/plant/") for p in objects)
-    assert {"/water/control/box", "/water/target/box", "/focus/goal"} <= objects
+    assert {"/water/control/box", "/water/target/box", "/focus/goal", "/focus/goal_met",
+            "/focus/goal_missed"} <= objects
     assert any(p.startswith("/focus/plan_0/tree/") for p in objects)
     planned = sorted(p for p in objects if re.fullmatch(r"/focus/plan_\d+/planned_container_\d{3}", p))
     assert planned, "no executed action was drawn"
@@ -78,6 +89,8 @@ def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     # Each planned container is shown while its action runs (visibility switches in time).
     visible = keys[(planned[0], ".visible")]
     assert [k["value"] for k in visible][:2] in ([True, False], [False, True])
+    # The task was reached ("success True" above): the plate turns green at the last frame.
+    assert_goal_plate_says(keys, True, container[-1]["time"])
 
 
 def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
@@ -138,3 +151,8 @@ def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
     # Each planned container is shown while its action runs (visibility switches in time).
     visible = keys[(planned[0], ".visible")]
     assert [k["value"] for k in visible][:2] in ([True, False], [False, True])
+    # The plate says the recorded episode's outcome at the last frame.
+    import json
+
+    (episode,) = [json.loads(p.read_text()) for p in sorted((run_dir / "episodes").glob("*.json"))]
+    assert_goal_plate_says(keys, bool(episode["success"]), container[-1]["time"])
