@@ -1,7 +1,9 @@
 """The ``focus-drake`` command line: ``focus-drake <verb> --help`` for each verb.
 
 Each verb lives in its own module under ``focus_drake.commands`` with ``add_arguments(parser)``
-and ``run(args) -> int``; modules are imported only when their verb runs, so ``--help`` is quick.
+and ``run(args) -> int``; a command line builds only its own verb's arguments (its module's
+``add_arguments``, which may import torch for a default), so ``focus-drake --help``, a mistyped
+verb and a verb's usage error import no other verb's module.
 
 User errors (a bad file, field, path, number; see focus_drake.errors.UserError) are one line
 on stderr, ``focus-drake VERB: message``, and exit code 2; every value is checked before the
@@ -49,13 +51,16 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(verbs=None) -> argparse.ArgumentParser:
+    """The command line's parser, with the arguments of ``verbs`` (None: every verb's); the
+    other verbs are listed (``focus-drake --help``) without their arguments."""
     parser = _Parser(prog="focus-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     for verb, (module, text) in VERBS.items():
         p = sub.add_parser(verb, help=text, description=text)
         p.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(p)
+        if verbs is None or verb in verbs:
+            importlib.import_module(module).add_arguments(p)
     return parser
 
 
@@ -118,7 +123,8 @@ def _main(argv: list[str], parsed: list) -> int:
     os.environ[QUIET_DRAKE_INFO_ENV] = "1"  # until main() returns
     from focus_drake.errors import UserError, one_line
 
-    parser = build_parser()
+    # The verb is the first word (focus-drake has no option of its own but --help).
+    parser = build_parser(verbs=argv[:1])
     args = parser.parse_args(argv)
     if not args.verb:
         parser.print_help()

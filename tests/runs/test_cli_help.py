@@ -138,3 +138,34 @@ def test_the_online_study_help_shows_both_studies_commands():
                          capture_output=True, text=True, check=True).stdout
     assert "**v3** (issue 26" in out and "--heldout-rope docs/results/online_rope_v3/heldout_bay2_seed2" in out
     assert "online_study.py status --study v3 --root /work/study/v3 --digests docs/results" in out
+
+
+def test_a_command_line_imports_only_its_own_verbs_module():
+    """`focus-drake --help`, a mistyped verb and a usage error of one verb build that verb's
+    arguments only: no other verb's module, no torch and no pydrake (2.5 s of imports, every
+    verb's, before focus_drake.cli.build_parser(verbs=...))."""
+    import subprocess
+    import sys
+
+    code = "\n".join([
+        "import sys",
+        "from focus_drake.cli import main",
+        "for argv in (['--help'], ['nonsense'], ['collect', '--trajectories', '0'], ['online', '--help']):",
+        "    try:",
+        "        main(argv)",
+        "    except SystemExit as exc:",
+        "        assert exc.code in (0, 2), (argv, exc.code)",
+        "heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'pydrake'))",
+        "verbs = sorted(m for m in sys.modules if m.startswith('focus_drake.commands.'))",
+        "print('HEAVY', heavy[:5])",
+        "print('VERBS', verbs)",
+    ])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "HEAVY []" in out.stdout, out.stdout
+    verbs = out.stdout.split("VERBS ", 1)[1]
+    assert "focus_drake.commands.collect" in verbs and "focus_drake.commands.online" in verbs, verbs
+    for other in ("adapt", "validate", "pretrain", "plan", "view", "sweep", "demo", "evaluate"):
+        assert f"focus_drake.commands.{other}'" not in verbs, verbs
+    # The usage error is still the verb's own one line.
+    assert "focus-drake collect: error: the following arguments are required: --scenario" in out.stderr
