@@ -56,6 +56,7 @@ def build_parser(verbs=None) -> argparse.ArgumentParser:
     other verbs are listed (``focus-drake --help``) without their arguments."""
     parser = _Parser(prog="focus-drake", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    verbs = None if verbs is None else set(verbs)
     for verb, (module, text) in VERBS.items():
         p = sub.add_parser(verb, help=text, description=text)
         p.set_defaults(_module=module)

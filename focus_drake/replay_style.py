@@ -51,8 +51,12 @@ class ReplayStyle:
     def start(self, env) -> None:
         """Called once the recording has started, before the episode (e.g. set a tick callback)."""
 
+    def mark_outcome(self, env) -> None:
+        """Called once the episode ran to its end without an error, before :meth:`finish`:
+        draw what its final state says (the watering's goal plate turns green or red)."""
+
     def finish(self, env) -> None:
-        """Called when the episode has ended, before the recording is saved."""
+        """Called when the episode has ended (also after an error), before the recording is saved."""
 
 
 class TimedEnv:

@@ -65,6 +65,7 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
         traj, metrics = run_episode(timed, models, task, rng, cfg,
                                     planning_problem(env, cfg.planner_max_steps),
                                     evaluation=evaluation, on_plan=on_plan)
+        style.mark_outcome(env)
     finally:
         style.finish(env)
     anim = vis.get_mutable_recording()
@@ -197,6 +198,7 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat: Meshcat | 
             step_times.append(env.context.get_time())
             tr = env.step(action)
             deviation = max(deviation, float(np.abs(tr.next_state - states[i + 1]).max()))
+        style.mark_outcome(env)  # of the re-simulated final state (its deviation is reported)
     finally:
         style.finish(env)
     t_end = env.context.get_time()

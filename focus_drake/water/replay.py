@@ -14,7 +14,9 @@
   the target container at the level the goal's minimum target fraction fills it to. At the
   episode's end the plate turns green if the final state reached the goal (the domain's
   ``goal_reached``: enough water in the target, no more spilled than allowed) and red if not:
-  the final frame says the outcome, which the translucent water over the plate did not.
+  the final frame says the outcome, which the translucent water over the plate did not (a
+  replay of a recorded episode judges its re-simulated final state, whose deviation from the
+  recorded states it reports).
 
 The MeshcatVisualizer records the containers and the plant; the water is drawn on top as two
 boxes whose heights follow the volumes every control tick (the controlled container's water is
@@ -43,7 +45,7 @@ DEFAULT_POUR = (
 WATER_COLOR = (0.2, 0.45, 1.0, 0.7)
 PLANNED_RGBA = (0.1, 0.85, 0.25, 1.0)
 GOAL_RGBA = (0.7, 0.25, 0.95, 0.45)
-# The goal plate at the episode's end: reached (green) or not (red), opaque.
+# The goal plate at the episode's end: reached (green) or not (red), nearly opaque.
 GOAL_MET_RGBA = (0.1, 0.8, 0.2, 0.9)
 GOAL_MISSED_RGBA = (0.9, 0.15, 0.1, 0.9)
 GOAL_PATHS = {True: "/focus/goal_met", False: "/focus/goal_missed"}
@@ -164,16 +166,20 @@ class WaterReplayStyle(ReplayStyle):
         self._callback = env.tick_callback
         env.tick_callback = lambda e: self._water.draw(e, e.context.get_time())
 
-    def finish(self, env):
-        env.tick_callback = self._callback
-        # The outcome at the last frame: the purple plate gives way to the green or the red one.
-        reached = bool(env.domain.goal_reached(env.observe(), self._goal))
+    def mark_outcome(self, env):
+        """At the last frame the purple plate gives way to the green (the final state reached
+        the goal) or the red one; before it, only the purple one shows."""
+        reached = bool(env.domain.goal_reached(env.observe()[None], self._goal)[0])
         anim = env.station.visualizer.get_mutable_recording()
         end = anim.frame(env.context.get_time())
+        anim.SetProperty(0, "/focus/goal", "visible", True)  # a track holds its first key before it
         for path in GOAL_PATHS.values():
             anim.SetProperty(0, path, "visible", False)
         anim.SetProperty(end, "/focus/goal", "visible", False)
         anim.SetProperty(end, GOAL_PATHS[reached], "visible", True)
+
+    def finish(self, env):
+        env.tick_callback = self._callback
 
 
 def replay_style(env) -> WaterReplayStyle:

@@ -20,10 +20,10 @@ import pytest
 import torch
 
 from focus_drake.cli import main as cli_main
+from replay_masks import masks  # tests/support
 from repo_scripts import load_script  # tests/support
 
 WINDOW = (1024, 768)
-ROPE_COLOR = np.array([0.85, 0.45, 0.1])
 
 
 def chromium() -> str:
@@ -107,16 +107,6 @@ def project(points, camera, target, fov_deg=75.0, size=WINDOW) -> np.ndarray:
     col = (x / (z * t * aspect) + 1.0) * 0.5 * size[0]
     row = (1.0 - y / (z * t)) * 0.5 * size[1]
     return np.stack([col, row], axis=1)
-
-
-def masks(image):
-    R, G, B = image[..., 0], image[..., 1], image[..., 2]
-    return {
-        "rope": (R > 140) & (R - G > 50) & (G - B > 25) & (B < 90),
-        # The goal is a translucent purple sphere (the left gripper is blue, the right red).
-        "goal": (B - G > 50) & (R - G > 25) & (B >= R),
-        "green": (G - R > 60) & (G - B > 50),
-    }
 
 
 def near(mask, pixels, radius=25) -> float:

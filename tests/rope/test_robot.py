@@ -14,6 +14,8 @@ from pydrake.systems.framework import DiagramBuilder
 from focus_drake.rope import robot as R
 from focus_drake.rope.kinematics import RobotKinematics, rotation_angle
 from focus_drake.paths import make_parser, models_dir
+from replay_masks import masks  # tests/support
+from repo_scripts import load_script  # tests/support
 
 
 @pytest.fixture(scope="module")
@@ -62,12 +64,7 @@ def test_urdf_is_16_dof_with_primitive_geometry_and_limits():
 
 
 def test_the_shipped_urdf_is_what_its_generator_writes():
-    import importlib.util
-
-    script = models_dir() / "robot" / "generate_dual_arm.py"
-    spec = importlib.util.spec_from_file_location("generate_dual_arm", script)
-    generator = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(generator)
+    generator = load_script("models/robot/generate_dual_arm.py")
     assert generator.build() == (models_dir() / "robot" / "dual_arm.urdf").read_text(), \
         "dual_arm.urdf differs from generate_dual_arm.py's output: run the script"
 
@@ -90,8 +87,7 @@ def test_no_robot_or_bay_colour_is_near_the_ropes_orange(scene):
             colours[name] = np.array([rgba.r(), rgba.g(), rgba.b()])
     assert len(colours) >= 20 and any("left_link" in name for name in colours), sorted(colours)
     for name, rgb in colours.items():
-        r, g, b = 255 * rgb
-        assert not (r > 140 and r - g > 50 and g - b > 25 and b < 90), (name, rgb)  # the browser test's rope mask
+        assert not masks(255 * rgb[None, None])["rope"][0, 0], (name, rgb)  # the browser test's rope mask
         assert np.linalg.norm(rgb - ROPE_COLOR[:3]) > 0.3, (name, rgb, ROPE_COLOR)
 
 

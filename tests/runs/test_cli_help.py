@@ -165,7 +165,10 @@ def test_a_command_line_imports_only_its_own_verbs_module():
     assert "HEAVY []" in out.stdout, out.stdout
     verbs = out.stdout.split("VERBS ", 1)[1]
     assert "focus_drake.commands.collect" in verbs and "focus_drake.commands.online" in verbs, verbs
-    for other in ("adapt", "validate", "pretrain", "plan", "view", "sweep", "demo", "evaluate"):
-        assert f"focus_drake.commands.{other}'" not in verbs, verbs
+    from focus_drake.cli import VERBS
+
+    for other, (module, _text) in VERBS.items():
+        if other not in ("collect", "online"):
+            assert f"'{module}'" not in verbs, verbs
     # The usage error is still the verb's own one line.
     assert "focus-drake collect: error: the following arguments are required: --scenario" in out.stderr

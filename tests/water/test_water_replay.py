@@ -11,8 +11,10 @@ import re
 
 import msgpack
 import numpy as np
+import pytest
 
 from focus_drake.cli import main
+from focus_drake.water.replay import DEFAULT_POUR
 
 FPS = 64  # Meshcat recordings of the MeshcatVisualizer
 
@@ -44,7 +46,7 @@ def assert_goal_plate_says(keys, reached: bool, end_frame: int):
     on = keys[(shown, ".visible")]
     assert [(k["time"], k["value"]) for k in on] == [(0, False), (end_frame, True)], on
     assert [k["value"] for k in keys[(hidden, ".visible")]] == [False]  # never shown
-    assert [(k["time"], k["value"]) for k in keys[("/focus/goal", ".visible")]] == [(end_frame, False)]
+    assert [(k["time"], k["value"]) for k in keys[("/focus/goal", ".visible")]] == [(0, True), (end_frame, False)]
 
 
 def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
@@ -156,3 +158,35 @@ def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
 
     (episode,) = [json.loads(p.read_text()) for p in sorted((run_dir / "episodes").glob("*.json"))]
     assert_goal_plate_says(keys, bool(episode["success"]), container[-1]["time"])
+
+
+@pytest.mark.parametrize("actions, reached", [(DEFAULT_POUR, True), (DEFAULT_POUR[:1], False)],
+                         ids=["the demo pour reaches the goal", "a move without a pour misses it"])
+def test_the_goal_plate_turns_green_or_red_by_the_final_state(actions, reached):
+    """Both outcomes on the real watering scene: the demo pour fills the target past the task's
+    minimum (green); moving next to the target without tilting pours nothing (red)."""
+    from focus_drake.viz import start_meshcat
+    from focus_drake.water.env import WaterEnvironment
+    from focus_drake.water.replay import WaterReplayStyle
+
+    meshcat = start_meshcat()
+    env = WaterEnvironment("target_watering", meshcat=meshcat)
+    task = env.tasks()[0]
+    style = WaterReplayStyle(env)
+    style.set_goal(env, task)
+    vis = env.station.visualizer
+    vis.StartRecording(False)
+    env.reset_to_task(task)
+    style.start(env)
+    for action in actions:
+        assert env.step(action).feasible
+    final = env.observe()
+    assert bool(env.domain.goal_reached(final[None], task.goal)[0]) is reached  # the physics, checked apart
+    style.mark_outcome(env)
+    style.finish(env)
+    vis.StopRecording()
+    vis.PublishRecording()
+    keys = tracks(meshcat_commands(meshcat.StaticHtml()))
+    end = keys[("/drake/visualizer/container/container", ".position")][-1]["time"]
+    assert end in (len(actions) * 4 * FPS - 1, len(actions) * 4 * FPS)  # the end of the last 4 s action
+    assert_goal_plate_says(keys, reached, end)
