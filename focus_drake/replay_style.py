@@ -31,6 +31,9 @@ class ReplayStyle:
 
     planned_name = "planned"
     state_unit = ""
+    # Whether the camera looks from the direction that hides the least (final_frame_direction);
+    # False: always from the scene's own (focus_drake.viz.scene_view).
+    choose_view = True
 
     def tree_points(self, env, states) -> np.ndarray:
         """(N, 3) world points (m) standing for tree nodes' states (N, state_dim): the domain's
@@ -53,7 +56,7 @@ class ReplayStyle:
 
     def mark_outcome(self, env) -> None:
         """Called once the episode ran to its end without an error, before :meth:`finish`:
-        draw what its final state says (the watering's goal plate turns green or red)."""
+        draw what its final state says (the watering's goal frame turns gold or red)."""
 
     def finish(self, env) -> None:
         """Called when the episode has ended (also after an error), before the recording is saved."""
@@ -125,9 +128,12 @@ def final_frame_direction(style: ReplayStyle, env, states, goal, frame_points):
     (:func:`focus_drake.viz.view_directions`), one from which the scene (the robot, the engine
     bay) hides neither the goal nor the final rope and holders, at the final state in
     ``env.context`` (:func:`focus_drake.viz.clear_view`; the goal weighs as much as all the
-    other points). None (the scene's own) where the style frames no points (water)."""
+    other points). None (the scene's own) where the style frames no points or does not choose
+    its view (``style.choose_view``: the watering's side view, across the pour)."""
     from focus_drake.viz import clear_view
 
+    if not style.choose_view:
+        return None
     final = style.frame_points(env, np.asarray(states)[-1:], goal)
     if frame_points is None or final is None:
         return None

@@ -77,7 +77,9 @@ SEEK_SCRIPT = """<script>
 def replay_html(meshcat: Meshcat) -> bytes:
     """Meshcat's self-contained HTML (``StaticHtml``) with :data:`SEEK_SCRIPT`: open the file
     as ``FILE.html#t=end`` (or ``#t=SECONDS``) to see the recording paused at its final frame
-    (or at that time), as a figure or a headless screenshot would want it."""
+    (or at that time), as a figure or a headless screenshot would want it. Meshcat's world
+    axes are hidden in the replay (its red x axis was the only thing near the rope's orange)."""
+    meshcat.SetProperty("/Axes", "visible", False)
     html = meshcat.StaticHtml()
     end = html.rfind("</body>")
     if end < 0:
@@ -267,10 +269,13 @@ def clear_view(station, context, frame_points, must_see, weights=None) -> np.nda
 def scene_view(scenario) -> tuple[np.ndarray, float]:
     """(viewing direction from the target to the camera, framing margin) for a scene: the
     robot's scenes from above the front right of the engine bay, far enough back that the arms
-    do not hide the rope (the engine still hides goals under it: goals carry a pin); others
-    from the front left."""
+    do not hide the rope (the engine still hides goals under it: goals carry a pin); the
+    watering scenes from the side, across the pour (the container moves along x and tilts
+    about y, which a view along x saw end-on); others from the front left."""
     if getattr(scenario, "robot", None) is not None:
         return np.array([1.0, -0.6, 1.2]), 1.8
+    if getattr(scenario, "domain", None) == "water":
+        return np.array([0.3, -1.0, 0.45]), 1.25
     return np.array([1.0, 0.8, 0.6]), 1.25
 
 

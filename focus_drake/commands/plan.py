@@ -5,7 +5,8 @@ Rope and watering scenes alike (the recorder is the scenario's domain's, see
 edge, red where not; rope: over the rope centroids, water: over the container positions), the
 model's prediction after each action over the executed scene (rope: green tubes; water: a
 green stick along the planned container's tilt) and the goal (rope: the goal region; water: a
-plate at the level the goal fills the target container to).
+frame at the level the goal fills the target container to, gold at the end if the goal was
+reached, red if not).
 """
 
 from __future__ import annotations

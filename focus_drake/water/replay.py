@@ -10,13 +10,12 @@
   each plan's RRT tree over the container positions
   of its nodes (edges coloured by the MDE's error against d_max, grey without an MDE), the
   planned container after each action (a green stick from the inner-floor centre along the
-  planned tilt, the model's prediction) over the executed one, and the goal: a purple plate in
-  the target container at the level the goal's minimum target fraction fills it to. At the
-  episode's end the plate turns green if the final state reached the goal (the domain's
-  ``goal_reached``: enough water in the target, no more spilled than allowed) and red if not:
-  the final frame says the outcome, which the translucent water over the plate did not (a
-  replay of a recorded episode judges its re-simulated final state, whose deviation from the
-  recorded states it reports).
+  planned tilt, the model's prediction) over the executed one, and the goal: a purple frame
+  along the target container's inner walls at the level the goal's minimum target fraction
+  fills it to. At the episode's end the frame turns gold if the final state reached the goal
+  (the domain's ``goal_reached``: enough water in the target, no more spilled than allowed)
+  and red if not, so the final frame says the outcome (a replay of a recorded episode judges
+  its re-simulated final state, whose deviation from the recorded states it reports).
 
 The MeshcatVisualizer records the containers and the plant; the water is drawn on top as two
 boxes whose heights follow the volumes every control tick (the controlled container's water is
@@ -44,10 +43,12 @@ DEFAULT_POUR = (
 
 WATER_COLOR = (0.2, 0.45, 1.0, 0.7)
 PLANNED_RGBA = (0.1, 0.85, 0.25, 1.0)
-GOAL_RGBA = (0.7, 0.25, 0.95, 0.45)
-# The goal plate at the episode's end: reached (green) or not (red), nearly opaque.
-GOAL_MET_RGBA = (0.1, 0.8, 0.2, 0.9)
-GOAL_MISSED_RGBA = (0.9, 0.15, 0.1, 0.9)
+GOAL_RGBA = (0.7, 0.25, 0.95, 1.0)
+# The goal frame at the episode's end: reached (gold: apart from the leaves' and the plan's
+# green) or not (red).
+GOAL_MET_RGBA = (1.0, 0.78, 0.05, 1.0)
+GOAL_MISSED_RGBA = (0.9, 0.12, 0.08, 1.0)
+GOAL_BAR = 0.008  # m: the width and height of the goal frame's bars
 GOAL_PATHS = {True: "/focus/goal_met", False: "/focus/goal_missed"}
 
 
@@ -119,6 +120,9 @@ class WaterReplayStyle(ReplayStyle):
 
     planned_name = "planned_container"
     state_unit = ""  # m, rad and volume fractions
+    # The scene's own view, from the side across the pour (focus_drake.viz.scene_view): the
+    # least hidden direction was along the pour, which saw the tilt end-on.
+    choose_view = False
 
     def __init__(self, env):
         # m: the planned container's stick, from its inner-floor centre out past its rim
@@ -144,11 +148,17 @@ class WaterReplayStyle(ReplayStyle):
         self._goal = np.asarray(task.goal, float)
         min_fraction = float(self._goal.reshape(-1)[0])  # (min target, max spilled)
         level = min(min_fraction * st.initial_volume / (tg.width * tg.depth), tg.height)
-        at = RigidTransform(np.asarray(tg.position, float) + np.array([0.0, 0.0, level]))
+        centre = np.asarray(tg.position, float) + np.array([0.0, 0.0, level])
+        # A frame of four bars inside the water's box (the target's width x depth), not a
+        # solid plate: the water stays in view.
+        w, d, bar = tg.width, tg.depth, GOAL_BAR
+        bars = {"x_lo": ((bar, d, bar), (-(w - bar) / 2, 0.0)), "x_hi": ((bar, d, bar), ((w - bar) / 2, 0.0)),
+                "y_lo": ((w, bar, bar), (0.0, -(d - bar) / 2)), "y_hi": ((w, bar, bar), (0.0, (d - bar) / 2))}
         for path, rgba in (("/focus/goal", GOAL_RGBA), (GOAL_PATHS[True], GOAL_MET_RGBA),
                            (GOAL_PATHS[False], GOAL_MISSED_RGBA)):
-            st.meshcat.SetObject(path, Box(tg.width, tg.depth, 0.003), Rgba(*rgba))
-            st.meshcat.SetTransform(path, at)
+            for name, (size, (dx, dy)) in bars.items():
+                st.meshcat.SetObject(f"{path}/{name}", Box(*size), Rgba(*rgba))
+                st.meshcat.SetTransform(f"{path}/{name}", RigidTransform(centre + np.array([dx, dy, 0.0])))
 
     def frame_points(self, env, states, goal):
         """The container over the episode (floor and top) and the target container's box."""
@@ -167,7 +177,7 @@ class WaterReplayStyle(ReplayStyle):
         env.tick_callback = lambda e: self._water.draw(e, e.context.get_time())
 
     def mark_outcome(self, env):
-        """At the last frame the purple plate gives way to the green (the final state reached
+        """At the last frame the purple frame gives way to the gold (the final state reached
         the goal) or the red one; before it, only the purple one shows."""
         reached = bool(env.domain.goal_reached(env.observe()[None], self._goal)[0])
         anim = env.station.visualizer.get_mutable_recording()

@@ -2,7 +2,7 @@
 
 The replay is decoded the way the browser reads it: Drake's ``StaticHtml`` embeds every Meshcat
 command as base64 msgpack; the checks read the scene objects, the plan's tree and planned
-containers, the goal plate, and the recorded animation (the container's and the water's tracks
+containers, the goal frame, and the recorded animation (the container's and the water's tracks
 over the episode's simulated time).
 """
 
@@ -39,9 +39,9 @@ def replay_seconds(out: str, html) -> float:
     return float(found.group(1))
 
 
-def assert_goal_plate_says(keys, reached: bool, end_frame: int):
-    """The goal plate is purple through the episode and, at its last frame, green if the final
-    state reached the goal, red if not (focus_drake.water.replay.WaterReplayStyle.finish)."""
+def assert_goal_frame_says(keys, reached: bool, end_frame: int):
+    """The goal frame is purple through the episode and, at its last frame, gold if the final
+    state reached the goal, red if not (focus_drake.water.replay.WaterReplayStyle.mark_outcome)."""
     shown, hidden = ("/focus/goal_met", "/focus/goal_missed")[::1 if reached else -1]
     on = keys[(shown, ".visible")]
     assert [(k["time"], k["value"]) for k in on] == [(0, False), (end_frame, True)], on
@@ -65,11 +65,20 @@ def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     assert text.count(SEEK_SCRIPT) == 1 and text.index(SEEK_SCRIPT) < text.rindex("</body>")
     commands = meshcat_commands(text)
     objects = {c["path"] for c in commands if c.get("type") == "set_object"}
-    # The scene (MeshcatVisualizer), the water boxes, the goal plate and the plan.
+    # The scene (MeshcatVisualizer), the water boxes, the goal frame and the plan.
     assert any(p.startswith("/drake/visualizer/container/") for p in objects)
     assert any(p.startswith("/drake/visualizer/plant/") for p in objects)
-    assert {"/water/control/box", "/water/target/box", "/focus/goal", "/focus/goal_met",
-            "/focus/goal_missed"} <= objects
+    # The goal: a frame of four bars at the goal's level, purple, gold (reached) and red (missed).
+    assert {f"/focus/{goal}/{bar}" for goal in ("goal", "goal_met", "goal_missed")
+            for bar in ("x_lo", "x_hi", "y_lo", "y_hi")} | {"/water/control/box", "/water/target/box"} <= objects
+    # Meshcat's world axes are hidden in a replay (focus_drake.viz.replay_html).
+    assert {"type": "set_property", "path": "/Axes", "property": "visible", "value": False} in commands
+    # The camera looks from the side, across the pour (along y), not along it (x): Meshcat's
+    # camera position is set in its y-up frame, world (x, y, z) = (p0, -p2, p1).
+    (p,) = [c["value"] for c in commands if c.get("path") == "/Cameras/default/rotated/<object>"
+            and c.get("property") == "position"]
+    offset = np.array([p[0], -p[2], p[1]]) - np.array([0.4, 0.0, 0.0])  # from the target container
+    assert offset[1] < 0 and abs(offset[1]) > 2 * abs(offset[0]), offset
     assert any(p.startswith("/focus/plan_0/tree/") for p in objects)
     planned = sorted(p for p in objects if re.fullmatch(r"/focus/plan_\d+/planned_container_\d{3}", p))
     assert planned, "no executed action was drawn"
@@ -91,8 +100,8 @@ def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     # Each planned container is shown while its action runs (visibility switches in time).
     visible = keys[(planned[0], ".visible")]
     assert [k["value"] for k in visible][:2] in ([True, False], [False, True])
-    # The task was reached ("success True" above): the plate turns green at the last frame.
-    assert_goal_plate_says(keys, True, container[-1]["time"])
+    # The task was reached ("success True" above): the goal frame turns gold at the last frame.
+    assert_goal_frame_says(keys, True, container[-1]["time"])
 
 
 def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
@@ -100,7 +109,7 @@ def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
     source model, 1 episode of 3 actions, planned before any MDE exists): the replay
     re-simulates the recorded episode exactly and draws the recorded plan's tree over the
     container positions of its nodes (grey: no MDE scored it), the planned containers, the
-    water and the goal plate."""
+    water and the goal frame."""
     import torch
 
     from focus_drake.data import load_trajectory
@@ -137,7 +146,7 @@ def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
     commands = meshcat_commands(html.read_text())
     objects = {c["path"] for c in commands if c.get("type") == "set_object"}
     assert any(p.startswith("/drake/visualizer/container/") for p in objects)
-    assert {"/water/control/box", "/water/target/box", "/focus/goal"} <= objects
+    assert {"/water/control/box", "/water/target/box", "/focus/goal/x_lo"} <= objects
     assert "/focus/plan_0/tree/unscored" in objects  # grey: no MDE before the first fine-tune
     planned = sorted(p for p in objects if re.fullmatch(r"/focus/plan_0/planned_container_\d{3}", p))
     assert len(planned) == transitions  # one planned container per executed action
@@ -153,18 +162,18 @@ def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
     # Each planned container is shown while its action runs (visibility switches in time).
     visible = keys[(planned[0], ".visible")]
     assert [k["value"] for k in visible][:2] in ([True, False], [False, True])
-    # The plate says the recorded episode's outcome at the last frame.
+    # The goal frame says the recorded episode's outcome at the last frame.
     import json
 
     (episode,) = [json.loads(p.read_text()) for p in sorted((run_dir / "episodes").glob("*.json"))]
-    assert_goal_plate_says(keys, bool(episode["success"]), container[-1]["time"])
+    assert_goal_frame_says(keys, bool(episode["success"]), container[-1]["time"])
 
 
 @pytest.mark.parametrize("actions, reached", [(DEFAULT_POUR, True), (DEFAULT_POUR[:1], False)],
                          ids=["the demo pour reaches the goal", "a move without a pour misses it"])
-def test_the_goal_plate_turns_green_or_red_by_the_final_state(actions, reached):
+def test_the_goal_frame_turns_gold_or_red_by_the_final_state(actions, reached):
     """Both outcomes on the real watering scene: the demo pour fills the target past the task's
-    minimum (green); moving next to the target without tilting pours nothing (red)."""
+    minimum (gold); moving next to the target without tilting pours nothing (red)."""
     from focus_drake.viz import start_meshcat
     from focus_drake.water.env import WaterEnvironment
     from focus_drake.water.replay import WaterReplayStyle
@@ -189,4 +198,4 @@ def test_the_goal_plate_turns_green_or_red_by_the_final_state(actions, reached):
     keys = tracks(meshcat_commands(meshcat.StaticHtml()))
     end = keys[("/drake/visualizer/container/container", ".position")][-1]["time"]
     assert end in (len(actions) * 4 * FPS - 1, len(actions) * 4 * FPS)  # the end of the last 4 s action
-    assert_goal_plate_says(keys, reached, end)
+    assert_goal_frame_says(keys, reached, end)
