@@ -87,6 +87,8 @@ def run(args) -> int:
     if default is not None:
         print(f"dynamics model: the {default}")
     models = Models(args.checked_models["model"], args.checked_models["mde"])
+    if models.mde is not None:
+        print(f"MDE: {args.mde} (--mde)")
     env = make_environment(scenario, meshcat=start_meshcat())
     tasks = env.tasks()
     from focus_drake.learning.thresholds import describe, resolve_thresholds

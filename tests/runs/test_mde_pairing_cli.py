@@ -72,7 +72,9 @@ def test_plan_accepts_its_own_pair_and_a_mismatch_with_the_flag(pair, monkeypatc
         with pytest.raises(Stop):
             main(["plan", "--scenario", "source_rope", "--model", str(model), "--mde", str(mde),
                   "--record", str(mde.parent / "r.html"), *extra])
-    assert capsys.readouterr().err.count("(accepted: --allow-mde-mismatch)") >= 1
+    out = capsys.readouterr()
+    assert out.err.count("(accepted: --allow-mde-mismatch)") >= 1
+    assert out.out.count(f"MDE: {mde} (--mde)\n") == 2  # the command says which MDE it plans with
 
 
 def test_the_systems_refuse_a_mismatch_unless_allowed(pair):
