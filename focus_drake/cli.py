@@ -54,7 +54,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser(verbs=None) -> argparse.ArgumentParser:
     """The command line's parser, with the arguments of ``verbs`` (None: every verb's); the
     other verbs are listed (``focus-drake --help``) without their arguments."""
-    parser = _Parser(prog="focus-drake", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="focus-drake", description=__doc__.splitlines()[0].replace("``", ""))
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     verbs = None if verbs is None else set(verbs)
     for verb, (module, text) in VERBS.items():

@@ -19,7 +19,11 @@ import time
 
 
 def add_arguments(p):
-    p.add_argument("--scenario", default=None, help="scenario YAML (path or shipped name) to show live, or to replay with --record (default: none; give it or --run)")
+    from focus_drake.paths import shipped_scenarios
+
+    p.add_argument("--scenario", default=None,
+                   help=f"scenario YAML (a path, or a shipped name: {', '.join(shipped_scenarios())}) to show "
+                        "live, or to replay with --record (default: none; give it or --run)")
     p.add_argument("--run", default=None, metavar="DIR",
                    help="an online run folder: replay its episode --episode (default: none)")
     p.add_argument("--episode", type=int, default=None, help="episode number in --run (required with --run)")

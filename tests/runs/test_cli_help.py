@@ -172,3 +172,17 @@ def test_a_command_line_imports_only_its_own_verbs_module():
             assert f"'{module}'" not in verbs, verbs
     # The usage error is still the verb's own one line.
     assert "focus-drake collect: error: the following arguments are required: --scenario" in out.stderr
+
+
+@pytest.mark.parametrize("verb", ["collect", "view", "plan"])
+def test_the_scenario_flag_lists_the_shipped_scenes(verb):
+    from focus_drake.paths import shipped_scenarios
+
+    names = shipped_scenarios()
+    assert {"source_rope", "target_rope_soft", "target_watering"} <= set(names), names
+    text = flat(flag_help(verb_parser(verb), "--scenario"))
+    assert ", ".join(names) in text, text
+
+
+def test_the_top_level_help_has_no_markup():
+    assert "``" not in build_parser(verbs=()).format_help()
