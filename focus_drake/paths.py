@@ -54,6 +54,18 @@ def shipped_scenarios() -> list[str]:
     return names
 
 
+def shipped_scenarios_text() -> str:
+    """The shipped scenarios' names for a ``--help`` line (``source_rope, ...``): every YAML
+    file's name if one does not parse (help still prints; the command using it says what is
+    wrong with the file)."""
+    import yaml
+
+    try:
+        return ", ".join(shipped_scenarios())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):  # a broken shipped file: the check of --scenario names it
+        return ", ".join(p.stem for p in sorted(scenarios_dir().glob("*.yaml")))
+
+
 def resolve_scenario_path(path: str | Path) -> Path:
     """A scenario file given as a path, or as the name of a shipped one (``source_rope``)."""
     candidate = Path(path)

@@ -78,9 +78,11 @@ def replay_html(meshcat: Meshcat) -> bytes:
     """Meshcat's self-contained HTML (``StaticHtml``) with :data:`SEEK_SCRIPT`: open the file
     as ``FILE.html#t=end`` (or ``#t=SECONDS``) to see the recording paused at its final frame
     (or at that time), as a figure or a headless screenshot would want it. Meshcat's world
-    axes are hidden in the replay (its red x axis was the only thing near the rope's orange)."""
+    axes are hidden in the replay (its red x axis was the only thing near the rope's orange),
+    and shown again on the server (``view --run`` serves it live after writing the replay)."""
     meshcat.SetProperty("/Axes", "visible", False)
     html = meshcat.StaticHtml()
+    meshcat.SetProperty("/Axes", "visible", True)
     end = html.rfind("</body>")
     if end < 0:
         raise RuntimeError("Meshcat's StaticHtml has no </body>: this pydrake writes replays in a form "

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 
 def add_arguments(p):
-    from focus_drake.paths import shipped_scenarios
+    from focus_drake.paths import shipped_scenarios_text
 
     p.add_argument("--scenario", required=True,
-                   help=f"scenario YAML (a path, or a shipped name: {', '.join(shipped_scenarios())})")
+                   help=f"scenario YAML (a path, or a shipped name: {shipped_scenarios_text()})")
     p.add_argument("--trajectories", type=int, required=True, help="number of trajectories")
     p.add_argument("--out", required=True, help="dataset folder (created)")
     p.add_argument("--actions", type=int, default=None,

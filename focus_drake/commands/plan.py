@@ -13,11 +13,11 @@ from __future__ import annotations
 
 
 def add_arguments(p):
-    from focus_drake.paths import shipped_scenarios
+    from focus_drake.paths import shipped_scenarios_text
 
     p.add_argument("--scenario", default="target_rope",
                    help="scenario with tasks, rope or watering: a YAML path or a shipped name, "
-                        f"{', '.join(shipped_scenarios())} (default target_rope)")
+                        f"{shipped_scenarios_text()} (default target_rope)")
     p.add_argument("--model", default=None,
                    help="dynamics checkpoint: a file or a shipped model's name (default: the shipped "
                         "model of the scenario's domain, source_rope / source_watering)")

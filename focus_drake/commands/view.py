@@ -19,10 +19,10 @@ import time
 
 
 def add_arguments(p):
-    from focus_drake.paths import shipped_scenarios
+    from focus_drake.paths import shipped_scenarios_text
 
     p.add_argument("--scenario", default=None,
-                   help=f"scenario YAML (a path, or a shipped name: {', '.join(shipped_scenarios())}) to show "
+                   help=f"scenario YAML (a path, or a shipped name: {shipped_scenarios_text()}) to show "
                         "live, or to replay with --record (default: none; give it or --run)")
     p.add_argument("--run", default=None, metavar="DIR",
                    help="an online run folder: replay its episode --episode (default: none)")

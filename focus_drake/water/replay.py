@@ -31,7 +31,7 @@ import numpy as np
 
 from focus_drake.data import atomic_write_bytes
 from focus_drake.replay_style import ReplayStyle
-from focus_drake.water.domain import CONTAINER_ANGLE, CONTAINER_POSITION
+from focus_drake.water.domain import CONTAINER_ANGLE, CONTAINER_POSITION, TARGET_POSITION
 from focus_drake.water.water_model import CONTROL, TARGET
 
 DEFAULT_POUR = (
@@ -66,7 +66,7 @@ class WaterBoxes:
         # Unit-height boxes scaled in z by the water level (scale is a recordable property).
         self.meshcat.SetObject("/water/control/box", Box(c.width, c.depth, 1.0), color)
         self.meshcat.SetObject("/water/target/box", Box(tg.width, tg.depth, 1.0), color)
-        self.meshcat.SetTransform("/water/target", RigidTransform(list(tg.position)))
+        self._target = None  # where the target container is drawn: set by draw, at the env's
         self._area_c, self._area_t = c.width * c.depth, tg.width * tg.depth
 
     def draw(self, env, t: float) -> None:
@@ -78,6 +78,10 @@ class WaterBoxes:
         level_t = max(vol[TARGET] / self._area_t, 1e-6)
         pose = RigidTransform(RotationMatrix.MakeYRotation(x[3]), x[:3])
         m = self.meshcat
+        target = tuple(float(v) for v in env._target_position)  # a task may move the target
+        if target != self._target:
+            m.SetTransform("/water/target", RigidTransform(list(target)), t)
+            self._target = target
         m.SetTransform("/water/control", pose, t)
         m.SetTransform("/water/control/box", RigidTransform([0.0, 0.0, 0.5 * level_c]), t)
         m.SetProperty("/water/control/box", "scale", [1.0, 1.0, level_c], t)
@@ -147,11 +151,13 @@ class WaterReplayStyle(ReplayStyle):
         tg = s.target
         self._goal = np.asarray(task.goal, float)
         min_fraction = float(self._goal.reshape(-1)[0])  # (min target, max spilled)
-        level = min(min_fraction * st.initial_volume / (tg.width * tg.depth), tg.height)
-        centre = np.asarray(tg.position, float) + np.array([0.0, 0.0, level])
-        # A frame of four bars inside the water's box (the target's width x depth), not a
-        # solid plate: the water stays in view.
-        w, d, bar = tg.width, tg.depth, GOAL_BAR
+        bar = GOAL_BAR
+        level = min(min_fraction * st.initial_volume / (tg.width * tg.depth), tg.height - bar / 2)
+        # At the task's target container (a task may move it from the scenario's position).
+        centre = np.asarray(task.target_position, float) + np.array([0.0, 0.0, level])
+        # A frame of four bars inside the water's box (the target's width x depth, less 0.5 mm
+        # off the walls' faces), not a solid plate: the water stays in view.
+        w, d = tg.width - 0.001, tg.depth - 0.001
         bars = {"x_lo": ((bar, d, bar), (-(w - bar) / 2, 0.0)), "x_hi": ((bar, d, bar), ((w - bar) / 2, 0.0)),
                 "y_lo": ((w, bar, bar), (0.0, -(d - bar) / 2)), "y_hi": ((w, bar, bar), (0.0, (d - bar) / 2))}
         for path, rgba in (("/focus/goal", GOAL_RGBA), (GOAL_PATHS[True], GOAL_MET_RGBA),
@@ -164,10 +170,11 @@ class WaterReplayStyle(ReplayStyle):
         """The container over the episode (floor and top) and the target container's box."""
         s = env.scenario
         tg = s.target
-        containers = np.asarray(states, float).reshape(-1, env.domain.state_dim)[:, CONTAINER_POSITION]
+        states = np.asarray(states, float).reshape(-1, env.domain.state_dim)
+        containers = states[:, CONTAINER_POSITION]
         lift = np.array([0.0, 0.0, s.container.height])
         corners = np.array([[sx * tg.width / 2, sy * tg.depth / 2, z] for sx in (-1, 1)
-                            for sy in (-1, 1) for z in (0.0, tg.height)]) + np.asarray(tg.position, float)
+                            for sy in (-1, 1) for z in (0.0, tg.height)]) + states[-1, TARGET_POSITION]
         return np.vstack([containers, containers + lift, corners])
 
     def start(self, env):

@@ -186,3 +186,15 @@ def test_the_scenario_flag_lists_the_shipped_scenes(verb):
 
 def test_the_top_level_help_has_no_markup():
     assert "``" not in build_parser(verbs=()).format_help()
+
+
+def test_the_scenario_help_survives_a_broken_shipped_file(tmp_path, monkeypatch):
+    import focus_drake.paths as paths
+
+    (tmp_path / "good.yaml").write_text("domain: rope\n")
+    (tmp_path / "broken.yaml").write_text("domain: [rope\n")
+    (tmp_path / "block.yaml").write_text("length: 1.0\n")  # not a scene: not listed when all parse
+    monkeypatch.setattr(paths, "scenarios_dir", lambda: tmp_path)
+    assert paths.shipped_scenarios_text() == "block, broken, good"  # every file, so help still prints
+    (tmp_path / "broken.yaml").unlink()
+    assert paths.shipped_scenarios_text() == "good"

@@ -169,21 +169,25 @@ def test_view_run_replays_a_recorded_water_episode(tmp_path, capsys):
     assert_goal_frame_says(keys, bool(episode["success"]), container[-1]["time"])
 
 
-@pytest.mark.parametrize("actions, reached", [(DEFAULT_POUR, True), (DEFAULT_POUR[:1], False)],
-                         ids=["the demo pour reaches the goal", "a move without a pour misses it"])
-def test_the_goal_frame_turns_gold_or_red_by_the_final_state(actions, reached):
+@pytest.mark.parametrize("task_index, actions, reached",
+                         [(0, DEFAULT_POUR, True), (0, DEFAULT_POUR[:1], False), (3, DEFAULT_POUR[:1], False)],
+                         ids=["the demo pour reaches the goal", "a move without a pour misses it",
+                              "a task whose target container is moved"])
+def test_the_goal_frame_turns_gold_or_red_by_the_final_state(task_index, actions, reached):
     """Both outcomes on the real watering scene: the demo pour fills the target past the task's
-    minimum (gold); moving next to the target without tilting pours nothing (red)."""
+    minimum (gold); moving next to the target without tilting pours nothing (red). The goal
+    frame and the target's water are drawn where the task puts the target container
+    (``target_moved``: 4 and 6 cm from the scenario's position)."""
     from focus_drake.viz import start_meshcat
     from focus_drake.water.env import WaterEnvironment
-    from focus_drake.water.replay import WaterReplayStyle
+    from focus_drake.water.replay import GOAL_BAR, WaterReplayStyle
 
     meshcat = start_meshcat()
     env = WaterEnvironment("target_watering", meshcat=meshcat)
-    task = env.tasks()[0]
+    task = env.tasks()[task_index]
     style = WaterReplayStyle(env)
     style.set_goal(env, task)
-    vis = env.station.visualizer
+    vis = env.station.visualizer  # before the reset, as record_episode_with (the recording is Meshcat's)
     vis.StartRecording(False)
     env.reset_to_task(task)
     style.start(env)
@@ -195,7 +199,44 @@ def test_the_goal_frame_turns_gold_or_red_by_the_final_state(actions, reached):
     style.finish(env)
     vis.StopRecording()
     vis.PublishRecording()
-    keys = tracks(meshcat_commands(meshcat.StaticHtml()))
+    commands = meshcat_commands(meshcat.StaticHtml())
+    keys = tracks(commands)
     end = keys[("/drake/visualizer/container/container", ".position")][-1]["time"]
     assert end in (len(actions) * 4 * FPS - 1, len(actions) * 4 * FPS)  # the end of the last 4 s action
     assert_goal_frame_says(keys, reached, end)
+
+    # Where it is drawn: the four bars inside the target container, at the goal's level.
+    target, tg = np.asarray(task.target_position, float), env.scenario.target
+    assert (task_index == 3) == (np.abs(target - np.asarray(tg.position, float)).max() > 0.03)
+    level = task.goal[0] * env.station.initial_volume / (tg.width * tg.depth)
+    for goal in ("goal", "goal_met", "goal_missed"):
+        boxes = []
+        for bar in ("x_lo", "x_hi", "y_lo", "y_hi"):
+            path = f"/focus/{goal}/{bar}"
+            (geometry,) = [c["object"]["geometries"][0] for c in commands
+                           if c.get("type") == "set_object" and c["path"] == path]
+            (matrix,) = [c["matrix"] for c in commands if c.get("type") == "set_transform" and c["path"] == path]
+            size, centre = np.array([geometry["width"], geometry["height"], geometry["depth"]]), np.array(matrix[12:15])
+            boxes.append((centre - size / 2, centre + size / 2))
+            assert min(size) == pytest.approx(GOAL_BAR)
+        lo, hi = np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+        np.testing.assert_allclose(0.5 * (lo + hi), target + [0.0, 0.0, level], atol=1e-9)
+        inner = np.array([tg.width / 2, tg.depth / 2])
+        assert np.all(hi[:2] - target[:2] < inner) and np.all(hi[:2] - target[:2] > inner - 0.002)
+    # The target's water box at the task's target container, from the first frame.
+    (first, *_later) = keys[("/water/target", ".position")]
+    assert first["time"] == 0 and np.allclose(first["value"], target), first
+
+
+def test_a_replay_hides_the_world_axes_and_the_server_keeps_them():
+    """The replay's HTML hides Meshcat's /Axes; the server, which `view --run` goes on serving
+    live, shows them again (focus_drake.viz.replay_html)."""
+    from focus_drake.viz import replay_html, start_meshcat
+
+    meshcat = start_meshcat()
+    replay = meshcat_commands(replay_html(meshcat).decode())
+    axes = [c["value"] for c in replay if c.get("path") == "/Axes" and c.get("property") == "visible"]
+    assert axes[-1] is False, axes
+    live = meshcat_commands(meshcat.StaticHtml())
+    axes = [c["value"] for c in live if c.get("path") == "/Axes" and c.get("property") == "visible"]
+    assert axes[-1] is True, axes
