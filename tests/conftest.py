@@ -34,6 +34,16 @@ def pytest_configure(config):
         [str(SUPPORT / "path_guard")] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
 
 
+def pytest_unconfigure(config):
+    # The log's folder is this process's own (the controller and each xdist worker make one): it
+    # goes when the process's tests are done, or every run would leave one in /tmp per process.
+    log = getattr(config, "_path_guard_log", None)
+    if log is not None:
+        import shutil
+
+        shutil.rmtree(log.parent, ignore_errors=True)
+
+
 def _outside_paths(config, since: int) -> list[str]:
     """The outside paths recorded since the log held ``since`` bytes (this process's, then the
     subprocesses')."""

@@ -60,3 +60,18 @@ def test_a_read_outside_is_still_caught(tmp_path):
             f"with contextlib.suppress(OSError):\n    open({HOME + '/.local/share/fonts/f.ttf'!r})\n")
     logged = [line.split(" ")[1] for line in guarded(code, tmp_path)]
     assert logged == outside
+
+
+def test_a_run_leaves_no_guard_log_in_the_temporary_folder(tmp_path):
+    # Each pytest process (the controller and every xdist worker) logs to a folder of its own in
+    # the temporary folder; they used to stay, one per process of every run (68 in /tmp after a
+    # session's runs).
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    environ = {**os.environ, "TMPDIR": str(tmp)}
+    out = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q", "-n", "1",
+                          "tests/core/test_random_action.py"], capture_output=True, text=True, cwd=CHECKOUT,
+                         env=environ, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert " passed" in out.stdout, out.stdout[-2000:]
+    assert sorted(p.name for p in tmp.glob("focus_drake_path_guard_*")) == []
