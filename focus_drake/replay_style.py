@@ -31,9 +31,6 @@ class ReplayStyle:
 
     planned_name = "planned"
     state_unit = ""
-    # Whether the camera looks from the direction that hides the least (final_frame_direction);
-    # False: always from the scene's own (focus_drake.viz.scene_view).
-    choose_view = True
 
     def tree_points(self, env, states) -> np.ndarray:
         """(N, 3) world points (m) standing for tree nodes' states (N, state_dim): the domain's
@@ -47,16 +44,32 @@ class ReplayStyle:
     def set_goal(self, env, task) -> None:
         """Draw the task's goal (before the recording starts)."""
 
-    def frame_points(self, env, states, goal):
-        """(N, 3) points the camera must show over the episode, or None (the scene's view)."""
+    def state_points(self, env, states):
+        """(N, 3) world points of ``states`` (K, state_dim) the camera must show, or None (the
+        scene's view: the domain's states are not drawn as points)."""
         return None
+
+    def goal_points(self, env, state, goal):
+        """(G, 3) world points where the goal is drawn (``state``: the final state), or None."""
+        return None
+
+    def frame_points(self, env, states, goal):
+        """(N, 3) points the camera frames over the episode: :meth:`state_points` of every state
+        and the :meth:`goal_points`; None where the style has no state points."""
+        states = np.asarray(states, float).reshape(-1, env.domain.state_dim)
+        points = self.state_points(env, states)
+        if points is None:
+            return None
+        goal_points = self.goal_points(env, states[-1], goal)
+        return points if goal_points is None else np.vstack([points, np.reshape(goal_points, (-1, 3))])
 
     def start(self, env) -> None:
         """Called once the recording has started, before the episode (e.g. set a tick callback)."""
 
-    def mark_outcome(self, env) -> None:
-        """Called once the episode ran to its end without an error, before :meth:`finish`:
-        draw what its final state says (the watering's goal frame turns gold or red)."""
+    def mark_outcome(self, env, reached: bool) -> None:
+        """Called once the episode ran to its end without an error, before :meth:`finish`, with
+        whether its final state reached the goal: draw the outcome (the watering's goal frame
+        turns gold or red)."""
 
     def finish(self, env) -> None:
         """Called when the episode has ended (also after an error), before the recording is saved."""
@@ -125,18 +138,21 @@ def animate_plans(meshcat, anim, plans, step_times, d_max, draw_planned, planned
 
 def final_frame_direction(style: ReplayStyle, env, states, goal, frame_points):
     """The viewing direction of a replay's camera: of the scene's directions
-    (:func:`focus_drake.viz.view_directions`), one from which the scene (the robot, the engine
-    bay) hides neither the goal nor the final rope and holders, at the final state in
-    ``env.context`` (:func:`focus_drake.viz.clear_view`; the goal weighs as much as all the
-    other points). None (the scene's own) where the style frames no points or does not choose
-    its view (``style.choose_view``: the watering's side view, across the pour)."""
+    (:func:`focus_drake.viz.view_directions`, the scene's own first), one from which the scene
+    hides the least of the final state's :meth:`~ReplayStyle.state_points` and the
+    :meth:`~ReplayStyle.goal_points`, at the final state in ``env.context``
+    (:func:`focus_drake.viz.clear_view`; the goal's points weigh as much as all the other points
+    together). None (the scene's own) where the style frames no points."""
     from focus_drake.viz import clear_view
 
-    if not style.choose_view:
-        return None
-    final = style.frame_points(env, np.asarray(states)[-1:], goal)
+    states = np.asarray(states, float).reshape(-1, env.domain.state_dim)
+    final = style.state_points(env, states[-1:])
     if frame_points is None or final is None:
         return None
     weights = np.ones(len(final))
-    weights[-1] = max(len(final) - 1, 1)  # the goal is the last point
+    goal_points = style.goal_points(env, states[-1], goal)
+    if goal_points is not None:
+        goal_points = np.reshape(goal_points, (-1, 3))
+        final = np.vstack([final, goal_points])
+        weights = np.r_[weights, np.full(len(goal_points), max(len(weights), 1) / len(goal_points))]
     return clear_view(env.station, env.context, frame_points, final, weights)

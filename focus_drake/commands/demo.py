@@ -446,9 +446,8 @@ def run_stages(args) -> int:
     outputs[f"episode replay ({scenes['replay']})"] = out / "episode_replay.html"
 
     print((run_dir / "report.txt").read_text())
-    unit = f" {env.domain.error_unit}" if env.domain.error_unit else ""  # water: fractions
     print(f"last episode: task {env.tasks()[0].name}, success {metrics['success']}, final distance "
-          f"{metrics['final_goal_distance']:.3f}{unit}")
+          f"{metrics['final_goal_distance']:.3f}{env.domain.goal_distance_unit}")
     print(f"demo finished in {time.time() - t0:.0f} s; outputs:")
     for name, path in outputs.items():
         print(f"  {name}: {path}")

@@ -108,9 +108,9 @@ def run(args) -> int:
                        gamma=thresholds["gamma"], d_max=thresholds["d_max"], **cap)
     metrics = record_episode(env, models, tasks[args.task], cfg, args.record,
                              rng=np.random.default_rng(args.seed), evaluation=True)
-    unit = f" {env.domain.error_unit}" if env.domain.error_unit else ""  # water: fractions
     print(f"task {tasks[args.task].name}: success {metrics['success']}, plans {metrics['plans']} "
           f"({metrics['plans_reaching_goal']} reaching the goal in the model), final distance "
-          f"{metrics['final_goal_distance']:.3f}{unit}, model error {metrics['model_error']:.4f}")
+          f"{metrics['final_goal_distance']:.3f}{env.domain.goal_distance_unit}, model error "
+          f"{metrics['model_error']:.4f}{' ' + env.domain.error_unit if env.domain.error_unit else ''}")
     print(replay_line(args.record, metrics["replay_seconds"]))
     return 0

@@ -170,6 +170,9 @@ class Domain:
         return actions - states[..., list(self.action_reference_indices)]
 
     # -- goal ----------------------------------------------------------------------------
+    # What a printed goal distance is, after its number: " m" (the rope's: a distance in space).
+    goal_distance_unit = " m"
+
     def goal_distance(self, states, goal):
         """Distance of batched states to a goal (B,). Rope: min over the middle points of the
         Euclidean distance to the goal point. Override for other goal types."""

@@ -54,21 +54,6 @@ def _draw_planned_rope_of(domain):
     return draw
 
 
-def _animate_plans(meshcat, anim, plans, step_times, t_end, domain, d_max) -> None:
-    """:func:`focus_drake.replay_style.animate_plans` with the planned ropes."""
-    del t_end
-    animate_plans(meshcat, anim, plans, step_times, d_max, _draw_planned_rope_of(domain), "planned_rope")
-
-
-def _frame_points(domain, states, goal) -> np.ndarray:
-    """The rope and grippers over the episode, and the goal: what the camera must show (None
-    for domains whose states are not points)."""
-    if domain.name != "rope":
-        return None
-    states = np.asarray(states, float).reshape(-1, domain.state_dim)
-    return np.vstack([states.reshape(-1, 3), np.asarray(goal, float).reshape(1, 3)])
-
-
 class RopeReplayStyle(ReplayStyle):
     """The rope's drawing: tree nodes at the rope's centroid, planned ropes as green polylines,
     the goal as a purple sphere (pinned in cluttered scenes), the camera on the rope, the
@@ -86,8 +71,14 @@ class RopeReplayStyle(ReplayStyle):
     def set_goal(self, env, task):
         _set_goal(env.station.meshcat, env.domain, task.goal, env.scenario)
 
-    def frame_points(self, env, states, goal):
-        return _frame_points(env.domain, states, goal)
+    def state_points(self, env, states):
+        """The rope's points and the grippers (None for a domain whose states are not points)."""
+        if env.domain.name != "rope":
+            return None
+        return np.asarray(states, float).reshape(-1, 3)
+
+    def goal_points(self, env, state, goal):
+        return np.asarray(goal, float).reshape(1, 3)
 
 
 def replay_style(env) -> RopeReplayStyle:

@@ -65,7 +65,7 @@ def record_episode_with(style: ReplayStyle, env, models, task, cfg, out_html, rn
         traj, metrics = run_episode(timed, models, task, rng, cfg,
                                     planning_problem(env, cfg.planner_max_steps),
                                     evaluation=evaluation, on_plan=on_plan)
-        style.mark_outcome(env)
+        style.mark_outcome(env, bool(metrics["success"]))
     finally:
         style.finish(env)
     anim = vis.get_mutable_recording()
@@ -198,7 +198,8 @@ def replay_recorded_episode(run_dir, episode: int, out_html, meshcat: Meshcat | 
             step_times.append(env.context.get_time())
             tr = env.step(action)
             deviation = max(deviation, float(np.abs(tr.next_state - states[i + 1]).max()))
-        style.mark_outcome(env)  # of the re-simulated final state (its deviation is reported)
+        # the re-simulated final state's outcome, the one drawn (its deviation is reported)
+        style.mark_outcome(env, bool(env.domain.goal_reached(env.observe()[None], task.goal)[0]))
     finally:
         style.finish(env)
     t_end = env.context.get_time()

@@ -66,6 +66,12 @@ class WaterDomain(Domain):
     def spilled_fraction(self, states):
         return 1.0 - states[..., CONTROL_VOLUME] - states[..., TARGET_VOLUME]
 
+    @property
+    def goal_distance_unit(self) -> str:
+        """What a printed goal distance is (:meth:`goal_distance`): fractions of the water, not m."""
+        return (f" (water fractions missing from the target or spilled past the goal, plus {self.approach_weight:g}"
+                " per m from the target while not reached; 0: reached)")
+
     def goal_distance(self, states, goal=None):
         """How far batched states are from the goal (B,): the missing target fraction plus the
         excess spilled fraction plus, while that is > 0, ``approach_weight`` times the

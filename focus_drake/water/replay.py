@@ -31,8 +31,8 @@ import numpy as np
 
 from focus_drake.data import atomic_write_bytes
 from focus_drake.replay_style import ReplayStyle
-from focus_drake.water.domain import CONTAINER_ANGLE, CONTAINER_POSITION, TARGET_POSITION
-from focus_drake.water.water_model import CONTROL, TARGET
+from focus_drake.water.domain import (CONTAINER_ANGLE, CONTAINER_POSITION, CONTROL_VOLUME, TARGET_POSITION,
+                                      TARGET_VOLUME)
 
 DEFAULT_POUR = (
     (0.25, 0.0, 0.0),   # move next to the target
@@ -67,18 +67,19 @@ class WaterBoxes:
         self.meshcat.SetObject("/water/control/box", Box(c.width, c.depth, 1.0), color)
         self.meshcat.SetObject("/water/target/box", Box(tg.width, tg.depth, 1.0), color)
         self._target = None  # where the target container is drawn: set by draw, at the env's
-        self._area_c, self._area_t = c.width * c.depth, tg.width * tg.depth
+        # m of water level per volume fraction, in each container
+        self._level_c = env.station.initial_volume / (c.width * c.depth)
+        self._level_t = env.station.initial_volume / (tg.width * tg.depth)
 
     def draw(self, env, t: float) -> None:
         from pydrake.math import RigidTransform, RotationMatrix
 
-        x = env._state_port.Eval(env.context)
-        vol = env._water_port.Eval(env.context)
-        level_c = max(vol[CONTROL] / self._area_c, 1e-6)
-        level_t = max(vol[TARGET] / self._area_t, 1e-6)
-        pose = RigidTransform(RotationMatrix.MakeYRotation(x[3]), x[:3])
+        x = env.observe()
+        level_c = max(x[CONTROL_VOLUME] * self._level_c, 1e-6)
+        level_t = max(x[TARGET_VOLUME] * self._level_t, 1e-6)
+        pose = RigidTransform(RotationMatrix.MakeYRotation(x[CONTAINER_ANGLE]), x[CONTAINER_POSITION])
         m = self.meshcat
-        target = tuple(float(v) for v in env._target_position)  # a task may move the target
+        target = tuple(float(v) for v in x[TARGET_POSITION])  # a task may move the target
         if target != self._target:
             m.SetTransform("/water/target", RigidTransform(list(target)), t)
             self._target = target
@@ -119,14 +120,27 @@ def record_pour(scenario, out_html: str | Path, actions=DEFAULT_POUR) -> dict:
     return {"control": float(v[0]), "target": float(v[1]), "spilled": float(v[2]), "contact": contacts}
 
 
+def _goal_bars(env, target_position, goal) -> dict:
+    """{name: (size (3,), centre (3,))} m: the goal frame's four bars, inside the target
+    container at ``target_position`` (along its inner walls, 0.5 mm off their faces) at the level
+    the goal's minimum target fraction fills it to (their top at most at the rim). A frame, not a
+    solid plate: the water stays in view."""
+    tg, bar = env.scenario.target, GOAL_BAR
+    min_fraction = float(np.asarray(goal, float).reshape(-1)[0])  # (min target, max spilled)
+    level = min(min_fraction * env.station.initial_volume / (tg.width * tg.depth), tg.height - bar / 2)
+    centre = np.asarray(target_position, float) + np.array([0.0, 0.0, level])
+    w, d = tg.width - 0.001, tg.depth - 0.001
+    sizes_offsets = {"x_lo": ((bar, d, bar), (-(w - bar) / 2, 0.0)), "x_hi": ((bar, d, bar), ((w - bar) / 2, 0.0)),
+                     "y_lo": ((w, bar, bar), (0.0, -(d - bar) / 2)), "y_hi": ((w, bar, bar), (0.0, (d - bar) / 2))}
+    return {name: (np.array(size), centre + np.array([dx, dy, 0.0]))
+            for name, (size, (dx, dy)) in sizes_offsets.items()}
+
+
 class WaterReplayStyle(ReplayStyle):
     """The watering scene's drawing of an episode (see the module docstring)."""
 
     planned_name = "planned_container"
     state_unit = ""  # m, rad and volume fractions
-    # The scene's own view, from the side across the pour (focus_drake.viz.scene_view): the
-    # least hidden direction was along the pour, which saw the tilt end-on.
-    choose_view = False
 
     def __init__(self, env):
         # m: the planned container's stick, from its inner-floor centre out past its rim
@@ -147,26 +161,21 @@ class WaterReplayStyle(ReplayStyle):
         from pydrake.geometry import Box, Rgba
         from pydrake.math import RigidTransform
 
-        s, st = env.scenario, env.station
-        tg = s.target
-        self._goal = np.asarray(task.goal, float)
-        min_fraction = float(self._goal.reshape(-1)[0])  # (min target, max spilled)
-        bar = GOAL_BAR
-        level = min(min_fraction * st.initial_volume / (tg.width * tg.depth), tg.height - bar / 2)
         # At the task's target container (a task may move it from the scenario's position).
-        centre = np.asarray(task.target_position, float) + np.array([0.0, 0.0, level])
-        # A frame of four bars inside the water's box (the target's width x depth, less 0.5 mm
-        # off the walls' faces), not a solid plate: the water stays in view.
-        w, d = tg.width - 0.001, tg.depth - 0.001
-        bars = {"x_lo": ((bar, d, bar), (-(w - bar) / 2, 0.0)), "x_hi": ((bar, d, bar), ((w - bar) / 2, 0.0)),
-                "y_lo": ((w, bar, bar), (0.0, -(d - bar) / 2)), "y_hi": ((w, bar, bar), (0.0, (d - bar) / 2))}
+        bars = _goal_bars(env, task.target_position, task.goal)
         for path, rgba in (("/focus/goal", GOAL_RGBA), (GOAL_PATHS[True], GOAL_MET_RGBA),
                            (GOAL_PATHS[False], GOAL_MISSED_RGBA)):
-            for name, (size, (dx, dy)) in bars.items():
-                st.meshcat.SetObject(f"{path}/{name}", Box(*size), Rgba(*rgba))
-                st.meshcat.SetTransform(f"{path}/{name}", RigidTransform(centre + np.array([dx, dy, 0.0])))
+            for name, (size, centre) in bars.items():
+                env.station.meshcat.SetObject(f"{path}/{name}", Box(*size), Rgba(*rgba))
+                env.station.meshcat.SetTransform(f"{path}/{name}", RigidTransform(centre))
 
-    def frame_points(self, env, states, goal):
+    def goal_points(self, env, state, goal):
+        """The goal frame's four bars' centres, in the target container at ``state``'s target
+        position (not the frame's centre: the plant's stem stands there, hiding it from every side)."""
+        bars = _goal_bars(env, np.asarray(state, float)[TARGET_POSITION], goal)
+        return np.array([centre for _size, centre in bars.values()])
+
+    def state_points(self, env, states):
         """The container over the episode (floor and top) and the target container's box."""
         s = env.scenario
         tg = s.target
@@ -183,10 +192,9 @@ class WaterReplayStyle(ReplayStyle):
         self._callback = env.tick_callback
         env.tick_callback = lambda e: self._water.draw(e, e.context.get_time())
 
-    def mark_outcome(self, env):
-        """At the last frame the purple frame gives way to the gold (the final state reached
-        the goal) or the red one; before it, only the purple one shows."""
-        reached = bool(env.domain.goal_reached(env.observe()[None], self._goal)[0])
+    def mark_outcome(self, env, reached):
+        """At the last frame the purple frame gives way to the gold (``reached``) or the red
+        one; before it, only the purple one shows."""
         anim = env.station.visualizer.get_mutable_recording()
         end = anim.frame(env.context.get_time())
         anim.SetProperty(0, "/focus/goal", "visible", True)  # a track holds its first key before it

@@ -9,6 +9,7 @@ scene, naming the field that differs.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +52,9 @@ def test_collect_pretrain_plan_with_15_points(rope15, tmp_path, capsys):
     assert main(["plan", "--scenario", str(rope15), "--model", str(model), "--task", "0",
                  "--attempts", "1", "--plan-time-limit", "2", "--record", str(html)]) == 0
     out = capsys.readouterr().out
-    assert "task forward: success" in out and "final distance" in out
+    assert "task forward: success" in out
+    # the rope's distances are in m (the watering's are fractions: tests/water/test_water_replay.py)
+    assert re.search(r"final distance \d+\.\d{3} m, model error \d+\.\d{4} m$", out, re.M), out
     assert html.stat().st_size > 10_000
     # The shipped 25-point model does not fit this scene: refused, naming the field.
     from focus_drake.domains.registry import make_environment

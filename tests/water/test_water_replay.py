@@ -57,6 +57,10 @@ def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
     # The shipped watering model finds this pour in ~50 extensions (0.03 s): the 2 s budget is
     # not what decides the outcome.
     assert "task centre: success True" in out and f"replay: {html}" in out
+    # the distance is in water fractions, not m, and says so; the model error is a weighted mix
+    assert re.search(r"final distance 0\.000 \(water fractions missing from the target or spilled past the goal, "
+                     r"plus 0\.02 per m from the target while not reached; 0: reached\), model error \d+\.\d{4}$",
+                     out, re.M), out
     text = html.read_text()
     assert "<html" in text[:1000].lower()
     from focus_drake.viz import SEEK_SCRIPT
@@ -195,7 +199,7 @@ def test_the_goal_frame_turns_gold_or_red_by_the_final_state(task_index, actions
         assert env.step(action).feasible
     final = env.observe()
     assert bool(env.domain.goal_reached(final[None], task.goal)[0]) is reached  # the physics, checked apart
-    style.mark_outcome(env)
+    style.mark_outcome(env, reached)
     style.finish(env)
     vis.StopRecording()
     vis.PublishRecording()
@@ -240,3 +244,34 @@ def test_a_replay_hides_the_world_axes_and_the_server_keeps_them():
     live = meshcat_commands(meshcat.StaticHtml())
     axes = [c["value"] for c in live if c.get("path") == "/Axes" and c.get("property") == "visible"]
     assert axes[-1] is True, axes
+
+
+def test_the_side_view_is_the_least_hidden_one():
+    """The watering camera is chosen as the rope's is (focus_drake.replay_style.final_frame_direction,
+    no special case): after the demo pour, the scene's own side view hides none of the container,
+    the target box or the goal frame's four bars, so it wins. The frame's centre would not do as
+    the goal's point: the plant's stem stands there and hides it from that view."""
+    from focus_drake.replay_style import final_frame_direction
+    from focus_drake.viz import camera_for, hidden_points, scene_view, start_meshcat
+    from focus_drake.water.env import WaterEnvironment
+    from focus_drake.water.replay import WaterReplayStyle
+
+    env = WaterEnvironment("target_watering", meshcat=start_meshcat())
+    task = env.tasks()[0]
+    style = WaterReplayStyle(env)
+    env.reset_to_task(task)
+    states = [env.observe()] + [env.step(action).next_state for action in DEFAULT_POUR]
+    frame = style.frame_points(env, states, task.goal)
+    direction = final_frame_direction(style, env, states, task.goal, frame)
+    own, margin = scene_view(env.scenario)
+    assert direction is not None
+    np.testing.assert_allclose(direction, own / np.linalg.norm(own))
+    bars = style.goal_points(env, states[-1], task.goal)
+    assert bars.shape == (4, 3)
+    must_see = np.vstack([style.state_points(env, np.asarray(states)[-1:]), bars])
+    station = env.station
+    query = station.GetOutputPort("query_object").Eval(station.GetMyContextFromRoot(env.context))
+    camera, _target = camera_for(frame, direction, margin)
+    assert not hidden_points(query, camera, must_see, frozenset()).any()
+    centre = bars.mean(axis=0)
+    assert hidden_points(query, camera, centre[None], frozenset()).all()
