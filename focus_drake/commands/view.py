@@ -98,9 +98,11 @@ def run(args) -> int:
     except (ScenarioError, FileNotFoundError) as exc:
         print(f"focus-drake view: {exc}", file=sys.stderr)
         return 2
-    rope = env.domain.name == "rope"
+    from focus_drake.runs.episode_replay import replay_style
+
+    style = replay_style(env)  # the points the camera frames: the domain's replays'
     goals = np.zeros((0, 3))
-    if rope:
+    if env.domain.name == "rope":
         # The task as the live view and the replay show it: the workspace the grippers must
         # stay in and every task's goal (drawn before the recording starts, a replay keeps
         # them: it animates transforms of the objects that exist).
@@ -109,7 +111,9 @@ def run(args) -> int:
         goals = np.reshape([t.goal for t in env.tasks()], (-1, 3))
         if len(goals):
             draw_goals(meshcat, goals, env.domain.goal_tolerance, names=[t.name for t in env.tasks()])
-        frame_scene(meshcat, s, np.vstack([env.observe().reshape(-1, 3), goals]))
+    start = style.state_points(env, env.observe()[None])
+    if start is not None:  # the rope, the grippers and every goal; the containers and the target's box
+        frame_scene(meshcat, env.scenario, np.vstack([start, goals]))
     rng = np.random.default_rng(args.seed)
     if args.record:
         env.station.visualizer.StartRecording(False)
@@ -121,13 +125,13 @@ def run(args) -> int:
         previous = disp if tr.feasible else None
         seen.append(tr.next_state)
     if args.record:
-        frame, direction = None, None
-        if rope:
-            frame = np.vstack([np.asarray(seen, float).reshape(-1, 3), goals])
-            # From where the robot and the engine bay hide the least of the final rope, the
-            # holders and the goals (focus_drake.viz.clear_view).
+        frame, direction = style.state_points(env, np.asarray(seen, float)), None
+        if frame is not None:
+            frame = np.vstack([frame, goals])
+            # From where the scene (the robot and the engine bay, the plant) hides the least of
+            # the final state's points and the goals (focus_drake.viz.clear_view).
             direction = clear_view(env.station, env.context, frame,
-                                   np.vstack([seen[-1].reshape(-1, 3), goals]))
+                                   np.vstack([style.state_points(env, np.asarray(seen[-1:], float)), goals]))
         path = save_recording(env.station, args.record, frame_points=frame, direction=direction)
         print(replay_line(path, env.context.get_time()))
         return 0

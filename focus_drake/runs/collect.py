@@ -259,10 +259,13 @@ _TRAJ_NAME = re.compile(r"^traj_\d{6}\.npz$")
 
 
 def _frame_points(env, states):
-    """World points to frame a replay on: the rope domain's states are points (rope, grippers)."""
-    if getattr(env.domain, "name", "") != "rope" or not states:
+    """World points to frame a replay on: those of the domain's replays (the rope and grippers;
+    the container and the target's box), None without states."""
+    from focus_drake.runs.episode_replay import replay_style
+
+    if not states:
         return None
-    return np.asarray(states, float).reshape(-1, 3)
+    return replay_style(env).state_points(env, np.asarray(states, float))
 
 
 def _resume_differences(manifest, seed, scenario_yaml, n_actions) -> list[str]:

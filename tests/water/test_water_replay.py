@@ -275,3 +275,18 @@ def test_the_side_view_is_the_least_hidden_one():
     assert not hidden_points(query, camera, must_see, frozenset()).any()
     centre = bars.mean(axis=0)
     assert hidden_points(query, camera, centre[None], frozenset()).all()
+
+
+def test_view_record_of_a_watering_scene_frames_it_from_the_side(tmp_path, capsys):
+    """``view --scenario target_watering --record`` frames the containers from the side, as the
+    episode replays do (it kept Meshcat's default camera, which the watering replays do not use)."""
+    html = tmp_path / "scene.html"
+    assert main(["view", "--scenario", "target_watering", "--actions", "3", "--record", str(html)]) == 0
+    assert f"replay: {html}" in capsys.readouterr().out
+    commands = meshcat_commands(html.read_text())
+    positions = [c["value"] for c in commands if c.get("path") == "/Cameras/default/rotated/<object>"
+                 and c.get("property") == "position"]
+    assert len(positions) == 1, positions
+    p = positions[0]
+    offset = np.array([p[0], -p[2], p[1]]) - np.array([0.4, 0.0, 0.0])  # world (x, y, z), from the target
+    assert offset[1] < 0 and abs(offset[1]) > 2 * abs(offset[0]), offset
