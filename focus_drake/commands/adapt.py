@@ -14,7 +14,7 @@ from __future__ import annotations
 
 
 def add_arguments(p):
-    from focus_drake.learning.losses import METHODS
+    from focus_drake.learning.defaults import METHODS
 
     p.add_argument("--model", required=True,
                    help="checkpoint to start from: a file or a shipped model's name (source_rope)")

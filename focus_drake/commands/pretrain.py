@@ -17,11 +17,14 @@ from __future__ import annotations
 
 
 def add_arguments(p):
+    from focus_drake.learning.defaults import DEFAULT_HIDDEN
+
     p.add_argument("--data", required=True, nargs="+", help="source dataset folder(s) (traj_*.npz)")
     p.add_argument("--out", required=True, help="checkpoint to write (e.g. runs/source_model.pt)")
     p.add_argument("--epochs", type=int, default=50, help="training epochs (default 50)")
     p.add_argument("--hidden", default=None,
-                   help="hidden layer sizes, e.g. 512,512 (default: the library default)")
+                   help="hidden layer sizes, e.g. 256,256 (default "
+                        f"{','.join(map(str, DEFAULT_HIDDEN))})")
     p.add_argument("--batch-size", type=int, default=64, help="batch size (default 64, as the original)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     p.add_argument("--horizon", type=int, default=1,

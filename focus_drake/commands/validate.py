@@ -35,7 +35,7 @@ VALIDATION_EPILOG = (
 
 def add_arguments(p):
     from focus_drake.commands.help_defaults import default_text, validation_defaults
-    from focus_drake.learning.dynamics import DEFAULT_HIDDEN  # a model of hidden None
+    from focus_drake.learning.defaults import DEFAULT_HIDDEN  # a model of hidden None
 
     full, small = validation_defaults(), validation_defaults(small=True)
 

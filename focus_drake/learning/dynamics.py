@@ -24,16 +24,13 @@ import torch
 from torch import nn
 
 from focus_drake.domains.base import Domain, get_domain
+from focus_drake.learning.defaults import DEFAULT_HIDDEN
 from focus_drake.learning.normalization import Normalizer
 from focus_drake.learning.precision import ReducedCopies, check_precision
 from focus_drake.yaml_config import KeepsTuples
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 
-# Default hidden layers. The original used [1024, 1024]; on the 2-core CPU here that model is
-# compute-bound at about 100k transitions/s at batch 1024, a 512 x 512 one reaches about 390k/s.
-# See docs/learning.md for the accuracy/speed comparison behind this choice.
-DEFAULT_HIDDEN = (512, 512)
 
 
 FRAMES = ("centroid", "gripper")

@@ -20,9 +20,10 @@
   units; the batch loss is the plain mean over transitions of ``error * weight`` (not divided
   by the sum of weights), as in the paper: when few transitions pass, the step is small.
 
-Methods (by name, :data:`METHODS`): ``focus`` (weights recomputed at every step from the current
-model), ``all_data`` (all weights 1), ``low_initial_error`` (hard mask ``e < gamma`` computed
-once by the frozen source model before training, then fixed).
+Methods (by name, :data:`focus_drake.learning.defaults.METHODS`): ``focus`` (weights
+recomputed at every step from the current model), ``all_data`` (all weights 1),
+``low_initial_error`` (hard mask ``e < gamma`` computed once by the frozen source model before
+training, then fixed).
 
 **Trajectory training** (the trainer's ``examples="trajectories"``) weights the predicted state t
 of an open-loop rollout by the PRODUCT of the masks of the errors before and after it,
@@ -44,8 +45,6 @@ import re
 from typing import Callable
 
 import torch
-
-METHODS = ("focus", "all_data", "low_initial_error")
 
 _PHI_REGISTRY: dict[str, Callable[[float], float]] = {}
 

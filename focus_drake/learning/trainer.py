@@ -56,9 +56,10 @@ from focus_drake.data import Transitions
 from focus_drake.domains.base import Domain
 from focus_drake.errors import TrainingError
 from focus_drake.learning import bptt
+from focus_drake.learning.defaults import METHODS
 from focus_drake.learning.dynamics import DynamicsModel
 from focus_drake.learning.losses import (
-    METHODS, focus_weight, low_initial_error_weight, masked_weighted_loss, parse_phi,
+    focus_weight, low_initial_error_weight, masked_weighted_loss, parse_phi,
     squared_error, trajectory_focus_weight, trajectory_low_initial_error_weight, weighted_loss,
 )
 from focus_drake.learning.rollouts import (

@@ -174,6 +174,32 @@ def test_a_command_line_imports_only_its_own_verbs_module():
     assert "focus-drake collect: error: the following arguments are required: --scenario" in out.stderr
 
 
+def test_no_verbs_help_imports_torch_or_pydrake():
+    """Every verb's --help is quick: none imports torch or pydrake to say its defaults
+    (adapt and validate took 2.4-2.8 s, for the method names and the hidden layers, now in
+    focus_drake.learning.defaults). One interpreter, the verbs in turn: the first to import one names itself."""
+    import subprocess
+    import sys
+
+    from focus_drake.cli import VERBS
+
+    code = "\n".join([
+        "import sys",
+        "from focus_drake.cli import main",
+        f"for verb in {sorted(VERBS)!r}:",
+        "    try:",
+        "        main([verb, '--help'])",
+        "    except SystemExit as exc:",
+        "        assert exc.code == 0, (verb, exc.code)",
+        "    heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'pydrake'))",
+        "    print('VERB', verb, 'HEAVY', heavy[:3], file=sys.stderr)",
+    ])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [line for line in out.stderr.splitlines() if line.startswith("VERB ")]
+    assert lines == [f"VERB {verb} HEAVY []" for verb in sorted(VERBS)], lines
+
+
 @pytest.mark.parametrize("verb", ["collect", "view", "plan"])
 def test_the_scenario_flag_lists_the_shipped_scenes(verb):
     from focus_drake.paths import shipped_scenarios

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from focus_drake.checks.fields import load_json
 from focus_drake.errors import InputError
-from focus_drake.learning.losses import METHODS
+from focus_drake.learning.defaults import METHODS
 from focus_drake.yaml_config import KeepsTuples
 
 BASELINES = ("all_data", "low_initial_error")

@@ -1,6 +1,6 @@
 """The offline validation's report.txt: the methods' errors, tests and the claim, in words."""
 
-from focus_drake.learning.losses import METHODS
+from focus_drake.learning.defaults import METHODS
 from focus_drake.runs.validation.config import ValidationConfig
 
 
@@ -19,7 +19,7 @@ CLAIM = "FOCUS mean error below both baselines with two-sided Wilcoxon p < 1e-4"
 
 
 def untested_baselines(compared, diverged) -> dict:
-    """The paper's baselines (learning.losses.METHODS) left out of a comparison, each with why:
+    """The paper's baselines (learning.defaults.METHODS) left out of a comparison, each with why:
     {baseline: "diverged" | "not run"}. ``compared``: the methods compared (a run's summary)."""
     return {b: "diverged" if b in diverged else "not run"
             for b in METHODS if b != "focus" and b not in compared}
