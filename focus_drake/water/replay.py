@@ -171,8 +171,8 @@ class WaterReplayStyle(ReplayStyle):
 
     def goal_points(self, env, state, goal):
         """The goal frame's four bars' centres, in the target container at ``state``'s target
-        position (not the frame's centre: the plant's stem stands there and hides it from 12 of the
-        17 directions, the scene's own among them)."""
+        position (not the frame's centre: the plant's stem stands there and hides it from most
+        directions, the scene's own among them: 12 of the 17 after the demo pour)."""
         bars = _goal_bars(env, np.asarray(state, float)[TARGET_POSITION], goal)
         return np.array([centre for _size, centre in bars.values()])
 
