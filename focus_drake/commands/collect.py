@@ -26,16 +26,21 @@ def add_arguments(p):
 
 def run(args) -> int:
     from focus_drake.runs.collect import collect_dataset
+    from focus_drake.viz import replay_line
 
+    recorded = []
     manifest = collect_dataset(args.scenario, args.trajectories, args.out, seed=args.seed,
                                actions_per_trajectory=args.actions,
                                progress=not args.no_progress, resume=args.resume,
                                record=args.record, record_actions=args.record_actions,
-                               workers=args.workers)
+                               workers=args.workers, on_recorded=lambda *replay: recorded.append(replay))
     print(f"{manifest['trajectories']} trajectories, {manifest['transitions']} transitions "
           f"({manifest['contact_transitions']} with contact) in {args.out}")
-    if args.record:
-        print(f"replay: {args.record}")
+    if recorded:
+        print(replay_line(*recorded[0]))
+    elif args.record:
+        print(f"no replay written to {args.record}: every trajectory was already in {args.out} "
+              "(--record records the first trajectory this command collects)")
     return 0
 
 

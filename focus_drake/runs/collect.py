@@ -101,7 +101,7 @@ def collect_trajectory(env, rng: np.random.Generator, num_actions: int, max_resa
 def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = None,
                     actions_per_trajectory: int | None = None, progress: bool = True,
                     resume: bool = False, record: str | None = None, record_actions: int = 20,
-                    env=None, workers: int = 1) -> dict:
+                    env=None, workers: int = 1, on_recorded=None) -> dict:
     """Collect ``n_trajectories`` random-action trajectories into ``out_dir``.
 
     Args:
@@ -110,7 +110,10 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
         resume: continue a collection in ``out_dir`` (same scenario and seed), keeping every
             finished trajectory; without it, a non-empty ``out_dir`` is an error.
         record: write an HTML replay (Meshcat) of the first ``record_actions`` actions of the
-            first trajectory collected in this call to this path.
+            first trajectory collected in this call to this path (none when this call collects
+            nothing: a resumed collection that was complete).
+        on_recorded: called as ``on_recorded(path, seconds)`` once that replay is written
+            (``seconds``: how long it plays, simulated time).
         workers: processes collecting in parallel (each builds its own scene); the dataset
             does not depend on it.
     Returns the manifest.
@@ -126,13 +129,14 @@ def collect_dataset(scenario, n_trajectories: int, out_dir, seed: int | None = N
     try:
         return _collect_locked(scenario, scenario_name, n_trajectories, out, seed,
                                actions_per_trajectory, progress, resume, record, record_actions,
-                               env, workers, loaded)
+                               env, workers, loaded, on_recorded)
     finally:
         lock.release()
 
 
 def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_per_trajectory,
-                    progress, resume, record, record_actions, env, workers, loaded=None) -> dict:
+                    progress, resume, record, record_actions, env, workers, loaded=None,
+                    on_recorded=None) -> dict:
     meshcat = None
     if env is None:
         if record:
@@ -214,15 +218,22 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
         k = todo.pop(0)
         env.station.visualizer.StartRecording(False)
 
-        seen = []  # states recorded, for the camera (rope layouts: all entries are points)
+        seen = []  # states recorded, for the camera (the domain's replay points)
+        saved = []
+
+        def save():
+            save_recording(env.station, record, frame_points=_frame_points(env, seen))
+            saved.append(True)
+            if on_recorded is not None:
+                on_recorded(record, env.context.get_time())
 
         def on_step(i, tr):
             seen.extend([tr.state, tr.next_state])
             if i == record_actions - 1:
-                save_recording(env.station, record, frame_points=_frame_points(env, seen))
+                save()
         finished(k, _collect_one(env, seed, k, n_actions, ra.max_resamples, on_step))
-        if not Path(record).exists():  # the trajectory ended before record_actions
-            save_recording(env.station, record, frame_points=_frame_points(env, seen))
+        if not saved:  # the trajectory ended before record_actions (a file already there is replaced)
+            save()
     if workers > 1 and len(todo) > 1:
         import multiprocessing as mp
 

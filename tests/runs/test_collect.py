@@ -1,6 +1,7 @@
 """Data collection: deterministic, crash-safe, resumable, readable with numpy alone."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -64,16 +65,29 @@ def test_files_readable_with_numpy_alone(tmp_path):
     assert manifest["seed"] == 1 and manifest["complete"]
 
 
-def test_cli_collect_and_record(tmp_path):
+def test_cli_collect_and_record(tmp_path, capsys):
     from focus_drake.cli import main
 
     html = tmp_path / "replay.html"
+    html.write_text("an older file")  # replaced: the trajectory ends before --record-actions (20)
     rc = main(["collect", "--scenario", "source_rope", "--trajectories", "1", "--actions", "2",
                "--out", str(tmp_path / "d"), "--record", str(html), "--no-progress"])
     assert rc == 0
     text = html.read_text()
     assert text.startswith("<!DOCTYPE html>") or "<html" in text[:500]
     assert "rope" in text and len(text) > 10000
+    # The replay line says how long it plays, as plan's and view's (2 actions of the source scene).
+    found = re.search(rf"^replay: {re.escape(str(html))} \(([0-9.]+) s; open it as replay.html#t=end",
+                      capsys.readouterr().out, re.M)
+    assert found and float(found.group(1)) > 0, found
+    # A resumed collection that was complete collects nothing, so it records nothing: it says so
+    # (it used to print the replay line for a file it never wrote).
+    again = tmp_path / "again.html"
+    assert main(["collect", "--scenario", "source_rope", "--trajectories", "1", "--actions", "2", "--resume",
+                 "--out", str(tmp_path / "d"), "--record", str(again), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert not again.exists() and "replay: " not in out, out
+    assert f"no replay written to {again}: every trajectory was already in {tmp_path / 'd'}" in out, out
     # A bad --trajectories is refused with a message, not a traceback.
     assert main(["collect", "--scenario", "source_rope", "--trajectories", "0",
                  "--out", str(tmp_path / "e")]) == 2
