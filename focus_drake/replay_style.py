@@ -53,6 +53,12 @@ class ReplayStyle:
         """(G, 3) world points where the goal is drawn (``state``: the final state), or None."""
         return None
 
+    def see_through(self, env) -> frozenset:
+        """Geometry ids that never count as hiding the style's points from the camera: the drawn
+        object's own (the watering's controlled container; the rope's links never count anyway,
+        :func:`focus_drake.viz.clear_view`)."""
+        return frozenset()
+
     def frame_points(self, env, states, goal):
         """(N, 3) points the camera frames over the episode: :meth:`state_points` of every state
         and the :meth:`goal_points`; None where the style has no state points."""
@@ -155,4 +161,4 @@ def final_frame_direction(style: ReplayStyle, env, states, goal, frame_points):
         goal_points = np.reshape(goal_points, (-1, 3))
         final = np.vstack([final, goal_points])
         weights = np.r_[weights, np.full(len(goal_points), max(len(weights), 1) / len(goal_points))]
-    return clear_view(env.station, env.context, frame_points, final, weights)
+    return clear_view(env.station, env.context, frame_points, final, weights, ignore=style.see_through(env))

@@ -241,21 +241,20 @@ def view_directions(scenario) -> list[np.ndarray]:
     return out
 
 
-def clear_view(station, context, frame_points, must_see, weights=None) -> np.ndarray:
+def clear_view(station, context, frame_points, must_see, weights=None, ignore=frozenset()) -> np.ndarray:
     """The direction of :func:`view_directions` from which the most of ``must_see`` (M, 3;
     ``weights`` (M,), default 1) is not hidden by the scene (:func:`hidden_points`), the camera
     framing ``frame_points`` as :func:`frame_scene` does; ties go to the earlier direction (the
     scene's own first). ``context``: a root context holding the scene's final state. The
-    rope's own links never count as hiding."""
+    rope's own links never count as hiding, nor do the geometries in ``ignore`` (ids)."""
     scenario = station.scenario
     must_see = np.asarray(must_see, float).reshape(-1, 3)
     weights = np.ones(len(must_see)) if weights is None else np.asarray(weights, float)
     query = station.GetOutputPort("query_object").Eval(station.GetMyContextFromRoot(context))
     rope = getattr(station, "rope", None)
-    ignore = frozenset()
+    ignore = frozenset(ignore)
     if rope is not None:
-        ignore = frozenset(g for body in rope.links
-                           for g in station.plant.GetCollisionGeometriesForBody(body))
+        ignore |= frozenset(g for body in rope.links for g in station.plant.GetCollisionGeometriesForBody(body))
     margin = scene_view(scenario)[1]
     best, best_score = None, -1.0
     for direction in view_directions(scenario):

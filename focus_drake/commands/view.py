@@ -131,7 +131,8 @@ def run(args) -> int:
             # From where the scene (the robot and the engine bay, the plant) hides the least of
             # the final state's points and the goals (focus_drake.viz.clear_view).
             direction = clear_view(env.station, env.context, frame,
-                                   np.vstack([style.state_points(env, np.asarray(seen[-1:], float)), goals]))
+                                   np.vstack([style.state_points(env, np.asarray(seen[-1:], float)), goals]),
+                                   ignore=style.see_through(env))
         path = save_recording(env.station, args.record, frame_points=frame, direction=direction)
         print(replay_line(path, env.context.get_time()))
         return 0

@@ -176,6 +176,13 @@ class WaterReplayStyle(ReplayStyle):
         bars = _goal_bars(env, np.asarray(state, float)[TARGET_POSITION], goal)
         return np.array([centre for _size, centre in bars.values()])
 
+    def see_through(self, env):
+        """The controlled container's geometry: its walls do not hide its own points (its inner
+        floor's centre stands for it) from a side view."""
+        plant = env.station.plant
+        return frozenset(g for index in plant.GetBodyIndices(env.station.container_instance)
+                         for g in plant.GetCollisionGeometriesForBody(plant.get_body(index)))
+
     def state_points(self, env, states):
         """The container over the episode (floor and top) and the target container's box."""
         s = env.scenario

@@ -39,6 +39,26 @@ def replay_seconds(out: str, html) -> float:
     return float(found.group(1))
 
 
+def camera_direction(commands) -> np.ndarray:
+    """The unit direction from the camera's target to the camera, world frame: Meshcat sets both
+    in its y-up frame, world (x, y, z) = (p0, -p2, p1)."""
+    (p,) = [c["value"] for c in commands if c.get("path") == "/Cameras/default/rotated/<object>"
+            and c.get("property") == "position"]
+    (t,) = [c["value"] for c in commands if c.get("type") == "set_target"]
+    d = np.array([p[0], -p[2], p[1]]) - np.array([t[0], -t[2], t[1]])
+    return d / np.linalg.norm(d)
+
+
+def assert_side_view(commands):
+    """The camera looks from the watering scene's own direction, from the side across the pour
+    (focus_drake.viz.scene_view), not from above or along the pour."""
+    from focus_drake.viz import scene_view
+    from focus_drake.water.scenario import load_watering_scenario
+
+    own = scene_view(load_watering_scenario("target_watering"))[0]
+    np.testing.assert_allclose(camera_direction(commands), own / np.linalg.norm(own), atol=1e-6)
+
+
 def assert_goal_frame_says(keys, reached: bool, end_frame: int):
     """The goal frame is purple through the episode and, at its last frame, gold if the final
     state reached the goal, red if not (focus_drake.water.replay.WaterReplayStyle.mark_outcome)."""
@@ -77,12 +97,10 @@ def test_plan_record_writes_a_watering_replay(tmp_path, capsys):
             for bar in ("x_lo", "x_hi", "y_lo", "y_hi")} | {"/water/control/box", "/water/target/box"} <= objects
     # Meshcat's world axes are hidden in a replay (focus_drake.viz.replay_html).
     assert {"type": "set_property", "path": "/Axes", "property": "visible", "value": False} in commands
-    # The camera looks from the side, across the pour (along y), not along it (x): Meshcat's
-    # camera position is set in its y-up frame, world (x, y, z) = (p0, -p2, p1).
-    (p,) = [c["value"] for c in commands if c.get("path") == "/Cameras/default/rotated/<object>"
-            and c.get("property") == "position"]
-    offset = np.array([p[0], -p[2], p[1]]) - np.array([0.4, 0.0, 0.0])  # from the target container
-    assert offset[1] < 0 and abs(offset[1]) > 2 * abs(offset[0]), offset
+    # The camera looks from the side, across the pour (along y), not from above or along it (x).
+    # Its own walls hid the container's inner floor from it, which turned it to look from above
+    # (ReplayStyle.see_through).
+    assert_side_view(commands)
     assert any(p.startswith("/focus/plan_0/tree/") for p in objects)
     planned = sorted(p for p in objects if re.fullmatch(r"/focus/plan_\d+/planned_container_\d{3}", p))
     assert planned, "no executed action was drawn"
@@ -284,9 +302,4 @@ def test_view_record_of_a_watering_scene_frames_it_from_the_side(tmp_path, capsy
     assert main(["view", "--scenario", "target_watering", "--actions", "3", "--record", str(html)]) == 0
     assert f"replay: {html}" in capsys.readouterr().out
     commands = meshcat_commands(html.read_text())
-    positions = [c["value"] for c in commands if c.get("path") == "/Cameras/default/rotated/<object>"
-                 and c.get("property") == "position"]
-    assert len(positions) == 1, positions
-    p = positions[0]
-    offset = np.array([p[0], -p[2], p[1]]) - np.array([0.4, 0.0, 0.0])  # world (x, y, z), from the target
-    assert offset[1] < 0 and abs(offset[1]) > 2 * abs(offset[0]), offset
+    assert_side_view(commands)
