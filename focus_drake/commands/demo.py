@@ -412,7 +412,7 @@ def run_stages(args) -> int:
                 "--model", model, scenario_domain_object(load_any_scenario(args.scenario)),
                 what=default_model_label(args.model, domain))
         card = model.with_suffix(".md")
-        print(f"  {model} ({describe(resolve_thresholds(source, source.domain, checkpoint=str(model)))})")
+        print(f"  {model} ({describe(resolve_thresholds(source, source.domain, checkpoint=str(model)), source.domain.error_unit)})")
         outputs["pre-trained model (shipped)"] = model
         if card.exists():
             outputs["its data card"] = card

@@ -100,7 +100,7 @@ def run(args) -> int:
     # domain's) and passed down as floats: d_max for the planner and the replay's colours.
     thresholds = resolve_thresholds(models.dynamics, env.domain, d_max=args.d_max, checkpoint=model)
     if models.mde is not None:
-        print(describe(thresholds))
+        print(describe(thresholds, env.domain.error_unit))
     else:  # no d_max to report: without an MDE the planner has no constraint on the model error
         print("no MDE (--mde): the planner trusts the model everywhere (no d_max)")
     cap = {} if args.plan_time_limit is None else {"planner_time_limit_s": args.plan_time_limit}

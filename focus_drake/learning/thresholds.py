@@ -117,7 +117,9 @@ def model_gamma(dynamics, domain) -> float:
     return float(t["gamma"]) if t is not None and t.get("gamma") is not None else float(domain.gamma)
 
 
-def describe(resolved: dict) -> str:
-    """One line for reports: ``gamma 0.081 (checkpoint ...), d_max 0.040 (...)``."""
-    return (f"gamma {resolved['gamma']:.4g} ({resolved['gamma_source']}), "
-            f"d_max {resolved['d_max']:.4g} ({resolved['d_max_source']})")
+def describe(resolved: dict, unit: str = "") -> str:
+    """One line for reports: ``gamma 0.081 m (checkpoint ...), d_max 0.040 m (...)``, with
+    ``unit`` the model error's (the domain's ``error_unit``; "" for none)."""
+    u = f" {unit}" if unit else ""
+    return (f"gamma {resolved['gamma']:.4g}{u} ({resolved['gamma_source']}), "
+            f"d_max {resolved['d_max']:.4g}{u} ({resolved['d_max_source']})")

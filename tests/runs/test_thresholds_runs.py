@@ -127,5 +127,15 @@ def test_demo_starts_from_the_shipped_model_or_falls_back_to_pretraining(tmp_pat
     with pytest.raises(Stop):  # with one: goes straight to the online part
         main(["demo", "--out", str(tmp_path / "demo2")])
     out = capsys.readouterr().out
-    assert "the shipped pre-trained model 'source_rope'" in out and "gamma 0.097 (checkpoint" in out
+    assert "the shipped pre-trained model 'source_rope'" in out and "gamma 0.097 m (checkpoint" in out  # the unit: the rope's m
     assert "collecting random-action source data" not in out
+
+
+def test_the_thresholds_line_has_the_model_errors_unit():
+    from focus_drake.learning.thresholds import describe
+
+    resolved = {"gamma": 0.0511, "gamma_source": "checkpoint source_rope", "d_max": 0.02554,
+                "d_max_source": "checkpoint source_rope x 0.5"}
+    assert describe(resolved, "m") == ("gamma 0.0511 m (checkpoint source_rope), "
+                                       "d_max 0.02554 m (checkpoint source_rope x 0.5)")
+    assert describe(resolved) == "gamma 0.0511 (checkpoint source_rope), d_max 0.02554 (checkpoint source_rope x 0.5)"
