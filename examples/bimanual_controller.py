@@ -22,7 +22,8 @@ from focus_drake.rope.systems.bimanual_controller import BimanualGripperControll
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--offset", type=float, nargs=3, default=[0.08, 0.0, -0.05],
                         metavar=("DX", "DY", "DZ"), help="tool displacement, m (both tools)")
     parser.add_argument("--max-time", type=float, default=3.0, help="simulated seconds at most")

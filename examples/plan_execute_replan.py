@@ -96,9 +96,10 @@ def make_models(scenario, quick: bool, seed: int = 0):
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--duration", type=float, default=12.0, help="simulated seconds")
-    parser.add_argument("--goal-offset", type=float, nargs=3, default=[0.10, 0.0, 0.08],
+    parser.add_argument("--goal-offset", type=float, nargs=3, default=[0.10, 0.0, 0.08], metavar=("DX", "DY", "DZ"),
                         help="goal = the rope's middle at the start + this, m")
     parser.add_argument("--max-extensions", type=int, default=300, help="planner budget")
     parser.add_argument("--plan-seconds", type=float, default=5.0, help="planner time limit")

@@ -23,7 +23,8 @@ from focus_drake.viz import frame_scene
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--scenario", default="source_rope", help="rope scenario (name or YAML)")
     parser.add_argument("--duration", type=float, default=6.0, help="simulated seconds")
     parser.add_argument("--record", default=None, metavar="HTML", help="write a Meshcat replay")
