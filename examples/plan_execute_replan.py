@@ -106,7 +106,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick-model", action="store_true",
                         help="train the stand-in model even if the shipped one exists")
     parser.add_argument("--record", default=None, metavar="HTML", help="write a Meshcat replay")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="random seed (models, planner)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)  # small batched calls: one thread is fastest on a busy machine
 

@@ -157,7 +157,7 @@ def final_frame_direction(style: ReplayStyle, env, states, goal, frame_points):
         return None
     weights = np.ones(len(final))
     goal_points = style.goal_points(env, states[-1], goal)
-    if goal_points is not None:
+    if goal_points is not None and len(goal_points):
         goal_points = np.reshape(goal_points, (-1, 3))
         final = np.vstack([final, goal_points])
         weights = np.r_[weights, np.full(len(goal_points), max(len(weights), 1) / len(goal_points))]

@@ -33,7 +33,7 @@ def start_meshcat(port: int | None = None):
 def save_recording(station, path, frame_points=None, direction=None) -> Path:
     """Stop the station's MeshcatVisualizer recording, publish it and write the
     self-contained HTML replay (Meshcat StaticHtml) to ``path``. With ``frame_points``
-    ((N, 3) world points, m: the rope and grippers over the recording, goals) the camera is
+    ((N, 3) world points, m: a replay style's state and goal points over the recording) the camera is
     pointed at them first (:func:`frame_scene`; from ``direction`` if given, e.g.
     :func:`clear_view`'s)."""
     vis = station.visualizer
@@ -241,6 +241,11 @@ def view_directions(scenario) -> list[np.ndarray]:
     return out
 
 
+def collision_geometries(plant, bodies) -> frozenset:
+    """The collision geometry ids of ``bodies`` of ``plant`` (what :func:`clear_view` may ignore)."""
+    return frozenset(g for body in bodies for g in plant.GetCollisionGeometriesForBody(body))
+
+
 def clear_view(station, context, frame_points, must_see, weights=None, ignore=frozenset()) -> np.ndarray:
     """The direction of :func:`view_directions` from which the most of ``must_see`` (M, 3;
     ``weights`` (M,), default 1) is not hidden by the scene (:func:`hidden_points`), the camera
@@ -254,7 +259,7 @@ def clear_view(station, context, frame_points, must_see, weights=None, ignore=fr
     rope = getattr(station, "rope", None)
     ignore = frozenset(ignore)
     if rope is not None:
-        ignore |= frozenset(g for body in rope.links for g in station.plant.GetCollisionGeometriesForBody(body))
+        ignore |= collision_geometries(station.plant, rope.links)
     margin = scene_view(scenario)[1]
     best, best_score = None, -1.0
     for direction in view_directions(scenario):

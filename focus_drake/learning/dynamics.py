@@ -31,8 +31,6 @@ from focus_drake.yaml_config import KeepsTuples
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 
-
-
 FRAMES = ("centroid", "gripper")
 ARCHITECTURES = ("mlp", "conv1d")
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from focus_drake.replay_style import ReplayStyle, animate_plans
+from focus_drake.replay_style import ReplayStyle
 from focus_drake.viz import draw_tube
 
 PLANNED_ROPE_RGBA = (0.1, 0.85, 0.25, 1.0)
@@ -72,9 +72,7 @@ class RopeReplayStyle(ReplayStyle):
         _set_goal(env.station.meshcat, env.domain, task.goal, env.scenario)
 
     def state_points(self, env, states):
-        """The rope's points and the grippers (None for a domain whose states are not points)."""
-        if env.domain.name != "rope":
-            return None
+        """The rope's points and the grippers (every entry of a rope state is a point's coordinate)."""
         return np.asarray(states, float).reshape(-1, 3)
 
     def goal_points(self, env, state, goal):

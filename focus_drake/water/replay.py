@@ -177,11 +177,15 @@ class WaterReplayStyle(ReplayStyle):
         return np.array([centre for _size, centre in bars.values()])
 
     def see_through(self, env):
-        """The controlled container's geometry: its walls do not hide its own points (its inner
-        floor's centre stands for it) from a side view."""
+        """The controlled container's geometry: its walls hid its own inner floor's centre (the
+        point that stands for it) from the side view. It is see-through for every point, so also
+        where it would stand in front of the target or the goal frame (in a side view it is above
+        or beside them)."""
+        from focus_drake.viz import collision_geometries
+
         plant = env.station.plant
-        return frozenset(g for index in plant.GetBodyIndices(env.station.container_instance)
-                         for g in plant.GetCollisionGeometriesForBody(plant.get_body(index)))
+        bodies = [plant.get_body(i) for i in plant.GetBodyIndices(env.station.container_instance)]
+        return collision_geometries(plant, bodies)
 
     def state_points(self, env, states):
         """The container over the episode (floor and top) and the target container's box."""
