@@ -75,6 +75,7 @@ def plan_models(args, domain):
 def run(args) -> int:
     import numpy as np
 
+    from focus_drake.domains.base import unit_suffix
     from focus_drake.domains.registry import make_environment
     from focus_drake.runs.online.config import OnlineConfig
     from focus_drake.runs.online.episode import Models
@@ -111,6 +112,6 @@ def run(args) -> int:
     print(f"task {tasks[args.task].name}: success {metrics['success']}, plans {metrics['plans']} "
           f"({metrics['plans_reaching_goal']} reaching the goal in the model), final distance "
           f"{metrics['final_goal_distance']:.3f}{env.domain.goal_distance_unit}, model error "
-          f"{metrics['model_error']:.4f}{' ' + env.domain.error_unit if env.domain.error_unit else ''}")
+          f"{metrics['model_error']:.4f}{unit_suffix(env.domain.error_unit)}")
     print(replay_line(args.record, metrics["replay_seconds"]))
     return 0

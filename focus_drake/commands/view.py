@@ -55,6 +55,7 @@ def _serve(duration) -> None:
 
 
 def _replay_run(args, meshcat) -> int:
+    from focus_drake.domains.base import unit_suffix
     from focus_drake.runs.online.config import RunError
     from focus_drake.runs.episode_replay import replay_recorded_episode
     from focus_drake.viz import replay_line
@@ -66,7 +67,7 @@ def _replay_run(args, meshcat) -> int:
     except (RunError, FileNotFoundError, ValueError) as exc:
         print(f"focus-drake view: {exc}", file=sys.stderr)
         return 2
-    unit = f" {summary['state_unit']}" if summary["state_unit"] else ""
+    unit = unit_suffix(summary["state_unit"])
     print(f"episode {args.episode} ({summary['task']}): {summary['transitions']} transitions, "
           f"{summary['plans']} plans, success {summary['success']}; re-simulated states within "
           f"{summary['max_state_deviation']:.2g}{unit} of the recorded ones")

@@ -66,6 +66,15 @@ def _norm(x, axis=-1):
     return x.norm(dim=axis)
 
 
+
+def unit_suffix(unit: str, brackets: bool = False) -> str:
+    """What follows a number (" m") or a label (" (m)") for ``unit``; "" for none (a unitless
+    error: the watering's weighted mix)."""
+    if not unit:
+        return ""
+    return f" ({unit})" if brackets else f" {unit}"
+
+
 @dataclass(frozen=True)
 class Domain:
     """Everything task-specific that the generic cores need.

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.data import save_figure
+from focus_drake.domains.base import unit_suffix
 
 
 def _plt():
@@ -47,7 +48,7 @@ def plot_loss_curves(history, path, title: str = "pre-training", error_unit: str
         ax.plot(ep, [r.get("val_mean_error") for r in h["epochs"]], label="validation")
     ax.axhline(h["gamma"], color="k", ls="--", lw=0.8, label=f"gamma = {h['gamma']:g}")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("mean model error e" + (f" ({error_unit})" if error_unit else ""))
+    ax.set_ylabel("mean model error e" + unit_suffix(error_unit, brackets=True))
     ax.legend(fontsize=8)
     ax.set_title(f"{title}: model error")
     fig.tight_layout()

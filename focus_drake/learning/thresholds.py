@@ -120,6 +120,8 @@ def model_gamma(dynamics, domain) -> float:
 def describe(resolved: dict, unit: str = "") -> str:
     """One line for reports: ``gamma 0.081 m (checkpoint ...), d_max 0.040 m (...)``, with
     ``unit`` the model error's (the domain's ``error_unit``; "" for none)."""
-    u = f" {unit}" if unit else ""
+    from focus_drake.domains.base import unit_suffix
+
+    u = unit_suffix(unit)
     return (f"gamma {resolved['gamma']:.4g}{u} ({resolved['gamma_source']}), "
             f"d_max {resolved['d_max']:.4g}{u} ({resolved['d_max_source']})")

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.data import save_figure
-from focus_drake.runs.validation.report import _unit_suffix
+from focus_drake.domains.base import unit_suffix
 
 
 def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, gamma: float,
@@ -14,7 +14,7 @@ def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, ga
     from focus_drake.learning.plots import _plt, draw_weight_histograms
 
     plt = _plt()
-    unit = _unit_suffix(error_unit, brackets=True)
+    unit = unit_suffix(error_unit, brackets=True)
     methods = list(errors)
     # Fig. 3: per-transition validation errors per method (all seeds), mean and 95% CI
     fig, ax = plt.subplots(figsize=(6, 4.2))

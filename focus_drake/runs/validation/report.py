@@ -1,18 +1,12 @@
 """The offline validation's report.txt: the methods' errors, tests and the claim, in words."""
 
+from focus_drake.domains.base import unit_suffix
 from focus_drake.learning.defaults import METHODS
 from focus_drake.runs.validation.config import ValidationConfig
 
 
 def _fmt_p(p: float) -> str:
     return f"{p:.2e}" if p < 1e-3 else f"{p:.4f}"
-
-
-def _unit_suffix(unit: str, brackets: bool = False) -> str:
-    """" m" / " (m)" after a number or a label; "" for a unitless error (water)."""
-    if not unit:
-        return ""
-    return f" ({unit})" if brackets else f" {unit}"
 
 
 CLAIM = "FOCUS mean error below both baselines with two-sided Wilcoxon p < 1e-4"
@@ -56,7 +50,7 @@ def format_report(results: dict, config: ValidationConfig) -> str:
     from focus_drake.domains.base import get_domain
 
     unit = get_domain(results["domain"]).error_unit
-    u = _unit_suffix(unit)
+    u = unit_suffix(unit)
     lines = [
         "Offline validation of the adaptation methods (paper Fig. 3)",
         f"domain {results['domain']}, gamma {results['gamma']:.4g} ({results.get('gamma_source', 'not recorded')}), "
@@ -75,7 +69,7 @@ def format_report(results: dict, config: ValidationConfig) -> str:
         lines.append(f"source validation error: mean {ref['source_validation_mean_error']:.4f}{u}, "
                      f"97th percentile {ref['source_validation_error_p97']:.4f}{u} (paper: gamma may be "
                      f"chosen there)")
-    lines += ["", f"{'method':<18} {'mean error' + _unit_suffix(unit, brackets=True):>14} {'95% CI':>20} {'median':>8}   per-seed means"]
+    lines += ["", f"{'method':<18} {'mean error' + unit_suffix(unit, brackets=True):>14} {'95% CI':>20} {'median':>8}   per-seed means"]
     for m, s in results["methods"].items():
         seeds = " ".join(f"{v:.4f}" for v in s["per_seed_mean_error"])
         lines.append(f"{m:<18} {s['mean_error']:>14.4f}   [{s['ci95'][0]:.4f}, {s['ci95'][1]:.4f}] "

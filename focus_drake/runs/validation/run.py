@@ -13,11 +13,12 @@ from focus_drake.data import (
     staged_writes,
     package_versions,
 )
+from focus_drake.domains.base import unit_suffix
 from focus_drake.errors import ExistingOutputError, TrainingError, one_line
 from focus_drake.runs.validation.config import ValidationConfig
 from focus_drake.runs.validation.data import prepare_datasets, validation_set
 from focus_drake.runs.validation.figures import make_figures
-from focus_drake.runs.validation.report import CLAIM, _unit_suffix, claim_verdict, format_report
+from focus_drake.runs.validation.report import CLAIM, claim_verdict, format_report
 from focus_drake.runs.stats import bootstrap_mean_ci, paired_tests
 
 
@@ -94,7 +95,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
                                          validation_fraction=config.pretrain_validation_fraction,
                                          split_seed=config.collect_seeds[0], progress=progress)
     domain = model.domain
-    u = _unit_suffix(domain.error_unit)
+    u = unit_suffix(domain.error_unit)
     # gamma: --gamma if given, else the pre-trained checkpoint's calibrated value (the p97 of its
     # held-out source error), else the domain's (a checkpoint from before calibration)
     thresholds = resolve_thresholds(model, domain, gamma=config.gamma, checkpoint=model_path)
