@@ -140,64 +140,61 @@ def test_the_online_study_help_shows_both_studies_commands():
     assert "online_study.py status --study v3 --root /work/study/v3 --digests docs/results" in out
 
 
-def test_a_command_line_imports_only_its_own_verbs_module():
-    """`focus-drake --help`, a mistyped verb and a usage error of one verb build that verb's
-    arguments only: no other verb's module, no torch and no pydrake (2.5 s of imports, every
-    verb's, before focus_drake.cli.build_parser(verbs=...))."""
+def cli_imports(argvs) -> tuple[list[dict], str]:
+    """Run ``focus_drake.cli.main`` on each of ``argvs`` in turn in one fresh interpreter (each may
+    exit 0 or 2); after each, what it had imported: ``{"heavy": the torch and pydrake modules (3
+    at most), "verbs": the focus_drake.commands modules}``. Returns them and its stderr."""
+    import json
     import subprocess
     import sys
 
     code = "\n".join([
-        "import sys",
+        "import json, sys",
         "from focus_drake.cli import main",
-        "for argv in (['--help'], ['nonsense'], ['collect', '--trajectories', '0'], ['online', '--help']):",
+        f"for argv in {list(argvs)!r}:",
         "    try:",
         "        main(argv)",
         "    except SystemExit as exc:",
         "        assert exc.code in (0, 2), (argv, exc.code)",
-        "heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'pydrake'))",
-        "verbs = sorted(m for m in sys.modules if m.startswith('focus_drake.commands.'))",
-        "print('HEAVY', heavy[:5])",
-        "print('VERBS', verbs)",
+        "    heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'pydrake'))[:3]",
+        "    verbs = sorted(m for m in sys.modules if m.startswith('focus_drake.commands.'))",
+        "    print('IMPORTED', json.dumps({'heavy': heavy, 'verbs': verbs}), file=sys.stderr)",
     ])
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert "HEAVY []" in out.stdout, out.stdout
-    verbs = out.stdout.split("VERBS ", 1)[1]
-    assert "focus_drake.commands.collect" in verbs and "focus_drake.commands.online" in verbs, verbs
+    imported = [json.loads(line.split(" ", 1)[1]) for line in out.stderr.splitlines() if line.startswith("IMPORTED ")]
+    assert len(imported) == len(argvs), out.stderr[-2000:]
+    return imported, out.stderr
+
+
+def test_a_command_line_imports_only_its_own_verbs_module():
+    """`focus-drake --help`, a mistyped verb and a usage error of one verb build that verb's
+    arguments only: no other verb's module, no torch and no pydrake (2.5 s of imports, every
+    verb's, before focus_drake.cli.build_parser(verbs=...))."""
     from focus_drake.cli import VERBS
 
+    imported, err = cli_imports([["--help"], ["nonsense"], ["collect", "--trajectories", "0"], ["online", "--help"]])
+    last = imported[-1]
+    assert last["heavy"] == [], last
+    verbs = last["verbs"]
+    assert "focus_drake.commands.collect" in verbs and "focus_drake.commands.online" in verbs, verbs
     for other, (module, _text) in VERBS.items():
         if other not in ("collect", "online"):
-            assert f"'{module}'" not in verbs, verbs
+            assert module not in verbs, verbs
     # The usage error is still the verb's own one line.
-    assert "focus-drake collect: error: the following arguments are required: --scenario" in out.stderr
+    assert "focus-drake collect: error: the following arguments are required: --scenario" in err
 
 
 def test_no_verbs_help_imports_torch_or_pydrake():
     """Every verb's --help is quick: none imports torch or pydrake to say its defaults
-    (adapt and validate took 2.4-2.8 s, for the method names and the hidden layers, now in
-    focus_drake.learning.defaults). One interpreter, the verbs in turn: the first to import one names itself."""
-    import subprocess
-    import sys
-
+    (adapt and validate took 2.3-2.8 s, for the method names and the hidden layers, now in
+    focus_drake.learning.defaults). One interpreter, the verbs in turn: the first to import one
+    names itself."""
     from focus_drake.cli import VERBS
 
-    code = "\n".join([
-        "import sys",
-        "from focus_drake.cli import main",
-        f"for verb in {sorted(VERBS)!r}:",
-        "    try:",
-        "        main([verb, '--help'])",
-        "    except SystemExit as exc:",
-        "        assert exc.code == 0, (verb, exc.code)",
-        "    heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'pydrake'))",
-        "    print('VERB', verb, 'HEAVY', heavy[:3], file=sys.stderr)",
-    ])
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr[-2000:]
-    lines = [line for line in out.stderr.splitlines() if line.startswith("VERB ")]
-    assert lines == [f"VERB {verb} HEAVY []" for verb in sorted(VERBS)], lines
+    verbs = sorted(VERBS)
+    imported, _err = cli_imports([[verb, "--help"] for verb in verbs])
+    assert [(verb, i["heavy"]) for verb, i in zip(verbs, imported)] == [(verb, []) for verb in verbs]
 
 
 @pytest.mark.parametrize("verb", ["collect", "view", "plan"])
