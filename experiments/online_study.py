@@ -742,6 +742,18 @@ def tier_figure_arms(arms: dict, tier: str, base: str) -> tuple[dict, list[int]]
 
 TIER_LINESTYLES = {"primary": "-", "water": "-", "closed_loop": "--", "phi_global": ":", "phi_const": "-.",
                    "dmax_gamma": (0, (6, 2, 1, 2, 1, 2))}
+COMPARE_NAMES = {"focus": "FOCUS", "all_data": "AllData", "all_data_no_mde": "AllDataNoMDE"}
+# What a figure's legend adds to the method's name for an arm of a variant tier (none for a primary tier).
+TIER_NAMES = {"closed_loop": "closed loop", "dmax_gamma": "d_max = gamma", "phi_global": "phi on the global step",
+              "phi_const": "phi = 0.5 j + 43"}
+
+
+def arm_label(arm: str) -> str:
+    """An arm ("tier/method") as the figures' legends name it: the paper's method name, and the
+    variant for a variant tier's arm ("FOCUS", "AllData, closed loop")."""
+    tier, method = arm.split("/", 1)
+    name = COMPARE_NAMES.get(method, method)
+    return f"{name}, {TIER_NAMES[tier]}" if tier in TIER_NAMES else name
 
 
 def plot(rows: list[dict], path: Path, title: str, x: str = "iteration", error_unit: str = "m") -> None:
@@ -763,11 +775,14 @@ def plot(rows: list[dict], path: Path, title: str, x: str = "iteration", error_u
             # different tiers read as one family.
             (line,) = ax.plot(xs, [r[key] for r in rs], marker="o", ms=3, color=METHOD_COLORS.get(method),
                               linestyle=TIER_LINESTYLES.get(tier, "-"),
-                              label=f"{arm} ({n} seed{'s' * (n != 1)})")
+                              label=f"{arm_label(arm)} ({n} seed{'s' * (n != 1)})")
             ax.fill_between(xs, [r[key + "_low"] for r in rs], [r[key + "_high"] for r in rs],
-                            color=line.get_color(), alpha=0.15, linewidth=0)
+                            color=line.get_color(), alpha=0.12, linewidth=0)
         ax.set_title(label, fontsize=9)
-        ax.set_xlabel("online iteration" if x == "iteration" else "target transitions used")
+        ax.set_ylabel(label, fontsize=8)
+        if x == "iteration":  # the evaluated iterations, not matplotlib's round numbers
+            ax.set_xticks(sorted({int(r["iteration"]) for r in rows}))
+        ax.set_xlabel("online iteration (evaluated)" if x == "iteration" else "target transitions used")
         ax.grid(alpha=0.3)
     # One legend for the four panels, below them (inside a panel it hid the curves).
     handles, labels = axes[0].get_legend_handles_labels()
@@ -1196,10 +1211,11 @@ def plot_v3_series(rows: list[dict], keys, path: Path, title: str) -> None:
             tier, method = arm.split("/", 1)
             xs = [r["iteration"] for r in rs]
             (line,) = ax.plot(xs, [r[key] for r in rs], marker="o", ms=3, color=METHOD_COLORS.get(method),
-                              linestyle=TIER_LINESTYLES.get(tier, "-"), label=arm)
+                              linestyle=TIER_LINESTYLES.get(tier, "-"), label=arm_label(arm))
             ax.fill_between(xs, [r[key + "_low"] for r in rs], [r[key + "_high"] for r in rs],
-                            color=line.get_color(), alpha=0.15, linewidth=0)
+                            color=line.get_color(), alpha=0.12, linewidth=0)
         ax.set_title(label, fontsize=9)
+        ax.set_ylabel(label, fontsize=8)
         ax.set_xlabel("online iteration (-1: pre-trained)" if any(r["iteration"] < 0 for r in rows) else "online iteration")
         ax.grid(alpha=0.3)
     handles, labels = np.atleast_1d(axes)[0].get_legend_handles_labels()
@@ -1333,7 +1349,8 @@ def report_v3(args) -> int:
     seeds_done = sorted(set.intersection(*(set(arms.get(a, {})) for a in base_arms)))
     lines += ["", f"**Pre-registered decision** (FOCUS above both baselines after iteration {last}, Holm p < 0.05, "
               f"on the complete {base} tier of seeds {list(V3_SEEDS)}): "
-              + (("the paper's claim **holds**." if holds else "the paper's claim **does not hold** here.")
+              + (("the paper's claim **holds**." if holds else
+                  "the paper's claim is **not confirmed** here (the rule did not pass).")
                  if tier_complete else
                  f"**not decided**: the {base} tier is incomplete (all three methods complete for seeds "
                  f"{seeds_done}); the tables above are interim and descriptive.")]
@@ -1353,7 +1370,6 @@ def report_v3(args) -> int:
 COMPARE_METRICS = (("success", "success"), ("reach", "plans reaching the goal"),
                    ("given", "success given such a plan"), ("model_error", "model error along executed actions"),
                    ("data_used", "online transitions used"))
-COMPARE_NAMES = {"focus": "FOCUS", "all_data": "AllData", "all_data_no_mde": "AllDataNoMDE"}
 COMPARE_DATA = (("contact_share", "online transitions in contact"), ("below_gamma", "data below gamma after the fine-tune"))
 
 
@@ -1408,7 +1424,7 @@ def compare_studies(v2: dict, v3: dict, domain: str) -> list[str]:
     def decision(d):
         if not d.get("tier_complete"):
             return "not decided (tier incomplete)"
-        return "holds" if d.get("decision_holds") else "does not hold"
+        return "holds" if d.get("decision_holds") else "not confirmed (the rule did not pass)"
 
     lines.append(f"| pre-registered decision | | {decision(v2)} | {decision(v3)} |")
     return lines

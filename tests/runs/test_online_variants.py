@@ -329,7 +329,7 @@ def test_v3_report_applies_the_preregistered_decision(tmp_path):
     assert success_focus.startswith("| success | FOCUS | 0.01 [") and success_focus.endswith("| 1.00 [1.00, 1.00] |")
     contact = next(r for r in rows if r.startswith("| online transitions in contact") and "| FOCUS |" in r)
     assert contact.endswith("| 0.39 | 0.25 [0.25, 0.25] |")  # v3: 1 of 4 transitions per synthetic episode
-    assert "| pre-registered decision | | does not hold | holds |" in rows
+    assert "| pre-registered decision | | not confirmed (the rule did not pass) | holds |" in rows
     vs_all_data = next(r for r in rows if r.startswith("| FOCUS vs AllData: "))
     assert "| -0.01 [-0.06, 0.04], 1 / 2, Holm p 1 |" in vs_all_data and ", 90 / 0, Holm p " in vs_all_data
     assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--out", str(side)]) == 2
@@ -407,7 +407,7 @@ def test_v3_water_report_and_comparison_with_v2(tmp_path, capsys):
     assert res["all_data_episodes_with_a_path_at_last"] is None
     text = (out / "study.md").read_text()
     assert "online study v3, water (target_watering)" in text and "AllData never finds paths" not in text
-    assert "on the complete water tier" in text and "the paper's claim **does not hold** here" in text
+    assert "on the complete water tier" in text and "the paper's claim is **not confirmed** here (the rule did not pass)" in text
     assert "| water/all_data_no_mde | 200 | 0.25 | 0.25 | 0.25 | 0.25 | 8 / 6 (from 19) |" in text
     for name in V3_FIGURES:
         assert (out / name).stat().st_size > 10_000, name
@@ -419,7 +419,7 @@ def test_v3_water_report_and_comparison_with_v2(tmp_path, capsys):
     assert rows[0] == "# The v2 and v3 online studies side by side (water)"
     no_mde = next(r for r in rows if r.startswith("| success | AllDataNoMDE |"))
     assert no_mde.startswith("| success | AllDataNoMDE | 0.57 [") and "| 0.25 [" in no_mde  # v2's, then v3's 6 of 24
-    assert "| pre-registered decision | | does not hold | does not hold |" in rows
+    assert "| pre-registered decision | | not confirmed (the rule did not pass) | not confirmed (the rule did not pass) |" in rows
     # the rope's study.json is not the water's
     assert s.main(["compare", "--v2", str(v2), "--v3", str(out / "study.json"), "--domain", "rope",
                    "--out", str(tmp_path / "x.md")]) == 2 and not (tmp_path / "x.md").exists()
@@ -616,3 +616,11 @@ def test_v3_status_bad_input_is_one_line(tmp_path, capsys):
     code, lines, err = _status(s, capsys, *ok)
     assert code == 2 and err.strip().startswith(f"online_study status: corrupt iteration record {record}:")
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+def test_the_figures_name_the_arms_as_the_paper():
+    s = _study()
+    assert s.arm_label("primary/all_data_no_mde") == "AllDataNoMDE"
+    assert s.arm_label("water/focus") == "FOCUS"
+    assert s.arm_label("closed_loop/all_data") == "AllData, closed loop"
+    assert s.arm_label("dmax_gamma/focus") == "FOCUS, d_max = gamma"
