@@ -63,13 +63,13 @@ def test_a_read_outside_is_still_caught(tmp_path):
 
 
 def test_a_run_leaves_no_guard_log_in_the_temporary_folder(tmp_path):
-    # Each pytest process (the controller and every xdist worker) logs to a folder of its own in
-    # the temporary folder; they used to stay, one per process of every run (68 in /tmp after a
-    # session's runs).
+    # Each pytest process (the controller and every xdist worker: the same hook) logs to a folder
+    # of its own in the temporary folder; they used to stay, one per process of every run (68 in
+    # /tmp after a session's runs). One process here (-n 0: an xdist worker took 8-19 s to start).
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     environ = {**os.environ, "TMPDIR": str(tmp)}
-    out = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q", "-n", "1",
+    out = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q", "-n", "0",
                           "tests/core/test_random_action.py"], capture_output=True, text=True, cwd=CHECKOUT,
                          env=environ, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
