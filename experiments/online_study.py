@@ -16,6 +16,7 @@ before issue 25:
         --heldout-water docs/results/online_water_v3/heldout_water_seed2 \\
         --digests docs/results
     python experiments/online_study.py status --study v3 --root /work/study/v3 --digests docs/results
+    python experiments/online_study.py status --study v3 --digests docs/results   # a clone: the runs done
     python experiments/online_study.py report --study v3 --digests docs/results --domain rope \\
         --out docs/results/online_rope_v3
 
@@ -406,11 +407,12 @@ def _recorded_costs(iterations: list, episodes: list, evaluation: list) -> tuple
     return its, evals
 
 
-def _run_progress(job: dict, digest: Path) -> dict:
+def _run_progress(job: dict, digest: Path, folder: bool = True) -> dict:
     """One v3 run's state: ``done`` (its digest exists), ``finished`` (its folder holds every
     iteration and evaluation episode, but no digest is written), ``started`` (a folder with
     config.json) or ``to start``; its record counts and recorded costs. A record or digest
-    that cannot be read is a RunError naming it."""
+    that cannot be read is a RunError naming it. ``folder`` False: the run's folder is not
+    read (a run without a digest is ``to start``)."""
     import zlib
 
     from focus_drake.runs.online.config import RunError
@@ -428,7 +430,7 @@ def _run_progress(job: dict, digest: Path) -> dict:
         records = [[_pace_record(r, digest) for r in rs] for rs in lists]
         state = "done"
         provenance = {k: d.get(k) for k in ("commit", "dirty", "check_run_folder")}
-    elif (run_dir / "config.json").is_file():
+    elif folder and (run_dir / "config.json").is_file():
         records = [[_pace_record(read(p), p) for p in sorted((run_dir / folder).glob(pattern))]
                    for read, folder, pattern in ((read_iteration, "iterations", "iteration_*.json"),
                                                  (read_episode, "episodes", "episode_*.json"),
@@ -489,9 +491,12 @@ def study_status_v3(root: Path, digests: Path, tiers, parallel: int) -> list[str
     evaluation counts; and the work left at the recorded pace. Of the
     records it keeps the seconds and counts only: no success, error or other outcome."""
     jobs = study_jobs_v3(Path(root))  # every tier: a tier's pace may come from another
-    progress = [(j, _run_progress(j, v3_digest_path(digests, j["tier"], j["method"], j["seed"]))) for j in jobs]
-    lines = [f"online study v3 in {root} (digests in {digests}): "
-             f"{sum(p['state'] == 'done' for _, p in progress)} of {len(jobs)} runs done"]
+    folders = root is not NO_ROOT
+    progress = [(j, _run_progress(j, v3_digest_path(digests, j["tier"], j["method"], j["seed"]), folders))
+                for j in jobs]
+    where = (f"in {root} (digests in {digests})" if folders else
+             f"from the digests in {digests} alone (no --root: runs in progress count as to start)")
+    lines = [f"online study v3 {where}: {sum(p['state'] == 'done' for _, p in progress)} of {len(jobs)} runs done"]
     work, wall, unknown = 0.0, 0.0, []
     for tier in [t for t in V3_TIERS if t in tiers]:
         rows = [(j, p) for j, p in progress if j["tier"] == tier]
@@ -571,16 +576,25 @@ def v3_digests(args) -> Path:
     return Path(args.digests or Path(args.root) / "digests")
 
 
+NO_ROOT = Path("<no --root>")  # status from the digests alone: no run folder is read
+
+
 def status_v3(args) -> int:
     try:
         tiers = v3_tiers(args.tiers, "status")
     except InputError as exc:
         print(exc, file=sys.stderr)
         return 2
-    root, digests = Path(args.root), v3_digests(args)
+    if args.root is None and args.digests is None:
+        print("online_study status: give --root (the study folder given to run), --digests (the committed "
+              "digests, e.g. docs/results: the runs done only), or both", file=sys.stderr)
+        return 2
+    root = NO_ROOT if args.root is None else Path(args.root)
+    digests = v3_digests(args)
     for ok, line in ((args.parallel >= 1, "--parallel must be >= 1"),
-                     (root.is_dir(), f"--root: no study folder {root}"),
-                     (root.is_dir() and ((root / "study_log.jsonl").is_file() or any((root / t).is_dir() for t in V3_TIERS)),
+                     (root is NO_ROOT or root.is_dir(), f"--root: no study folder {root}"),
+                     (root is NO_ROOT or (root.is_dir() and ((root / "study_log.jsonl").is_file()
+                                                             or any((root / t).is_dir() for t in V3_TIERS))),
                       f"--root: {root} holds no v3 study (no tier folder {'/'.join(V3_TIERS)}, no study_log.jsonl): "
                       "give the --root the study runs with"),
                      (digests.is_dir(), f"--digests: no folder {digests} (give the --digests the study runs with)")):
@@ -1509,7 +1523,8 @@ def main(argv=None) -> int:
     c.add_argument("--out", required=True, help="the markdown file to write (must not exist)")
     s = sub.add_parser("status", help="v3: runs done, started and to start, and the work left (reads no outcome)")
     s.add_argument("--study", choices=("v3",), required=True)
-    s.add_argument("--root", required=True, help="the study folder given to run")
+    s.add_argument("--root", default=None,
+                   help="the study folder given to run (default: none; then --digests alone says which runs are done)")
     s.add_argument("--digests", default=None, help="the digests folder given to run (default ROOT/digests)")
     s.add_argument("--tiers", default=None, help=f"comma-separated subset of {','.join(V3_TIERS)} (default all)")
     s.add_argument("--parallel", type=int, default=2, help="runs at a time, for the wall-time estimate")

@@ -531,6 +531,14 @@ def test_v3_status_counts_runs_and_paces_the_work_left(tmp_path, capsys):
         f"  dmax_gamma (rope): 0/10 done, 0 started, 10 to start; work left about 0.9 h of one worker {paced}",
         "work left: about 5.3 h of one worker, 2.6 h of wall time with 2 workers (tiers one after the other); "
         "recorded seconds at the load they ran under, a started iteration counted as left in full"]
+    # From the digests alone (a fresh clone: no study folder): the runs done; the three started
+    # water runs count as to start, and no run folder is read (the path guard would name it).
+    code, lines, _ = _status(s, capsys, "--digests", str(digests), "--tiers", "primary,water")
+    assert code == 0
+    assert lines[0] == (f"online study v3 from the digests in {digests} alone (no --root: runs in progress "
+                        "count as to start): 16 of 55 runs done")
+    assert lines[1:4] == ["  primary (rope): 15/15 done, 0 started, 0 to start", f"    digests: 15 of 15 {whole}; at 953bc5a",
+                          lines[3]] and lines[3].startswith("  water (water): 1/15 done, 0 started, 14 to start; work left about ")
     # a digest from a dirty checkout whose folder check did not pass, one from another commit
     for seed, change in ((203, {"dirty": True, "check_run_folder": None}), (204, {"commit": "7230c11" + "0" * 33})):
         path = s.v3_digest_path(digests, "primary", "focus", seed)
@@ -596,6 +604,8 @@ def test_v3_status_bad_input_is_one_line(tmp_path, capsys):
         ([*ok, "--tiers", ","],
          "online_study status: --tiers: no tier named in ','; v3 tiers: ['primary', 'water', 'closed_loop', 'dmax_gamma']"),
         ([*ok, "--parallel", "0"], "online_study status: --parallel must be >= 1"),
+        ([], "online_study status: give --root (the study folder given to run), --digests (the committed digests, "
+             "e.g. docs/results: the runs done only), or both"),
     ]:
         code, lines, err = _status(s, capsys, *args)
         assert (code, lines, err.strip()) == (2, [], line)
