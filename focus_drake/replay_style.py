@@ -54,9 +54,9 @@ class ReplayStyle:
         return None
 
     def see_through(self, env) -> frozenset:
-        """Geometry ids that never count as hiding the style's points from the camera: the drawn
-        object's own (the watering's controlled container; the rope's links never count anyway,
-        :func:`focus_drake.viz.clear_view`)."""
+        """Geometry ids that never count as hiding the style's points from the camera
+        (:func:`focus_drake.viz.clear_view`'s ``ignore``): the drawn object's own (the rope's
+        links, the watering's controlled container)."""
         return frozenset()
 
     def frame_points(self, env, states, goal):
@@ -143,22 +143,28 @@ def animate_plans(meshcat, anim, plans, step_times, d_max, draw_planned, planned
 
 
 def final_frame_direction(style: ReplayStyle, env, states, goal, frame_points):
-    """The viewing direction of a replay's camera: of the scene's directions
-    (:func:`focus_drake.viz.view_directions`, the scene's own first), one from which the scene
-    hides the least of the final state's :meth:`~ReplayStyle.state_points` and the
-    :meth:`~ReplayStyle.goal_points`, at the final state in ``env.context``
-    (:func:`focus_drake.viz.clear_view`; the goal's points weigh as much as all the other points
-    together). None (the scene's own) where the style frames no points."""
-    from focus_drake.viz import clear_view
-
+    """The viewing direction of a replay's camera: :func:`least_hidden_direction` of the final
+    state's :meth:`~ReplayStyle.state_points` and the :meth:`~ReplayStyle.goal_points`, at the
+    final state in ``env.context``. None (the scene's own) where the style frames no points."""
     states = np.asarray(states, float).reshape(-1, env.domain.state_dim)
     final = style.state_points(env, states[-1:])
     if frame_points is None or final is None:
         return None
-    weights = np.ones(len(final))
-    goal_points = style.goal_points(env, states[-1], goal)
+    return least_hidden_direction(style, env, final, style.goal_points(env, states[-1], goal), frame_points)
+
+
+def least_hidden_direction(style: ReplayStyle, env, points, goal_points, frame_points):
+    """Of the scene's directions (:func:`focus_drake.viz.view_directions`, the scene's own
+    first), one from which the scene in ``env.context`` hides the least of ``points`` (P, 3)
+    and ``goal_points`` (G, 3, or None), the camera framing ``frame_points``
+    (:func:`focus_drake.viz.clear_view`; the style's :meth:`~ReplayStyle.see_through` never
+    hides). The goal's points together weigh as much as all of ``points``."""
+    from focus_drake.viz import clear_view
+
+    points = np.reshape(np.asarray(points, float), (-1, 3))
+    weights = np.ones(len(points))
     if goal_points is not None and len(goal_points):
-        goal_points = np.reshape(goal_points, (-1, 3))
-        final = np.vstack([final, goal_points])
+        goal_points = np.reshape(np.asarray(goal_points, float), (-1, 3))
+        points = np.vstack([points, goal_points])
         weights = np.r_[weights, np.full(len(goal_points), max(len(weights), 1) / len(goal_points))]
-    return clear_view(env.station, env.context, frame_points, final, weights, ignore=style.see_through(env))
+    return clear_view(env.station, env.context, frame_points, points, weights, ignore=style.see_through(env))

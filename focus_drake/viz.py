@@ -251,15 +251,14 @@ def clear_view(station, context, frame_points, must_see, weights=None, ignore=fr
     ``weights`` (M,), default 1) is not hidden by the scene (:func:`hidden_points`), the camera
     framing ``frame_points`` as :func:`frame_scene` does; ties go to the earlier direction (the
     scene's own first). ``context``: a root context holding the scene's final state. The
-    rope's own links never count as hiding, nor do the geometries in ``ignore`` (ids)."""
+    geometries in ``ignore`` (ids) never count as hiding: a replay passes its style's
+    :meth:`~focus_drake.replay_style.ReplayStyle.see_through` (the rope's links, the watering's
+    controlled container)."""
     scenario = station.scenario
     must_see = np.asarray(must_see, float).reshape(-1, 3)
     weights = np.ones(len(must_see)) if weights is None else np.asarray(weights, float)
     query = station.GetOutputPort("query_object").Eval(station.GetMyContextFromRoot(context))
-    rope = getattr(station, "rope", None)
     ignore = frozenset(ignore)
-    if rope is not None:
-        ignore |= collision_geometries(station.plant, rope.links)
     margin = scene_view(scenario)[1]
     best, best_score = None, -1.0
     for direction in view_directions(scenario):

@@ -315,6 +315,7 @@ def run_stages(args) -> int:
     import numpy as np
 
     from focus_drake.runs.collect import collect_dataset
+    from focus_drake.domains.base import unit_suffix
     from focus_drake.domains.registry import make_environment
     from focus_drake.runs.stats import plot_online_results, summarize, write_csv
     from focus_drake.learning.dynamics import DynamicsConfig
@@ -447,7 +448,7 @@ def run_stages(args) -> int:
 
     print((run_dir / "report.txt").read_text())
     print(f"last episode: task {env.tasks()[0].name}, success {metrics['success']}, final distance "
-          f"{metrics['final_goal_distance']:.3f}{env.domain.goal_distance_unit}")
+          f"{metrics['final_goal_distance']:.3f}{unit_suffix(env.domain.goal_distance_unit)}")
     print(f"demo finished in {time.time() - t0:.0f} s; outputs:")
     for name, path in outputs.items():
         print(f"  {name}: {path}")

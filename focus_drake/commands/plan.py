@@ -111,7 +111,7 @@ def run(args) -> int:
                              rng=np.random.default_rng(args.seed), evaluation=True)
     print(f"task {tasks[args.task].name}: success {metrics['success']}, plans {metrics['plans']} "
           f"({metrics['plans_reaching_goal']} reaching the goal in the model), final distance "
-          f"{metrics['final_goal_distance']:.3f}{env.domain.goal_distance_unit}, model error "
+          f"{metrics['final_goal_distance']:.3f}{unit_suffix(env.domain.goal_distance_unit)}, model error "
           f"{metrics['model_error']:.4f}{unit_suffix(env.domain.error_unit)}")
     print(replay_line(args.record, metrics["replay_seconds"]))
     return 0

@@ -84,8 +84,7 @@ def run(args) -> int:
 
     from focus_drake.domains.registry import make_environment
     from focus_drake.errors import ScenarioError
-    from focus_drake.viz import (clear_view, draw_goals, draw_workspace, frame_scene, replay_line,
-                                 save_recording, start_meshcat)
+    from focus_drake.viz import draw_goals, draw_workspace, frame_scene, replay_line, save_recording, start_meshcat
 
     # --run / --episode / --scenario were checked (the episode's files too) before this
     # (focus_drake.commands.arguments), so that no server starts for bad input.
@@ -99,6 +98,7 @@ def run(args) -> int:
     except (ScenarioError, FileNotFoundError) as exc:
         print(f"focus-drake view: {exc}", file=sys.stderr)
         return 2
+    from focus_drake.replay_style import least_hidden_direction
     from focus_drake.runs.episode_replay import replay_style
 
     style = replay_style(env)  # the points the camera frames: the domain's replays'
@@ -130,10 +130,9 @@ def run(args) -> int:
         if frame is not None:
             frame = np.vstack([frame, goals])
             # From where the scene (the robot and the engine bay, the plant) hides the least of
-            # the final state's points and the goals (focus_drake.viz.clear_view).
-            direction = clear_view(env.station, env.context, frame,
-                                   np.vstack([style.state_points(env, np.asarray(seen[-1:], float)), goals]),
-                                   ignore=style.see_through(env))
+            # the final state's points and every task's goal, as a replay's camera.
+            direction = least_hidden_direction(style, env, style.state_points(env, np.asarray(seen[-1:], float)),
+                                               goals, frame)
         path = save_recording(env.station, args.record, frame_points=frame, direction=direction)
         print(replay_line(path, env.context.get_time()))
         return 0

@@ -179,8 +179,9 @@ class Domain:
         return actions - states[..., list(self.action_reference_indices)]
 
     # -- goal ----------------------------------------------------------------------------
-    # What a printed goal distance is, after its number: " m" (the rope's: a distance in space).
-    goal_distance_unit = " m"
+    # What a printed goal distance is (after its number, through unit_suffix): "m" (the rope's:
+    # a distance in space).
+    goal_distance_unit = "m"
 
     def goal_distance(self, states, goal):
         """Distance of batched states to a goal (B,). Rope: min over the middle points of the

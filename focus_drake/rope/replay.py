@@ -78,6 +78,12 @@ class RopeReplayStyle(ReplayStyle):
     def goal_points(self, env, state, goal):
         return np.asarray(goal, float).reshape(1, 3)
 
+    def see_through(self, env):
+        """The rope's links: the rope is drawn as its points, which its own links must not hide."""
+        from focus_drake.viz import collision_geometries
+
+        return collision_geometries(env.station.plant, env.station.rope.links)
+
 
 def replay_style(env) -> RopeReplayStyle:
     """The rope's :class:`~focus_drake.replay_style.ReplayStyle` of ``env`` (the domain

@@ -219,11 +219,12 @@ def _collect_locked(scenario, scenario_name, n_trajectories, out, seed, actions_
         env.station.visualizer.StartRecording(False)
 
         seen = []  # states recorded, for the camera (the domain's replay points)
-        saved = []
+        saved = False
 
         def save():
+            nonlocal saved
             save_recording(env.station, record, frame_points=_frame_points(env, seen))
-            saved.append(True)
+            saved = True
             if on_recorded is not None:
                 on_recorded(record, env.context.get_time())
 

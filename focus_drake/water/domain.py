@@ -69,7 +69,7 @@ class WaterDomain(Domain):
     @property
     def goal_distance_unit(self) -> str:
         """What a printed goal distance is (:meth:`goal_distance`): fractions of the water, not m."""
-        return (f" (water fractions missing from the target or spilled past the goal, plus {self.approach_weight:g}"
+        return (f"(water fractions missing from the target or spilled past the goal, plus {self.approach_weight:g}"
                 " per m from the target while not reached; 0: reached)")
 
     def goal_distance(self, states, goal=None):
