@@ -153,12 +153,14 @@ def final_frame_direction(style: ReplayStyle, env, states, goal, frame_points):
     return least_hidden_direction(style, env, final, style.goal_points(env, states[-1], goal), frame_points)
 
 
-def least_hidden_direction(style: ReplayStyle, env, points, goal_points, frame_points):
+def least_hidden_direction(style: ReplayStyle, env, points, goal_points, frame_points,
+                           goal_weight: float | None = None):
     """Of the scene's directions (:func:`focus_drake.viz.view_directions`, the scene's own
     first), one from which the scene in ``env.context`` hides the least of ``points`` (P, 3)
     and ``goal_points`` (G, 3, or None), the camera framing ``frame_points``
     (:func:`focus_drake.viz.clear_view`; the style's :meth:`~ReplayStyle.see_through` never
-    hides). The goal's points together weigh as much as all of ``points``."""
+    hides). Each of ``points`` weighs 1 and each goal point ``goal_weight``; by default the goal's
+    points together weigh as much as all of ``points`` (a replay's one goal)."""
     from focus_drake.viz import clear_view
 
     points = np.reshape(np.asarray(points, float), (-1, 3))
@@ -166,5 +168,6 @@ def least_hidden_direction(style: ReplayStyle, env, points, goal_points, frame_p
     if goal_points is not None and len(goal_points):
         goal_points = np.reshape(np.asarray(goal_points, float), (-1, 3))
         points = np.vstack([points, goal_points])
-        weights = np.r_[weights, np.full(len(goal_points), max(len(weights), 1) / len(goal_points))]
+        each = max(len(weights), 1) / len(goal_points) if goal_weight is None else float(goal_weight)
+        weights = np.r_[weights, np.full(len(goal_points), each)]
     return clear_view(env.station, env.context, frame_points, points, weights, ignore=style.see_through(env))

@@ -130,9 +130,11 @@ def run(args) -> int:
         if frame is not None:
             frame = np.vstack([frame, goals])
             # From where the scene (the robot and the engine bay, the plant) hides the least of
-            # the final state's points and every task's goal, as a replay's camera.
+            # the final state's points and every task's goal, as a replay's camera; each goal
+            # weighs as one point (a replay's one goal weighs as the whole rope: here that would
+            # give up the rope to show more of a dozen goals).
             direction = least_hidden_direction(style, env, style.state_points(env, np.asarray(seen[-1:], float)),
-                                               goals, frame)
+                                               goals, frame, goal_weight=1.0)
         path = save_recording(env.station, args.record, frame_points=frame, direction=direction)
         print(replay_line(path, env.context.get_time()))
         return 0

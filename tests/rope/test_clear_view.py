@@ -22,7 +22,7 @@ def test_a_wall_in_front_of_the_default_view_turns_the_camera():
     direction, margin = scene_view(s)
     camera, target = camera_for(frame, direction, margin)
     query = station.GetOutputPort("query_object").Eval(context)
-    assert not hidden_points(query, camera, frame).any()  # the rope's own links never hide
+    assert not hidden_points(query, camera, frame).any()  # nothing hides the hanging rope, its own links included
     # Nothing in the way: the scene's own direction.
     links = collision_geometries(station.plant, station.rope.links)
     np.testing.assert_allclose(clear_view(station, context, frame, frame, ignore=links), view_directions(s)[0])
@@ -42,18 +42,38 @@ def test_a_wall_in_front_of_the_default_view_turns_the_camera():
     assert not hidden_points(query, camera, frame).any()
 
 
-def test_the_rope_style_sees_through_the_rope_links_only():
-    """A replay's camera ignores the rope's own links (they hide its points from most directions)
-    through the style's ``see_through``, the one mechanism every domain uses: clear_view itself
-    ignores only what it is given."""
+def test_a_replay_camera_sees_through_the_rope_links_and_nothing_else(monkeypatch):
+    """A replay's camera ignores the rope's own links, which hide its points from some
+    directions once the rope has moved, through the style's ``see_through``: the one mechanism
+    every domain uses (clear_view itself ignores only what it is given)."""
+    import focus_drake.viz as viz
     from focus_drake.domains.registry import make_environment
+    from focus_drake.replay_style import least_hidden_direction
     from focus_drake.runs.episode_replay import replay_style
 
-    env = make_environment("source_rope")
-    ids = replay_style(env).see_through(env)
-    plant = env.station.plant
-    assert ids == frozenset(env.station.rope.collision_geometries) and len(ids) == 24
-    from pydrake.multibody.tree import BodyIndex
+    env = make_environment("target_rope")
+    style = replay_style(env)
+    links = style.see_through(env)
+    assert links == frozenset(env.station.rope.collision_geometries) and len(links) == 24
+    rng, previous, seen = np.random.default_rng(0), None, [env.observe()]
+    for _ in range(3):
+        action, disp = env.sample_random_action(rng, previous)
+        tr = env.step(action)
+        previous = disp if tr.feasible else None
+        seen.append(tr.next_state)
+    final = style.state_points(env, np.asarray(seen[-1:], float))
+    frame = style.state_points(env, np.asarray(seen, float))
+    query = env.station.GetOutputPort("query_object").Eval(env.station.GetMyContextFromRoot(env.context))
+    margin = scene_view(env.scenario)[1]
+    counts = []  # (hidden by anything, hidden by anything but the rope's links) per direction
+    for direction in view_directions(env.scenario):
+        camera, _ = camera_for(frame, direction, margin)
+        counts.append((hidden_points(query, camera, final).sum(), hidden_points(query, camera, final, links).sum()))
+    assert any(a > b for a, b in counts)  # the links hide some of the rope's points from somewhere
+    assert any(b > 0 for _, b in counts)  # the robot and the engine bay still hide
 
-    every = {g for i in range(plant.num_bodies()) for g in plant.GetCollisionGeometriesForBody(plant.get_body(BodyIndex(i)))}
-    assert every > ids  # the grippers' (and the rest of the scene's) geometry still hides
+    seen_ignore = []
+    real = viz.clear_view
+    monkeypatch.setattr(viz, "clear_view", lambda *a, **k: seen_ignore.append(k["ignore"]) or real(*a, **k))
+    least_hidden_direction(style, env, final, None, frame)
+    assert seen_ignore == [links]
