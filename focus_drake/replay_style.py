@@ -44,6 +44,12 @@ class ReplayStyle:
     def set_goal(self, env, task) -> None:
         """Draw the task's goal (before the recording starts)."""
 
+    def draw_scene_goals(self, env):
+        """For a view of the scene without a task (``focus-drake view --scenario``): draw the
+        tasks' goals the scene shows as it stands (before the recording starts) and return their
+        (G, 3) world points for the camera, or None."""
+        return None
+
     def state_points(self, env, states):
         """(N, 3) world points of ``states`` (K, state_dim) the camera must show, or None (the
         scene's view: the domain's states are not drawn as points)."""

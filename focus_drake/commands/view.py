@@ -84,7 +84,7 @@ def run(args) -> int:
 
     from focus_drake.domains.registry import make_environment
     from focus_drake.errors import ScenarioError
-    from focus_drake.viz import draw_goals, draw_workspace, frame_scene, replay_line, save_recording, start_meshcat
+    from focus_drake.viz import frame_scene, replay_line, save_recording, start_meshcat
 
     # --run / --episode / --scenario were checked (the episode's files too) before this
     # (focus_drake.commands.arguments), so that no server starts for bad input.
@@ -101,30 +101,29 @@ def run(args) -> int:
     from focus_drake.replay_style import least_hidden_direction
     from focus_drake.runs.episode_replay import replay_style
 
-    style = replay_style(env)  # the points the camera frames: the domain's replays'
-    goals = np.zeros((0, 3))
-    if env.domain.name == "rope":
-        # The task as the live view and the replay show it: the workspace the grippers must
-        # stay in and every task's goal (drawn before the recording starts, a replay keeps
-        # them: it animates transforms of the objects that exist).
-        s = env.scenario
-        draw_workspace(meshcat, s.workspace.lower, s.workspace.upper)
-        goals = np.reshape([t.goal for t in env.tasks()], (-1, 3))
-        if len(goals):
-            draw_goals(meshcat, goals, env.domain.goal_tolerance, names=[t.name for t in env.tasks()])
+    style = replay_style(env)  # the points the camera frames, the goals and what is drawn per tick
+    # The tasks' goals as the scene shows them (the rope: the workspace box and every task's
+    # goal; the watering: the goal frame in the target container), drawn before the recording
+    # starts: a replay keeps them (it animates transforms of the objects that exist).
+    goals = style.draw_scene_goals(env)
+    goals = np.zeros((0, 3)) if goals is None else np.reshape(goals, (-1, 3))
     start = style.state_points(env, env.observe()[None])
     if start is not None:  # the rope, the grippers and every goal; the containers and the target's box
         frame_scene(meshcat, env.scenario, np.vstack([start, goals]))
     rng = np.random.default_rng(args.seed)
     if args.record:
         env.station.visualizer.StartRecording(False)
+    style.start(env)  # the watering: the water, redrawn every control tick
     previous = None
     seen = [env.observe()]
-    for _ in range(args.actions):
-        action, disp = env.sample_random_action(rng, previous)
-        tr = env.step(action)
-        previous = disp if tr.feasible else None
-        seen.append(tr.next_state)
+    try:
+        for _ in range(args.actions):
+            action, disp = env.sample_random_action(rng, previous)
+            tr = env.step(action)
+            previous = disp if tr.feasible else None
+            seen.append(tr.next_state)
+    finally:
+        style.finish(env)
     if args.record:
         frame, direction = style.state_points(env, np.asarray(seen, float)), None
         if frame is not None:

@@ -78,6 +78,18 @@ class RopeReplayStyle(ReplayStyle):
     def goal_points(self, env, state, goal):
         return np.asarray(goal, float).reshape(1, 3)
 
+    def draw_scene_goals(self, env):
+        """The workspace the grippers must stay in and every task's goal (a sphere with a pin,
+        named by its task), as the live view shows them."""
+        from focus_drake.viz import draw_goals, draw_workspace
+
+        s, tasks = env.scenario, env.tasks()
+        draw_workspace(env.station.meshcat, s.workspace.lower, s.workspace.upper)
+        goals = np.reshape([t.goal for t in tasks], (-1, 3))
+        if len(goals):
+            draw_goals(env.station.meshcat, goals, env.domain.goal_tolerance, names=[t.name for t in tasks])
+        return goals
+
     def see_through(self, env):
         """The rope's links: the rope is drawn as its points, which its own links must not hide."""
         from focus_drake.viz import collision_geometries

@@ -9,7 +9,7 @@
   (:func:`focus_drake.rope.replay.replay_style`; both on :mod:`focus_drake.replay_style`):
   each plan's RRT tree over the container positions
   of its nodes (edges coloured by the MDE's error against d_max, grey without an MDE), the
-  planned container after each action (a green stick from the inner-floor centre along the
+  planned container after each action (a green stick, a 6 mm tube, from the inner-floor centre along the
   planned tilt, the model's prediction) over the executed one, and the goal: a purple frame
   along the target container's inner walls at the level the goal's minimum target fraction
   fills it to. At the episode's end the frame turns gold if the final state reached the goal
@@ -43,6 +43,7 @@ DEFAULT_POUR = (
 
 WATER_COLOR = (0.2, 0.45, 1.0, 0.7)
 PLANNED_RGBA = (0.1, 0.85, 0.25, 1.0)
+PLANNED_RADIUS = 0.006  # m: the planned container's stick (a tube)
 GOAL_RGBA = (0.7, 0.25, 0.95, 1.0)
 # The goal frame at the episode's end: reached (gold: apart from the leaves' and the plan's
 # green) or not (red).
@@ -136,6 +137,16 @@ def _goal_bars(env, target_position, goal) -> dict:
             for name, (size, (dx, dy)) in sizes_offsets.items()}
 
 
+def _draw_bars(meshcat, path, bars, rgba) -> None:
+    """The bars of :func:`_goal_bars` as boxes at ``path``/<bar>."""
+    from pydrake.geometry import Box, Rgba
+    from pydrake.math import RigidTransform
+
+    for name, (size, centre) in bars.items():
+        meshcat.SetObject(f"{path}/{name}", Box(*size), Rgba(*rgba))
+        meshcat.SetTransform(f"{path}/{name}", RigidTransform(centre))
+
+
 class WaterReplayStyle(ReplayStyle):
     """The watering scene's drawing of an episode (see the module docstring)."""
 
@@ -149,25 +160,37 @@ class WaterReplayStyle(ReplayStyle):
     # tree_points: the default, the domain's node_point (the controlled container's position)
 
     def draw_planned(self, meshcat, path, state):
-        from focus_drake.viz import draw_rope
+        from focus_drake.viz import draw_tube
 
         state = np.asarray(state, float)
         base, angle = state[CONTAINER_POSITION], state[CONTAINER_ANGLE]
         # The container's +z axis tilted about world +y: R_y(angle) (0, 0, 1).
         top = base + self.stick * np.array([np.sin(angle), 0.0, np.cos(angle)])
-        draw_rope(meshcat, path, np.vstack([base, top]), rgba=PLANNED_RGBA, line_width=4.0)
+        # A tube, not a Meshcat line (1 px in a browser whatever its width), as the rope's plan.
+        draw_tube(meshcat, path, np.vstack([base, top]), radius=PLANNED_RADIUS, rgba=PLANNED_RGBA)
 
     def set_goal(self, env, task):
-        from pydrake.geometry import Box, Rgba
-        from pydrake.math import RigidTransform
-
         # At the task's target container (a task may move it from the scenario's position).
         bars = _goal_bars(env, task.target_position, task.goal)
         for path, rgba in (("/focus/goal", GOAL_RGBA), (GOAL_PATHS[True], GOAL_MET_RGBA),
                            (GOAL_PATHS[False], GOAL_MISSED_RGBA)):
-            for name, (size, centre) in bars.items():
-                env.station.meshcat.SetObject(f"{path}/{name}", Box(*size), Rgba(*rgba))
-                env.station.meshcat.SetTransform(f"{path}/{name}", RigidTransform(centre))
+            _draw_bars(env.station.meshcat, path, bars, rgba)
+
+    def draw_scene_goals(self, env):
+        """The goal frame (purple) of every task whose target container stands where the scene's
+        does now, once per goal level (``/focus/goals/<first such task>``); a task that moves the
+        target has its frame elsewhere, around no container, and is left out."""
+        target = np.asarray(env.observe(), float)[TARGET_POSITION]
+        drawn, points = set(), []
+        for task in env.tasks():
+            level = float(np.asarray(task.goal, float).reshape(-1)[0])
+            if not np.allclose(task.target_position, target) or level in drawn:
+                continue
+            drawn.add(level)
+            bars = _goal_bars(env, target, task.goal)
+            _draw_bars(env.station.meshcat, f"/focus/goals/{task.name}", bars, GOAL_RGBA)
+            points.extend(centre for _size, centre in bars.values())
+        return np.reshape(points, (-1, 3))
 
     def goal_points(self, env, state, goal):
         """The goal frame's four bars' centres, in the target container at ``state``'s target

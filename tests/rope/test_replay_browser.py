@@ -229,3 +229,24 @@ def test_live_view_draws_the_workspace_and_the_goals():
         assert meshcat.HasPath(f"/focus/goals/{t.name}")
     # The verb itself, live for a moment (no actions).
     assert cli_main(["view", "--scenario", "source_rope", "--actions", "0", "--duration", "0.1"]) == 0
+
+
+def test_view_record_keeps_the_workspace_and_every_goal(tmp_path, capsys):
+    """``view --scenario target_rope --record`` writes the workspace box and every task's goal into
+    the replay (the rope style's draw_scene_goals), as the live view shows them."""
+    import base64
+    import re
+
+    import msgpack
+
+    from focus_drake.rope.scenario import load_scenario
+
+    html = tmp_path / "scene.html"
+    assert cli_main(["view", "--scenario", "target_rope", "--actions", "1", "--record", str(html)]) == 0
+    assert f"replay: {html}" in capsys.readouterr().out
+    blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html.read_text())
+    commands = [msgpack.unpackb(base64.b64decode(b), raw=False, strict_map_key=False) for b in blobs]
+    paths = {c.get("path") for c in commands}
+    tasks = load_scenario("target_rope").tasks
+    assert len(tasks) == 12 and {f"/focus/goals/{t.name}" for t in tasks} <= paths
+    assert any(p and p.startswith("/focus/workspace") for p in paths)

@@ -303,3 +303,13 @@ def test_view_record_of_a_watering_scene_frames_it_from_the_side(tmp_path, capsy
     assert f"replay: {html}" in capsys.readouterr().out
     commands = meshcat_commands(html.read_text())
     assert_side_view(commands)
+    # The goal frame in the target container (the three tasks there share its level, 0.75; the
+    # fourth moves the target away and has no frame) and the water, drawn every control tick, as
+    # an episode's replay draws them: the view drew neither (a new-user trial).
+    objects = {c["path"] for c in commands if c.get("type") == "set_object"}
+    frames = {p for p in objects if p.startswith("/focus/goals/")}
+    assert frames == {f"/focus/goals/centre/{bar}" for bar in ("x_lo", "x_hi", "y_lo", "y_hi")}, frames
+    keys = tracks(commands)
+    container = keys[("/drake/visualizer/container/container", ".position")]
+    control = keys[("/water/control/box", ".scale")]
+    assert len(control) >= 3 * 80 and control[-1]["time"] >= container[-1]["time"] - 1
