@@ -62,6 +62,9 @@ def add_arguments(p):
     p.add_argument("--model", "--pretrained", dest="model", default=None,
                    help="pre-trained checkpoint: a file or a shipped model's name, e.g. source_rope "
                         "(default: pre-train on the source data)")
+    p.add_argument("--methods", type=_methods, default=None,
+                   help="the methods to compare, comma-separated, focus among them, e.g. focus,all_data "
+                        f"({default('methods', value=lambda m: ','.join(m))})")
     p.add_argument("--seeds", type=int, default=None,
                    help=f"number of fine-tuning seeds ({default('seeds', value=len)})")
     p.add_argument("--epochs", type=int, default=None,
@@ -109,6 +112,21 @@ def add_arguments(p):
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
+def _methods(text: str) -> tuple:
+    """``--methods``: known names, focus among them (argparse names the flag)."""
+    import argparse
+
+    from focus_drake.learning.defaults import METHODS
+
+    names = tuple(m.strip() for m in text.split(",") if m.strip())
+    unknown = [m for m in names if m not in METHODS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown {', '.join(unknown)}; known: {', '.join(METHODS)}")
+    if "focus" not in names:
+        raise argparse.ArgumentTypeError("the validation compares focus with baselines: include focus")
+    return names
+
+
 def build_config(args):
     from focus_drake.learning.dynamics import parse_hidden
     from focus_drake.runs.validation.config import ValidationConfig, small_config
@@ -140,6 +158,7 @@ def build_config(args):
         "source_scenario": args.source_scenario,
         "target_scenario": args.target_scenario,
         "seeds": tuple(range(args.seeds)) if args.seeds else None,
+        "methods": args.methods,
     }
     overrides.update({k: v for k, v in mapping.items() if v is not None})
     if config is not None:

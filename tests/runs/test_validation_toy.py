@@ -147,7 +147,7 @@ def test_a_baseline_that_diverges_is_recorded_and_the_others_are_still_compared(
     assert sorted(np.load(run / "errors.npz").files) == ["focus", "low_initial_error", "pretrained", "seeds"]
     report = (run / "report.txt").read_text()
     assert "all_data: the fine-tune diverged in seeds 0, 2" in report
-    assert "FOCUS vs all_data" not in report and "HOLDS" not in report.replace("DOES NOT HOLD", "")
+    assert "FOCUS vs all_data" not in report and "HOLDS" not in report
     assert (run / "fig3_validation_error.png").exists()
     # experiments/validation_report.py renders the same report from the run's files; a run made
     # with fewer baselines (methods: focus, low_initial_error) reads "not run", never HOLDS
@@ -166,7 +166,7 @@ def test_a_baseline_that_diverges_is_recorded_and_the_others_are_still_compared(
     (fewer / "config.json").write_text((run / "config.json").read_text())
     assert mod.main([str(fewer), "--out", str(tmp_path / "fewer.txt")]) == 0
     claim = (tmp_path / "fewer.txt").read_text().splitlines()[-1]
-    assert claim.endswith("not compared with all_data (not run)") or claim.endswith("DOES NOT HOLD")
+    assert claim.endswith("not compared with all_data (not run)") or ": NOT CONFIRMED" in claim
 
 
 def test_the_claim_is_true_only_when_every_baseline_was_run_and_beaten():
@@ -195,4 +195,70 @@ def test_the_claim_is_true_only_when_every_baseline_was_run_and_beaten():
     no_lie = {m: s for m, s in summary.items() if m != "low_initial_error"}
     assert claim_words({"claim_holds": None, "methods": no_lie, "focus_vs": {"all_data": {}},
                         "diverged": {}}).endswith("low_initial_error (not run)")
-    assert claim_words({"claim_holds": False, "focus_vs": {}}) == "DOES NOT HOLD"
+    assert claim_words({"claim_holds": False, "focus_vs": {}}) == "NOT CONFIRMED"
+    # Where the rule failed, in words: not confirmed is not refuted (a small run can miss
+    # p < 1e-4 with FOCUS ahead; a new-user trial read "DOES NOT HOLD" as a refutation).
+    close = {"all_data": {"p_two_sided": 1.3e-4}, "low_initial_error": strong}
+    assert claim_verdict(summary, close, {}) is False
+    assert claim_words({"claim_holds": False, "methods": summary, "focus_vs": close}) == \
+        "NOT CONFIRMED (against all_data p = 1.30e-04, not < 1e-4)"
+    assert claim_words({"claim_holds": False, "methods": worse, "focus_vs": both}) == \
+        "NOT CONFIRMED (FOCUS's mean error is not below low_initial_error's)"
+
+
+def test_a_run_on_given_data_says_what_it_used_and_which_settings_it_did_not(tmp_path):
+    """With the data folders given, config.json still holds the collection settings (for
+    --config), but results.json and the report say which went unused and what the data were (a
+    new-user trial read config.json's 63 trajectories as the run's); the validation cap says it
+    kept all there were."""
+    import json
+
+    from focus_drake.runs.validation.config import ValidationConfig, unused_settings
+    from focus_drake.runs.validation.run import run_validation
+
+    folders = {}
+    for key, seed, n, kw in (("source", 100, 6, {}), ("train", 101, 4, {"follow": 0.85, "distract_prob": 0.4}),
+                             ("val", 102, 3, {"follow": 0.85, "distract_prob": 0.4})):
+        folders[key] = tmp_path / key
+        folders[key].mkdir()
+        _write_toy_dataset(folders[key], seed, n, **kw)
+    config = ValidationConfig(source_data=str(folders["source"]), target_train_data=str(folders["train"]),
+                              target_validation_data=str(folders["val"]), hidden=(16, 16), pretrain_epochs=2,
+                              finetune_epochs=2, seeds=(0,), validation_transitions=10_000, bootstrap_samples=50)
+    results = run_validation(config, tmp_path / "run", progress=False, log=lambda *_: None)
+    unused = ["source_trajectories", "target_train_trajectories", "target_validation_trajectories",
+              "actions_per_trajectory"]
+    assert results["unused_settings"] == unused == unused_settings(config)
+    assert results["datasets_used"]["target_train"] == {"folder": str(folders["train"]), "scenario": "toy",
+                                                        "trajectories": None, "seed": None,
+                                                        "actions_per_trajectory": None}
+    assert results["validation_transitions_available"] == results["validation_transitions"] < 10_000
+    report = (tmp_path / "run" / "report.txt").read_text()
+    assert "not used by this run (data or model given; config.json keeps them for --config): " + \
+        ", ".join(unused) in report
+    assert f"data: source {folders['source']} (toy, ? trajectories, seed None)" in report
+    assert "(all there were; validation_transitions 10000 is a cap)" in report
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["target_train_trajectories"] == 63
+    # a pre-trained model given: the pre-training settings go unused too; collecting uses them all
+    assert unused_settings(ValidationConfig(pretrained_model="source_rope"))[:5] == [
+        "hidden", "pretrain_epochs", "pretrain_batch_size", "pretrain_validation_fraction", "source_trajectories"]
+    assert unused_settings(ValidationConfig()) == []
+
+
+def test_validate_methods_flag_chooses_the_methods(capsys):
+    """``validate --methods focus,all_data`` (a subset took editing config.json before); a wrong
+    name or one without focus is one line naming the flag."""
+    from focus_drake.cli import build_parser, main
+    from focus_drake.commands import validate as validate_cmd
+
+    config = validate_cmd.build_config(build_parser().parse_args(["validate", "--methods", "focus,all_data"]))
+    assert config.methods == ("focus", "all_data")
+    assert validate_cmd.build_config(build_parser().parse_args(["validate"])).methods == \
+        ("focus", "all_data", "low_initial_error")
+    for bad, words in (("foucs,all_data", "unknown foucs; known: focus, all_data, low_initial_error"),
+                       ("all_data", "include focus")):
+        with pytest.raises(SystemExit) as stop:
+            main(["validate", "--methods", bad])
+        assert stop.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.startswith("focus-drake validate: error: argument --methods: ") and words in err, err

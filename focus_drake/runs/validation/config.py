@@ -103,6 +103,27 @@ class ValidationConfig(KeepsTuples):
             raise InputError(f"{path}: methods: {exc}") from None
 
 
+def unused_settings(config: ValidationConfig) -> list[str]:
+    """The fields of ``config`` a run with it does not use, because a data folder or the
+    pre-trained model is given (config.json keeps every field, so that ``--config`` reruns it;
+    results.json's ``datasets_used`` says what the run used instead). The scenario fields are
+    used either way: they are the scenes the data were collected in (the given folders')."""
+    unused = []
+    if config.pretrained_model is not None:
+        unused += ["hidden", "pretrain_epochs", "pretrain_batch_size", "pretrain_validation_fraction"]
+    if config.source_data is not None or config.pretrained_model is not None:
+        unused += ["source_trajectories"]
+    if config.target_train_data is not None:
+        unused += ["target_train_trajectories"]
+    if config.target_validation_data is not None:
+        unused += ["target_validation_trajectories"]
+    collects = (config.target_train_data is None or config.target_validation_data is None
+                or (config.source_data is None and config.pretrained_model is None))
+    if not collects:
+        unused += ["actions_per_trajectory"]
+    return unused
+
+
 def small_config(**overrides) -> ValidationConfig:
     """A quick end-to-end run: few short trajectories, a small model, 2 seeds, few epochs."""
     base = dict(source_trajectories=8, target_train_trajectories=6, target_validation_trajectories=3,

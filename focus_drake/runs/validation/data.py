@@ -44,12 +44,33 @@ def prepare_datasets(config: ValidationConfig, run_dir: Path, progress: bool = T
 
 
 def validation_set(transitions, limit: int | None, seed: int):
-    """Free-space (contact == False), executed transitions, at most ``limit`` of them."""
+    """(free-space (contact == False), executed transitions, at most ``limit`` of them; how many
+    there were before the limit)."""
     from focus_drake.learning.rollouts import usable_mask
 
     keep = np.flatnonzero(~np.asarray(transitions.contact, bool) & usable_mask(transitions))
+    available = int(keep.size)
     if limit is not None and keep.size > limit:
         keep = np.sort(np.random.default_rng(seed).choice(keep, size=limit, replace=False))
     if keep.size == 0:
         raise DataError("the target validation data has no free-space (contact == False) transitions")
-    return transitions.subset(keep)
+    return transitions.subset(keep), available
+
+
+def dataset_summary(folder) -> dict:
+    """What a dataset folder the run used holds, from its manifest: {"folder", "scenario",
+    "trajectories", "seed", "actions_per_trajectory"} (None where the manifest does not say)."""
+    from focus_drake.data import read_manifest
+
+    m = read_manifest(folder)
+    return {"folder": str(folder), "scenario": m.get("scenario_name") or m.get("scenario"),
+            "trajectories": m.get("trajectories"), "seed": m.get("seed"),
+            "actions_per_trajectory": m.get("actions_per_trajectory")}
+
+
+def figure_scene(validation: dict | None, config) -> str:
+    """The figures' note on the data: the validation data's scene, the seeds, and --small."""
+    scene = (validation or {}).get("scenario") or config.target_scenario
+    n = len(config.seeds)
+    note = f"{scene}, {n} seed{'s' if n != 1 else ''}"
+    return note + (", --small run: not a result" if config.small else "")

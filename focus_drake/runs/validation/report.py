@@ -35,15 +35,43 @@ def recorded_verdict(results: dict):
     return claim_verdict(results["methods"], results["focus_vs"], results.get("diverged", {}))
 
 
+def failed_rule(results: dict) -> list[str]:
+    """Where the claim's rule (:data:`CLAIM`) failed, one phrase per baseline compared."""
+    methods, out = results.get("methods", {}), []
+    for b, t in results.get("focus_vs", {}).items():
+        if b not in methods or "focus" not in methods:
+            continue
+        if not methods["focus"]["mean_error"] < methods[b]["mean_error"]:
+            out.append(f"FOCUS's mean error is not below {b}'s")
+        elif not t["p_two_sided"] < 1e-4:
+            out.append(f"against {b} p = {_fmt_p(t['p_two_sided'])}, not < 1e-4")
+    return out
+
+
 def claim_words(results: dict) -> str:
-    """HOLDS / DOES NOT HOLD, or, where a baseline was not run or diverged, what was tested."""
+    """HOLDS / NOT CONFIRMED (where the rule failed), or, where a baseline was not run or
+    diverged, what was tested. Not confirmed is not refuted: a small run misses p < 1e-4 with
+    FOCUS ahead."""
     holds = results["claim_holds"]
     if holds is not None:
-        return "HOLDS" if holds else "DOES NOT HOLD"
+        if holds:
+            return "HOLDS"
+        why = failed_rule(results)
+        return "NOT CONFIRMED" + (f" ({'; '.join(why)})" if why else "")
     untested = untested_baselines(results["methods"], results.get("diverged", {}))
     tested = ", ".join(results["focus_vs"]) or "no baseline"
     return (f"NOT TESTED as stated: holds against {tested}; not compared with "
             + ", ".join(f"{b} ({why})" for b, why in untested.items()))
+
+
+def _validation_cap(results: dict, config: ValidationConfig) -> str:
+    """The validation_transitions cap, where it kept fewer than there were or there were fewer."""
+    available, cap = results.get("validation_transitions_available"), config.validation_transitions
+    if available is None or cap is None:
+        return ""
+    if available > cap:
+        return f" (of {available}: validation_transitions {cap} keeps a random subset)"
+    return f" (all there were; validation_transitions {cap} is a cap)" if available < cap else ""
 
 
 def format_report(results: dict, config: ValidationConfig) -> str:
@@ -60,10 +88,19 @@ def format_report(results: dict, config: ValidationConfig) -> str:
         + (" [--small run: not a result]" if config.small else ""),
         f"target training transitions {results['train_transitions']} "
         f"({results['train_contact_transitions']} with contact), free-space validation "
-        f"transitions {results['validation_transitions']}",
+        f"transitions {results['validation_transitions']}" + _validation_cap(results, config),
         f"pre-trained model: validation mean error {results['pretrained']['validation_mean_error']:.4f}{u}, "
         f"training transitions below gamma {results['pretrained']['train_fraction_below_gamma']:.0%}",
     ]
+    used = results.get("datasets_used")
+    if used:
+        lines.append("data: " + "; ".join(
+            f"{k.replace('_', ' ')} {d['folder']} ({d['scenario'] or 'scenario not recorded'}, "
+            f"{d['trajectories'] if d['trajectories'] is not None else '?'} trajectories, seed {d['seed']})"
+            for k, d in used.items()))
+    if results.get("unused_settings"):
+        lines.append("not used by this run (data or model given; config.json keeps them for --config): "
+                     + ", ".join(results["unused_settings"]))
     ref = results["pretrained"]
     if "source_validation_error_p97" in ref:
         lines.append(f"source validation error: mean {ref['source_validation_mean_error']:.4f}{u}, "

@@ -15,8 +15,8 @@ from focus_drake.data import (
 )
 from focus_drake.domains.base import unit_suffix
 from focus_drake.errors import ExistingOutputError, TrainingError, one_line
-from focus_drake.runs.validation.config import ValidationConfig
-from focus_drake.runs.validation.data import prepare_datasets, validation_set
+from focus_drake.runs.validation.config import ValidationConfig, unused_settings
+from focus_drake.runs.validation.data import dataset_summary, figure_scene, prepare_datasets, validation_set
 from focus_drake.runs.validation.figures import make_figures
 from focus_drake.runs.validation.report import CLAIM, claim_verdict, format_report
 from focus_drake.runs.stats import bootstrap_mean_ci, paired_tests
@@ -106,8 +106,8 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
     # -- data
     train = load_folders([folders["target_train"]])
     train = train.subset(usable_mask(train))
-    val = validation_set(load_folders([folders["target_validation"]]), config.validation_transitions,
-                         seed=config.collect_seeds[2])
+    val, available_validation = validation_set(load_folders([folders["target_validation"]]),
+                                               config.validation_transitions, seed=config.collect_seeds[2])
     source_reference = {}
     if folders.get("source"):
         src = load_folders([folders["source"]])
@@ -198,6 +198,9 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
         "step_counter": "optimiser step within each fine-tune (restarts at 0)",
         "pretrained_model": model_path,
         "datasets": folders,
+        "datasets_used": {k: dataset_summary(f) for k, f in folders.items() if f},
+        "unused_settings": unused_settings(config),
+        "validation_transitions_available": int(available_validation),
         "train_transitions": int(len(train)),
         "train_contact_transitions": int(train.contact.sum()),
         "validation_transitions": int(len(val)),
@@ -234,7 +237,8 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
         atomic_save_npz(run_dir / "errors.npz", **{m: errors[m] for m in compared},
                         seeds=np.asarray(config.seeds), pretrained=e_val0)
         atomic_write_json(run_dir / "histories.json", histories)
-        make_figures(run_dir, errors, histories, summary, gamma, e_val0, domain.error_unit)
+        make_figures(run_dir, errors, histories, summary, gamma, e_val0, domain.error_unit,
+                     scene=figure_scene(results["datasets_used"].get("target_validation"), config))
         atomic_write_bytes(run_dir / "report.txt", report.encode())
         atomic_write_json(run_dir / "results.json", results)
     log(report)
