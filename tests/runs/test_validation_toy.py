@@ -236,7 +236,7 @@ def test_a_run_on_given_data_says_what_it_used_and_which_settings_it_did_not(tmp
     report = (tmp_path / "run" / "report.txt").read_text()
     assert "not used by this run (data or model given; config.json keeps them for --config): " + \
         ", ".join(unused) in report
-    assert f"data: source {folders['source']} (toy, ? trajectories, seed None)" in report
+    assert f"data: source {folders['source']} (toy, ? trajectories, seed ?)" in report
     assert "(all there were; validation_transitions 10000 is a cap)" in report
     assert json.loads((tmp_path / "run" / "config.json").read_text())["target_train_trajectories"] == 63
     # a pre-trained model given: the pre-training settings go unused too; collecting uses them all

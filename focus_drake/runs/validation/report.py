@@ -64,6 +64,10 @@ def claim_words(results: dict) -> str:
             + ", ".join(f"{b} ({why})" for b, why in untested.items()))
 
 
+def _or_unknown(value) -> str:
+    return "?" if value is None else str(value)
+
+
 def _validation_cap(results: dict, config: ValidationConfig) -> str:
     """The validation_transitions cap, where it kept fewer than there were or there were fewer."""
     available, cap = results.get("validation_transitions_available"), config.validation_transitions
@@ -96,7 +100,7 @@ def format_report(results: dict, config: ValidationConfig) -> str:
     if used:
         lines.append("data: " + "; ".join(
             f"{k.replace('_', ' ')} {d['folder']} ({d['scenario'] or 'scenario not recorded'}, "
-            f"{d['trajectories'] if d['trajectories'] is not None else '?'} trajectories, seed {d['seed']})"
+            f"{_or_unknown(d['trajectories'])} trajectories, seed {_or_unknown(d['seed'])})"
             for k, d in used.items()))
     if results.get("unused_settings"):
         lines.append("not used by this run (data or model given; config.json keeps them for --config): "
