@@ -124,6 +124,9 @@ def _methods(text: str) -> tuple:
         raise argparse.ArgumentTypeError(f"unknown {', '.join(unknown)}; known: {', '.join(METHODS)}")
     if "focus" not in names:
         raise argparse.ArgumentTypeError("the validation compares focus with baselines: include focus")
+    twice = sorted({m for m in names if names.count(m) > 1})
+    if twice:
+        raise argparse.ArgumentTypeError(f"{', '.join(twice)} listed twice")
     return names
 
 

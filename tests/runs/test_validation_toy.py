@@ -4,6 +4,7 @@ result; the real runs: docs/results/validation_*)."""
 from __future__ import annotations
 
 from pathlib import Path
+import re
 
 import numpy as np
 import pytest
@@ -45,6 +46,10 @@ def test_validation_run_end_to_end_on_toy_data(tmp_path, monkeypatch):
                  "fig7_weights.png", "validation_error_per_epoch.png"):
         assert (run / name).exists(), name
     assert results["validation_transitions"] == 100
+    available = results["validation_transitions_available"]
+    assert available > 100 and \
+        f"free-space validation transitions 100 (of {available}: validation_transitions 100 keeps a random subset)" \
+        in (run / "report.txt").read_text()
     m = results["methods"]
     assert m["focus"]["mean_error"] < m["all_data"]["mean_error"]
     assert m["focus"]["ci95"][0] <= m["focus"]["mean_error"] <= m["focus"]["ci95"][1]
@@ -166,7 +171,7 @@ def test_a_baseline_that_diverges_is_recorded_and_the_others_are_still_compared(
     (fewer / "config.json").write_text((run / "config.json").read_text())
     assert mod.main([str(fewer), "--out", str(tmp_path / "fewer.txt")]) == 0
     claim = (tmp_path / "fewer.txt").read_text().splitlines()[-1]
-    assert claim.endswith("not compared with all_data (not run)") or ": NOT CONFIRMED" in claim
+    assert claim.endswith("not compared with all_data (not run)") or re.search(r": (NOT CONFIRMED|DOES NOT HOLD) \(", claim)
 
 
 def test_the_claim_is_true_only_when_every_baseline_was_run_and_beaten():
@@ -202,8 +207,12 @@ def test_the_claim_is_true_only_when_every_baseline_was_run_and_beaten():
     assert claim_verdict(summary, close, {}) is False
     assert claim_words({"claim_holds": False, "methods": summary, "focus_vs": close}) == \
         "NOT CONFIRMED (against all_data p = 1.30e-04, not < 1e-4)"
+    # FOCUS's mean above a baseline's at p < 1e-4: the data go the other way
     assert claim_words({"claim_holds": False, "methods": worse, "focus_vs": both}) == \
-        "NOT CONFIRMED (FOCUS's mean error is not below low_initial_error's)"
+        "DOES NOT HOLD (FOCUS's mean error is not below low_initial_error's, p = 1.00e-06)"
+    weak = {"all_data": strong, "low_initial_error": {"p_two_sided": 0.2}}
+    assert claim_words({"claim_holds": False, "methods": worse, "focus_vs": weak}) == \
+        "NOT CONFIRMED (FOCUS's mean error is not below low_initial_error's, p = 0.2000)"
 
 
 def test_a_run_on_given_data_says_what_it_used_and_which_settings_it_did_not(tmp_path):
@@ -239,10 +248,28 @@ def test_a_run_on_given_data_says_what_it_used_and_which_settings_it_did_not(tmp
     assert f"data: source {folders['source']} (toy, ? trajectories, seed ?)" in report
     assert "(all there were; validation_transitions 10000 is a cap)" in report
     assert json.loads((tmp_path / "run" / "config.json").read_text())["target_train_trajectories"] == 63
-    # a pre-trained model given: the pre-training settings go unused too; collecting uses them all
-    assert unused_settings(ValidationConfig(pretrained_model="source_rope"))[:5] == [
-        "hidden", "pretrain_epochs", "pretrain_batch_size", "pretrain_validation_fraction", "source_trajectories"]
+    # a pre-trained model given: the pre-training settings and the source scene go unused too,
+    # and a source folder given beside it is not read; collecting uses them all
+    model = ["hidden", "pretrain_epochs", "pretrain_batch_size", "pretrain_validation_fraction", "source_scenario"]
+    assert unused_settings(ValidationConfig(pretrained_model="source_rope")) == model + ["source_trajectories"]
+    assert unused_settings(ValidationConfig(pretrained_model="source_rope", source_data="S")) == \
+        model + ["source_data", "source_trajectories"]
     assert unused_settings(ValidationConfig()) == []
+    from focus_drake.runs.validation.data import figure_scene
+
+    assert figure_scene(results["datasets_used"]["target_validation"], config) == "toy, 1 seed"
+    assert figure_scene(None, ValidationConfig(small=True, seeds=(0, 1))) == "target_rope, 2 seeds, --small run: not a result"
+
+
+def test_a_model_given_beside_source_data_reads_no_source_data(tmp_path):
+    """With a pre-trained model, a source folder given too is not read (datasets has no source)."""
+    from focus_drake.runs.validation.config import ValidationConfig
+    from focus_drake.runs.validation.data import prepare_datasets
+
+    config = ValidationConfig(pretrained_model="source_rope", source_data=str(tmp_path / "never_read"),
+                              target_train_data=str(tmp_path / "a"), target_validation_data=str(tmp_path / "b"))
+    assert prepare_datasets(config, tmp_path / "run", progress=False) == {
+        "source": None, "target_train": str(tmp_path / "a"), "target_validation": str(tmp_path / "b")}
 
 
 def test_validate_methods_flag_chooses_the_methods(capsys):
@@ -256,7 +283,7 @@ def test_validate_methods_flag_chooses_the_methods(capsys):
     assert validate_cmd.build_config(build_parser().parse_args(["validate"])).methods == \
         ("focus", "all_data", "low_initial_error")
     for bad, words in (("foucs,all_data", "unknown foucs; known: focus, all_data, low_initial_error"),
-                       ("all_data", "include focus")):
+                       ("all_data", "include focus"), ("focus,focus,all_data", "focus listed twice")):
         with pytest.raises(SystemExit) as stop:
             main(["validate", "--methods", bad])
         assert stop.value.code == 2

@@ -63,6 +63,9 @@ class ValidationConfig(KeepsTuples):
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown:
             raise InputError(f"unknown methods {unknown}; known: {list(METHODS)}")
+        twice = sorted({m for m in self.methods if list(self.methods).count(m) > 1})
+        if twice:
+            raise InputError(f"methods listed twice: {twice}")
         if "focus" not in self.methods:
             raise InputError("the validation compares 'focus' with baselines: include it in methods")
         if self.finetune_training not in FINETUNE_TRAININGS:
@@ -106,11 +109,17 @@ class ValidationConfig(KeepsTuples):
 def unused_settings(config: ValidationConfig) -> list[str]:
     """The fields of ``config`` a run with it does not use, because a data folder or the
     pre-trained model is given (config.json keeps every field, so that ``--config`` reruns it;
-    results.json's ``datasets_used`` says what the run used instead). The scenario fields are
-    used either way: they are the scenes the data were collected in (the given folders')."""
+    results.json's ``datasets_used`` says what the run used instead). The target scenario is
+    used either way (the scene the target data were collected in: the given folders'), the source
+    scenario unless the model is given. ``collect_seeds`` is used in part: [0] pre-trains and
+    splits the source data, [1] collects the training data, [2] collects the validation data and
+    draws its subset under ``validation_transitions``."""
     unused = []
     if config.pretrained_model is not None:
-        unused += ["hidden", "pretrain_epochs", "pretrain_batch_size", "pretrain_validation_fraction"]
+        unused += ["hidden", "pretrain_epochs", "pretrain_batch_size", "pretrain_validation_fraction",
+                   "source_scenario"]
+        if config.source_data is not None:
+            unused += ["source_data"]  # the model is given: the source data are not read
     if config.source_data is not None or config.pretrained_model is not None:
         unused += ["source_trajectories"]
     if config.target_train_data is not None:

@@ -28,8 +28,8 @@ def prepare_datasets(config: ValidationConfig, run_dir: Path, progress: bool = T
          config.target_validation_trajectories, 2),
     ]
     for key, given, scenario, n, which in plan:
-        if key == "source" and given is None and config.pretrained_model is not None:
-            folders[key] = None  # not needed: the model is given
+        if key == "source" and config.pretrained_model is not None:
+            folders[key] = None  # not needed (a folder given is not read): the model is given
             continue
         if given is not None:
             folders[key] = str(given)

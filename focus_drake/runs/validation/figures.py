@@ -18,7 +18,7 @@ def make_figures(run_dir: Path, errors: dict, histories: dict, summary: dict, ga
 
     plt = _plt()
     unit = unit_suffix(error_unit, brackets=True)
-    of = f" ({scene})" if scene else ""
+    of = f"\n({scene})" if scene else ""
     methods = list(errors)
     # Fig. 3: per-transition validation errors per method (all seeds), mean and 95% CI
     fig, ax = plt.subplots(figsize=(6, 4.4))

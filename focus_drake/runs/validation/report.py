@@ -35,29 +35,32 @@ def recorded_verdict(results: dict):
     return claim_verdict(results["methods"], results["focus_vs"], results.get("diverged", {}))
 
 
-def failed_rule(results: dict) -> list[str]:
-    """Where the claim's rule (:data:`CLAIM`) failed, one phrase per baseline compared."""
-    methods, out = results.get("methods", {}), []
+def failed_rule(results: dict) -> tuple[list[str], bool]:
+    """(where the claim's rule (:data:`CLAIM`) failed, one phrase per baseline compared; whether
+    it failed the other way: FOCUS's mean error above a baseline's at the claim's p < 1e-4)."""
+    methods, out, against = results.get("methods", {}), [], False
     for b, t in results.get("focus_vs", {}).items():
         if b not in methods or "focus" not in methods:
             continue
+        p = t["p_two_sided"]
         if not methods["focus"]["mean_error"] < methods[b]["mean_error"]:
-            out.append(f"FOCUS's mean error is not below {b}'s")
-        elif not t["p_two_sided"] < 1e-4:
-            out.append(f"against {b} p = {_fmt_p(t['p_two_sided'])}, not < 1e-4")
-    return out
+            out.append(f"FOCUS's mean error is not below {b}'s, p = {_fmt_p(p)}")
+            against |= bool(p < 1e-4)
+        elif not p < 1e-4:
+            out.append(f"against {b} p = {_fmt_p(p)}, not < 1e-4")
+    return out, against
 
 
 def claim_words(results: dict) -> str:
-    """HOLDS / NOT CONFIRMED (where the rule failed), or, where a baseline was not run or
-    diverged, what was tested. Not confirmed is not refuted: a small run misses p < 1e-4 with
-    FOCUS ahead."""
+    """HOLDS; DOES NOT HOLD where FOCUS's mean error is above a baseline's at p < 1e-4; else NOT
+    CONFIRMED (a small run misses p < 1e-4 with FOCUS ahead: not confirmed is not refuted), each
+    with where the rule failed; or, where a baseline was not run or diverged, what was tested."""
     holds = results["claim_holds"]
     if holds is not None:
         if holds:
             return "HOLDS"
-        why = failed_rule(results)
-        return "NOT CONFIRMED" + (f" ({'; '.join(why)})" if why else "")
+        why, against = failed_rule(results)
+        return ("DOES NOT HOLD" if against else "NOT CONFIRMED") + (f" ({'; '.join(why)})" if why else "")
     untested = untested_baselines(results["methods"], results.get("diverged", {}))
     tested = ", ".join(results["focus_vs"]) or "no baseline"
     return (f"NOT TESTED as stated: holds against {tested}; not compared with "
