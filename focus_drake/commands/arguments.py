@@ -372,6 +372,9 @@ def _validate(args):
     from focus_drake.commands.validate import build_config
 
     if args.config:
+        if args.small:  # the config's sizes are the run's: --small would be ignored
+            raise InputError("give --config or --small, not both (a config.json holds its run's sizes; "
+                             "a --small run's config.json has small: true)")
         check_input_file("--config", args.config)
     for name in ("source_data", "target_train_data", "target_validation_data"):
         if getattr(args, name, None):

@@ -289,3 +289,13 @@ def test_validate_methods_flag_chooses_the_methods(capsys):
         assert stop.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()[-1]
         assert err.startswith("focus-drake validate: error: argument --methods: ") and words in err, err
+
+
+def test_validate_config_and_small_together_is_one_line(tmp_path, capsys):
+    """``--config X --small`` ran X's sizes and ignored --small without a word (a review)."""
+    from focus_drake.cli import main
+
+    (tmp_path / "config.json").write_text("{}")
+    assert main(["validate", "--config", str(tmp_path / "config.json"), "--small"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "give --config or --small, not both" in err, err
