@@ -25,6 +25,7 @@ The three kinds of check:
 * :func:`check_choice`: a name that must be one of a fixed set (a backend, a convention), for
   settings of the Python API as well as YAML fields:
   ``inference_backend: 'fast' is not one of numba, numpy``.
+* :func:`check_names`: a list of names from a fixed set (methods), each known and listed once.
 * :func:`check_field_rules`: a table ``{dotted.field: rule}`` over a loaded config (every
   numeric field of a scenario schema has its rule there; see the domains' ``FIELD_RULES``).
 
@@ -161,6 +162,29 @@ def check_choice(field: str, value, choices, source: str = "", error=ValueError)
                and value == choice for choice in choices):  # no array == str comparisons
         message = f"{field}: {value!r} is not one of {', '.join(map(str, choices))}"
         raise error(f"{source}: {message}" if source else message)
+
+
+def check_names(field: str, names, choices, required: str | None = None, why: str = "",
+                error=ValueError) -> tuple:
+    """``names`` (a list of methods) as a tuple, each one of ``choices``, none listed twice,
+    ``required`` among them; else one line ``<field>: unknown foucs; known: focus, all_data``,
+    ``<field>: focus listed twice``, ``<field>: <why>: include focus`` or ``<field>: none given``
+    (no ``<field>: `` with an empty ``field``: argparse names a flag itself). ``error`` as for
+    :func:`check_choice`."""
+    names = tuple(names)
+    unknown = [n for n in names if n not in choices]
+    twice = sorted({n for n in names if names.count(n) > 1}, key=names.index)
+    if not names:
+        message = f"none given; known: {', '.join(map(str, choices))}"
+    elif unknown:
+        message = f"unknown {', '.join(map(str, unknown))}; known: {', '.join(map(str, choices))}"
+    elif twice:
+        message = f"{', '.join(map(str, twice))} listed twice"
+    elif required is not None and required not in names:
+        message = f"{why}: include {required}" if why else f"include {required}"
+    else:
+        return names
+    raise error(f"{field}: {message}" if field else message)
 
 
 def check_field_rules(config, rules: dict, source: str, error=ScenarioError) -> None:

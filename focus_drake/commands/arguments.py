@@ -58,7 +58,9 @@ from focus_drake.checks.inputs import (
 RUN_FOLDERS = (".", "data", "episodes", "plans", "models", "iterations")
 
 
-def check_int_list(name: str, value) -> None:
+def check_int_list(name: str, value, once: bool = False) -> None:
+    """A flag's list of numbers ("0,4,9", "0-3"): each >= 0, a seed <= SEED_RULE's bound, and
+    with ``once`` none listed twice (a sweep's seeds: each is a run folder)."""
     if value is None or str(value).strip() in ("", "all"):
         return
     from focus_drake.runs.sweep import TooManyNumbers, parse_seeds
@@ -73,6 +75,9 @@ def check_int_list(name: str, value) -> None:
         raise InputError(f"{name}: must be >= 0, got {value!r}")
     if name == "--seeds" and max(items, default=0) > SEED_RULE[2]:  # each is a run's seed
         raise InputError(f"{name}: each must be <= {SEED_RULE[2]} (a run's seed), got {max(items)}")
+    twice = sorted({i for i in items if items.count(i) > 1})
+    if once and twice:
+        raise InputError(f"{name}: {', '.join(map(str, twice))} listed twice, got {value!r}")
 
 
 # --- per verb --------------------------------------------------------------------------------
@@ -296,16 +301,15 @@ def _online(args):
 
 def _sweep(args):
     from focus_drake.data import check_folder_kind
+    from focus_drake.checks.fields import check_names
     from focus_drake.runs.online.config import METHODS
+    from focus_drake.runs.sweep import parse_names
 
     check_output_folder("--root", args.root)
     check_folder_kind(args.root, "sweep root", "--root")  # its runs go in sub-folders, not into a run or dataset
-    methods = [m for m in str(args.methods).split(",") if m]
-    unknown = [m for m in methods if m not in METHODS]
-    if not methods or unknown:
-        raise InputError(f"--methods: unknown method(s) {unknown or methods} (known: "
-                         f"{', '.join(METHODS)})")
-    check_int_list("--seeds", args.seeds)
+    # a method or seed listed twice would be two runs writing one folder
+    check_names("--methods", parse_names(args.methods), METHODS, error=InputError)
+    check_int_list("--seeds", args.seeds, once=True)
     check_int_list("--eval-iterations", getattr(args, "eval_iterations", None))
     # (The pre-trained model loaded by the check is not handed on: each run of the sweep is a
     # process of its own, which loads it: focus_drake.runs.sweep.run_one.)

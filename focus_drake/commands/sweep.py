@@ -42,7 +42,7 @@ def add_arguments(p):
 def run(args) -> int:
     from focus_drake.commands.online import config_from_args
     from focus_drake.runs.online.config import RunError
-    from focus_drake.runs.sweep import parse_iterations, parse_seeds, sweep, write_results
+    from focus_drake.runs.sweep import parse_iterations, parse_names, parse_seeds, sweep, write_results
 
     if args.address is not None and args.executor != "ray":
         print("focus-drake sweep: --address needs --executor ray", file=sys.stderr)
@@ -55,7 +55,7 @@ def run(args) -> int:
             from focus_drake.runs.online.config import default_pretrained_for
 
             base = replace(base, pretrained=default_pretrained_for(base.scenario))
-        rows = sweep(args.root, base, args.methods.split(","), parse_seeds(args.seeds), args.workers,
+        rows = sweep(args.root, base, parse_names(args.methods), parse_seeds(args.seeds), args.workers,
                      args.executor, args.eval_episodes, args.eval_plan_time_limit,
                      progress=not args.no_progress, eval_iterations=parse_iterations(args.eval_iterations),
                      address=args.address, num_cpus=args.num_cpus, max_retries=args.max_retries)

@@ -113,21 +113,16 @@ def add_arguments(p):
 
 
 def _methods(text: str) -> tuple:
-    """``--methods``: known names, focus among them (argparse names the flag)."""
+    """``--methods``: the config's rule (:func:`~focus_drake.checks.fields.check_names`), in
+    argparse's line naming the flag."""
     import argparse
 
+    from focus_drake.checks.fields import check_names
     from focus_drake.learning.defaults import METHODS
+    from focus_drake.runs.sweep import parse_names
+    from focus_drake.runs.validation.config import METHODS_WHY
 
-    names = tuple(m.strip() for m in text.split(",") if m.strip())
-    unknown = [m for m in names if m not in METHODS]
-    if unknown:
-        raise argparse.ArgumentTypeError(f"unknown {', '.join(unknown)}; known: {', '.join(METHODS)}")
-    if "focus" not in names:
-        raise argparse.ArgumentTypeError("the validation compares focus with baselines: include focus")
-    twice = sorted({m for m in names if names.count(m) > 1})
-    if twice:
-        raise argparse.ArgumentTypeError(f"{', '.join(twice)} listed twice")
-    return names
+    return check_names("", parse_names(text), METHODS, required="focus", why=METHODS_WHY, error=argparse.ArgumentTypeError)
 
 
 def build_config(args):

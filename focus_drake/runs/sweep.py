@@ -34,6 +34,11 @@ class TooManyNumbers(ValueError):
     """A list like "0-4294967295" (it would be built in memory before anything else)."""
 
 
+def parse_names(text: str) -> list[str]:
+    """"focus, all_data" -> ["focus", "all_data"] (a flag's comma-separated names; empty parts dropped)."""
+    return [part.strip() for part in str(text).split(",") if part.strip()]
+
+
 def parse_seeds(text: str, what: str = "seeds") -> list[int]:
     """"0-9" -> 0..9, "0,3,5" -> [0, 3, 5], "2-4,7" -> [2, 3, 4, 7] (at most MAX_LISTED)."""
     seeds = []

@@ -8,7 +8,7 @@
   ``focus-drake view --run DIR --episode N``), the same shape as the rope's
   (:func:`focus_drake.rope.replay.replay_style`; both on :mod:`focus_drake.replay_style`):
   each plan's RRT tree over the container positions
-  of its nodes (edges coloured by the MDE's error against d_max, grey without an MDE), the
+  of its nodes (edges coloured by the MDE's error against d_max, dark teal without an MDE), the
   planned container after each action (a green stick, a 6 mm tube, from the inner-floor centre along the
   planned tilt, the model's prediction) over the executed one, and the goal: a purple frame
   along the target container's inner walls at the level the goal's minimum target fraction

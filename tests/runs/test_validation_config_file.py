@@ -17,8 +17,9 @@ CASES = [
     ({"finetune_epochs": 0}, "finetune_epochs: must be >= 1, got 0"),
     ({"lr": "fast"}, "lr: expected float, got str 'fast'"),
     ({"seeds": [0, -1]}, "seeds[1]: must be in [0, 4294967295], got -1"),
+    ({"finetune_training": "magic"}, "finetune_training: unknown 'magic'; known: one_step, trajectory"),
     ({"methods": ["focus", "magic"]},
-     "methods: unknown methods ['magic']; known: ['focus', 'all_data', 'low_initial_error']"),
+     "methods: unknown magic; known: focus, all_data, low_initial_error"),
 ]
 
 

@@ -299,3 +299,44 @@ def test_validate_config_and_small_together_is_one_line(tmp_path, capsys):
     assert main(["validate", "--config", str(tmp_path / "config.json"), "--small"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "give --config or --small, not both" in err, err
+
+
+def test_unused_settings_match_what_prepare_datasets_does_in_every_combination(tmp_path, monkeypatch):
+    """For each of the 16 combinations of the three folders and the model given or not, the
+    settings reported unused are exactly those prepare_datasets did not use: a dataset's
+    trajectory count where it was not collected, actions_per_trajectory where nothing was, the
+    pre-training settings and a source folder given where the model is given."""
+    import itertools
+
+    from focus_drake.runs.validation import data as data_module
+    from focus_drake.runs.validation.config import ValidationConfig, unused_settings
+
+    calls = []
+    monkeypatch.setattr(data_module, "_collect", lambda scenario, n, out_dir, seed, actions, progress:
+                        calls.append((out_dir.name, scenario, n, seed, actions)) or str(out_dir))
+    count_field = {"source": "source_trajectories", "target_train": "target_train_trajectories",
+                   "target_validation": "target_validation_trajectories"}
+    for source, train, val, model in itertools.product((None, "S"), (None, "T"), (None, "V"), (None, "source_rope")):
+        calls.clear()
+        config = ValidationConfig(source_data=source, target_train_data=train, target_validation_data=val,
+                                  pretrained_model=model, source_trajectories=7, target_train_trajectories=5,
+                                  target_validation_trajectories=3, collect_seeds=(10, 11, 12),
+                                  actions_per_trajectory=9)
+        folders = data_module.prepare_datasets(config, tmp_path, progress=False)
+        collected = {name for name, *_ in calls}
+        assert sorted(calls) == sorted(
+            (key, config.source_scenario if key == "source" else config.target_scenario,
+             getattr(config, count_field[key]), 10 + i, 9)
+            for i, key in enumerate(count_field) if key in collected)
+        expected = []
+        if model:
+            assert folders["source"] is None and "source" not in collected
+            expected += ["hidden", "pretrain_epochs", "pretrain_batch_size", "pretrain_validation_fraction",
+                         "source_scenario"] + (["source_data"] if source else [])
+        for key, given in zip(count_field, (source, train, val)):
+            if key not in collected:
+                expected.append(count_field[key])
+                assert folders[key] == (None if key == "source" and model else given)
+        if not collected:
+            expected.append("actions_per_trajectory")
+        assert unused_settings(config) == expected, (source, train, val, model)

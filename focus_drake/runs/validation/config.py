@@ -5,13 +5,14 @@ import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from focus_drake.checks.fields import load_json
+from focus_drake.checks.fields import check_names, load_json
 from focus_drake.errors import InputError
 from focus_drake.learning.defaults import METHODS
 from focus_drake.yaml_config import KeepsTuples
 
 BASELINES = ("all_data", "low_initial_error")
 FINETUNE_TRAININGS = ("one_step", "trajectory")
+METHODS_WHY = "the validation compares focus with baselines"  # why methods must include focus
 
 
 @dataclass
@@ -60,18 +61,11 @@ class ValidationConfig(KeepsTuples):
     small: bool = False
 
     def __post_init__(self):
-        unknown = [m for m in self.methods if m not in METHODS]
-        if unknown:
-            raise InputError(f"unknown methods {unknown}; known: {list(METHODS)}")
-        twice = sorted({m for m in self.methods if list(self.methods).count(m) > 1})
-        if twice:
-            raise InputError(f"methods listed twice: {twice}")
-        if "focus" not in self.methods:
-            raise InputError("the validation compares 'focus' with baselines: include it in methods")
+        self.methods = check_names("methods", self.methods, METHODS, required="focus", why=METHODS_WHY,
+                                   error=InputError)
         if self.finetune_training not in FINETUNE_TRAININGS:
             raise InputError(f"finetune_training: unknown '{self.finetune_training}'; known: "
                              f"{', '.join(FINETUNE_TRAININGS)}")
-        self.methods = tuple(self.methods)
         self.seeds = tuple(int(s) for s in self.seeds)
         self.collect_seeds = tuple(int(s) for s in self.collect_seeds)
         if self.hidden is not None:
@@ -102,33 +96,51 @@ class ValidationConfig(KeepsTuples):
         check_fields(d, cls, str(path))
         try:
             return cls.from_dict(d)
-        except InputError as exc:  # the methods rules of __post_init__
-            raise InputError(f"{path}: methods: {exc}") from None
+        except InputError as exc:  # the rules of __post_init__, which name their field
+            raise InputError(f"{path}: {exc}") from None
+
+
+TRAJECTORIES_FIELD = {"source": "source_trajectories", "target_train": "target_train_trajectories",
+                      "target_validation": "target_validation_trajectories"}
+PRETRAIN_FIELDS = ("hidden", "pretrain_epochs", "pretrain_batch_size", "pretrain_validation_fraction",
+                   "source_scenario")  # unused with a pre-trained model given
+
+
+def dataset_plan(config: ValidationConfig) -> dict:
+    """Where each of a run's three datasets comes from, the one place that decides it
+    (:func:`~focus_drake.runs.validation.data.prepare_datasets` follows it,
+    :func:`unused_settings` reads it): {"source" | "target_train" | "target_validation":
+    None (not needed: the pre-trained model is given, and a source folder given is not read),
+    ("given", folder) or ("collect", scenario, trajectories, seed)}. ``collect_seeds`` [0] is
+    the source's, [1] the training data's, [2] the validation data's."""
+    plan = {}
+    for which, (key, given, scenario) in enumerate((
+            ("source", config.source_data, config.source_scenario),
+            ("target_train", config.target_train_data, config.target_scenario),
+            ("target_validation", config.target_validation_data, config.target_scenario))):
+        if key == "source" and config.pretrained_model is not None:
+            plan[key] = None
+        elif given is not None:
+            plan[key] = ("given", str(given))
+        else:
+            plan[key] = ("collect", scenario, getattr(config, TRAJECTORIES_FIELD[key]), config.collect_seeds[which])
+    return plan
 
 
 def unused_settings(config: ValidationConfig) -> list[str]:
     """The fields of ``config`` a run with it does not use, because a data folder or the
-    pre-trained model is given (config.json keeps every field, so that ``--config`` reruns it;
-    results.json's ``datasets_used`` says what the run used instead). The target scenario is
-    used either way (the scene the target data were collected in: the given folders'), the source
-    scenario unless the model is given. ``collect_seeds`` is used in part: [0] pre-trains and
-    splits the source data, [1] collects the training data, [2] collects the validation data and
-    draws its subset under ``validation_transitions``."""
+    pre-trained model is given (from :func:`dataset_plan`; config.json keeps every field, so
+    that ``--config`` reruns it; results.json's ``datasets_used`` says what the run used
+    instead). The target scenario is used either way (the scene the target data were collected
+    in: the given folders'), the source scenario unless the model is given. ``collect_seeds`` is
+    used in part ([0] also pre-trains and splits the source data, [2] also draws the validation
+    subset under ``validation_transitions``) and is never listed."""
+    plan = dataset_plan(config)
     unused = []
-    if config.pretrained_model is not None:
-        unused += ["hidden", "pretrain_epochs", "pretrain_batch_size", "pretrain_validation_fraction",
-                   "source_scenario"]
-        if config.source_data is not None:
-            unused += ["source_data"]  # the model is given: the source data are not read
-    if config.source_data is not None or config.pretrained_model is not None:
-        unused += ["source_trajectories"]
-    if config.target_train_data is not None:
-        unused += ["target_train_trajectories"]
-    if config.target_validation_data is not None:
-        unused += ["target_validation_trajectories"]
-    collects = (config.target_train_data is None or config.target_validation_data is None
-                or (config.source_data is None and config.pretrained_model is None))
-    if not collects:
+    if plan["source"] is None:  # the model is given: no pre-training, and no source data read
+        unused += list(PRETRAIN_FIELDS) + (["source_data"] if config.source_data is not None else [])
+    unused += [TRAJECTORIES_FIELD[key] for key, how in plan.items() if how is None or how[0] == "given"]
+    if not any(how is not None and how[0] == "collect" for how in plan.values()):
         unused += ["actions_per_trajectory"]
     return unused
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from focus_drake.errors import DataError
-from focus_drake.runs.validation.config import ValidationConfig
+from focus_drake.runs.validation.config import ValidationConfig, dataset_plan
 
 
 def _collect(scenario, n, out_dir, seed, actions, progress) -> str:
@@ -18,24 +18,16 @@ def _collect(scenario, n, out_dir, seed, actions, progress) -> str:
 
 
 def prepare_datasets(config: ValidationConfig, run_dir: Path, progress: bool = True) -> dict:
-    """The three dataset folders, collecting those not given into ``run_dir/data``."""
+    """The three dataset folders (None: not needed), as :func:`dataset_plan` says, collecting
+    those not given into ``run_dir/data``."""
     data = run_dir / "data"
     folders = {}
-    plan = [
-        ("source", config.source_data, config.source_scenario, config.source_trajectories, 0),
-        ("target_train", config.target_train_data, config.target_scenario, config.target_train_trajectories, 1),
-        ("target_validation", config.target_validation_data, config.target_scenario,
-         config.target_validation_trajectories, 2),
-    ]
-    for key, given, scenario, n, which in plan:
-        if key == "source" and config.pretrained_model is not None:
-            folders[key] = None  # not needed (a folder given is not read): the model is given
-            continue
-        if given is not None:
-            folders[key] = str(given)
+    for key, how in dataset_plan(config).items():
+        if how is None or how[0] == "given":
+            folders[key] = None if how is None else how[1]
         else:
-            folders[key] = _collect(scenario, n, data / key, config.collect_seeds[which],
-                                    config.actions_per_trajectory, progress)
+            _, scenario, n, seed = how
+            folders[key] = _collect(scenario, n, data / key, seed, config.actions_per_trajectory, progress)
     if folders["target_train"] and folders["target_validation"] and \
             Path(folders["target_train"]).resolve() == Path(folders["target_validation"]).resolve():
         raise DataError("the target validation data must come from trajectories not used for "

@@ -19,12 +19,25 @@ def untested_baselines(compared, diverged) -> dict:
             for b in METHODS if b != "focus" and b not in compared}
 
 
+def rule_failures(summary: dict, tests: dict) -> dict:
+    """Where the claim's rule (:data:`CLAIM`) fails, per baseline compared (``tests``):
+    {baseline: (phrase, against)}, ``against`` True where FOCUS's mean error is above the
+    baseline's at the rule's p < 1e-4. A baseline passing the rule is absent."""
+    failures = {}
+    for b, t in tests.items():
+        p = t["p_two_sided"]
+        if not summary["focus"]["mean_error"] < summary[b]["mean_error"]:
+            failures[b] = (f"FOCUS's mean error is not below {b}'s, p = {_fmt_p(p)}", bool(p < 1e-4))
+        elif not p < 1e-4:
+            failures[b] = (f"against {b} p = {_fmt_p(p)}, not < 1e-4", False)
+    return failures
+
+
 def claim_verdict(summary: dict, tests: dict, diverged: dict):
-    """The claim over the baselines compared (``tests``): False if it fails against any of them;
-    otherwise True only if every baseline of the paper was compared, else None (held where
-    tested, but not tested as stated)."""
-    if not all(summary["focus"]["mean_error"] < summary[b]["mean_error"] and tests[b]["p_two_sided"] < 1e-4
-               for b in tests):
+    """The claim over the baselines compared (``tests``): False if it fails against any of them
+    (:func:`rule_failures`); otherwise True only if every baseline of the paper was compared,
+    else None (held where tested, but not tested as stated)."""
+    if rule_failures(summary, tests):
         return False
     return None if untested_baselines(summary, diverged) else True
 
@@ -35,22 +48,6 @@ def recorded_verdict(results: dict):
     return claim_verdict(results["methods"], results["focus_vs"], results.get("diverged", {}))
 
 
-def failed_rule(results: dict) -> tuple[list[str], bool]:
-    """(where the claim's rule (:data:`CLAIM`) failed, one phrase per baseline compared; whether
-    it failed the other way: FOCUS's mean error above a baseline's at the claim's p < 1e-4)."""
-    methods, out, against = results.get("methods", {}), [], False
-    for b, t in results.get("focus_vs", {}).items():
-        if b not in methods or "focus" not in methods:
-            continue
-        p = t["p_two_sided"]
-        if not methods["focus"]["mean_error"] < methods[b]["mean_error"]:
-            out.append(f"FOCUS's mean error is not below {b}'s, p = {_fmt_p(p)}")
-            against |= bool(p < 1e-4)
-        elif not p < 1e-4:
-            out.append(f"against {b} p = {_fmt_p(p)}, not < 1e-4")
-    return out, against
-
-
 def claim_words(results: dict) -> str:
     """HOLDS; DOES NOT HOLD where FOCUS's mean error is above a baseline's at p < 1e-4; else NOT
     CONFIRMED (a small run misses p < 1e-4 with FOCUS ahead: not confirmed is not refuted), each
@@ -59,8 +56,12 @@ def claim_words(results: dict) -> str:
     if holds is not None:
         if holds:
             return "HOLDS"
-        why, against = failed_rule(results)
-        return ("DOES NOT HOLD" if against else "NOT CONFIRMED") + (f" ({'; '.join(why)})" if why else "")
+        methods = results.get("methods", {})  # (an early results.json may lack a baseline's mean)
+        judged = {b: t for b, t in results.get("focus_vs", {}).items() if b in methods and "focus" in methods}
+        failures = rule_failures(methods, judged).values()
+        against = any(a for _, a in failures)
+        why = "; ".join(phrase for phrase, _ in failures)
+        return ("DOES NOT HOLD" if against else "NOT CONFIRMED") + (f" ({why})" if why else "")
     untested = untested_baselines(results["methods"], results.get("diverged", {}))
     tested = ", ".join(results["focus_vs"]) or "no baseline"
     return (f"NOT TESTED as stated: holds against {tested}; not compared with "
