@@ -82,7 +82,7 @@ def main() -> int:
     subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
 
     from focus_drake.runs.online.config import OnlineConfig
-    from focus_drake.runs.sweep import parse_seeds, sweep
+    from focus_drake.runs.sweep import parse_names, parse_seeds, sweep
 
     load = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="sweep_speed_"))
@@ -95,7 +95,7 @@ def main() -> int:
                             attempts_per_episode=2, max_actions_per_plan=4, planner_time_limit_s=3600.0,
                             episode_time_limit_s=36000.0, planner_max_extensions=40, planner_num_candidates=16,
                             planner_smoothing_tries=3, dynamics_epochs=1, mde_epochs_initial=2, mde_epochs=1)
-        methods, seeds = args.methods.split(","), parse_seeds(args.seeds)
+        methods, seeds = parse_names(args.methods), parse_seeds(args.seeds)
         jobs = len(methods) * len(seeds)
         rate, results = {}, {}
         for executor in ("local", "ray"):

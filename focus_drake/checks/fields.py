@@ -51,6 +51,7 @@ import json
 import math
 import types
 import typing
+from collections import Counter
 
 import yaml
 
@@ -164,6 +165,12 @@ def check_choice(field: str, value, choices, source: str = "", error=ValueError)
         raise error(f"{source}: {message}" if source else message)
 
 
+def listed_twice(items) -> list:
+    """The items of ``items`` listed more than once, each once, in the order first listed."""
+    counts = Counter(items)
+    return [item for item in counts if counts[item] > 1]
+
+
 def check_names(field: str, names, choices, required: str | None = None, why: str = "",
                 error=ValueError) -> tuple:
     """``names`` (a list of methods) as a tuple, each one of ``choices``, none listed twice,
@@ -173,7 +180,7 @@ def check_names(field: str, names, choices, required: str | None = None, why: st
     :func:`check_choice`."""
     names = tuple(names)
     unknown = [n for n in names if n not in choices]
-    twice = sorted({n for n in names if names.count(n) > 1}, key=names.index)
+    twice = listed_twice(names)
     if not names:
         message = f"none given; known: {', '.join(map(str, choices))}"
     elif unknown:

@@ -75,9 +75,12 @@ def check_int_list(name: str, value, once: bool = False) -> None:
         raise InputError(f"{name}: must be >= 0, got {value!r}")
     if name == "--seeds" and max(items, default=0) > SEED_RULE[2]:  # each is a run's seed
         raise InputError(f"{name}: each must be <= {SEED_RULE[2]} (a run's seed), got {max(items)}")
-    twice = sorted({i for i in items if items.count(i) > 1})
-    if once and twice:
-        raise InputError(f"{name}: {', '.join(map(str, twice))} listed twice, got {value!r}")
+    if once:
+        from focus_drake.checks.fields import listed_twice
+
+        twice = listed_twice(items)
+        if twice:
+            raise InputError(f"{name}: {', '.join(map(str, twice))} listed twice, got {value!r}")
 
 
 # --- per verb --------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from focus_drake.checks.fields import load_json
+from focus_drake.checks.fields import listed_twice, load_json
 from focus_drake.errors import UserError
 
 MARKER = ".focus_drake_sweep_marker"
@@ -131,7 +131,11 @@ def finished_rows(run_dir, config_dict: dict, eval_episodes: int, eval_iteration
 
 
 def sweep_jobs(root, base, methods, seeds, eval_episodes=10, plan_time_limit_s=None, eval_iterations=None):
-    """The (run_dir, config, ...) arguments of every run, seed-major."""
+    """The (run_dir, config, ...) arguments of every run, seed-major. A method or seed listed
+    twice is refused (ValueError): its two runs would write one folder."""
+    for what, items in (("methods", methods), ("seeds", seeds)):
+        if listed_twice(items):
+            raise ValueError(f"{what}: {', '.join(map(str, listed_twice(items)))} listed twice")
     jobs = []
     for seed in seeds:
         for method in methods:

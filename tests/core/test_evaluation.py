@@ -115,6 +115,11 @@ def test_parse_iterations_and_seed_major_jobs(tmp_path):
     assert jobs[1][0] == str(tmp_path / "all_data_seed0") and jobs[0][4] == [0, 3]
     with pytest.raises(ValueError, match="method"):
         sweep_jobs(tmp_path, base, ["focsu"], [0])
+    # two runs would write one folder: a method or a seed listed twice is refused (the API too)
+    with pytest.raises(ValueError, match="^methods: focus listed twice$"):
+        sweep_jobs(tmp_path, base, ["focus", "all_data", "focus"], [0])
+    with pytest.raises(ValueError, match="^seeds: 1 listed twice$"):
+        sweep_jobs(tmp_path, base, ["focus"], [0, 1, 2, 1])
 
 
 def test_parse_seeds():

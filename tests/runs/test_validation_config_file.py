@@ -18,6 +18,8 @@ CASES = [
     ({"lr": "fast"}, "lr: expected float, got str 'fast'"),
     ({"seeds": [0, -1]}, "seeds[1]: must be in [0, 4294967295], got -1"),
     ({"finetune_training": "magic"}, "finetune_training: unknown 'magic'; known: one_step, trajectory"),
+    ({"pretrained_model": " "},
+     "pretrained_model: empty; give a folder or a model, or null to collect or pre-train"),
     ({"methods": ["focus", "magic"]},
      "methods: unknown magic; known: focus, all_data, low_initial_error"),
 ]

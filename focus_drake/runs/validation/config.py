@@ -61,6 +61,9 @@ class ValidationConfig(KeepsTuples):
     small: bool = False
 
     def __post_init__(self):
+        for name in ("source_data", "target_train_data", "target_validation_data", "pretrained_model"):
+            if getattr(self, name) is not None and not str(getattr(self, name)).strip():
+                raise InputError(f"{name}: empty; give a folder or a model, or null to collect or pre-train")
         self.methods = check_names("methods", self.methods, METHODS, required="focus", why=METHODS_WHY,
                                    error=InputError)
         if self.finetune_training not in FINETUNE_TRAININGS:

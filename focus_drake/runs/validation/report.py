@@ -22,9 +22,12 @@ def untested_baselines(compared, diverged) -> dict:
 def rule_failures(summary: dict, tests: dict) -> dict:
     """Where the claim's rule (:data:`CLAIM`) fails, per baseline compared (``tests``):
     {baseline: (phrase, against)}, ``against`` True where FOCUS's mean error is above the
-    baseline's at the rule's p < 1e-4. A baseline passing the rule is absent."""
+    baseline's at the rule's p < 1e-4. A baseline passing the rule is absent, and so is one
+    without a mean error in ``summary`` (an early results.json may lack one)."""
     failures = {}
     for b, t in tests.items():
+        if b not in summary or "focus" not in summary:
+            continue
         p = t["p_two_sided"]
         if not summary["focus"]["mean_error"] < summary[b]["mean_error"]:
             failures[b] = (f"FOCUS's mean error is not below {b}'s, p = {_fmt_p(p)}", bool(p < 1e-4))
@@ -56,9 +59,7 @@ def claim_words(results: dict) -> str:
     if holds is not None:
         if holds:
             return "HOLDS"
-        methods = results.get("methods", {})  # (an early results.json may lack a baseline's mean)
-        judged = {b: t for b, t in results.get("focus_vs", {}).items() if b in methods and "focus" in methods}
-        failures = rule_failures(methods, judged).values()
+        failures = rule_failures(results.get("methods", {}), results.get("focus_vs", {})).values()
         against = any(a for _, a in failures)
         why = "; ".join(phrase for phrase, _ in failures)
         return ("DOES NOT HOLD" if against else "NOT CONFIRMED") + (f" ({why})" if why else "")

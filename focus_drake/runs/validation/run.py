@@ -73,7 +73,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
 
     # -- the pre-trained model
     t0 = time.time()
-    if config.pretrained_model:
+    if config.pretrained_model is not None:  # as dataset_plan
         if pretrained is None:
             model = load_dynamics(config.pretrained_model, domain_name)
         elif pretrained.domain.name != domain_name:  # load_dynamics's refusal, in its words
@@ -113,7 +113,7 @@ def run_validation(config: ValidationConfig, run_dir, progress: bool = True, log
         src = load_folders([folders["source"]])
         _, src_val = split_by_trajectory(src, config.pretrain_validation_fraction,
                                          seed=config.collect_seeds[0])
-        if src_val is not None and not config.pretrained_model:
+        if src_val is not None and config.pretrained_model is None:
             e_src, _ = one_step_errors(model, src_val)
             source_reference = {
                 "source_validation_transitions": int(len(src_val)),
