@@ -184,6 +184,11 @@ ONLINE = ["online", "--scenario", "source_rope", "--no-progress"]
 
 ROPE_TASK = "tasks: [{name: t, left_start: [0, 0.25, 1.0], right_start: [0, -0.25, 1.0], goal: [0, 0, 0.7]}]\n"
 
+def sweep_shipped(w):
+    """A sweep of the shipped source_rope model into the world's folder, before its bad flag."""
+    return ["sweep", "--root", w / "s", "--scenario", "source_rope", "--pretrained", "source_rope"]
+
+
 # (id, setup(w) -> argv, words that the one stderr line must contain)
 CASES = [
     # --- collect: numbers ----------------------------------------------------------------
@@ -413,18 +418,12 @@ CASES = [
                                                 "--eval-iterations", "2,5-7"],
      ["--eval-iterations", "5-7", "3 iterations"]),
     # sweep: a method or a seed listed twice would be two runs writing one folder
-    ("sweep-method-twice", lambda w: ["sweep", "--root", w / "s", "--scenario", "source_rope",
-                                      "--pretrained", "source_rope", "--methods", "focus, all_data,focus"],
-     ["--methods: focus listed twice"]),
-    ("sweep-method-unknown", lambda w: ["sweep", "--root", w / "s", "--scenario", "source_rope",
-                                        "--pretrained", "source_rope", "--methods", "focus,alldata"],
-     ["--methods: unknown alldata; known: focus, all_data, all_data_no_mde"]),
-    ("sweep-methods-empty", lambda w: ["sweep", "--root", w / "s", "--scenario", "source_rope",
-                                       "--pretrained", "source_rope", "--methods", ","],
-     ["--methods: none given; known: focus"]),
-    ("sweep-seed-twice", lambda w: ["sweep", "--root", w / "s", "--scenario", "source_rope",
-                                    "--pretrained", "source_rope", "--seeds", "0-2,1"],
-     ["--seeds: 1 listed twice, got '0-2,1'"]),
+    *((f"sweep-{name}", lambda w, flags=flags: [*sweep_shipped(w), *flags], words) for name, flags, words in (
+        ("method-twice", ("--methods", "focus, all_data,focus"), ["--methods: focus listed twice"]),
+        ("method-unknown", ("--methods", "focus,alldata"),
+         ["--methods: unknown alldata; known: focus, all_data, all_data_no_mde"]),
+        ("methods-empty", ("--methods", ","), ["--methods: none given; known: focus"]),
+        ("seed-twice", ("--seeds", "0-2,1"), ["--seeds: 1 listed twice, got '0-2,1'"]))),
     # view: a missing episode is refused before Meshcat starts (test_no_server_before_refusal)
     ("view-episode-missing", lambda w: ["view", "--run", w / "run", "--episode", "99"],
      ["--episode 99", "no online episode 99", "none recorded yet"]),
