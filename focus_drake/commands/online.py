@@ -101,10 +101,11 @@ def _flag_type(annotation):
     return args[0] if args else annotation
 
 
-def add_config_arguments(p):
+def add_config_arguments(p, leave_out=()):
     """One flag per OnlineConfig field (--episodes-per-iteration, --planner-time-limit-s, ...),
     typed by the field's annotation; its help shows the default of every domain (rope, water:
-    :mod:`focus_drake.commands.help_defaults`)."""
+    :mod:`focus_drake.commands.help_defaults`). ``leave_out``: fields the command sets itself
+    (a sweep's method and seed come from --methods and --seeds), which get no flag."""
     from focus_drake.commands.help_defaults import default_text, online_defaults
     from focus_drake.runs.online.config import OnlineConfig
 
@@ -112,6 +113,8 @@ def add_config_arguments(p):
     hints = typing.get_type_hints(OnlineConfig)
     p.epilog = CONFIG_EPILOG
     for f in fields(OnlineConfig):
+        if f.name in leave_out:
+            continue
         flag = "--" + f.name.replace("_", "-")
         kind = _flag_type(hints[f.name])
         text = FIELD_HELP[f.name]

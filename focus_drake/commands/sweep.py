@@ -36,7 +36,7 @@ def add_arguments(p):
                    help="evaluate only these iterations, e.g. 0,4,9 (default: every fine-tuned one)")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bars (default: a bar over the runs)")
-    add_config_arguments(p)
+    add_config_arguments(p, leave_out=("method", "seed"))  # each run's: --methods x --seeds
 
 
 def run(args) -> int:

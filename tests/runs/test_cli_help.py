@@ -221,3 +221,15 @@ def test_the_scenario_help_survives_a_broken_shipped_file(tmp_path, monkeypatch)
     assert paths.shipped_scenarios_text() == "block, broken, good"  # every file, so help still prints
     (tmp_path / "broken.yaml").unlink()
     assert paths.shipped_scenarios_text() == "good"
+
+
+def test_sweep_has_no_single_method_or_seed_flag():
+    """A sweep's runs take their method and seed from --methods and --seeds; online's --method
+    and --seed would be set and then overwritten for every run (a new-user trial), so the sweep
+    has none, and `--method` / `--seed` are argparse's abbreviations of --methods / --seeds."""
+    parser = verb_parser("sweep")
+    flags = {s for action in parser._actions for s in action.option_strings}
+    assert {"--methods", "--seeds"} <= flags and not {"--method", "--seed"} & flags
+    assert "--method" in {s for action in verb_parser("online")._actions for s in action.option_strings}
+    args = parser.parse_args(["--root", "r", "--method", "all_data", "--seed", "3"])
+    assert (args.methods, args.seeds) == ("all_data", "3")
