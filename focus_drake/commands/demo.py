@@ -291,6 +291,15 @@ def demo_model(args, out: Path) -> Path:
     return out / "source_model.pt"
 
 
+def shown_path(path: Path) -> str:
+    """``path`` as the demo prints it: relative to the working folder when it is inside it (the
+    shipped model in models/, like the demo's own outputs), else as it is."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def run(args) -> int:
     from focus_drake.data import atomic_write_json, check_folder_kind
     from focus_drake.locks import FolderLock
@@ -413,7 +422,9 @@ def run_stages(args) -> int:
                 "--model", model, scenario_domain_object(load_any_scenario(args.scenario)),
                 what=default_model_label(args.model, domain))
         card = model.with_suffix(".md")
-        print(f"  {model} ({describe(resolve_thresholds(source, source.domain, checkpoint=str(model)), source.domain.error_unit)})")
+        # the path once; the thresholds' source names the file (a new-user trial read the path 3 times)
+        thresholds = resolve_thresholds(source, source.domain, checkpoint=model.name)
+        print(f"  {shown_path(model)} ({describe(thresholds, source.domain.error_unit)})")
         outputs["pre-trained model (shipped)"] = model
         if card.exists():
             outputs["its data card"] = card
@@ -451,7 +462,7 @@ def run_stages(args) -> int:
           f"{metrics['final_goal_distance']:.3f}{unit_suffix(env.domain.goal_distance_unit)}")
     print(f"demo finished in {time.time() - t0:.0f} s; outputs:")
     for name, path in outputs.items():
-        print(f"  {name}: {path}")
+        print(f"  {name}: {shown_path(path) if isinstance(path, Path) else path}")
     return 0
 
 
