@@ -293,10 +293,11 @@ def demo_model(args, out: Path) -> Path:
 
 def shown_path(path: Path) -> str:
     """``path`` as the demo prints it: relative to the working folder when it is inside it (the
-    shipped model in models/, like the demo's own outputs), else as it is."""
+    shipped model in models/, like the demo's own outputs), else as it is. Links are not
+    followed (``--out lnk`` prints lnk/...), and a working folder that is gone prints it as is."""
     try:
-        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
-    except ValueError:
+        return str(Path(os.path.abspath(path)).relative_to(os.getcwd()))
+    except (ValueError, OSError):
         return str(path)
 
 

@@ -165,3 +165,23 @@ def test_fresh_refuses_a_sub_folder_of_another_kind(tmp_path, capsys, stages):
     rc, lines = run_cli(["demo", "--fresh", "--out", out], capsys)
     assert_refused(rc, lines, ["--fresh", str(out / "source_data"), "is not the demo's dataset"])
     assert tree_hash(out) == before and not stages
+
+
+def test_the_demo_shows_paths_relative_to_the_working_folder(tmp_path, monkeypatch):
+    """demo.shown_path: inside the working folder relative (links as given, not followed),
+    outside as given, and as given when the working folder is gone."""
+    import os
+    from pathlib import Path
+
+    from focus_drake.commands.demo import shown_path
+
+    (tmp_path / "work" / "real").mkdir(parents=True)
+    (tmp_path / "work" / "lnk").symlink_to(tmp_path / "work" / "real")
+    monkeypatch.chdir(tmp_path / "work")
+    assert shown_path(Path("lnk") / "online_focus") == os.path.join("lnk", "online_focus")
+    assert shown_path(tmp_path / "work" / "real" / "evaluation.png") == os.path.join("real", "evaluation.png")
+    assert shown_path(tmp_path / "elsewhere.pt") == str(tmp_path / "elsewhere.pt")
+    (tmp_path / "gone").mkdir()
+    monkeypatch.chdir(tmp_path / "gone")
+    (tmp_path / "gone").rmdir()
+    assert shown_path(tmp_path / "x.pt") == str(tmp_path / "x.pt")
