@@ -165,8 +165,9 @@ def sweep(root, base: "OnlineConfig", methods, seeds, workers: int = 2, executor
         raise ValueError(f"--max-retries: must be >= 0, got {max_retries}")
     check_eval_iterations(eval_iterations, base.iterations)
     root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
+    # the jobs first: a refused list (a method or seed twice, a bad config) makes no folder
     jobs = sweep_jobs(root, base, methods, seeds, eval_episodes, plan_time_limit_s, eval_iterations)
+    root.mkdir(parents=True, exist_ok=True)
     results: list = [finished_rows(job[0], job[1], job[2], job[4]) for job in jobs]
     todo = [i for i, r in enumerate(results) if r is None]
     bar = None

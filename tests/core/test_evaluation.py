@@ -120,6 +120,12 @@ def test_parse_iterations_and_seed_major_jobs(tmp_path):
         sweep_jobs(tmp_path, base, ["focus", "all_data", "focus"], [0])
     with pytest.raises(ValueError, match="^seeds: 1 listed twice$"):
         sweep_jobs(tmp_path, base, ["focus"], [0, 1, 2, 1])
+    # ...and sweep() refuses it before it makes its root
+    from focus_drake.runs.sweep import sweep
+
+    with pytest.raises(ValueError, match="^methods: focus listed twice$"):
+        sweep(tmp_path / "root", base, ["focus", "focus"], [0], progress=False)
+    assert not (tmp_path / "root").exists()
 
 
 def test_parse_seeds():
