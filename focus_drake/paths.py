@@ -39,19 +39,29 @@ def scenarios_dir() -> Path:
     return _resolve("focus_drake.scenarios", "diagrams")
 
 
+_SHIPPED: dict[tuple, list[str]] = {}  # shipped_scenarios' answers, by the files' names, sizes and times
+
+
 def shipped_scenarios() -> list[str]:
     """Names of the shipped scenarios (``source_rope``, ``target_watering``, ...): the YAML files
     of :func:`scenarios_dir` that are whole scenes, i.e. state their ``domain:``. Other files
-    there are blocks that scenarios reuse (``target_rope_parameters.yaml``: a RopeConfig)."""
+    there are blocks that scenarios reuse (``target_rope_parameters.yaml``: a RopeConfig).
+
+    Parsed once per process while the files stay as they are (a command asks up to three times,
+    and PyYAML's parser took about 0.1 s for them; benchmarks/startup.py)."""
     from focus_drake.checks.fields import load_yaml
 
-    names = []
-    for path in sorted(scenarios_dir().glob("*.yaml")):
-        # A shipped file that does not parse is a broken package: raised, not hidden from the list.
-        data = load_yaml(path.read_text())
-        if isinstance(data, dict) and "domain" in data:
-            names.append(path.stem)
-    return names
+    paths = sorted(scenarios_dir().glob("*.yaml"))
+    key = tuple((str(p), st.st_size, st.st_mtime_ns) for p in paths for st in [p.stat()])
+    if key not in _SHIPPED:
+        names = []
+        for path in paths:
+            # A shipped file that does not parse is a broken package: raised, not hidden from the list.
+            data = load_yaml(path.read_text())
+            if isinstance(data, dict) and "domain" in data:
+                names.append(path.stem)
+        _SHIPPED[key] = names
+    return list(_SHIPPED[key])
 
 
 def shipped_scenarios_text() -> str:

@@ -19,6 +19,7 @@ thread whenever the other core was busy (issue #12, benchmarks/learning_speed.py
 from __future__ import annotations
 
 import os
+import sys
 
 ENV_VAR = "FOCUS_DRAKE_TORCH_THREADS"
 DEFAULT_THREADS = 1
@@ -41,16 +42,23 @@ def policy_threads() -> int:
 def use_thread_policy(threads: int | None = None) -> int:
     """Apply the policy to this process (and, through the environment, to the processes it
     spawns later): ``threads`` if given (> 0), else :func:`policy_threads`. Returns the number.
-    Cheap to call again; torch is configured only if it is (or can be) imported."""
+
+    Cheap to call again. For one thread it does not import torch: ``OMP_NUM_THREADS`` /
+    ``MKL_NUM_THREADS`` are set first, and torch takes them when this process (or a child)
+    imports it, so a process that never needs torch (``collect`` and its workers) never pays its
+    import (about 1.3 s; benchmarks/startup.py). A torch already imported is set directly, and so
+    is any other number (torch caps the variables at the machine's cores, an override need not)."""
     n = int(threads) if threads else policy_threads()
     if n < 1:
         raise ValueError(f"use_thread_policy: need at least 1 thread, got {threads}")
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(n)
-    try:
-        import torch
-    except ImportError:  # the planning core runs without torch
-        return n
-    if torch.get_num_threads() != n:
+    torch = sys.modules.get("torch")
+    if torch is None and n != 1:
+        try:
+            import torch
+        except ImportError:  # the planning core runs without torch
+            return n
+    if torch is not None and torch.get_num_threads() != n:
         torch.set_num_threads(n)
     return n

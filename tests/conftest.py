@@ -1,4 +1,5 @@
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -19,6 +20,14 @@ sys.path.insert(0, str(SUPPORT / "path_guard"))
 import sitecustomize as path_guard  # noqa: E402  (tests/support/path_guard, not the site's)
 
 CHECKOUT = str(Path(__file__).resolve().parents[1])
+
+# The Ctrl-C tests send SIGINT to the commands they start. A suite started in the background by a
+# non-interactive shell (`make test &` in a script) begins with SIGINT ignored, and an ignored
+# signal stays ignored across fork and exec, so every command would ignore the Ctrl-C and the
+# tests would fail on exit code 0. The session takes Python's own handler back; a handled (not
+# ignored) signal is reset to the default by exec, so the commands start as from a terminal.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_configure(config):

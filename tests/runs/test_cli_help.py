@@ -221,6 +221,11 @@ def test_the_scenario_help_survives_a_broken_shipped_file(tmp_path, monkeypatch)
     assert paths.shipped_scenarios_text() == "block, broken, good"  # every file, so help still prints
     (tmp_path / "broken.yaml").unlink()
     assert paths.shipped_scenarios_text() == "good"
+    # The answer is kept per process only while the files stay as they are: an edited file and
+    # a new one are read again.
+    (tmp_path / "good.yaml").write_text("length: 2.0\n")
+    (tmp_path / "scene.yaml").write_text("domain: water\n")
+    assert paths.shipped_scenarios() == ["scene"] and paths.shipped_scenarios_text() == "scene"
 
 
 def test_sweep_has_no_single_method_or_seed_flag():

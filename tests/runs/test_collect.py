@@ -1,9 +1,11 @@
 """Data collection: deterministic, crash-safe, resumable, readable with numpy alone."""
 
 import json
+import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -102,3 +104,20 @@ def test_parallel_workers_give_the_same_dataset(tmp_path):
     assert m["trajectories"] == 2 and m["transitions"] == 6
     for ta, tb in zip(_arrays(tmp_path / "one"), _arrays(tmp_path / "two")):
         np.testing.assert_array_equal(ta["states"], tb["states"])
+
+
+def test_collect_and_its_workers_never_import_torch(tmp_path):
+    """Collection needs no model: neither the command nor its two workers import torch, whose
+    import is most of a worker's start (docs/threads.md: the thread policy sets the variables
+    torch would read, and does not import it). Python's own import log (PYTHONPROFILEIMPORTTIME,
+    which spawned workers inherit) shows every module each process imported."""
+    fd = str(Path(sys.executable).parent / "focus-drake")
+    out = subprocess.run([fd, "collect", "--scenario", "source_rope", "--trajectories", "2", "--actions", "2",
+                          "--workers", "2", "--out", str(tmp_path / "d"), "--no-progress"],
+                         capture_output=True, text=True, timeout=300, env={**os.environ, "PYTHONPROFILEIMPORTTIME": "1"})
+    assert out.returncode == 0, out.stderr[-3000:]
+    imported = [line.rsplit("|", 1)[1].strip() for line in out.stderr.splitlines() if line.startswith("import time:")]
+    # the command and each worker imported the collection module: the log covers all three
+    assert imported.count("focus_drake.runs.collect") == 3, imported.count("focus_drake.runs.collect")
+    assert "torch" not in imported and not any(m.startswith("torch.") for m in imported)
+    assert len(list_trajectories(tmp_path / "d")) == 2

@@ -29,8 +29,10 @@ def tiny_pretrained(small_rope_model):
 
 
 def sweep_args(pretrained):
-    # 2 methods x 2 seeds; extension-limited planning (no time limit can bind) so runs are exact.
-    return ["--methods", "focus,all_data_no_mde", "--seeds", "0-1", "--scenario", "source_rope",
+    # 2 methods x 1 seed; extension-limited planning (no time limit can bind) so runs are exact.
+    # Two runs are enough for the lost node: every node has 1 CPU and both runs start at once,
+    # so at least one runs on a worker node (one that may be killed), not on the head.
+    return ["--methods", "focus,all_data_no_mde", "--seeds", "0", "--scenario", "source_rope",
             "--pretrained", str(pretrained), "--iterations", "2", "--episodes-per-iteration", "1",
             "--attempts-per-episode", "2", "--max-actions-per-plan", "4", "--planner-time-limit-s", "3600",
             "--episode-time-limit-s", "36000", "--planner-max-extensions", "40", "--planner-num-candidates", "16",
@@ -142,7 +144,7 @@ def test_sweep_on_a_ray_cluster_survives_a_lost_node(tiny_pretrained, tmp_path):
 
     # Every run folder equals the local executor's.
     runs = sorted(p.name for p in local.iterdir() if p.is_dir())
-    assert runs == ["all_data_no_mde_seed0", "all_data_no_mde_seed1", "focus_seed0", "focus_seed1"]
+    assert runs == ["all_data_no_mde_seed0", "focus_seed0"]
     for name in runs:
         assert_same_run(local / name, tmp_path / "ray" / name)
     assert (tmp_path / "ray" / "sweep_summary.csv").read_text() == (local / "sweep_summary.csv").read_text()
