@@ -425,7 +425,7 @@ def run_stages(args) -> int:
         card = model.with_suffix(".md")
         # the path once; the thresholds' source names the file (a new-user trial read the path 3 times)
         thresholds = resolve_thresholds(source, source.domain, checkpoint=model.name)
-        print(f"  {shown_path(model)} ({describe(thresholds, source.domain.error_unit)})")
+        print(f"  {shown_path(model)} ({describe(thresholds, source.domain.error_unit, named=model.name)})")
         outputs["pre-trained model (shipped)"] = model
         if card.exists():
             outputs["its data card"] = card

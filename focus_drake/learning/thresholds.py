@@ -117,11 +117,20 @@ def model_gamma(dynamics, domain) -> float:
     return float(t["gamma"]) if t is not None and t.get("gamma") is not None else float(domain.gamma)
 
 
-def describe(resolved: dict, unit: str = "") -> str:
+def describe(resolved: dict, unit: str = "", named: str | None = None) -> str:
     """One line for reports: ``gamma 0.081 m (checkpoint ...), d_max 0.040 m (...)``, with
-    ``unit`` the model error's (the domain's ``error_unit``; "" for none)."""
+    ``unit`` the model error's (the domain's ``error_unit``; "" for none). When both come from
+    one checkpoint (d_max = gamma x the ratio) its source is said once: ``gamma 0.081 m, d_max
+    0.040 m = gamma x 0.5 (checkpoint ...)``; ``named``: the checkpoint the line's reader was
+    just told of (the run's pre-trained model), which the source then calls "its checkpoint"."""
     from focus_drake.domains.base import unit_suffix
 
     u = unit_suffix(unit)
-    return (f"gamma {resolved['gamma']:.4g}{u} ({resolved['gamma_source']}), "
-            f"d_max {resolved['d_max']:.4g}{u} ({resolved['d_max_source']})")
+    gamma, d_max = f"gamma {resolved['gamma']:.4g}{u}", f"d_max {resolved['d_max']:.4g}{u}"
+    source, d_source = resolved["gamma_source"], resolved["d_max_source"]
+    if not (source.startswith("checkpoint ") and d_source.startswith(source + " x ")):
+        return f"{gamma} ({source}), {d_max} ({d_source})"
+    ratio = d_source[len(source) + len(" x "):]
+    if named is not None and (source == f"checkpoint {named}" or source.startswith(f"checkpoint {named}: ")):
+        source = "its checkpoint" + source[len(f"checkpoint {named}"):]
+    return f"{gamma}, {d_max} = gamma x {ratio} ({source})"

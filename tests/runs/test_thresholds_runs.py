@@ -34,7 +34,8 @@ def test_online_run_records_thresholds_and_defaults_to_the_shipped_model(tmp_pat
     rec = json.loads((tmp_path / "run" / "config.json").read_text())["thresholds"]
     assert rec["gamma"] == pytest.approx(0.097) and rec["d_max"] == pytest.approx(0.0485)
     assert rec["gamma_source"].startswith("checkpoint source_rope")
-    assert "gamma 0.097 (checkpoint source_rope" in run.report()
+    # the report's header names the pre-trained model once, then "its checkpoint" for both values
+    assert "pre-trained model source_rope; gamma 0.097, d_max 0.0485 = gamma x 0.5 (its checkpoint: p97" in run.report()
     run2 = OnlineRun(tmp_path / "run2", OnlineConfig(scenario="source_rope", iterations=1, d_max=0.03))
     rec2 = json.loads((tmp_path / "run2" / "config.json").read_text())["thresholds"]
     assert rec2["d_max"] == 0.03 and rec2["d_max_source"] == "flag"
@@ -127,7 +128,7 @@ def test_demo_starts_from_the_shipped_model_or_falls_back_to_pretraining(tmp_pat
     with pytest.raises(Stop):  # with one: goes straight to the online part
         main(["demo", "--out", str(tmp_path / "demo2")])
     out = capsys.readouterr().out
-    assert "the shipped pre-trained model 'source_rope'" in out and "gamma 0.097 m (checkpoint" in out  # the unit: the rope's m
+    assert "the shipped pre-trained model 'source_rope'" in out and "(gamma 0.097 m, d_max 0.0485 m = gamma x 0.5 (its checkpoint: p97" in out  # the rope's m
     assert "collecting random-action source data" not in out
 
 
@@ -136,6 +137,20 @@ def test_the_thresholds_line_has_the_model_errors_unit():
 
     resolved = {"gamma": 0.0511, "gamma_source": "checkpoint source_rope", "d_max": 0.02554,
                 "d_max_source": "checkpoint source_rope x 0.5"}
-    assert describe(resolved, "m") == ("gamma 0.0511 m (checkpoint source_rope), "
-                                       "d_max 0.02554 m (checkpoint source_rope x 0.5)")
-    assert describe(resolved) == "gamma 0.0511 (checkpoint source_rope), d_max 0.02554 (checkpoint source_rope x 0.5)"
+    assert describe(resolved, "m") == "gamma 0.0511 m, d_max 0.02554 m = gamma x 0.5 (checkpoint source_rope)"
+    assert describe(resolved) == "gamma 0.0511, d_max 0.02554 = gamma x 0.5 (checkpoint source_rope)"
+
+
+def test_thresholds_from_one_checkpoint_name_it_once():
+    from focus_drake.learning.thresholds import describe
+
+    source = "checkpoint source_rope: p97 of 2000 held-out source transitions"
+    resolved = {"gamma": 0.05108, "gamma_source": source, "d_max": 0.02554, "d_max_source": source + " x 0.5"}
+    assert describe(resolved, "m") == f"gamma 0.05108 m, d_max 0.02554 m = gamma x 0.5 ({source})"
+    # after "pre-trained model source_rope;" (the online report's header) it is "its checkpoint"
+    assert describe(resolved, "m", named="source_rope") == (
+        "gamma 0.05108 m, d_max 0.02554 m = gamma x 0.5 (its checkpoint: p97 of 2000 held-out source transitions)")
+    # another checkpoint's name, a flag, or a domain default: each value keeps its own source
+    assert describe(resolved, named="other") == f"gamma 0.05108, d_max 0.02554 = gamma x 0.5 ({source})"
+    for d_source in ("flag", "domain default (rope); the model has no calibrated thresholds"):
+        assert describe({**resolved, "d_max_source": d_source}) == f"gamma 0.05108 ({source}), d_max 0.02554 ({d_source})"

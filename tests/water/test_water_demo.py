@@ -61,15 +61,15 @@ def test_demo_runs_the_watering_pipeline_from_the_shipped_model(shipped_model_de
     stages = [line.split("] ", 1)[1].split(":")[0] for line in printed.splitlines() if "] stage " in line]
     assert stages == [f"stage {k} of 4" for k in range(1, 5)]
     assert run_config(out)["pretrained"].endswith("source_watering.pt")
-    # the shipped model's path once (its thresholds name the file), and in the closing list
+    # the shipped model's path once (its thresholds' source is "its checkpoint"), and in the closing list
     # relative to the working folder when inside it, as the demo's own outputs are
     from focus_drake.commands.demo import shown_path
     from focus_drake.paths import pretrained_dir
 
     shipped = pretrained_dir() / "source_watering.pt"
     (line,) = [ln for ln in printed.splitlines() if "p97 of" in ln and ln.startswith("  ")]
-    assert line.startswith(f"  {shown_path(shipped)} (gamma ") and line.count("source_watering.pt") == 3, line
-    assert "(checkpoint source_watering.pt: p97 of" in line
+    assert line.startswith(f"  {shown_path(shipped)} (gamma ") and line.count("source_watering.pt") == 1, line
+    assert "= gamma x 0.7 (its checkpoint: p97 of" in line, line
     (listed,) = [ln.split(": ", 1)[1] for ln in printed.splitlines() if ln.startswith("  pre-trained model (shipped): ")]
     assert Path(listed).resolve() == shipped.resolve() and listed == shown_path(shipped)
     check_online_part(out, printed)

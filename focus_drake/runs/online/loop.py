@@ -350,7 +350,7 @@ class OnlineRun:
         cfg = self.config
         rows = read_episode_rows(self.run_dir)
         lines = [f"FOCUS online run: method {cfg.method}, seed {cfg.seed}, scenario {cfg.scenario}",
-                 f"pre-trained model {cfg.pretrained}; {thresholds_line(self.run_dir)}",
+                 f"pre-trained model {cfg.pretrained}; {thresholds_line(self.run_dir, named=cfg.pretrained)}",
                  f"{len(rows)} episodes, {sum(r['transitions'] for r in rows)} transitions", "",
                  "iteration  episodes  success  plans->goal  model_error  plan_s  sim_s"]
         for it in range(cfg.iterations):

@@ -117,15 +117,16 @@ def read_episode_rows(run_dir) -> list[dict]:
     return [read_episode(episode_record_path(run_dir, k)) for k in range(completed_episodes(run_dir))]
 
 
-def thresholds_line(run_dir) -> str:
-    """``gamma ... (source), d_max ... (source)`` from a run's config.json."""
+def thresholds_line(run_dir, named: str | None = None) -> str:
+    """``gamma ... (source), d_max ... (source)`` from a run's config.json (``named``: the
+    pre-trained model the line follows, :func:`focus_drake.learning.thresholds.describe`)."""
     from focus_drake.learning.thresholds import describe
 
     try:
         t = load_json((Path(run_dir) / "config.json").read_text()).get("thresholds")
     except (OSError, ValueError, AttributeError):  # (not UTF-8, not JSON, not an object)
         t = None
-    return describe(t) if t else "gamma / d_max: not recorded (run started before calibration)"
+    return describe(t, named=named) if t else "gamma / d_max: not recorded (run started before calibration)"
 
 
 def load_pretrained(cfg: OnlineConfig):
