@@ -47,8 +47,8 @@ def shipped_scenarios() -> list[str]:
     of :func:`scenarios_dir` that are whole scenes, i.e. state their ``domain:``. Other files
     there are blocks that scenarios reuse (``target_rope_parameters.yaml``: a RopeConfig).
 
-    Parsed once per process while the files stay as they are (a command asks up to three times,
-    and PyYAML's parser took about 0.1 s for them; benchmarks/startup.py)."""
+    Parsed once per process while the files stay as they are: a command asks up to three times,
+    and parsing them takes PyYAML about 50 ms here, idle (benchmarks/startup.py)."""
     from focus_drake.checks.fields import load_yaml
 
     paths = sorted(scenarios_dir().glob("*.yaml"))

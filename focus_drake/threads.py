@@ -46,7 +46,7 @@ def use_thread_policy(threads: int | None = None) -> int:
     Cheap to call again. For one thread it does not import torch: ``OMP_NUM_THREADS`` /
     ``MKL_NUM_THREADS`` are set first, and torch takes them when this process (or a child)
     imports it, so a process that never needs torch (``collect`` and its workers) never pays its
-    import (about 1.3 s; benchmarks/startup.py). A torch already imported is set directly, and so
+    import (2.3 s here, idle; benchmarks/startup.py). A torch already imported is set directly, and so
     is any other number (torch caps the variables at the machine's cores, an override need not)."""
     n = int(threads) if threads else policy_threads()
     if n < 1:
