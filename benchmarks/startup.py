@@ -12,8 +12,8 @@ whole `collect` of one action; each figure in fresh processes is the median of -
   shipped YAML file; a command asks up to three times) is kept per process:
   `shipped_scenarios_first_ms` (parsed) and `shipped_scenarios_again_ms` (kept), in this process.
 * `collect_one_action_seconds`: `focus-drake collect` of 1 trajectory of 1 action in a fresh
-  process (start, the argument checks, the station, the settle, the file). No earlier code is
-  run here, so it has no "before" figure in this run.
+  process (start, the argument checks, the station, the settle, the file), as it is now: this
+  script runs no older code, so this figure has no "before" of its own.
 Run it on an idle machine, or say what else ran (a command's start is mostly one core's work).
 """
 
@@ -76,8 +76,9 @@ def main() -> int:
                                            "--actions", "1", "--no-progress", "--out", str(Path(tmp) / f"d{i}")],
                                 args.repeats)
 
-    print(f"{len(texts)} shipped YAML files ({len(names)} scenarios), {sum(map(len, texts))} characters; "
-          f"{args.repeats} fresh processes per figure (median)")
+    print(f"{len(texts)} shipped YAML files, {sum(map(len, texts))} characters ({len(names)} scenarios; the "
+          f"others are blocks that scenarios reuse); the commands: median of {args.repeats} fresh processes each, "
+          f"the list: once and then the median of {args.repeats} calls, in this process")
     print(f"thread_policy_seconds {now:.3f}")
     print(f"thread_policy_importing_torch_seconds {before:.3f}")
     print(f"thread_policy_speedup {before / now:.2f}")

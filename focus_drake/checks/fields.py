@@ -255,6 +255,23 @@ class UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+def yaml_problem(exc: Exception) -> str:
+    """A YAML error as one line, where and what: ``line 24, column 10: found character '\\t' that
+    cannot start any token (while scanning for the next token)``, without the quoted source
+    lines, carets and ``in "<unicode string>"`` of PyYAML's own text. An error without a place
+    (a key given twice names its lines itself) is its own text."""
+    mark, problem = getattr(exc, "problem_mark", None), getattr(exc, "problem", None)
+    if mark is None or not problem:
+        return str(exc)
+    text = f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
+    context, at = getattr(exc, "context", None), getattr(exc, "context_mark", None)
+    if context:
+        if at is not None and (at.line, at.column) != (mark.line, mark.column):
+            context += f" at line {at.line + 1}, column {at.column + 1}"
+        text += f" ({context})"
+    return text
+
+
 def load_yaml(text: str):
     """``yaml.safe_load(text)``, except that a key given twice in one mapping raises
     :class:`DuplicateKeyError` (a ``yaml.YAMLError``, one line naming the key and both lines)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from focus_drake.checks.fields import check_types, load_yaml
+from focus_drake.checks.fields import check_types, load_yaml, yaml_problem
 from focus_drake.errors import ScenarioError
 
 MAX_ROPE_POINTS = 200
@@ -49,7 +49,7 @@ def parse_mapping(text: str, source: str) -> dict:
     try:
         raw = load_yaml(text)
     except yaml.YAMLError as exc:
-        raise _error(f"{source}: not valid YAML: {exc}") from None
+        raise _error(f"{source}: not valid YAML: {yaml_problem(exc)}") from None
     if raw is None:
         raise _error(f"{source}: the file is empty; a scenario is a YAML mapping of fields "
                      f"(see diagrams/source_rope.yaml)")

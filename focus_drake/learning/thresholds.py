@@ -125,12 +125,15 @@ def describe(resolved: dict, unit: str = "", named: str | None = None) -> str:
     just told of (the run's pre-trained model), which the source then calls "its checkpoint"."""
     from focus_drake.domains.base import unit_suffix
 
+    def shown(src: str) -> str:
+        if named is not None and (src == f"checkpoint {named}" or src.startswith(f"checkpoint {named}: ")):
+            return "its checkpoint" + src[len(f"checkpoint {named}"):]
+        return src
+
     u = unit_suffix(unit)
     gamma, d_max = f"gamma {resolved['gamma']:.4g}{u}", f"d_max {resolved['d_max']:.4g}{u}"
     source, d_source = resolved["gamma_source"], resolved["d_max_source"]
     if not (source.startswith("checkpoint ") and d_source.startswith(source + " x ")):
-        return f"{gamma} ({source}), {d_max} ({d_source})"
+        return f"{gamma} ({shown(source)}), {d_max} ({shown(d_source)})"
     ratio = d_source[len(source) + len(" x "):]
-    if named is not None and (source == f"checkpoint {named}" or source.startswith(f"checkpoint {named}: ")):
-        source = "its checkpoint" + source[len(f"checkpoint {named}"):]
-    return f"{gamma}, {d_max} = gamma x {ratio} ({source})"
+    return f"{gamma}, {d_max} = gamma x {ratio} ({shown(source)})"

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from focus_drake.checks.fields import check_choice, check_rule, check_types, field_error, load_yaml
+from focus_drake.checks.fields import check_choice, check_rule, check_types, field_error, load_yaml, yaml_problem
 from focus_drake.errors import InputError
 from focus_drake.checks.inputs import ACTIONS, MAX_HIDDEN, ONLINE_RULES, TRAJECTORIES
 from focus_drake.checks.fields import AT_LEAST_0, AT_LEAST_1, POSITIVE, SEED_RULE
@@ -76,7 +76,7 @@ def _read(domain: str, kind: str) -> tuple[Path, dict]:
     try:
         data = load_yaml(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
-        raise InputError(f"{path}: cannot read the {domain} {kind} defaults: {exc}") from None
+        raise InputError(f"{path}: cannot read the {domain} {kind} defaults: {yaml_problem(exc)}") from None
     data = {} if data is None else data
     if not isinstance(data, dict):
         raise InputError(f"{path}: top level: expected a mapping of config fields, got a {type(data).__name__}")

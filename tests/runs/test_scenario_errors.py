@@ -79,6 +79,28 @@ def test_the_old_import_path_is_the_rope_scenario_module():
     assert old is new and old.load_scenario("source_rope").rope.num_points == 25
 
 
+def test_a_yaml_syntax_error_is_one_line_with_its_place(tmp_path, capsys):
+    """A tab where YAML allows none, or an unclosed bracket: one line naming the file, the line and
+    column, and what is wrong (not PyYAML's quoted source lines and carets, which held the tab)."""
+    from focus_drake.paths import scenarios_dir
+
+    lines = (scenarios_dir() / "source_rope.yaml").read_text().splitlines()
+    seed = lines.index("seed: 0")
+    tabbed = lines[:seed] + ["seed:\t0"] + lines[seed + 1:]
+    unclosed = lines[:seed] + ["seed: [0, 1", "other: 2"] + lines[seed + 1:]
+    for text, words in (
+            (tabbed, f"line {seed + 1}, column 6: found character '\\t' that cannot start any token "
+                     "(while scanning for the next token)"),
+            (unclosed, f"line {seed + 2}, column 6: expected ',' or ']', but got ':' "
+                       f"(while parsing a flow sequence at line {seed + 1}, column 7)")):
+        path = tmp_path / "bad.yaml"
+        path.write_text("\n".join(text) + "\n")
+        out = tmp_path / "out"
+        assert main(["collect", "--scenario", str(path), "--trajectories", "1", "--out", str(out)]) == 2
+        assert capsys.readouterr().err == f"focus-drake collect: {path}: not valid YAML: {words}\n"
+        assert not out.exists()
+
+
 def test_a_duplicate_key_is_refused_naming_file_key_and_line(tmp_path, capsys):
     """A key given twice (top level or nested) is one line naming the file, the key and both
     lines, before anything is written (PyYAML and Drake would keep the last value)."""

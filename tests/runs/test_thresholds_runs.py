@@ -154,3 +154,6 @@ def test_thresholds_from_one_checkpoint_name_it_once():
     assert describe(resolved, named="other") == f"gamma 0.05108, d_max 0.02554 = gamma x 0.5 ({source})"
     for d_source in ("flag", "domain default (rope); the model has no calibrated thresholds"):
         assert describe({**resolved, "d_max_source": d_source}) == f"gamma 0.05108 ({source}), d_max 0.02554 ({d_source})"
+    # one from the flag: the other's checkpoint is still "its checkpoint" after the model's name
+    assert describe({**resolved, "d_max": 0.03, "d_max_source": "flag"}, named="source_rope") == (
+        "gamma 0.05108 (its checkpoint: p97 of 2000 held-out source transitions), d_max 0.03 (flag)")

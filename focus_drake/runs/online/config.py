@@ -300,14 +300,14 @@ def default_pretrained_for(scenario: str) -> str:
     """The shipped source model of a scenario's domain (``target_rope`` -> ``source_rope``)."""
     import yaml
 
-    from focus_drake.checks.fields import load_yaml
+    from focus_drake.checks.fields import load_yaml, yaml_problem
     from focus_drake.paths import default_pretrained, resolve_scenario_path
 
     try:
         path = resolve_scenario_path(scenario)
         data = load_yaml(path.read_text())
     except (FileNotFoundError, yaml.YAMLError) as exc:
-        raise RunError(f"cannot read scenario {scenario}: {exc}") from None
+        raise RunError(f"cannot read scenario {scenario}: {yaml_problem(exc)}") from None
     domain = data.get("domain", "rope") if isinstance(data, dict) else "rope"
     try:
         return default_pretrained(domain)
