@@ -423,7 +423,7 @@ def run_stages(args) -> int:
                 "--model", model, scenario_domain_object(load_any_scenario(args.scenario)),
                 what=default_model_label(args.model, domain))
         card = model.with_suffix(".md")
-        # the path once; the thresholds' source names the file (a new-user trial read the path 3 times)
+        # the path once; the thresholds then say "its checkpoint" (describe(named=...); a new-user trial read the path 3 times)
         thresholds = resolve_thresholds(source, source.domain, checkpoint=model.name)
         print(f"  {shown_path(model)} ({describe(thresholds, source.domain.error_unit, named=model.name)})")
         outputs["pre-trained model (shipped)"] = model
